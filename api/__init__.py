@@ -1,0 +1,1 @@
+"""omniplan's side effects: the HTTP service, the command line, storage and jobs."""
