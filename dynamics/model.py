@@ -31,7 +31,6 @@ from dynamics.vehicle import (
 )
 
 
-
 @njit(cache=True, inline="always")
 def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, b0, b1, b2):
     """Cramer's rule for a 3×3 system (the blocks here are well conditioned by construction)."""

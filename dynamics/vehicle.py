@@ -1,8 +1,9 @@
 """The seed vehicle: a triangle with three omni-wheel units and a raised central mass.
 
 Conventions (DESIGN §2): world x, y on the floor, z up; yaw q3 about z. Wheel A sits at body angle
-0, B at 120°, C at 240°. ``e_i`` is the unit vector from the centroid to vertex i; ``f_i = e_z × e_i``
-is the only horizontal direction in which omni wheel i can push (its rollers are free along e_i).
+0, B at 120°, C at 240°. ``e_i`` is the unit vector from the centroid to vertex i;
+``f_i = e_z × e_i`` is the only horizontal direction in which omni wheel i can push (its rollers are
+free along e_i).
 
 The vehicle's pose is that of the *mass centre's horizontal projection* S and the yaw q3. For the
 symmetric vehicle S is the triangle centroid; with a payload offset the contact points sit at
@@ -77,7 +78,9 @@ class Vehicle:
     def __post_init__(self) -> None:
         offset = tuple(float(v) for v in self.payload_offset_m)
         if len(offset) != 2:
-            raise ValueError(f"payload_offset_m must be (dx, dy) in metres, got {self.payload_offset_m!r}")
+            raise ValueError(
+                f"payload_offset_m must be (dx, dy) in metres, got {self.payload_offset_m!r}"
+            )
         object.__setattr__(self, "payload_offset_m", offset)
         positive = {
             "side_m": self.side_m,
@@ -184,7 +187,10 @@ class Vehicle:
 
     @cached_property
     def contact_points_body(self) -> np.ndarray:
-        """Wheel contact points relative to the mass-centre projection S, body frame (m). Shape (3, 2)."""
+        """Wheel contact points relative to the mass-centre projection S, body frame (m).
+
+        Shape (3, 2).
+        """
         return self.wheel_positions_body - self.center_of_mass_body[:2]
 
     # -- loads and limits ---------------------------------------------------------------------
@@ -209,7 +215,7 @@ class Vehicle:
         return math.inf if self.mu is None else float(self.mu)
 
     def kernel_params(self) -> np.ndarray:
-        """Flat float64 parameter vector for compiled kernels; layout ``P_*`` above. Shape (N_PARAMS,).
+        """Flat float64 parameter vector for compiled kernels (layout ``P_*``), Shape (N_PARAMS,).
 
         The returned array is read-only and shared between calls.
         """
