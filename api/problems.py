@@ -1,0 +1,178 @@
+"""RFC 9457 problem details (``application/problem+json``) for every error the service returns.
+
+Also the framework's own errors (unknown route 404, wrong method 405, validation 422) and anything
+unexpected (500) become problem documents. Bodies never carry stack traces or file paths: an
+unexpected exception is logged server-side and answered with a generic detail.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from http import HTTPStatus
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+PROBLEM_MEDIA_TYPE = "application/problem+json"
+PROBLEM_TYPE_BASE = "https://omniplan.dev/problems/"
+
+log = logging.getLogger("omniplan.api")
+
+# Absolute paths in messages of domain errors (e.g. a loader naming a temp file) must not leak.
+_PATH_RE = re.compile(r"(?:/[\w.\-]+){2,}")
+
+
+class Problem(BaseModel):
+    """An RFC 9457 problem document (extension members allowed)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    type: str = "about:blank"
+    title: str
+    status: int
+    detail: str | None = None
+    instance: str | None = None
+
+
+class ProblemError(Exception):
+    """Raise from a route to answer with a problem document.
+
+    Args:
+        status: HTTP status code.
+        detail: what went wrong and what to do about it, for the user.
+        kind: short slug appended to the problem type URI (e.g. ``"map-not-found"``).
+        headers: extra response headers (e.g. ``WWW-Authenticate``).
+        extensions: extra members of the problem document.
+    """
+
+    def __init__(
+        self,
+        status: int,
+        detail: str,
+        kind: str | None = None,
+        headers: dict[str, str] | None = None,
+        **extensions: Any,
+    ) -> None:
+        super().__init__(detail)
+        self.status = status
+        self.detail = detail
+        self.kind = kind
+        self.headers = headers or {}
+        self.extensions = extensions
+
+
+def scrub(text: str) -> str:
+    """Remove absolute file paths from a message meant for a client."""
+    return _PATH_RE.sub("<file>", text)
+
+
+def problem_response(
+    status: int,
+    detail: str | None = None,
+    *,
+    kind: str | None = None,
+    instance: str | None = None,
+    headers: dict[str, str] | None = None,
+    **extensions: Any,
+) -> JSONResponse:
+    """A ``JSONResponse`` holding a problem document with the given status."""
+    try:
+        title = HTTPStatus(status).phrase
+    except ValueError:
+        title = "Error"
+    body: dict[str, Any] = {
+        "type": PROBLEM_TYPE_BASE + kind if kind else "about:blank",
+        "title": title,
+        "status": status,
+    }
+    if detail is not None:
+        body["detail"] = scrub(detail)
+    if instance is not None:
+        body["instance"] = instance
+    body.update(extensions)
+    return JSONResponse(body, status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
+
+
+def _jsonable_errors(errors: Any) -> list[dict[str, Any]]:
+    """Validation errors without the echoed input or exception objects (they may be huge or odd)."""
+    clean = []
+    for err in errors:
+        clean.append(
+            {
+                "loc": [str(part) for part in err.get("loc", ())],
+                "msg": str(err.get("msg", "")),
+                "type": str(err.get("type", "")),
+            }
+        )
+    return clean
+
+
+def install_problem_handlers(app: FastAPI) -> None:
+    """Route every error of ``app`` through problem documents."""
+
+    @app.exception_handler(ProblemError)
+    async def _problem(request: Request, exc: ProblemError) -> JSONResponse:
+        return problem_response(
+            exc.status,
+            exc.detail,
+            kind=exc.kind,
+            instance=request.url.path,
+            headers=exc.headers,
+            **exc.extensions,
+        )
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        detail = exc.detail if isinstance(exc.detail, str) else None
+        if exc.status_code == 404 and detail in (None, "Not Found"):
+            detail = f"No resource at {request.url.path}."
+        elif exc.status_code == 405 and detail in (None, "Method Not Allowed"):
+            detail = f"Method {request.method} is not allowed on {request.url.path}."
+        return problem_response(
+            exc.status_code,
+            detail,
+            instance=request.url.path,
+            headers=getattr(exc, "headers", None),
+        )
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = _jsonable_errors(exc.errors())
+        summary = "; ".join(f"{'.'.join(e['loc'][1:] or e['loc'])}: {e['msg']}" for e in errors[:5])
+        return problem_response(
+            422,
+            f"The request is not valid: {summary}" if summary else "The request is not valid.",
+            kind="validation",
+            instance=request.url.path,
+            errors=errors[:50],
+        )
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return problem_response(
+            500,
+            "The server failed to answer this request; the error has been logged.",
+            instance=request.url.path,
+        )
+
+
+def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` entries declaring problem documents for the given statuses."""
+    out: dict[int | str, dict[str, Any]] = {}
+    for status in statuses:
+        try:
+            phrase = HTTPStatus(status).phrase
+        except ValueError:
+            phrase = "Error"
+        out[status] = {
+            "description": phrase,
+            "model": Problem,
+            "content": {PROBLEM_MEDIA_TYPE: {"schema": {"$ref": "#/components/schemas/Problem"}}},
+        }
+    return out

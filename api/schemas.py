@@ -1,0 +1,155 @@
+"""Strict request and response models of the HTTP boundary (pydantic; nowhere else).
+
+Requests forbid unknown fields and non-finite numbers; metres and radians in the map frame.
+Responses that carry domain JSON (PlanResult, GeoJSON) declare their required members and allow
+more, because the domain layer may add fields (DESIGN §5: "add fields freely").
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-1e7, le=1e7)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class Open(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+
+class PoseIn(Strict):
+    """A pose of the vehicle's mass centre: x, y in metres (map frame), yaw in radians."""
+
+    x: Coordinate
+    y: Coordinate
+    yaw: Annotated[float, Field(allow_inf_nan=False, ge=-1e3, le=1e3)] = 0.0
+
+
+class PlanRequest(Strict):
+    """Body of ``POST /v1/maps/{id}/plans``.
+
+    ``options`` are fields of ``planner.plan.PlanOptions`` by name (e.g. ``k``); an unknown name
+    is refused with a 422 listing the accepted ones.
+    """
+
+    start: PoseIn
+    goal: PoseIn
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
+class MapCreated(Open):
+    id: str
+    name: str
+    content_hash: str
+
+
+class MapInfo(Open):
+    id: str
+    name: str
+    content_hash: str
+    source_format: str
+    created_at: datetime
+    bounds_m: list[float] = Field(description="[min_x, min_y, max_x, max_y] of the boundary, m")
+    n_obstacles: int
+    n_markers: int
+    map: dict[str, Any] = Field(description="The map as a GeoJSON FeatureCollection (metres)")
+
+
+class MapList(Strict):
+    items: list[MapInfo]
+    total: int
+
+
+class FeatureCollection(Open):
+    type: Literal["FeatureCollection"]
+    features: list[dict[str, Any]]
+
+
+class PlanOut(Open):
+    """A stored ``PlanResult`` (DESIGN §5) with its ``id`` and ``map_id``."""
+
+    id: str
+    map_id: str
+    status: Literal["ok", "no_path", "no_safe_speed", "invalid_query"]
+
+
+class QueryIn(Strict):
+    start: PoseIn
+    goal: PoseIn
+
+
+class RandomQueries(Strict):
+    """``n`` random start/goal pairs inside each map's territory, reproducible by ``seed``."""
+
+    n: Annotated[int, Field(ge=1, le=10_000)]
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+
+
+class ScenarioQueries(Strict):
+    """A Moving AI ``.scen`` file's text; cells are ``cell_size_m`` metres."""
+
+    text: Annotated[str, Field(min_length=1, max_length=5_000_000)]
+    cell_size_m: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)]
+    limit: Annotated[int | None, Field(ge=1, le=10_000)] = None
+
+
+class BatchRequest(Strict):
+    """Body of ``POST /v1/batches``: every map × the queries given by exactly one source.
+
+    ``kind="qualify"`` instead simulates every skeleton edge and junction turn of each map to find
+    its safe speeds (graph qualification); it takes no queries.
+    """
+
+    maps: Annotated[list[str], Field(min_length=1, max_length=100)]
+    kind: Literal["plans", "qualify"] = "plans"
+    queries: Annotated[list[QueryIn] | None, Field(max_length=10_000)] = None
+    random: RandomQueries | None = None
+    scenario: ScenarioQueries | None = None
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
+class BatchCountsOut(Strict):
+    total: int
+    pending: int
+    done: int
+    failed: int
+
+
+class BatchOut(Strict):
+    id: str
+    kind: str
+    status: Literal["queued", "running", "done", "cancelled", "failed"]
+    progress: Annotated[float, Field(ge=0, le=1)]
+    counts: BatchCountsOut
+    created_at: datetime
+    updated_at: datetime
+    aggregates: dict[str, Any] | None = None
+    error: str | None = None
+
+
+class BatchItemOut(Open):
+    seq: int
+    map_id: str
+    status: str
+    query: dict[str, Any]
+    result: dict[str, Any] | None
+
+
+class BatchResultsPage(Strict):
+    items: list[BatchItemOut]
+    offset: int
+    limit: int
+    total: int
+    next_offset: int | None
+
+
+class Health(Strict):
+    status: Literal["ok", "unavailable"]
+    checks: dict[str, str] = Field(default_factory=dict)

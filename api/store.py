@@ -1,0 +1,397 @@
+"""Persistent storage (SQLAlchemy 2): maps, their prepared territory/graph, plans, batches.
+
+SQLite in the data directory by default (WAL journal, busy timeout, foreign keys on), PostgreSQL
+by URL. Every write is one transaction, so a process killed mid-request leaves either the whole
+record or nothing. Batch items are written one row per query, and a result is recorded only on a
+still-pending item, so an interrupted batch resumes without losing or duplicating results.
+"""
+
+from __future__ import annotations
+
+import json
+import uuid
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    DateTime,
+    ForeignKey,
+    Integer,
+    LargeBinary,
+    String,
+    Text,
+    UniqueConstraint,
+    create_engine,
+    event,
+    func,
+    select,
+    update,
+)
+from sqlalchemy.engine import Engine
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, sessionmaker
+
+#: Batch states. ``queued``/``running`` are resumed on start; the others are final.
+BATCH_ACTIVE = ("queued", "running")
+BATCH_FINAL = ("done", "cancelled", "failed")
+
+
+def _now() -> datetime:
+    return datetime.now(UTC)
+
+
+def new_id() -> str:
+    """A fresh opaque resource id (32 hex characters)."""
+    return uuid.uuid4().hex
+
+
+class Base(DeclarativeBase):
+    type_annotation_map = {dict[str, Any]: JSON}
+
+
+class MapRow(Base):
+    __tablename__ = "maps"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    name: Mapped[str] = mapped_column(String(200))
+    content_hash: Mapped[str] = mapped_column(String(128), index=True)
+    source_format: Mapped[str] = mapped_column(String(32))
+    # The map in the own JSON format (planner.maps.map_to_json), metres in the map frame.
+    map_json: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=_now)
+
+
+class PreparedRow(Base):
+    """Per-map work (territory + weighted skeleton) keyed by a hash of map + vehicle + settings."""
+
+    __tablename__ = "prepared"
+
+    key: Mapped[str] = mapped_column(String(128), primary_key=True)
+    map_id: Mapped[str] = mapped_column(ForeignKey("maps.id", ondelete="CASCADE"), index=True)
+    # Pickled planner.plan.PreparedMap; written and read only by this service.
+    payload: Mapped[bytes] = mapped_column(LargeBinary)
+    territory_geojson: Mapped[dict[str, Any]] = mapped_column(JSON)
+    graph_geojson: Mapped[dict[str, Any]] = mapped_column(JSON)
+    # Graph qualification: per-edge / per-turn safe speeds found by simulation (None until done).
+    qualification: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=_now)
+
+
+class PlanRow(Base):
+    __tablename__ = "plans"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    map_id: Mapped[str] = mapped_column(ForeignKey("maps.id", ondelete="CASCADE"), index=True)
+    status: Mapped[str] = mapped_column(String(32))
+    request_json: Mapped[dict[str, Any]] = mapped_column(JSON)
+    result_json: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=_now)
+
+
+class BatchRow(Base):
+    __tablename__ = "batches"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    kind: Mapped[str] = mapped_column(String(32), default="plans")
+    status: Mapped[str] = mapped_column(String(16), index=True)
+    spec_json: Mapped[dict[str, Any]] = mapped_column(JSON)
+    total: Mapped[int] = mapped_column(Integer)
+    aggregates_json: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=_now)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=_now)
+
+
+class BatchItemRow(Base):
+    __tablename__ = "batch_items"
+    __table_args__ = (UniqueConstraint("batch_id", "seq"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    batch_id: Mapped[str] = mapped_column(ForeignKey("batches.id", ondelete="CASCADE"), index=True)
+    seq: Mapped[int] = mapped_column(Integer)
+    map_id: Mapped[str] = mapped_column(String(32))
+    query_json: Mapped[dict[str, Any]] = mapped_column(JSON)
+    status: Mapped[str] = mapped_column(String(16), default="pending", index=True)
+    result_json: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+
+
+def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
+    cur = dbapi_conn.cursor()
+    # WAL lets readers proceed during a write; FULL sync makes a committed row survive kill -9
+    # and power loss alike; the busy timeout rides out short locks held by other processes.
+    cur.execute("PRAGMA journal_mode=WAL")
+    cur.execute("PRAGMA synchronous=FULL")
+    cur.execute("PRAGMA busy_timeout=10000")
+    cur.execute("PRAGMA foreign_keys=ON")
+    cur.close()
+
+
+def make_engine(url: str) -> Engine:
+    """An engine for ``url``; SQLite files get WAL, busy timeout and foreign keys."""
+    if url.startswith("sqlite"):
+        path = url.split(":///", 1)[-1]
+        if path and path != ":memory:":
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+        engine = create_engine(
+            url, connect_args={"check_same_thread": False, "timeout": 10.0}, pool_pre_ping=True
+        )
+        event.listen(engine, "connect", _sqlite_pragmas)
+        return engine
+    return create_engine(url, pool_pre_ping=True)
+
+
+@dataclass(frozen=True)
+class BatchCounts:
+    """Item counts of one batch by state."""
+
+    total: int
+    pending: int
+    done: int
+    failed: int
+
+    @property
+    def finished(self) -> int:
+        return self.done + self.failed
+
+
+class Store:
+    """Transactional access to the service's records. Thread-safe (one session per call)."""
+
+    def __init__(self, url: str) -> None:
+        self.engine = make_engine(url)
+        Base.metadata.create_all(self.engine)
+        self._sessions = sessionmaker(self.engine, expire_on_commit=False)
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    def ping(self) -> bool:
+        """Whether the database answers a trivial query."""
+        with self._sessions() as s:
+            return s.execute(select(1)).scalar_one() == 1
+
+    # maps -----------------------------------------------------------------------------------
+
+    def add_map(
+        self, name: str, content_hash: str, source_format: str, map_json: dict[str, Any]
+    ) -> MapRow:
+        row = MapRow(
+            id=new_id(),
+            name=name,
+            content_hash=content_hash,
+            source_format=source_format,
+            map_json=map_json,
+            created_at=_now(),
+        )
+        with self._sessions.begin() as s:
+            s.add(row)
+        return row
+
+    def get_map(self, map_id: str) -> MapRow | None:
+        with self._sessions() as s:
+            return s.get(MapRow, map_id)
+
+    def list_maps(self, limit: int = 100, offset: int = 0) -> list[MapRow]:
+        with self._sessions() as s:
+            stmt = select(MapRow).order_by(MapRow.created_at, MapRow.id).limit(limit).offset(offset)
+            return list(s.scalars(stmt))
+
+    def count_maps(self) -> int:
+        with self._sessions() as s:
+            return s.execute(select(func.count()).select_from(MapRow)).scalar_one()
+
+    def delete_map(self, map_id: str) -> bool:
+        with self._sessions.begin() as s:
+            row = s.get(MapRow, map_id)
+            if row is None:
+                return False
+            s.delete(row)
+        return True
+
+    # prepared territory / graph -------------------------------------------------------------
+
+    def get_prepared(self, key: str) -> PreparedRow | None:
+        with self._sessions() as s:
+            return s.get(PreparedRow, key)
+
+    def put_prepared(
+        self,
+        key: str,
+        map_id: str,
+        payload: bytes,
+        territory_geojson: dict[str, Any],
+        graph_geojson: dict[str, Any],
+    ) -> None:
+        """Insert the prepared record unless one with that key exists (first writer wins)."""
+        with self._sessions.begin() as s:
+            if s.get(PreparedRow, key) is not None:
+                return
+            if s.get(MapRow, map_id) is None:
+                return
+            s.add(
+                PreparedRow(
+                    key=key,
+                    map_id=map_id,
+                    payload=payload,
+                    territory_geojson=territory_geojson,
+                    graph_geojson=graph_geojson,
+                    created_at=_now(),
+                )
+            )
+
+    def set_qualification(self, key: str, payload: bytes, qualification: dict[str, Any]) -> bool:
+        """Replace the prepared payload by its qualified version and record the figures."""
+        with self._sessions.begin() as s:
+            row = s.get(PreparedRow, key)
+            if row is None:
+                return False
+            row.payload = payload
+            row.qualification = qualification
+        return True
+
+    # plans ----------------------------------------------------------------------------------
+
+    def add_plan(
+        self, map_id: str, request_json: dict[str, Any], result_json: dict[str, Any]
+    ) -> PlanRow:
+        row = PlanRow(
+            id=new_id(),
+            map_id=map_id,
+            status=str(result_json.get("status", "")),
+            request_json=request_json,
+            result_json=result_json,
+            created_at=_now(),
+        )
+        with self._sessions.begin() as s:
+            s.add(row)
+        return row
+
+    def get_plan(self, plan_id: str) -> PlanRow | None:
+        with self._sessions() as s:
+            return s.get(PlanRow, plan_id)
+
+    # batches --------------------------------------------------------------------------------
+
+    def add_batch(
+        self,
+        spec_json: dict[str, Any],
+        items: Sequence[tuple[str, dict[str, Any]]],
+        kind: str = "plans",
+    ) -> BatchRow:
+        """Create a batch and all its items (``(map_id, query_json)``, in order) atomically."""
+        batch_id = new_id()
+        row = BatchRow(
+            id=batch_id,
+            kind=kind,
+            status="queued",
+            spec_json=spec_json,
+            total=len(items),
+            created_at=_now(),
+            updated_at=_now(),
+        )
+        with self._sessions.begin() as s:
+            s.add(row)
+            s.flush()
+            s.add_all(
+                BatchItemRow(batch_id=batch_id, seq=i, map_id=m, query_json=q, status="pending")
+                for i, (m, q) in enumerate(items)
+            )
+        return row
+
+    def get_batch(self, batch_id: str) -> BatchRow | None:
+        with self._sessions() as s:
+            return s.get(BatchRow, batch_id)
+
+    def set_batch_status(
+        self,
+        batch_id: str,
+        status: str,
+        *,
+        only_if: Sequence[str] | None = None,
+        aggregates: dict[str, Any] | None = None,
+        error: str | None = None,
+    ) -> bool:
+        """Move a batch to ``status`` (optionally only from the states ``only_if``)."""
+        values: dict[str, Any] = {"status": status, "updated_at": _now()}
+        if aggregates is not None:
+            values["aggregates_json"] = aggregates
+        if error is not None:
+            values["error"] = error
+        stmt = update(BatchRow).where(BatchRow.id == batch_id).values(**values)
+        if only_if is not None:
+            stmt = stmt.where(BatchRow.status.in_(list(only_if)))
+        with self._sessions.begin() as s:
+            return s.execute(stmt).rowcount > 0
+
+    def active_batches(self) -> list[BatchRow]:
+        """Batches not yet finished, oldest first (to resume on start)."""
+        with self._sessions() as s:
+            stmt = (
+                select(BatchRow)
+                .where(BatchRow.status.in_(BATCH_ACTIVE))
+                .order_by(BatchRow.created_at, BatchRow.id)
+            )
+            return list(s.scalars(stmt))
+
+    def pending_items(self, batch_id: str) -> list[BatchItemRow]:
+        with self._sessions() as s:
+            stmt = (
+                select(BatchItemRow)
+                .where(BatchItemRow.batch_id == batch_id, BatchItemRow.status == "pending")
+                .order_by(BatchItemRow.seq)
+            )
+            return list(s.scalars(stmt))
+
+    def record_item(self, item_id: int, status: str, result_json: dict[str, Any]) -> bool:
+        """Store an item's result if it is still pending; False if it was already recorded."""
+        stmt = (
+            update(BatchItemRow)
+            .where(BatchItemRow.id == item_id, BatchItemRow.status == "pending")
+            .values(status=status, result_json=result_json, attempts=BatchItemRow.attempts + 1)
+        )
+        with self._sessions.begin() as s:
+            return s.execute(stmt).rowcount > 0
+
+    def batch_counts(self, batch_id: str) -> BatchCounts:
+        with self._sessions() as s:
+            rows = s.execute(
+                select(BatchItemRow.status, func.count())
+                .where(BatchItemRow.batch_id == batch_id)
+                .group_by(BatchItemRow.status)
+            ).all()
+        by = {status: n for status, n in rows}
+        pending = by.get("pending", 0)
+        done = by.get("done", 0)
+        failed = by.get("failed", 0)
+        return BatchCounts(total=pending + done + failed, pending=pending, done=done, failed=failed)
+
+    def batch_items(
+        self, batch_id: str, offset: int = 0, limit: int | None = None, finished_only: bool = True
+    ) -> list[BatchItemRow]:
+        with self._sessions() as s:
+            stmt = select(BatchItemRow).where(BatchItemRow.batch_id == batch_id)
+            if finished_only:
+                stmt = stmt.where(BatchItemRow.status != "pending")
+            stmt = stmt.order_by(BatchItemRow.seq).offset(offset)
+            if limit is not None:
+                stmt = stmt.limit(limit)
+            return list(s.scalars(stmt))
+
+    def iter_batch_items(self, batch_id: str, chunk: int = 500) -> Iterator[BatchItemRow]:
+        """All finished items of a batch in order, read in chunks (for streaming)."""
+        offset = 0
+        while True:
+            rows = self.batch_items(batch_id, offset=offset, limit=chunk)
+            if not rows:
+                return
+            yield from rows
+            offset += len(rows)
+
+
+def dumps(obj: Any) -> str:
+    """Compact JSON used for NDJSON lines."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False)
