@@ -1,0 +1,404 @@
+"""VDA 5050 order export of a plan (protocol 2.0, 2.1 and 3.0 shapes).
+
+The chosen path becomes a chain of nodes and edges. Edges are cut where the planned speed band
+changes, so each edge can carry its own ``maxSpeed`` (``maximumSpeed`` in 3.0): the largest planned
+speed on it, which the closed-loop verification has shown to be safe. Each edge carries its
+geometry as a NURBS ``trajectory`` (clamped cubic B-spline fitted to the edge's path samples,
+weights 1, knots in [0, 1]). The first and last node carry the start and goal heading ``theta``;
+inner nodes carry the planned heading too, because the verified plan prescribes the heading
+everywhere (an omnidirectional vehicle's yaw is not implied by its path).
+
+Sequence ids follow the spec: nodes 0, 2, 4, …; edges 1, 3, 5, …; edges = nodes − 1.
+:func:`order_rule_violations` checks the rules the official JSON schemas leave out.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from datetime import UTC, datetime
+
+import numpy as np
+from scipy.interpolate import make_splprep
+
+from api.exports.samples import ExportError, PathSamples, path_samples, wrap_angle
+
+SUPPORTED_VERSIONS = ("2.0.0", "2.1.0", "3.0.0")
+_VERSION_ALIASES = {"2": "2.0.0", "2.0": "2.0.0", "2.1": "2.1.0", "3": "3.0.0", "3.0": "3.0.0"}
+
+
+def normalise_version(version: str) -> str:
+    """``"2.0" | "2.1" | "3.0"`` (or the full ``x.y.z``) → ``"2.0.0" | "2.1.0" | "3.0.0"``.
+
+    Raises:
+        ExportError: for any other version.
+    """
+    full = _VERSION_ALIASES.get(version, version)
+    if full not in SUPPORTED_VERSIONS:
+        raise ExportError(
+            f"VDA 5050 version {version!r} is not supported; use one of 2.0, 2.1, 3.0"
+        )
+    return full
+
+
+@dataclass(frozen=True)
+class Vda5050Options:
+    """How to shape the order.
+
+    Attributes:
+        version: protocol version, ``2.0.0``, ``2.1.0`` or ``3.0.0`` (short forms accepted).
+        manufacturer, serial_number: the vehicle the order is addressed to.
+        map_id: ``mapId`` of every node position.
+        order_id: ``orderId``; ``None`` → ``"omniplan-<plan id>"`` or ``"omniplan"``.
+        order_update_id, header_id: message counters (the caller owns them).
+        speed_step_mps: width of a speed band (m/s); an edge ends where the planned speed moves
+            into another band.
+        min_edge_length_m: edges shorter than this (m) are merged into a neighbour, so that an
+            acceleration ramp does not explode into many tiny edges.
+        fit_tolerance_m: RMS tolerance (m) of each edge's NURBS to the path samples.
+        degree: NURBS degree (at most; short edges get a lower one).
+        allowed_deviation_xy_m: node ``allowedDeviationXY`` (m); ``None`` omits it.
+        allowed_deviation_theta_rad: node ``allowedDeviationTheta`` (rad); ``None`` omits it.
+    """
+
+    version: str = "2.1.0"
+    manufacturer: str = "omniplan"
+    serial_number: str = "omni-01"
+    map_id: str = "map"
+    order_id: str | None = None
+    order_update_id: int = 0
+    header_id: int = 0
+    speed_step_mps: float = 0.25
+    min_edge_length_m: float = 0.5
+    fit_tolerance_m: float = 0.002
+    degree: int = 3
+    allowed_deviation_xy_m: float | None = 0.1
+    allowed_deviation_theta_rad: float | None = 0.1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "version", normalise_version(self.version))
+        checks = {
+            "speed_step_mps": self.speed_step_mps > 0,
+            "min_edge_length_m": self.min_edge_length_m >= 0,
+            "fit_tolerance_m": self.fit_tolerance_m > 0,
+            "degree": 1 <= self.degree <= 5,
+            "order_update_id": self.order_update_id >= 0,
+            "header_id": self.header_id >= 0,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ExportError(f"VDA 5050 option {name}={getattr(self, name)!r} is out of range")
+
+
+@dataclass(frozen=True)
+class EdgeNurbs:
+    """A clamped B-spline (all weights 1) of one edge.
+
+    Attributes:
+        degree: polynomial degree p.
+        knots: knot vector in [0, 1], clamped. Shape (M + p + 1,).
+        control_points_m: control points (m). Shape (M, 2).
+        weights: NURBS weights (all 1: the fit is polynomial). Shape (M,).
+    """
+
+    degree: int
+    knots: np.ndarray
+    control_points_m: np.ndarray
+    weights: np.ndarray
+
+
+def split_by_speed_band(
+    samples: PathSamples, speed_step_mps: float, min_edge_length_m: float
+) -> list[tuple[int, int]]:
+    """Cut the path into edges where the planned speed changes band.
+
+    Returns:
+        Inclusive sample index ranges ``(i0, i1)``, consecutive ones sharing their end sample
+        (``i1`` of one is ``i0`` of the next); together they cover every sample.
+    """
+    n = len(samples)
+    # Band 0 (standing) is folded into band 1 so the start and stop do not form edges of their own.
+    band = np.maximum(1, np.ceil(samples.v_mps / speed_step_mps - 1e-9)).astype(int)
+    cuts = [0, *(np.flatnonzero(np.diff(band) != 0) + 1).tolist(), n - 1]
+    cuts = sorted(set(cuts))
+    ranges = [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
+    s = samples.s_m
+
+    def length(r: tuple[int, int]) -> float:
+        return float(s[r[1]] - s[r[0]])
+
+    # Merge the shortest too-short edge into its shorter neighbour until none is left.
+    while len(ranges) > 1:
+        lengths = [length(r) for r in ranges]
+        k = int(np.argmin(lengths))
+        if lengths[k] >= min_edge_length_m:
+            break
+        if k == 0:
+            j = 1
+        elif k == len(ranges) - 1:
+            j = k - 1
+        else:
+            j = k - 1 if lengths[k - 1] <= lengths[k + 1] else k + 1
+        lo, hi = min(k, j), max(k, j)
+        ranges[lo : hi + 1] = [(ranges[lo][0], ranges[hi][1])]
+    return ranges
+
+
+def fit_edge_nurbs(points_m: np.ndarray, tolerance_m: float, degree: int = 3) -> EdgeNurbs:
+    """A clamped B-spline through ``points_m`` (chord-length parameter scaled to [0, 1]).
+
+    The end control points are the exact end samples, so consecutive edges meet at their node.
+
+    Args:
+        points_m: path samples of one edge (m). Shape (K, 2), K ≥ 2.
+        tolerance_m: RMS distance the fit may keep from the samples (m).
+        degree: highest degree to use; lowered to K − 1 for short edges.
+    """
+    pts = np.asarray(points_m, dtype=float)
+    keep = np.concatenate(([True], np.hypot(*np.diff(pts, axis=0).T) > 1e-9))
+    pts = pts[keep]
+    if pts.shape[0] < 2:
+        raise ExportError("an edge of the path has zero length")
+    chord = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
+    u = chord / chord[-1]
+    k = min(degree, pts.shape[0] - 1)
+    if k == 1 or pts.shape[0] == k + 1:
+        # Too few samples to smooth: the interpolating Bézier/polyline through them.
+        spline, _ = make_splprep([pts[:, 0], pts[:, 1]], u=u, k=k, s=0)
+    else:
+        # Heavy end weights pin the curve's ends to the nodes before the exact snap below.
+        w = np.ones(pts.shape[0])
+        w[[0, -1]] = 100.0
+        spline, _ = make_splprep(
+            [pts[:, 0], pts[:, 1]], u=u, w=w, k=k, s=pts.shape[0] * tolerance_m**2
+        )
+    control = np.array(spline.c, dtype=float).reshape(-1, 2)
+    control[0], control[-1] = pts[0], pts[-1]
+    knots = np.clip(np.asarray(spline.t, dtype=float), 0.0, 1.0)
+    knots[: k + 1], knots[-(k + 1) :] = 0.0, 1.0
+    return EdgeNurbs(
+        degree=int(spline.k),
+        knots=knots,
+        control_points_m=control,
+        weights=np.ones(control.shape[0]),
+    )
+
+
+def _round_up(x: float, digits: int = 3) -> float:
+    scale = 10.0**digits
+    return math.ceil(x * scale - 1e-9) / scale
+
+
+def format_timestamp(when: datetime) -> str:
+    """ISO 8601 in UTC as the spec writes it: ``YYYY-MM-DDTHH:mm:ss.ffZ``."""
+    if when.tzinfo is None:
+        raise ExportError("the order timestamp must be timezone-aware")
+    utc = when.astimezone(UTC)
+    return utc.strftime("%Y-%m-%dT%H:%M:%S.") + f"{utc.microsecond // 10_000:02d}Z"
+
+
+def plan_to_order(
+    plan: Mapping,
+    *,
+    timestamp: datetime,
+    options: Vda5050Options | None = None,
+) -> dict:
+    """The VDA 5050 order (JSON dict) that drives ``plan``'s chosen path.
+
+    Args:
+        plan: a stored plan (``PlanResult.to_dict()``, optionally with ``"id"``).
+        timestamp: the message time (timezone-aware); passed in so the export stays pure.
+        options: order shape; default :class:`Vda5050Options` (version 2.1.0).
+
+    Raises:
+        ExportError: the plan is not ``ok`` or its path cannot be parsed.
+    """
+    opts = options or Vda5050Options()
+    samples = path_samples(plan)
+    ranges = split_by_speed_band(samples, opts.speed_step_mps, opts.min_edge_length_m)
+    v3 = opts.version.startswith("3.")
+    node_indices = [ranges[0][0], *(r[1] for r in ranges)]
+    nodes = [
+        _node(k, samples, idx, opts, v3, last=k == len(node_indices) - 1)
+        for k, idx in enumerate(node_indices)
+    ]
+    edges = [_edge(k, samples, r, nodes, opts, v3) for k, r in enumerate(ranges)]
+    plan_id = plan.get("id")
+    order_id = opts.order_id or (f"omniplan-{plan_id}" if plan_id is not None else "omniplan")
+    return {
+        "headerId": opts.header_id,
+        "timestamp": format_timestamp(timestamp),
+        "version": opts.version,
+        "manufacturer": opts.manufacturer,
+        "serialNumber": opts.serial_number,
+        "orderId": str(order_id),
+        "orderUpdateId": opts.order_update_id,
+        "nodes": nodes,
+        "edges": edges,
+    }
+
+
+def _node(
+    k: int, samples: PathSamples, idx: int, opts: Vda5050Options, v3: bool, last: bool
+) -> dict:
+    x, y = samples.xy_m[idx]
+    position: dict = {
+        "x": float(x),
+        "y": float(y),
+        "theta": wrap_angle(samples.yaw_rad[idx]),
+        "mapId": opts.map_id,
+    }
+    if opts.allowed_deviation_xy_m is not None:
+        d = float(opts.allowed_deviation_xy_m)
+        if v3:
+            position["allowedDeviationXY"] = {"a": d, "b": d, "theta": 0.0}
+        else:
+            # 2.0 spells it "allowedDeviationXy"; 2.1 fixed the case.
+            key = "allowedDeviationXy" if opts.version == "2.0.0" else "allowedDeviationXY"
+            position[key] = d
+    if opts.allowed_deviation_theta_rad is not None:
+        position["allowedDeviationTheta"] = float(opts.allowed_deviation_theta_rad)
+    node = {
+        "nodeId": f"n{k}",
+        "sequenceId": 2 * k,
+        "released": True,
+        "nodePosition": position,
+        "actions": [],
+    }
+    description = "goal" if last else ("start" if k == 0 else None)
+    if description is not None:
+        node["nodeDescriptor" if v3 else "nodeDescription"] = description
+    return node
+
+
+def _edge(
+    k: int,
+    samples: PathSamples,
+    index_range: tuple[int, int],
+    nodes: list[dict],
+    opts: Vda5050Options,
+    v3: bool,
+) -> dict:
+    i0, i1 = index_range
+    sl = slice(i0, i1 + 1)
+    nurbs = fit_edge_nurbs(samples.xy_m[sl], opts.fit_tolerance_m, opts.degree)
+    max_speed = _round_up(float(np.max(samples.v_mps[sl])))
+    max_rotation = float(np.max(np.abs(samples.omega_radps[sl])))
+    yaw = samples.yaw_rad[sl]
+    edge: dict = {
+        "edgeId": f"e{k}",
+        "sequenceId": 2 * k + 1,
+        "released": True,
+        "actions": [],
+        "length": float(samples.s_m[i1] - samples.s_m[i0]),
+        "trajectory": {
+            "degree": nurbs.degree,
+            "knotVector": nurbs.knots.tolist(),
+            "controlPoints": [
+                {"x": float(px), "y": float(py), "weight": float(w)}
+                for (px, py), w in zip(nurbs.control_points_m, nurbs.weights, strict=True)
+            ],
+        },
+    }
+    if float(np.ptp(yaw)) < 1e-3:
+        # A constant heading is a global orientation the vehicle keeps on the whole edge.
+        edge["orientation"] = wrap_angle(float(np.mean(yaw)))
+        edge["orientationType"] = "GLOBAL"
+    if v3:
+        edge["maximumSpeed"] = max_speed
+        edge["reachOrientationBeforeEntering"] = False
+    else:
+        edge["startNodeId"] = nodes[k]["nodeId"]
+        edge["endNodeId"] = nodes[k + 1]["nodeId"]
+        edge["maxSpeed"] = max_speed
+        edge["rotationAllowed"] = max_rotation > 1e-6
+    if max_rotation > 1e-6:
+        edge["maxRotationSpeed"] = _round_up(max_rotation)
+    return edge
+
+
+def order_rule_violations(order: Mapping, position_tolerance_m: float = 1e-6) -> list[str]:
+    """The VDA 5050 rules an order breaks that the official JSON schemas do not check.
+
+    Checked: edges = nodes − 1; node sequence ids 0, 2, 4, … and edge ids 1, 3, 5, …; in 2.x each
+    edge's start/end node ids are its neighbours'; base (released) before horizon; each NURBS has
+    knots = control points + degree + 1, all in [0, 1], non-decreasing, positive weights, and
+    starts and ends at its edge's nodes (within ``position_tolerance_m``).
+
+    Returns:
+        Human-readable violations; empty when the order keeps every rule.
+    """
+    out: list[str] = []
+    nodes = list(order.get("nodes", []))
+    edges = list(order.get("edges", []))
+    v3 = str(order.get("version", "")).startswith("3.")
+    if nodes and len(edges) != len(nodes) - 1:
+        out.append(f"{len(edges)} edges for {len(nodes)} nodes; need nodes − 1")
+    for k, node in enumerate(nodes):
+        if node.get("sequenceId") != 2 * k:
+            out.append(f"node {k} has sequenceId {node.get('sequenceId')}, expected {2 * k}")
+    for k, edge in enumerate(edges):
+        if edge.get("sequenceId") != 2 * k + 1:
+            out.append(f"edge {k} has sequenceId {edge.get('sequenceId')}, expected {2 * k + 1}")
+        if not v3 and k + 1 < len(nodes):
+            if edge.get("startNodeId") != nodes[k].get("nodeId"):
+                out.append(f"edge {k} startNodeId does not match node {k}")
+            if edge.get("endNodeId") != nodes[k + 1].get("nodeId"):
+                out.append(f"edge {k} endNodeId does not match node {k + 1}")
+        if "trajectory" in edge and k + 1 < len(nodes):
+            out.extend(
+                f"edge {k}: {msg}"
+                for msg in _trajectory_violations(
+                    edge["trajectory"], nodes[k], nodes[k + 1], position_tolerance_m
+                )
+            )
+    released = [bool(x.get("released")) for x in _interleave(nodes, edges)]
+    if any(not a and b for a, b in zip(released[:-1], released[1:], strict=False)):
+        out.append("a released element follows an unreleased one (base must precede horizon)")
+    return out
+
+
+def _interleave(nodes: list, edges: list) -> list:
+    out = []
+    for k, node in enumerate(nodes):
+        out.append(node)
+        if k < len(edges):
+            out.append(edges[k])
+    return out
+
+
+def _trajectory_violations(
+    trajectory: Mapping, start: Mapping, end: Mapping, tolerance_m: float
+) -> list[str]:
+    out: list[str] = []
+    degree = trajectory.get("degree", 1)
+    knots = np.asarray(trajectory.get("knotVector", []), dtype=float)
+    cps = trajectory.get("controlPoints", [])
+    if not isinstance(degree, int) or degree < 1:
+        return [f"degree {degree!r} must be an integer ≥ 1"]
+    if knots.shape[0] != len(cps) + degree + 1:
+        out.append(
+            f"{knots.shape[0]} knots for {len(cps)} control points of degree {degree}; "
+            f"need {len(cps) + degree + 1}"
+        )
+    if knots.size and (knots.min() < 0.0 or knots.max() > 1.0):
+        out.append("knots must lie in [0, 1]")
+    if np.any(np.diff(knots) < 0.0):
+        out.append("knots must be non-decreasing")
+    if any(float(cp.get("weight", 1.0)) <= 0.0 for cp in cps):
+        out.append("control point weights must be > 0")
+    clamped = (
+        knots.shape[0] >= 2 * (degree + 1)
+        and np.all(knots[: degree + 1] == knots[0])
+        and np.all(knots[-(degree + 1) :] == knots[-1])
+    )
+    if cps and clamped:
+        # A clamped curve passes through its end control points: they must be the nodes.
+        for cp, node, name in ((cps[0], start, "start"), (cps[-1], end, "end")):
+            pos = node.get("nodePosition")
+            if pos is not None and math.hypot(cp["x"] - pos["x"], cp["y"] - pos["y"]) > tolerance_m:
+                out.append(f"trajectory {name} is not at its {name} node")
+    elif cps:
+        out.append("knot vector is not clamped; the curve need not meet its nodes")
+    return out
