@@ -1,0 +1,193 @@
+"""The vehicle's yaw along a path: q3(s) from the start pose's yaw to the goal's.
+
+The triangle is anisotropic (it tips over sooner towards a wheel than towards an edge, and each
+wheel pushes only along f_i), so the yaw in between is a free choice that changes how fast the path
+can be driven. Two families:
+
+- ``tangent``: q3 = path tangent angle + a constant offset (the body keeps its attitude relative
+  to the motion);
+- ``fixed``: q3 held at a constant value (no yaw rate in the middle of the path).
+
+Either is joined to the start and goal yaw by C² quintic blends over ``blend_m`` at each end, so
+q3, q3' and q3'' are continuous and the blends add no jump in yaw acceleration at their seams.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+#: Offsets by which the triangle's limits repeat (120°, its rotational symmetry).
+SYMMETRY_RAD = 2.0 * math.pi / 3.0
+
+
+class ArcLengthPath(Protocol):
+    """What the heading and profile need from a path (``planner.splines.PathSpline`` has it)."""
+
+    length_m: float
+
+    def position(self, s: np.ndarray) -> np.ndarray: ...
+
+    def derivative(self, s: np.ndarray, order: int = 1) -> np.ndarray: ...
+
+    def curvature(self, s: np.ndarray) -> np.ndarray: ...
+
+    def curvature_derivative(self, s: np.ndarray) -> np.ndarray: ...
+
+
+def _smoothstep(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quintic 0→1 blend on [0, 1] with zero first and second derivatives at both ends."""
+    z = np.clip(z, 0.0, 1.0)
+    s = z**3 * (10.0 - 15.0 * z + 6.0 * z * z)
+    ds = 30.0 * z * z * (1.0 - z) ** 2
+    dds = 60.0 * z * (1.0 - z) * (1.0 - 2.0 * z)
+    return s, ds, dds
+
+
+def _wrap(a: np.ndarray | float) -> np.ndarray | float:
+    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class Heading:
+    """A yaw law q3(s) along one path.
+
+    Attributes:
+        mode: ``"tangent"`` or ``"fixed"``.
+        offset_rad: tangent mode: offset of the yaw from the tangent angle; fixed mode: the held
+            yaw itself (rad).
+        start_yaw_rad, goal_yaw_rad: yaw at s = 0 and s = L (rad), already unwrapped to the
+            representation nearest the middle law.
+        blend_m: length of each end blend (m).
+        length_m: path length L (m).
+        table_s, table_theta: unwrapped tangent angle on a coarse grid, used only to choose the
+            branch of atan2 at arbitrary s. Shape (K,) each.
+    """
+
+    mode: str
+    offset_rad: float
+    start_yaw_rad: float
+    goal_yaw_rad: float
+    blend_m: float
+    length_m: float
+    table_s: np.ndarray
+    table_theta: np.ndarray
+
+    def _tangent_angle(self, path: ArcLengthPath, s: np.ndarray) -> np.ndarray:
+        d = path.derivative(s, 1)
+        raw = np.arctan2(d[:, 1], d[:, 0])
+        ref = np.interp(s, self.table_s, self.table_theta)
+        return ref + _wrap(raw - ref)
+
+    def middle(self, path: ArcLengthPath, s: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The law without its end blends: (q3, q3', q3''), Shape (N,) each."""
+        s = np.asarray(s, float).reshape(-1)
+        if self.mode == "fixed":
+            n = s.size
+            return np.full(n, self.offset_rad), np.zeros(n), np.zeros(n)
+        theta = self._tangent_angle(path, s) + self.offset_rad
+        return theta, path.curvature(s), path.curvature_derivative(s)
+
+    def evaluate(self, path: ArcLengthPath, s: np.ndarray) -> tuple[np.ndarray, ...]:
+        """q3 (rad), dq3/ds (rad/m), d²q3/ds² (rad/m²) at arc lengths s. Shape (N,) each."""
+        s = np.asarray(s, float).reshape(-1)
+        q, dq, ddq = self.middle(path, s)
+        ends = np.array([0.0, self.length_m])
+        q_ends = self.middle(path, ends)[0]
+        gap0 = self.start_yaw_rad - q_ends[0]
+        gap1 = self.goal_yaw_rad - q_ends[1]
+        ell = self.blend_m
+        w0, dw0, ddw0 = _smoothstep(s / ell)
+        w1, dw1, ddw1 = _smoothstep((self.length_m - s) / ell)
+        q = q + gap0 * (1.0 - w0) + gap1 * (1.0 - w1)
+        dq = dq - gap0 * dw0 / ell + gap1 * dw1 / ell
+        ddq = ddq - gap0 * ddw0 / ell**2 - gap1 * ddw1 / ell**2
+        return q, dq, ddq
+
+
+def _tangent_table(path: ArcLengthPath, n: int = 400) -> tuple[np.ndarray, np.ndarray]:
+    s = np.linspace(0.0, path.length_m, max(n, 2))
+    d = path.derivative(s, 1)
+    return s, np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+
+
+def _nearest(value: float, target: float, period: float) -> float:
+    """The representative of ``value`` modulo ``period`` closest to ``target``."""
+    return target + float(_wrap_period(value - target, period))
+
+
+def _wrap_period(a: float, period: float) -> float:
+    return (a + period / 2.0) % period - period / 2.0
+
+
+def default_blend_m(length_m: float) -> float:
+    """End-blend length (m): up to 1.5 m, never more than a third of the path."""
+    return min(1.5, length_m / 3.0)
+
+
+def make_heading(
+    path: ArcLengthPath,
+    start_yaw_rad: float,
+    goal_yaw_rad: float,
+    mode: str,
+    offset_rad: float = 0.0,
+    blend_m: float | None = None,
+    symmetric: bool = True,
+) -> Heading:
+    """Build a yaw law; the middle law's branch is picked to need the least rotation at the ends.
+
+    Args:
+        mode: ``"tangent"`` (offset from the tangent) or ``"fixed"`` (``offset_rad`` is the yaw).
+        symmetric: the vehicle's limits repeat every 120° (no payload offset), so the middle law
+            may be shifted by multiples of 120° to shorten the start blend.
+    """
+    for name, value in (("start yaw", start_yaw_rad), ("goal yaw", goal_yaw_rad)):
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+    if mode not in ("tangent", "fixed"):
+        raise ValueError(f"heading mode must be 'tangent' or 'fixed', got {mode!r}")
+    length = float(path.length_m)
+    ell = default_blend_m(length) if blend_m is None else float(blend_m)
+    if not (0.0 < ell <= length / 2.0 + 1e-12):
+        raise ValueError(f"blend length must be in (0, L/2] = (0, {length / 2:.3f}] m, got {ell}")
+    table_s, table_theta = _tangent_table(path)
+    period = SYMMETRY_RAD if symmetric else 2.0 * math.pi
+    proto = Heading(mode, offset_rad, 0.0, 0.0, ell, length, table_s, table_theta)
+    q0 = float(proto.middle(path, np.array([0.0]))[0][0])
+    shift = _nearest(q0, start_yaw_rad, period) - q0
+    offset = offset_rad + shift
+    proto = Heading(mode, offset, 0.0, 0.0, ell, length, table_s, table_theta)
+    q_end = float(proto.middle(path, np.array([length]))[0][0])
+    goal = _nearest(goal_yaw_rad, q_end, 2.0 * math.pi)
+    return Heading(mode, offset, float(start_yaw_rad), goal, ell, length, table_s, table_theta)
+
+
+def heading_options(
+    path: ArcLengthPath,
+    start_yaw_rad: float,
+    goal_yaw_rad: float,
+    n_offsets: int = 6,
+    symmetric: bool = True,
+) -> list[Heading]:
+    """The yaw laws worth comparing on a path: tangent + offsets over one symmetry period, and
+    held fixed at the start's or the goal's yaw."""
+    period = SYMMETRY_RAD if symmetric else 2.0 * math.pi
+    out = [
+        make_heading(
+            path,
+            start_yaw_rad,
+            goal_yaw_rad,
+            "tangent",
+            k * period / n_offsets,
+            symmetric=symmetric,
+        )
+        for k in range(n_offsets)
+    ]
+    for yaw in (start_yaw_rad, goal_yaw_rad):
+        out.append(
+            make_heading(path, start_yaw_rad, goal_yaw_rad, "fixed", yaw, symmetric=symmetric)
+        )
+    return out

@@ -1,0 +1,342 @@
+"""Time-optimal speed profile along a path under the vehicle's limits (TOPP-RA's method).
+
+With u = s̈ and x = ṡ², eq. (1) is linear in the path acceleration: per arc length s the wheel
+forces are ``w = a(s) u + b(s) x + c(s)`` where (all via ``dynamics.model.inverse_dynamics_batch``)
+
+- a = ID(S', q3'; q̇3 = 0, gravity off)      (the part proportional to s̈),
+- b = ID(S'', q3''; q̇3 = q3', gravity off)  (the part proportional to ṡ², centripetal and q̇3²),
+- c = ID(0; q̇3 = 0, gravity on)             (the static load).
+
+``dynamics.limits.force_limits`` gives ``F w <= g``, so every limit becomes a row of
+``(F a) u + (F b) x <= g − F c``; the wheel rim-speed limit bounds x from above. The solver in
+``planner.reachability`` computes backward controllable sets and then a greedy forward pass.
+
+The trajectory is *defined* by the discretisation (u constant per segment, x linear in s), and the
+result is checked on dense samples inside every segment against the limits: where a limit is
+exceeded between grid points, that row is tightened at the segment's ends and the profile is
+recomputed (toppra's spline output can violate limits between grid points, toppra#150; ours is
+admissible at every instant of the resampled trajectory).
+
+Per-grid-point tightening factors τ ∈ (0, 1] shrink the admissible region around the static load:
+``(F a) u + (F b) x <= τ (g − F c)`` and ``x <= τ x_max``. A uniform τ is exactly a uniform slow-down
+by √τ (time × 1/√τ); a local τ slows the path only where it is applied.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from dynamics.limits import ForceLimits, force_limits, wheel_rim_speed_coefficients
+from dynamics.model import inverse_dynamics_batch
+from dynamics.reference import Reference
+from dynamics.vehicle import Vehicle
+from planner import reachability
+from planner.heading import ArcLengthPath, Heading
+
+#: Fractions of each segment at which the profile is checked between grid points.
+DENSE_FRACTIONS = (0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875)
+_MAX_REFINE = 12
+#: Violation (N) below which a dense sample counts as admissible (float rounding of the solver).
+DENSE_TOL_N = 1e-6
+#: Slack (N) kept on every force limit so that float rounding never lands outside it.
+SOLVER_MARGIN_N = 1e-4
+
+
+class ProfileInfeasible(ValueError):
+    """No admissible motion exists: even a crawl violates a limit (e.g. F_safe above the load).
+
+    Attributes:
+        s_m: arc length where the first infeasibility was found (m).
+        reason: a sentence saying which limit and where.
+    """
+
+    def __init__(self, reason: str, s_m: float) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.s_m = s_m
+
+
+@dataclass(frozen=True)
+class Coefficients:
+    """The linear form of the wheel forces at arc lengths s.
+
+    Attributes:
+        s: arc length (m), Shape (N,).
+        a, b, c: wheel forces per unit s̈ (N·s²/m), per unit ṡ² (N·s²/m²), and static (N),
+            Shape (N, 6) each, columns (F_f,A, F_f,B, F_f,C, F_z,A, F_z,B, F_z,C).
+        rim: wheel rim speed per unit ṡ, Shape (N, 3).
+        q3, dq3, ddq3: yaw (rad) and its first two derivatives in s, Shape (N,) each.
+    """
+
+    s: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    rim: np.ndarray
+    q3: np.ndarray
+    dq3: np.ndarray
+    ddq3: np.ndarray
+
+
+def force_coefficients(
+    path: ArcLengthPath, heading: Heading, vehicle: Vehicle, s: np.ndarray
+) -> Coefficients:
+    """Eq. (1) split into its s̈, ṡ² and static parts along the path (see the module docstring)."""
+    s = np.asarray(s, float).reshape(-1)
+    d1 = path.derivative(s, 1)
+    d2 = path.derivative(s, 2)
+    q, dq, ddq = heading.evaluate(path, s)
+    zero = np.zeros(s.size)
+    fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
+    fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
+    fc, zc = inverse_dynamics_batch(vehicle, q, zero, np.zeros((s.size, 3)), gravity=True)
+    rim = wheel_rim_speed_coefficients(vehicle, q, d1, dq)
+    return Coefficients(
+        s=s,
+        a=np.hstack([fa, za]),
+        b=np.hstack([fb, zb]),
+        c=np.hstack([fc, zc]),
+        rim=rim,
+        q3=q,
+        dq3=dq,
+        ddq3=ddq,
+    )
+
+
+def _rows(coef: Coefficients, limits: ForceLimits, tau: np.ndarray):
+    """(A, B, G, xmax) of the solver for tightening factors tau, Shape (N,)."""
+    F = limits.matrix
+    A = coef.a @ F.T
+    B = coef.b @ F.T
+    G = tau[:, None] * (limits.bound[None, :] - coef.c @ F.T) - SOLVER_MARGIN_N
+    return A, B, np.maximum(G, 0.0)
+
+
+def _xmax(coef: Coefficients, vehicle: Vehicle, tau: np.ndarray) -> np.ndarray:
+    peak = np.max(np.abs(coef.rim), axis=1) ** 2
+    with np.errstate(divide="ignore"):
+        xmax = np.where(
+            peak > 0.0, vehicle.wheel_speed_max_mps**2 / np.where(peak > 0, peak, 1), np.inf
+        )
+    return tau * xmax
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A speed profile along a path: u constant per segment, x = ṡ² linear in s within it.
+
+    Attributes:
+        s: grid arc lengths (m), Shape (N + 1,).
+        x: ṡ² at the grid points (m²/s²), Shape (N + 1,).
+        sdot: ṡ = path speed of the mass centre (m/s), Shape (N + 1,).
+        u: s̈ per segment (m/s²), Shape (N,).
+        t: time at the grid points (s), Shape (N + 1,).
+        duration_s: traversal time (s).
+        limit_sdot: the speed limit curve (largest ṡ any u admits at each point, m/s), Shape (N + 1,).
+        tightening: the factors τ used per grid point, Shape (N + 1,).
+        dense_min_margin_n: smallest slack (N) of any force limit over the dense check samples.
+        refinements: how many times a row had to be tightened for between-grid violations.
+        path, heading, vehicle: what the profile was computed for.
+    """
+
+    s: np.ndarray
+    x: np.ndarray
+    sdot: np.ndarray
+    u: np.ndarray
+    t: np.ndarray
+    duration_s: float
+    limit_sdot: np.ndarray
+    tightening: np.ndarray
+    dense_min_margin_n: float
+    refinements: int
+    path: ArcLengthPath
+    heading: Heading
+    vehicle: Vehicle
+
+    @property
+    def length_m(self) -> float:
+        """Path length (m)."""
+        return float(self.s[-1])
+
+    def states_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Exact (s m, ṡ m/s, s̈ m/s²) at times t (s), Shape (K,) each; clipped to [0, duration]."""
+        t = np.clip(np.asarray(t, float).reshape(-1), 0.0, self.duration_s)
+        i = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, self.u.size - 1)
+        tau = t - self.t[i]
+        u = self.u[i]
+        sdot = np.maximum(self.sdot[i] + u * tau, 0.0)
+        s = np.minimum(self.s[i] + self.sdot[i] * tau + 0.5 * u * tau * tau, self.s[i + 1])
+        return np.clip(s, 0.0, self.length_m), sdot, u
+
+    def speed_at(self, s: np.ndarray) -> np.ndarray:
+        """ṡ (m/s) at arc lengths s, from x linear in s within each segment. Shape (K,)."""
+        return np.sqrt(np.maximum(np.interp(np.asarray(s, float), self.s, self.x), 0.0))
+
+    def to_reference(self, dt_s: float = 1e-3, hold_s: float = 0.0) -> Reference:
+        """The nominal motion sampled at the control period, resting ``hold_s`` at the goal.
+
+        Returns:
+            ``dynamics.reference.Reference`` with pose (x, y, q3), velocity and acceleration of the
+            mass centre and yaw.
+        """
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise ValueError(f"dt_s must be a finite positive number, got {dt_s!r}")
+        if not (math.isfinite(hold_s) and hold_s >= 0.0):
+            raise ValueError(f"hold_s must be finite and >= 0, got {hold_s!r}")
+        n = int(math.ceil((self.duration_s + hold_s) / dt_s)) + 1
+        t = np.arange(n) * dt_s
+        s, sdot, sddot = self.states_at(t)
+        moving = t <= self.duration_s
+        sdot = np.where(moving, sdot, 0.0)
+        sddot = np.where(moving & (t < self.duration_s), sddot, 0.0)
+        return _reference_from_states(self.path, self.heading, dt_s, s, sdot, sddot)
+
+    def forces_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nominal (drive (K, 3), vertical (K, 3)) in N at arc lengths s along this profile."""
+        s = np.clip(np.asarray(s, float).reshape(-1), 0.0, self.length_m)
+        i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, self.u.size - 1)
+        x = np.maximum(self.x[i] + 2.0 * self.u[i] * (s - self.s[i]), 0.0)
+        coef = force_coefficients(self.path, self.heading, self.vehicle, s)
+        w = coef.a * self.u[i, None] + coef.b * x[:, None] + coef.c
+        return w[:, :3], w[:, 3:]
+
+
+def _reference_from_states(path, heading, dt_s, s, sdot, sddot) -> Reference:
+    pos = path.position(s)
+    d1 = path.derivative(s, 1)
+    d2 = path.derivative(s, 2)
+    q, dq, ddq = heading.evaluate(path, s)
+    pose = np.column_stack([pos, q])
+    vel = np.column_stack([d1 * sdot[:, None], dq * sdot])
+    acc = np.column_stack(
+        [d2 * (sdot * sdot)[:, None] + d1 * sddot[:, None], ddq * sdot * sdot + dq * sddot]
+    )
+    return Reference(dt_s=dt_s, pose=pose, velocity=vel, accel=acc)
+
+
+def grid(length_m: float, ds_m: float, min_segments: int = 16) -> np.ndarray:
+    """Uniform arc-length grid with spacing at most ``ds_m`` (m). Shape (N + 1,)."""
+    if not (math.isfinite(length_m) and length_m > 0.0):
+        raise ValueError(f"path length must be a finite positive number, got {length_m!r}")
+    if not (math.isfinite(ds_m) and ds_m > 0.0):
+        raise ValueError(f"grid spacing ds_m must be a finite positive number, got {ds_m!r}")
+    n = max(int(math.ceil(length_m / ds_m)), min_segments)
+    return np.linspace(0.0, length_m, n + 1)
+
+
+def time_optimal_profile(
+    path: ArcLengthPath,
+    heading: Heading,
+    vehicle: Vehicle,
+    ds_m: float = 0.05,
+    tightening: np.ndarray | float | None = None,
+    limits: ForceLimits | None = None,
+    s_grid: np.ndarray | None = None,
+) -> Profile:
+    """The fastest rest-to-rest speed profile along ``path`` with yaw ``heading``.
+
+    Args:
+        path: arc-length-parameterised path of the mass centre (``PathSpline`` interface).
+        heading: yaw law q3(s).
+        vehicle: whose limits apply (``vehicle.f_safe``, ``vehicle.mu``, motor, rim speed).
+        ds_m: grid spacing (m), when ``s_grid`` is not given.
+        tightening: factors τ ∈ (0, 1] per grid point, Shape (N + 1,), or one scalar.
+        limits: force limits to use instead of ``force_limits(vehicle)``.
+        s_grid: explicit grid (m), strictly increasing from 0 to the path length, Shape (N + 1,).
+
+    Raises:
+        ProfileInfeasible: when no motion satisfies the limits (the vehicle cannot even crawl).
+    """
+    s = grid(path.length_m, ds_m) if s_grid is None else np.asarray(s_grid, float).reshape(-1)
+    if s.size < 2 or not np.all(np.diff(s) > 0.0) or not np.isclose(s[-1], path.length_m):
+        raise ValueError("s_grid must increase strictly from 0 to the path length")
+    n = s.size
+    tau = np.ones(n) if tightening is None else np.broadcast_to(np.asarray(tightening, float), (n,))
+    tau = np.array(tau, dtype=float)
+    if not np.all(np.isfinite(tau) & (tau > 0.0) & (tau <= 1.0)):
+        raise ValueError("tightening factors must lie in (0, 1]")
+    lim = force_limits(vehicle) if limits is None else limits
+    coef = force_coefficients(path, heading, vehicle, s)
+    A, B, G = _rows(coef, lim, tau)
+    static_slack = lim.bound[None, :] - coef.c @ lim.matrix.T
+    if np.any(static_slack < 0.0):
+        i, j = np.unravel_index(int(np.argmin(static_slack)), static_slack.shape)
+        raise ProfileInfeasible(
+            f"the vehicle violates '{lim.names[j]}' standing still at s = {s[i]:.2f} m "
+            f"(by {-static_slack[i, j]:.1f} N): no speed is safe; lower f_safe or the payload offset",
+            float(s[i]),
+        )
+    xmax = _xmax(coef, vehicle, tau)
+    delta = np.diff(s)
+
+    frac = np.array(DENSE_FRACTIONS)
+    seg = np.repeat(np.arange(n - 1), frac.size)
+    s_dense = s[seg] + np.tile(frac, n - 1) * delta[seg]
+    dcoef = force_coefficients(path, heading, vehicle, s_dense)
+    tau_seg = np.minimum(tau[seg], tau[seg + 1])
+    dA, dB, dG = _rows(dcoef, lim, tau_seg)
+    dxmax = _xmax(dcoef, vehicle, tau_seg)
+
+    refinements = 0
+    for _ in range(_MAX_REFINE + 1):
+        x, u, _hi, failed = reachability.solve(A, B, G, xmax, delta)
+        if failed >= 0:
+            raise ProfileInfeasible(
+                f"no admissible motion near s = {s[failed]:.2f} m: the limits leave no speed",
+                float(s[failed]),
+            )
+        x_d = x[seg] + 2.0 * u[seg] * (s_dense - s[seg])
+        margin = dG - dA * u[seg, None] - dB * x_d[:, None]
+        over_speed = x_d > dxmax * (1.0 + 1e-12)
+        bad = margin < -DENSE_TOL_N
+        if not (np.any(bad) or np.any(over_speed)):
+            break
+        refinements += 1
+        # Tighten the violated rows at both ends of the offending segments by the overshoot.
+        short = np.where(bad, -margin, 0.0)
+        worst = np.zeros((n - 1, G.shape[1]))
+        np.maximum.at(worst, seg, short)
+        extra = 1.5 * worst + 1e-6 * (1.0 + np.abs(G[:-1]))
+        extra = np.where(worst > 0.0, extra, 0.0)
+        G[:-1] -= extra
+        G[1:] -= extra
+        G = np.maximum(G, 0.0)
+        if np.any(over_speed):
+            ratio = np.ones(n - 1)
+            np.minimum.at(ratio, seg, np.where(over_speed, dxmax / np.maximum(x_d, 1e-300), 1.0))
+            xmax[:-1] = np.minimum(xmax[:-1], xmax[:-1] * ratio * 0.999)
+            xmax[1:] = np.minimum(xmax[1:], xmax[1:] * ratio * 0.999)
+    else:
+        raise ProfileInfeasible(
+            "the speed profile could not be made admissible between grid points; use a finer grid",
+            0.0,
+        )
+    sdot = np.sqrt(np.maximum(x, 0.0))
+    seg_speed = sdot[:-1] + sdot[1:]
+    if np.any(seg_speed <= 0.0):
+        k = int(np.argmax(seg_speed <= 0.0))
+        raise ProfileInfeasible(
+            f"the vehicle cannot move past s = {s[k]:.2f} m within its limits", float(s[k])
+        )
+    t = np.concatenate([[0.0], np.cumsum(2.0 * delta / seg_speed)])
+    mvc = np.empty(n)
+    A0, B0, G0 = _rows(coef, lim, np.ones(n))
+    reachability.maximum_velocity_curve(A0, B0, G0, _xmax(coef, vehicle, np.ones(n)), mvc)
+    return Profile(
+        s=s,
+        x=x,
+        sdot=sdot,
+        u=u,
+        t=t,
+        duration_s=float(t[-1]),
+        limit_sdot=np.sqrt(mvc),
+        tightening=tau,
+        dense_min_margin_n=float(np.min(margin)),
+        refinements=refinements,
+        path=path,
+        heading=heading,
+        vehicle=vehicle,
+    )
