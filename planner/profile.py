@@ -18,8 +18,8 @@ recomputed (toppra's spline output can violate limits between grid points, toppr
 admissible at every instant of the resampled trajectory).
 
 Per-grid-point tightening factors τ ∈ (0, 1] shrink the admissible region around the static load:
-``(F a) u + (F b) x <= τ (g − F c)`` and ``x <= τ x_max``. A uniform τ is exactly a uniform slow-down
-by √τ (time × 1/√τ); a local τ slows the path only where it is applied.
+``(F a) u + (F b) x <= τ (g − F c)`` and ``x <= τ x_max``. A uniform τ is exactly a uniform
+slow-down by √τ (time × 1/√τ); a local τ slows the path only where it is applied.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ DENSE_TOL_N = 1e-6
 SOLVER_MARGIN_N = 1e-4
 
 
-class ProfileInfeasible(ValueError):
+class ProfileInfeasibleError(ValueError):
     """No admissible motion exists: even a crawl violates a limit (e.g. F_safe above the load).
 
     Attributes:
@@ -135,7 +135,8 @@ class Profile:
         u: s̈ per segment (m/s²), Shape (N,).
         t: time at the grid points (s), Shape (N + 1,).
         duration_s: traversal time (s).
-        limit_sdot: the speed limit curve (largest ṡ any u admits at each point, m/s), Shape (N + 1,).
+        limit_sdot: the speed limit curve (largest ṡ any u admits at each point, m/s),
+            Shape (N + 1,).
         tightening: the factors τ used per grid point, Shape (N + 1,).
         dense_min_margin_n: smallest slack (N) of any force limit over the dense check samples.
         refinements: how many times a row had to be tightened for between-grid violations.
@@ -248,7 +249,7 @@ def time_optimal_profile(
         s_grid: explicit grid (m), strictly increasing from 0 to the path length, Shape (N + 1,).
 
     Raises:
-        ProfileInfeasible: when no motion satisfies the limits (the vehicle cannot even crawl).
+        ProfileInfeasibleError: when no motion satisfies the limits (the vehicle cannot even crawl).
     """
     s = grid(path.length_m, ds_m) if s_grid is None else np.asarray(s_grid, float).reshape(-1)
     if s.size < 2 or not np.all(np.diff(s) > 0.0) or not np.isclose(s[-1], path.length_m):
@@ -264,9 +265,10 @@ def time_optimal_profile(
     static_slack = lim.bound[None, :] - coef.c @ lim.matrix.T
     if np.any(static_slack < 0.0):
         i, j = np.unravel_index(int(np.argmin(static_slack)), static_slack.shape)
-        raise ProfileInfeasible(
+        raise ProfileInfeasibleError(
             f"the vehicle violates '{lim.names[j]}' standing still at s = {s[i]:.2f} m "
-            f"(by {-static_slack[i, j]:.1f} N): no speed is safe; lower f_safe or the payload offset",
+            f"(by {-static_slack[i, j]:.1f} N): no speed is safe; "
+            "lower f_safe or the payload offset",
             float(s[i]),
         )
     xmax = _xmax(coef, vehicle, tau)
@@ -284,7 +286,7 @@ def time_optimal_profile(
     for _ in range(_MAX_REFINE + 1):
         x, u, _hi, failed = reachability.solve(A, B, G, xmax, delta)
         if failed >= 0:
-            raise ProfileInfeasible(
+            raise ProfileInfeasibleError(
                 f"no admissible motion near s = {s[failed]:.2f} m: the limits leave no speed",
                 float(s[failed]),
             )
@@ -310,7 +312,7 @@ def time_optimal_profile(
             xmax[:-1] = np.minimum(xmax[:-1], xmax[:-1] * ratio * 0.999)
             xmax[1:] = np.minimum(xmax[1:], xmax[1:] * ratio * 0.999)
     else:
-        raise ProfileInfeasible(
+        raise ProfileInfeasibleError(
             "the speed profile could not be made admissible between grid points; use a finer grid",
             0.0,
         )
@@ -318,7 +320,7 @@ def time_optimal_profile(
     seg_speed = sdot[:-1] + sdot[1:]
     if np.any(seg_speed <= 0.0):
         k = int(np.argmax(seg_speed <= 0.0))
-        raise ProfileInfeasible(
+        raise ProfileInfeasibleError(
             f"the vehicle cannot move past s = {s[k]:.2f} m within its limits", float(s[k])
         )
     t = np.concatenate([[0.0], np.cumsum(2.0 * delta / seg_speed)])
