@@ -3,6 +3,7 @@
 Depends on nothing else of omniplan. SI units throughout: m, s, kg, N, rad.
 """
 
+from dynamics.control import PRESETS, ControllerSpec
 from dynamics.model import (
     InverseDynamics,
     RealizedMotion,
@@ -10,13 +11,26 @@ from dynamics.model import (
     inverse_dynamics_batch,
     realized_motion,
 )
+from dynamics.plant import Burden, Plant, PlantDerivative
+from dynamics.reference import Reference
+from dynamics.simulate import Lane, LaneResult, open_loop, simulate
 from dynamics.vehicle import Vehicle
 
 __all__ = [
+    "PRESETS",
+    "Burden",
+    "ControllerSpec",
     "InverseDynamics",
+    "Lane",
+    "LaneResult",
+    "Plant",
+    "PlantDerivative",
     "RealizedMotion",
+    "Reference",
     "Vehicle",
     "inverse_dynamics",
     "inverse_dynamics_batch",
+    "open_loop",
     "realized_motion",
+    "simulate",
 ]

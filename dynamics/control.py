@@ -1,0 +1,305 @@
+"""Controllers: the PID kinematic law and the RFPT adaptive deformation, variants (5) and (6).
+
+Per control cycle n (DESIGN §3):
+
+- the kinematic law gives the desired acceleration
+  ``r_des,n = ξ̈_N + P (ξ_N − ξ) + D (ξ̇_N − ξ̇) + I ∫(ξ_N − ξ)`` on x, y, q3;
+- RFPT deforms it using the acceleration ``r_obs,n−1`` observed in the previous cycle as the answer
+  to the previous deformed input ``r_def,n−1`` (first cycle: ``r_def = r_des``):
+  variant (5) per component, ``r_def,n = (r_def,n−1 + K)(1 + B tanh(A (r_obs,n−1 − r_des,n))) − K``;
+  variant (6) per block (position 2-vector; orientation scalar), ``h = r_obs,n−1 − r_des,n``; if
+  ``‖h‖ < ε`` keep r_def, else ``B̃ = B σ(A‖h‖)``, ``σ(z) = z/(1+|z|)``,
+  ``r_def,n = (1 + B̃) r_def,n−1 + B̃ K h/‖h‖``;
+- the drive forces are eq. (1) of the controller's *approximate* model at r_def,n.
+
+Near the fixed point the response error shrinks per cycle by ≈ ``1 − |K| A B f′`` (f′ the slope of
+the plant's response to the deformed input); it converges only for ``0 < |K| A B f′ < 2``.
+
+``controller_step_kernel`` is the compiled step used inside the simulation loop; ``ControllerSpec``
+holds the parameters and flattens them for it. The presets live in ``PRESETS``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+from numba import njit
+
+from dynamics.model import inverse_dynamics_kernel
+from dynamics.vehicle import Vehicle
+
+ControllerKind = Literal["feedforward", "pid", "rfpt5", "rfpt6"]
+
+#: Compiled codes of the controller kinds.
+KIND_CODES: dict[str, int] = {"feedforward": 0, "pid": 1, "rfpt5": 2, "rfpt6": 3}
+
+#: The presets, in one place. ``seed``: the paper's literal values (Tar et al. 2009, §IV).
+#: ``tuned``: the position A re-expressed for accelerations (the seed's 1e-6 only fits a
+#: force-like quantity, ≈ 150 kg × S̈); 1.5e-4 is the starting value of the documented sweep
+#: (bench/, docs/controllers.md) — change it here, and only here, from that sweep.
+PRESETS: dict[str, dict[str, float]] = {
+    "seed": {
+        "p_gain_s2": 25.0,
+        "d_gain_s1": 10.0,
+        "i_gain_s3": 5.0,
+        "k_pos_mps2": -4000.0,
+        "b_pos": 1.0,
+        "a_pos_s2pm": 1e-6,
+        "eps_pos_mps2": 1e-9,
+        "k_rot_rads2": -4000.0,
+        "b_rot": 1.0,
+        "a_rot_s2prad": 1e-4,
+        "eps_rot_rads2": 1e-9,
+    },
+    "tuned": {
+        "p_gain_s2": 25.0,
+        "d_gain_s1": 10.0,
+        "i_gain_s3": 5.0,
+        "k_pos_mps2": -4000.0,
+        "b_pos": 1.0,
+        "a_pos_s2pm": 1.5e-4,
+        "eps_pos_mps2": 1e-9,
+        "k_rot_rads2": -4000.0,
+        "b_rot": 1.0,
+        "a_rot_s2prad": 1e-4,
+        "eps_rot_rads2": 1e-9,
+    },
+}
+
+# Layout of the flat controller parameter vector (``ControllerSpec.kernel_params``).
+C_KIND = 0
+C_P = 1  # s⁻²
+C_D = 2  # s⁻¹
+C_I = 3  # s⁻³
+C_K_POS = 4  # m/s²
+C_B_POS = 5
+C_A_POS = 6  # s²/m
+C_EPS_POS = 7  # m/s²
+C_K_ROT = 8  # rad/s²
+C_B_ROT = 9
+C_A_ROT = 10  # s²/rad
+C_EPS_ROT = 11  # rad/s²
+N_CONTROL_PARAMS = 12
+
+# Layout of the controller's memory (``new_controller_state``).
+M_INTEGRAL = 0  # 0..2: ∫(ξ_N − ξ) dt on x, y, q3 (m s, m s, rad s)
+M_RDEF = 3  # 3..5: r_def of the previous cycle
+M_STARTED = 6  # 0.0 before the first cycle
+N_CONTROL_STATE = 7
+
+# Layout of the controller's per-cycle outputs.
+O_DRIVE = 0  # 0..2: drive-force command along f_A..f_C (N)
+O_RDES = 3  # 3..5: r_des
+O_RDEF = 6  # 6..8: r_def
+N_CONTROL_OUT = 9
+
+_GAIN_FIELDS = tuple(PRESETS["tuned"])
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A controller: its kind, preset, approximate model and gains.
+
+    Gains left ``None`` take the value of ``preset``; give any of them to override it.
+
+    Attributes:
+        kind: ``feedforward`` (eq. (1) of the model at the nominal acceleration, no feedback; for
+            testing the loop), ``pid``, ``rfpt5`` or ``rfpt6``.
+        preset: ``tuned`` (default) or ``seed``; see ``PRESETS``.
+        model: the controller's approximate vehicle (no burden; e.g. ``Vehicle().scaled(0.8)``);
+            ``None`` means the nominal ``Vehicle()``.
+        p_gain_s2, d_gain_s1, i_gain_s3: PID gains (s⁻², s⁻¹, s⁻³), the same on x, y, q3.
+        k_pos_mps2, b_pos, a_pos_s2pm, eps_pos_mps2: RFPT (K, B, A, ε) of the position channels.
+        k_rot_rads2, b_rot, a_rot_s2prad, eps_rot_rads2: RFPT (K, B, A, ε) of the orientation.
+    """
+
+    kind: ControllerKind = "rfpt6"
+    preset: str = "tuned"
+    model: Vehicle | None = None
+    p_gain_s2: float | None = None
+    d_gain_s1: float | None = None
+    i_gain_s3: float | None = None
+    k_pos_mps2: float | None = None
+    b_pos: float | None = None
+    a_pos_s2pm: float | None = None
+    eps_pos_mps2: float | None = None
+    k_rot_rads2: float | None = None
+    b_rot: float | None = None
+    a_rot_s2prad: float | None = None
+    eps_rot_rads2: float | None = None
+    _params: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.kind not in KIND_CODES:
+            raise ValueError(
+                f"unknown controller kind {self.kind!r}; choose one of {sorted(KIND_CODES)}"
+            )
+        if self.preset not in PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r}; choose one of {sorted(PRESETS)}")
+        if self.model is None:
+            object.__setattr__(self, "model", Vehicle())
+        elif not isinstance(self.model, Vehicle):
+            raise ValueError(f"model must be a Vehicle or None, got {type(self.model).__name__}")
+        base = PRESETS[self.preset]
+        for name in _GAIN_FIELDS:
+            value = getattr(self, name)
+            if value is None:
+                value = base[name]
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{name} must be a real number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        for name in ("a_pos_s2pm", "a_rot_s2prad", "eps_pos_mps2", "eps_rot_rads2"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        p = np.zeros(N_CONTROL_PARAMS)
+        p[C_KIND] = KIND_CODES[self.kind]
+        p[C_P] = self.p_gain_s2
+        p[C_D] = self.d_gain_s1
+        p[C_I] = self.i_gain_s3
+        p[C_K_POS] = self.k_pos_mps2
+        p[C_B_POS] = self.b_pos
+        p[C_A_POS] = self.a_pos_s2pm
+        p[C_EPS_POS] = self.eps_pos_mps2
+        p[C_K_ROT] = self.k_rot_rads2
+        p[C_B_ROT] = self.b_rot
+        p[C_A_ROT] = self.a_rot_s2prad
+        p[C_EPS_ROT] = self.eps_rot_rads2
+        p.flags.writeable = False
+        object.__setattr__(self, "_params", p)
+
+    def kernel_params(self) -> np.ndarray:
+        """Flat parameter vector, layout ``C_*``. Shape (N_CONTROL_PARAMS,). Read-only."""
+        return self._params
+
+    def with_gains(self, **gains: float) -> ControllerSpec:
+        """A copy with some gains replaced (names as the attributes)."""
+        unknown = set(gains) - set(_GAIN_FIELDS)
+        if unknown:
+            raise ValueError(f"unknown gain(s) {sorted(unknown)}; known: {list(_GAIN_FIELDS)}")
+        return replace(self, **gains)
+
+    def contraction_factor(self, response_slope: float = 1.0) -> tuple[float, float]:
+        """Predicted per-cycle shrink factors ``1 − |K| A B f′`` (position, orientation) of RFPT.
+
+        ``response_slope`` is f′, the slope of the realised response to the deformed input; for a
+        plant without burden whose model is mass-scaled it is model mass / exact mass (0.8 for
+        ``Vehicle().scaled(0.8)``).
+        """
+        return (
+            1.0 - abs(self.k_pos_mps2) * self.a_pos_s2pm * self.b_pos * response_slope,
+            1.0 - abs(self.k_rot_rads2) * self.a_rot_s2prad * self.b_rot * response_slope,
+        )
+
+
+def _preset(
+    cls: type[ControllerSpec],
+    kind: ControllerKind,
+    name: str = "tuned",
+    model: Vehicle | None = None,
+) -> ControllerSpec:
+    """``ControllerSpec.preset(kind, name, model)``: a controller with a preset's gains."""
+    return cls(kind=kind, preset=name, model=model)
+
+
+# Attached after the dataclass is built so that the ``preset`` field (an instance attribute) and the
+# ``ControllerSpec.preset(...)`` constructor of docs/contracts.md can share the name.
+ControllerSpec.preset = classmethod(_preset)  # type: ignore[method-assign,assignment]
+
+
+def new_controller_state() -> np.ndarray:
+    """Fresh controller memory (integral, previous r_def, started). Shape (N_CONTROL_STATE,)."""
+    return np.zeros(N_CONTROL_STATE)
+
+
+@njit(cache=True, inline="always")
+def _sigma(z):
+    return z / (1.0 + abs(z))
+
+
+@njit(cache=True)
+def _rfpt6_block(r_def, r_des, r_obs, lo, hi, k, b, a, eps):
+    """Variant (6) on the block r_def[lo:hi] in place."""
+    norm2 = 0.0
+    for j in range(lo, hi):
+        h = r_obs[j] - r_des[j]
+        norm2 += h * h
+    norm = math.sqrt(norm2)
+    if norm < eps or norm == 0.0:
+        return
+    bt = b * _sigma(a * norm)
+    for j in range(lo, hi):
+        h = r_obs[j] - r_des[j]
+        r_def[j] = (1.0 + bt) * r_def[j] + bt * k * h / norm
+
+
+@njit(cache=True)
+def controller_step_kernel(
+    cp, mp, memory, dt, pose, twist, ref_pose, ref_vel, ref_acc, r_obs, frames, scratch, out
+):
+    """One control cycle: desired acceleration, RFPT deformation, forces by eq. (1) of the model.
+
+    Args:
+        cp: controller parameters (``ControllerSpec.kernel_params()``), Shape (N_CONTROL_PARAMS,).
+        mp: the approximate model's vehicle kernel parameters, Shape (N_PARAMS,).
+        memory: controller memory, updated in place, Shape (N_CONTROL_STATE,).
+        dt: control period (s).
+        pose, twist: observed (x, y, q3) and (vx, vy, q3dot), Shape (3,) each.
+        ref_pose, ref_vel, ref_acc: nominal pose, twist, acceleration of this cycle, Shape (3,).
+        r_obs: acceleration observed over the previous cycle, Shape (3,).
+        frames: scratch, Shape (3, 6). scratch: Shape (12,).
+        out: written with drive command, r_des, r_def (layout ``O_*``), Shape (N_CONTROL_OUT,).
+    """
+    kind = int(cp[C_KIND])
+    r_des = scratch[0:3]
+    r_def = scratch[3:6]
+    forces = scratch[6:12]
+    for j in range(3):
+        if kind == 0:
+            r_des[j] = ref_acc[j]
+        else:
+            e = ref_pose[j] - pose[j]
+            memory[M_INTEGRAL + j] += e * dt
+            r_des[j] = (
+                ref_acc[j]
+                + cp[C_P] * e
+                + cp[C_D] * (ref_vel[j] - twist[j])
+                + cp[C_I] * memory[M_INTEGRAL + j]
+            )
+    if kind <= 1 or memory[M_STARTED] == 0.0:
+        for j in range(3):
+            r_def[j] = r_des[j]
+    elif kind == 2:
+        # Variant (5), per component.
+        for j in range(3):
+            if j < 2:
+                k, b, a = cp[C_K_POS], cp[C_B_POS], cp[C_A_POS]
+            else:
+                k, b, a = cp[C_K_ROT], cp[C_B_ROT], cp[C_A_ROT]
+            prev = memory[M_RDEF + j]
+            r_def[j] = (prev + k) * (1.0 + b * math.tanh(a * (r_obs[j] - r_des[j]))) - k
+    else:
+        # Variant (6), per block: position (x, y) and orientation.
+        for j in range(3):
+            r_def[j] = memory[M_RDEF + j]
+        _rfpt6_block(
+            r_def, r_des, r_obs, 0, 2, cp[C_K_POS], cp[C_B_POS], cp[C_A_POS], cp[C_EPS_POS]
+        )
+        _rfpt6_block(
+            r_def, r_des, r_obs, 2, 3, cp[C_K_ROT], cp[C_B_ROT], cp[C_A_ROT], cp[C_EPS_ROT]
+        )
+    memory[M_STARTED] = 1.0
+    for j in range(3):
+        memory[M_RDEF + j] = r_def[j]
+    # Eq. (1) of the approximate model at the deformed acceleration.
+    inverse_dynamics_kernel(
+        mp, pose[2], twist[2], r_def[0], r_def[1], r_def[2], 1.0, frames, forces
+    )
+    for j in range(3):
+        out[O_DRIVE + j] = forces[j]
+        out[O_RDES + j] = r_des[j]
+        out[O_RDEF + j] = r_def[j]

@@ -1,0 +1,645 @@
+"""Closed-loop simulation of the exact world under a controller, many lanes in one compiled call.
+
+Per control cycle n (period Δt = ``reference.dt_s``): the controller observes the state at t_n and
+the acceleration realised over the previous cycle, ``(ξ̇(t_n) − ξ̇(t_n−1)) / Δt``, and commands drive
+forces that are held (zero-order hold) while one classical RK4 step of Δt integrates the plant.
+Summaries (errors, minimum vertical force, events, slip time, energy) are accumulated on every
+cycle; series are recorded every ``record_every`` cycles. The first cycle with any F_z < F_safe is
+the F_safe breach; the first with any F_z < 0 is rollover onset, and (by default) ends that lane,
+because eq. (2) is not valid for a vehicle that has left the floor.
+
+Lanes are independent and are run in parallel threads (numba ``prange``); each lane writes only its
+own slices, so results are bit-identical whatever the thread count.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numba import njit, prange
+
+from dynamics.control import (
+    N_CONTROL_OUT,
+    N_CONTROL_STATE,
+    O_DRIVE,
+    O_RDEF,
+    O_RDES,
+    ControllerSpec,
+    controller_step_kernel,
+)
+from dynamics.plant import (
+    A_DRIVE,
+    A_SLIP,
+    A_SPRING,
+    A_VERTICAL,
+    B_ENABLED,
+    B_REST,
+    B_WHEEL,
+    N_AUX,
+    N_STATE,
+    S_BX,
+    S_BY,
+    S_Q3,
+    S_VX,
+    S_W,
+    S_X,
+    S_Y,
+    Plant,
+    plant_derivative_kernel,
+)
+from dynamics.reference import Reference
+from dynamics.vehicle import P_F_SAFE, P_MU, P_WHEEL_X, P_WHEEL_Y
+
+# Columns of a recorded row.
+R_T = 0
+R_POSE = 1  # 1..3
+R_VEL = 4  # 4..6
+R_ACC = 7  # 7..9 realised over the cycle
+R_ACC_DES = 10  # 10..12 r_des
+R_ACC_DEF = 13  # 13..15 r_def
+R_VERT = 16  # 16..18
+R_DRIVE = 19  # 19..21 exerted
+R_CMD = 22  # 22..24 commanded
+R_SLIP = 25  # 25..27
+R_SPRING = 28
+R_PERR = 29
+R_OERR = 30
+R_POWER = 31
+R_BURDEN = 32  # 32..33
+N_REC = 34
+
+# Entries of a lane's summary vector.
+SM_SUM_SQ_POS = 0
+SM_MAX_POS = 1
+SM_MAX_POS_T = 2
+SM_SUM_SQ_ORI = 3
+SM_MAX_ORI = 4
+SM_N_ERR = 5
+SM_MIN_FZ = 6
+SM_MIN_FZ_T = 7
+SM_MIN_FZ_WHEEL = 8
+SM_FSAFE_T = 9
+SM_ROLL_T = 10
+SM_SLIP_T = 11
+SM_ENERGY = 12
+SM_STEPS = 13
+SM_N_REC = 14
+SM_DIVERGED = 15
+SM_MAX_TRACTION = 16
+SM_MAX_SPRING = 17
+SM_STOPPED = 18
+N_SUMMARY = 19
+
+# Lane metadata columns.
+L_REF_OFFSET = 0
+L_STEPS = 1
+L_REC_OFFSET = 2
+L_REC_CAP = 3
+N_META = 4
+
+
+@njit(cache=True)
+def rk4_step_kernel(p, bp, state, command, dt, work, frames, scratch, aux, out):
+    """One classical RK4 step of the plant with the drive command held.
+
+    Args:
+        p, bp: vehicle and burden kernel parameters.
+        state: Shape (N_STATE,); command: Shape (3,) N.
+        dt: step (s).
+        work: scratch, Shape (6, N_STATE). frames: Shape (3, 6). scratch: Shape (15,).
+        aux: written with the auxiliary outputs (``A_*``) of the first stage, at ``state``,
+            Shape (N_AUX,).
+        out: written with the state after dt, Shape (N_STATE,).
+    """
+    k1 = work[0]
+    k2 = work[1]
+    k3 = work[2]
+    k4 = work[3]
+    tmp = work[4]
+    aux_stage = work[5]  # N_AUX == N_STATE; later stages' auxiliaries are not needed
+    plant_derivative_kernel(p, bp, state, command, frames, scratch, k1, aux)
+    for j in range(N_STATE):
+        tmp[j] = state[j] + 0.5 * dt * k1[j]
+    plant_derivative_kernel(p, bp, tmp, command, frames, scratch, k2, aux_stage)
+    for j in range(N_STATE):
+        tmp[j] = state[j] + 0.5 * dt * k2[j]
+    plant_derivative_kernel(p, bp, tmp, command, frames, scratch, k3, aux_stage)
+    for j in range(N_STATE):
+        tmp[j] = state[j] + dt * k3[j]
+    plant_derivative_kernel(p, bp, tmp, command, frames, scratch, k4, aux_stage)
+    for j in range(N_STATE):
+        out[j] = state[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+
+
+@njit(cache=True)
+def _open_loop_kernel(p, bp, state0, commands, dt, states):
+    work = np.empty((6, N_STATE))
+    frames = np.empty((3, 6))
+    scratch = np.empty(15)
+    aux = np.empty(N_AUX)
+    states[0, :] = state0
+    for n in range(commands.shape[0]):
+        rk4_step_kernel(
+            p, bp, states[n], commands[n], dt, work, frames, scratch, aux, states[n + 1]
+        )
+
+
+@njit(cache=True)
+def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, rec, summ):
+    """Simulate one lane.
+
+    ref: Shape (n_steps + 1, 9) (pose, velocity, accel); rec: Shape (K, N_REC), written row by row;
+    summ: Shape (N_SUMMARY,), written.
+    """
+    work = np.empty((6, N_STATE))
+    frames = np.empty((3, 6))
+    scratch = np.empty(15)
+    cscratch = np.empty(12)
+    aux = np.empty(N_AUX)
+    memory = np.zeros(N_CONTROL_STATE)
+    cout = np.empty(N_CONTROL_OUT)
+    r_obs = np.zeros(3)
+    command = np.empty(3)
+    state = np.zeros(N_STATE)
+    new_state = np.empty(N_STATE)
+    f_safe = p[P_F_SAFE]
+    mu = p[P_MU]
+    for j in range(N_SUMMARY):
+        summ[j] = 0.0
+    summ[SM_MIN_FZ] = np.inf
+    summ[SM_MIN_FZ_T] = np.nan
+    summ[SM_MIN_FZ_WHEEL] = -1.0
+    summ[SM_FSAFE_T] = np.nan
+    summ[SM_ROLL_T] = np.nan
+    summ[SM_MAX_POS_T] = 0.0
+    # Start on the reference, the burden at rest rest_length outside its wheel along e_wheel.
+    for j in range(3):
+        state[S_X + j] = ref[0, j]
+        state[S_VX + j] = ref[0, 3 + j]
+    if bp[B_ENABLED] != 0.0:
+        w = int(bp[B_WHEEL])
+        q3 = state[S_Q3]
+        c = math.cos(q3)
+        s = math.sin(q3)
+        bx = p[P_WHEEL_X + w]
+        by = p[P_WHEEL_Y + w]
+        ang = q3 + (2.0 * math.pi / 3.0) * w
+        state[S_BX] = state[S_X] + c * bx - s * by + bp[B_REST] * math.cos(ang)
+        state[S_BY] = state[S_Y] + s * bx + c * by + bp[B_REST] * math.sin(ang)
+    n_rec = 0
+    steps = 0
+    diverged = False
+    stopped = False
+    for n in range(n_steps + 1):
+        t = n * dt
+        ex = ref[n, 0] - state[S_X]
+        ey = ref[n, 1] - state[S_Y]
+        perr = math.sqrt(ex * ex + ey * ey)
+        oerr = ref[n, 2] - state[S_Q3]
+        if not (math.isfinite(perr) and math.isfinite(oerr)):
+            diverged = True
+            break
+        summ[SM_SUM_SQ_POS] += perr * perr
+        summ[SM_SUM_SQ_ORI] += oerr * oerr
+        summ[SM_N_ERR] += 1.0
+        if perr > summ[SM_MAX_POS]:
+            summ[SM_MAX_POS] = perr
+            summ[SM_MAX_POS_T] = t
+        if abs(oerr) > summ[SM_MAX_ORI]:
+            summ[SM_MAX_ORI] = abs(oerr)
+        if n == n_steps:
+            break
+        controller_step_kernel(
+            cp,
+            mp,
+            memory,
+            dt,
+            state[S_X : S_Q3 + 1],
+            state[S_VX : S_W + 1],
+            ref[n, 0:3],
+            ref[n, 3:6],
+            ref[n, 6:9],
+            r_obs,
+            frames,
+            cscratch,
+            cout,
+        )
+        for i in range(3):
+            command[i] = cout[O_DRIVE + i]
+        rk4_step_kernel(p, bp, state, command, dt, work, frames, scratch, aux, new_state)
+        finite = True
+        for j in range(N_STATE):
+            if not math.isfinite(new_state[j]):
+                finite = False
+        for i in range(3):
+            if not math.isfinite(aux[A_VERTICAL + i]):
+                finite = False
+        if not finite:
+            diverged = True
+            break
+        rolled = False
+        slipping = False
+        power = 0.0
+        # Frames of the first RK4 stage are overwritten by later stages; rebuild the rim speeds
+        # from the state at t_n.
+        q3 = state[S_Q3]
+        c = math.cos(q3)
+        s = math.sin(q3)
+        for i in range(3):
+            fz = aux[A_VERTICAL + i]
+            if fz < summ[SM_MIN_FZ]:
+                summ[SM_MIN_FZ] = fz
+                summ[SM_MIN_FZ_T] = t
+                summ[SM_MIN_FZ_WHEEL] = i
+            if fz < f_safe and math.isnan(summ[SM_FSAFE_T]):
+                summ[SM_FSAFE_T] = t
+            if fz < 0.0:
+                rolled = True
+            if aux[A_SLIP + i] > 0.5:
+                slipping = True
+            drive = aux[A_DRIVE + i]
+            if math.isfinite(mu):
+                cap = mu * fz
+                use = abs(drive) / cap if cap > 0.0 else (np.inf if drive != 0.0 else 0.0)
+                if use > summ[SM_MAX_TRACTION]:
+                    summ[SM_MAX_TRACTION] = use
+            ang = q3 + (2.0 * math.pi / 3.0) * i
+            dx = c * p[P_WHEEL_X + i] - s * p[P_WHEEL_Y + i]
+            dy = s * p[P_WHEEL_X + i] + c * p[P_WHEEL_Y + i]
+            vcx = state[S_VX] - state[S_W] * dy
+            vcy = state[S_VX + 1] + state[S_W] * dx
+            power += drive * (-vcx * math.sin(ang) + vcy * math.cos(ang))
+        summ[SM_ENERGY] += abs(power) * dt
+        if slipping:
+            summ[SM_SLIP_T] += dt
+        if abs(aux[A_SPRING]) > summ[SM_MAX_SPRING]:
+            summ[SM_MAX_SPRING] = abs(aux[A_SPRING])
+        if rolled and math.isnan(summ[SM_ROLL_T]):
+            summ[SM_ROLL_T] = t
+        for j in range(3):
+            r_obs[j] = (new_state[S_VX + j] - state[S_VX + j]) / dt
+        stopping = rolled and stop_on_rollover
+        if (n % record_every == 0 or stopping) and n_rec < rec.shape[0]:
+            row = rec[n_rec]
+            row[R_T] = t
+            for j in range(3):
+                row[R_POSE + j] = state[S_X + j]
+                row[R_VEL + j] = state[S_VX + j]
+                row[R_ACC + j] = r_obs[j]
+                row[R_ACC_DES + j] = cout[O_RDES + j]
+                row[R_ACC_DEF + j] = cout[O_RDEF + j]
+                row[R_VERT + j] = aux[A_VERTICAL + j]
+                row[R_DRIVE + j] = aux[A_DRIVE + j]
+                row[R_CMD + j] = command[j]
+                row[R_SLIP + j] = aux[A_SLIP + j]
+            row[R_SPRING] = aux[A_SPRING]
+            row[R_PERR] = perr
+            row[R_OERR] = oerr
+            row[R_POWER] = power
+            row[R_BURDEN] = state[S_BX]
+            row[R_BURDEN + 1] = state[S_BY]
+            n_rec += 1
+        steps += 1
+        if stopping:
+            stopped = True
+            break
+        for j in range(N_STATE):
+            state[j] = new_state[j]
+    summ[SM_STEPS] = steps
+    summ[SM_N_REC] = n_rec
+    summ[SM_DIVERGED] = 1.0 if diverged else 0.0
+    summ[SM_STOPPED] = 1.0 if stopped else 0.0
+
+
+@njit(cache=True, parallel=True)
+def _run_lanes_parallel(meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ):
+    for k in prange(meta.shape[0]):
+        r0 = meta[k, L_REF_OFFSET]
+        n = meta[k, L_STEPS]
+        o = meta[k, L_REC_OFFSET]
+        cap = meta[k, L_REC_CAP]
+        _run_lane(
+            refs[r0 : r0 + n + 1],
+            vp[k],
+            bp[k],
+            cp[k],
+            mp[k],
+            dts[k],
+            n,
+            record_every,
+            stop,
+            rec[o : o + cap],
+            summ[k],
+        )
+
+
+@njit(cache=True)
+def _run_lanes_serial(meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ):
+    for k in range(meta.shape[0]):
+        r0 = meta[k, L_REF_OFFSET]
+        n = meta[k, L_STEPS]
+        o = meta[k, L_REC_OFFSET]
+        cap = meta[k, L_REC_CAP]
+        _run_lane(
+            refs[r0 : r0 + n + 1],
+            vp[k],
+            bp[k],
+            cp[k],
+            mp[k],
+            dts[k],
+            n,
+            record_every,
+            stop,
+            rec[o : o + cap],
+            summ[k],
+        )
+
+
+@dataclass(frozen=True)
+class Lane:
+    """One closed-loop run: what to track, with which controller, in which world.
+
+    Attributes:
+        reference: the nominal motion, one row per control cycle (its dt_s is the step).
+        controller: the controller and its approximate model.
+        plant: the exact world (vehicle, burden).
+        n_steps: number of control cycles to run; ``None`` = the whole reference. The reference
+            must have at least ``n_steps + 1`` rows.
+    """
+
+    reference: Reference
+    controller: ControllerSpec = field(default_factory=ControllerSpec)
+    plant: Plant = field(default_factory=Plant)
+    n_steps: int | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.reference, Reference):
+            raise ValueError(
+                f"lane reference must be a dynamics.reference.Reference, got "
+                f"{type(self.reference).__name__}"
+            )
+        if not isinstance(self.controller, ControllerSpec):
+            raise ValueError(
+                f"lane controller must be a ControllerSpec, got {type(self.controller).__name__}"
+            )
+        if not isinstance(self.plant, Plant):
+            raise ValueError(f"lane plant must be a Plant, got {type(self.plant).__name__}")
+        if self.n_steps is not None:
+            if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int | np.integer):
+                raise ValueError(f"n_steps must be an integer or None, got {self.n_steps!r}")
+            if self.n_steps < 1:
+                raise ValueError(f"n_steps must be >= 1, got {self.n_steps}")
+            if self.n_steps > self.reference.n_steps:
+                raise ValueError(
+                    f"the reference covers {self.reference.n_steps} control cycles "
+                    f"({self.reference.duration_s:g} s) but n_steps = {self.n_steps} were asked; "
+                    "extend the reference or ask for fewer steps"
+                )
+
+    @property
+    def steps(self) -> int:
+        """Number of control cycles this lane runs."""
+        return self.reference.n_steps if self.n_steps is None else int(self.n_steps)
+
+
+def _opt_time(value: float) -> float | None:
+    return None if math.isnan(value) else float(value)
+
+
+@dataclass(frozen=True)
+class LaneResult:
+    """Outcome of one lane.
+
+    Recorded series (K rows, one every ``record_every`` cycles, row k at time ``t[k]``; forces and
+    accelerations are those of the cycle starting then):
+        t (K,) s; pose (K, 3) (x m, y m, q3 rad); velocity (K, 3); accel (K, 3) realised over the
+        cycle; accel_desired (K, 3) r_des; accel_deformed (K, 3) r_def; vertical (K, 3) N;
+        drive (K, 3) N exerted; drive_command (K, 3) N; slipping (K, 3) bool; spring_force_n (K,)
+        N (+ = tension); position_error_m (K,); orientation_error_rad (K,); power_w (K,) total
+        wheel drive power; burden_position (K, 2) m.
+
+    Summaries (every cycle, not only recorded ones): rms/max position error (m), time of the max
+    (s), rms/max orientation error (rad), min vertical force (N) with its time (s) and wheel
+    (0, 1, 2; -1 if no cycle ran), first F_safe breach and rollover onset times (s or None), slip
+    time (s), energy (J, ∫ Σ|F_f,i v_rim,i| dt), max traction use (|F_f|/(μ F_z), 0 when μ is
+    unlimited), max |spring force| (N), steps run, whether the lane ran to the end (``completed``)
+    and whether it stopped because the state stopped being finite (``diverged``).
+    """
+
+    t: np.ndarray
+    pose: np.ndarray
+    velocity: np.ndarray
+    accel: np.ndarray
+    accel_desired: np.ndarray
+    accel_deformed: np.ndarray
+    vertical: np.ndarray
+    drive: np.ndarray
+    drive_command: np.ndarray
+    slipping: np.ndarray
+    spring_force_n: np.ndarray
+    position_error_m: np.ndarray
+    orientation_error_rad: np.ndarray
+    power_w: np.ndarray
+    burden_position: np.ndarray
+    rms_position_error_m: float
+    max_position_error_m: float
+    max_position_error_time_s: float
+    rms_orientation_error_rad: float
+    max_orientation_error_rad: float
+    min_vertical_force_n: float
+    min_vertical_force_time_s: float | None
+    min_vertical_force_wheel: int
+    f_safe_breach_time_s: float | None
+    rollover_time_s: float | None
+    slip_time_s: float
+    energy_j: float
+    max_traction_use: float
+    max_spring_force_n: float
+    steps: int
+    dt_s: float
+    completed: bool
+    diverged: bool
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready summary; includes the ``simulate --json`` keys of DESIGN §5."""
+        return {
+            "rms_position_error_m": self.rms_position_error_m,
+            "max_position_error_m": self.max_position_error_m,
+            "max_position_error_time_s": self.max_position_error_time_s,
+            "rms_orientation_error_rad": self.rms_orientation_error_rad,
+            "max_orientation_error_rad": self.max_orientation_error_rad,
+            "min_vertical_force_n": self.min_vertical_force_n,
+            "min_vertical_force_time_s": self.min_vertical_force_time_s,
+            "min_vertical_force_wheel": "ABC"[self.min_vertical_force_wheel]
+            if self.min_vertical_force_wheel >= 0
+            else None,
+            "f_safe_breach_time_s": self.f_safe_breach_time_s,
+            "rollover_time_s": self.rollover_time_s,
+            "slip_time_s": self.slip_time_s,
+            "energy_j": self.energy_j,
+            "max_traction_use": self.max_traction_use,
+            "max_spring_force_n": self.max_spring_force_n,
+            "steps": self.steps,
+            "duration_s": self.steps * self.dt_s,
+            "completed": self.completed,
+            "diverged": self.diverged,
+        }
+
+
+def _result(lane: Lane, rec: np.ndarray, summ: np.ndarray) -> LaneResult:
+    k = int(summ[SM_N_REC])
+    r = rec[:k]
+    n_err = max(summ[SM_N_ERR], 1.0)
+    steps = int(summ[SM_STEPS])
+    min_fz = float(summ[SM_MIN_FZ])
+
+    def cols(start: int, width: int = 3) -> np.ndarray:
+        return np.ascontiguousarray(r[:, start : start + width])
+
+    return LaneResult(
+        t=r[:, R_T].copy(),
+        pose=cols(R_POSE),
+        velocity=cols(R_VEL),
+        accel=cols(R_ACC),
+        accel_desired=cols(R_ACC_DES),
+        accel_deformed=cols(R_ACC_DEF),
+        vertical=cols(R_VERT),
+        drive=cols(R_DRIVE),
+        drive_command=cols(R_CMD),
+        slipping=cols(R_SLIP) > 0.5,
+        spring_force_n=r[:, R_SPRING].copy(),
+        position_error_m=r[:, R_PERR].copy(),
+        orientation_error_rad=r[:, R_OERR].copy(),
+        power_w=r[:, R_POWER].copy(),
+        burden_position=cols(R_BURDEN, 2),
+        rms_position_error_m=math.sqrt(summ[SM_SUM_SQ_POS] / n_err),
+        max_position_error_m=float(summ[SM_MAX_POS]),
+        max_position_error_time_s=float(summ[SM_MAX_POS_T]),
+        rms_orientation_error_rad=math.sqrt(summ[SM_SUM_SQ_ORI] / n_err),
+        max_orientation_error_rad=float(summ[SM_MAX_ORI]),
+        min_vertical_force_n=min_fz if math.isfinite(min_fz) else math.nan,
+        min_vertical_force_time_s=_opt_time(summ[SM_MIN_FZ_T]),
+        min_vertical_force_wheel=int(summ[SM_MIN_FZ_WHEEL]),
+        f_safe_breach_time_s=_opt_time(summ[SM_FSAFE_T]),
+        rollover_time_s=_opt_time(summ[SM_ROLL_T]),
+        slip_time_s=float(summ[SM_SLIP_T]),
+        energy_j=float(summ[SM_ENERGY]),
+        max_traction_use=float(summ[SM_MAX_TRACTION]),
+        max_spring_force_n=float(summ[SM_MAX_SPRING]),
+        steps=steps,
+        dt_s=float(lane.reference.dt_s),
+        completed=bool(steps == lane.steps)
+        and summ[SM_DIVERGED] == 0.0
+        and summ[SM_STOPPED] == 0.0,
+        diverged=bool(summ[SM_DIVERGED]),
+    )
+
+
+def simulate(
+    lanes: Sequence[Lane],
+    record_every: int = 10,
+    stop_on_rollover: bool = True,
+    parallel: bool | None = None,
+) -> list[LaneResult]:
+    """Run closed-loop simulations of all lanes in one compiled call.
+
+    Args:
+        lanes: the runs; they may differ in reference (and its dt_s), controller and plant.
+        record_every: record one row of the series every this many control cycles (>= 1).
+        stop_on_rollover: end a lane at the first cycle where a vertical force is negative.
+        parallel: run lanes in parallel threads; ``None`` = when there is more than one lane.
+            Results do not depend on it.
+
+    Returns:
+        One ``LaneResult`` per lane, in order.
+    """
+    if isinstance(lanes, Lane):
+        raise ValueError("simulate takes a sequence of lanes; wrap a single lane in a list")
+    lanes = list(lanes)
+    if not lanes:
+        raise ValueError("simulate needs at least one lane")
+    for i, lane in enumerate(lanes):
+        if not isinstance(lane, Lane):
+            raise ValueError(f"lane {i} must be a Lane, got {type(lane).__name__}")
+    if isinstance(record_every, bool) or not isinstance(record_every, int | np.integer):
+        raise ValueError(f"record_every must be a positive integer, got {record_every!r}")
+    if record_every < 1:
+        raise ValueError(f"record_every must be >= 1, got {record_every}")
+    record_every = int(record_every)
+    n_lanes = len(lanes)
+    meta = np.zeros((n_lanes, N_META), dtype=np.int64)
+    ref_off = 0
+    rec_off = 0
+    for k, lane in enumerate(lanes):
+        n = lane.steps
+        cap = -(-n // record_every) + 1
+        meta[k] = (ref_off, n, rec_off, cap)
+        ref_off += n + 1
+        rec_off += cap
+    refs = np.empty((ref_off, 9))
+    for k, lane in enumerate(lanes):
+        r0, n = meta[k, L_REF_OFFSET], meta[k, L_STEPS]
+        ref = lane.reference
+        refs[r0 : r0 + n + 1, 0:3] = ref.pose[: n + 1]
+        refs[r0 : r0 + n + 1, 3:6] = ref.velocity[: n + 1]
+        refs[r0 : r0 + n + 1, 6:9] = ref.accel[: n + 1]
+    vp = np.ascontiguousarray([lane.plant.vehicle.kernel_params() for lane in lanes])
+    bp = np.ascontiguousarray([lane.plant.burden_params() for lane in lanes])
+    cp = np.ascontiguousarray([lane.controller.kernel_params() for lane in lanes])
+    mp = np.ascontiguousarray([lane.controller.model.kernel_params() for lane in lanes])
+    dts = np.array([lane.reference.dt_s for lane in lanes], dtype=float)
+    rec = np.zeros((rec_off, N_REC))
+    summ = np.zeros((n_lanes, N_SUMMARY))
+    run = _run_lanes_parallel if (parallel if parallel is not None else n_lanes > 1) else None
+    run = run or _run_lanes_serial
+    run(meta, refs, vp, bp, cp, mp, dts, record_every, bool(stop_on_rollover), rec, summ)
+    return [
+        _result(
+            lane, rec[meta[k, L_REC_OFFSET] : meta[k, L_REC_OFFSET] + meta[k, L_REC_CAP]], summ[k]
+        )
+        for k, lane in enumerate(lanes)
+    ]
+
+
+def open_loop(
+    plant: Plant, initial_state: np.ndarray, commands: np.ndarray, dt_s: float
+) -> np.ndarray:
+    """Integrate the plant (RK4, compiled) under given drive commands, one per step.
+
+    Args:
+        plant: the exact world.
+        initial_state: Shape (N_STATE,), e.g. from ``plant.initial_state``.
+        commands: drive-force commands along f_A..f_C held over each step (N), Shape (N, 3).
+        dt_s: step (s).
+
+    Returns:
+        States at t = 0, dt, …, N dt. Shape (N + 1, N_STATE).
+    """
+    if not isinstance(plant, Plant):
+        raise ValueError(f"plant must be a Plant, got {type(plant).__name__}")
+    try:
+        dt = float(dt_s)
+        s0 = np.array(initial_state, dtype=float)
+        u = np.array(commands, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError("initial_state, commands and dt_s must be numeric") from exc
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt_s must be a finite positive number, got {dt_s!r}")
+    if s0.shape != (N_STATE,) or not np.all(np.isfinite(s0)):
+        raise ValueError(f"initial_state must be finite with shape ({N_STATE},), got {s0.shape}")
+    if u.ndim != 2 or u.shape[1] != 3 or u.shape[0] < 1 or not np.all(np.isfinite(u)):
+        raise ValueError(f"commands must be finite with shape (N, 3), N >= 1, got {u.shape}")
+    states = np.empty((u.shape[0] + 1, N_STATE))
+    _open_loop_kernel(
+        plant.vehicle.kernel_params(),
+        plant.burden_params(),
+        s0,
+        np.ascontiguousarray(u),
+        dt,
+        states,
+    )
+    return states
