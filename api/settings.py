@@ -38,6 +38,7 @@ class Settings(BaseSettings):
         max_batch_queries: largest number of queries one batch may expand to.
         max_page_size: largest page of batch results.
         load_example: store the bundled example warehouse when the database holds no map.
+        vda5050_v3: offer VDA 5050 3.0 orders (``?version=3.0``); off until fleet managers speak it.
     """
 
     model_config = SettingsConfigDict(env_prefix="OMNIPLAN_", extra="ignore")
@@ -53,6 +54,7 @@ class Settings(BaseSettings):
     max_batch_queries: int = Field(default=10_000, ge=1)
     max_page_size: int = Field(default=1000, ge=1)
     load_example: bool = False
+    vda5050_v3: bool = False
 
     @field_validator("api_key", "dask_address", "database_url", mode="before")
     @classmethod
