@@ -1,0 +1,392 @@
+"""Localisation error σ(p), the E-zone and the useful territory (DESIGN §4.2, the seed's ref. [4]).
+
+σ(p): the markers visible from p (within ``SensorModel.max_range_m``, line of sight inside the
+boundary and not through an obstacle's interior; grazing a face is allowed) each give a range and a
+bearing measurement. Their Fisher information about the position p is
+
+    I(p) = Σ_i  u_i u_iᵀ / σ_r²  +  v_i v_iᵀ / (σ_b² d_i²)
+
+with d_i the distance, u_i the unit vector to marker i and v_i ⟂ u_i. The error is
+σ(p) = k·√λmax(I⁻¹) = k / √λmin(I); with fewer than ``min_markers`` visible markers, or a singular I,
+σ = ∞. A map without any markers has σ = ``constant_error_m`` everywhere.
+
+E-zone = {σ(p) > required precision} ∪ {p closer than R + σ(p) to an obstacle or the boundary},
+R = the vehicle's circumradius (heading-free swept radius). Territory = boundary − E-zone.
+
+Evaluation: where σ is constant (no markers) the clearance part is an exact erosion of the free space
+by R + σ. Where σ varies it is sampled on the nodes of a grid (``grid_resolution_m``); a cell is
+bad if σ at any of its four corners exceeds the precision; good cells are put into
+``clearance_levels`` σ classes by the largest corner σ, and each class keeps only the free space
+eroded by R + (the class's upper σ) — a conservative treatment (σ is rounded up, never down). Every
+erosion uses a radius enlarged for the polygonal approximation of arcs, so the territory is never
+closer than R + σ to an obstacle (only farther).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import shapely
+
+from dynamics import Vehicle
+from planner.maps.grid import mask_to_polygons, polygon_parts
+from planner.maps.model import LocalisationSettings, Map
+
+QUAD_SEGS = 8
+# Pairs (point, marker) handled per vectorised visibility batch; bounds memory on large grids.
+_PAIR_BATCH = 400_000
+
+__all__ = [
+    "LocalisationSettings",
+    "SigmaGrid",
+    "Territory",
+    "erode",
+    "localisation_error",
+    "territory",
+]
+
+
+def erode(geometry: shapely.Geometry, radius_m: float) -> shapely.Geometry:
+    """Points of ``geometry`` at distance ≥ ``radius_m`` from its complement (conservative).
+
+    The buffer's arcs are polygons inscribed in the true circle; the radius is enlarged by
+    1/cos(π / (4·QUAD_SEGS)) so they circumscribe it and the result never reaches closer than
+    ``radius_m`` to the complement.
+    """
+    if radius_m <= 0:
+        return geometry
+    grown = radius_m / math.cos(math.pi / (4 * QUAD_SEGS)) + 1e-9
+    return shapely.buffer(geometry, -grown, quad_segs=QUAD_SEGS)
+
+
+#: Obstacles are shrunk by this much (m) for line-of-sight tests, so a sight line that only grazes a
+#: face (e.g. to a reflector mounted on it) is not blocked, while one through the interior is.
+GRAZE_TOLERANCE_M = 1e-7
+
+
+@dataclass(frozen=True, eq=False)
+class _SightBlockers:
+    boundary: shapely.Polygon
+    tree: shapely.STRtree | None
+
+    @classmethod
+    def of(cls, m: Map) -> _SightBlockers:
+        boundary = shapely.Polygon(m.boundary)
+        shapely.prepare(boundary)
+        if not m.obstacles:
+            return cls(boundary, None)
+        shrunk = shapely.buffer(
+            np.asarray(m.obstacles, dtype=object), -GRAZE_TOLERANCE_M, join_style="mitre"
+        )
+        return cls(boundary, shapely.STRtree(shrunk))
+
+    def visible(self, points: np.ndarray, markers: np.ndarray) -> np.ndarray:
+        """Line of sight from points[k] to markers[k] (both Shape (P, 2)): inside the boundary and
+        not through an obstacle's interior. Shape (P,) bool."""
+        segs = shapely.linestrings(np.stack([points, markers], axis=1))
+        ok = shapely.covers(self.boundary, segs)
+        if self.tree is not None:
+            blocked, _ = self.tree.query(segs, predicate="intersects")
+            ok[blocked] = False
+        return ok
+
+
+def _marker_noise(m: Map) -> tuple[np.ndarray, np.ndarray]:
+    """Per-marker information weights 1/σ_r² and 1/σ_b² (0 where not measured). Shape (M,) each."""
+    w_r, w_b = [], []
+    for k in m.markers:
+        sr = k.range_sigma_m if k.range_sigma_m is not None else m.sensor.range_sigma_m
+        sb = k.bearing_sigma_rad if k.bearing_sigma_rad is not None else m.sensor.bearing_sigma_rad
+        w_r.append(0.0 if sr is None else 1.0 / sr**2)
+        w_b.append(0.0 if sb is None else 1.0 / sb**2)
+    return np.array(w_r), np.array(w_b)
+
+
+def fisher_information(m: Map, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fisher information of the visible markers' range and bearing readings about each point.
+
+    Args:
+        points: map-frame positions (m). Shape (N, 2).
+
+    Returns:
+        (info, n_visible): info = (I_xx, I_xy, I_yy) in 1/m², Shape (N, 3); visible counts, (N,).
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    n = points.shape[0]
+    info = np.zeros((n, 3))
+    count = np.zeros(n, dtype=np.int64)
+    if not m.markers or n == 0:
+        return info, count
+    mk = m.marker_xy
+    w_r, w_b = _marker_noise(m)
+    rng = m.sensor.max_range_m
+    step = max(1, _PAIR_BATCH // mk.shape[0])
+    blockers = _SightBlockers.of(m)
+    for start in range(0, n, step):
+        p = points[start : start + step]
+        delta = mk[None, :, :] - p[:, None, :]
+        dist = np.hypot(delta[..., 0], delta[..., 1])
+        ip, im = np.nonzero((dist <= rng) & (dist > 1e-9))
+        if ip.size == 0:
+            continue
+        vis = blockers.visible(p[ip], mk[im])
+        ip, im = ip[vis], im[vis]
+        d = dist[ip, im]
+        ux, uy = delta[ip, im, 0] / d, delta[ip, im, 1] / d
+        wr, wb = w_r[im], w_b[im] / d**2
+        # Range information along u, bearing information along v = (-uy, ux).
+        ixx = wr * ux * ux + wb * uy * uy
+        ixy = (wr - wb) * ux * uy
+        iyy = wr * uy * uy + wb * ux * ux
+        rows = ip + start
+        info[:, 0] += np.bincount(rows, ixx, minlength=n)
+        info[:, 1] += np.bincount(rows, ixy, minlength=n)
+        info[:, 2] += np.bincount(rows, iyy, minlength=n)
+        count += np.bincount(rows, minlength=n)
+    return info, count
+
+
+def localisation_error(
+    m: Map, points: np.ndarray, settings: LocalisationSettings | None = None
+) -> np.ndarray:
+    """σ(p) = k·√λmax of the position covariance at each point (m), ∞ where too few markers.
+
+    Args:
+        m: the map (markers, sensor, obstacles blocking the line of sight).
+        points: map-frame positions (m). Shape (N, 2).
+        settings: k and the constant error used when the map has no markers; default the map's.
+
+    Returns:
+        σ in metres. Shape (N,).
+    """
+    settings = settings or m.localisation or LocalisationSettings()
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    if not np.isfinite(points).all():
+        raise ValueError("points must be finite map-frame coordinates in metres")
+    if not m.markers:
+        return np.full(points.shape[0], settings.constant_error_m)
+    info, count = fisher_information(m, points)
+    a, b, c = info[:, 0], info[:, 1], info[:, 2]
+    lam_min = 0.5 * (a + c) - np.sqrt(0.25 * (a - c) ** 2 + b**2)
+    scale = np.maximum(a + c, 1e-300)
+    usable = (count >= m.sensor.min_markers) & (lam_min > 1e-12 * scale)
+    sigma = np.full(points.shape[0], np.inf)
+    sigma[usable] = settings.confidence_k / np.sqrt(lam_min[usable])
+    return sigma
+
+
+@dataclass(frozen=True, eq=False)
+class SigmaGrid:
+    """σ sampled on grid nodes.
+
+    Attributes:
+        x_m: node x coordinates, ascending. Shape (nx,).
+        y_m: node y coordinates, ascending. Shape (ny,).
+        sigma_m: σ at the nodes (inf outside the free space or where too few markers). Shape (ny, nx).
+    """
+
+    x_m: np.ndarray
+    y_m: np.ndarray
+    sigma_m: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Territory:
+    """Where the vehicle's mass centre S may be, and why the rest may not.
+
+    Attributes:
+        geometry: the useful territory (Polygon or MultiPolygon, metres).
+        ezone: the E-zone inside the boundary (boundary − geometry).
+        ezone_localisation: the part where σ exceeds the required precision.
+        obstacles: union of the map's obstacles.
+        boundary: the map's boundary.
+        swept_radius_m: R, the vehicle's heading-free swept radius (m).
+        settings: the localisation settings used.
+        sigma_grid: σ on the evaluation grid (``None`` for maps without markers).
+    """
+
+    geometry: shapely.Polygon | shapely.MultiPolygon
+    ezone: shapely.Geometry
+    ezone_localisation: shapely.Geometry
+    obstacles: shapely.Geometry
+    boundary: shapely.Polygon
+    swept_radius_m: float
+    settings: LocalisationSettings
+    sigma_grid: SigmaGrid | None = None
+
+    @property
+    def area_m2(self) -> float:
+        """Area of the territory (m²)."""
+        return float(self.geometry.area)
+
+    @cached_property
+    def n_components(self) -> int:
+        """Number of connected pieces of the territory."""
+        return len(polygon_parts(self.geometry))
+
+    @cached_property
+    def narrowest_passage_m(self) -> float:
+        """Width (m) of the territory's narrowest neck for S: the smallest erosion diameter that
+        changes the number of components (a neck splits or the thinnest piece vanishes); 0 when the
+        territory is empty. Free-space corridor width = this + 2·(R + σ) there. ±1 cm."""
+        return _narrowest_passage(self.geometry, self.n_components)
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """True where a point (Shape (N, 2), m) is in the territory (edges included). Shape (N,)."""
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        shapely.prepare(self.geometry)
+        return shapely.intersects_xy(self.geometry, points[:, 0], points[:, 1])
+
+    def locate(self, x: float, y: float) -> str:
+        """Why (x, y) is (not) usable: ``ok``, ``outside_map``, ``in_obstacle``,
+        ``in_ezone_localisation`` (σ too large there) or ``in_ezone_clearance`` (closer than R + σ
+        to an obstacle or the boundary)."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError("locate needs finite x, y in metres")
+        if shapely.intersects_xy(self.geometry, x, y):
+            return "ok"
+        if not shapely.intersects_xy(self.boundary, x, y):
+            return "outside_map"
+        if shapely.intersects_xy(self.obstacles, x, y) and not shapely.intersects_xy(
+            self.obstacles.boundary, x, y
+        ):
+            return "in_obstacle"
+        if shapely.intersects_xy(self.ezone_localisation, x, y):
+            return "in_ezone_localisation"
+        return "in_ezone_clearance"
+
+    def nearest_valid(self, x: float, y: float) -> tuple[float, float]:
+        """The territory point nearest to (x, y), a millimetre inside its edge (m).
+
+        Raises:
+            ValueError: the territory is empty.
+        """
+        if self.geometry.is_empty:
+            raise ValueError("the territory is empty: no valid position exists on this map")
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError("nearest_valid needs finite x, y in metres")
+        target = shapely.Point(x, y)
+        if self.geometry.covers(target):
+            return (float(x), float(y))
+        inner = shapely.buffer(self.geometry, -1e-3, quad_segs=2)
+        source = inner if not inner.is_empty else self.geometry
+        nearest = shapely.shortest_line(source, target).coords[0]
+        return (float(nearest[0]), float(nearest[1]))
+
+
+def _component_count(geometry: shapely.Geometry) -> int:
+    return len(polygon_parts(geometry))
+
+
+def _narrowest_passage(geometry: shapely.Geometry, n0: int, tol_m: float = 0.01) -> float:
+    if n0 == 0:
+        return 0.0
+    circle = shapely.maximum_inscribed_circle(geometry, tol_m / 4)
+    hi = 2.0 * circle.length + tol_m
+    lo = 0.0
+    simple = shapely.simplify(geometry, tol_m / 4)
+    while hi - lo > tol_m:
+        mid = 0.5 * (lo + hi)
+        if _component_count(shapely.buffer(simple, -mid / 2, quad_segs=4)) == n0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _sigma_grid(m: Map, settings: LocalisationSettings) -> SigmaGrid:
+    xmin, ymin, xmax, ymax = m.boundary.bounds
+    res = settings.grid_resolution_m
+    nx = int(math.ceil((xmax - xmin) / res)) + 1
+    ny = int(math.ceil((ymax - ymin) / res)) + 1
+    x = xmin + res * np.arange(nx)
+    y = ymin + res * np.arange(ny)
+    xx, yy = np.meshgrid(x, y)
+    sigma = np.full(xx.shape, np.inf)
+    # Only nodes that could touch the territory need σ: those within one cell of the free space.
+    reach = shapely.buffer(m.free_space, res * math.sqrt(2.0), quad_segs=2)
+    shapely.prepare(reach)
+    near = shapely.contains_xy(reach, xx, yy)
+    pts = np.column_stack([xx[near], yy[near]])
+    sigma[near] = localisation_error(m, pts, settings)
+    return SigmaGrid(x, y, sigma)
+
+
+def territory(
+    m: Map, vehicle: Vehicle | None = None, settings: LocalisationSettings | None = None
+) -> Territory:
+    """The useful territory of map ``m`` for ``vehicle`` (default the seed vehicle).
+
+    ``settings`` default: the map's own ``localisation``, else ``LocalisationSettings()``.
+    """
+    vehicle = vehicle or Vehicle()
+    settings = settings or m.localisation or LocalisationSettings()
+    radius = float(vehicle.circumradius_m)
+    free = m.free_space
+    obstacles = shapely.union_all(m.obstacles) if m.obstacles else shapely.Polygon()
+    sigma_grid = None
+    if not m.markers:
+        if settings.constant_error_m > settings.required_precision_m:
+            geometry = shapely.Polygon()
+            ezone_loc = m.boundary
+        else:
+            geometry = erode(free, radius + settings.constant_error_m)
+            ezone_loc = shapely.Polygon()
+    else:
+        sigma_grid = _sigma_grid(m, settings)
+        geometry, ezone_loc = _varying_sigma_territory(m, free, radius, settings, sigma_grid)
+    geometry = _as_polygonal(geometry)
+    ezone = shapely.difference(m.boundary, geometry)
+    return Territory(
+        geometry=geometry,
+        ezone=ezone,
+        ezone_localisation=ezone_loc,
+        obstacles=obstacles,
+        boundary=m.boundary,
+        swept_radius_m=radius,
+        settings=settings,
+        sigma_grid=sigma_grid,
+    )
+
+
+def _varying_sigma_territory(
+    m: Map,
+    free: shapely.Geometry,
+    radius: float,
+    settings: LocalisationSettings,
+    grid: SigmaGrid,
+) -> tuple[shapely.Geometry, shapely.Geometry]:
+    s = grid.sigma_m
+    # A cell takes the worst σ of its four corner nodes (conservative sampling).
+    cell = np.maximum(np.maximum(s[:-1, :-1], s[:-1, 1:]), np.maximum(s[1:, :-1], s[1:, 1:]))
+    good = cell <= settings.required_precision_m
+    res = settings.grid_resolution_m
+    origin = (float(grid.x_m[0]), float(grid.y_m[0]))
+    # mask_to_polygons wants row 0 at the top; the σ grid has y ascending.
+    bad_region = mask_to_polygons(np.flipud(~good), res, origin)
+    ezone_loc = shapely.intersection(bad_region, m.boundary)
+    if not good.any():
+        return shapely.Polygon(), ezone_loc
+    values = cell[good]
+    levels = np.unique(np.quantile(values, np.linspace(0, 1, settings.clearance_levels + 1)[1:]))
+    level_of = np.searchsorted(levels, cell, side="left")
+    pieces = []
+    for j, sigma_j in enumerate(levels):
+        mask = good & (level_of == j)
+        if not mask.any():
+            continue
+        region = mask_to_polygons(np.flipud(mask), res, origin)
+        pieces.append(shapely.intersection(erode(free, radius + float(sigma_j)), region))
+    return shapely.union_all(pieces), ezone_loc
+
+
+def _as_polygonal(geometry: shapely.Geometry) -> shapely.Polygon | shapely.MultiPolygon:
+    parts = polygon_parts(geometry)
+    if not parts:
+        return shapely.Polygon()
+    if len(parts) == 1:
+        return parts[0]
+    return shapely.MultiPolygon(parts)
