@@ -101,14 +101,10 @@ class ScenarioQueries(Strict):
 
 
 class BatchRequest(Strict):
-    """Body of ``POST /v1/batches``: every map × the queries given by exactly one source.
-
-    ``kind="qualify"`` instead simulates every skeleton edge and junction turn of each map to find
-    its safe speeds (graph qualification); it takes no queries.
-    """
+    """Body of ``POST /v1/batches``: every map × the queries given by exactly one source."""
 
     maps: Annotated[list[str], Field(min_length=1, max_length=100)]
-    kind: Literal["plans", "qualify"] = "plans"
+    kind: Literal["plans"] = "plans"
     queries: Annotated[list[QueryIn] | None, Field(max_length=10_000)] = None
     random: RandomQueries | None = None
     scenario: ScenarioQueries | None = None

@@ -32,7 +32,8 @@ class Settings(BaseSettings):
         api_key: when set, mutating endpoints need ``Authorization: Bearer <key>`` or
             ``X-API-Key: <key>``; reads too unless ``read_open``.
         read_open: with an API key set, whether GET endpoints stay open.
-        workers: processes in the local pool that runs plans and batch items.
+        workers: processes in the local pool that runs plans and batch items (0: threads of
+            this process, for tests and debugging only).
         dask_address: scheduler address of an existing Dask cluster for batch items
             (``tcp://host:8786``); ``None`` runs batches on the local pool.
         max_batch_queries: largest number of queries one batch may expand to.
@@ -49,7 +50,7 @@ class Settings(BaseSettings):
     plan_deadline_s: float = Field(default=30.0, gt=0)
     api_key: SecretStr | None = None
     read_open: bool = True
-    workers: int = Field(default=2, ge=1, le=256)
+    workers: int = Field(default=2, ge=0, le=256)
     dask_address: str | None = None
     max_batch_queries: int = Field(default=10_000, ge=1)
     max_page_size: int = Field(default=1000, ge=1)

@@ -1,0 +1,245 @@
+"""The FastAPI application: ``create_app(settings=None)``.
+
+The lifespan opens the store, the local process pool that runs plans, and the batch runner
+(which resumes batches a previous process left unfinished). Every router module found in
+``api/routes/`` (each exposing ``router: fastapi.APIRouter``) is included, so route modules land
+without editing this file. Errors of every kind are RFC 9457 problem documents (``api.problems``).
+"""
+
+from __future__ import annotations
+
+import hmac
+import importlib
+import logging
+import pkgutil
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from dataclasses import dataclass
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+from prometheus_client import CollectorRegistry
+from prometheus_fastapi_instrumentator import Instrumentator
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from api import routes
+from api.jobs import BatchRunner, local_executor, make_executor
+from api.problems import PROBLEM_MEDIA_TYPE, Problem, install_problem_handlers, problem_response
+from api.settings import Settings
+from api.store import Store
+
+log = logging.getLogger("omniplan.api")
+
+#: Paths that stay open whatever the API key settings (probes and scraping).
+OPEN_PATHS = frozenset({"/livez", "/readyz", "/metrics"})
+MUTATING_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+
+
+@dataclass
+class Service:
+    """What the routes reach through ``request.app.state.service``."""
+
+    settings: Settings
+    store: Store
+    plan_executor: Any
+    batches: BatchRunner
+    metrics_registry: CollectorRegistry
+
+
+class BodyLimitMiddleware:
+    """413 for request bodies over ``max_bytes`` (declared by Content-Length or streamed)."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope.get("headers") or []).get(b"content-length")
+        too_big = problem_response(413, _BodyTooLarge(self.max_bytes).detail, kind="body-too-large")
+        if declared is not None:
+            try:
+                size = int(declared)
+            except ValueError:
+                size = -1
+            if size < 0:
+                await problem_response(400, "Invalid Content-Length header.")(scope, receive, send)
+                return
+            if size > self.max_bytes:
+                await too_big(scope, receive, send)
+                return
+        received = 0
+        response_started = False
+
+        async def limited_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.max_bytes:
+                    raise _BodyTooLarge(self.max_bytes)
+            return message
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal response_started
+            if message["type"] == "http.response.start":
+                response_started = True
+            await send(message)
+
+        try:
+            await self.app(scope, limited_receive, tracking_send)
+        except _BodyTooLarge:
+            if not response_started:
+                await too_big(scope, receive, send)
+
+
+class _BodyTooLarge(StarletteHTTPException):
+    # An HTTPException, so that FastAPI's body parsing re-raises it rather than answering 400.
+    def __init__(self, max_bytes: int) -> None:
+        super().__init__(
+            413,
+            f"The request body exceeds the limit of {max_bytes} bytes "
+            "(OMNIPLAN_MAX_BODY_BYTES); send a smaller map or split the batch.",
+        )
+
+
+class ApiKeyMiddleware:
+    """With an API key configured, mutating requests (and reads unless open) must carry it.
+
+    Accepted as ``Authorization: Bearer <key>`` or ``X-API-Key: <key>``; otherwise 401 with
+    ``WWW-Authenticate: Bearer``.
+    """
+
+    def __init__(self, app: ASGIApp, api_key: str, read_open: bool) -> None:
+        self.app = app
+        self.key = api_key.encode()
+        self.read_open = read_open
+
+    def _authorised(self, headers: dict[bytes, bytes]) -> bool:
+        given = headers.get(b"x-api-key")
+        auth = headers.get(b"authorization", b"")
+        if given is None and auth[:7].lower() == b"bearer ":
+            given = auth[7:].strip()
+        return given is not None and hmac.compare_digest(given, self.key)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["path"] in OPEN_PATHS:
+            await self.app(scope, receive, send)
+            return
+        needs_key = scope["method"] in MUTATING_METHODS or not self.read_open
+        if needs_key and not self._authorised(dict(scope.get("headers") or [])):
+            await problem_response(
+                401,
+                "This request needs the service's API key: send 'Authorization: Bearer <key>' "
+                "or 'X-API-Key: <key>'.",
+                kind="unauthorised",
+                headers={"WWW-Authenticate": 'Bearer realm="omniplan"'},
+            )(scope, receive, send)
+            return
+        await self.app(scope, receive, send)
+
+
+def _router_modules() -> list[Any]:
+    mods = []
+    for info in sorted(pkgutil.iter_modules(routes.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        mod = importlib.import_module(f"{routes.__name__}.{info.name}")
+        if hasattr(mod, "router"):
+            mods.append(mod)
+    return mods
+
+
+def _store_example_map(store: Store) -> None:
+    """Put the bundled example warehouse in an empty database (first start of ``serve``)."""
+    if store.count_maps() > 0:
+        return
+    from planner.maps import load_example, map_content_hash, map_to_json
+
+    m = load_example()
+    store.add_map(m.name, map_content_hash(m), "example", map_to_json(m))
+
+
+def _complete_openapi(app: FastAPI) -> dict[str, Any]:
+    """OpenAPI with the problem responses every operation can give (401, 413, 500) declared."""
+    if app.openapi_schema:
+        return app.openapi_schema
+    schema = get_openapi(
+        title=app.title,
+        version=app.version,
+        description=app.description,
+        routes=app.routes,
+    )
+    components = schema.setdefault("components", {}).setdefault("schemas", {})
+    components.setdefault("Problem", Problem.model_json_schema())
+    ref = {"$ref": "#/components/schemas/Problem"}
+    for path, ops in schema.get("paths", {}).items():
+        for method, op in ops.items():
+            if not isinstance(op, dict) or "responses" not in op:
+                continue
+            extra = {500: "Internal Server Error"}
+            if path not in OPEN_PATHS:
+                extra[401] = "Unauthorized"
+                if method.upper() in MUTATING_METHODS:
+                    extra[413] = "Content Too Large"
+            for status, text in extra.items():
+                op["responses"].setdefault(
+                    str(status),
+                    {"description": text, "content": {PROBLEM_MEDIA_TYPE: {"schema": ref}}},
+                )
+    app.openapi_schema = schema
+    return schema
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the service application (nothing starts until its lifespan runs)."""
+    settings = settings or Settings()
+    registry = CollectorRegistry()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        store = Store(settings.resolved_database_url)
+        if settings.load_example:
+            _store_example_map(store)
+        plan_executor = local_executor(settings.workers)
+        runner = BatchRunner(
+            store,
+            lambda: make_executor(settings.workers, settings.dask_address),
+            window=max(2, 2 * settings.workers),
+        )
+        app.state.service = Service(settings, store, plan_executor, runner, registry)
+        runner.start()
+        try:
+            yield
+        finally:
+            runner.stop()
+            plan_executor.shutdown(wait=False, cancel_futures=True)
+            store.close()
+
+    app = FastAPI(
+        title="omniplan",
+        version="0.1.0",
+        description=(
+            "Fastest non-rollover paths for the triangular three-omni-wheel AGV, verified by "
+            "closed-loop simulation. Coordinates are metres in the map frame; yaw in radians."
+        ),
+        lifespan=lifespan,
+    )
+    install_problem_handlers(app)
+    for mod in _router_modules():
+        app.include_router(mod.router)
+    Instrumentator(registry=registry, excluded_handlers=["/metrics"]).instrument(app)
+    if settings.api_key is not None:
+        app.add_middleware(
+            ApiKeyMiddleware,
+            api_key=settings.api_key.get_secret_value(),
+            read_open=settings.read_open,
+        )
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.openapi = lambda: _complete_openapi(app)  # type: ignore[method-assign]
+    return app

@@ -1,0 +1,267 @@
+"""Where CPU-bound work runs: a local process pool or a Dask cluster, behind one interface.
+
+``make_executor`` returns a ``concurrent.futures.Executor`` either way (a Dask client's
+``get_executor()`` is one), so plans, batch items and qualification share a code path.
+``BatchRunner`` drives stored batches through such an executor on a background thread, records
+each item as it finishes (one transaction per item, only onto a still-pending row), resumes the
+batches left unfinished by a restart, and honours cancellation between items.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import queue
+import threading
+from collections import defaultdict
+from collections.abc import Callable
+from concurrent.futures import (
+    FIRST_COMPLETED,
+    Executor,
+    Future,
+    ProcessPoolExecutor,
+    ThreadPoolExecutor,
+    wait,
+)
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+from api import worker
+from api.store import BATCH_ACTIVE, BatchItemRow, Store
+
+log = logging.getLogger("omniplan.jobs")
+
+
+def local_executor(workers: int) -> Executor:
+    """A pool of ``workers`` processes (spawned: the server's threads must not be forked).
+
+    ``workers=0`` runs work on threads of this process, for tests and debugging only.
+    """
+    if workers <= 0:
+        return ThreadPoolExecutor(max_workers=2, thread_name_prefix="omniplan-work")
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+
+class DaskExecutor(Executor):
+    """A ``concurrent.futures.Executor`` over an existing Dask cluster (owns its client)."""
+
+    def __init__(self, address: str) -> None:
+        from distributed import Client
+
+        self.client = Client(address, set_as_default=False)
+        self._executor = self.client.get_executor(pure=False)
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future:
+        return self._executor.submit(fn, *args, **kwargs)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self._executor.shutdown(wait=wait)
+        self.client.close()
+
+
+def make_executor(workers: int, dask_address: str | None = None) -> Executor:
+    """A Dask executor when an address is given, else a local process pool."""
+    if dask_address:
+        return DaskExecutor(dask_address)
+    return local_executor(workers)
+
+
+def _f_safe_n() -> float:
+    from dynamics import Vehicle
+
+    return float(Vehicle().f_safe)
+
+
+class BatchRunner:
+    """Runs stored batches one after another on a background thread.
+
+    Args:
+        store: the service's store.
+        executor_factory: builds the executor for batch items (called lazily, again after a
+            worker process died and broke the pool).
+        window: items in flight at once; small enough that cancellation is prompt.
+    """
+
+    def __init__(
+        self, store: Store, executor_factory: Callable[[], Executor], window: int = 8
+    ) -> None:
+        self.store = store
+        self._factory = executor_factory
+        self._executor: Executor | None = None
+        self._window = max(1, window)
+        self._queue: queue.Queue[str | None] = queue.Queue()
+        self._cancelled: set[str] = set()
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._stopping = threading.Event()
+
+    # lifecycle -------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the thread and queue the batches a previous process left unfinished."""
+        self._thread = threading.Thread(target=self._loop, name="omniplan-batches", daemon=True)
+        self._thread.start()
+        for row in self.store.active_batches():
+            self._queue.put(row.id)
+
+    def stop(self) -> None:
+        self._stopping.set()
+        self._queue.put(None)
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+        if self._executor is not None:
+            self._executor.shutdown(wait=False, cancel_futures=True)
+            self._executor = None
+
+    def submit(self, batch_id: str) -> None:
+        self._queue.put(batch_id)
+
+    def cancel(self, batch_id: str) -> bool:
+        """Mark a batch cancelled (if still active); running items stop being scheduled."""
+        with self._lock:
+            self._cancelled.add(batch_id)
+        return self.store.set_batch_status(batch_id, "cancelled", only_if=BATCH_ACTIVE)
+
+    def _is_cancelled(self, batch_id: str) -> bool:
+        with self._lock:
+            return batch_id in self._cancelled or self._stopping.is_set()
+
+    def _get_executor(self) -> Executor:
+        if self._executor is None:
+            self._executor = self._factory()
+        return self._executor
+
+    def _reset_executor(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=False, cancel_futures=True)
+        self._executor = None
+
+    # the work --------------------------------------------------------------------------------
+
+    def _loop(self) -> None:
+        while True:
+            batch_id = self._queue.get()
+            if batch_id is None or self._stopping.is_set():
+                return
+            try:
+                self._run(batch_id)
+            except Exception as exc:  # one broken batch must not stop the others
+                log.exception("batch %s failed", batch_id)
+                self.store.set_batch_status(
+                    batch_id, "failed", only_if=BATCH_ACTIVE, error=f"internal error: {exc}"
+                )
+
+    def _prepared_payload(self, map_id: str) -> tuple[str, dict[str, Any], bytes | None] | str:
+        """(key, map_json, payload) for a stored map, preparing it if needed; or an error text."""
+        row = self.store.get_map(map_id)
+        if row is None:
+            return f"map {map_id} no longer exists"
+        key = worker.prepared_key(row.content_hash)
+        prep = self.store.get_prepared(key)
+        if prep is None:
+            out = self._get_executor().submit(worker.prepare_task, key, row.map_json).result()
+            if "error" in out:
+                return str(out["error"]["detail"])
+            rec = out["prepared"]
+            self.store.put_prepared(
+                key, map_id, rec["payload"], rec["territory_geojson"], rec["graph_geojson"]
+            )
+            return key, row.map_json, rec["payload"]
+        return key, row.map_json, prep.payload
+
+    def _run(self, batch_id: str) -> None:
+        batch = self.store.get_batch(batch_id)
+        if batch is None or batch.status not in BATCH_ACTIVE or self._is_cancelled(batch_id):
+            return
+        self.store.set_batch_status(batch_id, "running", only_if=BATCH_ACTIVE)
+        options = dict(batch.spec_json.get("options") or {})
+        retried = False
+        while True:
+            try:
+                self._run_items(batch_id, options)
+                break
+            except BrokenProcessPool:
+                # A worker process died (killed, out of memory): rebuild the pool and retry the
+                # still-pending items once; a second break fails the batch.
+                self._reset_executor()
+                if retried:
+                    raise
+                retried = True
+        if self._is_cancelled(batch_id):
+            return
+        self._finish(batch_id)
+
+    def _run_items(self, batch_id: str, options: dict[str, Any]) -> None:
+        items = self.store.pending_items(batch_id)
+        prepared: dict[str, tuple[str, dict[str, Any], bytes | None] | str] = {}
+        executor = self._get_executor()
+        in_flight: dict[Future, BatchItemRow] = {}
+        pending = list(items)
+        while pending or in_flight:
+            if self._is_cancelled(batch_id):
+                for fut in in_flight:
+                    fut.cancel()
+                return
+            while pending and len(in_flight) < self._window:
+                item = pending.pop(0)
+                if item.map_id not in prepared:
+                    prepared[item.map_id] = self._prepared_payload(item.map_id)
+                prep = prepared[item.map_id]
+                if isinstance(prep, str):
+                    self.store.record_item(item.id, "failed", {"error": prep})
+                    continue
+                key, map_json, payload = prep
+                q = item.query_json
+                fut = executor.submit(
+                    worker.plan_task, key, map_json, payload, q["start"], q["goal"], options
+                )
+                in_flight[fut] = item
+            if not in_flight:
+                continue
+            done, _ = wait(list(in_flight), timeout=1.0, return_when=FIRST_COMPLETED)
+            for fut in done:
+                item = in_flight.pop(fut)
+                self._record(item, fut)
+
+    def _record(self, item: BatchItemRow, fut: Future) -> None:
+        exc = fut.exception()
+        if isinstance(exc, BrokenProcessPool):
+            raise exc
+        if exc is not None:
+            log.error("batch item %s failed: %r", item.id, exc)
+            self.store.record_item(item.id, "failed", {"error": "internal error in the planner"})
+            return
+        out = fut.result()
+        if "error" in out:
+            err = out["error"]
+            if err.get("kind") == "query":
+                # An invalid query is a result of the batch (it tells about the map), not a failure.
+                result = {
+                    "status": "invalid_query",
+                    "reason": err.get("reason"),
+                    "detail": err.get("detail"),
+                    "candidates": [],
+                }
+                self.store.record_item(item.id, "done", result)
+            else:
+                self.store.record_item(item.id, "failed", {"error": err.get("detail")})
+            return
+        self.store.record_item(item.id, "done", out["result"])
+
+    def _finish(self, batch_id: str) -> None:
+        from planner.batch import aggregate
+
+        by_map: dict[str, list[dict[str, Any]]] = defaultdict(list)
+        failed: dict[str, int] = defaultdict(int)
+        for item in self.store.iter_batch_items(batch_id):
+            if item.status == "done" and item.result_json is not None:
+                by_map[item.map_id].append(item.result_json)
+            else:
+                failed[item.map_id] += 1
+        f_safe = _f_safe_n()
+        aggregates = {}
+        for map_id in sorted(set(by_map) | set(failed)):
+            agg = aggregate(by_map.get(map_id, []), f_safe).to_dict()
+            agg["n_failed"] = failed.get(map_id, 0)
+            aggregates[map_id] = agg
+        self.store.set_batch_status(batch_id, "done", only_if=("running",), aggregates=aggregates)

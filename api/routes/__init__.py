@@ -1,0 +1,1 @@
+"""HTTP routers; every module here exposing ``router: fastapi.APIRouter`` is mounted by the app."""

@@ -1,0 +1,204 @@
+"""``/v1/batches``: many maps × many queries, run in the background; status, results, cancel."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query, Request, Response
+from fastapi.responses import StreamingResponse
+
+from api import worker
+from api.deps import ensure_prepared, require_map, service, store
+from api.problems import ProblemError, problem_responses
+from api.schemas import BatchCountsOut, BatchItemOut, BatchOut, BatchRequest, BatchResultsPage
+from api.store import BatchRow, dumps
+
+router = APIRouter(prefix="/v1/batches", tags=["batches"])
+
+NDJSON = "application/x-ndjson"
+
+
+def _status(request: Request, row: BatchRow) -> BatchOut:
+    counts = store(request).batch_counts(row.id)
+    return BatchOut(
+        id=row.id,
+        kind=row.kind,
+        status=row.status,  # type: ignore[arg-type]
+        progress=counts.finished / counts.total if counts.total else 1.0,
+        counts=BatchCountsOut(
+            total=counts.total, pending=counts.pending, done=counts.done, failed=counts.failed
+        ),
+        created_at=row.created_at,
+        updated_at=row.updated_at,
+        aggregates=row.aggregates_json,
+        error=row.error,
+    )
+
+
+def _require_batch(request: Request, batch_id: str) -> BatchRow:
+    row = store(request).get_batch(batch_id)
+    if row is None:
+        raise ProblemError(404, f"There is no batch with id {batch_id!r}.", kind="batch-not-found")
+    return row
+
+
+def _territory_geometry(territory_geojson: dict[str, Any]) -> Any:
+    import shapely.geometry
+
+    for feat in territory_geojson.get("features", ()):
+        if feat.get("properties", {}).get("role") == "territory":
+            return shapely.geometry.shape(feat["geometry"])
+    return None
+
+
+async def _queries_for_map(
+    request: Request, body: BatchRequest, map_id: str
+) -> list[dict[str, Any]]:
+    if body.queries is not None:
+        return [
+            {"start": q.start.model_dump(), "goal": q.goal.model_dump(), "label": f"query-{i}"}
+            for i, q in enumerate(body.queries)
+        ]
+    if body.random is not None:
+        from planner.batch import random_queries
+
+        row = require_map(request, map_id)
+        _, _, territory, _ = await ensure_prepared(request, row)
+        try:
+            qs = random_queries(_territory_geometry(territory), body.random.n, body.random.seed)
+        except ValueError as exc:
+            raise ProblemError(422, f"map {map_id}: {exc}", kind="invalid-batch") from None
+        return [q.to_dict() for q in qs]
+    assert body.scenario is not None
+    from planner.batch import scenario_queries_from_text
+
+    try:
+        qs = scenario_queries_from_text(
+            body.scenario.text, body.scenario.cell_size_m, limit=body.scenario.limit
+        )
+    except ValueError as exc:
+        raise ProblemError(
+            422, f"the scenario is not usable: {exc}", kind="invalid-batch"
+        ) from None
+    return [q.to_dict() for q in qs]
+
+
+@router.post(
+    "",
+    status_code=202,
+    response_model=BatchOut,
+    summary="Start a batch (plans over maps × queries, or graph qualification)",
+    responses={
+        202: {"headers": {"Location": {"schema": {"type": "string"}}}},
+        **problem_responses(404, 413, 422, 504),
+    },
+)
+async def create_batch(request: Request, response: Response, body: BatchRequest) -> BatchOut:
+    settings = service(request).settings
+    for map_id in body.maps:
+        require_map(request, map_id)
+    try:
+        worker.plan_options(body.options)
+    except ValueError as exc:
+        raise ProblemError(422, str(exc), kind="invalid-options") from None
+    items: list[tuple[str, dict[str, Any]]] = []
+    sources = sum(x is not None for x in (body.queries, body.random, body.scenario))
+    if sources != 1:
+        raise ProblemError(
+            422,
+            "give exactly one query source: 'queries' (explicit), 'random' {n, seed} or "
+            "'scenario' {text, cell_size_m}",
+            kind="invalid-batch",
+        )
+    for map_id in dict.fromkeys(body.maps):
+        for q in await _queries_for_map(request, body, map_id):
+            items.append((map_id, q))
+            if len(items) > settings.max_batch_queries:
+                raise ProblemError(
+                    422,
+                    f"the batch expands to more than {settings.max_batch_queries} queries "
+                    "(OMNIPLAN_MAX_BATCH_QUERIES); split it",
+                    kind="batch-too-large",
+                )
+    spec = body.model_dump(mode="json")
+    if spec.get("scenario"):
+        spec["scenario"]["text"] = f"<{len(body.scenario.text)} characters>"  # type: ignore[union-attr]
+    row = store(request).add_batch(spec, items, kind=body.kind)
+    service(request).batches.submit(row.id)
+    response.headers["Location"] = f"/v1/batches/{row.id}"
+    return _status(request, row)
+
+
+@router.get(
+    "/{batch_id}",
+    response_model=BatchOut,
+    summary="Batch status, progress and counts",
+    responses=problem_responses(404),
+)
+def get_batch(request: Request, batch_id: str) -> BatchOut:
+    return _status(request, _require_batch(request, batch_id))
+
+
+def _item(row: Any) -> dict[str, Any]:
+    return {
+        "seq": row.seq,
+        "map_id": row.map_id,
+        "status": row.status,
+        "query": row.query_json,
+        "result": row.result_json,
+    }
+
+
+@router.get(
+    "/{batch_id}/results",
+    response_model=BatchResultsPage,
+    summary="Finished batch items, in query order (paged, or NDJSON with Accept)",
+    responses={
+        200: {
+            "content": {
+                NDJSON: {"schema": {"type": "string", "description": "one BatchItemOut per line"}}
+            }
+        },
+        **problem_responses(404),
+    },
+)
+def get_results(
+    request: Request,
+    batch_id: str,
+    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+    limit: Annotated[int, Query(ge=1, le=10_000)] = 100,
+) -> Any:
+    _require_batch(request, batch_id)
+    st = store(request)
+    if NDJSON in request.headers.get("accept", ""):
+
+        def lines() -> Iterator[bytes]:
+            for row in st.iter_batch_items(batch_id):
+                yield (dumps(_item(row)) + "\n").encode()
+
+        return StreamingResponse(lines(), media_type=NDJSON)
+    limit = min(limit, service(request).settings.max_page_size)
+    rows = st.batch_items(batch_id, offset=offset, limit=limit)
+    counts = st.batch_counts(batch_id)
+    total = counts.finished
+    nxt = offset + len(rows)
+    return BatchResultsPage(
+        items=[BatchItemOut(**_item(r)) for r in rows],
+        offset=offset,
+        limit=limit,
+        total=total,
+        next_offset=nxt if nxt < total else None,
+    )
+
+
+@router.delete(
+    "/{batch_id}",
+    response_model=BatchOut,
+    summary="Cancel a batch (finished items are kept)",
+    responses=problem_responses(404),
+)
+def cancel_batch(request: Request, batch_id: str) -> BatchOut:
+    _require_batch(request, batch_id)
+    service(request).batches.cancel(batch_id)
+    return _status(request, _require_batch(request, batch_id))

@@ -1,0 +1,220 @@
+"""``/v1/maps``: upload (JSON, GeoJSON, multipart ROS or Moving AI), read, territory, graph."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Query, Request, Response
+from starlette.datastructures import UploadFile
+
+from api import worker
+from api.deps import ensure_prepared, map_problem, require_map, run_with_deadline, store
+from api.problems import ProblemError, problem_responses
+from api.schemas import FeatureCollection, MapCreated, MapInfo, MapList
+from api.store import MapRow
+
+router = APIRouter(prefix="/v1/maps", tags=["maps"])
+
+_JSON_TYPES = ("application/json", "application/geo+json")
+_MAX_UPLOAD_FILES = 3
+
+_MAP_BODY_DOC: dict[str, Any] = {
+    "requestBody": {
+        "required": True,
+        "description": (
+            "A GeoJSON FeatureCollection (each feature's properties.role is boundary, obstacle "
+            "or marker; coordinates in metres in the map frame) or the own JSON format; or a "
+            "multipart upload: `file` (.json/.geojson, or a Moving AI .map with `cell_size_m`), "
+            "or `yaml` + `image` (ROS map_server .yaml with its .pgm/.png)."
+        ),
+        "content": {
+            "application/json": {"schema": {"type": "object"}},
+            "application/geo+json": {"schema": {"type": "object"}},
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "properties": {
+                        "file": {"type": "string", "format": "binary"},
+                        "yaml": {"type": "string", "format": "binary"},
+                        "image": {"type": "string", "format": "binary"},
+                        "cell_size_m": {"type": "number", "exclusiveMinimum": 0},
+                        "name": {"type": "string", "maxLength": 200},
+                        "unknown_is_free": {"type": "boolean"},
+                    },
+                }
+            },
+        },
+    }
+}
+
+
+def _suffix(upload: UploadFile, allowed: tuple[str, ...]) -> str:
+    # Only the suffix of a client's file name is used, and only from a fixed list.
+    name = (upload.filename or "").lower()
+    for suffix in allowed:
+        if name.endswith(suffix):
+            return suffix
+    raise map_problem(
+        f"uploaded file {upload.filename!r} has an unsupported type; expected one of "
+        + ", ".join(allowed)
+    )
+
+
+async def _read_upload(form: Any) -> tuple[dict[str, bytes], float | None, str | None, bool]:
+    files: dict[str, bytes] = {}
+    for field, allowed in (
+        ("file", (".json", ".geojson", ".map")),
+        ("yaml", (".yaml", ".yml")),
+        ("image", (".pgm", ".png")),
+    ):
+        value = form.get(field)
+        if value is None:
+            continue
+        if not isinstance(value, UploadFile):
+            raise map_problem(f"multipart field {field!r} must be a file")
+        files[_suffix(value, allowed)] = await value.read()
+    if not files:
+        raise map_problem("the multipart upload has no 'file' or 'yaml' + 'image' part")
+    cell = form.get("cell_size_m")
+    cell_size_m = None
+    if cell is not None:
+        try:
+            cell_size_m = float(str(cell))
+        except ValueError:
+            raise map_problem("cell_size_m must be a number of metres") from None
+        if not (math.isfinite(cell_size_m) and 0 < cell_size_m <= 100):
+            raise map_problem("cell_size_m must be a positive number of metres ≤ 100")
+    name = form.get("name")
+    if name is not None:
+        name = str(name)[:200]
+    unknown = str(form.get("unknown_is_free", "false")).lower() in ("1", "true", "yes", "on")
+    return files, cell_size_m, name, unknown
+
+
+def _info(row: MapRow) -> MapInfo:
+    from planner.maps import map_from_dict, map_to_geojson
+
+    m = map_from_dict(row.map_json)
+    return MapInfo(
+        id=row.id,
+        name=row.name,
+        content_hash=row.content_hash,
+        source_format=row.source_format,
+        created_at=row.created_at,
+        bounds_m=[float(v) for v in m.boundary.bounds],
+        n_obstacles=len(m.obstacles),
+        n_markers=len(m.markers),
+        map=map_to_geojson(m),
+    )
+
+
+@router.post(
+    "",
+    status_code=201,
+    response_model=MapCreated,
+    summary="Store a map",
+    openapi_extra=_MAP_BODY_DOC,
+    responses={
+        201: {"headers": {"Location": {"schema": {"type": "string"}}}},
+        **problem_responses(400, 413, 415, 422, 504),
+    },
+)
+async def create_map(request: Request, response: Response) -> MapCreated:
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if ctype in _JSON_TYPES or ctype.endswith("+json"):
+        body = await request.body()
+        if not body:
+            raise map_problem("the request body is empty; send a GeoJSON FeatureCollection")
+        out = await run_with_deadline(request, worker.ingest_json, body)
+    elif ctype == "multipart/form-data":
+        try:
+            form = await request.form(max_files=_MAX_UPLOAD_FILES, max_fields=10)
+        except ProblemError:
+            raise
+        except Exception as exc:
+            if getattr(exc, "status_code", None) == 413:
+                raise
+            raise ProblemError(
+                400, "the multipart body could not be parsed", kind="bad-multipart"
+            ) from None
+        async with form:
+            files, cell_size_m, name, unknown = await _read_upload(form)
+        out = await run_with_deadline(
+            request, worker.ingest_upload, files, cell_size_m, name, unknown
+        )
+    else:
+        raise ProblemError(
+            415,
+            f"unsupported content type {ctype or '(none)'!r}; send application/json, "
+            "application/geo+json or multipart/form-data",
+            kind="unsupported-media-type",
+        )
+    if "error" in out:
+        raise map_problem(out["error"]["detail"])
+    rec = out["map"]
+    row = store(request).add_map(
+        rec["name"], rec["content_hash"], rec["source_format"], rec["map_json"]
+    )
+    response.headers["Location"] = f"/v1/maps/{row.id}"
+    return MapCreated(id=row.id, name=row.name, content_hash=row.content_hash)
+
+
+@router.get("", response_model=MapList, summary="List stored maps")
+def list_maps(
+    request: Request,
+    offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+) -> MapList:
+    st = store(request)
+    return MapList(
+        items=[_info(r) for r in st.list_maps(limit=limit, offset=offset)], total=st.count_maps()
+    )
+
+
+@router.get(
+    "/{map_id}",
+    response_model=MapInfo,
+    summary="A stored map, with its GeoJSON",
+    responses=problem_responses(404),
+)
+def get_map(row: Annotated[MapRow, Depends(require_map)]) -> MapInfo:
+    return _info(row)
+
+
+@router.get(
+    "/{map_id}/territory",
+    response_model=FeatureCollection,
+    summary="Useful territory and E-zone as GeoJSON (metres, map frame)",
+    responses=problem_responses(404, 422, 504),
+)
+async def get_territory(
+    request: Request, row: Annotated[MapRow, Depends(require_map)]
+) -> dict[str, Any]:
+    _, _, territory, _ = await ensure_prepared(request, row)
+    return territory
+
+
+@router.get(
+    "/{map_id}/graph",
+    response_model=FeatureCollection,
+    summary="Weighted skeleton graph as GeoJSON (metres, map frame)",
+    responses=problem_responses(404, 422, 504),
+)
+async def get_graph(
+    request: Request, row: Annotated[MapRow, Depends(require_map)]
+) -> dict[str, Any]:
+    _, _, _, graph = await ensure_prepared(request, row)
+    return graph
+
+
+@router.delete(
+    "/{map_id}",
+    status_code=204,
+    summary="Delete a map with its cached territory, graph and plans",
+    responses=problem_responses(404),
+)
+def delete_map(request: Request, map_id: str) -> Response:
+    if not store(request).delete_map(map_id):
+        raise ProblemError(404, f"There is no map with id {map_id!r}.", kind="map-not-found")
+    return Response(status_code=204)

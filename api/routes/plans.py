@@ -1,0 +1,79 @@
+"""``POST /v1/maps/{id}/plans`` (plan a query on a stored map) and ``GET /v1/plans/{id}``."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Request, Response
+
+from api import worker
+from api.deps import ensure_prepared, map_problem, require_map, run_with_deadline, store
+from api.problems import ProblemError, problem_responses
+from api.schemas import PlanOut, PlanRequest
+from api.store import MapRow, PlanRow
+
+router = APIRouter(tags=["plans"])
+
+
+def _out(row: PlanRow) -> dict[str, Any]:
+    return {**row.result_json, "id": row.id, "map_id": row.map_id}
+
+
+@router.post(
+    "/v1/maps/{map_id}/plans",
+    response_model=PlanOut,
+    summary="Plan the fastest safe path between two poses",
+    description=(
+        "Answers 200 with the PlanResult also when no path exists (`no_path`) or no speed is "
+        "safe (`no_safe_speed`); a start or goal outside the useful territory is a 422 problem "
+        "naming the reason and the nearest valid point."
+    ),
+    responses={
+        200: {"headers": {"Location": {"schema": {"type": "string"}}}},
+        **problem_responses(404, 413, 422, 504),
+    },
+)
+async def create_plan(
+    request: Request,
+    response: Response,
+    body: PlanRequest,
+    row: Annotated[MapRow, Depends(require_map)],
+) -> dict[str, Any]:
+    try:
+        worker.plan_options(body.options)
+    except ValueError as exc:
+        raise ProblemError(422, str(exc), kind="invalid-options") from None
+    key, payload, _, _ = await ensure_prepared(request, row)
+    start, goal = body.start.model_dump(), body.goal.model_dump()
+    out = await run_with_deadline(
+        request, worker.plan_task, key, row.map_json, payload, start, goal, body.options
+    )
+    if "error" in out:
+        err = out["error"]
+        if err["kind"] == "query":
+            raise ProblemError(
+                422,
+                err["detail"],
+                kind="invalid-query",
+                reason=err.get("reason"),
+                nearest_valid=err.get("nearest_valid"),
+            )
+        if err["kind"] == "options":
+            raise ProblemError(422, err["detail"], kind="invalid-options")
+        raise map_problem(err["detail"])
+    plan = store(request).add_plan(row.id, body.model_dump(), out["result"])
+    response.headers["Location"] = f"/v1/plans/{plan.id}"
+    return _out(plan)
+
+
+@router.get(
+    "/v1/plans/{plan_id}",
+    response_model=PlanOut,
+    summary="A stored plan result",
+    responses=problem_responses(404),
+)
+def get_plan(request: Request, plan_id: str) -> dict[str, Any]:
+    row = store(request).get_plan(plan_id)
+    if row is None:
+        raise ProblemError(404, f"There is no plan with id {plan_id!r}.", kind="plan-not-found")
+    return _out(row)

@@ -1,0 +1,274 @@
+"""Domain calls that run in worker processes (local pool or Dask workers).
+
+Every function here takes and returns plain, picklable data (dicts, bytes, floats) so it can cross
+a process boundary; domain exceptions a user caused are returned as ``{"error": {...}}`` rather
+than raised, because custom exception attributes do not survive pickling reliably.
+
+Each worker process keeps a small cache of prepared maps (territory + weighted skeleton) keyed by
+the content hash of map + vehicle + localisation settings, so repeated queries on one map pay only
+the per-query work.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import pickle
+import time
+from collections import OrderedDict
+from dataclasses import fields, is_dataclass
+from typing import Any
+
+_CACHE_SIZE = 16
+_prepared_cache: OrderedDict[str, Any] = OrderedDict()
+
+
+def _error(kind: str, detail: str, **extra: Any) -> dict[str, Any]:
+    return {"error": {"kind": kind, "detail": detail, **extra}}
+
+
+def parse_map(obj: dict[str, Any]) -> Any:
+    """A ``planner.maps.Map`` from own JSON or GeoJSON (raises ``MapError``)."""
+    from planner.maps import map_from_dict
+
+    return map_from_dict(obj)
+
+
+def prepared_key(map_hash: str) -> str:
+    """Cache key of the per-map work: map content + vehicle + localisation settings."""
+    from dynamics import Vehicle
+
+    # The map's own localisation demands are part of its content hash already.
+    text = f"{map_hash}|{Vehicle()!r}"
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def plan_options(options: dict[str, Any]) -> Any:
+    """``planner.plan.PlanOptions`` from a dict of its field names (ValueError on unknown names)."""
+    from planner.plan import PlanOptions
+
+    allowed = {f.name for f in fields(PlanOptions)} if is_dataclass(PlanOptions) else set()
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise ValueError(
+            f"unknown plan option(s) {', '.join(unknown)}; accepted: {', '.join(sorted(allowed))}"
+        )
+    try:
+        return PlanOptions(**options)
+    except TypeError as exc:
+        raise ValueError(f"invalid plan options: {exc}") from exc
+
+
+def territory_geojson(territory: Any) -> dict[str, Any]:
+    """The useful territory and the E-zone as a GeoJSON FeatureCollection (metres, map frame)."""
+    import shapely
+
+    feats = []
+    for role, geom in (("territory", territory.geometry), ("ezone", territory.ezone)):
+        if geom is None or shapely.is_empty(geom):
+            continue
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"role": role, "area_m2": float(shapely.area(geom))},
+                "geometry": shapely.geometry.mapping(geom),
+            }
+        )
+    return {
+        "type": "FeatureCollection",
+        "properties": {
+            "area_m2": float(territory.area_m2),
+            "n_components": int(territory.n_components),
+            "narrowest_passage_m": float(territory.narrowest_passage_m),
+            "swept_radius_m": float(territory.swept_radius_m),
+        },
+        "features": feats,
+    }
+
+
+def _remember(key: str, prepared: Any) -> None:
+    _prepared_cache[key] = prepared
+    _prepared_cache.move_to_end(key)
+    while len(_prepared_cache) > _CACHE_SIZE:
+        _prepared_cache.popitem(last=False)
+
+
+def _prepared(key: str, map_json: dict[str, Any], payload: bytes | None) -> tuple[Any, bool]:
+    """The prepared map for ``key``: from this process's cache, the stored payload, or computed.
+
+    Returns (prepared, computed_here).
+    """
+    if key in _prepared_cache:
+        _prepared_cache.move_to_end(key)
+        return _prepared_cache[key], False
+    if payload is not None:
+        # The payload was pickled by this service and read back from its own database.
+        prepared = pickle.loads(payload)  # noqa: S301
+        _remember(key, prepared)
+        return prepared, False
+    from planner.plan import prepare_map
+
+    from dynamics import Vehicle
+    from planner.maps import LocalisationSettings
+
+    m = parse_map(map_json)
+    prepared = prepare_map(m, Vehicle(), m.localisation or LocalisationSettings())
+    _remember(key, prepared)
+    return prepared, True
+
+
+def prepared_record(prepared: Any) -> dict[str, Any]:
+    """What the store keeps for a prepared map: pickle + territory and graph GeoJSON."""
+    from planner.skeleton import graph_to_geojson
+
+    return {
+        "payload": pickle.dumps(prepared, protocol=pickle.HIGHEST_PROTOCOL),
+        "territory_geojson": territory_geojson(prepared.territory),
+        "graph_geojson": graph_to_geojson(prepared.graph),
+    }
+
+
+def prepare_task(key: str, map_json: dict[str, Any]) -> dict[str, Any]:
+    """Compute (or fetch) the prepared map and return its storable record."""
+    from planner.maps import MapError
+
+    try:
+        prepared, _ = _prepared(key, map_json, None)
+    except MapError as exc:
+        return _error("map", str(exc))
+    return {"prepared": prepared_record(prepared)}
+
+
+def plan_task(
+    key: str,
+    map_json: dict[str, Any],
+    payload: bytes | None,
+    start: dict[str, float],
+    goal: dict[str, float],
+    options: dict[str, Any],
+) -> dict[str, Any]:
+    """Plan one query; ``{"result": PlanResult dict, "prepared": record | None}`` or an error."""
+    from planner.routes import Pose, QueryError
+
+    from planner.maps import MapError
+
+    t0 = time.perf_counter()
+    try:
+        opts = plan_options(options)
+        prepared, computed = _prepared(key, map_json, payload)
+    except MapError as exc:
+        return _error("map", str(exc))
+    except ValueError as exc:
+        return _error("options", str(exc))
+    from planner.plan import plan_prepared
+
+    try:
+        result = plan_prepared(
+            prepared,
+            Pose(start["x"], start["y"], start.get("yaw", 0.0)),
+            Pose(goal["x"], goal["y"], goal.get("yaw", 0.0)),
+            opts,
+        )
+    except QueryError as exc:
+        nearest = getattr(exc, "nearest_valid", None)
+        return _error(
+            "query",
+            str(exc),
+            reason=str(getattr(exc, "reason", "invalid_query")),
+            nearest_valid=[float(nearest[0]), float(nearest[1])] if nearest is not None else None,
+        )
+    out = result.to_dict()
+    out.setdefault("compute_time_s", time.perf_counter() - t0)
+    return {"result": out, "prepared": prepared_record(prepared) if computed else None}
+
+
+#: Upload file suffixes accepted by ``ingest_upload`` (anything else is refused, never trusted).
+UPLOAD_SUFFIXES = (".json", ".geojson", ".map", ".yaml", ".yml", ".pgm", ".png")
+
+
+def _map_record(m: Any, source_format: str) -> dict[str, Any]:
+    from planner.maps import map_content_hash, map_to_json
+
+    return {
+        "map": {
+            "name": m.name,
+            "content_hash": map_content_hash(m),
+            "source_format": source_format,
+            "map_json": map_to_json(m),
+        }
+    }
+
+
+def ingest_json(data: bytes) -> dict[str, Any]:
+    """Parse an own-JSON or GeoJSON map body → storable record, or a map error."""
+    from planner.maps import MapError, map_from_json_bytes
+
+    try:
+        m = map_from_json_bytes(data)
+        fmt = "geojson" if b'"FeatureCollection"' in data[:4096] else "json"
+        return _map_record(m, fmt)
+    except MapError as exc:
+        return _error("map", str(exc))
+
+
+def ingest_upload(
+    files: dict[str, bytes],
+    cell_size_m: float | None,
+    name: str | None,
+    unknown_is_free: bool,
+) -> dict[str, Any]:
+    """Parse uploaded map files (``{suffix: bytes}``) → storable record, or a map error.
+
+    One of: ``.json``/``.geojson``; ``.map`` (Moving AI, needs ``cell_size_m``); ``.yaml`` with
+    ``.pgm`` or ``.png`` (ROS map_server). Files are written to a private temporary directory
+    under fixed names, and a ROS YAML's ``image`` entry is rewritten to the uploaded image, so no
+    uploaded name ever reaches the file system.
+    """
+    import tempfile
+    from dataclasses import replace
+    from pathlib import Path
+
+    import yaml
+
+    from planner.maps import MapError, load_map
+
+    try:
+        with tempfile.TemporaryDirectory(prefix="omniplan-upload-") as tmp:
+            d = Path(tmp)
+            if ".yaml" in files or ".yml" in files:
+                images = [s for s in (".pgm", ".png") if s in files]
+                if len(images) != 1:
+                    return _error("map", "a ROS map upload needs the YAML and one .pgm or .png")
+                try:
+                    meta = yaml.safe_load(files.get(".yaml", files.get(".yml", b"")))
+                except yaml.YAMLError as exc:
+                    return _error("map", f"the ROS YAML is not valid YAML: {exc}")
+                if not isinstance(meta, dict):
+                    return _error("map", "the ROS YAML must be a mapping with image, resolution…")
+                meta["image"] = "image" + images[0]
+                (d / ("image" + images[0])).write_bytes(files[images[0]])
+                path = d / "map.yaml"
+                path.write_text(yaml.safe_dump(meta))
+                fmt = "ros"
+            elif ".map" in files:
+                if cell_size_m is None:
+                    return _error("map", "a Moving AI .map upload needs cell_size_m (metres)")
+                path = d / "upload.map"
+                path.write_bytes(files[".map"])
+                fmt = "movingai"
+            else:
+                suffix = ".geojson" if ".geojson" in files else ".json"
+                if suffix not in files:
+                    return _error(
+                        "map",
+                        "upload a .json/.geojson map, a Moving AI .map with cell_size_m, "
+                        "or a ROS .yaml with its .pgm/.png image",
+                    )
+                path = d / ("upload" + suffix)
+                path.write_bytes(files[suffix])
+                fmt = suffix[1:]
+            m = load_map(path, cell_size_m=cell_size_m, unknown_is_free=unknown_is_free)
+            if name:
+                m = replace(m, name=name)
+            return _map_record(m, fmt)
+    except MapError as exc:
+        return _error("map", str(exc))

@@ -1,0 +1,298 @@
+"""Batch map evaluation: many maps × many queries → per-query results and per-map aggregates.
+
+Pure: the caller hands prepared maps (``planner.plan.prepare_map``) and queries; work fans out
+through any ``concurrent.futures.Executor`` (a local process pool, or a Dask client's
+``get_executor()``), so one code path serves both. Queries come from an explicit list, a Moving AI
+``.scen`` (``planner.maps.load_scenarios``), or ``n`` random valid pairs drawn with a seed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Executor, as_completed
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import shapely
+
+from planner.routes import Pose, QueryError
+
+#: Percentiles of the duration reported per map.
+DURATION_PERCENTILES = (50, 90, 95)
+
+
+@dataclass(frozen=True)
+class BatchQuery:
+    """One start/goal query (poses of the mass centre, metres and radians, map frame)."""
+
+    start: Pose
+    goal: Pose
+    label: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "start": {"x": self.start.x_m, "y": self.start.y_m, "yaw": self.start.yaw_rad},
+            "goal": {"x": self.goal.x_m, "y": self.goal.y_m, "yaw": self.goal.yaw_rad},
+            "label": self.label,
+        }
+
+    @classmethod
+    def from_dict(cls, obj: Mapping[str, Any]) -> BatchQuery:
+        s, g = obj["start"], obj["goal"]
+        return cls(
+            Pose(float(s["x"]), float(s["y"]), float(s.get("yaw", 0.0))),
+            Pose(float(g["x"]), float(g["y"]), float(g.get("yaw", 0.0))),
+            str(obj.get("label", "")),
+        )
+
+
+def random_queries(
+    territory_geometry: shapely.Geometry,
+    n: int,
+    seed: int,
+    min_separation_m: float = 0.0,
+    max_draws: int = 100_000,
+) -> tuple[BatchQuery, ...]:
+    """``n`` start/goal pairs drawn uniformly inside the territory, reproducible by ``seed``.
+
+    Start and goal lie in the same connected component (a pair across components would test
+    nothing but the component check) and at least ``min_separation_m`` apart; yaws are uniform
+    in [-π, π). Raises ValueError when the territory is empty or too few valid pairs exist.
+    """
+    if n < 0:
+        raise ValueError(f"the number of random queries must be ≥ 0, got {n}")
+    if territory_geometry is None or shapely.is_empty(territory_geometry):
+        raise ValueError("the map has no useful territory, so no valid random query exists")
+    parts = list(shapely.get_parts(territory_geometry))
+    areas = shapely.area(parts)
+    rng = np.random.default_rng(seed)
+    out: list[BatchQuery] = []
+    draws = 0
+    while len(out) < n:
+        if draws >= max_draws:
+            raise ValueError(
+                f"found only {len(out)} of {n} valid random pairs in {max_draws} draws; "
+                "lower n or min_separation_m"
+            )
+        # Components are chosen in proportion to area, so points are uniform over the territory.
+        part = parts[rng.choice(len(parts), p=areas / areas.sum())]
+        xmin, ymin, xmax, ymax = shapely.bounds(part)
+        batch = 64
+        pts = rng.uniform((xmin, ymin), (xmax, ymax), size=(batch, 2))
+        draws += batch
+        pts = pts[shapely.contains_xy(part, pts[:, 0], pts[:, 1])]
+        for a, b in zip(pts[0::2], pts[1::2], strict=False):
+            if len(out) == n:
+                break
+            if math.dist(a, b) < min_separation_m:
+                continue
+            yaw_a, yaw_b = rng.uniform(-math.pi, math.pi, size=2)
+            out.append(
+                BatchQuery(
+                    Pose(float(a[0]), float(a[1]), float(yaw_a)),
+                    Pose(float(b[0]), float(b[1]), float(yaw_b)),
+                    label=f"random-{seed}-{len(out)}",
+                )
+            )
+    return tuple(out)
+
+
+def scenario_queries_from_text(
+    text: str, cell_size_m: float, limit: int | None = None
+) -> tuple[BatchQuery, ...]:
+    """Queries of a Moving AI ``.scen`` file's text; cells of ``cell_size_m`` metres.
+
+    Rows are ``bucket map W H start_x start_y goal_x goal_y optimal_length`` with x the column
+    and y the row, 0-based, row 0 at the top of the map. Poses are the cell centres in the map
+    frame of the Moving AI loader (origin at the lower-left corner of the grid, y up):
+    ``x_m = (col + 0.5) · cell``, ``y_m = (H − row − 0.5) · cell``; yaw 0. Raises ValueError
+    naming the first bad line.
+    """
+    if not (math.isfinite(cell_size_m) and cell_size_m > 0):
+        raise ValueError(f"cell_size_m must be a positive number of metres, got {cell_size_m}")
+    out: list[BatchQuery] = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        fields_ = line.split()
+        if not fields_ or (lineno == 1 and fields_[0].lower() == "version"):
+            continue
+        if len(fields_) != 9:
+            raise ValueError(
+                f"line {lineno}: expected 9 fields (bucket map W H sx sy gx gy length), "
+                f"got {len(fields_)}"
+            )
+        try:
+            _w, h, sx, sy, gx, gy = (int(v) for v in fields_[2:8])
+        except ValueError:
+            raise ValueError(f"line {lineno}: W H sx sy gx gy must be integers") from None
+        if h <= 0 or min(sx, sy, gx, gy) < 0 or max(sy, gy) >= h or max(sx, gx) >= _w:
+            raise ValueError(f"line {lineno}: start/goal cells lie outside the {_w}×{h} grid")
+
+        def pose(col: int, row: int, h: int = h) -> Pose:
+            return Pose((col + 0.5) * cell_size_m, (h - row - 0.5) * cell_size_m, 0.0)
+
+        out.append(BatchQuery(pose(sx, sy), pose(gx, gy), label=f"scen-{lineno}"))
+        if limit is not None and len(out) >= limit:
+            break
+    if not out:
+        raise ValueError("the scenario holds no queries")
+    return tuple(out)
+
+
+def run_query(prepared: Any, query: BatchQuery, options: Any) -> dict[str, Any]:
+    """Plan one query on a prepared map → the ``PlanResult`` dict.
+
+    A query invalid in itself (start/goal outside the territory) is a result of the batch, not a
+    failure of it: it comes back as ``status="invalid_query"`` with the reason.
+    """
+    from planner.plan import plan_prepared
+
+    try:
+        return plan_prepared(prepared, query.start, query.goal, options).to_dict()
+    except QueryError as exc:
+        return {
+            "status": "invalid_query",
+            "reason": str(getattr(exc, "reason", "invalid_query")),
+            "detail": str(exc),
+            "candidates": [],
+        }
+
+
+def candidate_rejection(candidate: Mapping[str, Any]) -> str | None:
+    """Why a candidate of a PlanResult lost, or None for the chosen / an unrejected one."""
+    if candidate.get("chosen") or candidate.get("selected"):
+        return None
+    for key in ("rejected_reason", "rejection", "reason", "why_lost", "verdict"):
+        value = candidate.get(key)
+        if isinstance(value, str) and value and value not in ("ok", "chosen", "selected"):
+            return value
+    return None
+
+
+@dataclass(frozen=True)
+class MapAggregate:
+    """Figures of one map over its queries (durations s, forces N).
+
+    ``min_fz_margin_n`` is the smallest (min vertical force − F_safe) over the successful plans;
+    ``rejected_by_reason`` counts losing candidates by why they lost.
+    """
+
+    n_queries: int
+    n_ok: int
+    status_counts: dict[str, int]
+    success_rate: float
+    mean_duration_s: float | None
+    duration_percentiles_s: dict[str, float]
+    min_vertical_force_n: float | None
+    min_fz_margin_n: float | None
+    rejected_by_reason: dict[str, int] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "n_queries": self.n_queries,
+            "n_ok": self.n_ok,
+            "status_counts": dict(self.status_counts),
+            "success_rate": self.success_rate,
+            "mean_duration_s": self.mean_duration_s,
+            "duration_percentiles_s": dict(self.duration_percentiles_s),
+            "min_vertical_force_n": self.min_vertical_force_n,
+            "min_fz_margin_n": self.min_fz_margin_n,
+            "rejected_by_reason": dict(self.rejected_by_reason),
+        }
+
+
+def aggregate(results: Sequence[Mapping[str, Any]], f_safe_n: float) -> MapAggregate:
+    """Aggregate PlanResult dicts of one map (see ``MapAggregate``)."""
+    statuses = Counter(str(r.get("status", "error")) for r in results)
+    ok = [r for r in results if r.get("status") == "ok"]
+    durations = np.array([float(r["duration_s"]) for r in ok if r.get("duration_s") is not None])
+    forces = np.array(
+        [float(r["min_vertical_force_n"]) for r in ok if r.get("min_vertical_force_n") is not None]
+    )
+    rejected: Counter[str] = Counter()
+    for r in results:
+        for cand in r.get("candidates") or ():
+            reason = candidate_rejection(cand)
+            if reason is not None:
+                rejected[reason] += 1
+    n = len(results)
+    return MapAggregate(
+        n_queries=n,
+        n_ok=len(ok),
+        status_counts=dict(sorted(statuses.items())),
+        success_rate=len(ok) / n if n else 0.0,
+        mean_duration_s=float(durations.mean()) if durations.size else None,
+        duration_percentiles_s=(
+            {f"p{p}": float(np.percentile(durations, p)) for p in DURATION_PERCENTILES}
+            if durations.size
+            else {}
+        ),
+        min_vertical_force_n=float(forces.min()) if forces.size else None,
+        min_fz_margin_n=float(forces.min() - f_safe_n) if forces.size else None,
+        rejected_by_reason=dict(sorted(rejected.items())),
+    )
+
+
+@dataclass(frozen=True)
+class BatchReport:
+    """Per-query results ``results[map_key][i]`` (in query order) and per-map aggregates."""
+
+    results: dict[str, list[dict[str, Any]]]
+    aggregates: dict[str, MapAggregate]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "results": self.results,
+            "aggregates": {k: a.to_dict() for k, a in self.aggregates.items()},
+        }
+
+
+def run_batch(
+    prepared: Mapping[str, Any],
+    queries: Mapping[str, Sequence[BatchQuery]],
+    options: Any,
+    f_safe_n: float,
+    executor: Executor | None = None,
+    on_result: Callable[[str, int, dict[str, Any]], None] | None = None,
+) -> BatchReport:
+    """Plan every query of every map.
+
+    Args:
+        prepared: map key → prepared map.
+        queries: map key → its queries (keys must be a subset of ``prepared``'s).
+        options: ``PlanOptions`` for every query.
+        f_safe_n: the vehicle's F_safe (N) for the margin figure.
+        executor: where queries run; ``None`` runs them here, in order.
+        on_result: called as ``(map_key, index, result)`` when a result arrives (any order).
+    """
+    missing = sorted(set(queries) - set(prepared))
+    if missing:
+        raise ValueError(f"queries given for maps that were not prepared: {', '.join(missing)}")
+    results: dict[str, list[dict[str, Any] | None]] = {
+        k: [None] * len(q) for k, q in queries.items()
+    }
+
+    def deliver(key: str, i: int, res: dict[str, Any]) -> None:
+        results[key][i] = res
+        if on_result is not None:
+            on_result(key, i, res)
+
+    if executor is None:
+        for key, qs in queries.items():
+            for i, q in enumerate(qs):
+                deliver(key, i, run_query(prepared[key], q, options))
+    else:
+        futures = {
+            executor.submit(run_query, prepared[key], q, options): (key, i)
+            for key, qs in queries.items()
+            for i, q in enumerate(qs)
+        }
+        for fut in as_completed(futures):
+            key, i = futures[fut]
+            deliver(key, i, fut.result())
+    final = {k: [r for r in v if r is not None] for k, v in results.items()}
+    return BatchReport(
+        results=final, aggregates={k: aggregate(v, f_safe_n) for k, v in final.items()}
+    )
