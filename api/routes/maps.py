@@ -138,8 +138,10 @@ async def create_map(request: Request, response: Response) -> MapCreated:
             raise ProblemError(
                 400, "the multipart body could not be parsed", kind="bad-multipart"
             ) from None
-        async with form:
+        try:
             files, cell_size_m, name, unknown = await _read_upload(form)
+        finally:
+            await form.close()
         out = await run_with_deadline(
             request, worker.ingest_upload, files, cell_size_m, name, unknown
         )

@@ -1,0 +1,115 @@
+"""api.store: transactional records, SQLite pragmas, idempotent batch item results."""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from api.store import Store
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> Store:
+    s = Store(f"sqlite:///{tmp_path / 'db.sqlite3'}")
+    yield s
+    s.close()
+
+
+def test_sqlite_file_uses_wal_and_foreign_keys(tmp_path: Path, store: Store) -> None:
+    store.add_map("m", "h", "json", {"a": 1})
+    with store.engine.connect() as conn:
+        raw = conn.connection.dbapi_connection
+        assert raw.execute("PRAGMA journal_mode").fetchone()[0].lower() == "wal"
+        assert raw.execute("PRAGMA foreign_keys").fetchone()[0] == 1
+        assert raw.execute("PRAGMA busy_timeout").fetchone()[0] >= 1000
+    # An independent reader (the sqlite3 module, not SQLAlchemy) sees the committed row.
+    con = sqlite3.connect(tmp_path / "db.sqlite3")
+    assert con.execute("select name, content_hash from maps").fetchall() == [("m", "h")]
+    con.close()
+
+
+def test_map_round_trip_and_delete_cascades(store: Store) -> None:
+    row = store.add_map("warehouse", "abc", "geojson", {"boundary": [[0, 0], [1, 0], [1, 1]]})
+    got = store.get_map(row.id)
+    assert got is not None and got.map_json == {"boundary": [[0, 0], [1, 0], [1, 1]]}
+    store.put_prepared("k1", row.id, b"\x00pickle", {"type": "FeatureCollection"}, {"g": 1})
+    plan = store.add_plan(row.id, {"start": {}}, {"status": "ok", "duration_s": 3.5})
+    assert store.get_plan(plan.id).status == "ok"
+    assert store.count_maps() == 1
+    assert store.delete_map(row.id) is True
+    assert store.get_map(row.id) is None
+    # Foreign keys with ON DELETE CASCADE remove what belonged to the map.
+    assert store.get_prepared("k1") is None
+    assert store.get_plan(plan.id) is None
+    assert store.delete_map(row.id) is False
+
+
+def test_prepared_first_writer_wins(store: Store) -> None:
+    row = store.add_map("m", "h", "json", {})
+    store.put_prepared("k", row.id, b"first", {}, {})
+    store.put_prepared("k", row.id, b"second", {}, {})
+    assert store.get_prepared("k").payload == b"first"
+    assert store.set_qualification("k", b"qualified", {"edges": 3})
+    assert store.get_prepared("k").payload == b"qualified"
+    assert store.get_prepared("k").qualification == {"edges": 3}
+    assert not store.set_qualification("missing", b"", {})
+
+
+def test_batch_items_are_recorded_once(store: Store) -> None:
+    items = [("m1", {"i": i}) for i in range(5)]
+    batch = store.add_batch({"maps": ["m1"]}, items)
+    assert store.get_batch(batch.id).status == "queued"
+    assert [b.id for b in store.active_batches()] == [batch.id]
+    pending = store.pending_items(batch.id)
+    assert [p.seq for p in pending] == [0, 1, 2, 3, 4]
+    assert store.record_item(pending[1].id, "done", {"status": "ok"})
+    # A second delivery of the same result (e.g. after a restart) is refused, not duplicated.
+    assert not store.record_item(pending[1].id, "done", {"status": "ok"})
+    assert store.record_item(pending[3].id, "failed", {"error": "x"})
+    counts = store.batch_counts(batch.id)
+    assert (counts.total, counts.pending, counts.done, counts.failed) == (5, 3, 1, 1)
+    assert [r.seq for r in store.batch_items(batch.id)] == [1, 3]
+    assert [r.seq for r in store.iter_batch_items(batch.id, chunk=1)] == [1, 3]
+    assert [p.seq for p in store.pending_items(batch.id)] == [0, 2, 4]
+
+
+def test_batch_status_transitions_guarded(store: Store) -> None:
+    batch = store.add_batch({}, [])
+    assert store.set_batch_status(batch.id, "running", only_if=("queued",))
+    assert not store.set_batch_status(batch.id, "running", only_if=("queued",))
+    assert store.set_batch_status(batch.id, "cancelled", only_if=("queued", "running"))
+    # A cancelled batch is final: finishing it later must not resurrect it as done.
+    assert not store.set_batch_status(batch.id, "done", only_if=("running",))
+    assert store.get_batch(batch.id).status == "cancelled"
+    assert store.active_batches() == []
+
+
+def test_failed_transaction_leaves_nothing(store: Store) -> None:
+    # An item referring to a duplicate (batch, seq) breaks the unique constraint mid-insert: the
+    # whole batch insert rolls back, so no half-written batch is visible.
+    from sqlalchemy.exc import IntegrityError
+
+    from api.store import BatchItemRow, BatchRow
+
+    with pytest.raises(IntegrityError), store._sessions.begin() as s:
+        s.add(BatchRow(id="b" * 32, status="queued", spec_json={}, total=2))
+        s.flush()
+        s.add_all(
+            [
+                BatchItemRow(batch_id="b" * 32, seq=0, map_id="m", query_json={}),
+                BatchItemRow(batch_id="b" * 32, seq=0, map_id="m", query_json={}),
+            ]
+        )
+    assert store.get_batch("b" * 32) is None
+    assert store.batch_counts("b" * 32).total == 0
+
+
+def test_two_stores_share_one_file(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'shared.sqlite3'}"
+    a, b = Store(url), Store(url)
+    row = a.add_map("m", "h", "json", {})
+    assert b.get_map(row.id).name == "m"
+    a.close()
+    b.close()
