@@ -1,0 +1,126 @@
+"""``omniplan batch``: evaluate maps × queries on local processes or a Dask cluster."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+
+def _load_maps(paths: list[Path], example: bool, cell_size_m: float | None) -> dict[str, Any]:
+    from planner.maps import load_example, load_map
+
+    maps: dict[str, Any] = {}
+    if example:
+        maps["example"] = load_example()
+    for p in paths:
+        key = p.stem if p.stem not in maps else str(p)
+        maps[key] = load_map(p, cell_size_m=cell_size_m)
+    if not maps:
+        raise typer.BadParameter("give at least one MAP file or --example")
+    return maps
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("batch")
+    def batch(
+        maps: Annotated[list[Path] | None, typer.Argument(help="Map files (any format).")] = None,
+        example: Annotated[bool, typer.Option(help="Include the bundled example map.")] = False,
+        scen: Annotated[
+            Path | None, typer.Option(help="Moving AI .scen file with the queries.")
+        ] = None,
+        random: Annotated[
+            int, typer.Option(min=0, help="N random valid queries per map (without --scen).")
+        ] = 10,
+        seed: Annotated[int, typer.Option(min=0, help="Seed of the random queries.")] = 0,
+        limit: Annotated[
+            int | None, typer.Option(min=1, help="Use only the first N scenario rows.")
+        ] = None,
+        cell_size: Annotated[
+            float | None, typer.Option(min=0.0, help="Moving AI cell size (m).")
+        ] = None,
+        workers: Annotated[int, typer.Option(min=0, help="Local processes (0: in-line).")] = 2,
+        dask: Annotated[
+            str | None, typer.Option(help="Dask scheduler address (tcp://host:8786).")
+        ] = None,
+        as_json: Annotated[bool, typer.Option("--json", help="Print the full report.")] = False,
+    ) -> None:
+        """Plan many queries on many maps; report per-map success rate, durations, margins."""
+        from planner.plan import PlanOptions, prepare_map
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+        from rich.table import Table
+
+        from api.jobs import make_executor
+        from dynamics import Vehicle
+        from planner.batch import random_queries, run_batch, scenario_queries_from_text
+        from planner.maps import LocalisationSettings, MapError
+
+        console = Console(stderr=True)
+        vehicle = Vehicle()
+        try:
+            loaded = _load_maps(list(maps or []), example, cell_size)
+        except MapError as exc:
+            raise typer.BadParameter(str(exc)) from None
+        if scen is not None and cell_size is None:
+            raise typer.BadParameter("--scen needs --cell-size (metres per Moving AI cell)")
+        prepared = {}
+        queries = {}
+        with console.status("preparing maps (territory, skeleton, weights)…"):
+            for key, m in loaded.items():
+                prepared[key] = prepare_map(m, vehicle, m.localisation or LocalisationSettings())
+                if scen is not None:
+                    try:
+                        text = scen.read_text()
+                        queries[key] = scenario_queries_from_text(text, cell_size, limit=limit)
+                    except (OSError, ValueError) as exc:
+                        raise typer.BadParameter(f"{scen}: {exc}") from None
+                else:
+                    queries[key] = random_queries(prepared[key].territory.geometry, random, seed)
+        total = sum(len(q) for q in queries.values())
+        executor = make_executor(workers, dask) if (workers > 0 or dask) else None
+        progress = Progress(
+            "[progress.description]{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+        )
+        try:
+            with progress:
+                task = progress.add_task("planning", total=total)
+                report = run_batch(
+                    prepared,
+                    queries,
+                    PlanOptions(),
+                    vehicle.f_safe,
+                    executor=executor,
+                    on_result=lambda *_: progress.advance(task),
+                )
+        finally:
+            if executor is not None:
+                executor.shutdown()
+        if as_json:
+            typer.echo(json.dumps(report.to_dict(), default=float))
+            return
+        table = Table(title="batch results per map")
+        for col in ("map", "queries", "success", "mean s", "p50 s", "p95 s", "min Fz margin N"):
+            table.add_column(col)
+
+        def fmt(v: float | None) -> str:
+            return "—" if v is None else f"{v:.2f}"
+
+        for key, agg in report.aggregates.items():
+            pct = agg.duration_percentiles_s
+            table.add_row(
+                key,
+                str(agg.n_queries),
+                f"{100 * agg.success_rate:.0f} %",
+                fmt(agg.mean_duration_s),
+                fmt(pct.get("p50")),
+                fmt(pct.get("p95")),
+                fmt(agg.min_fz_margin_n),
+            )
+        Console().print(table)
