@@ -37,12 +37,16 @@ from planner import reachability
 from planner.heading import ArcLengthPath, Heading
 
 #: Fractions of each segment at which the profile is checked between grid points.
-DENSE_FRACTIONS = (0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875)
+DENSE_FRACTIONS = tuple(k / 16 for k in range(1, 16))
 _MAX_REFINE = 12
-#: Violation (N) below which a dense sample counts as admissible (float rounding of the solver).
-DENSE_TOL_N = 1e-6
+#: Slack (N) every dense sample must keep, covering the variation between neighbouring samples.
+DENSE_MARGIN_N = 0.02
+#: Relative slack of the squared rim speed on dense samples.
+DENSE_SPEED_MARGIN = 1e-4
+#: Largest spacing of the dense check samples (m).
+DENSE_SPACING_M = 0.005
 #: Slack (N) kept on every force limit so that float rounding never lands outside it.
-SOLVER_MARGIN_N = 1e-4
+SOLVER_MARGIN_N = 2.0 * DENSE_MARGIN_N
 
 
 class ProfileInfeasibleError(ValueError):
@@ -121,7 +125,16 @@ def _xmax(coef: Coefficients, vehicle: Vehicle, tau: np.ndarray) -> np.ndarray:
         xmax = np.where(
             peak > 0.0, vehicle.wheel_speed_max_mps**2 / np.where(peak > 0, peak, 1), np.inf
         )
-    return tau * xmax
+    return tau * xmax * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
+
+
+def _neighbour_change(values: np.ndarray) -> np.ndarray:
+    """Half the largest change to an adjacent sample along axis 1. Shape of ``values``."""
+    step = np.abs(np.diff(values, axis=1))
+    out = np.zeros_like(values)
+    out[:, 1:] = step
+    out[:, :-1] = np.maximum(out[:, :-1], step)
+    return 0.5 * out
 
 
 @dataclass(frozen=True)
@@ -274,16 +287,22 @@ def time_optimal_profile(
     xmax = _xmax(coef, vehicle, tau)
     delta = np.diff(s)
 
-    frac = np.array(DENSE_FRACTIONS)
+    # Dense samples at most DENSE_SPACING_M apart per segment, both ends included, each evaluated
+    # with the segment's own u (so the ends see the u on either side of a grid point).
+    per_seg = max(len(DENSE_FRACTIONS), int(math.ceil(float(np.max(delta)) / DENSE_SPACING_M)))
+    frac = np.linspace(0.0, 1.0, per_seg + 2)
     seg = np.repeat(np.arange(n - 1), frac.size)
-    s_dense = s[seg] + np.tile(frac, n - 1) * delta[seg]
+    s_dense = np.minimum(s[seg] + np.tile(frac, n - 1) * delta[seg], s[-1])
     dcoef = force_coefficients(path, heading, vehicle, s_dense)
     tau_seg = np.minimum(tau[seg], tau[seg + 1])
-    dA, dB, dG = _rows(dcoef, lim, tau_seg)
-    dxmax = _xmax(dcoef, vehicle, tau_seg)
+    dA = dcoef.a @ lim.matrix.T
+    dB = dcoef.b @ lim.matrix.T
+    dG = tau_seg[:, None] * (lim.bound[None, :] - dcoef.c @ lim.matrix.T)
+    dxmax = _xmax(dcoef, vehicle, tau_seg) / (1.0 - 2.0 * DENSE_SPEED_MARGIN)
+    shape = (n - 1, frac.size, -1)
 
     refinements = 0
-    for _ in range(_MAX_REFINE + 1):
+    for attempt in range(_MAX_REFINE + 1):
         x, u, _hi, failed = reachability.solve(A, B, G, xmax, delta)
         if failed >= 0:
             raise ProfileInfeasibleError(
@@ -292,25 +311,34 @@ def time_optimal_profile(
             )
         x_d = x[seg] + 2.0 * u[seg] * (s_dense - s[seg])
         margin = dG - dA * u[seg, None] - dB * x_d[:, None]
-        over_speed = x_d > dxmax * (1.0 + 1e-12)
-        bad = margin < -DENSE_TOL_N
+        load = (x_d / dxmax).reshape(shape)
+        # Between two samples a smooth slack can dip below both; ask each sample for half the
+        # change to its neighbours on top of the fixed margin (a local Lipschitz guard).
+        need = DENSE_MARGIN_N + _neighbour_change(margin.reshape(shape)).reshape(margin.shape)
+        load_need = 1.0 - DENSE_SPEED_MARGIN - _neighbour_change(load)
+        bad = margin < need
+        over_speed = (load > load_need).reshape(-1)
         if not (np.any(bad) or np.any(over_speed)):
             break
         refinements += 1
-        # Tighten the violated rows at both ends of the offending segments by the overshoot.
-        short = np.where(bad, -margin, 0.0)
+        # Tighten the violated rows at both ends of the offending segments by the shortfall.
+        short = np.where(bad, need - margin, 0.0)
         worst = np.zeros((n - 1, G.shape[1]))
         np.maximum.at(worst, seg, short)
-        extra = 1.5 * worst + 1e-6 * (1.0 + np.abs(G[:-1]))
-        extra = np.where(worst > 0.0, extra, 0.0)
+        # Grow the step with every attempt so that oscillating corrections still converge.
+        extra = np.where(worst > 0.0, (1.5 + attempt) * worst + 1e-6 * (1.0 + np.abs(G[:-1])), 0.0)
         G[:-1] -= extra
         G[1:] -= extra
         G = np.maximum(G, 0.0)
         if np.any(over_speed):
             ratio = np.ones(n - 1)
-            np.minimum.at(ratio, seg, np.where(over_speed, dxmax / np.maximum(x_d, 1e-300), 1.0))
-            xmax[:-1] = np.minimum(xmax[:-1], xmax[:-1] * ratio * 0.999)
-            xmax[1:] = np.minimum(xmax[1:], xmax[1:] * ratio * 0.999)
+            lim_ratio = np.where(
+                over_speed, load_need.reshape(-1) / np.maximum(load.reshape(-1), 1e-300), 1.0
+            )
+            np.minimum.at(ratio, seg, lim_ratio)
+            ratio = ratio ** (1.0 + attempt) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
+            xmax[:-1] = np.minimum(xmax[:-1], xmax[:-1] * ratio)
+            xmax[1:] = np.minimum(xmax[1:], xmax[1:] * ratio)
     else:
         raise ProfileInfeasibleError(
             "the speed profile could not be made admissible between grid points; use a finer grid",

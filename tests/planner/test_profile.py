@@ -1,0 +1,198 @@
+"""The speed profile against closed forms, monotonicity and every-instant admissibility."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from dynamics import Vehicle
+from dynamics.limits import force_limits, max_acceleration, wheel_rim_speed_coefficients
+from dynamics.model import inverse_dynamics_batch
+from planner import reachability
+from planner.analytic_paths import ArcPath, StraightPath
+from planner.heading import heading_options, make_heading
+from planner.profile import ProfileInfeasibleError, time_optimal_profile
+
+SEED = Vehicle()
+
+
+def _sideways_line(length_m: float, direction_rad: float = 0.3):
+    """A straight path driven with the body's +y axis (90°) along the motion."""
+    path = StraightPath((1.0, -2.0), direction_rad, length_m)
+    yaw = direction_rad - math.pi / 2.0
+    return path, make_heading(path, yaw, yaw, "fixed", yaw)
+
+
+def _check_every_instant(profile, vehicle: Vehicle, dt_s: float = 1e-3) -> None:
+    """Sample the resampled trajectory at the control period; recompute eq. (1) from scratch."""
+    ref = profile.to_reference(dt_s)
+    drive, vertical = inverse_dynamics_batch(
+        vehicle, ref.pose[:, 2], ref.velocity[:, 2], ref.accel, gravity=True
+    )
+    margins = force_limits(vehicle).margins(drive, vertical)
+    assert margins.min() >= 0.0
+    rim = wheel_rim_speed_coefficients(
+        vehicle, ref.pose[:, 2], ref.velocity[:, :2], ref.velocity[:, 2]
+    )
+    assert np.abs(rim).max() <= vehicle.wheel_speed_max_mps * (1.0 + 1e-9)
+
+
+def test_straight_line_rest_to_rest_takes_two_root_l_over_a():
+    length = 1.5
+    path, heading = _sideways_line(length)
+    profile = time_optimal_profile(path, heading, SEED, ds_m=0.01)
+    # Body direction ±90° are mirror images, so acceleration and braking limits are equal.
+    a = max_acceleration(SEED, math.pi / 2.0)
+    assert math.isclose(a, max_acceleration(SEED, -math.pi / 2.0), rel_tol=1e-12)
+    assert math.sqrt(a * length) < SEED.wheel_speed_max_mps  # the rim limit is not reached
+    exact = 2.0 * math.sqrt(length / a)
+    assert profile.duration_s >= exact * (1.0 - 1e-9)
+    assert profile.duration_s <= exact * 1.002
+
+
+def test_straight_line_asymmetric_limits_give_bang_bang_time():
+    # Towards wheel A (body 0°) the vehicle tips sooner than towards the opposite edge (180°).
+    length = 1.0
+    path = StraightPath((0.0, 0.0), 0.0, length)
+    heading = make_heading(path, 0.0, 0.0, "fixed", 0.0)
+    vehicle = Vehicle(mu=None, motor_force_max_n=1e5, wheel_speed_max_mps=50.0)
+    profile = time_optimal_profile(path, heading, vehicle, ds_m=0.005)
+    a_acc = max_acceleration(vehicle, 0.0)
+    a_dec = max_acceleration(vehicle, math.pi)
+    assert a_acc != pytest.approx(a_dec)
+    exact = math.sqrt(2.0 * length * (a_acc + a_dec) / (a_acc * a_dec))
+    peak = math.sqrt(2.0 * length * a_acc * a_dec / (a_acc + a_dec))
+    assume_rim_free = peak < vehicle.wheel_speed_max_mps
+    assert assume_rim_free
+    assert profile.duration_s >= exact * (1.0 - 1e-9)
+    assert profile.duration_s <= exact * 1.005
+
+
+@pytest.mark.parametrize("offset_rad", [0.0, 0.4, 1.0])
+def test_arc_cruising_speed_is_root_of_lateral_limit_times_radius(offset_rad):
+    radius = 2.0
+    vehicle = Vehicle(wheel_speed_max_mps=50.0)  # the rim limit would otherwise bind first
+    arc = ArcPath((0.0, 0.0), radius, 0.0, 1.5 * math.pi * radius)
+    start_yaw = math.pi / 2.0 + offset_rad
+    heading = make_heading(
+        arc, start_yaw, start_yaw + 1.5 * math.pi, "tangent", offset_rad, symmetric=False
+    )
+    profile = time_optimal_profile(arc, heading, vehicle, ds_m=0.02)
+    # Tangent heading + offset δ: the centripetal direction is at 90° − δ in the body frame.
+    a_lat = max_acceleration(vehicle, math.pi / 2.0 - offset_rad)
+    cruise = math.sqrt(a_lat * radius)
+    middle = (profile.s > 0.4 * arc.length_m) & (profile.s < 0.6 * arc.length_m)
+    assert profile.sdot[middle] == pytest.approx(cruise, rel=1e-4)
+    assert profile.sdot.max() <= cruise * (1.0 + 1e-6)
+
+
+def test_uniform_tightening_is_an_exact_time_scaling():
+    path, heading = _sideways_line(3.0)
+    base = time_optimal_profile(path, heading, SEED, ds_m=0.02)
+    tau = 0.49
+    slow = time_optimal_profile(path, heading, SEED, ds_m=0.02, tightening=tau)
+    assert slow.duration_s == pytest.approx(base.duration_s / math.sqrt(tau), rel=1e-4)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    radius=st.floats(0.8, 4.0),
+    offset=st.floats(0.0, 2.0 * math.pi / 3.0),
+    mu_loose=st.floats(0.4, 1.0),
+    shrink=st.floats(0.5, 1.0),
+    window=st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0)),
+    tau=st.floats(0.2, 1.0),
+)
+def test_tighter_limits_are_never_faster(radius, offset, mu_loose, shrink, window, tau):
+    arc = ArcPath((0.0, 0.0), radius, 0.5, 2.0 * radius)
+    heading = make_heading(arc, 0.3, -0.4, "tangent", offset)
+    loose = time_optimal_profile(arc, heading, Vehicle(mu=mu_loose), ds_m=0.05)
+    tighter = time_optimal_profile(arc, heading, Vehicle(mu=mu_loose * shrink), ds_m=0.05)
+    assert tighter.duration_s >= loose.duration_s * (1.0 - 1e-6)
+    lo, hi = sorted(window)
+    factors = np.where((loose.s >= lo * arc.length_m) & (loose.s <= hi * arc.length_m), tau, 1.0)
+    local = time_optimal_profile(arc, heading, Vehicle(mu=mu_loose), ds_m=0.05, tightening=factors)
+    assert local.duration_s >= loose.duration_s * (1.0 - 1e-6)
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    radius=st.floats(0.6, 5.0),
+    sweep=st.floats(0.5, 3.0),
+    start_yaw=st.floats(-math.pi, math.pi),
+    goal_yaw=st.floats(-math.pi, math.pi),
+    k=st.integers(0, 7),
+    ds=st.sampled_from([0.05, 0.1, 0.2]),
+)
+def test_dense_resampling_never_violates_a_limit(radius, sweep, start_yaw, goal_yaw, k, ds):
+    arc = ArcPath((0.0, 0.0), radius, 0.0, sweep * radius, left=k % 2 == 0)
+    heading = heading_options(arc, start_yaw, goal_yaw)[k]
+    profile = time_optimal_profile(arc, heading, SEED, ds_m=ds)
+    _check_every_instant(profile, SEED)
+
+
+def test_reference_starts_and_ends_at_rest_on_the_path_ends():
+    arc = ArcPath((0.0, 0.0), 1.5, 0.0, 3.0)
+    heading = make_heading(arc, 0.2, 1.0, "tangent", 0.5)
+    profile = time_optimal_profile(arc, heading, SEED, ds_m=0.05)
+    ref = profile.to_reference(1e-3, hold_s=0.2)
+    assert ref.duration_s >= profile.duration_s + 0.2 - 1e-3
+    np.testing.assert_allclose(ref.velocity[0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(ref.velocity[-1], 0.0, atol=1e-12)
+    np.testing.assert_allclose(ref.pose[0], [*arc.position([0.0])[0], 0.2], atol=1e-9)
+    end_yaw = heading.goal_yaw_rad
+    np.testing.assert_allclose(ref.pose[-1], [*arc.position([3.0])[0], end_yaw], atol=1e-9)
+    assert math.isclose(math.remainder(end_yaw - 1.0, 2.0 * math.pi), 0.0, abs_tol=1e-12)
+    # Integrating the sampled velocity reproduces the sampled positions (consistent derivatives).
+    integrated = np.cumsum(ref.velocity[:-1, :2] + ref.velocity[1:, :2], axis=0) * 0.5e-3
+    np.testing.assert_allclose(ref.pose[1:, :2] - ref.pose[0, :2], integrated, atol=2e-4)
+
+
+def test_static_overload_is_infeasible_with_a_reason():
+    path, heading = _sideways_line(2.0)
+    too_strict = Vehicle(f_safe_n=SEED.static_wheel_load_n * 1.05)
+    with pytest.raises(ProfileInfeasibleError, match="standing still"):
+        time_optimal_profile(path, heading, too_strict)
+
+
+def test_compiled_kernels_match_their_python_twins():
+    arc = ArcPath((0.0, 0.0), 1.2, 0.0, 2.5)
+    heading = make_heading(arc, 0.0, 0.5, "tangent", 0.3)
+    from planner.profile import _rows, _xmax, force_coefficients
+
+    s = np.linspace(0.0, arc.length_m, 21)
+    coef = force_coefficients(arc, heading, SEED, s)
+    A, B, G = _rows(coef, force_limits(SEED), np.ones(s.size))
+    xmax = _xmax(coef, SEED, np.ones(s.size))
+    delta = np.diff(s)
+    hi_c, hi_p = np.zeros(s.size), np.zeros(s.size)
+    assert reachability.controllable_sets(A, B, G, xmax, delta, hi_c) == -1
+    assert reachability.controllable_sets.py_func(A, B, G, xmax, delta, hi_p) == -1
+    np.testing.assert_allclose(hi_c, hi_p, rtol=1e-12)
+    x_c, u_c = np.zeros(s.size), np.zeros(s.size - 1)
+    x_p, u_p = np.zeros(s.size), np.zeros(s.size - 1)
+    reachability.greedy_forward(A, B, G, xmax, delta, hi_c, x_c, u_c)
+    reachability.greedy_forward.py_func(A, B, G, xmax, delta, hi_p, x_p, u_p)
+    np.testing.assert_allclose(x_c, x_p, rtol=1e-12, atol=1e-12)
+    # The controllable set's upper end is never below the forward profile (it is reachable).
+    assert np.all(x_c <= hi_c + 1e-12)
+
+
+def test_heading_options_hit_start_and_goal_yaw_with_c2_blends():
+    arc = ArcPath((0.0, 0.0), 2.0, 0.0, 4.0)
+    for heading in heading_options(arc, 2.5, -2.0):
+        q, dq, ddq = heading.evaluate(arc, np.array([0.0, arc.length_m]))
+        assert q[0] == pytest.approx(2.5)
+        assert math.remainder(q[1] - (-2.0), 2.0 * math.pi) == pytest.approx(0.0, abs=1e-9)
+        # Finite differences of q3 agree with the analytic derivatives (C² law).
+        s = np.linspace(0.01, arc.length_m - 0.01, 400)
+        h = 1e-5
+        qp = heading.evaluate(arc, s + h)[0]
+        qm = heading.evaluate(arc, s - h)[0]
+        q0, d1, d2 = heading.evaluate(arc, s)
+        np.testing.assert_allclose((qp - qm) / (2 * h), d1, atol=1e-5)
+        np.testing.assert_allclose((qp - 2 * q0 + qm) / h**2, d2, atol=2e-3)
