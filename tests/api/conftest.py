@@ -1,0 +1,52 @@
+"""Fixtures for the service tests: an app on a temporary data directory, maps as JSON."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from api.app import create_app
+from api.settings import Settings
+
+
+def make_client(tmp_path: Path, **overrides: object) -> TestClient:
+    """A TestClient (not yet entered) over a fresh app; work runs on threads (workers=0)."""
+    settings = Settings(data_dir=tmp_path / "data", workers=0, **overrides)
+    return TestClient(create_app(settings), raise_server_exceptions=False)
+
+
+@pytest.fixture
+def client(tmp_path: Path) -> Iterator[TestClient]:
+    with make_client(tmp_path) as c:
+        yield c
+
+
+def square_map(side_m: float = 20.0, name: str = "square") -> dict:
+    """A GeoJSON map: an empty square hall of ``side_m`` metres, one central pillar."""
+    s = side_m
+    c0, c1 = 0.45 * s, 0.55 * s
+    return {
+        "type": "FeatureCollection",
+        "properties": {"name": name},
+        "features": [
+            {
+                "type": "Feature",
+                "properties": {"role": "boundary"},
+                "geometry": {
+                    "type": "Polygon",
+                    "coordinates": [[[0, 0], [s, 0], [s, s], [0, s], [0, 0]]],
+                },
+            },
+            {
+                "type": "Feature",
+                "properties": {"role": "obstacle"},
+                "geometry": {
+                    "type": "Polygon",
+                    "coordinates": [[[c0, c0], [c1, c0], [c1, c1], [c0, c1], [c0, c0]]],
+                },
+            },
+        ],
+    }

@@ -1,0 +1,201 @@
+"""The HTTP service: every endpoint, problem+json for every error, API key, body limit."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from fastapi import APIRouter
+
+from api.problems import PROBLEM_MEDIA_TYPE
+from tests.api.conftest import make_client, square_map
+
+
+def assert_problem(r, status: int) -> dict:
+    assert r.status_code == status, r.text
+    assert r.headers["content-type"].startswith(PROBLEM_MEDIA_TYPE)
+    body = r.json()
+    assert body["status"] == status
+    assert body["title"]
+    assert "Traceback" not in r.text
+    return body
+
+
+# ---- probes, metrics, framework errors ----------------------------------------------------
+
+
+def test_probes_and_metrics(client) -> None:
+    assert client.get("/livez").json()["status"] == "ok"
+    ready = client.get("/readyz")
+    assert ready.status_code == 200 and ready.json()["checks"]["database"] == "ok"
+    client.get("/v1/maps/unknown")
+    text = client.get("/metrics").text
+    # The instrumentator counted the request just made, by handler template.
+    assert "http_requests_total" in text
+    assert 'handler="/v1/maps/{map_id}"' in text
+
+
+def test_framework_errors_are_problems(client) -> None:
+    body = assert_problem(client.get("/no/such/route"), 404)
+    assert body["instance"] == "/no/such/route"
+    assert_problem(client.put("/livez"), 405)
+    body = assert_problem(client.post("/v1/batches", json={"maps": "not-a-list"}), 422)
+    assert body["errors"][0]["loc"][:2] == ["body", "maps"]
+    assert_problem(client.post("/v1/batches", content=b"{not json", headers=_json), 422)
+
+
+_json = {"content-type": "application/json"}
+
+
+def test_unexpected_error_hides_details(tmp_path: Path) -> None:
+    c = make_client(tmp_path)
+    boom = APIRouter()
+
+    @boom.get("/boom")
+    def _boom() -> None:
+        raise RuntimeError("secret at /home/user/omniplan/api/secret.py line 3")
+
+    c.app.include_router(boom)
+    with c:
+        body = assert_problem(c.get("/boom"), 500)
+    assert "secret" not in str(body) and "/home" not in str(body)
+
+
+# ---- maps ---------------------------------------------------------------------------------
+
+
+def test_map_create_get_list_delete(client) -> None:
+    r = client.post("/v1/maps", json=square_map(name="hall"))
+    assert r.status_code == 201, r.text
+    map_id = r.json()["id"]
+    assert r.headers["location"] == f"/v1/maps/{map_id}"
+    info = client.get(f"/v1/maps/{map_id}").json()
+    assert info["name"] == "hall"
+    assert info["bounds_m"] == [0.0, 0.0, 20.0, 20.0]
+    assert info["n_obstacles"] == 1
+    roles = sorted(f["properties"]["role"] for f in info["map"]["features"])
+    assert roles == ["boundary", "obstacle"]
+    # The GeoJSON we serve is itself an acceptable upload, with the same content hash.
+    again = client.post("/v1/maps", json=info["map"]).json()
+    assert again["content_hash"] == info["content_hash"]
+    listing = client.get("/v1/maps").json()
+    assert listing["total"] == 2 and {m["id"] for m in listing["items"]} == {map_id, again["id"]}
+    assert client.delete(f"/v1/maps/{map_id}").status_code == 204
+    assert_problem(client.get(f"/v1/maps/{map_id}"), 404)
+    assert_problem(client.delete(f"/v1/maps/{map_id}"), 404)
+
+
+def test_map_upload_own_json_as_multipart(client) -> None:
+    import json
+
+    r = client.post(
+        "/v1/maps",
+        files={"file": ("hall.geojson", json.dumps(square_map()).encode(), "application/json")},
+        data={"name": "uploaded"},
+    )
+    assert r.status_code == 201, r.text
+    assert r.json()["name"] == "uploaded"
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        {"type": "FeatureCollection", "features": []},
+        {"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": None}]},
+        {"boundary": [[0, 0], [1, 1], [1, 0], [0, 1]]},  # self-intersecting bow tie
+        {"boundary": [[0, 0], [10, 0], [10, float("nan")]]},
+        [1, 2, 3],
+        "just a string",
+    ],
+)
+def test_bad_maps_are_422(client, body) -> None:
+    import json
+
+    raw = json.dumps(body).encode()  # NaN is written as the bare token NaN
+    body = assert_problem(client.post("/v1/maps", content=raw, headers=_json), 422)
+    assert body["detail"]
+
+
+def test_map_upload_wrong_media_and_files(client) -> None:
+    assert_problem(
+        client.post("/v1/maps", content=b"x", headers={"content-type": "text/plain"}), 415
+    )
+    assert_problem(client.post("/v1/maps", content=b"", headers=_json), 422)
+    # A file name with traversal and an unsupported suffix is refused by its suffix alone.
+    body = assert_problem(
+        client.post("/v1/maps", files={"file": ("../../etc/passwd", b"root:x:0:0")}), 422
+    )
+    assert "unsupported type" in body["detail"]
+    assert_problem(client.post("/v1/maps", files={"other": ("a.json", b"{}")}), 422)
+    # ROS YAML that tries to build a Python object is refused by safe loading.
+    evil = b"image: !!python/object/apply:os.system ['true']\nresolution: 0.05\n"
+    body = assert_problem(
+        client.post("/v1/maps", files={"yaml": ("m.yaml", evil), "image": ("m.pgm", b"P5")}), 422
+    )
+    assert "YAML" in body["detail"]
+
+
+# ---- limits and API key -------------------------------------------------------------------
+
+
+def test_body_limit_413(tmp_path: Path) -> None:
+    with make_client(tmp_path, max_body_bytes=2000) as c:
+        big = square_map()
+        big["properties"]["name"] = "x" * 5000
+        body = assert_problem(c.post("/v1/maps", json=big), 413)
+        assert "2000 bytes" in body["detail"]
+        # Chunked upload without Content-Length is counted as it streams.
+        chunks = (b"x" * 1000 for _ in range(5))
+        assert_problem(c.post("/v1/maps", content=chunks, headers=_json), 413)
+        assert c.post("/v1/maps", json=square_map()).status_code == 201
+
+
+def test_api_key_guards_mutations(tmp_path: Path) -> None:
+    with make_client(tmp_path, api_key="s3cret") as c:
+        r = c.post("/v1/maps", json=square_map())
+        assert_problem(r, 401)
+        assert r.headers["www-authenticate"].startswith("Bearer")
+        assert_problem(c.post("/v1/maps", json=square_map(), headers={"X-API-Key": "nope"}), 401)
+        r = c.post("/v1/maps", json=square_map(), headers={"Authorization": "Bearer s3cret"})
+        assert r.status_code == 201
+        map_id = r.json()["id"]
+        assert_problem(c.delete(f"/v1/maps/{map_id}"), 401)
+        # Reads stay open by default; probes always.
+        assert c.get(f"/v1/maps/{map_id}").status_code == 200
+        assert c.get("/livez").status_code == 200
+        assert c.delete(f"/v1/maps/{map_id}", headers={"X-API-Key": "s3cret"}).status_code == 204
+    with make_client(tmp_path, api_key="s3cret", read_open=False) as c:
+        assert_problem(c.get("/v1/maps"), 401)
+        assert c.get("/v1/maps", headers={"X-API-Key": "s3cret"}).status_code == 200
+        assert c.get("/readyz").status_code == 200
+
+
+# ---- OpenAPI ------------------------------------------------------------------------------
+
+
+def test_openapi_declares_every_response(client) -> None:
+    spec = client.get("/openapi.json").json()
+    paths = spec["paths"]
+    for path in (
+        "/livez",
+        "/readyz",
+        "/metrics",
+        "/v1/maps",
+        "/v1/maps/{map_id}",
+        "/v1/maps/{map_id}/territory",
+        "/v1/maps/{map_id}/graph",
+        "/v1/maps/{map_id}/plans",
+        "/v1/plans/{plan_id}",
+        "/v1/batches",
+        "/v1/batches/{batch_id}",
+        "/v1/batches/{batch_id}/results",
+    ):
+        assert path in paths, path
+    for path, ops in paths.items():
+        for method, op in ops.items():
+            codes = set(op["responses"])
+            assert "500" in codes, (method, path)
+            if method in ("post", "delete"):
+                assert {"401", "413"} <= codes, (method, path)
+    assert "multipart/form-data" in paths["/v1/maps"]["post"]["requestBody"]["content"]
+    assert "Problem" in spec["components"]["schemas"]
