@@ -21,6 +21,7 @@ from planner.maps.model import (
     Marker,
     SensorModel,
 )
+from planner.maps.movingai import WAREHOUSE_CELL_SIZE_M, ScenarioQuery, load_scenarios
 from planner.maps.own_json import (
     map_content_hash,
     map_from_dict,
@@ -42,9 +43,12 @@ __all__ = [
     "MapSizeError",
     "Marker",
     "OccupancyGrid",
+    "ScenarioQuery",
     "SensorModel",
+    "WAREHOUSE_CELL_SIZE_M",
     "load_example",
     "load_map",
+    "load_scenarios",
     "map_content_hash",
     "map_from_dict",
     "map_from_json_bytes",

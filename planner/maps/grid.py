@@ -19,9 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+import shapely.affinity
 
-from planner.maps.errors import MapSizeError
-from planner.maps.model import MapLimits
+from planner.maps.errors import MapGeometryError, MapSizeError
+from planner.maps.model import Map, MapLimits
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,3 +138,54 @@ def polygon_parts(geometry: shapely.Geometry) -> list[shapely.Polygon]:
     """The polygons of a Polygon / MultiPolygon / collection (empty parts dropped)."""
     parts = shapely.get_parts(geometry)
     return [p for p in parts if isinstance(p, shapely.Polygon) and not p.is_empty]
+
+
+def map_from_grid(
+    grid: OccupancyGrid,
+    name: str = "grid",
+    yaw_rad: float = 0.0,
+    limits: MapLimits | None = None,
+    metadata: dict | None = None,
+) -> Map:
+    """A ``Map`` whose free space is exactly the free cells of ``grid``.
+
+    The boundary is the grid's extent; the obstacles are the connected pieces of everything that
+    is not free (occupied and unknown cells alike), so ``map.free_space`` equals the union of the
+    free cells. ``yaw_rad`` rotates the grid about its origin (ROS ``origin[2]``).
+    """
+    limits = limits or MapLimits()
+    check_grid_size(grid.shape, limits)
+    h, w = grid.shape
+    res = grid.resolution_m
+    ox, oy = grid.origin_xy_m
+    extent = shapely.box(ox, oy, ox + w * res, oy + h * res)
+    free = mask_to_polygons(grid.free, res, grid.origin_xy_m)
+    if free.is_empty:
+        raise MapGeometryError(f"{name}: the grid has no free cell; nothing to plan in")
+    blocked = shapely.difference(extent, free)
+    obstacles = polygon_parts(blocked)
+    if yaw_rad != 0.0:
+        extent = shapely.affinity.rotate(extent, yaw_rad, origin=(ox, oy), use_radians=True)
+        obstacles = [
+            shapely.affinity.rotate(o, yaw_rad, origin=(ox, oy), use_radians=True)
+            for o in obstacles
+        ]
+    info = {
+        "grid": {
+            "width_cells": int(w),
+            "height_cells": int(h),
+            "resolution_m": float(res),
+            "origin_xy_m": [float(ox), float(oy)],
+            "yaw_rad": float(yaw_rad),
+            "free_cells": int(grid.free.sum()),
+            "unknown_cells": int(grid.unknown.sum()),
+        }
+    }
+    info.update(metadata or {})
+    return Map(
+        boundary=extent,
+        obstacles=tuple(obstacles),
+        name=name,
+        metadata=info,
+        limits=limits,
+    )
