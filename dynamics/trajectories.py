@@ -221,13 +221,19 @@ class RamHorn(NominalTrajectory):
         critical_phase_s: τ_c, phase of the critical point (nominal s); the run spans 2 τ_c.
         yaw_swing_rad: q_amp, half the total yaw swing through the critical point (rad).
         yaw_width_s: w, the phase width of the swing (nominal s); smaller is sharper.
+        ramp_s: the start ramp is longer than the other scenarios' (the spiral starts at its
+            fastest, 1.2 m/s) so that the start is gentler than the critical point.
+
+    The defaults keep the peak wheel rim speed (R q_amp / w = 2.9 m/s at the cusp) within the
+    vehicle's 3 m/s.
     """
 
+    ramp_s: float = 2.0
     scale_m: float = 0.1
     curl_rad_per_s: float = 0.6
     critical_phase_s: float = 4.0
-    yaw_swing_rad: float = math.pi / 4.0
-    yaw_width_s: float = 0.35
+    yaw_swing_rad: float = 0.75
+    yaw_width_s: float = 0.3
 
     name: ClassVar[str] = "ram-horn"
 

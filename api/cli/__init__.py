@@ -20,6 +20,13 @@ app = typer.Typer(
 )
 
 
+@app.callback()
+def _root() -> None:
+    """Fastest non-rollover paths for omnidirectional AGVs."""
+    # A callback keeps ``omniplan <command>`` a command group even while only one command exists
+    # (typer would otherwise run that lone command directly and reject its name as an argument).
+
+
 def _register_commands() -> None:
     for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
         if info.name.startswith("cmd_"):
