@@ -1,0 +1,527 @@
+// omniplan viewer: plain SVG drawn from the service's JSON (maps, territory, graph, plan).
+// The world group is flipped (scale(1,-1)) so map coordinates (metres, y up) are used as they are.
+"use strict";
+
+const SVG_NS = "http://www.w3.org/2000/svg";
+const $ = (id) => document.getElementById(id);
+
+const state = {
+  mapId: null,
+  bounds: null, // [minx, miny, maxx, maxy] m
+  start: null, // {x, y, yaw}
+  goal: null,
+  drag: null, // pose being placed: {which, x, y, yaw}
+  plan: null,
+  busy: false,
+};
+
+// ---------------------------------------------------------------- HTTP
+
+async function api(path, options = {}) {
+  const response = await fetch(path, options);
+  const type = response.headers.get("content-type") || "";
+  const body = type.includes("json") ? await response.json() : await response.text();
+  if (!response.ok) {
+    const detail = body && body.detail ? body.detail : `${response.status} ${response.statusText}`;
+    const error = new Error(typeof detail === "string" ? detail : JSON.stringify(detail));
+    error.problem = body;
+    throw error;
+  }
+  return body;
+}
+
+function setStatus(text, isError = false) {
+  const el = $("status");
+  el.textContent = text;
+  el.classList.toggle("error", isError);
+}
+
+// ---------------------------------------------------------------- SVG helpers
+
+function el(name, attrs = {}, parent = null) {
+  const node = document.createElementNS(SVG_NS, name);
+  for (const [k, v] of Object.entries(attrs)) node.setAttribute(k, v);
+  if (parent) parent.appendChild(node);
+  return node;
+}
+
+function clear(node) {
+  while (node.firstChild) node.removeChild(node.firstChild);
+}
+
+const fmt = (x) => (Math.abs(x) < 1e-9 ? "0" : x.toFixed(3));
+
+function ringPath(ring, close) {
+  return ring.map((p, i) => `${i ? "L" : "M"}${fmt(p[0])},${fmt(p[1])}`).join("") + (close ? "Z" : "");
+}
+
+// SVG path data of a GeoJSON geometry (polygons closed, lines open); "" for points.
+function geometryPath(g) {
+  if (!g) return "";
+  switch (g.type) {
+    case "Polygon":
+      return g.coordinates.map((r) => ringPath(r, true)).join("");
+    case "MultiPolygon":
+      return g.coordinates.map((poly) => poly.map((r) => ringPath(r, true)).join("")).join("");
+    case "LineString":
+      return ringPath(g.coordinates, false);
+    case "MultiLineString":
+      return g.coordinates.map((l) => ringPath(l, false)).join("");
+    case "GeometryCollection":
+      return g.geometries.map(geometryPath).join("");
+    default:
+      return "";
+  }
+}
+
+function geometryPoints(g) {
+  if (!g) return [];
+  if (g.type === "Point") return [g.coordinates];
+  if (g.type === "MultiPoint") return g.coordinates;
+  return [];
+}
+
+function mapScale() {
+  const b = state.bounds || [0, 0, 10, 10];
+  return Math.max(b[2] - b[0], b[3] - b[1], 1);
+}
+
+// Viridis, sampled at eight stops, interpolated linearly (t in [0, 1]).
+const VIRIDIS = ["#440154", "#46327e", "#365c8d", "#277f8e", "#1fa187", "#4ac16d", "#a0da39", "#fde725"];
+
+function viridis(t) {
+  const x = Math.min(1, Math.max(0, t)) * (VIRIDIS.length - 1);
+  const i = Math.min(VIRIDIS.length - 2, Math.floor(x));
+  const f = x - i;
+  const a = VIRIDIS[i].match(/\w\w/g).map((h) => parseInt(h, 16));
+  const b = VIRIDIS[i + 1].match(/\w\w/g).map((h) => parseInt(h, 16));
+  const c = a.map((v, k) => Math.round(v + f * (b[k] - v)));
+  return `rgb(${c[0]},${c[1]},${c[2]})`;
+}
+
+// ---------------------------------------------------------------- maps
+
+async function loadMapList(selectId = null) {
+  const list = await api("/v1/maps?limit=500");
+  const select = $("map-select");
+  clear(select);
+  for (const m of list.items) {
+    const option = document.createElement("option");
+    option.value = m.id;
+    option.textContent = `${m.name} (${m.id.slice(0, 6)})`;
+    select.appendChild(option);
+  }
+  if (!list.items.length) {
+    setStatus("No map stored yet: upload one (GeoJSON or own JSON).");
+    return;
+  }
+  select.value = selectId && list.items.some((m) => m.id === selectId) ? selectId : list.items[0].id;
+  await loadMap(select.value);
+}
+
+async function loadMap(mapId) {
+  state.mapId = mapId;
+  state.start = state.goal = state.plan = null;
+  for (const id of ["layer-map", "layer-territory", "layer-skeleton", "layer-candidates", "layer-path", "layer-poses"]) {
+    clear($(id));
+  }
+  clearPlanPanels();
+  setStatus("Loading map…");
+  const info = await api(`/v1/maps/${encodeURIComponent(mapId)}`);
+  state.bounds = info.bounds_m;
+  fitView();
+  drawMap(info.map);
+  setStatus("Preparing territory and skeleton…");
+  const [territory, graph] = await Promise.all([
+    api(`/v1/maps/${encodeURIComponent(mapId)}/territory`),
+    api(`/v1/maps/${encodeURIComponent(mapId)}/graph`),
+  ]);
+  if (state.mapId !== mapId) return; // another map was chosen meanwhile
+  drawTerritory(territory);
+  drawGraph(graph);
+  setStatus("Click the start pose.");
+  document.body.dataset.mapReady = mapId;
+}
+
+function fitView() {
+  const [x0, y0, x1, y1] = state.bounds;
+  const pad = 0.04 * mapScale();
+  // World y is flipped, so the view box spans −y1 … −y0.
+  $("map-view").setAttribute("viewBox", `${x0 - pad} ${-(y1 + pad)} ${x1 - x0 + 2 * pad} ${y1 - y0 + 2 * pad}`);
+}
+
+function drawMap(fc) {
+  const layer = $("layer-map");
+  const features = (fc && fc.features) || [];
+  const order = { boundary: 0, obstacle: 1, marker: 2 };
+  features
+    .slice()
+    .sort((a, b) => (order[a.properties?.role] ?? 3) - (order[b.properties?.role] ?? 3))
+    .forEach((f) => {
+      const role = f.properties?.role || "obstacle";
+      if (role === "marker") {
+        for (const p of geometryPoints(f.geometry)) {
+          el("circle", { cx: p[0], cy: p[1], r: 0.006 * mapScale(), class: "marker" }, layer);
+        }
+      } else {
+        el("path", { d: geometryPath(f.geometry), class: role === "boundary" ? "boundary" : "obstacle" }, layer);
+      }
+    });
+}
+
+function drawTerritory(fc) {
+  const layer = $("layer-territory");
+  clear(layer);
+  for (const f of fc.features || []) {
+    const role = f.properties?.role === "ezone" ? "ezone" : "territory";
+    el("path", { d: geometryPath(f.geometry), class: role, "data-role": role }, layer);
+  }
+}
+
+function drawGraph(fc) {
+  const layer = $("layer-skeleton");
+  clear(layer);
+  const r = 0.004 * mapScale();
+  for (const f of fc.features || []) {
+    const d = geometryPath(f.geometry);
+    if (d) el("path", { d, class: "skeleton" }, layer);
+    for (const p of geometryPoints(f.geometry)) el("circle", { cx: p[0], cy: p[1], r, class: "skeleton-node" }, layer);
+  }
+}
+
+async function uploadMap(file) {
+  const text = await file.text();
+  let body;
+  try {
+    body = JSON.parse(text);
+  } catch (e) {
+    setStatus(`${file.name} is not JSON: ${e.message}`, true);
+    return;
+  }
+  setStatus(`Uploading ${file.name}…`);
+  const type = file.name.toLowerCase().endsWith(".geojson") ? "application/geo+json" : "application/json";
+  const created = await api("/v1/maps", {
+    method: "POST",
+    headers: { "content-type": type },
+    body: JSON.stringify(body),
+  });
+  await loadMapList(created.id);
+}
+
+// ---------------------------------------------------------------- poses
+
+function worldPoint(event) {
+  const svg = $("map-view");
+  const pt = svg.createSVGPoint();
+  pt.x = event.clientX;
+  pt.y = event.clientY;
+  const p = pt.matrixTransform($("world").getScreenCTM().inverse());
+  return { x: p.x, y: p.y };
+}
+
+function drawPoses() {
+  const layer = $("layer-poses");
+  clear(layer);
+  const r = 0.012 * mapScale();
+  const poses = [["start", state.start], ["goal", state.goal]];
+  if (state.drag) poses.push([state.drag.which, state.drag]);
+  for (const [which, pose] of poses) {
+    if (!pose) continue;
+    const cls = which === "start" ? "pose-start" : "pose-goal";
+    const g = el("g", { class: `pose ${which}`, "data-pose": which }, layer);
+    el("circle", { cx: pose.x, cy: pose.y, r, class: cls }, g);
+    const L = 3 * r;
+    el("line", {
+      x1: pose.x, y1: pose.y,
+      x2: pose.x + L * Math.cos(pose.yaw), y2: pose.y + L * Math.sin(pose.yaw),
+      class: `pose-arrow ${cls}`, stroke: which === "start" ? "#1f77b4" : "#d62728",
+    }, g);
+  }
+}
+
+function onPointerDown(event) {
+  if (!state.mapId || state.busy || event.button !== 0) return;
+  const p = worldPoint(event);
+  const which = !state.start || (state.start && state.goal) ? "start" : "goal";
+  if (which === "start") {
+    state.start = state.goal = null;
+    clear($("layer-path"));
+    clear($("layer-candidates"));
+  }
+  state.drag = { which, x: p.x, y: p.y, yaw: 0 };
+  $("map-view").setPointerCapture(event.pointerId);
+  drawPoses();
+}
+
+function onPointerMove(event) {
+  if (!state.drag) return;
+  const p = worldPoint(event);
+  const dx = p.x - state.drag.x;
+  const dy = p.y - state.drag.y;
+  // A drag shorter than 1 % of the map is a click: the heading stays 0.
+  state.drag.yaw = Math.hypot(dx, dy) > 0.01 * mapScale() ? Math.atan2(dy, dx) : 0;
+  drawPoses();
+}
+
+function onPointerUp() {
+  if (!state.drag) return;
+  const { which, x, y, yaw } = state.drag;
+  state.drag = null;
+  state[which] = { x, y, yaw };
+  drawPoses();
+  if (which === "start") {
+    setStatus(`Start (${x.toFixed(2)}, ${y.toFixed(2)}) m, yaw ${yaw.toFixed(2)} rad. Click the goal.`);
+  } else {
+    plan();
+  }
+}
+
+// ---------------------------------------------------------------- plan
+
+async function plan() {
+  const k = Math.max(1, Math.min(10, parseInt($("opt-k").value, 10) || 5));
+  state.busy = true;
+  setStatus("Planning and verifying…");
+  const t0 = performance.now();
+  try {
+    const result = await api(`/v1/maps/${encodeURIComponent(state.mapId)}/plans`, {
+      method: "POST",
+      headers: { "content-type": "application/json" },
+      body: JSON.stringify({ start: state.start, goal: state.goal, options: { k } }),
+    });
+    state.plan = result;
+    drawPlan(result);
+    const dt = ((performance.now() - t0) / 1000).toFixed(2);
+    setStatus(result.status === "ok" ? `Plan ${result.id.slice(0, 8)}: ok (${dt} s).` : `No plan: ${result.status}.`, result.status !== "ok");
+  } catch (e) {
+    setStatus(e.message, true);
+    const nearest = e.problem && e.problem.nearest_valid;
+    if (nearest) {
+      el("circle", { cx: nearest[0], cy: nearest[1], r: 0.015 * mapScale(), class: "nearest" }, $("layer-poses"));
+    }
+  } finally {
+    state.busy = false;
+  }
+}
+
+function pathSamples(result) {
+  const path = result.path || [];
+  let s = 0;
+  return path.map((p, i) => {
+    if (i) s += Math.hypot(p.x - path[i - 1].x, p.y - path[i - 1].y);
+    return { ...p, s };
+  });
+}
+
+function drawPlan(result) {
+  const cands = $("layer-candidates");
+  const layer = $("layer-path");
+  clear(cands);
+  clear(layer);
+  for (const [i, c] of (result.candidates || []).entries()) {
+    const pts = c.points || [];
+    if (pts.length >= 2) el("path", { d: ringPath(pts, false), class: "candidate", "data-rank": i }, cands);
+  }
+  const samples = pathSamples(result);
+  drawSummary(result, samples);
+  drawCandidateTable(result);
+  if (samples.length < 2) {
+    clearPlots();
+    return;
+  }
+  const pts = samples.map((p) => [p.x, p.y]);
+  el("path", { id: "chosen-path", d: ringPath(pts, false), class: "path-outline", "data-points": pts.length }, layer);
+  const vmax = Math.max(...samples.map((p) => p.v), 1e-6);
+  // One segment per sample pair, coloured by the mean speed on it.
+  const g = el("g", { id: "path-speed" }, layer);
+  for (let i = 1; i < samples.length; i++) {
+    const a = samples[i - 1];
+    const b = samples[i];
+    el("path", {
+      d: `M${fmt(a.x)},${fmt(a.y)}L${fmt(b.x)},${fmt(b.y)}`,
+      class: "path-speed",
+      stroke: viridis((a.v + b.v) / (2 * vmax)),
+    }, g);
+  }
+  drawLegend(vmax);
+  lineChart($("plot-speed"), samples.map((p) => p.s), samples.map((p) => p.v), {
+    xlabel: "s (m)", ylabel: "v (m/s)", color: "#2a6f97",
+  });
+  const fz = forceSeries(result);
+  if (fz) {
+    lineChart($("plot-fz"), fz.t, fz.f, {
+      xlabel: "t (s)", ylabel: "min Fz (N)", color: "#a05a2c", limit: fz.limit,
+    });
+  } else {
+    message($("plot-fz"), "This plan carries no force series.");
+  }
+}
+
+// The min F_z(t) series of the verifying simulation, wherever the plan dict carries it.
+function forceSeries(result) {
+  const v = result.verification || result.verdict || {};
+  const t = v.t_s || v.t;
+  const f = v.min_vertical_force_n_series || v.min_vertical_force_n || v.min_fz_n;
+  const limit = v.f_safe_n ?? result.f_safe_n;
+  if (Array.isArray(t) && Array.isArray(f) && t.length === f.length && t.length > 1) return { t, f, limit };
+  const path = result.path || [];
+  for (const key of ["min_vertical_force_n", "min_fz_n", "fz_min_n"]) {
+    if (path.length > 1 && path.every((p) => typeof p[key] === "number")) {
+      return { t: path.map((p) => p.t), f: path.map((p) => p[key]), limit };
+    }
+  }
+  return null;
+}
+
+function drawLegend(vmax) {
+  const legend = $("legend");
+  legend.textContent = "";
+  const stops = VIRIDIS.map((c, i) => `${c} ${(100 * i) / (VIRIDIS.length - 1)}%`).join(",");
+  const ramp = document.createElement("span");
+  ramp.className = "ramp";
+  ramp.style.background = `linear-gradient(to right, ${stops})`;
+  legend.append("speed 0", ramp, `${vmax.toFixed(2)} m/s`);
+}
+
+function drawSummary(result, samples) {
+  const box = $("summary");
+  box.textContent = "";
+  const dl = document.createElement("dl");
+  const rows = [
+    ["status", result.status],
+    ["duration", result.duration_s != null ? `${Number(result.duration_s).toFixed(2)} s` : "–"],
+    ["length", result.length_m != null ? `${Number(result.length_m).toFixed(2)} m` : "–"],
+    ["min F_z", result.min_vertical_force_n != null ? `${Number(result.min_vertical_force_n).toFixed(1)} N` : "–"],
+    ["samples", String(samples.length)],
+  ];
+  for (const [k, v] of rows) {
+    const dt = document.createElement("dt");
+    dt.textContent = k;
+    const dd = document.createElement("dd");
+    dd.textContent = v;
+    dl.append(dt, dd);
+  }
+  box.appendChild(dl);
+  const exports = $("exports");
+  exports.textContent = "";
+  if (result.status === "ok" && result.id) {
+    for (const [label, suffix] of [["VDA 5050", "vda5050"], ["nav_msgs/Path", "path"], ["GeoJSON", "geojson"], ["PNG", "plot.png"]]) {
+      const a = document.createElement("a");
+      a.href = `/v1/plans/${encodeURIComponent(result.id)}/${suffix}`;
+      a.textContent = label;
+      a.target = "_blank";
+      exports.appendChild(a);
+    }
+  }
+}
+
+function drawCandidateTable(result) {
+  const table = $("candidates-table");
+  table.textContent = "";
+  const cands = result.candidates || [];
+  if (!cands.length) return;
+  const keys = Object.keys(cands[0]).filter((k) => k !== "points" && cands.some((c) => typeof c[k] !== "object" || c[k] === null));
+  const head = table.createTHead().insertRow();
+  for (const k of ["#", ...keys]) {
+    const th = document.createElement("th");
+    th.textContent = k;
+    head.appendChild(th);
+  }
+  const body = table.createTBody();
+  cands.forEach((c, i) => {
+    const row = body.insertRow();
+    row.insertCell().textContent = String(i);
+    for (const k of keys) {
+      const v = c[k];
+      row.insertCell().textContent = typeof v === "number" ? (Number.isInteger(v) ? String(v) : v.toFixed(3)) : String(v ?? "");
+    }
+  });
+}
+
+// ---------------------------------------------------------------- plots
+
+function niceTicks(lo, hi, n = 5) {
+  if (!(hi > lo)) hi = lo + 1;
+  const raw = (hi - lo) / n;
+  const mag = 10 ** Math.floor(Math.log10(raw));
+  const step = [1, 2, 5, 10].map((m) => m * mag).find((s) => s >= raw);
+  const ticks = [];
+  for (let v = Math.ceil(lo / step) * step; v <= hi + 1e-9 * step; v += step) ticks.push(v);
+  return ticks;
+}
+
+function message(svg, text) {
+  clear(svg);
+  el("text", { x: 10, y: 20 }, svg).textContent = text;
+}
+
+function clearPlots() {
+  clear($("plot-speed"));
+  clear($("plot-fz"));
+}
+
+function clearPlanPanels() {
+  clearPlots();
+  $("summary").textContent = "No plan yet.";
+  $("candidates-table").textContent = "";
+  $("exports").textContent = "";
+  $("legend").textContent = "";
+}
+
+function lineChart(svg, xs, ys, { xlabel, ylabel, color, limit }) {
+  clear(svg);
+  const W = svg.clientWidth || 400;
+  const H = svg.clientHeight || 170;
+  svg.setAttribute("viewBox", `0 0 ${W} ${H}`);
+  const m = { l: 48, r: 10, t: 8, b: 30 };
+  const x0 = Math.min(...xs);
+  const x1 = Math.max(...xs);
+  const values = limit != null ? [...ys, limit] : ys;
+  const y0 = Math.min(0, ...values);
+  const y1 = Math.max(...values) * 1.05 || 1;
+  const X = (x) => m.l + ((x - x0) / (x1 - x0 || 1)) * (W - m.l - m.r);
+  const Y = (y) => H - m.b - ((y - y0) / (y1 - y0 || 1)) * (H - m.t - m.b);
+  for (const t of niceTicks(y0, y1, 4)) {
+    el("line", { x1: m.l, x2: W - m.r, y1: Y(t), y2: Y(t), class: "grid" }, svg);
+    el("text", { x: m.l - 4, y: Y(t) + 3, "text-anchor": "end" }, svg).textContent = +t.toPrecision(4);
+  }
+  for (const t of niceTicks(x0, x1, 6)) {
+    el("text", { x: X(t), y: H - m.b + 12, "text-anchor": "middle" }, svg).textContent = +t.toPrecision(4);
+  }
+  el("path", { d: `M${m.l},${m.t}V${H - m.b}H${W - m.r}`, class: "axis" }, svg);
+  el("text", { x: (m.l + W - m.r) / 2, y: H - 4, "text-anchor": "middle" }, svg).textContent = xlabel;
+  el("text", { x: 10, y: (m.t + H - m.b) / 2, transform: `rotate(-90 10 ${(m.t + H - m.b) / 2})`, "text-anchor": "middle" }, svg).textContent = ylabel;
+  if (limit != null) el("line", { x1: m.l, x2: W - m.r, y1: Y(limit), y2: Y(limit), class: "limit" }, svg);
+  const d = xs.map((x, i) => `${i ? "L" : "M"}${X(x).toFixed(1)},${Y(ys[i]).toFixed(1)}`).join("");
+  el("path", { d, class: "series", stroke: color }, svg);
+}
+
+// ---------------------------------------------------------------- wiring
+
+function init() {
+  const svg = $("map-view");
+  svg.addEventListener("pointerdown", onPointerDown);
+  svg.addEventListener("pointermove", onPointerMove);
+  svg.addEventListener("pointerup", onPointerUp);
+  svg.addEventListener("pointercancel", () => {
+    state.drag = null;
+    drawPoses();
+  });
+  $("map-select").addEventListener("change", (e) => loadMap(e.target.value).catch((err) => setStatus(err.message, true)));
+  $("map-upload").addEventListener("change", (e) => {
+    const file = e.target.files[0];
+    if (file) uploadMap(file).catch((err) => setStatus(err.message, true));
+    e.target.value = "";
+  });
+  $("reset").addEventListener("click", () => {
+    state.start = state.goal = state.plan = null;
+    clear($("layer-path"));
+    clear($("layer-candidates"));
+    clearPlanPanels();
+    drawPoses();
+    setStatus("Click the start pose.");
+  });
+  loadMapList().catch((err) => setStatus(err.message, true));
+}
+
+init();
