@@ -60,7 +60,7 @@ PRESETS: dict[str, dict[str, float]] = {
         "i_gain_s3": 5.0,
         "k_pos_mps2": -4000.0,
         "b_pos": 1.0,
-        "a_pos_s2pm": 1.5e-4,
+        "a_pos_s2pm": 4e-4,
         "eps_pos_mps2": 1e-9,
         "k_rot_rads2": -4000.0,
         "b_rot": 1.0,

@@ -6,6 +6,7 @@ import json
 import math
 from enum import StrEnum
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -80,33 +81,49 @@ def _print_summary(label: str, summary: dict, plot: Path | None) -> None:
 
 
 def simulate_command(
-    scenario: ScenarioName = typer.Option(
-        ScenarioName.seed_turns, "--scenario", help="Nominal trajectory."
-    ),
-    controller: ControllerName = typer.Option(
-        ControllerName.rfpt6, "--controller", help="pid, or RFPT adaptive variant (5) or (6)."
-    ),
-    preset: PresetName = typer.Option(
-        PresetName.tuned,
-        "--preset",
-        help="tuned (position A re-expressed for accelerations) or seed (the paper's values).",
-    ),
-    burden: bool = typer.Option(
-        True, "--burden/--no-burden", help="Attach the coupled 15 kg burden to wheel A."
-    ),
-    speed: float = typer.Option(1.0, "--speed", help="Time scale of the trajectory (> 0)."),
-    duration: float | None = typer.Option(
-        None, "--duration", help="Run length in s (default: the scenario's natural run)."
-    ),
-    model_mass_scale: float = typer.Option(
-        1.0, "--model-mass-scale", help="Mass scale of the controller's model (0.8 = 20 % error)."
-    ),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
-    plot: Path | None = typer.Option(None, "--plot", help="Write the seed-style figure (PNG)."),
+    scenario: Annotated[
+        ScenarioName, typer.Option("--scenario", help="Nominal trajectory.")
+    ] = ScenarioName.seed_turns,
+    controller: Annotated[
+        ControllerName,
+        typer.Option("--controller", help="pid, or RFPT adaptive variant (5) or (6)."),
+    ] = ControllerName.rfpt6,
+    preset: Annotated[
+        PresetName,
+        typer.Option(
+            "--preset",
+            help="tuned (position A re-expressed for accelerations) or seed (the paper's values).",
+        ),
+    ] = PresetName.tuned,
+    burden: Annotated[
+        bool,
+        typer.Option("--burden/--no-burden", help="Attach the coupled 15 kg burden to wheel A."),
+    ] = True,
+    speed: Annotated[
+        float, typer.Option("--speed", help="Time scale of the trajectory (> 0).")
+    ] = 1.0,
+    duration: Annotated[
+        float | None,
+        typer.Option("--duration", help="Run length in s (default: the scenario's natural run)."),
+    ] = None,
+    model_mass_scale: Annotated[
+        float,
+        typer.Option(
+            "--model-mass-scale", help="Mass scale of the controller's model (0.8 = 20 % error)."
+        ),
+    ] = 1.0,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the summary as one JSON object.")
+    ] = False,
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Write the seed-style figure (PNG).")
+    ] = None,
 ) -> None:
     """Simulate the vehicle under a controller tracking a nominal trajectory."""
     from dynamics.experiments import Experiment, run_experiment
 
+    if plot is not None and plot.suffix.lower() != ".png":
+        raise typer.BadParameter(f"--plot must name a .png file, got {plot}")
     try:
         experiment = Experiment(
             scenario=scenario.value,
@@ -122,8 +139,6 @@ def simulate_command(
         raise typer.BadParameter(str(exc)) from None
 
     if plot is not None:
-        if plot.suffix.lower() != ".png":
-            raise typer.BadParameter(f"--plot must name a .png file, got {plot}")
         from api.plot_simulation import plot_simulation
 
         plot_simulation(plot, run.reference, run.result, experiment.vehicle, experiment.label())
@@ -137,8 +152,9 @@ def simulate_command(
         speed=experiment.speed,
         duration_s=run.reference.duration_s,
     )
+    summary = _json_ready(summary)
     if as_json:
-        typer.echo(json.dumps(_json_ready(summary), allow_nan=False))
+        typer.echo(json.dumps(summary, allow_nan=False))
     else:
         _print_summary(experiment.label(), summary, plot)
 
