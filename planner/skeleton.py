@@ -1,0 +1,365 @@
+"""Medial-axis skeleton of the useful territory as a plain networkx graph (DESIGN §4.3).
+
+The medial axis is taken from the Voronoi diagram of the densified territory boundary: ridges
+between boundary samples that are *not* neighbours along the same ring, with both ends inside the
+territory, approximate the medial axis to within ~spacing²/(8·clearance). Routes along it keep the
+largest possible distance to the E-zone (max-min clearance), which is why the planner uses it.
+
+Graph layout (documented attributes, algorithms are plain functions over it):
+
+- node attributes: ``pos`` (x_m, y_m), ``clearance_m`` (distance to the territory boundary),
+  ``kind``: ``"junction"`` (degree >= 3), ``"end"`` (degree <= 1) or ``"via"`` (a degree-2 node
+  kept only to split a loop or a parallel corridor, because ``networkx.Graph`` holds one edge per
+  node pair);
+- edge attributes: ``polyline`` (Shape (K, 2), m) running from node ``min(u, v)`` to node
+  ``max(u, v)``, ``clearance_m`` (Shape (K,), m), ``length_m``, ``min_clearance_m``.
+
+Use :func:`edge_polyline` to get an edge's polyline oriented from a chosen end.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import networkx as nx
+import numpy as np
+import shapely
+from scipy.spatial import Voronoi
+
+Geometry = shapely.Polygon | shapely.MultiPolygon
+
+#: Boundary samples are never more than this many (the spacing grows instead), so a huge map
+#: costs bounded time; the skeleton's error grows with the spacing squared over the clearance.
+MAX_BOUNDARY_SAMPLES = 120_000
+
+
+class SkeletonError(ValueError):
+    """The territory cannot be skeletonised (empty, invalid, not a polygon)."""
+
+
+def _validated(territory_geometry: object) -> Geometry:
+    if not isinstance(territory_geometry, shapely.Polygon | shapely.MultiPolygon):
+        raise SkeletonError(
+            "territory geometry must be a shapely Polygon or MultiPolygon (metres, map frame), "
+            f"got {type(territory_geometry).__name__}"
+        )
+    if territory_geometry.is_empty or territory_geometry.area <= 0.0:
+        raise SkeletonError("territory is empty: no place where the vehicle's centre may be")
+    if not territory_geometry.is_valid:
+        raise SkeletonError(
+            f"territory geometry is invalid ({shapely.is_valid_reason(territory_geometry)}); "
+            "repair it, e.g. with shapely.make_valid"
+        )
+    if not np.all(np.isfinite(shapely.get_coordinates(territory_geometry))):
+        raise SkeletonError("territory geometry has non-finite coordinates")
+    return territory_geometry
+
+
+def _boundary_samples(
+    geom: Geometry, spacing_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Densified boundary points without the closing duplicates.
+
+    Returns:
+        points Shape (N, 2); ring id per point Shape (N,); index of the point along its ring
+        Shape (N,) (so neighbours along a ring can be recognised, cyclically).
+    """
+    rings = shapely.get_rings(shapely.get_parts(geom))
+    rings = shapely.segmentize(rings, spacing_m)
+    coords, ring_id = shapely.get_coordinates(rings, return_index=True)
+    # every ring repeats its first point last: drop it
+    last = np.r_[ring_id[1:] != ring_id[:-1], True]
+    coords, ring_id = coords[~last], ring_id[~last]
+    starts = np.r_[0, np.flatnonzero(ring_id[1:] != ring_id[:-1]) + 1]
+    ring_start = np.repeat(starts, np.diff(np.r_[starts, len(ring_id)]))
+    return coords, ring_id, np.arange(len(ring_id)) - ring_start
+
+
+def boundary_distance(geom: Geometry, points: np.ndarray) -> np.ndarray:
+    """Exact distance (m) from each point to the territory boundary. Shape (N,) for (N, 2)."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(pts) == 0:
+        return np.zeros(0)
+    segments = _boundary_segments(geom)
+    tree = shapely.STRtree(segments)
+    _, dist = tree.query_nearest(shapely.points(pts), return_distance=True, all_matches=False)
+    return np.asarray(dist, dtype=float)
+
+
+def _boundary_segments(geom: Geometry) -> np.ndarray:
+    rings = shapely.get_rings(shapely.get_parts(geom))
+    coords, ring_id = shapely.get_coordinates(rings, return_index=True)
+    same = ring_id[1:] == ring_id[:-1]
+    pairs = np.stack([coords[:-1][same], coords[1:][same]], axis=1)
+    return shapely.linestrings(pairs)
+
+
+def _chains(n_vertices: int, edges: np.ndarray) -> list[list[int]]:
+    """Split a graph of Voronoi vertices into maximal chains between non-degree-2 vertices.
+
+    Args:
+        edges: Shape (E, 2) vertex ids.
+
+    Returns:
+        vertex-id lists; each starts and ends at a key vertex (degree != 2), or is a closed cycle
+        of degree-2 vertices starting and ending at the same vertex.
+    """
+    deg = np.bincount(edges.ravel(), minlength=n_vertices)
+    order = np.argsort(np.r_[edges[:, 0], edges[:, 1]], kind="stable")
+    nbr = np.r_[edges[:, 1], edges[:, 0]][order]
+    eid = np.r_[np.arange(len(edges)), np.arange(len(edges))][order]
+    ptr = np.r_[0, np.cumsum(deg)]
+    nbr_l, eid_l, ptr_l, deg_l = nbr.tolist(), eid.tolist(), ptr.tolist(), deg.tolist()
+    used = bytearray(len(edges))
+    chains: list[list[int]] = []
+
+    def walk(start: int, first: int) -> list[int]:
+        chain = [start]
+        j = first
+        while True:
+            used[eid_l[j]] = 1
+            v = nbr_l[j]
+            chain.append(v)
+            if deg_l[v] != 2 or v == start:
+                return chain
+            a, b = ptr_l[v], ptr_l[v] + 1
+            j = b if used[eid_l[a]] else a
+            if used[eid_l[j]]:
+                return chain
+
+    for v in np.flatnonzero(deg != 2).tolist():
+        for j in range(ptr_l[v], ptr_l[v + 1]):
+            if not used[eid_l[j]]:
+                chains.append(walk(v, j))
+    for e in range(len(edges)):  # what is left are cycles of degree-2 vertices
+        if not used[e]:
+            v = int(edges[e, 0])
+            j = ptr_l[v] if eid_l[ptr_l[v]] == e else ptr_l[v] + 1
+            chains.append(walk(v, j))
+    return chains
+
+
+def _polyline_length(xy: np.ndarray) -> float:
+    return float(np.sum(np.hypot(*np.diff(xy, axis=0).T))) if len(xy) > 1 else 0.0
+
+
+def _prune_and_merge(
+    chains: list[list[int]], vx: np.ndarray, clearance: np.ndarray, spur_length_ratio: float
+) -> tuple[list[list[int]], set[int]]:
+    """Remove spurs that only run into corners, then merge chains through degree-2 key vertices.
+
+    A spur is an end chain (one end of degree 1) no longer than ``spur_length_ratio`` times the
+    clearance at its junction and ending closer to the boundary than the junction: the medial
+    axis branch a convex corner produces (length d/sin(α/2) for a corner of angle α and
+    junction clearance d, so ratio 2 removes corners of 60° and wider). When every chain at a
+    junction is such a spur (a square room), the junction alone is kept.
+
+    Returns:
+        the chains and the set of isolated key vertices to keep as nodes.
+    """
+    alive = dict(enumerate(chains))
+    isolated: set[int] = set()
+    for _ in range(50):
+        deg: dict[int, int] = {}
+        for c in alive.values():
+            deg[c[0]] = deg.get(c[0], 0) + 1
+            deg[c[-1]] = deg.get(c[-1], 0) + 1
+        spurs_at: dict[int, list[int]] = {}
+        incident: dict[int, int] = {}
+        for cid, c in alive.items():
+            incident[c[0]] = incident.get(c[0], 0) + 1
+            incident[c[-1]] = incident.get(c[-1], 0) + 1
+            if c[0] == c[-1]:
+                continue
+            for end, junction in ((c[0], c[-1]), (c[-1], c[0])):
+                if deg[end] == 1 and deg[junction] >= 2:
+                    length = _polyline_length(vx[c])
+                    if (
+                        length <= spur_length_ratio * clearance[junction]
+                        and clearance[end] < clearance[junction]
+                    ):
+                        spurs_at.setdefault(junction, []).append(cid)
+                    break
+        removed = False
+        for junction, cids in spurs_at.items():
+            live = [c for c in cids if c in alive]
+            if not live:
+                continue
+            if len(live) >= incident[junction]:
+                isolated.add(junction)
+            for cid in live:
+                del alive[cid]
+                removed = True
+        if not removed:
+            break
+    # the junction of a removed spur may be left with two chains: join them
+    merged = True
+    while merged:
+        merged = False
+        at: dict[int, list[int]] = {}
+        for cid, c in alive.items():
+            at.setdefault(c[0], []).append(cid)
+            at.setdefault(c[-1], []).append(cid)
+        for v, cids in at.items():
+            if len(cids) != 2 or cids[0] == cids[1]:
+                continue
+            a, b = alive[cids[0]], alive[cids[1]]
+            a = a if a[-1] == v else a[::-1]
+            b = b if b[0] == v else b[::-1]
+            del alive[cids[0]], alive[cids[1]]
+            alive[max(alive, default=-1) + 1 + len(chains)] = a + b[1:]
+            merged = True
+            break
+    kept_ends = {c[0] for c in alive.values()} | {c[-1] for c in alive.values()}
+    return list(alive.values()), isolated - kept_ends
+
+
+def build_skeleton(
+    territory_geometry: Geometry,
+    *,
+    sample_spacing_m: float = 0.2,
+    spur_length_ratio: float = 2.0,
+) -> nx.Graph:
+    """Medial-axis skeleton of the territory with clearance along it.
+
+    Args:
+        territory_geometry: where the vehicle's mass centre may be (m, map frame).
+        sample_spacing_m: boundary densification step (m); grows automatically so that at most
+            ``MAX_BOUNDARY_SAMPLES`` samples are used.
+        spur_length_ratio: an end branch at most this many junction clearances long that runs
+            towards the boundary is a corner spur and is pruned.
+
+    Returns:
+        an undirected ``networkx.Graph`` with the attributes described in the module docstring;
+        ``graph.graph`` holds ``sample_spacing_m`` and ``bounds`` (minx, miny, maxx, maxy).
+
+    Raises:
+        SkeletonError: the geometry is not a valid, non-empty polygon.
+    """
+    geom = _validated(territory_geometry)
+    if not (math.isfinite(sample_spacing_m) and sample_spacing_m > 0.0):
+        raise SkeletonError(f"sample_spacing_m must be a positive length, got {sample_spacing_m!r}")
+    perimeter = float(shapely.length(shapely.get_rings(shapely.get_parts(geom))).sum())
+    spacing = max(sample_spacing_m, perimeter / MAX_BOUNDARY_SAMPLES)
+    points, ring_id, ring_pos = _boundary_samples(geom, spacing)
+    ring_len = np.bincount(ring_id)[ring_id]
+
+    vor = Voronoi(points)
+    rv = np.asarray(vor.ridge_vertices, dtype=np.int64)
+    rp = vor.ridge_points
+    keep = np.all(rv >= 0, axis=1)
+    # neighbours along the same ring generate the ridges that cross the boundary
+    same_ring = ring_id[rp[:, 0]] == ring_id[rp[:, 1]]
+    gap = np.abs(ring_pos[rp[:, 0]] - ring_pos[rp[:, 1]])
+    gap = np.minimum(gap, ring_len[rp[:, 0]] - gap)
+    keep &= ~(same_ring & (gap <= 1))
+    rv, rp = rv[keep], rp[keep]
+
+    # preparing caches a spatial index inside the geometry; it does not change it
+    shapely.prepare(geom)
+    used_vertices = np.unique(rv)
+    inside = np.zeros(len(vor.vertices), dtype=bool)
+    inside[used_vertices] = shapely.contains_xy(
+        geom, vor.vertices[used_vertices, 0], vor.vertices[used_vertices, 1]
+    )
+    ok = inside[rv[:, 0]] & inside[rv[:, 1]]
+    rv, rp = rv[ok], rp[ok]
+    # a ridge with both ends inside can still cut a corner of the boundary where two rings
+    # almost touch; those are short and near the boundary, so only they are tested
+    voronoi_clear = np.hypot(*(vor.vertices[rv[:, 0]] - points[rp[:, 0]]).T)
+    suspect = voronoi_clear < 2.0 * spacing
+    if np.any(suspect):
+        seg = shapely.linestrings(
+            np.stack([vor.vertices[rv[suspect, 0]], vor.vertices[rv[suspect, 1]]], 1)
+        )
+        bad = np.zeros(len(rv), dtype=bool)
+        bad[np.flatnonzero(suspect)] = ~shapely.covered_by(seg, geom)
+        rv = rv[~bad]
+
+    graph = nx.Graph(sample_spacing_m=spacing, bounds=tuple(float(b) for b in geom.bounds))
+    if len(rv) == 0:
+        return _single_point_skeleton(graph, geom)
+
+    vids, local = np.unique(rv, return_inverse=True)
+    local = local.reshape(-1, 2)
+    vx = vor.vertices[vids]
+    clearance = boundary_distance(geom, vx)
+    chains = _chains(len(vids), local)
+    chains, isolated = _prune_and_merge(chains, vx, clearance, spur_length_ratio)
+    _assemble(graph, chains, isolated, vx, clearance)
+    return graph
+
+
+def _single_point_skeleton(graph: nx.Graph, geom: Geometry) -> nx.Graph:
+    """A territory too small for a Voronoi ridge: its pole of inaccessibility stands for it."""
+    for part in shapely.get_parts(geom):
+        centre = shapely.maximum_inscribed_circle(part, 0.01 * math.sqrt(part.area))
+        c = np.asarray(shapely.get_coordinates(centre)[0])
+        graph.add_node(
+            graph.number_of_nodes(),
+            pos=(float(c[0]), float(c[1])),
+            clearance_m=float(boundary_distance(geom, c[None])[0]),
+            kind="end",
+        )
+    return graph
+
+
+def _assemble(
+    graph: nx.Graph,
+    chains: list[list[int]],
+    isolated: Iterable[int],
+    vx: np.ndarray,
+    clearance: np.ndarray,
+) -> None:
+    node_of: dict[int, int] = {}
+
+    def node(v: int, kind: str | None = None) -> int:
+        if v not in node_of:
+            node_of[v] = len(node_of)
+            graph.add_node(
+                node_of[v],
+                pos=(float(vx[v, 0]), float(vx[v, 1])),
+                clearance_m=float(clearance[v]),
+                kind=kind or "end",
+            )
+        return node_of[v]
+
+    def add_edge(chain: list[int]) -> None:
+        u, w = node(chain[0]), node(chain[-1])
+        if u == w or graph.has_edge(u, w):
+            # one edge per node pair: split loops in three and parallel corridors in two
+            pieces = 3 if u == w else 2
+            cuts = [round(i * (len(chain) - 1) / pieces) for i in range(pieces + 1)]
+            if len(set(cuts)) < len(cuts):
+                return  # a degenerate loop of a couple of vertices carries no corridor
+            for v in cuts[1:-1]:
+                node(chain[v], "via")
+            for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+                add_edge(chain[a : b + 1])
+            return
+        seq = chain if u < w else chain[::-1]
+        xy = vx[seq]
+        c = clearance[seq]
+        graph.add_edge(
+            min(u, w),
+            max(u, w),
+            polyline=xy,
+            clearance_m=c,
+            length_m=_polyline_length(xy),
+            min_clearance_m=float(c.min()),
+        )
+
+    for chain in sorted(chains, key=len, reverse=True):
+        add_edge(chain)
+    for v in isolated:
+        node(v)
+    for n, deg in graph.degree():
+        if graph.nodes[n]["kind"] != "via":
+            graph.nodes[n]["kind"] = "junction" if deg >= 3 else ("via" if deg == 2 else "end")
+
+
+def edge_polyline(graph: nx.Graph, u: int, v: int, attr: str = "polyline") -> np.ndarray:
+    """An edge attribute array (``polyline`` or ``clearance_m``) oriented from ``u`` to ``v``."""
+    arr = graph.edges[u, v][attr]
+    return arr if u < v else arr[::-1]
