@@ -387,7 +387,7 @@ def _prepare_query(graph, territory, start, goal, vehicle, n_attach):
         )
     wg = graph
     if any("time_s" not in d for _, _, d in graph.edges(data=True)) or (
-        graph.graph.get("vehicle_hash") != hash(vehicle)
+        graph.graph.get("vehicle_key") != repr(vehicle)
     ):
         wg = weight_graph(graph, vehicle)
     xy, ref = _skeleton_points(wg)

@@ -363,3 +363,17 @@ def edge_polyline(graph: nx.Graph, u: int, v: int, attr: str = "polyline") -> np
     """An edge attribute array (``polyline`` or ``clearance_m``) oriented from ``u`` to ``v``."""
     arr = graph.edges[u, v][attr]
     return arr if u < v else arr[::-1]
+
+
+# serialisation lives in its own module; re-exported here under the contract's names
+from planner.graph_io import graph_from_json, graph_to_geojson, graph_to_json  # noqa: E402
+
+__all__ = [
+    "SkeletonError",
+    "boundary_distance",
+    "build_skeleton",
+    "edge_polyline",
+    "graph_from_json",
+    "graph_to_geojson",
+    "graph_to_json",
+]

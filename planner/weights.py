@@ -176,7 +176,7 @@ def weight_graph(graph: nx.Graph, vehicle: Vehicle) -> nx.Graph:
     out = graph.copy()
     a_max, _ = max_acceleration_any_direction(vehicle)
     out.graph["accel_max_mps2"] = float(a_max)
-    out.graph["vehicle_hash"] = hash(vehicle)
+    out.graph["vehicle_key"] = repr(vehicle)
     edges = list(out.edges(data=True))
     pieces = []
     for _, _, d in edges:
