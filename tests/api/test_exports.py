@@ -199,3 +199,122 @@ def test_png_rejects_bad_requests(plan):
     broken["path"][2]["v"] = -1.0
     with pytest.raises(ExportError, match="≥ 0"):
         plan_to_png(broken)
+
+
+# ------------------------------------------------------------------ HTTP routes
+
+
+@pytest.fixture(scope="module")
+def client_and_ids(tmp_path_factory):
+    from fastapi.testclient import TestClient
+
+    from api import worker
+    from api.app import create_app
+    from api.settings import Settings
+    from planner.maps import load_example, map_content_hash, map_to_json
+
+    settings = Settings(data_dir=tmp_path_factory.mktemp("data"), workers=1, vda5050_v3=False)
+    with TestClient(create_app(settings)) as client:
+        st = client.app.state.service.store
+        m = load_example()
+        row = st.add_map(m.name, map_content_hash(m), "example", map_to_json(m))
+        territory = {
+            "type": "FeatureCollection",
+            "features": [
+                {
+                    "type": "Feature",
+                    "properties": {"role": "ezone"},
+                    "geometry": {
+                        "type": "Polygon",
+                        "coordinates": [[[-1, -1], [9, -1], [9, 7], [-1, 7], [-1, -1]]],
+                    },
+                }
+            ],
+        }
+        # A prepared record stands in for the planner's territory, so the plot has a map beneath.
+        key = worker.prepared_key(row.content_hash)
+        st.put_prepared(key, row.id, b"", territory, {"type": "FeatureCollection", "features": []})
+        ok = st.add_plan(row.id, {}, synthetic_plan())
+        failed = st.add_plan(row.id, {}, {"status": "no_path", "path": [], "candidates": []})
+        yield client, ok.id, failed.id
+
+
+def test_http_vda5050_versions_and_flag(client_and_ids):
+    client, ok_id, _ = client_and_ids
+    r = client.get(f"/v1/plans/{ok_id}/vda5050")
+    assert r.status_code == 200
+    order = r.json()
+    assert order["version"] == "2.1.0" and order["orderId"] == f"omniplan-{ok_id}"
+    assert len(order["edges"]) == len(order["nodes"]) - 1
+    # Node positions name the stored map by default.
+    assert {n["nodePosition"]["mapId"] for n in order["nodes"]} == {order_map_id(client, ok_id)}
+    r = client.get(
+        f"/v1/plans/{ok_id}/vda5050", params={"version": "2.0", "serial_number": "agv-7"}
+    )
+    assert r.json()["version"] == "2.0.0" and r.json()["serialNumber"] == "agv-7"
+    r = client.get(f"/v1/plans/{ok_id}/vda5050", params={"version": "3.0"})
+    assert r.status_code == 422 and r.headers["content-type"].startswith("application/problem+json")
+    assert "OMNIPLAN_VDA5050_V3" in r.json()["detail"]
+    assert client.get(f"/v1/plans/{ok_id}/vda5050", params={"version": "9"}).status_code == 422
+    bad = client.get(f"/v1/plans/{ok_id}/vda5050", params={"manufacturer": "a b/c"})
+    assert bad.status_code == 422
+
+
+def order_map_id(client, plan_id):
+    return client.get(f"/v1/plans/{plan_id}").json()["map_id"]
+
+
+def test_http_vda5050_v3_when_enabled(client_and_ids):
+    client, ok_id, _ = client_and_ids
+    settings = client.app.state.service.settings
+    settings.vda5050_v3 = True
+    try:
+        r = client.get(f"/v1/plans/{ok_id}/vda5050", params={"version": "3.0"})
+    finally:
+        settings.vda5050_v3 = False
+    assert r.status_code == 200
+    assert r.json()["version"] == "3.0.0" and "maximumSpeed" in r.json()["edges"][0]
+
+
+def test_http_path_geojson_png(client_and_ids):
+    client, ok_id, _ = client_and_ids
+    r = client.get(f"/v1/plans/{ok_id}/path", params={"frame_id": "warehouse", "stamp_s": 10})
+    assert r.status_code == 200
+    body = r.json()
+    assert body["header"]["frame_id"] == "warehouse" and body["header"]["stamp"]["sec"] == 10
+    assert len(body["poses"]) == len(body["speed_profile"]) == len(synthetic_plan()["path"])
+    r = client.get(f"/v1/plans/{ok_id}/geojson")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("application/geo+json")
+    assert r.json()["features"][0]["properties"]["role"] == "path"
+    r = client.get(f"/v1/plans/{ok_id}/plot.png", params={"width_px": 640, "height_px": 400})
+    assert r.status_code == 200 and r.headers["content-type"] == "image/png"
+    size, rgb = _saturated_pixels(r.content)
+    assert size == (640, 400)
+    # The stored territory (an E-zone feature here) is drawn beneath the path.
+    assert np.all(np.abs(rgb - np.array([0xF6, 0xD5, 0xD5])) <= 2, axis=-1).sum() > 2000
+
+
+def test_http_errors_are_problems(client_and_ids):
+    client, _, failed_id = client_and_ids
+    for suffix in ("vda5050", "path", "plot.png"):
+        r = client.get(f"/v1/plans/{failed_id}/{suffix}")
+        assert r.status_code == 409, suffix
+        assert r.headers["content-type"].startswith("application/problem+json")
+        assert "no_path" in r.json()["detail"]
+        r = client.get(f"/v1/plans/nope/{suffix}")
+        assert r.status_code == 404 and r.json()["status"] == 404
+    # A failed plan still has (empty) GeoJSON: its candidates, no path.
+    r = client.get(f"/v1/plans/{failed_id}/geojson")
+    assert r.status_code == 200 and r.json()["features"] == []
+    assert client.get("/v1/plans/nope/plot.png", params={"width_px": 5}).status_code == 422
+
+
+def test_openapi_declares_export_routes(client_and_ids):
+    client, _, _ = client_and_ids
+    paths = client.get("/openapi.json").json()["paths"]
+    for suffix in ("vda5050", "path", "geojson", "plot.png"):
+        op = paths[f"/v1/plans/{{plan_id}}/{suffix}"]["get"]
+        assert "404" in op["responses"]
+    assert (
+        "image/png" in paths["/v1/plans/{plan_id}/plot.png"]["get"]["responses"]["200"]["content"]
+    )
