@@ -532,9 +532,9 @@ def _result(lane: Lane, rec: np.ndarray, summ: np.ndarray) -> LaneResult:
         max_spring_force_n=float(summ[SM_MAX_SPRING]),
         steps=steps,
         dt_s=float(lane.reference.dt_s),
-        completed=bool(steps == lane.steps)
-        and summ[SM_DIVERGED] == 0.0
-        and summ[SM_STOPPED] == 0.0,
+        completed=bool(
+            steps == lane.steps and summ[SM_DIVERGED] == 0.0 and summ[SM_STOPPED] == 0.0
+        ),
         diverged=bool(summ[SM_DIVERGED]),
     )
 

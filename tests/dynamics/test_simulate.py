@@ -1,0 +1,181 @@
+"""The compiled closed-loop simulation: exact tracking, events, bookkeeping, determinism."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from dynamics import Burden, ControllerSpec, Lane, Plant, Reference, Vehicle, simulate
+
+DT = 1e-3
+
+
+def _piecewise_constant(accel_segments: np.ndarray, cycles_per_segment: int, q3: float = 0.0):
+    """Reference whose acceleration is constant over each control cycle, integrated exactly."""
+    acc = np.repeat(accel_segments, cycles_per_segment, axis=0)
+    n = acc.shape[0]
+    vel = np.zeros((n + 1, 3))
+    pose = np.zeros((n + 1, 3))
+    pose[0, 2] = q3
+    for k in range(n):
+        vel[k + 1] = vel[k] + acc[k] * DT
+        pose[k + 1] = pose[k] + vel[k] * DT + 0.5 * acc[k] * DT**2
+    return Reference(DT, pose, vel, np.vstack([acc, acc[-1:]]))
+
+
+def _circle(n: int = 3000, radius: float = 1.5, period_s: float = 8.0, yaw_amp: float = 0.5):
+    t = np.arange(n + 1) * DT
+    w = 2 * math.pi / period_s
+    c, s = np.cos(w * t), np.sin(w * t)
+    pose = np.column_stack([radius * c, radius * s, yaw_amp * s])
+    vel = np.column_stack([-radius * w * s, radius * w * c, yaw_amp * w * c])
+    acc = np.column_stack([-radius * w * w * c, -radius * w * w * s, -yaw_amp * w * w * s])
+    return Reference(DT, pose, vel, acc)
+
+
+def test_feedforward_with_exact_model_tracks_exactly() -> None:
+    rng = np.random.default_rng(7)
+    translation = np.column_stack([rng.uniform(-2, 2, (8, 2)), np.zeros(8)])
+    rotation = np.column_stack([np.zeros((8, 2)), rng.uniform(-3, 3, 8)])
+    plants = (Plant(Vehicle(), None), Plant(Vehicle(payload_offset_m=(0.1, -0.2)), None))
+    lanes = [
+        Lane(
+            _piecewise_constant(segments, 50, q3=0.4),
+            ControllerSpec("feedforward", model=p.vehicle),
+            p,
+        )
+        for p in plants
+        for segments in (translation, rotation)
+    ]
+    for res in simulate(lanes, record_every=1):
+        assert res.completed
+        assert res.max_position_error_m < 1e-9
+        assert res.max_orientation_error_rad < 1e-9
+        # The realised acceleration is the reference's, cycle by cycle.
+        np.testing.assert_allclose(res.accel, res.accel_desired, atol=1e-8)
+
+
+def test_feedforward_with_wrong_model_drifts_but_pid_does_not() -> None:
+    ref = _circle()
+    lanes = [
+        Lane(ref, ControllerSpec(kind, model=Vehicle().scaled(0.8)), Plant(Vehicle(), None))
+        for kind in ("feedforward", "pid")
+    ]
+    ff, pid = simulate(lanes)
+    assert ff.max_position_error_m > 0.1
+    assert pid.max_position_error_m < 0.05
+
+
+def test_rfpt_beats_pid_with_burden_and_model_error() -> None:
+    ref = _circle()
+    lanes = [
+        Lane(ref, ControllerSpec(kind, model=Vehicle().scaled(0.8)), Plant())
+        for kind in ("pid", "rfpt5", "rfpt6")
+    ]
+    pid, r5, r6 = simulate(lanes)
+    assert all(r.completed for r in (pid, r5, r6))
+    assert np.max(np.abs(pid.spring_force_n)) > 1.0  # the burden does pull
+    for r in (r5, r6):
+        assert r.rms_position_error_m < 0.2 * pid.rms_position_error_m
+        assert r.rms_orientation_error_rad < 0.2 * pid.rms_orientation_error_rad
+
+
+def test_rollover_is_detected_and_stops_the_lane() -> None:
+    # 25 m/s² towards A is beyond the 18.12 m/s² tip-over acceleration.
+    segments = np.array([[0.0, 0.0, 0.0], [25.0, 0.0, 0.0]])
+    ref = _piecewise_constant(segments, 100)
+    plant = Plant(Vehicle(mu=None, motor_force_max_n=1e5), None)
+    lane = Lane(ref, ControllerSpec("feedforward"), plant)
+    (res,) = simulate([lane], record_every=7)
+    assert res.rollover_time_s == pytest.approx(0.1, abs=1.5 * DT)
+    assert res.f_safe_breach_time_s is not None and res.f_safe_breach_time_s <= res.rollover_time_s
+    assert not res.completed and not res.diverged
+    assert res.min_vertical_force_n < 0.0 and res.min_vertical_force_wheel == 0
+    # The recorded series end with the cycle of the event.
+    assert res.t[-1] == pytest.approx(res.rollover_time_s)
+    (cont,) = simulate([lane], record_every=7, stop_on_rollover=False)
+    assert cont.completed and cont.rollover_time_s == res.rollover_time_s
+
+
+def test_recording_and_summaries_agree() -> None:
+    lane = Lane(_circle(1000), ControllerSpec("rfpt6", model=Vehicle().scaled(0.9)), Plant())
+    fine, coarse = simulate([lane], record_every=1)[0], simulate([lane], record_every=10)[0]
+    assert fine.t.shape == (1000,) and coarse.t.shape == (100,)
+    np.testing.assert_array_equal(coarse.t, fine.t[::10])
+    np.testing.assert_array_equal(coarse.pose, fine.pose[::10])
+    for name in ("rms_position_error_m", "min_vertical_force_n", "energy_j", "slip_time_s"):
+        assert getattr(fine, name) == getattr(coarse, name)
+    # Summaries include every cycle (and the final state), so they bound the recorded rows.
+    assert fine.max_position_error_m >= np.max(fine.position_error_m)
+    assert fine.min_vertical_force_n == pytest.approx(np.min(fine.vertical), rel=0, abs=0)
+    assert fine.energy_j == pytest.approx(np.sum(np.abs(fine.power_w)) * DT, rel=1e-12)
+    assert fine.rms_position_error_m == pytest.approx(
+        math.sqrt((np.sum(fine.position_error_m**2) + 0.0) / 1001), rel=1e-2
+    )
+    summary = fine.summary()
+    json.dumps(summary)
+    for key in (
+        "rms_position_error_m",
+        "max_position_error_m",
+        "rms_orientation_error_rad",
+        "min_vertical_force_n",
+        "rollover_time_s",
+    ):
+        assert key in summary
+    assert summary["rollover_time_s"] is None and summary["completed"] is True
+
+
+def test_lanes_are_independent_and_deterministic() -> None:
+    lanes = [
+        Lane(_circle(1200), ControllerSpec("rfpt6", model=Vehicle().scaled(0.8)), Plant()),
+        Lane(_circle(700, radius=1.0), ControllerSpec("pid", preset="seed"), Plant(burden=None)),
+        Lane(
+            _circle(900),
+            ControllerSpec("rfpt5"),
+            Plant(Vehicle(mu=0.3), Burden(wheel=2, stiffness_npm=3000.0)),
+            n_steps=800,
+        ),
+    ]
+    together = simulate(lanes, record_every=3)
+    again = simulate(lanes, record_every=3)
+    serial = simulate(lanes, record_every=3, parallel=False)
+    alone = [simulate([lane], record_every=3)[0] for lane in lanes]
+    assert together[2].steps == 800
+    for runs in (again, serial, alone):
+        for a, b in zip(together, runs, strict=True):
+            assert a.summary() == b.summary()
+            np.testing.assert_array_equal(a.pose, b.pose)
+            np.testing.assert_array_equal(a.vertical, b.vertical)
+            np.testing.assert_array_equal(a.drive, b.drive)
+
+
+def test_traction_saturation_is_timed() -> None:
+    """Accelerating at 5 m/s² with μ = 0.3 cannot be done: the wheels slip."""
+    ref = _piecewise_constant(np.array([[5.0, 0.0, 0.0]]), 200)
+    (res,) = simulate([Lane(ref, ControllerSpec("pid"), Plant(Vehicle(mu=0.3), None))])
+    assert res.slip_time_s > 0.1
+    assert res.max_traction_use == pytest.approx(1.0, rel=1e-6)
+    assert res.slipping.any()
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda: simulate([]), "at least one lane"),
+        (lambda: simulate([object()]), "Lane"),
+        (lambda: simulate(Lane(_circle(10))), "sequence"),
+        (lambda: simulate([Lane(_circle(10))], record_every=0), "record_every"),
+        (lambda: simulate([Lane(_circle(10))], record_every=2.5), "record_every"),
+        (lambda: Lane(_circle(10), n_steps=11), "reference covers 10"),
+        (lambda: Lane(_circle(10), n_steps=0), "n_steps"),
+        (lambda: Lane("circle"), "Reference"),
+        (lambda: Lane(_circle(10), controller="pid"), "ControllerSpec"),
+        (lambda: Lane(_circle(10), plant=Vehicle()), "Plant"),
+    ],
+)
+def test_bad_input_is_a_value_error(call, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        call()
