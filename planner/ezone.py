@@ -16,8 +16,9 @@ R = the vehicle's circumradius (heading-free swept radius). Territory = boundary
 Evaluation: where σ is constant (no markers) the clearance part is an exact erosion of the free space
 by R + σ. Where σ varies it is sampled on the nodes of a grid (``grid_resolution_m``); a cell is
 bad if σ at any of its four corners exceeds the precision; good cells are put into
-``clearance_levels`` σ classes by the largest corner σ, and each class keeps only the free space
-eroded by R + (the class's upper σ) — a conservative treatment (σ is rounded up, never down). Every
+``clearance_levels`` σ classes (precision·j/n, j = 1..n) by the largest corner σ, and each class
+keeps only the free space eroded by R + (the class's upper σ) — a conservative treatment (σ is
+rounded up, never down, and a smaller σ field never yields a smaller territory). Every
 erosion uses a radius enlarged for the polygonal approximation of arcs, so the territory is never
 closer than R + σ to an obstacle (only farther).
 """
@@ -370,8 +371,10 @@ def _varying_sigma_territory(
     ezone_loc = shapely.intersection(bad_region, m.boundary)
     if not good.any():
         return shapely.Polygon(), ezone_loc
-    values = cell[good]
-    levels = np.unique(np.quantile(values, np.linspace(0, 1, settings.clearance_levels + 1)[1:]))
+    # Fixed levels (fractions of the precision, not data quantiles) keep the territory monotone:
+    # a smaller σ can only lower a cell's level, never raise it.
+    n = settings.clearance_levels
+    levels = settings.required_precision_m * np.arange(1, n + 1) / n
     level_of = np.searchsorted(levels, cell, side="left")
     pieces = []
     for j, sigma_j in enumerate(levels):

@@ -84,7 +84,7 @@ def build() -> dict:
             "constant_error_m": 0.1,
             "confidence_k": 2.0,
             "grid_resolution_m": 0.5,
-            "clearance_levels": 4,
+            "clearance_levels": 5,
         },
         "metadata": {
             "description": (

@@ -26,6 +26,7 @@ from planner.maps.own_json import (
     map_content_hash,
     map_from_dict,
     map_from_json_bytes,
+    map_json_schema,
     map_to_geojson,
     map_to_json,
 )
@@ -52,6 +53,7 @@ __all__ = [
     "map_content_hash",
     "map_from_dict",
     "map_from_json_bytes",
+    "map_json_schema",
     "map_to_geojson",
     "map_to_json",
     "mask_to_polygons",

@@ -106,14 +106,15 @@ class LocalisationSettings:
         constant_error_m: σ everywhere when the map has no markers at all (m).
         confidence_k: σ = k·√λmax of the position covariance (k = 2 ≈ 86 % in 2-D).
         grid_resolution_m: spacing of the grid on which σ(p) is evaluated (m).
-        clearance_levels: number of σ levels used for the R + σ(p) clearance where σ varies.
+        clearance_levels: n, the number of σ levels (precision·j/n) used for the R + σ(p)
+            clearance where σ varies.
     """
 
     required_precision_m: float = 0.25
     constant_error_m: float = 0.1
     confidence_k: float = 2.0
     grid_resolution_m: float = 0.5
-    clearance_levels: int = 4
+    clearance_levels: int = 5
 
     def __post_init__(self) -> None:
         for name in ("required_precision_m", "confidence_k", "grid_resolution_m"):

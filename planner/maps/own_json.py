@@ -322,3 +322,11 @@ def map_from_json_bytes(data: bytes, limits: MapLimits | None = None) -> Map:
     except RecursionError:
         raise MapFormatError("map JSON is nested too deeply") from None
     return map_from_dict(obj, limits)
+
+
+def map_json_schema() -> dict[str, Any]:
+    """The published JSON Schema (draft 2020-12) of the own format."""
+    from importlib import resources
+
+    text = resources.files("planner").joinpath("schemas/map.schema.json").read_text("utf-8")
+    return json.loads(text)
