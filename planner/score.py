@@ -1,0 +1,542 @@
+"""Closed-loop verification of speed profiles, local tightening, and branch and bound over routes.
+
+A profile is only a lower bound on the traversal time: it assumes the vehicle follows it exactly.
+Here the exact plant (burden on by default, traction saturation) is driven along it by the adaptive
+controller (``rfpt6`` ``tuned`` with the approximate model, via ``dynamics.simulate``). The run
+passes when
+
+- the vehicle never rolls over and every vertical force stays at or above F_safe,
+- the wheels slip (traction saturation) for less than ``slip_tolerance_s`` in total,
+- the tracking error stays below the local clearance of the path (the distance from the path to
+  the edge of the useful territory; the E-zone already holds R + σ, so nothing else is deducted).
+
+Where it fails, the limits are tightened *locally* (factors τ < 1 of ``planner.profile`` in a
+window around each failing arc length) and the profile is recomputed, until it passes. The uniform
+speed-scale bisection (one τ for the whole path) is kept as the baseline with the same criterion.
+Several trial profiles, and every perturbation scenario of a robust plan, run as lanes of one
+``simulate`` call.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from dynamics.control import ControllerSpec
+from dynamics.plant import Burden, Plant
+from dynamics.simulate import Lane, LaneResult, simulate
+from dynamics.vehicle import Vehicle
+from planner.heading import ArcLengthPath, Heading
+from planner.profile import Profile, ProfileInfeasibleError, time_optimal_profile
+
+#: A clearance function: arc lengths (m, Shape (N,)) → distance to the territory edge (m, (N,)).
+ClearanceFn = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One perturbation of the exact world the plan must survive.
+
+    Attributes:
+        name: label for reports.
+        burden: whether the coupled burden is attached.
+        burden_wheel: 0, 1, 2 for A, B, C.
+        model_mass_scale: the controller's model mass relative to the true vehicle (e.g. 0.8).
+    """
+
+    name: str = "nominal"
+    burden: bool = True
+    burden_wheel: int = 0
+    model_mass_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.burden_wheel not in (0, 1, 2) or isinstance(self.burden_wheel, bool):
+            raise ValueError(f"burden_wheel must be 0, 1 or 2 (A, B, C), got {self.burden_wheel!r}")
+        if not (math.isfinite(self.model_mass_scale) and 0.2 <= self.model_mass_scale <= 5.0):
+            raise ValueError(
+                f"model_mass_scale must lie in [0.2, 5], got {self.model_mass_scale!r}"
+            )
+
+
+@dataclass(frozen=True)
+class VerifySettings:
+    """How a profile is verified and tightened.
+
+    Attributes:
+        controller_kind, controller_preset: the controller (``dynamics.control.ControllerSpec``).
+        scenarios: worlds every verified profile must pass (one lane each); the nominal one by
+            default.
+        slip_tolerance_s: largest total traction-saturation time that still passes (s).
+        dt_s: control period of the simulation (s).
+        hold_s: time the reference rests at the goal after arriving (s), so settling is checked.
+        record_every: decimation of the recorded series used to locate failures.
+        max_iterations: rounds of local tightening (or of uniform bisection) before giving up.
+        shrink: factor applied to τ in a failing window per round.
+        window_m: half-width of the tightening window at rest (m); it grows by
+            ``window_time_s`` × the local speed.
+        window_time_s: see ``window_m`` (s).
+        min_tightening: smallest τ tried; below it the candidate has no safe speed.
+    """
+
+    controller_kind: str = "rfpt6"
+    controller_preset: str = "tuned"
+    scenarios: tuple[Scenario, ...] = (Scenario(),)
+    slip_tolerance_s: float = 0.02
+    dt_s: float = 1e-3
+    hold_s: float = 0.5
+    record_every: int = 5
+    max_iterations: int = 10
+    shrink: float = 0.8
+    window_m: float = 0.75
+    window_time_s: float = 0.5
+    min_tightening: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not self.scenarios:
+            raise ValueError("at least one verification scenario is needed")
+        if not (0.0 < self.shrink < 1.0):
+            raise ValueError(f"shrink must lie in (0, 1), got {self.shrink!r}")
+        if not (math.isfinite(self.slip_tolerance_s) and self.slip_tolerance_s >= 0.0):
+            raise ValueError(f"slip_tolerance_s must be >= 0, got {self.slip_tolerance_s!r}")
+        if self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations!r}")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The outcome of simulating one profile in every scenario.
+
+    Attributes:
+        passed: all scenarios passed.
+        reasons: why it failed (empty when passed), one sentence each.
+        min_vertical_force_n: smallest vertical force over all scenarios (N).
+        min_vertical_force_time_s: when (s); ``min_vertical_force_xy``: where (x, y) in m.
+        slip_time_s: largest total slip time over the scenarios (s).
+        max_traction_use: largest |F_f| / (μ F_z) over the scenarios.
+        max_tracking_error_m: largest position error (m).
+        min_clearance_margin_m: smallest (local clearance − tracking error) over the run (m).
+        fail_s: arc lengths (m) where something failed, for local tightening.
+        results: the simulation of each scenario, in order.
+    """
+
+    passed: bool
+    reasons: tuple[str, ...]
+    min_vertical_force_n: float
+    min_vertical_force_time_s: float
+    min_vertical_force_xy: tuple[float, float]
+    slip_time_s: float
+    max_traction_use: float
+    max_tracking_error_m: float
+    min_clearance_margin_m: float
+    fail_s: tuple[float, ...]
+    results: tuple[LaneResult, ...] = field(repr=False)
+
+
+def _lane(reference, vehicle: Vehicle, settings: VerifySettings, scenario: Scenario) -> Lane:
+    model = (
+        vehicle if scenario.model_mass_scale == 1.0 else vehicle.scaled(scenario.model_mass_scale)
+    )
+    # The controller's model knows nothing of the burden; F_safe and μ do not enter eq. (1).
+    controller = ControllerSpec(
+        kind=settings.controller_kind, preset=settings.controller_preset, model=model
+    )
+    burden = Burden(wheel=scenario.burden_wheel) if scenario.burden else None
+    return Lane(reference=reference, controller=controller, plant=Plant(vehicle, burden))
+
+
+def _judge(
+    profile: Profile,
+    results: Sequence[LaneResult],
+    clearance: ClearanceFn,
+    settings: VerifySettings,
+    scenarios: Sequence[Scenario],
+) -> Verdict:
+    vehicle = profile.vehicle
+    f_safe = vehicle.f_safe
+    reasons: list[str] = []
+    fail_t: list[float] = []
+    min_fz, min_fz_t, min_xy = math.inf, 0.0, (math.nan, math.nan)
+    slip, use, err, margin = 0.0, 0.0, 0.0, math.inf
+    for scen, res in zip(scenarios, results, strict=True):
+        tag = f" [{scen.name}]" if len(scenarios) > 1 else ""
+        if res.min_vertical_force_n < min_fz:
+            min_fz = float(res.min_vertical_force_n)
+            min_fz_t = float(res.min_vertical_force_time_s or 0.0)
+            k = int(np.argmin(np.abs(res.t - min_fz_t))) if res.t.size else 0
+            min_xy = (float(res.pose[k, 0]), float(res.pose[k, 1])) if res.t.size else min_xy
+        slip = max(slip, float(res.slip_time_s))
+        use = max(use, float(res.max_traction_use))
+        err = max(err, float(res.max_position_error_m))
+        if res.diverged or not res.completed or res.rollover_time_s is not None:
+            t_end = res.rollover_time_s if res.rollover_time_s is not None else float(res.t[-1])
+            reasons.append(f"the vehicle tips over at t = {t_end:.2f} s{tag}")
+            fail_t.append(float(t_end))
+        if res.min_vertical_force_n < f_safe:
+            reasons.append(
+                f"vertical force {res.min_vertical_force_n:.0f} N < F_safe {f_safe:.0f} N at "
+                f"t = {res.min_vertical_force_time_s:.2f} s{tag}"
+            )
+            low = np.flatnonzero(res.vertical.min(axis=1) < f_safe)
+            fail_t.extend(res.t[low].tolist() or [float(res.min_vertical_force_time_s or 0.0)])
+        if res.slip_time_s > settings.slip_tolerance_s:
+            reasons.append(
+                f"wheels slip for {res.slip_time_s:.3f} s > {settings.slip_tolerance_s:.3f} s{tag}"
+            )
+            slipping = np.flatnonzero(res.slipping.any(axis=1))
+            fail_t.extend(res.t[slipping].tolist())
+            if slipping.size == 0:
+                # Slips shorter than the recording step: blame the most loaded instant.
+                k = int(
+                    np.argmax(
+                        np.abs(res.drive).max(axis=1) / np.maximum(res.vertical.min(axis=1), 1.0)
+                    )
+                )
+                fail_t.append(float(res.t[k]))
+        s_rec = profile.states_at(res.t)[0]
+        room = clearance(s_rec) - res.position_error_m
+        margin = min(margin, float(np.min(room)) if room.size else math.inf)
+        if res.max_position_error_m > float(np.min(clearance(profile.s))) and np.any(room < 0.0):
+            reasons.append(
+                f"tracking error {res.max_position_error_m:.3f} m leaves the territory{tag}"
+            )
+            fail_t.extend(res.t[room < 0.0].tolist())
+    fail_s = profile.states_at(np.asarray(fail_t, float))[0] if fail_t else np.zeros(0)
+    return Verdict(
+        passed=not reasons,
+        reasons=tuple(dict.fromkeys(reasons)),
+        min_vertical_force_n=min_fz,
+        min_vertical_force_time_s=min_fz_t,
+        min_vertical_force_xy=min_xy,
+        slip_time_s=slip,
+        max_traction_use=use,
+        max_tracking_error_m=err,
+        min_clearance_margin_m=margin,
+        fail_s=tuple(np.unique(np.round(fail_s, 3)).tolist()),
+        results=tuple(results),
+    )
+
+
+def verify_many(
+    profiles: Sequence[Profile], clearance: ClearanceFn, settings: VerifySettings = VerifySettings()
+) -> list[Verdict]:
+    """Simulate every profile in every scenario in one compiled call; one verdict per profile."""
+    lanes: list[Lane] = []
+    for prof in profiles:
+        ref = prof.to_reference(settings.dt_s, hold_s=settings.hold_s)
+        lanes.extend(_lane(ref, prof.vehicle, settings, sc) for sc in settings.scenarios)
+    results = simulate(lanes, record_every=settings.record_every, stop_on_rollover=True)
+    n = len(settings.scenarios)
+    return [
+        _judge(prof, results[k * n : (k + 1) * n], clearance, settings, settings.scenarios)
+        for k, prof in enumerate(profiles)
+    ]
+
+
+def verify(
+    profile: Profile, clearance: ClearanceFn, settings: VerifySettings = VerifySettings()
+) -> Verdict:
+    """Simulate one profile in every scenario (see the module docstring for the criterion)."""
+    return verify_many([profile], clearance, settings)[0]
+
+
+@dataclass(frozen=True)
+class Verified:
+    """A profile that passed verification (or the last attempt, when none did).
+
+    Attributes:
+        profile: the verified (possibly tightened) profile.
+        verdict: its simulation verdict.
+        lower_bound_s: traversal time of the untightened profile (s).
+        method: ``"local"`` or ``"uniform"``.
+        iterations: verification rounds used.
+        simulated_profiles: how many trial profiles were simulated.
+    """
+
+    profile: Profile
+    verdict: Verdict
+    lower_bound_s: float
+    method: str
+    iterations: int
+    simulated_profiles: int
+
+    @property
+    def passed(self) -> bool:
+        """Whether the verified profile passed."""
+        return self.verdict.passed
+
+    @property
+    def duration_s(self) -> float:
+        """Traversal time of the verified profile (s)."""
+        return self.profile.duration_s
+
+
+def _window_weight(
+    profile: Profile, fail_s: Sequence[float], settings: VerifySettings
+) -> np.ndarray:
+    """Where to slow down, in [0, 1] per grid point, Shape (N + 1,).
+
+    1 inside the windows around the failures, windows closer than ``2 window_m`` merged (a short
+    gap at full speed between two slowed stretches is where the next failure would be), then a
+    linear ramp of ``window_m`` on either side so the slow-down does not start as a step.
+    """
+    s = profile.s
+    mask = np.zeros(s.size, dtype=bool)
+    for sf in fail_s:
+        v = float(profile.speed_at(np.array([sf]))[0])
+        half = settings.window_m + settings.window_time_s * v
+        # The cause of a failure lies mostly before it (the error builds up while driving in).
+        mask |= (s >= sf - 1.5 * half) & (s <= sf + 0.5 * half)
+    if not np.any(mask):
+        return mask.astype(float)
+    ds = float(np.mean(np.diff(s)))
+    gap = max(int(round(2.0 * settings.window_m / ds)), 1)
+    mask = ndimage.binary_closing(np.pad(mask, gap), structure=np.ones(gap + 1))[gap:-gap]
+    dist = ndimage.distance_transform_edt(~mask) * ds
+    return np.clip(1.0 - dist / settings.window_m, 0.0, 1.0)
+
+
+def verify_local(
+    base: Profile,
+    clearance: ClearanceFn,
+    settings: VerifySettings = VerifySettings(),
+    factors: Sequence[float] = (0.95, 0.9, 0.8, 0.65),
+) -> Verified:
+    """Verify ``base``; where it fails, shrink τ in windows around the failures and retry.
+
+    Each round simulates one trial per factor (τ × factor inside the failing windows) as lanes of
+    one call. The mildest passing trial wins, after one bisection step between it and the next
+    milder factor. If none passes, the round continues from the mildest trial that cured the
+    failures inside the windows (else the strongest), adding the failures found elsewhere.
+    """
+    verdict = verify(base, clearance, settings)
+    if verdict.passed:
+        return Verified(base, verdict, base.duration_s, "local", 1, 1)
+    factors = sorted((float(f) for f in factors), reverse=True)
+    tau = np.ones(base.s.size)
+    current, current_verdict = base, verdict
+    simulated = 1
+    it = 1
+    for it in range(2, settings.max_iterations + 2):
+        weight = _window_weight(current, current_verdict.fail_s, settings)
+        if not np.any(weight > 0.0):
+            weight[:] = 1.0
+        window = weight > 0.0
+        trials_tau = [_shrunk(tau, weight, f, settings) for f in factors]
+        trials = [_reprofile(base, t) for t in trials_tau]
+        verdicts = verify_many(trials, clearance, settings)
+        simulated += len(trials)
+        passing = [k for k, v in enumerate(verdicts) if v.passed]
+        if passing:
+            k = passing[0]
+            best = (trials[k], verdicts[k])
+            if k > 0:
+                # One bisection step between the passing factor and the milder failing one.
+                f_mid = 0.5 * (factors[k] + factors[k - 1])
+                t_mid = _shrunk(tau, weight, f_mid, settings)
+                p_mid = _reprofile(base, t_mid)
+                v_mid = verify(p_mid, clearance, settings)
+                simulated += 1
+                if v_mid.passed:
+                    best = (p_mid, v_mid)
+            return Verified(best[0], best[1], base.duration_s, "local", it, simulated)
+        cured = [
+            k
+            for k, v in enumerate(verdicts)
+            if not np.any(window[np.searchsorted(base.s, v.fail_s).clip(0, base.s.size - 1)])
+        ]
+        k = cured[0] if cured else len(factors) - 1
+        tau, current, current_verdict = trials_tau[k], trials[k], verdicts[k]
+        if float(tau.min()) <= settings.min_tightening:
+            break
+    return Verified(current, current_verdict, base.duration_s, "local", it, simulated)
+
+
+def _shrunk(tau: np.ndarray, weight: np.ndarray, factor: float, settings: VerifySettings):
+    return np.maximum(tau * (1.0 - (1.0 - factor) * weight), settings.min_tightening)
+
+
+def _reprofile(base: Profile, tau: np.ndarray) -> Profile:
+    return time_optimal_profile(
+        base.path, base.heading, base.vehicle, s_grid=base.s, tightening=tau
+    )
+
+
+def verify_uniform(
+    base: Profile,
+    clearance: ClearanceFn,
+    settings: VerifySettings = VerifySettings(),
+    lanes_per_round: int = 3,
+) -> Verified:
+    """Baseline: the largest uniform τ that passes, by bisection (several τ as lanes per round).
+
+    Uniform τ scales the time by 1/√τ exactly, so this is the uniform speed-scale baseline.
+    """
+    verdict = verify(base, clearance, settings)
+    if verdict.passed:
+        return Verified(base, verdict, base.duration_s, "uniform", 1, 1)
+    lo, hi = settings.min_tightening, 1.0  # lo: not known to pass; hi fails
+    best: tuple[Profile, Verdict] | None = None
+    simulated = 1
+    last = (base, verdict)
+    it = 1
+    # Bracket first: shrink geometrically until a τ passes.
+    tau = 1.0
+    while best is None and it <= settings.max_iterations:
+        it += 1
+        taus = [
+            max(tau * settings.shrink**k, settings.min_tightening)
+            for k in range(1, lanes_per_round + 1)
+        ]
+        trials = [_reprofile(base, np.full(base.s.size, t)) for t in taus]
+        verdicts = verify_many(trials, clearance, settings)
+        simulated += len(trials)
+        for t, p, v in zip(taus, trials, verdicts, strict=True):
+            if v.passed:
+                best, lo = (p, v), t
+                break
+            hi = t
+            last = (p, v)
+        tau = taus[-1]
+        if tau <= settings.min_tightening:
+            break
+    if best is None:
+        return Verified(last[0], last[1], base.duration_s, "uniform", it, simulated)
+    # Refine between the passing lo and the failing hi.
+    while it <= settings.max_iterations and hi - lo > 0.01 * hi:
+        it += 1
+        taus = list(np.linspace(lo, hi, lanes_per_round + 2)[1:-1])
+        trials = [_reprofile(base, np.full(base.s.size, t)) for t in taus]
+        verdicts = verify_many(trials, clearance, settings)
+        simulated += len(trials)
+        new_lo, new_hi = lo, hi
+        for t, p, v in zip(taus, trials, verdicts, strict=True):
+            if v.passed:
+                best, new_lo = (p, v), t
+            else:
+                new_hi = min(new_hi, t)
+                break
+        lo, hi = new_lo, new_hi
+    return Verified(best[0], best[1], base.duration_s, "uniform", it, simulated)
+
+
+@dataclass(frozen=True)
+class Trial:
+    """A route to verify in branch and bound: its profile (lower bound) and clearance.
+
+    Attributes:
+        key: the caller's label (e.g. the candidate's rank).
+        profile: the untightened profile; ``None`` when none exists (``reason`` says why).
+        clearance: local clearance along the path.
+        reason: why no profile exists (``profile is None``).
+    """
+
+    key: int
+    profile: Profile | None
+    clearance: ClearanceFn | None
+    reason: str = ""
+
+    @property
+    def lower_bound_s(self) -> float:
+        """Traversal time of the untightened profile (s), inf when there is none."""
+        return math.inf if self.profile is None else self.profile.duration_s
+
+
+@dataclass(frozen=True)
+class Ranked:
+    """Branch-and-bound outcome of one trial.
+
+    Attributes:
+        key: the trial's key.
+        status: ``chosen``, ``slower`` (verified but slower), ``pruned`` (its lower bound exceeds
+            the best verified time, so it was not simulated), ``rejected`` (no verified profile
+            within the tightening budget) or ``no_safe_speed`` (no profile at all).
+        reason: why it lost (empty for the chosen one).
+        verified: the verification record (None when not simulated).
+    """
+
+    key: int
+    status: str
+    reason: str
+    verified: Verified | None
+
+
+def branch_and_bound(
+    trials: Sequence[Trial],
+    settings: VerifySettings = VerifySettings(),
+    method: str = "local",
+    exhaustive: bool = False,
+    deadline: Callable[[], bool] | None = None,
+) -> tuple[int | None, list[Ranked]]:
+    """Verify trials in order of their lower bound; stop once the next bound exceeds the best.
+
+    Verified times are never below their lower bounds (tightening only slows a profile), so the
+    result equals verifying every trial (``exhaustive=True``), at a fraction of the simulations.
+
+    Args:
+        method: ``"local"`` (default) or ``"uniform"`` tightening.
+        deadline: called between trials; True stops the search (remaining trials are pruned with
+            the reason "time budget exhausted").
+
+    Returns:
+        ``(key of the chosen trial or None, one Ranked per trial in the given order)``.
+    """
+    if method not in ("local", "uniform"):
+        raise ValueError(f"method must be 'local' or 'uniform', got {method!r}")
+    run = verify_local if method == "local" else verify_uniform
+    order = sorted(range(len(trials)), key=lambda k: trials[k].lower_bound_s)
+    out: dict[int, Ranked] = {}
+    best_k: int | None = None
+    best_t = math.inf
+    for pos, k in enumerate(order):
+        tr = trials[k]
+        if tr.profile is None:
+            out[k] = Ranked(tr.key, "no_safe_speed", tr.reason or "no admissible speed", None)
+            continue
+        if not exhaustive and tr.lower_bound_s > best_t:
+            out[k] = Ranked(
+                tr.key,
+                "pruned",
+                f"its lower bound {tr.lower_bound_s:.2f} s exceeds the best verified "
+                f"{best_t:.2f} s",
+                None,
+            )
+            continue
+        if deadline is not None and deadline() and best_k is not None:
+            for k2 in order[pos:]:
+                out.setdefault(k2, Ranked(trials[k2].key, "pruned", "time budget exhausted", None))
+            break
+        ver = run(tr.profile, tr.clearance, settings)
+        if not ver.passed:
+            why = "; ".join(ver.verdict.reasons) or "verification failed"
+            out[k] = Ranked(tr.key, "rejected", f"no verified speed profile: {why}", ver)
+            continue
+        out[k] = Ranked(tr.key, "slower", "", ver)
+        if ver.duration_s < best_t:
+            best_t, best_k = ver.duration_s, k
+    for k, r in list(out.items()):
+        if r.status == "slower":
+            if k == best_k:
+                out[k] = Ranked(r.key, "chosen", "", r.verified)
+            else:
+                out[k] = Ranked(
+                    r.key,
+                    "slower",
+                    f"verified {r.verified.duration_s:.2f} s > best {best_t:.2f} s",
+                    r.verified,
+                )
+    ranked = [out[k] for k in range(len(trials))]
+    return (trials[best_k].key if best_k is not None else None), ranked
+
+
+def profile_or_reason(
+    path: ArcLengthPath, heading: Heading, vehicle: Vehicle, ds_m: float
+) -> tuple[Profile | None, str]:
+    """The untightened profile, or ``(None, reason)`` when the vehicle cannot drive the path."""
+    try:
+        return time_optimal_profile(path, heading, vehicle, ds_m=ds_m), ""
+    except ProfileInfeasibleError as exc:
+        return None, exc.reason
