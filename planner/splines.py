@@ -1,0 +1,295 @@
+"""Smoothing splines that stay inside the territory, arc-length parameterised (DESIGN §4.5).
+
+A candidate route (a polyline with clearance) becomes a quintic (C⁴, so curvature and its
+derivative are continuous) parametric smoothing spline. Each data point may deviate by at most
+its clearance minus the margin; the smoothing weights are set from that allowance, and where the
+dense samples of the fitted spline come closer to the territory boundary than the margin (checked
+with shapely, not with the spline) the weights there are raised and the smoothing reduced, until
+the spline keeps the margin everywhere; the last resort is the interpolating cubic through the
+densely resampled polyline.
+
+The spline's own parameter u is re-parameterised by arc length numerically: s(u) by Gauss–Legendre
+quadrature of |r'(u)| per sub-interval, u(s) by a cubic Hermite interpolant with the exact slope
+du/ds = 1/|r'(u)|. Derivatives with respect to s follow from the chain rule.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy.interpolate import CubicHermiteSpline, splev, splprep
+
+from planner.skeleton import boundary_distance
+from planner.weights import resample_polyline
+
+#: Data-point spacing (m) of the resampled route the spline is fitted to.
+FIT_STEP_M = 0.25
+#: Sub-intervals of u per B-spline coefficient for the arc-length table.
+ARC_TABLE_DENSITY = 12
+_GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)
+
+
+class SplineError(ValueError):
+    """No spline through the route keeps the required margin (or the route is unusable)."""
+
+
+@dataclass(frozen=True)
+class Nurbs:
+    """A (non-rational in effect) NURBS curve for VDA 5050 trajectories.
+
+    Attributes:
+        degree: polynomial degree p.
+        knots: clamped knot vector normalised to [0, 1], Shape (M + p + 1,).
+        control_points: Shape (M, 2), m.
+        weights: all 1, Shape (M,).
+    """
+
+    degree: int
+    knots: np.ndarray
+    control_points: np.ndarray
+    weights: np.ndarray
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (the VDA 5050 ``trajectory`` fields plus the degree)."""
+        return {
+            "degree": int(self.degree),
+            "knotVector": self.knots.tolist(),
+            "controlPoints": [
+                {"x": float(x), "y": float(y), "weight": float(w)}
+                for (x, y), w in zip(self.control_points, self.weights, strict=True)
+            ],
+        }
+
+
+@dataclass(frozen=True)
+class PathSpline:
+    """An arc-length parameterised planar path of the mass centre.
+
+    All methods take s in metres from the start (scalar or Shape (N,)); s is clipped to
+    [0, length_m]. Vector results are Shape (N, 2) (or (2,) for a scalar s).
+    """
+
+    tck: tuple
+    length_m: float
+    u_of_s: CubicHermiteSpline
+
+    def _u(self, s) -> tuple[np.ndarray, bool]:
+        arr = np.asarray(s, dtype=float)
+        if np.any(~np.isfinite(arr)):
+            raise ValueError("arc length s must be finite")
+        scalar = arr.ndim == 0
+        u = np.clip(self.u_of_s(np.clip(np.atleast_1d(arr), 0.0, self.length_m)), 0.0, 1.0)
+        return u, scalar
+
+    def _raw(self, u: np.ndarray, order: int) -> np.ndarray:
+        return np.column_stack(splev(u, self.tck, der=order))
+
+    @staticmethod
+    def _out(v: np.ndarray, scalar: bool) -> np.ndarray:
+        return v[0] if scalar else v
+
+    def position(self, s) -> np.ndarray:
+        """Points r(s), m."""
+        u, scalar = self._u(s)
+        return self._out(self._raw(u, 0), scalar)
+
+    def derivative(self, s, order: int = 1) -> np.ndarray:
+        """d^order r / ds^order for order 1..3 (unit tangent, curvature vector, its rate)."""
+        if order not in (1, 2, 3):
+            raise ValueError(f"derivative order must be 1, 2 or 3, got {order!r}")
+        u, scalar = self._u(s)
+        r1 = self._raw(u, 1)
+        r2 = self._raw(u, 2)
+        r3 = self._raw(u, 3)
+        sig = np.maximum(np.hypot(r1[:, 0], r1[:, 1]), 1e-12)[:, None]
+        dot12 = np.sum(r1 * r2, axis=1)[:, None]
+        # g = 1/|r'|, d/ds = g d/du
+        g = 1.0 / sig
+        g1 = -dot12 / sig**3
+        g2 = -(np.sum(r2 * r2, axis=1)[:, None] + np.sum(r1 * r3, axis=1)[:, None]) / sig**3 + (
+            3.0 * dot12**2 / sig**5
+        )
+        if order == 1:
+            out = g * r1
+        elif order == 2:
+            out = g * g1 * r1 + g * g * r2
+        else:
+            out = g * ((g1 * g1 + g * g2) * r1 + 3.0 * g * g1 * r2 + g * g * r3)
+        return self._out(out, scalar)
+
+    def tangent(self, s) -> np.ndarray:
+        """Unit tangent dr/ds."""
+        return self.derivative(s, 1)
+
+    def curvature(self, s) -> np.ndarray:
+        """Signed curvature κ(s) = r_s × r_ss (1/m), positive turning left."""
+        _, scalar = self._u(s)
+        t = np.atleast_2d(self.derivative(s, 1))
+        n = np.atleast_2d(self.derivative(s, 2))
+        k = t[:, 0] * n[:, 1] - t[:, 1] * n[:, 0]
+        return k[0] if scalar else k
+
+    def curvature_derivative(self, s) -> np.ndarray:
+        """dκ/ds (1/m²): ``r_s × r_sss`` since ``r_ss × r_ss = 0``."""
+        _, scalar = self._u(s)
+        t = np.atleast_2d(self.derivative(s, 1))
+        j = np.atleast_2d(self.derivative(s, 3))
+        k = t[:, 0] * j[:, 1] - t[:, 1] * j[:, 0]
+        return k[0] if scalar else k
+
+    def sample(self, ds_m: float) -> np.ndarray:
+        """Points at arc-length spacing at most ``ds_m``, both ends included. Shape (N, 2)."""
+        return self.position(self.sample_s(ds_m))
+
+    def sample_s(self, ds_m: float) -> np.ndarray:
+        """The arc lengths :meth:`sample` uses. Shape (N,)."""
+        if not (math.isfinite(ds_m) and ds_m > 0.0):
+            raise ValueError(f"sample spacing must be a positive length, got {ds_m!r}")
+        n = max(int(math.ceil(self.length_m / ds_m)), 1) + 1
+        return np.linspace(0.0, self.length_m, n)
+
+    def to_nurbs(self) -> Nurbs:
+        """The spline as a NURBS: knots in [0, 1], control points, unit weights."""
+        t, c, k = self.tck
+        m = len(t) - k - 1
+        knots = (np.asarray(t) - t[0]) / (t[-1] - t[0])
+        cps = np.column_stack([np.asarray(c[0])[:m], np.asarray(c[1])[:m]])
+        return Nurbs(degree=int(k), knots=knots, control_points=cps, weights=np.ones(m))
+
+
+def _arc_table(tck: tuple, n_intervals: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """u grid, s(u) and |r'(u)| on it. Shapes (n + 1,)."""
+    u = np.linspace(0.0, 1.0, n_intervals + 1)
+    half = 0.5 * np.diff(u)
+    mid = 0.5 * (u[:-1] + u[1:])
+    nodes = (mid[:, None] + half[:, None] * _GAUSS_X[None, :]).ravel()
+    d = np.column_stack(splev(nodes, tck, der=1))
+    speed = np.hypot(d[:, 0], d[:, 1]).reshape(-1, len(_GAUSS_X))
+    s = np.r_[0.0, np.cumsum(half * (speed @ _GAUSS_W))]
+    d0 = np.column_stack(splev(u, tck, der=1))
+    return u, s, np.hypot(d0[:, 0], d0[:, 1])
+
+
+def _make_path_spline(tck: tuple) -> PathSpline:
+    n_coef = len(tck[0]) - tck[2] - 1
+    u, s, speed = _arc_table(tck, max(ARC_TABLE_DENSITY * n_coef, 200))
+    if np.any(speed <= 1e-9) or np.any(np.diff(s) <= 0.0):
+        raise SplineError(
+            "the fitted spline has a cusp (zero speed); the route doubles back on itself"
+        )
+    inverse = CubicHermiteSpline(s, u, 1.0 / speed)
+    return PathSpline(tck=tck, length_m=float(s[-1]), u_of_s=inverse)
+
+
+def _clean(points: np.ndarray) -> np.ndarray:
+    pts = np.asarray(points, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise SplineError(f"route points must have shape (K, 2), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise SplineError("route points must be finite")
+    keep = np.r_[True, np.hypot(*np.diff(pts, axis=0).T) > 1e-9]
+    pts = pts[keep]
+    if len(pts) < 2:
+        raise SplineError("a route needs at least two distinct points")
+    return pts
+
+
+def _violations(spline: PathSpline, geom, required_m) -> tuple[np.ndarray, np.ndarray]:
+    """Arc lengths of dense samples closer to the boundary than required, and all sample s."""
+    step = max(min(0.05, spline.length_m / 50.0), 1e-3)
+    s = spline.sample_s(step)
+    p = spline.position(s)
+    inside = shapely.contains_xy(geom, p[:, 0], p[:, 1])
+    dist = boundary_distance(geom, p)
+    bad = ~inside | (dist < required_m(s) - 1e-9)
+    return s[bad], s
+
+
+def fit_spline(
+    points: np.ndarray,
+    territory_geometry,
+    margin_m: float,
+    clearance_m: np.ndarray | None = None,
+    *,
+    degree: int = 5,
+    max_refits: int = 12,
+) -> PathSpline:
+    """A C² (quintic: C⁴) smoothing spline through a route that keeps a margin to the boundary.
+
+    Args:
+        points: the route, start to goal, Shape (K, 2), m.
+        territory_geometry: shapely (Multi)Polygon where the mass centre may be.
+        margin_m: distance (m) the spline keeps from the territory boundary. Where the route
+            itself is closer (its ends may be), the requirement there is 90 % of the route's own
+            clearance instead.
+        clearance_m: the route's clearance at each point (Shape (K,)); only its shape is checked,
+            because the clearance of the resampled data points is measured exactly anyway (a
+            chord between two vertices can pass closer to a corner than either vertex).
+        degree: 3 (cubic) or 5 (quintic).
+
+    Raises:
+        SplineError: bad input, or no fit keeps the margin.
+    """
+    if degree not in (3, 5):
+        raise SplineError(f"spline degree must be 3 or 5, got {degree!r}")
+    if not (math.isfinite(margin_m) and margin_m >= 0.0):
+        raise SplineError(f"margin_m must be a non-negative length, got {margin_m!r}")
+    pts = _clean(points)
+    geom = getattr(territory_geometry, "geometry", territory_geometry)
+    shapely.prepare(geom)
+    total = float(np.sum(np.hypot(*np.diff(pts, axis=0).T)))
+    step = min(FIT_STEP_M, total / (degree + 3))
+    data, s_data = resample_polyline(pts, step)
+    if clearance_m is not None and np.shape(clearance_m) != (len(np.asarray(points)),):
+        raise SplineError(
+            f"clearance_m must have shape ({len(np.asarray(points))},), got {np.shape(clearance_m)}"
+        )
+    clear = boundary_distance(geom, data)
+    required_data = np.minimum(margin_m, 0.9 * clear)
+    # required margin along the spline, by the fraction of the way (s scales with length)
+    frac_data = s_data / s_data[-1]
+
+    def required_at(spline: PathSpline):
+        return lambda s: np.interp(s / spline.length_m, frac_data, required_data)
+
+    allowance = np.maximum(clear - required_data, 0.0)
+    sigma = np.maximum(allowance / 3.0, 1e-4)
+    weights = 1.0 / sigma
+    weights[[0, -1]] *= 1e4  # the spline starts and ends at the poses
+    smoothing = float(len(data))
+    k = min(degree, len(data) - 1)
+    for _ in range(max_refits):
+        try:
+            tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=smoothing)
+            spline = _make_path_spline(tck)
+        except (ValueError, SplineError):
+            smoothing *= 0.25
+            continue
+        bad_s, _ = _violations(spline, geom, required_at(spline))
+        if len(bad_s) == 0:
+            return spline
+        # raise the weights of the data points near the violations and smooth less
+        bad_frac = bad_s / spline.length_m
+        near = np.abs(frac_data[:, None] - bad_frac[None, :]).min(axis=1) < 4.0 * step / s_data[-1]
+        weights = np.where(near, weights * 4.0, weights)
+        smoothing *= 0.5
+    # last resort: interpolate the dense resampled route (it is inside by construction)
+    fine, fine_s = resample_polyline(pts, min(step, 0.1))
+    tck, _ = splprep(
+        [fine[:, 0], fine[:, 1]], u=fine_s / fine_s[-1], k=min(3, len(fine) - 1), s=0.0
+    )
+    spline = _make_path_spline(tck)
+    frac_data, required_data = (
+        fine_s / fine_s[-1],
+        np.minimum(margin_m, 0.9 * boundary_distance(geom, fine)),
+    )
+    bad_s, _ = _violations(spline, geom, required_at(spline))
+    if len(bad_s):
+        raise SplineError(
+            f"no smooth path along the route keeps {margin_m:.3f} m from the territory boundary "
+            f"(closest at s = {bad_s[0]:.2f} m); lower the margin or choose another candidate"
+        )
+    return spline
