@@ -165,7 +165,7 @@ def _store_example_map(store: Store) -> None:
 
 
 def _complete_openapi(app: FastAPI) -> dict[str, Any]:
-    """OpenAPI with the problem responses every operation can give (401, 413, 500) declared."""
+    """OpenAPI with the problem responses every operation can give (400, 401, 413, 500)."""
     if app.openapi_schema:
         return app.openapi_schema
     schema = get_openapi(
@@ -185,12 +185,16 @@ def _complete_openapi(app: FastAPI) -> dict[str, Any]:
             if path not in OPEN_PATHS:
                 extra[401] = "Unauthorized"
                 if method.upper() in MUTATING_METHODS:
+                    extra[400] = "Bad Request (the body could not be parsed)"
                     extra[413] = "Content Too Large"
+            if op.get("parameters") or op.get("requestBody"):
+                extra[422] = "Unprocessable Content"
             for status, text in extra.items():
-                op["responses"].setdefault(
-                    str(status),
-                    {"description": text, "content": {PROBLEM_MEDIA_TYPE: {"schema": ref}}},
-                )
+                op["responses"].setdefault(str(status), {"description": text})
+            # Every error is a problem document, whatever FastAPI's defaults declared.
+            for status, resp in op["responses"].items():
+                if str(status)[0] in "45":
+                    resp["content"] = {PROBLEM_MEDIA_TYPE: {"schema": ref}}
     app.openapi_schema = schema
     return schema
 

@@ -24,7 +24,10 @@ PROBLEM_TYPE_BASE = "https://omniplan.dev/problems/"
 log = logging.getLogger("omniplan.api")
 
 # Absolute paths in messages of domain errors (e.g. a loader naming a temp file) must not leak.
-_PATH_RE = re.compile(r"(?:/[\w.\-]+){2,}")
+_PATH_RE = re.compile(
+    r"(?<![\w/])/(?:home|tmp|root|usr|var|work|etc|opt|srv|mnt|proc|private|Users|app)"
+    r"(?:/[^\s'\"]*)?"
+)
 
 
 class Problem(BaseModel):
@@ -112,6 +115,20 @@ def _jsonable_errors(errors: Any) -> list[dict[str, Any]]:
     return clean
 
 
+def _allowed_methods(request: Request) -> list[str]:
+    """Every method the OpenAPI document lists for this path (Starlette names only one route's)."""
+    path = request.url.path
+    methods: set[str] = set()
+    for template, ops in request.app.openapi().get("paths", {}).items():
+        pattern = "^" + re.sub(r"\\\{[^/]+?\\\}", "[^/]+", re.escape(template)) + "$"
+        if re.match(pattern, path):
+            methods |= {m.upper() for m in ops if m.lower() in _HTTP_METHODS}
+    return sorted(methods)
+
+
+_HTTP_METHODS = frozenset({"get", "put", "post", "delete", "options", "head", "patch", "trace"})
+
+
 def install_problem_handlers(app: FastAPI) -> None:
     """Route every error of ``app`` through problem documents."""
 
@@ -131,13 +148,15 @@ def install_problem_handlers(app: FastAPI) -> None:
         detail = exc.detail if isinstance(exc.detail, str) else None
         if exc.status_code == 404 and detail in (None, "Not Found"):
             detail = f"No resource at {request.url.path}."
-        elif exc.status_code == 405 and detail in (None, "Method Not Allowed"):
-            detail = f"Method {request.method} is not allowed on {request.url.path}."
+        headers = dict(getattr(exc, "headers", None) or {})
+        if exc.status_code == 405:
+            allowed = _allowed_methods(request)
+            if allowed:
+                headers["Allow"] = ", ".join(allowed)
+            if detail in (None, "Method Not Allowed"):
+                detail = f"Method {request.method} is not allowed on {request.url.path}."
         return problem_response(
-            exc.status_code,
-            detail,
-            instance=request.url.path,
-            headers=getattr(exc, "headers", None),
+            exc.status_code, detail, instance=request.url.path, headers=headers or None
         )
 
     @app.exception_handler(RequestValidationError)
@@ -170,9 +189,6 @@ def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
             phrase = HTTPStatus(status).phrase
         except ValueError:
             phrase = "Error"
-        out[status] = {
-            "description": phrase,
-            "model": Problem,
-            "content": {PROBLEM_MEDIA_TYPE: {"schema": {"$ref": "#/components/schemas/Problem"}}},
-        }
+        # The app's OpenAPI hook rewrites the content to application/problem+json.
+        out[status] = {"description": phrase, "model": Problem}
     return out
