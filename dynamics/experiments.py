@@ -36,7 +36,8 @@ class Experiment:
         scenario: trajectory name (``seed-turns``, ``ram-horn``, ``lissajous``).
         controller: ``pid``, ``rfpt5`` or ``rfpt6`` (``feedforward`` also accepted).
         preset: gain preset, ``tuned`` or ``seed``.
-        burden: whether the coupled burden (DESIGN §2 defaults) is attached to the exact plant.
+        burden: whether the coupled burden is attached to the exact plant.
+        burden_params: the burden when attached (DESIGN §2 defaults: 15 kg on wheel A).
         speed: time scale of the scenario (dimensionless, > 0).
         duration_s: run length (s); ``None`` covers the scenario's natural run at this speed.
         model_mass_scale: mass/inertia scale of the controller's approximate model (1 = exact
@@ -50,6 +51,7 @@ class Experiment:
     controller: str = "rfpt6"
     preset: str = "tuned"
     burden: bool = True
+    burden_params: Burden = field(default_factory=Burden)
     speed: float = 1.0
     duration_s: float | None = None
     model_mass_scale: float = 1.0
@@ -79,7 +81,7 @@ class Experiment:
 
     def plant(self) -> Plant:
         """The exact world: the vehicle and, if asked, the coupled burden."""
-        return Plant(self.vehicle, Burden() if self.burden else None)
+        return Plant(self.vehicle, self.burden_params if self.burden else None)
 
     def lane(self) -> Lane:
         """The simulation lane of this experiment."""
