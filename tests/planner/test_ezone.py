@@ -1,0 +1,252 @@
+"""planner.ezone: σ(p) against closed forms, E-zone invariants, the example map's territory."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from functools import cache
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dynamics import Vehicle
+from planner.ezone import localisation_error, territory
+from planner.maps import LocalisationSettings, Map, Marker, SensorModel, load_example
+
+R = Vehicle().circumradius_m
+K = 2.0
+
+
+@cache
+def example_territory():
+    return territory(load_example())
+
+
+def open_hall(markers=(), sensor=SensorModel(), obstacles=()) -> Map:
+    return Map(
+        boundary=shapely.box(0, 0, 20, 10),
+        obstacles=tuple(obstacles),
+        markers=tuple(markers),
+        sensor=sensor,
+    )
+
+
+def sample_inside(geometry, n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    xmin, ymin, xmax, ymax = geometry.bounds
+    pts = rng.uniform((xmin, ymin), (xmax, ymax), size=(n, 2))
+    return pts[shapely.contains_xy(geometry, pts[:, 0], pts[:, 1])]
+
+
+def clearance_to_walls(m: Map, pts: np.ndarray) -> np.ndarray:
+    blocked = shapely.union_all([*m.obstacles, m.boundary.exterior])
+    return shapely.distance(shapely.points(pts), blocked)
+
+
+# --- σ(p) closed forms -----------------------------------------------------------------------
+
+
+def test_one_marker_range_and_bearing_closed_form() -> None:
+    sensor = SensorModel(range_sigma_m=0.05, bearing_sigma_rad=0.01, max_range_m=30, min_markers=1)
+    m = open_hall([Marker(18.0, 5.0, "A")], sensor)
+    pts = np.array([[2.0, 5.0], [17.0, 5.0], [10.0, 1.0]])
+    d = np.hypot(18.0 - pts[:, 0], 5.0 - pts[:, 1])
+    # Covariance eigenvalues σr² (along the sight line) and (σb·d)² (across it).
+    expected = K * np.maximum(0.05, 0.01 * d)
+    got = localisation_error(m, pts, LocalisationSettings(confidence_k=K))
+    np.testing.assert_allclose(got, expected, rtol=1e-12)
+
+
+def test_two_orthogonal_markers_closed_form() -> None:
+    sr, sb = 0.04, 0.02
+    sensor = SensorModel(range_sigma_m=sr, bearing_sigma_rad=sb, max_range_m=30, min_markers=2)
+    p = np.array([[4.0, 3.0]])
+    d1, d2 = 10.0, 5.0  # marker 1 along +x, marker 2 along +y
+    m = open_hall([Marker(4.0 + d1, 3.0, "x"), Marker(4.0, 3.0 + d2, "y")], sensor)
+    var_x = 1.0 / (1.0 / sr**2 + 1.0 / (sb * d2) ** 2)
+    var_y = 1.0 / (1.0 / (sb * d1) ** 2 + 1.0 / sr**2)
+    got = localisation_error(m, p, LocalisationSettings(confidence_k=1.0))
+    assert got[0] == pytest.approx(math.sqrt(max(var_x, var_y)), rel=1e-12)
+
+
+def test_range_only_collinear_markers_are_singular() -> None:
+    sensor = SensorModel(range_sigma_m=0.05, bearing_sigma_rad=None, max_range_m=30, min_markers=2)
+    m = open_hall([Marker(15.0, 5.0, "a"), Marker(19.0, 5.0, "b")], sensor)
+    assert np.isinf(localisation_error(m, np.array([[2.0, 5.0]]))).all()
+    # Two range-only markers at right angles: σ = k·σr exactly.
+    m2 = open_hall([Marker(15.0, 5.0, "a"), Marker(2.0, 9.0, "b")], sensor)
+    got = localisation_error(m2, np.array([[2.0, 5.0]]), LocalisationSettings(confidence_k=1.0))
+    assert got[0] == pytest.approx(0.05, rel=1e-12)
+
+
+def test_too_few_markers_out_of_range_or_occluded_is_infinite() -> None:
+    sensor = SensorModel(max_range_m=5.0, min_markers=1)
+    wall = shapely.box(9.0, 2.0, 10.0, 8.0)
+    m = open_hall([Marker(12.0, 5.0, "behind"), Marker(19.0, 9.5, "far")], sensor, [wall])
+    pts = np.array([[7.5, 5.0], [14.5, 9.5], [11.0, 5.0]])
+    sigma = localisation_error(m, pts)
+    assert np.isinf(sigma[0])  # the wall hides the marker
+    assert np.isfinite(sigma[1])  # 4.5 m from "far"
+    assert np.isfinite(sigma[2])  # in front of the wall
+    assert np.isinf(
+        localisation_error(replace(m, sensor=replace(sensor, min_markers=2)), pts)
+    ).all()
+
+
+def test_no_markers_means_constant_error() -> None:
+    s = LocalisationSettings(constant_error_m=0.07)
+    sigma = localisation_error(open_hall(), np.array([[1.0, 1.0], [10.0, 5.0]]), s)
+    np.testing.assert_array_equal(sigma, [0.07, 0.07])
+
+
+def test_sight_line_grazing_a_face_is_not_blocked() -> None:
+    rack = shapely.box(5.0, 4.0, 15.0, 5.0)
+    sensor = SensorModel(max_range_m=30, min_markers=1)
+    m = open_hall([Marker(14.0, 5.0, "on-face")], sensor, [rack])
+    assert np.isfinite(localisation_error(m, np.array([[2.0, 5.0], [6.0, 7.0]]))).all()
+    assert np.isinf(localisation_error(m, np.array([[10.0, 2.0]]))).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.tuples(st.floats(0.5, 19.5), st.floats(0.5, 9.5)), min_size=1, max_size=6),
+    st.tuples(st.floats(0.5, 19.5), st.floats(0.5, 9.5)),
+)
+def test_adding_a_marker_never_raises_sigma(markers, extra) -> None:
+    sensor = SensorModel(max_range_m=12.0, min_markers=2)
+    wall = shapely.box(9.0, 3.0, 11.0, 7.0)
+    mk = [
+        Marker(x, y, f"m{i}")
+        for i, (x, y) in enumerate(markers)
+        if not wall.contains(shapely.Point(x, y))
+    ]
+    if wall.contains(shapely.Point(*extra)):
+        return
+    base = open_hall(mk, sensor, [wall])
+    more = open_hall([*mk, Marker(*extra, "extra")], sensor, [wall])
+    pts = sample_inside(base.free_space, 200, seed=len(mk))
+    s0, s1 = localisation_error(base, pts), localisation_error(more, pts)
+    assert (s1 <= s0 * (1 + 1e-9)).all()
+
+
+# --- E-zone and territory invariants ---------------------------------------------------------
+
+
+def test_constant_error_territory_is_the_exact_erosion() -> None:
+    s = LocalisationSettings(constant_error_m=0.1)
+    t = territory(open_hall(), settings=s)
+    r = R + 0.1
+    exact = (20 - 2 * r) * (10 - 2 * r)
+    assert t.area_m2 <= exact
+    assert t.area_m2 == pytest.approx(exact, rel=0.01)
+    assert t.n_components == 1
+
+
+def test_constant_error_above_precision_leaves_no_territory() -> None:
+    s = LocalisationSettings(constant_error_m=0.3, required_precision_m=0.25)
+    t = territory(open_hall(), settings=s)
+    assert t.geometry.is_empty and t.n_components == 0 and t.area_m2 == 0.0
+    assert t.locate(10.0, 5.0) == "in_ezone_localisation"
+
+
+def test_territory_never_closer_than_r_plus_sigma_without_markers() -> None:
+    m = open_hall(obstacles=[shapely.box(6, 3, 8, 7), shapely.Polygon([(12, 2), (16, 4), (13, 6)])])
+    s = LocalisationSettings(constant_error_m=0.15)
+    t = territory(m, settings=s)
+    pts = sample_inside(t.geometry, 4000)
+    assert len(pts) > 500
+    assert clearance_to_walls(m, pts).min() >= R + 0.15
+    # ... and not needlessly conservative: points 2 cm beyond R + σ are in it.
+    cand = sample_inside(m.free_space, 4000, seed=1)
+    roomy = cand[clearance_to_walls(m, cand) >= R + 0.15 + 0.02]
+    assert t.contains(roomy).all()
+
+
+def test_example_territory_keeps_r_plus_sigma_clear() -> None:
+    m, t = load_example(), example_territory()
+    pts = sample_inside(t.geometry, 6000, seed=3)
+    assert len(pts) > 1000
+    clearance = clearance_to_walls(m, pts)
+    sigma = localisation_error(m, pts, t.settings)
+    assert (sigma <= t.settings.required_precision_m).all()
+    assert (clearance >= R + sigma).all()
+
+
+def test_adding_a_marker_never_shrinks_the_territory() -> None:
+    m = load_example()
+    s = replace(m.localisation, grid_resolution_m=1.0)
+    before = territory(m, settings=s).geometry
+    extra = Marker(46.0, 29.9, "new")  # in the sparse aisle
+    after = territory(replace(m, markers=(*m.markers, extra)), settings=s).geometry
+    assert shapely.difference(before, after).area < 1e-6
+    assert after.area > before.area
+
+
+def test_sparse_marker_aisle_is_closed_but_its_twin_is_open() -> None:
+    t = example_territory()
+    m = load_example()
+    # Same aisle (between rack rows 6 and 7), left block has markers, right block has none.
+    assert t.locate(16.5, 29.9) == "ok"
+    assert t.locate(46.0, 29.9) == "in_ezone_localisation"
+    assert localisation_error(m, np.array([[46.0, 29.9]]), t.settings)[0] > 0.25
+
+
+def test_aisle_widths_against_the_vehicle() -> None:
+    t = example_territory()
+    assert t.locate(16.5, 20.9) == "in_ezone_clearance"  # 2.2 m aisle < 2R
+    for y in (7.7, 13.0, 17.2, 25.2):  # 5.0, 3.2, 2.8, 4.0 m aisles are open
+        assert t.locate(16.5, y) == "ok", y
+
+
+def test_example_query_poses_and_two_corridors() -> None:
+    m, t = load_example(), example_territory()
+    q = m.metadata["example_query"]
+    start, goal = (q["start"]["x"], q["start"]["y"]), (q["goal"]["x"], q["goal"]["y"])
+    assert t.locate(*start) == "ok" and t.locate(*goal) == "ok"
+    parts = shapely.get_parts(t.geometry)
+    home = [p for p in parts if p.covers(shapely.Point(start))]
+    assert len(home) == 1 and home[0].covers(shapely.Point(goal))
+    # A hole in the component means at least two ways round it between the poses.
+    assert len(home[0].interiors) >= 2
+
+
+def test_locate_reasons_and_nearest_valid() -> None:
+    t = example_territory()
+    assert t.locate(-5.0, 5.0) == "outside_map"
+    assert t.locate(16.0, 4.6) == "in_obstacle"  # inside rack row 1
+    assert t.locate(0.3, 20.0) == "in_ezone_clearance"
+    x, y = t.nearest_valid(16.0, 4.6)
+    assert t.locate(x, y) == "ok"
+    assert math.dist((x, y), (16.0, 4.6)) < 3.0
+    assert t.nearest_valid(3.0, 2.5) == (3.0, 2.5)
+    with pytest.raises(ValueError):
+        t.locate(float("nan"), 0.0)
+
+
+def test_summary_figures() -> None:
+    t = example_territory()
+    assert t.n_components >= 1
+    assert 0 < t.area_m2 < 60 * 40
+    assert t.swept_radius_m == pytest.approx(2 / math.sqrt(3))
+    assert t.ezone.area == pytest.approx(60 * 40 - t.area_m2, rel=1e-9)
+    assert 0 < t.narrowest_passage_m < 3.0
+
+
+def test_narrowest_passage_of_a_dumbbell() -> None:
+    # Two rooms joined by a corridor of known free width w; territory neck = w − 2(R + σ).
+    w = 3.0
+    boundary = shapely.union_all(
+        [
+            shapely.box(0, 0, 8, 8),
+            shapely.box(8, 4 - w / 2, 14, 4 + w / 2),
+            shapely.box(14, 0, 22, 8),
+        ]
+    )
+    m = Map(boundary=boundary)
+    t = territory(m, settings=LocalisationSettings(constant_error_m=0.1))
+    neck = w - 2 * (R + 0.1)
+    assert t.n_components == 1
+    assert t.narrowest_passage_m == pytest.approx(neck, abs=0.03)
