@@ -100,45 +100,20 @@ def random_queries(
     return tuple(out)
 
 
-def scenario_queries_from_text(
-    text: str, cell_size_m: float, limit: int | None = None
-) -> tuple[BatchQuery, ...]:
-    """Queries of a Moving AI ``.scen`` file's text; cells of ``cell_size_m`` metres.
+def scenario_queries(scenarios: Sequence[Any], limit: int | None = None) -> tuple[BatchQuery, ...]:
+    """Queries from Moving AI scenario lines (``planner.maps.load_scenarios``), yaw 0.
 
-    Rows are ``bucket map W H start_x start_y goal_x goal_y optimal_length`` with x the column
-    and y the row, 0-based, row 0 at the top of the map. Poses are the cell centres in the map
-    frame of the Moving AI loader (origin at the lower-left corner of the grid, y up):
-    ``x_m = (col + 0.5) · cell``, ``y_m = (H − row − 0.5) · cell``; yaw 0. Raises ValueError
-    naming the first bad line.
+    The loader has already converted cells to metres (cell centres, map frame, y up).
     """
-    if not (math.isfinite(cell_size_m) and cell_size_m > 0):
-        raise ValueError(f"cell_size_m must be a positive number of metres, got {cell_size_m}")
-    out: list[BatchQuery] = []
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        fields_ = line.split()
-        if not fields_ or (lineno == 1 and fields_[0].lower() == "version"):
-            continue
-        if len(fields_) != 9:
-            raise ValueError(
-                f"line {lineno}: expected 9 fields (bucket map W H sx sy gx gy length), "
-                f"got {len(fields_)}"
-            )
-        try:
-            _w, h, sx, sy, gx, gy = (int(v) for v in fields_[2:8])
-        except ValueError:
-            raise ValueError(f"line {lineno}: W H sx sy gx gy must be integers") from None
-        if h <= 0 or min(sx, sy, gx, gy) < 0 or max(sy, gy) >= h or max(sx, gx) >= _w:
-            raise ValueError(f"line {lineno}: start/goal cells lie outside the {_w}×{h} grid")
-
-        def pose(col: int, row: int, h: int = h) -> Pose:
-            return Pose((col + 0.5) * cell_size_m, (h - row - 0.5) * cell_size_m, 0.0)
-
-        out.append(BatchQuery(pose(sx, sy), pose(gx, gy), label=f"scen-{lineno}"))
-        if limit is not None and len(out) >= limit:
-            break
-    if not out:
-        raise ValueError("the scenario holds no queries")
-    return tuple(out)
+    rows = scenarios if limit is None else scenarios[:limit]
+    return tuple(
+        BatchQuery(
+            Pose(float(q.start_xy_m[0]), float(q.start_xy_m[1]), 0.0),
+            Pose(float(q.goal_xy_m[0]), float(q.goal_xy_m[1]), 0.0),
+            label=f"scen-{q.bucket}-{i}",
+        )
+        for i, q in enumerate(rows)
+    )
 
 
 def run_query(prepared: Any, query: BatchQuery, options: Any) -> dict[str, Any]:

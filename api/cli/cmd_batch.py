@@ -55,8 +55,8 @@ def register(app: typer.Typer) -> None:
 
         from api.jobs import make_executor
         from dynamics import Vehicle
-        from planner.batch import random_queries, run_batch, scenario_queries_from_text
-        from planner.maps import LocalisationSettings, MapError
+        from planner.batch import random_queries, run_batch, scenario_queries
+        from planner.maps import LocalisationSettings, MapError, load_scenarios
 
         console = Console(stderr=True)
         vehicle = Vehicle()
@@ -73,10 +73,10 @@ def register(app: typer.Typer) -> None:
                 prepared[key] = prepare_map(m, vehicle, m.localisation or LocalisationSettings())
                 if scen is not None:
                     try:
-                        text = scen.read_text()
-                        queries[key] = scenario_queries_from_text(text, cell_size, limit=limit)
-                    except (OSError, ValueError) as exc:
-                        raise typer.BadParameter(f"{scen}: {exc}") from None
+                        rows = load_scenarios(scen, cell_size_m=cell_size)
+                    except MapError as exc:
+                        raise typer.BadParameter(str(exc)) from None
+                    queries[key] = scenario_queries(rows, limit=limit)
                 else:
                     queries[key] = random_queries(prepared[key].territory.geometry, random, seed)
         total = sum(len(q) for q in queries.values())
