@@ -35,6 +35,7 @@ from dynamics.reference import Reference
 from dynamics.vehicle import Vehicle
 from planner import reachability
 from planner.heading import ArcLengthPath, Heading
+from planner.path_cache import CachedPath
 
 #: Fractions of each segment at which the profile is checked between grid points.
 DENSE_FRACTIONS = tuple(k / 16 for k in range(1, 16))
@@ -126,15 +127,6 @@ def _xmax(coef: Coefficients, vehicle: Vehicle, tau: np.ndarray) -> np.ndarray:
             peak > 0.0, vehicle.wheel_speed_max_mps**2 / np.where(peak > 0, peak, 1), np.inf
         )
     return tau * xmax * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
-
-
-def _neighbour_change(values: np.ndarray) -> np.ndarray:
-    """Half the largest change to an adjacent sample along axis 1. Shape of ``values``."""
-    step = np.abs(np.diff(values, axis=1))
-    out = np.zeros_like(values)
-    out[:, 1:] = step
-    out[:, :-1] = np.maximum(out[:, :-1], step)
-    return 0.5 * out
 
 
 @dataclass(frozen=True)
@@ -264,6 +256,7 @@ def time_optimal_profile(
     Raises:
         ProfileInfeasibleError: when no motion satisfies the limits (the vehicle cannot even crawl).
     """
+    path = path if isinstance(path, CachedPath) else CachedPath(path)
     s = grid(path.length_m, ds_m) if s_grid is None else np.asarray(s_grid, float).reshape(-1)
     if s.size < 2 or not np.all(np.diff(s) > 0.0) or not np.isclose(s[-1], path.length_m):
         raise ValueError("s_grid must increase strictly from 0 to the path length")
@@ -299,7 +292,9 @@ def time_optimal_profile(
     dB = dcoef.b @ lim.matrix.T
     dG = tau_seg[:, None] * (lim.bound[None, :] - dcoef.c @ lim.matrix.T)
     dxmax = _xmax(dcoef, vehicle, tau_seg) / (1.0 - 2.0 * DENSE_SPEED_MARGIN)
-    shape = (n - 1, frac.size, -1)
+    worst = np.zeros((n - 1, lim.matrix.shape[0]))
+    ratio = np.ones(n - 1)
+    dA, dB, dG = (np.ascontiguousarray(a) for a in (dA, dB, dG))
 
     refinements = 0
     for attempt in range(_MAX_REFINE + 1):
@@ -309,36 +304,35 @@ def time_optimal_profile(
                 f"no admissible motion near s = {s[failed]:.2f} m: the limits leave no speed",
                 float(s[failed]),
             )
-        x_d = x[seg] + 2.0 * u[seg] * (s_dense - s[seg])
-        margin = dG - dA * u[seg, None] - dB * x_d[:, None]
-        load = (x_d / dxmax).reshape(shape)
-        # Between two samples a smooth slack can dip below both; ask each sample for half the
-        # change to its neighbours on top of the fixed margin (a local Lipschitz guard).
-        need = DENSE_MARGIN_N + _neighbour_change(margin.reshape(shape)).reshape(margin.shape)
-        load_need = 1.0 - DENSE_SPEED_MARGIN - _neighbour_change(load)
-        bad = margin < need
-        over_speed = (load > load_need).reshape(-1)
-        if not (np.any(bad) or np.any(over_speed)):
+        n_bad, min_slack = reachability.dense_check(
+            dA,
+            dB,
+            dG,
+            dxmax,
+            s_dense,
+            s,
+            x,
+            u,
+            frac.size,
+            DENSE_MARGIN_N,
+            DENSE_SPEED_MARGIN,
+            worst,
+            ratio,
+        )
+        if n_bad == 0:
             break
         refinements += 1
-        # Tighten the violated rows at both ends of the offending segments by the shortfall.
-        short = np.where(bad, need - margin, 0.0)
-        worst = np.zeros((n - 1, G.shape[1]))
-        np.maximum.at(worst, seg, short)
-        # Grow the step with every attempt so that oscillating corrections still converge.
+        # Tighten the violated rows at both ends of the offending segments by the shortfall;
+        # the step grows with every attempt so that oscillating corrections still converge.
         extra = np.where(worst > 0.0, (1.5 + attempt) * worst + 1e-6 * (1.0 + np.abs(G[:-1])), 0.0)
         G[:-1] -= extra
         G[1:] -= extra
         G = np.maximum(G, 0.0)
-        if np.any(over_speed):
-            ratio = np.ones(n - 1)
-            lim_ratio = np.where(
-                over_speed, load_need.reshape(-1) / np.maximum(load.reshape(-1), 1e-300), 1.0
-            )
-            np.minimum.at(ratio, seg, lim_ratio)
-            ratio = ratio ** (1.0 + attempt) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
-            xmax[:-1] = np.minimum(xmax[:-1], xmax[:-1] * ratio)
-            xmax[1:] = np.minimum(xmax[1:], xmax[1:] * ratio)
+        if np.any(ratio < 1.0):
+            shrink = ratio ** (1.0 + attempt) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
+            shrink = np.where(ratio < 1.0, shrink, 1.0)
+            xmax[:-1] = np.minimum(xmax[:-1], xmax[:-1] * shrink)
+            xmax[1:] = np.minimum(xmax[1:], xmax[1:] * shrink)
     else:
         raise ProfileInfeasibleError(
             "the speed profile could not be made admissible between grid points; use a finer grid",
@@ -364,7 +358,7 @@ def time_optimal_profile(
         duration_s=float(t[-1]),
         limit_sdot=np.sqrt(mvc),
         tightening=tau,
-        dense_min_margin_n=float(np.min(margin)),
+        dense_min_margin_n=float(min_slack),
         refinements=refinements,
         path=path,
         heading=heading,

@@ -193,3 +193,84 @@ def solve(
         return x, u, hi, int(failed)
     greedy_forward(A, B, G, xmax, delta, hi, x, u)
     return x, u, hi, -1
+
+
+@njit(cache=True)
+def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin, worst, ratio):
+    """Check a profile on dense samples inside its segments (both ends included).
+
+    Samples ``k * n_f .. (k + 1) * n_f - 1`` belong to segment k and are evaluated with its u and
+    x linear in s. A sample must keep a slack of ``margin_n`` plus half the change of that slack to
+    its neighbours (a smooth slack can dip below two samples between them), and its squared speed
+    must stay below ``1 − speed_margin`` (minus the same neighbour guard) of its bound.
+
+    Args:
+        dA, dB, dG: limit rows at the samples, Shape (M, m); dxmax: speed² bound, Shape (M,).
+        s_dense: Shape (M,); s: grid, Shape (N + 1,); x: Shape (N + 1,); u: Shape (N,).
+        worst: written, the largest slack shortfall per segment and row (N), Shape (N, m).
+        ratio: written, per segment the factor the speed² bound must shrink by (1 = fine),
+            Shape (N,).
+
+    Returns:
+        ``(number of failing samples, smallest slack over all samples in N)``.
+    """
+    n_seg = u.shape[0]
+    m = dA.shape[1]
+    bad = 0
+    min_slack = math.inf
+    for k in range(n_seg):
+        ratio[k] = 1.0
+        for j in range(m):
+            worst[k, j] = 0.0
+        base = k * n_f
+        for j in range(m):
+            prev = 0.0
+            cur = 0.0
+            for q in range(n_f):
+                i = base + q
+                xd = x[k] + 2.0 * u[k] * (s_dense[i] - s[k])
+                val = dG[i, j] - dA[i, j] * u[k] - dB[i, j] * xd
+                if val < min_slack:
+                    min_slack = val
+                if q == 0:
+                    cur = val
+                    continue
+                # val is sample q; check sample q-1 with both of its neighbours known.
+                change = abs(val - cur)
+                if q > 1:
+                    change = max(change, abs(cur - prev))
+                need = margin_n + 0.5 * change
+                if cur < need:
+                    bad += 1
+                    if need - cur > worst[k, j]:
+                        worst[k, j] = need - cur
+                prev = cur
+                cur = val
+            need = margin_n + 0.5 * abs(cur - prev)
+            if cur < need:
+                bad += 1
+                if need - cur > worst[k, j]:
+                    worst[k, j] = need - cur
+        prev = 0.0
+        cur = 0.0
+        for q in range(n_f):
+            i = base + q
+            xd = x[k] + 2.0 * u[k] * (s_dense[i] - s[k])
+            load = xd / dxmax[i] if dxmax[i] < math.inf else 0.0
+            change = 0.0
+            if q > 0:
+                change = abs(load - cur)
+            if q > 1:
+                change = max(change, abs(cur - prev))
+            if q > 0:
+                need = 1.0 - speed_margin - 0.5 * change
+                if cur > need:
+                    bad += 1
+                    ratio[k] = min(ratio[k], need / cur)
+            prev = cur
+            cur = load
+        need = 1.0 - speed_margin - 0.5 * abs(cur - prev)
+        if cur > need:
+            bad += 1
+            ratio[k] = min(ratio[k], need / cur)
+    return bad, min_slack

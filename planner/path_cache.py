@@ -1,0 +1,75 @@
+"""Memoised evaluation of an arc-length path on the few grids a profile uses over and over.
+
+Comparing yaw laws and tightening a profile evaluate the same path at the same arc lengths many
+times (spline evaluation dominates the profile's cost), so the results are kept per grid.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+
+from planner.heading import ArcLengthPath
+
+_MAX_GRIDS = 6
+
+
+class CachedPath:
+    """Wraps a path (``PathSpline`` interface); same answers, computed once per (grid, quantity).
+
+    Attributes:
+        path: the wrapped path.
+        length_m: its length (m).
+    """
+
+    def __init__(self, path: ArcLengthPath) -> None:
+        self.path = path.path if isinstance(path, CachedPath) else path
+        self.length_m = float(self.path.length_m)
+        self._store: OrderedDict[tuple, np.ndarray] = OrderedDict()
+
+    def __getstate__(self) -> dict:
+        return {"path": self.path, "length_m": self.length_m}
+
+    def __setstate__(self, state: dict) -> None:
+        self.path = state["path"]
+        self.length_m = state["length_m"]
+        self._store = OrderedDict()
+
+    def _get(self, what: str, s, compute) -> np.ndarray:
+        arr = np.ascontiguousarray(np.asarray(s, dtype=float).reshape(-1))
+        key = (what, arr.size, hash(arr.tobytes()))
+        hit = self._store.get(key)
+        if hit is None:
+            hit = np.asarray(compute(arr))
+            hit.flags.writeable = False
+            self._store[key] = hit
+            while len(self._store) > 6 * _MAX_GRIDS:
+                self._store.popitem(last=False)
+        return hit
+
+    def position(self, s: np.ndarray) -> np.ndarray:
+        """Shape (N, 2), m."""
+        return self._get("p", s, self.path.position)
+
+    def derivative(self, s: np.ndarray, order: int = 1) -> np.ndarray:
+        """d^order position / ds^order, Shape (N, 2)."""
+        return self._get(f"d{order}", s, lambda a: self.path.derivative(a, order))
+
+    def tangent(self, s: np.ndarray) -> np.ndarray:
+        """Unit tangent, Shape (N, 2)."""
+        return self.derivative(s, 1)
+
+    def curvature(self, s: np.ndarray) -> np.ndarray:
+        """Signed curvature (1/m), Shape (N,)."""
+        return self._get("k", s, self.path.curvature)
+
+    def curvature_derivative(self, s: np.ndarray) -> np.ndarray:
+        """d curvature / ds (1/m²), Shape (N,)."""
+        return self._get("dk", s, self.path.curvature_derivative)
+
+    def __getattr__(self, name: str):
+        # Everything else (to_nurbs, sample, ...) is the wrapped path's.
+        if name in ("path", "_store", "length_m"):
+            raise AttributeError(name)
+        return getattr(self.path, name)
