@@ -122,7 +122,7 @@ async function loadMapList(selectId = null) {
 async function loadMap(mapId) {
   state.mapId = mapId;
   state.start = state.goal = state.plan = null;
-  for (const id of ["layer-map", "layer-territory", "layer-skeleton", "layer-candidates", "layer-path", "layer-poses"]) {
+  for (const id of ["layer-map", "layer-territory", "layer-obstacles", "layer-skeleton", "layer-candidates", "layer-path", "layer-poses"]) {
     clear($(id));
   }
   clearPlanPanels();
@@ -152,6 +152,8 @@ function fitView() {
 
 function drawMap(fc) {
   const layer = $("layer-map");
+  // Obstacles and markers go above the territory layers, the boundary's white floor beneath.
+  const top = $("layer-obstacles");
   const features = (fc && fc.features) || [];
   const order = { boundary: 0, obstacle: 1, marker: 2 };
   features
@@ -161,10 +163,12 @@ function drawMap(fc) {
       const role = f.properties?.role || "obstacle";
       if (role === "marker") {
         for (const p of geometryPoints(f.geometry)) {
-          el("circle", { cx: p[0], cy: p[1], r: 0.006 * mapScale(), class: "marker" }, layer);
+          el("circle", { cx: p[0], cy: p[1], r: 0.006 * mapScale(), class: "marker" }, top);
         }
+      } else if (role === "boundary") {
+        el("path", { d: geometryPath(f.geometry), class: "boundary" }, layer);
       } else {
-        el("path", { d: geometryPath(f.geometry), class: role === "boundary" ? "boundary" : "obstacle" }, layer);
+        el("path", { d: geometryPath(f.geometry), class: "obstacle" }, top);
       }
     });
 }
