@@ -15,7 +15,7 @@ R = the vehicle's circumradius (heading-free swept radius). Territory = boundary
 
 Evaluation: where σ is constant (no markers) the clearance part is an exact erosion of the free space
 by R + σ. Where σ varies it is sampled on the nodes of a grid (``grid_resolution_m``); a cell is
-bad if σ at any of its four corners exceeds the precision; good cells are put into
+bad if σ at any of its corners in the free space exceeds the precision (or it has none); good cells are put into
 ``clearance_levels`` σ classes (precision·j/n, j = 1..n) by the largest corner σ, and each class
 keeps only the free space eroded by R + (the class's upper σ) — a conservative treatment (σ is
 rounded up, never down, and a smaller σ field never yields a smaller territory). Every
@@ -186,7 +186,8 @@ class SigmaGrid:
     Attributes:
         x_m: node x coordinates, ascending. Shape (nx,).
         y_m: node y coordinates, ascending. Shape (ny,).
-        sigma_m: σ at the nodes (inf outside the free space or where too few markers). Shape (ny, nx).
+        sigma_m: σ at the nodes (m); inf where too few markers are visible, NaN at nodes
+            outside the free space (σ is not defined there). Shape (ny, nx).
     """
 
     x_m: np.ndarray
@@ -306,13 +307,13 @@ def _sigma_grid(m: Map, settings: LocalisationSettings) -> SigmaGrid:
     x = xmin + res * np.arange(nx)
     y = ymin + res * np.arange(ny)
     xx, yy = np.meshgrid(x, y)
-    sigma = np.full(xx.shape, np.inf)
-    # Only nodes that could touch the territory need σ: those within one cell of the free space.
-    reach = shapely.buffer(m.free_space, res * math.sqrt(2.0), quad_segs=2)
-    shapely.prepare(reach)
-    near = shapely.contains_xy(reach, xx, yy)
-    pts = np.column_stack([xx[near], yy[near]])
-    sigma[near] = localisation_error(m, pts, settings)
+    # σ is defined where S could be: nodes in the free space (edges included); NaN elsewhere.
+    sigma = np.full(xx.shape, np.nan)
+    free = m.free_space
+    shapely.prepare(free)
+    inside = shapely.intersects_xy(free, xx, yy)
+    pts = np.column_stack([xx[inside], yy[inside]])
+    sigma[inside] = localisation_error(m, pts, settings)
     return SigmaGrid(x, y, sigma)
 
 
@@ -361,8 +362,12 @@ def _varying_sigma_territory(
     grid: SigmaGrid,
 ) -> tuple[shapely.Geometry, shapely.Geometry]:
     s = grid.sigma_m
-    # A cell takes the worst σ of its four corner nodes (conservative sampling).
-    cell = np.maximum(np.maximum(s[:-1, :-1], s[:-1, 1:]), np.maximum(s[1:, :-1], s[1:, 1:]))
+    # A cell takes the worst σ of its corner nodes that lie in the free space (conservative
+    # sampling); corners inside obstacles have no σ, and a cell with no free corner counts as bad.
+    corners = np.stack([s[:-1, :-1], s[:-1, 1:], s[1:, :-1], s[1:, 1:]])
+    defined = ~np.isnan(corners)
+    cell = np.where(defined, corners, -np.inf).max(axis=0)
+    cell[~defined.any(axis=0)] = np.inf
     good = cell <= settings.required_precision_m
     res = settings.grid_resolution_m
     origin = (float(grid.x_m[0]), float(grid.y_m[0]))
