@@ -30,6 +30,10 @@ from dynamics.vehicle import (
     Vehicle,
 )
 
+#: cos and sin of the wheel body angles, for the angle-addition in ``wheel_frames_kernel``.
+_WHEEL_COS = np.array([math.cos(a) for a in WHEEL_ANGLES_RAD])
+_WHEEL_SIN = np.array([math.sin(a) for a in WHEEL_ANGLES_RAD])
+
 
 @njit(cache=True, inline="always")
 def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, b0, b1, b2):
@@ -37,10 +41,11 @@ def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, b0, b1, b2):
     c00 = a11 * a22 - a12 * a21
     c01 = a12 * a20 - a10 * a22
     c02 = a10 * a21 - a11 * a20
-    det = a00 * c00 + a01 * c01 + a02 * c02
-    x0 = (b0 * c00 + b1 * (a02 * a21 - a01 * a22) + b2 * (a01 * a12 - a02 * a11)) / det
-    x1 = (b0 * c01 + b1 * (a00 * a22 - a02 * a20) + b2 * (a02 * a10 - a00 * a12)) / det
-    x2 = (b0 * c02 + b1 * (a01 * a20 - a00 * a21) + b2 * (a00 * a11 - a01 * a10)) / det
+    # One division, not three: the simulation calls this several times per step.
+    inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+    x0 = (b0 * c00 + b1 * (a02 * a21 - a01 * a22) + b2 * (a01 * a12 - a02 * a11)) * inv_det
+    x1 = (b0 * c01 + b1 * (a00 * a22 - a02 * a20) + b2 * (a02 * a10 - a00 * a12)) * inv_det
+    x2 = (b0 * c02 + b1 * (a01 * a20 - a00 * a21) + b2 * (a00 * a11 - a01 * a10)) * inv_det
     return x0, x1, x2
 
 
@@ -54,8 +59,9 @@ def wheel_frames_kernel(p, q3, out):
     c = math.cos(q3)
     s = math.sin(q3)
     for i in range(3):
-        ca = math.cos(q3 + (2.0 * math.pi / 3.0) * i)
-        sa = math.sin(q3 + (2.0 * math.pi / 3.0) * i)
+        # Angle addition instead of two more trig calls per wheel: this runs 4× per RK4 step.
+        ca = c * _WHEEL_COS[i] - s * _WHEEL_SIN[i]
+        sa = s * _WHEEL_COS[i] + c * _WHEEL_SIN[i]
         bx = p[P_WHEEL_X + i]
         by = p[P_WHEEL_Y + i]
         out[i, 0] = ca
@@ -82,8 +88,8 @@ def inverse_dynamics_kernel(p, q3, q3dot, ax, ay, q3ddot, gravity, frames, out):
     wheel_frames_kernel(p, q3, frames)
     m = p[P_MASS]
     h = p[P_COM_HEIGHT]
-    c = math.cos(q3)
-    s = math.sin(q3)
+    c = frames[0, 0]  # e_A = (cos q3, sin q3)
+    s = frames[0, 1]
     t13 = c * p[P_THETA13] - s * p[P_THETA23]
     t23 = s * p[P_THETA13] + c * p[P_THETA23]
     w2 = q3dot * q3dot
@@ -144,10 +150,17 @@ def realized_motion_kernel(p, q3, q3dot, drive, along_e, frames, out):
         out: written with (ax, ay, q3ddot, F_z,A, F_z,B, F_z,C), Shape (6,).
     """
     wheel_frames_kernel(p, q3, frames)
+    realized_motion_frames_kernel(p, q3dot, drive, along_e, frames, out)
+
+
+@njit(cache=True)
+def realized_motion_frames_kernel(p, q3dot, drive, along_e, frames, out):
+    """Eq. (2) with the wheel frames of the current yaw already in ``frames`` (Shape (3, 6), as
+    written by ``wheel_frames_kernel``); the plant's inner loops reuse one set of frames."""
     m = p[P_MASS]
     h = p[P_COM_HEIGHT]
-    c = math.cos(q3)
-    s = math.sin(q3)
+    c = frames[0, 0]  # e_A = (cos q3, sin q3)
+    s = frames[0, 1]
     t13 = c * p[P_THETA13] - s * p[P_THETA23]
     t23 = s * p[P_THETA13] + c * p[P_THETA23]
     w2 = q3dot * q3dot

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from dynamics.model import realized_motion_kernel
+from dynamics.model import realized_motion_frames_kernel, wheel_frames_kernel
 from dynamics.vehicle import (
     P_F_MOTOR,
     P_MASS,
@@ -34,6 +34,7 @@ from dynamics.vehicle import (
     P_THETA33,
     P_WHEEL_X,
     P_WHEEL_Y,
+    WHEEL_ANGLES_RAD,
     Vehicle,
 )
 
@@ -112,26 +113,30 @@ def _no_burden_params() -> np.ndarray:
     return p
 
 
+#: cos and sin of the wheel body angles (angle addition saves trig calls in the hot loop).
+WHEEL_COS = np.array([math.cos(a) for a in WHEEL_ANGLES_RAD])
+WHEEL_SIN = np.array([math.sin(a) for a in WHEEL_ANGLES_RAD])
+
+
 @njit(cache=True, inline="always")
-def _contact_point(p, q3, wheel, x, y):
-    """World position (m) of a wheel's contact point for S at (x, y) and yaw q3."""
-    c = math.cos(q3)
-    s = math.sin(q3)
+def _contact_point(p, c, s, wheel, x, y):
+    """World position (m) of a wheel's contact point for S at (x, y), c, s = cos, sin of yaw."""
     bx = p[P_WHEEL_X + wheel]
     by = p[P_WHEEL_Y + wheel]
     return x + c * bx - s * by, y + s * bx + c * by
 
 
 @njit(cache=True)
-def spring_force_kernel(p, bp, state):
+def spring_force_kernel(p, bp, state, c, s):
     """Spring force on the burden (world fx, fy in N) and its signed magnitude (N, + = tension).
 
-    The vehicle feels the opposite force at the wheel's contact point.
+    ``c, s``: cos and sin of the yaw. The vehicle feels the opposite force at the wheel's contact
+    point.
     """
     if bp[B_ENABLED] == 0.0:
         return 0.0, 0.0, 0.0
     w = int(bp[B_WHEEL])
-    cx, cy = _contact_point(p, state[S_Q3], w, state[S_X], state[S_Y])
+    cx, cy = _contact_point(p, c, s, w, state[S_X], state[S_Y])
     dx = state[S_BX] - cx
     dy = state[S_BY] - cy
     length = math.sqrt(dx * dx + dy * dy)
@@ -139,8 +144,9 @@ def spring_force_kernel(p, bp, state):
     if length > 0.0:
         return -tension * dx / length, -tension * dy / length, tension
     # Burden exactly on the contact point: the spring's direction is undefined; push along e_w.
-    ang = state[S_Q3] + (2.0 * math.pi / 3.0) * w
-    return -tension * math.cos(ang), -tension * math.sin(ang), tension
+    ca = c * WHEEL_COS[w] - s * WHEEL_SIN[w]
+    sa = s * WHEEL_COS[w] + c * WHEEL_SIN[w]
+    return -tension * ca, -tension * sa, tension
 
 
 @njit(cache=True)
@@ -170,11 +176,11 @@ def plant_derivative_kernel(p, bp, state, command, frames, scratch, dstate, aux)
         friction[i] = fmax if u > fmax else (-fmax if u < -fmax else u)
         along_e[i] = 0.0
     # The spring acts at the burden's wheel: split it along that wheel's e and f.
-    sfx, sfy, tension = spring_force_kernel(p, bp, state)
+    wheel_frames_kernel(p, q3, frames)
+    sfx, sfy, tension = spring_force_kernel(p, bp, state, frames[0, 0], frames[0, 1])
     w = int(bp[B_WHEEL])
-    ang = q3 + (2.0 * math.pi / 3.0) * w
-    ca = math.cos(ang)
-    sa = math.sin(ang)
+    ca = frames[w, 0]
+    sa = frames[w, 1]
     # The vehicle feels the reaction of the force on the burden.
     ext_e = -(sfx * ca + sfy * sa)
     ext_f = -(-sfx * sa + sfy * ca)
@@ -183,7 +189,7 @@ def plant_derivative_kernel(p, bp, state, command, frames, scratch, dstate, aux)
     for i in range(3):
         drive[i] = friction[i]
     drive[w] += ext_f
-    realized_motion_kernel(p, q3, q3dot, drive, along_e, frames, out)
+    realized_motion_frames_kernel(p, q3dot, drive, along_e, frames, out)
     for i in range(3):
         aux[A_SLIP + i] = 0.0
     if math.isfinite(mu):
@@ -205,7 +211,7 @@ def plant_derivative_kernel(p, bp, state, command, frames, scratch, dstate, aux)
             for i in range(3):
                 drive[i] = friction[i]
             drive[w] += ext_f
-            realized_motion_kernel(p, q3, q3dot, drive, along_e, frames, out)
+            realized_motion_frames_kernel(p, q3dot, drive, along_e, frames, out)
     dstate[S_X] = state[S_VX]
     dstate[S_Y] = state[S_VY]
     dstate[S_Q3] = q3dot
@@ -285,7 +291,12 @@ class Plant:
         if self.burden is not None:
             w = self.burden.wheel
             cx, cy = _contact_point.py_func(
-                self.vehicle.kernel_params(), pose_a[2], w, pose_a[0], pose_a[1]
+                self.vehicle.kernel_params(),
+                math.cos(pose_a[2]),
+                math.sin(pose_a[2]),
+                w,
+                pose_a[0],
+                pose_a[1],
             )
             ang = pose_a[2] + 2.0 * math.pi / 3.0 * w
             state[S_BX] = cx + self.burden.rest_length_m * math.cos(ang)
@@ -331,7 +342,9 @@ class Plant:
         e = 0.5 * p[P_MASS] * (s[S_VX] ** 2 + s[S_VY] ** 2) + 0.5 * p[P_THETA33] * s[S_W] ** 2
         if self.burden is not None:
             b = self.burden
-            _, _, tension = spring_force_kernel.py_func(p, self.burden_params(), s)
+            _, _, tension = spring_force_kernel.py_func(
+                p, self.burden_params(), s, math.cos(s[S_Q3]), math.sin(s[S_Q3])
+            )
             e += 0.5 * b.mass_kg * (s[S_BVX] ** 2 + s[S_BVY] ** 2)
             e += 0.5 * tension**2 / b.stiffness_npm
         return float(e)

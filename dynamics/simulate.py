@@ -103,14 +103,16 @@ N_META = 4
 
 
 @njit(cache=True)
-def rk4_step_kernel(p, bp, state, command, dt, work, frames, scratch, aux, out):
+def rk4_step_kernel(p, bp, state, command, dt, work, frames, frames_first, scratch, aux, out):
     """One classical RK4 step of the plant with the drive command held.
 
     Args:
         p, bp: vehicle and burden kernel parameters.
         state: Shape (N_STATE,); command: Shape (3,) N.
         dt: step (s).
-        work: scratch, Shape (6, N_STATE). frames: Shape (3, 6). scratch: Shape (15,).
+        work: scratch, Shape (6, N_STATE). frames: scratch, Shape (3, 6). scratch: Shape (15,).
+        frames_first: written with the wheel frames at ``state`` (``wheel_frames_kernel``
+            layout), Shape (3, 6).
         aux: written with the auxiliary outputs (``A_*``) of the first stage, at ``state``,
             Shape (N_AUX,).
         out: written with the state after dt, Shape (N_STATE,).
@@ -121,7 +123,7 @@ def rk4_step_kernel(p, bp, state, command, dt, work, frames, scratch, aux, out):
     k4 = work[3]
     tmp = work[4]
     aux_stage = work[5]  # N_AUX == N_STATE; later stages' auxiliaries are not needed
-    plant_derivative_kernel(p, bp, state, command, frames, scratch, k1, aux)
+    plant_derivative_kernel(p, bp, state, command, frames_first, scratch, k1, aux)
     for j in range(N_STATE):
         tmp[j] = state[j] + 0.5 * dt * k1[j]
     plant_derivative_kernel(p, bp, tmp, command, frames, scratch, k2, aux_stage)
@@ -139,12 +141,23 @@ def rk4_step_kernel(p, bp, state, command, dt, work, frames, scratch, aux, out):
 def _open_loop_kernel(p, bp, state0, commands, dt, states):
     work = np.empty((6, N_STATE))
     frames = np.empty((3, 6))
+    frames_first = np.empty((3, 6))
     scratch = np.empty(15)
     aux = np.empty(N_AUX)
     states[0, :] = state0
     for n in range(commands.shape[0]):
         rk4_step_kernel(
-            p, bp, states[n], commands[n], dt, work, frames, scratch, aux, states[n + 1]
+            p,
+            bp,
+            states[n],
+            commands[n],
+            dt,
+            work,
+            frames,
+            frames_first,
+            scratch,
+            aux,
+            states[n + 1],
         )
 
 
@@ -157,6 +170,7 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
     """
     work = np.empty((6, N_STATE))
     frames = np.empty((3, 6))
+    frames_first = np.empty((3, 6))
     scratch = np.empty(15)
     cscratch = np.empty(12)
     aux = np.empty(N_AUX)
@@ -230,7 +244,9 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
         )
         for i in range(3):
             command[i] = cout[O_DRIVE + i]
-        rk4_step_kernel(p, bp, state, command, dt, work, frames, scratch, aux, new_state)
+        rk4_step_kernel(
+            p, bp, state, command, dt, work, frames, frames_first, scratch, aux, new_state
+        )
         finite = True
         for j in range(N_STATE):
             if not math.isfinite(new_state[j]):
@@ -244,11 +260,6 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
         rolled = False
         slipping = False
         power = 0.0
-        # Frames of the first RK4 stage are overwritten by later stages; rebuild the rim speeds
-        # from the state at t_n.
-        q3 = state[S_Q3]
-        c = math.cos(q3)
-        s = math.sin(q3)
         for i in range(3):
             fz = aux[A_VERTICAL + i]
             if fz < summ[SM_MIN_FZ]:
@@ -267,12 +278,10 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
                 use = abs(drive) / cap if cap > 0.0 else (np.inf if drive != 0.0 else 0.0)
                 if use > summ[SM_MAX_TRACTION]:
                     summ[SM_MAX_TRACTION] = use
-            ang = q3 + (2.0 * math.pi / 3.0) * i
-            dx = c * p[P_WHEEL_X + i] - s * p[P_WHEEL_Y + i]
-            dy = s * p[P_WHEEL_X + i] + c * p[P_WHEEL_Y + i]
-            vcx = state[S_VX] - state[S_W] * dy
-            vcy = state[S_VX + 1] + state[S_W] * dx
-            power += drive * (-vcx * math.sin(ang) + vcy * math.cos(ang))
+            # Rim speed: contact-point velocity Ṡ + q̇3 e_z × (−x_i) along f_i.
+            vcx = state[S_VX] + state[S_W] * frames_first[i, 5]
+            vcy = state[S_VX + 1] - state[S_W] * frames_first[i, 4]
+            power += drive * (vcx * frames_first[i, 2] + vcy * frames_first[i, 3])
         summ[SM_ENERGY] += abs(power) * dt
         if slipping:
             summ[SM_SLIP_T] += dt
