@@ -7,20 +7,20 @@ bearing measurement. Their Fisher information about the position p is
     I(p) = Σ_i  u_i u_iᵀ / σ_r²  +  v_i v_iᵀ / (σ_b² d_i²)
 
 with d_i the distance, u_i the unit vector to marker i and v_i ⟂ u_i. The error is
-σ(p) = k·√λmax(I⁻¹) = k / √λmin(I); with fewer than ``min_markers`` visible markers, or a singular I,
-σ = ∞. A map without any markers has σ = ``constant_error_m`` everywhere.
+σ(p) = k·√λmax(I⁻¹) = k / √λmin(I); with fewer than ``min_markers`` visible markers, or a
+singular I, σ = ∞. A map without any markers has σ = ``constant_error_m`` everywhere.
 
 E-zone = {σ(p) > required precision} ∪ {p closer than R + σ(p) to an obstacle or the boundary},
 R = the vehicle's circumradius (heading-free swept radius). Territory = boundary − E-zone.
 
-Evaluation: where σ is constant (no markers) the clearance part is an exact erosion of the free space
-by R + σ. Where σ varies it is sampled on the nodes of a grid (``grid_resolution_m``); a cell is
-bad if σ at any of its corners in the free space exceeds the precision (or it has none); good cells are put into
-``clearance_levels`` σ classes (precision·j/n, j = 1..n) by the largest corner σ, and each class
-keeps only the free space eroded by R + (the class's upper σ) — a conservative treatment (σ is
-rounded up, never down, and a smaller σ field never yields a smaller territory). Every
-erosion uses a radius enlarged for the polygonal approximation of arcs, so the territory is never
-closer than R + σ to an obstacle (only farther).
+Evaluation: where σ is constant (no markers) the clearance part is an exact erosion of the free
+space by R + σ. Where σ varies it is sampled on the nodes of a grid (``grid_resolution_m``); a
+cell is bad if σ at any of its corners in the free space exceeds the precision (or it has none);
+good cells are put into ``clearance_levels`` σ classes (precision·j/n, j = 1..n) by their largest
+corner σ, and each class keeps only the free space eroded by R + (the class's upper σ) — a
+conservative treatment (σ is rounded up, never down, and a smaller σ field never yields a smaller
+territory). Every erosion uses a radius enlarged for the polygonal approximation of arcs, so the
+territory is never closer than R + σ to an obstacle (only farther).
 """
 
 from __future__ import annotations

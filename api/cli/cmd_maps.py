@@ -179,7 +179,7 @@ def convert(
     cell_size: CellSize = None,
     unknown_is_free: UnknownFree = False,
 ) -> None:
-    """Convert a map to omniplan's own JSON (OUT.json) or a GeoJSON FeatureCollection (OUT.geojson)."""
+    """Convert a map to omniplan's own JSON (OUT.json) or GeoJSON (OUT.geojson)."""
     from planner.maps import map_to_geojson, map_to_json
 
     suffix = out.suffix.lower()
@@ -216,7 +216,7 @@ def show(
     cell_size: CellSize = None,
     unknown_is_free: UnknownFree = False,
 ) -> None:
-    """Summarise a map's territory for the seed vehicle; optionally plot map, σ, E-zone, territory."""
+    """Summarise a map's territory for the seed vehicle; optionally plot map, σ, E-zone."""
     from dataclasses import replace
 
     from planner.ezone import territory

@@ -1,7 +1,7 @@
 """The exceptions raised for maps a user handed us that we cannot use.
 
-Every one is a ``ValueError`` subclass whose message says what is wrong and what to change, so the CLI
-can print it as one line and the HTTP layer can turn it into a 4xx problem document.
+Every one is a ``ValueError`` subclass whose message says what is wrong and what to change, so the
+CLI can print it as one line and the HTTP layer can turn it into a 4xx problem document.
 """
 
 from __future__ import annotations

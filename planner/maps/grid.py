@@ -1,8 +1,8 @@
 """Occupancy grids ↔ polygons, cell-exact.
 
 A grid is a boolean array ``free`` of shape (H, W) with **row 0 at the top** (image order), square
-cells of ``resolution_m`` and ``origin_xy_m`` = the map-frame position of the lower-left corner of the
-lower-left cell (ROS map_server's convention). Cell (row i, column j) covers
+cells of ``resolution_m`` and ``origin_xy_m`` = the map-frame position of the lower-left corner of
+the lower-left cell (ROS map_server's convention). Cell (row i, column j) covers
 ``x ∈ [ox + j·res, ox + (j+1)·res]``, ``y ∈ [oy + (H−1−i)·res, oy + (H−i)·res]``.
 
 ``mask_to_polygons`` returns exactly the union of the free cells: rows are run-length encoded, runs
@@ -33,7 +33,8 @@ class OccupancyGrid:
         free: True where the cell is free. Shape (H, W), row 0 at the top.
         resolution_m: cell side (m).
         origin_xy_m: lower-left corner of the lower-left cell in the map frame (m).
-        occupied: True where the cell is known occupied (the rest of ~free is unknown). Shape (H, W).
+        occupied: True where the cell is known occupied (the rest of ~free is unknown).
+            Shape (H, W).
     """
 
     free: np.ndarray

@@ -51,7 +51,8 @@ def load_map(
 
         return load_movingai_map(path, cell_size_m=cell_size_m, limits=limits)
     raise MapFormatError(
-        f"unsupported map file suffix {suffix!r}; use .json, .geojson, .yaml (ROS) or .map (Moving AI)"
+        f"unsupported map file suffix {suffix!r}; use .json, .geojson, .yaml (ROS) "
+        "or .map (Moving AI)"
     )
 
 

@@ -201,7 +201,8 @@ class Map:
                 if hits.size:
                     ids = sorted({self.markers[i].id for i in hits[0][:5]})
                     raise MapMarkerError(
-                        f"markers {ids} lie inside an obstacle; move them onto its face or free space"
+                        f"markers {ids} lie inside an obstacle; move them onto its face or "
+                        "into free space"
                     )
 
     @property

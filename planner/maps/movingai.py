@@ -1,9 +1,9 @@
 """Moving AI benchmark grids (``.map``) and scenario files (``.scen``).
 
 ``.map``: a header ``type <name>``, ``height H``, ``width W``, ``map``, then H rows of W characters;
-passable ``.`` ``G`` ``S``, blocked ``@`` ``O`` ``T`` ``W``. Cells have no metric size, so a cell size
-in metres is required. Grid row 0 is the top row; the map frame puts the lower-left corner of the
-grid at (0, 0) with y up, so cell (column c, row r) has its centre at
+passable ``.`` ``G`` ``S``, blocked ``@`` ``O`` ``T`` ``W``. Cells have no metric size, so a cell
+size in metres is required. Grid row 0 is the top row; the map frame puts the lower-left corner of
+the grid at (0, 0) with y up, so cell (column c, row r) has its centre at
 ``x = (c + 0.5)·cell``, ``y = (H − r − 0.5)·cell``.
 
 For the shared ``warehouse-10-20-10-2-1`` map, whose aisles are one cell wide, the recommended cell

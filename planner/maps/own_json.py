@@ -228,7 +228,8 @@ def map_from_dict(obj: Any, limits: MapLimits | None = None) -> Map:
     except RecursionError:
         raise MapFormatError("map JSON is nested too deeply") from None
     raise MapFormatError(
-        f"unknown map JSON: expected {{'format': '{FORMAT_NAME}', ...}} or a GeoJSON FeatureCollection"
+        f"unknown map JSON: expected {{'format': '{FORMAT_NAME}', ...}} or a GeoJSON "
+        "FeatureCollection"
     )
 
 

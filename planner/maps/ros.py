@@ -14,8 +14,9 @@ nav2_map_server (``map_io.cpp``) rules reproduced here:
   thresholds as percentages / 100), anything else is unknown.
 - ``origin`` is the pose of the lower-left pixel; image row 0 is the top row.
 
-Unknown cells are not free unless ``unknown_is_free=True``. When ``free_thresh`` is so high that the
-conventional unknown grey (205, as map_saver writes it) would load as free, a ``UserWarning`` says so.
+Unknown cells are not free unless ``unknown_is_free=True``. When ``free_thresh`` is so high
+that the conventional unknown grey (205, as map_saver writes it) would load as free, a
+``UserWarning`` says so.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``omniplan maps convert`` / ``maps show``: outputs that load back, one-line errors, exit code 2."""
+"""``omniplan maps convert`` / ``maps show``: outputs that load back, one-line errors, exit 2."""
 
 from __future__ import annotations
 

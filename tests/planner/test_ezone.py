@@ -25,12 +25,12 @@ def example_territory():
     return territory(load_example())
 
 
-def open_hall(markers=(), sensor=SensorModel(), obstacles=()) -> Map:
+def open_hall(markers=(), sensor: SensorModel | None = None, obstacles=()) -> Map:
     return Map(
         boundary=shapely.box(0, 0, 20, 10),
         obstacles=tuple(obstacles),
         markers=tuple(markers),
-        sensor=sensor,
+        sensor=sensor or SensorModel(),
     )
 
 

@@ -1,4 +1,4 @@
-"""planner.maps: loaders on real third-party maps, exact grid round trips, validation of bad input."""
+"""planner.maps: loaders on real third-party maps, exact grid round trips, bad-input validation."""
 
 from __future__ import annotations
 
