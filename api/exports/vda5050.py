@@ -8,6 +8,10 @@ weights 1, knots in [0, 1]). The first and last node carry the start and goal he
 inner nodes carry the planned heading too, because the verified plan prescribes the heading
 everywhere (an omnidirectional vehicle's yaw is not implied by its path).
 
+When the plan carries its spline as a NURBS (``plan["spline"]``, the ``Nurbs.to_dict()`` form of
+``planner.splines``), the edges' trajectories are that very curve cut at the nodes by knot
+insertion, so they reproduce it exactly; otherwise each edge's samples are fitted.
+
 Sequence ids follow the spec: nodes 0, 2, 4, …; edges 1, 3, 5, …; edges = nodes − 1.
 :func:`order_rule_violations` checks the rules the official JSON schemas leave out.
 """
@@ -20,7 +24,8 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 
 import numpy as np
-from scipy.interpolate import make_splprep
+from scipy.interpolate import BSpline, insert, make_splprep
+from scipy.optimize import minimize_scalar
 
 from api.exports.samples import ExportError, PathSamples, path_samples, wrap_angle
 
@@ -185,6 +190,147 @@ def fit_edge_nurbs(points_m: np.ndarray, tolerance_m: float, degree: int = 3) ->
     )
 
 
+def plan_nurbs(plan: Mapping) -> EdgeNurbs | None:
+    """The plan's own spline as a NURBS (``plan["spline"]`` or ``plan["nurbs"]``), if it has one.
+
+    Accepts the VDA-shaped ``{"degree", "knotVector", "controlPoints": [{x, y, weight}]}`` of
+    ``Nurbs.to_dict()`` and the field form ``{"degree", "knots", "control_points", "weights"}``.
+
+    Raises:
+        ExportError: a spline is present but malformed (knot count, order, non-finite values).
+    """
+    raw = plan.get("spline") or plan.get("nurbs")
+    if raw is None:
+        return None
+    if not isinstance(raw, Mapping):
+        raise ExportError("the plan's 'spline' must be an object")
+    try:
+        degree = int(raw.get("degree", 1))
+        knots = np.asarray(raw.get("knotVector", raw.get("knots")), dtype=float)
+        if "controlPoints" in raw:
+            cps = raw["controlPoints"]
+            control = np.asarray([[c["x"], c["y"]] for c in cps], dtype=float)
+            weights = np.asarray([c.get("weight", 1.0) for c in cps], dtype=float)
+        else:
+            control = np.asarray(raw["control_points"], dtype=float).reshape(-1, 2)
+            weights = np.asarray(raw.get("weights", np.ones(len(control))), dtype=float)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ExportError(f"the plan's spline is malformed: {exc}") from exc
+    m = control.shape[0]
+    if (
+        degree < 1
+        or knots.ndim != 1
+        or knots.shape[0] != m + degree + 1
+        or weights.shape != (m,)
+        or not np.all(np.isfinite(knots))
+        or not np.all(np.isfinite(control))
+        or np.any(np.diff(knots) < 0.0)
+        or np.any(weights <= 0.0)
+    ):
+        raise ExportError(
+            "the plan's spline is malformed: need knots = control points + degree + 1, "
+            "non-decreasing, finite values and positive weights"
+        )
+    return EdgeNurbs(degree=degree, knots=knots, control_points_m=control, weights=weights)
+
+
+def _homogeneous(nurbs: EdgeNurbs) -> BSpline:
+    """The NURBS as a polynomial B-spline in homogeneous coordinates (w x, w y, w)."""
+    w = nurbs.weights[:, None]
+    return BSpline(nurbs.knots, np.hstack([nurbs.control_points_m * w, w]), nurbs.degree)
+
+
+def _locate(curve: BSpline, points_m: np.ndarray, tolerance_m: float) -> np.ndarray | None:
+    """Parameters of ``points_m`` (in path order) on the rational curve, or None if off it.
+
+    Shape (K,). The search is monotone: each point is looked for after the previous one.
+    """
+    u0, u1 = float(curve.t[curve.k]), float(curve.t[-curve.k - 1])
+    grid = np.linspace(u0, u1, max(2000, 20 * len(curve.t)))
+    h = curve(grid)
+    xy = h[:, :2] / h[:, 2:3]
+
+    def dist(u: float, p: np.ndarray) -> float:
+        q = curve(u)
+        return float(np.hypot(q[0] / q[2] - p[0], q[1] / q[2] - p[1]))
+
+    out = np.empty(points_m.shape[0])
+    lo = 0
+    step = grid[1] - grid[0]
+    for k, p in enumerate(points_m):
+        d = np.hypot(xy[lo:, 0] - p[0], xy[lo:, 1] - p[1])
+        i = lo + int(np.argmin(d))
+        a, b = max(u0, grid[i] - step), min(u1, grid[i] + step)
+        best = minimize_scalar(
+            dist, bounds=(a, b), args=(p,), method="bounded", options={"xatol": 1e-12}
+        )
+        u = float(best.x) if best.fun < dist(grid[i], p) else float(grid[i])
+        if min(best.fun, dist(grid[i], p)) > tolerance_m:
+            return None
+        out[k] = u
+        lo = i
+    out[0], out[-1] = u0, u1
+    return out if np.all(np.diff(out) > 0.0) else None
+
+
+def split_nurbs(nurbs: EdgeNurbs, cuts_u: np.ndarray) -> list[EdgeNurbs]:
+    """Cut a clamped NURBS at the interior parameters ``cuts_u`` (increasing) by knot insertion.
+
+    Each piece is the same curve over its parameter interval, re-clamped and with its knots
+    rescaled to [0, 1]; consecutive pieces share their end control point. Exact up to rounding.
+    """
+    p = nurbs.degree
+    curve = _homogeneous(nurbs)
+    t, c = curve.t, curve.c
+    for u in cuts_u:
+        need = p - int(np.sum(np.isclose(t, u, rtol=0.0, atol=1e-14)))
+        if need > 0:
+            t2, c2, _ = insert(u, (t, list(c.T), p), m=need)
+            n = len(t2) - p - 1
+            t, c = np.asarray(t2), np.column_stack([np.asarray(ci)[:n] for ci in c2])
+    bounds = [float(t[p]), *map(float, cuts_u), float(t[-p - 1])]
+    pieces = []
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        first = 0 if a == bounds[0] else int(np.searchsorted(t, a, side="left")) - 1
+        last = len(c) - 1 if b == bounds[-1] else int(np.searchsorted(t, b, side="left")) - 1
+        inner = t[(t > a) & (t < b)]
+        knots = np.concatenate(([a] * (p + 1), inner, [b] * (p + 1)))
+        knots = np.clip((knots - a) / (b - a), 0.0, 1.0)
+        h = c[first : last + 1]
+        pieces.append(
+            EdgeNurbs(
+                degree=p,
+                knots=knots,
+                control_points_m=h[:, :2] / h[:, 2:3],
+                weights=h[:, 2].copy(),
+            )
+        )
+    return pieces
+
+
+def edge_trajectories(
+    plan: Mapping, samples: PathSamples, ranges: list[tuple[int, int]], opts: Vda5050Options
+) -> list[EdgeNurbs]:
+    """One NURBS per edge: pieces of the plan's own spline when it has one that passes through
+    the path's nodes (within ``10 × fit_tolerance_m``), else a fit to each edge's samples."""
+    nurbs = plan_nurbs(plan)
+    if nurbs is not None:
+        node_idx = [ranges[0][0], *(r[1] for r in ranges)]
+        curve = _homogeneous(nurbs)
+        u = _locate(curve, samples.xy_m[node_idx], 10.0 * opts.fit_tolerance_m)
+        if u is not None:
+            pieces = split_nurbs(nurbs, u[1:-1])
+            # The nodes are the path's samples: pin each piece's ends to them exactly.
+            for piece, (i0, i1) in zip(pieces, ranges, strict=True):
+                piece.control_points_m[0] = samples.xy_m[i0]
+                piece.control_points_m[-1] = samples.xy_m[i1]
+            return pieces
+    return [
+        fit_edge_nurbs(samples.xy_m[i0 : i1 + 1], opts.fit_tolerance_m, opts.degree)
+        for i0, i1 in ranges
+    ]
+
+
 def _round_up(x: float, digits: int = 3) -> float:
     scale = 10.0**digits
     return math.ceil(x * scale - 1e-9) / scale
@@ -223,7 +369,11 @@ def plan_to_order(
         _node(k, samples, idx, opts, v3, last=k == len(node_indices) - 1)
         for k, idx in enumerate(node_indices)
     ]
-    edges = [_edge(k, samples, r, nodes, opts, v3) for k, r in enumerate(ranges)]
+    trajectories = edge_trajectories(plan, samples, ranges, opts)
+    edges = [
+        _edge(k, samples, r, nurbs, nodes, opts, v3)
+        for k, (r, nurbs) in enumerate(zip(ranges, trajectories, strict=True))
+    ]
     plan_id = plan.get("id")
     order_id = opts.order_id or (f"omniplan-{plan_id}" if plan_id is not None else "omniplan")
     return {
@@ -276,13 +426,13 @@ def _edge(
     k: int,
     samples: PathSamples,
     index_range: tuple[int, int],
+    nurbs: EdgeNurbs,
     nodes: list[dict],
     opts: Vda5050Options,
     v3: bool,
 ) -> dict:
     i0, i1 = index_range
     sl = slice(i0, i1 + 1)
-    nurbs = fit_edge_nurbs(samples.xy_m[sl], opts.fit_tolerance_m, opts.degree)
     max_speed = _round_up(float(np.max(samples.v_mps[sl])))
     max_rotation = float(np.max(np.abs(samples.omega_radps[sl])))
     yaw = samples.yaw_rad[sl]

@@ -82,3 +82,30 @@ def synthetic_plan(ds_m: float = 0.05, yaw_end_rad: float = 0.5 * math.pi) -> di
             {"rank": 1, "status": "slower", "length_m": LENGTH_M + 0.1, "points": cand_xy.tolist()},
         ],
     }
+
+
+def exact_nurbs() -> dict:
+    """The line–arc–line path as an exact rational quadratic NURBS (``Nurbs.to_dict()`` form).
+
+    Lines are quadratic Béziers with a middle control point; the quarter circle is the classic
+    rational Bézier with middle weight cos 45°. Knots double at the joins (G1 there, like the
+    path itself).
+    """
+    c = STRAIGHT_1_M
+    r = RADIUS_M
+    cps = [
+        (0.0, 0.0, 1.0),
+        (c / 2, 0.0, 1.0),
+        (c, 0.0, 1.0),
+        (c + r, 0.0, math.sqrt(0.5)),
+        (c + r, r, 1.0),
+        (c + r, r + STRAIGHT_2_M / 2, 1.0),
+        (c + r, r + STRAIGHT_2_M, 1.0),
+    ]
+    u1 = STRAIGHT_1_M / LENGTH_M
+    u2 = (STRAIGHT_1_M + ARC_M) / LENGTH_M
+    return {
+        "degree": 2,
+        "knotVector": [0.0, 0.0, 0.0, u1, u1, u2, u2, 1.0, 1.0, 1.0],
+        "controlPoints": [{"x": x, "y": y, "weight": w} for x, y, w in cps],
+    }

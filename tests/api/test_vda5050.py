@@ -265,3 +265,53 @@ def test_random_paths_keep_every_rule(plan, version):
     total = sum(e["length"] for e in order["edges"])
     xy = np.array([[p["x"], p["y"]] for p in plan["path"]])
     assert total == pytest.approx(np.hypot(*np.diff(xy, axis=0).T).sum(), rel=1e-9)
+
+
+def test_plan_spline_is_cut_exactly_at_the_nodes():
+    from tests.api.synthetic_plan import exact_nurbs
+
+    plan = synthetic_plan()
+    plan["spline"] = exact_nurbs()
+    order = plan_to_order(plan, timestamp=WHEN)
+    assert order_rule_violations(order) == []
+    exact = exact_position(np.linspace(0.0, LENGTH_M, 200_000))
+    tree = cKDTree(exact)
+    weights = []
+    for k, e in enumerate(order["edges"]):
+        traj = e["trajectory"]
+        assert traj["degree"] == 2
+        weights += [cp["weight"] for cp in traj["controlPoints"]]
+        curve = edge_curve(e, n=300)
+        # On the closed-form path to the resolution of the dense reference (~0.06 mm).
+        assert tree.query(curve)[0].max() < 1e-4
+        start = order["nodes"][k]["nodePosition"]
+        assert curve[0] == pytest.approx([start["x"], start["y"]], abs=1e-9)
+    # The arc's rational weight cos 45° survives the cutting.
+    assert any(abs(w - math.sqrt(0.5)) < 0.2 and w != 1.0 for w in weights)
+
+
+def test_plan_spline_off_the_path_falls_back_to_fitting():
+    from tests.api.synthetic_plan import exact_nurbs
+
+    plan = synthetic_plan()
+    shifted = exact_nurbs()
+    for cp in shifted["controlPoints"]:
+        cp["y"] += 1.0
+    plan["spline"] = shifted
+    order = plan_to_order(plan, timestamp=WHEN)
+    assert all(
+        cp["weight"] == 1.0 for e in order["edges"] for cp in e["trajectory"]["controlPoints"]
+    )
+    path_xy = np.array([[p["x"], p["y"]] for p in plan["path"]])
+    dense = np.vstack([edge_curve(e) for e in order["edges"]])
+    assert cKDTree(dense).query(path_xy)[0].max() < 0.01
+
+
+def test_malformed_plan_spline_is_an_export_error():
+    from tests.api.synthetic_plan import exact_nurbs
+
+    plan = synthetic_plan()
+    plan["spline"] = exact_nurbs()
+    plan["spline"]["knotVector"].pop()
+    with pytest.raises(ExportError, match="knots = control points"):
+        plan_to_order(plan, timestamp=WHEN)
