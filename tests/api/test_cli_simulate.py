@@ -107,3 +107,17 @@ def test_bad_input_is_a_usage_error_with_a_reason(args, needle):
     assert result.exit_code == 2
     assert needle in result.output
     assert "Traceback" not in result.output
+
+
+def test_plot_power_matches_the_simulators_own_power():
+    # Two independent computations of Σ F_f,i · v_rim,i: the plot's (dynamics.limits rim-speed
+    # coefficients on the recorded twist) and the compiled loop's.
+    import numpy as np
+
+    from api.plot_simulation import drive_power_w
+    from dynamics.experiments import Experiment, run_experiment
+
+    run = run_experiment(Experiment(scenario="lissajous", duration_s=2.0))
+    power = drive_power_w(run.experiment.vehicle, run.result)
+    np.testing.assert_allclose(power, run.result.power_w, rtol=1e-9, atol=1e-9)
+    assert np.abs(power).max() > 10.0

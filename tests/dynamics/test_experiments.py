@@ -173,3 +173,24 @@ def test_experiment_rejects_bad_settings():
         run_experiment(Experiment(controller="lqr"))
     with pytest.raises(ExperimentError, match="no experiments"):
         run_experiments([])
+
+
+def test_the_tuned_preset_is_the_sweeps_choice():
+    # The tuned position A comes from bench/tune_rfpt.py (docs/controllers.md), not by hand.
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "bench" / "tune_rfpt.py"
+    spec = importlib.util.spec_from_file_location("tune_rfpt", path)
+    tune = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tune)
+    out = tune.sweep()
+    assert out["chosen_a_pos_s2pm"] == PRESETS["tuned"]["a_pos_s2pm"]
+    assert tune.in_basin(out["chosen_a_pos_s2pm"])
+    # The literal seed value is in the sweep and is far worse than the choice.
+    rows = {(r["controller"], r["a_pos_s2pm"]): r for r in out["rows"]}
+    literal = rows[("rfpt6", PRESETS["seed"]["a_pos_s2pm"])]
+    assert (
+        literal["worst_rms_position_error_m"]
+        > 100 * out["best_rfpt6"]["worst_rms_position_error_m"]
+    )
