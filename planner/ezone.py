@@ -318,16 +318,38 @@ def _sigma_grid(m: Map, settings: LocalisationSettings) -> SigmaGrid:
 
 
 def territory(
-    m: Map, vehicle: Vehicle | None = None, settings: LocalisationSettings | None = None
+    m: Map,
+    vehicle: Vehicle | None = None,
+    settings: LocalisationSettings | None = None,
+    simplify_tolerance_m: float | None = None,
 ) -> Territory:
     """The useful territory of map ``m`` for ``vehicle`` (default the seed vehicle).
 
-    ``settings`` default: the map's own ``localisation``, else ``LocalisationSettings()``.
+    Args:
+        settings: default the map's own ``localisation``, else ``LocalisationSettings()``.
+        simplify_tolerance_m: before eroding, the free-space outline may be simplified
+            (Douglas–Peucker, every point moves ≤ tol) and then eroded by tol more, which keeps
+            the result conservative (never closer than R + σ to an obstacle) at the cost of up to
+            tol of territory. Grid maps' staircase outlines make exact erosion slow (Nav2
+            warehouse: ~1 s exact, ~30 ms with tol = 1 cell). ``None`` (default): one cell for
+            maps loaded from grids (``metadata["grid"]``), 0 (exact) for polygon maps.
     """
     vehicle = vehicle or Vehicle()
     settings = settings or m.localisation or LocalisationSettings()
     radius = float(vehicle.circumradius_m)
     free = m.free_space
+    tol = _default_tolerance(m) if simplify_tolerance_m is None else float(simplify_tolerance_m)
+    if not (math.isfinite(tol) and tol >= 0):
+        raise ValueError("simplify_tolerance_m must be a finite number of metres >= 0")
+    eroding = free
+    if tol > 0:
+        simplified = shapely.simplify(free, tol)
+        if simplified.is_valid and not simplified.is_empty:
+            eroding, radius_extra = simplified, tol
+        else:
+            radius_extra = 0.0
+    else:
+        radius_extra = 0.0
     obstacles = shapely.union_all(m.obstacles) if m.obstacles else shapely.Polygon()
     sigma_grid = None
     if not m.markers:
@@ -335,11 +357,13 @@ def territory(
             geometry = shapely.Polygon()
             ezone_loc = m.boundary
         else:
-            geometry = erode(free, radius + settings.constant_error_m)
+            geometry = erode(eroding, radius + radius_extra + settings.constant_error_m)
             ezone_loc = shapely.Polygon()
     else:
         sigma_grid = _sigma_grid(m, settings)
-        geometry, ezone_loc = _varying_sigma_territory(m, free, radius, settings, sigma_grid)
+        geometry, ezone_loc = _varying_sigma_territory(
+            m, eroding, radius + radius_extra, settings, sigma_grid
+        )
     geometry = _as_polygonal(geometry)
     ezone = shapely.difference(m.boundary, geometry)
     return Territory(
@@ -352,6 +376,13 @@ def territory(
         settings=settings,
         sigma_grid=sigma_grid,
     )
+
+
+def _default_tolerance(m: Map) -> float:
+    grid = m.metadata.get("grid")
+    if isinstance(grid, dict) and isinstance(grid.get("resolution_m"), int | float):
+        return float(grid["resolution_m"])
+    return 0.0
 
 
 def _varying_sigma_territory(

@@ -250,3 +250,18 @@ def test_narrowest_passage_of_a_dumbbell() -> None:
     neck = w - 2 * (R + 0.1)
     assert t.n_components == 1
     assert t.narrowest_passage_m == pytest.approx(neck, abs=0.03)
+
+
+def test_nav2_warehouse_territory_keeps_clear_with_simplified_outline(shared_dir) -> None:
+    from planner.maps import load_map
+
+    m = load_map(shared_dir / "maps/ros/nav2_warehouse/warehouse.yaml")
+    s = LocalisationSettings(constant_error_m=0.1)
+    t = territory(m, settings=s)  # default: outline simplified by one cell, eroded 1 cell more
+    pts = sample_inside(t.geometry, 20000, seed=5)
+    assert len(pts) > 1000
+    assert clearance_to_walls(m, pts).min() >= R + 0.1
+    # Conservative by at most about one cell (0.03 m) of extra clearance.
+    cand = sample_inside(m.free_space, 20000, seed=6)
+    roomy = cand[clearance_to_walls(m, cand) >= R + 0.1 + 2 * 0.03 + 0.01]
+    assert len(roomy) > 100 and t.contains(roomy).all()
