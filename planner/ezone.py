@@ -381,7 +381,8 @@ def territory(
 def _default_tolerance(m: Map) -> float:
     grid = m.metadata.get("grid")
     if isinstance(grid, dict) and isinstance(grid.get("resolution_m"), int | float):
-        return float(grid["resolution_m"])
+        # capped: a coarse grid (Moving AI at metres per cell) would lose one-cell aisles
+        return min(float(grid["resolution_m"]), 0.05)
     return 0.0
 
 
