@@ -215,6 +215,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             store,
             lambda: make_executor(settings.workers, settings.dask_address),
             window=max(2, 2 * settings.workers),
+            deadline_s=settings.plan_deadline_s,
         )
         app.state.service = Service(settings, store, plan_executor, runner, registry)
         runner.start()

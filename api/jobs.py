@@ -80,12 +80,18 @@ class BatchRunner:
         executor_factory: builds the executor for batch items (called lazily, again after a
             worker process died and broke the pool).
         window: items in flight at once; small enough that cancellation is prompt.
+        deadline_s: compute budget of one item (the planner stops between stages past it).
     """
 
     def __init__(
-        self, store: Store, executor_factory: Callable[[], Executor], window: int = 8
+        self,
+        store: Store,
+        executor_factory: Callable[[], Executor],
+        window: int = 8,
+        deadline_s: float | None = None,
     ) -> None:
         self.store = store
+        self._deadline_s = deadline_s
         self._factory = executor_factory
         self._executor: Executor | None = None
         self._window = max(1, window)
@@ -213,7 +219,14 @@ class BatchRunner:
                 key, map_json, payload = prep
                 q = item.query_json
                 fut = executor.submit(
-                    worker.plan_task, key, map_json, payload, q["start"], q["goal"], options
+                    worker.plan_task,
+                    key,
+                    map_json,
+                    payload,
+                    q["start"],
+                    q["goal"],
+                    options,
+                    self._deadline_s,
                 )
                 in_flight[fut] = item
             if not in_flight:

@@ -15,7 +15,7 @@ import hashlib
 import pickle
 import time
 from collections import OrderedDict
-from dataclasses import fields, is_dataclass
+from dataclasses import fields
 from typing import Any
 
 _CACHE_SIZE = 16
@@ -42,18 +42,33 @@ def prepared_key(map_hash: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def plan_options(options: dict[str, Any]) -> Any:
-    """``planner.plan.PlanOptions`` from a dict of its field names (ValueError on unknown names)."""
+#: PlanOptions fields a client cannot set over JSON (Python objects; the service sets the budget).
+_NOT_JSON_OPTIONS = frozenset({"vehicle", "deadline"})
+
+
+def plan_options(options: dict[str, Any], deadline_s: float | None = None) -> Any:
+    """``planner.plan.PlanOptions`` from a dict of its field names (ValueError on unknown names).
+
+    ``deadline_s`` caps the planner's own ``time_budget_s``, so it stops between stages rather
+    than running on after the service has answered 504.
+    """
     from planner.plan import PlanOptions
 
-    allowed = {f.name for f in fields(PlanOptions)} if is_dataclass(PlanOptions) else set()
+    allowed = {f.name for f in fields(PlanOptions)} - _NOT_JSON_OPTIONS
     unknown = sorted(set(options) - allowed)
     if unknown:
         raise ValueError(
             f"unknown plan option(s) {', '.join(unknown)}; accepted: {', '.join(sorted(allowed))}"
         )
+    opts = dict(options)
+    if deadline_s is not None:
+        given = opts.get("time_budget_s")
+        is_number = isinstance(given, int | float) and not isinstance(given, bool)
+        # A budget of the wrong type is left for PlanOptions to refuse with its own message.
+        if given is None or (is_number and given > deadline_s):
+            opts["time_budget_s"] = float(deadline_s)
     try:
-        return PlanOptions(**options)
+        return PlanOptions(**opts)
     except TypeError as exc:
         raise ValueError(f"invalid plan options: {exc}") from exc
 
@@ -105,10 +120,9 @@ def _prepared(key: str, map_json: dict[str, Any], payload: bytes | None) -> tupl
         prepared = pickle.loads(payload)  # noqa: S301
         _remember(key, prepared)
         return prepared, False
-    from planner.plan import prepare_map
-
     from dynamics import Vehicle
     from planner.maps import LocalisationSettings
+    from planner.plan import prepare_map
 
     m = parse_map(map_json)
     prepared = prepare_map(m, Vehicle(), m.localisation or LocalisationSettings())
@@ -118,12 +132,17 @@ def _prepared(key: str, map_json: dict[str, Any], payload: bytes | None) -> tupl
 
 def prepared_record(prepared: Any) -> dict[str, Any]:
     """What the store keeps for a prepared map: pickle + territory and graph GeoJSON."""
-    from planner.skeleton import graph_to_geojson
+    from planner.graph_io import graph_to_geojson
 
+    graph = (
+        graph_to_geojson(prepared.graph)
+        if prepared.graph is not None
+        else {"type": "FeatureCollection", "features": []}
+    )
     return {
         "payload": pickle.dumps(prepared, protocol=pickle.HIGHEST_PROTOCOL),
         "territory_geojson": territory_geojson(prepared.territory),
-        "graph_geojson": graph_to_geojson(prepared.graph),
+        "graph_geojson": graph,
     }
 
 
@@ -145,22 +164,21 @@ def plan_task(
     start: dict[str, float],
     goal: dict[str, float],
     options: dict[str, Any],
+    deadline_s: float | None = None,
 ) -> dict[str, Any]:
     """Plan one query; ``{"result": PlanResult dict, "prepared": record | None}`` or an error."""
-    from planner.routes import Pose, QueryError
-
     from planner.maps import MapError
+    from planner.plan import PlanTimeoutError, plan_prepared
+    from planner.routes import Pose, QueryError
 
     t0 = time.perf_counter()
     try:
-        opts = plan_options(options)
+        opts = plan_options(options, deadline_s)
         prepared, computed = _prepared(key, map_json, payload)
     except MapError as exc:
         return _error("map", str(exc))
     except ValueError as exc:
         return _error("options", str(exc))
-    from planner.plan import plan_prepared
-
     try:
         result = plan_prepared(
             prepared,
@@ -176,6 +194,8 @@ def plan_task(
             reason=str(getattr(exc, "reason", "invalid_query")),
             nearest_valid=[float(nearest[0]), float(nearest[1])] if nearest is not None else None,
         )
+    except PlanTimeoutError as exc:
+        return _error("timeout", str(exc))
     out = result.to_dict()
     out.setdefault("compute_time_s", time.perf_counter() - t0)
     return {"result": out, "prepared": prepared_record(prepared) if computed else None}

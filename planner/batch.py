@@ -136,14 +136,18 @@ def run_query(prepared: Any, query: BatchQuery, options: Any) -> dict[str, Any]:
 
 
 def candidate_rejection(candidate: Mapping[str, Any]) -> str | None:
-    """Why a candidate of a PlanResult lost, or None for the chosen / an unrejected one."""
-    if candidate.get("chosen") or candidate.get("selected"):
+    """Why a candidate of a PlanResult lost, or None for the chosen one.
+
+    The candidate's ``status`` (e.g. ``pruned``, ``slower``, ``rejected``) is the category; the
+    free-text ``rejected_reason`` is used only when a row has no status.
+    """
+    if candidate.get("chosen"):
         return None
-    for key in ("rejected_reason", "rejection", "reason", "why_lost", "verdict"):
-        value = candidate.get(key)
-        if isinstance(value, str) and value and value not in ("ok", "chosen", "selected"):
-            return value
-    return None
+    status = candidate.get("status")
+    if isinstance(status, str) and status:
+        return None if status == "chosen" else status
+    reason = candidate.get("rejected_reason")
+    return reason if isinstance(reason, str) and reason else None
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, Request, Response
 
 from api import worker
-from api.deps import ensure_prepared, map_problem, require_map, run_with_deadline, store
+from api.deps import ensure_prepared, map_problem, require_map, run_with_deadline, service, store
 from api.problems import ProblemError, problem_responses
 from api.schemas import PlanOut, PlanRequest
 from api.store import MapRow, PlanRow
@@ -45,8 +45,9 @@ async def create_plan(
         raise ProblemError(422, str(exc), kind="invalid-options") from None
     key, payload, _, _ = await ensure_prepared(request, row)
     start, goal = body.start.model_dump(), body.goal.model_dump()
+    deadline = service(request).settings.plan_deadline_s
     out = await run_with_deadline(
-        request, worker.plan_task, key, row.map_json, payload, start, goal, body.options
+        request, worker.plan_task, key, row.map_json, payload, start, goal, body.options, deadline
     )
     if "error" in out:
         err = out["error"]
@@ -60,6 +61,12 @@ async def create_plan(
             )
         if err["kind"] == "options":
             raise ProblemError(422, err["detail"], kind="invalid-options")
+        if err["kind"] == "timeout":
+            raise ProblemError(
+                504,
+                f"The plan did not finish within the deadline of {deadline:g} s: {err['detail']}",
+                kind="deadline-exceeded",
+            )
         raise map_problem(err["detail"])
     plan = store(request).add_plan(row.id, body.model_dump(), out["result"])
     response.headers["Location"] = f"/v1/plans/{plan.id}"

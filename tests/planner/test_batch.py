@@ -124,9 +124,11 @@ def test_aggregate_of_nothing_successful() -> None:
 
 
 def test_candidate_rejection_ignores_winners() -> None:
-    assert candidate_rejection({"chosen": True, "reason": "x"}) is None
-    assert candidate_rejection({"reason": "ok"}) is None
+    assert candidate_rejection({"chosen": True, "rejected_reason": "x"}) is None
+    assert candidate_rejection({"status": "chosen"}) is None
+    assert candidate_rejection({"status": "pruned", "rejected_reason": "long text"}) == "pruned"
     assert candidate_rejection({"rejected_reason": "tip_over"}) == "tip_over"
+    assert candidate_rejection({}) is None
 
 
 def test_batch_query_dict_round_trip() -> None:
