@@ -14,6 +14,7 @@ from fastapi.responses import JSONResponse
 
 from api.deps import ensure_prepared, run_with_deadline, store
 from api.exports import ExportError
+from api.exports.forces import plan_vertical_forces
 from api.exports.geojson import plan_to_geojson
 from api.exports.nav_path import plan_to_nav_path
 from api.exports.plot import plan_to_png
@@ -128,6 +129,27 @@ def get_geojson(request: Request, plan_id: str) -> JSONResponse:
         return JSONResponse(plan_to_geojson(plan), media_type="application/geo+json")
     except ExportError as exc:
         raise ProblemError(422, str(exc), kind="export-failed") from None
+
+
+@router.get(
+    "/{plan_id}/forces",
+    summary="Nominal vertical floor forces F_z(t) along the plan (eq. (1) of the planned motion)",
+    description=(
+        "Inverse dynamics of the planned motion for the nominal vehicle: per-wheel vertical "
+        "forces and their minimum over time, with F_safe. The plan's own "
+        "`min_vertical_force_n` comes from the closed-loop verification and is repeated here."
+    ),
+    responses={
+        200: {"content": {"application/json": {"schema": {"type": "object"}}}},
+        **problem_responses(404, 409, 422),
+    },
+)
+def get_forces(request: Request, plan_id: str) -> JSONResponse:
+    _, plan = _plan(request, plan_id)
+    try:
+        return JSONResponse(plan_vertical_forces(plan))
+    except ExportError as exc:
+        raise _export_problem(plan, exc) from None
 
 
 def _png_task(plan: dict[str, Any], territory: dict[str, Any] | None, w: int, h: int) -> bytes:

@@ -295,6 +295,12 @@ async function plan() {
     });
     state.plan = result;
     drawPlan(result);
+    if (result.status === "ok" && !forceSeries(result)) {
+      // The plan keeps only the verified minimum; plot the nominal F_z(t) the service computes.
+      const forces = await api(`/v1/plans/${encodeURIComponent(result.id)}/forces`);
+      drawForces({ t: forces.t_s, f: forces.min_vertical_force_n_series, limit: forces.f_safe_n,
+        verified: forces.verified_min_vertical_force_n, label: "nominal min Fz (N)" });
+    }
     const dt = ((performance.now() - t0) / 1000).toFixed(2);
     setStatus(result.status === "ok" ? `Plan ${result.id.slice(0, 8)}: ok (${dt} s).` : `No plan: ${result.status}.`, result.status !== "ok");
   } catch (e) {
@@ -352,13 +358,14 @@ function drawPlan(result) {
     xlabel: "s (m)", ylabel: "v (m/s)", color: "#2a6f97",
   });
   const fz = forceSeries(result);
-  if (fz) {
-    lineChart($("plot-fz"), fz.t, fz.f, {
-      xlabel: "t (s)", ylabel: "min Fz (N)", color: "#a05a2c", limit: fz.limit,
-    });
-  } else {
-    message($("plot-fz"), "This plan carries no force series.");
-  }
+  if (fz) drawForces({ ...fz, label: "min Fz (N)" });
+  else message($("plot-fz"), "Computing F_z(t)…");
+}
+
+function drawForces(fz) {
+  lineChart($("plot-fz"), fz.t, fz.f, {
+    xlabel: "t (s)", ylabel: fz.label, color: "#a05a2c", limit: fz.limit, mark: fz.verified,
+  });
 }
 
 // The min F_z(t) series of the verifying simulation, wherever the plan dict carries it.
@@ -472,7 +479,9 @@ function clearPlanPanels() {
   $("legend").textContent = "";
 }
 
-function lineChart(svg, xs, ys, { xlabel, ylabel, color, limit }) {
+// Line chart of ys over xs; `limit` draws a dashed red line (e.g. F_safe), `mark` a dotted one
+// (e.g. the verified minimum).
+function lineChart(svg, xs, ys, { xlabel, ylabel, color, limit, mark }) {
   clear(svg);
   const W = svg.clientWidth || 400;
   const H = svg.clientHeight || 170;
@@ -480,7 +489,7 @@ function lineChart(svg, xs, ys, { xlabel, ylabel, color, limit }) {
   const m = { l: 48, r: 10, t: 8, b: 30 };
   const x0 = Math.min(...xs);
   const x1 = Math.max(...xs);
-  const values = limit != null ? [...ys, limit] : ys;
+  const values = [...ys, ...[limit, mark].filter((v) => v != null)];
   const y0 = Math.min(0, ...values);
   const y1 = Math.max(...values) * 1.05 || 1;
   const X = (x) => m.l + ((x - x0) / (x1 - x0 || 1)) * (W - m.l - m.r);
@@ -496,6 +505,10 @@ function lineChart(svg, xs, ys, { xlabel, ylabel, color, limit }) {
   el("text", { x: (m.l + W - m.r) / 2, y: H - 4, "text-anchor": "middle" }, svg).textContent = xlabel;
   el("text", { x: 10, y: (m.t + H - m.b) / 2, transform: `rotate(-90 10 ${(m.t + H - m.b) / 2})`, "text-anchor": "middle" }, svg).textContent = ylabel;
   if (limit != null) el("line", { x1: m.l, x2: W - m.r, y1: Y(limit), y2: Y(limit), class: "limit" }, svg);
+  if (mark != null) {
+    el("line", { x1: m.l, x2: W - m.r, y1: Y(mark), y2: Y(mark), class: "mark" }, svg);
+    el("text", { x: W - m.r, y: Y(mark) - 3, "text-anchor": "end" }, svg).textContent = `verified min ${mark.toFixed(0)} N`;
+  }
   const d = xs.map((x, i) => `${i ? "L" : "M"}${X(x).toFixed(1)},${Y(ys[i]).toFixed(1)}`).join("");
   el("path", { d, class: "series", stroke: color }, svg);
 }

@@ -201,6 +201,37 @@ def test_png_rejects_bad_requests(plan):
         plan_to_png(broken)
 
 
+def test_nominal_forces_against_closed_form():
+    from api.exports.forces import plan_vertical_forces
+    from dynamics import Vehicle
+    from tests.api.synthetic_plan import RADIUS_M, STRAIGHT_1_M, V_ARC_MPS
+
+    veh = Vehicle()
+    plan = synthetic_plan(ds_m=0.02, yaw_end_rad=0.0)  # fixed heading: no yaw terms
+    out = plan_vertical_forces(plan, veh)
+    fz = np.array(out["vertical_n"])
+    mg = veh.total_mass_kg * 9.81
+    # Vertical balance: the floor carries the weight at every instant.
+    assert fz.sum(axis=1) == pytest.approx(np.full(len(fz), mg), rel=1e-6)
+    s = np.array([p["s"] for p in plan_to_nav_path(plan)["speed_profile"]])
+    v = np.array([p["v"] for p in plan["path"]])
+    # Cruising on the first straight (v = 2 m/s, no acceleration): each wheel carries m g / 3.
+    cruise = (np.abs(v - 2.0) < 1e-9) & (s > 2.5) & (s < 3.0)
+    assert cruise.any()
+    assert fz[cruise] == pytest.approx(np.full((cruise.sum(), 3), mg / 3), rel=1e-3)
+    # Mid-arc (φ = 45°): centripetal v²/r towards the arc centre (5, 2), direction (−sin φ, cos φ).
+    k = int(np.argmin(np.abs(s - (STRAIGHT_1_M + 0.25 * math.pi * RADIUS_M))))
+    phi = 0.25 * math.pi
+    accel = (V_ARC_MPS**2 / RADIUS_M) * np.array([-math.sin(phi), math.cos(phi)])
+    h, R = veh.com_height_m, veh.circumradius_m
+    e = np.array([[math.cos(a), math.sin(a)] for a in (0.0, 2 * math.pi / 3, 4 * math.pi / 3)])
+    expected = veh.total_mass_kg / 3 * (9.81 - 2 * h / R * (e @ accel))
+    assert fz[k] == pytest.approx(expected, rel=2e-3)
+    assert out["min_nominal_n"] == pytest.approx(fz.min().item())
+    assert out["f_safe_n"] == pytest.approx(veh.f_safe)
+    assert out["verified_min_vertical_force_n"] == 600.0
+
+
 # ------------------------------------------------------------------ HTTP routes
 
 
@@ -283,6 +314,8 @@ def test_http_path_geojson_png(client_and_ids):
     body = r.json()
     assert body["header"]["frame_id"] == "warehouse" and body["header"]["stamp"]["sec"] == 10
     assert len(body["poses"]) == len(body["speed_profile"]) == len(synthetic_plan()["path"])
+    r = client.get(f"/v1/plans/{ok_id}/forces")
+    assert r.status_code == 200 and len(r.json()["t_s"]) == len(body["poses"])
     r = client.get(f"/v1/plans/{ok_id}/geojson")
     assert r.status_code == 200 and r.headers["content-type"].startswith("application/geo+json")
     assert r.json()["features"][0]["properties"]["role"] == "path"
@@ -296,7 +329,7 @@ def test_http_path_geojson_png(client_and_ids):
 
 def test_http_errors_are_problems(client_and_ids):
     client, _, failed_id = client_and_ids
-    for suffix in ("vda5050", "path", "plot.png"):
+    for suffix in ("vda5050", "path", "plot.png", "forces"):
         r = client.get(f"/v1/plans/{failed_id}/{suffix}")
         assert r.status_code == 409, suffix
         assert r.headers["content-type"].startswith("application/problem+json")
@@ -312,7 +345,7 @@ def test_http_errors_are_problems(client_and_ids):
 def test_openapi_declares_export_routes(client_and_ids):
     client, _, _ = client_and_ids
     paths = client.get("/openapi.json").json()["paths"]
-    for suffix in ("vda5050", "path", "geojson", "plot.png"):
+    for suffix in ("vda5050", "path", "geojson", "plot.png", "forces"):
         op = paths[f"/v1/plans/{{plan_id}}/{suffix}"]["get"]
         assert "404" in op["responses"]
     assert (
