@@ -140,8 +140,12 @@ def _common(obj: Mapping[str, Any]) -> dict[str, Any]:
 def _own_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
     if obj.get("version", FORMAT_VERSION) != FORMAT_VERSION:
         raise MapFormatError(f"unsupported omniplan-map version {obj.get('version')!r}; use 1")
+    if "boundary" not in obj and "occupancy_grid" in obj:
+        return _grid_from_dict(obj, limits)
     if "boundary" not in obj:
-        raise MapFormatError("omniplan-map needs a 'boundary' (list of rings of [x, y] metres)")
+        raise MapFormatError(
+            "omniplan-map needs a 'boundary' (list of rings of [x, y] metres) or an 'occupancy_grid'"
+        )
     obstacles = obj.get("obstacles", [])
     markers = obj.get("markers", [])
     if not isinstance(obstacles, list) or not isinstance(markers, list):
@@ -152,6 +156,28 @@ def _own_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
         markers=tuple(_marker(m, i) for i, m in enumerate(markers)),
         limits=limits,
         **_common(obj),
+    )
+
+
+def _grid_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
+    from dataclasses import replace
+
+    from planner.maps.grid import map_from_grid
+    from planner.maps.occupancy import grid_from_occupancy_dict
+
+    grid, yaw = grid_from_occupancy_dict(obj["occupancy_grid"], limits)
+    common = _common(obj)
+    base = map_from_grid(
+        grid, name=common["name"], yaw_rad=yaw, limits=limits, metadata=common["metadata"]
+    )
+    markers = obj.get("markers", [])
+    if not isinstance(markers, list):
+        raise MapFormatError("'markers' must be a list")
+    return replace(
+        base,
+        markers=tuple(_marker(m, i) for i, m in enumerate(markers)),
+        sensor=common["sensor"],
+        localisation=common["localisation"],
     )
 
 

@@ -462,3 +462,50 @@ def map_to_geojson_like(boundary, obstacles, markers) -> dict:
         for k in markers
     ]
     return {"type": "FeatureCollection", "features": feats}
+
+
+# --- occupancy grids as data (nav_msgs/OccupancyGrid order) -----------------------------------
+
+
+def grid_doc(data, width=3, height=2, **extra) -> dict:
+    grid = {"resolution_m": 0.5, "origin": [1.0, 2.0, 0.0], "width": width, "height": height}
+    grid.update(data=data, **extra)
+    return {"format": "omniplan-map", "occupancy_grid": grid}
+
+
+def test_occupancy_grid_rows_start_at_the_origin() -> None:
+    # First row of data is the bottom row (at the origin): free, occupied, unknown.
+    m = map_from_dict(grid_doc([0, 100, -1, 0, 0, 50]))
+    expected = shapely.union_all([shapely.box(1.0, 2.0, 1.5, 2.5), shapely.box(1.0, 2.5, 2.0, 3.0)])
+    assert m.free_space.equals(expected)
+    assert m.boundary.equals(shapely.box(1.0, 2.0, 2.5, 3.0))
+
+
+def test_occupancy_grid_unknown_is_free_flag() -> None:
+    m = map_from_dict(grid_doc([0, 100, -1, 0, 0, 50], unknown_is_free=True))
+    assert m.free_space.area == pytest.approx(5 * 0.25)
+
+
+def test_occupancy_grid_round_trip_through_dict(shared_dir: Path) -> None:
+    from planner.maps.occupancy import grid_from_occupancy_dict, occupancy_dict_from_grid
+
+    grid, _ = load_ros_grid(shared_dir / TB3)
+    back, yaw = grid_from_occupancy_dict(occupancy_dict_from_grid(grid))
+    np.testing.assert_array_equal(back.free, grid.free)
+    np.testing.assert_array_equal(back.occupied, grid.occupied)
+    assert back.origin_xy_m == grid.origin_xy_m and yaw == 0.0
+
+
+@pytest.mark.parametrize(
+    "doc",
+    [
+        grid_doc([0, 0, 0]),  # wrong length
+        grid_doc([0, 0, 0, 0, 0, 101]),  # out of range
+        grid_doc([0, 0, 0, 0, 0, 0.5]),  # not an integer
+        grid_doc([100] * 6),  # nothing free
+        grid_doc([0] * 6, width=0),
+    ],
+)
+def test_occupancy_grid_bad_input(doc) -> None:
+    with pytest.raises(MapError):
+        map_from_dict(doc)
