@@ -144,7 +144,7 @@ def _own_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
         return _grid_from_dict(obj, limits)
     if "boundary" not in obj:
         raise MapFormatError(
-            "omniplan-map needs a 'boundary' (list of rings of [x, y] metres) or an 'occupancy_grid'"
+            "omniplan-map needs a 'boundary' (rings of [x, y] metres) or an 'occupancy_grid'"
         )
     obstacles = obj.get("obstacles", [])
     markers = obj.get("markers", [])
