@@ -71,17 +71,29 @@ async def _queries_for_map(
             raise ProblemError(422, f"map {map_id}: {exc}", kind="invalid-batch") from None
         return [q.to_dict() for q in qs]
     assert body.scenario is not None
-    from planner.batch import scenario_queries_from_text
+    from planner.batch import scenario_queries
 
     try:
-        qs = scenario_queries_from_text(
-            body.scenario.text, body.scenario.cell_size_m, limit=body.scenario.limit
-        )
+        rows = _parse_scenario(body.scenario.text, body.scenario.cell_size_m)
+        qs = scenario_queries(rows, limit=body.scenario.limit)
     except ValueError as exc:
         raise ProblemError(
             422, f"the scenario is not usable: {exc}", kind="invalid-batch"
         ) from None
     return [q.to_dict() for q in qs]
+
+
+def _parse_scenario(text: str, cell_size_m: float) -> list[Any]:
+    """Moving AI scenario lines from uploaded text (the loader reads files: use a private one)."""
+    import tempfile
+    from pathlib import Path
+
+    from planner.maps import load_scenarios
+
+    with tempfile.TemporaryDirectory(prefix="omniplan-scen-") as tmp:
+        path = Path(tmp) / "upload.scen"
+        path.write_text(text)
+        return load_scenarios(path, cell_size_m=cell_size_m)
 
 
 @router.post(

@@ -1,0 +1,183 @@
+"""Batches over HTTP: creation from each query source, progress, paged and NDJSON results,
+cancellation, bad requests; the same batch on a Dask LocalCluster gives the local pool's results.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.api.conftest import make_client, square_map
+from tests.api.test_app import assert_problem
+
+QUERIES = [
+    {"start": {"x": 3, "y": 3, "yaw": 0}, "goal": {"x": 17, "y": 17, "yaw": 1.0}},
+    {"start": {"x": 3, "y": 17, "yaw": 0}, "goal": {"x": 17, "y": 3, "yaw": 0}},
+    # Inside the pillar: an invalid query is a result of the batch, not a failure.
+    {"start": {"x": 10, "y": 10, "yaw": 0}, "goal": {"x": 17, "y": 3, "yaw": 0}},
+]
+
+
+def wait_done(client, batch_id: str, timeout_s: float = 180.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        status = client.get(f"/v1/batches/{batch_id}").json()
+        if status["status"] in ("done", "cancelled", "failed"):
+            return status
+        time.sleep(0.1)
+    raise AssertionError(f"batch still {status['status']} after {timeout_s} s")
+
+
+def results_by_seq(client, batch_id: str) -> dict[int, dict]:
+    page = client.get(f"/v1/batches/{batch_id}/results", params={"limit": 1000}).json()
+    return {item["seq"]: item for item in page["items"]}
+
+
+@pytest.fixture
+def hall(client) -> str:
+    return client.post("/v1/maps", json=square_map()).json()["id"]
+
+
+def test_explicit_batch_runs_to_done(client, hall) -> None:
+    r = client.post("/v1/batches", json={"maps": [hall], "queries": QUERIES})
+    assert r.status_code == 202, r.text
+    batch_id = r.json()["id"]
+    assert r.headers["location"] == f"/v1/batches/{batch_id}"
+    assert r.json()["counts"]["total"] == 3
+    status = wait_done(client, batch_id)
+    assert status["status"] == "done" and status["progress"] == 1.0
+    assert status["counts"] == {"total": 3, "pending": 0, "done": 3, "failed": 0}
+    items = results_by_seq(client, batch_id)
+    assert [items[i]["query"]["start"] for i in range(3)] == [q["start"] for q in QUERIES]
+    assert items[2]["result"]["status"] == "invalid_query"
+    agg = status["aggregates"][hall]
+    assert agg["n_queries"] == 3
+    assert agg["status_counts"].get("invalid_query") == 1
+    n_ok = sum(items[i]["result"]["status"] == "ok" for i in range(3))
+    assert agg["success_rate"] == pytest.approx(n_ok / 3)
+    # Paging: two pages of one and two items, in order, with next_offset linking them.
+    p1 = client.get(f"/v1/batches/{batch_id}/results", params={"limit": 1}).json()
+    assert [i["seq"] for i in p1["items"]] == [0] and p1["next_offset"] == 1
+    p2 = client.get(f"/v1/batches/{batch_id}/results", params={"offset": 1, "limit": 5}).json()
+    assert [i["seq"] for i in p2["items"]] == [1, 2] and p2["next_offset"] is None
+    # NDJSON: one JSON document per line, the same items.
+    r = client.get(f"/v1/batches/{batch_id}/results", headers={"Accept": "application/x-ndjson"})
+    assert r.headers["content-type"].startswith("application/x-ndjson")
+    lines = [json.loads(ln) for ln in r.text.splitlines() if ln]
+    assert [ln["seq"] for ln in lines] == [0, 1, 2]
+    assert lines[0]["result"] == items[0]["result"]
+
+
+def test_random_batch_queries_lie_in_territory(client, hall) -> None:
+    import shapely.geometry
+
+    r = client.post("/v1/batches", json={"maps": [hall], "random": {"n": 3, "seed": 5}})
+    assert r.status_code == 202, r.text
+    batch_id = r.json()["id"]
+    wait_done(client, batch_id)
+    territory = client.get(f"/v1/maps/{hall}/territory").json()
+    geom = next(
+        shapely.geometry.shape(f["geometry"])
+        for f in territory["features"]
+        if f["properties"]["role"] == "territory"
+    )
+    items = results_by_seq(client, batch_id)
+    assert len(items) == 3
+    for item in items.values():
+        for end in ("start", "goal"):
+            p = item["query"][end]
+            assert geom.contains(shapely.geometry.Point(p["x"], p["y"]))
+        assert item["result"]["status"] != "invalid_query"
+
+
+def test_scenario_batch(client, shared_dir: Path) -> None:
+    mai = shared_dir / "maps" / "movingai"
+    up = client.post(
+        "/v1/maps",
+        files={"file": ("w.map", (mai / "warehouse-10-20-10-2-1.map").read_bytes())},
+        data={"cell_size_m": "3"},
+    )
+    assert up.status_code == 201, up.text
+    text = (mai / "warehouse-10-20-10-2-1-random-1.scen").read_text()
+    body = {
+        "maps": [up.json()["id"]],
+        "scenario": {"text": text, "cell_size_m": 3.0, "limit": 2},
+    }
+    r = client.post("/v1/batches", json=body)
+    assert r.status_code == 202, r.text
+    assert r.json()["counts"]["total"] == 2
+    status = wait_done(client, r.json()["id"], timeout_s=300)
+    assert status["status"] == "done"
+    assert status["counts"]["done"] + status["counts"]["failed"] == 2
+
+
+def test_cancel_keeps_finished_items(client, hall) -> None:
+    r = client.post("/v1/batches", json={"maps": [hall], "queries": QUERIES * 4})
+    batch_id = r.json()["id"]
+    c = client.delete(f"/v1/batches/{batch_id}")
+    assert c.status_code == 200 and c.json()["status"] == "cancelled"
+    time.sleep(1.0)
+    status = client.get(f"/v1/batches/{batch_id}").json()
+    # Cancelled is final: the runner must not finish it as "done" afterwards.
+    assert status["status"] == "cancelled"
+    assert (
+        status["counts"]["done"] + status["counts"]["pending"] + status["counts"]["failed"]
+        == len(QUERIES) * 4
+    )
+    assert_problem(client.delete("/v1/batches/unknown"), 404)
+
+
+@pytest.mark.parametrize(
+    "body, status",
+    [
+        ({"maps": ["nope"], "queries": QUERIES}, 404),
+        ({"maps": ["{hall}"]}, 422),  # no query source
+        ({"maps": ["{hall}"], "queries": QUERIES, "random": {"n": 2}}, 422),  # two sources
+        ({"maps": ["{hall}"], "random": {"n": 0}}, 422),
+        ({"maps": ["{hall}"], "queries": QUERIES, "options": {"no_such_option": 1}}, 422),
+        ({"maps": ["{hall}"], "queries": [{"start": {"x": "NaN", "y": 0}, "goal": {}}]}, 422),
+        ({"maps": ["{hall}"], "scenario": {"text": "garbage", "cell_size_m": 3}}, 422),
+        ({"maps": ["{hall}"], "queries": QUERIES, "extra": True}, 422),
+    ],
+)
+def test_bad_batches(client, hall, body, status) -> None:
+    raw = json.dumps(body).replace("{hall}", hall)
+    r = client.post("/v1/batches", content=raw, headers={"content-type": "application/json"})
+    assert_problem(r, status)
+
+
+def test_batch_size_limit(tmp_path: Path) -> None:
+    with make_client(tmp_path, max_batch_queries=5) as c:
+        hall = c.post("/v1/maps", json=square_map()).json()["id"]
+        body = assert_problem(
+            c.post("/v1/batches", json={"maps": [hall], "queries": QUERIES * 2}), 422
+        )
+        assert "OMNIPLAN_MAX_BATCH_QUERIES" in body["detail"]
+
+
+@pytest.mark.slow
+def test_dask_cluster_matches_local_pool(tmp_path: Path) -> None:
+    distributed = pytest.importorskip("distributed")
+
+    def run(**settings) -> dict[int, dict]:
+        with make_client(tmp_path / str(len(settings)), **settings) as c:
+            hall = c.post("/v1/maps", json=square_map()).json()["id"]
+            batch_id = c.post("/v1/batches", json={"maps": [hall], "queries": QUERIES}).json()["id"]
+            assert wait_done(c, batch_id)["status"] == "done"
+            return results_by_seq(c, batch_id)
+
+    local = run()
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        on_dask = run(dask_address=cluster.scheduler_address)
+    assert local.keys() == on_dask.keys()
+    for seq in local:
+        a, b = local[seq]["result"], on_dask[seq]["result"]
+        assert a["status"] == b["status"]
+        if a["status"] == "ok":
+            assert a["duration_s"] == pytest.approx(b["duration_s"], rel=1e-9)
+            assert a["min_vertical_force_n"] == pytest.approx(b["min_vertical_force_n"], rel=1e-9)
