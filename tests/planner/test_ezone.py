@@ -265,3 +265,46 @@ def test_nav2_warehouse_territory_keeps_clear_with_simplified_outline(shared_dir
     cand = sample_inside(m.free_space, 20000, seed=6)
     roomy = cand[clearance_to_walls(m, cand) >= R + 0.1 + 2 * 0.03 + 0.01]
     assert len(roomy) > 100 and t.contains(roomy).all()
+
+
+def test_movingai_warehouse_at_3m_is_one_territory_holding_every_scenario(shared_dir) -> None:
+    from planner.maps import WAREHOUSE_CELL_SIZE_M, load_map, load_scenarios
+
+    maps = shared_dir / "maps/movingai"
+    m = load_map(maps / "warehouse-10-20-10-2-1.map", cell_size_m=WAREHOUSE_CELL_SIZE_M)
+    t = territory(m)
+    queries = load_scenarios(maps / "warehouse-10-20-10-2-1-random-1.scen")
+    pts = np.array([q.start_xy_m for q in queries] + [q.goal_xy_m for q in queries])
+    assert t.n_components == 1
+    assert t.contains(pts).all()
+
+
+boxes = st.lists(
+    st.tuples(st.floats(1.0, 17.0), st.floats(1.0, 7.0), st.floats(0.2, 3.0), st.floats(0.2, 3.0)),
+    min_size=1,
+    max_size=5,
+)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    boxes,
+    st.lists(st.tuples(st.floats(0.1, 19.9), st.floats(0.1, 9.9)), max_size=8),
+    st.floats(0.0, 0.2),
+)
+def test_random_maps_territory_never_closer_than_r(obstacle_boxes, marker_xy, constant) -> None:
+    obstacles = [shapely.box(x, y, x + w, y + h) for x, y, w, h in obstacle_boxes]
+    obstacles = [o for o in obstacles if shapely.box(0, 0, 20, 10).covers(o)]
+    markers = [
+        Marker(x, y, f"m{i}")
+        for i, (x, y) in enumerate(marker_xy)
+        if not any(o.contains(shapely.Point(x, y)) for o in obstacles)
+    ]
+    m = open_hall(markers, SensorModel(max_range_m=10.0, min_markers=1), obstacles)
+    s = LocalisationSettings(constant_error_m=constant, grid_resolution_m=1.0)
+    t = territory(m, settings=s)
+    pts = sample_inside(t.geometry, 1500, seed=7) if not t.geometry.is_empty else np.zeros((0, 2))
+    if len(pts):
+        floor = R + (constant if not markers else 0.0)
+        assert clearance_to_walls(m, pts).min() >= floor
+    assert t.area_m2 <= m.free_space.area
