@@ -181,8 +181,15 @@ class Profile:
         """ṡ (m/s) at arc lengths s, from x linear in s within each segment. Shape (K,)."""
         return np.sqrt(np.maximum(np.interp(np.asarray(s, float), self.s, self.x), 0.0))
 
-    def to_reference(self, dt_s: float = 1e-3, hold_s: float = 0.0) -> Reference:
+    def to_reference(
+        self, dt_s: float = 1e-3, hold_s: float = 0.0, table_ds_m: float | None = None
+    ) -> Reference:
         """The nominal motion sampled at the control period, resting ``hold_s`` at the goal.
+
+        Args:
+            table_ds_m: when given, the path's geometry and yaw law are evaluated once on a
+                uniform arc-length table of this spacing (m) and interpolated linearly (error
+                ~ table_ds_m² κ / 8 in position); much faster for repeated references of one path.
 
         Returns:
             ``dynamics.reference.Reference`` with pose (x, y, q3), velocity and acceleration of the
@@ -198,7 +205,12 @@ class Profile:
         moving = t <= self.duration_s
         sdot = np.where(moving, sdot, 0.0)
         sddot = np.where(moving & (t < self.duration_s), sddot, 0.0)
-        return _reference_from_states(self.path, self.heading, dt_s, s, sdot, sddot)
+        if table_ds_m is None:
+            return _reference_from_states(self.path, self.heading, dt_s, s, sdot, sddot)
+        table = grid(self.length_m, table_ds_m)
+        geo = _geometry_table(self.path, self.heading, table)
+        cols = np.column_stack([np.interp(s, table, geo[:, j]) for j in range(geo.shape[1])])
+        return _assemble_reference(dt_s, cols, sdot, sddot)
 
     def forces_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nominal (drive (K, 3), vertical (K, 3)) in N at arc lengths s along this profile."""
@@ -210,17 +222,27 @@ class Profile:
         return w[:, :3], w[:, 3:]
 
 
-def _reference_from_states(path, heading, dt_s, s, sdot, sddot) -> Reference:
-    pos = path.position(s)
-    d1 = path.derivative(s, 1)
-    d2 = path.derivative(s, 2)
+def _geometry_table(path, heading, s) -> np.ndarray:
+    """Columns x, y, x', y', x'', y'', q3, q3', q3'' at arc lengths s. Shape (N, 9)."""
     q, dq, ddq = heading.evaluate(path, s)
+    return np.column_stack(
+        [path.position(s), path.derivative(s, 1), path.derivative(s, 2), q, dq, ddq]
+    )
+
+
+def _assemble_reference(dt_s, geo, sdot, sddot) -> Reference:
+    pos, d1, d2 = geo[:, 0:2], geo[:, 2:4], geo[:, 4:6]
+    q, dq, ddq = geo[:, 6], geo[:, 7], geo[:, 8]
     pose = np.column_stack([pos, q])
     vel = np.column_stack([d1 * sdot[:, None], dq * sdot])
     acc = np.column_stack(
         [d2 * (sdot * sdot)[:, None] + d1 * sddot[:, None], ddq * sdot * sdot + dq * sddot]
     )
     return Reference(dt_s=dt_s, pose=pose, velocity=vel, accel=acc)
+
+
+def _reference_from_states(path, heading, dt_s, s, sdot, sddot) -> Reference:
+    return _assemble_reference(dt_s, _geometry_table(path, heading, s), sdot, sddot)
 
 
 def grid(length_m: float, ds_m: float, min_segments: int = 16) -> np.ndarray:
@@ -241,6 +263,7 @@ def time_optimal_profile(
     tightening: np.ndarray | float | None = None,
     limits: ForceLimits | None = None,
     s_grid: np.ndarray | None = None,
+    dense: bool = True,
 ) -> Profile:
     """The fastest rest-to-rest speed profile along ``path`` with yaw ``heading``.
 
@@ -252,6 +275,8 @@ def time_optimal_profile(
         tightening: factors τ ∈ (0, 1] per grid point, Shape (N + 1,), or one scalar.
         limits: force limits to use instead of ``force_limits(vehicle)``.
         s_grid: explicit grid (m), strictly increasing from 0 to the path length, Shape (N + 1,).
+        dense: check (and enforce) the limits between grid points. ``False`` gives the grid-only
+            solution, admissible at the grid points only: good enough to rank alternatives.
 
     Raises:
         ProfileInfeasibleError: when no motion satisfies the limits (the vehicle cannot even crawl).
@@ -280,21 +305,22 @@ def time_optimal_profile(
     xmax = _xmax(coef, vehicle, tau)
     delta = np.diff(s)
 
-    # Dense samples at most DENSE_SPACING_M apart per segment, both ends included, each evaluated
-    # with the segment's own u (so the ends see the u on either side of a grid point).
-    per_seg = max(len(DENSE_FRACTIONS), int(math.ceil(float(np.max(delta)) / DENSE_SPACING_M)))
-    frac = np.linspace(0.0, 1.0, per_seg + 2)
-    seg = np.repeat(np.arange(n - 1), frac.size)
-    s_dense = np.minimum(s[seg] + np.tile(frac, n - 1) * delta[seg], s[-1])
-    dcoef = force_coefficients(path, heading, vehicle, s_dense)
-    tau_seg = np.minimum(tau[seg], tau[seg + 1])
-    dA = dcoef.a @ lim.matrix.T
-    dB = dcoef.b @ lim.matrix.T
-    dG = tau_seg[:, None] * (lim.bound[None, :] - dcoef.c @ lim.matrix.T)
-    dxmax = _xmax(dcoef, vehicle, tau_seg) / (1.0 - 2.0 * DENSE_SPEED_MARGIN)
-    worst = np.zeros((n - 1, lim.matrix.shape[0]))
-    ratio = np.ones(n - 1)
-    dA, dB, dG = (np.ascontiguousarray(a) for a in (dA, dB, dG))
+    if dense:
+        # Dense samples at most DENSE_SPACING_M apart per segment, both ends included, each
+        # evaluated with the segment's own u (so the ends see the u on either side of a grid point).
+        per_seg = max(len(DENSE_FRACTIONS), int(math.ceil(float(np.max(delta)) / DENSE_SPACING_M)))
+        frac = np.linspace(0.0, 1.0, per_seg + 2)
+        seg = np.repeat(np.arange(n - 1), frac.size)
+        s_dense = np.minimum(s[seg] + np.tile(frac, n - 1) * delta[seg], s[-1])
+        dcoef = force_coefficients(path, heading, vehicle, s_dense)
+        tau_seg = np.minimum(tau[seg], tau[seg + 1])
+        dA = dcoef.a @ lim.matrix.T
+        dB = dcoef.b @ lim.matrix.T
+        dG = tau_seg[:, None] * (lim.bound[None, :] - dcoef.c @ lim.matrix.T)
+        dxmax = _xmax(dcoef, vehicle, tau_seg) / (1.0 - 2.0 * DENSE_SPEED_MARGIN)
+        worst = np.zeros((n - 1, lim.matrix.shape[0]))
+        ratio = np.ones(n - 1)
+        dA, dB, dG = (np.ascontiguousarray(a) for a in (dA, dB, dG))
 
     refinements = 0
     for attempt in range(_MAX_REFINE + 1):
@@ -304,6 +330,9 @@ def time_optimal_profile(
                 f"no admissible motion near s = {s[failed]:.2f} m: the limits leave no speed",
                 float(s[failed]),
             )
+        if not dense:
+            min_slack = math.nan
+            break
         n_bad, min_slack = reachability.dense_check(
             dA,
             dB,

@@ -80,6 +80,8 @@ class VerifySettings:
             ``window_time_s`` × the local speed.
         window_time_s: see ``window_m`` (s).
         min_tightening: smallest τ tried; below it the candidate has no safe speed.
+        reference_table_ds_m: spacing of the path table the references are interpolated from
+            (m; ``None`` = exact evaluation at every control cycle).
     """
 
     controller_kind: str = "rfpt6"
@@ -94,6 +96,7 @@ class VerifySettings:
     window_m: float = 0.75
     window_time_s: float = 0.5
     min_tightening: float = 0.02
+    reference_table_ds_m: float | None = 0.005
 
     def __post_init__(self) -> None:
         if not self.scenarios:
@@ -226,7 +229,7 @@ def verify_many(
     """Simulate every profile in every scenario in one compiled call; one verdict per profile."""
     lanes: list[Lane] = []
     for prof in profiles:
-        ref = prof.to_reference(settings.dt_s, hold_s=settings.hold_s)
+        ref = prof.to_reference(settings.dt_s, settings.hold_s, settings.reference_table_ds_m)
         lanes.extend(_lane(ref, prof.vehicle, settings, sc) for sc in settings.scenarios)
     results = simulate(lanes, record_every=settings.record_every, stop_on_rollover=True)
     n = len(settings.scenarios)
@@ -303,7 +306,7 @@ def verify_local(
     base: Profile,
     clearance: ClearanceFn,
     settings: VerifySettings = VerifySettings(),
-    factors: Sequence[float] = (0.95, 0.9, 0.8, 0.65),
+    factors: Sequence[float] = (0.9, 0.75),
 ) -> Verified:
     """Verify ``base``; where it fails, shrink τ in windows around the failures and retry.
 

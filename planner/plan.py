@@ -1,0 +1,723 @@
+"""The fastest verified non-rollover path: the whole query pipeline (DESIGN §4) → ``PlanResult``.
+
+Per map (``prepare_map``, cacheable by the caller): the useful territory and the weighted skeleton.
+Per query (``plan_prepared``): attach start and goal, k diverse candidates, a spline per candidate,
+the yaw law and time-optimal profile per candidate (its lower bound T_lb), then closed-loop
+verification in order of T_lb with local tightening, stopping once the next T_lb exceeds the best
+verified time (branch and bound).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+import types
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from dynamics.simulate import LaneResult
+from dynamics.vehicle import Vehicle
+from planner.ezone import Territory, territory
+from planner.heading import Heading, heading_options, make_heading
+from planner.maps import LocalisationSettings, Map, map_content_hash
+from planner.path_cache import CachedPath
+from planner.profile import Profile, ProfileInfeasibleError, time_optimal_profile
+from planner.routes import Candidate, NoPath, Pose, QueryError, find_candidates
+from planner.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
+from planner.skeleton import boundary_distance, build_skeleton
+from planner.splines import PathSpline, SplineError, fit_spline
+from planner.weights import weight_graph
+
+STATUSES = ("ok", "no_path", "no_safe_speed", "invalid_query")
+
+#: Named robust scenario sets (every plan must pass all of a set's scenarios).
+SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
+    "burden-wheels": tuple(Scenario(f"burden-{w}", True, i) for i, w in enumerate("ABC")),
+    "mass-mismatch": (
+        Scenario("model-0.8", True, 0, 0.8),
+        Scenario("model-1.2", True, 0, 1.2),
+    ),
+    "standard": (
+        *(Scenario(f"burden-{w}", True, i) for i, w in enumerate("ABC")),
+        Scenario("model-0.8", True, 0, 0.8),
+        Scenario("no-burden", False, 0, 1.0),
+    ),
+}
+
+#: Spacing (m) of the spline samples used for clearance and candidate polylines.
+CLEARANCE_STEP_M = 0.05
+CANDIDATE_POINT_STEP_M = 0.5
+
+
+class PlanTimeoutError(TimeoutError):
+    """The time budget ran out before any candidate could be verified."""
+
+
+def _scenario_from(obj: Any) -> Scenario:
+    if isinstance(obj, Scenario):
+        return obj
+    if isinstance(obj, Mapping):
+        allowed = {"name", "burden", "burden_wheel", "model_mass_scale"}
+        unknown = set(obj) - allowed
+        if unknown:
+            raise ValueError(
+                f"unknown scenario field(s) {sorted(unknown)}; accepted: {sorted(allowed)}"
+            )
+        return Scenario(**dict(obj))
+    raise ValueError(f"a robust scenario must be a Scenario or a mapping, got {obj!r}")
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """What a query may choose (all optional; defaults follow DESIGN §2–§4).
+
+    Attributes:
+        vehicle: the vehicle; ``None`` = the prepared map's (the seed vehicle).
+        controller: ``pid``, ``rfpt5`` or ``rfpt6`` (default), the verifying controller.
+        preset: controller gain preset, ``tuned`` (default) or ``seed``.
+        burden: verify with the coupled burden attached (default True).
+        burden_wheel: 0, 1, 2: the wheel (A, B, C) the burden is tied to.
+        model_mass_scale: the controller's model mass relative to the true vehicle (1 = exact).
+        k: number of candidate routes.
+        f_safe_n: minimum admissible vertical force per wheel (N); ``None`` = the vehicle's.
+        mu: traction coefficient; ``None`` = the vehicle's. ``traction_limit=False`` disables it.
+        traction_limit: whether traction (|F_f| <= μ F_z) limits the profile and the plant.
+        robust: scenario set every plan must pass: a name of ``SCENARIO_SETS``, or a sequence of
+            ``Scenario`` / mappings of its fields; ``None`` = the single scenario given by
+            ``burden``, ``burden_wheel`` and ``model_mass_scale``.
+        heading: ``auto`` (fastest of tangent + offsets and fixed), ``tangent`` or ``fixed``.
+        tightening: ``local`` (default) or ``uniform`` (the baseline).
+        exhaustive: verify every candidate instead of stopping by branch and bound.
+        slip_tolerance_s: total traction-saturation time a verified run may have (s).
+        spline_margin_m: distance the splines keep from the territory edge (m).
+        ds_m: arc-length grid of the final profiles (m); ``heading_ds_m`` that of the yaw search.
+        sample_dt_s: largest time step of the returned path samples (s); their spacing is also at
+            most ``sample_ds_m``.
+        time_budget_s: wall-time budget of the query (s), checked between stages.
+        deadline: a callback returning True when the caller wants the query to stop (checked
+            between stages and between candidates).
+    """
+
+    vehicle: Vehicle | None = None
+    controller: str = "rfpt6"
+    preset: str = "tuned"
+    burden: bool = True
+    burden_wheel: int = 0
+    model_mass_scale: float = 1.0
+    k: int = 5
+    f_safe_n: float | None = None
+    mu: float | None = None
+    traction_limit: bool = True
+    robust: str | tuple[Scenario, ...] | None = None
+    heading: str = "auto"
+    tightening: str = "local"
+    exhaustive: bool = False
+    slip_tolerance_s: float = 0.02
+    spline_margin_m: float = 0.1
+    ds_m: float = 0.1
+    heading_ds_m: float = 0.3
+    sample_dt_s: float = 0.05
+    sample_ds_m: float = 0.1
+    time_budget_s: float | None = None
+    deadline: Callable[[], bool] | None = field(default=None, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle):
+            raise ValueError(
+                f"vehicle must be a dynamics.Vehicle, got {type(self.vehicle).__name__}"
+            )
+        if self.controller not in ("pid", "rfpt5", "rfpt6", "feedforward"):
+            raise ValueError(f"controller must be pid, rfpt5 or rfpt6, got {self.controller!r}")
+        if self.preset not in ("tuned", "seed"):
+            raise ValueError(f"preset must be 'tuned' or 'seed', got {self.preset!r}")
+        if isinstance(self.k, bool) or not isinstance(self.k, int) or not 1 <= self.k <= 50:
+            raise ValueError(f"k must be an integer in 1..50, got {self.k!r}")
+        if self.heading not in ("auto", "tangent", "fixed"):
+            raise ValueError(f"heading must be auto, tangent or fixed, got {self.heading!r}")
+        if self.tightening not in ("local", "uniform"):
+            raise ValueError(f"tightening must be 'local' or 'uniform', got {self.tightening!r}")
+        positive = {
+            "ds_m": self.ds_m,
+            "heading_ds_m": self.heading_ds_m,
+            "sample_dt_s": self.sample_dt_s,
+            "sample_ds_m": self.sample_ds_m,
+        }
+        for name, value in positive.items():
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite positive number, got {value!r}")
+        if self.sample_dt_s > 0.1 or self.sample_ds_m > 0.1:
+            raise ValueError("path samples must be at most 0.1 s and 0.1 m apart")
+        for name in ("slip_tolerance_s", "spline_margin_m"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.f_safe_n is not None and not (
+            isinstance(self.f_safe_n, int | float) and math.isfinite(self.f_safe_n)
+        ):
+            raise ValueError(f"f_safe_n must be a finite number of newtons, got {self.f_safe_n!r}")
+        if self.mu is not None and not (
+            isinstance(self.mu, int | float) and math.isfinite(self.mu) and self.mu > 0
+        ):
+            raise ValueError(f"mu must be a finite positive number, got {self.mu!r}")
+        if self.time_budget_s is not None and not (
+            isinstance(self.time_budget_s, int | float) and self.time_budget_s > 0
+        ):
+            raise ValueError(f"time_budget_s must be a positive number, got {self.time_budget_s!r}")
+        robust = self.robust
+        if isinstance(robust, str):
+            if robust not in SCENARIO_SETS:
+                raise ValueError(
+                    f"unknown robust scenario set {robust!r}; choose one of {sorted(SCENARIO_SETS)}"
+                )
+        elif robust is not None:
+            scenarios = tuple(_scenario_from(s) for s in robust)
+            if not scenarios:
+                raise ValueError("a robust scenario set needs at least one scenario")
+            object.__setattr__(self, "robust", scenarios)
+        # Validates the nominal scenario's fields with the scenario's own messages.
+        Scenario("nominal", bool(self.burden), self.burden_wheel, float(self.model_mass_scale))
+
+    def resolve_vehicle(self, default: Vehicle) -> Vehicle:
+        """The vehicle the query plans for: ``vehicle`` or ``default``, with f_safe/μ applied."""
+        v = self.vehicle or default
+        changes: dict[str, Any] = {}
+        if self.f_safe_n is not None:
+            changes["f_safe_n"] = float(self.f_safe_n)
+        if not self.traction_limit:
+            changes["mu"] = None
+        elif self.mu is not None:
+            changes["mu"] = float(self.mu)
+        return replace(v, **changes) if changes else v
+
+    def scenarios(self) -> tuple[Scenario, ...]:
+        """The worlds a plan must pass."""
+        if isinstance(self.robust, str):
+            return SCENARIO_SETS[self.robust]
+        if self.robust:
+            return tuple(self.robust)
+        return (Scenario("nominal", bool(self.burden), self.burden_wheel, self.model_mass_scale),)
+
+    def verify_settings(self) -> VerifySettings:
+        """The verification settings these options imply."""
+        return VerifySettings(
+            controller_kind=self.controller,
+            controller_preset=self.preset,
+            scenarios=self.scenarios(),
+            slip_tolerance_s=float(self.slip_tolerance_s),
+        )
+
+
+@dataclass(frozen=True)
+class PreparedMap:
+    """Per-map work, reusable across queries (pickle it to cache it).
+
+    Attributes:
+        map_name, map_hash: the map's name and content hash.
+        territory: the useful territory.
+        graph: the skeleton, weighted for ``vehicle``.
+        vehicle: the vehicle the territory and weights were computed for.
+        settings: the localisation settings used.
+        prepare_time_s: wall time of the preparation (s).
+        example_query: the map's suggested query (``metadata["example_query"]``), if any.
+    """
+
+    map_name: str
+    map_hash: str
+    territory: Territory
+    graph: Any
+    vehicle: Vehicle
+    settings: LocalisationSettings
+    prepare_time_s: float
+    example_query: dict | None = None
+
+
+def prepare_map(
+    map: Map,  # noqa: A002 - the contract's name
+    vehicle: Vehicle | None = None,
+    settings: LocalisationSettings | None = None,
+) -> PreparedMap:
+    """Territory and weighted skeleton of ``map`` for ``vehicle`` (the per-map, cacheable part)."""
+    t0 = time.perf_counter()
+    vehicle = vehicle or Vehicle()
+    settings = settings or map.localisation or LocalisationSettings()
+    terr = territory(map, vehicle, settings)
+    graph = (
+        weight_graph(build_skeleton(terr.geometry), vehicle) if not terr.geometry.is_empty else None
+    )
+    query = map.metadata.get("example_query") if map.metadata else None
+    return PreparedMap(
+        map_name=map.name,
+        map_hash=map_content_hash(map),
+        territory=terr,
+        graph=graph,
+        vehicle=vehicle,
+        settings=settings,
+        prepare_time_s=time.perf_counter() - t0,
+        example_query=dict(query) if isinstance(query, Mapping) else None,
+    )
+
+
+@dataclass(frozen=True)
+class PathSamples:
+    """The chosen path sampled in time. Every array Shape (N,).
+
+    Attributes:
+        t (s), x, y (m), yaw (rad), v (m/s, speed of the mass centre), omega (rad/s, yaw rate),
+        s (m, arc length), accel (m/s², path acceleration s̈).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+    s: np.ndarray
+    accel: np.ndarray
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """The answer to a query (DESIGN §4–§5).
+
+    Attributes:
+        status: ``ok``, ``no_path``, ``no_safe_speed`` or ``invalid_query``.
+        reason: why, when not ``ok`` (empty otherwise).
+        start, goal: the query poses.
+        duration_s, length_m: traversal time (s) and path length (m) of the chosen path.
+        lower_bound_s: its untightened profile time T_lb (s).
+        min_vertical_force_n: smallest vertical floor force in the verifying simulation (N),
+            ``min_vertical_force_xy`` where (m), ``min_vertical_force_time_s`` when (s).
+        f_safe_n: the rollover limit planned for (N).
+        max_traction_use: largest |F_f| / (μ F_z) in the simulation; ``slip_time_s`` total slip.
+        max_tracking_error_m: largest position error in the simulation (m).
+        min_clearance_m: smallest distance from the path to the territory edge (m).
+        heading_mode, heading_offset_rad: the chosen yaw law.
+        spline: the chosen path; ``profile``: its verified speed profile.
+        samples: the chosen path sampled at <= 0.1 s and <= 0.1 m.
+        candidates: one dict per candidate route (figures, status, why it lost).
+        verification: method, rounds and simulated profiles of the chosen candidate.
+        stage_times_s: wall time per stage (s).
+        simulation: the verifying simulation of the first scenario (for plots).
+    """
+
+    status: str
+    reason: str
+    start: Pose
+    goal: Pose
+    duration_s: float | None = None
+    length_m: float | None = None
+    lower_bound_s: float | None = None
+    min_vertical_force_n: float | None = None
+    min_vertical_force_xy: tuple[float, float] | None = None
+    min_vertical_force_time_s: float | None = None
+    f_safe_n: float | None = None
+    max_traction_use: float | None = None
+    slip_time_s: float | None = None
+    max_tracking_error_m: float | None = None
+    min_clearance_m: float | None = None
+    heading_mode: str | None = None
+    heading_offset_rad: float | None = None
+    spline: PathSpline | None = field(default=None, repr=False)
+    profile: Profile | None = field(default=None, repr=False)
+    samples: PathSamples | None = field(default=None, repr=False)
+    candidates: tuple[dict, ...] = ()
+    verification: dict | None = None
+    stage_times_s: dict | None = None
+    simulation: LaneResult | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ValueError(f"status must be one of {STATUSES}, got {self.status!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict: DESIGN §5's keys (status, duration_s, length_m, min_vertical_force_n,
+        path [{t, x, y, yaw, v}], candidates) plus the other figures."""
+        path: list[dict[str, float]] = []
+        if self.samples is not None:
+            sm = self.samples
+            path = [
+                {
+                    "t": round(float(sm.t[i]), 4),
+                    "x": round(float(sm.x[i]), 4),
+                    "y": round(float(sm.y[i]), 4),
+                    "yaw": round(float(sm.yaw[i]), 5),
+                    "v": round(float(sm.v[i]), 4),
+                    "omega": round(float(sm.omega[i]), 5),
+                    "s": round(float(sm.s[i]), 4),
+                }
+                for i in range(sm.t.size)
+            ]
+        where = None
+        if self.min_vertical_force_xy is not None:
+            where = {
+                "x": self.min_vertical_force_xy[0],
+                "y": self.min_vertical_force_xy[1],
+                "t": self.min_vertical_force_time_s,
+            }
+        return {
+            "status": self.status,
+            "reason": self.reason,
+            "duration_s": self.duration_s,
+            "length_m": self.length_m,
+            "min_vertical_force_n": self.min_vertical_force_n,
+            "path": path,
+            "candidates": [dict(c) for c in self.candidates],
+            "start": {"x": self.start.x_m, "y": self.start.y_m, "yaw": self.start.yaw_rad},
+            "goal": {"x": self.goal.x_m, "y": self.goal.y_m, "yaw": self.goal.yaw_rad},
+            "lower_bound_s": self.lower_bound_s,
+            "min_vertical_force_at": where,
+            "f_safe_n": self.f_safe_n,
+            "max_traction_use": self.max_traction_use,
+            "slip_time_s": self.slip_time_s,
+            "max_tracking_error_m": self.max_tracking_error_m,
+            "min_clearance_m": self.min_clearance_m,
+            "heading": {"mode": self.heading_mode, "offset_rad": self.heading_offset_rad},
+            "nurbs": self.spline.to_nurbs().to_dict() if self.spline is not None else None,
+            "verification": self.verification,
+            "stage_times_s": self.stage_times_s,
+        }
+
+
+def _as_pose(p: Any, role: str) -> Pose:
+    if isinstance(p, Pose):
+        return p
+    if isinstance(p, Mapping):
+        return Pose(float(p["x"]), float(p["y"]), float(p.get("yaw", 0.0)))
+    try:
+        values = [float(v) for v in p]
+    except (TypeError, ValueError):
+        raise QueryError(f"{role} must be a Pose or (x, y, yaw), got {p!r}", "invalid") from None
+    if len(values) not in (2, 3):
+        raise QueryError(f"{role} must be (x, y[, yaw]), got {p!r}", "invalid")
+    return Pose(*values)
+
+
+@dataclass
+class _Clock:
+    budget_s: float | None
+    deadline: Callable[[], bool] | None
+    t0: float = field(default_factory=time.perf_counter)
+    last: float = field(default_factory=time.perf_counter)
+    stages: dict = field(default_factory=dict)
+
+    def stage(self, name: str) -> None:
+        now = time.perf_counter()
+        self.stages[name] = round(self.stages.get(name, 0.0) + now - self.last, 6)
+        self.last = now
+
+    def expired(self) -> bool:
+        over = self.budget_s is not None and time.perf_counter() - self.t0 > self.budget_s
+        return bool(over or (self.deadline is not None and self.deadline()))
+
+    def check(self, where: str) -> None:
+        if self.expired():
+            raise PlanTimeoutError(f"the time budget ran out {where}")
+
+
+def _clearance_fn(spline: PathSpline, geometry) -> tuple[Callable, float]:
+    s = np.linspace(
+        0.0, spline.length_m, max(int(math.ceil(spline.length_m / CLEARANCE_STEP_M)), 2) + 1
+    )
+    c = boundary_distance(geometry, spline.position(s))
+    return (lambda q: np.interp(np.asarray(q, float), s, c)), float(c.min())
+
+
+def choose_heading(
+    path: CachedPath,
+    start: Pose,
+    goal: Pose,
+    vehicle: Vehicle,
+    mode: str = "auto",
+    ds_m: float = 0.3,
+) -> tuple[Heading, float]:
+    """The yaw law that makes ``path`` fastest, by the profile time on a coarse grid.
+
+    Returns:
+        ``(heading, coarse profile time in s)``.
+
+    Raises:
+        ProfileInfeasibleError: no yaw law admits any motion.
+    """
+    symmetric = vehicle.payload_offset_m == (0.0, 0.0)
+    options = heading_options(path, start.yaw_rad, goal.yaw_rad, n_offsets=6, symmetric=symmetric)
+    if mode == "tangent":
+        options = [h for h in options if h.mode == "tangent"]
+    elif mode == "fixed":
+        options = [h for h in options if h.mode == "fixed"]
+    best: tuple[Heading, float] | None = None
+    last_error: ProfileInfeasibleError | None = None
+    for h in options:
+        try:
+            t = time_optimal_profile(path, h, vehicle, ds_m=ds_m, dense=False).duration_s
+        except ProfileInfeasibleError as exc:
+            last_error = exc
+            continue
+        if best is None or t < best[1]:
+            best = (h, t)
+    if best is None:
+        raise last_error or ProfileInfeasibleError("no yaw law admits any motion", 0.0)
+    return best
+
+
+def sample_path(profile: Profile, dt_s: float = 0.05, ds_m: float = 0.1) -> PathSamples:
+    """The profile sampled at the grid times and every ``dt_s`` (and at most ``ds_m`` apart)."""
+    t_grid = np.arange(0.0, profile.duration_s, dt_s)
+    # The profile grid is at most ds_m apart in s when ds_m >= its spacing; add midpoints if not.
+    s_step = float(np.max(np.diff(profile.s)))
+    extra = max(int(math.ceil(s_step / ds_m)), 1)
+    t_s = np.interp(
+        np.linspace(0.0, profile.length_m, extra * (profile.s.size - 1) + 1), profile.s, profile.t
+    )
+    t = np.unique(np.concatenate([t_grid, t_s, [profile.duration_s]]))
+    s, sdot, sddot = profile.states_at(t)
+    pos = profile.path.position(s)
+    q, dq, _ = profile.heading.evaluate(profile.path, s)
+    return PathSamples(
+        t=t, x=pos[:, 0], y=pos[:, 1], yaw=q, v=sdot, omega=dq * sdot, s=s, accel=sddot
+    )
+
+
+def _candidate_row(
+    rank: int,
+    cand: Candidate,
+    spline: PathSpline | None,
+    heading: Heading | None,
+    ranked: Ranked | None,
+    lower_bound: float | None,
+    reason: str,
+) -> dict[str, Any]:
+    points = (
+        spline.position(
+            np.linspace(0.0, spline.length_m, max(int(spline.length_m / CANDIDATE_POINT_STEP_M), 2))
+        )
+        if spline is not None
+        else np.asarray(cand.points)
+    )
+    row: dict[str, Any] = {
+        "rank": rank,
+        "status": ranked.status if ranked is not None else "rejected",
+        "chosen": bool(ranked is not None and ranked.status == "chosen"),
+        "rejected_reason": None,
+        "length_m": float(spline.length_m) if spline is not None else float(cand.length_m),
+        "route_weight_s": float(cand.weight_s),
+        "min_clearance_m": float(cand.min_clearance_m),
+        "lower_bound_s": lower_bound,
+        "verified_duration_s": None,
+        "heading_mode": heading.mode if heading is not None else None,
+        "points": np.round(points, 3).tolist(),
+    }
+    why = reason if ranked is None else ranked.reason
+    if not row["chosen"]:
+        row["rejected_reason"] = why or "not verified"
+    if ranked is not None and ranked.verified is not None:
+        ver = ranked.verified
+        vd = ver.verdict
+        row.update(
+            verified_duration_s=float(ver.duration_s) if ver.passed else None,
+            min_vertical_force_n=float(vd.min_vertical_force_n),
+            slip_time_s=float(vd.slip_time_s),
+            max_traction_use=float(vd.max_traction_use),
+            max_tracking_error_m=float(vd.max_tracking_error_m),
+            verification_rounds=int(ver.iterations),
+            simulated_profiles=int(ver.simulated_profiles),
+        )
+    return row
+
+
+def plan_prepared(
+    prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions | None = None
+) -> PlanResult:
+    """Plan one query on a prepared map.
+
+    Raises:
+        QueryError: start or goal unusable in itself (outside the territory, NaN): the HTTP layer
+            answers 4xx. ``plan`` turns it into ``status="invalid_query"`` instead.
+        PlanTimeoutError: the time budget ran out before any candidate was verified.
+    """
+    options = options or PlanOptions()
+    clock = _Clock(options.time_budget_s, options.deadline)
+    start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
+    vehicle = options.resolve_vehicle(prepared.vehicle)
+    geom = prepared.territory.geometry
+    if prepared.graph is None or geom.is_empty:
+        return PlanResult(
+            "no_path", "the map has no useful territory for this vehicle", start_p, goal_p
+        )
+    try:
+        candidates = find_candidates(
+            prepared.graph, prepared.territory, start_p, goal_p, vehicle, k=options.k
+        )
+    except NoPath as exc:
+        clock.stage("candidates")
+        return PlanResult("no_path", exc.reason, start_p, goal_p, stage_times_s=clock.stages)
+    clock.stage("candidates")
+    clock.check("after finding candidates")
+
+    splines: list[PathSpline | None] = []
+    reasons: list[str] = []
+    for cand in candidates:
+        try:
+            splines.append(fit_spline(cand.points, geom, options.spline_margin_m, cand.clearance_m))
+            reasons.append("")
+        except SplineError as exc:
+            splines.append(None)
+            reasons.append(f"no smooth path: {exc}")
+    clock.stage("splines")
+    clock.check("after fitting splines")
+
+    trials: list[Trial] = []
+    headings: list[Heading | None] = []
+    bounds: list[float | None] = []
+    clear_min: list[float | None] = []
+    for i, spline in enumerate(splines):
+        if spline is None:
+            trials.append(Trial(i, None, None, reasons[i]))
+            headings.append(None)
+            bounds.append(None)
+            clear_min.append(None)
+            continue
+        cached = CachedPath(spline)
+        clearance, cmin = _clearance_fn(spline, geom)
+        clear_min.append(cmin)
+        try:
+            heading, _ = choose_heading(
+                cached, start_p, goal_p, vehicle, options.heading, options.heading_ds_m
+            )
+            prof = time_optimal_profile(cached, heading, vehicle, ds_m=options.ds_m)
+        except ProfileInfeasibleError as exc:
+            trials.append(Trial(i, None, clearance, exc.reason))
+            headings.append(None)
+            bounds.append(None)
+            continue
+        trials.append(Trial(i, prof, clearance))
+        headings.append(heading)
+        bounds.append(float(prof.duration_s))
+    clock.stage("profile")
+    clock.check("after the speed profiles")
+
+    settings = options.verify_settings()
+    best, ranked = branch_and_bound(
+        trials,
+        settings,
+        method=options.tightening,
+        exhaustive=options.exhaustive,
+        deadline=clock.expired,
+    )
+    clock.stage("verification")
+    rows = tuple(
+        _candidate_row(i, candidates[i], splines[i], headings[i], ranked[i], bounds[i], reasons[i])
+        for i in range(len(candidates))
+    )
+    if best is None:
+        whys = sorted({r.reason for r in ranked if r.reason})
+        return PlanResult(
+            "no_safe_speed",
+            "no candidate has a verified safe speed profile: " + "; ".join(whys),
+            start_p,
+            goal_p,
+            f_safe_n=float(vehicle.f_safe),
+            candidates=rows,
+            stage_times_s=clock.stages,
+        )
+    ver = ranked[best].verified
+    assert ver is not None and ver.passed
+    prof = ver.profile
+    vd = ver.verdict
+    samples = sample_path(prof, options.sample_dt_s, options.sample_ds_m)
+    clock.stage("samples")
+    stages = dict(clock.stages)
+    stages["total"] = round(time.perf_counter() - clock.t0, 6)
+    return PlanResult(
+        status="ok",
+        reason="",
+        start=start_p,
+        goal=goal_p,
+        duration_s=float(prof.duration_s),
+        length_m=float(prof.length_m),
+        lower_bound_s=float(ver.lower_bound_s),
+        min_vertical_force_n=float(vd.min_vertical_force_n),
+        min_vertical_force_xy=vd.min_vertical_force_xy,
+        min_vertical_force_time_s=float(vd.min_vertical_force_time_s),
+        f_safe_n=float(vehicle.f_safe),
+        max_traction_use=float(vd.max_traction_use),
+        slip_time_s=float(vd.slip_time_s),
+        max_tracking_error_m=float(vd.max_tracking_error_m),
+        min_clearance_m=clear_min[best],
+        heading_mode=prof.heading.mode,
+        heading_offset_rad=float(prof.heading.offset_rad),
+        spline=splines[best],
+        profile=prof,
+        samples=samples,
+        candidates=rows,
+        verification={
+            "method": ver.method,
+            "rounds": ver.iterations,
+            "simulated_profiles": ver.simulated_profiles,
+            "scenarios": [s.name for s in settings.scenarios],
+            "controller": f"{settings.controller_kind}/{settings.controller_preset}",
+            "slip_tolerance_s": settings.slip_tolerance_s,
+        },
+        stage_times_s=stages,
+        simulation=vd.results[0] if vd.results else None,
+    )
+
+
+def plan(
+    map: Map,  # noqa: A002 - the contract's name
+    start: Any,
+    goal: Any,
+    options: PlanOptions | None = None,
+    settings: LocalisationSettings | None = None,
+) -> PlanResult:
+    """Plan a query on a map (prepares the map first; use ``prepare_map`` + ``plan_prepared`` to
+    reuse the per-map work). An unusable start or goal gives ``status="invalid_query"``."""
+    options = options or PlanOptions()
+    prepared = prepare_map(map, options.vehicle or Vehicle(), settings)
+    try:
+        return plan_prepared(prepared, start, goal, options)
+    except QueryError as exc:
+        return PlanResult(
+            "invalid_query",
+            str(exc),
+            _safe_pose(start),
+            _safe_pose(goal),
+            candidates=(),
+        )
+
+
+class _CallableModule(types.ModuleType):
+    """``planner.plan`` names both this module and its main function: calling the module plans."""
+
+    def __call__(self, *args: Any, **kwargs: Any) -> PlanResult:
+        return plan(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule
+
+
+def _safe_pose(p: Any) -> Pose:
+    try:
+        return _as_pose(p, "pose")
+    except (QueryError, KeyError, TypeError, ValueError):
+        return Pose(0.0, 0.0, 0.0)
+
+
+__all__ = [
+    "SCENARIO_SETS",
+    "PathSamples",
+    "PlanOptions",
+    "PlanResult",
+    "PlanTimeoutError",
+    "PreparedMap",
+    "choose_heading",
+    "make_heading",
+    "plan",
+    "plan_prepared",
+    "prepare_map",
+    "sample_path",
+]
