@@ -37,6 +37,8 @@ from planner.maps.grid import mask_to_polygons, polygon_parts
 from planner.maps.model import LocalisationSettings, Map
 
 QUAD_SEGS = 8
+#: Grid maps with cells up to this size (m) have their outline simplified by one cell by default.
+FINE_GRID_M = 0.05
 # Pairs (point, marker) handled per vectorised visibility batch; bounds memory on large grids.
 _PAIR_BATCH = 400_000
 
@@ -330,9 +332,10 @@ def territory(
         simplify_tolerance_m: before eroding, the free-space outline may be simplified
             (Douglas–Peucker, every point moves ≤ tol) and then eroded by tol more, which keeps
             the result conservative (never closer than R + σ to an obstacle) at the cost of up to
-            tol of territory. Grid maps' staircase outlines make exact erosion slow (Nav2
-            warehouse: ~1 s exact, ~30 ms with tol = 1 cell). ``None`` (default): one cell for
-            maps loaded from grids (``metadata["grid"]``), 0 (exact) for polygon maps.
+            tol of territory. Fine grids' staircase outlines make exact erosion slow (Nav2
+            warehouse: ~1 s exact, ~0.1 s with tol = 1 cell). ``None`` (default): one cell for
+            maps loaded from grids (``metadata["grid"]``) with cells ≤ ``FINE_GRID_M``, else 0
+            (exact).
     """
     vehicle = vehicle or Vehicle()
     settings = settings or m.localisation or LocalisationSettings()
@@ -381,8 +384,10 @@ def territory(
 def _default_tolerance(m: Map) -> float:
     grid = m.metadata.get("grid")
     if isinstance(grid, dict) and isinstance(grid.get("resolution_m"), int | float):
-        # capped: a coarse grid (Moving AI at metres per cell) would lose one-cell aisles
-        return min(float(grid["resolution_m"]), 0.05)
+        # Only fine grids have staircases costly to erode; on a coarse one (Moving AI at metres
+        # per cell) a one-cell tolerance would close one-cell aisles, and exact erosion is cheap.
+        res = float(grid["resolution_m"])
+        return res if res <= FINE_GRID_M else 0.0
     return 0.0
 
 

@@ -277,6 +277,9 @@ def test_movingai_warehouse_at_3m_is_one_territory_holding_every_scenario(shared
     pts = np.array([q.start_xy_m for q in queries] + [q.goal_xy_m for q in queries])
     assert t.n_components == 1
     assert t.contains(pts).all()
+    # Coarse cells (3 m) are eroded exactly: no one-cell simplification margin.
+    exact = territory(m, simplify_tolerance_m=0.0)
+    assert t.area_m2 == pytest.approx(exact.area_m2, rel=1e-12)
 
 
 boxes = st.lists(
