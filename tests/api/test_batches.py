@@ -170,10 +170,19 @@ def test_dask_cluster_matches_local_pool(tmp_path: Path) -> None:
             return results_by_seq(c, batch_id)
 
     local = run()
+    # One in-process worker, but over TCP on loopback: tasks and results are serialised as on a
+    # real cluster.
     with distributed.LocalCluster(
-        n_workers=1, threads_per_worker=1, processes=False, host="127.0.0.1", dashboard_address=None
+        n_workers=1,
+        threads_per_worker=1,
+        processes=False,
+        protocol="tcp://",
+        host="127.0.0.1",
+        dashboard_address=None,
     ) as cluster:
         on_dask = run(dask_address=cluster.scheduler_address)
+        # The work really went through the cluster's scheduler.
+        assert "plan_task" in cluster.scheduler.task_prefixes
     assert local.keys() == on_dask.keys()
     for seq in local:
         a, b = local[seq]["result"], on_dask[seq]["result"]
