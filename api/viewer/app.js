@@ -285,6 +285,7 @@ function onPointerUp() {
 async function plan() {
   const k = Math.max(1, Math.min(10, parseInt($("opt-k").value, 10) || 5));
   state.busy = true;
+  delete document.body.dataset.planStatus;
   setStatus("Planning and verifying…");
   const t0 = performance.now();
   try {
@@ -295,14 +296,22 @@ async function plan() {
     });
     state.plan = result;
     drawPlan(result);
-    if (result.status === "ok" && !forceSeries(result)) {
-      // The plan keeps only the verified minimum; plot the nominal F_z(t) the service computes.
-      const forces = await api(`/v1/plans/${encodeURIComponent(result.id)}/forces`);
-      drawForces({ t: forces.t_s, f: forces.min_vertical_force_n_series, limit: forces.f_safe_n,
-        verified: forces.verified_min_vertical_force_n, label: "nominal min Fz (N)" });
-    }
     const dt = ((performance.now() - t0) / 1000).toFixed(2);
-    setStatus(result.status === "ok" ? `Plan ${result.id.slice(0, 8)}: ok (${dt} s).` : `No plan: ${result.status}.`, result.status !== "ok");
+    const ok = result.status === "ok";
+    setStatus(ok ? `Plan ${result.id.slice(0, 8)}: ok (${dt} s).` : `No plan: ${result.status}. ${result.reason || ""}`, !ok);
+    document.body.dataset.planStatus = result.status;
+    if (ok && !forceSeries(result)) {
+      // The plan keeps only the verified minimum; plot the nominal F_z(t) the service computes.
+      api(`/v1/plans/${encodeURIComponent(result.id)}/forces`)
+        .then((forces) => {
+          drawForces({
+            t: forces.t_s, f: forces.min_vertical_force_n_series, limit: forces.f_safe_n,
+            verified: forces.verified_min_vertical_force_n, label: "nominal min Fz (N)",
+          });
+          document.body.dataset.forcesDrawn = result.id;
+        })
+        .catch((e) => message($("plot-fz"), e.message));
+    }
   } catch (e) {
     setStatus(e.message, true);
     const nearest = e.problem && e.problem.nearest_valid;
@@ -431,11 +440,14 @@ function drawCandidateTable(result) {
   table.textContent = "";
   const cands = result.candidates || [];
   if (!cands.length) return;
-  const keys = Object.keys(cands[0]).filter((k) => k !== "points" && cands.some((c) => typeof c[k] !== "object" || c[k] === null));
+  // The figures that explain the choice; the full rows are in the plan JSON.
+  const wanted = ["status", "length_m", "lower_bound_s", "verified_duration_s", "min_vertical_force_n", "rejected_reason"];
+  const keys = wanted.filter((k) => cands.some((c) => k in c));
   const head = table.createTHead().insertRow();
+  const titles = { length_m: "length m", lower_bound_s: "T_lb s", verified_duration_s: "verified s", min_vertical_force_n: "min Fz N", rejected_reason: "why not" };
   for (const k of ["#", ...keys]) {
     const th = document.createElement("th");
-    th.textContent = k;
+    th.textContent = titles[k] || k;
     head.appendChild(th);
   }
   const body = table.createTBody();
@@ -444,7 +456,9 @@ function drawCandidateTable(result) {
     row.insertCell().textContent = String(i);
     for (const k of keys) {
       const v = c[k];
-      row.insertCell().textContent = typeof v === "number" ? (Number.isInteger(v) ? String(v) : v.toFixed(3)) : String(v ?? "");
+      const cell = row.insertCell();
+      cell.textContent = typeof v === "number" ? (Number.isInteger(v) ? String(v) : v.toFixed(2)) : String(v ?? "");
+      if (k === "rejected_reason") cell.className = "why";
     }
   });
 }

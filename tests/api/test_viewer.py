@@ -150,7 +150,10 @@ def test_plan_by_clicking_draws_the_path(server, tmp_path):
             page.mouse.move(gx + 60, gy, steps=3)
             page.mouse.up()
 
-            page.wait_for_selector("#chosen-path", timeout=120_000)
+            page.wait_for_selector("body[data-plan-status]", timeout=120_000)
+            assert page.locator("body").get_attribute("data-plan-status") == "ok", page.locator(
+                "#status"
+            ).inner_text()
             path = page.locator("#chosen-path")
             n_points = int(path.get_attribute("data-points"))
             d = path.get_attribute("d")
@@ -159,11 +162,19 @@ def test_plan_by_clicking_draws_the_path(server, tmp_path):
             assert page.locator("#path-speed path").count() == n_points - 1
             assert page.locator("#plot-speed path.series").count() == 1
             assert "ok" in page.locator("#status").inner_text()
+            assert page.locator("#layer-candidates path.candidate").count() >= 1
+            # The F_z(t) plot follows from the /forces export.
+            page.wait_for_selector("body[data-forces-drawn]", timeout=30_000)
+            assert page.locator("#plot-fz path.series").count() == 1
+            assert page.locator("#plot-fz line.limit").count() == 1
             # The drawn path starts at the clicked start (within a few pixels).
             first = d[1:].split("L")[0].split(",")
             px, py = _screen(page, float(first[0]), float(first[1]))
             assert abs(px - sx) < 25 and abs(py - sy) < 25
             page.screenshot(path=str(tmp_path / "viewer.png"), full_page=True)
+            # Every export link of the plan answers.
+            for href in page.locator("#exports a").evaluate_all("as => as.map(a => a.href)"):
+                assert httpx.get(href, timeout=30).status_code == 200, href
             shot = os.environ.get("OMNIPLAN_VIEWER_SCREENSHOT")
             if shot:
                 page.screenshot(path=shot, full_page=True)
