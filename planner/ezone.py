@@ -34,6 +34,7 @@ import shapely
 
 from dynamics import Vehicle
 from planner.maps.grid import mask_to_polygons, polygon_parts
+from planner.maps.errors import MapSizeError
 from planner.maps.model import LocalisationSettings, Map
 
 QUAD_SEGS = 8
@@ -306,6 +307,11 @@ def _sigma_grid(m: Map, settings: LocalisationSettings) -> SigmaGrid:
     res = settings.grid_resolution_m
     nx = int(math.ceil((xmax - xmin) / res)) + 1
     ny = int(math.ceil((ymax - ymin) / res)) + 1
+    if nx * ny > m.limits.max_cells:
+        raise MapSizeError(
+            f"the σ grid at {res} m would have {nx} × {ny} nodes, over the limit of "
+            f"{m.limits.max_cells}; raise localisation.grid_resolution_m"
+        )
     x = xmin + res * np.arange(nx)
     y = ymin + res * np.arange(ny)
     xx, yy = np.meshgrid(x, y)

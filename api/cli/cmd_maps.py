@@ -231,7 +231,10 @@ def show(
             settings = replace(settings, grid_resolution_m=resolution)
     except ValueError as exc:
         _fail(str(exc))
-    terr = territory(m, None, settings)
+    try:
+        terr = territory(m, None, settings)
+    except ValueError as exc:  # MapError included: e.g. a σ grid over the size limit
+        _fail(str(exc))
     summary = _summary(m, terr)
     if as_json:
         typer.echo(json.dumps(summary, indent=1))

@@ -311,3 +311,11 @@ def test_random_maps_territory_never_closer_than_r(obstacle_boxes, marker_xy, co
         floor = R + (constant if not markers else 0.0)
         assert clearance_to_walls(m, pts).min() >= floor
     assert t.area_m2 <= m.free_space.area
+
+
+def test_sigma_grid_over_the_size_limit_is_a_map_error() -> None:
+    from planner.maps import MapSizeError
+
+    m = open_hall([Marker(5.0, 5.0, "a"), Marker(15.0, 5.0, "b")])
+    with pytest.raises(MapSizeError, match="grid_resolution_m"):
+        territory(m, settings=LocalisationSettings(grid_resolution_m=1e-4))
