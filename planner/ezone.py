@@ -33,8 +33,8 @@ import numpy as np
 import shapely
 
 from dynamics import Vehicle
-from planner.maps.grid import mask_to_polygons, polygon_parts
 from planner.maps.errors import MapSizeError
+from planner.maps.grid import mask_to_polygons, polygon_parts
 from planner.maps.model import LocalisationSettings, Map
 
 QUAD_SEGS = 8
