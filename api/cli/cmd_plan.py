@@ -1,0 +1,184 @@
+"""``omniplan plan``: the fastest verified non-rollover path of a query, as a summary or JSON.
+
+Exit codes: 0 a verified path; 1 a valid query without one (``no_path``, ``no_safe_speed``); 2 bad
+input (map, pose, options), reported as one line on stderr. The per-map work (territory, weighted
+skeleton) is cached under ``$XDG_CACHE_HOME/omniplan`` (``--no-cache`` to skip), so repeated
+queries on a map answer in about a second.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import pickle
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+
+def _fail(message: str, code: int = 2) -> None:
+    typer.echo(f"error: {message.splitlines()[0] if message else 'failed'}", err=True)
+    raise typer.Exit(code)
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "omniplan"
+
+
+def _prepared(m: Any, vehicle: Any, use_cache: bool) -> Any:
+    """``prepare_map`` result, from the on-disk cache when it holds one for this map + vehicle."""
+    from planner.maps import LocalisationSettings, map_content_hash
+    from planner.plan import PreparedMap, prepare_map
+
+    settings = m.localisation or LocalisationSettings()
+    key = hashlib.sha256(f"{map_content_hash(m)}|{vehicle!r}|{settings!r}".encode()).hexdigest()
+    path = _cache_dir() / f"prepared-{key[:32]}.pkl"
+    if use_cache and path.is_file():
+        try:
+            # Written by this command into the user's own cache directory.
+            prepared = pickle.loads(path.read_bytes())  # noqa: S301
+            if isinstance(prepared, PreparedMap):
+                return prepared
+        except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError):
+            pass
+    prepared = prepare_map(m, vehicle, settings)
+    if use_cache:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            tmp.write_bytes(pickle.dumps(prepared, protocol=pickle.HIGHEST_PROTOCOL))
+            tmp.replace(path)
+        except OSError:
+            pass  # a read-only home only costs the next query the preparation again
+    return prepared
+
+
+def _example_pose(query: dict | None, role: str) -> Any:
+    from planner.routes import Pose
+
+    if not query or role not in query:
+        raise typer.BadParameter(f"--{role} X,Y,YAW is required (this map suggests no query)")
+    p = query[role]
+    return Pose(float(p["x"]), float(p["y"]), float(p.get("yaw", 0.0)))
+
+
+def _summary(result: Any) -> str:
+    lines = [f"status: {result.status}"]
+    if result.reason:
+        lines.append(f"reason: {result.reason}")
+    if result.status == "ok":
+        where = result.min_vertical_force_xy
+        lines += [
+            f"duration: {result.duration_s:.2f} s (profile lower bound "
+            f"{result.lower_bound_s:.2f} s, verified by "
+            f"{result.verification['controller']} closed loop, "
+            f"{result.verification['method']} tightening)",
+            f"length: {result.length_m:.2f} m",
+            f"min vertical force: {result.min_vertical_force_n:.1f} N at "
+            f"({where[0]:.2f}, {where[1]:.2f}) m, t = {result.min_vertical_force_time_s:.2f} s "
+            f"(F_safe {result.f_safe_n:.1f} N)",
+            f"traction use: max {result.max_traction_use:.2f} of μ F_z, "
+            f"slip {result.slip_time_s:.3f} s",
+            f"tracking error: max {1000 * result.max_tracking_error_m:.1f} mm; "
+            f"min clearance {result.min_clearance_m:.2f} m",
+            f"heading: {result.heading_mode} "
+            f"(offset {math.degrees(result.heading_offset_rad):.0f}°)",
+        ]
+    if result.candidates:
+        lines.append("candidates:")
+        for c in result.candidates:
+            lb = "-" if c["lower_bound_s"] is None else f"{c['lower_bound_s']:.2f} s"
+            vt = (
+                "-" if c.get("verified_duration_s") is None else f"{c['verified_duration_s']:.2f} s"
+            )
+            why = "" if c["chosen"] else f" — {c['rejected_reason']}"
+            lines.append(
+                f"  #{c['rank']} {c['status']:<13} length {c['length_m']:.1f} m, "
+                f"lower bound {lb}, verified {vt}{why}"
+            )
+    if result.stage_times_s:
+        stages = ", ".join(f"{k} {v:.3f}" for k, v in result.stage_times_s.items())
+        lines.append(f"stage times (s): {stages}")
+    return "\n".join(lines)
+
+
+def plan_command(
+    map_path: Annotated[
+        Path | None, typer.Argument(metavar="MAP", help="Map file (.json, .geojson, .yaml, .map).")
+    ] = None,
+    start: Annotated[str, typer.Option("--start", help="Start pose X,Y,YAW (m, m, rad).")] = "",
+    goal: Annotated[str, typer.Option("--goal", help="Goal pose X,Y,YAW (m, m, rad).")] = "",
+    example: Annotated[
+        bool, typer.Option("--example", help="Use the bundled example map (and its query).")
+    ] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the PlanResult JSON.")] = False,
+    plot: Annotated[Path | None, typer.Option("--plot", help="Write a PNG plot here.")] = None,
+    cell_size: Annotated[
+        float | None, typer.Option("--cell-size", help="Metres per cell of a Moving AI map.")
+    ] = None,
+    k: Annotated[int, typer.Option("--k", help="Number of candidate routes.", min=1, max=50)] = 5,
+    controller: Annotated[
+        str, typer.Option("--controller", help="Verifying controller: pid, rfpt5, rfpt6.")
+    ] = "rfpt6",
+    burden: Annotated[
+        bool, typer.Option("--burden/--no-burden", help="Verify with the coupled burden.")
+    ] = True,
+    f_safe: Annotated[
+        float | None, typer.Option("--f-safe", help="Minimum vertical force per wheel (N).")
+    ] = None,
+    mu: Annotated[float | None, typer.Option("--mu", help="Traction coefficient.")] = None,
+    robust: Annotated[
+        str | None, typer.Option("--robust", help="Scenario set every plan must pass.")
+    ] = None,
+    no_cache: Annotated[
+        bool, typer.Option("--no-cache", help="Do not read or write the per-map cache.")
+    ] = False,
+) -> None:
+    """Fastest non-rollover path from START to GOAL, verified by closed-loop simulation."""
+    from api.cli.cmd_routes import parse_pose
+    from dynamics import Vehicle
+    from planner.maps import MapError, load_example, load_map
+    from planner.plan import PlanOptions, PlanTimeoutError, plan_prepared
+    from planner.routes import QueryError
+    from planner.skeleton import SkeletonError
+
+    try:
+        if example == (map_path is not None):
+            raise typer.BadParameter("give either a MAP file or --example")
+        options = PlanOptions(
+            k=k, controller=controller, burden=burden, f_safe_n=f_safe, mu=mu, robust=robust
+        )
+        m = load_example() if example else load_map(map_path, cell_size_m=cell_size)
+        prepared = _prepared(m, Vehicle(), use_cache=not no_cache)
+        suggested = prepared.example_query
+        start_pose = parse_pose(start, "--start") if start else _example_pose(suggested, "start")
+        goal_pose = parse_pose(goal, "--goal") if goal else _example_pose(suggested, "goal")
+        result = plan_prepared(prepared, start_pose, goal_pose, options)
+    except typer.BadParameter as exc:
+        _fail(str(exc))
+    except (QueryError, MapError, SkeletonError, PlanTimeoutError, ValueError, OSError) as exc:
+        _fail(str(exc))
+    if plot is not None:
+        from api.plot_plan import plot_plan
+
+        try:
+            plot_plan(plot, result, prepared)
+        except OSError as exc:
+            _fail(f"cannot write plot {str(plot)!r}: {exc.strerror}")
+    if as_json:
+        typer.echo(json.dumps(result.to_dict()))
+    else:
+        typer.echo(_summary(result))
+        if plot is not None:
+            typer.echo(f"plot written to {plot}")
+    if result.status != "ok":
+        raise typer.Exit(1)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``plan`` to the ``omniplan`` app."""
+    app.command("plan")(plan_command)
