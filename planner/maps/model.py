@@ -23,6 +23,8 @@ from planner.maps.errors import MapGeometryError, MapMarkerError, MapSizeError
 #: malicious upload cannot exhaust memory.
 DEFAULT_MAX_CELLS = 25_000_000
 DEFAULT_MAX_VERTICES = 2_000_000
+#: Largest |coordinate| accepted (m); beyond it floating-point geometry loses millimetres.
+MAX_COORDINATE_M = 1e7
 
 
 @dataclass(frozen=True)
@@ -59,6 +61,8 @@ class Marker:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.x_m) and math.isfinite(self.y_m)):
             raise MapMarkerError(f"marker {self.id!r}: coordinates must be finite metres")
+        if max(abs(self.x_m), abs(self.y_m)) > MAX_COORDINATE_M:
+            raise MapMarkerError(f"marker {self.id!r}: coordinates beyond ±{MAX_COORDINATE_M:g} m")
         for name in ("range_sigma_m", "bearing_sigma_rad"):
             value = getattr(self, name)
             if value is not None and not (value > 0 and math.isfinite(value)):
@@ -137,6 +141,10 @@ def _check_polygon(poly: Any, what: str) -> shapely.Polygon:
     coords = shapely.get_coordinates(poly)
     if not np.isfinite(coords).all():
         raise MapGeometryError(f"{what} has NaN or infinite coordinates")
+    if np.abs(coords).max() > MAX_COORDINATE_M:
+        raise MapGeometryError(
+            f"{what} has coordinates beyond ±{MAX_COORDINATE_M:g} m; give metres in the map frame"
+        )
     if not poly.is_valid:
         reason = shapely.is_valid_reason(poly)
         raise MapGeometryError(f"{what} is not a valid polygon ({reason}); fix the outline")

@@ -421,7 +421,7 @@ def test_any_ros_bytes_give_map_or_map_error(tmp_path: Path, pgm: bytes, yaml_te
     _map_or_map_error(load_map, raw)
 
 
-coord = st.one_of(st.floats(-1e3, 1e3), st.just(float("nan")), st.just(float("inf")))
+coord = st.one_of(st.floats(-1e3, 1e3), st.floats(allow_nan=True, allow_infinity=True))
 ring = st.lists(st.tuples(coord, coord).map(list), min_size=0, max_size=8)
 
 
