@@ -1,0 +1,77 @@
+"""Data survive kill -9: a real uvicorn subprocess, SIGKILLed and restarted on the same files."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.api.conftest import square_map
+from tests.api.server import Server
+
+pytestmark = pytest.mark.slow
+
+
+def _wait_batch(client, batch_id: str, until, timeout_s: float = 240.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        status = client.get(f"/v1/batches/{batch_id}").json()
+        if until(status):
+            return status
+        time.sleep(0.2)
+    raise AssertionError(f"batch did not reach the state in time: {status}")
+
+
+def test_map_and_plan_survive_kill(tmp_path: Path) -> None:
+    server = Server(tmp_path / "data").start()
+    try:
+        with server.client() as c:
+            map_id = c.post("/v1/maps", json=square_map(name="kept")).json()["id"]
+            plan = c.post(
+                f"/v1/maps/{map_id}/plans",
+                json={"start": {"x": 3, "y": 3, "yaw": 0}, "goal": {"x": 17, "y": 17, "yaw": 0}},
+            )
+            assert plan.status_code == 200, plan.text
+            plan_id = plan.json()["id"]
+    finally:
+        server.kill()
+    server = Server(tmp_path / "data").start()
+    try:
+        with server.client() as c:
+            assert c.get(f"/v1/maps/{map_id}").json()["name"] == "kept"
+            again = c.get(f"/v1/plans/{plan_id}")
+            assert again.status_code == 200
+            assert again.json() == plan.json()
+            # The first start of `serve` stores the example; the factory does not, so one map.
+            assert c.get("/v1/maps").json()["total"] == 1
+    finally:
+        server.kill()
+
+
+def test_batch_killed_midway_completes_exactly_once(tmp_path: Path) -> None:
+    n = 10
+    server = Server(tmp_path / "data").start()
+    try:
+        with server.client() as c:
+            map_id = c.post("/v1/maps", json=square_map()).json()["id"]
+            r = c.post("/v1/batches", json={"maps": [map_id], "random": {"n": n, "seed": 3}})
+            assert r.status_code == 202, r.text
+            batch_id = r.json()["id"]
+            assert r.headers["location"] == f"/v1/batches/{batch_id}"
+            mid = _wait_batch(c, batch_id, lambda s: s["counts"]["done"] >= 2)
+    finally:
+        server.kill()
+    assert mid["counts"]["pending"] > 0, "the batch finished before the kill; make it longer"
+    server = Server(tmp_path / "data").start()
+    try:
+        with server.client() as c:
+            final = _wait_batch(c, batch_id, lambda s: s["status"] == "done")
+            assert final["counts"] == {"total": n, "pending": 0, "done": n, "failed": 0}
+            page = c.get(f"/v1/batches/{batch_id}/results", params={"limit": 100}).json()
+            assert sorted(item["seq"] for item in page["items"]) == list(range(n))
+            assert page["total"] == n and page["next_offset"] is None
+            agg = final["aggregates"][map_id]
+            assert agg["n_queries"] == n
+    finally:
+        server.kill()
