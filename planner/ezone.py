@@ -234,10 +234,13 @@ class Territory:
 
     @cached_property
     def narrowest_passage_m(self) -> float:
-        """Width (m) of the territory's narrowest neck for S: the smallest erosion diameter that
-        changes the number of components (a neck splits or the thinnest piece vanishes); 0 when the
-        territory is empty. Free-space corridor width = this + 2·(R + σ) there. ±1 cm."""
-        return _narrowest_passage(self.geometry, self.n_components)
+        """Width (m) of the territory's narrowest passage for S: the smallest erosion diameter
+        that closes one — a piece splits, or a strip between two holes (e.g. an aisle between
+        racks) vanishes; dead ends and whole small pieces vanishing do not count. Without any
+        passage: the widest piece's inscribed diameter; 0 when the territory is empty. The
+        free-space corridor there is this + 2·(R + σ) wide. A 12-step scan refined by bisection
+        (±1 cm): a passage that closes and reopens between scan steps can be missed."""
+        return _narrowest_passage(self.geometry)
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """True where a point (Shape (N, 2), m) is in the territory (edges included). Shape (N,)."""
@@ -282,23 +285,50 @@ class Territory:
         return (float(nearest[0]), float(nearest[1]))
 
 
-def _component_count(geometry: shapely.Geometry) -> int:
-    return len(polygon_parts(geometry))
+def _passage_closed(
+    eroded: shapely.Geometry, components: list[shapely.Polygon], holes0: np.ndarray
+) -> bool:
+    """True when eroding closed a passage: some surviving component split into pieces or changed
+    its number of holes (a strip between two holes vanished, or a thin membrane opened a hole).
+    Components that vanish entirely (slivers, small rooms) do not count."""
+    pieces = polygon_parts(eroded)
+    if not pieces:
+        return False
+    tree = shapely.STRtree(components)
+    points = shapely.point_on_surface(np.asarray(pieces, dtype=object))
+    idx_piece, owner = tree.query(points, predicate="within")
+    n = len(components)
+    count = np.bincount(owner, minlength=n)
+    holes = np.bincount(owner, weights=[len(pieces[i].interiors) for i in idx_piece], minlength=n)
+    alive = count > 0
+    return bool((count[alive] >= 2).any() or (holes[alive] != holes0[alive]).any())
 
 
-def _narrowest_passage(geometry: shapely.Geometry, n0: int, tol_m: float = 0.01) -> float:
-    if n0 == 0:
+def _narrowest_passage(geometry: shapely.Geometry, tol_m: float = 0.01, scan: int = 12) -> float:
+    """Smallest diameter w at which eroding by w/2 closes a passage (see ``_passage_closed``);
+    with no passage at all, the widest component's inscribed diameter."""
+    components = polygon_parts(geometry)
+    if not components:
         return 0.0
-    circle = shapely.maximum_inscribed_circle(geometry, tol_m / 4)
-    hi = 2.0 * circle.length + tol_m
-    lo = 0.0
+    holes0 = np.array([len(c.interiors) for c in components], dtype=float)
     simple = shapely.simplify(geometry, tol_m / 4)
+    widest = 2.0 * shapely.maximum_inscribed_circle(simple, tol_m / 4).length
+
+    def closed(w: float) -> bool:
+        return _passage_closed(shapely.buffer(simple, -w / 2, quad_segs=4), components, holes0)
+
+    lo, hi = 0.0, None
+    for k in range(1, scan + 1):
+        w = widest * k / (scan + 1)
+        if closed(w):
+            hi = w
+            break
+        lo = w
+    if hi is None:
+        return widest
     while hi - lo > tol_m:
         mid = 0.5 * (lo + hi)
-        if _component_count(shapely.buffer(simple, -mid / 2, quad_segs=4)) == n0:
-            lo = mid
-        else:
-            hi = mid
+        lo, hi = (lo, mid) if closed(mid) else (mid, hi)
     return 0.5 * (lo + hi)
 
 

@@ -232,7 +232,20 @@ def test_summary_figures() -> None:
     assert 0 < t.area_m2 < 60 * 40
     assert t.swept_radius_m == pytest.approx(2 / math.sqrt(3))
     assert t.ezone.area == pytest.approx(60 * 40 - t.area_m2, rel=1e-9)
-    assert 0 < t.narrowest_passage_m < 3.0
+    # The narrowest open aisle (2.8 m) leaves 2.8 − 2(R + σ) with σ ≤ 0.25 m rounded up.
+    assert 2.8 - 2 * (R + 0.25) - 0.02 < t.narrowest_passage_m < 2.8 - 2 * R
+
+
+def test_narrowest_passage_ignores_dead_ends_and_slivers() -> None:
+    # A room with a 0.3 m-wide (for S) dead-end spur and a separate small blob: no passage, so the
+    # figure is the room's inscribed diameter, not the spur's or the blob's width.
+    room = shapely.box(0, 0, 10, 6)
+    spur = shapely.box(10, 2.85, 13, 3.15)
+    blob = shapely.box(20, 0, 20.2, 0.2)
+    geometry = shapely.MultiPolygon([shapely.union(room, spur), blob])
+    from planner.ezone import _narrowest_passage
+
+    assert _narrowest_passage(geometry) == pytest.approx(6.0, abs=0.02)
 
 
 def test_narrowest_passage_of_a_dumbbell() -> None:
@@ -277,6 +290,9 @@ def test_movingai_warehouse_at_3m_is_one_territory_holding_every_scenario(shared
     pts = np.array([q.start_xy_m for q in queries] + [q.goal_xy_m for q in queries])
     assert t.n_components == 1
     assert t.contains(pts).all()
+    # Every aisle is one 3 m cell: the narrowest passage is what erosion leaves of it.
+    expected = 3.0 - 2 * (R + 0.1) / math.cos(math.pi / 32)
+    assert t.narrowest_passage_m == pytest.approx(expected, abs=0.012)
     # Coarse cells (3 m) are eroded exactly: no one-cell simplification margin.
     exact = territory(m, simplify_tolerance_m=0.0)
     assert t.area_m2 == pytest.approx(exact.area_m2, rel=1e-12)
@@ -319,3 +335,14 @@ def test_sigma_grid_over_the_size_limit_is_a_map_error() -> None:
     m = open_hall([Marker(5.0, 5.0, "a"), Marker(15.0, 5.0, "b")])
     with pytest.raises(MapSizeError, match="grid_resolution_m"):
         territory(m, settings=LocalisationSettings(grid_resolution_m=1e-4))
+
+
+def test_narrowest_passage_of_a_strip_between_two_holes() -> None:
+    from planner.ezone import _narrowest_passage
+
+    # An aisle 0.4 m wide between two racks (holes), inside a 2 m wide ring.
+    hall = shapely.Polygon(
+        [(0, 0), (20, 0), (20, 12), (0, 12)],
+        [[(2, 2), (9, 2), (9, 10), (2, 10)], [(9.4, 2), (18, 2), (18, 10), (9.4, 10)]],
+    )
+    assert _narrowest_passage(hall) == pytest.approx(0.4, abs=0.012)
