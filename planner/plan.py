@@ -548,9 +548,17 @@ def plan_prepared(
         return PlanResult(
             "no_path", "the map has no useful territory for this vehicle", start_p, goal_p
         )
+    if not math.isclose(vehicle.circumradius_m, prepared.vehicle.circumradius_m):
+        raise ValueError(
+            "the map was prepared for a vehicle of swept radius "
+            f"{prepared.vehicle.circumradius_m:.3f} m, not {vehicle.circumradius_m:.3f} m: "
+            "prepare it for this vehicle"
+        )
     try:
+        # Routing weights are the prepared vehicle's (a ranking heuristic; same geometry); the
+        # limits of this query's vehicle enter the profiles and the verification.
         candidates = find_candidates(
-            prepared.graph, prepared.territory, start_p, goal_p, vehicle, k=options.k
+            prepared.graph, prepared.territory, start_p, goal_p, prepared.vehicle, k=options.k
         )
     except NoPath as exc:
         clock.stage("candidates")
