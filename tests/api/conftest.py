@@ -13,7 +13,11 @@ from api.settings import Settings
 
 
 def make_client(tmp_path: Path, **overrides: object) -> TestClient:
-    """A TestClient (not yet entered) over a fresh app; work runs on threads (workers=0)."""
+    """A TestClient (not yet entered) over a fresh app; work runs on threads (workers=0).
+
+    The deadline is generous by default: the first plan in a process may compile numba kernels.
+    """
+    overrides.setdefault("plan_deadline_s", 300.0)
     settings = Settings(data_dir=tmp_path / "data", workers=0, **overrides)
     return TestClient(create_app(settings), raise_server_exceptions=False)
 

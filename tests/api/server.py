@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -31,6 +32,8 @@ class Server:
             **os.environ,
             "OMNIPLAN_DATA_DIR": str(data_dir),
             "OMNIPLAN_WORKERS": str(workers),
+            # The first plan in a fresh worker process may compile numba kernels.
+            "OMNIPLAN_PLAN_DEADLINE_S": "300",
             **env,
         }
         self.proc: subprocess.Popen | None = None
@@ -66,10 +69,8 @@ class Server:
         """SIGKILL the server and its worker processes (no shutdown code runs)."""
         if self.proc is None:
             return
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(self.proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
         self.proc.wait(timeout=30)
         self.proc = None
 

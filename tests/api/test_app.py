@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -199,3 +200,152 @@ def test_openapi_declares_every_response(client) -> None:
                 assert {"401", "413"} <= codes, (method, path)
     assert "multipart/form-data" in paths["/v1/maps"]["post"]["requestBody"]["content"]
     assert "Problem" in spec["components"]["schemas"]
+
+
+# ---- territory, graph, plans (the real planner) -------------------------------------------
+
+START = {"x": 3.0, "y": 3.0, "yaw": 0.0}
+GOAL = {"x": 17.0, "y": 17.0, "yaw": 1.0}
+
+
+def two_rooms() -> dict:
+    """Two 12 m × 12 m rooms side by side, separated by a full-height wall."""
+    m = square_map()
+    m["features"] = [
+        {
+            "type": "Feature",
+            "properties": {"role": "boundary"},
+            "geometry": {
+                "type": "Polygon",
+                "coordinates": [[[0, 0], [26, 0], [26, 12], [0, 12], [0, 0]]],
+            },
+        },
+        {
+            "type": "Feature",
+            "properties": {"role": "obstacle"},
+            "geometry": {
+                "type": "Polygon",
+                "coordinates": [[[12, 0], [14, 0], [14, 12], [12, 12], [12, 0]]],
+            },
+        },
+    ]
+    return m
+
+
+@pytest.fixture
+def hall(client) -> str:
+    return client.post("/v1/maps", json=square_map()).json()["id"]
+
+
+def test_territory_and_graph_geojson(client, hall) -> None:
+    import shapely.geometry
+
+    terr = client.get(f"/v1/maps/{hall}/territory")
+    assert terr.status_code == 200
+    body = terr.json()
+    geom = next(
+        shapely.geometry.shape(f["geometry"])
+        for f in body["features"]
+        if f["properties"]["role"] == "territory"
+    )
+    # Independent bound: the mass centre keeps at least the circumradius R from every wall and
+    # the pillar, so the territory lies inside the hall shrunk by R, minus the grown pillar.
+    from dynamics import Vehicle
+
+    r = Vehicle().circumradius_m
+    hall_poly = shapely.geometry.box(0, 0, 20, 20)
+    pillar = shapely.geometry.box(9, 9, 11, 11)
+    allowed = hall_poly.buffer(-r).difference(pillar.buffer(r))
+    assert geom.difference(allowed.buffer(1e-6)).area < 1e-6
+    assert geom.area > 0.5 * allowed.area
+    assert body["properties"]["area_m2"] == pytest.approx(geom.area, rel=1e-6)
+    graph = client.get(f"/v1/maps/{hall}/graph").json()
+    edges = [f for f in graph["features"] if f["properties"]["role"] == "skeleton_edge"]
+    assert edges
+    # The skeleton runs inside the territory, around the pillar.
+    for f in edges:
+        line = shapely.geometry.shape(f["geometry"])
+        assert geom.buffer(1e-3).covers(line)
+    assert_problem(client.get("/v1/maps/nope/territory"), 404)
+    assert_problem(client.get("/v1/maps/nope/graph"), 404)
+
+
+def test_plan_ok_stored_and_readable(client, hall) -> None:
+    r = client.post(f"/v1/maps/{hall}/plans", json={"start": START, "goal": GOAL})
+    assert r.status_code == 200, r.text
+    plan = r.json()
+    assert plan["status"] == "ok"
+    assert r.headers["location"] == f"/v1/plans/{plan['id']}"
+    assert plan["map_id"] == hall
+    # The path starts and ends at the query's poses and never goes faster than the straight line
+    # allows: duration ≥ straight distance / top speed.
+    path = plan["path"]
+    assert (path[0]["x"], path[0]["y"]) == pytest.approx((3.0, 3.0), abs=1e-3)
+    assert (path[-1]["x"], path[-1]["y"]) == pytest.approx((17.0, 17.0), abs=1e-3)
+    assert plan["length_m"] >= math.dist((3, 3), (17, 17)) - 1e-6
+    assert plan["min_vertical_force_n"] >= plan["f_safe_n"]
+    again = client.get(f"/v1/plans/{plan['id']}")
+    assert again.json() == plan
+    assert_problem(client.get("/v1/plans/unknown"), 404)
+    # Deleting the map deletes its plans.
+    client.delete(f"/v1/maps/{hall}")
+    assert_problem(client.get(f"/v1/plans/{plan['id']}"), 404)
+
+
+def test_plan_no_path_is_200(client) -> None:
+    rooms = client.post("/v1/maps", json=two_rooms()).json()["id"]
+    r = client.post(
+        f"/v1/maps/{rooms}/plans",
+        json={"start": {"x": 6, "y": 6, "yaw": 0}, "goal": {"x": 20, "y": 6, "yaw": 0}},
+    )
+    assert r.status_code == 200, r.text
+    assert r.json()["status"] == "no_path" and r.json()["id"]
+
+
+@pytest.mark.parametrize(
+    "body, reason",
+    [
+        ({"start": {"x": 10, "y": 10, "yaw": 0}, "goal": GOAL}, "in_obstacle"),
+        ({"start": START, "goal": {"x": 19.8, "y": 10, "yaw": 0}}, None),
+        ({"start": {"x": -50, "y": 3, "yaw": 0}, "goal": GOAL}, "outside_map"),
+    ],
+)
+def test_plan_invalid_query_says_why(client, hall, body, reason) -> None:
+    problem = assert_problem(client.post(f"/v1/maps/{hall}/plans", json=body), 422)
+    assert problem["detail"]
+    if reason is not None:
+        assert problem["reason"] == reason
+    assert problem["nearest_valid"] is None or len(problem["nearest_valid"]) == 2
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [
+        '{"start": {"x": NaN, "y": 3}, "goal": {"x": 17, "y": 17}}',
+        '{"start": {"x": 3, "y": 3}, "goal": {"x": Infinity, "y": 17}}',
+        '{"start": {"x": 3, "y": 3}}',
+        '{"start": {"x": 3, "y": 3}, "goal": {"x": 17, "y": 17}, "options": {"k": 0}}',
+        '{"start": {"x": 3, "y": 3}, "goal": {"x": 17, "y": 17}, "options": {"warp": 9}}',
+        '{"start": {"x": 3, "y": 3}, "goal": {"x": 17, "y": 17}, "options": {"vehicle": 1}}',
+        '{"start": {"x": 3, "y": 3, "z": 1}, "goal": {"x": 17, "y": 17}}',
+        '{"start": {"x": "3", "y": 3}, "goal": {"x": 17, "y": 17}, "extra": 1}',
+    ],
+)
+def test_plan_bad_bodies_are_422(client, hall, raw) -> None:
+    assert_problem(
+        client.post(f"/v1/maps/{hall}/plans", content=raw, headers=_json),
+        422,
+    )
+
+
+def test_plan_on_unknown_map_is_404(client) -> None:
+    assert_problem(client.post("/v1/maps/nope/plans", json={"start": START, "goal": GOAL}), 404)
+
+
+def test_plan_deadline_gives_504(tmp_path: Path) -> None:
+    with make_client(tmp_path, plan_deadline_s=0.05) as c:
+        hall = c.post("/v1/maps", json=square_map()).json()["id"]
+        body = assert_problem(
+            c.post(f"/v1/maps/{hall}/plans", json={"start": START, "goal": GOAL}), 504
+        )
+        assert "deadline" in body["detail"]
