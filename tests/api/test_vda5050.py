@@ -15,6 +15,7 @@ from datetime import UTC, datetime
 import jsonschema
 import numpy as np
 import pytest
+import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import BSpline
@@ -61,6 +62,15 @@ def edge_curve(edge, n=400, use_scipy=False):
         assert np.allclose(w, 1.0)
         return BSpline(np.array(traj["knotVector"]), cps, traj["degree"])(us)
     return np.array([de_boor_rational(traj["knotVector"], cps, w, traj["degree"], u) for u in us])
+
+
+def distance_to_polyline(points, polyline):
+    """Distance (m) of each point to the polyline through ``polyline`` (Shape (K, 2)).
+
+    A polyline, not its vertices: nearest-vertex distances would add up to half the spacing.
+    """
+    line = shapely.LineString(polyline)
+    return shapely.distance(shapely.points(np.asarray(points)), line)
 
 
 def validator(shared_dir, version):
@@ -315,3 +325,48 @@ def test_malformed_plan_spline_is_an_export_error():
     plan["spline"]["knotVector"].pop()
     with pytest.raises(ExportError, match="knots = control points"):
         plan_to_order(plan, timestamp=WHEN)
+
+
+@pytest.fixture(scope="module")
+def real_plan():
+    """A plan of the real pipeline on the bundled example warehouse (corner to corner)."""
+    plan_mod = pytest.importorskip("planner.plan")
+    from planner.maps import load_example
+
+    result = plan_mod.plan(load_example(), (3.02, 2.46, 0.0), (56.98, 37.49, 0.0)).to_dict()
+    assert result["status"] == "ok", result.get("reason")
+    return json.loads(json.dumps(result))  # exactly what the store keeps
+
+
+@pytest.mark.parametrize("version", list(VERSIONS))
+def test_real_plan_order_is_valid(shared_dir, real_plan, version):
+    order = plan_to_order(real_plan, timestamp=WHEN, options=Vda5050Options(version=version))
+    errors = list(validator(shared_dir, version).iter_errors(order))
+    assert errors == [], [e.message for e in errors][:5]
+    assert order_rule_violations(order) == []
+    start, goal = order["nodes"][0]["nodePosition"], order["nodes"][-1]["nodePosition"]
+    assert (start["x"], start["y"]) == pytest.approx((3.02, 2.46), abs=1e-3)
+    assert (goal["x"], goal["y"]) == pytest.approx((56.98, 37.49), abs=1e-3)
+
+
+def test_real_plan_edges_lie_on_the_plans_spline(real_plan):
+    order = plan_to_order(real_plan, timestamp=WHEN)
+    spline = real_plan["nurbs"]
+    assert all(e["trajectory"]["degree"] == spline["degree"] for e in order["edges"])
+    cps = np.array([[c["x"], c["y"]] for c in spline["controlPoints"]])
+    w = np.array([c["weight"] for c in spline["controlPoints"]])
+    whole = np.array(
+        [
+            de_boor_rational(spline["knotVector"], cps, w, spline["degree"], u)
+            for u in np.linspace(0, 1, 20_000)
+        ]
+    )
+    pieces = np.vstack([edge_curve(e, n=200) for e in order["edges"]])
+    # The pieces are the plan's own curve ...
+    assert distance_to_polyline(pieces, whole).max() < 1e-4
+    # ... which passes through the plan's samples (rounded to 0.1 mm in the plan dict).
+    path_xy = np.array([[p["x"], p["y"]] for p in real_plan["path"]])
+    assert distance_to_polyline(path_xy, pieces).max() < 2e-3
+    assert max(e["maxSpeed"] for e in order["edges"]) == pytest.approx(
+        max(p["v"] for p in real_plan["path"]), abs=1e-3
+    )
