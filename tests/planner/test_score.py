@@ -1,0 +1,132 @@
+"""Closed-loop verification: failure detection, local vs uniform tightening, branch and bound."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from dynamics import Vehicle
+from planner.analytic_paths import ArcPath, StraightPath
+from planner.heading import make_heading
+from planner.profile import time_optimal_profile
+from planner.score import (
+    Scenario,
+    Trial,
+    VerifySettings,
+    branch_and_bound,
+    verify,
+    verify_local,
+    verify_uniform,
+)
+
+WIDE = 0.5  # m of clearance everywhere: tracking errors of a few mm never matter
+
+
+def _clearance(_s):
+    return np.full(np.size(_s), WIDE)
+
+
+@pytest.fixture(scope="module")
+def arc_profile():
+    """A traction-limited cruise on an 8 m arc: the untightened profile slips under the burden."""
+    arc = ArcPath((0.0, 0.0), 3.0, 0.0, 8.0)
+    heading = make_heading(arc, math.pi / 2, math.pi / 2 + 8.0 / 3.0, "tangent", 0.0)
+    return time_optimal_profile(arc, heading, Vehicle(), ds_m=0.05)
+
+
+def test_untightened_traction_limited_profile_is_rejected_for_slip(arc_profile):
+    verdict = verify(arc_profile, _clearance)
+    assert not verdict.passed
+    assert any("slip" in r for r in verdict.reasons)
+    assert verdict.slip_time_s > VerifySettings().slip_tolerance_s
+    # The failures are located along the path (they drive the local tightening).
+    assert len(verdict.fail_s) > 0
+    assert 0.0 <= min(verdict.fail_s) and max(verdict.fail_s) <= arc_profile.length_m + 1e-9
+
+
+def test_profile_ignoring_traction_slips_in_a_plant_with_traction():
+    path = StraightPath((0.0, 0.0), 0.0, 3.0)
+    heading = make_heading(path, 0.0, 0.0, "fixed", 0.0)
+    reckless = time_optimal_profile(path, heading, Vehicle(mu=None), ds_m=0.05)
+    # Same motion, verified on the real vehicle (μ = 0.8): it must slip.
+    verdict = verify(replace(reckless, vehicle=Vehicle()), _clearance)
+    assert not verdict.passed
+    assert verdict.max_traction_use >= 1.0 - 1e-9
+
+
+def test_local_tightening_is_never_slower_than_uniform_baseline(arc_profile):
+    local = verify_local(arc_profile, _clearance)
+    uniform = verify_uniform(arc_profile, _clearance)
+    assert local.passed and uniform.passed
+    assert local.duration_s <= uniform.duration_s + 1e-9
+    # Both respect the lower bound, and re-verifying the returned profile passes again.
+    assert local.duration_s >= arc_profile.duration_s
+    assert uniform.duration_s >= arc_profile.duration_s
+    assert verify(local.profile, _clearance).passed
+    # Uniform tightening is a pure time scaling: τ is the same everywhere.
+    assert np.ptp(uniform.profile.tightening) == 0.0
+
+
+def test_tracking_error_beyond_clearance_fails(arc_profile):
+    slow = time_optimal_profile(
+        arc_profile.path, arc_profile.heading, arc_profile.vehicle, ds_m=0.05, tightening=0.5
+    )
+    assert verify(slow, _clearance).passed
+    # No room at all: the same run fails because the error leaves the territory.
+    verdict = verify(slow, lambda s: np.full(np.size(s), 1e-7))
+    assert not verdict.passed
+    assert any("territory" in r for r in verdict.reasons)
+
+
+def test_robust_scenarios_must_all_pass(arc_profile):
+    slow = time_optimal_profile(
+        arc_profile.path, arc_profile.heading, arc_profile.vehicle, ds_m=0.05, tightening=0.6
+    )
+    nominal = VerifySettings()
+    sloppy = VerifySettings(
+        controller_kind="feedforward",
+        scenarios=(Scenario("no-burden", False), Scenario("burden-A", True, 0, 0.5)),
+    )
+    assert verify(slow, _clearance, nominal).passed
+    verdict = verify(slow, _clearance, sloppy)
+    assert len(verdict.results) == 2
+    # Without feedback, a model off by half and the burden drift the vehicle: not all pass.
+    assert not verdict.passed
+    assert any("[burden-A]" in r for r in verdict.reasons)
+
+
+def test_branch_and_bound_equals_verifying_everything(arc_profile):
+    arcs = [ArcPath((0.0, 0.0), r, 0.0, 6.0) for r in (2.0, 3.0, 5.0)]
+    trials = []
+    for i, arc in enumerate(arcs):
+        heading = make_heading(arc, math.pi / 2, math.pi / 2 + 6.0 / arc.radius_m, "tangent", 0.0)
+        trials.append(Trial(i, time_optimal_profile(arc, heading, Vehicle(), ds_m=0.1), _clearance))
+    trials.append(Trial(3, None, None, "no admissible speed"))
+    best_bb, ranked_bb = branch_and_bound(trials)
+    best_all, ranked_all = branch_and_bound(trials, exhaustive=True)
+    assert best_bb == best_all
+    assert [r.status for r in ranked_all].count("chosen") == 1
+    chosen_bb = next(r for r in ranked_bb if r.status == "chosen")
+    chosen_all = next(r for r in ranked_all if r.status == "chosen")
+    assert chosen_bb.verified.duration_s == pytest.approx(chosen_all.verified.duration_s)
+    assert ranked_bb[3].status == "no_safe_speed"
+    for r in ranked_bb:
+        if r.status == "pruned":
+            # Pruned only when its lower bound exceeds the best verified time.
+            assert trials[r.key].lower_bound_s > chosen_bb.verified.duration_s
+        if r.status != "chosen":
+            assert r.reason
+
+
+def test_settings_reject_nonsense():
+    with pytest.raises(ValueError, match="burden_wheel"):
+        Scenario("x", True, 3)
+    with pytest.raises(ValueError, match="model_mass_scale"):
+        Scenario("x", True, 0, -1.0)
+    with pytest.raises(ValueError, match="scenario"):
+        VerifySettings(scenarios=())
+    with pytest.raises(ValueError, match="shrink"):
+        VerifySettings(shrink=1.5)
