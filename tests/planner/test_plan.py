@@ -52,7 +52,7 @@ def result(prepared):
 def test_plan_is_ok_with_the_design_json(result):
     assert result.status == "ok", result.reason
     d = result.to_dict()
-    assert DESIGN_KEYS <= set(d)
+    assert set(d) >= DESIGN_KEYS
     json.dumps(d)  # JSON-ready
     assert d["duration_s"] == pytest.approx(result.duration_s)
     assert d["duration_s"] >= d["lower_bound_s"]

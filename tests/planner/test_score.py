@@ -44,7 +44,7 @@ def test_untightened_traction_limited_profile_is_rejected_for_slip(arc_profile):
     assert verdict.slip_time_s > VerifySettings().slip_tolerance_s
     # The failures are located along the path (they drive the local tightening).
     assert len(verdict.fail_s) > 0
-    assert 0.0 <= min(verdict.fail_s) and max(verdict.fail_s) <= arc_profile.length_m + 1e-9
+    assert min(verdict.fail_s) >= 0.0 and max(verdict.fail_s) <= arc_profile.length_m + 1e-9
 
 
 def test_profile_ignoring_traction_slips_in_a_plant_with_traction():
