@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from types import MappingProxyType
 from typing import Any
 
@@ -213,14 +214,14 @@ class Map:
                         "into free space"
                     )
 
-    @property
+    @cached_property
     def marker_xy(self) -> np.ndarray:
         """Marker positions, metres. Shape (M, 2)."""
-        if not self.markers:
-            return np.zeros((0, 2))
-        return np.array([(m.x_m, m.y_m) for m in self.markers], dtype=float)
+        xy = np.array([(m.x_m, m.y_m) for m in self.markers], dtype=float).reshape(-1, 2)
+        xy.flags.writeable = False  # cached on a frozen map: keep it read-only
+        return xy
 
-    @property
+    @cached_property
     def free_space(self) -> shapely.Polygon | shapely.MultiPolygon:
         """Boundary interior minus the obstacles (where the vehicle's footprint may be)."""
         if not self.obstacles:
