@@ -24,6 +24,9 @@ from planner.maps.errors import MapGeometryError, MapMarkerError, MapSizeError
 #: malicious upload cannot exhaust memory.
 DEFAULT_MAX_CELLS = 25_000_000
 DEFAULT_MAX_VERTICES = 2_000_000
+#: Largest side of a map's bounding box (m): beyond it the skeleton and the sigma grid can no
+#: longer be built in bounded time and memory (a 1e12 m square never finishes).
+DEFAULT_MAX_EXTENT_M = 10_000.0
 #: Largest |coordinate| accepted (m); beyond it floating-point geometry loses millimetres.
 MAX_COORDINATE_M = 1e7
 
@@ -35,10 +38,12 @@ class MapLimits:
     Attributes:
         max_cells: largest occupancy grid accepted (width × height cells).
         max_vertices: largest total number of polygon vertices (boundary + obstacles).
+        max_extent_m: largest width or height of the boundary's bounding box (m).
     """
 
     max_cells: int = DEFAULT_MAX_CELLS
     max_vertices: int = DEFAULT_MAX_VERTICES
+    max_extent_m: float = DEFAULT_MAX_EXTENT_M
 
     def __post_init__(self) -> None:
         if not (self.max_cells >= 1 and self.max_vertices >= 4):
@@ -152,6 +157,16 @@ def _check_polygon(poly: Any, what: str) -> shapely.Polygon:
     return poly
 
 
+def _check_extent(boundary: shapely.Polygon, limits: MapLimits) -> None:
+    minx, miny, maxx, maxy = boundary.bounds
+    extent = max(maxx - minx, maxy - miny)
+    if extent > limits.max_extent_m:
+        raise MapSizeError(
+            f"map is {extent:.3g} m across, over the limit of {limits.max_extent_m:g} m; check "
+            "the units (metres) or split the site, or raise MapLimits.max_extent_m"
+        )
+
+
 @dataclass(frozen=True, eq=False)
 class Map:
     """A workspace: where the vehicle may drive, what blocks it, and what it localises by.
@@ -181,6 +196,7 @@ class Map:
         object.__setattr__(self, "markers", tuple(self.markers))
         object.__setattr__(self, "metadata", MappingProxyType(dict(self.metadata)))
         _check_polygon(self.boundary, "boundary")
+        _check_extent(self.boundary, self.limits)
         n_vertices = shapely.get_num_coordinates(self.boundary)
         for i, obstacle in enumerate(self.obstacles):
             _check_polygon(obstacle, f"obstacle {i}")
