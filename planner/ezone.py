@@ -222,6 +222,11 @@ class Territory:
     settings: LocalisationSettings
     sigma_grid: SigmaGrid | None = None
 
+    def __post_init__(self) -> None:
+        # Point queries (locate, contains) come one by one from the router: prepare once.
+        for geom in (self.geometry, self.obstacles, self.ezone_localisation):
+            shapely.prepare(geom)
+
     @property
     def area_m2(self) -> float:
         """Area of the territory (m²)."""
@@ -245,7 +250,6 @@ class Territory:
     def contains(self, points: np.ndarray) -> np.ndarray:
         """True where a point (Shape (N, 2), m) is in the territory (edges included). Shape (N,)."""
         points = np.asarray(points, dtype=float).reshape(-1, 2)
-        shapely.prepare(self.geometry)
         return shapely.intersects_xy(self.geometry, points[:, 0], points[:, 1])
 
     def locate(self, x: float, y: float) -> str:
