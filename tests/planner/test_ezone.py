@@ -9,7 +9,7 @@ from functools import cache
 import numpy as np
 import pytest
 import shapely
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from dynamics import Vehicle
@@ -123,8 +123,8 @@ def test_adding_a_marker_never_raises_sigma(markers, extra) -> None:
         for i, (x, y) in enumerate(markers)
         if not wall.contains(shapely.Point(x, y))
     ]
-    if wall.contains(shapely.Point(*extra)):
-        return
+    # A map without markers uses the constant-error model; monotonicity is among marker maps.
+    assume(mk and not wall.contains(shapely.Point(*extra)))
     base = open_hall(mk, sensor, [wall])
     more = open_hall([*mk, Marker(*extra, "extra")], sensor, [wall])
     pts = sample_inside(base.free_space, 200, seed=len(mk))
