@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import re
+import reprlib
 import warnings
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,12 @@ from planner.maps.model import Map, MapLimits
 UNKNOWN_PIXEL = 205
 _MODES = ("trinary", "scale", "raw")
 _PNM_TOKEN = re.compile(rb"\s*(#[^\n]*\n\s*)*([^\s#]+)")
+
+
+def _short(value: Any) -> str:
+    # reprlib stops at a few items and levels: a YAML alias bomb ("billion laughs") expands to
+    # ~1e12 elements under a plain repr() and would hang the error message itself.
+    return reprlib.repr(value)[:40]
 
 
 def parse_pgm(data: bytes, limits: MapLimits | None = None) -> np.ndarray:
@@ -158,7 +165,9 @@ def _field(doc: dict[str, Any], key: str, kind: type, yaml_name: str) -> Any:
             or not isinstance(value, int | float)
             or not math.isfinite(value)
         ):
-            raise MapFormatError(f"{yaml_name}: {key!r} must be a finite number, got {value!r:.40}")
+            raise MapFormatError(
+                f"{yaml_name}: {key!r} must be a finite number, got {_short(value)}"
+            )
         return float(value)
     if kind is str:
         if not isinstance(value, str) or not value:
@@ -205,11 +214,11 @@ def read_ros_yaml(path: Path) -> dict[str, Any]:
         raise MapFormatError(f"{name}: missing required field 'negate' (0 or 1)")
     negate = doc["negate"]
     if negate not in (0, 1, True, False):
-        raise MapFormatError(f"{name}: negate must be 0 or 1, got {negate!r:.40}")
+        raise MapFormatError(f"{name}: negate must be 0 or 1, got {_short(negate)}")
     out["negate"] = bool(negate)
     mode = doc.get("mode", "trinary")
     if mode not in _MODES:
-        raise MapFormatError(f"{name}: mode must be one of {_MODES}, got {mode!r:.40}")
+        raise MapFormatError(f"{name}: mode must be one of {_MODES}, got {_short(mode)}")
     out["mode"] = mode
     if not 0.0 <= out["free_thresh"] <= out["occupied_thresh"] <= 1.0:
         raise MapFormatError(
