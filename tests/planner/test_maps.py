@@ -509,3 +509,27 @@ def test_occupancy_grid_round_trip_through_dict(shared_dir: Path) -> None:
 def test_occupancy_grid_bad_input(doc) -> None:
     with pytest.raises(MapError):
         map_from_dict(doc)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.floats(0.5, 15), st.floats(0.5, 7), st.floats(0.1, 4), st.floats(0.1, 2.5)),
+        max_size=6,
+    ),
+    st.lists(st.tuples(st.floats(0, 20), st.floats(0, 10)), max_size=5),
+)
+def test_valid_random_maps_round_trip_and_match_the_schema(boxes, marker_xy) -> None:
+    obstacles = [shapely.box(x, y, x + w, y + h) for x, y, w, h in boxes]
+    markers = [
+        Marker(x, y, f"k{i}")
+        for i, (x, y) in enumerate(marker_xy)
+        if not any(o.contains(shapely.Point(x, y)) for o in obstacles)
+    ]
+    m = Map(boundary=shapely.box(0, 0, 20, 10), obstacles=tuple(obstacles), markers=tuple(markers))
+    doc = map_to_json(m)
+    jsonschema.validate(doc, map_json_schema())
+    for text in (json.dumps(doc), json.dumps(map_to_geojson(m))):
+        again = map_from_json_bytes(text.encode())
+        assert map_content_hash(again) == map_content_hash(m)
+        assert again.free_space.equals(m.free_space)
