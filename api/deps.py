@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 from fastapi import Request
 
 from api.app import Service
 from api.problems import ProblemError
-from api.store import MapRow, Store
+from api.store import MapRow, Store, cache_token
 
 
 def service(request: Request) -> Service:
@@ -56,18 +57,48 @@ def map_problem(detail: str) -> ProblemError:
     return ProblemError(422, detail, kind="invalid-map")
 
 
-async def ensure_prepared(request: Request, row: MapRow) -> tuple[str, bytes, dict, dict]:
-    """(key, payload, territory GeoJSON, graph GeoJSON) of a map, computing it once if needed."""
+@dataclass(frozen=True)
+class Prepared:
+    """A map's stored per-map work.
+
+    Attributes:
+        key: store key (hash of map + vehicle); token: the workers' cache key for ``payload``
+            (differs once the graph has been qualified).
+    """
+
+    key: str
+    token: str
+    payload: bytes
+    territory_geojson: dict[str, Any]
+    graph_geojson: dict[str, Any]
+    qualification: dict[str, Any] | None
+
+    def __iter__(self) -> Iterator[Any]:
+        # Unpacks as the earlier (key, payload, territory, graph) tuple other routers use.
+        return iter((self.token, self.payload, self.territory_geojson, self.graph_geojson))
+
+
+async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
+    """The prepared territory and graph of a map, computed once (in the pool) if needed."""
     from api import worker
 
     st = store(request)
     key = worker.prepared_key(row.content_hash)
     prep = st.get_prepared(key)
-    if prep is not None:
-        return key, prep.payload, prep.territory_geojson, prep.graph_geojson
-    out = await run_with_deadline(request, worker.prepare_task, key, row.map_json)
-    if "error" in out:
-        raise map_problem(out["error"]["detail"])
-    rec = out["prepared"]
-    st.put_prepared(key, row.id, rec["payload"], rec["territory_geojson"], rec["graph_geojson"])
-    return key, rec["payload"], rec["territory_geojson"], rec["graph_geojson"]
+    if prep is None:
+        out = await run_with_deadline(request, worker.prepare_task, key, row.map_json)
+        if "error" in out:
+            raise map_problem(out["error"]["detail"])
+        rec = out["prepared"]
+        st.put_prepared(key, row.id, rec["payload"], rec["territory_geojson"], rec["graph_geojson"])
+        prep = st.get_prepared(key)
+        if prep is None:  # the map was deleted meanwhile
+            raise ProblemError(404, f"map {row.id!r} was deleted", kind="map-not-found")
+    return Prepared(
+        key=key,
+        token=cache_token(prep),
+        payload=prep.payload,
+        territory_geojson=prep.territory_geojson,
+        graph_geojson=prep.graph_geojson,
+        qualification=prep.qualification,
+    )

@@ -27,7 +27,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from api import worker
-from api.store import BATCH_ACTIVE, BatchItemRow, Store
+from api.store import BATCH_ACTIVE, BatchItemRow, Store, cache_token
 
 log = logging.getLogger("omniplan.jobs")
 
@@ -172,8 +172,10 @@ class BatchRunner:
             self.store.put_prepared(
                 key, map_id, rec["payload"], rec["territory_geojson"], rec["graph_geojson"]
             )
-            return key, row.map_json, rec["payload"]
-        return key, row.map_json, prep.payload
+            prep = self.store.get_prepared(key)
+            if prep is None:
+                return f"map {map_id} no longer exists"
+        return cache_token(prep), row.map_json, prep.payload
 
     def _run(self, batch_id: str) -> None:
         batch = self.store.get_batch(batch_id)
@@ -184,7 +186,7 @@ class BatchRunner:
         retried = False
         while True:
             try:
-                self._run_items(batch_id, options)
+                self._run_items(batch_id, batch.kind, options)
                 break
             except BrokenProcessPool:
                 # A worker process died (killed, out of memory): rebuild the pool and retry the
@@ -195,9 +197,34 @@ class BatchRunner:
                 retried = True
         if self._is_cancelled(batch_id):
             return
-        self._finish(batch_id)
+        if batch.kind == "qualify":
+            self._finish_qualification(batch_id)
+        else:
+            self._finish(batch_id)
 
-    def _run_items(self, batch_id: str, options: dict[str, Any]) -> None:
+    def _submit(
+        self,
+        executor: Executor,
+        kind: str,
+        prep: tuple[str, dict[str, Any], bytes | None],
+        query: dict[str, Any],
+        options: dict[str, Any],
+    ) -> Future:
+        token, map_json, payload = prep
+        if kind == "qualify":
+            return executor.submit(worker.qualify_task, token, map_json, payload, query, options)
+        return executor.submit(
+            worker.plan_task,
+            token,
+            map_json,
+            payload,
+            query["start"],
+            query["goal"],
+            options,
+            self._deadline_s,
+        )
+
+    def _run_items(self, batch_id: str, kind: str, options: dict[str, Any]) -> None:
         items = self.store.pending_items(batch_id)
         prepared: dict[str, tuple[str, dict[str, Any], bytes | None] | str] = {}
         executor = self._get_executor()
@@ -216,19 +243,7 @@ class BatchRunner:
                 if isinstance(prep, str):
                     self.store.record_item(item.id, "failed", {"error": prep})
                     continue
-                key, map_json, payload = prep
-                q = item.query_json
-                fut = executor.submit(
-                    worker.plan_task,
-                    key,
-                    map_json,
-                    payload,
-                    q["start"],
-                    q["goal"],
-                    options,
-                    self._deadline_s,
-                )
-                in_flight[fut] = item
+                in_flight[self._submit(executor, kind, prep, item.query_json, options)] = item
             if not in_flight:
                 continue
             done, _ = wait(list(in_flight), timeout=1.0, return_when=FIRST_COMPLETED)
@@ -277,4 +292,46 @@ class BatchRunner:
             agg = aggregate(by_map.get(map_id, []), f_safe).to_dict()
             agg["n_failed"] = failed.get(map_id, 0)
             aggregates[map_id] = agg
+        self.store.set_batch_status(batch_id, "done", only_if=("running",), aggregates=aggregates)
+
+    def _finish_qualification(self, batch_id: str) -> None:
+        """Apply the qualified weights to each map's prepared graph and store it."""
+        by_map: dict[str, list[dict[str, Any]]] = defaultdict(list)
+        failed: dict[str, int] = defaultdict(int)
+        for item in self.store.iter_batch_items(batch_id):
+            if item.status == "done" and item.result_json is not None:
+                by_map[item.map_id].append(item.result_json)
+            else:
+                failed[item.map_id] += 1
+        aggregates: dict[str, Any] = {}
+        for map_id in sorted(set(by_map) | set(failed)):
+            results = by_map.get(map_id, [])
+            passed = [r for r in results if r.get("passed")]
+            speeds = [r["safe_speed_mps"] for r in passed if r.get("safe_speed_mps") is not None]
+            extra = [r["extra_time_s"] for r in passed if r.get("extra_time_s") is not None]
+            summary = {
+                "n_items": len(results) + failed.get(map_id, 0),
+                "n_passed": len(passed),
+                "n_unsafe": len(results) - len(passed),
+                "n_failed": failed.get(map_id, 0),
+                "min_safe_speed_mps": min(speeds) if speeds else None,
+                "mean_extra_time_s": sum(extra) / len(extra) if extra else None,
+                "batch_id": batch_id,
+            }
+            aggregates[map_id] = summary
+            prep = self._prepared_payload(map_id)
+            row = self.store.get_map(map_id)
+            if isinstance(prep, str) or row is None or not results:
+                continue
+            out = (
+                self._get_executor()
+                .submit(worker.apply_qualification_task, *prep, results)
+                .result()
+            )
+            key = worker.prepared_key(row.content_hash)
+            current = self.store.get_prepared(key)
+            version = 1 + int((current.qualification or {}).get("version", 0)) if current else 1
+            self.store.set_qualification(
+                key, out["payload"], {**summary, "version": version}, out["graph_geojson"]
+            )
         self.store.set_batch_status(batch_id, "done", only_if=("running",), aggregates=aggregates)

@@ -60,6 +60,11 @@ class MapInfo(Open):
     n_obstacles: int
     n_markers: int
     map: dict[str, Any] = Field(description="The map as a GeoJSON FeatureCollection (metres)")
+    qualification: dict[str, Any] | None = Field(
+        default=None,
+        description="Summary of the last graph qualification; null while the weights are "
+        "quasi-static",
+    )
 
 
 class MapList(Strict):
@@ -101,10 +106,15 @@ class ScenarioQueries(Strict):
 
 
 class BatchRequest(Strict):
-    """Body of ``POST /v1/batches``: every map × the queries given by exactly one source."""
+    """Body of ``POST /v1/batches``: every map × the queries given by exactly one source.
+
+    ``kind="qualify"`` instead simulates every skeleton edge and junction turn of each map in
+    closed loop to find its safe speed (graph qualification, ``planner.qualify``); it takes no
+    queries, and later plans on the map use the qualified weights.
+    """
 
     maps: Annotated[list[str], Field(min_length=1, max_length=100)]
-    kind: Literal["plans"] = "plans"
+    kind: Literal["plans", "qualify"] = "plans"
     queries: Annotated[list[QueryIn] | None, Field(max_length=10_000)] = None
     random: RandomQueries | None = None
     scenario: ScenarioQueries | None = None

@@ -98,6 +98,13 @@ class PreparedRow(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=_now)
 
 
+def cache_token(row: PreparedRow) -> str:
+    """Key of a prepared payload in the workers' caches: changes when the graph is qualified."""
+    if row.qualification is None:
+        return row.key
+    return f"{row.key}:q{row.qualification.get('version', 0)}"
+
+
 class PlanRow(Base):
     __tablename__ = "plans"
 
@@ -261,7 +268,13 @@ class Store:
                 )
             )
 
-    def set_qualification(self, key: str, payload: bytes, qualification: dict[str, Any]) -> bool:
+    def set_qualification(
+        self,
+        key: str,
+        payload: bytes,
+        qualification: dict[str, Any],
+        graph_geojson: dict[str, Any] | None = None,
+    ) -> bool:
         """Replace the prepared payload by its qualified version and record the figures."""
         with self._sessions.begin() as s:
             row = s.get(PreparedRow, key)
@@ -269,6 +282,8 @@ class Store:
                 return False
             row.payload = payload
             row.qualification = qualification
+            if graph_geojson is not None:
+                row.graph_geojson = graph_geojson
         return True
 
     # plans ----------------------------------------------------------------------------------

@@ -292,3 +292,67 @@ def ingest_upload(
             return _map_record(m, fmt)
     except MapError as exc:
         return _error("map", str(exc))
+
+
+# ---- graph qualification -----------------------------------------------------------------
+
+
+def qualification_items_task(
+    token: str, map_json: dict[str, Any], payload: bytes | None
+) -> dict[str, Any]:
+    """The edges and turns of a prepared map's skeleton to qualify (``planner.qualify``)."""
+    from planner.maps import MapError
+    from planner.qualify import qualification_items
+
+    try:
+        prepared, _ = _prepared(token, map_json, payload)
+    except MapError as exc:
+        return _error("map", str(exc))
+    if prepared.graph is None:
+        return {"items": []}
+    return {"items": qualification_items(prepared.graph)}
+
+
+def qualify_task(
+    token: str,
+    map_json: dict[str, Any],
+    payload: bytes | None,
+    item: dict[str, Any],
+    options: dict[str, Any],
+) -> dict[str, Any]:
+    """Simulate one skeleton edge or junction turn; ``{"result": {...}}`` or an error."""
+    from planner.maps import MapError
+    from planner.qualify import qualify_item
+
+    try:
+        opts = plan_options(options)
+        prepared, _ = _prepared(token, map_json, payload)
+    except MapError as exc:
+        return _error("map", str(exc))
+    except ValueError as exc:
+        return _error("options", str(exc))
+    result = qualify_item(
+        prepared.graph,
+        prepared.territory.geometry,
+        opts.resolve_vehicle(prepared.vehicle),
+        item,
+        opts.verify_settings(),
+    )
+    return {"result": result}
+
+
+def apply_qualification_task(
+    token: str, map_json: dict[str, Any], payload: bytes | None, results: list[dict[str, Any]]
+) -> dict[str, Any]:
+    """The prepared map with qualified graph weights: new payload and graph GeoJSON."""
+    from dataclasses import replace
+
+    from planner.graph_io import graph_to_geojson
+    from planner.qualify import apply_qualification
+
+    prepared, _ = _prepared(token, map_json, payload)
+    qualified = replace(prepared, graph=apply_qualification(prepared.graph, results))
+    return {
+        "payload": pickle.dumps(qualified, protocol=pickle.HIGHEST_PROTOCOL),
+        "graph_geojson": graph_to_geojson(qualified.graph),
+    }

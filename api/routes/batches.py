@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import StreamingResponse
 
 from api import worker
-from api.deps import ensure_prepared, require_map, service, store
+from api.deps import ensure_prepared, require_map, run_with_deadline, service, store
 from api.problems import ProblemError, problem_responses
 from api.schemas import BatchCountsOut, BatchItemOut, BatchOut, BatchRequest, BatchResultsPage
 from api.store import BatchRow, dumps
@@ -64,7 +64,7 @@ async def _queries_for_map(
         from planner.batch import random_queries
 
         row = require_map(request, map_id)
-        _, _, territory, _ = await ensure_prepared(request, row)
+        territory = (await ensure_prepared(request, row)).territory_geojson
         try:
             qs = random_queries(_territory_geometry(territory), body.random.n, body.random.seed)
         except ValueError as exc:
@@ -81,6 +81,19 @@ async def _queries_for_map(
             422, f"the scenario is not usable: {exc}", kind="invalid-batch"
         ) from None
     return [q.to_dict() for q in qs]
+
+
+async def _qualification_items(request: Request, map_id: str) -> list[dict[str, Any]]:
+    from api import worker
+
+    row = require_map(request, map_id)
+    prep = await ensure_prepared(request, row)
+    out = await run_with_deadline(
+        request, worker.qualification_items_task, prep.token, row.map_json, prep.payload
+    )
+    if "error" in out:
+        raise ProblemError(422, out["error"]["detail"], kind="invalid-map")
+    return out["items"]
 
 
 def _parse_scenario(text: str, cell_size_m: float) -> list[Any]:
@@ -116,23 +129,32 @@ async def create_batch(request: Request, response: Response, body: BatchRequest)
         raise ProblemError(422, str(exc), kind="invalid-options") from None
     items: list[tuple[str, dict[str, Any]]] = []
     sources = sum(x is not None for x in (body.queries, body.random, body.scenario))
-    if sources != 1:
+    if body.kind == "qualify":
+        if sources:
+            raise ProblemError(
+                422,
+                "a qualification batch takes no queries; give only 'maps'",
+                kind="invalid-batch",
+            )
+        for map_id in dict.fromkeys(body.maps):
+            items.extend((map_id, q) for q in await _qualification_items(request, map_id))
+    elif sources != 1:
         raise ProblemError(
             422,
             "give exactly one query source: 'queries' (explicit), 'random' {n, seed} or "
             "'scenario' {text, cell_size_m}",
             kind="invalid-batch",
         )
-    for map_id in dict.fromkeys(body.maps):
-        for q in await _queries_for_map(request, body, map_id):
-            items.append((map_id, q))
-            if len(items) > settings.max_batch_queries:
-                raise ProblemError(
-                    422,
-                    f"the batch expands to more than {settings.max_batch_queries} queries "
-                    "(OMNIPLAN_MAX_BATCH_QUERIES); split it",
-                    kind="batch-too-large",
-                )
+    else:
+        for map_id in dict.fromkeys(body.maps):
+            items.extend((map_id, q) for q in await _queries_for_map(request, body, map_id))
+    if len(items) > settings.max_batch_queries:
+        raise ProblemError(
+            422,
+            f"the batch expands to {len(items)} items, more than {settings.max_batch_queries} "
+            "(OMNIPLAN_MAX_BATCH_QUERIES); split it",
+            kind="batch-too-large",
+        )
     spec = body.model_dump(mode="json")
     if spec.get("scenario"):
         spec["scenario"]["text"] = f"<{len(body.scenario.text)} characters>"  # type: ignore[union-attr]

@@ -92,7 +92,7 @@ async def _read_upload(form: Any) -> tuple[dict[str, bytes], float | None, str |
     return files, cell_size_m, name, unknown
 
 
-def _info(row: MapRow) -> MapInfo:
+def _info(row: MapRow, qualification: dict[str, Any] | None = None) -> MapInfo:
     from planner.maps import map_from_dict, map_to_geojson
 
     m = map_from_dict(row.map_json)
@@ -106,6 +106,7 @@ def _info(row: MapRow) -> MapInfo:
         n_obstacles=len(m.obstacles),
         n_markers=len(m.markers),
         map=map_to_geojson(m),
+        qualification=qualification,
     )
 
 
@@ -180,8 +181,9 @@ def list_maps(
     summary="A stored map, with its GeoJSON",
     responses=problem_responses(404),
 )
-def get_map(row: Annotated[MapRow, Depends(require_map)]) -> MapInfo:
-    return _info(row)
+def get_map(request: Request, row: Annotated[MapRow, Depends(require_map)]) -> MapInfo:
+    prep = store(request).get_prepared(worker.prepared_key(row.content_hash))
+    return _info(row, prep.qualification if prep is not None else None)
 
 
 @router.get(
@@ -193,8 +195,7 @@ def get_map(row: Annotated[MapRow, Depends(require_map)]) -> MapInfo:
 async def get_territory(
     request: Request, row: Annotated[MapRow, Depends(require_map)]
 ) -> dict[str, Any]:
-    _, _, territory, _ = await ensure_prepared(request, row)
-    return territory
+    return (await ensure_prepared(request, row)).territory_geojson
 
 
 @router.get(
@@ -206,8 +207,7 @@ async def get_territory(
 async def get_graph(
     request: Request, row: Annotated[MapRow, Depends(require_map)]
 ) -> dict[str, Any]:
-    _, _, _, graph = await ensure_prepared(request, row)
-    return graph
+    return (await ensure_prepared(request, row)).graph_geojson
 
 
 @router.delete(

@@ -43,11 +43,19 @@ async def create_plan(
         worker.plan_options(body.options)
     except ValueError as exc:
         raise ProblemError(422, str(exc), kind="invalid-options") from None
-    key, payload, _, _ = await ensure_prepared(request, row)
+    prep = await ensure_prepared(request, row)
     start, goal = body.start.model_dump(), body.goal.model_dump()
     deadline = service(request).settings.plan_deadline_s
     out = await run_with_deadline(
-        request, worker.plan_task, key, row.map_json, payload, start, goal, body.options, deadline
+        request,
+        worker.plan_task,
+        prep.token,
+        row.map_json,
+        prep.payload,
+        start,
+        goal,
+        body.options,
+        deadline,
     )
     if "error" in out:
         err = out["error"]

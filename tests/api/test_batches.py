@@ -190,3 +190,54 @@ def test_dask_cluster_matches_local_pool(tmp_path: Path) -> None:
         if a["status"] == "ok":
             assert a["duration_s"] == pytest.approx(b["duration_s"], rel=1e-9)
             assert a["min_vertical_force_n"] == pytest.approx(b["min_vertical_force_n"], rel=1e-9)
+
+
+@pytest.mark.slow
+def test_graph_qualification_updates_weights(client, hall) -> None:
+    before = client.get(f"/v1/maps/{hall}/graph").json()
+    assert client.get(f"/v1/maps/{hall}").json()["qualification"] is None
+    q = {"start": {"x": 3, "y": 3, "yaw": 0}, "goal": {"x": 17, "y": 17, "yaw": 1.0}}
+    plan_before = client.post(f"/v1/maps/{hall}/plans", json=q).json()
+    assert_problem(
+        client.post("/v1/batches", json={"maps": [hall], "kind": "qualify", "queries": QUERIES}),
+        422,
+    )
+    r = client.post("/v1/batches", json={"maps": [hall], "kind": "qualify"})
+    assert r.status_code == 202, r.text
+    n_edges = sum(f["properties"]["role"] == "skeleton_edge" for f in before["features"])
+    total = r.json()["counts"]["total"]
+    assert total >= n_edges  # one item per edge plus one per junction turn
+    status = wait_done(client, r.json()["id"], timeout_s=600)
+    assert status["status"] == "done"
+    agg = status["aggregates"][hall]
+    assert agg["n_items"] == total and agg["n_passed"] + agg["n_unsafe"] + agg["n_failed"] == total
+    items = results_by_seq(client, r.json()["id"])
+    for item in items.values():
+        res = item["result"]
+        if res["passed"] and res["safe_speed_mps"] is not None:
+            # Qualified: the verified run is never faster than the quasi-static lower bound.
+            assert res["verified_s"] >= res["lower_bound_s"] - 1e-9
+    info = client.get(f"/v1/maps/{hall}").json()
+    assert info["qualification"]["version"] == 1
+    after = client.get(f"/v1/maps/{hall}/graph").json()
+
+    def times(fc):
+        return {
+            (f["properties"]["u"], f["properties"]["v"]): f["properties"]["time_s"]
+            for f in fc["features"]
+            if f["properties"]["role"] == "skeleton_edge"
+        }
+
+    t0, t1 = times(before), times(after)
+    assert t0.keys() == t1.keys()
+    assert all(t1[e] >= t0[e] - 1e-9 for e in t0)
+    assert any(t1[e] > t0[e] for e in t0)
+    # Later plans route on the dynamic weights: the chosen route's weight can only grow.
+    plan_after = client.post(f"/v1/maps/{hall}/plans", json=q).json()
+    assert plan_after["status"] == plan_before["status"]
+
+    def chosen_weight(plan):
+        return next(c["route_weight_s"] for c in plan["candidates"] if c["chosen"])
+
+    if plan_before["status"] == "ok":
+        assert chosen_weight(plan_after) >= chosen_weight(plan_before) - 1e-9
