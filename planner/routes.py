@@ -12,6 +12,7 @@ being the unpenalised optimum.
 
 from __future__ import annotations
 
+import heapq
 import math
 from dataclasses import dataclass, field
 
@@ -22,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from dynamics.limits import max_translation_speed
 from dynamics.vehicle import Vehicle
-from planner.skeleton import boundary_distance
+from planner.skeleton import boundary_distance, boundary_tree
 from planner.weights import deflection_rad, line_graph, turn_cost_s, turn_time, weight_graph
 
 __all__ = [
@@ -30,8 +31,10 @@ __all__ = [
     "NoPath",
     "Pose",
     "QueryError",
+    "RoutingIndex",
     "find_candidates",
     "max_min_clearance",
+    "routing_index",
     "weight_graph",
 ]
 
@@ -156,39 +159,104 @@ class _Attach:
     distance_m: float
 
 
-def _skeleton_points(graph: nx.Graph) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
-    """Interior polyline vertices of all edges (the attachment targets). Shape (N, 2)."""
+@dataclass(frozen=True, eq=False)
+class RoutingIndex:
+    """Per-map, per-vehicle routing data derived from a weighted skeleton; reuse it across queries.
+
+    Attributes:
+        graph: the weighted skeleton.
+        geometry: the territory geometry it belongs to.
+        vehicle_key: ``repr`` of the vehicle the weights are for.
+        points: attachment targets (interior polyline vertices), Shape (N, 2).
+        refs: (u, v, index) of each target on edge u < v, Shape (N, 3).
+        tree: k-d tree of ``points``.
+        boundary: :func:`planner.skeleton.boundary_tree` of ``geometry``.
+        adjacency: edge-expanded graph as ``{state: [(next_state, weight_s, corridor), ...]}``
+            with states ``(u, v)`` = "arrived at v along u–v" (see ``weights.line_graph``).
+    """
+
+    graph: nx.Graph
+    geometry: object
+    vehicle_key: str
+    points: np.ndarray
+    refs: np.ndarray
+    tree: cKDTree | None
+    boundary: shapely.STRtree
+    adjacency: dict
+
+
+def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> RoutingIndex:
+    """Build the per-map routing data (weights the graph for the vehicle if needed)."""
+    geom = _geometry(territory)
+    shapely.prepare(geom)
+    wg = graph
+    if any("time_s" not in d for _, _, d in graph.edges(data=True)) or (
+        graph.graph.get("vehicle_key") != repr(vehicle)
+    ):
+        wg = weight_graph(graph, vehicle)
     xy, ref = [], []
-    for u, v, d in graph.edges(data=True):
+    for u, v, d in wg.edges(data=True):
         k = len(d["polyline"])
         if k > 2:
             xy.append(d["polyline"][1:-1])
-            ref.extend((min(u, v), max(u, v), i) for i in range(1, k - 1))
-    if not xy:
-        return np.zeros((0, 2)), []
-    return np.concatenate(xy), ref
+            idx = np.arange(1, k - 1)
+            ref.append(np.column_stack([np.full(k - 2, min(u, v)), np.full(k - 2, max(u, v)), idx]))
+    points = np.concatenate(xy) if xy else np.zeros((0, 2))
+    refs = np.concatenate(ref) if ref else np.zeros((0, 3), dtype=np.int64)
+    adjacency: dict = {}
+    for a, b, d in line_graph(wg).edges(data=True):
+        corridor = (min(b), max(b))
+        adjacency.setdefault(a, []).append((b, d["weight_s"], corridor))
+    return RoutingIndex(
+        graph=wg,
+        geometry=geom,
+        vehicle_key=repr(vehicle),
+        points=points,
+        refs=refs,
+        tree=cKDTree(points) if len(points) else None,
+        boundary=boundary_tree(geom),
+        adjacency=adjacency,
+    )
+
+
+def _index_for(graph: nx.Graph | RoutingIndex, territory: object, vehicle: Vehicle) -> RoutingIndex:
+    """The routing index of a graph, cached in ``graph.graph["_routing"]`` (derived data only)."""
+    geom = _geometry(territory)
+    if isinstance(graph, RoutingIndex):
+        if graph.vehicle_key == repr(vehicle) and graph.geometry is geom:
+            return graph
+        graph = graph.graph
+    cached = graph.graph.get("_routing")
+    if (
+        isinstance(cached, RoutingIndex)
+        and cached.vehicle_key == repr(vehicle)
+        and (cached.geometry is geom or cached.geometry.equals_exact(geom, 0.0))
+    ):
+        return cached
+    index = routing_index(graph, territory, vehicle)
+    graph.graph["_routing"] = index
+    return index
 
 
 def _visible(geom, origin: np.ndarray, targets: np.ndarray) -> np.ndarray:
     lines = shapely.linestrings(np.stack([np.broadcast_to(origin, targets.shape), targets], axis=1))
-    return shapely.covered_by(lines, geom)
+    return shapely.covers(geom, lines)  # the prepared geometry first: its index is used
 
 
-def _attachments(
-    geom, tree: cKDTree, xy: np.ndarray, ref: list, pose: Pose, n_attach: int
-) -> list[_Attach]:
+def _attachments(index: RoutingIndex, pose: Pose, n_attach: int) -> list[_Attach]:
     """Nearest visible skeleton points, one per edge, on up to ``n_attach`` edges."""
-    if len(xy) == 0:
+    if index.tree is None:
         return []
+    xy = index.points
     origin = np.array([pose.x_m, pose.y_m])
     k = min(64, len(xy))
     while True:
-        dist, idx = tree.query(origin, k=k)
+        dist, idx = index.tree.query(origin, k=k)
         dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
-        vis = _visible(geom, origin, xy[idx])
+        vis = _visible(index.geometry, origin, xy[idx])
         found: dict[tuple[int, int], _Attach] = {}
         for d, i in zip(dist[vis], idx[vis], strict=True):
-            u, v, j = ref[i]
+            u, v, j = (int(x) for x in index.refs[i])
             if (u, v) not in found:
                 found[(u, v)] = _Attach(u, v, j, (float(xy[i, 0]), float(xy[i, 1])), float(d))
             if len(found) >= n_attach:
@@ -226,135 +294,162 @@ def _direction(xy: np.ndarray, at_start: bool, look_m: float) -> np.ndarray:
 
 
 @dataclass
-class _QueryGraph:
-    graph: nx.DiGraph
-    # per query-graph edge: polyline piece (K, 2), clearance (K,), corridor key or None, length
-    pieces: dict = field(default_factory=dict)
+class _Query:
+    """The per-query overlay on the routing index: start/goal states and their pieces."""
+
+    index: RoutingIndex
+    extra: dict = field(default_factory=dict)  # state -> [(next, weight_s, corridor)]
+    pieces: dict = field(default_factory=dict)  # (state, next) -> (xy, clearance, corridor)
+
+    def add(self, a, b, weight_s: float, xy: np.ndarray, cl: np.ndarray, corridor) -> None:
+        self.extra.setdefault(a, []).append((b, float(weight_s), corridor))
+        self.pieces[(a, b)] = (xy, cl, corridor)
+
+    def edges(self, state):
+        yield from self.index.adjacency.get(state, ())
+        yield from self.extra.get(state, ())
+
+    def piece(self, a, b) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
+        if (a, b) in self.pieces:
+            return self.pieces[(a, b)]
+        u, v = b  # a line-graph transition drives edge u–v from u
+        d = self.index.graph.edges[u, v]
+        xy, cl = d["polyline"], d["clearance_m"]
+        return (xy, cl, (u, v)) if u < v else (xy[::-1], cl[::-1], (v, u))
+
+    def shortest(self, factor: dict) -> tuple[list, list[float]] | None:
+        """Dijkstra from "S" to "G" with corridor weights scaled by ``factor``.
+
+        Returns:
+            the state path and the unscaled weight of each of its steps, or None.
+        """
+        dist = {"S": 0.0}
+        prev: dict = {}
+        heap = [(0.0, 0, "S")]
+        count = 1
+        done = set()
+        while heap:
+            d, _, x = heapq.heappop(heap)
+            if x in done:
+                continue
+            done.add(x)
+            if x == "G":
+                break
+            for y, w, corridor in self.edges(x):
+                nd = d + w * factor.get(corridor, 1.0)
+                if nd < dist.get(y, math.inf):
+                    dist[y] = nd
+                    prev[y] = (x, w)
+                    heapq.heappush(heap, (nd, count, y))
+                    count += 1
+        if "G" not in done:
+            return None
+        path, weights = ["G"], []
+        while path[-1] != "S":
+            x, w = prev[path[-1]]
+            path.append(x)
+            weights.append(w)
+        return path[::-1], weights[::-1]
 
 
-def _build_query_graph(
-    wg: nx.Graph,
-    geom,
+def _build_query(
+    index: RoutingIndex,
     start: Pose,
     goal: Pose,
     starts: list[_Attach],
     goals: list[_Attach],
     vehicle: Vehicle,
-) -> _QueryGraph:
+) -> _Query:
+    wg, geom = index.graph, index.geometry
     a_max = wg.graph["accel_max_mps2"]
     v_line = max_translation_speed(vehicle)
-    q = nx.DiGraph(line_graph(wg))
-    pieces: dict = {}
-    # the line-graph transition (a, b) → (b, c) drives edge b–c from b
-    for a, b in q.edges:
-        u, v = a[1], b[1]
-        e = (min(u, v), max(u, v))
-        xy, cl = wg.edges[e]["polyline"], wg.edges[e]["clearance_m"]
-        pieces[(a, b)] = (xy, cl, e) if u < v else (xy[::-1], cl[::-1], e)
-
+    q = _Query(index)
     p_start = np.array([start.x_m, start.y_m])
     p_goal = np.array([goal.x_m, goal.y_m])
 
-    def attach_segment(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    def segment(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         seg = _segment_samples(p, r)
-        return seg, boundary_distance(geom, seg), float(np.hypot(*(r - p))) / v_line
+        clear = boundary_distance(geom, seg, index.boundary)
+        return seg, clear, float(np.hypot(*(r - p))) / v_line
 
-    def stop_turn(
-        incoming: np.ndarray, outgoing: np.ndarray, clearance: float, v_c: float
-    ) -> float:
-        return float(
-            turn_cost_s(deflection_rad(incoming, outgoing), clearance, v_c, vehicle, a_max)
-        )
+    def stop_turn(incoming: np.ndarray, outgoing: np.ndarray, clearance: float) -> float:
+        theta = deflection_rad(incoming, outgoing)
+        return float(turn_cost_s(theta, clearance, v_line, vehicle, a_max))
 
     for n, att in enumerate(starts):
         sid = ("start", n)
         r = np.array(att.point)
-        seg, seg_c, t_seg = attach_segment(p_start, r)
-        q.add_edge("S", sid, weight_s=t_seg)
-        pieces[("S", sid)] = (seg, seg_c, None)
-        d = wg.edges[att.u, att.v]
-        for end, j in ((att.u, 0), (att.v, len(d["polyline"]) - 1)):
+        seg, seg_c, t_seg = segment(p_start, r)
+        q.add("S", sid, t_seg, seg, seg_c, None)
+        last = len(wg.edges[att.u, att.v]["polyline"]) - 1
+        for end, j in ((att.u, 0), (att.v, last)):
             other = att.v if end == att.u else att.u
             xy, cl, t = _piece(wg, att.u, att.v, att.index, j)
-            look = max(float(cl[0]), 0.3)
-            turn = stop_turn(r - p_start, _direction(xy, True, look), float(cl[0]), v_line)
-            q.add_edge(sid, (other, end), weight_s=turn + t)
-            pieces[(sid, (other, end))] = (xy, cl, (att.u, att.v))
+            turn = stop_turn(
+                r - p_start, _direction(xy, True, max(float(cl[0]), 0.3)), float(cl[0])
+            )
+            q.add(sid, (other, end), turn + t, xy, cl, (att.u, att.v))
     for n, att in enumerate(goals):
         r = np.array(att.point)
-        seg, seg_c, t_seg = attach_segment(r, p_goal)
-        d = wg.edges[att.u, att.v]
-        for end, j in ((att.u, 0), (att.v, len(d["polyline"]) - 1)):
+        seg, seg_c, t_seg = segment(r, p_goal)
+        last = len(wg.edges[att.u, att.v]["polyline"]) - 1
+        for end, j in ((att.u, 0), (att.v, last)):
             gid = ("goal", n, end)
             other = att.v if end == att.u else att.u
             xy, cl, t = _piece(wg, att.u, att.v, j, att.index)
-            look = max(float(cl[-1]), 0.3)
-            turn = stop_turn(_direction(xy, False, look), p_goal - r, float(cl[-1]), v_line)
-            q.add_edge(gid, "G", weight_s=turn + t_seg)
-            pieces[(gid, "G")] = (seg, seg_c, None)
+            turn = stop_turn(
+                _direction(xy, False, max(float(cl[-1]), 0.3)), p_goal - r, float(cl[-1])
+            )
+            q.add(gid, "G", turn + t_seg, seg, seg_c, None)
             for z in wg.neighbors(end):
                 if z in (end, other):
                     continue
-                w = turn_time(wg, z, end, other) + t
-                q.add_edge((z, end), gid, weight_s=w)
-                pieces[((z, end), gid)] = (xy, cl, (att.u, att.v))
-            # start and goal on the same edge, driven towards the goal along it
+                q.add((z, end), gid, turn_time(wg, z, end, other) + t, xy, cl, (att.u, att.v))
+            # start and goal on the same edge, driven from the start towards the goal along it
             for m, s_att in enumerate(starts):
                 if (s_att.u, s_att.v) != (att.u, att.v):
                     continue
-                toward_goal_from_end = (end == att.u and s_att.index < att.index) or (
-                    end == att.v and s_att.index > att.index
-                )
-                if not toward_goal_from_end:
+                if not (
+                    (end == att.u and s_att.index < att.index)
+                    or (end == att.v and s_att.index > att.index)
+                ):
                     continue
-                sid = ("start", m)
                 xy2, cl2, t2 = _piece(wg, att.u, att.v, s_att.index, att.index)
                 look = max(float(cl2[0]), 0.3)
-                turn = stop_turn(
-                    np.array(s_att.point) - p_start,
-                    _direction(xy2, True, look),
-                    float(cl2[0]),
-                    v_line,
+                turn2 = stop_turn(
+                    np.array(s_att.point) - p_start, _direction(xy2, True, look), float(cl2[0])
                 )
-                q.add_edge(sid, gid, weight_s=turn + t2)
-                pieces[(sid, gid)] = (xy2, cl2, (att.u, att.v))
+                q.add(("start", m), gid, turn2 + t2, xy2, cl2, (att.u, att.v))
     if bool(_visible(geom, p_start, p_goal[None])[0]):
-        seg, seg_c, t_seg = attach_segment(p_start, p_goal)
-        q.add_edge("S", "G", weight_s=t_seg)
-        pieces[("S", "G")] = (seg, seg_c, None)
-    return _QueryGraph(q, pieces)
+        seg, seg_c, t_seg = segment(p_start, p_goal)
+        q.add("S", "G", t_seg, seg, seg_c, None)
+    return q
 
 
-def _route(qg: _QueryGraph, path: list, wg: nx.Graph) -> Candidate:
+def _route(q: _Query, path: list, weights: list[float]) -> Candidate:
     pts, cls = [], []
     corridors: dict[tuple[int, int], float] = {}
     nodes: list[int] = []
-    weight = 0.0
     for a, b in zip(path[:-1], path[1:], strict=True):
-        weight += qg.graph.edges[a, b]["weight_s"]
-        xy, cl, e = qg.pieces[(a, b)]
-        if len(xy) == 0:
-            continue
-        if pts and np.allclose(pts[-1][-1], xy[0]):
+        xy, cl, e = q.piece(a, b)
+        if e is not None:
+            corridors[e] = corridors.get(e, 0.0) + float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+        if pts and len(xy) and np.allclose(pts[-1][-1], xy[0]):
             xy, cl = xy[1:], cl[1:]
         if len(xy):
             pts.append(xy)
             cls.append(cl)
-        if e is not None:
-            length = float(np.sum(np.hypot(*np.diff(qg.pieces[(a, b)][0], axis=0).T)))
-            corridors[e] = corridors.get(e, 0.0) + length
         if isinstance(b, tuple) and len(b) == 2 and not isinstance(b[0], str):
-            nodes.append(b[1])
+            nodes.append(int(b[1]))
     points = np.concatenate(pts)
     clearance = np.concatenate(cls)
     keep = np.r_[True, np.any(np.abs(np.diff(points, axis=0)) > 0, axis=1)]
     points, clearance = points[keep], clearance[keep]
-    length = float(np.sum(np.hypot(*np.diff(points, axis=0).T)))
     return Candidate(
         points=points,
-        length_m=length,
+        length_m=float(np.sum(np.hypot(*np.diff(points, axis=0).T))),
         min_clearance_m=float(clearance.min()),
-        weight_s=float(weight),
+        weight_s=float(sum(weights)),
         clearance_m=clearance,
         nodes=tuple(dict.fromkeys(nodes)),
         corridors=corridors,
@@ -362,20 +457,23 @@ def _route(qg: _QueryGraph, path: list, wg: nx.Graph) -> Candidate:
 
 
 def _shared_fraction(a: Candidate, b: Candidate) -> float:
+    """Length the two routes drive on the same skeleton edges over the shorter route's length."""
     shared = sum(min(la, b.corridors[e]) for e, la in a.corridors.items() if e in b.corridors)
     return shared / max(min(a.length_m, b.length_m), 1e-9)
 
 
 def _component_of(geom, x: float, y: float) -> int:
     parts = shapely.get_parts(geom)
-    hit = np.flatnonzero(shapely.contains_xy(parts, x, y))
+    hit = np.flatnonzero(shapely.intersects_xy(parts, x, y))
     return int(hit[0]) if len(hit) else -1
 
 
-def _prepare_query(graph, territory, start, goal, vehicle, n_attach):
+def _prepare_query(graph, territory, start, goal, vehicle, n_attach) -> _Query:
     for role, pose in (("start", start), ("goal", goal)):
         if not isinstance(pose, Pose):
             raise QueryError(f"{role} must be a Pose(x_m, y_m, yaw_rad), got {pose!r}", "invalid")
+    if not isinstance(n_attach, int) or n_attach < 1:
+        raise ValueError(f"n_attach must be a positive integer, got {n_attach!r}")
     geom = _geometry(territory)
     shapely.prepare(geom)
     _check_pose(territory, geom, start, "start")
@@ -385,21 +483,14 @@ def _prepare_query(graph, territory, start, goal, vehicle, n_attach):
             "start and goal lie in different, unconnected parts of the useful territory: no "
             "collision-free path joins them for this vehicle and localisation precision"
         )
-    wg = graph
-    if any("time_s" not in d for _, _, d in graph.edges(data=True)) or (
-        graph.graph.get("vehicle_key") != repr(vehicle)
-    ):
-        wg = weight_graph(graph, vehicle)
-    xy, ref = _skeleton_points(wg)
-    tree = cKDTree(xy) if len(xy) else None
-    starts = _attachments(geom, tree, xy, ref, start, n_attach) if tree is not None else []
-    goals = _attachments(geom, tree, xy, ref, goal, n_attach) if tree is not None else []
-    qg = _build_query_graph(wg, geom, start, goal, starts, goals, vehicle)
-    return geom, wg, qg
+    index = _index_for(graph, territory, vehicle)
+    starts = _attachments(index, start, n_attach)
+    goals = _attachments(index, goal, n_attach)
+    return _build_query(index, start, goal, starts, goals, vehicle)
 
 
 def find_candidates(
-    graph: nx.Graph,
+    graph: nx.Graph | RoutingIndex,
     territory: object,
     start: Pose,
     goal: Pose,
@@ -413,47 +504,41 @@ def find_candidates(
     """Up to k diverse candidate routes by increasing weight.
 
     Args:
-        graph: a skeleton from ``build_skeleton``, weighted by ``weight_graph`` for this vehicle
-            (it is weighted here if not).
+        graph: a skeleton from ``build_skeleton`` (weighted by ``weight_graph`` for this vehicle,
+            or it is weighted here), or a :class:`RoutingIndex`. The per-map routing index is
+            cached in ``graph.graph["_routing"]`` so later queries reuse it.
         territory: a ``Territory`` (its ``locate`` / ``nearest_valid`` explain bad poses) or its
             shapely geometry.
         k: how many candidates at most (>= 1).
         n_attach: how many skeleton edges each of start and goal may attach to.
         max_shared_fraction: a route sharing more than this fraction of the shorter route's
-            length with an accepted candidate is a near-duplicate and is rejected.
+            length (on the same skeleton edges) with an accepted candidate is rejected.
         penalty: relative weight increase of the corridors of each found route.
 
     Raises:
         QueryError: start or goal not in the territory (``.reason``, ``.nearest_valid``).
         NoPath: start and goal are not connected.
     """
-    if not isinstance(k, int) or k < 1:
+    if not isinstance(k, int) or isinstance(k, bool) or k < 1:
         raise ValueError(f"k must be a positive integer, got {k!r}")
-    _, wg, qg = _prepare_query(graph, territory, start, goal, vehicle, n_attach)
-    q = qg.graph
+    q = _prepare_query(graph, territory, start, goal, vehicle, n_attach)
     factor: dict[tuple[int, int], float] = {}
-
-    def weight(a, b, d) -> float:
-        e = qg.pieces[(a, b)][2]
-        return d["weight_s"] * factor.get(e, 1.0)
-
     accepted: list[Candidate] = []
     seen: set[tuple] = set()
     for _ in range(4 * k):
-        try:
-            path = nx.dijkstra_path(q, "S", "G", weight=weight)
-        except nx.NetworkXNoPath:
+        found = q.shortest(factor)
+        if found is None:
             if accepted:
                 break
             raise NoPath(
                 "start and goal are in the same part of the territory but no skeleton route "
                 "joins their attachments"
-            ) from None
-        route = _route(qg, path, wg)
+            )
+        path, weights = found
+        route = _route(q, path, weights)
         key = tuple(map(str, path))
-        if key not in seen and all(
-            _shared_fraction(route, c) <= max_shared_fraction for c in accepted
-        ):
+        distinct = all(_shared_fraction(route, c) <= max_shared_fraction for c in accepted)
+        if key not in seen and distinct:
             accepted.append(route)
             if len(accepted) >= k:
                 break
@@ -466,7 +551,7 @@ def find_candidates(
 
 
 def max_min_clearance(
-    graph: nx.Graph,
+    graph: nx.Graph | RoutingIndex,
     territory: object,
     start: Pose,
     goal: Pose,
@@ -474,31 +559,36 @@ def max_min_clearance(
     *,
     n_attach: int = 4,
 ) -> Candidate:
-    """The route over the skeleton (with the same attachments) of largest bottleneck clearance.
+    """The route over the skeleton (same attachments) of largest bottleneck clearance.
 
-    The widest path of an undirected graph runs along its maximum spanning tree; routes along the
-    medial axis realise the territory's max-min clearance, which is what tests compare against
-    an independent grid search.
+    The widest path of an undirected graph runs along its maximum spanning tree; routes along
+    the medial axis realise the territory's max-min clearance, which tests compare against an
+    independent grid search. ``weight_s`` is NaN (this route is not chosen by time).
     """
-    _, wg, qg = _prepare_query(graph, territory, start, goal, vehicle, n_attach)
+    q = _prepare_query(graph, territory, start, goal, vehicle, n_attach)
     und = nx.Graph()
-    for (a, b), (_xy, cl, _) in qg.pieces.items():
-        if not qg.graph.has_edge(a, b):
+    steps = [(a, b) for a, lst in q.index.adjacency.items() for b, _, _ in lst]
+    steps += list(q.pieces)
+    for a, b in steps:
+        pa, pb = _place(a), _place(b)
+        if pa == pb:
             continue
-        w = float(np.min(cl)) if len(cl) else math.inf
-        ka, kb = _state_node(a), _state_node(b)
-        if ka == kb:
-            continue
-        if not und.has_edge(ka, kb) or und.edges[ka, kb]["width"] < w:
-            und.add_edge(ka, kb, width=w, piece=(a, b))
+        if (a, b) in q.pieces:
+            cl = q.pieces[(a, b)][1]
+            width = float(np.min(cl)) if len(cl) else math.inf
+        else:
+            width = q.index.graph.edges[b]["min_clearance_m"]
+        if not und.has_edge(pa, pb) or und.edges[pa, pb]["width"] < width:
+            und.add_edge(pa, pb, width=width, step=(a, b))
     if "S" not in und or "G" not in und or not nx.has_path(und, "S", "G"):
         raise NoPath("start and goal are not connected over the skeleton")
     tree = nx.maximum_spanning_tree(und, weight="width")
-    nodes = nx.shortest_path(tree, "S", "G")
+    places = nx.shortest_path(tree, "S", "G")
     pts, cls = [], []
-    for a, b in zip(nodes[:-1], nodes[1:], strict=True):
-        xy, cl, _ = qg.pieces[und.edges[a, b]["piece"]]
-        if und.edges[a, b]["piece"][0] != _unstate(a, und.edges[a, b]["piece"]):
+    for pa, pb in zip(places[:-1], places[1:], strict=True):
+        a, b = und.edges[pa, pb]["step"]
+        xy, cl, _ = q.piece(a, b)
+        if _place(a) != pa:
             xy, cl = xy[::-1], cl[::-1]
         pts.append(xy)
         cls.append(cl)
@@ -513,15 +603,10 @@ def max_min_clearance(
     )
 
 
-def _state_node(state):
-    """Map a query-graph state to the place it stands for (a skeleton node or S/G/attachment)."""
+def _place(state):
+    """The place a query state stands for: a skeleton node, an attachment point, S or G."""
     if isinstance(state, tuple) and len(state) == 2 and not isinstance(state[0], str):
         return ("node", state[1])
     if isinstance(state, tuple) and state[0] == "goal":
-        return ("goalpt", state[1])
+        return ("goal", state[1])
     return state
-
-
-def _unstate(place, piece):
-    """The query-graph state among ``piece`` that stands for ``place``."""
-    return piece[0] if _state_node(piece[0]) == place else piece[1]

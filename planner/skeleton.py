@@ -76,15 +76,24 @@ def _boundary_samples(
     return coords, ring_id, np.arange(len(ring_id)) - ring_start
 
 
-def boundary_distance(geom: Geometry, points: np.ndarray) -> np.ndarray:
-    """Exact distance (m) from each point to the territory boundary. Shape (N,) for (N, 2)."""
+def boundary_distance(
+    geom: Geometry, points: np.ndarray, tree: shapely.STRtree | None = None
+) -> np.ndarray:
+    """Exact distance (m) from each point to the territory boundary. Shape (N,) for (N, 2).
+
+    ``tree``: a :func:`boundary_tree` of ``geom``, to reuse across calls.
+    """
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     if len(pts) == 0:
         return np.zeros(0)
-    segments = _boundary_segments(geom)
-    tree = shapely.STRtree(segments)
+    tree = tree if tree is not None else boundary_tree(geom)
     _, dist = tree.query_nearest(shapely.points(pts), return_distance=True, all_matches=False)
     return np.asarray(dist, dtype=float)
+
+
+def boundary_tree(geom: Geometry) -> shapely.STRtree:
+    """Spatial index of the boundary's segments, for :func:`boundary_distance`."""
+    return shapely.STRtree(_boundary_segments(geom))
 
 
 def _boundary_segments(geom: Geometry) -> np.ndarray:
@@ -274,7 +283,7 @@ def build_skeleton(
             np.stack([vor.vertices[rv[suspect, 0]], vor.vertices[rv[suspect, 1]]], 1)
         )
         bad = np.zeros(len(rv), dtype=bool)
-        bad[np.flatnonzero(suspect)] = ~shapely.covered_by(seg, geom)
+        bad[np.flatnonzero(suspect)] = ~shapely.covers(geom, seg)
         rv = rv[~bad]
 
     graph = nx.Graph(sample_spacing_m=spacing, bounds=tuple(float(b) for b in geom.bounds))
@@ -284,10 +293,18 @@ def build_skeleton(
     vids, local = np.unique(rv, return_inverse=True)
     local = local.reshape(-1, 2)
     vx = vor.vertices[vids]
-    clearance = boundary_distance(geom, vx)
+    tree = boundary_tree(geom)
+    clearance = boundary_distance(geom, vx, tree)
     chains = _chains(len(vids), local)
     chains, isolated = _prune_and_merge(chains, vx, clearance, spur_length_ratio)
-    _assemble(graph, chains, isolated, vx, clearance)
+    # a single Voronoi ridge can be long (the bisector of two facing corners) and its clearance
+    # is smallest inside it, not at its ends: densify so the bottleneck is sampled
+    dense = [_densify(vx[c], spacing) for c in chains]
+    flat = np.concatenate(dense) if dense else np.zeros((0, 2))
+    dense_clear = np.split(
+        boundary_distance(geom, flat, tree), np.cumsum([len(d) for d in dense])[:-1]
+    )
+    _assemble(graph, chains, dense, dense_clear, isolated, vx, clearance)
     return graph
 
 
@@ -305,55 +322,70 @@ def _single_point_skeleton(graph: nx.Graph, geom: Geometry) -> nx.Graph:
     return graph
 
 
+def _densify(xy: np.ndarray, step_m: float) -> np.ndarray:
+    """The polyline with points inserted so no segment is longer than ``step_m``. Shape (M, 2)."""
+    seg = np.hypot(*np.diff(xy, axis=0).T)
+    n = np.maximum(np.ceil(seg / step_m).astype(int), 1)
+    if np.all(n == 1):
+        return xy
+    t = np.concatenate([np.arange(k) / k for k in n])
+    i = np.repeat(np.arange(len(seg)), n)
+    out = xy[i] + t[:, None] * (xy[i + 1] - xy[i])
+    return np.vstack([out, xy[-1:]])
+
+
 def _assemble(
     graph: nx.Graph,
     chains: list[list[int]],
+    dense: list[np.ndarray],
+    dense_clear: list[np.ndarray],
     isolated: Iterable[int],
     vx: np.ndarray,
     clearance: np.ndarray,
 ) -> None:
-    node_of: dict[int, int] = {}
+    """Add nodes and edges; chains' ends are Voronoi vertices, their polylines the dense ones."""
+    node_of: dict[object, int] = {}
 
-    def node(v: int, kind: str | None = None) -> int:
-        if v not in node_of:
-            node_of[v] = len(node_of)
+    def node(key: object, xy: np.ndarray, c: float, kind: str = "end") -> int:
+        if key not in node_of:
+            node_of[key] = len(node_of)
             graph.add_node(
-                node_of[v],
-                pos=(float(vx[v, 0]), float(vx[v, 1])),
-                clearance_m=float(clearance[v]),
-                kind=kind or "end",
+                node_of[key], pos=(float(xy[0]), float(xy[1])), clearance_m=float(c), kind=kind
             )
-        return node_of[v]
+        return node_of[key]
 
-    def add_edge(chain: list[int]) -> None:
-        u, w = node(chain[0]), node(chain[-1])
+    def add_edge(u: int, w: int, xy: np.ndarray, c: np.ndarray, key: object) -> None:
+        if len(xy) < 2:
+            return
         if u == w or graph.has_edge(u, w):
             # one edge per node pair: split loops in three and parallel corridors in two
             pieces = 3 if u == w else 2
-            cuts = [round(i * (len(chain) - 1) / pieces) for i in range(pieces + 1)]
-            if len(set(cuts)) < len(cuts):
-                return  # a degenerate loop of a couple of vertices carries no corridor
-            for v in cuts[1:-1]:
-                node(chain[v], "via")
-            for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-                add_edge(chain[a : b + 1])
+            if len(xy) < pieces + 1:
+                return  # a degenerate loop of a couple of points carries no corridor
+            cuts = [round(i * (len(xy) - 1) / pieces) for i in range(pieces + 1)]
+            ids = [u] + [node((key, j), xy[j], c[j], "via") for j in cuts[1:-1]] + [w]
+            for n, (a, b) in enumerate(zip(cuts[:-1], cuts[1:], strict=True)):
+                add_edge(ids[n], ids[n + 1], xy[a : b + 1], c[a : b + 1], (key, n))
             return
-        seq = chain if u < w else chain[::-1]
-        xy = vx[seq]
-        c = clearance[seq]
+        if u > w:
+            u, w, xy, c = w, u, xy[::-1], c[::-1]
         graph.add_edge(
-            min(u, w),
-            max(u, w),
+            u,
+            w,
             polyline=xy,
             clearance_m=c,
             length_m=_polyline_length(xy),
             min_clearance_m=float(c.min()),
         )
 
-    for chain in sorted(chains, key=len, reverse=True):
-        add_edge(chain)
+    order = sorted(range(len(chains)), key=lambda i: len(dense[i]), reverse=True)
+    for i in order:
+        chain, xy, c = chains[i], dense[i], dense_clear[i]
+        u = node(chain[0], vx[chain[0]], clearance[chain[0]])
+        w = node(chain[-1], vx[chain[-1]], clearance[chain[-1]])
+        add_edge(u, w, xy, c, ("chain", i))
     for v in isolated:
-        node(v)
+        node(v, vx[v], clearance[v])
     for n, deg in graph.degree():
         if graph.nodes[n]["kind"] != "via":
             graph.nodes[n]["kind"] = "junction" if deg >= 3 else ("via" if deg == 2 else "end")
@@ -371,6 +403,7 @@ from planner.graph_io import graph_from_json, graph_to_geojson, graph_to_json  #
 __all__ = [
     "SkeletonError",
     "boundary_distance",
+    "boundary_tree",
     "build_skeleton",
     "edge_polyline",
     "graph_from_json",

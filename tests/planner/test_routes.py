@@ -1,0 +1,478 @@
+"""planner.routes / planner.weights: attachment, errors, turn weights, diverse candidates,
+max-min clearance against a grid search, reachability on the Moving AI warehouse."""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import networkx as nx
+import numpy as np
+import pytest
+import shapely
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from dynamics import Vehicle
+from dynamics.limits import max_acceleration_any_direction, max_speed_on_curvature
+from planner.routes import (
+    NoPath,
+    Pose,
+    QueryError,
+    find_candidates,
+    max_min_clearance,
+    weight_graph,
+)
+from planner.skeleton import build_skeleton
+from planner.weights import speed_on_curvature_mps, turn_cost_s, turn_radius_m
+
+VEHICLE = Vehicle()
+
+
+def _random_room(seed: int) -> shapely.Geometry:
+    """A 30 m × 16 m room with random rectangular obstacles in its middle third."""
+    rng = np.random.default_rng(seed)
+    boxes = []
+    for _ in range(6):
+        x, y = rng.uniform(8.0, 20.0), rng.uniform(0.5, 13.0)
+        boxes.append(shapely.box(x, y, x + rng.uniform(1.0, 3.0), y + rng.uniform(1.0, 4.0)))
+    geom = shapely.box(0.0, 0.0, 30.0, 16.0).difference(shapely.union_all(boxes))
+    return geom
+
+
+# --- independent truth: widest path on a distance transform -----------------------------------
+def _grid_bottleneck(geom, start_xy, goal_xy, res: float) -> float:
+    """Max over 8-connected grid paths of the min distance-transform value along the path."""
+    xmin, ymin, xmax, ymax = geom.bounds
+    xs = np.arange(xmin + res / 2, xmax, res)
+    ys = np.arange(ymin + res / 2, ymax, res)
+    xx, yy = np.meshgrid(xs, ys)
+    inside = shapely.contains_xy(geom, xx, yy)
+    # distance from each inside pixel centre to the nearest outside pixel centre (pad = outside)
+    edt = ndimage.distance_transform_edt(np.pad(inside, 1))[1:-1, 1:-1] * res - res / 2
+    si = (int((start_xy[1] - ymin) / res), int((start_xy[0] - xmin) / res))
+    gi = (int((goal_xy[1] - ymin) / res), int((goal_xy[0] - xmin) / res))
+    best = np.full(inside.shape, -1.0)
+    best[si] = edt[si]
+    heap = [(-edt[si], si)]
+    moves = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+    while heap:
+        neg, (i, j) = heapq.heappop(heap)
+        width = -neg
+        if (i, j) == gi:
+            return width
+        if width < best[i, j]:
+            continue
+        for di, dj in moves:
+            a, b = i + di, j + dj
+            if 0 <= a < inside.shape[0] and 0 <= b < inside.shape[1] and inside[a, b]:
+                w = min(width, edt[a, b])
+                if w > best[a, b]:
+                    best[a, b] = w
+                    heapq.heappush(heap, (-w, (a, b)))
+    return 0.0
+
+
+def _widest_point(geom, x_lo: float, x_hi: float) -> Pose:
+    """The point of largest clearance in a vertical strip (start/goal in open space)."""
+    xs, ys = np.meshgrid(np.linspace(x_lo, x_hi, 30), np.linspace(0.2, 15.8, 60))
+    pts = np.column_stack([xs.ravel(), ys.ravel()])
+    inside = shapely.contains_xy(geom, pts[:, 0], pts[:, 1])
+    d = np.where(inside, shapely.distance(geom.boundary, shapely.points(pts)), -1.0)
+    x, y = pts[int(np.argmax(d))]
+    return Pose(float(x), float(y), 0.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
+def test_max_min_clearance_matches_grid_bottleneck(seed):
+    geom = _random_room(seed)
+    if not isinstance(geom, shapely.Polygon):
+        pytest.skip("obstacles split the room")
+    start, goal = _widest_point(geom, 1.0, 6.0), _widest_point(geom, 24.0, 29.0)
+    wg = weight_graph(build_skeleton(geom, sample_spacing_m=0.1), VEHICLE)
+    res = 0.05
+    truth = _grid_bottleneck(geom, (start.x_m, start.y_m), (goal.x_m, goal.y_m), res)
+    widest = max_min_clearance(wg, geom, start, goal, VEHICLE)
+    # grid and skeleton sampling: a pixel diagonal either way
+    assert widest.min_clearance_m == pytest.approx(truth, abs=2 * res * math.sqrt(2))
+    # no route can beat the widest one, and every reported clearance is the shapely truth
+    for cand in find_candidates(wg, geom, start, goal, VEHICLE, k=3):
+        assert cand.min_clearance_m <= truth + 2 * res * math.sqrt(2)
+        exact = shapely.distance(geom.boundary, shapely.points(cand.points))
+        assert np.allclose(cand.clearance_m, exact, atol=1e-6)
+
+
+def test_best_route_is_the_widest_when_corridors_differ_only_in_width():
+    # two straight, equally long corridors around a central block; the upper one is wider. Equal
+    # driving time, but the narrow corridor's junctions bound the turn arcs more tightly, so the
+    # best route takes the wide corridor and its bottleneck is the max-min clearance
+    geom = shapely.box(0, 0, 40, 14).difference(shapely.box(8, 3.0, 32, 8.0))
+    wg = weight_graph(build_skeleton(geom, sample_spacing_m=0.1), VEHICLE)
+    start, goal = Pose(4.0, 7.0), Pose(36.0, 7.0)
+    best = find_candidates(wg, geom, start, goal, VEHICLE, k=1)[0]
+    truth = _grid_bottleneck(geom, (4.0, 7.0), (36.0, 7.0), 0.05)
+    assert truth == pytest.approx(3.0, abs=0.1)  # the upper corridor: 6 m wide
+    assert best.min_clearance_m == pytest.approx(truth, abs=0.15)
+
+
+# --- query errors ----------------------------------------------------------------------------
+def test_start_outside_territory_raises_query_error_with_nearest_valid():
+    geom = shapely.box(0, 0, 20, 10).difference(shapely.box(8, 3, 12, 7))
+    wg = weight_graph(build_skeleton(geom), VEHICLE)
+    with pytest.raises(QueryError) as info:
+        find_candidates(wg, geom, Pose(10.0, 5.0), Pose(18.0, 5.0), VEHICLE)
+    assert info.value.nearest_valid is not None
+    nx_, ny_ = info.value.nearest_valid
+    assert shapely.contains_xy(geom, nx_, ny_)
+    # the nearest valid point is on the obstacle's face: 1 m (half the block's height... ) away
+    assert math.hypot(nx_ - 10.0, ny_ - 5.0) == pytest.approx(2.0, abs=0.01)
+    with pytest.raises(QueryError, match="goal"):
+        find_candidates(wg, geom, Pose(1.0, 1.0), Pose(50.0, 5.0), VEHICLE)
+
+
+def test_reasons_come_from_the_territory(shared_dir):
+    from planner.ezone import territory
+    from planner.maps import load_example
+
+    m = load_example()
+    terr = territory(m, VEHICLE)
+    wg = weight_graph(build_skeleton(terr.geometry), VEHICLE)
+    goal = Pose(
+        **{
+            k + ("_m" if k != "yaw" else "_rad"): v
+            for k, v in m.metadata["example_query"]["goal"].items()
+        }
+    )
+    ok = Pose(
+        **{
+            k + ("_m" if k != "yaw" else "_rad"): v
+            for k, v in m.metadata["example_query"]["start"].items()
+        }
+    )
+    obstacle = (
+        shapely.get_coordinates(shapely.point_on_surface(terr.obstacles.geoms[0]))[0]
+        if hasattr(terr.obstacles, "geoms")
+        else shapely.get_coordinates(shapely.point_on_surface(terr.obstacles))[0]
+    )
+    cases = {
+        "outside_map": Pose(-50.0, -50.0),
+        "in_obstacle": Pose(float(obstacle[0]), float(obstacle[1])),
+        "in_ezone_clearance": Pose(0.2, 0.2),
+    }
+    for reason, pose in cases.items():
+        with pytest.raises(QueryError) as info:
+            find_candidates(wg, terr, pose, goal, VEHICLE)
+        assert info.value.reason == reason
+        assert terr.locate(*info.value.nearest_valid) == "ok"
+        assert str(pose.x_m)[:3] in str(info.value)
+    assert find_candidates(wg, terr, ok, goal, VEHICLE, k=1)
+
+
+def test_non_finite_pose_is_a_query_error():
+    with pytest.raises(QueryError):
+        Pose(math.nan, 0.0)
+    with pytest.raises(QueryError):
+        Pose(0.0, math.inf, 0.0)
+
+
+def test_disconnected_rooms_give_no_path():
+    rooms = shapely.union_all([shapely.box(0, 0, 10, 10), shapely.box(12, 0, 22, 10)])
+    wg = weight_graph(build_skeleton(rooms), VEHICLE)
+    with pytest.raises(NoPath) as info:
+        find_candidates(wg, rooms, Pose(2, 2), Pose(20, 8), VEHICLE)
+    assert "different" in info.value.reason
+
+
+def test_bad_k_is_rejected():
+    geom = shapely.box(0, 0, 20, 4)
+    wg = weight_graph(build_skeleton(geom), VEHICLE)
+    for k in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="k must"):
+            find_candidates(wg, geom, Pose(1, 2), Pose(19, 2), VEHICLE, k=k)
+
+
+# --- turn weights ------------------------------------------------------------------------------
+def test_turn_radius_closed_form():
+    # a right angle at clearance d: the arc's closest approach to the corner ρ(√2 − 1) equals d
+    d = 0.7
+    rho = float(turn_radius_m(math.pi / 2, d))
+    assert rho * (math.sqrt(2) - 1) == pytest.approx(d)
+    assert math.isinf(float(turn_radius_m(0.0, d)))
+    assert float(turn_radius_m(math.pi, d)) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_speed_on_curvature_equals_the_dynamics_law():
+    kappa = np.array([0.0, 0.01, 0.3, 1.0, 7.0])
+    a_max, _ = max_acceleration_any_direction(VEHICLE)
+    assert np.allclose(
+        speed_on_curvature_mps(VEHICLE, kappa, a_max), max_speed_on_curvature(VEHICLE, kappa)
+    )
+
+
+def test_turn_cost_monotone_in_angle_and_clearance():
+    theta = np.linspace(0.0, math.pi, 181)
+    for d in (0.1, 0.5, 2.0):
+        cost = turn_cost_s(theta, d, 3.0, VEHICLE)
+        assert np.all(np.diff(cost) >= -1e-12)
+        assert cost[0] == 0.0
+    clear = np.linspace(0.01, 5.0, 200)
+    for th in (0.3, math.pi / 2, 2.5):
+        cost = turn_cost_s(th, clear, 3.0, VEHICLE)
+        assert np.all(np.diff(cost) <= 1e-12)
+    # a reversal is a full stop and restart: v/a_max
+    a_max, _ = max_acceleration_any_direction(VEHICLE)
+    assert float(turn_cost_s(math.pi, 1.0, 3.0, VEHICLE)) == pytest.approx(3.0 / a_max)
+
+
+@pytest.mark.parametrize(
+    "worse",
+    [Vehicle(body_height_m=1.2), Vehicle(mu=0.5)],
+    ids=["higher COM", "lower mu"],
+)
+def test_turn_cost_rises_with_higher_com_or_lower_mu(worse):
+    theta = np.linspace(0.2, math.pi, 30)
+    base = turn_cost_s(theta, 0.5, 3.0, VEHICLE)
+    other = turn_cost_s(theta, 0.5, 3.0, worse)
+    assert np.all(other >= base - 1e-12)
+    assert np.any(other > base + 1e-3)
+
+
+def _t_junction_graph(vehicle: Vehicle, stem_width: float = 1.0):
+    # a T of 1 m wide corridors (territory of the mass centre): the largest 90° arc at the
+    # junction has ρ = 0.5 cos45°/(1 − cos45°) = 1.2 m, too tight for the top speed
+    geom = shapely.union_all(
+        [shapely.box(0, 0, 30, 1), shapely.box(15 - stem_width / 2, 0, 15 + stem_width / 2, 20)]
+    )
+    return weight_graph(build_skeleton(geom, sample_spacing_m=0.1), vehicle)
+
+
+def test_graph_turns_sharper_cost_more_and_worse_vehicles_pay_more():
+    g = _t_junction_graph(VEHICLE)
+    junction = next(n for n, d in g.nodes(data=True) if d["kind"] == "junction")
+    nbrs = list(g.neighbors(junction))
+    pos = {n: np.array(g.nodes[n]["pos"]) for n in nbrs}
+    left = min(nbrs, key=lambda n: pos[n][0])
+    right = max(nbrs, key=lambda n: pos[n][0])
+    up = max(nbrs, key=lambda n: pos[n][1])
+    turns = g.nodes[junction]["turn_time_s"]
+    straight = turns[(min(left, right), max(left, right))]
+    corner = turns[(min(left, up), max(left, up))]
+    assert straight < corner
+    for worse in (Vehicle(body_height_m=1.2), Vehicle(mu=0.5)):
+        gw = _t_junction_graph(worse)
+        jw = next(n for n, d in gw.nodes(data=True) if d["kind"] == "junction")
+        assert max(gw.nodes[jw]["turn_time_s"].values()) > max(turns.values())
+        # and every edge takes at least as long
+        assert sum(d["time_s"] for *_, d in gw.edges(data=True)) >= sum(
+            d["time_s"] for *_, d in g.edges(data=True)
+        )
+
+
+def test_edge_time_of_a_straight_corridor_is_length_over_top_speed():
+    geom = shapely.box(0, 0, 30, 3)
+    g = weight_graph(build_skeleton(geom, sample_spacing_m=0.1), VEHICLE)
+    (_, _, d) = next(iter(g.edges(data=True)))
+    assert d["time_s"] == pytest.approx(d["length_m"] / VEHICLE.wheel_speed_max_mps, rel=1e-6)
+
+
+def test_edge_time_of_an_arc_follows_the_curvature_limit():
+    r1, r2 = 4.0, 6.0
+    ring = (
+        shapely.Point(0, 0)
+        .buffer(r2, quad_segs=128)
+        .difference(shapely.Point(0, 0).buffer(r1, quad_segs=128))
+    )
+    g = weight_graph(build_skeleton(ring, sample_spacing_m=0.05), VEHICLE)
+    total_len = sum(d["length_m"] for *_, d in g.edges(data=True))
+    total_t = sum(d["time_s"] for *_, d in g.edges(data=True))
+    v = float(max_speed_on_curvature(VEHICLE, 1.0 / 5.0))
+    assert total_len == pytest.approx(2 * math.pi * 5.0, rel=0.01)
+    assert total_t == pytest.approx(total_len / v, rel=0.03)
+
+
+# --- candidates ----------------------------------------------------------------------------------
+def _example():
+    from planner.ezone import territory
+    from planner.maps import load_example
+
+    m = load_example()
+    terr = territory(m, VEHICLE)
+    q = m.metadata["example_query"]
+    start = Pose(q["start"]["x"], q["start"]["y"], q["start"]["yaw"])
+    goal = Pose(q["goal"]["x"], q["goal"]["y"], q["goal"]["yaw"])
+    return terr, weight_graph(build_skeleton(terr.geometry), VEHICLE), start, goal
+
+
+def test_candidates_are_distinct_corridors_sorted_by_weight():
+    terr, wg, start, goal = _example()
+    cands = find_candidates(wg, terr, start, goal, VEHICLE, k=5)
+    assert len(cands) >= 3
+    weights = [c.weight_s for c in cands]
+    assert weights == sorted(weights)
+    lines = [shapely.LineString(c.points) for c in cands]
+    for i, a in enumerate(lines):
+        for b in lines[i + 1 :]:
+            # independent measure: how much of the shorter route runs within 0.5 m of the other
+            short, other = (a, b) if a.length <= b.length else (b, a)
+            near = shapely.intersection(short, other.buffer(0.5)).length / short.length
+            assert near < 0.8
+    for c in cands:
+        assert np.all(shapely.contains_xy(terr.geometry, c.points[:, 0], c.points[:, 1]))
+        assert np.allclose(c.points[0], (start.x_m, start.y_m))
+        assert np.allclose(c.points[-1], (goal.x_m, goal.y_m))
+        assert c.length_m == pytest.approx(shapely.LineString(c.points).length)
+
+
+def test_k1_is_the_single_best_route():
+    terr, wg, start, goal = _example()
+    one = find_candidates(wg, terr, start, goal, VEHICLE, k=1)
+    five = find_candidates(wg, terr, start, goal, VEHICLE, k=5)
+    assert len(one) == 1
+    assert one[0].weight_s == pytest.approx(five[0].weight_s)
+    assert np.array_equal(one[0].points, five[0].points)
+    assert all(one[0].weight_s <= c.weight_s + 1e-12 for c in five)
+
+
+def test_k1_equals_the_best_of_all_simple_paths_on_a_small_map():
+    # brute force: every simple node path of the weighted skeleton between two end nodes, its
+    # weight summed from edge times and turn times independently of the route search
+    geom = shapely.union_all(
+        [shapely.box(0, 0, 40, 2), shapely.box(0, 8, 40, 10)]
+        + [shapely.box(x, 0, x + 2, 10) for x in (10, 19, 28)]
+    )
+    wg = weight_graph(build_skeleton(geom, sample_spacing_m=0.1), VEHICLE)
+    ends = [n for n, d in wg.nodes(data=True) if d["kind"] == "end"]
+    pos = {n: np.array(wg.nodes[n]["pos"]) for n in ends}
+    a = min(ends, key=lambda n: pos[n][0] + pos[n][1])
+    b = max(ends, key=lambda n: pos[n][0] + pos[n][1])
+    paths = list(nx.all_simple_paths(wg, a, b))
+    assert len(paths) >= 3
+
+    def weight(path):
+        w = sum(wg.edges[u, v]["time_s"] for u, v in zip(path[:-1], path[1:], strict=True))
+        return w + sum(
+            wg.nodes[v]["turn_time_s"][(min(u, x), max(u, x))]
+            for u, v, x in zip(path[:-2], path[1:-1], path[2:], strict=True)
+        )
+
+    best = min(weight(p) for p in paths)
+
+    # start and goal on the first interior vertex next to each end node: a trivial attachment
+    def near(n):
+        (m,) = list(wg.neighbors(n))
+        xy = wg.edges[n, m]["polyline"]
+        p = xy[1] if n < m else xy[-2]
+        return Pose(float(p[0]), float(p[1]))
+
+    route = find_candidates(wg, geom, near(a), near(b), VEHICLE, k=1)[0]
+    assert route.weight_s == pytest.approx(best, abs=0.05)
+    assert route.weight_s <= min(
+        c.weight_s for c in find_candidates(wg, geom, near(a), near(b), VEHICLE, k=5)
+    )
+
+
+# --- reachability on the Moving AI warehouse ----------------------------------------------------
+def _blocked_distance(blocked: np.ndarray, cell: float, pts: np.ndarray) -> np.ndarray:
+    """Exact distance from points (m, map frame) to the nearest blocked cell square or outside."""
+    h, w = blocked.shape
+    col = np.floor(pts[:, 0] / cell).astype(int)
+    row_up = np.floor(pts[:, 1] / cell).astype(int)  # rows counted from the bottom
+    best = np.full(len(pts), np.inf)
+    for dr in range(-2, 3):
+        for dc in range(-2, 3):
+            c, r = col + dc, row_up + dr
+            outside = (c < 0) | (c >= w) | (r < 0) | (r >= h)
+            is_blocked = outside.copy()
+            inside = ~outside
+            is_blocked[inside] = blocked[h - 1 - r[inside], c[inside]]
+            cx, cy = (c + 0.5) * cell, (r + 0.5) * cell
+            dx = np.maximum(np.abs(pts[:, 0] - cx) - cell / 2, 0.0)
+            dy = np.maximum(np.abs(pts[:, 1] - cy) - cell / 2, 0.0)
+            best = np.where(is_blocked, np.minimum(best, np.hypot(dx, dy)), best)
+    return best
+
+
+def _inflated_components(blocked: np.ndarray, cell: float, radius: float) -> np.ndarray:
+    """Component label per cell (-1 blocked after inflation) on the inflated grid.
+
+    A cell is free after inflation when its centre is farther than ``radius`` from every blocked
+    cell; a step between 8-neighbours is allowed when the segment between their centres stays
+    farther than ``radius`` too (checked at 9 points). Components by breadth-first search
+    (``scipy.sparse.csgraph.connected_components``) over the allowed steps.
+    """
+    h, w = blocked.shape
+    rows, cols = np.mgrid[0:h, 0:w]
+    centres = np.stack([(cols + 0.5) * cell, (h - rows - 0.5) * cell], axis=-1)
+    free = (_blocked_distance(blocked, cell, centres.reshape(-1, 2)) > radius).reshape(h, w)
+    free &= ~blocked
+    t = np.linspace(0.0, 1.0, 9)
+    src, dst = [], []
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        r0, c0 = np.nonzero(free)
+        r1, c1 = r0 + dr, c0 + dc
+        ok = (r1 >= 0) & (r1 < h) & (c1 >= 0) & (c1 < w)
+        r0, c0, r1, c1 = r0[ok], c0[ok], r1[ok], c1[ok]
+        ok = free[r1, c1]
+        r0, c0, r1, c1 = r0[ok], c0[ok], r1[ok], c1[ok]
+        p0, p1 = centres[r0, c0], centres[r1, c1]
+        seg = p0[:, None, :] + t[None, :, None] * (p1 - p0)[:, None, :]
+        clear = _blocked_distance(blocked, cell, seg.reshape(-1, 2)).reshape(len(p0), len(t))
+        ok = np.all(clear > radius, axis=1)
+        src.append(r0[ok] * w + c0[ok])
+        dst.append(r1[ok] * w + c1[ok])
+    src, dst = np.concatenate(src), np.concatenate(dst)
+    adjacency = coo_matrix((np.ones(len(src)), (src, dst)), shape=(h * w, h * w))
+    _, label = connected_components(adjacency, directed=False)
+    return np.where(free.ravel(), label, -1).reshape(h, w)
+
+
+@pytest.mark.parametrize("cell_size_m", [3.0, 2.4])
+def test_reachability_on_moving_ai_warehouse(shared_dir, cell_size_m):
+    """Cell 3.0 m (the maps module's recommendation): one-cell aisles fit the seed vehicle, the
+    warehouse is one piece. Cell 2.4 m: aisles are narrower than 2(R + σ), the open areas and
+    the aisle crossings fall apart into 191 pieces and most pairs have no path."""
+    from planner.ezone import territory
+    from planner.maps import load_map, load_scenarios
+
+    mdir = shared_dir / "maps/movingai"
+    m = load_map(mdir / "warehouse-10-20-10-2-1.map", cell_size_m=cell_size_m)
+    terr = territory(m, VEHICLE)
+    lines = (mdir / "warehouse-10-20-10-2-1.map").read_text().split("\n")[4:]
+    blocked = np.array([[ch not in ".GS" for ch in ln] for ln in lines if ln.strip()])
+    exact = VEHICLE.circumradius_m + terr.settings.constant_error_m
+    # the territory may be conservative by its outline simplification (<= 5 cm): pairs whose
+    # answer differs between the exact and the conservative radius are ambiguous and skipped
+    lab_exact = _inflated_components(blocked, cell_size_m, exact)
+    lab_safe = _inflated_components(blocked, cell_size_m, exact + 0.06)
+    wg = weight_graph(build_skeleton(terr.geometry), VEHICLE)
+    h = blocked.shape[0]
+    checked = found = skipped = 0
+    for q in load_scenarios(mdir / "warehouse-10-20-10-2-1-random-1.scen", cell_size_m=cell_size_m):
+        (sc, sr), (gc, gr) = q.start_cell, q.goal_cell
+        if min(lab_safe[sr, sc], lab_safe[gr, gc]) < 0:
+            continue  # not free after inflation
+        same_exact = lab_exact[sr, sc] == lab_exact[gr, gc]
+        same_safe = lab_safe[sr, sc] == lab_safe[gr, gc]
+        if same_exact != same_safe:
+            skipped += 1
+            continue
+        start, goal = Pose(*q.start_xy_m), Pose(*q.goal_xy_m)
+        assert q.start_xy_m[1] == pytest.approx((h - sr - 0.5) * cell_size_m)
+        try:
+            cands = find_candidates(wg, terr, start, goal, VEHICLE, k=1)
+        except NoPath:
+            assert not same_safe, f"grid BFS connects {q.start_cell} → {q.goal_cell}"
+        else:
+            assert same_safe, f"grid BFS does not connect {q.start_cell} → {q.goal_cell}"
+            assert len(cands) == 1
+            found += 1
+        checked += 1
+        if checked == 200:
+            break
+    assert checked == 200
+    assert skipped <= 20
+    if cell_size_m == 3.0:
+        assert found == 200
+    else:
+        assert 0 < found < 200
