@@ -46,7 +46,8 @@ def graph_to_json(graph: nx.Graph) -> dict[str, Any]:
         {"u": int(u), "v": int(v), **{k: _plain(val) for k, val in d.items()}}
         for u, v, d in graph.edges(data=True)
     ]
-    meta = {k: _plain(v) for k, v in graph.graph.items()}
+    # keys starting with "_" hold derived, in-memory caches (e.g. the routing index)
+    meta = {k: _plain(v) for k, v in graph.graph.items() if not k.startswith("_")}
     return {"format": FORMAT, "version": VERSION, "graph": meta, "nodes": nodes, "edges": edges}
 
 
