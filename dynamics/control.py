@@ -216,12 +216,12 @@ def new_controller_state() -> np.ndarray:
     return np.zeros(N_CONTROL_STATE)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _sigma(z):
     return z / (1.0 + abs(z))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def _rfpt6_block(r_def, r_des, r_obs, lo, hi, k, b, a, eps):
     """Variant (6) on the block r_def[lo:hi] in place."""
     norm2 = 0.0
@@ -237,9 +237,23 @@ def _rfpt6_block(r_def, r_des, r_obs, lo, hi, k, b, a, eps):
         r_def[j] = (1.0 + bt) * r_def[j] + bt * k * h / norm
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def controller_step_kernel(
-    cp, mp, memory, dt, pose, twist, ref_pose, ref_vel, ref_acc, r_obs, frames, scratch, out
+    cp,
+    mp,
+    memory,
+    dt,
+    pose,
+    twist,
+    ref_pose,
+    ref_vel,
+    ref_acc,
+    r_obs,
+    frames,
+    r_des,
+    r_def,
+    forces,
+    out,
 ):
     """One control cycle: desired acceleration, RFPT deformation, forces by eq. (1) of the model.
 
@@ -251,13 +265,12 @@ def controller_step_kernel(
         pose, twist: observed (x, y, q3) and (vx, vy, q3dot), Shape (3,) each.
         ref_pose, ref_vel, ref_acc: nominal pose, twist, acceleration of this cycle, Shape (3,).
         r_obs: acceleration observed over the previous cycle, Shape (3,).
-        frames: scratch, Shape (3, 6). scratch: Shape (12,).
+        frames: scratch, Shape (3, 6). r_des, r_def: scratch, Shape (3,) each; forces: scratch,
+            Shape (6,). (Separate arrays, not slices: slices in the hot loop cost atomic
+            reference counting.)
         out: written with drive command, r_des, r_def (layout ``O_*``), Shape (N_CONTROL_OUT,).
     """
     kind = int(cp[C_KIND])
-    r_des = scratch[0:3]
-    r_def = scratch[3:6]
-    forces = scratch[6:12]
     for j in range(3):
         if kind == 0:
             r_des[j] = ref_acc[j]

@@ -35,7 +35,7 @@ _WHEEL_COS = np.array([math.cos(a) for a in WHEEL_ANGLES_RAD])
 _WHEEL_SIN = np.array([math.sin(a) for a in WHEEL_ANGLES_RAD])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, b0, b1, b2):
     """Cramer's rule for a 3×3 system (the blocks here are well conditioned by construction)."""
     c00 = a11 * a22 - a12 * a21
@@ -49,7 +49,7 @@ def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, b0, b1, b2):
     return x0, x1, x2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def wheel_frames_kernel(p, q3, out):
     """World-frame wheel geometry at yaw q3.
 
@@ -72,7 +72,7 @@ def wheel_frames_kernel(p, q3, out):
         out[i, 5] = -(s * bx + c * by)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def inverse_dynamics_kernel(p, q3, q3dot, ax, ay, q3ddot, gravity, frames, out):
     """Eq. (1): drive forces along f_i and vertical floor forces for a commanded motion.
 
@@ -136,7 +136,7 @@ def inverse_dynamics_kernel(p, q3, q3dot, ax, ay, q3ddot, gravity, frames, out):
     out[5] = z2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def realized_motion_kernel(p, q3, q3dot, drive, along_e, frames, out):
     """Eq. (2): the motion the exerted wheel forces produce, and the vertical floor forces.
 
@@ -153,7 +153,7 @@ def realized_motion_kernel(p, q3, q3dot, drive, along_e, frames, out):
     realized_motion_frames_kernel(p, q3dot, drive, along_e, frames, out)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def realized_motion_frames_kernel(p, q3dot, drive, along_e, frames, out):
     """Eq. (2) with the wheel frames of the current yaw already in ``frames`` (Shape (3, 6), as
     written by ``wheel_frames_kernel``); the plant's inner loops reuse one set of frames."""
@@ -201,7 +201,7 @@ def realized_motion_frames_kernel(p, q3dot, drive, along_e, frames, out):
     out[5] = z2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def inverse_dynamics_batch_kernel(p, q3, q3dot, accel, gravity, out):
     """Eq. (1) for N states. q3, q3dot: Shape (N,); accel: Shape (N, 3); out: Shape (N, 6)."""
     frames = np.empty((3, 6))

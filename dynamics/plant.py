@@ -118,7 +118,7 @@ WHEEL_COS = np.array([math.cos(a) for a in WHEEL_ANGLES_RAD])
 WHEEL_SIN = np.array([math.sin(a) for a in WHEEL_ANGLES_RAD])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _contact_point(p, c, s, wheel, x, y):
     """World position (m) of a wheel's contact point for S at (x, y), c, s = cos, sin of yaw."""
     bx = p[P_WHEEL_X + wheel]
@@ -126,7 +126,7 @@ def _contact_point(p, c, s, wheel, x, y):
     return x + c * bx - s * by, y + s * bx + c * by
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always", error_model="numpy")
 def spring_force_kernel(p, bp, state, c, s):
     """Spring force on the burden (world fx, fy in N) and its signed magnitude (N, + = tension).
 
@@ -149,8 +149,10 @@ def spring_force_kernel(p, bp, state, c, s):
     return -tension * ca, -tension * sa, tension
 
 
-@njit(cache=True)
-def plant_derivative_kernel(p, bp, state, command, frames, scratch, dstate, aux):
+@njit(cache=True, inline="always", error_model="numpy")
+def plant_derivative_kernel(
+    p, bp, state, command, frames, along_e, drive, friction, out, dstate, aux
+):
     """State derivative of the exact world under held drive-force commands.
 
     Args:
@@ -159,17 +161,15 @@ def plant_derivative_kernel(p, bp, state, command, frames, scratch, dstate, aux)
         state: Shape (N_STATE,), layout ``S_*``.
         command: commanded drive forces along f_A, f_B, f_C (N), Shape (3,); clipped to the motor
             limit here, then saturated by traction.
-        frames: scratch, Shape (3, 6). scratch: Shape (15,).
+        frames: scratch, Shape (3, 6). along_e, drive, friction: scratch, Shape (3,) each;
+            out: scratch, Shape (6,). (Separate arrays, not slices of one: slicing inside a
+            kernel called four times per step costs reference counting on every call.)
         dstate: written with d(state)/dt, Shape (N_STATE,).
         aux: written with the vertical forces, exerted drive, slip flags and spring force, layout
             ``A_*``, Shape (N_AUX,).
     """
     q3 = state[S_Q3]
     q3dot = state[S_W]
-    along_e = scratch[0:3]
-    drive = scratch[3:6]
-    friction = scratch[6:9]
-    out = scratch[9:15]
     fmax = p[P_F_MOTOR]
     for i in range(3):
         u = command[i]
@@ -186,32 +186,32 @@ def plant_derivative_kernel(p, bp, state, command, frames, scratch, dstate, aux)
     ext_f = -(-sfx * sa + sfy * ca)
     along_e[w] = ext_e
     mu = p[P_MU]
-    for i in range(3):
-        drive[i] = friction[i]
-    drive[w] += ext_f
-    realized_motion_frames_kernel(p, q3dot, drive, along_e, frames, out)
+    traction_limited = math.isfinite(mu)
     for i in range(3):
         aux[A_SLIP + i] = 0.0
-    if math.isfinite(mu):
-        # Fixed point of F = clip(u, ±μ max(F_z(F), 0)); see the module docstring.
-        for _ in range(_SLIP_MAX_ITER):
-            change = 0.0
-            for i in range(3):
-                cap = mu * out[3 + i]
-                if cap < 0.0:
-                    cap = 0.0
-                u = command[i]
-                u = fmax if u > fmax else (-fmax if u < -fmax else u)
-                f_new = cap if u > cap else (-cap if u < -cap else u)
-                aux[A_SLIP + i] = 1.0 if abs(u) > cap else 0.0
-                change = max(change, abs(f_new - friction[i]))
-                friction[i] = f_new
-            if change <= _SLIP_TOL_N:
-                break
-            for i in range(3):
-                drive[i] = friction[i]
-            drive[w] += ext_f
-            realized_motion_frames_kernel(p, q3dot, drive, along_e, frames, out)
+    # Without a traction limit one pass; with it, the fixed point of
+    # F = clip(u, ±μ max(F_z(F), 0)) (see the module docstring). One call site of eq. (2), so the
+    # inlined kernel stays small.
+    for _ in range(_SLIP_MAX_ITER):
+        for i in range(3):
+            drive[i] = friction[i]
+        drive[w] += ext_f
+        realized_motion_frames_kernel(p, q3dot, drive, along_e, frames, out)
+        if not traction_limited:
+            break
+        change = 0.0
+        for i in range(3):
+            cap = mu * out[3 + i]
+            if cap < 0.0:
+                cap = 0.0
+            u = command[i]
+            u = fmax if u > fmax else (-fmax if u < -fmax else u)
+            f_new = cap if u > cap else (-cap if u < -cap else u)
+            aux[A_SLIP + i] = 1.0 if abs(u) > cap else 0.0
+            change = max(change, abs(f_new - friction[i]))
+            friction[i] = f_new
+        if change <= _SLIP_TOL_N:
+            break
     dstate[S_X] = state[S_VX]
     dstate[S_Y] = state[S_VY]
     dstate[S_Q3] = q3dot
@@ -320,7 +320,10 @@ class Plant:
             s,
             u,
             np.empty((3, 6)),
-            np.empty(15),
+            np.empty(3),
+            np.empty(3),
+            np.empty(3),
+            np.empty(6),
             dstate,
             aux,
         )

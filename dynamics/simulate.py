@@ -102,78 +102,151 @@ L_REC_CAP = 3
 N_META = 4
 
 
-@njit(cache=True)
-def rk4_step_kernel(p, bp, state, command, dt, work, frames, frames_first, scratch, aux, out):
+@njit(cache=True, inline="always", error_model="numpy")
+def rk4_step_kernel(
+    p,
+    bp,
+    state,
+    command,
+    dt,
+    slopes,
+    stage_state,
+    slope,
+    frames,
+    along_e,
+    drive,
+    friction,
+    motion,
+    aux_stage,
+    frames_first,
+    aux,
+    out,
+):
     """One classical RK4 step of the plant with the drive command held.
 
     Args:
         p, bp: vehicle and burden kernel parameters.
         state: Shape (N_STATE,); command: Shape (3,) N.
         dt: step (s).
-        work: scratch, Shape (6, N_STATE). frames: scratch, Shape (3, 6). scratch: Shape (15,).
+        slopes: scratch, Shape (4, N_STATE); stage_state, slope: Shape (N_STATE,);
+            frames: Shape (3, 6); along_e, drive, friction: Shape (3,); motion: Shape (6,);
+            aux_stage: Shape (N_AUX,). (Separate arrays, not slices of one: a slice in the hot
+            loop costs two atomic reference-count updates.)
         frames_first: written with the wheel frames at ``state`` (``wheel_frames_kernel``
             layout), Shape (3, 6).
         aux: written with the auxiliary outputs (``A_*``) of the first stage, at ``state``,
             Shape (N_AUX,).
         out: written with the state after dt, Shape (N_STATE,).
     """
-    k1 = work[0]
-    k2 = work[1]
-    k3 = work[2]
-    k4 = work[3]
-    tmp = work[4]
-    aux_stage = work[5]  # N_AUX == N_STATE; later stages' auxiliaries are not needed
-    plant_derivative_kernel(p, bp, state, command, frames_first, scratch, k1, aux)
+    k = slopes
+    tmp = stage_state
+    dk = slope
     for j in range(N_STATE):
-        tmp[j] = state[j] + 0.5 * dt * k1[j]
-    plant_derivative_kernel(p, bp, tmp, command, frames, scratch, k2, aux_stage)
+        tmp[j] = state[j]
+    # The four stages through one call site: the derivative is inlined once, not four times.
+    for stage in range(4):
+        plant_derivative_kernel(
+            p,
+            bp,
+            tmp,
+            command,
+            frames,
+            along_e,
+            drive,
+            friction,
+            motion,
+            dk,
+            aux_stage,
+        )
+        for j in range(N_STATE):
+            k[stage, j] = dk[j]
+        if stage == 0:
+            for j in range(N_AUX):
+                aux[j] = aux_stage[j]
+            for i in range(3):
+                for j in range(6):
+                    frames_first[i, j] = frames[i, j]
+        if stage < 3:
+            h = dt if stage == 2 else 0.5 * dt
+            for j in range(N_STATE):
+                tmp[j] = state[j] + h * dk[j]
     for j in range(N_STATE):
-        tmp[j] = state[j] + 0.5 * dt * k2[j]
-    plant_derivative_kernel(p, bp, tmp, command, frames, scratch, k3, aux_stage)
-    for j in range(N_STATE):
-        tmp[j] = state[j] + dt * k3[j]
-    plant_derivative_kernel(p, bp, tmp, command, frames, scratch, k4, aux_stage)
-    for j in range(N_STATE):
-        out[j] = state[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        out[j] = state[j] + dt / 6.0 * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _open_loop_kernel(p, bp, state0, commands, dt, states):
-    work = np.empty((6, N_STATE))
+    slopes = np.empty((4, N_STATE))
+    stage_state = np.empty(N_STATE)
+    slope = np.empty(N_STATE)
     frames = np.empty((3, 6))
+    along_e = np.empty(3)
+    drive = np.empty(3)
+    friction = np.empty(3)
+    motion = np.empty(6)
+    aux_stage = np.empty(N_AUX)
     frames_first = np.empty((3, 6))
-    scratch = np.empty(15)
     aux = np.empty(N_AUX)
-    states[0, :] = state0
+    state = np.empty(N_STATE)
+    new_state = np.empty(N_STATE)
+    command = np.empty(3)
+    for j in range(N_STATE):
+        state[j] = state0[j]
+        states[0, j] = state0[j]
     for n in range(commands.shape[0]):
+        for i in range(3):
+            command[i] = commands[n, i]
         rk4_step_kernel(
             p,
             bp,
-            states[n],
-            commands[n],
+            state,
+            command,
             dt,
-            work,
+            slopes,
+            stage_state,
+            slope,
             frames,
+            along_e,
+            drive,
+            friction,
+            motion,
+            aux_stage,
             frames_first,
-            scratch,
             aux,
-            states[n + 1],
+            new_state,
         )
+        for j in range(N_STATE):
+            state[j] = new_state[j]
+            states[n + 1, j] = new_state[j]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, rec, summ):
     """Simulate one lane.
 
     ref: Shape (n_steps + 1, 9) (pose, velocity, accel); rec: Shape (K, N_REC), written row by row;
     summ: Shape (N_SUMMARY,), written.
     """
-    work = np.empty((6, N_STATE))
+    slopes = np.empty((4, N_STATE))
+    stage_state = np.empty(N_STATE)
+    slope = np.empty(N_STATE)
     frames = np.empty((3, 6))
+    along_e = np.empty(3)
+    drive_buf = np.empty(3)
+    friction = np.empty(3)
+    motion = np.empty(6)
+    aux_stage = np.empty(N_AUX)
     frames_first = np.empty((3, 6))
-    scratch = np.empty(15)
-    cscratch = np.empty(12)
     aux = np.empty(N_AUX)
+    # Controller inputs and scratch as whole arrays (no slices in the loop, see rk4_step_kernel).
+    pose = np.empty(3)
+    twist = np.empty(3)
+    ref_pose = np.empty(3)
+    ref_vel = np.empty(3)
+    ref_acc = np.empty(3)
+    r_des = np.empty(3)
+    r_def = np.empty(3)
+    forces = np.empty(6)
     memory = np.zeros(N_CONTROL_STATE)
     cout = np.empty(N_CONTROL_OUT)
     r_obs = np.zeros(3)
@@ -227,25 +300,49 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
             summ[SM_MAX_ORI] = abs(oerr)
         if n == n_steps:
             break
+        for j in range(3):
+            pose[j] = state[S_X + j]
+            twist[j] = state[S_VX + j]
+            ref_pose[j] = ref[n, j]
+            ref_vel[j] = ref[n, 3 + j]
+            ref_acc[j] = ref[n, 6 + j]
         controller_step_kernel(
             cp,
             mp,
             memory,
             dt,
-            state[S_X : S_Q3 + 1],
-            state[S_VX : S_W + 1],
-            ref[n, 0:3],
-            ref[n, 3:6],
-            ref[n, 6:9],
+            pose,
+            twist,
+            ref_pose,
+            ref_vel,
+            ref_acc,
             r_obs,
             frames,
-            cscratch,
+            r_des,
+            r_def,
+            forces,
             cout,
         )
         for i in range(3):
             command[i] = cout[O_DRIVE + i]
         rk4_step_kernel(
-            p, bp, state, command, dt, work, frames, frames_first, scratch, aux, new_state
+            p,
+            bp,
+            state,
+            command,
+            dt,
+            slopes,
+            stage_state,
+            slope,
+            frames,
+            along_e,
+            drive_buf,
+            friction,
+            motion,
+            aux_stage,
+            frames_first,
+            aux,
+            new_state,
         )
         finite = True
         for j in range(N_STATE):
@@ -324,7 +421,7 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
     summ[SM_STOPPED] = 1.0 if stopped else 0.0
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def _run_lanes_parallel(meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ):
     for k in prange(meta.shape[0]):
         r0 = meta[k, L_REF_OFFSET]
@@ -346,7 +443,7 @@ def _run_lanes_parallel(meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec
         )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _run_lanes_serial(meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ):
     for k in range(meta.shape[0]):
         r0 = meta[k, L_REF_OFFSET]

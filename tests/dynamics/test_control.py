@@ -113,7 +113,9 @@ def _step(spec: ControllerSpec, pose, twist, ref_pose, ref_vel, ref_acc, r_obs, 
         1e-3,
         *args,
         np.empty((3, 6)),
-        np.empty(12),
+        np.empty(3),
+        np.empty(3),
+        np.empty(6),
         out,
     )
     return out, memory
@@ -188,7 +190,9 @@ def test_kernel_matches_python_twin() -> None:
             np.array([0.2, 0.1, 0.0]),
             np.array([0.3, -0.1, 0.2]),
             np.empty((3, 6)),
-            np.empty(12),
+            np.empty(3),
+            np.empty(3),
+            np.empty(6),
             out,
         )
         outs.append(np.concatenate([out, memory]))
