@@ -355,12 +355,10 @@ def test_real_plan_edges_lie_on_the_plans_spline(real_plan):
     assert all(e["trajectory"]["degree"] == spline["degree"] for e in order["edges"])
     cps = np.array([[c["x"], c["y"]] for c in spline["controlPoints"]])
     w = np.array([c["weight"] for c in spline["controlPoints"]])
-    whole = np.array(
-        [
-            de_boor_rational(spline["knotVector"], cps, w, spline["degree"], u)
-            for u in np.linspace(0, 1, 20_000)
-        ]
-    )
+    # The whole curve by scipy in homogeneous coordinates (agreement with de Boor is tested above).
+    hom = BSpline(np.array(spline["knotVector"]), np.c_[cps * w[:, None], w], spline["degree"])
+    h = hom(np.linspace(0, 1, 20_000))
+    whole = h[:, :2] / h[:, 2:3]
     pieces = np.vstack([edge_curve(e, n=200) for e in order["edges"]])
     # The pieces are the plan's own curve ...
     assert distance_to_polyline(pieces, whole).max() < 1e-4
