@@ -120,7 +120,10 @@ def _image_channels(path: Path, limits: MapLimits) -> tuple[np.ndarray, np.ndarr
             img.load()
             if img.mode == "P":
                 img = img.convert("RGBA" if "transparency" in img.info else "RGB")
-            if img.mode in ("I;16", "I;16B", "I;16L", "I"):
+            if img.mode.startswith("I;16"):
+                return np.asarray(img, dtype=np.float64) / 65535.0, None
+            if img.mode == "I":
+                # 32-bit integer images carry no maxval: 16-bit range if any value needs it.
                 grey = np.asarray(img, dtype=np.float64)
                 scale = 65535.0 if grey.max(initial=0) > 255 else 255.0
                 return np.clip(grey / scale, 0.0, 1.0), None

@@ -533,3 +533,38 @@ def test_valid_random_maps_round_trip_and_match_the_schema(boxes, marker_xy) -> 
         again = map_from_json_bytes(text.encode())
         assert map_content_hash(again) == map_content_hash(m)
         assert again.free_space.equals(m.free_space)
+
+
+def _png_map(tmp_path: Path, pixels: np.ndarray, ros_mode: str = "trinary") -> Path:
+    Image.fromarray(pixels).save(tmp_path / "p.png")  # mode from the array: LA, RGB, I;16
+    (tmp_path / "p.yaml").write_text(
+        f"image: p.png\nmode: {ros_mode}\nresolution: 1.0\norigin: [0, 0, 0]\nnegate: 0\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    )
+    return tmp_path / "p.yaml"
+
+
+def test_png_alpha_follows_nav2(tmp_path: Path) -> None:
+    # Grey 254: opaque, and fully transparent. Trinary averages opacity in as a 4th channel:
+    # shade = (3·254 + 0)/4/255 = 0.747 → occ 0.253 → unknown; scale mode: transparent → unknown.
+    pixels = np.array([[[254, 255], [254, 0]]], dtype=np.uint8)
+    for ros_mode in ("trinary", "scale"):
+        grid, _ = load_ros_grid(_png_map(tmp_path, pixels, ros_mode))
+        np.testing.assert_array_equal(grid.free, [[True, False]])
+        np.testing.assert_array_equal(grid.occupied, [[False, False]])
+
+
+def test_png_rgb_shade_is_the_channel_mean(tmp_path: Path) -> None:
+    # (255, 255, 0): shade 2/3 → occ 1/3 → unknown; (255, 255, 240) → occ 0.0196 → free.
+    pixels = np.array([[[255, 255, 0], [255, 255, 240], [0, 0, 30]]], dtype=np.uint8)
+    grid, _ = load_ros_grid(_png_map(tmp_path, pixels))
+    np.testing.assert_array_equal(grid.free, [[False, True, False]])
+    np.testing.assert_array_equal(grid.occupied, [[False, False, True]])
+
+
+def test_16bit_png_uses_the_full_range(tmp_path: Path) -> None:
+    pixels = np.array([[255, 65535]], dtype=np.uint16)
+    grid, _ = load_ros_grid(_png_map(tmp_path, pixels))
+    # 255/65535 is nearly black (occupied); 65535 is white (free).
+    np.testing.assert_array_equal(grid.occupied, [[True, False]])
+    np.testing.assert_array_equal(grid.free, [[False, True]])
