@@ -568,3 +568,17 @@ def test_16bit_png_uses_the_full_range(tmp_path: Path) -> None:
     # 255/65535 is nearly black (occupied); 65535 is white (free).
     np.testing.assert_array_equal(grid.occupied, [[True, False]])
     np.testing.assert_array_equal(grid.free, [[False, True]])
+
+
+def test_ros_origin_yaw_rotates_about_the_lower_left_corner(tmp_path: Path) -> None:
+    pixels = np.array([[0, 0], [255, 0]], dtype=np.uint8)  # free: the lower-left pixel only
+    Image.fromarray(pixels).save(tmp_path / "y.png")
+    (tmp_path / "y.yaml").write_text(
+        f"image: y.png\nresolution: 1.0\norigin: [1.0, 2.0, {math.pi / 2}]\nnegate: 0\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    )
+    m = load_map(tmp_path / "y.yaml")
+    # The unit cell [1, 2] × [2, 3] turned 90° counter-clockwise about (1, 2).
+    assert shapely.equals_exact(
+        shapely.normalize(m.free_space), shapely.normalize(shapely.box(0.0, 2.0, 1.0, 3.0)), 1e-9
+    )
