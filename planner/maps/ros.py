@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from planner.maps.errors import MapFormatError
+from planner.maps.errors import MapError, MapFormatError
 from planner.maps.grid import OccupancyGrid, check_grid_size, map_from_grid
 from planner.maps.model import Map, MapLimits
 
@@ -132,6 +132,9 @@ def _image_channels(path: Path, limits: MapLimits) -> tuple[np.ndarray, np.ndarr
             if img.mode not in ("L", "LA", "RGB", "RGBA"):
                 img = img.convert("RGBA" if "A" in img.mode else "RGB")
             arr = np.asarray(img, dtype=np.float64) / 255.0
+    except MapError:
+        # check_grid_size's MapSizeError is a ValueError too: keep its class and message.
+        raise
     except (
         UnidentifiedImageError,
         OSError,
