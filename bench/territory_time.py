@@ -5,13 +5,15 @@ Prints wall times and ratios against baselines measured in the same run:
 - grid → polygons (run-length rectangles + one union) against the union of one box per free cell,
   on a 300 × 300 crop of the Nav2 map (the per-cell baseline is too slow for the whole map);
 - territory (exact polygon erosion, σ field) against a raster inflation of the same map with
-  scipy's Euclidean distance transform (what a costmap does; no exact geometry, no σ field).
+  scipy's Euclidean distance transform (what a costmap does; no exact geometry, no σ field);
+- σ(p) per point with vectorised sight-line tests against a per-pair Python loop.
 
 Run from the repository root: ``python bench/territory_time.py`` (needs ../shared for Nav2).
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -23,7 +25,7 @@ from scipy import ndimage
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dynamics import Vehicle  # noqa: E402
-from planner.ezone import territory  # noqa: E402
+from planner.ezone import localisation_error, territory  # noqa: E402
 from planner.maps import load_example, load_map, mask_to_polygons, polygons_to_mask  # noqa: E402
 from planner.maps.ros import load_ros_grid  # noqa: E402
 
@@ -98,6 +100,37 @@ def bench_example() -> None:
     )
 
 
+def bench_sigma() -> None:
+    """σ(p) throughput: vectorised sight lines vs a per-pair Python loop (same run, subset)."""
+    m = load_example()
+    rng = np.random.default_rng(0)
+    pts = rng.uniform((0.0, 0.0), (60.0, 40.0), size=(20_000, 2))
+    t_vec, _ = best_of(lambda: localisation_error(m, pts), 2)
+    few = pts[:300]
+    obstacles = shapely.union_all(m.obstacles)
+    shapely.prepare(obstacles)
+
+    def loop() -> int:
+        seen = 0
+        for p in few:
+            for k in m.markers:
+                d = math.hypot(k.x_m - p[0], k.y_m - p[1])
+                if 1e-9 < d <= m.sensor.max_range_m:
+                    seg = shapely.LineString([p, (k.x_m, k.y_m)])
+                    inner = shapely.intersection(seg, obstacles)
+                    seen += m.boundary.covers(seg) and inner.length < 1e-7
+        return seen
+
+    t_loop, _ = best_of(loop, 1)
+    per_vec = t_vec / len(pts)
+    per_loop = t_loop / len(few)
+    print(
+        f"σ(p) on the example map: {per_vec * 1e6:.1f} µs/point vectorised ({len(pts)} points), "
+        f"{per_loop * 1e6:.0f} µs/point per-pair loop (ratio {per_loop / per_vec:.0f}x)"
+    )
+
+
 if __name__ == "__main__":
     bench_nav2()
     bench_example()
+    bench_sigma()
