@@ -419,6 +419,24 @@ def test_any_ros_bytes_give_map_or_map_error(tmp_path: Path, pgm: bytes, yaml_te
     raw = tmp_path / "y.yaml"
     raw.write_text("image: r.pgm\n" + yaml_text, encoding="utf-8")
     _map_or_map_error(load_map, raw)
+    (tmp_path / "r.png").write_bytes(b"\x89PNG\r\n\x1a\n" + pgm)
+    good.write_text(good.read_text().replace("m.pgm", "r.png"))
+    _map_or_map_error(load_map, good)
+
+
+@settings(
+    max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=st.binary(max_size=300), text=st.text(max_size=300))
+def test_any_scen_bytes_give_queries_or_map_error(tmp_path: Path, data: bytes, text: str) -> None:
+    for i, content in enumerate((data, ("version 1\n" + text).encode("utf-8", "replace"))):
+        path = tmp_path / f"q{i}.scen"
+        path.write_bytes(content)
+        try:
+            queries = load_scenarios(path)
+        except MapError:
+            continue
+        assert all(math.isfinite(q.start_xy_m[0] + q.goal_xy_m[1]) for q in queries)
 
 
 coord = st.one_of(st.floats(-1e3, 1e3), st.floats(allow_nan=True, allow_infinity=True))
