@@ -93,25 +93,26 @@ def test_random_batch_queries_lie_in_territory(client, hall) -> None:
         assert item["result"]["status"] != "invalid_query"
 
 
-def test_scenario_batch(client, shared_dir: Path) -> None:
-    mai = shared_dir / "maps" / "movingai"
+def test_scenario_batch(client) -> None:
+    # A 10 × 6 cell Moving AI map, all free, at 3 m a cell: a 30 m × 18 m hall.
+    grid = "type octile\nheight 6\nwidth 10\nmap\n" + "..........\n" * 6
     up = client.post(
-        "/v1/maps",
-        files={"file": ("w.map", (mai / "warehouse-10-20-10-2-1.map").read_bytes())},
-        data={"cell_size_m": "3"},
+        "/v1/maps", files={"file": ("hall.map", grid.encode())}, data={"cell_size_m": "3"}
     )
     assert up.status_code == 201, up.text
-    text = (mai / "warehouse-10-20-10-2-1-random-1.scen").read_text()
-    body = {
-        "maps": [up.json()["id"]],
-        "scenario": {"text": text, "cell_size_m": 3.0, "limit": 2},
-    }
+    scen = "version 1\n0\thall.map\t10\t6\t1\t1\t8\t4\t7.5\n0\thall.map\t10\t6\t8\t1\t1\t4\t7.5\n"
+    body = {"maps": [up.json()["id"]], "scenario": {"text": scen, "cell_size_m": 3.0}}
     r = client.post("/v1/batches", json=body)
     assert r.status_code == 202, r.text
     assert r.json()["counts"]["total"] == 2
-    status = wait_done(client, r.json()["id"], timeout_s=300)
+    status = wait_done(client, r.json()["id"])
     assert status["status"] == "done"
-    assert status["counts"]["done"] + status["counts"]["failed"] == 2
+    items = results_by_seq(client, r.json()["id"])
+    # Cell (column c, row r), row 0 at the top, is the point ((c + ½)·3, (6 − r − ½)·3) m.
+    assert items[0]["query"]["start"] == {"x": 4.5, "y": 13.5, "yaw": 0.0}
+    assert items[0]["query"]["goal"] == {"x": 25.5, "y": 4.5, "yaw": 0.0}
+    assert items[1]["query"]["start"] == {"x": 25.5, "y": 13.5, "yaw": 0.0}
+    assert all(items[i]["result"]["status"] == "ok" for i in (0, 1))
 
 
 def test_cancel_keeps_finished_items(client, hall) -> None:
