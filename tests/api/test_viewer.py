@@ -8,6 +8,7 @@ Skips cleanly when chromium or playwright is absent.
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -34,6 +35,27 @@ CHROMIUM_ARGS = [
     "--no-first-run",
 ]
 REPO = Path(__file__).resolve().parents[2]
+ROOM_GEOJSON = {
+    "type": "FeatureCollection",
+    "features": [
+        {
+            "type": "Feature",
+            "properties": {"role": "boundary", "name": "room"},
+            "geometry": {
+                "type": "Polygon",
+                "coordinates": [[[0, 0], [12, 0], [12, 8], [0, 8], [0, 0]]],
+            },
+        },
+        {
+            "type": "Feature",
+            "properties": {"role": "obstacle"},
+            "geometry": {
+                "type": "Polygon",
+                "coordinates": [[[5, 3], [7, 3], [7, 5], [5, 5], [5, 3]]],
+            },
+        },
+    ],
+}
 
 
 def _free_port() -> int:
@@ -178,6 +200,21 @@ def test_plan_by_clicking_draws_the_path(server, tmp_path):
             shot = os.environ.get("OMNIPLAN_VIEWER_SCREENSHOT")
             if shot:
                 page.screenshot(path=shot, full_page=True)
+
+            # Upload a small map of our own through the file input: it becomes the chosen map.
+            upload = tmp_path / "room.geojson"
+            upload.write_text(json.dumps(ROOM_GEOJSON))
+            before = page.locator("body").get_attribute("data-map-ready")
+            page.set_input_files("#map-upload", str(upload))
+            page.wait_for_function(
+                "b => document.body.dataset.mapReady && document.body.dataset.mapReady !== b",
+                arg=before,
+                timeout=120_000,
+            )
+            assert page.locator("#map-select option").count() == 2
+            assert page.locator("#layer-obstacles path.obstacle").count() == 1
+            assert page.locator("#layer-territory path.territory").count() >= 1
+            assert page.locator("#chosen-path").count() == 0
             assert errors == []
         finally:
             browser.close()
