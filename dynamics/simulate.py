@@ -571,8 +571,11 @@ class LaneResult:
     diverged: bool
 
     def summary(self) -> dict[str, Any]:
-        """JSON-ready summary; includes the ``simulate --json`` keys of DESIGN §5."""
-        return {
+        """JSON-ready summary; includes the ``simulate --json`` keys of DESIGN §5.
+
+        A figure that does not exist (no cycle ran, no event happened) is ``None``, never NaN.
+        """
+        out = {
             "rms_position_error_m": self.rms_position_error_m,
             "max_position_error_m": self.max_position_error_m,
             "max_position_error_time_s": self.max_position_error_time_s,
@@ -593,6 +596,9 @@ class LaneResult:
             "duration_s": self.steps * self.dt_s,
             "completed": self.completed,
             "diverged": self.diverged,
+        }
+        return {
+            k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in out.items()
         }
 
 

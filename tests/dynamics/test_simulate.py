@@ -161,6 +161,18 @@ def test_traction_saturation_is_timed() -> None:
     assert res.slipping.any()
 
 
+def test_a_run_that_overflows_is_flagged_and_its_summary_has_no_nan() -> None:
+    n = 50
+    acc = np.zeros((n + 1, 3))
+    acc[10:, :2] = (1e308, -1e308)
+    ref = Reference(DT, np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), acc)
+    plant = Plant(Vehicle(mu=None, motor_force_max_n=1e308), None)
+    (res,) = simulate([Lane(ref, ControllerSpec("feedforward"), plant)])
+    assert res.diverged and not res.completed and res.steps == 10
+    text = json.dumps(res.summary(), allow_nan=False)
+    assert '"diverged": true' in text
+
+
 @pytest.mark.parametrize(
     ("call", "match"),
     [
