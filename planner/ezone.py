@@ -214,8 +214,8 @@ class Territory:
     """
 
     geometry: shapely.Polygon | shapely.MultiPolygon
-    ezone: shapely.Geometry
-    ezone_localisation: shapely.Geometry
+    ezone: shapely.Polygon | shapely.MultiPolygon
+    ezone_localisation: shapely.Polygon | shapely.MultiPolygon
     obstacles: shapely.Geometry
     boundary: shapely.Polygon
     swept_radius_m: float
@@ -408,11 +408,11 @@ def territory(
             m, eroding, radius + radius_extra, settings, sigma_grid
         )
     geometry = _as_polygonal(geometry)
-    ezone = shapely.difference(m.boundary, geometry)
+    ezone = _as_polygonal(shapely.difference(m.boundary, geometry))
     return Territory(
         geometry=geometry,
         ezone=ezone,
-        ezone_localisation=ezone_loc,
+        ezone_localisation=_as_polygonal(ezone_loc),
         obstacles=obstacles,
         boundary=m.boundary,
         swept_radius_m=radius,

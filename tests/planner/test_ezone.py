@@ -346,3 +346,10 @@ def test_narrowest_passage_of_a_strip_between_two_holes() -> None:
         [[(2, 2), (9, 2), (9, 10), (2, 10)], [(9.4, 2), (18, 2), (18, 10), (9.4, 10)]],
     )
     assert _narrowest_passage(hall) == pytest.approx(0.4, abs=0.012)
+
+
+def test_territory_parts_are_polygonal() -> None:
+    t = example_territory()
+    for geom in (t.geometry, t.ezone, t.ezone_localisation):
+        assert isinstance(geom, shapely.Polygon | shapely.MultiPolygon)
+        assert geom.is_valid
