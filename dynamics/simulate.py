@@ -706,8 +706,8 @@ def simulate(
     dts = np.array([lane.reference.dt_s for lane in lanes], dtype=float)
     rec = np.zeros((rec_off, N_REC))
     summ = np.zeros((n_lanes, N_SUMMARY))
-    run = _run_lanes_parallel if (parallel if parallel is not None else n_lanes > 1) else None
-    run = run or _run_lanes_serial
+    threads = n_lanes > 1 if parallel is None else bool(parallel)
+    run = _run_lanes_parallel if threads else _run_lanes_serial
     run(meta, refs, vp, bp, cp, mp, dts, record_every, bool(stop_on_rollover), rec, summ)
     return [
         _result(
