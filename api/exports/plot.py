@@ -1,4 +1,5 @@
-"""PNG plot of a plan: the map view (territory, candidates, path coloured by speed) and v(s).
+"""PNG plot of a plan: the map view (territory, candidates, path coloured by speed), v(s) and the
+nominal min F_z(t) against F_safe.
 
 matplotlib is imported only when a plot is drawn (it is slow to import and most requests never
 need it), and only through its object API on the Agg canvas, so no global pyplot state is touched
@@ -14,6 +15,7 @@ import numpy as np
 import shapely
 from shapely.geometry import shape
 
+from api.exports.forces import plan_vertical_forces
 from api.exports.samples import ExportError, path_samples
 
 # Fill colours by GeoJSON ``properties.role``; roles not listed are drawn as the territory.
@@ -85,9 +87,10 @@ def plan_to_png(
 
     fig = Figure(figsize=(width_px / dpi, height_px / dpi), dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
-    grid = fig.add_gridspec(1, 2, width_ratios=(3, 2))
-    ax_map = fig.add_subplot(grid[0, 0])
+    grid = fig.add_gridspec(2, 2, width_ratios=(3, 2))
+    ax_map = fig.add_subplot(grid[:, 0])
     ax_v = fig.add_subplot(grid[0, 1])
+    ax_f = fig.add_subplot(grid[1, 1])
 
     if territory is not None:
         for role, geometry in _geometries(territory):
@@ -136,6 +139,28 @@ def plan_to_png(
     ax_v.set_title("speed profile v(s)")
     ax_v.grid(True, alpha=0.3)
     ax_v.set_ylim(bottom=0.0)
+
+    forces = plan_vertical_forces(plan)
+    ax_f.plot(
+        forces["t_s"],
+        forces["min_vertical_force_n_series"],
+        color="#a05a2c",
+        label="nominal min F_z",
+    )
+    ax_f.axhline(forces["f_safe_n"], color="#b00020", linestyle="--", linewidth=1.0, label="F_safe")
+    if forces["verified_min_vertical_force_n"] is not None:
+        ax_f.axhline(
+            forces["verified_min_vertical_force_n"],
+            color="#555555",
+            linestyle=":",
+            linewidth=1.0,
+            label="verified min",
+        )
+    ax_f.set_xlabel("time t (s)")
+    ax_f.set_ylabel("min F_z (N)")
+    ax_f.set_ylim(bottom=0.0)
+    ax_f.grid(True, alpha=0.3)
+    ax_f.legend(loc="lower right", fontsize="small")
 
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=dpi)
