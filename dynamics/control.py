@@ -103,7 +103,9 @@ _GAIN_FIELDS = tuple(PRESETS["tuned"])
 class ControllerSpec:
     """A controller: its kind, preset, approximate model and gains.
 
-    Gains left ``None`` take the value of ``preset``; give any of them to override it.
+    Gains left ``None`` take the value of ``preset``; give any of them to override it. Gains are
+    resolved at construction, so ``dataclasses.replace(spec, preset=...)`` keeps the old gains:
+    build a new spec (or ``ControllerSpec.preset(...)``) to switch presets.
 
     Attributes:
         kind: ``feedforward`` (eq. (1) of the model at the nominal acceleration, no feedback; for

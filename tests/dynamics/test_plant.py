@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dynamics import Burden, Plant, Vehicle, open_loop, realized_motion
 from dynamics.plant import (
@@ -87,6 +89,44 @@ def test_no_slip_below_the_limit_is_eq2() -> None:
     np.testing.assert_allclose(d.state_dot[3:6], r.accel, rtol=1e-13)
     np.testing.assert_allclose(d.vertical, r.vertical, rtol=1e-13)
     np.testing.assert_allclose(d.state_dot[0:3], [0.2, -0.1, 0.4])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    q3=st.floats(-4, 4),
+    twist=st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(-2, 2)),
+    command=st.tuples(*(st.floats(-1500, 1500),) * 3),
+    offset=st.tuples(st.floats(-0.4, 0.4), st.floats(-0.4, 0.4)),
+    burden_v=st.tuples(st.floats(-1, 1), st.floats(-1, 1)),
+    mu=st.floats(0.2, 1.0),
+    wheel=st.integers(0, 2),
+)
+def test_newton_and_traction_hold_for_any_state(q3, twist, command, offset, burden_v, mu, wheel):
+    """Whatever the state: the friction never exceeds μ F_z; unsaturated wheels exert the
+    (motor-clipped) command; vehicle and burden together accelerate by the floor forces only
+    (drive along f_i and drag), and the yaw follows the moments of drive and spring forces."""
+    v = Vehicle(mu=mu)
+    plant = Plant(v, Burden(wheel=wheel))
+    s = plant.initial_state((0.5, -0.3, q3), twist)
+    s[S_BX : S_BY + 1] += offset
+    s[S_BVX:] = burden_v
+    d = plant.derivative(s, command)
+    assert np.all(np.abs(d.drive) <= mu * np.maximum(d.vertical, 0.0) * (1 + 1e-9) + 1e-9)
+    clipped = np.clip(command, -v.motor_force_max_n, v.motor_force_max_n)
+    free = ~d.slipping
+    np.testing.assert_allclose(d.drive[free], clipped[free], rtol=1e-9, atol=1e-6)
+    ang = q3 + np.array([0.0, 2.0, 4.0]) * math.pi / 3.0
+    f = np.column_stack([-np.sin(ang), np.cos(ang)])
+    floor = d.drive @ f - 5.0 * np.asarray(burden_v)
+    total = v.total_mass_kg * d.state_dot[3:5] + 15.0 * d.state_dot[8:10]
+    np.testing.assert_allclose(total, floor, rtol=1e-9, atol=1e-7 * (1 + np.abs(floor).max()))
+    # Yaw: moments about S of the drive forces and of the spring's pull at the wheel.
+    spring_on_vehicle = -15.0 * d.state_dot[8:10] - 5.0 * np.asarray(burden_v)
+    arms = np.array([_wheel_point(v, s, i) - s[:2] for i in range(3)])
+    forces = d.drive[:, None] * f
+    forces[wheel] += spring_on_vehicle
+    moment = np.sum(arms[:, 0] * forces[:, 1] - arms[:, 1] * forces[:, 0])
+    assert v.inertia_body[2, 2] * d.state_dot[5] == pytest.approx(moment, rel=1e-9, abs=1e-7)
 
 
 def test_motor_limit_clips_the_command() -> None:
