@@ -22,7 +22,6 @@ that the conventional unknown grey (205, as map_saver writes it) would load as f
 from __future__ import annotations
 
 import math
-import re
 import reprlib
 import warnings
 from pathlib import Path
@@ -31,14 +30,13 @@ from typing import Any
 import numpy as np
 import yaml
 
-from planner.maps.errors import MapError, MapFormatError
+from planner.maps.errors import MapError, MapFormatError, MapSizeError
 from planner.maps.grid import OccupancyGrid, check_grid_size, map_from_grid
 from planner.maps.model import Map, MapLimits
 
 #: The grey map_saver writes for unknown cells.
 UNKNOWN_PIXEL = 205
 _MODES = ("trinary", "scale", "raw")
-_PNM_TOKEN = re.compile(rb"\s*(#[^\n]*\n\s*)*([^\s#]+)")
 
 
 def _short(value: Any) -> str:
@@ -47,13 +45,8 @@ def _short(value: Any) -> str:
     return reprlib.repr(value)[:40]
 
 
-def parse_pgm(data: bytes, limits: MapLimits | None = None) -> np.ndarray:
-    """Grey values of a binary (P5) or plain (P2) PGM, scaled to [0, 1]. Shape (H, W), row 0 top.
-
-    Raises:
-        MapFormatError: other PNM variants, bad headers, truncated data.
-    """
-    limits = limits or MapLimits()
+def _check_pnm_variant(data: bytes) -> None:
+    """Only greyscale PGM (P5 binary, P2 plain) is a ROS map image among the PNM variants."""
     magic = data[:2]
     if magic not in (b"P5", b"P2"):
         variant = magic.decode("latin-1", "replace") if magic[:1] == b"P" else "not a PNM"
@@ -61,93 +54,59 @@ def parse_pgm(data: bytes, limits: MapLimits | None = None) -> np.ndarray:
             f"unsupported PGM variant ({variant!r}); save the map as a P5 (binary) or P2 (plain) "
             "greyscale PGM, or as PNG"
         )
-    pos = 2
-    header = []
-    for _ in range(3):
-        match = _PNM_TOKEN.match(data, pos)
-        if not match:
-            raise MapFormatError("PGM header is truncated: need width, height and maxval")
-        header.append(match.group(2))
-        pos = match.end()
-    try:
-        width, height, maxval = (int(t) for t in header)
-    except ValueError:
-        raise MapFormatError(f"PGM header values must be integers, got {header!r}") from None
-    if width < 1 or height < 1 or not 1 <= maxval <= 65535:
-        raise MapFormatError(
-            f"PGM header has width {width}, height {height}, maxval {maxval}; need >= 1 and "
-            "maxval in 1..65535"
-        )
-    check_grid_size((height, width), limits)
-    count = width * height
-    if magic == b"P5":
-        if pos >= len(data) or not data[pos : pos + 1].isspace():
-            raise MapFormatError("PGM header must end with one whitespace byte before the pixels")
-        raster = data[pos + 1 :]
-        dtype = np.dtype(">u2") if maxval > 255 else np.dtype("u1")
-        need = count * dtype.itemsize
-        if len(raster) < need:
-            raise MapFormatError(
-                f"PGM is truncated: {len(raster)} of {need} pixel bytes present for "
-                f"{width} × {height}"
-            )
-        values = np.frombuffer(raster[:need], dtype=dtype).astype(np.float64)
-    else:
-        tokens = data[pos:].split()
-        if len(tokens) < count:
-            raise MapFormatError(f"plain PGM is truncated: {len(tokens)} of {count} pixels present")
-        try:
-            values = np.array([int(t) for t in tokens[:count]], dtype=np.float64)
-        except ValueError:
-            raise MapFormatError("plain PGM pixels must be integers") from None
-    if values.max(initial=0) > maxval:
-        raise MapFormatError(f"PGM pixel values exceed maxval {maxval}")
-    return (values / maxval).reshape(height, width)
 
 
-def _image_channels(path: Path, limits: MapLimits) -> tuple[np.ndarray, np.ndarray | None]:
-    """(mean colour shade in [0, 1] Shape (H, W), alpha opacity in [0, 1] or None)."""
-    data = _read_bytes(path)
-    if path.suffix.lower() == ".pgm" or data[:2] in (b"P5", b"P2"):
-        return parse_pgm(data, limits), None
+def decode_image(
+    data: bytes, name: str, limits: MapLimits | None = None, is_pgm: bool = False
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Decode a map image with Pillow: (colour shade in [0, 1] Shape (H, W), alpha opacity in
+    [0, 1] Shape (H, W) or None). The size limit is checked from the header before decoding.
+
+    Raises:
+        MapFormatError: unsupported PNM variants, undecodable or truncated images.
+    """
     from io import BytesIO
 
     from PIL import Image, UnidentifiedImageError
 
+    limits = limits or MapLimits()
+    is_pgm = is_pgm or data[:1] == b"P"
+    if is_pgm:
+        _check_pnm_variant(data)
     try:
         with Image.open(BytesIO(data)) as img:
             check_grid_size((img.height, img.width), limits)
             img.load()
             if img.mode == "P":
                 img = img.convert("RGBA" if "transparency" in img.info else "RGB")
-            if img.mode.startswith("I;16"):
+            if img.mode.startswith("I;16") or (img.mode == "I" and is_pgm):
+                # Pillow scales 16-bit PGM (any maxval > 255) and PNG to the full 16-bit range.
                 return np.asarray(img, dtype=np.float64) / 65535.0, None
             if img.mode == "I":
                 # 32-bit integer images carry no maxval: 16-bit range if any value needs it.
                 grey = np.asarray(img, dtype=np.float64)
                 scale = 65535.0 if grey.max(initial=0) > 255 else 255.0
                 return np.clip(grey / scale, 0.0, 1.0), None
-            if img.mode == "1":
-                return np.asarray(img.convert("L"), dtype=np.float64) / 255.0, None
             if img.mode not in ("L", "LA", "RGB", "RGBA"):
                 img = img.convert("RGBA" if "A" in img.mode else "RGB")
             arr = np.asarray(img, dtype=np.float64) / 255.0
     except MapError:
         # check_grid_size's MapSizeError is a ValueError too: keep its class and message.
         raise
-    except (
-        UnidentifiedImageError,
-        OSError,
-        SyntaxError,
-        ValueError,
-        Image.DecompressionBombError,
-    ) as exc:
-        raise MapFormatError(f"cannot decode map image {path.name!r}: {exc}") from None
+    except Image.DecompressionBombError as exc:
+        raise MapSizeError(f"map image {name!r} is too large: {exc}") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+        raise MapFormatError(f"cannot decode map image {name!r}: {exc}") from None
     if arr.ndim == 2:
         return arr, None
     colour = arr[..., :1] if arr.shape[2] in (1, 2) else arr[..., :3]
     alpha = arr[..., -1] if arr.shape[2] in (2, 4) else None
     return colour.mean(axis=2), alpha
+
+
+def _image_channels(path: Path, limits: MapLimits) -> tuple[np.ndarray, np.ndarray | None]:
+    data = _read_bytes(path)
+    return decode_image(data, path.name, limits, is_pgm=path.suffix.lower() == ".pgm")
 
 
 def _read_bytes(path: Path) -> bytes:

@@ -37,7 +37,7 @@ from planner.maps import (
     polygons_to_mask,
 )
 from planner.maps.movingai import load_movingai_grid, parse_movingai
-from planner.maps.ros import classify, load_ros_grid, parse_pgm
+from planner.maps.ros import classify, decode_image, load_ros_grid
 
 MOVINGAI = "maps/movingai/warehouse-10-20-10-2-1.map"
 SCEN = "maps/movingai/warehouse-10-20-10-2-1-random-1.scen"
@@ -187,10 +187,17 @@ def test_ros_origin_is_lower_left_pixel_and_row0_is_top(tmp_path: Path) -> None:
 
 
 def test_pgm_p2_and_16bit(tmp_path: Path) -> None:
+    # Plain P2 with maxval 4: 0 → black (occupied), 2 → mid grey (unknown), 4 → white (free).
     plain = b"P2\n# comment\n3 1\n4\n0 2 4\n"
-    np.testing.assert_allclose(parse_pgm(plain), [[0.0, 0.5, 1.0]])
+    shade, alpha = decode_image(plain, "p2.pgm")
+    assert alpha is None
+    np.testing.assert_allclose(shade, [[0.0, 0.5, 1.0]], atol=0.002)
+    # 16-bit binary P5.
     wide = b"P5 2 1 65535\n" + np.array([0, 65535], dtype=">u2").tobytes()
-    np.testing.assert_allclose(parse_pgm(wide), [[0.0, 1.0]])
+    np.testing.assert_allclose(decode_image(wide, "p5.pgm")[0], [[0.0, 1.0]])
+    grid, _ = load_ros_grid(_write_ros(tmp_path, plain))
+    np.testing.assert_array_equal(grid.occupied, [[True, False, False]])
+    np.testing.assert_array_equal(grid.free, [[False, False, True]])
 
 
 # --- exact grid <-> polygon round trips ------------------------------------------------------
@@ -600,3 +607,8 @@ def test_ros_origin_yaw_rotates_about_the_lower_left_corner(tmp_path: Path) -> N
     assert shapely.equals_exact(
         shapely.normalize(m.free_space), shapely.normalize(shapely.box(0.0, 2.0, 1.0, 3.0)), 1e-9
     )
+
+
+def test_huge_image_header_is_a_size_error() -> None:
+    with pytest.raises(MapSizeError):
+        decode_image(b"P5 20000 20000 255\n\x00\x01", "bomb.pgm")
