@@ -4,8 +4,12 @@
 #     docker compose -f docker/compose.yaml --profile postgres up --build
 name: omniplan
 
+# Every omniplan service builds (or reuses) the same image, so none of them tries to pull it.
 x-omniplan-image: &omniplan-image
   image: omniplan:latest
+  build:
+    context: ..
+    dockerfile: docker/Dockerfile
   user: "10001:10001"
   restart: unless-stopped
 
@@ -21,9 +25,6 @@ x-dask-worker: &dask-worker
 services:
   api:
     <<: *omniplan-image
-    build:
-      context: ..
-      dockerfile: docker/Dockerfile
     ports:
       - "8000:8000"
     environment:

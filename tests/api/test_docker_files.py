@@ -80,6 +80,8 @@ def test_api_healthcheck_and_non_root(compose):
         if name != "postgres":
             user = str(service.get("user", ""))
             assert user and user.split(":")[0] not in ("0", "root"), name
+            # Same image, buildable by each service: nothing pulls a local image from a registry.
+            assert service["image"] == api["image"] and service["build"] == api["build"], name
 
 
 def test_dockerfile_slim_non_root_healthcheck(dockerfile):
