@@ -128,6 +128,17 @@ def test_recording_and_summaries_agree() -> None:
     assert summary["rollover_time_s"] is None and summary["completed"] is True
 
 
+def test_drive_energy_is_the_kinetic_energy_gained() -> None:
+    """Work-energy theorem: accelerating from rest at a for T, the wheels deliver ½ m (a T)²
+    (the energy sums the power at the start of each cycle, hence the dt/T tolerance)."""
+    a, n = 1.5, 1000
+    ref = _piecewise_constant(np.array([[a * 0.6, a * 0.8, 0.0]]), n, q3=0.3)
+    (res,) = simulate([Lane(ref, ControllerSpec("feedforward"), Plant(Vehicle(), None))])
+    kinetic = 0.5 * 240.0 * (a * n * DT) ** 2
+    assert res.energy_j == pytest.approx(kinetic, rel=2 * DT / (n * DT))
+    assert np.all(res.power_w[1:] > 0.0)
+
+
 def test_lanes_are_independent_and_deterministic() -> None:
     lanes = [
         Lane(_circle(1200), ControllerSpec("rfpt6", model=Vehicle().scaled(0.8)), Plant()),
