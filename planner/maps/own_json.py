@@ -25,7 +25,7 @@ from typing import Any
 
 import shapely
 
-from planner.maps.errors import MapError, MapFormatError, MapGeometryError
+from planner.maps.errors import MapError, MapFormatError, MapGeometryError, MapSizeError
 from planner.maps.model import LocalisationSettings, Map, MapLimits, Marker, SensorModel
 
 FORMAT_NAME = "omniplan-map"
@@ -137,6 +137,25 @@ def _common(obj: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
+def _count_points(obj: Any, depth: int = 0) -> int:
+    """[x, y] points inside nested coordinate lists (a point: a list not holding lists)."""
+    if not isinstance(obj, list) or depth > 6:
+        return 0
+    if not obj or not isinstance(obj[0], list):
+        return 1
+    return sum(_count_points(item, depth + 1) for item in obj)
+
+
+def _check_vertex_budget(coordinate_lists: list[Any], limits: MapLimits) -> None:
+    # Counted before any polygon is built, so an oversize upload fails fast and small.
+    total = sum(_count_points(c) for c in coordinate_lists)
+    if total > limits.max_vertices:
+        raise MapSizeError(
+            f"map has {total} polygon vertices, over the limit of {limits.max_vertices}; "
+            "simplify it or raise MapLimits.max_vertices"
+        )
+
+
 def _own_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
     if obj.get("version", FORMAT_VERSION) != FORMAT_VERSION:
         raise MapFormatError(f"unsupported omniplan-map version {obj.get('version')!r}; use 1")
@@ -150,6 +169,7 @@ def _own_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
     markers = obj.get("markers", [])
     if not isinstance(obstacles, list) or not isinstance(markers, list):
         raise MapFormatError("'obstacles' and 'markers' must be lists")
+    _check_vertex_budget([obj["boundary"], *obstacles], limits)
     return Map(
         boundary=polygon_from_rings(obj["boundary"], "boundary"),
         obstacles=tuple(polygon_from_rings(o, f"obstacle {i}") for i, o in enumerate(obstacles)),
@@ -185,6 +205,14 @@ def _geojson_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
     features = obj.get("features")
     if not isinstance(features, list):
         raise MapFormatError("FeatureCollection needs a 'features' list")
+    _check_vertex_budget(
+        [
+            f["geometry"].get("coordinates")
+            for f in features
+            if isinstance(f, Mapping) and isinstance(f.get("geometry"), Mapping)
+        ],
+        limits,
+    )
     boundary = None
     obstacles: list[shapely.Polygon] = []
     markers: list[Marker] = []

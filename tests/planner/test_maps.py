@@ -612,3 +612,20 @@ def test_ros_origin_yaw_rotates_about_the_lower_left_corner(tmp_path: Path) -> N
 def test_huge_image_header_is_a_size_error() -> None:
     with pytest.raises(MapSizeError):
         decode_image(b"P5 20000 20000 255\n\x00\x01", "bomb.pgm")
+
+
+def test_vertex_limit_applies_to_geojson_before_building_polygons() -> None:
+    ring = [[math.cos(t), math.sin(t)] for t in np.linspace(0, 2 * math.pi, 300, endpoint=False)]
+    doc = {
+        "type": "FeatureCollection",
+        "features": [
+            {
+                "type": "Feature",
+                "properties": {"role": "boundary"},
+                "geometry": {"type": "Polygon", "coordinates": [ring]},
+            }
+        ],
+    }
+    with pytest.raises(MapSizeError):
+        map_from_dict(doc, limits=MapLimits(max_vertices=100))
+    assert len(map_from_dict(doc).boundary.exterior.coords) == 301
