@@ -72,6 +72,15 @@ def main() -> None:
     _time_steps(100, 1)  # compile (or load the cache) outside the timing
     compiled_s = _time_steps(args.steps, 3)
     compiled_rate = args.steps / compiled_s
+    # Lanes in parallel threads (wall time: this figure depends on how busy the machine is).
+    lanes = [_lane(args.steps)] * (os.cpu_count() or 1)
+    simulate(lanes[:2], record_every=100, parallel=True)
+    t0 = time.perf_counter()
+    simulate(lanes, record_every=100, parallel=True)
+    threaded_rate = len(lanes) * args.steps / (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    simulate(lanes, record_every=100, parallel=False)
+    serial_wall_rate = len(lanes) * args.steps / (time.perf_counter() - t0)
     env = dict(os.environ, NUMBA_DISABLE_JIT="1")
     out = subprocess.run(
         [sys.executable, __file__, "--child", "--python-steps", str(args.python_steps)],
@@ -83,10 +92,15 @@ def main() -> None:
     python_s = json.loads(out.stdout.strip().splitlines()[-1])["seconds"]
     python_rate = args.python_steps / python_s
     print(
-        f"compiled loop : {compiled_rate:12,.0f} steps/s/core  ({args.steps} steps, best of 3, CPU time)"
+        f"compiled loop : {compiled_rate:12,.0f} steps/s/core  "
+        f"({args.steps} steps, best of 3, CPU time)"
     )
     print(f"plain Python  : {python_rate:12,.0f} steps/s/core  ({args.python_steps} steps)")
     print(f"ratio         : {compiled_rate / python_rate:12,.0f}x")
+    print(
+        f"{len(lanes)} lanes, threads: {threaded_rate:12,.0f} steps/s in total vs "
+        f"{serial_wall_rate:,.0f} on one thread (wall time; {os.cpu_count()} shared cores)"
+    )
     print("goal          :    1,000,000 steps/s/core and >= 50x")
 
 
