@@ -1,0 +1,424 @@
+"""Run every benchmark and write ``bench/RESULTS.md``: the machine, then every figure as a ratio
+against a baseline measured in the same run, with the goal beside it and pass/miss stated.
+
+Each script runs in its own process (so one crash or timeout costs only its own figures) with a
+time limit. Figures come from ``RESULT {json}`` lines (``bench/_report.py``); for scripts that
+print prose only, a small extractor per script reads the figures out of their text. A script
+that is absent, fails, or prints no figure is listed as such — nothing is filled in by hand.
+
+Usage (from the repository root)::
+
+    python bench/run_all.py            # every benchmark, full sizes (several minutes)
+    python bench/run_all.py --quick    # smaller sizes, same figures
+    python bench/run_all.py --only sim_throughput,scaling --out /tmp/R.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import json
+import os
+import platform
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parent
+REPO = BENCH.parent
+sys.path.insert(0, str(BENCH))
+
+from _report import result  # noqa: E402
+
+Figure = dict
+Extractor = Callable[[str], list[Figure]]
+
+LIBRARIES = (
+    "numpy",
+    "scipy",
+    "numba",
+    "shapely",
+    "networkx",
+    "fastapi",
+    "uvicorn",
+    "pydantic",
+    "sqlalchemy",
+    "httpx",
+    "dask",
+    "distributed",
+    "psutil",
+    "scikit-image",
+    "skan",
+    "toppra",
+)
+
+
+def _silent_result(*args, **kwargs) -> Figure:
+    # _report.result prints the RESULT line; extractors only need the dict.
+    import contextlib
+    import io
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        return result(*args, **kwargs)
+
+
+def _num(text: str) -> float:
+    return float(text.replace(",", ""))
+
+
+def _sim_throughput(out: str) -> list[Figure]:
+    figs = []
+    comp = re.search(r"compiled loop\s*:\s*([\d,.]+) steps/s/core", out)
+    py = re.search(r"plain Python\s*:\s*([\d,.]+) steps/s/core", out)
+    if comp and py:
+        c, p = _num(comp.group(1)), _num(py.group(1))
+        figs.append(
+            _silent_result(
+                "simulation throughput, compiled loop vs plain Python",
+                c,
+                "steps/s/core",
+                baseline="same loop, NUMBA_DISABLE_JIT=1",
+                baseline_value=p,
+                goal=">= 50",
+            )
+        )
+        figs.append(
+            _silent_result(
+                "simulation throughput, absolute",
+                c,
+                "steps/s/core",
+                goal=">= 1000000",
+                note="an absolute goal, no baseline",
+            )
+        )
+    return figs
+
+
+def _profile_vs_toppra(out: str) -> list[Figure]:
+    figs = []
+    if "toppra is not installed" in out:
+        return [
+            _silent_result(
+                "speed profile vs toppra",
+                float("nan"),
+                "",
+                goal="<= 1.005",
+                note="not run: toppra absent (pip install toppra)",
+            )
+        ]
+    paths = re.search(r"paths: (\d+)", out)
+    n = paths.group(1) if paths else "?"
+    t = re.search(r"traversal time ours/toppra, dense-checked: median ([\d.]+), max ([\d.]+)", out)
+    if t:
+        figs.append(
+            _silent_result(
+                "traversal time ours / toppra (max over paths, dense-checked)",
+                _num(t.group(2)),
+                "ratio",
+                baseline="toppra, same paths and limits",
+                ratio=_num(t.group(2)),
+                goal="<= 1.005",
+                note=f"{n} paths; median {t.group(1)}",
+            )
+        )
+    w = re.search(r"wall time ours/toppra, dense-checked:\s*median ([\d.]+)", out)
+    if w:
+        figs.append(
+            _silent_result(
+                "profile wall time ours / toppra (median, dense-checked)",
+                _num(w.group(1)),
+                "ratio",
+                baseline="toppra seidel solver",
+                ratio=_num(w.group(1)),
+                goal="<= 0.5",
+                note=f"{n} paths",
+            )
+        )
+    return figs
+
+
+def _territory_time(out: str) -> list[Figure]:
+    figs = []
+    m = re.search(
+        r"nav2 warehouse 1006x1674: .*territory ([\d.]+) s .*raster EDT baseline ([\d.]+) s", out
+    )
+    if m:
+        figs.append(
+            _silent_result(
+                "territory, Nav2 warehouse",
+                _num(m.group(1)),
+                "s",
+                baseline="scipy EDT raster inflation (no sigma field)",
+                baseline_value=_num(m.group(2)),
+                note="no goal in DESIGN §7; reported",
+            )
+        )
+    m = re.search(r"example warehouse .*territory ([\d.]+) s .*without σ ([\d.]+) s", out)
+    if m:
+        figs.append(
+            _silent_result(
+                "territory, example map",
+                _num(m.group(1)),
+                "s",
+                baseline="scipy EDT raster inflation at 0.05 m (no sigma field)",
+                baseline_value=_num(m.group(2)),
+            )
+        )
+    return figs
+
+
+def _bench_exports(out: str) -> list[Figure]:
+    figs = []
+    base = re.search(r"baseline path_samples: ([\d.]+) ms", out)
+    for m in re.finditer(r"^(\S[^\n]*?)\s+([\d.]+) ms\s+×\s*([\d.]+) baseline", out, re.M):
+        figs.append(
+            _silent_result(
+                f"export {m.group(1).strip()}",
+                _num(m.group(2)) / 1e3,
+                "s",
+                baseline="parsing the plan's path samples",
+                baseline_value=_num(base.group(1)) / 1e3 if base else None,
+            )
+        )
+    return figs
+
+
+@dataclass(frozen=True)
+class Bench:
+    """One script: its arguments (full and ``--quick``), time limit and figure extractor."""
+
+    script: str
+    args: tuple[str, ...] = ()
+    quick_args: tuple[str, ...] = ()
+    timeout_s: float = 600.0
+    extract: Extractor | None = None
+    about: str = ""
+    env: dict[str, str] = field(default_factory=dict)
+
+
+BENCHES = (
+    Bench(
+        "sim_throughput.py",
+        quick_args=("--steps", "100000", "--python-steps", "1000"),
+        extract=_sim_throughput,
+        about="DESIGN §7 dynamics: plant + controller steps per second per core",
+    ),
+    Bench(
+        "profile_vs_toppra.py",
+        quick_args=("--paths", "20"),
+        extract=_profile_vs_toppra,
+        about="speed profile vs toppra on >= 20 generated paths",
+    ),
+    Bench(
+        "skeleton_vs_raster.py",
+        quick_args=("--queries", "10", "--repeats", "1"),
+        about="skeleton + weights vs skimage + skan on the example map and Nav2",
+    ),
+    Bench("skeleton_build.py", about="skeleton build time (routes engineer)"),
+    Bench("territory_time.py", extract=_territory_time, about="territory vs raster inflation"),
+    Bench("plan_latency.py", about="plan latency per stage, example map, cached"),
+    Bench("verification_ratio.py", about="verified time / lower bound; local vs uniform"),
+    Bench(
+        "scaling.py",
+        quick_args=("--quick",),
+        about="build and plan time vs map area and path length, fitted exponents",
+    ),
+    Bench(
+        "batch_throughput.py",
+        quick_args=("--quick",),
+        about="batch items/s with 1 and 2 workers: local processes and Dask LocalCluster",
+    ),
+    Bench(
+        "load_test.py",
+        quick_args=("--quick",),
+        about="HTTP load: 50 and 200 concurrent clients, loopback",
+    ),
+    Bench("bench_exports.py", extract=_bench_exports, about="export timings"),
+)
+
+
+def machine() -> dict[str, str]:
+    """CPU model, cores, OS, Python and library versions, git commit."""
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except AttributeError:
+        usable = os.cpu_count() or 0
+    versions = {}
+    for lib in LIBRARIES:
+        try:
+            versions[lib] = importlib.metadata.version(lib)
+        except importlib.metadata.PackageNotFoundError:
+            versions[lib] = "absent"
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True
+        ).stdout.strip()
+    except OSError:
+        commit = "unknown"
+    try:
+        load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    except OSError:
+        load = "unknown"
+    return {
+        "cpu": cpu,
+        "cores": f"{os.cpu_count()} logical, {usable} usable by this process",
+        "load average (1, 5, 15 min) at start": load,
+        "os": platform.platform(),
+        "python": platform.python_version(),
+        "commit": commit,
+        **{f"{k}": v for k, v in versions.items()},
+    }
+
+
+@dataclass
+class Outcome:
+    bench: Bench
+    status: str  # "ok", "absent", "failed (rc N)", "timeout"
+    seconds: float
+    figures: list[Figure]
+    output: str
+
+
+def run_one(bench: Bench, quick: bool) -> Outcome:
+    path = BENCH / bench.script
+    if not path.is_file():
+        return Outcome(bench, "absent", 0.0, [], "")
+    cmd = [sys.executable, str(path), *(bench.quick_args if quick else bench.args)]
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(
+            cmd,
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=bench.timeout_s,
+            env={**os.environ, **bench.env},
+        )
+    except subprocess.TimeoutExpired as exc:
+        out = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
+        return Outcome(bench, "timeout", bench.timeout_s, _figures(bench, out), out)
+    seconds = time.perf_counter() - t0
+    out = proc.stdout + (("\n[stderr]\n" + proc.stderr[-3000:]) if proc.returncode else "")
+    status = "ok" if proc.returncode == 0 else f"failed (rc {proc.returncode})"
+    return Outcome(bench, status, seconds, _figures(bench, proc.stdout), out)
+
+
+def _figures(bench: Bench, out: str) -> list[Figure]:
+    figs = []
+    for line in out.splitlines():
+        if line.startswith("RESULT "):
+            try:
+                figs.append(json.loads(line[7:]))
+            except json.JSONDecodeError:
+                continue
+    if not figs and bench.extract is not None:
+        figs = bench.extract(out)
+    return figs
+
+
+def _fmt(x: object) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, float):
+        if x != x:
+            return "n/a"
+        if x == 0 or 1e-3 <= abs(x) < 1e6:
+            return f"{x:.4g}"
+        return f"{x:.3e}"
+    return str(x)
+
+
+def render(info: dict[str, str], outcomes: list[Outcome], quick: bool, started: str) -> str:
+    lines = [
+        "# Benchmark results",
+        "",
+        f"Written by `python bench/run_all.py{' --quick' if quick else ''}` on {started}. Every "
+        "ratio is against a baseline measured in the same run on the same machine; the goal "
+        "applies to the ratio (to the value where there is no baseline). Nothing here is typed "
+        "in by hand: rerun the command to reproduce.",
+        "",
+        "## Machine",
+        "",
+        "| | |",
+        "|---|---|",
+        *[f"| {k} | {v} |" for k, v in info.items()],
+        "",
+        "## Figures",
+        "",
+        "| figure | value | unit | baseline | baseline value | ratio | goal | result |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    n_pass = n_miss = 0
+    for o in outcomes:
+        for f in o.figures:
+            verdict = {True: "**pass**", False: "**miss**", None: "reported"}[f.get("pass")]
+            n_pass += f.get("pass") is True
+            n_miss += f.get("pass") is False
+            note = f" ({f['note']})" if f.get("note") else ""
+            lines.append(
+                f"| {f['name']}{note} | {_fmt(f.get('value'))} | {f.get('unit', '')} | "
+                f"{f.get('baseline') or '—'} | {_fmt(f.get('baseline_value'))} | "
+                f"{_fmt(f.get('ratio'))} | {f.get('goal') or '—'} | {verdict} |"
+            )
+    lines += [
+        "",
+        f"{n_pass} goals met, {n_miss} missed.",
+        "",
+        "## Scripts",
+        "",
+        "| script | what | status | wall time (s) | figures |",
+        "|---|---|---|---|---|",
+    ]
+    for o in outcomes:
+        status = o.status
+        if o.status == "ok" and not o.figures:
+            status = "ok, but printed no figure the runner understands"
+        lines.append(
+            f"| `{o.bench.script}` | {o.bench.about} | {status} | {o.seconds:.1f} | "
+            f"{len(o.figures)} |"
+        )
+    lines += ["", "## Output of each script", ""]
+    for o in outcomes:
+        if o.status == "absent":
+            continue
+        text = "\n".join(ln for ln in o.output.splitlines() if not ln.startswith("RESULT "))
+        lines += [f"### `{o.bench.script}`", "", "```text", text.strip()[-6000:], "```", ""]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="smaller sizes, same figures")
+    parser.add_argument("--only", default="", help="comma-separated script stems to run")
+    parser.add_argument("--out", type=Path, default=BENCH / "RESULTS.md")
+    args = parser.parse_args()
+    only = {s.strip().removesuffix(".py") for s in args.only.split(",") if s.strip()}
+    started = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    info = machine()
+    outcomes = []
+    for bench in BENCHES:
+        if only and bench.script.removesuffix(".py") not in only:
+            continue
+        print(f"running {bench.script} ...", flush=True)
+        o = run_one(bench, args.quick)
+        print(f"  {o.status}, {o.seconds:.1f} s, {len(o.figures)} figures", flush=True)
+        outcomes.append(o)
+    args.out.write_text(render(info, outcomes, args.quick, started))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
