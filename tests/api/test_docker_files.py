@@ -123,3 +123,19 @@ def test_docker_compose_config_when_available():
         timeout=60,
     )
     assert result.returncode == 0, result.stderr
+
+
+def test_compose_against_the_compose_spec():
+    # An independent parser of the Compose Specification (typed: unknown keys, bad durations
+    # or conditions are refused). Merge keys are resolved by YAML first, as docker compose does.
+    compose_spec = pytest.importorskip("compose_spec")
+    import json
+
+    merged = yaml.safe_load((DOCKER_DIR / "compose.yaml").read_text())
+    spec = {k: v for k, v in merged.items() if not k.startswith("x-")}
+    parsed = compose_spec.PyCompose.from_json(json.dumps(spec))
+    assert len(parsed) == len(merged["services"])
+    broken = json.loads(json.dumps(spec))
+    broken["services"]["api"]["healthcheck"]["interval"] = "soon"
+    with pytest.raises(ValueError):
+        compose_spec.PyCompose.from_json(json.dumps(broken))
