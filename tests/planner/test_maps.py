@@ -629,3 +629,9 @@ def test_vertex_limit_applies_to_geojson_before_building_polygons() -> None:
     with pytest.raises(MapSizeError):
         map_from_dict(doc, limits=MapLimits(max_vertices=100))
     assert len(map_from_dict(doc).boundary.exterior.coords) == 301
+
+
+def test_marker_limit() -> None:
+    markers = [{"x_m": 1.0 + i * 0.01, "y_m": 1.0} for i in range(20)]
+    with pytest.raises(MapSizeError, match="max_markers"):
+        map_from_dict(own(square(0, 0, 10), markers=markers), limits=MapLimits(max_markers=10))
