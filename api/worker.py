@@ -230,18 +230,31 @@ def ingest_json(data: bytes) -> dict[str, Any]:
         return _error("map", str(exc))
 
 
+def safe_stem(filename: str | None, default: str = "upload") -> str:
+    """A client's file name reduced to a harmless stem: no directories, only [A-Za-z0-9_.-],
+    no leading dot, at most 100 characters."""
+    import re
+    from pathlib import PurePosixPath
+
+    stem = PurePosixPath((filename or "").replace("\\", "/")).stem
+    stem = re.sub(r"[^A-Za-z0-9_.\-]+", "_", stem).lstrip(".")[:100]
+    return stem or default
+
+
 def ingest_upload(
     files: dict[str, bytes],
     cell_size_m: float | None,
     name: str | None,
     unknown_is_free: bool,
+    stems: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """Parse uploaded map files (``{suffix: bytes}``) → storable record, or a map error.
 
     One of: ``.json``/``.geojson``; ``.map`` (Moving AI, needs ``cell_size_m``); ``.yaml`` with
     ``.pgm`` or ``.png`` (ROS map_server). Files are written to a private temporary directory
-    under fixed names, and a ROS YAML's ``image`` entry is rewritten to the uploaded image, so no
-    uploaded name ever reaches the file system.
+    under ``stems`` (``{suffix: safe_stem(...)}``, so the map keeps its file's name) and a ROS
+    YAML's ``image`` entry is rewritten to the uploaded image: no client-chosen path ever
+    reaches the file system.
     """
     import tempfile
     from dataclasses import replace
@@ -250,6 +263,11 @@ def ingest_upload(
     import yaml
 
     from planner.maps import MapError, load_map
+
+    stems = {k: safe_stem(v) for k, v in (stems or {}).items()}
+
+    def fname(suffix: str) -> str:
+        return stems.get(suffix, "upload") + suffix
 
     try:
         with tempfile.TemporaryDirectory(prefix="omniplan-upload-") as tmp:
@@ -264,15 +282,15 @@ def ingest_upload(
                     return _error("map", f"the ROS YAML is not valid YAML: {exc}")
                 if not isinstance(meta, dict):
                     return _error("map", "the ROS YAML must be a mapping with image, resolution…")
-                meta["image"] = "image" + images[0]
-                (d / ("image" + images[0])).write_bytes(files[images[0]])
-                path = d / "map.yaml"
+                meta["image"] = fname(images[0])
+                (d / fname(images[0])).write_bytes(files[images[0]])
+                path = d / fname(".yaml")
                 path.write_text(yaml.safe_dump(meta))
                 fmt = "ros"
             elif ".map" in files:
                 if cell_size_m is None:
                     return _error("map", "a Moving AI .map upload needs cell_size_m (metres)")
-                path = d / "upload.map"
+                path = d / fname(".map")
                 path.write_bytes(files[".map"])
                 fmt = "movingai"
             else:
@@ -283,7 +301,7 @@ def ingest_upload(
                         "upload a .json/.geojson map, a Moving AI .map with cell_size_m, "
                         "or a ROS .yaml with its .pgm/.png image",
                     )
-                path = d / ("upload" + suffix)
+                path = d / fname(suffix)
                 path.write_bytes(files[suffix])
                 fmt = suffix[1:]
             m = load_map(path, cell_size_m=cell_size_m, unknown_is_free=unknown_is_free)

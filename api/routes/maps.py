@@ -61,8 +61,11 @@ def _suffix(upload: UploadFile, allowed: tuple[str, ...]) -> str:
     )
 
 
-async def _read_upload(form: Any) -> tuple[dict[str, bytes], float | None, str | None, bool]:
+async def _read_upload(
+    form: Any,
+) -> tuple[dict[str, bytes], float | None, str | None, bool, dict[str, str]]:
     files: dict[str, bytes] = {}
+    stems: dict[str, str] = {}
     for field, allowed in (
         ("file", (".json", ".geojson", ".map")),
         ("yaml", (".yaml", ".yml")),
@@ -73,7 +76,9 @@ async def _read_upload(form: Any) -> tuple[dict[str, bytes], float | None, str |
             continue
         if not isinstance(value, UploadFile):
             raise map_problem(f"multipart field {field!r} must be a file")
-        files[_suffix(value, allowed)] = await value.read()
+        suffix = _suffix(value, allowed)
+        files[suffix] = await value.read()
+        stems[".yaml" if suffix == ".yml" else suffix] = worker.safe_stem(value.filename)
     if not files:
         raise map_problem("the multipart upload has no 'file' or 'yaml' + 'image' part")
     cell = form.get("cell_size_m")
@@ -89,7 +94,7 @@ async def _read_upload(form: Any) -> tuple[dict[str, bytes], float | None, str |
     if name is not None:
         name = str(name)[:200]
     unknown = str(form.get("unknown_is_free", "false")).lower() in ("1", "true", "yes", "on")
-    return files, cell_size_m, name, unknown
+    return files, cell_size_m, name, unknown, stems
 
 
 def _info(row: MapRow, qualification: dict[str, Any] | None = None) -> MapInfo:
@@ -140,11 +145,11 @@ async def create_map(request: Request, response: Response) -> MapCreated:
                 400, "the multipart body could not be parsed", kind="bad-multipart"
             ) from None
         try:
-            files, cell_size_m, name, unknown = await _read_upload(form)
+            files, cell_size_m, name, unknown, stems = await _read_upload(form)
         finally:
             await form.close()
         out = await run_with_deadline(
-            request, worker.ingest_upload, files, cell_size_m, name, unknown
+            request, worker.ingest_upload, files, cell_size_m, name, unknown, stems
         )
     else:
         raise ProblemError(

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import pytest
 from fastapi import APIRouter
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from api.problems import PROBLEM_MEDIA_TYPE
 from tests.api.conftest import make_client, square_map
@@ -349,3 +352,68 @@ def test_plan_deadline_gives_504(tmp_path: Path) -> None:
             c.post(f"/v1/maps/{hall}/plans", json={"start": START, "goal": GOAL}), 504
         )
         assert "deadline" in body["detail"]
+
+
+# ---- uploads of real third-party maps -----------------------------------------------------
+
+
+def test_ros_upload_matches_the_loader(client, shared_dir: Path) -> None:
+    from planner.maps import load_map, map_content_hash
+
+    ros = shared_dir / "maps" / "ros" / "turtlebot3"
+    r = client.post(
+        "/v1/maps",
+        files={
+            "yaml": ("map.yaml", (ros / "map.yaml").read_bytes()),
+            "image": ("map.pgm", (ros / "map.pgm").read_bytes()),
+        },
+    )
+    assert r.status_code == 201, r.text
+    # Same content as loading the files in place: the upload path changes nothing.
+    assert r.json()["content_hash"] == map_content_hash(load_map(ros / "map.yaml"))
+    info = client.get(f"/v1/maps/{r.json()['id']}").json()
+    assert info["source_format"] == "ros"
+    # 384 px × 0.05 m from origin (−10, −10): the boundary lies within [−10, 9.2]².
+    x0, y0, x1, y1 = info["bounds_m"]
+    assert x0 >= -10 - 1e-9 and y0 >= -10 - 1e-9 and x1 <= 9.2 + 1e-9 and y1 <= 9.2 + 1e-9
+
+
+def test_movingai_upload_matches_the_loader(client, shared_dir: Path) -> None:
+    from planner.maps import load_map, map_content_hash
+
+    path = shared_dir / "maps" / "movingai" / "warehouse-10-20-10-2-1.map"
+    r = client.post(
+        "/v1/maps", files={"file": (path.name, path.read_bytes())}, data={"cell_size_m": "3"}
+    )
+    assert r.status_code == 201, r.text
+    assert r.json()["name"] == "warehouse-10-20-10-2-1"
+    assert r.json()["content_hash"] == map_content_hash(load_map(path, cell_size_m=3.0))
+    info = client.get(f"/v1/maps/{r.json()['id']}").json()
+    assert info["bounds_m"] == pytest.approx([0.0, 0.0, 161 * 3.0, 63 * 3.0])
+    # Without a cell size the upload is refused with the reason.
+    body = assert_problem(client.post("/v1/maps", files={"file": ("w.map", b"x")}), 422)
+    assert "cell_size_m" in body["detail"]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=300))
+def test_safe_stem_never_escapes(name: str) -> None:
+    from api.worker import safe_stem
+
+    stem = safe_stem(name)
+    assert re.fullmatch(r"[A-Za-z0-9_.\-]{1,100}", stem)
+    assert not stem.startswith(".")
+    # Joined under a directory, the stem can never name anything outside it.
+    base = Path("/srv/uploads")
+    assert (base / (stem + ".map")).resolve().parent == base
+
+
+def test_traversal_in_upload_name_is_neutralised(client) -> None:
+    import json
+
+    r = client.post(
+        "/v1/maps",
+        files={"file": ("../../../etc/evil.geojson", json.dumps(square_map()).encode())},
+    )
+    assert r.status_code == 201, r.text
+    assert r.json()["name"] == "square"  # the GeoJSON's own name wins over the file's
