@@ -24,6 +24,7 @@ from planner.maps.errors import MapGeometryError, MapMarkerError, MapSizeError
 #: malicious upload cannot exhaust memory.
 DEFAULT_MAX_CELLS = 25_000_000
 DEFAULT_MAX_VERTICES = 2_000_000
+DEFAULT_MAX_MARKERS = 10_000
 #: Largest side of a map's bounding box (m): beyond it the skeleton and the sigma grid can no
 #: longer be built in bounded time and memory (a 1e12 m square never finishes).
 DEFAULT_MAX_EXTENT_M = 10_000.0
@@ -39,11 +40,13 @@ class MapLimits:
         max_cells: largest occupancy grid accepted (width × height cells).
         max_vertices: largest total number of polygon vertices (boundary + obstacles).
         max_extent_m: largest width or height of the boundary's bounding box (m).
+        max_markers: most localisation markers (σ costs time per point × marker).
     """
 
     max_cells: int = DEFAULT_MAX_CELLS
     max_vertices: int = DEFAULT_MAX_VERTICES
     max_extent_m: float = DEFAULT_MAX_EXTENT_M
+    max_markers: int = DEFAULT_MAX_MARKERS
 
     def __post_init__(self) -> None:
         if not (self.max_cells >= 1 and self.max_vertices >= 4):
@@ -213,6 +216,11 @@ class Map:
             raise MapSizeError(
                 f"map has {n_vertices} polygon vertices, over the limit of "
                 f"{self.limits.max_vertices}; simplify it or raise MapLimits.max_vertices"
+            )
+        if len(self.markers) > self.limits.max_markers:
+            raise MapSizeError(
+                f"map has {len(self.markers)} markers, over the limit of "
+                f"{self.limits.max_markers}; thin them out or raise MapLimits.max_markers"
             )
         if self.markers:
             xy = self.marker_xy
