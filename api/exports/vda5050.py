@@ -65,6 +65,10 @@ class Vda5050Options:
         degree: NURBS degree (at most; short edges get a lower one).
         allowed_deviation_xy_m: node ``allowedDeviationXY`` (m); ``None`` omits it.
         allowed_deviation_theta_rad: node ``allowedDeviationTheta`` (rad); ``None`` omits it.
+        theta_on_inner_nodes: give inner nodes the planned heading too (the verified plan fixes
+            it everywhere); ``False`` leaves the vehicle free between start and goal.
+        base_nodes: how many nodes (from the first) are released (the base); the rest and the
+            edges between them form the horizon. ``None`` releases the whole order.
     """
 
     version: str = "2.1.0"
@@ -80,10 +84,13 @@ class Vda5050Options:
     degree: int = 3
     allowed_deviation_xy_m: float | None = 0.1
     allowed_deviation_theta_rad: float | None = 0.1
+    theta_on_inner_nodes: bool = True
+    base_nodes: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "version", normalise_version(self.version))
         checks = {
+            "base_nodes": self.base_nodes is None or self.base_nodes >= 1,
             "speed_step_mps": self.speed_step_mps > 0,
             "min_edge_length_m": self.min_edge_length_m >= 0,
             "fit_tolerance_m": self.fit_tolerance_m > 0,
@@ -393,12 +400,10 @@ def _node(
     k: int, samples: PathSamples, idx: int, opts: Vda5050Options, v3: bool, last: bool
 ) -> dict:
     x, y = samples.xy_m[idx]
-    position: dict = {
-        "x": float(x),
-        "y": float(y),
-        "theta": wrap_angle(samples.yaw_rad[idx]),
-        "mapId": opts.map_id,
-    }
+    position: dict = {"x": float(x), "y": float(y)}
+    if k == 0 or last or opts.theta_on_inner_nodes:
+        position["theta"] = wrap_angle(samples.yaw_rad[idx])
+    position["mapId"] = opts.map_id
     if opts.allowed_deviation_xy_m is not None:
         d = float(opts.allowed_deviation_xy_m)
         if v3:
@@ -412,7 +417,7 @@ def _node(
     node = {
         "nodeId": f"n{k}",
         "sequenceId": 2 * k,
-        "released": True,
+        "released": opts.base_nodes is None or k < opts.base_nodes,
         "nodePosition": position,
         "actions": [],
     }
@@ -439,7 +444,8 @@ def _edge(
     edge: dict = {
         "edgeId": f"e{k}",
         "sequenceId": 2 * k + 1,
-        "released": True,
+        # An edge is in the base when the node it leads to is.
+        "released": opts.base_nodes is None or k + 1 < opts.base_nodes,
         "actions": [],
         "length": float(samples.s_m[i1] - samples.s_m[i0]),
         "trajectory": {

@@ -68,6 +68,9 @@ def get_vda5050(
     map_id: Annotated[str | None, Query(pattern=_IDENT, description="node mapId")] = None,
     header_id: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
     order_update_id: Annotated[int, Query(ge=0, le=2**31 - 1)] = 0,
+    base_nodes: Annotated[
+        int | None, Query(ge=1, le=100_000, description="released nodes; the rest is horizon")
+    ] = None,
 ) -> JSONResponse:
     if version == "3.0" and not getattr(request.app.state.service.settings, "vda5050_v3", False):
         raise ProblemError(
@@ -84,6 +87,7 @@ def get_vda5050(
         map_id=map_id or row.map_id,
         header_id=header_id,
         order_update_id=order_update_id,
+        base_nodes=base_nodes,
     )
     try:
         order = plan_to_order(plan, timestamp=datetime.now(UTC), options=options)

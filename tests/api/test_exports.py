@@ -287,6 +287,8 @@ def test_http_vda5050_versions_and_flag(client_and_ids):
     assert r.status_code == 422 and r.headers["content-type"].startswith("application/problem+json")
     assert "OMNIPLAN_VDA5050_V3" in r.json()["detail"]
     assert client.get(f"/v1/plans/{ok_id}/vda5050", params={"version": "9"}).status_code == 422
+    r = client.get(f"/v1/plans/{ok_id}/vda5050", params={"base_nodes": 2})
+    assert [n["released"] for n in r.json()["nodes"][:3]] == [True, True, False]
     bad = client.get(f"/v1/plans/{ok_id}/vda5050", params={"manufacturer": "a b/c"})
     assert bad.status_code == 422
 

@@ -199,6 +199,20 @@ def test_max_speed_per_edge_bounds_the_profile(plan):
     assert len(set(speeds)) > 2
 
 
+def test_base_and_horizon_and_inner_theta(plan, shared_dir):
+    opts = Vda5050Options(base_nodes=3, theta_on_inner_nodes=False)
+    order = plan_to_order(plan, timestamp=WHEN, options=opts)
+    assert list(validator(shared_dir, "2.1").iter_errors(order)) == []
+    assert order_rule_violations(order) == []
+    assert [n["released"] for n in order["nodes"][:4]] == [True, True, True, False]
+    # The edge into the last base node is released; the one leaving it is horizon.
+    assert [e["released"] for e in order["edges"][:3]] == [True, True, False]
+    thetas = ["theta" in n["nodePosition"] for n in order["nodes"]]
+    assert thetas[0] and thetas[-1] and not any(thetas[1:-1])
+    with pytest.raises(ExportError, match="base_nodes"):
+        Vda5050Options(base_nodes=0)
+
+
 def test_rule_checker_catches_broken_orders(plan):
     good = plan_to_order(plan, timestamp=WHEN)
     mutations = {
