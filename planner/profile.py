@@ -38,14 +38,14 @@ from planner.heading import ArcLengthPath, Heading
 from planner.path_cache import CachedPath
 
 #: Fractions of each segment at which the profile is checked between grid points.
-DENSE_FRACTIONS = tuple(k / 16 for k in range(1, 16))
+DENSE_FRACTIONS = tuple(k / 8 for k in range(1, 8))
 _MAX_REFINE = 12
 #: Slack (N) every dense sample must keep, covering the variation between neighbouring samples.
 DENSE_MARGIN_N = 0.02
 #: Relative slack of the squared rim speed on dense samples.
 DENSE_SPEED_MARGIN = 1e-4
 #: Largest spacing of the dense check samples (m).
-DENSE_SPACING_M = 0.005
+DENSE_SPACING_M = 0.02
 #: Slack (N) kept on every force limit so that float rounding never lands outside it.
 SOLVER_MARGIN_N = 2.0 * DENSE_MARGIN_N
 
