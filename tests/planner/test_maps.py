@@ -635,3 +635,14 @@ def test_marker_limit() -> None:
     markers = [{"x_m": 1.0 + i * 0.01, "y_m": 1.0} for i in range(20)]
     with pytest.raises(MapSizeError, match="max_markers"):
         map_from_dict(own(square(0, 0, 10), markers=markers), limits=MapLimits(max_markers=10))
+
+
+def test_the_documented_example_loads_and_matches_the_schema() -> None:
+    docs = Path(__file__).resolve().parents[2] / "docs" / "maps.md"
+    text = docs.read_text(encoding="utf-8")
+    block = text.split("```json", 1)[1].split("```", 1)[0]
+    doc = json.loads(block)
+    jsonschema.validate(doc, map_json_schema())
+    m = map_from_dict(doc)
+    assert m.markers[0].range_sigma_m == 0.03
+    assert m.free_space.area == pytest.approx(20 * 10 - 2 * 4)
