@@ -21,8 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from scipy.interpolate import CubicHermiteSpline, splev, splprep
+from scipy.ndimage import gaussian_filter1d
+from scipy.spatial import cKDTree
 
-from planner.skeleton import boundary_distance
+from planner.skeleton import boundary_distance, boundary_tree
 from planner.weights import resample_polyline
 
 #: Data-point spacing (m) of the resampled route the spline is fitted to.
@@ -197,14 +199,17 @@ def _clean(points: np.ndarray) -> np.ndarray:
     return pts
 
 
-def _violations(spline: PathSpline, geom, required_m) -> tuple[np.ndarray, np.ndarray]:
-    """Arc lengths of dense samples closer to the boundary than required, and all sample s."""
+def _violations(spline: PathSpline, geom, required_m, tree) -> tuple[np.ndarray, np.ndarray]:
+    """Arc lengths of dense samples closer to the boundary than required, and all sample s.
+
+    ``required_m(points (N, 2)) -> (N,)`` is the margin demanded at each sample.
+    """
     step = max(min(0.05, spline.length_m / 50.0), 1e-3)
     s = spline.sample_s(step)
     p = spline.position(s)
-    inside = shapely.contains_xy(geom, p[:, 0], p[:, 1])
-    dist = boundary_distance(geom, p)
-    bad = ~inside | (dist < required_m(s) - 1e-9)
+    inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])  # the territory is a closed set
+    dist = boundary_distance(geom, p, tree)
+    bad = ~inside | (dist < required_m(p) - 1e-9)
     return s[bad], s
 
 
@@ -215,7 +220,7 @@ def fit_spline(
     clearance_m: np.ndarray | None = None,
     *,
     degree: int = 5,
-    max_refits: int = 12,
+    max_refits: int = 8,
 ) -> PathSpline:
     """A C² (quintic: C⁴) smoothing spline through a route that keeps a margin to the boundary.
 
@@ -240,27 +245,88 @@ def fit_spline(
     pts = _clean(points)
     geom = getattr(territory_geometry, "geometry", territory_geometry)
     shapely.prepare(geom)
+    tree = boundary_tree(geom)
     total = float(np.sum(np.hypot(*np.diff(pts, axis=0).T)))
     step = min(FIT_STEP_M, total / (degree + 3))
-    data, s_data = resample_polyline(pts, step)
     if clearance_m is not None and np.shape(clearance_m) != (len(np.asarray(points)),):
         raise SplineError(
             f"clearance_m must have shape ({len(np.asarray(points))},), got {np.shape(clearance_m)}"
         )
-    clear = boundary_distance(geom, data)
-    required_data = np.minimum(margin_m, 0.9 * clear)
-    # required margin along the spline, by the fraction of the way (s scales with length)
-    frac_data = s_data / s_data[-1]
+    raw, s_raw = resample_polyline(pts, step)
+    k = min(degree, len(raw) - 1)
+    # where the medial axis is sampled coarsely for a narrow passage it zigzags across it; a
+    # pre-smoothed copy of the route (ends pinned) is the fallback the fit may start from
+    attempts = [raw] + [_pre_smoothed(raw, sigma) for sigma in (1.0, 3.0)]
+    closest = math.inf
+    for data in attempts:
+        clear = boundary_distance(geom, data, tree)
+        if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
+            continue
+        spline, where = _fit_within(data, s_raw, clear, geom, tree, margin_m, k, max_refits, step)
+        if spline is not None:
+            return spline
+        closest = min(closest, where)
+    # last resort: interpolate the densely resampled route (inside by construction)
+    fine, fine_s = resample_polyline(pts, min(step, 0.1))
+    for data in (fine, _pre_smoothed(fine, 2.0)):
+        clear = boundary_distance(geom, data, tree)
+        if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
+            continue
+        spline, where = _fit_within(
+            data, fine_s, clear, geom, tree, margin_m, min(3, k), 1, 0.1, 0.0
+        )
+        if spline is not None:
+            return spline
+        closest = min(closest, where)
+    raise SplineError(
+        f"no smooth path along the route keeps {margin_m:.3f} m from the territory boundary "
+        f"(closest at s = {closest:.2f} m); lower the margin or choose another candidate"
+    )
 
-    def required_at(spline: PathSpline):
-        return lambda s: np.interp(s / spline.length_m, frac_data, required_data)
+
+def _pre_smoothed(data: np.ndarray, sigma_samples: float) -> np.ndarray:
+    """The route smoothed along its samples, first and last point kept. Shape like ``data``."""
+    out = np.column_stack(
+        [gaussian_filter1d(data[:, i], sigma_samples, mode="nearest") for i in range(2)]
+    )
+    out[0], out[-1] = data[0], data[-1]
+    return out
+
+
+def _fit_within(
+    data: np.ndarray,
+    s_data: np.ndarray,
+    clear: np.ndarray,
+    geom,
+    tree,
+    margin_m: float,
+    k: int,
+    max_refits: int,
+    step: float,
+    smoothing: float | None = None,
+) -> tuple[PathSpline | None, float]:
+    """Refit loop: smoothing from the allowance, raised weights and less smoothing where the
+    dense samples come closer to the boundary than required.
+
+    Returns:
+        the spline (or None) and the arc length of the first violation of the last try.
+    """
+    required_data = np.minimum(margin_m, 0.9 * clear)
+    frac_data = s_data / s_data[-1]
+    # the demand at a spline point is that of the nearby data points (the smallest of the five
+    # nearest): by position, not by arc-length fraction, which shifts as the fit cuts corners
+    near_tree = cKDTree(data)
+    n_near = min(5, len(data))
+
+    def required(p: np.ndarray) -> np.ndarray:
+        _, idx = near_tree.query(p, k=n_near)
+        return required_data[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
 
     allowance = np.maximum(clear - required_data, 0.0)
-    sigma = np.maximum(allowance / 3.0, 1e-4)
-    weights = 1.0 / sigma
+    weights = 1.0 / np.maximum(allowance / 3.0, 1e-4)
     weights[[0, -1]] *= 1e4  # the spline starts and ends at the poses
-    smoothing = float(len(data))
-    k = min(degree, len(data) - 1)
+    smoothing = float(len(data)) if smoothing is None else smoothing
+    where = math.inf
     for _ in range(max_refits):
         try:
             tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=smoothing)
@@ -268,28 +334,13 @@ def fit_spline(
         except (ValueError, SplineError):
             smoothing *= 0.25
             continue
-        bad_s, _ = _violations(spline, geom, required_at(spline))
+        bad_s, _ = _violations(spline, geom, required, tree)
         if len(bad_s) == 0:
-            return spline
+            return spline, math.inf
+        where = float(bad_s[0])
         # raise the weights of the data points near the violations and smooth less
         bad_frac = bad_s / spline.length_m
         near = np.abs(frac_data[:, None] - bad_frac[None, :]).min(axis=1) < 4.0 * step / s_data[-1]
         weights = np.where(near, weights * 4.0, weights)
         smoothing *= 0.5
-    # last resort: interpolate the dense resampled route (it is inside by construction)
-    fine, fine_s = resample_polyline(pts, min(step, 0.1))
-    tck, _ = splprep(
-        [fine[:, 0], fine[:, 1]], u=fine_s / fine_s[-1], k=min(3, len(fine) - 1), s=0.0
-    )
-    spline = _make_path_spline(tck)
-    frac_data, required_data = (
-        fine_s / fine_s[-1],
-        np.minimum(margin_m, 0.9 * boundary_distance(geom, fine)),
-    )
-    bad_s, _ = _violations(spline, geom, required_at(spline))
-    if len(bad_s):
-        raise SplineError(
-            f"no smooth path along the route keeps {margin_m:.3f} m from the territory boundary "
-            f"(closest at s = {bad_s[0]:.2f} m); lower the margin or choose another candidate"
-        )
-    return spline
+    return None, where

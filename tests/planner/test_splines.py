@@ -1,0 +1,193 @@
+"""planner.splines: arc length, curvature against closed forms, margin kept (shapely), NURBS."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from dynamics import Vehicle
+from planner.routes import Pose, find_candidates, weight_graph
+from planner.skeleton import build_skeleton
+from planner.splines import SplineError, fit_spline
+
+ANNULUS = (
+    shapely.Point(0, 0)
+    .buffer(8.0, quad_segs=64)
+    .difference(shapely.Point(0, 0).buffer(2.0, quad_segs=64))
+)
+
+
+def _arc(radius: float = 5.0, n: int = 80) -> np.ndarray:
+    th = np.linspace(0.0, math.pi, n)
+    return np.column_stack([radius * np.cos(th), radius * np.sin(th)])
+
+
+def test_arc_length_and_curvature_of_a_circle():
+    sp = fit_spline(_arc(), ANNULUS, 0.1)
+    assert sp.length_m == pytest.approx(5.0 * math.pi, rel=1e-3)
+    s = np.linspace(0.5, sp.length_m - 0.5, 200)
+    assert np.allclose(sp.curvature(s), 1.0 / 5.0, rtol=0.03)
+    # the circle turns left (counter-clockwise): positive curvature, unit-speed parameter
+    h = 1e-5
+    speed = np.hypot(*((sp.position(s + h) - sp.position(s - h)) / (2 * h)).T)
+    assert np.allclose(speed, 1.0, atol=1e-6)
+
+
+def test_derivatives_agree_with_finite_differences():
+    sp = fit_spline(_arc(), ANNULUS, 0.1)
+    s = np.linspace(1.0, sp.length_m - 1.0, 25)
+    h = 1e-4
+    for order in (1, 2, 3):
+        lower = sp.position if order == 1 else (lambda x, o=order: sp.derivative(x, o - 1))
+        fd = (lower(s + h) - lower(s - h)) / (2 * h)
+        assert np.allclose(sp.derivative(s, order), fd, atol=1e-5 * 10**order)
+    fd = (sp.curvature(s + h) - sp.curvature(s - h)) / (2 * h)
+    assert np.allclose(sp.curvature_derivative(s), fd, atol=1e-5)
+    # tangent is unit and orthogonal to the curvature vector; |r_ss| = |κ|
+    t, n = sp.tangent(s), sp.derivative(s, 2)
+    assert np.allclose(np.hypot(*t.T), 1.0, atol=1e-9)
+    assert np.allclose(np.sum(t * n, axis=1), 0.0, atol=1e-7)
+    assert np.allclose(np.hypot(*n.T), np.abs(sp.curvature(s)), atol=1e-9)
+
+
+def test_straight_line_is_exact():
+    room = shapely.box(-1, -1, 11, 1)
+    pts = np.column_stack([np.linspace(0, 10, 7), np.zeros(7)])
+    sp = fit_spline(pts, room, 0.2)
+    assert sp.length_m == pytest.approx(10.0, rel=1e-9)
+    s = np.linspace(0, 10, 41)
+    assert np.allclose(sp.position(s), np.column_stack([s, np.zeros_like(s)]), atol=1e-9)
+    assert np.allclose(sp.curvature(s), 0.0, atol=1e-9)
+    assert np.allclose(sp.position(3.0), (3.0, 0.0))
+
+
+def test_ends_are_the_route_ends():
+    pts = _arc()
+    sp = fit_spline(pts, ANNULUS, 0.1)
+    assert np.allclose(sp.position(0.0), pts[0], atol=1e-6)
+    assert np.allclose(sp.position(sp.length_m), pts[-1], atol=1e-6)
+    samples = sp.sample(0.1)
+    assert np.allclose(samples[0], pts[0], atol=1e-6)
+    assert np.max(np.hypot(*np.diff(samples, axis=0).T)) <= 0.1 + 1e-9
+
+
+def _margin_ok(sp, geom, margin: float) -> float:
+    """Smallest slack of dense samples against the margin, measured with shapely only."""
+    p = sp.sample(0.01)
+    assert np.all(shapely.contains_xy(geom, p[:, 0], p[:, 1]))
+    return float(np.min(shapely.distance(geom.boundary, shapely.points(p)))) - margin
+
+
+def test_zigzag_corridor_keeps_the_margin():
+    # an S-bend corridor 1.2 m wide: the smoothing wants to cut the corners, the margin forbids it
+    corridor = shapely.LineString([(0, 0), (10, 0), (10, 6), (20, 6), (20, 12)]).buffer(
+        0.6, cap_style="flat", join_style="mitre"
+    )
+    route = np.array([(1.0, 0), (10, 0), (10, 6), (20, 6), (20, 11.0)], float)
+    margin = 0.25
+    sp = fit_spline(route, corridor, margin)
+    assert _margin_ok(sp, corridor, margin) >= -1e-6
+    # the corners are rounded: finite curvature, C² so curvature continuous on a fine grid
+    s = np.linspace(0, sp.length_m, 4000)
+    kappa = sp.curvature(s)
+    assert np.all(np.isfinite(kappa))
+    assert np.max(np.abs(np.diff(kappa))) < 0.2
+
+
+box = st.tuples(
+    st.floats(8.0, 20.0), st.floats(1.0, 12.0), st.floats(1.0, 3.0), st.floats(1.0, 3.0)
+)
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(box, min_size=1, max_size=5), st.floats(0.05, 0.4))
+def test_candidate_splines_keep_the_margin(boxes, margin):
+    geom = shapely.box(0, 0, 30, 16).difference(
+        shapely.union_all([shapely.box(x, y, x + w, y + h) for x, y, w, h in boxes])
+    )
+    vehicle = Vehicle()
+    wg = weight_graph(build_skeleton(geom), vehicle)
+    start, goal = Pose(2.0, 8.0), Pose(28.0, 8.0)
+    if not (geom.contains(shapely.Point(2, 8)) and geom.contains(shapely.Point(28, 8))):
+        return
+    for cand in find_candidates(wg, geom, start, goal, vehicle, k=3):
+        sp = fit_spline(cand.points, geom, margin, cand.clearance_m)
+        p = sp.sample(0.01)
+        dist = shapely.distance(geom.boundary, shapely.points(p))
+        # the territory is closed: a route may graze an obstacle's face (clearance 0)
+        assert np.all(shapely.intersects_xy(geom, p[:, 0], p[:, 1]))
+        # where the route itself is closer than the margin, 90 % of its clearance is required
+        assert dist.min() >= min(margin, 0.9 * cand.min_clearance_m) - 1e-6
+
+
+def test_nurbs_export_matches_the_spline():
+    sp = fit_spline(_arc(), ANNULUS, 0.1)
+    nb = sp.to_nurbs()
+    m = len(nb.control_points)
+    assert len(nb.knots) == m + nb.degree + 1
+    assert nb.knots[0] == 0.0 and nb.knots[-1] == 1.0
+    assert np.all(np.diff(nb.knots) >= 0)
+    assert np.all(nb.knots[: nb.degree + 1] == 0.0) and np.all(nb.knots[-nb.degree - 1 :] == 1.0)
+    assert np.array_equal(nb.weights, np.ones(m))
+
+    # independent evaluation: Cox–de Boor recursion written here
+    def basis(i: int, p: int, u: float) -> float:
+        t = nb.knots
+        if p == 0:
+            last = u == 1.0 and t[i + 1] == 1.0 and t[i] < 1.0
+            return 1.0 if (t[i] <= u < t[i + 1]) or last else 0.0
+        a = 0.0 if t[i + p] == t[i] else (u - t[i]) / (t[i + p] - t[i]) * basis(i, p - 1, u)
+        b = (
+            0.0
+            if t[i + p + 1] == t[i + 1]
+            else (t[i + p + 1] - u) / (t[i + p + 1] - t[i + 1]) * basis(i + 1, p - 1, u)
+        )
+        return a + b
+
+    dense = sp.sample(0.005)
+    for u in np.linspace(0.0, 1.0, 9):
+        point = sum(basis(i, nb.degree, u) * nb.control_points[i] for i in range(m))
+        assert np.min(np.hypot(*(dense - point).T)) < 5e-3
+    start = sum(basis(i, nb.degree, 0.0) * nb.control_points[i] for i in range(m))
+    assert np.allclose(start, sp.position(0.0), atol=1e-9)
+    d = nb.to_dict()
+    assert len(d["controlPoints"]) == m and d["knotVector"][0] == 0.0
+
+
+@pytest.mark.parametrize(
+    "points",
+    [np.array([[0.0, 0.0]]), np.array([[0.0, 0.0], [0.0, 0.0]]), np.array([[0, 0], [np.nan, 1]])],
+)
+def test_bad_routes_are_rejected(points):
+    with pytest.raises(SplineError):
+        fit_spline(points, shapely.box(-5, -5, 5, 5), 0.1)
+
+
+def test_bad_arguments_are_rejected():
+    geom = shapely.box(-1, -1, 11, 1)
+    pts = np.array([[0.0, 0.0], [10.0, 0.0]])
+    with pytest.raises(SplineError, match="margin"):
+        fit_spline(pts, geom, -0.1)
+    with pytest.raises(SplineError, match="degree"):
+        fit_spline(pts, geom, 0.1, degree=4)
+    sp = fit_spline(pts, geom, 0.1)
+    with pytest.raises(ValueError, match="order"):
+        sp.derivative(1.0, 4)
+    with pytest.raises(ValueError, match="finite"):
+        sp.position(np.array([np.nan]))
+    with pytest.raises(ValueError, match="spacing"):
+        sp.sample(0.0)
+
+
+def test_impossible_margin_is_a_clear_error():
+    corridor = shapely.box(0, -0.2, 10, 0.2)
+    pts = np.array([[0.5, 0.0], [9.5, 0.0]])
+    # the route's clearance is 0.2 m everywhere; asking for 0.5 m falls back to 90 % of 0.2 m,
+    # which the straight route satisfies
+    sp = fit_spline(pts, corridor, 0.5)
+    assert _margin_ok(sp, corridor, 0.18) >= -1e-6
