@@ -22,7 +22,13 @@ from scipy.interpolate import BSpline
 from scipy.spatial import cKDTree
 
 from api.exports.samples import ExportError
-from api.exports.vda5050 import Vda5050Options, order_rule_violations, plan_to_order
+from api.exports.vda5050 import (
+    EdgeNurbs,
+    Vda5050Options,
+    order_rule_violations,
+    plan_to_order,
+    split_nurbs,
+)
 from tests.api.synthetic_plan import (
     LENGTH_M,
     STRAIGHT_1_M,
@@ -382,3 +388,46 @@ def test_real_plan_edges_lie_on_the_plans_spline(real_plan):
     assert max(e["maxSpeed"] for e in order["edges"]) == pytest.approx(
         max(p["v"] for p in real_plan["path"]), abs=1e-3
     )
+
+
+@st.composite
+def clamped_nurbs(draw):
+    degree = draw(st.integers(1, 5))
+    m = draw(st.integers(degree + 1, degree + 8))
+    inner = sorted(
+        draw(st.lists(st.floats(0.01, 0.99), min_size=m - degree - 1, max_size=m - degree - 1))
+    )
+    knots = np.array([0.0] * (degree + 1) + inner + [1.0] * (degree + 1))
+    cps = np.array(
+        draw(st.lists(st.tuples(st.floats(-10, 10), st.floats(-10, 10)), min_size=m, max_size=m))
+    )
+    weights = np.array(draw(st.lists(st.floats(0.2, 5.0), min_size=m, max_size=m)))
+    cuts = set(draw(st.lists(st.floats(0.02, 0.98), min_size=1, max_size=4)))
+    if inner and draw(st.booleans()):
+        cuts.add(draw(st.sampled_from(inner)))  # a cut on an existing knot
+    cuts = sorted(cuts)
+    return EdgeNurbs(degree, knots, cps, weights), np.array(cuts)
+
+
+@settings(max_examples=60, deadline=None)
+@given(clamped_nurbs())
+def test_split_nurbs_reproduces_the_curve(case):
+    nurbs, cuts = case
+    gap = np.abs(nurbs.knots[:, None] - cuts[None, :])
+    if np.any((gap > 0) & (gap < 1e-9)) or np.any(np.diff(cuts) < 1e-6):
+        return  # a cut a hair's breadth from a knot or another cut is ill-conditioned
+    pieces = split_nurbs(nurbs, cuts)
+    bounds = np.concatenate(([0.0], cuts, [1.0]))
+    assert len(pieces) == len(cuts) + 1
+    for piece, a, b in zip(pieces, bounds[:-1], bounds[1:], strict=True):
+        assert len(piece.knots) == len(piece.control_points_m) + piece.degree + 1
+        assert piece.knots[0] == 0.0 and piece.knots[-1] == 1.0
+        assert np.all(np.diff(piece.knots) >= 0) and np.all(piece.weights > 0)
+        for x in np.linspace(0.0, 1.0, 7):
+            got = de_boor_rational(
+                piece.knots, piece.control_points_m, piece.weights, piece.degree, x
+            )
+            want = de_boor_rational(
+                nurbs.knots, nurbs.control_points_m, nurbs.weights, nurbs.degree, a + (b - a) * x
+            )
+            assert got == pytest.approx(want, abs=1e-7 * (1 + np.abs(want).max()))
