@@ -54,7 +54,13 @@ def plan_to_geojson(plan: Mapping) -> dict:
             features.append(_feature("LineString", geometry_coords, props))
         else:
             features.append({"type": "Feature", "geometry": None, "properties": props})
-    return {"type": "FeatureCollection", "features": features}
+    # Foreign members (RFC 7946 §6.1) say what the coordinates are, since they are not WGS 84.
+    return {
+        "type": "FeatureCollection",
+        "coordinate_frame": "map",
+        "units": "m",
+        "features": features,
+    }
 
 
 def _feature(kind: str, coordinates: list, properties: dict) -> dict:

@@ -82,6 +82,7 @@ def test_ros_time_and_quaternion_helpers():
 def test_geojson_path_start_goal_candidates(plan):
     fc = plan_to_geojson(plan)
     assert fc["type"] == "FeatureCollection"
+    assert (fc["coordinate_frame"], fc["units"]) == ("map", "m")
     roles = [f["properties"]["role"] for f in fc["features"]]
     assert roles == ["path", "start", "goal", "candidate", "candidate"]
     path = shape(fc["features"][0]["geometry"])
