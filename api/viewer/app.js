@@ -363,6 +363,12 @@ function drawPlan(result) {
     }, g);
   }
   drawLegend(vmax);
+  const low = result.min_vertical_force_at;
+  if (low && typeof low.x === "number" && typeof low.y === "number") {
+    // Where the verification saw the smallest floor force: the riskiest spot of the path.
+    const ring = el("circle", { cx: low.x, cy: low.y, r: 0.012 * mapScale(), class: "fz-min", id: "fz-min" }, layer);
+    el("title", {}, ring).textContent = `min F_z ${Number(result.min_vertical_force_n).toFixed(0)} N at t = ${Number(low.t).toFixed(2)} s`;
+  }
   lineChart($("plot-speed"), samples.map((p) => p.s), samples.map((p) => p.v), {
     xlabel: "s (m)", ylabel: "v (m/s)", color: "#2a6f97",
   });
