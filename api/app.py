@@ -13,6 +13,7 @@ import importlib
 import logging
 import pkgutil
 from collections.abc import AsyncIterator
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from typing import Any
@@ -46,6 +47,19 @@ class Service:
     plan_executor: Any
     batches: BatchRunner
     metrics_registry: CollectorRegistry
+    in_flight: int = 0  # computations submitted by requests and not yet answered
+
+    def submit_plan(self, fn: Any, *args: Any) -> Any:
+        """Submit to the plan pool (replacing a pool that a dead worker broke)."""
+        try:
+            return self.plan_executor.submit(fn, *args)
+        except BrokenProcessPool:
+            self.replace_plan_executor()
+            return self.plan_executor.submit(fn, *args)
+
+    def replace_plan_executor(self) -> None:
+        old, self.plan_executor = self.plan_executor, local_executor(self.settings.workers)
+        old.shutdown(wait=False, cancel_futures=True)
 
 
 class BodyLimitMiddleware:
@@ -185,6 +199,7 @@ def _complete_openapi(app: FastAPI) -> dict[str, Any]:
             if path not in OPEN_PATHS:
                 extra[401] = "Unauthorized"
                 if method.upper() in MUTATING_METHODS:
+                    extra[503] = "Service Unavailable (busy; retry after the given delay)"
                     extra[400] = "Bad Request (the body could not be parsed)"
                     extra[413] = "Content Too Large"
             if op.get("parameters") or op.get("requestBody"):

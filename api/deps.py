@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable, Iterator
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
 
@@ -37,20 +38,48 @@ def require_map(request: Request, map_id: str) -> MapRow:
 async def run_with_deadline(
     request: Request, fn: Callable[..., Any], *args: Any, deadline_s: float | None = None
 ) -> Any:
-    """Run ``fn(*args)`` on the plan pool (off the event loop); 504 problem past the deadline."""
+    """Run ``fn(*args)`` on the plan pool (off the event loop).
+
+    503 when ``max_queued_plans`` computations are already waiting or running in this process;
+    504 past the deadline. A pool broken by a dead worker process is replaced and the call
+    retried once.
+    """
     svc = service(request)
     deadline = svc.settings.plan_deadline_s if deadline_s is None else deadline_s
-    future = svc.plan_executor.submit(fn, *args)
-    try:
-        return await asyncio.wait_for(asyncio.wrap_future(future), timeout=deadline)
-    except TimeoutError:
-        future.cancel()
+    if svc.in_flight >= svc.settings.max_queued_plans:
         raise ProblemError(
-            504,
-            f"The computation did not finish within the deadline of {deadline:g} s "
-            "(OMNIPLAN_PLAN_DEADLINE_S); try a smaller map or fewer candidates.",
-            kind="deadline-exceeded",
-        ) from None
+            503,
+            f"The service is computing {svc.in_flight} requests already "
+            "(OMNIPLAN_MAX_QUEUED_PLANS); retry shortly.",
+            kind="busy",
+            headers={"Retry-After": "2"},
+        )
+    svc.in_flight += 1
+    try:
+        for attempt in (1, 2):
+            future = svc.submit_plan(fn, *args)
+            try:
+                return await asyncio.wait_for(asyncio.wrap_future(future), timeout=deadline)
+            except BrokenProcessPool:
+                svc.replace_plan_executor()
+                if attempt == 2:
+                    raise ProblemError(
+                        503,
+                        "The planning worker stopped unexpectedly; retry the request.",
+                        kind="worker-lost",
+                        headers={"Retry-After": "2"},
+                    ) from None
+            except TimeoutError:
+                future.cancel()
+                raise ProblemError(
+                    504,
+                    f"The computation did not finish within the deadline of {deadline:g} s "
+                    "(OMNIPLAN_PLAN_DEADLINE_S); try a smaller map or fewer candidates.",
+                    kind="deadline-exceeded",
+                ) from None
+    finally:
+        svc.in_flight -= 1
+    raise AssertionError("unreachable")
 
 
 def map_problem(detail: str) -> ProblemError:

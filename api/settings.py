@@ -37,6 +37,8 @@ class Settings(BaseSettings):
         dask_address: scheduler address of an existing Dask cluster for batch items
             (``tcp://host:8786``); ``None`` runs batches on the local pool.
         max_batch_queries: largest number of queries one batch may expand to.
+        max_queued_plans: computations (plans, map parsing, preparation) a process accepts at
+            once, running or waiting for a worker; more → 503 with ``Retry-After``.
         max_page_size: largest page of batch results.
         load_example: store the bundled example warehouse when the database holds no map.
         vda5050_v3: offer VDA 5050 3.0 orders (``?version=3.0``); off until fleet managers speak it.
@@ -53,6 +55,7 @@ class Settings(BaseSettings):
     workers: int = Field(default=2, ge=0, le=256)
     dask_address: str | None = None
     max_batch_queries: int = Field(default=10_000, ge=1)
+    max_queued_plans: int = Field(default=64, ge=1)
     max_page_size: int = Field(default=1000, ge=1)
     load_example: bool = False
     vda5050_v3: bool = False

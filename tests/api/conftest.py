@@ -18,7 +18,8 @@ def make_client(tmp_path: Path, **overrides: object) -> TestClient:
     The deadline is generous by default: the first plan in a process may compile numba kernels.
     """
     overrides.setdefault("plan_deadline_s", 300.0)
-    settings = Settings(data_dir=tmp_path / "data", workers=0, **overrides)
+    overrides.setdefault("workers", 0)
+    settings = Settings(data_dir=tmp_path / "data", **overrides)
     return TestClient(create_app(settings), raise_server_exceptions=False)
 
 

@@ -417,3 +417,29 @@ def test_traversal_in_upload_name_is_neutralised(client) -> None:
     )
     assert r.status_code == 201, r.text
     assert r.json()["name"] == "square"  # the GeoJSON's own name wins over the file's
+
+
+def test_busy_process_answers_503(tmp_path: Path) -> None:
+    with make_client(tmp_path, max_queued_plans=1) as c:
+        c.app.state.service.in_flight = 1  # one computation already running in this process
+        r = c.post("/v1/maps", json=square_map())
+        assert_problem(r, 503)
+        assert r.headers["retry-after"] == "2"
+        c.app.state.service.in_flight = 0
+        assert c.post("/v1/maps", json=square_map()).status_code == 201
+
+
+@pytest.mark.slow
+def test_dead_plan_worker_is_replaced(tmp_path: Path) -> None:
+    import os
+    import signal
+
+    with make_client(tmp_path, workers=1) as c:
+        hall = c.post("/v1/maps", json=square_map()).json()["id"]
+        pool = c.app.state.service.plan_executor
+        for pid in list(pool._processes):  # the worker that parsed the map
+            os.kill(pid, signal.SIGKILL)
+        # The broken pool is replaced and the request retried on a fresh worker.
+        r = c.get(f"/v1/maps/{hall}/territory")
+        assert r.status_code == 200, r.text
+        assert c.app.state.service.plan_executor is not pool

@@ -242,3 +242,29 @@ def test_graph_qualification_updates_weights(client, hall) -> None:
 
     if plan_before["status"] == "ok":
         assert chosen_weight(plan_after) >= chosen_weight(plan_before) - 1e-9
+
+
+@pytest.mark.slow
+def test_batch_survives_a_killed_worker(tmp_path: Path) -> None:
+    import os
+    import signal
+
+    with make_client(tmp_path, workers=1) as c:
+        hall = c.post("/v1/maps", json=square_map()).json()["id"]
+        queries = QUERIES[:2] * 4
+        batch_id = c.post("/v1/batches", json={"maps": [hall], "queries": queries}).json()["id"]
+        runner = c.app.state.service.batches
+        deadline = time.monotonic() + 120
+        while c.get(f"/v1/batches/{batch_id}").json()["counts"]["done"] < 1:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        pids = list(runner._executor._processes)
+        for pid in pids:
+            os.kill(pid, signal.SIGKILL)
+        before = c.get(f"/v1/batches/{batch_id}").json()
+        assert pids and before["counts"]["pending"] > 0, "killed too late to test anything"
+        status = wait_done(c, batch_id)
+        # The pool is rebuilt and the items still pending are run again: nothing lost.
+        assert status["status"] == "done"
+        assert status["counts"] == {"total": 8, "pending": 0, "done": 8, "failed": 0}
+        assert sorted(results_by_seq(c, batch_id)) == list(range(8))
