@@ -268,3 +268,30 @@ def test_batch_survives_a_killed_worker(tmp_path: Path) -> None:
         assert status["status"] == "done"
         assert status["counts"] == {"total": 8, "pending": 0, "done": 8, "failed": 0}
         assert sorted(results_by_seq(c, batch_id)) == list(range(8))
+
+
+def test_cli_batch_json(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from api.cli import app
+
+    path = tmp_path / "hall.geojson"
+    path.write_text(json.dumps(square_map()))
+    r = CliRunner().invoke(app, ["batch", str(path), "--random", "2", "--workers", "0", "--json"])
+    assert r.exit_code == 0, r.output
+    report = json.loads(r.stdout.strip().splitlines()[-1])
+    results = report["results"]["hall"]
+    assert len(results) == 2
+    agg = report["aggregates"]["hall"]
+    assert agg["n_queries"] == 2
+    assert agg["success_rate"] == pytest.approx(sum(x["status"] == "ok" for x in results) / 2)
+    bad = CliRunner().invoke(app, ["batch", str(tmp_path / "missing.json")])
+    assert bad.exit_code != 0
+
+
+def test_example_map_stored_once(tmp_path: Path) -> None:
+    for _ in range(2):  # a restart on the same data directory must not add a second copy
+        with make_client(tmp_path, load_example=True) as c:
+            listing = c.get("/v1/maps").json()
+            assert listing["total"] == 1
+            assert listing["items"][0]["name"] == "example-warehouse"
