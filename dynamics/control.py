@@ -15,6 +15,24 @@ Per control cycle n (DESIGN §3):
 Near the fixed point the response error shrinks per cycle by ≈ ``1 − |K| A B f′`` (f′ the slope of
 the plant's response to the deformed input); it converges only for ``0 < |K| A B f′ < 2``.
 
+Anti-windup. Both adaptive laws infer the plant from ``r_obs``; when the motors clip the command or
+the wheels slip, ``r_obs`` falls short of r_def for a reason no deformation can cure, and the
+iteration (RFPT: multiplicatively, ``(1 + B̃) r_def``) or the PID integral grows without bound. Two
+rules keep them physical, and neither acts in unsaturated operation inside the box (nominal runs
+are bit-for-bit those of the plain laws):
+
+- *Deformation box*: ``‖r_def − r_des‖ ≤ bound`` per block (position 2-vector, yaw). The bound is
+  ``DEFORMATION_BOUND_FACTOR`` × the model's worst-direction acceleration capability
+  (``acceleration_capability``). Why: at a realisable fixed point the deformation is the model's
+  error in predicting the forces for r_des plus the disturbance it rejects; each is at most what
+  the vehicle's wheels can produce, so a larger deformation can only be windup.
+- *Conditional integration*: while the previous cycle's command was clipped by a motor or a wheel
+  slipped (``saturated``, reported by the simulation loop), the PID integral does not integrate an
+  error component that would push the command further out (same sign as that component of the
+  previous r_def, the classical clamping rule), and the RFPT step may not move r_def further from
+  r_des than the previous r_def is: a saturated response carries no information about the model,
+  so the learned deformation is held (it may still shrink).
+
 ``controller_step_kernel`` is the compiled step used inside the simulation loop; ``ControllerSpec``
 holds the parameters and flattens them for it. The presets live in ``PRESETS``.
 """
@@ -28,7 +46,8 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
-from dynamics.model import inverse_dynamics_kernel
+from dynamics.limits import force_limits
+from dynamics.model import inverse_dynamics_batch, inverse_dynamics_kernel
 from dynamics.vehicle import Vehicle
 
 ControllerKind = Literal["feedforward", "pid", "rfpt5", "rfpt6"]
@@ -82,7 +101,13 @@ C_K_ROT = 8  # rad/s²
 C_B_ROT = 9
 C_A_ROT = 10  # s²/rad
 C_EPS_ROT = 11  # rad/s²
-N_CONTROL_PARAMS = 12
+C_BOUND_POS = 12  # m/s², bound on ‖r_def − r_des‖ of the position block (inf = none)
+C_BOUND_ROT = 13  # rad/s², bound on |r_def − r_des| of the yaw
+N_CONTROL_PARAMS = 14
+
+#: Deformation box = this × the model's acceleration capability (see the module docstring): one
+#: capability for the model's force error on a realisable demand, one for a rejectable disturbance.
+DEFORMATION_BOUND_FACTOR = 2.0
 
 # Layout of the controller's memory (``new_controller_state``).
 M_INTEGRAL = 0  # 0..2: ∫(ξ_N − ξ) dt on x, y, q3 (m s, m s, rad s)
@@ -97,6 +122,54 @@ O_RDEF = 6  # 6..8: r_def
 N_CONTROL_OUT = 9
 
 _GAIN_FIELDS = tuple(PRESETS["tuned"])
+
+# Unit responses smaller than this (N per m/s² or per rad/s²) do not bind a limit.
+_UNIT_RESPONSE_FLOOR = 1e-12
+
+
+def acceleration_capability(vehicle: Vehicle) -> tuple[float, float]:
+    """What the vehicle can physically produce from rest: ``(a_pos m/s², a_rot rad/s²)``.
+
+    ``a_pos``: the largest mass-centre acceleration reachable in *every* direction (the
+    worst-direction value, as ``dynamics.limits.max_acceleration_any_direction``); ``a_rot``: the
+    largest yaw acceleration of either sign. Both are quasi-static (at rest in yaw) and use the
+    physical limits only, motor, traction and F_z ≥ 0, not the F_safe margin: the deformation box
+    bounds what the wheels can do, and a margin of safety is no capability. ``inf`` where no limit
+    binds (no traction limit, no motor limit on that motion).
+
+    Every limit is a row ``m · w <= g`` of the linear form and the forces are linear in the
+    acceleration, ``w = w_static + U a``; a row allows ``slack / (m · U a)`` along a unit ``a``.
+    Over the directions θ of the floor plane the row's rate is at most ``‖(m·U_x, m·U_y)‖``, so
+    the worst direction gives ``min_rows slack / ‖(m·U_x, m·U_y)‖`` in closed form.
+    """
+    physical = replace(vehicle, f_safe_n=0.0)
+    lim = force_limits(physical)
+    zeros = np.zeros(4)
+    accel = np.vstack([np.eye(3), np.zeros((1, 3))])
+    drive, vertical = inverse_dynamics_batch(physical, zeros, zeros, accel, gravity=False)
+    unit = np.concatenate([drive[:3], vertical[:3]], axis=1) @ lim.matrix.T  # Shape (3, n)
+    s_drive, s_vertical = inverse_dynamics_batch(physical, zeros[:1], zeros[:1], accel[3:])
+    static = np.concatenate([s_drive[0], s_vertical[0]])
+    slack = np.maximum(lim.bound - lim.matrix @ static, 0.0)
+    rate_pos = np.hypot(unit[0], unit[1])
+    rate_rot = np.abs(unit[2])
+
+    def reach(rate: np.ndarray) -> float:
+        binding = rate > _UNIT_RESPONSE_FLOOR
+        return float(np.min(slack[binding] / rate[binding])) if np.any(binding) else math.inf
+
+    return reach(rate_pos), reach(rate_rot)
+
+
+def deformation_bounds(
+    model: Vehicle, factor: float = DEFORMATION_BOUND_FACTOR
+) -> tuple[float, float]:
+    """The deformation box of a controller with this model: ``(m/s², rad/s²)``.
+
+    ``factor`` × ``acceleration_capability(model)``; see the module docstring for the why.
+    """
+    pos, rot = acceleration_capability(model)
+    return factor * pos, factor * rot
 
 
 @dataclass(frozen=True)
@@ -116,6 +189,10 @@ class ControllerSpec:
         p_gain_s2, d_gain_s1, i_gain_s3: PID gains (s⁻², s⁻¹, s⁻³), the same on x, y, q3.
         k_pos_mps2, b_pos, a_pos_s2pm, eps_pos_mps2: RFPT (K, B, A, ε) of the position channels.
         k_rot_rads2, b_rot, a_rot_s2prad, eps_rot_rads2: RFPT (K, B, A, ε) of the orientation.
+        deformation_bound_pos_mps2, deformation_bound_rot_rads2: the anti-windup box on
+            ‖r_def − r_des‖ of the position block (m/s²) and of the yaw (rad/s²); ``None`` derives
+            it from ``model`` (``deformation_bounds``), again on ``replace(spec, model=...)``;
+            ``math.inf`` switches it off. The resolved pair is ``spec.deformation_box``.
     """
 
     kind: ControllerKind = "rfpt6"
@@ -132,7 +209,10 @@ class ControllerSpec:
     b_rot: float | None = None
     a_rot_s2prad: float | None = None
     eps_rot_rads2: float | None = None
+    deformation_bound_pos_mps2: float | None = None
+    deformation_bound_rot_rads2: float | None = None
     _params: np.ndarray = field(init=False, repr=False, compare=False)
+    _box: tuple[float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.kind not in KIND_CODES:
@@ -158,6 +238,22 @@ class ControllerSpec:
         for name in ("a_pos_s2pm", "a_rot_s2prad", "eps_pos_mps2", "eps_rot_rads2"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        # The box stays ``None`` when derived, so that ``replace(spec, model=...)`` re-derives it.
+        derived = None
+        box = []
+        for i, name in enumerate(("deformation_bound_pos_mps2", "deformation_bound_rot_rads2")):
+            value = getattr(self, name)
+            if value is None:
+                derived = derived or deformation_bounds(self.model)
+                box.append(derived[i])
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0.0:
+                raise ValueError(
+                    f"{name} must be a positive number (math.inf for no bound) or None, "
+                    f"got {value!r}"
+                )
+            box.append(float(value))
+        object.__setattr__(self, "_box", (box[0], box[1]))
         p = np.zeros(N_CONTROL_PARAMS)
         p[C_KIND] = KIND_CODES[self.kind]
         p[C_P] = self.p_gain_s2
@@ -171,8 +267,15 @@ class ControllerSpec:
         p[C_B_ROT] = self.b_rot
         p[C_A_ROT] = self.a_rot_s2prad
         p[C_EPS_ROT] = self.eps_rot_rads2
+        p[C_BOUND_POS] = box[0]
+        p[C_BOUND_ROT] = box[1]
         p.flags.writeable = False
         object.__setattr__(self, "_params", p)
+
+    @property
+    def deformation_box(self) -> tuple[float, float]:
+        """Resolved anti-windup box ``(position m/s², yaw rad/s²)`` on ‖r_def − r_des‖."""
+        return self._box
 
     def kernel_params(self) -> np.ndarray:
         """Flat parameter vector, layout ``C_*``. Shape (N_CONTROL_PARAMS,). Read-only."""
@@ -240,6 +343,26 @@ def _rfpt6_block(r_def, r_des, r_obs, lo, hi, k, b, a, eps):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def _deviation_norm(vec, offset, r_des, lo, hi):
+    """‖vec[offset + lo : offset + hi] − r_des[lo:hi]‖."""
+    norm2 = 0.0
+    for j in range(lo, hi):
+        d = vec[offset + j] - r_des[j]
+        norm2 += d * d
+    return math.sqrt(norm2)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _limit_deviation(r_def, r_des, lo, hi, radius):
+    """Scale the block r_def[lo:hi] − r_des[lo:hi] in place to length ``radius`` if longer."""
+    norm = _deviation_norm(r_def, 0, r_des, lo, hi)
+    if norm > radius:
+        scale = radius / norm
+        for j in range(lo, hi):
+            r_def[j] = r_des[j] + scale * (r_def[j] - r_des[j])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def controller_step_kernel(
     cp,
     mp,
@@ -256,6 +379,7 @@ def controller_step_kernel(
     r_def,
     forces,
     out,
+    saturated=False,
 ):
     """One control cycle: desired acceleration, RFPT deformation, forces by eq. (1) of the model.
 
@@ -271,6 +395,9 @@ def controller_step_kernel(
             Shape (6,). (Separate arrays, not slices: slices in the hot loop cost atomic
             reference counting.)
         out: written with drive command, r_des, r_def (layout ``O_*``), Shape (N_CONTROL_OUT,).
+        saturated: the previous cycle's command was clipped by a motor or a wheel slipped; turns
+            on conditional integration (module docstring). Without it (default) only the
+            deformation box acts.
     """
     kind = int(cp[C_KIND])
     for j in range(3):
@@ -278,7 +405,9 @@ def controller_step_kernel(
             r_des[j] = ref_acc[j]
         else:
             e = ref_pose[j] - pose[j]
-            memory[M_INTEGRAL + j] += e * dt
+            # Clamping: a clipped command is not pushed further out by the integral.
+            if not (saturated and e * memory[M_RDEF + j] > 0.0):
+                memory[M_INTEGRAL + j] += e * dt
             r_des[j] = (
                 ref_acc[j]
                 + cp[C_P] * e
@@ -307,6 +436,13 @@ def controller_step_kernel(
         _rfpt6_block(
             r_def, r_des, r_obs, 2, 3, cp[C_K_ROT], cp[C_B_ROT], cp[C_A_ROT], cp[C_EPS_ROT]
         )
+    if kind >= 2 and memory[M_STARTED] != 0.0:
+        if saturated:
+            # The response was clipped: hold the deformation's size (it may shrink, not grow).
+            _limit_deviation(r_def, r_des, 0, 2, _deviation_norm(memory, M_RDEF, r_des, 0, 2))
+            _limit_deviation(r_def, r_des, 2, 3, _deviation_norm(memory, M_RDEF, r_des, 2, 3))
+        _limit_deviation(r_def, r_des, 0, 2, cp[C_BOUND_POS])
+        _limit_deviation(r_def, r_des, 2, 3, cp[C_BOUND_ROT])
     memory[M_STARTED] = 1.0
     for j in range(3):
         memory[M_RDEF + j] = r_def[j]

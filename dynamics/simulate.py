@@ -6,7 +6,8 @@ forces that are held (zero-order hold) while one classical RK4 step of Δt integ
 Summaries (errors, minimum vertical force, events, slip time, energy) are accumulated on every
 cycle; series are recorded every ``record_every`` cycles. The first cycle with any F_z < F_safe is
 the F_safe breach; the first with any F_z < 0 is rollover onset, and (by default) ends that lane,
-because eq. (2) is not valid for a vehicle that has left the floor.
+because eq. (2) is not valid for a vehicle that has left the floor. The controller is told whether
+the previous cycle's command was clipped by a motor or slipped (its anti-windup, ``dynamics.control``).
 
 Lanes are independent and are run in parallel threads (numba ``prange``); each lane writes only its
 own slices, so results are bit-identical whatever the thread count.
@@ -52,7 +53,7 @@ from dynamics.plant import (
     plant_derivative_kernel,
 )
 from dynamics.reference import Reference
-from dynamics.vehicle import P_F_SAFE, P_MU, P_WHEEL_X, P_WHEEL_Y
+from dynamics.vehicle import P_F_MOTOR, P_F_SAFE, P_MU, P_WHEEL_X, P_WHEEL_Y
 
 # Columns of a recorded row.
 R_T = 0
@@ -255,6 +256,10 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
     new_state = np.empty(N_STATE)
     f_safe = p[P_F_SAFE]
     mu = p[P_MU]
+    f_motor = p[P_F_MOTOR]
+    # Whether the last cycle's command was clipped (motor) or slipped (traction): the controller's
+    # anti-windup needs it, because r_obs then is not the answer to its command.
+    saturated = False
     for j in range(N_SUMMARY):
         summ[j] = 0.0
     summ[SM_MIN_FZ] = np.inf
@@ -322,6 +327,7 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
             r_def,
             forces,
             cout,
+            saturated,
         )
         for i in range(3):
             command[i] = cout[O_DRIVE + i]
@@ -356,8 +362,11 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
             break
         rolled = False
         slipping = False
+        saturated = False
         power = 0.0
         for i in range(3):
+            if abs(command[i]) > f_motor:
+                saturated = True
             fz = aux[A_VERTICAL + i]
             if fz < summ[SM_MIN_FZ]:
                 summ[SM_MIN_FZ] = fz
@@ -381,6 +390,7 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
             power += drive * (vcx * frames_first[i, 2] + vcy * frames_first[i, 3])
         summ[SM_ENERGY] += abs(power) * dt
         if slipping:
+            saturated = True
             summ[SM_SLIP_T] += dt
         if abs(aux[A_SPRING]) > summ[SM_MAX_SPRING]:
             summ[SM_MAX_SPRING] = abs(aux[A_SPRING])
