@@ -7,7 +7,8 @@ Summaries (errors, minimum vertical force, events, slip time, energy) are accumu
 cycle; series are recorded every ``record_every`` cycles. The first cycle with any F_z < F_safe is
 the F_safe breach; the first with any F_z < 0 is rollover onset, and (by default) ends that lane,
 because eq. (2) is not valid for a vehicle that has left the floor. The controller is told whether
-the previous cycle's command was clipped by a motor or slipped (its anti-windup, ``dynamics.control``).
+the previous cycle's command was clipped by a motor or slipped (for its anti-windup, see
+``dynamics.control``).
 
 Lanes are independent and are run in parallel threads (numba ``prange``); each lane writes only its
 own slices, so results are bit-identical whatever the thread count.
