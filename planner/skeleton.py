@@ -149,6 +149,38 @@ def _chains(n_vertices: int, edges: np.ndarray) -> list[list[int]]:
     return chains
 
 
+def _collapse_tiny(chains: list[list[int]], vx: np.ndarray, min_length_m: float) -> list[list[int]]:
+    """Merge the key vertices joined by chains shorter than ``min_length_m`` into one.
+
+    Cocircular boundary samples (the centre of a square room, a symmetric crossing) give a
+    cluster of Voronoi vertices joined by vanishing ridges; they stand for one junction.
+    """
+    parent: dict[int, int] = {}
+
+    def find(v: int) -> int:
+        while parent.get(v, v) != v:
+            v = parent[v]
+        return v
+
+    keep = []
+    for c in chains:
+        if c[0] != c[-1] and _polyline_length(vx[c]) < min_length_m:
+            a, b = find(c[0]), find(c[-1])
+            if a != b:
+                parent[max(a, b)] = min(a, b)
+        else:
+            keep.append(c)
+    if not parent:
+        return chains
+    out = []
+    for c in keep:
+        c = [find(c[0]), *c[1:-1], find(c[-1])]
+        if c[0] == c[-1] and _polyline_length(vx[c]) < min_length_m:
+            continue
+        out.append(c)
+    return out
+
+
 def _polyline_length(xy: np.ndarray) -> float:
     return float(np.sum(np.hypot(*np.diff(xy, axis=0).T))) if len(xy) > 1 else 0.0
 
@@ -295,11 +327,14 @@ def build_skeleton(
     vx = vor.vertices[vids]
     tree = boundary_tree(geom)
     clearance = boundary_distance(geom, vx, tree)
-    chains = _chains(len(vids), local)
+    chains = _collapse_tiny(_chains(len(vids), local), vx, 0.5 * spacing)
     chains, isolated = _prune_and_merge(chains, vx, clearance, spur_length_ratio)
+    # where the passage is narrower than the sampling, Voronoi vertices alternate across the
+    # axis by ±spacing²/(16·clearance); the midpoints of consecutive ridges lie on it
+    polylines = _unzigzag([vx[c] for c in chains], geom)
     # a single Voronoi ridge can be long (the bisector of two facing corners) and its clearance
     # is smallest inside it, not at its ends: densify so the bottleneck is sampled
-    dense = [_densify(vx[c], spacing) for c in chains]
+    dense = [_densify(xy, spacing) for xy in polylines]
     flat = np.concatenate(dense) if dense else np.zeros((0, 2))
     dense_clear = np.split(
         boundary_distance(geom, flat, tree), np.cumsum([len(d) for d in dense])[:-1]
@@ -320,6 +355,24 @@ def _single_point_skeleton(graph: nx.Graph, geom: Geometry) -> nx.Graph:
             kind="end",
         )
     return graph
+
+
+def _unzigzag(polylines: list[np.ndarray], geom: Geometry) -> list[np.ndarray]:
+    """Replace interior vertices by the midpoints of consecutive segments (ends kept).
+
+    A polyline whose smoothed version would leave the territory (a corner cut near the
+    boundary) keeps its original vertices.
+    """
+    out = []
+    for xy in polylines:
+        if len(xy) < 4:
+            out.append(xy)
+            continue
+        out.append(np.vstack([xy[:1], 0.5 * (xy[1:-2] + xy[2:-1]), xy[-1:]]))
+    if out:
+        ok = shapely.covers(geom, np.array([shapely.LineString(p) for p in out]))
+        out = [p if good else q for p, q, good in zip(out, polylines, ok, strict=True)]
+    return out
 
 
 def _densify(xy: np.ndarray, step_m: float) -> np.ndarray:

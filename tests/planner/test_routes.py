@@ -365,8 +365,14 @@ def test_k1_equals_the_best_of_all_simple_paths_on_a_small_map():
         p = xy[1] if n < m else xy[-2]
         return Pose(float(p[0]), float(p[1]))
 
+    def skipped_s(n):
+        # time of the first polyline segment at end node n, which the attachment skips
+        (m,) = list(wg.neighbors(n))
+        t = wg.edges[n, m]["time_cum_s"]
+        return float(t[1] - t[0]) if n < m else float(t[-1] - t[-2])
+
     route = find_candidates(wg, geom, near(a), near(b), VEHICLE, k=1)[0]
-    assert route.weight_s == pytest.approx(best, abs=0.05)
+    assert route.weight_s == pytest.approx(best - skipped_s(a) - skipped_s(b), abs=1e-6)
     assert route.weight_s <= min(
         c.weight_s for c in find_candidates(wg, geom, near(a), near(b), VEHICLE, k=5)
     )
