@@ -31,6 +31,8 @@ from planner.weights import resample_polyline
 FIT_STEP_M = 0.25
 #: Sub-intervals of u per B-spline coefficient for the arc-length table.
 ARC_TABLE_DENSITY = 12
+#: Largest per-point deviation scale (m) of the smoothing fit.
+MAX_SIGMA_M = 0.3
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)
 
 
@@ -323,7 +325,9 @@ def _fit_within(
         return required_data[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
 
     allowance = np.maximum(clear - required_data, 0.0)
-    weights = 1.0 / np.maximum(allowance / 3.0, 1e-4)
+    # the spline may use the allowance to round corners, but should not wander across wide
+    # corridors away from the max-clearance axis: a cap on the per-point scale
+    weights = 1.0 / np.clip(allowance / 3.0, 1e-4, MAX_SIGMA_M)
     weights[[0, -1]] *= 1e4  # the spline starts and ends at the poses
     smoothing = float(len(data)) if smoothing is None else smoothing
     where = math.inf
