@@ -234,6 +234,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         app.state.service = Service(settings, store, plan_executor, runner, registry)
         runner.start()
+        if settings.warm_up and settings.workers > 0:
+            # Fire and forget: each worker loads the planner's kernels before real requests.
+            from api import worker
+
+            for _ in range(settings.workers):
+                plan_executor.submit(worker.warm_up)
         try:
             yield
         finally:

@@ -41,6 +41,8 @@ class Settings(BaseSettings):
             once, running or waiting for a worker; more → 503 with ``Retry-After``.
         max_page_size: largest page of batch results.
         load_example: store the bundled example warehouse when the database holds no map.
+        warm_up: on start, have every worker process plan a tiny query, so the first real
+            request does not pay for importing the planner and loading its compiled kernels.
         vda5050_v3: offer VDA 5050 3.0 orders (``?version=3.0``); off until fleet managers speak it.
     """
 
@@ -58,6 +60,7 @@ class Settings(BaseSettings):
     max_queued_plans: int = Field(default=64, ge=1)
     max_page_size: int = Field(default=1000, ge=1)
     load_example: bool = False
+    warm_up: bool = True
     vda5050_v3: bool = False
 
     @field_validator("api_key", "dask_address", "database_url", mode="before")

@@ -374,3 +374,19 @@ def apply_qualification_task(
         "payload": pickle.dumps(qualified, protocol=pickle.HIGHEST_PROTOCOL),
         "graph_geojson": graph_to_geojson(qualified.graph),
     }
+
+
+def warm_up() -> float:
+    """Plan one small query so this process has imported the planner and loaded (or compiled)
+    its numba kernels before the first real request; returns the seconds it took."""
+    import shapely
+
+    from planner.maps import Map
+    from planner.plan import PlanOptions, plan_prepared, prepare_map
+    from planner.routes import Pose
+
+    t0 = time.perf_counter()
+    hall = Map(boundary=shapely.box(0.0, 0.0, 12.0, 8.0), name="warm-up")
+    prepared = prepare_map(hall)
+    plan_prepared(prepared, Pose(2.5, 4.0, 0.0), Pose(9.5, 4.0, 0.0), PlanOptions(k=1))
+    return time.perf_counter() - t0
