@@ -234,6 +234,11 @@ BENCHES = (
         about="batch items/s with 1 and 2 workers: local processes and Dask LocalCluster",
     ),
     Bench(
+        "service_latency.py",
+        quick_args=("--quick",),
+        about="plan latency over HTTP vs in-process, example map cached",
+    ),
+    Bench(
         "load_test.py",
         quick_args=("--quick",),
         about="HTTP load: 50 and 200 concurrent clients, loopback",
