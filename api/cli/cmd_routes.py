@@ -74,6 +74,25 @@ def _candidate_json(candidate, territory_geometry, margin_m: float) -> dict[str,
     }
 
 
+def _fill(ax, geometry, **style) -> None:
+    """Fill polygons with their holes (rings oriented so the nonzero rule leaves holes empty)."""
+    import numpy as np
+    import shapely
+    from matplotlib.patches import PathPatch
+    from matplotlib.path import Path as MplPath
+    from shapely.geometry.polygon import orient
+
+    for poly in shapely.get_parts(geometry):
+        if not isinstance(poly, shapely.Polygon) or poly.is_empty:
+            continue
+        poly = orient(poly, 1.0)
+        rings = [poly.exterior, *poly.interiors]
+        path = MplPath.make_compound_path(
+            *[MplPath(np.asarray(r.coords), closed=True) for r in rings]
+        )
+        ax.add_patch(PathPatch(path, lw=0, **style))
+
+
 def _plot(path: Path, territory, graph, candidates: list[dict], start, goal) -> None:
     import matplotlib
 
@@ -87,13 +106,8 @@ def _plot(path: Path, territory, graph, candidates: list[dict], start, goal) -> 
     boundary = getattr(territory, "boundary", None)
     if boundary is not None:
         ax.plot(*np.asarray(boundary.exterior.coords).T, color="black", lw=1.0)
-    for poly in shapely.get_parts(getattr(territory, "obstacles", shapely.Polygon())):
-        if isinstance(poly, shapely.Polygon) and not poly.is_empty:
-            ax.fill(*np.asarray(poly.exterior.coords).T, color="0.35", lw=0, zorder=1.5)
-    for part in shapely.get_parts(territory.geometry):
-        ax.fill(*np.asarray(part.exterior.coords).T, color="#dcecc8", lw=0, zorder=1)
-        for ring in part.interiors:
-            ax.fill(*np.asarray(ring.coords).T, color="white", lw=0, zorder=1)
+    _fill(ax, getattr(territory, "obstacles", shapely.Polygon()), color="0.35", zorder=1)
+    _fill(ax, territory.geometry, color="#dcecc8", zorder=1.5)
     segs, cols = [], []
     for _, _, d in graph.edges(data=True):
         xy, c = d["polyline"], d["clearance_m"]
