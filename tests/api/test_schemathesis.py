@@ -28,6 +28,7 @@ def api_schema(tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
     with TestClient(app) as client:
         r = client.post("/v1/maps", json=square_map())
         assert r.status_code == 201
+        app.state.schemathesis_map_id = r.json()["id"]
         yield schemathesis.openapi.from_asgi("/openapi.json", app)
 
 
@@ -42,6 +43,10 @@ schema = schemathesis.pytest.from_fixture("api_schema")
     phases=[hypothesis.Phase.explicit, hypothesis.Phase.generate],
 )
 def test_api_conforms(case) -> None:
+    # Reads and plans on the stored map reach the planner (random ids only reach the 404 path,
+    # which other tests cover); deletes keep their random id so the map survives the module.
+    if "map_id" in (case.path_parameters or {}) and case.method.upper() != "DELETE":
+        case.path_parameters["map_id"] = case.operation.schema.app.state.schemathesis_map_id
     response = case.call()
     assert response.status_code < 500, (case.method, case.path, response.text[:500])
     # Semantic refusals of schema-valid input (a start outside the territory, an export version
