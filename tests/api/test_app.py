@@ -443,3 +443,20 @@ def test_dead_plan_worker_is_replaced(tmp_path: Path) -> None:
         r = c.get(f"/v1/maps/{hall}/territory")
         assert r.status_code == 200, r.text
         assert c.app.state.service.plan_executor is not pool
+
+
+def test_readyz_reports_a_dead_database(tmp_path: Path) -> None:
+    class DeadStore:
+        def ping(self) -> bool:
+            raise OSError("database file vanished")
+
+    with make_client(tmp_path) as c:
+        svc = c.app.state.service
+        real, svc.store = svc.store, DeadStore()
+        try:
+            r = c.get("/readyz")
+        finally:
+            svc.store = real
+        assert r.status_code == 503
+        assert r.json() == {"status": "unavailable", "checks": {"database": "failed"}}
+        assert c.get("/livez").status_code == 200
