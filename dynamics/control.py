@@ -18,23 +18,22 @@ the plant's response to the deformed input); it converges only for ``0 < |K| A B
 Anti-windup. Both adaptive laws infer the plant from ``r_obs``; when the motors clip the command or
 the wheels slip, ``r_obs`` falls short of r_def for a reason no deformation can cure, and the
 iteration (RFPT: multiplicatively, ``(1 + B̃) r_def``) or the PID integral grows without bound. Two
-rules keep them physical, and neither acts in unsaturated operation inside the box (nominal runs
-are bit-for-bit those of the plain laws):
+rules keep them physical; a run that never clips or slips and stays inside the box is bit-for-bit
+that of the plain laws:
 
 - *Deformation box*: ``‖r_def − r_des‖ ≤ bound`` per block (position 2-vector, yaw). The bound is
   ``DEFORMATION_BOUND_FACTOR`` × the model's worst-direction acceleration capability
   (``acceleration_capability``). Why: at a realisable fixed point the deformation is the model's
   error in predicting the forces for r_des plus the disturbance it rejects; each is at most what
   the vehicle's wheels can produce, so a larger deformation can only be windup.
-- *Conditional integration*: while the previous cycle's command was clipped by a motor or a wheel
-  slipped (``saturated``, reported by the simulation loop), the PID integral does not integrate an
-  error component that would push the command further out (same sign as that component of the
-  previous r_def, the classical clamping rule), and the RFPT step may not move r_def further from
-  r_des than the previous r_def is: a saturated response carries no information about the model,
-  so the learned deformation is held (it may still shrink).
-
-``controller_step_kernel`` is the compiled step used inside the simulation loop; ``ControllerSpec``
-holds the parameters and flattens them for it. The presets live in ``PRESETS``.
+- *Conditional integration*: while the plant reports saturation (``saturated``: a command was
+  clipped by a motor or a wheel slipped within the last ``SATURATION_HOLD_S``; the simulation loop
+  tells), the PID integral is frozen, and the RFPT step may not move r_def further from r_des than
+  the previous r_def was from the previous r_des. Why: a clipped response carries no information
+  about the model, so the learned deformation is held (it may shrink, not grow); and the error
+  collected then is the lag of an infeasible demand, not an offset the integral exists to remove
+  (integrating it only "inward", the sign-clamping rule, still left a 0.17 m s integral and a 2 cm
+  residual that decays with the law's slow −0.22 s⁻¹ pole after ×2 seed-turns).
 """
 
 from __future__ import annotations
@@ -103,11 +102,18 @@ C_A_ROT = 10  # s²/rad
 C_EPS_ROT = 11  # rad/s²
 C_BOUND_POS = 12  # m/s², bound on ‖r_def − r_des‖ of the position block (inf = none)
 C_BOUND_ROT = 13  # rad/s², bound on |r_def − r_des| of the yaw
-N_CONTROL_PARAMS = 14
+C_SAT_HOLD = 14  # s, how long a clip or slip counts as saturation (read by the simulation loop)
+N_CONTROL_PARAMS = 15
 
 #: Deformation box = this × the model's acceleration capability (see the module docstring): one
 #: capability for the model's force error on a realisable demand, one for a rejectable disturbance.
 DEFORMATION_BOUND_FACTOR = 2.0
+
+#: A clip or slip counts as saturation for this long after it (s). About the time constant of the
+#: kinematic law's fast error modes (poles −3.7 and −6.1 s⁻¹ for P, D, I = 25, 10, 5), i.e. the time
+#: the lag built while clipped takes to decay; and a slip flag that flickers every few cycles at
+#: the traction limit is one saturation, during which the integral must not collect the lag.
+SATURATION_HOLD_S = 0.25
 
 # Layout of the controller's memory (``new_controller_state``).
 M_INTEGRAL = 0  # 0..2: ∫(ξ_N − ξ) dt on x, y, q3 (m s, m s, rad s)
@@ -269,6 +275,7 @@ class ControllerSpec:
         p[C_EPS_ROT] = self.eps_rot_rads2
         p[C_BOUND_POS] = box[0]
         p[C_BOUND_ROT] = box[1]
+        p[C_SAT_HOLD] = SATURATION_HOLD_S
         p.flags.writeable = False
         object.__setattr__(self, "_params", p)
 
@@ -343,11 +350,11 @@ def _rfpt6_block(r_def, r_des, r_obs, lo, hi, k, b, a, eps):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _deviation_norm(vec, offset, r_des, lo, hi):
-    """‖vec[offset + lo : offset + hi] − r_des[lo:hi]‖."""
+def _previous_deviation(memory, out, lo, hi):
+    """‖r_def,n−1 − r_des,n−1‖ on a block: r_def from the memory, r_des from the last outputs."""
     norm2 = 0.0
     for j in range(lo, hi):
-        d = vec[offset + j] - r_des[j]
+        d = memory[M_RDEF + j] - out[O_RDES + j]
         norm2 += d * d
     return math.sqrt(norm2)
 
@@ -355,7 +362,11 @@ def _deviation_norm(vec, offset, r_des, lo, hi):
 @njit(cache=True, inline="always", error_model="numpy")
 def _limit_deviation(r_def, r_des, lo, hi, radius):
     """Scale the block r_def[lo:hi] − r_des[lo:hi] in place to length ``radius`` if longer."""
-    norm = _deviation_norm(r_def, 0, r_des, lo, hi)
+    norm2 = 0.0
+    for j in range(lo, hi):
+        d = r_def[j] - r_des[j]
+        norm2 += d * d
+    norm = math.sqrt(norm2)
     if norm > radius:
         scale = radius / norm
         for j in range(lo, hi):
@@ -395,9 +406,11 @@ def controller_step_kernel(
             Shape (6,). (Separate arrays, not slices: slices in the hot loop cost atomic
             reference counting.)
         out: written with drive command, r_des, r_def (layout ``O_*``), Shape (N_CONTROL_OUT,).
-        saturated: the previous cycle's command was clipped by a motor or a wheel slipped; turns
-            on conditional integration (module docstring). Without it (default) only the
-            deformation box acts.
+            When ``saturated``, on entry it must hold the previous call's outputs (the simulation
+            loop reuses one array): the held deformation is measured against that r_des.
+        saturated: a command was clipped by a motor or a wheel slipped within the hold time
+            (``SATURATION_HOLD_S``); turns on conditional integration (module docstring). Without
+            it (default) only the deformation box acts.
     """
     kind = int(cp[C_KIND])
     for j in range(3):
@@ -405,8 +418,8 @@ def controller_step_kernel(
             r_des[j] = ref_acc[j]
         else:
             e = ref_pose[j] - pose[j]
-            # Clamping: a clipped command is not pushed further out by the integral.
-            if not (saturated and e * memory[M_RDEF + j] > 0.0):
+            # Conditional integration: the lag of a clipped command is not integrated.
+            if not saturated:
                 memory[M_INTEGRAL + j] += e * dt
             r_des[j] = (
                 ref_acc[j]
@@ -438,9 +451,11 @@ def controller_step_kernel(
         )
     if kind >= 2 and memory[M_STARTED] != 0.0:
         if saturated:
-            # The response was clipped: hold the deformation's size (it may shrink, not grow).
-            _limit_deviation(r_def, r_des, 0, 2, _deviation_norm(memory, M_RDEF, r_des, 0, 2))
-            _limit_deviation(r_def, r_des, 2, 3, _deviation_norm(memory, M_RDEF, r_des, 2, 3))
+            # The response was clipped: the deformation r_def − r_des may shrink, not grow. Its
+            # previous size is measured against the previous r_des (still in ``out``), not the
+            # current one, or a moving r_des would ratchet it outward.
+            _limit_deviation(r_def, r_des, 0, 2, _previous_deviation(memory, out, 0, 2))
+            _limit_deviation(r_def, r_des, 2, 3, _previous_deviation(memory, out, 2, 3))
         _limit_deviation(r_def, r_des, 0, 2, cp[C_BOUND_POS])
         _limit_deviation(r_def, r_des, 2, 3, cp[C_BOUND_ROT])
     memory[M_STARTED] = 1.0

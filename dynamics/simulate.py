@@ -7,7 +7,7 @@ Summaries (errors, minimum vertical force, events, slip time, energy) are accumu
 cycle; series are recorded every ``record_every`` cycles. The first cycle with any F_z < F_safe is
 the F_safe breach; the first with any F_z < 0 is rollover onset, and (by default) ends that lane,
 because eq. (2) is not valid for a vehicle that has left the floor. The controller is told whether
-the previous cycle's command was clipped by a motor or slipped (for its anti-windup, see
+a command was clipped by a motor or slipped within its hold time (for its anti-windup, see
 ``dynamics.control``).
 
 Lanes are independent and are run in parallel threads (numba ``prange``); each lane writes only its
@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit, prange
 
 from dynamics.control import (
+    C_SAT_HOLD,
     N_CONTROL_OUT,
     N_CONTROL_STATE,
     O_DRIVE,
@@ -258,9 +259,11 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
     f_safe = p[P_F_SAFE]
     mu = p[P_MU]
     f_motor = p[P_F_MOTOR]
-    # Whether the last cycle's command was clipped (motor) or slipped (traction): the controller's
-    # anti-windup needs it, because r_obs then is not the answer to its command.
+    # Whether a command was clipped (motor) or slipped (traction) within the controller's hold
+    # time: its anti-windup needs it, because r_obs then is not the answer to its command.
     saturated = False
+    hold_steps = int(math.ceil(cp[C_SAT_HOLD] / dt - 1e-9))
+    since_clip = hold_steps + 1
     for j in range(N_SUMMARY):
         summ[j] = 0.0
     summ[SM_MIN_FZ] = np.inf
@@ -393,6 +396,8 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
         if slipping:
             saturated = True
             summ[SM_SLIP_T] += dt
+        since_clip = 0 if saturated else since_clip + 1
+        saturated = since_clip <= hold_steps
         if abs(aux[A_SPRING]) > summ[SM_MAX_SPRING]:
             summ[SM_MAX_SPRING] = abs(aux[A_SPRING])
         if rolled and math.isnan(summ[SM_ROLL_T]):
