@@ -48,6 +48,12 @@ SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
     ),
 }
 
+#: Finest grids a query may ask for (m, s): finer ones only cost memory and time (a 1e-9 s sample
+#: step asked for 62 GiB); and the most scenarios, the longest closed-loop simulation (s).
+MIN_GRID_STEP = {"ds_m": 0.01, "heading_ds_m": 0.05, "sample_dt_s": 1e-3, "sample_ds_m": 1e-3}
+MAX_ROBUST_SCENARIOS = 16
+MAX_SIMULATION_HORIZON_S = 600.0
+
 #: Spacing (m) of the spline samples used for clearance and candidate polylines.
 CLEARANCE_STEP_M = 0.05
 CANDIDATE_POINT_STEP_M = 0.5
@@ -149,6 +155,8 @@ class PlanOptions:
         for name, value in positive.items():
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite positive number, got {value!r}")
+            if value < MIN_GRID_STEP[name]:
+                raise ValueError(f"{name} must be at least {MIN_GRID_STEP[name]:g}, got {value!r}")
         if self.sample_dt_s > 0.1 or self.sample_ds_m > 0.1:
             raise ValueError("path samples must be at most 0.1 s and 0.1 m apart")
         for name in ("slip_tolerance_s", "spline_margin_m"):
@@ -177,6 +185,8 @@ class PlanOptions:
             scenarios = tuple(_scenario_from(s) for s in robust)
             if not scenarios:
                 raise ValueError("a robust scenario set needs at least one scenario")
+            if len(scenarios) > MAX_ROBUST_SCENARIOS:
+                raise ValueError(f"at most {MAX_ROBUST_SCENARIOS} robust scenarios per query")
             object.__setattr__(self, "robust", scenarios)
         # Validates the nominal scenario's fields with the scenario's own messages.
         Scenario("nominal", bool(self.burden), self.burden_wheel, float(self.model_mass_scale))
@@ -599,6 +609,13 @@ def plan_prepared(
             prof = time_optimal_profile(cached, heading, vehicle, ds_m=options.ds_m)
         except ProfileInfeasibleError as exc:
             trials.append(Trial(i, None, clearance, exc.reason))
+            headings.append(None)
+            bounds.append(None)
+            continue
+        if prof.duration_s > MAX_SIMULATION_HORIZON_S:
+            # Verifying it would simulate more than the horizon at 1 ms steps per scenario.
+            why = f"traversal time over the simulation horizon of {MAX_SIMULATION_HORIZON_S:g} s"
+            trials.append(Trial(i, None, clearance, why))
             headings.append(None)
             bounds.append(None)
             continue
