@@ -173,6 +173,8 @@ class RoutingIndex:
         boundary: :func:`planner.skeleton.boundary_tree` of ``geometry``.
         adjacency: edge-expanded graph as ``{state: [(next_state, weight_s, corridor), ...]}``
             with states ``(u, v)`` = "arrived at v along u–v" (see ``weights.line_graph``).
+        isolated: skeleton nodes without edges (a convex-ish piece reduced to its centre) and
+            their positions, Shape (M, 2): routes may pass through them.
     """
 
     graph: nx.Graph
@@ -183,6 +185,7 @@ class RoutingIndex:
     tree: cKDTree | None
     boundary: shapely.STRtree
     adjacency: dict
+    isolated: tuple[tuple[int, ...], np.ndarray] = ((), np.zeros((0, 2)))
 
 
 def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> RoutingIndex:
@@ -216,6 +219,10 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
         tree=cKDTree(points) if len(points) else None,
         boundary=boundary_tree(geom),
         adjacency=adjacency,
+        isolated=(
+            tuple(n for n in wg.nodes if wg.degree(n) == 0),
+            np.array([wg.nodes[n]["pos"] for n in wg.nodes if wg.degree(n) == 0]).reshape(-1, 2),
+        ),
     )
 
 
@@ -420,6 +427,16 @@ def _build_query(
                     np.array(s_att.point) - p_start, _direction(xy2, True, look), float(cl2[0])
                 )
                 q.add(("start", m), gid, turn2 + t2, xy2, cl2, (att.u, att.v))
+    # through a node without edges, seen from both ends
+    iso_nodes, iso_xy = index.isolated
+    if iso_nodes:
+        both = _visible(geom, p_start, iso_xy) & _visible(geom, p_goal, iso_xy)
+        for n, r in zip(np.asarray(iso_nodes)[both], iso_xy[both], strict=True):
+            seg_a, c_a, t_a = segment(p_start, r)
+            seg_b, c_b, t_b = segment(r, p_goal)
+            turn = stop_turn(r - p_start, p_goal - r, float(c_a[-1]))
+            q.add("S", ("iso", int(n)), t_a, seg_a, c_a, None)
+            q.add(("iso", int(n)), "G", turn + t_b, seg_b, c_b, None)
     if bool(_visible(geom, p_start, p_goal[None])[0]):
         seg, seg_c, t_seg = segment(p_start, p_goal)
         q.add("S", "G", t_seg, seg, seg_c, None)

@@ -34,6 +34,11 @@ Geometry = shapely.Polygon | shapely.MultiPolygon
 MAX_BOUNDARY_SAMPLES = 120_000
 
 
+#: A spur runs into a convex corner, so its free end is much closer to the boundary than its
+#: junction; a dead-end corridor's end keeps about its half width and is not a spur.
+SPUR_END_RATIO = 0.5
+
+
 class SkeletonError(ValueError):
     """The territory cannot be skeletonised (empty, invalid, not a polygon)."""
 
@@ -191,7 +196,8 @@ def _prune_and_merge(
     """Remove spurs that only run into corners, then merge chains through degree-2 key vertices.
 
     A spur is an end chain (one end of degree 1) no longer than ``spur_length_ratio`` times the
-    clearance at its junction and ending closer to the boundary than the junction: the medial
+    clearance at its junction whose free end is closer to the boundary than ``SPUR_END_RATIO``
+    times the junction's clearance: the medial
     axis branch a convex corner produces (length d/sin(α/2) for a corner of angle α and
     junction clearance d, so ratio 2 removes corners of 60° and wider). When every chain at a
     junction is such a spur (a square room), the junction alone is kept.
@@ -218,7 +224,7 @@ def _prune_and_merge(
                     length = _polyline_length(vx[c])
                     if (
                         length <= spur_length_ratio * clearance[junction]
-                        and clearance[end] < clearance[junction]
+                        and clearance[end] < SPUR_END_RATIO * clearance[junction]
                     ):
                         spurs_at.setdefault(junction, []).append(cid)
                     break

@@ -482,3 +482,32 @@ def test_reachability_on_moving_ai_warehouse(shared_dir, cell_size_m):
         assert found == 200
     else:
         assert 0 < found < 200
+
+
+def test_route_through_a_node_without_edges():
+    # a piece whose skeleton is one node (as for a square room): start and goal on either side of
+    # a wall stub do not see each other, but both see the node
+    geom = shapely.box(0, 0, 6, 6).difference(shapely.box(2.9, 0, 3.1, 1.5))
+    g = nx.Graph(sample_spacing_m=0.2)
+    g.add_node(0, pos=(3.0, 3.0), clearance_m=1.5, kind="end")
+    wg = weight_graph(g, VEHICLE)
+    start, goal = Pose(2.5, 0.3), Pose(3.5, 0.3)
+    (route,) = find_candidates(wg, geom, start, goal, VEHICLE, k=3)
+    expected = 2 * math.hypot(0.5, 2.7)
+    assert route.length_m == pytest.approx(expected, rel=1e-9)
+    assert shapely.LineString(route.points).covered_by(geom)
+    # without the node the pair is in one piece but has no route over the skeleton
+    with pytest.raises(NoPath):
+        find_candidates(weight_graph(nx.Graph(), VEHICLE), geom, start, goal, VEHICLE)
+
+
+def test_dead_end_arms_of_a_crossing_are_kept():
+    # arms shorter than twice the crossing's clearance are corridors, not corner spurs
+    cross = shapely.union_all([shapely.box(-3, -1.2, 3, 1.2), shapely.box(-1.2, -3, 1.2, 3)])
+    g = weight_graph(build_skeleton(cross), VEHICLE)
+    ends = sorted(
+        np.round(g.nodes[n]["pos"], 1).tolist() for n, d in g.nodes(data=True) if d["kind"] == "end"
+    )
+    assert ends == [[-1.8, 0.0], [0.0, -1.8], [0.0, 1.8], [1.8, 0.0]]
+    (route, *_) = find_candidates(g, cross, Pose(-2.8, 1.0), Pose(1.0, 2.8), VEHICLE)
+    assert shapely.LineString(route.points).covered_by(cross)
