@@ -164,13 +164,13 @@ def test_dask_cluster_matches_local_pool(tmp_path: Path) -> None:
     distributed = pytest.importorskip("distributed")
 
     def run(**settings) -> dict[int, dict]:
-        with make_client(tmp_path / str(len(settings)), **settings) as c:
+        with make_client(tmp_path / str(len(settings)), warm_up=False, **settings) as c:
             hall = c.post("/v1/maps", json=square_map()).json()["id"]
             batch_id = c.post("/v1/batches", json={"maps": [hall], "queries": QUERIES}).json()["id"]
             assert wait_done(c, batch_id)["status"] == "done"
             return results_by_seq(c, batch_id)
 
-    local = run()
+    local = run(workers=1)  # a real local process pool
     # One in-process worker, but over TCP on loopback: tasks and results are serialised as on a
     # real cluster.
     with distributed.LocalCluster(
@@ -181,7 +181,7 @@ def test_dask_cluster_matches_local_pool(tmp_path: Path) -> None:
         host="127.0.0.1",
         dashboard_address=None,
     ) as cluster:
-        on_dask = run(dask_address=cluster.scheduler_address)
+        on_dask = run(workers=1, dask_address=cluster.scheduler_address)
         # The work really went through the cluster's scheduler.
         assert "plan_task" in cluster.scheduler.task_prefixes
     assert local.keys() == on_dask.keys()
