@@ -10,6 +10,8 @@ import networkx as nx
 import numpy as np
 import pytest
 import shapely
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
@@ -511,3 +513,33 @@ def test_dead_end_arms_of_a_crossing_are_kept():
     assert ends == [[-1.8, 0.0], [0.0, -1.8], [0.0, 1.8], [1.8, 0.0]]
     (route, *_) = find_candidates(g, cross, Pose(-2.8, 1.0), Pose(1.0, 2.8), VEHICLE)
     assert shapely.LineString(route.points).covered_by(cross)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(
+        st.tuples(st.floats(1, 26), st.floats(1, 12), st.floats(0.5, 4), st.floats(0.5, 4)),
+        max_size=7,
+    ),
+    st.integers(0, 2**16),
+)
+def test_connected_pairs_always_get_a_route_inside(boxes, seed):
+    geom = shapely.box(0, 0, 30, 16)
+    if boxes:
+        geom = geom.difference(
+            shapely.union_all([shapely.box(x, y, x + w, y + h) for x, y, w, h in boxes])
+        )
+    wg = weight_graph(build_skeleton(geom), VEHICLE)
+    rng = np.random.default_rng(seed)
+    for part in shapely.get_parts(geom):
+        if part.area < 0.5:
+            continue
+        xmin, ymin, xmax, ymax = part.bounds
+        pts = rng.uniform((xmin, ymin), (xmax, ymax), (400, 2))
+        pts = pts[shapely.contains_xy(part, pts[:, 0], pts[:, 1])][:2]
+        if len(pts) < 2:
+            continue
+        cands = find_candidates(wg, geom, Pose(*pts[0]), Pose(*pts[1]), VEHICLE, k=2)
+        assert cands
+        for c in cands:
+            assert shapely.LineString(c.points).covered_by(geom)
