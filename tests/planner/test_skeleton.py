@@ -210,3 +210,34 @@ def test_nav2_warehouse_skeleton_inside(shared_dir):
     assert g.number_of_edges() > 5
     lines = np.array([shapely.LineString(d["polyline"]) for _, _, d in g.edges(data=True)])
     assert np.all(shapely.covered_by(lines, terr.geometry))
+
+
+def test_weighted_graph_round_trip_gives_the_same_routes():
+    from dynamics import Vehicle
+    from planner.routes import Pose, find_candidates, weight_graph
+
+    geom = _room_with_boxes([(5, 4, 9, 12), (14, 2, 17, 6), (20, 9, 26, 13)])
+    vehicle = Vehicle()
+    wg = weight_graph(build_skeleton(geom), vehicle)
+    back = graph_from_json(json.loads(json.dumps(graph_to_json(wg))))
+    assert back.graph["accel_max_mps2"] == wg.graph["accel_max_mps2"]
+    for n, d in wg.nodes(data=True):
+        assert back.nodes[n]["turn_time_s"] == d["turn_time_s"]
+    a = find_candidates(wg, geom, Pose(2, 8), Pose(28, 8), vehicle, k=3)
+    b = find_candidates(back, geom, Pose(2, 8), Pose(28, 8), vehicle, k=3)
+    assert [c.weight_s for c in a] == [c.weight_s for c in b]
+    assert all(np.array_equal(x.points, y.points) for x, y in zip(a, b, strict=True))
+    # the in-memory routing cache is not part of the document
+    assert "_routing" in wg.graph and "_routing" not in graph_to_json(wg)["graph"]
+
+
+def test_malformed_graph_json_is_a_clear_error():
+    from planner.graph_io import GraphFormatError
+
+    with pytest.raises(GraphFormatError):
+        graph_from_json({"format": "something else"})
+    doc = graph_to_json(build_skeleton(shapely.box(0, 0, 10, 2)))
+    del doc["edges"][0]["polyline"]
+    doc["nodes"][0].pop("pos")
+    with pytest.raises(GraphFormatError):
+        graph_from_json(doc)
