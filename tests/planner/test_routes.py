@@ -488,7 +488,7 @@ def test_reachability_on_moving_ai_warehouse(shared_dir, cell_size_m):
 
 def test_route_through_a_node_without_edges():
     # a piece whose skeleton is one node (as for a square room): start and goal on either side of
-    # a wall stub do not see each other, but both see the node
+    # a short wall do not see each other, but both see the node
     geom = shapely.box(0, 0, 6, 6).difference(shapely.box(2.9, 0, 3.1, 1.5))
     g = nx.Graph(sample_spacing_m=0.2)
     g.add_node(0, pos=(3.0, 3.0), clearance_m=1.5, kind="end")
