@@ -299,9 +299,12 @@ def build() -> str:
         f"### Actuator saturation: seed-turns ×{SATURATION_SPEED:g} with the burden, motors "
         f"limited to {physical.motor_force_max_n:.0f} N",
         "",
-        "When the motors saturate, the response no longer follows the deformed input (f′ → 0), "
-        "the fixed point is out of reach and RFPT's deformation winds up without bound; PID's "
-        "desired acceleration stays bounded.",
+        "When the motors saturate, the response no longer follows the deformed input (f′ → 0) "
+        "and the fixed point is out of reach: without anti-windup RFPT's deformation winds up "
+        "without bound (rfpt6 reached ~1e304 m/s² here). `dynamics.control` keeps "
+        "‖r_def − r_des‖ inside a box of twice the model's acceleration capability and, while a "
+        "motor clips or a wheel slips, holds the deformation and freezes the PID integral, so "
+        "r_def stays of the order of r_des.",
         "",
         *_saturation_table(saturation),
         "",
@@ -385,14 +388,13 @@ def build() -> str:
         "Beyond the seed:",
         "",
         f"7. *RFPT winds up when the actuators saturate* (not discussed by the seed). At "
-        f"×{SATURATION_SPEED:g} on seed-turns the 1200 N motor limit binds; PID's desired "
-        f"acceleration peaks at {sat_pid:.3g} m/s², rfpt6's deformed input reaches "
-        f"{sat_r6:.3g} m/s² (table above): with f′ = 0 the iteration has no fixed point to "
-        "contract to and variant (6)'s factor (1 + B̃) > 1 compounds every cycle. The planner's "
-        "speed profile is built to keep references inside the motor limits (`dynamics.limits`), "
-        "so planned runs should not see this; a reference that exceeds them needs an "
-        "anti-windup (freeze r_def while a motor saturates) that the seed does not have and "
-        "`dynamics.control` does not add.",
+        f"×{SATURATION_SPEED:g} on seed-turns the 1200 N motor limit binds: with f′ = 0 the "
+        "iteration has no fixed point to contract to and variant (6)'s factor (1 + B̃) > 1 "
+        "compounds every cycle (rfpt6 reached ~1e304 m/s² before the anti-windup). With the "
+        "anti-windup of `dynamics.control` (deformation box, deformation held and integral "
+        f"frozen while clipped) PID's desired acceleration peaks at {sat_pid:.3g} m/s² and "
+        f"rfpt6's deformed input at {sat_r6:.3g} m/s² (table above); "
+        "tests/dynamics/test_windup.py checks the recovery after a saturating burst.",
         "",
     ]
     print(f"simulations: {wall:.1f} s wall", file=sys.stderr)
