@@ -74,7 +74,12 @@ class BodyLimitMiddleware:
             await self.app(scope, receive, send)
             return
         declared = dict(scope.get("headers") or []).get(b"content-length")
-        too_big = problem_response(413, _BodyTooLarge(self.max_bytes).detail, kind="body-too-large")
+
+        def too_big() -> Any:
+            return problem_response(
+                413, _BodyTooLarge(self.max_bytes).detail, kind="body-too-large"
+            )
+
         if declared is not None:
             try:
                 size = int(declared)
@@ -84,7 +89,7 @@ class BodyLimitMiddleware:
                 await problem_response(400, "Invalid Content-Length header.")(scope, receive, send)
                 return
             if size > self.max_bytes:
-                await too_big(scope, receive, send)
+                await too_big()(scope, receive, send)
                 return
         received = 0
         response_started = False
@@ -108,7 +113,7 @@ class BodyLimitMiddleware:
             await self.app(scope, limited_receive, tracking_send)
         except _BodyTooLarge:
             if not response_started:
-                await too_big(scope, receive, send)
+                await too_big()(scope, receive, send)
 
 
 class _BodyTooLarge(StarletteHTTPException):
