@@ -27,7 +27,7 @@ that of the plain laws:
   error in predicting the forces for r_des plus the disturbance it rejects; each is at most what
   the vehicle's wheels can produce, so a larger deformation can only be windup.
 - *Conditional integration*: while the plant reports saturation (``saturated``: a command was
-  clipped by a motor or a wheel slipped within the last ``SATURATION_HOLD_S``; the simulation loop
+  clipped by a motor or a wheel slipped within the last ``saturation_hold_s``; the simulation loop
   tells), the PID integral is frozen, and the RFPT step may not move r_def further from r_des than
   the previous r_def was from the previous r_des. Why: a clipped response carries no information
   about the model, so the learned deformation is held (it may shrink, not grow); and the error
@@ -199,6 +199,8 @@ class ControllerSpec:
             ‖r_def − r_des‖ of the position block (m/s²) and of the yaw (rad/s²); ``None`` derives
             it from ``model`` (``deformation_bounds``), again on ``replace(spec, model=...)``;
             ``math.inf`` switches it off. The resolved pair is ``spec.deformation_box``.
+        saturation_hold_s: how long after a motor clip or a wheel slip the anti-windup stays on
+            (s, >= 0; ``SATURATION_HOLD_S`` suits the presets' P, D, I).
     """
 
     kind: ControllerKind = "rfpt6"
@@ -217,6 +219,7 @@ class ControllerSpec:
     eps_rot_rads2: float | None = None
     deformation_bound_pos_mps2: float | None = None
     deformation_bound_rot_rads2: float | None = None
+    saturation_hold_s: float = SATURATION_HOLD_S
     _params: np.ndarray = field(init=False, repr=False, compare=False)
     _box: tuple[float, float] = field(init=False, repr=False, compare=False)
 
@@ -260,6 +263,13 @@ class ControllerSpec:
                 )
             box.append(float(value))
         object.__setattr__(self, "_box", (box[0], box[1]))
+        hold = self.saturation_hold_s
+        if (
+            isinstance(hold, bool)
+            or not isinstance(hold, int | float)
+            or not (math.isfinite(hold) and hold >= 0.0)
+        ):
+            raise ValueError(f"saturation_hold_s must be a finite number >= 0 (s), got {hold!r}")
         p = np.zeros(N_CONTROL_PARAMS)
         p[C_KIND] = KIND_CODES[self.kind]
         p[C_P] = self.p_gain_s2
@@ -275,7 +285,7 @@ class ControllerSpec:
         p[C_EPS_ROT] = self.eps_rot_rads2
         p[C_BOUND_POS] = box[0]
         p[C_BOUND_ROT] = box[1]
-        p[C_SAT_HOLD] = SATURATION_HOLD_S
+        p[C_SAT_HOLD] = float(hold)
         p.flags.writeable = False
         object.__setattr__(self, "_params", p)
 
@@ -409,8 +419,8 @@ def controller_step_kernel(
             When ``saturated``, on entry it must hold the previous call's outputs (the simulation
             loop reuses one array): the held deformation is measured against that r_des.
         saturated: a command was clipped by a motor or a wheel slipped within the hold time
-            (``SATURATION_HOLD_S``); turns on conditional integration (module docstring). Without
-            it (default) only the deformation box acts.
+            (``ControllerSpec.saturation_hold_s``); turns on conditional integration (module
+            docstring). Without it (default) only the deformation box acts.
     """
     kind = int(cp[C_KIND])
     for j in range(3):

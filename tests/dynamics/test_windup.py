@@ -92,6 +92,12 @@ def test_bad_box_is_a_value_error(bad) -> None:
         ControllerSpec("rfpt6", deformation_bound_pos_mps2=bad)
 
 
+@pytest.mark.parametrize("bad", [-0.1, math.inf, "long", False])
+def test_bad_hold_is_a_value_error(bad) -> None:
+    with pytest.raises(ValueError, match="saturation_hold_s"):
+        ControllerSpec("pid", saturation_hold_s=bad)
+
+
 # -- the kernel -------------------------------------------------------------------------------
 ZERO = (0.0, 0.0, 0.0)
 
@@ -280,3 +286,15 @@ def test_tracking_recovers_after_the_saturating_burst(burst_runs, kind: str) -> 
     assert late_pos < _window(truth, truth.position_error_m, 7.0, np.inf) + 5e-3
     assert late_ori < _window(truth, truth.orientation_error_rad, 7.0, np.inf) + 1e-2
     assert late_pos < 0.02 * clipped.max_position_error_m
+
+
+def test_the_hold_keeps_flickering_slips_out_of_the_integral(burst_runs) -> None:
+    # Leaving the burst, the wheels slip every few cycles at the traction limit; counted cycle by
+    # cycle (hold 0) the integral collects the lag in between and the error after the burst
+    # decays with the law's slow pole instead.
+    ref = _burst_reference()
+    spec = replace(ControllerSpec.preset("rfpt6"), saturation_hold_s=0.0)
+    (no_hold,) = simulate([Lane(ref, spec, Plant(Vehicle()))])
+    held = burst_runs[("rfpt6", False)]
+    late = _window(held, held.position_error_m, 7.0, np.inf)
+    assert late < 0.5 * _window(no_hold, no_hold.position_error_m, 7.0, np.inf)
