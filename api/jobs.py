@@ -32,6 +32,14 @@ from api.store import BATCH_ACTIVE, BatchItemRow, Store, cache_token
 log = logging.getLogger("omniplan.jobs")
 
 
+class _WorkerLostError(Exception):
+    """The pool broke (a worker process died) while these batch items were in flight."""
+
+    def __init__(self, item_ids: set[int]) -> None:
+        super().__init__(f"worker lost with {len(item_ids)} items in flight")
+        self.item_ids = item_ids
+
+
 def local_executor(workers: int) -> Executor:
     """A pool of ``workers`` processes (spawned: the server's threads must not be forked).
 
@@ -183,18 +191,28 @@ class BatchRunner:
             return
         self.store.set_batch_status(batch_id, "running", only_if=BATCH_ACTIVE)
         options = dict(batch.spec_json.get("options") or {})
-        retried = False
+        # Items in flight when a worker process died (killed, out of memory) are retried once
+        # on a rebuilt pool, and their results say so (``attempts``: 2); an item in flight at
+        # a second death is recorded failed, so a poison item cannot stall the batch.
+        lost: set[int] = set()
         while True:
             try:
-                self._run_items(batch_id, batch.kind, options)
+                self._run_items(batch_id, batch.kind, options, lost)
                 break
-            except BrokenProcessPool:
-                # A worker process died (killed, out of memory): rebuild the pool and retry the
-                # still-pending items once; a second break fails the batch.
+            except _WorkerLostError as exc:
                 self._reset_executor()
-                if retried:
-                    raise
-                retried = True
+                log.warning("batch %s: worker lost, %d items retried", batch_id, len(exc.item_ids))
+                for item_id in exc.item_ids & lost:
+                    self.store.record_item(
+                        item_id,
+                        "failed",
+                        {
+                            "error": "the worker process died twice running this item "
+                            "(killed or out of memory)",
+                            "attempts": 2,
+                        },
+                    )
+                lost |= exc.item_ids
         if self._is_cancelled(batch_id):
             return
         if batch.kind == "qualify":
@@ -224,7 +242,7 @@ class BatchRunner:
             self._deadline_s,
         )
 
-    def _run_items(self, batch_id: str, kind: str, options: dict[str, Any]) -> None:
+    def _run_items(self, batch_id: str, kind: str, options: dict[str, Any], lost: set[int]) -> None:
         items = self.store.pending_items(batch_id)
         prepared: dict[str, tuple[str, dict[str, Any], bytes | None] | str] = {}
         executor = self._get_executor()
@@ -243,15 +261,22 @@ class BatchRunner:
                 if isinstance(prep, str):
                     self.store.record_item(item.id, "failed", {"error": prep})
                     continue
-                in_flight[self._submit(executor, kind, prep, item.query_json, options)] = item
+                try:
+                    fut = self._submit(executor, kind, prep, item.query_json, options)
+                except BrokenProcessPool:
+                    raise _WorkerLostError({item.id, *(i.id for i in in_flight.values())}) from None
+                in_flight[fut] = item
             if not in_flight:
                 continue
             done, _ = wait(list(in_flight), timeout=1.0, return_when=FIRST_COMPLETED)
             for fut in done:
                 item = in_flight.pop(fut)
-                self._record(item, fut)
+                try:
+                    self._record(item, fut, 2 if item.id in lost else 1)
+                except BrokenProcessPool:
+                    raise _WorkerLostError({item.id, *(i.id for i in in_flight.values())}) from None
 
-    def _record(self, item: BatchItemRow, fut: Future) -> None:
+    def _record(self, item: BatchItemRow, fut: Future, attempts: int = 1) -> None:
         exc = fut.exception()
         if isinstance(exc, BrokenProcessPool):
             raise exc
@@ -274,7 +299,8 @@ class BatchRunner:
             else:
                 self.store.record_item(item.id, "failed", {"error": err.get("detail")})
             return
-        self.store.record_item(item.id, "done", out["result"])
+        result = out["result"] if attempts == 1 else {**out["result"], "attempts": attempts}
+        self.store.record_item(item.id, "done", result)
 
     def _finish(self, batch_id: str) -> None:
         from planner.batch import aggregate
