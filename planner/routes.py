@@ -38,6 +38,10 @@ __all__ = [
     "weight_graph",
 ]
 
+#: Corridor key of the straight start-goal segment (when the start sees the goal).
+DIRECT = (-1, -1)
+#: Routes closer than this everywhere (Hausdorff distance, m) are the same path.
+MIN_SEPARATION_M = 0.25
 #: Spacing (m) at which attachment segments are sampled for their clearance.
 ATTACH_SAMPLE_M = 0.1
 
@@ -439,7 +443,7 @@ def _build_query(
             q.add(("iso", int(n)), "G", turn + t_b, seg_b, c_b, None)
     if bool(_visible(geom, p_start, p_goal[None])[0]):
         seg, seg_c, t_seg = segment(p_start, p_goal)
-        q.add("S", "G", t_seg, seg, seg_c, None)
+        q.add("S", "G", t_seg, seg, seg_c, DIRECT)
     return q
 
 
@@ -449,7 +453,7 @@ def _route(q: _Query, path: list, weights: list[float]) -> Candidate:
     nodes: list[int] = []
     for a, b in zip(path[:-1], path[1:], strict=True):
         xy, cl, e = q.piece(a, b)
-        if e is not None:
+        if e is not None and e != DIRECT:
             corridors[e] = corridors.get(e, 0.0) + float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
         if pts and len(xy) and np.allclose(pts[-1][-1], xy[0]):
             xy, cl = xy[1:], cl[1:]
@@ -477,6 +481,13 @@ def _shared_fraction(a: Candidate, b: Candidate) -> float:
     """Length the two routes drive on the same skeleton edges over the shorter route's length."""
     shared = sum(min(la, b.corridors[e]) for e, la in a.corridors.items() if e in b.corridors)
     return shared / max(min(a.length_m, b.length_m), 1e-9)
+
+
+def _separation_m(a: Candidate, b: Candidate) -> float:
+    """Hausdorff distance of two routes: ~0 for the same path by another skeleton label."""
+    return float(
+        shapely.hausdorff_distance(shapely.LineString(a.points), shapely.LineString(b.points))
+    )
 
 
 def _component_of(geom, x: float, y: float) -> int:
@@ -554,15 +565,17 @@ def find_candidates(
         path, weights = found
         route = _route(q, path, weights)
         key = tuple(map(str, path))
-        distinct = all(_shared_fraction(route, c) <= max_shared_fraction for c in accepted)
+        distinct = all(
+            _shared_fraction(route, c) <= max_shared_fraction
+            and _separation_m(route, c) > MIN_SEPARATION_M
+            for c in accepted
+        )
         if key not in seen and distinct:
             accepted.append(route)
             if len(accepted) >= k:
                 break
         seen.add(key)
-        if not route.corridors:
-            break  # the direct segment: nothing to penalise
-        for e in route.corridors:
+        for e in route.corridors or (DIRECT,):  # the straight segment is penalised too
             factor[e] = factor.get(e, 1.0) * (1.0 + penalty)
     return sorted(accepted, key=lambda c: c.weight_s)
 

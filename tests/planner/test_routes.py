@@ -543,3 +543,25 @@ def test_connected_pairs_always_get_a_route_inside(boxes, seed):
         assert cands
         for c in cands:
             assert shapely.LineString(c.points).covered_by(geom)
+
+
+def test_line_of_sight_is_best_and_alternatives_still_come():
+    geom = shapely.box(0, 0, 20, 10).difference(shapely.box(8, 3, 12, 7))
+    wg = weight_graph(build_skeleton(geom), VEHICLE)
+    cands = find_candidates(wg, geom, Pose(1, 1), Pose(19, 1.5), VEHICLE, k=3)
+    assert len(cands) == 3
+    # the straight segment at the top speed is the best: 18.007 m / 3 m/s
+    assert cands[0].length_m == pytest.approx(math.hypot(18, 0.5))
+    assert cands[0].weight_s == pytest.approx(math.hypot(18, 0.5) / VEHICLE.wheel_speed_max_mps)
+    # one alternative passes above the block, one below: where they cross its middle x = 10
+    ys = sorted(float(c.points[np.argmin(np.abs(c.points[:, 0] - 10.0)), 1]) for c in cands[1:])
+    assert ys[0] < 3.0 < 7.0 < ys[1]
+
+
+def test_same_path_twice_is_one_candidate():
+    # in a square room the route via its centre node lies on the diagonal: a duplicate
+    room = shapely.box(0, 0, 6, 6)
+    cands = find_candidates(
+        weight_graph(build_skeleton(room), VEHICLE), room, Pose(1, 1), Pose(5, 5), VEHICLE
+    )
+    assert len(cands) == 1
