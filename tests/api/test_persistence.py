@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 
@@ -75,3 +76,50 @@ def test_batch_killed_midway_completes_exactly_once(tmp_path: Path) -> None:
             assert agg["n_queries"] == n
     finally:
         server.kill()
+
+
+def test_kill_during_a_write_leaves_nothing_half_written(tmp_path: Path) -> None:
+    import sqlite3
+    import threading
+
+    import httpx
+
+    q = {"start": {"x": 3, "y": 3, "yaw": 0}, "goal": {"x": 17, "y": 17, "yaw": 0}}
+    server = Server(tmp_path / "data", OMNIPLAN_WARM_UP="false").start()
+    try:
+        with server.client() as c:
+            map_id = c.post("/v1/maps", json=square_map()).json()["id"]
+            body = {"maps": [map_id], "queries": [q] * 3000}
+            # How long creating a 3000-item batch takes here, to aim the kill inside it.
+            t0 = time.monotonic()
+            assert c.post("/v1/batches", json=body).status_code == 202
+            duration_s = time.monotonic() - t0
+    finally:
+        server.kill()
+    server = Server(tmp_path / "data", OMNIPLAN_WARM_UP="false").start()
+    try:
+
+        def post() -> None:
+            with contextlib.suppress(httpx.HTTPError):
+                httpx.post(server.url + "/v1/batches", json=body, timeout=60)
+
+        sender = threading.Thread(target=post)
+        sender.start()
+        time.sleep(0.85 * duration_s)  # late in the request: validating or writing the items
+    finally:
+        server.kill()
+    sender.join(timeout=60)
+    # Read the files directly (SQLite recovers the WAL on open): every batch is complete with
+    # all its items, whether or not the second one got in before the kill.
+    con = sqlite3.connect(tmp_path / "data" / "omniplan.sqlite3")
+    rows = con.execute(
+        "select b.total, count(i.id) from batches b left join batch_items i on i.batch_id = b.id "
+        "group by b.id"
+    ).fetchall()
+    orphans = con.execute(
+        "select count(*) from batch_items where batch_id not in (select id from batches)"
+    ).fetchone()[0]
+    con.close()
+    assert len(rows) in (1, 2)
+    assert all(total == n == 3000 for total, n in rows), rows
+    assert orphans == 0
