@@ -13,6 +13,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dynamics.control import (
     C_BOUND_POS,
@@ -169,6 +171,38 @@ def test_saturated_step_holds_the_deformation_size(kind: str) -> None:
     )
     assert np.all(dev(free) < np.array([np.hypot(0.2, 0.2), 0.2]))
     np.testing.assert_array_equal(held, free)
+
+
+_ACC = st.floats(-50.0, 50.0, allow_nan=False)
+_VEC = st.tuples(_ACC, _ACC, _ACC)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    kind=st.sampled_from(["rfpt5", "rfpt6"]),
+    r_des=_VEC,
+    r_des_prev=_VEC,
+    r_def_prev=_VEC,
+    r_obs=_VEC,
+    box=st.tuples(st.floats(0.01, 20.0), st.floats(0.01, 50.0)),
+    saturated=st.booleans(),
+)
+def test_deformation_invariants(kind, r_des, r_des_prev, r_def_prev, r_obs, box, saturated):
+    """Whatever the inputs: inside the box; while saturated, no larger than the last deformation."""
+    spec = ControllerSpec(
+        kind, deformation_bound_pos_mps2=box[0], deformation_bound_rot_rads2=box[1]
+    )
+    previous = np.zeros(N_CONTROL_OUT)
+    previous[O_RDES : O_RDES + 3] = r_des_prev
+    out = _step(spec, _started(r_def_prev), r_des, r_obs, out=previous, saturated=saturated)
+    assert np.all(np.isfinite(out))
+    d = out[O_RDEF : O_RDEF + 3] - out[O_RDES : O_RDES + 3]
+    size = np.array([np.hypot(d[0], d[1]), abs(d[2])])
+    tol = 1e-9 * (1.0 + np.abs(out[O_RDES : O_RDES + 3]).max())
+    assert np.all(size <= np.array(box) + tol)
+    if saturated:
+        d_prev = np.subtract(r_def_prev, r_des_prev)
+        assert np.all(size <= np.array([np.hypot(d_prev[0], d_prev[1]), abs(d_prev[2])]) + tol)
 
 
 def test_integral_is_frozen_while_saturated() -> None:
