@@ -177,10 +177,11 @@ def _store_example_map(store: Store) -> None:
     """Put the bundled example warehouse in an empty database (first start of ``serve``)."""
     if store.count_maps() > 0:
         return
+    from api.worker import map_summary
     from planner.maps import load_example, map_content_hash, map_to_json
 
     m = load_example()
-    store.add_map(m.name, map_content_hash(m), "example", map_to_json(m))
+    store.add_map(m.name, map_content_hash(m), "example", map_to_json(m), map_summary(m))
 
 
 def _complete_openapi(app: FastAPI) -> dict[str, Any]:

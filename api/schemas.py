@@ -50,7 +50,9 @@ class MapCreated(Open):
     content_hash: str
 
 
-class MapInfo(Open):
+class MapSummary(Open):
+    """A stored map without its geometry (what listings return)."""
+
     id: str
     name: str
     content_hash: str
@@ -59,6 +61,11 @@ class MapInfo(Open):
     bounds_m: list[float] = Field(description="[min_x, min_y, max_x, max_y] of the boundary, m")
     n_obstacles: int
     n_markers: int
+
+
+class MapInfo(MapSummary):
+    """A stored map with its GeoJSON and graph-qualification state."""
+
     map: dict[str, Any] = Field(description="The map as a GeoJSON FeatureCollection (metres)")
     qualification: dict[str, Any] | None = Field(
         default=None,
@@ -68,7 +75,7 @@ class MapInfo(Open):
 
 
 class MapList(Strict):
-    items: list[MapInfo]
+    items: list[MapSummary]
     total: int
 
 

@@ -79,6 +79,8 @@ class MapRow(Base):
     source_format: Mapped[str] = mapped_column(String(32))
     # The map in the own JSON format (planner.maps.map_to_json), metres in the map frame.
     map_json: Mapped[dict[str, Any]] = mapped_column(JSON)
+    # bounds_m, n_obstacles, n_markers: what a listing shows without parsing the map.
+    summary: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=_now)
 
 
@@ -202,7 +204,12 @@ class Store:
     # maps -----------------------------------------------------------------------------------
 
     def add_map(
-        self, name: str, content_hash: str, source_format: str, map_json: dict[str, Any]
+        self,
+        name: str,
+        content_hash: str,
+        source_format: str,
+        map_json: dict[str, Any],
+        summary: dict[str, Any] | None = None,
     ) -> MapRow:
         row = MapRow(
             id=new_id(),
@@ -210,6 +217,7 @@ class Store:
             content_hash=content_hash,
             source_format=source_format,
             map_json=map_json,
+            summary=summary,
             created_at=_now(),
         )
         with self._sessions.begin() as s:

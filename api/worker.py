@@ -205,6 +205,15 @@ def plan_task(
 UPLOAD_SUFFIXES = (".json", ".geojson", ".map", ".yaml", ".yml", ".pgm", ".png")
 
 
+def map_summary(m: Any) -> dict[str, Any]:
+    """What a map listing shows: boundary bounds (m) and counts."""
+    return {
+        "bounds_m": [float(v) for v in m.boundary.bounds],
+        "n_obstacles": len(m.obstacles),
+        "n_markers": len(m.markers),
+    }
+
+
 def _map_record(m: Any, source_format: str) -> dict[str, Any]:
     from planner.maps import map_content_hash, map_to_json
 
@@ -214,6 +223,7 @@ def _map_record(m: Any, source_format: str) -> dict[str, Any]:
             "content_hash": map_content_hash(m),
             "source_format": source_format,
             "map_json": map_to_json(m),
+            "summary": map_summary(m),
         }
     }
 

@@ -11,7 +11,7 @@ from starlette.datastructures import UploadFile
 from api import worker
 from api.deps import ensure_prepared, map_problem, require_map, run_with_deadline, store
 from api.problems import ProblemError, problem_responses
-from api.schemas import FeatureCollection, MapCreated, MapInfo, MapList
+from api.schemas import FeatureCollection, MapCreated, MapInfo, MapList, MapSummary
 from api.store import MapRow
 
 router = APIRouter(prefix="/v1/maps", tags=["maps"])
@@ -97,22 +97,27 @@ async def _read_upload(
     return files, cell_size_m, name, unknown, stems
 
 
-def _info(row: MapRow, qualification: dict[str, Any] | None = None) -> MapInfo:
-    from planner.maps import map_from_dict, map_to_geojson
+def _summary(row: MapRow) -> MapSummary:
+    summary = row.summary
+    if summary is None:  # rows written before summaries were stored
+        from planner.maps import map_from_dict
 
-    m = map_from_dict(row.map_json)
-    return MapInfo(
+        summary = worker.map_summary(map_from_dict(row.map_json))
+    return MapSummary(
         id=row.id,
         name=row.name,
         content_hash=row.content_hash,
         source_format=row.source_format,
         created_at=row.created_at,
-        bounds_m=[float(v) for v in m.boundary.bounds],
-        n_obstacles=len(m.obstacles),
-        n_markers=len(m.markers),
-        map=map_to_geojson(m),
-        qualification=qualification,
+        **summary,
     )
+
+
+def _info(row: MapRow, qualification: dict[str, Any] | None = None) -> MapInfo:
+    from planner.maps import map_from_dict, map_to_geojson
+
+    geojson = map_to_geojson(map_from_dict(row.map_json))
+    return MapInfo(**_summary(row).model_dump(), map=geojson, qualification=qualification)
 
 
 @router.post(
@@ -162,13 +167,13 @@ async def create_map(request: Request, response: Response) -> MapCreated:
         raise map_problem(out["error"]["detail"])
     rec = out["map"]
     row = store(request).add_map(
-        rec["name"], rec["content_hash"], rec["source_format"], rec["map_json"]
+        rec["name"], rec["content_hash"], rec["source_format"], rec["map_json"], rec["summary"]
     )
     response.headers["Location"] = f"/v1/maps/{row.id}"
     return MapCreated(id=row.id, name=row.name, content_hash=row.content_hash)
 
 
-@router.get("", response_model=MapList, summary="List stored maps")
+@router.get("", response_model=MapList, summary="List stored maps (without their geometry)")
 def list_maps(
     request: Request,
     offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
@@ -176,7 +181,8 @@ def list_maps(
 ) -> MapList:
     st = store(request)
     return MapList(
-        items=[_info(r) for r in st.list_maps(limit=limit, offset=offset)], total=st.count_maps()
+        items=[_summary(r) for r in st.list_maps(limit=limit, offset=offset)],
+        total=st.count_maps(),
     )
 
 

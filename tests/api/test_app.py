@@ -84,6 +84,9 @@ def test_map_create_get_list_delete(client) -> None:
     assert again["content_hash"] == info["content_hash"]
     listing = client.get("/v1/maps").json()
     assert listing["total"] == 2 and {m["id"] for m in listing["items"]} == {map_id, again["id"]}
+    # Listings carry the summary, not the geometry.
+    assert all("map" not in m for m in listing["items"])
+    assert listing["items"][0]["bounds_m"] == [0.0, 0.0, 20.0, 20.0]
     assert client.delete(f"/v1/maps/{map_id}").status_code == 204
     assert_problem(client.get(f"/v1/maps/{map_id}"), 404)
     assert_problem(client.delete(f"/v1/maps/{map_id}"), 404)
