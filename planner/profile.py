@@ -313,18 +313,55 @@ def time_optimal_profile(
         seg = np.repeat(np.arange(n - 1), frac.size)
         s_dense = np.minimum(s[seg] + np.tile(frac, n - 1) * delta[seg], s[-1])
         dcoef = force_coefficients(path, heading, vehicle, s_dense)
-        tau_seg = np.minimum(tau[seg], tau[seg + 1])
+        # τ varies linearly within a segment, matching the grid constraints at both ends.
+        tau_seg = tau[seg] + (s_dense - s[seg]) / delta[seg] * (tau[seg + 1] - tau[seg])
         dA = dcoef.a @ lim.matrix.T
         dB = dcoef.b @ lim.matrix.T
         dG = tau_seg[:, None] * (lim.bound[None, :] - dcoef.c @ lim.matrix.T)
         dxmax = _xmax(dcoef, vehicle, tau_seg) / (1.0 - 2.0 * DENSE_SPEED_MARGIN)
-        worst = np.zeros((n - 1, lim.matrix.shape[0]))
-        ratio = np.ones(n - 1)
+        # The rim-speed bound xb(s) on x: x is linear within a segment, so if the grid bounds are
+        # shrunk by c = min(xb / chord of xb) over the segment's samples, any x below them stays
+        # below xb at every sample (c < 1 only where xb is convex). Each wheel's squared rim
+        # coefficient (smooth, unlike its modulus) may bulge between samples by an eighth of its
+        # second difference (quadratic model; a quarter is taken off xb, for safety).
+        rim2 = (dcoef.rim**2).reshape(n - 1, frac.size, 3)
+        bulge = np.abs(np.diff(rim2, 2, axis=1)).max(axis=1, keepdims=True) / 4.0
+        peak2 = (rim2 + bulge).max(axis=2)
+        tau_d = tau_seg.reshape(n - 1, frac.size)
+        with np.errstate(divide="ignore"):
+            xb = tau_d * vehicle.wheel_speed_max_mps**2 / np.maximum(peak2, 1e-300)
+        xb = np.minimum(xb, reachability.X_CAP) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
+        chord = xb[:, :1] + frac[None, :] * (xb[:, -1:] - xb[:, :1])
+        c = np.minimum(1.0, (xb / chord).min(axis=1))
+        xmax[:-1] = np.minimum(xmax[:-1], xb[:, 0] * c)
+        xmax[1:] = np.minimum(xmax[1:], xb[:, -1] * c)
+        # The dense check tests x against xb (bulge included) between the samples too.
+        dxmax = np.ascontiguousarray(xb.reshape(-1))
         dA, dB, dG = (np.ascontiguousarray(a) for a in (dA, dB, dG))
+        short = np.zeros_like(dA)
+        ratio = np.ones(n - 1)
+        shape3 = (n - 1, frac.size, lim.matrix.shape[0])
+        # Every sample is a row of its segment's LP: admissible at the samples by construction.
+        SA, SB, SG = reachability.segment_rows(
+            dA.reshape(shape3),
+            dB.reshape(shape3),
+            np.maximum(dG - SOLVER_MARGIN_N, 0.0).reshape(shape3),
+            s_dense.reshape(n - 1, frac.size),
+            s,
+        )
+        dG_rows = dG.reshape(n - 1, -1)
+    else:
+        SA, SB, SG = reachability.segment_rows(
+            np.stack([A[:-1], A[1:]], axis=1),
+            np.stack([B[:-1], B[1:]], axis=1),
+            np.stack([G[:-1], G[1:]], axis=1),
+            np.column_stack([s[:-1], s[1:]]),
+            s,
+        )
 
     refinements = 0
     for attempt in range(_MAX_REFINE + 1):
-        x, u, _hi, failed = reachability.solve(A, B, G, xmax, delta)
+        x, u, _hi, failed = reachability.solve(SA, SB, SG, xmax, delta)
         if failed >= 0:
             raise ProfileInfeasibleError(
                 f"no admissible motion near s = {s[failed]:.2f} m: the limits leave no speed",
@@ -345,18 +382,16 @@ def time_optimal_profile(
             frac.size,
             DENSE_MARGIN_N,
             DENSE_SPEED_MARGIN,
-            worst,
+            short,
             ratio,
         )
         if n_bad == 0:
             break
         refinements += 1
-        # Tighten the violated rows at both ends of the offending segments by the shortfall;
-        # the step grows with every attempt so that oscillating corrections still converge.
-        extra = np.where(worst > 0.0, (1.5 + attempt) * worst + 1e-6 * (1.0 + np.abs(G[:-1])), 0.0)
-        G[:-1] -= extra
-        G[1:] -= extra
-        G = np.maximum(G, 0.0)
+        # A smooth slack can dip between samples: a flagged sample's row must keep the slack it
+        # needs (growing with every attempt, so that oscillating corrections still converge).
+        need = short.reshape(n - 1, -1) * (1.0 + 0.5 * attempt)
+        SG = np.where(need > 0.0, np.maximum(np.minimum(SG, dG_rows - need), 0.0), SG)
         if np.any(ratio < 1.0):
             shrink = ratio ** (1.0 + attempt) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
             shrink = np.where(ratio < 1.0, shrink, 1.0)

@@ -1,10 +1,11 @@
 """Compiled kernels of the reachability analysis (TOPP-RA's method) on a path grid.
 
-Per grid point i the limits read ``A[i] u + B[i] x <= G[i]`` (u = s̈, x = ṡ², one column per limit
-row) and ``x <= xmax[i]``. Segment i (between points i and i+1, length ``delta[i]``) is driven with
-a constant u, so x is linear in s over it: ``x_{i+1} = x_i + 2 delta_i u``. The segment's
-constraints are those of point i at ``(u, x_i)`` and those of point i+1 at ``(u, x_i + 2 delta u)``
-(the "interpolation" discretisation: both ends of every segment are admissible).
+At arc length s the limits read ``A(s) u + B(s) x <= G(s)`` (u = s̈, x = ṡ², one column per limit
+row), and ``x <= xmax[i]`` at grid point i. Segment i (between points i and i+1, length
+``delta[i]``) is driven with a constant u, so x is linear in s over it:
+``x_{i+1} = x_i + 2 delta_i u``, and every sample inside it gives a row linear in (u, x_i)
+(``segment_rows``). With the two ends only, this is TOPP-RA's "interpolation" discretisation;
+with samples inside, the limits hold inside the segment too.
 
 Every problem here has two variables. Instead of an LP solver per step, the feasible u for a given x
 is an interval obtained by one pass over the rows, and the largest controllable x is found by
@@ -27,11 +28,12 @@ _TOL = 1.0e-9
 
 
 @njit(cache=True)
-def segment_u_interval(A, B, G, xmax, delta, i, x, lo_next, hi_next):
+def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
     """Admissible u on segment i when ``x_i = x`` and ``x_{i+1}`` must lie in [lo_next, hi_next].
 
     Args:
-        A, B, G: limit rows per grid point, Shape (N + 1, m) each.
+        SA, SB, SG: the segment's limit rows ``SA u + SB x_i <= SG`` (x at the start of the
+            segment; samples inside it are already folded in), Shape (N, R) each.
         xmax: speed-squared bound per grid point (m²/s²), Shape (N + 1,).
         delta: segment lengths (m), Shape (N,).
 
@@ -41,26 +43,19 @@ def segment_u_interval(A, B, G, xmax, delta, i, x, lo_next, hi_next):
     d2 = 2.0 * delta[i]
     u_lo = -math.inf
     u_hi = math.inf
-    m = A.shape[1]
-    for j in range(m):
-        for end in range(2):
-            if end == 0:
-                alpha = A[i, j]
-                rhs = G[i, j] - B[i, j] * x
-            else:
-                alpha = A[i + 1, j] + d2 * B[i + 1, j]
-                rhs = G[i + 1, j] - B[i + 1, j] * x
-            scale = 1.0 + abs(G[i + end, j])
-            if alpha > _TOL:
-                v = rhs / alpha
-                if v < u_hi:
-                    u_hi = v
-            elif alpha < -_TOL:
-                v = rhs / alpha
-                if v > u_lo:
-                    u_lo = v
-            elif rhs < -_TOL * scale:
-                return 1.0, -1.0
+    for r in range(SA.shape[1]):
+        alpha = SA[i, r]
+        rhs = SG[i, r] - SB[i, r] * x
+        if alpha > _TOL:
+            v = rhs / alpha
+            if v < u_hi:
+                u_hi = v
+        elif alpha < -_TOL:
+            v = rhs / alpha
+            if v > u_lo:
+                u_lo = v
+        elif rhs < -_TOL * (1.0 + abs(SG[i, r])):
+            return 1.0, -1.0
     # x_{i+1} = x + d2 u must respect the next point's speed bound and controllable set.
     top = min(hi_next, xmax[i + 1])
     v = (top - x) / d2
@@ -73,13 +68,13 @@ def segment_u_interval(A, B, G, xmax, delta, i, x, lo_next, hi_next):
 
 
 @njit(cache=True)
-def _feasible(A, B, G, xmax, delta, i, x, lo_next, hi_next):
-    u_lo, u_hi = segment_u_interval(A, B, G, xmax, delta, i, x, lo_next, hi_next)
+def _feasible(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
+    u_lo, u_hi = segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next)
     return u_lo <= u_hi + _TOL * (1.0 + abs(u_hi))
 
 
 @njit(cache=True)
-def controllable_sets(A, B, G, xmax, delta, hi_out):
+def controllable_sets(SA, SB, SG, xmax, delta, hi_out):
     """Backward pass: the largest x at each grid point from which rest at the end is reachable.
 
     Writes ``hi_out`` (Shape (N + 1,)); the controllable set at point i is ``[0, hi_out[i]]``.
@@ -87,21 +82,21 @@ def controllable_sets(A, B, G, xmax, delta, hi_out):
     Returns:
         -1 when every set is non-empty, else the index of the first (from the end) empty set.
     """
-    n = A.shape[0]
+    n = SA.shape[0] + 1
     hi_out[n - 1] = 0.0
     for i in range(n - 2, -1, -1):
         nxt = hi_out[i + 1]
-        if not _feasible(A, B, G, xmax, delta, i, 0.0, 0.0, nxt):
+        if not _feasible(SA, SB, SG, xmax, delta, i, 0.0, 0.0, nxt):
             return i
         top = min(xmax[i], X_CAP)
-        if _feasible(A, B, G, xmax, delta, i, top, 0.0, nxt):
+        if _feasible(SA, SB, SG, xmax, delta, i, top, 0.0, nxt):
             hi_out[i] = top
             continue
         lo = 0.0
         hi = top
         for _ in range(_N_BISECT):
             mid = 0.5 * (lo + hi)
-            if _feasible(A, B, G, xmax, delta, i, mid, 0.0, nxt):
+            if _feasible(SA, SB, SG, xmax, delta, i, mid, 0.0, nxt):
                 lo = mid
             else:
                 hi = mid
@@ -112,16 +107,16 @@ def controllable_sets(A, B, G, xmax, delta, hi_out):
 
 
 @njit(cache=True)
-def greedy_forward(A, B, G, xmax, delta, hi, x_out, u_out):
+def greedy_forward(SA, SB, SG, xmax, delta, hi, x_out, u_out):
     """Forward pass from rest: the largest admissible u per segment that stays controllable.
 
     Writes ``x_out`` (Shape (N + 1,), m²/s²) and ``u_out`` (Shape (N,), m/s²).
     """
-    n = A.shape[0]
+    n = SA.shape[0] + 1
     x_out[0] = 0.0
     for i in range(n - 1):
         x = x_out[i]
-        u_lo, u_hi = segment_u_interval(A, B, G, xmax, delta, i, x, 0.0, hi[i + 1])
+        u_lo, u_hi = segment_u_interval(SA, SB, SG, xmax, delta, i, x, 0.0, hi[i + 1])
         u = u_hi if u_hi >= u_lo else u_lo
         nxt = x + 2.0 * delta[i] * u
         # Rounding must not leave the controllable set nor make x negative.
@@ -167,47 +162,75 @@ def maximum_velocity_curve(A, B, G, xmax, out):
         out[i] = lo
 
 
+def segment_rows(
+    A: np.ndarray, B: np.ndarray, G: np.ndarray, s_samples: np.ndarray, s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fold sample rows into per-segment rows over (u_i, x_i).
+
+    A sample at ``s_k`` in segment i sees ``x = x_i + 2 u (s_k − s_i)``, so its row
+    ``A_k u + B_k x <= G_k`` is linear in the segment's (u_i, x_i):
+    ``(A_k + 2 (s_k − s_i) B_k) u + B_k x_i <= G_k``.
+
+    Args:
+        A, B, G: rows at the samples, Shape (N, q, m): q samples per segment (its two ends
+            included, first and last).
+        s_samples: Shape (N, q); s: grid, Shape (N + 1,).
+
+    Returns:
+        SA, SB, SG, Shape (N, q m) each.
+    """
+    off = 2.0 * (s_samples - s[:-1, None])[:, :, None]
+    n = A.shape[0]
+    return (
+        np.ascontiguousarray((A + off * B).reshape(n, -1)),
+        np.ascontiguousarray(B.reshape(n, -1)),
+        np.ascontiguousarray(G.reshape(n, -1)),
+    )
+
+
 def solve(
-    A: np.ndarray, B: np.ndarray, G: np.ndarray, xmax: np.ndarray, delta: np.ndarray
+    SA: np.ndarray, SB: np.ndarray, SG: np.ndarray, xmax: np.ndarray, delta: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Backward controllable sets then the forward greedy pass.
 
     Args:
-        A, B, G: Shape (N + 1, m); xmax: Shape (N + 1,); delta: Shape (N,), m.
+        SA, SB, SG: segment rows (``segment_rows``), Shape (N, R); xmax: Shape (N + 1,);
+            delta: Shape (N,), m.
 
     Returns:
         ``(x (N + 1,), u (N,), hi (N + 1,), failed_index)``; ``failed_index`` is -1 on success,
         otherwise the grid point where no admissible motion exists (x and u are then zeros).
     """
-    A = np.ascontiguousarray(A, dtype=float)
-    B = np.ascontiguousarray(B, dtype=float)
-    G = np.ascontiguousarray(G, dtype=float)
+    SA = np.ascontiguousarray(SA, dtype=float)
+    SB = np.ascontiguousarray(SB, dtype=float)
+    SG = np.ascontiguousarray(SG, dtype=float)
     xmax = np.ascontiguousarray(xmax, dtype=float)
     delta = np.ascontiguousarray(delta, dtype=float)
-    n = A.shape[0]
+    n = SA.shape[0] + 1
     hi = np.zeros(n)
-    failed = controllable_sets(A, B, G, xmax, delta, hi)
+    failed = controllable_sets(SA, SB, SG, xmax, delta, hi)
     x = np.zeros(n)
     u = np.zeros(n - 1)
     if failed >= 0:
         return x, u, hi, int(failed)
-    greedy_forward(A, B, G, xmax, delta, hi, x, u)
+    greedy_forward(SA, SB, SG, xmax, delta, hi, x, u)
     return x, u, hi, -1
 
 
 @njit(cache=True)
-def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin, worst, ratio):
+def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin, need_out, ratio):
     """Check a profile on dense samples inside its segments (both ends included).
 
     Samples ``k * n_f .. (k + 1) * n_f - 1`` belong to segment k and are evaluated with its u and
     x linear in s. A sample must keep a slack of ``margin_n`` plus half the change of that slack to
     its neighbours (a smooth slack can dip below two samples between them), and its squared speed
-    must stay below ``1 − speed_margin`` (minus the same neighbour guard) of its bound.
+    must stay below ``1 − speed_margin`` of its bound.
 
     Args:
         dA, dB, dG: limit rows at the samples, Shape (M, m); dxmax: speed² bound, Shape (M,).
         s_dense: Shape (M,); s: grid, Shape (N + 1,); x: Shape (N + 1,); u: Shape (N,).
-        worst: written, the largest slack shortfall per segment and row (N), Shape (N, m).
+        need_out: written, per sample and row the slack (N) a failing sample needs, 0 where it
+            passes, Shape (M, m).
         ratio: written, per segment the factor the speed² bound must shrink by (1 = fine),
             Shape (N,).
 
@@ -218,59 +241,46 @@ def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin
     m = dA.shape[1]
     bad = 0
     min_slack = math.inf
+    vals = np.empty(n_f)
     for k in range(n_seg):
         ratio[k] = 1.0
-        for j in range(m):
-            worst[k, j] = 0.0
         base = k * n_f
         for j in range(m):
-            prev = 0.0
-            cur = 0.0
             for q in range(n_f):
                 i = base + q
                 xd = x[k] + 2.0 * u[k] * (s_dense[i] - s[k])
-                val = dG[i, j] - dA[i, j] * u[k] - dB[i, j] * xd
-                if val < min_slack:
-                    min_slack = val
-                if q == 0:
-                    cur = val
-                    continue
-                # val is sample q; check sample q-1 with both of its neighbours known.
-                change = abs(val - cur)
-                if q > 1:
-                    change = max(change, abs(cur - prev))
+                vals[q] = dG[i, j] - dA[i, j] * u[k] - dB[i, j] * xd
+                if vals[q] < min_slack:
+                    min_slack = vals[q]
+            for q in range(n_f):
+                change = 0.0
+                if q > 0:
+                    change = abs(vals[q] - vals[q - 1])
+                if q < n_f - 1:
+                    change = max(change, abs(vals[q + 1] - vals[q]))
                 need = margin_n + 0.5 * change
-                if cur < need:
+                if vals[q] < need:
                     bad += 1
-                    if need - cur > worst[k, j]:
-                        worst[k, j] = need - cur
-                prev = cur
-                cur = val
-            need = margin_n + 0.5 * abs(cur - prev)
-            if cur < need:
-                bad += 1
-                if need - cur > worst[k, j]:
-                    worst[k, j] = need - cur
-        prev = 0.0
-        cur = 0.0
-        for q in range(n_f):
+                    need_out[base + q, j] = need
+                else:
+                    need_out[base + q, j] = 0.0
+        # Between two samples x is linear and the inverse speed bound (∝ squared rim coefficient)
+        # is modelled linear too: their product peaks inside the interval when their slopes have
+        # opposite signs, so take its exact maximum there.
+        for q in range(n_f - 1):
             i = base + q
-            xd = x[k] + 2.0 * u[k] * (s_dense[i] - s[k])
-            load = xd / dxmax[i] if dxmax[i] < math.inf else 0.0
-            change = 0.0
-            if q > 0:
-                change = abs(load - cur)
-            if q > 1:
-                change = max(change, abs(cur - prev))
-            if q > 0:
-                need = 1.0 - speed_margin - 0.5 * change
-                if cur > need:
-                    bad += 1
-                    ratio[k] = min(ratio[k], need / cur)
-            prev = cur
-            cur = load
-        need = 1.0 - speed_margin - 0.5 * abs(cur - prev)
-        if cur > need:
-            bad += 1
-            ratio[k] = min(ratio[k], need / cur)
+            x0 = x[k] + 2.0 * u[k] * (s_dense[i] - s[k])
+            x1 = x[k] + 2.0 * u[k] * (s_dense[i + 1] - s[k])
+            w0 = 1.0 / dxmax[i] if dxmax[i] < math.inf else 0.0
+            w1 = 1.0 / dxmax[i + 1] if dxmax[i + 1] < math.inf else 0.0
+            peak = max(x0 * w0, x1 * w1)
+            dx = x1 - x0
+            dw = w1 - w0
+            if dx * dw < 0.0:
+                t = -(x0 * dw + w0 * dx) / (2.0 * dx * dw)
+                if 0.0 < t < 1.0:
+                    peak = max(peak, (x0 + t * dx) * (w0 + t * dw))
+            if peak > 1.0 - speed_margin:
+                bad += 1
+                ratio[k] = min(ratio[k], (1.0 - speed_margin) / peak)
     return bad, min_slack

@@ -311,7 +311,7 @@ def verify_local(
     """Verify ``base``; where it fails, shrink τ in windows around the failures and retry.
 
     Each round simulates one trial per factor (τ × factor inside the failing windows) as lanes of
-    one call. The mildest passing trial wins, after one bisection step between it and the next
+    one call. The mildest passing trial wins, refined by bisection between it and the next
     milder factor. If none passes, the round continues from the mildest trial that cured the
     failures inside the windows (else the strongest), adding the failures found elsewhere.
     """
@@ -336,15 +336,22 @@ def verify_local(
         if passing:
             k = passing[0]
             best = (trials[k], verdicts[k])
-            if k > 0:
-                # One bisection step between the passing factor and the milder failing one.
-                f_mid = 0.5 * (factors[k] + factors[k - 1])
-                t_mid = _shrunk(tau, weight, f_mid, settings)
-                p_mid = _reprofile(base, t_mid)
-                v_mid = verify(p_mid, clearance, settings)
-                simulated += 1
-                if v_mid.passed:
-                    best = (p_mid, v_mid)
+            # Bisect the window factor between the passing one and the milder failing one (1 when
+            # the mildest passed), two lanes per round, to the uniform baseline's 1 % precision.
+            f_pass, f_fail = factors[k], factors[k - 1] if k > 0 else 1.0
+            while f_fail - f_pass > 0.01 * f_fail:
+                mids = list(np.linspace(f_pass, f_fail, 4)[1:-1])
+                probes = [_reprofile(base, _shrunk(tau, weight, f, settings)) for f in mids]
+                checks = verify_many(probes, clearance, settings)
+                simulated += len(probes)
+                new_pass, new_fail = f_pass, f_fail
+                for f, p, v in zip(mids, probes, checks, strict=True):
+                    if v.passed:
+                        new_pass, best = f, (p, v)
+                    else:
+                        new_fail = min(new_fail, f)
+                        break
+                f_pass, f_fail = new_pass, new_fail
             return Verified(best[0], best[1], base.duration_s, "local", it, simulated)
         cured = [
             k

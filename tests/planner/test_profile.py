@@ -169,6 +169,14 @@ def test_compiled_kernels_match_their_python_twins():
     A, B, G = _rows(coef, force_limits(SEED), np.ones(s.size))
     xmax = _xmax(coef, SEED, np.ones(s.size))
     delta = np.diff(s)
+    # Interpolation scheme: each segment sees both of its ends' rows.
+    A, B, G = reachability.segment_rows(
+        np.stack([A[:-1], A[1:]], axis=1),
+        np.stack([B[:-1], B[1:]], axis=1),
+        np.stack([G[:-1], G[1:]], axis=1),
+        np.column_stack([s[:-1], s[1:]]),
+        s,
+    )
     hi_c, hi_p = np.zeros(s.size), np.zeros(s.size)
     assert reachability.controllable_sets(A, B, G, xmax, delta, hi_c) == -1
     assert reachability.controllable_sets.py_func(A, B, G, xmax, delta, hi_p) == -1
