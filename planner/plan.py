@@ -484,6 +484,10 @@ def sample_path(profile: Profile, dt_s: float = 0.05, ds_m: float = 0.1) -> Path
         np.linspace(0.0, profile.length_m, extra * (profile.s.size - 1) + 1), profile.s, profile.t
     )
     t = np.unique(np.concatenate([t_grid, t_s, [profile.duration_s]]))
+    # Drop near-duplicates (they would collide once rounded for JSON); keep the end time.
+    keep = np.concatenate([[True], np.diff(t) > 1e-3])
+    t = t[keep]
+    t[-1] = profile.duration_s
     s, sdot, sddot = profile.states_at(t)
     pos = profile.path.position(s)
     q, dq, _ = profile.heading.evaluate(profile.path, s)
