@@ -156,11 +156,15 @@ class BatchItemOut(Open):
 
 
 class BatchResultsPage(Strict):
+    """A page of finished items. ``next_after`` is the cursor for ``?after=`` (stable while the
+    batch still runs); ``next_offset`` suits a finished batch."""
+
     items: list[BatchItemOut]
     offset: int
     limit: int
     total: int
     next_offset: int | None
+    next_after: int | None
 
 
 class Health(Strict):

@@ -411,12 +411,21 @@ class Store:
         return BatchCounts(total=pending + done + failed, pending=pending, done=done, failed=failed)
 
     def batch_items(
-        self, batch_id: str, offset: int = 0, limit: int | None = None, finished_only: bool = True
+        self,
+        batch_id: str,
+        offset: int = 0,
+        limit: int | None = None,
+        finished_only: bool = True,
+        after_seq: int | None = None,
     ) -> list[BatchItemRow]:
+        """Items in query order; ``after_seq`` (a keyset cursor) is stable while the batch
+        runs, unlike ``offset``, because items finish out of order."""
         with self._sessions() as s:
             stmt = select(BatchItemRow).where(BatchItemRow.batch_id == batch_id)
             if finished_only:
                 stmt = stmt.where(BatchItemRow.status != "pending")
+            if after_seq is not None:
+                stmt = stmt.where(BatchItemRow.seq > after_seq)
             stmt = stmt.order_by(BatchItemRow.seq).offset(offset)
             if limit is not None:
                 stmt = stmt.limit(limit)
@@ -424,13 +433,13 @@ class Store:
 
     def iter_batch_items(self, batch_id: str, chunk: int = 500) -> Iterator[BatchItemRow]:
         """All finished items of a batch in order, read in chunks (for streaming)."""
-        offset = 0
+        after = -1
         while True:
-            rows = self.batch_items(batch_id, offset=offset, limit=chunk)
+            rows = self.batch_items(batch_id, limit=chunk, after_seq=after)
             if not rows:
                 return
             yield from rows
-            offset += len(rows)
+            after = rows[-1].seq
 
 
 def dumps(obj: Any) -> str:

@@ -202,6 +202,9 @@ def get_results(
     batch_id: str,
     offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
     limit: Annotated[int, Query(ge=1, le=10_000)] = 100,
+    after: Annotated[
+        int | None, Query(ge=-1, le=10_000_000, description="only items with seq > after")
+    ] = None,
 ) -> Any:
     _require_batch(request, batch_id)
     st = store(request)
@@ -213,16 +216,18 @@ def get_results(
 
         return StreamingResponse(lines(), media_type=NDJSON)
     limit = min(limit, service(request).settings.max_page_size)
-    rows = st.batch_items(batch_id, offset=offset, limit=limit)
+    rows = st.batch_items(batch_id, offset=offset, limit=limit, after_seq=after)
     counts = st.batch_counts(batch_id)
     total = counts.finished
     nxt = offset + len(rows)
+    more = len(rows) == limit or counts.pending > 0
     return BatchResultsPage(
         items=[BatchItemOut(**_item(r)) for r in rows],
         offset=offset,
         limit=limit,
         total=total,
-        next_offset=nxt if nxt < total else None,
+        next_offset=nxt if after is None and nxt < total else None,
+        next_after=rows[-1].seq if rows and more else None,
     )
 
 

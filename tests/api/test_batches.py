@@ -63,6 +63,11 @@ def test_explicit_batch_runs_to_done(client, hall) -> None:
     assert [i["seq"] for i in p1["items"]] == [0] and p1["next_offset"] == 1
     p2 = client.get(f"/v1/batches/{batch_id}/results", params={"offset": 1, "limit": 5}).json()
     assert [i["seq"] for i in p2["items"]] == [1, 2] and p2["next_offset"] is None
+    # Keyset cursor: after seq 0, the rest; a full page points on, the last page ends.
+    c1 = client.get(f"/v1/batches/{batch_id}/results", params={"after": 0, "limit": 1}).json()
+    assert [i["seq"] for i in c1["items"]] == [1] and c1["next_after"] == 1
+    c2 = client.get(f"/v1/batches/{batch_id}/results", params={"after": 1, "limit": 5}).json()
+    assert [i["seq"] for i in c2["items"]] == [2] and c2["next_after"] is None
     # NDJSON: one JSON document per line, the same items.
     r = client.get(f"/v1/batches/{batch_id}/results", headers={"Accept": "application/x-ndjson"})
     assert r.headers["content-type"].startswith("application/x-ndjson")
