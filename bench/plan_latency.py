@@ -1,0 +1,69 @@
+"""Per-stage latency of a plan on the bundled example warehouse, the map prepared (cached) once.
+
+Prints the median over ``--repeat`` runs of each stage (candidates = attach + k routes, splines,
+profile = yaw search + profiles, verification = closed-loop simulations, samples) and the total
+(goal < 1 s on one core), against two baselines measured in the same run: the uncached query
+(prepare_map + plan) and the query without branch and bound (every candidate verified).
+
+    python bench/plan_latency.py [--repeat 3] [--k 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from planner.maps import load_example  # noqa: E402
+from planner.plan import PlanOptions, plan_prepared, prepare_map  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--k", type=int, default=5)
+    args = ap.parse_args()
+    m = load_example()
+    t0 = time.perf_counter()
+    prepared = prepare_map(m)
+    prepare_s = time.perf_counter() - t0
+    q = prepared.example_query
+    start, goal = q["start"], q["goal"]
+    opts = PlanOptions(k=args.k)
+    plan_prepared(prepared, start, goal, opts)  # warm-up: compiled kernels loaded
+    stages: dict[str, list[float]] = {}
+    totals = []
+    result = None
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        result = plan_prepared(prepared, start, goal, opts)
+        totals.append(time.perf_counter() - t0)
+        for k, v in result.stage_times_s.items():
+            stages.setdefault(k, []).append(v)
+    t0 = time.perf_counter()
+    plan_prepared(prepared, start, goal, PlanOptions(k=args.k, exhaustive=True))
+    exhaustive_s = time.perf_counter() - t0
+    total = statistics.median(totals)
+    print(
+        f"example warehouse query {start} -> {goal}: {result.status}, "
+        f"{result.duration_s:.2f} s path, {len(result.candidates)} candidates"
+    )
+    for k, v in stages.items():
+        if k != "total":
+            print(f"  {k:<13} {statistics.median(v):7.3f} s")
+    print(f"  {'total':<13} {total:7.3f} s   (goal < 1 s; ratio to goal {total / 1.0:.2f})")
+    print(
+        f"baseline uncached (prepare_map {prepare_s:.3f} s + query): ratio cached/uncached "
+        f"{total / (prepare_s + total):.3f}"
+    )
+    print(
+        f"baseline without branch and bound: {exhaustive_s:.3f} s; ratio {total / exhaustive_s:.3f}"
+    )
+
+
+if __name__ == "__main__":
+    main()

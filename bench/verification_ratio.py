@@ -1,0 +1,93 @@
+"""Verified time / profile lower bound, local tightening vs the uniform speed-scale baseline.
+
+On the example warehouse query's candidates (splines, chosen yaw law, untightened profile = the
+lower bound T_lb), each candidate is verified by closed-loop simulation (burden, rfpt6 tuned) with
+local tightening and with the uniform bisection. Printed per candidate and as medians: verified /
+T_lb (goal <= 1.15) for both, local / uniform time ratio (<= 1 means local is faster), and the
+simulations each needed.
+
+    python bench/verification_ratio.py [--k 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from planner.maps import load_example  # noqa: E402
+from planner.path_cache import CachedPath  # noqa: E402
+from planner.plan import (  # noqa: E402
+    PlanOptions,
+    _as_pose,
+    _clearance_fn,
+    choose_heading,
+    prepare_map,
+)
+from planner.profile import time_optimal_profile  # noqa: E402
+from planner.routes import find_candidates  # noqa: E402
+from planner.score import verify_local, verify_uniform  # noqa: E402
+from planner.splines import SplineError, fit_spline  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--k", type=int, default=5)
+    args = ap.parse_args()
+    prepared = prepare_map(load_example())
+    q = prepared.example_query
+    start, goal = _as_pose(q["start"], "start"), _as_pose(q["goal"], "goal")
+    opts = PlanOptions(k=args.k)
+    settings = opts.verify_settings()
+    geom = prepared.territory.geometry
+    cands = find_candidates(
+        prepared.graph, prepared.territory, start, goal, prepared.vehicle, k=args.k
+    )
+    rows = []
+    for i, cand in enumerate(cands):
+        try:
+            spline = fit_spline(cand.points, geom, opts.spline_margin_m, cand.clearance_m)
+        except SplineError:
+            continue
+        path = CachedPath(spline)
+        clearance, _ = _clearance_fn(spline, geom)
+        heading, _ = choose_heading(path, start, goal, prepared.vehicle, "auto", opts.heading_ds_m)
+        base = time_optimal_profile(path, heading, prepared.vehicle, ds_m=opts.ds_m)
+        t0 = time.perf_counter()
+        loc = verify_local(base, clearance, settings)
+        t_loc = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        uni = verify_uniform(base, clearance, settings)
+        t_uni = time.perf_counter() - t0
+        rows.append((i, base.duration_s, loc, uni, t_loc, t_uni))
+        print(
+            f"#{i}: T_lb {base.duration_s:6.2f} s | local {loc.duration_s:6.2f} s "
+            f"({'pass' if loc.passed else 'FAIL'}, {loc.simulated_profiles} sims, {t_loc:.2f} s) | "
+            f"uniform {uni.duration_s:6.2f} s ({'pass' if uni.passed else 'FAIL'}, "
+            f"{uni.simulated_profiles} sims, {t_uni:.2f} s)"
+        )
+    ok = [r for r in rows if r[2].passed and r[3].passed]
+    if not ok:
+        print("no candidate verified by both methods")
+        return
+    lr = [r[2].duration_s / r[1] for r in ok]
+    ur = [r[3].duration_s / r[1] for r in ok]
+    lu = [r[2].duration_s / r[3].duration_s for r in ok]
+    print(
+        f"verified / lower bound, local:   median {statistics.median(lr):.3f}, max {max(lr):.3f}"
+        " (goal <= 1.15)"
+    )
+    print(f"verified / lower bound, uniform: median {statistics.median(ur):.3f}, max {max(ur):.3f}")
+    print(f"local / uniform verified time:   median {statistics.median(lu):.3f}, max {max(lu):.3f}")
+    print(
+        f"wall time local / uniform:       median "
+        f"{statistics.median([r[4] / r[5] for r in ok]):.3f}"
+    )
+
+
+if __name__ == "__main__":
+    main()
