@@ -16,6 +16,7 @@ from planner.batch import (
     aggregate,
     candidate_rejection,
     random_queries,
+    run_batch,
     scenario_queries,
 )
 from planner.routes import Pose
@@ -134,3 +135,51 @@ def test_candidate_rejection_ignores_winners() -> None:
 def test_batch_query_dict_round_trip() -> None:
     q = BatchQuery(Pose(1.5, -2.0, 0.25), Pose(3.0, 4.0, -1.0), label="q")
     assert BatchQuery.from_dict(q.to_dict()) == q
+
+
+@pytest.fixture(scope="module")
+def hall_prepared():
+    from planner.maps import Map
+    from planner.plan import prepare_map
+
+    hall = Map(
+        boundary=shapely.box(0, 0, 20, 12),
+        obstacles=(shapely.box(9, 5, 11, 7),),
+        name="hall",
+    )
+    return prepare_map(hall)
+
+
+@pytest.mark.slow
+def test_run_batch_same_through_an_executor(hall_prepared) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    from planner.plan import PlanOptions
+
+    qs = [
+        BatchQuery(Pose(3, 3, 0), Pose(17, 9, 0)),
+        BatchQuery(Pose(3, 9, 0), Pose(17, 3, 1.0)),
+        BatchQuery(Pose(10, 6, 0), Pose(17, 3, 0)),  # start inside the pillar
+    ]
+    options = PlanOptions(k=2)
+    seen: list[tuple[str, int]] = []
+    inline = run_batch({"h": hall_prepared}, {"h": qs}, options, 78.48)
+    with ThreadPoolExecutor(2) as ex:
+        pooled = run_batch(
+            {"h": hall_prepared},
+            {"h": qs},
+            options,
+            78.48,
+            executor=ex,
+            on_result=lambda key, i, _r: seen.append((key, i)),
+        )
+    assert sorted(seen) == [("h", 0), ("h", 1), ("h", 2)]
+    a, b = inline.results["h"], pooled.results["h"]
+    assert [r["status"] for r in a] == [r["status"] for r in b]
+    assert a[2]["status"] == "invalid_query" and a[2]["reason"] == "in_obstacle"
+    for ra, rb in zip(a, b, strict=True):
+        if ra["status"] == "ok":
+            assert ra["duration_s"] == pytest.approx(rb["duration_s"], rel=1e-12)
+    assert pooled.aggregates["h"] == aggregate(b, 78.48)
+    with pytest.raises(ValueError, match="not prepared"):
+        run_batch({}, {"x": qs}, options, 78.48)
