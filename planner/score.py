@@ -82,6 +82,8 @@ class VerifySettings:
         min_tightening: smallest τ tried; below it the candidate has no safe speed.
         reference_table_ds_m: spacing of the path table the references are interpolated from
             (m; ``None`` = exact evaluation at every control cycle).
+        bisect_tolerance: relative width at which the bisections on a tightening factor stop
+            (the same for the local window factor and the uniform baseline).
     """
 
     controller_kind: str = "rfpt6"
@@ -97,6 +99,7 @@ class VerifySettings:
     window_time_s: float = 0.5
     min_tightening: float = 0.02
     reference_table_ds_m: float | None = 0.005
+    bisect_tolerance: float = 0.02
 
     def __post_init__(self) -> None:
         if not self.scenarios:
@@ -337,9 +340,9 @@ def verify_local(
             k = passing[0]
             best = (trials[k], verdicts[k])
             # Bisect the window factor between the passing one and the milder failing one (1 when
-            # the mildest passed), two lanes per round, to the uniform baseline's 1 % precision.
+            # the mildest passed), two lanes per round, to the uniform baseline's precision.
             f_pass, f_fail = factors[k], factors[k - 1] if k > 0 else 1.0
-            while f_fail - f_pass > 0.01 * f_fail:
+            while f_fail - f_pass > settings.bisect_tolerance * f_fail:
                 mids = list(np.linspace(f_pass, f_fail, 4)[1:-1])
                 probes = [_reprofile(base, _shrunk(tau, weight, f, settings)) for f in mids]
                 checks = verify_many(probes, clearance, settings)
@@ -416,7 +419,7 @@ def verify_uniform(
     if best is None:
         return Verified(last[0], last[1], base.duration_s, "uniform", it, simulated)
     # Refine between the passing lo and the failing hi.
-    while it <= settings.max_iterations and hi - lo > 0.01 * hi:
+    while it <= settings.max_iterations and hi - lo > settings.bisect_tolerance * hi:
         it += 1
         taus = list(np.linspace(lo, hi, lanes_per_round + 2)[1:-1])
         trials = [_reprofile(base, np.full(base.s.size, t)) for t in taus]
