@@ -188,6 +188,113 @@ def _bench_exports(out: str) -> list[Figure]:
     return figs
 
 
+def _skeleton_build(out: str) -> list[Figure]:
+    figs = []
+    for block in re.split(r"\n== ", out)[1:]:
+        name = block.split(":", 1)[0].strip()
+        vor = re.search(r"Voronoi alone \(baseline\)\s+([\d.]+) ms", block)
+        sw = re.search(r"skeleton \+ weights\s+([\d.]+) ms", block)
+        if vor and sw:
+            figs.append(
+                _silent_result(
+                    f"skeleton + weights build, {name}",
+                    _num(sw.group(1)) / 1e3,
+                    "s",
+                    baseline="scipy Voronoi alone on the same boundary samples",
+                    baseline_value=_num(vor.group(1)) / 1e3,
+                    note="DESIGN §7: a few seconds for a 50 m × 30 m map",
+                )
+            )
+        q = re.search(r"query, k = 5 \(median\)\s+([\d.]+) ms", block)
+        b = re.search(r"plain Dijkstra \(baseline\)\s+([\d.]+) ms", block)
+        if q and b:
+            figs.append(
+                _silent_result(
+                    f"candidate search (k = 5, median), {name}",
+                    _num(q.group(1)) / 1e3,
+                    "s",
+                    baseline="plain Dijkstra without turn costs",
+                    baseline_value=_num(b.group(1)) / 1e3,
+                )
+            )
+    return figs
+
+
+def _plan_latency(out: str) -> list[Figure]:
+    figs = []
+    total = re.search(r"total\s+([\d.]+) s", out)
+    unc = re.search(r"baseline uncached \(prepare_map ([\d.]+) s \+ query\)", out)
+    if total:
+        t = _num(total.group(1))
+        stages = "; ".join(
+            f"{m.group(1)} {m.group(2)} s"
+            for m in re.finditer(r"^  (\w+)\s+([\d.]+) s$", out, re.M)
+            if m.group(1) != "total"
+        )
+        figs.append(
+            _silent_result(
+                "plan latency, example map, cached (median total)",
+                t,
+                "s",
+                goal="< 1.0",
+                note=f"stages: {stages}" if stages else "",
+            )
+        )
+        if unc:
+            figs.append(
+                _silent_result(
+                    "plan latency cached vs uncached (prepare_map + query)",
+                    t,
+                    "s",
+                    baseline="uncached query",
+                    baseline_value=_num(unc.group(1)) + t,
+                )
+            )
+    bb = re.search(r"baseline without branch and bound: ([\d.]+) s", out)
+    if total and bb:
+        figs.append(
+            _silent_result(
+                "plan latency with vs without branch and bound",
+                _num(total.group(1)),
+                "s",
+                baseline="every candidate verified",
+                baseline_value=_num(bb.group(1)),
+            )
+        )
+    return figs
+
+
+def _verification_ratio(out: str) -> list[Figure]:
+    figs = []
+    loc = re.search(r"verified / lower bound, local:\s+median ([\d.]+), max ([\d.]+)", out)
+    if loc:
+        figs.append(
+            _silent_result(
+                "verified traversal time / profile lower bound (local tightening, max)",
+                _num(loc.group(2)),
+                "ratio",
+                baseline="profile lower bound T_lb",
+                ratio=_num(loc.group(2)),
+                goal="<= 1.15",
+                note=f"median {loc.group(1)}",
+            )
+        )
+    lu = re.search(r"local / uniform verified time:\s+median ([\d.]+), max ([\d.]+)", out)
+    if lu:
+        figs.append(
+            _silent_result(
+                "local tightening vs uniform bisection, verified time (median)",
+                _num(lu.group(1)),
+                "ratio",
+                baseline="uniform bisection",
+                ratio=_num(lu.group(1)),
+                goal="< 1.0",
+                note=f"max {lu.group(2)}",
+            )
+        )
+    return figs
+
+
 @dataclass(frozen=True)
 class Bench:
     """One script: its arguments (full and ``--quick``), time limit and figure extractor."""
@@ -219,10 +326,24 @@ BENCHES = (
         quick_args=("--queries", "10", "--repeats", "1"),
         about="skeleton + weights vs skimage + skan on the example map and Nav2",
     ),
-    Bench("skeleton_build.py", about="skeleton build time (routes engineer)"),
+    Bench(
+        "skeleton_build.py",
+        quick_args=("--queries", "10"),
+        extract=_skeleton_build,
+        about="skeleton + weights build time per map vs Voronoi alone; candidate search",
+    ),
     Bench("territory_time.py", extract=_territory_time, about="territory vs raster inflation"),
-    Bench("plan_latency.py", about="plan latency per stage, example map, cached"),
-    Bench("verification_ratio.py", about="verified time / lower bound; local vs uniform"),
+    Bench(
+        "plan_latency.py",
+        quick_args=("--repeat", "2"),
+        extract=_plan_latency,
+        about="plan latency per stage, example map, cached",
+    ),
+    Bench(
+        "verification_ratio.py",
+        extract=_verification_ratio,
+        about="verified time / lower bound; local vs uniform",
+    ),
     Bench(
         "scaling.py",
         quick_args=("--quick",),
