@@ -48,6 +48,17 @@ def main() -> None:
     plan_prepared(prepared, start, goal, PlanOptions(k=args.k, exhaustive=True))
     exhaustive_s = time.perf_counter() - t0
     total = statistics.median(totals)
+    # Load-independent size of the verification: control cycles simulated (1 ms each).
+    hold_s = opts.verify_settings().hold_s
+    cycles = (
+        sum(
+            c.get("simulated_profiles", 0)
+            * ((c["verified_duration_s"] or c["lower_bound_s"]) + hold_s)
+            for c in result.candidates
+            if c.get("simulated_profiles")
+        )
+        / opts.verify_settings().dt_s
+    )
     print(
         f"example warehouse query {start} -> {goal}: {result.status}, "
         f"{result.duration_s:.2f} s path, {len(result.candidates)} candidates"
@@ -56,6 +67,11 @@ def main() -> None:
         if k != "total":
             print(f"  {k:<13} {statistics.median(v):7.3f} s")
     print(f"  {'total':<13} {total:7.3f} s   (goal < 1 s; ratio to goal {total / 1.0:.2f})")
+    ver = statistics.median(stages["verification"])
+    print(
+        f"verification simulated ~{cycles / 1e6:.2f} M control cycles: "
+        f"{cycles / ver / 1e6:.2f} M cycles/s on this machine now"
+    )
     print(
         f"baseline uncached (prepare_map {prepare_s:.3f} s + query): ratio cached/uncached "
         f"{total / (prepare_s + total):.3f}"
