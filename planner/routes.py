@@ -565,9 +565,12 @@ def find_candidates(
         path, weights = found
         route = _route(q, path, weights)
         key = tuple(map(str, path))
+        # the Hausdorff test is for routes the corridor test cannot tell apart (no skeleton edge)
         distinct = all(
             _shared_fraction(route, c) <= max_shared_fraction
-            and _separation_m(route, c) > MIN_SEPARATION_M
+            and (
+                bool(route.corridors and c.corridors) or _separation_m(route, c) > MIN_SEPARATION_M
+            )
             for c in accepted
         )
         if key not in seen and distinct:

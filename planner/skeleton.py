@@ -34,9 +34,10 @@ Geometry = shapely.Polygon | shapely.MultiPolygon
 MAX_BOUNDARY_SAMPLES = 120_000
 
 
-#: A spur runs into a convex corner, so its free end is much closer to the boundary than its
-#: junction; a dead-end corridor's end keeps about its half width and is not a spur.
-SPUR_END_RATIO = 0.5
+#: A spur runs towards the boundary: its free end is closer to it than its junction. (With 0.5,
+#: the staircase outlines of grid maps keep dozens of short bumps: Nav2 94 nodes instead of 20.)
+#: A short dead-end arm is pruned too; points in it still see the rest of the skeleton.
+SPUR_END_RATIO = 1.0
 
 
 class SkeletonError(ValueError):

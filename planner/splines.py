@@ -16,6 +16,7 @@ du/ds = 1/|r'(u)|. Derivatives with respect to s follow from the chain rule.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -180,6 +181,8 @@ def _arc_table(tck: tuple, n_intervals: int) -> tuple[np.ndarray, np.ndarray, np
 def _make_path_spline(tck: tuple) -> PathSpline:
     n_coef = len(tck[0]) - tck[2] - 1
     u, s, speed = _arc_table(tck, max(ARC_TABLE_DENSITY * n_coef, 200))
+    if not np.all(np.isfinite(s)):
+        raise SplineError("the fitted spline is not finite")
     if np.any(speed <= 1e-9) or np.any(np.diff(s) <= 0.0):
         raise SplineError(
             "the fitted spline has a cusp (zero speed); the route doubles back on itself"
@@ -256,26 +259,31 @@ def fit_spline(
         )
     raw, s_raw = resample_polyline(pts, step)
     k = min(degree, len(raw) - 1)
-    # where the medial axis is sampled coarsely for a narrow passage it zigzags across it; a
-    # pre-smoothed copy of the route (ends pinned) is the fallback the fit may start from
+    # the demand is set by the route itself; where the medial axis is sampled coarsely for a
+    # narrow passage it zigzags across it, and a pre-smoothed copy of the route (ends pinned)
+    # is the data the fit may start from instead
+    clear_raw = boundary_distance(geom, raw, tree)
     attempts = [raw] + [_pre_smoothed(raw, sigma) for sigma in (1.0, 3.0)]
     closest = math.inf
     for data in attempts:
-        clear = boundary_distance(geom, data, tree)
         if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
             continue
-        spline, where = _fit_within(data, s_raw, clear, geom, tree, margin_m, k, max_refits, step)
+        clear = boundary_distance(geom, data, tree)
+        spline, where = _fit_within(
+            data, s_raw, clear_raw, clear, geom, tree, margin_m, k, max_refits, step
+        )
         if spline is not None:
             return spline
         closest = min(closest, where)
     # last resort: interpolate the densely resampled route (inside by construction)
     fine, fine_s = resample_polyline(pts, min(step, 0.1))
+    clear_fine = boundary_distance(geom, fine, tree)
     for data in (fine, _pre_smoothed(fine, 2.0)):
-        clear = boundary_distance(geom, data, tree)
         if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
             continue
+        clear = boundary_distance(geom, data, tree)
         spline, where = _fit_within(
-            data, fine_s, clear, geom, tree, margin_m, min(3, k), 1, 0.1, 0.0
+            data, fine_s, clear_fine, clear, geom, tree, margin_m, min(3, k), 1, 0.1, 0.0
         )
         if spline is not None:
             return spline
@@ -298,6 +306,7 @@ def _pre_smoothed(data: np.ndarray, sigma_samples: float) -> np.ndarray:
 def _fit_within(
     data: np.ndarray,
     s_data: np.ndarray,
+    clear_route: np.ndarray,
     clear: np.ndarray,
     geom,
     tree,
@@ -310,10 +319,14 @@ def _fit_within(
     """Refit loop: smoothing from the allowance, raised weights and less smoothing where the
     dense samples come closer to the boundary than required.
 
+    Args:
+        clear_route: the route's own clearance at each data index (sets the demand).
+        clear: the data points' clearance (sets how far the fit may move from them).
+
     Returns:
         the spline (or None) and the arc length of the first violation of the last try.
     """
-    required_data = np.minimum(margin_m, 0.9 * clear)
+    required_data = np.minimum(margin_m, 0.9 * clear_route)
     frac_data = s_data / s_data[-1]
     # the demand at a spline point is that of the nearby data points (the smallest of the five
     # nearest): by position, not by arc-length fraction, which shifts as the fit cuts corners
@@ -333,8 +346,14 @@ def _fit_within(
     where = math.inf
     for _ in range(max_refits):
         try:
-            tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=smoothing)
+            with warnings.catch_warnings():
+                # FITPACK warns when it cannot reach s exactly; the result is checked below
+                warnings.simplefilter("ignore")
+                tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=smoothing)
             spline = _make_path_spline(tck)
+            if not spline.length_m <= 2.0 * s_data[-1]:
+                # an ill-conditioned fit (tiny smoothing, huge weights) can oscillate wildly
+                raise SplineError("fit oscillates")
         except (ValueError, SplineError):
             smoothing *= 0.25
             continue

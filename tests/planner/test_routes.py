@@ -503,15 +503,15 @@ def test_route_through_a_node_without_edges():
         find_candidates(weight_graph(nx.Graph(), VEHICLE), geom, start, goal, VEHICLE)
 
 
-def test_dead_end_arms_of_a_crossing_are_kept():
-    # arms shorter than twice the crossing's clearance are corridors, not corner spurs
+def test_short_arms_of_a_crossing_still_connect():
+    # arms shorter than twice the crossing's clearance prune away: the skeleton is the centre,
+    # and a route between two arms that do not see each other passes through it
     cross = shapely.union_all([shapely.box(-3, -1.2, 3, 1.2), shapely.box(-1.2, -3, 1.2, 3)])
     g = weight_graph(build_skeleton(cross), VEHICLE)
-    ends = sorted(
-        np.round(g.nodes[n]["pos"], 1).tolist() for n, d in g.nodes(data=True) if d["kind"] == "end"
-    )
-    assert ends == [[-1.8, 0.0], [0.0, -1.8], [0.0, 1.8], [1.8, 0.0]]
-    (route, *_) = find_candidates(g, cross, Pose(-2.8, 1.0), Pose(1.0, 2.8), VEHICLE)
+    assert g.number_of_edges() == 0
+    start, goal = Pose(-2.8, 1.0), Pose(1.0, 2.8)
+    assert not shapely.LineString([(-2.8, 1.0), (1.0, 2.8)]).covered_by(cross)
+    (route, *_) = find_candidates(g, cross, start, goal, VEHICLE)
     assert shapely.LineString(route.points).covered_by(cross)
 
 

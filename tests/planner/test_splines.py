@@ -118,11 +118,14 @@ def test_candidate_splines_keep_the_margin(boxes, margin):
     for cand in find_candidates(wg, geom, start, goal, vehicle, k=3):
         sp = fit_spline(cand.points, geom, margin, cand.clearance_m)
         p = sp.sample(0.01)
-        dist = shapely.distance(geom.boundary, shapely.points(p))
         # the territory is closed: a route may graze an obstacle's face (clearance 0)
-        assert np.all(shapely.intersects_xy(geom, p[:, 0], p[:, 1]))
-        # where the route itself is closer than the margin, 90 % of its clearance is required
-        assert dist.min() >= min(margin, 0.9 * cand.min_clearance_m) - 1e-6
+        assert np.all(shapely.distance(geom, shapely.points(p)) <= 1e-9)
+        dist = shapely.distance(geom.boundary, shapely.points(p))
+        # where the route itself is closer than the margin, 90 % of its clearance is required:
+        # the route's clearance measured on its own dense resampling, by shapely
+        route = shapely.get_coordinates(shapely.segmentize(shapely.LineString(cand.points), 0.01))
+        own = float(np.min(shapely.distance(geom.boundary, shapely.points(route))))
+        assert dist.min() >= min(margin, 0.9 * own) - 1e-6
 
 
 def test_nurbs_export_matches_the_spline():
