@@ -8,7 +8,9 @@ example goal in the last tile, so the path grows with the map as well. Path leng
 largest map, the same start to the example goal in tiles (0, 0), (1, 1), ... The exponent b of
 time ∝ size^b is a least-squares fit in log-log; the ×1 time is the baseline of each ratio.
 
-Usage: ``python bench/scaling.py [--quick] [--tiles 1,2,4]``.
+Plan times are the best of ``--repeats`` runs (2; 1 with ``--quick``); builds run once.
+
+Usage: ``python bench/scaling.py [--quick] [--tiles 1,2,4] [--repeats N]``.
 """
 
 from __future__ import annotations
@@ -66,17 +68,23 @@ def exponent(x: list[float], y: list[float]) -> float:
     return float(np.polyfit(np.log(x), np.log(y), 1)[0])
 
 
-def timed(fn):
-    t0 = time.perf_counter()
-    out = fn()
-    return time.perf_counter() - t0, out
+def timed(fn, repeats: int = 1):
+    """Best wall time (s) of ``repeats`` calls and the last result (the machine is shared)."""
+    best, out = math.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a shorter path-length series")
     parser.add_argument("--tiles", default="1,2,4", help="tiles per side")
+    parser.add_argument("--repeats", type=int, default=None, help="best of (2; quick 1)")
     args = parser.parse_args()
+    reps = args.repeats or (1 if args.quick else 2)
     base = load_example()
     q = dict(base.metadata["example_query"])
     s, g = q["start"], q["goal"]
@@ -97,7 +105,9 @@ def main() -> None:
         goal = Pose(g["x"] + (n - 1) * w, g["y"] + (n - 1) * h, g["yaw"])
         if n == sizes[0]:
             plan_prepared(prepared, start, goal, options)  # compile / load kernels untimed
-        t_plan, res = timed(lambda p=prepared, ss=start, gg=goal: plan_prepared(p, ss, gg, options))
+        t_plan, res = timed(
+            lambda p=prepared, ss=start, gg=goal: plan_prepared(p, ss, gg, options), reps
+        )
         area = float(m.boundary.area)
         rows.append((n, area, t_terr, t_skel, t_prep, t_plan, res.status, res.length_m))
         print(
@@ -141,7 +151,7 @@ def main() -> None:
     start = Pose(s["x"], s["y"], s["yaw"])
     for k in steps:
         goal = Pose(g["x"] + k * w, g["y"] + k * h, g["yaw"])
-        t, res = timed(lambda gg=goal: plan_prepared(prepared, start, gg, options))
+        t, res = timed(lambda gg=goal: plan_prepared(prepared, start, gg, options), reps)
         print(f"path to tile ({k}, {k}): {res.status}, {res.length_m:.1f} m, plan {t:.2f} s")
         if res.status == "ok" and math.isfinite(res.length_m):
             lengths.append(res.length_m)
