@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import Callable, Iterator
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -13,6 +14,8 @@ from fastapi import Request
 from api.app import Service
 from api.problems import ProblemError
 from api.store import MapRow, Store, cache_token
+
+log = logging.getLogger("omniplan.api")
 
 
 def service(request: Request) -> Service:
@@ -36,13 +39,18 @@ def require_map(request: Request, map_id: str) -> MapRow:
 
 
 async def run_with_deadline(
-    request: Request, fn: Callable[..., Any], *args: Any, deadline_s: float | None = None
+    request: Request,
+    fn: Callable[..., Any],
+    *args: Any,
+    deadline_s: float | None = None,
+    on_late_result: Callable[[Any], None] | None = None,
 ) -> Any:
     """Run ``fn(*args)`` on the plan pool (off the event loop).
 
     503 when ``max_queued_plans`` computations are already waiting or running in this process;
-    504 past the deadline. A pool broken by a dead worker process is replaced and the call
-    retried once.
+    504 past the deadline. With ``on_late_result``, work that misses the deadline is not
+    abandoned: the callback receives its result when it arrives (so a retry finds it cached).
+    A pool broken by a dead worker process is replaced and the call retried once.
     """
     svc = service(request)
     deadline = svc.settings.plan_deadline_s if deadline_s is None else deadline_s
@@ -59,7 +67,11 @@ async def run_with_deadline(
         for attempt in (1, 2):
             future = svc.submit_plan(fn, *args)
             try:
-                return await asyncio.wait_for(asyncio.wrap_future(future), timeout=deadline)
+                waiter = asyncio.wrap_future(future)
+                if on_late_result is not None:
+                    # Shielded: the timeout must not cancel work whose result is still wanted.
+                    waiter = asyncio.shield(waiter)
+                return await asyncio.wait_for(waiter, timeout=deadline)
             except BrokenProcessPool:
                 svc.replace_plan_executor()
                 if attempt == 2:
@@ -70,7 +82,10 @@ async def run_with_deadline(
                         headers={"Retry-After": "2"},
                     ) from None
             except TimeoutError:
-                future.cancel()
+                if on_late_result is None:
+                    future.cancel()
+                else:
+                    future.add_done_callback(_deliver_late(on_late_result))
                 raise ProblemError(
                     504,
                     f"The computation did not finish within the deadline of {deadline:g} s "
@@ -80,6 +95,18 @@ async def run_with_deadline(
     finally:
         svc.in_flight -= 1
     raise AssertionError("unreachable")
+
+
+def _deliver_late(callback: Callable[[Any], None]) -> Callable[[Any], None]:
+    def done(future: Any) -> None:
+        if future.cancelled() or future.exception() is not None:
+            return
+        try:
+            callback(future.result())
+        except Exception:  # a late store write must never take the pool's thread down
+            log.exception("storing a late result failed")
+
+    return done
 
 
 def map_problem(detail: str) -> ProblemError:
@@ -115,11 +142,21 @@ async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
     key = worker.prepared_key(row.content_hash)
     prep = st.get_prepared(key)
     if prep is None:
-        out = await run_with_deadline(request, worker.prepare_task, key, row.map_json)
+
+        def keep(out: dict[str, Any]) -> None:
+            if "prepared" in out:
+                rec = out["prepared"]
+                st.put_prepared(
+                    key, row.id, rec["payload"], rec["territory_geojson"], rec["graph_geojson"]
+                )
+
+        # A preparation that misses the deadline is still stored when it finishes.
+        out = await run_with_deadline(
+            request, worker.prepare_task, key, row.map_json, on_late_result=keep
+        )
         if "error" in out:
             raise map_problem(out["error"]["detail"])
-        rec = out["prepared"]
-        st.put_prepared(key, row.id, rec["payload"], rec["territory_geojson"], rec["graph_geojson"])
+        keep(out)
         prep = st.get_prepared(key)
         if prep is None:  # the map was deleted meanwhile
             raise ProblemError(404, f"map {row.id!r} was deleted", kind="map-not-found")

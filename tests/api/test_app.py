@@ -463,3 +463,23 @@ def test_readyz_reports_a_dead_database(tmp_path: Path) -> None:
         assert r.status_code == 503
         assert r.json() == {"status": "unavailable", "checks": {"database": "failed"}}
         assert c.get("/livez").status_code == 200
+
+
+def test_preparation_past_the_deadline_is_kept(tmp_path: Path) -> None:
+    import time
+
+    from api.worker import prepared_key
+
+    with make_client(tmp_path) as c:
+        hall = c.post("/v1/maps", json=square_map()).json()
+        # Territory + skeleton take far longer than 1 ms: the request must time out.
+        c.app.state.service.settings.plan_deadline_s = 0.001
+        assert_problem(c.get(f"/v1/maps/{hall['id']}/territory"), 504)
+        # The preparation went on in the pool and was stored when it finished.
+        key = prepared_key(hall["content_hash"])
+        deadline = time.monotonic() + 120
+        while c.app.state.service.store.get_prepared(key) is None:
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        # Now cached: answered without computing, well inside even this deadline.
+        assert c.get(f"/v1/maps/{hall['id']}/territory").status_code == 200
