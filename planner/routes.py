@@ -42,6 +42,8 @@ __all__ = [
 DIRECT = (-1, -1)
 #: Routes closer than this everywhere (Hausdorff distance, m) are the same path.
 MIN_SEPARATION_M = 0.25
+#: Straight segments keep this much (or their ends' clearance, if less) from the boundary (m).
+GRAZE_M = 0.05
 #: Spacing (m) at which attachment segments are sampled for their clearance.
 ATTACH_SAMPLE_M = 0.1
 
@@ -249,9 +251,29 @@ def _index_for(graph: nx.Graph | RoutingIndex, territory: object, vehicle: Vehic
     return index
 
 
-def _visible(geom, origin: np.ndarray, targets: np.ndarray) -> np.ndarray:
+def _visible(index: RoutingIndex, origin: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Which straight segments origin → target (Shape (N, 2)) are usable. Shape (N,) bool.
+
+    Inside the (closed) territory, and not grazing its boundary: every point of the segment
+    keeps at least ``min(GRAZE_M, clearance of its two ends)``, checked at ``ATTACH_SAMPLE_M``
+    steps. (A segment touching an obstacle's corner leaves no room for any smoothing.)
+    """
+    geom = index.geometry
+    if len(targets) == 0:
+        return np.zeros(0, dtype=bool)
     lines = shapely.linestrings(np.stack([np.broadcast_to(origin, targets.shape), targets], axis=1))
-    return shapely.covers(geom, lines)  # the prepared geometry first: its index is used
+    ok = shapely.covers(geom, lines)  # the prepared geometry first: its index is used
+    if not np.any(ok):
+        return ok
+    cand = np.flatnonzero(ok)
+    length = np.hypot(*(targets[cand] - origin).T)
+    n = int(np.clip(np.ceil(length.max() / ATTACH_SAMPLE_M), 2, 400))
+    t = np.linspace(0.0, 1.0, n + 1)
+    pts = origin + t[None, :, None] * (targets[cand] - origin)[:, None, :]
+    clear = boundary_distance(geom, pts.reshape(-1, 2), index.boundary).reshape(len(cand), -1)
+    need = np.minimum(GRAZE_M, np.minimum(clear[:, 0], clear[:, -1]))
+    ok[cand] = np.all(clear >= need[:, None] - 1e-9, axis=1)
+    return ok
 
 
 def _attachments(index: RoutingIndex, pose: Pose, n_attach: int) -> list[_Attach]:
@@ -264,7 +286,7 @@ def _attachments(index: RoutingIndex, pose: Pose, n_attach: int) -> list[_Attach
     while True:
         dist, idx = index.tree.query(origin, k=k)
         dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
-        vis = _visible(index.geometry, origin, xy[idx])
+        vis = _visible(index, origin, xy[idx])
         found: dict[tuple[int, int], _Attach] = {}
         for d, i in zip(dist[vis], idx[vis], strict=True):
             u, v, j = (int(x) for x in index.refs[i])
@@ -434,14 +456,14 @@ def _build_query(
     # through a node without edges, seen from both ends
     iso_nodes, iso_xy = index.isolated
     if iso_nodes:
-        both = _visible(geom, p_start, iso_xy) & _visible(geom, p_goal, iso_xy)
+        both = _visible(index, p_start, iso_xy) & _visible(index, p_goal, iso_xy)
         for n, r in zip(np.asarray(iso_nodes)[both], iso_xy[both], strict=True):
             seg_a, c_a, t_a = segment(p_start, r)
             seg_b, c_b, t_b = segment(r, p_goal)
             turn = stop_turn(r - p_start, p_goal - r, float(c_a[-1]))
             q.add("S", ("iso", int(n)), t_a, seg_a, c_a, None)
             q.add(("iso", int(n)), "G", turn + t_b, seg_b, c_b, None)
-    if bool(_visible(geom, p_start, p_goal[None])[0]):
+    if bool(_visible(index, p_start, p_goal[None])[0]):
         seg, seg_c, t_seg = segment(p_start, p_goal)
         q.add("S", "G", t_seg, seg, seg_c, DIRECT)
     return q
