@@ -255,8 +255,8 @@ def _visible(index: RoutingIndex, origin: np.ndarray, targets: np.ndarray) -> np
     """Which straight segments origin → target (Shape (N, 2)) are usable. Shape (N,) bool.
 
     Inside the (closed) territory, and not grazing its boundary: every point of the segment
-    keeps at least ``min(GRAZE_M, clearance of its two ends)``, checked at ``ATTACH_SAMPLE_M``
-    steps. (A segment touching an obstacle's corner leaves no room for any smoothing.)
+    keeps at least ``min(GRAZE_M, clearance of its two ends)`` (exact segment-to-boundary
+    distance). A segment touching an obstacle's corner leaves no room for any smoothing.
     """
     geom = index.geometry
     if len(targets) == 0:
@@ -266,13 +266,11 @@ def _visible(index: RoutingIndex, origin: np.ndarray, targets: np.ndarray) -> np
     if not np.any(ok):
         return ok
     cand = np.flatnonzero(ok)
-    length = np.hypot(*(targets[cand] - origin).T)
-    n = int(np.clip(np.ceil(length.max() / ATTACH_SAMPLE_M), 2, 400))
-    t = np.linspace(0.0, 1.0, n + 1)
-    pts = origin + t[None, :, None] * (targets[cand] - origin)[:, None, :]
-    clear = boundary_distance(geom, pts.reshape(-1, 2), index.boundary).reshape(len(cand), -1)
-    need = np.minimum(GRAZE_M, np.minimum(clear[:, 0], clear[:, -1]))
-    ok[cand] = np.all(clear >= need[:, None] - 1e-9, axis=1)
+    # exact: the nearest boundary segment to each line, and to each of its two ends
+    _, d_line = index.boundary.query_nearest(lines[cand], return_distance=True, all_matches=False)
+    d_ends = boundary_distance(geom, np.vstack([origin[None], targets[cand]]), index.boundary)
+    need = np.minimum(GRAZE_M, np.minimum(d_ends[0], d_ends[1:]))
+    ok[cand] = np.asarray(d_line) >= need - 1e-9
     return ok
 
 
