@@ -260,6 +260,9 @@ class Verified:
         method: ``"local"`` or ``"uniform"``.
         iterations: verification rounds used.
         simulated_profiles: how many trial profiles were simulated.
+        outpaced: the search stopped because no profile left to try could beat ``bound_s`` of
+            the verification (every remaining one is slower); ``profile`` is then the last one
+            tried and did not pass.
     """
 
     profile: Profile
@@ -268,6 +271,7 @@ class Verified:
     method: str
     iterations: int
     simulated_profiles: int
+    outpaced: bool = False
 
     @property
     def passed(self) -> bool:
@@ -310,6 +314,7 @@ def verify_local(
     clearance: ClearanceFn,
     settings: VerifySettings = VerifySettings(),
     factors: Sequence[float] = (0.9, 0.75),
+    bound_s: float = math.inf,
 ) -> Verified:
     """Verify ``base``; where it fails, shrink τ in windows around the failures and retry.
 
@@ -317,6 +322,12 @@ def verify_local(
     one call. The mildest passing trial wins, refined by bisection between it and the next
     milder factor. If none passes, the round continues from the mildest trial that cured the
     failures inside the windows (else the strongest), adding the failures found elsewhere.
+
+    ``bound_s`` (branch and bound: the best time verified so far) prunes the search: a tighter τ
+    never gives a faster profile, so a trial at least that slow cannot win. Bisection probes that
+    slow are not simulated (they only narrow the interval), and when even the mildest trial of a
+    round is that slow, only it is simulated (whether the factors above it can pass is all that
+    is left to learn); the result is ``outpaced`` when nothing faster than ``bound_s`` can pass.
     """
     verdict = verify(base, clearance, settings)
     if verdict.passed:
@@ -333,9 +344,15 @@ def verify_local(
         window = weight > 0.0
         trials_tau = [_shrunk(tau, weight, f, settings) for f in factors]
         trials = [_reprofile(base, t) for t in trials_tau]
+        if trials[0].duration_s >= bound_s:
+            # Every trial of this round and every later round is slower than the bound; only
+            # a factor above the mildest one can still win, and only if the mildest passes.
+            trials, trials_tau, factors = trials[:1], trials_tau[:1], factors[:1]
         verdicts = verify_many(trials, clearance, settings)
         simulated += len(trials)
         passing = [k for k, v in enumerate(verdicts) if v.passed]
+        if not passing and trials[0].duration_s >= bound_s:
+            return Verified(current, current_verdict, base.duration_s, "local", it, simulated, True)
         if passing:
             k = passing[0]
             best = (trials[k], verdicts[k])
@@ -345,10 +362,17 @@ def verify_local(
             while f_fail - f_pass > settings.bisect_tolerance * f_fail:
                 mids = list(np.linspace(f_pass, f_fail, 4)[1:-1])
                 probes = [_reprofile(base, _shrunk(tau, weight, f, settings)) for f in mids]
-                checks = verify_many(probes, clearance, settings)
-                simulated += len(probes)
+                # Probes at least as slow as the bound cannot win whether they pass or not.
+                slow = [p.duration_s >= bound_s for p in probes]
+                run = [p for p, sl in zip(probes, slow, strict=True) if not sl]
+                checks = iter(verify_many(run, clearance, settings) if run else [])
+                simulated += len(run)
                 new_pass, new_fail = f_pass, f_fail
-                for f, p, v in zip(mids, probes, checks, strict=True):
+                for f, p, sl in zip(mids, probes, slow, strict=True):
+                    if sl:
+                        new_pass = f
+                        continue
+                    v = next(checks)
                     if v.passed:
                         new_pass, best = f, (p, v)
                     else:
@@ -363,6 +387,9 @@ def verify_local(
         ]
         k = cured[0] if cured else len(factors) - 1
         tau, current, current_verdict = trials_tau[k], trials[k], verdicts[k]
+        if current.duration_s >= bound_s:
+            # Later rounds only tighten τ further: nothing left can beat the bound.
+            return Verified(current, current_verdict, base.duration_s, "local", it, simulated, True)
         if float(tau.min()) <= settings.min_tightening:
             break
     return Verified(current, current_verdict, base.duration_s, "local", it, simulated)
@@ -383,10 +410,14 @@ def verify_uniform(
     clearance: ClearanceFn,
     settings: VerifySettings = VerifySettings(),
     lanes_per_round: int = 3,
+    bound_s: float = math.inf,
 ) -> Verified:
     """Baseline: the largest uniform τ that passes, by bisection (several τ as lanes per round).
 
     Uniform τ scales the time by 1/√τ exactly, so this is the uniform speed-scale baseline.
+    ``bound_s`` (branch and bound): τ whose profile is at least that slow cannot win, so once
+    the bracketing reaches them the search stops (``outpaced``) and refinement probes that slow
+    are not simulated.
     """
     verdict = verify(base, clearance, settings)
     if verdict.passed:
@@ -405,6 +436,8 @@ def verify_uniform(
             for k in range(1, lanes_per_round + 1)
         ]
         trials = [_reprofile(base, np.full(base.s.size, t)) for t in taus]
+        if trials[0].duration_s >= bound_s:
+            return Verified(last[0], last[1], base.duration_s, "uniform", it, simulated, True)
         verdicts = verify_many(trials, clearance, settings)
         simulated += len(trials)
         for t, p, v in zip(taus, trials, verdicts, strict=True):
@@ -423,10 +456,17 @@ def verify_uniform(
         it += 1
         taus = list(np.linspace(lo, hi, lanes_per_round + 2)[1:-1])
         trials = [_reprofile(base, np.full(base.s.size, t)) for t in taus]
-        verdicts = verify_many(trials, clearance, settings)
-        simulated += len(trials)
+        slow = [p.duration_s >= bound_s for p in trials]
+        run = [p for p, sl in zip(trials, slow, strict=True) if not sl]
+        checks = iter(verify_many(run, clearance, settings) if run else [])
+        simulated += len(run)
         new_lo, new_hi = lo, hi
-        for t, p, v in zip(taus, trials, verdicts, strict=True):
+        for t, p, sl in zip(taus, trials, slow, strict=True):
+            if sl:
+                # Too slow to win whether it passes or not: only the interval above it matters.
+                new_lo = t
+                continue
+            v = next(checks)
             if v.passed:
                 best, new_lo = (p, v), t
             else:
@@ -464,9 +504,11 @@ class Ranked:
 
     Attributes:
         key: the trial's key.
-        status: ``chosen``, ``slower`` (verified but slower), ``pruned`` (its lower bound exceeds
-            the best verified time, so it was not simulated), ``rejected`` (no verified profile
-            within the tightening budget) or ``no_safe_speed`` (no profile at all).
+        status: ``chosen``, ``slower`` (verified but slower, or shown unable to beat the best
+            because every profile of it left to try was slower: ``verified.outpaced``),
+            ``pruned`` (its lower bound exceeds the best verified time, so it was not simulated),
+            ``rejected`` (no verified profile within the tightening budget) or
+            ``no_safe_speed`` (no profile at all).
         reason: why it lost (empty for the chosen one).
         verified: the verification record (None when not simulated).
     """
@@ -522,7 +564,16 @@ def branch_and_bound(
             for k2 in order[pos:]:
                 out.setdefault(k2, Ranked(trials[k2].key, "pruned", "time budget exhausted", None))
             break
-        ver = run(tr.profile, tr.clearance, settings)
+        ver = run(tr.profile, tr.clearance, settings, bound_s=math.inf if exhaustive else best_t)
+        if ver.outpaced:
+            out[k] = Ranked(
+                tr.key,
+                "slower",
+                f"no profile of it that could still pass is faster than the best verified "
+                f"{best_t:.2f} s (a tighter limit is never faster)",
+                ver,
+            )
+            continue
         if not ver.passed:
             why = "; ".join(ver.verdict.reasons) or "verification failed"
             out[k] = Ranked(tr.key, "rejected", f"no verified speed profile: {why}", ver)
@@ -531,7 +582,7 @@ def branch_and_bound(
         if ver.duration_s < best_t:
             best_t, best_k = ver.duration_s, k
     for k, r in list(out.items()):
-        if r.status == "slower":
+        if r.status == "slower" and not r.verified.outpaced:
             if k == best_k:
                 out[k] = Ranked(r.key, "chosen", "", r.verified)
             else:
