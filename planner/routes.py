@@ -5,15 +5,17 @@ visible skeleton points (several options, on different edges, so that the attach
 force a bad corridor), adds them to the edge-expanded graph of the weighted skeleton (turn costs
 need it) and searches it. Candidates are found by the penalty method: after each accepted route
 the weights of the corridors it uses are raised, so the next search prefers other corridors; a
-route that shares more than ``max_shared_fraction`` of its length with an accepted one is a
-near-duplicate and is rejected. The candidates are returned by increasing true weight, the first
-being the unpenalised optimum.
+route that shares more than ``max_shared_fraction`` of its length with an accepted one (on the
+same skeleton edges), or lies within ``MIN_SEPARATION_M`` of it, is a near-duplicate and is
+rejected. The straight start–goal segment, when visible, competes like a corridor. The candidates
+are returned by increasing true weight, the first being the unpenalised optimum.
 """
 
 from __future__ import annotations
 
 import heapq
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import networkx as nx
@@ -69,8 +71,11 @@ class Pose:
     def __post_init__(self) -> None:
         for name in ("x_m", "y_m", "yaw_rad"):
             value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value):
-                raise QueryError(f"pose {name} must be a finite number, got {value!r}", "invalid")
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                raise QueryError(f"pose {name} must be a number, got {value!r}", "invalid")
+            if not math.isfinite(value):
+                raise QueryError(f"pose {name} must be finite, got {value!r}", "invalid")
+            object.__setattr__(self, name, float(value))
 
 
 class QueryError(ValueError):
