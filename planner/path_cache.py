@@ -7,12 +7,16 @@ times (spline evaluation dominates the profile's cost), so the results are kept 
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from planner.heading import ArcLengthPath
 
 _MAX_GRIDS = 6
+#: Profile problems (large: rows at every dense sample) kept per path.
+_MAX_MEMO = 4
 
 
 class CachedPath:
@@ -27,6 +31,7 @@ class CachedPath:
         self.path = path.path if isinstance(path, CachedPath) else path
         self.length_m = float(self.path.length_m)
         self._store: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._memo: OrderedDict[tuple, tuple[tuple, Any]] = OrderedDict()
 
     def __getstate__(self) -> dict:
         return {"path": self.path, "length_m": self.length_m}
@@ -35,6 +40,26 @@ class CachedPath:
         self.path = state["path"]
         self.length_m = state["length_m"]
         self._store = OrderedDict()
+        self._memo = OrderedDict()
+
+    def memo(self, key: tuple, owners: tuple, compute: Callable[[], Any]) -> Any:
+        """``compute()`` once per ``key`` and identical ``owners`` (objects compared by identity,
+        e.g. the yaw law and vehicle a profile problem was built for); the last few are kept."""
+        k = (key, tuple(id(o) for o in owners))
+        hit = self._memo.get(k)
+        if hit is not None and all(a is b for a, b in zip(hit[0], owners, strict=True)):
+            self._memo.move_to_end(k)
+            return hit[1]
+        value = compute()
+        self._memo[k] = (owners, value)
+        while len(self._memo) > _MAX_MEMO:
+            self._memo.popitem(last=False)
+        return value
+
+    def clear(self) -> None:
+        """Forget every memoised result (they are rebuilt on demand)."""
+        self._store.clear()
+        self._memo.clear()
 
     def _get(self, what: str, s, compute) -> np.ndarray:
         arr = np.ascontiguousarray(np.asarray(s, dtype=float).reshape(-1))
@@ -70,6 +95,6 @@ class CachedPath:
 
     def __getattr__(self, name: str):
         # Everything else (to_nurbs, sample, ...) is the wrapped path's.
-        if name in ("path", "_store", "length_m"):
+        if name in ("path", "_store", "_memo", "length_m"):
             raise AttributeError(name)
         return getattr(self.path, name)

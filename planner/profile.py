@@ -290,10 +290,77 @@ def time_optimal_profile(
     tau = np.array(tau, dtype=float)
     if not np.all(np.isfinite(tau) & (tau > 0.0) & (tau <= 1.0)):
         raise ValueError("tightening factors must lie in (0, 1]")
+    # Everything that does not depend on τ is computed once per (path, grid, yaw law, limits):
+    # local tightening re-solves the same problem with new τ many times.
+    setup = path.memo(
+        ("profile-setup", s.size, hash(s.tobytes()), dense),
+        (heading, vehicle, limits),
+        lambda: _setup(path, heading, vehicle, s, limits, dense),
+    )
+    return _solve(setup, tau)
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """The τ-independent part of a profile problem (see ``time_optimal_profile``).
+
+    Grid arrays have N + 1 rows, segment arrays N, dense-sample arrays M = N q (q samples per
+    segment); m limit rows.
+
+    Attributes:
+        path, heading, vehicle: the problem.
+        s, delta: grid (N + 1,) and segment lengths (N,), m.
+        lim: the force limits.
+        coef: coefficients on the grid.
+        A, B: limit rows on the grid, (N + 1, m); slack: bound − F c on the grid, (N + 1, m), N.
+        xmax_raw: rim-speed bound on x per grid point before τ and margins, (N + 1,).
+        mvc: speed limit curve (x) without tightening, (N + 1,).
+        dense: whether dense samples are used; the rest is ``None`` without them.
+        frac: sample fractions per segment (q,); seg: segment of each sample (M,);
+        s_dense: (M,); d_a, d_b: sample rows (M, m); dslack: bound − F c at the samples (M, m);
+        peak2: squared rim coefficient bound per sample, (N, q);
+        SA, SB: segment rows over (u_i, x_i), (N, q m).
+    """
+
+    path: CachedPath
+    heading: Heading
+    vehicle: Vehicle
+    s: np.ndarray
+    delta: np.ndarray
+    lim: ForceLimits
+    coef: Coefficients
+    A: np.ndarray
+    B: np.ndarray
+    slack: np.ndarray
+    xmax_raw: np.ndarray
+    mvc: np.ndarray
+    dense: bool
+    frac: np.ndarray | None = None
+    seg: np.ndarray | None = None
+    s_dense: np.ndarray | None = None
+    d_a: np.ndarray | None = None
+    d_b: np.ndarray | None = None
+    dslack: np.ndarray | None = None
+    peak2: np.ndarray | None = None
+    SA: np.ndarray | None = None
+    SB: np.ndarray | None = None
+
+
+def _setup(
+    path: CachedPath,
+    heading: Heading,
+    vehicle: Vehicle,
+    s: np.ndarray,
+    limits: ForceLimits | None,
+    dense: bool,
+) -> _Setup:
+    n = s.size
     lim = force_limits(vehicle) if limits is None else limits
     coef = force_coefficients(path, heading, vehicle, s)
-    A, B, G = _rows(coef, lim, tau)
-    static_slack = lim.bound[None, :] - coef.c @ lim.matrix.T
+    F = lim.matrix
+    A = coef.a @ F.T
+    B = coef.b @ F.T
+    static_slack = lim.bound[None, :] - coef.c @ F.T
     if np.any(static_slack < 0.0):
         i, j = np.unravel_index(int(np.argmin(static_slack)), static_slack.shape)
         raise ProfileInfeasibleError(
@@ -302,34 +369,90 @@ def time_optimal_profile(
             "lower f_safe or the payload offset",
             float(s[i]),
         )
-    xmax = _xmax(coef, vehicle, tau)
+    peak = np.max(np.abs(coef.rim), axis=1) ** 2
+    with np.errstate(divide="ignore"):
+        xmax_raw = np.where(
+            peak > 0.0, vehicle.wheel_speed_max_mps**2 / np.where(peak > 0, peak, 1), np.inf
+        )
     delta = np.diff(s)
+    mvc = np.empty(n)
+    ones = np.ones(n)
+    A0, B0, G0 = _rows(coef, lim, ones)
+    reachability.maximum_velocity_curve(A0, B0, G0, _xmax(coef, vehicle, ones), mvc)
+    common = dict(
+        path=path,
+        heading=heading,
+        vehicle=vehicle,
+        s=s,
+        delta=delta,
+        lim=lim,
+        coef=coef,
+        A=A,
+        B=B,
+        slack=static_slack,
+        xmax_raw=xmax_raw,
+        mvc=mvc,
+        dense=dense,
+    )
+    if not dense:
+        return _Setup(**common)
+    # Dense samples at most DENSE_SPACING_M apart per segment, both ends included, each
+    # evaluated with the segment's own u (so the ends see the u on either side of a grid point).
+    per_seg = max(len(DENSE_FRACTIONS), int(math.ceil(float(np.max(delta)) / DENSE_SPACING_M)))
+    frac = np.linspace(0.0, 1.0, per_seg + 2)
+    seg = np.repeat(np.arange(n - 1), frac.size)
+    s_dense = np.minimum(s[seg] + np.tile(frac, n - 1) * delta[seg], s[-1])
+    dcoef = force_coefficients(path, heading, vehicle, s_dense)
+    dA = np.ascontiguousarray(dcoef.a @ F.T)
+    dB = np.ascontiguousarray(dcoef.b @ F.T)
+    dslack = lim.bound[None, :] - dcoef.c @ F.T
+    # Each wheel's squared rim coefficient (smooth, unlike its modulus) may bulge between
+    # samples by an eighth of its second difference (quadratic model; a quarter is taken off
+    # the bound, for safety).
+    rim2 = (dcoef.rim**2).reshape(n - 1, frac.size, 3)
+    bulge = np.abs(np.diff(rim2, 2, axis=1)).max(axis=1, keepdims=True) / 4.0
+    peak2 = (rim2 + bulge).max(axis=2)
+    shape3 = (n - 1, frac.size, F.shape[0])
+    SA, SB, _ = reachability.segment_rows(
+        dA.reshape(shape3),
+        dB.reshape(shape3),
+        np.zeros(shape3),
+        s_dense.reshape(n - 1, frac.size),
+        s,
+    )
+    return _Setup(
+        **common,
+        frac=frac,
+        seg=seg,
+        s_dense=s_dense,
+        d_a=dA,
+        d_b=dB,
+        dslack=dslack,
+        peak2=peak2,
+        SA=SA,
+        SB=SB,
+    )
 
-    if dense:
-        # Dense samples at most DENSE_SPACING_M apart per segment, both ends included, each
-        # evaluated with the segment's own u (so the ends see the u on either side of a grid point).
-        per_seg = max(len(DENSE_FRACTIONS), int(math.ceil(float(np.max(delta)) / DENSE_SPACING_M)))
-        frac = np.linspace(0.0, 1.0, per_seg + 2)
-        seg = np.repeat(np.arange(n - 1), frac.size)
-        s_dense = np.minimum(s[seg] + np.tile(frac, n - 1) * delta[seg], s[-1])
-        dcoef = force_coefficients(path, heading, vehicle, s_dense)
+
+def _solve(st: _Setup, tau: np.ndarray) -> Profile:
+    """The profile of a prepared problem under tightening factors τ, Shape (N + 1,)."""
+    s, delta, vehicle = st.s, st.delta, st.vehicle
+    n = s.size
+    A, B = st.A, st.B
+    G = np.maximum(tau[:, None] * st.slack - SOLVER_MARGIN_N, 0.0)
+    xmax = tau * st.xmax_raw * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
+    if st.dense:
+        frac, seg, s_dense = st.frac, st.seg, st.s_dense
+        dA, dB = st.d_a, st.d_b
         # τ varies linearly within a segment, matching the grid constraints at both ends.
         tau_seg = tau[seg] + (s_dense - s[seg]) / delta[seg] * (tau[seg + 1] - tau[seg])
-        dA = dcoef.a @ lim.matrix.T
-        dB = dcoef.b @ lim.matrix.T
-        dG = tau_seg[:, None] * (lim.bound[None, :] - dcoef.c @ lim.matrix.T)
-        dxmax = _xmax(dcoef, vehicle, tau_seg) / (1.0 - 2.0 * DENSE_SPEED_MARGIN)
+        dG = np.ascontiguousarray(tau_seg[:, None] * st.dslack)
         # The rim-speed bound xb(s) on x: x is linear within a segment, so if the grid bounds are
         # shrunk by c = min(xb / chord of xb) over the segment's samples, any x below them stays
-        # below xb at every sample (c < 1 only where xb is convex). Each wheel's squared rim
-        # coefficient (smooth, unlike its modulus) may bulge between samples by an eighth of its
-        # second difference (quadratic model; a quarter is taken off xb, for safety).
-        rim2 = (dcoef.rim**2).reshape(n - 1, frac.size, 3)
-        bulge = np.abs(np.diff(rim2, 2, axis=1)).max(axis=1, keepdims=True) / 4.0
-        peak2 = (rim2 + bulge).max(axis=2)
+        # below xb at every sample (c < 1 only where xb is convex).
         tau_d = tau_seg.reshape(n - 1, frac.size)
         with np.errstate(divide="ignore"):
-            xb = tau_d * vehicle.wheel_speed_max_mps**2 / np.maximum(peak2, 1e-300)
+            xb = tau_d * vehicle.wheel_speed_max_mps**2 / np.maximum(st.peak2, 1e-300)
         xb = np.minimum(xb, reachability.X_CAP) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
         chord = xb[:, :1] + frac[None, :] * (xb[:, -1:] - xb[:, :1])
         c = np.minimum(1.0, (xb / chord).min(axis=1))
@@ -337,18 +460,11 @@ def time_optimal_profile(
         xmax[1:] = np.minimum(xmax[1:], xb[:, -1] * c)
         # The dense check tests x against xb (bulge included) between the samples too.
         dxmax = np.ascontiguousarray(xb.reshape(-1))
-        dA, dB, dG = (np.ascontiguousarray(a) for a in (dA, dB, dG))
         short = np.zeros_like(dA)
         ratio = np.ones(n - 1)
-        shape3 = (n - 1, frac.size, lim.matrix.shape[0])
         # Every sample is a row of its segment's LP: admissible at the samples by construction.
-        SA, SB, SG = reachability.segment_rows(
-            dA.reshape(shape3),
-            dB.reshape(shape3),
-            np.maximum(dG - SOLVER_MARGIN_N, 0.0).reshape(shape3),
-            s_dense.reshape(n - 1, frac.size),
-            s,
-        )
+        SA, SB = st.SA, st.SB
+        SG = np.ascontiguousarray(np.maximum(dG - SOLVER_MARGIN_N, 0.0).reshape(n - 1, -1))
         dG_rows = dG.reshape(n - 1, -1)
     else:
         SA, SB, SG = reachability.segment_rows(
@@ -358,6 +474,7 @@ def time_optimal_profile(
             np.column_stack([s[:-1], s[1:]]),
             s,
         )
+    dense = st.dense
 
     refinements = 0
     for attempt in range(_MAX_REFINE + 1):
@@ -410,9 +527,7 @@ def time_optimal_profile(
             f"the vehicle cannot move past s = {s[k]:.2f} m within its limits", float(s[k])
         )
     t = np.concatenate([[0.0], np.cumsum(2.0 * delta / seg_speed)])
-    mvc = np.empty(n)
-    A0, B0, G0 = _rows(coef, lim, np.ones(n))
-    reachability.maximum_velocity_curve(A0, B0, G0, _xmax(coef, vehicle, np.ones(n)), mvc)
+    mvc = st.mvc
     return Profile(
         s=s,
         x=x,
@@ -424,7 +539,7 @@ def time_optimal_profile(
         tightening=tau,
         dense_min_margin_n=float(min_slack),
         refinements=refinements,
-        path=path,
-        heading=heading,
+        path=st.path,
+        heading=st.heading,
         vehicle=vehicle,
     )
