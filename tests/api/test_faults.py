@@ -148,10 +148,13 @@ def test_server_killed_during_writes_leaves_nothing_half_written(tmp_path: Path)
             # Every write the client was told succeeded is there (durability) ...
             assert set(acknowledged) <= ids
             # ... and every row that is there is whole: it parses, and its hash matches.
-            for info in listed["items"]:
+            for item in listed["items"]:
+                # Listings carry summaries only; the geometry comes with the map itself.
+                r = http.get(f"/v1/maps/{item['id']}")
+                assert r.status_code == 200
+                info = r.json()
                 m = map_from_dict(info["map"])
                 assert map_content_hash(m) == info["content_hash"], info["name"]
-                assert http.get(f"/v1/maps/{info['id']}").status_code == 200
             assert len(ids) == listed["total"]
     finally:
         stop.set()
