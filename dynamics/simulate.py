@@ -95,7 +95,8 @@ SM_DIVERGED = 15
 SM_MAX_TRACTION = 16
 SM_MAX_SPRING = 17
 SM_STOPPED = 18
-N_SUMMARY = 19
+SM_BREACH_STOP = 19
+N_SUMMARY = 20
 
 # Lane metadata columns.
 L_REF_OFFSET = 0
@@ -224,11 +225,26 @@ def _open_loop_kernel(p, bp, state0, commands, dt, states):
 
 
 @njit(cache=True, error_model="numpy")
-def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, rec, summ):
+def _run_lane(
+    ref,
+    p,
+    bp,
+    cp,
+    mp,
+    dt,
+    n_steps,
+    record_every,
+    stop_on_rollover,
+    rec,
+    summ,
+    stop_breach,
+    slip_stop,
+):
     """Simulate one lane.
 
     ref: Shape (n_steps + 1, 9) (pose, velocity, accel); rec: Shape (K, N_REC), written row by row;
-    summ: Shape (N_SUMMARY,), written.
+    summ: Shape (N_SUMMARY,), written. ``stop_breach``: end at the first cycle with some
+    F_z < F_safe; ``slip_stop``: end once the slip time exceeds it (s; inf = never).
     """
     slopes = np.empty((4, N_STATE))
     stage_state = np.empty(N_STATE)
@@ -405,6 +421,10 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
         for j in range(3):
             r_obs[j] = (new_state[S_VX + j] - state[S_VX + j]) / dt
         stopping = rolled and stop_on_rollover
+        if (stop_breach and summ[SM_MIN_FZ] < f_safe) or summ[SM_SLIP_T] > slip_stop:
+            # The run has already failed its pass criterion; the rest would not change that.
+            stopping = True
+            summ[SM_BREACH_STOP] = 1.0
         if (n % record_every == 0 or stopping) and n_rec < rec.shape[0]:
             row = rec[n_rec]
             row[R_T] = t
@@ -438,7 +458,9 @@ def _run_lane(ref, p, bp, cp, mp, dt, n_steps, record_every, stop_on_rollover, r
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
-def _run_lanes_parallel(meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ):
+def _run_lanes_parallel(
+    meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ, breach, slip
+):
     for k in prange(meta.shape[0]):
         r0 = meta[k, L_REF_OFFSET]
         n = meta[k, L_STEPS]
@@ -456,11 +478,13 @@ def _run_lanes_parallel(meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec
             stop,
             rec[o : o + cap],
             summ[k],
+            breach,
+            slip,
         )
 
 
 @njit(cache=True, error_model="numpy")
-def _run_lanes_serial(meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ):
+def _run_lanes_serial(meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ, breach, slip):
     for k in range(meta.shape[0]):
         r0 = meta[k, L_REF_OFFSET]
         n = meta[k, L_STEPS]
@@ -478,6 +502,8 @@ def _run_lanes_serial(meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, 
             stop,
             rec[o : o + cap],
             summ[k],
+            breach,
+            slip,
         )
 
 
@@ -548,8 +574,10 @@ class LaneResult:
     (s), rms/max orientation error (rad), min vertical force (N) with its time (s) and wheel
     (0, 1, 2; -1 if no cycle ran), first F_safe breach and rollover onset times (s or None), slip
     time (s), energy (J, ∫ Σ|F_f,i v_rim,i| dt), max traction use (|F_f|/(μ F_z), 0 when μ is
-    unlimited), max |spring force| (N), steps run, whether the lane ran to the end (``completed``)
-    and whether it stopped because the state stopped being finite (``diverged``).
+    unlimited), max |spring force| (N), steps run, whether the lane ran to the end (``completed``),
+    whether it stopped because the state stopped being finite (``diverged``) and whether it was
+    ended early by ``simulate``'s ``stop_on_breach`` / ``stop_after_slip_s``
+    (``stopped_on_breach``).
     """
 
     t: np.ndarray
@@ -585,6 +613,7 @@ class LaneResult:
     dt_s: float
     completed: bool
     diverged: bool
+    stopped_on_breach: bool = False
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready summary; includes the ``simulate --json`` keys of DESIGN §5.
@@ -664,6 +693,7 @@ def _result(lane: Lane, rec: np.ndarray, summ: np.ndarray) -> LaneResult:
             steps == lane.steps and summ[SM_DIVERGED] == 0.0 and summ[SM_STOPPED] == 0.0
         ),
         diverged=bool(summ[SM_DIVERGED]),
+        stopped_on_breach=bool(summ[SM_BREACH_STOP]),
     )
 
 
@@ -672,6 +702,8 @@ def simulate(
     record_every: int = 10,
     stop_on_rollover: bool = True,
     parallel: bool | None = None,
+    stop_on_breach: bool = False,
+    stop_after_slip_s: float | None = None,
 ) -> list[LaneResult]:
     """Run closed-loop simulations of all lanes in one compiled call.
 
@@ -679,6 +711,10 @@ def simulate(
         lanes: the runs; they may differ in reference (and its dt_s), controller and plant.
         record_every: record one row of the series every this many control cycles (>= 1).
         stop_on_rollover: end a lane at the first cycle where a vertical force is negative.
+        stop_on_breach: end a lane at the first cycle where a vertical force is below the lane
+            vehicle's F_safe (for a pass/fail check that needs nothing after the first breach).
+        stop_after_slip_s: end a lane once its total slip time exceeds this (s); ``None`` =
+            never. Lanes ended by either have ``stopped_on_breach`` set.
         parallel: run lanes in parallel threads; ``None`` = when there is more than one lane.
             Results do not depend on it.
 
@@ -724,7 +760,24 @@ def simulate(
     summ = np.zeros((n_lanes, N_SUMMARY))
     threads = n_lanes > 1 if parallel is None else bool(parallel)
     run = _run_lanes_parallel if threads else _run_lanes_serial
-    run(meta, refs, vp, bp, cp, mp, dts, record_every, bool(stop_on_rollover), rec, summ)
+    slip_stop = math.inf if stop_after_slip_s is None else float(stop_after_slip_s)
+    if math.isnan(slip_stop):
+        raise ValueError("stop_after_slip_s must be a number of seconds or None, not NaN")
+    run(
+        meta,
+        refs,
+        vp,
+        bp,
+        cp,
+        mp,
+        dts,
+        record_every,
+        bool(stop_on_rollover),
+        rec,
+        summ,
+        bool(stop_on_breach),
+        slip_stop,
+    )
     return [
         _result(
             lane, rec[meta[k, L_REC_OFFSET] : meta[k, L_REC_OFFSET] + meta[k, L_REC_CAP]], summ[k]

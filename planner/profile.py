@@ -208,7 +208,13 @@ class Profile:
         if table_ds_m is None:
             return _reference_from_states(self.path, self.heading, dt_s, s, sdot, sddot)
         table = grid(self.length_m, table_ds_m)
-        geo = _geometry_table(self.path, self.heading, table)
+        path = self.path if isinstance(self.path, CachedPath) else CachedPath(self.path)
+        # One table per (path, yaw law, spacing): every trial profile of a path shares it.
+        geo = path.memo(
+            ("geometry-table", table.size),
+            (self.heading,),
+            lambda: _geometry_table(path, self.heading, table),
+        )
         cols = np.column_stack([np.interp(s, table, geo[:, j]) for j in range(geo.shape[1])])
         return _assemble_reference(dt_s, cols, sdot, sddot)
 

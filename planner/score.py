@@ -177,7 +177,11 @@ def _judge(
         slip = max(slip, float(res.slip_time_s))
         use = max(use, float(res.max_traction_use))
         err = max(err, float(res.max_position_error_m))
-        if res.diverged or not res.completed or res.rollover_time_s is not None:
+        if (
+            res.diverged
+            or (not res.completed and not res.stopped_on_breach)
+            or res.rollover_time_s is not None
+        ):
             t_end = res.rollover_time_s if res.rollover_time_s is not None else float(res.t[-1])
             reasons.append(f"the vehicle tips over at t = {t_end:.2f} s{tag}")
             fail_t.append(float(t_end))
@@ -227,14 +231,28 @@ def _judge(
 
 
 def verify_many(
-    profiles: Sequence[Profile], clearance: ClearanceFn, settings: VerifySettings = VerifySettings()
+    profiles: Sequence[Profile],
+    clearance: ClearanceFn,
+    settings: VerifySettings = VerifySettings(),
+    pass_fail_only: bool = False,
 ) -> list[Verdict]:
-    """Simulate every profile in every scenario in one compiled call; one verdict per profile."""
+    """Simulate every profile in every scenario in one compiled call; one verdict per profile.
+
+    ``pass_fail_only``: the caller needs only whether each profile passes, so a lane ends at its
+    first F_safe breach or once its slip exceeds the tolerance (it has failed by then); a failing
+    verdict then lists the failures up to that instant only. Passing verdicts are unchanged.
+    """
     lanes: list[Lane] = []
     for prof in profiles:
         ref = prof.to_reference(settings.dt_s, settings.hold_s, settings.reference_table_ds_m)
         lanes.extend(_lane(ref, prof.vehicle, settings, sc) for sc in settings.scenarios)
-    results = simulate(lanes, record_every=settings.record_every, stop_on_rollover=True)
+    results = simulate(
+        lanes,
+        record_every=settings.record_every,
+        stop_on_rollover=True,
+        stop_on_breach=pass_fail_only,
+        stop_after_slip_s=settings.slip_tolerance_s if pass_fail_only else None,
+    )
     n = len(settings.scenarios)
     return [
         _judge(prof, results[k * n : (k + 1) * n], clearance, settings, settings.scenarios)
@@ -348,7 +366,9 @@ def verify_local(
             # Every trial of this round and every later round is slower than the bound; only
             # a factor above the mildest one can still win, and only if the mildest passes.
             trials, trials_tau, factors = trials[:1], trials_tau[:1], factors[:1]
-        verdicts = verify_many(trials, clearance, settings)
+        verdicts = verify_many(
+            trials, clearance, settings, pass_fail_only=trials[0].duration_s >= bound_s
+        )
         simulated += len(trials)
         passing = [k for k, v in enumerate(verdicts) if v.passed]
         if not passing and trials[0].duration_s >= bound_s:
@@ -365,7 +385,7 @@ def verify_local(
                 # Probes at least as slow as the bound cannot win whether they pass or not.
                 slow = [p.duration_s >= bound_s for p in probes]
                 run = [p for p, sl in zip(probes, slow, strict=True) if not sl]
-                checks = iter(verify_many(run, clearance, settings) if run else [])
+                checks = iter(verify_many(run, clearance, settings, True) if run else [])
                 simulated += len(run)
                 new_pass, new_fail = f_pass, f_fail
                 for f, p, sl in zip(mids, probes, slow, strict=True):
@@ -458,7 +478,7 @@ def verify_uniform(
         trials = [_reprofile(base, np.full(base.s.size, t)) for t in taus]
         slow = [p.duration_s >= bound_s for p in trials]
         run = [p for p, sl in zip(trials, slow, strict=True) if not sl]
-        checks = iter(verify_many(run, clearance, settings) if run else [])
+        checks = iter(verify_many(run, clearance, settings, True) if run else [])
         simulated += len(run)
         new_lo, new_hi = lo, hi
         for t, p, sl in zip(taus, trials, slow, strict=True):
