@@ -471,7 +471,9 @@ def test_preparation_past_the_deadline_is_kept(tmp_path: Path) -> None:
     from api.worker import prepared_key
 
     with make_client(tmp_path) as c:
-        hall = c.post("/v1/maps", json=square_map()).json()
+        # A map no other test uses: with workers=0 the worker cache lives in this process, and a
+        # cached preparation could beat even a 1 ms deadline.
+        hall = c.post("/v1/maps", json=square_map(side_m=21.5, name="late")).json()
         # Territory + skeleton take far longer than 1 ms: the request must time out.
         c.app.state.service.settings.plan_deadline_s = 0.001
         assert_problem(c.get(f"/v1/maps/{hall['id']}/territory"), 504)
