@@ -349,8 +349,11 @@ def test_plan_on_unknown_map_is_404(client) -> None:
 
 
 def test_plan_deadline_gives_504(tmp_path: Path) -> None:
-    with make_client(tmp_path, plan_deadline_s=0.05) as c:
+    with make_client(tmp_path) as c:
         hall = c.post("/v1/maps", json=square_map()).json()["id"]
+        assert c.get(f"/v1/maps/{hall}/territory").status_code == 200  # prepared and cached
+        # Verification alone takes far more than 50 ms: the plan itself misses the deadline.
+        c.app.state.service.settings.plan_deadline_s = 0.05
         body = assert_problem(
             c.post(f"/v1/maps/{hall}/plans", json={"start": START, "goal": GOAL}), 504
         )
