@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from dynamics.limits import ForceLimits, force_limits, wheel_rim_speed_coefficients
 from dynamics.model import inverse_dynamics_batch
@@ -111,12 +112,34 @@ def force_coefficients(
     )
 
 
+@njit(cache=True)
+def _limit_rows_kernel(w, F, out):
+    for i in range(w.shape[0]):
+        for r in range(F.shape[0]):
+            acc = 0.0
+            for j in range(F.shape[1]):
+                acc += w[i, j] * F[r, j]
+            out[i, r] = acc
+
+
+def limit_rows(w: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``w @ F.T`` for wheel-force rows w (Shape (N, 6)) and limits F (Shape (m, 6)): (N, m).
+
+    Compiled, because at these sizes a multithreaded BLAS spends more time waking its threads
+    (and fighting the simulation's) than multiplying.
+    """
+    w = np.ascontiguousarray(w, dtype=float)
+    out = np.empty((w.shape[0], F.shape[0]))
+    _limit_rows_kernel(w, np.ascontiguousarray(F, dtype=float), out)
+    return out
+
+
 def _rows(coef: Coefficients, limits: ForceLimits, tau: np.ndarray):
     """(A, B, G, xmax) of the solver for tightening factors tau, Shape (N,)."""
     F = limits.matrix
-    A = coef.a @ F.T
-    B = coef.b @ F.T
-    G = tau[:, None] * (limits.bound[None, :] - coef.c @ F.T) - SOLVER_MARGIN_N
+    A = limit_rows(coef.a, F)
+    B = limit_rows(coef.b, F)
+    G = tau[:, None] * (limits.bound[None, :] - limit_rows(coef.c, F)) - SOLVER_MARGIN_N
     return A, B, np.maximum(G, 0.0)
 
 
@@ -364,9 +387,9 @@ def _setup(
     lim = force_limits(vehicle) if limits is None else limits
     coef = force_coefficients(path, heading, vehicle, s)
     F = lim.matrix
-    A = coef.a @ F.T
-    B = coef.b @ F.T
-    static_slack = lim.bound[None, :] - coef.c @ F.T
+    A = limit_rows(coef.a, F)
+    B = limit_rows(coef.b, F)
+    static_slack = lim.bound[None, :] - limit_rows(coef.c, F)
     if np.any(static_slack < 0.0):
         i, j = np.unravel_index(int(np.argmin(static_slack)), static_slack.shape)
         raise ProfileInfeasibleError(
@@ -409,9 +432,9 @@ def _setup(
     seg = np.repeat(np.arange(n - 1), frac.size)
     s_dense = np.minimum(s[seg] + np.tile(frac, n - 1) * delta[seg], s[-1])
     dcoef = force_coefficients(path, heading, vehicle, s_dense)
-    dA = np.ascontiguousarray(dcoef.a @ F.T)
-    dB = np.ascontiguousarray(dcoef.b @ F.T)
-    dslack = lim.bound[None, :] - dcoef.c @ F.T
+    dA = limit_rows(dcoef.a, F)
+    dB = limit_rows(dcoef.b, F)
+    dslack = lim.bound[None, :] - limit_rows(dcoef.c, F)
     # Each wheel's squared rim coefficient (smooth, unlike its modulus) may bulge between
     # samples by an eighth of its second difference (quadratic model; a quarter is taken off
     # the bound, for safety).
