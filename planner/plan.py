@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+import shapely
 
 from dynamics.simulate import LaneResult
 from dynamics.vehicle import Vehicle
@@ -28,7 +29,7 @@ from planner.path_cache import CachedPath
 from planner.profile import Profile, ProfileInfeasibleError, time_optimal_profile
 from planner.routes import Candidate, NoPath, Pose, QueryError, find_candidates
 from planner.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
-from planner.skeleton import boundary_distance, build_skeleton
+from planner.skeleton import build_skeleton
 from planner.splines import PathSpline, SplineError, fit_spline
 from planner.weights import weight_graph
 
@@ -429,12 +430,24 @@ class _Clock:
             raise PlanTimeoutError(f"the time budget ran out {where}")
 
 
-def _clearance_fn(spline: PathSpline, geometry) -> tuple[Callable, float]:
+def _clearance_fn(spline: PathSpline, geometry, boundary=None) -> tuple[Callable, float]:
+    """Clearance along ``spline`` (m): distance to the territory's boundary.
+
+    ``boundary``: ``_prepared_boundary(geometry)``, to reuse across candidates (the same exact
+    distance as ``planner.skeleton.boundary_distance``, via GEOS's indexed prepared distance).
+    """
+    boundary = _prepared_boundary(geometry) if boundary is None else boundary
     s = np.linspace(
         0.0, spline.length_m, max(int(math.ceil(spline.length_m / CLEARANCE_STEP_M)), 2) + 1
     )
-    c = boundary_distance(geometry, spline.position(s))
+    c = np.asarray(shapely.distance(boundary, shapely.points(spline.position(s))), dtype=float)
     return (lambda q: np.interp(np.asarray(q, float), s, c)), float(c.min())
+
+
+def _prepared_boundary(geometry):
+    boundary = shapely.boundary(geometry)
+    shapely.prepare(boundary)
+    return boundary
 
 
 def choose_heading(
@@ -593,6 +606,7 @@ def plan_prepared(
     clock.check("after fitting splines")
 
     trials: list[Trial] = []
+    boundary = None
     headings: list[Heading | None] = []
     bounds: list[float | None] = []
     clear_min: list[float | None] = []
@@ -604,7 +618,9 @@ def plan_prepared(
             clear_min.append(None)
             continue
         cached = CachedPath(spline)
-        clearance, cmin = _clearance_fn(spline, geom)
+        if boundary is None:
+            boundary = _prepared_boundary(geom)
+        clearance, cmin = _clearance_fn(spline, geom, boundary)
         clear_min.append(cmin)
         try:
             heading, _ = choose_heading(
