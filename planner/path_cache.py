@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from planner.heading import ArcLengthPath
+from planner.splines import PathSpline
 
 _MAX_GRIDS = 6
 #: Profile problems (large: rows at every dense sample) kept per path.
@@ -79,7 +80,24 @@ class CachedPath:
 
     def derivative(self, s: np.ndarray, order: int = 1) -> np.ndarray:
         """d^order position / ds^order, Shape (N, 2)."""
+        if order in (1, 2, 3) and isinstance(self.path, PathSpline):
+            return self._differential(f"d{order}", s)
         return self._get(f"d{order}", s, lambda a: self.path.derivative(a, order))
+
+    def _differential(self, what: str, s) -> np.ndarray:
+        # A profile needs d1, d2, the curvature and its derivative on the same grid: one pass of
+        # the spline's parameter derivatives gives them all (``_differentials``).
+        found: dict[str, np.ndarray] = {}
+
+        def compute(a: np.ndarray) -> np.ndarray:
+            found.update(_differentials(self.path, a))
+            return found[what]
+
+        out = self._get(what, s, compute)
+        for key, value in found.items():
+            if key != what:
+                self._get(key, s, lambda _a, v=value: v)
+        return out
 
     def tangent(self, s: np.ndarray) -> np.ndarray:
         """Unit tangent, Shape (N, 2)."""
@@ -87,10 +105,14 @@ class CachedPath:
 
     def curvature(self, s: np.ndarray) -> np.ndarray:
         """Signed curvature (1/m), Shape (N,)."""
+        if isinstance(self.path, PathSpline):
+            return self._differential("k", s)
         return self._get("k", s, self.path.curvature)
 
     def curvature_derivative(self, s: np.ndarray) -> np.ndarray:
         """d curvature / ds (1/m²), Shape (N,)."""
+        if isinstance(self.path, PathSpline):
+            return self._differential("dk", s)
         return self._get("dk", s, self.path.curvature_derivative)
 
     def __getattr__(self, name: str):
@@ -98,3 +120,32 @@ class CachedPath:
         if name in ("path", "_store", "_memo", "length_m"):
             raise AttributeError(name)
         return getattr(self.path, name)
+
+
+def _differentials(path: PathSpline, s: np.ndarray) -> dict[str, np.ndarray]:
+    """``PathSpline.derivative`` of orders 1–3 (keys d1, d2, d3; Shape (N, 2)), ``curvature``
+    (k) and ``curvature_derivative`` (dk; Shape (N,)) at arc lengths s (Shape (N,)), from one
+    evaluation of the spline's parameter derivatives, with the same expressions as
+    ``PathSpline`` (so the same numbers)."""
+    u, _ = path._u(s)
+    r1 = path._raw(u, 1)
+    r2 = path._raw(u, 2)
+    r3 = path._raw(u, 3)
+    sig = np.maximum(np.hypot(r1[:, 0], r1[:, 1]), 1e-12)[:, None]
+    dot12 = np.sum(r1 * r2, axis=1)[:, None]
+    # g = 1/|r'|, d/ds = g d/du
+    g = 1.0 / sig
+    g1 = -dot12 / sig**3
+    g2 = -(np.sum(r2 * r2, axis=1)[:, None] + np.sum(r1 * r3, axis=1)[:, None]) / sig**3 + (
+        3.0 * dot12**2 / sig**5
+    )
+    d1 = g * r1
+    d2 = g * g1 * r1 + g * g * r2
+    d3 = g * ((g1 * g1 + g * g2) * r1 + 3.0 * g * g1 * r2 + g * g * r3)
+    return {
+        "d1": d1,
+        "d2": d2,
+        "d3": d3,
+        "k": d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0],
+        "dk": d1[:, 0] * d3[:, 1] - d1[:, 1] * d3[:, 0],
+    }
