@@ -59,6 +59,9 @@ def main() -> None:
         )
         / opts.verify_settings().dt_s
     )
+    if all("simulated_cycles" in c for c in result.candidates if c.get("simulated_profiles")):
+        # Counted by the verification itself (lanes stopped at a breach count what they ran).
+        cycles = sum(c.get("simulated_cycles", 0) for c in result.candidates)
     print(
         f"example warehouse query {start} -> {goal}: {result.status}, "
         f"{result.duration_s:.2f} s path, {len(result.candidates)} candidates"

@@ -552,6 +552,7 @@ def _candidate_row(
             max_tracking_error_m=float(vd.max_tracking_error_m),
             verification_rounds=int(ver.iterations),
             simulated_profiles=int(ver.simulated_profiles),
+            simulated_cycles=int(ver.simulated_cycles),
         )
     return row
 
@@ -703,6 +704,7 @@ def plan_prepared(
             "method": ver.method,
             "rounds": ver.iterations,
             "simulated_profiles": ver.simulated_profiles,
+            "simulated_cycles": ver.simulated_cycles,
             "scenarios": [s.name for s in settings.scenarios],
             "controller": f"{settings.controller_kind}/{settings.controller_preset}",
             "slip_tolerance_s": settings.slip_tolerance_s,

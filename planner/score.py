@@ -281,6 +281,8 @@ class Verified:
         outpaced: the search stopped because no profile left to try could beat ``bound_s`` of
             the verification (every remaining one is slower); ``profile`` is then the last one
             tried and did not pass.
+        simulated_cycles: control cycles simulated over all lanes (lanes that stop at their
+            first breach count only what they ran).
     """
 
     profile: Profile
@@ -290,6 +292,7 @@ class Verified:
     iterations: int
     simulated_profiles: int
     outpaced: bool = False
+    simulated_cycles: int = 0
 
     @property
     def passed(self) -> bool:
@@ -300,6 +303,24 @@ class Verified:
     def duration_s(self) -> float:
         """Traversal time of the verified profile (s)."""
         return self.profile.duration_s
+
+
+class _CycleCount:
+    """``verify_many`` that also adds up the control cycles it simulated (``cycles``)."""
+
+    def __init__(self) -> None:
+        self.cycles = 0
+
+    def __call__(
+        self,
+        profiles: Sequence[Profile],
+        clearance: ClearanceFn,
+        settings: VerifySettings,
+        pass_fail_only: bool = False,
+    ) -> list[Verdict]:
+        verdicts = verify_many(profiles, clearance, settings, pass_fail_only)
+        self.cycles += sum(r.steps for v in verdicts for r in v.results)
+        return verdicts
 
 
 def _window_weight(
@@ -347,9 +368,12 @@ def verify_local(
     round is that slow, only it is simulated (whether the factors above it can pass is all that
     is left to learn); the result is ``outpaced`` when nothing faster than ``bound_s`` can pass.
     """
-    verdict = verify(base, clearance, settings)
+    count = _CycleCount()
+    verdict = count([base], clearance, settings)[0]
     if verdict.passed:
-        return Verified(base, verdict, base.duration_s, "local", 1, 1)
+        return Verified(
+            base, verdict, base.duration_s, "local", 1, 1, simulated_cycles=count.cycles
+        )
     factors = sorted((float(f) for f in factors), reverse=True)
     tau = np.ones(base.s.size)
     current, current_verdict = base, verdict
@@ -366,13 +390,25 @@ def verify_local(
             # Every trial of this round and every later round is slower than the bound; only
             # a factor above the mildest one can still win, and only if the mildest passes.
             trials, trials_tau, factors = trials[:1], trials_tau[:1], factors[:1]
-        verdicts = verify_many(
-            trials, clearance, settings, pass_fail_only=trials[0].duration_s >= bound_s
-        )
+        # Pass/fail first: when a trial passes, the failing trials' verdicts are not used, so
+        # their lanes may stop at the first breach; when none passes, the failures of every
+        # trial are needed for the next round, and the trials are run again in full.
+        verdicts = count(trials, clearance, settings, pass_fail_only=True)
         simulated += len(trials)
         passing = [k for k, v in enumerate(verdicts) if v.passed]
         if not passing and trials[0].duration_s >= bound_s:
-            return Verified(current, current_verdict, base.duration_s, "local", it, simulated, True)
+            return Verified(
+                current,
+                current_verdict,
+                base.duration_s,
+                "local",
+                it,
+                simulated,
+                True,
+                simulated_cycles=count.cycles,
+            )
+        if not passing:
+            verdicts = count(trials, clearance, settings)
         if passing:
             k = passing[0]
             best = (trials[k], verdicts[k])
@@ -385,7 +421,7 @@ def verify_local(
                 # Probes at least as slow as the bound cannot win whether they pass or not.
                 slow = [p.duration_s >= bound_s for p in probes]
                 run = [p for p, sl in zip(probes, slow, strict=True) if not sl]
-                checks = iter(verify_many(run, clearance, settings, True) if run else [])
+                checks = iter(count(run, clearance, settings, True) if run else [])
                 simulated += len(run)
                 new_pass, new_fail = f_pass, f_fail
                 for f, p, sl in zip(mids, probes, slow, strict=True):
@@ -399,7 +435,15 @@ def verify_local(
                         new_fail = min(new_fail, f)
                         break
                 f_pass, f_fail = new_pass, new_fail
-            return Verified(best[0], best[1], base.duration_s, "local", it, simulated)
+            return Verified(
+                best[0],
+                best[1],
+                base.duration_s,
+                "local",
+                it,
+                simulated,
+                simulated_cycles=count.cycles,
+            )
         cured = [
             k
             for k, v in enumerate(verdicts)
@@ -409,10 +453,27 @@ def verify_local(
         tau, current, current_verdict = trials_tau[k], trials[k], verdicts[k]
         if current.duration_s >= bound_s:
             # Later rounds only tighten τ further: nothing left can beat the bound.
-            return Verified(current, current_verdict, base.duration_s, "local", it, simulated, True)
+            return Verified(
+                current,
+                current_verdict,
+                base.duration_s,
+                "local",
+                it,
+                simulated,
+                True,
+                simulated_cycles=count.cycles,
+            )
         if float(tau.min()) <= settings.min_tightening:
             break
-    return Verified(current, current_verdict, base.duration_s, "local", it, simulated)
+    return Verified(
+        current,
+        current_verdict,
+        base.duration_s,
+        "local",
+        it,
+        simulated,
+        simulated_cycles=count.cycles,
+    )
 
 
 def _shrunk(tau: np.ndarray, weight: np.ndarray, factor: float, settings: VerifySettings):
@@ -439,9 +500,12 @@ def verify_uniform(
     the bracketing reaches them the search stops (``outpaced``) and refinement probes that slow
     are not simulated.
     """
-    verdict = verify(base, clearance, settings)
+    count = _CycleCount()
+    verdict = count([base], clearance, settings)[0]
     if verdict.passed:
-        return Verified(base, verdict, base.duration_s, "uniform", 1, 1)
+        return Verified(
+            base, verdict, base.duration_s, "uniform", 1, 1, simulated_cycles=count.cycles
+        )
     lo, hi = settings.min_tightening, 1.0  # lo: not known to pass; hi fails
     best: tuple[Profile, Verdict] | None = None
     simulated = 1
@@ -457,8 +521,17 @@ def verify_uniform(
         ]
         trials = [_reprofile(base, np.full(base.s.size, t)) for t in taus]
         if trials[0].duration_s >= bound_s:
-            return Verified(last[0], last[1], base.duration_s, "uniform", it, simulated, True)
-        verdicts = verify_many(trials, clearance, settings)
+            return Verified(
+                last[0],
+                last[1],
+                base.duration_s,
+                "uniform",
+                it,
+                simulated,
+                True,
+                simulated_cycles=count.cycles,
+            )
+        verdicts = count(trials, clearance, settings)
         simulated += len(trials)
         for t, p, v in zip(taus, trials, verdicts, strict=True):
             if v.passed:
@@ -470,7 +543,15 @@ def verify_uniform(
         if tau <= settings.min_tightening:
             break
     if best is None:
-        return Verified(last[0], last[1], base.duration_s, "uniform", it, simulated)
+        return Verified(
+            last[0],
+            last[1],
+            base.duration_s,
+            "uniform",
+            it,
+            simulated,
+            simulated_cycles=count.cycles,
+        )
     # Refine between the passing lo and the failing hi.
     while it <= settings.max_iterations and hi - lo > settings.bisect_tolerance * hi:
         it += 1
@@ -478,7 +559,7 @@ def verify_uniform(
         trials = [_reprofile(base, np.full(base.s.size, t)) for t in taus]
         slow = [p.duration_s >= bound_s for p in trials]
         run = [p for p, sl in zip(trials, slow, strict=True) if not sl]
-        checks = iter(verify_many(run, clearance, settings, True) if run else [])
+        checks = iter(count(run, clearance, settings, True) if run else [])
         simulated += len(run)
         new_lo, new_hi = lo, hi
         for t, p, sl in zip(taus, trials, slow, strict=True):
@@ -493,7 +574,9 @@ def verify_uniform(
                 new_hi = min(new_hi, t)
                 break
         lo, hi = new_lo, new_hi
-    return Verified(best[0], best[1], base.duration_s, "uniform", it, simulated)
+    return Verified(
+        best[0], best[1], base.duration_s, "uniform", it, simulated, simulated_cycles=count.cycles
+    )
 
 
 @dataclass(frozen=True)
