@@ -194,8 +194,9 @@ def test_png_decompression_bomb_is_refused_in_bounded_memory(tmp_path: Path) -> 
 def test_pgm_declaring_huge_dimensions_is_refused(tmp_path: Path) -> None:
     path = write_ros(tmp_path, ros_yaml(), pgm=b"P5 200000 200000 255\n" + bytes(100))
     out = run_bounded(f"from planner.maps import load_map\nresult = load_map({str(path)!r})")
-    assert out.get("error") == "MapSizeError", out
-    assert "200000 × 200000" in out["message"]
+    # Refused from the header (ours or Pillow's bomb guard, whichever looks first).
+    assert out.get("error") in ("MapSizeError", "MapFormatError"), out
+    assert "exceeds" in out["message"] and "limit" in out["message"]
 
 
 def test_movingai_header_declaring_huge_dimensions_is_refused(tmp_path: Path) -> None:
