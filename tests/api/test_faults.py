@@ -196,3 +196,47 @@ def test_dask_worker_lost_mid_batch(tmp_path: Path) -> None:
         items = results(c, batch_id)
         assert sorted(i["seq"] for i in items) == list(range(n))
         assert all(i["result"]["status"] == "ok" for i in items)
+
+
+class _PoisonExecutor:
+    """Runs tasks inline; any task whose query starts at x = ``poison_x`` "kills its worker"."""
+
+    def __init__(self, poison_x: float) -> None:
+        self.poison_x = poison_x
+
+    def submit(self, fn, *args, **kwargs):
+        from concurrent.futures import Future
+        from concurrent.futures.process import BrokenProcessPool
+
+        fut: Future = Future()
+        start = next((a for a in args if isinstance(a, dict) and "x" in a), None)
+        if start is not None and start["x"] == self.poison_x:
+            fut.set_exception(BrokenProcessPool("a worker died"))
+        else:
+            fut.set_result(fn(*args, **kwargs))
+        return fut
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        return None
+
+
+def test_an_item_that_kills_its_worker_twice_is_recorded_failed(tmp_path: Path) -> None:
+    # A poison item (e.g. one that runs the worker out of memory) must not fail the batch: it is
+    # retried once, then recorded failed; every other item is done exactly once.
+    with make_client(tmp_path) as c:
+        runner = c.app.state.service.batches
+        runner._factory = lambda: _PoisonExecutor(poison_x=5.5)
+        runner._executor = None
+        hall = c.post("/v1/maps", json=square_map()).json()["id"]
+        poison = {"start": {"x": 5.5, "y": 3, "yaw": 0}, "goal": {"x": 17, "y": 17, "yaw": 0}}
+        queries = [QUERIES[0], poison, QUERIES[1]]
+        batch_id = c.post("/v1/batches", json={"maps": [hall], "queries": queries}).json()["id"]
+        status = wait_done(c, batch_id)
+        assert status["status"] == "done", status
+        assert status["counts"] == {"total": 3, "pending": 0, "done": 2, "failed": 1}
+        by_seq = {i["seq"]: i for i in results(c, batch_id)}
+        assert sorted(by_seq) == [0, 1, 2]
+        assert by_seq[1]["status"] == "failed"
+        assert by_seq[1]["result"]["attempts"] == 2
+        assert "died twice" in by_seq[1]["result"]["error"]
+        assert by_seq[0]["result"]["status"] == by_seq[2]["result"]["status"] == "ok"
