@@ -238,7 +238,14 @@ class Profile:
             (self.heading,),
             lambda: _geometry_table(path, self.heading, table),
         )
-        cols = np.column_stack([np.interp(s, table, geo[:, j]) for j in range(geo.shape[1])])
+        # The table is uniform: the cell of each s is arithmetic, and all nine columns are
+        # interpolated in one gather (np.interp would search the table once per column).
+        step = self.length_m / (table.size - 1)
+        pos = s / step
+        i = np.clip(pos.astype(np.int64), 0, table.size - 2)
+        w = np.clip(pos - i, 0.0, 1.0)[:, None]
+        lo = geo[i]
+        cols = lo + w * (geo[i + 1] - lo)
         return _assemble_reference(dt_s, cols, sdot, sddot)
 
     def forces_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
