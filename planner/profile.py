@@ -513,8 +513,10 @@ def _solve(st: _Setup, tau: np.ndarray) -> Profile:
     dense = st.dense
 
     refinements = 0
+    hint = None
     for attempt in range(_MAX_REFINE + 1):
-        x, u, _hi, failed = reachability.solve(SA, SB, SG, xmax, delta)
+        # Refinements only lower SG and xmax: the previous sets bound the new ones from above.
+        x, u, hint, failed = reachability.solve(SA, SB, SG, xmax, delta, hint)
         if failed >= 0:
             raise ProfileInfeasibleError(
                 f"no admissible motion near s = {s[failed]:.2f} m: the limits leave no speed",

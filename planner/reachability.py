@@ -107,6 +107,39 @@ def controllable_sets(SA, SB, SG, xmax, delta, hi_out):
 
 
 @njit(cache=True)
+def controllable_sets_hinted(SA, SB, SG, xmax, delta, hint, hi_out):
+    """``controllable_sets`` when an upper bound of each set is known (``hint``, Shape (N + 1,)).
+
+    For a problem whose constraints are at least as tight as the one ``hint`` was computed
+    for (a refinement that only lowers SG and xmax), the sets can only shrink; so where the hint
+    is still feasible it is the answer, and elsewhere the bisection runs on [0, hint]. Writes
+    ``hi_out`` (Shape (N + 1,)) and returns as ``controllable_sets``.
+    """
+    n = SA.shape[0] + 1
+    hi_out[n - 1] = 0.0
+    for i in range(n - 2, -1, -1):
+        nxt = hi_out[i + 1]
+        if not _feasible(SA, SB, SG, xmax, delta, i, 0.0, 0.0, nxt):
+            return i
+        top = min(xmax[i], X_CAP, hint[i])
+        if _feasible(SA, SB, SG, xmax, delta, i, top, 0.0, nxt):
+            hi_out[i] = top
+            continue
+        lo = 0.0
+        hi = top
+        for _ in range(_N_BISECT):
+            mid = 0.5 * (lo + hi)
+            if _feasible(SA, SB, SG, xmax, delta, i, mid, 0.0, nxt):
+                lo = mid
+            else:
+                hi = mid
+            if hi - lo <= 1e-13 * (1.0 + hi):
+                break
+        hi_out[i] = lo
+    return -1
+
+
+@njit(cache=True)
 def greedy_forward(SA, SB, SG, xmax, delta, hi, x_out, u_out):
     """Forward pass from rest: the largest admissible u per segment that stays controllable.
 
@@ -189,13 +222,21 @@ def segment_rows(
 
 
 def solve(
-    SA: np.ndarray, SB: np.ndarray, SG: np.ndarray, xmax: np.ndarray, delta: np.ndarray
+    SA: np.ndarray,
+    SB: np.ndarray,
+    SG: np.ndarray,
+    xmax: np.ndarray,
+    delta: np.ndarray,
+    hint: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Backward controllable sets then the forward greedy pass.
 
     Args:
         SA, SB, SG: segment rows (``segment_rows``), Shape (N, R); xmax: Shape (N + 1,);
             delta: Shape (N,), m.
+        hint: the controllable sets' upper ends ``hi`` of a problem at most as tight as this
+            one (e.g. the previous refinement of the same profile), Shape (N + 1,); see
+            ``controllable_sets_hinted``.
 
     Returns:
         ``(x (N + 1,), u (N,), hi (N + 1,), failed_index)``; ``failed_index`` is -1 on success,
@@ -208,7 +249,12 @@ def solve(
     delta = np.ascontiguousarray(delta, dtype=float)
     n = SA.shape[0] + 1
     hi = np.zeros(n)
-    failed = controllable_sets(SA, SB, SG, xmax, delta, hi)
+    if hint is None:
+        failed = controllable_sets(SA, SB, SG, xmax, delta, hi)
+    else:
+        failed = controllable_sets_hinted(
+            SA, SB, SG, xmax, delta, np.ascontiguousarray(hint, dtype=float), hi
+        )
     x = np.zeros(n)
     u = np.zeros(n - 1)
     if failed >= 0:

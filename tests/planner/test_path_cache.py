@@ -1,0 +1,70 @@
+"""CachedPath: the same answers as the wrapped spline, computed once per grid."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from planner.path_cache import CachedPath
+from planner.splines import fit_spline
+
+BOX = shapely.box(-100.0, -100.0, 100.0, 100.0)
+
+
+def _spline(seed: int):
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(3, 6))
+    turns = np.cumsum(rng.uniform(-1.0, 1.0, k))
+    steps = rng.uniform(2.0, 6.0, k)
+    pts = np.vstack(
+        [[0.0, 0.0], np.cumsum(np.column_stack([steps * np.cos(turns), steps * np.sin(turns)]), 0)]
+    )
+    return fit_spline(pts, BOX, 0.0)
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.integers(0, 10_000), st.integers(5, 400))
+def test_differentials_equal_the_spline_methods(seed, n):
+    spline = _spline(seed)
+    s = np.linspace(0.0, spline.length_m, n)
+    for first in ("d1", "d2", "d3", "k", "dk"):
+        cached = CachedPath(spline)
+        # Whatever is asked first, every quantity afterwards is the spline's own number.
+        getattr_first = {
+            "d1": lambda c: c.derivative(s, 1),
+            "d2": lambda c: c.derivative(s, 2),
+            "d3": lambda c: c.derivative(s, 3),
+            "k": lambda c: c.curvature(s),
+            "dk": lambda c: c.curvature_derivative(s),
+        }
+        getattr_first[first](cached)
+        for order in (1, 2, 3):
+            np.testing.assert_array_equal(cached.derivative(s, order), spline.derivative(s, order))
+        np.testing.assert_array_equal(cached.curvature(s), spline.curvature(s))
+        np.testing.assert_array_equal(
+            cached.curvature_derivative(s), spline.curvature_derivative(s)
+        )
+        np.testing.assert_array_equal(cached.position(s), spline.position(s))
+
+
+def test_memo_is_per_owner_identity_and_not_pickled():
+    cached = CachedPath(_spline(1))
+    calls = []
+    a, b = object(), object()
+
+    def make(tag):
+        calls.append(tag)
+        return tag
+
+    assert cached.memo(("k",), (a,), lambda: make("a")) == "a"
+    assert cached.memo(("k",), (a,), lambda: make("again")) == "a"
+    assert cached.memo(("k",), (b,), lambda: make("b")) == "b"
+    assert calls == ["a", "b"]
+    clone = pickle.loads(pickle.dumps(cached))
+    assert clone.memo(("k",), (a,), lambda: make("fresh")) == "fresh"
+    cached.clear()
+    assert cached.memo(("k",), (a,), lambda: make("cleared")) == "cleared"
