@@ -496,9 +496,10 @@ def verify_uniform(
     """Baseline: the largest uniform τ that passes, by bisection (several τ as lanes per round).
 
     Uniform τ scales the time by 1/√τ exactly, so this is the uniform speed-scale baseline.
-    ``bound_s`` (branch and bound): τ whose profile is at least that slow cannot win, so once
-    the bracketing reaches them the search stops (``outpaced``) and refinement probes that slow
-    are not simulated.
+    ``bound_s`` (branch and bound): τ whose profile is at least that slow cannot win. When the
+    bracketing reaches them, only the largest is simulated (pass/fail): if it fails the search
+    stops (``outpaced``), else the refinement above it goes on; refinement probes that slow are
+    not simulated.
     """
     count = _CycleCount()
     verdict = count([base], clearance, settings)[0]
@@ -520,7 +521,14 @@ def verify_uniform(
             for k in range(1, lanes_per_round + 1)
         ]
         trials = [_reprofile(base, np.full(base.s.size, t)) for t in taus]
-        if trials[0].duration_s >= bound_s:
+        slow = trials[0].duration_s >= bound_s
+        if slow:
+            # Every τ from here down is slower than the bound: only τ above the largest one
+            # can still win, and only if it passes.
+            taus, trials = taus[:1], trials[:1]
+        verdicts = count(trials, clearance, settings, pass_fail_only=slow)
+        simulated += len(trials)
+        if slow and not verdicts[0].passed:
             return Verified(
                 last[0],
                 last[1],
@@ -531,8 +539,6 @@ def verify_uniform(
                 True,
                 simulated_cycles=count.cycles,
             )
-        verdicts = count(trials, clearance, settings)
-        simulated += len(trials)
         for t, p, v in zip(taus, trials, verdicts, strict=True):
             if v.passed:
                 best, lo = (p, v), t

@@ -202,3 +202,39 @@ def test_a_run_that_overflows_is_flagged_and_its_summary_has_no_nan() -> None:
 def test_bad_input_is_a_value_error(call, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_stop_on_breach_ends_a_failing_lane_at_its_first_breach() -> None:
+    """A lane stopped at its first F_safe breach is the full run's prefix up to that cycle."""
+    # 14 m/s² towards A: below the tip-over acceleration, but F_z,A (~180 N) < F_safe = 300 N.
+    segments = np.array([[0.0, 0.0, 0.0], [14.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    ref = _piecewise_constant(segments, 200)
+    plant = Plant(Vehicle(mu=None, motor_force_max_n=1e5, f_safe_n=300.0), None)
+    lane = Lane(ref, ControllerSpec("feedforward"), plant)
+    (full,) = simulate([lane], record_every=1)
+    assert full.completed and full.f_safe_breach_time_s is not None
+    (short,) = simulate([lane], record_every=1, stop_on_breach=True)
+    assert short.stopped_on_breach and not short.completed and not full.stopped_on_breach
+    assert short.steps < full.steps
+    assert short.t[-1] == pytest.approx(full.f_safe_breach_time_s)
+    assert short.f_safe_breach_time_s == full.f_safe_breach_time_s
+    assert short.min_vertical_force_n < plant.vehicle.f_safe
+    k = short.t.size
+    np.testing.assert_array_equal(short.pose, full.pose[:k])
+    np.testing.assert_array_equal(short.vertical, full.vertical[:k])
+    # A lane that never breaches runs to the end, the same as without the option.
+    calm = Lane(_piecewise_constant(segments * 0.1, 200), ControllerSpec("feedforward"), plant)
+    a, b = simulate([calm], stop_on_breach=True)[0], simulate([calm])[0]
+    assert a.completed and not a.stopped_on_breach and a.summary() == b.summary()
+
+
+def test_stop_after_slip_ends_the_lane_once_the_slip_time_exceeds_it() -> None:
+    ref = _piecewise_constant(np.array([[5.0, 0.0, 0.0]]), 200)
+    lane = Lane(ref, ControllerSpec("pid"), Plant(Vehicle(mu=0.3), None))
+    (full,) = simulate([lane])
+    (short,) = simulate([lane], stop_after_slip_s=0.02)
+    assert full.slip_time_s > 0.1
+    assert short.stopped_on_breach and short.steps < full.steps
+    assert 0.02 < short.slip_time_s <= 0.02 + 1.5 * DT
+    with pytest.raises(ValueError, match="NaN"):
+        simulate([lane], stop_after_slip_s=float("nan"))

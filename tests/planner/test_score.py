@@ -130,3 +130,24 @@ def test_settings_reject_nonsense():
         VerifySettings(scenarios=())
     with pytest.raises(ValueError, match="shrink"):
         VerifySettings(shrink=1.5)
+
+
+def test_a_bound_prunes_the_search_but_never_changes_a_winner(arc_profile):
+    full = verify_local(arc_profile, _clearance)
+    assert full.passed and not full.outpaced
+    steps_per_run = math.ceil((full.duration_s + VerifySettings().hold_s) / 1e-3) + 1
+    assert 0 < full.simulated_cycles <= full.simulated_profiles * 2 * steps_per_run
+    # A bound just above its verified time: the same profile is found, with no more work.
+    above = verify_local(arc_profile, _clearance, bound_s=full.duration_s + 1e-6)
+    assert above.passed and above.duration_s == pytest.approx(full.duration_s, rel=1e-12)
+    assert above.simulated_cycles <= full.simulated_cycles
+    # A bound below it: nothing faster than the bound can be returned as passing.
+    bound = full.duration_s * 0.999
+    below = verify_local(arc_profile, _clearance, bound_s=bound)
+    assert below.outpaced or below.duration_s >= bound
+    assert not (below.outpaced and below.passed)
+    assert below.simulated_cycles <= full.simulated_cycles
+    uniform = verify_uniform(arc_profile, _clearance)
+    same = verify_uniform(arc_profile, _clearance, bound_s=uniform.duration_s + 1e-6)
+    assert same.passed and same.duration_s == pytest.approx(uniform.duration_s, rel=1e-12)
+    assert same.simulated_cycles <= uniform.simulated_cycles
