@@ -333,12 +333,16 @@ def _window_weight(
     linear ramp of ``window_m`` on either side so the slow-down does not start as a step.
     """
     s = profile.s
-    mask = np.zeros(s.size, dtype=bool)
-    for sf in fail_s:
-        v = float(profile.speed_at(np.array([sf]))[0])
-        half = settings.window_m + settings.window_time_s * v
-        # The cause of a failure lies mostly before it (the error builds up while driving in).
-        mask |= (s >= sf - 1.5 * half) & (s <= sf + 0.5 * half)
+    sf = np.asarray(fail_s, dtype=float).reshape(-1)
+    half = settings.window_m + settings.window_time_s * profile.speed_at(sf)
+    # The cause of a failure lies mostly before it (the error builds up while driving in).
+    # Grid points with lo <= s <= hi of some failure, marked through a difference array.
+    first = np.searchsorted(s, sf - 1.5 * half, side="left")
+    stop = np.searchsorted(s, sf + 0.5 * half, side="right")
+    marks = np.zeros(s.size + 1, dtype=np.int64)
+    np.add.at(marks, first, 1)
+    np.add.at(marks, stop, -1)
+    mask = np.cumsum(marks[:-1]) > 0
     if not np.any(mask):
         return mask.astype(float)
     ds = float(np.mean(np.diff(s)))

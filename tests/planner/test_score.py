@@ -7,6 +7,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from dynamics import Vehicle
 from planner.analytic_paths import ArcPath, StraightPath
@@ -151,3 +153,31 @@ def test_a_bound_prunes_the_search_but_never_changes_a_winner(arc_profile):
     same = verify_uniform(arc_profile, _clearance, bound_s=uniform.duration_s + 1e-6)
     assert same.passed and same.duration_s == pytest.approx(uniform.duration_s, rel=1e-12)
     assert same.simulated_cycles <= uniform.simulated_cycles
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(-1.0, 9.0, allow_nan=False), max_size=6))
+def test_window_weight_marks_every_point_of_every_window(arc_profile, fail_s):
+    """The windows, from their definition point by point: 1 inside each failure's window."""
+    from planner.score import _window_weight
+
+    cfg = VerifySettings()
+    weight = _window_weight(arc_profile, fail_s, cfg)
+    s = arc_profile.s
+    assert weight.shape == s.shape and np.all((weight >= 0.0) & (weight <= 1.0))
+    for sf in fail_s:
+        half = cfg.window_m + cfg.window_time_s * float(arc_profile.speed_at(np.array([sf]))[0])
+        inside = (s >= sf - 1.5 * half) & (s <= sf + 0.5 * half)
+        assert np.all(weight[inside] == 1.0)
+    # Far from every window (beyond the merge gap and the ramp) nothing is slowed.
+    reach = (
+        max(
+            cfg.window_m + cfg.window_time_s * float(arc_profile.speed_at(np.array([f]))[0])
+            for f in fail_s
+        )
+        if fail_s
+        else 0.0
+    )
+    gaps = np.abs(s[:, None] - np.asarray(fail_s, dtype=float).reshape(1, -1))
+    far = np.all(gaps > 1.5 * reach + 3.5 * cfg.window_m, axis=1)
+    assert np.all(weight[far] == 0.0)
