@@ -607,6 +607,7 @@ def plan_prepared(
     clock.check("after fitting splines")
 
     trials: list[Trial] = []
+    cached_paths: list[CachedPath] = []
     boundary = None
     headings: list[Heading | None] = []
     bounds: list[float | None] = []
@@ -619,6 +620,7 @@ def plan_prepared(
             clear_min.append(None)
             continue
         cached = CachedPath(spline)
+        cached_paths.append(cached)
         if boundary is None:
             boundary = _prepared_boundary(geom)
         clearance, cmin = _clearance_fn(spline, geom, boundary)
@@ -655,6 +657,9 @@ def plan_prepared(
         deadline=clock.expired,
     )
     clock.stage("verification")
+    for cached in cached_paths:
+        # The memoised profile problems are large and only the verification reuses them.
+        cached.clear()
     rows = tuple(
         _candidate_row(i, candidates[i], splines[i], headings[i], ranked[i], bounds[i], reasons[i])
         for i in range(len(candidates))
