@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 
 import numpy as np
-from scipy.interpolate import BSpline, insert, make_splprep
+from scipy.interpolate import BSpline, make_splprep
 from scipy.optimize import minimize_scalar
 
 from api.exports.samples import ExportError, PathSamples, path_samples, wrap_angle
@@ -280,29 +280,71 @@ def _locate(curve: BSpline, points_m: np.ndarray, tolerance_m: float) -> np.ndar
     return out if np.all(np.diff(out) > 0.0) else None
 
 
+def _insert_knot(t: np.ndarray, c: np.ndarray, degree: int, u: float) -> tuple:
+    """Insert ``u`` once into the B-spline (t, c) by Boehm's algorithm; the curve is unchanged.
+
+    ``t`` has shape (N + p + 1,), ``c`` shape (N, D); returns shapes (N + p + 2,) and (N + 1, D).
+    ``u`` must lie inside the domain [t[p], t[-p-1]).
+    """
+    p = degree
+    k = int(np.searchsorted(t, u, side="right")) - 1  # span: t[k] <= u < t[k+1]
+    s = int(np.count_nonzero(t == u))
+    i = np.arange(k - p + 1, k - s + 1)
+    # t[i] <= u < t[k+1] <= t[i+p] on this range, so the denominators are positive.
+    alpha = ((u - t[i]) / (t[i + p] - t[i]))[:, None]
+    blended = alpha * c[i] + (1.0 - alpha) * c[i - 1]
+    c_new = np.vstack([c[: k - p + 1], blended, c[k - s :]])
+    return np.insert(t, k + 1, u), c_new
+
+
 def split_nurbs(nurbs: EdgeNurbs, cuts_u: np.ndarray) -> list[EdgeNurbs]:
     """Cut a clamped NURBS at the interior parameters ``cuts_u`` (increasing) by knot insertion.
 
-    Each piece is the same curve over its parameter interval, re-clamped and with its knots
-    rescaled to [0, 1]; consecutive pieces share their end control point. Exact up to rounding.
+    Each cut is raised to multiplicity ``degree`` (Boehm's algorithm in homogeneous
+    coordinates), where the curve passes through a control point; each piece is the same curve
+    over its parameter interval, re-clamped and with its knots rescaled to [0, 1], and keeps
+    ``len(knots) == control points + degree + 1``. Consecutive pieces share their end control
+    point. Exact up to rounding, also for repeated knots and repeated control points.
+
+    Raises:
+        ExportError: a cut outside the open domain of the curve, cuts not increasing, or an
+            interior knot of multiplicity above ``degree`` (the curve would jump there).
     """
     p = nurbs.degree
-    curve = _homogeneous(nurbs)
-    t, c = curve.t, curve.c
-    for u in cuts_u:
-        need = p - int(np.sum(np.isclose(t, u, rtol=0.0, atol=1e-14)))
-        if need > 0:
-            t2, c2, _ = insert(u, (t, list(c.T), p), m=need)
-            n = len(t2) - p - 1
-            t, c = np.asarray(t2), np.column_stack([np.asarray(ci)[:n] for ci in c2])
-    bounds = [float(t[p]), *map(float, cuts_u), float(t[-p - 1])]
+    t = np.asarray(nurbs.knots, dtype=float)
+    w = np.asarray(nurbs.weights, dtype=float)[:, None]
+    c = np.hstack([np.asarray(nurbs.control_points_m, dtype=float) * w, w])
+    u0, u1 = float(t[p]), float(t[-p - 1])
+    cuts = np.asarray(cuts_u, dtype=float).ravel()
+    values, counts = np.unique(t[p + 1 : -p - 1], return_counts=True)
+    if np.any(counts > p):
+        # Multiplicity p + 1 inside the domain makes the curve jump: no trajectory has that.
+        jump = values[counts > p].tolist()
+        raise ExportError(
+            f"the NURBS is discontinuous at u = {jump} (an interior knot repeated more than "
+            f"degree = {p} times); a trajectory must be a continuous curve"
+        )
+    if cuts.size and (cuts[0] <= u0 or cuts[-1] >= u1 or np.any(np.diff(cuts) <= 0.0)):
+        raise ExportError(
+            f"NURBS cuts must increase strictly inside ({u0}, {u1}); got {cuts.tolist()}"
+        )
+    for u in cuts:
+        # A cut within rounding of an existing knot is that knot: no sliver span.
+        near = t[np.abs(t - u) <= 1e-14 * max(1.0, abs(u))]
+        u = float(near[0]) if near.size else float(u)
+        for _ in range(p - int(np.count_nonzero(t == u))):
+            t, c = _insert_knot(t, c, p, u)
+    bounds = [u0, *(float(t[np.argmin(np.abs(t - u))]) for u in cuts), u1]
     pieces = []
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
-        first = 0 if a == bounds[0] else int(np.searchsorted(t, a, side="left")) - 1
-        last = len(c) - 1 if b == bounds[-1] else int(np.searchsorted(t, b, side="left")) - 1
+        # The curve on [a, b) uses control points from (last index of a) - p to
+        # (first index of b) - 1; with multiplicity >= p at both ends they are its end points.
+        first = int(np.searchsorted(t, a, side="right")) - 1 - p
+        last = int(np.searchsorted(t, b, side="left")) - 1
         inner = t[(t > a) & (t < b)]
         knots = np.concatenate(([a] * (p + 1), inner, [b] * (p + 1)))
         knots = np.clip((knots - a) / (b - a), 0.0, 1.0)
+        knots[: p + 1], knots[-(p + 1) :] = 0.0, 1.0
         h = c[first : last + 1]
         pieces.append(
             EdgeNurbs(

@@ -416,6 +416,12 @@ def test_split_nurbs_reproduces_the_curve(case):
     gap = np.abs(nurbs.knots[:, None] - cuts[None, :])
     if np.any((gap > 0) & (gap < 1e-9)) or np.any(np.diff(cuts) < 1e-6):
         return  # a cut a hair's breadth from a knot or another cut is ill-conditioned
+    _, mult = np.unique(nurbs.knots[nurbs.degree + 1 : -nurbs.degree - 1], return_counts=True)
+    if np.any(mult > nurbs.degree):
+        # An interior knot repeated degree + 1 times makes the curve jump there: not a trajectory.
+        with pytest.raises(ExportError, match="discontinuous"):
+            split_nurbs(nurbs, cuts)
+        return
     pieces = split_nurbs(nurbs, cuts)
     bounds = np.concatenate(([0.0], cuts, [1.0]))
     assert len(pieces) == len(cuts) + 1
