@@ -22,7 +22,9 @@ that the conventional unknown grey (205, as map_saver writes it) would load as f
 from __future__ import annotations
 
 import math
+import re
 import reprlib
+import struct
 import warnings
 from pathlib import Path
 from typing import Any
@@ -56,6 +58,27 @@ def _check_pnm_variant(data: bytes) -> None:
         )
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# PNM header tokens: magic, width, height with whitespace and '#' comments between them.
+_PNM_HEADER = re.compile(rb"P[1-7](?:\s+|#[^\n]*\n)+(\d+)(?:\s+|#[^\n]*\n)+(\d+)")
+
+
+def declared_image_shape(data: bytes) -> tuple[int, int] | None:
+    """(height, width) a PNG or PNM header declares, read without decoding; None for others.
+
+    Pillow's own guard refuses images above twice its pixel limit already at ``Image.open``
+    with its own wording; reading the header first lets ``MapSizeError`` name the declared
+    size and our limit.
+    """
+    if data[:8] == _PNG_SIGNATURE and data[12:16] == b"IHDR" and len(data) >= 24:
+        width, height = struct.unpack(">II", data[16:24])
+        return int(height), int(width)
+    match = _PNM_HEADER.match(data[:4096])
+    if match:
+        return int(match.group(2)), int(match.group(1))
+    return None
+
+
 def decode_image(
     data: bytes, name: str, limits: MapLimits | None = None, is_pgm: bool = False
 ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -73,6 +96,13 @@ def decode_image(
     is_pgm = is_pgm or data[:1] == b"P"
     if is_pgm:
         _check_pnm_variant(data)
+    declared = declared_image_shape(data)
+    if declared is not None and declared[0] * declared[1] > limits.max_cells:
+        h, w = declared
+        raise MapSizeError(
+            f"map image {name!r} declares {w} × {h} pixels = {w * h} cells, which exceeds the "
+            f"limit of {limits.max_cells} cells; downsample it or raise MapLimits.max_cells"
+        )
     try:
         with Image.open(BytesIO(data)) as img:
             check_grid_size((img.height, img.width), limits)

@@ -168,9 +168,10 @@ def test_png_declaring_huge_dimensions_is_refused_before_decoding(tmp_path: Path
     path = tmp_path / "m.yaml"
     path.write_text(ros_yaml(image="m.png"))
     out = run_bounded(f"from planner.maps import load_map\nresult = load_map({str(path)!r})")
-    # Pillow's own bomb guard may fire at open(), before our cell limit: both are MapErrors.
-    assert out.get("error") in ("MapSizeError", "MapFormatError"), out
-    assert "exceeds" in out["message"] and "limit" in out["message"]
+    # Our header check speaks before Pillow's bomb guard: the declared size and our limit.
+    assert out.get("error") == "MapSizeError", out
+    assert "100000 × 100000" in out["message"], out
+    assert f"limit of {MapLimits().max_cells}" in out["message"], out
 
 
 def test_png_decompression_bomb_is_refused_in_bounded_memory(tmp_path: Path) -> None:
@@ -194,9 +195,37 @@ def test_png_decompression_bomb_is_refused_in_bounded_memory(tmp_path: Path) -> 
 def test_pgm_declaring_huge_dimensions_is_refused(tmp_path: Path) -> None:
     path = write_ros(tmp_path, ros_yaml(), pgm=b"P5 200000 200000 255\n" + bytes(100))
     out = run_bounded(f"from planner.maps import load_map\nresult = load_map({str(path)!r})")
-    # Refused from the header (ours or Pillow's bomb guard, whichever looks first).
-    assert out.get("error") in ("MapSizeError", "MapFormatError"), out
-    assert "exceeds" in out["message"] and "limit" in out["message"]
+    # Refused from the header by our limit, before Pillow's bomb guard looks.
+    assert out.get("error") == "MapSizeError", out
+    assert "200000 × 200000" in out["message"], out
+    assert f"limit of {MapLimits().max_cells}" in out["message"], out
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    width=st.integers(1, 40),
+    height=st.integers(1, 40),
+    comment=st.sampled_from([b"", b"# a comment\n", b"#\n# two\n"]),
+    sep=st.sampled_from([b" ", b"\n", b"\t ", b"\r\n"]),
+    as_png=st.booleans(),
+)
+def test_declared_image_shape_is_what_pillow_decodes(width, height, comment, sep, as_png):
+    from io import BytesIO
+
+    from PIL import Image
+
+    from planner.maps.ros import declared_image_shape
+
+    if as_png:
+        data = png(width, height, zlib.compress(bytes(width + 1) * height))
+    else:
+        header = b"P5" + sep + comment + str(width).encode() + sep + comment
+        data = header + str(height).encode() + sep + b"255\n" + bytes(width * height)
+    with Image.open(BytesIO(data)) as img:
+        img.load()
+        truth = (img.height, img.width)
+    assert declared_image_shape(data) == truth == (height, width)
+    assert declared_image_shape(b"GIF89a" + data[6:]) is None
 
 
 def test_movingai_header_declaring_huge_dimensions_is_refused(tmp_path: Path) -> None:
