@@ -412,9 +412,14 @@ def _setup(
         )
     delta = np.diff(s)
     mvc = np.empty(n)
-    ones = np.ones(n)
-    A0, B0, G0 = _rows(coef, lim, ones)
-    reachability.maximum_velocity_curve(A0, B0, G0, _xmax(coef, vehicle, ones), mvc)
+    # The untightened rows (τ = 1) of ``_rows`` and ``_xmax``, from the parts already at hand.
+    reachability.maximum_velocity_curve(
+        A,
+        B,
+        np.maximum(static_slack - SOLVER_MARGIN_N, 0.0),
+        xmax_raw * (1.0 - 2.0 * DENSE_SPEED_MARGIN),
+        mvc,
+    )
     common = dict(
         path=path,
         heading=heading,
