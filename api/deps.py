@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from fastapi import Request
+from starlette.concurrency import run_in_threadpool
 
 from api.app import Service
 from api.problems import ProblemError
@@ -36,6 +37,15 @@ def require_map(request: Request, map_id: str) -> MapRow:
             kind="map-not-found",
         )
     return row
+
+
+async def off_loop(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """Run a blocking call (a store read or write) on the threadpool from an ``async`` handler.
+
+    While another process holds the SQLite write lock a store write waits up to the busy
+    timeout; on the event loop that wait would stall every request, ``/livez`` included.
+    """
+    return await run_in_threadpool(fn, *args, **kwargs)
 
 
 async def run_with_deadline(
@@ -140,7 +150,7 @@ async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
 
     st = store(request)
     key = worker.prepared_key(row.content_hash)
-    prep = st.get_prepared(key)
+    prep = await off_loop(st.get_prepared, key)
     if prep is None:
 
         def keep(out: dict[str, Any]) -> None:
@@ -156,8 +166,8 @@ async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
         )
         if "error" in out:
             raise map_problem(out["error"]["detail"])
-        keep(out)
-        prep = st.get_prepared(key)
+        await off_loop(keep, out)
+        prep = await off_loop(st.get_prepared, key)
         if prep is None:  # the map was deleted meanwhile
             raise ProblemError(404, f"map {row.id!r} was deleted", kind="map-not-found")
     return Prepared(

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import StreamingResponse
 
 from api import worker
-from api.deps import ensure_prepared, require_map, run_with_deadline, service, store
+from api.deps import ensure_prepared, off_loop, require_map, run_with_deadline, service, store
 from api.problems import ProblemError, problem_responses
 from api.schemas import BatchCountsOut, BatchItemOut, BatchOut, BatchRequest, BatchResultsPage
 from api.store import BatchRow, dumps
@@ -63,7 +63,7 @@ async def _queries_for_map(
     if body.random is not None:
         from planner.batch import random_queries
 
-        row = require_map(request, map_id)
+        row = await off_loop(require_map, request, map_id)
         territory = (await ensure_prepared(request, row)).territory_geojson
         try:
             qs = random_queries(_territory_geometry(territory), body.random.n, body.random.seed)
@@ -86,7 +86,7 @@ async def _queries_for_map(
 async def _qualification_items(request: Request, map_id: str) -> list[dict[str, Any]]:
     from api import worker
 
-    row = require_map(request, map_id)
+    row = await off_loop(require_map, request, map_id)
     prep = await ensure_prepared(request, row)
     out = await run_with_deadline(
         request, worker.qualification_items_task, prep.token, row.map_json, prep.payload
@@ -122,7 +122,7 @@ def _parse_scenario(text: str, cell_size_m: float) -> list[Any]:
 async def create_batch(request: Request, response: Response, body: BatchRequest) -> BatchOut:
     settings = service(request).settings
     for map_id in body.maps:
-        require_map(request, map_id)
+        await off_loop(require_map, request, map_id)
     try:
         worker.plan_options(body.options)
     except ValueError as exc:
@@ -158,10 +158,10 @@ async def create_batch(request: Request, response: Response, body: BatchRequest)
     spec = body.model_dump(mode="json")
     if spec.get("scenario"):
         spec["scenario"]["text"] = f"<{len(body.scenario.text)} characters>"  # type: ignore[union-attr]
-    row = store(request).add_batch(spec, items, kind=body.kind)
+    row = await off_loop(store(request).add_batch, spec, items, kind=body.kind)
     service(request).batches.submit(row.id)
     response.headers["Location"] = f"/v1/batches/{row.id}"
-    return _status(request, row)
+    return await off_loop(_status, request, row)
 
 
 @router.get(

@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import JSONResponse
 
-from api.deps import ensure_prepared, run_with_deadline, store
+from api.deps import ensure_prepared, off_loop, run_with_deadline, store
 from api.exports import ExportError
 from api.exports.forces import plan_vertical_forces
 from api.exports.geojson import plan_to_geojson
@@ -176,11 +176,11 @@ async def get_plot(
     width_px: Annotated[int, Query(ge=200, le=4000)] = 1200,
     height_px: Annotated[int, Query(ge=200, le=4000)] = 700,
 ) -> Response:
-    row, plan = _plan(request, plan_id)
+    row, plan = await off_loop(_plan, request, plan_id)
     if plan.get("status") != "ok":
         raise _export_problem(plan, ExportError("no path"))
     territory = None
-    map_row = store(request).get_map(row.map_id)
+    map_row = await off_loop(store(request).get_map, row.map_id)
     if map_row is not None:
         try:
             _, _, territory, _ = await ensure_prepared(request, map_row)

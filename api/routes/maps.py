@@ -9,7 +9,7 @@ from fastapi import APIRouter, Depends, Query, Request, Response
 from starlette.datastructures import UploadFile
 
 from api import worker
-from api.deps import ensure_prepared, map_problem, require_map, run_with_deadline, store
+from api.deps import ensure_prepared, map_problem, off_loop, require_map, run_with_deadline, store
 from api.problems import ProblemError, problem_responses
 from api.schemas import FeatureCollection, MapCreated, MapInfo, MapList, MapSummary
 from api.store import MapRow
@@ -166,8 +166,13 @@ async def create_map(request: Request, response: Response) -> MapCreated:
     if "error" in out:
         raise map_problem(out["error"]["detail"])
     rec = out["map"]
-    row = store(request).add_map(
-        rec["name"], rec["content_hash"], rec["source_format"], rec["map_json"], rec["summary"]
+    row = await off_loop(
+        store(request).add_map,
+        rec["name"],
+        rec["content_hash"],
+        rec["source_format"],
+        rec["map_json"],
+        rec["summary"],
     )
     response.headers["Location"] = f"/v1/maps/{row.id}"
     return MapCreated(id=row.id, name=row.name, content_hash=row.content_hash)

@@ -7,7 +7,15 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, Request, Response
 
 from api import worker
-from api.deps import ensure_prepared, map_problem, require_map, run_with_deadline, service, store
+from api.deps import (
+    ensure_prepared,
+    map_problem,
+    off_loop,
+    require_map,
+    run_with_deadline,
+    service,
+    store,
+)
 from api.problems import ProblemError, problem_responses
 from api.schemas import PlanOut, PlanRequest
 from api.store import MapRow, PlanRow
@@ -76,7 +84,7 @@ async def create_plan(
                 kind="deadline-exceeded",
             )
         raise map_problem(err["detail"])
-    plan = store(request).add_plan(row.id, body.model_dump(), out["result"])
+    plan = await off_loop(store(request).add_plan, row.id, body.model_dump(), out["result"])
     response.headers["Location"] = f"/v1/plans/{plan.id}"
     return _out(plan)
 

@@ -111,6 +111,38 @@ def test_database_briefly_locked_writes_wait_and_nothing_is_corrupted(tmp_path: 
     assert integrity(db) == "ok"
 
 
+def test_livez_answers_while_a_write_waits_for_the_sqlite_lock(tmp_path: Path) -> None:
+    # A store write blocked on another connection's write lock must wait on the threadpool,
+    # not on the event loop: meanwhile /livez (and every other request) is served.
+    with make_client(tmp_path) as c:
+        db = tmp_path / "data" / "omniplan.sqlite3"
+        assert c.post("/v1/maps", json=square_map(name="before")).status_code == 201
+        locker = sqlite3.connect(db, isolation_level=None, check_same_thread=False)
+        locker.execute("BEGIN EXCLUSIVE")
+        locker.execute("INSERT INTO maps SELECT * FROM maps WHERE 0")  # really take it
+        # Safety net well inside the 10 s busy timeout, so a regression fails instead of hanging.
+        safety = threading.Timer(6.0, lambda: locker.execute("ROLLBACK"))
+        safety.start()
+        try:
+            with ThreadPoolExecutor(1) as pool:
+                write = pool.submit(c.post, "/v1/maps", json=square_map(name="during"))
+                time.sleep(1.0)  # ingestion of the small map is done; the write waits on the lock
+                for _ in range(3):
+                    assert c.get("/livez").status_code == 200
+                assert c.get("/v1/batches/none").status_code == 404  # a store read, too
+                # All answered while the write still waited: the lock is still held.
+                assert not write.done(), write.result().text
+                safety.cancel()
+                locker.execute("ROLLBACK")
+                assert write.result(timeout=30).status_code == 201
+        finally:
+            safety.cancel()
+            locker.close()
+        names = sorted(m["name"] for m in c.get("/v1/maps").json()["items"])
+        assert names == ["before", "during"]
+    assert integrity(db) == "ok"
+
+
 def test_server_killed_during_writes_leaves_nothing_half_written(tmp_path: Path) -> None:
     from planner.maps import map_content_hash, map_from_dict
 

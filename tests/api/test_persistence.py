@@ -14,14 +14,24 @@ from tests.api.server import Server
 pytestmark = pytest.mark.slow
 
 
-def _wait_batch(client, batch_id: str, until, timeout_s: float = 240.0) -> dict:
+def _wait_batch(client, batch_id: str, until, timeout_s: float = 90.0) -> dict:
+    """Poll the batch until ``until(status)``; fail at once when it settles otherwise.
+
+    A batch with no pending item will not change any more: waiting the whole timeout for it
+    only hides the failure (the item errors are put in the message).
+    """
     deadline = time.monotonic() + timeout_s
+    status: dict = {}
     while time.monotonic() < deadline:
         status = client.get(f"/v1/batches/{batch_id}").json()
         if until(status):
             return status
+        if status.get("counts", {}).get("pending") == 0 and status.get("status") != "running":
+            break
         time.sleep(0.2)
-    raise AssertionError(f"batch did not reach the state in time: {status}")
+    page = client.get(f"/v1/batches/{batch_id}/results", params={"limit": 5}).json()
+    errors = [item.get("error") for item in page.get("items", [])]
+    raise AssertionError(f"batch did not reach the state: {status}; first item errors: {errors}")
 
 
 def test_map_and_plan_survive_kill(tmp_path: Path) -> None:
