@@ -37,10 +37,13 @@ def main() -> None:
     plan_prepared(prepared, start, goal, opts)  # warm-up: compiled kernels loaded
     stages: dict[str, list[float]] = {}
     totals = []
+    cpu = []
     result = None
     for _ in range(args.repeat):
         t0 = time.perf_counter()
+        c0 = time.process_time()
         result = plan_prepared(prepared, start, goal, opts)
+        cpu.append(time.process_time() - c0)
         totals.append(time.perf_counter() - t0)
         for k, v in result.stage_times_s.items():
             stages.setdefault(k, []).append(v)
@@ -70,6 +73,9 @@ def main() -> None:
         if k != "total":
             print(f"  {k:<13} {statistics.median(v):7.3f} s")
     print(f"  {'total':<13} {total:7.3f} s   (goal < 1 s; ratio to goal {total / 1.0:.2f})")
+    # CPU time of this process (all its threads): the load-insensitive figure; run under
+    # `NUMBA_NUM_THREADS=1 taskset -c 0` for one core.
+    print(f"  {'total CPU':<13} {statistics.median(cpu):7.3f} s   (process_time, median)")
     ver = statistics.median(stages["verification"])
     print(
         f"verification simulated ~{cycles / 1e6:.2f} M control cycles: "
