@@ -14,11 +14,13 @@ from tests.api.server import Server
 pytestmark = pytest.mark.slow
 
 
-def _wait_batch(client, batch_id: str, until, timeout_s: float = 90.0) -> dict:
+def _wait_batch(
+    client, batch_id: str, until, timeout_s: float = 90.0, server: Server | None = None
+) -> dict:
     """Poll the batch until ``until(status)``; fail at once when it settles otherwise.
 
     A batch with no pending item will not change any more: waiting the whole timeout for it
-    only hides the failure (the item errors are put in the message).
+    only hides the failure (the item errors and the server log's tail are put in the message).
     """
     deadline = time.monotonic() + timeout_s
     status: dict = {}
@@ -31,7 +33,10 @@ def _wait_batch(client, batch_id: str, until, timeout_s: float = 90.0) -> dict:
         time.sleep(0.2)
     page = client.get(f"/v1/batches/{batch_id}/results", params={"limit": 5}).json()
     errors = [item.get("error") for item in page.get("items", [])]
-    raise AssertionError(f"batch did not reach the state: {status}; first item errors: {errors}")
+    log = server.log.read_text(errors="replace")[-3000:] if server is not None else ""
+    raise AssertionError(
+        f"batch did not reach the state: {status}; first item errors: {errors}\n{log}"
+    )
 
 
 def test_map_and_plan_survive_kill(tmp_path: Path) -> None:
@@ -70,14 +75,14 @@ def test_batch_killed_midway_completes_exactly_once(tmp_path: Path) -> None:
             assert r.status_code == 202, r.text
             batch_id = r.json()["id"]
             assert r.headers["location"] == f"/v1/batches/{batch_id}"
-            mid = _wait_batch(c, batch_id, lambda s: s["counts"]["done"] >= 2)
+            mid = _wait_batch(c, batch_id, lambda s: s["counts"]["done"] >= 2, server=server)
     finally:
         server.kill()
     assert mid["counts"]["pending"] > 0, "the batch finished before the kill; make it longer"
     server = Server(tmp_path / "data").start()
     try:
         with server.client() as c:
-            final = _wait_batch(c, batch_id, lambda s: s["status"] == "done")
+            final = _wait_batch(c, batch_id, lambda s: s["status"] == "done", server=server)
             assert final["counts"] == {"total": n, "pending": 0, "done": n, "failed": 0}
             page = c.get(f"/v1/batches/{batch_id}/results", params={"limit": 100}).json()
             assert sorted(item["seq"] for item in page["items"]) == list(range(n))
