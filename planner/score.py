@@ -682,8 +682,8 @@ def branch_and_bound(
             out[k] = Ranked(
                 tr.key,
                 "slower",
-                f"no profile of it that could still pass is faster than the best verified "
-                f"{best_t:.2f} s (a tighter limit is never faster)",
+                f"cannot beat the best verified {best_t:.2f} s: the tightened profiles of it "
+                "left to try are all slower or fail (a tighter limit is never faster)",
                 ver,
             )
             continue
