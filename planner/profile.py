@@ -550,8 +550,8 @@ def _solve(st: _Setup, tau: np.ndarray) -> Profile:
         refinements += 1
         # A smooth slack can dip between samples: a flagged sample's row must keep the slack it
         # needs (growing with every attempt, so that oscillating corrections still converge).
-        need = short.reshape(n - 1, -1) * (1.0 + 0.5 * attempt)
-        SG = np.where(need > 0.0, np.maximum(np.minimum(SG, dG_rows - need), 0.0), SG)
+        # (need = short × (1 + attempt / 2) > 0: SG = max(min(SG, dG − need), 0), in place.)
+        reachability.tighten_rows(SG, dG_rows, short.reshape(n - 1, -1), 1.0 + 0.5 * attempt)
         if np.any(ratio < 1.0):
             shrink = ratio ** (1.0 + attempt) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
             shrink = np.where(ratio < 1.0, shrink, 1.0)

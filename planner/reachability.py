@@ -330,3 +330,21 @@ def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin
                 bad += 1
                 ratio[k] = min(ratio[k], (1.0 - speed_margin) / peak)
     return bad, min_slack
+
+
+@njit(cache=True)
+def tighten_rows(SG, dG, short, factor):
+    """Lower the segment rows of samples that failed a dense check, in place.
+
+    Where ``need = short * factor > 0``: ``SG = max(min(SG, dG − need), 0)`` (the row must keep
+    the slack the sample needs); elsewhere SG is unchanged. All Shape (N, q m): SG the segment
+    rows' bounds, dG the samples' untightened bounds, short the need of ``dense_check``.
+    """
+    for k in range(SG.shape[0]):
+        for j in range(SG.shape[1]):
+            need = short[k, j] * factor
+            if need > 0.0:
+                v = dG[k, j] - need
+                if SG[k, j] < v:
+                    v = SG[k, j]
+                SG[k, j] = v if v > 0.0 else 0.0

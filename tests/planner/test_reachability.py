@@ -75,3 +75,21 @@ def test_limit_rows_is_the_matrix_product():
 
     _limit_rows_kernel.py_func(w, F, out)
     np.testing.assert_allclose(out, limit_rows(w, F), rtol=1e-14, atol=1e-13)
+
+
+def test_tighten_rows_keeps_the_needed_slack_and_matches_its_twin():
+    rng = np.random.default_rng(9)
+    SG = rng.uniform(0.0, 50.0, (6, 10))
+    dG = SG + rng.uniform(0.0, 5.0, SG.shape)
+    short = np.where(rng.random(SG.shape) < 0.4, rng.uniform(0.0, 60.0, SG.shape), 0.0)
+    factor = 1.5
+    need = short * factor
+    expected = np.where(need > 0.0, np.maximum(np.minimum(SG, dG - need), 0.0), SG)
+    for kernel in (reachability.tighten_rows, reachability.tighten_rows.py_func):
+        out = SG.copy()
+        kernel(out, dG, short, factor)
+        np.testing.assert_array_equal(out, expected)
+        # Never loosened; where flagged, the row keeps the needed slack to its sample's bound.
+        assert np.all(out <= SG) and np.all(out >= 0.0)
+        flagged = need > 0.0
+        assert np.all((dG - out)[flagged & (out > 0.0)] >= need[flagged & (out > 0.0)] - 1e-12)
