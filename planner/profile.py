@@ -382,6 +382,52 @@ class _Setup:
     SB: np.ndarray | None = None
 
 
+def _take(coef: Coefficients, idx: np.ndarray, s: np.ndarray) -> Coefficients:
+    return Coefficients(
+        s=s,
+        a=coef.a[idx],
+        b=coef.b[idx],
+        c=coef.c[idx],
+        rim=coef.rim[idx],
+        q3=coef.q3[idx],
+        dq3=coef.dq3[idx],
+        ddq3=coef.ddq3[idx],
+    )
+
+
+def _grid_and_dense_coefficients(
+    path: CachedPath,
+    heading: Heading,
+    vehicle: Vehicle,
+    s: np.ndarray,
+    s_dense: np.ndarray,
+    q: int,
+) -> tuple[Coefficients, Coefficients]:
+    """``force_coefficients`` on the grid s (N + 1,) and on the dense samples (N q,).
+
+    Each segment's last sample is the next one's first and the first samples are the grid
+    points, so (when the arc lengths agree exactly, as they do for a grid of ``np.diff`` steps)
+    the coefficients are evaluated once per distinct arc length and gathered: the same numbers
+    (they are pointwise) for about 1 − 1/q of the work.
+    """
+    n = s.size
+    rows = s_dense.reshape(n - 1, q)
+    if not (
+        np.array_equal(rows[:-1, -1], rows[1:, 0])
+        and np.array_equal(rows[:, 0], s[:-1])
+        and rows[-1, -1] == s[-1]
+    ):
+        return (
+            force_coefficients(path, heading, vehicle, s),
+            force_coefficients(path, heading, vehicle, s_dense),
+        )
+    distinct = np.append(rows[:, :-1].reshape(-1), rows[-1, -1])
+    every = force_coefficients(path, heading, vehicle, distinct)
+    seg = np.repeat(np.arange(n - 1), q)
+    dense_idx = seg * (q - 1) + np.tile(np.arange(q), n - 1)
+    return _take(every, np.arange(n) * (q - 1), s), _take(every, dense_idx, s_dense)
+
+
 def _setup(
     path: CachedPath,
     heading: Heading,
@@ -392,7 +438,18 @@ def _setup(
 ) -> _Setup:
     n = s.size
     lim = force_limits(vehicle) if limits is None else limits
-    coef = force_coefficients(path, heading, vehicle, s)
+    delta = np.diff(s)
+    if dense:
+        # Dense samples at most DENSE_SPACING_M apart per segment, both ends included, each
+        # evaluated with the segment's own u (so the ends see the u on either side of a grid
+        # point).
+        per_seg = max(len(DENSE_FRACTIONS), int(math.ceil(float(np.max(delta)) / DENSE_SPACING_M)))
+        frac = np.linspace(0.0, 1.0, per_seg + 2)
+        seg = np.repeat(np.arange(n - 1), frac.size)
+        s_dense = np.minimum(s[seg] + np.tile(frac, n - 1) * delta[seg], s[-1])
+        coef, dcoef = _grid_and_dense_coefficients(path, heading, vehicle, s, s_dense, frac.size)
+    else:
+        coef = force_coefficients(path, heading, vehicle, s)
     F = lim.matrix
     A = limit_rows(coef.a, F)
     B = limit_rows(coef.b, F)
@@ -410,7 +467,6 @@ def _setup(
         xmax_raw = np.where(
             peak > 0.0, vehicle.wheel_speed_max_mps**2 / np.where(peak > 0, peak, 1), np.inf
         )
-    delta = np.diff(s)
     mvc = np.empty(n)
     # The untightened rows (τ = 1) of ``_rows`` and ``_xmax``, from the parts already at hand.
     reachability.maximum_velocity_curve(
@@ -437,13 +493,6 @@ def _setup(
     )
     if not dense:
         return _Setup(**common)
-    # Dense samples at most DENSE_SPACING_M apart per segment, both ends included, each
-    # evaluated with the segment's own u (so the ends see the u on either side of a grid point).
-    per_seg = max(len(DENSE_FRACTIONS), int(math.ceil(float(np.max(delta)) / DENSE_SPACING_M)))
-    frac = np.linspace(0.0, 1.0, per_seg + 2)
-    seg = np.repeat(np.arange(n - 1), frac.size)
-    s_dense = np.minimum(s[seg] + np.tile(frac, n - 1) * delta[seg], s[-1])
-    dcoef = force_coefficients(path, heading, vehicle, s_dense)
     dA = limit_rows(dcoef.a, F)
     dB = limit_rows(dcoef.b, F)
     dslack = lim.bound[None, :] - limit_rows(dcoef.c, F)

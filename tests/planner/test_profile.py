@@ -15,7 +15,7 @@ from dynamics.model import inverse_dynamics_batch
 from planner import reachability
 from planner.analytic_paths import ArcPath, StraightPath
 from planner.heading import heading_options, make_heading
-from planner.profile import ProfileInfeasibleError, time_optimal_profile
+from planner.profile import ProfileInfeasibleError, force_coefficients, time_optimal_profile
 
 SEED = Vehicle()
 
@@ -204,3 +204,24 @@ def test_heading_options_hit_start_and_goal_yaw_with_c2_blends():
         q0, d1, d2 = heading.evaluate(arc, s)
         np.testing.assert_allclose((qp - qm) / (2 * h), d1, atol=1e-5)
         np.testing.assert_allclose((qp - 2 * q0 + qm) / h**2, d2, atol=2e-3)
+
+
+def test_shared_sample_evaluation_gives_the_separate_coefficients():
+    """Grid and dense coefficients gathered from one evaluation equal two separate ones."""
+    from planner.path_cache import CachedPath
+    from planner.profile import _grid_and_dense_coefficients
+
+    arc = ArcPath((0.0, 0.0), 1.7, 0.3, 4.0)
+    heading = make_heading(arc, 0.2, 1.0, "tangent", 0.4)
+    s = np.linspace(0.0, arc.length_m, 33)
+    q = 9
+    delta = np.diff(s)
+    seg = np.repeat(np.arange(s.size - 1), q)
+    s_dense = np.minimum(s[seg] + np.tile(np.linspace(0, 1, q), s.size - 1) * delta[seg], s[-1])
+    grid_c, dense_c = _grid_and_dense_coefficients(CachedPath(arc), heading, SEED, s, s_dense, q)
+    for got, where in ((grid_c, s), (dense_c, s_dense)):
+        want = force_coefficients(arc, heading, SEED, where)
+        for name in ("a", "b", "c", "rim", "q3", "dq3", "ddq3"):
+            np.testing.assert_allclose(
+                getattr(got, name), getattr(want, name), rtol=1e-12, atol=1e-12
+            )
