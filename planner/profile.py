@@ -238,15 +238,13 @@ class Profile:
             (self.heading,),
             lambda: _geometry_table(path, self.heading, table),
         )
-        # The table is uniform: the cell of each s is arithmetic, and all nine columns are
-        # interpolated in one gather (np.interp would search the table once per column).
-        step = self.length_m / (table.size - 1)
-        pos = s / step
-        i = np.clip(pos.astype(np.int64), 0, table.size - 2)
-        w = np.clip(pos - i, 0.0, 1.0)[:, None]
-        lo = geo[i]
-        cols = lo + w * (geo[i + 1] - lo)
-        return _assemble_reference(dt_s, cols, sdot, sddot)
+        # The table is uniform: the cell of each s is arithmetic, and the nine columns are
+        # interpolated and assembled in one compiled pass (``_assemble_reference`` per sample).
+        pose, vel, acc = (np.empty((s.size, 3)) for _ in range(3))
+        _table_reference_kernel(
+            s, sdot, sddot, self.length_m / (table.size - 1), geo, pose, vel, acc
+        )
+        return Reference(dt_s=dt_s, pose=pose, velocity=vel, accel=acc)
 
     def forces_at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nominal (drive (K, 3), vertical (K, 3)) in N at arc lengths s along this profile."""
@@ -264,6 +262,34 @@ def _geometry_table(path, heading, s) -> np.ndarray:
     return np.column_stack(
         [path.position(s), path.derivative(s, 1), path.derivative(s, 2), q, dq, ddq]
     )
+
+
+@njit(cache=True)
+def _table_reference_kernel(s, sdot, sddot, step, geo, pose, vel, acc):
+    """Reference rows at arc lengths s (K,) from a uniform geometry table (``_geometry_table``
+    columns, spacing ``step`` m): linear interpolation, then the products of
+    ``_assemble_reference``. Writes pose, vel, acc, Shape (K, 3) each."""
+    last = geo.shape[0] - 2
+    cols = np.empty(9)
+    for k in range(s.shape[0]):
+        pos = s[k] / step
+        i = min(max(int(pos), 0), last)
+        w = min(max(pos - i, 0.0), 1.0)
+        for j in range(9):
+            lo = geo[i, j]
+            cols[j] = lo + w * (geo[i + 1, j] - lo)
+        v = sdot[k]
+        a = sddot[k]
+        v2 = v * v
+        pose[k, 0] = cols[0]
+        pose[k, 1] = cols[1]
+        pose[k, 2] = cols[6]
+        vel[k, 0] = cols[2] * v
+        vel[k, 1] = cols[3] * v
+        vel[k, 2] = cols[7] * v
+        acc[k, 0] = cols[4] * v2 + cols[2] * a
+        acc[k, 1] = cols[5] * v2 + cols[3] * a
+        acc[k, 2] = cols[8] * v * v + cols[7] * a
 
 
 def _assemble_reference(dt_s, geo, sdot, sddot) -> Reference:

@@ -225,3 +225,20 @@ def test_shared_sample_evaluation_gives_the_separate_coefficients():
             np.testing.assert_allclose(
                 getattr(got, name), getattr(want, name), rtol=1e-12, atol=1e-12
             )
+
+
+def test_tabled_reference_matches_the_exact_one_to_the_table_error():
+    """The table reference interpolates the exact one: error ~ ds² × (second derivative) / 8."""
+    arc = ArcPath((0.0, 0.0), 2.0, 0.0, 5.0)
+    heading = make_heading(arc, math.pi / 2, math.pi / 2 + 2.5, "tangent", 0.3)
+    prof = time_optimal_profile(arc, heading, SEED, ds_m=0.05)
+    exact = prof.to_reference(1e-3, hold_s=0.2)
+    tabled = prof.to_reference(1e-3, hold_s=0.2, table_ds_m=0.005)
+    assert tabled.pose.shape == exact.pose.shape
+    # Position on a 2 m circle: chord error ds² / (8 R) = 1.6e-6 m; yaw and rates likewise small.
+    np.testing.assert_allclose(tabled.pose[:, :2], exact.pose[:, :2], atol=2e-6)
+    np.testing.assert_allclose(tabled.pose[:, 2], exact.pose[:, 2], atol=1e-5)
+    np.testing.assert_allclose(tabled.velocity, exact.velocity, atol=1e-4)
+    np.testing.assert_allclose(tabled.accel, exact.accel, atol=5e-3 * np.abs(exact.accel).max())
+    # At rest at both ends, exactly.
+    assert np.all(tabled.velocity[0] == 0.0) and np.all(tabled.velocity[-1] == 0.0)
