@@ -33,6 +33,7 @@ from sqlalchemy import (
     update,
 )
 from sqlalchemy.engine import Engine
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, sessionmaker
 
 #: Batch states. ``queued``/``running`` are resumed on start; the others are final.
@@ -259,22 +260,30 @@ class Store:
         territory_geojson: dict[str, Any],
         graph_geojson: dict[str, Any],
     ) -> None:
-        """Insert the prepared record unless one with that key exists (first writer wins)."""
-        with self._sessions.begin() as s:
-            if s.get(PreparedRow, key) is not None:
-                return
-            if s.get(MapRow, map_id) is None:
-                return
-            s.add(
-                PreparedRow(
-                    key=key,
-                    map_id=map_id,
-                    payload=payload,
-                    territory_geojson=territory_geojson,
-                    graph_geojson=graph_geojson,
-                    created_at=_now(),
+        """Insert the prepared record unless one with that key exists (first writer wins).
+
+        Nothing is stored when the map is gone. Writers on other threads or processes may
+        insert between the check and the insert; the key's or the map's constraint then
+        refuses this row, which is the same outcome.
+        """
+        try:
+            with self._sessions.begin() as s:
+                if s.get(PreparedRow, key) is not None:
+                    return
+                if s.get(MapRow, map_id) is None:
+                    return
+                s.add(
+                    PreparedRow(
+                        key=key,
+                        map_id=map_id,
+                        payload=payload,
+                        territory_geojson=territory_geojson,
+                        graph_geojson=graph_geojson,
+                        created_at=_now(),
+                    )
                 )
-            )
+        except IntegrityError:
+            return
 
     def set_qualification(
         self,

@@ -57,6 +57,28 @@ def test_prepared_first_writer_wins(store: Store) -> None:
     assert not store.set_qualification("missing", b"", {})
 
 
+def test_prepared_first_writer_wins_across_threads(store: Store) -> None:
+    # The HTTP threadpool and the batch thread prepare the same map at once: every writer
+    # returns (none sees a UNIQUE violation) and the first payload stays.
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    row = store.add_map("m", "h", "json", {})
+    keys = [f"k{i}" for i in range(30)]
+    barrier = threading.Barrier(4)
+
+    def write(writer: int) -> None:
+        barrier.wait()
+        for key in keys:
+            store.put_prepared(key, row.id, f"{key}-{writer}".encode(), {}, {})
+
+    with ThreadPoolExecutor(4) as pool:
+        list(pool.map(write, range(4)))
+    for key in keys:
+        payload = store.get_prepared(key).payload.decode()
+        assert payload.rsplit("-", 1)[0] == key
+
+
 def test_batch_items_are_recorded_once(store: Store) -> None:
     items = [("m1", {"i": i}) for i in range(5)]
     batch = store.add_batch({"maps": ["m1"]}, items)
