@@ -86,11 +86,11 @@ class CachedPath:
 
     def _differential(self, what: str, s) -> np.ndarray:
         # A profile needs d1, d2, the curvature and its derivative on the same grid: one pass of
-        # the spline's parameter derivatives gives them all (``_differentials``).
+        # the spline's parameter derivatives gives them all (``PathSpline.differentials``).
         found: dict[str, np.ndarray] = {}
 
         def compute(a: np.ndarray) -> np.ndarray:
-            found.update(_differentials(self.path, a))
+            found.update(self.path.differentials(a))
             return found[what]
 
         out = self._get(what, s, compute)
@@ -120,32 +120,3 @@ class CachedPath:
         if name in ("path", "_store", "_memo", "length_m"):
             raise AttributeError(name)
         return getattr(self.path, name)
-
-
-def _differentials(path: PathSpline, s: np.ndarray) -> dict[str, np.ndarray]:
-    """``PathSpline.derivative`` of orders 1–3 (keys d1, d2, d3; Shape (N, 2)), ``curvature``
-    (k) and ``curvature_derivative`` (dk; Shape (N,)) at arc lengths s (Shape (N,)), from one
-    evaluation of the spline's parameter derivatives, with the same expressions as
-    ``PathSpline`` (so the same numbers)."""
-    u, _ = path._u(s)
-    r1 = path._raw(u, 1)
-    r2 = path._raw(u, 2)
-    r3 = path._raw(u, 3)
-    sig = np.maximum(np.hypot(r1[:, 0], r1[:, 1]), 1e-12)[:, None]
-    dot12 = np.sum(r1 * r2, axis=1)[:, None]
-    # g = 1/|r'|, d/ds = g d/du
-    g = 1.0 / sig
-    g1 = -dot12 / sig**3
-    g2 = -(np.sum(r2 * r2, axis=1)[:, None] + np.sum(r1 * r3, axis=1)[:, None]) / sig**3 + (
-        3.0 * dot12**2 / sig**5
-    )
-    d1 = g * r1
-    d2 = g * g1 * r1 + g * g * r2
-    d3 = g * ((g1 * g1 + g * g2) * r1 + 3.0 * g * g1 * r2 + g * g * r3)
-    return {
-        "d1": d1,
-        "d2": d2,
-        "d3": d3,
-        "k": d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0],
-        "dk": d1[:, 0] * d3[:, 1] - d1[:, 1] * d3[:, 0],
-    }

@@ -101,11 +101,17 @@ class PathSpline:
         u, scalar = self._u(s)
         return self._out(self._raw(u, 0), scalar)
 
-    def derivative(self, s, order: int = 1) -> np.ndarray:
-        """d^order r / ds^order for order 1..3 (unit tangent, curvature vector, its rate)."""
-        if order not in (1, 2, 3):
-            raise ValueError(f"derivative order must be 1, 2 or 3, got {order!r}")
-        u, scalar = self._u(s)
+    def differentials(self, s: np.ndarray) -> dict[str, np.ndarray]:
+        """Every arc-length differential at once, from one evaluation of the parameter derivatives.
+
+        Args:
+            s: arc lengths (m), Shape (N,).
+
+        Returns:
+            ``d1``, ``d2``, ``d3``: d^k r / ds^k, Shape (N, 2) each; ``k``: signed curvature (1/m)
+            and ``dk``: its derivative dκ/ds (1/m²), Shape (N,) each.
+        """
+        u, _ = self._u(np.atleast_1d(np.asarray(s, dtype=float)))
         r1 = self._raw(u, 1)
         r2 = self._raw(u, 2)
         r3 = self._raw(u, 3)
@@ -117,13 +123,23 @@ class PathSpline:
         g2 = -(np.sum(r2 * r2, axis=1)[:, None] + np.sum(r1 * r3, axis=1)[:, None]) / sig**3 + (
             3.0 * dot12**2 / sig**5
         )
-        if order == 1:
-            out = g * r1
-        elif order == 2:
-            out = g * g1 * r1 + g * g * r2
-        else:
-            out = g * ((g1 * g1 + g * g2) * r1 + 3.0 * g * g1 * r2 + g * g * r3)
-        return self._out(out, scalar)
+        d1 = g * r1
+        d2 = g * g1 * r1 + g * g * r2
+        d3 = g * ((g1 * g1 + g * g2) * r1 + 3.0 * g * g1 * r2 + g * g * r3)
+        return {
+            "d1": d1,
+            "d2": d2,
+            "d3": d3,
+            # r_s × r_ss, and r_s × r_sss for its rate since r_ss × r_ss = 0
+            "k": d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0],
+            "dk": d1[:, 0] * d3[:, 1] - d1[:, 1] * d3[:, 0],
+        }
+
+    def derivative(self, s, order: int = 1) -> np.ndarray:
+        """d^order r / ds^order for order 1..3 (unit tangent, curvature vector, its rate)."""
+        if order not in (1, 2, 3):
+            raise ValueError(f"derivative order must be 1, 2 or 3, got {order!r}")
+        return self._out(self.differentials(s)[f"d{order}"], np.ndim(s) == 0)
 
     def tangent(self, s) -> np.ndarray:
         """Unit tangent dr/ds."""
@@ -131,19 +147,11 @@ class PathSpline:
 
     def curvature(self, s) -> np.ndarray:
         """Signed curvature κ(s) = r_s × r_ss (1/m), positive turning left."""
-        _, scalar = self._u(s)
-        t = np.atleast_2d(self.derivative(s, 1))
-        n = np.atleast_2d(self.derivative(s, 2))
-        k = t[:, 0] * n[:, 1] - t[:, 1] * n[:, 0]
-        return k[0] if scalar else k
+        return self._out(self.differentials(s)["k"], np.ndim(s) == 0)
 
     def curvature_derivative(self, s) -> np.ndarray:
         """dκ/ds (1/m²): ``r_s × r_sss`` since ``r_ss × r_ss = 0``."""
-        _, scalar = self._u(s)
-        t = np.atleast_2d(self.derivative(s, 1))
-        j = np.atleast_2d(self.derivative(s, 3))
-        k = t[:, 0] * j[:, 1] - t[:, 1] * j[:, 0]
-        return k[0] if scalar else k
+        return self._out(self.differentials(s)["dk"], np.ndim(s) == 0)
 
     def sample(self, ds_m: float) -> np.ndarray:
         """Points at arc-length spacing at most ``ds_m``, both ends included. Shape (N, 2)."""
