@@ -48,7 +48,6 @@ def register(app: typer.Typer) -> None:
         as_json: Annotated[bool, typer.Option("--json", help="Print the full report.")] = False,
     ) -> None:
         """Plan many queries on many maps; report per-map success rate, durations, margins."""
-        from planner.plan import PlanOptions, prepare_map
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
         from rich.table import Table
@@ -57,6 +56,7 @@ def register(app: typer.Typer) -> None:
         from dynamics import Vehicle
         from planner.batch import random_queries, run_batch, scenario_queries
         from planner.maps import LocalisationSettings, MapError, load_scenarios
+        from planner.plan import PlanOptions, prepare_map
 
         console = Console(stderr=True)
         vehicle = Vehicle()
