@@ -13,6 +13,7 @@ centroid (body frame).
 
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import dataclass, replace
 from functools import cached_property
@@ -113,6 +114,11 @@ class Vehicle:
     def circumradius_m(self) -> float:
         """R = L/√3: centroid-to-wheel distance, also the heading-free swept radius (m)."""
         return self.side_m / math.sqrt(3.0)
+
+    @property
+    def payload_offset(self) -> tuple[float, float]:
+        """Alias of ``payload_offset_m`` (DESIGN §5 name): (dx, dy) body frame, m."""
+        return self.payload_offset_m
 
     @property
     def inradius_m(self) -> float:
@@ -256,3 +262,22 @@ class Vehicle:
             wheel_mass_kg=self.wheel_mass_kg * mass_scale,
             body_mass_kg=self.body_mass_kg * mass_scale,
         )
+
+
+_DATACLASS_INIT = Vehicle.__init__
+# DESIGN §5 spells two keywords without their unit suffix; both spellings construct the same value.
+_KEYWORD_ALIASES = {"payload_offset": "payload_offset_m", "f_safe": "f_safe_n"}
+
+
+def _init_with_aliases(self: Vehicle, *args: object, **kwargs: object) -> None:
+    for alias, name in _KEYWORD_ALIASES.items():
+        if alias in kwargs:
+            if name in kwargs:
+                raise TypeError(f"give either {alias}= or {name}=, not both")
+            kwargs[name] = kwargs.pop(alias)
+    _DATACLASS_INIT(self, *args, **kwargs)
+
+
+_init_with_aliases.__doc__ = _DATACLASS_INIT.__doc__
+_init_with_aliases.__signature__ = inspect.signature(_DATACLASS_INIT)
+Vehicle.__init__ = _init_with_aliases  # type: ignore[method-assign]
