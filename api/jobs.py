@@ -247,13 +247,22 @@ class BatchRunner:
         prepared: dict[str, tuple[str, dict[str, Any], bytes | None] | str] = {}
         executor = self._get_executor()
         in_flight: dict[Future, BatchItemRow] = {}
-        pending = list(items)
+        # Items a dead worker took down run first and alone, so a second death names its item
+        # exactly and no innocent item that happened to share the pool with it is failed.
+        pending = sorted(items, key=lambda row: row.id not in lost)
+
+        def window() -> int:
+            isolating = any(row.id in lost for row in in_flight.values()) or (
+                bool(pending) and pending[0].id in lost
+            )
+            return 1 if isolating else self._window
+
         while pending or in_flight:
             if self._is_cancelled(batch_id):
                 for fut in in_flight:
                     fut.cancel()
                 return
-            while pending and len(in_flight) < self._window:
+            while pending and len(in_flight) < window():
                 item = pending.pop(0)
                 if item.map_id not in prepared:
                     prepared[item.map_id] = self._prepared_payload(item.map_id)
@@ -269,12 +278,16 @@ class BatchRunner:
             if not in_flight:
                 continue
             done, _ = wait(list(in_flight), timeout=1.0, return_when=FIRST_COMPLETED)
+            broken: set[int] = set()
             for fut in done:
                 item = in_flight.pop(fut)
                 try:
                     self._record(item, fut, 2 if item.id in lost else 1)
                 except BrokenProcessPool:
-                    raise _WorkerLostError({item.id, *(i.id for i in in_flight.values())}) from None
+                    broken.add(item.id)
+            if broken:
+                # Results that finished before the death are kept; the rest are lost with it.
+                raise _WorkerLostError(broken | {i.id for i in in_flight.values()})
 
     def _record(self, item: BatchItemRow, fut: Future, attempts: int = 1) -> None:
         exc = fut.exception()
