@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from dynamics.model import realized_motion_frames_kernel, wheel_frames_kernel
+from dynamics.model import _finite_array, realized_motion_frames_kernel, wheel_frames_kernel
 from dynamics.vehicle import (
     P_F_MOTOR,
     P_MASS,
@@ -283,8 +283,8 @@ class Plant:
         (vx, vy m/s, q3dot rad/s), and the burden at rest ``rest_length_m`` outside its wheel
         along e_wheel. Shape (N_STATE,).
         """
-        pose_a = _finite("pose", pose, (3,))
-        vel_a = _finite("velocity", velocity, (3,))
+        pose_a = _finite_array("pose", pose, (3,))
+        vel_a = _finite_array("velocity", velocity, (3,))
         state = np.zeros(N_STATE)
         state[S_X : S_Q3 + 1] = pose_a
         state[S_VX : S_W + 1] = vel_a
@@ -310,8 +310,9 @@ class Plant:
 
         ``command``: drive forces along f_A, f_B, f_C (N), Shape (3,).
         """
-        s = _finite("state", state, (N_STATE,))
-        u = _finite("command", command, (3,))
+        # Contiguous, so the compiled kernel sees the one array type it was compiled for.
+        s = np.ascontiguousarray(_finite_array("state", state, (N_STATE,)))
+        u = np.ascontiguousarray(_finite_array("command", command, (3,)))
         dstate = np.empty(N_STATE)
         aux = np.empty(N_AUX)
         plant_derivative_kernel(
@@ -340,7 +341,7 @@ class Plant:
 
         The vehicle stays level and turns about z only, so its rotational energy is ½ Θ33 q̇3².
         """
-        s = _finite("state", state, (N_STATE,))
+        s = _finite_array("state", state, (N_STATE,))
         p = self.vehicle.kernel_params()
         e = 0.5 * p[P_MASS] * (s[S_VX] ** 2 + s[S_VY] ** 2) + 0.5 * p[P_THETA33] * s[S_W] ** 2
         if self.burden is not None:
@@ -356,7 +357,7 @@ class Plant:
         """Total horizontal linear momentum (kg m/s) and angular momentum about the world z axis
         through the origin (kg m²/s) of vehicle and burden. Shape (3,).
         """
-        s = _finite("state", state, (N_STATE,))
+        s = _finite_array("state", state, (N_STATE,))
         p = self.vehicle.kernel_params()
         m = p[P_MASS]
         px = m * s[S_VX]
@@ -368,15 +369,3 @@ class Plant:
             py += mb * s[S_BVY]
             lz += mb * (s[S_BX] * s[S_BVY] - s[S_BY] * s[S_BVX])
         return np.array([px, py, lz])
-
-
-def _finite(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be numeric with shape {shape}, got {value!r}") from exc
-    if arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr}")
-    return arr
