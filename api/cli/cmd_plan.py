@@ -18,10 +18,15 @@ from typing import Annotated, Any
 
 import typer
 
-
-def _fail(message: str, code: int = 2) -> None:
-    typer.echo(f"error: {message.splitlines()[0] if message else 'failed'}", err=True)
-    raise typer.Exit(code)
+from api.cli.options import (
+    CellSizeOption,
+    GoalOption,
+    MapArgument,
+    PlotOption,
+    StartOption,
+    fail,
+    parse_pose,
+)
 
 
 def _cache_dir() -> Path:
@@ -107,19 +112,15 @@ def _summary(result: Any) -> str:
 
 
 def plan_command(
-    map_path: Annotated[
-        Path | None, typer.Argument(metavar="MAP", help="Map file (.json, .geojson, .yaml, .map).")
-    ] = None,
-    start: Annotated[str, typer.Option("--start", help="Start pose X,Y,YAW (m, m, rad).")] = "",
-    goal: Annotated[str, typer.Option("--goal", help="Goal pose X,Y,YAW (m, m, rad).")] = "",
+    map_path: MapArgument = None,
+    start: StartOption = "",
+    goal: GoalOption = "",
     example: Annotated[
         bool, typer.Option("--example", help="Use the bundled example map (and its query).")
     ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the PlanResult JSON.")] = False,
-    plot: Annotated[Path | None, typer.Option("--plot", help="Write a PNG plot here.")] = None,
-    cell_size: Annotated[
-        float | None, typer.Option("--cell-size", help="Metres per cell of a Moving AI map.")
-    ] = None,
+    plot: PlotOption = None,
+    cell_size: CellSizeOption = None,
     k: Annotated[int, typer.Option("--k", help="Number of candidate routes.", min=1, max=50)] = 5,
     controller: Annotated[
         str, typer.Option("--controller", help="Verifying controller: pid, rfpt5, rfpt6.")
@@ -139,7 +140,6 @@ def plan_command(
     ] = False,
 ) -> None:
     """Fastest non-rollover path from START to GOAL, verified by closed-loop simulation."""
-    from api.cli.cmd_routes import parse_pose
     from dynamics import Vehicle
     from planner.maps import MapError, load_example, load_map
     from planner.plan import PlanOptions, PlanTimeoutError, plan_prepared
@@ -159,16 +159,16 @@ def plan_command(
         goal_pose = parse_pose(goal, "--goal") if goal else _example_pose(suggested, "goal")
         result = plan_prepared(prepared, start_pose, goal_pose, options)
     except typer.BadParameter as exc:
-        _fail(str(exc))
+        fail(str(exc))
     except (QueryError, MapError, SkeletonError, PlanTimeoutError, ValueError, OSError) as exc:
-        _fail(str(exc))
+        fail(str(exc))
     if plot is not None:
         from api.plot_plan import plot_plan
 
         try:
             plot_plan(plot, result, prepared)
         except OSError as exc:
-            _fail(f"cannot write plot {str(plot)!r}: {exc.strerror}")
+            fail(f"cannot write plot {str(plot)!r}: {exc.strerror}")
     if as_json:
         typer.echo(json.dumps(result.to_dict()))
     else:

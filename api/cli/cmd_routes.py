@@ -13,34 +13,18 @@ from typing import Annotated, Any
 
 import typer
 
+from api.cli.options import (
+    CellSizeOption,
+    GoalOption,
+    MapArgument,
+    PlotOption,
+    StartOption,
+    fail,
+    parse_pose,
+)
+
 #: Spacing (m) of the spline samples written as ``points``.
 POINT_SPACING_M = 0.1
-
-
-def parse_pose(text: str, option: str):
-    """``X,Y[,YAW]`` (m, m, rad) → ``Pose``; a clear ``typer.BadParameter`` otherwise."""
-    from planner.routes import Pose, QueryError
-
-    parts = [p.strip() for p in text.split(",")]
-    if len(parts) not in (2, 3):
-        raise typer.BadParameter(
-            f"{option} must be X,Y,YAW (metres, metres, radians), got {text!r}"
-        )
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        raise typer.BadParameter(f"{option} must be numbers X,Y,YAW, got {text!r}") from None
-    if not all(math.isfinite(v) for v in values):
-        raise typer.BadParameter(f"{option} must be finite numbers, got {text!r}")
-    try:
-        return Pose(*values)
-    except QueryError as exc:
-        raise typer.BadParameter(f"{option}: {exc}") from None
-
-
-def _fail(message: str, code: int = 2) -> None:
-    typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(code)
 
 
 def _candidate_json(candidate, territory_geometry, margin_m: float) -> dict[str, Any]:
@@ -140,20 +124,16 @@ def _plot(path: Path, territory, graph, candidates: list[dict], start, goal) -> 
 
 
 def routes_command(
-    map_path: Annotated[
-        Path | None, typer.Argument(metavar="MAP", help="Map file (.json, .geojson, .yaml, .map).")
-    ] = None,
-    start: Annotated[str, typer.Option("--start", help="Start pose X,Y,YAW (m, m, rad).")] = "",
-    goal: Annotated[str, typer.Option("--goal", help="Goal pose X,Y,YAW (m, m, rad).")] = "",
+    map_path: MapArgument = None,
+    start: StartOption = "",
+    goal: GoalOption = "",
     example: Annotated[
         bool, typer.Option("--example", help="Use the bundled example map.")
     ] = False,
     k: Annotated[int, typer.Option("--k", help="Number of candidates.", min=1, max=50)] = 5,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON (DESIGN §5).")] = False,
-    plot: Annotated[Path | None, typer.Option("--plot", help="Write a PNG plot here.")] = None,
-    cell_size: Annotated[
-        float | None, typer.Option("--cell-size", help="Metres per cell of a Moving AI map.")
-    ] = None,
+    plot: PlotOption = None,
+    cell_size: CellSizeOption = None,
     margin: Annotated[
         float, typer.Option("--margin", help="Distance (m) splines keep from the E-zone.")
     ] = 0.1,
@@ -175,13 +155,13 @@ def routes_command(
         start_pose = parse_pose(start, "--start")
         goal_pose = parse_pose(goal, "--goal")
     except typer.BadParameter as exc:
-        _fail(str(exc))
+        fail(str(exc))
     vehicle = Vehicle()
     try:
         m = load_example() if example else load_map(map_path, cell_size_m=cell_size)
         terr = make_territory(m, vehicle)
         if terr.geometry.is_empty:
-            _fail("the map has no useful territory for this vehicle (everything is E-zone)")
+            fail("the map has no useful territory for this vehicle (everything is E-zone)")
         graph = weight_graph(build_skeleton(terr.geometry), vehicle)
         candidates = find_candidates(graph, terr, start_pose, goal_pose, vehicle, k=k)
     except NoPath as exc:
@@ -191,15 +171,15 @@ def routes_command(
             typer.echo(f"no path: {exc.reason}", err=True)
         raise typer.Exit(1) from None
     except QueryError as exc:
-        _fail(str(exc))
+        fail(str(exc))
     except (MapError, SkeletonError, ValueError, OSError) as exc:
-        _fail(str(exc))
+        fail(str(exc))
     rows = [_candidate_json(c, terr.geometry, margin) for c in candidates]
     if plot is not None:
         try:
             _plot(plot, terr, graph, rows, start_pose, goal_pose)
         except OSError as exc:
-            _fail(f"cannot write plot {str(plot)!r}: {exc.strerror}")
+            fail(f"cannot write plot {str(plot)!r}: {exc.strerror}")
     if as_json:
         typer.echo(json.dumps({"status": "ok", "candidates": rows}))
         return
