@@ -120,9 +120,12 @@ def run_query(prepared: Any, query: BatchQuery, options: Any) -> dict[str, Any]:
     """Plan one query on a prepared map → the ``PlanResult`` dict.
 
     A query invalid in itself (start/goal outside the territory) is a result of the batch, not a
-    failure of it: it comes back as ``status="invalid_query"`` with the reason.
+    failure of it: it comes back as ``status="invalid_query"`` with the reason. A query that ran
+    out of ``options.time_budget_s`` (counted from this query's start, not the batch's) before
+    any candidate was verified comes back as ``status="timeout"``, so one slow query neither
+    stops the batch nor disappears from it.
     """
-    from planner.plan import plan_prepared
+    from planner.plan import PlanTimeoutError, plan_prepared
 
     try:
         return plan_prepared(prepared, query.start, query.goal, options).to_dict()
@@ -133,6 +136,8 @@ def run_query(prepared: Any, query: BatchQuery, options: Any) -> dict[str, Any]:
             "detail": str(exc),
             "candidates": [],
         }
+    except PlanTimeoutError as exc:
+        return {"status": "timeout", "reason": "time_budget", "detail": str(exc), "candidates": []}
 
 
 def candidate_rejection(candidate: Mapping[str, Any]) -> str | None:

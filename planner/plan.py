@@ -61,7 +61,8 @@ CANDIDATE_POINT_STEP_M = 0.5
 
 
 class PlanTimeoutError(TimeoutError):
-    """The time budget ran out before any candidate could be verified."""
+    """The time budget ran out before any candidate could be verified (in any stage up to and
+    including verification; once one candidate is verified the query answers with it)."""
 
 
 def _scenario_from(obj: Any) -> Scenario:
@@ -104,9 +105,12 @@ class PlanOptions:
         ds_m: arc-length grid of the final profiles (m); ``heading_ds_m`` that of the yaw search.
         sample_dt_s: largest time step of the returned path samples (s); their spacing is also at
             most ``sample_ds_m``.
-        time_budget_s: wall-time budget of the query (s), checked between stages.
+        time_budget_s: wall-time budget of the query (s), counted from the call of
+            ``plan_prepared``; checked between stages and between candidates.
         deadline: a callback returning True when the caller wants the query to stop (checked
-            between stages and between candidates).
+            between stages and between candidates). Past either, candidates already verified
+            are kept (the rest are pruned, "time budget exhausted"); with none verified yet the
+            query raises ``PlanTimeoutError``.
     """
 
     vehicle: Vehicle | None = None
@@ -596,7 +600,12 @@ def plan_prepared(
 
     splines: list[PathSpline | None] = []
     reasons: list[str] = []
-    for cand in candidates:
+    n_cand = len(candidates)
+    for j, cand in enumerate(candidates):
+        if j:
+            # Per candidate: nothing is verified yet, so running out here is a timeout, and
+            # the worker is freed one spline after the deadline instead of k splines after it.
+            clock.check(f"fitting splines ({j} of {n_cand} candidates done)")
         try:
             splines.append(fit_spline(cand.points, geom, options.spline_margin_m, cand.clearance_m))
             reasons.append("")
@@ -613,6 +622,8 @@ def plan_prepared(
     bounds: list[float | None] = []
     clear_min: list[float | None] = []
     for i, spline in enumerate(splines):
+        if i:
+            clock.check(f"computing speed profiles ({i} of {n_cand} candidates done)")
         if spline is None:
             trials.append(Trial(i, None, None, reasons[i]))
             headings.append(None)
@@ -649,17 +660,32 @@ def plan_prepared(
     clock.check("after the speed profiles")
 
     settings = options.verify_settings()
+    stopped: list[bool] = []
+
+    def out_of_time() -> bool:
+        if clock.expired():
+            stopped.append(True)
+            return True
+        return False
+
     best, ranked = branch_and_bound(
         trials,
         settings,
         method=options.tightening,
         exhaustive=options.exhaustive,
-        deadline=clock.expired,
+        deadline=out_of_time,
     )
     clock.stage("verification")
     for cached in cached_paths:
         # The memoised profile problems are large and only the verification reuses them.
         cached.clear()
+    if best is None and stopped:
+        # Candidates left unsimulated might have passed: "no safe speed" would be a guess.
+        simulated = sum(r.verified is not None for r in ranked)
+        raise PlanTimeoutError(
+            f"the time budget ran out verifying candidates ({simulated} of {n_cand} "
+            "simulated, none passed)"
+        )
     rows = tuple(
         _candidate_row(i, candidates[i], splines[i], headings[i], ranked[i], bounds[i], reasons[i])
         for i in range(len(candidates))

@@ -673,7 +673,7 @@ def branch_and_bound(
                 None,
             )
             continue
-        if deadline is not None and deadline() and best_k is not None:
+        if deadline is not None and deadline():
             for k2 in order[pos:]:
                 out.setdefault(k2, Ranked(trials[k2].key, "pruned", "time budget exhausted", None))
             break
