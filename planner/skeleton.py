@@ -27,6 +27,8 @@ import numpy as np
 import shapely
 from scipy.spatial import Voronoi
 
+from planner.clearance import boundary_index, exact_boundary_distance
+
 Geometry = shapely.Polygon | shapely.MultiPolygon
 
 #: Boundary samples are never more than this many (the spacing grows instead), so a huge map
@@ -332,19 +334,24 @@ def build_skeleton(
     vids, local = np.unique(rv, return_inverse=True)
     local = local.reshape(-1, 2)
     vx = vor.vertices[vids]
-    tree = boundary_tree(geom)
-    clearance = boundary_distance(geom, vx, tree)
+    # the boundary samples lie on the segments, so they bound every clearance from above
+    index = boundary_index(boundary_tree(geom), points)
     chains = _collapse_tiny(_chains(len(vids), local), vx, 0.5 * spacing)
+    # only chain ends (the future nodes) need a clearance; the rest of the Voronoi vertices
+    # get theirs on the densified polylines below
+    ends = np.unique([v for c in chains for v in (c[0], c[-1])])
+    clearance = np.full(len(vx), np.nan)
+    clearance[ends] = exact_boundary_distance(index, vx[ends])
     chains, isolated = _prune_and_merge(chains, vx, clearance, spur_length_ratio)
     # where the passage is narrower than the sampling, Voronoi vertices alternate across the
     # axis by ±spacing²/(16·clearance); the midpoints of consecutive ridges lie on it
     polylines = _unzigzag([vx[c] for c in chains], geom)
     # a single Voronoi ridge can be long (the bisector of two facing corners) and its clearance
     # is smallest inside it, not at its ends: densify so the bottleneck is sampled
-    dense = [_densify(xy, spacing) for xy in polylines]
+    dense = _densify_all(polylines, spacing)
     flat = np.concatenate(dense) if dense else np.zeros((0, 2))
     dense_clear = np.split(
-        boundary_distance(geom, flat, tree), np.cumsum([len(d) for d in dense])[:-1]
+        exact_boundary_distance(index, flat), np.cumsum([len(d) for d in dense])[:-1]
     )
     _assemble(graph, chains, dense, dense_clear, isolated, vx, clearance)
     return graph
@@ -392,6 +399,39 @@ def _densify(xy: np.ndarray, step_m: float) -> np.ndarray:
     i = np.repeat(np.arange(len(seg)), n)
     out = xy[i] + t[:, None] * (xy[i + 1] - xy[i])
     return np.vstack([out, xy[-1:]])
+
+
+def _densify_all(polylines: list[np.ndarray], step_m: float) -> list[np.ndarray]:
+    """:func:`_densify` of every polyline, in one vectorised pass. Shapes (K_i, 2) -> (M_i, 2)."""
+    if not polylines:
+        return []
+    sizes = np.array([len(xy) for xy in polylines])
+    xy = np.concatenate(polylines)
+    # segment j joins xy[j] and xy[j + 1]; the pairs straddling two polylines are dropped
+    last = np.cumsum(sizes) - 1
+    real = np.ones(len(xy) - 1, dtype=bool)
+    real[last[:-1]] = False
+    start = np.flatnonzero(real)
+    seg = np.hypot(*(xy[start + 1] - xy[start]).T)
+    n = np.maximum(np.ceil(seg / step_m).astype(int), 1)
+    # fraction j/k of the way along a segment cut in k pieces, j = 0..k-1
+    first = np.cumsum(n) - n
+    t = (np.arange(int(n.sum())) - np.repeat(first, n)) / np.repeat(n, n)
+    i = np.repeat(start, n)
+    pts = xy[i] + t[:, None] * (xy[i + 1] - xy[i])
+    # each polyline: its pieces' points, then its own last vertex
+    segs_per = sizes - 1
+    cum = np.r_[0, np.cumsum(n)]
+    seg_bounds = np.r_[0, np.cumsum(segs_per)]
+    pts_per = cum[seg_bounds[1:]] - cum[seg_bounds[:-1]]
+    out, p0 = [], 0
+    for xy_i, k, m in zip(polylines, segs_per.tolist(), pts_per.tolist(), strict=True):
+        if k == 0:
+            out.append(xy_i)
+            continue
+        out.append(np.vstack([pts[p0 : p0 + m], xy_i[-1:]]))
+        p0 += m
+    return out
 
 
 def _assemble(

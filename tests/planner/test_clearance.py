@@ -1,0 +1,89 @@
+"""planner.clearance: exact boundary distance against GEOS and closed forms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from planner.clearance import boundary_index, exact_boundary_distance
+from planner.skeleton import boundary_distance, boundary_tree
+
+
+def _index(geom: shapely.Geometry, spacing_m: float):
+    rings = shapely.segmentize(shapely.get_rings(shapely.get_parts(geom)), spacing_m)
+    return boundary_index(boundary_tree(geom), shapely.get_coordinates(rings))
+
+
+def test_rectangle_distance_is_the_nearest_side():
+    # closed form inside an L × W rectangle: min(x, y, L − x, W − y)
+    length, width = 7.0, 3.0
+    geom = shapely.box(0.0, 0.0, length, width)
+    rng = np.random.default_rng(3)
+    pts = rng.uniform((0.0, 0.0), (length, width), size=(500, 2))
+    expect = np.min([pts[:, 0], pts[:, 1], length - pts[:, 0], width - pts[:, 1]], axis=0)
+    got = exact_boundary_distance(_index(geom, 0.2), pts)
+    np.testing.assert_allclose(got, expect, rtol=0.0, atol=1e-12)
+
+
+def test_points_outside_and_on_the_boundary():
+    geom = shapely.box(0.0, 0.0, 4.0, 4.0)
+    pts = np.array([[2.0, 0.0], [4.0, 4.0], [7.0, 8.0], [-3.0, 2.0]])
+    got = exact_boundary_distance(_index(geom, 0.5), pts)
+    np.testing.assert_allclose(got, [0.0, 0.0, 5.0, 3.0], rtol=0.0, atol=1e-12)
+
+
+def test_samples_off_the_boundary_fall_back_to_geos():
+    # a "sample" that is not on the boundary cannot bound the distance; the point it leaves
+    # without a candidate segment is answered by GEOS itself
+    geom = shapely.box(0.0, 0.0, 1.0, 1.0)
+    index = boundary_index(boundary_tree(geom), np.array([[50.0, 1e-3]]))
+    got = exact_boundary_distance(index, np.array([[50.0, 0.0]]))
+    np.testing.assert_allclose(got, [49.0], rtol=0.0, atol=1e-12)
+
+
+def test_bad_input_is_refused():
+    geom = shapely.box(0.0, 0.0, 1.0, 1.0)
+    index = _index(geom, 0.5)
+    with pytest.raises(ValueError, match="finite"):
+        exact_boundary_distance(index, np.array([[np.nan, 0.5]]))
+    with pytest.raises(ValueError, match="at least one"):
+        boundary_index(boundary_tree(geom), np.zeros((0, 2)))
+    assert exact_boundary_distance(index, np.zeros((0, 2))).shape == (0,)
+
+
+@st.composite
+def _polygon_with_holes(draw):
+    n = draw(st.integers(3, 9))
+    angles = np.sort(draw(st.lists(st.floats(0.0, 6.28), min_size=n, max_size=n, unique=True)))
+    radii = np.array(draw(st.lists(st.floats(2.0, 10.0), min_size=n, max_size=n)))
+    outer = shapely.Polygon(np.column_stack([radii * np.cos(angles), radii * np.sin(angles)]))
+    geom = shapely.make_valid(outer).buffer(0)
+    holes = draw(
+        st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(0.1, 1.0)), max_size=3)
+    )
+    for x, y, r in holes:
+        geom = geom.difference(shapely.Point(x, y).buffer(r, quad_segs=3))
+    return geom
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    geom=_polygon_with_holes(),
+    spacing=st.floats(0.05, 3.0),
+    seed=st.integers(0, 2**16),
+)
+def test_equals_geos_nearest_bit_for_bit(geom, spacing, seed):
+    if geom.is_empty or geom.area < 1e-3:
+        return
+    rng = np.random.default_rng(seed)
+    minx, miny, maxx, maxy = geom.bounds
+    pts = rng.uniform((minx - 2, miny - 2), (maxx + 2, maxy + 2), size=(200, 2))
+    got = exact_boundary_distance(_index(geom, spacing), pts)
+    # same answer as GEOS's indexed query (what the skeleton used before), exactly ...
+    np.testing.assert_array_equal(got, boundary_distance(geom, pts))
+    # ... and as the unindexed distance to the boundary
+    ref = shapely.distance(shapely.boundary(geom), shapely.points(pts))
+    np.testing.assert_allclose(got, ref, rtol=0.0, atol=1e-9)
