@@ -21,7 +21,6 @@ from scipy.ndimage import gaussian_filter1d
 
 from dynamics.limits import (
     max_acceleration_any_direction,
-    max_speed_on_curvature,
     max_translation_speed,
 )
 from dynamics.vehicle import Vehicle
@@ -184,8 +183,10 @@ def weight_graph(graph: nx.Graph, vehicle: Vehicle) -> nx.Graph:
         smoothing = float(np.clip(np.mean(d["clearance_m"]), CURVATURE_STEP_M, 2.0))
         pieces.append(polyline_curvature(d["polyline"], smoothing))
     if edges:
+        # the law of dynamics.limits.max_speed_on_curvature with the a_max found above: that
+        # function would repeat the worst-direction search, half of this function's time
         speeds = np.split(
-            max_speed_on_curvature(vehicle, np.concatenate([k for _, k in pieces])),
+            speed_on_curvature_mps(vehicle, np.concatenate([k for _, k in pieces]), a_max),
             np.cumsum([len(k) for _, k in pieces])[:-1],
         )
     else:
