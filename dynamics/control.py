@@ -46,7 +46,12 @@ import numpy as np
 from numba import njit
 
 from dynamics.limits import force_limits
-from dynamics.model import inverse_dynamics_batch, inverse_dynamics_kernel
+from dynamics.model import (
+    inverse_dynamics_batch,
+    inverse_dynamics_tuple,
+    store_frames,
+    wheel_frames_tuple,
+)
 from dynamics.vehicle import Vehicle
 
 ControllerKind = Literal["feedforward", "pid", "rfpt5", "rfpt6"]
@@ -339,48 +344,150 @@ def new_controller_state() -> np.ndarray:
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def control_tuple(cp):
+    """``ControllerSpec.kernel_params()`` as a tuple, same ``C_*`` layout (see
+    ``dynamics.model.vehicle_tuple`` for why the hot loop passes parameters by value)."""
+    return (
+        cp[0], cp[1], cp[2], cp[3], cp[4], cp[5], cp[6], cp[7],
+        cp[8], cp[9], cp[10], cp[11], cp[12], cp[13], cp[14],
+    )  # fmt: skip
+
+
+if N_CONTROL_PARAMS != 15:  # control_tuple spells the layout out entry by entry
+    raise ImportError(f"control_tuple expects 15 controller parameters, not {N_CONTROL_PARAMS}")
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def _sigma(z):
     return z / (1.0 + abs(z))
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _rfpt6_block(r_def, r_des, r_obs, lo, hi, k, b, a, eps):
-    """Variant (6) on the block r_def[lo:hi] in place."""
-    norm2 = 0.0
-    for j in range(lo, hi):
-        h = r_obs[j] - r_des[j]
-        norm2 += h * h
-    norm = math.sqrt(norm2)
+def _rfpt6_pair(r0, r1, d0, d1, o0, o1, k, b, a, eps):
+    """Variant (6) on the position block: r_def (r0, r1), r_des (d0, d1), r_obs (o0, o1)."""
+    h0 = o0 - d0
+    h1 = o1 - d1
+    norm = math.sqrt((0.0 + h0 * h0) + h1 * h1)
     if norm < eps or norm == 0.0:
-        return
+        return r0, r1
     bt = b * _sigma(a * norm)
-    for j in range(lo, hi):
-        h = r_obs[j] - r_des[j]
-        r_def[j] = (1.0 + bt) * r_def[j] + bt * k * h / norm
+    return (1.0 + bt) * r0 + bt * k * h0 / norm, (1.0 + bt) * r1 + bt * k * h1 / norm
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _previous_deviation(memory, out, lo, hi):
-    """‖r_def,n−1 − r_des,n−1‖ on a block: r_def from the memory, r_des from the last outputs."""
-    norm2 = 0.0
-    for j in range(lo, hi):
-        d = memory[M_RDEF + j] - out[O_RDES + j]
-        norm2 += d * d
-    return math.sqrt(norm2)
+def _rfpt6_single(r, d, o, k, b, a, eps):
+    """Variant (6) on the orientation block (a 1-vector, so ‖h‖ = |h|)."""
+    h = o - d
+    norm = math.sqrt(0.0 + h * h)
+    if norm < eps or norm == 0.0:
+        return r
+    bt = b * _sigma(a * norm)
+    return (1.0 + bt) * r + bt * k * h / norm
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _limit_deviation(r_def, r_des, lo, hi, radius):
-    """Scale the block r_def[lo:hi] − r_des[lo:hi] in place to length ``radius`` if longer."""
-    norm2 = 0.0
-    for j in range(lo, hi):
-        d = r_def[j] - r_des[j]
-        norm2 += d * d
-    norm = math.sqrt(norm2)
+def _limit_pair(r0, r1, d0, d1, radius):
+    """Scale (r0, r1) − (d0, d1) to length ``radius`` if longer."""
+    e0 = r0 - d0
+    e1 = r1 - d1
+    norm = math.sqrt((0.0 + e0 * e0) + e1 * e1)
     if norm > radius:
         scale = radius / norm
-        for j in range(lo, hi):
-            r_def[j] = r_des[j] + scale * (r_def[j] - r_des[j])
+        return d0 + scale * (r0 - d0), d1 + scale * (r1 - d1)
+    return r0, r1
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _limit_single(r, d, radius):
+    """Scale r − d to length ``radius`` if longer."""
+    e = r - d
+    norm = math.sqrt(0.0 + e * e)
+    if norm > radius:
+        return d + radius / norm * (r - d)
+    return r
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def controller_step_tuple(
+    cp, mp, memory, dt, pose, twist, ref_pose, ref_vel, ref_acc, r_obs, prev_rdes, saturated
+):
+    """``controller_step_kernel`` by value: ``(forces, r_des, r_def, memory)``.
+
+    Args:
+        cp, mp: controller and model parameters (arrays, or ``control_tuple`` and
+            ``model.vehicle_tuple`` in hot loops).
+        memory: the controller memory on entry, Shape (N_CONTROL_STATE,), array or tuple.
+        dt: control period (s).
+        pose, twist, ref_pose, ref_vel, ref_acc, r_obs: as ``controller_step_kernel``, 3 each.
+        prev_rdes: r_des of the previous cycle (read only when ``saturated``), 3 entries.
+        saturated: see ``controller_step_kernel``.
+
+    Returns:
+        forces (F_f,A..C, F_z,A..C by eq. (1) of the model at r_def, N), r_des, r_def (3 each) and
+        the new memory (tuple of N_CONTROL_STATE).
+    """
+    kind = int(cp[C_KIND])
+    i0 = memory[M_INTEGRAL]
+    i1 = memory[M_INTEGRAL + 1]
+    i2 = memory[M_INTEGRAL + 2]
+    if kind == 0:
+        d0, d1, d2 = ref_acc[0], ref_acc[1], ref_acc[2]
+    else:
+        e0 = ref_pose[0] - pose[0]
+        e1 = ref_pose[1] - pose[1]
+        e2 = ref_pose[2] - pose[2]
+        # Conditional integration: the lag of a clipped command is not integrated.
+        if not saturated:
+            i0 += e0 * dt
+            i1 += e1 * dt
+            i2 += e2 * dt
+        kp, kd, ki = cp[C_P], cp[C_D], cp[C_I]
+        d0 = ref_acc[0] + kp * e0 + kd * (ref_vel[0] - twist[0]) + ki * i0
+        d1 = ref_acc[1] + kp * e1 + kd * (ref_vel[1] - twist[1]) + ki * i1
+        d2 = ref_acc[2] + kp * e2 + kd * (ref_vel[2] - twist[2]) + ki * i2
+    started = memory[M_STARTED] != 0.0
+    p0 = memory[M_RDEF]
+    p1 = memory[M_RDEF + 1]
+    p2 = memory[M_RDEF + 2]
+    if kind <= 1 or not started:
+        r0, r1, r2 = d0, d1, d2
+    elif kind == 2:
+        # Variant (5), per component.
+        k, b, a = cp[C_K_POS], cp[C_B_POS], cp[C_A_POS]
+        r0 = (p0 + k) * (1.0 + b * math.tanh(a * (r_obs[0] - d0))) - k
+        r1 = (p1 + k) * (1.0 + b * math.tanh(a * (r_obs[1] - d1))) - k
+        k, b, a = cp[C_K_ROT], cp[C_B_ROT], cp[C_A_ROT]
+        r2 = (p2 + k) * (1.0 + b * math.tanh(a * (r_obs[2] - d2))) - k
+    else:
+        # Variant (6), per block: position (x, y) and orientation.
+        r0, r1 = _rfpt6_pair(
+            p0,
+            p1,
+            d0,
+            d1,
+            r_obs[0],
+            r_obs[1],
+            cp[C_K_POS],
+            cp[C_B_POS],
+            cp[C_A_POS],
+            cp[C_EPS_POS],
+        )
+        r2 = _rfpt6_single(p2, d2, r_obs[2], cp[C_K_ROT], cp[C_B_ROT], cp[C_A_ROT], cp[C_EPS_ROT])
+    if kind >= 2 and started:
+        if saturated:
+            # The response was clipped: the deformation r_def − r_des may shrink, not grow. Its
+            # previous size is measured against the previous r_des, not the current one, or a
+            # moving r_des would ratchet it outward.
+            q0 = p0 - prev_rdes[0]
+            q1 = p1 - prev_rdes[1]
+            q2 = p2 - prev_rdes[2]
+            r0, r1 = _limit_pair(r0, r1, d0, d1, math.sqrt((0.0 + q0 * q0) + q1 * q1))
+            r2 = _limit_single(r2, d2, math.sqrt(0.0 + q2 * q2))
+        r0, r1 = _limit_pair(r0, r1, d0, d1, cp[C_BOUND_POS])
+        r2 = _limit_single(r2, d2, cp[C_BOUND_ROT])
+    # Eq. (1) of the approximate model at the deformed acceleration.
+    forces = inverse_dynamics_tuple(mp, wheel_frames_tuple(mp, pose[2]), twist[2], r0, r1, r2, 1.0)
+    return forces, (d0, d1, d2), (r0, r1, r2), (i0, i1, i2, r0, r1, r2, 1.0)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -412,9 +519,9 @@ def controller_step_kernel(
         pose, twist: observed (x, y, q3) and (vx, vy, q3dot), Shape (3,) each.
         ref_pose, ref_vel, ref_acc: nominal pose, twist, acceleration of this cycle, Shape (3,).
         r_obs: acceleration observed over the previous cycle, Shape (3,).
-        frames: scratch, Shape (3, 6). r_des, r_def: scratch, Shape (3,) each; forces: scratch,
-            Shape (6,). (Separate arrays, not slices: slices in the hot loop cost atomic
-            reference counting.)
+        frames: written with the model's wheel frames at pose[2], Shape (3, 6). r_des, r_def:
+            written, Shape (3,) each; forces: written with eq. (1) of the model at r_def,
+            Shape (6,).
         out: written with drive command, r_des, r_def (layout ``O_*``), Shape (N_CONTROL_OUT,).
             When ``saturated``, on entry it must hold the previous call's outputs (the simulation
             loop reuses one array): the held deformation is measured against that r_des.
@@ -422,60 +529,28 @@ def controller_step_kernel(
             (``ControllerSpec.saturation_hold_s``); turns on conditional integration (module
             docstring). Without it (default) only the deformation box acts.
     """
-    kind = int(cp[C_KIND])
-    for j in range(3):
-        if kind == 0:
-            r_des[j] = ref_acc[j]
-        else:
-            e = ref_pose[j] - pose[j]
-            # Conditional integration: the lag of a clipped command is not integrated.
-            if not saturated:
-                memory[M_INTEGRAL + j] += e * dt
-            r_des[j] = (
-                ref_acc[j]
-                + cp[C_P] * e
-                + cp[C_D] * (ref_vel[j] - twist[j])
-                + cp[C_I] * memory[M_INTEGRAL + j]
-            )
-    if kind <= 1 or memory[M_STARTED] == 0.0:
-        for j in range(3):
-            r_def[j] = r_des[j]
-    elif kind == 2:
-        # Variant (5), per component.
-        for j in range(3):
-            if j < 2:
-                k, b, a = cp[C_K_POS], cp[C_B_POS], cp[C_A_POS]
-            else:
-                k, b, a = cp[C_K_ROT], cp[C_B_ROT], cp[C_A_ROT]
-            prev = memory[M_RDEF + j]
-            r_def[j] = (prev + k) * (1.0 + b * math.tanh(a * (r_obs[j] - r_des[j]))) - k
-    else:
-        # Variant (6), per block: position (x, y) and orientation.
-        for j in range(3):
-            r_def[j] = memory[M_RDEF + j]
-        _rfpt6_block(
-            r_def, r_des, r_obs, 0, 2, cp[C_K_POS], cp[C_B_POS], cp[C_A_POS], cp[C_EPS_POS]
-        )
-        _rfpt6_block(
-            r_def, r_des, r_obs, 2, 3, cp[C_K_ROT], cp[C_B_ROT], cp[C_A_ROT], cp[C_EPS_ROT]
-        )
-    if kind >= 2 and memory[M_STARTED] != 0.0:
-        if saturated:
-            # The response was clipped: the deformation r_def − r_des may shrink, not grow. Its
-            # previous size is measured against the previous r_des (still in ``out``), not the
-            # current one, or a moving r_des would ratchet it outward.
-            _limit_deviation(r_def, r_des, 0, 2, _previous_deviation(memory, out, 0, 2))
-            _limit_deviation(r_def, r_des, 2, 3, _previous_deviation(memory, out, 2, 3))
-        _limit_deviation(r_def, r_des, 0, 2, cp[C_BOUND_POS])
-        _limit_deviation(r_def, r_des, 2, 3, cp[C_BOUND_ROT])
-    memory[M_STARTED] = 1.0
-    for j in range(3):
-        memory[M_RDEF + j] = r_def[j]
-    # Eq. (1) of the approximate model at the deformed acceleration.
-    inverse_dynamics_kernel(
-        mp, pose[2], twist[2], r_def[0], r_def[1], r_def[2], 1.0, frames, forces
+    f, d, r, mem = controller_step_tuple(
+        cp,
+        mp,
+        memory,
+        dt,
+        pose,
+        twist,
+        ref_pose,
+        ref_vel,
+        ref_acc,
+        r_obs,
+        (out[O_RDES], out[O_RDES + 1], out[O_RDES + 2]),
+        saturated,
     )
+    store_frames(wheel_frames_tuple(mp, pose[2]), frames)
+    for j in range(N_CONTROL_STATE):
+        memory[j] = mem[j]
+    for j in range(6):
+        forces[j] = f[j]
     for j in range(3):
-        out[O_DRIVE + j] = forces[j]
-        out[O_RDES + j] = r_des[j]
-        out[O_RDEF + j] = r_def[j]
+        r_des[j] = d[j]
+        r_def[j] = r[j]
+        out[O_DRIVE + j] = f[j]
+        out[O_RDES + j] = d[j]
+        out[O_RDEF + j] = r[j]

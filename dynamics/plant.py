@@ -26,7 +26,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from dynamics.model import _finite_array, realized_motion_frames_kernel, wheel_frames_kernel
+from dynamics.model import (
+    F_CA,
+    F_SA,
+    _finite_array,
+    realized_motion_tuple,
+    store_frames,
+    wheel_frames_tuple,
+)
 from dynamics.vehicle import (
     P_F_MOTOR,
     P_MASS,
@@ -119,6 +126,12 @@ WHEEL_SIN = np.array([math.sin(a) for a in WHEEL_ANGLES_RAD])
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def burden_tuple(bp):
+    """``Burden.kernel_params()`` as a tuple, same ``B_*`` layout (see ``model.vehicle_tuple``)."""
+    return (bp[0], bp[1], bp[2], bp[3], bp[4], bp[5])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def _contact_point(p, c, s, wheel, x, y):
     """World position (m) of a wheel's contact point for S at (x, y), c, s = cos, sin of yaw."""
     bx = p[P_WHEEL_X + wheel]
@@ -131,7 +144,7 @@ def spring_force_kernel(p, bp, state, c, s):
     """Spring force on the burden (world fx, fy in N) and its signed magnitude (N, + = tension).
 
     ``c, s``: cos and sin of the yaw. The vehicle feels the opposite force at the wheel's contact
-    point.
+    point. ``p``, ``bp``, ``state`` may be arrays or tuples of the same layout.
     """
     if bp[B_ENABLED] == 0.0:
         return 0.0, 0.0, 0.0
@@ -150,6 +163,118 @@ def spring_force_kernel(p, bp, state, c, s):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def _clip(u, bound):
+    return bound if u > bound else (-bound if u < -bound else u)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def plant_derivative_tuple(p, bp, state, u0, u1, u2):
+    """``plant_derivative_kernel`` by value: ``(state_dot, aux, frames)``.
+
+    Args:
+        p, bp: vehicle and burden kernel parameters (arrays, or ``model.vehicle_tuple`` and
+            ``burden_tuple`` in hot loops).
+        state: Shape (N_STATE,), array or tuple, layout ``S_*``.
+        u0, u1, u2: commanded drive forces along f_A, f_B, f_C (N).
+
+    Returns:
+        d(state)/dt (tuple of N_STATE), the auxiliary outputs (tuple of N_AUX, layout ``A_*``) and
+        the wheel frames at the state's yaw (``model.wheel_frames_tuple``).
+    """
+    q3 = state[S_Q3]
+    q3dot = state[S_W]
+    fmax = p[P_F_MOTOR]
+    fr0 = _clip(u0, fmax)
+    fr1 = _clip(u1, fmax)
+    fr2 = _clip(u2, fmax)
+    # The spring acts at the burden's wheel: split it along that wheel's e and f.
+    frames = wheel_frames_tuple(p, q3)
+    sfx, sfy, tension = spring_force_kernel(p, bp, state, frames[F_CA], frames[F_SA])
+    w = int(bp[B_WHEEL])
+    ca = frames[4 * w + F_CA]
+    sa = frames[4 * w + F_SA]
+    # The vehicle feels the reaction of the force on the burden.
+    ext_e = -(sfx * ca + sfy * sa)
+    ext_f = -(-sfx * sa + sfy * ca)
+    ae0 = ext_e if w == 0 else 0.0
+    ae1 = ext_e if w == 1 else 0.0
+    ae2 = ext_e if w == 2 else 0.0
+    mu = p[P_MU]
+    traction_limited = math.isfinite(mu)
+    slip0 = 0.0
+    slip1 = 0.0
+    slip2 = 0.0
+    # Without a traction limit one pass; with it, the fixed point of
+    # F = clip(u, ±μ max(F_z(F), 0)) (see the module docstring). One call site of eq. (2), so the
+    # inlined kernel stays small.
+    acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    for _ in range(_SLIP_MAX_ITER):
+        acc = realized_motion_tuple(
+            p,
+            frames,
+            q3dot,
+            fr0 + ext_f if w == 0 else fr0,
+            fr1 + ext_f if w == 1 else fr1,
+            fr2 + ext_f if w == 2 else fr2,
+            ae0,
+            ae1,
+            ae2,
+        )
+        if not traction_limited:
+            break
+        cap = mu * acc[3]
+        if cap < 0.0:
+            cap = 0.0
+        u = _clip(u0, fmax)
+        f_new = _clip(u, cap)
+        slip0 = 1.0 if abs(u) > cap else 0.0
+        change = max(0.0, abs(f_new - fr0))
+        fr0 = f_new
+        cap = mu * acc[4]
+        if cap < 0.0:
+            cap = 0.0
+        u = _clip(u1, fmax)
+        f_new = _clip(u, cap)
+        slip1 = 1.0 if abs(u) > cap else 0.0
+        change = max(change, abs(f_new - fr1))
+        fr1 = f_new
+        cap = mu * acc[5]
+        if cap < 0.0:
+            cap = 0.0
+        u = _clip(u2, fmax)
+        f_new = _clip(u, cap)
+        slip2 = 1.0 if abs(u) > cap else 0.0
+        change = max(change, abs(f_new - fr2))
+        fr2 = f_new
+        if change <= _SLIP_TOL_N:
+            break
+    if bp[B_ENABLED] != 0.0:
+        mb = bp[B_MASS]
+        burden_dot = (
+            state[S_BVX],
+            state[S_BVY],
+            (sfx - bp[B_DRAG] * state[S_BVX]) / mb,
+            (sfy - bp[B_DRAG] * state[S_BVY]) / mb,
+        )
+    else:
+        burden_dot = (0.0, 0.0, 0.0, 0.0)
+    dstate = (
+        state[S_VX],
+        state[S_VY],
+        q3dot,
+        acc[0],
+        acc[1],
+        acc[2],
+        burden_dot[0],
+        burden_dot[1],
+        burden_dot[2],
+        burden_dot[3],
+    )
+    aux = (acc[3], acc[4], acc[5], fr0, fr1, fr2, slip0, slip1, slip2, tension)
+    return dstate, aux, frames
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def plant_derivative_kernel(
     p, bp, state, command, frames, along_e, drive, friction, out, dstate, aux
 ):
@@ -161,76 +286,19 @@ def plant_derivative_kernel(
         state: Shape (N_STATE,), layout ``S_*``.
         command: commanded drive forces along f_A, f_B, f_C (N), Shape (3,); clipped to the motor
             limit here, then saturated by traction.
-        frames: scratch, Shape (3, 6). along_e, drive, friction: scratch, Shape (3,) each;
-            out: scratch, Shape (6,). (Separate arrays, not slices of one: slicing inside a
-            kernel called four times per step costs reference counting on every call.)
+        frames: written with the wheel frames at the state's yaw (``wheel_frames_kernel``
+            layout), Shape (3, 6). along_e, drive, friction: scratch, Shape (3,) each; out:
+            scratch, Shape (6,) (kept for the signature; ``plant_derivative_tuple`` needs none).
         dstate: written with d(state)/dt, Shape (N_STATE,).
         aux: written with the vertical forces, exerted drive, slip flags and spring force, layout
             ``A_*``, Shape (N_AUX,).
     """
-    q3 = state[S_Q3]
-    q3dot = state[S_W]
-    fmax = p[P_F_MOTOR]
-    for i in range(3):
-        u = command[i]
-        friction[i] = fmax if u > fmax else (-fmax if u < -fmax else u)
-        along_e[i] = 0.0
-    # The spring acts at the burden's wheel: split it along that wheel's e and f.
-    wheel_frames_kernel(p, q3, frames)
-    sfx, sfy, tension = spring_force_kernel(p, bp, state, frames[0, 0], frames[0, 1])
-    w = int(bp[B_WHEEL])
-    ca = frames[w, 0]
-    sa = frames[w, 1]
-    # The vehicle feels the reaction of the force on the burden.
-    ext_e = -(sfx * ca + sfy * sa)
-    ext_f = -(-sfx * sa + sfy * ca)
-    along_e[w] = ext_e
-    mu = p[P_MU]
-    traction_limited = math.isfinite(mu)
-    for i in range(3):
-        aux[A_SLIP + i] = 0.0
-    # Without a traction limit one pass; with it, the fixed point of
-    # F = clip(u, ±μ max(F_z(F), 0)) (see the module docstring). One call site of eq. (2), so the
-    # inlined kernel stays small.
-    for _ in range(_SLIP_MAX_ITER):
-        for i in range(3):
-            drive[i] = friction[i]
-        drive[w] += ext_f
-        realized_motion_frames_kernel(p, q3dot, drive, along_e, frames, out)
-        if not traction_limited:
-            break
-        change = 0.0
-        for i in range(3):
-            cap = mu * out[3 + i]
-            if cap < 0.0:
-                cap = 0.0
-            u = command[i]
-            u = fmax if u > fmax else (-fmax if u < -fmax else u)
-            f_new = cap if u > cap else (-cap if u < -cap else u)
-            aux[A_SLIP + i] = 1.0 if abs(u) > cap else 0.0
-            change = max(change, abs(f_new - friction[i]))
-            friction[i] = f_new
-        if change <= _SLIP_TOL_N:
-            break
-    dstate[S_X] = state[S_VX]
-    dstate[S_Y] = state[S_VY]
-    dstate[S_Q3] = q3dot
-    dstate[S_VX] = out[0]
-    dstate[S_VY] = out[1]
-    dstate[S_W] = out[2]
-    if bp[B_ENABLED] != 0.0:
-        mb = bp[B_MASS]
-        dstate[S_BX] = state[S_BVX]
-        dstate[S_BY] = state[S_BVY]
-        dstate[S_BVX] = (sfx - bp[B_DRAG] * state[S_BVX]) / mb
-        dstate[S_BVY] = (sfy - bp[B_DRAG] * state[S_BVY]) / mb
-    else:
-        for k in range(S_BX, N_STATE):
-            dstate[k] = 0.0
-    for i in range(3):
-        aux[A_VERTICAL + i] = out[3 + i]
-        aux[A_DRIVE + i] = friction[i]
-    aux[A_SPRING] = tension
+    ds, ax, fr = plant_derivative_tuple(p, bp, state, command[0], command[1], command[2])
+    store_frames(fr, frames)
+    for j in range(N_STATE):
+        dstate[j] = ds[j]
+    for j in range(N_AUX):
+        aux[j] = ax[j]
 
 
 @dataclass(frozen=True)

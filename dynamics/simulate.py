@@ -26,14 +26,11 @@ from numba import njit, prange
 
 from dynamics.control import (
     C_SAT_HOLD,
-    N_CONTROL_OUT,
-    N_CONTROL_STATE,
-    O_DRIVE,
-    O_RDEF,
-    O_RDES,
     ControllerSpec,
-    controller_step_kernel,
+    control_tuple,
+    controller_step_tuple,
 )
+from dynamics.model import F_CA, F_SA, F_X, F_Y, store_frames, vehicle_tuple
 from dynamics.plant import (
     A_DRIVE,
     A_SLIP,
@@ -48,11 +45,13 @@ from dynamics.plant import (
     S_BY,
     S_Q3,
     S_VX,
+    S_VY,
     S_W,
     S_X,
     S_Y,
     Plant,
-    plant_derivative_kernel,
+    burden_tuple,
+    plant_derivative_tuple,
 )
 from dynamics.reference import Reference
 from dynamics.vehicle import P_F_MOTOR, P_F_SAFE, P_MU, P_WHEEL_X, P_WHEEL_Y
@@ -107,6 +106,47 @@ N_META = 4
 
 
 @njit(cache=True, inline="always", error_model="numpy")
+def _axpy(x, h, y):
+    """x + h y entrywise, N_STATE-tuples."""
+    return (
+        x[0] + h * y[0], x[1] + h * y[1], x[2] + h * y[2], x[3] + h * y[3], x[4] + h * y[4],
+        x[5] + h * y[5], x[6] + h * y[6], x[7] + h * y[7], x[8] + h * y[8], x[9] + h * y[9],
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def rk4_step_tuple(p, bp, state, u0, u1, u2, dt):
+    """``rk4_step_kernel`` by value: ``(new_state, aux, frames)``.
+
+    Args:
+        p, bp: vehicle and burden kernel parameters (``model.vehicle_tuple``,
+            ``plant.burden_tuple``, or the arrays).
+        state: N_STATE-tuple; u0, u1, u2: the held drive commands (N); dt: step (s).
+
+    Returns:
+        The state after dt (N_STATE-tuple), the auxiliary outputs (``A_*``, N_AUX-tuple) and the
+        wheel frames (``model.wheel_frames_tuple``) of the first stage, at ``state``.
+    """
+    tmp = state
+    # k0 + 2 k1 + 2 k2 + k3, summed in that order as stages finish.
+    k_sum = state
+    aux = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    frames = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    # The four stages through one call site: the derivative is inlined once, not four times.
+    for stage in range(4):
+        dk, aux_stage, frames_stage = plant_derivative_tuple(p, bp, tmp, u0, u1, u2)
+        if stage == 0:
+            aux = aux_stage
+            frames = frames_stage
+            k_sum = dk
+        else:
+            k_sum = _axpy(k_sum, 1.0 if stage == 3 else 2.0, dk)
+        if stage < 3:
+            tmp = _axpy(state, dt if stage == 2 else 0.5 * dt, dk)
+    return _axpy(state, dt / 6.0, k_sum), aux, frames
+
+
+@njit(cache=True, inline="always", error_model="numpy")
 def rk4_step_kernel(
     p,
     bp,
@@ -134,94 +174,42 @@ def rk4_step_kernel(
         dt: step (s).
         slopes: scratch, Shape (4, N_STATE); stage_state, slope: Shape (N_STATE,);
             frames: Shape (3, 6); along_e, drive, friction: Shape (3,); motion: Shape (6,);
-            aux_stage: Shape (N_AUX,). (Separate arrays, not slices of one: a slice in the hot
-            loop costs two atomic reference-count updates.)
+            aux_stage: Shape (N_AUX,). (Kept for the signature: ``rk4_step_tuple``, which does
+            the work, keeps its intermediates in registers.)
         frames_first: written with the wheel frames at ``state`` (``wheel_frames_kernel``
             layout), Shape (3, 6).
         aux: written with the auxiliary outputs (``A_*``) of the first stage, at ``state``,
             Shape (N_AUX,).
         out: written with the state after dt, Shape (N_STATE,).
     """
-    k = slopes
-    tmp = stage_state
-    dk = slope
+    s = (
+        state[0], state[1], state[2], state[3], state[4],
+        state[5], state[6], state[7], state[8], state[9],
+    )  # fmt: skip
+    new, ax, fr = rk4_step_tuple(p, bp, s, command[0], command[1], command[2], dt)
+    store_frames(fr, frames_first)
+    for j in range(N_AUX):
+        aux[j] = ax[j]
     for j in range(N_STATE):
-        tmp[j] = state[j]
-    # The four stages through one call site: the derivative is inlined once, not four times.
-    for stage in range(4):
-        plant_derivative_kernel(
-            p,
-            bp,
-            tmp,
-            command,
-            frames,
-            along_e,
-            drive,
-            friction,
-            motion,
-            dk,
-            aux_stage,
-        )
-        for j in range(N_STATE):
-            k[stage, j] = dk[j]
-        if stage == 0:
-            for j in range(N_AUX):
-                aux[j] = aux_stage[j]
-            for i in range(3):
-                for j in range(6):
-                    frames_first[i, j] = frames[i, j]
-        if stage < 3:
-            h = dt if stage == 2 else 0.5 * dt
-            for j in range(N_STATE):
-                tmp[j] = state[j] + h * dk[j]
-    for j in range(N_STATE):
-        out[j] = state[j] + dt / 6.0 * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
+        out[j] = new[j]
 
 
 @njit(cache=True, error_model="numpy")
 def _open_loop_kernel(p, bp, state0, commands, dt, states):
-    slopes = np.empty((4, N_STATE))
-    stage_state = np.empty(N_STATE)
-    slope = np.empty(N_STATE)
-    frames = np.empty((3, 6))
-    along_e = np.empty(3)
-    drive = np.empty(3)
-    friction = np.empty(3)
-    motion = np.empty(6)
-    aux_stage = np.empty(N_AUX)
-    frames_first = np.empty((3, 6))
-    aux = np.empty(N_AUX)
-    state = np.empty(N_STATE)
-    new_state = np.empty(N_STATE)
-    command = np.empty(3)
+    pt = vehicle_tuple(p)
+    bt = burden_tuple(bp)
+    state = (
+        state0[0], state0[1], state0[2], state0[3], state0[4],
+        state0[5], state0[6], state0[7], state0[8], state0[9],
+    )  # fmt: skip
     for j in range(N_STATE):
-        state[j] = state0[j]
-        states[0, j] = state0[j]
+        states[0, j] = state[j]
     for n in range(commands.shape[0]):
-        for i in range(3):
-            command[i] = commands[n, i]
-        rk4_step_kernel(
-            p,
-            bp,
-            state,
-            command,
-            dt,
-            slopes,
-            stage_state,
-            slope,
-            frames,
-            along_e,
-            drive,
-            friction,
-            motion,
-            aux_stage,
-            frames_first,
-            aux,
-            new_state,
+        state, _, _ = rk4_step_tuple(
+            pt, bt, state, commands[n, 0], commands[n, 1], commands[n, 2], dt
         )
         for j in range(N_STATE):
-            state[j] = new_state[j]
-            states[n + 1, j] = new_state[j]
+            states[n + 1, j] = state[j]
 
 
 @njit(cache=True, error_model="numpy")
@@ -245,63 +233,56 @@ def _run_lane(
     ref: Shape (n_steps + 1, 9) (pose, velocity, accel); rec: Shape (K, N_REC), written row by row;
     summ: Shape (N_SUMMARY,), written. ``stop_breach``: end at the first cycle with some
     F_z < F_safe; ``slip_stop``: end once the slip time exceeds it (s; inf = never).
+
+    Parameters, state and controller memory live in tuples and scalars inside the loop, and the
+    summaries in locals until the end (see ``model.vehicle_tuple``).
     """
-    slopes = np.empty((4, N_STATE))
-    stage_state = np.empty(N_STATE)
-    slope = np.empty(N_STATE)
-    frames = np.empty((3, 6))
-    along_e = np.empty(3)
-    drive_buf = np.empty(3)
-    friction = np.empty(3)
-    motion = np.empty(6)
-    aux_stage = np.empty(N_AUX)
-    frames_first = np.empty((3, 6))
-    aux = np.empty(N_AUX)
-    # Controller inputs and scratch as whole arrays (no slices in the loop, see rk4_step_kernel).
-    pose = np.empty(3)
-    twist = np.empty(3)
-    ref_pose = np.empty(3)
-    ref_vel = np.empty(3)
-    ref_acc = np.empty(3)
-    r_des = np.empty(3)
-    r_def = np.empty(3)
-    forces = np.empty(6)
-    memory = np.zeros(N_CONTROL_STATE)
-    cout = np.empty(N_CONTROL_OUT)
-    r_obs = np.zeros(3)
-    command = np.empty(3)
-    state = np.zeros(N_STATE)
-    new_state = np.empty(N_STATE)
-    f_safe = p[P_F_SAFE]
-    mu = p[P_MU]
-    f_motor = p[P_F_MOTOR]
+    pt = vehicle_tuple(p)
+    bt = burden_tuple(bp)
+    ct = control_tuple(cp)
+    mt = vehicle_tuple(mp)
+    f_safe = pt[P_F_SAFE]
+    mu = pt[P_MU]
+    f_motor = pt[P_F_MOTOR]
     # Whether a command was clipped (motor) or slipped (traction) within the controller's hold
     # time: its anti-windup needs it, because r_obs then is not the answer to its command.
     saturated = False
-    hold_steps = int(math.ceil(cp[C_SAT_HOLD] / dt - 1e-9))
+    hold_steps = int(math.ceil(ct[C_SAT_HOLD] / dt - 1e-9))
     since_clip = hold_steps + 1
-    for j in range(N_SUMMARY):
-        summ[j] = 0.0
-    summ[SM_MIN_FZ] = np.inf
-    summ[SM_MIN_FZ_T] = np.nan
-    summ[SM_MIN_FZ_WHEEL] = -1.0
-    summ[SM_FSAFE_T] = np.nan
-    summ[SM_ROLL_T] = np.nan
-    summ[SM_MAX_POS_T] = 0.0
+    memory = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    r_obs = (0.0, 0.0, 0.0)
+    # r_des of the previous cycle (the saturated controller measures its held deformation with it).
+    r_des = (0.0, 0.0, 0.0)
+    sum_sq_pos = 0.0
+    max_pos = 0.0
+    max_pos_t = 0.0
+    sum_sq_ori = 0.0
+    max_ori = 0.0
+    n_err = 0.0
+    min_fz = np.inf
+    min_fz_t = np.nan
+    min_fz_wheel = -1.0
+    fsafe_t = np.nan
+    roll_t = np.nan
+    slip_t = 0.0
+    energy = 0.0
+    max_traction = 0.0
+    max_spring = 0.0
+    breach_stop = 0.0
     # Start on the reference, the burden at rest rest_length outside its wheel along e_wheel.
-    for j in range(3):
-        state[S_X + j] = ref[0, j]
-        state[S_VX + j] = ref[0, 3 + j]
-    if bp[B_ENABLED] != 0.0:
-        w = int(bp[B_WHEEL])
-        q3 = state[S_Q3]
+    bx0 = 0.0
+    by0 = 0.0
+    if bt[B_ENABLED] != 0.0:
+        w = int(bt[B_WHEEL])
+        q3 = ref[0, 2]
         c = math.cos(q3)
         s = math.sin(q3)
-        bx = p[P_WHEEL_X + w]
-        by = p[P_WHEEL_Y + w]
+        bx = pt[P_WHEEL_X + w]
+        by = pt[P_WHEEL_Y + w]
         ang = q3 + (2.0 * math.pi / 3.0) * w
-        state[S_BX] = state[S_X] + c * bx - s * by + bp[B_REST] * math.cos(ang)
-        state[S_BY] = state[S_Y] + s * bx + c * by + bp[B_REST] * math.sin(ang)
+        bx0 = ref[0, 0] + c * bx - s * by + bt[B_REST] * math.cos(ang)
+        by0 = ref[0, 1] + s * bx + c * by + bt[B_REST] * math.sin(ang)
+    state = (ref[0, 0], ref[0, 1], ref[0, 2], ref[0, 3], ref[0, 4], ref[0, 5], bx0, by0, 0.0, 0.0)
     n_rec = 0
     steps = 0
     diverged = False
@@ -315,60 +296,33 @@ def _run_lane(
         if not (math.isfinite(perr) and math.isfinite(oerr)):
             diverged = True
             break
-        summ[SM_SUM_SQ_POS] += perr * perr
-        summ[SM_SUM_SQ_ORI] += oerr * oerr
-        summ[SM_N_ERR] += 1.0
-        if perr > summ[SM_MAX_POS]:
-            summ[SM_MAX_POS] = perr
-            summ[SM_MAX_POS_T] = t
-        if abs(oerr) > summ[SM_MAX_ORI]:
-            summ[SM_MAX_ORI] = abs(oerr)
+        sum_sq_pos += perr * perr
+        sum_sq_ori += oerr * oerr
+        n_err += 1.0
+        if perr > max_pos:
+            max_pos = perr
+            max_pos_t = t
+        if abs(oerr) > max_ori:
+            max_ori = abs(oerr)
         if n == n_steps:
             break
-        for j in range(3):
-            pose[j] = state[S_X + j]
-            twist[j] = state[S_VX + j]
-            ref_pose[j] = ref[n, j]
-            ref_vel[j] = ref[n, 3 + j]
-            ref_acc[j] = ref[n, 6 + j]
-        controller_step_kernel(
-            cp,
-            mp,
+        forces, r_des, r_def, memory = controller_step_tuple(
+            ct,
+            mt,
             memory,
             dt,
-            pose,
-            twist,
-            ref_pose,
-            ref_vel,
-            ref_acc,
+            (state[S_X], state[S_Y], state[S_Q3]),
+            (state[S_VX], state[S_VY], state[S_W]),
+            (ref[n, 0], ref[n, 1], ref[n, 2]),
+            (ref[n, 3], ref[n, 4], ref[n, 5]),
+            (ref[n, 6], ref[n, 7], ref[n, 8]),
             r_obs,
-            frames,
             r_des,
-            r_def,
-            forces,
-            cout,
             saturated,
         )
-        for i in range(3):
-            command[i] = cout[O_DRIVE + i]
-        rk4_step_kernel(
-            p,
-            bp,
-            state,
-            command,
-            dt,
-            slopes,
-            stage_state,
-            slope,
-            frames,
-            along_e,
-            drive_buf,
-            friction,
-            motion,
-            aux_stage,
-            frames_first,
-            aux,
-            new_state,
+        command = (forces[0], forces[1], forces[2])
+        new_state, aux, frames = rk4_step_tuple(
+            pt, bt, state, command[0], command[1], command[2], dt
         )
         finite = True
         for j in range(N_STATE):
@@ -388,12 +342,12 @@ def _run_lane(
             if abs(command[i]) > f_motor:
                 saturated = True
             fz = aux[A_VERTICAL + i]
-            if fz < summ[SM_MIN_FZ]:
-                summ[SM_MIN_FZ] = fz
-                summ[SM_MIN_FZ_T] = t
-                summ[SM_MIN_FZ_WHEEL] = i
-            if fz < f_safe and math.isnan(summ[SM_FSAFE_T]):
-                summ[SM_FSAFE_T] = t
+            if fz < min_fz:
+                min_fz = fz
+                min_fz_t = t
+                min_fz_wheel = i
+            if fz < f_safe and math.isnan(fsafe_t):
+                fsafe_t = t
             if fz < 0.0:
                 rolled = True
             if aux[A_SLIP + i] > 0.5:
@@ -402,55 +356,76 @@ def _run_lane(
             if math.isfinite(mu):
                 cap = mu * fz
                 use = abs(drive) / cap if cap > 0.0 else (np.inf if drive != 0.0 else 0.0)
-                if use > summ[SM_MAX_TRACTION]:
-                    summ[SM_MAX_TRACTION] = use
-            # Rim speed: contact-point velocity Ṡ + q̇3 e_z × (−x_i) along f_i.
-            vcx = state[S_VX] + state[S_W] * frames_first[i, 5]
-            vcy = state[S_VX + 1] - state[S_W] * frames_first[i, 4]
-            power += drive * (vcx * frames_first[i, 2] + vcy * frames_first[i, 3])
-        summ[SM_ENERGY] += abs(power) * dt
+                if use > max_traction:
+                    max_traction = use
+            # Rim speed: contact-point velocity Ṡ + q̇3 e_z × (−x_i) along f_i = (−e_y, e_x).
+            ca = frames[4 * i + F_CA]
+            sa = frames[4 * i + F_SA]
+            vcx = state[S_VX] + state[S_W] * frames[4 * i + F_Y]
+            vcy = state[S_VX + 1] - state[S_W] * frames[4 * i + F_X]
+            power += drive * (vcx * -sa + vcy * ca)
+        energy += abs(power) * dt
         if slipping:
             saturated = True
-            summ[SM_SLIP_T] += dt
+            slip_t += dt
         since_clip = 0 if saturated else since_clip + 1
         saturated = since_clip <= hold_steps
-        if abs(aux[A_SPRING]) > summ[SM_MAX_SPRING]:
-            summ[SM_MAX_SPRING] = abs(aux[A_SPRING])
-        if rolled and math.isnan(summ[SM_ROLL_T]):
-            summ[SM_ROLL_T] = t
-        for j in range(3):
-            r_obs[j] = (new_state[S_VX + j] - state[S_VX + j]) / dt
+        if abs(aux[A_SPRING]) > max_spring:
+            max_spring = abs(aux[A_SPRING])
+        if rolled and math.isnan(roll_t):
+            roll_t = t
+        r_obs = (
+            (new_state[S_VX] - state[S_VX]) / dt,
+            (new_state[S_VY] - state[S_VY]) / dt,
+            (new_state[S_W] - state[S_W]) / dt,
+        )
         stopping = rolled and stop_on_rollover
-        if (stop_breach and summ[SM_MIN_FZ] < f_safe) or summ[SM_SLIP_T] > slip_stop:
+        if (stop_breach and min_fz < f_safe) or slip_t > slip_stop:
             # The run has already failed its pass criterion; the rest would not change that.
             stopping = True
-            summ[SM_BREACH_STOP] = 1.0
+            breach_stop = 1.0
         if (n % record_every == 0 or stopping) and n_rec < rec.shape[0]:
-            row = rec[n_rec]
-            row[R_T] = t
+            rec[n_rec, R_T] = t
             for j in range(3):
-                row[R_POSE + j] = state[S_X + j]
-                row[R_VEL + j] = state[S_VX + j]
-                row[R_ACC + j] = r_obs[j]
-                row[R_ACC_DES + j] = cout[O_RDES + j]
-                row[R_ACC_DEF + j] = cout[O_RDEF + j]
-                row[R_VERT + j] = aux[A_VERTICAL + j]
-                row[R_DRIVE + j] = aux[A_DRIVE + j]
-                row[R_CMD + j] = command[j]
-                row[R_SLIP + j] = aux[A_SLIP + j]
-            row[R_SPRING] = aux[A_SPRING]
-            row[R_PERR] = perr
-            row[R_OERR] = oerr
-            row[R_POWER] = power
-            row[R_BURDEN] = state[S_BX]
-            row[R_BURDEN + 1] = state[S_BY]
+                rec[n_rec, R_POSE + j] = state[S_X + j]
+                rec[n_rec, R_VEL + j] = state[S_VX + j]
+                rec[n_rec, R_ACC + j] = r_obs[j]
+                rec[n_rec, R_ACC_DES + j] = r_des[j]
+                rec[n_rec, R_ACC_DEF + j] = r_def[j]
+                rec[n_rec, R_VERT + j] = aux[A_VERTICAL + j]
+                rec[n_rec, R_DRIVE + j] = aux[A_DRIVE + j]
+                rec[n_rec, R_CMD + j] = command[j]
+                rec[n_rec, R_SLIP + j] = aux[A_SLIP + j]
+            rec[n_rec, R_SPRING] = aux[A_SPRING]
+            rec[n_rec, R_PERR] = perr
+            rec[n_rec, R_OERR] = oerr
+            rec[n_rec, R_POWER] = power
+            rec[n_rec, R_BURDEN] = state[S_BX]
+            rec[n_rec, R_BURDEN + 1] = state[S_BY]
             n_rec += 1
         steps += 1
         if stopping:
             stopped = True
             break
-        for j in range(N_STATE):
-            state[j] = new_state[j]
+        state = new_state
+    for j in range(N_SUMMARY):
+        summ[j] = 0.0
+    summ[SM_SUM_SQ_POS] = sum_sq_pos
+    summ[SM_MAX_POS] = max_pos
+    summ[SM_MAX_POS_T] = max_pos_t
+    summ[SM_SUM_SQ_ORI] = sum_sq_ori
+    summ[SM_MAX_ORI] = max_ori
+    summ[SM_N_ERR] = n_err
+    summ[SM_MIN_FZ] = min_fz
+    summ[SM_MIN_FZ_T] = min_fz_t
+    summ[SM_MIN_FZ_WHEEL] = min_fz_wheel
+    summ[SM_FSAFE_T] = fsafe_t
+    summ[SM_ROLL_T] = roll_t
+    summ[SM_SLIP_T] = slip_t
+    summ[SM_ENERGY] = energy
+    summ[SM_MAX_TRACTION] = max_traction
+    summ[SM_MAX_SPRING] = max_spring
+    summ[SM_BREACH_STOP] = breach_stop
     summ[SM_STEPS] = steps
     summ[SM_N_REC] = n_rec
     summ[SM_DIVERGED] = 1.0 if diverged else 0.0
