@@ -238,3 +238,58 @@ def test_stop_after_slip_ends_the_lane_once_the_slip_time_exceeds_it() -> None:
     assert 0.02 < short.slip_time_s <= 0.02 + 1.5 * DT
     with pytest.raises(ValueError, match="NaN"):
         simulate([lane], stop_after_slip_s=float("nan"))
+
+
+_TWIN_SCRIPT = """
+import json, sys
+import numpy as np
+sys.path.insert(0, sys.argv[1])
+from tests.dynamics.test_simulate import _twin_lanes
+from dynamics import simulate
+out = {}
+for k, r in enumerate(simulate(_twin_lanes(), record_every=1)):
+    out[k] = np.column_stack([r.pose, r.velocity, r.vertical, r.drive, r.accel_deformed]).tolist()
+print(json.dumps(out))
+"""
+
+
+def _twin_lanes() -> list[Lane]:
+    """Three short lanes through every branch that matters: RFPT (6) with the coupled burden,
+    PID slipping at μ = 0.3, RFPT (5) clipped by weak motors (anti-windup on)."""
+    return [
+        Lane(_circle(300), ControllerSpec("rfpt6", model=Vehicle().scaled(0.8)), Plant()),
+        Lane(_circle(300, period_s=3.0), ControllerSpec("pid"), Plant(Vehicle(mu=0.3), None)),
+        Lane(
+            _circle(300, period_s=1.5, yaw_amp=2.0),
+            ControllerSpec("rfpt5", model=Vehicle().scaled(0.8)),
+            Plant(Vehicle(motor_force_max_n=200.0), Burden(wheel=2)),
+        ),
+    ]
+
+
+def test_compiled_loop_matches_the_same_code_run_as_plain_python() -> None:
+    # The kernels' .py_func twins call compiled helpers; NUMBA_DISABLE_JIT runs every line of the
+    # loop as Python, the independent semantics (numba typing, integer/float, NaN paths).
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    proc = subprocess.run(
+        [sys.executable, "-c", _TWIN_SCRIPT, str(root)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=root,
+    )
+    python = json.loads(proc.stdout.strip().splitlines()[-1])
+    lanes = _twin_lanes()
+    results = simulate(lanes, record_every=1)
+    assert results[1].slip_time_s > 0.0  # the slip branch ran
+    assert np.any(np.abs(results[2].drive_command) > 200.0)  # and the motor clip
+    for k, r in enumerate(results):
+        compiled = np.column_stack([r.pose, r.velocity, r.vertical, r.drive, r.accel_deformed])
+        np.testing.assert_allclose(compiled, np.array(python[str(k)]), rtol=1e-12, atol=1e-9)
