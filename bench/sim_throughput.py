@@ -69,6 +69,7 @@ def main() -> None:
     if args.child:
         print(json.dumps({"seconds": _time_steps(args.python_steps, 1)}))
         return
+    load_start = os.getloadavg()
     _time_steps(100, 1)  # compile (or load the cache) outside the timing
     compiled_s = _time_steps(args.steps, 3)
     compiled_rate = args.steps / compiled_s
@@ -102,6 +103,15 @@ def main() -> None:
         f"{serial_wall_rate:,.0f} on one thread (wall time; {os.cpu_count()} shared cores)"
     )
     print("goal          :    1,000,000 steps/s/core and >= 50x")
+    # CPU time excludes waiting for a core, but a loaded machine still shares caches and turbo.
+    load_end = os.getloadavg()
+    print(
+        "load average  : "
+        + ", ".join(f"{x:.2f}" for x in load_start)
+        + " at start, "
+        + ", ".join(f"{x:.2f}" for x in load_end)
+        + " at end (1, 5, 15 min)"
+    )
 
 
 if __name__ == "__main__":
