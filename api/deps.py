@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 from collections.abc import Callable, Iterator
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -48,19 +49,31 @@ async def off_loop(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     return await run_in_threadpool(fn, *args, **kwargs)
 
 
+def deadline_at(request: Request, deadline_s: float | None = None) -> float:
+    """The absolute deadline (``time.time()`` epoch s) of a computation submitted now:
+    ``deadline_s`` (default ``plan_deadline_s``) from this instant. Pass the same value to
+    ``run_with_deadline(deadline_at_s=...)`` and to the worker task, so the worker stops when
+    the client gets its 504, however long the task waited in the pool queue."""
+    svc = service(request)
+    return time.time() + (svc.settings.plan_deadline_s if deadline_s is None else deadline_s)
+
+
 async def run_with_deadline(
     request: Request,
     fn: Callable[..., Any],
     *args: Any,
     deadline_s: float | None = None,
+    deadline_at_s: float | None = None,
     on_late_result: Callable[[Any], None] | None = None,
 ) -> Any:
     """Run ``fn(*args)`` on the plan pool (off the event loop).
 
     503 when ``max_queued_plans`` computations are already waiting or running in this process;
-    504 past the deadline. With ``on_late_result``, work that misses the deadline is not
-    abandoned: the callback receives its result when it arrives (so a retry finds it cached).
-    A pool broken by a dead worker process is replaced and the call retried once.
+    504 past the deadline: ``deadline_at_s`` (absolute, see ``deadline_at``) when given, else
+    ``deadline_s`` (default ``plan_deadline_s``) from the submission of each attempt. With
+    ``on_late_result``, work that misses the deadline is not abandoned: the callback receives
+    its result when it arrives (so a retry finds it cached). A pool broken by a dead worker
+    process is replaced and the call retried once (within the same absolute deadline).
     """
     svc = service(request)
     deadline = svc.settings.plan_deadline_s if deadline_s is None else deadline_s
@@ -81,7 +94,8 @@ async def run_with_deadline(
                 if on_late_result is not None:
                     # Shielded: the timeout must not cancel work whose result is still wanted.
                     waiter = asyncio.shield(waiter)
-                return await asyncio.wait_for(waiter, timeout=deadline)
+                timeout = deadline if deadline_at_s is None else deadline_at_s - time.time()
+                return await asyncio.wait_for(waiter, timeout=max(timeout, 0.0))
             except BrokenProcessPool:
                 svc.replace_plan_executor()
                 if attempt == 2:

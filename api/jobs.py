@@ -88,7 +88,10 @@ class BatchRunner:
         executor_factory: builds the executor for batch items (called lazily, again after a
             worker process died and broke the pool).
         window: items in flight at once; small enough that cancellation is prompt.
-        deadline_s: compute budget of one item (the planner stops between stages past it).
+        deadline_s: compute budget of one item (s), counted from when a worker starts it, so
+            waiting behind other items in the executor is not charged; the planner stops
+            between stages and candidates past it, and the item is recorded ``failed`` with
+            ``{"error": ..., "kind": "timeout"}``.
     """
 
     def __init__(
@@ -310,7 +313,10 @@ class BatchRunner:
                 }
                 self.store.record_item(item.id, "done", result)
             else:
-                self.store.record_item(item.id, "failed", {"error": err.get("detail")})
+                # The kind tells a timeout (retry with a larger budget) from a broken map.
+                self.store.record_item(
+                    item.id, "failed", {"error": err.get("detail"), "kind": err.get("kind")}
+                )
             return
         result = out["result"] if attempts == 1 else {**out["result"], "attempts": attempts}
         self.store.record_item(item.id, "done", result)

@@ -15,7 +15,7 @@ import hashlib
 import pickle
 import time
 from collections import OrderedDict
-from dataclasses import fields
+from dataclasses import fields, replace
 from typing import Any
 
 _CACHE_SIZE = 16
@@ -157,6 +157,10 @@ def prepare_task(key: str, map_json: dict[str, Any]) -> dict[str, Any]:
     return {"prepared": prepared_record(prepared)}
 
 
+def _timeout(detail: str) -> dict[str, Any]:
+    return _error("timeout", detail)
+
+
 def plan_task(
     key: str,
     map_json: dict[str, Any],
@@ -165,13 +169,30 @@ def plan_task(
     goal: dict[str, float],
     options: dict[str, Any],
     deadline_s: float | None = None,
+    deadline_at_s: float | None = None,
 ) -> dict[str, Any]:
-    """Plan one query; ``{"result": PlanResult dict, "prepared": record | None}`` or an error."""
+    """Plan one query; ``{"result": PlanResult dict, "prepared": record | None}`` or an error.
+
+    Args:
+        deadline_s: compute budget (s) counted from when this task starts running (a batch
+            item's budget: time spent waiting for a worker is not charged).
+        deadline_at_s: absolute deadline, ``time.time()`` epoch seconds (a request's: the
+            instant the service answers 504). Already past when the task starts, the timeout
+            error comes back at once and nothing is computed; otherwise the planner's budget is
+            the time that remains. Comparable across the processes of one host (and across
+            hosts whose clocks are synchronised, e.g. Dask workers under NTP).
+    """
     from planner.maps import MapError
     from planner.plan import PlanTimeoutError, plan_prepared
     from planner.routes import Pose, QueryError
 
     t0 = time.perf_counter()
+    started = time.time()
+    ends = (deadline_at_s, None if deadline_s is None else started + deadline_s)
+    end_s = min((t for t in ends if t is not None), default=None)
+    if end_s is not None and started >= end_s:
+        # The request waited in the pool queue past its deadline; its client has its 504.
+        return _timeout("the deadline had passed when a worker became free for it")
     try:
         opts = plan_options(options, deadline_s)
         prepared, computed = _prepared(key, map_json, payload)
@@ -179,6 +200,16 @@ def plan_task(
         return _error("map", str(exc))
     except ValueError as exc:
         return _error("options", str(exc))
+    if end_s is not None:
+        remaining_s = end_s - time.time()
+        if remaining_s <= 0:
+            return _timeout("the deadline passed while the map was loaded")
+        budget_s = (
+            remaining_s if opts.time_budget_s is None else min(opts.time_budget_s, remaining_s)
+        )
+        # The callback holds the planner to the absolute instant itself, not to a budget that
+        # starts whenever plan_prepared happens to begin.
+        opts = replace(opts, time_budget_s=budget_s, deadline=lambda: time.time() >= end_s)
     try:
         result = plan_prepared(
             prepared,
@@ -195,7 +226,7 @@ def plan_task(
             nearest_valid=[float(nearest[0]), float(nearest[1])] if nearest is not None else None,
         )
     except PlanTimeoutError as exc:
-        return _error("timeout", str(exc))
+        return _timeout(str(exc))
     out = result.to_dict()
     out.setdefault("compute_time_s", time.perf_counter() - t0)
     return {"result": out, "prepared": prepared_record(prepared) if computed else None}
@@ -267,7 +298,6 @@ def ingest_upload(
     reaches the file system.
     """
     import tempfile
-    from dataclasses import replace
     from pathlib import Path
 
     import yaml
@@ -373,8 +403,6 @@ def apply_qualification_task(
     token: str, map_json: dict[str, Any], payload: bytes | None, results: list[dict[str, Any]]
 ) -> dict[str, Any]:
     """The prepared map with qualified graph weights: new payload and graph GeoJSON."""
-    from dataclasses import replace
-
     from planner.graph_io import graph_to_geojson
     from planner.qualify import apply_qualification
 

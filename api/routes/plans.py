@@ -8,6 +8,7 @@ from fastapi import APIRouter, Depends, Request, Response
 
 from api import worker
 from api.deps import (
+    deadline_at,
     ensure_prepared,
     map_problem,
     off_loop,
@@ -54,6 +55,9 @@ async def create_plan(
     prep = await ensure_prepared(request, row)
     start, goal = body.start.model_dump(), body.goal.model_dump()
     deadline = service(request).settings.plan_deadline_s
+    # One absolute instant for the 504 and the worker, so a plan that waited in the queue
+    # stops with its request instead of running a full deadline after it.
+    ends_at = deadline_at(request, deadline)
     out = await run_with_deadline(
         request,
         worker.plan_task,
@@ -64,6 +68,9 @@ async def create_plan(
         goal,
         body.options,
         deadline,
+        ends_at,
+        deadline_s=deadline,
+        deadline_at_s=ends_at,
     )
     if "error" in out:
         err = out["error"]
