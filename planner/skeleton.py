@@ -19,6 +19,7 @@ Use :func:`edge_polyline` to get an edge's polyline oriented from a chosen end.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Iterable
 
@@ -170,9 +171,14 @@ def _collapse_tiny(chains: list[list[int]], vx: np.ndarray, min_length_m: float)
             v = parent[v]
         return v
 
+    # a chain is at least as long as the chord between its ends: only short chords need a length
+    first = np.array([c[0] for c in chains], dtype=np.int64)
+    last = np.array([c[-1] for c in chains], dtype=np.int64)
+    chord = np.hypot(*(vx[last] - vx[first]).T) if len(chains) else np.zeros(0)
+    may_be_tiny = (chord <= min_length_m * (1.0 + 1e-9)).tolist()
     keep = []
-    for c in chains:
-        if c[0] != c[-1] and _polyline_length(vx[c]) < min_length_m:
+    for c, short in zip(chains, may_be_tiny, strict=True):
+        if short and c[0] != c[-1] and _polyline_length(vx[c]) < min_length_m:
             a, b = find(c[0]), find(c[-1])
             if a != b:
                 parent[max(a, b)] = min(a, b)
@@ -210,23 +216,28 @@ def _prune_and_merge(
     """
     alive = dict(enumerate(chains))
     isolated: set[int] = set()
+    # every segment's length at once; a chain's length sums its slice as _polyline_length does
+    sizes = np.array([len(c) for c in chains], dtype=np.int64)
+    flat = np.concatenate(chains) if chains else np.zeros(0, dtype=np.int64)
+    seg = np.hypot(*np.diff(vx[flat], axis=0).T) if len(flat) > 1 else np.zeros(0)
+    offsets = (np.cumsum(sizes) - sizes).tolist()
+    lengths: dict[int, float] = {}
     for _ in range(50):
         deg: dict[int, int] = {}
         for c in alive.values():
             deg[c[0]] = deg.get(c[0], 0) + 1
             deg[c[-1]] = deg.get(c[-1], 0) + 1
         spurs_at: dict[int, list[int]] = {}
-        incident: dict[int, int] = {}
         for cid, c in alive.items():
-            incident[c[0]] = incident.get(c[0], 0) + 1
-            incident[c[-1]] = incident.get(c[-1], 0) + 1
             if c[0] == c[-1]:
                 continue
             for end, junction in ((c[0], c[-1]), (c[-1], c[0])):
                 if deg[end] == 1 and deg[junction] >= 2:
-                    length = _polyline_length(vx[c])
+                    if cid not in lengths:
+                        o = offsets[cid]
+                        lengths[cid] = float(np.sum(seg[o : o + len(c) - 1]))
                     if (
-                        length <= spur_length_ratio * clearance[junction]
+                        lengths[cid] <= spur_length_ratio * clearance[junction]
                         and clearance[end] < SPUR_END_RATIO * clearance[junction]
                     ):
                         spurs_at.setdefault(junction, []).append(cid)
@@ -236,7 +247,7 @@ def _prune_and_merge(
             live = [c for c in cids if c in alive]
             if not live:
                 continue
-            if len(live) >= incident[junction]:
+            if len(live) >= deg[junction]:
                 isolated.add(junction)
             for cid in live:
                 del alive[cid]
@@ -244,25 +255,63 @@ def _prune_and_merge(
         if not removed:
             break
     # the junction of a removed spur may be left with two chains: join them
-    merged = True
-    while merged:
-        merged = False
-        at: dict[int, list[int]] = {}
-        for cid, c in alive.items():
-            at.setdefault(c[0], []).append(cid)
-            at.setdefault(c[-1], []).append(cid)
-        for v, cids in at.items():
-            if len(cids) != 2 or cids[0] == cids[1]:
-                continue
-            a, b = alive[cids[0]], alive[cids[1]]
-            a = a if a[-1] == v else a[::-1]
-            b = b if b[0] == v else b[::-1]
-            del alive[cids[0]], alive[cids[1]]
-            alive[max(alive, default=-1) + 1 + len(chains)] = a + b[1:]
-            merged = True
-            break
+    alive = _merge_through_degree_two(alive)
     kept_ends = {c[0] for c in alive.values()} | {c[-1] for c in alive.values()}
     return list(alive.values()), isolated - kept_ends
+
+
+def _merge_through_degree_two(alive: dict[int, list[int]]) -> dict[int, list[int]]:
+    """Join chains pairwise at every vertex where exactly two distinct chains meet.
+
+    The merge order fixes the orientation of the joined chains, the start of a closed one and
+    the order of the result, so it is that of a rescan after each join: the vertex met first
+    when walking the chains in order (a chain's first vertex before its last) goes next, the
+    chain met first comes first in the join, and the joined chain goes to the end. A heap keyed
+    by each vertex's first appearance gives that order without rescanning.
+
+    Args:
+        alive: chains (vertex-id lists) by id, in order; not modified.
+
+    Returns:
+        the joined chains by new ids, in order.
+    """
+    out = dict(alive)
+    seq = {cid: i for i, cid in enumerate(out)}
+    next_id = max(out, default=-1) + 1
+    at: dict[int, list[int]] = {}
+    for cid, c in out.items():
+        at.setdefault(c[0], []).append(cid)
+        at.setdefault(c[-1], []).append(cid)
+
+    def first_seen(v: int) -> tuple[int, int]:
+        return min((seq[cid], 0 if out[cid][0] == v else 1) for cid in at[v])
+
+    def joinable(v: int) -> bool:
+        cids = at.get(v, ())
+        return len(cids) == 2 and cids[0] != cids[1]
+
+    heap = [(first_seen(v), v) for v in at if joinable(v)]
+    heapq.heapify(heap)
+    while heap:
+        key, v = heapq.heappop(heap)
+        if not joinable(v) or first_seen(v) != key:
+            continue  # stale: v was joined, closed into a loop, or moved with a joined chain
+        ca, cb = sorted(at.pop(v), key=seq.__getitem__)
+        a, b = out.pop(ca), out.pop(cb)
+        a = a if a[-1] == v else a[::-1]
+        b = b if b[0] == v else b[::-1]
+        joined = a + b[1:]
+        cid = next_id
+        next_id += 1
+        out[cid] = joined
+        seq[cid] = len(seq)
+        for end, old in ((joined[0], ca), (joined[-1], cb)):
+            cids = at[end]
+            cids[cids.index(old)] = cid
+        for end in {joined[0], joined[-1]}:
+            if joinable(end):
+                heapq.heappush(heap, (first_seen(end), end))
+    return out
 
 
 def build_skeleton(
