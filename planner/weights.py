@@ -31,6 +31,11 @@ CURVATURE_STEP_M = 0.25
 MAX_CURVATURE_1PM = 1.0e6
 
 
+def _arc_length(xy: np.ndarray) -> np.ndarray:
+    """Cumulative length (m) at each vertex of a polyline, 0 first. Shape (K,) for (K, 2)."""
+    return np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))))
+
+
 def resample_polyline(xy: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Points at (nearly) uniform arc-length spacing along a polyline.
 
@@ -40,8 +45,7 @@ def resample_polyline(xy: np.ndarray, step_m: float) -> tuple[np.ndarray, np.nda
     Returns:
         resampled points Shape (N, 2) and their arc length Shape (N,) (m), ends included.
     """
-    seg = np.hypot(*np.diff(xy, axis=0).T)
-    s = np.r_[0.0, np.cumsum(seg)]
+    s = _arc_length(xy)
     n = max(int(math.ceil(s[-1] / step_m)), 1) + 1
     s_new = np.linspace(0.0, s[-1], n)
     return np.column_stack([np.interp(s_new, s, xy[:, 0]), np.interp(s_new, s, xy[:, 1])]), s_new
@@ -144,10 +148,11 @@ def _leave_direction(graph: nx.Graph, node: int, nbr: int) -> np.ndarray:
     xy = xy if node < nbr else xy[::-1]
     if node == nbr or len(xy) < 2:
         return np.array([1.0, 0.0])
-    look = float(
-        np.clip(graph.nodes[node]["clearance_m"], 0.3, 0.5 * graph.edges[node, nbr]["length_m"])
+    # clip to [0.3 m, half the edge], the upper bound winning
+    look = min(
+        max(float(graph.nodes[node]["clearance_m"]), 0.3), 0.5 * graph.edges[node, nbr]["length_m"]
     )
-    s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(xy, axis=0).T))]
+    s = _arc_length(xy)
     p = np.array([np.interp(look, s, xy[:, 0]), np.interp(look, s, xy[:, 1])])
     d = p - xy[0]
     n = float(np.hypot(*d))
@@ -194,28 +199,32 @@ def weight_graph(graph: nx.Graph, vehicle: Vehicle) -> nx.Graph:
     for (_, _, d), (s, _), v in zip(edges, pieces, speeds, strict=True):
         v = np.maximum(v, 1e-6)
         dt = np.diff(s) * 0.5 * (1.0 / v[:-1] + 1.0 / v[1:])
-        t_cum = np.r_[0.0, np.cumsum(dt)]
-        seg = np.hypot(*np.diff(d["polyline"], axis=0).T)
-        s_poly = np.r_[0.0, np.cumsum(seg)]
-        d["time_cum_s"] = np.interp(s_poly, s, t_cum)
+        t_cum = np.concatenate(([0.0], np.cumsum(dt)))
+        d["time_cum_s"] = np.interp(_arc_length(d["polyline"]), s, t_cum)
         d["time_s"] = float(t_cum[-1])
         near = max(1.0, 2.0 * CURVATURE_STEP_M)
         d["end_speed_mps"] = (float(v[s <= near].min()), float(v[s >= s[-1] - near].min()))
+    # every node's turn pairs first, then one vectorised cost evaluation for all of them
+    pairs: list[tuple[int, int, int]] = []
+    theta, clear, v_c = [], [], []
     for node in out.nodes:
+        out.nodes[node]["turn_time_s"] = {}
         nbrs = [n for n in out.neighbors(node) if n != node]
-        turns: dict[tuple[int, int], float] = {}
-        if len(nbrs) >= 2:
-            dirs = {n: _leave_direction(out, node, n) for n in nbrs}
-            end_speed = {n: out.edges[node, n]["end_speed_mps"][0 if node < n else 1] for n in nbrs}
-            clearance = out.nodes[node]["clearance_m"]
-            pairs = [(a, b) for i, a in enumerate(nbrs) for b in nbrs[i + 1 :]]
-            theta = np.array([deflection_rad(-dirs[a], dirs[b]) for a, b in pairs])
-            v_c = np.array([min(end_speed[a], end_speed[b]) for a, b in pairs])
-            cost = turn_cost_s(theta, clearance, v_c, vehicle, a_max)
-            turns = {
-                (min(a, b), max(a, b)): float(c) for (a, b), c in zip(pairs, cost, strict=True)
-            }
-        out.nodes[node]["turn_time_s"] = turns
+        if len(nbrs) < 2:
+            continue
+        dirs = {n: _leave_direction(out, node, n) for n in nbrs}
+        end_speed = {n: out.edges[node, n]["end_speed_mps"][0 if node < n else 1] for n in nbrs}
+        clearance = out.nodes[node]["clearance_m"]
+        for i, a in enumerate(nbrs):
+            for b in nbrs[i + 1 :]:
+                pairs.append((node, a, b))
+                theta.append(deflection_rad(-dirs[a], dirs[b]))
+                clear.append(clearance)
+                v_c.append(min(end_speed[a], end_speed[b]))
+    if pairs:
+        cost = turn_cost_s(np.array(theta), np.array(clear), np.array(v_c), vehicle, a_max)
+        for (node, a, b), c in zip(pairs, cost.tolist(), strict=True):
+            out.nodes[node]["turn_time_s"][(min(a, b), max(a, b))] = c
     return out
 
 
