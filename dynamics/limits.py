@@ -156,6 +156,28 @@ def max_acceleration(
     return float(np.min(slack[growing] / unit[growing]))
 
 
+def _max_acceleration_sweep(
+    vehicle: Vehicle, directions_body_rad: np.ndarray, lim: ForceLimits
+) -> np.ndarray:
+    """:func:`max_acceleration` at each direction, value for value, the model run once for all.
+
+    The row-wise kernel gives each row the same forces as a single call, and each row's limit
+    rows are a matrix-vector product as there (a matrix-matrix product rounds differently).
+    Shape (N,) for Shape (N,).
+    """
+    n = len(directions_body_rad)
+    acc = np.array([[math.cos(a), math.sin(a), 0.0] for a in directions_body_rad]).reshape(n, 3)
+    drive, vertical = inverse_dynamics_batch(vehicle, np.zeros(n), np.zeros(n), acc, gravity=False)
+    units = np.concatenate([drive, vertical], axis=1)
+    slack = lim.bound - lim.matrix @ _static_forces(vehicle)
+    if np.any(slack < 0.0):
+        return np.zeros(n)
+    unit = np.array([lim.matrix @ u for u in units]).reshape(n, len(slack))
+    growing = unit > 1e-12
+    ratio = np.divide(slack, unit, out=np.full(unit.shape, math.inf), where=growing)
+    return ratio.min(axis=1, initial=math.inf)
+
+
 def max_acceleration_any_direction(
     vehicle: Vehicle, limits: ForceLimits | None = None
 ) -> tuple[float, float]:
@@ -166,7 +188,7 @@ def max_acceleration_any_direction(
     """
     lim = limits if limits is not None else force_limits(vehicle)
     angles = np.linspace(0.0, 2.0 * math.pi, 361)
-    values = np.array([max_acceleration(vehicle, a, lim) for a in angles])
+    values = _max_acceleration_sweep(vehicle, angles, lim)
     k = int(np.argmin(values))
     if not math.isfinite(values[k]) or values[k] == 0.0:
         return float(values[k]), float(angles[k])
