@@ -241,3 +241,80 @@ def test_malformed_graph_json_is_a_clear_error():
     doc["nodes"][0].pop("pos")
     with pytest.raises(GraphFormatError):
         graph_from_json(doc)
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(box_strategy, min_size=1, max_size=5))
+def test_node_clearance_exact(boxes):
+    geom = _room_with_boxes(boxes)
+    g = build_skeleton(geom)
+    pos = np.array([d["pos"] for _, d in g.nodes(data=True)])
+    c = np.array([d["clearance_m"] for _, d in g.nodes(data=True)])
+    truth = shapely.distance(geom.boundary, shapely.points(pos))
+    np.testing.assert_allclose(c, truth, rtol=0.0, atol=1e-9)
+
+
+_polyline = st.lists(
+    st.tuples(st.floats(-50, 50), st.floats(-50, 50)), min_size=1, max_size=12
+).map(lambda p: np.array(p, dtype=float).reshape(-1, 2))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(_polyline, min_size=0, max_size=6), st.floats(0.05, 20.0))
+def test_densify_all_is_densify_of_each(polylines, step):
+    from planner.skeleton import _densify, _densify_all
+
+    got = _densify_all(polylines, step)
+    assert len(got) == len(polylines)
+    for xy, dense in zip(polylines, got, strict=True):
+        np.testing.assert_array_equal(dense, _densify(xy, step))
+        # the original vertices are kept, in order, and no piece is longer than the step
+        assert np.array_equal(dense[0], xy[0]) and np.array_equal(dense[-1], xy[-1])
+        assert np.all(np.hypot(*np.diff(dense, axis=0).T) <= step * (1 + 1e-9))
+
+
+def _rescan_merge(alive: dict[int, list[int]]) -> list[list[int]]:
+    """The join order by its definition: rescan the chains after every join."""
+    alive = dict(alive)
+    next_id = max(alive, default=-1) + 1
+    while True:
+        at: dict[int, list[int]] = {}
+        for cid, c in alive.items():
+            at.setdefault(c[0], []).append(cid)
+            at.setdefault(c[-1], []).append(cid)
+        hit = next(((v, c) for v, c in at.items() if len(c) == 2 and c[0] != c[1]), None)
+        if hit is None:
+            return list(alive.values())
+        v, (ca, cb) = hit
+        a, b = alive.pop(ca), alive.pop(cb)
+        a = a if a[-1] == v else a[::-1]
+        b = b if b[0] == v else b[::-1]
+        alive[next_id] = a + b[1:]
+        next_id += 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.tuples(st.integers(0, 7), st.integers(0, 7)), min_size=0, max_size=14),
+    st.integers(0, 2**16),
+)
+def test_joining_chains_follows_the_rescan_order(ends, seed):
+    from planner.skeleton import _merge_through_degree_two
+
+    # chains between key vertices 0..7 through private interior vertices, as _chains makes them
+    rng = np.random.default_rng(seed)
+    alive, nxt = {}, 100
+    for cid, (u, w) in enumerate(ends):
+        k = int(rng.integers(0, 3))
+        alive[cid] = [u, *range(nxt, nxt + k), w]
+        nxt += k
+    got = list(_merge_through_degree_two(alive).values())
+    assert got == _rescan_merge(alive)
+    # no vertex is left with exactly two distinct chains, and every vertex is still used once
+    at: dict[int, list[int]] = {}
+    for i, c in enumerate(got):
+        at.setdefault(c[0], []).append(i)
+        at.setdefault(c[-1], []).append(i)
+    assert not any(len(c) == 2 and c[0] != c[1] for c in at.values())
+    inner = sorted(v for c in got for v in c[1:-1] if v >= 100)
+    assert inner == sorted(v for c in alive.values() for v in c[1:-1])
