@@ -12,10 +12,11 @@ forces are ``w = a(s) u + b(s) x + c(s)`` where (all via ``dynamics.model.invers
 ``planner.reachability`` computes backward controllable sets and then a greedy forward pass.
 
 The trajectory is *defined* by the discretisation (u constant per segment, x linear in s), and the
-result is checked on dense samples inside every segment against the limits: where a limit is
-exceeded between grid points, that row is tightened at the segment's ends and the profile is
-recomputed (toppra's spline output can violate limits between grid points, toppra#150; ours is
-admissible at every instant of the resampled trajectory).
+result is checked on dense samples inside every segment against the limits (toppra's spline
+output can violate limits between grid points, toppra#150; ours is admissible at every instant of
+the resampled trajectory). The LP starts from the grid-only rows (each segment's two ends); a
+sample's own row joins its segment's LP only when the check flags it (cutting planes), and a
+row flagged again is tightened, until every sample passes.
 
 Per-grid-point tightening factors τ ∈ (0, 1] shrink the admissible region around the static load:
 ``(F a) u + (F b) x <= τ (g − F c)`` and ``x <= τ x_max``. A uniform τ is exactly a uniform
@@ -40,7 +41,7 @@ from planner.path_cache import CachedPath
 
 #: Fractions of each segment at which the profile is checked between grid points.
 DENSE_FRACTIONS = tuple(k / 8 for k in range(1, 8))
-_MAX_REFINE = 12
+_MAX_REFINE = 40
 #: Slack (N) every dense sample must keep, covering the variation between neighbouring samples.
 DENSE_MARGIN_N = 0.02
 #: Relative slack of the squared rim speed on dense samples.
@@ -381,7 +382,8 @@ class _Setup:
         frac: sample fractions per segment (q,); seg: segment of each sample (M,);
         s_dense: (M,); d_a, d_b: sample rows (M, m); dslack: bound − F c at the samples (M, m);
         peak2: squared rim coefficient bound per sample, (N, q);
-        SA, SB: segment rows over (u_i, x_i), (N, q m).
+        SA, SB: every sample's rows (its m force rows, then its rim-speed row x <= xb) folded
+            onto its segment's (u_i, x_i), (N, q (m + 1)).
     """
 
     path: CachedPath
@@ -528,10 +530,12 @@ def _setup(
     rim2 = (dcoef.rim**2).reshape(n - 1, frac.size, 3)
     bulge = np.abs(np.diff(rim2, 2, axis=1)).max(axis=1, keepdims=True) / 4.0
     peak2 = (rim2 + bulge).max(axis=2)
-    shape3 = (n - 1, frac.size, F.shape[0])
+    # Per sample its m force rows and its rim-speed row ``x(s_k) <= xb_k`` (A = 0, B = 1).
+    shape3 = (n - 1, frac.size, F.shape[0] + 1)
+    m_dense = dA.shape[0]
     SA, SB, _ = reachability.segment_rows(
-        dA.reshape(shape3),
-        dB.reshape(shape3),
+        np.hstack([dA, np.zeros((m_dense, 1))]).reshape(shape3),
+        np.hstack([dB, np.ones((m_dense, 1))]).reshape(shape3),
         np.zeros(shape3),
         s_dense.reshape(n - 1, frac.size),
         s,
@@ -550,93 +554,203 @@ def _setup(
     )
 
 
+def _raise_if_failed(s: np.ndarray, failed: int) -> None:
+    if failed >= 0:
+        raise ProfileInfeasibleError(
+            f"no admissible motion near s = {s[failed]:.2f} m: the limits leave no speed",
+            float(s[failed]),
+        )
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """The lazily grown LP of a dense problem (arrays updated in place by the refinement).
+
+    Attributes:
+        SA, SB: every sample's rows folded onto its segment (``_Setup.SA``), Shape (N, R).
+        SG: their bounds as the solver sees them (margins and tightening applied), (N, R).
+        bound: their bounds as the dense check sees them, (N, R).
+        rows, n_rows: active rows ``rows[i, :n_rows[i]]`` of segment i, (N, R) and (N,) int.
+        active: whether each row is active, (N, R) bool.
+        need: the last dense check's per-row needs (``reachability.dense_check``), (M, m + 1).
+        tightened: per row, how often it was tightened, (N, R) int.
+    """
+
+    SA: np.ndarray
+    SB: np.ndarray
+    SG: np.ndarray
+    bound: np.ndarray
+    rows: np.ndarray
+    n_rows: np.ndarray
+    active: np.ndarray
+    need: np.ndarray
+    tightened: np.ndarray
+
+
+def _initial_rows(st: _Setup, dG: np.ndarray, dxmax: np.ndarray, keep: float) -> _Rows:
+    """Only the segment ends' force rows (the grid-only problem's) start active."""
+    n_seg = st.delta.size
+    m = dG.shape[1]
+    m1 = m + 1
+    SG = np.empty((dG.shape[0], m1))
+    np.maximum(dG - SOLVER_MARGIN_N, 0.0, out=SG[:, :m])
+    SG[:, m] = dxmax * keep
+    bound = np.empty_like(SG)
+    bound[:, :m] = dG
+    bound[:, m] = dxmax
+    ends = np.concatenate([np.arange(m), (st.frac.size - 1) * m1 + np.arange(m)])
+    width = st.SA.shape[1]
+    rows = np.zeros((n_seg, width), np.int64)
+    rows[:, : ends.size] = ends
+    active = np.zeros((n_seg, width), np.bool_)
+    active[:, ends] = True
+    return _Rows(
+        SA=st.SA,
+        SB=st.SB,
+        SG=SG.reshape(n_seg, width),
+        bound=bound.reshape(n_seg, width),
+        rows=rows,
+        n_rows=np.full(n_seg, ends.size, np.int64),
+        active=active,
+        need=np.zeros((dG.shape[0], m1)),
+        tightened=np.zeros((n_seg, width), np.int64),
+    )
+
+
+def _refine(
+    st: _Setup,
+    lp: _Rows,
+    xmax: np.ndarray,
+    dG: np.ndarray,
+    dxmax: np.ndarray,
+    hint: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
+    """Solve, dense-check, and grow or tighten the LP until every dense sample passes.
+
+    Cutting planes: a flagged sample's row joins its segment's LP at the solver's margin (it is
+    that sample's exact constraint in (u_i, x_i)); a row flagged again while active keeps the
+    slack the check asks for, a little more each time so that oscillating corrections converge.
+    Rows are only added or lowered, so each solution's controllable sets bound the next ones.
+
+    Returns:
+        ``(x (N + 1,), u (N,), hi (N + 1,), re-solves, smallest force slack over the samples N)``.
+    """
+    s, delta = st.s, st.delta
+    for attempt in range(_MAX_REFINE + 1):
+        x, u, hint, failed = reachability.solve(
+            lp.SA, lp.SB, lp.SG, xmax, delta, hint, lp.rows, lp.n_rows
+        )
+        _raise_if_failed(s, failed)
+        n_bad, min_slack = reachability.dense_check(
+            st.d_a,
+            st.d_b,
+            dG,
+            dxmax,
+            st.s_dense,
+            s,
+            x,
+            u,
+            st.frac.size,
+            DENSE_MARGIN_N,
+            DENSE_SPEED_MARGIN,
+            lp.need,
+        )
+        if n_bad == 0:
+            return x, u, hint, attempt, float(min_slack)
+        need = lp.need.reshape(lp.SG.shape)
+        reachability.tighten_active_rows(lp.SG, lp.bound, need, lp.active, lp.tightened)
+        reachability.activate_rows(need, lp.rows, lp.n_rows, lp.active)
+    raise ProfileInfeasibleError(
+        "the speed profile could not be made admissible between grid points; use a finer grid",
+        0.0,
+    )
+
+
+def _solve_dense(
+    st: _Setup, tau: np.ndarray, xmax: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, int, float]:
+    """(x, u, re-solves, smallest dense force slack) of a dense problem, admissible at every
+    dense sample (see ``reachability.dense_check``)."""
+    s, delta, frac = st.s, st.delta, st.frac
+    n_seg = delta.size
+    # τ varies linearly within a segment, matching the grid constraints at both ends.
+    seg = st.seg
+    tau_seg = tau[seg] + (st.s_dense - s[seg]) / delta[seg] * (tau[seg + 1] - tau[seg])
+    dG = tau_seg[:, None] * st.dslack
+    # The rim-speed bound on x at the samples (bulge included); the check tests x against it
+    # between the samples too, and the solver keeps a margin below it (as SOLVER_MARGIN_N).
+    with np.errstate(divide="ignore"):
+        xb = tau_seg * st.vehicle.wheel_speed_max_mps**2 / np.maximum(st.peak2.reshape(-1), 1e-300)
+    dxmax = np.minimum(xb, reachability.X_CAP) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
+    keep = 1.0 - 2.0 * DENSE_SPEED_MARGIN
+    xb = (dxmax * keep).reshape(n_seg, frac.size)
+    # A speed bound between grid points as a box on the grid points keeps the forward pass
+    # optimal (a sample's own row x_i + 2 u (s_k − s_i) <= xb_k couples x_i and x_{i+1} the
+    # wrong way for it). x is linear within a segment, so if the ends' bounds are shrunk by
+    # c = min(xb / chord of xb) over its samples, any x below them stays below xb at every
+    # sample (c < 1 only where xb is convex).
+    chord = xb[:, :1] + frac[None, :] * (xb[:, -1:] - xb[:, :1])
+    c = np.minimum(1.0, (xb / chord).min(axis=1))
+    left, right = xb[:, 0] * c, xb[:, -1] * c
+    lp = _initial_rows(st, dG, dxmax, keep)
+    x, u, hint, rounds, min_slack = _refine(st, lp, _box(xmax, left, right), dG, dxmax, None)
+    convex = c < 1.0
+    if np.any(convex):
+        # The box's line through a convex stretch can lean either way: where only one end of
+        # the solution touches it, lean it to that end (the other end keeps the solution's x),
+        # so the solution stays feasible and the re-solve can only be as fast or faster.
+        inner = frac[None, 1:-1]
+        y = xb[:, 1:-1]
+        free_l = convex & (x[:-1] < left * (1.0 - 1e-9))
+        free_r = convex & (x[1:] < right * (1.0 - 1e-9))
+        lean_r = free_l & ~free_r
+        lean_l = free_r & ~free_l
+        if np.any(lean_r | lean_l):
+            r_new = np.minimum(((y - (1.0 - inner) * x[:-1, None]) / inner).min(axis=1), xb[:, -1])
+            l_new = np.minimum(((y - inner * x[1:, None]) / (1.0 - inner)).min(axis=1), xb[:, 0])
+            left = np.where(lean_r, x[:-1], np.where(lean_l, l_new, left))
+            right = np.where(lean_r, r_new, np.where(lean_l, x[1:], right))
+            # Some bounds rose: the sets may grow, so no hint.
+            x2, u2, _, more, slack2 = _refine(st, lp, _box(xmax, left, right), dG, dxmax, None)
+            rounds += 1 + more
+            if _duration(x2, delta) < _duration(x, delta):
+                x, u, min_slack = x2, u2, slack2
+    return x, u, rounds, min_slack
+
+
+def _duration(x: np.ndarray, delta: np.ndarray) -> float:
+    """Traversal time (s) of x = ṡ² linear in s per segment (Shapes (N + 1,), (N,))."""
+    speed = np.sqrt(np.maximum(x[:-1], 0.0)) + np.sqrt(np.maximum(x[1:], 0.0))
+    with np.errstate(divide="ignore"):
+        return float(np.sum(2.0 * delta / speed))
+
+
+def _box(base: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Grid bounds on x (N + 1,) from ``base`` and per-segment bounds at its ends (N,) each."""
+    xmax = base.copy()
+    xmax[:-1] = np.minimum(xmax[:-1], left)
+    xmax[1:] = np.minimum(xmax[1:], right)
+    return xmax
+
+
 def _solve(st: _Setup, tau: np.ndarray) -> Profile:
     """The profile of a prepared problem under tightening factors τ, Shape (N + 1,)."""
     s, delta, vehicle = st.s, st.delta, st.vehicle
-    n = s.size
-    A, B = st.A, st.B
-    G = np.maximum(tau[:, None] * st.slack - SOLVER_MARGIN_N, 0.0)
     xmax = tau * st.xmax_raw * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
     if st.dense:
-        frac, seg, s_dense = st.frac, st.seg, st.s_dense
-        dA, dB = st.d_a, st.d_b
-        # τ varies linearly within a segment, matching the grid constraints at both ends.
-        tau_seg = tau[seg] + (s_dense - s[seg]) / delta[seg] * (tau[seg + 1] - tau[seg])
-        dG = np.ascontiguousarray(tau_seg[:, None] * st.dslack)
-        # The rim-speed bound xb(s) on x: x is linear within a segment, so if the grid bounds are
-        # shrunk by c = min(xb / chord of xb) over the segment's samples, any x below them stays
-        # below xb at every sample (c < 1 only where xb is convex).
-        tau_d = tau_seg.reshape(n - 1, frac.size)
-        with np.errstate(divide="ignore"):
-            xb = tau_d * vehicle.wheel_speed_max_mps**2 / np.maximum(st.peak2, 1e-300)
-        xb = np.minimum(xb, reachability.X_CAP) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
-        chord = xb[:, :1] + frac[None, :] * (xb[:, -1:] - xb[:, :1])
-        c = np.minimum(1.0, (xb / chord).min(axis=1))
-        xmax[:-1] = np.minimum(xmax[:-1], xb[:, 0] * c)
-        xmax[1:] = np.minimum(xmax[1:], xb[:, -1] * c)
-        # The dense check tests x against xb (bulge included) between the samples too.
-        dxmax = np.ascontiguousarray(xb.reshape(-1))
-        short = np.zeros_like(dA)
-        ratio = np.ones(n - 1)
-        # Every sample is a row of its segment's LP: admissible at the samples by construction.
-        SA, SB = st.SA, st.SB
-        SG = np.ascontiguousarray(np.maximum(dG - SOLVER_MARGIN_N, 0.0).reshape(n - 1, -1))
-        dG_rows = dG.reshape(n - 1, -1)
+        x, u, refinements, min_slack = _solve_dense(st, tau, xmax)
     else:
+        G = np.maximum(tau[:, None] * st.slack - SOLVER_MARGIN_N, 0.0)
         SA, SB, SG = reachability.segment_rows(
-            np.stack([A[:-1], A[1:]], axis=1),
-            np.stack([B[:-1], B[1:]], axis=1),
+            np.stack([st.A[:-1], st.A[1:]], axis=1),
+            np.stack([st.B[:-1], st.B[1:]], axis=1),
             np.stack([G[:-1], G[1:]], axis=1),
             np.column_stack([s[:-1], s[1:]]),
             s,
         )
-    dense = st.dense
-
-    refinements = 0
-    hint = None
-    for attempt in range(_MAX_REFINE + 1):
-        # Refinements only lower SG and xmax: the previous sets bound the new ones from above.
-        x, u, hint, failed = reachability.solve(SA, SB, SG, xmax, delta, hint)
-        if failed >= 0:
-            raise ProfileInfeasibleError(
-                f"no admissible motion near s = {s[failed]:.2f} m: the limits leave no speed",
-                float(s[failed]),
-            )
-        if not dense:
-            min_slack = math.nan
-            break
-        n_bad, min_slack = reachability.dense_check(
-            dA,
-            dB,
-            dG,
-            dxmax,
-            s_dense,
-            s,
-            x,
-            u,
-            frac.size,
-            DENSE_MARGIN_N,
-            DENSE_SPEED_MARGIN,
-            short,
-            ratio,
-        )
-        if n_bad == 0:
-            break
-        refinements += 1
-        # A smooth slack can dip between samples: a flagged sample's row must keep the slack it
-        # needs (growing with every attempt, so that oscillating corrections still converge).
-        # (need = short × (1 + attempt / 2) > 0: SG = max(min(SG, dG − need), 0), in place.)
-        reachability.tighten_rows(SG, dG_rows, short.reshape(n - 1, -1), 1.0 + 0.5 * attempt)
-        if np.any(ratio < 1.0):
-            shrink = ratio ** (1.0 + attempt) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
-            shrink = np.where(ratio < 1.0, shrink, 1.0)
-            xmax[:-1] = np.minimum(xmax[:-1], xmax[:-1] * shrink)
-            xmax[1:] = np.minimum(xmax[1:], xmax[1:] * shrink)
-    else:
-        raise ProfileInfeasibleError(
-            "the speed profile could not be made admissible between grid points; use a finer grid",
-            0.0,
-        )
+        x, u, _, failed = reachability.solve(SA, SB, SG, xmax, delta)
+        _raise_if_failed(s, failed)
+        refinements, min_slack = 0, math.nan
     sdot = np.sqrt(np.maximum(x, 0.0))
     seg_speed = sdot[:-1] + sdot[1:]
     if np.any(seg_speed <= 0.0):

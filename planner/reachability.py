@@ -28,22 +28,13 @@ _TOL = 1.0e-9
 
 
 @njit(cache=True)
-def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
-    """Admissible u on segment i when ``x_i = x`` and ``x_{i+1}`` must lie in [lo_next, hi_next].
-
-    Args:
-        SA, SB, SG: the segment's limit rows ``SA u + SB x_i <= SG`` (x at the start of the
-            segment; samples inside it are already folded in), Shape (N, R) each.
-        xmax: speed-squared bound per grid point (m²/s²), Shape (N + 1,).
-        delta: segment lengths (m), Shape (N,).
-
-    Returns:
-        ``(u_lo, u_hi)`` in m/s²; empty when ``u_lo > u_hi``.
-    """
+def _u_bounds(SA, SB, SG, rows, n_rows, xmax, delta, i, x, lo_next, hi_next):
+    """``segment_u_interval`` over the rows ``rows[:n_rows]`` of segment i only."""
     d2 = 2.0 * delta[i]
     u_lo = -math.inf
     u_hi = math.inf
-    for r in range(SA.shape[1]):
+    for k in range(n_rows):
+        r = rows[k]
         alpha = SA[i, r]
         rhs = SG[i, r] - SB[i, r] * x
         if alpha > _TOL:
@@ -68,9 +59,80 @@ def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
 
 
 @njit(cache=True)
-def _feasible(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
-    u_lo, u_hi = segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next)
+def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
+    """Admissible u on segment i when ``x_i = x`` and ``x_{i+1}`` must lie in [lo_next, hi_next].
+
+    Args:
+        SA, SB, SG: the segment's limit rows ``SA u + SB x_i <= SG`` (x at the start of the
+            segment; samples inside it are already folded in), Shape (N, R) each.
+        xmax: speed-squared bound per grid point (m²/s²), Shape (N + 1,).
+        delta: segment lengths (m), Shape (N,).
+
+    Returns:
+        ``(u_lo, u_hi)`` in m/s²; empty when ``u_lo > u_hi``.
+    """
+    rows = np.arange(SA.shape[1])
+    return _u_bounds(SA, SB, SG, rows, rows.size, xmax, delta, i, x, lo_next, hi_next)
+
+
+@njit(cache=True)
+def _feasible(SA, SB, SG, rows, n_rows, xmax, delta, i, x, lo_next, hi_next):
+    u_lo, u_hi = _u_bounds(SA, SB, SG, rows, n_rows, xmax, delta, i, x, lo_next, hi_next)
     return u_lo <= u_hi + _TOL * (1.0 + abs(u_hi))
+
+
+@njit(cache=True)
+def _all_rows(SA):
+    """Every row of every segment active: (rows (N, R), counts (N,))."""
+    n, r = SA.shape
+    rows = np.empty((n, r), np.int64)
+    for i in range(n):
+        for k in range(r):
+            rows[i, k] = k
+    return rows, np.full(n, r, np.int64)
+
+
+@njit(cache=True)
+def controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out):
+    """Backward pass over the active rows of each segment (``rows[i, :n_rows[i]]``).
+
+    Args:
+        SA, SB, SG: segment rows, Shape (N, R); rows: indices into them, Shape (N, R'),
+            n_rows: how many of them are active per segment, Shape (N,).
+        hint: an upper bound of each controllable set (``inf`` where unknown), Shape (N + 1,):
+            valid for a problem at most as loose as the one it came from (rows only added or
+            lowered), because the sets can only shrink; where the hint is still feasible it is
+            the answer, elsewhere the bisection runs on [0, hint].
+
+    Writes ``hi_out`` (Shape (N + 1,)); the controllable set at point i is ``[0, hi_out[i]]``.
+
+    Returns:
+        -1 when every set is non-empty, else the index of the first (from the end) empty set.
+    """
+    n = SA.shape[0] + 1
+    hi_out[n - 1] = 0.0
+    for i in range(n - 2, -1, -1):
+        nxt = hi_out[i + 1]
+        act = rows[i]
+        cnt = n_rows[i]
+        if not _feasible(SA, SB, SG, act, cnt, xmax, delta, i, 0.0, 0.0, nxt):
+            return i
+        top = min(xmax[i], X_CAP, hint[i])
+        if _feasible(SA, SB, SG, act, cnt, xmax, delta, i, top, 0.0, nxt):
+            hi_out[i] = top
+            continue
+        lo = 0.0
+        hi = top
+        for _ in range(_N_BISECT):
+            mid = 0.5 * (lo + hi)
+            if _feasible(SA, SB, SG, act, cnt, xmax, delta, i, mid, 0.0, nxt):
+                lo = mid
+            else:
+                hi = mid
+            if hi - lo <= 1e-13 * (1.0 + hi):
+                break
+        hi_out[i] = lo
+    return -1
 
 
 @njit(cache=True)
@@ -82,28 +144,9 @@ def controllable_sets(SA, SB, SG, xmax, delta, hi_out):
     Returns:
         -1 when every set is non-empty, else the index of the first (from the end) empty set.
     """
-    n = SA.shape[0] + 1
-    hi_out[n - 1] = 0.0
-    for i in range(n - 2, -1, -1):
-        nxt = hi_out[i + 1]
-        if not _feasible(SA, SB, SG, xmax, delta, i, 0.0, 0.0, nxt):
-            return i
-        top = min(xmax[i], X_CAP)
-        if _feasible(SA, SB, SG, xmax, delta, i, top, 0.0, nxt):
-            hi_out[i] = top
-            continue
-        lo = 0.0
-        hi = top
-        for _ in range(_N_BISECT):
-            mid = 0.5 * (lo + hi)
-            if _feasible(SA, SB, SG, xmax, delta, i, mid, 0.0, nxt):
-                lo = mid
-            else:
-                hi = mid
-            if hi - lo <= 1e-13 * (1.0 + hi):
-                break
-        hi_out[i] = lo
-    return -1
+    rows, n_rows = _all_rows(SA)
+    hint = np.full(SA.shape[0] + 1, math.inf)
+    return controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out)
 
 
 @njit(cache=True)
@@ -115,41 +158,18 @@ def controllable_sets_hinted(SA, SB, SG, xmax, delta, hint, hi_out):
     is still feasible it is the answer, and elsewhere the bisection runs on [0, hint]. Writes
     ``hi_out`` (Shape (N + 1,)) and returns as ``controllable_sets``.
     """
-    n = SA.shape[0] + 1
-    hi_out[n - 1] = 0.0
-    for i in range(n - 2, -1, -1):
-        nxt = hi_out[i + 1]
-        if not _feasible(SA, SB, SG, xmax, delta, i, 0.0, 0.0, nxt):
-            return i
-        top = min(xmax[i], X_CAP, hint[i])
-        if _feasible(SA, SB, SG, xmax, delta, i, top, 0.0, nxt):
-            hi_out[i] = top
-            continue
-        lo = 0.0
-        hi = top
-        for _ in range(_N_BISECT):
-            mid = 0.5 * (lo + hi)
-            if _feasible(SA, SB, SG, xmax, delta, i, mid, 0.0, nxt):
-                lo = mid
-            else:
-                hi = mid
-            if hi - lo <= 1e-13 * (1.0 + hi):
-                break
-        hi_out[i] = lo
-    return -1
+    rows, n_rows = _all_rows(SA)
+    return controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out)
 
 
 @njit(cache=True)
-def greedy_forward(SA, SB, SG, xmax, delta, hi, x_out, u_out):
-    """Forward pass from rest: the largest admissible u per segment that stays controllable.
-
-    Writes ``x_out`` (Shape (N + 1,), m²/s²) and ``u_out`` (Shape (N,), m/s²).
-    """
+def greedy_forward_active(SA, SB, SG, rows, n_rows, xmax, delta, hi, x_out, u_out):
+    """``greedy_forward`` over the active rows of each segment (``rows[i, :n_rows[i]]``)."""
     n = SA.shape[0] + 1
     x_out[0] = 0.0
     for i in range(n - 1):
         x = x_out[i]
-        u_lo, u_hi = segment_u_interval(SA, SB, SG, xmax, delta, i, x, 0.0, hi[i + 1])
+        u_lo, u_hi = _u_bounds(SA, SB, SG, rows[i], n_rows[i], xmax, delta, i, x, 0.0, hi[i + 1])
         u = u_hi if u_hi >= u_lo else u_lo
         nxt = x + 2.0 * delta[i] * u
         # Rounding must not leave the controllable set nor make x negative.
@@ -159,6 +179,16 @@ def greedy_forward(SA, SB, SG, xmax, delta, hi, x_out, u_out):
             nxt = 0.0
         u_out[i] = (nxt - x) / (2.0 * delta[i])
         x_out[i + 1] = nxt
+
+
+@njit(cache=True)
+def greedy_forward(SA, SB, SG, xmax, delta, hi, x_out, u_out):
+    """Forward pass from rest: the largest admissible u per segment that stays controllable.
+
+    Writes ``x_out`` (Shape (N + 1,), m²/s²) and ``u_out`` (Shape (N,), m/s²).
+    """
+    rows, n_rows = _all_rows(SA)
+    greedy_forward_active(SA, SB, SG, rows, n_rows, xmax, delta, hi, x_out, u_out)
 
 
 @njit(cache=True)
@@ -228,6 +258,8 @@ def solve(
     xmax: np.ndarray,
     delta: np.ndarray,
     hint: np.ndarray | None = None,
+    rows: np.ndarray | None = None,
+    n_rows: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Backward controllable sets then the forward greedy pass.
 
@@ -236,7 +268,9 @@ def solve(
             delta: Shape (N,), m.
         hint: the controllable sets' upper ends ``hi`` of a problem at most as tight as this
             one (e.g. the previous refinement of the same profile), Shape (N + 1,); see
-            ``controllable_sets_hinted``.
+            ``controllable_sets_active``.
+        rows, n_rows: only the rows ``rows[i, :n_rows[i]]`` of segment i take part, Shapes
+            (N, R') int and (N,) int; every row when not given.
 
     Returns:
         ``(x (N + 1,), u (N,), hi (N + 1,), failed_index)``; ``failed_index`` is -1 on success,
@@ -248,40 +282,38 @@ def solve(
     xmax = np.ascontiguousarray(xmax, dtype=float)
     delta = np.ascontiguousarray(delta, dtype=float)
     n = SA.shape[0] + 1
+    if rows is None or n_rows is None:
+        rows, n_rows = _all_rows(SA)
+    hint = np.full(n, math.inf) if hint is None else np.ascontiguousarray(hint, dtype=float)
     hi = np.zeros(n)
-    if hint is None:
-        failed = controllable_sets(SA, SB, SG, xmax, delta, hi)
-    else:
-        failed = controllable_sets_hinted(
-            SA, SB, SG, xmax, delta, np.ascontiguousarray(hint, dtype=float), hi
-        )
+    failed = controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi)
     x = np.zeros(n)
     u = np.zeros(n - 1)
     if failed >= 0:
         return x, u, hi, int(failed)
-    greedy_forward(SA, SB, SG, xmax, delta, hi, x, u)
+    greedy_forward_active(SA, SB, SG, rows, n_rows, xmax, delta, hi, x, u)
     return x, u, hi, -1
 
 
 @njit(cache=True)
-def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin, need_out, ratio):
+def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin, need_out):
     """Check a profile on dense samples inside its segments (both ends included).
 
     Samples ``k * n_f .. (k + 1) * n_f - 1`` belong to segment k and are evaluated with its u and
     x linear in s. A sample must keep a slack of ``margin_n`` plus half the change of that slack to
     its neighbours (a smooth slack can dip below two samples between them), and its squared speed
-    must stay below ``1 − speed_margin`` of its bound.
+    must stay below ``1 − speed_margin`` of its bound, between samples too.
 
     Args:
         dA, dB, dG: limit rows at the samples, Shape (M, m); dxmax: speed² bound, Shape (M,).
         s_dense: Shape (M,); s: grid, Shape (N + 1,); x: Shape (N + 1,); u: Shape (N,).
-        need_out: written, per sample and row the slack (N) a failing sample needs, 0 where it
-            passes, Shape (M, m).
-        ratio: written, per segment the factor the speed² bound must shrink by (1 = fine),
-            Shape (N,).
+        need_out: written, Shape (M, m + 1): per sample and force row the slack (N) a failing
+            sample needs; in the last column the slack (m²/s²) below ``dxmax`` that x must keep
+            at a sample next to a failing speed interval (the x that brings that interval's peak
+            to ``1 − 2 speed_margin`` of its bound); 0 where the sample passes.
 
     Returns:
-        ``(number of failing samples, smallest slack over all samples in N)``.
+        ``(number of failing samples and speed intervals, smallest force slack in N)``.
     """
     n_seg = u.shape[0]
     m = dA.shape[1]
@@ -289,7 +321,6 @@ def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin
     min_slack = math.inf
     vals = np.empty(n_f)
     for k in range(n_seg):
-        ratio[k] = 1.0
         base = k * n_f
         for j in range(m):
             for q in range(n_f):
@@ -310,6 +341,8 @@ def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin
                     need_out[base + q, j] = need
                 else:
                     need_out[base + q, j] = 0.0
+        for q in range(n_f):
+            need_out[base + q, m] = 0.0
         # Between two samples x is linear and the inverse speed bound (∝ squared rim coefficient)
         # is modelled linear too: their product peaks inside the interval when their slopes have
         # opposite signs, so take its exact maximum there.
@@ -328,7 +361,9 @@ def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin
                     peak = max(peak, (x0 + t * dx) * (w0 + t * dw))
             if peak > 1.0 - speed_margin:
                 bad += 1
-                ratio[k] = min(ratio[k], (1.0 - speed_margin) / peak)
+                rho = (1.0 - 2.0 * speed_margin) / peak
+                need_out[i, m] = max(need_out[i, m], dxmax[i] - rho * x0)
+                need_out[i + 1, m] = max(need_out[i + 1, m], dxmax[i + 1] - rho * x1)
     return bad, min_slack
 
 
@@ -348,3 +383,62 @@ def tighten_rows(SG, dG, short, factor):
                 if SG[k, j] < v:
                     v = SG[k, j]
                 SG[k, j] = v if v > 0.0 else 0.0
+
+
+@njit(cache=True)
+def activate_rows(short, rows, n_rows, active):
+    """Add the flagged rows of each segment to its active rows, in place.
+
+    Args:
+        short: per segment row, the slack a failing dense sample needs (``dense_check``; 0 where
+            it passes), Shape (N, R).
+        rows, n_rows: the active rows ``rows[i, :n_rows[i]]`` per segment, Shapes (N, R), (N,).
+        active: whether each row is active, Shape (N, R) bool; kept in step with ``rows``.
+
+    Returns:
+        How many rows were added.
+    """
+    added = 0
+    for i in range(short.shape[0]):
+        for r in range(short.shape[1]):
+            if short[i, r] > 0.0 and not active[i, r]:
+                active[i, r] = True
+                rows[i, n_rows[i]] = r
+                n_rows[i] += 1
+                added += 1
+    return added
+
+
+#: Extra share of the need a row gets each further time it is tightened (doubling).
+_GROWTH = 0.05
+
+
+@njit(cache=True)
+def tighten_active_rows(SG, bound, need, active, tightened):
+    """Lower the active rows that failed a dense check again, in place (``tighten_rows``).
+
+    A row tightened k times before keeps ``need × (1 + 0.05 (2^k − 1))`` of slack below its
+    untightened bound: exact the first time, a little more each time after, so corrections that
+    oscillate between neighbouring samples still converge. Rows not active are left alone
+    (they join at the solver's margin, ``activate_rows``).
+
+    Args:
+        SG: the rows' bounds as the solver sees them, Shape (N, R), updated.
+        bound: the rows' untightened bounds, Shape (N, R).
+        need: the slack each row needs (0 where its sample passes), Shape (N, R).
+        active: whether each row is active, Shape (N, R) bool.
+        tightened: how often each row was tightened, Shape (N, R) int, updated.
+
+    Returns:
+        How many rows were tightened.
+    """
+    scaled = np.zeros_like(need)
+    count = 0
+    for k in range(need.shape[0]):
+        for j in range(need.shape[1]):
+            if active[k, j] and need[k, j] > 0.0:
+                scaled[k, j] = need[k, j] * (1.0 + _GROWTH * (2.0 ** tightened[k, j] - 1.0))
+                tightened[k, j] += 1
+                count += 1
+    tighten_rows(SG, bound, scaled, 1.0)
+    return count
