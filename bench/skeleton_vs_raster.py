@@ -17,7 +17,8 @@ goal to the nearest skeleton point, route over the densified skeleton):
   a raw medial axis grows), and the graph's node / edge / end counts.
 
 Needs the optional ``crosscheck`` extra (``pip install scikit-image skan``).
-Usage: ``python bench/skeleton_vs_raster.py [--queries N] [--repeats R] [--raster-m M]``.
+Usage: ``python bench/skeleton_vs_raster.py [--queries N] [--repeats R] [--raster-m M]``;
+``--profile`` prints only where our build spends its CPU time (cProfile).
 """
 
 from __future__ import annotations
@@ -240,6 +241,44 @@ def _best_time(fn, repeats: int):
     return best, out
 
 
+def profile_ours(label: str, m, top: int = 14) -> None:
+    """Print where our build spends its CPU time (cProfile, own time per function).
+
+    scipy's Voronoi is compiled code that cProfile does not see: its time is counted in
+    ``build_skeleton``'s own time, so it is timed separately here.
+    """
+    import cProfile
+    import io
+    import pstats
+
+    from scipy.spatial import Voronoi
+
+    from planner.skeleton import _boundary_samples
+
+    vehicle = Vehicle()
+    geom = territory(m, vehicle).geometry
+    _ours(geom, vehicle)
+    pts, _, _ = _boundary_samples(geom, build_skeleton(geom).graph["sample_spacing_m"])
+    t_vor = math.inf
+    for _ in range(3):
+        t0 = time.process_time()
+        Voronoi(pts)
+        t_vor = min(t_vor, time.process_time() - t0)
+    prof = cProfile.Profile()
+    t0 = time.process_time()
+    prof.runcall(_ours, geom, vehicle)
+    t_all = time.process_time() - t0
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(top)
+    print(
+        f"\n== profile of our build, {label}: {t_all * 1e3:.1f} ms CPU under cProfile, "
+        f"scipy Voronoi alone {t_vor * 1e3:.1f} ms (best of 3, {len(pts)} samples)"
+    )
+    lines = out.getvalue().splitlines()
+    head = next(i for i, line in enumerate(lines) if "ncalls" in line)
+    print("\n".join(line for line in lines[head:] if line.strip()))
+
+
 def compare(label: str, m, raster_m: float, n_queries: int, repeats: int, seed: int = 7) -> None:
     vehicle = Vehicle()
     terr = territory(m, vehicle)
@@ -340,7 +379,15 @@ def main() -> None:
     parser.add_argument("--queries", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--raster-m", type=float, default=0.05, help="example map pixel (m)")
+    parser.add_argument(
+        "--profile", action="store_true", help="only print where our build spends its time"
+    )
     args = parser.parse_args()
+    if args.profile:
+        profile_ours("example map", load_example())
+        if NAV2.is_file():
+            profile_ours("Nav2 warehouse", load_map(NAV2))
+        return
     try:
         import skan  # noqa: F401
         import skimage  # noqa: F401
