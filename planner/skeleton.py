@@ -388,7 +388,7 @@ def build_skeleton(
     chains = _collapse_tiny(_chains(len(vids), local), vx, 0.5 * spacing)
     # only chain ends (the future nodes) need a clearance; the rest of the Voronoi vertices
     # get theirs on the densified polylines below
-    ends = np.unique([v for c in chains for v in (c[0], c[-1])])
+    ends = np.unique(np.array([v for c in chains for v in (c[0], c[-1])], dtype=np.int64))
     clearance = np.full(len(vx), np.nan)
     clearance[ends] = exact_boundary_distance(index, vx[ends])
     chains, isolated = _prune_and_merge(chains, vx, clearance, spur_length_ratio)
