@@ -374,13 +374,12 @@ class _Setup:
         path, heading, vehicle: the problem.
         s, delta: grid (N + 1,) and segment lengths (N,), m.
         lim: the force limits.
-        coef: coefficients on the grid.
         A, B: limit rows on the grid, (N + 1, m); slack: bound − F c on the grid, (N + 1, m), N.
         xmax_raw: rim-speed bound on x per grid point before τ and margins, (N + 1,).
         mvc: speed limit curve (x) without tightening, (N + 1,).
         dense: whether dense samples are used; the rest is ``None`` without them.
         frac: sample fractions per segment (q,); seg: segment of each sample (M,);
-        s_dense: (M,); d_a, d_b: sample rows (M, m); dslack: bound − F c at the samples (M, m);
+        s_dense: (M,); dslack: bound − F c at the samples (M, m);
         peak2: squared rim coefficient bound per sample, (N, q);
         SA, SB: every sample's rows (its m force rows, then its rim-speed row x <= xb) folded
             onto its segment's (u_i, x_i), (N, q (m + 1)).
@@ -392,7 +391,6 @@ class _Setup:
     s: np.ndarray
     delta: np.ndarray
     lim: ForceLimits
-    coef: Coefficients
     A: np.ndarray
     B: np.ndarray
     slack: np.ndarray
@@ -402,58 +400,123 @@ class _Setup:
     frac: np.ndarray | None = None
     seg: np.ndarray | None = None
     s_dense: np.ndarray | None = None
-    d_a: np.ndarray | None = None
-    d_b: np.ndarray | None = None
     dslack: np.ndarray | None = None
     peak2: np.ndarray | None = None
     SA: np.ndarray | None = None
     SB: np.ndarray | None = None
 
 
-def _take(coef: Coefficients, idx: np.ndarray, s: np.ndarray) -> Coefficients:
-    return Coefficients(
-        s=s,
-        a=coef.a[idx],
-        b=coef.b[idx],
-        c=coef.c[idx],
-        rim=coef.rim[idx],
-        q3=coef.q3[idx],
-        dq3=coef.dq3[idx],
-        ddq3=coef.ddq3[idx],
-    )
+@njit(cache=True)
+def _point_rows_kernel(fa, za, fb, zb, fc, zc, F, bound, A, B, S):
+    """Limit rows at P points from eq. (1)'s three parts (drive f*, vertical z*, Shape (P, 3)
+    each): ``A = a F^T``, ``B = b F^T``, ``S = bound − c F^T``, Shape (P, m) each, in the
+    arithmetic of ``_limit_rows_kernel``."""
+    for i in range(fa.shape[0]):
+        for r in range(F.shape[0]):
+            acc_a = 0.0
+            acc_b = 0.0
+            acc_c = 0.0
+            for j in range(3):
+                acc_a += fa[i, j] * F[r, j]
+                acc_b += fb[i, j] * F[r, j]
+                acc_c += fc[i, j] * F[r, j]
+            for j in range(3):
+                acc_a += za[i, j] * F[r, 3 + j]
+                acc_b += zb[i, j] * F[r, 3 + j]
+                acc_c += zc[i, j] * F[r, 3 + j]
+            A[i, r] = acc_a
+            B[i, r] = acc_b
+            S[i, r] = bound[r] - acc_c
 
 
-def _grid_and_dense_coefficients(
-    path: CachedPath,
-    heading: Heading,
-    vehicle: Vehicle,
-    s: np.ndarray,
-    s_dense: np.ndarray,
-    q: int,
-) -> tuple[Coefficients, Coefficients]:
-    """``force_coefficients`` on the grid s (N + 1,) and on the dense samples (N q,).
+def _rows_at(
+    path: CachedPath, heading: Heading, vehicle: Vehicle, lim: ForceLimits, at: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Limit rows ``A u + B x <= S`` and rim-speed coefficients at arc lengths ``at`` (P,).
 
-    Each segment's last sample is the next one's first and the first samples are the grid
-    points, so (when the arc lengths agree exactly, as they do for a grid of ``np.diff`` steps)
-    the coefficients are evaluated once per distinct arc length and gathered: the same numbers
-    (they are pointwise) for about 1 − 1/q of the work.
+    The rows are those of ``force_coefficients`` times the limit matrix (the same numbers),
+    without its intermediate (P, 6) blocks.
+
+    Returns:
+        A, B, S, Shape (P, m) each (S = bound − F c, N); rim, Shape (P, 3).
     """
-    n = s.size
-    rows = s_dense.reshape(n - 1, q)
-    if not (
-        np.array_equal(rows[:-1, -1], rows[1:, 0])
-        and np.array_equal(rows[:, 0], s[:-1])
-        and rows[-1, -1] == s[-1]
-    ):
-        return (
-            force_coefficients(path, heading, vehicle, s),
-            force_coefficients(path, heading, vehicle, s_dense),
-        )
-    distinct = np.append(rows[:, :-1].reshape(-1), rows[-1, -1])
-    every = force_coefficients(path, heading, vehicle, distinct)
-    seg = np.repeat(np.arange(n - 1), q)
-    dense_idx = seg * (q - 1) + np.tile(np.arange(q), n - 1)
-    return _take(every, np.arange(n) * (q - 1), s), _take(every, dense_idx, s_dense)
+    d1 = path.derivative(at, 1)
+    d2 = path.derivative(at, 2)
+    q, dq, ddq = heading.evaluate(path, at)
+    zero = np.zeros(at.size)
+    fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
+    fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
+    fc, zc = inverse_dynamics_batch(vehicle, q, zero, np.zeros((at.size, 3)), gravity=True)
+    m = lim.matrix.shape[0]
+    A, B, S = (np.empty((at.size, m)) for _ in range(3))
+    _point_rows_kernel(
+        fa, za, fb, zb, fc, zc, np.ascontiguousarray(lim.matrix, float), lim.bound, A, B, S
+    )
+    return A, B, S, wheel_rim_speed_coefficients(vehicle, q, d1, dq)
+
+
+@njit(cache=True)
+def _dense_rows_kernel(A, B, S, rim, s_dense, s, n_f, SA, SB, dslack, peak2):
+    """Gather the rows at the distinct points onto the dense samples and fold them.
+
+    Sample q of segment k (index ``k n_f + q`` of ``s_dense``) is distinct point
+    ``k (n_f − 1) + q`` (a segment's last sample is the next one's first).
+
+    Args:
+        A, B, S: rows at the distinct points, Shape (P, m); rim: Shape (P, 3).
+        s_dense: Shape (N n_f,); s: grid, Shape (N + 1,).
+        SA, SB: written, Shape (N, n_f (m + 1)): per sample its m force rows and its rim-speed
+            row (A = 0, B = 1) folded onto the segment's (u_i, x_i) as ``segment_rows`` does.
+        dslack: written, S at the samples, Shape (N n_f, m).
+        peak2: written, per sample the largest squared rim coefficient of the three wheels
+            plus that wheel's bulge allowance, Shape (N, n_f).
+    """
+    n_seg = s.shape[0] - 1
+    m = A.shape[1]
+    m1 = m + 1
+    rim2 = np.empty((n_f, 3))
+    bulge = np.empty(3)
+    for k in range(n_seg):
+        for q in range(n_f):
+            p = k * (n_f - 1) + q
+            i = k * n_f + q
+            off = 2.0 * (s_dense[i] - s[k])
+            base = q * m1
+            for j in range(m):
+                SA[k, base + j] = A[p, j] + off * B[p, j]
+                SB[k, base + j] = B[p, j]
+                dslack[i, j] = S[p, j]
+            SA[k, base + m] = off
+            SB[k, base + m] = 1.0
+            for w in range(3):
+                rim2[q, w] = rim[p, w] * rim[p, w]
+        # Each wheel's squared rim coefficient (smooth, unlike its modulus) may bulge between
+        # samples by an eighth of its second difference (quadratic model; a quarter is taken
+        # off the bound, for safety).
+        for w in range(3):
+            b = 0.0
+            for q in range(n_f - 2):
+                d = (rim2[q + 2, w] - rim2[q + 1, w]) - (rim2[q + 1, w] - rim2[q, w])
+                b = max(b, abs(d))
+            bulge[w] = b / 4.0
+        for q in range(n_f):
+            top = rim2[q, 0] + bulge[0]
+            for w in range(1, 3):
+                top = max(top, rim2[q, w] + bulge[w])
+            peak2[k, q] = top
+
+
+def _dense_samples(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sample fractions per segment (q,) and the samples (N q,): at most DENSE_SPACING_M apart,
+    both ends included (exactly the grid points), each evaluated with the segment's own u (so
+    the ends see the u on either side of a grid point)."""
+    delta = np.diff(s)
+    per_seg = max(len(DENSE_FRACTIONS), int(math.ceil(float(np.max(delta)) / DENSE_SPACING_M)))
+    frac = np.linspace(0.0, 1.0, per_seg + 2)
+    s_dense = s[:-1, None] + frac[None, :] * delta[:, None]
+    s_dense[:, 0] = s[:-1]
+    s_dense[:, -1] = s[1:]
+    return frac, s_dense.reshape(-1)
 
 
 def _setup(
@@ -468,29 +531,25 @@ def _setup(
     lim = force_limits(vehicle) if limits is None else limits
     delta = np.diff(s)
     if dense:
-        # Dense samples at most DENSE_SPACING_M apart per segment, both ends included, each
-        # evaluated with the segment's own u (so the ends see the u on either side of a grid
-        # point).
-        per_seg = max(len(DENSE_FRACTIONS), int(math.ceil(float(np.max(delta)) / DENSE_SPACING_M)))
-        frac = np.linspace(0.0, 1.0, per_seg + 2)
-        seg = np.repeat(np.arange(n - 1), frac.size)
-        s_dense = np.minimum(s[seg] + np.tile(frac, n - 1) * delta[seg], s[-1])
-        coef, dcoef = _grid_and_dense_coefficients(path, heading, vehicle, s, s_dense, frac.size)
+        frac, s_dense = _dense_samples(s)
+        q = frac.size
+        # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
+        at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
+        on_grid = np.arange(n) * (q - 1)
     else:
-        coef = force_coefficients(path, heading, vehicle, s)
-    F = lim.matrix
-    A = limit_rows(coef.a, F)
-    B = limit_rows(coef.b, F)
-    static_slack = lim.bound[None, :] - limit_rows(coef.c, F)
-    if np.any(static_slack < 0.0):
-        i, j = np.unravel_index(int(np.argmin(static_slack)), static_slack.shape)
+        at = s
+        on_grid = np.arange(n)
+    A_at, B_at, S_at, rim_at = _rows_at(path, heading, vehicle, lim, at)
+    if np.any(S_at < 0.0):
+        i, j = np.unravel_index(int(np.argmin(S_at)), S_at.shape)
         raise ProfileInfeasibleError(
-            f"the vehicle violates '{lim.names[j]}' standing still at s = {s[i]:.2f} m "
-            f"(by {-static_slack[i, j]:.1f} N): no speed is safe; "
+            f"the vehicle violates '{lim.names[j]}' standing still at s = {at[i]:.2f} m "
+            f"(by {-S_at[i, j]:.1f} N): no speed is safe; "
             "lower f_safe or the payload offset",
-            float(s[i]),
+            float(at[i]),
         )
-    peak = np.max(np.abs(coef.rim), axis=1) ** 2
+    A, B, static_slack = A_at[on_grid], B_at[on_grid], S_at[on_grid]
+    peak = np.max(np.abs(rim_at[on_grid]), axis=1) ** 2
     with np.errstate(divide="ignore"):
         xmax_raw = np.where(
             peak > 0.0, vehicle.wheel_speed_max_mps**2 / np.where(peak > 0, peak, 1), np.inf
@@ -511,7 +570,6 @@ def _setup(
         s=s,
         delta=delta,
         lim=lim,
-        coef=coef,
         A=A,
         B=B,
         slack=static_slack,
@@ -521,32 +579,17 @@ def _setup(
     )
     if not dense:
         return _Setup(**common)
-    dA = limit_rows(dcoef.a, F)
-    dB = limit_rows(dcoef.b, F)
-    dslack = lim.bound[None, :] - limit_rows(dcoef.c, F)
-    # Each wheel's squared rim coefficient (smooth, unlike its modulus) may bulge between
-    # samples by an eighth of its second difference (quadratic model; a quarter is taken off
-    # the bound, for safety).
-    rim2 = (dcoef.rim**2).reshape(n - 1, frac.size, 3)
-    bulge = np.abs(np.diff(rim2, 2, axis=1)).max(axis=1, keepdims=True) / 4.0
-    peak2 = (rim2 + bulge).max(axis=2)
-    # Per sample its m force rows and its rim-speed row ``x(s_k) <= xb_k`` (A = 0, B = 1).
-    shape3 = (n - 1, frac.size, F.shape[0] + 1)
-    m_dense = dA.shape[0]
-    SA, SB, _ = reachability.segment_rows(
-        np.hstack([dA, np.zeros((m_dense, 1))]).reshape(shape3),
-        np.hstack([dB, np.ones((m_dense, 1))]).reshape(shape3),
-        np.zeros(shape3),
-        s_dense.reshape(n - 1, frac.size),
-        s,
-    )
+    m = A.shape[1]
+    SA = np.empty((n - 1, q * (m + 1)))
+    SB = np.empty_like(SA)
+    dslack = np.empty((s_dense.size, m))
+    peak2 = np.empty((n - 1, q))
+    _dense_rows_kernel(A_at, B_at, S_at, rim_at, s_dense, s, q, SA, SB, dslack, peak2)
     return _Setup(
         **common,
         frac=frac,
-        seg=seg,
+        seg=np.repeat(np.arange(n - 1), q),
         s_dense=s_dense,
-        d_a=dA,
-        d_b=dB,
         dslack=dslack,
         peak2=peak2,
         SA=SA,
@@ -564,22 +607,23 @@ def _raise_if_failed(s: np.ndarray, failed: int) -> None:
 
 @dataclass(frozen=True)
 class _Rows:
-    """The lazily grown LP of a dense problem (arrays updated in place by the refinement).
+    """The lazily grown LP of a dense problem (its arrays are updated in place by ``_refine``).
+
+    R = q (m + 1) rows per segment: per sample its m force rows, then its rim-speed row.
 
     Attributes:
-        SA, SB: every sample's rows folded onto its segment (``_Setup.SA``), Shape (N, R).
-        SG: their bounds as the solver sees them (margins and tightening applied), (N, R).
-        bound: their bounds as the dense check sees them, (N, R).
+        tau_d: the tightening factor at each sample (linear in s within a segment), (M,).
+        dxmax: the rim-speed bound on x at each sample, (M,) (m²/s²).
+        SG: the rows' bounds as the solver sees them (written where active), (N, R).
         rows, n_rows: active rows ``rows[i, :n_rows[i]]`` of segment i, (N, R) and (N,) int.
         active: whether each row is active, (N, R) bool.
         need: the last dense check's per-row needs (``reachability.dense_check``), (M, m + 1).
         tightened: per row, how often it was tightened, (N, R) int.
     """
 
-    SA: np.ndarray
-    SB: np.ndarray
+    tau_d: np.ndarray
+    dxmax: np.ndarray
     SG: np.ndarray
-    bound: np.ndarray
     rows: np.ndarray
     n_rows: np.ndarray
     active: np.ndarray
@@ -587,70 +631,67 @@ class _Rows:
     tightened: np.ndarray
 
 
-def _initial_rows(st: _Setup, dG: np.ndarray, dxmax: np.ndarray, keep: float) -> _Rows:
+#: Factor on a sample's rim-speed bound as its row joins the LP (the solver's margin below
+#: what the dense check accepts, as SOLVER_MARGIN_N is for the forces).
+_SPEED_KEEP = 1.0 - 2.0 * DENSE_SPEED_MARGIN
+
+
+def _initial_rows(st: _Setup, tau_d: np.ndarray, dxmax: np.ndarray) -> _Rows:
     """Only the segment ends' force rows (the grid-only problem's) start active."""
-    n_seg = st.delta.size
-    m = dG.shape[1]
-    m1 = m + 1
-    SG = np.empty((dG.shape[0], m1))
-    np.maximum(dG - SOLVER_MARGIN_N, 0.0, out=SG[:, :m])
-    SG[:, m] = dxmax * keep
-    bound = np.empty_like(SG)
-    bound[:, :m] = dG
-    bound[:, m] = dxmax
-    ends = np.concatenate([np.arange(m), (st.frac.size - 1) * m1 + np.arange(m)])
-    width = st.SA.shape[1]
-    rows = np.zeros((n_seg, width), np.int64)
-    rows[:, : ends.size] = ends
-    active = np.zeros((n_seg, width), np.bool_)
-    active[:, ends] = True
-    return _Rows(
-        SA=st.SA,
-        SB=st.SB,
-        SG=SG.reshape(n_seg, width),
-        bound=bound.reshape(n_seg, width),
-        rows=rows,
-        n_rows=np.full(n_seg, ends.size, np.int64),
-        active=active,
-        need=np.zeros((dG.shape[0], m1)),
-        tightened=np.zeros((n_seg, width), np.int64),
+    shape = st.SA.shape
+    lp = _Rows(
+        tau_d=tau_d,
+        dxmax=dxmax,
+        SG=np.empty(shape),
+        rows=np.empty(shape, np.int64),
+        n_rows=np.empty(shape[0], np.int64),
+        active=np.empty(shape, np.bool_),
+        need=np.empty((st.dslack.shape[0], st.dslack.shape[1] + 1)),
+        tightened=np.zeros(shape, np.int64),
     )
+    reachability.start_rows(
+        st.dslack,
+        tau_d,
+        dxmax,
+        st.frac.size,
+        SOLVER_MARGIN_N,
+        _SPEED_KEEP,
+        lp.SG,
+        lp.rows,
+        lp.n_rows,
+        lp.active,
+    )
+    return lp
 
 
 def _refine(
-    st: _Setup,
-    lp: _Rows,
-    xmax: np.ndarray,
-    dG: np.ndarray,
-    dxmax: np.ndarray,
-    hint: np.ndarray | None,
+    st: _Setup, lp: _Rows, xmax: np.ndarray, hint: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
     """Solve, dense-check, and grow or tighten the LP until every dense sample passes.
 
     Cutting planes: a flagged sample's row joins its segment's LP at the solver's margin (it is
     that sample's exact constraint in (u_i, x_i)); a row flagged again while active keeps the
-    slack the check asks for, a little more each time so that oscillating corrections converge.
-    Rows are only added or lowered, so each solution's controllable sets bound the next ones.
+    slack the check asks for (``reachability.tighten_active_rows``). Rows are only added or
+    lowered, so each solution's controllable sets bound the next ones (the hint).
 
     Returns:
         ``(x (N + 1,), u (N,), hi (N + 1,), re-solves, smallest force slack over the samples N)``.
     """
-    s, delta = st.s, st.delta
+    s, delta, n_f = st.s, st.delta, st.frac.size
     for attempt in range(_MAX_REFINE + 1):
         x, u, hint, failed = reachability.solve(
-            lp.SA, lp.SB, lp.SG, xmax, delta, hint, lp.rows, lp.n_rows
+            st.SA, st.SB, lp.SG, xmax, delta, hint, lp.rows, lp.n_rows
         )
         _raise_if_failed(s, failed)
         n_bad, min_slack = reachability.dense_check(
-            st.d_a,
-            st.d_b,
-            dG,
-            dxmax,
-            st.s_dense,
-            s,
+            st.SA,
+            st.SB,
+            st.dslack,
+            lp.tau_d,
+            lp.dxmax,
             x,
             u,
-            st.frac.size,
+            n_f,
             DENSE_MARGIN_N,
             DENSE_SPEED_MARGIN,
             lp.need,
@@ -658,8 +699,11 @@ def _refine(
         if n_bad == 0:
             return x, u, hint, attempt, float(min_slack)
         need = lp.need.reshape(lp.SG.shape)
-        reachability.tighten_active_rows(lp.SG, lp.bound, need, lp.active, lp.tightened)
-        reachability.activate_rows(need, lp.rows, lp.n_rows, lp.active)
+        args = (need, st.dslack, lp.tau_d, lp.dxmax, n_f)
+        reachability.tighten_active_rows(*args, lp.SG, lp.active, lp.tightened)
+        reachability.activate_rows(
+            *args, SOLVER_MARGIN_N, _SPEED_KEEP, lp.SG, lp.rows, lp.n_rows, lp.active
+        )
     raise ProfileInfeasibleError(
         "the speed profile could not be made admissible between grid points; use a finer grid",
         0.0,
@@ -671,29 +715,26 @@ def _solve_dense(
 ) -> tuple[np.ndarray, np.ndarray, int, float]:
     """(x, u, re-solves, smallest dense force slack) of a dense problem, admissible at every
     dense sample (see ``reachability.dense_check``)."""
-    s, delta, frac = st.s, st.delta, st.frac
+    s, delta, frac, seg = st.s, st.delta, st.frac, st.seg
     n_seg = delta.size
     # τ varies linearly within a segment, matching the grid constraints at both ends.
-    seg = st.seg
-    tau_seg = tau[seg] + (st.s_dense - s[seg]) / delta[seg] * (tau[seg + 1] - tau[seg])
-    dG = tau_seg[:, None] * st.dslack
+    tau_d = tau[seg] + (st.s_dense - s[seg]) / delta[seg] * (tau[seg + 1] - tau[seg])
     # The rim-speed bound on x at the samples (bulge included); the check tests x against it
-    # between the samples too, and the solver keeps a margin below it (as SOLVER_MARGIN_N).
+    # between the samples too, and the solver keeps a margin below it (_SPEED_KEEP).
     with np.errstate(divide="ignore"):
-        xb = tau_seg * st.vehicle.wheel_speed_max_mps**2 / np.maximum(st.peak2.reshape(-1), 1e-300)
+        xb = tau_d * st.vehicle.wheel_speed_max_mps**2 / np.maximum(st.peak2.reshape(-1), 1e-300)
     dxmax = np.minimum(xb, reachability.X_CAP) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
-    keep = 1.0 - 2.0 * DENSE_SPEED_MARGIN
-    xb = (dxmax * keep).reshape(n_seg, frac.size)
+    xb = (dxmax * _SPEED_KEEP).reshape(n_seg, frac.size)
     # A speed bound between grid points as a box on the grid points keeps the forward pass
     # optimal (a sample's own row x_i + 2 u (s_k − s_i) <= xb_k couples x_i and x_{i+1} the
-    # wrong way for it). x is linear within a segment, so if the ends' bounds are shrunk by
-    # c = min(xb / chord of xb) over its samples, any x below them stays below xb at every
-    # sample (c < 1 only where xb is convex).
+    # wrong way for it; it only joins where the box is not enough). x is linear within a
+    # segment, so if the ends' bounds are shrunk by c = min(xb / chord of xb) over its samples,
+    # any x below them stays below xb at every sample (c < 1 only where xb is convex).
     chord = xb[:, :1] + frac[None, :] * (xb[:, -1:] - xb[:, :1])
     c = np.minimum(1.0, (xb / chord).min(axis=1))
     left, right = xb[:, 0] * c, xb[:, -1] * c
-    lp = _initial_rows(st, dG, dxmax, keep)
-    x, u, hint, rounds, min_slack = _refine(st, lp, _box(xmax, left, right), dG, dxmax, None)
+    lp = _initial_rows(st, tau_d, dxmax)
+    x, u, _, rounds, min_slack = _refine(st, lp, _box(xmax, left, right), None)
     convex = c < 1.0
     if np.any(convex):
         # The box's line through a convex stretch can lean either way: where only one end of
@@ -711,7 +752,7 @@ def _solve_dense(
             left = np.where(lean_r, x[:-1], np.where(lean_l, l_new, left))
             right = np.where(lean_r, r_new, np.where(lean_l, x[1:], right))
             # Some bounds rose: the sets may grow, so no hint.
-            x2, u2, _, more, slack2 = _refine(st, lp, _box(xmax, left, right), dG, dxmax, None)
+            x2, u2, _, more, slack2 = _refine(st, lp, _box(xmax, left, right), None)
             rounds += 1 + more
             if _duration(x2, delta) < _duration(x, delta):
                 x, u, min_slack = x2, u2, slack2

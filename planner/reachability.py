@@ -27,7 +27,7 @@ _N_BISECT = 60
 _TOL = 1.0e-9
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _u_bounds(SA, SB, SG, rows, n_rows, xmax, delta, i, x, lo_next, hi_next):
     """``segment_u_interval`` over the rows ``rows[:n_rows]`` of segment i only."""
     d2 = 2.0 * delta[i]
@@ -75,7 +75,7 @@ def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
     return _u_bounds(SA, SB, SG, rows, rows.size, xmax, delta, i, x, lo_next, hi_next)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _feasible(SA, SB, SG, rows, n_rows, xmax, delta, i, x, lo_next, hi_next):
     u_lo, u_hi = _u_bounds(SA, SB, SG, rows, n_rows, xmax, delta, i, x, lo_next, hi_next)
     return u_lo <= u_hi + _TOL * (1.0 + abs(u_hi))
@@ -92,6 +92,86 @@ def _all_rows(SA):
     return rows, np.full(n, r, np.int64)
 
 
+@njit(cache=True, inline="always")
+def _gap(SA, SB, SG, rows, n_rows, xmax, delta, i, x, hi_next):
+    """``_u_bounds`` (same arithmetic) plus the slopes d u / d x of the binding bounds.
+
+    Returns ``(u_lo, u_hi, slope_lo, slope_hi, ok)``; ``ok`` is False when a row without u
+    rejects x.
+    """
+    d2 = 2.0 * delta[i]
+    u_lo = -math.inf
+    u_hi = math.inf
+    s_lo = 0.0
+    s_hi = 0.0
+    for k in range(n_rows):
+        r = rows[k]
+        alpha = SA[i, r]
+        rhs = SG[i, r] - SB[i, r] * x
+        if alpha > _TOL:
+            v = rhs / alpha
+            if v < u_hi:
+                u_hi = v
+                s_hi = -SB[i, r] / alpha
+        elif alpha < -_TOL:
+            v = rhs / alpha
+            if v > u_lo:
+                u_lo = v
+                s_lo = -SB[i, r] / alpha
+        elif rhs < -_TOL * (1.0 + abs(SG[i, r])):
+            return 1.0, -1.0, 0.0, 0.0, False
+    top = min(hi_next, xmax[i + 1])
+    v = (top - x) / d2
+    if v < u_hi:
+        u_hi = v
+        s_hi = -1.0 / d2
+    v = (0.0 - x) / d2
+    if v > u_lo:
+        u_lo = v
+        s_lo = -1.0 / d2
+    return u_lo, u_hi, s_lo, s_hi, True
+
+
+@njit(cache=True)
+def _largest_controllable(SA, SB, SG, rows, n_rows, xmax, delta, i, top, hi_next):
+    """Largest x in [0, top] with an admissible u on segment i (x = 0 known admissible).
+
+    The admissible u for a given x is [max of lower lines, min of upper lines], so
+    ``gap(x) = u_hi − u_lo`` is concave and piecewise linear, and the answer is its largest
+    root (or ``top``). Newton's step from the right along the binding pair of lines never
+    overshoots a concave function's root, so it lands on it in a few steps; the bisection is
+    the fallback (degenerate slopes, rows without u, rounding). The result is admissible by
+    the same test as ``_feasible``.
+    """
+    x = top
+    for _ in range(2 * n_rows + 8):
+        u_lo, u_hi, s_lo, s_hi, ok = _gap(SA, SB, SG, rows, n_rows, xmax, delta, i, x, hi_next)
+        if not ok:
+            break
+        if u_lo <= u_hi + _TOL * (1.0 + abs(u_hi)):
+            return x
+        slope = s_hi - s_lo
+        if not slope < 0.0:
+            break
+        step = x - (u_hi - u_lo) / slope
+        if not step < x:
+            break
+        if step <= 0.0:
+            return 0.0
+        x = step
+    lo = 0.0
+    hi = x
+    for _ in range(_N_BISECT):
+        mid = 0.5 * (lo + hi)
+        if _feasible(SA, SB, SG, rows, n_rows, xmax, delta, i, mid, 0.0, hi_next):
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-13 * (1.0 + hi):
+            break
+    return lo
+
+
 @njit(cache=True)
 def controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out):
     """Backward pass over the active rows of each segment (``rows[i, :n_rows[i]]``).
@@ -102,7 +182,7 @@ def controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out
         hint: an upper bound of each controllable set (``inf`` where unknown), Shape (N + 1,):
             valid for a problem at most as loose as the one it came from (rows only added or
             lowered), because the sets can only shrink; where the hint is still feasible it is
-            the answer, elsewhere the bisection runs on [0, hint].
+            the answer, elsewhere the search runs on [0, hint].
 
     Writes ``hi_out`` (Shape (N + 1,)); the controllable set at point i is ``[0, hi_out[i]]``.
 
@@ -118,20 +198,7 @@ def controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out
         if not _feasible(SA, SB, SG, act, cnt, xmax, delta, i, 0.0, 0.0, nxt):
             return i
         top = min(xmax[i], X_CAP, hint[i])
-        if _feasible(SA, SB, SG, act, cnt, xmax, delta, i, top, 0.0, nxt):
-            hi_out[i] = top
-            continue
-        lo = 0.0
-        hi = top
-        for _ in range(_N_BISECT):
-            mid = 0.5 * (lo + hi)
-            if _feasible(SA, SB, SG, act, cnt, xmax, delta, i, mid, 0.0, nxt):
-                lo = mid
-            else:
-                hi = mid
-            if hi - lo <= 1e-13 * (1.0 + hi):
-                break
-        hi_out[i] = lo
+        hi_out[i] = _largest_controllable(SA, SB, SG, act, cnt, xmax, delta, i, top, nxt)
     return -1
 
 
@@ -296,17 +363,22 @@ def solve(
 
 
 @njit(cache=True)
-def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin, need_out):
+def dense_check(SA, SB, dslack, tau_d, dxmax, x, u, n_f, margin_n, speed_margin, need_out):
     """Check a profile on dense samples inside its segments (both ends included).
 
     Samples ``k * n_f .. (k + 1) * n_f - 1`` belong to segment k and are evaluated with its u and
-    x linear in s. A sample must keep a slack of ``margin_n`` plus half the change of that slack to
-    its neighbours (a smooth slack can dip below two samples between them), and its squared speed
-    must stay below ``1 − speed_margin`` of its bound, between samples too.
+    x linear in s (through their rows folded onto the segment's (u_k, x_k)). A sample must keep a
+    slack of ``margin_n`` plus half the change of that slack to its neighbours (a smooth slack can
+    dip below two samples between them), and its squared speed must stay below
+    ``1 − speed_margin`` of its bound, between samples too.
 
     Args:
-        dA, dB, dG: limit rows at the samples, Shape (M, m); dxmax: speed² bound, Shape (M,).
-        s_dense: Shape (M,); s: grid, Shape (N + 1,); x: Shape (N + 1,); u: Shape (N,).
+        SA, SB: the samples' rows folded onto their segments, Shape (N, n_f (m + 1)): per sample
+            m force rows then its rim-speed row (A = 2 (s_k − s_i), B = 1).
+        dslack: bound − F c at the samples, Shape (M, m), N; tau_d: tightening factor per
+            sample, Shape (M,): the force bounds are ``tau_d dslack``.
+        dxmax: speed² bound per sample, Shape (M,).
+        x: Shape (N + 1,); u: Shape (N,).
         need_out: written, Shape (M, m + 1): per sample and force row the slack (N) a failing
             sample needs; in the last column the slack (m²/s²) below ``dxmax`` that x must keep
             at a sample next to a failing speed interval (the x that brings that interval's peak
@@ -316,40 +388,47 @@ def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin
         ``(number of failing samples and speed intervals, smallest force slack in N)``.
     """
     n_seg = u.shape[0]
-    m = dA.shape[1]
+    m = dslack.shape[1]
+    m1 = m + 1
     bad = 0
     min_slack = math.inf
-    vals = np.empty(n_f)
+    vals = np.empty((n_f, m))
+    xs = np.empty(n_f)
     for k in range(n_seg):
         base = k * n_f
-        for j in range(m):
-            for q in range(n_f):
-                i = base + q
-                xd = x[k] + 2.0 * u[k] * (s_dense[i] - s[k])
-                vals[q] = dG[i, j] - dA[i, j] * u[k] - dB[i, j] * xd
-                if vals[q] < min_slack:
-                    min_slack = vals[q]
-            for q in range(n_f):
+        uk = u[k]
+        xk = x[k]
+        for q in range(n_f):
+            i = base + q
+            col = q * m1
+            for j in range(m):
+                v = tau_d[i] * dslack[i, j] - SA[k, col + j] * uk - SB[k, col + j] * xk
+                vals[q, j] = v
+                if v < min_slack:
+                    min_slack = v
+            xs[q] = xk + SA[k, col + m] * uk
+        for q in range(n_f):
+            i = base + q
+            for j in range(m):
                 change = 0.0
                 if q > 0:
-                    change = abs(vals[q] - vals[q - 1])
+                    change = abs(vals[q, j] - vals[q - 1, j])
                 if q < n_f - 1:
-                    change = max(change, abs(vals[q + 1] - vals[q]))
+                    change = max(change, abs(vals[q + 1, j] - vals[q, j]))
                 need = margin_n + 0.5 * change
-                if vals[q] < need:
+                if vals[q, j] < need:
                     bad += 1
-                    need_out[base + q, j] = need
+                    need_out[i, j] = need
                 else:
-                    need_out[base + q, j] = 0.0
-        for q in range(n_f):
-            need_out[base + q, m] = 0.0
+                    need_out[i, j] = 0.0
+            need_out[i, m] = 0.0
         # Between two samples x is linear and the inverse speed bound (∝ squared rim coefficient)
         # is modelled linear too: their product peaks inside the interval when their slopes have
         # opposite signs, so take its exact maximum there.
         for q in range(n_f - 1):
             i = base + q
-            x0 = x[k] + 2.0 * u[k] * (s_dense[i] - s[k])
-            x1 = x[k] + 2.0 * u[k] * (s_dense[i + 1] - s[k])
+            x0 = xs[q]
+            x1 = xs[q + 1]
             w0 = 1.0 / dxmax[i] if dxmax[i] < math.inf else 0.0
             w1 = 1.0 / dxmax[i + 1] if dxmax[i + 1] < math.inf else 0.0
             peak = max(x0 * w0, x1 * w1)
@@ -367,44 +446,73 @@ def dense_check(dA, dB, dG, dxmax, s_dense, s, x, u, n_f, margin_n, speed_margin
     return bad, min_slack
 
 
+@njit(cache=True, inline="always")
+def _row_bound(dslack, tau_d, dxmax, n_f, m1, k, r):
+    """Untightened bound of row r of segment k: its sample's force bound or speed² bound."""
+    i = k * n_f + r // m1
+    j = r % m1
+    if j < m1 - 1:
+        return tau_d[i] * dslack[i, j]
+    return dxmax[i]
+
+
+@njit(cache=True, inline="always")
+def _row_start(dslack, tau_d, dxmax, n_f, m1, k, r, margin_n, keep):
+    """Bound of row r of segment k as it joins the LP: the solver's margin below its bound."""
+    b = _row_bound(dslack, tau_d, dxmax, n_f, m1, k, r)
+    if r % m1 < m1 - 1:
+        return max(b - margin_n, 0.0)
+    return b * keep
+
+
 @njit(cache=True)
-def tighten_rows(SG, dG, short, factor):
-    """Lower the segment rows of samples that failed a dense check, in place.
-
-    Where ``need = short * factor > 0``: ``SG = max(min(SG, dG − need), 0)`` (the row must keep
-    the slack the sample needs); elsewhere SG is unchanged. All Shape (N, q m): SG the segment
-    rows' bounds, dG the samples' untightened bounds, short the need of ``dense_check``.
-    """
-    for k in range(SG.shape[0]):
-        for j in range(SG.shape[1]):
-            need = short[k, j] * factor
-            if need > 0.0:
-                v = dG[k, j] - need
-                if SG[k, j] < v:
-                    v = SG[k, j]
-                SG[k, j] = v if v > 0.0 else 0.0
-
-
-@njit(cache=True)
-def activate_rows(short, rows, n_rows, active):
-    """Add the flagged rows of each segment to its active rows, in place.
+def start_rows(dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, active):
+    """The LP a dense problem starts from: each segment's end samples' force rows only (the
+    grid-only problem's rows), at the solver's margin.
 
     Args:
-        short: per segment row, the slack a failing dense sample needs (``dense_check``; 0 where
-            it passes), Shape (N, R).
-        rows, n_rows: the active rows ``rows[i, :n_rows[i]]`` per segment, Shapes (N, R), (N,).
-        active: whether each row is active, Shape (N, R) bool; kept in step with ``rows``.
+        dslack, tau_d, dxmax, n_f: as ``dense_check``; margin_n: the solver's force margin (N);
+            keep: the factor on a speed² bound as its row joins.
+        SG: the rows' bounds as the solver sees them, Shape (N, n_f (m + 1)); written where
+            active (the rest is written as rows join).
+        rows, n_rows, active: written: active rows ``rows[k, :n_rows[k]]`` and the mask.
+    """
+    m1 = dslack.shape[1] + 1
+    for k in range(SG.shape[0]):
+        for r in range(SG.shape[1]):
+            active[k, r] = False
+        c = 0
+        for q in (0, n_f - 1):
+            for j in range(m1 - 1):
+                r = q * m1 + j
+                SG[k, r] = _row_start(dslack, tau_d, dxmax, n_f, m1, k, r, margin_n, keep)
+                active[k, r] = True
+                rows[k, c] = r
+                c += 1
+        n_rows[k] = c
+
+
+@njit(cache=True)
+def activate_rows(need, dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, active):
+    """Add each segment's flagged rows to its active rows at the solver's margin, in place.
+
+    Args:
+        need: per segment row the slack a failing dense sample needs (``dense_check``'s need,
+            reshaped), 0 where it passes, Shape (N, R).
+        dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, active: as ``start_rows``.
 
     Returns:
         How many rows were added.
     """
+    m1 = dslack.shape[1] + 1
     added = 0
-    for i in range(short.shape[0]):
-        for r in range(short.shape[1]):
-            if short[i, r] > 0.0 and not active[i, r]:
-                active[i, r] = True
-                rows[i, n_rows[i]] = r
-                n_rows[i] += 1
+    for k in range(need.shape[0]):
+        for r in range(need.shape[1]):
+            if need[k, r] > 0.0 and not active[k, r]:
+                SG[k, r] = _row_start(dslack, tau_d, dxmax, n_f, m1, k, r, margin_n, keep)
+                active[k, r] = True
+                rows[k, n_rows[k]] = r
+                n_rows[k] += 1
                 added += 1
     return added
 
@@ -414,31 +522,33 @@ _GROWTH = 0.05
 
 
 @njit(cache=True)
-def tighten_active_rows(SG, bound, need, active, tightened):
-    """Lower the active rows that failed a dense check again, in place (``tighten_rows``).
+def tighten_active_rows(need, dslack, tau_d, dxmax, n_f, SG, active, tightened):
+    """Lower the active rows that failed a dense check again, in place.
 
-    A row tightened k times before keeps ``need × (1 + 0.05 (2^k − 1))`` of slack below its
-    untightened bound: exact the first time, a little more each time after, so corrections that
-    oscillate between neighbouring samples still converge. Rows not active are left alone
-    (they join at the solver's margin, ``activate_rows``).
+    Where an active row's ``need > 0``: ``SG = max(min(SG, bound − need × f), 0)`` (the row
+    keeps the slack its sample needs below its untightened bound), with
+    ``f = 1 + 0.05 (2^k − 1)`` for a row tightened k times before: exact the first time, a
+    little more each time after, so corrections that oscillate between neighbouring samples
+    still converge. Rows not active are left alone (they join at the solver's margin,
+    ``activate_rows``).
 
     Args:
-        SG: the rows' bounds as the solver sees them, Shape (N, R), updated.
-        bound: the rows' untightened bounds, Shape (N, R).
-        need: the slack each row needs (0 where its sample passes), Shape (N, R).
-        active: whether each row is active, Shape (N, R) bool.
+        need, dslack, tau_d, dxmax, n_f, SG, active: as ``activate_rows``.
         tightened: how often each row was tightened, Shape (N, R) int, updated.
 
     Returns:
         How many rows were tightened.
     """
-    scaled = np.zeros_like(need)
+    m1 = dslack.shape[1] + 1
     count = 0
     for k in range(need.shape[0]):
-        for j in range(need.shape[1]):
-            if active[k, j] and need[k, j] > 0.0:
-                scaled[k, j] = need[k, j] * (1.0 + _GROWTH * (2.0 ** tightened[k, j] - 1.0))
-                tightened[k, j] += 1
+        for r in range(need.shape[1]):
+            if active[k, r] and need[k, r] > 0.0:
+                f = 1.0 + _GROWTH * (2.0 ** tightened[k, r] - 1.0)
+                v = _row_bound(dslack, tau_d, dxmax, n_f, m1, k, r) - need[k, r] * f
+                if SG[k, r] < v:
+                    v = SG[k, r]
+                SG[k, r] = v if v > 0.0 else 0.0
+                tightened[k, r] += 1
                 count += 1
-    tighten_rows(SG, bound, scaled, 1.0)
     return count

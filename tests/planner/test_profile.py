@@ -206,25 +206,41 @@ def test_heading_options_hit_start_and_goal_yaw_with_c2_blends():
         np.testing.assert_allclose((qp - 2 * q0 + qm) / h**2, d2, atol=2e-3)
 
 
-def test_shared_sample_evaluation_gives_the_separate_coefficients():
-    """Grid and dense coefficients gathered from one evaluation equal two separate ones."""
+def test_dense_rows_are_the_coefficients_times_the_limits():
+    """The setup's rows, from one evaluation per distinct arc length, equal force_coefficients
+    times the limit matrix at the grid and at every dense sample, folded as segment_rows does."""
     from planner.path_cache import CachedPath
-    from planner.profile import _grid_and_dense_coefficients
+    from planner.profile import _dense_samples, _setup
 
     arc = ArcPath((0.0, 0.0), 1.7, 0.3, 4.0)
     heading = make_heading(arc, 0.2, 1.0, "tangent", 0.4)
     s = np.linspace(0.0, arc.length_m, 33)
-    q = 9
-    delta = np.diff(s)
-    seg = np.repeat(np.arange(s.size - 1), q)
-    s_dense = np.minimum(s[seg] + np.tile(np.linspace(0, 1, q), s.size - 1) * delta[seg], s[-1])
-    grid_c, dense_c = _grid_and_dense_coefficients(CachedPath(arc), heading, SEED, s, s_dense, q)
-    for got, where in ((grid_c, s), (dense_c, s_dense)):
+    st = _setup(CachedPath(arc), heading, SEED, s, None, True)
+    lim = force_limits(SEED)
+    frac, s_dense = _dense_samples(s)
+    np.testing.assert_array_equal(st.s_dense, s_dense)
+    for where, A, B, slack in ((s, st.A, st.B, st.slack), (s_dense, None, None, st.dslack)):
         want = force_coefficients(arc, heading, SEED, where)
-        for name in ("a", "b", "c", "rim", "q3", "dq3", "ddq3"):
-            np.testing.assert_allclose(
-                getattr(got, name), getattr(want, name), rtol=1e-12, atol=1e-12
-            )
+        np.testing.assert_allclose(slack, lim.bound - want.c @ lim.matrix.T, rtol=1e-12, atol=1e-9)
+        if A is not None:
+            np.testing.assert_allclose(A, want.a @ lim.matrix.T, rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(B, want.b @ lim.matrix.T, rtol=1e-12, atol=1e-9)
+    want = force_coefficients(arc, heading, SEED, s_dense)
+    n, q, m = s.size - 1, frac.size, lim.matrix.shape[0]
+    rows_a = np.concatenate([want.a @ lim.matrix.T, np.zeros((n * q, 1))], axis=1)
+    rows_b = np.concatenate([want.b @ lim.matrix.T, np.ones((n * q, 1))], axis=1)
+    SA, SB, _ = reachability.segment_rows(
+        rows_a.reshape(n, q, m + 1),
+        rows_b.reshape(n, q, m + 1),
+        np.zeros((n, q, m + 1)),
+        s_dense.reshape(n, q),
+        s,
+    )
+    np.testing.assert_allclose(st.SA, SA, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(st.SB, SB, rtol=1e-12, atol=1e-9)
+    # The squared rim coefficient bound is at least every wheel's square at its sample.
+    rim2 = (want.rim**2).reshape(n, q, 3)
+    assert np.all(st.peak2 >= rim2.max(axis=2) - 1e-12)
 
 
 def test_tabled_reference_matches_the_exact_one_to_the_table_error():

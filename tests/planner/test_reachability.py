@@ -77,19 +77,74 @@ def test_limit_rows_is_the_matrix_product():
     np.testing.assert_allclose(out, limit_rows(w, F), rtol=1e-14, atol=1e-13)
 
 
-def test_tighten_rows_keeps_the_needed_slack_and_matches_its_twin():
-    rng = np.random.default_rng(9)
-    SG = rng.uniform(0.0, 50.0, (6, 10))
-    dG = SG + rng.uniform(0.0, 5.0, SG.shape)
-    short = np.where(rng.random(SG.shape) < 0.4, rng.uniform(0.0, 60.0, SG.shape), 0.0)
-    factor = 1.5
-    need = short * factor
-    expected = np.where(need > 0.0, np.maximum(np.minimum(SG, dG - need), 0.0), SG)
-    for kernel in (reachability.tighten_rows, reachability.tighten_rows.py_func):
-        out = SG.copy()
-        kernel(out, dG, short, factor)
-        np.testing.assert_array_equal(out, expected)
-        # Never loosened; where flagged, the row keeps the needed slack to its sample's bound.
-        assert np.all(out <= SG) and np.all(out >= 0.0)
+def _row_state(seed: int):
+    rng = np.random.default_rng(seed)
+    n_seg, n_f, m = 6, 4, 3
+    m1 = m + 1
+    dslack = rng.uniform(0.0, 50.0, (n_seg * n_f, m))
+    tau_d = rng.uniform(0.3, 1.0, n_seg * n_f)
+    dxmax = rng.uniform(1.0, 9.0, n_seg * n_f)
+    width = n_f * m1
+    need = np.where(rng.random((n_seg, width)) < 0.4, rng.uniform(0.0, 60.0, (n_seg, width)), 0.0)
+    return dslack, tau_d, dxmax, n_f, m1, need
+
+
+def _bound(dslack, tau_d, dxmax, n_f, m1):
+    """Row bounds by segment (N, n_f (m + 1)): force rows tau dslack, then the speed row."""
+    force = tau_d[:, None] * dslack
+    rows = np.concatenate([force, dxmax[:, None]], axis=1)
+    return rows.reshape(-1, n_f * m1)
+
+
+def test_rows_start_at_the_segment_ends_and_join_at_the_solver_margin():
+    dslack, tau_d, dxmax, n_f, m1, need = _row_state(3)
+    n_seg, width = need.shape
+    bound = _bound(dslack, tau_d, dxmax, n_f, m1)
+    speed_row = (np.arange(width) % m1) == m1 - 1
+    start = np.where(speed_row[None, :], bound * 0.9, np.maximum(bound - 0.5, 0.0))
+    for start_k, activate_k in (
+        (reachability.start_rows, reachability.activate_rows),
+        (reachability.start_rows.py_func, reachability.activate_rows.py_func),
+    ):
+        SG = np.full((n_seg, width), np.nan)
+        rows = np.zeros((n_seg, width), np.int64)
+        n_rows = np.zeros(n_seg, np.int64)
+        active = np.zeros((n_seg, width), np.bool_)
+        start_k(dslack, tau_d, dxmax, n_f, 0.5, 0.9, SG, rows, n_rows, active)
+        ends = np.r_[np.arange(m1 - 1), (n_f - 1) * m1 + np.arange(m1 - 1)]
+        assert np.all(n_rows == ends.size)
+        np.testing.assert_array_equal(
+            np.sort(rows[:, : ends.size], axis=1), np.tile(ends, (n_seg, 1))
+        )
+        assert active.sum() == n_seg * ends.size and np.all(active[:, ends])
+        np.testing.assert_allclose(SG[active], start[active], rtol=1e-15)
+        added = activate_k(need, dslack, tau_d, dxmax, n_f, 0.5, 0.9, SG, rows, n_rows, active)
         flagged = need > 0.0
-        assert np.all((dG - out)[flagged & (out > 0.0)] >= need[flagged & (out > 0.0)] - 1e-12)
+        assert added == int((flagged & ~np.isin(np.arange(width), ends)[None, :]).sum())
+        np.testing.assert_array_equal(active, flagged | np.isin(np.arange(width), ends)[None, :])
+        np.testing.assert_allclose(SG[active], start[active], rtol=1e-15)
+        for k in range(n_seg):
+            assert sorted(rows[k, : n_rows[k]]) == list(np.flatnonzero(active[k]))
+
+
+def test_tighten_active_rows_keeps_the_needed_slack_and_matches_its_twin():
+    dslack, tau_d, dxmax, n_f, m1, need = _row_state(9)
+    bound = _bound(dslack, tau_d, dxmax, n_f, m1)
+    rng = np.random.default_rng(1)
+    SG0 = np.maximum(bound - rng.uniform(0.0, 5.0, bound.shape), 0.0)
+    active = rng.random(bound.shape) < 0.6
+    tightened0 = rng.integers(0, 4, bound.shape)
+    growth = 1.0 + 0.05 * (2.0**tightened0 - 1.0)
+    hit = active & (need > 0.0)
+    expected = np.where(hit, np.maximum(np.minimum(SG0, bound - need * growth), 0.0), SG0)
+    for kernel in (reachability.tighten_active_rows, reachability.tighten_active_rows.py_func):
+        SG = SG0.copy()
+        tightened = tightened0.copy()
+        count = kernel(need, dslack, tau_d, dxmax, n_f, SG, active, tightened)
+        assert count == int(hit.sum())
+        np.testing.assert_allclose(SG, expected, rtol=1e-14, atol=1e-12)
+        np.testing.assert_array_equal(tightened, tightened0 + hit)
+        # Never loosened; where tightened, the row keeps at least the needed slack.
+        assert np.all(SG <= SG0) and np.all(SG >= 0.0)
+        kept = hit & (SG > 0.0)
+        assert np.all((bound - SG)[kept] >= need[kept] - 1e-9)
