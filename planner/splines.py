@@ -18,10 +18,11 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import shapely
-from scipy.interpolate import CubicHermiteSpline, splev, splprep
+from scipy.interpolate import BSpline, CubicHermiteSpline, splev, splprep
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
@@ -89,8 +90,20 @@ class PathSpline:
         u = np.clip(self.u_of_s(np.clip(np.atleast_1d(arr), 0.0, self.length_m)), 0.0, 1.0)
         return u, scalar
 
+    @cached_property
+    def _derivative_splines(self) -> tuple[BSpline, ...]:
+        """The first three parameter derivatives of r(u) as B-splines of both coordinates, built
+        once: each evaluation is then one pass per order (``splev`` differentiates again per
+        call and coordinate; the same numbers)."""
+        t, c, k = self.tck
+        n = len(t) - k - 1
+        r = BSpline(np.asarray(t, float), np.column_stack([c[0][:n], c[1][:n]]), k)
+        return tuple(r.derivative(order) for order in (1, 2, 3))
+
     def _raw(self, u: np.ndarray, order: int) -> np.ndarray:
-        return np.column_stack(splev(u, self.tck, der=order))
+        if order == 0:
+            return np.column_stack(splev(u, self.tck))
+        return self._derivative_splines[order - 1](u)
 
     @staticmethod
     def _out(v: np.ndarray, scalar: bool) -> np.ndarray:
