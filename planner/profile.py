@@ -34,7 +34,7 @@ from numba import njit
 from dynamics.limits import ForceLimits, force_limits, wheel_rim_speed_coefficients
 from dynamics.model import inverse_dynamics_batch
 from dynamics.reference import Reference
-from dynamics.vehicle import Vehicle
+from dynamics.vehicle import WHEEL_ANGLES_RAD, Vehicle
 from planner import reachability
 from planner.heading import ArcLengthPath, Heading
 from planner.path_cache import CachedPath
@@ -406,40 +406,77 @@ class _Setup:
     SB: np.ndarray | None = None
 
 
-@njit(cache=True)
-def _point_rows_kernel(fa, za, fb, zb, fc, zc, F, bound, A, B, S):
-    """Limit rows at P points from eq. (1)'s three parts (drive f*, vertical z*, Shape (P, 3)
-    each): ``A = a F^T``, ``B = b F^T``, ``S = bound − c F^T``, Shape (P, m) each, in the
-    arithmetic of ``_limit_rows_kernel``."""
-    for i in range(fa.shape[0]):
-        for r in range(F.shape[0]):
-            acc_a = 0.0
-            acc_b = 0.0
-            acc_c = 0.0
-            for j in range(3):
-                acc_a += fa[i, j] * F[r, j]
-                acc_b += fb[i, j] * F[r, j]
-                acc_c += fc[i, j] * F[r, j]
-            for j in range(3):
-                acc_a += za[i, j] * F[r, 3 + j]
-                acc_b += zb[i, j] * F[r, 3 + j]
-                acc_c += zc[i, j] * F[r, 3 + j]
-            A[i, r] = acc_a
-            B[i, r] = acc_b
-            S[i, r] = bound[r] - acc_c
+@njit(cache=True, inline="always")
+def _limit_row(fa, za, fb, zb, fc, zc, i, cols, coefs, nnz, bound, r):
+    """Row r of ``A u + B x <= S`` at point i from eq. (1)'s three parts (drive f*, vertical
+    z*, Shape (P, 3) each): ``(a F_r, b F_r, bound_r − c F_r)``.
 
-
-def _rows_at(
-    path: CachedPath, heading: Heading, vehicle: Vehicle, lim: ForceLimits, at: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Limit rows ``A u + B x <= S`` and rim-speed coefficients at arc lengths ``at`` (P,).
-
-    The rows are those of ``force_coefficients`` times the limit matrix (the same numbers),
-    without its intermediate (P, 6) blocks.
-
-    Returns:
-        A, B, S, Shape (P, m) each (S = bound − F c, N); rim, Shape (P, 3).
+    F (m, 6) is given by its nonzero entries per row (``_sparse_rows``): most limit rows touch
+    one or two of the six forces. The sums run in ascending column order, as in
+    ``_limit_rows_kernel`` (whose zero terms add nothing), so the numbers are the same.
     """
+    acc_a = 0.0
+    acc_b = 0.0
+    acc_c = 0.0
+    for t in range(nnz[r]):
+        j = cols[r, t]
+        f = coefs[r, t]
+        if j < 3:
+            acc_a += fa[i, j] * f
+            acc_b += fb[i, j] * f
+            acc_c += fc[i, j] * f
+        else:
+            acc_a += za[i, j - 3] * f
+            acc_b += zb[i, j - 3] * f
+            acc_c += zc[i, j - 3] * f
+    return acc_a, acc_b, bound[r] - acc_c
+
+
+@njit(cache=True)
+def _point_rows_kernel(fa, za, fb, zb, fc, zc, cols, coefs, nnz, bound, A, B, S):
+    """Limit rows at P points (``_limit_row``): writes A, B, S, Shape (P, m) each."""
+    for i in range(fa.shape[0]):
+        for r in range(cols.shape[0]):
+            A[i, r], B[i, r], S[i, r] = _limit_row(
+                fa, za, fb, zb, fc, zc, i, cols, coefs, nnz, bound, r
+            )
+
+
+def _sparse_rows(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nonzero entries of each row of F (m, 6): columns and values (m, K), counts (m,)."""
+    nnz = np.count_nonzero(F, axis=1)
+    cols = np.zeros((F.shape[0], max(int(nnz.max()), 1)), np.int64)
+    coefs = np.zeros(cols.shape)
+    for r in range(F.shape[0]):
+        idx = np.flatnonzero(F[r])
+        cols[r, : idx.size] = idx
+        coefs[r, : idx.size] = F[r, idx]
+    return cols, coefs, nnz.astype(np.int64)
+
+
+@njit(cache=True)
+def _rim_kernel(q3, d1, dq3, contact, out):
+    """``dynamics.limits.wheel_rim_speed_coefficients`` compiled (the same expressions): rim
+    speed of each wheel per unit ṡ for yaw q3 (P,), velocity d1 = dS/ds (P, 2), yaw rate
+    dq3 = dq3/ds (P,) and body contact points (3, 2); writes out, Shape (P, 3)."""
+    for k in range(q3.shape[0]):
+        c = math.cos(q3[k])
+        s = math.sin(q3[k])
+        for i in range(3):
+            ang = q3[k] + WHEEL_ANGLES_RAD[i]
+            dx = c * contact[i, 0] - s * contact[i, 1]
+            dy = s * contact[i, 0] + c * contact[i, 1]
+            vx = d1[k, 0] - dq3[k] * dy
+            vy = d1[k, 1] + dq3[k] * dx
+            out[k, i] = vx * -math.sin(ang) + vy * math.cos(ang)
+
+
+def _parts_at(
+    path: CachedPath, heading: Heading, vehicle: Vehicle, at: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """Eq. (1)'s s̈, ṡ² and static parts (``force_coefficients``'s a, b, c as drive and
+    vertical blocks, Shape (P, 3) each: fa, za, fb, zb, fc, zc) and the rim-speed coefficients
+    (P, 3) at arc lengths ``at`` (P,)."""
     d1 = path.derivative(at, 1)
     d2 = path.derivative(at, 2)
     q, dq, ddq = heading.evaluate(path, at)
@@ -447,45 +484,88 @@ def _rows_at(
     fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
     fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
     fc, zc = inverse_dynamics_batch(vehicle, q, zero, np.zeros((at.size, 3)), gravity=True)
-    m = lim.matrix.shape[0]
-    A, B, S = (np.empty((at.size, m)) for _ in range(3))
-    _point_rows_kernel(
-        fa, za, fb, zb, fc, zc, np.ascontiguousarray(lim.matrix, float), lim.bound, A, B, S
+    rim = np.empty((at.size, 3))
+    _rim_kernel(
+        np.ascontiguousarray(q),
+        np.ascontiguousarray(d1),
+        np.ascontiguousarray(dq),
+        np.ascontiguousarray(vehicle.contact_points_body, float),
+        rim,
     )
-    return A, B, S, wheel_rim_speed_coefficients(vehicle, q, d1, dq)
+    return fa, za, fb, zb, fc, zc, rim
 
 
 @njit(cache=True)
-def _dense_rows_kernel(A, B, S, rim, s_dense, s, n_f, SA, SB, dslack, peak2):
-    """Gather the rows at the distinct points onto the dense samples and fold them.
-
-    Sample q of segment k (index ``k n_f + q`` of ``s_dense``) is distinct point
-    ``k (n_f − 1) + q`` (a segment's last sample is the next one's first).
+def _dense_rows_kernel(
+    fa,
+    za,
+    fb,
+    zb,
+    fc,
+    zc,
+    rim,
+    cols,
+    coefs,
+    nnz,
+    bound,
+    s_dense,
+    s,
+    n_f,
+    A,
+    B,
+    S,
+    SA,
+    SB,
+    dslack,
+    peak2,
+):
+    """The limit rows (``_limit_row``) on the grid and on the dense samples, from eq. (1)'s
+    parts at the distinct arc lengths: sample q of segment k (index ``k n_f + q`` of
+    ``s_dense``) is distinct point ``k (n_f − 1) + q`` (a segment's last sample is the next
+    one's first, and grid point i is distinct point ``i (n_f − 1)``).
 
     Args:
-        A, B, S: rows at the distinct points, Shape (P, m); rim: Shape (P, 3).
+        fa, za, fb, zb, fc, zc: eq. (1)'s parts, Shape (P, 3) each; rim: Shape (P, 3).
+        cols, coefs, nnz, bound: the limits (``_sparse_rows``), m rows.
         s_dense: Shape (N n_f,); s: grid, Shape (N + 1,).
+        A, B, S: written, the rows on the grid, Shape (N + 1, m) each.
         SA, SB: written, Shape (N, n_f (m + 1)): per sample its m force rows and its rim-speed
             row (A = 0, B = 1) folded onto the segment's (u_i, x_i) as ``segment_rows`` does.
         dslack: written, S at the samples, Shape (N n_f, m).
         peak2: written, per sample the largest squared rim coefficient of the three wheels
             plus that wheel's bulge allowance, Shape (N, n_f).
+
+    Returns:
+        ``(smallest S, its point, its row)``.
     """
     n_seg = s.shape[0] - 1
-    m = A.shape[1]
+    m = cols.shape[0]
     m1 = m + 1
     rim2 = np.empty((n_f, 3))
     bulge = np.empty(3)
+    low = math.inf
+    low_p = 0
+    low_r = 0
     for k in range(n_seg):
         for q in range(n_f):
             p = k * (n_f - 1) + q
             i = k * n_f + q
             off = 2.0 * (s_dense[i] - s[k])
             base = q * m1
-            for j in range(m):
-                SA[k, base + j] = A[p, j] + off * B[p, j]
-                SB[k, base + j] = B[p, j]
-                dslack[i, j] = S[p, j]
+            for r in range(m):
+                a, b, c = _limit_row(fa, za, fb, zb, fc, zc, p, cols, coefs, nnz, bound, r)
+                SA[k, base + r] = a + off * b
+                SB[k, base + r] = b
+                dslack[i, r] = c
+                if q == 0 or (k == n_seg - 1 and q == n_f - 1):
+                    g = k if q == 0 else k + 1
+                    A[g, r] = a
+                    B[g, r] = b
+                    S[g, r] = c
+                if c < low:
+                    low = c
+                    low_p = p
+                    low_r = r
             SA[k, base + m] = off
             SB[k, base + m] = 1.0
             for w in range(3):
@@ -494,16 +574,17 @@ def _dense_rows_kernel(A, B, S, rim, s_dense, s, n_f, SA, SB, dslack, peak2):
         # samples by an eighth of its second difference (quadratic model; a quarter is taken
         # off the bound, for safety).
         for w in range(3):
-            b = 0.0
+            b2 = 0.0
             for q in range(n_f - 2):
                 d = (rim2[q + 2, w] - rim2[q + 1, w]) - (rim2[q + 1, w] - rim2[q, w])
-                b = max(b, abs(d))
-            bulge[w] = b / 4.0
+                b2 = max(b2, abs(d))
+            bulge[w] = b2 / 4.0
         for q in range(n_f):
             top = rim2[q, 0] + bulge[0]
             for w in range(1, 3):
                 top = max(top, rim2[q, w] + bulge[w])
             peak2[k, q] = top
+    return low, low_p, low_r
 
 
 def _dense_samples(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -530,26 +611,38 @@ def _setup(
     n = s.size
     lim = force_limits(vehicle) if limits is None else limits
     delta = np.diff(s)
+    sparse = _sparse_rows(lim.matrix)
+    m = lim.matrix.shape[0]
+    A, B, static_slack = (np.empty((n, m)) for _ in range(3))
     if dense:
         frac, s_dense = _dense_samples(s)
         q = frac.size
         # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
         at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
-        on_grid = np.arange(n) * (q - 1)
+        parts = _parts_at(path, heading, vehicle, at)
+        SA = np.empty((n - 1, q * (m + 1)))
+        SB = np.empty_like(SA)
+        dslack = np.empty((s_dense.size, m))
+        peak2 = np.empty((n - 1, q))
+        low, low_p, low_r = _dense_rows_kernel(
+            *parts, *sparse, lim.bound, s_dense, s, q, A, B, static_slack, SA, SB, dslack, peak2
+        )
+        rim_grid = parts[-1][np.arange(n) * (q - 1)]
     else:
         at = s
-        on_grid = np.arange(n)
-    A_at, B_at, S_at, rim_at = _rows_at(path, heading, vehicle, lim, at)
-    if np.any(S_at < 0.0):
-        i, j = np.unravel_index(int(np.argmin(S_at)), S_at.shape)
+        parts = _parts_at(path, heading, vehicle, at)
+        _point_rows_kernel(*parts[:-1], *sparse, lim.bound, A, B, static_slack)
+        low_p, low_r = np.unravel_index(int(np.argmin(static_slack)), static_slack.shape)
+        low = static_slack[low_p, low_r]
+        rim_grid = parts[-1]
+    if low < 0.0:
         raise ProfileInfeasibleError(
-            f"the vehicle violates '{lim.names[j]}' standing still at s = {at[i]:.2f} m "
-            f"(by {-S_at[i, j]:.1f} N): no speed is safe; "
+            f"the vehicle violates '{lim.names[low_r]}' standing still at s = {at[low_p]:.2f} m "
+            f"(by {-low:.1f} N): no speed is safe; "
             "lower f_safe or the payload offset",
-            float(at[i]),
+            float(at[low_p]),
         )
-    A, B, static_slack = A_at[on_grid], B_at[on_grid], S_at[on_grid]
-    peak = np.max(np.abs(rim_at[on_grid]), axis=1) ** 2
+    peak = np.max(np.abs(rim_grid), axis=1) ** 2
     with np.errstate(divide="ignore"):
         xmax_raw = np.where(
             peak > 0.0, vehicle.wheel_speed_max_mps**2 / np.where(peak > 0, peak, 1), np.inf
@@ -579,12 +672,6 @@ def _setup(
     )
     if not dense:
         return _Setup(**common)
-    m = A.shape[1]
-    SA = np.empty((n - 1, q * (m + 1)))
-    SB = np.empty_like(SA)
-    dslack = np.empty((s_dense.size, m))
-    peak2 = np.empty((n - 1, q))
-    _dense_rows_kernel(A_at, B_at, S_at, rim_at, s_dense, s, q, SA, SB, dslack, peak2)
     return _Setup(
         **common,
         frac=frac,
@@ -618,6 +705,8 @@ class _Rows:
         rows, n_rows: active rows ``rows[i, :n_rows[i]]`` of segment i, (N, R) and (N,) int.
         active: whether each row is active, (N, R) bool.
         need: the last dense check's per-row needs (``reachability.dense_check``), (M, m + 1).
+        bad, slack: its failing samples and smallest force slack per segment, (N,) each.
+        checked_x, checked_u: the x (N + 1,) and u (N,) it checked (NaN before the first).
         tightened: per row, how often it was tightened, (N, R) int.
     """
 
@@ -628,6 +717,10 @@ class _Rows:
     n_rows: np.ndarray
     active: np.ndarray
     need: np.ndarray
+    bad: np.ndarray
+    slack: np.ndarray
+    checked_x: np.ndarray
+    checked_u: np.ndarray
     tightened: np.ndarray
 
 
@@ -643,11 +736,15 @@ def _initial_rows(st: _Setup, tau_d: np.ndarray, dxmax: np.ndarray) -> _Rows:
         tau_d=tau_d,
         dxmax=dxmax,
         SG=np.empty(shape),
-        rows=np.empty(shape, np.int64),
+        rows=np.empty(shape, np.int32),
         n_rows=np.empty(shape[0], np.int64),
         active=np.empty(shape, np.bool_),
         need=np.empty((st.dslack.shape[0], st.dslack.shape[1] + 1)),
-        tightened=np.zeros(shape, np.int64),
+        bad=np.zeros(shape[0], np.int64),
+        slack=np.full(shape[0], math.inf),
+        checked_x=np.full(shape[0] + 1, math.nan),
+        checked_u=np.full(shape[0], math.nan),
+        tightened=np.zeros(shape, np.uint8),
     )
     reachability.start_rows(
         st.dslack,
@@ -665,24 +762,34 @@ def _initial_rows(st: _Setup, tau_d: np.ndarray, dxmax: np.ndarray) -> _Rows:
 
 
 def _refine(
-    st: _Setup, lp: _Rows, xmax: np.ndarray, hint: np.ndarray | None
+    st: _Setup,
+    lp: _Rows,
+    xmax: np.ndarray,
+    hint: np.ndarray | None,
+    reuse: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
     """Solve, dense-check, and grow or tighten the LP until every dense sample passes.
 
     Cutting planes: a flagged sample's row joins its segment's LP at the solver's margin (it is
     that sample's exact constraint in (u_i, x_i)); a row flagged again while active keeps the
     slack the check asks for (``reachability.tighten_active_rows``). Rows are only added or
-    lowered, so each solution's controllable sets bound the next ones (the hint).
+    lowered, so each solution's controllable sets bound the next ones (the hint), and only the
+    segments whose rows changed, or whose successor's set did, are solved again; only the
+    segments whose x or u changed are checked again.
+
+    Args:
+        hint, reuse: for the first solve, as ``reachability.solve``.
 
     Returns:
         ``(x (N + 1,), u (N,), hi (N + 1,), re-solves, smallest force slack over the samples N)``.
     """
     s, delta, n_f = st.s, st.delta, st.frac.size
     for attempt in range(_MAX_REFINE + 1):
-        x, u, hint, failed = reachability.solve(
-            st.SA, st.SB, lp.SG, xmax, delta, hint, lp.rows, lp.n_rows
+        x, u, hi, failed = reachability.solve(
+            st.SA, st.SB, lp.SG, xmax, delta, hint, lp.rows, lp.n_rows, reuse
         )
         _raise_if_failed(s, failed)
+        todo = (x[:-1] != lp.checked_x[:-1]) | (u != lp.checked_u)
         n_bad, min_slack = reachability.dense_check(
             st.SA,
             st.SB,
@@ -694,16 +801,23 @@ def _refine(
             n_f,
             DENSE_MARGIN_N,
             DENSE_SPEED_MARGIN,
+            todo,
             lp.need,
+            lp.bad,
+            lp.slack,
         )
+        lp.checked_x[:] = x
+        lp.checked_u[:] = u
         if n_bad == 0:
-            return x, u, hint, attempt, float(min_slack)
+            return x, u, hi, attempt, float(min_slack)
         need = lp.need.reshape(lp.SG.shape)
+        dirty = np.zeros(delta.size, np.bool_)
         args = (need, st.dslack, lp.tau_d, lp.dxmax, n_f)
-        reachability.tighten_active_rows(*args, lp.SG, lp.active, lp.tightened)
+        reachability.tighten_active_rows(*args, lp.SG, lp.active, lp.tightened, lp.bad, dirty)
         reachability.activate_rows(
-            *args, SOLVER_MARGIN_N, _SPEED_KEEP, lp.SG, lp.rows, lp.n_rows, lp.active
+            *args, SOLVER_MARGIN_N, _SPEED_KEEP, lp.SG, lp.rows, lp.n_rows, lp.active, lp.bad, dirty
         )
+        hint, reuse = hi, (hi, dirty)
     raise ProfileInfeasibleError(
         "the speed profile could not be made admissible between grid points; use a finer grid",
         0.0,
@@ -734,7 +848,8 @@ def _solve_dense(
     c = np.minimum(1.0, (xb / chord).min(axis=1))
     left, right = xb[:, 0] * c, xb[:, -1] * c
     lp = _initial_rows(st, tau_d, dxmax)
-    x, u, _, rounds, min_slack = _refine(st, lp, _box(xmax, left, right), None)
+    box = _box(xmax, left, right)
+    x, u, hi, rounds, min_slack = _refine(st, lp, box, None)
     convex = c < 1.0
     if np.any(convex):
         # The box's line through a convex stretch can lean either way: where only one end of
@@ -751,8 +866,11 @@ def _solve_dense(
             l_new = np.minimum(((y - inner * x[1:, None]) / (1.0 - inner)).min(axis=1), xb[:, 0])
             left = np.where(lean_r, x[:-1], np.where(lean_l, l_new, left))
             right = np.where(lean_r, r_new, np.where(lean_l, x[1:], right))
-            # Some bounds rose: the sets may grow, so no hint.
-            x2, u2, _, more, slack2 = _refine(st, lp, _box(xmax, left, right), None)
+            # Some bounds rose: the sets may grow, so no hint, but the segments whose bounds
+            # stayed keep their sets where their successors' sets did.
+            leaned = _box(xmax, left, right)
+            moved = (leaned[:-1] != box[:-1]) | (leaned[1:] != box[1:])
+            x2, u2, _, more, slack2 = _refine(st, lp, leaned, None, (hi, moved))
             rounds += 1 + more
             if _duration(x2, delta) < _duration(x, delta):
                 x, u, min_slack = x2, u2, slack2

@@ -173,7 +173,7 @@ def _largest_controllable(SA, SB, SG, rows, n_rows, xmax, delta, i, top, hi_next
 
 
 @njit(cache=True)
-def controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out):
+def controllable_sets_reuse(SA, SB, SG, rows, n_rows, xmax, delta, hint, prev, dirty, hi_out):
     """Backward pass over the active rows of each segment (``rows[i, :n_rows[i]]``).
 
     Args:
@@ -183,6 +183,10 @@ def controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out
             valid for a problem at most as loose as the one it came from (rows only added or
             lowered), because the sets can only shrink; where the hint is still feasible it is
             the answer, elsewhere the search runs on [0, hint].
+        prev, dirty: the sets of an earlier problem, Shape (N + 1,), that differs from this one
+            only in the segments with ``dirty[i]`` (rows, or xmax at either end), Shape (N,):
+            a clean segment whose successor's set is unchanged keeps its set (it is the same
+            function of the same numbers).
 
     Writes ``hi_out`` (Shape (N + 1,)); the controllable set at point i is ``[0, hi_out[i]]``.
 
@@ -193,6 +197,9 @@ def controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out
     hi_out[n - 1] = 0.0
     for i in range(n - 2, -1, -1):
         nxt = hi_out[i + 1]
+        if not dirty[i] and nxt == prev[i + 1]:
+            hi_out[i] = prev[i]
+            continue
         act = rows[i]
         cnt = n_rows[i]
         if not _feasible(SA, SB, SG, act, cnt, xmax, delta, i, 0.0, 0.0, nxt):
@@ -200,6 +207,15 @@ def controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out
         top = min(xmax[i], X_CAP, hint[i])
         hi_out[i] = _largest_controllable(SA, SB, SG, act, cnt, xmax, delta, i, top, nxt)
     return -1
+
+
+@njit(cache=True)
+def controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out):
+    """``controllable_sets_reuse`` with every segment computed afresh."""
+    n = SA.shape[0] + 1
+    return controllable_sets_reuse(
+        SA, SB, SG, rows, n_rows, xmax, delta, hint, hint, np.ones(n - 1, np.bool_), hi_out
+    )
 
 
 @njit(cache=True)
@@ -327,6 +343,7 @@ def solve(
     hint: np.ndarray | None = None,
     rows: np.ndarray | None = None,
     n_rows: np.ndarray | None = None,
+    reuse: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Backward controllable sets then the forward greedy pass.
 
@@ -338,6 +355,8 @@ def solve(
             ``controllable_sets_active``.
         rows, n_rows: only the rows ``rows[i, :n_rows[i]]`` of segment i take part, Shapes
             (N, R') int and (N,) int; every row when not given.
+        reuse: ``(prev, dirty)`` of ``controllable_sets_reuse``: the sets of a problem that
+            differs from this one only in the segments flagged dirty, Shapes (N + 1,), (N,).
 
     Returns:
         ``(x (N + 1,), u (N,), hi (N + 1,), failed_index)``; ``failed_index`` is -1 on success,
@@ -353,7 +372,13 @@ def solve(
         rows, n_rows = _all_rows(SA)
     hint = np.full(n, math.inf) if hint is None else np.ascontiguousarray(hint, dtype=float)
     hi = np.zeros(n)
-    failed = controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi)
+    if reuse is None:
+        failed = controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi)
+    else:
+        prev, dirty = reuse
+        failed = controllable_sets_reuse(
+            SA, SB, SG, rows, n_rows, xmax, delta, hint, prev, dirty, hi
+        )
     x = np.zeros(n)
     u = np.zeros(n - 1)
     if failed >= 0:
@@ -363,7 +388,9 @@ def solve(
 
 
 @njit(cache=True)
-def dense_check(SA, SB, dslack, tau_d, dxmax, x, u, n_f, margin_n, speed_margin, need_out):
+def dense_check(
+    SA, SB, dslack, tau_d, dxmax, x, u, n_f, margin_n, speed_margin, todo, need_out, bad, slack
+):
     """Check a profile on dense samples inside its segments (both ends included).
 
     Samples ``k * n_f .. (k + 1) * n_f - 1`` belong to segment k and are evaluated with its u and
@@ -379,10 +406,14 @@ def dense_check(SA, SB, dslack, tau_d, dxmax, x, u, n_f, margin_n, speed_margin,
             sample, Shape (M,): the force bounds are ``tau_d dslack``.
         dxmax: speed² bound per sample, Shape (M,).
         x: Shape (N + 1,); u: Shape (N,).
+        todo: which segments to check, Shape (N,) bool (the others keep their results: a
+            segment's check depends on its own x and u only).
         need_out: written, Shape (M, m + 1): per sample and force row the slack (N) a failing
             sample needs; in the last column the slack (m²/s²) below ``dxmax`` that x must keep
             at a sample next to a failing speed interval (the x that brings that interval's peak
             to ``1 − 2 speed_margin`` of its bound); 0 where the sample passes.
+        bad, slack: written per segment: failing samples and speed intervals, and the smallest
+            force slack (N), Shape (N,) each.
 
     Returns:
         ``(number of failing samples and speed intervals, smallest force slack in N)``.
@@ -390,11 +421,13 @@ def dense_check(SA, SB, dslack, tau_d, dxmax, x, u, n_f, margin_n, speed_margin,
     n_seg = u.shape[0]
     m = dslack.shape[1]
     m1 = m + 1
-    bad = 0
-    min_slack = math.inf
     vals = np.empty((n_f, m))
     xs = np.empty(n_f)
     for k in range(n_seg):
+        if not todo[k]:
+            continue
+        n_bad = 0
+        min_slack = math.inf
         base = k * n_f
         uk = u[k]
         xk = x[k]
@@ -417,7 +450,7 @@ def dense_check(SA, SB, dslack, tau_d, dxmax, x, u, n_f, margin_n, speed_margin,
                     change = max(change, abs(vals[q + 1, j] - vals[q, j]))
                 need = margin_n + 0.5 * change
                 if vals[q, j] < need:
-                    bad += 1
+                    n_bad += 1
                     need_out[i, j] = need
                 else:
                     need_out[i, j] = 0.0
@@ -439,11 +472,18 @@ def dense_check(SA, SB, dslack, tau_d, dxmax, x, u, n_f, margin_n, speed_margin,
                 if 0.0 < t < 1.0:
                     peak = max(peak, (x0 + t * dx) * (w0 + t * dw))
             if peak > 1.0 - speed_margin:
-                bad += 1
+                n_bad += 1
                 rho = (1.0 - 2.0 * speed_margin) / peak
                 need_out[i, m] = max(need_out[i, m], dxmax[i] - rho * x0)
                 need_out[i + 1, m] = max(need_out[i + 1, m], dxmax[i + 1] - rho * x1)
-    return bad, min_slack
+        bad[k] = n_bad
+        slack[k] = min_slack
+    total = 0
+    lowest = math.inf
+    for k in range(n_seg):
+        total += bad[k]
+        lowest = min(lowest, slack[k])
+    return total, lowest
 
 
 @njit(cache=True, inline="always")
@@ -493,13 +533,17 @@ def start_rows(dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, acti
 
 
 @njit(cache=True)
-def activate_rows(need, dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, active):
+def activate_rows(
+    need, dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, active, bad, dirty
+):
     """Add each segment's flagged rows to its active rows at the solver's margin, in place.
 
     Args:
         need: per segment row the slack a failing dense sample needs (``dense_check``'s need,
             reshaped), 0 where it passes, Shape (N, R).
         dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, active: as ``start_rows``.
+        bad: failing samples per segment (``dense_check``); segments without are skipped.
+        dirty: set True for every segment whose rows changed, Shape (N,) bool.
 
     Returns:
         How many rows were added.
@@ -507,6 +551,8 @@ def activate_rows(need, dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_r
     m1 = dslack.shape[1] + 1
     added = 0
     for k in range(need.shape[0]):
+        if bad[k] == 0:
+            continue
         for r in range(need.shape[1]):
             if need[k, r] > 0.0 and not active[k, r]:
                 SG[k, r] = _row_start(dslack, tau_d, dxmax, n_f, m1, k, r, margin_n, keep)
@@ -514,6 +560,7 @@ def activate_rows(need, dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_r
                 rows[k, n_rows[k]] = r
                 n_rows[k] += 1
                 added += 1
+                dirty[k] = True
     return added
 
 
@@ -522,7 +569,7 @@ _GROWTH = 0.05
 
 
 @njit(cache=True)
-def tighten_active_rows(need, dslack, tau_d, dxmax, n_f, SG, active, tightened):
+def tighten_active_rows(need, dslack, tau_d, dxmax, n_f, SG, active, tightened, bad, dirty):
     """Lower the active rows that failed a dense check again, in place.
 
     Where an active row's ``need > 0``: ``SG = max(min(SG, bound − need × f), 0)`` (the row
@@ -535,6 +582,7 @@ def tighten_active_rows(need, dslack, tau_d, dxmax, n_f, SG, active, tightened):
     Args:
         need, dslack, tau_d, dxmax, n_f, SG, active: as ``activate_rows``.
         tightened: how often each row was tightened, Shape (N, R) int, updated.
+        bad, dirty: as ``activate_rows``.
 
     Returns:
         How many rows were tightened.
@@ -542,6 +590,8 @@ def tighten_active_rows(need, dslack, tau_d, dxmax, n_f, SG, active, tightened):
     m1 = dslack.shape[1] + 1
     count = 0
     for k in range(need.shape[0]):
+        if bad[k] == 0:
+            continue
         for r in range(need.shape[1]):
             if active[k, r] and need[k, r] > 0.0:
                 f = 1.0 + _GROWTH * (2.0 ** tightened[k, r] - 1.0)
@@ -551,4 +601,5 @@ def tighten_active_rows(need, dslack, tau_d, dxmax, n_f, SG, active, tightened):
                 SG[k, r] = v if v > 0.0 else 0.0
                 tightened[k, r] += 1
                 count += 1
+                dirty[k] = True
     return count

@@ -118,13 +118,20 @@ def test_rows_start_at_the_segment_ends_and_join_at_the_solver_margin():
         )
         assert active.sum() == n_seg * ends.size and np.all(active[:, ends])
         np.testing.assert_allclose(SG[active], start[active], rtol=1e-15)
-        added = activate_k(need, dslack, tau_d, dxmax, n_f, 0.5, 0.9, SG, rows, n_rows, active)
+        # Segments without failing samples are skipped, whatever their needs.
+        bad = np.where(np.arange(n_seg) == 2, 0, 1)
+        dirty = np.zeros(n_seg, np.bool_)
+        added = activate_k(
+            need, dslack, tau_d, dxmax, n_f, 0.5, 0.9, SG, rows, n_rows, active, bad, dirty
+        )
+        need = np.where(bad[:, None] > 0, need, 0.0)
         flagged = need > 0.0
         assert added == int((flagged & ~np.isin(np.arange(width), ends)[None, :]).sum())
         np.testing.assert_array_equal(active, flagged | np.isin(np.arange(width), ends)[None, :])
         np.testing.assert_allclose(SG[active], start[active], rtol=1e-15)
         for k in range(n_seg):
             assert sorted(rows[k, : n_rows[k]]) == list(np.flatnonzero(active[k]))
+        np.testing.assert_array_equal(dirty, (flagged & ~np.isin(np.arange(width), ends)).any(1))
 
 
 def test_tighten_active_rows_keeps_the_needed_slack_and_matches_its_twin():
@@ -133,15 +140,18 @@ def test_tighten_active_rows_keeps_the_needed_slack_and_matches_its_twin():
     rng = np.random.default_rng(1)
     SG0 = np.maximum(bound - rng.uniform(0.0, 5.0, bound.shape), 0.0)
     active = rng.random(bound.shape) < 0.6
-    tightened0 = rng.integers(0, 4, bound.shape)
+    tightened0 = rng.integers(0, 4, bound.shape).astype(np.uint8)
     growth = 1.0 + 0.05 * (2.0**tightened0 - 1.0)
-    hit = active & (need > 0.0)
+    bad = np.where(np.arange(need.shape[0]) == 1, 0, 1)
+    hit = active & (need > 0.0) & (bad[:, None] > 0)
     expected = np.where(hit, np.maximum(np.minimum(SG0, bound - need * growth), 0.0), SG0)
     for kernel in (reachability.tighten_active_rows, reachability.tighten_active_rows.py_func):
         SG = SG0.copy()
         tightened = tightened0.copy()
-        count = kernel(need, dslack, tau_d, dxmax, n_f, SG, active, tightened)
+        dirty = np.zeros(need.shape[0], np.bool_)
+        count = kernel(need, dslack, tau_d, dxmax, n_f, SG, active, tightened, bad, dirty)
         assert count == int(hit.sum())
+        np.testing.assert_array_equal(dirty, hit.any(axis=1))
         np.testing.assert_allclose(SG, expected, rtol=1e-14, atol=1e-12)
         np.testing.assert_array_equal(tightened, tightened0 + hit)
         # Never loosened; where tightened, the row keeps at least the needed slack.
