@@ -704,7 +704,8 @@ class _Rows:
         SG: the rows' bounds as the solver sees them (written where active), (N, R).
         rows, n_rows: active rows ``rows[i, :n_rows[i]]`` of segment i, (N, R) and (N,) int.
         active: whether each row is active, (N, R) bool.
-        need: the last dense check's per-row needs (``reachability.dense_check``), (M, m + 1).
+        found: the last dense check's failing rows (``reachability.dense_check``),
+            (3, M (m + 1)) (only its first entries are ever touched).
         bad, slack: its failing samples and smallest force slack per segment, (N,) each.
         checked_x, checked_u: the x (N + 1,) and u (N,) it checked (NaN before the first).
         tightened: per row, how often it was tightened, (N, R) int.
@@ -716,7 +717,7 @@ class _Rows:
     rows: np.ndarray
     n_rows: np.ndarray
     active: np.ndarray
-    need: np.ndarray
+    found: np.ndarray
     bad: np.ndarray
     slack: np.ndarray
     checked_x: np.ndarray
@@ -732,14 +733,17 @@ _SPEED_KEEP = 1.0 - 2.0 * DENSE_SPEED_MARGIN
 def _initial_rows(st: _Setup, tau_d: np.ndarray, dxmax: np.ndarray) -> _Rows:
     """Only the segment ends' force rows (the grid-only problem's) start active."""
     shape = st.SA.shape
+    # SG and rows are stored row-major by row index (the (N, R) views index them [segment,
+    # row]): only the pages of rows that ever join are touched; a fresh (N, R) block would be
+    # written all over, page faults included, for the few rows each segment uses.
     lp = _Rows(
         tau_d=tau_d,
         dxmax=dxmax,
-        SG=np.empty(shape),
-        rows=np.empty(shape, np.int32),
+        SG=np.empty(shape[::-1]).T,
+        rows=np.empty(shape[::-1], np.int32).T,
         n_rows=np.empty(shape[0], np.int64),
-        active=np.empty(shape, np.bool_),
-        need=np.empty((st.dslack.shape[0], st.dslack.shape[1] + 1)),
+        active=np.zeros(shape, np.bool_),
+        found=np.empty((3, st.dslack.shape[0] * (st.dslack.shape[1] + 1))),
         bad=np.zeros(shape[0], np.int64),
         slack=np.full(shape[0], math.inf),
         checked_x=np.full(shape[0] + 1, math.nan),
@@ -790,7 +794,9 @@ def _refine(
         )
         _raise_if_failed(s, failed)
         todo = (x[:-1] != lp.checked_x[:-1]) | (u != lp.checked_u)
-        n_bad, min_slack = reachability.dense_check(
+        # A failing segment is checked again even if unchanged, so that its rows are listed.
+        todo |= lp.bad > 0
+        n_bad, min_slack, n_found = reachability.dense_check(
             st.SA,
             st.SB,
             st.dslack,
@@ -802,20 +808,30 @@ def _refine(
             DENSE_MARGIN_N,
             DENSE_SPEED_MARGIN,
             todo,
-            lp.need,
             lp.bad,
             lp.slack,
+            lp.found,
         )
         lp.checked_x[:] = x
         lp.checked_u[:] = u
         if n_bad == 0:
             return x, u, hi, attempt, float(min_slack)
-        need = lp.need.reshape(lp.SG.shape)
         dirty = np.zeros(delta.size, np.bool_)
-        args = (need, st.dslack, lp.tau_d, lp.dxmax, n_f)
-        reachability.tighten_active_rows(*args, lp.SG, lp.active, lp.tightened, lp.bad, dirty)
-        reachability.activate_rows(
-            *args, SOLVER_MARGIN_N, _SPEED_KEEP, lp.SG, lp.rows, lp.n_rows, lp.active, lp.bad, dirty
+        reachability.apply_needs(
+            lp.found,
+            n_found,
+            st.dslack,
+            lp.tau_d,
+            lp.dxmax,
+            n_f,
+            SOLVER_MARGIN_N,
+            _SPEED_KEEP,
+            lp.SG,
+            lp.rows,
+            lp.n_rows,
+            lp.active,
+            lp.tightened,
+            dirty,
         )
         hint, reuse = hi, (hi, dirty)
     raise ProfileInfeasibleError(
@@ -849,32 +865,52 @@ def _solve_dense(
     left, right = xb[:, 0] * c, xb[:, -1] * c
     lp = _initial_rows(st, tau_d, dxmax)
     box = _box(xmax, left, right)
-    x, u, hi, rounds, min_slack = _refine(st, lp, box, None)
+    reuse = None
     convex = c < 1.0
     if np.any(convex):
         # The box's line through a convex stretch can lean either way: where only one end of
-        # the solution touches it, lean it to that end (the other end keeps the solution's x),
-        # so the solution stays feasible and the re-solve can only be as fast or faster.
-        inner = frac[None, 1:-1]
-        y = xb[:, 1:-1]
-        free_l = convex & (x[:-1] < left * (1.0 - 1e-9))
-        free_r = convex & (x[1:] < right * (1.0 - 1e-9))
-        lean_r = free_l & ~free_r
-        lean_l = free_r & ~free_l
-        if np.any(lean_r | lean_l):
-            r_new = np.minimum(((y - (1.0 - inner) * x[:-1, None]) / inner).min(axis=1), xb[:, -1])
-            l_new = np.minimum(((y - inner * x[1:, None]) / (1.0 - inner)).min(axis=1), xb[:, 0])
-            left = np.where(lean_r, x[:-1], np.where(lean_l, l_new, left))
-            right = np.where(lean_r, r_new, np.where(lean_l, x[1:], right))
-            # Some bounds rose: the sets may grow, so no hint, but the segments whose bounds
-            # stayed keep their sets where their successors' sets did.
-            leaned = _box(xmax, left, right)
-            moved = (leaned[:-1] != box[:-1]) | (leaned[1:] != box[1:])
-            x2, u2, _, more, slack2 = _refine(st, lp, leaned, None, (hi, moved))
-            rounds += 1 + more
-            if _duration(x2, delta) < _duration(x, delta):
-                x, u, min_slack = x2, u2, slack2
+        # the grid-rows solution touches it, lean it to that end (the other end keeps the
+        # solution's x), so that solution stays feasible and the profile can only gain.
+        x, _, hi, failed = reachability.solve(
+            st.SA, st.SB, lp.SG, box, delta, None, lp.rows, lp.n_rows
+        )
+        _raise_if_failed(s, failed)
+        leaned = _leaned_box(xmax, xb, frac, x, left, right, convex)
+        if leaned is not None:
+            # Some bounds rose: no hint, but the segments whose bounds stayed keep their
+            # sets where their successors' sets did.
+            reuse = (hi, (leaned[:-1] != box[:-1]) | (leaned[1:] != box[1:]))
+            box = leaned
+    x, u, _, rounds, min_slack = _refine(st, lp, box, None, reuse)
     return x, u, rounds, min_slack
+
+
+def _leaned_box(
+    base: np.ndarray,
+    xb: np.ndarray,
+    frac: np.ndarray,
+    x: np.ndarray,
+    left: np.ndarray,
+    right: np.ndarray,
+    convex: np.ndarray,
+) -> np.ndarray | None:
+    """Grid bounds whose per-segment line below the speed bound xb (N, q) leans to the end a
+    solution x (N + 1,) touches, on convex segments where it touches only one; ``None`` when
+    there is no such segment. The line through the free end's x and the highest point below
+    xb at the other end keeps x feasible."""
+    free_l = convex & (x[:-1] < left * (1.0 - 1e-9))
+    free_r = convex & (x[1:] < right * (1.0 - 1e-9))
+    lean_r = free_l & ~free_r
+    lean_l = free_r & ~free_l
+    if not np.any(lean_r | lean_l):
+        return None
+    inner = frac[None, 1:-1]
+    y = xb[:, 1:-1]
+    r_new = np.minimum(((y - (1.0 - inner) * x[:-1, None]) / inner).min(axis=1), xb[:, -1])
+    l_new = np.minimum(((y - inner * x[1:, None]) / (1.0 - inner)).min(axis=1), xb[:, 0])
+    left = np.where(lean_r, x[:-1], np.where(lean_l, l_new, left))
+    right = np.where(lean_r, r_new, np.where(lean_l, x[1:], right))
+    return _box(base, left, right)
 
 
 def _duration(x: np.ndarray, delta: np.ndarray) -> float:

@@ -362,11 +362,12 @@ def solve(
         ``(x (N + 1,), u (N,), hi (N + 1,), failed_index)``; ``failed_index`` is -1 on success,
         otherwise the grid point where no admissible motion exists (x and u are then zeros).
     """
-    SA = np.ascontiguousarray(SA, dtype=float)
-    SB = np.ascontiguousarray(SB, dtype=float)
-    SG = np.ascontiguousarray(SG, dtype=float)
-    xmax = np.ascontiguousarray(xmax, dtype=float)
-    delta = np.ascontiguousarray(delta, dtype=float)
+    # Any memory layout will do (the dense problem's SG is a transposed view): no copies.
+    SA = np.asarray(SA, dtype=float)
+    SB = np.asarray(SB, dtype=float)
+    SG = np.asarray(SG, dtype=float)
+    xmax = np.asarray(xmax, dtype=float)
+    delta = np.asarray(delta, dtype=float)
     n = SA.shape[0] + 1
     if rows is None or n_rows is None:
         rows, n_rows = _all_rows(SA)
@@ -389,7 +390,7 @@ def solve(
 
 @njit(cache=True)
 def dense_check(
-    SA, SB, dslack, tau_d, dxmax, x, u, n_f, margin_n, speed_margin, todo, need_out, bad, slack
+    SA, SB, dslack, tau_d, dxmax, x, u, n_f, margin_n, speed_margin, todo, bad, slack, found
 ):
     """Check a profile on dense samples inside its segments (both ends included).
 
@@ -408,21 +409,24 @@ def dense_check(
         x: Shape (N + 1,); u: Shape (N,).
         todo: which segments to check, Shape (N,) bool (the others keep their results: a
             segment's check depends on its own x and u only).
-        need_out: written, Shape (M, m + 1): per sample and force row the slack (N) a failing
-            sample needs; in the last column the slack (m²/s²) below ``dxmax`` that x must keep
-            at a sample next to a failing speed interval (the x that brings that interval's peak
-            to ``1 − 2 speed_margin`` of its bound); 0 where the sample passes.
-        bad, slack: written per segment: failing samples and speed intervals, and the smallest
-            force slack (N), Shape (N,) each.
+        bad, slack: written per checked segment: failing samples and speed intervals, and the
+            smallest force slack (N), Shape (N,) each.
+        found: written, the failing rows of the checked segments, ``(segment, row, need)``
+            per entry (row ``q (m + 1) + j`` as in SA), Shape (3, capacity >= M (m + 1)): for a
+            force row the slack (N) its sample needs; for a sample's speed row, next to a
+            failing speed interval, the slack (m²/s²) below ``dxmax`` that x must keep there
+            (the x that brings the interval's peak to ``1 − 2 speed_margin`` of its bound).
 
     Returns:
-        ``(number of failing samples and speed intervals, smallest force slack in N)``.
+        ``(failing samples and speed intervals, smallest force slack in N, entries written)``.
     """
     n_seg = u.shape[0]
     m = dslack.shape[1]
     m1 = m + 1
     vals = np.empty((n_f, m))
     xs = np.empty(n_f)
+    rim_need = np.empty(n_f)
+    n_found = 0
     for k in range(n_seg):
         if not todo[k]:
             continue
@@ -440,8 +444,8 @@ def dense_check(
                 if v < min_slack:
                     min_slack = v
             xs[q] = xk + SA[k, col + m] * uk
+            rim_need[q] = 0.0
         for q in range(n_f):
-            i = base + q
             for j in range(m):
                 change = 0.0
                 if q > 0:
@@ -451,10 +455,10 @@ def dense_check(
                 need = margin_n + 0.5 * change
                 if vals[q, j] < need:
                     n_bad += 1
-                    need_out[i, j] = need
-                else:
-                    need_out[i, j] = 0.0
-            need_out[i, m] = 0.0
+                    found[0, n_found] = k
+                    found[1, n_found] = q * m1 + j
+                    found[2, n_found] = need
+                    n_found += 1
         # Between two samples x is linear and the inverse speed bound (∝ squared rim coefficient)
         # is modelled linear too: their product peaks inside the interval when their slopes have
         # opposite signs, so take its exact maximum there.
@@ -474,8 +478,14 @@ def dense_check(
             if peak > 1.0 - speed_margin:
                 n_bad += 1
                 rho = (1.0 - 2.0 * speed_margin) / peak
-                need_out[i, m] = max(need_out[i, m], dxmax[i] - rho * x0)
-                need_out[i + 1, m] = max(need_out[i + 1, m], dxmax[i + 1] - rho * x1)
+                rim_need[q] = max(rim_need[q], dxmax[i] - rho * x0)
+                rim_need[q + 1] = max(rim_need[q + 1], dxmax[i + 1] - rho * x1)
+        for q in range(n_f):
+            if rim_need[q] > 0.0:
+                found[0, n_found] = k
+                found[1, n_found] = q * m1 + m
+                found[2, n_found] = rim_need[q]
+                n_found += 1
         bad[k] = n_bad
         slack[k] = min_slack
     total = 0
@@ -483,7 +493,7 @@ def dense_check(
     for k in range(n_seg):
         total += bad[k]
         lowest = min(lowest, slack[k])
-    return total, lowest
+    return total, lowest, n_found
 
 
 @njit(cache=True, inline="always")
@@ -515,12 +525,11 @@ def start_rows(dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, acti
             keep: the factor on a speed² bound as its row joins.
         SG: the rows' bounds as the solver sees them, Shape (N, n_f (m + 1)); written where
             active (the rest is written as rows join).
-        rows, n_rows, active: written: active rows ``rows[k, :n_rows[k]]`` and the mask.
+        rows, n_rows, active: written: active rows ``rows[k, :n_rows[k]]`` and the mask
+            (``active`` must come in all False).
     """
     m1 = dslack.shape[1] + 1
     for k in range(SG.shape[0]):
-        for r in range(SG.shape[1]):
-            active[k, r] = False
         c = 0
         for q in (0, n_f - 1):
             for j in range(m1 - 1):
@@ -532,74 +541,64 @@ def start_rows(dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, acti
         n_rows[k] = c
 
 
-@njit(cache=True)
-def activate_rows(
-    need, dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, active, bad, dirty
-):
-    """Add each segment's flagged rows to its active rows at the solver's margin, in place.
-
-    Args:
-        need: per segment row the slack a failing dense sample needs (``dense_check``'s need,
-            reshaped), 0 where it passes, Shape (N, R).
-        dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, active: as ``start_rows``.
-        bad: failing samples per segment (``dense_check``); segments without are skipped.
-        dirty: set True for every segment whose rows changed, Shape (N,) bool.
-
-    Returns:
-        How many rows were added.
-    """
-    m1 = dslack.shape[1] + 1
-    added = 0
-    for k in range(need.shape[0]):
-        if bad[k] == 0:
-            continue
-        for r in range(need.shape[1]):
-            if need[k, r] > 0.0 and not active[k, r]:
-                SG[k, r] = _row_start(dslack, tau_d, dxmax, n_f, m1, k, r, margin_n, keep)
-                active[k, r] = True
-                rows[k, n_rows[k]] = r
-                n_rows[k] += 1
-                added += 1
-                dirty[k] = True
-    return added
-
-
 #: Extra share of the need a row gets each further time it is tightened (doubling).
 _GROWTH = 0.05
 
 
 @njit(cache=True)
-def tighten_active_rows(need, dslack, tau_d, dxmax, n_f, SG, active, tightened, bad, dirty):
-    """Lower the active rows that failed a dense check again, in place.
+def apply_needs(
+    found,
+    n_found,
+    dslack,
+    tau_d,
+    dxmax,
+    n_f,
+    margin_n,
+    keep,
+    SG,
+    rows,
+    n_rows,
+    active,
+    tightened,
+    dirty,
+):
+    """Act on a dense check's failing rows, in place.
 
-    Where an active row's ``need > 0``: ``SG = max(min(SG, bound − need × f), 0)`` (the row
-    keeps the slack its sample needs below its untightened bound), with
-    ``f = 1 + 0.05 (2^k − 1)`` for a row tightened k times before: exact the first time, a
-    little more each time after, so corrections that oscillate between neighbouring samples
-    still converge. Rows not active are left alone (they join at the solver's margin,
-    ``activate_rows``).
+    A row not yet active joins its segment's LP at the solver's margin (``start_rows``). An
+    active row keeps the slack its sample needs below its untightened bound:
+    ``SG = max(min(SG, bound − need × f), 0)`` with ``f = 1 + 0.05 (2^k − 1)`` for a row
+    tightened k times before (exact the first time, a little more each time after, so that
+    corrections oscillating between neighbouring samples still converge).
 
     Args:
-        need, dslack, tau_d, dxmax, n_f, SG, active: as ``activate_rows``.
-        tightened: how often each row was tightened, Shape (N, R) int, updated.
-        bad, dirty: as ``activate_rows``.
+        found, n_found: the check's ``(segment, row, need)`` entries (``dense_check``).
+        dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, active: as ``start_rows``.
+        tightened: how often each row was tightened, Shape (N, R) uint8, updated.
+        dirty: set True for every segment whose rows changed, Shape (N,) bool.
 
     Returns:
-        How many rows were tightened.
+        ``(rows added, rows tightened)``.
     """
     m1 = dslack.shape[1] + 1
-    count = 0
-    for k in range(need.shape[0]):
-        if bad[k] == 0:
+    added = 0
+    lowered = 0
+    for e in range(n_found):
+        k = int(found[0, e])
+        r = int(found[1, e])
+        need = found[2, e]
+        dirty[k] = True
+        if not active[k, r]:
+            SG[k, r] = _row_start(dslack, tau_d, dxmax, n_f, m1, k, r, margin_n, keep)
+            active[k, r] = True
+            rows[k, n_rows[k]] = r
+            n_rows[k] += 1
+            added += 1
             continue
-        for r in range(need.shape[1]):
-            if active[k, r] and need[k, r] > 0.0:
-                f = 1.0 + _GROWTH * (2.0 ** tightened[k, r] - 1.0)
-                v = _row_bound(dslack, tau_d, dxmax, n_f, m1, k, r) - need[k, r] * f
-                if SG[k, r] < v:
-                    v = SG[k, r]
-                SG[k, r] = v if v > 0.0 else 0.0
-                tightened[k, r] += 1
-                count += 1
-                dirty[k] = True
-    return count
+        f = 1.0 + _GROWTH * (2.0 ** tightened[k, r] - 1.0)
+        v = _row_bound(dslack, tau_d, dxmax, n_f, m1, k, r) - need * f
+        if SG[k, r] < v:
+            v = SG[k, r]
+        SG[k, r] = v if v > 0.0 else 0.0
+        tightened[k, r] += 1
+        lowered += 1
+    return added, lowered

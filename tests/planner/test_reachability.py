@@ -96,61 +96,80 @@ def _bound(dslack, tau_d, dxmax, n_f, m1):
     return rows.reshape(-1, n_f * m1)
 
 
+def _entries(need):
+    """``dense_check``'s (segment, row, need) entries of a need table (N, R)."""
+    k, r = np.nonzero(need > 0.0)
+    found = np.zeros((3, need.size))
+    found[:, : k.size] = k, r, need[k, r]
+    return found, k.size
+
+
 def test_rows_start_at_the_segment_ends_and_join_at_the_solver_margin():
     dslack, tau_d, dxmax, n_f, m1, need = _row_state(3)
     n_seg, width = need.shape
     bound = _bound(dslack, tau_d, dxmax, n_f, m1)
     speed_row = (np.arange(width) % m1) == m1 - 1
     start = np.where(speed_row[None, :], bound * 0.9, np.maximum(bound - 0.5, 0.0))
-    for start_k, activate_k in (
-        (reachability.start_rows, reachability.activate_rows),
-        (reachability.start_rows.py_func, reachability.activate_rows.py_func),
+    ends = np.r_[np.arange(m1 - 1), (n_f - 1) * m1 + np.arange(m1 - 1)]
+    at_ends = np.isin(np.arange(width), ends)[None, :]
+    found, n_found = _entries(need)
+    for start_k, apply_k in (
+        (reachability.start_rows, reachability.apply_needs),
+        (reachability.start_rows.py_func, reachability.apply_needs.py_func),
     ):
         SG = np.full((n_seg, width), np.nan)
-        rows = np.zeros((n_seg, width), np.int64)
+        rows = np.zeros((n_seg, width), np.int32)
         n_rows = np.zeros(n_seg, np.int64)
         active = np.zeros((n_seg, width), np.bool_)
         start_k(dslack, tau_d, dxmax, n_f, 0.5, 0.9, SG, rows, n_rows, active)
-        ends = np.r_[np.arange(m1 - 1), (n_f - 1) * m1 + np.arange(m1 - 1)]
         assert np.all(n_rows == ends.size)
         np.testing.assert_array_equal(
             np.sort(rows[:, : ends.size], axis=1), np.tile(ends, (n_seg, 1))
         )
         assert active.sum() == n_seg * ends.size and np.all(active[:, ends])
         np.testing.assert_allclose(SG[active], start[active], rtol=1e-15)
-        # Segments without failing samples are skipped, whatever their needs.
-        bad = np.where(np.arange(n_seg) == 2, 0, 1)
+        tightened = np.zeros((n_seg, width), np.uint8)
         dirty = np.zeros(n_seg, np.bool_)
-        added = activate_k(
-            need, dslack, tau_d, dxmax, n_f, 0.5, 0.9, SG, rows, n_rows, active, bad, dirty
-        )
-        need = np.where(bad[:, None] > 0, need, 0.0)
+        added, lowered = apply_k(
+            found, n_found, dslack, tau_d, dxmax, n_f, 0.5, 0.9, SG, rows, n_rows, active,
+            tightened, dirty,
+        )  # fmt: skip
         flagged = need > 0.0
-        assert added == int((flagged & ~np.isin(np.arange(width), ends)[None, :]).sum())
-        np.testing.assert_array_equal(active, flagged | np.isin(np.arange(width), ends)[None, :])
-        np.testing.assert_allclose(SG[active], start[active], rtol=1e-15)
+        # Flagged rows join at the solver's margin; flagged rows already active are tightened.
+        assert added == int((flagged & ~at_ends).sum())
+        assert lowered == int((flagged & at_ends).sum())
+        np.testing.assert_array_equal(active, flagged | at_ends)
+        joined = flagged & ~at_ends
+        np.testing.assert_allclose(SG[joined], start[joined], rtol=1e-15)
+        np.testing.assert_array_equal(tightened, flagged & at_ends)
         for k in range(n_seg):
             assert sorted(rows[k, : n_rows[k]]) == list(np.flatnonzero(active[k]))
-        np.testing.assert_array_equal(dirty, (flagged & ~np.isin(np.arange(width), ends)).any(1))
+        np.testing.assert_array_equal(dirty, flagged.any(axis=1))
 
 
-def test_tighten_active_rows_keeps_the_needed_slack_and_matches_its_twin():
+def test_apply_needs_keeps_the_needed_slack_and_matches_its_twin():
     dslack, tau_d, dxmax, n_f, m1, need = _row_state(9)
     bound = _bound(dslack, tau_d, dxmax, n_f, m1)
     rng = np.random.default_rng(1)
     SG0 = np.maximum(bound - rng.uniform(0.0, 5.0, bound.shape), 0.0)
-    active = rng.random(bound.shape) < 0.6
+    active0 = rng.random(bound.shape) < 0.6
     tightened0 = rng.integers(0, 4, bound.shape).astype(np.uint8)
     growth = 1.0 + 0.05 * (2.0**tightened0 - 1.0)
-    bad = np.where(np.arange(need.shape[0]) == 1, 0, 1)
-    hit = active & (need > 0.0) & (bad[:, None] > 0)
+    hit = active0 & (need > 0.0)
     expected = np.where(hit, np.maximum(np.minimum(SG0, bound - need * growth), 0.0), SG0)
-    for kernel in (reachability.tighten_active_rows, reachability.tighten_active_rows.py_func):
+    found, n_found = _entries(np.where(active0, need, 0.0))
+    for kernel in (reachability.apply_needs, reachability.apply_needs.py_func):
         SG = SG0.copy()
         tightened = tightened0.copy()
+        active = active0.copy()
+        rows = np.zeros(SG.shape, np.int32)
+        n_rows = np.zeros(SG.shape[0], np.int64)
         dirty = np.zeros(need.shape[0], np.bool_)
-        count = kernel(need, dslack, tau_d, dxmax, n_f, SG, active, tightened, bad, dirty)
-        assert count == int(hit.sum())
+        added, lowered = kernel(
+            found, n_found, dslack, tau_d, dxmax, n_f, 0.5, 0.9, SG, rows, n_rows, active,
+            tightened, dirty,
+        )  # fmt: skip
+        assert added == 0 and lowered == int(hit.sum())
         np.testing.assert_array_equal(dirty, hit.any(axis=1))
         np.testing.assert_allclose(SG, expected, rtol=1e-14, atol=1e-12)
         np.testing.assert_array_equal(tightened, tightened0 + hit)
