@@ -379,10 +379,11 @@ class _Setup:
         mvc: speed limit curve (x) without tightening, (N + 1,).
         dense: whether dense samples are used; the rest is ``None`` without them.
         frac: sample fractions per segment (q,); seg: segment of each sample (M,);
-        s_dense: (M,); dslack: bound − F c at the samples (M, m);
-        peak2: squared rim coefficient bound per sample, (N, q);
-        SA, SB: every sample's rows (its m force rows, then its rim-speed row x <= xb) folded
-            onto its segment's (u_i, x_i), (N, q (m + 1)).
+        s_dense: (M,); parts: eq. (1)'s parts at the P distinct sample arc lengths (segment k's
+            sample q is point k (q − 1) + q), ``reachability.limit_row``'s form, (P, 3) each;
+        rows: the limits in ``reachability.limit_row``'s form; off: 2 (s_k − s_i) per sample;
+        peak2: squared rim coefficient bound per sample, (N, q). A sample's rows are made
+            from these when they join the LP (a few per segment), not kept for all M m.
     """
 
     path: CachedPath
@@ -400,50 +401,24 @@ class _Setup:
     frac: np.ndarray | None = None
     seg: np.ndarray | None = None
     s_dense: np.ndarray | None = None
-    dslack: np.ndarray | None = None
+    parts: tuple | None = None
+    rows: tuple | None = None
+    off: np.ndarray | None = None
     peak2: np.ndarray | None = None
-    SA: np.ndarray | None = None
-    SB: np.ndarray | None = None
-
-
-@njit(cache=True, inline="always")
-def _limit_row(fa, za, fb, zb, fc, zc, i, cols, coefs, nnz, bound, r):
-    """Row r of ``A u + B x <= S`` at point i from eq. (1)'s three parts (drive f*, vertical
-    z*, Shape (P, 3) each): ``(a F_r, b F_r, bound_r − c F_r)``.
-
-    F (m, 6) is given by its nonzero entries per row (``_sparse_rows``): most limit rows touch
-    one or two of the six forces. The sums run in ascending column order, as in
-    ``_limit_rows_kernel`` (whose zero terms add nothing), so the numbers are the same.
-    """
-    acc_a = 0.0
-    acc_b = 0.0
-    acc_c = 0.0
-    for t in range(nnz[r]):
-        j = cols[r, t]
-        f = coefs[r, t]
-        if j < 3:
-            acc_a += fa[i, j] * f
-            acc_b += fb[i, j] * f
-            acc_c += fc[i, j] * f
-        else:
-            acc_a += za[i, j - 3] * f
-            acc_b += zb[i, j - 3] * f
-            acc_c += zc[i, j - 3] * f
-    return acc_a, acc_b, bound[r] - acc_c
 
 
 @njit(cache=True)
-def _point_rows_kernel(fa, za, fb, zb, fc, zc, cols, coefs, nnz, bound, A, B, S):
-    """Limit rows at P points (``_limit_row``): writes A, B, S, Shape (P, m) each."""
-    for i in range(fa.shape[0]):
-        for r in range(cols.shape[0]):
-            A[i, r], B[i, r], S[i, r] = _limit_row(
-                fa, za, fb, zb, fc, zc, i, cols, coefs, nnz, bound, r
-            )
+def _point_rows_kernel(parts, lim, A, B, S):
+    """Limit rows at P points (``reachability.limit_row``): writes A, B, S, Shape (P, m)."""
+    for i in range(A.shape[0]):
+        for r in range(A.shape[1]):
+            A[i, r], B[i, r], S[i, r] = reachability.limit_row(parts, lim, i, r)
 
 
-def _sparse_rows(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The nonzero entries of each row of F (m, 6): columns and values (m, K), counts (m,)."""
+def _sparse_rows(lim: ForceLimits) -> tuple[np.ndarray, ...]:
+    """The limits as ``reachability.limit_row`` takes them: the nonzero entries of each row of
+    F (m, 6) as columns and values (m, K), their counts (m,), and the bound (m,)."""
+    F = np.asarray(lim.matrix, float)
     nnz = np.count_nonzero(F, axis=1)
     cols = np.zeros((F.shape[0], max(int(nnz.max()), 1)), np.int64)
     coefs = np.zeros(cols.shape)
@@ -451,7 +426,7 @@ def _sparse_rows(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         idx = np.flatnonzero(F[r])
         cols[r, : idx.size] = idx
         coefs[r, : idx.size] = F[r, idx]
-    return cols, coefs, nnz.astype(np.int64)
+    return cols, coefs, nnz.astype(np.int64), np.asarray(lim.bound, float)
 
 
 @njit(cache=True)
@@ -496,78 +471,40 @@ def _parts_at(
 
 
 @njit(cache=True)
-def _dense_rows_kernel(
-    fa,
-    za,
-    fb,
-    zb,
-    fc,
-    zc,
-    rim,
-    cols,
-    coefs,
-    nnz,
-    bound,
-    s_dense,
-    s,
-    n_f,
-    A,
-    B,
-    S,
-    SA,
-    SB,
-    dslack,
-    peak2,
-):
-    """The limit rows (``_limit_row``) on the grid and on the dense samples, from eq. (1)'s
-    parts at the distinct arc lengths: sample q of segment k (index ``k n_f + q`` of
-    ``s_dense``) is distinct point ``k (n_f − 1) + q`` (a segment's last sample is the next
-    one's first, and grid point i is distinct point ``i (n_f − 1)``).
+def _dense_rows_kernel(parts, lim, rim, n_f, A, B, S, peak2):
+    """What the dense problem keeps besides eq. (1)'s parts at the distinct arc lengths
+    (segment k's sample q is distinct point ``k (n_f − 1) + q``, grid point g is
+    ``g (n_f − 1)``).
 
     Args:
-        fa, za, fb, zb, fc, zc: eq. (1)'s parts, Shape (P, 3) each; rim: Shape (P, 3).
-        cols, coefs, nnz, bound: the limits (``_sparse_rows``), m rows.
-        s_dense: Shape (N n_f,); s: grid, Shape (N + 1,).
-        A, B, S: written, the rows on the grid, Shape (N + 1, m) each.
-        SA, SB: written, Shape (N, n_f (m + 1)): per sample its m force rows and its rim-speed
-            row (A = 0, B = 1) folded onto the segment's (u_i, x_i) as ``segment_rows`` does.
-        dslack: written, S at the samples, Shape (N n_f, m).
+        parts, lim: as ``reachability.limit_row``; rim: rim coefficients, Shape (P, 3).
+        A, B, S: written, the limit rows on the grid, Shape (N + 1, m) each.
         peak2: written, per sample the largest squared rim coefficient of the three wheels
             plus that wheel's bulge allowance, Shape (N, n_f).
 
     Returns:
-        ``(smallest S, its point, its row)``.
+        ``(smallest static slack bound − F c over all points, its point, its row)``.
     """
-    n_seg = s.shape[0] - 1
-    m = cols.shape[0]
-    m1 = m + 1
-    rim2 = np.empty((n_f, 3))
-    bulge = np.empty(3)
+    n_seg = peak2.shape[0]
+    m = A.shape[1]
+    for g in range(n_seg + 1):
+        for r in range(m):
+            A[g, r], B[g, r], S[g, r] = reachability.limit_row(parts, lim, g * (n_f - 1), r)
     low = math.inf
     low_p = 0
     low_r = 0
+    for p in range(rim.shape[0]):
+        for r in range(m):
+            c = reachability.limit_row(parts, lim, p, r)[2]
+            if c < low:
+                low = c
+                low_p = p
+                low_r = r
+    rim2 = np.empty((n_f, 3))
+    bulge = np.empty(3)
     for k in range(n_seg):
         for q in range(n_f):
             p = k * (n_f - 1) + q
-            i = k * n_f + q
-            off = 2.0 * (s_dense[i] - s[k])
-            base = q * m1
-            for r in range(m):
-                a, b, c = _limit_row(fa, za, fb, zb, fc, zc, p, cols, coefs, nnz, bound, r)
-                SA[k, base + r] = a + off * b
-                SB[k, base + r] = b
-                dslack[i, r] = c
-                if q == 0 or (k == n_seg - 1 and q == n_f - 1):
-                    g = k if q == 0 else k + 1
-                    A[g, r] = a
-                    B[g, r] = b
-                    S[g, r] = c
-                if c < low:
-                    low = c
-                    low_p = p
-                    low_r = r
-            SA[k, base + m] = off
-            SB[k, base + m] = 1.0
             for w in range(3):
                 rim2[q, w] = rim[p, w] * rim[p, w]
         # Each wheel's squared rim coefficient (smooth, unlike its modulus) may bulge between
@@ -611,7 +548,7 @@ def _setup(
     n = s.size
     lim = force_limits(vehicle) if limits is None else limits
     delta = np.diff(s)
-    sparse = _sparse_rows(lim.matrix)
+    sparse = _sparse_rows(lim)
     m = lim.matrix.shape[0]
     A, B, static_slack = (np.empty((n, m)) for _ in range(3))
     if dense:
@@ -620,18 +557,15 @@ def _setup(
         # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
         at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
         parts = _parts_at(path, heading, vehicle, at)
-        SA = np.empty((n - 1, q * (m + 1)))
-        SB = np.empty_like(SA)
-        dslack = np.empty((s_dense.size, m))
         peak2 = np.empty((n - 1, q))
         low, low_p, low_r = _dense_rows_kernel(
-            *parts, *sparse, lim.bound, s_dense, s, q, A, B, static_slack, SA, SB, dslack, peak2
+            parts[:-1], sparse, parts[-1], q, A, B, static_slack, peak2
         )
         rim_grid = parts[-1][np.arange(n) * (q - 1)]
     else:
         at = s
         parts = _parts_at(path, heading, vehicle, at)
-        _point_rows_kernel(*parts[:-1], *sparse, lim.bound, A, B, static_slack)
+        _point_rows_kernel(parts[:-1], sparse, A, B, static_slack)
         low_p, low_r = np.unravel_index(int(np.argmin(static_slack)), static_slack.shape)
         low = static_slack[low_p, low_r]
         rim_grid = parts[-1]
@@ -672,15 +606,16 @@ def _setup(
     )
     if not dense:
         return _Setup(**common)
+    seg = np.repeat(np.arange(n - 1), q)
     return _Setup(
         **common,
         frac=frac,
-        seg=np.repeat(np.arange(n - 1), q),
+        seg=seg,
         s_dense=s_dense,
-        dslack=dslack,
+        parts=parts[:-1],
+        rows=sparse,
+        off=2.0 * (s_dense - s[seg]),
         peak2=peak2,
-        SA=SA,
-        SB=SB,
     )
 
 
@@ -696,33 +631,35 @@ def _raise_if_failed(s: np.ndarray, failed: int) -> None:
 class _Rows:
     """The lazily grown LP of a dense problem (its arrays are updated in place by ``_refine``).
 
-    R = q (m + 1) rows per segment: per sample its m force rows, then its rim-speed row.
+    Row r of segment k is row ``j = r mod (m + 1)`` of its sample ``q = r div (m + 1)``: force
+    row j < m, or the sample's speed row (j = m). The LP keeps, per segment, only the rows that
+    joined, in order.
 
     Attributes:
         tau_d: the tightening factor at each sample (linear in s within a segment), (M,).
         dxmax: the rim-speed bound on x at each sample, (M,) (m²/s²).
-        SG: the rows' bounds as the solver sees them (written where active), (N, R).
-        rows, n_rows: active rows ``rows[i, :n_rows[i]]`` of segment i, (N, R) and (N,) int.
-        active: whether each row is active, (N, R) bool.
+        SA, SB, SG: the LP: the first ``n_rows[k]`` rows of segment k, (N, R) each.
+        n_rows: (N,) int; slot: 1 + the place of each row in the LP, 0 if not in, (N, R) int16.
+        tightened: per LP row, how often it was tightened, (N, R) uint8.
         found: the last dense check's failing rows (``reachability.dense_check``),
-            (3, M (m + 1)) (only its first entries are ever touched).
+            (3, M (m + 1)).
         bad, slack: its failing samples and smallest force slack per segment, (N,) each.
         checked_x, checked_u: the x (N + 1,) and u (N,) it checked (NaN before the first).
-        tightened: per row, how often it was tightened, (N, R) int.
     """
 
     tau_d: np.ndarray
     dxmax: np.ndarray
+    SA: np.ndarray
+    SB: np.ndarray
     SG: np.ndarray
-    rows: np.ndarray
     n_rows: np.ndarray
-    active: np.ndarray
+    slot: np.ndarray
+    tightened: np.ndarray
     found: np.ndarray
     bad: np.ndarray
     slack: np.ndarray
     checked_x: np.ndarray
     checked_u: np.ndarray
-    tightened: np.ndarray
 
 
 #: Factor on a sample's rim-speed bound as its row joins the LP (the solver's margin below
@@ -731,37 +668,39 @@ _SPEED_KEEP = 1.0 - 2.0 * DENSE_SPEED_MARGIN
 
 
 def _initial_rows(st: _Setup, tau_d: np.ndarray, dxmax: np.ndarray) -> _Rows:
-    """Only the segment ends' force rows (the grid-only problem's) start active."""
-    shape = st.SA.shape
-    # SG and rows are stored row-major by row index (the (N, R) views index them [segment,
-    # row]): only the pages of rows that ever join are touched; a fresh (N, R) block would be
-    # written all over, page faults included, for the few rows each segment uses.
+    """Only the segment ends' force rows (the grid-only problem's) start in the LP."""
+    n_seg, q = st.peak2.shape
+    width = q * (st.rows[0].shape[0] + 1)
+    # The LP's rows are stored by place (the (N, R) views index them [segment, place]) and
+    # the rest zeroed lazily: only the pages of places and rows in use are ever touched.
     lp = _Rows(
         tau_d=tau_d,
         dxmax=dxmax,
-        SG=np.empty(shape[::-1]).T,
-        rows=np.empty(shape[::-1], np.int32).T,
-        n_rows=np.empty(shape[0], np.int64),
-        active=np.zeros(shape, np.bool_),
-        found=np.empty((3, st.dslack.shape[0] * (st.dslack.shape[1] + 1))),
-        bad=np.zeros(shape[0], np.int64),
-        slack=np.full(shape[0], math.inf),
-        checked_x=np.full(shape[0] + 1, math.nan),
-        checked_u=np.full(shape[0], math.nan),
-        tightened=np.zeros(shape, np.uint8),
+        SA=np.empty((width, n_seg)).T,
+        SB=np.empty((width, n_seg)).T,
+        SG=np.empty((width, n_seg)).T,
+        n_rows=np.zeros(n_seg, np.int64),
+        slot=np.zeros((width, n_seg), np.int16).T,
+        tightened=np.zeros((width, n_seg), np.uint8).T,
+        found=np.empty((3, n_seg * width)),
+        bad=np.zeros(n_seg, np.int64),
+        slack=np.full(n_seg, math.inf),
+        checked_x=np.full(n_seg + 1, math.nan),
+        checked_u=np.full(n_seg, math.nan),
     )
-    reachability.start_rows(
-        st.dslack,
-        tau_d,
-        dxmax,
-        st.frac.size,
-        SOLVER_MARGIN_N,
-        _SPEED_KEEP,
-        lp.SG,
-        lp.rows,
-        lp.n_rows,
-        lp.active,
-    )
+    # The segment ends' rows are the grid points' (``_Setup.A``, ``B``, ``slack``), folded as
+    # ``reachability.apply_needs`` folds a sample's row (offset 0 and 2 delta).
+    m = st.A.shape[1]
+    tau_ends = tau_d.reshape(n_seg, q)[:, [0, -1]]
+    lp.SA[:, :m] = st.A[:-1]
+    lp.SA[:, m : 2 * m] = st.A[1:] + st.off.reshape(n_seg, q)[:, -1:] * st.B[1:]
+    lp.SB[:, :m] = st.B[:-1]
+    lp.SB[:, m : 2 * m] = st.B[1:]
+    lp.SG[:, :m] = np.maximum(tau_ends[:, :1] * st.slack[:-1] - SOLVER_MARGIN_N, 0.0)
+    lp.SG[:, m : 2 * m] = np.maximum(tau_ends[:, 1:] * st.slack[1:] - SOLVER_MARGIN_N, 0.0)
+    lp.slot[:, :m] = np.arange(1, m + 1)
+    lp.slot[:, (q - 1) * (m + 1) : (q - 1) * (m + 1) + m] = np.arange(m + 1, 2 * m + 1)
+    lp.n_rows[:] = 2 * m
     return lp
 
 
@@ -775,11 +714,11 @@ def _refine(
     """Solve, dense-check, and grow or tighten the LP until every dense sample passes.
 
     Cutting planes: a flagged sample's row joins its segment's LP at the solver's margin (it is
-    that sample's exact constraint in (u_i, x_i)); a row flagged again while active keeps the
-    slack the check asks for (``reachability.tighten_active_rows``). Rows are only added or
-    lowered, so each solution's controllable sets bound the next ones (the hint), and only the
-    segments whose rows changed, or whose successor's set did, are solved again; only the
-    segments whose x or u changed are checked again.
+    that sample's exact constraint in (u_i, x_i)); a row flagged again while in the LP keeps the
+    slack the check asks for (``reachability.apply_needs``). Rows are only added or lowered,
+    so each solution's controllable sets bound the next ones (the hint), and only the segments
+    whose rows changed, or whose successor's set did, are solved again; only the segments whose
+    x or u changed, or that failed, are checked again.
 
     Args:
         hint, reuse: for the first solve, as ``reachability.solve``.
@@ -790,49 +729,24 @@ def _refine(
     s, delta, n_f = st.s, st.delta, st.frac.size
     for attempt in range(_MAX_REFINE + 1):
         x, u, hi, failed = reachability.solve(
-            st.SA, st.SB, lp.SG, xmax, delta, hint, lp.rows, lp.n_rows, reuse
+            lp.SA, lp.SB, lp.SG, xmax, delta, hint, lp.n_rows, reuse
         )
         _raise_if_failed(s, failed)
-        todo = (x[:-1] != lp.checked_x[:-1]) | (u != lp.checked_u)
-        # A failing segment is checked again even if unchanged, so that its rows are listed.
-        todo |= lp.bad > 0
+        todo = (x[:-1] != lp.checked_x[:-1]) | (u != lp.checked_u) | (lp.bad > 0)
         n_bad, min_slack, n_found = reachability.dense_check(
-            st.SA,
-            st.SB,
-            st.dslack,
-            lp.tau_d,
-            lp.dxmax,
-            x,
-            u,
-            n_f,
-            DENSE_MARGIN_N,
-            DENSE_SPEED_MARGIN,
-            todo,
-            lp.bad,
-            lp.slack,
-            lp.found,
-        )
+            st.parts, st.rows, st.off, lp.tau_d, lp.dxmax, x, u, n_f,
+            DENSE_MARGIN_N, DENSE_SPEED_MARGIN, todo, lp.bad, lp.slack, lp.found,
+        )  # fmt: skip
         lp.checked_x[:] = x
         lp.checked_u[:] = u
         if n_bad == 0:
             return x, u, hi, attempt, float(min_slack)
         dirty = np.zeros(delta.size, np.bool_)
         reachability.apply_needs(
-            lp.found,
-            n_found,
-            st.dslack,
-            lp.tau_d,
-            lp.dxmax,
-            n_f,
-            SOLVER_MARGIN_N,
-            _SPEED_KEEP,
-            lp.SG,
-            lp.rows,
-            lp.n_rows,
-            lp.active,
-            lp.tightened,
-            dirty,
-        )
+            lp.found, n_found, st.parts, st.rows, st.off, lp.tau_d, lp.dxmax, n_f,
+            SOLVER_MARGIN_N, _SPEED_KEEP, lp.SA, lp.SB, lp.SG, lp.slot, lp.n_rows,
+            lp.tightened, dirty,
+        )  # fmt: skip
         hint, reuse = hi, (hi, dirty)
     raise ProfileInfeasibleError(
         "the speed profile could not be made admissible between grid points; use a finer grid",
@@ -871,9 +785,7 @@ def _solve_dense(
         # The box's line through a convex stretch can lean either way: where only one end of
         # the grid-rows solution touches it, lean it to that end (the other end keeps the
         # solution's x), so that solution stays feasible and the profile can only gain.
-        x, _, hi, failed = reachability.solve(
-            st.SA, st.SB, lp.SG, box, delta, None, lp.rows, lp.n_rows
-        )
+        x, _, hi, failed = reachability.solve(lp.SA, lp.SB, lp.SG, box, delta, None, lp.n_rows)
         _raise_if_failed(s, failed)
         leaned = _leaned_box(xmax, xb, frac, x, left, right, convex)
         if leaned is not None:

@@ -28,13 +28,12 @@ _TOL = 1.0e-9
 
 
 @njit(cache=True, inline="always")
-def _u_bounds(SA, SB, SG, rows, n_rows, xmax, delta, i, x, lo_next, hi_next):
-    """``segment_u_interval`` over the rows ``rows[:n_rows]`` of segment i only."""
+def _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
+    """``segment_u_interval`` over the first ``n_rows`` rows of segment i only."""
     d2 = 2.0 * delta[i]
     u_lo = -math.inf
     u_hi = math.inf
-    for k in range(n_rows):
-        r = rows[k]
+    for r in range(n_rows):
         alpha = SA[i, r]
         rhs = SG[i, r] - SB[i, r] * x
         if alpha > _TOL:
@@ -71,29 +70,17 @@ def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
     Returns:
         ``(u_lo, u_hi)`` in m/s²; empty when ``u_lo > u_hi``.
     """
-    rows = np.arange(SA.shape[1])
-    return _u_bounds(SA, SB, SG, rows, rows.size, xmax, delta, i, x, lo_next, hi_next)
+    return _u_bounds(SA, SB, SG, SA.shape[1], xmax, delta, i, x, lo_next, hi_next)
 
 
 @njit(cache=True, inline="always")
-def _feasible(SA, SB, SG, rows, n_rows, xmax, delta, i, x, lo_next, hi_next):
-    u_lo, u_hi = _u_bounds(SA, SB, SG, rows, n_rows, xmax, delta, i, x, lo_next, hi_next)
+def _feasible(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
+    u_lo, u_hi = _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next)
     return u_lo <= u_hi + _TOL * (1.0 + abs(u_hi))
 
 
-@njit(cache=True)
-def _all_rows(SA):
-    """Every row of every segment active: (rows (N, R), counts (N,))."""
-    n, r = SA.shape
-    rows = np.empty((n, r), np.int64)
-    for i in range(n):
-        for k in range(r):
-            rows[i, k] = k
-    return rows, np.full(n, r, np.int64)
-
-
 @njit(cache=True, inline="always")
-def _gap(SA, SB, SG, rows, n_rows, xmax, delta, i, x, hi_next):
+def _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next):
     """``_u_bounds`` (same arithmetic) plus the slopes d u / d x of the binding bounds.
 
     Returns ``(u_lo, u_hi, slope_lo, slope_hi, ok)``; ``ok`` is False when a row without u
@@ -104,8 +91,7 @@ def _gap(SA, SB, SG, rows, n_rows, xmax, delta, i, x, hi_next):
     u_hi = math.inf
     s_lo = 0.0
     s_hi = 0.0
-    for k in range(n_rows):
-        r = rows[k]
+    for r in range(n_rows):
         alpha = SA[i, r]
         rhs = SG[i, r] - SB[i, r] * x
         if alpha > _TOL:
@@ -133,7 +119,7 @@ def _gap(SA, SB, SG, rows, n_rows, xmax, delta, i, x, hi_next):
 
 
 @njit(cache=True)
-def _largest_controllable(SA, SB, SG, rows, n_rows, xmax, delta, i, top, hi_next):
+def _largest_controllable(SA, SB, SG, n_rows, xmax, delta, i, top, hi_next):
     """Largest x in [0, top] with an admissible u on segment i (x = 0 known admissible).
 
     The admissible u for a given x is [max of lower lines, min of upper lines], so
@@ -145,7 +131,7 @@ def _largest_controllable(SA, SB, SG, rows, n_rows, xmax, delta, i, top, hi_next
     """
     x = top
     for _ in range(2 * n_rows + 8):
-        u_lo, u_hi, s_lo, s_hi, ok = _gap(SA, SB, SG, rows, n_rows, xmax, delta, i, x, hi_next)
+        u_lo, u_hi, s_lo, s_hi, ok = _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next)
         if not ok:
             break
         if u_lo <= u_hi + _TOL * (1.0 + abs(u_hi)):
@@ -163,7 +149,7 @@ def _largest_controllable(SA, SB, SG, rows, n_rows, xmax, delta, i, top, hi_next
     hi = x
     for _ in range(_N_BISECT):
         mid = 0.5 * (lo + hi)
-        if _feasible(SA, SB, SG, rows, n_rows, xmax, delta, i, mid, 0.0, hi_next):
+        if _feasible(SA, SB, SG, n_rows, xmax, delta, i, mid, 0.0, hi_next):
             lo = mid
         else:
             hi = mid
@@ -173,12 +159,12 @@ def _largest_controllable(SA, SB, SG, rows, n_rows, xmax, delta, i, top, hi_next
 
 
 @njit(cache=True)
-def controllable_sets_reuse(SA, SB, SG, rows, n_rows, xmax, delta, hint, prev, dirty, hi_out):
-    """Backward pass over the active rows of each segment (``rows[i, :n_rows[i]]``).
+def controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi_out):
+    """Backward pass over the first ``n_rows[i]`` rows of each segment i.
 
     Args:
-        SA, SB, SG: segment rows, Shape (N, R); rows: indices into them, Shape (N, R'),
-            n_rows: how many of them are active per segment, Shape (N,).
+        SA, SB, SG: segment rows, Shape (N, R); n_rows: how many of them take part per
+            segment, Shape (N,).
         hint: an upper bound of each controllable set (``inf`` where unknown), Shape (N + 1,):
             valid for a problem at most as loose as the one it came from (rows only added or
             lowered), because the sets can only shrink; where the hint is still feasible it is
@@ -200,21 +186,20 @@ def controllable_sets_reuse(SA, SB, SG, rows, n_rows, xmax, delta, hint, prev, d
         if not dirty[i] and nxt == prev[i + 1]:
             hi_out[i] = prev[i]
             continue
-        act = rows[i]
         cnt = n_rows[i]
-        if not _feasible(SA, SB, SG, act, cnt, xmax, delta, i, 0.0, 0.0, nxt):
+        if not _feasible(SA, SB, SG, cnt, xmax, delta, i, 0.0, 0.0, nxt):
             return i
         top = min(xmax[i], X_CAP, hint[i])
-        hi_out[i] = _largest_controllable(SA, SB, SG, act, cnt, xmax, delta, i, top, nxt)
+        hi_out[i] = _largest_controllable(SA, SB, SG, cnt, xmax, delta, i, top, nxt)
     return -1
 
 
 @njit(cache=True)
-def controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out):
+def controllable_sets_active(SA, SB, SG, n_rows, xmax, delta, hint, hi_out):
     """``controllable_sets_reuse`` with every segment computed afresh."""
     n = SA.shape[0] + 1
     return controllable_sets_reuse(
-        SA, SB, SG, rows, n_rows, xmax, delta, hint, hint, np.ones(n - 1, np.bool_), hi_out
+        SA, SB, SG, n_rows, xmax, delta, hint, hint, np.ones(n - 1, np.bool_), hi_out
     )
 
 
@@ -227,9 +212,9 @@ def controllable_sets(SA, SB, SG, xmax, delta, hi_out):
     Returns:
         -1 when every set is non-empty, else the index of the first (from the end) empty set.
     """
-    rows, n_rows = _all_rows(SA)
+    n_rows = np.full(SA.shape[0], SA.shape[1], np.int64)
     hint = np.full(SA.shape[0] + 1, math.inf)
-    return controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out)
+    return controllable_sets_active(SA, SB, SG, n_rows, xmax, delta, hint, hi_out)
 
 
 @njit(cache=True)
@@ -241,18 +226,18 @@ def controllable_sets_hinted(SA, SB, SG, xmax, delta, hint, hi_out):
     is still feasible it is the answer, and elsewhere the bisection runs on [0, hint]. Writes
     ``hi_out`` (Shape (N + 1,)) and returns as ``controllable_sets``.
     """
-    rows, n_rows = _all_rows(SA)
-    return controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi_out)
+    n_rows = np.full(SA.shape[0], SA.shape[1], np.int64)
+    return controllable_sets_active(SA, SB, SG, n_rows, xmax, delta, hint, hi_out)
 
 
 @njit(cache=True)
-def greedy_forward_active(SA, SB, SG, rows, n_rows, xmax, delta, hi, x_out, u_out):
-    """``greedy_forward`` over the active rows of each segment (``rows[i, :n_rows[i]]``)."""
+def greedy_forward_active(SA, SB, SG, n_rows, xmax, delta, hi, x_out, u_out):
+    """``greedy_forward`` over the first ``n_rows[i]`` rows of each segment i."""
     n = SA.shape[0] + 1
     x_out[0] = 0.0
     for i in range(n - 1):
         x = x_out[i]
-        u_lo, u_hi = _u_bounds(SA, SB, SG, rows[i], n_rows[i], xmax, delta, i, x, 0.0, hi[i + 1])
+        u_lo, u_hi = _u_bounds(SA, SB, SG, n_rows[i], xmax, delta, i, x, 0.0, hi[i + 1])
         u = u_hi if u_hi >= u_lo else u_lo
         nxt = x + 2.0 * delta[i] * u
         # Rounding must not leave the controllable set nor make x negative.
@@ -270,8 +255,8 @@ def greedy_forward(SA, SB, SG, xmax, delta, hi, x_out, u_out):
 
     Writes ``x_out`` (Shape (N + 1,), m²/s²) and ``u_out`` (Shape (N,), m/s²).
     """
-    rows, n_rows = _all_rows(SA)
-    greedy_forward_active(SA, SB, SG, rows, n_rows, xmax, delta, hi, x_out, u_out)
+    n_rows = np.full(SA.shape[0], SA.shape[1], np.int64)
+    greedy_forward_active(SA, SB, SG, n_rows, xmax, delta, hi, x_out, u_out)
 
 
 @njit(cache=True)
@@ -341,7 +326,6 @@ def solve(
     xmax: np.ndarray,
     delta: np.ndarray,
     hint: np.ndarray | None = None,
-    rows: np.ndarray | None = None,
     n_rows: np.ndarray | None = None,
     reuse: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
@@ -353,8 +337,8 @@ def solve(
         hint: the controllable sets' upper ends ``hi`` of a problem at most as tight as this
             one (e.g. the previous refinement of the same profile), Shape (N + 1,); see
             ``controllable_sets_active``.
-        rows, n_rows: only the rows ``rows[i, :n_rows[i]]`` of segment i take part, Shapes
-            (N, R') int and (N,) int; every row when not given.
+        n_rows: only the first ``n_rows[i]`` rows of segment i take part, Shape (N,) int;
+            every row when not given.
         reuse: ``(prev, dirty)`` of ``controllable_sets_reuse``: the sets of a problem that
             differs from this one only in the segments flagged dirty, Shapes (N + 1,), (N,).
 
@@ -369,101 +353,140 @@ def solve(
     xmax = np.asarray(xmax, dtype=float)
     delta = np.asarray(delta, dtype=float)
     n = SA.shape[0] + 1
-    if rows is None or n_rows is None:
-        rows, n_rows = _all_rows(SA)
+    if n_rows is None:
+        n_rows = np.full(n - 1, SA.shape[1], np.int64)
     hint = np.full(n, math.inf) if hint is None else np.ascontiguousarray(hint, dtype=float)
     hi = np.zeros(n)
     if reuse is None:
-        failed = controllable_sets_active(SA, SB, SG, rows, n_rows, xmax, delta, hint, hi)
+        failed = controllable_sets_active(SA, SB, SG, n_rows, xmax, delta, hint, hi)
     else:
         prev, dirty = reuse
-        failed = controllable_sets_reuse(
-            SA, SB, SG, rows, n_rows, xmax, delta, hint, prev, dirty, hi
-        )
+        failed = controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi)
     x = np.zeros(n)
     u = np.zeros(n - 1)
     if failed >= 0:
         return x, u, hi, int(failed)
-    greedy_forward_active(SA, SB, SG, rows, n_rows, xmax, delta, hi, x, u)
+    greedy_forward_active(SA, SB, SG, n_rows, xmax, delta, hi, x, u)
     return x, u, hi, -1
+
+
+@njit(cache=True, inline="always")
+def limit_row(parts, lim, p, r):
+    """Row r of ``A u + B x <= S`` at point p: ``(a F_r, b F_r, bound_r − c F_r)``.
+
+    Args:
+        parts: eq. (1)'s s̈, ṡ² and static parts as (drive a, vertical a, drive b, vertical b,
+            drive c, vertical c), Shape (P, 3) each (``profile.force_coefficients``' a, b, c).
+        lim: the limits ``F w <= bound`` by the nonzero entries of each row of F (m, 6):
+            (columns (m, K) int, values (m, K), counts (m,) int, bound (m,)); most limit rows
+            touch one or two of the six forces. The sums run in ascending column order, so
+            they equal the dense products (whose zero terms add nothing).
+    """
+    fa, za, fb, zb, fc, zc = parts
+    cols, coefs, nnz, bound = lim
+    acc_a = 0.0
+    acc_b = 0.0
+    acc_c = 0.0
+    for t in range(nnz[r]):
+        j = cols[r, t]
+        f = coefs[r, t]
+        if j < 3:
+            acc_a += fa[p, j] * f
+            acc_b += fb[p, j] * f
+            acc_c += fc[p, j] * f
+        else:
+            acc_a += za[p, j - 3] * f
+            acc_b += zb[p, j - 3] * f
+            acc_c += zc[p, j - 3] * f
+    return acc_a, acc_b, bound[r] - acc_c
 
 
 @njit(cache=True)
 def dense_check(
-    SA, SB, dslack, tau_d, dxmax, x, u, n_f, margin_n, speed_margin, todo, bad, slack, found
+    parts, lim, off, tau_d, dxmax, x, u, n_f, margin_n, speed_margin, todo, bad, slack, found
 ):
     """Check a profile on dense samples inside its segments (both ends included).
 
-    Samples ``k * n_f .. (k + 1) * n_f - 1`` belong to segment k and are evaluated with its u and
-    x linear in s (through their rows folded onto the segment's (u_k, x_k)). A sample must keep a
-    slack of ``margin_n`` plus half the change of that slack to its neighbours (a smooth slack can
-    dip below two samples between them), and its squared speed must stay below
-    ``1 − speed_margin`` of its bound, between samples too.
+    Sample q of segment k (index ``i = k n_f + q``) is the distinct point ``k (n_f − 1) + q`` of
+    ``parts`` (a segment's last sample is the next one's first) and is evaluated with the
+    segment's u and ``x = x_k + off_i u``. A sample must keep a slack of ``margin_n`` plus half
+    the change of that slack to its neighbours (a smooth slack can dip below two samples between
+    them), and its squared speed must stay below ``1 − speed_margin`` of its bound, between
+    samples too.
 
     Args:
-        SA, SB: the samples' rows folded onto their segments, Shape (N, n_f (m + 1)): per sample
-            m force rows then its rim-speed row (A = 2 (s_k − s_i), B = 1).
-        dslack: bound − F c at the samples, Shape (M, m), N; tau_d: tightening factor per
-            sample, Shape (M,): the force bounds are ``tau_d dslack``.
-        dxmax: speed² bound per sample, Shape (M,).
+        parts, lim: as ``limit_row``; the force bounds are ``tau_d (bound − F c)``.
+        off: ``2 (s_i − s_k)`` per sample, Shape (M,); tau_d: tightening factor per sample,
+            Shape (M,); dxmax: speed² bound per sample, Shape (M,).
         x: Shape (N + 1,); u: Shape (N,).
         todo: which segments to check, Shape (N,) bool (the others keep their results: a
             segment's check depends on its own x and u only).
         bad, slack: written per checked segment: failing samples and speed intervals, and the
             smallest force slack (N), Shape (N,) each.
         found: written, the failing rows of the checked segments, ``(segment, row, need)``
-            per entry (row ``q (m + 1) + j`` as in SA), Shape (3, capacity >= M (m + 1)): for a
-            force row the slack (N) its sample needs; for a sample's speed row, next to a
-            failing speed interval, the slack (m²/s²) below ``dxmax`` that x must keep there
-            (the x that brings the interval's peak to ``1 − 2 speed_margin`` of its bound).
+            per entry, row ``q (m + 1) + j`` (j = m: the sample's speed row), Shape
+            (3, capacity >= M (m + 1)): for a force row the slack (N) its sample needs; for a
+            speed row next to a failing speed interval, the slack (m²/s²) below ``dxmax`` that
+            x must keep there (the x that brings the interval's peak to ``1 − 2 speed_margin``
+            of its bound).
 
     Returns:
         ``(failing samples and speed intervals, smallest force slack in N, entries written)``.
     """
+    fa, za, fb, zb, fc, zc = parts
+    cols, coefs, nnz, bound = lim
     n_seg = u.shape[0]
-    m = dslack.shape[1]
+    m = cols.shape[0]
     m1 = m + 1
     vals = np.empty((n_f, m))
     xs = np.empty(n_f)
     rim_need = np.empty(n_f)
+    w = np.empty(6)
     n_found = 0
     for k in range(n_seg):
         if not todo[k]:
             continue
         n_bad = 0
         min_slack = math.inf
-        base = k * n_f
         uk = u[k]
-        xk = x[k]
         for q in range(n_f):
-            i = base + q
-            col = q * m1
-            for j in range(m):
-                v = tau_d[i] * dslack[i, j] - SA[k, col + j] * uk - SB[k, col + j] * xk
-                vals[q, j] = v
+            i = k * n_f + q
+            p = k * (n_f - 1) + q
+            xq = x[k] + off[i] * uk
+            xs[q] = xq
+            rim_need[q] = 0.0
+            # The wheel forces beyond τ-scaled static load: w = τ c + a u + b x.
+            t = tau_d[i]
+            for j in range(3):
+                w[j] = t * fc[p, j] + fa[p, j] * uk + fb[p, j] * xq
+                w[3 + j] = t * zc[p, j] + za[p, j] * uk + zb[p, j] * xq
+            for r in range(m):
+                acc = 0.0
+                for e in range(nnz[r]):
+                    acc += coefs[r, e] * w[cols[r, e]]
+                v = t * bound[r] - acc
+                vals[q, r] = v
                 if v < min_slack:
                     min_slack = v
-            xs[q] = xk + SA[k, col + m] * uk
-            rim_need[q] = 0.0
         for q in range(n_f):
-            for j in range(m):
+            for r in range(m):
                 change = 0.0
                 if q > 0:
-                    change = abs(vals[q, j] - vals[q - 1, j])
+                    change = abs(vals[q, r] - vals[q - 1, r])
                 if q < n_f - 1:
-                    change = max(change, abs(vals[q + 1, j] - vals[q, j]))
+                    change = max(change, abs(vals[q + 1, r] - vals[q, r]))
                 need = margin_n + 0.5 * change
-                if vals[q, j] < need:
+                if vals[q, r] < need:
                     n_bad += 1
                     found[0, n_found] = k
-                    found[1, n_found] = q * m1 + j
+                    found[1, n_found] = q * m1 + r
                     found[2, n_found] = need
                     n_found += 1
         # Between two samples x is linear and the inverse speed bound (∝ squared rim coefficient)
         # is modelled linear too: their product peaks inside the interval when their slopes have
         # opposite signs, so take its exact maximum there.
         for q in range(n_f - 1):
-            i = base + q
+            i = k * n_f + q
             x0 = xs[q]
             x1 = xs[q + 1]
             w0 = 1.0 / dxmax[i] if dxmax[i] < math.inf else 0.0
@@ -472,9 +495,9 @@ def dense_check(
             dx = x1 - x0
             dw = w1 - w0
             if dx * dw < 0.0:
-                t = -(x0 * dw + w0 * dx) / (2.0 * dx * dw)
-                if 0.0 < t < 1.0:
-                    peak = max(peak, (x0 + t * dx) * (w0 + t * dw))
+                tt = -(x0 * dw + w0 * dx) / (2.0 * dx * dw)
+                if 0.0 < tt < 1.0:
+                    peak = max(peak, (x0 + tt * dx) * (w0 + tt * dw))
             if peak > 1.0 - speed_margin:
                 n_bad += 1
                 rho = (1.0 - 2.0 * speed_margin) / peak
@@ -496,90 +519,46 @@ def dense_check(
     return total, lowest, n_found
 
 
-@njit(cache=True, inline="always")
-def _row_bound(dslack, tau_d, dxmax, n_f, m1, k, r):
-    """Untightened bound of row r of segment k: its sample's force bound or speed² bound."""
-    i = k * n_f + r // m1
-    j = r % m1
-    if j < m1 - 1:
-        return tau_d[i] * dslack[i, j]
-    return dxmax[i]
-
-
-@njit(cache=True, inline="always")
-def _row_start(dslack, tau_d, dxmax, n_f, m1, k, r, margin_n, keep):
-    """Bound of row r of segment k as it joins the LP: the solver's margin below its bound."""
-    b = _row_bound(dslack, tau_d, dxmax, n_f, m1, k, r)
-    if r % m1 < m1 - 1:
-        return max(b - margin_n, 0.0)
-    return b * keep
-
-
-@njit(cache=True)
-def start_rows(dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, active):
-    """The LP a dense problem starts from: each segment's end samples' force rows only (the
-    grid-only problem's rows), at the solver's margin.
-
-    Args:
-        dslack, tau_d, dxmax, n_f: as ``dense_check``; margin_n: the solver's force margin (N);
-            keep: the factor on a speed² bound as its row joins.
-        SG: the rows' bounds as the solver sees them, Shape (N, n_f (m + 1)); written where
-            active (the rest is written as rows join).
-        rows, n_rows, active: written: active rows ``rows[k, :n_rows[k]]`` and the mask
-            (``active`` must come in all False).
-    """
-    m1 = dslack.shape[1] + 1
-    for k in range(SG.shape[0]):
-        c = 0
-        for q in (0, n_f - 1):
-            for j in range(m1 - 1):
-                r = q * m1 + j
-                SG[k, r] = _row_start(dslack, tau_d, dxmax, n_f, m1, k, r, margin_n, keep)
-                active[k, r] = True
-                rows[k, c] = r
-                c += 1
-        n_rows[k] = c
-
-
 #: Extra share of the need a row gets each further time it is tightened (doubling).
 _GROWTH = 0.05
 
 
 @njit(cache=True)
 def apply_needs(
-    found,
-    n_found,
-    dslack,
-    tau_d,
-    dxmax,
-    n_f,
-    margin_n,
-    keep,
-    SG,
-    rows,
-    n_rows,
-    active,
-    tightened,
-    dirty,
-):
+    found, n_found, parts, lim, off, tau_d, dxmax, n_f, margin_n, keep,
+    SA, SB, SG, slot, n_rows, tightened, dirty,
+):  # fmt: skip
     """Act on a dense check's failing rows, in place.
 
-    A row not yet active joins its segment's LP at the solver's margin (``start_rows``). An
-    active row keeps the slack its sample needs below its untightened bound:
-    ``SG = max(min(SG, bound − need × f), 0)`` with ``f = 1 + 0.05 (2^k − 1)`` for a row
-    tightened k times before (exact the first time, a little more each time after, so that
-    corrections oscillating between neighbouring samples still converge).
+    Row r of segment k is row ``j = r mod (m + 1)`` of its sample q (index ``i = k n_f + q``,
+    distinct point ``p = k (n_f − 1) + q``): over (u_k, x_k) a force row
+    ``(a_j + off_i b_j) u + b_j x_k <= τ_i S_j`` (``limit_row``), or (j = m) the speed row
+    ``off_i u + x_k <= dxmax_i``. A row not yet in its segment's LP joins it at the solver's
+    margin: ``max(τ S − margin_n, 0)``, or ``keep dxmax``. A row in it keeps the slack its sample
+    needs below its untightened bound: ``SG = max(min(SG, bound − need × f), 0)`` with
+    ``f = 1 + 0.05 (2^k − 1)`` for a row tightened k times before (exact the first time, a
+    little more each time after, so that corrections oscillating between neighbouring samples
+    still converge).
 
     Args:
         found, n_found: the check's ``(segment, row, need)`` entries (``dense_check``).
-        dslack, tau_d, dxmax, n_f, margin_n, keep, SG, rows, n_rows, active: as ``start_rows``.
-        tightened: how often each row was tightened, Shape (N, R) uint8, updated.
+        parts, lim: as ``limit_row``; off: ``2 (s_i − s_k)`` per sample, Shape (M,);
+            tau_d, dxmax: tightening factor and speed² bound per sample, Shape (M,) each.
+        margin_n: the solver's force margin (N); keep: the factor on a speed² bound as its row
+            joins.
+        SA, SB, SG: the LP, the first ``n_rows[k]`` rows of segment k, Shape (N, R) each
+            (R = n_f (m + 1), room for every row), updated.
+        slot: 1 + the place of row r of segment k in the LP, 0 while not in, Shape (N, R) int.
+        n_rows: Shape (N,) int; tightened: per LP row, Shape (N, R) uint8; both updated.
         dirty: set True for every segment whose rows changed, Shape (N,) bool.
 
     Returns:
         ``(rows added, rows tightened)``.
     """
-    m1 = dslack.shape[1] + 1
+    fa, za, fb, zb, fc, zc = parts
+    cols, coefs, nnz, bound = lim
+    m = cols.shape[0]
+    m1 = m + 1
     added = 0
     lowered = 0
     for e in range(n_found):
@@ -587,18 +566,49 @@ def apply_needs(
         r = int(found[1, e])
         need = found[2, e]
         dirty[k] = True
-        if not active[k, r]:
-            SG[k, r] = _row_start(dslack, tau_d, dxmax, n_f, m1, k, r, margin_n, keep)
-            active[k, r] = True
-            rows[k, n_rows[k]] = r
-            n_rows[k] += 1
+        q = r // m1
+        j = r - q * m1
+        i = k * n_f + q
+        if j == m:
+            a = off[i]
+            b = 1.0
+            g = dxmax[i]
+        else:
+            p = k * (n_f - 1) + q
+            acc_a = 0.0
+            acc_b = 0.0
+            acc_c = 0.0
+            for t in range(nnz[j]):
+                col = cols[j, t]
+                f = coefs[j, t]
+                if col < 3:
+                    acc_a += fa[p, col] * f
+                    acc_b += fb[p, col] * f
+                    acc_c += fc[p, col] * f
+                else:
+                    acc_a += za[p, col - 3] * f
+                    acc_b += zb[p, col - 3] * f
+                    acc_c += zc[p, col - 3] * f
+            a = acc_a + off[i] * acc_b
+            b = acc_b
+            g = tau_d[i] * (bound[j] - acc_c)
+        c = slot[k, r] - 1
+        if c < 0:
+            c = n_rows[k]
+            SA[k, c] = a
+            SB[k, c] = b
+            if j == m:
+                SG[k, c] = g * keep
+            else:
+                SG[k, c] = max(g - margin_n, 0.0)
+            slot[k, r] = c + 1
+            n_rows[k] = c + 1
             added += 1
             continue
-        f = 1.0 + _GROWTH * (2.0 ** tightened[k, r] - 1.0)
-        v = _row_bound(dslack, tau_d, dxmax, n_f, m1, k, r) - need * f
-        if SG[k, r] < v:
-            v = SG[k, r]
-        SG[k, r] = v if v > 0.0 else 0.0
-        tightened[k, r] += 1
+        v = g - need * (1.0 + _GROWTH * (2.0 ** tightened[k, c] - 1.0))
+        if SG[k, c] < v:
+            v = SG[k, c]
+        SG[k, c] = v if v > 0.0 else 0.0
+        tightened[k, c] += 1
         lowered += 1
     return added, lowered

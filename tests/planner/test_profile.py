@@ -206,41 +206,102 @@ def test_heading_options_hit_start_and_goal_yaw_with_c2_blends():
         np.testing.assert_allclose((qp - 2 * q0 + qm) / h**2, d2, atol=2e-3)
 
 
-def test_dense_rows_are_the_coefficients_times_the_limits():
-    """The setup's rows, from one evaluation per distinct arc length, equal force_coefficients
-    times the limit matrix at the grid and at every dense sample, folded as segment_rows does."""
+def _dense_setup(arc, heading, n_grid=33):
     from planner.path_cache import CachedPath
-    from planner.profile import _dense_samples, _setup
+    from planner.profile import _setup
+
+    s = np.linspace(0.0, arc.length_m, n_grid)
+    return s, _setup(CachedPath(arc), heading, SEED, s, None, True)
+
+
+def test_dense_rows_are_the_coefficients_times_the_limits():
+    """Every sample's rows, made from eq. (1)'s parts at the distinct arc lengths as they join
+    the LP, equal force_coefficients times the limit matrix at that sample, folded as
+    segment_rows does; so do the grid rows."""
+    from planner.profile import _dense_samples
 
     arc = ArcPath((0.0, 0.0), 1.7, 0.3, 4.0)
     heading = make_heading(arc, 0.2, 1.0, "tangent", 0.4)
-    s = np.linspace(0.0, arc.length_m, 33)
-    st = _setup(CachedPath(arc), heading, SEED, s, None, True)
+    s, st = _dense_setup(arc, heading)
     lim = force_limits(SEED)
     frac, s_dense = _dense_samples(s)
     np.testing.assert_array_equal(st.s_dense, s_dense)
-    for where, A, B, slack in ((s, st.A, st.B, st.slack), (s_dense, None, None, st.dslack)):
-        want = force_coefficients(arc, heading, SEED, where)
-        np.testing.assert_allclose(slack, lim.bound - want.c @ lim.matrix.T, rtol=1e-12, atol=1e-9)
-        if A is not None:
-            np.testing.assert_allclose(A, want.a @ lim.matrix.T, rtol=1e-12, atol=1e-9)
-            np.testing.assert_allclose(B, want.b @ lim.matrix.T, rtol=1e-12, atol=1e-9)
-    want = force_coefficients(arc, heading, SEED, s_dense)
+    grid_c = force_coefficients(arc, heading, SEED, s)
+    np.testing.assert_allclose(st.A, grid_c.a @ lim.matrix.T, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(st.B, grid_c.b @ lim.matrix.T, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(st.slack, lim.bound - grid_c.c @ lim.matrix.T, rtol=1e-12, atol=1e-9)
     n, q, m = s.size - 1, frac.size, lim.matrix.shape[0]
+    width = q * (m + 1)
+    tau_d = np.linspace(0.5, 1.0, n * q)
+    dxmax = np.linspace(2.0, 3.0, n * q)
+    SA, SB, SG = (np.zeros((n, width)) for _ in range(3))
+    slot = np.zeros((n, width), np.int16)
+    n_rows = np.zeros(n, np.int64)
+    found = np.zeros((3, n * width))
+    found[0] = np.repeat(np.arange(n), width)
+    found[1] = np.tile(np.arange(width), n)
+    reachability.apply_needs(
+        found, n * width, st.parts, st.rows, st.off, tau_d, dxmax, q, 0.5, 0.9,
+        SA, SB, SG, slot, n_rows, np.zeros((n, width), np.uint8), np.zeros(n, np.bool_),
+    )  # fmt: skip
+    assert np.all(n_rows == width)
+    np.testing.assert_array_equal(slot, np.tile(np.arange(1, width + 1), (n, 1)))
+    want = force_coefficients(arc, heading, SEED, s_dense)
     rows_a = np.concatenate([want.a @ lim.matrix.T, np.zeros((n * q, 1))], axis=1)
     rows_b = np.concatenate([want.b @ lim.matrix.T, np.ones((n * q, 1))], axis=1)
-    SA, SB, _ = reachability.segment_rows(
-        rows_a.reshape(n, q, m + 1),
-        rows_b.reshape(n, q, m + 1),
-        np.zeros((n, q, m + 1)),
-        s_dense.reshape(n, q),
-        s,
+    bound = np.concatenate(
+        [tau_d[:, None] * (lim.bound - want.c @ lim.matrix.T), dxmax[:, None]], axis=1
     )
-    np.testing.assert_allclose(st.SA, SA, rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(st.SB, SB, rtol=1e-12, atol=1e-9)
+    start = np.concatenate(
+        [np.maximum(bound[:, :m] - 0.5, 0.0), bound[:, m:] * 0.9], axis=1
+    ).reshape(n, q, m + 1)
+    fold = reachability.segment_rows(
+        rows_a.reshape(n, q, m + 1), rows_b.reshape(n, q, m + 1), start, s_dense.reshape(n, q), s
+    )
+    for got, expected in zip((SA, SB, SG), fold, strict=True):
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-9)
     # The squared rim coefficient bound is at least every wheel's square at its sample.
     rim2 = (want.rim**2).reshape(n, q, 3)
     assert np.all(st.peak2 >= rim2.max(axis=2) - 1e-12)
+
+
+def test_dense_check_recomputes_the_slack_of_every_sample_from_scratch():
+    """The check's smallest slack is the smallest slack of eq. (1) evaluated afresh at every
+    dense sample for the profile's u and x; the final profile passes its own check."""
+    from planner.profile import DENSE_MARGIN_N, DENSE_SPEED_MARGIN, _dense_samples
+
+    arc = ArcPath((0.0, 0.0), 1.2, 0.1, 3.5)
+    heading = make_heading(arc, 0.4, -0.6, "tangent", 0.9)
+    s, st = _dense_setup(arc, heading, 41)
+    prof = time_optimal_profile(arc, heading, SEED, s_grid=s)
+    frac, s_dense = _dense_samples(s)
+    n, q = s.size - 1, frac.size
+    seg = np.repeat(np.arange(n), q)
+    u = prof.u[seg]
+    x = prof.x[seg] + 2.0 * u * (s_dense - s[seg])
+    c = force_coefficients(arc, heading, SEED, s_dense)
+    w = c.a * u[:, None] + c.b * x[:, None] + c.c
+    lim = force_limits(SEED)
+    fresh = lim.margins(w[:, :3], w[:, 3:])
+    assert fresh.min() >= DENSE_MARGIN_N - 1e-9
+    bad = np.zeros(n, np.int64)
+    slack = np.zeros(n)
+    found = np.zeros((3, n * q * (lim.matrix.shape[0] + 1)))
+    n_bad, lowest, n_found = reachability.dense_check(
+        st.parts, st.rows, st.off, np.ones(n * q), np.full(n * q, 1e4), prof.x, prof.u, q,
+        DENSE_MARGIN_N, DENSE_SPEED_MARGIN, np.ones(n, np.bool_), bad, slack, found,
+    )  # fmt: skip
+    assert n_bad == 0 and n_found == 0
+    assert lowest == pytest.approx(fresh.min(), abs=1e-9)
+    np.testing.assert_allclose(slack, fresh.reshape(n, q, -1).min(axis=(1, 2)), atol=1e-9)
+    # A profile 5 % faster everywhere violates its limits somewhere, and the check says where.
+    n_bad, lowest, n_found = reachability.dense_check(
+        st.parts, st.rows, st.off, np.ones(n * q), np.full(n * q, 1e4), prof.x * 1.1025,
+        prof.u * 1.1025, q, DENSE_MARGIN_N, DENSE_SPEED_MARGIN, np.ones(n, np.bool_), bad,
+        slack, found,
+    )  # fmt: skip
+    assert n_bad > 0 and n_found > 0 and lowest < DENSE_MARGIN_N
+    assert np.all(bad[found[0, :n_found].astype(int)] > 0)
 
 
 def test_tabled_reference_matches_the_exact_one_to_the_table_error():

@@ -78,102 +78,85 @@ def test_limit_rows_is_the_matrix_product():
 
 
 def _row_state(seed: int):
+    """A small dense problem: eq. (1)'s parts at P distinct points, the seed's limits."""
+    from planner.profile import _sparse_rows
+
     rng = np.random.default_rng(seed)
-    n_seg, n_f, m = 6, 4, 3
-    m1 = m + 1
-    dslack = rng.uniform(0.0, 50.0, (n_seg * n_f, m))
+    n_seg, n_f = 6, 4
+    n_pts = n_seg * (n_f - 1) + 1
+    parts = tuple(rng.normal(0.0, 20.0, (n_pts, 3)) for _ in range(6))
+    lim = force_limits(SEED)
+    off = np.tile(np.linspace(0.0, 0.2, n_f), n_seg)
     tau_d = rng.uniform(0.3, 1.0, n_seg * n_f)
     dxmax = rng.uniform(1.0, 9.0, n_seg * n_f)
-    width = n_f * m1
-    need = np.where(rng.random((n_seg, width)) < 0.4, rng.uniform(0.0, 60.0, (n_seg, width)), 0.0)
-    return dslack, tau_d, dxmax, n_f, m1, need
+    return parts, lim, _sparse_rows(lim), off, tau_d, dxmax, n_f
 
 
-def _bound(dslack, tau_d, dxmax, n_f, m1):
-    """Row bounds by segment (N, n_f (m + 1)): force rows tau dslack, then the speed row."""
-    force = tau_d[:, None] * dslack
-    rows = np.concatenate([force, dxmax[:, None]], axis=1)
-    return rows.reshape(-1, n_f * m1)
+def _reference_rows(parts, lim, off, tau_d, dxmax, n_f):
+    """(A, B, bound) of every row by segment, Shape (N, n_f (m + 1)), from the dense products."""
+    fa, za, fb, zb, fc, zc = parts
+    F = lim.matrix
+    n_seg = off.size // n_f
+    p = (np.arange(n_seg)[:, None] * (n_f - 1) + np.arange(n_f)[None, :]).reshape(-1)
+    a = np.hstack([fa, za])[p] @ F.T
+    b = np.hstack([fb, zb])[p] @ F.T
+    c = lim.bound - np.hstack([fc, zc])[p] @ F.T
+    A = np.concatenate([a + off[:, None] * b, off[:, None]], axis=1)
+    B = np.concatenate([b, np.ones((b.shape[0], 1))], axis=1)
+    G = np.concatenate([tau_d[:, None] * c, dxmax[:, None]], axis=1)
+    return tuple(v.reshape(n_seg, -1) for v in (A, B, G))
 
 
-def _entries(need):
-    """``dense_check``'s (segment, row, need) entries of a need table (N, R)."""
+def test_rows_join_at_the_solver_margin_and_are_tightened_after():
+    parts, lim, rows, off, tau_d, dxmax, n_f = _row_state(3)
+    A, B, bound = _reference_rows(parts, lim, off, tau_d, dxmax, n_f)
+    n_seg, width = A.shape
+    m1 = lim.matrix.shape[0] + 1
+    speed = (np.arange(width) % m1) == m1 - 1
+    start = np.where(speed[None, :], bound * 0.9, np.maximum(bound - 0.5, 0.0))
+    rng = np.random.default_rng(5)
+    need = np.where(rng.random((n_seg, width)) < 0.3, rng.uniform(0.0, 30.0, (n_seg, width)), 0.0)
     k, r = np.nonzero(need > 0.0)
-    found = np.zeros((3, need.size))
-    found[:, : k.size] = k, r, need[k, r]
-    return found, k.size
-
-
-def test_rows_start_at_the_segment_ends_and_join_at_the_solver_margin():
-    dslack, tau_d, dxmax, n_f, m1, need = _row_state(3)
-    n_seg, width = need.shape
-    bound = _bound(dslack, tau_d, dxmax, n_f, m1)
-    speed_row = (np.arange(width) % m1) == m1 - 1
-    start = np.where(speed_row[None, :], bound * 0.9, np.maximum(bound - 0.5, 0.0))
-    ends = np.r_[np.arange(m1 - 1), (n_f - 1) * m1 + np.arange(m1 - 1)]
-    at_ends = np.isin(np.arange(width), ends)[None, :]
-    found, n_found = _entries(need)
-    for start_k, apply_k in (
-        (reachability.start_rows, reachability.apply_needs),
-        (reachability.start_rows.py_func, reachability.apply_needs.py_func),
-    ):
-        SG = np.full((n_seg, width), np.nan)
-        rows = np.zeros((n_seg, width), np.int32)
+    order = rng.permutation(k.size)
+    k, r = k[order], r[order]
+    found = np.zeros((3, k.size))
+    found[:] = k, r, need[k, r]
+    for kernel in (reachability.apply_needs, reachability.apply_needs.py_func):
+        SA, SB, SG = (np.full((n_seg, width), np.nan) for _ in range(3))
+        slot = np.zeros((n_seg, width), np.int16)
         n_rows = np.zeros(n_seg, np.int64)
-        active = np.zeros((n_seg, width), np.bool_)
-        start_k(dslack, tau_d, dxmax, n_f, 0.5, 0.9, SG, rows, n_rows, active)
-        assert np.all(n_rows == ends.size)
-        np.testing.assert_array_equal(
-            np.sort(rows[:, : ends.size], axis=1), np.tile(ends, (n_seg, 1))
-        )
-        assert active.sum() == n_seg * ends.size and np.all(active[:, ends])
-        np.testing.assert_allclose(SG[active], start[active], rtol=1e-15)
         tightened = np.zeros((n_seg, width), np.uint8)
         dirty = np.zeros(n_seg, np.bool_)
-        added, lowered = apply_k(
-            found, n_found, dslack, tau_d, dxmax, n_f, 0.5, 0.9, SG, rows, n_rows, active,
-            tightened, dirty,
-        )  # fmt: skip
-        flagged = need > 0.0
-        # Flagged rows join at the solver's margin; flagged rows already active are tightened.
-        assert added == int((flagged & ~at_ends).sum())
-        assert lowered == int((flagged & at_ends).sum())
-        np.testing.assert_array_equal(active, flagged | at_ends)
-        joined = flagged & ~at_ends
-        np.testing.assert_allclose(SG[joined], start[joined], rtol=1e-15)
-        np.testing.assert_array_equal(tightened, flagged & at_ends)
-        for k in range(n_seg):
-            assert sorted(rows[k, : n_rows[k]]) == list(np.flatnonzero(active[k]))
-        np.testing.assert_array_equal(dirty, flagged.any(axis=1))
+        args = (parts, rows, off, tau_d, dxmax, n_f, 0.5, 0.9, SA, SB, SG, slot, n_rows)
+        added, lowered = kernel(found, k.size, *args, tightened, dirty)
+        # Every flagged row joined, in the order given, at the solver's margin.
+        assert (added, lowered) == (k.size, 0)
+        np.testing.assert_array_equal(dirty, (need > 0.0).any(axis=1))
+        np.testing.assert_array_equal(n_rows, (need > 0.0).sum(axis=1))
+        place = slot[k, r].astype(int) - 1
+        np.testing.assert_allclose(SA[k, place], A[k, r], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(SB[k, place], B[k, r], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(SG[k, place], start[k, r], rtol=1e-12, atol=1e-9)
+        # Flagged again: tightened to keep the need, a little more the second time.
+        joined = SG.copy()
+        assert kernel(found, k.size, *args, tightened, dirty) == (0, k.size)
+        first = np.maximum(np.minimum(joined[k, place], bound[k, r] - need[k, r]), 0.0)
+        np.testing.assert_allclose(SG[k, place], first, rtol=1e-12, atol=1e-9)
+        assert kernel(found, k.size, *args, tightened, dirty) == (0, k.size)
+        second = np.maximum(np.minimum(first, bound[k, r] - 1.05 * need[k, r]), 0.0)
+        np.testing.assert_allclose(SG[k, place], second, rtol=1e-12, atol=1e-9)
+        np.testing.assert_array_equal(tightened[k, place], 2)
+        # Never loosened; where above zero, the row keeps at least the needed slack.
+        assert np.all(SG[k, place] <= joined[k, place]) and np.all(SG[k, place] >= 0.0)
+        kept = SG[k, place] > 0.0
+        assert np.all((bound[k, r] - SG[k, place])[kept] >= need[k, r][kept] - 1e-9)
 
 
-def test_apply_needs_keeps_the_needed_slack_and_matches_its_twin():
-    dslack, tau_d, dxmax, n_f, m1, need = _row_state(9)
-    bound = _bound(dslack, tau_d, dxmax, n_f, m1)
-    rng = np.random.default_rng(1)
-    SG0 = np.maximum(bound - rng.uniform(0.0, 5.0, bound.shape), 0.0)
-    active0 = rng.random(bound.shape) < 0.6
-    tightened0 = rng.integers(0, 4, bound.shape).astype(np.uint8)
-    growth = 1.0 + 0.05 * (2.0**tightened0 - 1.0)
-    hit = active0 & (need > 0.0)
-    expected = np.where(hit, np.maximum(np.minimum(SG0, bound - need * growth), 0.0), SG0)
-    found, n_found = _entries(np.where(active0, need, 0.0))
-    for kernel in (reachability.apply_needs, reachability.apply_needs.py_func):
-        SG = SG0.copy()
-        tightened = tightened0.copy()
-        active = active0.copy()
-        rows = np.zeros(SG.shape, np.int32)
-        n_rows = np.zeros(SG.shape[0], np.int64)
-        dirty = np.zeros(need.shape[0], np.bool_)
-        added, lowered = kernel(
-            found, n_found, dslack, tau_d, dxmax, n_f, 0.5, 0.9, SG, rows, n_rows, active,
-            tightened, dirty,
-        )  # fmt: skip
-        assert added == 0 and lowered == int(hit.sum())
-        np.testing.assert_array_equal(dirty, hit.any(axis=1))
-        np.testing.assert_allclose(SG, expected, rtol=1e-14, atol=1e-12)
-        np.testing.assert_array_equal(tightened, tightened0 + hit)
-        # Never loosened; where tightened, the row keeps at least the needed slack.
-        assert np.all(SG <= SG0) and np.all(SG >= 0.0)
-        kept = hit & (SG > 0.0)
-        assert np.all((bound - SG)[kept] >= need[kept] - 1e-9)
+def test_limit_row_is_the_dense_product():
+    parts, lim, rows, *_ = _row_state(8)
+    w = [np.hstack(parts[i : i + 2]) for i in (0, 2, 4)]
+    want = (w[0] @ lim.matrix.T, w[1] @ lim.matrix.T, lim.bound - w[2] @ lim.matrix.T)
+    for p in (0, 5, len(parts[0]) - 1):
+        for r in range(lim.matrix.shape[0]):
+            got = reachability.limit_row.py_func(parts, rows, p, r)
+            np.testing.assert_allclose(got, [v[p, r] for v in want], rtol=1e-13, atol=1e-12)
