@@ -38,6 +38,7 @@ from dynamics.vehicle import WHEEL_ANGLES_RAD, Vehicle
 from planner import reachability
 from planner.heading import ArcLengthPath, Heading
 from planner.path_cache import CachedPath
+from planner.splines import PathSpline
 
 #: Fractions of each segment at which the profile is checked between grid points.
 DENSE_FRACTIONS = tuple(k / 8 for k in range(1, 8))
@@ -417,16 +418,15 @@ def _point_rows_kernel(parts, lim, A, B, S):
 
 def _sparse_rows(lim: ForceLimits) -> tuple[np.ndarray, ...]:
     """The limits as ``reachability.limit_row`` takes them: the nonzero entries of each row of
-    F (m, 6) as columns and values (m, K), their counts (m,), and the bound (m,)."""
+    F (m, 6) as columns and values (m, K) in ascending column order, their counts (m,), and the
+    bound (m,)."""
     F = np.asarray(lim.matrix, float)
-    nnz = np.count_nonzero(F, axis=1)
-    cols = np.zeros((F.shape[0], max(int(nnz.max()), 1)), np.int64)
-    coefs = np.zeros(cols.shape)
-    for r in range(F.shape[0]):
-        idx = np.flatnonzero(F[r])
-        cols[r, : idx.size] = idx
-        coefs[r, : idx.size] = F[r, idx]
-    return cols, coefs, nnz.astype(np.int64), np.asarray(lim.bound, float)
+    nonzero = F != 0.0
+    nnz = nonzero.sum(axis=1)
+    # A stable sort of "is zero" puts each row's nonzero columns first, in ascending order.
+    cols = np.argsort(~nonzero, axis=1, kind="stable")[:, : max(int(nnz.max()), 1)]
+    coefs = np.take_along_axis(F, cols, axis=1)
+    return cols.astype(np.int64), coefs, nnz.astype(np.int64), np.asarray(lim.bound, float)
 
 
 @njit(cache=True)
@@ -446,12 +446,59 @@ def _rim_kernel(q3, d1, dq3, contact, out):
             out[k, i] = vx * -math.sin(ang) + vy * math.cos(ang)
 
 
+class _EvaluatedOnce:
+    """A path's differentials at one array of arc lengths, evaluated once and kept only as long
+    as this object (``CachedPath`` would keep the dense samples' for the path's life; nothing
+    needs them after the setup). Other arc lengths go to the path.
+
+    Attributes:
+        length_m: the path's length (m).
+    """
+
+    def __init__(self, path: CachedPath, at: np.ndarray) -> None:
+        self.length_m = path.length_m
+        self._path = path
+        self._at = at
+        inner = path.path
+        self._found = inner.differentials(at) if isinstance(inner, PathSpline) else None
+
+    def _mine(self, s: np.ndarray) -> dict[str, np.ndarray] | None:
+        s = np.asarray(s)
+        same = (
+            self._found is not None
+            and s.shape == self._at.shape
+            and s.strides == self._at.strides
+            and s.__array_interface__["data"][0] == self._at.__array_interface__["data"][0]
+        )
+        return self._found if same else None
+
+    def derivative(self, s: np.ndarray, order: int = 1) -> np.ndarray:
+        """d^order position / ds^order, Shape (N, 2)."""
+        found = self._mine(s)
+        return self._path.derivative(s, order) if found is None else found[f"d{order}"]
+
+    def curvature(self, s: np.ndarray) -> np.ndarray:
+        """Signed curvature (1/m), Shape (N,)."""
+        found = self._mine(s)
+        return self._path.curvature(s) if found is None else found["k"]
+
+    def curvature_derivative(self, s: np.ndarray) -> np.ndarray:
+        """d curvature / ds (1/m²), Shape (N,)."""
+        found = self._mine(s)
+        return self._path.curvature_derivative(s) if found is None else found["dk"]
+
+    def position(self, s: np.ndarray) -> np.ndarray:
+        """Shape (N, 2), m."""
+        return self._path.position(s)
+
+
 def _parts_at(
     path: CachedPath, heading: Heading, vehicle: Vehicle, at: np.ndarray
 ) -> tuple[np.ndarray, ...]:
     """Eq. (1)'s s̈, ṡ² and static parts (``force_coefficients``'s a, b, c as drive and
     vertical blocks, Shape (P, 3) each: fa, za, fb, zb, fc, zc) and the rim-speed coefficients
     (P, 3) at arc lengths ``at`` (P,)."""
+    path = _EvaluatedOnce(path, at)
     d1 = path.derivative(at, 1)
     d2 = path.derivative(at, 2)
     q, dq, ddq = heading.evaluate(path, at)
