@@ -26,6 +26,7 @@ slow-down by √τ (time × 1/√τ); a local τ slows the path only where it is
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -492,12 +493,31 @@ class _EvaluatedOnce:
         return self._path.position(s)
 
 
+def _static_parts(vehicle: Vehicle, q: np.ndarray, probe: slice) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (1)'s static part (drive, vertical), Shape (P, 3) each, at yaws q (P,).
+
+    Standing still, the wheel loads depend on the yaw only through a rotation of the whole
+    problem, so they are the same at every yaw: evaluated at the probe's yaws (the grid points)
+    and, when they agree there, shared by every point (a read-only broadcast); otherwise
+    evaluated at every point.
+    """
+    zero = np.zeros(q.size)
+    fc, zc = inverse_dynamics_batch(
+        vehicle, q[probe], zero[probe], np.zeros((zero[probe].size, 3)), gravity=True
+    )
+    scale = 1.0 + float(np.max(np.abs(zc)))
+    if np.ptp(fc, axis=0).max() <= 1e-9 * scale and np.ptp(zc, axis=0).max() <= 1e-9 * scale:
+        shape = (q.size, 3)
+        return np.broadcast_to(fc[0], shape), np.broadcast_to(zc[0], shape)
+    return inverse_dynamics_batch(vehicle, q, zero, np.zeros((q.size, 3)), gravity=True)
+
+
 def _parts_at(
-    path: CachedPath, heading: Heading, vehicle: Vehicle, at: np.ndarray
+    path: CachedPath, heading: Heading, vehicle: Vehicle, at: np.ndarray, probe: slice
 ) -> tuple[np.ndarray, ...]:
     """Eq. (1)'s s̈, ṡ² and static parts (``force_coefficients``'s a, b, c as drive and
     vertical blocks, Shape (P, 3) each: fa, za, fb, zb, fc, zc) and the rim-speed coefficients
-    (P, 3) at arc lengths ``at`` (P,)."""
+    (P, 3) at arc lengths ``at`` (P,); ``probe``: the points that check ``_static_parts``."""
     path = _EvaluatedOnce(path, at)
     d1 = path.derivative(at, 1)
     d2 = path.derivative(at, 2)
@@ -505,7 +525,7 @@ def _parts_at(
     zero = np.zeros(at.size)
     fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
     fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
-    fc, zc = inverse_dynamics_batch(vehicle, q, zero, np.zeros((at.size, 3)), gravity=True)
+    fc, zc = _static_parts(vehicle, q, probe)
     rim = np.empty((at.size, 3))
     _rim_kernel(
         np.ascontiguousarray(q),
@@ -603,7 +623,7 @@ def _setup(
         q = frac.size
         # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
         at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
-        parts = _parts_at(path, heading, vehicle, at)
+        parts = _parts_at(path, heading, vehicle, at, slice(None, None, q - 1))
         peak2 = np.empty((n - 1, q))
         low, low_p, low_r = _dense_rows_kernel(
             parts[:-1], sparse, parts[-1], q, A, B, static_slack, peak2
@@ -611,7 +631,7 @@ def _setup(
         rim_grid = parts[-1][np.arange(n) * (q - 1)]
     else:
         at = s
-        parts = _parts_at(path, heading, vehicle, at)
+        parts = _parts_at(path, heading, vehicle, at, slice(None))
         _point_rows_kernel(parts[:-1], sparse, A, B, static_slack)
         low_p, low_r = np.unravel_index(int(np.argmin(static_slack)), static_slack.shape)
         low = static_slack[low_p, low_r]
@@ -755,8 +775,7 @@ def _refine(
     st: _Setup,
     lp: _Rows,
     xmax: np.ndarray,
-    hint: np.ndarray | None,
-    reuse: tuple[np.ndarray, np.ndarray] | None = None,
+    lean: Callable[[np.ndarray], np.ndarray | None],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
     """Solve, dense-check, and grow or tighten the LP until every dense sample passes.
 
@@ -768,12 +787,15 @@ def _refine(
     x or u changed, or that failed, are checked again.
 
     Args:
-        hint, reuse: for the first solve, as ``reachability.solve``.
+        xmax: the grid points' speed² bounds, Shape (N + 1,).
+        lean: given the first solution's x, new grid bounds that keep it feasible and may be
+            higher elsewhere (``_leaned_box``), or ``None``; they apply from the second solve.
 
     Returns:
         ``(x (N + 1,), u (N,), hi (N + 1,), re-solves, smallest force slack over the samples N)``.
     """
     s, delta, n_f = st.s, st.delta, st.frac.size
+    hint = reuse = None
     for attempt in range(_MAX_REFINE + 1):
         x, u, hi, failed = reachability.solve(
             lp.SA, lp.SB, lp.SG, xmax, delta, hint, lp.n_rows, reuse
@@ -786,7 +808,8 @@ def _refine(
         )  # fmt: skip
         lp.checked_x[:] = x
         lp.checked_u[:] = u
-        if n_bad == 0:
+        leaned = lean(x) if attempt == 0 else None
+        if n_bad == 0 and leaned is None:
             return x, u, hi, attempt, float(min_slack)
         dirty = np.zeros(delta.size, np.bool_)
         reachability.apply_needs(
@@ -794,7 +817,13 @@ def _refine(
             SOLVER_MARGIN_N, _SPEED_KEEP, lp.SA, lp.SB, lp.SG, lp.slot, lp.n_rows,
             lp.tightened, dirty,
         )  # fmt: skip
-        hint, reuse = hi, (hi, dirty)
+        hint = hi
+        if leaned is not None:
+            # Some bounds rose: no hint, but the segments whose bounds stayed keep their sets
+            # where their successors' sets did.
+            dirty |= (leaned[:-1] != xmax[:-1]) | (leaned[1:] != xmax[1:])
+            xmax, hint = leaned, None
+        reuse = (hi, dirty)
     raise ProfileInfeasibleError(
         "the speed profile could not be made admissible between grid points; use a finer grid",
         0.0,
@@ -825,22 +854,17 @@ def _solve_dense(
     c = np.minimum(1.0, (xb / chord).min(axis=1))
     left, right = xb[:, 0] * c, xb[:, -1] * c
     lp = _initial_rows(st, tau_d, dxmax)
-    box = _box(xmax, left, right)
-    reuse = None
     convex = c < 1.0
-    if np.any(convex):
+
+    def lean(x: np.ndarray) -> np.ndarray | None:
         # The box's line through a convex stretch can lean either way: where only one end of
         # the grid-rows solution touches it, lean it to that end (the other end keeps the
         # solution's x), so that solution stays feasible and the profile can only gain.
-        x, _, hi, failed = reachability.solve(lp.SA, lp.SB, lp.SG, box, delta, None, lp.n_rows)
-        _raise_if_failed(s, failed)
-        leaned = _leaned_box(xmax, xb, frac, x, left, right, convex)
-        if leaned is not None:
-            # Some bounds rose: no hint, but the segments whose bounds stayed keep their
-            # sets where their successors' sets did.
-            reuse = (hi, (leaned[:-1] != box[:-1]) | (leaned[1:] != box[1:]))
-            box = leaned
-    x, u, _, rounds, min_slack = _refine(st, lp, box, None, reuse)
+        if not np.any(convex):
+            return None
+        return _leaned_box(xmax, xb, frac, x, left, right, convex)
+
+    x, u, _, rounds, min_slack = _refine(st, lp, _box(xmax, left, right), lean)
     return x, u, rounds, min_slack
 
 
