@@ -319,3 +319,57 @@ def test_tabled_reference_matches_the_exact_one_to_the_table_error():
     np.testing.assert_allclose(tabled.accel, exact.accel, atol=5e-3 * np.abs(exact.accel).max())
     # At rest at both ends, exactly.
     assert np.all(tabled.velocity[0] == 0.0) and np.all(tabled.velocity[-1] == 0.0)
+
+
+def _all_rows_profile(path, heading, s):
+    """The dense profile with every sample's rows in the LP from the start (the refinement's
+    tightening then as for the lazy LP)."""
+    from unittest import mock
+
+    from planner import profile as prof
+
+    start = prof._initial_rows
+
+    def every_row(st, tau_d, dxmax):
+        lp = start(st, tau_d, dxmax)
+        k, r = np.nonzero(lp.slot == 0)
+        found = np.zeros((3, k.size))
+        found[0], found[1] = k, r
+        reachability.apply_needs(
+            found, k.size, st.parts, st.rows, st.off, tau_d, dxmax, st.frac.size,
+            prof.SOLVER_MARGIN_N, prof._SPEED_KEEP, lp.SA, lp.SB, lp.SG, lp.slot, lp.n_rows,
+            lp.tightened, np.zeros(st.delta.size, np.bool_),
+        )  # fmt: skip
+        assert np.all(lp.slot > 0)
+        return lp
+
+    with mock.patch.object(prof, "_initial_rows", every_row):
+        return time_optimal_profile(path, heading, SEED, s_grid=s)
+
+
+@pytest.mark.parametrize("k", range(4))
+def test_lazy_profile_lies_between_grid_only_and_every_row(k):
+    """The lazy LP always holds the grid-only rows (so it is never faster than grid-only), and
+    its rows join only where the check asks: as fast as the LP with every row to within what
+    the order of the check's tightening moves (1e-4), and admissible at every instant."""
+    arc = ArcPath((0.0, 0.0), 0.9 + 0.5 * k, 0.2 * k, 2.5 + k, left=k % 2 == 1)
+    heading = heading_options(arc, 0.4 * k, -0.7 * k)[k]
+    s = np.linspace(0.0, arc.length_m, int(arc.length_m / 0.1) + 1)
+    lazy = time_optimal_profile(arc, heading, SEED, s_grid=s)
+    grid_only = time_optimal_profile(arc, heading, SEED, s_grid=s, dense=False)
+    every = _all_rows_profile(arc, heading, s)
+    assert lazy.duration_s >= grid_only.duration_s * (1.0 - 1e-9)
+    assert lazy.duration_s <= every.duration_s * (1.0 + 1e-4)
+    _check_every_instant(lazy, SEED)
+
+
+def test_lazy_profile_is_the_grid_only_one_where_that_is_dense_admissible():
+    # Sideways along a line the coefficients are constant and the rim limit is not reached:
+    # the grid-only profile already passes the dense check, so no row joins.
+    path, heading = _sideways_line(1.5)
+    s = np.linspace(0.0, 1.5, 31)
+    lazy = time_optimal_profile(path, heading, SEED, s_grid=s)
+    grid_only = time_optimal_profile(path, heading, SEED, s_grid=s, dense=False)
+    assert lazy.refinements == 0
+    np.testing.assert_allclose(lazy.x, grid_only.x, rtol=1e-12, atol=1e-12)
+    assert lazy.duration_s == pytest.approx(grid_only.duration_s, rel=1e-12)

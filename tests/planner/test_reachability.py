@@ -160,3 +160,59 @@ def test_limit_row_is_the_dense_product():
         for r in range(lim.matrix.shape[0]):
             got = reachability.limit_row.py_func(parts, rows, p, r)
             np.testing.assert_allclose(got, [v[p, r] for v in want], rtol=1e-13, atol=1e-12)
+
+
+def test_controllable_sets_are_the_largest_admissible_speeds():
+    """Each set's upper end admits a u reaching the next set, and a little more does not
+    (unless it is the speed bound itself): the Newton steps land on the largest root."""
+    SA, SB, SG, xmax, delta = _problem(0.8)
+    hi = np.zeros(xmax.size)
+    assert reachability.controllable_sets(SA, SB, SG, xmax, delta, hi) == -1
+    for i in range(delta.size):
+        lo, up = reachability.segment_u_interval(SA, SB, SG, xmax, delta, i, hi[i], 0.0, hi[i + 1])
+        assert lo <= up + 1e-9 * (1.0 + abs(up))
+        if hi[i] < min(xmax[i], reachability.X_CAP) * (1.0 - 1e-9):
+            more = hi[i] * (1.0 + 1e-6) + 1e-9
+            lo, up = reachability.segment_u_interval(
+                SA, SB, SG, xmax, delta, i, more, 0.0, hi[i + 1]
+            )
+            assert lo > up
+
+
+def test_reused_sets_and_the_dense_check_match_their_twins():
+    SA, SB, SG, xmax, delta = _problem(0.7)
+    n_rows = np.full(delta.size, SA.shape[1], np.int64)
+    prev = np.zeros(xmax.size)
+    reachability.controllable_sets(SA, SB, SG, xmax, delta, prev)
+    tighter = SG.copy()
+    tighter[5:9] *= 0.8
+    dirty = np.zeros(delta.size, np.bool_)
+    dirty[5:9] = True
+    fresh = np.zeros_like(prev)
+    reachability.controllable_sets(SA, SB, tighter, xmax, delta, fresh)
+    for kernel in (
+        reachability.controllable_sets_reuse,
+        reachability.controllable_sets_reuse.py_func,
+    ):
+        out = np.zeros_like(prev)
+        assert kernel(SA, SB, tighter, n_rows, xmax, delta, prev, prev, dirty, out) == -1
+        np.testing.assert_allclose(out, fresh, rtol=1e-12, atol=1e-12)
+    parts, lim, rows, off, tau_d, dxmax, n_f = _row_state(4)
+    n_seg = off.size // n_f
+    rng = np.random.default_rng(2)
+    x = np.r_[0.0, rng.uniform(0.5, 3.0, n_seg - 1), 0.0]
+    u = np.diff(x) / 0.4
+    results = []
+    for kernel in (reachability.dense_check, reachability.dense_check.py_func):
+        bad = np.zeros(n_seg, np.int64)
+        slack = np.zeros(n_seg)
+        found = np.zeros((3, off.size * (lim.matrix.shape[0] + 1)))
+        total, lowest, n_found = kernel(
+            parts, rows, off, tau_d, dxmax, x, u, n_f, 0.02, 1e-4, np.ones(n_seg, np.bool_),
+            bad, slack, found,
+        )  # fmt: skip
+        results.append((total, lowest, found[:, :n_found], bad, slack))
+    (t0, l0, f0, b0, s0), (t1, l1, f1, b1, s1) = results
+    assert t0 == t1 and t0 > 0 and b0.sum() == t0
+    np.testing.assert_allclose([l0, *s0], [l1, *s1], rtol=1e-12)
+    np.testing.assert_allclose(f0, f1, rtol=1e-12)
