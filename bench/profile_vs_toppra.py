@@ -126,6 +126,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--paths", type=int, default=24)
     ap.add_argument("--ds", type=float, default=0.1)
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs per solver and path (best)")
     args = ap.parse_args()
     try:
         import toppra
@@ -143,14 +144,22 @@ def main() -> None:
     for path in paths:
         heading = make_heading(path, 0.0, 0.0, "tangent", float(rng.uniform(0, 2 * math.pi / 3)))
         s = grid(path.length_m, args.ds)
-        force_coefficients(path, heading, vehicle, s)  # fills the path cache for both solvers
-        t0 = time.perf_counter()
-        ours = time_optimal_profile(path, heading, vehicle, s_grid=s)
-        wall_dense = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        grid_only = time_optimal_profile(path, heading, vehicle, s_grid=s, dense=False)
-        wall_grid = time.perf_counter() - t0
-        t_top, wall_top, sd_top = _toppra_duration(path, heading, vehicle, s, toppra)
+        # Best of ``--repeat`` for every solver alike: a single shot of a few tens of ms is
+        # at the mercy of this machine's noise (the median ratio moved by ±0.1 between runs).
+        # Each of our runs starts from the same state: the memoised profile problems are
+        # forgotten, so a repeat does not time a cache hit.
+        wall_dense = wall_grid = wall_top = math.inf
+        for _ in range(args.repeat):
+            path.clear()
+            force_coefficients(path, heading, vehicle, s)  # the grid's path values, for both
+            t0 = time.perf_counter()
+            ours = time_optimal_profile(path, heading, vehicle, s_grid=s)
+            wall_dense = min(wall_dense, time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            grid_only = time_optimal_profile(path, heading, vehicle, s_grid=s, dense=False)
+            wall_grid = min(wall_grid, time.perf_counter() - t0)
+            t_top, wall, sd_top = _toppra_duration(path, heading, vehicle, s, toppra)
+            wall_top = min(wall_top, wall)
         rows.append(
             (
                 path.length_m,
