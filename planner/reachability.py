@@ -555,9 +555,7 @@ def apply_needs(
     Returns:
         ``(rows added, rows tightened)``.
     """
-    fa, za, fb, zb, fc, zc = parts
-    cols, coefs, nnz, bound = lim
-    m = cols.shape[0]
+    m = lim[0].shape[0]
     m1 = m + 1
     added = 0
     lowered = 0
@@ -574,24 +572,10 @@ def apply_needs(
             b = 1.0
             g = dxmax[i]
         else:
-            p = k * (n_f - 1) + q
-            acc_a = 0.0
-            acc_b = 0.0
-            acc_c = 0.0
-            for t in range(nnz[j]):
-                col = cols[j, t]
-                f = coefs[j, t]
-                if col < 3:
-                    acc_a += fa[p, col] * f
-                    acc_b += fb[p, col] * f
-                    acc_c += fc[p, col] * f
-                else:
-                    acc_a += za[p, col - 3] * f
-                    acc_b += zb[p, col - 3] * f
-                    acc_c += zc[p, col - 3] * f
-            a = acc_a + off[i] * acc_b
-            b = acc_b
-            g = tau_d[i] * (bound[j] - acc_c)
+            row_a, row_b, row_slack = limit_row(parts, lim, k * (n_f - 1) + q, j)
+            a = row_a + off[i] * row_b
+            b = row_b
+            g = tau_d[i] * row_slack
         c = slot[k, r] - 1
         if c < 0:
             c = n_rows[k]
