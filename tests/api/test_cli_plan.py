@@ -9,15 +9,10 @@ import pytest
 from typer.testing import CliRunner
 
 from api.cli import app
+from tests.loop_room import LOOP_ROOM
 
 ROOM = {
-    "format": "omniplan-map",
-    "version": 1,
-    "name": "loop-room",
-    "units": "m",
-    "boundary": [[[0, 0], [20, 0], [20, 12], [0, 12], [0, 0]]],
-    "obstacles": [[[[7, 4], [13, 4], [13, 8], [7, 8], [7, 4]]]],
-    "markers": [],
+    **LOOP_ROOM,
     "metadata": {
         "example_query": {
             "start": {"x": 2.5, "y": 6.0, "yaw": 0.0},

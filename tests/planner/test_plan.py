@@ -19,18 +19,9 @@ from planner.maps import map_from_dict
 from planner.plan import plan_prepared, prepare_map
 from planner.routes import QueryError
 from planner.score import verify
+from tests.loop_room import LOOP_GOAL, LOOP_ROOM, LOOP_START
 
-ROOM = {
-    "format": "omniplan-map",
-    "version": 1,
-    "name": "loop-room",
-    "units": "m",
-    "boundary": [[[0, 0], [20, 0], [20, 12], [0, 12], [0, 0]]],
-    "obstacles": [[[[7, 4], [13, 4], [13, 8], [7, 8], [7, 4]]]],
-    "markers": [],
-}
-START = (2.5, 6.0, 0.0)
-GOAL = (17.5, 6.0, math.pi / 2)
+ROOM, START, GOAL = LOOP_ROOM, LOOP_START, LOOP_GOAL
 DESIGN_KEYS = {"status", "duration_s", "length_m", "min_vertical_force_n", "path", "candidates"}
 
 

@@ -15,19 +15,9 @@ from planner.batch import BatchQuery, run_batch
 from planner.maps import map_from_dict
 from planner.plan import PlanOptions, PlanTimeoutError, plan_prepared, prepare_map
 from planner.routes import Pose
+from tests.loop_room import LOOP_GOAL, LOOP_ROOM, LOOP_START
 
-# Two routes round a central block, so every query has several candidates.
-ROOM = {
-    "format": "omniplan-map",
-    "version": 1,
-    "name": "loop-room",
-    "units": "m",
-    "boundary": [[[0, 0], [20, 0], [20, 12], [0, 12], [0, 0]]],
-    "obstacles": [[[[7, 4], [13, 4], [13, 8], [7, 8], [7, 4]]]],
-    "markers": [],
-}
-START = (2.5, 6.0, 0.0)
-GOAL = (17.5, 6.0, math.pi / 2)
+ROOM, START, GOAL = LOOP_ROOM, LOOP_START, LOOP_GOAL
 
 
 @pytest.fixture(scope="module")
