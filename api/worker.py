@@ -389,13 +389,15 @@ def qualify_task(
         return _error("map", str(exc))
     except ValueError as exc:
         return _error("options", str(exc))
-    result = qualify_item(
-        prepared.graph,
-        prepared.territory.geometry,
-        opts.resolve_vehicle(prepared.vehicle),
-        item,
-        opts.verify_settings(),
-    )
+    # The prepared map is shared by this process's threads (PreparedMap.exclusive).
+    with prepared.exclusive():
+        result = qualify_item(
+            prepared.graph,
+            prepared.territory.geometry,
+            opts.resolve_vehicle(prepared.vehicle),
+            item,
+            opts.verify_settings(),
+        )
     return {"result": result}
 
 

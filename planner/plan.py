@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
 import types
 from collections.abc import Callable, Mapping
@@ -238,6 +239,12 @@ class PreparedMap:
         settings: the localisation settings used.
         prepare_time_s: wall time of the preparation (s).
         example_query: the map's suggested query (``metadata["example_query"]``), if any.
+
+    Thread safety: the territory's GEOS prepared geometries are not safe to query from two
+    threads at once (their lazy indexes and the line predicates' scratch state are shared,
+    libgeos/geos#825; shapely releases the GIL around them, and the process crashes).
+    ``plan_prepared`` therefore holds ``exclusive()`` for the query; code that queries the
+    territory, graph or routing index of a shared map from several threads holds it too.
     """
 
     map_name: str
@@ -248,6 +255,21 @@ class PreparedMap:
     settings: LocalisationSettings
     prepare_time_s: float
     example_query: dict | None = None
+    _lock: Any = field(default_factory=threading.RLock, init=False, repr=False, compare=False)
+
+    def exclusive(self) -> Any:
+        """A context manager (re-entrant lock): hold it while this map's geometries are used."""
+        return self._lock
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop("_lock", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Maps pickled before the lock existed load the same way.
+        self.__dict__.update(state)
+        object.__setattr__(self, "_lock", threading.RLock())
 
 
 def prepare_map(
@@ -570,9 +592,19 @@ def plan_prepared(
         QueryError: start or goal unusable in itself (outside the territory, NaN): the HTTP layer
             answers 4xx. ``plan`` turns it into ``status="invalid_query"`` instead.
         PlanTimeoutError: the time budget ran out before any candidate was verified.
+
+    Safe to call from several threads on one map: queries on the same map take turns
+    (``PreparedMap.exclusive``); the time spent waiting counts against the time budget.
     """
     options = options or PlanOptions()
     clock = _Clock(options.time_budget_s, options.deadline)
+    with prepared.exclusive():
+        return _plan_prepared(prepared, start, goal, options, clock)
+
+
+def _plan_prepared(
+    prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions, clock: _Clock
+) -> PlanResult:
     start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
     vehicle = options.resolve_vehicle(prepared.vehicle)
     geom = prepared.territory.geometry
