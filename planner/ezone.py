@@ -26,7 +26,8 @@ territory is never closer than R + σ to an obstacle (only farther).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -211,6 +212,12 @@ class Territory:
         swept_radius_m: R, the vehicle's heading-free swept radius (m).
         settings: the localisation settings used.
         sigma_grid: σ on the evaluation grid (``None`` for maps without markers).
+
+    Thread safety: the geometries are GEOS prepared geometries, which are not safe to query
+    from two threads at once (their lazy indexes and the line predicates' scratch state are
+    shared, libgeos/geos#825; shapely releases the GIL around them and the process crashes).
+    Threads sharing a territory hold ``exclusive()`` while they query it; ``plan_prepared``
+    does.
     """
 
     geometry: shapely.Polygon | shapely.MultiPolygon
@@ -221,11 +228,28 @@ class Territory:
     swept_radius_m: float
     settings: LocalisationSettings
     sigma_grid: SigmaGrid | None = None
+    _lock: threading.RLock = field(
+        default_factory=threading.RLock, init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         # Point queries (locate, contains) come one by one from the router: prepare once.
         for geom in (self.geometry, self.obstacles, self.ezone_localisation):
             shapely.prepare(geom)
+
+    def exclusive(self) -> threading.RLock:
+        """A re-entrant lock (a context manager): hold it while these geometries are queried."""
+        return self._lock
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_lock", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        # Territories pickled before the lock existed load the same way.
+        self.__dict__.update(state)
+        object.__setattr__(self, "_lock", threading.RLock())
 
     @property
     def area_m2(self) -> float:

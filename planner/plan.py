@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import sys
-import threading
 import time
 import types
 from collections.abc import Callable, Mapping
@@ -241,10 +240,10 @@ class PreparedMap:
         example_query: the map's suggested query (``metadata["example_query"]``), if any.
 
     Thread safety: the territory's GEOS prepared geometries are not safe to query from two
-    threads at once (their lazy indexes and the line predicates' scratch state are shared,
-    libgeos/geos#825; shapely releases the GIL around them, and the process crashes).
-    ``plan_prepared`` therefore holds ``exclusive()`` for the query; code that queries the
-    territory, graph or routing index of a shared map from several threads holds it too.
+    threads at once (``Territory``); ``plan_prepared`` holds ``exclusive()`` for the query, and
+    code that uses a shared map's territory, graph or routing index from several threads holds
+    it too. The lock is the territory's, so maps made from one another by
+    ``dataclasses.replace`` (sharing the territory) share it.
     """
 
     map_name: str
@@ -255,21 +254,10 @@ class PreparedMap:
     settings: LocalisationSettings
     prepare_time_s: float
     example_query: dict | None = None
-    _lock: Any = field(default_factory=threading.RLock, init=False, repr=False, compare=False)
 
     def exclusive(self) -> Any:
         """A context manager (re-entrant lock): hold it while this map's geometries are used."""
-        return self._lock
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(self.__dict__)
-        state.pop("_lock", None)
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        # Maps pickled before the lock existed load the same way.
-        self.__dict__.update(state)
-        object.__setattr__(self, "_lock", threading.RLock())
+        return self.territory.exclusive()
 
 
 def prepare_map(

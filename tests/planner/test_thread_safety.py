@@ -76,3 +76,30 @@ def test_plan_prepared_from_several_threads_on_one_map() -> None:
     assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), (
         f"exit {proc.returncode}\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
     )
+
+
+def test_the_lock_travels_with_the_territory() -> None:
+    import pickle
+    import threading
+    from dataclasses import replace
+
+    from planner.maps import map_from_dict
+    from planner.plan import prepare_map
+    from tests.loop_room import LOOP_ROOM
+
+    prepared = prepare_map(map_from_dict(LOOP_ROOM))
+    # A map derived by replace shares the territory's geometries, so it shares their lock.
+    derived = replace(prepared, graph=prepared.graph.copy())
+    assert derived.exclusive() is prepared.exclusive()
+    # Pickled maps get a lock of their own when loaded (a lock cannot cross processes).
+    loaded = pickle.loads(pickle.dumps(prepared))
+    assert loaded.exclusive() is not prepared.exclusive()
+    got: list[bool] = []
+    with loaded.exclusive():
+        # Re-entrant for the holder, closed to another thread until released.
+        with loaded.exclusive():
+            pass
+        other = threading.Thread(target=lambda: got.append(loaded.exclusive().acquire(False)))
+        other.start()
+        other.join()
+    assert got == [False]
