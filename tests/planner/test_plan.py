@@ -19,9 +19,10 @@ from planner.maps import map_from_dict
 from planner.plan import plan_prepared, prepare_map
 from planner.routes import QueryError
 from planner.score import verify
-from tests.loop_room import LOOP_GOAL, LOOP_ROOM, LOOP_START
+from tests.loop_room import LOOP_GOAL as GOAL
+from tests.loop_room import LOOP_ROOM as ROOM
+from tests.loop_room import LOOP_START as START
 
-ROOM, START, GOAL = LOOP_ROOM, LOOP_START, LOOP_GOAL
 DESIGN_KEYS = {"status", "duration_s", "length_m", "min_vertical_force_n", "path", "candidates"}
 
 

@@ -15,9 +15,9 @@ from planner.batch import BatchQuery, run_batch
 from planner.maps import map_from_dict
 from planner.plan import PlanOptions, PlanTimeoutError, plan_prepared, prepare_map
 from planner.routes import Pose
-from tests.loop_room import LOOP_GOAL, LOOP_ROOM, LOOP_START
-
-ROOM, START, GOAL = LOOP_ROOM, LOOP_START, LOOP_GOAL
+from tests.loop_room import LOOP_GOAL as GOAL
+from tests.loop_room import LOOP_ROOM as ROOM
+from tests.loop_room import LOOP_START as START
 
 
 @pytest.fixture(scope="module")
