@@ -11,6 +11,8 @@ the one ``STRtree.query_nearest(..., return_distance=True)`` gives, bit for bit.
 
 from __future__ import annotations
 
+import threading
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +23,12 @@ from scipy.spatial import cKDTree
 #: coordinates or in the distance itself can never drop the nearest segment.
 _BOX_MARGIN_REL = 1e-9
 _BOX_MARGIN_M = 1e-9
+#: Spacing (m) of the boundary points behind :func:`geometry_boundary_index`: denser points give
+#: a tighter upper bound, so fewer candidate segments per query point.
+INDEX_SAMPLE_SPACING_M = 0.2
+
+_SHARED: dict[int, tuple[weakref.ref, BoundaryIndex]] = {}
+_SHARED_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -53,6 +61,14 @@ def boundary_index(segment_tree: shapely.STRtree, boundary_points: np.ndarray) -
     if len(pts) == 0 or len(ends) == 0:
         raise ValueError("a boundary index needs at least one segment and one point on it")
     return BoundaryIndex(segment_tree, ends[:, 0].copy(), ends[:, 1].copy(), cKDTree(pts))
+
+
+def boundary_segments(geom: shapely.Geometry) -> np.ndarray:
+    """The boundary of a (Multi)Polygon as two-point LineStrings, Shape (S,)."""
+    rings = shapely.get_rings(shapely.get_parts(geom))
+    coords, ring_id = shapely.get_coordinates(rings, return_index=True)
+    same = ring_id[1:] == ring_id[:-1]
+    return shapely.linestrings(np.stack([coords[:-1][same], coords[1:][same]], axis=1))
 
 
 def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -97,3 +113,23 @@ def exact_boundary_distance(index: BoundaryIndex, points: np.ndarray) -> np.ndar
         )
         out[missing] = dist
     return out
+
+
+def geometry_boundary_index(geom: shapely.Geometry) -> BoundaryIndex:
+    """The :class:`BoundaryIndex` of a territory geometry's boundary, built once per geometry.
+
+    Kept while the geometry lives (keyed by identity, dropped with it), so every spline fit and
+    query on one prepared map shares one index instead of rebuilding the boundary's STRtree
+    (for a large map that rebuild cost more than the fit itself).
+    """
+    key = id(geom)
+    with _SHARED_LOCK:
+        hit = _SHARED.get(key)
+        if hit is not None and hit[0]() is geom:
+            return hit[1]
+    rings = shapely.get_rings(shapely.get_parts(geom))
+    samples = shapely.get_coordinates(shapely.segmentize(rings, INDEX_SAMPLE_SPACING_M))
+    index = boundary_index(shapely.STRtree(boundary_segments(geom)), samples)
+    with _SHARED_LOCK:
+        _SHARED[key] = (weakref.ref(geom, lambda _, k=key: _SHARED.pop(k, None)), index)
+    return index

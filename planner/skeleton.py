@@ -28,7 +28,7 @@ import numpy as np
 import shapely
 from scipy.spatial import Voronoi
 
-from planner.clearance import boundary_index, exact_boundary_distance
+from planner.clearance import boundary_index, boundary_segments, exact_boundary_distance
 
 Geometry = shapely.Polygon | shapely.MultiPolygon
 
@@ -102,15 +102,7 @@ def boundary_distance(
 
 def boundary_tree(geom: Geometry) -> shapely.STRtree:
     """Spatial index of the boundary's segments, for :func:`boundary_distance`."""
-    return shapely.STRtree(_boundary_segments(geom))
-
-
-def _boundary_segments(geom: Geometry) -> np.ndarray:
-    rings = shapely.get_rings(shapely.get_parts(geom))
-    coords, ring_id = shapely.get_coordinates(rings, return_index=True)
-    same = ring_id[1:] == ring_id[:-1]
-    pairs = np.stack([coords[:-1][same], coords[1:][same]], axis=1)
-    return shapely.linestrings(pairs)
+    return shapely.STRtree(boundary_segments(geom))
 
 
 def _chains(n_vertices: int, edges: np.ndarray) -> list[list[int]]:

@@ -26,7 +26,7 @@ from scipy.interpolate import BSpline, CubicHermiteSpline, splev, splprep
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
-from planner.skeleton import boundary_distance, boundary_tree
+from planner.clearance import exact_boundary_distance, geometry_boundary_index
 from planner.weights import resample_polyline
 
 #: Data-point spacing (m) of the resampled route the spline is fitted to.
@@ -35,6 +35,9 @@ FIT_STEP_M = 0.25
 ARC_TABLE_DENSITY = 12
 #: Largest per-point deviation scale (m) of the smoothing fit.
 MAX_SIGMA_M = 0.3
+#: Every this many dense samples one is measured first; the others within its clearance (less
+#: the margin) of it need no measurement of their own (the distance is 1-Lipschitz).
+SCREEN_STRIDE = 5
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)
 
 
@@ -225,17 +228,32 @@ def _clean(points: np.ndarray) -> np.ndarray:
     return pts
 
 
-def _violations(spline: PathSpline, geom, required_m, tree) -> tuple[np.ndarray, np.ndarray]:
+def _violations(
+    spline: PathSpline, geom, required_m, index, required_max_m: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Arc lengths of dense samples closer to the boundary than required, and all sample s.
 
-    ``required_m(points (N, 2)) -> (N,)`` is the margin demanded at each sample.
+    ``required_m(points (N, 2)) -> (N,)`` is the margin demanded at each sample, never more than
+    ``required_max_m``. Every :data:`SCREEN_STRIDE`-th sample is measured first; a sample whose
+    nearest measured one has clearance ``c`` at distance ``g`` from it has clearance >= c - g
+    and lies inside with it when c > g, so where c - g >= ``required_max_m`` it is not a
+    violation and needs no measurement of its own: the same verdicts as measuring every sample.
     """
     step = max(min(0.05, spline.length_m / 50.0), 1e-3)
     s = spline.sample_s(step)
     p = spline.position(s)
-    inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])  # the territory is a closed set
-    dist = boundary_distance(geom, p, tree)
-    bad = ~inside | (dist < required_m(p) - 1e-9)
+    coarse = np.arange(0, len(s), SCREEN_STRIDE)
+    c_in = shapely.intersects_xy(geom, p[coarse, 0], p[coarse, 1])
+    c_dist = np.where(c_in, exact_boundary_distance(index, p[coarse]), -np.inf)
+    near = np.minimum(np.rint(np.arange(len(s)) / SCREEN_STRIDE).astype(np.int64), len(coarse) - 1)
+    slack = c_dist[near] - np.hypot(*(p - p[coarse[near]]).T)
+    todo = np.flatnonzero(~((slack >= required_max_m) & (slack > 0.0)))
+    bad = np.zeros(len(s), dtype=bool)
+    if len(todo):
+        q = p[todo]
+        inside = shapely.intersects_xy(geom, q[:, 0], q[:, 1])  # the territory is a closed set
+        dist = exact_boundary_distance(index, q)
+        bad[todo] = ~inside | (dist < required_m(q) - 1e-9)
     return s[bad], s
 
 
@@ -271,7 +289,7 @@ def fit_spline(
     pts = _clean(points)
     geom = getattr(territory_geometry, "geometry", territory_geometry)
     shapely.prepare(geom)
-    tree = boundary_tree(geom)
+    index = geometry_boundary_index(geom)
     total = float(np.sum(np.hypot(*np.diff(pts, axis=0).T)))
     step = min(FIT_STEP_M, total / (degree + 3))
     if clearance_m is not None and np.shape(clearance_m) != (len(np.asarray(points)),):
@@ -283,28 +301,28 @@ def fit_spline(
     # the demand is set by the route itself; where the medial axis is sampled coarsely for a
     # narrow passage it zigzags across it, and a pre-smoothed copy of the route (ends pinned)
     # is the data the fit may start from instead
-    clear_raw = boundary_distance(geom, raw, tree)
+    clear_raw = exact_boundary_distance(index, raw)
     attempts = [raw] + [_pre_smoothed(raw, sigma) for sigma in (1.0, 3.0)]
     closest = math.inf
     for data in attempts:
         if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
             continue
-        clear = boundary_distance(geom, data, tree)
+        clear = exact_boundary_distance(index, data)
         spline, where = _fit_within(
-            data, s_raw, clear_raw, clear, geom, tree, margin_m, k, max_refits, step
+            data, s_raw, clear_raw, clear, geom, index, margin_m, k, max_refits, step
         )
         if spline is not None:
             return spline
         closest = min(closest, where)
     # last resort: interpolate the densely resampled route (inside by construction)
     fine, fine_s = resample_polyline(pts, min(step, 0.1))
-    clear_fine = boundary_distance(geom, fine, tree)
+    clear_fine = exact_boundary_distance(index, fine)
     for data in (fine, _pre_smoothed(fine, 2.0)):
         if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
             continue
-        clear = boundary_distance(geom, data, tree)
+        clear = exact_boundary_distance(index, data)
         spline, where = _fit_within(
-            data, fine_s, clear_fine, clear, geom, tree, margin_m, min(3, k), 1, 0.1, 0.0
+            data, fine_s, clear_fine, clear, geom, index, margin_m, min(3, k), 1, 0.1, 0.0
         )
         if spline is not None:
             return spline
@@ -330,7 +348,7 @@ def _fit_within(
     clear_route: np.ndarray,
     clear: np.ndarray,
     geom,
-    tree,
+    index,
     margin_m: float,
     k: int,
     max_refits: int,
@@ -378,7 +396,7 @@ def _fit_within(
         except (ValueError, SplineError):
             smoothing *= 0.25
             continue
-        bad_s, _ = _violations(spline, geom, required, tree)
+        bad_s, _ = _violations(spline, geom, required, index, margin_m)
         if len(bad_s) == 0:
             return spline, math.inf
         where = float(bad_s[0])

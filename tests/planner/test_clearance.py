@@ -8,7 +8,7 @@ import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner.clearance import boundary_index, exact_boundary_distance
+from planner.clearance import boundary_index, exact_boundary_distance, geometry_boundary_index
 from planner.skeleton import boundary_distance, boundary_tree
 
 
@@ -87,3 +87,18 @@ def test_equals_geos_nearest_bit_for_bit(geom, spacing, seed):
     # ... and as the unindexed distance to the boundary
     ref = shapely.distance(shapely.boundary(geom), shapely.points(pts))
     np.testing.assert_allclose(got, ref, rtol=0.0, atol=1e-9)
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(geom=_polygon_with_holes(), seed=st.integers(0, 2**16))
+def test_shared_geometry_index_is_exact_and_built_once(geom, seed):
+    if geom.is_empty or geom.area < 1e-3:
+        return
+    index = geometry_boundary_index(geom)
+    assert geometry_boundary_index(geom) is index
+    # an equal but distinct geometry gets its own index (keyed by identity, not equality)
+    assert geometry_boundary_index(shapely.from_wkb(shapely.to_wkb(geom))) is not index
+    rng = np.random.default_rng(seed)
+    minx, miny, maxx, maxy = geom.bounds
+    pts = rng.uniform((minx - 2, miny - 2), (maxx + 2, maxy + 2), size=(200, 2))
+    np.testing.assert_array_equal(exact_boundary_distance(index, pts), boundary_distance(geom, pts))

@@ -11,9 +11,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dynamics import Vehicle
+from planner.clearance import geometry_boundary_index
 from planner.routes import Pose, find_candidates, weight_graph
 from planner.skeleton import build_skeleton
-from planner.splines import SplineError, fit_spline
+from planner.splines import SplineError, _violations, fit_spline
 
 ANNULUS = (
     shapely.Point(0, 0)
@@ -194,3 +195,30 @@ def test_impossible_margin_is_a_clear_error():
     # which the straight route satisfies
     sp = fit_spline(pts, corridor, 0.5)
     assert _margin_ok(sp, corridor, 0.18) >= -1e-6
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    holes=st.lists(
+        st.tuples(st.floats(-6, 6), st.floats(-6, 6), st.floats(0.2, 1.5)), min_size=1, max_size=6
+    ),
+    margin=st.floats(0.0, 0.6),
+)
+def test_screened_margin_check_matches_measuring_every_sample(holes, margin):
+    # the screen skips samples close to a measured one; its verdicts must be those of
+    # measuring every dense sample exactly
+    geom = shapely.box(-8, -8, 8, 8).difference(
+        shapely.union_all([shapely.Point(x, y).buffer(r) for x, y, r in holes])
+    )
+    th = np.linspace(0.0, 1.5 * math.pi, 60)
+    sp = fit_spline(np.column_stack([5.0 * np.cos(th), 5.0 * np.sin(th)]), ANNULUS, 0.1)
+    index = geometry_boundary_index(geom)
+
+    def required(p):
+        return np.full(len(p), margin)
+
+    bad_s, s = _violations(sp, geom, required, index, margin)
+    p = sp.position(s)
+    inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
+    dist = shapely.distance(geom.boundary, shapely.points(p))
+    np.testing.assert_array_equal(bad_s, s[~inside | (dist < margin - 1e-9)])
