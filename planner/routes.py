@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from dynamics.limits import max_translation_speed
 from dynamics.vehicle import Vehicle
+from planner.local_route import shortest_path_inside
 from planner.skeleton import boundary_distance, boundary_tree
 from planner.weights import deflection_rad, line_graph, turn_cost_s, turn_time, weight_graph
 
@@ -583,10 +584,7 @@ def find_candidates(
         if found is None:
             if accepted:
                 break
-            raise NoPath(
-                "start and goal are in the same part of the territory but no skeleton route "
-                "joins their attachments"
-            )
+            return [_local_candidate(q, start, goal, vehicle)]
         path, weights = found
         route = _route(q, path, weights)
         key = tuple(map(str, path))
@@ -606,6 +604,26 @@ def find_candidates(
         for e in route.corridors or (DIRECT,):  # the straight segment is penalised too
             factor[e] = factor.get(e, 1.0) * (1.0 + penalty)
     return sorted(accepted, key=lambda c: c.weight_s)
+
+
+def _local_candidate(q: _Query, start: Pose, goal: Pose, vehicle: Vehicle) -> Candidate:
+    """The route when no skeleton route joins the attachments (a pocket the pruned skeleton
+    does not reach, a hop along a wall): a path inside the territory part both lie in, timed at
+    the top speed (start and goal are in one part, so it exists)."""
+    geom = q.index.geometry
+    points = shortest_path_inside(geom, np.array([start.x_m, start.y_m]), [goal.x_m, goal.y_m])
+    if points is None:
+        raise NoPath("start and goal are not connected inside their territory part")
+    clearance = boundary_distance(geom, points, q.index.boundary)
+    length = float(np.sum(np.hypot(*np.diff(points, axis=0).T)))
+    return Candidate(
+        points=points,
+        length_m=length,
+        min_clearance_m=float(clearance.min()),
+        weight_s=length / max_translation_speed(vehicle),
+        clearance_m=clearance,
+        nodes=(),
+    )
 
 
 def max_min_clearance(

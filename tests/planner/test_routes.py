@@ -498,9 +498,12 @@ def test_route_through_a_node_without_edges():
     expected = 2 * math.hypot(0.5, 2.7)
     assert route.length_m == pytest.approx(expected, rel=1e-9)
     assert shapely.LineString(route.points).covered_by(geom)
-    # without the node the pair is in one piece but has no route over the skeleton
-    with pytest.raises(NoPath):
-        find_candidates(weight_graph(nx.Graph(), VEHICLE), geom, start, goal, VEHICLE)
+    # without the node the pair is in one piece but has no route over the skeleton: the path
+    # inside the piece joins them, round the wall's top corners (2.9, 1.5) and (3.1, 1.5)
+    (local,) = find_candidates(weight_graph(nx.Graph(), VEHICLE), geom, start, goal, VEHICLE)
+    np.testing.assert_allclose(local.points, [(2.5, 0.3), (2.9, 1.5), (3.1, 1.5), (3.5, 0.3)])
+    assert local.length_m == pytest.approx(2 * math.hypot(0.4, 1.2) + 0.2, rel=1e-12)
+    assert shapely.LineString(local.points).covered_by(geom)
 
 
 def test_short_arms_of_a_crossing_still_connect():
@@ -565,3 +568,53 @@ def test_same_path_twice_is_one_candidate():
         weight_graph(build_skeleton(room), VEHICLE), room, Pose(1, 1), Pose(5, 5), VEHICLE
     )
     assert len(cands) == 1
+
+
+def _rotated_boxes_room(boxes) -> shapely.Geometry:
+    geom = shapely.box(0, 0, 16, 10)
+    if not boxes:
+        return geom
+    obstacles = [
+        shapely.affinity.rotate(shapely.box(x, y, x + w, y + h), a, use_radians=True)
+        for x, y, w, h, a in boxes
+    ]
+    return geom.difference(shapely.union_all(obstacles))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    boxes=st.lists(
+        st.tuples(
+            st.floats(0.5, 14),
+            st.floats(0.5, 8),
+            st.floats(0.1, 3),
+            st.floats(0.1, 3),
+            st.floats(0.0, math.pi),
+        ),
+        max_size=8,
+    ),
+    seed=st.integers(0, 2**16),
+    hop=st.floats(0.01, 4.0),
+    skeleton=st.booleans(),
+)
+def test_pairs_in_one_part_always_get_a_route_inside(boxes, seed, hop, skeleton):
+    # near pairs (hops along walls, into pockets) and far ones, over the real skeleton and over
+    # none at all (so the path inside the part has to join them on its own)
+    geom = _rotated_boxes_room(boxes)
+    wg = weight_graph(build_skeleton(geom) if skeleton else nx.Graph(), VEHICLE)
+    rng = np.random.default_rng(seed)
+    for part in shapely.get_parts(geom):
+        xmin, ymin, xmax, ymax = part.bounds
+        pts = rng.uniform((xmin, ymin), (xmax, ymax), (200, 2))
+        pts = pts[shapely.contains_xy(part, pts[:, 0], pts[:, 1])]
+        for a, far in zip(pts[:2], pts[2:4] if len(pts) > 3 else pts[:0], strict=False):
+            d = rng.normal(size=2)
+            near = a + hop * d / np.hypot(*d)
+            for b in (near, far):
+                if not shapely.contains_xy(part, *b):
+                    continue
+                cands = find_candidates(wg, geom, Pose(*a), Pose(*b), VEHICLE, k=2)
+                assert cands
+                for c in cands:
+                    np.testing.assert_allclose(c.points[[0, -1]], [a, b], atol=1e-9)
+                    assert shapely.LineString(c.points).covered_by(geom)
