@@ -32,6 +32,7 @@ from functools import cached_property
 
 import numpy as np
 import shapely
+from scipy.spatial import cKDTree
 
 from dynamics import Vehicle
 from planner.maps.errors import MapSizeError
@@ -41,8 +42,9 @@ from planner.maps.model import LocalisationSettings, Map
 QUAD_SEGS = 8
 #: Grid maps with cells up to this size (m) have their outline simplified by one cell by default.
 FINE_GRID_M = 0.05
-# Pairs (point, marker) handled per vectorised visibility batch; bounds memory on large grids.
-_PAIR_BATCH = 400_000
+# Points per vectorised visibility batch; bounds memory on large grids (each point pairs with
+# the markers in sensor range, tens on a dense marker layout).
+_POINT_BATCH = 10_000
 
 __all__ = [
     "LocalisationSettings",
@@ -110,6 +112,26 @@ def _marker_noise(m: Map) -> tuple[np.ndarray, np.ndarray]:
     return np.array(w_r), np.array(w_b)
 
 
+def _pairs_in_range(
+    points: np.ndarray, markers: np.ndarray, marker_tree: cKDTree, range_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(point, marker) index pairs with 0 < distance <= range_m, by point then marker.
+
+    The k-d tree finds the markers near each point (cost ∝ pairs, not points × markers, which
+    made the σ grid ∝ area²); the distance is then computed as it is used, so the range test
+    sees the same numbers as the information sums.
+    """
+    near = cKDTree(points).sparse_distance_matrix(
+        marker_tree, range_m * (1.0 + 1e-9) + 1e-9, output_type="ndarray"
+    )
+    ip, im = near["i"].astype(np.int64), near["j"].astype(np.int64)
+    dist = np.hypot(markers[im, 0] - points[ip, 0], markers[im, 1] - points[ip, 1])
+    keep = (dist <= range_m) & (dist > 1e-9)
+    ip, im = ip[keep], im[keep]
+    order = np.lexsort((im, ip))
+    return ip[order], im[order]
+
+
 def fisher_information(m: Map, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Fisher information of the visible markers' range and bearing readings about each point.
 
@@ -128,29 +150,29 @@ def fisher_information(m: Map, points: np.ndarray) -> tuple[np.ndarray, np.ndarr
     mk = m.marker_xy
     w_r, w_b = _marker_noise(m)
     rng = m.sensor.max_range_m
-    step = max(1, _PAIR_BATCH // mk.shape[0])
+    step = _POINT_BATCH
     blockers = _SightBlockers.of(m)
+    marker_tree = cKDTree(mk)
     for start in range(0, n, step):
         p = points[start : start + step]
-        delta = mk[None, :, :] - p[:, None, :]
-        dist = np.hypot(delta[..., 0], delta[..., 1])
-        ip, im = np.nonzero((dist <= rng) & (dist > 1e-9))
+        ip, im = _pairs_in_range(p, mk, marker_tree, rng)
         if ip.size == 0:
             continue
         vis = blockers.visible(p[ip], mk[im])
         ip, im = ip[vis], im[vis]
-        d = dist[ip, im]
-        ux, uy = delta[ip, im, 0] / d, delta[ip, im, 1] / d
+        dx, dy = mk[im, 0] - p[ip, 0], mk[im, 1] - p[ip, 1]
+        d = np.hypot(dx, dy)
+        ux, uy = dx / d, dy / d
         wr, wb = w_r[im], w_b[im] / d**2
         # Range information along u, bearing information along v = (-uy, ux).
         ixx = wr * ux * ux + wb * uy * uy
         ixy = (wr - wb) * ux * uy
         iyy = wr * uy * uy + wb * ux * ux
-        rows = ip + start
-        info[:, 0] += np.bincount(rows, ixx, minlength=n)
-        info[:, 1] += np.bincount(rows, ixy, minlength=n)
-        info[:, 2] += np.bincount(rows, iyy, minlength=n)
-        count += np.bincount(rows, minlength=n)
+        rows = slice(start, start + len(p))
+        info[rows, 0] += np.bincount(ip, ixx, minlength=len(p))
+        info[rows, 1] += np.bincount(ip, ixy, minlength=len(p))
+        info[rows, 2] += np.bincount(ip, iyy, minlength=len(p))
+        count[rows] += np.bincount(ip, minlength=len(p))
     return info, count
 
 
