@@ -365,6 +365,12 @@ BENCHES = (
         about="HTTP load: 50 and 200 concurrent clients, loopback",
     ),
     Bench("bench_exports.py", extract=_bench_exports, about="export timings"),
+    Bench(
+        "warehouse_scale.py",
+        quick_args=("--quick",),
+        timeout_s=1500.0,
+        about="issue 14: Nav2 build vs SWAGGER, route queries k = 1/5, big-map territory, success",
+    ),
 )
 
 
