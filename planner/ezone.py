@@ -38,6 +38,7 @@ from dynamics import Vehicle
 from planner.maps.errors import MapSizeError
 from planner.maps.grid import mask_to_polygons, polygon_parts
 from planner.maps.model import LocalisationSettings, Map
+from planner.sightlines import CLEAR, UNSURE, edges_near, screen_kernel
 
 QUAD_SEGS = 8
 #: Grid maps with cells up to this size (m) have their outline simplified by one cell by default.
@@ -78,26 +79,52 @@ GRAZE_TOLERANCE_M = 1e-7
 class _SightBlockers:
     boundary: shapely.Polygon
     tree: shapely.STRtree | None
+    #: ``sightlines.edges_near`` of the boundary and shrunk obstacles for the map's markers
+    near: tuple
 
     @classmethod
     def of(cls, m: Map) -> _SightBlockers:
         boundary = shapely.Polygon(m.boundary)
         shapely.prepare(boundary)
-        if not m.obstacles:
-            return cls(boundary, None)
-        shrunk = shapely.buffer(
-            np.asarray(m.obstacles, dtype=object), -GRAZE_TOLERANCE_M, join_style="mitre"
-        )
-        return cls(boundary, shapely.STRtree(shrunk))
+        shrunk = np.zeros(0, dtype=object)
+        if m.obstacles:
+            shrunk = shapely.buffer(
+                np.asarray(m.obstacles, dtype=object), -GRAZE_TOLERANCE_M, join_style="mitre"
+            )
+        near = edges_near(boundary, shrunk, m.marker_xy, m.sensor.max_range_m)
+        return cls(boundary, shapely.STRtree(shrunk) if len(shrunk) else None, near)
 
-    def visible(self, points: np.ndarray, markers: np.ndarray) -> np.ndarray:
-        """Line of sight from points[k] to markers[k] (both Shape (P, 2)): inside the boundary and
-        not through an obstacle's interior. Shape (P,) bool."""
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """Points in the boundary and outside every shrunk obstacle (Shape (P, 2) -> (P,))."""
+        # the boundary is a closed polygon: covering a point is intersecting it
+        ok = shapely.intersects_xy(self.boundary, points[:, 0], points[:, 1])
+        if self.tree is not None:
+            blockers = shapely.union_all(self.tree.geometries)
+            shapely.prepare(blockers)
+            ok &= ~shapely.intersects_xy(blockers, points[:, 0], points[:, 1])
+        return ok
+
+    def visible_exact(self, points: np.ndarray, markers: np.ndarray) -> np.ndarray:
+        """GEOS: line of sight from points[k] to markers[k] (both Shape (P, 2)) inside the
+        boundary and not through an obstacle's interior. Shape (P,) bool."""
         segs = shapely.linestrings(np.stack([points, markers], axis=1))
         ok = shapely.covers(self.boundary, segs)
         if self.tree is not None:
             blocked, _ = self.tree.query(segs, predicate="intersects")
             ok[blocked] = False
+        return ok
+
+    def visible(
+        self, points: np.ndarray, marker_ids: np.ndarray, markers: np.ndarray, inside: np.ndarray
+    ) -> np.ndarray:
+        """``visible_exact`` of points[k] → markers[marker_ids[k]], with the compiled screen
+        (planner.sightlines) first; ``inside``: :meth:`inside` of each point. Shape (P,) bool."""
+        q = markers[marker_ids]
+        verdict = screen_kernel(points, q, marker_ids, *self.near)
+        ok = (verdict == CLEAR) & inside
+        unsure = np.flatnonzero(verdict == UNSURE)
+        if len(unsure):
+            ok[unsure] = self.visible_exact(points[unsure], q[unsure])
         return ok
 
 
@@ -152,13 +179,14 @@ def fisher_information(m: Map, points: np.ndarray) -> tuple[np.ndarray, np.ndarr
     rng = m.sensor.max_range_m
     step = _POINT_BATCH
     blockers = _SightBlockers.of(m)
+    inside = blockers.inside(points)
     marker_tree = cKDTree(mk)
     for start in range(0, n, step):
         p = points[start : start + step]
         ip, im = _pairs_in_range(p, mk, marker_tree, rng)
         if ip.size == 0:
             continue
-        vis = blockers.visible(p[ip], mk[im])
+        vis = blockers.visible(p[ip], im, mk, inside[start + ip])
         ip, im = ip[vis], im[vis]
         dx, dy = mk[im, 0] - p[ip, 0], mk[im, 1] - p[ip, 1]
         d = np.hypot(dx, dy)
