@@ -184,6 +184,7 @@ def bench_queries(n_pairs: int, prof: _Profiler) -> None:
 def bench_big_maps(tiles: list[int], prof: _Profiler) -> None:
     base = load_example()
     vehicle = Vehicle()
+    territory(base, vehicle, base.localisation)  # compiled kernels loaded untimed
     rows = []
     for n in tiles:
         m = tiled(base, n)
