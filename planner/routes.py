@@ -13,7 +13,6 @@ are returned by increasing true weight, the first being the unpenalised optimum.
 
 from __future__ import annotations
 
-import heapq
 import math
 import numbers
 from dataclasses import dataclass, field
@@ -21,12 +20,15 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 import shapely
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from dynamics.limits import max_translation_speed
 from dynamics.vehicle import Vehicle
+from planner.clearance import exact_boundary_distance, geometry_boundary_index
 from planner.local_route import shortest_path_inside
-from planner.skeleton import boundary_distance, boundary_tree
+from planner.skeleton import boundary_tree
 from planner.weights import deflection_rad, line_graph, turn_cost_s, turn_time, weight_graph
 
 __all__ = [
@@ -172,6 +174,60 @@ class _Attach:
 
 
 @dataclass(frozen=True, eq=False)
+class _LineArrays:
+    """Transitions of the edge-expanded graph as arrays, for the compiled shortest-path search.
+
+    Attributes:
+        states: every state, by id.
+        src, dst: state ids of each transition, Shape (E,).
+        weight_s: its unscaled weight, Shape (E,).
+        corridor_id: index into ``corridors`` of its corridor, Shape (E,).
+        corridors: the distinct corridor keys, ``None`` first (never penalised).
+    """
+
+    states: list
+    src: np.ndarray
+    dst: np.ndarray
+    weight_s: np.ndarray
+    corridor_id: np.ndarray
+    corridors: list
+
+    @classmethod
+    def of(cls, items, base: _LineArrays | None = None) -> _LineArrays:
+        """From ``(state, [(next, weight_s, corridor), ...])`` items, appended to ``base``."""
+        states = list(base.states) if base else []
+        corridors = list(base.corridors) if base else [None]
+        ids = {x: i for i, x in enumerate(states)}
+        cids = {c: i for i, c in enumerate(corridors)}
+        rows = []
+        for a, lst in items:
+            for b, w, c in lst:
+                for x in (a, b):
+                    if x not in ids:
+                        ids[x] = len(states)
+                        states.append(x)
+                if c not in cids:
+                    cids[c] = len(corridors)
+                    corridors.append(c)
+                rows.append((ids[a], ids[b], w, cids[c]))
+        new = np.array(rows, dtype=float).reshape(-1, 4)
+        old = (
+            np.column_stack([base.src, base.dst, base.weight_s, base.corridor_id])
+            if base
+            else np.zeros((0, 4))
+        )
+        table = np.vstack([old, new])
+        return cls(
+            states,
+            table[:, 0].astype(np.int64),
+            table[:, 1].astype(np.int64),
+            table[:, 2].copy(),
+            table[:, 3].astype(np.int64),
+            corridors,
+        )
+
+
+@dataclass(frozen=True, eq=False)
 class RoutingIndex:
     """Per-map, per-vehicle routing data derived from a weighted skeleton; reuse it across queries.
 
@@ -198,6 +254,7 @@ class RoutingIndex:
     boundary: shapely.STRtree
     adjacency: dict
     isolated: tuple[tuple[int, ...], np.ndarray] = ((), np.zeros((0, 2)))
+    line_arrays: _LineArrays | None = None
 
 
 def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> RoutingIndex:
@@ -231,6 +288,7 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
         tree=cKDTree(points) if len(points) else None,
         boundary=boundary_tree(geom),
         adjacency=adjacency,
+        line_arrays=_LineArrays.of(adjacency.items()),
         isolated=(
             tuple(n for n in wg.nodes if wg.degree(n) == 0),
             np.array([wg.nodes[n]["pos"] for n in wg.nodes if wg.degree(n) == 0]).reshape(-1, 2),
@@ -274,7 +332,9 @@ def _visible(index: RoutingIndex, origin: np.ndarray, targets: np.ndarray) -> np
     cand = np.flatnonzero(ok)
     # exact: the nearest boundary segment to each line, and to each of its two ends
     _, d_line = index.boundary.query_nearest(lines[cand], return_distance=True, all_matches=False)
-    d_ends = boundary_distance(geom, np.vstack([origin[None], targets[cand]]), index.boundary)
+    d_ends = exact_boundary_distance(
+        geometry_boundary_index(geom), np.vstack([origin[None], targets[cand]])
+    )
     need = np.minimum(GRAZE_M, np.minimum(d_ends[0], d_ends[1:]))
     ok[cand] = np.asarray(d_line) >= need - 1e-9
     return ok
@@ -337,14 +397,11 @@ class _Query:
     index: RoutingIndex
     extra: dict = field(default_factory=dict)  # state -> [(next, weight_s, corridor)]
     pieces: dict = field(default_factory=dict)  # (state, next) -> (xy, clearance, corridor)
+    compiled: tuple | None = None  # Query._search_arrays, once the overlay is complete
 
     def add(self, a, b, weight_s: float, xy: np.ndarray, cl: np.ndarray, corridor) -> None:
         self.extra.setdefault(a, []).append((b, float(weight_s), corridor))
         self.pieces[(a, b)] = (xy, cl, corridor)
-
-    def edges(self, state):
-        yield from self.index.adjacency.get(state, ())
-        yield from self.extra.get(state, ())
 
     def piece(self, a, b) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
         if (a, b) in self.pieces:
@@ -354,39 +411,43 @@ class _Query:
         xy, cl = d["polyline"], d["clearance_m"]
         return (xy, cl, (u, v)) if u < v else (xy[::-1], cl[::-1], (v, u))
 
+    def _search_arrays(self) -> tuple:
+        """The index's transitions with this query's, and their CSR layout (built once)."""
+        if self.compiled is None:
+            arrays = _LineArrays.of(self.extra.items(), self.index.line_arrays)
+            order = np.argsort(arrays.src, kind="stable")
+            indptr = np.searchsorted(arrays.src[order], np.arange(len(arrays.states) + 1))
+            ends = [arrays.states.index(x) if x in arrays.states else -1 for x in ("S", "G")]
+            self.compiled = (arrays, order, arrays.dst[order], indptr, *ends)
+        return self.compiled
+
     def shortest(self, factor: dict) -> tuple[list, list[float]] | None:
-        """Dijkstra from "S" to "G" with corridor weights scaled by ``factor``.
+        """Dijkstra from "S" to "G" with corridor weights scaled by ``factor`` (scipy's, on the
+        transitions as a sparse matrix; parallel transitions kept, the cheaper one wins).
 
         Returns:
             the state path and the unscaled weight of each of its steps, or None.
         """
-        dist = {"S": 0.0}
-        prev: dict = {}
-        heap = [(0.0, 0, "S")]
-        count = 1
-        done = set()
-        while heap:
-            d, _, x = heapq.heappop(heap)
-            if x in done:
-                continue
-            done.add(x)
-            if x == "G":
-                break
-            for y, w, corridor in self.edges(x):
-                nd = d + w * factor.get(corridor, 1.0)
-                if nd < dist.get(y, math.inf):
-                    dist[y] = nd
-                    prev[y] = (x, w)
-                    heapq.heappush(heap, (nd, count, y))
-                    count += 1
-        if "G" not in done:
+        arrays, order, indices, indptr, s_id, g_id = self._search_arrays()
+        if s_id < 0 or g_id < 0:
             return None
-        path, weights = ["G"], []
-        while path[-1] != "S":
-            x, w = prev[path[-1]]
-            path.append(x)
-            weights.append(w)
-        return path[::-1], weights[::-1]
+        scale = np.array([factor.get(c, 1.0) for c in arrays.corridors])
+        scaled = arrays.weight_s * scale[arrays.corridor_id]
+        n = len(arrays.states)
+        graph = csr_matrix((scaled[order], indices, indptr), shape=(n, n))
+        dist, pred = dijkstra(graph, indices=s_id, return_predecessors=True)
+        if not math.isfinite(dist[g_id]):
+            return None
+        path_ids = [g_id]
+        while path_ids[-1] != s_id:
+            path_ids.append(int(pred[path_ids[-1]]))
+        path_ids.reverse()
+        weights = []
+        for a, b in zip(path_ids[:-1], path_ids[1:], strict=True):
+            row = order[indptr[a] : indptr[a + 1]]
+            row = row[arrays.dst[row] == b]
+            weights.append(float(arrays.weight_s[row[np.argmin(scaled[row])]]))
+        return [arrays.states[i] for i in path_ids], weights
 
 
 def _build_query(
@@ -406,7 +467,7 @@ def _build_query(
 
     def segment(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         seg = _segment_samples(p, r)
-        clear = boundary_distance(geom, seg, index.boundary)
+        clear = exact_boundary_distance(geometry_boundary_index(geom), seg)
         return seg, clear, float(np.hypot(*(r - p))) / v_line
 
     def stop_turn(incoming: np.ndarray, outgoing: np.ndarray, clearance: float) -> float:
@@ -473,6 +534,12 @@ def _build_query(
     return q
 
 
+def _close(a: np.ndarray, b: np.ndarray) -> bool:
+    """``np.allclose(a, b)`` for two points (its tolerances), without its per-call overhead."""
+    pairs = zip(a.tolist(), b.tolist(), strict=True)
+    return all(abs(x - y) <= 1e-8 + 1e-5 * abs(y) for x, y in pairs)
+
+
 def _route(q: _Query, path: list, weights: list[float]) -> Candidate:
     pts, cls = [], []
     corridors: dict[tuple[int, int], float] = {}
@@ -481,7 +548,7 @@ def _route(q: _Query, path: list, weights: list[float]) -> Candidate:
         xy, cl, e = q.piece(a, b)
         if e is not None and e != DIRECT:
             corridors[e] = corridors.get(e, 0.0) + float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
-        if pts and len(xy) and np.allclose(pts[-1][-1], xy[0]):
+        if pts and len(xy) and _close(pts[-1][-1], xy[0]):
             xy, cl = xy[1:], cl[1:]
         if len(xy):
             pts.append(xy)
@@ -578,7 +645,7 @@ def find_candidates(
     q = _prepare_query(graph, territory, start, goal, vehicle, n_attach)
     factor: dict[tuple[int, int], float] = {}
     accepted: list[Candidate] = []
-    seen: set[tuple] = set()
+    seen: dict[tuple, Candidate] = {}
     for _ in range(4 * k):
         found = q.shortest(factor)
         if found is None:
@@ -586,21 +653,23 @@ def find_candidates(
                 break
             return [_local_candidate(q, start, goal, vehicle)]
         path, weights = found
-        route = _route(q, path, weights)
         key = tuple(map(str, path))
-        # the Hausdorff test is for routes the corridor test cannot tell apart (no skeleton edge)
-        distinct = all(
-            _shared_fraction(route, c) <= max_shared_fraction
-            and (
-                bool(route.corridors and c.corridors) or _separation_m(route, c) > MIN_SEPARATION_M
-            )
-            for c in accepted
-        )
-        if key not in seen and distinct:
-            accepted.append(route)
-            if len(accepted) >= k:
-                break
-        seen.add(key)
+        if key in seen:  # found again under the penalties: only penalised again
+            route = seen[key]
+        else:
+            route = seen[key] = _route(q, path, weights)
+            # the Hausdorff test is for routes the corridor test cannot tell apart (no edge)
+            if all(
+                _shared_fraction(route, c) <= max_shared_fraction
+                and (
+                    bool(route.corridors and c.corridors)
+                    or _separation_m(route, c) > MIN_SEPARATION_M
+                )
+                for c in accepted
+            ):
+                accepted.append(route)
+                if len(accepted) >= k:
+                    break
         for e in route.corridors or (DIRECT,):  # the straight segment is penalised too
             factor[e] = factor.get(e, 1.0) * (1.0 + penalty)
     return sorted(accepted, key=lambda c: c.weight_s)
@@ -614,7 +683,7 @@ def _local_candidate(q: _Query, start: Pose, goal: Pose, vehicle: Vehicle) -> Ca
     points = shortest_path_inside(geom, np.array([start.x_m, start.y_m]), [goal.x_m, goal.y_m])
     if points is None:
         raise NoPath("start and goal are not connected inside their territory part")
-    clearance = boundary_distance(geom, points, q.index.boundary)
+    clearance = exact_boundary_distance(geometry_boundary_index(geom), points)
     length = float(np.sum(np.hypot(*np.diff(points, axis=0).T)))
     return Candidate(
         points=points,
