@@ -87,9 +87,9 @@ def _verdict(px, py, qx, qy, ax, ay, bx, by, boundary):
     if boundary and min(d_a, d_b) > EPS_M:
         # one end exactly on a wall (a marker on it, a grid node on the map's edge), the other
         # strictly off the wall's line: the line touches the wall at that end only
-        if d_p > EPS_M and abs(o4) > e4 and _on_axis_edge(qx, qy, ax, ay, bx, by, t_q):
+        if d_p > EPS_M and abs(o3) > e3 and _on_axis_edge(qx, qy, ax, ay, bx, by, t_q):
             return CLEAR
-        if d_q > EPS_M and abs(o3) > e3 and _on_axis_edge(px, py, ax, ay, bx, by, t_p):
+        if d_q > EPS_M and abs(o4) > e4 and _on_axis_edge(px, py, ax, ay, bx, by, t_p):
             return CLEAR
     return UNSURE
 

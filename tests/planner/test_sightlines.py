@@ -89,12 +89,14 @@ def test_most_pairs_of_the_example_warehouse_need_no_geos():
     blockers = _SightBlockers.of(m)
     gx, gy = np.meshgrid(np.arange(0, 60.5, 0.5), np.arange(0, 40.5, 0.5))
     pts = np.column_stack([gx.ravel(), gy.ravel()])
+    pts = pts[shapely.intersects_xy(m.free_space, pts[:, 0], pts[:, 1])]  # the σ grid's nodes
     mk = m.marker_xy
     d = np.hypot(mk[None, :, 0] - pts[:, None, 0], mk[None, :, 1] - pts[:, None, 1])
     ip, im = np.nonzero(d <= m.sensor.max_range_m)
     verdict = screen_kernel(pts[ip], mk[im], im, *blockers.near)
-    # markers on rack faces and on the outer walls, grid nodes on the walls: all decided here
-    assert np.mean(verdict == UNSURE) < 0.1  # 7 %: lines along a face, nodes in racks
+    # markers on rack faces and on the outer walls, grid nodes on the walls: decided here (all
+    # but ~0.5 %: lines along a face or through a corner)
+    assert np.mean(verdict == UNSURE) < 0.02
     exact = blockers.visible_exact(pts[ip], mk[im])
     np.testing.assert_array_equal(
         blockers.visible(pts[ip], im, mk, blockers.inside(pts)[ip]), exact
