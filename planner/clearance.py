@@ -19,6 +19,8 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 
+from planner.segment_grid import SegmentGrid
+
 #: Relative and absolute widening (-, m) of the candidate boxes, so that rounding in the sample
 #: coordinates or in the distance itself can never drop the nearest segment.
 _BOX_MARGIN_REL = 1e-9
@@ -41,26 +43,36 @@ class BoundaryIndex:
         seg_end: second vertex of each segment, Shape (S, 2), m.
         samples: KD-tree of points lying on the boundary (m); any such points give a valid
             upper bound, denser ones a tighter one.
+        grid: the segments bucketed for the compiled search (planner.segment_grid), if built:
+            then it answers the points inside its box.
     """
 
     segments: shapely.STRtree
     seg_start: np.ndarray
     seg_end: np.ndarray
     samples: cKDTree
+    grid: SegmentGrid | None = None
 
 
-def boundary_index(segment_tree: shapely.STRtree, boundary_points: np.ndarray) -> BoundaryIndex:
+def boundary_index(
+    segment_tree: shapely.STRtree, boundary_points: np.ndarray, *, grid: bool = False
+) -> BoundaryIndex:
     """Index for :func:`exact_boundary_distance`.
 
     Args:
         segment_tree: STRtree of two-point LineStrings (e.g. ``planner.skeleton.boundary_tree``).
         boundary_points: points on those segments, Shape (N, 2), m, N >= 1.
+        grid: also bucket the segments for the compiled search (worth it for an index queried
+            many times, as a map's shared one is).
     """
     ends = shapely.get_coordinates(segment_tree.geometries).reshape(-1, 2, 2)
     pts = np.asarray(boundary_points, dtype=float).reshape(-1, 2)
     if len(pts) == 0 or len(ends) == 0:
         raise ValueError("a boundary index needs at least one segment and one point on it")
-    return BoundaryIndex(segment_tree, ends[:, 0].copy(), ends[:, 1].copy(), cKDTree(pts))
+    start, end = ends[:, 0].copy(), ends[:, 1].copy()
+    return BoundaryIndex(
+        segment_tree, start, end, cKDTree(pts), SegmentGrid.of(start, end) if grid else None
+    )
 
 
 def boundary_segments(geom: shapely.Geometry) -> np.ndarray:
@@ -94,6 +106,17 @@ def exact_boundary_distance(index: BoundaryIndex, points: np.ndarray) -> np.ndar
         return np.zeros(0)
     if not np.all(np.isfinite(pts)):
         raise ValueError("points must have finite coordinates (m)")
+    if index.grid is not None:
+        out = index.grid.distance(pts)
+        rest = np.isnan(out)
+        if np.any(rest):
+            out[rest] = _searched_distance(index, pts[rest])
+        return out
+    return _searched_distance(index, pts)
+
+
+def _searched_distance(index: BoundaryIndex, pts: np.ndarray) -> np.ndarray:
+    """The distances by KD-tree bound, STRtree envelope query and the formula in numpy."""
     upper, _ = index.samples.query(pts)
     half = upper * (1.0 + _BOX_MARGIN_REL) + _BOX_MARGIN_M
     boxes = shapely.box(pts[:, 0] - half, pts[:, 1] - half, pts[:, 0] + half, pts[:, 1] + half)
@@ -129,7 +152,7 @@ def geometry_boundary_index(geom: shapely.Geometry) -> BoundaryIndex:
             return hit[1]
     rings = shapely.get_rings(shapely.get_parts(geom))
     samples = shapely.get_coordinates(shapely.segmentize(rings, INDEX_SAMPLE_SPACING_M))
-    index = boundary_index(shapely.STRtree(boundary_segments(geom)), samples)
+    index = boundary_index(shapely.STRtree(boundary_segments(geom)), samples, grid=True)
     with _SHARED_LOCK:
         _SHARED[key] = (weakref.ref(geom, lambda _, k=key: _SHARED.pop(k, None)), index)
     return index

@@ -8,7 +8,13 @@ import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner.clearance import boundary_index, exact_boundary_distance, geometry_boundary_index
+from planner.clearance import (
+    boundary_index,
+    boundary_segments,
+    exact_boundary_distance,
+    geometry_boundary_index,
+)
+from planner.segment_grid import SegmentGrid
 from planner.skeleton import boundary_distance, boundary_tree
 
 
@@ -102,3 +108,22 @@ def test_shared_geometry_index_is_exact_and_built_once(geom, seed):
     minx, miny, maxx, maxy = geom.bounds
     pts = rng.uniform((minx - 2, miny - 2), (maxx + 2, maxy + 2), size=(200, 2))
     np.testing.assert_array_equal(exact_boundary_distance(index, pts), boundary_distance(geom, pts))
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(geom=_polygon_with_holes(), seed=st.integers(0, 2**16))
+def test_segment_grid_equals_geos_nearest_bit_for_bit(geom, seed):
+    if geom.is_empty or geom.area < 1e-3:
+        return
+    ends = shapely.get_coordinates(boundary_segments(geom)).reshape(-1, 2, 2)
+    grid = SegmentGrid.of(ends[:, 0], ends[:, 1])
+    rng = np.random.default_rng(seed)
+    minx, miny, maxx, maxy = geom.bounds
+    inner = rng.uniform((minx, miny), (maxx, maxy), size=(300, 2))
+    # boundary vertices and points on the segments themselves: distance exactly 0
+    on = np.vstack([ends[:, 0], 0.5 * (ends[:, 0] + ends[:, 1])])
+    pts = np.vstack([inner, on[(on[:, 0] < maxx) & (on[:, 1] < maxy)]])
+    np.testing.assert_array_equal(grid.distance(pts), boundary_distance(geom, pts))
+    # outside the grid's box: left to the caller
+    far = 2.0 * (maxx - minx + maxy - miny)
+    assert np.all(np.isnan(grid.distance(np.array([[minx - 1.0, miny], [maxx + far, maxy]]))))
