@@ -154,7 +154,7 @@ def acceleration_capability(vehicle: Vehicle) -> tuple[float, float]:
     the worst direction gives ``min_rows slack / ‖(m·U_x, m·U_y)‖`` in closed form.
     """
     physical = replace(vehicle, f_safe_n=0.0)
-    lim = force_limits(physical)
+    lim = force_limits(physical, traction_fraction=1.0)
     zeros = np.zeros(4)
     accel = np.vstack([np.eye(3), np.zeros((1, 3))])
     drive, vertical = inverse_dynamics_batch(physical, zeros, zeros, accel, gravity=False)

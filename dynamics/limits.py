@@ -56,13 +56,24 @@ class ForceLimits:
 
 
 def force_limits(
-    vehicle: Vehicle, *, rollover: bool = True, traction: bool = True, motor: bool = True
+    vehicle: Vehicle,
+    *,
+    rollover: bool = True,
+    traction: bool = True,
+    motor: bool = True,
+    traction_fraction: float | None = None,
 ) -> ForceLimits:
     """The vehicle's force limits in the common linear form.
 
     Traction rows are left out when ``vehicle.mu`` is None (unlimited); ``rollover`` uses
-    ``vehicle.f_safe``.
+    ``vehicle.f_safe``. The traction rows allow ``traction_fraction`` of μ F_z, by default the
+    vehicle's operating limit (``vehicle.operating.traction_fraction``); 1 gives the physics.
     """
+    fraction = (
+        vehicle.operating.traction_fraction if traction_fraction is None else traction_fraction
+    )
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"traction_fraction must lie in (0, 1], got {fraction!r}")
     rows: list[np.ndarray] = []
     bounds: list[float] = []
     names: list[str] = []
@@ -78,7 +89,7 @@ def force_limits(
             for sign, tag in ((1.0, "+"), (-1.0, "-")):
                 r = np.zeros(N_FORCES)
                 r[i] = sign
-                r[3 + i] = -vehicle.mu
+                r[3 + i] = -vehicle.mu * fraction
                 rows.append(r)
                 bounds.append(0.0)
                 names.append(f"traction{tag}:{wheel}")

@@ -20,6 +20,8 @@ from functools import cached_property
 
 import numpy as np
 
+from dynamics.payload import OperatingLimits, Payload
+
 GRAVITY_MPS2 = 9.81
 
 #: Wheel body angles (rad) of A, B, C.
@@ -62,6 +64,9 @@ class Vehicle:
         motor_force_max_n: largest drive force a wheel's motor can exert along f_i (N).
         wheel_speed_max_mps: largest rim speed of a wheel along f_i (m/s).
         gravity_mps2: gravitational acceleration (m/s²).
+        payload: a carried load (``dynamics.payload.Payload``), a point mass that joins the
+            mass, mass centre and inertia; ``None`` = unloaded. Needs the physical reading.
+        operating: the operating limits a plan keeps (``dynamics.payload.OperatingLimits``).
     """
 
     side_m: float = 2.0
@@ -75,6 +80,8 @@ class Vehicle:
     motor_force_max_n: float = 1200.0
     wheel_speed_max_mps: float = 3.0
     gravity_mps2: float = GRAVITY_MPS2
+    payload: Payload | None = None
+    operating: OperatingLimits = OperatingLimits()
 
     def __post_init__(self) -> None:
         offset = tuple(float(v) for v in self.payload_offset_m)
@@ -108,6 +115,27 @@ class Vehicle:
             raise ValueError(f"mu must be a finite positive number or None, got {self.mu!r}")
         if self.f_safe_n is not None and not math.isfinite(self.f_safe_n):
             raise ValueError(f"f_safe_n must be finite or None, got {self.f_safe_n!r}")
+        self._check_payload()
+
+    def _check_payload(self) -> None:
+        if self.payload is None:
+            return
+        if not isinstance(self.payload, Payload):
+            raise ValueError(f"payload must be a Payload, got {type(self.payload).__name__}")
+        if self.seed_literal:
+            raise ValueError("a payload needs the physical reading (seed_literal=False)")
+        if not isinstance(self.operating, OperatingLimits):
+            raise ValueError(f"operating must be OperatingLimits, got {self.operating!r}")
+        com = self.center_of_mass_body
+        # The inscribed circle, as for the body's own offset: a margin inside the triangle so
+        # that the vehicle stands at every yaw with room to accelerate.
+        if math.hypot(com[0], com[1]) >= self.inradius_m:
+            raise ValueError(
+                f"payload: the loaded mass centre sits {math.hypot(com[0], com[1]):.3f} m from "
+                f"the centroid, outside the support triangle's inscribed circle "
+                f"(r = {self.inradius_m:.3f} m): the vehicle would tip at rest; move "
+                "payload.offset_m towards the centroid or lighten it"
+            )
 
     # -- geometry -----------------------------------------------------------------------------
     @property
@@ -119,6 +147,12 @@ class Vehicle:
     def payload_offset(self) -> tuple[float, float]:
         """Alias of ``payload_offset_m`` (DESIGN §5 name): (dx, dy) body frame, m."""
         return self.payload_offset_m
+
+    @property
+    def swept_radius_m(self) -> float:
+        """Radius about S of the circle the wheels sweep at any yaw: R + |ρ| (m)."""
+        com = self.center_of_mass_body
+        return self.circumradius_m + math.hypot(float(com[0]), float(com[1]))
 
     @property
     def inradius_m(self) -> float:
@@ -145,8 +179,9 @@ class Vehicle:
     # -- mass properties ----------------------------------------------------------------------
     @property
     def total_mass_kg(self) -> float:
-        """Mass of the whole vehicle, 3M + 5M in the seed (kg)."""
-        return 3.0 * self.wheel_mass_kg + self.body_mass_kg
+        """Mass of the whole vehicle, 3M + 5M in the seed, with the payload (kg)."""
+        load = 0.0 if self.payload is None else self.payload.mass_kg
+        return 3.0 * self.wheel_mass_kg + self.body_mass_kg + load
 
     @property
     def model_mass_kg(self) -> float:
@@ -155,11 +190,17 @@ class Vehicle:
 
     @cached_property
     def _point_masses(self) -> tuple[np.ndarray, np.ndarray]:
-        """Masses (4,) kg and positions (4, 3) m relative to the centroid on the floor."""
-        masses = np.array([self.wheel_mass_kg] * 3 + [self.body_mass_kg])
-        pos = np.zeros((4, 3))
+        """Masses (K,) kg and positions (K, 3) m relative to the centroid on the floor: the
+        three wheels, the body and (K = 5) the payload."""
+        load = [] if self.payload is None else [self.payload]
+        masses = np.array(
+            [self.wheel_mass_kg] * 3 + [self.body_mass_kg] + [p.mass_kg for p in load]
+        )
+        pos = np.zeros((masses.size, 3))
         pos[:3, :2] = self.wheel_positions_body
         pos[3] = (*self.payload_offset_m, self.body_height_m)
+        for p in load:
+            pos[4] = (*p.offset_m, p.height_m)
         return masses, pos
 
     @cached_property
@@ -207,6 +248,21 @@ class Vehicle:
         Physical reading: m g / 3 = 784.8 N; seed-literal: 5M g / 3 = 490.5 N.
         """
         return self.model_mass_kg * self.gravity_mps2 / 3.0
+
+    @cached_property
+    def static_wheel_loads_n(self) -> np.ndarray:
+        """Vertical floor force at each wheel A, B, C of the vehicle at rest (N). Shape (3,).
+
+        Force and moment balance about the mass centre: the loads are m g times the barycentric
+        coordinates of the mass-centre projection in the support triangle.
+        """
+        p = self.wheel_positions_body
+        system = np.vstack([np.ones(3), p[:, 0], p[:, 1]])
+        c = self.center_of_mass_body
+        loads = np.linalg.solve(system, np.array([1.0, c[0], c[1]])) * self.model_mass_kg
+        loads *= self.gravity_mps2
+        loads.flags.writeable = False
+        return loads
 
     @property
     def f_safe(self) -> float:
@@ -257,10 +313,14 @@ class Vehicle:
             raise ValueError("a point-mass vehicle scales mass and inertia together")
         if not (math.isfinite(mass_scale) and mass_scale > 0.0):
             raise ValueError(f"mass_scale must be a finite positive number, got {mass_scale!r}")
+        load = self.payload
+        if load is not None:
+            load = replace(load, mass_kg=load.mass_kg * mass_scale)
         return replace(
             self,
             wheel_mass_kg=self.wheel_mass_kg * mass_scale,
             body_mass_kg=self.body_mass_kg * mass_scale,
+            payload=load,
         )
 
 
