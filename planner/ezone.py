@@ -212,6 +212,8 @@ class Territory:
         swept_radius_m: R, the vehicle's heading-free swept radius (m).
         settings: the localisation settings used.
         sigma_grid: σ on the evaluation grid (``None`` for maps without markers).
+        keepouts: union of the map's keep-out zones (site rules; empty when none), reported
+            apart from the obstacles although they join the E-zone alike.
 
     Thread safety: the geometries are GEOS prepared geometries, which are not safe to query
     from two threads at once (their lazy indexes and the line predicates' scratch state are
@@ -228,6 +230,7 @@ class Territory:
     swept_radius_m: float
     settings: LocalisationSettings
     sigma_grid: SigmaGrid | None = None
+    keepouts: shapely.Geometry = field(default_factory=shapely.Polygon)
     _lock: threading.RLock = field(
         default_factory=threading.RLock, init=False, repr=False, compare=False
     )
@@ -403,8 +406,9 @@ def territory(
     """
     vehicle = vehicle or Vehicle()
     settings = settings or m.localisation or LocalisationSettings()
-    radius = float(vehicle.circumradius_m)
-    free = m.free_space
+    # R + |ρ|: with a payload offset S is not the centroid (equal to R without one).
+    radius = float(vehicle.swept_radius_m)
+    free = m.drivable_space
     tol = _default_tolerance(m) if simplify_tolerance_m is None else float(simplify_tolerance_m)
     if not (math.isfinite(tol) and tol >= 0):
         raise ValueError("simplify_tolerance_m must be a finite number of metres >= 0")
@@ -418,6 +422,7 @@ def territory(
     else:
         radius_extra = 0.0
     obstacles = shapely.union_all(m.obstacles) if m.obstacles else shapely.Polygon()
+    keepouts = shapely.union_all(m.keepouts) if m.keepouts else shapely.Polygon()
     sigma_grid = None
     if not m.markers:
         if settings.constant_error_m > settings.required_precision_m:
@@ -442,6 +447,7 @@ def territory(
         swept_radius_m=radius,
         settings=settings,
         sigma_grid=sigma_grid,
+        keepouts=keepouts,
     )
 
 

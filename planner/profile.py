@@ -39,6 +39,7 @@ from dynamics.vehicle import WHEEL_ANGLES_RAD, Vehicle
 from planner import reachability
 from planner.heading import ArcLengthPath, Heading
 from planner.path_cache import CachedPath
+from planner.speed_caps import CAP_LABELS, SpeedZones, grid_caps, segment_caps
 from planner.splines import PathSpline
 
 #: Fractions of each segment at which the profile is checked between grid points.
@@ -172,6 +173,10 @@ class Profile:
         dense_min_margin_n: smallest slack (N) of any force limit over the dense check samples.
         refinements: how many times a row had to be tightened for between-grid violations.
         path, heading, vehicle: what the profile was computed for.
+        zones: the site speed zones it was computed under (``None`` = none).
+        binding: which limit bound each part: ``(s_from m, s_to m, label)`` runs, labels a
+            force row's name (e.g. ``traction+:B``), ``wheel_speed``, ``max_accel``,
+            ``max_decel``, one of ``planner.speed_caps.CAP_LABELS``, or ``free``.
     """
 
     s: np.ndarray
@@ -187,6 +192,8 @@ class Profile:
     path: ArcLengthPath
     heading: Heading
     vehicle: Vehicle
+    zones: SpeedZones | None = None
+    binding: tuple[tuple[float, float, str], ...] = ()
 
     @property
     def length_m(self) -> float:
@@ -329,6 +336,7 @@ def time_optimal_profile(
     limits: ForceLimits | None = None,
     s_grid: np.ndarray | None = None,
     dense: bool = True,
+    zones: SpeedZones | None = None,
 ) -> Profile:
     """The fastest rest-to-rest speed profile along ``path`` with yaw ``heading``.
 
@@ -342,6 +350,9 @@ def time_optimal_profile(
         s_grid: explicit grid (m), strictly increasing from 0 to the path length, Shape (N + 1,).
         dense: check (and enforce) the limits between grid points. ``False`` gives the grid-only
             solution, admissible at the grid points only: good enough to rank alternatives.
+        zones: site speed zones (``planner.speed_caps``); the vehicle's operating limits
+            (``vehicle.operating``: speed, path acceleration and deceleration, yaw rate) always
+            apply, the speed caps at every instant, dense or not.
 
     Raises:
         ProfileInfeasibleError: when no motion satisfies the limits (the vehicle cannot even crawl).
@@ -359,8 +370,8 @@ def time_optimal_profile(
     # local tightening re-solves the same problem with new τ many times.
     setup = path.memo(
         ("profile-setup", s.size, hash(s.tobytes()), dense),
-        (heading, vehicle, limits),
-        lambda: _setup(path, heading, vehicle, s, limits, dense),
+        (heading, vehicle, limits, zones),
+        lambda: _setup(path, heading, vehicle, s, limits, dense, zones),
     )
     return _solve(setup, tau)
 
@@ -386,6 +397,9 @@ class _Setup:
         rows: the limits in ``reachability.limit_row``'s form; off: 2 (s_k − s_i) per sample;
         peak2: squared rim coefficient bound per sample, (N, q). A sample's rows are made
             from these when they join the LP (a few per segment), not kept for all M m.
+        zones: the speed zones; seg_cap: the least speed cap on x per segment (inf: none) and
+            cap_kind: which (index into ``CAP_LABELS``, -1 none), (N,) each; rim_x: the
+            rim-speed bound alone per grid point, (N + 1,).
     """
 
     path: CachedPath
@@ -407,6 +421,10 @@ class _Setup:
     rows: tuple | None = None
     off: np.ndarray | None = None
     peak2: np.ndarray | None = None
+    zones: SpeedZones | None = None
+    cap_kind: np.ndarray | None = None
+    seg_cap: np.ndarray | None = None
+    rim_x: np.ndarray | None = None
 
 
 @njit(cache=True)
@@ -611,6 +629,7 @@ def _setup(
     s: np.ndarray,
     limits: ForceLimits | None,
     dense: bool,
+    zones: SpeedZones | None = None,
 ) -> _Setup:
     n = s.size
     lim = force_limits(vehicle) if limits is None else limits
@@ -645,9 +664,11 @@ def _setup(
         )
     peak = np.max(np.abs(rim_grid), axis=1) ** 2
     with np.errstate(divide="ignore"):
-        xmax_raw = np.where(
+        rim_x = np.where(
             peak > 0.0, vehicle.wheel_speed_max_mps**2 / np.where(peak > 0, peak, 1), np.inf
         )
+    seg_cap, cap_kind = segment_caps(path, heading, vehicle, s, zones)
+    xmax_raw = np.minimum(rim_x, grid_caps(seg_cap))
     mvc = np.empty(n)
     # The untightened rows (τ = 1) of ``_rows`` and ``_xmax``, from the parts already at hand.
     reachability.maximum_velocity_curve(
@@ -670,6 +691,10 @@ def _setup(
         xmax_raw=xmax_raw,
         mvc=mvc,
         dense=dense,
+        zones=zones,
+        cap_kind=cap_kind,
+        seg_cap=seg_cap,
+        rim_x=rim_x,
     )
     if not dense:
         return _Setup(**common)
@@ -734,21 +759,41 @@ class _Rows:
 _SPEED_KEEP = 1.0 - 2.0 * DENSE_SPEED_MARGIN
 
 
-def _initial_rows(st: _Setup, tau_d: np.ndarray, dxmax: np.ndarray) -> _Rows:
-    """Only the segment ends' force rows (the grid-only problem's) start in the LP."""
+def _accel_rows(vehicle: Vehicle, tau: np.ndarray) -> tuple[np.ndarray, ...] | None:
+    """The operating limits on the path acceleration as segment rows over (u, x_i):
+    ``u <= τ a_max`` and ``−u <= τ d_max`` (τ the least at the segment's ends, so a uniform τ
+    stays a uniform slow-down), Shape (N, k) each, k <= 2; ``None`` when neither is set. u is
+    constant per segment, so the rows hold at every instant."""
+    op = vehicle.operating
+    caps = [(sign, c) for sign, c in ((1.0, op.accel_cap_mps2), (-1.0, op.decel_cap_mps2))]
+    caps = [(sign, c) for sign, c in caps if math.isfinite(c)]
+    if not caps:
+        return None
+    t = np.minimum(tau[:-1], tau[1:])
+    SA = np.column_stack([np.full(t.size, sign) for sign, _ in caps])
+    SG = np.column_stack([t * c for _, c in caps])
+    return SA, np.zeros_like(SA), SG
+
+
+def _initial_rows(
+    st: _Setup, tau_d: np.ndarray, dxmax: np.ndarray, extra: tuple[np.ndarray, ...] | None
+) -> _Rows:
+    """Only the segment ends' force rows (the grid-only problem's) start in the LP, with the
+    path-acceleration rows ``extra`` (``_accel_rows``) after them."""
     n_seg, q = st.peak2.shape
     width = q * (st.rows[0].shape[0] + 1)
+    k = 0 if extra is None else extra[0].shape[1]
     # The LP's rows are stored by place (the (N, R) views index them [segment, place]) and
     # the rest zeroed lazily: only the pages of places and rows in use are ever touched.
     lp = _Rows(
         tau_d=tau_d,
         dxmax=dxmax,
-        SA=np.empty((width, n_seg)).T,
-        SB=np.empty((width, n_seg)).T,
-        SG=np.empty((width, n_seg)).T,
+        SA=np.empty((width + k, n_seg)).T,
+        SB=np.empty((width + k, n_seg)).T,
+        SG=np.empty((width + k, n_seg)).T,
         n_rows=np.zeros(n_seg, np.int64),
         slot=np.zeros((width, n_seg), np.int16).T,
-        tightened=np.zeros((width, n_seg), np.uint8).T,
+        tightened=np.zeros((width + k, n_seg), np.uint8).T,
         found=np.empty((3, n_seg * width)),
         bad=np.zeros(n_seg, np.int64),
         slack=np.full(n_seg, math.inf),
@@ -767,7 +812,12 @@ def _initial_rows(st: _Setup, tau_d: np.ndarray, dxmax: np.ndarray) -> _Rows:
     lp.SG[:, m : 2 * m] = np.maximum(tau_ends[:, 1:] * st.slack[1:] - SOLVER_MARGIN_N, 0.0)
     lp.slot[:, :m] = np.arange(1, m + 1)
     lp.slot[:, (q - 1) * (m + 1) : (q - 1) * (m + 1) + m] = np.arange(m + 1, 2 * m + 1)
-    lp.n_rows[:] = 2 * m
+    if extra is not None:
+        # Rows no sample owns (no slot): the dense check never needs to touch them.
+        lp.SA[:, 2 * m : 2 * m + k], lp.SB[:, 2 * m : 2 * m + k], lp.SG[:, 2 * m : 2 * m + k] = (
+            extra
+        )
+    lp.n_rows[:] = 2 * m + k
     return lp
 
 
@@ -853,7 +903,7 @@ def _solve_dense(
     chord = xb[:, :1] + frac[None, :] * (xb[:, -1:] - xb[:, :1])
     c = np.minimum(1.0, (xb / chord).min(axis=1))
     left, right = xb[:, 0] * c, xb[:, -1] * c
-    lp = _initial_rows(st, tau_d, dxmax)
+    lp = _initial_rows(st, tau_d, dxmax, _accel_rows(st.vehicle, tau))
     convex = c < 1.0
 
     def lean(x: np.ndarray) -> np.ndarray | None:
@@ -926,6 +976,9 @@ def _solve(st: _Setup, tau: np.ndarray) -> Profile:
             np.column_stack([s[:-1], s[1:]]),
             s,
         )
+        extra = _accel_rows(vehicle, tau)
+        if extra is not None:
+            SA, SB, SG = (np.hstack([a, b]) for a, b in zip((SA, SB, SG), extra, strict=True))
         x, u, _, failed = reachability.solve(SA, SB, SG, xmax, delta)
         _raise_if_failed(s, failed)
         refinements, min_slack = 0, math.nan
@@ -952,4 +1005,49 @@ def _solve(st: _Setup, tau: np.ndarray) -> Profile:
         path=st.path,
         heading=st.heading,
         vehicle=vehicle,
+        zones=st.zones,
+        binding=binding_runs(st, x, u, tau),
     )
+
+
+def binding_runs(
+    st: _Setup, x: np.ndarray, u: np.ndarray, tau: np.ndarray
+) -> tuple[tuple[float, float, str], ...]:
+    """Which limit bounds each segment: the one with the least relative slack at its ends,
+    merged into runs ``(s_from m, s_to m, label)`` (see ``Profile.binding``)."""
+    n_seg = u.size
+    G = tau[:, None] * st.slack
+    scale = np.abs(st.slack) + 1.0
+    # Force rows at both ends of each segment, in (u, x) of that segment.
+    left = (G[:-1] - st.A[:-1] * u[:, None] - st.B[:-1] * x[:-1, None]) / scale[:-1]
+    right = (G[1:] - st.A[1:] * u[:, None] - st.B[1:] * x[1:, None]) / scale[1:]
+    force = np.minimum(left, right)
+    k_force = np.argmin(force, axis=1)
+    candidates = [force[np.arange(n_seg), k_force]]
+    labels: list[np.ndarray] = [np.array(st.lim.names, dtype=object)[k_force]]
+    top = np.maximum(x[:-1], x[1:])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rim = np.minimum(tau * st.rim_x, reachability.X_CAP)
+        candidates.append(1.0 - top / np.minimum(rim[:-1], rim[1:]))
+        labels.append(np.full(n_seg, "wheel_speed", dtype=object))
+        caps = np.minimum(tau[:-1], tau[1:]) * st.seg_cap
+        candidates.append(np.where(st.cap_kind >= 0, 1.0 - top / caps, math.inf))
+        names = np.array((*CAP_LABELS, "free"), dtype=object)
+        labels.append(names[st.cap_kind])
+        op = st.vehicle.operating
+        t = np.minimum(tau[:-1], tau[1:])
+        candidates.append(np.where(u > 0, 1.0 - u / (t * op.accel_cap_mps2), math.inf))
+        labels.append(np.full(n_seg, "max_accel", dtype=object))
+        candidates.append(np.where(u < 0, 1.0 + u / (t * op.decel_cap_mps2), math.inf))
+        labels.append(np.full(n_seg, "max_decel", dtype=object))
+    slack = np.nan_to_num(np.vstack(candidates), nan=math.inf)
+    which = np.argmin(slack, axis=0)
+    label = np.vstack(labels)[which, np.arange(n_seg)]
+    label = np.where(np.isfinite(slack[which, np.arange(n_seg)]), label, "free")
+    runs: list[tuple[float, float, str]] = []
+    for i in range(n_seg):
+        if runs and runs[-1][2] == label[i]:
+            runs[-1] = (runs[-1][0], float(st.s[i + 1]), runs[-1][2])
+        else:
+            runs.append((float(st.s[i]), float(st.s[i + 1]), str(label[i])))
+    return tuple(runs)

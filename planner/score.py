@@ -486,7 +486,7 @@ def _shrunk(tau: np.ndarray, weight: np.ndarray, factor: float, settings: Verify
 
 def _reprofile(base: Profile, tau: np.ndarray) -> Profile:
     return time_optimal_profile(
-        base.path, base.heading, base.vehicle, s_grid=base.s, tightening=tau
+        base.path, base.heading, base.vehicle, s_grid=base.s, tightening=tau, zones=base.zones
     )
 
 

@@ -140,6 +140,31 @@ class LocalisationSettings:
             raise ValueError("localisation.clearance_levels must be an integer in 1..64")
 
 
+@dataclass(frozen=True)
+class SpeedZone:
+    """A site rule: wherever the vehicle's footprint overlaps ``polygon``, speed <= the limit.
+
+    Attributes:
+        polygon: the zone (metres, map frame).
+        max_speed_mps: the speed limit (m/s), finite and > 0 (a zone nobody may enter is a
+            keep-out).
+        name: a label for reports.
+    """
+
+    polygon: shapely.Polygon
+    max_speed_mps: float
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        v = self.max_speed_mps
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+            raise MapGeometryError(
+                f"speed zone {self.name!r}: max_speed_mps must be a finite number > 0 m/s, "
+                f"got {v!r} (use a keep-out for a zone nobody may enter)"
+            )
+        object.__setattr__(self, "max_speed_mps", float(v))
+
+
 def _check_polygon(poly: Any, what: str) -> shapely.Polygon:
     if not isinstance(poly, shapely.Polygon):
         raise MapGeometryError(f"{what} must be a polygon, got {type(poly).__name__}")
@@ -183,6 +208,9 @@ class Map:
         localisation: the map's own localisation demands, used when the caller gives none.
         metadata: free-form JSON-able data (e.g. ``example_query``), read-only.
         limits: the size limits this map was checked against.
+        keepouts: site rules: polygons the vehicle's footprint never enters (they join the
+            E-zone like obstacles but do not block the markers' line of sight).
+        speed_zones: site rules: ``SpeedZone`` polygons with a speed limit.
     """
 
     boundary: shapely.Polygon
@@ -193,9 +221,13 @@ class Map:
     localisation: LocalisationSettings | None = None
     metadata: Mapping[str, Any] = field(default_factory=dict)
     limits: MapLimits = field(default_factory=MapLimits)
+    keepouts: tuple[shapely.Polygon, ...] = ()
+    speed_zones: tuple[SpeedZone, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "obstacles", tuple(self.obstacles))
+        object.__setattr__(self, "keepouts", tuple(self.keepouts))
+        object.__setattr__(self, "speed_zones", tuple(self.speed_zones))
         object.__setattr__(self, "markers", tuple(self.markers))
         object.__setattr__(self, "metadata", MappingProxyType(dict(self.metadata)))
         _check_polygon(self.boundary, "boundary")
@@ -212,6 +244,7 @@ class Map:
                 raise MapGeometryError(
                     f"obstacles {bad} reach outside the boundary; clip them to it or enlarge it"
                 )
+        n_vertices += self._check_zones()
         if n_vertices > self.limits.max_vertices:
             raise MapSizeError(
                 f"map has {n_vertices} polygon vertices, over the limit of "
@@ -237,6 +270,31 @@ class Map:
                         f"markers {ids} lie inside an obstacle; move them onto its face or "
                         "into free space"
                     )
+
+    def _check_zones(self) -> int:
+        """Validate keep-outs and speed zones (valid polygons inside the boundary); their
+        vertex count."""
+        named = [(k, f"keep-out {i}") for i, k in enumerate(self.keepouts)]
+        for i, z in enumerate(self.speed_zones):
+            if not isinstance(z, SpeedZone):
+                raise MapGeometryError(f"speed zone {i} must be a SpeedZone")
+            named.append((z.polygon, f"speed zone {i} ({z.name or 'unnamed'})"))
+        count = 0
+        for poly, what in named:
+            _check_polygon(poly, what)
+            if not shapely.covered_by(poly, self.boundary):
+                raise MapGeometryError(
+                    f"{what} reaches outside the map's boundary; clip it to the map"
+                )
+            count += int(shapely.get_num_coordinates(poly))
+        return count
+
+    @cached_property
+    def drivable_space(self) -> shapely.Polygon | shapely.MultiPolygon:
+        """Free space minus the keep-outs (where the footprint may be)."""
+        if not self.keepouts:
+            return self.free_space
+        return shapely.difference(self.free_space, shapely.union_all(self.keepouts))
 
     @cached_property
     def marker_xy(self) -> np.ndarray:

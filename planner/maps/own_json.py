@@ -26,7 +26,15 @@ from typing import Any
 import shapely
 
 from planner.maps.errors import MapError, MapFormatError, MapGeometryError, MapSizeError
-from planner.maps.model import LocalisationSettings, Map, MapLimits, Marker, SensorModel
+from planner.maps.model import (
+    LocalisationSettings,
+    Map,
+    MapLimits,
+    Marker,
+    SensorModel,
+    SpeedZone,
+)
+from planner.maps.zones import ZONE_ROLES, parse_zone, parse_zones, zone_features
 
 FORMAT_NAME = "omniplan-map"
 FORMAT_VERSION = 1
@@ -169,14 +177,28 @@ def _own_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
     markers = obj.get("markers", [])
     if not isinstance(obstacles, list) or not isinstance(markers, list):
         raise MapFormatError("'obstacles' and 'markers' must be lists")
-    _check_vertex_budget([obj["boundary"], *obstacles], limits)
+    _check_vertex_budget([obj["boundary"], *obstacles, *_zone_coordinates(obj)], limits)
+    keepouts, speed_zones = parse_zones(obj.get("zones"))
     return Map(
         boundary=polygon_from_rings(obj["boundary"], "boundary"),
         obstacles=tuple(polygon_from_rings(o, f"obstacle {i}") for i, o in enumerate(obstacles)),
         markers=tuple(_marker(m, i) for i, m in enumerate(markers)),
         limits=limits,
+        keepouts=keepouts,
+        speed_zones=speed_zones,
         **_common(obj),
     )
+
+
+def _zone_coordinates(obj: Mapping[str, Any]) -> list[Any]:
+    zones = obj.get("zones")
+    if not isinstance(zones, list):
+        return []
+    return [
+        z["geometry"].get("coordinates")
+        for z in zones
+        if isinstance(z, Mapping) and isinstance(z.get("geometry"), Mapping)
+    ]
 
 
 def _grid_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
@@ -193,8 +215,12 @@ def _grid_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
     markers = obj.get("markers", [])
     if not isinstance(markers, list):
         raise MapFormatError("'markers' must be a list")
+    _check_vertex_budget(_zone_coordinates(obj), limits)
+    keepouts, speed_zones = parse_zones(obj.get("zones"))
     return replace(
         base,
+        keepouts=keepouts,
+        speed_zones=speed_zones,
         markers=tuple(_marker(m, i) for i, m in enumerate(markers)),
         sensor=common["sensor"],
         localisation=common["localisation"],
@@ -216,6 +242,8 @@ def _geojson_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
     boundary = None
     obstacles: list[shapely.Polygon] = []
     markers: list[Marker] = []
+    keepouts: list[shapely.Polygon] = []
+    speed_zones: list[SpeedZone] = []
     for i, feature in enumerate(features):
         if not isinstance(feature, Mapping) or not isinstance(feature.get("geometry"), Mapping):
             raise MapFormatError(f"features[{i}] must be a Feature with a geometry")
@@ -245,9 +273,14 @@ def _geojson_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
             entry = {k: props[k] for k in ("range_sigma_m", "bearing_sigma_rad") if k in props}
             entry.update(id=str(props.get("id", f"M{len(markers)}")), x_m=coords[0], y_m=coords[1])
             markers.append(_marker(entry, len(markers)))
+        elif role in ZONE_ROLES:
+            k, z = parse_zone(feature, f"features[{i}]")
+            keepouts += k
+            speed_zones += z
         else:
             raise MapFormatError(
-                f"features[{i}].properties.role must be boundary, obstacle or marker, got {role!r}"
+                f"features[{i}].properties.role must be boundary, obstacle, marker, keepout or "
+                f"speed_limit, got {role!r}"
             )
     if boundary is None:
         raise MapFormatError("GeoJSON map needs one feature with properties.role = 'boundary'")
@@ -259,6 +292,8 @@ def _geojson_from_dict(obj: Mapping[str, Any], limits: MapLimits) -> Map:
         obstacles=tuple(obstacles),
         markers=tuple(markers),
         limits=limits,
+        keepouts=tuple(keepouts),
+        speed_zones=tuple(speed_zones),
         **_common(common),
     )
 
@@ -312,6 +347,9 @@ def map_to_json(m: Map) -> dict[str, Any]:
         "sensor": asdict(m.sensor),
         "metadata": dict(m.metadata),
     }
+    if m.keepouts or m.speed_zones:
+        # Only when present, so the hashes of maps without site rules stay as they were.
+        out["zones"] = zone_features(m)
     if m.localisation is not None:
         out["localisation"] = asdict(m.localisation)
     return out
@@ -334,6 +372,7 @@ def map_to_geojson(m: Map) -> dict[str, Any]:
         }
         for i, o in enumerate(m.obstacles)
     ]
+    features += zone_features(m)
     for k in m.markers:
         props = {"role": "marker", **_marker_dict(k)}
         del props["x_m"], props["y_m"]
