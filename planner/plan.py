@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import shapely
 
+from dynamics.profile import VehicleProfile
 from dynamics.simulate import LaneResult
 from dynamics.vehicle import Vehicle
 from planner.ezone import Territory, territory
@@ -30,6 +31,7 @@ from planner.profile import Profile, ProfileInfeasibleError, time_optimal_profil
 from planner.routes import Candidate, NoPath, Pose, QueryError, find_candidates
 from planner.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
 from planner.skeleton import build_skeleton
+from planner.speed_caps import SpeedZones
 from planner.splines import PathSpline, SplineError, fit_spline
 from planner.weights import weight_graph
 
@@ -84,7 +86,10 @@ class PlanOptions:
     """What a query may choose (all optional; defaults follow DESIGN §2–§4).
 
     Attributes:
-        vehicle: the vehicle; ``None`` = the prepared map's (the seed vehicle).
+        vehicle: the vehicle, or a ``dynamics.profile.VehicleProfile`` (its name and content
+            hash are reported); ``None`` = the prepared map's (the seed vehicle).
+        max_speed_mps: a speed cap (m/s) on top of the vehicle's ``operating.max_speed_mps``
+            (the lower of the two applies); ``None`` = the vehicle's.
         controller: ``pid``, ``rfpt5`` or ``rfpt6`` (default), the verifying controller.
         preset: controller gain preset, ``tuned`` (default) or ``seed``.
         burden: verify with the coupled burden attached (default True).
@@ -113,7 +118,8 @@ class PlanOptions:
             query raises ``PlanTimeoutError``.
     """
 
-    vehicle: Vehicle | None = None
+    vehicle: Vehicle | VehicleProfile | None = None
+    max_speed_mps: float | None = None
     controller: str = "rfpt6"
     preset: str = "tuned"
     burden: bool = True
@@ -137,10 +143,18 @@ class PlanOptions:
     deadline: Callable[[], bool] | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle):
+        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle | VehicleProfile):
             raise ValueError(
-                f"vehicle must be a dynamics.Vehicle, got {type(self.vehicle).__name__}"
+                "vehicle must be a dynamics.Vehicle or a VehicleProfile, got "
+                f"{type(self.vehicle).__name__}"
             )
+        v = self.max_speed_mps
+        if v is not None and (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or not (math.isfinite(v) and v > 0)
+        ):
+            raise ValueError(f"max_speed_mps must be a finite number > 0 m/s, got {v!r}")
         if self.controller not in ("pid", "rfpt5", "rfpt6", "feedforward"):
             raise ValueError(f"controller must be pid, rfpt5 or rfpt6, got {self.controller!r}")
         if self.preset not in ("tuned", "seed"):
@@ -196,10 +210,26 @@ class PlanOptions:
         # Validates the nominal scenario's fields with the scenario's own messages.
         Scenario("nominal", bool(self.burden), self.burden_wheel, float(self.model_mass_scale))
 
+    def vehicle_profile(self, default: Vehicle) -> VehicleProfile:
+        """The profile the query plans for, with f_safe, μ and the speed cap applied."""
+        given = self.vehicle
+        if isinstance(given, VehicleProfile):
+            name, base = given.name, given.vehicle
+        else:
+            name = "seed" if given is None and default == Vehicle() else "custom"
+            base = given or default
+        return VehicleProfile(name=name, vehicle=self._applied(base))
+
     def resolve_vehicle(self, default: Vehicle) -> Vehicle:
         """The vehicle the query plans for: ``vehicle`` or ``default``, with f_safe/μ applied."""
-        v = self.vehicle or default
+        return self.vehicle_profile(default).vehicle
+
+    def _applied(self, v: Vehicle) -> Vehicle:
         changes: dict[str, Any] = {}
+        if self.max_speed_mps is not None:
+            op = v.operating
+            cap = min(op.speed_cap_mps, float(self.max_speed_mps))
+            changes["operating"] = replace(op, max_speed_mps=cap)
         if self.f_safe_n is not None:
             changes["f_safe_n"] = float(self.f_safe_n)
         if not self.traction_limit:
@@ -236,6 +266,7 @@ class PreparedMap:
         graph: the skeleton, weighted for ``vehicle``.
         vehicle: the vehicle the territory and weights were computed for.
         settings: the localisation settings used.
+        zones: the map's speed zones ready for queries (``None`` without any).
         prepare_time_s: wall time of the preparation (s).
         example_query: the map's suggested query (``metadata["example_query"]``), if any.
 
@@ -254,6 +285,7 @@ class PreparedMap:
     settings: LocalisationSettings
     prepare_time_s: float
     example_query: dict | None = None
+    zones: SpeedZones | None = None
 
     def exclusive(self) -> Any:
         """A context manager (re-entrant lock): hold it while this map's geometries are used."""
@@ -283,6 +315,7 @@ def prepare_map(
         settings=settings,
         prepare_time_s=time.perf_counter() - t0,
         example_query=dict(query) if isinstance(query, Mapping) else None,
+        zones=SpeedZones.of(map.speed_zones),
     )
 
 
@@ -354,6 +387,8 @@ class PlanResult:
     verification: dict | None = None
     stage_times_s: dict | None = None
     simulation: LaneResult | None = field(default=None, repr=False)
+    vehicle: dict | None = None
+    binding: tuple[dict, ...] = ()
 
     def __post_init__(self) -> None:
         if self.status not in STATUSES:
@@ -405,6 +440,8 @@ class PlanResult:
             "nurbs": self.spline.to_nurbs().to_dict() if self.spline is not None else None,
             "verification": self.verification,
             "stage_times_s": self.stage_times_s,
+            "vehicle": self.vehicle,
+            "binding": [dict(b) for b in self.binding],
         }
 
 
@@ -471,6 +508,7 @@ def choose_heading(
     vehicle: Vehicle,
     mode: str = "auto",
     ds_m: float = 0.3,
+    zones: SpeedZones | None = None,
 ) -> tuple[Heading, float]:
     """The yaw law that makes ``path`` fastest, by the profile time on a coarse grid.
 
@@ -480,7 +518,8 @@ def choose_heading(
     Raises:
         ProfileInfeasibleError: no yaw law admits any motion.
     """
-    symmetric = vehicle.payload_offset_m == (0.0, 0.0)
+    com = vehicle.center_of_mass_body
+    symmetric = bool(com[0] == 0.0 and com[1] == 0.0)
     options = heading_options(path, start.yaw_rad, goal.yaw_rad, n_offsets=6, symmetric=symmetric)
     if mode == "tangent":
         options = [h for h in options if h.mode == "tangent"]
@@ -490,7 +529,9 @@ def choose_heading(
     last_error: ProfileInfeasibleError | None = None
     for h in options:
         try:
-            t = time_optimal_profile(path, h, vehicle, ds_m=ds_m, dense=False).duration_s
+            t = time_optimal_profile(
+                path, h, vehicle, ds_m=ds_m, dense=False, zones=zones
+            ).duration_s
         except ProfileInfeasibleError as exc:
             last_error = exc
             continue
@@ -594,16 +635,17 @@ def _plan_prepared(
     prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions, clock: _Clock
 ) -> PlanResult:
     start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
-    vehicle = options.resolve_vehicle(prepared.vehicle)
+    used = options.vehicle_profile(prepared.vehicle)
+    vehicle = used.vehicle
     geom = prepared.territory.geometry
     if prepared.graph is None or geom.is_empty:
         return PlanResult(
             "no_path", "the map has no useful territory for this vehicle", start_p, goal_p
         )
-    if not math.isclose(vehicle.circumradius_m, prepared.vehicle.circumradius_m):
+    if not math.isclose(vehicle.swept_radius_m, prepared.vehicle.swept_radius_m):
         raise ValueError(
             "the map was prepared for a vehicle of swept radius "
-            f"{prepared.vehicle.circumradius_m:.3f} m, not {vehicle.circumradius_m:.3f} m: "
+            f"{prepared.vehicle.swept_radius_m:.3f} m, not {vehicle.swept_radius_m:.3f} m: "
             "prepare it for this vehicle"
         )
     try:
@@ -658,9 +700,17 @@ def _plan_prepared(
         clear_min.append(cmin)
         try:
             heading, _ = choose_heading(
-                cached, start_p, goal_p, vehicle, options.heading, options.heading_ds_m
+                cached,
+                start_p,
+                goal_p,
+                vehicle,
+                options.heading,
+                options.heading_ds_m,
+                zones=prepared.zones,
             )
-            prof = time_optimal_profile(cached, heading, vehicle, ds_m=options.ds_m)
+            prof = time_optimal_profile(
+                cached, heading, vehicle, ds_m=options.ds_m, zones=prepared.zones
+            )
         except ProfileInfeasibleError as exc:
             trials.append(Trial(i, None, clearance, exc.reason))
             headings.append(None)
@@ -720,6 +770,7 @@ def _plan_prepared(
             f_safe_n=float(vehicle.f_safe),
             candidates=rows,
             stage_times_s=clock.stages,
+            vehicle=_vehicle_summary(used),
         )
     ver = ranked[best].verified
     assert ver is not None and ver.passed
@@ -762,7 +813,30 @@ def _plan_prepared(
         },
         stage_times_s=stages,
         simulation=vd.results[0] if vd.results else None,
+        vehicle=_vehicle_summary(used),
+        binding=tuple(
+            {"from_s": round(a, 4), "to_s": round(b, 4), "limit": name}
+            for a, b, name in prof.binding
+        ),
     )
+
+
+def _vehicle_summary(used: VehicleProfile) -> dict[str, Any]:
+    """The vehicle profile a result was planned for: name, content hash, operating limits."""
+    op = used.vehicle.operating
+    return {
+        "name": used.name,
+        "content_hash": used.content_hash,
+        "swept_radius_m": used.vehicle.swept_radius_m,
+        "total_mass_kg": used.vehicle.total_mass_kg,
+        "limits": {
+            "max_speed_mps": op.max_speed_mps,
+            "max_accel_mps2": op.max_accel_mps2,
+            "max_decel_mps2": op.max_decel_mps2,
+            "max_yaw_rate_radps": op.max_yaw_rate_radps,
+            "traction_fraction": op.traction_fraction,
+        },
+    }
 
 
 def plan(

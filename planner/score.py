@@ -8,7 +8,10 @@ passes when
 - the vehicle never rolls over and every vertical force stays at or above F_safe,
 - the wheels slip (traction saturation) for less than ``slip_tolerance_s`` in total,
 - the tracking error stays below the local clearance of the path (the distance from the path to
-  the edge of the useful territory; the E-zone already holds R + σ, so nothing else is deducted).
+  the edge of the useful territory; the E-zone already holds R + σ, so nothing else is deducted),
+- the vehicle's operating limits hold up to ``LIMIT_TOLERANCE``: speed, yaw rate, and traction
+  use (|F_f| / μ F_z) at most the traction fraction (when it is below 1; at 1 the slip rule
+  above is the limit).
 
 Where it fails, the limits are tightened *locally* (factors τ < 1 of ``planner.profile`` in a
 window around each failing arc length) and the profile is recomputed, until it passes. The uniform
@@ -32,6 +35,10 @@ from dynamics.simulate import Lane, LaneResult, simulate
 from dynamics.vehicle import Vehicle
 from planner.heading import ArcLengthPath, Heading
 from planner.profile import Profile, ProfileInfeasibleError, time_optimal_profile
+
+#: Relative overshoot of the operating limits a closed-loop run may show (tracking corrections
+#: ride on the planned motion, which keeps the limits exactly).
+LIMIT_TOLERANCE = 0.05
 
 #: A clearance function: arc lengths (m, Shape (N,)) → distance to the territory edge (m, (N,)).
 ClearanceFn = Callable[[np.ndarray], np.ndarray]
@@ -214,6 +221,7 @@ def _judge(
                 f"tracking error {res.max_position_error_m:.3f} m leaves the territory{tag}"
             )
             fail_t.extend(res.t[room < 0.0].tolist())
+        _judge_operating(vehicle, res, tag, reasons, fail_t)
     fail_s = profile.states_at(np.asarray(fail_t, float))[0] if fail_t else np.zeros(0)
     return Verdict(
         passed=not reasons,
@@ -228,6 +236,29 @@ def _judge(
         fail_s=tuple(np.unique(np.round(fail_s, 3)).tolist()),
         results=tuple(results),
     )
+
+
+def _judge_operating(
+    vehicle: Vehicle, res: LaneResult, tag: str, reasons: list[str], fail_t: list[float]
+) -> None:
+    """Add the operating-limit breaches of one run (speed, yaw rate, traction fraction)."""
+    op = vehicle.operating
+    tol = 1.0 + LIMIT_TOLERANCE
+    checks = [
+        ("speed", np.hypot(res.velocity[:, 0], res.velocity[:, 1]), op.speed_cap_mps, "m/s"),
+        ("yaw rate", np.abs(res.velocity[:, 2]), op.yaw_rate_cap_radps, "rad/s"),
+    ]
+    if op.traction_fraction < 1.0 and vehicle.mu is not None:
+        use = np.abs(res.drive) / np.maximum(vehicle.mu * res.vertical, 1e-9)
+        checks.append(("traction use", use.max(axis=1), op.traction_fraction, "of μ F_z"))
+    for what, value, cap, unit in checks:
+        over = value > cap * tol
+        if value.size and np.any(over):
+            reasons.append(
+                f"{what} {float(value.max()):.3f} {unit} over the operating limit "
+                f"{cap:.3f} (+{LIMIT_TOLERANCE:.0%}){tag}"
+            )
+            fail_t.extend(res.t[over].tolist())
 
 
 def verify_many(

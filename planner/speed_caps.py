@@ -105,7 +105,7 @@ def segment_caps(
     flat = at.reshape(-1)
     if math.isfinite(yaw):
         dq = np.abs(heading.evaluate(path, flat)[1]).reshape(n_seg, q)
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore", over="ignore"):
             caps[1] = np.min(np.where(dq > 0, (yaw / np.maximum(dq, 1e-300)) ** 2, math.inf), 1)
     if zones is not None:
         step = float(np.max(np.diff(s))) / (q - 1)
