@@ -88,7 +88,9 @@ def speed_on_curvature_mps(
     kappa = np.abs(np.asarray(curvature_1pm, dtype=float))
     with np.errstate(divide="ignore"):
         v = np.where(kappa > 0.0, np.sqrt(accel_max_mps2 / np.where(kappa > 0, kappa, 1.0)), np.inf)
-    return np.minimum(v, max_translation_speed(vehicle))
+    # The operating speed cap bounds the time weights as it bounds the profiles.
+    cap = min(max_translation_speed(vehicle), vehicle.operating.speed_cap_mps)
+    return np.minimum(v, cap)
 
 
 def turn_radius_m(

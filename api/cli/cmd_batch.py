@@ -8,6 +8,8 @@ from typing import Annotated, Any
 
 import typer
 
+from api.cli.options import MaxSpeedOption, VehicleOption, check_max_speed, load_vehicle
+
 
 def _load_maps(paths: list[Path], example: bool, cell_size_m: float | None) -> dict[str, Any]:
     from planner.maps import load_example, load_map
@@ -46,6 +48,8 @@ def register(app: typer.Typer) -> None:
             str | None, typer.Option(help="Dask scheduler address (tcp://host:8786).")
         ] = None,
         as_json: Annotated[bool, typer.Option("--json", help="Print the full report.")] = False,
+        vehicle_file: VehicleOption = None,
+        max_speed: MaxSpeedOption = None,
     ) -> None:
         """Plan many queries on many maps; report per-map success rate, durations, margins."""
         from rich.console import Console
@@ -53,13 +57,14 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         from api.jobs import make_executor
-        from dynamics import Vehicle
         from planner.batch import random_queries, run_batch, scenario_queries
         from planner.maps import LocalisationSettings, MapError, load_scenarios
         from planner.plan import PlanOptions, prepare_map
 
         console = Console(stderr=True)
-        vehicle = Vehicle()
+        profile = load_vehicle(vehicle_file)
+        vehicle = profile.vehicle
+        options = PlanOptions(vehicle=profile, max_speed_mps=check_max_speed(max_speed))
         try:
             loaded = _load_maps(list(maps or []), example, cell_size)
         except MapError as exc:
@@ -94,7 +99,7 @@ def register(app: typer.Typer) -> None:
                 report = run_batch(
                     prepared,
                     queries,
-                    PlanOptions(),
+                    options,
                     vehicle.f_safe,
                     executor=executor,
                     on_result=lambda *_: progress.advance(task),

@@ -13,6 +13,8 @@ from typing import Annotated, Any
 
 import typer
 
+from api.cli.options import UnknownFreeOption
+
 maps_app = typer.Typer(
     name="maps",
     help="Convert and inspect maps (own JSON, GeoJSON, ROS map_server YAML, Moving AI .map).",
@@ -25,9 +27,7 @@ CellSize = Annotated[
         "--cell-size", help="Moving AI cell size in metres (3.0 fits the shared warehouse)."
     ),
 ]
-UnknownFree = Annotated[
-    bool, typer.Option("--unknown-is-free", help="Occupancy grids: treat unknown cells as free.")
-]
+UnknownFree = UnknownFreeOption
 
 
 def _fail(message: str) -> None:

@@ -22,9 +22,14 @@ from api.cli.options import (
     CellSizeOption,
     GoalOption,
     MapArgument,
+    MaxSpeedOption,
     PlotOption,
     StartOption,
+    UnknownFreeOption,
+    VehicleOption,
+    check_max_speed,
     fail,
+    load_vehicle,
     parse_pose,
 )
 
@@ -75,6 +80,10 @@ def _summary(result: Any) -> str:
     lines = [f"status: {result.status}"]
     if result.reason:
         lines.append(f"reason: {result.reason}")
+    if result.vehicle:
+        lines.append(
+            f"vehicle: {result.vehicle['name']} (sha256 {result.vehicle['content_hash'][:12]})"
+        )
     if result.status == "ok":
         where = result.min_vertical_force_xy
         lines += [
@@ -138,9 +147,11 @@ def plan_command(
     no_cache: Annotated[
         bool, typer.Option("--no-cache", help="Do not read or write the per-map cache.")
     ] = False,
+    vehicle: VehicleOption = None,
+    max_speed: MaxSpeedOption = None,
+    unknown_is_free: UnknownFreeOption = False,
 ) -> None:
     """Fastest non-rollover path from START to GOAL, verified by closed-loop simulation."""
-    from dynamics import Vehicle
     from planner.maps import MapError, load_example, load_map
     from planner.plan import PlanOptions, PlanTimeoutError, plan_prepared
     from planner.routes import QueryError
@@ -149,11 +160,19 @@ def plan_command(
     try:
         if example == (map_path is not None):
             raise typer.BadParameter("give either a MAP file or --example")
+        profile = load_vehicle(vehicle)
         options = PlanOptions(
-            k=k, controller=controller, burden=burden, f_safe_n=f_safe, mu=mu, robust=robust
+            vehicle=profile,
+            max_speed_mps=check_max_speed(max_speed),
+            k=k,
+            controller=controller,
+            burden=burden,
+            f_safe_n=f_safe,
+            mu=mu,
+            robust=robust,
         )
-        m = load_example() if example else load_map(map_path, cell_size_m=cell_size)
-        prepared = _prepared(m, Vehicle(), use_cache=not no_cache)
+        m = load_example() if example else load_map(map_path, cell_size, None, unknown_is_free)
+        prepared = _prepared(m, profile.vehicle, use_cache=not no_cache)
         suggested = prepared.example_query
         start_pose = parse_pose(start, "--start") if start else _example_pose(suggested, "start")
         goal_pose = parse_pose(goal, "--goal") if goal else _example_pose(suggested, "goal")

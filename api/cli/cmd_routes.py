@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -17,9 +18,14 @@ from api.cli.options import (
     CellSizeOption,
     GoalOption,
     MapArgument,
+    MaxSpeedOption,
     PlotOption,
     StartOption,
+    UnknownFreeOption,
+    VehicleOption,
+    check_max_speed,
     fail,
+    load_vehicle,
     parse_pose,
 )
 
@@ -137,9 +143,11 @@ def routes_command(
     margin: Annotated[
         float, typer.Option("--margin", help="Distance (m) splines keep from the E-zone.")
     ] = 0.1,
+    vehicle_file: VehicleOption = None,
+    max_speed: MaxSpeedOption = None,
+    unknown_is_free: UnknownFreeOption = False,
 ) -> None:
     """Diverse candidate routes from START to GOAL over the map's skeleton, smoothed by splines."""
-    from dynamics import Vehicle
     from planner.ezone import territory as make_territory
     from planner.maps import MapError, load_example, load_map
     from planner.routes import NoPath, QueryError, find_candidates, weight_graph
@@ -154,11 +162,16 @@ def routes_command(
             raise typer.BadParameter(f"--margin must be a non-negative length, got {margin}")
         start_pose = parse_pose(start, "--start")
         goal_pose = parse_pose(goal, "--goal")
+        vehicle = load_vehicle(vehicle_file).vehicle
+        if check_max_speed(max_speed) is not None:
+            # The routing weights (time to drive an edge) honour the cap.
+            op = vehicle.operating
+            cap = min(op.speed_cap_mps, max_speed)
+            vehicle = replace(vehicle, operating=replace(op, max_speed_mps=cap))
     except typer.BadParameter as exc:
         fail(str(exc))
-    vehicle = Vehicle()
     try:
-        m = load_example() if example else load_map(map_path, cell_size_m=cell_size)
+        m = load_example() if example else load_map(map_path, cell_size, None, unknown_is_free)
         terr = make_territory(m, vehicle)
         if terr.geometry.is_empty:
             fail("the map has no useful territory for this vehicle (everything is E-zone)")

@@ -47,3 +47,39 @@ def fail(message: str, code: int = 2) -> None:
     """Report one line on stderr and exit (2: bad input, 1: a valid query without an answer)."""
     typer.echo(f"error: {message.splitlines()[0] if message else 'failed'}", err=True)
     raise typer.Exit(code)
+
+
+VehicleOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--vehicle",
+        help="Vehicle profile (YAML or JSON: name, vehicle, payload, limits); default the seed's.",
+    ),
+]
+MaxSpeedOption = Annotated[
+    float | None,
+    typer.Option("--max-speed", help="Speed cap (m/s) on top of the vehicle's max_speed_mps."),
+]
+UnknownFreeOption = Annotated[
+    bool, typer.Option("--unknown-is-free", help="Occupancy grids: treat unknown cells as free.")
+]
+
+
+def load_vehicle(path: Path | None, label: str = "--vehicle ") -> Any:
+    """The ``dynamics.profile.VehicleProfile`` of ``--vehicle`` (the seed's when not given);
+    a bad file is a ``typer.BadParameter`` naming the field."""
+    from dynamics.profile import ProfileError, load_profile, seed_profile
+
+    if path is None:
+        return seed_profile()
+    try:
+        return load_profile(str(path))
+    except ProfileError as exc:
+        raise typer.BadParameter(f"{label}{path}: {exc}") from None
+
+
+def check_max_speed(value: float | None) -> float | None:
+    """``--max-speed`` as given, or a ``typer.BadParameter`` unless finite and > 0."""
+    if value is not None and not (math.isfinite(value) and value > 0.0):
+        raise typer.BadParameter(f"--max-speed must be a finite speed > 0 m/s, got {value}")
+    return value
