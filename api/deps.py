@@ -158,12 +158,39 @@ class Prepared:
         return iter((self.token, self.payload, self.territory_geojson, self.graph_geojson))
 
 
-async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
-    """The prepared territory and graph of a map, computed once (in the pool) if needed."""
+def resolve_vehicle(request: Request, value: str | dict[str, Any] | None) -> dict[str, Any] | None:
+    """A plan's or batch's ``vehicle``: a stored profile's id or an inline profile object →
+    the resolved profile mapping (``None`` = the seed vehicle); 404 / 422 problems else."""
+    from dynamics.profile import ProfileError, profile_from_mapping
+
+    if value is None:
+        return None
+    if isinstance(value, str):
+        row = store(request).get_vehicle(value)
+        if row is None:
+            raise ProblemError(
+                404,
+                f"There is no vehicle with id {value!r}; store one with POST /v1/vehicles.",
+                kind="vehicle-not-found",
+            )
+        return row.profile_json
+    try:
+        return profile_from_mapping(value).to_mapping()
+    except ProfileError as exc:
+        raise ProblemError(
+            422, f"vehicle: {exc}", kind="invalid-vehicle", field=f"vehicle.{exc.field}"
+        ) from None
+
+
+async def ensure_prepared(
+    request: Request, row: MapRow, vehicle: dict[str, Any] | None = None
+) -> Prepared:
+    """The prepared territory and graph of a map for ``vehicle``'s footprint (a resolved
+    profile mapping; ``None`` = the seed's), computed once (in the pool) if needed."""
     from api import worker
 
     st = store(request)
-    key = worker.prepared_key(row.content_hash)
+    key = worker.prepared_key(row.content_hash, vehicle)
     prep = await off_loop(st.get_prepared, key)
     if prep is None:
 
@@ -176,7 +203,7 @@ async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
 
         # A preparation that misses the deadline is still stored when it finishes.
         out = await run_with_deadline(
-            request, worker.prepare_task, key, row.map_json, on_late_result=keep
+            request, worker.prepare_task, key, row.map_json, vehicle, on_late_result=keep
         )
         if "error" in out:
             raise map_problem(out["error"]["detail"])

@@ -168,15 +168,22 @@ class BatchRunner:
                     batch_id, "failed", only_if=BATCH_ACTIVE, error=f"internal error: {exc}"
                 )
 
-    def _prepared_payload(self, map_id: str) -> tuple[str, dict[str, Any], bytes | None] | str:
-        """(key, map_json, payload) for a stored map, preparing it if needed; or an error text."""
+    def _prepared_payload(
+        self, map_id: str, vehicle: dict[str, Any] | None = None
+    ) -> tuple[str, dict[str, Any], bytes | None] | str:
+        """(key, map_json, payload) for a stored map and a vehicle's footprint, preparing it if
+        needed; or an error text."""
         row = self.store.get_map(map_id)
         if row is None:
             return f"map {map_id} no longer exists"
-        key = worker.prepared_key(row.content_hash)
+        key = worker.prepared_key(row.content_hash, vehicle)
         prep = self.store.get_prepared(key)
         if prep is None:
-            out = self._get_executor().submit(worker.prepare_task, key, row.map_json).result()
+            out = (
+                self._get_executor()
+                .submit(worker.prepare_task, key, row.map_json, vehicle)
+                .result()
+            )
             if "error" in out:
                 return str(out["error"]["detail"])
             rec = out["prepared"]
@@ -194,13 +201,15 @@ class BatchRunner:
             return
         self.store.set_batch_status(batch_id, "running", only_if=BATCH_ACTIVE)
         options = dict(batch.spec_json.get("options") or {})
+        # Qualification is per map and footprint of the seed vehicle (its stored weights).
+        vehicle = None if batch.kind == "qualify" else batch.spec_json.get("vehicle_profile")
         # Items in flight when a worker process died (killed, out of memory) are retried once
         # on a rebuilt pool, and their results say so (``attempts``: 2); an item in flight at
         # a second death is recorded failed, so a poison item cannot stall the batch.
         lost: set[int] = set()
         while True:
             try:
-                self._run_items(batch_id, batch.kind, options, lost)
+                self._run_items(batch_id, batch.kind, options, lost, vehicle)
                 break
             except _WorkerLostError as exc:
                 self._reset_executor()
@@ -230,6 +239,7 @@ class BatchRunner:
         prep: tuple[str, dict[str, Any], bytes | None],
         query: dict[str, Any],
         options: dict[str, Any],
+        vehicle: dict[str, Any] | None = None,
     ) -> Future:
         token, map_json, payload = prep
         if kind == "qualify":
@@ -243,9 +253,18 @@ class BatchRunner:
             query["goal"],
             options,
             self._deadline_s,
+            None,
+            vehicle,
         )
 
-    def _run_items(self, batch_id: str, kind: str, options: dict[str, Any], lost: set[int]) -> None:
+    def _run_items(
+        self,
+        batch_id: str,
+        kind: str,
+        options: dict[str, Any],
+        lost: set[int],
+        vehicle: dict[str, Any] | None = None,
+    ) -> None:
         items = self.store.pending_items(batch_id)
         prepared: dict[str, tuple[str, dict[str, Any], bytes | None] | str] = {}
         executor = self._get_executor()
@@ -268,13 +287,13 @@ class BatchRunner:
             while pending and len(in_flight) < window():
                 item = pending.pop(0)
                 if item.map_id not in prepared:
-                    prepared[item.map_id] = self._prepared_payload(item.map_id)
+                    prepared[item.map_id] = self._prepared_payload(item.map_id, vehicle)
                 prep = prepared[item.map_id]
                 if isinstance(prep, str):
                     self.store.record_item(item.id, "failed", {"error": prep})
                     continue
                 try:
-                    fut = self._submit(executor, kind, prep, item.query_json, options)
+                    fut = self._submit(executor, kind, prep, item.query_json, options, vehicle)
                 except BrokenProcessPool:
                     raise _WorkerLostError({item.id, *(i.id for i in in_flight.values())}) from None
                 in_flight[fut] = item

@@ -42,6 +42,32 @@ class PlanRequest(Strict):
     start: PoseIn
     goal: PoseIn
     options: dict[str, Any] = Field(default_factory=dict)
+    vehicle: str | dict[str, Any] | None = Field(
+        default=None,
+        description="A stored vehicle's id (POST /v1/vehicles) or an inline vehicle profile "
+        "{name, vehicle, payload, limits}; the seed vehicle when absent",
+    )
+
+
+class VehicleOut(Open):
+    """A stored vehicle profile: the resolved profile and its derived figures."""
+
+    id: str
+    name: str
+    content_hash: str
+    profile: dict[str, Any]
+    figures: dict[str, Any]
+
+
+class VehicleSummary(Open):
+    id: str
+    name: str
+    content_hash: str
+    created_at: datetime
+
+
+class VehicleList(Strict):
+    items: list[VehicleSummary]
 
 
 class MapCreated(Open):
@@ -126,6 +152,9 @@ class BatchRequest(Strict):
     random: RandomQueries | None = None
     scenario: ScenarioQueries | None = None
     options: dict[str, Any] = Field(default_factory=dict)
+    vehicle: str | dict[str, Any] | None = Field(
+        default=None, description="The batch's vehicle: a stored id or an inline profile"
+    )
 
 
 class BatchCountsOut(Strict):

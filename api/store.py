@@ -85,6 +85,19 @@ class MapRow(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=_now)
 
 
+class VehicleRow(Base):
+    """A stored vehicle profile (``dynamics.profile``), validated before it is written."""
+
+    __tablename__ = "vehicles"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    name: Mapped[str] = mapped_column(String(200))
+    content_hash: Mapped[str] = mapped_column(String(128), index=True)
+    # The resolved profile (VehicleProfile.to_mapping): every value written out.
+    profile_json: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=_now)
+
+
 class PreparedRow(Base):
     """Per-map work (territory + weighted skeleton) keyed by a hash of map + vehicle + settings."""
 
@@ -247,6 +260,32 @@ class Store:
         return True
 
     # prepared territory / graph -------------------------------------------------------------
+
+    def add_vehicle(self, name: str, content_hash: str, profile_json: dict[str, Any]) -> VehicleRow:
+        row = VehicleRow(
+            id=new_id(),
+            name=name,
+            content_hash=content_hash,
+            profile_json=profile_json,
+            created_at=_now(),
+        )
+        with self._sessions.begin() as s:
+            s.add(row)
+        return row
+
+    def get_vehicle(self, vehicle_id: str) -> VehicleRow | None:
+        with self._sessions() as s:
+            return s.get(VehicleRow, vehicle_id)
+
+    def list_vehicles(self, limit: int = 100, offset: int = 0) -> list[VehicleRow]:
+        with self._sessions() as s:
+            stmt = (
+                select(VehicleRow)
+                .order_by(VehicleRow.created_at, VehicleRow.id)
+                .limit(limit)
+                .offset(offset)
+            )
+            return list(s.scalars(stmt))
 
     def get_prepared(self, key: str) -> PreparedRow | None:
         with self._sessions() as s:

@@ -33,12 +33,25 @@ def parse_map(obj: dict[str, Any]) -> Any:
     return map_from_dict(obj)
 
 
-def prepared_key(map_hash: str) -> str:
-    """Cache key of the per-map work: map content + vehicle + localisation settings."""
-    from dynamics import Vehicle
+def vehicle_profile(obj: dict[str, Any] | None) -> Any:
+    """The ``VehicleProfile`` of a resolved profile mapping; ``None`` for none (the seed)."""
+    if obj is None:
+        return None
+    from dynamics.profile import profile_from_mapping
 
+    return profile_from_mapping(obj)
+
+
+def prepared_key(map_hash: str, vehicle: dict[str, Any] | None = None) -> str:
+    """Cache key of the per-map work: map content + vehicle footprint + localisation settings.
+
+    Vehicles of one footprint (swept radius) share it (``planner.plan.footprint_vehicle``).
+    """
+    from planner.plan import footprint_vehicle
+
+    profile = vehicle_profile(vehicle)
     # The map's own localisation demands are part of its content hash already.
-    text = f"{map_hash}|{Vehicle()!r}"
+    text = f"{map_hash}|{footprint_vehicle(profile and profile.vehicle)!r}"
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -107,7 +120,9 @@ def _remember(key: str, prepared: Any) -> None:
         _prepared_cache.popitem(last=False)
 
 
-def _prepared(key: str, map_json: dict[str, Any], payload: bytes | None) -> tuple[Any, bool]:
+def _prepared(
+    key: str, map_json: dict[str, Any], payload: bytes | None, vehicle: Any = None
+) -> tuple[Any, bool]:
     """The prepared map for ``key``: from this process's cache, the stored payload, or computed.
 
     Returns (prepared, computed_here).
@@ -120,12 +135,14 @@ def _prepared(key: str, map_json: dict[str, Any], payload: bytes | None) -> tupl
         prepared = pickle.loads(payload)  # noqa: S301
         _remember(key, prepared)
         return prepared, False
-    from dynamics import Vehicle
     from planner.maps import LocalisationSettings
-    from planner.plan import prepare_map
+    from planner.plan import footprint_vehicle, prepare_map
 
     m = parse_map(map_json)
-    prepared = prepare_map(m, Vehicle(), m.localisation or LocalisationSettings())
+    profile = vehicle_profile(vehicle)
+    prepared = prepare_map(
+        m, footprint_vehicle(profile and profile.vehicle), m.localisation or LocalisationSettings()
+    )
     _remember(key, prepared)
     return prepared, True
 
@@ -146,12 +163,14 @@ def prepared_record(prepared: Any) -> dict[str, Any]:
     }
 
 
-def prepare_task(key: str, map_json: dict[str, Any]) -> dict[str, Any]:
-    """Compute (or fetch) the prepared map and return its storable record."""
+def prepare_task(
+    key: str, map_json: dict[str, Any], vehicle: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """Compute (or fetch) the prepared map for ``vehicle``'s footprint; its storable record."""
     from planner.maps import MapError
 
     try:
-        prepared, _ = _prepared(key, map_json, None)
+        prepared, _ = _prepared(key, map_json, None, vehicle)
     except MapError as exc:
         return _error("map", str(exc))
     return {"prepared": prepared_record(prepared)}
@@ -170,10 +189,13 @@ def plan_task(
     options: dict[str, Any],
     deadline_s: float | None = None,
     deadline_at_s: float | None = None,
+    vehicle: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Plan one query; ``{"result": PlanResult dict, "prepared": record | None}`` or an error.
 
     Args:
+        vehicle: a resolved vehicle profile mapping (``VehicleProfile.to_mapping``); ``None``
+            plans for the seed vehicle. The prepared map must be its footprint's.
         deadline_s: compute budget (s) counted from when this task starts running (a batch
             item's budget: time spent waiting for a worker is not charged).
         deadline_at_s: absolute deadline, ``time.time()`` epoch seconds (a request's: the
@@ -195,7 +217,10 @@ def plan_task(
         return _timeout("the deadline had passed when a worker became free for it")
     try:
         opts = plan_options(options, deadline_s)
-        prepared, computed = _prepared(key, map_json, payload)
+        profile = vehicle_profile(vehicle)
+        if profile is not None:
+            opts = replace(opts, vehicle=profile)
+        prepared, computed = _prepared(key, map_json, payload, vehicle)
     except MapError as exc:
         return _error("map", str(exc))
     except ValueError as exc:

@@ -292,6 +292,20 @@ class PreparedMap:
         return self.territory.exclusive()
 
 
+def footprint_vehicle(vehicle: Vehicle | None = None) -> Vehicle:
+    """The vehicle a map is prepared for on behalf of ``vehicle``: the seed vehicle scaled to the
+    same swept radius (lengths scaled, masses kept), so every vehicle of one footprint shares
+    one preparation. The territory depends only on the swept radius; the routing weights
+    (a ranking heuristic) are the scaled seed's; the query's own vehicle sets the limits of
+    the profiles and the verification."""
+    seed = Vehicle()
+    r = seed.swept_radius_m if vehicle is None else vehicle.swept_radius_m
+    if math.isclose(r, seed.swept_radius_m, rel_tol=1e-12, abs_tol=0.0):
+        return seed
+    k = r / seed.circumradius_m
+    return Vehicle(side_m=seed.side_m * k, body_height_m=seed.body_height_m * k)
+
+
 def prepare_map(
     map: Map,  # noqa: A002 - the contract's name
     vehicle: Vehicle | None = None,

@@ -9,7 +9,15 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import StreamingResponse
 
 from api import worker
-from api.deps import ensure_prepared, off_loop, require_map, run_with_deadline, service, store
+from api.deps import (
+    ensure_prepared,
+    off_loop,
+    require_map,
+    resolve_vehicle,
+    run_with_deadline,
+    service,
+    store,
+)
 from api.problems import ProblemError, problem_responses
 from api.schemas import BatchCountsOut, BatchItemOut, BatchOut, BatchRequest, BatchResultsPage
 from api.store import BatchRow, dumps
@@ -53,7 +61,7 @@ def _territory_geometry(territory_geojson: dict[str, Any]) -> Any:
 
 
 async def _queries_for_map(
-    request: Request, body: BatchRequest, map_id: str
+    request: Request, body: BatchRequest, map_id: str, vehicle: dict[str, Any] | None
 ) -> list[dict[str, Any]]:
     if body.queries is not None:
         return [
@@ -64,7 +72,7 @@ async def _queries_for_map(
         from planner.batch import random_queries
 
         row = await off_loop(require_map, request, map_id)
-        territory = (await ensure_prepared(request, row)).territory_geojson
+        territory = (await ensure_prepared(request, row, vehicle)).territory_geojson
         try:
             qs = random_queries(_territory_geometry(territory), body.random.n, body.random.seed)
         except ValueError as exc:
@@ -127,6 +135,7 @@ async def create_batch(request: Request, response: Response, body: BatchRequest)
         worker.plan_options(body.options)
     except ValueError as exc:
         raise ProblemError(422, str(exc), kind="invalid-options") from None
+    vehicle = await off_loop(resolve_vehicle, request, body.vehicle)
     items: list[tuple[str, dict[str, Any]]] = []
     sources = sum(x is not None for x in (body.queries, body.random, body.scenario))
     if body.kind == "qualify":
@@ -147,7 +156,9 @@ async def create_batch(request: Request, response: Response, body: BatchRequest)
         )
     else:
         for map_id in dict.fromkeys(body.maps):
-            items.extend((map_id, q) for q in await _queries_for_map(request, body, map_id))
+            items.extend(
+                (map_id, q) for q in await _queries_for_map(request, body, map_id, vehicle)
+            )
     if len(items) > settings.max_batch_queries:
         raise ProblemError(
             422,
@@ -156,6 +167,8 @@ async def create_batch(request: Request, response: Response, body: BatchRequest)
             kind="batch-too-large",
         )
     spec = body.model_dump(mode="json")
+    # The profile as resolved now: a batch resumed after a restart plans for the same vehicle.
+    spec["vehicle_profile"] = vehicle
     if spec.get("scenario"):
         spec["scenario"]["text"] = f"<{len(body.scenario.text)} characters>"  # type: ignore[union-attr]
     row = await off_loop(store(request).add_batch, spec, items, kind=body.kind)

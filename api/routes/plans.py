@@ -13,6 +13,7 @@ from api.deps import (
     map_problem,
     off_loop,
     require_map,
+    resolve_vehicle,
     run_with_deadline,
     service,
     store,
@@ -52,7 +53,8 @@ async def create_plan(
         worker.plan_options(body.options)
     except ValueError as exc:
         raise ProblemError(422, str(exc), kind="invalid-options") from None
-    prep = await ensure_prepared(request, row)
+    vehicle = await off_loop(resolve_vehicle, request, body.vehicle)
+    prep = await ensure_prepared(request, row, vehicle)
     start, goal = body.start.model_dump(), body.goal.model_dump()
     deadline = service(request).settings.plan_deadline_s
     # One absolute instant for the 504 and the worker, so a plan that waited in the queue
@@ -69,6 +71,7 @@ async def create_plan(
         body.options,
         deadline,
         ends_at,
+        vehicle,
         deadline_s=deadline,
         deadline_at_s=ends_at,
     )
