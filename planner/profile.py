@@ -775,14 +775,15 @@ def _accel_rows(vehicle: Vehicle, tau: np.ndarray) -> tuple[np.ndarray, ...] | N
     return SA, np.zeros_like(SA), SG
 
 
-def _initial_rows(
-    st: _Setup, tau_d: np.ndarray, dxmax: np.ndarray, extra: tuple[np.ndarray, ...] | None
-) -> _Rows:
-    """Only the segment ends' force rows (the grid-only problem's) start in the LP, with the
-    path-acceleration rows ``extra`` (``_accel_rows``) after them."""
+#: Room in each segment's LP for rows no sample owns (``_accel_rows``).
+_EXTRA_ROWS = 2
+
+
+def _initial_rows(st: _Setup, tau_d: np.ndarray, dxmax: np.ndarray) -> _Rows:
+    """Only the segment ends' force rows (the grid-only problem's) start in the LP."""
     n_seg, q = st.peak2.shape
     width = q * (st.rows[0].shape[0] + 1)
-    k = 0 if extra is None else extra[0].shape[1]
+    k = _EXTRA_ROWS
     # The LP's rows are stored by place (the (N, R) views index them [segment, place]) and
     # the rest zeroed lazily: only the pages of places and rows in use are ever touched.
     lp = _Rows(
@@ -812,12 +813,20 @@ def _initial_rows(
     lp.SG[:, m : 2 * m] = np.maximum(tau_ends[:, 1:] * st.slack[1:] - SOLVER_MARGIN_N, 0.0)
     lp.slot[:, :m] = np.arange(1, m + 1)
     lp.slot[:, (q - 1) * (m + 1) : (q - 1) * (m + 1) + m] = np.arange(m + 1, 2 * m + 1)
-    if extra is not None:
-        # Rows no sample owns (no slot): the dense check never needs to touch them.
-        lp.SA[:, 2 * m : 2 * m + k], lp.SB[:, 2 * m : 2 * m + k], lp.SG[:, 2 * m : 2 * m + k] = (
-            extra
-        )
-    lp.n_rows[:] = 2 * m + k
+    lp.n_rows[:] = 2 * m
+    return lp
+
+
+def _append_rows(lp: _Rows, extra: tuple[np.ndarray, ...] | None) -> _Rows:
+    """Append the path-acceleration rows (``_accel_rows``) to every segment's LP. They belong
+    to no sample (no slot), so the dense check and its tightening never touch them."""
+    if extra is None:
+        return lp
+    k = extra[0].shape[1]
+    for j in range(k):
+        at = (np.arange(lp.n_rows.size), lp.n_rows + j)
+        lp.SA[at], lp.SB[at], lp.SG[at] = extra[0][:, j], extra[1][:, j], extra[2][:, j]
+    lp.n_rows[:] += k
     return lp
 
 
@@ -903,7 +912,7 @@ def _solve_dense(
     chord = xb[:, :1] + frac[None, :] * (xb[:, -1:] - xb[:, :1])
     c = np.minimum(1.0, (xb / chord).min(axis=1))
     left, right = xb[:, 0] * c, xb[:, -1] * c
-    lp = _initial_rows(st, tau_d, dxmax, _accel_rows(st.vehicle, tau))
+    lp = _append_rows(_initial_rows(st, tau_d, dxmax), _accel_rows(st.vehicle, tau))
     convex = c < 1.0
 
     def lean(x: np.ndarray) -> np.ndarray | None:

@@ -62,7 +62,10 @@ class Vda5050Options:
         min_edge_length_m: edges shorter than this (m) are merged into a neighbour, so that an
             acceleration ramp does not explode into many tiny edges.
         fit_tolerance_m: RMS tolerance (m) of each edge's NURBS to the path samples.
-        degree: NURBS degree (at most; short edges get a lower one).
+        degree: NURBS degree of the edges' trajectories (at most; short edges get a lower one),
+            e.g. 3 or 5 as a vehicle's factsheet allows. ``None``: the plan's own spline cut
+            at the nodes (exact) when it has one, else cubic fits. A given degree is honoured:
+            a plan spline of another degree is refitted per edge.
         allowed_deviation_xy_m: node ``allowedDeviationXY`` (m); ``None`` omits it.
         allowed_deviation_theta_rad: node ``allowedDeviationTheta`` (rad); ``None`` omits it.
         theta_on_inner_nodes: give inner nodes the planned heading too (the verified plan fixes
@@ -81,7 +84,7 @@ class Vda5050Options:
     speed_step_mps: float = 0.25
     min_edge_length_m: float = 0.5
     fit_tolerance_m: float = 0.002
-    degree: int = 3
+    degree: int | None = None
     allowed_deviation_xy_m: float | None = 0.1
     allowed_deviation_theta_rad: float | None = 0.1
     theta_on_inner_nodes: bool = True
@@ -94,7 +97,7 @@ class Vda5050Options:
             "speed_step_mps": self.speed_step_mps > 0,
             "min_edge_length_m": self.min_edge_length_m >= 0,
             "fit_tolerance_m": self.fit_tolerance_m > 0,
-            "degree": 1 <= self.degree <= 5,
+            "degree": self.degree is None or 1 <= self.degree <= 5,
             "order_update_id": self.order_update_id >= 0,
             "header_id": self.header_id >= 0,
         }
@@ -121,9 +124,13 @@ class EdgeNurbs:
 
 
 def split_by_speed_band(
-    samples: PathSamples, speed_step_mps: float, min_edge_length_m: float
+    samples: PathSamples,
+    speed_step_mps: float,
+    min_edge_length_m: float,
+    limits_mps: np.ndarray | None = None,
 ) -> list[tuple[int, int]]:
-    """Cut the path into edges where the planned speed changes band.
+    """Cut the path into edges where the planned speed changes band (or the site's speed limit
+    ``limits_mps`` per sample changes).
 
     Returns:
         Inclusive sample index ranges ``(i0, i1)``, consecutive ones sharing their end sample
@@ -132,7 +139,10 @@ def split_by_speed_band(
     n = len(samples)
     # Band 0 (standing) is folded into band 1 so the start and stop do not form edges of their own.
     band = np.maximum(1, np.ceil(samples.v_mps / speed_step_mps - 1e-9)).astype(int)
-    cuts = [0, *(np.flatnonzero(np.diff(band) != 0) + 1).tolist(), n - 1]
+    change = np.diff(band) != 0
+    if limits_mps is not None:
+        change |= limits_mps[1:] != limits_mps[:-1]  # inf − inf is NaN: compare, no diff
+    cuts = [0, *(np.flatnonzero(change) + 1).tolist(), n - 1]
     cuts = sorted(set(cuts))
     ranges = [(a, b) for a, b in zip(cuts[:-1], cuts[1:], strict=True) if b > a]
     s = samples.s_m
@@ -363,7 +373,7 @@ def edge_trajectories(
     """One NURBS per edge: pieces of the plan's own spline when it has one that passes through
     the path's nodes (within ``10 × fit_tolerance_m``), else a fit to each edge's samples."""
     nurbs = plan_nurbs(plan)
-    if nurbs is not None:
+    if nurbs is not None and opts.degree in (None, nurbs.degree):
         node_idx = [ranges[0][0], *(r[1] for r in ranges)]
         curve = _homogeneous(nurbs)
         u = _locate(curve, samples.xy_m[node_idx], 10.0 * opts.fit_tolerance_m)
@@ -375,7 +385,7 @@ def edge_trajectories(
                 piece.control_points_m[-1] = samples.xy_m[i1]
             return pieces
     return [
-        fit_edge_nurbs(samples.xy_m[i0 : i1 + 1], opts.fit_tolerance_m, opts.degree)
+        fit_edge_nurbs(samples.xy_m[i0 : i1 + 1], opts.fit_tolerance_m, opts.degree or 3)
         for i0, i1 in ranges
     ]
 
@@ -398,6 +408,7 @@ def plan_to_order(
     *,
     timestamp: datetime,
     options: Vda5050Options | None = None,
+    speed_limits_mps: np.ndarray | None = None,
 ) -> dict:
     """The VDA 5050 order (JSON dict) that drives ``plan``'s chosen path.
 
@@ -405,13 +416,21 @@ def plan_to_order(
         plan: a stored plan (``PlanResult.to_dict()``, optionally with ``"id"``).
         timestamp: the message time (timezone-aware); passed in so the export stays pure.
         options: order shape; default :class:`Vda5050Options` (version 2.1.0).
+        speed_limits_mps: the site's speed limit at each of the plan's path samples (inf where
+            none), Shape (N,): edges are cut where it changes and an edge's ``maxSpeed`` is
+            never above the least limit on it.
 
     Raises:
         ExportError: the plan is not ``ok`` or its path cannot be parsed.
     """
     opts = options or Vda5050Options()
     samples = path_samples(plan)
-    ranges = split_by_speed_band(samples, opts.speed_step_mps, opts.min_edge_length_m)
+    limits = None
+    if speed_limits_mps is not None:
+        limits = np.asarray(speed_limits_mps, float).reshape(-1)
+        if limits.shape[0] != len(samples):
+            raise ExportError("speed_limits_mps needs one limit per path sample")
+    ranges = split_by_speed_band(samples, opts.speed_step_mps, opts.min_edge_length_m, limits)
     v3 = opts.version.startswith("3.")
     node_indices = [ranges[0][0], *(r[1] for r in ranges)]
     nodes = [
@@ -420,7 +439,7 @@ def plan_to_order(
     ]
     trajectories = edge_trajectories(plan, samples, ranges, opts)
     edges = [
-        _edge(k, samples, r, nurbs, nodes, opts, v3)
+        _edge(k, samples, r, nurbs, nodes, opts, v3, limits)
         for k, (r, nurbs) in enumerate(zip(ranges, trajectories, strict=True))
     ]
     plan_id = plan.get("id")
@@ -477,10 +496,14 @@ def _edge(
     nodes: list[dict],
     opts: Vda5050Options,
     v3: bool,
+    limits: np.ndarray | None = None,
 ) -> dict:
     i0, i1 = index_range
     sl = slice(i0, i1 + 1)
     max_speed = _round_up(float(np.max(samples.v_mps[sl])))
+    if limits is not None and np.isfinite(np.min(limits[sl])):
+        # Rounded down: the zone's limit is a rule, not a figure to round up past.
+        max_speed = min(max_speed, math.floor(float(np.min(limits[sl])) * 1000.0) / 1000.0)
     max_rotation = float(np.max(np.abs(samples.omega_radps[sl])))
     yaw = samples.yaw_rad[sl]
     edge: dict = {

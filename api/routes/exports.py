@@ -18,6 +18,7 @@ from api.exports.forces import plan_vertical_forces
 from api.exports.geojson import plan_to_geojson
 from api.exports.nav_path import plan_to_nav_path
 from api.exports.plot import plan_to_png
+from api.exports.samples import path_samples
 from api.exports.vda5050 import Vda5050Options, plan_to_order
 from api.problems import ProblemError, problem_responses
 from api.store import PlanRow
@@ -32,6 +33,24 @@ def _plan(request: Request, plan_id: str) -> tuple[PlanRow, dict[str, Any]]:
     if row is None:
         raise ProblemError(404, f"There is no plan with id {plan_id!r}.", kind="plan-not-found")
     return row, {**row.result_json, "id": row.id}
+
+
+def _zone_limits(request: Request, row: PlanRow, plan: dict[str, Any]) -> Any:
+    """The map's speed-zone limit at each path sample (footprint: the plan's vehicle's swept
+    radius), or ``None`` for a map without zones."""
+    from dynamics import Vehicle
+    from planner.maps import map_from_dict
+    from planner.speed_caps import SpeedZones
+
+    map_row = store(request).get_map(row.map_id)
+    if map_row is None or not map_row.map_json.get("zones"):
+        return None
+    zones = SpeedZones.of(map_from_dict(map_row.map_json).speed_zones)
+    if zones is None:
+        return None
+    samples = path_samples(plan)
+    radius = (plan.get("vehicle") or {}).get("swept_radius_m") or Vehicle().swept_radius_m
+    return zones.limit_at(samples.xy_m, float(radius))
 
 
 def _export_problem(plan: dict[str, Any], exc: ExportError) -> ProblemError:
@@ -71,6 +90,14 @@ def get_vda5050(
     base_nodes: Annotated[
         int | None, Query(ge=1, le=100_000, description="released nodes; the rest is horizon")
     ] = None,
+    degree: Annotated[
+        int | None,
+        Query(
+            ge=1,
+            le=5,
+            description="NURBS degree of the edges, e.g. 3 or 5 (default: the plan's own spline)",
+        ),
+    ] = None,
 ) -> JSONResponse:
     if version == "3.0" and not getattr(request.app.state.service.settings, "vda5050_v3", False):
         raise ProblemError(
@@ -88,9 +115,13 @@ def get_vda5050(
         header_id=header_id,
         order_update_id=order_update_id,
         base_nodes=base_nodes,
+        degree=degree,
     )
     try:
-        order = plan_to_order(plan, timestamp=datetime.now(UTC), options=options)
+        limits = _zone_limits(request, row, plan)
+        order = plan_to_order(
+            plan, timestamp=datetime.now(UTC), options=options, speed_limits_mps=limits
+        )
     except ExportError as exc:
         raise _export_problem(plan, exc) from None
     return JSONResponse(order)

@@ -107,7 +107,34 @@ def test_http_vehicles_store_validate_and_plan(client) -> None:
     with st._sessions() as s:
         keys = s.scalars(select(PreparedRow.key).where(PreparedRow.map_id == map_id)).all()
     assert len(keys) == 2  # the seed's footprint and tiny's, shared by both tiny profiles
+    _check_vda5050(client, by_id.json())
     missing = client.post(f"/v1/maps/{map_id}/plans", json={**body, "vehicle": "nope"})
     assert missing.status_code == 404
     wrong = client.post(f"/v1/maps/{map_id}/plans", json={**body, "vehicle": {"limits": 3}})
     assert wrong.status_code == 422 and wrong.json()["field"] == "vehicle.limits"
+
+
+def _check_vda5050(client, plan: dict) -> None:
+    """Edges whose stretch of path has a footprint in the zone carry maxSpeed <= its limit;
+    the degree option is honoured."""
+    import numpy as np
+    import shapely
+
+    from tests.site_rules_map import ZONE, ZONE_LIMIT_MPS
+
+    order = client.get(f"/v1/plans/{plan['id']}/vda5050").json()
+    ends = np.cumsum([e["length"] for e in order["edges"]])
+    starts = ends - [e["length"] for e in order["edges"]]
+    s = np.array([p["s"] for p in plan["path"]])
+    near = np.array([shapely.Point(p["x"], p["y"]).distance(ZONE) <= SWEPT for p in plan["path"]])
+    in_zone = 0
+    for edge, a, b in zip(order["edges"], starts, ends, strict=True):
+        assert edge["maxSpeed"] <= 0.8 * 1.001
+        if np.any(near & (s >= a - 1e-6) & (s <= b + 1e-6)):
+            in_zone += 1
+            assert edge["maxSpeed"] <= ZONE_LIMIT_MPS, edge
+    assert in_zone >= 1
+    for degree in (3, 5):
+        cubic = client.get(f"/v1/plans/{plan['id']}/vda5050?degree={degree}").json()
+        got = {e["trajectory"]["degree"] for e in cubic["edges"]}
+        assert max(got) <= degree and degree in got, got
