@@ -21,9 +21,12 @@ import typer
 from api.cli.options import (
     CellSizeOption,
     GoalOption,
+    KeepoutMaskOption,
     MapArgument,
     MaxSpeedOption,
     PlotOption,
+    SpeedFilterOption,
+    SpeedMaskOption,
     StartOption,
     UnknownFreeOption,
     VehicleOption,
@@ -31,6 +34,7 @@ from api.cli.options import (
     fail,
     load_vehicle,
     parse_pose,
+    with_masks,
 )
 
 
@@ -150,6 +154,9 @@ def plan_command(
     vehicle: VehicleOption = None,
     max_speed: MaxSpeedOption = None,
     unknown_is_free: UnknownFreeOption = False,
+    keepout_mask: KeepoutMaskOption = None,
+    speed_mask: SpeedMaskOption = None,
+    speed_filter: SpeedFilterOption = None,
 ) -> None:
     """Fastest non-rollover path from START to GOAL, verified by closed-loop simulation."""
     from planner.maps import MapError, load_example, load_map
@@ -172,6 +179,7 @@ def plan_command(
             robust=robust,
         )
         m = load_example() if example else load_map(map_path, cell_size, None, unknown_is_free)
+        m = with_masks(m, keepout_mask, speed_mask, speed_filter, profile.vehicle)
         prepared = _prepared(m, profile.vehicle, use_cache=not no_cache)
         suggested = prepared.example_query
         start_pose = parse_pose(start, "--start") if start else _example_pose(suggested, "start")

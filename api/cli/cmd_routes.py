@@ -17,9 +17,12 @@ import typer
 from api.cli.options import (
     CellSizeOption,
     GoalOption,
+    KeepoutMaskOption,
     MapArgument,
     MaxSpeedOption,
     PlotOption,
+    SpeedFilterOption,
+    SpeedMaskOption,
     StartOption,
     UnknownFreeOption,
     VehicleOption,
@@ -27,6 +30,7 @@ from api.cli.options import (
     fail,
     load_vehicle,
     parse_pose,
+    with_masks,
 )
 
 #: Spacing (m) of the spline samples written as ``points``.
@@ -146,6 +150,9 @@ def routes_command(
     vehicle_file: VehicleOption = None,
     max_speed: MaxSpeedOption = None,
     unknown_is_free: UnknownFreeOption = False,
+    keepout_mask: KeepoutMaskOption = None,
+    speed_mask: SpeedMaskOption = None,
+    speed_filter: SpeedFilterOption = None,
 ) -> None:
     """Diverse candidate routes from START to GOAL over the map's skeleton, smoothed by splines."""
     from planner.ezone import territory as make_territory
@@ -172,6 +179,7 @@ def routes_command(
         fail(str(exc))
     try:
         m = load_example() if example else load_map(map_path, cell_size, None, unknown_is_free)
+        m = with_masks(m, keepout_mask, speed_mask, speed_filter, vehicle)
         terr = make_territory(m, vehicle)
         if terr.geometry.is_empty:
             fail("the map has no useful territory for this vehicle (everything is E-zone)")

@@ -83,3 +83,42 @@ def check_max_speed(value: float | None) -> float | None:
     if value is not None and not (math.isfinite(value) and value > 0.0):
         raise typer.BadParameter(f"--max-speed must be a finite speed > 0 m/s, got {value}")
     return value
+
+
+KeepoutMaskOption = Annotated[
+    Path | None,
+    typer.Option("--keepout-mask", help="Nav2 keepout filter mask (map_server .yaml + image)."),
+]
+SpeedMaskOption = Annotated[
+    Path | None,
+    typer.Option("--speed-mask", help="Nav2 speed filter mask (map_server .yaml + image)."),
+]
+SpeedFilterOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--speed-filter",
+        help="Nav2 costmap_filter_info_server params .yaml of the speed mask (type 1 = percent, "
+        "2 = m/s; base; multiplier). Default: type 1, base 100, multiplier -1 (Nav2's tutorial).",
+    ),
+]
+
+
+def with_masks(
+    m: Any, keepout: Path | None, speed: Path | None, speed_filter: Path | None, vehicle: Any
+) -> Any:
+    """``m`` with the site rules of Nav2 filter masks given on the command line. A percent
+    speed mask is read against the vehicle's top speed (its speed cap, else the wheel speed)."""
+    from planner.maps.nav2_masks import FilterInfo, read_filter_info, with_filter_masks
+
+    masks: list[tuple[Path, Any]] = []
+    if keepout is not None:
+        masks.append((keepout, FilterInfo(0)))
+    if speed is not None:
+        info = read_filter_info(speed_filter) if speed_filter else FilterInfo(1, 100.0, -1.0)
+        masks.append((speed, info))
+    elif speed_filter is not None:
+        raise typer.BadParameter("--speed-filter needs --speed-mask")
+    if not masks:
+        return m
+    top = min(vehicle.operating.speed_cap_mps, vehicle.wheel_speed_max_mps)
+    return with_filter_masks(m, masks, robot_max_speed_mps=top)

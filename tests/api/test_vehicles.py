@@ -138,3 +138,58 @@ def _check_vda5050(client, plan: dict) -> None:
         cubic = client.get(f"/v1/plans/{plan['id']}/vda5050?degree={degree}").json()
         got = {e["trajectory"]["degree"] for e in cubic["edges"]}
         assert max(got) <= degree and degree in got, got
+
+
+def _ros_files(tmp: Path, name: str, pixels, mode: str = "trinary", **thresh) -> Path:
+    from PIL import Image
+
+    Image.fromarray(pixels.astype("uint8"), mode="L").save(tmp / f"{name}.pgm")
+    doc = {
+        "image": f"{name}.pgm",
+        "resolution": 0.05,
+        "origin": [0.0, 0.0, 0.0],
+        "negate": 0,
+        "occupied_thresh": thresh.get("occupied_thresh", 0.65),
+        "free_thresh": thresh.get("free_thresh", 0.196),
+        "mode": mode,
+    }
+    (tmp / f"{name}.yaml").write_text(yaml.safe_dump(doc))
+    return tmp / f"{name}.yaml"
+
+
+def test_cli_plans_beside_nav2_masks(site, tmp_path) -> None:
+    import numpy as np
+
+    _, v = site
+    h, w = 60, 160  # 3 m × 8 m at 5 cm; row 0 is the top (y = 3 m)
+    floor = np.full((h, w), 254)
+    floor[20:40, 20:140] = 0  # the rack: x ∈ [1, 7], y ∈ [1, 2]
+    ros = _ros_files(tmp_path, "site", floor)
+    keep = np.full((h, w), 254)
+    keep[20:40, 0:20] = 0  # the left end aisle, x ∈ [0, 1], y ∈ [1, 2]
+    speed = np.full((h, w), 255)
+    # p = 1 − 179/255 = 0.298 → scale value round(29.8) = 30 (free 0, occupied 1).
+    speed[40:60, 60:100] = 179  # the zone x ∈ [3, 5], y ∈ [0, 1]
+    keep_yaml = _ros_files(tmp_path, "keepout", keep)
+    speed_yaml = _ros_files(
+        tmp_path, "speed", speed, mode="scale", occupied_thresh=1.0, free_thresh=0.0
+    )
+    params = tmp_path / "speed_params.yaml"
+    params.write_text(
+        yaml.safe_dump(
+            {"costmap_filter_info_server": {"ros__parameters": {"type": 2, "base": 0.0,
+                                                                "multiplier": 0.01}}}
+        )
+    )  # fmt: skip
+    out = runner.invoke(
+        app,
+        ["plan", str(ros), "--start", _pose(START), "--goal", _pose(GOAL), "--json"]
+        + ["--vehicle", str(v), "--max-speed", "0.8", "--no-cache"]
+        + ["--keepout-mask", str(keep_yaml), "--speed-mask", str(speed_yaml)]
+        + ["--speed-filter", str(params)],
+    )
+    assert out.exit_code == 0, out.output
+    plan = json.loads(out.stdout)
+    assert plan["status"] == "ok"
+    # type 2: 0.01 m/s per value: value 30 → 0.3 m/s, the own-JSON site's limit.
+    check_rules(plan["path"], SWEPT, 0.8)
