@@ -91,7 +91,9 @@ def territory_geojson(territory: Any) -> dict[str, Any]:
     import shapely
 
     feats = []
-    for role, geom in (("territory", territory.geometry), ("ezone", territory.ezone)):
+    keepouts = getattr(territory, "keepouts", None)  # territories pickled before keep-outs
+    layers = (("territory", territory.geometry), ("ezone", territory.ezone), ("keepout", keepouts))
+    for role, geom in layers:
         if geom is None or shapely.is_empty(geom):
             continue
         feats.append(

@@ -9,7 +9,15 @@ from fastapi import APIRouter, Depends, Query, Request, Response
 from starlette.datastructures import UploadFile
 
 from api import worker
-from api.deps import ensure_prepared, map_problem, off_loop, require_map, run_with_deadline, store
+from api.deps import (
+    ensure_prepared,
+    map_problem,
+    off_loop,
+    require_map,
+    resolve_vehicle,
+    run_with_deadline,
+    store,
+)
 from api.problems import ProblemError, problem_responses
 from api.schemas import FeatureCollection, MapCreated, MapInfo, MapList, MapSummary
 from api.store import MapRow
@@ -202,6 +210,16 @@ def get_map(request: Request, row: Annotated[MapRow, Depends(require_map)]) -> M
     return _info(row, prep.qualification if prep is not None else None)
 
 
+#: ``?vehicle=<id>``: the territory and graph for a stored vehicle's footprint.
+_VehicleQuery = Annotated[
+    str | None,
+    Query(
+        max_length=64,
+        description="a stored vehicle's id: its footprint's territory (default the seed's)",
+    ),
+]
+
+
 @router.get(
     "/{map_id}/territory",
     response_model=FeatureCollection,
@@ -209,9 +227,12 @@ def get_map(request: Request, row: Annotated[MapRow, Depends(require_map)]) -> M
     responses=problem_responses(404, 422, 504),
 )
 async def get_territory(
-    request: Request, row: Annotated[MapRow, Depends(require_map)]
+    request: Request,
+    row: Annotated[MapRow, Depends(require_map)],
+    vehicle: _VehicleQuery = None,
 ) -> dict[str, Any]:
-    return (await ensure_prepared(request, row)).territory_geojson
+    resolved = await off_loop(resolve_vehicle, request, vehicle)
+    return (await ensure_prepared(request, row, resolved)).territory_geojson
 
 
 @router.get(
@@ -221,9 +242,12 @@ async def get_territory(
     responses=problem_responses(404, 422, 504),
 )
 async def get_graph(
-    request: Request, row: Annotated[MapRow, Depends(require_map)]
+    request: Request,
+    row: Annotated[MapRow, Depends(require_map)],
+    vehicle: _VehicleQuery = None,
 ) -> dict[str, Any]:
-    return (await ensure_prepared(request, row)).graph_geojson
+    resolved = await off_loop(resolve_vehicle, request, vehicle)
+    return (await ensure_prepared(request, row, resolved)).graph_geojson
 
 
 @router.delete(

@@ -7,6 +7,7 @@ const $ = (id) => document.getElementById(id);
 
 const state = {
   mapId: null,
+  vehicleId: "", // a stored vehicle profile's id; "" = the seed vehicle
   bounds: null, // [minx, miny, maxx, maxy] m
   start: null, // {x, y, yaw}
   goal: null,
@@ -119,6 +120,23 @@ async function loadMapList(selectId = null) {
   await loadMap(select.value);
 }
 
+// The stored vehicle profiles (GET /v1/vehicles) as choices; the seed vehicle stays first.
+async function loadVehicleList() {
+  const list = await api("/v1/vehicles");
+  const select = $("vehicle-select");
+  for (const v of list.items) {
+    const option = document.createElement("option");
+    option.value = v.id;
+    option.textContent = `${v.name} (${v.id.slice(0, 6)})`;
+    select.appendChild(option);
+  }
+}
+
+// "?vehicle=<id>" for the territory and graph of the chosen vehicle's footprint.
+function vehicleQuery() {
+  return state.vehicleId ? `?vehicle=${encodeURIComponent(state.vehicleId)}` : "";
+}
+
 async function loadMap(mapId) {
   state.mapId = mapId;
   state.start = state.goal = state.plan = null;
@@ -133,8 +151,8 @@ async function loadMap(mapId) {
   drawMap(info.map);
   setStatus("Preparing territory and skeleton…");
   const [territory, graph] = await Promise.all([
-    api(`/v1/maps/${encodeURIComponent(mapId)}/territory`),
-    api(`/v1/maps/${encodeURIComponent(mapId)}/graph`),
+    api(`/v1/maps/${encodeURIComponent(mapId)}/territory${vehicleQuery()}`),
+    api(`/v1/maps/${encodeURIComponent(mapId)}/graph${vehicleQuery()}`),
   ]);
   if (state.mapId !== mapId) return; // another map was chosen meanwhile
   drawTerritory(territory);
@@ -155,7 +173,7 @@ function drawMap(fc) {
   // Obstacles and markers go above the territory layers, the boundary's white floor beneath.
   const top = $("layer-obstacles");
   const features = (fc && fc.features) || [];
-  const order = { boundary: 0, obstacle: 1, marker: 2 };
+  const order = { boundary: 0, speed_limit: 1, keepout: 2, obstacle: 3, marker: 4 };
   features
     .slice()
     .sort((a, b) => (order[a.properties?.role] ?? 3) - (order[b.properties?.role] ?? 3))
@@ -167,6 +185,13 @@ function drawMap(fc) {
         }
       } else if (role === "boundary") {
         el("path", { d: geometryPath(f.geometry), class: "boundary" }, layer);
+      } else if (role === "keepout" || role === "speed_limit") {
+        // Site rules: drawn above the territory, labelled with what they demand.
+        const cls = role === "keepout" ? "keepout" : "speed-zone";
+        const zone = el("path", { d: geometryPath(f.geometry), class: cls, "data-role": role }, top);
+        const title = document.createElementNS(SVG_NS, "title");
+        title.textContent = role === "keepout" ? "keep-out" : `speed limit ${f.properties.max_speed_mps} m/s`;
+        zone.appendChild(title);
       } else {
         el("path", { d: geometryPath(f.geometry), class: "obstacle" }, top);
       }
@@ -177,6 +202,8 @@ function drawTerritory(fc) {
   const layer = $("layer-territory");
   clear(layer);
   for (const f of fc.features || []) {
+    // Keep-outs come with the map's own features (drawn by drawMap).
+    if (f.properties?.role === "keepout") continue;
     const role = f.properties?.role === "ezone" ? "ezone" : "territory";
     el("path", { d: geometryPath(f.geometry), class: role, "data-role": role }, layer);
   }
@@ -292,7 +319,12 @@ async function plan() {
     const result = await api(`/v1/maps/${encodeURIComponent(state.mapId)}/plans`, {
       method: "POST",
       headers: { "content-type": "application/json" },
-      body: JSON.stringify({ start: state.start, goal: state.goal, options: { k } }),
+      body: JSON.stringify({
+        start: state.start,
+        goal: state.goal,
+        options: { k },
+        ...(state.vehicleId ? { vehicle: state.vehicleId } : {}),
+      }),
     });
     state.plan = result;
     drawPlan(result);
@@ -545,6 +577,11 @@ function init() {
     drawPoses();
   });
   $("map-select").addEventListener("change", (e) => loadMap(e.target.value).catch((err) => setStatus(err.message, true)));
+  $("vehicle-select").addEventListener("change", (e) => {
+    state.vehicleId = e.target.value;
+    // Another footprint has another territory: reload it (the poses are placed anew).
+    if (state.mapId) loadMap(state.mapId).catch((err) => setStatus(err.message, true));
+  });
   $("map-upload").addEventListener("change", (e) => {
     const file = e.target.files[0];
     if (file) uploadMap(file).catch((err) => setStatus(err.message, true));
@@ -558,6 +595,7 @@ function init() {
     drawPoses();
     setStatus("Click the start pose.");
   });
+  loadVehicleList().catch((err) => setStatus(err.message, true));
   loadMapList().catch((err) => setStatus(err.message, true));
 }
 

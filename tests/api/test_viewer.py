@@ -219,3 +219,41 @@ def test_plan_by_clicking_draws_the_path(server, tmp_path):
             assert errors == []
         finally:
             browser.close()
+
+
+def test_viewer_picks_a_stored_vehicle_and_draws_site_rules(server, tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    from tests.site_rules_map import GOAL, START, TINY, aisle_map
+
+    map_id = httpx.post(f"{server}/v1/maps", json=aisle_map(), timeout=30).json()["id"]
+    vehicle = httpx.post(f"{server}/v1/vehicles", json=TINY, timeout=30).json()["id"]
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(server + "/")
+            page.wait_for_selector("body[data-map-ready]", timeout=120_000)
+            page.wait_for_selector(f"#vehicle-select option[value='{vehicle}']", state="attached")
+            page.select_option("#map-select", map_id)
+            page.wait_for_selector(f"body[data-map-ready='{map_id}']", timeout=120_000)
+            assert page.locator("#layer-obstacles path[data-role=keepout]").count() == 1
+            zone = page.locator("#layer-obstacles path[data-role=speed_limit]")
+            assert zone.count() == 1 and "0.3 m/s" in zone.locator("title").text_content()
+            # The seed vehicle has no territory in 1 m aisles; the stored small one has.
+            assert page.locator("#layer-territory path.territory").count() == 0
+            page.select_option("#vehicle-select", vehicle)
+            page.wait_for_selector("#layer-territory path.territory", timeout=120_000)
+            for pose in (START, GOAL):
+                x, y = _screen(page, pose[0], pose[1])
+                page.mouse.click(x, y)
+            page.wait_for_selector("body[data-plan-status]", timeout=120_000)
+            assert page.locator("body").get_attribute("data-plan-status") == "ok", page.locator(
+                "#status"
+            ).inner_text()
+            page.screenshot(path=str(tmp_path / "viewer-vehicle.png"), full_page=True)
+            assert not errors, errors
+        finally:
+            browser.close()
