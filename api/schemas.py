@@ -35,7 +35,7 @@ class PoseIn(Strict):
 class PlanRequest(Strict):
     """Body of ``POST /v1/maps/{id}/plans``.
 
-    ``options`` are fields of ``planner.plan.PlanOptions`` by name (e.g. ``k``); an unknown name
+    ``options`` are fields of ``planner.pipeline.PlanOptions`` by name (e.g. ``k``); an unknown name
     is refused with a 422 listing the accepted ones.
     """
 
@@ -116,8 +116,8 @@ class BatchRequest(Strict):
     """Body of ``POST /v1/batches``: every map × the queries given by exactly one source.
 
     ``kind="qualify"`` instead simulates every skeleton edge and junction turn of each map in
-    closed loop to find its safe speed (graph qualification, ``planner.qualify``); it takes no
-    queries, and later plans on the map use the qualified weights.
+    closed loop to find its safe speed (graph qualification, ``planner.verify.qualify``); it takes
+    no queries, and later plans on the map use the qualified weights.
     """
 
     maps: Annotated[list[str], Field(min_length=1, max_length=100)]

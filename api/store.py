@@ -92,7 +92,7 @@ class PreparedRow(Base):
 
     key: Mapped[str] = mapped_column(String(128), primary_key=True)
     map_id: Mapped[str] = mapped_column(ForeignKey("maps.id", ondelete="CASCADE"), index=True)
-    # Pickled planner.plan.PreparedMap; written and read only by this service.
+    # Pickled planner.pipeline.PreparedMap; written and read only by this service.
     payload: Mapped[bytes] = mapped_column(LargeBinary)
     territory_geojson: Mapped[dict[str, Any]] = mapped_column(JSON)
     graph_geojson: Mapped[dict[str, Any]] = mapped_column(JSON)

@@ -47,12 +47,12 @@ _NOT_JSON_OPTIONS = frozenset({"vehicle", "deadline"})
 
 
 def plan_options(options: dict[str, Any], deadline_s: float | None = None) -> Any:
-    """``planner.plan.PlanOptions`` from a dict of its field names (ValueError on unknown names).
+    """``planner.pipeline.PlanOptions`` from a dict of its field names (ValueError on unknown name).
 
     ``deadline_s`` caps the planner's own ``time_budget_s``, so it stops between stages rather
     than running on after the service has answered 504.
     """
-    from planner.plan import PlanOptions
+    from planner.pipeline import PlanOptions
 
     allowed = {f.name for f in fields(PlanOptions)} - _NOT_JSON_OPTIONS
     unknown = sorted(set(options) - allowed)
@@ -122,7 +122,7 @@ def _prepared(key: str, map_json: dict[str, Any], payload: bytes | None) -> tupl
         return prepared, False
     from dynamics import Vehicle
     from planner.maps import LocalisationSettings
-    from planner.plan import prepare_map
+    from planner.pipeline import prepare_map
 
     m = parse_map(map_json)
     prepared = prepare_map(m, Vehicle(), m.localisation or LocalisationSettings())
@@ -132,7 +132,7 @@ def _prepared(key: str, map_json: dict[str, Any], payload: bytes | None) -> tupl
 
 def prepared_record(prepared: Any) -> dict[str, Any]:
     """What the store keeps for a prepared map: pickle + territory and graph GeoJSON."""
-    from planner.graph_io import graph_to_geojson
+    from planner.graph.graph_io import graph_to_geojson
 
     graph = (
         graph_to_geojson(prepared.graph)
@@ -183,8 +183,8 @@ def plan_task(
             hosts whose clocks are synchronised, e.g. Dask workers under NTP).
     """
     from planner.maps import MapError
-    from planner.plan import PlanTimeoutError, plan_prepared
-    from planner.routes import Pose, QueryError
+    from planner.pipeline import PlanTimeoutError, plan_prepared
+    from planner.types import Pose, QueryError
 
     t0 = time.perf_counter()
     started = time.time()
@@ -358,9 +358,9 @@ def ingest_upload(
 def qualification_items_task(
     token: str, map_json: dict[str, Any], payload: bytes | None
 ) -> dict[str, Any]:
-    """The edges and turns of a prepared map's skeleton to qualify (``planner.qualify``)."""
+    """The edges and turns of a prepared map's skeleton to qualify (``planner.verify.qualify``)."""
     from planner.maps import MapError
-    from planner.qualify import qualification_items
+    from planner.verify.qualify import qualification_items
 
     try:
         prepared, _ = _prepared(token, map_json, payload)
@@ -380,7 +380,7 @@ def qualify_task(
 ) -> dict[str, Any]:
     """Simulate one skeleton edge or junction turn; ``{"result": {...}}`` or an error."""
     from planner.maps import MapError
-    from planner.qualify import qualify_item
+    from planner.verify.qualify import qualify_item
 
     try:
         opts = plan_options(options)
@@ -405,8 +405,8 @@ def apply_qualification_task(
     token: str, map_json: dict[str, Any], payload: bytes | None, results: list[dict[str, Any]]
 ) -> dict[str, Any]:
     """The prepared map with qualified graph weights: new payload and graph GeoJSON."""
-    from planner.graph_io import graph_to_geojson
-    from planner.qualify import apply_qualification
+    from planner.graph.graph_io import graph_to_geojson
+    from planner.verify.qualify import apply_qualification
 
     prepared, _ = _prepared(token, map_json, payload)
     qualified = replace(prepared, graph=apply_qualification(prepared.graph, results))
@@ -422,8 +422,8 @@ def warm_up() -> float:
     import shapely
 
     from planner.maps import Map
-    from planner.plan import PlanOptions, plan_prepared, prepare_map
-    from planner.routes import Pose
+    from planner.pipeline import PlanOptions, plan_prepared, prepare_map
+    from planner.types import Pose
 
     t0 = time.perf_counter()
     hall = Map(boundary=shapely.box(0.0, 0.0, 12.0, 8.0), name="warm-up")

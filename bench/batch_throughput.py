@@ -26,7 +26,7 @@ from _report import result  # noqa: E402
 from dynamics import Vehicle  # noqa: E402
 from planner.batch import random_queries, run_batch, run_query  # noqa: E402
 from planner.maps import load_example  # noqa: E402
-from planner.plan import PlanOptions, prepare_map  # noqa: E402
+from planner.pipeline import PlanOptions, prepare_map  # noqa: E402
 
 
 def throughput(executor: Executor, workers: int, prepared, queries, options) -> float:

@@ -43,8 +43,8 @@ def short_queries(n: int, seed: int = 11) -> list[dict]:
     """``n`` valid start/goal pairs 4–12 m apart in the example map's territory."""
     from dynamics import Vehicle
     from planner.batch import random_queries
-    from planner.ezone import territory
     from planner.maps import load_example
+    from planner.space.ezone import territory
 
     geom = territory(load_example(), Vehicle()).geometry
     out = []

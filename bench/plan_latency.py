@@ -19,7 +19,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from planner.maps import load_example  # noqa: E402
-from planner.plan import PlanOptions, plan_prepared, prepare_map  # noqa: E402
+from planner.pipeline import PlanOptions, plan_prepared, prepare_map  # noqa: E402
 
 
 def main() -> None:

@@ -4,7 +4,7 @@ For each of ``--paths`` generated smooth paths (quintic smoothing splines throug
 tangent heading with a random offset, the seed vehicle's limits) the same linear form
 ``w = a u + b x + c, F w <= g`` and rim-speed bound are handed to toppra (``SecondOrder``-style
 ``LinearConstraint`` with the interpolation discretisation, seidel solver) and to
-``planner.profile.time_optimal_profile``. Printed: traversal-time ratio ours / toppra (goal
+``planner.speed.profile.time_optimal_profile``. Printed: traversal-time ratio ours / toppra (goal
 <= 1.005) and wall-time ratio ours / toppra (goal <= 0.5), both with and without our
 between-grid-point (dense) check, and how many of toppra's profiles violate a limit between
 grid points.
@@ -28,10 +28,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dynamics import Vehicle  # noqa: E402
 from dynamics.limits import force_limits  # noqa: E402
-from planner.heading import make_heading  # noqa: E402
-from planner.path_cache import CachedPath  # noqa: E402
-from planner.profile import _xmax, force_coefficients, grid, time_optimal_profile  # noqa: E402
-from planner.splines import fit_spline  # noqa: E402
+from planner.path.heading import make_heading  # noqa: E402
+from planner.path.path_cache import CachedPath  # noqa: E402
+from planner.path.splines import fit_spline  # noqa: E402
+from planner.speed.profile import _xmax, force_coefficients, grid, time_optimal_profile  # noqa: E402
 
 
 def generated_paths(n: int, seed: int = 7) -> list:

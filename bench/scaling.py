@@ -31,12 +31,12 @@ sys.path.insert(0, str(REPO / "bench"))
 from _report import result  # noqa: E402
 
 from dynamics import Vehicle  # noqa: E402
-from planner.ezone import territory  # noqa: E402
+from planner.graph.skeleton import build_skeleton  # noqa: E402
+from planner.graph.weights import weight_graph  # noqa: E402
 from planner.maps import Map, Marker, load_example  # noqa: E402
-from planner.plan import PlanOptions, plan_prepared, prepare_map  # noqa: E402
-from planner.routes import Pose  # noqa: E402
-from planner.skeleton import build_skeleton  # noqa: E402
-from planner.weights import weight_graph  # noqa: E402
+from planner.pipeline import PlanOptions, plan_prepared, prepare_map  # noqa: E402
+from planner.space.ezone import territory  # noqa: E402
+from planner.types import Pose  # noqa: E402
 
 
 def tiled(m: Map, n: int) -> Map:

@@ -24,8 +24,8 @@ from fastapi.testclient import TestClient  # noqa: E402
 from api.app import create_app  # noqa: E402
 from api.settings import Settings  # noqa: E402
 from planner.maps import load_example, map_to_geojson  # noqa: E402
-from planner.plan import PlanOptions, plan_prepared, prepare_map  # noqa: E402
-from planner.routes import Pose  # noqa: E402
+from planner.pipeline import PlanOptions, plan_prepared, prepare_map  # noqa: E402
+from planner.types import Pose  # noqa: E402
 
 
 def main() -> None:

@@ -28,12 +28,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from dynamics import Vehicle  # noqa: E402
-from planner.ezone import territory  # noqa: E402
+from planner.graph.candidates import NoPath, Pose, find_candidates, routing_index  # noqa: E402
+from planner.graph.skeleton import _boundary_samples, build_skeleton  # noqa: E402
+from planner.graph.weights import weight_graph  # noqa: E402
 from planner.maps import load_example, load_map  # noqa: E402
-from planner.routes import NoPath, Pose, find_candidates, routing_index  # noqa: E402
-from planner.skeleton import _boundary_samples, build_skeleton  # noqa: E402
-from planner.splines import SplineError, fit_spline  # noqa: E402
-from planner.weights import weight_graph  # noqa: E402
+from planner.path.splines import SplineError, fit_spline  # noqa: E402
+from planner.space.ezone import territory  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "maps"
 

@@ -44,10 +44,10 @@ from _report import result  # noqa: E402
 
 from dynamics import Vehicle  # noqa: E402
 from dynamics.limits import max_translation_speed  # noqa: E402
-from planner.ezone import territory  # noqa: E402
+from planner.graph.skeleton import boundary_distance, build_skeleton  # noqa: E402
+from planner.graph.weights import weight_graph  # noqa: E402
 from planner.maps import load_example, load_map  # noqa: E402
-from planner.skeleton import boundary_distance, build_skeleton  # noqa: E402
-from planner.weights import weight_graph  # noqa: E402
+from planner.space.ezone import territory  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 NAV2 = SHARED / "maps" / "ros" / "nav2_warehouse" / "warehouse.yaml"
@@ -253,7 +253,7 @@ def profile_ours(label: str, m, top: int = 14) -> None:
 
     from scipy.spatial import Voronoi
 
-    from planner.skeleton import _boundary_samples
+    from planner.graph.skeleton import _boundary_samples
 
     vehicle = Vehicle()
     geom = territory(m, vehicle).geometry

@@ -25,9 +25,9 @@ from scipy import ndimage
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dynamics import Vehicle  # noqa: E402
-from planner.ezone import localisation_error, territory  # noqa: E402
 from planner.maps import load_example, load_map, mask_to_polygons, polygons_to_mask  # noqa: E402
 from planner.maps.ros import load_ros_grid  # noqa: E402
+from planner.space.ezone import localisation_error, territory  # noqa: E402
 
 NAV2 = Path(__file__).resolve().parents[2] / "shared/maps/ros/nav2_warehouse/warehouse.yaml"
 R = Vehicle().circumradius_m

@@ -19,19 +19,19 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from planner.graph.candidates import find_candidates  # noqa: E402
 from planner.maps import load_example  # noqa: E402
-from planner.path_cache import CachedPath  # noqa: E402
-from planner.plan import (  # noqa: E402
+from planner.path.path_cache import CachedPath  # noqa: E402
+from planner.path.splines import SplineError, fit_spline  # noqa: E402
+from planner.pipeline import (  # noqa: E402
     PlanOptions,
     _as_pose,
     _clearance_fn,
     choose_heading,
     prepare_map,
 )
-from planner.profile import time_optimal_profile  # noqa: E402
-from planner.routes import find_candidates  # noqa: E402
-from planner.score import verify_local, verify_uniform  # noqa: E402
-from planner.splines import SplineError, fit_spline  # noqa: E402
+from planner.speed.profile import time_optimal_profile  # noqa: E402
+from planner.verify.score import verify_local, verify_uniform  # noqa: E402
 
 
 def main() -> None:

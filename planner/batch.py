@@ -1,6 +1,6 @@
 """Batch map evaluation: many maps × many queries → per-query results and per-map aggregates.
 
-Pure: the caller hands prepared maps (``planner.plan.prepare_map``) and queries; work fans out
+Pure: the caller hands prepared maps (``planner.pipeline.prepare_map``) and queries; work fans out
 through any ``concurrent.futures.Executor`` (a local process pool, or a Dask client's
 ``get_executor()``), so one code path serves both. Queries come from an explicit list, a Moving AI
 ``.scen`` (``planner.maps.load_scenarios``), or ``n`` random valid pairs drawn with a seed.
@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import shapely
 
-from planner.routes import Pose, QueryError
+from planner.types import Pose, QueryError
 
 #: Percentiles of the duration reported per map.
 DURATION_PERCENTILES = (50, 90, 95)
@@ -125,7 +125,7 @@ def run_query(prepared: Any, query: BatchQuery, options: Any) -> dict[str, Any]:
     any candidate was verified comes back as ``status="timeout"``, so one slow query neither
     stops the batch nor disappears from it.
     """
-    from planner.plan import PlanTimeoutError, plan_prepared
+    from planner.pipeline import PlanTimeoutError, plan_prepared
 
     try:
         return plan_prepared(prepared, query.start, query.goal, options).to_dict()

@@ -56,7 +56,7 @@ def register(app: typer.Typer) -> None:
         from dynamics import Vehicle
         from planner.batch import random_queries, run_batch, scenario_queries
         from planner.maps import LocalisationSettings, MapError, load_scenarios
-        from planner.plan import PlanOptions, prepare_map
+        from planner.pipeline import PlanOptions, prepare_map
 
         console = Console(stderr=True)
         vehicle = Vehicle()

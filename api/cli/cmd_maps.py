@@ -219,8 +219,8 @@ def show(
     """Summarise a map's territory for the seed vehicle; optionally plot map, σ, E-zone."""
     from dataclasses import replace
 
-    from planner.ezone import territory
     from planner.maps import LocalisationSettings
+    from planner.space.ezone import territory
 
     m = _load(src, example, cell_size, unknown_is_free)
     settings = m.localisation or LocalisationSettings()

@@ -37,7 +37,7 @@ def _cache_dir() -> Path:
 def _prepared(m: Any, vehicle: Any, use_cache: bool) -> Any:
     """``prepare_map`` result, from the on-disk cache when it holds one for this map + vehicle."""
     from planner.maps import LocalisationSettings, map_content_hash
-    from planner.plan import PreparedMap, prepare_map
+    from planner.pipeline import PreparedMap, prepare_map
 
     settings = m.localisation or LocalisationSettings()
     key = hashlib.sha256(f"{map_content_hash(m)}|{vehicle!r}|{settings!r}".encode()).hexdigest()
@@ -63,7 +63,7 @@ def _prepared(m: Any, vehicle: Any, use_cache: bool) -> Any:
 
 
 def _example_pose(query: dict | None, role: str) -> Any:
-    from planner.routes import Pose
+    from planner.types import Pose
 
     if not query or role not in query:
         raise typer.BadParameter(f"--{role} X,Y,YAW is required (this map suggests no query)")
@@ -141,10 +141,10 @@ def plan_command(
 ) -> None:
     """Fastest non-rollover path from START to GOAL, verified by closed-loop simulation."""
     from dynamics import Vehicle
+    from planner.graph.skeleton import SkeletonError
     from planner.maps import MapError, load_example, load_map
-    from planner.plan import PlanOptions, PlanTimeoutError, plan_prepared
-    from planner.routes import QueryError
-    from planner.skeleton import SkeletonError
+    from planner.pipeline import PlanOptions, PlanTimeoutError, plan_prepared
+    from planner.types import QueryError
 
     try:
         if example == (map_path is not None):

@@ -31,8 +31,8 @@ def _candidate_json(candidate, territory_geometry, margin_m: float) -> dict[str,
     """One candidate as DESIGN §5's JSON: points are dense samples of its spline."""
     import numpy as np
 
-    from planner.skeleton import boundary_distance
-    from planner.splines import SplineError, fit_spline
+    from planner.graph.skeleton import boundary_distance
+    from planner.path.splines import SplineError, fit_spline
 
     try:
         spline = fit_spline(candidate.points, territory_geometry, margin_m, candidate.clearance_m)
@@ -140,10 +140,10 @@ def routes_command(
 ) -> None:
     """Diverse candidate routes from START to GOAL over the map's skeleton, smoothed by splines."""
     from dynamics import Vehicle
-    from planner.ezone import territory as make_territory
+    from planner.graph.candidates import NoPath, QueryError, find_candidates, weight_graph
+    from planner.graph.skeleton import SkeletonError, build_skeleton
     from planner.maps import MapError, load_example, load_map
-    from planner.routes import NoPath, QueryError, find_candidates, weight_graph
-    from planner.skeleton import SkeletonError, build_skeleton
+    from planner.space.ezone import territory as make_territory
 
     try:
         if example == (map_path is not None):

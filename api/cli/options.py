@@ -23,8 +23,8 @@ CellSizeOption = Annotated[
 
 
 def parse_pose(text: str, option: str) -> Any:
-    """``X,Y[,YAW]`` (m, m, rad) → ``planner.routes.Pose``; a clear ``typer.BadParameter`` else."""
-    from planner.routes import Pose, QueryError
+    """``X,Y[,YAW]`` (m, m, rad) → ``planner.types.Pose``; a clear ``typer.BadParameter`` else."""
+    from planner.types import Pose, QueryError
 
     parts = [p.strip() for p in text.split(",")]
     if len(parts) not in (2, 3):

@@ -9,7 +9,7 @@ inner nodes carry the planned heading too, because the verified plan prescribes 
 everywhere (an omnidirectional vehicle's yaw is not implied by its path).
 
 When the plan carries its spline as a NURBS (``plan["spline"]``, the ``Nurbs.to_dict()`` form of
-``planner.splines``), the edges' trajectories are that very curve cut at the nodes by knot
+``planner.path.splines``), the edges' trajectories are that very curve cut at the nodes by knot
 insertion, so they reproduce it exactly; otherwise each edge's samples are fitted.
 
 Sequence ids follow the spec: nodes 0, 2, 4, …; edges 1, 3, 5, …; edges = nodes − 1.

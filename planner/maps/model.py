@@ -1,9 +1,9 @@
 """The ``Map``: a boundary polygon, obstacle polygons and localisation markers, in metres.
 
 All coordinates are metres in the map frame (x right, y up). A ``Map`` validates itself on
-construction, so any ``Map`` that exists is usable by ``planner.ezone``: polygons are valid (no
-self-intersections), non-empty and finite, obstacles lie inside the boundary, markers lie inside the
-boundary and not inside an obstacle, and the vertex count is within ``MapLimits``.
+construction, so any ``Map`` that exists is usable by ``planner.space.ezone``: polygons are valid
+(no self-intersections), non-empty and finite, obstacles lie inside the boundary, markers lie inside
+the boundary and not inside an obstacle, and the vertex count is within ``MapLimits``.
 """
 
 from __future__ import annotations

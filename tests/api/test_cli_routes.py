@@ -45,8 +45,8 @@ def test_json_shape_of_design_section_5(example_json):
 
 def test_points_stay_in_the_territory(example_json):
     from dynamics import Vehicle
-    from planner.ezone import territory
     from planner.maps import load_example
+    from planner.space.ezone import territory
 
     terr = territory(load_example(), Vehicle())
     for c in example_json["candidates"]:

@@ -12,7 +12,7 @@ from concurrent.futures import Future
 from pathlib import Path
 
 import api.worker as worker
-import planner.plan as plan_mod
+import planner.pipeline as plan_mod
 from api.problems import PROBLEM_MEDIA_TYPE
 from tests.api.conftest import make_client, square_map
 

@@ -350,7 +350,7 @@ def test_malformed_plan_spline_is_an_export_error():
 @pytest.fixture(scope="module")
 def real_plan():
     """A plan of the real pipeline on the bundled example warehouse (corner to corner)."""
-    plan_mod = pytest.importorskip("planner.plan")
+    plan_mod = pytest.importorskip("planner.pipeline")
     from planner.maps import load_example
 
     result = plan_mod.plan(load_example(), (3.02, 2.46, 0.0), (56.98, 37.49, 0.0)).to_dict()

@@ -19,7 +19,7 @@ from planner.batch import (
     run_batch,
     scenario_queries,
 )
-from planner.routes import Pose
+from planner.types import Pose
 
 # Two rooms not connected to each other, the first with a pillar (a hole).
 ROOM_A = shapely.Polygon(
@@ -140,7 +140,7 @@ def test_batch_query_dict_round_trip() -> None:
 @pytest.fixture(scope="module")
 def hall_prepared():
     from planner.maps import Map
-    from planner.plan import prepare_map
+    from planner.pipeline import prepare_map
 
     hall = Map(
         boundary=shapely.box(0, 0, 20, 12),
@@ -154,7 +154,7 @@ def hall_prepared():
 def test_run_batch_same_through_an_executor(hall_prepared) -> None:
     from concurrent.futures import ThreadPoolExecutor
 
-    from planner.plan import PlanOptions
+    from planner.pipeline import PlanOptions
 
     qs = [
         BatchQuery(Pose(3, 3, 0), Pose(17, 9, 0)),

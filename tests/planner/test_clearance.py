@@ -1,4 +1,4 @@
-"""planner.clearance: exact boundary distance against GEOS and closed forms."""
+"""planner.space.clearance: exact boundary distance against GEOS and closed forms."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner.clearance import boundary_index, exact_boundary_distance
-from planner.skeleton import boundary_distance, boundary_tree
+from planner.graph.skeleton import boundary_distance, boundary_tree
+from planner.space.clearance import boundary_index, exact_boundary_distance
 
 
 def _index(geom: shapely.Geometry, spacing_m: float):

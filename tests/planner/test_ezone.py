@@ -1,4 +1,4 @@
-"""planner.ezone: σ(p) against closed forms, E-zone invariants, the example map's territory."""
+"""planner.space.ezone: σ(p) against closed forms, E-zone invariants, the example territory."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from dynamics import Vehicle
-from planner.ezone import localisation_error, territory
 from planner.maps import LocalisationSettings, Map, Marker, SensorModel, load_example
+from planner.space.ezone import localisation_error, territory
 
 R = Vehicle().circumradius_m
 K = 2.0
@@ -243,7 +243,7 @@ def test_narrowest_passage_ignores_dead_ends_and_slivers() -> None:
     spur = shapely.box(10, 2.85, 13, 3.15)
     blob = shapely.box(20, 0, 20.2, 0.2)
     geometry = shapely.MultiPolygon([shapely.union(room, spur), blob])
-    from planner.ezone import _narrowest_passage
+    from planner.space.ezone import _narrowest_passage
 
     assert _narrowest_passage(geometry) == pytest.approx(6.0, abs=0.02)
 
@@ -338,7 +338,7 @@ def test_sigma_grid_over_the_size_limit_is_a_map_error() -> None:
 
 
 def test_narrowest_passage_of_a_strip_between_two_holes() -> None:
-    from planner.ezone import _narrowest_passage
+    from planner.space.ezone import _narrowest_passage
 
     # An aisle 0.4 m wide between two racks (holes), inside a 2 m wide ring.
     hall = shapely.Polygon(

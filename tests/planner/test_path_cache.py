@@ -9,8 +9,8 @@ import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.path_cache import CachedPath
-from planner.splines import fit_spline
+from planner.path.path_cache import CachedPath
+from planner.path.splines import fit_spline
 
 BOX = shapely.box(-100.0, -100.0, 100.0, 100.0)
 

@@ -1,4 +1,4 @@
-"""planner.plan end to end on a small loop room (two routes round a central block)."""
+"""planner.pipeline end to end on a small loop room (two routes round a central block)."""
 
 from __future__ import annotations
 
@@ -16,9 +16,9 @@ from dynamics.simulate import Lane, simulate
 from planner import PlanOptions, PlanResult
 from planner import plan as plan_fn
 from planner.maps import map_from_dict
-from planner.plan import plan_prepared, prepare_map
-from planner.routes import QueryError
-from planner.score import verify
+from planner.pipeline import plan_prepared, prepare_map
+from planner.types import QueryError
+from planner.verify.score import verify
 from tests.loop_room import LOOP_GOAL as GOAL
 from tests.loop_room import LOOP_ROOM as ROOM
 from tests.loop_room import LOOP_START as START
@@ -79,7 +79,7 @@ def test_chosen_path_resimulated_with_smaller_step_is_safe_and_inside(result, pr
 
 
 def test_returned_plan_passes_its_own_verification_again(result, prepared):
-    from planner.plan import _clearance_fn
+    from planner.pipeline import _clearance_fn
 
     clearance, _ = _clearance_fn(result.spline, prepared.territory.geometry)
     verdict = verify(result.profile, clearance, PlanOptions().verify_settings())

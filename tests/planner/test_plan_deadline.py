@@ -9,12 +9,12 @@ import types
 
 import pytest
 
-import planner.plan as plan_mod
-import planner.score as score_mod
+import planner.pipeline as plan_mod
+import planner.verify.score as score_mod
 from planner.batch import BatchQuery, run_batch
 from planner.maps import map_from_dict
-from planner.plan import PlanOptions, PlanTimeoutError, plan_prepared, prepare_map
-from planner.routes import Pose
+from planner.pipeline import PlanOptions, PlanTimeoutError, plan_prepared, prepare_map
+from planner.types import Pose
 from tests.loop_room import LOOP_GOAL as GOAL
 from tests.loop_room import LOOP_ROOM as ROOM
 from tests.loop_room import LOOP_START as START

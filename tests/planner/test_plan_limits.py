@@ -1,7 +1,7 @@
 """The compute limits a query cannot get around: grid steps, robust scenarios, simulation horizon.
 
 Each is a bound on memory or time that a single query could otherwise blow up (a 1e-9 s sample
-step asked numpy for 62 GiB); the bounds are ``planner.plan`` constants, documented in
+step asked numpy for 62 GiB); the bounds are ``planner.pipeline`` constants, documented in
 ``docs/operations.md``.
 """
 
@@ -11,9 +11,9 @@ import math
 
 import pytest
 
-import planner.plan as plan_module
+import planner.pipeline as plan_module
 from planner.maps import map_from_dict
-from planner.plan import (
+from planner.pipeline import (
     MAX_ROBUST_SCENARIOS,
     MIN_GRID_STEP,
     PlanOptions,

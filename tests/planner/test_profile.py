@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 from dynamics import Vehicle
 from dynamics.limits import force_limits, max_acceleration, wheel_rim_speed_coefficients
 from dynamics.model import inverse_dynamics_batch
-from planner import reachability
-from planner.analytic_paths import ArcPath, StraightPath
-from planner.heading import heading_options, make_heading
-from planner.profile import ProfileInfeasibleError, force_coefficients, time_optimal_profile
+from planner.path.analytic_paths import ArcPath, StraightPath
+from planner.path.heading import heading_options, make_heading
+from planner.speed import reachability
+from planner.speed.profile import ProfileInfeasibleError, force_coefficients, time_optimal_profile
 
 SEED = Vehicle()
 
@@ -162,7 +162,7 @@ def test_static_overload_is_infeasible_with_a_reason():
 def test_compiled_kernels_match_their_python_twins():
     arc = ArcPath((0.0, 0.0), 1.2, 0.0, 2.5)
     heading = make_heading(arc, 0.0, 0.5, "tangent", 0.3)
-    from planner.profile import _rows, _xmax, force_coefficients
+    from planner.speed.profile import _rows, _xmax, force_coefficients
 
     s = np.linspace(0.0, arc.length_m, 21)
     coef = force_coefficients(arc, heading, SEED, s)
@@ -207,8 +207,8 @@ def test_heading_options_hit_start_and_goal_yaw_with_c2_blends():
 
 
 def _dense_setup(arc, heading, n_grid=33):
-    from planner.path_cache import CachedPath
-    from planner.profile import _setup
+    from planner.path.path_cache import CachedPath
+    from planner.speed.profile import _setup
 
     s = np.linspace(0.0, arc.length_m, n_grid)
     return s, _setup(CachedPath(arc), heading, SEED, s, None, True)
@@ -218,7 +218,7 @@ def test_dense_rows_are_the_coefficients_times_the_limits():
     """Every sample's rows, made from eq. (1)'s parts at the distinct arc lengths as they join
     the LP, equal force_coefficients times the limit matrix at that sample, folded as
     segment_rows does; so do the grid rows."""
-    from planner.profile import _dense_samples
+    from planner.speed.profile import _dense_samples
 
     arc = ArcPath((0.0, 0.0), 1.7, 0.3, 4.0)
     heading = make_heading(arc, 0.2, 1.0, "tangent", 0.4)
@@ -268,7 +268,7 @@ def test_dense_rows_are_the_coefficients_times_the_limits():
 def test_dense_check_recomputes_the_slack_of_every_sample_from_scratch():
     """The check's smallest slack is the smallest slack of eq. (1) evaluated afresh at every
     dense sample for the profile's u and x; the final profile passes its own check."""
-    from planner.profile import DENSE_MARGIN_N, DENSE_SPEED_MARGIN, _dense_samples
+    from planner.speed.profile import DENSE_MARGIN_N, DENSE_SPEED_MARGIN, _dense_samples
 
     arc = ArcPath((0.0, 0.0), 1.2, 0.1, 3.5)
     heading = make_heading(arc, 0.4, -0.6, "tangent", 0.9)
@@ -326,7 +326,7 @@ def _all_rows_profile(path, heading, s):
     tightening then as for the lazy LP)."""
     from unittest import mock
 
-    from planner import profile as prof
+    from planner.speed import profile as prof
 
     start = prof._initial_rows
 

@@ -1,4 +1,4 @@
-"""planner.qualify: closed-loop qualification of skeleton edges and turns, dynamic weights."""
+"""planner.verify.qualify: closed-loop qualification of skeleton edges and turns, weights."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import shapely
 
 from dynamics import Vehicle
 from dynamics.limits import max_translation_speed
-from planner.qualify import (
+from planner.verify.qualify import (
     IMPASSABLE_S,
     apply_qualification,
     item_path,

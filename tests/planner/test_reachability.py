@@ -8,10 +8,10 @@ import numpy as np
 
 from dynamics import Vehicle
 from dynamics.limits import force_limits
-from planner import reachability
-from planner.analytic_paths import ArcPath
-from planner.heading import make_heading
-from planner.profile import _rows, _xmax, force_coefficients, limit_rows
+from planner.path.analytic_paths import ArcPath
+from planner.path.heading import make_heading
+from planner.speed import reachability
+from planner.speed.profile import _rows, _xmax, force_coefficients, limit_rows
 
 SEED = Vehicle()
 
@@ -71,7 +71,7 @@ def test_limit_rows_is_the_matrix_product():
     F = force_limits(SEED).matrix
     np.testing.assert_allclose(limit_rows(w, F), w @ F.T, rtol=1e-13, atol=1e-12)
     out = np.empty((57, F.shape[0]))
-    from planner.profile import _limit_rows_kernel
+    from planner.speed.profile import _limit_rows_kernel
 
     _limit_rows_kernel.py_func(w, F, out)
     np.testing.assert_allclose(out, limit_rows(w, F), rtol=1e-14, atol=1e-13)
@@ -79,7 +79,7 @@ def test_limit_rows_is_the_matrix_product():
 
 def _row_state(seed: int):
     """A small dense problem: eq. (1)'s parts at P distinct points, the seed's limits."""
-    from planner.profile import _sparse_rows
+    from planner.speed.profile import _sparse_rows
 
     rng = np.random.default_rng(seed)
     n_seg, n_f = 6, 4

@@ -1,4 +1,4 @@
-"""planner.routes / planner.weights: attachment, errors, turn weights, diverse candidates,
+"""planner.graph.candidates / .weights: attachment, errors, turn weights, diverse candidates,
 max-min clearance against a grid search, reachability on the Moving AI warehouse."""
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from scipy.sparse.csgraph import connected_components
 
 from dynamics import Vehicle
 from dynamics.limits import max_acceleration_any_direction, max_speed_on_curvature
-from planner.routes import (
+from planner.graph.candidates import (
     NoPath,
     Pose,
     QueryError,
@@ -26,8 +26,8 @@ from planner.routes import (
     max_min_clearance,
     weight_graph,
 )
-from planner.skeleton import build_skeleton
-from planner.weights import speed_on_curvature_mps, turn_cost_s, turn_radius_m
+from planner.graph.skeleton import build_skeleton
+from planner.graph.weights import speed_on_curvature_mps, turn_cost_s, turn_radius_m
 
 VEHICLE = Vehicle()
 
@@ -134,8 +134,8 @@ def test_start_outside_territory_raises_query_error_with_nearest_valid():
 
 
 def test_reasons_come_from_the_territory(shared_dir):
-    from planner.ezone import territory
     from planner.maps import load_example
+    from planner.space.ezone import territory
 
     m = load_example()
     terr = territory(m, VEHICLE)
@@ -295,8 +295,8 @@ def test_edge_time_of_an_arc_follows_the_curvature_limit():
 
 # --- candidates ----------------------------------------------------------------------------------
 def _example():
-    from planner.ezone import territory
     from planner.maps import load_example
+    from planner.space.ezone import territory
 
     m = load_example()
     terr = territory(m, VEHICLE)
@@ -440,8 +440,8 @@ def test_reachability_on_moving_ai_warehouse(shared_dir, cell_size_m):
     """Cell 3.0 m (the maps module's recommendation): one-cell aisles fit the seed vehicle, the
     warehouse is one piece. Cell 2.4 m: aisles are narrower than 2(R + σ), the open areas and
     the aisle crossings fall apart into 191 pieces and most pairs have no path."""
-    from planner.ezone import territory
     from planner.maps import load_map, load_scenarios
+    from planner.space.ezone import territory
 
     mdir = shared_dir / "maps/movingai"
     m = load_map(mdir / "warehouse-10-20-10-2-1.map", cell_size_m=cell_size_m)

@@ -11,10 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dynamics import Vehicle
-from planner.analytic_paths import ArcPath, StraightPath
-from planner.heading import make_heading
-from planner.profile import time_optimal_profile
-from planner.score import (
+from planner.path.analytic_paths import ArcPath, StraightPath
+from planner.path.heading import make_heading
+from planner.speed.profile import time_optimal_profile
+from planner.verify.score import (
     Scenario,
     Trial,
     VerifySettings,
@@ -159,7 +159,7 @@ def test_a_bound_prunes_the_search_but_never_changes_a_winner(arc_profile):
 @given(st.lists(st.floats(-1.0, 9.0, allow_nan=False), max_size=6))
 def test_window_weight_marks_every_point_of_every_window(arc_profile, fail_s):
     """The windows, from their definition point by point: 1 inside each failure's window."""
-    from planner.score import _window_weight
+    from planner.verify.score import _window_weight
 
     cfg = VerifySettings()
     weight = _window_weight(arc_profile, fail_s, cfg)

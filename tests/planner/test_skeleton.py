@@ -1,4 +1,4 @@
-"""planner.skeleton: medial axis against closed forms, containment, clearance, serialisation."""
+"""planner.graph.skeleton: medial axis against closed forms, containment, clearance, JSON."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner.skeleton import (
+from planner.graph.skeleton import (
     SkeletonError,
     build_skeleton,
     edge_polyline,
@@ -202,8 +202,8 @@ def test_bad_spacing_is_rejected():
 
 def test_nav2_warehouse_skeleton_inside(shared_dir):
     from dynamics import Vehicle
-    from planner.ezone import territory
     from planner.maps import load_map
+    from planner.space.ezone import territory
 
     terr = territory(load_map(shared_dir / "maps/ros/nav2_warehouse/warehouse.yaml"), Vehicle())
     g = build_skeleton(terr.geometry)
@@ -214,7 +214,7 @@ def test_nav2_warehouse_skeleton_inside(shared_dir):
 
 def test_weighted_graph_round_trip_gives_the_same_routes():
     from dynamics import Vehicle
-    from planner.routes import Pose, find_candidates, weight_graph
+    from planner.graph.candidates import Pose, find_candidates, weight_graph
 
     geom = _room_with_boxes([(5, 4, 9, 12), (14, 2, 17, 6), (20, 9, 26, 13)])
     vehicle = Vehicle()
@@ -232,7 +232,7 @@ def test_weighted_graph_round_trip_gives_the_same_routes():
 
 
 def test_malformed_graph_json_is_a_clear_error():
-    from planner.graph_io import GraphFormatError
+    from planner.graph.graph_io import GraphFormatError
 
     with pytest.raises(GraphFormatError):
         graph_from_json({"format": "something else"})
@@ -262,7 +262,7 @@ _polyline = st.lists(
 @settings(max_examples=60, deadline=None)
 @given(st.lists(_polyline, min_size=0, max_size=6), st.floats(0.05, 20.0))
 def test_densify_all_is_densify_of_each(polylines, step):
-    from planner.skeleton import _densify, _densify_all
+    from planner.graph.skeleton import _densify, _densify_all
 
     got = _densify_all(polylines, step)
     assert len(got) == len(polylines)
@@ -299,7 +299,7 @@ def _rescan_merge(alive: dict[int, list[int]]) -> list[list[int]]:
     st.integers(0, 2**16),
 )
 def test_joining_chains_follows_the_rescan_order(ends, seed):
-    from planner.skeleton import _merge_through_degree_two
+    from planner.graph.skeleton import _merge_through_degree_two
 
     # chains between key vertices 0..7 through private interior vertices, as _chains makes them
     rng = np.random.default_rng(seed)

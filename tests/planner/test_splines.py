@@ -1,4 +1,4 @@
-"""planner.splines: arc length, curvature against closed forms, margin kept (shapely), NURBS."""
+"""planner.path.splines: arc length, curvature against closed forms, margin kept, NURBS."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dynamics import Vehicle
-from planner.routes import Pose, find_candidates, weight_graph
-from planner.skeleton import build_skeleton
-from planner.splines import SplineError, fit_spline
+from planner.graph.candidates import Pose, find_candidates, weight_graph
+from planner.graph.skeleton import build_skeleton
+from planner.path.splines import SplineError, fit_spline
 
 ANNULUS = (
     shapely.Point(0, 0)

@@ -27,8 +27,8 @@ _SCRIPT = textwrap.dedent(
     from concurrent.futures import ThreadPoolExecutor
 
     from planner.maps import map_from_dict
-    from planner.plan import PlanOptions, plan_prepared, prepare_map
-    from planner.routes import Pose
+    from planner.pipeline import PlanOptions, plan_prepared, prepare_map
+    from planner.types import Pose
     from tests.loop_room import LOOP_GOAL, LOOP_ROOM, LOOP_START
 
     base = prepare_map(map_from_dict(LOOP_ROOM))
@@ -84,7 +84,7 @@ def test_the_lock_travels_with_the_territory() -> None:
     from dataclasses import replace
 
     from planner.maps import map_from_dict
-    from planner.plan import prepare_map
+    from planner.pipeline import prepare_map
     from tests.loop_room import LOOP_ROOM
 
     prepared = prepare_map(map_from_dict(LOOP_ROOM))

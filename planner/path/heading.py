@@ -25,7 +25,7 @@ SYMMETRY_RAD = 2.0 * math.pi / 3.0
 
 
 class ArcLengthPath(Protocol):
-    """What the heading and profile need from a path (``planner.splines.PathSpline`` has it)."""
+    """What the heading and profile need from a path (``planner.path.splines.PathSpline`` has)."""
 
     length_m: float
 

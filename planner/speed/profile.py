@@ -9,7 +9,7 @@ forces are ``w = a(s) u + b(s) x + c(s)`` where (all via ``dynamics.model.invers
 
 ``dynamics.limits.force_limits`` gives ``F w <= g``, so every limit becomes a row of
 ``(F a) u + (F b) x <= g − F c``; the wheel rim-speed limit bounds x from above. The solver in
-``planner.reachability`` computes backward controllable sets and then a greedy forward pass.
+``planner.speed.reachability`` computes backward controllable sets and then a greedy forward pass.
 
 The trajectory is *defined* by the discretisation (u constant per segment, x linear in s), and the
 result is checked on dense samples inside every segment against the limits (toppra's spline
@@ -36,10 +36,10 @@ from dynamics.limits import ForceLimits, force_limits, wheel_rim_speed_coefficie
 from dynamics.model import inverse_dynamics_batch
 from dynamics.reference import Reference
 from dynamics.vehicle import WHEEL_ANGLES_RAD, Vehicle
-from planner import reachability
-from planner.heading import ArcLengthPath, Heading
-from planner.path_cache import CachedPath
-from planner.splines import PathSpline
+from planner.path.heading import ArcLengthPath, Heading
+from planner.path.path_cache import CachedPath
+from planner.path.splines import PathSpline
+from planner.speed import reachability
 
 #: Fractions of each segment at which the profile is checked between grid points.
 DENSE_FRACTIONS = tuple(k / 8 for k in range(1, 8))

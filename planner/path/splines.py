@@ -26,8 +26,8 @@ from scipy.interpolate import BSpline, CubicHermiteSpline, splev, splprep
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
-from planner.skeleton import boundary_distance, boundary_tree
-from planner.weights import resample_polyline
+from planner.graph.skeleton import boundary_distance, boundary_tree
+from planner.graph.weights import resample_polyline
 
 #: Data-point spacing (m) of the resampled route the spline is fitted to.
 FIT_STEP_M = 0.25

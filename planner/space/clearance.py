@@ -45,7 +45,7 @@ def boundary_index(segment_tree: shapely.STRtree, boundary_points: np.ndarray) -
     """Index for :func:`exact_boundary_distance`.
 
     Args:
-        segment_tree: STRtree of two-point LineStrings (e.g. ``planner.skeleton.boundary_tree``).
+        segment_tree: STRtree of two-point LineStrings (``planner.graph.skeleton.boundary_tree``).
         boundary_points: points on those segments, Shape (N, 2), m, N >= 1.
     """
     ends = shapely.get_coordinates(segment_tree.geometries).reshape(-1, 2, 2)

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from planner.heading import ArcLengthPath
-from planner.splines import PathSpline
+from planner.path.heading import ArcLengthPath
+from planner.path.splines import PathSpline
 
 _MAX_GRIDS = 6
 #: Profile problems (large: rows at every dense sample) kept per path.

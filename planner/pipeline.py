@@ -10,9 +10,7 @@ verified time (branch and bound).
 from __future__ import annotations
 
 import math
-import sys
 import time
-import types
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -22,18 +20,17 @@ import shapely
 
 from dynamics.simulate import LaneResult
 from dynamics.vehicle import Vehicle
-from planner.ezone import Territory, territory
-from planner.heading import Heading, heading_options, make_heading
+from planner.graph.candidates import Candidate, find_candidates
+from planner.graph.skeleton import build_skeleton
+from planner.graph.weights import weight_graph
 from planner.maps import LocalisationSettings, Map, map_content_hash
-from planner.path_cache import CachedPath
-from planner.profile import Profile, ProfileInfeasibleError, time_optimal_profile
-from planner.routes import Candidate, NoPath, Pose, QueryError, find_candidates
-from planner.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
-from planner.skeleton import build_skeleton
-from planner.splines import PathSpline, SplineError, fit_spline
-from planner.weights import weight_graph
-
-STATUSES = ("ok", "no_path", "no_safe_speed", "invalid_query")
+from planner.path.heading import Heading, heading_options, make_heading
+from planner.path.path_cache import CachedPath
+from planner.path.splines import PathSpline, SplineError, fit_spline
+from planner.space.ezone import Territory, territory
+from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
+from planner.types import STATUSES, NoPath, PlanTimeoutError, Pose, QueryError
+from planner.verify.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
 
 #: Named robust scenario sets (every plan must pass all of a set's scenarios).
 SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
@@ -58,11 +55,6 @@ MAX_SIMULATION_HORIZON_S = 600.0
 #: Spacing (m) of the spline samples used for clearance and candidate polylines.
 CLEARANCE_STEP_M = 0.05
 CANDIDATE_POINT_STEP_M = 0.5
-
-
-class PlanTimeoutError(TimeoutError):
-    """The time budget ran out before any candidate could be verified (in any stage up to and
-    including verification; once one candidate is verified the query answers with it)."""
 
 
 def _scenario_from(obj: Any) -> Scenario:
@@ -448,7 +440,7 @@ def _clearance_fn(spline: PathSpline, geometry, boundary=None) -> tuple[Callable
     """Clearance along ``spline`` (m): distance to the territory's boundary.
 
     ``boundary``: ``_prepared_boundary(geometry)``, to reuse across candidates (the same exact
-    distance as ``planner.skeleton.boundary_distance``, via GEOS's indexed prepared distance).
+    distance as ``planner.graph.skeleton.boundary_distance``, via GEOS's indexed prepared distance).
     """
     boundary = _prepared_boundary(geometry) if boundary is None else boundary
     s = np.linspace(
@@ -786,16 +778,6 @@ def plan(
             _safe_pose(goal),
             candidates=(),
         )
-
-
-class _CallableModule(types.ModuleType):
-    """``planner.plan`` names both this module and its main function: calling the module plans."""
-
-    def __call__(self, *args: Any, **kwargs: Any) -> PlanResult:
-        return plan(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
 
 
 def _safe_pose(p: Any) -> Pose:

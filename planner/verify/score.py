@@ -10,7 +10,7 @@ passes when
 - the tracking error stays below the local clearance of the path (the distance from the path to
   the edge of the useful territory; the E-zone already holds R + σ, so nothing else is deducted).
 
-Where it fails, the limits are tightened *locally* (factors τ < 1 of ``planner.profile`` in a
+Where it fails, the limits are tightened *locally* (factors τ < 1 of ``planner.speed.profile`` in a
 window around each failing arc length) and the profile is recomputed, until it passes. The uniform
 speed-scale bisection (one τ for the whole path) is kept as the baseline with the same criterion.
 Several trial profiles, and every perturbation scenario of a robust plan, run as lanes of one
@@ -30,8 +30,8 @@ from dynamics.control import ControllerSpec
 from dynamics.plant import Burden, Plant
 from dynamics.simulate import Lane, LaneResult, simulate
 from dynamics.vehicle import Vehicle
-from planner.heading import ArcLengthPath, Heading
-from planner.profile import Profile, ProfileInfeasibleError, time_optimal_profile
+from planner.path.heading import ArcLengthPath, Heading
+from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
 
 #: A clearance function: arc lengths (m, Shape (N,)) → distance to the territory edge (m, (N,)).
 ClearanceFn = Callable[[np.ndarray], np.ndarray]

@@ -28,7 +28,7 @@ import numpy as np
 import shapely
 from scipy.spatial import Voronoi
 
-from planner.clearance import boundary_index, exact_boundary_distance
+from planner.space.clearance import boundary_index, exact_boundary_distance
 
 Geometry = shapely.Polygon | shapely.MultiPolygon
 
@@ -547,7 +547,7 @@ def edge_polyline(graph: nx.Graph, u: int, v: int, attr: str = "polyline") -> np
 
 
 # serialisation lives in its own module; re-exported here under the contract's names
-from planner.graph_io import graph_from_json, graph_to_geojson, graph_to_json  # noqa: E402
+from planner.graph.graph_io import graph_from_json, graph_to_geojson, graph_to_json  # noqa: E402
 
 __all__ = [
     "SkeletonError",

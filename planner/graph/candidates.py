@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import heapq
 import math
-import numbers
 from dataclasses import dataclass, field
 
 import networkx as nx
@@ -25,8 +24,9 @@ from scipy.spatial import cKDTree
 
 from dynamics.limits import max_translation_speed
 from dynamics.vehicle import Vehicle
-from planner.skeleton import boundary_distance, boundary_tree
-from planner.weights import deflection_rad, line_graph, turn_cost_s, turn_time, weight_graph
+from planner.graph.skeleton import boundary_distance, boundary_tree
+from planner.graph.weights import deflection_rad, line_graph, turn_cost_s, turn_time, weight_graph
+from planner.types import NoPath, Pose, QueryError
 
 __all__ = [
     "Candidate",
@@ -58,41 +58,6 @@ _REASON_TEXT = {
     "the required precision",
     "outside_territory": "it is outside the useful territory",
 }
-
-
-@dataclass(frozen=True)
-class Pose:
-    """A planar pose of the mass centre: position (m, map frame) and yaw (rad)."""
-
-    x_m: float
-    y_m: float
-    yaw_rad: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("x_m", "y_m", "yaw_rad"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Real):
-                raise QueryError(f"pose {name} must be a number, got {value!r}", "invalid")
-            if not math.isfinite(value):
-                raise QueryError(f"pose {name} must be finite, got {value!r}", "invalid")
-            object.__setattr__(self, name, float(value))
-
-
-class QueryError(ValueError):
-    """A start or goal that cannot be used; ``.reason`` says why, ``.nearest_valid`` where to go."""
-
-    def __init__(self, message: str, reason: str, nearest_valid: tuple[float, float] | None = None):
-        super().__init__(message)
-        self.reason = reason
-        self.nearest_valid = nearest_valid
-
-
-class NoPath(Exception):  # noqa: N818 - the contract's name
-    """Start and goal are valid but not connected; ``.reason`` says why."""
-
-    def __init__(self, reason: str):
-        super().__init__(reason)
-        self.reason = reason
 
 
 @dataclass(frozen=True)
@@ -181,7 +146,7 @@ class RoutingIndex:
         points: attachment targets (interior polyline vertices), Shape (N, 2).
         refs: (u, v, index) of each target on edge u < v, Shape (N, 3).
         tree: k-d tree of ``points``.
-        boundary: :func:`planner.skeleton.boundary_tree` of ``geometry``.
+        boundary: :func:`planner.graph.skeleton.boundary_tree` of ``geometry``.
         adjacency: edge-expanded graph as ``{state: [(next_state, weight_s, corridor), ...]}``
             with states ``(u, v)`` = "arrived at v along u–v" (see ``weights.line_graph``).
         isolated: skeleton nodes without edges (a convex-ish piece reduced to its centre) and

@@ -1,6 +1,6 @@
 """Closed-form arc-length-parameterised paths (straight segments, circular arcs).
 
-They follow the interface of ``planner.splines.PathSpline`` that the speed profile consumes
+They follow the interface of ``planner.path.splines.PathSpline`` that the speed profile consumes
 (``length_m``, ``position``, ``derivative``, ``tangent``, ``curvature``, ``curvature_derivative``),
 so the profile can be checked against closed forms and benchmarked without the route pipeline.
 """

@@ -1,0 +1,1 @@
+"""Smooth drivable paths along a route: splines, analytic paths and the yaw law."""

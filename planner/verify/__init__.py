@@ -1,0 +1,2 @@
+"""Closed-loop verification of profiles (judge, tightening, branch and bound) and
+qualification of the skeleton's edges and turns."""
