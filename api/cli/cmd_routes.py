@@ -41,8 +41,8 @@ def _candidate_json(candidate, territory_geometry, margin_m: float) -> dict[str,
     """One candidate as DESIGN §5's JSON: points are dense samples of its spline."""
     import numpy as np
 
-    from planner.skeleton import boundary_distance
-    from planner.splines import SplineError, fit_spline
+    from planner.graph.skeleton import boundary_distance
+    from planner.path.splines import SplineError, fit_spline
 
     try:
         spline = fit_spline(candidate.points, territory_geometry, margin_m, candidate.clearance_m)
@@ -155,10 +155,10 @@ def routes_command(
     speed_filter: SpeedFilterOption = None,
 ) -> None:
     """Diverse candidate routes from START to GOAL over the map's skeleton, smoothed by splines."""
-    from planner.ezone import territory as make_territory
+    from planner.graph.candidates import NoPath, QueryError, find_candidates, weight_graph
+    from planner.graph.skeleton import SkeletonError, build_skeleton
     from planner.maps import MapError, load_example, load_map
-    from planner.routes import NoPath, QueryError, find_candidates, weight_graph
-    from planner.skeleton import SkeletonError, build_skeleton
+    from planner.space.ezone import territory as make_territory
 
     try:
         if example == (map_path is not None):

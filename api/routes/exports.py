@@ -40,7 +40,7 @@ def _zone_limits(request: Request, row: PlanRow, plan: dict[str, Any]) -> Any:
     radius), or ``None`` for a map without zones."""
     from dynamics import Vehicle
     from planner.maps import map_from_dict
-    from planner.speed_caps import SpeedZones
+    from planner.speed.caps import SpeedZones
 
     map_row = store(request).get_map(row.map_id)
     if map_row is None or not map_row.map_json.get("zones"):

@@ -14,14 +14,14 @@ from PIL import Image
 
 from dynamics import Vehicle
 from dynamics.payload import OperatingLimits
-from planner.analytic_paths import StraightPath
-from planner.ezone import territory
-from planner.heading import make_heading
 from planner.maps import MapError, map_content_hash, map_from_dict, map_to_geojson, map_to_json
 from planner.maps.nav2_masks import FilterInfo, filter_info_from, mask_values, with_filter_masks
 from planner.maps.ros import load_ros_map
-from planner.profile import time_optimal_profile
-from planner.speed_caps import SpeedZones
+from planner.path.analytic_paths import StraightPath
+from planner.path.heading import make_heading
+from planner.space.ezone import territory
+from planner.speed.caps import SpeedZones
+from planner.speed.profile import time_optimal_profile
 from tests.site_rules_map import KEEPOUT, ZONE, ZONE_LIMIT_MPS, aisle_map
 
 

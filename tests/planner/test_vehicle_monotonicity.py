@@ -18,10 +18,10 @@ import pytest
 
 from dynamics import Vehicle
 from dynamics.payload import OperatingLimits, Payload
-from planner.analytic_paths import ArcPath, StraightPath
-from planner.heading import make_heading
-from planner.profile import time_optimal_profile
-from planner.score import VerifySettings, verify_local
+from planner.path.analytic_paths import ArcPath, StraightPath
+from planner.path.heading import make_heading
+from planner.speed.profile import time_optimal_profile
+from planner.verify.score import VerifySettings, verify_local
 
 #: A quarter turn of radius 2 m: tight enough that tip-over and traction bind.
 ARC = ArcPath((0.0, 0.0), 2.0, 0.0, 0.5 * np.pi * 2.0)

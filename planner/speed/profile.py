@@ -9,7 +9,7 @@ forces are ``w = a(s) u + b(s) x + c(s)`` where (all via ``dynamics.model.invers
 
 ``dynamics.limits.force_limits`` gives ``F w <= g``, so every limit becomes a row of
 ``(F a) u + (F b) x <= g − F c``; the wheel rim-speed limit bounds x from above. The solver in
-``planner.reachability`` computes backward controllable sets and then a greedy forward pass.
+``planner.speed.reachability`` computes backward controllable sets and then a greedy forward pass.
 
 The trajectory is *defined* by the discretisation (u constant per segment, x linear in s), and the
 result is checked on dense samples inside every segment against the limits (toppra's spline
@@ -36,11 +36,11 @@ from dynamics.limits import ForceLimits, force_limits, wheel_rim_speed_coefficie
 from dynamics.model import inverse_dynamics_batch
 from dynamics.reference import Reference
 from dynamics.vehicle import WHEEL_ANGLES_RAD, Vehicle
-from planner import reachability
-from planner.heading import ArcLengthPath, Heading
-from planner.path_cache import CachedPath
-from planner.speed_caps import CAP_LABELS, SpeedZones, grid_caps, segment_caps
-from planner.splines import PathSpline
+from planner.path.heading import ArcLengthPath, Heading
+from planner.path.path_cache import CachedPath
+from planner.path.splines import PathSpline
+from planner.speed import reachability
+from planner.speed.caps import CAP_LABELS, SpeedZones, grid_caps, segment_caps
 
 #: Fractions of each segment at which the profile is checked between grid points.
 DENSE_FRACTIONS = tuple(k / 8 for k in range(1, 8))
@@ -176,7 +176,7 @@ class Profile:
         zones: the site speed zones it was computed under (``None`` = none).
         binding: which limit bound each part: ``(s_from m, s_to m, label)`` runs, labels a
             force row's name (e.g. ``traction+:B``), ``wheel_speed``, ``max_accel``,
-            ``max_decel``, one of ``planner.speed_caps.CAP_LABELS``, or ``free``.
+            ``max_decel``, one of ``planner.speed.caps.CAP_LABELS``, or ``free``.
     """
 
     s: np.ndarray
@@ -350,7 +350,7 @@ def time_optimal_profile(
         s_grid: explicit grid (m), strictly increasing from 0 to the path length, Shape (N + 1,).
         dense: check (and enforce) the limits between grid points. ``False`` gives the grid-only
             solution, admissible at the grid points only: good enough to rank alternatives.
-        zones: site speed zones (``planner.speed_caps``); the vehicle's operating limits
+        zones: site speed zones (``planner.speed.caps``); the vehicle's operating limits
             (``vehicle.operating``: speed, path acceleration and deceleration, yaw rate) always
             apply, the speed caps at every instant, dense or not.
 

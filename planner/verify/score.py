@@ -13,7 +13,7 @@ passes when
   use (|F_f| / μ F_z) at most the traction fraction (when it is below 1; at 1 the slip rule
   above is the limit).
 
-Where it fails, the limits are tightened *locally* (factors τ < 1 of ``planner.profile`` in a
+Where it fails, the limits are tightened *locally* (factors τ < 1 of ``planner.speed.profile`` in a
 window around each failing arc length) and the profile is recomputed, until it passes. The uniform
 speed-scale bisection (one τ for the whole path) is kept as the baseline with the same criterion.
 Several trial profiles, and every perturbation scenario of a robust plan, run as lanes of one
@@ -33,8 +33,8 @@ from dynamics.control import ControllerSpec
 from dynamics.plant import Burden, Plant
 from dynamics.simulate import Lane, LaneResult, simulate
 from dynamics.vehicle import Vehicle
-from planner.heading import ArcLengthPath, Heading
-from planner.profile import Profile, ProfileInfeasibleError, time_optimal_profile
+from planner.path.heading import ArcLengthPath, Heading
+from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
 
 #: Relative overshoot of the operating limits a closed-loop run may show (tracking corrections
 #: ride on the planned motion, which keeps the limits exactly).
