@@ -35,13 +35,39 @@ class PoseIn(Strict):
 class PlanRequest(Strict):
     """Body of ``POST /v1/maps/{id}/plans``.
 
-    ``options`` are fields of ``planner.plan.PlanOptions`` by name (e.g. ``k``); an unknown name
+    ``options`` are fields of ``planner.pipeline.PlanOptions`` by name (e.g. ``k``); an unknown name
     is refused with a 422 listing the accepted ones.
     """
 
     start: PoseIn
     goal: PoseIn
     options: dict[str, Any] = Field(default_factory=dict)
+    vehicle: str | dict[str, Any] | None = Field(
+        default=None,
+        description="A stored vehicle's id (POST /v1/vehicles) or an inline vehicle profile "
+        "{name, vehicle, payload, limits}; the seed vehicle when absent",
+    )
+
+
+class VehicleOut(Open):
+    """A stored vehicle profile: the resolved profile and its derived figures."""
+
+    id: str
+    name: str
+    content_hash: str
+    profile: dict[str, Any]
+    figures: dict[str, Any]
+
+
+class VehicleSummary(Open):
+    id: str
+    name: str
+    content_hash: str
+    created_at: datetime
+
+
+class VehicleList(Strict):
+    items: list[VehicleSummary]
 
 
 class MapCreated(Open):
@@ -116,8 +142,8 @@ class BatchRequest(Strict):
     """Body of ``POST /v1/batches``: every map × the queries given by exactly one source.
 
     ``kind="qualify"`` instead simulates every skeleton edge and junction turn of each map in
-    closed loop to find its safe speed (graph qualification, ``planner.qualify``); it takes no
-    queries, and later plans on the map use the qualified weights.
+    closed loop to find its safe speed (graph qualification, ``planner.verify.qualify``); it takes
+    no queries, and later plans on the map use the qualified weights.
     """
 
     maps: Annotated[list[str], Field(min_length=1, max_length=100)]
@@ -126,6 +152,9 @@ class BatchRequest(Strict):
     random: RandomQueries | None = None
     scenario: ScenarioQueries | None = None
     options: dict[str, Any] = Field(default_factory=dict)
+    vehicle: str | dict[str, Any] | None = Field(
+        default=None, description="The batch's vehicle: a stored id or an inline profile"
+    )
 
 
 class BatchCountsOut(Strict):

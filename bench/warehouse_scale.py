@@ -39,11 +39,11 @@ from _report import result  # noqa: E402
 from scaling import exponent, tiled  # noqa: E402
 
 from dynamics import Vehicle  # noqa: E402
-from planner.ezone import territory  # noqa: E402
+from planner.graph.candidates import NoPath, Pose, find_candidates  # noqa: E402
 from planner.maps import load_example, load_map  # noqa: E402
-from planner.plan import prepare_map  # noqa: E402
-from planner.routes import NoPath, Pose, find_candidates  # noqa: E402
-from planner.splines import SplineError, fit_spline  # noqa: E402
+from planner.path.splines import SplineError, fit_spline  # noqa: E402
+from planner.pipeline import prepare_map  # noqa: E402
+from planner.space.ezone import territory  # noqa: E402
 
 SHARED = REPO.parent / "shared" / "maps"
 NAV2 = SHARED / "ros/nav2_warehouse/warehouse.yaml"

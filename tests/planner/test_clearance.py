@@ -1,4 +1,4 @@
-"""planner.clearance: exact boundary distance against GEOS and closed forms."""
+"""planner.space.clearance: exact boundary distance against GEOS and closed forms."""
 
 from __future__ import annotations
 
@@ -8,14 +8,14 @@ import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner.clearance import (
+from planner.graph.skeleton import boundary_distance, boundary_tree
+from planner.space.clearance import (
     boundary_index,
     boundary_segments,
     exact_boundary_distance,
     geometry_boundary_index,
 )
-from planner.segment_grid import SegmentGrid
-from planner.skeleton import boundary_distance, boundary_tree
+from planner.space.segment_grid import SegmentGrid
 
 
 def _index(geom: shapely.Geometry, spacing_m: float):

@@ -10,9 +10,9 @@ import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner.ezone import _SightBlockers, fisher_information
 from planner.maps import Map, Marker, SensorModel, load_example
-from planner.sightlines import BLOCKED, CLEAR, UNSURE, screen_kernel
+from planner.space.ezone import _SightBlockers, fisher_information
+from planner.space.sightlines import BLOCKED, CLEAR, UNSURE, screen_kernel
 
 obstacle = st.tuples(
     st.integers(1, 17),

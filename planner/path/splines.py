@@ -26,8 +26,8 @@ from scipy.interpolate import BSpline, CubicHermiteSpline, splev, splprep
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
-from planner.clearance import exact_boundary_distance, geometry_boundary_index
-from planner.weights import resample_polyline
+from planner.graph.weights import resample_polyline
+from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
 
 #: Data-point spacing (m) of the resampled route the spline is fitted to.
 FIT_STEP_M = 0.25

@@ -19,7 +19,7 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 
-from planner.segment_grid import SegmentGrid
+from planner.space.segment_grid import SegmentGrid
 
 #: Relative and absolute widening (-, m) of the candidate boxes, so that rounding in the sample
 #: coordinates or in the distance itself can never drop the nearest segment.
@@ -60,7 +60,7 @@ def boundary_index(
     """Index for :func:`exact_boundary_distance`.
 
     Args:
-        segment_tree: STRtree of two-point LineStrings (e.g. ``planner.skeleton.boundary_tree``).
+        segment_tree: STRtree of two-point LineStrings (``planner.graph.skeleton.boundary_tree``).
         boundary_points: points on those segments, Shape (N, 2), m, N >= 1.
         grid: also bucket the segments for the compiled search (worth it for an index queried
             many times, as a map's shared one is).
