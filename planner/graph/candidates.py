@@ -379,7 +379,10 @@ class _Query:
     def _search_arrays(self) -> tuple:
         """The index's transitions with this query's, and their CSR layout (built once)."""
         if self.compiled is None:
-            arrays = _LineArrays.of(self.extra.items(), self.index.line_arrays)
+            base = self.index.line_arrays
+            if base is None:  # an index made before the arrays existed (an old pickle)
+                base = _LineArrays.of(self.index.adjacency.items())
+            arrays = _LineArrays.of(self.extra.items(), base)
             order = np.argsort(arrays.src, kind="stable")
             indptr = np.searchsorted(arrays.src[order], np.arange(len(arrays.states) + 1))
             ends = [arrays.states.index(x) if x in arrays.states else -1 for x in ("S", "G")]
