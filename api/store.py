@@ -1,9 +1,10 @@
 """Persistent storage (SQLAlchemy 2): maps, their prepared territory/graph, plans, batches.
 
 SQLite in the data directory by default (WAL journal, busy timeout, foreign keys on), PostgreSQL
-by URL. Every write is one transaction, so a process killed mid-request leaves either the whole
-record or nothing. Batch items are written one row per query, and a result is recorded only on a
-still-pending item, so an interrupted batch resumes without losing or duplicating results.
+by URL (``postgresql+psycopg://...``, the ``postgres`` extra; the tests run on both). Every write
+is one transaction, so a process killed mid-request leaves either the whole record or nothing.
+Batch items are written one row per query, and a result is recorded only on a still-pending item,
+so an interrupted batch resumes without losing or duplicating results.
 """
 
 from __future__ import annotations
@@ -30,10 +31,11 @@ from sqlalchemy import (
     event,
     func,
     select,
+    text,
     update,
 )
 from sqlalchemy.engine import Engine
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, sessionmaker
 
 #: Batch states. ``queued``/``running`` are resumed on start; the others are final.
@@ -172,6 +174,32 @@ def make_engine(url: str) -> Engine:
     return create_engine(url, pool_pre_ping=True)
 
 
+#: Key of the PostgreSQL advisory lock held while creating the tables (any constant will do).
+_SCHEMA_LOCK_KEY = 0x6F6D6E69  # "omni"
+
+
+def create_schema(engine: Engine) -> None:
+    """Create the tables that are missing, safely when several processes start at once.
+
+    ``create_all`` checks then creates, so two stores starting together on an empty database
+    both try to create a table and one fails ("already exists"). PostgreSQL: the check and the
+    creation run in one transaction under an advisory lock (its DDL is transactional). SQLite:
+    the loser of the race finds the tables on its second look.
+    """
+    if engine.dialect.name == "postgresql":
+        with engine.begin() as conn:
+            conn.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": _SCHEMA_LOCK_KEY})
+            Base.metadata.create_all(conn)
+        return
+    for attempt in range(3):
+        try:
+            Base.metadata.create_all(engine)
+            return
+        except OperationalError as exc:
+            if "already exists" not in str(exc.orig) or attempt == 2:
+                raise
+
+
 @dataclass(frozen=True)
 class BatchCounts:
     """Item counts of one batch by state."""
@@ -191,7 +219,7 @@ class Store:
 
     def __init__(self, url: str) -> None:
         self.engine = make_engine(url)
-        Base.metadata.create_all(self.engine)
+        create_schema(self.engine)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     def close(self) -> None:

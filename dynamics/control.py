@@ -45,14 +45,72 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
-from dynamics.limits import force_limits
-from dynamics.model import (
-    inverse_dynamics_batch,
-    inverse_dynamics_tuple,
+from dynamics._kernels import (
+    C_A_POS,
+    C_A_ROT,
+    C_B_POS,
+    C_B_ROT,
+    C_BOUND_POS,
+    C_BOUND_ROT,
+    C_D,
+    C_EPS_POS,
+    C_EPS_ROT,
+    C_I,
+    C_K_POS,
+    C_K_ROT,
+    C_KIND,
+    C_P,
+    C_SAT_HOLD,
+    M_INTEGRAL,
+    M_RDEF,
+    M_STARTED,
+    N_CONTROL_PARAMS,
+    N_CONTROL_STATE,
+    controller_step_tuple,
     store_frames,
     wheel_frames_tuple,
 )
+from dynamics.limits import force_limits
+from dynamics.model import inverse_dynamics_batch
 from dynamics.vehicle import Vehicle
+
+# The parameter and memory layouts are the kernels'; they are part of this module's interface.
+__all__ = [
+    "C_A_POS",
+    "C_A_ROT",
+    "C_B_POS",
+    "C_B_ROT",
+    "C_BOUND_POS",
+    "C_BOUND_ROT",
+    "C_D",
+    "C_EPS_POS",
+    "C_EPS_ROT",
+    "C_I",
+    "C_K_POS",
+    "C_K_ROT",
+    "C_KIND",
+    "C_P",
+    "C_SAT_HOLD",
+    "DEFORMATION_BOUND_FACTOR",
+    "KIND_CODES",
+    "M_INTEGRAL",
+    "M_RDEF",
+    "M_STARTED",
+    "N_CONTROL_OUT",
+    "N_CONTROL_PARAMS",
+    "N_CONTROL_STATE",
+    "O_DRIVE",
+    "O_RDEF",
+    "O_RDES",
+    "PRESETS",
+    "SATURATION_HOLD_S",
+    "ControllerKind",
+    "ControllerSpec",
+    "acceleration_capability",
+    "controller_step_kernel",
+    "deformation_bounds",
+    "new_controller_state",
+]
 
 ControllerKind = Literal["feedforward", "pid", "rfpt5", "rfpt6"]
 
@@ -92,24 +150,6 @@ PRESETS: dict[str, dict[str, float]] = {
     },
 }
 
-# Layout of the flat controller parameter vector (``ControllerSpec.kernel_params``).
-C_KIND = 0
-C_P = 1  # s⁻²
-C_D = 2  # s⁻¹
-C_I = 3  # s⁻³
-C_K_POS = 4  # m/s²
-C_B_POS = 5
-C_A_POS = 6  # s²/m
-C_EPS_POS = 7  # m/s²
-C_K_ROT = 8  # rad/s²
-C_B_ROT = 9
-C_A_ROT = 10  # s²/rad
-C_EPS_ROT = 11  # rad/s²
-C_BOUND_POS = 12  # m/s², bound on ‖r_def − r_des‖ of the position block (inf = none)
-C_BOUND_ROT = 13  # rad/s², bound on |r_def − r_des| of the yaw
-C_SAT_HOLD = 14  # s, how long a clip or slip counts as saturation (read by the simulation loop)
-N_CONTROL_PARAMS = 15
-
 #: Deformation box = this × the model's acceleration capability (see the module docstring): one
 #: capability for the model's force error on a realisable demand, one for a rejectable disturbance.
 DEFORMATION_BOUND_FACTOR = 2.0
@@ -119,12 +159,6 @@ DEFORMATION_BOUND_FACTOR = 2.0
 #: the lag built while clipped takes to decay; and a slip flag that flickers every few cycles at
 #: the traction limit is one saturation, during which the integral must not collect the lag.
 SATURATION_HOLD_S = 0.25
-
-# Layout of the controller's memory (``new_controller_state``).
-M_INTEGRAL = 0  # 0..2: ∫(ξ_N − ξ) dt on x, y, q3 (m s, m s, rad s)
-M_RDEF = 3  # 3..5: r_def of the previous cycle
-M_STARTED = 6  # 0.0 before the first cycle
-N_CONTROL_STATE = 7
 
 # Layout of the controller's per-cycle outputs.
 O_DRIVE = 0  # 0..2: drive-force command along f_A..f_C (N)
@@ -343,154 +377,7 @@ def new_controller_state() -> np.ndarray:
     return np.zeros(N_CONTROL_STATE)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def control_tuple(cp):
-    """``ControllerSpec.kernel_params()`` as a tuple, same ``C_*`` layout (see
-    ``dynamics.model.vehicle_tuple`` for why the hot loop passes parameters by value)."""
-    return (
-        cp[0], cp[1], cp[2], cp[3], cp[4], cp[5], cp[6], cp[7],
-        cp[8], cp[9], cp[10], cp[11], cp[12], cp[13], cp[14],
-    )  # fmt: skip
-
-
-if N_CONTROL_PARAMS != 15:  # control_tuple spells the layout out entry by entry
-    raise ImportError(f"control_tuple expects 15 controller parameters, not {N_CONTROL_PARAMS}")
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _sigma(z):
-    return z / (1.0 + abs(z))
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _rfpt6_pair(r0, r1, d0, d1, o0, o1, k, b, a, eps):
-    """Variant (6) on the position block: r_def (r0, r1), r_des (d0, d1), r_obs (o0, o1)."""
-    h0 = o0 - d0
-    h1 = o1 - d1
-    norm = math.sqrt((0.0 + h0 * h0) + h1 * h1)
-    if norm < eps or norm == 0.0:
-        return r0, r1
-    bt = b * _sigma(a * norm)
-    return (1.0 + bt) * r0 + bt * k * h0 / norm, (1.0 + bt) * r1 + bt * k * h1 / norm
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _rfpt6_single(r, d, o, k, b, a, eps):
-    """Variant (6) on the orientation block (a 1-vector, so ‖h‖ = |h|)."""
-    h = o - d
-    norm = math.sqrt(0.0 + h * h)
-    if norm < eps or norm == 0.0:
-        return r
-    bt = b * _sigma(a * norm)
-    return (1.0 + bt) * r + bt * k * h / norm
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _limit_pair(r0, r1, d0, d1, radius):
-    """Scale (r0, r1) − (d0, d1) to length ``radius`` if longer."""
-    e0 = r0 - d0
-    e1 = r1 - d1
-    norm = math.sqrt((0.0 + e0 * e0) + e1 * e1)
-    if norm > radius:
-        scale = radius / norm
-        return d0 + scale * (r0 - d0), d1 + scale * (r1 - d1)
-    return r0, r1
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _limit_single(r, d, radius):
-    """Scale r − d to length ``radius`` if longer."""
-    e = r - d
-    norm = math.sqrt(0.0 + e * e)
-    if norm > radius:
-        return d + radius / norm * (r - d)
-    return r
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def controller_step_tuple(
-    cp, mp, memory, dt, pose, twist, ref_pose, ref_vel, ref_acc, r_obs, prev_rdes, saturated
-):
-    """``controller_step_kernel`` by value: ``(forces, r_des, r_def, memory)``.
-
-    Args:
-        cp, mp: controller and model parameters (arrays, or ``control_tuple`` and
-            ``model.vehicle_tuple`` in hot loops).
-        memory: the controller memory on entry, Shape (N_CONTROL_STATE,), array or tuple.
-        dt: control period (s).
-        pose, twist, ref_pose, ref_vel, ref_acc, r_obs: as ``controller_step_kernel``, 3 each.
-        prev_rdes: r_des of the previous cycle (read only when ``saturated``), 3 entries.
-        saturated: see ``controller_step_kernel``.
-
-    Returns:
-        forces (F_f,A..C, F_z,A..C by eq. (1) of the model at r_def, N), r_des, r_def (3 each) and
-        the new memory (tuple of N_CONTROL_STATE).
-    """
-    kind = int(cp[C_KIND])
-    i0 = memory[M_INTEGRAL]
-    i1 = memory[M_INTEGRAL + 1]
-    i2 = memory[M_INTEGRAL + 2]
-    if kind == 0:
-        d0, d1, d2 = ref_acc[0], ref_acc[1], ref_acc[2]
-    else:
-        e0 = ref_pose[0] - pose[0]
-        e1 = ref_pose[1] - pose[1]
-        e2 = ref_pose[2] - pose[2]
-        # Conditional integration: the lag of a clipped command is not integrated.
-        if not saturated:
-            i0 += e0 * dt
-            i1 += e1 * dt
-            i2 += e2 * dt
-        kp, kd, ki = cp[C_P], cp[C_D], cp[C_I]
-        d0 = ref_acc[0] + kp * e0 + kd * (ref_vel[0] - twist[0]) + ki * i0
-        d1 = ref_acc[1] + kp * e1 + kd * (ref_vel[1] - twist[1]) + ki * i1
-        d2 = ref_acc[2] + kp * e2 + kd * (ref_vel[2] - twist[2]) + ki * i2
-    started = memory[M_STARTED] != 0.0
-    p0 = memory[M_RDEF]
-    p1 = memory[M_RDEF + 1]
-    p2 = memory[M_RDEF + 2]
-    if kind <= 1 or not started:
-        r0, r1, r2 = d0, d1, d2
-    elif kind == 2:
-        # Variant (5), per component.
-        k, b, a = cp[C_K_POS], cp[C_B_POS], cp[C_A_POS]
-        r0 = (p0 + k) * (1.0 + b * math.tanh(a * (r_obs[0] - d0))) - k
-        r1 = (p1 + k) * (1.0 + b * math.tanh(a * (r_obs[1] - d1))) - k
-        k, b, a = cp[C_K_ROT], cp[C_B_ROT], cp[C_A_ROT]
-        r2 = (p2 + k) * (1.0 + b * math.tanh(a * (r_obs[2] - d2))) - k
-    else:
-        # Variant (6), per block: position (x, y) and orientation.
-        r0, r1 = _rfpt6_pair(
-            p0,
-            p1,
-            d0,
-            d1,
-            r_obs[0],
-            r_obs[1],
-            cp[C_K_POS],
-            cp[C_B_POS],
-            cp[C_A_POS],
-            cp[C_EPS_POS],
-        )
-        r2 = _rfpt6_single(p2, d2, r_obs[2], cp[C_K_ROT], cp[C_B_ROT], cp[C_A_ROT], cp[C_EPS_ROT])
-    if kind >= 2 and started:
-        if saturated:
-            # The response was clipped: the deformation r_def − r_des may shrink, not grow. Its
-            # previous size is measured against the previous r_des, not the current one, or a
-            # moving r_des would ratchet it outward.
-            q0 = p0 - prev_rdes[0]
-            q1 = p1 - prev_rdes[1]
-            q2 = p2 - prev_rdes[2]
-            r0, r1 = _limit_pair(r0, r1, d0, d1, math.sqrt((0.0 + q0 * q0) + q1 * q1))
-            r2 = _limit_single(r2, d2, math.sqrt(0.0 + q2 * q2))
-        r0, r1 = _limit_pair(r0, r1, d0, d1, cp[C_BOUND_POS])
-        r2 = _limit_single(r2, d2, cp[C_BOUND_ROT])
-    # Eq. (1) of the approximate model at the deformed acceleration.
-    forces = inverse_dynamics_tuple(mp, wheel_frames_tuple(mp, pose[2]), twist[2], r0, r1, r2, 1.0)
-    return forces, (d0, d1, d2), (r0, r1, r2), (i0, i1, i2, r0, r1, r2, 1.0)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def controller_step_kernel(
     cp,
     mp,

@@ -1,6 +1,6 @@
 """The "exact" world: the vehicle, a coupled burden and traction saturation (DESIGN §2).
 
-State of one plant, Shape (N_STATE,) = (10,), layout ``S_*`` below:
+State of one plant, Shape (N_STATE,) = (10,), layout ``S_*`` (defined in ``dynamics._kernels``):
 ``(x m, y m, q3 rad, vx m/s, vy m/s, q3dot rad/s, bx m, by m, bvx m/s, bvy m/s)`` — the pose and
 twist of the vehicle's mass-centre projection S and yaw, then the burden's position and velocity on
 the floor (world frame). Without a burden the last four entries stay constant.
@@ -26,47 +26,68 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from dynamics.model import (
-    F_CA,
-    F_SA,
-    _finite_array,
-    realized_motion_tuple,
+from dynamics._kernels import (
+    A_DRIVE,
+    A_SLIP,
+    A_SPRING,
+    A_VERTICAL,
+    B_DRAG,
+    B_ENABLED,
+    B_MASS,
+    B_REST,
+    B_STIFFNESS,
+    B_WHEEL,
+    N_AUX,
+    N_BURDEN_PARAMS,
+    N_STATE,
+    S_BVX,
+    S_BVY,
+    S_BX,
+    S_BY,
+    S_Q3,
+    S_VX,
+    S_VY,
+    S_W,
+    S_X,
+    S_Y,
+    contact_point,
+    plant_derivative_tuple,
+    spring_force,
     store_frames,
-    wheel_frames_tuple,
 )
-from dynamics.vehicle import (
-    P_F_MOTOR,
-    P_MASS,
-    P_MU,
-    P_THETA33,
-    P_WHEEL_X,
-    P_WHEEL_Y,
-    WHEEL_ANGLES_RAD,
-    Vehicle,
-)
+from dynamics.model import _finite_array
+from dynamics.vehicle import P_MASS, P_THETA33, Vehicle
 
-# State layout.
-S_X, S_Y, S_Q3, S_VX, S_VY, S_W, S_BX, S_BY, S_BVX, S_BVY = range(10)
-N_STATE = 10
-
-# Layout of the burden parameter vector (``Burden.kernel_params``).
-B_ENABLED = 0  # 1.0 with a burden, 0.0 without
-B_WHEEL = 1  # 0, 1, 2 for A, B, C
-B_MASS = 2  # kg
-B_STIFFNESS = 3  # N/m
-B_REST = 4  # m
-B_DRAG = 5  # N s/m
-N_BURDEN_PARAMS = 6
-
-# Layout of the auxiliary outputs of ``plant_derivative_kernel``.
-A_VERTICAL = 0  # 0..2: vertical floor forces F_z,A..C (N)
-A_DRIVE = 3  # 3..5: friction forces actually exerted along f_A..f_C (N)
-A_SLIP = 6  # 6..8: 1.0 where the wheel slips (its command exceeds μ F_z), else 0.0
-A_SPRING = 9  # spring force (N), positive in tension
-N_AUX = 10
-
-_SLIP_TOL_N = 1e-9
-_SLIP_MAX_ITER = 100
+# The state, burden and output layouts are the kernels'; they are part of this module's interface.
+__all__ = [
+    "A_DRIVE",
+    "A_SLIP",
+    "A_SPRING",
+    "A_VERTICAL",
+    "B_DRAG",
+    "B_ENABLED",
+    "B_MASS",
+    "B_REST",
+    "B_STIFFNESS",
+    "B_WHEEL",
+    "N_AUX",
+    "N_BURDEN_PARAMS",
+    "N_STATE",
+    "S_BVX",
+    "S_BVY",
+    "S_BX",
+    "S_BY",
+    "S_Q3",
+    "S_VX",
+    "S_VY",
+    "S_W",
+    "S_X",
+    "S_Y",
+    "Burden",
+    "Plant",
+    "PlantDerivative",
+    "plant_derivative_kernel",
+]
 
 
 @dataclass(frozen=True)
@@ -120,164 +141,8 @@ def _no_burden_params() -> np.ndarray:
     return p
 
 
-#: cos and sin of the wheel body angles (angle addition saves trig calls in the hot loop).
-WHEEL_COS = np.array([math.cos(a) for a in WHEEL_ANGLES_RAD])
-WHEEL_SIN = np.array([math.sin(a) for a in WHEEL_ANGLES_RAD])
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def burden_tuple(bp):
-    """``Burden.kernel_params()`` as a tuple, same ``B_*`` layout (see ``model.vehicle_tuple``)."""
-    return (bp[0], bp[1], bp[2], bp[3], bp[4], bp[5])
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _contact_point(p, c, s, wheel, x, y):
-    """World position (m) of a wheel's contact point for S at (x, y), c, s = cos, sin of yaw."""
-    bx = p[P_WHEEL_X + wheel]
-    by = p[P_WHEEL_Y + wheel]
-    return x + c * bx - s * by, y + s * bx + c * by
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def spring_force_kernel(p, bp, state, c, s):
-    """Spring force on the burden (world fx, fy in N) and its signed magnitude (N, + = tension).
-
-    ``c, s``: cos and sin of the yaw. The vehicle feels the opposite force at the wheel's contact
-    point. ``p``, ``bp``, ``state`` may be arrays or tuples of the same layout.
-    """
-    if bp[B_ENABLED] == 0.0:
-        return 0.0, 0.0, 0.0
-    w = int(bp[B_WHEEL])
-    cx, cy = _contact_point(p, c, s, w, state[S_X], state[S_Y])
-    dx = state[S_BX] - cx
-    dy = state[S_BY] - cy
-    length = math.sqrt(dx * dx + dy * dy)
-    tension = bp[B_STIFFNESS] * (length - bp[B_REST])
-    if length > 0.0:
-        return -tension * dx / length, -tension * dy / length, tension
-    # Burden exactly on the contact point: the spring's direction is undefined; push along e_w.
-    ca = c * WHEEL_COS[w] - s * WHEEL_SIN[w]
-    sa = s * WHEEL_COS[w] + c * WHEEL_SIN[w]
-    return -tension * ca, -tension * sa, tension
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _clip(u, bound):
-    return bound if u > bound else (-bound if u < -bound else u)
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def plant_derivative_tuple(p, bp, state, u0, u1, u2):
-    """``plant_derivative_kernel`` by value: ``(state_dot, aux, frames)``.
-
-    Args:
-        p, bp: vehicle and burden kernel parameters (arrays, or ``model.vehicle_tuple`` and
-            ``burden_tuple`` in hot loops).
-        state: Shape (N_STATE,), array or tuple, layout ``S_*``.
-        u0, u1, u2: commanded drive forces along f_A, f_B, f_C (N).
-
-    Returns:
-        d(state)/dt (tuple of N_STATE), the auxiliary outputs (tuple of N_AUX, layout ``A_*``) and
-        the wheel frames at the state's yaw (``model.wheel_frames_tuple``).
-    """
-    q3 = state[S_Q3]
-    q3dot = state[S_W]
-    fmax = p[P_F_MOTOR]
-    fr0 = _clip(u0, fmax)
-    fr1 = _clip(u1, fmax)
-    fr2 = _clip(u2, fmax)
-    # The spring acts at the burden's wheel: split it along that wheel's e and f.
-    frames = wheel_frames_tuple(p, q3)
-    sfx, sfy, tension = spring_force_kernel(p, bp, state, frames[F_CA], frames[F_SA])
-    w = int(bp[B_WHEEL])
-    ca = frames[4 * w + F_CA]
-    sa = frames[4 * w + F_SA]
-    # The vehicle feels the reaction of the force on the burden.
-    ext_e = -(sfx * ca + sfy * sa)
-    ext_f = -(-sfx * sa + sfy * ca)
-    ae0 = ext_e if w == 0 else 0.0
-    ae1 = ext_e if w == 1 else 0.0
-    ae2 = ext_e if w == 2 else 0.0
-    mu = p[P_MU]
-    traction_limited = math.isfinite(mu)
-    slip0 = 0.0
-    slip1 = 0.0
-    slip2 = 0.0
-    # Without a traction limit one pass; with it, the fixed point of
-    # F = clip(u, ±μ max(F_z(F), 0)) (see the module docstring). One call site of eq. (2), so the
-    # inlined kernel stays small.
-    acc = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    for _ in range(_SLIP_MAX_ITER):
-        acc = realized_motion_tuple(
-            p,
-            frames,
-            q3dot,
-            fr0 + ext_f if w == 0 else fr0,
-            fr1 + ext_f if w == 1 else fr1,
-            fr2 + ext_f if w == 2 else fr2,
-            ae0,
-            ae1,
-            ae2,
-        )
-        if not traction_limited:
-            break
-        cap = mu * acc[3]
-        if cap < 0.0:
-            cap = 0.0
-        u = _clip(u0, fmax)
-        f_new = _clip(u, cap)
-        slip0 = 1.0 if abs(u) > cap else 0.0
-        change = max(0.0, abs(f_new - fr0))
-        fr0 = f_new
-        cap = mu * acc[4]
-        if cap < 0.0:
-            cap = 0.0
-        u = _clip(u1, fmax)
-        f_new = _clip(u, cap)
-        slip1 = 1.0 if abs(u) > cap else 0.0
-        change = max(change, abs(f_new - fr1))
-        fr1 = f_new
-        cap = mu * acc[5]
-        if cap < 0.0:
-            cap = 0.0
-        u = _clip(u2, fmax)
-        f_new = _clip(u, cap)
-        slip2 = 1.0 if abs(u) > cap else 0.0
-        change = max(change, abs(f_new - fr2))
-        fr2 = f_new
-        if change <= _SLIP_TOL_N:
-            break
-    if bp[B_ENABLED] != 0.0:
-        mb = bp[B_MASS]
-        burden_dot = (
-            state[S_BVX],
-            state[S_BVY],
-            (sfx - bp[B_DRAG] * state[S_BVX]) / mb,
-            (sfy - bp[B_DRAG] * state[S_BVY]) / mb,
-        )
-    else:
-        burden_dot = (0.0, 0.0, 0.0, 0.0)
-    dstate = (
-        state[S_VX],
-        state[S_VY],
-        q3dot,
-        acc[0],
-        acc[1],
-        acc[2],
-        burden_dot[0],
-        burden_dot[1],
-        burden_dot[2],
-        burden_dot[3],
-    )
-    aux = (acc[3], acc[4], acc[5], fr0, fr1, fr2, slip0, slip1, slip2, tension)
-    return dstate, aux, frames
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def plant_derivative_kernel(
-    p, bp, state, command, frames, along_e, drive, friction, out, dstate, aux
-):
+@njit(cache=True, error_model="numpy")
+def plant_derivative_kernel(p, bp, state, command, frames, dstate, aux):
     """State derivative of the exact world under held drive-force commands.
 
     Args:
@@ -286,9 +151,8 @@ def plant_derivative_kernel(
         state: Shape (N_STATE,), layout ``S_*``.
         command: commanded drive forces along f_A, f_B, f_C (N), Shape (3,); clipped to the motor
             limit here, then saturated by traction.
-        frames: written with the wheel frames at the state's yaw (``wheel_frames_kernel``
-            layout), Shape (3, 6). along_e, drive, friction: scratch, Shape (3,) each; out:
-            scratch, Shape (6,) (kept for the signature; ``plant_derivative_tuple`` needs none).
+        frames: written with the wheel frames at the state's yaw
+            (``model.inverse_dynamics_kernel`` layout), Shape (3, 6).
         dstate: written with d(state)/dt, Shape (N_STATE,).
         aux: written with the vertical forces, exerted drive, slip flags and spring force, layout
             ``A_*``, Shape (N_AUX,).
@@ -358,7 +222,7 @@ class Plant:
         state[S_VX : S_W + 1] = vel_a
         if self.burden is not None:
             w = self.burden.wheel
-            cx, cy = _contact_point.py_func(
+            cx, cy = contact_point.py_func(
                 self.vehicle.kernel_params(),
                 math.cos(pose_a[2]),
                 math.sin(pose_a[2]),
@@ -384,17 +248,7 @@ class Plant:
         dstate = np.empty(N_STATE)
         aux = np.empty(N_AUX)
         plant_derivative_kernel(
-            self.vehicle.kernel_params(),
-            self.burden_params(),
-            s,
-            u,
-            np.empty((3, 6)),
-            np.empty(3),
-            np.empty(3),
-            np.empty(3),
-            np.empty(6),
-            dstate,
-            aux,
+            self.vehicle.kernel_params(), self.burden_params(), s, u, np.empty((3, 6)), dstate, aux
         )
         return PlantDerivative(
             state_dot=dstate,
@@ -414,7 +268,7 @@ class Plant:
         e = 0.5 * p[P_MASS] * (s[S_VX] ** 2 + s[S_VY] ** 2) + 0.5 * p[P_THETA33] * s[S_W] ** 2
         if self.burden is not None:
             b = self.burden
-            _, _, tension = spring_force_kernel.py_func(
+            _, _, tension = spring_force.py_func(
                 p, self.burden_params(), s, math.cos(s[S_Q3]), math.sin(s[S_Q3])
             )
             e += 0.5 * b.mass_kg * (s[S_BVX] ** 2 + s[S_BVY] ** 2)

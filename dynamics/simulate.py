@@ -24,14 +24,7 @@ from typing import Any
 import numpy as np
 from numba import njit, prange
 
-from dynamics.control import (
-    C_SAT_HOLD,
-    ControllerSpec,
-    control_tuple,
-    controller_step_tuple,
-)
-from dynamics.model import F_CA, F_SA, F_X, F_Y, store_frames, vehicle_tuple
-from dynamics.plant import (
+from dynamics._kernels import (
     A_DRIVE,
     A_SLIP,
     A_SPRING,
@@ -39,6 +32,11 @@ from dynamics.plant import (
     B_ENABLED,
     B_REST,
     B_WHEEL,
+    C_SAT_HOLD,
+    F_CA,
+    F_SA,
+    F_X,
+    F_Y,
     N_AUX,
     N_STATE,
     S_BX,
@@ -49,10 +47,16 @@ from dynamics.plant import (
     S_W,
     S_X,
     S_Y,
-    Plant,
     burden_tuple,
-    plant_derivative_tuple,
+    control_tuple,
+    controller_step_tuple,
+    rk4_step_tuple,
+    state_tuple,
+    store_frames,
+    vehicle_tuple,
 )
+from dynamics.control import ControllerSpec
+from dynamics.plant import Plant
 from dynamics.reference import Reference
 from dynamics.vehicle import P_F_MOTOR, P_F_SAFE, P_MU, P_WHEEL_X, P_WHEEL_Y
 
@@ -105,88 +109,21 @@ L_REC_CAP = 3
 N_META = 4
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _axpy(x, h, y):
-    """x + h y entrywise, N_STATE-tuples."""
-    return (
-        x[0] + h * y[0], x[1] + h * y[1], x[2] + h * y[2], x[3] + h * y[3], x[4] + h * y[4],
-        x[5] + h * y[5], x[6] + h * y[6], x[7] + h * y[7], x[8] + h * y[8], x[9] + h * y[9],
-    )  # fmt: skip
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def rk4_step_tuple(p, bp, state, u0, u1, u2, dt):
-    """``rk4_step_kernel`` by value: ``(new_state, aux, frames)``.
-
-    Args:
-        p, bp: vehicle and burden kernel parameters (``model.vehicle_tuple``,
-            ``plant.burden_tuple``, or the arrays).
-        state: N_STATE-tuple; u0, u1, u2: the held drive commands (N); dt: step (s).
-
-    Returns:
-        The state after dt (N_STATE-tuple), the auxiliary outputs (``A_*``, N_AUX-tuple) and the
-        wheel frames (``model.wheel_frames_tuple``) of the first stage, at ``state``.
-    """
-    tmp = state
-    # k0 + 2 k1 + 2 k2 + k3, summed in that order as stages finish.
-    k_sum = state
-    aux = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    frames = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    # The four stages through one call site: the derivative is inlined once, not four times.
-    for stage in range(4):
-        dk, aux_stage, frames_stage = plant_derivative_tuple(p, bp, tmp, u0, u1, u2)
-        if stage == 0:
-            aux = aux_stage
-            frames = frames_stage
-            k_sum = dk
-        else:
-            k_sum = _axpy(k_sum, 1.0 if stage == 3 else 2.0, dk)
-        if stage < 3:
-            tmp = _axpy(state, dt if stage == 2 else 0.5 * dt, dk)
-    return _axpy(state, dt / 6.0, k_sum), aux, frames
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def rk4_step_kernel(
-    p,
-    bp,
-    state,
-    command,
-    dt,
-    slopes,
-    stage_state,
-    slope,
-    frames,
-    along_e,
-    drive,
-    friction,
-    motion,
-    aux_stage,
-    frames_first,
-    aux,
-    out,
-):
+@njit(cache=True, error_model="numpy")
+def rk4_step_kernel(p, bp, state, command, dt, frames_first, aux, out):
     """One classical RK4 step of the plant with the drive command held.
 
     Args:
         p, bp: vehicle and burden kernel parameters.
         state: Shape (N_STATE,); command: Shape (3,) N.
         dt: step (s).
-        slopes: scratch, Shape (4, N_STATE); stage_state, slope: Shape (N_STATE,);
-            frames: Shape (3, 6); along_e, drive, friction: Shape (3,); motion: Shape (6,);
-            aux_stage: Shape (N_AUX,). (Kept for the signature: ``rk4_step_tuple``, which does
-            the work, keeps its intermediates in registers.)
-        frames_first: written with the wheel frames at ``state`` (``wheel_frames_kernel``
+        frames_first: written with the wheel frames at ``state`` (``model.inverse_dynamics_kernel``
             layout), Shape (3, 6).
         aux: written with the auxiliary outputs (``A_*``) of the first stage, at ``state``,
             Shape (N_AUX,).
         out: written with the state after dt, Shape (N_STATE,).
     """
-    s = (
-        state[0], state[1], state[2], state[3], state[4],
-        state[5], state[6], state[7], state[8], state[9],
-    )  # fmt: skip
-    new, ax, fr = rk4_step_tuple(p, bp, s, command[0], command[1], command[2], dt)
+    new, ax, fr = rk4_step_tuple(p, bp, state_tuple(state), command[0], command[1], command[2], dt)
     store_frames(fr, frames_first)
     for j in range(N_AUX):
         aux[j] = ax[j]
@@ -198,10 +135,7 @@ def rk4_step_kernel(
 def _open_loop_kernel(p, bp, state0, commands, dt, states):
     pt = vehicle_tuple(p)
     bt = burden_tuple(bp)
-    state = (
-        state0[0], state0[1], state0[2], state0[3], state0[4],
-        state0[5], state0[6], state0[7], state0[8], state0[9],
-    )  # fmt: skip
+    state = state_tuple(state0)
     for j in range(N_STATE):
         states[0, j] = state[j]
     for n in range(commands.shape[0]):
@@ -458,13 +392,13 @@ def _run_lanes_parallel(
         )
 
 
-@njit(cache=True, error_model="numpy")
-def _run_lanes_serial(meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ, breach, slip):
+def _run_lanes_serial(
+    meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ, breach, slip
+) -> None:
+    """The lanes one after the other on this thread: a Python loop over the compiled lane, so
+    the first run compiles one kernel less (a lane is thousands of steps; the call costs µs)."""
     for k in range(meta.shape[0]):
-        r0 = meta[k, L_REF_OFFSET]
-        n = meta[k, L_STEPS]
-        o = meta[k, L_REC_OFFSET]
-        cap = meta[k, L_REC_CAP]
+        r0, n, o, cap = (int(v) for v in meta[k])
         _run_lane(
             refs[r0 : r0 + n + 1],
             vp[k],

@@ -38,4 +38,10 @@ _register_commands()
 
 def main() -> None:
     """Console-script entry point."""
-    app()
+    from api.compile_notice import install
+
+    notice = install()
+    try:
+        app()
+    finally:
+        notice.finish()

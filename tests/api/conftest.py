@@ -10,6 +10,15 @@ from fastapi.testclient import TestClient
 
 from api.app import create_app
 from api.settings import Settings
+from tests.api.databases import BACKENDS, Database, database_for
+
+
+@pytest.fixture(params=BACKENDS)
+def database(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Database]:
+    """The store's database: SQLite in ``tmp_path / "data"``, then PostgreSQL (skipped with the
+    reason when no server is given)."""
+    with database_for(request.param, tmp_path / "data") as db:
+        yield db
 
 
 def make_client(tmp_path: Path, **overrides: object) -> TestClient:

@@ -17,6 +17,7 @@ import httpx
 import pytest
 
 from tests.api.conftest import make_client, square_map
+from tests.api.databases import Database
 from tests.api.server import Server
 
 QUERIES = [
@@ -55,8 +56,10 @@ def integrity(db: Path) -> str:
         return conn.execute("PRAGMA integrity_check").fetchone()[0]
 
 
-def test_killed_worker_item_is_retried_once_and_recorded(tmp_path: Path) -> None:
-    with make_client(tmp_path, workers=1) as c:
+def test_killed_worker_item_is_retried_once_and_recorded(
+    tmp_path: Path, database: Database
+) -> None:
+    with make_client(tmp_path, workers=1, **database.settings) as c:
         hall = c.post("/v1/maps", json=square_map()).json()["id"]
         n = 9
         batch_id = c.post("/v1/batches", json={"maps": [hall], "queries": QUERIES * 3}).json()["id"]
@@ -143,11 +146,13 @@ def test_livez_answers_while_a_write_waits_for_the_sqlite_lock(tmp_path: Path) -
     assert integrity(db) == "ok"
 
 
-def test_server_killed_during_writes_leaves_nothing_half_written(tmp_path: Path) -> None:
+def test_server_killed_during_writes_leaves_nothing_half_written(
+    tmp_path: Path, database: Database
+) -> None:
     from planner.maps import map_content_hash, map_from_dict
 
     data = tmp_path / "data"
-    server = Server(data, workers=1, OMNIPLAN_WARM_UP="false").start()
+    server = Server(data, workers=1, OMNIPLAN_WARM_UP="false", **database.server_env).start()
     acknowledged: list[str] = []
     stop = threading.Event()
 
@@ -172,7 +177,8 @@ def test_server_killed_during_writes_leaves_nothing_half_written(tmp_path: Path)
         stop.set()
         for t in threads:
             t.join(timeout=30)
-        assert integrity(data / "omniplan.sqlite3") == "ok"
+        if database.backend == "sqlite":
+            assert integrity(data / "omniplan.sqlite3") == "ok"
         server.start()
         with server.client() as http:
             listed = http.get("/v1/maps", params={"limit": 500}).json()

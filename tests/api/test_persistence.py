@@ -1,4 +1,7 @@
-"""Data survive kill -9: a real uvicorn subprocess, SIGKILLed and restarted on the same files."""
+"""Data survive kill -9: a real uvicorn subprocess, SIGKILLed and restarted on the same database.
+
+Each test runs on SQLite (the data directory's file) and on PostgreSQL (``database`` fixture).
+"""
 
 from __future__ import annotations
 
@@ -9,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from tests.api.conftest import square_map
+from tests.api.databases import Database
 from tests.api.server import Server
 
 pytestmark = pytest.mark.slow
@@ -39,8 +43,8 @@ def _wait_batch(
     )
 
 
-def test_map_and_plan_survive_kill(tmp_path: Path) -> None:
-    server = Server(tmp_path / "data").start()
+def test_map_and_plan_survive_kill(tmp_path: Path, database: Database) -> None:
+    server = Server(tmp_path / "data", **database.server_env).start()
     try:
         with server.client() as c:
             map_id = c.post("/v1/maps", json=square_map(name="kept")).json()["id"]
@@ -52,7 +56,7 @@ def test_map_and_plan_survive_kill(tmp_path: Path) -> None:
             plan_id = plan.json()["id"]
     finally:
         server.kill()
-    server = Server(tmp_path / "data").start()
+    server = Server(tmp_path / "data", **database.server_env).start()
     try:
         with server.client() as c:
             assert c.get(f"/v1/maps/{map_id}").json()["name"] == "kept"
@@ -65,9 +69,9 @@ def test_map_and_plan_survive_kill(tmp_path: Path) -> None:
         server.kill()
 
 
-def test_batch_killed_midway_completes_exactly_once(tmp_path: Path) -> None:
+def test_batch_killed_midway_completes_exactly_once(tmp_path: Path, database: Database) -> None:
     n = 10
-    server = Server(tmp_path / "data").start()
+    server = Server(tmp_path / "data", **database.server_env).start()
     try:
         with server.client() as c:
             map_id = c.post("/v1/maps", json=square_map()).json()["id"]
@@ -79,7 +83,7 @@ def test_batch_killed_midway_completes_exactly_once(tmp_path: Path) -> None:
     finally:
         server.kill()
     assert mid["counts"]["pending"] > 0, "the batch finished before the kill; make it longer"
-    server = Server(tmp_path / "data").start()
+    server = Server(tmp_path / "data", **database.server_env).start()
     try:
         with server.client() as c:
             final = _wait_batch(c, batch_id, lambda s: s["status"] == "done", server=server)
@@ -93,14 +97,15 @@ def test_batch_killed_midway_completes_exactly_once(tmp_path: Path) -> None:
         server.kill()
 
 
-def test_kill_during_a_write_leaves_nothing_half_written(tmp_path: Path) -> None:
-    import sqlite3
+def test_kill_during_a_write_leaves_nothing_half_written(
+    tmp_path: Path, database: Database
+) -> None:
     import threading
 
     import httpx
 
     q = {"start": {"x": 3, "y": 3, "yaw": 0}, "goal": {"x": 17, "y": 17, "yaw": 0}}
-    server = Server(tmp_path / "data", OMNIPLAN_WARM_UP="false").start()
+    server = Server(tmp_path / "data", OMNIPLAN_WARM_UP="false", **database.server_env).start()
     try:
         with server.client() as c:
             map_id = c.post("/v1/maps", json=square_map()).json()["id"]
@@ -111,7 +116,7 @@ def test_kill_during_a_write_leaves_nothing_half_written(tmp_path: Path) -> None
             duration_s = time.monotonic() - t0
     finally:
         server.kill()
-    server = Server(tmp_path / "data", OMNIPLAN_WARM_UP="false").start()
+    server = Server(tmp_path / "data", OMNIPLAN_WARM_UP="false", **database.server_env).start()
     try:
 
         def post() -> None:
@@ -124,17 +129,15 @@ def test_kill_during_a_write_leaves_nothing_half_written(tmp_path: Path) -> None
     finally:
         server.kill()
     sender.join(timeout=60)
-    # Read the files directly (SQLite recovers the WAL on open): every batch is complete with
-    # all its items, whether or not the second one got in before the kill.
-    con = sqlite3.connect(tmp_path / "data" / "omniplan.sqlite3")
-    rows = con.execute(
+    # Read with the backend's own driver (SQLite recovers the WAL on open): every batch is
+    # complete with all its items, whether or not the second one got in before the kill.
+    rows = database.rows(
         "select b.total, count(i.id) from batches b left join batch_items i on i.batch_id = b.id "
         "group by b.id"
-    ).fetchall()
-    orphans = con.execute(
+    )
+    orphans = database.rows(
         "select count(*) from batch_items where batch_id not in (select id from batches)"
-    ).fetchone()[0]
-    con.close()
+    )[0][0]
     assert len(rows) in (1, 2)
     assert all(total == n == 3000 for total, n in rows), rows
     assert orphans == 0

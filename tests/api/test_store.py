@@ -1,4 +1,8 @@
-"""api.store: transactional records, SQLite pragmas, idempotent batch item results."""
+"""api.store: transactional records, SQLite pragmas, idempotent batch item results.
+
+Every test but the SQLite pragma check runs on SQLite and on PostgreSQL (``database`` fixture,
+``tests/api/databases.py``; PostgreSQL skips only when no server URL is given).
+"""
 
 from __future__ import annotations
 
@@ -8,16 +12,25 @@ from pathlib import Path
 import pytest
 
 from api.store import Store
+from tests.api.databases import Database
 
 
 @pytest.fixture
-def store(tmp_path: Path) -> Store:
+def store(database: Database) -> Store:
+    s = Store(database.url)
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def sqlite_store(tmp_path: Path) -> Store:
     s = Store(f"sqlite:///{tmp_path / 'db.sqlite3'}")
     yield s
     s.close()
 
 
-def test_sqlite_file_uses_wal_and_foreign_keys(tmp_path: Path, store: Store) -> None:
+def test_sqlite_file_uses_wal_and_foreign_keys(tmp_path: Path, sqlite_store: Store) -> None:
+    store = sqlite_store
     store.add_map("m", "h", "json", {"a": 1})
     with store.engine.connect() as conn:
         raw = conn.connection.dbapi_connection
@@ -128,10 +141,24 @@ def test_failed_transaction_leaves_nothing(store: Store) -> None:
     assert store.batch_counts("b" * 32).total == 0
 
 
-def test_two_stores_share_one_file(tmp_path: Path) -> None:
-    url = f"sqlite:///{tmp_path / 'shared.sqlite3'}"
-    a, b = Store(url), Store(url)
+def test_two_stores_share_one_database(database: Database) -> None:
+    a, b = Store(database.url), Store(database.url)
     row = a.add_map("m", "h", "json", {})
     assert b.get_map(row.id).name == "m"
+    # An independent reader (the backend's own driver) sees the committed row.
+    assert database.rows("select name, content_hash from maps") == [("m", "h")]
     a.close()
     b.close()
+
+
+def test_stores_created_at_once_share_one_schema(database: Database) -> None:
+    # Several processes (server, workers) may start on an empty database together: creating
+    # the tables must not race (PostgreSQL refuses a second CREATE TABLE of the same name).
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(4) as pool:
+        stores = list(pool.map(lambda _: Store(database.url), range(4)))
+    row = stores[0].add_map("m", "h", "json", {})
+    assert all(s.get_map(row.id).name == "m" for s in stores)
+    for s in stores:
+        s.close()

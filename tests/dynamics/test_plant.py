@@ -148,7 +148,7 @@ def test_kernel_matches_python_twin_with_slip_and_burden() -> None:
     out = []
     for fn in (plant_derivative_kernel, plant_derivative_kernel.py_func):
         dstate, aux = np.empty(N_STATE), np.empty(N_AUX)
-        fn(*args, np.empty((3, 6)), *(np.empty(3) for _ in range(3)), np.empty(6), dstate, aux)
+        fn(*args, np.empty((3, 6)), dstate, aux)
         out.append(np.concatenate([dstate, aux]))
     np.testing.assert_allclose(out[0], out[1], rtol=1e-12, atol=1e-12)
 

@@ -1,0 +1,140 @@
+"""Build every compiled kernel's cache: ``omniplan warmup`` (run by the Docker image build).
+
+numba compiles a kernel on its first call and caches the machine code on disk; a fresh install's
+first plan would otherwise spend most of its time compiling. Warming runs the bundled example plan
+(the planner's kernels and the verifying simulation, one lane and several) and each dynamics
+entry point once. A kernel called only from other kernels is compiled into them (and loaded with
+them from the cache), so it shows no code of its own.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Packages whose kernels are warmed.
+PACKAGES = ("dynamics", "planner")
+
+
+@dataclass(frozen=True)
+class WarmupReport:
+    """What ``warm_all`` did.
+
+    Attributes:
+        seconds: wall time (s).
+        kernels: names (``module.function``) of the kernels with code of their own afterwards.
+    """
+
+    seconds: float
+    kernels: tuple[str, ...]
+
+
+def _warm_dynamics() -> None:
+    from dynamics import (
+        ControllerSpec,
+        Lane,
+        Plant,
+        Reference,
+        Vehicle,
+        inverse_dynamics,
+        inverse_dynamics_batch,
+        open_loop,
+        realized_motion,
+        simulate,
+    )
+    from dynamics.control import N_CONTROL_OUT, controller_step_kernel, new_controller_state
+    from dynamics.simulate import rk4_step_kernel
+
+    vehicle = Vehicle()
+    plant = Plant()
+    state = plant.initial_state((0.0, 0.0, 0.1))
+    inverse_dynamics(vehicle, 0.1, 0.0, (0.1, 0.0, 0.0))
+    inverse_dynamics_batch(vehicle, np.zeros(2), np.zeros(2), np.zeros((2, 3)))
+    realized_motion(vehicle, 0.1, 0.0, (1.0, 0.0, 0.0))
+    plant.derivative(state, (1.0, 0.0, 0.0))
+    open_loop(plant, state, np.zeros((2, 3)), 1e-3)
+    rk4_step_kernel(
+        vehicle.kernel_params(),
+        plant.burden_params(),
+        state,
+        np.zeros(3),
+        1e-3,
+        np.empty((3, 6)),
+        np.empty(10),
+        np.empty(10),
+    )
+    spec = ControllerSpec()
+    z3 = np.zeros(3)
+    controller_step_kernel(
+        spec.kernel_params(),
+        spec.model.kernel_params(),
+        new_controller_state(),
+        1e-3,
+        z3,
+        z3,
+        z3,
+        z3,
+        z3,
+        z3,
+        np.empty((3, 6)),
+        np.empty(3),
+        np.empty(3),
+        np.empty(6),
+        np.zeros(N_CONTROL_OUT),
+        False,
+    )
+    n = 10
+    ref = Reference(1e-3, np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)))
+    lane = Lane(ref, spec, plant)
+    simulate([lane], parallel=False)
+    simulate([lane, lane], parallel=True)
+
+
+def _warm_planner() -> None:
+    from api.cli.cmd_plan import _example_pose
+    from dynamics import Vehicle
+    from planner.maps import LocalisationSettings, load_example
+    from planner.plan import PlanOptions, plan_prepared, prepare_map
+    from planner.profile import limit_rows
+
+    m = load_example()
+    prepared = prepare_map(m, Vehicle(), m.localisation or LocalisationSettings())
+    query = prepared.example_query
+    plan_prepared(
+        prepared, _example_pose(query, "start"), _example_pose(query, "goal"), PlanOptions()
+    )
+    # The one planner kernel the example's dense profile does not reach.
+    limit_rows(np.zeros((2, 6)), np.zeros((3, 6)))
+
+
+def kernels() -> dict[str, object]:
+    """Every compiled kernel of ``PACKAGES`` imported so far, by ``module.function``.
+
+    Helpers compiled only inline (``inline="always"``) have no code of their own and are left out.
+    """
+    from numba.core.registry import CPUDispatcher
+
+    found: dict[str, object] = {}
+    for name, module in list(sys.modules.items()):
+        if module is None or name.split(".")[0] not in PACKAGES:
+            continue
+        for attr, value in vars(module).items():
+            if not isinstance(value, CPUDispatcher):
+                continue
+            if value.targetoptions.get("inline", "never") == "always":
+                continue
+            if value.py_func.__module__ == name:
+                found[f"{name}.{attr}"] = value
+    return found
+
+
+def warm_all() -> WarmupReport:
+    """Compile, or load from the cache, every kernel; see the module docstring."""
+    t0 = time.perf_counter()
+    _warm_dynamics()
+    _warm_planner()
+    done = tuple(sorted(k for k, d in kernels().items() if d.signatures))
+    return WarmupReport(seconds=time.perf_counter() - t0, kernels=done)
