@@ -26,7 +26,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import routes
-from api.jobs import BatchRunner, local_executor, make_executor
+from api.jobs import BatchRunner, local_executor, make_executor, stop_executor
 from api.problems import PROBLEM_MEDIA_TYPE, Problem, install_problem_handlers, problem_response
 from api.settings import Settings
 from api.store import Store
@@ -238,7 +238,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             window=max(2, 2 * settings.workers),
             deadline_s=settings.plan_deadline_s,
         )
-        app.state.service = Service(settings, store, plan_executor, runner, registry)
+        service = Service(settings, store, plan_executor, runner, registry)
+        app.state.service = service
         runner.start()
         if settings.warm_up and settings.workers > 0:
             # Fire and forget: each worker loads the planner's kernels before real requests.
@@ -250,7 +251,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             runner.stop()
-            plan_executor.shutdown(wait=False, cancel_futures=True)
+            stop_executor(service.plan_executor)
             store.close()
 
     app = FastAPI(

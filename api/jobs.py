@@ -50,6 +50,23 @@ def local_executor(workers: int) -> Executor:
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
 
 
+def stop_executor(executor: Executor) -> None:
+    """Stop an executor for good: queued work cancelled, worker processes ended and joined.
+
+    ``shutdown(wait=False)`` alone returns before a process pool has closed its queues; the
+    interpreter then exits with the pool's semaphores still registered, and multiprocessing's
+    resource tracker warns of "leaked semaphore objects". Running items are not waited for (a
+    plan may take its whole deadline): their processes are terminated, as a stop means.
+    """
+    executor.shutdown(wait=False, cancel_futures=True)
+    if isinstance(executor, ProcessPoolExecutor):
+        # The pool's own table of its workers (concurrent.futures keeps no public one).
+        for proc in list((getattr(executor, "_processes", None) or {}).values()):
+            if proc.is_alive():
+                proc.terminate()
+        executor.shutdown(wait=True)
+
+
 class DaskExecutor(Executor):
     """A ``concurrent.futures.Executor`` over an existing Dask cluster (owns its client)."""
 
@@ -127,7 +144,7 @@ class BatchRunner:
         if self._thread is not None:
             self._thread.join(timeout=30)
         if self._executor is not None:
-            self._executor.shutdown(wait=False, cancel_futures=True)
+            stop_executor(self._executor)
             self._executor = None
 
     def submit(self, batch_id: str) -> None:

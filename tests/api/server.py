@@ -65,11 +65,22 @@ class Server:
         self.kill()
         raise RuntimeError(f"server did not become ready:\n{self.log.read_text()[-3000:]}")
 
+    def stop(self, timeout_s: float = 60.0) -> int:
+        """SIGTERM the server (uvicorn's graceful shutdown) and wait; returns its exit code."""
+        if self.proc is None:
+            raise RuntimeError("the server is not running")
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            code = self.proc.wait(timeout=timeout_s)
+        finally:
+            self.kill()
+        return code
+
     def kill(self) -> None:
         """SIGKILL the server and its worker processes (no shutdown code runs)."""
         if self.proc is None:
             return
-        with contextlib.suppress(ProcessLookupError):
+        with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(self.proc.pid, signal.SIGKILL)
         self.proc.wait(timeout=30)
         self.proc = None

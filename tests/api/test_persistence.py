@@ -141,3 +141,27 @@ def test_kill_during_a_write_leaves_nothing_half_written(
     assert len(rows) in (1, 2)
     assert all(total == n == 3000 for total, n in rows), rows
     assert orphans == 0
+
+
+def test_server_stops_cleanly_with_its_workers(tmp_path: Path) -> None:
+    # A graceful stop (SIGTERM) while the worker process warms up: no process of the service
+    # left, and none of multiprocessing's "leaked semaphore objects" warnings.
+    import os
+    import signal
+
+    server = Server(tmp_path / "data", workers=1).start()
+    with server.client() as c:
+        assert c.get("/readyz").status_code == 200
+    group = server.proc.pid
+    # uvicorn re-raises the signal once its shutdown has run.
+    assert server.stop() in (0, -signal.SIGTERM)
+    log = server.log.read_text(errors="replace")
+    assert "leaked semaphore" not in log, log[-2000:]
+    deadline = time.monotonic() + 10.0
+    while True:
+        try:
+            os.killpg(group, 0)
+        except ProcessLookupError:
+            break  # the group is empty: no worker outlived the server
+        assert time.monotonic() < deadline, "a worker process outlived the server"
+        time.sleep(0.1)
