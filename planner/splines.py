@@ -388,3 +388,12 @@ def _fit_within(
         weights = np.where(near, weights * 4.0, weights)
         smoothing *= 0.5
     return None, where
+
+
+def make_path_spline(tck: tuple) -> PathSpline:
+    """The arc-length parameterised path of a FITPACK parametric spline ``tck`` (no margin check).
+
+    Raises:
+        SplineError: the spline is not finite or has a cusp.
+    """
+    return _make_path_spline(tck)

@@ -1,0 +1,343 @@
+"""Geometry for time: a candidate route's path bent inside the territory to be traversed faster.
+
+The skeleton keeps the largest clearance; the territory already holds every safety margin the
+vehicle needs, so clearance beyond the spline margin only costs time. The skeleton route fixes
+the homotopy class (which side of each obstacle to pass); inside it the path is re-shaped:
+
+* **Corridor.** The route resampled every ``step_m``; around each sample a disc of radius
+  ``clearance − reserve`` (the clearance a lower bound by the 1-Lipschitz distance function, from
+  the route's own clearance at its vertices: no new distance queries). Every point of a disc is
+  at least ``reserve`` from the territory edge.
+* **Band.** An elastic band through the discs: point i stays in disc i, the ends are the poses;
+  it minimises tension ``Σ|Δp|²/h`` (length: the taut string in the limit) plus stiffness
+  ``β Σ|Δ²p|²/h³`` (≈ β∫|r''|² ds: wider, faster corners) plus optionally a clearance weight
+  ``w Σ|p − c|² h`` pulling back to the centre line, by accelerated projected gradient (FISTA).
+* **Time.** Bands for a few stiffnesses β (warm-started from one another) each become a
+  smoothing spline, scored by ``score(spline)`` (the caller's coarse grid-only profile time, with
+  the yaw, curvature and DESIGN §2 limits inside it). The fastest spline whose dense samples keep
+  the margin (checked with shapely, exact distances) is returned; the caller keeps the skeleton
+  spline when that is faster.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numba import njit
+from scipy.interpolate import splprep
+from scipy.spatial import cKDTree
+
+from planner.splines import PathSpline, SplineError, make_path_spline
+from planner.weights import resample_polyline
+
+#: Band stiffnesses β (m²) tried, in order (0 = the taut string); each warm-starts the next.
+STIFFNESSES_M2 = (0.0, 0.5, 2.0, 8.0)
+#: Spacing (m) of the band points along the route.
+BAND_STEP_M = 0.5
+#: Extra distance (m) the band keeps beyond the spline margin: room for the spline's smoothing.
+RESERVE_EXTRA_M = 0.03
+#: Iterations of the projected gradient per stiffness (the warm start makes later ones short).
+BAND_ITERATIONS = 600
+#: Spacing (m) of the samples on which the margin is checked.
+CHECK_STEP_M = 0.05
+#: Segments per quarter circle of the eroded territory's offset arcs.
+_QUAD_SEGS = 8
+
+
+@dataclass(frozen=True)
+class Corridor:
+    """Discs along a route, each inside the territory shrunk by ``reserve_m``.
+
+    Attributes:
+        centres: disc centres on the route, Shape (N, 2), m; the first and last are the poses.
+        radii: disc radii (m), Shape (N,); 0 pins a point to the route (and the two ends).
+        clearance: lower bound of the territory clearance at each centre (m), Shape (N,).
+        step_m: spacing of the centres along the route (m).
+        reserve_m: distance every disc point keeps from the territory edge (m).
+    """
+
+    centres: np.ndarray
+    radii: np.ndarray
+    clearance: np.ndarray
+    step_m: float
+    reserve_m: float
+
+
+@dataclass(frozen=True)
+class Optimised:
+    """The fastest band spline found for one route.
+
+    Attributes:
+        spline: the path; keeps the margin at every dense sample.
+        score_s: its ``score`` (coarse profile time, s).
+        stiffness_m2: the band stiffness β it came from (m²).
+        points: the band it was fitted to, Shape (N, 2), m.
+        evaluations: how many splines were scored.
+        scores_s: the score of each tried stiffness (inf where no spline kept the margin).
+    """
+
+    spline: PathSpline
+    score_s: float
+    stiffness_m2: float
+    points: np.ndarray
+    evaluations: int
+    scores_s: tuple[float, ...]
+
+
+def corridor(
+    route_xy: np.ndarray, route_clearance_m: np.ndarray, reserve_m: float, step_m: float = BAND_STEP_M
+) -> Corridor:
+    """The disc corridor of a route (see the module docstring).
+
+    Args:
+        route_xy: the route, start to goal, Shape (K, 2), m.
+        route_clearance_m: exact clearance at each route vertex, Shape (K,), m.
+        reserve_m: distance every disc point keeps from the territory edge (m).
+        step_m: largest spacing of the disc centres (m).
+    """
+    xy = np.asarray(route_xy, float)
+    clear = np.asarray(route_clearance_m, float)
+    if xy.ndim != 2 or xy.shape[1] != 2 or clear.shape != (len(xy),) or len(xy) < 2:
+        raise ValueError("route_xy must be (K, 2) with K >= 2 and route_clearance_m (K,)")
+    seg = np.hypot(*np.diff(xy, axis=0).T)
+    s_route = np.r_[0.0, np.cumsum(seg)]
+    length = float(s_route[-1])
+    if not length > 0.0:
+        raise ValueError("the route has no length")
+    n = max(int(math.ceil(length / step_m)), 2)
+    centres, s = resample_polyline(xy, length / n)
+    # Clearance is 1-Lipschitz: at distance d along a segment from a vertex of clearance c it is
+    # at least c - d; the better of the segment's two ends bounds it from below.
+    j = np.clip(np.searchsorted(s_route, s, side="right") - 1, 0, len(seg) - 1)
+    d0 = s - s_route[j]
+    d1 = s_route[j + 1] - s
+    lower = np.maximum(clear[j] - d0, clear[j + 1] - d1)
+    radii = np.maximum(lower - reserve_m, 0.0)
+    radii[[0, -1]] = 0.0
+    return Corridor(centres, radii, np.maximum(lower, 0.0), length / n, float(reserve_m))
+
+
+@njit(cache=True)
+def _band_kernel(
+    x: np.ndarray,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    h: float,
+    beta: float,
+    w: float,
+    iterations: int,
+) -> np.ndarray:
+    """FISTA on tension + stiffness + clearance weight (module docstring), projected onto each
+    point's disc after every step. ``x`` (N, 2) is the start (inside its discs); returns the band."""
+    n = x.shape[0]
+    lip = 8.0 / h + 32.0 * beta / h**3 + 2.0 * w * h
+    y = x.copy()
+    g = np.empty_like(x)
+    x_new = np.empty_like(x)
+    t = 1.0
+    for _ in range(iterations):
+        g[:, :] = 0.0
+        for i in range(n - 1):
+            for d in range(2):
+                f = (y[i + 1, d] - y[i, d]) * (2.0 / h)
+                g[i, d] -= f
+                g[i + 1, d] += f
+        if beta > 0.0:
+            for i in range(n - 2):
+                for d in range(2):
+                    f = (y[i + 2, d] - 2.0 * y[i + 1, d] + y[i, d]) * (2.0 * beta / h**3)
+                    g[i, d] += f
+                    g[i + 1, d] -= 2.0 * f
+                    g[i + 2, d] += f
+        for i in range(n):
+            ox = y[i, 0] - g[i, 0] / lip - centres[i, 0]
+            oy = y[i, 1] - g[i, 1] / lip - centres[i, 1]
+            if w > 0.0:
+                ox -= 2.0 * w * h * (y[i, 0] - centres[i, 0]) / lip
+                oy -= 2.0 * w * h * (y[i, 1] - centres[i, 1]) / lip
+            r = math.sqrt(ox * ox + oy * oy)
+            if r > radii[i]:
+                scale = radii[i] / r
+                ox *= scale
+                oy *= scale
+            x_new[i, 0] = centres[i, 0] + ox
+            x_new[i, 1] = centres[i, 1] + oy
+        t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
+        m = (t - 1.0) / t_new
+        for i in range(n):
+            for d in range(2):
+                y[i, d] = x_new[i, d] + m * (x_new[i, d] - x[i, d])
+                x[i, d] = x_new[i, d]
+        t = t_new
+    return x
+
+
+def _project(p: np.ndarray, cor: Corridor) -> np.ndarray:
+    off = p - cor.centres
+    dist = np.hypot(off[:, 0], off[:, 1])
+    scale = np.where(dist > cor.radii, cor.radii / np.maximum(dist, 1e-300), 1.0)
+    return cor.centres + off * scale[:, None]
+
+
+def relax_band(
+    cor: Corridor,
+    stiffness_m2: float,
+    clearance_weight: float = 0.0,
+    start: np.ndarray | None = None,
+    iterations: int = BAND_ITERATIONS,
+) -> np.ndarray:
+    """The elastic band through ``cor``'s discs for stiffness β (m²). Shape (N, 2), m.
+
+    Accelerated projected gradient (FISTA) with the step 1/L of the energy's Lipschitz constant;
+    the projection onto each disc keeps every iterate inside the corridor exactly.
+    """
+    x = _project(cor.centres if start is None else np.asarray(start, float), cor)
+    return _band_kernel(
+        np.ascontiguousarray(x),
+        np.ascontiguousarray(cor.centres),
+        np.ascontiguousarray(cor.radii),
+        float(cor.step_m),
+        float(stiffness_m2),
+        float(clearance_weight),
+        int(iterations),
+    )
+
+
+def band_spline(points: np.ndarray, tolerance_m: float) -> PathSpline:
+    """A quintic smoothing spline through band points, each missed by about ``tolerance_m``.
+
+    Raises:
+        SplineError: the points do not make a smooth path.
+    """
+    pts = np.asarray(points, float)
+    keep = np.r_[True, np.hypot(*np.diff(pts, axis=0).T) > 1e-6]
+    pts = pts[keep]
+    if len(pts) < 2:
+        raise SplineError("a band needs two distinct points")
+    k = min(5, len(pts) - 1)
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    u = np.r_[0.0, np.cumsum(seg)] / seg.sum()
+    w = np.full(len(pts), 1.0 / max(tolerance_m, 1e-6))
+    w[[0, -1]] *= 1e4  # the spline starts and ends at the poses
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # FITPACK warns when s is not met exactly
+        try:
+            tck, _ = splprep([pts[:, 0], pts[:, 1]], u=u, w=w, k=k, s=float(len(pts)))
+        except ValueError as exc:
+            raise SplineError(f"no spline through the band: {exc}") from None
+    return make_path_spline(tck)
+
+
+@dataclass(frozen=True)
+class Keep:
+    """Where a path may run: the territory, its boundary and the territory eroded by the margin.
+
+    Attributes:
+        geometry: the territory (shapely, prepared).
+        boundary: its boundary (prepared), for exact distances.
+        eroded: the territory eroded by slightly more than ``margin_m`` (prepared): GEOS draws
+            the offset arcs as chords, so the distance is divided by the chord's cosine and every
+            point of ``eroded`` is at least ``margin_m`` from the edge.
+        margin_m: distance (m) a path keeps from the edge.
+    """
+
+    geometry: object
+    boundary: object
+    eroded: object
+    margin_m: float
+
+
+def keep_region(geometry, margin_m: float, boundary=None) -> Keep:
+    """The :class:`Keep` of a territory for a margin (m); ``boundary``: its prepared boundary."""
+    if boundary is None:
+        boundary = shapely.boundary(geometry)
+        shapely.prepare(boundary)
+    shapely.prepare(geometry)
+    if margin_m > 0.0:
+        chord = math.cos(math.pi / (4.0 * _QUAD_SEGS))
+        eroded = geometry.buffer(-(margin_m / chord + 1e-9), quad_segs=_QUAD_SEGS)
+    else:
+        eroded = geometry
+    shapely.prepare(eroded)
+    return Keep(geometry, boundary, eroded, float(margin_m))
+
+
+def keeps_margin(
+    spline: PathSpline, keep: Keep, required_m: Callable[[np.ndarray], np.ndarray]
+) -> bool:
+    """Whether every sample of ``spline`` (``CHECK_STEP_M`` apart) lies in the territory at least
+    ``required_m(points (N, 2)) -> (N,)`` (at most the margin) from its edge.
+
+    Samples inside the eroded territory pass; the others (near the poses, where less than the
+    margin is required) are checked by their exact distance to the boundary. Geometry objects are
+    made only for those few points (thousands of shapely points per path cost garbage-collector
+    passes over the whole heap).
+    """
+    p = spline.sample(CHECK_STEP_M)
+    near = ~shapely.intersects_xy(keep.eroded, p[:, 0], p[:, 1])
+    if not np.any(near):
+        return True
+    q = p[near]
+    need = required_m(q)
+    if np.any(need >= keep.margin_m):
+        return False
+    if not np.all(shapely.intersects_xy(keep.geometry, q[:, 0], q[:, 1])):
+        return False
+    dist = np.asarray(shapely.distance(keep.boundary, shapely.points(q)), float)
+    return bool(np.all(dist >= need - 1e-9))
+
+
+def optimise_route(
+    route_xy: np.ndarray,
+    route_clearance_m: np.ndarray,
+    keep: Keep,
+    score: Callable[[PathSpline], float],
+    clearance_weight: float = 0.0,
+    stiffnesses_m2: tuple[float, ...] = STIFFNESSES_M2,
+) -> Optimised | None:
+    """The fastest band spline along a route by ``score`` (module docstring), or None when no
+    band spline keeps the margin.
+
+    Args:
+        route_xy, route_clearance_m: the candidate route and its exact clearance, (K, 2), (K,).
+        keep: the territory and its margin (:func:`keep_region`); where the route itself is
+            closer to the edge than the margin (near the poses) the spline keeps 90 % of the
+            route's clearance there instead, as ``fit_spline`` demands.
+        score: traversal time of a path (s), e.g. its coarse profile time; inf when infeasible.
+        clearance_weight: weight of the pull back to the centre line (1/m², 0 = time only).
+    """
+    margin_m = keep.margin_m
+    cor = corridor(route_xy, route_clearance_m, margin_m + RESERVE_EXTRA_M)
+    need = np.minimum(margin_m, 0.9 * cor.clearance)
+    tree = cKDTree(cor.centres)
+
+    def required(p: np.ndarray) -> np.ndarray:
+        _, idx = tree.query(p, k=min(3, len(need)))
+        return need[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
+
+    best: Optimised | None = None
+    scores: list[float] = []
+    band = None
+    for beta in stiffnesses_m2:
+        band = relax_band(cor, beta, clearance_weight, start=band)
+        try:
+            spline = band_spline(band, RESERVE_EXTRA_M / 3.0)
+        except SplineError:
+            scores.append(math.inf)
+            continue
+        if not keeps_margin(spline, keep, required):
+            scores.append(math.inf)
+            continue
+        t = float(score(spline))
+        scores.append(t)
+        if best is None or t < best.score_s:
+            best = Optimised(spline, t, float(beta), band, 0, ())
+    if best is None:
+        return None
+    n_eval = sum(math.isfinite(t) for t in scores)
+    return Optimised(best.spline, best.score_s, best.stiffness_m2, best.points, n_eval, tuple(scores))
