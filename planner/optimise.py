@@ -90,7 +90,10 @@ class Optimised:
 
 
 def corridor(
-    route_xy: np.ndarray, route_clearance_m: np.ndarray, reserve_m: float, step_m: float = BAND_STEP_M
+    route_xy: np.ndarray,
+    route_clearance_m: np.ndarray,
+    reserve_m: float,
+    step_m: float = BAND_STEP_M,
 ) -> Corridor:
     """The disc corridor of a route (see the module docstring).
 
@@ -133,7 +136,7 @@ def _band_kernel(
     iterations: int,
 ) -> np.ndarray:
     """FISTA on tension + stiffness + clearance weight (module docstring), projected onto each
-    point's disc after every step. ``x`` (N, 2) is the start (inside its discs); returns the band."""
+    point's disc after every step. ``x`` (N, 2): the start, inside its discs; returns the band."""
     n = x.shape[0]
     lip = 8.0 / h + 32.0 * beta / h**3 + 2.0 * w * h
     y = x.copy()
@@ -340,4 +343,6 @@ def optimise_route(
     if best is None:
         return None
     n_eval = sum(math.isfinite(t) for t in scores)
-    return Optimised(best.spline, best.score_s, best.stiffness_m2, best.points, n_eval, tuple(scores))
+    return Optimised(
+        best.spline, best.score_s, best.stiffness_m2, best.points, n_eval, tuple(scores)
+    )

@@ -25,6 +25,7 @@ from dynamics.vehicle import Vehicle
 from planner.ezone import Territory, territory
 from planner.heading import Heading, heading_options, make_heading
 from planner.maps import LocalisationSettings, Map, map_content_hash
+from planner.optimise import keep_region, optimise_route
 from planner.path_cache import CachedPath
 from planner.profile import Profile, ProfileInfeasibleError, time_optimal_profile
 from planner.routes import Candidate, NoPath, Pose, QueryError, find_candidates
@@ -34,6 +35,8 @@ from planner.splines import PathSpline, SplineError, fit_spline
 from planner.weights import weight_graph
 
 STATUSES = ("ok", "no_path", "no_safe_speed", "invalid_query")
+#: Path geometries a query may ask for (``PlanOptions.geometry``).
+GEOMETRIES = ("time", "clearance")
 
 #: Named robust scenario sets (every plan must pass all of a set's scenarios).
 SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
@@ -99,6 +102,11 @@ class PlanOptions:
             ``burden``, ``burden_wheel`` and ``model_mass_scale``.
         heading: ``auto`` (fastest of tangent + offsets and fixed), ``tangent`` or ``fixed``.
         tightening: ``local`` (default) or ``uniform`` (the baseline).
+        geometry: ``time`` (default): each candidate's path is also bent inside the territory for
+            traversal time (``planner.optimise``; the faster of it and the skeleton route is
+            kept), or ``clearance``: the skeleton route's largest-clearance path only.
+        clearance_weight: with ``geometry="time"``, how strongly the bent path is pulled back to
+            the centre line (1/m², 0 = time only; large values approach ``clearance``).
         exhaustive: verify every candidate instead of stopping by branch and bound.
         slip_tolerance_s: total traction-saturation time a verified run may have (s).
         spline_margin_m: distance the splines keep from the territory edge (m).
@@ -126,6 +134,8 @@ class PlanOptions:
     robust: str | tuple[Scenario, ...] | None = None
     heading: str = "auto"
     tightening: str = "local"
+    geometry: str = "time"
+    clearance_weight: float = 0.0
     exhaustive: bool = False
     slip_tolerance_s: float = 0.02
     spline_margin_m: float = 0.1
@@ -151,6 +161,8 @@ class PlanOptions:
             raise ValueError(f"heading must be auto, tangent or fixed, got {self.heading!r}")
         if self.tightening not in ("local", "uniform"):
             raise ValueError(f"tightening must be 'local' or 'uniform', got {self.tightening!r}")
+        if self.geometry not in GEOMETRIES:
+            raise ValueError(f"geometry must be 'time' or 'clearance', got {self.geometry!r}")
         positive = {
             "ds_m": self.ds_m,
             "heading_ds_m": self.heading_ds_m,
@@ -164,7 +176,7 @@ class PlanOptions:
                 raise ValueError(f"{name} must be at least {MIN_GRID_STEP[name]:g}, got {value!r}")
         if self.sample_dt_s > 0.1 or self.sample_ds_m > 0.1:
             raise ValueError("path samples must be at most 0.1 s and 0.1 m apart")
-        for name in ("slip_tolerance_s", "spline_margin_m"):
+        for name in ("slip_tolerance_s", "spline_margin_m", "clearance_weight"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -323,6 +335,11 @@ class PlanResult:
         min_clearance_m: smallest distance from the path to the territory edge (m).
         heading_mode, heading_offset_rad: the chosen yaw law.
         spline: the chosen path; ``profile``: its verified speed profile.
+        geometry: the chosen path's geometry: ``time`` (bent for time, ``planner.optimise``) or
+            ``clearance`` (the skeleton route's spline).
+        skeleton_lower_bound_s: the profile lower bound T_lb of the chosen candidate's skeleton
+            route (s); ``geometry_saved_s``: it minus the chosen path's T_lb (s, 0 when the
+            skeleton route was chosen); ``skeleton_spline``: that route's spline.
         samples: the chosen path sampled at <= 0.1 s and <= 0.1 m.
         candidates: one dict per candidate route (figures, status, why it lost).
         verification: method, rounds and simulated profiles of the chosen candidate.
@@ -348,6 +365,10 @@ class PlanResult:
     heading_mode: str | None = None
     heading_offset_rad: float | None = None
     spline: PathSpline | None = field(default=None, repr=False)
+    geometry: str | None = None
+    skeleton_lower_bound_s: float | None = None
+    geometry_saved_s: float | None = None
+    skeleton_spline: PathSpline | None = field(default=None, repr=False)
     profile: Profile | None = field(default=None, repr=False)
     samples: PathSamples | None = field(default=None, repr=False)
     candidates: tuple[dict, ...] = ()
@@ -403,6 +424,10 @@ class PlanResult:
             "min_clearance_m": self.min_clearance_m,
             "heading": {"mode": self.heading_mode, "offset_rad": self.heading_offset_rad},
             "nurbs": self.spline.to_nurbs().to_dict() if self.spline is not None else None,
+            "geometry": self.geometry,
+            "skeleton_lower_bound_s": self.skeleton_lower_bound_s,
+            "geometry_saved_s": self.geometry_saved_s,
+            "skeleton_route": _spline_points(self.skeleton_spline),
             "verification": self.verification,
             "stage_times_s": self.stage_times_s,
         }
@@ -501,6 +526,140 @@ def choose_heading(
     return best
 
 
+@dataclass(frozen=True)
+class _Variant:
+    """One path of a candidate entering branch and bound: its skeleton route's spline
+    (``geometry="clearance"``) or the spline bent for time (``"time"``)."""
+
+    candidate: int
+    geometry: str
+    spline: PathSpline | None
+    cached: CachedPath | None
+    trial: Trial
+    heading: Heading | None = None
+    bound_s: float | None = None
+    clear_min_m: float | None = None
+    coarse_s: float | None = None
+
+
+def _profiled(
+    i: int,
+    geometry: str,
+    cached: CachedPath,
+    heading: Heading,
+    coarse_s: float,
+    clearance: tuple[Callable, float],
+    vehicle: Vehicle,
+    options: PlanOptions,
+) -> _Variant:
+    """The dense profile of one path with its yaw law, as a branch-and-bound trial."""
+    spline = cached.path
+    fn, cmin = clearance
+    try:
+        prof = time_optimal_profile(cached, heading, vehicle, ds_m=options.ds_m)
+    except ProfileInfeasibleError as exc:
+        return _Variant(
+            i, geometry, spline, cached, Trial(i, None, fn, exc.reason), None, None, cmin
+        )
+    if prof.duration_s > MAX_SIMULATION_HORIZON_S:
+        # Verifying it would simulate more than the horizon at 1 ms steps per scenario.
+        why = f"traversal time over the simulation horizon of {MAX_SIMULATION_HORIZON_S:g} s"
+        return _Variant(i, geometry, spline, cached, Trial(i, None, fn, why), None, None, cmin)
+    trial = Trial(i, prof, fn)
+    return _Variant(
+        i, geometry, spline, cached, trial, heading, float(prof.duration_s), cmin, coarse_s
+    )
+
+
+def _profile_variants(
+    candidates: list[Candidate],
+    splines: list[PathSpline | None],
+    reasons: list[str],
+    geom: Any,
+    start: Pose,
+    goal: Pose,
+    vehicle: Vehicle,
+    options: PlanOptions,
+    clock: _Clock,
+) -> list[_Variant]:
+    """Per candidate: yaw law and profile of its skeleton spline (one variant each, in candidate
+    order) and, with ``geometry="time"``, of its bent path when that is faster on the coarse
+    profile (appended after them, keyed by the same candidate)."""
+    boundary = None
+    keep = None
+    base: list[_Variant] = []
+    bent: list[_Variant] = []
+    for i, spline in enumerate(splines):
+        if i:
+            clock.check(f"computing speed profiles ({i} of {len(splines)} candidates done)")
+        if spline is None:
+            base.append(_Variant(i, "clearance", None, None, Trial(i, None, None, reasons[i])))
+            continue
+        if boundary is None:
+            boundary = _prepared_boundary(geom)
+        clearance = _clearance_fn(spline, geom, boundary)
+        cached = CachedPath(spline)
+        try:
+            heading, coarse = choose_heading(
+                cached, start, goal, vehicle, options.heading, options.heading_ds_m
+            )
+        except ProfileInfeasibleError as exc:
+            trial = Trial(i, None, clearance[0], exc.reason)
+            base.append(_Variant(i, "clearance", spline, cached, trial, None, None, clearance[1]))
+            continue
+        base.append(_profiled(i, "clearance", cached, heading, coarse, clearance, vehicle, options))
+        if options.geometry != "time":
+            continue
+        clock.stage("profile")
+        if keep is None:
+            keep = keep_region(geom, options.spline_margin_m, boundary)
+        found = optimise_route(
+            candidates[i].points,
+            candidates[i].clearance_m,
+            keep,
+            _coarse_score(heading, start, goal, vehicle, options.heading_ds_m),
+            clearance_weight=float(options.clearance_weight),
+        )
+        clock.stage("geometry")
+        if found is not None and found.score_s < coarse:
+            h = _same_heading(found.spline, heading, start, goal, vehicle)
+            clear = _clearance_fn(found.spline, geom, boundary)
+            bent.append(
+                _profiled(
+                    i, "time", CachedPath(found.spline), h, found.score_s, clear, vehicle, options
+                )
+            )
+    clock.stage("profile")
+    return base + bent
+
+
+def _same_heading(
+    path: PathSpline, like: Heading, start: Pose, goal: Pose, vehicle: Vehicle
+) -> Heading:
+    """``like``'s yaw law (mode and offset) rebuilt on another path between the same poses."""
+    symmetric = vehicle.payload_offset_m == (0.0, 0.0)
+    return make_heading(
+        path, start.yaw_rad, goal.yaw_rad, like.mode, like.offset_rad, symmetric=symmetric
+    )
+
+
+def _coarse_score(
+    like: Heading, start: Pose, goal: Pose, vehicle: Vehicle, ds_m: float
+) -> Callable[[PathSpline], float]:
+    """Coarse grid-only profile time (s) of a path with ``like``'s yaw law (inf if none)."""
+
+    def score(path: PathSpline) -> float:
+        h = _same_heading(path, like, start, goal, vehicle)
+        try:
+            return time_optimal_profile(
+                CachedPath(path), h, vehicle, ds_m=ds_m, dense=False
+            ).duration_s
+        except ProfileInfeasibleError:
+            return math.inf
+
+    return score
+
+
 def sample_path(profile: Profile, dt_s: float = 0.05, ds_m: float = 0.1) -> PathSamples:
     """The profile sampled at the grid times and every ``dt_s`` (and at most ``ds_m`` apart)."""
     t_grid = np.arange(0.0, profile.duration_s, dt_s)
@@ -521,6 +680,35 @@ def sample_path(profile: Profile, dt_s: float = 0.05, ds_m: float = 0.1) -> Path
     return PathSamples(
         t=t, x=pos[:, 0], y=pos[:, 1], yaw=q, v=sdot, omega=dq * sdot, s=s, accel=sddot
     )
+
+
+def _spline_points(spline: PathSpline | None) -> list | None:
+    """Points every ``CANDIDATE_POINT_STEP_M`` (or fewer) along a spline, rounded to mm."""
+    if spline is None:
+        return None
+    n = max(int(spline.length_m / CANDIDATE_POINT_STEP_M), 2)
+    return np.round(spline.position(np.linspace(0.0, spline.length_m, n)), 3).tolist()
+
+
+def _rows(
+    candidates: list[Candidate], variants: list[_Variant], ranked: list[Ranked], reasons: list[str]
+) -> tuple[dict, ...]:
+    """One row per candidate: its chosen variant, else its variant of the lower bound (the bent
+    path when it has one and that is faster); ``geometry`` says which, ``skeleton_*`` the route."""
+    rows = []
+    for i, cand in enumerate(candidates):
+        mine = [j for j, v in enumerate(variants) if v.candidate == i]
+        chosen = [j for j in mine if ranked[j].status == "chosen"]
+        j = chosen[0] if chosen else min(mine, key=lambda j: variants[j].trial.lower_bound_s)
+        v = variants[j]
+        row = _candidate_row(i, cand, v.spline, v.heading, ranked[j], v.bound_s, reasons[i])
+        row["geometry"] = v.geometry
+        row["skeleton_lower_bound_s"] = variants[i].bound_s
+        row["skeleton_points"] = (
+            _spline_points(variants[i].spline) if v.geometry == "time" else None
+        )
+        rows.append(row)
+    return tuple(rows)
 
 
 def _candidate_row(
@@ -635,48 +823,11 @@ def _plan_prepared(
     clock.stage("splines")
     clock.check("after fitting splines")
 
-    trials: list[Trial] = []
-    cached_paths: list[CachedPath] = []
-    boundary = None
-    headings: list[Heading | None] = []
-    bounds: list[float | None] = []
-    clear_min: list[float | None] = []
-    for i, spline in enumerate(splines):
-        if i:
-            clock.check(f"computing speed profiles ({i} of {n_cand} candidates done)")
-        if spline is None:
-            trials.append(Trial(i, None, None, reasons[i]))
-            headings.append(None)
-            bounds.append(None)
-            clear_min.append(None)
-            continue
-        cached = CachedPath(spline)
-        cached_paths.append(cached)
-        if boundary is None:
-            boundary = _prepared_boundary(geom)
-        clearance, cmin = _clearance_fn(spline, geom, boundary)
-        clear_min.append(cmin)
-        try:
-            heading, _ = choose_heading(
-                cached, start_p, goal_p, vehicle, options.heading, options.heading_ds_m
-            )
-            prof = time_optimal_profile(cached, heading, vehicle, ds_m=options.ds_m)
-        except ProfileInfeasibleError as exc:
-            trials.append(Trial(i, None, clearance, exc.reason))
-            headings.append(None)
-            bounds.append(None)
-            continue
-        if prof.duration_s > MAX_SIMULATION_HORIZON_S:
-            # Verifying it would simulate more than the horizon at 1 ms steps per scenario.
-            why = f"traversal time over the simulation horizon of {MAX_SIMULATION_HORIZON_S:g} s"
-            trials.append(Trial(i, None, clearance, why))
-            headings.append(None)
-            bounds.append(None)
-            continue
-        trials.append(Trial(i, prof, clearance))
-        headings.append(heading)
-        bounds.append(float(prof.duration_s))
-    clock.stage("profile")
+    variants = _profile_variants(
+        candidates, splines, reasons, geom, start_p, goal_p, vehicle, options, clock
+    )
+    # Keyed by position: a candidate's bent path is a second trial of the same candidate.
+    trials = [replace(v.trial, key=pos) for pos, v in enumerate(variants)]
     clock.check("after the speed profiles")
 
     settings = options.verify_settings()
@@ -696,9 +847,10 @@ def _plan_prepared(
         deadline=out_of_time,
     )
     clock.stage("verification")
-    for cached in cached_paths:
+    for v in variants:
         # The memoised profile problems are large and only the verification reuses them.
-        cached.clear()
+        if v.cached is not None:
+            v.cached.clear()
     if best is None and stopped:
         # Candidates left unsimulated might have passed: "no safe speed" would be a guess.
         simulated = sum(r.verified is not None for r in ranked)
@@ -706,10 +858,7 @@ def _plan_prepared(
             f"the time budget ran out verifying candidates ({simulated} of {n_cand} "
             "simulated, none passed)"
         )
-    rows = tuple(
-        _candidate_row(i, candidates[i], splines[i], headings[i], ranked[i], bounds[i], reasons[i])
-        for i in range(len(candidates))
-    )
+    rows = _rows(candidates, variants, ranked, reasons)
     if best is None:
         whys = sorted({r.reason for r in ranked if r.reason})
         return PlanResult(
@@ -723,6 +872,7 @@ def _plan_prepared(
         )
     ver = ranked[best].verified
     assert ver is not None and ver.passed
+    chosen, skeleton = variants[best], variants[variants[best].candidate]
     prof = ver.profile
     vd = ver.verdict
     samples = sample_path(prof, options.sample_dt_s, options.sample_ds_m)
@@ -744,10 +894,16 @@ def _plan_prepared(
         max_traction_use=float(vd.max_traction_use),
         slip_time_s=float(vd.slip_time_s),
         max_tracking_error_m=float(vd.max_tracking_error_m),
-        min_clearance_m=clear_min[best],
+        min_clearance_m=chosen.clear_min_m,
         heading_mode=prof.heading.mode,
         heading_offset_rad=float(prof.heading.offset_rad),
-        spline=splines[best],
+        spline=chosen.spline,
+        geometry=chosen.geometry,
+        skeleton_lower_bound_s=skeleton.bound_s,
+        geometry_saved_s=(
+            None if skeleton.bound_s is None else float(skeleton.bound_s - ver.lower_bound_s)
+        ),
+        skeleton_spline=skeleton.spline,
         profile=prof,
         samples=samples,
         candidates=rows,
