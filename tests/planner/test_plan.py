@@ -158,6 +158,9 @@ def test_no_path_between_separate_rooms():
         ({"sample_dt_s": 0.5}, "0.1"),
         ({"burden_wheel": 5}, "burden_wheel"),
         ({"mu": -1.0}, "mu"),
+        ({"geometry": "fast"}, "geometry"),
+        ({"clearance_weight": -1.0}, "clearance_weight"),
+        ({"clearance_weight": math.inf}, "clearance_weight"),
     ],
 )
 def test_options_reject_nonsense(kwargs, match):

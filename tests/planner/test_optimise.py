@@ -1,0 +1,177 @@
+"""planner.optimise: the band stays in its corridor, the spline keeps the margin (checked here
+afresh with shapely on dense samples), and bending never loses against the centre line."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from shapely.ops import substring
+
+from dynamics import Vehicle
+from planner.heading import make_heading
+from planner.optimise import (
+    CHECK_STEP_M,
+    band_spline,
+    corridor,
+    keep_region,
+    keeps_margin,
+    optimise_route,
+    relax_band,
+)
+from planner.path_cache import CachedPath
+from planner.profile import ProfileInfeasibleError, time_optimal_profile
+from planner.splines import fit_spline
+
+MARGIN = 0.1
+
+
+def _route(xy: list[tuple[float, float]], geom, step: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """The polyline densified every ``step`` m and its exact clearance (shapely)."""
+    line = shapely.LineString(xy)
+    n = max(int(math.ceil(line.length / step)), 1) + 1
+    pts = shapely.get_coordinates(
+        shapely.line_interpolate_point(line, np.linspace(0, line.length, n))
+    )
+    clear = shapely.distance(shapely.boundary(geom), shapely.points(pts))
+    return pts, np.asarray(clear, float)
+
+
+def _length_score(path) -> float:
+    return float(path.length_m)
+
+
+def _profile_score(vehicle: Vehicle):
+    def score(path) -> float:
+        h = make_heading(path, 0.0, 0.0, "tangent", 0.0)
+        try:
+            return time_optimal_profile(
+                CachedPath(path), h, vehicle, ds_m=0.3, dense=False
+            ).duration_s
+        except ProfileInfeasibleError:
+            return math.inf
+
+    return score
+
+
+def _min_clearance(spline, geom) -> float:
+    """Smallest distance of 1 cm samples to the territory edge, negative outside (shapely)."""
+    p = spline.sample(0.01)
+    d = np.asarray(shapely.distance(shapely.boundary(geom), shapely.points(p)), float)
+    inside = shapely.contains_xy(geom, p[:, 0], p[:, 1])
+    return float(np.min(np.where(inside, d, -d)))
+
+
+def test_straight_corridor_keeps_the_centre_line_length():
+    geom = shapely.box(0.0, 0.0, 20.0, 2.0)
+    pts, clear = _route([(1.0, 1.0), (19.0, 1.0)], geom)
+    found = optimise_route(pts, clear, keep_region(geom, MARGIN), _profile_score(Vehicle()))
+    assert found is not None
+    # no gain possible, nothing lost: the straight segment between the poses
+    assert found.spline.length_m == pytest.approx(18.0, abs=1e-3)
+    np.testing.assert_allclose(found.spline.sample(0.1)[:, 1], 1.0, atol=1e-3)
+    assert _min_clearance(found.spline, geom) >= MARGIN - 1e-9
+
+
+def _l_corridor() -> tuple[shapely.Polygon, list[tuple[float, float]]]:
+    geom = shapely.union(shapely.box(0.0, 0.0, 12.0, 2.0), shapely.box(10.0, 0.0, 12.0, 12.0))
+    return geom, [(1.0, 1.0), (11.0, 1.0), (11.0, 11.0)]
+
+
+@pytest.mark.parametrize("weight", [0.0, 5.0])
+def test_l_corridor_never_longer_than_the_skeleton_spline_and_inside(weight):
+    geom, centre = _l_corridor()
+    pts, clear = _route(centre, geom)
+    skeleton = fit_spline(pts, geom, MARGIN, clear)
+    score = _profile_score(Vehicle())
+    found = optimise_route(pts, clear, keep_region(geom, MARGIN), score, clearance_weight=weight)
+    assert found is not None
+    assert _min_clearance(found.spline, geom) >= MARGIN - 1e-9
+    if weight == 0.0:
+        # the corner is cut: shorter, and faster on the same coarse profile
+        assert found.spline.length_m <= skeleton.length_m + 1e-9
+        assert found.score_s < score(skeleton) - 0.1
+    else:
+        # pulled back to the centre line: longer than the time-only band
+        free = optimise_route(pts, clear, keep_region(geom, MARGIN), score)
+        assert found.spline.length_m > free.spline.length_m
+
+
+def test_band_stays_in_its_discs_and_large_clearance_weight_returns_to_the_centre_line():
+    geom, centre = _l_corridor()
+    pts, clear = _route(centre, geom)
+    cor = corridor(pts, clear, MARGIN + 0.03)
+    # every disc point is at least the reserve from the edge (the discs' clearance bound holds)
+    assert np.all(
+        np.asarray(shapely.distance(shapely.boundary(geom), shapely.points(cor.centres))) + 1e-9
+        >= cor.clearance
+    )
+    for beta in (0.0, 2.0):
+        band = relax_band(cor, beta)
+        off = np.hypot(*(band - cor.centres).T)
+        assert np.all(off <= cor.radii + 1e-9)
+        np.testing.assert_allclose(band[[0, -1]], pts[[0, -1]])
+    held = relax_band(cor, 0.0, clearance_weight=1e6)
+    assert np.max(np.hypot(*(held - cor.centres).T)) < 0.02
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.floats(0.02, 1.98), min_size=3, max_size=6))
+def test_keeps_margin_is_sound_and_nearly_exact(ys):
+    """Against shapely's own distance at the same samples: a pass means the margin holds; a
+    clearance 1 % above the margin passes (the erosion's chord allowance is 0.5 %)."""
+    geom = shapely.union(shapely.box(0.0, 0.0, 20.0, 2.0), shapely.box(8.0, 1.0, 9.0, 5.0))
+    geom = shapely.difference(geom, shapely.box(12.0, 0.0, 12.5, 0.3))
+    xs = np.linspace(1.0, 19.0, len(ys) + 2)
+    path = band_spline(np.column_stack([xs, [1.0, *ys, 1.0]]), 1e-4)
+    keep = keep_region(geom, MARGIN)
+    p = path.sample(CHECK_STEP_M)
+    d = np.asarray(shapely.distance(shapely.boundary(geom), shapely.points(p)), float)
+    d = np.where(shapely.contains_xy(geom, p[:, 0], p[:, 1]), d, -d)
+    verdict = keeps_margin(path, keep, lambda q: np.full(len(q), MARGIN))
+    if verdict:
+        assert d.min() >= MARGIN - 1e-9
+    if d.min() >= 1.01 * MARGIN:
+        assert verdict
+
+
+def test_keeps_margin_near_the_poses_asks_only_what_is_required():
+    geom = shapely.box(0.0, 0.0, 20.0, 2.0)
+    keep = keep_region(geom, MARGIN)
+    # starts 5 cm from the edge: passes when 90 % of that is required there, not the margin
+    x = np.linspace(1.0, 19.0, 37)
+    path = band_spline(np.column_stack([x, 1.0 - 0.95 * np.exp(-(((x - 1.0) / 1.5) ** 2))]), 1e-4)
+    assert keeps_margin(path, keep, lambda q: np.where(q[:, 1] < 0.1, 0.045, MARGIN))
+    assert not keeps_margin(path, keep, lambda q: np.full(len(q), MARGIN))
+
+
+@st.composite
+def territories(draw):
+    """A random corridor: a polyline of 3 or 4 vertices buffered by a random half-width (its
+    centre line is the medial axis); the route is that polyline less a half-width at each end."""
+    n = draw(st.integers(3, 4))
+    xs = np.cumsum([0.0] + [draw(st.floats(3.0, 8.0)) for _ in range(n - 1)])
+    ys = [draw(st.floats(-5.0, 5.0)) for _ in range(n)]
+    half = draw(st.floats(0.5, 2.0))
+    line = shapely.LineString(np.column_stack([xs, ys]))
+    geom = line.buffer(half, quad_segs=4, cap_style="flat", join_style="mitre")
+    route = substring(line, half, line.length - half)
+    return geom, [tuple(p) for p in shapely.get_coordinates(route)]
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(territories())
+def test_random_territories_optimised_no_slower_and_inside(case):
+    geom, centre = case
+    pts, clear = _route(centre, geom)
+    skeleton = fit_spline(pts, geom, MARGIN, clear)
+    score = _profile_score(Vehicle(side_m=0.6))
+    found = optimise_route(pts, clear, keep_region(geom, MARGIN), score)
+    assert found is not None
+    assert found.score_s <= score(skeleton) + 1e-6
+    assert found.spline.length_m <= skeleton.length_m + 1e-6
+    assert _min_clearance(found.spline, geom) >= MARGIN - 1e-9

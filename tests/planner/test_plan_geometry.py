@@ -1,0 +1,70 @@
+"""planner.plan with ``geometry="time"`` (the default) against ``"clearance"`` (the skeleton
+route's spline) on the loop room: never slower, inside the margin, and the result says which."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import shapely
+
+from planner import PlanOptions
+from planner.maps import map_from_dict
+from planner.plan import plan_prepared, prepare_map
+from tests.loop_room import LOOP_GOAL as GOAL
+from tests.loop_room import LOOP_ROOM as ROOM
+from tests.loop_room import LOOP_START as START
+
+
+@pytest.fixture(scope="module")
+def prepared():
+    return prepare_map(map_from_dict(ROOM))
+
+
+@pytest.fixture(scope="module")
+def timed(prepared):
+    return plan_prepared(prepared, START, GOAL, PlanOptions(geometry="time"))
+
+
+@pytest.fixture(scope="module")
+def centred(prepared):
+    return plan_prepared(prepared, START, GOAL, PlanOptions(geometry="clearance"))
+
+
+def test_time_geometry_is_never_slower_than_the_skeleton_plan(timed, centred):
+    assert timed.status == centred.status == "ok"
+    assert timed.duration_s <= centred.duration_s + 1e-9
+    # the loop room's corners leave room to cut: the bent path wins here
+    assert timed.geometry == "time"
+    assert timed.duration_s < 0.99 * centred.duration_s
+
+
+def test_the_result_says_which_geometry_and_what_it_saved(timed, centred):
+    assert timed.skeleton_lower_bound_s - timed.lower_bound_s == pytest.approx(
+        timed.geometry_saved_s
+    )
+    assert timed.geometry_saved_s > 0.0
+    chosen = next(c for c in timed.candidates if c["chosen"])
+    assert chosen["geometry"] == "time"
+    assert chosen["skeleton_lower_bound_s"] == pytest.approx(timed.skeleton_lower_bound_s)
+    d = json.loads(json.dumps(timed.to_dict()))
+    assert d["geometry"] == "time" and d["geometry_saved_s"] == pytest.approx(
+        timed.geometry_saved_s
+    )
+    route = np.asarray(d["skeleton_route"])
+    assert route.shape[1] == 2 and len(route) >= 2
+    np.testing.assert_allclose(route[0], START[:2], atol=1e-3)
+    assert centred.geometry == "clearance" and centred.geometry_saved_s == 0.0
+    assert all(c["geometry"] == "clearance" for c in centred.candidates)
+    # the clearance plan's path is its own skeleton route
+    assert centred.skeleton_spline is centred.spline
+
+
+def test_the_bent_path_keeps_the_spline_margin(prepared, timed):
+    geom = prepared.territory.geometry
+    p = timed.spline.sample(0.01)
+    assert np.all(shapely.contains_xy(geom, p[:, 0], p[:, 1]))
+    d = shapely.distance(shapely.boundary(geom), shapely.points(p))
+    assert d.min() >= PlanOptions().spline_margin_m - 1e-9
+    assert timed.min_clearance_m >= PlanOptions().spline_margin_m - 1e-9
