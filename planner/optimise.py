@@ -36,7 +36,7 @@ from planner.splines import PathSpline, SplineError, make_path_spline
 from planner.weights import resample_polyline
 
 #: Band stiffnesses β (m²) tried, in order (0 = the taut string); each warm-starts the next.
-STIFFNESSES_M2 = (0.0, 0.5, 2.0, 8.0)
+STIFFNESSES_M2 = (0.0, 2.0, 8.0, 32.0)
 #: Spacing (m) of the band points along the route.
 BAND_STEP_M = 0.5
 #: Extra distance (m) the band keeps beyond the spline margin: room for the spline's smoothing.

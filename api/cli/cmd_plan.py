@@ -92,6 +92,7 @@ def _summary(result: Any) -> str:
             f"min clearance {result.min_clearance_m:.2f} m",
             f"heading: {result.heading_mode} "
             f"(offset {math.degrees(result.heading_offset_rad):.0f}°)",
+            _geometry_line(result),
         ]
     if result.candidates:
         lines.append("candidates:")
@@ -109,6 +110,16 @@ def _summary(result: Any) -> str:
         stages = ", ".join(f"{k} {v:.3f}" for k, v in result.stage_times_s.items())
         lines.append(f"stage times (s): {stages}")
     return "\n".join(lines)
+
+
+def _geometry_line(result: Any) -> str:
+    if result.geometry == "time" and result.geometry_saved_s is not None:
+        return (
+            f"geometry: time (bent inside the territory; profile lower bound "
+            f"{result.geometry_saved_s:.2f} s below the skeleton route's "
+            f"{result.skeleton_lower_bound_s:.2f} s)"
+        )
+    return "geometry: clearance (the skeleton route's spline)"
 
 
 def plan_command(
@@ -135,6 +146,21 @@ def plan_command(
     robust: Annotated[
         str | None, typer.Option("--robust", help="Scenario set every plan must pass.")
     ] = None,
+    geometry: Annotated[
+        str,
+        typer.Option(
+            "--geometry",
+            help="time: bend each route inside the territory for traversal time; "
+            "clearance: keep the skeleton's centre line.",
+        ),
+    ] = "time",
+    clearance_weight: Annotated[
+        float,
+        typer.Option(
+            "--clearance-weight",
+            help="With --geometry time: pull back to the centre line (1/m², 0 = time only).",
+        ),
+    ] = 0.0,
     no_cache: Annotated[
         bool, typer.Option("--no-cache", help="Do not read or write the per-map cache.")
     ] = False,
@@ -150,7 +176,14 @@ def plan_command(
         if example == (map_path is not None):
             raise typer.BadParameter("give either a MAP file or --example")
         options = PlanOptions(
-            k=k, controller=controller, burden=burden, f_safe_n=f_safe, mu=mu, robust=robust
+            k=k,
+            controller=controller,
+            burden=burden,
+            f_safe_n=f_safe,
+            mu=mu,
+            robust=robust,
+            geometry=geometry,
+            clearance_weight=clearance_weight,
         )
         m = load_example() if example else load_map(map_path, cell_size_m=cell_size)
         prepared = _prepared(m, Vehicle(), use_cache=not no_cache)

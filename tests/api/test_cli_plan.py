@@ -82,6 +82,8 @@ def test_no_safe_speed_exits_1_with_a_reason(runner, room_file):
         ["--start", "nan,6,0", "--goal", "17.5,6,0"],
         ["--start", "2.5,6", "--goal", "17.5,six,0"],
         ["--k", "3", "--robust", "nonsense"],
+        ["--geometry", "fast"],
+        ["--clearance-weight", "-1"],
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(runner, room_file, args):
@@ -105,3 +107,16 @@ def test_pose_yaw_is_used(runner, room_file):
     assert res.exit_code == 0, res.output
     yaw = json.loads(res.stdout)["path"][-1]["yaw"]
     assert math.remainder(yaw + 1.0, 2 * math.pi) == pytest.approx(0.0, abs=1e-3)
+
+
+def test_geometry_option_reaches_the_plan(runner, room_file):
+    args = ["plan", str(room_file), "--start", "2.5,6,0", "--goal", "17.5,6,1.5708"]
+    centred = runner.invoke(app, [*args, "--geometry", "clearance", "--json"])
+    timed = runner.invoke(app, [*args, "--json"])
+    assert centred.exit_code == 0 == timed.exit_code, centred.output + timed.output
+    c, t = json.loads(centred.stdout), json.loads(timed.stdout)
+    assert c["geometry"] == "clearance" and c["geometry_saved_s"] == 0.0
+    assert t["geometry"] in ("time", "clearance")
+    assert t["duration_s"] <= c["duration_s"] + 1e-9
+    summary = runner.invoke(app, [*args, "--geometry", "clearance"])
+    assert "geometry: clearance" in summary.stdout

@@ -355,6 +355,9 @@ def test_bad_movingai_cell_size_is_422(svc, cell: str) -> None:
         {"vehicle": {"mass": 1}},
         {"deadline": 1},
         {"no_such_option": 1},
+        {"geometry": "fastest"},
+        {"clearance_weight": -1},
+        {"clearance_weight": "x"},
     ],
 )
 def test_hostile_plan_options_are_422(svc, map_id: str, options: dict) -> None:
