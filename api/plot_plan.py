@@ -55,6 +55,11 @@ def plot_plan(path: Path | str, result: Any, prepared: Any) -> None:
                 alpha=0.8,
                 label=f"#{cand['rank']} {cand['status']}",
             )
+    skeleton = getattr(result, "skeleton_spline", None)
+    if skeleton is not None and getattr(result, "geometry", None) == "time":
+        # The skeleton route the chosen path was bent from (its largest-clearance line).
+        route = skeleton.sample(0.1)
+        ax.plot(*route.T, color="tab:orange", lw=1.5, ls=":", zorder=3, label="skeleton route")
     ax.plot(result.start.x_m, result.start.y_m, "o", color="tab:green", zorder=5, label="start")
     ax.plot(result.goal.x_m, result.goal.y_m, "*", color="tab:red", ms=12, zorder=5, label="goal")
     title = f"omniplan plan: {result.status}"

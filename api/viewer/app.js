@@ -341,6 +341,9 @@ function drawPlan(result) {
     const pts = c.points || [];
     if (pts.length >= 2) el("path", { d: ringPath(pts, false), class: "candidate", "data-rank": i }, cands);
   }
+  // The skeleton route the chosen path was bent from (geometry "time"): its largest-clearance line.
+  const route = result.geometry === "time" ? result.skeleton_route || [] : [];
+  if (route.length >= 2) el("path", { id: "skeleton-route", d: ringPath(route, false), class: "skeleton-route" }, cands);
   const samples = pathSamples(result);
   drawSummary(result, samples);
   drawCandidateTable(result);
@@ -349,7 +352,7 @@ function drawPlan(result) {
     return;
   }
   const pts = samples.map((p) => [p.x, p.y]);
-  el("path", { id: "chosen-path", d: ringPath(pts, false), class: "path-outline", "data-points": pts.length }, layer);
+  el("path", { id: "chosen-path", d: ringPath(pts, false), class: "path-outline", "data-points": pts.length, "data-geometry": result.geometry || "" }, layer);
   const vmax = Math.max(...samples.map((p) => p.v), 1e-6);
   // One segment per sample pair, coloured by the mean speed on it.
   const g = el("g", { id: "path-speed" }, layer);

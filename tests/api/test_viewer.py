@@ -185,6 +185,9 @@ def test_plan_by_clicking_draws_the_path(server, tmp_path):
             assert page.locator("#plot-speed path.series").count() == 1
             assert "ok" in page.locator("#status").inner_text()
             assert page.locator("#layer-candidates path.candidate").count() >= 1
+            # A path bent for time is drawn with the skeleton route it came from.
+            bent = path.get_attribute("data-geometry") == "time"
+            assert page.locator("#skeleton-route").count() == int(bent)
             assert page.locator("#fz-min").count() == 1
             # The F_z(t) plot follows from the /forces export.
             page.wait_for_selector("body[data-forces-drawn]", timeout=30_000)
