@@ -621,14 +621,21 @@ def _profile_variants(
             clearance_weight=float(options.clearance_weight),
         )
         clock.stage("geometry")
-        if found is not None and found.score_s < coarse:
-            h = _same_heading(found.spline, heading, start, goal, vehicle)
-            clear = _clearance_fn(found.spline, geom, boundary)
-            bent.append(
-                _profiled(
-                    i, "time", CachedPath(found.spline), h, found.score_s, clear, vehicle, options
-                )
+        if found is None:
+            continue
+        # The yaw law is searched again on the bent path: the skeleton's is often not its best
+        # (a few % of the coarse time on the Nav2 warehouse).
+        bent_cached = CachedPath(found.spline)
+        try:
+            h, bent_coarse = choose_heading(
+                bent_cached, start, goal, vehicle, options.heading, options.heading_ds_m
             )
+        except ProfileInfeasibleError:
+            continue
+        clock.stage("geometry")
+        if bent_coarse < coarse:
+            clear = _clearance_fn(found.spline, geom, boundary)
+            bent.append(_profiled(i, "time", bent_cached, h, bent_coarse, clear, vehicle, options))
     clock.stage("profile")
     return base + bent
 
