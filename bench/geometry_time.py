@@ -167,7 +167,7 @@ def _compute_efficiency(prepared, queries, vehicle) -> dict[str, tuple[float, fl
     """Median coarse-time gain (fraction) and CPU time (s) per first candidate, per band search."""
     geom = prepared.territory.geometry
     keep = keep_region(geom, PlanOptions().spline_margin_m)
-    searches = {"taut string (beta 0)": (0.0,), "band search (4 stiffnesses)": None}
+    searches = {"taut string (beta 0)": (0.0,), "band search (stiffnesses 2, 32 m²)": None}
     gains: dict[str, list[float]] = {k: [] for k in searches}
     cpu: dict[str, list[float]] = {k: [] for k in searches}
     for start, goal in queries:

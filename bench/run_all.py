@@ -365,6 +365,12 @@ BENCHES = (
         about="HTTP load: 50 and 200 concurrent clients, loopback",
     ),
     Bench("bench_exports.py", extract=_bench_exports, about="export timings"),
+    Bench(
+        "geometry_time.py",
+        quick_args=("--quick",),
+        timeout_s=1800.0,
+        about="verified time of skeleton, naive taut-string and time-optimised geometry",
+    ),
 )
 
 

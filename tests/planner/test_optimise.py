@@ -15,7 +15,7 @@ from shapely.ops import substring
 from dynamics import Vehicle
 from planner.heading import make_heading
 from planner.optimise import (
-    CHECK_STEP_M,
+    RESERVE_EXTRA_M,
     band_spline,
     corridor,
     keep_region,
@@ -122,20 +122,19 @@ def test_band_stays_in_its_discs_and_large_clearance_weight_returns_to_the_centr
 @settings(max_examples=30, deadline=None)
 @given(st.lists(st.floats(0.02, 1.98), min_size=3, max_size=6))
 def test_keeps_margin_is_sound_and_nearly_exact(ys):
-    """Against shapely's own distance at the same samples: a pass means the margin holds; a
-    clearance 1 % above the margin passes (the erosion's chord allowance is 0.5 %)."""
+    """Against shapely's own distance at 1 cm samples: a pass means the margin holds; a
+    clearance 3 mm above the margin passes (the erosion allows 0.5 % for GEOS's chords and
+    1 mm for the spline between its check samples)."""
     geom = shapely.union(shapely.box(0.0, 0.0, 20.0, 2.0), shapely.box(8.0, 1.0, 9.0, 5.0))
     geom = shapely.difference(geom, shapely.box(12.0, 0.0, 12.5, 0.3))
     xs = np.linspace(1.0, 19.0, len(ys) + 2)
     path = band_spline(np.column_stack([xs, [1.0, *ys, 1.0]]), 1e-4)
     keep = keep_region(geom, MARGIN)
-    p = path.sample(CHECK_STEP_M)
-    d = np.asarray(shapely.distance(shapely.boundary(geom), shapely.points(p)), float)
-    d = np.where(shapely.contains_xy(geom, p[:, 0], p[:, 1]), d, -d)
+    clearance = _min_clearance(path, geom)
     verdict = keeps_margin(path, keep, lambda q: np.full(len(q), MARGIN))
     if verdict:
-        assert d.min() >= MARGIN - 1e-9
-    if d.min() >= 1.01 * MARGIN:
+        assert clearance >= MARGIN - 1e-9
+    if clearance >= MARGIN + 0.003:
         assert verdict
 
 
@@ -165,13 +164,26 @@ def territories(draw):
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(territories())
-def test_random_territories_optimised_no_slower_and_inside(case):
+def test_random_territories_band_inside_its_discs_and_spline_keeps_the_margin(case):
     geom, centre = case
     pts, clear = _route(centre, geom)
-    skeleton = fit_spline(pts, geom, MARGIN, clear)
-    score = _profile_score(Vehicle(side_m=0.6))
-    found = optimise_route(pts, clear, keep_region(geom, MARGIN), score)
-    assert found is not None
-    assert found.score_s <= score(skeleton) + 1e-6
-    assert found.spline.length_m <= skeleton.length_m + 1e-6
+    found = optimise_route(
+        pts, clear, keep_region(geom, MARGIN), _profile_score(Vehicle(side_m=0.6))
+    )
+    if found is None:
+        return  # no band spline kept the margin: the plan keeps the skeleton route
+    cor = corridor(pts, clear, MARGIN + RESERVE_EXTRA_M)
+    assert np.all(np.hypot(*(found.points - cor.centres).T) <= cor.radii + 1e-9)
     assert _min_clearance(found.spline, geom) >= MARGIN - 1e-9
+    assert found.score_s == min(found.scores_s)
+
+
+def test_keeps_margin_with_a_lower_demand_in_the_middle():
+    """Two runs of full-margin chords around a stretch that asks less (several shapely lines)."""
+    geom = shapely.box(0.0, 0.0, 20.0, 2.0)
+    keep = keep_region(geom, MARGIN)
+    x = np.linspace(1.0, 19.0, 73)
+    path = band_spline(np.column_stack([x, 1.0 - 0.93 * np.exp(-(((x - 10.0) / 1.5) ** 2))]), 1e-4)
+    assert 0.06 < _min_clearance(path, geom) < MARGIN
+    assert keeps_margin(path, keep, lambda q: np.where(np.abs(q[:, 0] - 10.0) < 1.0, 0.05, MARGIN))
+    assert not keeps_margin(path, keep, lambda q: np.full(len(q), MARGIN))

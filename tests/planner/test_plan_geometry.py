@@ -8,7 +8,11 @@ import json
 import numpy as np
 import pytest
 import shapely
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from shapely.ops import substring
 
+from dynamics import Vehicle
 from planner import PlanOptions
 from planner.maps import map_from_dict
 from planner.plan import plan_prepared, prepare_map
@@ -68,3 +72,49 @@ def test_the_bent_path_keeps_the_spline_margin(prepared, timed):
     d = shapely.distance(shapely.boundary(geom), shapely.points(p))
     assert d.min() >= PlanOptions().spline_margin_m - 1e-9
     assert timed.min_clearance_m >= PlanOptions().spline_margin_m - 1e-9
+
+
+@st.composite
+def corridor_queries(draw):
+    """A random corridor map (a polyline of 3 or 4 vertices buffered by a random half-width) and
+    a query along it, for the small vehicle (side 0.6 m)."""
+    n = draw(st.integers(3, 4))
+    xs = np.cumsum([0.0] + [draw(st.floats(3.0, 7.0)) for _ in range(n - 1)])
+    ys = [draw(st.floats(-4.0, 4.0)) for _ in range(n)]
+    half = draw(st.floats(0.9, 2.0))
+    line = shapely.LineString(np.column_stack([xs, ys]))
+    poly = line.buffer(half, quad_segs=4, cap_style="flat", join_style="mitre")
+    ring = np.round(np.asarray(poly.exterior.coords), 6).tolist()
+    route = substring(line, half, line.length - half)
+    (x0, y0), (x1, y1) = shapely.get_coordinates(route)[[0, -1]]
+    doc = {
+        "format": "omniplan-map",
+        "version": 1,
+        "name": "corridor",
+        "units": "m",
+        "boundary": [ring],
+        "obstacles": [],
+        "markers": [],
+    }
+    return doc, (float(x0), float(y0), 0.0), (float(x1), float(y1), 0.0)
+
+
+@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(corridor_queries())
+def test_random_corridors_time_plan_no_slower_than_skeleton_plan_and_inside(case):
+    doc, start, goal = case
+    small = Vehicle(side_m=0.6)
+    prepared = prepare_map(map_from_dict(doc), small)
+    timed = plan_prepared(prepared, start, goal, PlanOptions(vehicle=small, k=1))
+    centred = plan_prepared(
+        prepared, start, goal, PlanOptions(vehicle=small, k=1, geometry="clearance")
+    )
+    assert timed.status == centred.status
+    if timed.status != "ok":
+        return
+    assert timed.duration_s <= centred.duration_s + 1e-9
+    geom = prepared.territory.geometry
+    p = timed.spline.sample(0.01)
+    assert np.all(shapely.contains_xy(geom, p[:, 0], p[:, 1]))
+    clearance = shapely.distance(shapely.boundary(geom), shapely.points(p))
+    assert clearance.min() >= PlanOptions().spline_margin_m - 1e-9
