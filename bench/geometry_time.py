@@ -8,7 +8,7 @@ side 0.6 m), for a dozen seeded random queries per map:
   string inside its corridor (the union of the route's maximal discs) shrunk 0.12 m from the
   territory edge: a visibility graph over the corridor's reflex vertices, shortest path by
   Dijkstra; then the same pipeline (spline with the 0.1 m margin, profiles, verification);
-* **optimised**: ``geometry="time"`` (``planner.optimise``).
+* **optimised**: ``geometry="time"`` (``planner.path.optimise``).
 
 Goals (issue 18): the optimised verified time at or below the naive shortcut's profile lower bound
 (the best candidate's T_lb) on the median, ≤ 1.00×; and ≤ 0.90× of the skeleton plans' verified
@@ -41,14 +41,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _report import result  # noqa: E402
 
-import planner.plan as plan_module  # noqa: E402
+import planner.pipeline as plan_module  # noqa: E402
 from dynamics.vehicle import Vehicle  # noqa: E402
+from planner.graph.candidates import find_candidates  # noqa: E402
 from planner.maps import load_example, load_map  # noqa: E402
-from planner.optimise import keep_region, optimise_route  # noqa: E402
-from planner.path_cache import CachedPath  # noqa: E402
-from planner.plan import PlanOptions, plan_prepared, prepare_map  # noqa: E402
-from planner.routes import NoPath, Pose, find_candidates  # noqa: E402
-from planner.splines import fit_spline  # noqa: E402
+from planner.path.optimise import keep_region, optimise_route  # noqa: E402
+from planner.path.path_cache import CachedPath  # noqa: E402
+from planner.path.splines import fit_spline  # noqa: E402
+from planner.pipeline import PlanOptions, plan_prepared, prepare_map  # noqa: E402
+from planner.types import NoPath, Pose  # noqa: E402
 
 NAV2 = Path(__file__).resolve().parents[2] / "shared/maps/ros/nav2_warehouse/warehouse.yaml"
 #: The naive shortcut keeps this far inside the territory edge (m).

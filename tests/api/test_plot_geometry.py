@@ -8,7 +8,7 @@ import pytest
 from api.plot_plan import plot_plan
 from planner import PlanOptions
 from planner.maps import map_from_dict
-from planner.plan import plan_prepared, prepare_map
+from planner.pipeline import plan_prepared, prepare_map
 from tests.loop_room import LOOP_GOAL, LOOP_ROOM, LOOP_START
 
 

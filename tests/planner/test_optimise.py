@@ -1,4 +1,4 @@
-"""planner.optimise: the band stays in its corridor, the spline keeps the margin (checked here
+"""planner.path.optimise: the band stays in its corridor, the spline keeps the margin (checked here
 afresh with shapely on dense samples), and bending never loses against the centre line."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from shapely.ops import substring
 
 from dynamics import Vehicle
-from planner.heading import make_heading
-from planner.optimise import (
+from planner.path.heading import make_heading
+from planner.path.optimise import (
     RESERVE_EXTRA_M,
     band_spline,
     corridor,
@@ -23,9 +23,9 @@ from planner.optimise import (
     optimise_route,
     relax_band,
 )
-from planner.path_cache import CachedPath
-from planner.profile import ProfileInfeasibleError, time_optimal_profile
-from planner.splines import fit_spline
+from planner.path.path_cache import CachedPath
+from planner.path.splines import fit_spline
+from planner.speed.profile import ProfileInfeasibleError, time_optimal_profile
 
 MARGIN = 0.1
 

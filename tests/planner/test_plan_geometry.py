@@ -1,4 +1,4 @@
-"""planner.plan with ``geometry="time"`` (the default) against ``"clearance"`` (the skeleton
+"""planner.pipeline with ``geometry="time"`` (the default) against ``"clearance"`` (the skeleton
 route's spline) on the loop room: never slower, inside the margin, and the result says which."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from shapely.ops import substring
 from dynamics import Vehicle
 from planner import PlanOptions
 from planner.maps import map_from_dict
-from planner.plan import plan_prepared, prepare_map
+from planner.pipeline import plan_prepared, prepare_map
 from tests.loop_room import LOOP_GOAL as GOAL
 from tests.loop_room import LOOP_ROOM as ROOM
 from tests.loop_room import LOOP_START as START

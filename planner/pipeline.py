@@ -10,9 +10,7 @@ verified time (branch and bound).
 from __future__ import annotations
 
 import math
-import sys
 import time
-import types
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -22,19 +20,19 @@ import shapely
 
 from dynamics.simulate import LaneResult
 from dynamics.vehicle import Vehicle
-from planner.ezone import Territory, territory
-from planner.heading import Heading, heading_options, make_heading
+from planner.graph.candidates import Candidate, find_candidates
+from planner.graph.skeleton import build_skeleton
+from planner.graph.weights import weight_graph
 from planner.maps import LocalisationSettings, Map, map_content_hash
-from planner.optimise import keep_region, optimise_route
-from planner.path_cache import CachedPath
-from planner.profile import Profile, ProfileInfeasibleError, time_optimal_profile
-from planner.routes import Candidate, NoPath, Pose, QueryError, find_candidates
-from planner.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
-from planner.skeleton import build_skeleton
-from planner.splines import PathSpline, SplineError, fit_spline
-from planner.weights import weight_graph
+from planner.path.heading import Heading, heading_options, make_heading
+from planner.path.optimise import keep_region, optimise_route
+from planner.path.path_cache import CachedPath
+from planner.path.splines import PathSpline, SplineError, fit_spline
+from planner.space.ezone import Territory, territory
+from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
+from planner.types import STATUSES, NoPath, PlanTimeoutError, Pose, QueryError
+from planner.verify.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
 
-STATUSES = ("ok", "no_path", "no_safe_speed", "invalid_query")
 #: Path geometries a query may ask for (``PlanOptions.geometry``).
 GEOMETRIES = ("time", "clearance")
 
@@ -61,11 +59,6 @@ MAX_SIMULATION_HORIZON_S = 600.0
 #: Spacing (m) of the spline samples used for clearance and candidate polylines.
 CLEARANCE_STEP_M = 0.05
 CANDIDATE_POINT_STEP_M = 0.5
-
-
-class PlanTimeoutError(TimeoutError):
-    """The time budget ran out before any candidate could be verified (in any stage up to and
-    including verification; once one candidate is verified the query answers with it)."""
 
 
 def _scenario_from(obj: Any) -> Scenario:
@@ -103,7 +96,7 @@ class PlanOptions:
         heading: ``auto`` (fastest of tangent + offsets and fixed), ``tangent`` or ``fixed``.
         tightening: ``local`` (default) or ``uniform`` (the baseline).
         geometry: ``time`` (default): each candidate's path is also bent inside the territory for
-            traversal time (``planner.optimise``; the faster of it and the skeleton route is
+            traversal time (``planner.path.optimise``; the faster of it and the skeleton route is
             kept), or ``clearance``: the skeleton route's largest-clearance path only.
         clearance_weight: with ``geometry="time"``, how strongly the bent path is pulled back to
             the centre line (1/m², 0 = time only; large values approach ``clearance``).
@@ -335,7 +328,7 @@ class PlanResult:
         min_clearance_m: smallest distance from the path to the territory edge (m).
         heading_mode, heading_offset_rad: the chosen yaw law.
         spline: the chosen path; ``profile``: its verified speed profile.
-        geometry: the chosen path's geometry: ``time`` (bent for time, ``planner.optimise``) or
+        geometry: the chosen path's geometry: ``time`` (bent for time, ``planner.path.optimise``) or
             ``clearance`` (the skeleton route's spline).
         skeleton_lower_bound_s: the profile lower bound T_lb of the chosen candidate's skeleton
             route (s); ``geometry_saved_s``: it minus the chosen path's T_lb (s, 0 when the
@@ -473,7 +466,7 @@ def _clearance_fn(spline: PathSpline, geometry, boundary=None) -> tuple[Callable
     """Clearance along ``spline`` (m): distance to the territory's boundary.
 
     ``boundary``: ``_prepared_boundary(geometry)``, to reuse across candidates (the same exact
-    distance as ``planner.skeleton.boundary_distance``, via GEOS's indexed prepared distance).
+    distance as ``planner.graph.skeleton.boundary_distance``, via GEOS's indexed prepared distance).
     """
     boundary = _prepared_boundary(geometry) if boundary is None else boundary
     s = np.linspace(
@@ -949,16 +942,6 @@ def plan(
             _safe_pose(goal),
             candidates=(),
         )
-
-
-class _CallableModule(types.ModuleType):
-    """``planner.plan`` names both this module and its main function: calling the module plans."""
-
-    def __call__(self, *args: Any, **kwargs: Any) -> PlanResult:
-        return plan(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
 
 
 def _safe_pose(p: Any) -> Pose:

@@ -32,8 +32,8 @@ from numba import njit
 from scipy.interpolate import splprep
 from scipy.spatial import cKDTree
 
-from planner.splines import PathSpline, SplineError, make_path_spline
-from planner.weights import resample_polyline
+from planner.graph.weights import resample_polyline
+from planner.path.splines import PathSpline, SplineError, make_path_spline
 
 #: Band stiffnesses β (m²) tried, in order (0 would be the taut string); each warm-starts the
 #: next. Two stiffnesses keep 99.8 % of the gain of (0, 2, 8, 32) at about a third of its CPU
