@@ -340,6 +340,11 @@ BENCHES = (
         about="plan latency per stage, example map, cached",
     ),
     Bench(
+        "site_rules_latency.py",
+        quick_args=("--repeat", "1", "--k", "2"),
+        about="plan latency with speed zones + keep-out and with a payload vs plain (no goal)",
+    ),
+    Bench(
         "verification_ratio.py",
         extract=_verification_ratio,
         about="verified time / lower bound; local vs uniform",
