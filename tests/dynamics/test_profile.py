@@ -177,3 +177,57 @@ def test_bad_profiles_name_the_field(text, field, words) -> None:
         parse_profile(text)
     assert info.value.field == field
     assert words in str(info.value)
+
+
+_SCALARS = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-10, 1000),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=5),
+)
+_KEYS = st.sampled_from(
+    ["name", "version", "vehicle", "payload", "limits", "side_m", "mass_kg", "offset_m",
+     "height_m", "mu", "f_safe_n", "traction_fraction", "max_speed_mps", "body_mass_kg", "x"]
+)  # fmt: skip
+_VALUES = st.recursive(
+    _SCALARS,
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(_KEYS, inner, max_size=4),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(obj=st.dictionaries(_KEYS, _VALUES, max_size=5))
+def test_any_mapping_is_a_profile_or_a_profile_error(obj) -> None:
+    try:
+        profile = profile_from_mapping(obj)
+    except ProfileError as exc:
+        assert str(exc)
+        return
+    # A profile that loads is physical and survives its own round trip.
+    v = profile.vehicle
+    assert np.all(v.static_wheel_loads_n >= v.f_safe)
+    assert profile_from_mapping(profile.to_mapping()) == profile
+
+
+_LEAVES = [
+    ("vehicle", "side_m"), ("vehicle", "body_mass_kg"), ("vehicle", "wheel_mass_kg"),
+    ("vehicle", "body_height_m"), ("payload", "mass_kg"), ("payload", "offset_m"),
+    ("payload", "height_m"), ("limits", "max_speed_mps"), ("limits", "traction_fraction"),
+    ("limits", "max_yaw_rate_radps"),
+]  # fmt: skip
+
+
+@settings(max_examples=200, deadline=None)
+@given(leaf=st.sampled_from(_LEAVES), value=_VALUES)
+def test_one_bad_field_is_named(leaf, value) -> None:
+    import yaml
+
+    obj = yaml.safe_load(SMALL)
+    obj[leaf[0]][leaf[1]] = value
+    try:
+        profile_from_mapping(obj)
+    except ProfileError as exc:
+        # The error names the field that was changed, or the physics it broke.
+        assert exc.field in (f"{leaf[0]}.{leaf[1]}", leaf[0], "limits.f_safe_n"), (exc.field, leaf)
