@@ -376,6 +376,12 @@ BENCHES = (
         timeout_s=1800.0,
         about="verified time of skeleton, naive taut-string and time-optimised geometry",
     ),
+    Bench(
+        "warehouse_scale.py",
+        quick_args=("--quick",),
+        timeout_s=1500.0,
+        about="issue 14: Nav2 build vs SWAGGER, route queries k = 1/5, big-map territory, success",
+    ),
 )
 
 
