@@ -33,12 +33,25 @@ def parse_map(obj: dict[str, Any]) -> Any:
     return map_from_dict(obj)
 
 
-def prepared_key(map_hash: str) -> str:
-    """Cache key of the per-map work: map content + vehicle + localisation settings."""
-    from dynamics import Vehicle
+def vehicle_profile(obj: dict[str, Any] | None) -> Any:
+    """The ``VehicleProfile`` of a resolved profile mapping; ``None`` for none (the seed)."""
+    if obj is None:
+        return None
+    from dynamics.profile import profile_from_mapping
 
+    return profile_from_mapping(obj)
+
+
+def prepared_key(map_hash: str, vehicle: dict[str, Any] | None = None) -> str:
+    """Cache key of the per-map work: map content + vehicle footprint + localisation settings.
+
+    Vehicles of one footprint (swept radius) share it (``planner.pipeline.footprint_vehicle``).
+    """
+    from planner.pipeline import footprint_vehicle
+
+    profile = vehicle_profile(vehicle)
     # The map's own localisation demands are part of its content hash already.
-    text = f"{map_hash}|{Vehicle()!r}"
+    text = f"{map_hash}|{footprint_vehicle(profile and profile.vehicle)!r}"
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -47,12 +60,12 @@ _NOT_JSON_OPTIONS = frozenset({"vehicle", "deadline"})
 
 
 def plan_options(options: dict[str, Any], deadline_s: float | None = None) -> Any:
-    """``planner.plan.PlanOptions`` from a dict of its field names (ValueError on unknown names).
+    """``planner.pipeline.PlanOptions`` from a dict of its field names (ValueError on unknown name).
 
     ``deadline_s`` caps the planner's own ``time_budget_s``, so it stops between stages rather
     than running on after the service has answered 504.
     """
-    from planner.plan import PlanOptions
+    from planner.pipeline import PlanOptions
 
     allowed = {f.name for f in fields(PlanOptions)} - _NOT_JSON_OPTIONS
     unknown = sorted(set(options) - allowed)
@@ -78,7 +91,9 @@ def territory_geojson(territory: Any) -> dict[str, Any]:
     import shapely
 
     feats = []
-    for role, geom in (("territory", territory.geometry), ("ezone", territory.ezone)):
+    keepouts = getattr(territory, "keepouts", None)  # territories pickled before keep-outs
+    layers = (("territory", territory.geometry), ("ezone", territory.ezone), ("keepout", keepouts))
+    for role, geom in layers:
         if geom is None or shapely.is_empty(geom):
             continue
         feats.append(
@@ -107,7 +122,9 @@ def _remember(key: str, prepared: Any) -> None:
         _prepared_cache.popitem(last=False)
 
 
-def _prepared(key: str, map_json: dict[str, Any], payload: bytes | None) -> tuple[Any, bool]:
+def _prepared(
+    key: str, map_json: dict[str, Any], payload: bytes | None, vehicle: Any = None
+) -> tuple[Any, bool]:
     """The prepared map for ``key``: from this process's cache, the stored payload, or computed.
 
     Returns (prepared, computed_here).
@@ -120,19 +137,21 @@ def _prepared(key: str, map_json: dict[str, Any], payload: bytes | None) -> tupl
         prepared = pickle.loads(payload)  # noqa: S301
         _remember(key, prepared)
         return prepared, False
-    from dynamics import Vehicle
     from planner.maps import LocalisationSettings
-    from planner.plan import prepare_map
+    from planner.pipeline import footprint_vehicle, prepare_map
 
     m = parse_map(map_json)
-    prepared = prepare_map(m, Vehicle(), m.localisation or LocalisationSettings())
+    profile = vehicle_profile(vehicle)
+    prepared = prepare_map(
+        m, footprint_vehicle(profile and profile.vehicle), m.localisation or LocalisationSettings()
+    )
     _remember(key, prepared)
     return prepared, True
 
 
 def prepared_record(prepared: Any) -> dict[str, Any]:
     """What the store keeps for a prepared map: pickle + territory and graph GeoJSON."""
-    from planner.graph_io import graph_to_geojson
+    from planner.graph.graph_io import graph_to_geojson
 
     graph = (
         graph_to_geojson(prepared.graph)
@@ -146,12 +165,14 @@ def prepared_record(prepared: Any) -> dict[str, Any]:
     }
 
 
-def prepare_task(key: str, map_json: dict[str, Any]) -> dict[str, Any]:
-    """Compute (or fetch) the prepared map and return its storable record."""
+def prepare_task(
+    key: str, map_json: dict[str, Any], vehicle: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """Compute (or fetch) the prepared map for ``vehicle``'s footprint; its storable record."""
     from planner.maps import MapError
 
     try:
-        prepared, _ = _prepared(key, map_json, None)
+        prepared, _ = _prepared(key, map_json, None, vehicle)
     except MapError as exc:
         return _error("map", str(exc))
     return {"prepared": prepared_record(prepared)}
@@ -170,10 +191,13 @@ def plan_task(
     options: dict[str, Any],
     deadline_s: float | None = None,
     deadline_at_s: float | None = None,
+    vehicle: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Plan one query; ``{"result": PlanResult dict, "prepared": record | None}`` or an error.
 
     Args:
+        vehicle: a resolved vehicle profile mapping (``VehicleProfile.to_mapping``); ``None``
+            plans for the seed vehicle. The prepared map must be its footprint's.
         deadline_s: compute budget (s) counted from when this task starts running (a batch
             item's budget: time spent waiting for a worker is not charged).
         deadline_at_s: absolute deadline, ``time.time()`` epoch seconds (a request's: the
@@ -183,8 +207,8 @@ def plan_task(
             hosts whose clocks are synchronised, e.g. Dask workers under NTP).
     """
     from planner.maps import MapError
-    from planner.plan import PlanTimeoutError, plan_prepared
-    from planner.routes import Pose, QueryError
+    from planner.pipeline import PlanTimeoutError, plan_prepared
+    from planner.types import Pose, QueryError
 
     t0 = time.perf_counter()
     started = time.time()
@@ -195,7 +219,10 @@ def plan_task(
         return _timeout("the deadline had passed when a worker became free for it")
     try:
         opts = plan_options(options, deadline_s)
-        prepared, computed = _prepared(key, map_json, payload)
+        profile = vehicle_profile(vehicle)
+        if profile is not None:
+            opts = replace(opts, vehicle=profile)
+        prepared, computed = _prepared(key, map_json, payload, vehicle)
     except MapError as exc:
         return _error("map", str(exc))
     except ValueError as exc:
@@ -358,9 +385,9 @@ def ingest_upload(
 def qualification_items_task(
     token: str, map_json: dict[str, Any], payload: bytes | None
 ) -> dict[str, Any]:
-    """The edges and turns of a prepared map's skeleton to qualify (``planner.qualify``)."""
+    """The edges and turns of a prepared map's skeleton to qualify (``planner.verify.qualify``)."""
     from planner.maps import MapError
-    from planner.qualify import qualification_items
+    from planner.verify.qualify import qualification_items
 
     try:
         prepared, _ = _prepared(token, map_json, payload)
@@ -380,7 +407,7 @@ def qualify_task(
 ) -> dict[str, Any]:
     """Simulate one skeleton edge or junction turn; ``{"result": {...}}`` or an error."""
     from planner.maps import MapError
-    from planner.qualify import qualify_item
+    from planner.verify.qualify import qualify_item
 
     try:
         opts = plan_options(options)
@@ -405,8 +432,8 @@ def apply_qualification_task(
     token: str, map_json: dict[str, Any], payload: bytes | None, results: list[dict[str, Any]]
 ) -> dict[str, Any]:
     """The prepared map with qualified graph weights: new payload and graph GeoJSON."""
-    from planner.graph_io import graph_to_geojson
-    from planner.qualify import apply_qualification
+    from planner.graph.graph_io import graph_to_geojson
+    from planner.verify.qualify import apply_qualification
 
     prepared, _ = _prepared(token, map_json, payload)
     qualified = replace(prepared, graph=apply_qualification(prepared.graph, results))
@@ -422,8 +449,8 @@ def warm_up() -> float:
     import shapely
 
     from planner.maps import Map
-    from planner.plan import PlanOptions, plan_prepared, prepare_map
-    from planner.routes import Pose
+    from planner.pipeline import PlanOptions, plan_prepared, prepare_map
+    from planner.types import Pose
 
     t0 = time.perf_counter()
     hall = Map(boundary=shapely.box(0.0, 0.0, 12.0, 8.0), name="warm-up")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -16,11 +17,20 @@ import typer
 from api.cli.options import (
     CellSizeOption,
     GoalOption,
+    KeepoutMaskOption,
     MapArgument,
+    MaxSpeedOption,
     PlotOption,
+    SpeedFilterOption,
+    SpeedMaskOption,
     StartOption,
+    UnknownFreeOption,
+    VehicleOption,
+    check_max_speed,
     fail,
+    load_vehicle,
     parse_pose,
+    with_masks,
 )
 
 #: Spacing (m) of the spline samples written as ``points``.
@@ -31,8 +41,8 @@ def _candidate_json(candidate, territory_geometry, margin_m: float) -> dict[str,
     """One candidate as DESIGN §5's JSON: points are dense samples of its spline."""
     import numpy as np
 
-    from planner.skeleton import boundary_distance
-    from planner.splines import SplineError, fit_spline
+    from planner.graph.skeleton import boundary_distance
+    from planner.path.splines import SplineError, fit_spline
 
     try:
         spline = fit_spline(candidate.points, territory_geometry, margin_m, candidate.clearance_m)
@@ -137,13 +147,18 @@ def routes_command(
     margin: Annotated[
         float, typer.Option("--margin", help="Distance (m) splines keep from the E-zone.")
     ] = 0.1,
+    vehicle_file: VehicleOption = None,
+    max_speed: MaxSpeedOption = None,
+    unknown_is_free: UnknownFreeOption = False,
+    keepout_mask: KeepoutMaskOption = None,
+    speed_mask: SpeedMaskOption = None,
+    speed_filter: SpeedFilterOption = None,
 ) -> None:
     """Diverse candidate routes from START to GOAL over the map's skeleton, smoothed by splines."""
-    from dynamics import Vehicle
-    from planner.ezone import territory as make_territory
+    from planner.graph.candidates import NoPath, QueryError, find_candidates, weight_graph
+    from planner.graph.skeleton import SkeletonError, build_skeleton
     from planner.maps import MapError, load_example, load_map
-    from planner.routes import NoPath, QueryError, find_candidates, weight_graph
-    from planner.skeleton import SkeletonError, build_skeleton
+    from planner.space.ezone import territory as make_territory
 
     try:
         if example == (map_path is not None):
@@ -154,11 +169,17 @@ def routes_command(
             raise typer.BadParameter(f"--margin must be a non-negative length, got {margin}")
         start_pose = parse_pose(start, "--start")
         goal_pose = parse_pose(goal, "--goal")
+        vehicle = load_vehicle(vehicle_file).vehicle
+        if check_max_speed(max_speed) is not None:
+            # The routing weights (time to drive an edge) honour the cap.
+            op = vehicle.operating
+            cap = min(op.speed_cap_mps, max_speed)
+            vehicle = replace(vehicle, operating=replace(op, max_speed_mps=cap))
     except typer.BadParameter as exc:
         fail(str(exc))
-    vehicle = Vehicle()
     try:
-        m = load_example() if example else load_map(map_path, cell_size_m=cell_size)
+        m = load_example() if example else load_map(map_path, cell_size, None, unknown_is_free)
+        m = with_masks(m, keepout_mask, speed_mask, speed_filter, vehicle)
         terr = make_territory(m, vehicle)
         if terr.geometry.is_empty:
             fail("the map has no useful territory for this vehicle (everything is E-zone)")

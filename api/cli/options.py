@@ -23,8 +23,8 @@ CellSizeOption = Annotated[
 
 
 def parse_pose(text: str, option: str) -> Any:
-    """``X,Y[,YAW]`` (m, m, rad) → ``planner.routes.Pose``; a clear ``typer.BadParameter`` else."""
-    from planner.routes import Pose, QueryError
+    """``X,Y[,YAW]`` (m, m, rad) → ``planner.types.Pose``; a clear ``typer.BadParameter`` else."""
+    from planner.types import Pose, QueryError
 
     parts = [p.strip() for p in text.split(",")]
     if len(parts) not in (2, 3):
@@ -47,3 +47,78 @@ def fail(message: str, code: int = 2) -> None:
     """Report one line on stderr and exit (2: bad input, 1: a valid query without an answer)."""
     typer.echo(f"error: {message.splitlines()[0] if message else 'failed'}", err=True)
     raise typer.Exit(code)
+
+
+VehicleOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--vehicle",
+        help="Vehicle profile (YAML or JSON: name, vehicle, payload, limits); default the seed's.",
+    ),
+]
+MaxSpeedOption = Annotated[
+    float | None,
+    typer.Option("--max-speed", help="Speed cap (m/s) on top of the vehicle's max_speed_mps."),
+]
+UnknownFreeOption = Annotated[
+    bool, typer.Option("--unknown-is-free", help="Occupancy grids: treat unknown cells as free.")
+]
+
+
+def load_vehicle(path: Path | None, label: str = "--vehicle ") -> Any:
+    """The ``dynamics.profile.VehicleProfile`` of ``--vehicle`` (the seed's when not given);
+    a bad file is a ``typer.BadParameter`` naming the field."""
+    from dynamics.profile import ProfileError, load_profile, seed_profile
+
+    if path is None:
+        return seed_profile()
+    try:
+        return load_profile(str(path))
+    except ProfileError as exc:
+        raise typer.BadParameter(f"{label}{path}: {exc}") from None
+
+
+def check_max_speed(value: float | None) -> float | None:
+    """``--max-speed`` as given, or a ``typer.BadParameter`` unless finite and > 0."""
+    if value is not None and not (math.isfinite(value) and value > 0.0):
+        raise typer.BadParameter(f"--max-speed must be a finite speed > 0 m/s, got {value}")
+    return value
+
+
+KeepoutMaskOption = Annotated[
+    Path | None,
+    typer.Option("--keepout-mask", help="Nav2 keepout filter mask (map_server .yaml + image)."),
+]
+SpeedMaskOption = Annotated[
+    Path | None,
+    typer.Option("--speed-mask", help="Nav2 speed filter mask (map_server .yaml + image)."),
+]
+SpeedFilterOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--speed-filter",
+        help="Nav2 costmap_filter_info_server params .yaml of the speed mask (type 1 = percent, "
+        "2 = m/s; base; multiplier). Default: type 1, base 100, multiplier -1 (Nav2's tutorial).",
+    ),
+]
+
+
+def with_masks(
+    m: Any, keepout: Path | None, speed: Path | None, speed_filter: Path | None, vehicle: Any
+) -> Any:
+    """``m`` with the site rules of Nav2 filter masks given on the command line. A percent
+    speed mask is read against the vehicle's top speed (its speed cap, else the wheel speed)."""
+    from planner.maps.nav2_masks import FilterInfo, read_filter_info, with_filter_masks
+
+    masks: list[tuple[Path, Any]] = []
+    if keepout is not None:
+        masks.append((keepout, FilterInfo(0)))
+    if speed is not None:
+        info = read_filter_info(speed_filter) if speed_filter else FilterInfo(1, 100.0, -1.0)
+        masks.append((speed, info))
+    elif speed_filter is not None:
+        raise typer.BadParameter("--speed-filter needs --speed-mask")
+    if not masks:
+        return m
+    top = min(vehicle.operating.speed_cap_mps, vehicle.wheel_speed_max_mps)
+    return with_filter_masks(m, masks, robot_max_speed_mps=top)
