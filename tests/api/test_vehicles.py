@@ -193,3 +193,27 @@ def test_cli_plans_beside_nav2_masks(site, tmp_path) -> None:
     assert plan["status"] == "ok"
     # type 2: 0.01 m/s per value: value 30 → 0.3 m/s, the own-JSON site's limit.
     check_rules(plan["path"], SWEPT, 0.8)
+
+
+def test_http_batch_plans_for_its_vehicle(client) -> None:
+    from tests.api.test_batches import results_by_seq, wait_done
+
+    map_id = client.post("/v1/maps", json=aisle_map()).json()["id"]
+    start = dict(zip(("x", "y", "yaw"), START, strict=True))
+    goal = dict(zip(("x", "y", "yaw"), GOAL, strict=True))
+    body = {
+        "maps": [map_id],
+        "queries": [{"start": start, "goal": goal}],
+        "options": {"k": 1, "max_speed_mps": 0.8},
+    }
+    seed = client.post("/v1/batches", json=body)
+    small = client.post("/v1/batches", json={**body, "vehicle": TINY})
+    assert seed.status_code == 202 and small.status_code == 202, small.text
+    bad = client.post("/v1/batches", json={**body, "vehicle": {"payload": {"mass_kg": 0}}})
+    assert bad.status_code == 422 and bad.json()["field"] == "vehicle.payload.mass_kg"
+    assert wait_done(client, seed.json()["id"])["status"] == "done"
+    assert wait_done(client, small.json()["id"])["status"] == "done"
+    assert results_by_seq(client, seed.json()["id"])[0]["result"]["status"] == "no_path"
+    result = results_by_seq(client, small.json()["id"])[0]["result"]
+    assert result["status"] == "ok" and result["vehicle"]["name"] == "tiny"
+    check_rules(result["path"], SWEPT, 0.8)
