@@ -13,7 +13,7 @@ side 0.6 m), for a dozen seeded random queries per map:
 Goals (issue 18): the optimised verified time at or below the naive shortcut's profile lower bound
 (the best candidate's T_lb) on the median, ≤ 1.00×; and ≤ 0.90× of the skeleton plans' verified
 time on the Nav2 warehouse. Also reported: plan latency with and without the optimisation (wall,
-same queries), and which band search gains most per unit of compute (taut string alone against
+same queries, CPU time), and which band search gains most per unit of compute (taut string alone against
 the stiffness search, coarse profile time gained per CPU second).
 
     python bench/geometry_time.py [--queries 12] [--quick]
@@ -190,15 +190,16 @@ def _run_config(label: str, m, vehicle: Vehicle, n: int, k: int, nav2: bool) -> 
     queries = _queries(prepared, n, seed=18)
     base = PlanOptions(vehicle=vehicle, k=k)
     rows = []
-    wall = {"time": 0.0, "clearance": 0.0}
+    # CPU time of this process (less sensitive to the machine's load than wall time)
+    cpu = {"time": 0.0, "clearance": 0.0}
     plan_prepared(prepared, *queries[0], replace(base, k=1))  # warm-up: compiled kernels loaded
     for start, goal in queries:
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         skel = plan_prepared(prepared, start, goal, replace(base, geometry="clearance"))
-        wall["clearance"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
+        cpu["clearance"] += time.process_time() - t0
+        t0 = time.process_time()
         opt = plan_prepared(prepared, start, goal, replace(base, geometry="time"))
-        wall["time"] += time.perf_counter() - t0
+        cpu["time"] += time.process_time() - t0
         with _naive_candidates(prepared):
             naive = plan_prepared(prepared, start, goal, replace(base, geometry="clearance"))
         if not (skel.status == opt.status == naive.status == "ok"):
@@ -249,11 +250,11 @@ def _run_config(label: str, m, vehicle: Vehicle, n: int, k: int, nav2: bool) -> 
     )
     result(
         f"plan latency with / without the geometry optimisation, {label}",
-        wall["time"],
+        cpu["time"],
         "s",
         baseline="geometry=clearance, same queries",
-        baseline_value=wall["clearance"],
-        note=f"wall time summed over {len(queries)} queries; load {os.getloadavg()[0]:.2f}",
+        baseline_value=cpu["clearance"],
+        note=f"CPU time summed over {len(queries)} queries; load {os.getloadavg()[0]:.2f}",
     )
     for name, (gain, cpu) in _compute_efficiency(prepared, queries[:6], prepared.vehicle).items():
         result(
