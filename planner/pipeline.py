@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import shapely
 
+from dynamics.profile import VehicleProfile
 from dynamics.simulate import LaneResult
 from dynamics.vehicle import Vehicle
 from planner.graph.candidates import Candidate, find_candidates
@@ -29,6 +30,7 @@ from planner.path.optimise import keep_region, optimise_route
 from planner.path.path_cache import CachedPath
 from planner.path.splines import PathSpline, SplineError, fit_spline
 from planner.space.ezone import Territory, territory
+from planner.speed.caps import SpeedZones
 from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
 from planner.types import STATUSES, NoPath, PlanTimeoutError, Pose, QueryError
 from planner.verify.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
@@ -80,7 +82,10 @@ class PlanOptions:
     """What a query may choose (all optional; defaults follow DESIGN §2–§4).
 
     Attributes:
-        vehicle: the vehicle; ``None`` = the prepared map's (the seed vehicle).
+        vehicle: the vehicle, or a ``dynamics.profile.VehicleProfile`` (its name and content
+            hash are reported); ``None`` = the prepared map's (the seed vehicle).
+        max_speed_mps: a speed cap (m/s) on top of the vehicle's ``operating.max_speed_mps``
+            (the lower of the two applies); ``None`` = the vehicle's.
         controller: ``pid``, ``rfpt5`` or ``rfpt6`` (default), the verifying controller.
         preset: controller gain preset, ``tuned`` (default) or ``seed``.
         burden: verify with the coupled burden attached (default True).
@@ -114,7 +119,8 @@ class PlanOptions:
             query raises ``PlanTimeoutError``.
     """
 
-    vehicle: Vehicle | None = None
+    vehicle: Vehicle | VehicleProfile | None = None
+    max_speed_mps: float | None = None
     controller: str = "rfpt6"
     preset: str = "tuned"
     burden: bool = True
@@ -140,10 +146,18 @@ class PlanOptions:
     deadline: Callable[[], bool] | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle):
+        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle | VehicleProfile):
             raise ValueError(
-                f"vehicle must be a dynamics.Vehicle, got {type(self.vehicle).__name__}"
+                "vehicle must be a dynamics.Vehicle or a VehicleProfile, got "
+                f"{type(self.vehicle).__name__}"
             )
+        v = self.max_speed_mps
+        if v is not None and (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or not (math.isfinite(v) and v > 0)
+        ):
+            raise ValueError(f"max_speed_mps must be a finite number > 0 m/s, got {v!r}")
         if self.controller not in ("pid", "rfpt5", "rfpt6", "feedforward"):
             raise ValueError(f"controller must be pid, rfpt5 or rfpt6, got {self.controller!r}")
         if self.preset not in ("tuned", "seed"):
@@ -201,10 +215,26 @@ class PlanOptions:
         # Validates the nominal scenario's fields with the scenario's own messages.
         Scenario("nominal", bool(self.burden), self.burden_wheel, float(self.model_mass_scale))
 
+    def vehicle_profile(self, default: Vehicle) -> VehicleProfile:
+        """The profile the query plans for, with f_safe, μ and the speed cap applied."""
+        given = self.vehicle
+        if isinstance(given, VehicleProfile):
+            name, base = given.name, given.vehicle
+        else:
+            name = "seed" if given is None and default == Vehicle() else "custom"
+            base = given or default
+        return VehicleProfile(name=name, vehicle=self._applied(base))
+
     def resolve_vehicle(self, default: Vehicle) -> Vehicle:
         """The vehicle the query plans for: ``vehicle`` or ``default``, with f_safe/μ applied."""
-        v = self.vehicle or default
+        return self.vehicle_profile(default).vehicle
+
+    def _applied(self, v: Vehicle) -> Vehicle:
         changes: dict[str, Any] = {}
+        if self.max_speed_mps is not None:
+            op = v.operating
+            cap = min(op.speed_cap_mps, float(self.max_speed_mps))
+            changes["operating"] = replace(op, max_speed_mps=cap)
         if self.f_safe_n is not None:
             changes["f_safe_n"] = float(self.f_safe_n)
         if not self.traction_limit:
@@ -241,6 +271,7 @@ class PreparedMap:
         graph: the skeleton, weighted for ``vehicle``.
         vehicle: the vehicle the territory and weights were computed for.
         settings: the localisation settings used.
+        zones: the map's speed zones ready for queries (``None`` without any).
         prepare_time_s: wall time of the preparation (s).
         example_query: the map's suggested query (``metadata["example_query"]``), if any.
 
@@ -259,10 +290,25 @@ class PreparedMap:
     settings: LocalisationSettings
     prepare_time_s: float
     example_query: dict | None = None
+    zones: SpeedZones | None = None
 
     def exclusive(self) -> Any:
         """A context manager (re-entrant lock): hold it while this map's geometries are used."""
         return self.territory.exclusive()
+
+
+def footprint_vehicle(vehicle: Vehicle | None = None) -> Vehicle:
+    """The vehicle a map is prepared for on behalf of ``vehicle``: the seed vehicle scaled to the
+    same swept radius (lengths scaled, masses kept), so every vehicle of one footprint shares
+    one preparation. The territory depends only on the swept radius; the routing weights
+    (a ranking heuristic) are the scaled seed's; the query's own vehicle sets the limits of
+    the profiles and the verification."""
+    seed = Vehicle()
+    r = seed.swept_radius_m if vehicle is None else vehicle.swept_radius_m
+    if math.isclose(r, seed.swept_radius_m, rel_tol=1e-12, abs_tol=0.0):
+        return seed
+    k = r / seed.circumradius_m
+    return Vehicle(side_m=seed.side_m * k, body_height_m=seed.body_height_m * k)
 
 
 def prepare_map(
@@ -288,6 +334,7 @@ def prepare_map(
         settings=settings,
         prepare_time_s=time.perf_counter() - t0,
         example_query=dict(query) if isinstance(query, Mapping) else None,
+        zones=SpeedZones.of(map.speed_zones),
     )
 
 
@@ -368,6 +415,8 @@ class PlanResult:
     verification: dict | None = None
     stage_times_s: dict | None = None
     simulation: LaneResult | None = field(default=None, repr=False)
+    vehicle: dict | None = None
+    binding: tuple[dict, ...] = ()
 
     def __post_init__(self) -> None:
         if self.status not in STATUSES:
@@ -423,6 +472,8 @@ class PlanResult:
             "skeleton_route": _spline_points(self.skeleton_spline),
             "verification": self.verification,
             "stage_times_s": self.stage_times_s,
+            "vehicle": self.vehicle,
+            "binding": [dict(b) for b in self.binding],
         }
 
 
@@ -489,6 +540,7 @@ def choose_heading(
     vehicle: Vehicle,
     mode: str = "auto",
     ds_m: float = 0.3,
+    zones: SpeedZones | None = None,
 ) -> tuple[Heading, float]:
     """The yaw law that makes ``path`` fastest, by the profile time on a coarse grid.
 
@@ -498,7 +550,8 @@ def choose_heading(
     Raises:
         ProfileInfeasibleError: no yaw law admits any motion.
     """
-    symmetric = vehicle.payload_offset_m == (0.0, 0.0)
+    com = vehicle.center_of_mass_body
+    symmetric = bool(com[0] == 0.0 and com[1] == 0.0)
     options = heading_options(path, start.yaw_rad, goal.yaw_rad, n_offsets=6, symmetric=symmetric)
     if mode == "tangent":
         options = [h for h in options if h.mode == "tangent"]
@@ -508,7 +561,9 @@ def choose_heading(
     last_error: ProfileInfeasibleError | None = None
     for h in options:
         try:
-            t = time_optimal_profile(path, h, vehicle, ds_m=ds_m, dense=False).duration_s
+            t = time_optimal_profile(
+                path, h, vehicle, ds_m=ds_m, dense=False, zones=zones
+            ).duration_s
         except ProfileInfeasibleError as exc:
             last_error = exc
             continue
@@ -544,12 +599,13 @@ def _profiled(
     clearance: tuple[Callable, float],
     vehicle: Vehicle,
     options: PlanOptions,
+    zones: SpeedZones | None = None,
 ) -> _Variant:
     """The dense profile of one path with its yaw law, as a branch-and-bound trial."""
     spline = cached.path
     fn, cmin = clearance
     try:
-        prof = time_optimal_profile(cached, heading, vehicle, ds_m=options.ds_m)
+        prof = time_optimal_profile(cached, heading, vehicle, ds_m=options.ds_m, zones=zones)
     except ProfileInfeasibleError as exc:
         return _Variant(
             i, geometry, spline, cached, Trial(i, None, fn, exc.reason), None, None, cmin
@@ -574,6 +630,7 @@ def _profile_variants(
     vehicle: Vehicle,
     options: PlanOptions,
     clock: _Clock,
+    zones: SpeedZones | None = None,
 ) -> list[_Variant]:
     """Per candidate: yaw law and profile of its skeleton spline (one variant each, in candidate
     order) and, with ``geometry="time"``, of its bent path when that is faster on the coarse
@@ -594,13 +651,15 @@ def _profile_variants(
         cached = CachedPath(spline)
         try:
             heading, coarse = choose_heading(
-                cached, start, goal, vehicle, options.heading, options.heading_ds_m
+                cached, start, goal, vehicle, options.heading, options.heading_ds_m, zones
             )
         except ProfileInfeasibleError as exc:
             trial = Trial(i, None, clearance[0], exc.reason)
             base.append(_Variant(i, "clearance", spline, cached, trial, None, None, clearance[1]))
             continue
-        base.append(_profiled(i, "clearance", cached, heading, coarse, clearance, vehicle, options))
+        base.append(
+            _profiled(i, "clearance", cached, heading, coarse, clearance, vehicle, options, zones)
+        )
         if options.geometry != "time":
             continue
         clock.stage("profile")
@@ -610,7 +669,7 @@ def _profile_variants(
             candidates[i].points,
             candidates[i].clearance_m,
             keep,
-            _coarse_score(heading, start, goal, vehicle, options.heading_ds_m),
+            _coarse_score(heading, start, goal, vehicle, options.heading_ds_m, zones),
             clearance_weight=float(options.clearance_weight),
         )
         clock.stage("geometry")
@@ -621,14 +680,16 @@ def _profile_variants(
         bent_cached = CachedPath(found.spline)
         try:
             h, bent_coarse = choose_heading(
-                bent_cached, start, goal, vehicle, options.heading, options.heading_ds_m
+                bent_cached, start, goal, vehicle, options.heading, options.heading_ds_m, zones
             )
         except ProfileInfeasibleError:
             continue
         clock.stage("geometry")
         if bent_coarse < coarse:
             clear = _clearance_fn(found.spline, geom, boundary)
-            bent.append(_profiled(i, "time", bent_cached, h, bent_coarse, clear, vehicle, options))
+            bent.append(
+                _profiled(i, "time", bent_cached, h, bent_coarse, clear, vehicle, options, zones)
+            )
     clock.stage("profile")
     return base + bent
 
@@ -637,14 +698,20 @@ def _same_heading(
     path: PathSpline, like: Heading, start: Pose, goal: Pose, vehicle: Vehicle
 ) -> Heading:
     """``like``'s yaw law (mode and offset) rebuilt on another path between the same poses."""
-    symmetric = vehicle.payload_offset_m == (0.0, 0.0)
+    com = vehicle.center_of_mass_body
+    symmetric = bool(com[0] == 0.0 and com[1] == 0.0)
     return make_heading(
         path, start.yaw_rad, goal.yaw_rad, like.mode, like.offset_rad, symmetric=symmetric
     )
 
 
 def _coarse_score(
-    like: Heading, start: Pose, goal: Pose, vehicle: Vehicle, ds_m: float
+    like: Heading,
+    start: Pose,
+    goal: Pose,
+    vehicle: Vehicle,
+    ds_m: float,
+    zones: SpeedZones | None = None,
 ) -> Callable[[PathSpline], float]:
     """Coarse grid-only profile time (s) of a path with ``like``'s yaw law (inf if none)."""
 
@@ -652,7 +719,7 @@ def _coarse_score(
         h = _same_heading(path, like, start, goal, vehicle)
         try:
             return time_optimal_profile(
-                CachedPath(path), h, vehicle, ds_m=ds_m, dense=False
+                CachedPath(path), h, vehicle, ds_m=ds_m, dense=False, zones=zones
             ).duration_s
         except ProfileInfeasibleError:
             return math.inf
@@ -782,16 +849,17 @@ def _plan_prepared(
     prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions, clock: _Clock
 ) -> PlanResult:
     start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
-    vehicle = options.resolve_vehicle(prepared.vehicle)
+    used = options.vehicle_profile(prepared.vehicle)
+    vehicle = used.vehicle
     geom = prepared.territory.geometry
     if prepared.graph is None or geom.is_empty:
         return PlanResult(
             "no_path", "the map has no useful territory for this vehicle", start_p, goal_p
         )
-    if not math.isclose(vehicle.circumradius_m, prepared.vehicle.circumradius_m):
+    if not math.isclose(vehicle.swept_radius_m, prepared.vehicle.swept_radius_m):
         raise ValueError(
             "the map was prepared for a vehicle of swept radius "
-            f"{prepared.vehicle.circumradius_m:.3f} m, not {vehicle.circumradius_m:.3f} m: "
+            f"{prepared.vehicle.swept_radius_m:.3f} m, not {vehicle.swept_radius_m:.3f} m: "
             "prepare it for this vehicle"
         )
     try:
@@ -824,7 +892,7 @@ def _plan_prepared(
     clock.check("after fitting splines")
 
     variants = _profile_variants(
-        candidates, splines, reasons, geom, start_p, goal_p, vehicle, options, clock
+        candidates, splines, reasons, geom, start_p, goal_p, vehicle, options, clock, prepared.zones
     )
     # Keyed by position: a candidate's bent path is a second trial of the same candidate.
     trials = [replace(v.trial, key=pos) for pos, v in enumerate(variants)]
@@ -869,6 +937,7 @@ def _plan_prepared(
             f_safe_n=float(vehicle.f_safe),
             candidates=rows,
             stage_times_s=clock.stages,
+            vehicle=_vehicle_summary(used),
         )
     ver = ranked[best].verified
     assert ver is not None and ver.passed
@@ -918,7 +987,30 @@ def _plan_prepared(
         },
         stage_times_s=stages,
         simulation=vd.results[0] if vd.results else None,
+        vehicle=_vehicle_summary(used),
+        binding=tuple(
+            {"from_s": round(a, 4), "to_s": round(b, 4), "limit": name}
+            for a, b, name in prof.binding
+        ),
     )
+
+
+def _vehicle_summary(used: VehicleProfile) -> dict[str, Any]:
+    """The vehicle profile a result was planned for: name, content hash, operating limits."""
+    op = used.vehicle.operating
+    return {
+        "name": used.name,
+        "content_hash": used.content_hash,
+        "swept_radius_m": used.vehicle.swept_radius_m,
+        "total_mass_kg": used.vehicle.total_mass_kg,
+        "limits": {
+            "max_speed_mps": op.max_speed_mps,
+            "max_accel_mps2": op.max_accel_mps2,
+            "max_decel_mps2": op.max_decel_mps2,
+            "max_yaw_rate_radps": op.max_yaw_rate_radps,
+            "traction_fraction": op.traction_fraction,
+        },
+    }
 
 
 def plan(

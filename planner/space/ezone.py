@@ -32,17 +32,20 @@ from functools import cached_property
 
 import numpy as np
 import shapely
+from scipy.spatial import cKDTree
 
 from dynamics import Vehicle
 from planner.maps.errors import MapSizeError
 from planner.maps.grid import mask_to_polygons, polygon_parts
 from planner.maps.model import LocalisationSettings, Map
+from planner.space.sightlines import CLEAR, UNSURE, edges_near, screen_kernel
 
 QUAD_SEGS = 8
 #: Grid maps with cells up to this size (m) have their outline simplified by one cell by default.
 FINE_GRID_M = 0.05
-# Pairs (point, marker) handled per vectorised visibility batch; bounds memory on large grids.
-_PAIR_BATCH = 400_000
+# Points per vectorised visibility batch; bounds memory on large grids (each point pairs with
+# the markers in sensor range, tens on a dense marker layout).
+_POINT_BATCH = 10_000
 
 __all__ = [
     "LocalisationSettings",
@@ -76,26 +79,52 @@ GRAZE_TOLERANCE_M = 1e-7
 class _SightBlockers:
     boundary: shapely.Polygon
     tree: shapely.STRtree | None
+    #: ``sightlines.edges_near`` of the boundary and shrunk obstacles for the map's markers
+    near: tuple
 
     @classmethod
     def of(cls, m: Map) -> _SightBlockers:
         boundary = shapely.Polygon(m.boundary)
         shapely.prepare(boundary)
-        if not m.obstacles:
-            return cls(boundary, None)
-        shrunk = shapely.buffer(
-            np.asarray(m.obstacles, dtype=object), -GRAZE_TOLERANCE_M, join_style="mitre"
-        )
-        return cls(boundary, shapely.STRtree(shrunk))
+        shrunk = np.zeros(0, dtype=object)
+        if m.obstacles:
+            shrunk = shapely.buffer(
+                np.asarray(m.obstacles, dtype=object), -GRAZE_TOLERANCE_M, join_style="mitre"
+            )
+        near = edges_near(boundary, shrunk, m.marker_xy, m.sensor.max_range_m)
+        return cls(boundary, shapely.STRtree(shrunk) if len(shrunk) else None, near)
 
-    def visible(self, points: np.ndarray, markers: np.ndarray) -> np.ndarray:
-        """Line of sight from points[k] to markers[k] (both Shape (P, 2)): inside the boundary and
-        not through an obstacle's interior. Shape (P,) bool."""
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """Points in the boundary and outside every shrunk obstacle (Shape (P, 2) -> (P,))."""
+        # the boundary is a closed polygon: covering a point is intersecting it
+        ok = shapely.intersects_xy(self.boundary, points[:, 0], points[:, 1])
+        if self.tree is not None:
+            blockers = shapely.union_all(self.tree.geometries)
+            shapely.prepare(blockers)
+            ok &= ~shapely.intersects_xy(blockers, points[:, 0], points[:, 1])
+        return ok
+
+    def visible_exact(self, points: np.ndarray, markers: np.ndarray) -> np.ndarray:
+        """GEOS: line of sight from points[k] to markers[k] (both Shape (P, 2)) inside the
+        boundary and not through an obstacle's interior. Shape (P,) bool."""
         segs = shapely.linestrings(np.stack([points, markers], axis=1))
         ok = shapely.covers(self.boundary, segs)
         if self.tree is not None:
             blocked, _ = self.tree.query(segs, predicate="intersects")
             ok[blocked] = False
+        return ok
+
+    def visible(
+        self, points: np.ndarray, marker_ids: np.ndarray, markers: np.ndarray, inside: np.ndarray
+    ) -> np.ndarray:
+        """``visible_exact`` of points[k] → markers[marker_ids[k]], with the compiled screen
+        (planner.sightlines) first; ``inside``: :meth:`inside` of each point. Shape (P,) bool."""
+        q = markers[marker_ids]
+        verdict = screen_kernel(points, q, marker_ids, *self.near)
+        ok = (verdict == CLEAR) & inside
+        unsure = np.flatnonzero(verdict == UNSURE)
+        if len(unsure):
+            ok[unsure] = self.visible_exact(points[unsure], q[unsure])
         return ok
 
 
@@ -108,6 +137,26 @@ def _marker_noise(m: Map) -> tuple[np.ndarray, np.ndarray]:
         w_r.append(0.0 if sr is None else 1.0 / sr**2)
         w_b.append(0.0 if sb is None else 1.0 / sb**2)
     return np.array(w_r), np.array(w_b)
+
+
+def _pairs_in_range(
+    points: np.ndarray, markers: np.ndarray, marker_tree: cKDTree, range_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(point, marker) index pairs with 0 < distance <= range_m, by point then marker.
+
+    The k-d tree finds the markers near each point (cost ∝ pairs, not points × markers, which
+    made the σ grid ∝ area²); the distance is then computed as it is used, so the range test
+    sees the same numbers as the information sums.
+    """
+    near = cKDTree(points).sparse_distance_matrix(
+        marker_tree, range_m * (1.0 + 1e-9) + 1e-9, output_type="ndarray"
+    )
+    ip, im = near["i"].astype(np.int64), near["j"].astype(np.int64)
+    dist = np.hypot(markers[im, 0] - points[ip, 0], markers[im, 1] - points[ip, 1])
+    keep = (dist <= range_m) & (dist > 1e-9)
+    ip, im = ip[keep], im[keep]
+    order = np.lexsort((im, ip))
+    return ip[order], im[order]
 
 
 def fisher_information(m: Map, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -128,29 +177,30 @@ def fisher_information(m: Map, points: np.ndarray) -> tuple[np.ndarray, np.ndarr
     mk = m.marker_xy
     w_r, w_b = _marker_noise(m)
     rng = m.sensor.max_range_m
-    step = max(1, _PAIR_BATCH // mk.shape[0])
+    step = _POINT_BATCH
     blockers = _SightBlockers.of(m)
+    inside = blockers.inside(points)
+    marker_tree = cKDTree(mk)
     for start in range(0, n, step):
         p = points[start : start + step]
-        delta = mk[None, :, :] - p[:, None, :]
-        dist = np.hypot(delta[..., 0], delta[..., 1])
-        ip, im = np.nonzero((dist <= rng) & (dist > 1e-9))
+        ip, im = _pairs_in_range(p, mk, marker_tree, rng)
         if ip.size == 0:
             continue
-        vis = blockers.visible(p[ip], mk[im])
+        vis = blockers.visible(p[ip], im, mk, inside[start + ip])
         ip, im = ip[vis], im[vis]
-        d = dist[ip, im]
-        ux, uy = delta[ip, im, 0] / d, delta[ip, im, 1] / d
+        dx, dy = mk[im, 0] - p[ip, 0], mk[im, 1] - p[ip, 1]
+        d = np.hypot(dx, dy)
+        ux, uy = dx / d, dy / d
         wr, wb = w_r[im], w_b[im] / d**2
         # Range information along u, bearing information along v = (-uy, ux).
         ixx = wr * ux * ux + wb * uy * uy
         ixy = (wr - wb) * ux * uy
         iyy = wr * uy * uy + wb * ux * ux
-        rows = ip + start
-        info[:, 0] += np.bincount(rows, ixx, minlength=n)
-        info[:, 1] += np.bincount(rows, ixy, minlength=n)
-        info[:, 2] += np.bincount(rows, iyy, minlength=n)
-        count += np.bincount(rows, minlength=n)
+        rows = slice(start, start + len(p))
+        info[rows, 0] += np.bincount(ip, ixx, minlength=len(p))
+        info[rows, 1] += np.bincount(ip, ixy, minlength=len(p))
+        info[rows, 2] += np.bincount(ip, iyy, minlength=len(p))
+        count[rows] += np.bincount(ip, minlength=len(p))
     return info, count
 
 
@@ -212,6 +262,8 @@ class Territory:
         swept_radius_m: R, the vehicle's heading-free swept radius (m).
         settings: the localisation settings used.
         sigma_grid: σ on the evaluation grid (``None`` for maps without markers).
+        keepouts: union of the map's keep-out zones (site rules; empty when none), reported
+            apart from the obstacles although they join the E-zone alike.
 
     Thread safety: the geometries are GEOS prepared geometries, which are not safe to query
     from two threads at once (their lazy indexes and the line predicates' scratch state are
@@ -228,6 +280,7 @@ class Territory:
     swept_radius_m: float
     settings: LocalisationSettings
     sigma_grid: SigmaGrid | None = None
+    keepouts: shapely.Geometry = field(default_factory=shapely.Polygon)
     _lock: threading.RLock = field(
         default_factory=threading.RLock, init=False, repr=False, compare=False
     )
@@ -403,8 +456,9 @@ def territory(
     """
     vehicle = vehicle or Vehicle()
     settings = settings or m.localisation or LocalisationSettings()
-    radius = float(vehicle.circumradius_m)
-    free = m.free_space
+    # R + |ρ|: with a payload offset S is not the centroid (equal to R without one).
+    radius = float(vehicle.swept_radius_m)
+    free = m.drivable_space
     tol = _default_tolerance(m) if simplify_tolerance_m is None else float(simplify_tolerance_m)
     if not (math.isfinite(tol) and tol >= 0):
         raise ValueError("simplify_tolerance_m must be a finite number of metres >= 0")
@@ -418,6 +472,7 @@ def territory(
     else:
         radius_extra = 0.0
     obstacles = shapely.union_all(m.obstacles) if m.obstacles else shapely.Polygon()
+    keepouts = shapely.union_all(m.keepouts) if m.keepouts else shapely.Polygon()
     sigma_grid = None
     if not m.markers:
         if settings.constant_error_m > settings.required_precision_m:
@@ -442,6 +497,7 @@ def territory(
         swept_radius_m=radius,
         settings=settings,
         sigma_grid=sigma_grid,
+        keepouts=keepouts,
     )
 
 

@@ -9,7 +9,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planner.graph.skeleton import boundary_distance, boundary_tree
-from planner.space.clearance import boundary_index, exact_boundary_distance
+from planner.space.clearance import (
+    boundary_index,
+    boundary_segments,
+    exact_boundary_distance,
+    geometry_boundary_index,
+)
+from planner.space.segment_grid import SegmentGrid
 
 
 def _index(geom: shapely.Geometry, spacing_m: float):
@@ -87,3 +93,37 @@ def test_equals_geos_nearest_bit_for_bit(geom, spacing, seed):
     # ... and as the unindexed distance to the boundary
     ref = shapely.distance(shapely.boundary(geom), shapely.points(pts))
     np.testing.assert_allclose(got, ref, rtol=0.0, atol=1e-9)
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(geom=_polygon_with_holes(), seed=st.integers(0, 2**16))
+def test_shared_geometry_index_is_exact_and_built_once(geom, seed):
+    if geom.is_empty or geom.area < 1e-3:
+        return
+    index = geometry_boundary_index(geom)
+    assert geometry_boundary_index(geom) is index
+    # an equal but distinct geometry gets its own index (keyed by identity, not equality)
+    assert geometry_boundary_index(shapely.from_wkb(shapely.to_wkb(geom))) is not index
+    rng = np.random.default_rng(seed)
+    minx, miny, maxx, maxy = geom.bounds
+    pts = rng.uniform((minx - 2, miny - 2), (maxx + 2, maxy + 2), size=(200, 2))
+    np.testing.assert_array_equal(exact_boundary_distance(index, pts), boundary_distance(geom, pts))
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(geom=_polygon_with_holes(), seed=st.integers(0, 2**16))
+def test_segment_grid_equals_geos_nearest_bit_for_bit(geom, seed):
+    if geom.is_empty or geom.area < 1e-3:
+        return
+    ends = shapely.get_coordinates(boundary_segments(geom)).reshape(-1, 2, 2)
+    grid = SegmentGrid.of(ends[:, 0], ends[:, 1])
+    rng = np.random.default_rng(seed)
+    minx, miny, maxx, maxy = geom.bounds
+    inner = rng.uniform((minx, miny), (maxx, maxy), size=(300, 2))
+    # boundary vertices and points on the segments themselves: distance exactly 0
+    on = np.vstack([ends[:, 0], 0.5 * (ends[:, 0] + ends[:, 1])])
+    pts = np.vstack([inner, on[(on[:, 0] < maxx) & (on[:, 1] < maxy)]])
+    np.testing.assert_array_equal(grid.distance(pts), boundary_distance(geom, pts))
+    # outside the grid's box: left to the caller
+    far = 2.0 * (maxx - minx + maxy - miny)
+    assert np.all(np.isnan(grid.distance(np.array([[minx - 1.0, miny], [maxx + far, maxy]]))))
