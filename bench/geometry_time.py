@@ -12,9 +12,9 @@ side 0.6 m), for a dozen seeded random queries per map:
 
 Goals (issue 18): the optimised verified time at or below the naive shortcut's profile lower bound
 (the best candidate's T_lb) on the median, ≤ 1.00×; and ≤ 0.90× of the skeleton plans' verified
-time on the Nav2 warehouse. Also reported: plan latency with and without the optimisation (wall,
-same queries, CPU time), and which band search gains most per unit of compute (taut string alone against
-the stiffness search, coarse profile time gained per CPU second).
+time on the Nav2 warehouse. Also reported: plan latency with and without the optimisation (CPU
+time, same queries), and which band search gains most per unit of compute (taut string alone
+against the stiffness search, coarse profile time gained per CPU second).
 
     python bench/geometry_time.py [--queries 12] [--quick]
 """
