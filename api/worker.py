@@ -216,6 +216,9 @@ def plan_task(
             Pose(start["x"], start["y"], start.get("yaw", 0.0)),
             Pose(goal["x"], goal["y"], goal.get("yaw", 0.0)),
             opts,
+            # A fleet repeats its station-to-station queries: the map's verified plans answer
+            # them (only plans no budget cut short are stored; planner.plan_cache).
+            reuse=True,
         )
     except QueryError as exc:
         nearest = getattr(exc, "nearest_valid", None)

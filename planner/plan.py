@@ -26,6 +26,7 @@ from planner.ezone import Territory, territory
 from planner.heading import Heading, heading_options, make_heading
 from planner.maps import LocalisationSettings, Map, map_content_hash
 from planner.path_cache import CachedPath
+from planner.plan_cache import Hurry, PlanCache, query_key
 from planner.profile import Profile, ProfileInfeasibleError, time_optimal_profile
 from planner.routes import Candidate, NoPath, Pose, QueryError, find_candidates
 from planner.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
@@ -244,6 +245,9 @@ class PreparedMap:
     code that uses a shared map's territory, graph or routing index from several threads holds
     it too. The lock is the territory's, so maps made from one another by
     ``dataclasses.replace`` (sharing the territory) share it.
+
+    ``plans``: the verified plans of earlier queries (``plan_prepared(..., reuse=True)``), this
+    instance's own: not pickled, and empty in a map made by ``dataclasses.replace``.
     """
 
     map_name: str
@@ -254,10 +258,20 @@ class PreparedMap:
     settings: LocalisationSettings
     prepare_time_s: float
     example_query: dict | None = None
+    plans: PlanCache = field(default_factory=PlanCache, init=False, repr=False, compare=False)
 
     def exclusive(self) -> Any:
         """A context manager (re-entrant lock): hold it while this map's geometries are used."""
         return self.territory.exclusive()
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("plans", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        object.__setattr__(self, "plans", PlanCache())
 
 
 def prepare_map(
@@ -572,9 +586,16 @@ def _candidate_row(
 
 
 def plan_prepared(
-    prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions | None = None
+    prepared: PreparedMap,
+    start: Any,
+    goal: Any,
+    options: PlanOptions | None = None,
+    reuse: bool = False,
 ) -> PlanResult:
     """Plan one query on a prepared map.
+
+    ``reuse``: answer a query planned before on this map (same poses, vehicle and options; the
+    time budget aside) with its stored result, and store this one (``planner.plan_cache``).
 
     Raises:
         QueryError: start or goal unusable in itself (outside the territory, NaN): the HTTP layer
@@ -585,9 +606,27 @@ def plan_prepared(
     (``PreparedMap.exclusive``); the time spent waiting counts against the time budget.
     """
     options = options or PlanOptions()
+    if reuse:
+        return _plan_reused(prepared, start, goal, options)
     clock = _Clock(options.time_budget_s, options.deadline)
     with prepared.exclusive():
         return _plan_prepared(prepared, start, goal, options, clock)
+
+
+def _plan_reused(prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions) -> PlanResult:
+    t0 = time.perf_counter()
+    start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
+    key = query_key(start_p, goal_p, options.resolve_vehicle(prepared.vehicle), options)
+    found = prepared.plans.get(key)
+    if found is not None:
+        return found
+    hurry = Hurry(options.time_budget_s, options.deadline)
+    clock = _Clock(options.time_budget_s, hurry.deadline if options.deadline else None, t0, t0)
+    with prepared.exclusive():
+        result = _plan_prepared(prepared, start_p, goal_p, options, clock)
+    if not hurry.cut(time.perf_counter() - t0):
+        prepared.plans.put(key, result)
+    return result
 
 
 def _plan_prepared(

@@ -44,7 +44,7 @@ class _Seen:
     def __init__(self) -> None:
         self.options: list = []
 
-    def __call__(self, prepared, start, goal, options):
+    def __call__(self, prepared, start, goal, options, **kw):
         self.options.append(options)
         raise plan_mod.PlanTimeoutError("the time budget ran out (fake planner)")
 
@@ -116,13 +116,13 @@ def test_request_queued_past_its_deadline_frees_the_pool(tmp_path: Path, monkeyp
     outcomes: list[str] = []
     entered, release = threading.Event(), threading.Event()
 
-    def slow_first(prepared, start, goal, options):
+    def slow_first(prepared, start, goal, options, **kw):
         calls.append(f"{start.x_m},{start.y_m}")
         if len(calls) == 1:  # the slow request holds the only worker until released
             entered.set()
             assert release.wait(120)
         try:
-            result = real(prepared, start, goal, options)
+            result = real(prepared, start, goal, options, **kw)
         except plan_mod.PlanTimeoutError as exc:
             outcomes.append(f"timeout: {exc}")
             raise
@@ -212,7 +212,7 @@ def _run_batch(c, runner_wait_s: float, item_deadline_s: float) -> tuple[dict, d
 def test_batch_item_budget_counts_from_the_items_start(tmp_path: Path, monkeypatch) -> None:
     budgets: list[float] = []
 
-    def fake(prepared, start, goal, options):
+    def fake(prepared, start, goal, options, **kw):
         budgets.append(options.time_budget_s)
         return types.SimpleNamespace(
             to_dict=lambda: {"status": "no_path", "reason": "fake planner", "candidates": []}
@@ -232,10 +232,10 @@ def test_batch_item_budget_counts_from_the_items_start(tmp_path: Path, monkeypat
 def test_batch_item_past_its_budget_is_recorded_as_a_timeout(tmp_path: Path, monkeypatch) -> None:
     real = plan_mod.plan_prepared
 
-    def second_times_out(prepared, start, goal, options):
+    def second_times_out(prepared, start, goal, options, **kw):
         if start.x_m == QUERIES[1]["start"]["x"] and start.y_m == QUERIES[1]["start"]["y"]:
             raise plan_mod.PlanTimeoutError("the time budget ran out (fake: this item)")
-        return real(prepared, start, goal, options)
+        return real(prepared, start, goal, options, **kw)
 
     monkeypatch.setattr(plan_mod, "plan_prepared", second_times_out)
     with make_client(tmp_path) as c:
