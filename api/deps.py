@@ -144,13 +144,14 @@ class Prepared:
     Attributes:
         key: store key (hash of map + vehicle); token: the workers' cache key for ``payload``
             (differs once the graph has been qualified).
+        territory_geojson, graph_geojson: ``None`` when asked for without them.
     """
 
     key: str
     token: str
     payload: bytes
-    territory_geojson: dict[str, Any]
-    graph_geojson: dict[str, Any]
+    territory_geojson: dict[str, Any] | None
+    graph_geojson: dict[str, Any] | None
     qualification: dict[str, Any] | None
 
     def __iter__(self) -> Iterator[Any]:
@@ -158,13 +159,17 @@ class Prepared:
         return iter((self.token, self.payload, self.territory_geojson, self.graph_geojson))
 
 
-async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
-    """The prepared territory and graph of a map, computed once (in the pool) if needed."""
+async def ensure_prepared(request: Request, row: MapRow, geojson: bool = True) -> Prepared:
+    """The prepared territory and graph of a map, computed once (in the pool) if needed.
+
+    ``geojson=False``: without the territory and graph GeoJSON (a plan needs only the payload;
+    decoding them cost a plan request more than a cached plan does).
+    """
     from api import worker
 
     st = store(request)
     key = worker.prepared_key(row.content_hash)
-    prep = await off_loop(st.get_prepared, key)
+    prep = await off_loop(st.get_prepared, key, geojson)
     if prep is None:
 
         def keep(out: dict[str, Any]) -> None:
@@ -181,14 +186,14 @@ async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
         if "error" in out:
             raise map_problem(out["error"]["detail"])
         await off_loop(keep, out)
-        prep = await off_loop(st.get_prepared, key)
+        prep = await off_loop(st.get_prepared, key, geojson)
         if prep is None:  # the map was deleted meanwhile
             raise ProblemError(404, f"map {row.id!r} was deleted", kind="map-not-found")
     return Prepared(
         key=key,
         token=cache_token(prep),
         payload=prep.payload,
-        territory_geojson=prep.territory_geojson,
-        graph_geojson=prep.graph_geojson,
+        territory_geojson=prep.territory_geojson if geojson else None,
+        graph_geojson=prep.graph_geojson if geojson else None,
         qualification=prep.qualification,
     )

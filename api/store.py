@@ -34,7 +34,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, sessionmaker
+from sqlalchemy.orm import DeclarativeBase, Mapped, defer, mapped_column, sessionmaker
 
 #: Batch states. ``queued``/``running`` are resumed on start; the others are final.
 BATCH_ACTIVE = ("queued", "running")
@@ -248,9 +248,15 @@ class Store:
 
     # prepared territory / graph -------------------------------------------------------------
 
-    def get_prepared(self, key: str) -> PreparedRow | None:
+    def get_prepared(self, key: str, geojson: bool = True) -> PreparedRow | None:
+        """The prepared record of ``key``. ``geojson=False`` leaves the two GeoJSON columns
+        unread (the returned row must not touch them): decoding them is most of a read (~25 ms
+        of ~27 ms for the example warehouse), and planning needs only the payload."""
+        options = [] if geojson else [defer(PreparedRow.territory_geojson, raiseload=True)]
+        if not geojson:
+            options.append(defer(PreparedRow.graph_geojson, raiseload=True))
         with self._sessions() as s:
-            return s.get(PreparedRow, key)
+            return s.get(PreparedRow, key, options=options)
 
     def put_prepared(
         self,

@@ -52,7 +52,7 @@ async def create_plan(
         worker.plan_options(body.options)
     except ValueError as exc:
         raise ProblemError(422, str(exc), kind="invalid-options") from None
-    prep = await ensure_prepared(request, row)
+    prep = await ensure_prepared(request, row, geojson=False)
     start, goal = body.start.model_dump(), body.goal.model_dump()
     deadline = service(request).settings.plan_deadline_s
     # One absolute instant for the 504 and the worker, so a plan that waited in the queue

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
+from api import worker
 from api.app import create_app
 from api.settings import Settings
 
@@ -19,6 +20,10 @@ def make_client(tmp_path: Path, **overrides: object) -> TestClient:
     """
     overrides.setdefault("plan_deadline_s", 300.0)
     overrides.setdefault("workers", 0)
+    # Work runs in this process, whose prepared maps (and their stored plans) would otherwise
+    # carry over from the previous test's service: each test's service starts cold, as a real
+    # one does.
+    worker._prepared_cache.clear()
     settings = Settings(data_dir=tmp_path / "data", **overrides)
     return TestClient(create_app(settings), raise_server_exceptions=False)
 

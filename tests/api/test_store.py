@@ -6,6 +6,7 @@ import sqlite3
 from pathlib import Path
 
 import pytest
+from sqlalchemy.exc import SQLAlchemyError
 
 from api.store import Store
 
@@ -55,6 +56,23 @@ def test_prepared_first_writer_wins(store: Store) -> None:
     assert store.get_prepared("k").payload == b"qualified"
     assert store.get_prepared("k").qualification == {"edges": 3}
     assert not store.set_qualification("missing", b"", {})
+
+
+def test_prepared_without_geojson_reads_the_same_payload(store: Store) -> None:
+    row = store.add_map("m", "h", "json", {})
+    store.put_prepared("k", row.id, b"payload", {"type": "FeatureCollection"}, {"g": 1})
+    assert store.set_qualification("k", b"qualified", {"version": 2})
+    full, lean = store.get_prepared("k"), store.get_prepared("k", geojson=False)
+    assert (lean.key, lean.payload, lean.qualification) == (
+        full.key,
+        full.payload,
+        full.qualification,
+    )
+    assert full.graph_geojson == {"g": 1}
+    # The GeoJSON columns were not read: touching them is an error, not a silent extra query.
+    with pytest.raises(SQLAlchemyError):
+        _ = lean.territory_geojson
+    assert store.get_prepared("missing", geojson=False) is None
 
 
 def test_prepared_first_writer_wins_across_threads(store: Store) -> None:
