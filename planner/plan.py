@@ -9,6 +9,7 @@ verified time (branch and bound).
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time
@@ -458,6 +459,30 @@ class _Clock:
             raise PlanTimeoutError(f"the time budget ran out {where}")
 
 
+class _Clearance:
+    """``_clearance_fn`` computed on first use: branch and bound simulates few candidates, and
+    the exact distances of a long route cost more than its profile (0.3 s per 560 m route on
+    the Moving AI warehouse at 3 m cells)."""
+
+    def __init__(self, spline: PathSpline, geometry, boundary: Callable[[], Any]) -> None:
+        self._args = (spline, geometry, boundary)
+        self._fn: tuple[Callable, float] | None = None
+
+    def _get(self) -> tuple[Callable, float]:
+        if self._fn is None:
+            spline, geometry, boundary = self._args
+            self._fn = _clearance_fn(spline, geometry, boundary())
+        return self._fn
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        return self._get()[0](s)
+
+    @property
+    def minimum_m(self) -> float:
+        """Smallest clearance along the spline (m)."""
+        return self._get()[1]
+
+
 def _clearance_fn(spline: PathSpline, geometry, boundary=None) -> tuple[Callable, float]:
     """Clearance along ``spline`` (m): distance to the territory's boundary.
 
@@ -676,10 +701,11 @@ def _plan_prepared(
 
     trials: list[Trial] = []
     cached_paths: list[CachedPath] = []
-    boundary = None
+    # The prepared boundary is shared by the candidates' clearances, made when one needs it.
+    boundary = functools.cache(lambda: _prepared_boundary(geom))
     headings: list[Heading | None] = []
     bounds: list[float | None] = []
-    clear_min: list[float | None] = []
+    clear_min: list[_Clearance | None] = []
     for i, spline in enumerate(splines):
         if i:
             clock.check(f"computing speed profiles ({i} of {n_cand} candidates done)")
@@ -691,10 +717,8 @@ def _plan_prepared(
             continue
         cached = CachedPath(spline)
         cached_paths.append(cached)
-        if boundary is None:
-            boundary = _prepared_boundary(geom)
-        clearance, cmin = _clearance_fn(spline, geom, boundary)
-        clear_min.append(cmin)
+        clearance = _Clearance(spline, geom, boundary)
+        clear_min.append(clearance)
         try:
             heading, _ = choose_heading(
                 cached, start_p, goal_p, vehicle, options.heading, options.heading_ds_m
@@ -783,7 +807,7 @@ def _plan_prepared(
         max_traction_use=float(vd.max_traction_use),
         slip_time_s=float(vd.slip_time_s),
         max_tracking_error_m=float(vd.max_tracking_error_m),
-        min_clearance_m=clear_min[best],
+        min_clearance_m=clear_min[best].minimum_m,
         heading_mode=prof.heading.mode,
         heading_offset_rad=float(prof.heading.offset_rad),
         spline=splines[best],

@@ -84,6 +84,11 @@ class VerifySettings:
             (m; ``None`` = exact evaluation at every control cycle).
         bisect_tolerance: relative width at which the bisections on a tightening factor stop
             (the same for the local window factor and the uniform baseline).
+        refine_time_tolerance: the local bisection also stops once the passing profile is at
+            most this fraction slower than the failing one: every factor between them gives a
+            time between theirs (a tighter τ is never faster), so no probe could gain more.
+            On a long route a window's tightening changes the total time by far less than
+            the factor does, and probing it was most of the verification's simulations.
     """
 
     controller_kind: str = "rfpt6"
@@ -100,12 +105,17 @@ class VerifySettings:
     min_tightening: float = 0.02
     reference_table_ds_m: float | None = 0.005
     bisect_tolerance: float = 0.02
+    refine_time_tolerance: float = 0.002
 
     def __post_init__(self) -> None:
         if not self.scenarios:
             raise ValueError("at least one verification scenario is needed")
         if not (0.0 < self.shrink < 1.0):
             raise ValueError(f"shrink must lie in (0, 1), got {self.shrink!r}")
+        if not (math.isfinite(self.refine_time_tolerance) and self.refine_time_tolerance >= 0.0):
+            raise ValueError(
+                f"refine_time_tolerance must be >= 0, got {self.refine_time_tolerance!r}"
+            )
         if not (math.isfinite(self.slip_tolerance_s) and self.slip_tolerance_s >= 0.0):
             raise ValueError(f"slip_tolerance_s must be >= 0, got {self.slip_tolerance_s!r}")
         if self.max_iterations < 1:
@@ -419,7 +429,10 @@ def verify_local(
             # Bisect the window factor between the passing one and the milder failing one (1 when
             # the mildest passed), two lanes per round, to the uniform baseline's precision.
             f_pass, f_fail = factors[k], factors[k - 1] if k > 0 else 1.0
-            while f_fail - f_pass > settings.bisect_tolerance * f_fail:
+            t_fail = (trials[k - 1] if k > 0 else current).duration_s
+            while f_fail - f_pass > settings.bisect_tolerance * f_fail and (
+                best[0].duration_s - t_fail > settings.refine_time_tolerance * t_fail
+            ):
                 mids = list(np.linspace(f_pass, f_fail, 4)[1:-1])
                 probes = [_reprofile(base, _shrunk(tau, weight, f, settings)) for f in mids]
                 # Probes at least as slow as the bound cannot win whether they pass or not.
@@ -436,7 +449,7 @@ def verify_local(
                     if v.passed:
                         new_pass, best = f, (p, v)
                     else:
-                        new_fail = min(new_fail, f)
+                        new_fail, t_fail = min(new_fail, f), p.duration_s
                         break
                 f_pass, f_fail = new_pass, new_fail
             return Verified(

@@ -155,6 +155,28 @@ def test_a_bound_prunes_the_search_but_never_changes_a_winner(arc_profile):
     assert same.simulated_cycles <= uniform.simulated_cycles
 
 
+def test_the_time_tolerance_stops_refining_only_where_no_probe_could_gain(arc_profile):
+    exact = VerifySettings(refine_time_tolerance=0.0)
+    full = verify_local(arc_profile, _clearance, exact)
+    assert full.passed
+    # A tolerance wider than the whole gap to the lower bound: no bisection probe is run, and
+    # the result passes, no faster than the refined one and within the tolerance of it
+    # (refining could only reach times between the passing and the failing trial's).
+    wide = replace(exact, refine_time_tolerance=0.5)
+    coarse = verify_local(arc_profile, _clearance, wide)
+    assert coarse.passed and verify(coarse.profile, _clearance).passed
+    assert coarse.simulated_profiles < full.simulated_profiles
+    assert full.duration_s <= coarse.duration_s + 1e-9
+    assert coarse.duration_s <= full.duration_s * 1.5
+    # The default: the same answer as the exact refinement whenever the passing trial is more
+    # than 0.2 % slower than the failing one (as on this short arc, where the window is most of
+    # the path).
+    default = verify_local(arc_profile, _clearance)
+    assert default.duration_s <= full.duration_s * (1.0 + VerifySettings().refine_time_tolerance)
+    with pytest.raises(ValueError, match="refine_time_tolerance"):
+        VerifySettings(refine_time_tolerance=-0.1)
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.floats(-1.0, 9.0, allow_nan=False), max_size=6))
 def test_window_weight_marks_every_point_of_every_window(arc_profile, fail_s):
