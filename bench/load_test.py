@@ -10,8 +10,14 @@ Figures per level: throughput (plans/s) as a ratio against one client measured i
 p50/p99 latency, errors (any non-200, by status; goal 0), server RSS (server + worker processes)
 before and after. A final repeat of the 50-client level checks for an RSS growth trend.
 
-Usage: ``python bench/load_test.py [--quick] [--duration-s S] [--levels 50,200]``.
-Loopback only: the server binds 127.0.0.1 and the client talks to nothing else.
+The clients cycle through 24 station-to-station queries, as a fleet does: after the first few,
+the workers answer them from the map's stored plans (``planner.plan_cache``). Goal: >= 20
+plans/s at 50 clients on 2 cores.
+
+Usage: ``python bench/load_test.py [--quick] [--duration-s S] [--levels 50,200] [--profile]``.
+Loopback only: the server binds 127.0.0.1 and the client talks to nothing else. ``--profile``:
+no server; the app in-process (work on threads) answers the same queries twice over, and the
+CPU time of each server-side step per request is printed (where a cached plan's time goes).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import os
 import statistics
 import sys
 import tempfile
@@ -117,6 +124,54 @@ async def run_level(
     }
 
 
+def profile_steps(queries: list[dict], rounds: int = 2) -> None:
+    """CPU time per request of each server-side step, the app in-process (see ``--profile``)."""
+    import collections
+    import functools
+
+    import api.store as store_mod
+    from api import worker
+    from planner.maps import load_example, map_to_json
+    from planner.plan import PlanResult
+    from tests.api.conftest import make_client
+
+    spent: collections.Counter = collections.Counter()
+
+    def timed(owner, name: str) -> None:
+        fn = getattr(owner, name)
+
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            t0 = time.thread_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[name] += time.thread_time() - t0
+
+        setattr(owner, name, wrapper)
+
+    for name in ("get_map", "get_prepared", "add_plan"):
+        timed(store_mod.Store, name)
+    timed(worker, "plan_task")
+    timed(PlanResult, "to_dict")
+    with tempfile.TemporaryDirectory(prefix="omniplan-prof-") as tmp, make_client(Path(tmp)) as c:
+        map_id = c.post("/v1/maps", json=map_to_json(load_example())).json()["id"]
+        assert c.get(f"/v1/maps/{map_id}/territory").status_code == 200
+        for q in queries:  # planned and stored once
+            c.post(f"/v1/maps/{map_id}/plans", json=q)
+        spent.clear()
+        c0 = time.process_time()
+        n = 0
+        for _ in range(rounds):
+            for q in queries:
+                assert c.post(f"/v1/maps/{map_id}/plans", json=q).status_code == 200
+                n += 1
+        total = time.process_time() - c0
+    print(f"in-process, stored plans: {total / n * 1e3:.1f} ms CPU per request, of which")
+    for name, t in spent.most_common():
+        print(f"  {name:<14} {t / n * 1e3:6.2f} ms")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="15 s per level")
@@ -124,7 +179,11 @@ def main() -> None:
     parser.add_argument("--levels", default="50,200")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--max-requests", type=int, default=2000, help="cap per level")
+    parser.add_argument("--profile", action="store_true", help="server steps, in-process")
     args = parser.parse_args()
+    if args.profile:
+        profile_steps(short_queries(24))
+        return
     duration = args.duration_s or (15.0 if args.quick else 40.0)
     levels = [int(x) for x in args.levels.split(",") if x.strip()]
     queries = short_queries(24)
@@ -180,6 +239,15 @@ def main() -> None:
             baseline_value=single["throughput"],
             note=f"p50 {lv['p50_s']:.2f} s, p99 {lv['p99_s']:.2f} s, {lv['requests']} requests",
         )
+        if c == 50:
+            result(
+                "load: plans/s at 50 concurrent clients, 2 workers (fleet queries repeat)",
+                lv["throughput"],
+                "plans/s",
+                goal=">= 20",
+                note=f"1 client {single['throughput']:.2f} plans/s in the same run; "
+                f"load average {', '.join(f'{v:.1f}' for v in os.getloadavg())}",
+            )
         result(
             f"load: errors at {c} concurrent clients",
             float(lv["errors"]),

@@ -2,15 +2,21 @@
 
 Prints the median over ``--repeat`` runs of each stage (candidates = attach + k routes, splines,
 profile = yaw search + profiles, verification = closed-loop simulations, samples) and the total
-(goal < 1 s on one core), against two baselines measured in the same run: the uncached query
-(prepare_map + plan) and the query without branch and bound (every candidate verified).
+(goal <= 0.25 s), against baselines measured in the same run: the uncached query (prepare_map +
+plan), the query without branch and bound (every candidate verified), and, for the reuse of
+verified plans across queries (``plan_prepared(..., reuse=True)``), a repeated query answered
+from the map's stored plans against the fresh plan (checked to be the same result).
 
-    python bench/plan_latency.py [--repeat 3] [--k 5]
+    python bench/plan_latency.py [--repeat 3] [--k 5] [--profile]
+
+``--profile``: cProfile of one more fresh plan (cumulative and own time, top 30 each).
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import pstats
 import statistics
 import sys
 import time
@@ -21,11 +27,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from planner.maps import load_example  # noqa: E402
 from planner.plan import PlanOptions, plan_prepared, prepare_map  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _report import result as report  # noqa: E402
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--k", type=int, default=5)
+    ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
     m = load_example()
     t0 = time.perf_counter()
@@ -72,7 +82,7 @@ def main() -> None:
     for k, v in stages.items():
         if k != "total":
             print(f"  {k:<13} {statistics.median(v):7.3f} s")
-    print(f"  {'total':<13} {total:7.3f} s   (goal < 1 s; ratio to goal {total / 1.0:.2f})")
+    print(f"  {'total':<13} {total:7.3f} s   (goal <= 0.25 s; ratio to goal {total / 0.25:.2f})")
     # CPU time of this process (all its threads): the load-insensitive figure; run under
     # `NUMBA_NUM_THREADS=1 taskset -c 0` for one core.
     print(f"  {'total CPU':<13} {statistics.median(cpu):7.3f} s   (process_time, median)")
@@ -87,6 +97,42 @@ def main() -> None:
     )
     print(
         f"baseline without branch and bound: {exhaustive_s:.3f} s; ratio {total / exhaustive_s:.3f}"
+    )
+    reuse_report(prepared, start, goal, opts, result)
+    if args.profile:
+        prof = cProfile.Profile()
+        prof.enable()
+        plan_prepared(prepared, start, goal, opts)
+        prof.disable()
+        stats = pstats.Stats(prof)
+        stats.sort_stats("cumulative").print_stats(30)
+        stats.sort_stats("tottime").print_stats(30)
+
+
+def reuse_report(prepared, start, goal, opts: PlanOptions, fresh) -> None:
+    """A repeated query from the map's stored plans vs a fresh plan; the results must agree."""
+    t0 = time.perf_counter()
+    first = plan_prepared(prepared, start, goal, opts, reuse=True)  # planned and stored
+    stored_s = time.perf_counter() - t0
+    hits = []
+    for _ in range(20):
+        t0 = time.perf_counter()
+        hit = plan_prepared(prepared, start, goal, opts, reuse=True)
+        hits.append(time.perf_counter() - t0)
+    same = hit is first and hit.duration_s == fresh.duration_s
+    hit_s = statistics.median(hits)
+    print(
+        f"reuse: first {stored_s:.3f} s (planned, stored); repeated query {hit_s * 1e3:.3f} ms "
+        f"(median of 20), same verified result as the fresh plan: {same}"
+    )
+    report(
+        "plan latency, a repeated query answered from the map's stored plans",
+        hit_s,
+        "s",
+        baseline="the fresh plan of the same query, same run",
+        baseline_value=stored_s,
+        goal="<= 0.01",
+        note=f"same verified result as the fresh plan: {same}",
     )
 
 

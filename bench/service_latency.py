@@ -3,7 +3,10 @@
 The example warehouse's own example query is planned repeatedly (a) by ``plan_prepared`` in
 this process and (b) by ``POST /v1/maps/{id}/plans`` on the app with one worker process (map
 cached, worker warm). The ratio is what the service adds: JSON, validation, the process hop,
-storing the plan. Run: ``python bench/service_latency.py [--repeats N]``.
+storing the plan. Each repeat turns the goal yaw by another milliradian, so neither side answers
+from the map's stored plans; a second figure is the repeated query over HTTP, answered from them
+(``planner.plan_cache``), against the fresh plans. Run:
+``python bench/service_latency.py [--repeats N]``.
 """
 
 from __future__ import annotations
@@ -40,10 +43,11 @@ def main() -> None:
     start = Pose(q["start"]["x"], q["start"]["y"], q["start"]["yaw"])
     goal = Pose(q["goal"]["x"], q["goal"]["y"], q["goal"]["yaw"])
     plan_prepared(prepared, start, goal, PlanOptions())  # compile / load kernels
+    goals = [{**q["goal"], "yaw": q["goal"]["yaw"] + 1e-3 * (k + 1)} for k in range(repeats)]
     direct = []
-    for _ in range(repeats):
+    for g in goals:
         t0 = time.perf_counter()
-        plan_prepared(prepared, start, goal, PlanOptions())
+        plan_prepared(prepared, start, Pose(g["x"], g["y"], g["yaw"]), PlanOptions())
         direct.append(time.perf_counter() - t0)
     with tempfile.TemporaryDirectory() as d:
         app = create_app(Settings(data_dir=Path(d), workers=1, plan_deadline_s=600))
@@ -51,11 +55,15 @@ def main() -> None:
             map_id = c.post("/v1/maps", json=map_to_geojson(m)).json()["id"]
             body = {"start": q["start"], "goal": q["goal"]}
             c.post(f"/v1/maps/{map_id}/plans", json=body)  # prepares, warms the worker
-            http = []
-            for _ in range(repeats):
+            http, repeated = [], []
+            for g in goals:
+                t0 = time.perf_counter()
+                r = c.post(f"/v1/maps/{map_id}/plans", json={**body, "goal": g})
+                http.append(time.perf_counter() - t0)
+                assert r.status_code == 200, r.text
                 t0 = time.perf_counter()
                 r = c.post(f"/v1/maps/{map_id}/plans", json=body)
-                http.append(time.perf_counter() - t0)
+                repeated.append(time.perf_counter() - t0)
                 assert r.status_code == 200, r.text
     d_med, h_med = statistics.median(direct), statistics.median(http)
     print(f"in-process plan: median {d_med:.3f} s; over HTTP: median {h_med:.3f} s")
@@ -66,6 +74,16 @@ def main() -> None:
         baseline="plan_prepared in-process",
         baseline_value=d_med,
         note=f"median of {repeats}; one worker process",
+    )
+    r_med = statistics.median(repeated)
+    print(f"repeated query over HTTP (a stored plan): median {r_med:.3f} s")
+    result(
+        "plan latency over HTTP, a repeated query (the map's stored plan)",
+        r_med,
+        "s",
+        baseline="fresh plans over HTTP, same run",
+        baseline_value=h_med,
+        note=f"median of {repeats}",
     )
 
 
