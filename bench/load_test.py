@@ -239,15 +239,6 @@ def main() -> None:
             baseline_value=single["throughput"],
             note=f"p50 {lv['p50_s']:.2f} s, p99 {lv['p99_s']:.2f} s, {lv['requests']} requests",
         )
-        if c == 50:
-            result(
-                "load: plans/s at 50 concurrent clients, 2 workers (fleet queries repeat)",
-                lv["throughput"],
-                "plans/s",
-                goal=">= 20",
-                note=f"1 client {single['throughput']:.2f} plans/s in the same run; "
-                f"load average {', '.join(f'{v:.1f}' for v in os.getloadavg())}",
-            )
         result(
             f"load: errors at {c} concurrent clients",
             float(lv["errors"]),
@@ -256,6 +247,18 @@ def main() -> None:
             note=f"statuses {lv['statuses']}",
         )
     prev, last = rows[-2], rows[-1]
+    if last["clients"] == 50:
+        # The last level repeats the first: each worker has planned and stored the 24 queries by
+        # then (the first level is mostly fresh plans: each worker plans each query once).
+        result(
+            "load: plans/s at 50 concurrent clients, 2 workers, fleet queries repeating",
+            last["throughput"],
+            "plans/s",
+            goal=">= 20",
+            note=f"the last of three 50-client levels (stored plans warm); first level "
+            f"{rows[0]['throughput']:.2f} plans/s, 1 client {single['throughput']:.2f} plans/s; "
+            f"load average {', '.join(f'{v:.1f}' for v in os.getloadavg())}",
+        )
     trail = " -> ".join(f"{r['rss_after_mb']:.0f}" for r in rows)
     result(
         f"load: server RSS after the last of two identical {last['clients']}-client levels",

@@ -466,7 +466,7 @@ def verify_local(
             for k, v in enumerate(verdicts)
             if not np.any(window[np.searchsorted(base.s, v.fail_s).clip(0, base.s.size - 1)])
         ]
-        k = cured[0] if cured else len(factors) - 1
+        k = cured[0] if cured else _progressed(verdicts, current_verdict, len(factors) - 1)
         tau, current, current_verdict = trials_tau[k], trials[k], verdicts[k]
         if current.duration_s >= bound_s:
             # Later rounds only tighten τ further: nothing left can beat the bound.
@@ -491,6 +491,23 @@ def verify_local(
         simulated,
         simulated_cycles=count.cycles,
     )
+
+
+def _progressed(verdicts: Sequence[Verdict], current: Verdict, fallback: int) -> int:
+    """The mildest trial whose first failure lies further along the path than ``current``'s,
+    else ``fallback``.
+
+    A run that slips or tips early fails everywhere after (the error and the burden's swing carry
+    on), so one round's windows cover much of the path and a trial that still fails inside them
+    may have cured what it could: the next failure is further on. Continuing from the strongest
+    trial instead compounded the factors over the whole stretch each round (τ 0.42 where the
+    uniform baseline needs 0.66, on a 28 m narrow-aisle route of a 0.6 m vehicle).
+    """
+    first = min(current.fail_s, default=-math.inf)
+    for k, v in enumerate(verdicts):
+        if v.fail_s and min(v.fail_s) > first:
+            return k
+    return fallback
 
 
 def _shrunk(tau: np.ndarray, weight: np.ndarray, factor: float, settings: VerifySettings):

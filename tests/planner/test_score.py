@@ -177,6 +177,18 @@ def test_the_time_tolerance_stops_refining_only_where_no_probe_could_gain(arc_pr
         VerifySettings(refine_time_tolerance=-0.1)
 
 
+def test_a_round_without_a_pass_goes_on_from_the_mildest_trial_that_got_further(arc_profile):
+    from planner.score import _progressed
+
+    failed = verify(arc_profile, _clearance)
+    at = lambda *fs: replace(failed, fail_s=tuple(fs))  # noqa: E731
+    current = at(1.0, 4.0)
+    # The mildest trial failing further along wins; one failing as early (or earlier) does not.
+    assert _progressed([at(0.5), at(2.0, 3.0), at(5.0)], current, 2) == 1
+    assert _progressed([at(1.0), at(0.2, 6.0)], current, 1) == 1
+    assert _progressed([at(1.0), at(0.2, 6.0)], current, 0) == 0
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.floats(-1.0, 9.0, allow_nan=False), max_size=6))
 def test_window_weight_marks_every_point_of_every_window(arc_profile, fail_s):
