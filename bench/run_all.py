@@ -236,7 +236,7 @@ def _plan_latency(out: str) -> list[Figure]:
                 "plan latency, example map, cached (median total)",
                 t,
                 "s",
-                goal="< 1.0",
+                goal="<= 0.25",
                 note=f"stages: {stages}" if stages else "",
             )
         )
@@ -277,6 +277,23 @@ def _verification_ratio(out: str) -> list[Figure]:
                 ratio=_num(loc.group(2)),
                 goal="<= 1.15",
                 note=f"median {loc.group(1)}",
+            )
+        )
+    narrow = re.search(
+        r"narrow aisles \(0.6 m vehicle\), verified / lower bound: median ([\d.]+), max ([\d.]+)"
+        r" over (\d+) plans",
+        out,
+    )
+    if narrow:
+        figs.append(
+            _silent_result(
+                "verified time / lower bound, narrow aisles, 0.6 m vehicle (max)",
+                _num(narrow.group(2)),
+                "ratio",
+                baseline="profile lower bound T_lb",
+                ratio=_num(narrow.group(2)),
+                goal="<= 1.15",
+                note=f"median {narrow.group(1)} over {narrow.group(3)} plans (Moving AI, 1.2 m)",
             )
         )
     lu = re.search(r"local / uniform verified time:\s+median ([\d.]+), max ([\d.]+)", out)
@@ -341,8 +358,15 @@ BENCHES = (
     ),
     Bench(
         "verification_ratio.py",
+        quick_args=("--narrow", "4"),
         extract=_verification_ratio,
         about="verified time / lower bound; local vs uniform",
+    ),
+    Bench(
+        "long_routes.py",
+        quick_args=("--quick",),
+        timeout_s=1200.0,
+        about="verified plans of 0.56 km and 1.41 km Moving AI routes",
     ),
     Bench(
         "scaling.py",
@@ -450,8 +474,9 @@ def _figures(bench: Bench, out: str) -> list[Figure]:
                 figs.append(json.loads(line[7:]))
             except json.JSONDecodeError:
                 continue
-    if not figs and bench.extract is not None:
-        figs = bench.extract(out)
+    if bench.extract is not None:
+        # Prose figures first, then the script's own RESULT lines (a script may print both).
+        figs = bench.extract(out) + figs
     return figs
 
 

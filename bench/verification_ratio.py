@@ -6,12 +6,26 @@ local tightening and with the uniform bisection. Printed per candidate and as me
 T_lb (goal <= 1.15) for both, local / uniform time ratio (<= 1 means local is faster), and the
 simulations each needed.
 
-    python bench/verification_ratio.py [--k 5]
+Narrow aisles: the Moving AI warehouse (``../shared/maps/movingai``) at 1.2 m cells with a vehicle
+of side 0.6 m, ``--narrow`` scenario routes of 10-60 m planned end to end (k = 3): verified /
+T_lb of each chosen plan, max and median (goal <= 1.15 on every map and vehicle). Why they are
+higher than the seed vehicle's: at a limit-binding switch of the profile (e.g. into full braking
+before a turn) the path acceleration steps by several m/s² within one control cycle, and the
+controller's answer to the step overshoots the force briefly; the 0.6 m vehicle's tip-over lever
+(0.17 m to an edge) leaves no room for that, so the run fails there and tightening must buy the
+margin (see ``planner.score._progressed`` for how the rounds go on).
+
+    python bench/verification_ratio.py [--k 5] [--narrow 8] [--profile]
+
+``--profile``: cProfile of the narrow-aisle plans (cumulative, top 30).
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import os
+import pstats
 import statistics
 import sys
 import time
@@ -37,7 +51,11 @@ from planner.splines import SplineError, fit_spline  # noqa: E402
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--k", type=int, default=5)
+    ap.add_argument("--narrow", type=int, default=8, help="narrow-aisle routes (0: none)")
+    ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
+    if args.narrow:
+        narrow_aisles(args.narrow, args.profile)
     prepared = prepare_map(load_example())
     q = prepared.example_query
     start, goal = _as_pose(q["start"], "start"), _as_pose(q["goal"], "goal")
@@ -87,6 +105,49 @@ def main() -> None:
         f"wall time local / uniform:       median "
         f"{statistics.median([r[4] / r[5] for r in ok]):.3f}"
     )
+
+
+def narrow_aisles(n: int, profile: bool) -> None:
+    """Verified / T_lb of ``n`` plans on the narrow-aisle warehouse with a 0.6 m vehicle."""
+    from dataclasses import replace
+
+    from dynamics.vehicle import Vehicle
+    from planner.maps.movingai import load_movingai_map, load_scenarios
+    from planner.plan import plan_prepared
+
+    mai = Path(__file__).resolve().parents[2] / "shared" / "maps" / "movingai"
+    if not (mai / "warehouse-10-20-10-2-1.map").exists():
+        print("narrow aisles: the Moving AI warehouse is absent, not measured")
+        return
+    vehicle = replace(Vehicle(), side_m=0.6)
+    prepared = prepare_map(load_movingai_map(mai / "warehouse-10-20-10-2-1.map", 1.2), vehicle)
+    scen = load_scenarios(mai / "warehouse-10-20-10-2-1-random-1.scen", 1.2)
+    routes = [q for q in scen if 10.0 < q.optimal_length_m < 60.0][:n]
+    prof = cProfile.Profile() if profile else None
+    ratios = []
+    for i, q in enumerate(routes):
+        if prof:
+            prof.enable()
+        res = plan_prepared(prepared, (*q.start_xy_m, 0.0), (*q.goal_xy_m, 0.0), PlanOptions(k=3))
+        if prof:
+            prof.disable()
+        if res.status != "ok":
+            print(f"narrow #{i}: {res.status} ({res.reason[:80]})")
+            continue
+        ratios.append(res.duration_s / res.lower_bound_s)
+        print(
+            f"narrow #{i}: {res.length_m:5.1f} m, T {res.duration_s:6.2f} s, T_lb "
+            f"{res.lower_bound_s:6.2f} s, ratio {ratios[-1]:.3f}, τ min "
+            f"{float(res.profile.tightening.min()):.2f}, {res.verification['rounds']} rounds"
+        )
+    if ratios:
+        print(
+            f"narrow aisles (0.6 m vehicle), verified / lower bound: median "
+            f"{statistics.median(ratios):.3f}, max {max(ratios):.3f} over {len(ratios)} plans"
+            f" (goal <= 1.15); load {', '.join(f'{v:.1f}' for v in os.getloadavg())}"
+        )
+    if prof:
+        pstats.Stats(prof).sort_stats("cumulative").print_stats(30)
 
 
 if __name__ == "__main__":
