@@ -50,8 +50,8 @@ def short_queries(n: int, seed: int = 11) -> list[dict]:
     """``n`` valid start/goal pairs 4–12 m apart in the example map's territory."""
     from dynamics import Vehicle
     from planner.batch import random_queries
-    from planner.ezone import territory
     from planner.maps import load_example
+    from planner.space.ezone import territory
 
     geom = territory(load_example(), Vehicle()).geometry
     out = []
@@ -132,7 +132,7 @@ def profile_steps(queries: list[dict], rounds: int = 2) -> None:
     import api.store as store_mod
     from api import worker
     from planner.maps import load_example, map_to_json
-    from planner.plan import PlanResult
+    from planner.pipeline import PlanResult
     from tests.api.conftest import make_client
 
     spent: collections.Counter = collections.Counter()

@@ -35,8 +35,8 @@ from _report import result  # noqa: E402
 
 from planner.maps import load_example  # noqa: E402
 from planner.maps.movingai import load_movingai_map, load_scenarios  # noqa: E402
-from planner.plan import PlanOptions, plan_prepared, prepare_map  # noqa: E402
-from planner.routes import Pose  # noqa: E402
+from planner.pipeline import PlanOptions, plan_prepared, prepare_map  # noqa: E402
+from planner.types import Pose  # noqa: E402
 
 MAI = REPO.parent / "shared" / "maps" / "movingai"
 MAP = MAI / "warehouse-10-20-10-2-1.map"

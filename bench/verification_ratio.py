@@ -33,19 +33,19 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from planner.graph.candidates import find_candidates  # noqa: E402
 from planner.maps import load_example  # noqa: E402
-from planner.path_cache import CachedPath  # noqa: E402
-from planner.plan import (  # noqa: E402
+from planner.path.path_cache import CachedPath  # noqa: E402
+from planner.path.splines import SplineError, fit_spline  # noqa: E402
+from planner.pipeline import (  # noqa: E402
     PlanOptions,
     _as_pose,
     _clearance_fn,
     choose_heading,
     prepare_map,
 )
-from planner.profile import time_optimal_profile  # noqa: E402
-from planner.routes import find_candidates  # noqa: E402
-from planner.score import verify_local, verify_uniform  # noqa: E402
-from planner.splines import SplineError, fit_spline  # noqa: E402
+from planner.speed.profile import time_optimal_profile  # noqa: E402
+from planner.verify.score import verify_local, verify_uniform  # noqa: E402
 
 
 def main() -> None:
@@ -113,7 +113,7 @@ def narrow_aisles(n: int, profile: bool) -> None:
 
     from dynamics.vehicle import Vehicle
     from planner.maps.movingai import load_movingai_map, load_scenarios
-    from planner.plan import plan_prepared
+    from planner.pipeline import plan_prepared
 
     mai = Path(__file__).resolve().parents[2] / "shared" / "maps" / "movingai"
     if not (mai / "warehouse-10-20-10-2-1.map").exists():

@@ -13,8 +13,9 @@ import pytest
 from dynamics import Vehicle
 from planner import PlanOptions
 from planner.maps import map_from_dict
-from planner.plan import PlanTimeoutError, plan_prepared, prepare_map
+from planner.pipeline import plan_prepared, prepare_map
 from planner.plan_cache import PlanCache
+from planner.types import PlanTimeoutError
 from tests.loop_room import LOOP_GOAL as GOAL
 from tests.loop_room import LOOP_ROOM as ROOM
 from tests.loop_room import LOOP_START as START
