@@ -89,8 +89,9 @@ def _freeze_arrays(plan: Any) -> None:
 
 def query_key(start: Any, goal: Any, vehicle: Any, options: Any) -> tuple:
     """The cache key of a query: poses ``(x, y, yaw)``, the resolved vehicle, and the options
-    without ``vehicle``, ``time_budget_s`` and ``deadline`` (the vehicle enters resolved)."""
-    plan_options = replace(options, vehicle=None, time_budget_s=None, deadline=None)
+    without ``time_budget_s`` and ``deadline`` (their ``vehicle`` too: a profile's name is
+    reported in the result)."""
+    plan_options = replace(options, time_budget_s=None, deadline=None)
     return (
         (start.x_m, start.y_m, start.yaw_rad),
         (goal.x_m, goal.y_m, goal.yaw_rad),
