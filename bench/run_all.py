@@ -357,6 +357,11 @@ BENCHES = (
         about="plan latency per stage, example map, cached",
     ),
     Bench(
+        "site_rules_latency.py",
+        quick_args=("--repeat", "1", "--k", "2"),
+        about="plan latency with speed zones + keep-out and with a payload vs plain (no goal)",
+    ),
+    Bench(
         "verification_ratio.py",
         quick_args=("--narrow", "4"),
         extract=_verification_ratio,
@@ -389,6 +394,18 @@ BENCHES = (
         about="HTTP load: 50 and 200 concurrent clients, loopback",
     ),
     Bench("bench_exports.py", extract=_bench_exports, about="export timings"),
+    Bench(
+        "geometry_time.py",
+        quick_args=("--quick",),
+        timeout_s=1800.0,
+        about="verified time of skeleton, naive taut-string and time-optimised geometry",
+    ),
+    Bench(
+        "warehouse_scale.py",
+        quick_args=("--quick",),
+        timeout_s=1500.0,
+        about="issue 14: Nav2 build vs SWAGGER, route queries k = 1/5, big-map territory, success",
+    ),
 )
 
 
