@@ -54,7 +54,7 @@ async def create_plan(
     except ValueError as exc:
         raise ProblemError(422, str(exc), kind="invalid-options") from None
     vehicle = await off_loop(resolve_vehicle, request, body.vehicle)
-    prep = await ensure_prepared(request, row, vehicle)
+    prep = await ensure_prepared(request, row, vehicle, geojson=False)
     start, goal = body.start.model_dump(), body.goal.model_dump()
     deadline = service(request).settings.plan_deadline_s
     # One absolute instant for the 504 and the worker, so a plan that waited in the queue
