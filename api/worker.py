@@ -416,6 +416,32 @@ def apply_qualification_task(
     }
 
 
+def route_graph_task(
+    token: str, map_json: dict[str, Any], payload: bytes | None, fmt: str
+) -> dict[str, Any]:
+    """The prepared map's skeleton as a LIF layout or a Nav2 route graph (``{"graph": doc}``)."""
+    from datetime import UTC, datetime
+
+    from api.exports import ExportError
+    from api.exports.route_graph import export_route_graph
+    from planner.maps import MapError
+
+    try:
+        prepared, _ = _prepared(token, map_json, payload)
+        with prepared.exclusive():
+            doc = export_route_graph(
+                prepared,
+                fmt,
+                metadata=map_json.get("metadata") or {},
+                timestamp=datetime.now(UTC),
+            )
+    except MapError as exc:
+        return _error("map", str(exc))
+    except ExportError as exc:
+        return _error("export", str(exc))
+    return {"graph": doc}
+
+
 def warm_up() -> float:
     """Plan one small query so this process has imported the planner and loaded (or compiled)
     its numba kernels before the first real request; returns the seconds it took."""

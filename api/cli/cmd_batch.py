@@ -8,6 +8,8 @@ from typing import Annotated, Any
 
 import typer
 
+from api.cli.options import flag
+
 
 def _load_maps(paths: list[Path], example: bool, cell_size_m: float | None) -> dict[str, Any]:
     from planner.maps import load_example, load_map
@@ -27,7 +29,7 @@ def register(app: typer.Typer) -> None:
     @app.command("batch")
     def batch(
         maps: Annotated[list[Path] | None, typer.Argument(help="Map files (any format).")] = None,
-        example: Annotated[bool, typer.Option(help="Include the bundled example map.")] = False,
+        example: Annotated[bool, flag(help="Include the bundled example map.")] = False,
         scen: Annotated[
             Path | None, typer.Option(help="Moving AI .scen file with the queries.")
         ] = None,
@@ -45,7 +47,7 @@ def register(app: typer.Typer) -> None:
         dask: Annotated[
             str | None, typer.Option(help="Dask scheduler address (tcp://host:8786).")
         ] = None,
-        as_json: Annotated[bool, typer.Option("--json", help="Print the full report.")] = False,
+        as_json: Annotated[bool, flag("--json", help="Print the full report.")] = False,
     ) -> None:
         """Plan many queries on many maps; report per-map success rate, durations, margins."""
         from rich.console import Console

@@ -13,6 +13,8 @@ from typing import Annotated, Any
 
 import typer
 
+from api.cli.options import ERROR_PREFIX, flag
+
 maps_app = typer.Typer(
     name="maps",
     help="Convert and inspect maps (own JSON, GeoJSON, ROS map_server YAML, Moving AI .map).",
@@ -26,12 +28,12 @@ CellSize = Annotated[
     ),
 ]
 UnknownFree = Annotated[
-    bool, typer.Option("--unknown-is-free", help="Occupancy grids: treat unknown cells as free.")
+    bool, flag("--unknown-is-free", help="Occupancy grids: treat unknown cells as free.")
 ]
 
 
 def _fail(message: str) -> None:
-    typer.echo(f"omniplan maps: error: {message}", err=True)
+    typer.echo(f"{ERROR_PREFIX}{message}", err=True)
     raise typer.Exit(code=2)
 
 
@@ -45,7 +47,7 @@ def _load(path: Path | None, example: bool, cell_size_m: float | None, unknown_i
             warnings.simplefilter("always")
             m = load_example() if example else load_map(path, cell_size_m, None, unknown_is_free)
         for w in caught:
-            typer.echo(f"omniplan maps: warning: {w.message}", err=True)
+            typer.echo(f"omniplan: warning: {w.message}", err=True)
         return m
     except MapError as exc:
         _fail(str(exc))
@@ -202,11 +204,9 @@ def show(
     src: Annotated[
         Path | None, typer.Argument(metavar="MAP", help="Any supported map file.")
     ] = None,
-    example: Annotated[
-        bool, typer.Option("--example", help="Use the bundled example warehouse.")
-    ] = False,
+    example: Annotated[bool, flag("--example", help="Use the bundled example warehouse.")] = False,
     plot: Annotated[Path | None, typer.Option("--plot", help="Write a PNG here.")] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    as_json: Annotated[bool, flag("--json", help="Print the summary as JSON.")] = False,
     precision: Annotated[
         float | None, typer.Option("--precision", help="Required localisation precision (m).")
     ] = None,

@@ -24,7 +24,9 @@ from api.cli.options import (
     MapArgument,
     PlotOption,
     StartOption,
+    example_pose,
     fail,
+    flag,
     parse_pose,
 )
 
@@ -34,7 +36,7 @@ def _cache_dir() -> Path:
     return Path(base) / "omniplan"
 
 
-def _prepared(m: Any, vehicle: Any, use_cache: bool) -> Any:
+def cached_prepared(m: Any, vehicle: Any, use_cache: bool) -> Any:
     """``prepare_map`` result, from the on-disk cache when it holds one for this map + vehicle."""
     from planner.maps import LocalisationSettings, map_content_hash
     from planner.plan import PreparedMap, prepare_map
@@ -60,15 +62,6 @@ def _prepared(m: Any, vehicle: Any, use_cache: bool) -> Any:
         except OSError:
             pass  # a read-only home only costs the next query the preparation again
     return prepared
-
-
-def _example_pose(query: dict | None, role: str) -> Any:
-    from planner.routes import Pose
-
-    if not query or role not in query:
-        raise typer.BadParameter(f"--{role} X,Y,YAW is required (this map suggests no query)")
-    p = query[role]
-    return Pose(float(p["x"]), float(p["y"]), float(p.get("yaw", 0.0)))
 
 
 def _summary(result: Any) -> str:
@@ -116,9 +109,9 @@ def plan_command(
     start: StartOption = "",
     goal: GoalOption = "",
     example: Annotated[
-        bool, typer.Option("--example", help="Use the bundled example map (and its query).")
+        bool, flag("--example", help="Use the bundled example map (and its query).")
     ] = False,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the PlanResult JSON.")] = False,
+    as_json: Annotated[bool, flag("--json", help="Print the PlanResult JSON.")] = False,
     plot: PlotOption = None,
     cell_size: CellSizeOption = None,
     k: Annotated[int, typer.Option("--k", help="Number of candidate routes.", min=1, max=50)] = 5,
@@ -126,7 +119,7 @@ def plan_command(
         str, typer.Option("--controller", help="Verifying controller: pid, rfpt5, rfpt6.")
     ] = "rfpt6",
     burden: Annotated[
-        bool, typer.Option("--burden/--no-burden", help="Verify with the coupled burden.")
+        bool, flag("--burden/--no-burden", help="Verify with the coupled burden.")
     ] = True,
     f_safe: Annotated[
         float | None, typer.Option("--f-safe", help="Minimum vertical force per wheel (N).")
@@ -136,7 +129,7 @@ def plan_command(
         str | None, typer.Option("--robust", help="Scenario set every plan must pass.")
     ] = None,
     no_cache: Annotated[
-        bool, typer.Option("--no-cache", help="Do not read or write the per-map cache.")
+        bool, flag("--no-cache", help="Do not read or write the per-map cache.")
     ] = False,
 ) -> None:
     """Fastest non-rollover path from START to GOAL, verified by closed-loop simulation."""
@@ -153,10 +146,10 @@ def plan_command(
             k=k, controller=controller, burden=burden, f_safe_n=f_safe, mu=mu, robust=robust
         )
         m = load_example() if example else load_map(map_path, cell_size_m=cell_size)
-        prepared = _prepared(m, Vehicle(), use_cache=not no_cache)
+        prepared = cached_prepared(m, Vehicle(), use_cache=not no_cache)
         suggested = prepared.example_query
-        start_pose = parse_pose(start, "--start") if start else _example_pose(suggested, "start")
-        goal_pose = parse_pose(goal, "--goal") if goal else _example_pose(suggested, "goal")
+        start_pose = parse_pose(start, "--start") if start else example_pose(suggested, "start")
+        goal_pose = parse_pose(goal, "--goal") if goal else example_pose(suggested, "goal")
         result = plan_prepared(prepared, start_pose, goal_pose, options)
     except typer.BadParameter as exc:
         fail(str(exc))

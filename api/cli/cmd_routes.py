@@ -19,7 +19,9 @@ from api.cli.options import (
     MapArgument,
     PlotOption,
     StartOption,
+    example_pose,
     fail,
+    flag,
     parse_pose,
 )
 
@@ -127,11 +129,9 @@ def routes_command(
     map_path: MapArgument = None,
     start: StartOption = "",
     goal: GoalOption = "",
-    example: Annotated[
-        bool, typer.Option("--example", help="Use the bundled example map.")
-    ] = False,
+    example: Annotated[bool, flag("--example", help="Use the bundled example map.")] = False,
     k: Annotated[int, typer.Option("--k", help="Number of candidates.", min=1, max=50)] = 5,
-    as_json: Annotated[bool, typer.Option("--json", help="Print JSON (DESIGN §5).")] = False,
+    as_json: Annotated[bool, flag("--json", help="Print JSON (DESIGN §5).")] = False,
     plot: PlotOption = None,
     cell_size: CellSizeOption = None,
     margin: Annotated[
@@ -148,17 +148,21 @@ def routes_command(
     try:
         if example == (map_path is not None):
             raise typer.BadParameter("give either a MAP file or --example")
-        if not start or not goal:
-            raise typer.BadParameter("--start X,Y,YAW and --goal X,Y,YAW are required")
         if not (math.isfinite(margin) and margin >= 0.0):
             raise typer.BadParameter(f"--margin must be a non-negative length, got {margin}")
-        start_pose = parse_pose(start, "--start")
-        goal_pose = parse_pose(goal, "--goal")
+        start_pose = parse_pose(start, "--start") if start else None
+        goal_pose = parse_pose(goal, "--goal") if goal else None
+        m = load_example() if example else load_map(map_path, cell_size_m=cell_size)
+        # The map's suggested query fills what is not given, as ``plan`` does.
+        suggested = m.metadata.get("example_query")
+        start_pose = start_pose or example_pose(suggested, "start")
+        goal_pose = goal_pose or example_pose(suggested, "goal")
     except typer.BadParameter as exc:
+        fail(str(exc))
+    except (MapError, ValueError, OSError) as exc:
         fail(str(exc))
     vehicle = Vehicle()
     try:
-        m = load_example() if example else load_map(map_path, cell_size_m=cell_size)
         terr = make_territory(m, vehicle)
         if terr.geometry.is_empty:
             fail("the map has no useful territory for this vehicle (everything is E-zone)")
@@ -168,7 +172,7 @@ def routes_command(
         if as_json:
             typer.echo(json.dumps({"status": "no_path", "reason": exc.reason, "candidates": []}))
         else:
-            typer.echo(f"no path: {exc.reason}", err=True)
+            typer.echo(f"omniplan: no path: {exc.reason}", err=True)
         raise typer.Exit(1) from None
     except QueryError as exc:
         fail(str(exc))

@@ -10,6 +10,8 @@ from typing import Annotated
 
 import typer
 
+from api.cli.options import flag
+
 
 class ScenarioName(StrEnum):
     """Nominal trajectories (``dynamics.trajectories``)."""
@@ -97,7 +99,7 @@ def simulate_command(
     ] = PresetName.tuned,
     burden: Annotated[
         bool,
-        typer.Option("--burden/--no-burden", help="Attach the coupled 15 kg burden to wheel A."),
+        flag("--burden/--no-burden", help="Attach the coupled 15 kg burden to wheel A."),
     ] = True,
     speed: Annotated[
         float, typer.Option("--speed", help="Time scale of the trajectory (> 0).")
@@ -112,9 +114,7 @@ def simulate_command(
             "--model-mass-scale", help="Mass scale of the controller's model (0.8 = 20 % error)."
         ),
     ] = 1.0,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print the summary as one JSON object.")
-    ] = False,
+    as_json: Annotated[bool, flag("--json", help="Print the summary as one JSON object.")] = False,
     plot: Annotated[
         Path | None, typer.Option("--plot", help="Write the seed-style figure (PNG).")
     ] = None,

@@ -11,6 +11,9 @@ from typing import Annotated, Any
 
 import typer
 
+#: The one prefix of every error line the CLI prints.
+ERROR_PREFIX = "omniplan: error: "
+
 MapArgument = Annotated[
     Path | None, typer.Argument(metavar="MAP", help="Map file (.json, .geojson, .yaml, .map).")
 ]
@@ -20,6 +23,11 @@ PlotOption = Annotated[Path | None, typer.Option("--plot", help="Write a PNG plo
 CellSizeOption = Annotated[
     float | None, typer.Option("--cell-size", help="Metres per cell of a Moving AI map.")
 ]
+
+
+def flag(*names: str, help: str) -> Any:  # noqa: A002 - typer's own keyword
+    """A boolean option shown without a ``<bool>`` type column in the help."""
+    return typer.Option(*names, help=help, metavar="")
 
 
 def parse_pose(text: str, option: str) -> Any:
@@ -43,7 +51,17 @@ def parse_pose(text: str, option: str) -> Any:
         raise typer.BadParameter(f"{option}: {exc}") from None
 
 
+def example_pose(query: dict | None, role: str) -> Any:
+    """The ``role`` (start or goal) pose of a map's suggested query (``metadata.example_query``)."""
+    from planner.routes import Pose
+
+    if not query or role not in query:
+        raise typer.BadParameter(f"--{role} X,Y,YAW is required (this map suggests no query)")
+    p = query[role]
+    return Pose(float(p["x"]), float(p["y"]), float(p.get("yaw", 0.0)))
+
+
 def fail(message: str, code: int = 2) -> None:
     """Report one line on stderr and exit (2: bad input, 1: a valid query without an answer)."""
-    typer.echo(f"error: {message.splitlines()[0] if message else 'failed'}", err=True)
+    typer.echo(f"{ERROR_PREFIX}{message.splitlines()[0] if message else 'failed'}", err=True)
     raise typer.Exit(code)
