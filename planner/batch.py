@@ -26,27 +26,57 @@ DURATION_PERCENTILES = (50, 90, 95)
 
 @dataclass(frozen=True)
 class BatchQuery:
-    """One start/goal query (poses of the mass centre, metres and radians, map frame)."""
+    """One start/goal query (poses of the mass centre, metres and radians, map frame).
+
+    A Moving AI scenario line also gives its ``bucket`` and the benchmark's ``optimal_length_m``
+    (the octile grid optimum × cell size), which the results repeat beside the planned length.
+    """
 
     start: Pose
     goal: Pose
     label: str = ""
+    bucket: int | None = None
+    optimal_length_m: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "start": {"x": self.start.x_m, "y": self.start.y_m, "yaw": self.start.yaw_rad},
             "goal": {"x": self.goal.x_m, "y": self.goal.y_m, "yaw": self.goal.yaw_rad},
             "label": self.label,
         }
+        if self.bucket is not None:
+            out["bucket"] = self.bucket
+        if self.optimal_length_m is not None:
+            out["optimal_length_m"] = self.optimal_length_m
+        return out
 
     @classmethod
     def from_dict(cls, obj: Mapping[str, Any]) -> BatchQuery:
         s, g = obj["start"], obj["goal"]
+        bucket, optimal = obj.get("bucket"), obj.get("optimal_length_m")
         return cls(
             Pose(float(s["x"]), float(s["y"]), float(s.get("yaw", 0.0))),
             Pose(float(g["x"]), float(g["y"]), float(g.get("yaw", 0.0))),
             str(obj.get("label", "")),
+            None if bucket is None else int(bucket),
+            None if optimal is None else float(optimal),
         )
+
+    def annotate(self, result: Mapping[str, Any]) -> dict[str, Any]:
+        """``result`` with this query's label (and scenario bucket, optimal length and the
+        planned length's ratio to it, ≥ 1 up to the grid's discretisation)."""
+        out = {**result, "label": self.label}
+        if self.bucket is not None:
+            out["bucket"] = self.bucket
+        if self.optimal_length_m is not None:
+            out["optimal_length_m"] = self.optimal_length_m
+            length = result.get("length_m")
+            out["length_ratio"] = (
+                float(length) / self.optimal_length_m
+                if length is not None and self.optimal_length_m > 0
+                else None
+            )
+        return out
 
 
 def random_queries(
@@ -111,6 +141,8 @@ def scenario_queries(scenarios: Sequence[Any], limit: int | None = None) -> tupl
             Pose(float(q.start_xy_m[0]), float(q.start_xy_m[1]), 0.0),
             Pose(float(q.goal_xy_m[0]), float(q.goal_xy_m[1]), 0.0),
             label=f"scen-{q.bucket}-{i}",
+            bucket=int(q.bucket),
+            optimal_length_m=float(q.optimal_length_m),
         )
         for i, q in enumerate(rows)
     )
@@ -259,6 +291,7 @@ def run_batch(
     }
 
     def deliver(key: str, i: int, res: dict[str, Any]) -> None:
+        res = queries[key][i].annotate(res)
         results[key][i] = res
         if on_result is not None:
             on_result(key, i, res)

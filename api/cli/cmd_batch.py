@@ -9,6 +9,7 @@ from typing import Annotated, Any
 import typer
 
 from api.cli.options import flag
+from api.cli.progress import progress, step
 
 
 def _load_maps(paths: list[Path], example: bool, cell_size_m: float | None) -> dict[str, Any]:
@@ -23,6 +24,15 @@ def _load_maps(paths: list[Path], example: bool, cell_size_m: float | None) -> d
     if not maps:
         raise typer.BadParameter("give at least one MAP file or --example")
     return maps
+
+
+def _median_ratio(results: list[dict[str, Any]]) -> float | None:
+    """Median planned length / the scenarios' optimal length (``None`` without scenarios)."""
+    ratios = sorted(r["length_ratio"] for r in results if r.get("length_ratio") is not None)
+    if not ratios:
+        return None
+    mid = len(ratios) // 2
+    return ratios[mid] if len(ratios) % 2 else 0.5 * (ratios[mid - 1] + ratios[mid])
 
 
 def register(app: typer.Typer) -> None:
@@ -51,7 +61,6 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Plan many queries on many maps; report per-map success rate, durations, margins."""
         from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
         from rich.table import Table
 
         from api.jobs import make_executor
@@ -70,7 +79,7 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter("--scen needs --cell-size (metres per Moving AI cell)")
         prepared = {}
         queries = {}
-        with console.status("preparing maps (territory, skeleton, weights)…"):
+        with step(console, "preparing maps (territory, skeleton, weights)"):
             for key, m in loaded.items():
                 prepared[key] = prepare_map(m, vehicle, m.localisation or LocalisationSettings())
                 if scen is not None:
@@ -83,23 +92,15 @@ def register(app: typer.Typer) -> None:
                     queries[key] = random_queries(prepared[key].territory.geometry, random, seed)
         total = sum(len(q) for q in queries.values())
         executor = make_executor(workers, dask) if (workers > 0 or dask) else None
-        progress = Progress(
-            "[progress.description]{task.description}",
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            console=console,
-        )
         try:
-            with progress:
-                task = progress.add_task("planning", total=total)
+            with progress(console, "planned", total) as bar:
                 report = run_batch(
                     prepared,
                     queries,
                     PlanOptions(),
                     vehicle.f_safe,
                     executor=executor,
-                    on_result=lambda *_: progress.advance(task),
+                    on_result=bar.advance,
                 )
         finally:
             if executor is not None:
@@ -108,7 +109,8 @@ def register(app: typer.Typer) -> None:
             typer.echo(json.dumps(report.to_dict(), default=float))
             return
         table = Table(title="batch results per map")
-        for col in ("map", "queries", "success", "mean s", "p50 s", "p95 s", "min Fz margin N"):
+        columns = ("map", "queries", "success", "mean s", "p50 s", "p95 s", "min Fz margin N")
+        for col in (*columns, "length / optimal p50"):
             table.add_column(col)
 
         def fmt(v: float | None) -> str:
@@ -124,5 +126,6 @@ def register(app: typer.Typer) -> None:
                 fmt(pct.get("p50")),
                 fmt(pct.get("p95")),
                 fmt(agg.min_fz_margin_n),
+                fmt(_median_ratio(report.results[key])),
             )
         Console().print(table)

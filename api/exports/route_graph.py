@@ -6,9 +6,8 @@ attributes: ``pos``, ``polyline`` from the ``min(u, v)`` end, ``length_m``, ``ti
 
 Speed limit of an edge: the verified ``safe_speed_mps`` when the graph has been qualified by
 closed-loop simulation, otherwise the largest curvature-limited speed along the edge (the
-``time_cum_s`` profile of ``planner.weights``: tip-over, traction and the rim-speed cap),
-never above
-the vehicle's top speed.
+``time_cum_s`` profile of ``planner.weights``: tip-over, traction and the rim-speed cap), never
+above the vehicle's top speed.
 
 Both formats' edges are directed, so every aisle (the skeleton is undirected) becomes two edges,
 one each way. Coordinates are metres in the map frame, rounded to :data:`PRECISION_DIGITS`.

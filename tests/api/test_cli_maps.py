@@ -72,7 +72,7 @@ def test_bad_input_exit_2(tmp_path: Path, content: bytes) -> None:
     src.write_bytes(content)
     result = run("maps", "show", str(src))
     assert result.exit_code == 2
-    assert result.output.startswith("omniplan maps: error:")
+    assert result.output.startswith("omniplan: error:")
     assert "Traceback" not in result.output
 
 

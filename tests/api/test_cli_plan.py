@@ -88,13 +88,13 @@ def test_bad_input_is_one_line_and_exit_2(runner, room_file, args):
     res = runner.invoke(app, ["plan", str(room_file), *args])
     assert res.exit_code == 2, res.output
     lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:"), res.stderr
+    assert len(lines) == 1 and lines[0].startswith("omniplan: error:"), res.stderr
 
 
 def test_missing_map_and_both_sources_are_errors(runner, room_file, tmp_path):
     res = runner.invoke(app, ["plan", str(tmp_path / "nope.json"), "--start", "1,1,0"])
     assert res.exit_code == 2
-    assert res.stderr.startswith("error:")
+    assert res.stderr.startswith("omniplan: error:")
     res = runner.invoke(app, ["plan", str(room_file), "--example"])
     assert res.exit_code == 2
     assert "either" in res.stderr
