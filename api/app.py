@@ -126,6 +126,30 @@ class _BodyTooLarge(StarletteHTTPException):
         )
 
 
+class HeadMiddleware:
+    """HEAD answers wherever GET does: the GET's status and headers, without the body.
+
+    FastAPI routes declare GET only; RFC 9110 §9.3.2 asks a server to answer HEAD as GET.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] != "HEAD":
+            await self.app(scope, receive, send)
+            return
+
+        async def headers_only(message: Message) -> None:
+            if message["type"] == "http.response.body":
+                if not message.get("more_body", False):
+                    await send({"type": "http.response.body", "body": b""})
+                return
+            await send(message)
+
+        await self.app({**scope, "method": "GET"}, receive, headers_only)
+
+
 class ApiKeyMiddleware:
     """With an API key configured, mutating requests (and reads unless open) must carry it.
 
@@ -261,6 +285,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "closed-loop simulation. Coordinates are metres in the map frame; yaw in radians."
         ),
         lifespan=lifespan,
+        # served by api.routes.docs from the service's own assets (no CDN)
+        docs_url=None,
+        redoc_url=None,
     )
     install_problem_handlers(app)
     for mod in _router_modules():
@@ -273,5 +300,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             read_open=settings.read_open,
         )
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(HeadMiddleware)
     app.openapi = lambda: _complete_openapi(app)  # type: ignore[method-assign]
     return app

@@ -92,6 +92,25 @@ class PlanOut(Open):
     status: Literal["ok", "no_path", "no_safe_speed", "invalid_query"]
 
 
+class PlanSummary(Strict):
+    """One stored plan in a listing (its path and candidates stay at ``/v1/plans/{id}``)."""
+
+    id: str
+    map_id: str
+    status: str
+    created_at: datetime
+    duration_s: float | None = None
+    length_m: float | None = None
+
+
+class PlanList(Strict):
+    items: list[PlanSummary]
+    total: int
+    offset: int
+    limit: int
+    next_offset: int | None = None
+
+
 class QueryIn(Strict):
     start: PoseIn
     goal: PoseIn

@@ -229,6 +229,17 @@ class Store:
         with self._sessions() as s:
             return s.get(MapRow, map_id)
 
+    def find_map(self, content_hash: str) -> MapRow | None:
+        """The oldest stored map with this content hash (an upload of the same content)."""
+        with self._sessions() as s:
+            stmt = (
+                select(MapRow)
+                .where(MapRow.content_hash == content_hash)
+                .order_by(MapRow.created_at, MapRow.id)
+                .limit(1)
+            )
+            return s.scalars(stmt).first()
+
     def list_maps(self, limit: int = 100, offset: int = 0) -> list[MapRow]:
         with self._sessions() as s:
             stmt = select(MapRow).order_by(MapRow.created_at, MapRow.id).limit(limit).offset(offset)
@@ -323,6 +334,31 @@ class Store:
     def get_plan(self, plan_id: str) -> PlanRow | None:
         with self._sessions() as s:
             return s.get(PlanRow, plan_id)
+
+    def _plan_filter(self, stmt: Any, map_id: str | None, status: str | None) -> Any:
+        if map_id is not None:
+            stmt = stmt.where(PlanRow.map_id == map_id)
+        if status is not None:
+            stmt = stmt.where(PlanRow.status == status)
+        return stmt
+
+    def list_plans(
+        self,
+        limit: int = 100,
+        offset: int = 0,
+        map_id: str | None = None,
+        status: str | None = None,
+    ) -> list[PlanRow]:
+        """Plans oldest first, optionally of one map and/or one status."""
+        with self._sessions() as s:
+            stmt = self._plan_filter(select(PlanRow), map_id, status)
+            stmt = stmt.order_by(PlanRow.created_at, PlanRow.id).limit(limit).offset(offset)
+            return list(s.scalars(stmt))
+
+    def count_plans(self, map_id: str | None = None, status: str | None = None) -> int:
+        with self._sessions() as s:
+            stmt = self._plan_filter(select(func.count()).select_from(PlanRow), map_id, status)
+            return s.execute(stmt).scalar_one()
 
     # batches --------------------------------------------------------------------------------
 
@@ -440,15 +476,27 @@ class Store:
                 stmt = stmt.limit(limit)
             return list(s.scalars(stmt))
 
-    def iter_batch_items(self, batch_id: str, chunk: int = 500) -> Iterator[BatchItemRow]:
-        """All finished items of a batch in order, read in chunks (for streaming)."""
-        after = -1
-        while True:
-            rows = self.batch_items(batch_id, limit=chunk, after_seq=after)
+    def iter_batch_items(
+        self,
+        batch_id: str,
+        chunk: int = 500,
+        offset: int = 0,
+        limit: int | None = None,
+        after_seq: int | None = None,
+    ) -> Iterator[BatchItemRow]:
+        """Finished items of a batch in order, read in chunks (for streaming): from the
+        ``offset``-th (after ``after_seq`` when given), at most ``limit`` of them."""
+        after = -1 if after_seq is None else after_seq
+        left = limit
+        while left is None or left > 0:
+            size = chunk if left is None else min(chunk, left)
+            rows = self.batch_items(batch_id, offset=offset, limit=size, after_seq=after)
             if not rows:
                 return
             yield from rows
-            after = rows[-1].seq
+            offset, after = 0, rows[-1].seq  # only the first chunk skips; then a keyset cursor
+            if left is not None:
+                left -= len(rows)
 
 
 def dumps(obj: Any) -> str:

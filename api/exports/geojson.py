@@ -90,3 +90,26 @@ def _points(points: object, what: str) -> list[list[float]]:
             raise ExportError(f"{what}: a point holds a non-finite number")
         out.append([x, y])
     return out
+
+
+def round_coordinates(doc: dict, digits: int) -> dict:
+    """A copy of a GeoJSON document with every coordinate rounded to ``digits`` decimals.
+
+    Maps from occupancy grids carry vertices like ``1.2000000000000002`` (cell index × resolution);
+    a reader wants millimetres, not the last bits of a double.
+    """
+
+    def walk(value: object) -> object:
+        if isinstance(value, float):
+            return round(value, digits)
+        if isinstance(value, list):
+            return [walk(v) for v in value]
+        return value
+
+    def feature(f: dict) -> dict:
+        geometry = f.get("geometry")
+        if isinstance(geometry, dict) and "coordinates" in geometry:
+            geometry = {**geometry, "coordinates": walk(geometry["coordinates"])}
+        return {**f, "geometry": geometry}
+
+    return {**doc, "features": [feature(f) for f in doc.get("features", [])]}

@@ -201,7 +201,10 @@ def get_results(
     request: Request,
     batch_id: str,
     offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
-    limit: Annotated[int, Query(ge=1, le=10_000)] = 100,
+    limit: Annotated[
+        int | None,
+        Query(ge=1, le=10_000, description="page size (100 by default); NDJSON: all by default"),
+    ] = None,
     after: Annotated[
         int | None, Query(ge=-1, le=10_000_000, description="only items with seq > after")
     ] = None,
@@ -211,11 +214,11 @@ def get_results(
     if NDJSON in request.headers.get("accept", ""):
 
         def lines() -> Iterator[bytes]:
-            for row in st.iter_batch_items(batch_id):
+            for row in st.iter_batch_items(batch_id, offset=offset, limit=limit, after_seq=after):
                 yield (dumps(_item(row)) + "\n").encode()
 
         return StreamingResponse(lines(), media_type=NDJSON)
-    limit = min(limit, service(request).settings.max_page_size)
+    limit = min(limit or 100, service(request).settings.max_page_size)
     rows = st.batch_items(batch_id, offset=offset, limit=limit, after_seq=after)
     counts = st.batch_counts(batch_id)
     total = counts.finished

@@ -113,10 +113,15 @@ def _summary(row: MapRow) -> MapSummary:
     )
 
 
+#: Decimal places of the map GeoJSON's coordinates in ``GET /v1/maps/{id}`` (m): 1 mm.
+MAP_COORDINATE_DIGITS = 3
+
+
 def _info(row: MapRow, qualification: dict[str, Any] | None = None) -> MapInfo:
+    from api.exports.geojson import round_coordinates
     from planner.maps import map_from_dict, map_to_geojson
 
-    geojson = map_to_geojson(map_from_dict(row.map_json))
+    geojson = round_coordinates(map_to_geojson(map_from_dict(row.map_json)), MAP_COORDINATE_DIGITS)
     return MapInfo(**_summary(row).model_dump(), map=geojson, qualification=qualification)
 
 
@@ -126,7 +131,16 @@ def _info(row: MapRow, qualification: dict[str, Any] | None = None) -> MapInfo:
     response_model=MapCreated,
     summary="Store a map",
     openapi_extra=_MAP_BODY_DOC,
+    description=(
+        "201 with a new id; an upload whose content (map_content_hash) is already stored "
+        "answers 200 with the existing map's id and Location instead of storing a copy."
+    ),
     responses={
+        200: {
+            "description": "This content is already stored: the existing map",
+            "headers": {"Location": {"schema": {"type": "string"}}},
+            "model": MapCreated,
+        },
         201: {"headers": {"Location": {"schema": {"type": "string"}}}},
         **problem_responses(400, 413, 415, 422, 504),
     },
@@ -166,6 +180,12 @@ async def create_map(request: Request, response: Response) -> MapCreated:
     if "error" in out:
         raise map_problem(out["error"]["detail"])
     rec = out["map"]
+    existing = await off_loop(store(request).find_map, rec["content_hash"])
+    if existing is not None:
+        # The same content again: its stored id, not a second copy.
+        response.status_code = 200
+        response.headers["Location"] = f"/v1/maps/{existing.id}"
+        return MapCreated(id=existing.id, name=existing.name, content_hash=existing.content_hash)
     row = await off_loop(
         store(request).add_map,
         rec["name"],
@@ -194,7 +214,7 @@ def list_maps(
 @router.get(
     "/{map_id}",
     response_model=MapInfo,
-    summary="A stored map, with its GeoJSON",
+    summary="A stored map, with its GeoJSON (coordinates in metres rounded to 1 mm)",
     responses=problem_responses(404),
 )
 def get_map(request: Request, row: Annotated[MapRow, Depends(require_map)]) -> MapInfo:

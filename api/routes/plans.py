@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Request, Response
+from fastapi import APIRouter, Depends, Query, Request, Response
 
 from api import worker
 from api.deps import (
@@ -18,7 +18,7 @@ from api.deps import (
     store,
 )
 from api.problems import ProblemError, problem_responses
-from api.schemas import PlanOut, PlanRequest
+from api.schemas import PlanList, PlanOut, PlanRequest, PlanSummary
 from api.store import MapRow, PlanRow
 
 router = APIRouter(tags=["plans"])
@@ -94,6 +94,46 @@ async def create_plan(
     plan = await off_loop(store(request).add_plan, row.id, body.model_dump(), out["result"])
     response.headers["Location"] = f"/v1/plans/{plan.id}"
     return _out(plan)
+
+
+@router.get(
+    "/v1/plans",
+    response_model=PlanList,
+    summary="List stored plans (oldest first), optionally of one map and/or one status",
+)
+def list_plans(
+    request: Request,
+    map_id: Annotated[
+        str | None, Query(alias="map", pattern=r"^[A-Za-z0-9_\-]{1,64}$", description="map id")
+    ] = None,
+    status: Annotated[
+        str | None, Query(pattern=r"^[a-z_]{1,32}$", description="e.g. ok, no_path")
+    ] = None,
+    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+) -> PlanList:
+    st = store(request)
+    limit = min(limit, service(request).settings.max_page_size)
+    rows = st.list_plans(limit=limit, offset=offset, map_id=map_id, status=status)
+    total = st.count_plans(map_id=map_id, status=status)
+    nxt = offset + len(rows)
+    return PlanList(
+        items=[
+            PlanSummary(
+                id=r.id,
+                map_id=r.map_id,
+                status=r.status,
+                created_at=r.created_at,
+                duration_s=r.result_json.get("duration_s"),
+                length_m=r.result_json.get("length_m"),
+            )
+            for r in rows
+        ],
+        total=total,
+        offset=offset,
+        limit=limit,
+        next_offset=nxt if nxt < total else None,
+    )
 
 
 @router.get(
