@@ -47,9 +47,10 @@ services:
 
   scheduler:
     <<: *omniplan-image
+    # The dashboard (:8787) is not published: it has no authentication (docs/operations.md).
+    # To look at it from this host only:
+    #   docker compose -f docker/compose.yaml -f docker/compose.dashboard.yaml up
     command: ["dask", "scheduler", "--host", "0.0.0.0", "--port", "8786", "--dashboard-address", ":8787"]
-    ports:
-      - "8787:8787"
     healthcheck:
       test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 8786), 2).close()"]
       interval: 10s

@@ -156,10 +156,10 @@ def plan_command(
     except (QueryError, MapError, SkeletonError, PlanTimeoutError, ValueError, OSError) as exc:
         fail(str(exc))
     if plot is not None:
-        from api.plot_plan import plot_plan
+        from api.exports.plot import plot_result
 
         try:
-            plot_plan(plot, result, prepared)
+            plot_result(plot, result, prepared)
         except OSError as exc:
             fail(f"cannot write plot {str(plot)!r}: {exc.strerror}")
     if as_json:

@@ -17,7 +17,7 @@ from api.exports import ExportError
 from api.exports.forces import plan_vertical_forces
 from api.exports.geojson import plan_to_geojson
 from api.exports.nav_path import plan_to_nav_path
-from api.exports.plot import plan_to_png
+from api.exports.plot import layers_from_geojson, plan_to_png
 from api.exports.vda5050 import Vda5050Options, plan_to_order
 from api.problems import ProblemError, problem_responses
 from api.store import PlanRow
@@ -156,9 +156,22 @@ def get_forces(request: Request, plan_id: str) -> JSONResponse:
         raise _export_problem(plan, exc) from None
 
 
-def _png_task(plan: dict[str, Any], territory: dict[str, Any] | None, w: int, h: int) -> bytes:
-    """Picklable entry point for the plan pool (matplotlib work stays off the event loop)."""
-    return plan_to_png(plan, territory=territory, width_px=w, height_px=h)
+def _png_task(
+    plan: dict[str, Any],
+    territory: dict[str, Any] | None,
+    map_json: dict[str, Any] | None,
+    w: int,
+    h: int,
+) -> bytes:
+    """Picklable entry point for the plan pool (matplotlib work stays off the event loop).
+
+    The territory GeoJSON gives the territory and E-zone; the map's own GeoJSON its obstacles
+    and boundary, drawn in their own tint."""
+    from planner.maps import map_from_dict, map_to_geojson
+
+    map_geojson = map_to_geojson(map_from_dict(map_json)) if map_json is not None else None
+    layers = layers_from_geojson(territory, map_geojson)
+    return plan_to_png(plan, layers=layers, width_px=w, height_px=h)
 
 
 @router.get(
@@ -179,15 +192,18 @@ async def get_plot(
     row, plan = await off_loop(_plan, request, plan_id)
     if plan.get("status") != "ok":
         raise _export_problem(plan, ExportError("no path"))
-    territory = None
+    territory = map_json = None
     map_row = await off_loop(store(request).get_map, row.map_id)
     if map_row is not None:
+        map_json = map_row.map_json
         try:
             _, _, territory, _ = await ensure_prepared(request, map_row)
         except ProblemError:
             territory = None  # the plot is still useful without the map beneath it
     try:
-        png = await run_with_deadline(request, _png_task, plan, territory, width_px, height_px)
+        png = await run_with_deadline(
+            request, _png_task, plan, territory, map_json, width_px, height_px
+        )
     except ExportError as exc:
         raise _export_problem(plan, exc) from None
     return Response(png, media_type="image/png")

@@ -13,6 +13,9 @@ const state = {
   drag: null, // pose being placed: {which, x, y, yaw}
   plan: null,
   busy: false,
+  view: null, // SVG viewBox [x, y, w, h] (world y flipped)
+  pan: null, // {x, y, view} while panning
+  territory: [], // polygons of the useful territory: [[ring, ...], ...], rings [[x, y], ...]
 };
 
 // ---------------------------------------------------------------- HTTP
@@ -122,6 +125,7 @@ async function loadMapList(selectId = null) {
 async function loadMap(mapId) {
   state.mapId = mapId;
   state.start = state.goal = state.plan = null;
+  state.territory = [];
   for (const id of ["layer-map", "layer-territory", "layer-obstacles", "layer-skeleton", "layer-candidates", "layer-path", "layer-poses"]) {
     clear($(id));
   }
@@ -147,7 +151,67 @@ function fitView() {
   const [x0, y0, x1, y1] = state.bounds;
   const pad = 0.04 * mapScale();
   // World y is flipped, so the view box spans −y1 … −y0.
-  $("map-view").setAttribute("viewBox", `${x0 - pad} ${-(y1 + pad)} ${x1 - x0 + 2 * pad} ${y1 - y0 + 2 * pad}`);
+  setView([x0 - pad, -(y1 + pad), x1 - x0 + 2 * pad, y1 - y0 + 2 * pad]);
+}
+
+function setView(view) {
+  state.view = view;
+  $("map-view").setAttribute("viewBox", view.map((v) => v.toPrecision(8)).join(" "));
+  document.body.dataset.viewWidth = view[2].toPrecision(6);
+  drawAxes();
+}
+
+// Zoom by `factor` (> 1 zooms in) about the screen point (cx, cy), which stays where it is.
+function zoomAt(factor, cx, cy) {
+  if (!state.view) return;
+  const [x, y, w, h] = state.view;
+  const w2 = Math.min(Math.max(w / factor, 0.01 * mapScale() * 0.05), 20 * mapScale());
+  const f = w / w2;
+  const rect = $("map-view").getBoundingClientRect();
+  const p = svgPoint(cx ?? rect.left + rect.width / 2, cy ?? rect.top + rect.height / 2);
+  setView([p.x - (p.x - x) / f, p.y - (p.y - y) / f, w / f, h / f]);
+}
+
+// Screen point → SVG user coordinates of the view box (world x, −world y).
+function svgPoint(clientX, clientY) {
+  const svg = $("map-view");
+  const pt = svg.createSVGPoint();
+  pt.x = clientX;
+  pt.y = clientY;
+  return pt.matrixTransform(svg.getScreenCTM().inverse());
+}
+
+// Axes: ticks and labels in metres along the bottom and left edges of the visible map.
+function drawAxes() {
+  const axes = $("map-axes");
+  clear(axes);
+  const svg = $("map-view");
+  const rect = svg.getBoundingClientRect();
+  if (!state.view || !rect.width) return;
+  const W = rect.width;
+  const H = rect.height;
+  axes.setAttribute("viewBox", `0 0 ${W} ${H}`);
+  const m = $("world").getScreenCTM();
+  const inv = m.inverse();
+  const toWorld = (sx, sy) => ({ x: inv.a * sx + inv.c * sy + inv.e, y: inv.b * sx + inv.d * sy + inv.f });
+  const lo = toWorld(rect.left, rect.bottom);
+  const hi = toWorld(rect.right, rect.top);
+  const sx = (x) => m.a * x + m.e - rect.left;
+  const sy = (y) => m.d * y + m.f - rect.top;
+  for (const t of niceTicks(lo.x, hi.x, Math.max(2, Math.floor(W / 90)))) {
+    const X = sx(t);
+    el("line", { x1: X, x2: X, y1: 0, y2: H, class: "gridline" }, axes);
+    el("line", { x1: X, x2: X, y1: H, y2: H - 6, class: "tick" }, axes);
+    el("text", { x: X, y: H - 9, "text-anchor": "middle", class: "tick-x" }, axes).textContent = `${+t.toPrecision(6)}`;
+  }
+  for (const t of niceTicks(lo.y, hi.y, Math.max(2, Math.floor(H / 70)))) {
+    const Y = sy(t);
+    el("line", { x1: 0, x2: W, y1: Y, y2: Y, class: "gridline" }, axes);
+    el("line", { x1: 0, x2: 6, y1: Y, y2: Y, class: "tick" }, axes);
+    el("text", { x: 9, y: Y + 3, class: "tick-y" }, axes).textContent = `${+t.toPrecision(6)}`;
+  }
+  el("text", { x: W - 6, y: H - 22, "text-anchor": "end" }, axes).textContent = "x (m)";
+  el("text", { x: 9, y: 14 }, axes).textContent = "y (m)";
 }
 
 function drawMap(fc) {
@@ -176,8 +240,14 @@ function drawMap(fc) {
 function drawTerritory(fc) {
   const layer = $("layer-territory");
   clear(layer);
+  state.territory = [];
   for (const f of fc.features || []) {
     const role = f.properties?.role === "ezone" ? "ezone" : "territory";
+    if (role === "territory" && f.geometry) {
+      const g = f.geometry;
+      if (g.type === "Polygon") state.territory.push(g.coordinates);
+      if (g.type === "MultiPolygon") state.territory.push(...g.coordinates);
+    }
     el("path", { d: geometryPath(f.geometry), class: role, "data-role": role }, layer);
   }
 }
@@ -193,22 +263,57 @@ function drawGraph(fc) {
   }
 }
 
-async function uploadMap(file) {
-  const text = await file.text();
-  let body;
-  try {
-    body = JSON.parse(text);
-  } catch (e) {
-    setStatus(`${file.name} is not JSON: ${e.message}`, true);
-    return;
+// A map upload from the files picked together: one GeoJSON / own JSON file (sent as JSON), a ROS
+// map_server .yaml with its .pgm/.png image, or a Moving AI .map with the cell size (multipart).
+async function uploadMap(files) {
+  const bySuffix = {};
+  for (const f of files) {
+    const m = f.name.toLowerCase().match(/\.(json|geojson|ya?ml|pgm|png|map)$/);
+    if (!m) {
+      setStatus(`${f.name}: not a map file (.json, .geojson, .yaml + .pgm/.png, .map)`, true);
+      return;
+    }
+    bySuffix[m[1] === "yml" ? "yaml" : m[1]] = f;
   }
-  setStatus(`Uploading ${file.name}…`);
-  const type = file.name.toLowerCase().endsWith(".geojson") ? "application/geo+json" : "application/json";
-  const created = await api("/v1/maps", {
-    method: "POST",
-    headers: { "content-type": type },
-    body: JSON.stringify(body),
-  });
+  const json = bySuffix.json || bySuffix.geojson;
+  let created;
+  if (json && files.length === 1) {
+    const text = await json.text();
+    try {
+      JSON.parse(text);
+    } catch (e) {
+      setStatus(`${json.name} is not JSON: ${e.message}`, true);
+      return;
+    }
+    setStatus(`Uploading ${json.name}…`);
+    const type = json.name.toLowerCase().endsWith(".geojson") ? "application/geo+json" : "application/json";
+    created = await api("/v1/maps", { method: "POST", headers: { "content-type": type }, body: text });
+  } else {
+    const form = new FormData();
+    if (bySuffix.yaml) {
+      const image = bySuffix.pgm || bySuffix.png;
+      if (!image) {
+        setStatus(`${bySuffix.yaml.name}: pick the map's image (.pgm or .png) together with it`, true);
+        return;
+      }
+      form.append("yaml", bySuffix.yaml, bySuffix.yaml.name);
+      form.append("image", image, image.name);
+    } else if (bySuffix.map) {
+      const cell = parseFloat($("cell-size").value);
+      if (!(cell > 0)) {
+        setStatus(`${bySuffix.map.name}: a Moving AI map needs the cell size (m) first`, true);
+        $("cell-size").focus();
+        return;
+      }
+      form.append("file", bySuffix.map, bySuffix.map.name);
+      form.append("cell_size_m", String(cell));
+    } else {
+      setStatus("Pick one GeoJSON/JSON file, a ROS .yaml with its image, or a Moving AI .map", true);
+      return;
+    }
+    setStatus(`Uploading ${[...files].map((f) => f.name).join(" + ")}…`);
+    created = await api("/v1/maps", { method: "POST", body: form });
+  }
   await loadMapList(created.id);
 }
 
@@ -243,8 +348,84 @@ function drawPoses() {
   }
 }
 
+// Even-odd ray casting over a polygon's rings (exterior and holes).
+function inPolygon(rings, x, y) {
+  let inside = false;
+  for (const ring of rings) {
+    for (let i = 0, j = ring.length - 1; i < ring.length; j = i++) {
+      const [xi, yi] = ring[i];
+      const [xj, yj] = ring[j];
+      if (yi > y !== yj > y && x < ((xj - xi) * (y - yi)) / (yj - yi) + xi) inside = !inside;
+    }
+  }
+  return inside;
+}
+
+function inTerritory(x, y) {
+  return state.territory.some((poly) => inPolygon(poly, x, y));
+}
+
+// The closest point of the territory's edge to (x, y), nudged 1 % of the clearance inwards.
+function nearestValid(x, y) {
+  let best = null;
+  for (const poly of state.territory) {
+    for (const ring of poly) {
+      for (let i = 1; i < ring.length; i++) {
+        const [ax, ay] = ring[i - 1];
+        const [bx, by] = ring[i];
+        const dx = bx - ax;
+        const dy = by - ay;
+        const L2 = dx * dx + dy * dy || 1e-12;
+        const t = Math.min(1, Math.max(0, ((x - ax) * dx + (y - ay) * dy) / L2));
+        const px = ax + t * dx;
+        const py = ay + t * dy;
+        const d = Math.hypot(px - x, py - y);
+        if (!best || d < best.d) best = { x: px, y: py, d };
+      }
+    }
+  }
+  if (!best) return null;
+  // Step a little inside, so the suggested point is itself valid.
+  const step = Math.min(0.05, 0.002 * mapScale());
+  for (let k = 1; k <= 8; k++) {
+    const f = (k * step) / (best.d || 1);
+    const p = { x: best.x + (best.x - x) * f, y: best.y + (best.y - y) * f };
+    if (inTerritory(p.x, p.y)) return p;
+  }
+  return { x: best.x, y: best.y };
+}
+
+// A pose outside the useful territory is flagged at once, with the nearest valid point.
+function flagOutside(which, x, y) {
+  if (!state.territory.length || inTerritory(x, y)) return false;
+  const layer = $("layer-poses");
+  const r = 0.012 * mapScale();
+  const g = el("g", { id: "flagged", "data-pose": which }, layer);
+  el("circle", { cx: x, cy: y, r, class: "flagged" }, g);
+  const near = nearestValid(x, y);
+  let text = `The ${which} (${x.toFixed(2)}, ${y.toFixed(2)}) m is in the E-zone`;
+  if (near) {
+    el("line", { x1: x, y1: y, x2: near.x, y2: near.y, class: "nearest-link" }, g);
+    el("circle", { cx: near.x, cy: near.y, r: 1.25 * r, class: "nearest", id: "nearest-valid" }, g);
+    text += `: the nearest valid point is (${near.x.toFixed(2)}, ${near.y.toFixed(2)}) m`;
+    document.body.dataset.nearestValid = `${near.x.toFixed(3)},${near.y.toFixed(3)}`;
+  }
+  setStatus(`${text}. Click again inside the green territory.`, true);
+  document.body.dataset.flagged = which;
+  return true;
+}
+
 function onPointerDown(event) {
-  if (!state.mapId || state.busy || event.button !== 0) return;
+  if (!state.mapId || state.busy) return;
+  if (event.button === 1 || (event.button === 0 && event.shiftKey)) {
+    // Pan: the view box follows the pointer.
+    state.pan = { x: event.clientX, y: event.clientY, view: state.view.slice() };
+    $("map-view").classList.add("panning");
+    $("map-view").setPointerCapture(event.pointerId);
+    event.preventDefault();
+    return;
+  }
+  if (event.button !== 0) return;
   const p = worldPoint(event);
   const which = !state.start || (state.start && state.goal) ? "start" : "goal";
   if (which === "start") {
@@ -257,7 +438,23 @@ function onPointerDown(event) {
   drawPoses();
 }
 
+function showCursor(event) {
+  const p = worldPoint(event);
+  $("cursor-xy").textContent = `x ${p.x.toFixed(2)}, y ${p.y.toFixed(2)} m`;
+}
+
 function onPointerMove(event) {
+  showCursor(event);
+  if (state.pan) {
+    const a = svgPoint(state.pan.x, state.pan.y);
+    const b = svgPoint(event.clientX, event.clientY);
+    // svgPoint uses the current view: move by the pointer's offset from where the pan began.
+    const [x, y, w, h] = state.view;
+    setView([x - (b.x - a.x), y - (b.y - a.y), w, h]);
+    state.pan.x = event.clientX;
+    state.pan.y = event.clientY;
+    return;
+  }
   if (!state.drag) return;
   const p = worldPoint(event);
   const dx = p.x - state.drag.x;
@@ -268,9 +465,18 @@ function onPointerMove(event) {
 }
 
 function onPointerUp() {
+  if (state.pan) {
+    state.pan = null;
+    $("map-view").classList.remove("panning");
+    return;
+  }
   if (!state.drag) return;
   const { which, x, y, yaw } = state.drag;
   state.drag = null;
+  delete document.body.dataset.flagged;
+  delete document.body.dataset.nearestValid;
+  drawPoses();
+  if (flagOutside(which, x, y)) return; // not kept: the next click places it again
   state[which] = { x, y, yaw };
   drawPoses();
   if (which === "start") {
@@ -546,10 +752,25 @@ function init() {
   });
   $("map-select").addEventListener("change", (e) => loadMap(e.target.value).catch((err) => setStatus(err.message, true)));
   $("map-upload").addEventListener("change", (e) => {
-    const file = e.target.files[0];
-    if (file) uploadMap(file).catch((err) => setStatus(err.message, true));
+    const files = [...e.target.files];
+    if (files.length) uploadMap(files).catch((err) => setStatus(err.message, true));
     e.target.value = "";
   });
+  svg.addEventListener(
+    "wheel",
+    (e) => {
+      e.preventDefault();
+      zoomAt(Math.exp(-e.deltaY * 0.0015), e.clientX, e.clientY);
+    },
+    { passive: false },
+  );
+  svg.addEventListener("pointerleave", () => {
+    $("cursor-xy").textContent = "x –, y – m";
+  });
+  $("zoom-in").addEventListener("click", () => zoomAt(1.5));
+  $("zoom-out").addEventListener("click", () => zoomAt(1 / 1.5));
+  $("zoom-fit").addEventListener("click", () => state.bounds && fitView());
+  window.addEventListener("resize", drawAxes);
   $("reset").addEventListener("click", () => {
     state.start = state.goal = state.plan = null;
     clear($("layer-path"));

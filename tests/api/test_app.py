@@ -79,11 +79,14 @@ def test_map_create_get_list_delete(client) -> None:
     assert info["n_obstacles"] == 1
     roles = sorted(f["properties"]["role"] for f in info["map"]["features"])
     assert roles == ["boundary", "obstacle"]
-    # The GeoJSON we serve is itself an acceptable upload, with the same content hash.
-    again = client.post("/v1/maps", json=info["map"]).json()
-    assert again["content_hash"] == info["content_hash"]
+    # The GeoJSON we serve is itself an acceptable upload, with the same content hash: the same
+    # content is the same map (200 with its id, no second copy).
+    again = client.post("/v1/maps", json=info["map"])
+    assert again.status_code == 200
+    assert again.json()["content_hash"] == info["content_hash"] and again.json()["id"] == map_id
+    other = client.post("/v1/maps", json=square_map(side_m=22.0, name="hall")).json()
     listing = client.get("/v1/maps").json()
-    assert listing["total"] == 2 and {m["id"] for m in listing["items"]} == {map_id, again["id"]}
+    assert listing["total"] == 2 and {m["id"] for m in listing["items"]} == {map_id, other["id"]}
     # Listings carry the summary, not the geometry.
     assert all("map" not in m for m in listing["items"])
     assert listing["items"][0]["bounds_m"] == [0.0, 0.0, 20.0, 20.0]

@@ -139,3 +139,78 @@ def test_compose_against_the_compose_spec():
     broken["services"]["api"]["healthcheck"]["interval"] = "soon"
     with pytest.raises(ValueError):
         compose_spec.PyCompose.from_json(json.dumps(broken))
+
+
+def _instruction_index(dockerfile, kind: str, needle: str) -> int:
+    hits = [i for i, (k, args) in enumerate(dockerfile) if k == kind and needle in args]
+    assert hits, f"no {kind} with {needle!r}"
+    return hits[0]
+
+
+def test_dependencies_install_before_the_source_is_copied(dockerfile):
+    # the layer that installs the dependencies sees only the metadata and the lock
+    dep_install = _instruction_index(dockerfile, "RUN", "-c requirements.lock")
+    first_source = min(
+        i
+        for i, (k, args) in enumerate(dockerfile)
+        if k == "COPY" and any(p in args.split()[:-1] for p in ("dynamics", "planner", "api", "."))
+    )
+    assert dep_install < first_source
+    meta = _instruction_index(dockerfile, "COPY", "pyproject.toml")
+    assert "requirements.lock" in dockerfile[meta][1].split() and meta < dep_install
+    # the package itself then installs without re-resolving the dependencies
+    pkg = _instruction_index(dockerfile, "RUN", "--no-deps")
+    assert pkg > first_source
+
+
+def test_image_warms_up_at_build(dockerfile):
+    warm = _instruction_index(dockerfile, "RUN", "omniplan warmup")
+    assert warm > _instruction_index(dockerfile, "RUN", "--no-deps")
+    cache = dict((k, a) for k, a in dockerfile if k == "ENV")["ENV"]
+    assert "NUMBA_CACHE_DIR=/opt/numba-cache" in cache
+    # the service user (switched to later) can read the compiled cache
+    assert "/opt/numba-cache" in dockerfile[warm][1]
+    assert warm < max(i for i, (k, _) in enumerate(dockerfile) if k == "USER")
+
+
+def test_dockerignore_keeps_the_context_to_what_the_image_installs(dockerfile):
+    import fnmatch
+
+    rules = [
+        line.strip()
+        for line in (REPO / ".dockerignore").read_text().splitlines()
+        if line.strip() and not line.startswith("#")
+    ]
+
+    def ignored(path: str) -> bool:
+        # Docker's rule: the last matching pattern wins; "!" re-includes.
+        out = False
+        for rule in rules:
+            neg = rule.startswith("!")
+            pat = rule[1:] if neg else rule
+            pat = pat.rstrip("/")
+            parts = path.split("/")
+            prefixes = ["/".join(parts[: i + 1]) for i in range(len(parts))]
+            if any(fnmatch.fnmatch(p, pat) for p in prefixes) or fnmatch.fnmatch(path, pat):
+                out = not neg
+        return out
+
+    for kind, args in dockerfile:
+        if kind == "COPY":
+            for src in args.split()[:-1]:
+                assert not ignored(src), f"{src} is copied but ignored"
+    for path in (".git/config", "tests/conftest.py", "bench/run_all.py", "docs/operations.md"):
+        assert ignored(path), path
+    assert ignored("api/__pycache__/app.cpython-311.pyc")
+    assert not ignored("api/app.py")
+
+
+def test_dask_dashboard_is_not_published_by_default(compose):
+    scheduler = compose["services"]["scheduler"]
+    published = [str(p) for p in scheduler.get("ports", [])]
+    assert not any("8787" in p for p in published)
+    for name, service in compose["services"].items():
+        assert not any("8787" in str(p) for p in service.get("ports", [])), name
+    override = yaml.safe_load((DOCKER_DIR / "compose.dashboard.yaml").read_text())
+    # the opt-in override binds it to the host's loopback interface only
+    assert override["services"]["scheduler"]["ports"] == ["127.0.0.1:8787:8787"]
