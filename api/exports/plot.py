@@ -303,8 +303,7 @@ def _map_panel(fig, ax, plan, layers, samples, start, goal) -> None:
             label=f"min F_z {float(plan.get('min_vertical_force_n') or 0):.0f} N",
         )
         handles.append(h)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.autoscale_view()
+    _frame(ax, layers, extent)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(title)
@@ -317,6 +316,32 @@ def _map_panel(fig, ax, plan, layers, samples, start, goal) -> None:
         fontsize="small",
         frameon=False,
     )
+
+
+def _frame(ax, layers: MapLayers, points: list) -> None:
+    """Fit the view to the territory and E-zone (the map's drivable part and its margin) and the
+    plan; obstacles beyond them (a map larger than its territory layers) are cut off."""
+    xy = np.asarray(points, dtype=float).reshape(-1, 2)
+    boxes = [(*xy.min(axis=0), *xy.max(axis=0))]
+    drawn = [
+        g for g in (layers.territory, layers.ezone) if g is not None and not shapely.is_empty(g)
+    ]
+    if not drawn:
+        drawn = [
+            g
+            for g in (layers.boundary, layers.obstacles)
+            if g is not None and not shapely.is_empty(g)
+        ]
+    boxes += [shapely.bounds(g) for g in drawn]
+    b = np.asarray(boxes, dtype=float)
+    x0, y0 = b[:, 0].min(), b[:, 1].min()
+    x1, y1 = b[:, 2].max(), b[:, 3].max()
+    pad = 0.03 * max(x1 - x0, y1 - y0, 1.0)
+    # The data limits become this box alone (fixed x/y limits would fight the equal aspect).
+    ax.ignore_existing_data_limits = True
+    ax.update_datalim([(x0 - pad, y0 - pad), (x1 + pad, y1 + pad)])
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view(tight=True)
 
 
 def _speed_panel(ax, samples, limit_curve: tuple | None) -> None:

@@ -211,7 +211,7 @@ function drawAxes() {
     el("text", { x: 9, y: Y + 3, class: "tick-y" }, axes).textContent = `${+t.toPrecision(6)}`;
   }
   el("text", { x: W - 6, y: H - 22, "text-anchor": "end" }, axes).textContent = "x (m)";
-  el("text", { x: 9, y: 14 }, axes).textContent = "y (m)";
+  el("text", { x: 40, y: 14 }, axes).textContent = "y (m)";
 }
 
 function drawMap(fc) {

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import math
+import os
 import re
 from pathlib import Path
 
@@ -142,11 +143,11 @@ def test_ros_map_upload_zoom_ezone_flag_plan_and_narrow_layout(server, tmp_path)
             info = httpx.get(f"{server}/v1/maps/{map_id}", timeout=30).json()
             assert info["source_format"].startswith("ros")
             assert info["bounds_m"] == pytest.approx([-2.0, -1.0, 22.0, 13.0], abs=0.11)
-            assert page.locator("#layer-map path.obstacle").count() >= 1
+            assert page.locator("#layer-obstacles path.obstacle").count() >= 1
 
             # Axes: tick labels in metres spanning the hall.
-            xs = [float(t) for t in page.locator("#map-axes text.tick-x").all_inner_texts()]
-            ys = [float(t) for t in page.locator("#map-axes text.tick-y").all_inner_texts()]
+            xs = [float(t) for t in page.locator("#map-axes text.tick-x").all_text_contents()]
+            ys = [float(t) for t in page.locator("#map-axes text.tick-y").all_text_contents()]
             assert len(xs) >= 3 and len(ys) >= 2
             assert min(xs) <= 2.0 and max(xs) >= 18.0 and min(ys) <= 2.0 and max(ys) >= 10.0
 
@@ -190,6 +191,8 @@ def test_ros_map_upload_zoom_ezone_flag_plan_and_narrow_layout(server, tmp_path)
 
             # The screenshot shows the drawn elements in their colours.
             rgb = _pixels(page.locator("#map-view").screenshot())
+            if "OMNIPLAN_VIEWER_SCREENSHOT_DIR" in os.environ:
+                page.screenshot(path=os.environ["OMNIPLAN_VIEWER_SCREENSHOT_DIR"] + "/viewer.png")
             assert _near(rgb, "#d7ecd0", tol=14) > 5000  # territory green over the white floor
             assert _near(rgb, "#8a8a8a", tol=8) > 500  # the block
             assert _near(rgb, "#111111", tol=20) > 200  # the path's outline
@@ -209,7 +212,7 @@ def test_ros_map_upload_zoom_ezone_flag_plan_and_narrow_layout(server, tmp_path)
             page.mouse.move(cx + 1, cy)
             page.mouse.move(cx, cy)
             assert _cursor(page) == pytest.approx(before_xy, abs=0.05)
-            zoomed = [float(t) for t in page.locator("#map-axes text.tick-x").all_inner_texts()]
+            zoomed = [float(t) for t in page.locator("#map-axes text.tick-x").all_text_contents()]
             assert max(zoomed) - min(zoomed) < max(xs) - min(xs)
             # Pan with Shift-drag: the map moves with the pointer.
             page.keyboard.down("Shift")
@@ -234,7 +237,8 @@ def test_ros_map_upload_zoom_ezone_flag_plan_and_narrow_layout(server, tmp_path)
             assert page.locator("#candidates-table tr").count() >= 2
             assert table["x"] + table["width"] <= aside["x"] + aside["width"] + 1
             assert page.locator("#map-view").bounding_box()["width"] > 600
-            page.screenshot(path=str(tmp_path / "viewer-800.png"), full_page=True)
+            shots = Path(os.environ.get("OMNIPLAN_VIEWER_SCREENSHOT_DIR", str(tmp_path)))
+            page.screenshot(path=str(shots / "viewer-800.png"), full_page=True)
             assert errors == []
         finally:
             browser.close()
