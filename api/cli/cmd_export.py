@@ -15,7 +15,7 @@ from typing import Annotated, Any
 
 import typer
 
-from api.cli.options import CellSizeOption, fail, flag
+from api.cli.options import CellSizeOption, NoCacheOption, fail
 
 MAP_FORMATS = ("lif", "nav2-route", "geojson")
 PLAN_FORMATS = ("vda5050", "nav-path", "geojson")
@@ -79,9 +79,7 @@ def export_command(
     vda_version: Annotated[
         str, typer.Option("--vda-version", help="VDA 5050 order version: 2.0 or 2.1.")
     ] = "2.1",
-    no_cache: Annotated[
-        bool, flag("--no-cache", help="Do not read or write the per-map cache.")
-    ] = False,
+    no_cache: NoCacheOption = False,
 ) -> None:
     """Write a map's route graph or a saved plan in a fleet tool's format."""
     from api.exports import ExportError

@@ -22,6 +22,7 @@ from api.cli.options import (
     CellSizeOption,
     GoalOption,
     MapArgument,
+    NoCacheOption,
     PlotOption,
     StartOption,
     example_pose,
@@ -128,9 +129,7 @@ def plan_command(
     robust: Annotated[
         str | None, typer.Option("--robust", help="Scenario set every plan must pass.")
     ] = None,
-    no_cache: Annotated[
-        bool, flag("--no-cache", help="Do not read or write the per-map cache.")
-    ] = False,
+    no_cache: NoCacheOption = False,
 ) -> None:
     """Fastest non-rollover path from START to GOAL, verified by closed-loop simulation."""
     from dynamics import Vehicle

@@ -20,6 +20,10 @@ MapArgument = Annotated[
 StartOption = Annotated[str, typer.Option("--start", help="Start pose X,Y,YAW (m, m, rad).")]
 GoalOption = Annotated[str, typer.Option("--goal", help="Goal pose X,Y,YAW (m, m, rad).")]
 PlotOption = Annotated[Path | None, typer.Option("--plot", help="Write a PNG plot here.")]
+NoCacheOption = Annotated[
+    bool,
+    typer.Option("--no-cache", help="Do not read or write the per-map cache.", metavar=""),
+]
 CellSizeOption = Annotated[
     float | None, typer.Option("--cell-size", help="Metres per cell of a Moving AI map.")
 ]

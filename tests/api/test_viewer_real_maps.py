@@ -23,19 +23,10 @@ import shapely
 from shapely.geometry import shape
 
 from tests.api.server import Server
+from tests.api.test_viewer import CHROMIUM, CHROMIUM_ARGS, _screen
 
 pytestmark = pytest.mark.browser
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 RESOLUTION_M = 0.1
 ORIGIN_M = (-2.0, -1.0)
 WIDTH_PX, HEIGHT_PX = 240, 140  # a 24 m × 14 m hall
@@ -80,18 +71,6 @@ def server(tmp_path_factory):
         yield srv.url
     finally:
         srv.kill()
-
-
-def _screen(page, x: float, y: float) -> tuple[float, float]:
-    return tuple(
-        page.evaluate(
-            """([x, y]) => {
-                const m = document.getElementById('world').getScreenCTM();
-                return [m.a * x + m.c * y + m.e, m.b * x + m.d * y + m.f];
-            }""",
-            [x, y],
-        )
-    )
 
 
 def _cursor(page) -> tuple[float, float]:
