@@ -60,40 +60,27 @@ def _candidate_json(candidate, territory_geometry, margin_m: float) -> dict[str,
     }
 
 
-def _fill(ax, geometry, **style) -> None:
-    """Fill polygons with their holes (rings oriented so the nonzero rule leaves holes empty)."""
-    import numpy as np
-    import shapely
-    from matplotlib.patches import PathPatch
-    from matplotlib.path import Path as MplPath
-    from shapely.geometry.polygon import orient
-
-    for poly in shapely.get_parts(geometry):
-        if not isinstance(poly, shapely.Polygon) or poly.is_empty:
-            continue
-        poly = orient(poly, 1.0)
-        rings = [poly.exterior, *poly.interiors]
-        path = MplPath.make_compound_path(
-            *[MplPath(np.asarray(r.coords), closed=True) for r in rings]
-        )
-        ax.add_patch(PathPatch(path, lw=0, **style))
-
-
 def _plot(path: Path, territory, graph, candidates: list[dict], start, goal) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
-    import shapely
     from matplotlib.collections import LineCollection
 
+    from api.exports.plot import MapLayers, draw_layers
+
     fig, ax = plt.subplots(figsize=(10, 7))
-    boundary = getattr(territory, "boundary", None)
-    if boundary is not None:
-        ax.plot(*np.asarray(boundary.exterior.coords).T, color="black", lw=1.0)
-    _fill(ax, getattr(territory, "obstacles", shapely.Polygon()), color="0.35", zorder=1)
-    _fill(ax, territory.geometry, color="#dcecc8", zorder=1.5)
+    # the plan plot's layers and tints (skeleton drawn here by clearance instead)
+    draw_layers(
+        ax,
+        MapLayers(
+            territory=territory.geometry,
+            ezone=getattr(territory, "ezone", None),
+            obstacles=getattr(territory, "obstacles", None),
+            boundary=getattr(territory, "boundary", None),
+        ),
+    )
     segs, cols = [], []
     for _, _, d in graph.edges(data=True):
         xy, c = d["polyline"], d["clearance_m"]
@@ -118,10 +105,11 @@ def _plot(path: Path, territory, graph, candidates: list[dict], start, goal) -> 
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(loc="upper left", fontsize=8)
+    # below the map, so it never covers the start or the goal
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8, frameon=False)
     ax.set_title("omniplan routes: territory, skeleton (by clearance), candidates")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
 
 

@@ -135,8 +135,8 @@ def _fill(ax: object, geometry: shapely.Geometry | None, role: str, zorder: floa
     return True
 
 
-def _draw_layers(ax: object, layers: MapLayers) -> list[str]:
-    """Draw the layers; returns the roles drawn (for the legend)."""
+def draw_layers(ax: object, layers: MapLayers) -> list[str]:
+    """Draw the layers on a matplotlib Axes; returns the roles drawn (for the legend)."""
     drawn = []
     ezone = layers.ezone
     if ezone is not None and layers.obstacles is not None:
@@ -235,7 +235,7 @@ def _map_panel(fig, ax, plan, layers, samples, start, goal) -> None:
     from matplotlib.collections import LineCollection
     from matplotlib.patches import Patch
 
-    drawn = _draw_layers(ax, layers)
+    drawn = draw_layers(ax, layers)
     handles = [Patch(label=_LABELS[r], **STYLE[r]) for r in drawn]
     tried = False
     for candidate in plan.get("candidates") or []:
