@@ -66,7 +66,10 @@ class MapSummary(Open):
 class MapInfo(MapSummary):
     """A stored map with its GeoJSON and graph-qualification state."""
 
-    map: dict[str, Any] = Field(description="The map as a GeoJSON FeatureCollection (metres)")
+    map: dict[str, Any] | None = Field(
+        description="The map as a GeoJSON FeatureCollection (metres, rounded to 1 mm); null "
+        "with ?geometry=false"
+    )
     qualification: dict[str, Any] | None = Field(
         default=None,
         description="Summary of the last graph qualification; null while the weights are "

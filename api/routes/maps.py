@@ -117,11 +117,17 @@ def _summary(row: MapRow) -> MapSummary:
 MAP_COORDINATE_DIGITS = 3
 
 
-def _info(row: MapRow, qualification: dict[str, Any] | None = None) -> MapInfo:
+def _info(
+    row: MapRow, qualification: dict[str, Any] | None = None, geometry: bool = True
+) -> MapInfo:
     from api.exports.geojson import round_coordinates
     from planner.maps import map_from_dict, map_to_geojson
 
-    geojson = round_coordinates(map_to_geojson(map_from_dict(row.map_json)), MAP_COORDINATE_DIGITS)
+    geojson = None
+    if geometry:
+        geojson = round_coordinates(
+            map_to_geojson(map_from_dict(row.map_json)), MAP_COORDINATE_DIGITS
+        )
     return MapInfo(**_summary(row).model_dump(), map=geojson, qualification=qualification)
 
 
@@ -217,9 +223,15 @@ def list_maps(
     summary="A stored map, with its GeoJSON (coordinates in metres rounded to 1 mm)",
     responses=problem_responses(404),
 )
-def get_map(request: Request, row: Annotated[MapRow, Depends(require_map)]) -> MapInfo:
+def get_map(
+    request: Request,
+    row: Annotated[MapRow, Depends(require_map)],
+    geometry: Annotated[
+        bool, Query(description="include the map's GeoJSON (false: the summary alone)")
+    ] = True,
+) -> MapInfo:
     prep = store(request).get_prepared(worker.prepared_key(row.content_hash))
-    return _info(row, prep.qualification if prep is not None else None)
+    return _info(row, prep.qualification if prep is not None else None, geometry)
 
 
 @router.get(

@@ -97,6 +97,8 @@ def test_map_geometry_is_rounded_to_a_millimetre(client):
         coords.extend(re.findall(r"-?\d+\.\d+", text))
     assert coords and all(len(c.split(".")[1]) <= 3 for c in coords)
     assert [20.0, 0.0] in info["map"]["features"][0]["geometry"]["coordinates"][0]
+    bare = client.get(f"/v1/maps/{r.json()['id']}", params={"geometry": "false"}).json()
+    assert bare["map"] is None and bare["bounds_m"] == info["bounds_m"]
 
 
 @pytest.mark.parametrize("page", ["/docs", "/redoc"])
