@@ -6,6 +6,7 @@ import math
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi.responses import JSONResponse
 from starlette.datastructures import UploadFile
 
 from api import worker
@@ -232,6 +233,22 @@ def get_map(
 ) -> MapInfo:
     prep = store(request).get_prepared(worker.prepared_key(row.content_hash))
     return _info(row, prep.qualification if prep is not None else None, geometry)
+
+
+@router.get(
+    "/{map_id}/geojson",
+    summary="The stored map as GeoJSON at full precision (re-uploads to the same content hash)",
+    responses={
+        200: {"content": {"application/geo+json": {"schema": {"type": "object"}}}},
+        **problem_responses(404),
+    },
+)
+def get_map_geojson(row: Annotated[MapRow, Depends(require_map)]) -> JSONResponse:
+    from planner.maps import map_from_dict, map_to_geojson
+
+    return JSONResponse(
+        map_to_geojson(map_from_dict(row.map_json)), media_type="application/geo+json"
+    )
 
 
 @router.get(

@@ -97,6 +97,15 @@ def test_map_geometry_is_rounded_to_a_millimetre(client):
         coords.extend(re.findall(r"-?\d+\.\d+", text))
     assert coords and all(len(c.split(".")[1]) <= 3 for c in coords)
     assert [20.0, 0.0] in info["map"]["features"][0]["geometry"]["coordinates"][0]
+    # the exact geometry, for a round trip, has its own endpoint
+    from planner.maps import map_content_hash, map_from_dict
+
+    exact = client.get(f"/v1/maps/{r.json()['id']}/geojson")
+    assert exact.headers["content-type"].startswith("application/geo+json")
+    assert map_content_hash(map_from_dict(exact.json())) == info["content_hash"]
+    assert any(
+        len(c.split(".")[1]) > 3 for c in re.findall(r"-?\d+\.\d+", json.dumps(exact.json()))
+    )
     bare = client.get(f"/v1/maps/{r.json()['id']}", params={"geometry": "false"}).json()
     assert bare["map"] is None and bare["bounds_m"] == info["bounds_m"]
 

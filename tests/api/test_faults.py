@@ -181,12 +181,12 @@ def test_server_killed_during_writes_leaves_nothing_half_written(tmp_path: Path)
             assert set(acknowledged) <= ids
             # ... and every row that is there is whole: it parses, and its hash matches.
             for item in listed["items"]:
-                # Listings carry summaries only; the geometry comes with the map itself.
-                r = http.get(f"/v1/maps/{item['id']}")
+                # Listings carry summaries only; the exact geometry (GET /v1/maps/{id} rounds
+                # it to 1 mm) has its own endpoint.
+                r = http.get(f"/v1/maps/{item['id']}/geojson")
                 assert r.status_code == 200
-                info = r.json()
-                m = map_from_dict(info["map"])
-                assert map_content_hash(m) == info["content_hash"], info["name"]
+                m = map_from_dict(r.json())
+                assert map_content_hash(m) == item["content_hash"], item["name"]
             assert len(ids) == listed["total"]
     finally:
         stop.set()
