@@ -8,7 +8,13 @@ from typing import Annotated, Any
 
 import typer
 
-from api.cli.options import flag
+from api.cli.options import (
+    MaxSpeedOption,
+    VehicleOption,
+    check_max_speed,
+    flag,
+    load_vehicle,
+)
 from api.cli.progress import progress, step
 
 
@@ -58,19 +64,22 @@ def register(app: typer.Typer) -> None:
             str | None, typer.Option(help="Dask scheduler address (tcp://host:8786).")
         ] = None,
         as_json: Annotated[bool, flag("--json", help="Print the full report.")] = False,
+        vehicle_file: VehicleOption = None,
+        max_speed: MaxSpeedOption = None,
     ) -> None:
         """Plan many queries on many maps; report per-map success rate, durations, margins."""
         from rich.console import Console
         from rich.table import Table
 
         from api.jobs import make_executor
-        from dynamics import Vehicle
         from planner.batch import random_queries, run_batch, scenario_queries
         from planner.maps import LocalisationSettings, MapError, load_scenarios
-        from planner.plan import PlanOptions, prepare_map
+        from planner.pipeline import PlanOptions, prepare_map
 
         console = Console(stderr=True)
-        vehicle = Vehicle()
+        profile = load_vehicle(vehicle_file)
+        vehicle = profile.vehicle
+        options = PlanOptions(vehicle=profile, max_speed_mps=check_max_speed(max_speed))
         try:
             loaded = _load_maps(list(maps or []), example, cell_size)
         except MapError as exc:
@@ -97,7 +106,7 @@ def register(app: typer.Typer) -> None:
                 report = run_batch(
                     prepared,
                     queries,
-                    PlanOptions(),
+                    options,
                     vehicle.f_safe,
                     executor=executor,
                     on_result=bar.advance,

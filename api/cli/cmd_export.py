@@ -83,8 +83,8 @@ def export_command(
 ) -> None:
     """Write a map's route graph or a saved plan in a fleet tool's format."""
     from api.exports import ExportError
+    from planner.graph.skeleton import SkeletonError
     from planner.maps import MapError
-    from planner.skeleton import SkeletonError
 
     if not source.exists():
         fail(f"{str(source)!r} does not exist")

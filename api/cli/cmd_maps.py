@@ -13,7 +13,7 @@ from typing import Annotated, Any
 
 import typer
 
-from api.cli.options import ERROR_PREFIX, flag
+from api.cli.options import ERROR_PREFIX, UnknownFreeOption, flag
 
 maps_app = typer.Typer(
     name="maps",
@@ -27,9 +27,7 @@ CellSize = Annotated[
         "--cell-size", help="Moving AI cell size in metres (3.0 fits the shared warehouse)."
     ),
 ]
-UnknownFree = Annotated[
-    bool, flag("--unknown-is-free", help="Occupancy grids: treat unknown cells as free.")
-]
+UnknownFree = UnknownFreeOption
 
 
 def _fail(message: str) -> None:
@@ -219,8 +217,8 @@ def show(
     """Summarise a map's territory for the seed vehicle; optionally plot map, σ, E-zone."""
     from dataclasses import replace
 
-    from planner.ezone import territory
     from planner.maps import LocalisationSettings
+    from planner.space.ezone import territory
 
     m = _load(src, example, cell_size, unknown_is_free)
     settings = m.localisation or LocalisationSettings()

@@ -21,14 +21,23 @@ import typer
 from api.cli.options import (
     CellSizeOption,
     GoalOption,
+    KeepoutMaskOption,
     MapArgument,
+    MaxSpeedOption,
     NoCacheOption,
     PlotOption,
+    SpeedFilterOption,
+    SpeedMaskOption,
     StartOption,
+    UnknownFreeOption,
+    VehicleOption,
+    check_max_speed,
     example_pose,
     fail,
     flag,
+    load_vehicle,
     parse_pose,
+    with_masks,
 )
 
 
@@ -40,7 +49,7 @@ def _cache_dir() -> Path:
 def cached_prepared(m: Any, vehicle: Any, use_cache: bool) -> Any:
     """``prepare_map`` result, from the on-disk cache when it holds one for this map + vehicle."""
     from planner.maps import LocalisationSettings, map_content_hash
-    from planner.plan import PreparedMap, prepare_map
+    from planner.pipeline import PreparedMap, prepare_map
 
     settings = m.localisation or LocalisationSettings()
     key = hashlib.sha256(f"{map_content_hash(m)}|{vehicle!r}|{settings!r}".encode()).hexdigest()
@@ -69,6 +78,10 @@ def _summary(result: Any) -> str:
     lines = [f"status: {result.status}"]
     if result.reason:
         lines.append(f"reason: {result.reason}")
+    if result.vehicle:
+        lines.append(
+            f"vehicle: {result.vehicle['name']} (sha256 {result.vehicle['content_hash'][:12]})"
+        )
     if result.status == "ok":
         where = result.min_vertical_force_xy
         lines += [
@@ -86,6 +99,7 @@ def _summary(result: Any) -> str:
             f"min clearance {result.min_clearance_m:.2f} m",
             f"heading: {result.heading_mode} "
             f"(offset {math.degrees(result.heading_offset_rad):.0f}°)",
+            _geometry_line(result),
         ]
     if result.candidates:
         lines.append("candidates:")
@@ -103,6 +117,16 @@ def _summary(result: Any) -> str:
         stages = ", ".join(f"{k} {v:.3f}" for k, v in result.stage_times_s.items())
         lines.append(f"stage times (s): {stages}")
     return "\n".join(lines)
+
+
+def _geometry_line(result: Any) -> str:
+    if result.geometry == "time" and result.geometry_saved_s is not None:
+        return (
+            f"geometry: time (bent inside the territory; profile lower bound "
+            f"{result.geometry_saved_s:.2f} s below the skeleton route's "
+            f"{result.skeleton_lower_bound_s:.2f} s)"
+        )
+    return "geometry: clearance (the skeleton route's spline)"
 
 
 def plan_command(
@@ -129,23 +153,54 @@ def plan_command(
     robust: Annotated[
         str | None, typer.Option("--robust", help="Scenario set every plan must pass.")
     ] = None,
+    geometry: Annotated[
+        str,
+        typer.Option(
+            "--geometry",
+            help="time: bend each route inside the territory for traversal time; "
+            "clearance: keep the skeleton's centre line.",
+        ),
+    ] = "time",
+    clearance_weight: Annotated[
+        float,
+        typer.Option(
+            "--clearance-weight",
+            help="With --geometry time: pull back to the centre line (1/m², 0 = time only).",
+        ),
+    ] = 0.0,
     no_cache: NoCacheOption = False,
+    vehicle: VehicleOption = None,
+    max_speed: MaxSpeedOption = None,
+    unknown_is_free: UnknownFreeOption = False,
+    keepout_mask: KeepoutMaskOption = None,
+    speed_mask: SpeedMaskOption = None,
+    speed_filter: SpeedFilterOption = None,
 ) -> None:
     """Fastest non-rollover path from START to GOAL, verified by closed-loop simulation."""
-    from dynamics import Vehicle
+    from planner.graph.skeleton import SkeletonError
     from planner.maps import MapError, load_example, load_map
-    from planner.plan import PlanOptions, PlanTimeoutError, plan_prepared
-    from planner.routes import QueryError
-    from planner.skeleton import SkeletonError
+    from planner.pipeline import PlanOptions, PlanTimeoutError, plan_prepared
+    from planner.types import QueryError
 
     try:
         if example == (map_path is not None):
             raise typer.BadParameter("give either a MAP file or --example")
+        profile = load_vehicle(vehicle)
         options = PlanOptions(
-            k=k, controller=controller, burden=burden, f_safe_n=f_safe, mu=mu, robust=robust
+            vehicle=profile,
+            max_speed_mps=check_max_speed(max_speed),
+            k=k,
+            controller=controller,
+            burden=burden,
+            f_safe_n=f_safe,
+            mu=mu,
+            robust=robust,
+            geometry=geometry,
+            clearance_weight=clearance_weight,
         )
-        m = load_example() if example else load_map(map_path, cell_size_m=cell_size)
-        prepared = cached_prepared(m, Vehicle(), use_cache=not no_cache)
+        m = load_example() if example else load_map(map_path, cell_size, None, unknown_is_free)
+        m = with_masks(m, keepout_mask, speed_mask, speed_filter, profile.vehicle)
+        prepared = cached_prepared(m, profile.vehicle, use_cache=not no_cache)
         suggested = prepared.example_query
         start_pose = parse_pose(start, "--start") if start else example_pose(suggested, "start")
         goal_pose = parse_pose(goal, "--goal") if goal else example_pose(suggested, "goal")

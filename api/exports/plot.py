@@ -74,7 +74,7 @@ def layers_from_geojson(*docs: Mapping | None) -> MapLayers:
 
 
 def layers_from_prepared(prepared: object) -> MapLayers:
-    """Layers of a ``planner.plan.PreparedMap`` (territory, E-zone, obstacles, skeleton)."""
+    """Layers of a ``planner.pipeline.PreparedMap`` (territory, E-zone, obstacles, skeleton)."""
     terr = prepared.territory
     graph = prepared.graph
     skeleton = (
@@ -183,6 +183,7 @@ def plan_figure(
     layers: MapLayers | None = None,
     limit_curve: tuple[np.ndarray, np.ndarray] | None = None,
     simulated_min_fz: tuple[np.ndarray, np.ndarray] | None = None,
+    skeleton_route: np.ndarray | None = None,
     width_px: int = 1200,
     height_px: int = 700,
     dpi: int = 100,
@@ -196,6 +197,7 @@ def plan_figure(
         layers: the map layers (:func:`layers_from_geojson`, :func:`layers_from_prepared`).
         limit_curve: (s m, v m/s) of the profile's limit curve, drawn in the v(s) panel.
         simulated_min_fz: (t s, N) of the closed loop's smallest wheel force.
+        skeleton_route: the skeleton route the chosen path was bent from (m), Shape (K, 2).
         width_px, height_px, dpi: image size in pixels and resolution.
 
     Raises:
@@ -218,7 +220,7 @@ def plan_figure(
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(2, 2, width_ratios=(3, 2))
     ax_map = fig.add_subplot(grid[:, 0])
-    _map_panel(fig, ax_map, plan, layers, samples, start, goal)
+    _map_panel(fig, ax_map, plan, layers, samples, start, goal, skeleton_route)
     ax_v, ax_f = fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[1, 1])
     if samples is None:
         for ax in (ax_v, ax_f):
@@ -231,7 +233,7 @@ def plan_figure(
     return fig
 
 
-def _map_panel(fig, ax, plan, layers, samples, start, goal) -> None:
+def _map_panel(fig, ax, plan, layers, samples, start, goal, skeleton_route=None) -> None:
     from matplotlib.collections import LineCollection
     from matplotlib.patches import Patch
 
@@ -248,6 +250,12 @@ def _map_panel(fig, ax, plan, layers, samples, start, goal) -> None:
                 line.set_label("other candidates")
                 handles.append(line)
                 tried = True
+    if skeleton_route is not None and len(skeleton_route) >= 2:
+        (line,) = ax.plot(
+            *np.asarray(skeleton_route).T, color="tab:orange", lw=1.5, ls=":", zorder=3
+        )
+        line.set_label("skeleton route")
+        handles.append(line)
     title = f"omniplan plan: {plan.get('status')}"
     if samples is not None:
         xy = samples.xy_m
@@ -394,8 +402,14 @@ def plot_result(path: object, result: object, prepared: object) -> None:
     simulation = getattr(result, "simulation", None)
     if simulation is not None and simulation.t.size:
         sim = (simulation.t, simulation.vertical.min(axis=1))
+    skeleton = getattr(result, "skeleton_spline", None)
+    route = None
+    if skeleton is not None and getattr(result, "geometry", None) == "time":
+        # The skeleton route the chosen path was bent from (its largest-clearance line).
+        route = skeleton.sample(0.1)
     png = plan_to_png(
         result.to_dict(),
+        skeleton_route=route,
         layers=layers_from_prepared(prepared),
         limit_curve=limit,
         simulated_min_fz=sim,

@@ -1,13 +1,13 @@
 """The skeleton graph as a layout other systems load: VDA 5050 LIF 1.0.0 and a Nav2 route graph.
 
-Pure functions over a weighted (and possibly qualified) skeleton graph (``planner.weights``
+Pure functions over a weighted (and possibly qualified) skeleton graph (``planner.graph.weights``
 attributes: ``pos``, ``polyline`` from the ``min(u, v)`` end, ``length_m``, ``time_s``,
 ``time_cum_s``, and after qualification ``safe_speed_mps``).
 
 Speed limit of an edge: the verified ``safe_speed_mps`` when the graph has been qualified by
 closed-loop simulation, otherwise the largest curvature-limited speed along the edge (the
-``time_cum_s`` profile of ``planner.weights``: tip-over, traction and the rim-speed cap), never
-above the vehicle's top speed.
+``time_cum_s`` profile of ``planner.graph.weights``: tip-over, traction and the rim-speed
+cap), never above the vehicle's top speed.
 
 Both formats' edges are directed, so every aisle (the skeleton is undirected) becomes two edges,
 one each way. Coordinates are metres in the map frame, rounded to :data:`PRECISION_DIGITS`.
@@ -312,14 +312,14 @@ VEHICLE_TYPE_ID = "omniplan-omni3"
 def export_route_graph(
     prepared: Any, fmt: str, *, metadata: Mapping[str, Any], timestamp: datetime
 ) -> dict[str, Any]:
-    """A prepared map's (``planner.plan.PreparedMap``) skeleton in ``fmt`` (one of
-    :data:`ROUTE_GRAPH_FORMATS`; ``geojson`` is the viewer's form of ``planner.graph_io``).
+    """A prepared map's (``planner.pipeline.PreparedMap``) skeleton in ``fmt`` (one of
+    :data:`ROUTE_GRAPH_FORMATS`; ``geojson`` is the viewer's form of ``planner.graph.graph_io``).
 
     Raises:
         ExportError: an unknown format, an empty graph or a malformed station pose.
     """
     from dynamics.limits import max_translation_speed
-    from planner.graph_io import graph_to_geojson
+    from planner.graph.graph_io import graph_to_geojson
 
     top_mps = float(max_translation_speed(prepared.vehicle))
     if fmt == "lif":

@@ -44,7 +44,7 @@ def lif_schema(shared_dir: Path) -> dict:
 @pytest.fixture(scope="module", params=["example", "nav2_warehouse"])
 def prepared(request, shared_dir: Path):
     from planner.maps import load_example, load_map
-    from planner.plan import prepare_map
+    from planner.pipeline import prepare_map
 
     if request.param == "example":
         m = load_example()
@@ -105,7 +105,7 @@ def test_lif_trajectories_are_clamped_b_splines_from_node_to_node(prepared):
 
 def test_lif_stations_are_the_named_poses_at_their_nearest_node(lif_schema):
     from planner.maps import load_example
-    from planner.plan import prepare_map
+    from planner.pipeline import prepare_map
 
     m = load_example()
     query = m.metadata["example_query"]
