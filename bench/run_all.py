@@ -340,6 +340,11 @@ BENCHES = (
         about="plan latency per stage, example map, cached",
     ),
     Bench(
+        "site_rules_latency.py",
+        quick_args=("--repeat", "1", "--k", "2"),
+        about="plan latency with speed zones + keep-out and with a payload vs plain (no goal)",
+    ),
+    Bench(
         "verification_ratio.py",
         extract=_verification_ratio,
         about="verified time / lower bound; local vs uniform",
@@ -370,6 +375,12 @@ BENCHES = (
         quick_args=("--quick",),
         timeout_s=1800.0,
         about="verified time of skeleton, naive taut-string and time-optimised geometry",
+    ),
+    Bench(
+        "warehouse_scale.py",
+        quick_args=("--quick",),
+        timeout_s=1500.0,
+        about="issue 14: Nav2 build vs SWAGGER, route queries k = 1/5, big-map territory, success",
     ),
 )
 

@@ -86,9 +86,13 @@ def _plain_help_flags(command: Any) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Console-script entry point: click's usage errors in the same one-line form as ours."""
+    """Console-script entry point: click's usage errors in the same one-line form as ours, and a
+    line when numba compiles the kernels (``api.compile_notice``)."""
+    from api.compile_notice import install
+
     command = typer.main.get_command(app)
     _plain_help_flags(command)
+    notice = install()
     try:
         code = command.main(args=argv, prog_name="omniplan", standalone_mode=False)
     except typer.TyperException as exc:  # click's errors (typer vendors click)
@@ -105,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
     except typer.Abort:
         typer.echo(f"{ERROR_PREFIX}interrupted", err=True)
         code = 130
+    finally:
+        notice.finish()
     code = code if isinstance(code, int) else 0
     if argv is None:
         sys.exit(code)
