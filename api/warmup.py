@@ -97,8 +97,8 @@ def _warm_planner() -> None:
     from api.cli.cmd_plan import _example_pose
     from dynamics import Vehicle
     from planner.maps import LocalisationSettings, load_example
-    from planner.plan import PlanOptions, plan_prepared, prepare_map
-    from planner.profile import limit_rows
+    from planner.pipeline import PlanOptions, plan_prepared, prepare_map
+    from planner.speed.profile import limit_rows
 
     m = load_example()
     prepared = prepare_map(m, Vehicle(), m.localisation or LocalisationSettings())
