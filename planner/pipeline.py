@@ -660,7 +660,9 @@ def _profile_variants(
         base.append(
             _profiled(i, "clearance", cached, heading, coarse, clearance, vehicle, options, zones)
         )
-        if options.geometry != "time":
+        if options.geometry != "time" or clock.expired():
+            # Past the deadline the optional bending is skipped; the next candidate's check (or
+            # the stage's) then stops the query as it would without it.
             continue
         clock.stage("profile")
         if keep is None:
