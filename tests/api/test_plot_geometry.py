@@ -1,11 +1,11 @@
-"""api.plot_plan draws the skeleton route a path bent for time came from (and only then)."""
+"""api.exports.plot (the CLI plot) draws the skeleton route a bent path came from, only then."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from api.plot_plan import plot_plan
+from api.exports.plot import plot_result
 from planner import PlanOptions
 from planner.maps import map_from_dict
 from planner.pipeline import plan_prepared, prepare_map
@@ -28,7 +28,7 @@ def _drawn_lines(monkeypatch, tmp_path, result, prepared) -> dict:
         return real(fig, *args, **kwargs)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
-    plot_plan(tmp_path / "plan.png", result, prepared)
+    plot_result(tmp_path / "plan.png", result, prepared)
     assert (tmp_path / "plan.png").read_bytes()[:4] == b"\x89PNG"
     return {line.get_label(): line for line in figures[0].axes[0].get_lines()}
 
