@@ -369,6 +369,11 @@ BENCHES = (
         quick_args=("--quick",),
         about="HTTP load: 50 and 200 concurrent clients, loopback",
     ),
+    Bench(
+        "first_run.py",
+        timeout_s=900.0,
+        about="issue 12: first plan --example after a fresh install (no numba cache)",
+    ),
     Bench("bench_exports.py", extract=_bench_exports, about="export timings"),
     Bench(
         "geometry_time.py",

@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 
 from api.cli import app
 from planner.maps import load_example, load_map, map_content_hash, map_to_json
+from tests.synthetic_maps import write_movingai_map
 
 runner = CliRunner()
 MOVINGAI = "maps/movingai/warehouse-10-20-10-2-1.map"
@@ -54,10 +55,9 @@ def test_convert_movingai_with_cell_size(shared_dir: Path, tmp_path: Path) -> No
     assert m.free_space.area == pytest.approx(5699 * 9.0)
 
 
-def test_convert_movingai_without_cell_size_is_a_one_line_error(
-    shared_dir: Path, tmp_path: Path
-) -> None:
-    result = run("maps", "convert", str(shared_dir / MOVINGAI), str(tmp_path / "x.json"))
+def test_convert_movingai_without_cell_size_is_a_one_line_error(tmp_path: Path) -> None:
+    src = write_movingai_map(tmp_path / "hall.map")
+    result = run("maps", "convert", str(src), str(tmp_path / "x.json"))
     assert result.exit_code == 2
     assert "cell" in result.output and "Traceback" not in result.output
     assert len(result.output.strip().splitlines()) == 1

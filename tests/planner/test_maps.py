@@ -38,6 +38,13 @@ from planner.maps import (
 )
 from planner.maps.movingai import load_movingai_grid, parse_movingai
 from planner.maps.ros import classify, decode_image, load_ros_grid
+from tests.synthetic_maps import (
+    ROS_FREE,
+    ROS_OCCUPIED,
+    ros_pixels,
+    write_movingai_map,
+    write_ros_map,
+)
 
 MOVINGAI = "maps/movingai/warehouse-10-20-10-2-1.map"
 SCEN = "maps/movingai/warehouse-10-20-10-2-1-random-1.scen"
@@ -76,9 +83,9 @@ def test_movingai_map_free_area_is_cell_exact(shared_dir: Path) -> None:
     assert m.boundary.bounds == pytest.approx((0.0, 0.0, 161 * 2.5, 63 * 2.5))
 
 
-def test_movingai_needs_a_cell_size(shared_dir: Path) -> None:
+def test_movingai_needs_a_cell_size(tmp_path: Path) -> None:
     with pytest.raises(MapFormatError, match="cell"):
-        load_map(shared_dir / MOVINGAI)
+        load_map(write_movingai_map(tmp_path / "hall.map"))
 
 
 def test_nav2_warehouse_pixel_classes(shared_dir: Path) -> None:
@@ -116,23 +123,20 @@ def test_turtlebot3_threshold_keeps_unknown_unknown(shared_dir: Path) -> None:
     np.testing.assert_array_equal(grid.unknown, pixels == 205)
 
 
-def test_warns_when_free_thresh_lets_unknown_load_as_free(shared_dir: Path, tmp_path: Path) -> None:
-    image = shared_dir / "maps/ros/turtlebot3/map.pgm"
-    yaml_path = tmp_path / "loose.yaml"
-    yaml_path.write_text(
-        f"image: {image}\nresolution: 0.05\norigin: [-10, -10, 0]\nnegate: 0\n"
-        "occupied_thresh: 0.65\nfree_thresh: 0.25\n"
-    )
+def test_warns_when_free_thresh_lets_unknown_load_as_free(tmp_path: Path) -> None:
+    pixels = ros_pixels()
+    yaml_path = write_ros_map(tmp_path, pixels, free_thresh=0.25)
     with pytest.warns(UserWarning, match="unknown grey 205"):
         grid, _ = load_ros_grid(yaml_path)
-    pixels = np.asarray(Image.open(image))
-    np.testing.assert_array_equal(grid.free, pixels != 0)
+    np.testing.assert_array_equal(grid.free, pixels != ROS_OCCUPIED)
 
 
-def test_unknown_is_free_flag(shared_dir: Path) -> None:
-    grid, _ = load_ros_grid(shared_dir / TB3, unknown_is_free=True)
-    pixels = np.asarray(Image.open(shared_dir / "maps/ros/turtlebot3/map.pgm"))
-    np.testing.assert_array_equal(grid.free, pixels != 0)
+def test_unknown_is_free_flag(tmp_path: Path) -> None:
+    pixels = ros_pixels()
+    grid, _ = load_ros_grid(write_ros_map(tmp_path, pixels), unknown_is_free=True)
+    np.testing.assert_array_equal(grid.free, pixels != ROS_OCCUPIED)
+    strict, _ = load_ros_grid(write_ros_map(tmp_path, pixels))
+    np.testing.assert_array_equal(strict.free, pixels == ROS_FREE)
 
 
 def test_scenarios_land_on_free_cells(shared_dir: Path) -> None:
@@ -319,11 +323,16 @@ def test_vertex_limit() -> None:
         map_from_dict(own([ring]), limits=MapLimits(max_vertices=100))
 
 
-def test_cell_limit(shared_dir: Path) -> None:
+def test_cell_limit(tmp_path: Path) -> None:
+    movingai = write_movingai_map(tmp_path / "hall.map", 40, 30)  # 1200 cells
+    ros = write_ros_map(tmp_path, ros_pixels(40, 30))
     with pytest.raises(MapSizeError, match="max_cells"):
-        load_map(shared_dir / MOVINGAI, cell_size_m=3.0, limits=MapLimits(max_cells=1000))
+        load_map(movingai, cell_size_m=3.0, limits=MapLimits(max_cells=1000))
     with pytest.raises(MapSizeError, match="max_cells"):
-        load_map(shared_dir / NAV2, limits=MapLimits(max_cells=1000))
+        load_map(ros, limits=MapLimits(max_cells=1000))
+    # At the limit both load.
+    load_map(movingai, cell_size_m=3.0, limits=MapLimits(max_cells=1200))
+    load_map(ros, limits=MapLimits(max_cells=1200))
 
 
 def _write_ros(tmp_path: Path, image_bytes: bytes, yaml_extra: str = "") -> Path:
@@ -511,10 +520,11 @@ def test_occupancy_grid_unknown_is_free_flag() -> None:
     assert m.free_space.area == pytest.approx(5 * 0.25)
 
 
-def test_occupancy_grid_round_trip_through_dict(shared_dir: Path) -> None:
+def test_occupancy_grid_round_trip_through_dict(tmp_path: Path) -> None:
     from planner.maps.occupancy import grid_from_occupancy_dict, occupancy_dict_from_grid
 
-    grid, _ = load_ros_grid(shared_dir / TB3)
+    grid, _ = load_ros_grid(write_ros_map(tmp_path, ros_pixels()))
+    assert grid.free.any() and grid.occupied.any() and grid.unknown.any()
     back, yaw = grid_from_occupancy_dict(occupancy_dict_from_grid(grid))
     np.testing.assert_array_equal(back.free, grid.free)
     np.testing.assert_array_equal(back.occupied, grid.occupied)

@@ -1,0 +1,115 @@
+"""First ``omniplan plan --example`` after a fresh install: wall and CPU time with no numba cache.
+
+A fresh install has no compiled kernels: its first plan compiles them. This copies the sources
+(``dynamics``, ``planner``, ``api``; no ``__pycache__``) of this tree, and of a baseline revision
+(``git archive``, default ``main``), into temporary folders and runs the example plan in each with
+an empty per-map cache (``XDG_CACHE_HOME``), then once more warm. The figures: wall time of the
+first run (the goal: <= 10 s on 2 cores) and its CPU time (user + system of the child, which a
+busy shared machine inflates less), against the baseline's, in this run.
+
+Usage: ``python bench/first_run.py [--baseline REV] [--no-baseline]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench._report import result  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("dynamics", "planner", "api")
+_CLI = "import sys; sys.argv[0] = 'omniplan'; from api.cli import main; main()"
+
+
+def _copy_tree(dest: Path) -> None:
+    for pkg in PACKAGES:
+        shutil.copytree(ROOT / pkg, dest / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+
+
+def _archive(rev: str, dest: Path) -> None:
+    tar = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", rev, *PACKAGES], capture_output=True, check=True
+    ).stdout
+    subprocess.run(["tar", "-x", "-C", str(dest)], input=tar, check=True)
+
+
+def _run(tree: Path, cache: Path) -> tuple[float, float, str]:
+    """Wall (s), CPU (s, user + system) and stderr of one ``omniplan plan --example``."""
+    env = dict(os.environ, PYTHONPATH=str(tree), XDG_CACHE_HOME=str(cache))
+    env.pop("NUMBA_CACHE_DIR", None)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-c", _CLI, "plan", "--example"],
+        cwd=tree,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu, proc.stderr
+
+
+def _measure(label: str, fill) -> tuple[float, float, float]:
+    with tempfile.TemporaryDirectory(prefix=f"omniplan-first-{label}-") as tmp:
+        tree, cache = Path(tmp) / "src", Path(tmp) / "cache"
+        tree.mkdir()
+        fill(tree)
+        wall, cpu, err = _run(tree, cache)
+        warm_wall, _, _ = _run(tree, cache)
+    notice = [ln for ln in err.splitlines() if ln.startswith("omniplan: compiled")]
+    print(
+        f"{label:9s}: first run {wall:6.1f} s wall, {cpu:6.1f} s CPU; warm run {warm_wall:5.1f} s"
+        + (f"  ({notice[0][10:]})" if notice else "")
+    )
+    return wall, cpu, warm_wall
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--baseline", default="main", help="git revision to compare with")
+    parser.add_argument("--no-baseline", action="store_true", help="measure this tree only")
+    parser.add_argument("--quick", action="store_true", help="same run (it has no size knob)")
+    args = parser.parse_args()
+    load = os.getloadavg()
+    base = None
+    if not args.no_baseline:
+        base = _measure(args.baseline, lambda d: _archive(args.baseline, d))
+    this = _measure("this tree", _copy_tree)
+    base_label = f"same run, revision {args.baseline}"
+    result(
+        "first plan --example after a fresh install, wall",
+        this[0],
+        "s",
+        baseline=base_label if base else "",
+        baseline_value=base[0] if base else None,
+        goal="" if base else "<= 10",
+        note="goal <= 10 s on 2 cores; wall time depends on the machine's load",
+    )
+    result(
+        "first plan --example after a fresh install, CPU",
+        this[1],
+        "s",
+        baseline=base_label if base else "",
+        baseline_value=base[1] if base else None,
+        goal="<= 1.0" if base else "",
+    )
+    end = os.getloadavg()
+    print(f"load average  : {load[0]:.2f} at start, {end[0]:.2f} at end (1 min)")
+
+
+if __name__ == "__main__":
+    main()
