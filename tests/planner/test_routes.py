@@ -133,7 +133,7 @@ def test_start_outside_territory_raises_query_error_with_nearest_valid():
         find_candidates(wg, geom, Pose(1.0, 1.0), Pose(50.0, 5.0), VEHICLE)
 
 
-def test_reasons_come_from_the_territory(shared_dir):
+def test_reasons_come_from_the_territory():
     from planner.maps import load_example
     from planner.space.ezone import territory
 
