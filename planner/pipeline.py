@@ -9,6 +9,7 @@ verified time (branch and bound).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -29,6 +30,7 @@ from planner.path.heading import Heading, heading_options, make_heading
 from planner.path.optimise import keep_region, optimise_route
 from planner.path.path_cache import CachedPath
 from planner.path.splines import PathSpline, SplineError, fit_spline
+from planner.plan_cache import Hurry, PlanCache, query_key
 from planner.space.ezone import Territory, territory
 from planner.speed.caps import SpeedZones
 from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
@@ -280,6 +282,9 @@ class PreparedMap:
     code that uses a shared map's territory, graph or routing index from several threads holds
     it too. The lock is the territory's, so maps made from one another by
     ``dataclasses.replace`` (sharing the territory) share it.
+
+    ``plans``: the verified plans of earlier queries (``plan_prepared(..., reuse=True)``), this
+    instance's own: not pickled, and empty in a map made by ``dataclasses.replace``.
     """
 
     map_name: str
@@ -291,10 +296,20 @@ class PreparedMap:
     prepare_time_s: float
     example_query: dict | None = None
     zones: SpeedZones | None = None
+    plans: PlanCache = field(default_factory=PlanCache, init=False, repr=False, compare=False)
 
     def exclusive(self) -> Any:
         """A context manager (re-entrant lock): hold it while this map's geometries are used."""
         return self.territory.exclusive()
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("plans", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        object.__setattr__(self, "plans", PlanCache())
 
 
 def footprint_vehicle(vehicle: Vehicle | None = None) -> Vehicle:
@@ -513,6 +528,30 @@ class _Clock:
             raise PlanTimeoutError(f"the time budget ran out {where}")
 
 
+class _Clearance:
+    """``_clearance_fn`` computed on first use: branch and bound simulates few candidates, and
+    the exact distances of a long route cost more than its profile (0.3 s per 560 m route on
+    the Moving AI warehouse at 3 m cells)."""
+
+    def __init__(self, spline: PathSpline, geometry, boundary: Callable[[], Any]) -> None:
+        self._args = (spline, geometry, boundary)
+        self._fn: tuple[Callable, float] | None = None
+
+    def _get(self) -> tuple[Callable, float]:
+        if self._fn is None:
+            spline, geometry, boundary = self._args
+            self._fn = _clearance_fn(spline, geometry, boundary())
+        return self._fn
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        return self._get()[0](s)
+
+    @property
+    def minimum_m(self) -> float:
+        """Smallest clearance along the spline (m)."""
+        return self._get()[1]
+
+
 def _clearance_fn(spline: PathSpline, geometry, boundary=None) -> tuple[Callable, float]:
     """Clearance along ``spline`` (m): distance to the territory's boundary.
 
@@ -586,8 +625,13 @@ class _Variant:
     trial: Trial
     heading: Heading | None = None
     bound_s: float | None = None
-    clear_min_m: float | None = None
+    clearance: _Clearance | None = None
     coarse_s: float | None = None
+
+    @property
+    def clear_min_m(self) -> float | None:
+        """Smallest clearance along the path (m), computed when first asked for."""
+        return None if self.clearance is None else self.clearance.minimum_m
 
 
 def _profiled(
@@ -596,14 +640,14 @@ def _profiled(
     cached: CachedPath,
     heading: Heading,
     coarse_s: float,
-    clearance: tuple[Callable, float],
+    clearance: _Clearance,
     vehicle: Vehicle,
     options: PlanOptions,
     zones: SpeedZones | None = None,
 ) -> _Variant:
     """The dense profile of one path with its yaw law, as a branch-and-bound trial."""
     spline = cached.path
-    fn, cmin = clearance
+    fn = cmin = clearance
     try:
         prof = time_optimal_profile(cached, heading, vehicle, ds_m=options.ds_m, zones=zones)
     except ProfileInfeasibleError as exc:
@@ -635,7 +679,8 @@ def _profile_variants(
     """Per candidate: yaw law and profile of its skeleton spline (one variant each, in candidate
     order) and, with ``geometry="time"``, of its bent path when that is faster on the coarse
     profile (appended after them, keyed by the same candidate)."""
-    boundary = None
+    # The prepared boundary is shared by the candidates' clearances, made when one needs it.
+    boundary = functools.cache(lambda: _prepared_boundary(geom))
     keep = None
     base: list[_Variant] = []
     bent: list[_Variant] = []
@@ -645,26 +690,26 @@ def _profile_variants(
         if spline is None:
             base.append(_Variant(i, "clearance", None, None, Trial(i, None, None, reasons[i])))
             continue
-        if boundary is None:
-            boundary = _prepared_boundary(geom)
-        clearance = _clearance_fn(spline, geom, boundary)
+        clearance = _Clearance(spline, geom, boundary)
         cached = CachedPath(spline)
         try:
             heading, coarse = choose_heading(
                 cached, start, goal, vehicle, options.heading, options.heading_ds_m, zones
             )
         except ProfileInfeasibleError as exc:
-            trial = Trial(i, None, clearance[0], exc.reason)
-            base.append(_Variant(i, "clearance", spline, cached, trial, None, None, clearance[1]))
+            trial = Trial(i, None, clearance, exc.reason)
+            base.append(_Variant(i, "clearance", spline, cached, trial, None, None, clearance))
             continue
         base.append(
             _profiled(i, "clearance", cached, heading, coarse, clearance, vehicle, options, zones)
         )
-        if options.geometry != "time":
+        if options.geometry != "time" or clock.expired():
+            # Past the deadline the optional bending is skipped; the next candidate's check (or
+            # the stage's) then stops the query as it would without it.
             continue
         clock.stage("profile")
         if keep is None:
-            keep = keep_region(geom, options.spline_margin_m, boundary)
+            keep = keep_region(geom, options.spline_margin_m, boundary())
         found = optimise_route(
             candidates[i].points,
             candidates[i].clearance_m,
@@ -686,7 +731,7 @@ def _profile_variants(
             continue
         clock.stage("geometry")
         if bent_coarse < coarse:
-            clear = _clearance_fn(found.spline, geom, boundary)
+            clear = _Clearance(found.spline, geom, boundary)
             bent.append(
                 _profiled(i, "time", bent_cached, h, bent_coarse, clear, vehicle, options, zones)
             )
@@ -827,9 +872,16 @@ def _candidate_row(
 
 
 def plan_prepared(
-    prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions | None = None
+    prepared: PreparedMap,
+    start: Any,
+    goal: Any,
+    options: PlanOptions | None = None,
+    reuse: bool = False,
 ) -> PlanResult:
     """Plan one query on a prepared map.
+
+    ``reuse``: answer a query planned before on this map (same poses, vehicle and options; the
+    time budget aside) with its stored result, and store this one (``planner.plan_cache``).
 
     Raises:
         QueryError: start or goal unusable in itself (outside the territory, NaN): the HTTP layer
@@ -840,9 +892,27 @@ def plan_prepared(
     (``PreparedMap.exclusive``); the time spent waiting counts against the time budget.
     """
     options = options or PlanOptions()
+    if reuse:
+        return _plan_reused(prepared, start, goal, options)
     clock = _Clock(options.time_budget_s, options.deadline)
     with prepared.exclusive():
         return _plan_prepared(prepared, start, goal, options, clock)
+
+
+def _plan_reused(prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions) -> PlanResult:
+    t0 = time.perf_counter()
+    start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
+    key = query_key(start_p, goal_p, options.resolve_vehicle(prepared.vehicle), options)
+    found = prepared.plans.get(key)
+    if found is not None:
+        return found
+    hurry = Hurry(options.time_budget_s, options.deadline)
+    clock = _Clock(options.time_budget_s, hurry.deadline if options.deadline else None, t0, t0)
+    with prepared.exclusive():
+        result = _plan_prepared(prepared, start_p, goal_p, options, clock)
+    if not hurry.cut(time.perf_counter() - t0):
+        prepared.plans.put(key, result)
+    return result
 
 
 def _plan_prepared(
