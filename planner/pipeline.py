@@ -854,7 +854,12 @@ def _plan_prepared(
     geom = prepared.territory.geometry
     if prepared.graph is None or geom.is_empty:
         return PlanResult(
-            "no_path", "the map has no useful territory for this vehicle", start_p, goal_p
+            "no_path",
+            "the map has no useful territory for this vehicle "
+            f"(swept radius {vehicle.swept_radius_m:.3f} m)",
+            start_p,
+            goal_p,
+            vehicle=_vehicle_summary(used),
         )
     if not math.isclose(vehicle.swept_radius_m, prepared.vehicle.swept_radius_m):
         raise ValueError(
@@ -870,7 +875,14 @@ def _plan_prepared(
         )
     except NoPath as exc:
         clock.stage("candidates")
-        return PlanResult("no_path", exc.reason, start_p, goal_p, stage_times_s=clock.stages)
+        return PlanResult(
+            "no_path",
+            exc.reason,
+            start_p,
+            goal_p,
+            stage_times_s=clock.stages,
+            vehicle=_vehicle_summary(used),
+        )
     clock.stage("candidates")
     clock.check("after finding candidates")
 

@@ -662,12 +662,7 @@ def _setup(
             "lower f_safe or the payload offset",
             float(at[low_p]),
         )
-    peak = np.max(np.abs(rim_grid), axis=1) ** 2
-    with np.errstate(divide="ignore"):
-        rim_x = np.where(
-            peak > 0.0, vehicle.wheel_speed_max_mps**2 / np.where(peak > 0, peak, 1), np.inf
-        )
-    seg_cap, cap_kind = segment_caps(path, heading, vehicle, s, zones)
+    rim_x, seg_cap, cap_kind = _speed_bounds(path, heading, vehicle, s, zones, rim_grid)
     xmax_raw = np.minimum(rim_x, grid_caps(seg_cap))
     mvc = np.empty(n)
     # The untightened rows (τ = 1) of ``_rows`` and ``_xmax``, from the parts already at hand.
@@ -709,6 +704,25 @@ def _setup(
         off=2.0 * (s_dense - s[seg]),
         peak2=peak2,
     )
+
+
+def _speed_bounds(
+    path: CachedPath,
+    heading: Heading,
+    vehicle: Vehicle,
+    s: np.ndarray,
+    zones: SpeedZones | None,
+    rim_grid: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The bounds on x: the rim-speed one per grid point (N + 1,), and the least speed cap per
+    segment (N,) with its kind (``planner.speed.caps.segment_caps``)."""
+    peak = np.max(np.abs(rim_grid), axis=1) ** 2
+    with np.errstate(divide="ignore"):
+        rim_x = np.where(
+            peak > 0.0, vehicle.wheel_speed_max_mps**2 / np.where(peak > 0, peak, 1), np.inf
+        )
+    seg_cap, cap_kind = segment_caps(path, heading, vehicle, s, zones)
+    return rim_x, seg_cap, cap_kind
 
 
 def _raise_if_failed(s: np.ndarray, failed: int) -> None:
