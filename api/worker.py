@@ -243,6 +243,9 @@ def plan_task(
             Pose(start["x"], start["y"], start.get("yaw", 0.0)),
             Pose(goal["x"], goal["y"], goal.get("yaw", 0.0)),
             opts,
+            # A fleet repeats its station-to-station queries: the map's verified plans answer
+            # them (only plans no budget cut short are stored; planner.plan_cache).
+            reuse=True,
         )
     except QueryError as exc:
         nearest = getattr(exc, "nearest_valid", None)
@@ -441,6 +444,32 @@ def apply_qualification_task(
         "payload": pickle.dumps(qualified, protocol=pickle.HIGHEST_PROTOCOL),
         "graph_geojson": graph_to_geojson(qualified.graph),
     }
+
+
+def route_graph_task(
+    token: str, map_json: dict[str, Any], payload: bytes | None, fmt: str
+) -> dict[str, Any]:
+    """The prepared map's skeleton as a LIF layout or a Nav2 route graph (``{"graph": doc}``)."""
+    from datetime import UTC, datetime
+
+    from api.exports import ExportError
+    from api.exports.route_graph import export_route_graph
+    from planner.maps import MapError
+
+    try:
+        prepared, _ = _prepared(token, map_json, payload)
+        with prepared.exclusive():
+            doc = export_route_graph(
+                prepared,
+                fmt,
+                metadata=map_json.get("metadata") or {},
+                timestamp=datetime.now(UTC),
+            )
+    except MapError as exc:
+        return _error("map", str(exc))
+    except ExportError as exc:
+        return _error("export", str(exc))
+    return {"graph": doc}
 
 
 def warm_up() -> float:

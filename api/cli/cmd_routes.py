@@ -27,7 +27,9 @@ from api.cli.options import (
     UnknownFreeOption,
     VehicleOption,
     check_max_speed,
+    example_pose,
     fail,
+    flag,
     load_vehicle,
     parse_pose,
     with_masks,
@@ -68,40 +70,27 @@ def _candidate_json(candidate, territory_geometry, margin_m: float) -> dict[str,
     }
 
 
-def _fill(ax, geometry, **style) -> None:
-    """Fill polygons with their holes (rings oriented so the nonzero rule leaves holes empty)."""
-    import numpy as np
-    import shapely
-    from matplotlib.patches import PathPatch
-    from matplotlib.path import Path as MplPath
-    from shapely.geometry.polygon import orient
-
-    for poly in shapely.get_parts(geometry):
-        if not isinstance(poly, shapely.Polygon) or poly.is_empty:
-            continue
-        poly = orient(poly, 1.0)
-        rings = [poly.exterior, *poly.interiors]
-        path = MplPath.make_compound_path(
-            *[MplPath(np.asarray(r.coords), closed=True) for r in rings]
-        )
-        ax.add_patch(PathPatch(path, lw=0, **style))
-
-
 def _plot(path: Path, territory, graph, candidates: list[dict], start, goal) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
-    import shapely
     from matplotlib.collections import LineCollection
 
+    from api.exports.plot import MapLayers, draw_layers
+
     fig, ax = plt.subplots(figsize=(10, 7))
-    boundary = getattr(territory, "boundary", None)
-    if boundary is not None:
-        ax.plot(*np.asarray(boundary.exterior.coords).T, color="black", lw=1.0)
-    _fill(ax, getattr(territory, "obstacles", shapely.Polygon()), color="0.35", zorder=1)
-    _fill(ax, territory.geometry, color="#dcecc8", zorder=1.5)
+    # the plan plot's layers and tints (skeleton drawn here by clearance instead)
+    draw_layers(
+        ax,
+        MapLayers(
+            territory=territory.geometry,
+            ezone=getattr(territory, "ezone", None),
+            obstacles=getattr(territory, "obstacles", None),
+            boundary=getattr(territory, "boundary", None),
+        ),
+    )
     segs, cols = [], []
     for _, _, d in graph.edges(data=True):
         xy, c = d["polyline"], d["clearance_m"]
@@ -126,10 +115,11 @@ def _plot(path: Path, territory, graph, candidates: list[dict], start, goal) -> 
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(loc="upper left", fontsize=8)
+    # below the map, so it never covers the start or the goal
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=2, fontsize=8, frameon=False)
     ax.set_title("omniplan routes: territory, skeleton (by clearance), candidates")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -138,10 +128,10 @@ def routes_command(
     start: StartOption = "",
     goal: GoalOption = "",
     example: Annotated[
-        bool, typer.Option("--example", help="Use the bundled example map.")
+        bool, flag("--example", help="Use the bundled example map (and its query).")
     ] = False,
     k: Annotated[int, typer.Option("--k", help="Number of candidates.", min=1, max=50)] = 5,
-    as_json: Annotated[bool, typer.Option("--json", help="Print JSON (DESIGN §5).")] = False,
+    as_json: Annotated[bool, flag("--json", help="Print JSON (DESIGN §5).")] = False,
     plot: PlotOption = None,
     cell_size: CellSizeOption = None,
     margin: Annotated[
@@ -163,22 +153,26 @@ def routes_command(
     try:
         if example == (map_path is not None):
             raise typer.BadParameter("give either a MAP file or --example")
-        if not start or not goal:
-            raise typer.BadParameter("--start X,Y,YAW and --goal X,Y,YAW are required")
         if not (math.isfinite(margin) and margin >= 0.0):
             raise typer.BadParameter(f"--margin must be a non-negative length, got {margin}")
-        start_pose = parse_pose(start, "--start")
-        goal_pose = parse_pose(goal, "--goal")
+        start_pose = parse_pose(start, "--start") if start else None
+        goal_pose = parse_pose(goal, "--goal") if goal else None
         vehicle = load_vehicle(vehicle_file).vehicle
         if check_max_speed(max_speed) is not None:
             # The routing weights (time to drive an edge) honour the cap.
             op = vehicle.operating
             cap = min(op.speed_cap_mps, max_speed)
             vehicle = replace(vehicle, operating=replace(op, max_speed_mps=cap))
+        m = load_example() if example else load_map(map_path, cell_size, None, unknown_is_free)
+        # The map's suggested query fills what is not given, as ``plan`` does.
+        suggested = m.metadata.get("example_query")
+        start_pose = start_pose or example_pose(suggested, "start")
+        goal_pose = goal_pose or example_pose(suggested, "goal")
     except typer.BadParameter as exc:
         fail(str(exc))
+    except (MapError, ValueError, OSError) as exc:
+        fail(str(exc))
     try:
-        m = load_example() if example else load_map(map_path, cell_size, None, unknown_is_free)
         m = with_masks(m, keepout_mask, speed_mask, speed_filter, vehicle)
         terr = make_territory(m, vehicle)
         if terr.geometry.is_empty:
@@ -189,7 +183,7 @@ def routes_command(
         if as_json:
             typer.echo(json.dumps({"status": "no_path", "reason": exc.reason, "candidates": []}))
         else:
-            typer.echo(f"no path: {exc.reason}", err=True)
+            typer.echo(f"omniplan: no path: {exc.reason}", err=True)
         raise typer.Exit(1) from None
     except QueryError as exc:
         fail(str(exc))

@@ -8,8 +8,18 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
+from api import worker
 from api.app import create_app
 from api.settings import Settings
+from tests.api.databases import BACKENDS, Database, database_for
+
+
+@pytest.fixture(params=BACKENDS)
+def database(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Database]:
+    """The store's database: SQLite in ``tmp_path / "data"``, then PostgreSQL (skipped with the
+    reason when no server is given)."""
+    with database_for(request.param, tmp_path / "data") as db:
+        yield db
 
 
 def make_client(tmp_path: Path, **overrides: object) -> TestClient:
@@ -19,6 +29,10 @@ def make_client(tmp_path: Path, **overrides: object) -> TestClient:
     """
     overrides.setdefault("plan_deadline_s", 300.0)
     overrides.setdefault("workers", 0)
+    # Work runs in this process, whose prepared maps (and their stored plans) would otherwise
+    # carry over from the previous test's service: each test's service starts cold, as a real
+    # one does.
+    worker._prepared_cache.clear()
     settings = Settings(data_dir=tmp_path / "data", **overrides)
     return TestClient(create_app(settings), raise_server_exceptions=False)
 
