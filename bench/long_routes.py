@@ -119,7 +119,7 @@ def main() -> None:
             note=f"CPU {cpu:.2f} s, {cycles(res) / 1e6:.2f} M cycles simulated; load {load}",
         )
         result(
-            f"verified plan, {km:.2f} km route vs the 85 m example query",
+            f"verified plan, {km:.2f} km route vs the example query",
             wall,
             "s",
             baseline=f"example query ({short.length_m:.0f} m), same run",
