@@ -92,7 +92,10 @@ class MapSummary(Open):
 class MapInfo(MapSummary):
     """A stored map with its GeoJSON and graph-qualification state."""
 
-    map: dict[str, Any] = Field(description="The map as a GeoJSON FeatureCollection (metres)")
+    map: dict[str, Any] | None = Field(
+        description="The map as a GeoJSON FeatureCollection (metres, rounded to 1 mm); null "
+        "with ?geometry=false"
+    )
     qualification: dict[str, Any] | None = Field(
         default=None,
         description="Summary of the last graph qualification; null while the weights are "
@@ -116,6 +119,25 @@ class PlanOut(Open):
     id: str
     map_id: str
     status: Literal["ok", "no_path", "no_safe_speed", "invalid_query"]
+
+
+class PlanSummary(Strict):
+    """One stored plan in a listing (its path and candidates stay at ``/v1/plans/{id}``)."""
+
+    id: str
+    map_id: str
+    status: str
+    created_at: datetime
+    duration_s: float | None = None
+    length_m: float | None = None
+
+
+class PlanList(Strict):
+    items: list[PlanSummary]
+    total: int
+    offset: int
+    limit: int
+    next_offset: int | None = None
 
 
 class QueryIn(Strict):

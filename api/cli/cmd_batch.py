@@ -8,7 +8,14 @@ from typing import Annotated, Any
 
 import typer
 
-from api.cli.options import MaxSpeedOption, VehicleOption, check_max_speed, load_vehicle
+from api.cli.options import (
+    MaxSpeedOption,
+    VehicleOption,
+    check_max_speed,
+    flag,
+    load_vehicle,
+)
+from api.cli.progress import progress, step
 
 
 def _load_maps(paths: list[Path], example: bool, cell_size_m: float | None) -> dict[str, Any]:
@@ -25,11 +32,20 @@ def _load_maps(paths: list[Path], example: bool, cell_size_m: float | None) -> d
     return maps
 
 
+def _median_ratio(results: list[dict[str, Any]]) -> float | None:
+    """Median planned length / the scenarios' optimal length (``None`` without scenarios)."""
+    ratios = sorted(r["length_ratio"] for r in results if r.get("length_ratio") is not None)
+    if not ratios:
+        return None
+    mid = len(ratios) // 2
+    return ratios[mid] if len(ratios) % 2 else 0.5 * (ratios[mid - 1] + ratios[mid])
+
+
 def register(app: typer.Typer) -> None:
     @app.command("batch")
     def batch(
         maps: Annotated[list[Path] | None, typer.Argument(help="Map files (any format).")] = None,
-        example: Annotated[bool, typer.Option(help="Include the bundled example map.")] = False,
+        example: Annotated[bool, flag(help="Include the bundled example map.")] = False,
         scen: Annotated[
             Path | None, typer.Option(help="Moving AI .scen file with the queries.")
         ] = None,
@@ -47,13 +63,12 @@ def register(app: typer.Typer) -> None:
         dask: Annotated[
             str | None, typer.Option(help="Dask scheduler address (tcp://host:8786).")
         ] = None,
-        as_json: Annotated[bool, typer.Option("--json", help="Print the full report.")] = False,
+        as_json: Annotated[bool, flag("--json", help="Print the full report.")] = False,
         vehicle_file: VehicleOption = None,
         max_speed: MaxSpeedOption = None,
     ) -> None:
         """Plan many queries on many maps; report per-map success rate, durations, margins."""
         from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
         from rich.table import Table
 
         from api.jobs import make_executor
@@ -73,7 +88,7 @@ def register(app: typer.Typer) -> None:
             raise typer.BadParameter("--scen needs --cell-size (metres per Moving AI cell)")
         prepared = {}
         queries = {}
-        with console.status("preparing maps (territory, skeleton, weights)…"):
+        with step(console, "preparing maps (territory, skeleton, weights)"):
             for key, m in loaded.items():
                 prepared[key] = prepare_map(m, vehicle, m.localisation or LocalisationSettings())
                 if scen is not None:
@@ -86,23 +101,15 @@ def register(app: typer.Typer) -> None:
                     queries[key] = random_queries(prepared[key].territory.geometry, random, seed)
         total = sum(len(q) for q in queries.values())
         executor = make_executor(workers, dask) if (workers > 0 or dask) else None
-        progress = Progress(
-            "[progress.description]{task.description}",
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            console=console,
-        )
         try:
-            with progress:
-                task = progress.add_task("planning", total=total)
+            with progress(console, "planned", total) as bar:
                 report = run_batch(
                     prepared,
                     queries,
                     options,
                     vehicle.f_safe,
                     executor=executor,
-                    on_result=lambda *_: progress.advance(task),
+                    on_result=bar.advance,
                 )
         finally:
             if executor is not None:
@@ -111,7 +118,8 @@ def register(app: typer.Typer) -> None:
             typer.echo(json.dumps(report.to_dict(), default=float))
             return
         table = Table(title="batch results per map")
-        for col in ("map", "queries", "success", "mean s", "p50 s", "p95 s", "min Fz margin N"):
+        columns = ("map", "queries", "success", "mean s", "p50 s", "p95 s", "min Fz margin N")
+        for col in (*columns, "length / optimal p50"):
             table.add_column(col)
 
         def fmt(v: float | None) -> str:
@@ -127,5 +135,6 @@ def register(app: typer.Typer) -> None:
                 fmt(pct.get("p50")),
                 fmt(pct.get("p95")),
                 fmt(agg.min_fz_margin_n),
+                fmt(_median_ratio(report.results[key])),
             )
         Console().print(table)

@@ -13,7 +13,7 @@ from typing import Annotated, Any
 
 import typer
 
-from api.cli.options import UnknownFreeOption
+from api.cli.options import ERROR_PREFIX, UnknownFreeOption, flag
 
 maps_app = typer.Typer(
     name="maps",
@@ -31,7 +31,7 @@ UnknownFree = UnknownFreeOption
 
 
 def _fail(message: str) -> None:
-    typer.echo(f"omniplan maps: error: {message}", err=True)
+    typer.echo(f"{ERROR_PREFIX}{message}", err=True)
     raise typer.Exit(code=2)
 
 
@@ -45,7 +45,7 @@ def _load(path: Path | None, example: bool, cell_size_m: float | None, unknown_i
             warnings.simplefilter("always")
             m = load_example() if example else load_map(path, cell_size_m, None, unknown_is_free)
         for w in caught:
-            typer.echo(f"omniplan maps: warning: {w.message}", err=True)
+            typer.echo(f"omniplan: warning: {w.message}", err=True)
         return m
     except MapError as exc:
         _fail(str(exc))
@@ -202,11 +202,9 @@ def show(
     src: Annotated[
         Path | None, typer.Argument(metavar="MAP", help="Any supported map file.")
     ] = None,
-    example: Annotated[
-        bool, typer.Option("--example", help="Use the bundled example warehouse.")
-    ] = False,
+    example: Annotated[bool, flag("--example", help="Use the bundled example warehouse.")] = False,
     plot: Annotated[Path | None, typer.Option("--plot", help="Write a PNG here.")] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    as_json: Annotated[bool, flag("--json", help="Print the summary as JSON.")] = False,
     precision: Annotated[
         float | None, typer.Option("--precision", help="Required localisation precision (m).")
     ] = None,
