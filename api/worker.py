@@ -318,8 +318,11 @@ def ingest_upload(
     name: str | None,
     unknown_is_free: bool,
     stems: dict[str, str] | None = None,
+    masks: Any = None,
 ) -> dict[str, Any]:
     """Parse uploaded map files (``{suffix: bytes}``) → storable record, or a map error.
+
+    ``masks`` (an ``api.mask_upload.MaskUpload``) adds Nav2 filter masks beside a ROS map.
 
     One of: ``.json``/``.geojson``; ``.map`` (Moving AI, needs ``cell_size_m``); ``.yaml`` with
     ``.pgm`` or ``.png`` (ROS map_server). Files are written to a private temporary directory
@@ -332,6 +335,7 @@ def ingest_upload(
 
     import yaml
 
+    from api.mask_upload import MaskPartError, with_uploaded_masks
     from planner.maps import MapError, load_map
 
     stems = {k: safe_stem(v) for k, v in (stems or {}).items()}
@@ -375,10 +379,14 @@ def ingest_upload(
                 path.write_bytes(files[suffix])
                 fmt = suffix[1:]
             m = load_map(path, cell_size_m=cell_size_m, unknown_is_free=unknown_is_free)
+            if masks is not None and masks.parts:
+                if fmt != "ros":
+                    return _error("map", "filter mask parts go with a ROS map (yaml + image)")
+                m = with_uploaded_masks(m, masks, d)
             if name:
                 m = replace(m, name=name)
             return _map_record(m, fmt)
-    except MapError as exc:
+    except (MapError, MaskPartError) as exc:
         return _error("map", str(exc))
 
 

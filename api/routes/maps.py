@@ -19,6 +19,7 @@ from api.deps import (
     run_with_deadline,
     store,
 )
+from api.mask_upload import MASK_PARTS, MaskUpload
 from api.problems import ProblemError, problem_responses
 from api.schemas import FeatureCollection, MapCreated, MapInfo, MapList, MapSummary
 from api.store import MapRow
@@ -26,7 +27,7 @@ from api.store import MapRow
 router = APIRouter(prefix="/v1/maps", tags=["maps"])
 
 _JSON_TYPES = ("application/json", "application/geo+json")
-_MAX_UPLOAD_FILES = 3
+_MAX_UPLOAD_FILES = 3 + len(MASK_PARTS)
 
 _MAP_BODY_DOC: dict[str, Any] = {
     "requestBody": {
@@ -35,7 +36,11 @@ _MAP_BODY_DOC: dict[str, Any] = {
             "A GeoJSON FeatureCollection (each feature's properties.role is boundary, obstacle "
             "or marker; coordinates in metres in the map frame) or the own JSON format; or a "
             "multipart upload: `file` (.json/.geojson, or a Moving AI .map with `cell_size_m`), "
-            "or `yaml` + `image` (ROS map_server .yaml with its .pgm/.png)."
+            "or `yaml` + `image` (ROS map_server .yaml with its .pgm/.png), optionally with "
+            "Nav2 costmap filter masks: `keepout_yaml` + `keepout_image`, `speed_yaml` + "
+            "`speed_image`, `speed_filter` (the speed filter's params yaml; default type 1, "
+            "base 100, multiplier -1) and `speed_max_mps` (the top speed a percent mask is "
+            "read against; default the seed vehicle's)."
         ),
         "content": {
             "application/json": {"schema": {"type": "object"}},
@@ -50,6 +55,8 @@ _MAP_BODY_DOC: dict[str, Any] = {
                         "cell_size_m": {"type": "number", "exclusiveMinimum": 0},
                         "name": {"type": "string", "maxLength": 200},
                         "unknown_is_free": {"type": "boolean"},
+                        **{p: {"type": "string", "format": "binary"} for p in MASK_PARTS},
+                        "speed_max_mps": {"type": "number", "exclusiveMinimum": 0},
                     },
                 }
             },
@@ -58,16 +65,42 @@ _MAP_BODY_DOC: dict[str, Any] = {
 }
 
 
-def _suffix(upload: UploadFile, allowed: tuple[str, ...]) -> str:
+def _suffix(upload: UploadFile, allowed: tuple[str, ...], field: str = "") -> str:
     # Only the suffix of a client's file name is used, and only from a fixed list.
     name = (upload.filename or "").lower()
     for suffix in allowed:
         if name.endswith(suffix):
             return suffix
     raise map_problem(
-        f"uploaded file {upload.filename!r} has an unsupported type; expected one of "
-        + ", ".join(allowed)
+        f"{field + ': ' if field else ''}uploaded file {upload.filename!r} has an unsupported "
+        "type; expected one of " + ", ".join(allowed)
     )
+
+
+def _positive_number(form: Any, field: str, upper: float, unit: str) -> float | None:
+    raw = form.get(field)
+    if raw is None:
+        return None
+    try:
+        value = float(str(raw))
+    except ValueError:
+        raise map_problem(f"{field} must be a number of {unit}") from None
+    if not (math.isfinite(value) and 0 < value <= upper):
+        raise map_problem(f"{field} must be a positive number of {unit} ≤ {upper:g}")
+    return value
+
+
+async def _read_masks(form: Any) -> MaskUpload:
+    """The Nav2 filter mask parts of a multipart upload (``api.mask_upload``)."""
+    parts: dict[str, tuple[str, bytes]] = {}
+    for field, allowed in MASK_PARTS.items():
+        value = form.get(field)
+        if value is None:
+            continue
+        if not isinstance(value, UploadFile):
+            raise map_problem(f"multipart field {field!r} must be a file")
+        parts[field] = (_suffix(value, allowed, field), await value.read())
+    return MaskUpload(parts, _positive_number(form, "speed_max_mps", 100.0, "m/s"))
 
 
 async def _read_upload(
@@ -90,15 +123,7 @@ async def _read_upload(
         stems[".yaml" if suffix == ".yml" else suffix] = worker.safe_stem(value.filename)
     if not files:
         raise map_problem("the multipart upload has no 'file' or 'yaml' + 'image' part")
-    cell = form.get("cell_size_m")
-    cell_size_m = None
-    if cell is not None:
-        try:
-            cell_size_m = float(str(cell))
-        except ValueError:
-            raise map_problem("cell_size_m must be a number of metres") from None
-        if not (math.isfinite(cell_size_m) and 0 < cell_size_m <= 100):
-            raise map_problem("cell_size_m must be a positive number of metres ≤ 100")
+    cell_size_m = _positive_number(form, "cell_size_m", 100.0, "metres")
     name = form.get("name")
     if name is not None:
         name = str(name)[:200]
@@ -169,7 +194,7 @@ async def create_map(request: Request, response: Response) -> MapCreated:
         out = await run_with_deadline(request, worker.ingest_json, body)
     elif ctype == "multipart/form-data":
         try:
-            form = await request.form(max_files=_MAX_UPLOAD_FILES, max_fields=10)
+            form = await request.form(max_files=_MAX_UPLOAD_FILES, max_fields=12)
         except ProblemError:
             raise
         except Exception as exc:
@@ -180,10 +205,11 @@ async def create_map(request: Request, response: Response) -> MapCreated:
             ) from None
         try:
             files, cell_size_m, name, unknown, stems = await _read_upload(form)
+            masks = await _read_masks(form)
         finally:
             await form.close()
         out = await run_with_deadline(
-            request, worker.ingest_upload, files, cell_size_m, name, unknown, stems
+            request, worker.ingest_upload, files, cell_size_m, name, unknown, stems, masks
         )
     else:
         raise ProblemError(
