@@ -218,8 +218,8 @@ class BatchRunner:
             return
         self.store.set_batch_status(batch_id, "running", only_if=BATCH_ACTIVE)
         options = dict(batch.spec_json.get("options") or {})
-        # Qualification is per map and footprint of the seed vehicle (its stored weights).
-        vehicle = None if batch.kind == "qualify" else batch.spec_json.get("vehicle_profile")
+        # Plans and qualification both run for the batch's vehicle, on its footprint's map.
+        vehicle = batch.spec_json.get("vehicle_profile")
         # Items in flight when a worker process died (killed, out of memory) are retried once
         # on a rebuilt pool, and their results say so (``attempts``: 2); an item in flight at
         # a second death is recorded failed, so a poison item cannot stall the batch.
@@ -245,7 +245,7 @@ class BatchRunner:
         if self._is_cancelled(batch_id):
             return
         if batch.kind == "qualify":
-            self._finish_qualification(batch_id)
+            self._finish_qualification(batch_id, vehicle)
         else:
             self._finish(batch_id)
 
@@ -260,7 +260,9 @@ class BatchRunner:
     ) -> Future:
         token, map_json, payload = prep
         if kind == "qualify":
-            return executor.submit(worker.qualify_task, token, map_json, payload, query, options)
+            return executor.submit(
+                worker.qualify_task, token, map_json, payload, query, options, vehicle
+            )
         return executor.submit(
             worker.plan_task,
             token,
@@ -375,8 +377,9 @@ class BatchRunner:
             aggregates[map_id] = agg
         self.store.set_batch_status(batch_id, "done", only_if=("running",), aggregates=aggregates)
 
-    def _finish_qualification(self, batch_id: str) -> None:
-        """Apply the qualified weights to each map's prepared graph and store it."""
+    def _finish_qualification(self, batch_id: str, vehicle: dict[str, Any] | None) -> None:
+        """Apply the qualified weights to each map's prepared graph for ``vehicle``'s footprint
+        and store it (with the profile's name and hash: footprints are shared)."""
         by_map: dict[str, list[dict[str, Any]]] = defaultdict(list)
         failed: dict[str, int] = defaultdict(int)
         for item in self.store.iter_batch_items(batch_id):
@@ -398,18 +401,19 @@ class BatchRunner:
                 "min_safe_speed_mps": min(speeds) if speeds else None,
                 "mean_extra_time_s": sum(extra) / len(extra) if extra else None,
                 "batch_id": batch_id,
+                "vehicle": worker.vehicle_ref(vehicle),
             }
             aggregates[map_id] = summary
-            prep = self._prepared_payload(map_id)
+            prep = self._prepared_payload(map_id, vehicle)
             row = self.store.get_map(map_id)
             if isinstance(prep, str) or row is None or not results:
                 continue
             out = (
                 self._get_executor()
-                .submit(worker.apply_qualification_task, *prep, results)
+                .submit(worker.apply_qualification_task, *prep, results, vehicle)
                 .result()
             )
-            key = worker.prepared_key(row.content_hash)
+            key = worker.prepared_key(row.content_hash, vehicle)
             current = self.store.get_prepared(key)
             version = 1 + int((current.qualification or {}).get("version", 0)) if current else 1
             self.store.set_qualification(

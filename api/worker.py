@@ -42,6 +42,14 @@ def vehicle_profile(obj: dict[str, Any] | None) -> Any:
     return profile_from_mapping(obj)
 
 
+def vehicle_ref(obj: dict[str, Any] | None) -> dict[str, str]:
+    """``{"name", "content_hash"}`` of a resolved profile mapping (the seed's for ``None``)."""
+    from dynamics.profile import seed_profile
+
+    profile = vehicle_profile(obj) or seed_profile()
+    return {"name": profile.name, "content_hash": profile.content_hash}
+
+
 def prepared_key(map_hash: str, vehicle: dict[str, Any] | None = None) -> str:
     """Cache key of the per-map work: map content + vehicle footprint + localisation settings.
 
@@ -394,14 +402,14 @@ def ingest_upload(
 
 
 def qualification_items_task(
-    token: str, map_json: dict[str, Any], payload: bytes | None
+    token: str, map_json: dict[str, Any], payload: bytes | None, vehicle: Any = None
 ) -> dict[str, Any]:
     """The edges and turns of a prepared map's skeleton to qualify (``planner.verify.qualify``)."""
     from planner.maps import MapError
     from planner.verify.qualify import qualification_items
 
     try:
-        prepared, _ = _prepared(token, map_json, payload)
+        prepared, _ = _prepared(token, map_json, payload, vehicle)
     except MapError as exc:
         return _error("map", str(exc))
     if prepared.graph is None:
@@ -415,14 +423,19 @@ def qualify_task(
     payload: bytes | None,
     item: dict[str, Any],
     options: dict[str, Any],
+    vehicle: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Simulate one skeleton edge or junction turn; ``{"result": {...}}`` or an error."""
+    """Simulate one skeleton edge or junction turn for ``vehicle`` (a resolved profile mapping;
+    ``None`` the seed's) on its footprint's prepared map; ``{"result": {...}}`` or an error."""
     from planner.maps import MapError
     from planner.verify.qualify import qualify_item
 
     try:
         opts = plan_options(options)
-        prepared, _ = _prepared(token, map_json, payload)
+        profile = vehicle_profile(vehicle)
+        if profile is not None:
+            opts = replace(opts, vehicle=profile)
+        prepared, _ = _prepared(token, map_json, payload, vehicle)
     except MapError as exc:
         return _error("map", str(exc))
     except ValueError as exc:
@@ -440,13 +453,17 @@ def qualify_task(
 
 
 def apply_qualification_task(
-    token: str, map_json: dict[str, Any], payload: bytes | None, results: list[dict[str, Any]]
+    token: str,
+    map_json: dict[str, Any],
+    payload: bytes | None,
+    results: list[dict[str, Any]],
+    vehicle: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The prepared map with qualified graph weights: new payload and graph GeoJSON."""
     from planner.graph.graph_io import graph_to_geojson
     from planner.verify.qualify import apply_qualification
 
-    prepared, _ = _prepared(token, map_json, payload)
+    prepared, _ = _prepared(token, map_json, payload, vehicle)
     qualified = replace(prepared, graph=apply_qualification(prepared.graph, results))
     return {
         "payload": pickle.dumps(qualified, protocol=pickle.HIGHEST_PROTOCOL),

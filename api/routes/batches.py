@@ -91,13 +91,16 @@ async def _queries_for_map(
     return [q.to_dict() for q in qs]
 
 
-async def _qualification_items(request: Request, map_id: str) -> list[dict[str, Any]]:
+async def _qualification_items(
+    request: Request, map_id: str, vehicle: dict[str, Any] | None
+) -> list[dict[str, Any]]:
+    """The edges and turns of the map's skeleton for ``vehicle``'s footprint."""
     from api import worker
 
     row = await off_loop(require_map, request, map_id)
-    prep = await ensure_prepared(request, row)
+    prep = await ensure_prepared(request, row, vehicle, geojson=False)
     out = await run_with_deadline(
-        request, worker.qualification_items_task, prep.token, row.map_json, prep.payload
+        request, worker.qualification_items_task, prep.token, row.map_json, prep.payload, vehicle
     )
     if "error" in out:
         raise ProblemError(422, out["error"]["detail"], kind="invalid-map")
@@ -146,7 +149,7 @@ async def create_batch(request: Request, response: Response, body: BatchRequest)
                 kind="invalid-batch",
             )
         for map_id in dict.fromkeys(body.maps):
-            items.extend((map_id, q) for q in await _qualification_items(request, map_id))
+            items.extend((map_id, q) for q in await _qualification_items(request, map_id, vehicle))
     elif sources != 1:
         raise ProblemError(
             422,

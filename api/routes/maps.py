@@ -239,6 +239,16 @@ async def create_map(request: Request, response: Response) -> MapCreated:
     return MapCreated(id=row.id, name=row.name, content_hash=row.content_hash)
 
 
+#: ``?vehicle=<id>``: the territory and graph for a stored vehicle's footprint.
+_VehicleQuery = Annotated[
+    str | None,
+    Query(
+        max_length=64,
+        description="a stored vehicle's id: its footprint's territory (default the seed's)",
+    ),
+]
+
+
 @router.get("", response_model=MapList, summary="List stored maps (without their geometry)")
 def list_maps(
     request: Request,
@@ -264,8 +274,11 @@ def get_map(
     geometry: Annotated[
         bool, Query(description="include the map's GeoJSON (false: the summary alone)")
     ] = True,
+    vehicle: _VehicleQuery = None,
 ) -> MapInfo:
-    prep = store(request).get_prepared(worker.prepared_key(row.content_hash))
+    # The qualification shown is that of the vehicle's footprint (default the seed's).
+    resolved = resolve_vehicle(request, vehicle)
+    prep = store(request).get_prepared(worker.prepared_key(row.content_hash, resolved))
     return _info(row, prep.qualification if prep is not None else None, geometry)
 
 
@@ -283,16 +296,6 @@ def get_map_geojson(row: Annotated[MapRow, Depends(require_map)]) -> JSONRespons
     return JSONResponse(
         map_to_geojson(map_from_dict(row.map_json)), media_type="application/geo+json"
     )
-
-
-#: ``?vehicle=<id>``: the territory and graph for a stored vehicle's footprint.
-_VehicleQuery = Annotated[
-    str | None,
-    Query(
-        max_length=64,
-        description="a stored vehicle's id: its footprint's territory (default the seed's)",
-    ),
-]
 
 
 @router.get(

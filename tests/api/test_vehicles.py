@@ -217,3 +217,48 @@ def test_http_batch_plans_for_its_vehicle(client) -> None:
     result = results_by_seq(client, small.json()["id"])[0]["result"]
     assert result["status"] == "ok" and result["vehicle"]["name"] == "tiny"
     check_rules(result["path"], SWEPT, 0.8)
+
+
+def test_http_qualification_batch_qualifies_for_its_vehicle(client) -> None:
+    """The seed fits nowhere in 1 m aisles: its qualification has nothing to drive; tiny's
+    qualifies tiny's skeleton, within its speed cap, and stores the weights on tiny's graph."""
+    from tests.api.test_batches import results_by_seq, wait_done
+
+    map_id = client.post("/v1/maps", json=aisle_map()).json()["id"]
+    vid = client.post("/v1/vehicles", json=TINY).json()["id"]
+    body = {"maps": [map_id], "kind": "qualify", "options": {"max_speed_mps": 0.8}}
+    seed = client.post("/v1/batches", json=body)
+    assert seed.status_code == 202, seed.text
+    assert seed.json()["counts"]["total"] == 0
+    before = client.get(f"/v1/maps/{map_id}/graph?vehicle={vid}").json()
+    edges = [f for f in before["features"] if f["properties"]["role"] == "skeleton_edge"]
+    small = client.post("/v1/batches", json={**body, "vehicle": vid})
+    assert small.status_code == 202, small.text
+    assert small.json()["counts"]["total"] >= len(edges) > 0
+    assert wait_done(client, small.json()["id"], timeout_s=600)["status"] == "done"
+    results = [item["result"] for item in results_by_seq(client, small.json()["id"]).values()]
+    speeds = [r["safe_speed_mps"] for r in results if r.get("safe_speed_mps")]
+    assert speeds and max(speeds) <= 0.8 * 1.01  # tiny's run under the batch's cap
+    info = client.get(f"/v1/maps/{map_id}?vehicle={vid}&geometry=false").json()
+    assert info["qualification"]["version"] == 1
+    assert info["qualification"]["vehicle"]["name"] == "tiny"
+    assert client.get(f"/v1/maps/{map_id}").json()["qualification"] is None  # not the seed's
+    after = client.get(f"/v1/maps/{map_id}/graph?vehicle={vid}").json()
+
+    def times(fc: dict) -> dict:
+        return {
+            (f["properties"]["u"], f["properties"]["v"]): f["properties"]["time_s"]
+            for f in fc["features"]
+            if f["properties"]["role"] == "skeleton_edge"
+        }
+
+    t0, t1 = times(before), times(after)
+    assert t0.keys() == t1.keys()
+    for r in results:
+        if r["kind"] == "edge" and r["passed"]:
+            # Driven at no more than the cap: never faster than length / 0.8 m/s.
+            assert r["lower_bound_s"] >= r["length_m"] / (0.8 * 1.01)
+            assert r["verified_s"] >= r["lower_bound_s"] - 1e-9
+            # The stored weight is the quasi-static one plus the closed-loop extra time.
+            edge = (r["u"], r["v"]) if (r["u"], r["v"]) in t1 else (r["v"], r["u"])
+            assert t1[edge] == pytest.approx(t0[edge] + r["extra_time_s"])
