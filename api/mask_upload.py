@@ -42,10 +42,10 @@ class MaskPartError(ValueError):
 
 
 def _seed_top_speed_mps() -> float:
+    from dynamics.limits import top_speed_mps
     from dynamics.profile import seed_profile
 
-    seed = seed_profile()
-    return min(seed.vehicle.operating.speed_cap_mps, seed.vehicle.wheel_speed_max_mps)
+    return top_speed_mps(seed_profile().vehicle)
 
 
 def _write_mask(d: Path, masks: MaskUpload, kind: str) -> Path | None:

@@ -472,9 +472,14 @@ def apply_qualification_task(
 
 
 def route_graph_task(
-    token: str, map_json: dict[str, Any], payload: bytes | None, fmt: str
+    token: str,
+    map_json: dict[str, Any],
+    payload: bytes | None,
+    fmt: str,
+    vehicle: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The prepared map's skeleton as a LIF layout or a Nav2 route graph (``{"graph": doc}``)."""
+    """The prepared map's skeleton as a LIF layout or a Nav2 route graph (``{"graph": doc}``)
+    for ``vehicle`` (a resolved profile mapping on its footprint's map; ``None`` the seed)."""
     from datetime import UTC, datetime
 
     from api.exports import ExportError
@@ -482,13 +487,14 @@ def route_graph_task(
     from planner.maps import MapError
 
     try:
-        prepared, _ = _prepared(token, map_json, payload)
+        prepared, _ = _prepared(token, map_json, payload, vehicle)
         with prepared.exclusive():
             doc = export_route_graph(
                 prepared,
                 fmt,
                 metadata=map_json.get("metadata") or {},
                 timestamp=datetime.now(UTC),
+                vehicle=vehicle_profile(vehicle),
             )
     except MapError as exc:
         return _error("map", str(exc))

@@ -227,6 +227,12 @@ def max_translation_speed(vehicle: Vehicle, direction_body_rad: float | None = N
     return vehicle.wheel_speed_max_mps / float(np.max(np.abs(f @ u)))
 
 
+def top_speed_mps(vehicle: Vehicle) -> float:
+    """The vehicle's top path speed (m/s): the rim-speed limit of pure translation (worst
+    direction) capped by its operating ``max_speed_mps``."""
+    return min(max_translation_speed(vehicle), vehicle.operating.speed_cap_mps)
+
+
 def max_speed_on_curvature(
     vehicle: Vehicle, curvature_1pm: float | np.ndarray, limits: ForceLimits | None = None
 ) -> np.ndarray:

@@ -15,7 +15,7 @@ from typing import Annotated, Any
 
 import typer
 
-from api.cli.options import CellSizeOption, NoCacheOption, fail
+from api.cli.options import CellSizeOption, NoCacheOption, VehicleOption, fail, load_vehicle
 
 MAP_FORMATS = ("lif", "nav2-route", "geojson")
 PLAN_FORMATS = ("vda5050", "nav-path", "geojson")
@@ -47,15 +47,22 @@ def _plan_export(plan: dict[str, Any], fmt: str, vda_version: str) -> dict[str, 
     return plan_to_geojson(plan)
 
 
-def _map_export(source: Path, fmt: str, cell_size_m: float | None, use_cache: bool) -> dict:
+def _map_export(
+    source: Path, fmt: str, cell_size_m: float | None, use_cache: bool, vehicle: Path | None
+) -> dict:
+    """The route graph for ``--vehicle``'s footprint and top speed (the seed's without it)."""
     from api.cli.cmd_plan import cached_prepared
     from api.exports.route_graph import export_route_graph
-    from dynamics import Vehicle
     from planner.maps import load_map
 
+    profile = load_vehicle(vehicle) if vehicle is not None else None
     m = load_map(source, cell_size_m=cell_size_m)
-    prepared = cached_prepared(m, Vehicle(), use_cache)
-    return export_route_graph(prepared, fmt, metadata=dict(m.metadata), timestamp=datetime.now(UTC))
+    prepared = cached_prepared(
+        m, profile.vehicle if profile else load_vehicle(None).vehicle, use_cache
+    )
+    return export_route_graph(
+        prepared, fmt, metadata=dict(m.metadata), timestamp=datetime.now(UTC), vehicle=profile
+    )
 
 
 def export_command(
@@ -80,6 +87,7 @@ def export_command(
         str, typer.Option("--vda-version", help="VDA 5050 order version: 2.0 or 2.1.")
     ] = "2.1",
     no_cache: NoCacheOption = False,
+    vehicle: VehicleOption = None,
 ) -> None:
     """Write a map's route graph or a saved plan in a fleet tool's format."""
     from api.exports import ExportError
@@ -97,7 +105,7 @@ def export_command(
         if plan is not None:
             doc = _plan_export(plan, fmt, vda_version)
         else:
-            doc = _map_export(source, fmt, cell_size, use_cache=not no_cache)
+            doc = _map_export(source, fmt, cell_size, not no_cache, vehicle)
     except (ExportError, MapError, SkeletonError, ValueError, OSError) as exc:
         fail(str(exc))
     text = json.dumps(doc, indent=1)

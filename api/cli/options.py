@@ -145,5 +145,6 @@ def with_masks(
         raise typer.BadParameter("--speed-filter needs --speed-mask")
     if not masks:
         return m
-    top = min(vehicle.operating.speed_cap_mps, vehicle.wheel_speed_max_mps)
-    return with_filter_masks(m, masks, robot_max_speed_mps=top)
+    from dynamics.limits import top_speed_mps
+
+    return with_filter_masks(m, masks, robot_max_speed_mps=top_speed_mps(vehicle))

@@ -310,23 +310,33 @@ VEHICLE_TYPE_ID = "omniplan-omni3"
 
 
 def export_route_graph(
-    prepared: Any, fmt: str, *, metadata: Mapping[str, Any], timestamp: datetime
+    prepared: Any,
+    fmt: str,
+    *,
+    metadata: Mapping[str, Any],
+    timestamp: datetime,
+    vehicle: Any = None,
 ) -> dict[str, Any]:
     """A prepared map's (``planner.pipeline.PreparedMap``) skeleton in ``fmt`` (one of
-    :data:`ROUTE_GRAPH_FORMATS`; ``geojson`` is the viewer's form of ``planner.graph.graph_io``).
+    :data:`ROUTE_GRAPH_FORMATS`; ``geojson`` is the viewer's form of ``planner.graph.graph_io``,
+    with each edge's ``max_speed_mps``).
+
+    ``vehicle`` (a ``dynamics.profile.VehicleProfile``, prepared for its footprint): its top
+    speed (``dynamics.limits.top_speed_mps``) caps every edge's speed limit and its name is the
+    LIF vehicle type; default the prepared vehicle's top speed and :data:`VEHICLE_TYPE_ID`.
 
     Raises:
         ExportError: an unknown format, an empty graph or a malformed station pose.
     """
-    from dynamics.limits import max_translation_speed
+    from dynamics.limits import top_speed_mps
     from planner.graph.graph_io import graph_to_geojson
 
-    top_mps = float(max_translation_speed(prepared.vehicle))
+    top_mps = float(top_speed_mps(prepared.vehicle if vehicle is None else vehicle.vehicle))
     if fmt == "lif":
         return graph_to_lif(
             prepared.graph,
             layout_id=prepared.map_name,
-            vehicle_type_id=VEHICLE_TYPE_ID,
+            vehicle_type_id=VEHICLE_TYPE_ID if vehicle is None else vehicle.name,
             vehicle_max_mps=top_mps,
             timestamp=timestamp,
             stations=map_stations(metadata),
@@ -334,7 +344,14 @@ def export_route_graph(
     if fmt == "nav2-route":
         return graph_to_nav2_route(prepared.graph, name=prepared.map_name, vehicle_max_mps=top_mps)
     if fmt == "geojson":
-        return graph_to_geojson(_require_graph(prepared.graph))
+        graph = _require_graph(prepared.graph)
+        doc = graph_to_geojson(graph)
+        for f in doc["features"]:
+            props = f["properties"]
+            if props["role"] == "skeleton_edge":
+                limit = edge_speed_limit_mps(graph.edges[props["u"], props["v"]], top_mps)
+                props["max_speed_mps"] = _r(limit)
+        return doc
     raise ExportError(
         f"unknown route graph format {fmt!r}; use one of {', '.join(ROUTE_GRAPH_FORMATS)}"
     )

@@ -239,8 +239,9 @@ async def create_map(request: Request, response: Response) -> MapCreated:
     return MapCreated(id=row.id, name=row.name, content_hash=row.content_hash)
 
 
-#: ``?vehicle=<id>``: the territory and graph for a stored vehicle's footprint.
-_VehicleQuery = Annotated[
+#: ``?vehicle=<id>``: the territory, graph, qualification and route graphs for a stored
+#: vehicle's footprint (and, for the route graphs, its top speed).
+VehicleQuery = Annotated[
     str | None,
     Query(
         max_length=64,
@@ -274,7 +275,7 @@ def get_map(
     geometry: Annotated[
         bool, Query(description="include the map's GeoJSON (false: the summary alone)")
     ] = True,
-    vehicle: _VehicleQuery = None,
+    vehicle: VehicleQuery = None,
 ) -> MapInfo:
     # The qualification shown is that of the vehicle's footprint (default the seed's).
     resolved = resolve_vehicle(request, vehicle)
@@ -307,7 +308,7 @@ def get_map_geojson(row: Annotated[MapRow, Depends(require_map)]) -> JSONRespons
 async def get_territory(
     request: Request,
     row: Annotated[MapRow, Depends(require_map)],
-    vehicle: _VehicleQuery = None,
+    vehicle: VehicleQuery = None,
 ) -> dict[str, Any]:
     resolved = await off_loop(resolve_vehicle, request, vehicle)
     return (await ensure_prepared(request, row, resolved)).territory_geojson
@@ -322,7 +323,7 @@ async def get_territory(
 async def get_graph(
     request: Request,
     row: Annotated[MapRow, Depends(require_map)],
-    vehicle: _VehicleQuery = None,
+    vehicle: VehicleQuery = None,
 ) -> dict[str, Any]:
     resolved = await off_loop(resolve_vehicle, request, vehicle)
     return (await ensure_prepared(request, row, resolved)).graph_geojson

@@ -239,3 +239,76 @@ def test_cli_exports_a_saved_plan(runner, tmp_path, fmt):
         assert goal["geometry"]["coordinates"] == pytest.approx(end, abs=1e-6)
     res = runner.invoke(app, ["export", str(src), "--format", "lif", "-"])
     assert res.exit_code == 2 and "saved plan" in res.stderr
+
+
+SLOW = {"name": "slow-agv", "limits": {"max_speed_mps": 0.5}}
+
+
+def _lif_speeds(doc: dict) -> list[float]:
+    return [
+        p["maxSpeed"] for e in doc["layouts"][0]["edges"] for p in e["vehicleTypeEdgeProperties"]
+    ]
+
+
+def _nav2_speeds(doc: dict) -> list[float]:
+    return [
+        f["properties"]["metadata"]["abs_speed_limit_mps"]
+        for f in doc["features"]
+        if f["geometry"]["type"] == "LineString"
+    ]
+
+
+def test_http_route_graphs_for_a_stored_vehicle(client, lif_schema):
+    import jsonschema
+
+    from tests.api.test_app import assert_problem
+
+    map_id = client.post("/v1/maps", json=square_map()).json()["id"]
+    vid = client.post("/v1/vehicles", json=SLOW).json()["id"]
+    seed_lif = client.get(f"/v1/maps/{map_id}/lif").json()
+    assert max(_lif_speeds(seed_lif)) > 0.5  # the seed's export is faster: the cap bites
+    lif = client.get(f"/v1/maps/{map_id}/lif?vehicle={vid}")
+    assert lif.status_code == 200, lif.text
+    jsonschema.Draft7Validator(lif_schema).validate(lif.json())
+    assert max(_lif_speeds(lif.json())) <= 0.5
+    types = {
+        p["vehicleTypeId"]
+        for e in lif.json()["layouts"][0]["edges"]
+        for p in e["vehicleTypeEdgeProperties"]
+    }
+    assert types == {"slow-agv"}
+    nav = client.get(f"/v1/maps/{map_id}/nav2-route?vehicle={vid}").json()
+    assert nav2_route_violations(nav) == []
+    assert max(_nav2_speeds(nav)) <= 0.5
+    for f in nav["features"]:
+        if f["geometry"]["type"] == "LineString":
+            meta = f["properties"]["metadata"]
+            # percent of this vehicle's top speed (0.5 m/s)
+            assert meta["speed_limit"] == pytest.approx(200.0 * meta["abs_speed_limit_mps"])
+    for path in ("lif", "nav2-route"):
+        assert_problem(client.get(f"/v1/maps/{map_id}/{path}?vehicle=nope"), 404)
+
+
+def test_cli_export_for_a_vehicle_caps_every_edge(runner, tmp_path):
+    import yaml
+
+    src = tmp_path / "square.geojson"
+    src.write_text(json.dumps(square_map()))
+    slow = tmp_path / "slow.yaml"
+    slow.write_text(yaml.safe_dump(SLOW))
+    speeds = {}
+    for fmt, read in (("lif", _lif_speeds), ("nav2-route", _nav2_speeds)):
+        for who in ("seed", "slow"):
+            extra = ["--vehicle", str(slow)] if who == "slow" else []
+            res = runner.invoke(app, ["export", str(src), "--format", fmt, "-", *extra])
+            assert res.exit_code == 0, res.output
+            speeds[fmt, who] = read(json.loads(res.stdout))
+        assert max(speeds[fmt, "seed"]) > 0.5 >= max(speeds[fmt, "slow"])
+    res = runner.invoke(
+        app, ["export", str(src), "--format", "geojson", "-", "--vehicle", str(slow)]
+    )
+    assert res.exit_code == 0, res.output
+    edges = [
+        f for f in json.loads(res.stdout)["features"] if f["properties"]["role"] == "skeleton_edge"
+    ]
+    assert edges and all(0 < f["properties"]["max_speed_mps"] <= 0.5 for f in edges)
