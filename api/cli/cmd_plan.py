@@ -20,6 +20,7 @@ import typer
 
 from api.cli.options import (
     CellSizeOption,
+    ExampleOption,
     GoalOption,
     KeepoutMaskOption,
     MapArgument,
@@ -32,11 +33,12 @@ from api.cli.options import (
     UnknownFreeOption,
     VehicleOption,
     check_max_speed,
-    example_pose,
     fail,
     flag,
+    load_query_map,
     load_vehicle,
-    parse_pose,
+    query_poses,
+    require_one_map,
     with_masks,
 )
 
@@ -129,86 +131,37 @@ def _geometry_line(result: Any) -> str:
     return "geometry: clearance (the skeleton route's spline)"
 
 
-def plan_command(
-    map_path: MapArgument = None,
-    start: StartOption = "",
-    goal: GoalOption = "",
-    example: Annotated[
-        bool, flag("--example", help="Use the bundled example map (and its query).")
-    ] = False,
-    as_json: Annotated[bool, flag("--json", help="Print the PlanResult JSON.")] = False,
-    plot: PlotOption = None,
-    cell_size: CellSizeOption = None,
-    k: Annotated[int, typer.Option("--k", help="Number of candidate routes.", min=1, max=50)] = 5,
-    controller: Annotated[
-        str, typer.Option("--controller", help="Verifying controller: pid, rfpt5, rfpt6.")
-    ] = "rfpt6",
-    burden: Annotated[
-        bool, flag("--burden/--no-burden", help="Verify with the coupled burden.")
-    ] = True,
-    f_safe: Annotated[
-        float | None, typer.Option("--f-safe", help="Minimum vertical force per wheel (N).")
-    ] = None,
-    mu: Annotated[float | None, typer.Option("--mu", help="Traction coefficient.")] = None,
-    robust: Annotated[
-        str | None, typer.Option("--robust", help="Scenario set every plan must pass.")
-    ] = None,
-    geometry: Annotated[
-        str,
-        typer.Option(
-            "--geometry",
-            help="time: bend each route inside the territory for traversal time; "
-            "clearance: keep the skeleton's centre line.",
-        ),
-    ] = "time",
-    clearance_weight: Annotated[
-        float,
-        typer.Option(
-            "--clearance-weight",
-            help="With --geometry time: pull back to the centre line (1/m², 0 = time only).",
-        ),
-    ] = 0.0,
-    no_cache: NoCacheOption = False,
-    vehicle: VehicleOption = None,
-    max_speed: MaxSpeedOption = None,
-    unknown_is_free: UnknownFreeOption = False,
-    keepout_mask: KeepoutMaskOption = None,
-    speed_mask: SpeedMaskOption = None,
-    speed_filter: SpeedFilterOption = None,
-) -> None:
-    """Fastest non-rollover path from START to GOAL, verified by closed-loop simulation."""
-    from planner.graph.skeleton import SkeletonError
-    from planner.maps import MapError, load_example, load_map
-    from planner.pipeline import PlanOptions, PlanTimeoutError, plan_prepared
-    from planner.types import QueryError
+KOption = Annotated[int, typer.Option("--k", help="Number of candidate routes.", min=1, max=50)]
+ControllerOption = Annotated[
+    str, typer.Option("--controller", help="Verifying controller: pid, rfpt5, rfpt6.")
+]
+BurdenOption = Annotated[bool, flag("--burden/--no-burden", help="Verify with the coupled burden.")]
+FSafeOption = Annotated[
+    float | None, typer.Option("--f-safe", help="Minimum vertical force per wheel (N).")
+]
+MuOption = Annotated[float | None, typer.Option("--mu", help="Traction coefficient.")]
+RobustOption = Annotated[
+    str | None, typer.Option("--robust", help="Scenario set every plan must pass.")
+]
+GeometryOption = Annotated[
+    str,
+    typer.Option(
+        "--geometry",
+        help="time: bend each route inside the territory for traversal time; "
+        "clearance: keep the skeleton's centre line.",
+    ),
+]
+ClearanceWeightOption = Annotated[
+    float,
+    typer.Option(
+        "--clearance-weight",
+        help="With --geometry time: pull back to the centre line (1/m², 0 = time only).",
+    ),
+]
 
-    try:
-        if example == (map_path is not None):
-            raise typer.BadParameter("give either a MAP file or --example")
-        profile = load_vehicle(vehicle)
-        options = PlanOptions(
-            vehicle=profile,
-            max_speed_mps=check_max_speed(max_speed),
-            k=k,
-            controller=controller,
-            burden=burden,
-            f_safe_n=f_safe,
-            mu=mu,
-            robust=robust,
-            geometry=geometry,
-            clearance_weight=clearance_weight,
-        )
-        m = load_example() if example else load_map(map_path, cell_size, None, unknown_is_free)
-        m = with_masks(m, keepout_mask, speed_mask, speed_filter, profile.vehicle)
-        prepared = cached_prepared(m, profile.vehicle, use_cache=not no_cache)
-        suggested = prepared.example_query
-        start_pose = parse_pose(start, "--start") if start else example_pose(suggested, "start")
-        goal_pose = parse_pose(goal, "--goal") if goal else example_pose(suggested, "goal")
-        result = plan_prepared(prepared, start_pose, goal_pose, options)
-    except typer.BadParameter as exc:
-        fail(str(exc))
-    except (QueryError, MapError, SkeletonError, PlanTimeoutError, ValueError, OSError) as exc:
-        fail(str(exc))
+
+def _emit(result: Any, prepared: Any, plot: Path | None, as_json: bool) -> None:
+    """Write the plot, print the summary or JSON; exit 1 without a verified path."""
     if plot is not None:
         from api.exports.plot import plot_result
 
@@ -224,6 +177,63 @@ def plan_command(
             typer.echo(f"plot written to {plot}")
     if result.status != "ok":
         raise typer.Exit(1)
+
+
+def plan_command(
+    map_path: MapArgument = None,
+    start: StartOption = "",
+    goal: GoalOption = "",
+    example: ExampleOption = False,
+    as_json: Annotated[bool, flag("--json", help="Print the PlanResult JSON.")] = False,
+    plot: PlotOption = None,
+    cell_size: CellSizeOption = None,
+    k: KOption = 5,
+    controller: ControllerOption = "rfpt6",
+    burden: BurdenOption = True,
+    f_safe: FSafeOption = None,
+    mu: MuOption = None,
+    robust: RobustOption = None,
+    geometry: GeometryOption = "time",
+    clearance_weight: ClearanceWeightOption = 0.0,
+    no_cache: NoCacheOption = False,
+    vehicle: VehicleOption = None,
+    max_speed: MaxSpeedOption = None,
+    unknown_is_free: UnknownFreeOption = False,
+    keepout_mask: KeepoutMaskOption = None,
+    speed_mask: SpeedMaskOption = None,
+    speed_filter: SpeedFilterOption = None,
+) -> None:
+    """Fastest non-rollover path from START to GOAL, verified by closed-loop simulation."""
+    from planner.graph.skeleton import SkeletonError
+    from planner.maps import MapError
+    from planner.pipeline import PlanOptions, PlanTimeoutError, plan_prepared
+    from planner.types import QueryError
+
+    try:
+        require_one_map(map_path, example)
+        profile = load_vehicle(vehicle)
+        options = PlanOptions(
+            vehicle=profile,
+            max_speed_mps=check_max_speed(max_speed),
+            k=k,
+            controller=controller,
+            burden=burden,
+            f_safe_n=f_safe,
+            mu=mu,
+            robust=robust,
+            geometry=geometry,
+            clearance_weight=clearance_weight,
+        )
+        m = load_query_map(map_path, example, cell_size, unknown_is_free)
+        m = with_masks(m, keepout_mask, speed_mask, speed_filter, profile.vehicle)
+        prepared = cached_prepared(m, profile.vehicle, use_cache=not no_cache)
+        start_pose, goal_pose = query_poses(start, goal, prepared.example_query)
+        result = plan_prepared(prepared, start_pose, goal_pose, options)
+    except typer.BadParameter as exc:
+        fail(str(exc))
+    except (QueryError, MapError, SkeletonError, PlanTimeoutError, ValueError, OSError) as exc:
+        fail(str(exc))
+    _emit(result, prepared, plot, as_json)
 
 
 def register(app: typer.Typer) -> None:

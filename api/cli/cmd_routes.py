@@ -16,6 +16,7 @@ import typer
 
 from api.cli.options import (
     CellSizeOption,
+    ExampleOption,
     GoalOption,
     KeepoutMaskOption,
     MapArgument,
@@ -30,8 +31,10 @@ from api.cli.options import (
     example_pose,
     fail,
     flag,
+    load_query_map,
     load_vehicle,
     parse_pose,
+    require_one_map,
     with_masks,
 )
 
@@ -123,81 +126,24 @@ def _plot(path: Path, territory, graph, candidates: list[dict], start, goal) -> 
     plt.close(fig)
 
 
-def routes_command(
-    map_path: MapArgument = None,
-    start: StartOption = "",
-    goal: GoalOption = "",
-    example: Annotated[
-        bool, flag("--example", help="Use the bundled example map (and its query).")
-    ] = False,
-    k: Annotated[int, typer.Option("--k", help="Number of candidates.", min=1, max=50)] = 5,
-    as_json: Annotated[bool, flag("--json", help="Print JSON (DESIGN §5).")] = False,
-    plot: PlotOption = None,
-    cell_size: CellSizeOption = None,
-    margin: Annotated[
-        float, typer.Option("--margin", help="Distance (m) splines keep from the E-zone.")
-    ] = 0.1,
-    vehicle_file: VehicleOption = None,
-    max_speed: MaxSpeedOption = None,
-    unknown_is_free: UnknownFreeOption = False,
-    keepout_mask: KeepoutMaskOption = None,
-    speed_mask: SpeedMaskOption = None,
-    speed_filter: SpeedFilterOption = None,
-) -> None:
-    """Diverse candidate routes from START to GOAL over the map's skeleton, smoothed by splines."""
-    from planner.graph.candidates import NoPath, QueryError, find_candidates, weight_graph
-    from planner.graph.skeleton import SkeletonError, build_skeleton
-    from planner.maps import MapError, load_example, load_map
-    from planner.space.ezone import territory as make_territory
+KOption = Annotated[int, typer.Option("--k", help="Number of candidates.", min=1, max=50)]
+MarginOption = Annotated[
+    float, typer.Option("--margin", help="Distance (m) splines keep from the E-zone.")
+]
 
-    try:
-        if example == (map_path is not None):
-            raise typer.BadParameter("give either a MAP file or --example")
-        if not (math.isfinite(margin) and margin >= 0.0):
-            raise typer.BadParameter(f"--margin must be a non-negative length, got {margin}")
-        start_pose = parse_pose(start, "--start") if start else None
-        goal_pose = parse_pose(goal, "--goal") if goal else None
-        vehicle = load_vehicle(vehicle_file).vehicle
-        if check_max_speed(max_speed) is not None:
-            # The routing weights (time to drive an edge) honour the cap.
-            op = vehicle.operating
-            cap = min(op.speed_cap_mps, max_speed)
-            vehicle = replace(vehicle, operating=replace(op, max_speed_mps=cap))
-        m = load_example() if example else load_map(map_path, cell_size, None, unknown_is_free)
-        # The map's suggested query fills what is not given, as ``plan`` does.
-        suggested = m.metadata.get("example_query")
-        start_pose = start_pose or example_pose(suggested, "start")
-        goal_pose = goal_pose or example_pose(suggested, "goal")
-    except typer.BadParameter as exc:
-        fail(str(exc))
-    except (MapError, ValueError, OSError) as exc:
-        fail(str(exc))
-    try:
-        m = with_masks(m, keepout_mask, speed_mask, speed_filter, vehicle)
-        terr = make_territory(m, vehicle)
-        if terr.geometry.is_empty:
-            fail("the map has no useful territory for this vehicle (everything is E-zone)")
-        graph = weight_graph(build_skeleton(terr.geometry), vehicle)
-        candidates = find_candidates(graph, terr, start_pose, goal_pose, vehicle, k=k)
-    except NoPath as exc:
-        if as_json:
-            typer.echo(json.dumps({"status": "no_path", "reason": exc.reason, "candidates": []}))
-        else:
-            typer.echo(f"omniplan: no path: {exc.reason}", err=True)
-        raise typer.Exit(1) from None
-    except QueryError as exc:
-        fail(str(exc))
-    except (MapError, SkeletonError, ValueError, OSError) as exc:
-        fail(str(exc))
-    rows = [_candidate_json(c, terr.geometry, margin) for c in candidates]
-    if plot is not None:
-        try:
-            _plot(plot, terr, graph, rows, start_pose, goal_pose)
-        except OSError as exc:
-            fail(f"cannot write plot {str(plot)!r}: {exc.strerror}")
-    if as_json:
-        typer.echo(json.dumps({"status": "ok", "candidates": rows}))
-        return
+
+def _routes_vehicle(vehicle_file: Path | None, max_speed: float | None) -> Any:
+    """The ``--vehicle`` file's vehicle with ``--max-speed`` applied (the lower cap)."""
+    vehicle = load_vehicle(vehicle_file).vehicle
+    if check_max_speed(max_speed) is not None:
+        # The routing weights (time to drive an edge) honour the cap.
+        op = vehicle.operating
+        cap = min(op.speed_cap_mps, max_speed)
+        vehicle = replace(vehicle, operating=replace(op, max_speed_mps=cap))
+    return vehicle
+
+
+def _print_table(rows: list[dict[str, Any]]) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -214,6 +160,86 @@ def routes_command(
             kappa,
         )
     Console().print(table)
+
+
+def _candidates(
+    m: Any, vehicle: Any, start_pose: Any, goal_pose: Any, k: int, as_json: bool
+) -> tuple[Any, Any, list[Any]]:
+    """(territory, weighted graph, candidates); no path prints it and exits 1."""
+    from planner.graph.candidates import NoPath, QueryError, find_candidates, weight_graph
+    from planner.graph.skeleton import SkeletonError, build_skeleton
+    from planner.maps import MapError
+    from planner.space.ezone import territory as make_territory
+
+    try:
+        terr = make_territory(m, vehicle)
+        if terr.geometry.is_empty:
+            fail("the map has no useful territory for this vehicle (everything is E-zone)")
+        graph = weight_graph(build_skeleton(terr.geometry), vehicle)
+        return terr, graph, find_candidates(graph, terr, start_pose, goal_pose, vehicle, k=k)
+    except NoPath as exc:
+        if as_json:
+            typer.echo(json.dumps({"status": "no_path", "reason": exc.reason, "candidates": []}))
+        else:
+            typer.echo(f"omniplan: no path: {exc.reason}", err=True)
+        raise typer.Exit(1) from None
+    except QueryError as exc:
+        fail(str(exc))
+    except (MapError, SkeletonError, ValueError, OSError) as exc:
+        fail(str(exc))
+
+
+def routes_command(
+    map_path: MapArgument = None,
+    start: StartOption = "",
+    goal: GoalOption = "",
+    example: ExampleOption = False,
+    k: KOption = 5,
+    as_json: Annotated[bool, flag("--json", help="Print JSON (DESIGN §5).")] = False,
+    plot: PlotOption = None,
+    cell_size: CellSizeOption = None,
+    margin: MarginOption = 0.1,
+    vehicle_file: VehicleOption = None,
+    max_speed: MaxSpeedOption = None,
+    unknown_is_free: UnknownFreeOption = False,
+    keepout_mask: KeepoutMaskOption = None,
+    speed_mask: SpeedMaskOption = None,
+    speed_filter: SpeedFilterOption = None,
+) -> None:
+    """Diverse candidate routes from START to GOAL over the map's skeleton, smoothed by splines."""
+    from planner.maps import MapError
+
+    try:
+        require_one_map(map_path, example)
+        if not (math.isfinite(margin) and margin >= 0.0):
+            raise typer.BadParameter(f"--margin must be a non-negative length, got {margin}")
+        start_pose = parse_pose(start, "--start") if start else None
+        goal_pose = parse_pose(goal, "--goal") if goal else None
+        vehicle = _routes_vehicle(vehicle_file, max_speed)
+        m = load_query_map(map_path, example, cell_size, unknown_is_free)
+        # The map's suggested query fills what is not given, as ``plan`` does.
+        suggested = m.metadata.get("example_query")
+        start_pose = start_pose or example_pose(suggested, "start")
+        goal_pose = goal_pose or example_pose(suggested, "goal")
+    except typer.BadParameter as exc:
+        fail(str(exc))
+    except (MapError, ValueError, OSError) as exc:
+        fail(str(exc))
+    try:
+        m = with_masks(m, keepout_mask, speed_mask, speed_filter, vehicle)
+    except (MapError, ValueError, OSError) as exc:
+        fail(str(exc))
+    terr, graph, candidates = _candidates(m, vehicle, start_pose, goal_pose, k, as_json)
+    rows = [_candidate_json(c, terr.geometry, margin) for c in candidates]
+    if plot is not None:
+        try:
+            _plot(plot, terr, graph, rows, start_pose, goal_pose)
+        except OSError as exc:
+            fail(f"cannot write plot {str(plot)!r}: {exc.strerror}")
+    if as_json:
+        typer.echo(json.dumps({"status": "ok", "candidates": rows}))
+        return
+    _print_table(rows)
     if plot is not None:
         typer.echo(f"plot written to {plot}")
 

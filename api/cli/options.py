@@ -34,6 +34,34 @@ def flag(*names: str, help: str) -> Any:  # noqa: A002 - typer's own keyword
     return typer.Option(*names, help=help, metavar="")
 
 
+ExampleOption = Annotated[
+    bool, flag("--example", help="Use the bundled example map (and its query).")
+]
+
+
+def require_one_map(map_path: Path | None, example: bool) -> None:
+    """Exactly one of MAP and ``--example``, else a ``typer.BadParameter``."""
+    if example == (map_path is not None):
+        raise typer.BadParameter("give either a MAP file or --example")
+
+
+def load_query_map(
+    map_path: Path | None, example: bool, cell_size_m: float | None, unknown_is_free: bool
+) -> Any:
+    """The map of a query command: MAP or the bundled example (exactly one of them)."""
+    from planner.maps import load_example, load_map
+
+    require_one_map(map_path, example)
+    return load_example() if example else load_map(map_path, cell_size_m, None, unknown_is_free)
+
+
+def query_poses(start: str, goal: str, suggested: dict | None) -> tuple[Any, Any]:
+    """``--start`` and ``--goal`` as poses; the map's suggested query fills what is not given."""
+    start_pose = parse_pose(start, "--start") if start else example_pose(suggested, "start")
+    goal_pose = parse_pose(goal, "--goal") if goal else example_pose(suggested, "goal")
+    return start_pose, goal_pose
+
+
 def parse_pose(text: str, option: str) -> Any:
     """``X,Y[,YAW]`` (m, m, rad) → ``planner.types.Pose``; a clear ``typer.BadParameter`` else."""
     from planner.types import Pose, QueryError
