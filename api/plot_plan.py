@@ -43,7 +43,7 @@ def plot_plan(path: Path | str, result: Any, prepared: Any) -> None:
     if prepared.graph is not None:
         segs = [d["polyline"] for _, _, d in prepared.graph.edges(data=True)]
         ax.add_collection(LineCollection(segs, colors="0.6", lw=0.8, zorder=2))
-    for cand in result.candidates:
+    for cand in (c.to_dict() for c in result.candidates):
         pts = np.asarray(cand.get("points") or np.zeros((0, 2)))
         if len(pts) and not cand.get("chosen"):
             ax.plot(

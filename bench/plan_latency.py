@@ -51,20 +51,21 @@ def main() -> None:
     plan_prepared(prepared, start, goal, PlanOptions(k=args.k, exhaustive=True))
     exhaustive_s = time.perf_counter() - t0
     total = statistics.median(totals)
+    rows = [c.to_dict() for c in result.candidates]
     # Load-independent size of the verification: control cycles simulated (1 ms each).
     hold_s = opts.verify_settings().hold_s
     cycles = (
         sum(
             c.get("simulated_profiles", 0)
             * ((c["verified_duration_s"] or c["lower_bound_s"]) + hold_s)
-            for c in result.candidates
+            for c in rows
             if c.get("simulated_profiles")
         )
         / opts.verify_settings().dt_s
     )
-    if all("simulated_cycles" in c for c in result.candidates if c.get("simulated_profiles")):
+    if all("simulated_cycles" in c for c in rows if c.get("simulated_profiles")):
         # Counted by the verification itself (lanes stopped at a breach count what they ran).
-        cycles = sum(c.get("simulated_cycles", 0) for c in result.candidates)
+        cycles = sum(c.get("simulated_cycles", 0) for c in rows)
     print(
         f"example warehouse query {start} -> {goal}: {result.status}, "
         f"{result.duration_s:.2f} s path, {len(result.candidates)} candidates"

@@ -26,10 +26,10 @@ from planner.path.splines import SplineError, fit_spline  # noqa: E402
 from planner.pipeline import (  # noqa: E402
     PlanOptions,
     _as_pose,
-    _clearance_fn,
     choose_heading,
     prepare_map,
 )
+from planner.space.clearance import path_clearance  # noqa: E402
 from planner.speed.profile import time_optimal_profile  # noqa: E402
 from planner.verify.score import verify_local, verify_uniform  # noqa: E402
 
@@ -54,7 +54,7 @@ def main() -> None:
         except SplineError:
             continue
         path = CachedPath(spline)
-        clearance, _ = _clearance_fn(spline, geom)
+        clearance, _ = path_clearance(spline, geom)
         heading, _ = choose_heading(path, start, goal, prepared.vehicle, "auto", opts.heading_ds_m)
         base = time_optimal_profile(path, heading, prepared.vehicle, ds_m=opts.ds_m)
         t0 = time.perf_counter()

@@ -13,24 +13,23 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any
 
-import numpy as np
-import shapely
-
-from dynamics.simulate import LaneResult
 from dynamics.vehicle import Vehicle
-from planner.graph.candidates import Candidate, find_candidates
+from planner.graph.candidates import find_candidates
 from planner.graph.skeleton import build_skeleton
 from planner.graph.weights import weight_graph
 from planner.maps import LocalisationSettings, Map, map_content_hash
-from planner.path.heading import Heading, heading_options, make_heading
-from planner.path.path_cache import CachedPath
-from planner.path.splines import PathSpline, SplineError, fit_spline
+from planner.path.stage import fit_candidate
+from planner.result import CandidatePlan, PlanResult, Verification
+from planner.space.clearance import prepared_boundary
 from planner.space.ezone import Territory, territory
-from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
-from planner.types import STATUSES, NoPath, PlanTimeoutError, Pose, QueryError
-from planner.verify.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
+from planner.speed.samples import PathSamples, sample_path
+from planner.speed.stage import choose_heading, profile_candidate
+from planner.types import NoPath, PlanTimeoutError, Pose, QueryError
+from planner.verify.score import Scenario, VerifySettings
+from planner.verify.stage import verify_candidates
 
 #: Named robust scenario sets (every plan must pass all of a set's scenarios).
 SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
@@ -50,11 +49,6 @@ SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
 #: step asked for 62 GiB); and the most scenarios, the longest closed-loop simulation (s).
 MIN_GRID_STEP = {"ds_m": 0.01, "heading_ds_m": 0.05, "sample_dt_s": 1e-3, "sample_ds_m": 1e-3}
 MAX_ROBUST_SCENARIOS = 16
-MAX_SIMULATION_HORIZON_S = 600.0
-
-#: Spacing (m) of the spline samples used for clearance and candidate polylines.
-CLEARANCE_STEP_M = 0.05
-CANDIDATE_POINT_STEP_M = 0.5
 
 
 def _scenario_from(obj: Any) -> Scenario:
@@ -278,128 +272,6 @@ def prepare_map(
     )
 
 
-@dataclass(frozen=True)
-class PathSamples:
-    """The chosen path sampled in time. Every array Shape (N,).
-
-    Attributes:
-        t (s), x, y (m), yaw (rad), v (m/s, speed of the mass centre), omega (rad/s, yaw rate),
-        s (m, arc length), accel (m/s², path acceleration s̈).
-    """
-
-    t: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    yaw: np.ndarray
-    v: np.ndarray
-    omega: np.ndarray
-    s: np.ndarray
-    accel: np.ndarray
-
-
-@dataclass(frozen=True)
-class PlanResult:
-    """The answer to a query (DESIGN §4–§5).
-
-    Attributes:
-        status: ``ok``, ``no_path``, ``no_safe_speed`` or ``invalid_query``.
-        reason: why, when not ``ok`` (empty otherwise).
-        start, goal: the query poses.
-        duration_s, length_m: traversal time (s) and path length (m) of the chosen path.
-        lower_bound_s: its untightened profile time T_lb (s).
-        min_vertical_force_n: smallest vertical floor force in the verifying simulation (N),
-            ``min_vertical_force_xy`` where (m), ``min_vertical_force_time_s`` when (s).
-        f_safe_n: the rollover limit planned for (N).
-        max_traction_use: largest |F_f| / (μ F_z) in the simulation; ``slip_time_s`` total slip.
-        max_tracking_error_m: largest position error in the simulation (m).
-        min_clearance_m: smallest distance from the path to the territory edge (m).
-        heading_mode, heading_offset_rad: the chosen yaw law.
-        spline: the chosen path; ``profile``: its verified speed profile.
-        samples: the chosen path sampled at <= 0.1 s and <= 0.1 m.
-        candidates: one dict per candidate route (figures, status, why it lost).
-        verification: method, rounds and simulated profiles of the chosen candidate.
-        stage_times_s: wall time per stage (s).
-        simulation: the verifying simulation of the first scenario (for plots).
-    """
-
-    status: str
-    reason: str
-    start: Pose
-    goal: Pose
-    duration_s: float | None = None
-    length_m: float | None = None
-    lower_bound_s: float | None = None
-    min_vertical_force_n: float | None = None
-    min_vertical_force_xy: tuple[float, float] | None = None
-    min_vertical_force_time_s: float | None = None
-    f_safe_n: float | None = None
-    max_traction_use: float | None = None
-    slip_time_s: float | None = None
-    max_tracking_error_m: float | None = None
-    min_clearance_m: float | None = None
-    heading_mode: str | None = None
-    heading_offset_rad: float | None = None
-    spline: PathSpline | None = field(default=None, repr=False)
-    profile: Profile | None = field(default=None, repr=False)
-    samples: PathSamples | None = field(default=None, repr=False)
-    candidates: tuple[dict, ...] = ()
-    verification: dict | None = None
-    stage_times_s: dict | None = None
-    simulation: LaneResult | None = field(default=None, repr=False)
-
-    def __post_init__(self) -> None:
-        if self.status not in STATUSES:
-            raise ValueError(f"status must be one of {STATUSES}, got {self.status!r}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict: DESIGN §5's keys (status, duration_s, length_m, min_vertical_force_n,
-        path [{t, x, y, yaw, v}], candidates) plus the other figures."""
-        path: list[dict[str, float]] = []
-        if self.samples is not None:
-            sm = self.samples
-            path = [
-                {
-                    "t": round(float(sm.t[i]), 4),
-                    "x": round(float(sm.x[i]), 4),
-                    "y": round(float(sm.y[i]), 4),
-                    "yaw": round(float(sm.yaw[i]), 5),
-                    "v": round(float(sm.v[i]), 4),
-                    "omega": round(float(sm.omega[i]), 5),
-                    "s": round(float(sm.s[i]), 4),
-                }
-                for i in range(sm.t.size)
-            ]
-        where = None
-        if self.min_vertical_force_xy is not None:
-            where = {
-                "x": self.min_vertical_force_xy[0],
-                "y": self.min_vertical_force_xy[1],
-                "t": self.min_vertical_force_time_s,
-            }
-        return {
-            "status": self.status,
-            "reason": self.reason,
-            "duration_s": self.duration_s,
-            "length_m": self.length_m,
-            "min_vertical_force_n": self.min_vertical_force_n,
-            "path": path,
-            "candidates": [dict(c) for c in self.candidates],
-            "start": {"x": self.start.x_m, "y": self.start.y_m, "yaw": self.start.yaw_rad},
-            "goal": {"x": self.goal.x_m, "y": self.goal.y_m, "yaw": self.goal.yaw_rad},
-            "lower_bound_s": self.lower_bound_s,
-            "min_vertical_force_at": where,
-            "f_safe_n": self.f_safe_n,
-            "max_traction_use": self.max_traction_use,
-            "slip_time_s": self.slip_time_s,
-            "max_tracking_error_m": self.max_tracking_error_m,
-            "min_clearance_m": self.min_clearance_m,
-            "heading": {"mode": self.heading_mode, "offset_rad": self.heading_offset_rad},
-            "nurbs": self.spline.to_nurbs().to_dict() if self.spline is not None else None,
-            "verification": self.verification,
-            "stage_times_s": self.stage_times_s,
-        }
-
-
 def _as_pose(p: Any, role: str) -> Pose:
     if isinstance(p, Pose):
         return p
@@ -436,133 +308,6 @@ class _Clock:
             raise PlanTimeoutError(f"the time budget ran out {where}")
 
 
-def _clearance_fn(spline: PathSpline, geometry, boundary=None) -> tuple[Callable, float]:
-    """Clearance along ``spline`` (m): distance to the territory's boundary.
-
-    ``boundary``: ``_prepared_boundary(geometry)``, to reuse across candidates (the same exact
-    distance as ``planner.graph.skeleton.boundary_distance``, via GEOS's indexed prepared distance).
-    """
-    boundary = _prepared_boundary(geometry) if boundary is None else boundary
-    s = np.linspace(
-        0.0, spline.length_m, max(int(math.ceil(spline.length_m / CLEARANCE_STEP_M)), 2) + 1
-    )
-    c = np.asarray(shapely.distance(boundary, shapely.points(spline.position(s))), dtype=float)
-    return (lambda q: np.interp(np.asarray(q, float), s, c)), float(c.min())
-
-
-def _prepared_boundary(geometry):
-    boundary = shapely.boundary(geometry)
-    shapely.prepare(boundary)
-    return boundary
-
-
-def choose_heading(
-    path: CachedPath,
-    start: Pose,
-    goal: Pose,
-    vehicle: Vehicle,
-    mode: str = "auto",
-    ds_m: float = 0.3,
-) -> tuple[Heading, float]:
-    """The yaw law that makes ``path`` fastest, by the profile time on a coarse grid.
-
-    Returns:
-        ``(heading, coarse profile time in s)``.
-
-    Raises:
-        ProfileInfeasibleError: no yaw law admits any motion.
-    """
-    symmetric = vehicle.payload_offset_m == (0.0, 0.0)
-    options = heading_options(path, start.yaw_rad, goal.yaw_rad, n_offsets=6, symmetric=symmetric)
-    if mode == "tangent":
-        options = [h for h in options if h.mode == "tangent"]
-    elif mode == "fixed":
-        options = [h for h in options if h.mode == "fixed"]
-    best: tuple[Heading, float] | None = None
-    last_error: ProfileInfeasibleError | None = None
-    for h in options:
-        try:
-            t = time_optimal_profile(path, h, vehicle, ds_m=ds_m, dense=False).duration_s
-        except ProfileInfeasibleError as exc:
-            last_error = exc
-            continue
-        if best is None or t < best[1]:
-            best = (h, t)
-    if best is None:
-        raise last_error or ProfileInfeasibleError("no yaw law admits any motion", 0.0)
-    return best
-
-
-def sample_path(profile: Profile, dt_s: float = 0.05, ds_m: float = 0.1) -> PathSamples:
-    """The profile sampled at the grid times and every ``dt_s`` (and at most ``ds_m`` apart)."""
-    t_grid = np.arange(0.0, profile.duration_s, dt_s)
-    # The profile grid is at most ds_m apart in s when ds_m >= its spacing; add midpoints if not.
-    s_step = float(np.max(np.diff(profile.s)))
-    extra = max(int(math.ceil(s_step / ds_m)), 1)
-    t_s = np.interp(
-        np.linspace(0.0, profile.length_m, extra * (profile.s.size - 1) + 1), profile.s, profile.t
-    )
-    t = np.unique(np.concatenate([t_grid, t_s, [profile.duration_s]]))
-    # Drop near-duplicates (they would collide once rounded for JSON); keep the end time.
-    keep = np.concatenate([[True], np.diff(t) > 1e-3])
-    t = t[keep]
-    t[-1] = profile.duration_s
-    s, sdot, sddot = profile.states_at(t)
-    pos = profile.path.position(s)
-    q, dq, _ = profile.heading.evaluate(profile.path, s)
-    return PathSamples(
-        t=t, x=pos[:, 0], y=pos[:, 1], yaw=q, v=sdot, omega=dq * sdot, s=s, accel=sddot
-    )
-
-
-def _candidate_row(
-    rank: int,
-    cand: Candidate,
-    spline: PathSpline | None,
-    heading: Heading | None,
-    ranked: Ranked | None,
-    lower_bound: float | None,
-    reason: str,
-) -> dict[str, Any]:
-    points = (
-        spline.position(
-            np.linspace(0.0, spline.length_m, max(int(spline.length_m / CANDIDATE_POINT_STEP_M), 2))
-        )
-        if spline is not None
-        else np.asarray(cand.points)
-    )
-    row: dict[str, Any] = {
-        "rank": rank,
-        "status": ranked.status if ranked is not None else "rejected",
-        "chosen": bool(ranked is not None and ranked.status == "chosen"),
-        "rejected_reason": None,
-        "length_m": float(spline.length_m) if spline is not None else float(cand.length_m),
-        "route_weight_s": float(cand.weight_s),
-        "min_clearance_m": float(cand.min_clearance_m),
-        "lower_bound_s": lower_bound,
-        "verified_duration_s": None,
-        "heading_mode": heading.mode if heading is not None else None,
-        "points": np.round(points, 3).tolist(),
-    }
-    why = reason if ranked is None else ranked.reason
-    if not row["chosen"]:
-        row["rejected_reason"] = why or "not verified"
-    if ranked is not None and ranked.verified is not None:
-        ver = ranked.verified
-        vd = ver.verdict
-        row.update(
-            verified_duration_s=float(ver.duration_s) if ver.passed else None,
-            min_vertical_force_n=float(vd.min_vertical_force_n),
-            slip_time_s=float(vd.slip_time_s),
-            max_traction_use=float(vd.max_traction_use),
-            max_tracking_error_m=float(vd.max_tracking_error_m),
-            verification_rounds=int(ver.iterations),
-            simulated_profiles=int(ver.simulated_profiles),
-            simulated_cycles=int(ver.simulated_cycles),
-        )
-    return row
-
-
 def plan_prepared(
     prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions | None = None
 ) -> PlanResult:
@@ -585,135 +330,120 @@ def plan_prepared(
 def _plan_prepared(
     prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions, clock: _Clock
 ) -> PlanResult:
+    """The stages in order, over one ``CandidatePlan`` record per candidate route."""
     start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
-    vehicle = options.resolve_vehicle(prepared.vehicle)
+    vehicle = _query_vehicle(prepared, options)
     geom = prepared.territory.geometry
     if prepared.graph is None or geom.is_empty:
-        return PlanResult(
-            "no_path", "the map has no useful territory for this vehicle", start_p, goal_p
+        why = "the map has no useful territory for this vehicle"
+        return PlanResult("no_path", why, start_p, goal_p)
+    try:
+        # Routing weights are the prepared vehicle's (a ranking heuristic; same geometry); the
+        # limits of this query's vehicle enter the profiles and the verification.
+        routes = find_candidates(
+            prepared.graph, prepared.territory, start_p, goal_p, prepared.vehicle, k=options.k
         )
+    except NoPath as exc:
+        clock.stage("candidates")
+        return PlanResult("no_path", exc.reason, start_p, goal_p, stage_times_s=clock.stages)
+    records = [CandidatePlan(rank, route) for rank, route in enumerate(routes)]
+    clock.stage("candidates")
+    clock.check("after finding candidates")
+
+    records = _each(
+        records, clock, "fitting splines", lambda r: fit_candidate(r, geom, options.spline_margin_m)
+    )
+    clock.stage("splines")
+    clock.check("after fitting splines")
+
+    profile = partial(
+        profile_candidate,
+        start=start_p,
+        goal=goal_p,
+        vehicle=vehicle,
+        heading_mode=options.heading,
+        heading_ds_m=options.heading_ds_m,
+        ds_m=options.ds_m,
+        geometry=geom,
+        boundary=prepared_boundary(geom) if any(r.spline for r in records) else None,
+    )
+    records = _each(records, clock, "computing speed profiles", profile)
+    clock.stage("profile")
+    clock.check("after the speed profiles")
+
+    settings = options.verify_settings()
+    records, best, stopped = verify_candidates(
+        records, settings, options.tightening, options.exhaustive, clock.expired
+    )
+    clock.stage("verification")
+    if best is None and stopped:
+        # Candidates left unsimulated might have passed: "no safe speed" would be a guess.
+        simulated = sum(r.ranked.verified is not None for r in records)
+        raise PlanTimeoutError(
+            f"the time budget ran out verifying candidates ({simulated} of {len(records)} "
+            "simulated, none passed)"
+        )
+    if best is None:
+        return _no_safe_speed(start_p, goal_p, vehicle, records, clock)
+    return _answer(start_p, goal_p, vehicle, records[best], records, settings, options, clock)
+
+
+def _query_vehicle(prepared: PreparedMap, options: PlanOptions) -> Vehicle:
+    """The query's vehicle; ValueError if the map was prepared for a different swept radius."""
+    vehicle = options.resolve_vehicle(prepared.vehicle)
     if not math.isclose(vehicle.circumradius_m, prepared.vehicle.circumradius_m):
         raise ValueError(
             "the map was prepared for a vehicle of swept radius "
             f"{prepared.vehicle.circumradius_m:.3f} m, not {vehicle.circumradius_m:.3f} m: "
             "prepare it for this vehicle"
         )
-    try:
-        # Routing weights are the prepared vehicle's (a ranking heuristic; same geometry); the
-        # limits of this query's vehicle enter the profiles and the verification.
-        candidates = find_candidates(
-            prepared.graph, prepared.territory, start_p, goal_p, prepared.vehicle, k=options.k
-        )
-    except NoPath as exc:
-        clock.stage("candidates")
-        return PlanResult("no_path", exc.reason, start_p, goal_p, stage_times_s=clock.stages)
-    clock.stage("candidates")
-    clock.check("after finding candidates")
+    return vehicle
 
-    splines: list[PathSpline | None] = []
-    reasons: list[str] = []
-    n_cand = len(candidates)
-    for j, cand in enumerate(candidates):
-        if j:
-            # Per candidate: nothing is verified yet, so running out here is a timeout, and
-            # the worker is freed one spline after the deadline instead of k splines after it.
-            clock.check(f"fitting splines ({j} of {n_cand} candidates done)")
-        try:
-            splines.append(fit_spline(cand.points, geom, options.spline_margin_m, cand.clearance_m))
-            reasons.append("")
-        except SplineError as exc:
-            splines.append(None)
-            reasons.append(f"no smooth path: {exc}")
-    clock.stage("splines")
-    clock.check("after fitting splines")
 
-    trials: list[Trial] = []
-    cached_paths: list[CachedPath] = []
-    boundary = None
-    headings: list[Heading | None] = []
-    bounds: list[float | None] = []
-    clear_min: list[float | None] = []
-    for i, spline in enumerate(splines):
+def _each(
+    records: list[CandidatePlan],
+    clock: _Clock,
+    doing: str,
+    stage: Callable[[CandidatePlan], CandidatePlan],
+) -> list[CandidatePlan]:
+    """``stage`` applied to every record, checking the budget between candidates: nothing is
+    verified yet, so running out here is a timeout, and the worker is freed one candidate after
+    the deadline instead of k candidates after it."""
+    out = []
+    for i, record in enumerate(records):
         if i:
-            clock.check(f"computing speed profiles ({i} of {n_cand} candidates done)")
-        if spline is None:
-            trials.append(Trial(i, None, None, reasons[i]))
-            headings.append(None)
-            bounds.append(None)
-            clear_min.append(None)
-            continue
-        cached = CachedPath(spline)
-        cached_paths.append(cached)
-        if boundary is None:
-            boundary = _prepared_boundary(geom)
-        clearance, cmin = _clearance_fn(spline, geom, boundary)
-        clear_min.append(cmin)
-        try:
-            heading, _ = choose_heading(
-                cached, start_p, goal_p, vehicle, options.heading, options.heading_ds_m
-            )
-            prof = time_optimal_profile(cached, heading, vehicle, ds_m=options.ds_m)
-        except ProfileInfeasibleError as exc:
-            trials.append(Trial(i, None, clearance, exc.reason))
-            headings.append(None)
-            bounds.append(None)
-            continue
-        if prof.duration_s > MAX_SIMULATION_HORIZON_S:
-            # Verifying it would simulate more than the horizon at 1 ms steps per scenario.
-            why = f"traversal time over the simulation horizon of {MAX_SIMULATION_HORIZON_S:g} s"
-            trials.append(Trial(i, None, clearance, why))
-            headings.append(None)
-            bounds.append(None)
-            continue
-        trials.append(Trial(i, prof, clearance))
-        headings.append(heading)
-        bounds.append(float(prof.duration_s))
-    clock.stage("profile")
-    clock.check("after the speed profiles")
+            clock.check(f"{doing} ({i} of {len(records)} candidates done)")
+        out.append(stage(record))
+    return out
 
-    settings = options.verify_settings()
-    stopped: list[bool] = []
 
-    def out_of_time() -> bool:
-        if clock.expired():
-            stopped.append(True)
-            return True
-        return False
-
-    best, ranked = branch_and_bound(
-        trials,
-        settings,
-        method=options.tightening,
-        exhaustive=options.exhaustive,
-        deadline=out_of_time,
+def _no_safe_speed(
+    start: Pose, goal: Pose, vehicle: Vehicle, records: list[CandidatePlan], clock: _Clock
+) -> PlanResult:
+    whys = sorted({r.ranked.reason for r in records if r.ranked.reason})
+    return PlanResult(
+        "no_safe_speed",
+        "no candidate has a verified safe speed profile: " + "; ".join(whys),
+        start,
+        goal,
+        f_safe_n=float(vehicle.f_safe),
+        candidates=tuple(records),
+        stage_times_s=clock.stages,
     )
-    clock.stage("verification")
-    for cached in cached_paths:
-        # The memoised profile problems are large and only the verification reuses them.
-        cached.clear()
-    if best is None and stopped:
-        # Candidates left unsimulated might have passed: "no safe speed" would be a guess.
-        simulated = sum(r.verified is not None for r in ranked)
-        raise PlanTimeoutError(
-            f"the time budget ran out verifying candidates ({simulated} of {n_cand} "
-            "simulated, none passed)"
-        )
-    rows = tuple(
-        _candidate_row(i, candidates[i], splines[i], headings[i], ranked[i], bounds[i], reasons[i])
-        for i in range(len(candidates))
-    )
-    if best is None:
-        whys = sorted({r.reason for r in ranked if r.reason})
-        return PlanResult(
-            "no_safe_speed",
-            "no candidate has a verified safe speed profile: " + "; ".join(whys),
-            start_p,
-            goal_p,
-            f_safe_n=float(vehicle.f_safe),
-            candidates=rows,
-            stage_times_s=clock.stages,
-        )
-    ver = ranked[best].verified
+
+
+def _answer(
+    start: Pose,
+    goal: Pose,
+    vehicle: Vehicle,
+    chosen: CandidatePlan,
+    records: list[CandidatePlan],
+    settings: VerifySettings,
+    options: PlanOptions,
+    clock: _Clock,
+) -> PlanResult:
+    """The ``ok`` result: the chosen candidate's verified profile, sampled."""
+    ver = chosen.ranked.verified
     assert ver is not None and ver.passed
     prof = ver.profile
     vd = ver.verdict
@@ -724,8 +454,8 @@ def _plan_prepared(
     return PlanResult(
         status="ok",
         reason="",
-        start=start_p,
-        goal=goal_p,
+        start=start,
+        goal=goal,
         duration_s=float(prof.duration_s),
         length_m=float(prof.length_m),
         lower_bound_s=float(ver.lower_bound_s),
@@ -736,22 +466,22 @@ def _plan_prepared(
         max_traction_use=float(vd.max_traction_use),
         slip_time_s=float(vd.slip_time_s),
         max_tracking_error_m=float(vd.max_tracking_error_m),
-        min_clearance_m=clear_min[best],
+        min_clearance_m=chosen.min_clearance_m,
         heading_mode=prof.heading.mode,
         heading_offset_rad=float(prof.heading.offset_rad),
-        spline=splines[best],
+        spline=chosen.spline,
         profile=prof,
         samples=samples,
-        candidates=rows,
-        verification={
-            "method": ver.method,
-            "rounds": ver.iterations,
-            "simulated_profiles": ver.simulated_profiles,
-            "simulated_cycles": ver.simulated_cycles,
-            "scenarios": [s.name for s in settings.scenarios],
-            "controller": f"{settings.controller_kind}/{settings.controller_preset}",
-            "slip_tolerance_s": settings.slip_tolerance_s,
-        },
+        candidates=tuple(records),
+        verification=Verification(
+            method=ver.method,
+            rounds=ver.iterations,
+            simulated_profiles=ver.simulated_profiles,
+            simulated_cycles=ver.simulated_cycles,
+            scenarios=tuple(s.name for s in settings.scenarios),
+            controller=f"{settings.controller_kind}/{settings.controller_preset}",
+            slip_tolerance_s=settings.slip_tolerance_s,
+        ),
         stage_times_s=stages,
         simulation=vd.results[0] if vd.results else None,
     )
@@ -795,7 +525,6 @@ __all__ = [
     "PlanTimeoutError",
     "PreparedMap",
     "choose_heading",
-    "make_heading",
     "plan",
     "plan_prepared",
     "prepare_map",

@@ -80,8 +80,8 @@ def _summary(result: Any) -> str:
         lines += [
             f"duration: {result.duration_s:.2f} s (profile lower bound "
             f"{result.lower_bound_s:.2f} s, verified by "
-            f"{result.verification['controller']} closed loop, "
-            f"{result.verification['method']} tightening)",
+            f"{result.verification.controller} closed loop, "
+            f"{result.verification.method} tightening)",
             f"length: {result.length_m:.2f} m",
             f"min vertical force: {result.min_vertical_force_n:.1f} N at "
             f"({where[0]:.2f}, {where[1]:.2f}) m, t = {result.min_vertical_force_time_s:.2f} s "
@@ -95,7 +95,7 @@ def _summary(result: Any) -> str:
         ]
     if result.candidates:
         lines.append("candidates:")
-        for c in result.candidates:
+        for c in (cand.to_dict() for cand in result.candidates):
             lb = "-" if c["lower_bound_s"] is None else f"{c['lower_bound_s']:.2f} s"
             vt = (
                 "-" if c.get("verified_duration_s") is None else f"{c['verified_duration_s']:.2f} s"

@@ -11,7 +11,10 @@ the one ``STRtree.query_nearest(..., return_distance=True)`` gives, bit for bit.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import shapely
@@ -97,3 +100,34 @@ def exact_boundary_distance(index: BoundaryIndex, points: np.ndarray) -> np.ndar
         )
         out[missing] = dist
     return out
+
+
+#: Spacing (m) of the spline samples at which a path's clearance is measured.
+CLEARANCE_STEP_M = 0.05
+
+
+def prepared_boundary(geometry: shapely.Geometry) -> shapely.Geometry:
+    """The boundary of ``geometry``, GEOS-prepared for many distance queries."""
+    boundary = shapely.boundary(geometry)
+    shapely.prepare(boundary)
+    return boundary
+
+
+def path_clearance(
+    path: Any, geometry: shapely.Geometry, boundary: shapely.Geometry | None = None
+) -> tuple[Callable[[np.ndarray], np.ndarray], float]:
+    """Clearance along ``path`` (``PathSpline`` interface): distance to the territory's boundary.
+
+    ``boundary``: ``prepared_boundary(geometry)``, to reuse across paths (the same exact distance
+    as ``planner.graph.skeleton.boundary_distance``, via GEOS's indexed prepared distance).
+
+    Returns:
+        ``(clearance(s) for arc lengths s (m, Shape (N,)) → m, Shape (N,); its minimum in m)``,
+        interpolated between samples ``CLEARANCE_STEP_M`` apart.
+    """
+    boundary = prepared_boundary(geometry) if boundary is None else boundary
+    s = np.linspace(
+        0.0, path.length_m, max(int(math.ceil(path.length_m / CLEARANCE_STEP_M)), 2) + 1
+    )
+    c = np.asarray(shapely.distance(boundary, shapely.points(path.position(s))), dtype=float)
+    return (lambda q: np.interp(np.asarray(q, float), s, c)), float(c.min())

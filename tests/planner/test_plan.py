@@ -79,9 +79,9 @@ def test_chosen_path_resimulated_with_smaller_step_is_safe_and_inside(result, pr
 
 
 def test_returned_plan_passes_its_own_verification_again(result, prepared):
-    from planner.pipeline import _clearance_fn
+    from planner.space.clearance import path_clearance
 
-    clearance, _ = _clearance_fn(result.spline, prepared.territory.geometry)
+    clearance, _ = path_clearance(result.spline, prepared.territory.geometry)
     verdict = verify(result.profile, clearance, PlanOptions().verify_settings())
     assert verdict.passed
     assert verdict.min_vertical_force_n == pytest.approx(result.min_vertical_force_n)
@@ -94,15 +94,15 @@ def test_a_plan_the_simulation_rejects_is_never_ok(prepared):
     res = plan_prepared(prepared, START, GOAL, opts)
     assert res.status == "no_safe_speed"
     assert res.duration_s is None and res.to_dict()["path"] == []
-    assert all(c["status"] in ("rejected", "no_safe_speed") for c in res.candidates)
+    assert all(c.ranked.status in ("rejected", "no_safe_speed") for c in res.candidates)
     assert "territory" in res.reason
 
 
 def test_branch_and_bound_returns_the_same_path_as_verifying_all(prepared, result):
     full = plan_prepared(prepared, START, GOAL, PlanOptions(exhaustive=True))
     assert full.status == "ok"
-    chosen = [c["rank"] for c in full.candidates if c["chosen"]]
-    assert chosen == [c["rank"] for c in result.candidates if c["chosen"]]
+    chosen = [c.rank for c in full.candidates if c.chosen]
+    assert chosen == [c.rank for c in result.candidates if c.chosen]
     assert full.duration_s == pytest.approx(result.duration_s)
     np.testing.assert_allclose(full.samples.x, result.samples.x)
 
@@ -124,7 +124,7 @@ def test_no_safe_speed_when_f_safe_exceeds_the_static_load(prepared):
 def test_robust_mode_runs_every_scenario(prepared):
     res = plan_prepared(prepared, START, GOAL, PlanOptions(robust="burden-wheels", k=1))
     assert res.status == "ok"
-    assert res.verification["scenarios"] == ["burden-A", "burden-B", "burden-C"]
+    assert list(res.verification.scenarios) == ["burden-A", "burden-B", "burden-C"]
 
 
 def test_invalid_queries(room, prepared):

@@ -9,7 +9,9 @@ import types
 
 import pytest
 
+import planner.path.stage as path_stage
 import planner.pipeline as plan_mod
+import planner.speed.stage as speed_stage
 import planner.verify.score as score_mod
 from planner.batch import BatchQuery, run_batch
 from planner.maps import map_from_dict
@@ -54,8 +56,8 @@ def counting(monkeypatch, module, name: str, calls: dict[str, int], before=None)
 
 def test_splines_stop_after_the_first_candidate(monkeypatch, prepared, n_candidates) -> None:
     calls = {"fit_spline": 0, "choose_heading": 0}
-    counting(monkeypatch, plan_mod, "fit_spline", calls)
-    counting(monkeypatch, plan_mod, "choose_heading", calls)
+    counting(monkeypatch, path_stage, "fit_spline", calls)
+    counting(monkeypatch, speed_stage, "choose_heading", calls)
     opts = PlanOptions(deadline=lambda: calls["fit_spline"] >= 1)
     with pytest.raises(PlanTimeoutError, match=f"fitting splines \\(1 of {n_candidates}"):
         plan_prepared(prepared, START, GOAL, opts)
@@ -64,8 +66,8 @@ def test_splines_stop_after_the_first_candidate(monkeypatch, prepared, n_candida
 
 def test_profiles_stop_after_the_first_candidate(monkeypatch, prepared, n_candidates) -> None:
     calls = {"fit_spline": 0, "choose_heading": 0}
-    counting(monkeypatch, plan_mod, "fit_spline", calls)
-    counting(monkeypatch, plan_mod, "choose_heading", calls)
+    counting(monkeypatch, path_stage, "fit_spline", calls)
+    counting(monkeypatch, speed_stage, "choose_heading", calls)
     opts = PlanOptions(deadline=lambda: calls["choose_heading"] >= 1)
     with pytest.raises(PlanTimeoutError, match=f"speed profiles \\(1 of {n_candidates}"):
         plan_prepared(prepared, START, GOAL, opts)
@@ -81,7 +83,7 @@ def test_a_tiny_wall_time_budget_stops_the_spline_loop(monkeypatch, prepared) ->
     )
     monkeypatch.setattr(plan_mod, "find_candidates", lambda *a, **k: cands)
     calls = {"fit_spline": 0}
-    counting(monkeypatch, plan_mod, "fit_spline", calls, before=lambda: time.sleep(1.0))
+    counting(monkeypatch, path_stage, "fit_spline", calls, before=lambda: time.sleep(1.0))
     with pytest.raises(PlanTimeoutError, match="fitting splines"):
         plan_prepared(prepared, START, GOAL, PlanOptions(time_budget_s=0.5))
     assert calls["fit_spline"] == 1 < len(cands)
@@ -117,9 +119,10 @@ def test_verification_past_the_budget_keeps_the_verified_candidate(
     result = plan_prepared(prepared, START, GOAL, opts)
     assert calls["verify_local"] == 1
     assert result.status == "ok", result.reason
-    chosen = [c for c in result.candidates if c["chosen"]]
+    rows = [c.to_dict() for c in result.candidates]
+    chosen = [c for c in rows if c["chosen"]]
     assert len(chosen) == 1 and chosen[0]["verified_duration_s"] == result.duration_s
-    rest = [c for c in result.candidates if not c["chosen"] and c["lower_bound_s"] is not None]
+    rest = [c for c in rows if not c["chosen"] and c["lower_bound_s"] is not None]
     assert len(rest) >= 1
     assert all(c["rejected_reason"] == "time budget exhausted" for c in rest)
 

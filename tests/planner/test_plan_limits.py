@@ -11,7 +11,7 @@ import math
 
 import pytest
 
-import planner.pipeline as plan_module
+import planner.speed.stage as speed_stage
 from planner.maps import map_from_dict
 from planner.pipeline import (
     MAX_ROBUST_SCENARIOS,
@@ -64,7 +64,7 @@ def test_candidates_beyond_the_horizon_are_rejected_with_the_reason(
     assert ok.status == "ok" and math.isfinite(ok.duration_s)
     # A horizon shorter than the fastest traversal: nothing may be simulated, and the answer
     # says why instead of running a simulation longer than allowed.
-    monkeypatch.setattr(plan_module, "MAX_SIMULATION_HORIZON_S", 0.5 * ok.lower_bound_s)
+    monkeypatch.setattr(speed_stage, "MAX_SIMULATION_HORIZON_S", 0.5 * ok.lower_bound_s)
     res = plan_prepared(prepared, START, GOAL, PlanOptions(k=2))
     assert res.status == "no_safe_speed"
     assert "simulation horizon" in res.reason

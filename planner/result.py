@@ -1,0 +1,249 @@
+"""What a query produces: one record per candidate as the stages fill it in, and the answer.
+
+``CandidatePlan`` is the single record a candidate route carries through the stages (route →
+spline → yaw law and profile → verification); every stage returns it with its own fields set
+(``dataclasses.replace``), so no stage keeps lists aligned by index. ``PlanResult`` keeps the
+records; ``to_dict`` renders them as DESIGN §5's candidate rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from planner.types import STATUSES, Pose
+
+if TYPE_CHECKING:
+    from dynamics.simulate import LaneResult
+    from planner.graph.candidates import Candidate
+    from planner.path.heading import Heading
+    from planner.path.path_cache import CachedPath
+    from planner.path.splines import PathSpline
+    from planner.speed.profile import Profile
+    from planner.speed.samples import PathSamples
+    from planner.verify.score import ClearanceFn, Ranked, Trial
+
+#: Spacing (m) of the spline samples in a candidate row's polyline.
+CANDIDATE_POINT_STEP_M = 0.5
+
+
+@dataclass(frozen=True)
+class CandidatePlan:
+    """One candidate route and what each stage made of it.
+
+    Attributes:
+        rank: its place among the routes (0 = the unpenalised optimum).
+        route: the skeleton route (graph stage).
+        spline: its smooth path (path stage); ``None`` when none was found (``reason`` says why).
+        path: the memoised view of ``spline`` the profiles evaluate (dropped after verification).
+        clearance: clearance along the spline (m → m); ``min_clearance_m`` its minimum (m).
+        heading: the chosen yaw law; ``profile``: its untightened time-optimal profile, whose
+            duration is the lower bound T_lb (speed stage); both ``None`` when none is usable.
+        reason: why the candidate dropped out before verification (empty otherwise).
+        ranked: its branch-and-bound outcome (verify stage).
+    """
+
+    rank: int
+    route: Candidate
+    spline: PathSpline | None = field(default=None, repr=False)
+    path: CachedPath | None = field(default=None, repr=False, compare=False)
+    clearance: ClearanceFn | None = field(default=None, repr=False, compare=False)
+    min_clearance_m: float | None = None
+    heading: Heading | None = None
+    profile: Profile | None = field(default=None, repr=False)
+    reason: str = ""
+    ranked: Ranked | None = None
+
+    @property
+    def lower_bound_s(self) -> float | None:
+        """Traversal time of the untightened profile (s); ``None`` without a profile."""
+        return None if self.profile is None else float(self.profile.duration_s)
+
+    @property
+    def chosen(self) -> bool:
+        return self.ranked is not None and self.ranked.status == "chosen"
+
+    def trial(self) -> Trial:
+        """What branch and bound needs of this candidate."""
+        from planner.verify.score import Trial
+
+        return Trial(self.rank, self.profile, self.clearance, self.reason)
+
+    def to_dict(self) -> dict[str, Any]:
+        """DESIGN §5's candidate row (figures, status, why it lost, polyline)."""
+        sp = self.spline
+        points = (
+            sp.position(
+                np.linspace(0.0, sp.length_m, max(int(sp.length_m / CANDIDATE_POINT_STEP_M), 2))
+            )
+            if sp is not None
+            else np.asarray(self.route.points)
+        )
+        ranked = self.ranked
+        row: dict[str, Any] = {
+            "rank": self.rank,
+            "status": ranked.status if ranked is not None else "rejected",
+            "chosen": self.chosen,
+            "rejected_reason": None,
+            "length_m": float(sp.length_m) if sp is not None else float(self.route.length_m),
+            "route_weight_s": float(self.route.weight_s),
+            "min_clearance_m": float(self.route.min_clearance_m),
+            "lower_bound_s": self.lower_bound_s,
+            "verified_duration_s": None,
+            "heading_mode": self.heading.mode if self.heading is not None else None,
+            "points": np.round(points, 3).tolist(),
+        }
+        if not self.chosen:
+            why = self.reason if ranked is None else ranked.reason
+            row["rejected_reason"] = why or "not verified"
+        if ranked is not None and ranked.verified is not None:
+            ver = ranked.verified
+            vd = ver.verdict
+            row.update(
+                verified_duration_s=float(ver.duration_s) if ver.passed else None,
+                min_vertical_force_n=float(vd.min_vertical_force_n),
+                slip_time_s=float(vd.slip_time_s),
+                max_traction_use=float(vd.max_traction_use),
+                max_tracking_error_m=float(vd.max_tracking_error_m),
+                verification_rounds=int(ver.iterations),
+                simulated_profiles=int(ver.simulated_profiles),
+                simulated_cycles=int(ver.simulated_cycles),
+            )
+        return row
+
+
+@dataclass(frozen=True)
+class Verification:
+    """How the chosen candidate was verified.
+
+    Attributes:
+        method: ``local`` or ``uniform`` tightening; ``rounds`` its rounds.
+        simulated_profiles, simulated_cycles: profiles simulated and control cycles run.
+        scenarios: names of the worlds it passed; ``controller`` ``kind/preset``.
+        slip_tolerance_s: total traction-saturation time allowed (s).
+    """
+
+    method: str
+    rounds: int
+    simulated_profiles: int
+    simulated_cycles: int
+    scenarios: tuple[str, ...]
+    controller: str
+    slip_tolerance_s: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "method": self.method,
+            "rounds": self.rounds,
+            "simulated_profiles": self.simulated_profiles,
+            "simulated_cycles": self.simulated_cycles,
+            "scenarios": list(self.scenarios),
+            "controller": self.controller,
+            "slip_tolerance_s": self.slip_tolerance_s,
+        }
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """The answer to a query (DESIGN §4–§5).
+
+    Attributes:
+        status: ``ok``, ``no_path``, ``no_safe_speed`` or ``invalid_query``.
+        reason: why, when not ``ok`` (empty otherwise).
+        start, goal: the query poses.
+        duration_s, length_m: traversal time (s) and path length (m) of the chosen path.
+        lower_bound_s: its untightened profile time T_lb (s).
+        min_vertical_force_n: smallest vertical floor force in the verifying simulation (N),
+            ``min_vertical_force_xy`` where (m), ``min_vertical_force_time_s`` when (s).
+        f_safe_n: the rollover limit planned for (N).
+        max_traction_use: largest |F_f| / (μ F_z) in the simulation; ``slip_time_s`` total slip.
+        max_tracking_error_m: largest position error in the simulation (m).
+        min_clearance_m: smallest distance from the path to the territory edge (m).
+        heading_mode, heading_offset_rad: the chosen yaw law.
+        spline: the chosen path; ``profile``: its verified speed profile.
+        samples: the chosen path sampled at <= 0.1 s and <= 0.1 m.
+        candidates: the record of every candidate route (``to_dict`` rows: figures, status,
+            why it lost).
+        verification: method, rounds and simulated profiles of the chosen candidate.
+        stage_times_s: wall time per stage (s).
+        simulation: the verifying simulation of the first scenario (for plots).
+    """
+
+    status: str
+    reason: str
+    start: Pose
+    goal: Pose
+    duration_s: float | None = None
+    length_m: float | None = None
+    lower_bound_s: float | None = None
+    min_vertical_force_n: float | None = None
+    min_vertical_force_xy: tuple[float, float] | None = None
+    min_vertical_force_time_s: float | None = None
+    f_safe_n: float | None = None
+    max_traction_use: float | None = None
+    slip_time_s: float | None = None
+    max_tracking_error_m: float | None = None
+    min_clearance_m: float | None = None
+    heading_mode: str | None = None
+    heading_offset_rad: float | None = None
+    spline: PathSpline | None = field(default=None, repr=False)
+    profile: Profile | None = field(default=None, repr=False)
+    samples: PathSamples | None = field(default=None, repr=False)
+    candidates: tuple[CandidatePlan, ...] = ()
+    verification: Verification | None = None
+    stage_times_s: dict | None = None
+    simulation: LaneResult | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ValueError(f"status must be one of {STATUSES}, got {self.status!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict: DESIGN §5's keys (status, duration_s, length_m, min_vertical_force_n,
+        path [{t, x, y, yaw, v}], candidates) plus the other figures."""
+        path: list[dict[str, float]] = []
+        if self.samples is not None:
+            sm = self.samples
+            path = [
+                {
+                    "t": round(float(sm.t[i]), 4),
+                    "x": round(float(sm.x[i]), 4),
+                    "y": round(float(sm.y[i]), 4),
+                    "yaw": round(float(sm.yaw[i]), 5),
+                    "v": round(float(sm.v[i]), 4),
+                    "omega": round(float(sm.omega[i]), 5),
+                    "s": round(float(sm.s[i]), 4),
+                }
+                for i in range(sm.t.size)
+            ]
+        where = None
+        if self.min_vertical_force_xy is not None:
+            where = {
+                "x": self.min_vertical_force_xy[0],
+                "y": self.min_vertical_force_xy[1],
+                "t": self.min_vertical_force_time_s,
+            }
+        return {
+            "status": self.status,
+            "reason": self.reason,
+            "duration_s": self.duration_s,
+            "length_m": self.length_m,
+            "min_vertical_force_n": self.min_vertical_force_n,
+            "path": path,
+            "candidates": [c.to_dict() for c in self.candidates],
+            "start": {"x": self.start.x_m, "y": self.start.y_m, "yaw": self.start.yaw_rad},
+            "goal": {"x": self.goal.x_m, "y": self.goal.y_m, "yaw": self.goal.yaw_rad},
+            "lower_bound_s": self.lower_bound_s,
+            "min_vertical_force_at": where,
+            "f_safe_n": self.f_safe_n,
+            "max_traction_use": self.max_traction_use,
+            "slip_time_s": self.slip_time_s,
+            "max_tracking_error_m": self.max_tracking_error_m,
+            "min_clearance_m": self.min_clearance_m,
+            "heading": {"mode": self.heading_mode, "offset_rad": self.heading_offset_rad},
+            "nurbs": self.spline.to_nurbs().to_dict() if self.spline is not None else None,
+            "verification": self.verification.to_dict() if self.verification else None,
+            "stage_times_s": self.stage_times_s,
+        }
