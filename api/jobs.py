@@ -26,7 +26,7 @@ from concurrent.futures import (
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-from api import worker
+from api import outcomes, worker
 from api.store import BATCH_ACTIVE, BatchItemRow, Store, cache_token
 
 log = logging.getLogger("omniplan.jobs")
@@ -300,26 +300,12 @@ class BatchRunner:
             log.error("batch item %s failed: %r", item.id, exc)
             self.store.record_item(item.id, "failed", {"error": "internal error in the planner"})
             return
-        out = fut.result()
-        if "error" in out:
-            err = out["error"]
-            if err.get("kind") == "query":
-                # An invalid query is a result of the batch (it tells about the map), not a failure.
-                result = {
-                    "status": "invalid_query",
-                    "reason": err.get("reason"),
-                    "detail": err.get("detail"),
-                    "candidates": [],
-                }
-                self.store.record_item(item.id, "done", result)
-            else:
-                # The kind tells a timeout (retry with a larger budget) from a broken map.
-                self.store.record_item(
-                    item.id, "failed", {"error": err.get("detail"), "kind": err.get("kind")}
-                )
-            return
-        result = out["result"] if attempts == 1 else {**out["result"], "attempts": attempts}
-        self.store.record_item(item.id, "done", result)
+        reply = fut.result()
+        if isinstance(reply, worker.PlanReply):
+            status, result = outcomes.batch_item(reply.outcome, attempts)
+        else:
+            status, result = outcomes.qualify_item(reply, attempts)
+        self.store.record_item(item.id, status, result)
 
     def _finish(self, batch_id: str) -> None:
         from planner.batch import aggregate

@@ -12,6 +12,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from planner.types import Status
+
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-1e7, le=1e7)]
 
@@ -89,7 +91,7 @@ class PlanOut(Open):
 
     id: str
     map_id: str
-    status: Literal["ok", "no_path", "no_safe_speed", "invalid_query"]
+    status: Status
 
 
 class QueryIn(Strict):

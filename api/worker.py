@@ -1,8 +1,9 @@
 """Domain calls that run in worker processes (local pool or Dask workers).
 
-Every function here takes and returns plain, picklable data (dicts, bytes, floats) so it can cross
-a process boundary; domain exceptions a user caused are returned as ``{"error": {...}}`` rather
-than raised, because custom exception attributes do not survive pickling reliably.
+Every function here takes and returns plain, picklable data (dicts, bytes, floats, frozen
+dataclasses) so it can cross a process boundary; domain exceptions a user caused are returned
+(``{"error": {...}}``, or a ``planner.types.Outcome`` for a plan) rather than raised, because
+custom exception attributes do not survive pickling reliably.
 
 Each worker process keeps a small cache of prepared maps (territory + weighted skeleton) keyed by
 the content hash of map + vehicle + localisation settings, so repeated queries on one map pay only
@@ -15,7 +16,7 @@ import hashlib
 import pickle
 import time
 from collections import OrderedDict
-from dataclasses import fields, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 _CACHE_SIZE = 16
@@ -157,8 +158,13 @@ def prepare_task(key: str, map_json: dict[str, Any]) -> dict[str, Any]:
     return {"prepared": prepared_record(prepared)}
 
 
-def _timeout(detail: str) -> dict[str, Any]:
-    return _error("timeout", detail)
+@dataclass(frozen=True)
+class PlanReply:
+    """What ``plan_task`` returns: how the query ended, and the prepared map's storable record
+    when this task computed it (else ``None``)."""
+
+    outcome: Any  # planner.types.Outcome
+    prepared: dict[str, Any] | None = None
 
 
 def plan_task(
@@ -170,21 +176,21 @@ def plan_task(
     options: dict[str, Any],
     deadline_s: float | None = None,
     deadline_at_s: float | None = None,
-) -> dict[str, Any]:
-    """Plan one query; ``{"result": PlanResult dict, "prepared": record | None}`` or an error.
+) -> PlanReply:
+    """Plan one query → a ``PlanReply`` whose outcome is the plan or why there is none.
 
     Args:
         deadline_s: compute budget (s) counted from when this task starts running (a batch
             item's budget: time spent waiting for a worker is not charged).
         deadline_at_s: absolute deadline, ``time.time()`` epoch seconds (a request's: the
             instant the service answers 504). Already past when the task starts, the timeout
-            error comes back at once and nothing is computed; otherwise the planner's budget is
-            the time that remains. Comparable across the processes of one host (and across
+            outcome comes back at once and nothing is computed; otherwise the planner's budget
+            is the time that remains. Comparable across the processes of one host (and across
             hosts whose clocks are synchronised, e.g. Dask workers under NTP).
     """
     from planner.maps import MapError
-    from planner.pipeline import PlanTimeoutError, plan_prepared
-    from planner.types import Pose, QueryError
+    from planner.pipeline import plan_outcome
+    from planner.types import Outcome, Pose
 
     t0 = time.perf_counter()
     started = time.time()
@@ -192,44 +198,36 @@ def plan_task(
     end_s = min((t for t in ends if t is not None), default=None)
     if end_s is not None and started >= end_s:
         # The request waited in the pool queue past its deadline; its client has its 504.
-        return _timeout("the deadline had passed when a worker became free for it")
+        return PlanReply(
+            Outcome.of_timeout("the deadline had passed when a worker became free for it")
+        )
     try:
         opts = plan_options(options, deadline_s)
         prepared, computed = _prepared(key, map_json, payload)
     except MapError as exc:
-        return _error("map", str(exc))
+        return PlanReply(Outcome("invalid_map", str(exc)))
     except ValueError as exc:
-        return _error("options", str(exc))
+        return PlanReply(Outcome("invalid_options", str(exc)))
     if end_s is not None:
         remaining_s = end_s - time.time()
         if remaining_s <= 0:
-            return _timeout("the deadline passed while the map was loaded")
+            return PlanReply(Outcome.of_timeout("the deadline passed while the map was loaded"))
         budget_s = (
             remaining_s if opts.time_budget_s is None else min(opts.time_budget_s, remaining_s)
         )
         # The callback holds the planner to the absolute instant itself, not to a budget that
         # starts whenever plan_prepared happens to begin.
         opts = replace(opts, time_budget_s=budget_s, deadline=lambda: time.time() >= end_s)
-    try:
-        result = plan_prepared(
-            prepared,
-            Pose(start["x"], start["y"], start.get("yaw", 0.0)),
-            Pose(goal["x"], goal["y"], goal.get("yaw", 0.0)),
-            opts,
-        )
-    except QueryError as exc:
-        nearest = getattr(exc, "nearest_valid", None)
-        return _error(
-            "query",
-            str(exc),
-            reason=str(getattr(exc, "reason", "invalid_query")),
-            nearest_valid=[float(nearest[0]), float(nearest[1])] if nearest is not None else None,
-        )
-    except PlanTimeoutError as exc:
-        return _timeout(str(exc))
-    out = result.to_dict()
-    out.setdefault("compute_time_s", time.perf_counter() - t0)
-    return {"result": out, "prepared": prepared_record(prepared) if computed else None}
+    outcome = plan_outcome(
+        prepared,
+        Pose(start["x"], start["y"], start.get("yaw", 0.0)),
+        Pose(goal["x"], goal["y"], goal.get("yaw", 0.0)),
+        opts,
+    )
+    if outcome.result is not None:
+        result = {**outcome.result, "compute_time_s": time.perf_counter() - t0}
+        outcome = replace(outcome, result=result)
+    return PlanReply(outcome, prepared_record(prepared) if computed and outcome.planned else None)
 
 
 #: Upload file suffixes accepted by ``ingest_upload`` (anything else is refused, never trusted).

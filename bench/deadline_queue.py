@@ -36,7 +36,7 @@ def busy_after_deadline_s(pool, args: tuple, deadline_s: float, absolute: bool) 
     pool.submit(os.getpid).result()
     busy_s = time.time() - (t0 + deadline_s)
     if absolute:
-        assert late.result()["error"]["kind"] == "timeout", late.result()
+        assert late.result().outcome.kind == "timeout", late.result()
     return busy_s
 
 
@@ -55,7 +55,7 @@ def main() -> None:
         q = m.metadata["example_query"]
         task = (key, map_json, payload, q["start"], q["goal"])
         full = pool.submit(worker.plan_task, *task, {}, 600.0).result()
-        assert "result" in full, full
+        assert full.outcome.planned, full
         old = [busy_after_deadline_s(pool, task, args.deadline, False) for _ in range(args.repeat)]
         new = [busy_after_deadline_s(pool, task, args.deadline, True) for _ in range(args.repeat)]
     finally:

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import shapely
 
-from planner.types import Pose, QueryError
+from planner.types import Pose
 
 #: Percentiles of the duration reported per map.
 DURATION_PERCENTILES = (50, 90, 95)
@@ -125,19 +125,9 @@ def run_query(prepared: Any, query: BatchQuery, options: Any) -> dict[str, Any]:
     any candidate was verified comes back as ``status="timeout"``, so one slow query neither
     stops the batch nor disappears from it.
     """
-    from planner.pipeline import PlanTimeoutError, plan_prepared
+    from planner.pipeline import plan_outcome
 
-    try:
-        return plan_prepared(prepared, query.start, query.goal, options).to_dict()
-    except QueryError as exc:
-        return {
-            "status": "invalid_query",
-            "reason": str(getattr(exc, "reason", "invalid_query")),
-            "detail": str(exc),
-            "candidates": [],
-        }
-    except PlanTimeoutError as exc:
-        return {"status": "timeout", "reason": "time_budget", "detail": str(exc), "candidates": []}
+    return plan_outcome(prepared, query.start, query.goal, options).row()
 
 
 def candidate_rejection(candidate: Mapping[str, Any]) -> str | None:

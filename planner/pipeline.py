@@ -27,7 +27,7 @@ from planner.space.clearance import prepared_boundary
 from planner.space.ezone import Territory, territory
 from planner.speed.samples import PathSamples, sample_path
 from planner.speed.stage import choose_heading, profile_candidate
-from planner.types import NoPath, PlanTimeoutError, Pose, QueryError
+from planner.types import NoPath, Outcome, PlanTimeoutError, Pose, QueryError
 from planner.verify.score import Scenario, VerifySettings
 from planner.verify.stage import verify_candidates
 
@@ -510,6 +510,19 @@ def plan(
         )
 
 
+def plan_outcome(
+    prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions | None = None
+) -> Outcome:
+    """``plan_prepared`` as an ``Outcome``: the plan dict, or why there is none (an unusable
+    start or goal, the time budget spent), for callers that report rather than raise."""
+    try:
+        return Outcome.of_result(plan_prepared(prepared, start, goal, options).to_dict())
+    except QueryError as exc:
+        return Outcome.of_query_error(exc)
+    except PlanTimeoutError as exc:
+        return Outcome.of_timeout(str(exc))
+
+
 def _safe_pose(p: Any) -> Pose:
     try:
         return _as_pose(p, "pose")
@@ -526,6 +539,7 @@ __all__ = [
     "PreparedMap",
     "choose_heading",
     "plan",
+    "plan_outcome",
     "plan_prepared",
     "prepare_map",
     "sample_path",

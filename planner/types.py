@@ -4,9 +4,19 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any, Literal, get_args
 
-STATUSES = ("ok", "no_path", "no_safe_speed", "invalid_query")
+#: How a query ends: a plan (``ok``), a valid query without one (``no_path``, ``no_safe_speed``),
+#: a start or goal unusable in itself (``invalid_query``) or the time budget spent before any
+#: candidate was verified (``timeout``).
+Status = Literal["ok", "no_path", "no_safe_speed", "invalid_query", "timeout"]
+STATUSES: tuple[str, ...] = get_args(Status)
+
+#: What a service call for one query can end in: a ``Status``, or its input refused before
+#: planning (``invalid_options``: the plan options; ``invalid_map``: the stored map).
+OutcomeKind = Literal[Status, "invalid_options", "invalid_map"]
 
 
 @dataclass(frozen=True)
@@ -47,3 +57,52 @@ class NoPath(Exception):  # noqa: N818 - the contract's name
 class PlanTimeoutError(TimeoutError):
     """The time budget ran out before any candidate could be verified (in any stage up to and
     including verification; once one candidate is verified the query answers with it)."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How one query ended, as plain picklable data (it crosses process boundaries).
+
+    Attributes:
+        kind: see ``OutcomeKind``.
+        detail: the human-readable message (empty for a plan).
+        reason: the machine-readable cause: ``QueryError.reason`` for ``invalid_query`` (e.g.
+            ``outside_territory``), ``time_budget`` for ``timeout``.
+        nearest_valid: for ``invalid_query``, the nearest usable point (m), if known.
+        result: for ``ok``, ``no_path`` and ``no_safe_speed``, the ``PlanResult.to_dict()``.
+    """
+
+    kind: OutcomeKind
+    detail: str = ""
+    reason: str = ""
+    nearest_valid: tuple[float, float] | None = None
+    result: Mapping[str, Any] | None = None
+
+    @property
+    def planned(self) -> bool:
+        """Whether the planner answered (``result`` is set)."""
+        return self.result is not None
+
+    @classmethod
+    def of_result(cls, result: Mapping[str, Any]) -> Outcome:
+        return cls(kind=result["status"], result=result)
+
+    @classmethod
+    def of_query_error(cls, exc: QueryError) -> Outcome:
+        near = exc.nearest_valid
+        return cls(
+            "invalid_query",
+            str(exc),
+            str(exc.reason),
+            None if near is None else (float(near[0]), float(near[1])),
+        )
+
+    @classmethod
+    def of_timeout(cls, detail: str) -> Outcome:
+        return cls("timeout", detail, "time_budget")
+
+    def row(self) -> dict[str, Any]:
+        """The query's row in a batch: the plan dict, or status, reason and detail."""
+        if self.result is not None:
+            return dict(self.result)
+        return {"status": self.kind, "reason": self.reason, "detail": self.detail, "candidates": []}

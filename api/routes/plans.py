@@ -6,11 +6,10 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Request, Response
 
-from api import worker
+from api import outcomes, worker
 from api.deps import (
     deadline_at,
     ensure_prepared,
-    map_problem,
     off_loop,
     require_map,
     run_with_deadline,
@@ -72,26 +71,11 @@ async def create_plan(
         deadline_s=deadline,
         deadline_at_s=ends_at,
     )
-    if "error" in out:
-        err = out["error"]
-        if err["kind"] == "query":
-            raise ProblemError(
-                422,
-                err["detail"],
-                kind="invalid-query",
-                reason=err.get("reason"),
-                nearest_valid=err.get("nearest_valid"),
-            )
-        if err["kind"] == "options":
-            raise ProblemError(422, err["detail"], kind="invalid-options")
-        if err["kind"] == "timeout":
-            raise ProblemError(
-                504,
-                f"The plan did not finish within the deadline of {deadline:g} s: {err['detail']}",
-                kind="deadline-exceeded",
-            )
-        raise map_problem(err["detail"])
-    plan = await off_loop(store(request).add_plan, row.id, body.model_dump(), out["result"])
+    if not out.outcome.planned:
+        raise outcomes.problem(out.outcome, deadline)
+    plan = await off_loop(
+        store(request).add_plan, row.id, body.model_dump(), dict(out.outcome.result)
+    )
     response.headers["Location"] = f"/v1/plans/{plan.id}"
     return _out(plan)
 

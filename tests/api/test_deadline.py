@@ -14,6 +14,7 @@ from pathlib import Path
 import api.worker as worker
 import planner.pipeline as plan_mod
 from api.problems import PROBLEM_MEDIA_TYPE
+from planner.types import Outcome
 from tests.api.conftest import make_client, square_map
 
 START = {"x": 3.0, "y": 3.0, "yaw": 0.0}
@@ -34,8 +35,8 @@ def test_plan_task_past_its_deadline_computes_nothing(monkeypatch) -> None:
     monkeypatch.setattr(worker, "_prepared", _forbid)
     # Not even the map is looked at: this one would be a map error if it were.
     out = worker.plan_task("k", {}, None, START, GOAL, {}, 30.0, time.time() - 0.01)
-    assert out["error"]["kind"] == "timeout"
-    assert "deadline" in out["error"]["detail"]
+    assert out.outcome.kind == "timeout" and out.prepared is None
+    assert "deadline" in out.outcome.detail
 
 
 class _Seen:
@@ -56,7 +57,9 @@ def test_planner_gets_the_time_that_remains(monkeypatch) -> None:
     before = time.time()
     ends_at = before + 5.0
     out = worker.plan_task("k", {}, b"", START, GOAL, {}, 30.0, ends_at)
-    assert out == {"error": {"kind": "timeout", "detail": "the time budget ran out (fake planner)"}}
+    assert out == worker.PlanReply(
+        Outcome("timeout", "the time budget ran out (fake planner)", "time_budget")
+    )
     (opts,) = seen.options
     # The budget is what was left of the absolute deadline, not the 30 s of a fresh deadline.
     assert 0.0 < opts.time_budget_s <= ends_at - before
