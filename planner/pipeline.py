@@ -16,20 +16,33 @@ from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import Any
 
+from dynamics.profile import VehicleProfile
 from dynamics.vehicle import Vehicle
 from planner.graph.candidates import find_candidates
 from planner.graph.skeleton import build_skeleton
 from planner.graph.weights import weight_graph
 from planner.maps import LocalisationSettings, Map, map_content_hash
-from planner.path.stage import fit_candidate
-from planner.result import CandidatePlan, PlanResult, Verification
-from planner.space.clearance import prepared_boundary
+from planner.path.optimise import keep_region
+from planner.path.path_cache import CachedPath
+from planner.path.stage import bent_spline, fit_candidate
+from planner.result import CandidatePlan, PathVariant, PlanResult, Verification
+from planner.space.clearance import path_clearance, prepared_boundary
 from planner.space.ezone import Territory, territory
+from planner.speed.caps import SpeedZones
 from planner.speed.samples import PathSamples, sample_path
-from planner.speed.stage import choose_heading, profile_candidate
+from planner.speed.stage import (
+    SpeedQuery,
+    choose_heading,
+    coarse_score,
+    dense_profile,
+    search_heading,
+)
 from planner.types import NoPath, Outcome, PlanTimeoutError, Pose, QueryError
 from planner.verify.score import Scenario, VerifySettings
 from planner.verify.stage import verify_candidates
+
+#: Path geometries a query may ask for (``PlanOptions.geometry``).
+GEOMETRIES = ("time", "clearance")
 
 #: Named robust scenario sets (every plan must pass all of a set's scenarios).
 SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
@@ -70,7 +83,10 @@ class PlanOptions:
     """What a query may choose (all optional; defaults follow DESIGN §2–§4).
 
     Attributes:
-        vehicle: the vehicle; ``None`` = the prepared map's (the seed vehicle).
+        vehicle: the vehicle, or a ``dynamics.profile.VehicleProfile`` (its name and content
+            hash are reported); ``None`` = the prepared map's (the seed vehicle).
+        max_speed_mps: a speed cap (m/s) on top of the vehicle's ``operating.max_speed_mps``
+            (the lower of the two applies); ``None`` = the vehicle's.
         controller: ``pid``, ``rfpt5`` or ``rfpt6`` (default), the verifying controller.
         preset: controller gain preset, ``tuned`` (default) or ``seed``.
         burden: verify with the coupled burden attached (default True).
@@ -85,6 +101,11 @@ class PlanOptions:
             ``burden``, ``burden_wheel`` and ``model_mass_scale``.
         heading: ``auto`` (fastest of tangent + offsets and fixed), ``tangent`` or ``fixed``.
         tightening: ``local`` (default) or ``uniform`` (the baseline).
+        geometry: ``time`` (default): each candidate's path is also bent inside the territory for
+            traversal time (``planner.path.optimise``; the faster of it and the skeleton route is
+            kept), or ``clearance``: the skeleton route's largest-clearance path only.
+        clearance_weight: with ``geometry="time"``, how strongly the bent path is pulled back to
+            the centre line (1/m², 0 = time only; large values approach ``clearance``).
         exhaustive: verify every candidate instead of stopping by branch and bound.
         slip_tolerance_s: total traction-saturation time a verified run may have (s).
         spline_margin_m: distance the splines keep from the territory edge (m).
@@ -99,7 +120,8 @@ class PlanOptions:
             query raises ``PlanTimeoutError``.
     """
 
-    vehicle: Vehicle | None = None
+    vehicle: Vehicle | VehicleProfile | None = None
+    max_speed_mps: float | None = None
     controller: str = "rfpt6"
     preset: str = "tuned"
     burden: bool = True
@@ -112,6 +134,8 @@ class PlanOptions:
     robust: str | tuple[Scenario, ...] | None = None
     heading: str = "auto"
     tightening: str = "local"
+    geometry: str = "time"
+    clearance_weight: float = 0.0
     exhaustive: bool = False
     slip_tolerance_s: float = 0.02
     spline_margin_m: float = 0.1
@@ -123,10 +147,18 @@ class PlanOptions:
     deadline: Callable[[], bool] | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle):
+        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle | VehicleProfile):
             raise ValueError(
-                f"vehicle must be a dynamics.Vehicle, got {type(self.vehicle).__name__}"
+                "vehicle must be a dynamics.Vehicle or a VehicleProfile, got "
+                f"{type(self.vehicle).__name__}"
             )
+        v = self.max_speed_mps
+        if v is not None and (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or not (math.isfinite(v) and v > 0)
+        ):
+            raise ValueError(f"max_speed_mps must be a finite number > 0 m/s, got {v!r}")
         if self.controller not in ("pid", "rfpt5", "rfpt6", "feedforward"):
             raise ValueError(f"controller must be pid, rfpt5 or rfpt6, got {self.controller!r}")
         if self.preset not in ("tuned", "seed"):
@@ -137,6 +169,8 @@ class PlanOptions:
             raise ValueError(f"heading must be auto, tangent or fixed, got {self.heading!r}")
         if self.tightening not in ("local", "uniform"):
             raise ValueError(f"tightening must be 'local' or 'uniform', got {self.tightening!r}")
+        if self.geometry not in GEOMETRIES:
+            raise ValueError(f"geometry must be 'time' or 'clearance', got {self.geometry!r}")
         positive = {
             "ds_m": self.ds_m,
             "heading_ds_m": self.heading_ds_m,
@@ -150,7 +184,7 @@ class PlanOptions:
                 raise ValueError(f"{name} must be at least {MIN_GRID_STEP[name]:g}, got {value!r}")
         if self.sample_dt_s > 0.1 or self.sample_ds_m > 0.1:
             raise ValueError("path samples must be at most 0.1 s and 0.1 m apart")
-        for name in ("slip_tolerance_s", "spline_margin_m"):
+        for name in ("slip_tolerance_s", "spline_margin_m", "clearance_weight"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -182,10 +216,26 @@ class PlanOptions:
         # Validates the nominal scenario's fields with the scenario's own messages.
         Scenario("nominal", bool(self.burden), self.burden_wheel, float(self.model_mass_scale))
 
+    def vehicle_profile(self, default: Vehicle) -> VehicleProfile:
+        """The profile the query plans for, with f_safe, μ and the speed cap applied."""
+        given = self.vehicle
+        if isinstance(given, VehicleProfile):
+            name, base = given.name, given.vehicle
+        else:
+            name = "seed" if given is None and default == Vehicle() else "custom"
+            base = given or default
+        return VehicleProfile(name=name, vehicle=self._applied(base))
+
     def resolve_vehicle(self, default: Vehicle) -> Vehicle:
         """The vehicle the query plans for: ``vehicle`` or ``default``, with f_safe/μ applied."""
-        v = self.vehicle or default
+        return self.vehicle_profile(default).vehicle
+
+    def _applied(self, v: Vehicle) -> Vehicle:
         changes: dict[str, Any] = {}
+        if self.max_speed_mps is not None:
+            op = v.operating
+            cap = min(op.speed_cap_mps, float(self.max_speed_mps))
+            changes["operating"] = replace(op, max_speed_mps=cap)
         if self.f_safe_n is not None:
             changes["f_safe_n"] = float(self.f_safe_n)
         if not self.traction_limit:
@@ -222,6 +272,7 @@ class PreparedMap:
         graph: the skeleton, weighted for ``vehicle``.
         vehicle: the vehicle the territory and weights were computed for.
         settings: the localisation settings used.
+        zones: the map's speed zones ready for queries (``None`` without any).
         prepare_time_s: wall time of the preparation (s).
         example_query: the map's suggested query (``metadata["example_query"]``), if any.
 
@@ -240,10 +291,25 @@ class PreparedMap:
     settings: LocalisationSettings
     prepare_time_s: float
     example_query: dict | None = None
+    zones: SpeedZones | None = None
 
     def exclusive(self) -> Any:
         """A context manager (re-entrant lock): hold it while this map's geometries are used."""
         return self.territory.exclusive()
+
+
+def footprint_vehicle(vehicle: Vehicle | None = None) -> Vehicle:
+    """The vehicle a map is prepared for on behalf of ``vehicle``: the seed vehicle scaled to the
+    same swept radius (lengths scaled, masses kept), so every vehicle of one footprint shares
+    one preparation. The territory depends only on the swept radius; the routing weights
+    (a ranking heuristic) are the scaled seed's; the query's own vehicle sets the limits of
+    the profiles and the verification."""
+    seed = Vehicle()
+    r = seed.swept_radius_m if vehicle is None else vehicle.swept_radius_m
+    if math.isclose(r, seed.swept_radius_m, rel_tol=1e-12, abs_tol=0.0):
+        return seed
+    k = r / seed.circumradius_m
+    return Vehicle(side_m=seed.side_m * k, body_height_m=seed.body_height_m * k)
 
 
 def prepare_map(
@@ -269,6 +335,7 @@ def prepare_map(
         settings=settings,
         prepare_time_s=time.perf_counter() - t0,
         example_query=dict(query) if isinstance(query, Mapping) else None,
+        zones=SpeedZones.of(map.speed_zones),
     )
 
 
@@ -332,7 +399,7 @@ def _plan_prepared(
 ) -> PlanResult:
     """The stages in order, over one ``CandidatePlan`` record per candidate route."""
     start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
-    vehicle = _query_vehicle(prepared, options)
+    used = _query_vehicle(prepared, options)
     geom = prepared.territory.geometry
     if prepared.graph is None or geom.is_empty:
         why = "the map has no useful territory for this vehicle"
@@ -346,58 +413,49 @@ def _plan_prepared(
     except NoPath as exc:
         clock.stage("candidates")
         return PlanResult("no_path", exc.reason, start_p, goal_p, stage_times_s=clock.stages)
-    records = [CandidatePlan(rank, route) for rank, route in enumerate(routes)]
+    records = [CandidatePlan(i, route, PathVariant("clearance")) for i, route in enumerate(routes)]
     clock.stage("candidates")
     clock.check("after finding candidates")
 
-    records = _each(
-        records, clock, "fitting splines", lambda r: fit_candidate(r, geom, options.spline_margin_m)
-    )
+    fit = partial(fit_candidate, geometry=geom, margin_m=options.spline_margin_m)
+    records = _each(records, clock, "fitting splines", fit)
     clock.stage("splines")
     clock.check("after fitting splines")
 
-    profile = partial(
-        profile_candidate,
-        start=start_p,
-        goal=goal_p,
-        vehicle=vehicle,
-        heading_mode=options.heading,
-        heading_ds_m=options.heading_ds_m,
-        ds_m=options.ds_m,
-        geometry=geom,
-        boundary=prepared_boundary(geom) if any(r.spline for r in records) else None,
+    q = SpeedQuery(
+        start_p,
+        goal_p,
+        used.vehicle,
+        options.heading,
+        options.heading_ds_m,
+        options.ds_m,
+        prepared.zones,
     )
+    paths = _Paths(geom, options)
+    profile = partial(_profile_candidate, q=q, paths=paths, options=options, clock=clock)
     records = _each(records, clock, "computing speed profiles", profile)
     clock.stage("profile")
     clock.check("after the speed profiles")
 
     settings = options.verify_settings()
-    records, best, stopped = verify_candidates(
+    records, stopped = verify_candidates(
         records, settings, options.tightening, options.exhaustive, clock.expired
     )
     clock.stage("verification")
-    if best is None and stopped:
-        # Candidates left unsimulated might have passed: "no safe speed" would be a guess.
-        simulated = sum(r.ranked.verified is not None for r in records)
-        raise PlanTimeoutError(
-            f"the time budget ran out verifying candidates ({simulated} of {len(records)} "
-            "simulated, none passed)"
-        )
-    if best is None:
-        return _no_safe_speed(start_p, goal_p, vehicle, records, clock)
-    return _answer(start_p, goal_p, vehicle, records[best], records, settings, options, clock)
+    return _answer(start_p, goal_p, used, records, settings, options, clock, stopped)
 
 
-def _query_vehicle(prepared: PreparedMap, options: PlanOptions) -> Vehicle:
-    """The query's vehicle; ValueError if the map was prepared for a different swept radius."""
-    vehicle = options.resolve_vehicle(prepared.vehicle)
-    if not math.isclose(vehicle.circumradius_m, prepared.vehicle.circumradius_m):
+def _query_vehicle(prepared: PreparedMap, options: PlanOptions) -> VehicleProfile:
+    """The query's vehicle profile; ValueError if the map was prepared for another footprint."""
+    used = options.vehicle_profile(prepared.vehicle)
+    vehicle = used.vehicle
+    if not math.isclose(vehicle.swept_radius_m, prepared.vehicle.swept_radius_m):
         raise ValueError(
             "the map was prepared for a vehicle of swept radius "
-            f"{prepared.vehicle.circumradius_m:.3f} m, not {vehicle.circumradius_m:.3f} m: "
+            f"{prepared.vehicle.swept_radius_m:.3f} m, not {vehicle.swept_radius_m:.3f} m: "
             "prepare it for this vehicle"
         )
-    return vehicle
+    return used
 
 
 def _each(
@@ -417,40 +475,103 @@ def _each(
     return out
 
 
-def _no_safe_speed(
-    start: Pose, goal: Pose, vehicle: Vehicle, records: list[CandidatePlan], clock: _Clock
-) -> PlanResult:
-    whys = sorted({r.ranked.reason for r in records if r.ranked.reason})
-    return PlanResult(
-        "no_safe_speed",
-        "no candidate has a verified safe speed profile: " + "; ".join(whys),
-        start,
-        goal,
-        f_safe_n=float(vehicle.f_safe),
-        candidates=tuple(records),
-        stage_times_s=clock.stages,
-    )
+class _Paths:
+    """The territory's prepared boundary and margin region, built on first use and shared by
+    the query's paths."""
+
+    def __init__(self, geometry: Any, options: PlanOptions) -> None:
+        self.geometry, self._margin_m = geometry, options.spline_margin_m
+        self._boundary: Any = None
+        self._keep: Any = None
+
+    def boundary(self) -> Any:
+        if self._boundary is None:
+            self._boundary = prepared_boundary(self.geometry)
+        return self._boundary
+
+    def keep(self) -> Any:
+        if self._keep is None:
+            self._keep = keep_region(self.geometry, self._margin_m, self.boundary())
+        return self._keep
+
+    def variant(self, geometry: str, spline: Any) -> PathVariant:
+        """A path of that geometry with its memoised view and clearance."""
+        fn, cmin = path_clearance(spline, self.geometry, self.boundary())
+        return PathVariant(geometry, spline, CachedPath(spline), fn, cmin)
+
+
+def _profile_candidate(
+    record: CandidatePlan, q: SpeedQuery, paths: _Paths, options: PlanOptions, clock: _Clock
+) -> CandidatePlan:
+    """The speed stage of one candidate: the yaw law and profile of its skeleton spline and, with
+    ``geometry="time"``, of its route bent for time when that is faster on the coarse profile."""
+    if record.skeleton.spline is None:
+        return record
+    base = search_heading(paths.variant("clearance", record.skeleton.spline), q)
+    if base.heading is not None:
+        base = dense_profile(base, q)
+    record = replace(record, skeleton=base)
+    if base.heading is None or options.geometry != "time":
+        return record
+    clock.stage("profile")
+    score = coarse_score(base.heading, q.start, q.goal, q.vehicle, q.heading_ds_m, q.zones)
+    spline = bent_spline(record, paths.keep(), score, float(options.clearance_weight))
+    clock.stage("geometry")
+    if spline is None:
+        return record
+    # The yaw law is searched again on the bent path: the skeleton's is often not its best
+    # (a few % of the coarse time on the Nav2 warehouse).
+    bent = search_heading(PathVariant("time", spline, CachedPath(spline)), q)
+    if bent.heading is None:
+        return record
+    clock.stage("geometry")
+    if bent.coarse_s >= base.coarse_s:
+        return record
+    bent = replace(paths.variant("time", spline), heading=bent.heading, coarse_s=bent.coarse_s)
+    return replace(record, bent=dense_profile(bent, q))
 
 
 def _answer(
     start: Pose,
     goal: Pose,
-    vehicle: Vehicle,
-    chosen: CandidatePlan,
+    used: VehicleProfile,
     records: list[CandidatePlan],
     settings: VerifySettings,
     options: PlanOptions,
     clock: _Clock,
+    stopped: bool,
 ) -> PlanResult:
-    """The ``ok`` result: the chosen candidate's verified profile, sampled."""
-    ver = chosen.ranked.verified
-    assert ver is not None and ver.passed
-    prof = ver.profile
-    vd = ver.verdict
+    """The result once every candidate is ranked: the chosen path's verified profile, sampled;
+    ``no_safe_speed`` without one; ``PlanTimeoutError`` if the budget stopped the search first
+    (candidates left unsimulated might have passed: "no safe speed" would be a guess)."""
+    chosen = next(((r, v) for r in records for v in r.variants if v.chosen), None)
+    ranked = [v.ranked for r in records for v in r.variants]
+    if chosen is None and stopped:
+        simulated = sum(rk.verified is not None for rk in ranked)
+        raise PlanTimeoutError(
+            f"the time budget ran out verifying candidates ({simulated} of {len(records)} "
+            "simulated, none passed)"
+        )
+    vehicle = used.vehicle
+    if chosen is None:
+        whys = sorted({rk.reason for rk in ranked if rk.reason})
+        return PlanResult(
+            "no_safe_speed",
+            "no candidate has a verified safe speed profile: " + "; ".join(whys),
+            start,
+            goal,
+            f_safe_n=float(vehicle.f_safe),
+            candidates=tuple(records),
+            stage_times_s=clock.stages,
+            vehicle=_vehicle_summary(used),
+        )
+    record, path = chosen
+    ver = path.ranked.verified
+    prof, vd, skeleton = ver.profile, ver.verdict, record.skeleton
     samples = sample_path(prof, options.sample_dt_s, options.sample_ds_m)
     clock.stage("samples")
-    stages = dict(clock.stages)
-    stages["total"] = round(time.perf_counter() - clock.t0, 6)
+    stages = {**clock.stages, "total": round(time.perf_counter() - clock.t0, 6)}
+    skeleton_s = skeleton.lower_bound_s
     return PlanResult(
         status="ok",
         reason="",
@@ -466,25 +587,44 @@ def _answer(
         max_traction_use=float(vd.max_traction_use),
         slip_time_s=float(vd.slip_time_s),
         max_tracking_error_m=float(vd.max_tracking_error_m),
-        min_clearance_m=chosen.min_clearance_m,
+        min_clearance_m=path.min_clearance_m,
         heading_mode=prof.heading.mode,
         heading_offset_rad=float(prof.heading.offset_rad),
-        spline=chosen.spline,
+        spline=path.spline,
+        geometry=path.geometry,
+        skeleton_lower_bound_s=skeleton_s,
+        geometry_saved_s=None if skeleton_s is None else float(skeleton_s - ver.lower_bound_s),
+        skeleton_spline=skeleton.spline,
         profile=prof,
         samples=samples,
         candidates=tuple(records),
-        verification=Verification(
-            method=ver.method,
-            rounds=ver.iterations,
-            simulated_profiles=ver.simulated_profiles,
-            simulated_cycles=ver.simulated_cycles,
-            scenarios=tuple(s.name for s in settings.scenarios),
-            controller=f"{settings.controller_kind}/{settings.controller_preset}",
-            slip_tolerance_s=settings.slip_tolerance_s,
-        ),
+        verification=Verification.of(ver, settings),
         stage_times_s=stages,
         simulation=vd.results[0] if vd.results else None,
+        vehicle=_vehicle_summary(used),
+        binding=tuple(
+            {"from_s": round(a, 4), "to_s": round(b, 4), "limit": name}
+            for a, b, name in prof.binding
+        ),
     )
+
+
+def _vehicle_summary(used: VehicleProfile) -> dict[str, Any]:
+    """The vehicle profile a result was planned for: name, content hash, operating limits."""
+    op = used.vehicle.operating
+    return {
+        "name": used.name,
+        "content_hash": used.content_hash,
+        "swept_radius_m": used.vehicle.swept_radius_m,
+        "total_mass_kg": used.vehicle.total_mass_kg,
+        "limits": {
+            "max_speed_mps": op.max_speed_mps,
+            "max_accel_mps2": op.max_accel_mps2,
+            "max_decel_mps2": op.max_decel_mps2,
+            "max_yaw_rate_radps": op.max_yaw_rate_radps,
+            "traction_fraction": op.traction_fraction,
+        },
+    }
 
 
 def plan(

@@ -1,13 +1,15 @@
 """What a query produces: one record per candidate as the stages fill it in, and the answer.
 
 ``CandidatePlan`` is the single record a candidate route carries through the stages (route →
-spline → yaw law and profile → verification); every stage returns it with its own fields set
-(``dataclasses.replace``), so no stage keeps lists aligned by index. ``PlanResult`` keeps the
-records; ``to_dict`` renders them as DESIGN §5's candidate rows.
+skeleton spline → yaw law and profile → the path bent for time → verification); each path that
+enters branch and bound is a ``PathVariant`` of it. Every stage returns the record with its own
+fields set (``dataclasses.replace``), so no stage keeps lists aligned by index. ``PlanResult``
+keeps the records; ``to_dict`` renders them as DESIGN §5's candidate rows.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -23,35 +25,42 @@ if TYPE_CHECKING:
     from planner.path.splines import PathSpline
     from planner.speed.profile import Profile
     from planner.speed.samples import PathSamples
-    from planner.verify.score import ClearanceFn, Ranked, Trial
+    from planner.verify.score import ClearanceFn, Ranked, Verified, VerifySettings
 
 #: Spacing (m) of the spline samples in a candidate row's polyline.
 CANDIDATE_POINT_STEP_M = 0.5
 
 
+def spline_points(spline: PathSpline | None) -> list | None:
+    """Points every ``CANDIDATE_POINT_STEP_M`` (or fewer) along a spline, rounded to mm."""
+    if spline is None:
+        return None
+    n = max(int(spline.length_m / CANDIDATE_POINT_STEP_M), 2)
+    return np.round(spline.position(np.linspace(0.0, spline.length_m, n)), 3).tolist()
+
+
 @dataclass(frozen=True)
-class CandidatePlan:
-    """One candidate route and what each stage made of it.
+class PathVariant:
+    """One path of a candidate that enters branch and bound.
 
     Attributes:
-        rank: its place among the routes (0 = the unpenalised optimum).
-        route: the skeleton route (graph stage).
-        spline: its smooth path (path stage); ``None`` when none was found (``reason`` says why).
+        geometry: ``clearance`` (the skeleton route's spline) or ``time`` (bent for time).
+        spline: the path; ``None`` when none was found (``reason`` says why).
         path: the memoised view of ``spline`` the profiles evaluate (dropped after verification).
         clearance: clearance along the spline (m → m); ``min_clearance_m`` its minimum (m).
-        heading: the chosen yaw law; ``profile``: its untightened time-optimal profile, whose
-            duration is the lower bound T_lb (speed stage); both ``None`` when none is usable.
-        reason: why the candidate dropped out before verification (empty otherwise).
+        heading: the fastest yaw law found on the coarse grid, ``coarse_s`` its time (s).
+        profile: the untightened dense profile with it, whose duration is the lower bound T_lb;
+            ``None`` when there is none (``reason`` says why).
         ranked: its branch-and-bound outcome (verify stage).
     """
 
-    rank: int
-    route: Candidate
+    geometry: str
     spline: PathSpline | None = field(default=None, repr=False)
     path: CachedPath | None = field(default=None, repr=False, compare=False)
     clearance: ClearanceFn | None = field(default=None, repr=False, compare=False)
     min_clearance_m: float | None = None
     heading: Heading | None = None
+    coarse_s: float | None = None
     profile: Profile | None = field(default=None, repr=False)
     reason: str = ""
     ranked: Ranked | None = None
@@ -65,38 +74,59 @@ class CandidatePlan:
     def chosen(self) -> bool:
         return self.ranked is not None and self.ranked.status == "chosen"
 
-    def trial(self) -> Trial:
-        """What branch and bound needs of this candidate."""
-        from planner.verify.score import Trial
 
-        return Trial(self.rank, self.profile, self.clearance, self.reason)
+@dataclass(frozen=True)
+class CandidatePlan:
+    """One candidate route and what each stage made of it.
+
+    Attributes:
+        rank: its place among the routes (0 = the unpenalised optimum).
+        route: the skeleton route (graph stage).
+        skeleton: the route's own spline and its profile (``geometry="clearance"``).
+        bent: the path bent for time, when it is faster on the coarse profile.
+    """
+
+    rank: int
+    route: Candidate
+    skeleton: PathVariant
+    bent: PathVariant | None = None
+
+    @property
+    def variants(self) -> tuple[PathVariant, ...]:
+        return (self.skeleton,) if self.bent is None else (self.skeleton, self.bent)
+
+    @property
+    def chosen(self) -> bool:
+        return any(v.chosen for v in self.variants)
+
+    def shown(self) -> PathVariant:
+        """The variant its row reports: the chosen one, else the one of the lower bound (the
+        skeleton's on a tie)."""
+        for v in self.variants:
+            if v.chosen:
+                return v
+        return min(self.variants, key=lambda v: math.inf if v.profile is None else v.lower_bound_s)
 
     def to_dict(self) -> dict[str, Any]:
-        """DESIGN §5's candidate row (figures, status, why it lost, polyline)."""
-        sp = self.spline
-        points = (
-            sp.position(
-                np.linspace(0.0, sp.length_m, max(int(sp.length_m / CANDIDATE_POINT_STEP_M), 2))
-            )
-            if sp is not None
-            else np.asarray(self.route.points)
-        )
-        ranked = self.ranked
+        """DESIGN §5's candidate row (figures, status, why it lost, polyline); ``geometry`` says
+        which variant it shows, ``skeleton_*`` the skeleton route's."""
+        v = self.shown()
+        sp, ranked = v.spline, v.ranked
         row: dict[str, Any] = {
             "rank": self.rank,
             "status": ranked.status if ranked is not None else "rejected",
-            "chosen": self.chosen,
+            "chosen": v.chosen,
             "rejected_reason": None,
             "length_m": float(sp.length_m) if sp is not None else float(self.route.length_m),
             "route_weight_s": float(self.route.weight_s),
             "min_clearance_m": float(self.route.min_clearance_m),
-            "lower_bound_s": self.lower_bound_s,
+            "lower_bound_s": v.lower_bound_s,
             "verified_duration_s": None,
-            "heading_mode": self.heading.mode if self.heading is not None else None,
-            "points": np.round(points, 3).tolist(),
+            "heading_mode": v.heading.mode if v.profile is not None else None,
+            "points": spline_points(sp) or np.round(np.asarray(self.route.points), 3).tolist(),
         }
-        if not self.chosen:
-            why = self.reason if ranked is None else ranked.reason
+        if not v.chosen:
+            why = v.reason if ranked is None else ranked.reason
             row["rejected_reason"] = why or "not verified"
         if ranked is not None and ranked.verified is not None:
             ver = ranked.verified
@@ -111,6 +141,11 @@ class CandidatePlan:
                 simulated_profiles=int(ver.simulated_profiles),
                 simulated_cycles=int(ver.simulated_cycles),
             )
+        row["geometry"] = v.geometry
+        row["skeleton_lower_bound_s"] = self.skeleton.lower_bound_s
+        row["skeleton_points"] = (
+            spline_points(self.skeleton.spline) if v.geometry == "time" else None
+        )
         return row
 
 
@@ -132,6 +167,18 @@ class Verification:
     scenarios: tuple[str, ...]
     controller: str
     slip_tolerance_s: float
+
+    @classmethod
+    def of(cls, verified: Verified, settings: VerifySettings) -> Verification:
+        return cls(
+            method=verified.method,
+            rounds=verified.iterations,
+            simulated_profiles=verified.simulated_profiles,
+            simulated_cycles=verified.simulated_cycles,
+            scenarios=tuple(s.name for s in settings.scenarios),
+            controller=f"{settings.controller_kind}/{settings.controller_preset}",
+            slip_tolerance_s=settings.slip_tolerance_s,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -163,6 +210,11 @@ class PlanResult:
         min_clearance_m: smallest distance from the path to the territory edge (m).
         heading_mode, heading_offset_rad: the chosen yaw law.
         spline: the chosen path; ``profile``: its verified speed profile.
+        geometry: the chosen path's geometry: ``time`` (bent for time, ``planner.path.optimise``) or
+            ``clearance`` (the skeleton route's spline).
+        skeleton_lower_bound_s: the profile lower bound T_lb of the chosen candidate's skeleton
+            route (s); ``geometry_saved_s``: it minus the chosen path's T_lb (s, 0 when the
+            skeleton route was chosen); ``skeleton_spline``: that route's spline.
         samples: the chosen path sampled at <= 0.1 s and <= 0.1 m.
         candidates: the record of every candidate route (``to_dict`` rows: figures, status,
             why it lost).
@@ -189,12 +241,18 @@ class PlanResult:
     heading_mode: str | None = None
     heading_offset_rad: float | None = None
     spline: PathSpline | None = field(default=None, repr=False)
+    geometry: str | None = None
+    skeleton_lower_bound_s: float | None = None
+    geometry_saved_s: float | None = None
+    skeleton_spline: PathSpline | None = field(default=None, repr=False)
     profile: Profile | None = field(default=None, repr=False)
     samples: PathSamples | None = field(default=None, repr=False)
     candidates: tuple[CandidatePlan, ...] = ()
     verification: Verification | None = None
     stage_times_s: dict | None = None
     simulation: LaneResult | None = field(default=None, repr=False)
+    vehicle: dict | None = None
+    binding: tuple[dict, ...] = ()
 
     def __post_init__(self) -> None:
         if self.status not in STATUSES:
@@ -244,6 +302,12 @@ class PlanResult:
             "min_clearance_m": self.min_clearance_m,
             "heading": {"mode": self.heading_mode, "offset_rad": self.heading_offset_rad},
             "nurbs": self.spline.to_nurbs().to_dict() if self.spline is not None else None,
+            "geometry": self.geometry,
+            "skeleton_lower_bound_s": self.skeleton_lower_bound_s,
+            "geometry_saved_s": self.geometry_saved_s,
+            "skeleton_route": spline_points(self.skeleton_spline),
             "verification": self.verification.to_dict() if self.verification else None,
             "stage_times_s": self.stage_times_s,
+            "vehicle": self.vehicle,
+            "binding": [dict(b) for b in self.binding],
         }

@@ -12,6 +12,7 @@ from api.deps import (
     ensure_prepared,
     off_loop,
     require_map,
+    resolve_vehicle,
     run_with_deadline,
     service,
     store,
@@ -51,7 +52,8 @@ async def create_plan(
         worker.plan_options(body.options)
     except ValueError as exc:
         raise ProblemError(422, str(exc), kind="invalid-options") from None
-    prep = await ensure_prepared(request, row)
+    vehicle = await off_loop(resolve_vehicle, request, body.vehicle)
+    prep = await ensure_prepared(request, row, vehicle)
     start, goal = body.start.model_dump(), body.goal.model_dump()
     deadline = service(request).settings.plan_deadline_s
     # One absolute instant for the 504 and the worker, so a plan that waited in the queue
@@ -68,6 +70,7 @@ async def create_plan(
         body.options,
         deadline,
         ends_at,
+        vehicle,
         deadline_s=deadline,
         deadline_at_s=ends_at,
     )

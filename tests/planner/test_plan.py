@@ -94,7 +94,7 @@ def test_a_plan_the_simulation_rejects_is_never_ok(prepared):
     res = plan_prepared(prepared, START, GOAL, opts)
     assert res.status == "no_safe_speed"
     assert res.duration_s is None and res.to_dict()["path"] == []
-    assert all(c.ranked.status in ("rejected", "no_safe_speed") for c in res.candidates)
+    assert all(c.to_dict()["status"] in ("rejected", "no_safe_speed") for c in res.candidates)
     assert "territory" in res.reason
 
 
