@@ -26,7 +26,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import routes
-from api.jobs import BatchRunner, local_executor, make_executor
+from api.jobs import BatchRunner, local_executor, make_executor, stop_executor
 from api.problems import PROBLEM_MEDIA_TYPE, Problem, install_problem_handlers, problem_response
 from api.settings import Settings
 from api.store import Store
@@ -124,6 +124,30 @@ class _BodyTooLarge(StarletteHTTPException):
             f"The request body exceeds the limit of {max_bytes} bytes "
             "(OMNIPLAN_MAX_BODY_BYTES); send a smaller map or split the batch.",
         )
+
+
+class HeadMiddleware:
+    """HEAD answers wherever GET does: the GET's status and headers, without the body.
+
+    FastAPI routes declare GET only; RFC 9110 §9.3.2 asks a server to answer HEAD as GET.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] != "HEAD":
+            await self.app(scope, receive, send)
+            return
+
+        async def headers_only(message: Message) -> None:
+            if message["type"] == "http.response.body":
+                if not message.get("more_body", False):
+                    await send({"type": "http.response.body", "body": b""})
+                return
+            await send(message)
+
+        await self.app({**scope, "method": "GET"}, receive, headers_only)
 
 
 class ApiKeyMiddleware:
@@ -238,7 +262,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             window=max(2, 2 * settings.workers),
             deadline_s=settings.plan_deadline_s,
         )
-        app.state.service = Service(settings, store, plan_executor, runner, registry)
+        service = Service(settings, store, plan_executor, runner, registry)
+        app.state.service = service
         runner.start()
         if settings.warm_up and settings.workers > 0:
             # Fire and forget: each worker loads the planner's kernels before real requests.
@@ -250,7 +275,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             runner.stop()
-            plan_executor.shutdown(wait=False, cancel_futures=True)
+            stop_executor(service.plan_executor)
             store.close()
 
     app = FastAPI(
@@ -261,6 +286,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "closed-loop simulation. Coordinates are metres in the map frame; yaw in radians."
         ),
         lifespan=lifespan,
+        # served by api.routes.docs from the service's own assets (no CDN)
+        docs_url=None,
+        redoc_url=None,
     )
     install_problem_handlers(app)
     for mod in _router_modules():
@@ -273,5 +301,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             read_open=settings.read_open,
         )
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(HeadMiddleware)
     app.openapi = lambda: _complete_openapi(app)  # type: ignore[method-assign]
     return app

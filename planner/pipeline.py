@@ -25,8 +25,9 @@ from planner.maps import LocalisationSettings, Map, map_content_hash
 from planner.path.optimise import keep_region
 from planner.path.path_cache import CachedPath
 from planner.path.stage import bent_spline, fit_candidate
+from planner.plan_cache import Hurry, PlanCache, query_key
 from planner.result import CandidatePlan, PathVariant, PlanResult, Verification
-from planner.space.clearance import path_clearance, prepared_boundary
+from planner.space.clearance import LazyClearance, prepared_boundary
 from planner.space.ezone import Territory, territory
 from planner.speed.caps import SpeedZones
 from planner.speed.samples import PathSamples, sample_path
@@ -281,6 +282,9 @@ class PreparedMap:
     code that uses a shared map's territory, graph or routing index from several threads holds
     it too. The lock is the territory's, so maps made from one another by
     ``dataclasses.replace`` (sharing the territory) share it.
+
+    ``plans``: the verified plans of earlier queries (``plan_prepared(..., reuse=True)``), this
+    instance's own: not pickled, and empty in a map made by ``dataclasses.replace``.
     """
 
     map_name: str
@@ -292,10 +296,20 @@ class PreparedMap:
     prepare_time_s: float
     example_query: dict | None = None
     zones: SpeedZones | None = None
+    plans: PlanCache = field(default_factory=PlanCache, init=False, repr=False, compare=False)
 
     def exclusive(self) -> Any:
         """A context manager (re-entrant lock): hold it while this map's geometries are used."""
         return self.territory.exclusive()
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("plans", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        object.__setattr__(self, "plans", PlanCache())
 
 
 def footprint_vehicle(vehicle: Vehicle | None = None) -> Vehicle:
@@ -376,9 +390,16 @@ class _Clock:
 
 
 def plan_prepared(
-    prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions | None = None
+    prepared: PreparedMap,
+    start: Any,
+    goal: Any,
+    options: PlanOptions | None = None,
+    reuse: bool = False,
 ) -> PlanResult:
     """Plan one query on a prepared map.
+
+    ``reuse``: answer a query planned before on this map (same poses, vehicle and options; the
+    time budget aside) with its stored result, and store this one (``planner.plan_cache``).
 
     Raises:
         QueryError: start or goal unusable in itself (outside the territory, NaN): the HTTP layer
@@ -389,9 +410,27 @@ def plan_prepared(
     (``PreparedMap.exclusive``); the time spent waiting counts against the time budget.
     """
     options = options or PlanOptions()
+    if reuse:
+        return _plan_reused(prepared, start, goal, options)
     clock = _Clock(options.time_budget_s, options.deadline)
     with prepared.exclusive():
         return _plan_prepared(prepared, start, goal, options, clock)
+
+
+def _plan_reused(prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions) -> PlanResult:
+    t0 = time.perf_counter()
+    start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
+    key = query_key(start_p, goal_p, options.resolve_vehicle(prepared.vehicle), options)
+    found = prepared.plans.get(key)
+    if found is not None:
+        return found
+    hurry = Hurry(options.time_budget_s, options.deadline)
+    clock = _Clock(options.time_budget_s, hurry.deadline if options.deadline else None, t0, t0)
+    with prepared.exclusive():
+        result = _plan_prepared(prepared, start_p, goal_p, options, clock)
+    if not hurry.cut(time.perf_counter() - t0):
+        prepared.plans.put(key, result)
+    return result
 
 
 def _plan_prepared(
@@ -495,9 +534,12 @@ class _Paths:
         return self._keep
 
     def variant(self, geometry: str, spline: Any) -> PathVariant:
-        """A path of that geometry with its memoised view and clearance."""
-        fn, cmin = path_clearance(spline, self.geometry, self.boundary())
-        return PathVariant(geometry, spline, CachedPath(spline), fn, cmin)
+        """A path of that geometry with its memoised view and its clearance, computed on first
+        use: branch and bound simulates few candidates, and the exact distances of a long route
+        cost more than its profile (0.3 s per 560 m route on the Moving AI warehouse at 3 m
+        cells)."""
+        clearance = LazyClearance(spline, self.geometry, self.boundary)
+        return PathVariant(geometry, spline, CachedPath(spline), clearance)
 
 
 def _profile_candidate(
@@ -511,7 +553,9 @@ def _profile_candidate(
     if base.heading is not None:
         base = dense_profile(base, q)
     record = replace(record, skeleton=base)
-    if base.heading is None or options.geometry != "time":
+    if base.heading is None or options.geometry != "time" or clock.expired():
+        # Past the deadline the optional bending is skipped; the next candidate's check (or the
+        # stage's) then stops the query as it would without it.
         return record
     clock.stage("profile")
     score = coarse_score(base.heading, q.start, q.goal, q.vehicle, q.heading_ds_m, q.zones)
@@ -521,13 +565,12 @@ def _profile_candidate(
         return record
     # The yaw law is searched again on the bent path: the skeleton's is often not its best
     # (a few % of the coarse time on the Nav2 warehouse).
-    bent = search_heading(PathVariant("time", spline, CachedPath(spline)), q)
+    bent = search_heading(paths.variant("time", spline), q)
     if bent.heading is None:
         return record
     clock.stage("geometry")
     if bent.coarse_s >= base.coarse_s:
         return record
-    bent = replace(paths.variant("time", spline), heading=bent.heading, coarse_s=bent.coarse_s)
     return replace(record, bent=dense_profile(bent, q))
 
 
@@ -651,12 +694,17 @@ def plan(
 
 
 def plan_outcome(
-    prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions | None = None
+    prepared: PreparedMap,
+    start: Any,
+    goal: Any,
+    options: PlanOptions | None = None,
+    reuse: bool = False,
 ) -> Outcome:
     """``plan_prepared`` as an ``Outcome``: the plan dict, or why there is none (an unusable
     start or goal, the time budget spent), for callers that report rather than raise."""
     try:
-        return Outcome.of_result(plan_prepared(prepared, start, goal, options).to_dict())
+        result = plan_prepared(prepared, start, goal, options, reuse=reuse)
+        return Outcome.of_result(result.to_dict())
     except QueryError as exc:
         return Outcome.of_query_error(exc)
     except PlanTimeoutError as exc:

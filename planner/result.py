@@ -23,9 +23,10 @@ if TYPE_CHECKING:
     from planner.path.heading import Heading
     from planner.path.path_cache import CachedPath
     from planner.path.splines import PathSpline
+    from planner.space.clearance import LazyClearance
     from planner.speed.profile import Profile
     from planner.speed.samples import PathSamples
-    from planner.verify.score import ClearanceFn, Ranked, Verified, VerifySettings
+    from planner.verify.score import Ranked, Verified, VerifySettings
 
 #: Spacing (m) of the spline samples in a candidate row's polyline.
 CANDIDATE_POINT_STEP_M = 0.5
@@ -47,7 +48,8 @@ class PathVariant:
         geometry: ``clearance`` (the skeleton route's spline) or ``time`` (bent for time).
         spline: the path; ``None`` when none was found (``reason`` says why).
         path: the memoised view of ``spline`` the profiles evaluate (dropped after verification).
-        clearance: clearance along the spline (m → m); ``min_clearance_m`` its minimum (m).
+        clearance: clearance along the spline (m → m), computed on first use;
+            ``min_clearance_m`` its minimum (m).
         heading: the fastest yaw law found on the coarse grid, ``coarse_s`` its time (s).
         profile: the untightened dense profile with it, whose duration is the lower bound T_lb;
             ``None`` when there is none (``reason`` says why).
@@ -57,8 +59,7 @@ class PathVariant:
     geometry: str
     spline: PathSpline | None = field(default=None, repr=False)
     path: CachedPath | None = field(default=None, repr=False, compare=False)
-    clearance: ClearanceFn | None = field(default=None, repr=False, compare=False)
-    min_clearance_m: float | None = None
+    clearance: LazyClearance | None = field(default=None, repr=False, compare=False)
     heading: Heading | None = None
     coarse_s: float | None = None
     profile: Profile | None = field(default=None, repr=False)
@@ -69,6 +70,11 @@ class PathVariant:
     def lower_bound_s(self) -> float | None:
         """Traversal time of the untightened profile (s); ``None`` without a profile."""
         return None if self.profile is None else float(self.profile.duration_s)
+
+    @property
+    def min_clearance_m(self) -> float | None:
+        """Smallest clearance along the path (m), computed when first asked for."""
+        return None if self.clearance is None else self.clearance.minimum_m
 
     @property
     def chosen(self) -> bool:

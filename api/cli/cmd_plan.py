@@ -24,6 +24,7 @@ from api.cli.options import (
     KeepoutMaskOption,
     MapArgument,
     MaxSpeedOption,
+    NoCacheOption,
     PlotOption,
     SpeedFilterOption,
     SpeedMaskOption,
@@ -31,7 +32,9 @@ from api.cli.options import (
     UnknownFreeOption,
     VehicleOption,
     check_max_speed,
+    example_pose,
     fail,
+    flag,
     load_vehicle,
     parse_pose,
     with_masks,
@@ -43,7 +46,7 @@ def _cache_dir() -> Path:
     return Path(base) / "omniplan"
 
 
-def _prepared(m: Any, vehicle: Any, use_cache: bool) -> Any:
+def cached_prepared(m: Any, vehicle: Any, use_cache: bool) -> Any:
     """``prepare_map`` result, from the on-disk cache when it holds one for this map + vehicle."""
     from planner.maps import LocalisationSettings, map_content_hash
     from planner.pipeline import PreparedMap, prepare_map
@@ -69,15 +72,6 @@ def _prepared(m: Any, vehicle: Any, use_cache: bool) -> Any:
         except OSError:
             pass  # a read-only home only costs the next query the preparation again
     return prepared
-
-
-def _example_pose(query: dict | None, role: str) -> Any:
-    from planner.types import Pose
-
-    if not query or role not in query:
-        raise typer.BadParameter(f"--{role} X,Y,YAW is required (this map suggests no query)")
-    p = query[role]
-    return Pose(float(p["x"]), float(p["y"]), float(p.get("yaw", 0.0)))
 
 
 def _summary(result: Any) -> str:
@@ -140,9 +134,9 @@ def plan_command(
     start: StartOption = "",
     goal: GoalOption = "",
     example: Annotated[
-        bool, typer.Option("--example", help="Use the bundled example map (and its query).")
+        bool, flag("--example", help="Use the bundled example map (and its query).")
     ] = False,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the PlanResult JSON.")] = False,
+    as_json: Annotated[bool, flag("--json", help="Print the PlanResult JSON.")] = False,
     plot: PlotOption = None,
     cell_size: CellSizeOption = None,
     k: Annotated[int, typer.Option("--k", help="Number of candidate routes.", min=1, max=50)] = 5,
@@ -150,7 +144,7 @@ def plan_command(
         str, typer.Option("--controller", help="Verifying controller: pid, rfpt5, rfpt6.")
     ] = "rfpt6",
     burden: Annotated[
-        bool, typer.Option("--burden/--no-burden", help="Verify with the coupled burden.")
+        bool, flag("--burden/--no-burden", help="Verify with the coupled burden.")
     ] = True,
     f_safe: Annotated[
         float | None, typer.Option("--f-safe", help="Minimum vertical force per wheel (N).")
@@ -174,9 +168,7 @@ def plan_command(
             help="With --geometry time: pull back to the centre line (1/m², 0 = time only).",
         ),
     ] = 0.0,
-    no_cache: Annotated[
-        bool, typer.Option("--no-cache", help="Do not read or write the per-map cache.")
-    ] = False,
+    no_cache: NoCacheOption = False,
     vehicle: VehicleOption = None,
     max_speed: MaxSpeedOption = None,
     unknown_is_free: UnknownFreeOption = False,
@@ -208,20 +200,20 @@ def plan_command(
         )
         m = load_example() if example else load_map(map_path, cell_size, None, unknown_is_free)
         m = with_masks(m, keepout_mask, speed_mask, speed_filter, profile.vehicle)
-        prepared = _prepared(m, profile.vehicle, use_cache=not no_cache)
+        prepared = cached_prepared(m, profile.vehicle, use_cache=not no_cache)
         suggested = prepared.example_query
-        start_pose = parse_pose(start, "--start") if start else _example_pose(suggested, "start")
-        goal_pose = parse_pose(goal, "--goal") if goal else _example_pose(suggested, "goal")
+        start_pose = parse_pose(start, "--start") if start else example_pose(suggested, "start")
+        goal_pose = parse_pose(goal, "--goal") if goal else example_pose(suggested, "goal")
         result = plan_prepared(prepared, start_pose, goal_pose, options)
     except typer.BadParameter as exc:
         fail(str(exc))
     except (QueryError, MapError, SkeletonError, PlanTimeoutError, ValueError, OSError) as exc:
         fail(str(exc))
     if plot is not None:
-        from api.plot_plan import plot_plan
+        from api.exports.plot import plot_result
 
         try:
-            plot_plan(plot, result, prepared)
+            plot_result(plot, result, prepared)
         except OSError as exc:
             fail(f"cannot write plot {str(plot)!r}: {exc.strerror}")
     if as_json:

@@ -190,3 +190,30 @@ def path_clearance(
     )
     c = np.asarray(shapely.distance(boundary, shapely.points(path.position(s))), dtype=float)
     return (lambda q: np.interp(np.asarray(q, float), s, c)), float(c.min())
+
+
+class LazyClearance:
+    """``path_clearance`` of a path, computed when first called or asked for its minimum.
+
+    ``boundary``: returns ``prepared_boundary(geometry)`` (called once, when needed, so paths
+    can share one).
+    """
+
+    def __init__(self, path: Any, geometry: shapely.Geometry, boundary: Callable[[], Any]) -> None:
+        self._args = (path, geometry, boundary)
+        self._fn: tuple[Callable[[np.ndarray], np.ndarray], float] | None = None
+
+    def _get(self) -> tuple[Callable[[np.ndarray], np.ndarray], float]:
+        if self._fn is None:
+            path, geometry, boundary = self._args
+            self._fn = path_clearance(path, geometry, boundary())
+        return self._fn
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        """Clearance (m, Shape (N,)) at arc lengths ``s`` (m, Shape (N,))."""
+        return self._get()[0](s)
+
+    @property
+    def minimum_m(self) -> float:
+        """Smallest clearance along the path (m)."""
+        return self._get()[1]

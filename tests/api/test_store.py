@@ -1,4 +1,8 @@
-"""api.store: transactional records, SQLite pragmas, idempotent batch item results."""
+"""api.store: transactional records, SQLite pragmas, idempotent batch item results.
+
+Every test but the SQLite pragma check runs on SQLite and on PostgreSQL (``database`` fixture,
+``tests/api/databases.py``; PostgreSQL skips only when no server URL is given).
+"""
 
 from __future__ import annotations
 
@@ -6,18 +10,28 @@ import sqlite3
 from pathlib import Path
 
 import pytest
+from sqlalchemy.exc import SQLAlchemyError
 
 from api.store import Store
+from tests.api.databases import Database
 
 
 @pytest.fixture
-def store(tmp_path: Path) -> Store:
+def store(database: Database) -> Store:
+    s = Store(database.url)
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def sqlite_store(tmp_path: Path) -> Store:
     s = Store(f"sqlite:///{tmp_path / 'db.sqlite3'}")
     yield s
     s.close()
 
 
-def test_sqlite_file_uses_wal_and_foreign_keys(tmp_path: Path, store: Store) -> None:
+def test_sqlite_file_uses_wal_and_foreign_keys(tmp_path: Path, sqlite_store: Store) -> None:
+    store = sqlite_store
     store.add_map("m", "h", "json", {"a": 1})
     with store.engine.connect() as conn:
         raw = conn.connection.dbapi_connection
@@ -55,6 +69,23 @@ def test_prepared_first_writer_wins(store: Store) -> None:
     assert store.get_prepared("k").payload == b"qualified"
     assert store.get_prepared("k").qualification == {"edges": 3}
     assert not store.set_qualification("missing", b"", {})
+
+
+def test_prepared_without_geojson_reads_the_same_payload(store: Store) -> None:
+    row = store.add_map("m", "h", "json", {})
+    store.put_prepared("k", row.id, b"payload", {"type": "FeatureCollection"}, {"g": 1})
+    assert store.set_qualification("k", b"qualified", {"version": 2})
+    full, lean = store.get_prepared("k"), store.get_prepared("k", geojson=False)
+    assert (lean.key, lean.payload, lean.qualification) == (
+        full.key,
+        full.payload,
+        full.qualification,
+    )
+    assert full.graph_geojson == {"g": 1}
+    # The GeoJSON columns were not read: touching them is an error, not a silent extra query.
+    with pytest.raises(SQLAlchemyError):
+        _ = lean.territory_geojson
+    assert store.get_prepared("missing", geojson=False) is None
 
 
 def test_prepared_first_writer_wins_across_threads(store: Store) -> None:
@@ -128,10 +159,24 @@ def test_failed_transaction_leaves_nothing(store: Store) -> None:
     assert store.batch_counts("b" * 32).total == 0
 
 
-def test_two_stores_share_one_file(tmp_path: Path) -> None:
-    url = f"sqlite:///{tmp_path / 'shared.sqlite3'}"
-    a, b = Store(url), Store(url)
+def test_two_stores_share_one_database(database: Database) -> None:
+    a, b = Store(database.url), Store(database.url)
     row = a.add_map("m", "h", "json", {})
     assert b.get_map(row.id).name == "m"
+    # An independent reader (the backend's own driver) sees the committed row.
+    assert database.rows("select name, content_hash from maps") == [("m", "h")]
     a.close()
     b.close()
+
+
+def test_stores_created_at_once_share_one_schema(database: Database) -> None:
+    # Several processes (server, workers) may start on an empty database together: creating
+    # the tables must not race (PostgreSQL refuses a second CREATE TABLE of the same name).
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(4) as pool:
+        stores = list(pool.map(lambda _: Store(database.url), range(4)))
+    row = stores[0].add_map("m", "h", "json", {})
+    assert all(s.get_map(row.id).name == "m" for s in stores)
+    for s in stores:
+        s.close()
