@@ -33,8 +33,7 @@ from dynamics.control import ControllerSpec
 from dynamics.plant import Burden, Plant
 from dynamics.simulate import Lane, LaneResult, simulate
 from dynamics.vehicle import Vehicle
-from planner.path.heading import ArcLengthPath, Heading
-from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
+from planner.speed.profile import Profile, time_optimal_profile
 
 #: Relative overshoot of the operating limits a closed-loop run may show (tracking corrections
 #: ride on the planned motion, which keeps the limits exactly).
@@ -768,13 +767,3 @@ def branch_and_bound(
                 )
     ranked = [out[k] for k in range(len(trials))]
     return (trials[best_k].key if best_k is not None else None), ranked
-
-
-def profile_or_reason(
-    path: ArcLengthPath, heading: Heading, vehicle: Vehicle, ds_m: float
-) -> tuple[Profile | None, str]:
-    """The untightened profile, or ``(None, reason)`` when the vehicle cannot drive the path."""
-    try:
-        return time_optimal_profile(path, heading, vehicle, ds_m=ds_m), ""
-    except ProfileInfeasibleError as exc:
-        return None, exc.reason
