@@ -223,7 +223,7 @@ class ControllerSpec:
 
     Gains left ``None`` take the value of ``preset``; give any of them to override it. Gains are
     resolved at construction, so ``dataclasses.replace(spec, preset=...)`` keeps the old gains:
-    build a new spec (or ``ControllerSpec.preset(...)``) to switch presets.
+    build a new spec (or ``ControllerSpec.from_preset(...)``) to switch presets.
 
     Attributes:
         kind: ``feedforward`` (eq. (1) of the model at the nominal acceleration, no feedback; for
@@ -344,6 +344,13 @@ class ControllerSpec:
             raise ValueError(f"unknown gain(s) {sorted(unknown)}; known: {list(_GAIN_FIELDS)}")
         return replace(self, **gains)
 
+    @classmethod
+    def from_preset(
+        cls, kind: ControllerKind, name: str = "tuned", model: Vehicle | None = None
+    ) -> ControllerSpec:
+        """A controller of ``kind`` with the gains of preset ``name`` (``PRESETS``)."""
+        return cls(kind=kind, preset=name, model=model)
+
     def contraction_factor(self, response_slope: float = 1.0) -> tuple[float, float]:
         """Predicted per-cycle shrink factors ``1 − |K| A B f′`` (position, orientation) of RFPT.
 
@@ -355,21 +362,6 @@ class ControllerSpec:
             1.0 - abs(self.k_pos_mps2) * self.a_pos_s2pm * self.b_pos * response_slope,
             1.0 - abs(self.k_rot_rads2) * self.a_rot_s2prad * self.b_rot * response_slope,
         )
-
-
-def _preset(
-    cls: type[ControllerSpec],
-    kind: ControllerKind,
-    name: str = "tuned",
-    model: Vehicle | None = None,
-) -> ControllerSpec:
-    """``ControllerSpec.preset(kind, name, model)``: a controller with a preset's gains."""
-    return cls(kind=kind, preset=name, model=model)
-
-
-# Attached after the dataclass is built so that the ``preset`` field (an instance attribute) and the
-# ``ControllerSpec.preset(...)`` constructor of docs/contracts.md can share the name.
-ControllerSpec.preset = classmethod(_preset)  # type: ignore[method-assign,assignment]
 
 
 def new_controller_state() -> np.ndarray:

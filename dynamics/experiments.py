@@ -76,7 +76,7 @@ class Experiment:
     def controller_spec(self) -> ControllerSpec:
         """The controller with its approximate model and any gain overrides."""
         model = self.vehicle.scaled(self.model_mass_scale)
-        spec = ControllerSpec.preset(self.controller, self.preset, model)
+        spec = ControllerSpec.from_preset(self.controller, self.preset, model)
         return spec.with_gains(**dict(self.gains)) if self.gains else spec
 
     def plant(self) -> Plant:

@@ -83,8 +83,8 @@ def test_too_large_gain_leaves_the_basin(kind: str) -> None:
 
 
 def test_presets_have_the_documented_values() -> None:
-    seed = ControllerSpec.preset("rfpt6", "seed")
-    tuned = ControllerSpec.preset("rfpt6")
+    seed = ControllerSpec.from_preset("rfpt6", "seed")
+    tuned = ControllerSpec.from_preset("rfpt6")
     assert seed.preset == "seed" and tuned.preset == "tuned"
     for spec in (seed, tuned):
         assert (spec.p_gain_s2, spec.d_gain_s1, spec.i_gain_s3) == (25.0, 10.0, 5.0)

@@ -278,7 +278,7 @@ def _burst_reference(duration_s: float = 8.0, dt_s: float = 1e-3) -> Reference:
 def burst_runs():
     ref = _burst_reference()
     lanes = [
-        Lane(ref, ControllerSpec.preset(k), Plant(vehicle))
+        Lane(ref, ControllerSpec.from_preset(k), Plant(vehicle))
         for vehicle in (Vehicle(), UNLIMITED)
         for k in KINDS
     ]
@@ -309,7 +309,7 @@ def test_tracking_recovers_after_the_saturating_burst(burst_runs, kind: str) -> 
     assert saturating.any() and clipped.t[saturating].max() < 4.5
     assert clipped.max_position_error_m > 10.0 * truth.max_position_error_m
     assert clipped.max_position_error_m > 0.2
-    box_pos, box_rot = ControllerSpec.preset(kind).deformation_box
+    box_pos, box_rot = ControllerSpec.from_preset(kind).deformation_box
     dev_pos, dev_rot = _dev(clipped)
     assert dev_pos.max() <= box_pos * (1 + 1e-12) and dev_rot.max() <= box_rot * (1 + 1e-12)
     # ...and once the demand is feasible again it catches up: within 3 s of the last clip the error
@@ -327,7 +327,7 @@ def test_the_hold_keeps_flickering_slips_out_of_the_integral(burst_runs) -> None
     # cycle (hold 0) the integral collects the lag in between and the error after the burst
     # decays with the law's slow pole instead.
     ref = _burst_reference()
-    spec = replace(ControllerSpec.preset("rfpt6"), saturation_hold_s=0.0)
+    spec = replace(ControllerSpec.from_preset("rfpt6"), saturation_hold_s=0.0)
     (no_hold,) = simulate([Lane(ref, spec, Plant(Vehicle()))])
     held = burst_runs[("rfpt6", False)]
     late = _window(held, held.position_error_m, 7.0, np.inf)
