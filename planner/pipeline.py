@@ -438,11 +438,13 @@ def _plan_prepared(
 ) -> PlanResult:
     """The stages in order, over one ``CandidatePlan`` record per candidate route."""
     start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
-    used = _query_vehicle(prepared, options)
+    used = options.vehicle_profile(prepared.vehicle)
     geom = prepared.territory.geometry
     if prepared.graph is None or geom.is_empty:
-        why = "the map has no useful territory for this vehicle"
-        return PlanResult("no_path", why, start_p, goal_p)
+        why = "the map has no useful territory for this vehicle "
+        why += f"(swept radius {used.vehicle.swept_radius_m:.3f} m)"
+        return PlanResult("no_path", why, start_p, goal_p, vehicle=_vehicle_summary(used))
+    _check_footprint(prepared, used.vehicle)
     try:
         # Routing weights are the prepared vehicle's (a ranking heuristic; same geometry); the
         # limits of this query's vehicle enter the profiles and the verification.
@@ -451,7 +453,14 @@ def _plan_prepared(
         )
     except NoPath as exc:
         clock.stage("candidates")
-        return PlanResult("no_path", exc.reason, start_p, goal_p, stage_times_s=clock.stages)
+        return PlanResult(
+            "no_path",
+            exc.reason,
+            start_p,
+            goal_p,
+            stage_times_s=clock.stages,
+            vehicle=_vehicle_summary(used),
+        )
     records = [CandidatePlan(i, route, PathVariant("clearance")) for i, route in enumerate(routes)]
     clock.stage("candidates")
     clock.check("after finding candidates")
@@ -484,17 +493,14 @@ def _plan_prepared(
     return _answer(start_p, goal_p, used, records, settings, options, clock, stopped)
 
 
-def _query_vehicle(prepared: PreparedMap, options: PlanOptions) -> VehicleProfile:
-    """The query's vehicle profile; ValueError if the map was prepared for another footprint."""
-    used = options.vehicle_profile(prepared.vehicle)
-    vehicle = used.vehicle
+def _check_footprint(prepared: PreparedMap, vehicle: Vehicle) -> None:
+    """ValueError if the map was prepared for a vehicle of another footprint."""
     if not math.isclose(vehicle.swept_radius_m, prepared.vehicle.swept_radius_m):
         raise ValueError(
             "the map was prepared for a vehicle of swept radius "
             f"{prepared.vehicle.swept_radius_m:.3f} m, not {vehicle.swept_radius_m:.3f} m: "
             "prepare it for this vehicle"
         )
-    return used
 
 
 def _each(
