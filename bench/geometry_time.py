@@ -160,7 +160,8 @@ def _naive_candidates(prepared):
 
 
 def _best_lower_bound(res) -> float:
-    bounds = [c["lower_bound_s"] for c in res.candidates if c["lower_bound_s"] is not None]
+    rows = [c.to_dict() for c in res.candidates]
+    bounds = [c["lower_bound_s"] for c in rows if c["lower_bound_s"] is not None]
     return min(bounds) if bounds else math.inf
 
 

@@ -66,7 +66,7 @@ def _earlier_settings(self: PlanOptions):
 
 def cycles(res) -> int:
     """Control cycles the verification simulated over every candidate."""
-    return int(sum(c.get("simulated_cycles") or 0 for c in res.candidates))
+    return int(sum(c.to_dict().get("simulated_cycles") or 0 for c in res.candidates))
 
 
 def main() -> None:

@@ -49,7 +49,7 @@ def test_the_result_says_which_geometry_and_what_it_saved(timed, centred):
         timed.geometry_saved_s
     )
     assert timed.geometry_saved_s > 0.0
-    chosen = next(c for c in timed.candidates if c["chosen"])
+    chosen = next(c.to_dict() for c in timed.candidates if c.chosen)
     assert chosen["geometry"] == "time"
     assert chosen["skeleton_lower_bound_s"] == pytest.approx(timed.skeleton_lower_bound_s)
     d = json.loads(json.dumps(timed.to_dict()))
@@ -60,7 +60,7 @@ def test_the_result_says_which_geometry_and_what_it_saved(timed, centred):
     assert route.shape[1] == 2 and len(route) >= 2
     np.testing.assert_allclose(route[0], START[:2], atol=1e-3)
     assert centred.geometry == "clearance" and centred.geometry_saved_s == 0.0
-    assert all(c["geometry"] == "clearance" for c in centred.candidates)
+    assert all(c.to_dict()["geometry"] == "clearance" for c in centred.candidates)
     # the clearance plan's path is its own skeleton route
     assert centred.skeleton_spline is centred.spline
 
