@@ -198,6 +198,15 @@ def test_dask_cluster_matches_local_pool(tmp_path: Path) -> None:
             assert a["min_vertical_force_n"] == pytest.approx(b["min_vertical_force_n"], rel=1e-9)
 
 
+def edge_times(fc: dict) -> dict:
+    """``{(u, v): time_s}`` of a graph GeoJSON's skeleton edges."""
+    return {
+        (f["properties"]["u"], f["properties"]["v"]): f["properties"]["time_s"]
+        for f in fc["features"]
+        if f["properties"]["role"] == "skeleton_edge"
+    }
+
+
 @pytest.mark.slow
 def test_graph_qualification_updates_weights(client, hall) -> None:
     before = client.get(f"/v1/maps/{hall}/graph").json()
@@ -226,15 +235,7 @@ def test_graph_qualification_updates_weights(client, hall) -> None:
     info = client.get(f"/v1/maps/{hall}").json()
     assert info["qualification"]["version"] == 1
     after = client.get(f"/v1/maps/{hall}/graph").json()
-
-    def times(fc):
-        return {
-            (f["properties"]["u"], f["properties"]["v"]): f["properties"]["time_s"]
-            for f in fc["features"]
-            if f["properties"]["role"] == "skeleton_edge"
-        }
-
-    t0, t1 = times(before), times(after)
+    t0, t1 = edge_times(before), edge_times(after)
     assert t0.keys() == t1.keys()
     assert all(t1[e] >= t0[e] - 1e-9 for e in t0)
     assert any(t1[e] > t0[e] for e in t0)

@@ -222,7 +222,7 @@ def test_http_batch_plans_for_its_vehicle(client) -> None:
 def test_http_qualification_batch_qualifies_for_its_vehicle(client) -> None:
     """The seed fits nowhere in 1 m aisles: its qualification has nothing to drive; tiny's
     qualifies tiny's skeleton, within its speed cap, and stores the weights on tiny's graph."""
-    from tests.api.test_batches import results_by_seq, wait_done
+    from tests.api.test_batches import edge_times, results_by_seq, wait_done
 
     map_id = client.post("/v1/maps", json=aisle_map()).json()["id"]
     vid = client.post("/v1/vehicles", json=TINY).json()["id"]
@@ -244,15 +244,7 @@ def test_http_qualification_batch_qualifies_for_its_vehicle(client) -> None:
     assert info["qualification"]["vehicle"]["name"] == "tiny"
     assert client.get(f"/v1/maps/{map_id}").json()["qualification"] is None  # not the seed's
     after = client.get(f"/v1/maps/{map_id}/graph?vehicle={vid}").json()
-
-    def times(fc: dict) -> dict:
-        return {
-            (f["properties"]["u"], f["properties"]["v"]): f["properties"]["time_s"]
-            for f in fc["features"]
-            if f["properties"]["role"] == "skeleton_edge"
-        }
-
-    t0, t1 = times(before), times(after)
+    t0, t1 = edge_times(before), edge_times(after)
     assert t0.keys() == t1.keys()
     for r in results:
         if r["kind"] == "edge" and r["passed"]:
