@@ -13,6 +13,7 @@ from dynamics.limits import (
     max_acceleration,
     max_acceleration_any_direction,
     max_speed_on_curvature,
+    top_speed_mps,
     wheel_rim_speed_coefficients,
 )
 
@@ -80,3 +81,17 @@ def test_curvature_speed_limit() -> None:
     np.testing.assert_allclose(speed[1:], np.minimum(np.sqrt(a / kappa[1:]), 3.0), rtol=1e-12)
     with pytest.raises(ValueError, match="curvature"):
         max_speed_on_curvature(v, [math.nan])
+
+
+def test_top_speed_is_the_rim_speed_capped_by_the_operating_limit() -> None:
+    from dataclasses import replace
+
+    from dynamics.payload import OperatingLimits
+
+    seed = Vehicle()
+    # Some wheel's drive direction can be aligned with the motion: v_wheel_max itself.
+    assert top_speed_mps(seed) == seed.wheel_speed_max_mps
+    slow = replace(seed, operating=OperatingLimits(max_speed_mps=0.5))
+    assert top_speed_mps(slow) == 0.5
+    fast_cap = replace(seed, operating=OperatingLimits(max_speed_mps=10.0))
+    assert top_speed_mps(fast_cap) == seed.wheel_speed_max_mps
