@@ -38,6 +38,8 @@ MAX_SIGMA_M = 0.3
 #: Every this many dense samples one is measured first; the others within its clearance (less
 #: the margin) of it need no measurement of their own (the distance is 1-Lipschitz).
 SCREEN_STRIDE = 5
+#: Spacing (m) at which a stretch of curve near the required clearance is resampled.
+FINE_STEP_M = 1e-3
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)
 
 
@@ -231,30 +233,57 @@ def _clean(points: np.ndarray) -> np.ndarray:
 def _violations(
     spline: PathSpline, geom, required_m, index, required_max_m: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Arc lengths of dense samples closer to the boundary than required, and all sample s.
+    """Arc lengths of dense samples near which the spline comes closer to the boundary than
+    required, and all sample s.
 
     ``required_m(points (N, 2)) -> (N,)`` is the margin demanded at each sample, never more than
-    ``required_max_m``. Every :data:`SCREEN_STRIDE`-th sample is measured first; a sample whose
-    nearest measured one has clearance ``c`` at distance ``g`` from it has clearance >= c - g
-    and lies inside with it when c > g, so where c - g >= ``required_max_m`` it is not a
-    violation and needs no measurement of its own: the same verdicts as measuring every sample.
+    ``required_max_m``. The verdict holds for the whole curve, not only the samples: the distance
+    to the boundary is 1-Lipschitz and every point of the curve is within half a sample step
+    ``h/2`` of a sample, so a sample with clearance >= required + h/2 certifies its stretch. A
+    sample closer than that (but not itself in violation) has its stretch resampled at
+    :data:`FINE_STEP_M` and judged the same way. Every :data:`SCREEN_STRIDE`-th sample is
+    measured first; a sample whose nearest measured one has clearance ``c`` at distance ``g``
+    from it has clearance >= c - g, so where c - g >= ``required_max_m`` + h/2 it needs no
+    measurement of its own.
     """
     step = max(min(0.05, spline.length_m / 50.0), 1e-3)
     s = spline.sample_s(step)
+    half = 0.5 * float(s[1] - s[0]) if len(s) > 1 else 0.0
     p = spline.position(s)
     coarse = np.arange(0, len(s), SCREEN_STRIDE)
     c_in = shapely.intersects_xy(geom, p[coarse, 0], p[coarse, 1])
     c_dist = np.where(c_in, exact_boundary_distance(index, p[coarse]), -np.inf)
     near = np.minimum(np.rint(np.arange(len(s)) / SCREEN_STRIDE).astype(np.int64), len(coarse) - 1)
     slack = c_dist[near] - np.hypot(*(p - p[coarse[near]]).T)
-    todo = np.flatnonzero(~((slack >= required_max_m) & (slack > 0.0)))
+    todo = np.flatnonzero(~((slack >= required_max_m + half) & (slack > half)))
     bad = np.zeros(len(s), dtype=bool)
     if len(todo):
         q = p[todo]
         inside = shapely.intersects_xy(geom, q[:, 0], q[:, 1])  # the territory is a closed set
         dist = exact_boundary_distance(index, q)
-        bad[todo] = ~inside | (dist < required_m(q) - 1e-9)
+        req = required_m(q)
+        bad[todo] = ~inside | (dist < req - 1e-9)
+        unsure = todo[~bad[todo] & ((dist < req + half) | (dist <= half))]
+        if len(unsure):
+            bad[unsure] = _stretch_violates(spline, s[unsure], half, geom, required_m, index)
     return s[bad], s
+
+
+def _stretch_violates(
+    spline: PathSpline, s: np.ndarray, half: float, geom, required_m, index
+) -> np.ndarray:
+    """Whether the curve within ``half`` (m) of each arc length ``s`` (Shape (N,)) may come
+    closer to the boundary than required: its points every :data:`FINE_STEP_M`, each needing
+    clearance >= required + half that spacing (the same 1-Lipschitz bound). Shape (N,) bool."""
+    n_fine = int(math.ceil(2.0 * half / FINE_STEP_M)) + 1
+    offsets = np.linspace(-half, half, n_fine)
+    fine_s = np.clip(s[:, None] + offsets[None, :], 0.0, spline.length_m).ravel()
+    q = spline.position(fine_s)
+    inside = shapely.intersects_xy(geom, q[:, 0], q[:, 1])
+    dist = exact_boundary_distance(index, q)
+    slack_m = 0.5 * float(offsets[1] - offsets[0]) if n_fine > 1 else 0.0
+    fails = ~inside | (dist < required_m(q) + slack_m - 1e-9)
+    return fails.reshape(len(s), n_fine).any(axis=1)
 
 
 def fit_spline(

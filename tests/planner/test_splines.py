@@ -204,9 +204,11 @@ def test_impossible_margin_is_a_clear_error():
     ),
     margin=st.floats(0.0, 0.6),
 )
-def test_screened_margin_check_matches_measuring_every_sample(holes, margin):
-    # the screen skips samples close to a measured one; its verdicts must be those of
-    # measuring every dense sample exactly
+def test_margin_check_holds_for_the_whole_curve_and_only_flags_near_violations(holes, margin):
+    # the screen skips samples close to a measured one and the check covers the curve between
+    # samples: every sample in violation is flagged, every point of the curve (resampled far
+    # finer than the check) closer than the margin lies next to a flagged sample, and a flagged
+    # sample has a point of the curve within half a step closer than the margin plus 1 mm
     geom = shapely.box(-8, -8, 8, 8).difference(
         shapely.union_all([shapely.Point(x, y).buffer(r) for x, y, r in holes])
     )
@@ -218,7 +220,20 @@ def test_screened_margin_check_matches_measuring_every_sample(holes, margin):
         return np.full(len(p), margin)
 
     bad_s, s = _violations(sp, geom, required, index, margin)
-    p = sp.position(s)
-    inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
-    dist = shapely.distance(geom.boundary, shapely.points(p))
-    np.testing.assert_array_equal(bad_s, s[~inside | (dist < margin - 1e-9)])
+    half = 0.5 * (s[1] - s[0])
+
+    def short(arc):
+        p = sp.position(arc)
+        inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
+        return inside, shapely.distance(geom.boundary, shapely.points(p))
+
+    inside, dist = short(s)
+    assert set(s[~inside | (dist < margin - 1e-9)]) <= set(bad_s)
+    fine = np.linspace(0.0, sp.length_m, int(sp.length_m / 2e-4) + 1)
+    f_in, f_dist = short(fine)
+    for x in fine[~f_in | (f_dist < margin - 1e-9)]:
+        assert np.min(np.abs(bad_s - x), initial=np.inf) <= half + 1e-9
+    for x in bad_s:
+        around = np.clip(x + np.linspace(-half, half, 101), 0.0, sp.length_m)
+        a_in, a_dist = short(around)
+        assert np.any(~a_in | (a_dist < margin + 1e-3))
