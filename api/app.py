@@ -13,9 +13,7 @@ import importlib
 import logging
 import pkgutil
 from collections.abc import AsyncIterator
-from concurrent.futures.process import BrokenProcessPool
 from contextlib import asynccontextmanager
-from dataclasses import dataclass
 from typing import Any
 
 from fastapi import FastAPI
@@ -27,39 +25,60 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import routes
 from api.jobs import BatchRunner, local_executor, make_executor
+from api.pool import Scheduler
+from api.preparation import Preparations
 from api.problems import PROBLEM_MEDIA_TYPE, Problem, install_problem_handlers, problem_response
 from api.settings import Settings
-from api.store import Store
+from api.store import Store, StoreUnusableError, open_store
 
 log = logging.getLogger("omniplan.api")
 
 #: Paths that stay open whatever the API key settings (probes and scraping).
 OPEN_PATHS = frozenset({"/livez", "/readyz", "/metrics"})
 MUTATING_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+#: ``nice`` increment of the preparation workers: plans win the CPU from a long preparation.
+PREPARE_NICE = 10
 
 
-@dataclass
 class Service:
-    """What the routes reach through ``request.app.state.service``."""
+    """What the routes reach through ``request.app.state.service``.
 
-    settings: Settings
-    store: Store
-    plan_executor: Any
-    batches: BatchRunner
-    metrics_registry: CollectorRegistry
-    in_flight: int = 0  # computations submitted by requests and not yet answered
+    Attributes:
+        plans: the plan pool's scheduler (plans, map parsing, plots: every request's compute).
+        preparations: single-flight map preparation on its own pool.
+        batches: the background batch runner (its own pool, or Dask).
+    """
 
-    def submit_plan(self, fn: Any, *args: Any) -> Any:
-        """Submit to the plan pool (replacing a pool that a dead worker broke)."""
-        try:
-            return self.plan_executor.submit(fn, *args)
-        except BrokenProcessPool:
-            self.replace_plan_executor()
-            return self.plan_executor.submit(fn, *args)
+    def __init__(
+        self,
+        settings: Settings,
+        store: Store,
+        plans: Scheduler,
+        preparations: Preparations,
+        batches: BatchRunner,
+        metrics_registry: CollectorRegistry,
+    ) -> None:
+        self.settings = settings
+        self.store = store
+        self.plans = plans
+        self.preparations = preparations
+        self.batches = batches
+        self.metrics_registry = metrics_registry
 
-    def replace_plan_executor(self) -> None:
-        old, self.plan_executor = self.plan_executor, local_executor(self.settings.workers)
-        old.shutdown(wait=False, cancel_futures=True)
+    @property
+    def plan_executor(self) -> Any:
+        """The pool the plan scheduler hands work to (replaced when a worker dies)."""
+        return self.plans.executor
+
+    @plan_executor.setter
+    def plan_executor(self, executor: Any) -> None:
+        self.plans.executor = executor
+
+    def stop(self) -> None:
+        """Stop every worker this service started (batches, plans, preparations)."""
+        self.batches.stop()
+        self.plans.stop()
+        self.preparations.scheduler.stop()
 
 
 class BodyLimitMiddleware:
@@ -126,6 +145,15 @@ class _BodyTooLarge(StarletteHTTPException):
         )
 
 
+def api_key_matches(headers: dict[bytes, bytes], key: bytes) -> bool:
+    """Whether the request headers carry ``key`` (``Authorization: Bearer`` or ``X-API-Key``)."""
+    given = headers.get(b"x-api-key")
+    auth = headers.get(b"authorization", b"")
+    if given is None and auth[:7].lower() == b"bearer ":
+        given = auth[7:].strip()
+    return given is not None and hmac.compare_digest(given, key)
+
+
 class ApiKeyMiddleware:
     """With an API key configured, mutating requests (and reads unless open) must carry it.
 
@@ -138,19 +166,12 @@ class ApiKeyMiddleware:
         self.key = api_key.encode()
         self.read_open = read_open
 
-    def _authorised(self, headers: dict[bytes, bytes]) -> bool:
-        given = headers.get(b"x-api-key")
-        auth = headers.get(b"authorization", b"")
-        if given is None and auth[:7].lower() == b"bearer ":
-            given = auth[7:].strip()
-        return given is not None and hmac.compare_digest(given, self.key)
-
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["path"] in OPEN_PATHS:
             await self.app(scope, receive, send)
             return
         needs_key = scope["method"] in MUTATING_METHODS or not self.read_open
-        if needs_key and not self._authorised(dict(scope.get("headers") or [])):
+        if needs_key and not api_key_matches(dict(scope.get("headers") or []), self.key):
             await problem_response(
                 401,
                 "This request needs the service's API key: send 'Authorization: Bearer <key>' "
@@ -220,6 +241,37 @@ def _complete_openapi(app: FastAPI) -> dict[str, Any]:
     return schema
 
 
+def _start_service(settings: Settings, store: Store, registry: CollectorRegistry) -> Service:
+    """The pools (plans; preparations, at a lower CPU priority) and the batch runner."""
+    workers = settings.workers
+    plans = Scheduler(
+        "plan",
+        lambda: local_executor(workers),
+        capacity=workers if workers > 0 else 2,
+        max_pending=settings.max_queued_plans,
+        client_share=settings.client_max_share,
+        limit_name="OMNIPLAN_MAX_QUEUED_PLANS",
+    )
+    prep_workers = settings.prepare_workers
+    prep_pool = Scheduler(
+        "preparation",
+        lambda: local_executor(prep_workers if workers > 0 else 0, nice=PREPARE_NICE),
+        capacity=prep_workers,
+        max_pending=settings.max_queued_preparations,
+        client_share=settings.client_max_share,
+        limit_name="OMNIPLAN_MAX_QUEUED_PREPARATIONS",
+    )
+    preparations = Preparations(store, prep_pool, settings.prepare_budget_s)
+    runner = BatchRunner(
+        store,
+        lambda: make_executor(settings.workers, settings.dask_address),
+        window=max(2, 2 * settings.workers),
+        deadline_s=settings.plan_deadline_s,
+        preparations=preparations,
+    )
+    return Service(settings, store, plans, preparations, runner, registry)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """Build the service application (nothing starts until its lifespan runs)."""
     settings = settings or Settings()
@@ -228,29 +280,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
-        store = Store(settings.resolved_database_url)
+        try:
+            store = open_store(settings.resolved_database_url, new_store=settings.new_store)
+        except StoreUnusableError as exc:
+            log.critical("omniplan cannot start: %s", exc)
+            raise
         if settings.load_example:
             _store_example_map(store)
-        plan_executor = local_executor(settings.workers)
-        runner = BatchRunner(
-            store,
-            lambda: make_executor(settings.workers, settings.dask_address),
-            window=max(2, 2 * settings.workers),
-            deadline_s=settings.plan_deadline_s,
-        )
-        app.state.service = Service(settings, store, plan_executor, runner, registry)
-        runner.start()
+        app.state.service = svc = _start_service(settings, store, registry)
+        svc.batches.start()
         if settings.warm_up and settings.workers > 0:
             # Fire and forget: each worker loads the planner's kernels before real requests.
             from api import worker
 
             for _ in range(settings.workers):
-                plan_executor.submit(worker.warm_up)
+                svc.plans.submit("warm-up", worker.warm_up)
         try:
             yield
         finally:
-            runner.stop()
-            plan_executor.shutdown(wait=False, cancel_futures=True)
+            svc.stop()
             store.close()
 
     app = FastAPI(

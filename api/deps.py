@@ -13,7 +13,9 @@ from typing import Any
 from fastapi import Request
 from starlette.concurrency import run_in_threadpool
 
-from api.app import Service
+from api.app import Service, api_key_matches
+from api.pool import BusyError
+from api.preparation import PreparationError, stored_key
 from api.problems import ProblemError
 from api.store import MapRow, Store, cache_token
 
@@ -58,79 +60,76 @@ def deadline_at(request: Request, deadline_s: float | None = None) -> float:
     return time.time() + (svc.settings.plan_deadline_s if deadline_s is None else deadline_s)
 
 
+def client_id(request: Request) -> str:
+    """Who a request counts against for fairness: the ``client_header`` value when the service
+    is configured to trust one (set by its reverse proxy), else the peer's IP address."""
+    header = service(request).settings.client_header
+    if header:
+        value = request.headers.get(header, "").split(",")[0].strip()
+        if value:
+            return "h:" + value[:200]
+    return "ip:" + (request.client.host if request.client else "unknown")
+
+
+def busy_problem(exc: BusyError) -> ProblemError:
+    """503 with ``Retry-After`` for a full queue or a client over its share."""
+    return ProblemError(
+        503,
+        f"The service is busy: {exc.detail}.",
+        kind="busy",
+        headers={"Retry-After": str(exc.retry_after_s)},
+    )
+
+
 async def run_with_deadline(
     request: Request,
     fn: Callable[..., Any],
     *args: Any,
     deadline_s: float | None = None,
     deadline_at_s: float | None = None,
-    on_late_result: Callable[[Any], None] | None = None,
 ) -> Any:
-    """Run ``fn(*args)`` on the plan pool (off the event loop).
+    """Run ``fn(*args)`` on the plan pool (off the event loop), fairly among clients.
 
-    503 when ``max_queued_plans`` computations are already waiting or running in this process;
-    504 past the deadline: ``deadline_at_s`` (absolute, see ``deadline_at``) when given, else
-    ``deadline_s`` (default ``plan_deadline_s``) from the submission of each attempt. With
-    ``on_late_result``, work that misses the deadline is not abandoned: the callback receives
-    its result when it arrives (so a retry finds it cached). A pool broken by a dead worker
-    process is replaced and the call retried once (within the same absolute deadline).
+    503 (``busy``) when the pool's queue or this client's share of it is full; queued and
+    running work both count, a running task until it ends. 504 past the deadline:
+    ``deadline_at_s`` (absolute, see ``deadline_at``) when given, else ``deadline_s`` (default
+    ``plan_deadline_s``) from now; a task still queued then leaves the queue, a running one
+    stops at its own deadline. A worker process that died is replaced and the call retried once
+    (within the same deadline).
     """
     svc = service(request)
     deadline = svc.settings.plan_deadline_s if deadline_s is None else deadline_s
-    if svc.in_flight >= svc.settings.max_queued_plans:
-        raise ProblemError(
-            503,
-            f"The service is computing {svc.in_flight} requests already "
-            "(OMNIPLAN_MAX_QUEUED_PLANS); retry shortly.",
-            kind="busy",
-            headers={"Retry-After": "2"},
-        )
-    svc.in_flight += 1
-    try:
-        for attempt in (1, 2):
-            future = svc.submit_plan(fn, *args)
-            try:
-                waiter = asyncio.wrap_future(future)
-                if on_late_result is not None:
-                    # Shielded: the timeout must not cancel work whose result is still wanted.
-                    waiter = asyncio.shield(waiter)
-                timeout = deadline if deadline_at_s is None else deadline_at_s - time.time()
-                return await asyncio.wait_for(waiter, timeout=max(timeout, 0.0))
-            except BrokenProcessPool:
-                svc.replace_plan_executor()
-                if attempt == 2:
-                    raise ProblemError(
-                        503,
-                        "The planning worker stopped unexpectedly; retry the request.",
-                        kind="worker-lost",
-                        headers={"Retry-After": "2"},
-                    ) from None
-            except TimeoutError:
-                if on_late_result is None:
-                    future.cancel()
-                else:
-                    future.add_done_callback(_deliver_late(on_late_result))
-                raise ProblemError(
-                    504,
-                    f"The computation did not finish within the deadline of {deadline:g} s "
-                    "(OMNIPLAN_PLAN_DEADLINE_S); try a smaller map or fewer candidates.",
-                    kind="deadline-exceeded",
-                ) from None
-    finally:
-        svc.in_flight -= 1
-    raise AssertionError("unreachable")
-
-
-def _deliver_late(callback: Callable[[Any], None]) -> Callable[[Any], None]:
-    def done(future: Any) -> None:
-        if future.cancelled() or future.exception() is not None:
-            return
+    ends_at = time.time() + deadline if deadline_at_s is None else deadline_at_s
+    client = client_id(request)
+    for attempt in (1, 2):
         try:
-            callback(future.result())
-        except Exception:  # a late store write must never take the pool's thread down
-            log.exception("storing a late result failed")
-
-    return done
+            future = svc.plans.submit(client, fn, *args)
+        except BusyError as exc:
+            raise busy_problem(exc) from None
+        try:
+            return await asyncio.wait_for(
+                asyncio.shield(asyncio.wrap_future(future)), timeout=max(ends_at - time.time(), 0)
+            )
+        except BrokenProcessPool:
+            if attempt == 2:
+                raise ProblemError(
+                    503,
+                    "The planning worker stopped unexpectedly; retry the request.",
+                    kind="worker-lost",
+                    headers={"Retry-After": "2"},
+                ) from None
+        except TimeoutError:
+            future.cancel()
+            raise ProblemError(
+                504,
+                f"The computation did not finish within the deadline of {deadline:g} s "
+                "(OMNIPLAN_PLAN_DEADLINE_S); try a smaller map or fewer candidates.",
+                kind="deadline-exceeded",
+            ) from None
+        except asyncio.CancelledError:  # the client went away: free its place in the queue
+            future.cancel()
+            raise
+    raise AssertionError("unreachable")
 
 
 def map_problem(detail: str) -> ProblemError:
@@ -142,8 +141,8 @@ class Prepared:
     """A map's stored per-map work.
 
     Attributes:
-        key: store key (hash of map + vehicle); token: the workers' cache key for ``payload``
-            (differs once the graph has been qualified).
+        key: store key (``api.preparation.stored_key``); token: the workers' cache key for
+            ``payload`` (differs once the graph has been qualified).
     """
 
     key: str
@@ -158,37 +157,77 @@ class Prepared:
         return iter((self.token, self.payload, self.territory_geojson, self.graph_geojson))
 
 
-async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
-    """The prepared territory and graph of a map, computed once (in the pool) if needed."""
-    from api import worker
-
-    st = store(request)
-    key = worker.prepared_key(row.content_hash)
-    prep = await off_loop(st.get_prepared, key)
-    if prep is None:
-
-        def keep(out: dict[str, Any]) -> None:
-            if "prepared" in out:
-                rec = out["prepared"]
-                st.put_prepared(
-                    key, row.id, rec["payload"], rec["territory_geojson"], rec["graph_geojson"]
-                )
-
-        # A preparation that misses the deadline is still stored when it finishes.
-        out = await run_with_deadline(
-            request, worker.prepare_task, key, row.map_json, on_late_result=keep
+def _check_preparing_read(request: Request) -> None:
+    """A read that would start a preparation is an expensive request: with an API key set it
+    needs the key too (``key_for_preparing_reads``), even while reads are open."""
+    settings = service(request).settings
+    if (
+        settings.api_key is None
+        or request.method not in ("GET", "HEAD")
+        or not settings.key_for_preparing_reads
+    ):
+        return
+    headers = {k.lower(): v for k, v in request.headers.raw}
+    if not api_key_matches(headers, settings.api_key.get_secret_value().encode()):
+        raise ProblemError(
+            401,
+            "This map is not prepared yet, and preparing it (territory and skeleton) is "
+            "expensive: this read needs the service's API key ('Authorization: Bearer <key>' "
+            "or 'X-API-Key: <key>') until the map is prepared.",
+            kind="unauthorised",
+            headers={"WWW-Authenticate": 'Bearer realm="omniplan"'},
         )
-        if "error" in out:
-            raise map_problem(out["error"]["detail"])
-        await off_loop(keep, out)
-        prep = await off_loop(st.get_prepared, key)
-        if prep is None:  # the map was deleted meanwhile
-            raise ProblemError(404, f"map {row.id!r} was deleted", kind="map-not-found")
+
+
+_PREPARATION_STATUS = {"map": 422, "budget": 422, "gone": 404}
+
+
+async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
+    """The prepared territory and graph of a map (``api.preparation``: once, shared).
+
+    A preparation that outlasts this request's deadline goes on into the store; the request gets
+    503 ``map-preparing`` with a ``Retry-After``.
+    """
+    svc = service(request)
+    preps = svc.preparations
+    prep = await off_loop(preps.stored, row)
+    if prep is None:
+        _check_preparing_read(request)
+        try:
+            shared = await off_loop(preps.start, row, client_id(request))
+        except BusyError as exc:
+            raise busy_problem(exc) from None
+        try:
+            prep = await asyncio.wait_for(
+                asyncio.shield(asyncio.wrap_future(shared)), timeout=svc.settings.plan_deadline_s
+            )
+        except TimeoutError:
+            raise _still_preparing(request, row) from None
+        except PreparationError as exc:
+            status = _PREPARATION_STATUS.get(exc.kind, 503)
+            kind = {"map": "invalid-map", "budget": "preparation-budget"}.get(exc.kind, exc.kind)
+            headers = {"Retry-After": "5"} if status == 503 else None
+            raise ProblemError(status, exc.detail, kind=kind, headers=headers) from None
     return Prepared(
-        key=key,
+        key=prep.key,
         token=cache_token(prep),
         payload=prep.payload,
         territory_geojson=prep.territory_geojson,
         graph_geojson=prep.graph_geojson,
         qualification=prep.qualification,
+    )
+
+
+def _still_preparing(request: Request, row: MapRow) -> ProblemError:
+    preps = service(request).preparations
+    started = preps.started_at(stored_key(row))
+    elapsed = 0.0 if started is None else time.monotonic() - started
+    retry = int(max(1, min(60, preps.budget_s - elapsed)))
+    return ProblemError(
+        503,
+        f"Map {row.id!r} is being prepared (territory and skeleton; running for {elapsed:.0f} s "
+        f"of its budget of {preps.budget_s:g} s, OMNIPLAN_PREPARE_BUDGET_S). It is stored when "
+        "done: retry this request later.",
+        kind="map-preparing",
+        headers={"Retry-After": str(retry)},
     )

@@ -10,7 +10,6 @@ batches left unfinished by a restart, and honours cancellation between items.
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import queue
 import threading
 from collections import defaultdict
@@ -19,7 +18,6 @@ from concurrent.futures import (
     FIRST_COMPLETED,
     Executor,
     Future,
-    ProcessPoolExecutor,
     ThreadPoolExecutor,
     wait,
 )
@@ -27,6 +25,8 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from api import worker
+from api.pool import BusyError, process_pool, stop_pool
+from api.preparation import PreparationError, Preparations, stored_key
 from api.store import BATCH_ACTIVE, BatchItemRow, Store, cache_token
 
 log = logging.getLogger("omniplan.jobs")
@@ -40,14 +40,15 @@ class _WorkerLostError(Exception):
         self.item_ids = item_ids
 
 
-def local_executor(workers: int) -> Executor:
-    """A pool of ``workers`` processes (spawned: the server's threads must not be forked).
+def local_executor(workers: int, nice: int = 0) -> Executor:
+    """A pool of ``workers`` processes that die with this one (``api.pool.process_pool``);
+    ``nice`` > 0 lowers their CPU priority.
 
     ``workers=0`` runs work on threads of this process, for tests and debugging only.
     """
     if workers <= 0:
         return ThreadPoolExecutor(max_workers=2, thread_name_prefix="omniplan-work")
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    return process_pool(workers, nice)
 
 
 class DaskExecutor(Executor):
@@ -92,6 +93,7 @@ class BatchRunner:
             waiting behind other items in the executor is not charged; the planner stops
             between stages and candidates past it, and the item is recorded ``failed`` with
             ``{"error": ..., "kind": "timeout"}``.
+        preparations: the service's single-flight preparation of maps (shared with requests).
     """
 
     def __init__(
@@ -100,8 +102,11 @@ class BatchRunner:
         executor_factory: Callable[[], Executor],
         window: int = 8,
         deadline_s: float | None = None,
+        *,
+        preparations: Preparations,
     ) -> None:
         self.store = store
+        self.preparations = preparations
         self._deadline_s = deadline_s
         self._factory = executor_factory
         self._executor: Executor | None = None
@@ -127,7 +132,7 @@ class BatchRunner:
         if self._thread is not None:
             self._thread.join(timeout=30)
         if self._executor is not None:
-            self._executor.shutdown(wait=False, cancel_futures=True)
+            stop_pool(self._executor)
             self._executor = None
 
     def submit(self, batch_id: str) -> None:
@@ -150,7 +155,7 @@ class BatchRunner:
 
     def _reset_executor(self) -> None:
         if self._executor is not None:
-            self._executor.shutdown(wait=False, cancel_futures=True)
+            stop_pool(self._executor)
         self._executor = None
 
     # the work --------------------------------------------------------------------------------
@@ -169,23 +174,19 @@ class BatchRunner:
                 )
 
     def _prepared_payload(self, map_id: str) -> tuple[str, dict[str, Any], bytes | None] | str:
-        """(key, map_json, payload) for a stored map, preparing it if needed; or an error text."""
+        """(token, map_json, payload) for a stored map, preparing it if needed; or an error text."""
         row = self.store.get_map(map_id)
         if row is None:
             return f"map {map_id} no longer exists"
-        key = worker.prepared_key(row.content_hash)
-        prep = self.store.get_prepared(key)
-        if prep is None:
-            out = self._get_executor().submit(worker.prepare_task, key, row.map_json).result()
-            if "error" in out:
-                return str(out["error"]["detail"])
-            rec = out["prepared"]
-            self.store.put_prepared(
-                key, map_id, rec["payload"], rec["territory_geojson"], rec["graph_geojson"]
-            )
-            prep = self.store.get_prepared(key)
-            if prep is None:
-                return f"map {map_id} no longer exists"
+        while True:
+            try:
+                prep = self.preparations.start(row, client="batches").result()
+                break
+            except BusyError as exc:  # the preparation pool is full: wait for a place
+                if self._stopping.wait(exc.retry_after_s):
+                    return "the service stopped"
+            except PreparationError as exc:
+                return exc.detail
         return cache_token(prep), row.map_json, prep.payload
 
     def _run(self, batch_id: str) -> None:
@@ -373,7 +374,7 @@ class BatchRunner:
                 .submit(worker.apply_qualification_task, *prep, results)
                 .result()
             )
-            key = worker.prepared_key(row.content_hash)
+            key = stored_key(row)
             current = self.store.get_prepared(key)
             version = 1 + int((current.qualification or {}).get("version", 0)) if current else 1
             self.store.set_qualification(

@@ -37,8 +37,23 @@ class Settings(BaseSettings):
         dask_address: scheduler address of an existing Dask cluster for batch items
             (``tcp://host:8786``); ``None`` runs batches on the local pool.
         max_batch_queries: largest number of queries one batch may expand to.
-        max_queued_plans: computations (plans, map parsing, preparation) a process accepts at
-            once, running or waiting for a worker; more → 503 with ``Retry-After``.
+        max_queued_plans: computations (plans, map parsing, plots) a process accepts at once,
+            running or waiting for a worker (a running one counts until it ends, also after its
+            request got a 504); more → 503 with ``Retry-After``.
+        prepare_workers: processes of the separate pool that prepares maps (territory +
+            skeleton), at a lower CPU priority than the plan workers.
+        prepare_budget_s: wall time one map preparation may take (s); past it the worker is
+            killed and the map answers 422 ``preparation-budget`` (remembered for 10 min).
+        max_queued_preparations: preparations running or waiting; more → 503.
+        client_max_share: largest share of the plan workers, of the preparation workers and of
+            each queue one client may hold (at least one of each); its other requests wait,
+            and past its share of a queue it gets 503.
+        client_header: a request header naming the client (set by a trusted reverse proxy,
+            e.g. ``X-Forwarded-For``); unset, a client is its peer IP address.
+        key_for_preparing_reads: with an API key set and reads open, a GET that would start a
+            map preparation needs the key all the same (reads of prepared maps stay open).
+        new_store: when the database is an empty file or damaged, move it aside and create a
+            new, empty store instead of refusing to start.
         max_page_size: largest page of batch results.
         load_example: store the bundled example warehouse when the database holds no map.
         warm_up: on start, have every worker process plan a tiny query, so the first real
@@ -58,12 +73,19 @@ class Settings(BaseSettings):
     dask_address: str | None = None
     max_batch_queries: int = Field(default=10_000, ge=1)
     max_queued_plans: int = Field(default=64, ge=1)
+    prepare_workers: int = Field(default=1, ge=1, le=64)
+    prepare_budget_s: float = Field(default=300.0, gt=0)
+    max_queued_preparations: int = Field(default=8, ge=1)
+    client_max_share: float = Field(default=0.5, gt=0, le=1)
+    client_header: str | None = None
+    key_for_preparing_reads: bool = True
+    new_store: bool = False
     max_page_size: int = Field(default=1000, ge=1)
     load_example: bool = False
     warm_up: bool = True
     vda5050_v3: bool = False
 
-    @field_validator("api_key", "dask_address", "database_url", mode="before")
+    @field_validator("api_key", "dask_address", "database_url", "client_header", mode="before")
     @classmethod
     def _empty_is_none(cls, value: object) -> object:
         # An exported-but-empty variable (OMNIPLAN_API_KEY=) means "not configured".

@@ -29,11 +29,13 @@ from sqlalchemy import (
     create_engine,
     event,
     func,
+    inspect,
     select,
+    text,
     update,
 )
 from sqlalchemy.engine import Engine
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, sessionmaker
 
 #: Batch states. ``queued``/``running`` are resumed on start; the others are final.
@@ -103,9 +105,10 @@ class PreparedRow(Base):
 
 def cache_token(row: PreparedRow) -> str:
     """Key of a prepared payload in the workers' caches: changes when the graph is qualified."""
-    if row.qualification is None:
-        return row.key
-    return f"{row.key}:q{row.qualification.get('version', 0)}"
+    from planner.prepared_key import cache_token as token
+
+    version = None if row.qualification is None else int(row.qualification.get("version", 0))
+    return token(row.key, version)
 
 
 class PlanRow(Base):
@@ -186,6 +189,61 @@ class BatchCounts:
         return self.done + self.failed
 
 
+class StoreUnusableError(RuntimeError):
+    """The configured database is not a usable omniplan store (the message says what to do)."""
+
+
+def _sqlite_path(url: str) -> Path | None:
+    if not url.startswith("sqlite"):
+        return None
+    path = url.split(":///", 1)[-1]
+    return Path(path) if path and path != ":memory:" else None
+
+
+def open_store(url: str, new_store: bool = False) -> Store:
+    """The store at ``url``, refused (``StoreUnusableError``) when it is empty or damaged.
+
+    A 0-byte SQLite file is not a store (a failed copy, a full disk): it is refused rather than
+    silently becoming an empty one. With ``new_store`` (``OMNIPLAN_NEW_STORE``) such a file, or a
+    damaged database, is moved aside to ``<name>.unusable-<time>`` and a new, empty store is
+    created in its place; nothing is deleted.
+    """
+    path = _sqlite_path(url)
+    what = f"the database {path}" if path else "the database"
+    fix = (
+        "Restore it from a backup (sqlite3 .backup / .recover), or start with "
+        "OMNIPLAN_NEW_STORE=true (omniplan serve --new-store) to move it aside and create a "
+        "new, empty store."
+    )
+    if path is not None and path.is_file() and path.stat().st_size == 0:
+        if not new_store:
+            raise StoreUnusableError(
+                f"{what} is an empty (0-byte) file, not an omniplan store. {fix}"
+            )
+        _move_aside(path)
+    try:
+        store = Store(url)
+        problems = store.problems(deep=True)
+    except SQLAlchemyError as exc:
+        store, problems = None, [f"{type(exc.orig or exc).__name__}: {exc.orig or exc}"]
+    if not problems:
+        return store  # type: ignore[return-value]
+    if store is not None:
+        store.close()
+    if not (new_store and path is not None):
+        raise StoreUnusableError(f"{what} is damaged ({'; '.join(problems)}). {fix}")
+    _move_aside(path)
+    return Store(url)
+
+
+def _move_aside(path: Path) -> None:
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    for suffix in ("", "-wal", "-shm"):
+        part = Path(f"{path}{suffix}")
+        if part.exists():
+            part.rename(f"{part}.unusable-{stamp}")
+
+
 class Store:
     """Transactional access to the service's records. Thread-safe (one session per call)."""
 
@@ -201,6 +259,36 @@ class Store:
         """Whether the database answers a trivial query."""
         with self._sessions() as s:
             return s.execute(select(1)).scalar_one() == 1
+
+    def problems(self, deep: bool = False) -> list[str]:
+        """What is wrong with the database, in the operator's terms (empty: nothing found).
+
+        Checks that every table of the schema exists with its columns and answers a read of
+        one row; ``deep`` adds SQLite's ``PRAGMA quick_check`` (reads every page: at start).
+        """
+        found: list[str] = []
+        try:
+            with self.engine.connect() as conn:
+                if deep and conn.dialect.name == "sqlite":
+                    verdicts = [r[0] for r in conn.execute(text("PRAGMA quick_check")).fetchall()]
+                    if verdicts != ["ok"]:
+                        found.append("SQLite quick_check: " + "; ".join(verdicts[:5]))
+                tables = set(inspect(conn).get_table_names())
+                for table in Base.metadata.sorted_tables:
+                    if table.name not in tables:
+                        found.append(f"table {table.name!r} is missing")
+                        continue
+                    cols = {c["name"] for c in inspect(conn).get_columns(table.name)}
+                    missing = sorted({c.name for c in table.columns} - cols)
+                    if missing:
+                        found.append(f"table {table.name!r} lacks columns {missing}")
+                        continue
+                    conn.execute(select(*table.columns).limit(1)).all()
+        except SQLAlchemyError as exc:
+            found.append(
+                f"the database cannot be read: {type(exc.orig or exc).__name__}: {exc.orig or exc}"
+            )
+        return found
 
     # maps -----------------------------------------------------------------------------------
 

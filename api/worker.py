@@ -11,7 +11,6 @@ the per-query work.
 
 from __future__ import annotations
 
-import hashlib
 import pickle
 import time
 from collections import OrderedDict
@@ -31,15 +30,6 @@ def parse_map(obj: dict[str, Any]) -> Any:
     from planner.maps import map_from_dict
 
     return map_from_dict(obj)
-
-
-def prepared_key(map_hash: str) -> str:
-    """Cache key of the per-map work: map content + vehicle + localisation settings."""
-    from dynamics import Vehicle
-
-    # The map's own localisation demands are part of its content hash already.
-    text = f"{map_hash}|{Vehicle()!r}"
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 #: PlanOptions fields a client cannot set over JSON (Python objects; the service sets the budget).

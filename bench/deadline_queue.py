@@ -24,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from api import worker  # noqa: E402
 from api.jobs import local_executor  # noqa: E402
 from planner.maps import load_example, map_content_hash, map_to_json  # noqa: E402
+from planner.prepared_key import prepared_key  # noqa: E402
 
 
 def busy_after_deadline_s(pool, args: tuple, deadline_s: float, absolute: bool) -> float:
@@ -47,7 +48,7 @@ def main() -> None:
     args = ap.parse_args()
     m = load_example()
     map_json = map_to_json(m)
-    key = worker.prepared_key(map_content_hash(m))
+    key = prepared_key(map_content_hash(m), None, m.localisation)
     pool = local_executor(1)
     try:
         pool.submit(worker.warm_up).result()

@@ -8,7 +8,6 @@ queries on a map answer in about a second.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -38,9 +37,10 @@ def _prepared(m: Any, vehicle: Any, use_cache: bool) -> Any:
     """``prepare_map`` result, from the on-disk cache when it holds one for this map + vehicle."""
     from planner.maps import LocalisationSettings, map_content_hash
     from planner.plan import PreparedMap, prepare_map
+    from planner.prepared_key import prepared_key
 
     settings = m.localisation or LocalisationSettings()
-    key = hashlib.sha256(f"{map_content_hash(m)}|{vehicle!r}|{settings!r}".encode()).hexdigest()
+    key = prepared_key(map_content_hash(m), vehicle, settings)
     path = _cache_dir() / f"prepared-{key[:32]}.pkl"
     if use_cache and path.is_file():
         try:

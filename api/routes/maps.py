@@ -10,6 +10,7 @@ from starlette.datastructures import UploadFile
 
 from api import worker
 from api.deps import ensure_prepared, map_problem, off_loop, require_map, run_with_deadline, store
+from api.preparation import stored_key
 from api.problems import ProblemError, problem_responses
 from api.schemas import FeatureCollection, MapCreated, MapInfo, MapList, MapSummary
 from api.store import MapRow
@@ -198,7 +199,7 @@ def list_maps(
     responses=problem_responses(404),
 )
 def get_map(request: Request, row: Annotated[MapRow, Depends(require_map)]) -> MapInfo:
-    prep = store(request).get_prepared(worker.prepared_key(row.content_hash))
+    prep = store(request).get_prepared(stored_key(row))
     return _info(row, prep.qualification if prep is not None else None)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+import threading
 from pathlib import Path
 
 import pytest
@@ -426,12 +427,19 @@ def test_traversal_in_upload_name_is_neutralised(client) -> None:
 
 
 def test_busy_process_answers_503(tmp_path: Path) -> None:
+    release = threading.Event()
     with make_client(tmp_path, max_queued_plans=1) as c:
-        c.app.state.service.in_flight = 1  # one computation already running in this process
-        r = c.post("/v1/maps", json=square_map())
-        assert_problem(r, 503)
-        assert r.headers["retry-after"] == "2"
-        c.app.state.service.in_flight = 0
+        svc = c.app.state.service
+        # One computation of another client already holds the only place (queued + running).
+        held = svc.plans.submit("other", release.wait, 60)
+        try:
+            r = c.post("/v1/maps", json=square_map())
+            assert_problem(r, 503)
+            assert int(r.headers["retry-after"]) >= 1
+            assert "OMNIPLAN_MAX_QUEUED_PLANS" in r.json()["detail"]
+        finally:
+            release.set()
+        held.result(timeout=30)
         assert c.post("/v1/maps", json=square_map()).status_code == 201
 
 
@@ -441,13 +449,13 @@ def test_dead_plan_worker_is_replaced(tmp_path: Path) -> None:
     import signal
 
     with make_client(tmp_path, workers=1) as c:
-        hall = c.post("/v1/maps", json=square_map()).json()["id"]
+        assert c.post("/v1/maps", json=square_map()).status_code == 201
         pool = c.app.state.service.plan_executor
         for pid in list(pool._processes):  # the worker that parsed the map
             os.kill(pid, signal.SIGKILL)
         # The broken pool is replaced and the request retried on a fresh worker.
-        r = c.get(f"/v1/maps/{hall}/territory")
-        assert r.status_code == 200, r.text
+        r = c.post("/v1/maps", json=square_map(side_m=22.0))
+        assert r.status_code == 201, r.text
         assert c.app.state.service.plan_executor is not pool
 
 
@@ -471,16 +479,18 @@ def test_readyz_reports_a_dead_database(tmp_path: Path) -> None:
 def test_preparation_past_the_deadline_is_kept(tmp_path: Path) -> None:
     import time
 
-    from api.worker import prepared_key
+    from planner.prepared_key import prepared_key
 
     with make_client(tmp_path) as c:
         # A map no other test uses: with workers=0 the worker cache lives in this process, and a
         # cached preparation could beat even a 1 ms deadline.
         hall = c.post("/v1/maps", json=square_map(side_m=21.5, name="late")).json()
-        # Territory + skeleton take far longer than 1 ms: the request must time out.
+        # Territory + skeleton take far longer than 1 ms: the request is told to come back.
         c.app.state.service.settings.plan_deadline_s = 0.001
-        assert_problem(c.get(f"/v1/maps/{hall['id']}/territory"), 504)
-        # The preparation went on in the pool and was stored when it finished.
+        r = c.get(f"/v1/maps/{hall['id']}/territory")
+        assert_problem(r, 503)["type"].endswith("map-preparing")
+        assert int(r.headers["retry-after"]) >= 1
+        # The preparation went on in its pool and was stored when it finished.
         key = prepared_key(hall["content_hash"])
         deadline = time.monotonic() + 120
         while c.app.state.service.store.get_prepared(key) is None:

@@ -240,8 +240,8 @@ def test_nominal_forces_against_closed_form():
 def client_and_ids(tmp_path_factory):
     from fastapi.testclient import TestClient
 
-    from api import worker
     from api.app import create_app
+    from api.preparation import stored_key
     from api.settings import Settings
     from planner.maps import load_example, map_content_hash, map_to_json
 
@@ -264,7 +264,7 @@ def client_and_ids(tmp_path_factory):
             ],
         }
         # A prepared record stands in for the planner's territory, so the plot has a map beneath.
-        key = worker.prepared_key(row.content_hash)
+        key = stored_key(row)
         st.put_prepared(key, row.id, b"", territory, {"type": "FeatureCollection", "features": []})
         ok = st.add_plan(row.id, {}, synthetic_plan())
         failed = st.add_plan(row.id, {}, {"status": "no_path", "path": [], "candidates": []})

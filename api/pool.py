@@ -1,0 +1,381 @@
+"""Worker processes that cannot outlive the service, and a fair, bounded queue in front of them.
+
+``process_pool`` builds the service's process pools. Each worker dies with the process that
+started it: on Linux the kernel sends it SIGKILL when its parent goes (``PR_SET_PDEATHSIG``,
+delivered even while the worker is deep in a C call that holds the GIL), and everywhere a
+watchdog thread exits it once its parent pid changes (the parent died, the worker was
+re-parented). ``stop_pool`` kills a pool's processes outright instead of waiting for their tasks.
+
+Linux ties the parent-death signal to the *thread* that spawned the child, and a
+``ProcessPoolExecutor`` spawns its workers on the thread that submits. ``Scheduler`` therefore
+submits from one thread of its own, which lives exactly as long as the scheduler, so its
+workers die with it (and with the process), never with some short-lived request thread.
+
+``Scheduler`` is what requests submit to. It holds queued work itself and hands the pool at
+most ``capacity`` tasks at once, so
+
+- queued *and* running work count against ``max_pending``: a task whose client got its answer
+  (a 504) but that still runs keeps its place until it ends; past the limit ``submit`` raises
+  ``BusyError`` (the service answers 503 with ``Retry-After``);
+- a client holds at most ``client_share`` of the workers (and of the queue): its other tasks
+  wait while other clients' run, taken round-robin;
+- a queued task whose caller gave up (``Future.cancel()``) simply leaves the queue; a pool's
+  futures are never cancelled, so a worker's death cannot trip the pool's own bookkeeping
+  (``InvalidStateError: CANCELLED``, which killed ``ProcessPoolExecutor``'s management thread
+  and left the other workers running);
+- ``kill_after_s`` bounds a task's run time: past it the pool is killed and replaced, the task
+  fails with ``TaskTimeoutError``, and the other tasks that were running in that pool go back to the
+  head of the queue (they did nothing wrong);
+- a worker that died (killed, out of memory) breaks its pool: the pool is replaced and the
+  tasks running in it fail with ``BrokenProcessPool`` (callers retry once).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import logging
+import math
+import multiprocessing
+import os
+import signal
+import sys
+import threading
+import time
+from collections import OrderedDict, deque
+from collections.abc import Callable
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from typing import Any
+
+log = logging.getLogger("omniplan.pool")
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+_WATCHDOG_PERIOD_S = 0.5
+
+
+def die_with_parent(parent_pid: int, nice: int = 0) -> None:
+    """Pool initializer: end this worker when ``parent_pid`` ends; lower its priority by
+    ``nice``."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
+    threading.Thread(
+        target=_watch_parent, args=(parent_pid,), name="omniplan-parent-watch", daemon=True
+    ).start()
+    if nice > 0:
+        with contextlib.suppress(OSError):
+            os.nice(nice)
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while True:
+        time.sleep(_WATCHDOG_PERIOD_S)
+        if os.getppid() != parent_pid:
+            os._exit(1)
+
+
+def process_pool(workers: int, nice: int = 0) -> ProcessPoolExecutor:
+    """``workers`` spawned processes (the server's threads must not be forked) that die with
+    this process; ``nice`` > 0 runs them at a lower CPU priority than the plan workers."""
+    return ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=die_with_parent,
+        initargs=(os.getpid(), nice),
+    )
+
+
+def pool_pids(executor: Executor) -> list[int]:
+    """Pids of a process pool's live workers (empty for other executors)."""
+    procs = getattr(executor, "_processes", None) or {}
+    return [p.pid for p in list(procs.values()) if p.is_alive()]
+
+
+def stop_pool(executor: Executor) -> None:
+    """Shut ``executor`` down now: a process pool's workers are killed, not waited for.
+
+    ``ProcessPoolExecutor`` has no public way to end running tasks, hence its ``_processes``.
+    """
+    procs = list((getattr(executor, "_processes", None) or {}).values())
+    executor.shutdown(wait=False, cancel_futures=False)
+    for p in procs:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            p.kill()
+    for p in procs:
+        with contextlib.suppress(OSError, ValueError, AssertionError, AttributeError):
+            p.join(5.0)
+
+
+class BusyError(Exception):
+    """The scheduler's limits are reached; retry after ``retry_after_s``."""
+
+    def __init__(self, detail: str, retry_after_s: int) -> None:
+        super().__init__(detail)
+        self.detail = detail
+        self.retry_after_s = retry_after_s
+
+
+class TaskTimeoutError(TimeoutError):
+    """A task ran past its ``kill_after_s`` and its worker was killed."""
+
+    def __init__(self, limit_s: float) -> None:
+        super().__init__(f"stopped after {limit_s:g} s")
+        self.limit_s = limit_s
+
+
+@dataclass(eq=False)
+class _Task:
+    client: str
+    fn: Callable[..., Any]
+    args: tuple[Any, ...]
+    future: Future
+    kill_after_s: float | None
+    generation: int = -1
+    started: float = 0.0
+    requeue: bool = False  # the pool was killed for another task: run this one again
+    killed: bool = False
+    timer: threading.Timer | None = field(default=None, repr=False)
+
+
+class Scheduler:
+    """A bounded, per-client fair queue in front of an executor (see the module docstring).
+
+    Args:
+        name: for logs and messages ("plan", "preparation").
+        executor_factory: builds the pool (again after a death or a kill).
+        capacity: tasks handed to the pool at once (its number of workers).
+        max_pending: queued + running tasks accepted; more → ``BusyError``.
+        client_share: largest fraction of the workers (and of ``max_pending``) one client holds.
+        limit_name: the setting that sets ``max_pending``, named in ``BusyError`` messages.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        executor_factory: Callable[[], Executor],
+        capacity: int,
+        max_pending: int,
+        client_share: float = 1.0,
+        limit_name: str = "",
+    ) -> None:
+        self.name = name
+        self._factory = executor_factory
+        self.capacity = max(1, capacity)
+        self.max_pending = max(1, max_pending)
+        self.client_running_cap = max(1, math.floor(client_share * self.capacity))
+        self.client_pending_cap = max(1, math.ceil(client_share * self.max_pending))
+        self._limit_name = limit_name
+        self._cv = threading.Condition()
+        self._queues: OrderedDict[str, deque[_Task]] = OrderedDict()
+        self._running: dict[_Task, None] = {}
+        self._per_client: dict[str, int] = {}  # queued + running, by client
+        self._running_by_client: dict[str, int] = {}
+        self._mean_run_s = 1.0
+        self._generation = 0
+        self._stopping = False
+        self.executor: Executor = executor_factory()
+        self._thread = threading.Thread(target=self._loop, name=f"omniplan-{name}", daemon=True)
+        self._thread.start()
+
+    # the callers' side ------------------------------------------------------------------------
+
+    @property
+    def load(self) -> int:
+        """Tasks queued or running (running ones include those whose caller has given up)."""
+        with self._cv:
+            return self._load()
+
+    def _load(self) -> int:
+        return sum(self._per_client.values())
+
+    def submit(
+        self, client: str, fn: Callable[..., Any], *args: Any, kill_after_s: float | None = None
+    ) -> Future:
+        """Queue ``fn(*args)`` for ``client``; its future (``cancel()`` it to leave the queue).
+
+        Raises ``BusyError`` when the service or this client is at its limit.
+        """
+        with self._cv:
+            if self._stopping:
+                raise BusyError("the service is shutting down", 5)
+            self._admit(client)
+            task = _Task(client, fn, args, Future(), kill_after_s)
+            self._queues.setdefault(client, deque()).append(task)
+            self._per_client[client] = self._per_client.get(client, 0) + 1
+            self._cv.notify_all()
+        task.future.add_done_callback(lambda _f: self._forget_if_cancelled(task))
+        return task.future
+
+    def _admit(self, client: str) -> None:
+        load = self._load()
+        retry = self._retry_after_s(load)
+        if load >= self.max_pending:
+            raise BusyError(
+                f"the service has {load} {self.name} computations queued or running, its limit"
+                f" ({self._limit_name} = {self.max_pending}); retry in about {retry} s",
+                retry,
+            )
+        mine = self._per_client.get(client, 0)
+        if mine >= self.client_pending_cap:
+            raise BusyError(
+                f"this client has {mine} {self.name} computations queued or running, its share "
+                f"of the service ({self.client_pending_cap} of {self.max_pending}, "
+                f"OMNIPLAN_CLIENT_MAX_SHARE); retry in about {retry} s",
+                retry,
+            )
+
+    def _retry_after_s(self, load: int) -> int:
+        # The time for the work ahead to drain through the workers, from recent run times.
+        return int(min(60, max(1, math.ceil(self._mean_run_s * (load + 1) / self.capacity))))
+
+    def _forget_if_cancelled(self, task: _Task) -> None:
+        if not task.future.cancelled():
+            return
+        with self._cv:
+            queue = self._queues.get(task.client)
+            if queue is not None and task in queue:
+                queue.remove(task)
+                self._release(task.client)
+
+    def _release(self, client: str) -> None:
+        left = self._per_client.get(client, 0) - 1
+        if left > 0:
+            self._per_client[client] = left
+        else:
+            self._per_client.pop(client, None)
+            if not self._queues.get(client):
+                self._queues.pop(client, None)
+
+    # the dispatching thread --------------------------------------------------------------------
+
+    def _next(self) -> _Task | None:
+        """The next task to run: round-robin over clients under their share of the workers."""
+        if len(self._running) >= self.capacity:
+            return None
+        for client in list(self._queues):
+            queue = self._queues[client]
+            if not queue:
+                if not self._per_client.get(client):
+                    del self._queues[client]
+                continue
+            if self._running_by_client.get(client, 0) >= self.client_running_cap:
+                continue
+            self._queues.move_to_end(client)
+            return queue.popleft()
+        return None
+
+    def _loop(self) -> None:
+        while True:
+            with self._cv:
+                task = self._next()
+                while task is None and not self._stopping:
+                    self._cv.wait()
+                    task = self._next()
+                if self._stopping:
+                    return
+                # A requeued task's future is running already; a fresh one may be cancelled.
+                if not task.future.running() and not task.future.set_running_or_notify_cancel():
+                    self._release(task.client)  # cancelled while it was being picked
+                    continue
+                self._start(task)
+
+    def _start(self, task: _Task) -> None:
+        """Hand ``task`` to the pool (with the lock held, on the dispatching thread)."""
+        self._running[task] = None
+        self._running_by_client[task.client] = self._running_by_client.get(task.client, 0) + 1
+        task.generation, task.started, task.requeue = self._generation, time.monotonic(), False
+        try:
+            inner = self.executor.submit(task.fn, *task.args)
+        except BrokenProcessPool:
+            self._replace(self._generation)
+            inner = self.executor.submit(task.fn, *task.args)
+        except RuntimeError as exc:  # the pool was shut down under us (service stopping)
+            self._finished(task)
+            task.future.set_exception(exc)
+            return
+        if task.kill_after_s is not None:
+            task.timer = threading.Timer(task.kill_after_s, self._kill, args=(task,))
+            task.timer.daemon = True
+            task.timer.start()
+        inner.add_done_callback(lambda f: self._done(task, f))
+
+    def _finished(self, task: _Task) -> None:
+        self._running.pop(task, None)
+        left = self._running_by_client.get(task.client, 0) - 1
+        if left > 0:
+            self._running_by_client[task.client] = left
+        else:
+            self._running_by_client.pop(task.client, None)
+        if task.timer is not None:
+            task.timer.cancel()
+
+    def _done(self, task: _Task, inner: Future) -> None:
+        with self._cv:
+            if task not in self._running:
+                return
+            self._finished(task)
+            if task.requeue and not self._stopping:
+                self._queues.setdefault(task.client, deque()).appendleft(task)
+                self._cv.notify_all()
+                return
+            self._release(task.client)
+            run_s = time.monotonic() - task.started
+            self._mean_run_s = 0.8 * self._mean_run_s + 0.2 * run_s
+            exc = inner.exception()
+            if isinstance(exc, BrokenProcessPool) and not task.killed:
+                self._replace(task.generation)
+            self._cv.notify_all()
+        if task.killed:
+            return  # its future already holds the TaskTimeoutError
+        if exc is None:
+            task.future.set_result(inner.result())
+        else:
+            task.future.set_exception(exc)
+
+    def _kill(self, task: _Task) -> None:
+        """``task`` overran ``kill_after_s``: kill its pool, requeue the others running there."""
+        with self._cv:
+            if task not in self._running or self._stopping:
+                return
+            task.killed = True
+            for other in self._running:
+                if other is not task and other.generation == task.generation:
+                    other.requeue = True
+            self._replace(task.generation)
+        log.warning("%s task stopped after %g s, its worker killed", self.name, task.kill_after_s)
+        task.future.set_exception(TaskTimeoutError(float(task.kill_after_s or 0.0)))
+
+    def _replace(self, generation: int) -> None:
+        """A fresh pool if ``generation`` is still the current one (with the lock held). The old
+        one is killed on a thread of its own: a broken pool's other workers may still run, and
+        this may be the old pool's own management thread."""
+        if generation != self._generation:
+            return
+        old, self.executor = self.executor, self._factory()
+        self._generation += 1
+        log.warning("%s pool replaced (a worker died or was killed)", self.name)
+        threading.Thread(target=stop_pool, args=(old,), daemon=True).start()
+
+    # lifecycle ----------------------------------------------------------------------------------
+
+    def stop(self) -> None:
+        """Fail queued tasks, kill the workers, end the dispatching thread."""
+        with self._cv:
+            self._stopping = True
+            queued = [t for q in self._queues.values() for t in q]
+            self._queues.clear()
+            running = list(self._running)
+            self._cv.notify_all()
+        for task in queued:
+            if not task.future.cancel() and not task.future.done():
+                task.future.set_exception(RuntimeError("the service is shutting down"))
+        for task in running:
+            if task.timer is not None:
+                task.timer.cancel()
+        stop_pool(self.executor)
+        self._thread.join(10)
