@@ -81,6 +81,30 @@ class Service:
         self.preparations.scheduler.stop()
 
 
+class HeadAsGetMiddleware:
+    """HEAD answers wherever GET does (RFC 9110 §9.3.2): the GET's status and headers, no body.
+
+    FastAPI routes declared for GET do not list HEAD, so without this a HEAD got 405.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] != "HEAD":
+            await self.app(scope, receive, send)
+            return
+
+        async def headers_only(message: Message) -> None:
+            if message["type"] == "http.response.body":
+                if message.get("more_body", False):
+                    return
+                message = {"type": "http.response.body", "body": b"", "more_body": False}
+            await send(message)
+
+        await self.app({**scope, "method": "GET"}, receive, headers_only)
+
+
 class BodyLimitMiddleware:
     """413 for request bodies over ``max_bytes`` (declared by Content-Length or streamed)."""
 
@@ -321,5 +345,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             read_open=settings.read_open,
         )
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(HeadAsGetMiddleware)
     app.openapi = lambda: _complete_openapi(app)  # type: ignore[method-assign]
     return app

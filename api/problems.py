@@ -174,10 +174,13 @@ def install_problem_handlers(app: FastAPI) -> None:
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path)
+        # The failure may have left the request half-read: the client must not reuse this
+        # connection for its next request (its keep-alive pool would send into a dead socket).
         return problem_response(
             500,
             "The server failed to answer this request; the error has been logged.",
             instance=request.url.path,
+            headers={"Connection": "close"},
         )
 
 

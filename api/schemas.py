@@ -122,7 +122,7 @@ class BatchRequest(Strict):
 
     maps: Annotated[list[str], Field(min_length=1, max_length=100)]
     kind: Literal["plans", "qualify"] = "plans"
-    queries: Annotated[list[QueryIn] | None, Field(max_length=10_000)] = None
+    queries: Annotated[list[QueryIn] | None, Field(min_length=1, max_length=10_000)] = None
     random: RandomQueries | None = None
     scenario: ScenarioQueries | None = None
     options: dict[str, Any] = Field(default_factory=dict)

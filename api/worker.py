@@ -310,6 +310,8 @@ def ingest_upload(
                     meta = yaml.safe_load(files.get(".yaml", files.get(".yml", b"")))
                 except yaml.YAMLError as exc:
                     return _error("map", f"the ROS YAML is not valid YAML: {exc}")
+                except RecursionError:
+                    return _error("map", "the ROS YAML is nested too deeply to be a map file")
                 if not isinstance(meta, dict):
                     return _error("map", "the ROS YAML must be a mapping with image, resolution…")
                 meta["image"] = fname(images[0])
@@ -340,6 +342,8 @@ def ingest_upload(
             return _map_record(m, fmt)
     except MapError as exc:
         return _error("map", str(exc))
+    except RecursionError:
+        return _error("map", "the uploaded map is nested too deeply to be a map file")
 
 
 # ---- graph qualification -----------------------------------------------------------------

@@ -79,6 +79,18 @@ def _scenario_from(obj: Any) -> Scenario:
     raise ValueError(f"a robust scenario must be a Scenario or a mapping, got {obj!r}")
 
 
+#: Verifying controllers a query may choose.
+CONTROLLERS = ("pid", "rfpt5", "rfpt6", "feedforward")
+#: Upper bounds of the non-negative tolerances: a margin of kilometres or a slip allowance of
+#: hours is a mistake, not a request.
+OPTION_MAXIMA = {"slip_tolerance_s": 60.0, "spline_margin_m": 10.0}
+
+
+def _is_number(value: Any) -> bool:
+    # bool is an int to Python, never a number to a client ("time_budget_s": true).
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 @dataclass(frozen=True)
 class PlanOptions:
     """What a query may choose (all optional; defaults follow DESIGN §2–§4).
@@ -141,8 +153,13 @@ class PlanOptions:
             raise ValueError(
                 f"vehicle must be a dynamics.Vehicle, got {type(self.vehicle).__name__}"
             )
-        if self.controller not in ("pid", "rfpt5", "rfpt6", "feedforward"):
-            raise ValueError(f"controller must be pid, rfpt5 or rfpt6, got {self.controller!r}")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(
+                f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
+            )
+        for name in ("burden", "traction_limit", "exhaustive"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.preset not in ("tuned", "seed"):
             raise ValueError(f"preset must be 'tuned' or 'seed', got {self.preset!r}")
         if isinstance(self.k, bool) or not isinstance(self.k, int) or not 1 <= self.k <= 50:
@@ -164,20 +181,24 @@ class PlanOptions:
                 raise ValueError(f"{name} must be at least {MIN_GRID_STEP[name]:g}, got {value!r}")
         if self.sample_dt_s > 0.1 or self.sample_ds_m > 0.1:
             raise ValueError("path samples must be at most 0.1 s and 0.1 m apart")
-        for name in ("slip_tolerance_s", "spline_margin_m"):
+        for name, top in OPTION_MAXIMA.items():
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+            if not (_is_number(value) and 0 <= value <= top):
+                raise ValueError(f"{name} must be a number in [0, {top:g}], got {value!r}")
         if self.f_safe_n is not None and not (
-            isinstance(self.f_safe_n, int | float) and math.isfinite(self.f_safe_n)
+            _is_number(self.f_safe_n) and math.isfinite(self.f_safe_n) and self.f_safe_n >= 0
         ):
-            raise ValueError(f"f_safe_n must be a finite number of newtons, got {self.f_safe_n!r}")
+            raise ValueError(
+                f"f_safe_n must be a finite number of newtons >= 0, got {self.f_safe_n!r}"
+            )
         if self.mu is not None and not (
-            isinstance(self.mu, int | float) and math.isfinite(self.mu) and self.mu > 0
+            _is_number(self.mu) and math.isfinite(self.mu) and self.mu > 0
         ):
             raise ValueError(f"mu must be a finite positive number, got {self.mu!r}")
         if self.time_budget_s is not None and not (
-            isinstance(self.time_budget_s, int | float) and self.time_budget_s > 0
+            _is_number(self.time_budget_s)
+            and math.isfinite(self.time_budget_s)
+            and self.time_budget_s > 0
         ):
             raise ValueError(f"time_budget_s must be a positive number, got {self.time_budget_s!r}")
         robust = self.robust

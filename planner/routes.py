@@ -44,6 +44,8 @@ __all__ = [
 DIRECT = (-1, -1)
 #: Routes closer than this everywhere (Hausdorff distance, m) are the same path.
 MIN_SEPARATION_M = 0.25
+#: Start and goal closer than this (m) are one position: there is no path to plan between them.
+MIN_QUERY_DISTANCE_M = 1e-3
 #: Straight segments keep this much (or their ends' clearance, if less) from the boundary (m).
 GRAZE_M = 0.05
 #: Spacing (m) at which attachment segments are sampled for their clearance.
@@ -510,9 +512,12 @@ def _shared_fraction(a: Candidate, b: Candidate) -> float:
 
 def _separation_m(a: Candidate, b: Candidate) -> float:
     """Hausdorff distance of two routes: ~0 for the same path by another skeleton label."""
-    return float(
-        shapely.hausdorff_distance(shapely.LineString(a.points), shapely.LineString(b.points))
-    )
+
+    def shape(points: np.ndarray) -> shapely.Geometry:
+        # GEOS refuses a one-point LineString; a degenerate route is its point.
+        return shapely.LineString(points) if len(points) > 1 else shapely.Point(points[0])
+
+    return float(shapely.hausdorff_distance(shape(a.points), shape(b.points)))
 
 
 def _component_of(geom, x: float, y: float) -> int:
@@ -527,6 +532,12 @@ def _prepare_query(graph, territory, start, goal, vehicle, n_attach) -> _Query:
             raise QueryError(f"{role} must be a Pose(x_m, y_m, yaw_rad), got {pose!r}", "invalid")
     if not isinstance(n_attach, int) or n_attach < 1:
         raise ValueError(f"n_attach must be a positive integer, got {n_attach!r}")
+    if math.hypot(goal.x_m - start.x_m, goal.y_m - start.y_m) < MIN_QUERY_DISTANCE_M:
+        raise QueryError(
+            f"goal: ({goal.x_m:g}, {goal.y_m:g}) is the start position (closer than "
+            f"{1000 * MIN_QUERY_DISTANCE_M:g} mm to it); a path needs two distinct points",
+            "start_equals_goal",
+        )
     geom = _geometry(territory)
     shapely.prepare(geom)
     _check_pose(territory, geom, start, "start")

@@ -19,6 +19,7 @@ router = APIRouter(prefix="/v1/maps", tags=["maps"])
 
 _JSON_TYPES = ("application/json", "application/geo+json")
 _MAX_UPLOAD_FILES = 3
+_MAX_UPLOAD_FIELDS = 10
 
 _MAP_BODY_DOC: dict[str, Any] = {
     "requestBody": {
@@ -48,6 +49,25 @@ _MAP_BODY_DOC: dict[str, Any] = {
         },
     }
 }
+
+
+def _multipart_detail(exc: Exception) -> str:
+    """What was wrong with a multipart body, naming the limit when one was exceeded."""
+    text = str(getattr(exc, "detail", "") or exc)
+    if "Too many files" in text:
+        return (
+            f"the multipart upload has too many files: at most {_MAX_UPLOAD_FILES} "
+            "(file, or yaml + image)"
+        )
+    if "Too many fields" in text:
+        return f"the multipart upload has too many fields: at most {_MAX_UPLOAD_FIELDS}"
+    if "exceeded maximum size" in text.lower() or "max part size" in text.lower():
+        return f"a multipart field is too large: {text}"
+    return (
+        f"the multipart body could not be parsed: {text}"
+        if text
+        else ("the multipart body could not be parsed")
+    )
 
 
 def _suffix(upload: UploadFile, allowed: tuple[str, ...]) -> str:
@@ -141,15 +161,13 @@ async def create_map(request: Request, response: Response) -> MapCreated:
         out = await run_with_deadline(request, worker.ingest_json, body)
     elif ctype == "multipart/form-data":
         try:
-            form = await request.form(max_files=_MAX_UPLOAD_FILES, max_fields=10)
+            form = await request.form(max_files=_MAX_UPLOAD_FILES, max_fields=_MAX_UPLOAD_FIELDS)
         except ProblemError:
             raise
         except Exception as exc:
             if getattr(exc, "status_code", None) == 413:
                 raise
-            raise ProblemError(
-                400, "the multipart body could not be parsed", kind="bad-multipart"
-            ) from None
+            raise ProblemError(400, _multipart_detail(exc), kind="bad-multipart") from None
         try:
             files, cell_size_m, name, unknown, stems = await _read_upload(form)
         finally:

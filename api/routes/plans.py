@@ -24,6 +24,20 @@ from api.store import MapRow, PlanRow
 router = APIRouter(tags=["plans"])
 
 
+def _timeout_detail(options: dict[str, Any], deadline_s: float, why: str) -> str:
+    """The budget the plan actually had: the client's ``time_budget_s`` when it is the smaller."""
+    own = options.get("time_budget_s")
+    if isinstance(own, int | float) and not isinstance(own, bool) and own < deadline_s:
+        return (
+            f"The plan did not finish within its time budget of {own:g} s (options."
+            f"time_budget_s; the service allows up to {deadline_s:g} s): {why}"
+        )
+    return (
+        f"The plan did not finish within the deadline of {deadline_s:g} s "
+        f"(OMNIPLAN_PLAN_DEADLINE_S): {why}"
+    )
+
+
 def _out(row: PlanRow) -> dict[str, Any]:
     return {**row.result_json, "id": row.id, "map_id": row.map_id}
 
@@ -87,7 +101,7 @@ async def create_plan(
         if err["kind"] == "timeout":
             raise ProblemError(
                 504,
-                f"The plan did not finish within the deadline of {deadline:g} s: {err['detail']}",
+                _timeout_detail(body.options, deadline, err["detail"]),
                 kind="deadline-exceeded",
             )
         raise map_problem(err["detail"])

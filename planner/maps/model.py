@@ -143,13 +143,19 @@ class LocalisationSettings:
 def _check_polygon(poly: Any, what: str) -> shapely.Polygon:
     if not isinstance(poly, shapely.Polygon):
         raise MapGeometryError(f"{what} must be a polygon, got {type(poly).__name__}")
-    if poly.is_empty or poly.area <= 0:
+    coords = shapely.get_coordinates(poly)
+    if not np.isfinite(coords).all():
+        raise MapGeometryError(
+            f"{what} has NaN or infinite coordinates (a number too large for a float64 is infinite)"
+        )
+    if poly.is_empty or not poly.area > 0:
+        if not poly.is_empty and not poly.is_valid:
+            # A bow tie's two lobes have opposite signed areas that cancel: say what it is.
+            reason = shapely.is_valid_reason(poly)
+            raise MapGeometryError(f"{what} is not a valid polygon ({reason}); fix the outline")
         raise MapGeometryError(
             f"{what} is empty or has zero area; give at least 3 distinct corners"
         )
-    coords = shapely.get_coordinates(poly)
-    if not np.isfinite(coords).all():
-        raise MapGeometryError(f"{what} has NaN or infinite coordinates")
     if np.abs(coords).max() > MAX_COORDINATE_M:
         raise MapGeometryError(
             f"{what} has coordinates beyond ±{MAX_COORDINATE_M:g} m; give metres in the map frame"

@@ -120,6 +120,31 @@ def _marker(obj: Any, i: int) -> Marker:
     )
 
 
+def _check_text(text: str, where: str) -> None:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as exc:
+        bad = text[exc.start : exc.end].encode("unicode_escape").decode()
+        raise MapFormatError(
+            f"{where} holds {bad}, a lone surrogate: not valid Unicode text"
+        ) from None
+
+
+def _check_plain_json(value: Any, where: str) -> None:
+    """Refuse what JSON cannot carry (NaN, ±Infinity, lone surrogates) anywhere in ``value``."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise MapFormatError(f"{where} is {value!r}: JSON numbers must be finite")
+    if isinstance(value, str):
+        _check_text(value, where)
+    elif isinstance(value, Mapping):
+        for key, item in value.items():
+            _check_text(str(key), f"{where} key {str(key)[:40]!r}")
+            _check_plain_json(item, f"{where}.{str(key)[:40]}")
+    elif isinstance(value, list | tuple):
+        for i, item in enumerate(value):
+            _check_plain_json(item, f"{where}[{i}]")
+
+
 def _common(obj: Mapping[str, Any]) -> dict[str, Any]:
     metadata = obj.get("metadata", {})
     if not isinstance(metadata, Mapping):
@@ -127,6 +152,8 @@ def _common(obj: Mapping[str, Any]) -> dict[str, Any]:
     name = obj.get("name", "map")
     if not isinstance(name, str):
         raise MapFormatError("name must be a string")
+    _check_text(name, "name")
+    _check_plain_json(metadata, "metadata")
     return {
         "name": name,
         "sensor": _dataclass_from(SensorModel, obj.get("sensor", {}), "sensor"),
@@ -366,10 +393,16 @@ def _json_error_context(exc: json.JSONDecodeError) -> str:
     return f"line {exc.lineno} column {exc.colno}: {exc.msg}"
 
 
+def _parse_int(text: str) -> int | float:
+    return int(text) if len(text) <= 100 else float(text)
+
+
 def map_from_json_bytes(data: bytes, limits: MapLimits | None = None) -> Map:
     """Parse own-format or GeoJSON bytes (UTF-8) into a ``Map``."""
     try:
-        obj = json.loads(data.decode("utf-8"))
+        # An integer too long for int() (over 4300 digits) becomes a float (±inf), which the
+        # field's own check then refuses by name.
+        obj = json.loads(data.decode("utf-8"), parse_int=_parse_int)
     except UnicodeDecodeError:
         raise MapFormatError("map JSON must be UTF-8 text") from None
     except json.JSONDecodeError as exc:

@@ -35,10 +35,14 @@ import yaml
 from planner.maps.errors import MapError, MapFormatError, MapSizeError
 from planner.maps.grid import OccupancyGrid, check_grid_size, map_from_grid
 from planner.maps.model import Map, MapLimits
+from planner.maps.png_check import missing_png_rows
 
 #: The grey map_saver writes for unknown cells.
 UNKNOWN_PIXEL = 205
 _MODES = ("trinary", "scale", "raw")
+_EXPONENT_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+#: Largest ROS map resolution accepted (m per pixel): a grid of kilometre cells is no map.
+MAX_RESOLUTION_M = 100.0
 
 
 def _short(value: Any) -> str:
@@ -103,6 +107,13 @@ def decode_image(
             f"map image {name!r} declares {w} × {h} pixels = {w * h} cells, which exceeds the "
             f"limit of {limits.max_cells} cells; downsample it or raise MapLimits.max_cells"
         )
+    if not is_pgm:
+        short = missing_png_rows(data)
+        if short is not None:
+            raise MapFormatError(
+                f"map image {name!r} is truncated: it declares {short[1]} rows but its data "
+                f"holds only {short[0]}; re-export the complete image"
+            )
     try:
         with Image.open(BytesIO(data)) as img:
             check_grid_size((img.height, img.width), limits)
@@ -125,8 +136,16 @@ def decode_image(
         raise
     except Image.DecompressionBombError as exc:
         raise MapSizeError(f"map image {name!r} is too large: {exc}") from None
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        raise MapFormatError(f"cannot decode map image {name!r}: {exc}") from None
+    except UnidentifiedImageError:
+        raise MapFormatError(
+            f"cannot decode map image {name!r}: it is not a PNG or PGM image (or its header is "
+            "damaged)"
+        ) from None
+    except (OSError, SyntaxError, ValueError) as exc:
+        # Pillow names the in-memory file ("<_io.BytesIO object at 0x…>"); the user knows it
+        # by its name.
+        why = re.sub(r"<_io\.BytesIO object at 0x[0-9a-fA-F]+>", "the image", str(exc))
+        raise MapFormatError(f"cannot decode map image {name!r}: {why}") from None
     if arr.ndim == 2:
         return arr, None
     colour = arr[..., :1] if arr.shape[2] in (1, 2) else arr[..., :3]
@@ -148,6 +167,14 @@ def _read_bytes(path: Path) -> bytes:
         raise MapFormatError(f"cannot read map image {str(path)!r}: {exc.strerror}") from None
 
 
+def _yaml11_number(value: Any) -> Any:
+    """``1e308`` or ``5e-2``: numbers to YAML 1.2 and to nav2's yaml-cpp, strings to PyYAML's
+    YAML 1.1 (which wants a dot in a float); read them as the numbers their authors meant."""
+    if isinstance(value, str) and _EXPONENT_NUMBER.fullmatch(value.strip()):
+        return float(value)
+    return value
+
+
 def _field(doc: dict[str, Any], key: str, kind: type, yaml_name: str) -> Any:
     if key not in doc:
         raise MapFormatError(
@@ -155,6 +182,7 @@ def _field(doc: dict[str, Any], key: str, kind: type, yaml_name: str) -> Any:
         )
     value = doc[key]
     if kind is float:
+        value = _yaml11_number(value)
         if (
             isinstance(value, bool)
             or not isinstance(value, int | float)
@@ -183,6 +211,8 @@ def read_ros_yaml(path: Path) -> dict[str, Any]:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise MapFormatError(f"{path.name}: malformed YAML: {str(exc).splitlines()[0]}") from None
+    except RecursionError:
+        raise MapFormatError(f"{path.name}: the YAML is nested too deeply") from None
     if not isinstance(doc, dict):
         raise MapFormatError(f"{path.name}: a ROS map YAML must be a mapping of fields")
     name = path.name
@@ -192,8 +222,11 @@ def read_ros_yaml(path: Path) -> dict[str, Any]:
         "occupied_thresh": _field(doc, "occupied_thresh", float, name),
         "free_thresh": _field(doc, "free_thresh", float, name),
     }
-    if out["resolution"] <= 0:
-        raise MapFormatError(f"{name}: resolution must be > 0 metres per pixel")
+    if not 0 < out["resolution"] <= MAX_RESOLUTION_M:
+        raise MapFormatError(
+            f"{name}: resolution {out['resolution']:g} m per pixel is out of range: it must be "
+            f"> 0 and at most {MAX_RESOLUTION_M:g}"
+        )
     origin = doc.get("origin")
     if origin is None:
         raise MapFormatError(f"{name}: missing required field 'origin' ([x, y, yaw])")
