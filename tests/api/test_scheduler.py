@@ -1,0 +1,158 @@
+"""``api.pool.Scheduler``: bounded (queued + running), fair per client, kills overrunning tasks,
+survives a dead worker; and ``api.pool.process_pool`` workers die with their parent."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+
+import pytest
+
+from api.pool import BusyError, Scheduler, TaskTimeoutError, pool_pids, process_pool
+
+
+def _threads(n: int):
+    return lambda: ThreadPoolExecutor(max_workers=n)
+
+
+def _wait(predicate, timeout_s: float = 30.0) -> None:
+    ends = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < ends, "timed out"
+        time.sleep(0.01)
+
+
+def test_running_work_counts_against_the_limit_until_it_ends() -> None:
+    gate = threading.Event()
+    s = Scheduler("t", _threads(2), capacity=2, max_pending=3, client_share=1.0)
+    try:
+        held = [s.submit("a", gate.wait, 30) for _ in range(3)]  # 2 running, 1 queued
+        _wait(lambda: sum(f.running() for f in held) == 2)
+        with pytest.raises(BusyError) as busy:
+            s.submit("b", lambda: 1)
+        assert busy.value.retry_after_s >= 1 and "3" in busy.value.detail
+        # The callers give up (their requests got a 504); the queued one leaves the queue, the
+        # running ones still hold their places: the limit still refuses.
+        for f in held:
+            f.cancel()
+        assert s.load == 2
+        s.submit("b", gate.wait, 30)  # the place the queued task freed
+        with pytest.raises(BusyError):  # the abandoned running ones still count
+            s.submit("b", lambda: 1)
+        gate.set()
+        _wait(lambda: s.load == 0)
+    finally:
+        gate.set()
+        s.stop()
+
+
+def test_a_client_holds_at_most_its_share_of_the_workers() -> None:
+    gate = threading.Event()
+    running: list[str] = []
+    lock = threading.Lock()
+
+    def job(client: str) -> None:
+        with lock:
+            running.append(client)
+        gate.wait(30)
+
+    s = Scheduler("t", _threads(4), capacity=4, max_pending=40, client_share=0.5)
+    try:
+        hog = [s.submit("hog", job, "hog") for _ in range(10)]
+        _wait(lambda: len(running) == 2)
+        time.sleep(0.2)
+        assert running == ["hog", "hog"]  # 2 of 4 workers, though 2 stand idle
+        polite = s.submit("polite", job, "polite")
+        _wait(lambda: "polite" in running)  # served at once, ahead of the hog's queue
+        # The hog's queue share is half of max_pending: 20 queued or running at most.
+        hog += [s.submit("hog", job, "hog") for _ in range(10)]
+        with pytest.raises(BusyError) as busy:
+            s.submit("hog", job, "hog")
+        assert "share" in busy.value.detail
+        gate.set()
+        for f in [*hog, polite]:
+            f.result(timeout=30)
+    finally:
+        gate.set()
+        s.stop()
+
+
+def test_clients_are_served_round_robin() -> None:
+    order: list[str] = []
+    gate = threading.Event()
+    s = Scheduler("t", _threads(1), capacity=1, max_pending=100, client_share=1.0)
+    try:
+        first = s.submit("x", gate.wait, 30)  # holds the worker while the queue fills
+        _wait(lambda: s.load == 1 and first.running())
+        futures = [s.submit("a", order.append, "a") for _ in range(3)]
+        futures += [s.submit("b", order.append, "b") for _ in range(3)]
+        gate.set()
+        for f in futures:
+            f.result(timeout=30)
+        assert order == ["a", "b", "a", "b", "a", "b"]
+    finally:
+        gate.set()
+        s.stop()
+
+
+def _sleep_pid(seconds: float) -> int:
+    time.sleep(seconds)
+    return os.getpid()
+
+
+@pytest.mark.slow
+def test_overrunning_task_is_killed_and_its_neighbours_rerun() -> None:
+    import psutil
+
+    s = Scheduler("t", lambda: process_pool(2), capacity=2, max_pending=10, client_share=1.0)
+    try:
+        s.submit("w", _sleep_pid, 0.0).result(timeout=120)  # spawn, import
+        slow = s.submit("a", _sleep_pid, 600.0, kill_after_s=3.0)
+        neighbour = s.submit("b", _sleep_pid, 4.0)
+        _wait(lambda: len(pool_pids(s.executor)) == 2, 60)
+        old_pids = pool_pids(s.executor)
+        with pytest.raises(TaskTimeoutError):
+            slow.result(timeout=60)
+        # The innocent neighbour ran again on the new pool and finished.
+        assert neighbour.result(timeout=120) not in old_pids
+        _wait(lambda: not any(psutil.pid_exists(p) for p in old_pids), 30)
+    finally:
+        s.stop()
+
+
+@pytest.mark.slow
+def test_a_dead_worker_breaks_only_its_tasks_and_the_pool_is_replaced() -> None:
+    import signal
+
+    s = Scheduler("t", lambda: process_pool(1), capacity=1, max_pending=10, client_share=1.0)
+    try:
+        pid = s.submit("w", os.getpid).result(timeout=120)
+        running = s.submit("a", _sleep_pid, 600.0)
+        queued = [s.submit("b", os.getpid) for _ in range(3)]
+        queued[1].cancel()  # a caller that gave up: must not trip the pool's bookkeeping
+        _wait(running.running)
+        time.sleep(0.5)
+        os.kill(pid, signal.SIGKILL)
+        with pytest.raises(BrokenProcessPool):
+            running.result(timeout=60)
+        # The queued work runs on the replacement pool; nothing raised InvalidStateError.
+        assert {queued[0].result(timeout=120), queued[2].result(timeout=120)} != {pid}
+        assert queued[1].cancelled()
+        assert s.load == 0
+    finally:
+        s.stop()
+
+
+def test_stop_fails_queued_work() -> None:
+    gate = threading.Event()
+    s = Scheduler("t", _threads(1), capacity=1, max_pending=10)
+    s.submit("a", gate.wait, 30)
+    queued: Future = s.submit("a", lambda: 1)
+    gate.set()
+    s.stop()
+    assert queued.done()
+    with pytest.raises(BusyError):
+        s.submit("a", lambda: 1)
