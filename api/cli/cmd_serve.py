@@ -22,6 +22,14 @@ def register(app: typer.Typer) -> None:
         workers: Annotated[
             int | None, typer.Option(min=0, help="Planning processes (OMNIPLAN_WORKERS).")
         ] = None,
+        new_store: Annotated[
+            bool,
+            typer.Option(
+                "--new-store",
+                help="If the database is empty (0 bytes) or damaged, move it aside and start a "
+                "new, empty store (OMNIPLAN_NEW_STORE).",
+            ),
+        ] = False,
     ) -> None:
         """Serve the HTTP API; the bundled example map is stored on first start."""
         import uvicorn
@@ -34,6 +42,8 @@ def register(app: typer.Typer) -> None:
             overrides["data_dir"] = data_dir
         if workers is not None:
             overrides["workers"] = workers
+        if new_store:
+            overrides["new_store"] = True
         settings = Settings(**overrides)
         typer.echo(f"omniplan: data in {settings.data_dir}, listening on http://{host}:{port}")
         uvicorn.run(create_app(settings), host=host, port=port, log_level="info")

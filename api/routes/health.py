@@ -1,4 +1,5 @@
-"""Probes and metrics: ``/livez`` (process up), ``/readyz`` (database answers), ``/metrics``."""
+"""Probes and metrics: ``/livez`` (process up), ``/readyz`` (the database answers, its schema
+is whole and every table reads), ``/metrics``."""
 
 from __future__ import annotations
 
@@ -20,15 +21,19 @@ def livez() -> Health:
 @router.get(
     "/readyz",
     response_model=Health,
-    summary="Readiness: the database answers",
+    summary="Readiness: the database answers and every table of its schema reads",
     responses={503: {"model": Health, "description": "Not ready"}},
 )
 def readyz(request: Request) -> Response:
     checks: dict[str, str] = {}
+    store = service(request).store
     try:
-        checks["database"] = "ok" if service(request).store.ping() else "failed"
+        checks["database"] = "ok" if store.ping() else "failed"
+        # The schema is there and every table answers a read (a damaged page does not).
+        checks["store"] = "ok" if not store.problems() else "failed"
     except Exception:
         checks["database"] = "failed"
+        checks.setdefault("store", "failed")
     ok = all(v == "ok" for v in checks.values())
     body = Health(status="ok" if ok else "unavailable", checks=checks)
     return JSONResponse(body.model_dump(), status_code=200 if ok else 503)
