@@ -472,7 +472,10 @@ def test_readyz_reports_a_dead_database(tmp_path: Path) -> None:
         finally:
             svc.store = real
         assert r.status_code == 503
-        assert r.json() == {"status": "unavailable", "checks": {"database": "failed", "store": "failed"}}
+        assert r.json() == {
+            "status": "unavailable",
+            "checks": {"database": "failed", "store": "failed"},
+        }
         assert c.get("/livez").status_code == 200
 
 
