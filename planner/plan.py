@@ -86,6 +86,12 @@ CONTROLLERS = ("pid", "rfpt5", "rfpt6", "feedforward")
 OPTION_MAXIMA = {"slip_tolerance_s": 60.0, "spline_margin_m": 10.0}
 
 
+_NUMERIC_OPTIONS = (
+    "burden_wheel", "model_mass_scale", "k", "f_safe_n", "mu", "slip_tolerance_s",
+    "spline_margin_m", "ds_m", "heading_ds_m", "sample_dt_s", "sample_ds_m", "time_budget_s",
+)  # fmt: skip
+
+
 def _is_number(value: Any) -> bool:
     # bool is an int to Python, never a number to a client ("time_budget_s": true).
     return isinstance(value, int | float) and not isinstance(value, bool)
@@ -149,6 +155,14 @@ class PlanOptions:
     deadline: Callable[[], bool] | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
+        for name in _NUMERIC_OPTIONS:
+            value = getattr(self, name)
+            if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 53:
+                # Beyond float64's integers (and maybe its range): no option means that.
+                raise ValueError(
+                    f"{name} must be a number of sensible size, got an integer of about "
+                    f"{int(value.bit_length() * 0.30103) + 1} digits"
+                )
         if self.vehicle is not None and not isinstance(self.vehicle, Vehicle):
             raise ValueError(
                 f"vehicle must be a dynamics.Vehicle, got {type(self.vehicle).__name__}"

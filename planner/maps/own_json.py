@@ -112,10 +112,12 @@ def _marker(obj: Any, i: int) -> Marker:
         k: (None if obj.get(k) is None else _number(obj[k], f"markers[{i}].{k}"))
         for k in ("range_sigma_m", "bearing_sigma_rad")
     }
+    marker_id = str(obj.get("id", f"M{i}"))
+    _check_text(marker_id, f"markers[{i}].id")
     return Marker(
         _number(obj["x_m"], f"markers[{i}].x_m"),
         _number(obj["y_m"], f"markers[{i}].y_m"),
-        str(obj.get("id", f"M{i}")),
+        marker_id,
         **sig,
     )
 
