@@ -365,6 +365,12 @@ BENCHES = (
         about="HTTP load: 50 and 200 concurrent clients, loopback",
     ),
     Bench("bench_exports.py", extract=_bench_exports, about="export timings"),
+    Bench(
+        "hostile_load.py",
+        quick_args=("--quick",),
+        timeout_s=900.0,
+        about="plan p95 on the example map while another client hammers a huge map",
+    ),
 )
 
 

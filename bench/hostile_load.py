@@ -1,0 +1,144 @@
+"""Plan latency on the example map while another client hammers a huge map (issue 16).
+
+Starts the service (uvicorn subprocess on 127.0.0.1, 2 plan workers, 1 preparation worker,
+clients told apart by ``X-Client-Id``), stores the example warehouse (prepared before timing) and
+an empty square hall of ``--side`` metres whose preparation takes minutes. Then:
+
+1. unloaded: one client plans the example query ``--plans`` times, one after another;
+2. loaded: the same, while ``--hammers`` threads of a second client loop over
+   ``GET /v1/maps/{huge}/territory``, plans on the huge map and plans on the example map.
+
+Figure: p95 plan latency loaded vs unloaded from the same run (goal ≤ 2×); also how the
+hammer's requests were answered (what overload looks like: 503 + Retry-After, not 504s). Every
+loop is bounded in count and time; the server and its workers are stopped at the end. Run:
+``python bench/hostile_load.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import httpx
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _report import result  # noqa: E402
+
+from planner.maps import load_example, map_to_geojson  # noqa: E402
+from tests.api.conftest import square_map  # noqa: E402
+from tests.api.server import Server  # noqa: E402
+
+VICTIM = {"X-Client-Id": "victim"}
+HAMMER = {"X-Client-Id": "hammer"}
+
+
+def p95(values: list[float]) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, round(0.95 * (len(ordered) - 1)))]
+
+
+def plan_times(c: httpx.Client, example: str, query: dict, n: int) -> tuple[list[float], Counter]:
+    times, codes = [], Counter()
+    for _ in range(n):
+        t0 = time.perf_counter()
+        r = c.post(f"/v1/maps/{example}/plans", json=query, headers=VICTIM)
+        codes[r.status_code] += 1
+        if r.status_code == 200:
+            times.append(time.perf_counter() - t0)
+    return times, codes
+
+
+def hammer(url: str, huge: str, example: str, query: dict, stop: threading.Event, out: Counter):
+    """One hammering thread: bounded by ``stop`` and by 2,000 requests."""
+    far = {"start": query["goal"], "goal": query["start"]}
+    requests = [
+        ("GET", f"/v1/maps/{huge}/territory", None),
+        ("POST", f"/v1/maps/{huge}/plans", {"start": {"x": 5, "y": 5}, "goal": {"x": 900, "y": 5}}),
+        ("POST", f"/v1/maps/{example}/plans", far),
+    ]
+    with httpx.Client(base_url=url, timeout=120) as c:
+        for i in range(2000):
+            if stop.is_set():
+                return
+            method, path, body = requests[i % len(requests)]
+            try:
+                r = c.request(method, path, json=body, headers=HAMMER)
+                out[r.status_code] += 1
+                if r.status_code == 503:  # a polite client honours Retry-After (capped here)
+                    stop.wait(min(float(r.headers.get("retry-after", "1")), 2.0))
+            except httpx.HTTPError as exc:
+                out[type(exc).__name__] += 1
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--plans", type=int, default=12, help="victim plans per phase")
+    ap.add_argument("--hammers", type=int, default=4, help="hammering threads")
+    ap.add_argument("--side", type=float, default=2000.0, help="huge hall side (m)")
+    ap.add_argument("--quick", action="store_true", help="6 plans per phase, 1 km hall")
+    args = ap.parse_args()
+    n_plans, side = (6, 1000.0) if args.quick else (args.plans, args.side)
+    m = load_example()
+    query = dict(m.metadata["example_query"])
+    with tempfile.TemporaryDirectory(prefix="omniplan-hostile-") as d:
+        server = Server(
+            Path(d),
+            workers=2,
+            OMNIPLAN_CLIENT_HEADER="X-Client-Id",
+            OMNIPLAN_PLAN_DEADLINE_S="60",
+            OMNIPLAN_PREPARE_BUDGET_S="600",
+            OMNIPLAN_WARM_UP="true",
+        ).start(timeout_s=180)
+        try:
+            with server.client(timeout_s=300) as c:
+                example = c.post("/v1/maps", json=map_to_geojson(m), headers=VICTIM).json()["id"]
+                assert c.get(f"/v1/maps/{example}/territory", headers=VICTIM).status_code == 200
+                huge_map = square_map(side_m=side, name="huge")
+                huge = c.post("/v1/maps", json=huge_map, headers=HAMMER).json()["id"]
+                plan_times(c, example, query, 2)  # both workers warm
+                unloaded, _ = plan_times(c, example, query, n_plans)
+                stop, hammer_codes = threading.Event(), Counter()
+                threads = [
+                    threading.Thread(
+                        target=hammer, args=(server.url, huge, example, query, stop, hammer_codes)
+                    )
+                    for _ in range(args.hammers)
+                ]
+                for t in threads:
+                    t.start()
+                time.sleep(3.0)  # the hammer's preparation and plans are under way
+                loaded, victim_codes = plan_times(c, example, query, n_plans)
+                stop.set()
+                for t in threads:
+                    t.join(180)
+        finally:
+            server.kill()
+    base, under = p95(unloaded), p95(loaded)
+    print(f"unloaded: {len(unloaded)} plans, median {statistics.median(unloaded):.2f} s")
+    print(f"loaded:   {len(loaded)} plans, median {statistics.median(loaded):.2f} s")
+    print(f"victim answers while loaded: {dict(victim_codes)}")
+    print(f"hammer answers: {dict(hammer_codes)}")
+    load = os.getloadavg()
+    result(
+        f"plan p95, example map, while a client hammers a {side:g} m hall",
+        under,
+        "s",
+        baseline="p95 unloaded, same run",
+        baseline_value=base,
+        goal="<= 2.0",
+        note=f"victim {dict(victim_codes)}; hammer {dict(hammer_codes)}; "
+        f"load avg {load[0]:.1f}/{load[1]:.1f}",
+    )
+
+
+if __name__ == "__main__":
+    main()
