@@ -46,7 +46,11 @@ def p95(values: list[float]) -> float:
     return ordered[min(len(ordered) - 1, round(0.95 * (len(ordered) - 1)))]
 
 
-def plan_times(c: httpx.Client, example: str, query: dict, n: int) -> tuple[list[float], Counter]:
+def plan_times(
+    c: httpx.Client, example: str, query: dict, n: int, compute: list[float] | None = None
+) -> tuple[list[float], Counter]:
+    """``n`` sequential plans: their latencies (s) and status counts; the worker's own compute
+    time of each goes to ``compute`` (it tells CPU contention from queueing)."""
     times, codes = [], Counter()
     for _ in range(n):
         t0 = time.perf_counter()
@@ -54,7 +58,24 @@ def plan_times(c: httpx.Client, example: str, query: dict, n: int) -> tuple[list
         codes[r.status_code] += 1
         if r.status_code == 200:
             times.append(time.perf_counter() - t0)
+            if compute is not None:
+                compute.append(float(r.json().get("compute_time_s", float("nan"))))
     return times, codes
+
+
+def warm_both_workers(url: str, example: str, query: dict) -> None:
+    """Two clients at once, twice: each plan worker has loaded the example map."""
+
+    def one(name: str) -> None:
+        with httpx.Client(base_url=url, timeout=300) as c:
+            for _ in range(2):
+                c.post(f"/v1/maps/{example}/plans", json=query, headers={"X-Client-Id": name})
+
+    threads = [threading.Thread(target=one, args=(f"warm-{i}",)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(600)
 
 
 def hammer(url: str, huge: str, example: str, query: dict, stop: threading.Event, out: Counter):
@@ -104,8 +125,12 @@ def main() -> None:
                 assert c.get(f"/v1/maps/{example}/territory", headers=VICTIM).status_code == 200
                 huge_map = square_map(side_m=side, name="huge")
                 huge = c.post("/v1/maps", json=huge_map, headers=HAMMER).json()["id"]
-                plan_times(c, example, query, 2)  # both workers warm
-                unloaded, _ = plan_times(c, example, query, n_plans)
+                warm_both_workers(server.url, example, query)
+                compute_unloaded: list[float] = []
+                compute_loaded: list[float] = []
+                load_before = os.getloadavg()[0]
+                unloaded, _ = plan_times(c, example, query, n_plans, compute_unloaded)
+                load_unloaded = os.getloadavg()[0]
                 stop, hammer_codes = threading.Event(), Counter()
                 threads = [
                     threading.Thread(
@@ -116,7 +141,8 @@ def main() -> None:
                 for t in threads:
                     t.start()
                 time.sleep(3.0)  # the hammer's preparation and plans are under way
-                loaded, victim_codes = plan_times(c, example, query, n_plans)
+                loaded, victim_codes = plan_times(c, example, query, n_plans, compute_loaded)
+                load_loaded = os.getloadavg()[0]
                 stop.set()
                 for t in threads:
                     t.join(180)
@@ -125,6 +151,14 @@ def main() -> None:
     base, under = p95(unloaded), p95(loaded)
     print(f"unloaded: {len(unloaded)} plans, median {statistics.median(unloaded):.2f} s")
     print(f"loaded:   {len(loaded)} plans, median {statistics.median(loaded):.2f} s")
+    print(
+        f"worker compute time, median: unloaded {statistics.median(compute_unloaded):.2f} s, "
+        f"loaded {statistics.median(compute_loaded):.2f} s"
+    )
+    print(
+        f"1-min load average: {load_before:.1f} before, {load_unloaded:.1f} after the "
+        f"unloaded phase, {load_loaded:.1f} after the loaded one (2 cores)"
+    )
     print(f"victim answers while loaded: {dict(victim_codes)}")
     print(f"hammer answers: {dict(hammer_codes)}")
     load = os.getloadavg()
@@ -135,8 +169,9 @@ def main() -> None:
         baseline="p95 unloaded, same run",
         baseline_value=base,
         goal="<= 2.0",
-        note=f"victim {dict(victim_codes)}; hammer {dict(hammer_codes)}; "
-        f"load avg {load[0]:.1f}/{load[1]:.1f}",
+        note=f"victim {dict(victim_codes)}; hammer {dict(hammer_codes)}; worker compute "
+        f"median {statistics.median(compute_unloaded):.2f} → "
+        f"{statistics.median(compute_loaded):.2f} s; load avg {load[0]:.1f}/{load[1]:.1f}",
     )
 
 
