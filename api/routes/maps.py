@@ -225,7 +225,7 @@ def get_map(request: Request, row: Annotated[MapRow, Depends(require_map)]) -> M
     "/{map_id}/territory",
     response_model=FeatureCollection,
     summary="Useful territory and E-zone as GeoJSON (metres, map frame)",
-    responses=problem_responses(404, 422, 504),
+    responses=problem_responses(401, 404, 422, 503),
 )
 async def get_territory(
     request: Request, row: Annotated[MapRow, Depends(require_map)]
@@ -237,7 +237,7 @@ async def get_territory(
     "/{map_id}/graph",
     response_model=FeatureCollection,
     summary="Weighted skeleton graph as GeoJSON (metres, map frame)",
-    responses=problem_responses(404, 422, 504),
+    responses=problem_responses(401, 404, 422, 503),
 )
 async def get_graph(
     request: Request, row: Annotated[MapRow, Depends(require_map)]

@@ -53,7 +53,7 @@ def _out(row: PlanRow) -> dict[str, Any]:
     ),
     responses={
         200: {"headers": {"Location": {"schema": {"type": "string"}}}},
-        **problem_responses(404, 413, 422, 504),
+        **problem_responses(404, 413, 422, 503, 504),
     },
 )
 async def create_plan(
