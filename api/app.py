@@ -317,8 +317,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             # Fire and forget: each worker loads the planner's kernels before real requests.
             from api import worker
 
-            for _ in range(settings.workers):
-                svc.plans.submit("warm-up", worker.warm_up)
+            # One client name per worker, so the share cap lets them run at once and each
+            # process of the pool is spawned and warmed (a pool spawns on demand).
+            for i in range(settings.workers):
+                svc.plans.submit(f"warm-up-{i}", worker.warm_up)
+            for i in range(settings.prepare_workers):
+                svc.preparations.scheduler.submit(f"warm-up-{i}", worker.warm_up)
         try:
             yield
         finally:
