@@ -354,7 +354,7 @@ class Scheduler:
         """A fresh pool if ``generation`` is still the current one (with the lock held). The old
         one is killed on a thread of its own: a broken pool's other workers may still run, and
         this may be the old pool's own management thread."""
-        if generation != self._generation:
+        if generation != self._generation or self._stopping:
             return
         old, self.executor = self.executor, self._factory()
         self._generation += 1
