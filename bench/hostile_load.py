@@ -78,14 +78,10 @@ def warm_both_workers(url: str, example: str, query: dict) -> None:
         t.join(600)
 
 
-def hammer(url: str, huge: str, example: str, query: dict, stop: threading.Event, out: Counter):
-    """One hammering thread: bounded by ``stop`` and by 2,000 requests."""
-    far = {"start": query["goal"], "goal": query["start"]}
-    requests = [
-        ("GET", f"/v1/maps/{huge}/territory", None),
-        ("POST", f"/v1/maps/{huge}/plans", {"start": {"x": 5, "y": 5}, "goal": {"x": 900, "y": 5}}),
-        ("POST", f"/v1/maps/{example}/plans", far),
-    ]
+def hammer(
+    url: str, requests: list[tuple[str, str, dict | None]], stop: threading.Event, out: Counter
+) -> None:
+    """One hammering thread cycling through ``requests``: bounded by ``stop`` and 2,000 calls."""
     with httpx.Client(base_url=url, timeout=120) as c:
         for i in range(2000):
             if stop.is_set():
@@ -132,11 +128,24 @@ def main() -> None:
                 unloaded, _ = plan_times(c, example, query, n_plans, compute_unloaded)
                 load_unloaded = os.getloadavg()[0]
                 stop, hammer_codes = threading.Event(), Counter()
+                # Half the threads keep the huge map's preparation wanted (reads and plans that
+                # wait for it), half keep plans running on the example map (the reverse query).
+                huge_calls = [
+                    ("GET", f"/v1/maps/{huge}/territory", None),
+                    (
+                        "POST",
+                        f"/v1/maps/{huge}/plans",
+                        {"start": {"x": 5, "y": 5}, "goal": {"x": side - 100, "y": 5}},
+                    ),
+                ]
+                reverse = {"start": query["goal"], "goal": query["start"]}
+                plan_calls = [("POST", f"/v1/maps/{example}/plans", reverse)]
                 threads = [
                     threading.Thread(
-                        target=hammer, args=(server.url, huge, example, query, stop, hammer_codes)
+                        target=hammer,
+                        args=(server.url, huge_calls if i % 2 else plan_calls, stop, hammer_codes),
                     )
-                    for _ in range(args.hammers)
+                    for i in range(args.hammers)
                 ]
                 for t in threads:
                     t.start()
