@@ -157,6 +157,30 @@ class Prepared:
         return iter((self.token, self.payload, self.territory_geojson, self.graph_geojson))
 
 
+def resolve_vehicle(request: Request, value: str | dict[str, Any] | None) -> dict[str, Any] | None:
+    """A plan's or batch's ``vehicle``: a stored profile's id or an inline profile object →
+    the resolved profile mapping (``None`` = the seed vehicle); 404 / 422 problems else."""
+    from dynamics.profile import ProfileError, profile_from_mapping
+
+    if value is None:
+        return None
+    if isinstance(value, str):
+        row = store(request).get_vehicle(value)
+        if row is None:
+            raise ProblemError(
+                404,
+                f"There is no vehicle with id {value!r}; store one with POST /v1/vehicles.",
+                kind="vehicle-not-found",
+            )
+        return row.profile_json
+    try:
+        return profile_from_mapping(value).to_mapping()
+    except ProfileError as exc:
+        raise ProblemError(
+            422, f"vehicle: {exc}", kind="invalid-vehicle", field=f"vehicle.{exc.field}"
+        ) from None
+
+
 def _check_preparing_read(request: Request) -> None:
     """A read that would start a preparation is an expensive request: with an API key set it
     needs the key too (``key_for_preparing_reads``), even while reads are open."""
@@ -182,19 +206,22 @@ def _check_preparing_read(request: Request) -> None:
 _PREPARATION_STATUS = {"map": 422, "budget": 422, "gone": 404}
 
 
-async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
-    """The prepared territory and graph of a map (``api.preparation``: once, shared).
+async def ensure_prepared(
+    request: Request, row: MapRow, vehicle: dict[str, Any] | None = None
+) -> Prepared:
+    """The prepared territory and graph of a map for ``vehicle``'s footprint (a resolved
+    profile mapping; ``None`` = the seed's): ``api.preparation``, once, shared.
 
     A preparation that outlasts this request's deadline goes on into the store; the request gets
     503 ``map-preparing`` with a ``Retry-After``.
     """
     svc = service(request)
     preps = svc.preparations
-    prep = await off_loop(preps.stored, row)
+    prep = await off_loop(preps.stored, row, vehicle)
     if prep is None:
         _check_preparing_read(request)
         try:
-            shared = await off_loop(preps.start, row, client_id(request))
+            shared = await off_loop(preps.start, row, client_id(request), vehicle)
         except BusyError as exc:
             raise busy_problem(exc) from None
         try:
@@ -202,7 +229,7 @@ async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
                 asyncio.shield(asyncio.wrap_future(shared)), timeout=svc.settings.plan_deadline_s
             )
         except TimeoutError:
-            raise _still_preparing(request, row) from None
+            raise _still_preparing(request, row, vehicle) from None
         except PreparationError as exc:
             status = _PREPARATION_STATUS.get(exc.kind, 503)
             kind = {"map": "invalid-map", "budget": "preparation-budget"}.get(exc.kind, exc.kind)
@@ -218,9 +245,9 @@ async def ensure_prepared(request: Request, row: MapRow) -> Prepared:
     )
 
 
-def _still_preparing(request: Request, row: MapRow) -> ProblemError:
+def _still_preparing(request: Request, row: MapRow, vehicle: dict[str, Any] | None) -> ProblemError:
     preps = service(request).preparations
-    started = preps.started_at(stored_key(row))
+    started = preps.started_at(stored_key(row, vehicle))
     elapsed = 0.0 if started is None else time.monotonic() - started
     retry = int(max(1, min(60, preps.budget_s - elapsed)))
     return ProblemError(

@@ -42,14 +42,18 @@ class PreparationError(Exception):
         self.detail = detail
 
 
-def stored_key(row: MapRow) -> str:
-    """The prepared key of a stored map (seed vehicle; the map's own localisation settings)."""
+def stored_key(row: MapRow, vehicle: dict[str, Any] | None = None) -> str:
+    """The prepared key of a stored map for ``vehicle``'s footprint (a resolved profile mapping;
+    ``None`` = the seed's), with the map's own localisation settings."""
     from planner.maps import LocalisationSettings
+    from planner.pipeline import footprint_vehicle
     from planner.prepared_key import prepared_key
 
     loc = row.map_json.get("localisation") if isinstance(row.map_json, dict) else None
     settings = LocalisationSettings(**loc) if isinstance(loc, dict) else None
-    return prepared_key(row.content_hash, None, settings)
+    profile = worker.vehicle_profile(vehicle)
+    footprint = footprint_vehicle(profile.vehicle if profile is not None else None)
+    return prepared_key(row.content_hash, footprint, settings)
 
 
 class Preparations:
@@ -79,16 +83,17 @@ class Preparations:
             entry = self._in_flight.get(key)
             return entry[1] if entry else None
 
-    def stored(self, row: MapRow) -> PreparedRow | None:
-        return self.store.get_prepared(stored_key(row))
+    def stored(self, row: MapRow, vehicle: dict[str, Any] | None = None) -> PreparedRow | None:
+        return self.store.get_prepared(stored_key(row, vehicle))
 
-    def start(self, row: MapRow, client: str) -> Future:
-        """A future of the map's ``PreparedRow`` (done at once when it is stored already).
+    def start(self, row: MapRow, client: str, vehicle: dict[str, Any] | None = None) -> Future:
+        """A future of the map's ``PreparedRow`` for ``vehicle``'s footprint (done at once when
+        it is stored already).
 
         The future fails with ``PreparationError``. Raises ``pool.BusyError`` when the preparation
         pool is full (a preparation already under way is joined whatever the load).
         """
-        key = stored_key(row)
+        key = stored_key(row, vehicle)
         prep = self.store.get_prepared(key)
         if prep is not None:
             return _done(prep)
@@ -102,7 +107,7 @@ class Preparations:
             shared: Future = Future()
             shared.set_running_or_notify_cancel()  # nobody may cancel work others share
             inner = self.scheduler.submit(
-                client, worker.prepare_task, key, row.map_json, kill_after_s=self.budget_s
+                client, worker.prepare_task, key, row.map_json, vehicle, kill_after_s=self.budget_s
             )
             self._in_flight[key] = (shared, time.monotonic())
         inner.add_done_callback(lambda f: self._finish(key, row.id, f, shared))

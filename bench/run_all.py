@@ -366,6 +366,12 @@ BENCHES = (
     ),
     Bench("bench_exports.py", extract=_bench_exports, about="export timings"),
     Bench(
+        "geometry_time.py",
+        quick_args=("--quick",),
+        timeout_s=1800.0,
+        about="verified time of skeleton, naive taut-string and time-optimised geometry",
+    ),
+    Bench(
         "hostile_load.py",
         quick_args=("--quick",),
         timeout_s=900.0,

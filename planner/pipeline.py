@@ -10,9 +10,7 @@ verified time (branch and bound).
 from __future__ import annotations
 
 import math
-import sys
 import time
-import types
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -20,20 +18,25 @@ from typing import Any
 import numpy as np
 import shapely
 
+from dynamics.profile import VehicleProfile
 from dynamics.simulate import LaneResult
 from dynamics.vehicle import Vehicle
-from planner.ezone import Territory, territory
-from planner.heading import Heading, heading_options, make_heading
+from planner.graph.candidates import Candidate, find_candidates
+from planner.graph.skeleton import build_skeleton
+from planner.graph.weights import weight_graph
 from planner.maps import LocalisationSettings, Map, map_content_hash
-from planner.path_cache import CachedPath
-from planner.profile import Profile, ProfileInfeasibleError, time_optimal_profile
-from planner.routes import Candidate, NoPath, Pose, QueryError, find_candidates
-from planner.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
-from planner.skeleton import build_skeleton
-from planner.splines import PathSpline, SplineError, fit_spline
-from planner.weights import weight_graph
+from planner.path.heading import Heading, heading_options, make_heading
+from planner.path.optimise import keep_region, optimise_route
+from planner.path.path_cache import CachedPath
+from planner.path.splines import PathSpline, SplineError, fit_spline
+from planner.space.ezone import Territory, territory
+from planner.speed.caps import SpeedZones
+from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
+from planner.types import STATUSES, NoPath, PlanTimeoutError, Pose, QueryError
+from planner.verify.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
 
-STATUSES = ("ok", "no_path", "no_safe_speed", "invalid_query")
+#: Path geometries a query may ask for (``PlanOptions.geometry``).
+GEOMETRIES = ("time", "clearance")
 
 #: Named robust scenario sets (every plan must pass all of a set's scenarios).
 SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
@@ -60,11 +63,6 @@ CLEARANCE_STEP_M = 0.05
 CANDIDATE_POINT_STEP_M = 0.5
 
 
-class PlanTimeoutError(TimeoutError):
-    """The time budget ran out before any candidate could be verified (in any stage up to and
-    including verification; once one candidate is verified the query answers with it)."""
-
-
 def _scenario_from(obj: Any) -> Scenario:
     if isinstance(obj, Scenario):
         return obj
@@ -83,12 +81,13 @@ def _scenario_from(obj: Any) -> Scenario:
 CONTROLLERS = ("pid", "rfpt5", "rfpt6", "feedforward")
 #: Upper bounds of the non-negative tolerances: a margin of kilometres or a slip allowance of
 #: hours is a mistake, not a request.
-OPTION_MAXIMA = {"slip_tolerance_s": 60.0, "spline_margin_m": 10.0}
+OPTION_MAXIMA = {"slip_tolerance_s": 60.0, "spline_margin_m": 10.0, "clearance_weight": 1e6}
 
 
 _NUMERIC_OPTIONS = (
     "burden_wheel", "model_mass_scale", "k", "f_safe_n", "mu", "slip_tolerance_s",
     "spline_margin_m", "ds_m", "heading_ds_m", "sample_dt_s", "sample_ds_m", "time_budget_s",
+    "max_speed_mps", "clearance_weight",
 )  # fmt: skip
 
 
@@ -102,7 +101,10 @@ class PlanOptions:
     """What a query may choose (all optional; defaults follow DESIGN §2–§4).
 
     Attributes:
-        vehicle: the vehicle; ``None`` = the prepared map's (the seed vehicle).
+        vehicle: the vehicle, or a ``dynamics.profile.VehicleProfile`` (its name and content
+            hash are reported); ``None`` = the prepared map's (the seed vehicle).
+        max_speed_mps: a speed cap (m/s) on top of the vehicle's ``operating.max_speed_mps``
+            (the lower of the two applies); ``None`` = the vehicle's.
         controller: ``pid``, ``rfpt5`` or ``rfpt6`` (default), the verifying controller.
         preset: controller gain preset, ``tuned`` (default) or ``seed``.
         burden: verify with the coupled burden attached (default True).
@@ -117,6 +119,11 @@ class PlanOptions:
             ``burden``, ``burden_wheel`` and ``model_mass_scale``.
         heading: ``auto`` (fastest of tangent + offsets and fixed), ``tangent`` or ``fixed``.
         tightening: ``local`` (default) or ``uniform`` (the baseline).
+        geometry: ``time`` (default): each candidate's path is also bent inside the territory for
+            traversal time (``planner.path.optimise``; the faster of it and the skeleton route is
+            kept), or ``clearance``: the skeleton route's largest-clearance path only.
+        clearance_weight: with ``geometry="time"``, how strongly the bent path is pulled back to
+            the centre line (1/m², 0 = time only; large values approach ``clearance``).
         exhaustive: verify every candidate instead of stopping by branch and bound.
         slip_tolerance_s: total traction-saturation time a verified run may have (s).
         spline_margin_m: distance the splines keep from the territory edge (m).
@@ -131,7 +138,8 @@ class PlanOptions:
             query raises ``PlanTimeoutError``.
     """
 
-    vehicle: Vehicle | None = None
+    vehicle: Vehicle | VehicleProfile | None = None
+    max_speed_mps: float | None = None
     controller: str = "rfpt6"
     preset: str = "tuned"
     burden: bool = True
@@ -144,6 +152,8 @@ class PlanOptions:
     robust: str | tuple[Scenario, ...] | None = None
     heading: str = "auto"
     tightening: str = "local"
+    geometry: str = "time"
+    clearance_weight: float = 0.0
     exhaustive: bool = False
     slip_tolerance_s: float = 0.02
     spline_margin_m: float = 0.1
@@ -163,10 +173,18 @@ class PlanOptions:
                     f"{name} must be a number of sensible size, got an integer of about "
                     f"{int(value.bit_length() * 0.30103) + 1} digits"
                 )
-        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle):
+        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle | VehicleProfile):
             raise ValueError(
-                f"vehicle must be a dynamics.Vehicle, got {type(self.vehicle).__name__}"
+                "vehicle must be a dynamics.Vehicle or a VehicleProfile, got "
+                f"{type(self.vehicle).__name__}"
             )
+        v = self.max_speed_mps
+        if v is not None and (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or not (math.isfinite(v) and v > 0)
+        ):
+            raise ValueError(f"max_speed_mps must be a finite number > 0 m/s, got {v!r}")
         if self.controller not in CONTROLLERS:
             raise ValueError(
                 f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
@@ -182,6 +200,8 @@ class PlanOptions:
             raise ValueError(f"heading must be auto, tangent or fixed, got {self.heading!r}")
         if self.tightening not in ("local", "uniform"):
             raise ValueError(f"tightening must be 'local' or 'uniform', got {self.tightening!r}")
+        if self.geometry not in GEOMETRIES:
+            raise ValueError(f"geometry must be 'time' or 'clearance', got {self.geometry!r}")
         positive = {
             "ds_m": self.ds_m,
             "heading_ds_m": self.heading_ds_m,
@@ -231,10 +251,26 @@ class PlanOptions:
         # Validates the nominal scenario's fields with the scenario's own messages.
         Scenario("nominal", bool(self.burden), self.burden_wheel, float(self.model_mass_scale))
 
+    def vehicle_profile(self, default: Vehicle) -> VehicleProfile:
+        """The profile the query plans for, with f_safe, μ and the speed cap applied."""
+        given = self.vehicle
+        if isinstance(given, VehicleProfile):
+            name, base = given.name, given.vehicle
+        else:
+            name = "seed" if given is None and default == Vehicle() else "custom"
+            base = given or default
+        return VehicleProfile(name=name, vehicle=self._applied(base))
+
     def resolve_vehicle(self, default: Vehicle) -> Vehicle:
         """The vehicle the query plans for: ``vehicle`` or ``default``, with f_safe/μ applied."""
-        v = self.vehicle or default
+        return self.vehicle_profile(default).vehicle
+
+    def _applied(self, v: Vehicle) -> Vehicle:
         changes: dict[str, Any] = {}
+        if self.max_speed_mps is not None:
+            op = v.operating
+            cap = min(op.speed_cap_mps, float(self.max_speed_mps))
+            changes["operating"] = replace(op, max_speed_mps=cap)
         if self.f_safe_n is not None:
             changes["f_safe_n"] = float(self.f_safe_n)
         if not self.traction_limit:
@@ -271,6 +307,7 @@ class PreparedMap:
         graph: the skeleton, weighted for ``vehicle``.
         vehicle: the vehicle the territory and weights were computed for.
         settings: the localisation settings used.
+        zones: the map's speed zones ready for queries (``None`` without any).
         prepare_time_s: wall time of the preparation (s).
         example_query: the map's suggested query (``metadata["example_query"]``), if any.
 
@@ -289,10 +326,25 @@ class PreparedMap:
     settings: LocalisationSettings
     prepare_time_s: float
     example_query: dict | None = None
+    zones: SpeedZones | None = None
 
     def exclusive(self) -> Any:
         """A context manager (re-entrant lock): hold it while this map's geometries are used."""
         return self.territory.exclusive()
+
+
+def footprint_vehicle(vehicle: Vehicle | None = None) -> Vehicle:
+    """The vehicle a map is prepared for on behalf of ``vehicle``: the seed vehicle scaled to the
+    same swept radius (lengths scaled, masses kept), so every vehicle of one footprint shares
+    one preparation. The territory depends only on the swept radius; the routing weights
+    (a ranking heuristic) are the scaled seed's; the query's own vehicle sets the limits of
+    the profiles and the verification."""
+    seed = Vehicle()
+    r = seed.swept_radius_m if vehicle is None else vehicle.swept_radius_m
+    if math.isclose(r, seed.swept_radius_m, rel_tol=1e-12, abs_tol=0.0):
+        return seed
+    k = r / seed.circumradius_m
+    return Vehicle(side_m=seed.side_m * k, body_height_m=seed.body_height_m * k)
 
 
 def prepare_map(
@@ -318,6 +370,7 @@ def prepare_map(
         settings=settings,
         prepare_time_s=time.perf_counter() - t0,
         example_query=dict(query) if isinstance(query, Mapping) else None,
+        zones=SpeedZones.of(map.speed_zones),
     )
 
 
@@ -358,6 +411,11 @@ class PlanResult:
         min_clearance_m: smallest distance from the path to the territory edge (m).
         heading_mode, heading_offset_rad: the chosen yaw law.
         spline: the chosen path; ``profile``: its verified speed profile.
+        geometry: the chosen path's geometry: ``time`` (bent for time, ``planner.path.optimise``) or
+            ``clearance`` (the skeleton route's spline).
+        skeleton_lower_bound_s: the profile lower bound T_lb of the chosen candidate's skeleton
+            route (s); ``geometry_saved_s``: it minus the chosen path's T_lb (s, 0 when the
+            skeleton route was chosen); ``skeleton_spline``: that route's spline.
         samples: the chosen path sampled at <= 0.1 s and <= 0.1 m.
         candidates: one dict per candidate route (figures, status, why it lost).
         verification: method, rounds and simulated profiles of the chosen candidate.
@@ -383,12 +441,18 @@ class PlanResult:
     heading_mode: str | None = None
     heading_offset_rad: float | None = None
     spline: PathSpline | None = field(default=None, repr=False)
+    geometry: str | None = None
+    skeleton_lower_bound_s: float | None = None
+    geometry_saved_s: float | None = None
+    skeleton_spline: PathSpline | None = field(default=None, repr=False)
     profile: Profile | None = field(default=None, repr=False)
     samples: PathSamples | None = field(default=None, repr=False)
     candidates: tuple[dict, ...] = ()
     verification: dict | None = None
     stage_times_s: dict | None = None
     simulation: LaneResult | None = field(default=None, repr=False)
+    vehicle: dict | None = None
+    binding: tuple[dict, ...] = ()
 
     def __post_init__(self) -> None:
         if self.status not in STATUSES:
@@ -438,8 +502,14 @@ class PlanResult:
             "min_clearance_m": self.min_clearance_m,
             "heading": {"mode": self.heading_mode, "offset_rad": self.heading_offset_rad},
             "nurbs": self.spline.to_nurbs().to_dict() if self.spline is not None else None,
+            "geometry": self.geometry,
+            "skeleton_lower_bound_s": self.skeleton_lower_bound_s,
+            "geometry_saved_s": self.geometry_saved_s,
+            "skeleton_route": _spline_points(self.skeleton_spline),
             "verification": self.verification,
             "stage_times_s": self.stage_times_s,
+            "vehicle": self.vehicle,
+            "binding": [dict(b) for b in self.binding],
         }
 
 
@@ -483,7 +553,7 @@ def _clearance_fn(spline: PathSpline, geometry, boundary=None) -> tuple[Callable
     """Clearance along ``spline`` (m): distance to the territory's boundary.
 
     ``boundary``: ``_prepared_boundary(geometry)``, to reuse across candidates (the same exact
-    distance as ``planner.skeleton.boundary_distance``, via GEOS's indexed prepared distance).
+    distance as ``planner.graph.skeleton.boundary_distance``, via GEOS's indexed prepared distance).
     """
     boundary = _prepared_boundary(geometry) if boundary is None else boundary
     s = np.linspace(
@@ -506,6 +576,7 @@ def choose_heading(
     vehicle: Vehicle,
     mode: str = "auto",
     ds_m: float = 0.3,
+    zones: SpeedZones | None = None,
 ) -> tuple[Heading, float]:
     """The yaw law that makes ``path`` fastest, by the profile time on a coarse grid.
 
@@ -515,7 +586,8 @@ def choose_heading(
     Raises:
         ProfileInfeasibleError: no yaw law admits any motion.
     """
-    symmetric = vehicle.payload_offset_m == (0.0, 0.0)
+    com = vehicle.center_of_mass_body
+    symmetric = bool(com[0] == 0.0 and com[1] == 0.0)
     options = heading_options(path, start.yaw_rad, goal.yaw_rad, n_offsets=6, symmetric=symmetric)
     if mode == "tangent":
         options = [h for h in options if h.mode == "tangent"]
@@ -525,7 +597,9 @@ def choose_heading(
     last_error: ProfileInfeasibleError | None = None
     for h in options:
         try:
-            t = time_optimal_profile(path, h, vehicle, ds_m=ds_m, dense=False).duration_s
+            t = time_optimal_profile(
+                path, h, vehicle, ds_m=ds_m, dense=False, zones=zones
+            ).duration_s
         except ProfileInfeasibleError as exc:
             last_error = exc
             continue
@@ -534,6 +608,159 @@ def choose_heading(
     if best is None:
         raise last_error or ProfileInfeasibleError("no yaw law admits any motion", 0.0)
     return best
+
+
+@dataclass(frozen=True)
+class _Variant:
+    """One path of a candidate entering branch and bound: its skeleton route's spline
+    (``geometry="clearance"``) or the spline bent for time (``"time"``)."""
+
+    candidate: int
+    geometry: str
+    spline: PathSpline | None
+    cached: CachedPath | None
+    trial: Trial
+    heading: Heading | None = None
+    bound_s: float | None = None
+    clear_min_m: float | None = None
+    coarse_s: float | None = None
+
+
+def _profiled(
+    i: int,
+    geometry: str,
+    cached: CachedPath,
+    heading: Heading,
+    coarse_s: float,
+    clearance: tuple[Callable, float],
+    vehicle: Vehicle,
+    options: PlanOptions,
+    zones: SpeedZones | None = None,
+) -> _Variant:
+    """The dense profile of one path with its yaw law, as a branch-and-bound trial."""
+    spline = cached.path
+    fn, cmin = clearance
+    try:
+        prof = time_optimal_profile(cached, heading, vehicle, ds_m=options.ds_m, zones=zones)
+    except ProfileInfeasibleError as exc:
+        return _Variant(
+            i, geometry, spline, cached, Trial(i, None, fn, exc.reason), None, None, cmin
+        )
+    if prof.duration_s > MAX_SIMULATION_HORIZON_S:
+        # Verifying it would simulate more than the horizon at 1 ms steps per scenario.
+        why = f"traversal time over the simulation horizon of {MAX_SIMULATION_HORIZON_S:g} s"
+        return _Variant(i, geometry, spline, cached, Trial(i, None, fn, why), None, None, cmin)
+    trial = Trial(i, prof, fn)
+    return _Variant(
+        i, geometry, spline, cached, trial, heading, float(prof.duration_s), cmin, coarse_s
+    )
+
+
+def _profile_variants(
+    candidates: list[Candidate],
+    splines: list[PathSpline | None],
+    reasons: list[str],
+    geom: Any,
+    start: Pose,
+    goal: Pose,
+    vehicle: Vehicle,
+    options: PlanOptions,
+    clock: _Clock,
+    zones: SpeedZones | None = None,
+) -> list[_Variant]:
+    """Per candidate: yaw law and profile of its skeleton spline (one variant each, in candidate
+    order) and, with ``geometry="time"``, of its bent path when that is faster on the coarse
+    profile (appended after them, keyed by the same candidate)."""
+    boundary = None
+    keep = None
+    base: list[_Variant] = []
+    bent: list[_Variant] = []
+    for i, spline in enumerate(splines):
+        if i:
+            clock.check(f"computing speed profiles ({i} of {len(splines)} candidates done)")
+        if spline is None:
+            base.append(_Variant(i, "clearance", None, None, Trial(i, None, None, reasons[i])))
+            continue
+        if boundary is None:
+            boundary = _prepared_boundary(geom)
+        clearance = _clearance_fn(spline, geom, boundary)
+        cached = CachedPath(spline)
+        try:
+            heading, coarse = choose_heading(
+                cached, start, goal, vehicle, options.heading, options.heading_ds_m, zones
+            )
+        except ProfileInfeasibleError as exc:
+            trial = Trial(i, None, clearance[0], exc.reason)
+            base.append(_Variant(i, "clearance", spline, cached, trial, None, None, clearance[1]))
+            continue
+        base.append(
+            _profiled(i, "clearance", cached, heading, coarse, clearance, vehicle, options, zones)
+        )
+        if options.geometry != "time":
+            continue
+        clock.stage("profile")
+        if keep is None:
+            keep = keep_region(geom, options.spline_margin_m, boundary)
+        found = optimise_route(
+            candidates[i].points,
+            candidates[i].clearance_m,
+            keep,
+            _coarse_score(heading, start, goal, vehicle, options.heading_ds_m, zones),
+            clearance_weight=float(options.clearance_weight),
+        )
+        clock.stage("geometry")
+        if found is None:
+            continue
+        # The yaw law is searched again on the bent path: the skeleton's is often not its best
+        # (a few % of the coarse time on the Nav2 warehouse).
+        bent_cached = CachedPath(found.spline)
+        try:
+            h, bent_coarse = choose_heading(
+                bent_cached, start, goal, vehicle, options.heading, options.heading_ds_m, zones
+            )
+        except ProfileInfeasibleError:
+            continue
+        clock.stage("geometry")
+        if bent_coarse < coarse:
+            clear = _clearance_fn(found.spline, geom, boundary)
+            bent.append(
+                _profiled(i, "time", bent_cached, h, bent_coarse, clear, vehicle, options, zones)
+            )
+    clock.stage("profile")
+    return base + bent
+
+
+def _same_heading(
+    path: PathSpline, like: Heading, start: Pose, goal: Pose, vehicle: Vehicle
+) -> Heading:
+    """``like``'s yaw law (mode and offset) rebuilt on another path between the same poses."""
+    com = vehicle.center_of_mass_body
+    symmetric = bool(com[0] == 0.0 and com[1] == 0.0)
+    return make_heading(
+        path, start.yaw_rad, goal.yaw_rad, like.mode, like.offset_rad, symmetric=symmetric
+    )
+
+
+def _coarse_score(
+    like: Heading,
+    start: Pose,
+    goal: Pose,
+    vehicle: Vehicle,
+    ds_m: float,
+    zones: SpeedZones | None = None,
+) -> Callable[[PathSpline], float]:
+    """Coarse grid-only profile time (s) of a path with ``like``'s yaw law (inf if none)."""
+
+    def score(path: PathSpline) -> float:
+        h = _same_heading(path, like, start, goal, vehicle)
+        try:
+            return time_optimal_profile(
+                CachedPath(path), h, vehicle, ds_m=ds_m, dense=False, zones=zones
+            ).duration_s
+        except ProfileInfeasibleError:
+            return math.inf
+
+    return score
 
 
 def sample_path(profile: Profile, dt_s: float = 0.05, ds_m: float = 0.1) -> PathSamples:
@@ -556,6 +783,35 @@ def sample_path(profile: Profile, dt_s: float = 0.05, ds_m: float = 0.1) -> Path
     return PathSamples(
         t=t, x=pos[:, 0], y=pos[:, 1], yaw=q, v=sdot, omega=dq * sdot, s=s, accel=sddot
     )
+
+
+def _spline_points(spline: PathSpline | None) -> list | None:
+    """Points every ``CANDIDATE_POINT_STEP_M`` (or fewer) along a spline, rounded to mm."""
+    if spline is None:
+        return None
+    n = max(int(spline.length_m / CANDIDATE_POINT_STEP_M), 2)
+    return np.round(spline.position(np.linspace(0.0, spline.length_m, n)), 3).tolist()
+
+
+def _rows(
+    candidates: list[Candidate], variants: list[_Variant], ranked: list[Ranked], reasons: list[str]
+) -> tuple[dict, ...]:
+    """One row per candidate: its chosen variant, else its variant of the lower bound (the bent
+    path when it has one and that is faster); ``geometry`` says which, ``skeleton_*`` the route."""
+    rows = []
+    for i, cand in enumerate(candidates):
+        mine = [j for j, v in enumerate(variants) if v.candidate == i]
+        chosen = [j for j in mine if ranked[j].status == "chosen"]
+        j = chosen[0] if chosen else min(mine, key=lambda j: variants[j].trial.lower_bound_s)
+        v = variants[j]
+        row = _candidate_row(i, cand, v.spline, v.heading, ranked[j], v.bound_s, reasons[i])
+        row["geometry"] = v.geometry
+        row["skeleton_lower_bound_s"] = variants[i].bound_s
+        row["skeleton_points"] = (
+            _spline_points(variants[i].spline) if v.geometry == "time" else None
+        )
+        rows.append(row)
+    return tuple(rows)
 
 
 def _candidate_row(
@@ -629,16 +885,17 @@ def _plan_prepared(
     prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions, clock: _Clock
 ) -> PlanResult:
     start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
-    vehicle = options.resolve_vehicle(prepared.vehicle)
+    used = options.vehicle_profile(prepared.vehicle)
+    vehicle = used.vehicle
     geom = prepared.territory.geometry
     if prepared.graph is None or geom.is_empty:
         return PlanResult(
             "no_path", "the map has no useful territory for this vehicle", start_p, goal_p
         )
-    if not math.isclose(vehicle.circumradius_m, prepared.vehicle.circumradius_m):
+    if not math.isclose(vehicle.swept_radius_m, prepared.vehicle.swept_radius_m):
         raise ValueError(
             "the map was prepared for a vehicle of swept radius "
-            f"{prepared.vehicle.circumradius_m:.3f} m, not {vehicle.circumradius_m:.3f} m: "
+            f"{prepared.vehicle.swept_radius_m:.3f} m, not {vehicle.swept_radius_m:.3f} m: "
             "prepare it for this vehicle"
         )
     try:
@@ -670,48 +927,11 @@ def _plan_prepared(
     clock.stage("splines")
     clock.check("after fitting splines")
 
-    trials: list[Trial] = []
-    cached_paths: list[CachedPath] = []
-    boundary = None
-    headings: list[Heading | None] = []
-    bounds: list[float | None] = []
-    clear_min: list[float | None] = []
-    for i, spline in enumerate(splines):
-        if i:
-            clock.check(f"computing speed profiles ({i} of {n_cand} candidates done)")
-        if spline is None:
-            trials.append(Trial(i, None, None, reasons[i]))
-            headings.append(None)
-            bounds.append(None)
-            clear_min.append(None)
-            continue
-        cached = CachedPath(spline)
-        cached_paths.append(cached)
-        if boundary is None:
-            boundary = _prepared_boundary(geom)
-        clearance, cmin = _clearance_fn(spline, geom, boundary)
-        clear_min.append(cmin)
-        try:
-            heading, _ = choose_heading(
-                cached, start_p, goal_p, vehicle, options.heading, options.heading_ds_m
-            )
-            prof = time_optimal_profile(cached, heading, vehicle, ds_m=options.ds_m)
-        except ProfileInfeasibleError as exc:
-            trials.append(Trial(i, None, clearance, exc.reason))
-            headings.append(None)
-            bounds.append(None)
-            continue
-        if prof.duration_s > MAX_SIMULATION_HORIZON_S:
-            # Verifying it would simulate more than the horizon at 1 ms steps per scenario.
-            why = f"traversal time over the simulation horizon of {MAX_SIMULATION_HORIZON_S:g} s"
-            trials.append(Trial(i, None, clearance, why))
-            headings.append(None)
-            bounds.append(None)
-            continue
-        trials.append(Trial(i, prof, clearance))
-        headings.append(heading)
-        bounds.append(float(prof.duration_s))
-    clock.stage("profile")
+    variants = _profile_variants(
+        candidates, splines, reasons, geom, start_p, goal_p, vehicle, options, clock, prepared.zones
+    )
+    # Keyed by position: a candidate's bent path is a second trial of the same candidate.
+    trials = [replace(v.trial, key=pos) for pos, v in enumerate(variants)]
     clock.check("after the speed profiles")
 
     settings = options.verify_settings()
@@ -731,9 +951,10 @@ def _plan_prepared(
         deadline=out_of_time,
     )
     clock.stage("verification")
-    for cached in cached_paths:
+    for v in variants:
         # The memoised profile problems are large and only the verification reuses them.
-        cached.clear()
+        if v.cached is not None:
+            v.cached.clear()
     if best is None and stopped:
         # Candidates left unsimulated might have passed: "no safe speed" would be a guess.
         simulated = sum(r.verified is not None for r in ranked)
@@ -741,10 +962,7 @@ def _plan_prepared(
             f"the time budget ran out verifying candidates ({simulated} of {n_cand} "
             "simulated, none passed)"
         )
-    rows = tuple(
-        _candidate_row(i, candidates[i], splines[i], headings[i], ranked[i], bounds[i], reasons[i])
-        for i in range(len(candidates))
-    )
+    rows = _rows(candidates, variants, ranked, reasons)
     if best is None:
         whys = sorted({r.reason for r in ranked if r.reason})
         return PlanResult(
@@ -755,9 +973,11 @@ def _plan_prepared(
             f_safe_n=float(vehicle.f_safe),
             candidates=rows,
             stage_times_s=clock.stages,
+            vehicle=_vehicle_summary(used),
         )
     ver = ranked[best].verified
     assert ver is not None and ver.passed
+    chosen, skeleton = variants[best], variants[variants[best].candidate]
     prof = ver.profile
     vd = ver.verdict
     samples = sample_path(prof, options.sample_dt_s, options.sample_ds_m)
@@ -779,10 +999,16 @@ def _plan_prepared(
         max_traction_use=float(vd.max_traction_use),
         slip_time_s=float(vd.slip_time_s),
         max_tracking_error_m=float(vd.max_tracking_error_m),
-        min_clearance_m=clear_min[best],
+        min_clearance_m=chosen.clear_min_m,
         heading_mode=prof.heading.mode,
         heading_offset_rad=float(prof.heading.offset_rad),
-        spline=splines[best],
+        spline=chosen.spline,
+        geometry=chosen.geometry,
+        skeleton_lower_bound_s=skeleton.bound_s,
+        geometry_saved_s=(
+            None if skeleton.bound_s is None else float(skeleton.bound_s - ver.lower_bound_s)
+        ),
+        skeleton_spline=skeleton.spline,
         profile=prof,
         samples=samples,
         candidates=rows,
@@ -797,7 +1023,30 @@ def _plan_prepared(
         },
         stage_times_s=stages,
         simulation=vd.results[0] if vd.results else None,
+        vehicle=_vehicle_summary(used),
+        binding=tuple(
+            {"from_s": round(a, 4), "to_s": round(b, 4), "limit": name}
+            for a, b, name in prof.binding
+        ),
     )
+
+
+def _vehicle_summary(used: VehicleProfile) -> dict[str, Any]:
+    """The vehicle profile a result was planned for: name, content hash, operating limits."""
+    op = used.vehicle.operating
+    return {
+        "name": used.name,
+        "content_hash": used.content_hash,
+        "swept_radius_m": used.vehicle.swept_radius_m,
+        "total_mass_kg": used.vehicle.total_mass_kg,
+        "limits": {
+            "max_speed_mps": op.max_speed_mps,
+            "max_accel_mps2": op.max_accel_mps2,
+            "max_decel_mps2": op.max_decel_mps2,
+            "max_yaw_rate_radps": op.max_yaw_rate_radps,
+            "traction_fraction": op.traction_fraction,
+        },
+    }
 
 
 def plan(
@@ -821,16 +1070,6 @@ def plan(
             _safe_pose(goal),
             candidates=(),
         )
-
-
-class _CallableModule(types.ModuleType):
-    """``planner.plan`` names both this module and its main function: calling the module plans."""
-
-    def __call__(self, *args: Any, **kwargs: Any) -> PlanResult:
-        return plan(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule
 
 
 def _safe_pose(p: Any) -> Pose:
