@@ -52,7 +52,7 @@ class _Seen:
 def test_planner_gets_the_time_that_remains(monkeypatch) -> None:
     seen = _Seen()
     monkeypatch.setattr(plan_mod, "plan_prepared", seen)
-    monkeypatch.setattr(worker, "_prepared", lambda key, m, p: (object(), False))
+    monkeypatch.setattr(worker, "_prepared", lambda key, m, p, v=None: (object(), False))
     before = time.time()
     ends_at = before + 5.0
     out = worker.plan_task("k", {}, b"", START, GOAL, {}, 30.0, ends_at)
@@ -69,7 +69,7 @@ def test_planner_gets_the_time_that_remains(monkeypatch) -> None:
 def test_a_clients_own_smaller_budget_is_kept(monkeypatch) -> None:
     seen = _Seen()
     monkeypatch.setattr(plan_mod, "plan_prepared", seen)
-    monkeypatch.setattr(worker, "_prepared", lambda key, m, p: (object(), False))
+    monkeypatch.setattr(worker, "_prepared", lambda key, m, p, v=None: (object(), False))
     worker.plan_task("k", {}, b"", START, GOAL, {"time_budget_s": 0.25}, 30.0, time.time() + 60)
     assert seen.options[0].time_budget_s == 0.25
 
