@@ -41,8 +41,6 @@ from planner.maps.png_check import missing_png_rows
 UNKNOWN_PIXEL = 205
 _MODES = ("trinary", "scale", "raw")
 _EXPONENT_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)[eE][-+]?\d+")
-#: Largest ROS map resolution accepted (m per pixel): a grid of kilometre cells is no map.
-MAX_RESOLUTION_M = 100.0
 
 
 def _short(value: Any) -> str:
@@ -222,11 +220,8 @@ def read_ros_yaml(path: Path) -> dict[str, Any]:
         "occupied_thresh": _field(doc, "occupied_thresh", float, name),
         "free_thresh": _field(doc, "free_thresh", float, name),
     }
-    if not 0 < out["resolution"] <= MAX_RESOLUTION_M:
-        raise MapFormatError(
-            f"{name}: resolution {out['resolution']:g} m per pixel is out of range: it must be "
-            f"> 0 and at most {MAX_RESOLUTION_M:g}"
-        )
+    if out["resolution"] <= 0:
+        raise MapFormatError(f"{name}: resolution must be > 0 metres per pixel")
     origin = doc.get("origin")
     if origin is None:
         raise MapFormatError(f"{name}: missing required field 'origin' ([x, y, yaw])")
@@ -292,6 +287,14 @@ def load_ros_grid(
     limits = limits or MapLimits()
     spec = read_ros_yaml(path)
     shade, alpha = _image_channels(spec["image"], limits)
+    across_m = spec["resolution"] * max(shade.shape)
+    if not across_m <= limits.max_extent_m:
+        # Said here, in the YAML's terms: later the corners would only be "infinite".
+        raise MapSizeError(
+            f"{path.name}: resolution {spec['resolution']:g} m per pixel is out of range: "
+            f"{max(shade.shape)} pixels at it make a map {across_m:.3g} m across, over the "
+            f"limit of {limits.max_extent_m:g} m"
+        )
     free, occupied = classify(
         shade, alpha, spec["mode"], spec["negate"], spec["occupied_thresh"], spec["free_thresh"]
     )

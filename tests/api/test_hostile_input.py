@@ -264,7 +264,7 @@ def test_ros_resolution_1e308_is_a_number_out_of_range(api) -> None:
         ),
     )
     detail = assert_clean_problem(r, 422)["detail"]
-    assert "resolution 1e+308" in detail and "out of range" in detail
+    assert "resolution 1e+308 m per pixel is out of range" in detail
 
 
 def test_yaml_alias_bomb_in_an_unused_key_loads_without_expanding(api) -> None:
