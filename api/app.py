@@ -81,30 +81,6 @@ class Service:
         self.preparations.scheduler.stop()
 
 
-class HeadAsGetMiddleware:
-    """HEAD answers wherever GET does (RFC 9110 §9.3.2): the GET's status and headers, no body.
-
-    FastAPI routes declared for GET do not list HEAD, so without this a HEAD got 405.
-    """
-
-    def __init__(self, app: ASGIApp) -> None:
-        self.app = app
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or scope["method"] != "HEAD":
-            await self.app(scope, receive, send)
-            return
-
-        async def headers_only(message: Message) -> None:
-            if message["type"] == "http.response.body":
-                if message.get("more_body", False):
-                    return
-                message = {"type": "http.response.body", "body": b"", "more_body": False}
-            await send(message)
-
-        await self.app({**scope, "method": "GET"}, receive, headers_only)
-
-
 class BodyLimitMiddleware:
     """413 for request bodies over ``max_bytes`` (declared by Content-Length or streamed)."""
 
@@ -176,6 +152,30 @@ def api_key_matches(headers: dict[bytes, bytes], key: bytes) -> bool:
     if given is None and auth[:7].lower() == b"bearer ":
         given = auth[7:].strip()
     return given is not None and hmac.compare_digest(given, key)
+
+
+class HeadMiddleware:
+    """HEAD answers wherever GET does: the GET's status and headers, without the body.
+
+    FastAPI routes declare GET only; RFC 9110 §9.3.2 asks a server to answer HEAD as GET.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] != "HEAD":
+            await self.app(scope, receive, send)
+            return
+
+        async def headers_only(message: Message) -> None:
+            if message["type"] == "http.response.body":
+                if not message.get("more_body", False):
+                    await send({"type": "http.response.body", "body": b""})
+                return
+            await send(message)
+
+        await self.app({**scope, "method": "GET"}, receive, headers_only)
 
 
 class ApiKeyMiddleware:
@@ -337,6 +337,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "closed-loop simulation. Coordinates are metres in the map frame; yaw in radians."
         ),
         lifespan=lifespan,
+        # served by api.routes.docs from the service's own assets (no CDN)
+        docs_url=None,
+        redoc_url=None,
     )
     install_problem_handlers(app)
     for mod in _router_modules():
@@ -349,6 +352,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             read_open=settings.read_open,
         )
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
-    app.add_middleware(HeadAsGetMiddleware)
+    app.add_middleware(HeadMiddleware)
     app.openapi = lambda: _complete_openapi(app)  # type: ignore[method-assign]
     return app

@@ -143,13 +143,14 @@ class Prepared:
     Attributes:
         key: store key (``api.preparation.stored_key``); token: the workers' cache key for
             ``payload`` (differs once the graph has been qualified).
+        territory_geojson, graph_geojson: ``None`` when asked for without them.
     """
 
     key: str
     token: str
     payload: bytes
-    territory_geojson: dict[str, Any]
-    graph_geojson: dict[str, Any]
+    territory_geojson: dict[str, Any] | None
+    graph_geojson: dict[str, Any] | None
     qualification: dict[str, Any] | None
 
     def __iter__(self) -> Iterator[Any]:
@@ -207,17 +208,20 @@ _PREPARATION_STATUS = {"map": 422, "budget": 422, "gone": 404}
 
 
 async def ensure_prepared(
-    request: Request, row: MapRow, vehicle: dict[str, Any] | None = None
+    request: Request, row: MapRow, vehicle: dict[str, Any] | None = None, geojson: bool = True
 ) -> Prepared:
     """The prepared territory and graph of a map for ``vehicle``'s footprint (a resolved
     profile mapping; ``None`` = the seed's): ``api.preparation``, once, shared.
+
+    ``geojson=False``: without the territory and graph GeoJSON (a plan needs only the payload;
+    decoding them cost a plan request more than a cached plan does).
 
     A preparation that outlasts this request's deadline goes on into the store; the request gets
     503 ``map-preparing`` with a ``Retry-After``.
     """
     svc = service(request)
     preps = svc.preparations
-    prep = await off_loop(preps.stored, row, vehicle)
+    prep = await off_loop(preps.stored, row, vehicle, geojson)
     if prep is None:
         _check_preparing_read(request)
         try:
@@ -239,8 +243,8 @@ async def ensure_prepared(
         key=prep.key,
         token=cache_token(prep),
         payload=prep.payload,
-        territory_geojson=prep.territory_geojson,
-        graph_geojson=prep.graph_geojson,
+        territory_geojson=prep.territory_geojson if geojson else None,
+        graph_geojson=prep.graph_geojson if geojson else None,
         qualification=prep.qualification,
     )
 

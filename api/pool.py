@@ -109,6 +109,10 @@ def stop_pool(executor: Executor) -> None:
     for p in procs:
         with contextlib.suppress(OSError, ValueError, AssertionError, AttributeError):
             p.join(5.0)
+    if procs:
+        # With its workers dead the pool closes its queues now, so no semaphore is left for
+        # multiprocessing's resource tracker to report as leaked at exit.
+        executor.shutdown(wait=True)
 
 
 class BusyError(Exception):

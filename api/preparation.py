@@ -83,8 +83,11 @@ class Preparations:
             entry = self._in_flight.get(key)
             return entry[1] if entry else None
 
-    def stored(self, row: MapRow, vehicle: dict[str, Any] | None = None) -> PreparedRow | None:
-        return self.store.get_prepared(stored_key(row, vehicle))
+    def stored(
+        self, row: MapRow, vehicle: dict[str, Any] | None = None, geojson: bool = True
+    ) -> PreparedRow | None:
+        """The stored record (``geojson=False``: its GeoJSON columns left unread)."""
+        return self.store.get_prepared(stored_key(row, vehicle), geojson)
 
     def start(self, row: MapRow, client: str, vehicle: dict[str, Any] | None = None) -> Future:
         """A future of the map's ``PreparedRow`` for ``vehicle``'s footprint (done at once when

@@ -1,9 +1,10 @@
 """Persistent storage (SQLAlchemy 2): maps, their prepared territory/graph, plans, batches.
 
 SQLite in the data directory by default (WAL journal, busy timeout, foreign keys on), PostgreSQL
-by URL. Every write is one transaction, so a process killed mid-request leaves either the whole
-record or nothing. Batch items are written one row per query, and a result is recorded only on a
-still-pending item, so an interrupted batch resumes without losing or duplicating results.
+by URL (``postgresql+psycopg://...``, the ``postgres`` extra; the tests run on both). Every write
+is one transaction, so a process killed mid-request leaves either the whole record or nothing.
+Batch items are written one row per query, and a result is recorded only on a still-pending item,
+so an interrupted batch resumes without losing or duplicating results.
 """
 
 from __future__ import annotations
@@ -35,8 +36,8 @@ from sqlalchemy import (
     update,
 )
 from sqlalchemy.engine import Engine
-from sqlalchemy.exc import IntegrityError, SQLAlchemyError
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, sessionmaker
+from sqlalchemy.exc import IntegrityError, OperationalError, SQLAlchemyError
+from sqlalchemy.orm import DeclarativeBase, Mapped, defer, mapped_column, sessionmaker
 
 #: Batch states. ``queued``/``running`` are resumed on start; the others are final.
 BATCH_ACTIVE = ("queued", "running")
@@ -188,6 +189,32 @@ def make_engine(url: str) -> Engine:
     return create_engine(url, pool_pre_ping=True)
 
 
+#: Key of the PostgreSQL advisory lock held while creating the tables (any constant will do).
+_SCHEMA_LOCK_KEY = 0x6F6D6E69  # "omni"
+
+
+def create_schema(engine: Engine) -> None:
+    """Create the tables that are missing, safely when several processes start at once.
+
+    ``create_all`` checks then creates, so two stores starting together on an empty database
+    both try to create a table and one fails ("already exists"). PostgreSQL: the check and the
+    creation run in one transaction under an advisory lock (its DDL is transactional). SQLite:
+    the loser of the race finds the tables on its second look.
+    """
+    if engine.dialect.name == "postgresql":
+        with engine.begin() as conn:
+            conn.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": _SCHEMA_LOCK_KEY})
+            Base.metadata.create_all(conn)
+        return
+    for attempt in range(3):
+        try:
+            Base.metadata.create_all(engine)
+            return
+        except OperationalError as exc:
+            if "already exists" not in str(exc.orig) or attempt == 2:
+                raise
+
+
 @dataclass(frozen=True)
 class BatchCounts:
     """Item counts of one batch by state."""
@@ -262,7 +289,7 @@ class Store:
 
     def __init__(self, url: str) -> None:
         self.engine = make_engine(url)
-        Base.metadata.create_all(self.engine)
+        create_schema(self.engine)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
 
     def close(self) -> None:
@@ -330,6 +357,17 @@ class Store:
         with self._sessions() as s:
             return s.get(MapRow, map_id)
 
+    def find_map(self, content_hash: str) -> MapRow | None:
+        """The oldest stored map with this content hash (an upload of the same content)."""
+        with self._sessions() as s:
+            stmt = (
+                select(MapRow)
+                .where(MapRow.content_hash == content_hash)
+                .order_by(MapRow.created_at, MapRow.id)
+                .limit(1)
+            )
+            return s.scalars(stmt).first()
+
     def list_maps(self, limit: int = 100, offset: int = 0) -> list[MapRow]:
         with self._sessions() as s:
             stmt = select(MapRow).order_by(MapRow.created_at, MapRow.id).limit(limit).offset(offset)
@@ -375,9 +413,15 @@ class Store:
             )
             return list(s.scalars(stmt))
 
-    def get_prepared(self, key: str) -> PreparedRow | None:
+    def get_prepared(self, key: str, geojson: bool = True) -> PreparedRow | None:
+        """The prepared record of ``key``. ``geojson=False`` leaves the two GeoJSON columns
+        unread (the returned row must not touch them): decoding them is most of a read (~25 ms
+        of ~27 ms for the example warehouse), and planning needs only the payload."""
+        options = [] if geojson else [defer(PreparedRow.territory_geojson, raiseload=True)]
+        if not geojson:
+            options.append(defer(PreparedRow.graph_geojson, raiseload=True))
         with self._sessions() as s:
-            return s.get(PreparedRow, key)
+            return s.get(PreparedRow, key, options=options)
 
     def put_prepared(
         self,
@@ -450,6 +494,31 @@ class Store:
     def get_plan(self, plan_id: str) -> PlanRow | None:
         with self._sessions() as s:
             return s.get(PlanRow, plan_id)
+
+    def _plan_filter(self, stmt: Any, map_id: str | None, status: str | None) -> Any:
+        if map_id is not None:
+            stmt = stmt.where(PlanRow.map_id == map_id)
+        if status is not None:
+            stmt = stmt.where(PlanRow.status == status)
+        return stmt
+
+    def list_plans(
+        self,
+        limit: int = 100,
+        offset: int = 0,
+        map_id: str | None = None,
+        status: str | None = None,
+    ) -> list[PlanRow]:
+        """Plans oldest first, optionally of one map and/or one status."""
+        with self._sessions() as s:
+            stmt = self._plan_filter(select(PlanRow), map_id, status)
+            stmt = stmt.order_by(PlanRow.created_at, PlanRow.id).limit(limit).offset(offset)
+            return list(s.scalars(stmt))
+
+    def count_plans(self, map_id: str | None = None, status: str | None = None) -> int:
+        with self._sessions() as s:
+            stmt = self._plan_filter(select(func.count()).select_from(PlanRow), map_id, status)
+            return s.execute(stmt).scalar_one()
 
     # batches --------------------------------------------------------------------------------
 
@@ -567,15 +636,27 @@ class Store:
                 stmt = stmt.limit(limit)
             return list(s.scalars(stmt))
 
-    def iter_batch_items(self, batch_id: str, chunk: int = 500) -> Iterator[BatchItemRow]:
-        """All finished items of a batch in order, read in chunks (for streaming)."""
-        after = -1
-        while True:
-            rows = self.batch_items(batch_id, limit=chunk, after_seq=after)
+    def iter_batch_items(
+        self,
+        batch_id: str,
+        chunk: int = 500,
+        offset: int = 0,
+        limit: int | None = None,
+        after_seq: int | None = None,
+    ) -> Iterator[BatchItemRow]:
+        """Finished items of a batch in order, read in chunks (for streaming): from the
+        ``offset``-th (after ``after_seq`` when given), at most ``limit`` of them."""
+        after = -1 if after_seq is None else after_seq
+        left = limit
+        while left is None or left > 0:
+            size = chunk if left is None else min(chunk, left)
+            rows = self.batch_items(batch_id, offset=offset, limit=size, after_seq=after)
             if not rows:
                 return
             yield from rows
-            after = rows[-1].seq
+            offset, after = 0, rows[-1].seq  # only the first chunk skips; then a keyset cursor
+            if left is not None:
+                left -= len(rows)
 
 
 def dumps(obj: Any) -> str:

@@ -236,7 +236,7 @@ def _plan_latency(out: str) -> list[Figure]:
                 "plan latency, example map, cached (median total)",
                 t,
                 "s",
-                goal="< 1.0",
+                goal="<= 0.25",
                 note=f"stages: {stages}" if stages else "",
             )
         )
@@ -277,6 +277,23 @@ def _verification_ratio(out: str) -> list[Figure]:
                 ratio=_num(loc.group(2)),
                 goal="<= 1.15",
                 note=f"median {loc.group(1)}",
+            )
+        )
+    narrow = re.search(
+        r"narrow aisles \(0.6 m vehicle\), verified / lower bound: median ([\d.]+), max ([\d.]+)"
+        r" over (\d+) plans",
+        out,
+    )
+    if narrow:
+        figs.append(
+            _silent_result(
+                "verified time / lower bound, narrow aisles, 0.6 m vehicle (max)",
+                _num(narrow.group(2)),
+                "ratio",
+                baseline="profile lower bound T_lb",
+                ratio=_num(narrow.group(2)),
+                goal="<= 1.15",
+                note=f"median {narrow.group(1)} over {narrow.group(3)} plans (Moving AI, 1.2 m)",
             )
         )
     lu = re.search(r"local / uniform verified time:\s+median ([\d.]+), max ([\d.]+)", out)
@@ -340,9 +357,21 @@ BENCHES = (
         about="plan latency per stage, example map, cached",
     ),
     Bench(
+        "site_rules_latency.py",
+        quick_args=("--repeat", "1", "--k", "2"),
+        about="plan latency with speed zones + keep-out and with a payload vs plain (no goal)",
+    ),
+    Bench(
         "verification_ratio.py",
+        quick_args=("--narrow", "4"),
         extract=_verification_ratio,
         about="verified time / lower bound; local vs uniform",
+    ),
+    Bench(
+        "long_routes.py",
+        quick_args=("--quick",),
+        timeout_s=1200.0,
+        about="verified plans of 0.56 km and 1.41 km Moving AI routes",
     ),
     Bench(
         "scaling.py",
@@ -364,12 +393,23 @@ BENCHES = (
         quick_args=("--quick",),
         about="HTTP load: 50 and 200 concurrent clients, loopback",
     ),
+    Bench(
+        "first_run.py",
+        timeout_s=900.0,
+        about="issue 12: first plan --example after a fresh install (no numba cache)",
+    ),
     Bench("bench_exports.py", extract=_bench_exports, about="export timings"),
     Bench(
         "geometry_time.py",
         quick_args=("--quick",),
         timeout_s=1800.0,
         about="verified time of skeleton, naive taut-string and time-optimised geometry",
+    ),
+    Bench(
+        "warehouse_scale.py",
+        quick_args=("--quick",),
+        timeout_s=1500.0,
+        about="issue 14: Nav2 build vs SWAGGER, route queries k = 1/5, big-map territory, success",
     ),
     Bench(
         "hostile_load.py",
@@ -462,8 +502,9 @@ def _figures(bench: Bench, out: str) -> list[Figure]:
                 figs.append(json.loads(line[7:]))
             except json.JSONDecodeError:
                 continue
-    if not figs and bench.extract is not None:
-        figs = bench.extract(out)
+    if bench.extract is not None:
+        # Prose figures first, then the script's own RESULT lines (a script may print both).
+        figs = bench.extract(out) + figs
     return figs
 
 
