@@ -9,33 +9,38 @@ verified time (branch and bound).
 
 from __future__ import annotations
 
-import functools
 import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any
 
-import numpy as np
-import shapely
-
 from dynamics.profile import VehicleProfile
-from dynamics.simulate import LaneResult
 from dynamics.vehicle import Vehicle
-from planner.graph.candidates import Candidate, find_candidates
+from planner.graph.candidates import find_candidates
 from planner.graph.skeleton import build_skeleton
 from planner.graph.weights import weight_graph
 from planner.maps import LocalisationSettings, Map, map_content_hash
-from planner.path.heading import Heading, heading_options, make_heading
-from planner.path.optimise import keep_region, optimise_route
+from planner.path.optimise import keep_region
 from planner.path.path_cache import CachedPath
-from planner.path.splines import PathSpline, SplineError, fit_spline
+from planner.path.stage import bent_spline, fit_candidate
 from planner.plan_cache import Hurry, PlanCache, query_key
+from planner.result import CandidatePlan, PathVariant, PlanResult, Verification
+from planner.space.clearance import LazyClearance, prepared_boundary
 from planner.space.ezone import Territory, territory
 from planner.speed.caps import SpeedZones
-from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
-from planner.types import STATUSES, NoPath, PlanTimeoutError, Pose, QueryError
-from planner.verify.score import Ranked, Scenario, Trial, VerifySettings, branch_and_bound
+from planner.speed.samples import PathSamples, sample_path
+from planner.speed.stage import (
+    SpeedQuery,
+    choose_heading,
+    coarse_score,
+    dense_profile,
+    search_heading,
+)
+from planner.types import NoPath, Outcome, PlanTimeoutError, Pose, QueryError
+from planner.verify.score import Scenario, VerifySettings
+from planner.verify.stage import verify_candidates
 
 #: Path geometries a query may ask for (``PlanOptions.geometry``).
 GEOMETRIES = ("time", "clearance")
@@ -58,11 +63,6 @@ SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
 #: step asked for 62 GiB); and the most scenarios, the longest closed-loop simulation (s).
 MIN_GRID_STEP = {"ds_m": 0.01, "heading_ds_m": 0.05, "sample_dt_s": 1e-3, "sample_ds_m": 1e-3}
 MAX_ROBUST_SCENARIOS = 16
-MAX_SIMULATION_HORIZON_S = 600.0
-
-#: Spacing (m) of the spline samples used for clearance and candidate polylines.
-CLEARANCE_STEP_M = 0.05
-CANDIDATE_POINT_STEP_M = 0.5
 
 
 def _scenario_from(obj: Any) -> Scenario:
@@ -389,145 +389,6 @@ def prepare_map(
     )
 
 
-@dataclass(frozen=True)
-class PathSamples:
-    """The chosen path sampled in time. Every array Shape (N,).
-
-    Attributes:
-        t (s), x, y (m), yaw (rad), v (m/s, speed of the mass centre), omega (rad/s, yaw rate),
-        s (m, arc length), accel (m/s², path acceleration s̈).
-    """
-
-    t: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    yaw: np.ndarray
-    v: np.ndarray
-    omega: np.ndarray
-    s: np.ndarray
-    accel: np.ndarray
-
-
-@dataclass(frozen=True)
-class PlanResult:
-    """The answer to a query (DESIGN §4–§5).
-
-    Attributes:
-        status: ``ok``, ``no_path``, ``no_safe_speed`` or ``invalid_query``.
-        reason: why, when not ``ok`` (empty otherwise).
-        start, goal: the query poses.
-        duration_s, length_m: traversal time (s) and path length (m) of the chosen path.
-        lower_bound_s: its untightened profile time T_lb (s).
-        min_vertical_force_n: smallest vertical floor force in the verifying simulation (N),
-            ``min_vertical_force_xy`` where (m), ``min_vertical_force_time_s`` when (s).
-        f_safe_n: the rollover limit planned for (N).
-        max_traction_use: largest |F_f| / (μ F_z) in the simulation; ``slip_time_s`` total slip.
-        max_tracking_error_m: largest position error in the simulation (m).
-        min_clearance_m: smallest distance from the path to the territory edge (m).
-        heading_mode, heading_offset_rad: the chosen yaw law.
-        spline: the chosen path; ``profile``: its verified speed profile.
-        geometry: the chosen path's geometry: ``time`` (bent for time, ``planner.path.optimise``) or
-            ``clearance`` (the skeleton route's spline).
-        skeleton_lower_bound_s: the profile lower bound T_lb of the chosen candidate's skeleton
-            route (s); ``geometry_saved_s``: it minus the chosen path's T_lb (s, 0 when the
-            skeleton route was chosen); ``skeleton_spline``: that route's spline.
-        samples: the chosen path sampled at <= 0.1 s and <= 0.1 m.
-        candidates: one dict per candidate route (figures, status, why it lost).
-        verification: method, rounds and simulated profiles of the chosen candidate.
-        stage_times_s: wall time per stage (s).
-        simulation: the verifying simulation of the first scenario (for plots).
-    """
-
-    status: str
-    reason: str
-    start: Pose
-    goal: Pose
-    duration_s: float | None = None
-    length_m: float | None = None
-    lower_bound_s: float | None = None
-    min_vertical_force_n: float | None = None
-    min_vertical_force_xy: tuple[float, float] | None = None
-    min_vertical_force_time_s: float | None = None
-    f_safe_n: float | None = None
-    max_traction_use: float | None = None
-    slip_time_s: float | None = None
-    max_tracking_error_m: float | None = None
-    min_clearance_m: float | None = None
-    heading_mode: str | None = None
-    heading_offset_rad: float | None = None
-    spline: PathSpline | None = field(default=None, repr=False)
-    geometry: str | None = None
-    skeleton_lower_bound_s: float | None = None
-    geometry_saved_s: float | None = None
-    skeleton_spline: PathSpline | None = field(default=None, repr=False)
-    profile: Profile | None = field(default=None, repr=False)
-    samples: PathSamples | None = field(default=None, repr=False)
-    candidates: tuple[dict, ...] = ()
-    verification: dict | None = None
-    stage_times_s: dict | None = None
-    simulation: LaneResult | None = field(default=None, repr=False)
-    vehicle: dict | None = None
-    binding: tuple[dict, ...] = ()
-
-    def __post_init__(self) -> None:
-        if self.status not in STATUSES:
-            raise ValueError(f"status must be one of {STATUSES}, got {self.status!r}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict: DESIGN §5's keys (status, duration_s, length_m, min_vertical_force_n,
-        path [{t, x, y, yaw, v}], candidates) plus the other figures."""
-        path: list[dict[str, float]] = []
-        if self.samples is not None:
-            sm = self.samples
-            path = [
-                {
-                    "t": round(float(sm.t[i]), 4),
-                    "x": round(float(sm.x[i]), 4),
-                    "y": round(float(sm.y[i]), 4),
-                    "yaw": round(float(sm.yaw[i]), 5),
-                    "v": round(float(sm.v[i]), 4),
-                    "omega": round(float(sm.omega[i]), 5),
-                    "s": round(float(sm.s[i]), 4),
-                }
-                for i in range(sm.t.size)
-            ]
-        where = None
-        if self.min_vertical_force_xy is not None:
-            where = {
-                "x": self.min_vertical_force_xy[0],
-                "y": self.min_vertical_force_xy[1],
-                "t": self.min_vertical_force_time_s,
-            }
-        return {
-            "status": self.status,
-            "reason": self.reason,
-            "duration_s": self.duration_s,
-            "length_m": self.length_m,
-            "min_vertical_force_n": self.min_vertical_force_n,
-            "path": path,
-            "candidates": [dict(c) for c in self.candidates],
-            "start": {"x": self.start.x_m, "y": self.start.y_m, "yaw": self.start.yaw_rad},
-            "goal": {"x": self.goal.x_m, "y": self.goal.y_m, "yaw": self.goal.yaw_rad},
-            "lower_bound_s": self.lower_bound_s,
-            "min_vertical_force_at": where,
-            "f_safe_n": self.f_safe_n,
-            "max_traction_use": self.max_traction_use,
-            "slip_time_s": self.slip_time_s,
-            "max_tracking_error_m": self.max_tracking_error_m,
-            "min_clearance_m": self.min_clearance_m,
-            "heading": {"mode": self.heading_mode, "offset_rad": self.heading_offset_rad},
-            "nurbs": self.spline.to_nurbs().to_dict() if self.spline is not None else None,
-            "geometry": self.geometry,
-            "skeleton_lower_bound_s": self.skeleton_lower_bound_s,
-            "geometry_saved_s": self.geometry_saved_s,
-            "skeleton_route": _spline_points(self.skeleton_spline),
-            "verification": self.verification,
-            "stage_times_s": self.stage_times_s,
-            "vehicle": self.vehicle,
-            "binding": [dict(b) for b in self.binding],
-        }
-
-
 def _as_pose(p: Any, role: str) -> Pose:
     if isinstance(p, Pose):
         return p
@@ -562,349 +423,6 @@ class _Clock:
     def check(self, where: str) -> None:
         if self.expired():
             raise PlanTimeoutError(f"the time budget ran out {where}")
-
-
-class _Clearance:
-    """``_clearance_fn`` computed on first use: branch and bound simulates few candidates, and
-    the exact distances of a long route cost more than its profile (0.3 s per 560 m route on
-    the Moving AI warehouse at 3 m cells)."""
-
-    def __init__(self, spline: PathSpline, geometry, boundary: Callable[[], Any]) -> None:
-        self._args = (spline, geometry, boundary)
-        self._fn: tuple[Callable, float] | None = None
-
-    def _get(self) -> tuple[Callable, float]:
-        if self._fn is None:
-            spline, geometry, boundary = self._args
-            self._fn = _clearance_fn(spline, geometry, boundary())
-        return self._fn
-
-    def __call__(self, s: np.ndarray) -> np.ndarray:
-        return self._get()[0](s)
-
-    @property
-    def minimum_m(self) -> float:
-        """Smallest clearance along the spline (m)."""
-        return self._get()[1]
-
-
-def _clearance_fn(spline: PathSpline, geometry, boundary=None) -> tuple[Callable, float]:
-    """Clearance along ``spline`` (m): distance to the territory's boundary.
-
-    ``boundary``: ``_prepared_boundary(geometry)``, to reuse across candidates (the same exact
-    distance as ``planner.graph.skeleton.boundary_distance``, via GEOS's indexed prepared distance).
-    """
-    boundary = _prepared_boundary(geometry) if boundary is None else boundary
-    s = np.linspace(
-        0.0, spline.length_m, max(int(math.ceil(spline.length_m / CLEARANCE_STEP_M)), 2) + 1
-    )
-    c = np.asarray(shapely.distance(boundary, shapely.points(spline.position(s))), dtype=float)
-    return (lambda q: np.interp(np.asarray(q, float), s, c)), float(c.min())
-
-
-def _prepared_boundary(geometry):
-    boundary = shapely.boundary(geometry)
-    shapely.prepare(boundary)
-    return boundary
-
-
-def choose_heading(
-    path: CachedPath,
-    start: Pose,
-    goal: Pose,
-    vehicle: Vehicle,
-    mode: str = "auto",
-    ds_m: float = 0.3,
-    zones: SpeedZones | None = None,
-) -> tuple[Heading, float]:
-    """The yaw law that makes ``path`` fastest, by the profile time on a coarse grid.
-
-    Returns:
-        ``(heading, coarse profile time in s)``.
-
-    Raises:
-        ProfileInfeasibleError: no yaw law admits any motion.
-    """
-    com = vehicle.center_of_mass_body
-    symmetric = bool(com[0] == 0.0 and com[1] == 0.0)
-    options = heading_options(path, start.yaw_rad, goal.yaw_rad, n_offsets=6, symmetric=symmetric)
-    if mode == "tangent":
-        options = [h for h in options if h.mode == "tangent"]
-    elif mode == "fixed":
-        options = [h for h in options if h.mode == "fixed"]
-    best: tuple[Heading, float] | None = None
-    last_error: ProfileInfeasibleError | None = None
-    for h in options:
-        try:
-            t = time_optimal_profile(
-                path, h, vehicle, ds_m=ds_m, dense=False, zones=zones
-            ).duration_s
-        except ProfileInfeasibleError as exc:
-            last_error = exc
-            continue
-        if best is None or t < best[1]:
-            best = (h, t)
-    if best is None:
-        raise last_error or ProfileInfeasibleError("no yaw law admits any motion", 0.0)
-    return best
-
-
-@dataclass(frozen=True)
-class _Variant:
-    """One path of a candidate entering branch and bound: its skeleton route's spline
-    (``geometry="clearance"``) or the spline bent for time (``"time"``)."""
-
-    candidate: int
-    geometry: str
-    spline: PathSpline | None
-    cached: CachedPath | None
-    trial: Trial
-    heading: Heading | None = None
-    bound_s: float | None = None
-    clearance: _Clearance | None = None
-    coarse_s: float | None = None
-
-    @property
-    def clear_min_m(self) -> float | None:
-        """Smallest clearance along the path (m), computed when first asked for."""
-        return None if self.clearance is None else self.clearance.minimum_m
-
-
-def _profiled(
-    i: int,
-    geometry: str,
-    cached: CachedPath,
-    heading: Heading,
-    coarse_s: float,
-    clearance: _Clearance,
-    vehicle: Vehicle,
-    options: PlanOptions,
-    zones: SpeedZones | None = None,
-) -> _Variant:
-    """The dense profile of one path with its yaw law, as a branch-and-bound trial."""
-    spline = cached.path
-    fn = cmin = clearance
-    try:
-        prof = time_optimal_profile(cached, heading, vehicle, ds_m=options.ds_m, zones=zones)
-    except ProfileInfeasibleError as exc:
-        return _Variant(
-            i, geometry, spline, cached, Trial(i, None, fn, exc.reason), None, None, cmin
-        )
-    if prof.duration_s > MAX_SIMULATION_HORIZON_S:
-        # Verifying it would simulate more than the horizon at 1 ms steps per scenario.
-        why = f"traversal time over the simulation horizon of {MAX_SIMULATION_HORIZON_S:g} s"
-        return _Variant(i, geometry, spline, cached, Trial(i, None, fn, why), None, None, cmin)
-    trial = Trial(i, prof, fn)
-    return _Variant(
-        i, geometry, spline, cached, trial, heading, float(prof.duration_s), cmin, coarse_s
-    )
-
-
-def _profile_variants(
-    candidates: list[Candidate],
-    splines: list[PathSpline | None],
-    reasons: list[str],
-    geom: Any,
-    start: Pose,
-    goal: Pose,
-    vehicle: Vehicle,
-    options: PlanOptions,
-    clock: _Clock,
-    zones: SpeedZones | None = None,
-) -> list[_Variant]:
-    """Per candidate: yaw law and profile of its skeleton spline (one variant each, in candidate
-    order) and, with ``geometry="time"``, of its bent path when that is faster on the coarse
-    profile (appended after them, keyed by the same candidate)."""
-    # The prepared boundary is shared by the candidates' clearances, made when one needs it.
-    boundary = functools.cache(lambda: _prepared_boundary(geom))
-    keep = None
-    base: list[_Variant] = []
-    bent: list[_Variant] = []
-    for i, spline in enumerate(splines):
-        if i:
-            clock.check(f"computing speed profiles ({i} of {len(splines)} candidates done)")
-        if spline is None:
-            base.append(_Variant(i, "clearance", None, None, Trial(i, None, None, reasons[i])))
-            continue
-        clearance = _Clearance(spline, geom, boundary)
-        cached = CachedPath(spline)
-        try:
-            heading, coarse = choose_heading(
-                cached, start, goal, vehicle, options.heading, options.heading_ds_m, zones
-            )
-        except ProfileInfeasibleError as exc:
-            trial = Trial(i, None, clearance, exc.reason)
-            base.append(_Variant(i, "clearance", spline, cached, trial, None, None, clearance))
-            continue
-        base.append(
-            _profiled(i, "clearance", cached, heading, coarse, clearance, vehicle, options, zones)
-        )
-        if options.geometry != "time" or clock.expired():
-            # Past the deadline the optional bending is skipped; the next candidate's check (or
-            # the stage's) then stops the query as it would without it.
-            continue
-        clock.stage("profile")
-        if keep is None:
-            keep = keep_region(geom, options.spline_margin_m, boundary())
-        found = optimise_route(
-            candidates[i].points,
-            candidates[i].clearance_m,
-            keep,
-            _coarse_score(heading, start, goal, vehicle, options.heading_ds_m, zones),
-            clearance_weight=float(options.clearance_weight),
-        )
-        clock.stage("geometry")
-        if found is None:
-            continue
-        # The yaw law is searched again on the bent path: the skeleton's is often not its best
-        # (a few % of the coarse time on the Nav2 warehouse).
-        bent_cached = CachedPath(found.spline)
-        try:
-            h, bent_coarse = choose_heading(
-                bent_cached, start, goal, vehicle, options.heading, options.heading_ds_m, zones
-            )
-        except ProfileInfeasibleError:
-            continue
-        clock.stage("geometry")
-        if bent_coarse < coarse:
-            clear = _Clearance(found.spline, geom, boundary)
-            bent.append(
-                _profiled(i, "time", bent_cached, h, bent_coarse, clear, vehicle, options, zones)
-            )
-    clock.stage("profile")
-    return base + bent
-
-
-def _same_heading(
-    path: PathSpline, like: Heading, start: Pose, goal: Pose, vehicle: Vehicle
-) -> Heading:
-    """``like``'s yaw law (mode and offset) rebuilt on another path between the same poses."""
-    com = vehicle.center_of_mass_body
-    symmetric = bool(com[0] == 0.0 and com[1] == 0.0)
-    return make_heading(
-        path, start.yaw_rad, goal.yaw_rad, like.mode, like.offset_rad, symmetric=symmetric
-    )
-
-
-def _coarse_score(
-    like: Heading,
-    start: Pose,
-    goal: Pose,
-    vehicle: Vehicle,
-    ds_m: float,
-    zones: SpeedZones | None = None,
-) -> Callable[[PathSpline], float]:
-    """Coarse grid-only profile time (s) of a path with ``like``'s yaw law (inf if none)."""
-
-    def score(path: PathSpline) -> float:
-        h = _same_heading(path, like, start, goal, vehicle)
-        try:
-            return time_optimal_profile(
-                CachedPath(path), h, vehicle, ds_m=ds_m, dense=False, zones=zones
-            ).duration_s
-        except ProfileInfeasibleError:
-            return math.inf
-
-    return score
-
-
-def sample_path(profile: Profile, dt_s: float = 0.05, ds_m: float = 0.1) -> PathSamples:
-    """The profile sampled at the grid times and every ``dt_s`` (and at most ``ds_m`` apart)."""
-    t_grid = np.arange(0.0, profile.duration_s, dt_s)
-    # The profile grid is at most ds_m apart in s when ds_m >= its spacing; add midpoints if not.
-    s_step = float(np.max(np.diff(profile.s)))
-    extra = max(int(math.ceil(s_step / ds_m)), 1)
-    t_s = np.interp(
-        np.linspace(0.0, profile.length_m, extra * (profile.s.size - 1) + 1), profile.s, profile.t
-    )
-    t = np.unique(np.concatenate([t_grid, t_s, [profile.duration_s]]))
-    # Drop near-duplicates (they would collide once rounded for JSON); keep the end time.
-    keep = np.concatenate([[True], np.diff(t) > 1e-3])
-    t = t[keep]
-    t[-1] = profile.duration_s
-    s, sdot, sddot = profile.states_at(t)
-    pos = profile.path.position(s)
-    q, dq, _ = profile.heading.evaluate(profile.path, s)
-    return PathSamples(
-        t=t, x=pos[:, 0], y=pos[:, 1], yaw=q, v=sdot, omega=dq * sdot, s=s, accel=sddot
-    )
-
-
-def _spline_points(spline: PathSpline | None) -> list | None:
-    """Points every ``CANDIDATE_POINT_STEP_M`` (or fewer) along a spline, rounded to mm."""
-    if spline is None:
-        return None
-    n = max(int(spline.length_m / CANDIDATE_POINT_STEP_M), 2)
-    return np.round(spline.position(np.linspace(0.0, spline.length_m, n)), 3).tolist()
-
-
-def _rows(
-    candidates: list[Candidate], variants: list[_Variant], ranked: list[Ranked], reasons: list[str]
-) -> tuple[dict, ...]:
-    """One row per candidate: its chosen variant, else its variant of the lower bound (the bent
-    path when it has one and that is faster); ``geometry`` says which, ``skeleton_*`` the route."""
-    rows = []
-    for i, cand in enumerate(candidates):
-        mine = [j for j, v in enumerate(variants) if v.candidate == i]
-        chosen = [j for j in mine if ranked[j].status == "chosen"]
-        j = chosen[0] if chosen else min(mine, key=lambda j: variants[j].trial.lower_bound_s)
-        v = variants[j]
-        row = _candidate_row(i, cand, v.spline, v.heading, ranked[j], v.bound_s, reasons[i])
-        row["geometry"] = v.geometry
-        row["skeleton_lower_bound_s"] = variants[i].bound_s
-        row["skeleton_points"] = (
-            _spline_points(variants[i].spline) if v.geometry == "time" else None
-        )
-        rows.append(row)
-    return tuple(rows)
-
-
-def _candidate_row(
-    rank: int,
-    cand: Candidate,
-    spline: PathSpline | None,
-    heading: Heading | None,
-    ranked: Ranked | None,
-    lower_bound: float | None,
-    reason: str,
-) -> dict[str, Any]:
-    points = (
-        spline.position(
-            np.linspace(0.0, spline.length_m, max(int(spline.length_m / CANDIDATE_POINT_STEP_M), 2))
-        )
-        if spline is not None
-        else np.asarray(cand.points)
-    )
-    row: dict[str, Any] = {
-        "rank": rank,
-        "status": ranked.status if ranked is not None else "rejected",
-        "chosen": bool(ranked is not None and ranked.status == "chosen"),
-        "rejected_reason": None,
-        "length_m": float(spline.length_m) if spline is not None else float(cand.length_m),
-        "route_weight_s": float(cand.weight_s),
-        "min_clearance_m": float(cand.min_clearance_m),
-        "lower_bound_s": lower_bound,
-        "verified_duration_s": None,
-        "heading_mode": heading.mode if heading is not None else None,
-        "points": np.round(points, 3).tolist(),
-    }
-    why = reason if ranked is None else ranked.reason
-    if not row["chosen"]:
-        row["rejected_reason"] = why or "not verified"
-    if ranked is not None and ranked.verified is not None:
-        ver = ranked.verified
-        vd = ver.verdict
-        row.update(
-            verified_duration_s=float(ver.duration_s) if ver.passed else None,
-            min_vertical_force_n=float(vd.min_vertical_force_n),
-            slip_time_s=float(vd.slip_time_s),
-            max_traction_use=float(vd.max_traction_use),
-            max_tracking_error_m=float(vd.max_tracking_error_m),
-            verification_rounds=int(ver.iterations),
-            simulated_profiles=int(ver.simulated_profiles),
-            simulated_cycles=int(ver.simulated_cycles),
-        )
-    return row
 
 
 def plan_prepared(
@@ -954,29 +472,19 @@ def _plan_reused(prepared: PreparedMap, start: Any, goal: Any, options: PlanOpti
 def _plan_prepared(
     prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions, clock: _Clock
 ) -> PlanResult:
+    """The stages in order, over one ``CandidatePlan`` record per candidate route."""
     start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
     used = options.vehicle_profile(prepared.vehicle)
-    vehicle = used.vehicle
     geom = prepared.territory.geometry
     if prepared.graph is None or geom.is_empty:
-        return PlanResult(
-            "no_path",
-            "the map has no useful territory for this vehicle "
-            f"(swept radius {vehicle.swept_radius_m:.3f} m)",
-            start_p,
-            goal_p,
-            vehicle=_vehicle_summary(used),
-        )
-    if not math.isclose(vehicle.swept_radius_m, prepared.vehicle.swept_radius_m):
-        raise ValueError(
-            "the map was prepared for a vehicle of swept radius "
-            f"{prepared.vehicle.swept_radius_m:.3f} m, not {vehicle.swept_radius_m:.3f} m: "
-            "prepare it for this vehicle"
-        )
+        why = "the map has no useful territory for this vehicle "
+        why += f"(swept radius {used.vehicle.swept_radius_m:.3f} m)"
+        return PlanResult("no_path", why, start_p, goal_p, vehicle=_vehicle_summary(used))
+    _check_footprint(prepared, used.vehicle)
     try:
         # Routing weights are the prepared vehicle's (a ranking heuristic; same geometry); the
         # limits of this query's vehicle enter the profiles and the verification.
-        candidates = find_candidates(
+        routes = find_candidates(
             prepared.graph, prepared.territory, start_p, goal_p, prepared.vehicle, k=options.k
         )
     except NoPath as exc:
@@ -989,88 +497,171 @@ def _plan_prepared(
             stage_times_s=clock.stages,
             vehicle=_vehicle_summary(used),
         )
+    records = [CandidatePlan(i, route, PathVariant("clearance")) for i, route in enumerate(routes)]
     clock.stage("candidates")
     clock.check("after finding candidates")
 
-    splines: list[PathSpline | None] = []
-    reasons: list[str] = []
-    n_cand = len(candidates)
-    for j, cand in enumerate(candidates):
-        if j:
-            # Per candidate: nothing is verified yet, so running out here is a timeout, and
-            # the worker is freed one spline after the deadline instead of k splines after it.
-            clock.check(f"fitting splines ({j} of {n_cand} candidates done)")
-        try:
-            splines.append(fit_spline(cand.points, geom, options.spline_margin_m, cand.clearance_m))
-            reasons.append("")
-        except SplineError as exc:
-            splines.append(None)
-            reasons.append(f"no smooth path: {exc}")
+    fit = partial(fit_candidate, geometry=geom, margin_m=options.spline_margin_m)
+    records = _each(records, clock, "fitting splines", fit)
     clock.stage("splines")
     clock.check("after fitting splines")
 
-    variants = _profile_variants(
-        candidates, splines, reasons, geom, start_p, goal_p, vehicle, options, clock, prepared.zones
+    q = SpeedQuery(
+        start_p,
+        goal_p,
+        used.vehicle,
+        options.heading,
+        options.heading_ds_m,
+        options.ds_m,
+        prepared.zones,
     )
-    # Keyed by position: a candidate's bent path is a second trial of the same candidate.
-    trials = [replace(v.trial, key=pos) for pos, v in enumerate(variants)]
+    paths = _Paths(geom, options)
+    profile = partial(_profile_candidate, q=q, paths=paths, options=options, clock=clock)
+    records = _each(records, clock, "computing speed profiles", profile)
+    clock.stage("profile")
     clock.check("after the speed profiles")
 
     settings = options.verify_settings()
-    stopped: list[bool] = []
-
-    def out_of_time() -> bool:
-        if clock.expired():
-            stopped.append(True)
-            return True
-        return False
-
-    best, ranked = branch_and_bound(
-        trials,
-        settings,
-        method=options.tightening,
-        exhaustive=options.exhaustive,
-        deadline=out_of_time,
+    records, stopped = verify_candidates(
+        records, settings, options.tightening, options.exhaustive, clock.expired
     )
     clock.stage("verification")
-    for v in variants:
-        # The memoised profile problems are large and only the verification reuses them.
-        if v.cached is not None:
-            v.cached.clear()
-    if best is None and stopped:
-        # Candidates left unsimulated might have passed: "no safe speed" would be a guess.
-        simulated = sum(r.verified is not None for r in ranked)
+    return _answer(start_p, goal_p, used, records, settings, options, clock, stopped)
+
+
+def _check_footprint(prepared: PreparedMap, vehicle: Vehicle) -> None:
+    """ValueError if the map was prepared for a vehicle of another footprint."""
+    if not math.isclose(vehicle.swept_radius_m, prepared.vehicle.swept_radius_m):
+        raise ValueError(
+            "the map was prepared for a vehicle of swept radius "
+            f"{prepared.vehicle.swept_radius_m:.3f} m, not {vehicle.swept_radius_m:.3f} m: "
+            "prepare it for this vehicle"
+        )
+
+
+def _each(
+    records: list[CandidatePlan],
+    clock: _Clock,
+    doing: str,
+    stage: Callable[[CandidatePlan], CandidatePlan],
+) -> list[CandidatePlan]:
+    """``stage`` applied to every record, checking the budget between candidates: nothing is
+    verified yet, so running out here is a timeout, and the worker is freed one candidate after
+    the deadline instead of k candidates after it."""
+    out = []
+    for i, record in enumerate(records):
+        if i:
+            clock.check(f"{doing} ({i} of {len(records)} candidates done)")
+        out.append(stage(record))
+    return out
+
+
+class _Paths:
+    """The territory's prepared boundary and margin region, built on first use and shared by
+    the query's paths."""
+
+    def __init__(self, geometry: Any, options: PlanOptions) -> None:
+        self.geometry, self._margin_m = geometry, options.spline_margin_m
+        self._boundary: Any = None
+        self._keep: Any = None
+
+    def boundary(self) -> Any:
+        if self._boundary is None:
+            self._boundary = prepared_boundary(self.geometry)
+        return self._boundary
+
+    def keep(self) -> Any:
+        if self._keep is None:
+            self._keep = keep_region(self.geometry, self._margin_m, self.boundary())
+        return self._keep
+
+    def variant(self, geometry: str, spline: Any) -> PathVariant:
+        """A path of that geometry with its memoised view and its clearance, computed on first
+        use: branch and bound simulates few candidates, and the exact distances of a long route
+        cost more than its profile (0.3 s per 560 m route on the Moving AI warehouse at 3 m
+        cells)."""
+        clearance = LazyClearance(spline, self.geometry, self.boundary)
+        return PathVariant(geometry, spline, CachedPath(spline), clearance)
+
+
+def _profile_candidate(
+    record: CandidatePlan, q: SpeedQuery, paths: _Paths, options: PlanOptions, clock: _Clock
+) -> CandidatePlan:
+    """The speed stage of one candidate: the yaw law and profile of its skeleton spline and, with
+    ``geometry="time"``, of its route bent for time when that is faster on the coarse profile."""
+    if record.skeleton.spline is None:
+        return record
+    base = search_heading(paths.variant("clearance", record.skeleton.spline), q)
+    if base.heading is not None:
+        base = dense_profile(base, q)
+    record = replace(record, skeleton=base)
+    if base.heading is None or options.geometry != "time" or clock.expired():
+        # Past the deadline the optional bending is skipped; the next candidate's check (or the
+        # stage's) then stops the query as it would without it.
+        return record
+    clock.stage("profile")
+    score = coarse_score(base.heading, q.start, q.goal, q.vehicle, q.heading_ds_m, q.zones)
+    spline = bent_spline(record, paths.keep(), score, float(options.clearance_weight))
+    clock.stage("geometry")
+    if spline is None:
+        return record
+    # The yaw law is searched again on the bent path: the skeleton's is often not its best
+    # (a few % of the coarse time on the Nav2 warehouse).
+    bent = search_heading(paths.variant("time", spline), q)
+    if bent.heading is None:
+        return record
+    clock.stage("geometry")
+    if bent.coarse_s >= base.coarse_s:
+        return record
+    return replace(record, bent=dense_profile(bent, q))
+
+
+def _answer(
+    start: Pose,
+    goal: Pose,
+    used: VehicleProfile,
+    records: list[CandidatePlan],
+    settings: VerifySettings,
+    options: PlanOptions,
+    clock: _Clock,
+    stopped: bool,
+) -> PlanResult:
+    """The result once every candidate is ranked: the chosen path's verified profile, sampled;
+    ``no_safe_speed`` without one; ``PlanTimeoutError`` if the budget stopped the search first
+    (candidates left unsimulated might have passed: "no safe speed" would be a guess)."""
+    chosen = next(((r, v) for r in records for v in r.variants if v.chosen), None)
+    ranked = [v.ranked for r in records for v in r.variants]
+    if chosen is None and stopped:
+        simulated = sum(rk.verified is not None for rk in ranked)
         raise PlanTimeoutError(
-            f"the time budget ran out verifying candidates ({simulated} of {n_cand} "
+            f"the time budget ran out verifying candidates ({simulated} of {len(records)} "
             "simulated, none passed)"
         )
-    rows = _rows(candidates, variants, ranked, reasons)
-    if best is None:
-        whys = sorted({r.reason for r in ranked if r.reason})
+    vehicle = used.vehicle
+    if chosen is None:
+        whys = sorted({rk.reason for rk in ranked if rk.reason})
         return PlanResult(
             "no_safe_speed",
             "no candidate has a verified safe speed profile: " + "; ".join(whys),
-            start_p,
-            goal_p,
+            start,
+            goal,
             f_safe_n=float(vehicle.f_safe),
-            candidates=rows,
+            candidates=tuple(records),
             stage_times_s=clock.stages,
             vehicle=_vehicle_summary(used),
         )
-    ver = ranked[best].verified
-    assert ver is not None and ver.passed
-    chosen, skeleton = variants[best], variants[variants[best].candidate]
-    prof = ver.profile
-    vd = ver.verdict
+    record, path = chosen
+    ver = path.ranked.verified
+    prof, vd, skeleton = ver.profile, ver.verdict, record.skeleton
     samples = sample_path(prof, options.sample_dt_s, options.sample_ds_m)
     clock.stage("samples")
-    stages = dict(clock.stages)
-    stages["total"] = round(time.perf_counter() - clock.t0, 6)
+    stages = {**clock.stages, "total": round(time.perf_counter() - clock.t0, 6)}
+    skeleton_s = skeleton.lower_bound_s
     return PlanResult(
         status="ok",
         reason="",
-        start=start_p,
-        goal=goal_p,
+        start=start,
+        goal=goal,
         duration_s=float(prof.duration_s),
         length_m=float(prof.length_m),
         lower_bound_s=float(ver.lower_bound_s),
@@ -1081,28 +672,18 @@ def _plan_prepared(
         max_traction_use=float(vd.max_traction_use),
         slip_time_s=float(vd.slip_time_s),
         max_tracking_error_m=float(vd.max_tracking_error_m),
-        min_clearance_m=chosen.clear_min_m,
+        min_clearance_m=path.min_clearance_m,
         heading_mode=prof.heading.mode,
         heading_offset_rad=float(prof.heading.offset_rad),
-        spline=chosen.spline,
-        geometry=chosen.geometry,
-        skeleton_lower_bound_s=skeleton.bound_s,
-        geometry_saved_s=(
-            None if skeleton.bound_s is None else float(skeleton.bound_s - ver.lower_bound_s)
-        ),
+        spline=path.spline,
+        geometry=path.geometry,
+        skeleton_lower_bound_s=skeleton_s,
+        geometry_saved_s=None if skeleton_s is None else float(skeleton_s - ver.lower_bound_s),
         skeleton_spline=skeleton.spline,
         profile=prof,
         samples=samples,
-        candidates=rows,
-        verification={
-            "method": ver.method,
-            "rounds": ver.iterations,
-            "simulated_profiles": ver.simulated_profiles,
-            "simulated_cycles": ver.simulated_cycles,
-            "scenarios": [s.name for s in settings.scenarios],
-            "controller": f"{settings.controller_kind}/{settings.controller_preset}",
-            "slip_tolerance_s": settings.slip_tolerance_s,
-        },
+        candidates=tuple(records),
+        verification=Verification.of(ver, settings),
         stage_times_s=stages,
         simulation=vd.results[0] if vd.results else None,
         vehicle=_vehicle_summary(used),
@@ -1154,6 +735,24 @@ def plan(
         )
 
 
+def plan_outcome(
+    prepared: PreparedMap,
+    start: Any,
+    goal: Any,
+    options: PlanOptions | None = None,
+    reuse: bool = False,
+) -> Outcome:
+    """``plan_prepared`` as an ``Outcome``: the plan dict, or why there is none (an unusable
+    start or goal, the time budget spent), for callers that report rather than raise."""
+    try:
+        result = plan_prepared(prepared, start, goal, options, reuse=reuse)
+        return Outcome.of_result(result.to_dict())
+    except QueryError as exc:
+        return Outcome.of_query_error(exc)
+    except PlanTimeoutError as exc:
+        return Outcome.of_timeout(str(exc))
+
+
 def _safe_pose(p: Any) -> Pose:
     try:
         return _as_pose(p, "pose")
@@ -1169,8 +768,8 @@ __all__ = [
     "PlanTimeoutError",
     "PreparedMap",
     "choose_heading",
-    "make_heading",
     "plan",
+    "plan_outcome",
     "plan_prepared",
     "prepare_map",
     "sample_path",

@@ -11,9 +11,12 @@ the one ``STRtree.query_nearest(..., return_distance=True)`` gives, bit for bit.
 
 from __future__ import annotations
 
+import math
 import threading
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import shapely
@@ -156,3 +159,61 @@ def geometry_boundary_index(geom: shapely.Geometry) -> BoundaryIndex:
     with _SHARED_LOCK:
         _SHARED[key] = (weakref.ref(geom, lambda _, k=key: _SHARED.pop(k, None)), index)
     return index
+
+
+#: Spacing (m) of the spline samples at which a path's clearance is measured.
+CLEARANCE_STEP_M = 0.05
+
+
+def prepared_boundary(geometry: shapely.Geometry) -> shapely.Geometry:
+    """The boundary of ``geometry``, GEOS-prepared for many distance queries."""
+    boundary = shapely.boundary(geometry)
+    shapely.prepare(boundary)
+    return boundary
+
+
+def path_clearance(
+    path: Any, geometry: shapely.Geometry, boundary: shapely.Geometry | None = None
+) -> tuple[Callable[[np.ndarray], np.ndarray], float]:
+    """Clearance along ``path`` (``PathSpline`` interface): distance to the territory's boundary.
+
+    ``boundary``: ``prepared_boundary(geometry)``, to reuse across paths (the same exact distance
+    as ``planner.graph.skeleton.boundary_distance``, via GEOS's indexed prepared distance).
+
+    Returns:
+        ``(clearance(s) for arc lengths s (m, Shape (N,)) → m, Shape (N,); its minimum in m)``,
+        interpolated between samples ``CLEARANCE_STEP_M`` apart.
+    """
+    boundary = prepared_boundary(geometry) if boundary is None else boundary
+    s = np.linspace(
+        0.0, path.length_m, max(int(math.ceil(path.length_m / CLEARANCE_STEP_M)), 2) + 1
+    )
+    c = np.asarray(shapely.distance(boundary, shapely.points(path.position(s))), dtype=float)
+    return (lambda q: np.interp(np.asarray(q, float), s, c)), float(c.min())
+
+
+class LazyClearance:
+    """``path_clearance`` of a path, computed when first called or asked for its minimum.
+
+    ``boundary``: returns ``prepared_boundary(geometry)`` (called once, when needed, so paths
+    can share one).
+    """
+
+    def __init__(self, path: Any, geometry: shapely.Geometry, boundary: Callable[[], Any]) -> None:
+        self._args = (path, geometry, boundary)
+        self._fn: tuple[Callable[[np.ndarray], np.ndarray], float] | None = None
+
+    def _get(self) -> tuple[Callable[[np.ndarray], np.ndarray], float]:
+        if self._fn is None:
+            path, geometry, boundary = self._args
+            self._fn = path_clearance(path, geometry, boundary())
+        return self._fn
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        """Clearance (m, Shape (N,)) at arc lengths ``s`` (m, Shape (N,))."""
+        return self._get()[0](s)
+
+    @property
+    def minimum_m(self) -> float:
+        """Smallest clearance along the path (m)."""
+        return self._get()[1]

@@ -1,0 +1,141 @@
+"""The speed stage of a query: per path of a candidate, the fastest yaw law on a coarse grid and
+its untightened time-optimal profile, whose duration is the path's lower bound T_lb (DESIGN §4.6).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
+
+from dynamics.vehicle import Vehicle
+from planner.path.heading import Heading, heading_options, make_heading
+from planner.path.path_cache import CachedPath
+from planner.path.splines import PathSpline
+from planner.speed.caps import SpeedZones
+from planner.speed.profile import ProfileInfeasibleError, time_optimal_profile
+from planner.types import Pose
+
+if TYPE_CHECKING:
+    from planner.result import PathVariant
+
+#: Longest traversal time verified (s): verifying a longer one simulates more than this horizon
+#: at 1 ms steps per scenario.
+MAX_SIMULATION_HORIZON_S = 600.0
+
+
+@dataclass(frozen=True)
+class SpeedQuery:
+    """What the speed stage needs of a query: the poses, the vehicle, the yaw-law mode
+    (``auto``, ``tangent``, ``fixed``), the grids of the yaw search and of the profile (m), and
+    the map's speed zones."""
+
+    start: Pose
+    goal: Pose
+    vehicle: Vehicle
+    heading_mode: str
+    heading_ds_m: float
+    ds_m: float
+    zones: SpeedZones | None = None
+
+
+def choose_heading(
+    path: CachedPath,
+    start: Pose,
+    goal: Pose,
+    vehicle: Vehicle,
+    mode: str = "auto",
+    ds_m: float = 0.3,
+    zones: SpeedZones | None = None,
+) -> tuple[Heading, float]:
+    """The yaw law that makes ``path`` fastest, by the profile time on a coarse grid.
+
+    Returns:
+        ``(heading, coarse profile time in s)``.
+
+    Raises:
+        ProfileInfeasibleError: no yaw law admits any motion.
+    """
+    com = vehicle.center_of_mass_body
+    symmetric = bool(com[0] == 0.0 and com[1] == 0.0)
+    options = heading_options(path, start.yaw_rad, goal.yaw_rad, n_offsets=6, symmetric=symmetric)
+    if mode == "tangent":
+        options = [h for h in options if h.mode == "tangent"]
+    elif mode == "fixed":
+        options = [h for h in options if h.mode == "fixed"]
+    best: tuple[Heading, float] | None = None
+    last_error: ProfileInfeasibleError | None = None
+    for h in options:
+        try:
+            t = time_optimal_profile(
+                path, h, vehicle, ds_m=ds_m, dense=False, zones=zones
+            ).duration_s
+        except ProfileInfeasibleError as exc:
+            last_error = exc
+            continue
+        if best is None or t < best[1]:
+            best = (h, t)
+    if best is None:
+        raise last_error or ProfileInfeasibleError("no yaw law admits any motion", 0.0)
+    return best
+
+
+def search_heading(variant: PathVariant, q: SpeedQuery) -> PathVariant:
+    """``variant`` (with a spline) with its fastest yaw law and coarse time, or the reason no yaw
+    law admits any motion."""
+    try:
+        heading, coarse = choose_heading(
+            variant.path, q.start, q.goal, q.vehicle, q.heading_mode, q.heading_ds_m, q.zones
+        )
+    except ProfileInfeasibleError as exc:
+        return replace(variant, reason=exc.reason)
+    return replace(variant, heading=heading, coarse_s=coarse)
+
+
+def dense_profile(variant: PathVariant, q: SpeedQuery) -> PathVariant:
+    """``variant`` (with a yaw law) with its untightened dense profile, or the reason it has
+    none (infeasible, or longer than ``MAX_SIMULATION_HORIZON_S``)."""
+    try:
+        prof = time_optimal_profile(
+            variant.path, variant.heading, q.vehicle, ds_m=q.ds_m, zones=q.zones
+        )
+    except ProfileInfeasibleError as exc:
+        return replace(variant, reason=exc.reason)
+    if prof.duration_s > MAX_SIMULATION_HORIZON_S:
+        why = f"traversal time over the simulation horizon of {MAX_SIMULATION_HORIZON_S:g} s"
+        return replace(variant, reason=why)
+    return replace(variant, profile=prof)
+
+
+def same_heading(
+    path: PathSpline, like: Heading, start: Pose, goal: Pose, vehicle: Vehicle
+) -> Heading:
+    """``like``'s yaw law (mode and offset) rebuilt on another path between the same poses."""
+    com = vehicle.center_of_mass_body
+    symmetric = bool(com[0] == 0.0 and com[1] == 0.0)
+    return make_heading(
+        path, start.yaw_rad, goal.yaw_rad, like.mode, like.offset_rad, symmetric=symmetric
+    )
+
+
+def coarse_score(
+    like: Heading,
+    start: Pose,
+    goal: Pose,
+    vehicle: Vehicle,
+    ds_m: float,
+    zones: SpeedZones | None = None,
+) -> Callable[[PathSpline], float]:
+    """Coarse grid-only profile time (s) of a path with ``like``'s yaw law (inf if none)."""
+
+    def score(path: PathSpline) -> float:
+        h = same_heading(path, like, start, goal, vehicle)
+        try:
+            return time_optimal_profile(
+                CachedPath(path), h, vehicle, ds_m=ds_m, dense=False, zones=zones
+            ).duration_s
+        except ProfileInfeasibleError:
+            return math.inf
+
+    return score

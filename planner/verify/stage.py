@@ -1,0 +1,56 @@
+"""The verification stage of a query: branch and bound over every path of every candidate, in
+order of their lower bounds, with closed-loop verification and tightening (DESIGN §4.7)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from typing import TYPE_CHECKING
+
+from planner.verify.score import Trial, VerifySettings, branch_and_bound
+
+if TYPE_CHECKING:
+    from planner.result import CandidatePlan
+
+
+def verify_candidates(
+    records: Sequence[CandidatePlan],
+    settings: VerifySettings,
+    method: str,
+    exhaustive: bool,
+    expired: Callable[[], bool],
+) -> tuple[list[CandidatePlan], bool]:
+    """Every record with its paths' branch-and-bound outcomes (``PathVariant.ranked``; at most
+    one is ``chosen``), checking ``expired`` between simulations.
+
+    The skeleton paths enter in candidate order and the bent ones after them, so that between
+    equal lower bounds the skeleton path and the better-ranked route win.
+
+    Returns:
+        ``(records, whether expired() stopped the search)``.
+    """
+    slots = [(i, "skeleton") for i in range(len(records))]
+    slots += [(i, "bent") for i, r in enumerate(records) if r.bent is not None]
+    paths = [getattr(records[i], which) for i, which in slots]
+    stopped: list[bool] = []
+
+    def out_of_time() -> bool:
+        if expired():
+            stopped.append(True)
+            return True
+        return False
+
+    _, ranked = branch_and_bound(
+        [Trial(pos, v.profile, v.clearance, v.reason) for pos, v in enumerate(paths)],
+        settings,
+        method=method,
+        exhaustive=exhaustive,
+        deadline=out_of_time,
+    )
+    done = list(records)
+    for (i, which), v, rk in zip(slots, paths, ranked, strict=True):
+        if v.path is not None:
+            # The memoised profile problems are large and only the verification reuses them.
+            v.path.clear()
+        done[i] = replace(done[i], **{which: replace(v, path=None, ranked=rk)})
+    return done, bool(stopped)
