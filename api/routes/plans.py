@@ -24,6 +24,20 @@ from api.store import MapRow, PlanRow
 router = APIRouter(tags=["plans"])
 
 
+def _timeout_detail(options: dict[str, Any], deadline_s: float, why: str) -> str:
+    """The budget the plan actually had: the client's ``time_budget_s`` when it is the smaller."""
+    own = options.get("time_budget_s")
+    if isinstance(own, int | float) and not isinstance(own, bool) and own < deadline_s:
+        return (
+            f"The plan did not finish within its time budget of {own:g} s (options."
+            f"time_budget_s; the service allows up to {deadline_s:g} s): {why}"
+        )
+    return (
+        f"The plan did not finish within the deadline of {deadline_s:g} s "
+        f"(OMNIPLAN_PLAN_DEADLINE_S): {why}"
+    )
+
+
 def _out(row: PlanRow) -> dict[str, Any]:
     return {**row.result_json, "id": row.id, "map_id": row.map_id}
 
@@ -39,7 +53,7 @@ def _out(row: PlanRow) -> dict[str, Any]:
     ),
     responses={
         200: {"headers": {"Location": {"schema": {"type": "string"}}}},
-        **problem_responses(404, 413, 422, 504),
+        **problem_responses(404, 413, 422, 503, 504),
     },
 )
 async def create_plan(
@@ -75,6 +89,12 @@ async def create_plan(
         deadline_at_s=ends_at,
     )
     if not out.outcome.planned:
+        if out.outcome.kind == "timeout":  # say which budget it had: the client's or ours
+            raise ProblemError(
+                504,
+                _timeout_detail(body.options, deadline, out.outcome.detail),
+                kind="deadline-exceeded",
+            )
         raise outcomes.problem(out.outcome, deadline)
     plan = await off_loop(
         store(request).add_plan, row.id, body.model_dump(), dict(out.outcome.result)
