@@ -10,7 +10,6 @@ batches left unfinished by a restart, and honours cancellation between items.
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import queue
 import threading
 from collections import defaultdict
@@ -19,7 +18,6 @@ from concurrent.futures import (
     FIRST_COMPLETED,
     Executor,
     Future,
-    ProcessPoolExecutor,
     ThreadPoolExecutor,
     wait,
 )
@@ -27,6 +25,8 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from api import outcomes, worker
+from api.pool import BusyError, process_pool, stop_pool
+from api.preparation import PreparationError, Preparations, stored_key
 from api.store import BATCH_ACTIVE, BatchItemRow, Store, cache_token
 
 log = logging.getLogger("omniplan.jobs")
@@ -40,31 +40,15 @@ class _WorkerLostError(Exception):
         self.item_ids = item_ids
 
 
-def local_executor(workers: int) -> Executor:
-    """A pool of ``workers`` processes (spawned: the server's threads must not be forked).
+def local_executor(workers: int, nice: int = 0) -> Executor:
+    """A pool of ``workers`` processes that die with this one (``api.pool.process_pool``);
+    ``nice`` > 0 lowers their CPU priority.
 
     ``workers=0`` runs work on threads of this process, for tests and debugging only.
     """
     if workers <= 0:
         return ThreadPoolExecutor(max_workers=2, thread_name_prefix="omniplan-work")
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-
-
-def stop_executor(executor: Executor) -> None:
-    """Stop an executor for good: queued work cancelled, worker processes ended and joined.
-
-    ``shutdown(wait=False)`` alone returns before a process pool has closed its queues; the
-    interpreter then exits with the pool's semaphores still registered, and multiprocessing's
-    resource tracker warns of "leaked semaphore objects". Running items are not waited for (a
-    plan may take its whole deadline): their processes are terminated, as a stop means.
-    """
-    executor.shutdown(wait=False, cancel_futures=True)
-    if isinstance(executor, ProcessPoolExecutor):
-        # The pool's own table of its workers (concurrent.futures keeps no public one).
-        for proc in list((getattr(executor, "_processes", None) or {}).values()):
-            if proc.is_alive():
-                proc.terminate()
-        executor.shutdown(wait=True)
+    return process_pool(workers, nice)
 
 
 class DaskExecutor(Executor):
@@ -109,6 +93,7 @@ class BatchRunner:
             waiting behind other items in the executor is not charged; the planner stops
             between stages and candidates past it, and the item is recorded ``failed`` with
             ``{"error": ..., "kind": "timeout"}``.
+        preparations: the service's single-flight preparation of maps (shared with requests).
     """
 
     def __init__(
@@ -117,8 +102,11 @@ class BatchRunner:
         executor_factory: Callable[[], Executor],
         window: int = 8,
         deadline_s: float | None = None,
+        *,
+        preparations: Preparations,
     ) -> None:
         self.store = store
+        self.preparations = preparations
         self._deadline_s = deadline_s
         self._factory = executor_factory
         self._executor: Executor | None = None
@@ -144,7 +132,7 @@ class BatchRunner:
         if self._thread is not None:
             self._thread.join(timeout=30)
         if self._executor is not None:
-            stop_executor(self._executor)
+            stop_pool(self._executor)
             self._executor = None
 
     def submit(self, batch_id: str) -> None:
@@ -167,7 +155,7 @@ class BatchRunner:
 
     def _reset_executor(self) -> None:
         if self._executor is not None:
-            self._executor.shutdown(wait=False, cancel_futures=True)
+            stop_pool(self._executor)
         self._executor = None
 
     # the work --------------------------------------------------------------------------------
@@ -188,28 +176,20 @@ class BatchRunner:
     def _prepared_payload(
         self, map_id: str, vehicle: dict[str, Any] | None = None
     ) -> tuple[str, dict[str, Any], bytes | None] | str:
-        """(key, map_json, payload) for a stored map and a vehicle's footprint, preparing it if
-        needed; or an error text."""
+        """(token, map_json, payload) for a stored map and a vehicle's footprint, preparing it
+        if needed (``api.preparation``, shared with requests); or an error text."""
         row = self.store.get_map(map_id)
         if row is None:
             return f"map {map_id} no longer exists"
-        key = worker.prepared_key(row.content_hash, vehicle)
-        prep = self.store.get_prepared(key)
-        if prep is None:
-            out = (
-                self._get_executor()
-                .submit(worker.prepare_task, key, row.map_json, vehicle)
-                .result()
-            )
-            if "error" in out:
-                return str(out["error"]["detail"])
-            rec = out["prepared"]
-            self.store.put_prepared(
-                key, map_id, rec["payload"], rec["territory_geojson"], rec["graph_geojson"]
-            )
-            prep = self.store.get_prepared(key)
-            if prep is None:
-                return f"map {map_id} no longer exists"
+        while True:
+            try:
+                prep = self.preparations.start(row, "batches", vehicle).result()
+                break
+            except BusyError as exc:  # the preparation pool is full: wait for a place
+                if self._stopping.wait(exc.retry_after_s):
+                    return "the service stopped"
+            except PreparationError as exc:
+                return exc.detail
         return cache_token(prep), row.map_json, prep.payload
 
     def _run(self, batch_id: str) -> None:
@@ -399,7 +379,7 @@ class BatchRunner:
                 .submit(worker.apply_qualification_task, *prep, results, vehicle)
                 .result()
             )
-            key = worker.prepared_key(row.content_hash, vehicle)
+            key = stored_key(row, vehicle)
             current = self.store.get_prepared(key)
             version = 1 + int((current.qualification or {}).get("version", 0)) if current else 1
             self.store.set_qualification(

@@ -12,7 +12,6 @@ the per-query work.
 
 from __future__ import annotations
 
-import hashlib
 import pickle
 import time
 from collections import OrderedDict
@@ -49,19 +48,6 @@ def vehicle_ref(obj: dict[str, Any] | None) -> dict[str, str]:
 
     profile = vehicle_profile(obj) or seed_profile()
     return {"name": profile.name, "content_hash": profile.content_hash}
-
-
-def prepared_key(map_hash: str, vehicle: dict[str, Any] | None = None) -> str:
-    """Cache key of the per-map work: map content + vehicle footprint + localisation settings.
-
-    Vehicles of one footprint (swept radius) share it (``planner.pipeline.footprint_vehicle``).
-    """
-    from planner.pipeline import footprint_vehicle
-
-    profile = vehicle_profile(vehicle)
-    # The map's own localisation demands are part of its content hash already.
-    text = f"{map_hash}|{footprint_vehicle(profile and profile.vehicle)!r}"
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 #: PlanOptions fields a client cannot set over JSON (Python objects; the service sets the budget).
@@ -360,6 +346,8 @@ def ingest_upload(
                     meta = yaml.safe_load(files.get(".yaml", files.get(".yml", b"")))
                 except yaml.YAMLError as exc:
                     return _error("map", f"the ROS YAML is not valid YAML: {exc}")
+                except RecursionError:
+                    return _error("map", "the ROS YAML is nested too deeply to be a map file")
                 if not isinstance(meta, dict):
                     return _error("map", "the ROS YAML must be a mapping with image, resolution…")
                 meta["image"] = fname(images[0])
@@ -394,6 +382,8 @@ def ingest_upload(
             return _map_record(m, fmt)
     except (MapError, MaskPartError) as exc:
         return _error("map", str(exc))
+    except RecursionError:
+        return _error("map", "the uploaded map is nested too deeply to be a map file")
 
 
 # ---- graph qualification -----------------------------------------------------------------

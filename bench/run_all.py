@@ -411,6 +411,12 @@ BENCHES = (
         timeout_s=1500.0,
         about="issue 14: Nav2 build vs SWAGGER, route queries k = 1/5, big-map territory, success",
     ),
+    Bench(
+        "hostile_load.py",
+        quick_args=("--quick",),
+        timeout_s=900.0,
+        about="plan p95 on the example map while another client hammers a huge map",
+    ),
 )
 
 

@@ -20,6 +20,7 @@ from api.deps import (
     store,
 )
 from api.mask_upload import MASK_PARTS, MaskUpload
+from api.preparation import stored_key
 from api.problems import ProblemError, problem_responses
 from api.schemas import FeatureCollection, MapCreated, MapInfo, MapList, MapSummary
 from api.store import MapRow
@@ -28,6 +29,7 @@ router = APIRouter(prefix="/v1/maps", tags=["maps"])
 
 _JSON_TYPES = ("application/json", "application/geo+json")
 _MAX_UPLOAD_FILES = 3 + len(MASK_PARTS)
+_MAX_UPLOAD_FIELDS = 10
 
 _MAP_BODY_DOC: dict[str, Any] = {
     "requestBody": {
@@ -63,6 +65,25 @@ _MAP_BODY_DOC: dict[str, Any] = {
         },
     }
 }
+
+
+def _multipart_detail(exc: Exception) -> str:
+    """What was wrong with a multipart body, naming the limit when one was exceeded."""
+    text = str(getattr(exc, "detail", "") or exc)
+    if "Too many files" in text:
+        return (
+            f"the multipart upload has too many files: at most {_MAX_UPLOAD_FILES} "
+            "(file, or yaml + image, and the filter mask parts)"
+        )
+    if "Too many fields" in text:
+        return f"the multipart upload has too many fields: at most {_MAX_UPLOAD_FIELDS}"
+    if "exceeded maximum size" in text.lower() or "max part size" in text.lower():
+        return f"a multipart field is too large: {text}"
+    return (
+        f"the multipart body could not be parsed: {text}"
+        if text
+        else ("the multipart body could not be parsed")
+    )
 
 
 def _suffix(upload: UploadFile, allowed: tuple[str, ...], field: str = "") -> str:
@@ -194,15 +215,13 @@ async def create_map(request: Request, response: Response) -> MapCreated:
         out = await run_with_deadline(request, worker.ingest_json, body)
     elif ctype == "multipart/form-data":
         try:
-            form = await request.form(max_files=_MAX_UPLOAD_FILES, max_fields=12)
+            form = await request.form(max_files=_MAX_UPLOAD_FILES, max_fields=_MAX_UPLOAD_FIELDS)
         except ProblemError:
             raise
         except Exception as exc:
             if getattr(exc, "status_code", None) == 413:
                 raise
-            raise ProblemError(
-                400, "the multipart body could not be parsed", kind="bad-multipart"
-            ) from None
+            raise ProblemError(400, _multipart_detail(exc), kind="bad-multipart") from None
         try:
             files, cell_size_m, name, unknown, stems = await _read_upload(form)
             masks = await _read_masks(form)
@@ -279,7 +298,7 @@ def get_map(
 ) -> MapInfo:
     # The qualification shown is that of the vehicle's footprint (default the seed's).
     resolved = resolve_vehicle(request, vehicle)
-    prep = store(request).get_prepared(worker.prepared_key(row.content_hash, resolved))
+    prep = store(request).get_prepared(stored_key(row, resolved))
     return _info(row, prep.qualification if prep is not None else None, geometry)
 
 
@@ -303,7 +322,7 @@ def get_map_geojson(row: Annotated[MapRow, Depends(require_map)]) -> JSONRespons
     "/{map_id}/territory",
     response_model=FeatureCollection,
     summary="Useful territory and E-zone as GeoJSON (metres, map frame)",
-    responses=problem_responses(404, 422, 504),
+    responses=problem_responses(401, 404, 422, 503),
 )
 async def get_territory(
     request: Request,
@@ -318,7 +337,7 @@ async def get_territory(
     "/{map_id}/graph",
     response_model=FeatureCollection,
     summary="Weighted skeleton graph as GeoJSON (metres, map frame)",
-    responses=problem_responses(404, 422, 504),
+    responses=problem_responses(401, 404, 422, 503),
 )
 async def get_graph(
     request: Request,

@@ -35,10 +35,12 @@ import yaml
 from planner.maps.errors import MapError, MapFormatError, MapSizeError
 from planner.maps.grid import OccupancyGrid, check_grid_size, map_from_grid
 from planner.maps.model import Map, MapLimits
+from planner.maps.png_check import missing_png_rows
 
 #: The grey map_saver writes for unknown cells.
 UNKNOWN_PIXEL = 205
 _MODES = ("trinary", "scale", "raw")
+_EXPONENT_NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)[eE][-+]?\d+")
 
 
 def _short(value: Any) -> str:
@@ -103,6 +105,13 @@ def decode_image(
             f"map image {name!r} declares {w} × {h} pixels = {w * h} cells, which exceeds the "
             f"limit of {limits.max_cells} cells; downsample it or raise MapLimits.max_cells"
         )
+    if not is_pgm:
+        short = missing_png_rows(data)
+        if short is not None:
+            raise MapFormatError(
+                f"map image {name!r} is truncated: it declares {short[1]} rows but its data "
+                f"holds only {short[0]}; re-export the complete image"
+            )
     try:
         with Image.open(BytesIO(data)) as img:
             check_grid_size((img.height, img.width), limits)
@@ -125,8 +134,16 @@ def decode_image(
         raise
     except Image.DecompressionBombError as exc:
         raise MapSizeError(f"map image {name!r} is too large: {exc}") from None
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        raise MapFormatError(f"cannot decode map image {name!r}: {exc}") from None
+    except UnidentifiedImageError:
+        raise MapFormatError(
+            f"cannot decode map image {name!r}: it is not a PNG or PGM image (or its header is "
+            "damaged)"
+        ) from None
+    except (OSError, SyntaxError, ValueError) as exc:
+        # Pillow names the in-memory file ("<_io.BytesIO object at 0x…>"); the user knows it
+        # by its name.
+        why = re.sub(r"<_io\.BytesIO object at 0x[0-9a-fA-F]+>", "the image", str(exc))
+        raise MapFormatError(f"cannot decode map image {name!r}: {why}") from None
     if arr.ndim == 2:
         return arr, None
     colour = arr[..., :1] if arr.shape[2] in (1, 2) else arr[..., :3]
@@ -148,6 +165,14 @@ def _read_bytes(path: Path) -> bytes:
         raise MapFormatError(f"cannot read map image {str(path)!r}: {exc.strerror}") from None
 
 
+def _yaml11_number(value: Any) -> Any:
+    """``1e308`` or ``5e-2``: numbers to YAML 1.2 and to nav2's yaml-cpp, strings to PyYAML's
+    YAML 1.1 (which wants a dot in a float); read them as the numbers their authors meant."""
+    if isinstance(value, str) and _EXPONENT_NUMBER.fullmatch(value.strip()):
+        return float(value)
+    return value
+
+
 def _field(doc: dict[str, Any], key: str, kind: type, yaml_name: str) -> Any:
     if key not in doc:
         raise MapFormatError(
@@ -155,6 +180,7 @@ def _field(doc: dict[str, Any], key: str, kind: type, yaml_name: str) -> Any:
         )
     value = doc[key]
     if kind is float:
+        value = _yaml11_number(value)
         if (
             isinstance(value, bool)
             or not isinstance(value, int | float)
@@ -183,6 +209,8 @@ def read_ros_yaml(path: Path) -> dict[str, Any]:
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise MapFormatError(f"{path.name}: malformed YAML: {str(exc).splitlines()[0]}") from None
+    except RecursionError:
+        raise MapFormatError(f"{path.name}: the YAML is nested too deeply") from None
     if not isinstance(doc, dict):
         raise MapFormatError(f"{path.name}: a ROS map YAML must be a mapping of fields")
     name = path.name
@@ -259,6 +287,14 @@ def load_ros_grid(
     limits = limits or MapLimits()
     spec = read_ros_yaml(path)
     shade, alpha = _image_channels(spec["image"], limits)
+    across_m = spec["resolution"] * max(shade.shape)
+    if not across_m <= limits.max_extent_m:
+        # Said here, in the YAML's terms: later the corners would only be "infinite".
+        raise MapSizeError(
+            f"{path.name}: resolution {spec['resolution']:g} m per pixel is out of range: "
+            f"{max(shade.shape)} pixels at it make a map {across_m:.3g} m across, over the "
+            f"limit of {limits.max_extent_m:g} m"
+        )
     free, occupied = classify(
         shade, alpha, spec["mode"], spec["negate"], spec["occupied_thresh"], spec["free_thresh"]
     )
