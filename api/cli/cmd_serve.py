@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from api.cli.options import flag
+
 
 def register(app: typer.Typer) -> None:
     @app.command("serve")
@@ -24,7 +26,7 @@ def register(app: typer.Typer) -> None:
         ] = None,
         new_store: Annotated[
             bool,
-            typer.Option(
+            flag(
                 "--new-store",
                 help="If the database is empty (0 bytes) or damaged, move it aside and start a "
                 "new, empty store (OMNIPLAN_NEW_STORE).",
