@@ -94,7 +94,7 @@ def _warm_dynamics() -> None:
 
 
 def _warm_planner() -> None:
-    from api.cli.cmd_plan import _example_pose
+    from api.cli.options import example_pose
     from dynamics import Vehicle
     from planner.maps import LocalisationSettings, load_example
     from planner.pipeline import PlanOptions, plan_prepared, prepare_map
@@ -104,7 +104,7 @@ def _warm_planner() -> None:
     prepared = prepare_map(m, Vehicle(), m.localisation or LocalisationSettings())
     query = prepared.example_query
     plan_prepared(
-        prepared, _example_pose(query, "start"), _example_pose(query, "goal"), PlanOptions()
+        prepared, example_pose(query, "start"), example_pose(query, "goal"), PlanOptions()
     )
     # The one planner kernel the example's dense profile does not reach.
     limit_rows(np.zeros((2, 6)), np.zeros((3, 6)))
