@@ -696,19 +696,12 @@ def _answer(
 
 def _vehicle_summary(used: VehicleProfile) -> dict[str, Any]:
     """The vehicle profile a result was planned for: name, content hash, operating limits."""
-    op = used.vehicle.operating
     return {
         "name": used.name,
         "content_hash": used.content_hash,
         "swept_radius_m": used.vehicle.swept_radius_m,
         "total_mass_kg": used.vehicle.total_mass_kg,
-        "limits": {
-            "max_speed_mps": op.max_speed_mps,
-            "max_accel_mps2": op.max_accel_mps2,
-            "max_decel_mps2": op.max_decel_mps2,
-            "max_yaw_rate_radps": op.max_yaw_rate_radps,
-            "traction_fraction": op.traction_fraction,
-        },
+        "limits": used.to_mapping()["limits"],
     }
 
 
