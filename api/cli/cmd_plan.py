@@ -40,6 +40,7 @@ from api.cli.options import (
     require_one_map,
     with_masks,
 )
+from api.cli.progress import slow_step
 
 
 def _cache_dir() -> Path:
@@ -64,7 +65,8 @@ def cached_prepared(m: Any, vehicle: Any, use_cache: bool) -> Any:
                 return prepared
         except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError):
             pass
-    prepared = prepare_map(m, vehicle, settings)
+    with slow_step("preparing the map (territory, skeleton, weights)"):
+        prepared = prepare_map(m, vehicle, settings)
     if use_cache:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -228,7 +230,8 @@ def plan_command(
         m = with_masks(m, keepout_mask, speed_mask, speed_filter, profile.vehicle)
         prepared = cached_prepared(m, profile.vehicle, use_cache=not no_cache)
         start_pose, goal_pose = query_poses(start, goal, prepared.example_query)
-        result = plan_prepared(prepared, start_pose, goal_pose, options)
+        with slow_step("planning (candidates, speed profiles, closed-loop verification)"):
+            result = plan_prepared(prepared, start_pose, goal_pose, options)
     except typer.BadParameter as exc:
         fail(str(exc))
     except (QueryError, MapError, SkeletonError, PlanTimeoutError, ValueError, OSError) as exc:

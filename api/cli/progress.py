@@ -8,6 +8,7 @@ shows that it moves; a terminal gets the live bar.
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -56,6 +57,37 @@ def step(console: Any, text: str) -> Iterator[None]:
     else:
         print(f"omniplan: {text}", file=console.file, flush=True)
         yield
+
+
+#: A redirected stderr hears of a step only once it has run this long (s): quick commands keep
+#: their one-line output (and one-line errors), long ones show that they move.
+SLOW_STEP_S = 10.0
+
+
+@contextmanager
+def slow_step(
+    text: str, after_s: float = SLOW_STEP_S, stream: TextIO | None = None
+) -> Iterator[None]:
+    """One ``omniplan: <text> …`` line on stderr once the step has run ``after_s`` seconds, and
+    ``omniplan: <text>: done in T s`` when it ends; nothing for a step that ends sooner. On a
+    terminal and off it alike (a terminal user also wants to know why nothing happens)."""
+    out = stream or sys.stderr
+    t0 = time.monotonic()
+    told = threading.Event()
+
+    def tell() -> None:
+        told.set()
+        print(f"omniplan: {text} …", file=out, flush=True)
+
+    timer = threading.Timer(after_s, tell)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
+        if told.is_set():
+            print(f"omniplan: {text}: done in {time.monotonic() - t0:.1f} s", file=out, flush=True)
 
 
 @contextmanager

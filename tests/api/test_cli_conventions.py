@@ -100,3 +100,23 @@ def test_batch_results_carry_the_scenario_and_log_progress_off_a_terminal(tmp_pa
     lines = [line for line in res.stderr.splitlines() if line.strip()]
     assert lines[0].startswith("omniplan: preparing maps")
     assert lines[-1].startswith("omniplan: planned 2/2 (100 %)")
+
+
+def test_a_slow_step_says_so_and_a_quick_one_stays_silent():
+    import io
+    import time
+
+    from api.cli.progress import slow_step
+
+    quick = io.StringIO()
+    with slow_step("preparing the map", after_s=5.0, stream=quick):
+        pass
+    assert quick.getvalue() == ""
+    slow = io.StringIO()
+    with slow_step("preparing the map", after_s=0.05, stream=slow):
+        time.sleep(0.3)
+    lines = slow.getvalue().splitlines()
+    assert lines[0] == "omniplan: preparing the map …"
+    assert lines[1].startswith("omniplan: preparing the map: done in ")
+    assert float(lines[1].split("done in ")[1].removesuffix(" s")) >= 0.3 - 1e-3
+    assert len(lines) == 2
