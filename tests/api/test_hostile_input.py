@@ -298,10 +298,12 @@ def test_self_intersecting_boundary_is_reported_as_such(api) -> None:
 
 
 def test_multipart_limits_name_the_limit(api) -> None:
+    from api.routes.maps import _MAX_UPLOAD_FILES as LIMIT  # a map, its image and masks
+
     c, _ = api
-    files = [("file", (f"f{i}.json", b"{}")) for i in range(5)]
+    files = [("file", (f"f{i}.json", b"{}")) for i in range(LIMIT + 2)]
     detail = assert_clean_problem(c.post("/v1/maps", files=files), 400)["detail"]
-    assert "too many files" in detail and "at most 3" in detail
+    assert "too many files" in detail and f"at most {LIMIT}" in detail
 
 
 # ---- lax or misleading answers ---------------------------------------------------------------
