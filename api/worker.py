@@ -128,10 +128,16 @@ def _prepared(
         _prepared_cache.move_to_end(key)
         return _prepared_cache[key], False
     if payload is not None:
-        # The payload was pickled by this service and read back from its own database.
-        prepared = pickle.loads(payload)  # noqa: S301
-        _remember(key, prepared)
-        return prepared, False
+        try:
+            # The payload was pickled by this service and read back from its own database.
+            prepared = pickle.loads(payload)  # noqa: S301
+        except (pickle.UnpicklingError, EOFError, ImportError, AttributeError, TypeError):
+            # Pickled by an older release whose classes moved or changed (planner.plan became
+            # planner.pipeline): prepare again, and the caller stores the new one over it.
+            prepared = None
+        if prepared is not None:
+            _remember(key, prepared)
+            return prepared, False
     from planner.maps import LocalisationSettings
     from planner.pipeline import footprint_vehicle, prepare_map
 
