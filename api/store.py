@@ -10,6 +10,7 @@ so an interrupted batch resumes without losing or duplicating results.
 from __future__ import annotations
 
 import json
+import time
 import uuid
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -191,6 +192,8 @@ def make_engine(url: str) -> Engine:
 
 #: Key of the PostgreSQL advisory lock held while creating the tables (any constant will do).
 _SCHEMA_LOCK_KEY = 0x6F6D6E69  # "omni"
+#: How long (s) a SQLite store starting beside others keeps retrying the table creation.
+_SCHEMA_RETRY_S = 10.0
 
 
 def create_schema(engine: Engine) -> None:
@@ -199,20 +202,25 @@ def create_schema(engine: Engine) -> None:
     ``create_all`` checks then creates, so two stores starting together on an empty database
     both try to create a table and one fails ("already exists"). PostgreSQL: the check and the
     creation run in one transaction under an advisory lock (its DDL is transactional). SQLite:
-    the loser of the race finds the tables on its second look.
+    the loser of a race ("already exists", or "database is locked" where SQLite refuses a read
+    lock's upgrade at once rather than wait) looks again, for up to ``_SCHEMA_RETRY_S``.
     """
     if engine.dialect.name == "postgresql":
         with engine.begin() as conn:
             conn.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": _SCHEMA_LOCK_KEY})
             Base.metadata.create_all(conn)
         return
-    for attempt in range(3):
+    give_up = time.monotonic() + _SCHEMA_RETRY_S
+    while True:
         try:
             Base.metadata.create_all(engine)
             return
         except OperationalError as exc:
-            if "already exists" not in str(exc.orig) or attempt == 2:
+            why = str(exc.orig)
+            racing = "already exists" in why or "database is locked" in why
+            if not racing or time.monotonic() > give_up:
                 raise
+            time.sleep(0.02)
 
 
 @dataclass(frozen=True)
