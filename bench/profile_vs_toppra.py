@@ -31,7 +31,12 @@ from dynamics.limits import force_limits  # noqa: E402
 from planner.path.heading import make_heading  # noqa: E402
 from planner.path.path_cache import CachedPath  # noqa: E402
 from planner.path.splines import fit_spline  # noqa: E402
-from planner.speed.profile import _xmax, force_coefficients, grid, time_optimal_profile  # noqa: E402
+from planner.speed.profile import (  # noqa: E402
+    force_coefficients,
+    grid,
+    profile_setup,
+    time_optimal_profile,
+)
 
 
 def generated_paths(n: int, seed: int = 7) -> list:
@@ -72,7 +77,10 @@ def _toppra_duration(path, heading, vehicle, s, toppra) -> tuple[float, float, n
 
         def compute_constraint_params(self, _path, gridpoints, *args, **kwargs):
             coef = force_coefficients(path, heading, vehicle, gridpoints)
-            xb = np.column_stack([np.zeros(gridpoints.size), _xmax(coef, vehicle, 1.0)])
+            # Our own bound on x at τ = 1 (rim speed and speed caps, with the solver's margin).
+            setup = profile_setup(path, heading, vehicle, gridpoints, dense=False)
+            xmax = setup.bounds(np.ones(gridpoints.size))[1]
+            xb = np.column_stack([np.zeros(gridpoints.size), xmax])
             # Constraints apply their own discretisation in toppra (as its SecondOrderConstraint).
             # The helper returns (..., xbound, ubound) for arguments (..., xbound, ubound) while
             # compute_constraint_params must return (..., ubound, xbound): pass them swapped.

@@ -138,24 +138,6 @@ def limit_rows(w: np.ndarray, F: np.ndarray) -> np.ndarray:
     return out
 
 
-def _rows(coef: Coefficients, limits: ForceLimits, tau: np.ndarray):
-    """(A, B, G, xmax) of the solver for tightening factors tau, Shape (N,)."""
-    F = limits.matrix
-    A = limit_rows(coef.a, F)
-    B = limit_rows(coef.b, F)
-    G = tau[:, None] * (limits.bound[None, :] - limit_rows(coef.c, F)) - SOLVER_MARGIN_N
-    return A, B, np.maximum(G, 0.0)
-
-
-def _xmax(coef: Coefficients, vehicle: Vehicle, tau: np.ndarray) -> np.ndarray:
-    peak = np.max(np.abs(coef.rim), axis=1) ** 2
-    with np.errstate(divide="ignore"):
-        xmax = np.where(
-            peak > 0.0, vehicle.wheel_speed_max_mps**2 / np.where(peak > 0, peak, 1), np.inf
-        )
-    return tau * xmax * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
-
-
 @dataclass(frozen=True)
 class Profile:
     """A speed profile along a path: u constant per segment, x = ṡ² linear in s within it.
@@ -366,14 +348,32 @@ def time_optimal_profile(
     tau = np.array(tau, dtype=float)
     if not np.all(np.isfinite(tau) & (tau > 0.0) & (tau <= 1.0)):
         raise ValueError("tightening factors must lie in (0, 1]")
-    # Everything that does not depend on τ is computed once per (path, grid, yaw law, limits):
-    # local tightening re-solves the same problem with new τ many times.
-    setup = path.memo(
+    return _solve(profile_setup(path, heading, vehicle, s, limits, dense, zones), tau)
+
+
+def profile_setup(
+    path: ArcLengthPath,
+    heading: Heading,
+    vehicle: Vehicle,
+    s: np.ndarray,
+    limits: ForceLimits | None = None,
+    dense: bool = True,
+    zones: SpeedZones | None = None,
+) -> _Setup:
+    """The τ-independent part of the profile problem on grid s (m, Shape (N + 1,)), as
+    ``time_optimal_profile`` solves it (arguments as there; ``_Setup.bounds`` gives its
+    right-hand sides under τ).
+
+    Computed once per (path, grid, yaw law, limits) and kept with the path: local tightening
+    re-solves the same problem with new τ many times.
+    """
+    path = path if isinstance(path, CachedPath) else CachedPath(path)
+    s = np.asarray(s, float).reshape(-1)
+    return path.memo(
         ("profile-setup", s.size, hash(s.tobytes()), dense),
         (heading, vehicle, limits, zones),
         lambda: _setup(path, heading, vehicle, s, limits, dense, zones),
     )
-    return _solve(setup, tau)
 
 
 @dataclass(frozen=True)
@@ -425,6 +425,20 @@ class _Setup:
     cap_kind: np.ndarray | None = None
     seg_cap: np.ndarray | None = None
     rim_x: np.ndarray | None = None
+
+    def bounds(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The grid problem's right-hand sides under tightening factors tau (Shape (N + 1,)):
+        the force rows' ``A u + B x <= G`` (G: N, Shape (N + 1, m)) and the bound on x
+        (m²/s², Shape (N + 1,)), each with the solver's margin below the exact limit."""
+        return _tightened_bounds(self.slack, self.xmax_raw, tau)
+
+
+def _tightened_bounds(
+    slack: np.ndarray, xmax_raw: np.ndarray, tau: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``_Setup.bounds`` from its fields (the setup itself needs them at τ = 1)."""
+    G = np.maximum(tau[:, None] * slack - SOLVER_MARGIN_N, 0.0)
+    return G, tau * xmax_raw * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
 
 
 @njit(cache=True)
@@ -631,58 +645,33 @@ def _setup(
     dense: bool,
     zones: SpeedZones | None = None,
 ) -> _Setup:
-    n = s.size
     lim = force_limits(vehicle) if limits is None else limits
-    delta = np.diff(s)
     sparse = _sparse_rows(lim)
-    m = lim.matrix.shape[0]
-    A, B, static_slack = (np.empty((n, m)) for _ in range(3))
-    if dense:
-        frac, s_dense = _dense_samples(s)
-        q = frac.size
-        # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
-        at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
-        parts = _parts_at(path, heading, vehicle, at, slice(None, None, q - 1))
-        peak2 = np.empty((n - 1, q))
-        low, low_p, low_r = _dense_rows_kernel(
-            parts[:-1], sparse, parts[-1], q, A, B, static_slack, peak2
-        )
-        rim_grid = parts[-1][np.arange(n) * (q - 1)]
-    else:
-        at = s
-        parts = _parts_at(path, heading, vehicle, at, slice(None))
-        _point_rows_kernel(parts[:-1], sparse, A, B, static_slack)
-        low_p, low_r = np.unravel_index(int(np.argmin(static_slack)), static_slack.shape)
-        low = static_slack[low_p, low_r]
-        rim_grid = parts[-1]
+    rows = (_dense_grid_rows if dense else _grid_rows)(path, heading, vehicle, s, sparse)
+    low, s_low, r_low = rows.lowest
     if low < 0.0:
         raise ProfileInfeasibleError(
-            f"the vehicle violates '{lim.names[low_r]}' standing still at s = {at[low_p]:.2f} m "
+            f"the vehicle violates '{lim.names[r_low]}' standing still at s = {s_low:.2f} m "
             f"(by {-low:.1f} N): no speed is safe; "
             "lower f_safe or the payload offset",
-            float(at[low_p]),
+            s_low,
         )
-    rim_x, seg_cap, cap_kind = _speed_bounds(path, heading, vehicle, s, zones, rim_grid)
+    rim_x, seg_cap, cap_kind = _speed_bounds(path, heading, vehicle, s, zones, rows.rim_grid)
     xmax_raw = np.minimum(rim_x, grid_caps(seg_cap))
-    mvc = np.empty(n)
-    # The untightened rows (τ = 1) of ``_rows`` and ``_xmax``, from the parts already at hand.
+    mvc = np.empty(s.size)
     reachability.maximum_velocity_curve(
-        A,
-        B,
-        np.maximum(static_slack - SOLVER_MARGIN_N, 0.0),
-        xmax_raw * (1.0 - 2.0 * DENSE_SPEED_MARGIN),
-        mvc,
+        rows.A, rows.B, *_tightened_bounds(rows.slack, xmax_raw, np.ones(s.size)), mvc
     )
-    common = dict(
+    return _Setup(
         path=path,
         heading=heading,
         vehicle=vehicle,
         s=s,
-        delta=delta,
+        delta=np.diff(s),
         lim=lim,
-        A=A,
-        B=B,
-        slack=static_slack,
+        A=rows.A,
+        B=rows.B,
+        slack=rows.slack,
         xmax_raw=xmax_raw,
         mvc=mvc,
         dense=dense,
@@ -690,12 +679,59 @@ def _setup(
         cap_kind=cap_kind,
         seg_cap=seg_cap,
         rim_x=rim_x,
+        **rows.dense,
     )
-    if not dense:
-        return _Setup(**common)
+
+
+@dataclass(frozen=True)
+class _GridRows:
+    """The force rows of a problem on its grid (N + 1 points, m rows) and what made them.
+
+    Attributes:
+        A, B, slack: ``_Setup``'s, Shape (N + 1, m) each.
+        rim_grid: rim-speed coefficients at the grid points, Shape (N + 1, 3).
+        lowest: the smallest static slack over every point evaluated (N), its arc length (m)
+            and its row.
+        dense: the dense problem's ``_Setup`` fields (none without dense samples).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    slack: np.ndarray
+    rim_grid: np.ndarray
+    lowest: tuple[float, float, int]
+    dense: dict
+
+
+def _grid_rows(
+    path: CachedPath, heading: Heading, vehicle: Vehicle, s: np.ndarray, sparse: tuple
+) -> _GridRows:
+    """The rows at the grid points alone (``sparse``: ``_sparse_rows``)."""
+    n, m = s.size, sparse[0].shape[0]
+    A, B, slack = (np.empty((n, m)) for _ in range(3))
+    parts = _parts_at(path, heading, vehicle, s, slice(None))
+    _point_rows_kernel(parts[:-1], sparse, A, B, slack)
+    low_p, low_r = np.unravel_index(int(np.argmin(slack)), slack.shape)
+    lowest = (float(slack[low_p, low_r]), float(s[low_p]), int(low_r))
+    return _GridRows(A, B, slack, parts[-1], lowest, {})
+
+
+def _dense_grid_rows(
+    path: CachedPath, heading: Heading, vehicle: Vehicle, s: np.ndarray, sparse: tuple
+) -> _GridRows:
+    """The rows at the grid points, from eq. (1)'s parts evaluated once at every dense sample
+    (``_dense_samples``), which the dense problem keeps (``sparse``: ``_sparse_rows``)."""
+    n, m = s.size, sparse[0].shape[0]
+    A, B, slack = (np.empty((n, m)) for _ in range(3))
+    frac, s_dense = _dense_samples(s)
+    q = frac.size
+    # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
+    at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
+    parts = _parts_at(path, heading, vehicle, at, slice(None, None, q - 1))
+    peak2 = np.empty((n - 1, q))
+    low, low_p, low_r = _dense_rows_kernel(parts[:-1], sparse, parts[-1], q, A, B, slack, peak2)
     seg = np.repeat(np.arange(n - 1), q)
-    return _Setup(
-        **common,
+    dense = dict(
         frac=frac,
         seg=seg,
         s_dense=s_dense,
@@ -704,6 +740,8 @@ def _setup(
         off=2.0 * (s_dense - s[seg]),
         peak2=peak2,
     )
+    rim_grid = parts[-1][np.arange(n) * (q - 1)]
+    return _GridRows(A, B, slack, rim_grid, (float(low), float(at[low_p]), int(low_r)), dense)
 
 
 def _speed_bounds(
@@ -987,11 +1025,10 @@ def _box(base: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
 def _solve(st: _Setup, tau: np.ndarray) -> Profile:
     """The profile of a prepared problem under tightening factors τ, Shape (N + 1,)."""
     s, delta, vehicle = st.s, st.delta, st.vehicle
-    xmax = tau * st.xmax_raw * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
+    G, xmax = st.bounds(tau)
     if st.dense:
         x, u, refinements, min_slack = _solve_dense(st, tau, xmax)
     else:
-        G = np.maximum(tau[:, None] * st.slack - SOLVER_MARGIN_N, 0.0)
         SA, SB, SG = reachability.segment_rows(
             np.stack([st.A[:-1], st.A[1:]], axis=1),
             np.stack([st.B[:-1], st.B[1:]], axis=1),

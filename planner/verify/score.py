@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 from scipy import ndimage
@@ -177,80 +178,102 @@ def _judge(
     settings: VerifySettings,
     scenarios: Sequence[Scenario],
 ) -> Verdict:
-    vehicle = profile.vehicle
-    f_safe = vehicle.f_safe
     reasons: list[str] = []
     fail_t: list[float] = []
-    min_fz, min_fz_t, min_xy = math.inf, 0.0, (math.nan, math.nan)
-    slip, use, err, margin = 0.0, 0.0, 0.0, math.inf
+    margin = math.inf
     for scen, res in zip(scenarios, results, strict=True):
         tag = f" [{scen.name}]" if len(scenarios) > 1 else ""
-        if res.min_vertical_force_n < min_fz:
-            min_fz = float(res.min_vertical_force_n)
-            min_fz_t = float(res.min_vertical_force_time_s or 0.0)
-            k = int(np.argmin(np.abs(res.t - min_fz_t))) if res.t.size else 0
-            min_xy = (float(res.pose[k, 0]), float(res.pose[k, 1])) if res.t.size else min_xy
-        slip = max(slip, float(res.slip_time_s))
-        use = max(use, float(res.max_traction_use))
-        err = max(err, float(res.max_position_error_m))
-        if (
-            res.diverged
-            or (not res.completed and not res.stopped_on_breach)
-            or res.rollover_time_s is not None
-        ):
-            t_end = res.rollover_time_s if res.rollover_time_s is not None else float(res.t[-1])
-            reasons.append(f"the vehicle tips over at t = {t_end:.2f} s{tag}")
-            fail_t.append(float(t_end))
-        if res.min_vertical_force_n < f_safe:
-            reasons.append(
-                f"vertical force {res.min_vertical_force_n:.0f} N < F_safe {f_safe:.0f} N at "
-                f"t = {res.min_vertical_force_time_s:.2f} s{tag}"
-            )
-            low = np.flatnonzero(res.vertical.min(axis=1) < f_safe)
-            fail_t.extend(res.t[low].tolist() or [float(res.min_vertical_force_time_s or 0.0)])
-        if res.slip_time_s > settings.slip_tolerance_s:
-            reasons.append(
-                f"wheels slip for {res.slip_time_s:.3f} s > {settings.slip_tolerance_s:.3f} s{tag}"
-            )
-            slipping = np.flatnonzero(res.slipping.any(axis=1))
-            fail_t.extend(res.t[slipping].tolist())
-            if slipping.size == 0:
-                # Slips shorter than the recording step: blame the most loaded instant.
-                k = int(
-                    np.argmax(
-                        np.abs(res.drive).max(axis=1) / np.maximum(res.vertical.min(axis=1), 1.0)
-                    )
-                )
-                fail_t.append(float(res.t[k]))
-        s_rec = profile.states_at(res.t)[0]
-        room = clearance(s_rec) - res.position_error_m
+        room = clearance(profile.states_at(res.t)[0]) - res.position_error_m
         margin = min(margin, float(np.min(room)) if room.size else math.inf)
-        if res.max_position_error_m > float(np.min(clearance(profile.s))) and np.any(room < 0.0):
-            reasons.append(
-                f"tracking error {res.max_position_error_m:.3f} m leaves the territory{tag}"
-            )
-            fail_t.extend(res.t[room < 0.0].tolist())
-        _judge_operating(vehicle, res, tag, reasons, fail_t)
+        for reason, times in _breaches(profile, res, room, clearance, settings):
+            reasons.append(reason + tag)
+            fail_t.extend(times)
     fail_s = profile.states_at(np.asarray(fail_t, float))[0] if fail_t else np.zeros(0)
+    min_fz, min_fz_t, min_xy = _lowest_vertical_force(results)
     return Verdict(
         passed=not reasons,
         reasons=tuple(dict.fromkeys(reasons)),
         min_vertical_force_n=min_fz,
         min_vertical_force_time_s=min_fz_t,
         min_vertical_force_xy=min_xy,
-        slip_time_s=slip,
-        max_traction_use=use,
-        max_tracking_error_m=err,
+        slip_time_s=max(0.0, *(float(r.slip_time_s) for r in results)),
+        max_traction_use=max(0.0, *(float(r.max_traction_use) for r in results)),
+        max_tracking_error_m=max(0.0, *(float(r.max_position_error_m) for r in results)),
         min_clearance_margin_m=margin,
         fail_s=tuple(np.unique(np.round(fail_s, 3)).tolist()),
         results=tuple(results),
     )
 
 
-def _judge_operating(
-    vehicle: Vehicle, res: LaneResult, tag: str, reasons: list[str], fail_t: list[float]
-) -> None:
-    """Add the operating-limit breaches of one run (speed, yaw rate, traction fraction)."""
+def _lowest_vertical_force(
+    results: Sequence[LaneResult],
+) -> tuple[float, float, tuple[float, float]]:
+    """The smallest vertical force over the runs (N), when (s) and where ((x, y) m)."""
+    min_fz, min_fz_t, min_xy = math.inf, 0.0, (math.nan, math.nan)
+    for res in results:
+        if res.min_vertical_force_n < min_fz:
+            min_fz = float(res.min_vertical_force_n)
+            min_fz_t = float(res.min_vertical_force_time_s or 0.0)
+            if res.t.size:
+                k = int(np.argmin(np.abs(res.t - min_fz_t)))
+                min_xy = (float(res.pose[k, 0]), float(res.pose[k, 1]))
+    return min_fz, min_fz_t, min_xy
+
+
+def _breaches(
+    profile: Profile,
+    res: LaneResult,
+    room: np.ndarray,
+    clearance: ClearanceFn,
+    settings: VerifySettings,
+) -> list[tuple[str, list[float]]]:
+    """What failed in one run, in the module docstring's order: (sentence, times s) each.
+
+    ``room``: local clearance − tracking error at the recorded samples (m), Shape (K,).
+    """
+    f_safe = profile.vehicle.f_safe
+    out: list[tuple[str, list[float]]] = []
+    if (
+        res.diverged
+        or (not res.completed and not res.stopped_on_breach)
+        or res.rollover_time_s is not None
+    ):
+        t_end = float(res.rollover_time_s if res.rollover_time_s is not None else res.t[-1])
+        out.append((f"the vehicle tips over at t = {t_end:.2f} s", [t_end]))
+    if res.min_vertical_force_n < f_safe:
+        low = np.flatnonzero(res.vertical.min(axis=1) < f_safe)
+        out.append(
+            (
+                f"vertical force {res.min_vertical_force_n:.0f} N < F_safe {f_safe:.0f} N at "
+                f"t = {res.min_vertical_force_time_s:.2f} s",
+                res.t[low].tolist() or [float(res.min_vertical_force_time_s or 0.0)],
+            )
+        )
+    if res.slip_time_s > settings.slip_tolerance_s:
+        slipping = np.flatnonzero(res.slipping.any(axis=1))
+        times = res.t[slipping].tolist()
+        if slipping.size == 0:
+            # Slips shorter than the recording step: blame the most loaded instant.
+            load = np.abs(res.drive).max(axis=1) / np.maximum(res.vertical.min(axis=1), 1.0)
+            times = [float(res.t[int(np.argmax(load))])]
+        out.append(
+            (
+                f"wheels slip for {res.slip_time_s:.3f} s > {settings.slip_tolerance_s:.3f} s",
+                times,
+            )
+        )
+    if res.max_position_error_m > float(np.min(clearance(profile.s))) and np.any(room < 0.0):
+        out.append(
+            (
+                f"tracking error {res.max_position_error_m:.3f} m leaves the territory",
+                res.t[room < 0.0].tolist(),
+            )
+        )
+    return out + _operating_breaches(profile.vehicle, res)
+
+
+def _operating_breaches(vehicle: Vehicle, res: LaneResult) -> list[tuple[str, list[float]]]:
+    """The operating-limit breaches of one run (speed, yaw rate, traction fraction)."""
     op = vehicle.operating
     tol = 1.0 + LIMIT_TOLERANCE
     checks = [
@@ -260,14 +283,18 @@ def _judge_operating(
     if op.traction_fraction < 1.0 and vehicle.mu is not None:
         use = np.abs(res.drive) / np.maximum(vehicle.mu * res.vertical, 1e-9)
         checks.append(("traction use", use.max(axis=1), op.traction_fraction, "of μ F_z"))
+    out: list[tuple[str, list[float]]] = []
     for what, value, cap, unit in checks:
         over = value > cap * tol
         if value.size and np.any(over):
-            reasons.append(
-                f"{what} {float(value.max()):.3f} {unit} over the operating limit "
-                f"{cap:.3f} (+{LIMIT_TOLERANCE:.0%}){tag}"
+            out.append(
+                (
+                    f"{what} {float(value.max()):.3f} {unit} over the operating limit "
+                    f"{cap:.3f} (+{LIMIT_TOLERANCE:.0%})",
+                    res.t[over].tolist(),
+                )
             )
-            fail_t.extend(res.t[over].tolist())
+    return out
 
 
 def verify_many(
@@ -345,22 +372,113 @@ class Verified:
         return self.profile.duration_s
 
 
-class _CycleCount:
-    """``verify_many`` that also adds up the control cycles it simulated (``cycles``)."""
+class _Search:
+    """One tightening search of ``base``: it simulates trial profiles (counting the profiles and
+    the control cycles) and builds the ``Verified`` record that ends it.
 
-    def __init__(self) -> None:
-        self.cycles = 0
+    ``bound_s`` (branch and bound): a trial at least this slow cannot win (``slow``).
+    """
 
-    def __call__(
+    def __init__(
         self,
-        profiles: Sequence[Profile],
+        base: Profile,
         clearance: ClearanceFn,
         settings: VerifySettings,
-        pass_fail_only: bool = False,
+        method: str,
+        bound_s: float,
+    ) -> None:
+        self.base = base
+        self.clearance = clearance
+        self.settings = settings
+        self.method = method
+        self.bound_s = bound_s
+        self.simulated = 0
+        self.cycles = 0
+
+    def check(
+        self, profiles: Sequence[Profile], pass_fail_only: bool = False, again: bool = False
     ) -> list[Verdict]:
-        verdicts = verify_many(profiles, clearance, settings, pass_fail_only)
+        """``verify_many`` of the profiles; ``again``: they were simulated before (pass/fail
+        only), so they are not counted as new profiles."""
+        if not profiles:
+            return []
+        verdicts = verify_many(profiles, self.clearance, self.settings, pass_fail_only)
+        self.simulated += 0 if again else len(profiles)
         self.cycles += sum(r.steps for v in verdicts for r in v.results)
         return verdicts
+
+    def slow(self, profile: Profile) -> bool:
+        """Whether ``profile`` is too slow to win against the bound, whether it passes or not."""
+        return profile.duration_s >= self.bound_s
+
+    def done(
+        self, profile: Profile, verdict: Verdict, iterations: int, outpaced: bool = False
+    ) -> Verified:
+        """The search's result: ``profile`` with its verdict after ``iterations`` rounds."""
+        return Verified(
+            profile=profile,
+            verdict=verdict,
+            lower_bound_s=self.base.duration_s,
+            method=self.method,
+            iterations=iterations,
+            simulated_profiles=self.simulated,
+            outpaced=outpaced,
+            simulated_cycles=self.cycles,
+        )
+
+
+def _bisect(
+    search: _Search,
+    trial: Callable[[float], Profile],
+    lo: float,
+    hi: float,
+    best: tuple[Profile, Verdict],
+    t_fail: float,
+    probes: int,
+    max_rounds: float = math.inf,
+    time_tolerance: float | None = None,
+) -> tuple[tuple[Profile, Verdict], int]:
+    """The mildest passing tightening factor between a passing ``lo`` and a failing ``hi``.
+
+    Each round simulates ``probes`` factors evenly inside (lo, hi) as lanes of one call, pass or
+    fail only, and keeps the interval between the mildest passing probe and the next failing one,
+    until it is narrower than ``bisect_tolerance`` × hi, ``max_rounds`` rounds ran, or (with a
+    ``time_tolerance``) the passing profile is at most that fraction slower than the failing
+    one (time ``t_fail`` s). Probes too slow to win (``search.slow``) are not simulated: they
+    only narrow the interval.
+
+    Args:
+        trial: the profile of a factor.
+        best: ``lo``'s profile and verdict.
+
+    Returns:
+        ``((profile, verdict) of the mildest passing factor, rounds run)``.
+    """
+    rounds = 0
+    while (
+        rounds < max_rounds
+        and hi - lo > search.settings.bisect_tolerance * hi
+        and (time_tolerance is None or best[0].duration_s - t_fail > time_tolerance * t_fail)
+    ):
+        rounds += 1
+        factors = list(np.linspace(lo, hi, probes + 2)[1:-1])
+        trials = [trial(f) for f in factors]
+        slow = [search.slow(p) for p in trials]
+        run = [p for p, sl in zip(trials, slow, strict=True) if not sl]
+        checks = iter(search.check(run, pass_fail_only=True))
+        new_lo, new_hi = lo, hi
+        for f, p, sl in zip(factors, trials, slow, strict=True):
+            if sl:
+                new_lo = f
+                continue
+            v = next(checks)
+            if v.passed:
+                new_lo, best = f, (p, v)
+            else:
+                new_hi, t_fail = min(new_hi, f), p.duration_s
+                break
+        lo, hi = new_lo, new_hi
+    return best, rounds
 
 
 def _window_weight(
@@ -412,115 +530,62 @@ def verify_local(
     round is that slow, only it is simulated (whether the factors above it can pass is all that
     is left to learn); the result is ``outpaced`` when nothing faster than ``bound_s`` can pass.
     """
-    count = _CycleCount()
-    verdict = count([base], clearance, settings)[0]
-    if verdict.passed:
-        return Verified(
-            base, verdict, base.duration_s, "local", 1, 1, simulated_cycles=count.cycles
-        )
+    search = _Search(base, clearance, settings, "local", bound_s)
+    current = (base, search.check([base])[0])
+    if current[1].passed:
+        return search.done(*current, 1)
     factors = sorted((float(f) for f in factors), reverse=True)
     tau = np.ones(base.s.size)
-    current, current_verdict = base, verdict
-    simulated = 1
     it = 1
     for it in range(2, settings.max_iterations + 2):
-        weight = _window_weight(current, current_verdict.fail_s, settings)
+        weight = _window_weight(current[0], current[1].fail_s, settings)
         if not np.any(weight > 0.0):
             weight[:] = 1.0
-        window = weight > 0.0
-        trials_tau = [_shrunk(tau, weight, f, settings) for f in factors]
-        trials = [_reprofile(base, t) for t in trials_tau]
-        if trials[0].duration_s >= bound_s:
+        taus = [_shrunk(tau, weight, f, settings) for f in factors]
+        trials = [_reprofile(base, t) for t in taus]
+        if search.slow(trials[0]):
             # Every trial of this round and every later round is slower than the bound; only
             # a factor above the mildest one can still win, and only if the mildest passes.
-            trials, trials_tau, factors = trials[:1], trials_tau[:1], factors[:1]
+            trials, taus, factors = trials[:1], taus[:1], factors[:1]
         # Pass/fail first: when a trial passes, the failing trials' verdicts are not used, so
         # their lanes may stop at the first breach; when none passes, the failures of every
         # trial are needed for the next round, and the trials are run again in full.
-        verdicts = count(trials, clearance, settings, pass_fail_only=True)
-        simulated += len(trials)
+        verdicts = search.check(trials, pass_fail_only=True)
         passing = [k for k, v in enumerate(verdicts) if v.passed]
-        if not passing and trials[0].duration_s >= bound_s:
-            return Verified(
-                current,
-                current_verdict,
-                base.duration_s,
-                "local",
-                it,
-                simulated,
-                True,
-                simulated_cycles=count.cycles,
-            )
-        if not passing:
-            verdicts = count(trials, clearance, settings)
         if passing:
-            k = passing[0]
-            best = (trials[k], verdicts[k])
             # Bisect the window factor between the passing one and the milder failing one (1 when
             # the mildest passed), two lanes per round, to the uniform baseline's precision.
-            f_pass, f_fail = factors[k], factors[k - 1] if k > 0 else 1.0
-            t_fail = (trials[k - 1] if k > 0 else current).duration_s
-            while f_fail - f_pass > settings.bisect_tolerance * f_fail and (
-                best[0].duration_s - t_fail > settings.refine_time_tolerance * t_fail
-            ):
-                mids = list(np.linspace(f_pass, f_fail, 4)[1:-1])
-                probes = [_reprofile(base, _shrunk(tau, weight, f, settings)) for f in mids]
-                # Probes at least as slow as the bound cannot win whether they pass or not.
-                slow = [p.duration_s >= bound_s for p in probes]
-                run = [p for p, sl in zip(probes, slow, strict=True) if not sl]
-                checks = iter(count(run, clearance, settings, True) if run else [])
-                simulated += len(run)
-                new_pass, new_fail = f_pass, f_fail
-                for f, p, sl in zip(mids, probes, slow, strict=True):
-                    if sl:
-                        new_pass = f
-                        continue
-                    v = next(checks)
-                    if v.passed:
-                        new_pass, best = f, (p, v)
-                    else:
-                        new_fail, t_fail = min(new_fail, f), p.duration_s
-                        break
-                f_pass, f_fail = new_pass, new_fail
-            return Verified(
-                best[0],
-                best[1],
-                base.duration_s,
-                "local",
-                it,
-                simulated,
-                simulated_cycles=count.cycles,
-            )
-        cured = [
-            k
-            for k, v in enumerate(verdicts)
-            if not np.any(window[np.searchsorted(base.s, v.fail_s).clip(0, base.s.size - 1)])
-        ]
-        k = cured[0] if cured else _progressed(verdicts, current_verdict, len(factors) - 1)
-        tau, current, current_verdict = trials_tau[k], trials[k], verdicts[k]
-        if current.duration_s >= bound_s:
+            k = passing[0]
+            f_fail, failed = (factors[k - 1], trials[k - 1]) if k > 0 else (1.0, current[0])
+            trial = partial(_window_trial, base, tau, weight, settings)
+            best, _ = _bisect(
+                search, trial, factors[k], f_fail, (trials[k], verdicts[k]), failed.duration_s,
+                probes=2, time_tolerance=settings.refine_time_tolerance,
+            )  # fmt: skip
+            return search.done(*best, it)
+        if search.slow(trials[0]):
+            return search.done(*current, it, outpaced=True)
+        verdicts = search.check(trials, again=True)
+        k = _next_trial(base, weight > 0.0, verdicts, current[1])
+        tau, current = taus[k], (trials[k], verdicts[k])
+        if search.slow(current[0]):
             # Later rounds only tighten τ further: nothing left can beat the bound.
-            return Verified(
-                current,
-                current_verdict,
-                base.duration_s,
-                "local",
-                it,
-                simulated,
-                True,
-                simulated_cycles=count.cycles,
-            )
+            return search.done(*current, it, outpaced=True)
         if float(tau.min()) <= settings.min_tightening:
             break
-    return Verified(
-        current,
-        current_verdict,
-        base.duration_s,
-        "local",
-        it,
-        simulated,
-        simulated_cycles=count.cycles,
-    )
+    return search.done(*current, it)
+
+
+def _next_trial(
+    base: Profile, window: np.ndarray, verdicts: Sequence[Verdict], current: Verdict
+) -> int:
+    """The trial a round without a pass goes on from: the mildest that cured every failure
+    inside the ``window`` (grid points, Shape (N + 1,) bool), else ``_progressed``'s choice."""
+    for k, v in enumerate(verdicts):
+        at = np.searchsorted(base.s, v.fail_s).clip(0, base.s.size - 1)
+        if not np.any(window[at]):
+            return k
+    return _progressed(verdicts, current, len(verdicts) - 1)
 
 
 def _progressed(verdicts: Sequence[Verdict], current: Verdict, fallback: int) -> int:
@@ -550,6 +615,18 @@ def _reprofile(base: Profile, tau: np.ndarray) -> Profile:
     )
 
 
+def _window_trial(
+    base: Profile, tau: np.ndarray, weight: np.ndarray, settings: VerifySettings, factor: float
+) -> Profile:
+    """``base`` re-solved with τ × ``factor`` inside the windows (``weight``, ``_shrunk``)."""
+    return _reprofile(base, _shrunk(tau, weight, factor, settings))
+
+
+def _uniform_trial(base: Profile, tau: float) -> Profile:
+    """``base`` re-solved with one τ everywhere."""
+    return _reprofile(base, np.full(base.s.size, tau))
+
+
 def verify_uniform(
     base: Profile,
     clearance: ClearanceFn,
@@ -565,16 +642,13 @@ def verify_uniform(
     stops (``outpaced``), else the refinement above it goes on; refinement probes that slow are
     not simulated.
     """
-    count = _CycleCount()
-    verdict = count([base], clearance, settings)[0]
-    if verdict.passed:
-        return Verified(
-            base, verdict, base.duration_s, "uniform", 1, 1, simulated_cycles=count.cycles
-        )
+    search = _Search(base, clearance, settings, "uniform", bound_s)
+    last = (base, search.check([base])[0])  # the mildest trial known to fail
+    if last[1].passed:
+        return search.done(*last, 1)
+    trial = partial(_uniform_trial, base)
     lo, hi = settings.min_tightening, 1.0  # lo: not known to pass; hi fails
     best: tuple[Profile, Verdict] | None = None
-    simulated = 1
-    last = (base, verdict)
     it = 1
     # Bracket first: shrink geometrically until a τ passes.
     tau = 1.0
@@ -584,69 +658,31 @@ def verify_uniform(
             max(tau * settings.shrink**k, settings.min_tightening)
             for k in range(1, lanes_per_round + 1)
         ]
-        trials = [_reprofile(base, np.full(base.s.size, t)) for t in taus]
-        slow = trials[0].duration_s >= bound_s
+        trials = [trial(t) for t in taus]
+        slow = search.slow(trials[0])
         if slow:
             # Every τ from here down is slower than the bound: only τ above the largest one
             # can still win, and only if it passes.
             taus, trials = taus[:1], trials[:1]
-        verdicts = count(trials, clearance, settings, pass_fail_only=slow)
-        simulated += len(trials)
+        verdicts = search.check(trials, pass_fail_only=slow)
         if slow and not verdicts[0].passed:
-            return Verified(
-                last[0],
-                last[1],
-                base.duration_s,
-                "uniform",
-                it,
-                simulated,
-                True,
-                simulated_cycles=count.cycles,
-            )
+            return search.done(*last, it, outpaced=True)
         for t, p, v in zip(taus, trials, verdicts, strict=True):
             if v.passed:
                 best, lo = (p, v), t
                 break
-            hi = t
-            last = (p, v)
+            hi, last = t, (p, v)
         tau = taus[-1]
         if tau <= settings.min_tightening:
             break
     if best is None:
-        return Verified(
-            last[0],
-            last[1],
-            base.duration_s,
-            "uniform",
-            it,
-            simulated,
-            simulated_cycles=count.cycles,
-        )
-    # Refine between the passing lo and the failing hi.
-    while it <= settings.max_iterations and hi - lo > settings.bisect_tolerance * hi:
-        it += 1
-        taus = list(np.linspace(lo, hi, lanes_per_round + 2)[1:-1])
-        trials = [_reprofile(base, np.full(base.s.size, t)) for t in taus]
-        slow = [p.duration_s >= bound_s for p in trials]
-        run = [p for p, sl in zip(trials, slow, strict=True) if not sl]
-        checks = iter(count(run, clearance, settings, True) if run else [])
-        simulated += len(run)
-        new_lo, new_hi = lo, hi
-        for t, p, sl in zip(taus, trials, slow, strict=True):
-            if sl:
-                # Too slow to win whether it passes or not: only the interval above it matters.
-                new_lo = t
-                continue
-            v = next(checks)
-            if v.passed:
-                best, new_lo = (p, v), t
-            else:
-                new_hi = min(new_hi, t)
-                break
-        lo, hi = new_lo, new_hi
-    return Verified(
-        best[0], best[1], base.duration_s, "uniform", it, simulated, simulated_cycles=count.cycles
-    )
+        return search.done(*last, it)
+    # Refine between the passing lo and the failing hi (to the τ tolerance alone).
+    best, rounds = _bisect(
+        search, trial, lo, hi, best, last[0].duration_s, lanes_per_round,
+        max_rounds=settings.max_iterations - it + 1,
+    )  # fmt: skip
+    return search.done(*best, it + rounds)
 
 
 @dataclass(frozen=True)
@@ -725,45 +761,38 @@ def branch_and_bound(
             out[k] = Ranked(tr.key, "no_safe_speed", tr.reason or "no admissible speed", None)
             continue
         if not exhaustive and tr.lower_bound_s > best_t:
-            out[k] = Ranked(
-                tr.key,
-                "pruned",
-                f"its lower bound {tr.lower_bound_s:.2f} s exceeds the best verified "
-                f"{best_t:.2f} s",
-                None,
+            why = (
+                f"its lower bound {tr.lower_bound_s:.2f} s exceeds the best verified {best_t:.2f} s"
             )
+            out[k] = Ranked(tr.key, "pruned", why, None)
             continue
         if deadline is not None and deadline():
             for k2 in order[pos:]:
                 out.setdefault(k2, Ranked(trials[k2].key, "pruned", "time budget exhausted", None))
             break
         ver = run(tr.profile, tr.clearance, settings, bound_s=math.inf if exhaustive else best_t)
-        if ver.outpaced:
-            out[k] = Ranked(
-                tr.key,
-                "slower",
-                f"cannot beat the best verified {best_t:.2f} s: the tightened profiles of it "
-                "left to try are all slower or fail (a tighter limit is never faster)",
-                ver,
-            )
-            continue
-        if not ver.passed:
-            why = "; ".join(ver.verdict.reasons) or "verification failed"
-            out[k] = Ranked(tr.key, "rejected", f"no verified speed profile: {why}", ver)
-            continue
-        out[k] = Ranked(tr.key, "slower", "", ver)
-        if ver.duration_s < best_t:
+        out[k] = _ranked(tr.key, ver, best_t)
+        if out[k].status == "chosen" and ver.duration_s < best_t:
             best_t, best_k = ver.duration_s, k
-    for k, r in list(out.items()):
-        if r.status == "slower" and not r.verified.outpaced:
-            if k == best_k:
-                out[k] = Ranked(r.key, "chosen", "", r.verified)
-            else:
-                out[k] = Ranked(
-                    r.key,
-                    "slower",
-                    f"verified {r.verified.duration_s:.2f} s > best {best_t:.2f} s",
-                    r.verified,
-                )
+    # `_ranked` calls every passing trial chosen: all but the fastest are slower than it.
+    for k, r in out.items():
+        if r.status == "chosen" and k != best_k:
+            why = f"verified {r.verified.duration_s:.2f} s > best {best_t:.2f} s"
+            out[k] = Ranked(r.key, "slower", why, r.verified)
     ranked = [out[k] for k in range(len(trials))]
     return (trials[best_k].key if best_k is not None else None), ranked
+
+
+def _ranked(key: int, ver: Verified, best_t: float) -> Ranked:
+    """One verified trial's outcome against the best verified time so far (``best_t`` s):
+    ``chosen`` when it passed (until a faster one comes), else why not."""
+    if ver.outpaced:
+        why = (
+            f"cannot beat the best verified {best_t:.2f} s: the tightened profiles of it "
+            "left to try are all slower or fail (a tighter limit is never faster)"
+        )
+        return Ranked(key, "slower", why, ver)
+    if not ver.passed:
+        why = "; ".join(ver.verdict.reasons) or "verification failed"
+        return Ranked(key, "rejected", f"no verified speed profile: {why}", ver)
+    return Ranked(key, "chosen", "", ver)

@@ -162,12 +162,12 @@ def test_static_overload_is_infeasible_with_a_reason():
 def test_compiled_kernels_match_their_python_twins():
     arc = ArcPath((0.0, 0.0), 1.2, 0.0, 2.5)
     heading = make_heading(arc, 0.0, 0.5, "tangent", 0.3)
-    from planner.speed.profile import _rows, _xmax, force_coefficients
+    from planner.speed.profile import profile_setup
 
     s = np.linspace(0.0, arc.length_m, 21)
-    coef = force_coefficients(arc, heading, SEED, s)
-    A, B, G = _rows(coef, force_limits(SEED), np.ones(s.size))
-    xmax = _xmax(coef, SEED, np.ones(s.size))
+    setup = profile_setup(arc, heading, SEED, s, dense=False)
+    A, B = setup.A, setup.B
+    G, xmax = setup.bounds(np.ones(s.size))
     delta = np.diff(s)
     # Interpolation scheme: each segment sees both of its ends' rows.
     A, B, G = reachability.segment_rows(

@@ -11,7 +11,7 @@ from dynamics.limits import force_limits
 from planner.path.analytic_paths import ArcPath
 from planner.path.heading import make_heading
 from planner.speed import reachability
-from planner.speed.profile import _rows, _xmax, force_coefficients, limit_rows
+from planner.speed.profile import limit_rows, profile_setup
 
 SEED = Vehicle()
 
@@ -20,9 +20,9 @@ def _problem(tau: float):
     arc = ArcPath((0.0, 0.0), 1.5, 0.0, 3.0)
     heading = make_heading(arc, math.pi / 2, math.pi / 2 + 2.0, "tangent", 0.2)
     s = np.linspace(0.0, arc.length_m, 41)
-    coef = force_coefficients(arc, heading, SEED, s)
-    A, B, G = _rows(coef, force_limits(SEED), np.full(s.size, tau))
-    xmax = _xmax(coef, SEED, np.full(s.size, tau))
+    setup = profile_setup(arc, heading, SEED, s, dense=False)
+    A, B = setup.A, setup.B
+    G, xmax = setup.bounds(np.full(s.size, tau))
     SA, SB, SG = reachability.segment_rows(
         np.stack([A[:-1], A[1:]], axis=1),
         np.stack([B[:-1], B[1:]], axis=1),
