@@ -15,15 +15,20 @@ controller's answer to the step overshoots the force briefly; the 0.6 m vehicle'
 (0.17 m to an edge) leaves no room for that, so the run fails there and tightening must buy the
 margin (see ``planner.score._progressed`` for how the rounds go on).
 
-    python bench/verification_ratio.py [--k 5] [--narrow 8] [--profile]
+    python bench/verification_ratio.py [--k 5] [--narrow 8] [--profile] [--diagnose]
 
-``--profile``: cProfile of the narrow-aisle plans (cumulative, top 30).
+``--profile``: cProfile of the narrow-aisle plans (cumulative, top 30). ``--diagnose``: for each
+narrow-aisle plan, the closed-loop failures of its untightened profile, one line per episode:
+when and where, the limit binding there, the path acceleration step that starts it, the nominal
+traction use (|F_f| / μ F_z) of each wheel, the burden's spring force and the controller's
+deformation |r_def − r_des| (what the tightening has to buy a margin against).
 """
 
 from __future__ import annotations
 
 import argparse
 import cProfile
+import math
 import os
 import pstats
 import statistics
@@ -53,9 +58,10 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=5)
     ap.add_argument("--narrow", type=int, default=8, help="narrow-aisle routes (0: none)")
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--diagnose", action="store_true")
     args = ap.parse_args()
     if args.narrow:
-        narrow_aisles(args.narrow, args.profile)
+        narrow_aisles(args.narrow, args.profile, args.diagnose)
     prepared = prepare_map(load_example())
     q = prepared.example_query
     start, goal = _as_pose(q["start"], "start"), _as_pose(q["goal"], "goal")
@@ -107,7 +113,7 @@ def main() -> None:
     )
 
 
-def narrow_aisles(n: int, profile: bool) -> None:
+def narrow_aisles(n: int, profile: bool, diagnose: bool = False) -> None:
     """Verified / T_lb of ``n`` plans on the narrow-aisle warehouse with a 0.6 m vehicle."""
     from dataclasses import replace
 
@@ -140,6 +146,8 @@ def narrow_aisles(n: int, profile: bool) -> None:
             f"{res.lower_bound_s:6.2f} s, ratio {ratios[-1]:.3f}, τ min "
             f"{float(res.profile.tightening.min()):.2f}, {res.verification.rounds} rounds"
         )
+        if diagnose:
+            failure_episodes(res.profile, prepared.territory.geometry)
     if ratios:
         print(
             f"narrow aisles (0.6 m vehicle), verified / lower bound: median "
@@ -148,6 +156,37 @@ def narrow_aisles(n: int, profile: bool) -> None:
         )
     if prof:
         pstats.Stats(prof).sort_stats("cumulative").print_stats(30)
+
+
+def failure_episodes(verified, geometry) -> None:
+    """Print the closed-loop failures of the untightened profile behind ``verified``."""
+    import numpy as np
+
+    from planner.verify.score import VerifySettings, verify
+
+    base = time_optimal_profile(
+        verified.path, verified.heading, verified.vehicle, s_grid=verified.s, zones=verified.zones
+    )
+    clearance, _ = path_clearance(verified.path.path, geometry)
+    verdict = verify(base, clearance, VerifySettings(record_every=1))
+    print(f"  untightened: {'; '.join(verdict.reasons) or 'passes'}")
+    res = verdict.results[0]
+    s_t, _, u_t = base.states_at(res.t)
+    drive, vertical = base.forces_at(s_t)
+    mu = base.vehicle.mu or math.inf
+    low = res.vertical.min(axis=1) < base.vehicle.f_safe
+    bad = np.flatnonzero(low | res.slipping.any(axis=1))
+    for ep in np.split(bad, np.flatnonzero(np.diff(bad) > 5) + 1) if bad.size else []:
+        k, j = int(ep[0]), max(int(ep[0]) - 3, 0)
+        label = next((b[2] for b in base.binding if b[0] <= s_t[k] < b[1]), "?")
+        use = np.abs(drive[k]) / (mu * vertical[k])
+        deform = np.abs(res.accel_deformed[k] - res.accel_desired[k])
+        what = "F_safe" if low[ep].any() else "slip"
+        print(
+            f"  {what:6s} t {res.t[k]:6.2f}-{res.t[ep[-1]]:6.2f} s, s {s_t[k]:6.2f} m [{label}], "
+            f"u {u_t[j]:5.2f} -> {u_t[k]:5.2f} m/s², nominal use {np.round(use, 2)}, "
+            f"spring {res.spring_force_n[k]:4.0f} N, |r_def - r_des| {np.round(deform, 2)}"
+        )
 
 
 if __name__ == "__main__":
