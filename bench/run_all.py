@@ -11,6 +11,11 @@ Usage (from the repository root)::
     python bench/run_all.py            # every benchmark, full sizes (several minutes)
     python bench/run_all.py --quick    # smaller sizes, same figures
     python bench/run_all.py --only sim_throughput,scaling --out /tmp/R.md
+
+Every run also keeps its scripts' outcomes in ``bench/results.json`` (beside ``--out``). A run
+with ``--only`` reruns just those scripts and keeps the other scripts' last outcomes, each
+stamped with its own date, commit and load average, so one bench can be refreshed without
+rerunning the rest; a run without ``--only`` replaces everything.
 """
 
 from __future__ import annotations
@@ -421,7 +426,7 @@ BENCHES = (
 
 
 def machine() -> dict[str, str]:
-    """CPU model, cores, OS, Python and library versions, git commit."""
+    """CPU model, cores, OS, Python and library versions (commit and load are per script)."""
     cpu = platform.processor() or "unknown"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -440,41 +445,79 @@ def machine() -> dict[str, str]:
             versions[lib] = importlib.metadata.version(lib)
         except importlib.metadata.PackageNotFoundError:
             versions[lib] = "absent"
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True
-        ).stdout.strip()
-    except OSError:
-        commit = "unknown"
-    try:
-        load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
-    except OSError:
-        load = "unknown"
     return {
         "cpu": cpu,
         "cores": f"{os.cpu_count()} logical, {usable} usable by this process",
-        "load average (1, 5, 15 min) at start": load,
         "os": platform.platform(),
         "python": platform.python_version(),
-        "commit": commit,
         **{f"{k}": v for k, v in versions.items()},
     }
 
 
+def _load() -> str:
+    try:
+        return ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    except OSError:
+        return "unknown"
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True
+        ).stdout.strip()
+    except OSError:
+        return "unknown"
+
+
+def _now() -> str:
+    return datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+
+
 @dataclass
 class Outcome:
+    """One script's run: status ("ok", "absent", "failed (rc N)", "timeout"), wall time, the
+    figures it printed and its output, stamped with when, at which commit and under which load
+    average (1, 5, 15 min, at its start) it ran, and whether with ``--quick``."""
+
     bench: Bench
-    status: str  # "ok", "absent", "failed (rc N)", "timeout"
+    status: str
     seconds: float
     figures: list[Figure]
     output: str
+    started: str = field(default_factory=_now)
+    commit: str = field(default_factory=_commit)
+    load: str = field(default_factory=_load)
+    quick: bool = False
+
+    def to_json(self) -> dict:
+        return {
+            "script": self.bench.script,
+            "status": self.status,
+            "seconds": self.seconds,
+            "figures": self.figures,
+            "output": self.output,
+            "started": self.started,
+            "commit": self.commit,
+            "load": self.load,
+            "quick": self.quick,
+        }
+
+    @classmethod
+    def from_json(cls, rec: dict) -> Outcome | None:
+        bench = next((b for b in BENCHES if b.script == rec.get("script")), None)
+        if bench is None:
+            return None  # a script no longer registered: its old figures are dropped
+        keys = ("status", "seconds", "figures", "output", "started", "commit", "load", "quick")
+        return cls(bench, **{k: rec[k] for k in keys if k in rec})
 
 
 def run_one(bench: Bench, quick: bool) -> Outcome:
     path = BENCH / bench.script
     if not path.is_file():
-        return Outcome(bench, "absent", 0.0, [], "")
+        return Outcome(bench, "absent", 0.0, [], "", quick=quick)
     cmd = [sys.executable, str(path), *(bench.quick_args if quick else bench.args)]
+    stamp = {"started": _now(), "commit": _commit(), "load": _load(), "quick": quick}
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(
@@ -487,11 +530,11 @@ def run_one(bench: Bench, quick: bool) -> Outcome:
         )
     except subprocess.TimeoutExpired as exc:
         out = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
-        return Outcome(bench, "timeout", bench.timeout_s, _figures(bench, out), out)
+        return Outcome(bench, "timeout", bench.timeout_s, _figures(bench, out), out, **stamp)
     seconds = time.perf_counter() - t0
     out = proc.stdout + (("\n[stderr]\n" + proc.stderr[-3000:]) if proc.returncode else "")
     status = "ok" if proc.returncode == 0 else f"failed (rc {proc.returncode})"
-    return Outcome(bench, status, seconds, _figures(bench, proc.stdout), out)
+    return Outcome(bench, status, seconds, _figures(bench, proc.stdout), out, **stamp)
 
 
 def _figures(bench: Bench, out: str) -> list[Figure]:
@@ -520,14 +563,18 @@ def _fmt(x: object) -> str:
     return str(x)
 
 
-def render(info: dict[str, str], outcomes: list[Outcome], quick: bool, started: str) -> str:
+def render(info: dict[str, str], outcomes: list[Outcome], written: str) -> str:
+    runs = sorted({o.started for o in outcomes if o.status != "absent"})
+    span = f"{runs[0]} to {runs[-1]}" if len(runs) > 1 else (runs[0] if runs else written)
     lines = [
         "# Benchmark results",
         "",
-        f"Written by `python bench/run_all.py{' --quick' if quick else ''}` on {started}. Every "
-        "ratio is against a baseline measured in the same run on the same machine; the goal "
-        "applies to the ratio (to the value where there is no baseline). Nothing here is typed "
-        "in by hand: rerun the command to reproduce.",
+        f"Written by `python bench/run_all.py` on {written}; its scripts ran {span} (each "
+        "script's own date, commit, load average and `--quick` flag are in the Scripts table, "
+        "and each figure's load average beside it). Every ratio is against a baseline measured "
+        "in the same run of the same script on the same machine; the goal applies to the ratio "
+        "(to the value where there is no baseline). Nothing here is typed in by hand: rerun "
+        "the command to reproduce.",
         "",
         "## Machine",
         "",
@@ -537,8 +584,8 @@ def render(info: dict[str, str], outcomes: list[Outcome], quick: bool, started: 
         "",
         "## Figures",
         "",
-        "| figure | value | unit | baseline | baseline value | ratio | goal | result |",
-        "|---|---|---|---|---|---|---|---|",
+        "| figure | value | unit | baseline | baseline value | ratio | goal | result | load |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     n_pass = n_miss = 0
     for o in outcomes:
@@ -550,7 +597,8 @@ def render(info: dict[str, str], outcomes: list[Outcome], quick: bool, started: 
             lines.append(
                 f"| {f['name']}{note} | {_fmt(f.get('value'))} | {f.get('unit', '')} | "
                 f"{f.get('baseline') or '—'} | {_fmt(f.get('baseline_value'))} | "
-                f"{_fmt(f.get('ratio'))} | {f.get('goal') or '—'} | {verdict} |"
+                f"{_fmt(f.get('ratio'))} | {f.get('goal') or '—'} | {verdict} | "
+                f"{o.load.split(',')[0]} |"
             )
     lines += [
         "",
@@ -558,16 +606,18 @@ def render(info: dict[str, str], outcomes: list[Outcome], quick: bool, started: 
         "",
         "## Scripts",
         "",
-        "| script | what | status | wall time (s) | figures |",
-        "|---|---|---|---|---|",
+        "| script | what | status | wall time (s) | figures | ran | commit | load (1, 5, 15 min) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for o in outcomes:
         status = o.status
         if o.status == "ok" and not o.figures:
             status = "ok, but printed no figure the runner understands"
+        if o.quick:
+            status += " (`--quick`)"
         lines.append(
             f"| `{o.bench.script}` | {o.bench.about} | {status} | {o.seconds:.1f} | "
-            f"{len(o.figures)} |"
+            f"{len(o.figures)} | {o.started} | {o.commit} | {o.load} |"
         )
     lines += ["", "## Output of each script", ""]
     for o in outcomes:
@@ -578,6 +628,20 @@ def render(info: dict[str, str], outcomes: list[Outcome], quick: bool, started: 
     return "\n".join(lines) + "\n"
 
 
+def _kept(path: Path) -> dict[str, Outcome]:
+    """The outcomes a previous run stored, by script (none if the file is absent or unreadable)."""
+    try:
+        records = json.loads(path.read_text())["scripts"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+    kept = {}
+    for rec in records:
+        o = Outcome.from_json(rec) if isinstance(rec, dict) else None
+        if o is not None:
+            kept[o.bench.script] = o
+    return kept
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller sizes, same figures")
@@ -585,18 +649,22 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=BENCH / "RESULTS.md")
     args = parser.parse_args()
     only = {s.strip().removesuffix(".py") for s in args.only.split(",") if s.strip()}
-    started = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
-    info = machine()
-    outcomes = []
+    unknown = only - {b.script.removesuffix(".py") for b in BENCHES}
+    if unknown:
+        parser.error(f"--only: no such script(s): {', '.join(sorted(unknown))}")
+    store = args.out.with_suffix(".json") if args.out.suffix != ".json" else args.out
+    kept = _kept(store) if only else {}
     for bench in BENCHES:
         if only and bench.script.removesuffix(".py") not in only:
             continue
         print(f"running {bench.script} ...", flush=True)
         o = run_one(bench, args.quick)
         print(f"  {o.status}, {o.seconds:.1f} s, {len(o.figures)} figures", flush=True)
-        outcomes.append(o)
-    args.out.write_text(render(info, outcomes, args.quick, started))
-    print(f"wrote {args.out}")
+        kept[bench.script] = o
+    outcomes = [kept[b.script] for b in BENCHES if b.script in kept]
+    store.write_text(json.dumps({"scripts": [o.to_json() for o in outcomes]}, indent=1) + "\n")
+    args.out.write_text(render(machine(), outcomes, _now()))
+    print(f"wrote {args.out} and {store}")
 
 
 if __name__ == "__main__":
