@@ -138,7 +138,7 @@ def narrow_aisles(n: int, profile: bool) -> None:
         print(
             f"narrow #{i}: {res.length_m:5.1f} m, T {res.duration_s:6.2f} s, T_lb "
             f"{res.lower_bound_s:6.2f} s, ratio {ratios[-1]:.3f}, τ min "
-            f"{float(res.profile.tightening.min()):.2f}, {res.verification['rounds']} rounds"
+            f"{float(res.profile.tightening.min()):.2f}, {res.verification.rounds} rounds"
         )
     if ratios:
         print(
