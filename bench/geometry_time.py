@@ -49,6 +49,7 @@ from planner.path.optimise import keep_region, optimise_route  # noqa: E402
 from planner.path.path_cache import CachedPath  # noqa: E402
 from planner.path.splines import fit_spline  # noqa: E402
 from planner.pipeline import PlanOptions, plan_prepared, prepare_map  # noqa: E402
+from planner.speed.stage import coarse_score  # noqa: E402
 from planner.types import NoPath, Pose  # noqa: E402
 
 NAV2 = Path(__file__).resolve().parents[2] / "shared/maps/ros/nav2_warehouse/warehouse.yaml"
@@ -176,7 +177,7 @@ def _compute_efficiency(prepared, queries, vehicle) -> dict[str, tuple[float, fl
         cand = find_candidates(prepared.graph, prepared.territory, start, goal, vehicle, k=1)[0]
         spline = fit_spline(cand.points, geom, keep.margin_m, cand.clearance_m)
         heading, t0 = plan_module.choose_heading(CachedPath(spline), start, goal, vehicle)
-        score = plan_module._coarse_score(heading, start, goal, vehicle, 0.3)
+        score = coarse_score(heading, start, goal, vehicle, 0.3)
         for name, betas in searches.items():
             kw = {} if betas is None else {"stiffnesses_m2": betas}
             c0 = time.process_time()
