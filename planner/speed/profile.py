@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -159,6 +159,10 @@ class Profile:
         binding: which limit bound each part: ``(s_from m, s_to m, label)`` runs, labels a
             force row's name (e.g. ``traction+:B``), ``wheel_speed``, ``max_accel``,
             ``max_decel``, one of ``planner.speed.caps.CAP_LABELS``, or ``free``.
+        shaping_s: width (s) of the moving average the motion is shaped by (``shaped``); 0 for
+            the profile's own motion. The grid arrays (s, x, sdot, u, t) are always the
+            unshaped profile's; ``duration_s``, ``states_at`` and ``to_reference`` are the
+            shaped motion's, the one that is verified and driven.
     """
 
     s: np.ndarray
@@ -176,21 +180,72 @@ class Profile:
     vehicle: Vehicle
     zones: SpeedZones | None = None
     binding: tuple[tuple[float, float, str], ...] = ()
+    shaping_s: float = 0.0
 
     @property
     def length_m(self) -> float:
         """Path length (m)."""
         return float(self.s[-1])
 
+    def shaped(self, shaping_s: float) -> Profile:
+        """This profile's motion averaged over the last ``shaping_s`` seconds at every instant.
+
+        s_shaped(t) = (1/T) ∫ s(τ) dτ over [t − T, t] (s = 0 before the start, the length after
+        the end), so ṡ and s̈ are the same averages of the profile's: where the profile's path
+        acceleration steps (a switch between limits), the shaped one ramps over T (jerk at most
+        the step / T). Why: the adaptive controller answers a step of its reference
+        acceleration by overshooting it for a few cycles (RFPT's fixed-point step; 1.2 m/s²
+        beyond a −2.4 → −4.4 m/s² step measured on a narrow-aisle route), which is what tipped
+        the vehicle or made its wheels slip at switches where a limit binds. The shaped motion
+        arrives T later. It need not keep every limit (an average of admissible states
+        need not be one), so it is what the closed-loop verification runs and what is driven;
+        the unshaped profile's time stays the lower bound.
+        """
+        if not (math.isfinite(shaping_s) and shaping_s >= 0.0):
+            raise ValueError(f"shaping_s must be finite and >= 0, got {shaping_s!r}")
+        end = float(self.t[-1])
+        return replace(self, shaping_s=float(shaping_s), duration_s=end + float(shaping_s))
+
     def states_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Exact (s m, ṡ m/s, s̈ m/s²) at times t (s), Shape (K,) each; clipped to [0, duration]."""
+        """Exact (s m, ṡ m/s, s̈ m/s²) at times t (s), Shape (K,) each; clipped to [0, duration]
+        (of the shaped motion when ``shaping_s`` > 0)."""
         t = np.clip(np.asarray(t, float).reshape(-1), 0.0, self.duration_s)
+        if self.shaping_s <= 0.0:
+            return self._own_states(t)
+        width = self.shaping_s
+        s1, v1, _ = self._own_states(t)
+        s0, v0, _ = self._own_states(t - width)
+        before = t - width < 0.0
+        s0, v0 = np.where(before, 0.0, s0), np.where(before, 0.0, v0)
+        s = (self._time_integral(t) - self._time_integral(t - width)) / width
+        sdot = np.maximum((s1 - s0) / width, 0.0)
+        return np.clip(s, 0.0, self.length_m), sdot, (v1 - v0) / width
+
+    def _own_states(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The unshaped motion at times t (s): at rest at s = 0 before 0, at the goal after."""
+        end = float(self.t[-1])
+        after = t > end
+        t = np.clip(t, 0.0, end)
         i = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, self.u.size - 1)
         tau = t - self.t[i]
         u = self.u[i]
         sdot = np.maximum(self.sdot[i] + u * tau, 0.0)
         s = np.minimum(self.s[i] + self.sdot[i] * tau + 0.5 * u * tau * tau, self.s[i + 1])
+        if np.any(after):
+            s, sdot, u = np.where(after, self.length_m, s), np.where(after, 0.0, sdot), u
         return np.clip(s, 0.0, self.length_m), sdot, u
+
+    def _time_integral(self, t: np.ndarray) -> np.ndarray:
+        """∫ s dτ (m s) of the unshaped motion from 0 to t (s), Shape (K,); 0 for t <= 0."""
+        dt = np.diff(self.t)
+        s0, v0 = self.s[:-1], self.sdot[:-1]
+        cum = np.concatenate([[0.0], np.cumsum(s0 * dt + v0 * dt**2 / 2 + self.u * dt**3 / 6)])
+        end = float(self.t[-1])
+        tc = np.clip(t, 0.0, end)
+        i = np.clip(np.searchsorted(self.t, tc, side="right") - 1, 0, self.u.size - 1)
+        tau = tc - self.t[i]
+        inside = cum[i] + s0[i] * tau + v0[i] * tau**2 / 2 + self.u[i] * tau**3 / 6
+        return np.where(t <= 0.0, 0.0, inside + np.maximum(t - end, 0.0) * self.length_m)
 
     def speed_at(self, s: np.ndarray) -> np.ndarray:
         """ṡ (m/s) at arc lengths s, from x linear in s within each segment. Shape (K,)."""

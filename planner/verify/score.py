@@ -96,6 +96,11 @@ class VerifySettings:
             time between theirs (a tighter τ is never faster), so no probe could gain more.
             On a long route a window's tightening changes the total time by far less than
             the factor does, and probing it was most of the verification's simulations.
+        reference_shaping_s: the tightening searches verify (and return) their profiles
+            shaped by a moving average of this width (s; ``Profile.shaped``): the path
+            acceleration ramps over it at switches instead of stepping within one control
+            cycle, which the adaptive controller overshoots. The shaped motion arrives this
+            much later; the unshaped profile's time stays the lower bound. 0 = unshaped.
     """
 
     controller_kind: str = "rfpt6"
@@ -113,6 +118,7 @@ class VerifySettings:
     reference_table_ds_m: float | None = 0.005
     bisect_tolerance: float = 0.02
     refine_time_tolerance: float = 0.002
+    reference_shaping_s: float = 0.02
 
     def __post_init__(self) -> None:
         if not self.scenarios:
@@ -123,6 +129,8 @@ class VerifySettings:
             raise ValueError(
                 f"refine_time_tolerance must be >= 0, got {self.refine_time_tolerance!r}"
             )
+        if not (math.isfinite(self.reference_shaping_s) and self.reference_shaping_s >= 0.0):
+            raise ValueError(f"reference_shaping_s must be >= 0, got {self.reference_shaping_s!r}")
         if not (math.isfinite(self.slip_tolerance_s) and self.slip_tolerance_s >= 0.0):
             raise ValueError(f"slip_tolerance_s must be >= 0, got {self.slip_tolerance_s!r}")
         if self.max_iterations < 1:
@@ -418,7 +426,7 @@ class _Search:
         return Verified(
             profile=profile,
             verdict=verdict,
-            lower_bound_s=self.base.duration_s,
+            lower_bound_s=float(self.base.t[-1]),
             method=self.method,
             iterations=iterations,
             simulated_profiles=self.simulated,
@@ -531,6 +539,7 @@ def verify_local(
     is left to learn); the result is ``outpaced`` when nothing faster than ``bound_s`` can pass.
     """
     search = _Search(base, clearance, settings, "local", bound_s)
+    base = base.shaped(settings.reference_shaping_s)
     current = (base, search.check([base])[0])
     if current[1].passed:
         return search.done(*current, 1)
@@ -610,9 +619,10 @@ def _shrunk(tau: np.ndarray, weight: np.ndarray, factor: float, settings: Verify
 
 
 def _reprofile(base: Profile, tau: np.ndarray) -> Profile:
+    """``base`` re-solved under tightening factors τ (Shape (N + 1,)), shaped as ``base``."""
     return time_optimal_profile(
         base.path, base.heading, base.vehicle, s_grid=base.s, tightening=tau, zones=base.zones
-    )
+    ).shaped(base.shaping_s)
 
 
 def _window_trial(
@@ -636,13 +646,15 @@ def verify_uniform(
 ) -> Verified:
     """Baseline: the largest uniform τ that passes, by bisection (several τ as lanes per round).
 
-    Uniform τ scales the time by 1/√τ exactly, so this is the uniform speed-scale baseline.
+    Uniform τ scales the time by 1/√τ exactly (before the shaping), so this is the uniform
+    speed-scale baseline.
     ``bound_s`` (branch and bound): τ whose profile is at least that slow cannot win. When the
     bracketing reaches them, only the largest is simulated (pass/fail): if it fails the search
     stops (``outpaced``), else the refinement above it goes on; refinement probes that slow are
     not simulated.
     """
     search = _Search(base, clearance, settings, "uniform", bound_s)
+    base = base.shaped(settings.reference_shaping_s)
     last = (base, search.check([base])[0])  # the mildest trial known to fail
     if last[1].passed:
         return search.done(*last, 1)

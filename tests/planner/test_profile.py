@@ -373,3 +373,42 @@ def test_lazy_profile_is_the_grid_only_one_where_that_is_dense_admissible():
     assert lazy.refinements == 0
     np.testing.assert_allclose(lazy.x, grid_only.x, rtol=1e-12, atol=1e-12)
     assert lazy.duration_s == pytest.approx(grid_only.duration_s, rel=1e-12)
+
+
+def test_shaped_motion_is_the_moving_average_of_the_profile():
+    """On a straight bang-bang line, s(t) = a t²/2 while accelerating: its mean over the last T
+    seconds is (a/2)(t² − tT + T²/3), the mean speed a (t − T/2); the switch to braking, a step
+    of 2a in the profile, ramps over T; the shaped motion rests at the goal T later."""
+    length, width = 1.5, 0.02
+    path, heading = _sideways_line(length)
+    profile = time_optimal_profile(path, heading, SEED, ds_m=0.01)
+    a = float(profile.u[0])
+    shaped = profile.shaped(width)
+    assert shaped.duration_s == pytest.approx(profile.duration_s + width, abs=1e-12)
+    t = np.linspace(width, 0.4 * profile.duration_s, 50)
+    s, sdot, sddot = shaped.states_at(t)
+    np.testing.assert_allclose(s, 0.5 * a * (t * t - t * width + width * width / 3.0), rtol=1e-9)
+    np.testing.assert_allclose(sdot, a * (t - 0.5 * width), rtol=1e-9)
+    np.testing.assert_allclose(sddot, a, rtol=1e-9)
+    # Consistent derivatives, a path acceleration that never steps, rest at both ends.
+    dt = 1e-4
+    t = np.arange(0.0, shaped.duration_s + 0.05, dt)
+    s, sdot, sddot = shaped.states_at(t)
+    steps = np.abs(np.diff(profile.u)).max()
+    np.testing.assert_allclose(np.diff(s) / dt, 0.5 * (sdot[1:] + sdot[:-1]), atol=1e-6)
+    # The trapezoid rule is exact on s̈'s ramps but for a kink inside a step (jerk J → 0: its
+    # error is at most J dt / 8 per step).
+    np.testing.assert_allclose(
+        np.diff(sdot) / dt, 0.5 * (sddot[1:] + sddot[:-1]), atol=steps / width * dt / 8.0
+    )
+    assert np.abs(np.diff(sddot)).max() <= steps / width * dt * (1.0 + 1e-6)
+    assert np.abs(np.diff(profile.states_at(t)[2])).max() >= 1.5 * abs(a)  # the profile steps
+    assert s[0] == 0.0 and sdot[0] == 0.0
+    assert s[-1] == pytest.approx(length, abs=1e-9) and sdot[-1] == 0.0
+    assert sddot[-1] == pytest.approx(0.0, abs=1e-9)
+    assert np.all(np.diff(s) >= -1e-12)
+    # Width 0 is the profile itself; the grid arrays are always the unshaped profile's.
+    np.testing.assert_array_equal(profile.shaped(0.0).states_at(t)[0], profile.states_at(t)[0])
+    np.testing.assert_array_equal(shaped.t, profile.t)
+    with pytest.raises(ValueError, match="shaping_s"):
+        profile.shaped(-0.01)

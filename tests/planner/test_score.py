@@ -215,3 +215,20 @@ def test_window_weight_marks_every_point_of_every_window(arc_profile, fail_s):
     gaps = np.abs(s[:, None] - np.asarray(fail_s, dtype=float).reshape(1, -1))
     far = np.all(gaps > 1.5 * reach + 3.5 * cfg.window_m, axis=1)
     assert np.all(weight[far] == 0.0)
+
+
+def test_searches_return_the_shaped_motion_they_verified_against_the_unshaped_bound(arc_profile):
+    cfg = VerifySettings()
+    assert cfg.reference_shaping_s > 0.0
+    for search in (verify_local, verify_uniform):
+        ver = search(arc_profile, _clearance, cfg)
+        assert ver.passed and ver.profile.shaping_s == cfg.reference_shaping_s
+        assert ver.lower_bound_s == arc_profile.duration_s
+        assert ver.duration_s >= ver.lower_bound_s + cfg.reference_shaping_s
+        # The returned profile's own reference is the one that passed.
+        assert verify(ver.profile, _clearance, cfg).passed
+    plain = verify_local(arc_profile, _clearance, replace(cfg, reference_shaping_s=0.0))
+    assert plain.profile.shaping_s == 0.0
+    assert plain.duration_s == pytest.approx(float(plain.profile.t[-1]), abs=1e-12)
+    with pytest.raises(ValueError, match="reference_shaping_s"):
+        VerifySettings(reference_shaping_s=-1.0)
