@@ -20,7 +20,8 @@ row flagged again is tightened, until every sample passes.
 
 Per-grid-point tightening factors τ ∈ (0, 1] shrink the admissible region around the static load:
 ``(F a) u + (F b) x <= τ (g − F c)`` and ``x <= τ x_max``. A uniform τ is exactly a uniform
-slow-down by √τ (time × 1/√τ); a local τ slows the path only where it is applied.
+slow-down by √τ (time × 1/√τ); a local τ slows the path only where it is applied. τ may also
+leave the bounds on x alone (``tighten_speed=False``): force margins without slowing cruises.
 """
 
 from __future__ import annotations
@@ -374,6 +375,7 @@ def time_optimal_profile(
     s_grid: np.ndarray | None = None,
     dense: bool = True,
     zones: SpeedZones | None = None,
+    tighten_speed: bool = True,
 ) -> Profile:
     """The fastest rest-to-rest speed profile along ``path`` with yaw ``heading``.
 
@@ -390,6 +392,9 @@ def time_optimal_profile(
         zones: site speed zones (``planner.speed.caps``); the vehicle's operating limits
             (``vehicle.operating``: speed, path acceleration and deceleration, yaw rate) always
             apply, the speed caps at every instant, dense or not.
+        tighten_speed: whether τ also scales the bounds on x (wheel rim speed, speed caps);
+            ``False`` tightens the force limits (and the path acceleration caps) only, where
+            the margins a closed-loop run needs are.
 
     Raises:
         ProfileInfeasibleError: when no motion satisfies the limits (the vehicle cannot even crawl).
@@ -403,7 +408,8 @@ def time_optimal_profile(
     tau = np.array(tau, dtype=float)
     if not np.all(np.isfinite(tau) & (tau > 0.0) & (tau <= 1.0)):
         raise ValueError("tightening factors must lie in (0, 1]")
-    return _solve(profile_setup(path, heading, vehicle, s, limits, dense, zones), tau)
+    setup = profile_setup(path, heading, vehicle, s, limits, dense, zones)
+    return _solve(setup, tau, tau if tighten_speed else np.ones(n))
 
 
 def profile_setup(
@@ -997,18 +1003,21 @@ def _refine(
 
 
 def _solve_dense(
-    st: _Setup, tau: np.ndarray, xmax: np.ndarray
+    st: _Setup, tau: np.ndarray, tau_speed: np.ndarray, xmax: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, int, float]:
     """(x, u, re-solves, smallest dense force slack) of a dense problem, admissible at every
-    dense sample (see ``reachability.dense_check``)."""
+    dense sample (see ``reachability.dense_check``); τ of the force rows and of the speed
+    bounds, Shape (N + 1,) each."""
     s, delta, frac, seg = st.s, st.delta, st.frac, st.seg
     n_seg = delta.size
     # τ varies linearly within a segment, matching the grid constraints at both ends.
-    tau_d = tau[seg] + (st.s_dense - s[seg]) / delta[seg] * (tau[seg + 1] - tau[seg])
+    w = (st.s_dense - s[seg]) / delta[seg]
+    tau_d = tau[seg] + w * (tau[seg + 1] - tau[seg])
+    speed_d = tau_speed[seg] + w * (tau_speed[seg + 1] - tau_speed[seg])
     # The rim-speed bound on x at the samples (bulge included); the check tests x against it
     # between the samples too, and the solver keeps a margin below it (_SPEED_KEEP).
     with np.errstate(divide="ignore"):
-        xb = tau_d * st.vehicle.wheel_speed_max_mps**2 / np.maximum(st.peak2.reshape(-1), 1e-300)
+        xb = speed_d * st.vehicle.wheel_speed_max_mps**2 / np.maximum(st.peak2.reshape(-1), 1e-300)
     dxmax = np.minimum(xb, reachability.X_CAP) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
     xb = (dxmax * _SPEED_KEEP).reshape(n_seg, frac.size)
     # A speed bound between grid points as a box on the grid points keeps the forward pass
@@ -1077,12 +1086,14 @@ def _box(base: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
     return xmax
 
 
-def _solve(st: _Setup, tau: np.ndarray) -> Profile:
-    """The profile of a prepared problem under tightening factors τ, Shape (N + 1,)."""
+def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
+    """The profile of a prepared problem under tightening factors τ of the force rows and
+    ``tau_speed`` of the bounds on x, Shape (N + 1,) each."""
     s, delta, vehicle = st.s, st.delta, st.vehicle
-    G, xmax = st.bounds(tau)
+    G = st.bounds(tau)[0]
+    xmax = st.bounds(tau_speed)[1]
     if st.dense:
-        x, u, refinements, min_slack = _solve_dense(st, tau, xmax)
+        x, u, refinements, min_slack = _solve_dense(st, tau, tau_speed, xmax)
     else:
         SA, SB, SG = reachability.segment_rows(
             np.stack([st.A[:-1], st.A[1:]], axis=1),
@@ -1121,15 +1132,16 @@ def _solve(st: _Setup, tau: np.ndarray) -> Profile:
         heading=st.heading,
         vehicle=vehicle,
         zones=st.zones,
-        binding=binding_runs(st, x, u, tau),
+        binding=binding_runs(st, x, u, tau, tau_speed),
     )
 
 
 def binding_runs(
-    st: _Setup, x: np.ndarray, u: np.ndarray, tau: np.ndarray
+    st: _Setup, x: np.ndarray, u: np.ndarray, tau: np.ndarray, tau_speed: np.ndarray
 ) -> tuple[tuple[float, float, str], ...]:
     """Which limit bounds each segment: the one with the least relative slack at its ends,
-    merged into runs ``(s_from m, s_to m, label)`` (see ``Profile.binding``)."""
+    merged into runs ``(s_from m, s_to m, label)`` (see ``Profile.binding``); τ of the force
+    rows and of the speed bounds, Shape (N + 1,) each."""
     n_seg = u.size
     G = tau[:, None] * st.slack
     scale = np.abs(st.slack) + 1.0
@@ -1142,10 +1154,10 @@ def binding_runs(
     labels: list[np.ndarray] = [np.array(st.lim.names, dtype=object)[k_force]]
     top = np.maximum(x[:-1], x[1:])
     with np.errstate(divide="ignore", invalid="ignore"):
-        rim = np.minimum(tau * st.rim_x, reachability.X_CAP)
+        rim = np.minimum(tau_speed * st.rim_x, reachability.X_CAP)
         candidates.append(1.0 - top / np.minimum(rim[:-1], rim[1:]))
         labels.append(np.full(n_seg, "wheel_speed", dtype=object))
-        caps = np.minimum(tau[:-1], tau[1:]) * st.seg_cap
+        caps = np.minimum(tau_speed[:-1], tau_speed[1:]) * st.seg_cap
         candidates.append(np.where(st.cap_kind >= 0, 1.0 - top / caps, math.inf))
         names = np.array((*CAP_LABELS, "free"), dtype=object)
         labels.append(names[st.cap_kind])

@@ -14,8 +14,11 @@ passes when
   above is the limit).
 
 Where it fails, the limits are tightened *locally* (factors τ < 1 of ``planner.speed.profile`` in a
-window around each failing arc length) and the profile is recomputed, until it passes. The uniform
-speed-scale bisection (one τ for the whole path) is kept as the baseline with the same criterion.
+window around each failing arc length; the force limits first, the speed bounds too only when that
+finds nothing) and the profile is recomputed, until it passes. The uniform speed-scale bisection
+(one τ for the whole path) is kept as the baseline with the same criterion. Both verify the
+profile's motion shaped by a short moving average (``VerifySettings.reference_shaping_s``), so the
+controller never tracks a step of the path acceleration; that shaped motion is what they return.
 Several trial profiles, and every perturbation scenario of a robust plan, run as lanes of one
 ``simulate`` call.
 """
@@ -24,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 
 import numpy as np
@@ -532,6 +535,13 @@ def verify_local(
     milder factor. If none passes, the round continues from the mildest trial that cured the
     failures inside the windows (else the strongest), adding the failures found elsewhere.
 
+    τ tightens the force limits only (``time_optimal_profile(tighten_speed=False)``): the runs
+    fail where a force limit binds (a wheel slips or unloads) and the margin is needed there;
+    scaling the wheel-speed bound too slowed every cruise inside a window for nothing (verified
+    / lower bound 1.022 → 1.009 median on the example map's candidates). When that search ends
+    without a pass (a failure only a slower speed cures, e.g. a tracking error or the operating
+    speed in a cruise), it is run again with τ on the speed bounds as well.
+
     ``bound_s`` (branch and bound: the best time verified so far) prunes the search: a tighter τ
     never gives a faster profile, so a trial at least that slow cannot win. Bisection probes that
     slow are not simulated (they only narrow the interval), and when even the mildest trial of a
@@ -540,10 +550,25 @@ def verify_local(
     """
     search = _Search(base, clearance, settings, "local", bound_s)
     base = base.shaped(settings.reference_shaping_s)
-    current = (base, search.check([base])[0])
-    if current[1].passed:
-        return search.done(*current, 1)
+    start = (base, search.check([base])[0])
+    if start[1].passed:
+        return search.done(*start, 1)
     factors = sorted((float(f) for f in factors), reverse=True)
+    forces = _tighten_locally(search, start, factors, tighten_speed=False)
+    if forces.passed or forces.outpaced:
+        return forces
+    both = _tighten_locally(search, start, factors, tighten_speed=True)
+    return replace(both, iterations=forces.iterations + both.iterations - 1)
+
+
+def _tighten_locally(
+    search: _Search,
+    start: tuple[Profile, Verdict],
+    factors: list[float],
+    tighten_speed: bool,
+) -> Verified:
+    """``verify_local``'s rounds from the failing (shaped) profile and verdict ``start``."""
+    settings, base, current = search.settings, start[0], start
     tau = np.ones(base.s.size)
     it = 1
     for it in range(2, settings.max_iterations + 2):
@@ -551,7 +576,7 @@ def verify_local(
         if not np.any(weight > 0.0):
             weight[:] = 1.0
         taus = [_shrunk(tau, weight, f, settings) for f in factors]
-        trials = [_reprofile(base, t) for t in taus]
+        trials = [_reprofile(base, t, tighten_speed) for t in taus]
         if search.slow(trials[0]):
             # Every trial of this round and every later round is slower than the bound; only
             # a factor above the mildest one can still win, and only if the mildest passes.
@@ -566,7 +591,7 @@ def verify_local(
             # the mildest passed), two lanes per round, to the uniform baseline's precision.
             k = passing[0]
             f_fail, failed = (factors[k - 1], trials[k - 1]) if k > 0 else (1.0, current[0])
-            trial = partial(_window_trial, base, tau, weight, settings)
+            trial = partial(_window_trial, base, tau, weight, settings, tighten_speed)
             best, _ = _bisect(
                 search, trial, factors[k], f_fail, (trials[k], verdicts[k]), failed.duration_s,
                 probes=2, time_tolerance=settings.refine_time_tolerance,
@@ -618,18 +643,30 @@ def _shrunk(tau: np.ndarray, weight: np.ndarray, factor: float, settings: Verify
     return np.maximum(tau * (1.0 - (1.0 - factor) * weight), settings.min_tightening)
 
 
-def _reprofile(base: Profile, tau: np.ndarray) -> Profile:
-    """``base`` re-solved under tightening factors τ (Shape (N + 1,)), shaped as ``base``."""
+def _reprofile(base: Profile, tau: np.ndarray, tighten_speed: bool = True) -> Profile:
+    """``base`` re-solved under tightening factors τ (Shape (N + 1,); on the speed bounds too
+    with ``tighten_speed``), shaped as ``base``."""
     return time_optimal_profile(
-        base.path, base.heading, base.vehicle, s_grid=base.s, tightening=tau, zones=base.zones
+        base.path,
+        base.heading,
+        base.vehicle,
+        s_grid=base.s,
+        tightening=tau,
+        zones=base.zones,
+        tighten_speed=tighten_speed,
     ).shaped(base.shaping_s)
 
 
 def _window_trial(
-    base: Profile, tau: np.ndarray, weight: np.ndarray, settings: VerifySettings, factor: float
+    base: Profile,
+    tau: np.ndarray,
+    weight: np.ndarray,
+    settings: VerifySettings,
+    tighten_speed: bool,
+    factor: float,
 ) -> Profile:
     """``base`` re-solved with τ × ``factor`` inside the windows (``weight``, ``_shrunk``)."""
-    return _reprofile(base, _shrunk(tau, weight, factor, settings))
+    return _reprofile(base, _shrunk(tau, weight, factor, settings), tighten_speed)
 
 
 def _uniform_trial(base: Profile, tau: float) -> Profile:

@@ -412,3 +412,27 @@ def test_shaped_motion_is_the_moving_average_of_the_profile():
     np.testing.assert_array_equal(shaped.t, profile.t)
     with pytest.raises(ValueError, match="shaping_s"):
         profile.shaped(-0.01)
+
+
+def test_tightening_the_forces_only_keeps_the_rim_speed_cruise():
+    """A 12 m sideways line cruises at the rim-speed limit between its ramps. Tightening the
+    force limits alone (τ = 0.49) keeps that cruise speed and scales the ramps' acceleration by
+    τ (each ramp takes 1/τ × its time and length); tightening the speed bound too slows the
+    cruise by √τ (the exact time scaling)."""
+    path, heading = _sideways_line(12.0)
+    base = time_optimal_profile(path, heading, SEED, ds_m=0.05)
+    tau = 0.49
+    forces = time_optimal_profile(
+        path, heading, SEED, ds_m=0.05, tightening=tau, tighten_speed=False
+    )
+    both = time_optimal_profile(path, heading, SEED, ds_m=0.05, tightening=tau)
+    v = float(base.sdot.max())
+    assert "wheel_speed" in {b[2] for b in base.binding}
+    assert float(forces.sdot.max()) == pytest.approx(v, rel=1e-6)
+    assert float(both.sdot.max()) == pytest.approx(math.sqrt(tau) * v, rel=1e-4)
+    # Ramps of acceleration a: each takes v / a and v² / (2a) of the length.
+    a = float(base.u[0])
+    ramps = 2.0 * (v / a - v * v / (2.0 * a) / v)
+    assert forces.duration_s == pytest.approx(base.duration_s + ramps * (1.0 / tau - 1.0), rel=2e-3)
+    assert both.duration_s == pytest.approx(base.duration_s / math.sqrt(tau), rel=1e-4)
+    assert base.duration_s < forces.duration_s < both.duration_s

@@ -232,3 +232,26 @@ def test_searches_return_the_shaped_motion_they_verified_against_the_unshaped_bo
     assert plain.duration_s == pytest.approx(float(plain.profile.t[-1]), abs=1e-12)
     with pytest.raises(ValueError, match="reference_shaping_s"):
         VerifySettings(reference_shaping_s=-1.0)
+
+
+def test_local_search_tightens_the_speed_too_only_when_force_margins_cannot_pass(arc_profile):
+    """No clearance at all fails every run. The force-only rounds end without a pass, so the
+    search goes on with τ on the speed bounds too: the profile it returns is that one (its
+    cruise is slower than the same τ on the forces alone gives). With room, the force-only
+    rounds pass and their profile is returned."""
+    cfg = VerifySettings(max_iterations=3)
+    stuck = verify_local(arc_profile, lambda s: np.full(np.size(s), 1e-7), cfg)
+    assert not stuck.passed and not stuck.outpaced
+    assert stuck.iterations > cfg.max_iterations + 1  # the rounds of both searches
+    p = arc_profile
+    again = dict(s_grid=p.s, tightening=stuck.profile.tightening)
+    forces_only = time_optimal_profile(p.path, p.heading, p.vehicle, **again, tighten_speed=False)
+    both = time_optimal_profile(p.path, p.heading, p.vehicle, **again)
+    assert stuck.profile.duration_s == pytest.approx(both.duration_s + cfg.reference_shaping_s)
+    assert forces_only.duration_s < both.duration_s
+    wide = verify_local(arc_profile, _clearance, cfg)
+    assert wide.passed and wide.iterations <= cfg.max_iterations + 1
+    tau = wide.profile.tightening
+    kept = time_optimal_profile(p.path, p.heading, p.vehicle, s_grid=p.s, tightening=tau,
+                                tighten_speed=False)  # fmt: skip
+    assert wide.profile.duration_s == pytest.approx(kept.duration_s + cfg.reference_shaping_s)
