@@ -212,41 +212,37 @@ class Profile:
         (of the shaped motion when ``shaping_s`` > 0)."""
         t = np.clip(np.asarray(t, float).reshape(-1), 0.0, self.duration_s)
         if self.shaping_s <= 0.0:
-            return self._own_states(t)
-        width = self.shaping_s
-        s1, v1, _ = self._own_states(t)
-        s0, v0, _ = self._own_states(t - width)
-        before = t - width < 0.0
-        s0, v0 = np.where(before, 0.0, s0), np.where(before, 0.0, v0)
-        s = (self._time_integral(t) - self._time_integral(t - width)) / width
-        sdot = np.maximum((s1 - s0) / width, 0.0)
-        return np.clip(s, 0.0, self.length_m), sdot, (v1 - v0) / width
+            return self._own_states(t)[:3]
+        # Both ends of every averaging window in one evaluation.
+        width, k = self.shaping_s, t.size
+        s, sdot, _, integral = self._own_states(np.concatenate([t, t - width]))
+        shaped = (integral[:k] - integral[k:]) / width
+        speed = np.maximum((s[:k] - s[k:]) / width, 0.0)
+        return np.clip(shaped, 0.0, self.length_m), speed, (sdot[:k] - sdot[k:]) / width
 
-    def _own_states(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The unshaped motion at times t (s): at rest at s = 0 before 0, at the goal after."""
-        end = float(self.t[-1])
-        after = t > end
-        t = np.clip(t, 0.0, end)
-        i = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, self.u.size - 1)
-        tau = t - self.t[i]
-        u = self.u[i]
-        sdot = np.maximum(self.sdot[i] + u * tau, 0.0)
-        s = np.minimum(self.s[i] + self.sdot[i] * tau + 0.5 * u * tau * tau, self.s[i + 1])
-        if np.any(after):
-            s, sdot, u = np.where(after, self.length_m, s), np.where(after, 0.0, sdot), u
-        return np.clip(s, 0.0, self.length_m), sdot, u
-
-    def _time_integral(self, t: np.ndarray) -> np.ndarray:
-        """∫ s dτ (m s) of the unshaped motion from 0 to t (s), Shape (K,); 0 for t <= 0."""
-        dt = np.diff(self.t)
-        s0, v0 = self.s[:-1], self.sdot[:-1]
-        cum = np.concatenate([[0.0], np.cumsum(s0 * dt + v0 * dt**2 / 2 + self.u * dt**3 / 6)])
+    def _own_states(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The unshaped motion at times t (s): (s, ṡ, s̈ and ∫ s dτ from 0 (m s)), Shape (K,)
+        each; at rest at s = 0 before 0, at the goal after the end."""
         end = float(self.t[-1])
         tc = np.clip(t, 0.0, end)
         i = np.clip(np.searchsorted(self.t, tc, side="right") - 1, 0, self.u.size - 1)
         tau = tc - self.t[i]
-        inside = cum[i] + s0[i] * tau + v0[i] * tau**2 / 2 + self.u[i] * tau**3 / 6
-        return np.where(t <= 0.0, 0.0, inside + np.maximum(t - end, 0.0) * self.length_m)
+        u = self.u[i]
+        sdot = np.maximum(self.sdot[i] + u * tau, 0.0)
+        s = np.minimum(self.s[i] + self.sdot[i] * tau + 0.5 * u * tau * tau, self.s[i + 1])
+        s = np.clip(s, 0.0, self.length_m)
+        if self.shaping_s <= 0.0:
+            return s, sdot, u, None
+        # ∫ (s_i + v_i τ + u τ²/2) dτ per segment, Horner's form.
+        dt = np.diff(self.t)
+        s0, v0 = self.s[:-1], self.sdot[:-1]
+        cum = np.concatenate([[0.0], np.cumsum(dt * (s0 + dt * (0.5 * v0 + dt * self.u / 6.0)))])
+        integral = cum[i] + tau * (s0[i] + tau * (0.5 * v0[i] + tau * (u / 6.0)))
+        integral += np.maximum(t - end, 0.0) * self.length_m
+        before, after = t <= 0.0, t > end
+        integral[before] = 0.0
+        sdot[before | after] = 0.0
+        return s, sdot, u, integral
 
     def speed_at(self, s: np.ndarray) -> np.ndarray:
         """ṡ (m/s) at arc lengths s, from x linear in s within each segment. Shape (K,)."""
