@@ -9,11 +9,12 @@ simulations each needed.
 Narrow aisles: the Moving AI warehouse (``../shared/maps/movingai``) at 1.2 m cells with a vehicle
 of side 0.6 m, ``--narrow`` scenario routes of 10-60 m planned end to end (k = 3): verified /
 T_lb of each chosen plan, max and median (goal <= 1.15 on every map and vehicle). Why they are
-higher than the seed vehicle's: at a limit-binding switch of the profile (e.g. into full braking
-before a turn) the path acceleration steps by several m/s² within one control cycle, and the
-controller's answer to the step overshoots the force briefly; the 0.6 m vehicle's tip-over lever
-(0.17 m to an edge) leaves no room for that, so the run fails there and tightening must buy the
-margin (see ``planner.score._progressed`` for how the rounds go on).
+higher than the seed vehicle's (``--diagnose``): where a force limit binds, the burden's spring
+(15 kg, 1.3 Hz, barely damped) pulls on a wheel already at its traction limit, and the 0.6 m
+vehicle's tip-over lever (0.17 m to an edge) leaves little room; tightening buys that margin (see
+``planner.verify.score._progressed`` for how the rounds go on). The steps of the path
+acceleration at switches, which the controller overshot (1.2 m/s² beyond a -2.4 -> -4.4 m/s²
+step tipped route #1), are ramped over ``VerifySettings.reference_shaping_s``.
 
     python bench/verification_ratio.py [--k 5] [--narrow 8] [--profile] [--diagnose]
 
