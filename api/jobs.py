@@ -2,9 +2,10 @@
 
 ``make_executor`` returns a ``concurrent.futures.Executor`` either way (a Dask client's
 ``get_executor()`` is one), so plans, batch items and qualification share a code path.
-``BatchRunner`` drives stored batches through such an executor on a background thread, records
-each item as it finishes (one transaction per item, only onto a still-pending row), resumes the
-batches left unfinished by a restart, and honours cancellation between items.
+``BatchRunner`` drives stored batches through such an executor on a background thread (over
+``planner.batch.run_items``, the one batch loop), records each item as it finishes (one
+transaction per item, only onto a still-pending row), resumes the batches left unfinished by a
+restart, and honours cancellation between items.
 """
 
 from __future__ import annotations
@@ -14,13 +15,7 @@ import queue
 import threading
 from collections import defaultdict
 from collections.abc import Callable
-from concurrent.futures import (
-    FIRST_COMPLETED,
-    Executor,
-    Future,
-    ThreadPoolExecutor,
-    wait,
-)
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
@@ -28,16 +23,17 @@ from api import outcomes, worker
 from api.pool import BusyError, process_pool, stop_pool
 from api.preparation import PreparationError, Preparations, stored_key
 from api.store import BATCH_ACTIVE, BatchItemRow, Store, cache_token
+from planner.batch import Finished, ItemsLostError, run_items
 
 log = logging.getLogger("omniplan.jobs")
 
+#: A stored map ready for the workers: (cache token, map JSON, prepared payload).
+_Payload = tuple[str, dict[str, Any], bytes | None]
 
-class _WorkerLostError(Exception):
-    """The pool broke (a worker process died) while these batch items were in flight."""
 
-    def __init__(self, item_ids: set[int]) -> None:
-        super().__init__(f"worker lost with {len(item_ids)} items in flight")
-        self.item_ids = item_ids
+class _MapUnavailableError(Exception):
+    """An item's map could not be had (deleted, or its preparation failed): the item fails with
+    this message, and nothing runs."""
 
 
 def local_executor(workers: int, nice: int = 0) -> Executor:
@@ -175,7 +171,7 @@ class BatchRunner:
 
     def _prepared_payload(
         self, map_id: str, vehicle: dict[str, Any] | None = None
-    ) -> tuple[str, dict[str, Any], bytes | None] | str:
+    ) -> _Payload | str:
         """(token, map_json, payload) for a stored map and a vehicle's footprint, preparing it
         if needed (``api.preparation``, shared with requests); or an error text."""
         row = self.store.get_map(map_id)
@@ -208,10 +204,11 @@ class BatchRunner:
             try:
                 self._run_items(batch_id, batch.kind, options, lost, vehicle)
                 break
-            except _WorkerLostError as exc:
+            except ItemsLostError as exc:
+                item_ids = {item.id for item in exc.items}
                 self._reset_executor()
-                log.warning("batch %s: worker lost, %d items retried", batch_id, len(exc.item_ids))
-                for item_id in exc.item_ids & lost:
+                log.warning("batch %s: worker lost, %d items retried", batch_id, len(item_ids))
+                for item_id in item_ids & lost:
                     self.store.record_item(
                         item_id,
                         "failed",
@@ -221,7 +218,7 @@ class BatchRunner:
                             "attempts": 2,
                         },
                     )
-                lost |= exc.item_ids
+                lost |= item_ids
         if self._is_cancelled(batch_id):
             return
         if batch.kind == "qualify":
@@ -233,7 +230,7 @@ class BatchRunner:
         self,
         executor: Executor,
         kind: str,
-        prep: tuple[str, dict[str, Any], bytes | None],
+        prep: _Payload,
         query: dict[str, Any],
         options: dict[str, Any],
         vehicle: dict[str, Any] | None = None,
@@ -264,70 +261,51 @@ class BatchRunner:
         lost: set[int],
         vehicle: dict[str, Any] | None = None,
     ) -> None:
-        items = self.store.pending_items(batch_id)
-        prepared: dict[str, tuple[str, dict[str, Any], bytes | None] | str] = {}
+        """Run the batch's pending items, recording each as it ends; items in flight when a
+        worker died raise ``ItemsLostError`` (``lost``: the ids already lost once)."""
+        prepared: dict[str, _Payload | str] = {}
         executor = self._get_executor()
-        in_flight: dict[Future, BatchItemRow] = {}
+
+        def submit(item: BatchItemRow) -> Future | Finished[BatchItemRow, Any]:
+            if item.map_id not in prepared:
+                prepared[item.map_id] = self._prepared_payload(item.map_id, vehicle)
+            prep = prepared[item.map_id]
+            if isinstance(prep, str):
+                return Finished(item, error=_MapUnavailableError(prep))
+            return self._submit(executor, kind, prep, item.query_json, options, vehicle)
+
         # Items a dead worker took down run first and alone, so a second death names its item
         # exactly and no innocent item that happened to share the pool with it is failed.
-        pending = sorted(items, key=lambda row: row.id not in lost)
+        items = sorted(self.store.pending_items(batch_id), key=lambda row: row.id not in lost)
+        for done in run_items(
+            items,
+            submit,
+            window=self._window,
+            alone=lambda row: row.id in lost,
+            stop=lambda: self._is_cancelled(batch_id),
+            lost_on=(BrokenProcessPool,),
+        ):
+            self._record(done, 2 if done.item.id in lost else 1)
 
-        def window() -> int:
-            isolating = any(row.id in lost for row in in_flight.values()) or (
-                bool(pending) and pending[0].id in lost
-            )
-            return 1 if isolating else self._window
-
-        while pending or in_flight:
-            if self._is_cancelled(batch_id):
-                for fut in in_flight:
-                    fut.cancel()
-                return
-            while pending and len(in_flight) < window():
-                item = pending.pop(0)
-                if item.map_id not in prepared:
-                    prepared[item.map_id] = self._prepared_payload(item.map_id, vehicle)
-                prep = prepared[item.map_id]
-                if isinstance(prep, str):
-                    self.store.record_item(item.id, "failed", {"error": prep})
-                    continue
-                try:
-                    fut = self._submit(executor, kind, prep, item.query_json, options, vehicle)
-                except BrokenProcessPool:
-                    raise _WorkerLostError({item.id, *(i.id for i in in_flight.values())}) from None
-                in_flight[fut] = item
-            if not in_flight:
-                continue
-            done, _ = wait(list(in_flight), timeout=1.0, return_when=FIRST_COMPLETED)
-            broken: set[int] = set()
-            for fut in done:
-                item = in_flight.pop(fut)
-                try:
-                    self._record(item, fut, 2 if item.id in lost else 1)
-                except BrokenProcessPool:
-                    broken.add(item.id)
-            if broken:
-                # Results that finished before the death are kept; the rest are lost with it.
-                raise _WorkerLostError(broken | {i.id for i in in_flight.values()})
-
-    def _record(self, item: BatchItemRow, fut: Future, attempts: int = 1) -> None:
-        exc = fut.exception()
-        if isinstance(exc, BrokenProcessPool):
-            raise exc
-        if exc is not None:
-            log.error("batch item %s failed: %r", item.id, exc)
-            self.store.record_item(item.id, "failed", {"error": "internal error in the planner"})
-            return
-        reply = fut.result()
-        if isinstance(reply, worker.PlanReply):
-            status, result = outcomes.batch_item(reply.outcome, attempts)
+    def _record(self, done: Finished[BatchItemRow, Any], attempts: int = 1) -> None:
+        """Store how an item ended: a plan's ``worker.PlanReply`` or a qualification's reply
+        (``api.outcomes``), or why it failed."""
+        exc = done.error
+        if isinstance(exc, _MapUnavailableError):
+            status, result = "failed", {"error": str(exc)}
+        elif exc is not None:
+            log.error("batch item %s failed: %r", done.item.id, exc)
+            status, result = "failed", {"error": "internal error in the planner"}
+        elif isinstance(done.value, worker.PlanReply):
+            status, result = outcomes.batch_item(done.value.outcome, attempts)
         else:
-            status, result = outcomes.qualify_item(reply, attempts)
-        self.store.record_item(item.id, status, result)
+            status, result = outcomes.qualify_item(done.value, attempts)
+        self.store.record_item(done.item.id, status, result)
 
-    def _finish(self, batch_id: str) -> None:
-        from planner.batch import aggregate
-
+    def _results_by_map(
+        self, batch_id: str
+    ) -> tuple[dict[str, list[dict[str, Any]]], dict[str, int]]:
+        """The batch's done results by map id, and the number of failed items by map id."""
         by_map: dict[str, list[dict[str, Any]]] = defaultdict(list)
         failed: dict[str, int] = defaultdict(int)
         for item in self.store.iter_batch_items(batch_id):
@@ -335,6 +313,12 @@ class BatchRunner:
                 by_map[item.map_id].append(item.result_json)
             else:
                 failed[item.map_id] += 1
+        return by_map, failed
+
+    def _finish(self, batch_id: str) -> None:
+        from planner.batch import aggregate
+
+        by_map, failed = self._results_by_map(batch_id)
         f_safe = _f_safe_n()
         aggregates = {}
         for map_id in sorted(set(by_map) | set(failed)):
@@ -346,13 +330,7 @@ class BatchRunner:
     def _finish_qualification(self, batch_id: str, vehicle: dict[str, Any] | None) -> None:
         """Apply the qualified weights to each map's prepared graph for ``vehicle``'s footprint
         and store it (with the profile's name and hash: footprints are shared)."""
-        by_map: dict[str, list[dict[str, Any]]] = defaultdict(list)
-        failed: dict[str, int] = defaultdict(int)
-        for item in self.store.iter_batch_items(batch_id):
-            if item.status == "done" and item.result_json is not None:
-                by_map[item.map_id].append(item.result_json)
-            else:
-                failed[item.map_id] += 1
+        by_map, failed = self._results_by_map(batch_id)
         aggregates: dict[str, Any] = {}
         for map_id in sorted(set(by_map) | set(failed)):
             results = by_map.get(map_id, [])

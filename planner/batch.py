@@ -4,21 +4,25 @@ Pure: the caller hands prepared maps (``planner.pipeline.prepare_map``) and quer
 through any ``concurrent.futures.Executor`` (a local process pool, or a Dask client's
 ``get_executor()``), so one code path serves both. Queries come from an explicit list, a Moving AI
 ``.scen`` (``planner.maps.load_scenarios``), or ``n`` random valid pairs drawn with a seed.
+
+``run_items`` is the one loop over batch items: ``run_batch`` here and the service's stored
+batches (``api.jobs.BatchRunner``, which adds persistence, retries and cancellation around it)
+both drive their items through it.
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import Executor, as_completed
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 import shapely
 
-from planner.types import Pose
+from planner.types import Outcome, Pose
 
 #: Percentiles of the duration reported per map.
 DURATION_PERCENTILES = (50, 90, 95)
@@ -148,18 +152,117 @@ def scenario_queries(scenarios: Sequence[Any], limit: int | None = None) -> tupl
     )
 
 
-def run_query(prepared: Any, query: BatchQuery, options: Any) -> dict[str, Any]:
-    """Plan one query on a prepared map → the ``PlanResult`` dict.
+def run_query(prepared: Any, query: BatchQuery, options: Any) -> Outcome:
+    """Plan one query on a prepared map → how it ended (``planner.types.Outcome``).
 
     A query invalid in itself (start/goal outside the territory) is a result of the batch, not a
-    failure of it: it comes back as ``status="invalid_query"`` with the reason. A query that ran
-    out of ``options.time_budget_s`` (counted from this query's start, not the batch's) before
-    any candidate was verified comes back as ``status="timeout"``, so one slow query neither
-    stops the batch nor disappears from it.
+    failure of it: its row is ``status="invalid_query"`` with the reason. A query that ran out of
+    ``options.time_budget_s`` (counted from this query's start, not the batch's) before any
+    candidate was verified is a ``timeout`` row, so one slow query neither stops the batch nor
+    disappears from it.
     """
     from planner.pipeline import plan_outcome
 
-    return plan_outcome(prepared, query.start, query.goal, options).row()
+    return plan_outcome(prepared, query.start, query.goal, options)
+
+
+ItemT = TypeVar("ItemT")
+ValueT = TypeVar("ValueT")
+
+
+@dataclass(frozen=True)
+class Finished(Generic[ItemT, ValueT]):
+    """One batch item that ended: the ``value`` its work returned, or the ``error`` it raised."""
+
+    item: ItemT
+    value: ValueT | None = None
+    error: BaseException | None = None
+
+
+class ItemsLostError(Exception):
+    """The executor lost ``items`` in flight (an error of ``run_items``'s ``lost_on`` types, e.g.
+    ``BrokenProcessPool`` when a worker process died); the items already yielded are not among
+    them."""
+
+    def __init__(self, items: Sequence[Any]) -> None:
+        super().__init__(f"{len(items)} batch items lost in flight")
+        self.items = tuple(items)
+
+
+def run_items(
+    items: Iterable[ItemT],
+    submit: Callable[[ItemT], Future | Finished[ItemT, ValueT]],
+    *,
+    window: int,
+    alone: Callable[[ItemT], bool] | None = None,
+    stop: Callable[[], bool] | None = None,
+    lost_on: tuple[type[BaseException], ...] = (),
+    poll_s: float = 1.0,
+) -> Iterator[Finished[ItemT, ValueT]]:
+    """Run ``items`` in their order through ``submit``, at most ``window`` in flight; yield each
+    as it ends (in the order they end).
+
+    Args:
+        submit: starts an item's work → its future, or its ``Finished`` when the item ended
+            without work to wait for (run inline, or refused before it started).
+        alone: items it is true for run with nothing else in flight (to tell exactly which item
+            breaks an executor); put them first in ``items``.
+        stop: asked before each round (at least every ``poll_s`` seconds); once true, the
+            items in flight are cancelled and the iteration ends.
+        lost_on: errors that mean the executor lost its work, not that the item failed. A
+            future ending in one (or ``submit`` raising one) raises ``ItemsLostError`` with
+            that item and every item still in flight, after the items that ended beside it
+            have been yielded.
+
+    Raises:
+        ItemsLostError: see ``lost_on``.
+    """
+    pending = list(items)
+    pending.reverse()  # popped from the end: the first item first
+    in_flight: dict[Future, ItemT] = {}
+
+    def room() -> int:
+        if alone is not None and (
+            any(alone(i) for i in in_flight.values()) or (pending and alone(pending[-1]))
+        ):
+            return 1
+        return max(1, window)
+
+    try:
+        while pending or in_flight:
+            if stop is not None and stop():
+                for fut in in_flight:
+                    fut.cancel()
+                return
+            while pending and len(in_flight) < room():
+                item = pending.pop()
+                try:
+                    started = submit(item)
+                except lost_on:
+                    raise ItemsLostError([item, *in_flight.values()]) from None
+                if isinstance(started, Finished):
+                    yield started
+                else:
+                    in_flight[started] = item
+            if not in_flight:
+                continue
+            done, _ = wait(list(in_flight), timeout=poll_s, return_when=FIRST_COMPLETED)
+            lost: list[ItemT] = []
+            for fut in done:
+                item = in_flight.pop(fut)
+                exc = fut.exception()
+                if isinstance(exc, lost_on):
+                    lost.append(item)
+                else:
+                    yield Finished(item, None if exc is not None else fut.result(), exc)
+            if lost:
+                # Items that ended before the loss are kept (yielded); the rest went with it.
+                raise ItemsLostError([*lost, *in_flight.values()])
+    except GeneratorExit:
+        # The caller stopped iterating (it failed): what it no longer waits for need not run.
+        for fut in in_flight:
+            fut.cancel()
+        raise
 
 
 def candidate_rejection(candidate: Mapping[str, Any]) -> str | None:
@@ -276,29 +379,28 @@ def run_batch(
     missing = sorted(set(queries) - set(prepared))
     if missing:
         raise ValueError(f"queries given for maps that were not prepared: {', '.join(missing)}")
+    slots = [(key, i) for key, qs in queries.items() for i in range(len(qs))]
+
+    def submit(slot: tuple[str, int]) -> Future | Finished[tuple[str, int], Outcome]:
+        key, i = slot
+        args = (prepared[key], queries[key][i], options)
+        if executor is None:
+            return Finished(slot, run_query(*args))  # here, in order; its errors raise here
+        return executor.submit(run_query, *args)
+
     results: dict[str, list[dict[str, Any] | None]] = {
         k: [None] * len(q) for k, q in queries.items()
     }
-
-    def deliver(key: str, i: int, res: dict[str, Any]) -> None:
-        res = queries[key][i].annotate(res)
+    # Inline, one at a time so that ``on_result`` reports progress; else all are queued at once.
+    window = 1 if executor is None else len(slots)
+    for done in run_items(slots, submit, window=window):
+        if done.error is not None:
+            raise done.error
+        key, i = done.item
+        res = queries[key][i].annotate(done.value.row())
         results[key][i] = res
         if on_result is not None:
             on_result(key, i, res)
-
-    if executor is None:
-        for key, qs in queries.items():
-            for i, q in enumerate(qs):
-                deliver(key, i, run_query(prepared[key], q, options))
-    else:
-        futures = {
-            executor.submit(run_query, prepared[key], q, options): (key, i)
-            for key, qs in queries.items()
-            for i, q in enumerate(qs)
-        }
-        for fut in as_completed(futures):
-            key, i = futures[fut]
-            deliver(key, i, fut.result())
     final = {k: [r for r in v if r is not None] for k, v in results.items()}
     return BatchReport(
         results=final, aggregates={k: aggregate(v, f_safe_n) for k, v in final.items()}
