@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
@@ -152,10 +152,6 @@ class Prepared:
     territory_geojson: dict[str, Any] | None
     graph_geojson: dict[str, Any] | None
     qualification: dict[str, Any] | None
-
-    def __iter__(self) -> Iterator[Any]:
-        # Unpacks as the earlier (key, payload, territory, graph) tuple other routers use.
-        return iter((self.token, self.payload, self.territory_geojson, self.graph_geojson))
 
 
 def resolve_vehicle(request: Request, value: str | dict[str, Any] | None) -> dict[str, Any] | None:

@@ -15,7 +15,9 @@ from __future__ import annotations
 import pickle
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
+from pathlib import Path
 from typing import Any
 
 _CACHE_SIZE = 16
@@ -329,55 +331,15 @@ def ingest_upload(
     reaches the file system.
     """
     import tempfile
-    from pathlib import Path
-
-    import yaml
 
     from api.mask_upload import MaskPartError, with_uploaded_masks
     from planner.maps import MapError, load_map
 
     stems = {k: safe_stem(v) for k, v in (stems or {}).items()}
-
-    def fname(suffix: str) -> str:
-        return stems.get(suffix, "upload") + suffix
-
     try:
         with tempfile.TemporaryDirectory(prefix="omniplan-upload-") as tmp:
             d = Path(tmp)
-            if ".yaml" in files or ".yml" in files:
-                images = [s for s in (".pgm", ".png") if s in files]
-                if len(images) != 1:
-                    return _error("map", "a ROS map upload needs the YAML and one .pgm or .png")
-                try:
-                    meta = yaml.safe_load(files.get(".yaml", files.get(".yml", b"")))
-                except yaml.YAMLError as exc:
-                    return _error("map", f"the ROS YAML is not valid YAML: {exc}")
-                except RecursionError:
-                    return _error("map", "the ROS YAML is nested too deeply to be a map file")
-                if not isinstance(meta, dict):
-                    return _error("map", "the ROS YAML must be a mapping with image, resolution…")
-                meta["image"] = fname(images[0])
-                (d / fname(images[0])).write_bytes(files[images[0]])
-                path = d / fname(".yaml")
-                path.write_text(yaml.safe_dump(meta))
-                fmt = "ros"
-            elif ".map" in files:
-                if cell_size_m is None:
-                    return _error("map", "a Moving AI .map upload needs cell_size_m (metres)")
-                path = d / fname(".map")
-                path.write_bytes(files[".map"])
-                fmt = "movingai"
-            else:
-                suffix = ".geojson" if ".geojson" in files else ".json"
-                if suffix not in files:
-                    return _error(
-                        "map",
-                        "upload a .json/.geojson map, a Moving AI .map with cell_size_m, "
-                        "or a ROS .yaml with its .pgm/.png image",
-                    )
-                path = d / fname(suffix)
-                path.write_bytes(files[suffix])
-                fmt = suffix[1:]
+            path, fmt = _write_upload(files, d, stems, cell_size_m)
             m = load_map(path, cell_size_m=cell_size_m, unknown_is_free=unknown_is_free)
             if masks is not None and masks.parts:
                 if fmt != "ros":
@@ -386,10 +348,69 @@ def ingest_upload(
             if name:
                 m = replace(m, name=name)
             return _map_record(m, fmt)
-    except (MapError, MaskPartError) as exc:
+    except (_UploadRefusedError, MapError, MaskPartError) as exc:
         return _error("map", str(exc))
     except RecursionError:
         return _error("map", "the uploaded map is nested too deeply to be a map file")
+
+
+class _UploadRefusedError(Exception):
+    """The uploaded files do not make a map of any accepted format (the message says why)."""
+
+
+def _write_upload(
+    files: dict[str, bytes], d: Path, stems: dict[str, str], cell_size_m: float | None
+) -> tuple[Path, str]:
+    """Write the uploaded map's files into the directory ``d`` under their safe ``stems`` →
+    (the file to load, its format: ``ros``, ``movingai``, ``json`` or ``geojson``).
+
+    Raises:
+        _UploadRefusedError: no accepted combination of files, or an unusable ROS YAML.
+    """
+
+    def fname(suffix: str) -> str:
+        return stems.get(suffix, "upload") + suffix
+
+    if ".yaml" in files or ".yml" in files:
+        return _write_ros_upload(files, d, fname), "ros"
+    if ".map" in files:
+        if cell_size_m is None:
+            raise _UploadRefusedError("a Moving AI .map upload needs cell_size_m (metres)")
+        path = d / fname(".map")
+        path.write_bytes(files[".map"])
+        return path, "movingai"
+    suffix = ".geojson" if ".geojson" in files else ".json"
+    if suffix not in files:
+        raise _UploadRefusedError(
+            "upload a .json/.geojson map, a Moving AI .map with cell_size_m, "
+            "or a ROS .yaml with its .pgm/.png image"
+        )
+    path = d / fname(suffix)
+    path.write_bytes(files[suffix])
+    return path, suffix[1:]
+
+
+def _write_ros_upload(files: dict[str, bytes], d: Path, fname: Callable[[str], str]) -> Path:
+    """Write a ROS map_server upload (YAML + one image) with the YAML's ``image`` rewritten to
+    the uploaded image's safe name; the YAML's path."""
+    import yaml
+
+    images = [s for s in (".pgm", ".png") if s in files]
+    if len(images) != 1:
+        raise _UploadRefusedError("a ROS map upload needs the YAML and one .pgm or .png")
+    try:
+        meta = yaml.safe_load(files.get(".yaml", files.get(".yml", b"")))
+    except yaml.YAMLError as exc:
+        raise _UploadRefusedError(f"the ROS YAML is not valid YAML: {exc}") from None
+    except RecursionError:
+        raise _UploadRefusedError("the ROS YAML is nested too deeply to be a map file") from None
+    if not isinstance(meta, dict):
+        raise _UploadRefusedError("the ROS YAML must be a mapping with image, resolution…")
+    meta["image"] = fname(images[0])
+    (d / fname(images[0])).write_bytes(files[images[0]])
+    path = d / fname(".yaml")
+    path.write_text(yaml.safe_dump(meta))
+    return path
 
 
 # ---- graph qualification -----------------------------------------------------------------

@@ -74,27 +74,52 @@ def plot_map(m, terr, out: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     xmin, ymin, xmax, ymax = m.boundary.bounds
     aspect = (ymax - ymin) / max(xmax - xmin, 1e-9)
     fig, ax = plt.subplots(figsize=(11, max(3.0, min(11 * aspect, 16)) + 0.6))
     precision = terr.settings.required_precision_m
     if terr.sigma_grid is not None:
-        g = terr.sigma_grid
-        # Too few markers (inf) shows saturated; outside the free space (NaN) stays blank.
-        shown = np.ma.masked_invalid(np.where(np.isinf(g.sigma_m), 2 * precision, g.sigma_m))
-        mesh = ax.pcolormesh(
-            g.x_m,
-            g.y_m,
-            np.ma.minimum(shown, 2 * precision),
-            shading="nearest",
-            cmap="magma_r",
-            vmin=0.0,
-            vmax=2 * precision,
-            zorder=0,
-        )
-        fig.colorbar(mesh, ax=ax, label="localisation error σ (m); ≥ 2× precision: saturated")
+        _draw_sigma(fig, ax, terr.sigma_grid, precision)
+    _draw_territory(ax, m, terr)
+    query = _draw_markers_and_query(ax, m)
+    ax.set_xlim(xmin - 0.5, xmax + 0.5)
+    ax.set_ylim(ymin - 0.5, ymax + 0.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(
+        f"{m.name}: territory (green) {terr.area_m2:.0f} m², {terr.n_components} piece(s); "
+        f"E-zone (red, hatched: σ > {precision:g} m); R = {terr.swept_radius_m:.3f} m"
+    )
+    if m.markers or query:
+        ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def _draw_sigma(fig, ax, g, precision_m: float) -> None:
+    """The localisation error σ (m) over the grid ``g``, saturated at twice ``precision_m``."""
+    import numpy as np
+
+    # Too few markers (inf) shows saturated; outside the free space (NaN) stays blank.
+    shown = np.ma.masked_invalid(np.where(np.isinf(g.sigma_m), 2 * precision_m, g.sigma_m))
+    mesh = ax.pcolormesh(
+        g.x_m,
+        g.y_m,
+        np.ma.minimum(shown, 2 * precision_m),
+        shading="nearest",
+        cmap="magma_r",
+        vmin=0.0,
+        vmax=2 * precision_m,
+        zorder=0,
+    )
+    fig.colorbar(mesh, ax=ax, label="localisation error σ (m); ≥ 2× precision: saturated")
+
+
+def _draw_territory(ax, m, terr) -> None:
+    """E-zone (red; hatched where localisation is the cause), territory, obstacles, boundary."""
     _add_geometry(ax, terr.ezone, facecolor="tab:red", alpha=0.25, edgecolor="none", zorder=1)
     _add_geometry(
         ax,
@@ -116,6 +141,11 @@ def plot_map(m, terr, out: Path) -> None:
     )
     _add_geometry(ax, terr.obstacles, facecolor="0.15", edgecolor="black", zorder=4)
     _add_geometry(ax, m.boundary, facecolor="none", edgecolor="black", linewidth=1.5, zorder=5)
+
+
+def _draw_markers_and_query(ax, m) -> Any:
+    """The map's markers and its example query's start and goal; the ``example_query``
+    metadata (whatever it is, for the legend decision)."""
     if m.markers:
         xy = m.marker_xy
         ax.plot(xy[:, 0], xy[:, 1], "^", color="tab:blue", markersize=6, label="markers", zorder=6)
@@ -134,20 +164,7 @@ def plot_map(m, terr, out: Path) -> None:
                     label=f"example {key}",
                     zorder=7,
                 )
-    ax.set_xlim(xmin - 0.5, xmax + 0.5)
-    ax.set_ylim(ymin - 0.5, ymax + 0.5)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(
-        f"{m.name}: territory (green) {terr.area_m2:.0f} m², {terr.n_components} piece(s); "
-        f"E-zone (red, hatched: σ > {precision:g} m); R = {terr.swept_radius_m:.3f} m"
-    )
-    if m.markers or query:
-        ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    return query
 
 
 def _summary(m, terr) -> dict[str, Any]:

@@ -82,42 +82,48 @@ def _print_summary(label: str, summary: dict, plot: Path | None) -> None:
         console.print(f"plot written to {plot}")
 
 
+ScenarioOption = Annotated[ScenarioName, typer.Option("--scenario", help="Nominal trajectory.")]
+ControllerOption = Annotated[
+    ControllerName,
+    typer.Option("--controller", help="pid, or RFPT adaptive variant (5) or (6)."),
+]
+PresetOption = Annotated[
+    PresetName,
+    typer.Option(
+        "--preset",
+        help="tuned (position A re-expressed for accelerations) or seed (the paper's values).",
+    ),
+]
+BurdenOption = Annotated[
+    bool, flag("--burden/--no-burden", help="Attach the coupled 15 kg burden to wheel A.")
+]
+SpeedOption = Annotated[float, typer.Option("--speed", help="Time scale of the trajectory (> 0).")]
+DurationOption = Annotated[
+    float | None,
+    typer.Option("--duration", help="Run length in s (default: the scenario's natural run)."),
+]
+ModelMassScaleOption = Annotated[
+    float,
+    typer.Option(
+        "--model-mass-scale", help="Mass scale of the controller's model (0.8 = 20 % error)."
+    ),
+]
+JsonOption = Annotated[bool, flag("--json", help="Print the summary as one JSON object.")]
+PlotOption = Annotated[
+    Path | None, typer.Option("--plot", help="Write the seed-style figure (PNG).")
+]
+
+
 def simulate_command(
-    scenario: Annotated[
-        ScenarioName, typer.Option("--scenario", help="Nominal trajectory.")
-    ] = ScenarioName.seed_turns,
-    controller: Annotated[
-        ControllerName,
-        typer.Option("--controller", help="pid, or RFPT adaptive variant (5) or (6)."),
-    ] = ControllerName.rfpt6,
-    preset: Annotated[
-        PresetName,
-        typer.Option(
-            "--preset",
-            help="tuned (position A re-expressed for accelerations) or seed (the paper's values).",
-        ),
-    ] = PresetName.tuned,
-    burden: Annotated[
-        bool,
-        flag("--burden/--no-burden", help="Attach the coupled 15 kg burden to wheel A."),
-    ] = True,
-    speed: Annotated[
-        float, typer.Option("--speed", help="Time scale of the trajectory (> 0).")
-    ] = 1.0,
-    duration: Annotated[
-        float | None,
-        typer.Option("--duration", help="Run length in s (default: the scenario's natural run)."),
-    ] = None,
-    model_mass_scale: Annotated[
-        float,
-        typer.Option(
-            "--model-mass-scale", help="Mass scale of the controller's model (0.8 = 20 % error)."
-        ),
-    ] = 1.0,
-    as_json: Annotated[bool, flag("--json", help="Print the summary as one JSON object.")] = False,
-    plot: Annotated[
-        Path | None, typer.Option("--plot", help="Write the seed-style figure (PNG).")
-    ] = None,
+    scenario: ScenarioOption = ScenarioName.seed_turns,
+    controller: ControllerOption = ControllerName.rfpt6,
+    preset: PresetOption = PresetName.tuned,
+    burden: BurdenOption = True,
+    speed: SpeedOption = 1.0,
+    duration: DurationOption = None,
+    model_mass_scale: ModelMassScaleOption = 1.0,
+    as_json: JsonOption = False,
+    plot: PlotOption = None,
 ) -> None:
     """Simulate the vehicle under a controller tracking a nominal trajectory."""
     from dynamics.experiments import Experiment, run_experiment

@@ -15,13 +15,14 @@ from __future__ import annotations
 import io
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import shapely
 from shapely.geometry import shape
 
 from api.exports.forces import plan_vertical_forces
-from api.exports.samples import ExportError, path_samples, plan_status
+from api.exports.samples import ExportError, PathSamples, path_samples, plan_status
 
 #: Fill and edge colours per layer (the tests look for these tints).
 STYLE = {
@@ -234,45 +235,79 @@ def plan_figure(
 
 
 def _map_panel(fig, ax, plan, layers, samples, start, goal, skeleton_route=None) -> None:
-    from matplotlib.collections import LineCollection
     from matplotlib.patches import Patch
 
     drawn = draw_layers(ax, layers)
     handles = [Patch(label=_LABELS[r], **STYLE[r]) for r in drawn]
-    tried = False
+    handles += _draw_other_routes(ax, plan, skeleton_route)
+    title = f"omniplan plan: {plan.get('status')}"
+    if samples is not None:
+        title += _draw_speed(fig, ax, samples)
+    extent = [start[:2], goal[:2]] + ([] if samples is None else list(samples.xy_m))
+    handles += _draw_poses(ax, start, goal, extent)
+    if samples is not None:
+        handles += _draw_min_force(ax, plan)
+    _frame(ax, layers, extent)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title)
+    # Below the axes, outside them: the legend can never cover the start or the goal.
+    ax.legend(
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.09),
+        ncol=min(4, max(1, len(handles))),
+        fontsize="small",
+        frameon=False,
+    )
+
+
+def _draw_other_routes(ax, plan: Mapping[str, Any], skeleton_route) -> list:
+    """The candidates not chosen (dashed; one legend entry for all) and the chosen route's
+    skeleton path (dotted), under the plan; their legend handles."""
+    handles = []
     for candidate in plan.get("candidates") or []:
         if not isinstance(candidate, Mapping) or candidate.get("chosen"):
             continue
         pts = np.asarray(candidate.get("points") or [], dtype=float)
         if pts.ndim == 2 and pts.shape[0] >= 2 and pts.shape[1] == 2:
             (line,) = ax.plot(*pts.T, color="#5b5b9a", lw=1.0, ls="--", zorder=3)
-            if not tried:
+            if not handles:
                 line.set_label("other candidates")
                 handles.append(line)
-                tried = True
     if skeleton_route is not None and len(skeleton_route) >= 2:
         (line,) = ax.plot(
             *np.asarray(skeleton_route).T, color="tab:orange", lw=1.5, ls=":", zorder=3
         )
         line.set_label("skeleton route")
         handles.append(line)
-    title = f"omniplan plan: {plan.get('status')}"
-    if samples is not None:
-        xy = samples.xy_m
-        lines = LineCollection(
-            np.stack([xy[:-1], xy[1:]], axis=1),
-            array=0.5 * (samples.v_mps[:-1] + samples.v_mps[1:]),
-            cmap="viridis",
-            linewidths=3.0,
-            zorder=4,
-        )
-        ax.add_collection(lines)
-        fig.colorbar(lines, ax=ax, label="speed v (m/s)", shrink=0.8)
-        duration = float(samples.t_s[-1] - samples.t_s[0])
-        title += f" — {samples.length_m:.1f} m in {duration:.2f} s"
-    extent = [start[:2], goal[:2]] + ([] if samples is None else list(samples.xy_m))
+    return handles
+
+
+def _draw_speed(fig, ax, samples: PathSamples) -> str:
+    """The plan coloured by speed (m/s) with its colour bar; the title's length and duration."""
+    from matplotlib.collections import LineCollection
+
+    xy = samples.xy_m
+    lines = LineCollection(
+        np.stack([xy[:-1], xy[1:]], axis=1),
+        array=0.5 * (samples.v_mps[:-1] + samples.v_mps[1:]),
+        cmap="viridis",
+        linewidths=3.0,
+        zorder=4,
+    )
+    ax.add_collection(lines)
+    fig.colorbar(lines, ax=ax, label="speed v (m/s)", shrink=0.8)
+    duration = float(samples.t_s[-1] - samples.t_s[0])
+    return f" — {samples.length_m:.1f} m in {duration:.2f} s"
+
+
+def _draw_poses(ax, start, goal, extent: list) -> list:
+    """Start and goal markers with a heading arrow each (3 % of the drawing's span, ≥ 3 cm);
+    their legend handles. ``start``, ``goal``: (x m, y m, yaw rad)."""
     span = float(np.ptp(np.asarray(extent), axis=0).max()) if extent else 1.0
     arrow = 0.03 * max(span, 1.0)
+    handles = []
     for pose, colour, marker, label in (
         (start, "#1f77b4", "o", "start"),
         (goal, "#d62728", "*", "goal"),
@@ -297,33 +332,26 @@ def _map_panel(fig, ax, plan, layers, samples, start, goal, skeleton_route=None)
             color=colour,
             zorder=6,
         )
+    return handles
+
+
+def _draw_min_force(ax, plan: Mapping[str, Any]) -> list:
+    """A cross where the smallest vertical wheel force (N) occurs, if the plan says where."""
     where = plan.get("min_vertical_force_at")
-    if samples is not None and isinstance(where, Mapping) and "x" in where:
-        (h,) = ax.plot(
-            where["x"],
-            where["y"],
-            "x",
-            color="black",
-            ms=9,
-            mew=2,
-            ls="",
-            zorder=6,
-            label=f"min F_z {float(plan.get('min_vertical_force_n') or 0):.0f} N",
-        )
-        handles.append(h)
-    _frame(ax, layers, extent)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(title)
-    # Below the axes, outside them: the legend can never cover the start or the goal.
-    ax.legend(
-        handles=handles,
-        loc="upper center",
-        bbox_to_anchor=(0.5, -0.09),
-        ncol=min(4, max(1, len(handles))),
-        fontsize="small",
-        frameon=False,
+    if not (isinstance(where, Mapping) and "x" in where):
+        return []
+    (h,) = ax.plot(
+        where["x"],
+        where["y"],
+        "x",
+        color="black",
+        ms=9,
+        mew=2,
+        ls="",
+        zorder=6,
+        label=f"min F_z {float(plan.get('min_vertical_force_n') or 0):.0f} N",
     )
+    return [h]
 
 
 def _frame(ax, layers: MapLayers, points: list) -> None:

@@ -139,7 +139,33 @@ def graph_to_lif(
         ExportError: an empty graph, or a station pose that is not finite numbers.
     """
     graph = _require_graph(graph)
-    nodes = [
+    nodes = _lif_nodes(graph, layout_id, vehicle_type_id)
+    edges = _lif_edges(graph, vehicle_type_id, vehicle_max_mps, degree, fit_tolerance_m)
+    lif_stations = [_lif_station(graph, s) for s in stations]
+    return {
+        "metaInformation": {
+            "projectIdentification": layout_id,
+            "creator": "omniplan",
+            "exportTimestamp": format_timestamp(timestamp),
+            "lifVersion": LIF_VERSION,
+        },
+        "layouts": [
+            {
+                "layoutId": layout_id,
+                "layoutName": layout_id,
+                "layoutVersion": "1",
+                "layoutDescription": "omniplan skeleton graph (metres, map frame)",
+                "nodes": nodes,
+                "edges": edges,
+                "stations": lif_stations,
+            }
+        ],
+    }
+
+
+def _lif_nodes(graph: nx.Graph, layout_id: str, vehicle_type_id: str) -> list[dict[str, Any]]:
+    """The LIF nodes of the skeleton's nodes (positions in metres, map frame)."""
+    return [
         {
             "nodeId": f"n{n}",
             "nodeName": f"{d.get('kind', 'node')} {n}",
@@ -149,6 +175,16 @@ def graph_to_lif(
         }
         for n, d in sorted(graph.nodes(data=True))
     ]
+
+
+def _lif_edges(
+    graph: nx.Graph,
+    vehicle_type_id: str,
+    vehicle_max_mps: float,
+    degree: int,
+    fit_tolerance_m: float,
+) -> list[dict[str, Any]]:
+    """The LIF edges, one per direction of each skeleton edge, each with its NURBS trajectory."""
     edges = []
     for a, b, xy, d in _directed_edges(graph):
         nurbs = fit_edge_nurbs(xy, fit_tolerance_m, degree)
@@ -177,37 +213,19 @@ def graph_to_lif(
                 ],
             }
         )
-    lif_stations = []
-    for s in stations:
-        position: dict[str, float] = {"x": _r(s.x_m), "y": _r(s.y_m)}
-        if s.yaw_rad is not None:
-            position["theta"] = _r(math.remainder(s.yaw_rad, 2 * math.pi))
-        lif_stations.append(
-            {
-                "stationId": s.name,
-                "stationName": s.name,
-                "interactionNodeIds": [f"n{_nearest_node(graph, s.x_m, s.y_m)}"],
-                "stationPosition": position,
-            }
-        )
+    return edges
+
+
+def _lif_station(graph: nx.Graph, s: Station) -> dict[str, Any]:
+    """A LIF station at the skeleton node nearest to its pose (``theta`` in (-π, π] if given)."""
+    position: dict[str, float] = {"x": _r(s.x_m), "y": _r(s.y_m)}
+    if s.yaw_rad is not None:
+        position["theta"] = _r(math.remainder(s.yaw_rad, 2 * math.pi))
     return {
-        "metaInformation": {
-            "projectIdentification": layout_id,
-            "creator": "omniplan",
-            "exportTimestamp": format_timestamp(timestamp),
-            "lifVersion": LIF_VERSION,
-        },
-        "layouts": [
-            {
-                "layoutId": layout_id,
-                "layoutName": layout_id,
-                "layoutVersion": "1",
-                "layoutDescription": "omniplan skeleton graph (metres, map frame)",
-                "nodes": nodes,
-                "edges": edges,
-                "stations": lif_stations,
-            }
-        ],
+        "stationId": s.name,
+        "stationName": s.name,
+        "interactionNodeIds": [f"n{_nearest_node(graph, s.x_m, s.y_m)}"],
+        "stationPosition": position,
     }
 
 

@@ -228,7 +228,7 @@ async def get_plot(
     if map_row is not None:
         map_json = map_row.map_json
         try:
-            _, _, territory, _ = await ensure_prepared(request, map_row)
+            territory = (await ensure_prepared(request, map_row)).territory_geojson
         except ProblemError:
             territory = None  # the plot is still useful without the map beneath it
     try:
