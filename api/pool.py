@@ -90,12 +90,6 @@ def process_pool(workers: int, nice: int = 0) -> ProcessPoolExecutor:
     )
 
 
-def pool_pids(executor: Executor) -> list[int]:
-    """Pids of a process pool's live workers (empty for other executors)."""
-    procs = getattr(executor, "_processes", None) or {}
-    return [p.pid for p in list(procs.values()) if p.is_alive()]
-
-
 def stop_pool(executor: Executor) -> None:
     """Shut ``executor`` down now: a process pool's workers are killed, not waited for.
 

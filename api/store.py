@@ -42,7 +42,6 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, defer, mapped_column, sessio
 
 #: Batch states. ``queued``/``running`` are resumed on start; the others are final.
 BATCH_ACTIVE = ("queued", "running")
-BATCH_FINAL = ("done", "cancelled", "failed")
 
 
 def _now() -> datetime:

@@ -262,10 +262,6 @@ def plan_task(
     return PlanReply(outcome, prepared_record(prepared) if computed and outcome.planned else None)
 
 
-#: Upload file suffixes accepted by ``ingest_upload`` (anything else is refused, never trusted).
-UPLOAD_SUFFIXES = (".json", ".geojson", ".map", ".yaml", ".yml", ".pgm", ".png")
-
-
 def map_summary(m: Any) -> dict[str, Any]:
     """What a map listing shows: boundary bounds (m) and counts."""
     return {

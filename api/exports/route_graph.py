@@ -293,35 +293,6 @@ def graph_to_nav2_route(
     }
 
 
-def nav2_route_violations(doc: Mapping[str, Any]) -> list[str]:
-    """What ``nav2_route``'s GeoJSON loader would refuse or misread (empty when loadable)."""
-    problems: list[str] = []
-    nodes, edges, seen = set(), [], set()
-    for k, f in enumerate(doc.get("features") or []):
-        kind = (f.get("geometry") or {}).get("type")
-        props = f.get("properties") or {}
-        fid = props.get("id")
-        if not isinstance(fid, int) or isinstance(fid, bool) or fid < 0:
-            problems.append(f"feature {k}: id must be an unsigned integer")
-            continue
-        if fid in seen:
-            problems.append(f"feature {k}: id {fid} is not unique")
-        seen.add(fid)
-        if kind == "Point":
-            nodes.add(fid)
-        elif kind in ("LineString", "MultiLineString"):
-            edges.append((k, props))
-        else:
-            problems.append(f"feature {k}: geometry {kind!r} is neither a node nor an edge")
-    if not nodes or not edges:
-        problems.append("the graph needs at least one node and one edge")
-    for k, props in edges:
-        for key in ("startid", "endid"):
-            if props.get(key) not in nodes:
-                problems.append(f"edge feature {k}: {key} {props.get(key)!r} is not a node id")
-    return problems
-
-
 #: The route-graph formats :func:`export_route_graph` writes.
 ROUTE_GRAPH_FORMATS = ("lif", "nav2-route", "geojson")
 VEHICLE_TYPE_ID = "omniplan-omni3"

@@ -13,7 +13,8 @@ When the plan carries its spline as a NURBS (``plan["spline"]``, the ``Nurbs.to_
 insertion, so they reproduce it exactly; otherwise each edge's samples are fitted.
 
 Sequence ids follow the spec: nodes 0, 2, 4, …; edges 1, 3, 5, …; edges = nodes − 1.
-:func:`order_rule_violations` checks the rules the official JSON schemas leave out.
+The tests hold these and the other rules the official JSON schemas leave out
+(``tests/api/export_rules.py``).
 """
 
 from __future__ import annotations
@@ -537,89 +538,3 @@ def _edge(
     if max_rotation > 1e-6:
         edge["maxRotationSpeed"] = _round_up(max_rotation)
     return edge
-
-
-def order_rule_violations(order: Mapping, position_tolerance_m: float = 1e-6) -> list[str]:
-    """The VDA 5050 rules an order breaks that the official JSON schemas do not check.
-
-    Checked: edges = nodes − 1; node sequence ids 0, 2, 4, … and edge ids 1, 3, 5, …; in 2.x each
-    edge's start/end node ids are its neighbours'; base (released) before horizon; each NURBS has
-    knots = control points + degree + 1, all in [0, 1], non-decreasing, positive weights, and
-    starts and ends at its edge's nodes (within ``position_tolerance_m``).
-
-    Returns:
-        Human-readable violations; empty when the order keeps every rule.
-    """
-    out: list[str] = []
-    nodes = list(order.get("nodes", []))
-    edges = list(order.get("edges", []))
-    v3 = str(order.get("version", "")).startswith("3.")
-    if nodes and len(edges) != len(nodes) - 1:
-        out.append(f"{len(edges)} edges for {len(nodes)} nodes; need nodes − 1")
-    for k, node in enumerate(nodes):
-        if node.get("sequenceId") != 2 * k:
-            out.append(f"node {k} has sequenceId {node.get('sequenceId')}, expected {2 * k}")
-    for k, edge in enumerate(edges):
-        if edge.get("sequenceId") != 2 * k + 1:
-            out.append(f"edge {k} has sequenceId {edge.get('sequenceId')}, expected {2 * k + 1}")
-        if not v3 and k + 1 < len(nodes):
-            if edge.get("startNodeId") != nodes[k].get("nodeId"):
-                out.append(f"edge {k} startNodeId does not match node {k}")
-            if edge.get("endNodeId") != nodes[k + 1].get("nodeId"):
-                out.append(f"edge {k} endNodeId does not match node {k + 1}")
-        if "trajectory" in edge and k + 1 < len(nodes):
-            out.extend(
-                f"edge {k}: {msg}"
-                for msg in _trajectory_violations(
-                    edge["trajectory"], nodes[k], nodes[k + 1], position_tolerance_m
-                )
-            )
-    released = [bool(x.get("released")) for x in _interleave(nodes, edges)]
-    if any(not a and b for a, b in zip(released[:-1], released[1:], strict=False)):
-        out.append("a released element follows an unreleased one (base must precede horizon)")
-    return out
-
-
-def _interleave(nodes: list, edges: list) -> list:
-    out = []
-    for k, node in enumerate(nodes):
-        out.append(node)
-        if k < len(edges):
-            out.append(edges[k])
-    return out
-
-
-def _trajectory_violations(
-    trajectory: Mapping, start: Mapping, end: Mapping, tolerance_m: float
-) -> list[str]:
-    out: list[str] = []
-    degree = trajectory.get("degree", 1)
-    knots = np.asarray(trajectory.get("knotVector", []), dtype=float)
-    cps = trajectory.get("controlPoints", [])
-    if not isinstance(degree, int) or degree < 1:
-        return [f"degree {degree!r} must be an integer ≥ 1"]
-    if knots.shape[0] != len(cps) + degree + 1:
-        out.append(
-            f"{knots.shape[0]} knots for {len(cps)} control points of degree {degree}; "
-            f"need {len(cps) + degree + 1}"
-        )
-    if knots.size and (knots.min() < 0.0 or knots.max() > 1.0):
-        out.append("knots must lie in [0, 1]")
-    if np.any(np.diff(knots) < 0.0):
-        out.append("knots must be non-decreasing")
-    if any(float(cp.get("weight", 1.0)) <= 0.0 for cp in cps):
-        out.append("control point weights must be > 0")
-    clamped = (
-        knots.shape[0] >= 2 * (degree + 1)
-        and np.all(knots[: degree + 1] == knots[0])
-        and np.all(knots[-(degree + 1) :] == knots[-1])
-    )
-    if cps and clamped:
-        # A clamped curve passes through its end control points: they must be the nodes.
-        for cp, node, name in ((cps[0], start, "start"), (cps[-1], end, "end")):
-            pos = node.get("nodePosition")
-            if pos is not None and math.hypot(cp["x"] - pos["x"], cp["y"] - pos["y"]) > tolerance_m:
-                out.append(f"trajectory {name} is not at its {name} node")
-    elif cps:
-        out.append("knot vector is not clamped; the curve need not meet its nodes")
-    return out

@@ -24,9 +24,9 @@ from api.exports.route_graph import (
     export_route_graph,
     graph_to_nav2_route,
     map_stations,
-    nav2_route_violations,
 )
 from tests.api.conftest import square_map
+from tests.api.export_rules import nav2_route_violations
 from tests.api.synthetic_plan import synthetic_plan
 
 TOL_M = 10.0**-PRECISION_DIGITS

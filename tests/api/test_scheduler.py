@@ -11,7 +11,13 @@ from concurrent.futures.process import BrokenProcessPool
 
 import pytest
 
-from api.pool import BusyError, Scheduler, TaskTimeoutError, pool_pids, process_pool
+from api.pool import BusyError, Scheduler, TaskTimeoutError, process_pool
+
+
+def pool_pids(executor) -> list[int]:
+    """Pids of a process pool's live workers (``ProcessPoolExecutor`` keeps them private)."""
+    procs = getattr(executor, "_processes", None) or {}
+    return [p.pid for p in list(procs.values()) if p.is_alive()]
 
 
 def _threads(n: int):

@@ -25,10 +25,10 @@ from api.exports.samples import ExportError
 from api.exports.vda5050 import (
     EdgeNurbs,
     Vda5050Options,
-    order_rule_violations,
     plan_to_order,
     split_nurbs,
 )
+from tests.api.export_rules import order_rule_violations
 from tests.api.synthetic_plan import (
     LENGTH_M,
     STRAIGHT_1_M,
