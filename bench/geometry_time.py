@@ -176,7 +176,7 @@ def _compute_efficiency(prepared, queries, vehicle) -> dict[str, tuple[float, fl
         cand = find_candidates(prepared.graph, prepared.territory, start, goal, vehicle, k=1)[0]
         spline = fit_spline(cand.points, geom, keep.margin_m, cand.clearance_m)
         heading, t0 = plan_module.choose_heading(CachedPath(spline), start, goal, vehicle)
-        score = plan_module._coarse_score(heading, start, goal, vehicle, 0.3)
+        score = plan_module.coarse_score(heading, start, goal, vehicle, 0.3)
         for name, betas in searches.items():
             kw = {} if betas is None else {"stiffnesses_m2": betas}
             c0 = time.process_time()

@@ -12,7 +12,7 @@ Usage (from the repository root)::
     python bench/run_all.py --quick    # smaller sizes, same figures
     python bench/run_all.py --only sim_throughput,scaling --out /tmp/R.md
 
-Every run also keeps its scripts' outcomes in ``bench/results.json`` (beside ``--out``). A run
+Every run also keeps its scripts' outcomes in ``bench/RESULTS.json`` (beside ``--out``). A run
 with ``--only`` reruns just those scripts and keeps the other scripts' last outcomes, each
 stamped with its own date, commit and load average, so one bench can be refreshed without
 rerunning the rest; a run without ``--only`` replaces everything.
