@@ -13,9 +13,10 @@ both drive their items through it.
 from __future__ import annotations
 
 import math
+import queue
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
@@ -220,6 +221,8 @@ def run_items(
     pending = list(items)
     pending.reverse()  # popped from the end: the first item first
     in_flight: dict[Future, ItemT] = {}
+    # Futures report here as they end, so a round costs what ended, not what is in flight.
+    ended: queue.SimpleQueue[Future] = queue.SimpleQueue()
 
     def room() -> int:
         if alone is not None and (
@@ -244,9 +247,10 @@ def run_items(
                     yield started
                 else:
                     in_flight[started] = item
+                    started.add_done_callback(ended.put)
             if not in_flight:
                 continue
-            done, _ = wait(list(in_flight), timeout=poll_s, return_when=FIRST_COMPLETED)
+            done = _ended_by_now(ended, poll_s)
             lost: list[ItemT] = []
             for fut in done:
                 item = in_flight.pop(fut)
@@ -263,6 +267,20 @@ def run_items(
         for fut in in_flight:
             fut.cancel()
         raise
+
+
+def _ended_by_now(ended: queue.SimpleQueue[Future], timeout_s: float) -> list[Future]:
+    """The futures in ``ended`` after waiting up to ``timeout_s`` for the first: those that have
+    ended by now are one round (empty when none ended in time)."""
+    try:
+        done = [ended.get(timeout=timeout_s)]
+    except queue.Empty:
+        return []
+    while True:
+        try:
+            done.append(ended.get_nowait())
+        except queue.Empty:
+            return done
 
 
 def candidate_rejection(candidate: Mapping[str, Any]) -> str | None:
