@@ -115,6 +115,14 @@ def _jsonable_errors(errors: Any) -> list[dict[str, Any]]:
     return clean
 
 
+def _option_message(error: dict[str, Any]) -> str:
+    """``<option>: <what is wrong>`` for an error inside a request's ``options`` (the option's
+    own message alone when it is about the whole mapping, e.g. an unknown name)."""
+    msg = error["msg"].removeprefix("Value error, ")
+    where = ".".join(error["loc"][2:])
+    return f"{where}: {msg}" if where else msg
+
+
 def _allowed_methods(request: Request) -> list[str]:
     """Every method the OpenAPI document lists for this path (Starlette names only one route's)."""
     path = request.url.path
@@ -162,13 +170,18 @@ def install_problem_handlers(app: FastAPI) -> None:
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
         errors = _jsonable_errors(exc.errors())
-        summary = "; ".join(f"{'.'.join(e['loc'][1:] or e['loc'])}: {e['msg']}" for e in errors[:5])
+        if errors and all(e["loc"][:2] == ["body", "options"] for e in errors):
+            # Plan options keep their own problem type, and the detail starts with the option.
+            detail = "; ".join(_option_message(e) for e in errors[:5])
+            kind = "invalid-options"
+        else:
+            summary = "; ".join(
+                f"{'.'.join(e['loc'][1:] or e['loc'])}: {e['msg']}" for e in errors[:5]
+            )
+            detail = "The request is not valid" + (f": {summary}" if summary else ".")
+            kind = "validation"
         return problem_response(
-            422,
-            f"The request is not valid: {summary}" if summary else "The request is not valid.",
-            kind="validation",
-            instance=request.url.path,
-            errors=errors[:50],
+            422, detail, kind=kind, instance=request.url.path, errors=errors[:50]
         )
 
     @app.exception_handler(Exception)

@@ -7,11 +7,19 @@ more, because the domain layer may add fields (DESIGN §5: "add fields freely").
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
+import re
+import types
+import typing
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args, get_origin
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+from pydantic import Strict as StrictMode
 
+from planner.constraints import field_types, json_fields, unknown_fields_error
+from planner.pipeline import PlanOptions
 from planner.types import Status
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -34,6 +42,84 @@ class PoseIn(Strict):
     yaw: Annotated[float, Field(allow_inf_nan=False, ge=-1e3, le=1e3)] = 0.0
 
 
+def _strict(tp: Any) -> Any:
+    """``tp`` with pydantic's strict mode on its scalars: lax mode would turn ``"1"`` into 1.0 and
+    ``1`` into True, which the core (``planner.constraints``) refuses. Not a model-wide
+    ``strict=True``: that would also refuse a JSON array for a tuple and a mapping for a
+    dataclass."""
+    origin = get_origin(tp)
+    if tp in (bool, int, float, str):
+        return Annotated[tp, StrictMode()]
+    if origin is Annotated:
+        base, *meta = get_args(tp)
+        return Annotated[(_strict(base), *meta)]
+    if origin is typing.Union or origin is types.UnionType:
+        return typing.Union[tuple(_strict(a) for a in get_args(tp))]  # noqa: UP007 - built
+    if origin is tuple:
+        return tuple[tuple(_strict(a) if a is not Ellipsis else a for a in get_args(tp))]
+    return tp
+
+
+def attribute_docs(cls: type) -> dict[str, str]:
+    """Each field's entry of the ``Attributes:`` section of ``cls``'s docstring (the house style:
+    units in the field docs), one line each."""
+    lines = inspect.cleandoc(cls.__doc__ or "").splitlines()
+    docs: dict[str, str] = {}
+    name = None
+    inside = False
+    for line in lines:
+        if line.strip() == "Attributes:":
+            inside = True
+            continue
+        entry = re.match(r"^ {4}(\w+): (.*)$", line)
+        if inside and entry:
+            name = entry.group(1)
+            docs[name] = entry.group(2)
+        elif inside and name and line.startswith(" " * 8):
+            docs[name] += " " + line.strip()
+        elif inside and line.strip():
+            break  # the section ended
+    return docs
+
+
+def options_model(cls: type) -> type[BaseModel]:
+    """The request model of a core options dataclass, generated from its fields: each field's
+    annotation (its type, range and choices, ``planner.constraints``), default and docstring
+    entry; the fields only Python may set are left out. An unknown name is refused with the
+    core's message listing the accepted ones."""
+    hints, docs, names = field_types(cls), attribute_docs(cls), json_fields(cls)
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+
+    def known_names_only(data: Any) -> Any:
+        error = isinstance(data, dict) and unknown_fields_error(data, names, "plan option")
+        if error:
+            raise error
+        return data
+
+    fields: dict[str, Any] = {
+        name: (_strict(hints[name]), Field(defaults[name], description=docs[name]))
+        for name in names
+    }
+    return create_model(
+        cls.__name__,
+        __config__=ConfigDict(extra="forbid", allow_inf_nan=False),
+        __doc__=inspect.cleandoc(cls.__doc__ or "").split("\n\n")[0],
+        __validators__={"known_names_only": model_validator(mode="before")(known_names_only)},
+        **fields,
+    )
+
+
+#: ``planner.pipeline.PlanOptions`` as a request model (OpenAPI: every option's type, range and
+#: description).
+PlanOptionsIn = options_model(PlanOptions)
+
+
+def set_options(options: BaseModel) -> dict[str, Any]:
+    """The options a client gave, as the mapping ``PlanOptions.from_mapping`` takes (defaults
+    stay the core's)."""
+    return options.model_dump(mode="json", exclude_unset=True)
+
+
 class PlanRequest(Strict):
     """Body of ``POST /v1/maps/{id}/plans``.
 
@@ -43,7 +129,7 @@ class PlanRequest(Strict):
 
     start: PoseIn
     goal: PoseIn
-    options: dict[str, Any] = Field(default_factory=dict)
+    options: PlanOptionsIn = Field(default_factory=PlanOptionsIn)  # type: ignore[valid-type]
     vehicle: str | dict[str, Any] | None = Field(
         default=None,
         description="A stored vehicle's id (POST /v1/vehicles) or an inline vehicle profile "
@@ -175,7 +261,7 @@ class BatchRequest(Strict):
     queries: Annotated[list[QueryIn] | None, Field(min_length=1, max_length=10_000)] = None
     random: RandomQueries | None = None
     scenario: ScenarioQueries | None = None
-    options: dict[str, Any] = Field(default_factory=dict)
+    options: PlanOptionsIn = Field(default_factory=PlanOptionsIn)  # type: ignore[valid-type]
     vehicle: str | dict[str, Any] | None = Field(
         default=None, description="The batch's vehicle: a stored id or an inline profile"
     )

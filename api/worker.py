@@ -15,7 +15,7 @@ from __future__ import annotations
 import pickle
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 _CACHE_SIZE = 16
@@ -50,24 +50,15 @@ def vehicle_ref(obj: dict[str, Any] | None) -> dict[str, str]:
     return {"name": profile.name, "content_hash": profile.content_hash}
 
 
-#: PlanOptions fields a client cannot set over JSON (Python objects; the service sets the budget).
-_NOT_JSON_OPTIONS = frozenset({"vehicle", "deadline"})
-
-
 def plan_options(options: dict[str, Any], deadline_s: float | None = None) -> Any:
-    """``planner.pipeline.PlanOptions`` from a dict of its field names (ValueError on unknown name).
+    """``planner.pipeline.PlanOptions.from_mapping`` (ValueError on an unknown name or a refused
+    value, naming it).
 
     ``deadline_s`` caps the planner's own ``time_budget_s``, so it stops between stages rather
     than running on after the service has answered 504.
     """
     from planner.pipeline import PlanOptions
 
-    allowed = {f.name for f in fields(PlanOptions)} - _NOT_JSON_OPTIONS
-    unknown = sorted(set(options) - allowed)
-    if unknown:
-        raise ValueError(
-            f"unknown plan option(s) {', '.join(unknown)}; accepted: {', '.join(sorted(allowed))}"
-        )
     opts = dict(options)
     if deadline_s is not None:
         given = opts.get("time_budget_s")
@@ -75,10 +66,7 @@ def plan_options(options: dict[str, Any], deadline_s: float | None = None) -> An
         # A budget of the wrong type is left for PlanOptions to refuse with its own message.
         if given is None or (is_number and given > deadline_s):
             opts["time_budget_s"] = float(deadline_s)
-    try:
-        return PlanOptions(**opts)
-    except TypeError as exc:
-        raise ValueError(f"invalid plan options: {exc}") from exc
+    return PlanOptions.from_mapping(opts)
 
 
 def territory_geojson(territory: Any) -> dict[str, Any]:

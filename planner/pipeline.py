@@ -14,10 +14,20 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from functools import partial
-from typing import Any
+from typing import Annotated, Any, Literal, get_args
+
+from annotated_types import Ge, Gt, Interval, Len
 
 from dynamics.profile import VehicleProfile
 from dynamics.vehicle import Vehicle
+from planner.constraints import (
+    PYTHON_ONLY,
+    bounds,
+    check_fields,
+    field_types,
+    json_fields,
+    unknown_fields_error,
+)
 from planner.graph.candidates import find_candidates
 from planner.graph.skeleton import build_skeleton
 from planner.graph.weights import weight_graph
@@ -42,10 +52,8 @@ from planner.types import NoPath, Outcome, PlanTimeoutError, Pose, QueryError
 from planner.verify.score import Scenario, VerifySettings
 from planner.verify.stage import verify_candidates
 
-#: Path geometries a query may ask for (``PlanOptions.geometry``).
-GEOMETRIES = ("time", "clearance")
-
 #: Named robust scenario sets (every plan must pass all of a set's scenarios).
+ScenarioSetName = Literal["burden-wheels", "mass-mismatch", "standard"]
 SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
     "burden-wheels": tuple(Scenario(f"burden-{w}", True, i) for i, w in enumerate("ABC")),
     "mass-mismatch": (
@@ -59,55 +67,34 @@ SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
     ),
 }
 
-#: Finest grids a query may ask for (m, s): finer ones only cost memory and time (a 1e-9 s sample
-#: step asked for 62 GiB); and the most scenarios, the longest closed-loop simulation (s).
-MIN_GRID_STEP = {"ds_m": 0.01, "heading_ds_m": 0.05, "sample_dt_s": 1e-3, "sample_ds_m": 1e-3}
+#: The most robust scenarios a query may ask for (each is a closed-loop simulation per profile).
 MAX_ROBUST_SCENARIOS = 16
 
-
-def _scenario_from(obj: Any) -> Scenario:
-    if isinstance(obj, Scenario):
-        return obj
-    if isinstance(obj, Mapping):
-        allowed = {"name", "burden", "burden_wheel", "model_mass_scale"}
-        unknown = set(obj) - allowed
-        if unknown:
-            raise ValueError(
-                f"unknown scenario field(s) {sorted(unknown)}; accepted: {sorted(allowed)}"
-            )
-        return Scenario(**dict(obj))
-    raise ValueError(f"a robust scenario must be a Scenario or a mapping, got {obj!r}")
-
-
 #: Verifying controllers a query may choose.
-CONTROLLERS = ("pid", "rfpt5", "rfpt6", "feedforward")
-#: Upper bounds of the non-negative tolerances: a margin of kilometres or a slip allowance of
-#: hours is a mistake, not a request.
-OPTION_MAXIMA = {"slip_tolerance_s": 60.0, "spline_margin_m": 10.0, "clearance_weight": 1e6}
-
-
-_NUMERIC_OPTIONS = (
-    "burden_wheel", "model_mass_scale", "k", "f_safe_n", "mu", "slip_tolerance_s",
-    "spline_margin_m", "ds_m", "heading_ds_m", "sample_dt_s", "sample_ds_m", "time_budget_s",
-    "max_speed_mps", "clearance_weight",
-)  # fmt: skip
-
-
-def _is_number(value: Any) -> bool:
-    # bool is an int to Python, never a number to a client ("time_budget_s": true).
-    return isinstance(value, int | float) and not isinstance(value, bool)
+Controller = Literal["pid", "rfpt5", "rfpt6", "feedforward"]
+CONTROLLERS: tuple[str, ...] = get_args(Controller)
+#: Path geometries a query may ask for (``PlanOptions.geometry``).
+Geometry = Literal["time", "clearance"]
+GEOMETRIES: tuple[str, ...] = get_args(Geometry)
 
 
 @dataclass(frozen=True)
 class PlanOptions:
     """What a query may choose (all optional; defaults follow DESIGN §2–§4).
 
+    Each field declares what it accepts in its annotation (``planner.constraints``): checked on
+    construction (``ValueError`` naming the field) and, from the same declaration, by the HTTP
+    boundary's pydantic model, whose OpenAPI schema lists every option with these descriptions.
+    Upper bounds are limits on memory and time a single query could otherwise blow up (a 1e-9 s
+    sample step asked for 62 GiB), or mistakes (a margin of kilometres, a slip allowance of hours).
+
     Attributes:
         vehicle: the vehicle, or a ``dynamics.profile.VehicleProfile`` (its name and content
             hash are reported); ``None`` = the prepared map's (the seed vehicle).
         max_speed_mps: a speed cap (m/s) on top of the vehicle's ``operating.max_speed_mps``
             (the lower of the two applies); ``None`` = the vehicle's.
-        controller: ``pid``, ``rfpt5`` or ``rfpt6`` (default), the verifying controller.
+        controller: the verifying controller: ``pid``, ``rfpt5``, ``rfpt6`` (default) or
+            ``feedforward``.
         preset: controller gain preset, ``tuned`` (default) or ``seed``.
         burden: verify with the coupled burden attached (default True).
         burden_wheel: 0, 1, 2: the wheel (A, B, C) the burden is tied to.
@@ -129,9 +116,10 @@ class PlanOptions:
         exhaustive: verify every candidate instead of stopping by branch and bound.
         slip_tolerance_s: total traction-saturation time a verified run may have (s).
         spline_margin_m: distance the splines keep from the territory edge (m).
-        ds_m: arc-length grid of the final profiles (m); ``heading_ds_m`` that of the yaw search.
-        sample_dt_s: largest time step of the returned path samples (s); their spacing is also at
-            most ``sample_ds_m``.
+        ds_m: arc-length grid of the final profiles (m).
+        heading_ds_m: arc-length grid of the yaw-law search (m).
+        sample_dt_s: largest time step of the returned path samples (s).
+        sample_ds_m: largest arc-length step of the returned path samples (m).
         time_budget_s: wall-time budget of the query (s), counted from the call of
             ``plan_prepared``; checked between stages and between candidates.
         deadline: a callback returning True when the caller wants the query to stop (checked
@@ -140,118 +128,54 @@ class PlanOptions:
             query raises ``PlanTimeoutError``.
     """
 
-    vehicle: Vehicle | VehicleProfile | None = None
-    max_speed_mps: float | None = None
-    controller: str = "rfpt6"
-    preset: str = "tuned"
+    vehicle: Vehicle | VehicleProfile | None = field(default=None, metadata=PYTHON_ONLY)
+    max_speed_mps: Annotated[float, Gt(0)] | None = None
+    controller: Controller = "rfpt6"
+    preset: Literal["tuned", "seed"] = "tuned"
     burden: bool = True
-    burden_wheel: int = 0
-    model_mass_scale: float = 1.0
-    k: int = 5
-    f_safe_n: float | None = None
-    mu: float | None = None
+    burden_wheel: Annotated[int, Interval(ge=0, le=2)] = 0
+    model_mass_scale: Annotated[float, Interval(ge=0.2, le=5.0)] = 1.0
+    k: Annotated[int, Interval(ge=1, le=50)] = 5
+    f_safe_n: Annotated[float, Ge(0)] | None = None
+    mu: Annotated[float, Gt(0)] | None = None
     traction_limit: bool = True
-    robust: str | tuple[Scenario, ...] | None = None
-    heading: str = "auto"
-    tightening: str = "local"
-    geometry: str = "time"
-    clearance_weight: float = 0.0
+    robust: (
+        ScenarioSetName | Annotated[tuple[Scenario, ...], Len(1, MAX_ROBUST_SCENARIOS)] | None
+    ) = None
+    heading: Literal["auto", "tangent", "fixed"] = "auto"
+    tightening: Literal["local", "uniform"] = "local"
+    geometry: Geometry = "time"
+    clearance_weight: Annotated[float, Interval(ge=0, le=1e6)] = 0.0
     exhaustive: bool = False
-    slip_tolerance_s: float = 0.02
-    spline_margin_m: float = 0.1
-    ds_m: float = 0.1
-    heading_ds_m: float = 0.3
-    sample_dt_s: float = 0.05
-    sample_ds_m: float = 0.1
-    time_budget_s: float | None = None
-    deadline: Callable[[], bool] | None = field(default=None, compare=False, repr=False)
+    slip_tolerance_s: Annotated[float, Interval(ge=0, le=60)] = 0.02
+    spline_margin_m: Annotated[float, Interval(ge=0, le=10)] = 0.1
+    ds_m: Annotated[float, Ge(0.01)] = 0.1
+    heading_ds_m: Annotated[float, Ge(0.05)] = 0.3
+    sample_dt_s: Annotated[float, Interval(ge=1e-3, le=0.1)] = 0.05
+    sample_ds_m: Annotated[float, Interval(ge=1e-3, le=0.1)] = 0.1
+    time_budget_s: Annotated[float, Gt(0)] | None = None
+    deadline: Callable[[], bool] | None = field(
+        default=None, compare=False, repr=False, metadata=PYTHON_ONLY
+    )
 
     def __post_init__(self) -> None:
-        for name in _NUMERIC_OPTIONS:
-            value = getattr(self, name)
-            if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 53:
-                # Beyond float64's integers (and maybe its range): no option means that.
-                raise ValueError(
-                    f"{name} must be a number of sensible size, got an integer of about "
-                    f"{int(value.bit_length() * 0.30103) + 1} digits"
-                )
-        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle | VehicleProfile):
-            raise ValueError(
-                "vehicle must be a dynamics.Vehicle or a VehicleProfile, got "
-                f"{type(self.vehicle).__name__}"
-            )
-        v = self.max_speed_mps
-        if v is not None and (
-            isinstance(v, bool)
-            or not isinstance(v, int | float)
-            or not (math.isfinite(v) and v > 0)
-        ):
-            raise ValueError(f"max_speed_mps must be a finite number > 0 m/s, got {v!r}")
-        if self.controller not in CONTROLLERS:
-            raise ValueError(
-                f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
-            )
-        for name in ("burden", "traction_limit", "exhaustive"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
-        if self.preset not in ("tuned", "seed"):
-            raise ValueError(f"preset must be 'tuned' or 'seed', got {self.preset!r}")
-        if isinstance(self.k, bool) or not isinstance(self.k, int) or not 1 <= self.k <= 50:
-            raise ValueError(f"k must be an integer in 1..50, got {self.k!r}")
-        if self.heading not in ("auto", "tangent", "fixed"):
-            raise ValueError(f"heading must be auto, tangent or fixed, got {self.heading!r}")
-        if self.tightening not in ("local", "uniform"):
-            raise ValueError(f"tightening must be 'local' or 'uniform', got {self.tightening!r}")
-        if self.geometry not in GEOMETRIES:
-            raise ValueError(f"geometry must be 'time' or 'clearance', got {self.geometry!r}")
-        positive = {
-            "ds_m": self.ds_m,
-            "heading_ds_m": self.heading_ds_m,
-            "sample_dt_s": self.sample_dt_s,
-            "sample_ds_m": self.sample_ds_m,
-        }
-        for name, value in positive.items():
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite positive number, got {value!r}")
-            if value < MIN_GRID_STEP[name]:
-                raise ValueError(f"{name} must be at least {MIN_GRID_STEP[name]:g}, got {value!r}")
-        if self.sample_dt_s > 0.1 or self.sample_ds_m > 0.1:
-            raise ValueError("path samples must be at most 0.1 s and 0.1 m apart")
-        for name, top in OPTION_MAXIMA.items():
-            value = getattr(self, name)
-            if not (_is_number(value) and 0 <= value <= top):
-                raise ValueError(f"{name} must be a number in [0, {top:g}], got {value!r}")
-        if self.f_safe_n is not None and not (
-            _is_number(self.f_safe_n) and math.isfinite(self.f_safe_n) and self.f_safe_n >= 0
-        ):
-            raise ValueError(
-                f"f_safe_n must be a finite number of newtons >= 0, got {self.f_safe_n!r}"
-            )
-        if self.mu is not None and not (
-            _is_number(self.mu) and math.isfinite(self.mu) and self.mu > 0
-        ):
-            raise ValueError(f"mu must be a finite positive number, got {self.mu!r}")
-        if self.time_budget_s is not None and not (
-            _is_number(self.time_budget_s)
-            and math.isfinite(self.time_budget_s)
-            and self.time_budget_s > 0
-        ):
-            raise ValueError(f"time_budget_s must be a positive number, got {self.time_budget_s!r}")
-        robust = self.robust
-        if isinstance(robust, str):
-            if robust not in SCENARIO_SETS:
-                raise ValueError(
-                    f"unknown robust scenario set {robust!r}; choose one of {sorted(SCENARIO_SETS)}"
-                )
-        elif robust is not None:
-            scenarios = tuple(_scenario_from(s) for s in robust)
-            if not scenarios:
-                raise ValueError("a robust scenario set needs at least one scenario")
-            if len(scenarios) > MAX_ROBUST_SCENARIOS:
-                raise ValueError(f"at most {MAX_ROBUST_SCENARIOS} robust scenarios per query")
-            object.__setattr__(self, "robust", scenarios)
-        # Validates the nominal scenario's fields with the scenario's own messages.
-        Scenario("nominal", bool(self.burden), self.burden_wheel, float(self.model_mass_scale))
+        check_fields(self)
+        # The nominal scenario's own checks (``Scenario``) hold too.
+        Scenario("nominal", self.burden, self.burden_wheel, float(self.model_mass_scale))
+
+    @classmethod
+    def from_mapping(cls, options: Mapping[str, Any]) -> PlanOptions:
+        """Options from a JSON-like mapping of field names (what the service and batch files
+        pass).
+
+        Raises:
+            ValueError: an unknown (or Python-only) name, listing the accepted ones; a value
+                its field does not accept, naming the field.
+        """
+        error = unknown_fields_error(options, json_fields(cls), "plan option")
+        if error is not None:
+            raise error
+        return cls(**options)
 
     def vehicle_profile(self, default: Vehicle) -> VehicleProfile:
         """The profile the query plans for, with f_safe, μ and the speed cap applied."""
@@ -297,6 +221,14 @@ class PlanOptions:
             scenarios=self.scenarios(),
             slip_tolerance_s=float(self.slip_tolerance_s),
         )
+
+
+#: Finest grids a query may ask for (m, s; the fields' lower bounds): finer ones only cost memory
+#: and time.
+MIN_GRID_STEP = {
+    name: bounds(field_types(PlanOptions)[name])["ge"]
+    for name in ("ds_m", "heading_ds_m", "sample_dt_s", "sample_ds_m")
+}
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,14 @@ from api.deps import (
     store,
 )
 from api.problems import ProblemError, problem_responses
-from api.schemas import BatchCountsOut, BatchItemOut, BatchOut, BatchRequest, BatchResultsPage
+from api.schemas import (
+    BatchCountsOut,
+    BatchItemOut,
+    BatchOut,
+    BatchRequest,
+    BatchResultsPage,
+    set_options,
+)
 from api.store import BatchRow, dumps
 
 router = APIRouter(prefix="/v1/batches", tags=["batches"])
@@ -134,8 +141,9 @@ async def create_batch(request: Request, response: Response, body: BatchRequest)
     settings = service(request).settings
     for map_id in body.maps:
         await off_loop(require_map, request, map_id)
+    options = set_options(body.options)
     try:
-        worker.plan_options(body.options)
+        worker.plan_options(options)  # the core's own checks, before queueing
     except ValueError as exc:
         raise ProblemError(422, str(exc), kind="invalid-options") from None
     vehicle = await off_loop(resolve_vehicle, request, body.vehicle)
@@ -169,7 +177,7 @@ async def create_batch(request: Request, response: Response, body: BatchRequest)
             "(OMNIPLAN_MAX_BATCH_QUERIES); split it",
             kind="batch-too-large",
         )
-    spec = body.model_dump(mode="json")
+    spec = {**body.model_dump(mode="json"), "options": options}
     # The profile as resolved now: a batch resumed after a restart plans for the same vehicle.
     spec["vehicle_profile"] = vehicle
     if spec.get("scenario"):

@@ -18,7 +18,7 @@ from api.deps import (
     store,
 )
 from api.problems import ProblemError, problem_responses
-from api.schemas import PlanList, PlanOut, PlanRequest, PlanSummary
+from api.schemas import PlanList, PlanOut, PlanRequest, PlanSummary, set_options
 from api.store import MapRow, PlanRow
 
 router = APIRouter(tags=["plans"])
@@ -62,8 +62,9 @@ async def create_plan(
     body: PlanRequest,
     row: Annotated[MapRow, Depends(require_map)],
 ) -> dict[str, Any]:
+    options = set_options(body.options)
     try:
-        worker.plan_options(body.options)
+        worker.plan_options(options)  # the core's own checks, before queueing
     except ValueError as exc:
         raise ProblemError(422, str(exc), kind="invalid-options") from None
     vehicle = await off_loop(resolve_vehicle, request, body.vehicle)
@@ -81,7 +82,7 @@ async def create_plan(
         prep.payload,
         start,
         goal,
-        body.options,
+        options,
         deadline,
         ends_at,
         vehicle,
@@ -92,13 +93,12 @@ async def create_plan(
         if out.outcome.kind == "timeout":  # say which budget it had: the client's or ours
             raise ProblemError(
                 504,
-                _timeout_detail(body.options, deadline, out.outcome.detail),
+                _timeout_detail(options, deadline, out.outcome.detail),
                 kind="deadline-exceeded",
             )
         raise outcomes.problem(out.outcome, deadline)
-    plan = await off_loop(
-        store(request).add_plan, row.id, body.model_dump(), dict(out.outcome.result)
-    )
+    stored = {**body.model_dump(), "options": options}
+    plan = await off_loop(store(request).add_plan, row.id, stored, dict(out.outcome.result))
     response.headers["Location"] = f"/v1/plans/{plan.id}"
     return _out(plan)
 
