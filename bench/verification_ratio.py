@@ -39,12 +39,12 @@ from planner.path.path_cache import CachedPath  # noqa: E402
 from planner.path.splines import SplineError, fit_spline  # noqa: E402
 from planner.pipeline import (  # noqa: E402
     PlanOptions,
-    _as_pose,
     choose_heading,
     prepare_map,
 )
 from planner.space.clearance import path_clearance  # noqa: E402
 from planner.speed.profile import time_optimal_profile  # noqa: E402
+from planner.types import as_pose  # noqa: E402
 from planner.verify.score import verify_local, verify_uniform  # noqa: E402
 
 
@@ -58,7 +58,7 @@ def main() -> None:
         narrow_aisles(args.narrow, args.profile)
     prepared = prepare_map(load_example())
     q = prepared.example_query
-    start, goal = _as_pose(q["start"], "start"), _as_pose(q["goal"], "goal")
+    start, goal = as_pose(q["start"], "start"), as_pose(q["goal"], "goal")
     opts = PlanOptions(k=args.k)
     settings = opts.verify_settings()
     geom = prepared.territory.geometry

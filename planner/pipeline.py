@@ -20,6 +20,7 @@ from annotated_types import Ge, Gt, Interval, Len
 
 from dynamics.profile import VehicleProfile
 from dynamics.vehicle import Vehicle
+from planner.budget import Clock
 from planner.constraints import (
     PYTHON_ONLY,
     bounds,
@@ -36,7 +37,7 @@ from planner.path.optimise import keep_region
 from planner.path.path_cache import CachedPath
 from planner.path.stage import bent_spline, fit_candidate
 from planner.plan_cache import Hurry, PlanCache, query_key
-from planner.result import CandidatePlan, PathVariant, PlanResult, Verification
+from planner.result import CandidatePlan, PathVariant, PlanResult, Verification, vehicle_summary
 from planner.space.clearance import LazyClearance, prepared_boundary
 from planner.space.ezone import Territory, territory
 from planner.speed.caps import SpeedZones
@@ -48,7 +49,7 @@ from planner.speed.stage import (
     dense_profile,
     search_heading,
 )
-from planner.types import NoPath, Outcome, PlanTimeoutError, Pose, QueryError
+from planner.types import NoPath, Outcome, PlanTimeoutError, Pose, QueryError, as_pose
 from planner.verify.score import Scenario, VerifySettings
 from planner.verify.stage import verify_candidates
 
@@ -321,40 +322,23 @@ def prepare_map(
     )
 
 
-def _as_pose(p: Any, role: str) -> Pose:
-    if isinstance(p, Pose):
-        return p
-    if isinstance(p, Mapping):
-        return Pose(float(p["x"]), float(p["y"]), float(p.get("yaw", 0.0)))
+def plan(
+    map: Map,  # noqa: A002 - the contract's name
+    start: Any,
+    goal: Any,
+    options: PlanOptions | None = None,
+    settings: LocalisationSettings | None = None,
+) -> PlanResult:
+    """Plan a query on a map (prepares the map first; use ``prepare_map`` + ``plan_prepared`` to
+    reuse the per-map work). An unusable start or goal gives ``status="invalid_query"``."""
+    options = options or PlanOptions()
+    prepared = prepare_map(map, options.vehicle or Vehicle(), settings)
     try:
-        values = [float(v) for v in p]
-    except (TypeError, ValueError):
-        raise QueryError(f"{role} must be a Pose or (x, y, yaw), got {p!r}", "invalid") from None
-    if len(values) not in (2, 3):
-        raise QueryError(f"{role} must be (x, y[, yaw]), got {p!r}", "invalid")
-    return Pose(*values)
-
-
-@dataclass
-class _Clock:
-    budget_s: float | None
-    deadline: Callable[[], bool] | None
-    t0: float = field(default_factory=time.perf_counter)
-    last: float = field(default_factory=time.perf_counter)
-    stages: dict = field(default_factory=dict)
-
-    def stage(self, name: str) -> None:
-        now = time.perf_counter()
-        self.stages[name] = round(self.stages.get(name, 0.0) + now - self.last, 6)
-        self.last = now
-
-    def expired(self) -> bool:
-        over = self.budget_s is not None and time.perf_counter() - self.t0 > self.budget_s
-        return bool(over or (self.deadline is not None and self.deadline()))
-
-    def check(self, where: str) -> None:
-        if self.expired():
-            raise PlanTimeoutError(f"the time budget ran out {where}")
+        return plan_prepared(prepared, start, goal, options)
+    except QueryError as exc:
+        return PlanResult(
+            "invalid_query", str(exc), _safe_pose(start), _safe_pose(goal), candidates=()
+        )
 
 
 def plan_prepared(
@@ -380,112 +364,94 @@ def plan_prepared(
     options = options or PlanOptions()
     if reuse:
         return _plan_reused(prepared, start, goal, options)
-    clock = _Clock(options.time_budget_s, options.deadline)
+    clock = Clock(options.time_budget_s, options.deadline)
     with prepared.exclusive():
-        return _plan_prepared(prepared, start, goal, options, clock)
+        return _stages(prepared, as_pose(start, "start"), as_pose(goal, "goal"), options, clock)
+
+
+def _stages(
+    prepared: PreparedMap, start: Pose, goal: Pose, options: PlanOptions, clock: Clock
+) -> PlanResult:
+    """The stages in order, over one ``CandidatePlan`` record per candidate route: each stage
+    returns the records with its own fields set."""
+    used = options.vehicle_profile(prepared.vehicle)
+    geom = prepared.territory.geometry
+    if prepared.graph is None or geom.is_empty:
+        why = f"(swept radius {used.vehicle.swept_radius_m:.3f} m)"
+        return _no_path(
+            start, goal, used, f"the map has no useful territory for this vehicle {why}"
+        )
+    try:
+        records = _candidates(prepared, used.vehicle, start, goal, options.k)  # planner.graph
+    except NoPath as exc:
+        clock.stage("candidates")
+        return _no_path(start, goal, used, exc.reason, clock.stages)
+    clock.done("candidates", "after finding candidates")
+
+    fit = partial(fit_candidate, geometry=geom, margin_m=options.spline_margin_m)  # planner.path
+    records = clock.each(records, "fitting splines", fit)
+    clock.done("splines", "after fitting splines")
+
+    grids = (options.heading, options.heading_ds_m, options.ds_m)
+    q = SpeedQuery(start, goal, used.vehicle, *grids, prepared.zones)
+    paths = _Paths(geom, options)
+    profile = partial(_profile_candidate, q=q, paths=paths, options=options, clock=clock)
+    records = clock.each(records, "computing speed profiles", profile)  # planner.speed
+    clock.done("profile", "after the speed profiles")
+
+    settings = options.verify_settings()
+    records, stopped = verify_candidates(  # planner.verify: branch and bound
+        records, settings, options.tightening, options.exhaustive, clock.expired
+    )
+    clock.stage("verification")
+    return _answer(q, used, records, settings, options, clock, stopped)
 
 
 def _plan_reused(prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions) -> PlanResult:
+    """``plan_prepared(..., reuse=True)``: the stored result of the same query, or the stages
+    run and their result stored unless the budget cut them short."""
     t0 = time.perf_counter()
-    start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
+    start_p, goal_p = as_pose(start, "start"), as_pose(goal, "goal")
     key = query_key(start_p, goal_p, options.resolve_vehicle(prepared.vehicle), options)
     found = prepared.plans.get(key)
     if found is not None:
         return found
     hurry = Hurry(options.time_budget_s, options.deadline)
-    clock = _Clock(options.time_budget_s, hurry.deadline if options.deadline else None, t0, t0)
+    clock = Clock(options.time_budget_s, hurry.deadline if options.deadline else None, t0, t0)
     with prepared.exclusive():
-        result = _plan_prepared(prepared, start_p, goal_p, options, clock)
+        result = _stages(prepared, start_p, goal_p, options, clock)
     if not hurry.cut(time.perf_counter() - t0):
         prepared.plans.put(key, result)
     return result
 
 
-def _plan_prepared(
-    prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions, clock: _Clock
+# ---- the stages' adapters, in the order they run ---------------------------------------------
+
+
+def _no_path(
+    start: Pose, goal: Pose, used: VehicleProfile, why: str, stages: dict | None = None
 ) -> PlanResult:
-    """The stages in order, over one ``CandidatePlan`` record per candidate route."""
-    start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
-    used = options.vehicle_profile(prepared.vehicle)
-    geom = prepared.territory.geometry
-    if prepared.graph is None or geom.is_empty:
-        why = "the map has no useful territory for this vehicle "
-        why += f"(swept radius {used.vehicle.swept_radius_m:.3f} m)"
-        return PlanResult("no_path", why, start_p, goal_p, vehicle=_vehicle_summary(used))
-    _check_footprint(prepared, used.vehicle)
-    try:
-        # Routing weights are the prepared vehicle's (a ranking heuristic; same geometry); the
-        # limits of this query's vehicle enter the profiles and the verification.
-        routes = find_candidates(
-            prepared.graph, prepared.territory, start_p, goal_p, prepared.vehicle, k=options.k
-        )
-    except NoPath as exc:
-        clock.stage("candidates")
-        return PlanResult(
-            "no_path",
-            exc.reason,
-            start_p,
-            goal_p,
-            stage_times_s=clock.stages,
-            vehicle=_vehicle_summary(used),
-        )
-    records = [CandidatePlan(i, route, PathVariant("clearance")) for i, route in enumerate(routes)]
-    clock.stage("candidates")
-    clock.check("after finding candidates")
-
-    fit = partial(fit_candidate, geometry=geom, margin_m=options.spline_margin_m)
-    records = _each(records, clock, "fitting splines", fit)
-    clock.stage("splines")
-    clock.check("after fitting splines")
-
-    q = SpeedQuery(
-        start_p,
-        goal_p,
-        used.vehicle,
-        options.heading,
-        options.heading_ds_m,
-        options.ds_m,
-        prepared.zones,
+    return PlanResult(
+        "no_path", why, start, goal, stage_times_s=stages, vehicle=vehicle_summary(used)
     )
-    paths = _Paths(geom, options)
-    profile = partial(_profile_candidate, q=q, paths=paths, options=options, clock=clock)
-    records = _each(records, clock, "computing speed profiles", profile)
-    clock.stage("profile")
-    clock.check("after the speed profiles")
-
-    settings = options.verify_settings()
-    records, stopped = verify_candidates(
-        records, settings, options.tightening, options.exhaustive, clock.expired
-    )
-    clock.stage("verification")
-    return _answer(start_p, goal_p, used, records, settings, options, clock, stopped)
 
 
-def _check_footprint(prepared: PreparedMap, vehicle: Vehicle) -> None:
-    """ValueError if the map was prepared for a vehicle of another footprint."""
+def _candidates(
+    prepared: PreparedMap, vehicle: Vehicle, start: Pose, goal: Pose, k: int
+) -> list[CandidatePlan]:
+    """The graph stage: the k diverse candidate routes (``NoPath`` without one), a record each;
+    ``ValueError`` if the map was prepared for a vehicle of another footprint than ``vehicle``.
+
+    Routing weights are the prepared vehicle's (a ranking heuristic; same geometry); the limits
+    of the query's own vehicle enter the profiles and the verification."""
     if not math.isclose(vehicle.swept_radius_m, prepared.vehicle.swept_radius_m):
         raise ValueError(
             "the map was prepared for a vehicle of swept radius "
             f"{prepared.vehicle.swept_radius_m:.3f} m, not {vehicle.swept_radius_m:.3f} m: "
             "prepare it for this vehicle"
         )
-
-
-def _each(
-    records: list[CandidatePlan],
-    clock: _Clock,
-    doing: str,
-    stage: Callable[[CandidatePlan], CandidatePlan],
-) -> list[CandidatePlan]:
-    """``stage`` applied to every record, checking the budget between candidates: nothing is
-    verified yet, so running out here is a timeout, and the worker is freed one candidate after
-    the deadline instead of k candidates after it."""
-    out = []
-    for i, record in enumerate(records):
-        if i:
-            clock.check(f"{doing} ({i} of {len(records)} candidates done)")
-        out.append(stage(record))
-    return out
+    routes = find_candidates(prepared.graph, prepared.territory, start, goal, prepared.vehicle, k=k)
+    return CandidatePlan.of_routes(routes)
 
 
 class _Paths:
@@ -517,7 +483,7 @@ class _Paths:
 
 
 def _profile_candidate(
-    record: CandidatePlan, q: SpeedQuery, paths: _Paths, options: PlanOptions, clock: _Clock
+    record: CandidatePlan, q: SpeedQuery, paths: _Paths, options: PlanOptions, clock: Clock
 ) -> CandidatePlan:
     """The speed stage of one candidate: the yaw law and profile of its skeleton spline and, with
     ``geometry="time"``, of its route bent for time when that is faster on the coarse profile."""
@@ -549,115 +515,35 @@ def _profile_candidate(
 
 
 def _answer(
-    start: Pose,
-    goal: Pose,
+    q: SpeedQuery,
     used: VehicleProfile,
     records: list[CandidatePlan],
     settings: VerifySettings,
     options: PlanOptions,
-    clock: _Clock,
+    clock: Clock,
     stopped: bool,
 ) -> PlanResult:
     """The result once every candidate is ranked: the chosen path's verified profile, sampled;
     ``no_safe_speed`` without one; ``PlanTimeoutError`` if the budget stopped the search first
     (candidates left unsimulated might have passed: "no safe speed" would be a guess)."""
-    chosen = next(((r, v) for r in records for v in r.variants if v.chosen), None)
-    ranked = [v.ranked for r in records for v in r.variants]
+    chosen = next((v for r in records for v in r.variants if v.chosen), None)
+    figures = {"f_safe_n": float(used.vehicle.f_safe), "vehicle": vehicle_summary(used)}
     if chosen is None and stopped:
-        simulated = sum(rk.verified is not None for rk in ranked)
+        simulated = sum(v.ranked.verified is not None for r in records for v in r.variants)
         raise PlanTimeoutError(
             f"the time budget ran out verifying candidates ({simulated} of {len(records)} "
             "simulated, none passed)"
         )
-    vehicle = used.vehicle
     if chosen is None:
-        whys = sorted({rk.reason for rk in ranked if rk.reason})
-        return PlanResult(
-            "no_safe_speed",
-            "no candidate has a verified safe speed profile: " + "; ".join(whys),
-            start,
-            goal,
-            f_safe_n=float(vehicle.f_safe),
-            candidates=tuple(records),
-            stage_times_s=clock.stages,
-            vehicle=_vehicle_summary(used),
-        )
-    record, path = chosen
-    ver = path.ranked.verified
-    prof, vd, skeleton = ver.profile, ver.verdict, record.skeleton
-    samples = sample_path(prof, options.sample_dt_s, options.sample_ds_m)
+        stages = clock.stages
+        return PlanResult.no_safe_speed(q.start, q.goal, records, stage_times_s=stages, **figures)
+    verified = chosen.ranked.verified
+    samples = sample_path(verified.profile, options.sample_dt_s, options.sample_ds_m)
     clock.stage("samples")
-    stages = {**clock.stages, "total": round(time.perf_counter() - clock.t0, 6)}
-    skeleton_s = skeleton.lower_bound_s
-    return PlanResult(
-        status="ok",
-        reason="",
-        start=start,
-        goal=goal,
-        duration_s=float(prof.duration_s),
-        length_m=float(prof.length_m),
-        lower_bound_s=float(ver.lower_bound_s),
-        min_vertical_force_n=float(vd.min_vertical_force_n),
-        min_vertical_force_xy=vd.min_vertical_force_xy,
-        min_vertical_force_time_s=float(vd.min_vertical_force_time_s),
-        f_safe_n=float(vehicle.f_safe),
-        max_traction_use=float(vd.max_traction_use),
-        slip_time_s=float(vd.slip_time_s),
-        max_tracking_error_m=float(vd.max_tracking_error_m),
-        min_clearance_m=path.min_clearance_m,
-        heading_mode=prof.heading.mode,
-        heading_offset_rad=float(prof.heading.offset_rad),
-        spline=path.spline,
-        geometry=path.geometry,
-        skeleton_lower_bound_s=skeleton_s,
-        geometry_saved_s=None if skeleton_s is None else float(skeleton_s - ver.lower_bound_s),
-        skeleton_spline=skeleton.spline,
-        profile=prof,
-        samples=samples,
-        candidates=tuple(records),
-        verification=Verification.of(ver, settings),
-        stage_times_s=stages,
-        simulation=vd.results[0] if vd.results else None,
-        vehicle=_vehicle_summary(used),
-        binding=tuple(
-            {"from_s": round(a, 4), "to_s": round(b, 4), "limit": name}
-            for a, b, name in prof.binding
-        ),
+    verification = Verification.of(verified, settings)
+    return PlanResult.planned(
+        q.start, q.goal, records, samples, verification, stage_times_s=clock.with_total(), **figures
     )
-
-
-def _vehicle_summary(used: VehicleProfile) -> dict[str, Any]:
-    """The vehicle profile a result was planned for: name, content hash, operating limits."""
-    return {
-        "name": used.name,
-        "content_hash": used.content_hash,
-        "swept_radius_m": used.vehicle.swept_radius_m,
-        "total_mass_kg": used.vehicle.total_mass_kg,
-        "limits": used.to_mapping()["limits"],
-    }
-
-
-def plan(
-    map: Map,  # noqa: A002 - the contract's name
-    start: Any,
-    goal: Any,
-    options: PlanOptions | None = None,
-    settings: LocalisationSettings | None = None,
-) -> PlanResult:
-    """Plan a query on a map (prepares the map first; use ``prepare_map`` + ``plan_prepared`` to
-    reuse the per-map work). An unusable start or goal gives ``status="invalid_query"``."""
-    options = options or PlanOptions()
-    prepared = prepare_map(map, options.vehicle or Vehicle(), settings)
-    try:
-        return plan_prepared(prepared, start, goal, options)
-    except QueryError as exc:
-        return PlanResult(
-            "invalid_query",
-            str(exc),
-            _safe_pose(start),
-            _safe_pose(goal),
-            candidates=(),
-        )
 
 
 def plan_outcome(
@@ -680,7 +566,7 @@ def plan_outcome(
 
 def _safe_pose(p: Any) -> Pose:
     try:
-        return _as_pose(p, "pose")
+        return as_pose(p, "pose")
     except (QueryError, KeyError, TypeError, ValueError):
         return Pose(0.0, 0.0, 0.0)
 

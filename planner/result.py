@@ -18,6 +18,7 @@ import numpy as np
 from planner.types import STATUSES, Pose
 
 if TYPE_CHECKING:
+    from dynamics.profile import VehicleProfile
     from dynamics.simulate import LaneResult
     from planner.graph.candidates import Candidate
     from planner.path.heading import Heading
@@ -97,6 +98,11 @@ class CandidatePlan:
     skeleton: PathVariant
     bent: PathVariant | None = None
 
+    @classmethod
+    def of_routes(cls, routes: list[Candidate]) -> list[CandidatePlan]:
+        """One record per route, in rank order, before any stage filled it in."""
+        return [cls(i, route, PathVariant("clearance")) for i, route in enumerate(routes)]
+
     @property
     def variants(self) -> tuple[PathVariant, ...]:
         return (self.skeleton,) if self.bent is None else (self.skeleton, self.bent)
@@ -153,6 +159,17 @@ class CandidatePlan:
             spline_points(self.skeleton.spline) if v.geometry == "time" else None
         )
         return row
+
+
+def vehicle_summary(used: VehicleProfile) -> dict[str, Any]:
+    """The vehicle profile a result was planned for: name, content hash, operating limits."""
+    return {
+        "name": used.name,
+        "content_hash": used.content_hash,
+        "swept_radius_m": used.vehicle.swept_radius_m,
+        "total_mass_kg": used.vehicle.total_mass_kg,
+        "limits": used.to_mapping()["limits"],
+    }
 
 
 @dataclass(frozen=True)
@@ -259,6 +276,73 @@ class PlanResult:
     simulation: LaneResult | None = field(default=None, repr=False)
     vehicle: dict | None = None
     binding: tuple[dict, ...] = ()
+
+    @classmethod
+    def planned(
+        cls,
+        start: Pose,
+        goal: Pose,
+        records: list[CandidatePlan],
+        samples: PathSamples,
+        verification: Verification,
+        **figures: Any,
+    ) -> PlanResult:
+        """``ok``: the figures of the chosen path (the first variant of ``records`` whose
+        branch-and-bound status is ``chosen``) and of its verifying simulation; ``figures``: the
+        query's own (``f_safe_n``, ``stage_times_s``, ``vehicle``)."""
+        record, path = next((r, v) for r in records for v in r.variants if v.chosen)
+        ver = path.ranked.verified  # type: ignore[union-attr]
+        prof, vd, skeleton_s = ver.profile, ver.verdict, record.skeleton.lower_bound_s
+        return cls(
+            status="ok",
+            reason="",
+            start=start,
+            goal=goal,
+            duration_s=float(prof.duration_s),
+            length_m=float(prof.length_m),
+            lower_bound_s=float(ver.lower_bound_s),
+            min_vertical_force_n=float(vd.min_vertical_force_n),
+            min_vertical_force_xy=vd.min_vertical_force_xy,
+            min_vertical_force_time_s=float(vd.min_vertical_force_time_s),
+            max_traction_use=float(vd.max_traction_use),
+            slip_time_s=float(vd.slip_time_s),
+            max_tracking_error_m=float(vd.max_tracking_error_m),
+            min_clearance_m=path.min_clearance_m,
+            heading_mode=prof.heading.mode,
+            heading_offset_rad=float(prof.heading.offset_rad),
+            spline=path.spline,
+            geometry=path.geometry,
+            skeleton_lower_bound_s=skeleton_s,
+            geometry_saved_s=None if skeleton_s is None else float(skeleton_s - ver.lower_bound_s),
+            skeleton_spline=record.skeleton.spline,
+            profile=prof,
+            samples=samples,
+            candidates=tuple(records),
+            verification=verification,
+            simulation=vd.results[0] if vd.results else None,
+            binding=tuple(
+                {"from_s": round(a, 4), "to_s": round(b, 4), "limit": name}
+                for a, b, name in prof.binding
+            ),
+            **figures,
+        )
+
+    @classmethod
+    def no_safe_speed(
+        cls, start: Pose, goal: Pose, records: list[CandidatePlan], **figures: Any
+    ) -> PlanResult:
+        """``no_safe_speed``: every candidate ranked, none verified; the reason lists why each
+        lost."""
+        ranked = [v.ranked for r in records for v in r.variants if v.ranked is not None]
+        whys = sorted({rk.reason for rk in ranked if rk.reason})
+        return cls(
+            "no_safe_speed",
+            "no candidate has a verified safe speed profile: " + "; ".join(whys),
+            start,
+            goal,
+            candidates=tuple(records),
+            **figures,
+        )
 
     def __post_init__(self) -> None:
         if self.status not in STATUSES:

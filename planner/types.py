@@ -46,6 +46,22 @@ class QueryError(ValueError):
         self.nearest_valid = nearest_valid
 
 
+def as_pose(p: Any, role: str) -> Pose:
+    """A ``Pose`` from a ``Pose``, a mapping ``{x, y[, yaw]}`` or a sequence ``(x, y[, yaw])``
+    (m, m, rad); ``QueryError`` naming ``role`` (``start``, ``goal``) otherwise."""
+    if isinstance(p, Pose):
+        return p
+    if isinstance(p, Mapping):
+        return Pose(float(p["x"]), float(p["y"]), float(p.get("yaw", 0.0)))
+    try:
+        values = [float(v) for v in p]
+    except (TypeError, ValueError):
+        raise QueryError(f"{role} must be a Pose or (x, y, yaw), got {p!r}", "invalid") from None
+    if len(values) not in (2, 3):
+        raise QueryError(f"{role} must be (x, y[, yaw]), got {p!r}", "invalid")
+    return Pose(*values)
+
+
 class NoPath(Exception):  # noqa: N818 - the contract's name
     """Start and goal are valid but not connected; ``.reason`` says why."""
 
