@@ -5,6 +5,11 @@ Per query (``plan_prepared``): attach start and goal, k diverse candidates, a sp
 the yaw law and time-optimal profile per candidate (its lower bound T_lb), then closed-loop
 verification in order of T_lb with local tightening, stopping once the next T_lb exceeds the best
 verified time (branch and bound).
+
+Read top-down: what a query may choose (``PlanOptions``), the per-map part (``prepare_map``),
+then ``plan`` → ``plan_prepared`` → ``_stages``, the stages in order over one ``CandidatePlan``
+record per candidate route (``planner.result``), each a call into the sub-package that owns it;
+below it, the adapters of those calls in the order they run.
 """
 
 from __future__ import annotations
