@@ -76,10 +76,10 @@ def check_fields(obj: Any) -> None:
     Raises:
         ValueError: ``"<field> must be <what it accepts>, got <value>"``.
     """
-    for name, tp in field_types(type(obj)).items():
+    for name, check in _field_checks(type(obj)):
         value = getattr(obj, name)
         try:
-            conformed = _conform(value, tp, "")
+            conformed = check(value, "")
         except _Refused as exc:
             raise ValueError(
                 f"{name}{exc.path} must be {exc.expected}, got {_short(exc.got)}"
@@ -95,100 +95,170 @@ def _short(value: Any) -> str:
     return text if len(text) <= 80 else text[:77] + "..."
 
 
-def _conform(value: Any, tp: Any, path: str) -> Any:
+#: A compiled check: ``(value, path) -> value`` in its declared form, or ``_Refused``.
+_Check = Callable[[Any, str], Any]
+
+
+@functools.cache
+def _field_checks(cls: type) -> tuple[tuple[str, _Check], ...]:
+    return tuple((name, _checker(tp)) for name, tp in field_types(cls).items())
+
+
+@functools.cache
+def _checker(tp: Any) -> _Check:
+    """The check of one annotation, built once: a query constructs its options on every call,
+    and reading the annotation each time cost 40x the old hand-written checks (1 ms a query)."""
     origin = get_origin(tp)
     if origin is typing.Annotated:
-        base, *meta = get_args(tp)
-        value = _conform(value, base, path)
-        _check_bounds(value, _flatten(meta), path)
-        return value
+        base, meta = _split(tp)
+        return _bounded(_checker(base), meta)
     if origin is typing.Union or origin is types.UnionType:
-        return _conform_union(value, get_args(tp), path)
+        return _union(get_args(tp))
     if origin is Literal:
-        if isinstance(value, str | int) and any(
-            value == a and type(value) is type(a) for a in get_args(tp)
-        ):
-            return value
-        raise _Refused(path, _describe(tp), 0, value)
-    if origin is tuple:
-        return _conform_tuple(value, get_args(tp), path)
-    if origin is Callable or tp is Callable:
-        if callable(value):
-            return value
-        raise _Refused(path, "a callable", 0, value)
-    if tp is type(None):
-        if value is None:
-            return value
-        raise _Refused(path, "null", 0, value)
-    if tp in (bool, int, float, str):
-        return _conform_scalar(value, tp, path)
-    if dataclasses.is_dataclass(tp) and isinstance(value, Mapping):
-        return _dataclass_from(value, tp, path)
-    if isinstance(tp, type) and isinstance(value, tp):
-        return value
-    raise _Refused(path, _describe(tp), 0, value)
-
-
-def _conform_scalar(value: Any, tp: type, path: str) -> Any:
-    if tp is bool:
-        ok = isinstance(value, bool)
-    elif tp is str:
-        ok = isinstance(value, str)
-    elif isinstance(value, bool):
-        ok = False
-    elif tp is int:
-        ok = isinstance(value, int)
-    else:  # float
-        ok = (isinstance(value, int) and abs(value) <= _EXACT_INT) or (
-            isinstance(value, float) and math.isfinite(value)
+        allowed = get_args(tp)
+        return _predicate(
+            lambda v: any(v == a and type(v) is type(a) for a in allowed), _describe(tp)
         )
-    if not ok:
-        raise _Refused(path, _describe(tp), 0, value)
-    return value
+    if origin is tuple:
+        return _sequence(get_args(tp))
+    if origin is Callable or tp is Callable:
+        return _predicate(callable, "a callable")
+    if tp is type(None):
+        return _predicate(lambda v: v is None, "null")
+    if tp in _SCALARS:
+        return _predicate(_SCALARS[tp], _describe(tp))
+    if dataclasses.is_dataclass(tp):
+        return _dataclass(tp)
+    if isinstance(tp, type):
+        return _predicate(lambda v: isinstance(v, tp), _describe(tp))
+    raise TypeError(f"planner.constraints cannot check {tp!r}")
 
 
-def _conform_union(value: Any, alternatives: tuple[Any, ...], path: str) -> Any:
-    refusals = []
-    for alt in alternatives:
-        try:
-            return _conform(value, alt, path)
-        except _Refused as exc:
-            refusals.append(exc)
-    best = max(refusals, key=lambda r: r.closeness)
-    if sum(r.closeness == best.closeness for r in refusals) == 1 and best.closeness > 0:
-        raise best
-    described = [_describe(a) for a in alternatives]
-    expected = ", ".join(described[:-1]) + " or " + described[-1]
-    raise _Refused(path, expected, 0, value)
+def _is_float(v: Any) -> bool:
+    if isinstance(v, float):
+        return math.isfinite(v)
+    return isinstance(v, int) and not isinstance(v, bool) and abs(v) <= _EXACT_INT
 
 
-def _conform_tuple(value: Any, args: tuple[Any, ...], path: str) -> tuple:
-    if not isinstance(value, Sequence) or isinstance(value, str | bytes):
-        raise _Refused(path, "a sequence", 0, value)
+_SCALARS: dict[type, Callable[[Any], bool]] = {
+    bool: lambda v: isinstance(v, bool),
+    str: lambda v: isinstance(v, str),
+    int: lambda v: isinstance(v, int) and not isinstance(v, bool),
+    float: _is_float,
+}
+
+
+def _predicate(holds: Callable[[Any], bool], expected: str) -> _Check:
+    def check(value: Any, path: str) -> Any:
+        if holds(value):
+            return value
+        raise _Refused(path, expected, 0, value)
+
+    return check
+
+
+def _bounded(base: _Check, meta: tuple[BaseMetadata, ...]) -> _Check:
+    tests = [
+        (holds, getattr(m, kind.__name__.lower()))
+        for kind, _, holds in _BOUND_WORDS
+        for m in meta
+        if isinstance(m, kind)
+    ]
+    words = " and ".join(
+        f"{word} {getattr(m, kind.__name__.lower()):g}"
+        for kind, word, _ in _BOUND_WORDS
+        for m in meta
+        if isinstance(m, kind)
+    )
+    lo = max((m.min_length for m in meta if isinstance(m, MinLen)), default=0)
+    hi = min((m.max_length for m in meta if isinstance(m, MaxLen)), default=None)
+    sized = any(isinstance(m, MinLen | MaxLen) for m in meta)
+
+    def check(value: Any, path: str) -> Any:
+        value = base(value, path)
+        if not all(holds(value, bound) for holds, bound in tests):
+            raise _Refused(path, words, 1, value)
+        if sized and (len(value) < lo or (hi is not None and len(value) > hi)):
+            top = "" if hi is None else f" and at most {hi}"
+            raise _Refused(path, f"at least {lo}{top} items long", 1, len(value))
+        return value
+
+    return check
+
+
+def _union(alternatives: tuple[Any, ...]) -> _Check:
+    checks = [_checker(a) for a in alternatives if a is not type(None)]
+    nullable = type(None) in alternatives
+
+    def check(value: Any, path: str) -> Any:
+        if value is None and nullable:  # most options are unset: no refusals to raise
+            return value
+        refusals = [_Refused(path, "null", 0, value)] if nullable else []
+        for alt in checks:
+            try:
+                return alt(value, path)
+            except _Refused as exc:
+                refusals.append(exc)
+        # The refusal of the alternative the value came closest to, when one did (a number out
+        # of range, a bad item of a sequence); else what every alternative would take.
+        best = max(refusals, key=lambda r: r.closeness)
+        if sum(r.closeness == best.closeness for r in refusals) == 1 and best.closeness > 0:
+            raise best
+        described = [_describe(a) for a in alternatives]
+        raise _Refused(path, ", ".join(described[:-1]) + " or " + described[-1], 0, value)
+
+    return check
+
+
+def _sequence(args: tuple[Any, ...]) -> _Check:
     if len(args) == 2 and args[1] is Ellipsis:
-        item_types = (args[0],) * len(value)
-    elif len(args) == len(value):
-        item_types = args
+        item, fixed = _checker(args[0]), None
     else:
-        raise _Refused(path, f"a sequence of {len(args)} items", 1, value)
-    pairs = enumerate(zip(value, item_types, strict=True))
-    items = tuple(_conform(v, t, f"{path}[{i}]") for i, (v, t) in pairs)
-    same = isinstance(value, tuple) and all(a is b for a, b in zip(items, value, strict=True))
-    return value if same else items
+        item, fixed = None, [_checker(a) for a in args]
+
+    def check(value: Any, path: str) -> tuple:
+        if not isinstance(value, Sequence) or isinstance(value, str | bytes):
+            raise _Refused(path, "a sequence", 0, value)
+        if fixed is not None and len(fixed) != len(value):
+            raise _Refused(path, f"a sequence of {len(fixed)} items", 1, value)
+        items = tuple(
+            (item or fixed[i])(v, f"{path}[{i}]")  # type: ignore[index]
+            for i, v in enumerate(value)
+        )
+        same = isinstance(value, tuple) and all(a is b for a, b in zip(items, value, strict=True))
+        return value if same else items
+
+    return check
 
 
-def _dataclass_from(value: Mapping, cls: type, path: str) -> Any:
-    """``cls`` from a mapping of its fields, each checked against its annotation, then built (the
-    dataclass's own checks apply and name their field)."""
-    hints = field_types(cls)
-    error = unknown_fields_error(value, hints, "field")
-    if error is not None:
-        raise _Refused(path, f"a {cls.__name__} ({error})", 2, dict(value))
-    kwargs = {k: _conform(v, hints[k], f"{path}.{k}") for k, v in value.items()}
-    try:
-        return cls(**kwargs)
-    except (TypeError, ValueError) as exc:
-        raise _Refused(path, f"a valid {cls.__name__} ({exc})", 2, dict(value)) from None
+def _dataclass(cls: type) -> _Check:
+    """An instance of ``cls``, or ``cls`` from a mapping of its fields, each checked against its
+    annotation, then built (the dataclass's own checks apply and name their field)."""
+
+    def check(value: Any, path: str) -> Any:
+        if isinstance(value, cls):
+            return value
+        if not isinstance(value, Mapping):
+            raise _Refused(path, _describe(cls), 0, value)
+        fields = dict(_field_checks(cls))
+        error = unknown_fields_error(value, fields, "field")
+        if error is not None:
+            raise _Refused(path, f"a {cls.__name__} ({error})", 2, dict(value))
+        kwargs = {k: fields[k](v, f"{path}.{k}") for k, v in value.items()}
+        try:
+            return cls(**kwargs)
+        except (TypeError, ValueError) as exc:
+            raise _Refused(path, f"a valid {cls.__name__} ({exc})", 2, dict(value)) from None
+
+    return check
+
+
+@functools.cache
+def _split(tp: Any) -> tuple[Any, tuple[BaseMetadata, ...]]:
+    """An ``Annotated`` type's base and its metadata, flattened (cached: ``GroupedMetadata`` is a
+    runtime-checkable protocol, whose ``isinstance`` costs ~40 µs here)."""
+    base, *meta = get_args(tp)
+    return base, tuple(_flatten(meta))
 
 
 def _flatten(meta: list[Any]) -> list[BaseMetadata]:
@@ -220,25 +290,6 @@ def bounds(tp: Any) -> dict[str, float]:
                     if isinstance(m, kind):
                         out[kind.__name__.lower()] = getattr(m, kind.__name__.lower())
     return out
-
-
-def _check_bounds(value: Any, meta: list[BaseMetadata], path: str) -> None:
-    words = []
-    ok = True
-    for kind, word, holds in _BOUND_WORDS:
-        for m in meta:
-            if isinstance(m, kind):
-                bound = getattr(m, kind.__name__.lower())
-                words.append(f"{word} {bound:g}")
-                ok = ok and holds(value, bound)
-    if not ok:
-        raise _Refused(path, " and ".join(words), 1, value)
-    size = len(value) if isinstance(value, Sequence) else None
-    lo = max((m.min_length for m in meta if isinstance(m, MinLen)), default=0)
-    hi = min((m.max_length for m in meta if isinstance(m, MaxLen)), default=None)
-    if size is not None and (size < lo or (hi is not None and size > hi)):
-        top = "" if hi is None else f" and at most {hi}"
-        raise _Refused(path, f"at least {lo}{top} items long", 1, size)
 
 
 def _describe(tp: Any) -> str:
