@@ -15,10 +15,23 @@ import typing
 from datetime import datetime
 from typing import Annotated, Any, Literal, get_args, get_origin
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    create_model,
+    model_validator,
+)
 from pydantic import Strict as StrictMode
 
-from planner.constraints import field_types, json_fields, unknown_fields_error
+from planner.constraints import (
+    EXACT_INT,
+    field_types,
+    json_fields,
+    short_repr,
+    unknown_fields_error,
+)
 from planner.pipeline import PlanOptions
 from planner.types import Status
 
@@ -42,6 +55,14 @@ class PoseIn(Strict):
     yaw: Annotated[float, Field(allow_inf_nan=False, ge=-1e3, le=1e3)] = 0.0
 
 
+def _exact_in_float64(value: Any) -> Any:
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > EXACT_INT:
+        raise ValueError(
+            f"must be a number of sensible size (|n| <= 2**53), got {short_repr(value)}"
+        )
+    return value
+
+
 def _strict(tp: Any) -> Any:
     """``tp`` with pydantic's strict mode on its scalars: lax mode would turn ``"1"`` into 1.0 and
     ``1`` into True, which the core (``planner.constraints``) refuses. Not a model-wide
@@ -49,15 +70,24 @@ def _strict(tp: Any) -> Any:
     dataclass."""
     origin = get_origin(tp)
     if tp in (bool, int, float, str):
-        return Annotated[tp, StrictMode()]
+        return _strict_scalar(tp, ())
     if origin is Annotated:
         base, *meta = get_args(tp)
+        if base in (bool, int, float, str):
+            return _strict_scalar(base, tuple(meta))
         return Annotated[(_strict(base), *meta)]
     if origin is typing.Union or origin is types.UnionType:
         return typing.Union[tuple(_strict(a) for a in get_args(tp))]  # noqa: UP007 - built
     if origin is tuple:
         return tuple[tuple(_strict(a) if a is not Ellipsis else a for a in get_args(tp))]
     return tp
+
+
+def _strict_scalar(tp: type, meta: tuple[Any, ...]) -> Any:
+    # The size check comes last: before the bounds it would hide them from the JSON schema.
+    if tp is float:  # pydantic would take 10**20 as 1e20; the core refuses it (EXACT_INT)
+        return Annotated[(float, StrictMode(), *meta, BeforeValidator(_exact_in_float64))]
+    return Annotated[(tp, StrictMode(), *meta)]
 
 
 def attribute_docs(cls: type) -> dict[str, str]:

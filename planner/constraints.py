@@ -25,8 +25,9 @@ from typing import Any, Literal, get_args, get_origin
 
 from annotated_types import BaseMetadata, Ge, GroupedMetadata, Gt, Le, Len, Lt, MaxLen, MinLen
 
-#: Largest integer float64 holds exactly: beyond it no numeric option means what it says.
-_EXACT_INT = 2**53
+#: Largest integer float64 holds exactly: beyond it no numeric option means what it says (the HTTP
+#: boundary applies the same rule to JSON integers given for a float).
+EXACT_INT = 2**53
 
 #: Metadata of a field that only Python callers may set (an object, not JSON): the HTTP boundary
 #: leaves it out and ``from_mapping`` refuses it.
@@ -82,13 +83,15 @@ def check_fields(obj: Any) -> None:
             conformed = check(value, "")
         except _Refused as exc:
             raise ValueError(
-                f"{name}{exc.path} must be {exc.expected}, got {_short(exc.got)}"
+                f"{name}{exc.path} must be {exc.expected}, got {short_repr(exc.got)}"
             ) from None
         if conformed is not value:
             object.__setattr__(obj, name, conformed)
 
 
-def _short(value: Any) -> str:
+def short_repr(value: Any) -> str:
+    """``repr`` of a refused value for a message: cut at 80 characters; a huge integer by its
+    size (its digits could be thousands, and turning it into text may itself fail)."""
     if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
         return f"an integer of about {int(value.bit_length() * 0.30103) + 1} digits"
     text = repr(value)
@@ -137,7 +140,7 @@ def _checker(tp: Any) -> _Check:
 def _is_float(v: Any) -> bool:
     if isinstance(v, float):
         return math.isfinite(v)
-    return isinstance(v, int) and not isinstance(v, bool) and abs(v) <= _EXACT_INT
+    return isinstance(v, int) and not isinstance(v, bool) and abs(v) <= EXACT_INT
 
 
 _SCALARS: dict[type, Callable[[Any], bool]] = {

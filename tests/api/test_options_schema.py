@@ -161,6 +161,7 @@ JSONISH = st.one_of(
     st.none(),
     st.booleans(),
     st.integers(min_value=-(10**6), max_value=10**6),
+    st.integers(min_value=-(10**30), max_value=10**30),  # beyond 2**53: neither takes them
     st.floats(allow_nan=False, allow_infinity=False, width=64),
     st.sampled_from(sorted(set().union(*CHOICES.values()) | set(SCENARIO_SETS))),
     st.text(max_size=5),
@@ -204,3 +205,14 @@ def test_defaults_are_the_cores() -> None:
         default = getattr(PlanOptions(), name)
         got = getattr(model, name)
         assert got == default or (isinstance(got, float) and math.isclose(got, default)), name
+
+
+@pytest.mark.parametrize("name", sorted(set(NUMERIC_RANGES) - INTEGER_OPTIONS))
+@pytest.mark.parametrize("value", [2**53 + 1, 10**20, -(10**300)])
+def test_integers_beyond_float64_are_422_not_rounded(api, name: str, value: int) -> None:
+    # pydantic alone would take 10**20 as 1e20 (f_safe_n=1e20 planned "no_safe_speed").
+    c, hall = api
+    r = c.post(f"/v1/maps/{hall}/plans", json={**QUERY, "options": {name: value}})
+    assert assert_clean_problem(r, 422)["detail"].startswith(f"{name}: ")
+    with pytest.raises(ValueError, match=rf"^{name} must be"):
+        PlanOptions(**{name: value})
