@@ -5,6 +5,11 @@ Per query (``plan_prepared``): attach start and goal, k diverse candidates, a sp
 the yaw law and time-optimal profile per candidate (its lower bound T_lb), then closed-loop
 verification in order of T_lb with local tightening, stopping once the next T_lb exceeds the best
 verified time (branch and bound).
+
+Read top-down: what a query may choose (``PlanOptions``), the per-map part (``prepare_map``),
+then ``plan`` → ``plan_prepared`` → ``_stages``, the stages in order over one ``CandidatePlan``
+record per candidate route (``planner.result``), each a call into the sub-package that owns it;
+below it, the adapters of those calls in the order they run.
 """
 
 from __future__ import annotations
@@ -14,10 +19,21 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from functools import partial
-from typing import Any
+from typing import Annotated, Any, Literal, get_args
+
+from annotated_types import Ge, Gt, Interval, Len
 
 from dynamics.profile import VehicleProfile
 from dynamics.vehicle import Vehicle
+from planner.budget import Clock
+from planner.constraints import (
+    PYTHON_ONLY,
+    bounds,
+    check_fields,
+    field_types,
+    json_fields,
+    unknown_fields_error,
+)
 from planner.graph.candidates import find_candidates
 from planner.graph.skeleton import build_skeleton
 from planner.graph.weights import weight_graph
@@ -26,7 +42,7 @@ from planner.path.optimise import keep_region
 from planner.path.path_cache import CachedPath
 from planner.path.stage import bent_spline, fit_candidate
 from planner.plan_cache import Hurry, PlanCache, query_key
-from planner.result import CandidatePlan, PathVariant, PlanResult, Verification
+from planner.result import CandidatePlan, PathVariant, PlanResult, Verification, vehicle_summary
 from planner.space.clearance import LazyClearance, prepared_boundary
 from planner.space.ezone import Territory, territory
 from planner.speed.caps import SpeedZones
@@ -38,14 +54,12 @@ from planner.speed.stage import (
     dense_profile,
     search_heading,
 )
-from planner.types import NoPath, Outcome, PlanTimeoutError, Pose, QueryError
+from planner.types import NoPath, Outcome, PlanTimeoutError, Pose, QueryError, as_pose
 from planner.verify.score import Scenario, VerifySettings
 from planner.verify.stage import verify_candidates
 
-#: Path geometries a query may ask for (``PlanOptions.geometry``).
-GEOMETRIES = ("time", "clearance")
-
 #: Named robust scenario sets (every plan must pass all of a set's scenarios).
+ScenarioSetName = Literal["burden-wheels", "mass-mismatch", "standard"]
 SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
     "burden-wheels": tuple(Scenario(f"burden-{w}", True, i) for i, w in enumerate("ABC")),
     "mass-mismatch": (
@@ -59,55 +73,34 @@ SCENARIO_SETS: dict[str, tuple[Scenario, ...]] = {
     ),
 }
 
-#: Finest grids a query may ask for (m, s): finer ones only cost memory and time (a 1e-9 s sample
-#: step asked for 62 GiB); and the most scenarios, the longest closed-loop simulation (s).
-MIN_GRID_STEP = {"ds_m": 0.01, "heading_ds_m": 0.05, "sample_dt_s": 1e-3, "sample_ds_m": 1e-3}
+#: The most robust scenarios a query may ask for (each is a closed-loop simulation per profile).
 MAX_ROBUST_SCENARIOS = 16
 
-
-def _scenario_from(obj: Any) -> Scenario:
-    if isinstance(obj, Scenario):
-        return obj
-    if isinstance(obj, Mapping):
-        allowed = {"name", "burden", "burden_wheel", "model_mass_scale"}
-        unknown = set(obj) - allowed
-        if unknown:
-            raise ValueError(
-                f"unknown scenario field(s) {sorted(unknown)}; accepted: {sorted(allowed)}"
-            )
-        return Scenario(**dict(obj))
-    raise ValueError(f"a robust scenario must be a Scenario or a mapping, got {obj!r}")
-
-
 #: Verifying controllers a query may choose.
-CONTROLLERS = ("pid", "rfpt5", "rfpt6", "feedforward")
-#: Upper bounds of the non-negative tolerances: a margin of kilometres or a slip allowance of
-#: hours is a mistake, not a request.
-OPTION_MAXIMA = {"slip_tolerance_s": 60.0, "spline_margin_m": 10.0, "clearance_weight": 1e6}
-
-
-_NUMERIC_OPTIONS = (
-    "burden_wheel", "model_mass_scale", "k", "f_safe_n", "mu", "slip_tolerance_s",
-    "spline_margin_m", "ds_m", "heading_ds_m", "sample_dt_s", "sample_ds_m", "time_budget_s",
-    "max_speed_mps", "clearance_weight",
-)  # fmt: skip
-
-
-def _is_number(value: Any) -> bool:
-    # bool is an int to Python, never a number to a client ("time_budget_s": true).
-    return isinstance(value, int | float) and not isinstance(value, bool)
+Controller = Literal["pid", "rfpt5", "rfpt6", "feedforward"]
+CONTROLLERS: tuple[str, ...] = get_args(Controller)
+#: Path geometries a query may ask for (``PlanOptions.geometry``).
+Geometry = Literal["time", "clearance"]
+GEOMETRIES: tuple[str, ...] = get_args(Geometry)
 
 
 @dataclass(frozen=True)
 class PlanOptions:
     """What a query may choose (all optional; defaults follow DESIGN §2–§4).
 
+    Each field declares what it accepts in its annotation (``planner.constraints``): checked on
+    construction (``ValueError`` naming the field) and, from the same declaration, by the HTTP
+    boundary's pydantic model, whose OpenAPI schema lists every option with these descriptions.
+    Upper bounds are limits on memory and time a single query could otherwise blow up (a 1e-9 s
+    sample step asked for 62 GiB), or mistakes (a margin of kilometres, a slip allowance of hours).
+
     Attributes:
         vehicle: the vehicle, or a ``dynamics.profile.VehicleProfile`` (its name and content
             hash are reported); ``None`` = the prepared map's (the seed vehicle).
         max_speed_mps: a speed cap (m/s) on top of the vehicle's ``operating.max_speed_mps``
             (the lower of the two applies); ``None`` = the vehicle's.
-        controller: ``pid``, ``rfpt5`` or ``rfpt6`` (default), the verifying controller.
+        controller: the verifying controller: ``pid``, ``rfpt5``, ``rfpt6`` (default) or
+            ``feedforward``.
         preset: controller gain preset, ``tuned`` (default) or ``seed``.
         burden: verify with the coupled burden attached (default True).
         burden_wheel: 0, 1, 2: the wheel (A, B, C) the burden is tied to.
@@ -129,9 +122,10 @@ class PlanOptions:
         exhaustive: verify every candidate instead of stopping by branch and bound.
         slip_tolerance_s: total traction-saturation time a verified run may have (s).
         spline_margin_m: distance the splines keep from the territory edge (m).
-        ds_m: arc-length grid of the final profiles (m); ``heading_ds_m`` that of the yaw search.
-        sample_dt_s: largest time step of the returned path samples (s); their spacing is also at
-            most ``sample_ds_m``.
+        ds_m: arc-length grid of the final profiles (m).
+        heading_ds_m: arc-length grid of the yaw-law search (m).
+        sample_dt_s: largest time step of the returned path samples (s).
+        sample_ds_m: largest arc-length step of the returned path samples (m).
         time_budget_s: wall-time budget of the query (s), counted from the call of
             ``plan_prepared``; checked between stages and between candidates.
         deadline: a callback returning True when the caller wants the query to stop (checked
@@ -140,118 +134,54 @@ class PlanOptions:
             query raises ``PlanTimeoutError``.
     """
 
-    vehicle: Vehicle | VehicleProfile | None = None
-    max_speed_mps: float | None = None
-    controller: str = "rfpt6"
-    preset: str = "tuned"
+    vehicle: Vehicle | VehicleProfile | None = field(default=None, metadata=PYTHON_ONLY)
+    max_speed_mps: Annotated[float, Gt(0)] | None = None
+    controller: Controller = "rfpt6"
+    preset: Literal["tuned", "seed"] = "tuned"
     burden: bool = True
-    burden_wheel: int = 0
-    model_mass_scale: float = 1.0
-    k: int = 5
-    f_safe_n: float | None = None
-    mu: float | None = None
+    burden_wheel: Annotated[int, Interval(ge=0, le=2)] = 0
+    model_mass_scale: Annotated[float, Interval(ge=0.2, le=5.0)] = 1.0
+    k: Annotated[int, Interval(ge=1, le=50)] = 5
+    f_safe_n: Annotated[float, Ge(0)] | None = None
+    mu: Annotated[float, Gt(0)] | None = None
     traction_limit: bool = True
-    robust: str | tuple[Scenario, ...] | None = None
-    heading: str = "auto"
-    tightening: str = "local"
-    geometry: str = "time"
-    clearance_weight: float = 0.0
+    robust: (
+        ScenarioSetName | Annotated[tuple[Scenario, ...], Len(1, MAX_ROBUST_SCENARIOS)] | None
+    ) = None
+    heading: Literal["auto", "tangent", "fixed"] = "auto"
+    tightening: Literal["local", "uniform"] = "local"
+    geometry: Geometry = "time"
+    clearance_weight: Annotated[float, Interval(ge=0, le=1e6)] = 0.0
     exhaustive: bool = False
-    slip_tolerance_s: float = 0.02
-    spline_margin_m: float = 0.1
-    ds_m: float = 0.1
-    heading_ds_m: float = 0.3
-    sample_dt_s: float = 0.05
-    sample_ds_m: float = 0.1
-    time_budget_s: float | None = None
-    deadline: Callable[[], bool] | None = field(default=None, compare=False, repr=False)
+    slip_tolerance_s: Annotated[float, Interval(ge=0, le=60)] = 0.02
+    spline_margin_m: Annotated[float, Interval(ge=0, le=10)] = 0.1
+    ds_m: Annotated[float, Ge(0.01)] = 0.1
+    heading_ds_m: Annotated[float, Ge(0.05)] = 0.3
+    sample_dt_s: Annotated[float, Interval(ge=1e-3, le=0.1)] = 0.05
+    sample_ds_m: Annotated[float, Interval(ge=1e-3, le=0.1)] = 0.1
+    time_budget_s: Annotated[float, Gt(0)] | None = None
+    deadline: Callable[[], bool] | None = field(
+        default=None, compare=False, repr=False, metadata=PYTHON_ONLY
+    )
 
     def __post_init__(self) -> None:
-        for name in _NUMERIC_OPTIONS:
-            value = getattr(self, name)
-            if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 53:
-                # Beyond float64's integers (and maybe its range): no option means that.
-                raise ValueError(
-                    f"{name} must be a number of sensible size, got an integer of about "
-                    f"{int(value.bit_length() * 0.30103) + 1} digits"
-                )
-        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle | VehicleProfile):
-            raise ValueError(
-                "vehicle must be a dynamics.Vehicle or a VehicleProfile, got "
-                f"{type(self.vehicle).__name__}"
-            )
-        v = self.max_speed_mps
-        if v is not None and (
-            isinstance(v, bool)
-            or not isinstance(v, int | float)
-            or not (math.isfinite(v) and v > 0)
-        ):
-            raise ValueError(f"max_speed_mps must be a finite number > 0 m/s, got {v!r}")
-        if self.controller not in CONTROLLERS:
-            raise ValueError(
-                f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
-            )
-        for name in ("burden", "traction_limit", "exhaustive"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
-        if self.preset not in ("tuned", "seed"):
-            raise ValueError(f"preset must be 'tuned' or 'seed', got {self.preset!r}")
-        if isinstance(self.k, bool) or not isinstance(self.k, int) or not 1 <= self.k <= 50:
-            raise ValueError(f"k must be an integer in 1..50, got {self.k!r}")
-        if self.heading not in ("auto", "tangent", "fixed"):
-            raise ValueError(f"heading must be auto, tangent or fixed, got {self.heading!r}")
-        if self.tightening not in ("local", "uniform"):
-            raise ValueError(f"tightening must be 'local' or 'uniform', got {self.tightening!r}")
-        if self.geometry not in GEOMETRIES:
-            raise ValueError(f"geometry must be 'time' or 'clearance', got {self.geometry!r}")
-        positive = {
-            "ds_m": self.ds_m,
-            "heading_ds_m": self.heading_ds_m,
-            "sample_dt_s": self.sample_dt_s,
-            "sample_ds_m": self.sample_ds_m,
-        }
-        for name, value in positive.items():
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite positive number, got {value!r}")
-            if value < MIN_GRID_STEP[name]:
-                raise ValueError(f"{name} must be at least {MIN_GRID_STEP[name]:g}, got {value!r}")
-        if self.sample_dt_s > 0.1 or self.sample_ds_m > 0.1:
-            raise ValueError("path samples must be at most 0.1 s and 0.1 m apart")
-        for name, top in OPTION_MAXIMA.items():
-            value = getattr(self, name)
-            if not (_is_number(value) and 0 <= value <= top):
-                raise ValueError(f"{name} must be a number in [0, {top:g}], got {value!r}")
-        if self.f_safe_n is not None and not (
-            _is_number(self.f_safe_n) and math.isfinite(self.f_safe_n) and self.f_safe_n >= 0
-        ):
-            raise ValueError(
-                f"f_safe_n must be a finite number of newtons >= 0, got {self.f_safe_n!r}"
-            )
-        if self.mu is not None and not (
-            _is_number(self.mu) and math.isfinite(self.mu) and self.mu > 0
-        ):
-            raise ValueError(f"mu must be a finite positive number, got {self.mu!r}")
-        if self.time_budget_s is not None and not (
-            _is_number(self.time_budget_s)
-            and math.isfinite(self.time_budget_s)
-            and self.time_budget_s > 0
-        ):
-            raise ValueError(f"time_budget_s must be a positive number, got {self.time_budget_s!r}")
-        robust = self.robust
-        if isinstance(robust, str):
-            if robust not in SCENARIO_SETS:
-                raise ValueError(
-                    f"unknown robust scenario set {robust!r}; choose one of {sorted(SCENARIO_SETS)}"
-                )
-        elif robust is not None:
-            scenarios = tuple(_scenario_from(s) for s in robust)
-            if not scenarios:
-                raise ValueError("a robust scenario set needs at least one scenario")
-            if len(scenarios) > MAX_ROBUST_SCENARIOS:
-                raise ValueError(f"at most {MAX_ROBUST_SCENARIOS} robust scenarios per query")
-            object.__setattr__(self, "robust", scenarios)
-        # Validates the nominal scenario's fields with the scenario's own messages.
-        Scenario("nominal", bool(self.burden), self.burden_wheel, float(self.model_mass_scale))
+        check_fields(self)
+        # The nominal scenario's own checks (``Scenario``) hold too.
+        Scenario("nominal", self.burden, self.burden_wheel, float(self.model_mass_scale))
+
+    @classmethod
+    def from_mapping(cls, options: Mapping[str, Any]) -> PlanOptions:
+        """Options from a JSON-like mapping of field names (what the service and batch files
+        pass).
+
+        Raises:
+            ValueError: an unknown (or Python-only) name, listing the accepted ones; a value
+                its field does not accept, naming the field.
+        """
+        error = unknown_fields_error(options, json_fields(cls), "plan option")
+        if error is not None:
+            raise error
+        return cls(**options)
 
     def vehicle_profile(self, default: Vehicle) -> VehicleProfile:
         """The profile the query plans for, with f_safe, μ and the speed cap applied."""
@@ -297,6 +227,14 @@ class PlanOptions:
             scenarios=self.scenarios(),
             slip_tolerance_s=float(self.slip_tolerance_s),
         )
+
+
+#: Finest grids a query may ask for (m, s; the fields' lower bounds): finer ones only cost memory
+#: and time.
+MIN_GRID_STEP = {
+    name: bounds(field_types(PlanOptions)[name])["ge"]
+    for name in ("ds_m", "heading_ds_m", "sample_dt_s", "sample_ds_m")
+}
 
 
 @dataclass(frozen=True)
@@ -389,40 +327,23 @@ def prepare_map(
     )
 
 
-def _as_pose(p: Any, role: str) -> Pose:
-    if isinstance(p, Pose):
-        return p
-    if isinstance(p, Mapping):
-        return Pose(float(p["x"]), float(p["y"]), float(p.get("yaw", 0.0)))
+def plan(
+    map: Map,  # noqa: A002 - the contract's name
+    start: Any,
+    goal: Any,
+    options: PlanOptions | None = None,
+    settings: LocalisationSettings | None = None,
+) -> PlanResult:
+    """Plan a query on a map (prepares the map first; use ``prepare_map`` + ``plan_prepared`` to
+    reuse the per-map work). An unusable start or goal gives ``status="invalid_query"``."""
+    options = options or PlanOptions()
+    prepared = prepare_map(map, options.vehicle or Vehicle(), settings)
     try:
-        values = [float(v) for v in p]
-    except (TypeError, ValueError):
-        raise QueryError(f"{role} must be a Pose or (x, y, yaw), got {p!r}", "invalid") from None
-    if len(values) not in (2, 3):
-        raise QueryError(f"{role} must be (x, y[, yaw]), got {p!r}", "invalid")
-    return Pose(*values)
-
-
-@dataclass
-class _Clock:
-    budget_s: float | None
-    deadline: Callable[[], bool] | None
-    t0: float = field(default_factory=time.perf_counter)
-    last: float = field(default_factory=time.perf_counter)
-    stages: dict = field(default_factory=dict)
-
-    def stage(self, name: str) -> None:
-        now = time.perf_counter()
-        self.stages[name] = round(self.stages.get(name, 0.0) + now - self.last, 6)
-        self.last = now
-
-    def expired(self) -> bool:
-        over = self.budget_s is not None and time.perf_counter() - self.t0 > self.budget_s
-        return bool(over or (self.deadline is not None and self.deadline()))
-
-    def check(self, where: str) -> None:
-        if self.expired():
-            raise PlanTimeoutError(f"the time budget ran out {where}")
+        return plan_prepared(prepared, start, goal, options)
+    except QueryError as exc:
+        return PlanResult(
+            "invalid_query", str(exc), _safe_pose(start), _safe_pose(goal), candidates=()
+        )
 
 
 def plan_prepared(
@@ -448,112 +369,94 @@ def plan_prepared(
     options = options or PlanOptions()
     if reuse:
         return _plan_reused(prepared, start, goal, options)
-    clock = _Clock(options.time_budget_s, options.deadline)
+    clock = Clock(options.time_budget_s, options.deadline)
     with prepared.exclusive():
-        return _plan_prepared(prepared, start, goal, options, clock)
+        return _stages(prepared, as_pose(start, "start"), as_pose(goal, "goal"), options, clock)
+
+
+def _stages(
+    prepared: PreparedMap, start: Pose, goal: Pose, options: PlanOptions, clock: Clock
+) -> PlanResult:
+    """The stages in order, over one ``CandidatePlan`` record per candidate route: each stage
+    returns the records with its own fields set."""
+    used = options.vehicle_profile(prepared.vehicle)
+    geom = prepared.territory.geometry
+    if prepared.graph is None or geom.is_empty:
+        why = f"(swept radius {used.vehicle.swept_radius_m:.3f} m)"
+        return _no_path(
+            start, goal, used, f"the map has no useful territory for this vehicle {why}"
+        )
+    try:
+        records = _candidates(prepared, used.vehicle, start, goal, options.k)  # planner.graph
+    except NoPath as exc:
+        clock.stage("candidates")
+        return _no_path(start, goal, used, exc.reason, clock.stages)
+    clock.done("candidates", "after finding candidates")
+
+    fit = partial(fit_candidate, geometry=geom, margin_m=options.spline_margin_m)  # planner.path
+    records = clock.each(records, "fitting splines", fit)
+    clock.done("splines", "after fitting splines")
+
+    grids = (options.heading, options.heading_ds_m, options.ds_m)
+    q = SpeedQuery(start, goal, used.vehicle, *grids, prepared.zones)
+    paths = _Paths(geom, options)
+    profile = partial(_profile_candidate, q=q, paths=paths, options=options, clock=clock)
+    records = clock.each(records, "computing speed profiles", profile)  # planner.speed
+    clock.done("profile", "after the speed profiles")
+
+    settings = options.verify_settings()
+    records, stopped = verify_candidates(  # planner.verify: branch and bound
+        records, settings, options.tightening, options.exhaustive, clock.expired
+    )
+    clock.stage("verification")
+    return _answer(q, used, records, settings, options, clock, stopped)
 
 
 def _plan_reused(prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions) -> PlanResult:
+    """``plan_prepared(..., reuse=True)``: the stored result of the same query, or the stages
+    run and their result stored unless the budget cut them short."""
     t0 = time.perf_counter()
-    start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
+    start_p, goal_p = as_pose(start, "start"), as_pose(goal, "goal")
     key = query_key(start_p, goal_p, options.resolve_vehicle(prepared.vehicle), options)
     found = prepared.plans.get(key)
     if found is not None:
         return found
     hurry = Hurry(options.time_budget_s, options.deadline)
-    clock = _Clock(options.time_budget_s, hurry.deadline if options.deadline else None, t0, t0)
+    clock = Clock(options.time_budget_s, hurry.deadline if options.deadline else None, t0, t0)
     with prepared.exclusive():
-        result = _plan_prepared(prepared, start_p, goal_p, options, clock)
+        result = _stages(prepared, start_p, goal_p, options, clock)
     if not hurry.cut(time.perf_counter() - t0):
         prepared.plans.put(key, result)
     return result
 
 
-def _plan_prepared(
-    prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions, clock: _Clock
+# ---- the stages' adapters, in the order they run ---------------------------------------------
+
+
+def _no_path(
+    start: Pose, goal: Pose, used: VehicleProfile, why: str, stages: dict | None = None
 ) -> PlanResult:
-    """The stages in order, over one ``CandidatePlan`` record per candidate route."""
-    start_p, goal_p = _as_pose(start, "start"), _as_pose(goal, "goal")
-    used = options.vehicle_profile(prepared.vehicle)
-    geom = prepared.territory.geometry
-    if prepared.graph is None or geom.is_empty:
-        why = "the map has no useful territory for this vehicle "
-        why += f"(swept radius {used.vehicle.swept_radius_m:.3f} m)"
-        return PlanResult("no_path", why, start_p, goal_p, vehicle=_vehicle_summary(used))
-    _check_footprint(prepared, used.vehicle)
-    try:
-        # Routing weights are the prepared vehicle's (a ranking heuristic; same geometry); the
-        # limits of this query's vehicle enter the profiles and the verification.
-        routes = find_candidates(
-            prepared.graph, prepared.territory, start_p, goal_p, prepared.vehicle, k=options.k
-        )
-    except NoPath as exc:
-        clock.stage("candidates")
-        return PlanResult(
-            "no_path",
-            exc.reason,
-            start_p,
-            goal_p,
-            stage_times_s=clock.stages,
-            vehicle=_vehicle_summary(used),
-        )
-    records = [CandidatePlan(i, route, PathVariant("clearance")) for i, route in enumerate(routes)]
-    clock.stage("candidates")
-    clock.check("after finding candidates")
-
-    fit = partial(fit_candidate, geometry=geom, margin_m=options.spline_margin_m)
-    records = _each(records, clock, "fitting splines", fit)
-    clock.stage("splines")
-    clock.check("after fitting splines")
-
-    q = SpeedQuery(
-        start_p,
-        goal_p,
-        used.vehicle,
-        options.heading,
-        options.heading_ds_m,
-        options.ds_m,
-        prepared.zones,
+    return PlanResult(
+        "no_path", why, start, goal, stage_times_s=stages, vehicle=vehicle_summary(used)
     )
-    paths = _Paths(geom, options)
-    profile = partial(_profile_candidate, q=q, paths=paths, options=options, clock=clock)
-    records = _each(records, clock, "computing speed profiles", profile)
-    clock.stage("profile")
-    clock.check("after the speed profiles")
-
-    settings = options.verify_settings()
-    records, stopped = verify_candidates(
-        records, settings, options.tightening, options.exhaustive, clock.expired
-    )
-    clock.stage("verification")
-    return _answer(start_p, goal_p, used, records, settings, options, clock, stopped)
 
 
-def _check_footprint(prepared: PreparedMap, vehicle: Vehicle) -> None:
-    """ValueError if the map was prepared for a vehicle of another footprint."""
+def _candidates(
+    prepared: PreparedMap, vehicle: Vehicle, start: Pose, goal: Pose, k: int
+) -> list[CandidatePlan]:
+    """The graph stage: the k diverse candidate routes (``NoPath`` without one), a record each;
+    ``ValueError`` if the map was prepared for a vehicle of another footprint than ``vehicle``.
+
+    Routing weights are the prepared vehicle's (a ranking heuristic; same geometry); the limits
+    of the query's own vehicle enter the profiles and the verification."""
     if not math.isclose(vehicle.swept_radius_m, prepared.vehicle.swept_radius_m):
         raise ValueError(
             "the map was prepared for a vehicle of swept radius "
             f"{prepared.vehicle.swept_radius_m:.3f} m, not {vehicle.swept_radius_m:.3f} m: "
             "prepare it for this vehicle"
         )
-
-
-def _each(
-    records: list[CandidatePlan],
-    clock: _Clock,
-    doing: str,
-    stage: Callable[[CandidatePlan], CandidatePlan],
-) -> list[CandidatePlan]:
-    """``stage`` applied to every record, checking the budget between candidates: nothing is
-    verified yet, so running out here is a timeout, and the worker is freed one candidate after
-    the deadline instead of k candidates after it."""
-    out = []
-    for i, record in enumerate(records):
-        if i:
-            clock.check(f"{doing} ({i} of {len(records)} candidates done)")
-        out.append(stage(record))
-    return out
+    routes = find_candidates(prepared.graph, prepared.territory, start, goal, prepared.vehicle, k=k)
+    return CandidatePlan.of_routes(routes)
 
 
 class _Paths:
@@ -585,7 +488,7 @@ class _Paths:
 
 
 def _profile_candidate(
-    record: CandidatePlan, q: SpeedQuery, paths: _Paths, options: PlanOptions, clock: _Clock
+    record: CandidatePlan, q: SpeedQuery, paths: _Paths, options: PlanOptions, clock: Clock
 ) -> CandidatePlan:
     """The speed stage of one candidate: the yaw law and profile of its skeleton spline and, with
     ``geometry="time"``, of its route bent for time when that is faster on the coarse profile."""
@@ -617,115 +520,35 @@ def _profile_candidate(
 
 
 def _answer(
-    start: Pose,
-    goal: Pose,
+    q: SpeedQuery,
     used: VehicleProfile,
     records: list[CandidatePlan],
     settings: VerifySettings,
     options: PlanOptions,
-    clock: _Clock,
+    clock: Clock,
     stopped: bool,
 ) -> PlanResult:
     """The result once every candidate is ranked: the chosen path's verified profile, sampled;
     ``no_safe_speed`` without one; ``PlanTimeoutError`` if the budget stopped the search first
     (candidates left unsimulated might have passed: "no safe speed" would be a guess)."""
-    chosen = next(((r, v) for r in records for v in r.variants if v.chosen), None)
-    ranked = [v.ranked for r in records for v in r.variants]
+    chosen = next((v for r in records for v in r.variants if v.chosen), None)
+    figures = {"f_safe_n": float(used.vehicle.f_safe), "vehicle": vehicle_summary(used)}
     if chosen is None and stopped:
-        simulated = sum(rk.verified is not None for rk in ranked)
+        simulated = sum(v.ranked.verified is not None for r in records for v in r.variants)
         raise PlanTimeoutError(
             f"the time budget ran out verifying candidates ({simulated} of {len(records)} "
             "simulated, none passed)"
         )
-    vehicle = used.vehicle
     if chosen is None:
-        whys = sorted({rk.reason for rk in ranked if rk.reason})
-        return PlanResult(
-            "no_safe_speed",
-            "no candidate has a verified safe speed profile: " + "; ".join(whys),
-            start,
-            goal,
-            f_safe_n=float(vehicle.f_safe),
-            candidates=tuple(records),
-            stage_times_s=clock.stages,
-            vehicle=_vehicle_summary(used),
-        )
-    record, path = chosen
-    ver = path.ranked.verified
-    prof, vd, skeleton = ver.profile, ver.verdict, record.skeleton
-    samples = sample_path(prof, options.sample_dt_s, options.sample_ds_m)
+        stages = clock.stages
+        return PlanResult.no_safe_speed(q.start, q.goal, records, stage_times_s=stages, **figures)
+    verified = chosen.ranked.verified
+    samples = sample_path(verified.profile, options.sample_dt_s, options.sample_ds_m)
     clock.stage("samples")
-    stages = {**clock.stages, "total": round(time.perf_counter() - clock.t0, 6)}
-    skeleton_s = skeleton.lower_bound_s
-    return PlanResult(
-        status="ok",
-        reason="",
-        start=start,
-        goal=goal,
-        duration_s=float(prof.duration_s),
-        length_m=float(prof.length_m),
-        lower_bound_s=float(ver.lower_bound_s),
-        min_vertical_force_n=float(vd.min_vertical_force_n),
-        min_vertical_force_xy=vd.min_vertical_force_xy,
-        min_vertical_force_time_s=float(vd.min_vertical_force_time_s),
-        f_safe_n=float(vehicle.f_safe),
-        max_traction_use=float(vd.max_traction_use),
-        slip_time_s=float(vd.slip_time_s),
-        max_tracking_error_m=float(vd.max_tracking_error_m),
-        min_clearance_m=path.min_clearance_m,
-        heading_mode=prof.heading.mode,
-        heading_offset_rad=float(prof.heading.offset_rad),
-        spline=path.spline,
-        geometry=path.geometry,
-        skeleton_lower_bound_s=skeleton_s,
-        geometry_saved_s=None if skeleton_s is None else float(skeleton_s - ver.lower_bound_s),
-        skeleton_spline=skeleton.spline,
-        profile=prof,
-        samples=samples,
-        candidates=tuple(records),
-        verification=Verification.of(ver, settings),
-        stage_times_s=stages,
-        simulation=vd.results[0] if vd.results else None,
-        vehicle=_vehicle_summary(used),
-        binding=tuple(
-            {"from_s": round(a, 4), "to_s": round(b, 4), "limit": name}
-            for a, b, name in prof.binding
-        ),
+    verification = Verification.of(verified, settings)
+    return PlanResult.planned(
+        q.start, q.goal, records, samples, verification, stage_times_s=clock.with_total(), **figures
     )
-
-
-def _vehicle_summary(used: VehicleProfile) -> dict[str, Any]:
-    """The vehicle profile a result was planned for: name, content hash, operating limits."""
-    return {
-        "name": used.name,
-        "content_hash": used.content_hash,
-        "swept_radius_m": used.vehicle.swept_radius_m,
-        "total_mass_kg": used.vehicle.total_mass_kg,
-        "limits": used.to_mapping()["limits"],
-    }
-
-
-def plan(
-    map: Map,  # noqa: A002 - the contract's name
-    start: Any,
-    goal: Any,
-    options: PlanOptions | None = None,
-    settings: LocalisationSettings | None = None,
-) -> PlanResult:
-    """Plan a query on a map (prepares the map first; use ``prepare_map`` + ``plan_prepared`` to
-    reuse the per-map work). An unusable start or goal gives ``status="invalid_query"``."""
-    options = options or PlanOptions()
-    prepared = prepare_map(map, options.vehicle or Vehicle(), settings)
-    try:
-        return plan_prepared(prepared, start, goal, options)
-    except QueryError as exc:
-        return PlanResult(
-            "invalid_query",
-            str(exc),
-            _safe_pose(start),
-            _safe_pose(goal),
-            candidates=(),
-        )
 
 
 def plan_outcome(
@@ -748,7 +571,7 @@ def plan_outcome(
 
 def _safe_pose(p: Any) -> Pose:
     try:
-        return _as_pose(p, "pose")
+        return as_pose(p, "pose")
     except (QueryError, KeyError, TypeError, ValueError):
         return Pose(0.0, 0.0, 0.0)
 
