@@ -5,10 +5,10 @@ cells of ``resolution_m`` and ``origin_xy_m`` = the map-frame position of the lo
 the lower-left cell (ROS map_server's convention). Cell (row i, column j) covers
 ``x ∈ [ox + j·res, ox + (j+1)·res]``, ``y ∈ [oy + (H−1−i)·res, oy + (H−i)·res]``.
 
-``mask_to_polygons`` returns exactly the union of the free cells: rows are run-length encoded, runs
-repeated on consecutive rows are merged into rectangles, and the rectangles are unioned in integer
-cell coordinates before scaling to metres, so no free space is lost or invented and no erosion
-happens; the only simplification is the removal of collinear vertices (lossless).
+``mask_to_polygons`` returns exactly the union of the free cells: the boundary rings are traced
+along the cell edges in integer cell coordinates (a compiled walk, time ∝ cells) and only their
+corners are kept, before scaling to metres, so no free space is lost or invented and no erosion
+happens.
 ``polygons_to_mask`` is its inverse: a cell is free iff its centre is inside the geometry, which for
 cell-aligned polygons reproduces the grid exactly.
 """
@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 import shapely.affinity
+from numba import njit
+from scipy import ndimage
 
 from planner.maps.errors import MapGeometryError, MapSizeError
 from planner.maps.model import Map, MapLimits
@@ -79,45 +81,165 @@ def cell_centres_xy(
     return np.column_stack([xx.ravel(), yy.ravel()])
 
 
-def _row_rectangles(free: np.ndarray) -> np.ndarray:
-    """Rectangles (x0, y0, x1, y1) in integer cell units (y up, from the bottom) covering ``free``.
+@njit(cache=True)
+def _edge_exists(pad: np.ndarray, x: int, y: int, d: int) -> bool:
+    """Is there a boundary edge leaving vertex (x, y) in direction d with a free cell on its left?
 
-    Shape (K, 4). Runs of free cells per row are found with a diff; identical runs on consecutive
-    rows are merged so a rack aisle becomes one rectangle instead of hundreds.
+    ``pad`` is the mask with y up and one empty cell of border: cell (x, y) is pad[y + 1, x + 1],
+    so the cells around vertex (x, y) are pad[y, x] (SW), pad[y, x + 1] (SE), pad[y + 1, x] (NW)
+    and pad[y + 1, x + 1] (NE).
     """
-    h, w = free.shape
-    padded = np.zeros((h, w + 2), dtype=np.int8)
-    padded[:, 1:-1] = free
-    edges = np.diff(padded, axis=1)
-    rows_s, cols_s = np.nonzero(edges == 1)
-    rows_e, cols_e = np.nonzero(edges == -1)
-    if rows_s.size == 0:
-        return np.zeros((0, 4))
-    # Sort runs by (start, end, row) so repeats on consecutive rows are adjacent.
-    order = np.lexsort((rows_s, cols_e, cols_s))
-    r, s, e = rows_s[order], cols_s[order], cols_e[order]
-    new_group = np.ones(r.size, dtype=bool)
-    new_group[1:] = (s[1:] != s[:-1]) | (e[1:] != e[:-1]) | (r[1:] != r[:-1] + 1)
-    first = np.flatnonzero(new_group)
-    last = np.append(first[1:] - 1, r.size - 1)
-    top_row, bottom_row = r[first], r[last]
-    x0, x1 = s[first], e[first]
-    y0 = h - 1 - bottom_row
-    y1 = h - top_row
-    return np.column_stack([x0, y0, x1, y1]).astype(float)
+    sw, se = pad[y, x], pad[y, x + 1]
+    nw, ne = pad[y + 1, x], pad[y + 1, x + 1]
+    if d == 0:
+        return ne and not se
+    if d == 1:
+        return nw and not ne
+    if d == 2:
+        return sw and not nw
+    return se and not sw
+
+
+@njit(cache=True)
+def _trace_rings(pad: np.ndarray):
+    """The boundary rings of the free cells, free on their left (shells CCW, holes CW, y up).
+
+    At a vertex where free cells meet only diagonally the walk turns left, around the cell it
+    follows, so each ring bounds cells joined by edges (4-connected) and no shell touches itself;
+    a hole ring can pass such a vertex twice (two holes meeting at a point), which the caller
+    splits. Only corners are kept. Returns the corner coordinates (Shape (K, 2), integer cell
+    units), the start of each ring in them (Shape (R + 1,)), each ring's first left cell
+    (Shape (R, 2): x, y) and whether a ring passes a vertex twice (Shape (R,)).
+    """
+    h, w = pad.shape[0] - 2, pad.shape[1] - 2
+    seen = np.zeros((h + 1, w + 1), dtype=np.uint8)  # bit d: the edge leaving in direction d
+    coords = []
+    starts = [0]
+    left_cells = []
+    twice = []
+    last_ring = np.full((h + 1, w + 1), -1, dtype=np.int64)
+    dx = (1, 0, -1, 0)
+    dy = (0, 1, 0, -1)
+    for y0 in range(h + 1):
+        for x0 in range(w + 1):
+            for d0 in range(4):
+                if seen[y0, x0] & (1 << d0) or not _edge_exists(pad, x0, y0, d0):
+                    continue
+                ring = len(starts) - 1
+                # the left cell of the first edge names the ring's 4-connected component
+                lx = x0 if d0 in (0, 3) else x0 - 1
+                ly = y0 if d0 in (0, 1) else y0 - 1
+                left_cells.append((lx, ly))
+                passes_twice = False
+                x, y, d = x0, y0, d0
+                coords.append((x0, y0))
+                while True:
+                    seen[y, x] |= 1 << d
+                    x, y = x + dx[d], y + dy[d]
+                    nd = -1
+                    for turn in (1, 0, 3):  # left, straight, right
+                        c = (d + turn) % 4
+                        if _edge_exists(pad, x, y, c):
+                            nd = c
+                            break
+                    if x == x0 and y == y0 and nd == d0:
+                        break
+                    if nd != d:
+                        coords.append((x, y))
+                        if last_ring[y, x] == ring:
+                            passes_twice = True
+                        last_ring[y, x] = ring
+                    d = nd
+                coords.append((x0, y0))
+                starts.append(len(coords))
+                twice.append(passes_twice)
+    out = np.empty((len(coords), 2), dtype=np.float64)
+    for i in range(len(coords)):
+        out[i, 0] = coords[i][0]
+        out[i, 1] = coords[i][1]
+    lc = np.empty((len(left_cells), 2), dtype=np.int64)
+    for i in range(len(left_cells)):
+        lc[i, 0] = left_cells[i][0]
+        lc[i, 1] = left_cells[i][1]
+    tw = np.empty(len(twice), dtype=np.bool_)
+    for i in range(len(twice)):
+        tw[i] = twice[i]
+    return out, np.array(starts, dtype=np.int64), lc, tw
+
+
+def _split_rings(
+    coords: np.ndarray, starts: np.ndarray, left: np.ndarray, twice: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``_trace_rings``' output with each ring that passes a vertex twice cut there into simple
+    closed rings (holes meeting at a point; all keep the ring's left cell)."""
+    rings, lefts = [], []
+    for i in range(len(starts) - 1):
+        ring = coords[starts[i] : starts[i + 1]]
+        parts = _split_at_repeats(ring) if twice[i] else [ring]
+        rings += parts
+        lefts += [left[i]] * len(parts)
+    sizes = np.array([len(r) for r in rings])
+    return np.concatenate(rings), np.r_[0, np.cumsum(sizes)], np.array(lefts)
+
+
+def _split_at_repeats(ring: np.ndarray) -> list[np.ndarray]:
+    """A closed ring (Shape (K, 2), first = last) cut into simple closed rings where it passes a
+    vertex twice."""
+    stack: list[tuple[float, float]] = []
+    at: dict[tuple[float, float], int] = {}
+    out = []
+    for p in map(tuple, ring[:-1].tolist()):
+        if p in at:
+            i = at[p]
+            loop = stack[i:]
+            for q in loop[1:]:
+                del at[q]
+            del stack[i + 1 :]
+            out.append(np.array([*loop, p]))
+        else:
+            at[p] = len(stack)
+            stack.append(p)
+    out.append(np.array([*stack, stack[0]]))
+    return out
 
 
 def mask_to_polygons(
     free: np.ndarray, resolution_m: float, origin_xy_m: tuple[float, float] = (0.0, 0.0)
 ) -> shapely.Polygon | shapely.MultiPolygon:
-    """The exact union of the True cells of ``free`` (shape (H, W), row 0 at top), in metres."""
-    rects = _row_rectangles(np.asarray(free, dtype=bool))
-    if rects.shape[0] == 0:
+    """The exact union of the True cells of ``free`` (shape (H, W), row 0 at top), in metres.
+
+    The rings are traced along the cell edges in integer cell units (time ∝ cells + boundary,
+    where a union of rectangles grew faster than the area), one polygon per 4-connected group of
+    cells; cells meeting only at a corner touch there, as in a union.
+    """
+    free = np.asarray(free, dtype=bool)
+    h, w = free.shape
+    pad = np.zeros((h + 2, w + 2), dtype=np.bool_)
+    pad[1:-1, 1:-1] = free[::-1]
+    coords, starts, left, twice = _trace_rings(pad)
+    if len(starts) == 1:
         return shapely.Polygon()
-    boxes = shapely.box(rects[:, 0], rects[:, 1], rects[:, 2], rects[:, 3])
-    merged = shapely.union_all(boxes)
-    # Integer coordinates made the union exact; collinear vertices left over are removed losslessly.
-    merged = shapely.simplify(merged, 0.0)
+    if twice.any():
+        coords, starts, left = _split_rings(coords, starts, left, twice)
+    sizes = np.diff(starts)
+    ring_of = np.repeat(np.arange(len(sizes)), sizes)
+    x, y = coords[:, 0], coords[:, 1]
+    # twice the signed area of each ring (shoelace); shells run counter-clockwise
+    cross = x[:-1] * y[1:] - x[1:] * y[:-1]
+    same = ring_of[1:] == ring_of[:-1]
+    area2 = np.bincount(ring_of[:-1][same], weights=cross[same], minlength=len(sizes))
+    labels, _ = ndimage.label(pad)  # 4-connected, as the rings are traced
+    component = labels[left[:, 1] + 1, left[:, 0] + 1]
+    # each component's shell first, then its holes
+    order = np.lexsort((area2 < 0, component))
+    sizes_o = sizes[order]
+    take = np.repeat(starts[:-1][order] - (np.cumsum(sizes_o) - sizes_o), sizes_o)
+    take += np.arange(len(take))
+    ring_index = np.repeat(np.arange(len(order)), sizes_o)
+    ring_geoms = shapely.linearrings(coords[take], indices=ring_index)
+    _, polygon_of = np.unique(component[order], return_inverse=True)
+    polygons = shapely.polygons(ring_geoms, indices=polygon_of)
+    merged = polygons[0] if len(polygons) == 1 else shapely.MultiPolygon(list(polygons))
     ox, oy = origin_xy_m
     return shapely.transform(merged, lambda c: c * resolution_m + np.array([ox, oy]))
 

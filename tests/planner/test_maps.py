@@ -227,6 +227,50 @@ def test_grid_polygon_grid_round_trip_is_exact(free: np.ndarray, res: float, ori
     np.testing.assert_array_equal(back, free)
 
 
+def _cell_union(free: np.ndarray) -> shapely.Geometry:
+    """The free cells as unit boxes (y up, lower-left cell at the origin), unioned by GEOS."""
+    h = free.shape[0]
+    rows, cols = np.nonzero(free)
+    return shapely.union_all(shapely.box(cols, h - 1 - rows, cols + 1, h - rows))
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.integers(1, 14).flatmap(
+        lambda h: st.integers(1, 14).flatmap(
+            lambda w: st.lists(st.booleans(), min_size=h * w, max_size=h * w).map(
+                lambda v: np.array(v, dtype=bool).reshape(h, w)
+            )
+        )
+    )
+)
+def test_traced_polygons_are_the_union_of_the_cells(free: np.ndarray) -> None:
+    geom = mask_to_polygons(free, 1.0)
+    union = _cell_union(free)
+    assert geom.is_valid, shapely.is_valid_reason(geom)
+    if union.is_empty:
+        assert geom.is_empty
+        return
+    assert shapely.equals(geom, union)
+    # the same parts and holes as GEOS's union, and only corners (what simplify(0) leaves)
+    simple = shapely.simplify(union, 0.0)
+    parts, ref = shapely.get_parts(geom), shapely.get_parts(simple)
+    assert len(parts) == len(ref)
+    assert shapely.get_num_interior_rings(parts).sum() == shapely.get_num_interior_rings(ref).sum()
+    assert shapely.get_num_coordinates(geom) == shapely.get_num_coordinates(simple)
+
+
+def test_holes_meeting_at_a_corner_are_two_valid_holes() -> None:
+    free = np.ones((4, 4), dtype=bool)
+    free[1, 1] = free[2, 2] = False  # two blocked cells touching diagonally
+    geom = mask_to_polygons(free, 0.5, (1.0, 2.0))
+    assert isinstance(geom, shapely.Polygon) and geom.is_valid
+    assert len(geom.interiors) == 2
+    assert geom.area == pytest.approx(14 * 0.25)
+    diagonal = mask_to_polygons(np.eye(3, dtype=bool), 1.0)  # free cells touching at corners
+    assert diagonal.is_valid and len(shapely.get_parts(diagonal)) == 3
+
+
 def test_movingai_round_trip_exact(shared_dir: Path) -> None:
     grid = load_movingai_grid(shared_dir / MOVINGAI, cell_size_m=3.0)
     m = load_map(shared_dir / MOVINGAI, cell_size_m=3.0)
