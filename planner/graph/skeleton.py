@@ -26,15 +26,24 @@ from collections.abc import Iterable
 import networkx as nx
 import numpy as np
 import shapely
-from scipy.spatial import Voronoi
+from scipy import sparse
+from scipy.sparse import csgraph
+from scipy.spatial import Delaunay
 
-from planner.space.clearance import boundary_index, boundary_segments, exact_boundary_distance
+from planner.space.clearance import (
+    BoundaryIndex,
+    boundary_index,
+    boundary_segments,
+    exact_boundary_distance,
+)
 
 Geometry = shapely.Polygon | shapely.MultiPolygon
 
 #: Boundary samples are never more than this many (the spacing grows instead), so a huge map
 #: costs bounded time; the skeleton's error grows with the spacing squared over the clearance.
 MAX_BOUNDARY_SAMPLES = 120_000
+#: Circumcentres closer than this (m) are one Voronoi vertex (cocircular boundary samples).
+_SAME_CENTRE_M = 1e-9
 
 
 #: A spur runs towards the boundary: its free end is closer to it than its junction. (With 0.5,
@@ -334,68 +343,145 @@ def build_skeleton(
     perimeter = float(shapely.length(shapely.get_rings(shapely.get_parts(geom))).sum())
     spacing = max(sample_spacing_m, perimeter / MAX_BOUNDARY_SAMPLES)
     points, ring_id, ring_pos = _boundary_samples(geom, spacing)
-    ring_len = np.bincount(ring_id)[ring_id]
+    vertices, ridges = _medial_ridges(geom, points, ring_id, ring_pos, spacing)
+    graph = nx.Graph(sample_spacing_m=spacing, bounds=tuple(float(b) for b in geom.bounds))
+    if len(ridges) == 0:
+        return _single_point_skeleton(graph, geom)
+    vids, local = np.unique(ridges, return_inverse=True)
+    vx = vertices[vids]
+    # the boundary samples lie on the segments, so they bound every clearance from above
+    index = boundary_index(boundary_tree(geom), points)
+    chains, isolated, clearance = _pruned_chains(
+        vx, local.reshape(-1, 2), index, spacing, spur_length_ratio
+    )
+    dense, dense_clear = _edge_polylines(chains, vx, geom, index, spacing)
+    _assemble(graph, chains, dense, dense_clear, isolated, vx, clearance)
+    return graph
 
-    vor = Voronoi(points)
-    rv = np.asarray(vor.ridge_vertices, dtype=np.int64)
-    rp = vor.ridge_points
-    keep = np.all(rv >= 0, axis=1)
+
+def _voronoi_ridges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The finite ridges of the Voronoi diagram of ``points`` (Shape (N, 2), m), from qhull's
+    Delaunay triangulation (cheaper than its Voronoi output, which builds Python lists).
+
+    A ridge joins the circumcentres of the two triangles sharing a Delaunay edge; triangles of
+    cocircular points share one centre, so centres closer than ``_SAME_CENTRE_M`` are merged
+    into one vertex, as qhull's Voronoi merges them.
+
+    Returns:
+        vertices Shape (T, 2), m (some unused); ridges as vertex-id pairs Shape (E, 2); the two
+        points each ridge separates, Shape (E, 2).
+    """
+    tri = Delaunay(points)
+    simplex, neighbour = tri.simplices, tri.neighbors
+    a = points[simplex[:, 0]]
+    b, c = points[simplex[:, 1]] - a, points[simplex[:, 2]] - a
+    d = 2.0 * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])
+    bb, cc = (b * b).sum(axis=1), (c * c).sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        centre = a + np.column_stack(
+            [(c[:, 1] * bb - b[:, 1] * cc) / d, (b[:, 0] * cc - c[:, 0] * bb) / d]
+        )
+    centre[~np.isfinite(centre).all(axis=1)] = np.nan  # flat triangles: never inside
+    # every interior Delaunay edge once, from its lower-numbered triangle
+    t, k = np.nonzero(neighbour > np.arange(len(simplex))[:, None])
+    n = neighbour[t, k]
+    ridge_points = np.column_stack([simplex[t, (k + 1) % 3], simplex[t, (k + 2) % 3]])
+    tiny = np.hypot(*(centre[t] - centre[n]).T) <= _SAME_CENTRE_M
+    if np.any(tiny):
+        links = sparse.coo_matrix(
+            (np.ones(int(tiny.sum())), (t[tiny], n[tiny])), shape=(len(simplex),) * 2
+        )
+        _, label = csgraph.connected_components(links, directed=False)
+        _, first = np.unique(label, return_index=True)
+        rep = first[label]  # the lowest-numbered triangle of each merged group
+        t, n, ridge_points = rep[t[~tiny]], rep[n[~tiny]], ridge_points[~tiny]
+    return centre, np.column_stack([t, n]), ridge_points
+
+
+def _medial_ridges(
+    geom: Geometry,
+    points: np.ndarray,
+    ring_id: np.ndarray,
+    ring_pos: np.ndarray,
+    spacing_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The Voronoi ridges of the boundary samples that lie on the medial axis.
+
+    Args:
+        points, ring_id, ring_pos: :func:`_boundary_samples` of ``geom`` at ``spacing_m``.
+
+    Returns:
+        the Voronoi vertices, Shape (V, 2), m, and the kept ridges as vertex-id pairs, Shape (E, 2).
+    """
+    vertices, rv, rp = _voronoi_ridges(points)
     # neighbours along the same ring generate the ridges that cross the boundary
+    ring_len = np.bincount(ring_id)[ring_id]
     same_ring = ring_id[rp[:, 0]] == ring_id[rp[:, 1]]
     gap = np.abs(ring_pos[rp[:, 0]] - ring_pos[rp[:, 1]])
     gap = np.minimum(gap, ring_len[rp[:, 0]] - gap)
-    keep &= ~(same_ring & (gap <= 1))
+    keep = ~(same_ring & (gap <= 1))
     rv, rp = rv[keep], rp[keep]
-
     # preparing caches a spatial index inside the geometry; it does not change it
     shapely.prepare(geom)
     used_vertices = np.unique(rv)
-    inside = np.zeros(len(vor.vertices), dtype=bool)
+    inside = np.zeros(len(vertices), dtype=bool)
     inside[used_vertices] = shapely.contains_xy(
-        geom, vor.vertices[used_vertices, 0], vor.vertices[used_vertices, 1]
+        geom, vertices[used_vertices, 0], vertices[used_vertices, 1]
     )
     ok = inside[rv[:, 0]] & inside[rv[:, 1]]
     rv, rp = rv[ok], rp[ok]
     # a ridge with both ends inside can still cut a corner of the boundary where two rings
     # almost touch; those are short and near the boundary, so only they are tested
-    voronoi_clear = np.hypot(*(vor.vertices[rv[:, 0]] - points[rp[:, 0]]).T)
-    suspect = voronoi_clear < 2.0 * spacing
+    voronoi_clear = np.hypot(*(vertices[rv[:, 0]] - points[rp[:, 0]]).T)
+    suspect = voronoi_clear < 2.0 * spacing_m
     if np.any(suspect):
-        seg = shapely.linestrings(
-            np.stack([vor.vertices[rv[suspect, 0]], vor.vertices[rv[suspect, 1]]], 1)
-        )
+        seg = shapely.linestrings(np.stack([vertices[rv[suspect, 0]], vertices[rv[suspect, 1]]], 1))
         bad = np.zeros(len(rv), dtype=bool)
         bad[np.flatnonzero(suspect)] = ~shapely.covers(geom, seg)
         rv = rv[~bad]
+    return vertices, rv
 
-    graph = nx.Graph(sample_spacing_m=spacing, bounds=tuple(float(b) for b in geom.bounds))
-    if len(rv) == 0:
-        return _single_point_skeleton(graph, geom)
 
-    vids, local = np.unique(rv, return_inverse=True)
-    local = local.reshape(-1, 2)
-    vx = vor.vertices[vids]
-    # the boundary samples lie on the segments, so they bound every clearance from above
-    index = boundary_index(boundary_tree(geom), points)
-    chains = _collapse_tiny(_chains(len(vids), local), vx, 0.5 * spacing)
-    # only chain ends (the future nodes) need a clearance; the rest of the Voronoi vertices
-    # get theirs on the densified polylines below
+def _pruned_chains(
+    vx: np.ndarray,
+    edges: np.ndarray,
+    index: BoundaryIndex,
+    spacing_m: float,
+    spur_length_ratio: float,
+) -> tuple[list[list[int]], set[int], np.ndarray]:
+    """The medial ridges (vertex-id pairs ``edges``, Shape (E, 2), into ``vx``, Shape (V, 2))
+    as chains between the future nodes, tiny ones collapsed and corner spurs pruned.
+
+    Returns:
+        the chains, the isolated vertices kept as nodes, and the clearance (m) of every chain
+        end (NaN elsewhere; the rest get theirs on the densified polylines). Shape (V,).
+    """
+    chains = _collapse_tiny(_chains(len(vx), edges), vx, 0.5 * spacing_m)
     ends = np.unique(np.array([v for c in chains for v in (c[0], c[-1])], dtype=np.int64))
     clearance = np.full(len(vx), np.nan)
     clearance[ends] = exact_boundary_distance(index, vx[ends])
     chains, isolated = _prune_and_merge(chains, vx, clearance, spur_length_ratio)
+    return chains, isolated, clearance
+
+
+def _edge_polylines(
+    chains: list[list[int]],
+    vx: np.ndarray,
+    geom: Geometry,
+    index: BoundaryIndex,
+    spacing_m: float,
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Each chain's polyline (Shape (K_i, 2), m) densified to ``spacing_m``, and the exact
+    clearance (m) at its points (Shape (K_i,))."""
     # where the passage is narrower than the sampling, Voronoi vertices alternate across the
     # axis by ±spacing²/(16·clearance); the midpoints of consecutive ridges lie on it
     polylines = _unzigzag([vx[c] for c in chains], geom)
     # a single Voronoi ridge can be long (the bisector of two facing corners) and its clearance
     # is smallest inside it, not at its ends: densify so the bottleneck is sampled
-    dense = _densify_all(polylines, spacing)
+    dense = _densify_all(polylines, spacing_m)
     flat = np.concatenate(dense) if dense else np.zeros((0, 2))
-    dense_clear = np.split(
-        exact_boundary_distance(index, flat), np.cumsum([len(d) for d in dense])[:-1]
-    )
-    _assemble(graph, chains, dense, dense_clear, isolated, vx, clearance)
-    return graph
+    clear = exact_boundary_distance(index, flat)
+    return dense, np.split(clear, np.cumsum([len(d) for d in dense])[:-1])
 
 
 def _single_point_skeleton(graph: nx.Graph, geom: Geometry) -> nx.Graph:
