@@ -349,8 +349,9 @@ def build_skeleton(
         return _single_point_skeleton(graph, geom)
     vids, local = np.unique(ridges, return_inverse=True)
     vx = vertices[vids]
-    # the boundary samples lie on the segments, so they bound every clearance from above
-    index = boundary_index(boundary_tree(geom), points)
+    # the boundary samples lie on the segments, so they bound every clearance from above; the
+    # compiled grid answers the tens of thousands of polyline points ~10x faster than the tree
+    index = boundary_index(boundary_tree(geom), points, grid=True)
     chains, isolated, clearance = _pruned_chains(
         vx, local.reshape(-1, 2), index, spacing, spur_length_ratio
     )
