@@ -42,6 +42,8 @@ Geometry = shapely.Polygon | shapely.MultiPolygon
 #: Boundary samples are never more than this many (the spacing grows instead), so a huge map
 #: costs bounded time; the skeleton's error grows with the spacing squared over the clearance.
 MAX_BOUNDARY_SAMPLES = 120_000
+#: Boundary samples are moved by up to this (m) for the triangulation only.
+_SHAKE_M = 1e-8
 #: Circumcentres closer than this (m) are one Voronoi vertex (cocircular boundary samples).
 _SAME_CENTRE_M = 1e-9
 
@@ -372,8 +374,18 @@ def _voronoi_ridges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
         vertices Shape (T, 2), m (some unused); ridges as vertex-id pairs Shape (E, 2); the two
         points each ridge separates, Shape (E, 2).
     """
-    tri = Delaunay(points)
-    simplex, neighbour = tri.simplices, tri.neighbors
+    # qhull spends ~40 % of its time resolving cocircular samples (a rectangle's walls);
+    # triangulating points moved by ±_SHAKE_M (a fixed seed: deterministic) avoids that, and
+    # the centres below come from the unmoved points. Exact duplicates (parts touching at a
+    # point) are triangulated once, as qhull's Voronoi keeps the first of them.
+    order = np.lexsort((points[:, 1], points[:, 0]))
+    dup = np.zeros(len(points), dtype=bool)
+    dup[order[1:]] = np.all(points[order[1:]] == points[order[:-1]], axis=1)
+    dup[order[1:]] &= order[1:] > order[:-1]
+    kept = np.flatnonzero(~dup) if np.any(dup) else np.arange(len(points))
+    shake = np.random.default_rng(0).uniform(-_SHAKE_M, _SHAKE_M, (len(kept), 2))
+    tri = Delaunay(points[kept] + shake, qhull_options="Qbb Qc Qz Q12 Q3 Q5")
+    simplex, neighbour = kept[tri.simplices], tri.neighbors
     a = points[simplex[:, 0]]
     b, c = points[simplex[:, 1]] - a, points[simplex[:, 2]] - a
     d = 2.0 * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])
