@@ -318,3 +318,25 @@ def test_joining_chains_follows_the_rescan_order(ends, seed):
     assert not any(len(c) == 2 and c[0] != c[1] for c in at.values())
     inner = sorted(v for c in got for v in c[1:-1] if v >= 100)
     assert inner == sorted(v for c in alive.values() for v in c[1:-1])
+
+
+def test_parts_touching_at_a_corner_keep_their_centrelines():
+    # two 2 m × 10 m corridors meeting at one corner: their samples there coincide
+    geom = shapely.MultiPolygon(
+        [shapely.box(0.0, 0.0, 10.0, 2.0), shapely.box(10.0, 2.0, 20.0, 4.0)]
+    )
+    g = build_skeleton(geom)
+    xy, c = _all_points(g)
+    for y_mid, x_lo, x_hi in ((1.0, 0.0, 10.0), (3.0, 10.0, 20.0)):
+        on = (xy[:, 0] > x_lo + 1.5) & (xy[:, 0] < x_hi - 1.5) & (np.abs(xy[:, 1] - y_mid) < 0.5)
+        assert on.any()
+        assert np.allclose(xy[on, 1], y_mid, atol=0.01)
+        assert np.allclose(c[on], 1.0, atol=0.01)
+        # the centreline runs the corridor's length, apart from its end spurs' reach
+        assert np.ptp(xy[on, 0]) > x_hi - x_lo - 3.5
+
+
+def test_skeleton_is_deterministic():
+    geom = _room_with_boxes([(3.0, 3.0, 9.0, 6.0), (12.0, 3.0, 18.0, 6.0), (3.0, 9.0, 27.0, 12.0)])
+    a, b = build_skeleton(geom), build_skeleton(geom)
+    assert graph_to_json(a) == graph_to_json(b)
