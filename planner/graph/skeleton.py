@@ -349,14 +349,12 @@ def build_skeleton(
     graph = nx.Graph(sample_spacing_m=spacing, bounds=tuple(float(b) for b in geom.bounds))
     if len(ridges) == 0:
         return _single_point_skeleton(graph, geom)
-    vids, local = np.unique(ridges, return_inverse=True)
+    vids, local = _used_ids(ridges, len(vertices))
     vx = vertices[vids]
     # the boundary samples lie on the segments, so they bound every clearance from above; the
     # compiled grid answers the tens of thousands of polyline points ~10x faster than the tree
     index = boundary_index(boundary_tree(geom), points, grid=True)
-    chains, isolated, clearance = _pruned_chains(
-        vx, local.reshape(-1, 2), index, spacing, spur_length_ratio
-    )
+    chains, isolated, clearance = _pruned_chains(vx, local, index, spacing, spur_length_ratio)
     dense, dense_clear = _edge_polylines(chains, vx, geom, index, spacing)
     _assemble(graph, chains, dense, dense_clear, isolated, vx, clearance)
     return graph
@@ -411,6 +409,17 @@ def _voronoi_ridges(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
     return centre, np.column_stack([t, n]), ridge_points
 
 
+def _used_ids(ids: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(ids, return_inverse=True)`` for ids in 0..n-1, by a table instead of a hash
+    (5x faster on the 10⁵ ridge ends of a large map). Shapes (K,) and ids.shape."""
+    used = np.zeros(n, dtype=bool)
+    used[ids] = True
+    unique = np.flatnonzero(used)
+    renumber = np.zeros(n, dtype=np.int64)
+    renumber[unique] = np.arange(len(unique))
+    return unique, renumber[ids]
+
+
 def _medial_ridges(
     geom: Geometry,
     points: np.ndarray,
@@ -436,7 +445,7 @@ def _medial_ridges(
     rv, rp = rv[keep], rp[keep]
     # preparing caches a spatial index inside the geometry; it does not change it
     shapely.prepare(geom)
-    used_vertices = np.unique(rv)
+    used_vertices = _used_ids(rv, len(vertices))[0]
     inside = np.zeros(len(vertices), dtype=bool)
     inside[used_vertices] = shapely.contains_xy(
         geom, vertices[used_vertices, 0], vertices[used_vertices, 1]
