@@ -353,3 +353,30 @@ def test_territory_parts_are_polygonal() -> None:
     for geom in (t.geometry, t.ezone, t.ezone_localisation):
         assert isinstance(geom, shapely.Polygon | shapely.MultiPolygon)
         assert geom.is_valid
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.1, 0.6))
+def test_fine_grid_territory_is_inside_the_exact_one_and_deterministic(seed, fill) -> None:
+    from planner.maps.grid import OccupancyGrid, map_from_grid
+
+    # a 6 m × 4 m room at 2 cm cells with random blocked blocks (a staircase outline to simplify)
+    rng = np.random.default_rng(seed)
+    free = np.ones((200, 300), dtype=bool)
+    free[[0, -1], :] = free[:, [0, -1]] = False
+    for _ in range(int(fill * 12)):
+        r, c = rng.integers(5, 180), rng.integers(5, 280)
+        free[r : r + rng.integers(3, 20), c : c + rng.integers(3, 20)] = False
+    m = map_from_grid(OccupancyGrid(free, 0.02))
+    s = LocalisationSettings(constant_error_m=0.05)
+    t = territory(m, settings=s)  # outline simplified by one cell, eroded by it more
+    exact = territory(m, settings=s, simplify_tolerance_m=0.0)
+    # the simplified territory never holds a point the exact erosion does not (up to GEOS
+    # rounding), and loses at most the tolerance's band
+    assert shapely.difference(t.geometry, exact.geometry).area < 1e-9
+    assert t.area_m2 >= exact.area_m2 - 0.02 * 2.5 * exact.geometry.boundary.length
+    pts = sample_inside(t.geometry, 3000, seed=seed % 1000) if t.area_m2 > 0 else np.zeros((0, 2))
+    if len(pts):
+        assert clearance_to_walls(m, pts).min() >= R + 0.05
+    again = territory(m, settings=s)
+    assert shapely.equals_exact(t.geometry, again.geometry, tolerance=0.0)
