@@ -189,30 +189,35 @@ def bench_big_maps(tiles: list[int], prof: _Profiler) -> None:
     for n in tiles:
         m = tiled(base, n)
         with prof.run():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             terr = territory(m, vehicle, m.localisation)
-            t_terr = time.perf_counter() - t0
+            t_terr, c_terr = time.perf_counter() - t0, time.process_time() - c0
         prof.show(f"territory, example x{n * n}")
-        t0 = time.perf_counter()
-        prepare_map(m, vehicle)
-        t_prep = time.perf_counter() - t0
+        with prof.run():
+            t0, c0 = time.perf_counter(), time.process_time()
+            prepare_map(m, vehicle)
+            t_prep, c_prep = time.perf_counter() - t0, time.process_time() - c0
+        prof.show(f"prepare_map, example x{n * n}")
         area = float(m.boundary.area)
-        rows.append((n * n, area, t_terr, t_prep))
+        rows.append((n * n, area, t_terr, t_prep, c_terr, c_prep))
+        # CPU time too: on the shared 2-core machine the wall time is mostly waiting
         print(
-            f"x{n * n:<3d} {area:8.0f} m²: territory {t_terr:7.2f} s ({terr.area_m2:.0f} m²), "
-            f"prepare_map {t_prep:7.2f} s; load {_load()}",
+            f"x{n * n:<3d} {area:8.0f} m²: territory {t_terr:7.2f} s ({terr.area_m2:.0f} m², "
+            f"CPU {c_terr:.2f} s), prepare_map {t_prep:7.2f} s (CPU {c_prep:.2f} s); "
+            f"load {_load()}",
             flush=True,
         )
     if len(rows) < 2:
         return
     b = exponent([r[1] for r in rows], [r[2] for r in rows])
-    print(f"territory time ∝ area^{b:.2f}")
+    b_cpu = exponent([r[1] for r in rows], [r[4] for r in rows])
+    print(f"territory time ∝ area^{b:.2f} (CPU time ∝ area^{b_cpu:.2f})")
     result(
         f"territory time exponent vs area (x1 .. x{rows[-1][0]})",
         b,
         "exponent",
         goal="<= 1.05",
-        note=", ".join(f"x{r[0]} {r[2]:.2f} s" for r in rows),
+        note=", ".join(f"x{r[0]} {r[2]:.2f} s" for r in rows) + f"; CPU time exponent {b_cpu:.2f}",
     )
     for r in rows:
         if r[0] in (16, 64):
@@ -224,7 +229,7 @@ def bench_big_maps(tiles: list[int], prof: _Profiler) -> None:
                 baseline_value=rows[0][3],
                 ratio=r[3],
                 goal="<= 3" if r[0] == 16 else "",
-                note=f"territory {r[2]:.2f} s; goal on the value (s)",
+                note=f"territory {r[2]:.2f} s; CPU {r[5]:.2f} s; goal on the value (s)",
             )
 
 
