@@ -20,7 +20,9 @@ good cells are put into ``clearance_levels`` σ classes (precision·j/n, j = 1..
 corner σ, and each class keeps only the free space eroded by R + (the class's upper σ) — a
 conservative treatment (σ is rounded up, never down, and a smaller σ field never yields a smaller
 territory). Every erosion uses a radius enlarged for the polygonal approximation of arcs, so the
-territory is never closer than R + σ to an obstacle (only farther).
+territory is never closer than R + σ to an obstacle (only farther). The classes are assembled per
+tile of at most ``TILE_CELLS`` cells a side, each with the free space within the erosions' reach,
+which gives the same territory as map-wide pieces at a cost ∝ area.
 """
 
 from __future__ import annotations
@@ -41,6 +43,9 @@ from planner.maps.model import LocalisationSettings, Map
 from planner.space.sightlines import CLEAR, UNSURE, edges_near, screen_kernel
 
 QUAD_SEGS = 8
+#: Where σ varies the territory is assembled in tiles of at most this many σ cells a side
+#: (128 m at the default 0.5 m): large enough that the per-tile overhead stays small.
+TILE_CELLS = 256
 #: Grid maps with cells up to this size (m) have their outline simplified by one cell by default.
 FINE_GRID_M = 0.05
 # Points per vectorised visibility batch; bounds memory on large grids (each point pairs with
@@ -537,15 +542,85 @@ def _varying_sigma_territory(
     # a smaller σ can only lower a cell's level, never raise it.
     n = settings.clearance_levels
     levels = settings.required_precision_m * np.arange(1, n + 1) / n
-    level_of = np.searchsorted(levels, cell, side="left")
+    level_of = np.where(good, np.searchsorted(levels, cell, side="left"), -1)
+    # The level pieces are assembled per tile: unions and intersections of map-wide pieces grew
+    # faster than the area (x16 -> x64 the example: 7x the time). An erosion reaches no farther
+    # than this (m), so a tile needs the free space only this far around it.
+    reach = (radius + float(levels[-1])) / math.cos(math.pi / (4 * QUAD_SEGS)) + res
+    h, w = level_of.shape
+    tiles = _tiles_with_free_space(free, level_of, (0, h, 0, w), origin, res, reach)
+    parts = [
+        _tile_territory(local, level_of[r0:r1, c0:c1], (r0, c0), origin, res, radius, levels)
+        for (r0, r1, c0, c1), local in tiles
+    ]
+    return shapely.union_all(parts), ezone_loc
+
+
+_Cells = tuple[int, int, int, int]
+
+
+def _cells_box(
+    cells: _Cells, origin: tuple[float, float], res: float, grow_m: float = 0.0
+) -> shapely.Polygon:
+    """The box (m) of σ cells rows r0..r1-1, columns c0..c1-1 (row 0 at the bottom), grown by
+    ``grow_m`` on every side."""
+    r0, r1, c0, c1 = cells
+    ox, oy = origin
+    return shapely.box(
+        ox + c0 * res - grow_m,
+        oy + r0 * res - grow_m,
+        ox + c1 * res + grow_m,
+        oy + r1 * res + grow_m,
+    )
+
+
+def _tiles_with_free_space(
+    free: shapely.Geometry,
+    level_of: np.ndarray,
+    cells: _Cells,
+    origin: tuple[float, float],
+    res: float,
+    reach_m: float,
+) -> list[tuple[_Cells, shapely.Geometry]]:
+    """Tiles of at most ``TILE_CELLS`` a side holding good cells (``level_of`` >= 0, Shape
+    (H, W), row 0 at the bottom), each with the free space within ``reach_m`` of it. Quadtree
+    split, each level clipping its parent's piece, so the clipping costs ∝ vertices · depth."""
+    r0, r1, c0, c1 = cells
+    if not (level_of[r0:r1, c0:c1] >= 0).any():
+        return []
+    local = shapely.intersection(free, _cells_box(cells, origin, res, reach_m))
+    if max(r1 - r0, c1 - c0) <= TILE_CELLS:
+        return [(cells, local)]
+    rm, cm = (r0 + r1) // 2, (c0 + c1) // 2
+    out = []
+    for sub in ((r0, rm, c0, cm), (r0, rm, cm, c1), (rm, r1, c0, cm), (rm, r1, cm, c1)):
+        if sub[0] < sub[1] and sub[2] < sub[3]:
+            out += _tiles_with_free_space(local, level_of, sub, origin, res, reach_m)
+    return out
+
+
+def _tile_territory(
+    free: shapely.Geometry,
+    level_of: np.ndarray,
+    corner: tuple[int, int],
+    origin: tuple[float, float],
+    res: float,
+    radius: float,
+    levels: np.ndarray,
+) -> shapely.Geometry:
+    """The territory in one tile: each level's cells (``level_of`` == j, Shape (h, w), row 0 at
+    the bottom, the tile's lower-left cell at row, column ``corner``) keep the free space eroded
+    by R + that level's σ."""
+    tile_origin = (origin[0] + corner[1] * res, origin[1] + corner[0] * res)
     pieces = []
     for j, sigma_j in enumerate(levels):
-        mask = good & (level_of == j)
+        mask = level_of == j
         if not mask.any():
             continue
-        region = mask_to_polygons(np.flipud(mask), res, origin)
+        # mask_to_polygons wants row 0 at the top; the σ grid has y ascending.
+        region = mask_to_polygons(np.flipud(mask), res, tile_origin)
         pieces.append(shapely.intersection(erode(free, radius + float(sigma_j)), region))
-    return shapely.union_all(pieces), ezone_loc
+    return shapely.union_all(pieces)
 
 
 def _as_polygonal(geometry: shapely.Geometry) -> shapely.Polygon | shapely.MultiPolygon:

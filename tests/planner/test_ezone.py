@@ -380,3 +380,17 @@ def test_fine_grid_territory_is_inside_the_exact_one_and_deterministic(seed, fil
         assert clearance_to_walls(m, pts).min() >= R + 0.05
     again = territory(m, settings=s)
     assert shapely.equals_exact(t.geometry, again.geometry, tolerance=0.0)
+
+
+def test_tiled_assembly_gives_the_map_wide_territory(monkeypatch) -> None:
+    import planner.space.ezone as ezone
+
+    m = load_example()
+    s = replace(m.localisation, grid_resolution_m=1.0)
+    monkeypatch.setattr(ezone, "TILE_CELLS", 10**6)  # one tile: the map-wide pieces
+    whole = territory(m, settings=s).geometry
+    monkeypatch.setattr(ezone, "TILE_CELLS", 7)  # 9 × 6 tiles with seams through the aisles
+    tiled = territory(m, settings=s).geometry
+    assert tiled.is_valid
+    assert shapely.symmetric_difference(whole, tiled).area < 1e-6
+    assert tiled.area == pytest.approx(whole.area, rel=1e-9)
