@@ -614,6 +614,12 @@ def test_pairs_in_one_part_always_get_a_route_inside(boxes, seed, hop, skeleton)
             for b in (near, far):
                 if not shapely.contains_xy(part, *b):
                     continue
+                if np.hypot(*(b - a)) < 1e-3:
+                    # in a sliver of a part two samples can fall within 1 mm: one position,
+                    # which the search refuses as such rather than routing it
+                    with pytest.raises(QueryError, match="is the start position"):
+                        find_candidates(wg, geom, Pose(*a), Pose(*b), VEHICLE, k=2)
+                    continue
                 cands = find_candidates(wg, geom, Pose(*a), Pose(*b), VEHICLE, k=2)
                 assert cands
                 for c in cands:
