@@ -10,19 +10,20 @@ because eq. (2) is not valid for a vehicle that has left the floor. The controll
 a command was clipped by a motor or slipped within its hold time (for its anti-windup, see
 ``dynamics.control``).
 
-Lanes are independent and are run in parallel threads (numba ``prange``); each lane writes only its
-own slices, so results are bit-identical whatever the thread count.
+Lanes are independent and are run in parallel threads (the compiled lane releases the GIL); each
+lane writes only its own slices, so results are bit-identical whatever the thread count.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit
 
 from dynamics._kernels import (
     A_DRIVE,
@@ -146,7 +147,7 @@ def _open_loop_kernel(p, bp, state0, commands, dt, states):
             states[n + 1, j] = state[j]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _run_lane(
     ref,
     p,
@@ -366,38 +367,18 @@ def _run_lane(
     summ[SM_STOPPED] = 1.0 if stopped else 0.0
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def _run_lanes_parallel(
-    meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ, breach, slip
-):
-    for k in prange(meta.shape[0]):
-        r0 = meta[k, L_REF_OFFSET]
-        n = meta[k, L_STEPS]
-        o = meta[k, L_REC_OFFSET]
-        cap = meta[k, L_REC_CAP]
-        _run_lane(
-            refs[r0 : r0 + n + 1],
-            vp[k],
-            bp[k],
-            cp[k],
-            mp[k],
-            dts[k],
-            n,
-            record_every,
-            stop,
-            rec[o : o + cap],
-            summ[k],
-            breach,
-            slip,
-        )
-
-
-def _run_lanes_serial(
-    meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ, breach, slip
+def _run_lanes(
+    meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ, breach, slip, threads
 ) -> None:
-    """The lanes one after the other on this thread: a Python loop over the compiled lane, so
-    the first run compiles one kernel less (a lane is thousands of steps; the call costs µs)."""
-    for k in range(meta.shape[0]):
+    """Run every lane: ``threads`` Python threads (1 = this thread) call the compiled lane.
+
+    ``_run_lane`` releases the GIL (``nogil``), so the threads run lanes truly in parallel. Not a
+    ``prange`` kernel (numba ``parallel=True``): that one cost a fresh install 2-4 s of compiling
+    for a loop that only hands out lanes (a lane is thousands of steps; a call costs µs). Each
+    lane writes only its own slices, so the results do not depend on the thread count or order.
+    """
+
+    def lane(k: int) -> None:
         r0, n, o, cap = (int(v) for v in meta[k])
         _run_lane(
             refs[r0 : r0 + n + 1],
@@ -414,6 +395,15 @@ def _run_lanes_serial(
             breach,
             slip,
         )
+
+    n_lanes = meta.shape[0]
+    if threads <= 1 or n_lanes == 1:
+        for k in range(n_lanes):
+            lane(k)
+        return
+    with ThreadPoolExecutor(max_workers=min(threads, n_lanes)) as pool:
+        # list(): re-raise the first exception of a lane here.
+        list(pool.map(lane, range(n_lanes)))
 
 
 @dataclass(frozen=True)
@@ -668,11 +658,10 @@ def simulate(
     rec = np.zeros((rec_off, N_REC))
     summ = np.zeros((n_lanes, N_SUMMARY))
     threads = n_lanes > 1 if parallel is None else bool(parallel)
-    run = _run_lanes_parallel if threads else _run_lanes_serial
     slip_stop = math.inf if stop_after_slip_s is None else float(stop_after_slip_s)
     if math.isnan(slip_stop):
         raise ValueError("stop_after_slip_s must be a number of seconds or None, not NaN")
-    run(
+    _run_lanes(
         meta,
         refs,
         vp,
@@ -686,6 +675,7 @@ def simulate(
         summ,
         bool(stop_on_breach),
         slip_stop,
+        get_num_threads() if threads else 1,
     )
     return [
         _result(

@@ -32,7 +32,7 @@ def test_after_warmup_nothing_compiles() -> None:
     )
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["compiled_after"] == 0, proc.stderr[-2000:]
-    assert "dynamics.simulate._run_lanes_parallel" in out["first"]
+    assert "dynamics.simulate._run_lane" in out["first"]
     assert "dynamics.model.inverse_dynamics_batch_kernel" in out["first"]
     assert "compiling kernels" not in proc.stderr
 
