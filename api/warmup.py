@@ -3,8 +3,8 @@
 numba compiles a kernel on its first call and caches the machine code on disk; a fresh install's
 first plan would otherwise spend most of its time compiling. Warming runs the bundled example plan
 (the planner's kernels and the verifying simulation, one lane and several) and each dynamics
-entry point once. A kernel called only from other kernels is compiled into them (and loaded with
-them from the cache), so it shows no code of its own.
+entry point once. A kernel called only from other kernels is compiled when they are (and loaded
+with them from the cache).
 """
 
 from __future__ import annotations
@@ -113,7 +113,8 @@ def _warm_planner() -> None:
 def kernels() -> dict[str, object]:
     """Every compiled kernel of ``PACKAGES`` imported so far, by ``module.function``.
 
-    Helpers compiled only inline (``inline="always"``) have no code of their own and are left out.
+    Helpers that numba inlines on its IR (``inline="always"``) have no code of their own and are
+    left out; ``forceinline`` helpers are compiled (and cached) functions of their own.
     """
     from numba.core.registry import CPUDispatcher
 

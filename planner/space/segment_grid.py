@@ -85,7 +85,7 @@ def _registrations(i0, i1, j0, j1, nx):
     return cells, segs
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _point_segment(px, py, ax, ay, bx, by):
     """GEOS's Distance::pointToSegment, as planner.clearance._point_segment_distance."""
     bax, bay = bx - ax, by - ay

@@ -36,14 +36,14 @@ _CORNER_M = 1e-6
 CLEAR, BLOCKED, UNSURE = 1, 0, 2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _orient(ax, ay, bx, by, cx, cy):
     """(b - a) × (c - a) and its rounding bound."""
     ux, uy, vx, vy = bx - ax, by - ay, cx - ax, cy - ay
     return ux * vy - uy * vx, _ORIENT_REL * (abs(ux * vy) + abs(uy * vx)) + 1e-300
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _point_segment(px, py, ax, ay, bx, by):
     """Distance from p to segment ab and the projection parameter of p on ab."""
     dx, dy = bx - ax, by - ay
@@ -54,7 +54,7 @@ def _point_segment(px, py, ax, ay, bx, by):
     return np.sqrt(ex * ex + ey * ey), t
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _on_axis_edge(x, y, ax, ay, bx, by, t):
     """x, y exactly on an axis-parallel edge (exact arithmetic), away from its ends."""
     on_line = (ax == bx and x == ax) or (ay == by and y == ay)

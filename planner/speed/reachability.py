@@ -27,7 +27,7 @@ _N_BISECT = 60
 _TOL = 1.0e-9
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
     """``segment_u_interval`` over the first ``n_rows`` rows of segment i only."""
     d2 = 2.0 * delta[i]
@@ -73,13 +73,13 @@ def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
     return _u_bounds(SA, SB, SG, SA.shape[1], xmax, delta, i, x, lo_next, hi_next)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _feasible(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
     u_lo, u_hi = _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next)
     return u_lo <= u_hi + _TOL * (1.0 + abs(u_hi))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next):
     """``_u_bounds`` (same arithmetic) plus the slopes d u / d x of the binding bounds.
 
@@ -346,12 +346,14 @@ def solve(
         ``(x (N + 1,), u (N,), hi (N + 1,), failed_index)``; ``failed_index`` is -1 on success,
         otherwise the grid point where no admissible motion exists (x and u are then zeros).
     """
-    # Any memory layout will do (the dense problem's SG is a transposed view): no copies.
-    SA = np.asarray(SA, dtype=float)
-    SB = np.asarray(SB, dtype=float)
-    SG = np.asarray(SG, dtype=float)
-    xmax = np.asarray(xmax, dtype=float)
-    delta = np.asarray(delta, dtype=float)
+    # One memory layout (C) whatever the caller's: every layout is a kernel specialisation of its
+    # own, and the dense problem's rows are transposed views (F), which cost a fresh install a
+    # second compile of these kernels (~2 s) against a copy of a few kB to MB per solve here.
+    SA = np.ascontiguousarray(SA, dtype=float)
+    SB = np.ascontiguousarray(SB, dtype=float)
+    SG = np.ascontiguousarray(SG, dtype=float)
+    xmax = np.ascontiguousarray(xmax, dtype=float)
+    delta = np.ascontiguousarray(delta, dtype=float)
     n = SA.shape[0] + 1
     if n_rows is None:
         n_rows = np.full(n - 1, SA.shape[1], np.int64)
@@ -370,7 +372,7 @@ def solve(
     return x, u, hi, -1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def limit_row(parts, lim, p, r):
     """Row r of ``A u + B x <= S`` at point p: ``(a F_r, b F_r, bound_r − c F_r)``.
 
