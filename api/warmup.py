@@ -32,18 +32,38 @@ class WarmupReport:
     kernels: tuple[str, ...]
 
 
+def _warm_simulation() -> None:
+    """The closed-loop simulation: one lane on this thread, two on threads (one compiled lane)."""
+    from dynamics import Lane, Reference, simulate
+
+    n = 10
+    ref = Reference(1e-3, np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)))
+    lane = Lane(ref)
+    simulate([lane], parallel=False)
+    simulate([lane, lane], parallel=True)
+
+
+def warm_late() -> None:
+    """Compile, or load, the kernel a plan reaches last and that costs the most to compile: the
+    verifying simulation's lane.
+
+    ``api.compile_notice`` runs this in a helper process while a first plan (cold cache) prepares
+    its map and its paths: the plan then loads the lane from the cache instead of compiling it,
+    and the two cores compile at the same time. (The speed profile's kernels are no use there:
+    the helper would reach them after the plan has.)
+    """
+    _warm_simulation()
+
+
 def _warm_dynamics() -> None:
     from dynamics import (
         ControllerSpec,
-        Lane,
         Plant,
-        Reference,
         Vehicle,
         inverse_dynamics,
         inverse_dynamics_batch,
         open_loop,
         realized_motion,
-        simulate,
     )
     from dynamics.control import N_CONTROL_OUT, controller_step_kernel, new_controller_state
     from dynamics.simulate import rk4_step_kernel
@@ -86,11 +106,7 @@ def _warm_dynamics() -> None:
         np.zeros(N_CONTROL_OUT),
         False,
     )
-    n = 10
-    ref = Reference(1e-3, np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)))
-    lane = Lane(ref, spec, plant)
-    simulate([lane], parallel=False)
-    simulate([lane, lane], parallel=True)
+    _warm_simulation()
 
 
 def _warm_planner() -> None:

@@ -1,5 +1,6 @@
 """omniplan warmup: after it, the example plan and the simulations compile nothing; the CLI
-notice appears exactly when kernels are compiled."""
+notice appears exactly when kernels are compiled; the first planner kernel compiled starts the
+helper process that compiles the simulation alongside, and the notice's end stops it."""
 
 from __future__ import annotations
 
@@ -13,10 +14,11 @@ from tests.conftest import REPO_ROOT
 _SCRIPT = """
 import json, sys
 from api.compile_notice import install
-from api.warmup import warm_all
+from api.warmup import warm_all, warm_late
 first = warm_all()
-notice = install(sys.stderr)
+notice = install(sys.stderr, helper=None)
 second = warm_all()
+warm_late()  # the helper's kernels are the plan's and the simulation's: nothing new
 print(json.dumps({"first": list(first.kernels), "compiled_after": notice.kernels}))
 """
 
@@ -63,3 +65,45 @@ def test_notice_names_the_first_compile_and_its_time() -> None:
     assert lines[0] == "omniplan: compiling kernels, first run only …"
     assert lines[1].startswith("omniplan: compiled 1 kernels in ")
     assert len(lines) == 2
+
+
+def test_first_planner_compile_starts_one_helper_and_finish_stops_it() -> None:
+    from numba import njit
+    from numba.core import event
+
+    from api.compile_notice import install
+
+    sleeper = (sys.executable, "-c", "import time; time.sleep(600)")
+    notice = install(io.StringIO(), helper=sleeper)
+
+    def kernel_of(module: str):
+        def triple(x):
+            return 3 * x
+
+        triple.__module__ = module  # never cached: each of these compiles
+        return njit(triple)
+
+    try:
+        assert kernel_of("dynamics.test_kernel")(2) == 6
+        assert notice.helper is None  # a dynamics-only command plans nothing
+        assert kernel_of("planner.test_kernel")(2) == 6
+        helper = notice.helper
+        assert helper is not None and helper.poll() is None
+        assert kernel_of("planner.test_kernel_2")(2) == 6
+        assert notice.helper is helper  # one helper per process
+    finally:
+        event.unregister("numba:compile", notice)
+        notice.finish()
+    assert helper.returncode is not None  # stopped and reaped, not left running
+    assert notice.kernels == 3
+
+
+def test_the_helper_runs_this_checkouts_warm_late(tmp_path, monkeypatch) -> None:
+    from api.compile_notice import HELPER_COMMAND, _start_helper
+
+    monkeypatch.chdir(tmp_path)  # not the checkout: its packages come from PYTHONPATH
+    monkeypatch.delenv("PYTHONPATH", raising=False)
+    here = str(REPO_ROOT / "api")
+    probe = f"import api, sys; sys.exit(0 if api.__file__.startswith({here!r}) else 3)"
+    assert _start_helper((sys.executable, "-c", probe)).wait(timeout=120) == 0
+    assert _start_helper(HELPER_COMMAND).wait(timeout=1200) == 0
