@@ -4,8 +4,9 @@ A fresh install has no compiled kernels: its first plan compiles them. This copi
 (``dynamics``, ``planner``, ``api``; no ``__pycache__``) of this tree, and of a baseline revision
 (``git archive``, default ``main``), into temporary folders and runs the example plan in each with
 an empty per-map cache (``XDG_CACHE_HOME``), then once more warm. The figures: wall time of the
-first run (the goal: <= 10 s on 2 cores) and its CPU time (user + system of the child, which a
-busy shared machine inflates less), against the baseline's, in this run.
+first run (the goal: <= 10 s on 2 cores) and its CPU time (user + system of the child, and of
+the compile helper process it starts and reaps, ``api.compile_notice``; a busy shared machine
+inflates CPU time less), against the baseline's, in this run.
 
 Usage: ``python bench/first_run.py [--baseline REV] [--no-baseline]``
 """
