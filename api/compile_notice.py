@@ -9,11 +9,15 @@ The first compilation of a planner kernel also starts a helper process (``HELPER
 compiles the kernel a plan reaches last (``api.warmup.warm_late``: the verifying simulation) into
 the same on-disk cache while this process compiles the map's, the paths' and the speed profiles'.
 numba looks in its cache before compiling a kernel, so this process then loads it: a first plan
-compiles on both cores. ``finish`` ends the helper if it is still running.
+compiles on both cores. Should the plan get to its simulation first, it waits for the helper
+(``dynamics.simulate.before_first_lane``) rather than compile the lane a second time.
+``finish`` ends the helper if it is still running.
 """
 
 from __future__ import annotations
 
+import contextlib
+import importlib
 import os
 import subprocess
 import sys
@@ -21,6 +25,7 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from types import ModuleType
 from typing import TextIO
 
 from numba.core import event
@@ -69,6 +74,7 @@ class CompileNotice(event.Listener):
                     and _module(ev).startswith("planner.")
                 ):
                     self.helper = _start_helper(self._helper_command)
+                    _simulation().before_first_lane.append(self.wait_for_helper)
                 self._started_at = time.perf_counter()
                 self.kernels += 1
             self._depth += 1
@@ -81,13 +87,24 @@ class CompileNotice(event.Listener):
             if self._depth == 0:
                 self.seconds += time.perf_counter() - self._started_at
 
+    def wait_for_helper(self, timeout_s: float = 300.0) -> None:
+        """Wait until the helper process has ended (at most ``timeout_s``), if there is one."""
+        if self.helper is not None:
+            # After the timeout this process compiles what it needs itself.
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.helper.wait(timeout=timeout_s)
+
     def finish(self) -> None:
         """End the helper process if it still runs; print how long compiling took, if anything
         was compiled."""
-        if self.helper is not None and self.helper.poll() is None:
-            # What it is still compiling, this process did not need.
-            self.helper.terminate()
-            self.helper.wait()
+        if self.helper is not None:
+            hooks = _simulation().before_first_lane
+            if self.wait_for_helper in hooks:
+                hooks.remove(self.wait_for_helper)
+            if self.helper.poll() is None:
+                # What it is still compiling, this process did not need.
+                self.helper.terminate()
+                self.helper.wait()
         if self.kernels:
             self._write(
                 f"omniplan: compiled {self.kernels} kernels in {self.seconds:.1f} s "
@@ -102,6 +119,11 @@ def _module(ev: event.Event) -> str:
 
 def _ours(ev: event.Event) -> bool:
     return _module(ev).startswith(_PACKAGES)
+
+
+def _simulation() -> ModuleType:
+    # The module, not ``dynamics.simulate`` (the package exports the function under that name).
+    return importlib.import_module("dynamics.simulate")
 
 
 def _start_helper(command: Sequence[str]) -> subprocess.Popen:
