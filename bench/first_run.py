@@ -8,7 +8,10 @@ first run (the goal: <= 10 s on 2 cores) and its CPU time (user + system of the 
 the compile helper process it starts and reaps, ``api.compile_notice``; a busy shared machine
 inflates CPU time less), against the baseline's, in this run.
 
-Usage: ``python bench/first_run.py [--baseline REV] [--no-baseline]``
+``--kernels`` also lists, per run, each kernel the plan process compiled itself (outermost
+compilations, from numba's compile events) with its CPU and wall time.
+
+Usage: ``python bench/first_run.py [--baseline REV] [--no-baseline] [--kernels]``
 """
 
 from __future__ import annotations
@@ -30,6 +33,27 @@ from bench._report import result  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("dynamics", "planner", "api")
 _CLI = "import sys; sys.argv[0] = 'omniplan'; from api.cli import main; main()"
+# The CLI with a listener that prints one "kernel: CPU s, wall s, name" line per outermost compile.
+_CLI_KERNELS = (
+    """
+import atexit, sys, time
+from numba.core import event
+stack, rows = [], []
+class Timer(event.Listener):
+    def on_start(self, ev):
+        stack.append((time.process_time(), time.perf_counter()))
+    def on_end(self, ev):
+        c0, w0 = stack.pop()
+        if not stack:
+            f = ev.data["dispatcher"].py_func
+            cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+            rows.append((cpu, wall, f.__module__, f.__name__))
+event.register("numba:compile", Timer())
+atexit.register(lambda: [print(f"kernel: {c:6.2f} s CPU {w:6.2f} s wall  {m}.{n}", file=sys.stderr)
+                         for c, w, m, n in rows])
+"""
+    + _CLI
+)
 
 
 def _copy_tree(dest: Path) -> None:
@@ -44,14 +68,14 @@ def _archive(rev: str, dest: Path) -> None:
     subprocess.run(["tar", "-x", "-C", str(dest)], input=tar, check=True)
 
 
-def _run(tree: Path, cache: Path) -> tuple[float, float, str]:
+def _run(tree: Path, cache: Path, code: str = _CLI) -> tuple[float, float, str]:
     """Wall (s), CPU (s, user + system) and stderr of one ``omniplan plan --example``."""
     env = dict(os.environ, PYTHONPATH=str(tree), XDG_CACHE_HOME=str(cache))
     env.pop("NUMBA_CACHE_DIR", None)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(
-        [sys.executable, "-c", _CLI, "plan", "--example"],
+        [sys.executable, "-c", code, "plan", "--example"],
         cwd=tree,
         env=env,
         capture_output=True,
@@ -64,18 +88,21 @@ def _run(tree: Path, cache: Path) -> tuple[float, float, str]:
     return wall, cpu, proc.stderr
 
 
-def _measure(label: str, fill) -> tuple[float, float, float]:
+def _measure(label: str, fill, kernels: bool = False) -> tuple[float, float, float]:
     with tempfile.TemporaryDirectory(prefix=f"omniplan-first-{label}-") as tmp:
         tree, cache = Path(tmp) / "src", Path(tmp) / "cache"
         tree.mkdir()
         fill(tree)
-        wall, cpu, err = _run(tree, cache)
+        wall, cpu, err = _run(tree, cache, _CLI_KERNELS if kernels else _CLI)
         warm_wall, _, _ = _run(tree, cache)
     notice = [ln for ln in err.splitlines() if ln.startswith("omniplan: compiled")]
     print(
         f"{label:9s}: first run {wall:6.1f} s wall, {cpu:6.1f} s CPU; warm run {warm_wall:5.1f} s"
         + (f"  ({notice[0][10:]})" if notice else "")
     )
+    for line in err.splitlines():
+        if line.startswith("kernel: "):
+            print("    " + line[8:])
     return wall, cpu, warm_wall
 
 
@@ -84,12 +111,13 @@ def main() -> None:
     parser.add_argument("--baseline", default="main", help="git revision to compare with")
     parser.add_argument("--no-baseline", action="store_true", help="measure this tree only")
     parser.add_argument("--quick", action="store_true", help="same run (it has no size knob)")
+    parser.add_argument("--kernels", action="store_true", help="list each kernel's compile time")
     args = parser.parse_args()
     load = os.getloadavg()
     base = None
     if not args.no_baseline:
-        base = _measure(args.baseline, lambda d: _archive(args.baseline, d))
-    this = _measure("this tree", _copy_tree)
+        base = _measure(args.baseline, lambda d: _archive(args.baseline, d), args.kernels)
+    this = _measure("this tree", _copy_tree, args.kernels)
     base_label = f"same run, revision {args.baseline}" if base else ""
     # The wall goal is absolute (<= 10 s on 2 cores), so it is stated rather than applied to the
     # ratio; the CPU time must not exceed the baseline's.
