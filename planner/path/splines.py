@@ -259,30 +259,64 @@ def _violations(
     bad = np.zeros(len(s), dtype=bool)
     if len(todo):
         q = p[todo]
-        inside = shapely.intersects_xy(geom, q[:, 0], q[:, 1])  # the territory is a closed set
         dist = exact_boundary_distance(index, q)
-        req = required_m(q)
+        # a sample within its screening sample's clearance of it is inside (slack > 0); only the
+        # others need the inside test
+        inside = slack[todo] > 0.0
+        test = np.flatnonzero(~inside)
+        if len(test):
+            inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])  # closed set
+        # the demand never exceeds required_max_m: samples clear of that by half a step are
+        # certified without evaluating it
+        close = np.flatnonzero(~inside | (dist < required_max_m + half) | (dist <= half))
+        req = np.full(len(todo), -np.inf)
+        req[close] = required_m(q[close])
         bad[todo] = ~inside | (dist < req - 1e-9)
-        unsure = todo[~bad[todo] & ((dist < req + half) | (dist <= half))]
+        unsure = np.flatnonzero(~bad[todo] & ((dist < req + half) | (dist <= half)))
         if len(unsure):
-            bad[unsure] = _stretch_violates(spline, s[unsure], half, geom, required_m, index)
+            bad[todo[unsure]] = _stretch_violates(
+                spline,
+                s[todo[unsure]],
+                dist[unsure],
+                half,
+                geom,
+                required_m,
+                index,
+                required_max_m,
+            )
     return s[bad], s
 
 
 def _stretch_violates(
-    spline: PathSpline, s: np.ndarray, half: float, geom, required_m, index
+    spline: PathSpline,
+    s: np.ndarray,
+    clear: np.ndarray,
+    half: float,
+    geom,
+    required_m,
+    index,
+    required_max_m: float,
 ) -> np.ndarray:
-    """Whether the curve within ``half`` (m) of each arc length ``s`` (Shape (N,)) may come
-    closer to the boundary than required: its points every :data:`FINE_STEP_M`, each needing
-    clearance >= required + half that spacing (the same 1-Lipschitz bound). Shape (N,) bool."""
+    """Whether the curve within ``half`` (m) of each arc length ``s`` (Shape (N,), clearance
+    ``clear`` there, inside the territory) may come closer to the boundary than required: its
+    points every :data:`FINE_STEP_M`, each needing clearance >= required + half that spacing
+    (the same 1-Lipschitz bound). Shape (N,) bool."""
     n_fine = int(math.ceil(2.0 * half / FINE_STEP_M)) + 1
     offsets = np.linspace(-half, half, n_fine)
     fine_s = np.clip(s[:, None] + offsets[None, :], 0.0, spline.length_m).ravel()
     q = spline.position(fine_s)
-    inside = shapely.intersects_xy(geom, q[:, 0], q[:, 1])
     dist = exact_boundary_distance(index, q)
+    # a point within arc length ``half`` of its centre is within ``half`` of it in the plane:
+    # inside when the centre's clearance exceeds that
+    inside = np.repeat(clear > half, n_fine)
+    test = np.flatnonzero(~inside)
+    if len(test):
+        inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])
     slack_m = 0.5 * float(offsets[1] - offsets[0]) if n_fine > 1 else 0.0
-    fails = ~inside | (dist < required_m(q) + slack_m - 1e-9)
+    close = np.flatnonzero(~inside | (dist < required_max_m + slack_m))
+    req = np.full(len(q), -np.inf)
+    req[close] = required_m(q[close])
+    fails = ~inside | (dist < req + slack_m - 1e-9)
     return fails.reshape(len(s), n_fine).any(axis=1)
 
 
@@ -402,6 +436,8 @@ def _fit_within(
     n_near = min(5, len(data))
 
     def required(p: np.ndarray) -> np.ndarray:
+        if len(p) == 0:
+            return np.zeros(0)
         _, idx = near_tree.query(p, k=n_near)
         return required_data[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
 
