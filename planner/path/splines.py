@@ -22,17 +22,20 @@ from functools import cached_property
 
 import numpy as np
 import shapely
-from scipy.interpolate import BSpline, CubicHermiteSpline, splev, splprep
+from scipy.interpolate import BSpline, CubicHermiteSpline, splprep
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
 from planner.graph.weights import resample_polyline
+from planner.path.penalised_fit import penalised_fit
 from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
 
 #: Data-point spacing (m) of the resampled route the spline is fitted to.
 FIT_STEP_M = 0.25
-#: Sub-intervals of u per B-spline coefficient for the arc-length table.
-ARC_TABLE_DENSITY = 12
+#: Spacing (m, of the control polygon's length) of the arc-length table's uniform grid.
+ARC_TABLE_STEP_M = 0.1
+#: Intervals of the arc-length table's uniform grid at least.
+ARC_TABLE_MIN = 200
 #: Largest per-point deviation scale (m) of the smoothing fit.
 MAX_SIGMA_M = 0.3
 #: Every this many dense samples one is measured first; the others within its clearance (less
@@ -96,19 +99,15 @@ class PathSpline:
         return u, scalar
 
     @cached_property
-    def _derivative_splines(self) -> tuple[BSpline, ...]:
-        """The first three parameter derivatives of r(u) as B-splines of both coordinates, built
+    def _curves(self) -> tuple[BSpline, ...]:
+        """r(u) and its first three parameter derivatives as B-splines of both coordinates, built
         once: each evaluation is then one pass per order (``splev`` differentiates again per
-        call and coordinate; the same numbers)."""
-        t, c, k = self.tck
-        n = len(t) - k - 1
-        r = BSpline(np.asarray(t, float), np.column_stack([c[0][:n], c[1][:n]]), k)
-        return tuple(r.derivative(order) for order in (1, 2, 3))
+        call and coordinate)."""
+        r = _curve(self.tck)
+        return (r, *(r.derivative(order) for order in (1, 2, 3)))
 
     def _raw(self, u: np.ndarray, order: int) -> np.ndarray:
-        if order == 0:
-            return np.column_stack(splev(u, self.tck))
-        return self._derivative_splines[order - 1](u)
+        return self._curves[order](u)
 
     @staticmethod
     def _out(v: np.ndarray, scalar: bool) -> np.ndarray:
@@ -191,22 +190,41 @@ class PathSpline:
         return Nurbs(degree=int(k), knots=knots, control_points=cps, weights=np.ones(m))
 
 
-def _arc_table(tck: tuple, n_intervals: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """u grid, s(u) and |r'(u)| on it. Shapes (n + 1,)."""
-    u = np.linspace(0.0, 1.0, n_intervals + 1)
+def _curve(tck: tuple) -> BSpline:
+    """r(u) of a FITPACK ``tck`` as one B-spline of both coordinates (one compiled pass per
+    evaluation instead of ``splev``'s one per coordinate)."""
+    t, c, k = tck
+    n = len(t) - k - 1
+    return BSpline(np.asarray(t, float), np.column_stack([c[0][:n], c[1][:n]]), k)
+
+
+def _arc_table(tck: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """u grid, s(u) and |r'(u)| on it. Shapes (n + 1,).
+
+    Every knot span (one polynomial piece, where |r'| is smooth) is split into intervals of at
+    most :data:`ARC_TABLE_STEP_M` of its control polygon's length (an upper bound of the
+    curve's), each integrated by Gauss-Legendre; :data:`ARC_TABLE_MIN` intervals at least.
+    """
+    t, c, k = tck
+    n = len(t) - k - 1
+    polygon = float(np.sum(np.hypot(np.diff(c[0][:n]), np.diff(c[1][:n]))))
+    knots = np.unique(np.clip(np.asarray(t, float), 0.0, 1.0))
+    du = np.diff(knots)
+    per = np.maximum(np.ceil(du * max(polygon / ARC_TABLE_STEP_M, ARC_TABLE_MIN)), 1).astype(int)
+    start = np.repeat(np.cumsum(per) - per, per)
+    frac = (np.arange(int(per.sum())) - start) / np.repeat(per, per)
+    u = np.r_[np.repeat(knots[:-1], per) + frac * np.repeat(du, per), 1.0]
     half = 0.5 * np.diff(u)
     mid = 0.5 * (u[:-1] + u[1:])
     nodes = (mid[:, None] + half[:, None] * _GAUSS_X[None, :]).ravel()
-    d = np.column_stack(splev(nodes, tck, der=1))
-    speed = np.hypot(d[:, 0], d[:, 1]).reshape(-1, len(_GAUSS_X))
-    s = np.r_[0.0, np.cumsum(half * (speed @ _GAUSS_W))]
-    d0 = np.column_stack(splev(u, tck, der=1))
-    return u, s, np.hypot(d0[:, 0], d0[:, 1])
+    d = _curve(tck).derivative(1)(np.r_[nodes, u])
+    speed = np.hypot(d[:, 0], d[:, 1])
+    s = np.r_[0.0, np.cumsum(half * (speed[: len(nodes)].reshape(-1, len(_GAUSS_X)) @ _GAUSS_W))]
+    return u, s, speed[len(nodes) :]
 
 
 def _make_path_spline(tck: tuple) -> PathSpline:
-    n_coef = len(tck[0]) - tck[2] - 1
-    u, s, speed = _arc_table(tck, max(ARC_TABLE_DENSITY * n_coef, 200))
+    u, s, speed = _arc_table(tck)
     if not np.all(np.isfinite(s)):
         raise SplineError("the fitted spline is not finite")
     if np.any(speed <= 1e-9) or np.any(np.diff(s) <= 0.0):
@@ -450,10 +468,12 @@ def _fit_within(
     where = math.inf
     for _ in range(max_refits):
         try:
-            with warnings.catch_warnings():
-                # FITPACK warns when it cannot reach s exactly; the result is checked below
-                warnings.simplefilter("ignore")
-                tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=smoothing)
+            if smoothing > 0.0:
+                tck = penalised_fit(data, frac_data, weights, k, smoothing)
+            else:  # interpolation: FITPACK's knots at the data, one solve
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # a warning is judged by the checks below
+                    tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=0.0)
             spline = _make_path_spline(tck)
             if not spline.length_m <= 2.0 * s_data[-1]:
                 # an ill-conditioned fit (tiny smoothing, huge weights) can oscillate wildly
