@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 from dynamics.limits import max_translation_speed
 from dynamics.vehicle import Vehicle
 from planner.graph.local_route import shortest_path_inside
+from planner.graph.segment_screen import NEAR, UNSURE, screen_segments
 from planner.graph.skeleton import boundary_tree
 from planner.graph.weights import deflection_rad, line_graph, turn_cost_s, turn_time, weight_graph
 from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
@@ -51,6 +52,8 @@ MIN_SEPARATION_M = 0.25
 MIN_QUERY_DISTANCE_M = 1e-3
 #: Straight segments keep this much (or their ends' clearance, if less) from the boundary (m).
 GRAZE_M = 0.05
+#: Attachment targets tested for visibility at a time, nearest first.
+ATTACH_BATCH = 16
 #: Spacing (m) at which attachment segments are sampled for their clearance.
 ATTACH_SAMPLE_M = 0.1
 
@@ -285,25 +288,43 @@ def _index_for(graph: nx.Graph | RoutingIndex, territory: object, vehicle: Vehic
 def _visible(index: RoutingIndex, origin: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """Which straight segments origin → target (Shape (N, 2)) are usable. Shape (N,) bool.
 
-    Inside the (closed) territory, and not grazing its boundary: every point of the segment
-    keeps at least ``min(GRAZE_M, clearance of its two ends)`` (exact segment-to-boundary
-    distance). A segment touching an obstacle's corner leaves no room for any smoothing.
+    ``origin`` lies in the territory. A segment is usable when every point of it keeps at least
+    ``min(GRAZE_M, clearance of its two ends)`` from the boundary (exact segment-to-boundary
+    distance): a segment touching an obstacle's corner leaves no room for any smoothing. Such a
+    segment cannot cross the boundary, so it lies inside. Decided, cheapest first, by the two
+    ends' clearance discs (they cover a short segment), the compiled screen
+    (``segment_screen``), and GEOS's ``dwithin`` on the boundary segments for what is left
+    (GEOS's inside test only for an end on the boundary itself).
     """
     geom = index.geometry
     if len(targets) == 0:
         return np.zeros(0, dtype=bool)
-    lines = shapely.linestrings(np.stack([np.broadcast_to(origin, targets.shape), targets], axis=1))
-    ok = shapely.covers(geom, lines)  # the prepared geometry first: its index is used
-    if not np.any(ok):
-        return ok
-    cand = np.flatnonzero(ok)
-    # exact: the nearest boundary segment to each line, and to each of its two ends
-    _, d_line = index.boundary.query_nearest(lines[cand], return_distance=True, all_matches=False)
-    d_ends = exact_boundary_distance(
-        geometry_boundary_index(geom), np.vstack([origin[None], targets[cand]])
-    )
-    need = np.minimum(GRAZE_M, np.minimum(d_ends[0], d_ends[1:]))
-    ok[cand] = np.asarray(d_line) >= need - 1e-9
+    bindex = geometry_boundary_index(geom)
+    d_ends = exact_boundary_distance(bindex, np.vstack([origin, targets]))
+    need = np.minimum(GRAZE_M, np.minimum(d_ends[0], d_ends[1:])) - 1e-9
+    ok = np.ones(len(targets), dtype=bool)
+
+    def lines(which: np.ndarray) -> np.ndarray:
+        ends = np.stack([np.broadcast_to(origin, (len(which), 2)), targets[which]], axis=1)
+        return shapely.linestrings(ends)
+
+    touching = need <= 0.0
+    if np.any(touching):  # an end on the boundary: no clearance asked, only inside
+        ok[touching] = shapely.covers(geom, lines(np.flatnonzero(touching)))
+    # the discs of the two ends' clearances cover a short segment: its clearance is at least
+    # (r_origin + r_target - length) / 2 (where the two bounds meet), no query needed
+    length = np.hypot(*(targets - origin).T)
+    sure = 0.5 * (d_ends[0] + d_ends[1:] - length) >= need
+    far = np.flatnonzero(~touching & ~sure)
+    if bindex.grid is not None and len(far):
+        verdict = screen_segments(
+            bindex.grid, np.broadcast_to(origin, (len(far), 2)), targets[far], need[far]
+        )
+        ok[far[verdict == NEAR]] = False
+        far = far[verdict == UNSURE]
+    if len(far):
+        hit, _ = index.boundary.query(lines(far), predicate="dwithin", distance=need[far])
+        ok[far[hit]] = False
     return ok
 
 
@@ -313,18 +334,22 @@ def _attachments(index: RoutingIndex, pose: Pose, n_attach: int) -> list[_Attach
         return []
     xy = index.points
     origin = np.array([pose.x_m, pose.y_m])
-    k = min(64, len(xy))
+    k, done = min(64, len(xy)), 0
+    found: dict[tuple[int, int], _Attach] = {}
     while True:
         dist, idx = index.tree.query(origin, k=k)
         dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
-        vis = _visible(index, origin, xy[idx])
-        found: dict[tuple[int, int], _Attach] = {}
-        for d, i in zip(dist[vis], idx[vis], strict=True):
-            u, v, j = (int(x) for x in index.refs[i])
-            if (u, v) not in found:
-                found[(u, v)] = _Attach(u, v, j, (float(xy[i, 0]), float(xy[i, 1])), float(d))
-            if len(found) >= n_attach:
-                break
+        # nearest first, in batches: the first n_attach edges seen end the search
+        for lo in range(done, k, ATTACH_BATCH):
+            d_b, i_b = dist[lo : lo + ATTACH_BATCH], idx[lo : lo + ATTACH_BATCH]
+            vis = _visible(index, origin, xy[i_b])
+            for d, i in zip(d_b[vis].tolist(), i_b[vis].tolist(), strict=True):
+                u, v, j = index.refs[i].tolist()
+                if (u, v) not in found:
+                    found[(u, v)] = _Attach(u, v, j, (float(xy[i, 0]), float(xy[i, 1])), d)
+                if len(found) >= n_attach:
+                    return sorted(found.values(), key=lambda a: a.distance_m)
+        done = k
         if found or k >= len(xy):
             return sorted(found.values(), key=lambda a: a.distance_m)
         k = min(4 * k, len(xy))
@@ -420,6 +445,119 @@ class _Query:
         return [arrays.states[i] for i in path_ids], weights
 
 
+class _Steps:
+    """The query's transitions as they are found; their turn costs are evaluated together at
+    the end (one vectorised ``turn_cost_s`` instead of one call per transition)."""
+
+    def __init__(self, index: RoutingIndex, vehicle: Vehicle) -> None:
+        self.index, self.vehicle = index, vehicle
+        self.a_max = index.graph.graph["accel_max_mps2"]
+        self.v_line = max_translation_speed(vehicle)
+        self.rows: list[tuple] = []  # (a, b, weight_s, xy, clearance, corridor)
+        self.turns: list[tuple[int, float, float]] = []  # (row, deflection, clearance)
+
+    def add(self, a, b, weight_s: float, xy, cl, corridor, turn=None) -> None:
+        """A transition; ``turn`` = (incoming, outgoing direction, clearance) adds the cost of
+        stopping to turn there (the omni vehicle may)."""
+        if turn is not None:
+            self.turns.append((len(self.rows), deflection_rad(turn[0], turn[1]), float(turn[2])))
+        self.rows.append((a, b, float(weight_s), xy, cl, corridor))
+
+    def segment(self, p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Samples, their clearance and the time at top speed of the straight segment p → r."""
+        seg = _segment_samples(p, r)
+        clear = exact_boundary_distance(geometry_boundary_index(self.index.geometry), seg)
+        return seg, clear, float(np.hypot(*(r - p))) / self.v_line
+
+    def query(self) -> _Query:
+        weights = [row[2] for row in self.rows]
+        if self.turns:
+            rows, theta, clear = (np.array(x) for x in zip(*self.turns, strict=True))
+            cost = turn_cost_s(theta, clear, self.v_line, self.vehicle, self.a_max)
+            for i, c in zip(rows.tolist(), cost.tolist(), strict=True):
+                weights[i] = c + weights[i]
+        q = _Query(self.index)
+        for (a, b, _, xy, cl, corridor), w in zip(self.rows, weights, strict=True):
+            q.add(a, b, w, xy, cl, corridor)
+        return q
+
+
+def _look(cl: float) -> float:
+    """How far (m) along a piece its leaving direction is measured: its clearance, >= 0.3 m."""
+    return max(cl, 0.3)
+
+
+def _start_steps(steps: _Steps, p_start: np.ndarray, starts: list[_Attach]) -> None:
+    """S → each start attachment, and from it along its edge to either end node."""
+    wg = steps.index.graph
+    for n, att in enumerate(starts):
+        sid = ("start", n)
+        r = np.array(att.point)
+        seg, seg_c, t_seg = steps.segment(p_start, r)
+        steps.add("S", sid, t_seg, seg, seg_c, None)
+        last = len(wg.edges[att.u, att.v]["polyline"]) - 1
+        for end, j in ((att.u, 0), (att.v, last)):
+            other = att.v if end == att.u else att.u
+            xy, cl, t = _piece(wg, att.u, att.v, att.index, j)
+            turn = (r - p_start, _direction(xy, True, _look(float(cl[0]))), float(cl[0]))
+            steps.add(sid, (other, end), t, xy, cl, (att.u, att.v), turn)
+
+
+def _goal_steps(
+    steps: _Steps, p_start: np.ndarray, p_goal: np.ndarray, starts: list, goals: list
+) -> None:
+    """Each goal attachment reached along its edge from either end node (from the nodes
+    before it), or from a start attachment on the same edge; from it to G."""
+    wg = steps.index.graph
+    for n, att in enumerate(goals):
+        r = np.array(att.point)
+        seg, seg_c, t_seg = steps.segment(r, p_goal)
+        last = len(wg.edges[att.u, att.v]["polyline"]) - 1
+        for end, j in ((att.u, 0), (att.v, last)):
+            gid = ("goal", n, end)
+            other = att.v if end == att.u else att.u
+            xy, cl, t = _piece(wg, att.u, att.v, j, att.index)
+            turn = (_direction(xy, False, _look(float(cl[-1]))), p_goal - r, float(cl[-1]))
+            steps.add(gid, "G", t_seg, seg, seg_c, None, turn)
+            for z in wg.neighbors(end):
+                if z not in (end, other):
+                    steps.add(
+                        (z, end), gid, turn_time(wg, z, end, other) + t, xy, cl, (att.u, att.v)
+                    )
+            _same_edge_steps(steps, p_start, starts, att, end, gid)
+
+
+def _same_edge_steps(
+    steps: _Steps, p_start: np.ndarray, starts: list[_Attach], att: _Attach, end: int, gid
+) -> None:
+    """Start attachments on the goal attachment's edge, driven along it towards the goal (the
+    direction that arrives at ``end``'s side)."""
+    wg = steps.index.graph
+    for m, s_att in enumerate(starts):
+        if (s_att.u, s_att.v) != (att.u, att.v):
+            continue
+        ahead = s_att.index < att.index if end == att.u else s_att.index > att.index
+        if not ahead:
+            continue
+        xy, cl, t = _piece(wg, att.u, att.v, s_att.index, att.index)
+        leave = _direction(xy, True, _look(float(cl[0])))
+        turn = (np.array(s_att.point) - p_start, leave, float(cl[0]))
+        steps.add(("start", m), gid, t, xy, cl, (att.u, att.v), turn)
+
+
+def _isolated_steps(steps: _Steps, p_start: np.ndarray, p_goal: np.ndarray) -> None:
+    """Through a skeleton node without edges that both start and goal see."""
+    iso_nodes, iso_xy = steps.index.isolated
+    if not iso_nodes:
+        return
+    both = _visible(steps.index, p_start, iso_xy) & _visible(steps.index, p_goal, iso_xy)
+    for n, r in zip(np.asarray(iso_nodes)[both], iso_xy[both], strict=True):
+        seg_a, c_a, t_a = steps.segment(p_start, r)
+        seg_b, c_b, t_b = steps.segment(r, p_goal)
+        steps.add("S", ("iso", int(n)), t_a, seg_a, c_a, None)
+        steps.add(("iso", int(n)), "G", t_b, seg_b, c_b, None, (r - p_start, p_goal - r, c_a[-1]))
+
+
 def _build_query(
     index: RoutingIndex,
     start: Pose,
@@ -428,80 +566,17 @@ def _build_query(
     goals: list[_Attach],
     vehicle: Vehicle,
 ) -> _Query:
-    wg, geom = index.graph, index.geometry
-    a_max = wg.graph["accel_max_mps2"]
-    v_line = max_translation_speed(vehicle)
-    q = _Query(index)
+    """The per-query overlay: start, goal, their attachments and the pieces joining them."""
+    steps = _Steps(index, vehicle)
     p_start = np.array([start.x_m, start.y_m])
     p_goal = np.array([goal.x_m, goal.y_m])
-
-    def segment(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        seg = _segment_samples(p, r)
-        clear = exact_boundary_distance(geometry_boundary_index(geom), seg)
-        return seg, clear, float(np.hypot(*(r - p))) / v_line
-
-    def stop_turn(incoming: np.ndarray, outgoing: np.ndarray, clearance: float) -> float:
-        theta = deflection_rad(incoming, outgoing)
-        return float(turn_cost_s(theta, clearance, v_line, vehicle, a_max))
-
-    for n, att in enumerate(starts):
-        sid = ("start", n)
-        r = np.array(att.point)
-        seg, seg_c, t_seg = segment(p_start, r)
-        q.add("S", sid, t_seg, seg, seg_c, None)
-        last = len(wg.edges[att.u, att.v]["polyline"]) - 1
-        for end, j in ((att.u, 0), (att.v, last)):
-            other = att.v if end == att.u else att.u
-            xy, cl, t = _piece(wg, att.u, att.v, att.index, j)
-            turn = stop_turn(
-                r - p_start, _direction(xy, True, max(float(cl[0]), 0.3)), float(cl[0])
-            )
-            q.add(sid, (other, end), turn + t, xy, cl, (att.u, att.v))
-    for n, att in enumerate(goals):
-        r = np.array(att.point)
-        seg, seg_c, t_seg = segment(r, p_goal)
-        last = len(wg.edges[att.u, att.v]["polyline"]) - 1
-        for end, j in ((att.u, 0), (att.v, last)):
-            gid = ("goal", n, end)
-            other = att.v if end == att.u else att.u
-            xy, cl, t = _piece(wg, att.u, att.v, j, att.index)
-            turn = stop_turn(
-                _direction(xy, False, max(float(cl[-1]), 0.3)), p_goal - r, float(cl[-1])
-            )
-            q.add(gid, "G", turn + t_seg, seg, seg_c, None)
-            for z in wg.neighbors(end):
-                if z in (end, other):
-                    continue
-                q.add((z, end), gid, turn_time(wg, z, end, other) + t, xy, cl, (att.u, att.v))
-            # start and goal on the same edge, driven from the start towards the goal along it
-            for m, s_att in enumerate(starts):
-                if (s_att.u, s_att.v) != (att.u, att.v):
-                    continue
-                if not (
-                    (end == att.u and s_att.index < att.index)
-                    or (end == att.v and s_att.index > att.index)
-                ):
-                    continue
-                xy2, cl2, t2 = _piece(wg, att.u, att.v, s_att.index, att.index)
-                look = max(float(cl2[0]), 0.3)
-                turn2 = stop_turn(
-                    np.array(s_att.point) - p_start, _direction(xy2, True, look), float(cl2[0])
-                )
-                q.add(("start", m), gid, turn2 + t2, xy2, cl2, (att.u, att.v))
-    # through a node without edges, seen from both ends
-    iso_nodes, iso_xy = index.isolated
-    if iso_nodes:
-        both = _visible(index, p_start, iso_xy) & _visible(index, p_goal, iso_xy)
-        for n, r in zip(np.asarray(iso_nodes)[both], iso_xy[both], strict=True):
-            seg_a, c_a, t_a = segment(p_start, r)
-            seg_b, c_b, t_b = segment(r, p_goal)
-            turn = stop_turn(r - p_start, p_goal - r, float(c_a[-1]))
-            q.add("S", ("iso", int(n)), t_a, seg_a, c_a, None)
-            q.add(("iso", int(n)), "G", turn + t_b, seg_b, c_b, None)
+    _start_steps(steps, p_start, starts)
+    _goal_steps(steps, p_start, p_goal, starts, goals)
+    _isolated_steps(steps, p_start, p_goal)
     if bool(_visible(index, p_start, p_goal[None])[0]):
-        seg, seg_c, t_seg = segment(p_start, p_goal)
-        q.add("S", "G", t_seg, seg, seg_c, DIRECT)
-    return q
+        seg, seg_c, t_seg = steps.segment(p_start, p_goal)
+        steps.add("S", "G", t_seg, seg, seg_c, DIRECT)
+    return steps.query()
 
 
 def _close(a: np.ndarray, b: np.ndarray) -> bool:
