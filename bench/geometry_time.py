@@ -78,7 +78,8 @@ def _queries(prepared, n: int, seed: int) -> list[tuple[Pose, Pose]]:
         yaw = rng.uniform(-math.pi, math.pi, 2)
         start, goal = Pose(p[0, 0], p[0, 1], yaw[0]), Pose(p[1, 0], p[1, 1], yaw[1])
         try:
-            find_candidates(prepared.graph, prepared.territory, start, goal, prepared.vehicle, k=1)
+            routes = prepared.routes()
+            find_candidates(routes, prepared.territory, start, goal, prepared.vehicle, k=1)
         except NoPath:
             continue  # different components of the territory
         out.append((start, goal))
@@ -173,7 +174,7 @@ def _compute_efficiency(prepared, queries, vehicle) -> dict[str, tuple[float, fl
     gains: dict[str, list[float]] = {k: [] for k in searches}
     cpu: dict[str, list[float]] = {k: [] for k in searches}
     for start, goal in queries:
-        cand = find_candidates(prepared.graph, prepared.territory, start, goal, vehicle, k=1)[0]
+        cand = find_candidates(prepared.routes(), prepared.territory, start, goal, vehicle, k=1)[0]
         spline = fit_spline(cand.points, geom, keep.margin_m, cand.clearance_m)
         heading, t0 = plan_module.choose_heading(CachedPath(spline), start, goal, vehicle)
         score = plan_module.coarse_score(heading, start, goal, vehicle, 0.3)

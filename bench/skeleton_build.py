@@ -68,14 +68,13 @@ def bench_map(name: str, loader, vehicle: Vehicle, n_queries: int) -> None:
     weight_graph(graph, vehicle)  # warm the limits' compiled kernels
     t_w, wg = _timed(lambda: weight_graph(graph, vehicle))
     t_idx, index = _timed(lambda: routing_index(wg, terr, vehicle))
-    wg.graph["_routing"] = index
     rng = np.random.default_rng(0)
     starts, goals = _random_points(geom, n_queries, rng), _random_points(geom, n_queries, rng)
     q_times, counts, spline_times, no_path, base_times = [], [], [], 0, []
     for s, g in zip(starts, goals, strict=True):
         t0 = time.perf_counter()
         try:
-            cands = find_candidates(wg, terr, Pose(*s), Pose(*g), vehicle, k=5)
+            cands = find_candidates(index, terr, Pose(*s), Pose(*g), vehicle, k=5)
         except NoPath:
             no_path += 1
             continue

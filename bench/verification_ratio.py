@@ -63,7 +63,7 @@ def main() -> None:
     settings = opts.verify_settings()
     geom = prepared.territory.geometry
     cands = find_candidates(
-        prepared.graph, prepared.territory, start, goal, prepared.vehicle, k=args.k
+        prepared.routes(), prepared.territory, start, goal, prepared.vehicle, k=args.k
     )
     rows = []
     for i, cand in enumerate(cands):

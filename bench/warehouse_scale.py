@@ -125,7 +125,7 @@ def _query_times(prepared, vehicle, pairs, k: int, prof: _Profiler) -> tuple[lis
             t0 = time.perf_counter()
             try:
                 cands = find_candidates(
-                    prepared.graph, prepared.territory, Pose(*s), Pose(*g), vehicle, k=k
+                    prepared.routes(), prepared.territory, Pose(*s), Pose(*g), vehicle, k=k
                 )
             except NoPath:
                 no_path += 1
@@ -253,7 +253,7 @@ def bench_success(n_pairs: int, prof: _Profiler) -> None:
             feasible += 1
             with contextlib.suppress(NoPath):
                 cands = find_candidates(
-                    prepared.graph, prepared.territory, Pose(*s), Pose(*g), vehicle, k=1
+                    prepared.routes(), prepared.territory, Pose(*s), Pose(*g), vehicle, k=1
                 )
                 ok += bool(cands) and shapely.LineString(cands[0].points).covered_by(geom)
     prof.show("success on feasible pairs, narrow aisles")

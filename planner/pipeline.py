@@ -18,7 +18,7 @@ from typing import Any
 
 from dynamics.profile import VehicleProfile
 from dynamics.vehicle import Vehicle
-from planner.graph.candidates import find_candidates
+from planner.graph.candidates import RoutingIndex, find_candidates, routing_index
 from planner.graph.skeleton import build_skeleton
 from planner.graph.weights import weight_graph
 from planner.maps import LocalisationSettings, Map, map_content_hash
@@ -310,6 +310,8 @@ class PreparedMap:
         vehicle: the vehicle the territory and weights were computed for.
         settings: the localisation settings used.
         zones: the map's speed zones ready for queries (``None`` without any).
+        routing: the routing index of ``graph`` for ``vehicle`` (``planner.graph.candidates``),
+            built with the map; not pickled (rebuilt on loading, a few ms).
         prepare_time_s: wall time of the preparation (s).
         example_query: the map's suggested query (``metadata["example_query"]``), if any.
 
@@ -332,6 +334,7 @@ class PreparedMap:
     prepare_time_s: float
     example_query: dict | None = None
     zones: SpeedZones | None = None
+    routing: RoutingIndex | None = field(default=None, repr=False, compare=False)
     plans: PlanCache = field(default_factory=PlanCache, init=False, repr=False, compare=False)
 
     def exclusive(self) -> Any:
@@ -341,11 +344,23 @@ class PreparedMap:
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         state.pop("plans", None)
+        state.pop("routing", None)
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         object.__setattr__(self, "plans", PlanCache())
+        object.__setattr__(self, "routing", _routing_of(self.graph, self.territory, self.vehicle))
+
+    def routes(self) -> Any:
+        """What ``find_candidates`` routes over: the routing index when it belongs to this
+        map's graph (a map made by ``dataclasses.replace`` with another graph has none)."""
+        routing = self.routing
+        return routing if routing is not None and routing.graph is self.graph else self.graph
+
+
+def _routing_of(graph: Any, terr: Territory, vehicle: Vehicle) -> RoutingIndex | None:
+    return routing_index(graph, terr, vehicle) if graph is not None else None
 
 
 def footprint_vehicle(vehicle: Vehicle | None = None) -> Vehicle:
@@ -375,6 +390,7 @@ def prepare_map(
     graph = (
         weight_graph(build_skeleton(terr.geometry), vehicle) if not terr.geometry.is_empty else None
     )
+    routing = _routing_of(graph, terr, vehicle)
     query = map.metadata.get("example_query") if map.metadata else None
     return PreparedMap(
         map_name=map.name,
@@ -386,6 +402,7 @@ def prepare_map(
         prepare_time_s=time.perf_counter() - t0,
         example_query=dict(query) if isinstance(query, Mapping) else None,
         zones=SpeedZones.of(map.speed_zones),
+        routing=routing,
     )
 
 
@@ -485,7 +502,7 @@ def _plan_prepared(
         # Routing weights are the prepared vehicle's (a ranking heuristic; same geometry); the
         # limits of this query's vehicle enter the profiles and the verification.
         routes = find_candidates(
-            prepared.graph, prepared.territory, start_p, goal_p, prepared.vehicle, k=options.k
+            prepared.routes(), prepared.territory, start_p, goal_p, prepared.vehicle, k=options.k
         )
     except NoPath as exc:
         clock.stage("candidates")

@@ -14,6 +14,8 @@ are returned by increasing true weight, the first being the unpenalised optimum.
 from __future__ import annotations
 
 import math
+from collections import ChainMap
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import networkx as nx
@@ -161,25 +163,43 @@ class _LineArrays:
     weight_s: np.ndarray
     corridor_id: np.ndarray
     corridors: list
+    ids: Mapping | None = None  # state -> id
+    cids: Mapping | None = None  # corridor -> id
 
     @classmethod
     def of(cls, items, base: _LineArrays | None = None) -> _LineArrays:
-        """From ``(state, [(next, weight_s, corridor), ...])`` items, appended to ``base``."""
-        states = list(base.states) if base else []
-        corridors = list(base.corridors) if base else [None]
-        ids = {x: i for i, x in enumerate(states)}
-        cids = {c: i for i, c in enumerate(corridors)}
-        rows = []
-        for a, lst in items:
-            for b, w, c in lst:
-                for x in (a, b):
-                    if x not in ids:
-                        ids[x] = len(states)
-                        states.append(x)
-                if c not in cids:
-                    cids[c] = len(corridors)
+        """From ``(state, [(next, weight_s, corridor), ...])`` items, appended to ``base``
+        (whose id maps are read, not copied: a query's overlay costs its own size)."""
+        old_ids = (base.ids if base.ids is not None else _id_map(base.states)) if base else {}
+        old_cids = (base.cids if base.cids is not None else _id_map(base.corridors)) if base else {}
+        n_states = len(base.states) if base else 0
+        states: list = []
+        corridors: list = [] if base else [None]
+        ids: dict = {}
+        cids: dict = {} if base else {None: 0}
+        n_corr = len(base.corridors) if base else 0
+
+        def state_id(x) -> int:
+            i = old_ids.get(x)
+            if i is None:
+                i = ids.get(x)
+                if i is None:
+                    i = ids[x] = n_states + len(states)
+                    states.append(x)
+            return i
+
+        def corridor_id(c) -> int:
+            i = old_cids.get(c)
+            if i is None:
+                i = cids.get(c)
+                if i is None:
+                    i = cids[c] = n_corr + len(corridors)
                     corridors.append(c)
-                rows.append((ids[a], ids[b], w, cids[c]))
+            return i
+
+        rows = [
+            (state_id(a), state_id(b), w, corridor_id(c)) for a, lst in items for b, w, c in lst
+        ]
         new = np.array(rows, dtype=float).reshape(-1, 4)
         old = (
             np.column_stack([base.src, base.dst, base.weight_s, base.corridor_id])
@@ -188,13 +208,19 @@ class _LineArrays:
         )
         table = np.vstack([old, new])
         return cls(
-            states,
+            (list(base.states) if base else []) + states,
             table[:, 0].astype(np.int64),
             table[:, 1].astype(np.int64),
             table[:, 2].copy(),
             table[:, 3].astype(np.int64),
-            corridors,
+            (list(base.corridors) if base else []) + corridors,
+            ChainMap(ids, old_ids) if base else ids,
+            ChainMap(cids, old_cids) if base else cids,
         )
+
+
+def _id_map(items: list) -> dict:
+    return {x: i for i, x in enumerate(items)}
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,10 +251,18 @@ class RoutingIndex:
     adjacency: dict
     isolated: tuple[tuple[int, ...], np.ndarray] = ((), np.zeros((0, 2)))
     line_arrays: _LineArrays | None = None
+    parts: np.ndarray | None = None
+
+    def part_of(self, x: float, y: float) -> int:
+        """Index of the territory part holding (x, y) (m), -1 if none."""
+        parts = self.parts if self.parts is not None else shapely.get_parts(self.geometry)
+        hit = np.flatnonzero(shapely.intersects_xy(parts, x, y))
+        return int(hit[0]) if len(hit) else -1
 
 
 def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> RoutingIndex:
-    """Build the per-map routing data (weights the graph for the vehicle if needed)."""
+    """The per-map routing data (weights the graph for the vehicle if needed): build it once
+    per prepared map (``PreparedMap.routing``) and pass it to :func:`find_candidates`."""
     geom = _geometry(territory)
     shapely.prepare(geom)
     wg = graph
@@ -263,26 +297,26 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
             tuple(n for n in wg.nodes if wg.degree(n) == 0),
             np.array([wg.nodes[n]["pos"] for n in wg.nodes if wg.degree(n) == 0]).reshape(-1, 2),
         ),
+        parts=_prepared_parts(geom),
     )
 
 
+def _prepared_parts(geom) -> np.ndarray:
+    parts = shapely.get_parts(geom)
+    shapely.prepare(parts)
+    return parts
+
+
 def _index_for(graph: nx.Graph | RoutingIndex, territory: object, vehicle: Vehicle) -> RoutingIndex:
-    """The routing index of a graph, cached in ``graph.graph["_routing"]`` (derived data only)."""
+    """``graph`` itself when it is the routing index of this territory and vehicle, else one built
+    for this query (nothing is stored: the caller keeps an index to reuse it)."""
     geom = _geometry(territory)
     if isinstance(graph, RoutingIndex):
-        if graph.vehicle_key == repr(vehicle) and graph.geometry is geom:
+        same = graph.geometry is geom or graph.geometry.equals_exact(geom, 0.0)
+        if graph.vehicle_key == repr(vehicle) and same:
             return graph
         graph = graph.graph
-    cached = graph.graph.get("_routing")
-    if (
-        isinstance(cached, RoutingIndex)
-        and cached.vehicle_key == repr(vehicle)
-        and (cached.geometry is geom or cached.geometry.equals_exact(geom, 0.0))
-    ):
-        return cached
-    index = routing_index(graph, territory, vehicle)
-    graph.graph["_routing"] = index
-    return index
+    return routing_index(graph, territory, vehicle)
 
 
 def _visible(index: RoutingIndex, origin: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -412,7 +446,7 @@ class _Query:
             arrays = _LineArrays.of(self.extra.items(), base)
             order = np.argsort(arrays.src, kind="stable")
             indptr = np.searchsorted(arrays.src[order], np.arange(len(arrays.states) + 1))
-            ends = [arrays.states.index(x) if x in arrays.states else -1 for x in ("S", "G")]
+            ends = [arrays.ids.get(x, -1) for x in ("S", "G")]
             self.compiled = (arrays, order, arrays.dst[order], indptr, *ends)
         return self.compiled
 
@@ -426,7 +460,10 @@ class _Query:
         arrays, order, indices, indptr, s_id, g_id = self._search_arrays()
         if s_id < 0 or g_id < 0:
             return None
-        scale = np.array([factor.get(c, 1.0) for c in arrays.corridors])
+        scale = np.ones(len(arrays.corridors))
+        for c, f in factor.items():
+            if c in arrays.cids:
+                scale[arrays.cids[c]] = f
         scaled = arrays.weight_s * scale[arrays.corridor_id]
         n = len(arrays.states)
         graph = csr_matrix((scaled[order], indices, indptr), shape=(n, n))
@@ -631,12 +668,6 @@ def _separation_m(a: Candidate, b: Candidate) -> float:
     return float(shapely.hausdorff_distance(shape(a.points), shape(b.points)))
 
 
-def _component_of(geom, x: float, y: float) -> int:
-    parts = shapely.get_parts(geom)
-    hit = np.flatnonzero(shapely.intersects_xy(parts, x, y))
-    return int(hit[0]) if len(hit) else -1
-
-
 def _prepare_query(graph, territory, start, goal, vehicle, n_attach) -> _Query:
     for role, pose in (("start", start), ("goal", goal)):
         if not isinstance(pose, Pose):
@@ -653,12 +684,12 @@ def _prepare_query(graph, territory, start, goal, vehicle, n_attach) -> _Query:
     shapely.prepare(geom)
     _check_pose(territory, geom, start, "start")
     _check_pose(territory, geom, goal, "goal")
-    if _component_of(geom, start.x_m, start.y_m) != _component_of(geom, goal.x_m, goal.y_m):
+    index = _index_for(graph, territory, vehicle)
+    if index.part_of(start.x_m, start.y_m) != index.part_of(goal.x_m, goal.y_m):
         raise NoPath(
             "start and goal lie in different, unconnected parts of the useful territory: no "
             "collision-free path joins them for this vehicle and localisation precision"
         )
-    index = _index_for(graph, territory, vehicle)
     starts = _attachments(index, start, n_attach)
     goals = _attachments(index, goal, n_attach)
     return _build_query(index, start, goal, starts, goals, vehicle)
@@ -679,9 +710,9 @@ def find_candidates(
     """Up to k diverse candidate routes by increasing weight.
 
     Args:
-        graph: a skeleton from ``build_skeleton`` (weighted by ``weight_graph`` for this vehicle,
-            or it is weighted here), or a :class:`RoutingIndex`. The per-map routing index is
-            cached in ``graph.graph["_routing"]`` so later queries reuse it.
+        graph: the map's :class:`RoutingIndex` (``routing_index``, built once per map: pass it
+            to every query), or a skeleton from ``build_skeleton`` (weighted by ``weight_graph``
+            for this vehicle, or it is weighted here), for which an index is built per call.
         territory: a ``Territory`` (its ``locate`` / ``nearest_valid`` explain bad poses) or its
             shapely geometry.
         k: how many candidates at most (>= 1).

@@ -46,7 +46,7 @@ def graph_to_json(graph: nx.Graph) -> dict[str, Any]:
         {"u": int(u), "v": int(v), **{k: _plain(val) for k, val in d.items()}}
         for u, v, d in graph.edges(data=True)
     ]
-    # keys starting with "_" hold derived, in-memory caches (e.g. the routing index)
+    # keys starting with "_" are in-memory only (derived data a caller may keep there)
     meta = {k: _plain(v) for k, v in graph.graph.items() if not k.startswith("_")}
     return {"format": FORMAT, "version": VERSION, "graph": meta, "nodes": nodes, "edges": edges}
 

@@ -180,7 +180,6 @@ def weight_graph(graph: nx.Graph, vehicle: Vehicle) -> nx.Graph:
     node between them (symmetric); graph attribute ``accel_max_mps2``.
     """
     out = graph.copy()
-    out.graph.pop("_routing", None)  # a cached routing index belongs to the old weights
     a_max, _ = max_acceleration_any_direction(vehicle)
     out.graph["accel_max_mps2"] = float(a_max)
     out.graph["vehicle_key"] = repr(vehicle)

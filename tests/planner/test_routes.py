@@ -25,6 +25,7 @@ from planner.graph.candidates import (
     QueryError,
     find_candidates,
     max_min_clearance,
+    routing_index,
     weight_graph,
 )
 from planner.graph.skeleton import build_skeleton
@@ -628,7 +629,7 @@ def test_an_index_without_transition_arrays_routes_the_same():
     wg = weight_graph(build_skeleton(geom), VEHICLE)
     start, goal = Pose(1, 5), Pose(19, 5)
     fresh = find_candidates(wg, geom, start, goal, VEHICLE, k=3)
-    index = dataclasses.replace(wg.graph["_routing"], line_arrays=None)
+    index = dataclasses.replace(routing_index(wg, geom, VEHICLE), line_arrays=None)
     old = find_candidates(index, geom, start, goal, VEHICLE, k=3)
     assert [c.weight_s for c in old] == [c.weight_s for c in fresh]
     for a, b in zip(old, fresh, strict=True):

@@ -227,8 +227,8 @@ def test_weighted_graph_round_trip_gives_the_same_routes():
     b = find_candidates(back, geom, Pose(2, 8), Pose(28, 8), vehicle, k=3)
     assert [c.weight_s for c in a] == [c.weight_s for c in b]
     assert all(np.array_equal(x.points, y.points) for x, y in zip(a, b, strict=True))
-    # the in-memory routing cache is not part of the document
-    assert "_routing" in wg.graph and "_routing" not in graph_to_json(wg)["graph"]
+    # routing writes nothing into the caller's graph (the index is an explicit value)
+    assert set(wg.graph) == set(back.graph) == set(graph_to_json(wg)["graph"])
 
 
 def test_malformed_graph_json_is_a_clear_error():
