@@ -424,10 +424,20 @@ class _Query:
     extra: dict = field(default_factory=dict)  # state -> [(next, weight_s, corridor)]
     pieces: dict = field(default_factory=dict)  # (state, next) -> (xy, clearance, corridor)
     compiled: tuple | None = None  # Query._search_arrays, once the overlay is complete
+    lengths: dict = field(default_factory=dict)  # (state, next) -> m
 
     def add(self, a, b, weight_s: float, xy: np.ndarray, cl: np.ndarray, corridor) -> None:
         self.extra.setdefault(a, []).append((b, float(weight_s), corridor))
         self.pieces[(a, b)] = (xy, cl, corridor)
+
+    def length(self, a, b) -> float:
+        """Length (m) of the piece a → b (remembered: the same pieces recur across searches)."""
+        key = (a, b)
+        found = self.lengths.get(key)
+        if found is None:
+            xy = self.piece(a, b)[0]
+            found = self.lengths[key] = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+        return found
 
     def piece(self, a, b) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
         if (a, b) in self.pieces:
@@ -447,7 +457,10 @@ class _Query:
             order = np.argsort(arrays.src, kind="stable")
             indptr = np.searchsorted(arrays.src[order], np.arange(len(arrays.states) + 1))
             ends = [arrays.ids.get(x, -1) for x in ("S", "G")]
-            self.compiled = (arrays, order, arrays.dst[order], indptr, *ends)
+            n = len(arrays.states)
+            # one matrix per query; each search writes its scaled weights into it
+            graph = csr_matrix((arrays.weight_s[order], arrays.dst[order], indptr), shape=(n, n))
+            self.compiled = (arrays, order, graph, dict(arrays.cids), *ends)
         return self.compiled
 
     def shortest(self, factor: dict) -> tuple[list, list[float]] | None:
@@ -457,16 +470,16 @@ class _Query:
         Returns:
             the state path and the unscaled weight of each of its steps, or None.
         """
-        arrays, order, indices, indptr, s_id, g_id = self._search_arrays()
+        arrays, order, graph, cids, s_id, g_id = self._search_arrays()
         if s_id < 0 or g_id < 0:
             return None
         scale = np.ones(len(arrays.corridors))
         for c, f in factor.items():
-            if c in arrays.cids:
-                scale[arrays.cids[c]] = f
+            i = cids.get(c)
+            if i is not None:
+                scale[i] = f
         scaled = arrays.weight_s * scale[arrays.corridor_id]
-        n = len(arrays.states)
-        graph = csr_matrix((scaled[order], indices, indptr), shape=(n, n))
+        graph.data[:] = scaled[order]
         dist, pred = dijkstra(graph, indices=s_id, return_predecessors=True)
         if not math.isfinite(dist[g_id]):
             return None
@@ -474,12 +487,23 @@ class _Query:
         while path_ids[-1] != s_id:
             path_ids.append(int(pred[path_ids[-1]]))
         path_ids.reverse()
-        weights = []
-        for a, b in zip(path_ids[:-1], path_ids[1:], strict=True):
-            row = order[indptr[a] : indptr[a + 1]]
-            row = row[arrays.dst[row] == b]
-            weights.append(float(arrays.weight_s[row[np.argmin(scaled[row])]]))
-        return [arrays.states[i] for i in path_ids], weights
+        return [arrays.states[i] for i in path_ids], self._step_weights(path_ids, scaled)
+
+    def _step_weights(self, path_ids: list[int], scaled: np.ndarray) -> list[float]:
+        """Unscaled weight of each step of a state path: of the transition the search took (the
+        cheapest scaled one between the two states)."""
+        arrays, order, graph = self.compiled[:3]
+        a, b = np.asarray(path_ids[:-1]), np.asarray(path_ids[1:])
+        lo, hi = graph.indptr[a], graph.indptr[a + 1]
+        lens = hi - lo
+        step = np.repeat(np.arange(len(a)), lens)
+        at = np.repeat(lo - np.cumsum(lens) + lens, lens) + np.arange(int(lens.sum()))
+        trans = order[at]
+        ok = arrays.dst[trans] == b[step]
+        step, trans = step[ok], trans[ok]
+        first = np.lexsort((scaled[trans], step))  # by step, cheapest first
+        take = trans[first][np.r_[True, np.diff(step[first]) > 0]]
+        return arrays.weight_s[take].tolist()
 
 
 class _Steps:
@@ -629,7 +653,7 @@ def _route(q: _Query, path: list, weights: list[float]) -> Candidate:
     for a, b in zip(path[:-1], path[1:], strict=True):
         xy, cl, e = q.piece(a, b)
         if e is not None and e != DIRECT:
-            corridors[e] = corridors.get(e, 0.0) + float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+            corridors[e] = corridors.get(e, 0.0) + q.length(a, b)
         if pts and len(xy) and _close(pts[-1][-1], xy[0]):
             xy, cl = xy[1:], cl[1:]
         if len(xy):
