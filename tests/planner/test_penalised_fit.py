@@ -47,8 +47,11 @@ def test_residual_meets_the_smoothing_and_the_ends_are_the_poses(n, level, seed)
     target = level * min(n, f_max)  # reachable: between the interpolant and the polynomial
     tck = penalised_fit(data, u, w, 5, target)
     assert _residual(tck, data, u, w) == pytest.approx(target, rel=RESIDUAL_RTOL)
+    # the end coefficients are the poses themselves; the curve's ends equal them to rounding
+    coef = np.column_stack(tck[1])
+    assert np.array_equal(coef[[0, -1]], data[[0, -1]])
     ends = np.column_stack(splev([0.0, 1.0], tck))
-    assert np.array_equal(ends, data[[0, -1]])
+    np.testing.assert_allclose(ends, data[[0, -1]], rtol=1e-13, atol=1e-12)
 
 
 @pytest.mark.parametrize("k", [3, 5])
