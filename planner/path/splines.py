@@ -99,15 +99,20 @@ class PathSpline:
         return u, scalar
 
     @cached_property
-    def _curves(self) -> tuple[BSpline, ...]:
-        """r(u) and its first three parameter derivatives as B-splines of both coordinates, built
-        once: each evaluation is then one pass per order (``splev`` differentiates again per
-        call and coordinate)."""
-        r = _curve(self.tck)
-        return (r, *(r.derivative(order) for order in (1, 2, 3)))
+    def _curves(self) -> dict[int, BSpline]:
+        """r(u) and its parameter derivatives as B-splines of both coordinates, each built when
+        first needed (a margin check needs only r; a profile the first three derivatives): an
+        evaluation is then one pass per order (``splev`` differentiates again per call and
+        coordinate)."""
+        return {}
 
     def _raw(self, u: np.ndarray, order: int) -> np.ndarray:
-        return self._curves[order](u)
+        curves = self._curves
+        if order not in curves:
+            if 0 not in curves:
+                curves[0] = _curve(self.tck)
+            curves[order] = curves[0].derivative(order) if order else curves[0]
+        return curves[order](u)
 
     @staticmethod
     def _out(v: np.ndarray, scalar: bool) -> np.ndarray:
