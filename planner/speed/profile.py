@@ -20,14 +20,15 @@ row flagged again is tightened, until every sample passes.
 
 Per-grid-point tightening factors τ ∈ (0, 1] shrink the admissible region around the static load:
 ``(F a) u + (F b) x <= τ (g − F c)`` and ``x <= τ x_max``. A uniform τ is exactly a uniform
-slow-down by √τ (time × 1/√τ); a local τ slows the path only where it is applied.
+slow-down by √τ (time × 1/√τ); a local τ slows the path only where it is applied. τ may also
+leave the bounds on x alone (``tighten_speed=False``): force margins without slowing cruises.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -138,24 +139,6 @@ def limit_rows(w: np.ndarray, F: np.ndarray) -> np.ndarray:
     return out
 
 
-def _rows(coef: Coefficients, limits: ForceLimits, tau: np.ndarray):
-    """(A, B, G, xmax) of the solver for tightening factors tau, Shape (N,)."""
-    F = limits.matrix
-    A = limit_rows(coef.a, F)
-    B = limit_rows(coef.b, F)
-    G = tau[:, None] * (limits.bound[None, :] - limit_rows(coef.c, F)) - SOLVER_MARGIN_N
-    return A, B, np.maximum(G, 0.0)
-
-
-def _xmax(coef: Coefficients, vehicle: Vehicle, tau: np.ndarray) -> np.ndarray:
-    peak = np.max(np.abs(coef.rim), axis=1) ** 2
-    with np.errstate(divide="ignore"):
-        xmax = np.where(
-            peak > 0.0, vehicle.wheel_speed_max_mps**2 / np.where(peak > 0, peak, 1), np.inf
-        )
-    return tau * xmax * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
-
-
 @dataclass(frozen=True)
 class Profile:
     """A speed profile along a path: u constant per segment, x = ṡ² linear in s within it.
@@ -177,6 +160,10 @@ class Profile:
         binding: which limit bound each part: ``(s_from m, s_to m, label)`` runs, labels a
             force row's name (e.g. ``traction+:B``), ``wheel_speed``, ``max_accel``,
             ``max_decel``, one of ``planner.speed.caps.CAP_LABELS``, or ``free``.
+        shaping_s: width (s) of the moving average the motion is shaped by (``shaped``); 0 for
+            the profile's own motion. The grid arrays (s, x, sdot, u, t) are always the
+            unshaped profile's; ``duration_s``, ``states_at`` and ``to_reference`` are the
+            shaped motion's, the one that is verified and driven.
     """
 
     s: np.ndarray
@@ -194,21 +181,68 @@ class Profile:
     vehicle: Vehicle
     zones: SpeedZones | None = None
     binding: tuple[tuple[float, float, str], ...] = ()
+    shaping_s: float = 0.0
 
     @property
     def length_m(self) -> float:
         """Path length (m)."""
         return float(self.s[-1])
 
+    def shaped(self, shaping_s: float) -> Profile:
+        """This profile's motion averaged over the last ``shaping_s`` seconds at every instant.
+
+        s_shaped(t) = (1/T) ∫ s(τ) dτ over [t − T, t] (s = 0 before the start, the length after
+        the end), so ṡ and s̈ are the same averages of the profile's: where the profile's path
+        acceleration steps (a switch between limits), the shaped one ramps over T (jerk at most
+        the step / T). Why: the adaptive controller answers a step of its reference
+        acceleration by overshooting it for a few cycles (RFPT's fixed-point step; 1.2 m/s²
+        beyond a −2.4 → −4.4 m/s² step measured on a narrow-aisle route), which is what tipped
+        the vehicle or made its wheels slip at switches where a limit binds. The shaped motion
+        arrives T later. It need not keep every limit (an average of admissible states
+        need not be one), so it is what the closed-loop verification runs and what is driven;
+        the unshaped profile's time stays the lower bound.
+        """
+        if not (math.isfinite(shaping_s) and shaping_s >= 0.0):
+            raise ValueError(f"shaping_s must be finite and >= 0, got {shaping_s!r}")
+        end = float(self.t[-1])
+        return replace(self, shaping_s=float(shaping_s), duration_s=end + float(shaping_s))
+
     def states_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Exact (s m, ṡ m/s, s̈ m/s²) at times t (s), Shape (K,) each; clipped to [0, duration]."""
+        """Exact (s m, ṡ m/s, s̈ m/s²) at times t (s), Shape (K,) each; clipped to [0, duration]
+        (of the shaped motion when ``shaping_s`` > 0)."""
         t = np.clip(np.asarray(t, float).reshape(-1), 0.0, self.duration_s)
-        i = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, self.u.size - 1)
-        tau = t - self.t[i]
+        if self.shaping_s <= 0.0:
+            return self._own_states(t)[:3]
+        # Both ends of every averaging window in one evaluation.
+        width, k = self.shaping_s, t.size
+        s, sdot, _, integral = self._own_states(np.concatenate([t, t - width]))
+        shaped = (integral[:k] - integral[k:]) / width
+        speed = np.maximum((s[:k] - s[k:]) / width, 0.0)
+        return np.clip(shaped, 0.0, self.length_m), speed, (sdot[:k] - sdot[k:]) / width
+
+    def _own_states(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The unshaped motion at times t (s): (s, ṡ, s̈ and ∫ s dτ from 0 (m s)), Shape (K,)
+        each; at rest at s = 0 before 0, at the goal after the end."""
+        end = float(self.t[-1])
+        tc = np.clip(t, 0.0, end)
+        i = np.clip(np.searchsorted(self.t, tc, side="right") - 1, 0, self.u.size - 1)
+        tau = tc - self.t[i]
         u = self.u[i]
         sdot = np.maximum(self.sdot[i] + u * tau, 0.0)
         s = np.minimum(self.s[i] + self.sdot[i] * tau + 0.5 * u * tau * tau, self.s[i + 1])
-        return np.clip(s, 0.0, self.length_m), sdot, u
+        s = np.clip(s, 0.0, self.length_m)
+        if self.shaping_s <= 0.0:
+            return s, sdot, u, None
+        # ∫ (s_i + v_i τ + u τ²/2) dτ per segment, Horner's form.
+        dt = np.diff(self.t)
+        s0, v0 = self.s[:-1], self.sdot[:-1]
+        cum = np.concatenate([[0.0], np.cumsum(dt * (s0 + dt * (0.5 * v0 + dt * self.u / 6.0)))])
+        integral = cum[i] + tau * (s0[i] + tau * (0.5 * v0[i] + tau * (u / 6.0)))
+        integral += np.maximum(t - end, 0.0) * self.length_m
+        before, after = t <= 0.0, t > end
+        integral[before] = 0.0
+        sdot[before | after] = 0.0
+        return s, sdot, u, integral
 
     def speed_at(self, s: np.ndarray) -> np.ndarray:
         """ṡ (m/s) at arc lengths s, from x linear in s within each segment. Shape (K,)."""
@@ -337,6 +371,7 @@ def time_optimal_profile(
     s_grid: np.ndarray | None = None,
     dense: bool = True,
     zones: SpeedZones | None = None,
+    tighten_speed: bool = True,
 ) -> Profile:
     """The fastest rest-to-rest speed profile along ``path`` with yaw ``heading``.
 
@@ -353,6 +388,9 @@ def time_optimal_profile(
         zones: site speed zones (``planner.speed.caps``); the vehicle's operating limits
             (``vehicle.operating``: speed, path acceleration and deceleration, yaw rate) always
             apply, the speed caps at every instant, dense or not.
+        tighten_speed: whether τ also scales the bounds on x (wheel rim speed, speed caps);
+            ``False`` tightens the force limits (and the path acceleration caps) only, where
+            the margins a closed-loop run needs are.
 
     Raises:
         ProfileInfeasibleError: when no motion satisfies the limits (the vehicle cannot even crawl).
@@ -366,14 +404,33 @@ def time_optimal_profile(
     tau = np.array(tau, dtype=float)
     if not np.all(np.isfinite(tau) & (tau > 0.0) & (tau <= 1.0)):
         raise ValueError("tightening factors must lie in (0, 1]")
-    # Everything that does not depend on τ is computed once per (path, grid, yaw law, limits):
-    # local tightening re-solves the same problem with new τ many times.
-    setup = path.memo(
+    setup = profile_setup(path, heading, vehicle, s, limits, dense, zones)
+    return _solve(setup, tau, tau if tighten_speed else np.ones(n))
+
+
+def profile_setup(
+    path: ArcLengthPath,
+    heading: Heading,
+    vehicle: Vehicle,
+    s: np.ndarray,
+    limits: ForceLimits | None = None,
+    dense: bool = True,
+    zones: SpeedZones | None = None,
+) -> _Setup:
+    """The τ-independent part of the profile problem on grid s (m, Shape (N + 1,)), as
+    ``time_optimal_profile`` solves it (arguments as there; ``_Setup.bounds`` gives its
+    right-hand sides under τ).
+
+    Computed once per (path, grid, yaw law, limits) and kept with the path: local tightening
+    re-solves the same problem with new τ many times.
+    """
+    path = path if isinstance(path, CachedPath) else CachedPath(path)
+    s = np.asarray(s, float).reshape(-1)
+    return path.memo(
         ("profile-setup", s.size, hash(s.tobytes()), dense),
         (heading, vehicle, limits, zones),
         lambda: _setup(path, heading, vehicle, s, limits, dense, zones),
     )
-    return _solve(setup, tau)
 
 
 @dataclass(frozen=True)
@@ -425,6 +482,20 @@ class _Setup:
     cap_kind: np.ndarray | None = None
     seg_cap: np.ndarray | None = None
     rim_x: np.ndarray | None = None
+
+    def bounds(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The grid problem's right-hand sides under tightening factors tau (Shape (N + 1,)):
+        the force rows' ``A u + B x <= G`` (G: N, Shape (N + 1, m)) and the bound on x
+        (m²/s², Shape (N + 1,)), each with the solver's margin below the exact limit."""
+        return _tightened_bounds(self.slack, self.xmax_raw, tau)
+
+
+def _tightened_bounds(
+    slack: np.ndarray, xmax_raw: np.ndarray, tau: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``_Setup.bounds`` from its fields (the setup itself needs them at τ = 1)."""
+    G = np.maximum(tau[:, None] * slack - SOLVER_MARGIN_N, 0.0)
+    return G, tau * xmax_raw * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
 
 
 @njit(cache=True)
@@ -631,58 +702,33 @@ def _setup(
     dense: bool,
     zones: SpeedZones | None = None,
 ) -> _Setup:
-    n = s.size
     lim = force_limits(vehicle) if limits is None else limits
-    delta = np.diff(s)
     sparse = _sparse_rows(lim)
-    m = lim.matrix.shape[0]
-    A, B, static_slack = (np.empty((n, m)) for _ in range(3))
-    if dense:
-        frac, s_dense = _dense_samples(s)
-        q = frac.size
-        # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
-        at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
-        parts = _parts_at(path, heading, vehicle, at, slice(None, None, q - 1))
-        peak2 = np.empty((n - 1, q))
-        low, low_p, low_r = _dense_rows_kernel(
-            parts[:-1], sparse, parts[-1], q, A, B, static_slack, peak2
-        )
-        rim_grid = parts[-1][np.arange(n) * (q - 1)]
-    else:
-        at = s
-        parts = _parts_at(path, heading, vehicle, at, slice(None))
-        _point_rows_kernel(parts[:-1], sparse, A, B, static_slack)
-        low_p, low_r = np.unravel_index(int(np.argmin(static_slack)), static_slack.shape)
-        low = static_slack[low_p, low_r]
-        rim_grid = parts[-1]
+    rows = (_dense_grid_rows if dense else _grid_rows)(path, heading, vehicle, s, sparse)
+    low, s_low, r_low = rows.lowest
     if low < 0.0:
         raise ProfileInfeasibleError(
-            f"the vehicle violates '{lim.names[low_r]}' standing still at s = {at[low_p]:.2f} m "
+            f"the vehicle violates '{lim.names[r_low]}' standing still at s = {s_low:.2f} m "
             f"(by {-low:.1f} N): no speed is safe; "
             "lower f_safe or the payload offset",
-            float(at[low_p]),
+            s_low,
         )
-    rim_x, seg_cap, cap_kind = _speed_bounds(path, heading, vehicle, s, zones, rim_grid)
+    rim_x, seg_cap, cap_kind = _speed_bounds(path, heading, vehicle, s, zones, rows.rim_grid)
     xmax_raw = np.minimum(rim_x, grid_caps(seg_cap))
-    mvc = np.empty(n)
-    # The untightened rows (τ = 1) of ``_rows`` and ``_xmax``, from the parts already at hand.
+    mvc = np.empty(s.size)
     reachability.maximum_velocity_curve(
-        A,
-        B,
-        np.maximum(static_slack - SOLVER_MARGIN_N, 0.0),
-        xmax_raw * (1.0 - 2.0 * DENSE_SPEED_MARGIN),
-        mvc,
+        rows.A, rows.B, *_tightened_bounds(rows.slack, xmax_raw, np.ones(s.size)), mvc
     )
-    common = dict(
+    return _Setup(
         path=path,
         heading=heading,
         vehicle=vehicle,
         s=s,
-        delta=delta,
+        delta=np.diff(s),
         lim=lim,
-        A=A,
-        B=B,
-        slack=static_slack,
+        A=rows.A,
+        B=rows.B,
+        slack=rows.slack,
         xmax_raw=xmax_raw,
         mvc=mvc,
         dense=dense,
@@ -690,12 +736,59 @@ def _setup(
         cap_kind=cap_kind,
         seg_cap=seg_cap,
         rim_x=rim_x,
+        **rows.dense,
     )
-    if not dense:
-        return _Setup(**common)
+
+
+@dataclass(frozen=True)
+class _GridRows:
+    """The force rows of a problem on its grid (N + 1 points, m rows) and what made them.
+
+    Attributes:
+        A, B, slack: ``_Setup``'s, Shape (N + 1, m) each.
+        rim_grid: rim-speed coefficients at the grid points, Shape (N + 1, 3).
+        lowest: the smallest static slack over every point evaluated (N), its arc length (m)
+            and its row.
+        dense: the dense problem's ``_Setup`` fields (none without dense samples).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    slack: np.ndarray
+    rim_grid: np.ndarray
+    lowest: tuple[float, float, int]
+    dense: dict
+
+
+def _grid_rows(
+    path: CachedPath, heading: Heading, vehicle: Vehicle, s: np.ndarray, sparse: tuple
+) -> _GridRows:
+    """The rows at the grid points alone (``sparse``: ``_sparse_rows``)."""
+    n, m = s.size, sparse[0].shape[0]
+    A, B, slack = (np.empty((n, m)) for _ in range(3))
+    parts = _parts_at(path, heading, vehicle, s, slice(None))
+    _point_rows_kernel(parts[:-1], sparse, A, B, slack)
+    low_p, low_r = np.unravel_index(int(np.argmin(slack)), slack.shape)
+    lowest = (float(slack[low_p, low_r]), float(s[low_p]), int(low_r))
+    return _GridRows(A, B, slack, parts[-1], lowest, {})
+
+
+def _dense_grid_rows(
+    path: CachedPath, heading: Heading, vehicle: Vehicle, s: np.ndarray, sparse: tuple
+) -> _GridRows:
+    """The rows at the grid points, from eq. (1)'s parts evaluated once at every dense sample
+    (``_dense_samples``), which the dense problem keeps (``sparse``: ``_sparse_rows``)."""
+    n, m = s.size, sparse[0].shape[0]
+    A, B, slack = (np.empty((n, m)) for _ in range(3))
+    frac, s_dense = _dense_samples(s)
+    q = frac.size
+    # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
+    at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
+    parts = _parts_at(path, heading, vehicle, at, slice(None, None, q - 1))
+    peak2 = np.empty((n - 1, q))
+    low, low_p, low_r = _dense_rows_kernel(parts[:-1], sparse, parts[-1], q, A, B, slack, peak2)
     seg = np.repeat(np.arange(n - 1), q)
-    return _Setup(
-        **common,
+    dense = dict(
         frac=frac,
         seg=seg,
         s_dense=s_dense,
@@ -704,6 +797,8 @@ def _setup(
         off=2.0 * (s_dense - s[seg]),
         peak2=peak2,
     )
+    rim_grid = parts[-1][np.arange(n) * (q - 1)]
+    return _GridRows(A, B, slack, rim_grid, (float(low), float(at[low_p]), int(low_r)), dense)
 
 
 def _speed_bounds(
@@ -904,18 +999,21 @@ def _refine(
 
 
 def _solve_dense(
-    st: _Setup, tau: np.ndarray, xmax: np.ndarray
+    st: _Setup, tau: np.ndarray, tau_speed: np.ndarray, xmax: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, int, float]:
     """(x, u, re-solves, smallest dense force slack) of a dense problem, admissible at every
-    dense sample (see ``reachability.dense_check``)."""
+    dense sample (see ``reachability.dense_check``); τ of the force rows and of the speed
+    bounds, Shape (N + 1,) each."""
     s, delta, frac, seg = st.s, st.delta, st.frac, st.seg
     n_seg = delta.size
     # τ varies linearly within a segment, matching the grid constraints at both ends.
-    tau_d = tau[seg] + (st.s_dense - s[seg]) / delta[seg] * (tau[seg + 1] - tau[seg])
+    w = (st.s_dense - s[seg]) / delta[seg]
+    tau_d = tau[seg] + w * (tau[seg + 1] - tau[seg])
+    speed_d = tau_speed[seg] + w * (tau_speed[seg + 1] - tau_speed[seg])
     # The rim-speed bound on x at the samples (bulge included); the check tests x against it
     # between the samples too, and the solver keeps a margin below it (_SPEED_KEEP).
     with np.errstate(divide="ignore"):
-        xb = tau_d * st.vehicle.wheel_speed_max_mps**2 / np.maximum(st.peak2.reshape(-1), 1e-300)
+        xb = speed_d * st.vehicle.wheel_speed_max_mps**2 / np.maximum(st.peak2.reshape(-1), 1e-300)
     dxmax = np.minimum(xb, reachability.X_CAP) * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
     xb = (dxmax * _SPEED_KEEP).reshape(n_seg, frac.size)
     # A speed bound between grid points as a box on the grid points keeps the forward pass
@@ -984,14 +1082,15 @@ def _box(base: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
     return xmax
 
 
-def _solve(st: _Setup, tau: np.ndarray) -> Profile:
-    """The profile of a prepared problem under tightening factors τ, Shape (N + 1,)."""
+def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
+    """The profile of a prepared problem under tightening factors τ of the force rows and
+    ``tau_speed`` of the bounds on x, Shape (N + 1,) each."""
     s, delta, vehicle = st.s, st.delta, st.vehicle
-    xmax = tau * st.xmax_raw * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
+    G = st.bounds(tau)[0]
+    xmax = st.bounds(tau_speed)[1]
     if st.dense:
-        x, u, refinements, min_slack = _solve_dense(st, tau, xmax)
+        x, u, refinements, min_slack = _solve_dense(st, tau, tau_speed, xmax)
     else:
-        G = np.maximum(tau[:, None] * st.slack - SOLVER_MARGIN_N, 0.0)
         SA, SB, SG = reachability.segment_rows(
             np.stack([st.A[:-1], st.A[1:]], axis=1),
             np.stack([st.B[:-1], st.B[1:]], axis=1),
@@ -1029,15 +1128,16 @@ def _solve(st: _Setup, tau: np.ndarray) -> Profile:
         heading=st.heading,
         vehicle=vehicle,
         zones=st.zones,
-        binding=binding_runs(st, x, u, tau),
+        binding=binding_runs(st, x, u, tau, tau_speed),
     )
 
 
 def binding_runs(
-    st: _Setup, x: np.ndarray, u: np.ndarray, tau: np.ndarray
+    st: _Setup, x: np.ndarray, u: np.ndarray, tau: np.ndarray, tau_speed: np.ndarray
 ) -> tuple[tuple[float, float, str], ...]:
     """Which limit bounds each segment: the one with the least relative slack at its ends,
-    merged into runs ``(s_from m, s_to m, label)`` (see ``Profile.binding``)."""
+    merged into runs ``(s_from m, s_to m, label)`` (see ``Profile.binding``); τ of the force
+    rows and of the speed bounds, Shape (N + 1,) each."""
     n_seg = u.size
     G = tau[:, None] * st.slack
     scale = np.abs(st.slack) + 1.0
@@ -1050,10 +1150,10 @@ def binding_runs(
     labels: list[np.ndarray] = [np.array(st.lim.names, dtype=object)[k_force]]
     top = np.maximum(x[:-1], x[1:])
     with np.errstate(divide="ignore", invalid="ignore"):
-        rim = np.minimum(tau * st.rim_x, reachability.X_CAP)
+        rim = np.minimum(tau_speed * st.rim_x, reachability.X_CAP)
         candidates.append(1.0 - top / np.minimum(rim[:-1], rim[1:]))
         labels.append(np.full(n_seg, "wheel_speed", dtype=object))
-        caps = np.minimum(tau[:-1], tau[1:]) * st.seg_cap
+        caps = np.minimum(tau_speed[:-1], tau_speed[1:]) * st.seg_cap
         candidates.append(np.where(st.cap_kind >= 0, 1.0 - top / caps, math.inf))
         names = np.array((*CAP_LABELS, "free"), dtype=object)
         labels.append(names[st.cap_kind])

@@ -162,12 +162,12 @@ def test_static_overload_is_infeasible_with_a_reason():
 def test_compiled_kernels_match_their_python_twins():
     arc = ArcPath((0.0, 0.0), 1.2, 0.0, 2.5)
     heading = make_heading(arc, 0.0, 0.5, "tangent", 0.3)
-    from planner.speed.profile import _rows, _xmax, force_coefficients
+    from planner.speed.profile import profile_setup
 
     s = np.linspace(0.0, arc.length_m, 21)
-    coef = force_coefficients(arc, heading, SEED, s)
-    A, B, G = _rows(coef, force_limits(SEED), np.ones(s.size))
-    xmax = _xmax(coef, SEED, np.ones(s.size))
+    setup = profile_setup(arc, heading, SEED, s, dense=False)
+    A, B = setup.A, setup.B
+    G, xmax = setup.bounds(np.ones(s.size))
     delta = np.diff(s)
     # Interpolation scheme: each segment sees both of its ends' rows.
     A, B, G = reachability.segment_rows(
@@ -373,3 +373,66 @@ def test_lazy_profile_is_the_grid_only_one_where_that_is_dense_admissible():
     assert lazy.refinements == 0
     np.testing.assert_allclose(lazy.x, grid_only.x, rtol=1e-12, atol=1e-12)
     assert lazy.duration_s == pytest.approx(grid_only.duration_s, rel=1e-12)
+
+
+def test_shaped_motion_is_the_moving_average_of_the_profile():
+    """On a straight bang-bang line, s(t) = a t²/2 while accelerating: its mean over the last T
+    seconds is (a/2)(t² − tT + T²/3), the mean speed a (t − T/2); the switch to braking, a step
+    of 2a in the profile, ramps over T; the shaped motion rests at the goal T later."""
+    length, width = 1.5, 0.02
+    path, heading = _sideways_line(length)
+    profile = time_optimal_profile(path, heading, SEED, ds_m=0.01)
+    a = float(profile.u[0])
+    shaped = profile.shaped(width)
+    assert shaped.duration_s == pytest.approx(profile.duration_s + width, abs=1e-12)
+    t = np.linspace(width, 0.4 * profile.duration_s, 50)
+    s, sdot, sddot = shaped.states_at(t)
+    np.testing.assert_allclose(s, 0.5 * a * (t * t - t * width + width * width / 3.0), rtol=1e-9)
+    np.testing.assert_allclose(sdot, a * (t - 0.5 * width), rtol=1e-9)
+    np.testing.assert_allclose(sddot, a, rtol=1e-9)
+    # Consistent derivatives, a path acceleration that never steps, rest at both ends.
+    dt = 1e-4
+    t = np.arange(0.0, shaped.duration_s + 0.05, dt)
+    s, sdot, sddot = shaped.states_at(t)
+    steps = np.abs(np.diff(profile.u)).max()
+    np.testing.assert_allclose(np.diff(s) / dt, 0.5 * (sdot[1:] + sdot[:-1]), atol=1e-6)
+    # The trapezoid rule is exact on s̈'s ramps but for a kink inside a step (jerk J → 0: its
+    # error is at most J dt / 8 per step).
+    np.testing.assert_allclose(
+        np.diff(sdot) / dt, 0.5 * (sddot[1:] + sddot[:-1]), atol=steps / width * dt / 8.0
+    )
+    assert np.abs(np.diff(sddot)).max() <= steps / width * dt * (1.0 + 1e-6)
+    assert np.abs(np.diff(profile.states_at(t)[2])).max() >= 1.5 * abs(a)  # the profile steps
+    assert s[0] == 0.0 and sdot[0] == 0.0
+    assert s[-1] == pytest.approx(length, abs=1e-9) and sdot[-1] == 0.0
+    assert sddot[-1] == pytest.approx(0.0, abs=1e-9)
+    assert np.all(np.diff(s) >= -1e-12)
+    # Width 0 is the profile itself; the grid arrays are always the unshaped profile's.
+    np.testing.assert_array_equal(profile.shaped(0.0).states_at(t)[0], profile.states_at(t)[0])
+    np.testing.assert_array_equal(shaped.t, profile.t)
+    with pytest.raises(ValueError, match="shaping_s"):
+        profile.shaped(-0.01)
+
+
+def test_tightening_the_forces_only_keeps_the_rim_speed_cruise():
+    """A 12 m sideways line cruises at the rim-speed limit between its ramps. Tightening the
+    force limits alone (τ = 0.49) keeps that cruise speed and scales the ramps' acceleration by
+    τ (each ramp takes 1/τ × its time and length); tightening the speed bound too slows the
+    cruise by √τ (the exact time scaling)."""
+    path, heading = _sideways_line(12.0)
+    base = time_optimal_profile(path, heading, SEED, ds_m=0.05)
+    tau = 0.49
+    forces = time_optimal_profile(
+        path, heading, SEED, ds_m=0.05, tightening=tau, tighten_speed=False
+    )
+    both = time_optimal_profile(path, heading, SEED, ds_m=0.05, tightening=tau)
+    v = float(base.sdot.max())
+    assert "wheel_speed" in {b[2] for b in base.binding}
+    assert float(forces.sdot.max()) == pytest.approx(v, rel=1e-6)
+    assert float(both.sdot.max()) == pytest.approx(math.sqrt(tau) * v, rel=1e-4)
+    # Ramps of acceleration a: each takes v / a and v² / (2a) of the length.
+    a = float(base.u[0])
+    ramps = 2.0 * (v / a - v * v / (2.0 * a) / v)
+    assert forces.duration_s == pytest.approx(base.duration_s + ramps * (1.0 / tau - 1.0), rel=2e-3)
+    assert both.duration_s == pytest.approx(base.duration_s / math.sqrt(tau), rel=1e-4)
+    assert base.duration_s < forces.duration_s < both.duration_s
