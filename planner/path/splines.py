@@ -400,19 +400,23 @@ def fit_spline(
         if spline is not None:
             return spline
         closest = min(closest, where)
-    # last resort: interpolate the densely resampled route (inside by construction)
-    fine, fine_s = resample_polyline(pts, min(step, 0.1))
-    clear_fine = exact_boundary_distance(index, fine)
-    for data in (fine, _pre_smoothed(fine, 2.0)):
-        if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
-            continue
-        clear = exact_boundary_distance(index, data)
-        spline, where = _fit_within(
-            data, fine_s, clear_fine, clear, geom, index, margin_m, min(3, k), 1, 0.1, 0.0
-        )
-        if spline is not None:
-            return spline
-        closest = min(closest, where)
+    # last resort: interpolate the densely resampled route (inside by construction). Where the
+    # route's chords pass a corner closer than its vertices (a slot entered at an angle), the
+    # demand read at 0.1 m samples exceeds what the route itself keeps between them; 0.02 m
+    # samples see the dip (and an interpolant through them stays within mm of the route)
+    for fine_step in (min(step, 0.1), min(step, 0.02)):
+        fine, fine_s = resample_polyline(pts, fine_step)
+        clear_fine = exact_boundary_distance(index, fine)
+        for data in (fine, _pre_smoothed(fine, 2.0)):
+            if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
+                continue
+            clear = exact_boundary_distance(index, data)
+            spline, where = _fit_within(
+                data, fine_s, clear_fine, clear, geom, index, margin_m, min(3, k), 1, fine_step, 0.0
+            )
+            if spline is not None:
+                return spline
+            closest = min(closest, where)
     raise SplineError(
         f"no smooth path along the route keeps {margin_m:.3f} m from the territory boundary "
         f"(closest at s = {closest:.2f} m); lower the margin or choose another candidate"
