@@ -117,12 +117,13 @@ def bench_build(prof: _Profiler) -> None:
 
 
 def _query_times(prepared, vehicle, pairs, k: int, prof: _Profiler) -> tuple[list, list, int]:
-    """Per pair: (candidates + splines) time and candidates-alone time; count of no path."""
+    """Per pair: (candidates + splines) time and candidates-alone time, wall and CPU (the CPU
+    figures are what the shared machine's load inflates least); count of no path."""
     geom = prepared.territory.geometry
     full, search, no_path = [], [], 0
     for s, g in pairs:
         with prof.run():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             try:
                 cands = find_candidates(
                     prepared.routes(), prepared.territory, Pose(*s), Pose(*g), vehicle, k=k
@@ -130,13 +131,13 @@ def _query_times(prepared, vehicle, pairs, k: int, prof: _Profiler) -> tuple[lis
             except NoPath:
                 no_path += 1
                 continue
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             for c in cands:
                 with contextlib.suppress(SplineError):  # a failed fit still costs its time
                     fit_spline(c.points, geom, MARGIN_M, c.clearance_m)
-            t2 = time.perf_counter()
-        search.append(t1 - t0)
-        full.append(t2 - t0)
+            t2, c2 = time.perf_counter(), time.process_time()
+        search.append((t1 - t0, c1 - c0))
+        full.append((t2 - t0, c2 - c0))
     return full, search, no_path
 
 
@@ -164,10 +165,12 @@ def bench_queries(n_pairs: int, prof: _Profiler) -> None:
             prof.show(f"route query k = {k}, {name}")
             if not full:
                 continue
-            med, base = statistics.median(full), statistics.median(search)
+            med, base = (statistics.median(t for t, _ in x) for x in (full, search))
+            med_cpu, base_cpu = (statistics.median(c for _, c in x) for x in (full, search))
             print(
                 f"{name}: k = {k} median {med * 1e3:.2f} ms (candidates alone {base * 1e3:.2f} "
-                f"ms) over {len(full)} pairs, {no_path} no path; load {_load()}"
+                f"ms), CPU {med_cpu * 1e3:.2f} ms ({base_cpu * 1e3:.2f} ms) over {len(full)} "
+                f"pairs, {no_path} no path; load {_load()}"
             )
             result(
                 f"route query k = {k} incl. splines, median, {name}",
@@ -177,7 +180,8 @@ def bench_queries(n_pairs: int, prof: _Profiler) -> None:
                 baseline_value=base * 1e3,
                 ratio=med * 1e3,
                 goal=f"<= {goal_ms:g}",
-                note=f"{len(full)} pairs; goal on the value (ms)",
+                note=f"{len(full)} pairs; CPU median {med_cpu * 1e3:.2f} ms (candidates alone "
+                f"{base_cpu * 1e3:.2f} ms); goal on the value (ms)",
             )
 
 

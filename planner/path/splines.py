@@ -388,7 +388,8 @@ def fit_spline(
     # narrow passage it zigzags across it, and a pre-smoothed copy of the route (ends pinned)
     # is the data the fit may start from instead
     clear_raw = exact_boundary_distance(index, raw)
-    attempts = [raw] + [_pre_smoothed(raw, sigma) for sigma in (1.0, 3.0)]
+    # the pre-smoothed copies are made only when the fit to the route itself fails
+    attempts = (raw if sigma is None else _pre_smoothed(raw, sigma) for sigma in (None, 1.0, 3.0))
     closest = math.inf
     for data in attempts:
         if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
@@ -483,23 +484,75 @@ def _fit_within(
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")  # a warning is judged by the checks below
                     tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=0.0)
-            spline = _make_path_spline(tck)
-            if not spline.length_m <= 2.0 * s_data[-1]:
-                # an ill-conditioned fit (tiny smoothing, huge weights) can oscillate wildly
-                raise SplineError("fit oscillates")
+            seen = _seen_violations(
+                tck, data, frac_data, clear, 2.0 * s_data[-1], (geom, index, required, margin_m)
+            )
+            if seen is None:
+                spline = _make_path_spline(tck)
+                if not spline.length_m <= 2.0 * s_data[-1]:
+                    raise SplineError("fit oscillates")
         except (ValueError, SplineError):
             smoothing *= 0.25
             continue
-        bad_s, _ = _violations(spline, geom, required, index, margin_m)
-        if len(bad_s) == 0:
-            return spline, math.inf
-        where = float(bad_s[0])
+        if seen is not None:  # rejected before its arc-length table was built
+            bad_frac = seen
+            where = float(seen[0] * s_data[-1])
+        else:
+            bad_s, _ = _violations(spline, geom, required, index, margin_m)
+            if len(bad_s) == 0:
+                return spline, math.inf
+            where = float(bad_s[0])
+            bad_frac = bad_s / spline.length_m
         # raise the weights of the data points near the violations and smooth less
-        bad_frac = bad_s / spline.length_m
         near = np.abs(frac_data[:, None] - bad_frac[None, :]).min(axis=1) < 4.0 * step / s_data[-1]
         weights = np.where(near, weights * 4.0, weights)
         smoothing *= 0.5
     return None, where
+
+
+def _seen_violations(
+    tck: tuple,
+    data: np.ndarray,
+    u_data: np.ndarray,
+    clear: np.ndarray,
+    max_length_m: float,
+    check: tuple,
+) -> np.ndarray | None:
+    """Parameters u of a fit's points that already violate the margin, among r(u) at the data
+    parameters and midway between them (Shape (M,), M >= 1), or None when none does.
+
+    ``check`` is (geometry, boundary index, demand function, largest demand) as in
+    :func:`_violations`; ``clear`` the data points' clearance (Shape like ``u_data``).
+
+    A rejection needs no arc-length table (most of what a failed attempt cost): a point of the
+    curve closer to the boundary than required, or outside, is a violation of the whole curve
+    whatever its other points do; None proves nothing (the dense check decides). A fit whose
+    polygon through these points (a lower bound of its length) is over ``max_length_m``
+    oscillates: ``SplineError``, as the length test after the table would say.
+    """
+    geom, index, required_m, required_max_m = check
+    n = len(u_data)
+    u = np.empty(2 * n - 1)
+    u[0::2], u[1::2] = u_data, 0.5 * (u_data[:-1] + u_data[1:])
+    p = _curve(tck)(u)
+    if not np.hypot(*np.diff(p, axis=0).T).sum() <= max_length_m:
+        # an ill-conditioned fit (tiny smoothing, huge weights) can oscillate wildly
+        raise SplineError("fit oscillates")
+    # a point within its data point's clearance c of it, at distance g, is inside (the data
+    # points are) with clearance >= c - g: measured only where that bound is below the demand
+    near = np.arange(2 * n - 1) // 2
+    bound = clear[near] - np.hypot(*(p - data[near]).T)
+    look = np.flatnonzero(bound < required_max_m)
+    q, inside = p[look], bound[look] > 0.0
+    test = np.flatnonzero(~inside)
+    if len(test):
+        inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])
+    dist = exact_boundary_distance(index, q)
+    close = np.flatnonzero(inside & (dist < required_max_m))
+    bad = ~inside
+    if len(close):
+        bad[close] = dist[close] < required_m(q[close]) - 1e-9
+    return u[look[bad]] if np.any(bad) else None
 
 
 def make_path_spline(tck: tuple) -> PathSpline:

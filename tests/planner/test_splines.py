@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from dynamics import Vehicle
 from planner.graph.candidates import Pose, find_candidates, weight_graph
 from planner.graph.skeleton import build_skeleton
-from planner.path.splines import SplineError, _violations, fit_spline
+from planner.path.splines import SplineError, _seen_violations, _violations, fit_spline
 from planner.space.clearance import geometry_boundary_index
 
 ANNULUS = (
@@ -237,3 +237,45 @@ def test_margin_check_holds_for_the_whole_curve_and_only_flags_near_violations(h
         around = np.clip(x + np.linspace(-half, half, 101), 0.0, sp.length_m)
         a_in, a_dist = short(around)
         assert np.any(~a_in | (a_dist < margin + 1e-3))
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    holes=st.lists(
+        st.tuples(st.floats(-6, 6), st.floats(-6, 6), st.floats(0.2, 1.5)), min_size=1, max_size=6
+    ),
+    margin=st.floats(0.0, 0.6),
+    shift=st.floats(-0.5, 0.5),
+)
+def test_early_rejection_names_only_true_violations_and_every_one_it_samples(holes, margin, shift):
+    # the pre-check before the arc-length table: judged against GEOS at the same curve points
+    # (data parameters and midpoints), it flags exactly the points outside or closer than the
+    # margin, whatever its clearance shortcut skipped; None exactly when there is none
+    geom = shapely.box(-8, -8, 8, 8).difference(
+        shapely.union_all([shapely.Point(x, y).buffer(r) for x, y, r in holes])
+    )
+    th = np.linspace(0.0, 1.5 * math.pi, 60)
+    data = np.column_stack([(5.0 + shift) * np.cos(th), (5.0 + shift) * np.sin(th)])
+    sp = fit_spline(np.column_stack([5.0 * np.cos(th), 5.0 * np.sin(th)]), ANNULUS, 0.1)
+    u_data = np.linspace(0.0, 1.0, len(data))
+    index = geometry_boundary_index(geom)
+    d_in = shapely.intersects_xy(geom, data[:, 0], data[:, 1])
+    # the shortcut needs each data point's clearance; outside points get none (0 m)
+    clear = np.where(d_in, shapely.distance(geom.boundary, shapely.points(data)), 0.0)
+
+    def required(p):
+        return np.full(len(p), margin)
+
+    seen = _seen_violations(sp.tck, data, u_data, clear, 1e3, (geom, index, required, margin))
+    u = np.sort(np.r_[u_data, 0.5 * (u_data[:-1] + u_data[1:])])
+    p = sp._raw(u, 0)
+    inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
+    dist = shapely.distance(geom.boundary, shapely.points(p))
+    truth = u[~inside | (dist < margin - 1e-9)]
+    if len(truth) == 0:
+        assert seen is None
+    else:
+        assert seen is not None
+        assert np.array_equal(np.sort(seen), truth)
+    with pytest.raises(SplineError, match="oscillates"):
+        _seen_violations(sp.tck, data, u_data, clear, 1.0, (geom, index, required, margin))
