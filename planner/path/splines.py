@@ -43,7 +43,10 @@ MAX_SIGMA_M = 0.3
 SCREEN_STRIDE = 5
 #: Spacing (m) at which a stretch of curve near the required clearance is resampled.
 FINE_STEP_M = 1e-3
-_GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(6)
+#: Gauss-Legendre nodes per arc-table interval: on the narrow-aisle candidates (~150 m quintics)
+#: 4 nodes give every s within 4e-10 m of 8 nodes' (6: 6e-14 m) at 5 evaluations of r' per
+#: interval instead of 7 (the table was the largest evaluation cost of a fit).
+_GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(4)
 
 
 class SplineError(ValueError):
