@@ -30,7 +30,14 @@ from dynamics.vehicle import Vehicle
 from planner.graph.local_route import shortest_path_inside
 from planner.graph.segment_screen import NEAR, UNSURE, screen_segments
 from planner.graph.skeleton import boundary_tree
-from planner.graph.weights import deflection_rad, line_graph, turn_cost_s, turn_time, weight_graph
+from planner.graph.weights import (
+    deflection_rad,
+    line_graph,
+    resample_polyline,
+    turn_cost_s,
+    turn_time,
+    weight_graph,
+)
 from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
 from planner.types import NoPath, Pose, QueryError
 
@@ -50,6 +57,8 @@ __all__ = [
 DIRECT = (-1, -1)
 #: Routes closer than this everywhere (Hausdorff distance, m) are the same path.
 MIN_SEPARATION_M = 0.25
+#: Sampling step (m) of a route the separation test measures the other's vertices against.
+SEPARATION_STEP_M = 0.05
 #: Start and goal closer than this (m) are one position: there is no path to plan between them.
 MIN_QUERY_DISTANCE_M = 1e-3
 #: Straight segments keep this much (or their ends' clearance, if less) from the boundary (m).
@@ -682,14 +691,33 @@ def _shared_fraction(a: Candidate, b: Candidate) -> float:
     return shared / max(min(a.length_m, b.length_m), 1e-9)
 
 
-def _separation_m(a: Candidate, b: Candidate) -> float:
-    """Hausdorff distance of two routes: ~0 for the same path by another skeleton label."""
+def _shape(points: np.ndarray) -> shapely.Geometry:
+    # GEOS refuses a one-point LineString; a degenerate route is its point.
+    return shapely.LineString(points) if len(points) > 1 else shapely.Point(points[0])
 
-    def shape(points: np.ndarray) -> shapely.Geometry:
-        # GEOS refuses a one-point LineString; a degenerate route is its point.
-        return shapely.LineString(points) if len(points) > 1 else shapely.Point(points[0])
 
-    return float(shapely.hausdorff_distance(shape(a.points), shape(b.points)))
+def _separated(a: np.ndarray, b: np.ndarray, apart_m: float) -> bool:
+    """Whether the (discrete, GEOS's) Hausdorff distance of routes a and b (Shapes (K, 2)) exceeds
+    ``apart_m``: whether a vertex of one is farther than that from the other polyline.
+
+    GEOS's ``hausdorff_distance`` measures every vertex against every segment (~5 ms for two
+    150 m routes). Here the other polyline is sampled every :data:`SEPARATION_STEP_M`: a vertex's
+    distance to the samples exceeds its distance to the polyline by at most half a step, so a
+    sample distance above ``apart_m`` + half a step proves it and one at most ``apart_m``
+    refutes it; GEOS measures only the vertices in between.
+    """
+    for p, q in ((a, b), (b, a)):
+        if len(q) > 1:
+            dense, _ = resample_polyline(q, SEPARATION_STEP_M)
+        else:
+            dense = q
+        d, _ = cKDTree(dense).query(p)
+        if np.any(d > apart_m + 0.5 * SEPARATION_STEP_M):
+            return True
+        unsure = np.flatnonzero(d > apart_m)
+        if len(unsure) and np.any(shapely.distance(_shape(q), shapely.points(p[unsure])) > apart_m):
+            return True
+    return False
 
 
 def _prepare_query(graph, territory, start, goal, vehicle, n_attach) -> _Query:
@@ -772,7 +800,7 @@ def find_candidates(
                 _shared_fraction(route, c) <= max_shared_fraction
                 and (
                     bool(route.corridors and c.corridors)
-                    or _separation_m(route, c) > MIN_SEPARATION_M
+                    or _separated(route.points, c.points, MIN_SEPARATION_M)
                 )
                 for c in accepted
             ):

@@ -23,6 +23,7 @@ from planner.graph.candidates import (
     NoPath,
     Pose,
     QueryError,
+    _separated,
     find_candidates,
     max_min_clearance,
     routing_index,
@@ -640,3 +641,23 @@ def test_an_index_without_transition_arrays_routes_the_same():
     assert [c.weight_s for c in old] == [c.weight_s for c in fresh]
     for a, b in zip(old, fresh, strict=True):
         np.testing.assert_array_equal(a.points, b.points)
+
+
+_POLYLINE = st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3)), min_size=1, max_size=12).map(
+    lambda p: np.array(p, dtype=float)
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(a=_POLYLINE, b=_POLYLINE, delta=st.floats(-0.04, 0.04), shift=st.floats(-0.5, 0.5))
+def test_separation_test_agrees_with_geos_hausdorff(a, b, delta, shift):
+    # the sampled test proves or refutes what GEOS's discrete Hausdorff distance h says about
+    # the two routes (b shifted, so that near-copies and far ones both occur), at thresholds
+    # within a sampling step of h, where the samples alone cannot tell
+    b = b + shift
+    shape = [shapely.LineString(p) if len(p) > 1 else shapely.Point(p[0]) for p in (a, b)]
+    h = float(shapely.hausdorff_distance(*shape))
+    apart = max(h + delta, 0.0)
+    if abs(h - apart) > 1e-9:
+        assert _separated(a, b, apart) == (h > apart)
+        assert _separated(b, a, apart) == (h > apart)
