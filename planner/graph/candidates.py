@@ -472,12 +472,13 @@ class _Query:
             self.compiled = (arrays, order, graph, dict(arrays.cids), *ends)
         return self.compiled
 
-    def shortest(self, factor: dict) -> tuple[list, list[float]] | None:
+    def shortest(self, factor: dict) -> tuple[list[int], np.ndarray] | None:
         """Dijkstra from "S" to "G" with corridor weights scaled by ``factor`` (scipy's, on the
         transitions as a sparse matrix; parallel transitions kept, the cheaper one wins).
 
         Returns:
-            the state path and the unscaled weight of each of its steps, or None.
+            the state ids of the path and the scaled weight of every transition (for
+            :meth:`route_of`, asked only for a path not seen before), or None.
         """
         arrays, order, graph, cids, s_id, g_id = self._search_arrays()
         if s_id < 0 or g_id < 0:
@@ -496,7 +497,12 @@ class _Query:
         while path_ids[-1] != s_id:
             path_ids.append(int(pred[path_ids[-1]]))
         path_ids.reverse()
-        return [arrays.states[i] for i in path_ids], self._step_weights(path_ids, scaled)
+        return path_ids, scaled
+
+    def route_of(self, path_ids: list[int], scaled: np.ndarray) -> tuple[list, list[float]]:
+        """The states of a path :meth:`shortest` found and the unscaled weight of each step."""
+        states = self.compiled[0].states
+        return [states[i] for i in path_ids], self._step_weights(path_ids, scaled)
 
     def _step_weights(self, path_ids: list[int], scaled: np.ndarray) -> list[float]:
         """Unscaled weight of each step of a state path: of the transition the search took (the
@@ -789,12 +795,11 @@ def find_candidates(
             if accepted:
                 break
             return [_local_candidate(q, start, goal, vehicle)]
-        path, weights = found
-        key = tuple(map(str, path))
+        key = tuple(found[0])  # state ids: one per state within this query
         if key in seen:  # found again under the penalties: only penalised again
             route = seen[key]
         else:
-            route = seen[key] = _route(q, path, weights)
+            route = seen[key] = _route(q, *q.route_of(*found))
             # the Hausdorff test is for routes the corridor test cannot tell apart (no edge)
             if all(
                 _shared_fraction(route, c) <= max_shared_fraction
