@@ -13,7 +13,13 @@ from hypothesis import strategies as st
 from dynamics import Vehicle
 from planner.graph.candidates import Pose, find_candidates, weight_graph
 from planner.graph.skeleton import build_skeleton
-from planner.path.splines import SplineError, _seen_violations, _violations, fit_spline
+from planner.path.splines import (
+    SplineError,
+    _hermite,
+    _seen_violations,
+    _violations,
+    fit_spline,
+)
 from planner.space.clearance import geometry_boundary_index
 
 ANNULUS = (
@@ -279,3 +285,20 @@ def test_early_rejection_names_only_true_violations_and_every_one_it_samples(hol
         assert np.array_equal(np.sort(seen), truth)
     with pytest.raises(SplineError, match="oscillates"):
         _seen_violations(sp.tck, data, u_data, clear, 1.0, (geom, index, required, margin))
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    steps=st.lists(st.floats(1e-3, 2.0), min_size=1, max_size=60),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_inverse_table_is_scipys_cubic_hermite_bit_for_bit(steps, seed):
+    from scipy.interpolate import CubicHermiteSpline
+
+    rng = np.random.default_rng(seed)
+    x = np.r_[0.0, np.cumsum(steps)]
+    y, dydx = rng.normal(size=len(x)), rng.normal(size=len(x))
+    ours, scipys = _hermite(x, y, dydx), CubicHermiteSpline(x, y, dydx)
+    q = rng.uniform(-0.5, x[-1] + 0.5, 64)
+    for nu in (0, 1, 2):
+        np.testing.assert_array_equal(ours(q, nu), scipys(q, nu))
