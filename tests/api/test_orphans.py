@@ -60,12 +60,14 @@ def _start_busy_server(tmp_path: Path, name: str) -> tuple[Server, set[int]]:
 
 
 def _plan_worker_pids(server: Server, workers: set[int]) -> list[int]:
-    """The plan workers: the children that are not niced (preparation workers are)."""
+    """The plan workers: the children niced no more than the server (preparation workers are
+    niced below it; the server itself may run niced, e.g. under ``nice bash .ci/run``)."""
+    own = psutil.Process(server.proc.pid).nice()
     out = []
     for pid in workers:
         with contextlib.suppress(psutil.NoSuchProcess):
             p = psutil.Process(pid)
-            if p.nice() == 0 and "resource_tracker" not in " ".join(p.cmdline()):
+            if p.nice() == own and "resource_tracker" not in " ".join(p.cmdline()):
                 out.append(pid)
     return out
 
