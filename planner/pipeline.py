@@ -8,8 +8,9 @@ verified time (branch and bound).
 
 Read top-down: what a query may choose (``PlanOptions``), the per-map part (``prepare_map``),
 then ``plan`` → ``plan_prepared`` → ``_stages``, the stages in order over one ``CandidatePlan``
-record per candidate route (``planner.result``), each a call into the sub-package that owns it;
-below it, the adapters of those calls in the order they run.
+record per candidate route (``planner.result``), one call per stage into the sub-package that
+owns it (``planner.graph.stage``, ``planner.path.stage``, ``planner.speed.stage``,
+``planner.verify.stage``); below it, the result made of the ranked records (``_answer``).
 """
 
 from __future__ import annotations
@@ -34,28 +35,20 @@ from planner.constraints import (
     json_fields,
     unknown_fields_error,
 )
-from planner.graph.candidates import find_candidates
 from planner.graph.skeleton import build_skeleton
+from planner.graph.stage import candidate_records
 from planner.graph.weights import weight_graph
 from planner.maps import LocalisationSettings, Map, map_content_hash
-from planner.path.optimise import keep_region
-from planner.path.path_cache import CachedPath
-from planner.path.stage import bent_spline, fit_candidate
+from planner.path.stage import fit_candidate
+from planner.path.variants import PathVariants
 from planner.plan_cache import Hurry, PlanCache, query_key
-from planner.result import CandidatePlan, PathVariant, PlanResult, Verification, vehicle_summary
-from planner.space.clearance import LazyClearance, prepared_boundary
+from planner.result import CandidatePlan, PlanResult, Verification, vehicle_summary
 from planner.space.ezone import Territory, territory
 from planner.speed.caps import SpeedZones
 from planner.speed.samples import PathSamples, sample_path
-from planner.speed.stage import (
-    SpeedQuery,
-    choose_heading,
-    coarse_score,
-    dense_profile,
-    search_heading,
-)
+from planner.speed.stage import SpeedQuery, choose_heading, profile_candidate
 from planner.types import NoPath, Outcome, PlanTimeoutError, Pose, QueryError, as_pose
-from planner.verify.score import Scenario, VerifySettings
+from planner.verify.score import BurdenWheel, ModelMassScale, Scenario, VerifySettings
 from planner.verify.stage import verify_candidates
 
 #: Named robust scenario sets (every plan must pass all of a set's scenarios).
@@ -139,8 +132,8 @@ class PlanOptions:
     controller: Controller = "rfpt6"
     preset: Literal["tuned", "seed"] = "tuned"
     burden: bool = True
-    burden_wheel: Annotated[int, Interval(ge=0, le=2)] = 0
-    model_mass_scale: Annotated[float, Interval(ge=0.2, le=5.0)] = 1.0
+    burden_wheel: BurdenWheel = 0
+    model_mass_scale: ModelMassScale = 1.0
     k: Annotated[int, Interval(ge=1, le=50)] = 5
     f_safe_n: Annotated[float, Ge(0)] | None = None
     mu: Annotated[float, Gt(0)] | None = None
@@ -166,8 +159,6 @@ class PlanOptions:
 
     def __post_init__(self) -> None:
         check_fields(self)
-        # The nominal scenario's own checks (``Scenario``) hold too.
-        Scenario("nominal", self.burden, self.burden_wheel, float(self.model_mass_scale))
 
     @classmethod
     def from_mapping(cls, options: Mapping[str, Any]) -> PlanOptions:
@@ -386,8 +377,11 @@ def _stages(
         return _no_path(
             start, goal, used, f"the map has no useful territory for this vehicle {why}"
         )
+    k = options.k
     try:
-        records = _candidates(prepared, used.vehicle, start, goal, options.k)  # planner.graph
+        records = candidate_records(  # planner.graph
+            prepared.graph, prepared.territory, start, goal, prepared.vehicle, used.vehicle, k=k
+        )
     except NoPath as exc:
         clock.stage("candidates")
         return _no_path(start, goal, used, exc.reason, clock.stages)
@@ -399,8 +393,9 @@ def _stages(
 
     grids = (options.heading, options.heading_ds_m, options.ds_m)
     q = SpeedQuery(start, goal, used.vehicle, *grids, prepared.zones)
-    paths = _Paths(geom, options)
-    profile = partial(_profile_candidate, q=q, paths=paths, options=options, clock=clock)
+    paths = PathVariants(geom, options.spline_margin_m)  # planner.path
+    bend = {"geometry": options.geometry, "clearance_weight": float(options.clearance_weight)}
+    profile = partial(profile_candidate, q=q, paths=paths, clock=clock, **bend)
     records = clock.each(records, "computing speed profiles", profile)  # planner.speed
     clock.done("profile", "after the speed profiles")
 
@@ -430,7 +425,7 @@ def _plan_reused(prepared: PreparedMap, start: Any, goal: Any, options: PlanOpti
     return result
 
 
-# ---- the stages' adapters, in the order they run ---------------------------------------------
+# ---- the result of the stages -----------------------------------------------------------------
 
 
 def _no_path(
@@ -439,84 +434,6 @@ def _no_path(
     return PlanResult(
         "no_path", why, start, goal, stage_times_s=stages, vehicle=vehicle_summary(used)
     )
-
-
-def _candidates(
-    prepared: PreparedMap, vehicle: Vehicle, start: Pose, goal: Pose, k: int
-) -> list[CandidatePlan]:
-    """The graph stage: the k diverse candidate routes (``NoPath`` without one), a record each;
-    ``ValueError`` if the map was prepared for a vehicle of another footprint than ``vehicle``.
-
-    Routing weights are the prepared vehicle's (a ranking heuristic; same geometry); the limits
-    of the query's own vehicle enter the profiles and the verification."""
-    if not math.isclose(vehicle.swept_radius_m, prepared.vehicle.swept_radius_m):
-        raise ValueError(
-            "the map was prepared for a vehicle of swept radius "
-            f"{prepared.vehicle.swept_radius_m:.3f} m, not {vehicle.swept_radius_m:.3f} m: "
-            "prepare it for this vehicle"
-        )
-    routes = find_candidates(prepared.graph, prepared.territory, start, goal, prepared.vehicle, k=k)
-    return CandidatePlan.of_routes(routes)
-
-
-class _Paths:
-    """The territory's prepared boundary and margin region, built on first use and shared by
-    the query's paths."""
-
-    def __init__(self, geometry: Any, options: PlanOptions) -> None:
-        self.geometry, self._margin_m = geometry, options.spline_margin_m
-        self._boundary: Any = None
-        self._keep: Any = None
-
-    def boundary(self) -> Any:
-        if self._boundary is None:
-            self._boundary = prepared_boundary(self.geometry)
-        return self._boundary
-
-    def keep(self) -> Any:
-        if self._keep is None:
-            self._keep = keep_region(self.geometry, self._margin_m, self.boundary())
-        return self._keep
-
-    def variant(self, geometry: str, spline: Any) -> PathVariant:
-        """A path of that geometry with its memoised view and its clearance, computed on first
-        use: branch and bound simulates few candidates, and the exact distances of a long route
-        cost more than its profile (0.3 s per 560 m route on the Moving AI warehouse at 3 m
-        cells)."""
-        clearance = LazyClearance(spline, self.geometry, self.boundary)
-        return PathVariant(geometry, spline, CachedPath(spline), clearance)
-
-
-def _profile_candidate(
-    record: CandidatePlan, q: SpeedQuery, paths: _Paths, options: PlanOptions, clock: Clock
-) -> CandidatePlan:
-    """The speed stage of one candidate: the yaw law and profile of its skeleton spline and, with
-    ``geometry="time"``, of its route bent for time when that is faster on the coarse profile."""
-    if record.skeleton.spline is None:
-        return record
-    base = search_heading(paths.variant("clearance", record.skeleton.spline), q)
-    if base.heading is not None:
-        base = dense_profile(base, q)
-    record = replace(record, skeleton=base)
-    if base.heading is None or options.geometry != "time" or clock.expired():
-        # Past the deadline the optional bending is skipped; the next candidate's check (or the
-        # stage's) then stops the query as it would without it.
-        return record
-    clock.stage("profile")
-    score = coarse_score(base.heading, q.start, q.goal, q.vehicle, q.heading_ds_m, q.zones)
-    spline = bent_spline(record, paths.keep(), score, float(options.clearance_weight))
-    clock.stage("geometry")
-    if spline is None:
-        return record
-    # The yaw law is searched again on the bent path: the skeleton's is often not its best
-    # (a few % of the coarse time on the Nav2 warehouse).
-    bent = search_heading(paths.variant("time", spline), q)
-    if bent.heading is None:
-        return record
-    clock.stage("geometry")
-    if bent.coarse_s >= base.coarse_s:
-        return record
-    return replace(record, bent=dense_profile(bent, q))
 
 
 def _answer(

@@ -13,12 +13,15 @@ from dynamics.vehicle import Vehicle
 from planner.path.heading import Heading, heading_options, make_heading
 from planner.path.path_cache import CachedPath
 from planner.path.splines import PathSpline
+from planner.path.stage import bent_spline
 from planner.speed.caps import SpeedZones
 from planner.speed.profile import ProfileInfeasibleError, time_optimal_profile
 from planner.types import Pose
 
 if TYPE_CHECKING:
-    from planner.result import PathVariant
+    from planner.budget import Clock
+    from planner.path.variants import PathVariants
+    from planner.result import CandidatePlan, PathVariant
 
 #: Longest traversal time verified (s): verifying a longer one simulates more than this horizon
 #: at 1 ms steps per scenario.
@@ -139,3 +142,41 @@ def coarse_score(
             return math.inf
 
     return score
+
+
+def profile_candidate(
+    record: CandidatePlan,
+    q: SpeedQuery,
+    paths: PathVariants,
+    geometry: str,
+    clearance_weight: float,
+    clock: Clock,
+) -> CandidatePlan:
+    """The speed stage of one candidate: the yaw law and profile of its skeleton spline and, with
+    ``geometry="time"``, of its route bent for time (``clearance_weight``, 1/m²) when that is
+    faster on the coarse profile."""
+    if record.skeleton.spline is None:
+        return record
+    base = search_heading(paths.variant("clearance", record.skeleton.spline), q)
+    if base.heading is not None:
+        base = dense_profile(base, q)
+    record = replace(record, skeleton=base)
+    if base.heading is None or geometry != "time" or clock.expired():
+        # Past the deadline the optional bending is skipped; the next candidate's check (or the
+        # stage's) then stops the query as it would without it.
+        return record
+    clock.stage("profile")
+    score = coarse_score(base.heading, q.start, q.goal, q.vehicle, q.heading_ds_m, q.zones)
+    spline = bent_spline(record, paths.keep(), score, clearance_weight)
+    clock.stage("geometry")
+    if spline is None:
+        return record
+    # The yaw law is searched again on the bent path: the skeleton's is often not its best
+    # (a few % of the coarse time on the Nav2 warehouse).
+    bent = search_heading(paths.variant("time", spline), q)
+    if bent.heading is None:
+        return record
+    clock.stage("geometry")
+    if bent.coarse_s >= base.coarse_s:
+        return record
+    return replace(record, bent=dense_profile(bent, q))

@@ -29,14 +29,17 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
+from typing import Annotated
 
 import numpy as np
+from annotated_types import Interval
 from scipy import ndimage
 
 from dynamics.control import ControllerSpec
 from dynamics.plant import Burden, Plant
 from dynamics.simulate import Lane, LaneResult, simulate
 from dynamics.vehicle import Vehicle
+from planner.constraints import check_fields
 from planner.speed.profile import Profile, time_optimal_profile
 
 #: Relative overshoot of the operating limits a closed-loop run may show (tracking corrections
@@ -47,9 +50,19 @@ LIMIT_TOLERANCE = 0.05
 ClearanceFn = Callable[[np.ndarray], np.ndarray]
 
 
+#: The wheel (0, 1, 2 for A, B, C) a scenario's burden is tied to.
+BurdenWheel = Annotated[int, Interval(ge=0, le=2)]
+#: The controller's model mass relative to the true vehicle (1 = exact).
+ModelMassScale = Annotated[float, Interval(ge=0.2, le=5.0)]
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One perturbation of the exact world the plan must survive.
+
+    Each field declares what it accepts in its annotation, checked on construction
+    (``planner.constraints``, ``ValueError`` naming the field) and read by the HTTP boundary's
+    schema; ``PlanOptions`` declares its nominal scenario's fields with the same types.
 
     Attributes:
         name: label for reports.
@@ -60,16 +73,11 @@ class Scenario:
 
     name: str = "nominal"
     burden: bool = True
-    burden_wheel: int = 0
-    model_mass_scale: float = 1.0
+    burden_wheel: BurdenWheel = 0
+    model_mass_scale: ModelMassScale = 1.0
 
     def __post_init__(self) -> None:
-        if self.burden_wheel not in (0, 1, 2) or isinstance(self.burden_wheel, bool):
-            raise ValueError(f"burden_wheel must be 0, 1 or 2 (A, B, C), got {self.burden_wheel!r}")
-        if not (math.isfinite(self.model_mass_scale) and 0.2 <= self.model_mass_scale <= 5.0):
-            raise ValueError(
-                f"model_mass_scale must lie in [0.2, 5], got {self.model_mass_scale!r}"
-            )
+        check_fields(self)
 
 
 @dataclass(frozen=True)

@@ -97,6 +97,10 @@ def test_openapi_states_flags_and_robust(openapi: dict) -> None:
     assert (scenarios["type"], scenarios["minItems"], scenarios["maxItems"]) == ("array", 1, 16)
     scenario = openapi["components"]["schemas"]["Scenario"]
     assert set(scenario["properties"]) == {"name", "burden", "burden_wheel", "model_mass_scale"}
+    for name in ("burden_wheel", "model_mass_scale"):  # the nominal options' documented ranges
+        lo, _, hi = NUMERIC_RANGES[name]
+        prop = scenario["properties"][name]
+        assert (prop["minimum"], prop["maximum"]) == (lo, hi), name
 
 
 @pytest.mark.parametrize("name", sorted(NUMERIC_RANGES))

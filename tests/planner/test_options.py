@@ -138,7 +138,10 @@ def test_robust_accepts_a_set_name_or_scenarios_and_stores_scenarios() -> None:
         ("nonsense", r"^robust must be one of 'burden-wheels'"),
         ([], r"^robust must be at least 1 and at most 16 items long, got 0"),
         ([{"name": "x", "warp": 1}], r"^robust\[0\] must be a Scenario \(unknown field\(s\) warp"),
-        ([{"burden_wheel": 7}], r"^robust\[0\] must be a valid Scenario \(burden_wheel"),
+        (
+            [{"burden_wheel": 7}],
+            r"^robust\[0\]\.burden_wheel must be at least 0 and at most 2, got 7",
+        ),
         ([{"name": "x"}, {"burden": "yes"}], r"^robust\[1\]\.burden must be true or false"),
         (42, r"^robust must be"),
     ],
@@ -146,6 +149,30 @@ def test_robust_accepts_a_set_name_or_scenarios_and_stores_scenarios() -> None:
 def test_robust_errors_name_the_item_and_its_field(robust, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         PlanOptions(robust=robust)
+
+
+SCENARIO_FIELDS = ("burden_wheel", "model_mass_scale")
+
+
+@pytest.mark.parametrize("name", SCENARIO_FIELDS)
+@settings(max_examples=30, deadline=None)
+@given(data=st.data())
+def test_scenario_fields_have_the_ranges_of_the_nominal_options(name: str, data) -> None:
+    # The same contract as the options that give the nominal scenario, checked by Scenario itself.
+    value = data.draw(_out_of_range(name))
+    with pytest.raises(ValueError, match=rf"^{name} must be"):
+        Scenario(**{name: value})
+    ok = data.draw(_in_range(name))
+    assert getattr(Scenario(**{name: ok}), name) == ok
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [("burden_wheel", True), ("burden_wheel", 1.0), ("model_mass_scale", math.nan), ("burden", 1)],
+)
+def test_scenario_refuses_wrong_types_naming_the_field(name: str, value) -> None:
+    with pytest.raises(ValueError, match=rf"^{name} must be"):
+        Scenario(**{name: value})
 
 
 def test_python_only_fields_are_checked_and_not_json() -> None:

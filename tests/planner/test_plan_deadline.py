@@ -9,11 +9,12 @@ import types
 
 import pytest
 
+import planner.graph.stage as graph_stage
 import planner.path.stage as path_stage
-import planner.pipeline as plan_mod
 import planner.speed.stage as speed_stage
 import planner.verify.score as score_mod
 from planner.batch import BatchQuery, run_batch
+from planner.graph.candidates import find_candidates
 from planner.maps import map_from_dict
 from planner.pipeline import PlanOptions, PlanTimeoutError, plan_prepared, prepare_map
 from planner.types import Pose
@@ -29,7 +30,7 @@ def prepared():
 
 @pytest.fixture(scope="module")
 def n_candidates(prepared) -> int:
-    cands = plan_mod.find_candidates(
+    cands = find_candidates(
         prepared.graph,
         prepared.territory,
         Pose(*START),
@@ -78,10 +79,10 @@ def test_profiles_stop_after_the_first_candidate(monkeypatch, prepared, n_candid
 def test_a_tiny_wall_time_budget_stops_the_spline_loop(monkeypatch, prepared) -> None:
     # The budget itself (not a callback): candidates come at once, each spline takes longer than
     # the whole budget, so the loop stops after the first candidate's check.
-    cands = plan_mod.find_candidates(
+    cands = find_candidates(
         prepared.graph, prepared.territory, Pose(*START), Pose(*GOAL), prepared.vehicle, k=5
     )
-    monkeypatch.setattr(plan_mod, "find_candidates", lambda *a, **k: cands)
+    monkeypatch.setattr(graph_stage, "find_candidates", lambda *a, **k: cands)
     calls = {"fit_spline": 0}
     counting(monkeypatch, path_stage, "fit_spline", calls, before=lambda: time.sleep(1.0))
     with pytest.raises(PlanTimeoutError, match="fitting splines"):

@@ -1,0 +1,48 @@
+"""The paths of one query's candidates as ``PathVariant`` records, sharing the territory's
+prepared boundary and margin region, each built on first use."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import shapely
+
+from planner.path.optimise import Keep, keep_region
+from planner.path.path_cache import CachedPath
+from planner.path.splines import PathSpline
+from planner.result import PathVariant
+from planner.space.clearance import LazyClearance, prepared_boundary
+
+
+class PathVariants:
+    """The territory's prepared boundary and the region a bent path keeps to (``margin_m``, m,
+    from the edge), built on first use and shared by the query's paths (a query none of whose
+    candidates has a spline never builds them)."""
+
+    def __init__(self, geometry: shapely.Geometry, margin_m: float) -> None:
+        self.geometry, self._margin_m = geometry, margin_m
+        self._boundary: Any = None
+        self._keep: Keep | None = None
+
+    def boundary(self) -> Any:
+        """The territory's prepared boundary (``planner.space.clearance.prepared_boundary``)."""
+        if self._boundary is None:
+            self._boundary = prepared_boundary(self.geometry)
+        return self._boundary
+
+    def keep(self) -> Keep:
+        """The region a path bent for time keeps to (``planner.path.optimise.keep_region``)."""
+        if self._keep is None:
+            self._keep = keep_region(self.geometry, self._margin_m, self.boundary())
+        return self._keep
+
+    def variant(self, geometry: str, spline: PathSpline) -> PathVariant:
+        """A path of that geometry (``clearance``: the skeleton route's; ``time``: bent) with its
+        memoised view and its clearance, computed on first use: branch and bound simulates few
+        candidates, and the exact distances of a long route cost more than its profile (0.3 s
+        per 560 m route on the Moving AI warehouse at 3 m cells)."""
+        clearance = LazyClearance(spline, self.geometry, self.boundary)
+        return PathVariant(geometry, spline, CachedPath(spline), clearance)
+
+
+__all__ = ["PathVariants"]
