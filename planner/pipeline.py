@@ -35,6 +35,7 @@ from planner.constraints import (
     json_fields,
     unknown_fields_error,
 )
+from planner.graph.candidates import RoutingIndex, routing_index
 from planner.graph.skeleton import build_skeleton
 from planner.graph.stage import candidate_records
 from planner.graph.weights import weight_graph
@@ -239,6 +240,8 @@ class PreparedMap:
         vehicle: the vehicle the territory and weights were computed for.
         settings: the localisation settings used.
         zones: the map's speed zones ready for queries (``None`` without any).
+        routing: the routing index of ``graph`` for ``vehicle`` (``planner.graph.candidates``),
+            built with the map; not pickled (rebuilt on loading, a few ms).
         prepare_time_s: wall time of the preparation (s).
         example_query: the map's suggested query (``metadata["example_query"]``), if any.
 
@@ -261,6 +264,7 @@ class PreparedMap:
     prepare_time_s: float
     example_query: dict | None = None
     zones: SpeedZones | None = None
+    routing: RoutingIndex | None = field(default=None, repr=False, compare=False)
     plans: PlanCache = field(default_factory=PlanCache, init=False, repr=False, compare=False)
 
     def exclusive(self) -> Any:
@@ -270,11 +274,23 @@ class PreparedMap:
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         state.pop("plans", None)
+        state.pop("routing", None)
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         object.__setattr__(self, "plans", PlanCache())
+        object.__setattr__(self, "routing", _routing_of(self.graph, self.territory, self.vehicle))
+
+    def routes(self) -> Any:
+        """What ``find_candidates`` routes over: the routing index when it belongs to this
+        map's graph (a map made by ``dataclasses.replace`` with another graph has none)."""
+        routing = self.routing
+        return routing if routing is not None and routing.graph is self.graph else self.graph
+
+
+def _routing_of(graph: Any, terr: Territory, vehicle: Vehicle) -> RoutingIndex | None:
+    return routing_index(graph, terr, vehicle) if graph is not None else None
 
 
 def footprint_vehicle(vehicle: Vehicle | None = None) -> Vehicle:
@@ -304,6 +320,7 @@ def prepare_map(
     graph = (
         weight_graph(build_skeleton(terr.geometry), vehicle) if not terr.geometry.is_empty else None
     )
+    routing = _routing_of(graph, terr, vehicle)
     query = map.metadata.get("example_query") if map.metadata else None
     return PreparedMap(
         map_name=map.name,
@@ -315,6 +332,7 @@ def prepare_map(
         prepare_time_s=time.perf_counter() - t0,
         example_query=dict(query) if isinstance(query, Mapping) else None,
         zones=SpeedZones.of(map.speed_zones),
+        routing=routing,
     )
 
 
@@ -380,7 +398,7 @@ def _stages(
     k = options.k
     try:
         records = candidate_records(  # planner.graph
-            prepared.graph, prepared.territory, start, goal, prepared.vehicle, used.vehicle, k=k
+            prepared.routes(), prepared.territory, start, goal, prepared.vehicle, used.vehicle, k=k
         )
     except NoPath as exc:
         clock.stage("candidates")

@@ -38,8 +38,8 @@ def candidate_records(
     vehicle: Vehicle,
     k: int,
 ) -> list[CandidatePlan]:
-    """The k diverse candidate routes of ``graph`` (the skeleton weighted for ``prepared_for``)
-    inside ``territory``, a record each.
+    """The k diverse candidate routes of ``graph`` (the skeleton weighted for ``prepared_for``,
+    or its ``RoutingIndex``; ``find_candidates``) inside ``territory``, a record each.
 
     Routing weights are the prepared vehicle's (a ranking heuristic; same footprint); the limits
     of the query's own ``vehicle`` enter the profiles and the verification.

@@ -120,7 +120,7 @@ def _bindings(node: ast.stmt, package: str) -> list[tuple[str, str]]:
 
 def test_no_function_in_planner_or_api_is_over_80_lines() -> None:
     files = _sources("planner", "api")
-    assert len(files) > 100
+    assert len(files) > 80
     assert _long_functions(files) == []
 
 

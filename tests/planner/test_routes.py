@@ -25,6 +25,7 @@ from planner.graph.candidates import (
     QueryError,
     find_candidates,
     max_min_clearance,
+    routing_index,
     weight_graph,
 )
 from planner.graph.skeleton import build_skeleton
@@ -614,6 +615,12 @@ def test_pairs_in_one_part_always_get_a_route_inside(boxes, seed, hop, skeleton)
             for b in (near, far):
                 if not shapely.contains_xy(part, *b):
                     continue
+                if np.hypot(*(b - a)) < 1e-3:
+                    # in a sliver of a part two samples can fall within 1 mm: one position,
+                    # which the search refuses as such rather than routing it
+                    with pytest.raises(QueryError, match="is the start position"):
+                        find_candidates(wg, geom, Pose(*a), Pose(*b), VEHICLE, k=2)
+                    continue
                 cands = find_candidates(wg, geom, Pose(*a), Pose(*b), VEHICLE, k=2)
                 assert cands
                 for c in cands:
@@ -628,7 +635,7 @@ def test_an_index_without_transition_arrays_routes_the_same():
     wg = weight_graph(build_skeleton(geom), VEHICLE)
     start, goal = Pose(1, 5), Pose(19, 5)
     fresh = find_candidates(wg, geom, start, goal, VEHICLE, k=3)
-    index = dataclasses.replace(wg.graph["_routing"], line_arrays=None)
+    index = dataclasses.replace(routing_index(wg, geom, VEHICLE), line_arrays=None)
     old = find_candidates(index, geom, start, goal, VEHICLE, k=3)
     assert [c.weight_s for c in old] == [c.weight_s for c in fresh]
     for a, b in zip(old, fresh, strict=True):
