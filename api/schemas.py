@@ -35,7 +35,6 @@ from planner.constraints import (
 from planner.pipeline import PlanOptions
 from planner.types import Status
 
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-1e7, le=1e7)]
 
 

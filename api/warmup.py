@@ -34,7 +34,8 @@ class WarmupReport:
 
 def _warm_simulation() -> None:
     """The closed-loop simulation: one lane on this thread, two on threads (one compiled lane)."""
-    from dynamics import Lane, Reference, simulate
+    from dynamics import Lane, Reference
+    from dynamics.simulate import simulate
 
     n = 10
     ref = Reference(1e-3, np.zeros((n + 1, 3)), np.zeros((n + 1, 3)), np.zeros((n + 1, 3)))

@@ -23,7 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from dynamics import ControllerSpec, Lane, Plant, Reference, Vehicle, simulate  # noqa: E402
+from dynamics import ControllerSpec, Lane, Plant, Reference, Vehicle  # noqa: E402
+from dynamics.simulate import simulate  # noqa: E402
 
 
 def _reference(n: int, dt: float = 1e-3) -> Reference:

@@ -55,18 +55,6 @@ class BatchQuery:
             out["optimal_length_m"] = self.optimal_length_m
         return out
 
-    @classmethod
-    def from_dict(cls, obj: Mapping[str, Any]) -> BatchQuery:
-        s, g = obj["start"], obj["goal"]
-        bucket, optimal = obj.get("bucket"), obj.get("optimal_length_m")
-        return cls(
-            Pose(float(s["x"]), float(s["y"]), float(s.get("yaw", 0.0))),
-            Pose(float(g["x"]), float(g["y"]), float(g.get("yaw", 0.0))),
-            str(obj.get("label", "")),
-            None if bucket is None else int(bucket),
-            None if optimal is None else float(optimal),
-        )
-
     def annotate(self, result: Mapping[str, Any]) -> dict[str, Any]:
         """``result`` with this query's label (and scenario bucket, optimal length and the
         planned length's ratio to it, ≥ 1 up to the grid's discretisation)."""

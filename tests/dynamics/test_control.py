@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from dynamics import PRESETS, ControllerSpec, Lane, Plant, Reference, Vehicle, simulate
+from dynamics import PRESETS, ControllerSpec, Lane, Plant, Reference, Vehicle
 from dynamics.control import (
     N_CONTROL_OUT,
     O_DRIVE,
@@ -16,6 +16,7 @@ from dynamics.control import (
     controller_step_kernel,
     new_controller_state,
 )
+from dynamics.simulate import simulate
 
 MODEL_SCALE = 0.8  # the controller's model has 0.8× the mass: f′ = 0.8
 

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from dynamics import Burden, ControllerSpec, Lane, Plant, Reference, Vehicle, simulate
+from dynamics import Burden, ControllerSpec, Lane, Plant, Reference, Vehicle
+from dynamics.simulate import simulate
 
 DT = 1e-3
 
@@ -245,7 +246,7 @@ import json, sys
 import numpy as np
 sys.path.insert(0, sys.argv[1])
 from tests.dynamics.test_simulate import _twin_lanes
-from dynamics import simulate
+from dynamics.simulate import simulate
 out = {}
 for k, r in enumerate(simulate(_twin_lanes(), record_every=1)):
     out[k] = np.column_stack([r.pose, r.velocity, r.vertical, r.drive, r.accel_deformed]).tolist()

@@ -132,9 +132,23 @@ def test_candidate_rejection_ignores_winners() -> None:
     assert candidate_rejection({}) is None
 
 
+def _query_from_dict(obj: dict) -> BatchQuery:
+    """A ``BatchQuery`` read back from ``to_dict``'s JSON form (what a client of the batch rows
+    reads)."""
+    s, g = obj["start"], obj["goal"]
+    bucket, optimal = obj.get("bucket"), obj.get("optimal_length_m")
+    return BatchQuery(
+        Pose(float(s["x"]), float(s["y"]), float(s.get("yaw", 0.0))),
+        Pose(float(g["x"]), float(g["y"]), float(g.get("yaw", 0.0))),
+        str(obj.get("label", "")),
+        None if bucket is None else int(bucket),
+        None if optimal is None else float(optimal),
+    )
+
+
 def test_batch_query_dict_round_trip() -> None:
     q = BatchQuery(Pose(1.5, -2.0, 0.25), Pose(3.0, 4.0, -1.0), label="q")
-    assert BatchQuery.from_dict(q.to_dict()) == q
+    assert _query_from_dict(q.to_dict()) == q
 
 
 @pytest.fixture(scope="module")
