@@ -411,7 +411,7 @@ def fit_spline(
     for data in attempts:
         if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
             continue
-        clear = exact_boundary_distance(index, data)
+        clear = clear_raw if data is raw else exact_boundary_distance(index, data)
         spline, where = _fit_within(
             data, s_raw, clear_raw, clear, geom, index, margin_m, k, max_refits, step
         )
@@ -428,7 +428,7 @@ def fit_spline(
         for data in (fine, _pre_smoothed(fine, 2.0)):
             if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
                 continue
-            clear = exact_boundary_distance(index, data)
+            clear = clear_fine if data is fine else exact_boundary_distance(index, data)
             spline, where = _fit_within(
                 data, fine_s, clear_fine, clear, geom, index, margin_m, min(3, k), 1, fine_step, 0.0
             )
