@@ -602,12 +602,15 @@ def _static_parts(vehicle: Vehicle, q: np.ndarray, probe: slice) -> tuple[np.nda
 
 
 def _parts_at(
-    path: CachedPath, heading: Heading, vehicle: Vehicle, at: np.ndarray, probe: slice
+    path: CachedPath | _EvaluatedOnce,
+    heading: Heading,
+    vehicle: Vehicle,
+    at: np.ndarray,
+    probe: slice,
 ) -> tuple[np.ndarray, ...]:
     """Eq. (1)'s s̈, ṡ² and static parts (``force_coefficients``'s a, b, c as drive and
     vertical blocks, Shape (P, 3) each: fa, za, fb, zb, fc, zc) and the rim-speed coefficients
     (P, 3) at arc lengths ``at`` (P,); ``probe``: the points that check ``_static_parts``."""
-    path = _EvaluatedOnce(path, at)
     d1 = path.derivative(at, 1)
     d2 = path.derivative(at, 2)
     q, dq, ddq = heading.evaluate(path, at)
@@ -766,6 +769,8 @@ def _grid_rows(
     """The rows at the grid points alone (``sparse``: ``_sparse_rows``)."""
     n, m = s.size, sparse[0].shape[0]
     A, B, slack = (np.empty((n, m)) for _ in range(3))
+    # On the path itself: its memo keeps the grid's differentials, which every yaw law the
+    # heading search compares on this grid shares (they were evaluated once per law before).
     parts = _parts_at(path, heading, vehicle, s, slice(None))
     _point_rows_kernel(parts[:-1], sparse, A, B, slack)
     low_p, low_r = np.unravel_index(int(np.argmin(slack)), slack.shape)
@@ -784,7 +789,7 @@ def _dense_grid_rows(
     q = frac.size
     # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
     at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
-    parts = _parts_at(path, heading, vehicle, at, slice(None, None, q - 1))
+    parts = _parts_at(_EvaluatedOnce(path, at), heading, vehicle, at, slice(None, None, q - 1))
     peak2 = np.empty((n - 1, q))
     low, low_p, low_r = _dense_rows_kernel(parts[:-1], sparse, parts[-1], q, A, B, slack, peak2)
     seg = np.repeat(np.arange(n - 1), q)
@@ -1146,31 +1151,38 @@ def binding_runs(
     right = (G[1:] - st.A[1:] * u[:, None] - st.B[1:] * x[1:, None]) / scale[1:]
     force = np.minimum(left, right)
     k_force = np.argmin(force, axis=1)
+    # Labels as codes into one list (force rows, wheel_speed, the caps, free, max_accel,
+    # max_decel), each code standing for the first entry of its name, so runs merge by name.
+    m, n_caps = len(st.lim.names), len(CAP_LABELS)
+    names = (*st.lim.names, "wheel_speed", *CAP_LABELS, "free", "max_accel", "max_decel")
+    first = {name: k for k, name in reversed(list(enumerate(names)))}
+    code_of = np.array([first[name] for name in names])
+    free = m + 1 + n_caps
     candidates = [force[np.arange(n_seg), k_force]]
-    labels: list[np.ndarray] = [np.array(st.lim.names, dtype=object)[k_force]]
+    codes = [k_force]
     top = np.maximum(x[:-1], x[1:])
     with np.errstate(divide="ignore", invalid="ignore"):
         rim = np.minimum(tau_speed * st.rim_x, reachability.X_CAP)
         candidates.append(1.0 - top / np.minimum(rim[:-1], rim[1:]))
-        labels.append(np.full(n_seg, "wheel_speed", dtype=object))
+        codes.append(np.full(n_seg, m))
         caps = np.minimum(tau_speed[:-1], tau_speed[1:]) * st.seg_cap
         candidates.append(np.where(st.cap_kind >= 0, 1.0 - top / caps, math.inf))
-        names = np.array((*CAP_LABELS, "free"), dtype=object)
-        labels.append(names[st.cap_kind])
+        codes.append(np.where(st.cap_kind >= 0, m + 1 + st.cap_kind, free))
         op = st.vehicle.operating
         t = np.minimum(tau[:-1], tau[1:])
         candidates.append(np.where(u > 0, 1.0 - u / (t * op.accel_cap_mps2), math.inf))
-        labels.append(np.full(n_seg, "max_accel", dtype=object))
+        codes.append(np.full(n_seg, free + 1))
         candidates.append(np.where(u < 0, 1.0 + u / (t * op.decel_cap_mps2), math.inf))
-        labels.append(np.full(n_seg, "max_decel", dtype=object))
+        codes.append(np.full(n_seg, free + 2))
     slack = np.nan_to_num(np.vstack(candidates), nan=math.inf)
     which = np.argmin(slack, axis=0)
-    label = np.vstack(labels)[which, np.arange(n_seg)]
-    label = np.where(np.isfinite(slack[which, np.arange(n_seg)]), label, "free")
-    runs: list[tuple[float, float, str]] = []
-    for i in range(n_seg):
-        if runs and runs[-1][2] == label[i]:
-            runs[-1] = (runs[-1][0], float(st.s[i + 1]), runs[-1][2])
-        else:
-            runs.append((float(st.s[i]), float(st.s[i + 1]), str(label[i])))
-    return tuple(runs)
+    cols = np.arange(n_seg)
+    code = np.where(np.isfinite(slack[which, cols]), np.vstack(codes)[which, cols], free)
+    code = code_of[code]
+    # Runs of one label: a new run starts where the label changes.
+    starts = np.flatnonzero(np.concatenate([[True], code[1:] != code[:-1]]))
+    ends = np.append(starts[1:], n_seg)
+    return tuple(
+        (float(st.s[a]), float(st.s[b]), str(names[code[a]]))
+        for a, b in zip(starts.tolist(), ends.tolist(), strict=True)
+    )
