@@ -28,7 +28,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 from numba import njit
@@ -157,9 +158,9 @@ class Profile:
         refinements: how many times a row had to be tightened for between-grid violations.
         path, heading, vehicle: what the profile was computed for.
         zones: the site speed zones it was computed under (``None`` = none).
-        binding: which limit bound each part: ``(s_from m, s_to m, label)`` runs, labels a
-            force row's name (e.g. ``traction+:B``), ``wheel_speed``, ``max_accel``,
-            ``max_decel``, one of ``planner.speed.caps.CAP_LABELS``, or ``free``.
+        bound_by: ``binding``'s runs, or a function computing them on first use (the
+            grid-only profiles of the yaw search and of the path bending are ranked by their
+            time alone; their runs were a tenth of the speed stage).
         shaping_s: width (s) of the moving average the motion is shaped by (``shaped``); 0 for
             the profile's own motion. The grid arrays (s, x, sdot, u, t) are always the
             unshaped profile's; ``duration_s``, ``states_at`` and ``to_reference`` are the
@@ -180,8 +181,22 @@ class Profile:
     heading: Heading
     vehicle: Vehicle
     zones: SpeedZones | None = None
-    binding: tuple[tuple[float, float, str], ...] = ()
+    bound_by: tuple[tuple[float, float, str], ...] | Callable[[], tuple] = field(
+        default=(), repr=False, compare=False
+    )
     shaping_s: float = 0.0
+
+    @property
+    def binding(self) -> tuple[tuple[float, float, str], ...]:
+        """Which limit bounds each part: ``(s_from m, s_to m, label)`` runs, labels a force
+        row's name (e.g. ``traction+:B``), ``wheel_speed``, ``max_accel``, ``max_decel``, one of
+        ``planner.speed.caps.CAP_LABELS``, or ``free``."""
+        runs = self.bound_by
+        if callable(runs):
+            runs = runs()
+            # Kept once computed (the runs are a pure function of the profile).
+            object.__setattr__(self, "bound_by", runs)
+        return runs
 
     @property
     def length_m(self) -> float:
@@ -1133,7 +1148,13 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
         heading=st.heading,
         vehicle=vehicle,
         zones=st.zones,
-        binding=binding_runs(st, x, u, tau, tau_speed),
+        # A dense profile's runs are computed now: deferring them would keep its large setup
+        # (rows at every dense sample) alive as long as the profile.
+        bound_by=(
+            binding_runs(st, x, u, tau, tau_speed)
+            if st.dense
+            else partial(binding_runs, st, x, u, tau, tau_speed)
+        ),
     )
 
 
