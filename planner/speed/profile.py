@@ -227,17 +227,22 @@ class Profile:
         (of the shaped motion when ``shaping_s`` > 0)."""
         t = np.clip(np.asarray(t, float).reshape(-1), 0.0, self.duration_s)
         if self.shaping_s <= 0.0:
-            return self._own_states(t)[:3]
-        # Both ends of every averaging window in one evaluation.
-        width, k = self.shaping_s, t.size
-        s, sdot, _, integral = self._own_states(np.concatenate([t, t - width]))
-        shaped = (integral[:k] - integral[k:]) / width
-        speed = np.maximum((s[:k] - s[k:]) / width, 0.0)
-        return np.clip(shaped, 0.0, self.length_m), speed, (sdot[:k] - sdot[k:]) / width
+            return self._own_states(t)
+        # ∫ (s_i + v_i τ + u τ²/2) dτ per segment, Horner's form; the averages over each
+        # window in one compiled pass (the references of a verification evaluate it at every
+        # control cycle: a tenth of the verification's CPU in numpy).
+        dt = np.diff(self.t)
+        s0, v0 = self.s[:-1], self.sdot[:-1]
+        cum = np.concatenate([[0.0], np.cumsum(dt * (s0 + dt * (0.5 * v0 + dt * self.u / 6.0)))])
+        out = np.empty((3, t.size))
+        _shaped_states_kernel(
+            self.t, self.s, self.sdot, self.u, cum, self.length_m, self.shaping_s, t, out
+        )
+        return out[0], out[1], out[2]
 
     def _own_states(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
-        """The unshaped motion at times t (s): (s, ṡ, s̈ and ∫ s dτ from 0 (m s)), Shape (K,)
-        each; at rest at s = 0 before 0, at the goal after the end."""
+        """The unshaped motion at times t (s), clipped to [0, its end]: (s, ṡ, s̈), Shape (K,)
+        each."""
         end = float(self.t[-1])
         tc = np.clip(t, 0.0, end)
         i = np.clip(np.searchsorted(self.t, tc, side="right") - 1, 0, self.u.size - 1)
@@ -245,19 +250,7 @@ class Profile:
         u = self.u[i]
         sdot = np.maximum(self.sdot[i] + u * tau, 0.0)
         s = np.minimum(self.s[i] + self.sdot[i] * tau + 0.5 * u * tau * tau, self.s[i + 1])
-        s = np.clip(s, 0.0, self.length_m)
-        if self.shaping_s <= 0.0:
-            return s, sdot, u, None
-        # ∫ (s_i + v_i τ + u τ²/2) dτ per segment, Horner's form.
-        dt = np.diff(self.t)
-        s0, v0 = self.s[:-1], self.sdot[:-1]
-        cum = np.concatenate([[0.0], np.cumsum(dt * (s0 + dt * (0.5 * v0 + dt * self.u / 6.0)))])
-        integral = cum[i] + tau * (s0[i] + tau * (0.5 * v0[i] + tau * (u / 6.0)))
-        integral += np.maximum(t - end, 0.0) * self.length_m
-        before, after = t <= 0.0, t > end
-        integral[before] = 0.0
-        sdot[before | after] = 0.0
-        return s, sdot, u, integral
+        return np.clip(s, 0.0, self.length_m), sdot, u
 
     def speed_at(self, s: np.ndarray) -> np.ndarray:
         """ṡ (m/s) at arc lengths s, from x linear in s within each segment. Shape (K,)."""
@@ -313,6 +306,40 @@ class Profile:
         coef = force_coefficients(self.path, self.heading, self.vehicle, s)
         w = coef.a * self.u[i, None] + coef.b * x[:, None] + coef.c
         return w[:, :3], w[:, 3:]
+
+
+@njit(cache=True)
+def _own_state(pt, ps, psdot, pu, cum, length, t):
+    """The unshaped motion at time t (s): (s m, ṡ m/s, ∫ s dτ from 0 m s); at rest at s = 0
+    before 0, at the goal after the end (``Profile`` arrays pt, ps, psdot, pu; ``cum``: the
+    integral at the grid times)."""
+    end = pt[-1]
+    tc = min(max(t, 0.0), end)
+    i = min(max(np.searchsorted(pt, tc, side="right") - 1, 0), pu.size - 1)
+    tau = tc - pt[i]
+    u = pu[i]
+    sdot = max(psdot[i] + u * tau, 0.0)
+    s = min(ps[i] + psdot[i] * tau + 0.5 * u * tau * tau, ps[i + 1])
+    s = min(max(s, 0.0), length)
+    integral = cum[i] + tau * (ps[i] + tau * (0.5 * psdot[i] + tau * (u / 6.0)))
+    integral += max(t - end, 0.0) * length
+    if t <= 0.0:
+        integral = 0.0
+    if t <= 0.0 or t > end:
+        sdot = 0.0
+    return s, sdot, integral
+
+
+@njit(cache=True)
+def _shaped_states_kernel(pt, ps, psdot, pu, cum, length, width, t, out):
+    """``Profile.states_at`` of a shaped profile (moving average of ``width`` s) at times t
+    (already clipped to its duration), Shape (K,): writes (s, ṡ, s̈) into out, Shape (3, K)."""
+    for k in range(t.size):
+        s1, v1, i1 = _own_state(pt, ps, psdot, pu, cum, length, t[k])
+        s0, v0, i0 = _own_state(pt, ps, psdot, pu, cum, length, t[k] - width)
+        out[0, k] = min(max((i1 - i0) / width, 0.0), length)
+        out[1, k] = max((s1 - s0) / width, 0.0)
+        out[2, k] = (v1 - v0) / width
 
 
 def _geometry_table(path, heading, s) -> np.ndarray:
