@@ -436,3 +436,22 @@ def test_tightening_the_forces_only_keeps_the_rim_speed_cruise():
     assert forces.duration_s == pytest.approx(base.duration_s + ramps * (1.0 / tau - 1.0), rel=2e-3)
     assert both.duration_s == pytest.approx(base.duration_s / math.sqrt(tau), rel=1e-4)
     assert base.duration_s < forces.duration_s < both.duration_s
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_binding_runs_tile_the_path_and_name_the_limit_that_binds(dense):
+    """The runs cover [0, L] end to end with no gap, neighbours differ in label (merged), and on
+    a bang-bang straight line the traction of some wheel binds at both ends (accelerating and
+    braking), as the closed form of that line says; the grid-only profile's runs, computed on
+    first use, are the same on every read and on its shaped copy."""
+    length = 1.5
+    path, heading = _sideways_line(length)
+    prof = time_optimal_profile(path, heading, SEED, ds_m=0.01, dense=dense)
+    runs = prof.binding
+    assert runs[0][0] == 0.0 and runs[-1][1] == pytest.approx(length, abs=1e-12)
+    assert all(a[1] == b[0] for a, b in zip(runs, runs[1:], strict=False))
+    assert all(a[2] != b[2] for a, b in zip(runs, runs[1:], strict=False))
+    names = set(force_limits(SEED).names)
+    assert runs[0][2] in names and runs[-1][2] in names
+    assert prof.binding is runs
+    assert prof.shaped(0.02).binding == runs
