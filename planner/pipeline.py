@@ -34,7 +34,7 @@ from planner.constraints import (
     json_fields,
     unknown_fields_error,
 )
-from planner.graph.candidates import find_candidates
+from planner.graph.candidates import RoutingIndex, find_candidates, routing_index
 from planner.graph.skeleton import build_skeleton
 from planner.graph.weights import weight_graph
 from planner.maps import LocalisationSettings, Map, map_content_hash
@@ -248,6 +248,8 @@ class PreparedMap:
         vehicle: the vehicle the territory and weights were computed for.
         settings: the localisation settings used.
         zones: the map's speed zones ready for queries (``None`` without any).
+        routing: the routing index of ``graph`` for ``vehicle`` (``planner.graph.candidates``),
+            built with the map; not pickled (rebuilt on loading, a few ms).
         prepare_time_s: wall time of the preparation (s).
         example_query: the map's suggested query (``metadata["example_query"]``), if any.
 
@@ -270,6 +272,7 @@ class PreparedMap:
     prepare_time_s: float
     example_query: dict | None = None
     zones: SpeedZones | None = None
+    routing: RoutingIndex | None = field(default=None, repr=False, compare=False)
     plans: PlanCache = field(default_factory=PlanCache, init=False, repr=False, compare=False)
 
     def exclusive(self) -> Any:
@@ -279,11 +282,23 @@ class PreparedMap:
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         state.pop("plans", None)
+        state.pop("routing", None)
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         object.__setattr__(self, "plans", PlanCache())
+        object.__setattr__(self, "routing", _routing_of(self.graph, self.territory, self.vehicle))
+
+    def routes(self) -> Any:
+        """What ``find_candidates`` routes over: the routing index when it belongs to this
+        map's graph (a map made by ``dataclasses.replace`` with another graph has none)."""
+        routing = self.routing
+        return routing if routing is not None and routing.graph is self.graph else self.graph
+
+
+def _routing_of(graph: Any, terr: Territory, vehicle: Vehicle) -> RoutingIndex | None:
+    return routing_index(graph, terr, vehicle) if graph is not None else None
 
 
 def footprint_vehicle(vehicle: Vehicle | None = None) -> Vehicle:
@@ -313,6 +328,7 @@ def prepare_map(
     graph = (
         weight_graph(build_skeleton(terr.geometry), vehicle) if not terr.geometry.is_empty else None
     )
+    routing = _routing_of(graph, terr, vehicle)
     query = map.metadata.get("example_query") if map.metadata else None
     return PreparedMap(
         map_name=map.name,
@@ -324,6 +340,7 @@ def prepare_map(
         prepare_time_s=time.perf_counter() - t0,
         example_query=dict(query) if isinstance(query, Mapping) else None,
         zones=SpeedZones.of(map.speed_zones),
+        routing=routing,
     )
 
 
@@ -455,7 +472,9 @@ def _candidates(
             f"{prepared.vehicle.swept_radius_m:.3f} m, not {vehicle.swept_radius_m:.3f} m: "
             "prepare it for this vehicle"
         )
-    routes = find_candidates(prepared.graph, prepared.territory, start, goal, prepared.vehicle, k=k)
+    routes = find_candidates(
+        prepared.routes(), prepared.territory, start, goal, prepared.vehicle, k=k
+    )
     return CandidatePlan.of_routes(routes)
 
 

@@ -22,17 +22,20 @@ from functools import cached_property
 
 import numpy as np
 import shapely
-from scipy.interpolate import BSpline, CubicHermiteSpline, splev, splprep
+from scipy.interpolate import BSpline, CubicHermiteSpline, splprep
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
 from planner.graph.weights import resample_polyline
+from planner.path.penalised_fit import penalised_fit
 from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
 
 #: Data-point spacing (m) of the resampled route the spline is fitted to.
 FIT_STEP_M = 0.25
-#: Sub-intervals of u per B-spline coefficient for the arc-length table.
-ARC_TABLE_DENSITY = 12
+#: Spacing (m, of the control polygon's length) of the arc-length table's uniform grid.
+ARC_TABLE_STEP_M = 0.1
+#: Intervals of the arc-length table's uniform grid at least.
+ARC_TABLE_MIN = 200
 #: Largest per-point deviation scale (m) of the smoothing fit.
 MAX_SIGMA_M = 0.3
 #: Every this many dense samples one is measured first; the others within its clearance (less
@@ -96,19 +99,20 @@ class PathSpline:
         return u, scalar
 
     @cached_property
-    def _derivative_splines(self) -> tuple[BSpline, ...]:
-        """The first three parameter derivatives of r(u) as B-splines of both coordinates, built
-        once: each evaluation is then one pass per order (``splev`` differentiates again per
-        call and coordinate; the same numbers)."""
-        t, c, k = self.tck
-        n = len(t) - k - 1
-        r = BSpline(np.asarray(t, float), np.column_stack([c[0][:n], c[1][:n]]), k)
-        return tuple(r.derivative(order) for order in (1, 2, 3))
+    def _curves(self) -> dict[int, BSpline]:
+        """r(u) and its parameter derivatives as B-splines of both coordinates, each built when
+        first needed (a margin check needs only r; a profile the first three derivatives): an
+        evaluation is then one pass per order (``splev`` differentiates again per call and
+        coordinate)."""
+        return {}
 
     def _raw(self, u: np.ndarray, order: int) -> np.ndarray:
-        if order == 0:
-            return np.column_stack(splev(u, self.tck))
-        return self._derivative_splines[order - 1](u)
+        curves = self._curves
+        if order not in curves:
+            if 0 not in curves:
+                curves[0] = _curve(self.tck)
+            curves[order] = curves[0].derivative(order) if order else curves[0]
+        return curves[order](u)
 
     @staticmethod
     def _out(v: np.ndarray, scalar: bool) -> np.ndarray:
@@ -191,22 +195,41 @@ class PathSpline:
         return Nurbs(degree=int(k), knots=knots, control_points=cps, weights=np.ones(m))
 
 
-def _arc_table(tck: tuple, n_intervals: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """u grid, s(u) and |r'(u)| on it. Shapes (n + 1,)."""
-    u = np.linspace(0.0, 1.0, n_intervals + 1)
+def _curve(tck: tuple) -> BSpline:
+    """r(u) of a FITPACK ``tck`` as one B-spline of both coordinates (one compiled pass per
+    evaluation instead of ``splev``'s one per coordinate)."""
+    t, c, k = tck
+    n = len(t) - k - 1
+    return BSpline(np.asarray(t, float), np.column_stack([c[0][:n], c[1][:n]]), k)
+
+
+def _arc_table(tck: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """u grid, s(u) and |r'(u)| on it. Shapes (n + 1,).
+
+    Every knot span (one polynomial piece, where |r'| is smooth) is split into intervals of at
+    most :data:`ARC_TABLE_STEP_M` of its control polygon's length (an upper bound of the
+    curve's), each integrated by Gauss-Legendre; :data:`ARC_TABLE_MIN` intervals at least.
+    """
+    t, c, k = tck
+    n = len(t) - k - 1
+    polygon = float(np.sum(np.hypot(np.diff(c[0][:n]), np.diff(c[1][:n]))))
+    knots = np.unique(np.clip(np.asarray(t, float), 0.0, 1.0))
+    du = np.diff(knots)
+    per = np.maximum(np.ceil(du * max(polygon / ARC_TABLE_STEP_M, ARC_TABLE_MIN)), 1).astype(int)
+    start = np.repeat(np.cumsum(per) - per, per)
+    frac = (np.arange(int(per.sum())) - start) / np.repeat(per, per)
+    u = np.r_[np.repeat(knots[:-1], per) + frac * np.repeat(du, per), 1.0]
     half = 0.5 * np.diff(u)
     mid = 0.5 * (u[:-1] + u[1:])
     nodes = (mid[:, None] + half[:, None] * _GAUSS_X[None, :]).ravel()
-    d = np.column_stack(splev(nodes, tck, der=1))
-    speed = np.hypot(d[:, 0], d[:, 1]).reshape(-1, len(_GAUSS_X))
-    s = np.r_[0.0, np.cumsum(half * (speed @ _GAUSS_W))]
-    d0 = np.column_stack(splev(u, tck, der=1))
-    return u, s, np.hypot(d0[:, 0], d0[:, 1])
+    d = _curve(tck).derivative(1)(np.r_[nodes, u])
+    speed = np.hypot(d[:, 0], d[:, 1])
+    s = np.r_[0.0, np.cumsum(half * (speed[: len(nodes)].reshape(-1, len(_GAUSS_X)) @ _GAUSS_W))]
+    return u, s, speed[len(nodes) :]
 
 
 def _make_path_spline(tck: tuple) -> PathSpline:
-    n_coef = len(tck[0]) - tck[2] - 1
-    u, s, speed = _arc_table(tck, max(ARC_TABLE_DENSITY * n_coef, 200))
+    u, s, speed = _arc_table(tck)
     if not np.all(np.isfinite(s)):
         raise SplineError("the fitted spline is not finite")
     if np.any(speed <= 1e-9) or np.any(np.diff(s) <= 0.0):
@@ -259,30 +282,64 @@ def _violations(
     bad = np.zeros(len(s), dtype=bool)
     if len(todo):
         q = p[todo]
-        inside = shapely.intersects_xy(geom, q[:, 0], q[:, 1])  # the territory is a closed set
         dist = exact_boundary_distance(index, q)
-        req = required_m(q)
+        # a sample within its screening sample's clearance of it is inside (slack > 0); only the
+        # others need the inside test
+        inside = slack[todo] > 0.0
+        test = np.flatnonzero(~inside)
+        if len(test):
+            inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])  # closed set
+        # the demand never exceeds required_max_m: samples clear of that by half a step are
+        # certified without evaluating it
+        close = np.flatnonzero(~inside | (dist < required_max_m + half) | (dist <= half))
+        req = np.full(len(todo), -np.inf)
+        req[close] = required_m(q[close])
         bad[todo] = ~inside | (dist < req - 1e-9)
-        unsure = todo[~bad[todo] & ((dist < req + half) | (dist <= half))]
+        unsure = np.flatnonzero(~bad[todo] & ((dist < req + half) | (dist <= half)))
         if len(unsure):
-            bad[unsure] = _stretch_violates(spline, s[unsure], half, geom, required_m, index)
+            bad[todo[unsure]] = _stretch_violates(
+                spline,
+                s[todo[unsure]],
+                dist[unsure],
+                half,
+                geom,
+                required_m,
+                index,
+                required_max_m,
+            )
     return s[bad], s
 
 
 def _stretch_violates(
-    spline: PathSpline, s: np.ndarray, half: float, geom, required_m, index
+    spline: PathSpline,
+    s: np.ndarray,
+    clear: np.ndarray,
+    half: float,
+    geom,
+    required_m,
+    index,
+    required_max_m: float,
 ) -> np.ndarray:
-    """Whether the curve within ``half`` (m) of each arc length ``s`` (Shape (N,)) may come
-    closer to the boundary than required: its points every :data:`FINE_STEP_M`, each needing
-    clearance >= required + half that spacing (the same 1-Lipschitz bound). Shape (N,) bool."""
+    """Whether the curve within ``half`` (m) of each arc length ``s`` (Shape (N,), clearance
+    ``clear`` there, inside the territory) may come closer to the boundary than required: its
+    points every :data:`FINE_STEP_M`, each needing clearance >= required + half that spacing
+    (the same 1-Lipschitz bound). Shape (N,) bool."""
     n_fine = int(math.ceil(2.0 * half / FINE_STEP_M)) + 1
     offsets = np.linspace(-half, half, n_fine)
     fine_s = np.clip(s[:, None] + offsets[None, :], 0.0, spline.length_m).ravel()
     q = spline.position(fine_s)
-    inside = shapely.intersects_xy(geom, q[:, 0], q[:, 1])
     dist = exact_boundary_distance(index, q)
+    # a point within arc length ``half`` of its centre is within ``half`` of it in the plane:
+    # inside when the centre's clearance exceeds that
+    inside = np.repeat(clear > half, n_fine)
+    test = np.flatnonzero(~inside)
+    if len(test):
+        inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])
     slack_m = 0.5 * float(offsets[1] - offsets[0]) if n_fine > 1 else 0.0
-    fails = ~inside | (dist < required_m(q) + slack_m - 1e-9)
+    close = np.flatnonzero(~inside | (dist < required_max_m + slack_m))
+    req = np.full(len(q), -np.inf)
+    req[close] = required_m(q[close])
+    fails = ~inside | (dist < req + slack_m - 1e-9)
     return fails.reshape(len(s), n_fine).any(axis=1)
 
 
@@ -343,19 +400,23 @@ def fit_spline(
         if spline is not None:
             return spline
         closest = min(closest, where)
-    # last resort: interpolate the densely resampled route (inside by construction)
-    fine, fine_s = resample_polyline(pts, min(step, 0.1))
-    clear_fine = exact_boundary_distance(index, fine)
-    for data in (fine, _pre_smoothed(fine, 2.0)):
-        if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
-            continue
-        clear = exact_boundary_distance(index, data)
-        spline, where = _fit_within(
-            data, fine_s, clear_fine, clear, geom, index, margin_m, min(3, k), 1, 0.1, 0.0
-        )
-        if spline is not None:
-            return spline
-        closest = min(closest, where)
+    # last resort: interpolate the densely resampled route (inside by construction). Where the
+    # route's chords pass a corner closer than its vertices (a slot entered at an angle), the
+    # demand read at 0.1 m samples exceeds what the route itself keeps between them; 0.02 m
+    # samples see the dip (and an interpolant through them stays within mm of the route)
+    for fine_step in (min(step, 0.1), min(step, 0.02)):
+        fine, fine_s = resample_polyline(pts, fine_step)
+        clear_fine = exact_boundary_distance(index, fine)
+        for data in (fine, _pre_smoothed(fine, 2.0)):
+            if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
+                continue
+            clear = exact_boundary_distance(index, data)
+            spline, where = _fit_within(
+                data, fine_s, clear_fine, clear, geom, index, margin_m, min(3, k), 1, fine_step, 0.0
+            )
+            if spline is not None:
+                return spline
+            closest = min(closest, where)
     raise SplineError(
         f"no smooth path along the route keeps {margin_m:.3f} m from the territory boundary "
         f"(closest at s = {closest:.2f} m); lower the margin or choose another candidate"
@@ -402,6 +463,8 @@ def _fit_within(
     n_near = min(5, len(data))
 
     def required(p: np.ndarray) -> np.ndarray:
+        if len(p) == 0:
+            return np.zeros(0)
         _, idx = near_tree.query(p, k=n_near)
         return required_data[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
 
@@ -414,10 +477,12 @@ def _fit_within(
     where = math.inf
     for _ in range(max_refits):
         try:
-            with warnings.catch_warnings():
-                # FITPACK warns when it cannot reach s exactly; the result is checked below
-                warnings.simplefilter("ignore")
-                tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=smoothing)
+            if smoothing > 0.0:
+                tck = penalised_fit(data, frac_data, weights, k, smoothing)
+            else:  # interpolation: FITPACK's knots at the data, one solve
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # a warning is judged by the checks below
+                    tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=0.0)
             spline = _make_path_spline(tck)
             if not spline.length_m <= 2.0 * s_data[-1]:
                 # an ill-conditioned fit (tiny smoothing, huge weights) can oscillate wildly
