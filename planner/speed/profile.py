@@ -28,7 +28,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 from numba import njit
@@ -157,9 +158,9 @@ class Profile:
         refinements: how many times a row had to be tightened for between-grid violations.
         path, heading, vehicle: what the profile was computed for.
         zones: the site speed zones it was computed under (``None`` = none).
-        binding: which limit bound each part: ``(s_from m, s_to m, label)`` runs, labels a
-            force row's name (e.g. ``traction+:B``), ``wheel_speed``, ``max_accel``,
-            ``max_decel``, one of ``planner.speed.caps.CAP_LABELS``, or ``free``.
+        bound_by: ``binding``'s runs, or a function computing them on first use (the
+            grid-only profiles of the yaw search and of the path bending are ranked by their
+            time alone; their runs were a tenth of the speed stage).
         shaping_s: width (s) of the moving average the motion is shaped by (``shaped``); 0 for
             the profile's own motion. The grid arrays (s, x, sdot, u, t) are always the
             unshaped profile's; ``duration_s``, ``states_at`` and ``to_reference`` are the
@@ -180,8 +181,22 @@ class Profile:
     heading: Heading
     vehicle: Vehicle
     zones: SpeedZones | None = None
-    binding: tuple[tuple[float, float, str], ...] = ()
+    bound_by: tuple[tuple[float, float, str], ...] | Callable[[], tuple] = field(
+        default=(), repr=False, compare=False
+    )
     shaping_s: float = 0.0
+
+    @property
+    def binding(self) -> tuple[tuple[float, float, str], ...]:
+        """Which limit bounds each part: ``(s_from m, s_to m, label)`` runs, labels a force
+        row's name (e.g. ``traction+:B``), ``wheel_speed``, ``max_accel``, ``max_decel``, one of
+        ``planner.speed.caps.CAP_LABELS``, or ``free``."""
+        runs = self.bound_by
+        if callable(runs):
+            runs = runs()
+            # Kept once computed (the runs are a pure function of the profile).
+            object.__setattr__(self, "bound_by", runs)
+        return runs
 
     @property
     def length_m(self) -> float:
@@ -212,17 +227,22 @@ class Profile:
         (of the shaped motion when ``shaping_s`` > 0)."""
         t = np.clip(np.asarray(t, float).reshape(-1), 0.0, self.duration_s)
         if self.shaping_s <= 0.0:
-            return self._own_states(t)[:3]
-        # Both ends of every averaging window in one evaluation.
-        width, k = self.shaping_s, t.size
-        s, sdot, _, integral = self._own_states(np.concatenate([t, t - width]))
-        shaped = (integral[:k] - integral[k:]) / width
-        speed = np.maximum((s[:k] - s[k:]) / width, 0.0)
-        return np.clip(shaped, 0.0, self.length_m), speed, (sdot[:k] - sdot[k:]) / width
+            return self._own_states(t)
+        # ∫ (s_i + v_i τ + u τ²/2) dτ per segment, Horner's form; the averages over each
+        # window in one compiled pass (the references of a verification evaluate it at every
+        # control cycle: a tenth of the verification's CPU in numpy).
+        dt = np.diff(self.t)
+        s0, v0 = self.s[:-1], self.sdot[:-1]
+        cum = np.concatenate([[0.0], np.cumsum(dt * (s0 + dt * (0.5 * v0 + dt * self.u / 6.0)))])
+        out = np.empty((3, t.size))
+        _shaped_states_kernel(
+            self.t, self.s, self.sdot, self.u, cum, self.length_m, self.shaping_s, t, out
+        )
+        return out[0], out[1], out[2]
 
     def _own_states(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
-        """The unshaped motion at times t (s): (s, ṡ, s̈ and ∫ s dτ from 0 (m s)), Shape (K,)
-        each; at rest at s = 0 before 0, at the goal after the end."""
+        """The unshaped motion at times t (s), clipped to [0, its end]: (s, ṡ, s̈), Shape (K,)
+        each."""
         end = float(self.t[-1])
         tc = np.clip(t, 0.0, end)
         i = np.clip(np.searchsorted(self.t, tc, side="right") - 1, 0, self.u.size - 1)
@@ -230,19 +250,7 @@ class Profile:
         u = self.u[i]
         sdot = np.maximum(self.sdot[i] + u * tau, 0.0)
         s = np.minimum(self.s[i] + self.sdot[i] * tau + 0.5 * u * tau * tau, self.s[i + 1])
-        s = np.clip(s, 0.0, self.length_m)
-        if self.shaping_s <= 0.0:
-            return s, sdot, u, None
-        # ∫ (s_i + v_i τ + u τ²/2) dτ per segment, Horner's form.
-        dt = np.diff(self.t)
-        s0, v0 = self.s[:-1], self.sdot[:-1]
-        cum = np.concatenate([[0.0], np.cumsum(dt * (s0 + dt * (0.5 * v0 + dt * self.u / 6.0)))])
-        integral = cum[i] + tau * (s0[i] + tau * (0.5 * v0[i] + tau * (u / 6.0)))
-        integral += np.maximum(t - end, 0.0) * self.length_m
-        before, after = t <= 0.0, t > end
-        integral[before] = 0.0
-        sdot[before | after] = 0.0
-        return s, sdot, u, integral
+        return np.clip(s, 0.0, self.length_m), sdot, u
 
     def speed_at(self, s: np.ndarray) -> np.ndarray:
         """ṡ (m/s) at arc lengths s, from x linear in s within each segment. Shape (K,)."""
@@ -298,6 +306,40 @@ class Profile:
         coef = force_coefficients(self.path, self.heading, self.vehicle, s)
         w = coef.a * self.u[i, None] + coef.b * x[:, None] + coef.c
         return w[:, :3], w[:, 3:]
+
+
+@njit(cache=True)
+def _own_state(pt, ps, psdot, pu, cum, length, t):
+    """The unshaped motion at time t (s): (s m, ṡ m/s, ∫ s dτ from 0 m s); at rest at s = 0
+    before 0, at the goal after the end (``Profile`` arrays pt, ps, psdot, pu; ``cum``: the
+    integral at the grid times)."""
+    end = pt[-1]
+    tc = min(max(t, 0.0), end)
+    i = min(max(np.searchsorted(pt, tc, side="right") - 1, 0), pu.size - 1)
+    tau = tc - pt[i]
+    u = pu[i]
+    sdot = max(psdot[i] + u * tau, 0.0)
+    s = min(ps[i] + psdot[i] * tau + 0.5 * u * tau * tau, ps[i + 1])
+    s = min(max(s, 0.0), length)
+    integral = cum[i] + tau * (ps[i] + tau * (0.5 * psdot[i] + tau * (u / 6.0)))
+    integral += max(t - end, 0.0) * length
+    if t <= 0.0:
+        integral = 0.0
+    if t <= 0.0 or t > end:
+        sdot = 0.0
+    return s, sdot, integral
+
+
+@njit(cache=True)
+def _shaped_states_kernel(pt, ps, psdot, pu, cum, length, width, t, out):
+    """``Profile.states_at`` of a shaped profile (moving average of ``width`` s) at times t
+    (already clipped to its duration), Shape (K,): writes (s, ṡ, s̈) into out, Shape (3, K)."""
+    for k in range(t.size):
+        s1, v1, i1 = _own_state(pt, ps, psdot, pu, cum, length, t[k])
+        s0, v0, i0 = _own_state(pt, ps, psdot, pu, cum, length, t[k] - width)
+        out[0, k] = min(max((i1 - i0) / width, 0.0), length)
+        out[1, k] = max((s1 - s0) / width, 0.0)
+        out[2, k] = (v1 - v0) / width
 
 
 def _geometry_table(path, heading, s) -> np.ndarray:
@@ -602,12 +644,15 @@ def _static_parts(vehicle: Vehicle, q: np.ndarray, probe: slice) -> tuple[np.nda
 
 
 def _parts_at(
-    path: CachedPath, heading: Heading, vehicle: Vehicle, at: np.ndarray, probe: slice
+    path: CachedPath | _EvaluatedOnce,
+    heading: Heading,
+    vehicle: Vehicle,
+    at: np.ndarray,
+    probe: slice,
 ) -> tuple[np.ndarray, ...]:
     """Eq. (1)'s s̈, ṡ² and static parts (``force_coefficients``'s a, b, c as drive and
     vertical blocks, Shape (P, 3) each: fa, za, fb, zb, fc, zc) and the rim-speed coefficients
     (P, 3) at arc lengths ``at`` (P,); ``probe``: the points that check ``_static_parts``."""
-    path = _EvaluatedOnce(path, at)
     d1 = path.derivative(at, 1)
     d2 = path.derivative(at, 2)
     q, dq, ddq = heading.evaluate(path, at)
@@ -766,6 +811,8 @@ def _grid_rows(
     """The rows at the grid points alone (``sparse``: ``_sparse_rows``)."""
     n, m = s.size, sparse[0].shape[0]
     A, B, slack = (np.empty((n, m)) for _ in range(3))
+    # On the path itself: its memo keeps the grid's differentials, which every yaw law the
+    # heading search compares on this grid shares (they were evaluated once per law before).
     parts = _parts_at(path, heading, vehicle, s, slice(None))
     _point_rows_kernel(parts[:-1], sparse, A, B, slack)
     low_p, low_r = np.unravel_index(int(np.argmin(slack)), slack.shape)
@@ -784,7 +831,7 @@ def _dense_grid_rows(
     q = frac.size
     # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
     at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
-    parts = _parts_at(path, heading, vehicle, at, slice(None, None, q - 1))
+    parts = _parts_at(_EvaluatedOnce(path, at), heading, vehicle, at, slice(None, None, q - 1))
     peak2 = np.empty((n - 1, q))
     low, low_p, low_r = _dense_rows_kernel(parts[:-1], sparse, parts[-1], q, A, B, slack, peak2)
     seg = np.repeat(np.arange(n - 1), q)
@@ -1128,7 +1175,13 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
         heading=st.heading,
         vehicle=vehicle,
         zones=st.zones,
-        binding=binding_runs(st, x, u, tau, tau_speed),
+        # A dense profile's runs are computed now: deferring them would keep its large setup
+        # (rows at every dense sample) alive as long as the profile.
+        bound_by=(
+            binding_runs(st, x, u, tau, tau_speed)
+            if st.dense
+            else partial(binding_runs, st, x, u, tau, tau_speed)
+        ),
     )
 
 
@@ -1146,31 +1199,38 @@ def binding_runs(
     right = (G[1:] - st.A[1:] * u[:, None] - st.B[1:] * x[1:, None]) / scale[1:]
     force = np.minimum(left, right)
     k_force = np.argmin(force, axis=1)
+    # Labels as codes into one list (force rows, wheel_speed, the caps, free, max_accel,
+    # max_decel), each code standing for the first entry of its name, so runs merge by name.
+    m, n_caps = len(st.lim.names), len(CAP_LABELS)
+    names = (*st.lim.names, "wheel_speed", *CAP_LABELS, "free", "max_accel", "max_decel")
+    first = {name: k for k, name in reversed(list(enumerate(names)))}
+    code_of = np.array([first[name] for name in names])
+    free = m + 1 + n_caps
     candidates = [force[np.arange(n_seg), k_force]]
-    labels: list[np.ndarray] = [np.array(st.lim.names, dtype=object)[k_force]]
+    codes = [k_force]
     top = np.maximum(x[:-1], x[1:])
     with np.errstate(divide="ignore", invalid="ignore"):
         rim = np.minimum(tau_speed * st.rim_x, reachability.X_CAP)
         candidates.append(1.0 - top / np.minimum(rim[:-1], rim[1:]))
-        labels.append(np.full(n_seg, "wheel_speed", dtype=object))
+        codes.append(np.full(n_seg, m))
         caps = np.minimum(tau_speed[:-1], tau_speed[1:]) * st.seg_cap
         candidates.append(np.where(st.cap_kind >= 0, 1.0 - top / caps, math.inf))
-        names = np.array((*CAP_LABELS, "free"), dtype=object)
-        labels.append(names[st.cap_kind])
+        codes.append(np.where(st.cap_kind >= 0, m + 1 + st.cap_kind, free))
         op = st.vehicle.operating
         t = np.minimum(tau[:-1], tau[1:])
         candidates.append(np.where(u > 0, 1.0 - u / (t * op.accel_cap_mps2), math.inf))
-        labels.append(np.full(n_seg, "max_accel", dtype=object))
+        codes.append(np.full(n_seg, free + 1))
         candidates.append(np.where(u < 0, 1.0 + u / (t * op.decel_cap_mps2), math.inf))
-        labels.append(np.full(n_seg, "max_decel", dtype=object))
+        codes.append(np.full(n_seg, free + 2))
     slack = np.nan_to_num(np.vstack(candidates), nan=math.inf)
     which = np.argmin(slack, axis=0)
-    label = np.vstack(labels)[which, np.arange(n_seg)]
-    label = np.where(np.isfinite(slack[which, np.arange(n_seg)]), label, "free")
-    runs: list[tuple[float, float, str]] = []
-    for i in range(n_seg):
-        if runs and runs[-1][2] == label[i]:
-            runs[-1] = (runs[-1][0], float(st.s[i + 1]), runs[-1][2])
-        else:
-            runs.append((float(st.s[i]), float(st.s[i + 1]), str(label[i])))
-    return tuple(runs)
+    cols = np.arange(n_seg)
+    code = np.where(np.isfinite(slack[which, cols]), np.vstack(codes)[which, cols], free)
+    code = code_of[code]
+    # Runs of one label: a new run starts where the label changes.
+    starts = np.flatnonzero(np.concatenate([[True], code[1:] != code[:-1]]))
+    ends = np.append(starts[1:], n_seg)
+    return tuple(
+        (float(st.s[a]), float(st.s[b]), str(names[code[a]]))
+        for a, b in zip(starts.tolist(), ends.tolist(), strict=True)
+    )
