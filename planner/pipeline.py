@@ -398,7 +398,14 @@ def _stages(
     k = options.k
     try:
         records = candidate_records(  # planner.graph
-            prepared.routes(), prepared.territory, start, goal, prepared.vehicle, used.vehicle, k=k
+            prepared.routes(),
+            prepared.territory,
+            start,
+            goal,
+            prepared.vehicle,
+            used.vehicle,
+            k=k,
+            margin_m=options.spline_margin_m,
         )
     except NoPath as exc:
         clock.stage("candidates")

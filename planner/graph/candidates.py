@@ -328,11 +328,13 @@ def _index_for(graph: nx.Graph | RoutingIndex, territory: object, vehicle: Vehic
     return routing_index(graph, territory, vehicle)
 
 
-def _visible(index: RoutingIndex, origin: np.ndarray, targets: np.ndarray) -> np.ndarray:
+def _visible(
+    index: RoutingIndex, origin: np.ndarray, targets: np.ndarray, keep_m: float = GRAZE_M
+) -> np.ndarray:
     """Which straight segments origin → target (Shape (N, 2)) are usable. Shape (N,) bool.
 
     ``origin`` lies in the territory. A segment is usable when every point of it keeps at least
-    ``min(GRAZE_M, clearance of its two ends)`` from the boundary (exact segment-to-boundary
+    ``min(keep_m, clearance of its two ends)`` from the boundary (exact segment-to-boundary
     distance): a segment touching an obstacle's corner leaves no room for any smoothing. Such a
     segment cannot cross the boundary, so it lies inside. Decided, cheapest first, by the two
     ends' clearance discs (they cover a short segment), the compiled screen
@@ -344,7 +346,7 @@ def _visible(index: RoutingIndex, origin: np.ndarray, targets: np.ndarray) -> np
         return np.zeros(0, dtype=bool)
     bindex = geometry_boundary_index(geom)
     d_ends = exact_boundary_distance(bindex, np.vstack([origin, targets]))
-    need = np.minimum(GRAZE_M, np.minimum(d_ends[0], d_ends[1:])) - 1e-9
+    need = np.minimum(keep_m, np.minimum(d_ends[0], d_ends[1:])) - 1e-9
     ok = np.ones(len(targets), dtype=bool)
 
     def lines(which: np.ndarray) -> np.ndarray:
@@ -641,15 +643,21 @@ def _build_query(
     starts: list[_Attach],
     goals: list[_Attach],
     vehicle: Vehicle,
+    direct_keep_m: float,
 ) -> _Query:
-    """The per-query overlay: start, goal, their attachments and the pieces joining them."""
+    """The per-query overlay: start, goal, their attachments and the pieces joining them.
+
+    The straight start-goal segment is offered only if it keeps ``direct_keep_m`` (or its ends'
+    clearance, if less) from the boundary: it is the whole route, and the spline fitted along it
+    must keep the margin wherever the route does (``fit_spline``), so a segment grazing a corner
+    mid-way would leave a spline closer than the margin although the skeleton route keeps it."""
     steps = _Steps(index, vehicle)
     p_start = np.array([start.x_m, start.y_m])
     p_goal = np.array([goal.x_m, goal.y_m])
     _start_steps(steps, p_start, starts)
     _goal_steps(steps, p_start, p_goal, starts, goals)
     _isolated_steps(steps, p_start, p_goal)
-    if bool(_visible(index, p_start, p_goal[None])[0]):
+    if bool(_visible(index, p_start, p_goal[None], direct_keep_m)[0]):
         seg, seg_c, t_seg = steps.segment(p_start, p_goal)
         steps.add("S", "G", t_seg, seg, seg_c, DIRECT)
     return steps.query()
@@ -726,7 +734,7 @@ def _separated(a: np.ndarray, b: np.ndarray, apart_m: float) -> bool:
     return False
 
 
-def _prepare_query(graph, territory, start, goal, vehicle, n_attach) -> _Query:
+def _prepare_query(graph, territory, start, goal, vehicle, n_attach, direct_keep_m) -> _Query:
     for role, pose in (("start", start), ("goal", goal)):
         if not isinstance(pose, Pose):
             raise QueryError(f"{role} must be a Pose(x_m, y_m, yaw_rad), got {pose!r}", "invalid")
@@ -750,7 +758,7 @@ def _prepare_query(graph, territory, start, goal, vehicle, n_attach) -> _Query:
         )
     starts = _attachments(index, start, n_attach)
     goals = _attachments(index, goal, n_attach)
-    return _build_query(index, start, goal, starts, goals, vehicle)
+    return _build_query(index, start, goal, starts, goals, vehicle, direct_keep_m)
 
 
 def find_candidates(
@@ -764,6 +772,7 @@ def find_candidates(
     n_attach: int = 4,
     max_shared_fraction: float = 0.5,
     penalty: float = 1.0,
+    margin_m: float = GRAZE_M,
 ) -> list[Candidate]:
     """Up to k diverse candidate routes by increasing weight.
 
@@ -778,6 +787,9 @@ def find_candidates(
         max_shared_fraction: a route sharing more than this fraction of the shorter route's
             length (on the same skeleton edges) with an accepted candidate is rejected.
         penalty: relative weight increase of the corridors of each found route.
+        margin_m: the spline margin (m) the routes are fitted with: the straight start-goal
+            segment is offered only if it keeps ``max(margin_m, GRAZE_M)`` (or its ends'
+            clearance, if less) from the boundary.
 
     Raises:
         QueryError: start or goal not in the territory (``.reason``, ``.nearest_valid``).
@@ -785,7 +797,10 @@ def find_candidates(
     """
     if not isinstance(k, int) or isinstance(k, bool) or k < 1:
         raise ValueError(f"k must be a positive integer, got {k!r}")
-    q = _prepare_query(graph, territory, start, goal, vehicle, n_attach)
+    if not (math.isfinite(margin_m) and margin_m >= 0.0):
+        raise ValueError(f"margin_m must be a non-negative length, got {margin_m!r}")
+    direct_keep_m = max(float(margin_m), GRAZE_M)
+    q = _prepare_query(graph, territory, start, goal, vehicle, n_attach, direct_keep_m)
     factor: dict[tuple[int, int], float] = {}
     accepted: list[Candidate] = []
     seen: dict[tuple, Candidate] = {}
@@ -852,7 +867,7 @@ def max_min_clearance(
     the medial axis realise the territory's max-min clearance, which tests compare against an
     independent grid search. ``weight_s`` is NaN (this route is not chosen by time).
     """
-    q = _prepare_query(graph, territory, start, goal, vehicle, n_attach)
+    q = _prepare_query(graph, territory, start, goal, vehicle, n_attach, GRAZE_M)
     und = nx.Graph()
     steps = [(a, b) for a, lst in q.index.adjacency.items() for b, _, _ in lst]
     steps += list(q.pieces)

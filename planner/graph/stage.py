@@ -37,19 +37,21 @@ def candidate_records(
     prepared_for: Vehicle,
     vehicle: Vehicle,
     k: int,
+    margin_m: float,
 ) -> list[CandidatePlan]:
     """The k diverse candidate routes of ``graph`` (the skeleton weighted for ``prepared_for``,
     or its ``RoutingIndex``; ``find_candidates``) inside ``territory``, a record each.
 
     Routing weights are the prepared vehicle's (a ranking heuristic; same footprint); the limits
-    of the query's own ``vehicle`` enter the profiles and the verification.
+    of the query's own ``vehicle`` enter the profiles and the verification. ``margin_m`` is the
+    spline margin the routes will be fitted with (a straight start-goal route must keep it).
 
     Raises:
         NoPath: no route joins start and goal.
         ValueError: ``vehicle`` has another footprint than ``prepared_for`` (``check_footprint``).
     """
     check_footprint(vehicle, prepared_for)
-    routes = find_candidates(graph, territory, start, goal, prepared_for, k=k)
+    routes = find_candidates(graph, territory, start, goal, prepared_for, k=k, margin_m=margin_m)
     return CandidatePlan.of_routes(routes)
 
 

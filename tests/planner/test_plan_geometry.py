@@ -14,8 +14,10 @@ from shapely.ops import substring
 
 from dynamics import Vehicle
 from planner import PlanOptions
+from planner.graph.candidates import find_candidates
 from planner.maps import map_from_dict
 from planner.pipeline import plan_prepared, prepare_map
+from planner.types import Pose
 from tests.loop_room import LOOP_GOAL as GOAL
 from tests.loop_room import LOOP_ROOM as ROOM
 from tests.loop_room import LOOP_START as START
@@ -115,6 +117,73 @@ def test_random_corridors_time_plan_no_slower_than_skeleton_plan_and_inside(case
     assert timed.duration_s <= centred.duration_s + 1e-9
     geom = prepared.territory.geometry
     p = timed.spline.sample(0.01)
+    assert np.all(shapely.contains_xy(geom, p[:, 0], p[:, 1]))
+    clearance = shapely.distance(shapely.boundary(geom), shapely.points(p))
+    assert clearance.min() >= PlanOptions().spline_margin_m - 1e-9
+
+
+#: A bent corridor (from ``corridor_queries``) whose start sees its goal along a segment passing
+#: 0.073 m from the territory's rounded corner at the reflex vertex (6.823, 0.443): less than the
+#: spline margin, although the corridor leaves ample room to keep it.
+BENT_RING = [
+    [2.375235, 1.90625],
+    [7.176739, 5.432354],
+    [11.33366, 1.362036],
+    [8.66634, -1.362036],
+    [6.823261, 0.442646],
+    [3.624765, -1.90625],
+    [0.0, -1.90625],
+    [0.0, 1.90625],
+    [2.375235, 1.90625],
+]
+BENT_START, BENT_GOAL = (1.90625, 0.0, 0.0), (8.637964, 1.33366, 0.0)
+
+
+@pytest.fixture(scope="module")
+def bent():
+    doc = {
+        "format": "omniplan-map",
+        "version": 1,
+        "name": "corridor",
+        "units": "m",
+        "boundary": [BENT_RING],
+        "obstacles": [],
+        "markers": [],
+    }
+    small = Vehicle(side_m=0.6)
+    return small, prepare_map(map_from_dict(doc), small)
+
+
+def test_the_straight_segment_grazing_a_corner_is_not_the_route(bent):
+    small, prepared = bent
+    geom = prepared.territory.geometry
+    margin = PlanOptions().spline_margin_m
+    edge = shapely.boundary(geom)
+    direct = shapely.LineString([BENT_START[:2], BENT_GOAL[:2]])
+    # the premise: both ends are far from the walls, the segment between them is not
+    ends = shapely.distance(edge, shapely.points([BENT_START[:2], BENT_GOAL[:2]]))
+    assert ends.min() > 1.0 and shapely.distance(edge, direct) < margin
+    (route,) = find_candidates(
+        prepared.routes(),
+        prepared.territory,
+        Pose(*BENT_START),
+        Pose(*BENT_GOAL),
+        small,
+        k=1,
+        margin_m=margin,
+    )
+    assert shapely.distance(edge, shapely.LineString(route.points)) >= margin - 1e-9
+
+
+@pytest.mark.parametrize("geometry", ["time", "clearance"])
+def test_the_bent_corridor_plan_keeps_the_spline_margin(bent, geometry):
+    small, prepared = bent
+    result = plan_prepared(
+        prepared, BENT_START, BENT_GOAL, PlanOptions(vehicle=small, k=1, geometry=geometry)
+    )
+    assert result.status == "ok"
+    geom = prepared.territory.geometry
+    p = result.spline.sample(0.01)
     assert np.all(shapely.contains_xy(geom, p[:, 0], p[:, 1]))
     clearance = shapely.distance(shapely.boundary(geom), shapely.points(p))
     assert clearance.min() >= PlanOptions().spline_margin_m - 1e-9

@@ -189,12 +189,15 @@ def test_disconnected_rooms_give_no_path():
     assert "different" in info.value.reason
 
 
-def test_bad_k_is_rejected():
+def test_bad_k_and_margin_are_rejected():
     geom = shapely.box(0, 0, 20, 4)
     wg = weight_graph(build_skeleton(geom), VEHICLE)
     for k in (0, -1, 2.5):
         with pytest.raises(ValueError, match="k must"):
             find_candidates(wg, geom, Pose(1, 2), Pose(19, 2), VEHICLE, k=k)
+    for margin in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="margin_m must"):
+            find_candidates(wg, geom, Pose(1, 2), Pose(19, 2), VEHICLE, margin_m=margin)
 
 
 # --- turn weights ------------------------------------------------------------------------------
