@@ -41,7 +41,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _report import result  # noqa: E402
 
-import planner.pipeline as plan_module  # noqa: E402
+import planner.graph.stage as graph_stage  # noqa: E402
+import planner.speed.stage as speed_stage  # noqa: E402
 from dynamics.vehicle import Vehicle  # noqa: E402
 from planner.graph.candidates import find_candidates  # noqa: E402
 from planner.maps import load_example, load_map  # noqa: E402
@@ -135,7 +136,8 @@ def _naive_candidates(prepared):
     shrunk = geom.buffer(-SHORTCUT_INSET_M, quad_segs=8)
     boundary = shapely.boundary(geom)
     shapely.prepare(boundary)
-    original = plan_module.find_candidates
+    # the graph stage's own reference: the pipeline reaches candidates only through it
+    original = graph_stage.find_candidates
 
     def shortcut(*args, **kwargs):
         out = []
@@ -153,11 +155,11 @@ def _naive_candidates(prepared):
             out.append(replace(cand, points=pts, clearance_m=clear, length_m=float(line.length)))
         return out
 
-    plan_module.find_candidates = shortcut
+    graph_stage.find_candidates = shortcut
     try:
         yield
     finally:
-        plan_module.find_candidates = original
+        graph_stage.find_candidates = original
 
 
 def _best_lower_bound(res) -> float:
@@ -176,8 +178,8 @@ def _compute_efficiency(prepared, queries, vehicle) -> dict[str, tuple[float, fl
     for start, goal in queries:
         cand = find_candidates(prepared.routes(), prepared.territory, start, goal, vehicle, k=1)[0]
         spline = fit_spline(cand.points, geom, keep.margin_m, cand.clearance_m)
-        heading, t0 = plan_module.choose_heading(CachedPath(spline), start, goal, vehicle)
-        score = plan_module.coarse_score(heading, start, goal, vehicle, 0.3)
+        heading, t0 = speed_stage.choose_heading(CachedPath(spline), start, goal, vehicle)
+        score = speed_stage.coarse_score(heading, start, goal, vehicle, 0.3)
         for name, betas in searches.items():
             kw = {} if betas is None else {"stiffnesses_m2": betas}
             c0 = time.process_time()
