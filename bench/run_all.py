@@ -400,6 +400,10 @@ BENCHES = (
     ),
     Bench(
         "first_run.py",
+        # the baseline is the revision before issue 12's compile-time work (forceinline, one
+        # array layout, lanes on threads, the compile helper), so the ratio is before/after
+        args=("--baseline", "6c1daef"),
+        quick_args=("--baseline", "6c1daef"),
         timeout_s=900.0,
         about="issue 12: first plan --example after a fresh install (no numba cache)",
     ),
