@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections import ChainMap
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import networkx as nx
@@ -154,6 +154,22 @@ class _Attach:
     distance_m: float
 
 
+def _interner(old: dict, new: dict, offset: int, store: list) -> Callable[[object], int]:
+    """An id per distinct value: ``old``'s ids first, else a new id (``offset`` + its position
+    in ``store``, where the value is appended) remembered in ``new``."""
+
+    def intern(x: object) -> int:
+        i = old.get(x)
+        if i is None:
+            i = new.get(x)
+            if i is None:
+                i = new[x] = offset + len(store)
+                store.append(x)
+        return i
+
+    return intern
+
+
 @dataclass(frozen=True, eq=False)
 class _LineArrays:
     """Transitions of the edge-expanded graph as arrays, for the compiled shortest-path search.
@@ -188,23 +204,8 @@ class _LineArrays:
         cids: dict = {} if base else {None: 0}
         n_corr = len(base.corridors) if base else 0
 
-        def state_id(x) -> int:
-            i = old_ids.get(x)
-            if i is None:
-                i = ids.get(x)
-                if i is None:
-                    i = ids[x] = n_states + len(states)
-                    states.append(x)
-            return i
-
-        def corridor_id(c) -> int:
-            i = old_cids.get(c)
-            if i is None:
-                i = cids.get(c)
-                if i is None:
-                    i = cids[c] = n_corr + len(corridors)
-                    corridors.append(c)
-            return i
+        state_id = _interner(old_ids, ids, n_states, states)
+        corridor_id = _interner(old_cids, cids, n_corr, corridors)
 
         rows = [
             (state_id(a), state_id(b), w, corridor_id(c)) for a, lst in items for b, w, c in lst
