@@ -120,3 +120,18 @@ def test_a_slow_step_says_so_and_a_quick_one_stays_silent():
     assert lines[1].startswith("omniplan: preparing the map: done in ")
     assert float(lines[1].split("done in ")[1].removesuffix(" s")) >= 0.3 - 1e-3
     assert len(lines) == 2
+
+
+@pytest.mark.parametrize("command", ["plan", "routes"])
+def test_the_k_option_range_is_plan_options_own(command):
+    # the CLI imports the planner lazily, so click's --k range is written out beside
+    # PlanOptions' declaration; it must say exactly what the declaration says
+    import typer.main
+
+    from planner.constraints import bounds, field_types
+    from planner.pipeline import PlanOptions
+
+    declared = bounds(field_types(PlanOptions)["k"])
+    group = typer.main.get_command(app)
+    option = next(p for p in group.commands[command].params if p.name == "k")
+    assert (option.min, option.max) == (declared["ge"], declared["le"])
