@@ -119,7 +119,9 @@ def _option_message(error: dict[str, Any]) -> str:
     """``<option>: <what is wrong>`` for an error inside a request's ``options`` (the option's
     own message alone when it is about the whole mapping, e.g. an unknown name)."""
     msg = error["msg"].removeprefix("Value error, ")
-    where = ".".join(error["loc"][2:])
+    # union members' labels in the location ("literal[...]", "tuple[Scenario, ...]") are
+    # pydantic's, not the request's: the path keeps only field names and item indices
+    where = ".".join(str(p) for p in error["loc"][2:] if str(p).isdigit() or str(p).isidentifier())
     return f"{where}: {msg}" if where else msg
 
 

@@ -8,8 +8,6 @@ the annotations).
 
 from __future__ import annotations
 
-import math
-
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -138,7 +136,7 @@ def test_in_range_options_are_accepted(api, name: str, data) -> None:
         ({"warp": 9}, "unknown plan option(s) warp; accepted: burden, burden_wheel"),
         ({"vehicle": {"mass": 1}}, "unknown plan option(s) vehicle"),
         ({"k": 2.0}, "k: "),
-        ({"robust": [{"name": "x", "warp": 1}]}, "robust"),
+        ({"robust": [{"name": "x", "warp": 1}]}, "robust: "),
         ({"controller": "mpc"}, "controller: Input should be 'pid', 'rfpt5', 'rfpt6' or"),
     ],
 )
@@ -147,6 +145,15 @@ def test_other_refused_options_name_what_is_wrong(api, options: dict, starts: st
     r = c.post(f"/v1/maps/{hall}/plans", json={**QUERY, "options": options})
     problem = assert_clean_problem(r, 422)
     assert problem["type"].endswith("/invalid-options") and problem["detail"].startswith(starts)
+
+
+def test_a_bad_robust_item_is_named_by_its_index_and_field(api) -> None:
+    c, hall = api
+    options = {"robust": [{"name": "x", "warp": 1}]}
+    r = c.post(f"/v1/maps/{hall}/plans", json={**QUERY, "options": options})
+    detail = assert_clean_problem(r, 422)["detail"]
+    assert "robust.0.warp: " in detail
+    assert "literal[" not in detail and "tuple[" not in detail  # pydantic's labels, not ours
 
 
 @pytest.mark.parametrize("token", [b"NaN", b"Infinity", b"-Infinity"])
@@ -208,7 +215,7 @@ def test_defaults_are_the_cores() -> None:
     for name in json_fields(PlanOptions):
         default = getattr(PlanOptions(), name)
         got = getattr(model, name)
-        assert got == default or (isinstance(got, float) and math.isclose(got, default)), name
+        assert got == default, name
 
 
 @pytest.mark.parametrize("name", sorted(set(NUMERIC_RANGES) - INTEGER_OPTIONS))
