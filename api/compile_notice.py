@@ -122,7 +122,7 @@ def _ours(ev: event.Event) -> bool:
 
 
 def _simulation() -> ModuleType:
-    # The module, not ``dynamics.simulate`` (the package exports the function under that name).
+    # Imported on first use: installing the notice must not load the dynamics kernels.
     return importlib.import_module("dynamics.simulate")
 
 

@@ -513,7 +513,9 @@ class Outcome:
         if bench is None:
             return None  # a script no longer registered: its old figures are dropped
         keys = ("status", "seconds", "figures", "output", "started", "commit", "load", "quick")
-        return cls(bench, **{k: rec[k] for k in keys if k in rec})
+        # a record without its stamps says so, rather than taking today's date and commit
+        unknown = {"started": "unknown", "commit": "unknown", "load": "unknown"}
+        return cls(bench, **{**unknown, **{k: rec[k] for k in keys if k in rec}})
 
 
 def run_one(bench: Bench, quick: bool) -> Outcome:

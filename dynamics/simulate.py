@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numba import get_num_threads, njit
+from numba import config, njit
 
 from dynamics._kernels import (
     A_DRIVE,
@@ -685,7 +685,8 @@ def simulate(
         summ,
         bool(stop_on_breach),
         slip_stop,
-        get_num_threads() if threads else 1,
+        # the configured count, without starting numba's threading layer (nothing here uses it)
+        config.NUMBA_NUM_THREADS if threads else 1,
     )
     return [
         _result(

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from functools import partial
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Any, Literal
 
 from annotated_types import Ge, Gt, Interval, Len
 
@@ -72,10 +72,8 @@ MAX_ROBUST_SCENARIOS = 16
 
 #: Verifying controllers a query may choose.
 Controller = Literal["pid", "rfpt5", "rfpt6", "feedforward"]
-CONTROLLERS: tuple[str, ...] = get_args(Controller)
 #: Path geometries a query may ask for (``PlanOptions.geometry``).
 Geometry = Literal["time", "clearance"]
-GEOMETRIES: tuple[str, ...] = get_args(Geometry)
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,6 @@ from dynamics.limits import max_translation_speed
 from dynamics.vehicle import Vehicle
 from planner.graph.local_route import shortest_path_inside
 from planner.graph.segment_screen import NEAR, UNSURE, screen_segments
-from planner.graph.skeleton import boundary_tree
 from planner.graph.weights import (
     deflection_rad,
     line_graph,
@@ -244,7 +243,6 @@ class RoutingIndex:
         points: attachment targets (interior polyline vertices), Shape (N, 2).
         refs: (u, v, index) of each target on edge u < v, Shape (N, 3).
         tree: k-d tree of ``points``.
-        boundary: :func:`planner.graph.skeleton.boundary_tree` of ``geometry``.
         adjacency: edge-expanded graph as ``{state: [(next_state, weight_s, corridor), ...]}``
             with states ``(u, v)`` = "arrived at v along u–v" (see ``weights.line_graph``).
         isolated: skeleton nodes without edges (a convex-ish piece reduced to its centre) and
@@ -257,7 +255,6 @@ class RoutingIndex:
     points: np.ndarray
     refs: np.ndarray
     tree: cKDTree | None
-    boundary: shapely.STRtree
     adjacency: dict
     isolated: tuple[tuple[int, ...], np.ndarray] = ((), np.zeros((0, 2)))
     line_arrays: _LineArrays | None = None
@@ -300,7 +297,6 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
         points=points,
         refs=refs,
         tree=cKDTree(points) if len(points) else None,
-        boundary=boundary_tree(geom),
         adjacency=adjacency,
         line_arrays=_LineArrays.of(adjacency.items()),
         isolated=(
@@ -369,7 +365,7 @@ def _visible(
         ok[far[verdict == NEAR]] = False
         far = far[verdict == UNSURE]
     if len(far):
-        hit, _ = index.boundary.query(lines(far), predicate="dwithin", distance=need[far])
+        hit, _ = bindex.segments.query(lines(far), predicate="dwithin", distance=need[far])
         ok[far[hit]] = False
     return ok
 

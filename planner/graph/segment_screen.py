@@ -18,27 +18,14 @@ import math
 import numpy as np
 from numba import njit
 
-from planner.space.segment_grid import SegmentGrid
+from planner.space.segment_grid import SegmentGrid, _point_segment
 
 CLEAR, NEAR, UNSURE = 1, 0, 2
 #: Distances this close (m) to the threshold are decided by GEOS (rounding of the formulas).
 TOL_M = 1e-7
 
 
-@njit(cache=True, inline="always")
-def _point_segment(px, py, ax, ay, bx, by):
-    bax, bay = bx - ax, by - ay
-    len2 = bax * bax + bay * bay
-    if len2 > 0.0:
-        r = ((px - ax) * bax + (py - ay) * bay) / len2
-        r = min(max(r, 0.0), 1.0)
-    else:
-        r = 0.0
-    dx, dy = px - (ax + r * bax), py - (ay + r * bay)
-    return math.sqrt(dx * dx + dy * dy)
-
-
-@njit(cache=True, inline="always")
+@njit(cache=True, forceinline=True)
 def _segment_segment(ax, ay, bx, by, cx, cy, dx, dy):
     """Distance between segments ab and cd; 0 when they properly cross."""
     o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)

@@ -1133,8 +1133,9 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
     """The profile of a prepared problem under tightening factors τ of the force rows and
     ``tau_speed`` of the bounds on x, Shape (N + 1,) each."""
     s, delta, vehicle = st.s, st.delta, st.vehicle
-    G = st.bounds(tau)[0]
-    xmax = st.bounds(tau_speed)[1]
+    G, xmax = st.bounds(tau)
+    if tau_speed is not tau:  # force-only tightening: the speed bounds keep their own factors
+        xmax = st.bounds(tau_speed)[1]
     if st.dense:
         x, u, refinements, min_slack = _solve_dense(st, tau, tau_speed, xmax)
     else:

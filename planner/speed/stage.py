@@ -174,9 +174,9 @@ def profile_candidate(
     # The yaw law is searched again on the bent path: the skeleton's is often not its best
     # (a few % of the coarse time on the Nav2 warehouse).
     bent = search_heading(paths.variant("time", spline), q)
+    clock.stage("geometry")
     if bent.heading is None:
         return record
-    clock.stage("geometry")
     if bent.coarse_s >= base.coarse_s:
         return record
     return replace(record, bent=dense_profile(bent, q))
