@@ -24,6 +24,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import routes
+from api.answers import StoredAnswers
 from api.jobs import BatchRunner, local_executor, make_executor
 from api.pool import Scheduler
 from api.preparation import Preparations
@@ -47,6 +48,8 @@ class Service:
         plans: the plan pool's scheduler (plans, map parsing, plots: every request's compute).
         preparations: single-flight map preparation on its own pool.
         batches: the background batch runner (its own pool, or Dask).
+        answers: the plans the workers answered from a map's stored plans, by query
+            (``api.answers``).
     """
 
     def __init__(
@@ -64,6 +67,7 @@ class Service:
         self.preparations = preparations
         self.batches = batches
         self.metrics_registry = metrics_registry
+        self.answers = StoredAnswers(int(settings.stored_answers_mb * 1e6))
 
     @property
     def plan_executor(self) -> Any:
@@ -257,6 +261,10 @@ def _complete_openapi(app: FastAPI) -> dict[str, Any]:
                 extra[422] = "Unprocessable Content"
             for status, text in extra.items():
                 op["responses"].setdefault(str(status), {"description": text})
+            if "503" in op["responses"]:  # a busy pool: the client over its share gets 429
+                op["responses"].setdefault(
+                    "429", {"description": "Too Many Requests (this client's share is taken)"}
+                )
             # Every error is a problem document, whatever FastAPI's defaults declared.
             for status, resp in op["responses"].items():
                 if str(status)[0] in "45":

@@ -72,7 +72,15 @@ def client_id(request: Request) -> str:
 
 
 def busy_problem(exc: BusyError) -> ProblemError:
-    """503 with ``Retry-After`` for a full queue or a client over its share."""
+    """``Retry-After`` problems: 429 ``client-busy`` for a client over its share whose waiting
+    places are taken too, else 503 ``busy`` (a full queue, or a wait past the deadline)."""
+    if exc.reason == "client":
+        return ProblemError(
+            429,
+            f"Too many requests from this client at once: {exc.detail}.",
+            kind="client-busy",
+            headers={"Retry-After": str(exc.retry_after_s)},
+        )
     return ProblemError(
         503,
         f"The service is busy: {exc.detail}.",
@@ -90,8 +98,10 @@ async def run_with_deadline(
 ) -> Any:
     """Run ``fn(*args)`` on the plan pool (off the event loop), fairly among clients.
 
-    503 (``busy``) when the pool's queue or this client's share of it is full; queued and
-    running work both count, a running task until it ends. 504 past the deadline:
+    503 (``busy``) when the pool's queue is full or the wait would outlast the deadline; queued
+    and running work both count, a running task until it ends. Over its client's share of the
+    queue the task waits for a place within the deadline (429 ``client-busy`` once the client's
+    waiting places are taken too; ``api.pool.Scheduler``). 504 past the deadline:
     ``deadline_at_s`` (absolute, see ``deadline_at``) when given, else ``deadline_s`` (default
     ``plan_deadline_s``) from now; a task still queued then leaves the queue, a running one
     stops at its own deadline. A worker process that died is replaced and the call retried once
@@ -103,7 +113,7 @@ async def run_with_deadline(
     client = client_id(request)
     for attempt in (1, 2):
         try:
-            future = svc.plans.submit(client, fn, *args)
+            future = svc.plans.submit(client, fn, *args, wait_s=ends_at - time.time())
         except BusyError as exc:
             raise busy_problem(exc) from None
         try:

@@ -19,6 +19,13 @@ most ``capacity`` tasks at once, so
   ``BusyError`` (the service answers 503 with ``Retry-After``);
 - a client holds at most ``client_share`` of the workers (and of the queue): its other tasks
   wait while other clients' run, taken round-robin;
+- a caller that can wait (``submit(..., wait_s=...)``, a request with its deadline) is not
+  refused for being over its client's share of the queue: its task waits outside the queue, in
+  arrival order, and joins it as the client's earlier tasks end. Waiting tasks are bounded
+  apart (each client at most its share of ``max_pending``, all together ``max_pending``), and a
+  task whose expected start (its client's work ahead, from recent run times) lies past
+  ``wait_s`` is refused at once, with the wait in ``retry_after_s``, rather than left to time
+  out;
 - a queued task whose caller gave up (``Future.cancel()``) simply leaves the queue; a pool's
   futures are never cancelled, so a worker's death cannot trip the pool's own bookkeeping
   (``InvalidStateError: CANCELLED``, which killed ``ProcessPoolExecutor``'s management thread
@@ -110,12 +117,18 @@ def stop_pool(executor: Executor) -> None:
 
 
 class BusyError(Exception):
-    """The scheduler's limits are reached; retry after ``retry_after_s``."""
+    """The scheduler's limits are reached; retry after ``retry_after_s``.
 
-    def __init__(self, detail: str, retry_after_s: int) -> None:
+    ``reason``: ``"service"`` (the queue is full, or the service is stopping), ``"client"``
+    (this client is at its share and its waiting places are taken too), ``"wait"`` (the
+    expected wait exceeds what the caller can wait).
+    """
+
+    def __init__(self, detail: str, retry_after_s: int, reason: str = "service") -> None:
         super().__init__(detail)
         self.detail = detail
         self.retry_after_s = retry_after_s
+        self.reason = reason
 
 
 class TaskTimeoutError(TimeoutError):
@@ -172,6 +185,8 @@ class Scheduler:
         self._queues: OrderedDict[str, deque[_Task]] = OrderedDict()
         self._running: dict[_Task, None] = {}
         self._per_client: dict[str, int] = {}  # queued + running, by client
+        self._waiting: OrderedDict[str, deque[_Task]] = OrderedDict()  # over the share
+        self._n_waiting = 0
         self._running_by_client: dict[str, int] = {}
         self._mean_run_s = 1.0
         self._generation = 0
@@ -192,24 +207,42 @@ class Scheduler:
         return sum(self._per_client.values())
 
     def submit(
-        self, client: str, fn: Callable[..., Any], *args: Any, kill_after_s: float | None = None
+        self,
+        client: str,
+        fn: Callable[..., Any],
+        *args: Any,
+        kill_after_s: float | None = None,
+        wait_s: float = 0.0,
     ) -> Future:
         """Queue ``fn(*args)`` for ``client``; its future (``cancel()`` it to leave the queue).
+
+        ``wait_s`` > 0: how long the caller can wait for the task to start (s); over its
+        client's share the task then waits for a place instead of being refused (see the module
+        docstring).
 
         Raises ``BusyError`` when the service or this client is at its limit.
         """
         with self._cv:
             if self._stopping:
                 raise BusyError("the service is shutting down", 5)
-            self._admit(client)
+            waits = self._admit(client, wait_s)
             task = _Task(client, fn, args, Future(), kill_after_s)
-            self._queues.setdefault(client, deque()).append(task)
-            self._per_client[client] = self._per_client.get(client, 0) + 1
-            self._cv.notify_all()
+            if waits:
+                self._waiting.setdefault(client, deque()).append(task)
+                self._n_waiting += 1
+            else:
+                self._enqueue(task)
         task.future.add_done_callback(lambda _f: self._forget_if_cancelled(task))
         return task.future
 
-    def _admit(self, client: str) -> None:
+    def _enqueue(self, task: _Task) -> None:
+        self._queues.setdefault(task.client, deque()).append(task)
+        self._per_client[task.client] = self._per_client.get(task.client, 0) + 1
+        self._cv.notify_all()
+
+    def _admit(self, client: str, wait_s: float) -> bool:
+        """Whether ``client``'s new task must wait outside the queue; ``BusyError`` if it may
+        neither enter nor wait."""
         load = self._load()
         retry = self._retry_after_s(load)
         if load >= self.max_pending:
@@ -219,13 +252,40 @@ class Scheduler:
                 retry,
             )
         mine = self._per_client.get(client, 0)
-        if mine >= self.client_pending_cap:
+        waiting = len(self._waiting.get(client, ()))
+        over = waiting > 0 or mine >= self.client_pending_cap
+        if over and (
+            wait_s <= 0.0
+            or waiting >= self.client_pending_cap
+            or self._n_waiting >= self.max_pending
+        ):
+            more = f" and {waiting} waiting for a place" if waiting else ""
             raise BusyError(
-                f"this client has {mine} {self.name} computations queued or running, its share "
-                f"of the service ({self.client_pending_cap} of {self.max_pending}, "
+                f"this client has {mine} {self.name} computations queued or running{more}, its "
+                f"share of the service ({self.client_pending_cap} of {self.max_pending}, "
                 f"OMNIPLAN_CLIENT_MAX_SHARE); retry in about {retry} s",
                 retry,
+                reason="client",
             )
+        expected = self._expected_wait_s(mine + waiting)
+        if wait_s > 0.0 and expected > wait_s:
+            retry = int(min(60, max(1, math.ceil(expected - wait_s))))
+            raise BusyError(
+                f"this client's {mine + waiting} {self.name} computations ahead would take about "
+                f"{expected:.0f} s, more than the {wait_s:.0f} s this request can wait; retry in "
+                f"about {retry} s",
+                retry,
+                reason="wait",
+            )
+        return over
+
+    def _expected_wait_s(self, ahead: int) -> float:
+        """When a client's next task would start, with ``ahead`` of its tasks before it (s):
+        they run at most ``client_running_cap`` at a time, and fewer when other clients share
+        the workers (round-robin), from recent run times."""
+        clients = len(self._per_client) + (0 if ahead else 1)
+        lanes = max(1.0, min(self.client_running_cap, self.capacity / max(1, clients)))
+        return self._mean_run_s * math.floor(ahead / lanes)
 
     def _retry_after_s(self, load: int) -> int:
         # The time for the work ahead to drain through the workers, from recent run times.
@@ -235,6 +295,13 @@ class Scheduler:
         if not task.future.cancelled():
             return
         with self._cv:
+            waiting = self._waiting.get(task.client)
+            if waiting is not None and task in waiting:
+                waiting.remove(task)
+                self._n_waiting -= 1
+                if not waiting:
+                    del self._waiting[task.client]
+                return
             queue = self._queues.get(task.client)
             if queue is not None and task in queue:
                 queue.remove(task)
@@ -248,6 +315,27 @@ class Scheduler:
             self._per_client.pop(client, None)
             if not self._queues.get(client):
                 self._queues.pop(client, None)
+        self._promote()
+
+    def _promote(self) -> None:
+        """Move waiting tasks into the queue while there is room, round-robin over clients,
+        each client's in arrival order and within its share."""
+        moved = True
+        while moved and self._waiting and self._load() < self.max_pending:
+            moved = False
+            for client in list(self._waiting):
+                if self._load() >= self.max_pending:
+                    break
+                if self._per_client.get(client, 0) >= self.client_pending_cap:
+                    continue
+                waiting = self._waiting[client]
+                self._enqueue(waiting.popleft())
+                self._n_waiting -= 1
+                if not waiting:
+                    del self._waiting[client]
+                else:
+                    self._waiting.move_to_end(client)
+                moved = True
 
     # the dispatching thread --------------------------------------------------------------------
 
@@ -365,8 +453,10 @@ class Scheduler:
         """Fail queued tasks, kill the workers, end the dispatching thread."""
         with self._cv:
             self._stopping = True
-            queued = [t for q in self._queues.values() for t in q]
+            queued = [t for q in (*self._waiting.values(), *self._queues.values()) for t in q]
             self._queues.clear()
+            self._waiting.clear()
+            self._n_waiting = 0
             running = list(self._running)
             self._cv.notify_all()
         for task in queued:

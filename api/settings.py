@@ -48,6 +48,11 @@ class Settings(BaseSettings):
         client_max_share: largest share of the plan workers, of the preparation workers and of
             each queue one client may hold (at least one of each); its other requests wait,
             and past its share of a queue it gets 503.
+        stored_answers_mb: JSON size (MB) of the plan results the service process keeps to
+            answer repeated queries without a worker (``api.answers``); 0 turns that off.
+        keep_alive_s: how long ``omniplan serve`` keeps an idle connection open (s); longer
+            than clients keep theirs (httpx and most pools: 5 s), so that the server never
+            closes a connection as a client sends its next request on it.
         client_header: a request header naming the client (set by a trusted reverse proxy,
             e.g. ``X-Forwarded-For``); unset, a client is its peer IP address.
         key_for_preparing_reads: with an API key set and reads open, a GET that would start a
@@ -78,6 +83,8 @@ class Settings(BaseSettings):
     max_queued_preparations: int = Field(default=8, ge=1)
     client_max_share: float = Field(default=0.5, gt=0, le=1)
     client_header: str | None = None
+    stored_answers_mb: float = Field(default=32.0, ge=0)
+    keep_alive_s: int = Field(default=75, gt=0)
     key_for_preparing_reads: bool = True
     new_store: bool = False
     max_page_size: int = Field(default=1000, ge=1)

@@ -171,11 +171,13 @@ def prepare_task(
 
 @dataclass(frozen=True)
 class PlanReply:
-    """What ``plan_task`` returns: how the query ended, and the prepared map's storable record
-    when this task computed it (else ``None``)."""
+    """What ``plan_task`` returns: how the query ended, the prepared map's storable record
+    when this task computed it (else ``None``), and whether the plan is one of the map's stored
+    plans (``planner.plan_cache``: what every later identical query gets)."""
 
     outcome: Any  # planner.types.Outcome
     prepared: dict[str, Any] | None = None
+    stored: bool = False
 
 
 def plan_task(
@@ -203,7 +205,7 @@ def plan_task(
             hosts whose clocks are synchronised, e.g. Dask workers under NTP).
     """
     from planner.maps import MapError
-    from planner.pipeline import plan_outcome
+    from planner.pipeline import is_stored, plan_outcome
     from planner.types import Outcome, Pose
 
     t0 = time.perf_counter()
@@ -235,19 +237,17 @@ def plan_task(
         # The callback holds the planner to the absolute instant itself, not to a budget that
         # starts whenever plan_prepared happens to begin.
         opts = replace(opts, time_budget_s=budget_s, deadline=lambda: time.time() >= end_s)
-    outcome = plan_outcome(
-        prepared,
-        Pose(start["x"], start["y"], start.get("yaw", 0.0)),
-        Pose(goal["x"], goal["y"], goal.get("yaw", 0.0)),
-        opts,
-        # A fleet repeats its station-to-station queries: the map's verified plans answer them
-        # (only plans no budget cut short are stored; planner.plan_cache).
-        reuse=True,
-    )
+    start_p = Pose(start["x"], start["y"], start.get("yaw", 0.0))
+    goal_p = Pose(goal["x"], goal["y"], goal.get("yaw", 0.0))
+    # A fleet repeats its station-to-station queries: the map's verified plans answer them
+    # (only plans no budget cut short are stored; planner.plan_cache).
+    outcome = plan_outcome(prepared, start_p, goal_p, opts, reuse=True)
+    stored = outcome.planned and is_stored(prepared, start_p, goal_p, opts)
     if outcome.result is not None:
         result = {**outcome.result, "compute_time_s": time.perf_counter() - t0}
         outcome = replace(outcome, result=result)
-    return PlanReply(outcome, prepared_record(prepared) if computed and outcome.planned else None)
+    record = prepared_record(prepared) if computed and outcome.planned else None
+    return PlanReply(outcome, record, stored)
 
 
 def map_summary(m: Any) -> dict[str, Any]:

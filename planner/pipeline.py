@@ -435,7 +435,7 @@ def _plan_reused(prepared: PreparedMap, start: Any, goal: Any, options: PlanOpti
     run and their result stored unless the budget cut them short."""
     t0 = time.perf_counter()
     start_p, goal_p = as_pose(start, "start"), as_pose(goal, "goal")
-    key = query_key(start_p, goal_p, options.resolve_vehicle(prepared.vehicle), options)
+    key = _reuse_key(prepared, start_p, goal_p, options)
     found = prepared.plans.get(key)
     if found is not None:
         return found
@@ -446,6 +446,17 @@ def _plan_reused(prepared: PreparedMap, start: Any, goal: Any, options: PlanOpti
     if not hurry.cut(time.perf_counter() - t0):
         prepared.plans.put(key, result)
     return result
+
+
+def _reuse_key(prepared: PreparedMap, start: Pose, goal: Pose, options: PlanOptions) -> tuple:
+    return query_key(start, goal, options.resolve_vehicle(prepared.vehicle), options)
+
+
+def is_stored(prepared: PreparedMap, start: Any, goal: Any, options: PlanOptions) -> bool:
+    """Whether the map's stored plans hold this query's plan (``plan_prepared(..., reuse=True)``
+    stored it or answered from it): the result any later identical query gets."""
+    key = _reuse_key(prepared, as_pose(start, "start"), as_pose(goal, "goal"), options)
+    return key in prepared.plans
 
 
 # ---- the result of the stages -----------------------------------------------------------------

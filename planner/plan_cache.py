@@ -47,6 +47,11 @@ class PlanCache:
     def __len__(self) -> int:
         return len(self._plans)
 
+    def __contains__(self, key: object) -> bool:
+        """Whether a plan is stored for ``key`` (neither a hit nor a miss, nor a use)."""
+        with self._lock:
+            return key in self._plans
+
     def get(self, key: Hashable) -> Any | None:
         """The stored plan for ``key`` (and mark it recently used), or ``None``."""
         with self._lock:

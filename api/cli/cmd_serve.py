@@ -48,4 +48,10 @@ def register(app: typer.Typer) -> None:
             overrides["new_store"] = True
         settings = Settings(**overrides)
         typer.echo(f"omniplan: data in {settings.data_dir}, listening on http://{host}:{port}")
-        uvicorn.run(create_app(settings), host=host, port=port, log_level="info")
+        uvicorn.run(
+            create_app(settings),
+            host=host,
+            port=port,
+            log_level="info",
+            timeout_keep_alive=settings.keep_alive_s,
+        )

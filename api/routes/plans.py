@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import time
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query, Request, Response
 
 from api import outcomes, worker
+from api.answers import answer_key
 from api.deps import (
+    Prepared,
     deadline_at,
     ensure_prepared,
     off_loop,
@@ -36,6 +39,46 @@ def _timeout_detail(options: dict[str, Any], deadline_s: float, why: str) -> str
         f"The plan did not finish within the deadline of {deadline_s:g} s "
         f"(OMNIPLAN_PLAN_DEADLINE_S): {why}"
     )
+
+
+async def _plan(
+    request: Request,
+    row: MapRow,
+    prep: Prepared,
+    start: dict[str, Any],
+    goal: dict[str, Any],
+    options: dict[str, Any],
+    vehicle: dict[str, Any] | None,
+) -> worker.PlanReply:
+    """The plan pool's reply for a query with a result; the problem for one without."""
+    deadline = service(request).settings.plan_deadline_s
+    # One absolute instant for the 504 and the worker, so a plan that waited in the queue
+    # stops with its request instead of running a full deadline after it.
+    ends_at = deadline_at(request, deadline)
+    out = await run_with_deadline(
+        request,
+        worker.plan_task,
+        prep.token,
+        row.map_json,
+        prep.payload,
+        start,
+        goal,
+        options,
+        deadline,
+        ends_at,
+        vehicle,
+        deadline_s=deadline,
+        deadline_at_s=ends_at,
+    )
+    if not out.outcome.planned:
+        if out.outcome.kind == "timeout":  # say which budget it had: the client's or ours
+            raise ProblemError(
+                504,
+                _timeout_detail(options, deadline, out.outcome.detail),
+                kind="deadline-exceeded",
+            )
+        raise outcomes.problem(out.outcome, deadline)
+    return out
 
 
 def _out(row: PlanRow) -> dict[str, Any]:
@@ -70,35 +113,19 @@ async def create_plan(
     vehicle = await off_loop(resolve_vehicle, request, body.vehicle)
     prep = await ensure_prepared(request, row, vehicle, geojson=False)
     start, goal = body.start.model_dump(), body.goal.model_dump()
-    deadline = service(request).settings.plan_deadline_s
-    # One absolute instant for the 504 and the worker, so a plan that waited in the queue
-    # stops with its request instead of running a full deadline after it.
-    ends_at = deadline_at(request, deadline)
-    out = await run_with_deadline(
-        request,
-        worker.plan_task,
-        prep.token,
-        row.map_json,
-        prep.payload,
-        start,
-        goal,
-        options,
-        deadline,
-        ends_at,
-        vehicle,
-        deadline_s=deadline,
-        deadline_at_s=ends_at,
-    )
-    if not out.outcome.planned:
-        if out.outcome.kind == "timeout":  # say which budget it had: the client's or ours
-            raise ProblemError(
-                504,
-                _timeout_detail(options, deadline, out.outcome.detail),
-                kind="deadline-exceeded",
-            )
-        raise outcomes.problem(out.outcome, deadline)
+    t0 = time.perf_counter()
+    answers = service(request).answers
+    key = answer_key(prep.token, start, goal, options, vehicle)
+    result = answers.get(key)
+    if result is not None:  # a repeated query: no worker, no queue behind fresh plans
+        result = {**result, "compute_time_s": time.perf_counter() - t0}
+    else:
+        reply = await _plan(request, row, prep, start, goal, options, vehicle)
+        result = dict(reply.outcome.result)
+        if reply.stored:
+            await off_loop(answers.put, key, reply.outcome.result)
     stored = {**body.model_dump(), "options": options}
-    plan = await off_loop(store(request).add_plan, row.id, stored, dict(out.outcome.result))
+    plan = await off_loop(store(request).add_plan, row.id, stored, result)
     response.headers["Location"] = f"/v1/plans/{plan.id}"
     return _out(plan)
 

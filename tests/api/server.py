@@ -13,6 +13,8 @@ from pathlib import Path
 
 import httpx
 
+from api.settings import Settings
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -47,6 +49,8 @@ class Server:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, "-m", "uvicorn", "--factory", "api.app:create_app"]
         cmd += ["--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning"]
+        # As ``omniplan serve`` runs it: idle connections outlive the clients' own expiry.
+        cmd += ["--timeout-keep-alive", str(Settings.model_fields["keep_alive_s"].default)]
         with self.log.open("ab") as log:
             # Own session: kill() can then take the worker processes down with the server.
             self.proc = subprocess.Popen(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import re
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -444,6 +445,89 @@ def test_busy_process_answers_503(tmp_path: Path) -> None:
             release.set()
         held.result(timeout=30)
         assert c.post("/v1/maps", json=square_map()).status_code == 201
+
+
+def test_a_client_over_its_share_waits_for_a_place_then_gets_429(tmp_path: Path) -> None:
+    release = threading.Event()
+    # 4 places, a client's share 2: 2 queued or running and 2 more waiting.
+    with make_client(tmp_path, max_queued_plans=4, client_max_share=0.5) as c:
+        svc = c.app.state.service
+        me = "ip:testclient"  # the TestClient's peer address
+        held = [svc.plans.submit(me, release.wait, 60) for _ in range(2)]
+        answers: list = []
+        waiting = [
+            threading.Thread(target=lambda: answers.append(c.post("/v1/maps", json=square_map())))
+            for _ in range(2)
+        ]
+        try:
+            for t in waiting:
+                t.start()
+            deadline = time.monotonic() + 30
+            while svc.plans._n_waiting < 2:  # both requests wait for a place, none refused
+                assert time.monotonic() < deadline and not answers, answers
+                time.sleep(0.01)
+            r = c.post("/v1/maps", json=square_map())
+            body = assert_problem(r, 429)
+            assert body["type"].endswith("client-busy")
+            assert int(r.headers["retry-after"]) >= 1
+            assert "OMNIPLAN_CLIENT_MAX_SHARE" in body["detail"]
+        finally:
+            release.set()
+        for t in waiting:
+            t.join(60)
+        assert [a.status_code for a in answers] == [201, 201]
+        for f in held:
+            f.result(timeout=30)
+
+
+def test_a_repeated_query_is_answered_without_a_worker(client, hall, monkeypatch) -> None:
+    from api import worker
+
+    body = {"start": START, "goal": GOAL}
+    first = client.post(f"/v1/maps/{hall}/plans", json=body)
+    assert first.status_code == 200, first.text
+    calls: list = []
+    real = worker.plan_task
+
+    def counted(*args, **kwargs):
+        calls.append(args)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(worker, "plan_task", counted)
+    again = client.post(f"/v1/maps/{hall}/plans", json=body)
+    assert again.status_code == 200 and calls == []
+    a, b = first.json(), again.json()
+    assert a["id"] != b["id"] and again.headers["location"] == f"/v1/plans/{b['id']}"
+    assert client.get(f"/v1/plans/{b['id']}").json() == b
+    same = {"id", "map_id", "compute_time_s"}
+    assert {k: v for k, v in a.items() if k not in same} == {
+        k: v for k, v in b.items() if k not in same
+    }
+    # Other options are another query: planned by a worker (which kept it among the map's
+    # stored plans, so the next one is answered here again).
+    other = {**body, "options": {"k": 2}}
+    assert client.post(f"/v1/maps/{hall}/plans", json=other).status_code == 200
+    assert len(calls) == 1
+    assert client.post(f"/v1/maps/{hall}/plans", json=other).status_code == 200
+    assert len(calls) == 1
+
+
+def test_a_plan_not_among_the_stored_ones_is_not_kept(client, hall, monkeypatch) -> None:
+    from api import worker
+
+    real = worker.plan_task
+    calls: list = []
+
+    def cut_short(*args, **kwargs):  # as if its budget cut it short: not a stored plan
+        calls.append(args)
+        reply = real(*args, **kwargs)
+        return worker.PlanReply(reply.outcome, reply.prepared, stored=False)
+
+    monkeypatch.setattr(worker, "plan_task", cut_short)
+    body = {"start": START, "goal": GOAL}
+    for _ in range(2):
+        assert client.post(f"/v1/maps/{hall}/plans", json=body).status_code == 200
+    assert len(calls) == 2
 
 
 @pytest.mark.slow

@@ -162,3 +162,79 @@ def test_stop_fails_queued_work() -> None:
     assert queued.done()
     with pytest.raises(BusyError):
         s.submit("a", lambda: 1)
+
+
+def test_a_caller_that_can_wait_queues_past_its_share_in_order() -> None:
+    gate = threading.Event()
+    order: list[int] = []
+
+    def job(i: int) -> int:
+        gate.wait(30)
+        order.append(i)
+        return i
+
+    # Share 0.5 of 4 places: 2 queued or running, and at most 2 more waiting for a place.
+    s = Scheduler("t", _threads(2), capacity=2, max_pending=4, client_share=0.5)
+    try:
+        mine = [s.submit("fleet", job, i, wait_s=3600.0) for i in range(4)]
+        assert s.load == 2  # the waiting two hold no place in the queue
+        with pytest.raises(BusyError) as busy:
+            s.submit("fleet", job, 9, wait_s=3600.0)
+        assert busy.value.reason == "client" and "2 waiting" in busy.value.detail
+        # Another client still finds room, and a worker: the waiting ones took neither.
+        other = s.submit("other", lambda: "other")
+        assert other.result(timeout=30) == "other"
+        gate.set()
+        assert [f.result(timeout=30) for f in mine] == [0, 1, 2, 3]
+        assert order == [0, 1, 2, 3]  # one worker for the fleet (its share), in arrival order
+        _wait(lambda: s.load == 0)
+    finally:
+        gate.set()
+        s.stop()
+
+
+def test_a_wait_past_what_the_caller_can_wait_is_refused_at_once() -> None:
+    gate = threading.Event()
+    s = Scheduler("t", _threads(2), capacity=2, max_pending=10, client_share=0.5)
+    try:
+        running = s.submit("fleet", gate.wait, 30, wait_s=3600.0)
+        _wait(running.running)
+        # Its one worker is taken: the next task waits about one run time, more than 1 ms.
+        with pytest.raises(BusyError) as busy:
+            s.submit("fleet", lambda: 1, wait_s=1e-3)
+        assert busy.value.reason == "wait" and busy.value.retry_after_s >= 1
+        assert "can wait" in busy.value.detail
+        assert s.load == 1  # the refused task holds nothing
+        later = s.submit("fleet", lambda: 1, wait_s=3600.0)
+        gate.set()
+        assert later.result(timeout=30) == 1
+    finally:
+        gate.set()
+        s.stop()
+
+
+def test_a_waiting_task_whose_caller_gives_up_leaves_and_stop_fails_the_rest() -> None:
+    gate = threading.Event()
+    ran: list[int] = []
+    s = Scheduler("t", _threads(1), capacity=1, max_pending=4, client_share=0.5)
+    try:
+        first = s.submit("a", gate.wait, 30, wait_s=3600.0)
+        s.submit("a", ran.append, 0, wait_s=3600.0)  # its share: 2 places
+        gone = s.submit("a", ran.append, 1, wait_s=3600.0)  # waits for a place
+        kept = s.submit("a", ran.append, 2, wait_s=3600.0)
+        with pytest.raises(BusyError):  # both waiting places (its share of 4) are taken
+            s.submit("a", ran.append, 3, wait_s=3600.0)
+        assert gone.cancel()
+        s.submit("a", ran.append, 4, wait_s=3600.0)  # the place it left
+        gate.set()
+        first.result(timeout=30)
+        kept.result(timeout=30)
+        _wait(lambda: s.load == 0)
+        assert ran == [0, 2, 4]
+        gate.clear()
+        s.submit("a", gate.wait, 30, wait_s=3600.0)
+        waiting = s.submit("a", lambda: 1, wait_s=3600.0)
+    finally:
+        gate.set()
+        s.stop()
+    assert waiting.done()
