@@ -987,10 +987,7 @@ def _append_rows(lp: _Rows, extra: tuple[np.ndarray, ...] | None) -> _Rows:
 
 
 def _refine(
-    st: _Setup,
-    lp: _Rows,
-    xmax: np.ndarray,
-    lean: Callable[[np.ndarray], np.ndarray | None],
+    st: _Setup, lp: _Rows, xmax: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
     """Solve, dense-check, and grow or tighten the LP until every dense sample passes.
 
@@ -1003,8 +1000,6 @@ def _refine(
 
     Args:
         xmax: the grid points' speed² bounds, Shape (N + 1,).
-        lean: given the first solution's x, new grid bounds that keep it feasible and may be
-            higher elsewhere (``_leaned_box``), or ``None``; they apply from the second solve.
 
     Returns:
         ``(x (N + 1,), u (N,), hi (N + 1,), re-solves, smallest force slack over the samples N)``.
@@ -1023,8 +1018,7 @@ def _refine(
         )  # fmt: skip
         lp.checked_x[:] = x
         lp.checked_u[:] = u
-        leaned = lean(x) if attempt == 0 else None
-        if n_bad == 0 and leaned is None:
+        if n_bad == 0:
             return x, u, hi, attempt, float(min_slack)
         dirty = np.zeros(delta.size, np.bool_)
         reachability.apply_needs(
@@ -1033,11 +1027,6 @@ def _refine(
             lp.tightened, dirty,
         )  # fmt: skip
         hint = hi
-        if leaned is not None:
-            # Some bounds rose: no hint, but the segments whose bounds stayed keep their sets
-            # where their successors' sets did.
-            dirty |= (leaned[:-1] != xmax[:-1]) | (leaned[1:] != xmax[1:])
-            xmax, hint = leaned, None
         reuse = (hi, dirty)
     raise ProfileInfeasibleError(
         "the speed profile could not be made admissible between grid points; use a finer grid",
@@ -1067,51 +1056,52 @@ def _solve_dense(
     # optimal (a sample's own row x_i + 2 u (s_k − s_i) <= xb_k couples x_i and x_{i+1} the
     # wrong way for it; it only joins where the box is not enough). x is linear within a
     # segment, so if the ends' bounds are shrunk by c = min(xb / chord of xb) over its samples,
-    # any x below them stays below xb at every sample (c < 1 only where xb is convex).
+    # any x below them stays below xb at every sample (c < 1 only where xb is convex). The
+    # shrunk ends leave room where a neighbour's bound is the lower one: each point then rises
+    # to what its two segments' lines allow (_raised_box).
     chord = xb[:, :1] + frac[None, :] * (xb[:, -1:] - xb[:, :1])
     c = np.minimum(1.0, (xb / chord).min(axis=1))
-    left, right = xb[:, 0] * c, xb[:, -1] * c
     lp = _append_rows(_initial_rows(st, tau_d, dxmax), _accel_rows(st.vehicle, tau))
     convex = c < 1.0
-
-    def lean(x: np.ndarray) -> np.ndarray | None:
-        # The box's line through a convex stretch can lean either way: where only one end of
-        # the grid-rows solution touches it, lean it to that end (the other end keeps the
-        # solution's x), so that solution stays feasible and the profile can only gain.
-        if not np.any(convex):
-            return None
-        return _leaned_box(xmax, xb, frac, x, left, right, convex)
-
-    x, u, _, rounds, min_slack = _refine(st, lp, _box(xmax, left, right), lean)
+    box = _box(xmax, xb[:, 0] * c, xb[:, -1] * c)
+    if np.any(convex):
+        box = _raised_box(box, xmax, xb, frac, convex)
+    x, u, _, rounds, min_slack = _refine(st, lp, box)
     return x, u, rounds, min_slack
 
 
-def _leaned_box(
-    base: np.ndarray,
-    xb: np.ndarray,
-    frac: np.ndarray,
-    x: np.ndarray,
-    left: np.ndarray,
-    right: np.ndarray,
-    convex: np.ndarray,
-) -> np.ndarray | None:
-    """Grid bounds whose per-segment line below the speed bound xb (N, q) leans to the end a
-    solution x (N + 1,) touches, on convex segments where it touches only one; ``None`` when
-    there is no such segment. The line through the free end's x and the highest point below
-    xb at the other end keeps x feasible."""
-    free_l = convex & (x[:-1] < left * (1.0 - 1e-9))
-    free_r = convex & (x[1:] < right * (1.0 - 1e-9))
-    lean_r = free_l & ~free_r
-    lean_l = free_r & ~free_l
-    if not np.any(lean_r | lean_l):
-        return None
-    inner = frac[None, 1:-1]
-    y = xb[:, 1:-1]
-    r_new = np.minimum(((y - (1.0 - inner) * x[:-1, None]) / inner).min(axis=1), xb[:, -1])
-    l_new = np.minimum(((y - inner * x[1:, None]) / (1.0 - inner)).min(axis=1), xb[:, 0])
-    left = np.where(lean_r, x[:-1], np.where(lean_l, l_new, left))
-    right = np.where(lean_r, r_new, np.where(lean_l, x[1:], right))
-    return _box(base, left, right)
+def _raised_box(
+    box: np.ndarray, base: np.ndarray, xb: np.ndarray, frac: np.ndarray, convex: np.ndarray
+) -> np.ndarray:
+    """Grid bounds on x (N + 1,) that keep every segment's line below its samples' speed bounds
+    xb (N, q) (as ``box`` does), each raised to the most its two segments leave it given its
+    neighbours' bounds, at most ``base`` (N + 1,); ``convex`` (N,) flags the segments whose xb
+    lies below its chord somewhere (elsewhere the ends' bounds are all a line needs).
+
+    Scaling both ends of a convex segment's bounds by its chord's ratio ``c`` leaves room at
+    one end or the other wherever the neighbour's bound is the lower one at the grid point
+    they share. Even points rise first, then odd ones given them: a point's limits involve its
+    two neighbours only, of the other parity, so each half step keeps every line below xb, and
+    after both no point can rise alone. The bounds only rise (but for rounding), so every x the
+    box allowed is still allowed, and any x below the new bounds is linear below xb in every
+    segment.
+    """
+    lo, hi = frac[:-1], frac[1:]
+    out = box.copy()
+    fixed = _box(base, np.where(convex, np.inf, xb[:, 0]), np.where(convex, np.inf, xb[:, -1]))
+    for parity in (0, 1):
+        # The convex segments whose left end (k) or right end (k + 1) has this parity: the
+        # lines through their samples' bounds give min_f (xb_f − f X_{k+1}) / (1 − f) and
+        # min_f (xb_f − (1 − f) X_k) / f.
+        k = np.flatnonzero(convex[parity::2]) * 2 + parity
+        j = np.flatnonzero(convex[1 - parity :: 2]) * 2 + 1 - parity
+        as_left = ((xb[k, :-1] - lo * out[k + 1, None]) / (1.0 - lo)).min(axis=1)
+        as_right = ((xb[j, 1:] - (1.0 - hi) * out[j, None]) / hi).min(axis=1)
+        top = fixed[parity::2].copy()
+        top[k // 2] = np.minimum(top[k // 2], as_left)
+        top[(j + 1) // 2] = np.minimum(top[(j + 1) // 2], as_right)
+        out[parity::2] = top
+    return out
 
 
 def _duration(x: np.ndarray, delta: np.ndarray) -> float:

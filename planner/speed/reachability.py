@@ -411,10 +411,10 @@ def dense_check(
 
     Sample q of segment k (index ``i = k n_f + q``) is the distinct point ``k (n_f − 1) + q`` of
     ``parts`` (a segment's last sample is the next one's first) and is evaluated with the
-    segment's u and ``x = x_k + off_i u``. A sample must keep a slack of ``margin_n`` plus half
-    the change of that slack to its neighbours (a smooth slack can dip below two samples between
-    them), and its squared speed must stay below ``1 − speed_margin`` of its bound, between
-    samples too.
+    segment's u and ``x = x_k + off_i u``. A sample must keep a slack of ``margin_n`` plus a
+    quarter of the largest second difference of that slack around it where it is convex (a
+    smooth slack can dip below two samples between them, by an eighth of it), and its squared
+    speed must stay below ``1 − speed_margin`` of its bound, between samples too.
 
     Args:
         parts, lim: as ``limit_row``; the force bounds are ``tau_d (bound − F c)``.
@@ -441,6 +441,7 @@ def dense_check(
     m = cols.shape[0]
     m1 = m + 1
     vals = np.empty((n_f, m))
+    curv = np.zeros((n_f + 2, m))
     xs = np.empty(n_f)
     rim_need = np.empty(n_f)
     w = np.empty(6)
@@ -470,14 +471,18 @@ def dense_check(
                 vals[q, r] = v
                 if v < min_slack:
                     min_slack = v
+        # Between two samples a smooth slack dips below their chord by an eighth of its second
+        # difference where it is convex (quadratic model): a sample keeps a quarter of the
+        # largest second difference around it, for safety (row q + 1 of curv is sample q's,
+        # zero at the ends and beyond). Half the change to the neighbours, a Lipschitz bound,
+        # took up to 0.1 % of the traversal time where the slack merely falls steeply.
+        for q in range(1, n_f - 1):
+            for r in range(m):
+                curv[q + 1, r] = max(vals[q - 1, r] - 2.0 * vals[q, r] + vals[q + 1, r], 0.0)
         for q in range(n_f):
             for r in range(m):
-                change = 0.0
-                if q > 0:
-                    change = abs(vals[q, r] - vals[q - 1, r])
-                if q < n_f - 1:
-                    change = max(change, abs(vals[q + 1, r] - vals[q, r]))
-                need = margin_n + 0.5 * change
+                bend = max(curv[q, r], curv[q + 1, r], curv[q + 2, r])
+                need = margin_n + 0.25 * bend
                 if vals[q, r] < need:
                     n_bad += 1
                     found[0, n_found] = k

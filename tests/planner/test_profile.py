@@ -455,3 +455,33 @@ def test_binding_runs_tile_the_path_and_name_the_limit_that_binds(dense):
     assert runs[0][2] in names and runs[-1][2] in names
     assert prof.binding is runs
     assert prof.shaped(0.02).binding == runs
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_raised_speed_box_keeps_every_line_below_the_bound_and_only_rises(seed):
+    """The grid bounds of a dense problem's speed box: every segment's line between its ends'
+    bounds stays below the samples' bounds, nothing is lower than the chord-scaled box, and
+    no single point can rise further (each is held by one of its two segments or its cap)."""
+    from planner.speed.profile import _box, _raised_box
+
+    rng = np.random.default_rng(seed)
+    n, q = int(rng.integers(2, 30)), 9
+    frac = np.linspace(0.0, 1.0, q)
+    # Bounds bowing below their chords (convex) or above them, as a rim-speed bound does.
+    ends = rng.uniform(0.2, 5.0, n + 1)
+    bow = rng.uniform(-0.6, 0.6, n)[:, None] * 4.0 * frac * (1.0 - frac)
+    chord = ends[:-1, None] + frac * (ends[1:] - ends[:-1])[:, None]
+    xb = chord * (1.0 + bow).clip(0.2)
+    base = np.where(rng.random(n + 1) < 0.2, rng.uniform(0.1, 5.0, n + 1), np.inf)
+    c = np.minimum(1.0, (xb / chord).min(axis=1))
+    box = _box(base, xb[:, 0] * c, xb[:, -1] * c)
+    raised = _raised_box(box, base, xb, frac, c < 1.0)
+    lines = raised[:-1, None] * (1.0 - frac) + raised[1:, None] * frac
+    assert np.all(lines <= xb * (1.0 + 1e-12))
+    assert np.all(raised >= box * (1.0 - 1e-12)) and np.all(raised <= base)
+    for k in range(n + 1):
+        up = raised.copy()
+        up[k] *= 1.0 + 1e-6
+        lines = up[:-1, None] * (1.0 - frac) + up[1:, None] * frac
+        assert up[k] > base[k] or np.any(lines > xb * (1.0 + 1e-9))

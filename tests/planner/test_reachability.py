@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from dynamics import Vehicle
 from dynamics.limits import force_limits
@@ -216,3 +217,53 @@ def test_reused_sets_and_the_dense_check_match_their_twins():
     assert t0 == t1 and t0 > 0 and b0.sum() == t0
     np.testing.assert_allclose([l0, *s0], [l1, *s1], rtol=1e-12)
     np.testing.assert_allclose(f0, f1, rtol=1e-12)
+
+
+def _one_row_slack(profile_of_q):
+    """A one-segment dense problem at rest (u = x = 0) whose static load moves along the
+    samples so that the limit row r's slack is ``static − profile_of_q(q)`` (N); its check's
+    entries for row r as {sample: need}, and row r's slack at the samples."""
+    from planner.speed.profile import _sparse_rows, force_coefficients
+
+    n_f = 9
+    lim = force_limits(SEED)
+    arc = ArcPath((0.0, 0.0), 1.5, 0.0, 3.0)
+    heading = make_heading(arc, 0.0, 0.0, "tangent", 0.0)
+    static = force_coefficients(arc, heading, SEED, np.zeros(1)).c[0]  # (6,), standing still
+    F = lim.matrix
+    slack0 = lim.bound - F @ static
+    r = int(np.argmin(slack0))
+    e = F[r] / (F[r] @ F[r])  # raises row r's load by 1 N per unit, the least change overall
+    q = np.arange(n_f, dtype=float)
+    c = static[None, :] + profile_of_q(q)[:, None] * e[None, :]
+    zero = np.zeros((n_f, 3))
+    parts = (zero, zero, zero, zero, c[:, :3].copy(), c[:, 3:].copy())
+    m1 = F.shape[0] + 1
+    found = np.zeros((3, n_f * m1))
+    _, _, n_found = reachability.dense_check(
+        parts, _sparse_rows(lim), np.zeros(n_f), np.ones(n_f), np.full(n_f, 1e4),
+        np.zeros(2), np.zeros(1), n_f, 0.02, 1e-4, np.ones(1, np.bool_), np.zeros(1, np.int64),
+        np.zeros(1), found,
+    )  # fmt: skip
+    mine = {int(f[1]) // m1: f[2] for f in found[:, :n_found].T if int(f[1]) % m1 == r}
+    return mine, slack0[r] - profile_of_q(q)
+
+
+def test_a_steeply_but_evenly_falling_slack_keeps_only_the_margin():
+    # A slack falling linearly cannot dip below its samples between them: no sample is asked
+    # for more than the margin, however steep the fall (half the change was asked before).
+    _, slack = _one_row_slack(lambda q: 0.0 * q)
+    drop = (slack[0] - 0.5) / 8.0  # down to 0.5 N at the last sample: 0.5 N + steps of drop
+    found, slack = _one_row_slack(lambda q: drop * q)
+    assert drop > 1.0 and slack.min() == pytest.approx(0.5)
+    assert found == {}
+
+
+def test_a_slack_dipping_between_samples_is_flagged():
+    # Convex in s, lowest (-0.01 N) halfway between samples 3 and 4: both samples keep
+    # 0.49 N, above the margin, yet the check asks them for more than the dip.
+    _, slack = _one_row_slack(lambda q: 0.0 * q)
+    bend = 2.0
+    found, slack = _one_row_slack(lambda q: slack[0] + 0.01 - bend * (q - 3.5) ** 2)
+    assert slack[3] == pytest.approx(bend / 4 - 0.01) and slack[3] > 0.02
+    assert {3, 4} <= set(found) and min(found[3], found[4]) > slack[3]
