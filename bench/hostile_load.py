@@ -90,7 +90,7 @@ def hammer(
             try:
                 r = c.request(method, path, json=body, headers=HAMMER)
                 out[r.status_code] += 1
-                if r.status_code == 503:  # a polite client honours Retry-After (capped here)
+                if r.status_code in (429, 503):  # a polite client honours Retry-After (capped)
                     stop.wait(min(float(r.headers.get("retry-after", "1")), 2.0))
             except httpx.HTTPError as exc:
                 out[type(exc).__name__] += 1
