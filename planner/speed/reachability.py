@@ -349,6 +349,11 @@ def solve(
     # One memory layout (C) whatever the caller's: every layout is a kernel specialisation of its
     # own, and the dense problem's rows are transposed views (F), which cost a fresh install a
     # second compile of these kernels (~2 s) against a copy of a few kB to MB per solve here.
+    # Only the columns some segment uses are copied: the dense LP leaves room for every sample's
+    # rows and uses a few (copying them all was a quarter of an example plan's CPU time).
+    if n_rows is not None and SA.shape[0]:
+        used = max(int(n_rows.max()), 1)
+        SA, SB, SG = SA[:, :used], SB[:, :used], SG[:, :used]
     SA = np.ascontiguousarray(SA, dtype=float)
     SB = np.ascontiguousarray(SB, dtype=float)
     SG = np.ascontiguousarray(SG, dtype=float)
