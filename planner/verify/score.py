@@ -415,16 +415,35 @@ class _Search:
         self.cycles = 0
 
     def check(
-        self, profiles: Sequence[Profile], pass_fail_only: bool = False, again: bool = False
+        self, profiles: Sequence[Profile], pass_fail_only: bool = False
     ) -> list[Verdict]:
-        """``verify_many`` of the profiles; ``again``: they were simulated before (pass/fail
-        only), so they are not counted as new profiles."""
+        """``verify_many`` of the profiles."""
         if not profiles:
             return []
         verdicts = verify_many(profiles, self.clearance, self.settings, pass_fail_only)
-        self.simulated += 0 if again else len(profiles)
+        self.simulated += len(profiles)
         self.cycles += sum(r.steps for v in verdicts for r in v.results)
         return verdicts
+
+    def first_pass(
+        self, first: Profile, more: Sequence[Callable[[], Profile]]
+    ) -> tuple[list[Profile], list[Verdict]]:
+        """``first`` then the profiles ``more`` builds, each made and simulated (pass/fail only)
+        in order up to the first that passes, and their verdicts.
+
+        The caller wants the first passing one of an order (the mildest tightening first): a
+        failing lane stops at its first breach, so trying them one at a time costs about one
+        full-length run per call, where running them all as parallel lanes ran every passing
+        one to the end and then kept only the mildest (and made every profile first).
+        """
+        profiles: list[Profile] = []
+        verdicts: list[Verdict] = []
+        for build in [lambda: first, *more]:
+            profiles.append(build())
+            verdicts.extend(self.check(profiles[-1:], pass_fail_only=True))
+            if verdicts[-1].passed:
+                break
+        return profiles, verdicts
 
     def slow(self, profile: Profile) -> bool:
         """Whether ``profile`` is too slow to win against the bound, whether it passes or not."""
@@ -459,9 +478,10 @@ def _bisect(
 ) -> tuple[tuple[Profile, Verdict], int]:
     """The mildest passing tightening factor between a passing ``lo`` and a failing ``hi``.
 
-    Each round simulates ``probes`` factors evenly inside (lo, hi) as lanes of one call, pass or
-    fail only, and keeps the interval between the mildest passing probe and the next failing one,
-    until it is narrower than ``bisect_tolerance`` × hi, ``max_rounds`` rounds ran, or (with a
+    Each round tries ``probes`` factors evenly inside (lo, hi), the mildest first, one at a time
+    and pass or fail only, up to the first that passes (a passing run goes to the end, a failing
+    one stops at its breach: at most one full-length run per round), and keeps the interval
+    between it and the next milder failing probe, until it is narrower than ``bisect_tolerance`` × hi, ``max_rounds`` rounds ran, or (with a
     ``time_tolerance``) the passing profile is at most that fraction slower than the failing
     one (time ``t_fail`` s). Probes too slow to win (``search.slow``) are not simulated: they
     only narrow the interval.
@@ -480,22 +500,18 @@ def _bisect(
         and (time_tolerance is None or best[0].duration_s - t_fail > time_tolerance * t_fail)
     ):
         rounds += 1
-        factors = list(np.linspace(lo, hi, probes + 2)[1:-1])
-        trials = [trial(f) for f in factors]
-        slow = [search.slow(p) for p in trials]
-        run = [p for p, sl in zip(trials, slow, strict=True) if not sl]
-        checks = iter(search.check(run, pass_fail_only=True))
         new_lo, new_hi = lo, hi
-        for f, p, sl in zip(factors, trials, slow, strict=True):
-            if sl:
+        for f in np.linspace(lo, hi, probes + 2)[-2:0:-1].tolist():
+            p = trial(f)
+            if search.slow(p):
+                # So is every stronger probe: they only narrow the interval.
                 new_lo = f
-                continue
-            v = next(checks)
+                break
+            v = search.check([p], pass_fail_only=True)[0]
             if v.passed:
                 new_lo, best = f, (p, v)
-            else:
-                new_hi, t_fail = min(new_hi, f), p.duration_s
                 break
+            new_hi, t_fail = f, p.duration_s
         lo, hi = new_lo, new_hi
     return best, rounds
 
@@ -584,20 +600,20 @@ def _tighten_locally(
         if not np.any(weight > 0.0):
             weight[:] = 1.0
         taus = [_shrunk(tau, weight, f, settings) for f in factors]
-        trials = [_reprofile(base, t, tighten_speed) for t in taus]
-        if search.slow(trials[0]):
+        mildest = _reprofile(base, taus[0], tighten_speed)
+        if search.slow(mildest):
             # Every trial of this round and every later round is slower than the bound; only
             # a factor above the mildest one can still win, and only if the mildest passes.
-            trials, taus, factors = trials[:1], taus[:1], factors[:1]
-        # Pass/fail first: when a trial passes, the failing trials' verdicts are not used, so
-        # their lanes may stop at the first breach; when none passes, the failures of every
-        # trial are needed for the next round, and the trials are run again in full.
-        verdicts = search.check(trials, pass_fail_only=True)
-        passing = [k for k, v in enumerate(verdicts) if v.passed]
-        if passing:
+            taus, factors = taus[:1], factors[:1]
+        # Mildest first, pass/fail only, up to the first pass (``_Search.first_pass``). When none
+        # passes, the next round's windows take the chosen trial's failures up to its stop and
+        # the current profile's beyond it (``_inherited``).
+        more = [partial(_reprofile, base, t, tighten_speed) for t in taus[1:]]
+        trials, verdicts = search.first_pass(mildest, more)
+        if verdicts[-1].passed:
             # Bisect the window factor between the passing one and the milder failing one (1 when
-            # the mildest passed), two lanes per round, to the uniform baseline's precision.
-            k = passing[0]
+            # the mildest passed), to the uniform baseline's precision.
+            k = len(verdicts) - 1
             f_fail, failed = (factors[k - 1], trials[k - 1]) if k > 0 else (1.0, current[0])
             trial = partial(_window_trial, base, tau, weight, settings, tighten_speed)
             best, _ = _bisect(
@@ -607,15 +623,32 @@ def _tighten_locally(
             return search.done(*best, it)
         if search.slow(trials[0]):
             return search.done(*current, it, outpaced=True)
-        verdicts = search.check(trials, again=True)
         k = _next_trial(base, weight > 0.0, verdicts, current[1])
-        tau, current = taus[k], (trials[k], verdicts[k])
+        tau, current = taus[k], (trials[k], _inherited(trials[k], verdicts[k], current))
         if search.slow(current[0]):
             # Later rounds only tighten τ further: nothing left can beat the bound.
             return search.done(*current, it, outpaced=True)
         if float(tau.min()) <= settings.min_tightening:
             break
     return search.done(*current, it)
+
+
+def _inherited(profile: Profile, verdict: Verdict, current: tuple[Profile, Verdict]) -> Verdict:
+    """``verdict`` (of ``profile``, lanes stopped at their first breach) with the failures of the
+    ``current`` (profile, verdict) that lie beyond where its earliest stopped lane ended.
+
+    A trial differs from the current profile only around the windows, so what failed further on
+    is where it would fail next. Running the failed trials again in full to find out (as this
+    search did before) cost two full-length runs per round without a pass (0.05 M of the
+    example query's 0.32 M control cycles). The merged failures only place the next windows:
+    what passes is always a run judged in full.
+    """
+    stopped = [float(r.t[-1]) for r in verdict.results if r.stopped_on_breach and r.t.size]
+    if not stopped or verdict.passed:
+        return verdict
+    stop_s = float(profile.states_at(np.array([min(stopped)]))[0][0])
+    later = [f for f in current[1].fail_s if f > stop_s]
+    return replace(verdict, fail_s=tuple(sorted({*verdict.fail_s, *later})))
 
 
 def _next_trial(
