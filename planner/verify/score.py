@@ -445,6 +445,21 @@ class _Search:
                 break
         return profiles, verdicts
 
+    def in_full(self, profile: Profile, verdict: Verdict) -> Verdict:
+        """``verdict`` of ``profile``, simulated again in full if some lane of it stopped at its
+        first breach (its failures further on are then unknown).
+
+        Only the trial a round without a pass goes on from is completed: running every failed
+        trial again in full (as this search did before) cost one more full-length run per
+        trial and round. Taking the current profile's failures beyond the stop instead placed
+        windows over the cascade of an early slip (narrow-aisle route #1: 1.067 -> 1.10).
+        """
+        if not any(r.stopped_on_breach for r in verdict.results):
+            return verdict
+        full = verify_many([profile], self.clearance, self.settings)[0]
+        self.cycles += sum(r.steps for r in full.results)
+        return full
+
     def slow(self, profile: Profile) -> bool:
         """Whether ``profile`` is too slow to win against the bound, whether it passes or not."""
         return profile.duration_s >= self.bound_s
@@ -606,8 +621,8 @@ def _tighten_locally(
             # a factor above the mildest one can still win, and only if the mildest passes.
             taus, factors = taus[:1], factors[:1]
         # Mildest first, pass/fail only, up to the first pass (``_Search.first_pass``). When none
-        # passes, the next round's windows take the chosen trial's failures up to its stop and
-        # the current profile's beyond it (``_inherited``).
+        # passes, the next round's windows need every failure of the trial it goes on from: that
+        # one trial is run again in full (``_Search.in_full``).
         more = [partial(_reprofile, base, t, tighten_speed) for t in taus[1:]]
         trials, verdicts = search.first_pass(mildest, more)
         if verdicts[-1].passed:
@@ -624,31 +639,13 @@ def _tighten_locally(
         if search.slow(trials[0]):
             return search.done(*current, it, outpaced=True)
         k = _next_trial(base, weight > 0.0, verdicts, current[1])
-        tau, current = taus[k], (trials[k], _inherited(trials[k], verdicts[k], current))
+        tau, current = taus[k], (trials[k], search.in_full(trials[k], verdicts[k]))
         if search.slow(current[0]):
             # Later rounds only tighten τ further: nothing left can beat the bound.
             return search.done(*current, it, outpaced=True)
         if float(tau.min()) <= settings.min_tightening:
             break
     return search.done(*current, it)
-
-
-def _inherited(profile: Profile, verdict: Verdict, current: tuple[Profile, Verdict]) -> Verdict:
-    """``verdict`` (of ``profile``, lanes stopped at their first breach) with the failures of the
-    ``current`` (profile, verdict) that lie beyond where its earliest stopped lane ended.
-
-    A trial differs from the current profile only around the windows, so what failed further on
-    is where it would fail next. Running the failed trials again in full to find out (as this
-    search did before) cost two full-length runs per round without a pass (0.05 M of the
-    example query's 0.32 M control cycles). The merged failures only place the next windows:
-    what passes is always a run judged in full.
-    """
-    stopped = [float(r.t[-1]) for r in verdict.results if r.stopped_on_breach and r.t.size]
-    if not stopped or verdict.passed:
-        return verdict
-    stop_s = float(profile.states_at(np.array([min(stopped)]))[0][0])
-    later = [f for f in current[1].fail_s if f > stop_s]
-    return replace(verdict, fail_s=tuple(sorted({*verdict.fail_s, *later})))
 
 
 def _next_trial(
