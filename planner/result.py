@@ -18,6 +18,8 @@ import numpy as np
 from planner.types import STATUSES, Pose
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from dynamics.profile import VehicleProfile
     from dynamics.simulate import LaneResult
     from planner.graph.candidates import Candidate
@@ -52,8 +54,12 @@ class PathVariant:
         clearance: clearance along the spline (m → m), computed on first use;
             ``min_clearance_m`` its minimum (m).
         heading: the fastest yaw law found on the coarse grid, ``coarse_s`` its time (s).
-        profile: the untightened dense profile with it, whose duration is the lower bound T_lb;
-            ``None`` when there is none (``reason`` says why).
+        profile: the untightened profile with it, whose duration is the lower bound T_lb;
+            ``None`` when there is none (``reason`` says why). The dense profile once branch
+            and bound made it (every path it simulated); before, and for a path it pruned
+            without, the grid-only one on the same grid, which is never slower (``dense``).
+        dense: makes the dense profile (or says why there is none) while ``profile`` is the
+            grid-only one (``planner.verify.score.Trial.dense``); dropped after verification.
         ranked: its branch-and-bound outcome (verify stage).
     """
 
@@ -66,6 +72,7 @@ class PathVariant:
     profile: Profile | None = field(default=None, repr=False)
     reason: str = ""
     ranked: Ranked | None = None
+    dense: Callable[[], Profile | str] | None = field(default=None, repr=False, compare=False)
 
     @property
     def lower_bound_s(self) -> float | None:

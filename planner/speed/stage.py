@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import partial
 from typing import TYPE_CHECKING
 
 from dynamics.vehicle import Vehicle
@@ -15,7 +16,7 @@ from planner.path.path_cache import CachedPath
 from planner.path.splines import PathSpline
 from planner.path.stage import bent_spline
 from planner.speed.caps import SpeedZones
-from planner.speed.profile import ProfileInfeasibleError, time_optimal_profile
+from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
 from planner.types import Pose
 
 if TYPE_CHECKING:
@@ -96,19 +97,41 @@ def search_heading(variant: PathVariant, q: SpeedQuery) -> PathVariant:
     return replace(variant, heading=heading, coarse_s=coarse)
 
 
-def dense_profile(variant: PathVariant, q: SpeedQuery) -> PathVariant:
-    """``variant`` (with a yaw law) with its untightened dense profile, or the reason it has
-    none (infeasible, or longer than ``MAX_SIMULATION_HORIZON_S``)."""
+def bound_profile(variant: PathVariant, q: SpeedQuery) -> PathVariant:
+    """``variant`` (with a yaw law) with its untightened grid-only profile, the lower bound
+    branch and bound orders it by, and ``dense`` to make the dense one (``dense_profile``) if
+    it is to be verified; or the reason it has none (infeasible, or longer than
+    ``MAX_SIMULATION_HORIZON_S``).
+
+    The dense profile (every limit held between grid points too) was most of the speed stage's
+    time and is needed only for the paths branch and bound simulates (one or two of ten on
+    the bench queries); on the same grid it is never faster than the grid-only one.
+    """
+    try:
+        prof = time_optimal_profile(
+            variant.path, variant.heading, q.vehicle, ds_m=q.ds_m, zones=q.zones, dense=False
+        )
+    except ProfileInfeasibleError as exc:
+        return replace(variant, reason=exc.reason)
+    if prof.duration_s > MAX_SIMULATION_HORIZON_S:
+        return replace(variant, reason=_OVER_HORIZON)
+    return replace(variant, profile=prof, dense=partial(dense_profile, variant, q))
+
+
+#: Why a path longer than the simulation horizon has no verified profile.
+_OVER_HORIZON = f"traversal time over the simulation horizon of {MAX_SIMULATION_HORIZON_S:g} s"
+
+
+def dense_profile(variant: PathVariant, q: SpeedQuery) -> Profile | str:
+    """The untightened dense profile of ``variant`` (with a yaw law), or why it has none
+    (infeasible, or longer than ``MAX_SIMULATION_HORIZON_S``)."""
     try:
         prof = time_optimal_profile(
             variant.path, variant.heading, q.vehicle, ds_m=q.ds_m, zones=q.zones
         )
     except ProfileInfeasibleError as exc:
-        return replace(variant, reason=exc.reason)
-    if prof.duration_s > MAX_SIMULATION_HORIZON_S:
-        why = f"traversal time over the simulation horizon of {MAX_SIMULATION_HORIZON_S:g} s"
-        return replace(variant, reason=why)
-    return replace(variant, profile=prof)
+        return exc.reason
+    return _OVER_HORIZON if prof.duration_s > MAX_SIMULATION_HORIZON_S else prof
 
 
 def same_heading(
@@ -159,7 +182,7 @@ def profile_candidate(
         return record
     base = search_heading(paths.variant("clearance", record.skeleton.spline), q)
     if base.heading is not None:
-        base = dense_profile(base, q)
+        base = bound_profile(base, q)
     record = replace(record, skeleton=base)
     if base.heading is None or geometry != "time" or clock.expired():
         # Past the deadline the optional bending is skipped; the next candidate's check (or the
@@ -179,4 +202,4 @@ def profile_candidate(
         return record
     if bent.coarse_s >= base.coarse_s:
         return record
-    return replace(record, bent=dense_profile(bent, q))
+    return replace(record, bent=bound_profile(bent, q))

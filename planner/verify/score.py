@@ -25,6 +25,7 @@ Several trial profiles, and every perturbation scenario of a robust plan, run as
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -781,12 +782,18 @@ class Trial:
         profile: the untightened profile; ``None`` when none exists (``reason`` says why).
         clearance: local clearance along the path.
         reason: why no profile exists (``profile is None``).
+        dense: when given, ``profile`` is only a lower bound on the profile to verify (e.g. the
+            grid-only one, admissible at its grid points: the dense one on the same grid obeys
+            every limit it obeys, and more, so it is never faster), and this makes that profile,
+            or returns why there is none. Branch and bound calls it only for a trial it
+            would otherwise verify.
     """
 
     key: int
     profile: Profile | None
     clearance: ClearanceFn | None
     reason: str = ""
+    dense: Callable[[], Profile | str] | None = field(default=None, repr=False, compare=False)
 
     @property
     def lower_bound_s(self) -> float:
@@ -807,12 +814,15 @@ class Ranked:
             ``no_safe_speed`` (no profile at all).
         reason: why it lost (empty for the chosen one).
         verified: the verification record (None when not simulated).
+        profile: the profile ``Trial.dense`` made (the trial's untightened profile, whose time
+            is its lower bound), ``None`` when it was not made.
     """
 
     key: int
     status: str
     reason: str
     verified: Verified | None
+    profile: Profile | None = field(default=None, repr=False)
 
 
 def branch_and_bound(
@@ -826,6 +836,9 @@ def branch_and_bound(
 
     Verified times are never below their lower bounds (tightening only slows a profile), so the
     result equals verifying every trial (``exhaustive=True``), at a fraction of the simulations.
+    A trial with ``Trial.dense`` enters with its lower bound; when it comes first, its profile
+    is made and it goes back in order with that profile's time, so only the trials that would
+    be verified are made dense (the others stay pruned on their lower bound).
 
     Args:
         method: ``"local"`` (default) or ``"uniform"`` tightening.
@@ -838,34 +851,44 @@ def branch_and_bound(
     if method not in ("local", "uniform"):
         raise ValueError(f"method must be 'local' or 'uniform', got {method!r}")
     run = verify_local if method == "local" else verify_uniform
-    order = sorted(range(len(trials)), key=lambda k: trials[k].lower_bound_s)
+    # (bound, position, profile or None): equal bounds go in the given order.
+    queue = [(tr.lower_bound_s, k, None) for k, tr in enumerate(trials)]
+    heapq.heapify(queue)
     out: dict[int, Ranked] = {}
     best_k: int | None = None
     best_t = math.inf
-    for pos, k in enumerate(order):
+    while queue:
+        bound, k, made = heapq.heappop(queue)
         tr = trials[k]
         if tr.profile is None:
             out[k] = Ranked(tr.key, "no_safe_speed", tr.reason or "no admissible speed", None)
             continue
-        if not exhaustive and tr.lower_bound_s > best_t:
-            why = (
-                f"its lower bound {tr.lower_bound_s:.2f} s exceeds the best verified {best_t:.2f} s"
-            )
-            out[k] = Ranked(tr.key, "pruned", why, None)
+        if not exhaustive and bound > best_t:
+            why = f"its lower bound {bound:.2f} s exceeds the best verified {best_t:.2f} s"
+            out[k] = Ranked(tr.key, "pruned", why, None, made)
             continue
         if deadline is not None and deadline():
-            for k2 in order[pos:]:
-                out.setdefault(k2, Ranked(trials[k2].key, "pruned", "time budget exhausted", None))
+            for _, k2, made2 in [(bound, k, made), *queue]:
+                why = "time budget exhausted"
+                out.setdefault(k2, Ranked(trials[k2].key, "pruned", why, None, made2))
             break
-        ver = run(tr.profile, tr.clearance, settings, bound_s=math.inf if exhaustive else best_t)
-        out[k] = _ranked(tr.key, ver, best_t)
+        if made is None and tr.dense is not None:
+            dense = tr.dense()
+            if isinstance(dense, str):
+                out[k] = Ranked(tr.key, "no_safe_speed", dense, None)
+            else:
+                heapq.heappush(queue, (dense.duration_s, k, dense))
+            continue
+        profile = tr.profile if made is None else made
+        ver = run(profile, tr.clearance, settings, bound_s=math.inf if exhaustive else best_t)
+        out[k] = replace(_ranked(tr.key, ver, best_t), profile=made)
         if out[k].status == "chosen" and ver.duration_s < best_t:
             best_t, best_k = ver.duration_s, k
     # `_ranked` calls every passing trial chosen: all but the fastest are slower than it.
     for k, r in out.items():
         if r.status == "chosen" and k != best_k:
             why = f"verified {r.verified.duration_s:.2f} s > best {best_t:.2f} s"
-            out[k] = Ranked(r.key, "slower", why, r.verified)
+            out[k] = replace(r, status="slower", reason=why)
     ranked = [out[k] for k in range(len(trials))]
     return (trials[best_k].key if best_k is not None else None), ranked
 

@@ -7,10 +7,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
-from planner.verify.score import Trial, VerifySettings, branch_and_bound
+from planner.verify.score import Ranked, Trial, VerifySettings, branch_and_bound
 
 if TYPE_CHECKING:
-    from planner.result import CandidatePlan
+    from planner.result import CandidatePlan, PathVariant
 
 
 def verify_candidates(
@@ -41,7 +41,7 @@ def verify_candidates(
         return False
 
     _, ranked = branch_and_bound(
-        [Trial(pos, v.profile, v.clearance, v.reason) for pos, v in enumerate(paths)],
+        [Trial(pos, v.profile, v.clearance, v.reason, v.dense) for pos, v in enumerate(paths)],
         settings,
         method=method,
         exhaustive=exhaustive,
@@ -52,5 +52,17 @@ def verify_candidates(
         if v.path is not None:
             # The memoised profile problems are large and only the verification reuses them.
             v.path.clear()
-        done[i] = replace(done[i], **{which: replace(v, path=None, ranked=rk)})
+        done[i] = replace(done[i], **{which: replace(_with_dense(v, rk), path=None, ranked=rk)})
     return done, bool(stopped)
+
+
+def _with_dense(v: PathVariant, rk: Ranked) -> PathVariant:
+    """``v`` with the dense profile branch and bound made for it (its lower bound is then that
+    profile's time), or without a profile when none exists; unchanged when none was made."""
+    if v.dense is None:
+        return v
+    if rk.profile is not None:
+        return replace(v, profile=rk.profile, dense=None)
+    if rk.status == "no_safe_speed" and v.profile is not None:
+        return replace(v, profile=None, reason=rk.reason, dense=None)
+    return replace(v, dense=None)

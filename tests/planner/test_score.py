@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 import pytest
@@ -121,6 +122,50 @@ def test_branch_and_bound_equals_verifying_everything(arc_profile):
             assert trials[r.key].lower_bound_s > chosen_bb.verified.duration_s
         if r.status != "chosen":
             assert r.reason
+
+
+def test_branch_and_bound_makes_dense_profiles_only_for_what_it_verifies():
+    """Trials entering with grid-only lower bounds (``Trial.dense`` makes the profile to verify)
+    choose what verifying every dense profile chooses, making no more dense profiles than
+    trials verified; a pruned trial's grid-only bound exceeds the best verified time."""
+    arcs = [ArcPath((0.0, 0.0), r, 0.0, 6.0) for r in (2.0, 3.0, 5.0, 8.0)]
+    made: list[int] = []
+
+    def make(i, arc, heading):
+        made.append(i)
+        return time_optimal_profile(arc, heading, Vehicle(), ds_m=0.1)
+
+    dense_trials, lazy_trials = [], []
+    for i, arc in enumerate(arcs):
+        heading = make_heading(arc, math.pi / 2, math.pi / 2 + 6.0 / arc.radius_m, "tangent", 0.0)
+        dense = time_optimal_profile(arc, heading, Vehicle(), ds_m=0.1)
+        grid = time_optimal_profile(arc, heading, Vehicle(), ds_m=0.1, dense=False)
+        # The grid-only profile is a lower bound: the dense one holds every limit it holds.
+        assert grid.duration_s <= dense.duration_s + 1e-12
+        dense_trials.append(Trial(i, dense, _clearance))
+        lazy_trials.append(Trial(i, grid, _clearance, dense=partial(make, i, arc, heading)))
+    # A bound below every other (so it comes first) whose dense profile does not exist.
+    first = min((t.profile for t in lazy_trials), key=lambda p: p.duration_s)
+    first = replace(first, duration_s=0.5 * first.duration_s)
+    lazy_trials.append(Trial(4, first, _clearance, dense=lambda: "no way"))
+    best_dense, ranked_dense = branch_and_bound(dense_trials)
+    best_lazy, ranked_lazy = branch_and_bound(lazy_trials)
+    assert best_lazy == best_dense
+    verified = [r for r in ranked_lazy if r.verified is not None]
+    chosen = next(r for r in ranked_lazy if r.status == "chosen")
+    want = next(r for r in ranked_dense if r.status == "chosen")
+    assert chosen.verified.duration_s == want.verified.duration_s
+    assert sorted(made) == sorted(r.key for r in verified)
+    for r in verified:
+        # What was verified is the dense profile, reported back as the trial's profile.
+        assert r.profile is not None and r.verified.lower_bound_s == r.profile.duration_s
+    for r in ranked_lazy:
+        if r.status == "pruned" and r.profile is None:
+            assert lazy_trials[r.key].lower_bound_s > chosen.verified.duration_s
+    assert ranked_lazy[4].status == "no_safe_speed" and ranked_lazy[4].reason == "no way"
+    every = branch_and_bound(lazy_trials, exhaustive=True)[1]
+    assert [r.status for r in every].count("chosen") == 1
+    assert every[best_dense].verified.duration_s == want.verified.duration_s
 
 
 def test_settings_reject_nonsense():
