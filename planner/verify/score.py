@@ -415,9 +415,7 @@ class _Search:
         self.simulated = 0
         self.cycles = 0
 
-    def check(
-        self, profiles: Sequence[Profile], pass_fail_only: bool = False
-    ) -> list[Verdict]:
+    def check(self, profiles: Sequence[Profile], pass_fail_only: bool = False) -> list[Verdict]:
         """``verify_many`` of the profiles."""
         if not profiles:
             return []
@@ -497,10 +495,10 @@ def _bisect(
     Each round tries ``probes`` factors evenly inside (lo, hi), the mildest first, one at a time
     and pass or fail only, up to the first that passes (a passing run goes to the end, a failing
     one stops at its breach: at most one full-length run per round), and keeps the interval
-    between it and the next milder failing probe, until it is narrower than ``bisect_tolerance`` × hi, ``max_rounds`` rounds ran, or (with a
-    ``time_tolerance``) the passing profile is at most that fraction slower than the failing
-    one (time ``t_fail`` s). Probes too slow to win (``search.slow``) are not simulated: they
-    only narrow the interval.
+    between it and the next milder failing probe, until it is narrower than
+    ``bisect_tolerance`` × hi, ``max_rounds`` rounds ran, or (with a ``time_tolerance``) the
+    passing profile is at most that fraction slower than the failing one (time ``t_fail`` s).
+    Probes too slow to win (``search.slow``) are not simulated: they only narrow the interval.
 
     Args:
         trial: the profile of a factor.
