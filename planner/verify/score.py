@@ -370,6 +370,10 @@ class Verified:
             tried and did not pass.
         simulated_cycles: control cycles simulated over all lanes (lanes that stop at their
             first breach count only what they ran).
+        pending: the bisection still to run on a passing profile (``verify_local(...,
+            defer=True)``), called with the bound (s) it may prune with; ``None`` once done.
+        floor_s: with ``pending``, the time of the failing trial it starts from (s): what the
+            bisection returns is never faster (a milder τ than a failing one is not tried).
     """
 
     profile: Profile
@@ -380,6 +384,8 @@ class Verified:
     simulated_profiles: int
     outpaced: bool = False
     simulated_cycles: int = 0
+    pending: Callable[[float], Verified] | None = field(default=None, repr=False, compare=False)
+    floor_s: float = 0.0
 
     @property
     def passed(self) -> bool:
@@ -414,6 +420,8 @@ class _Search:
         self.bound_s = bound_s
         self.simulated = 0
         self.cycles = 0
+        # Rounds of an earlier tightening pass, counted into every result's iterations.
+        self.rounds_before = 0
 
     def check(self, profiles: Sequence[Profile], pass_fail_only: bool = False) -> list[Verdict]:
         """``verify_many`` of the profiles."""
@@ -472,7 +480,7 @@ class _Search:
             verdict=verdict,
             lower_bound_s=float(self.base.t[-1]),
             method=self.method,
-            iterations=iterations,
+            iterations=iterations + self.rounds_before,
             simulated_profiles=self.simulated,
             outpaced=outpaced,
             simulated_cycles=self.cycles,
@@ -565,6 +573,7 @@ def verify_local(
     settings: VerifySettings = VerifySettings(),
     factors: Sequence[float] = (0.9, 0.75),
     bound_s: float = math.inf,
+    defer: bool = False,
 ) -> Verified:
     """Verify ``base``; where it fails, shrink τ in windows around the failures and retry.
 
@@ -585,6 +594,9 @@ def verify_local(
     slow are not simulated (they only narrow the interval), and when even the mildest trial of a
     round is that slow, only it is simulated (whether the factors above it can pass is all that
     is left to learn); the result is ``outpaced`` when nothing faster than ``bound_s`` can pass.
+
+    ``defer``: return at the first passing trial, its bisection left in ``Verified.pending``
+    (branch and bound runs it only if its ``floor_s`` can still beat the best verified time).
     """
     search = _Search(base, clearance, settings, "local", bound_s)
     base = base.shaped(settings.reference_shaping_s)
@@ -592,11 +604,11 @@ def verify_local(
     if start[1].passed:
         return search.done(*start, 1)
     factors = sorted((float(f) for f in factors), reverse=True)
-    forces = _tighten_locally(search, start, factors, tighten_speed=False)
+    forces = _tighten_locally(search, start, factors, False, defer)
     if forces.passed or forces.outpaced:
         return forces
-    both = _tighten_locally(search, start, factors, tighten_speed=True)
-    return replace(both, iterations=forces.iterations + both.iterations - 1)
+    search.rounds_before = forces.iterations - 1
+    return _tighten_locally(search, start, factors, True, defer)
 
 
 def _tighten_locally(
@@ -604,6 +616,7 @@ def _tighten_locally(
     start: tuple[Profile, Verdict],
     factors: list[float],
     tighten_speed: bool,
+    defer: bool,
 ) -> Verified:
     """``verify_local``'s rounds from the failing (shaped) profile and verdict ``start``."""
     settings, base, current = search.settings, start[0], start
@@ -630,11 +643,14 @@ def _tighten_locally(
             k = len(verdicts) - 1
             f_fail, failed = (factors[k - 1], trials[k - 1]) if k > 0 else (1.0, current[0])
             trial = partial(_window_trial, base, tau, weight, settings, tighten_speed)
-            best, _ = _bisect(
-                search, trial, factors[k], f_fail, (trials[k], verdicts[k]), failed.duration_s,
-                probes=2, time_tolerance=settings.refine_time_tolerance,
+            finish = partial(
+                _finish, search, trial, factors[k], f_fail, (trials[k], verdicts[k]),
+                failed.duration_s, it,
             )  # fmt: skip
-            return search.done(*best, it)
+            if not defer:
+                return finish(search.bound_s)
+            ver = search.done(trials[k], verdicts[k], it)
+            return replace(ver, pending=finish, floor_s=float(failed.duration_s))
         if search.slow(trials[0]):
             return search.done(*current, it, outpaced=True)
         k = _next_trial(base, weight > 0.0, verdicts, current[1])
@@ -645,6 +661,26 @@ def _tighten_locally(
         if float(tau.min()) <= settings.min_tightening:
             break
     return search.done(*current, it)
+
+
+def _finish(
+    search: _Search,
+    trial: Callable[[float], Profile],
+    lo: float,
+    hi: float,
+    best: tuple[Profile, Verdict],
+    t_fail: float,
+    it: int,
+    bound_s: float,
+) -> Verified:
+    """The bisection of a window factor between a passing ``lo`` and a failing ``hi``
+    (``_bisect``'s arguments; ``it``: the rounds so far), pruned by ``bound_s`` (s)."""
+    search.bound_s = bound_s
+    best, _ = _bisect(
+        search, trial, lo, hi, best, t_fail, probes=2,
+        time_tolerance=search.settings.refine_time_tolerance,
+    )  # fmt: skip
+    return search.done(*best, it)
 
 
 def _next_trial(
@@ -836,56 +872,109 @@ def branch_and_bound(
     result equals verifying every trial (``exhaustive=True``), at a fraction of the simulations.
     A trial with ``Trial.dense`` enters with its lower bound; when it comes first, its profile
     is made and it goes back in order with that profile's time, so only the trials that would
-    be verified are made dense (the others stay pruned on their lower bound).
+    be verified are made dense (the others stay pruned on their lower bound). Likewise a local
+    verification returns at its first pass (which bounds the best time) and goes back in order
+    with the time its bisection cannot beat (``Verified.floor_s``): the bisection is run only if
+    no other trial verifies faster first.
 
     Args:
         method: ``"local"`` (default) or ``"uniform"`` tightening.
         deadline: called between trials; True stops the search (remaining trials are pruned with
-            the reason "time budget exhausted").
+            the reason "time budget exhausted"; a passing one whose bisection was left keeps
+            that pass).
 
     Returns:
         ``(key of the chosen trial or None, one Ranked per trial in the given order)``.
     """
     if method not in ("local", "uniform"):
         raise ValueError(f"method must be 'local' or 'uniform', got {method!r}")
-    run = verify_local if method == "local" else verify_uniform
-    # (bound, position, profile or None): equal bounds go in the given order.
-    queue = [(tr.lower_bound_s, k, None) for k, tr in enumerate(trials)]
+    # (bound, position, dense profile or None, deferred verification or None): equal bounds go
+    # in the given order.
+    queue = [(tr.lower_bound_s, k, None, None) for k, tr in enumerate(trials)]
     heapq.heapify(queue)
     out: dict[int, Ranked] = {}
-    best_k: int | None = None
     best_t = math.inf
     while queue:
-        bound, k, made = heapq.heappop(queue)
+        bound, k, made, held = heapq.heappop(queue)
         tr = trials[k]
         if tr.profile is None:
             out[k] = Ranked(tr.key, "no_safe_speed", tr.reason or "no admissible speed", None)
             continue
         if not exhaustive and bound > best_t:
-            why = f"its lower bound {bound:.2f} s exceeds the best verified {best_t:.2f} s"
-            out[k] = Ranked(tr.key, "pruned", why, None, made)
+            out[k] = _beaten(tr.key, bound, best_t, made, held)
             continue
         if deadline is not None and deadline():
-            for _, k2, made2 in [(bound, k, made), *queue]:
-                why = "time budget exhausted"
-                out.setdefault(k2, Ranked(trials[k2].key, "pruned", why, None, made2))
+            for _, k2, made2, held2 in [(bound, k, made, held), *queue]:
+                out.setdefault(k2, _cut(trials[k2].key, made2, held2, best_t))
             break
-        if made is None and tr.dense is not None:
+        if made is None and held is None and tr.dense is not None:
             dense = tr.dense()
             if isinstance(dense, str):
                 out[k] = Ranked(tr.key, "no_safe_speed", dense, None)
             else:
-                heapq.heappush(queue, (dense.duration_s, k, dense))
+                heapq.heappush(queue, (dense.duration_s, k, dense, None))
             continue
-        profile = tr.profile if made is None else made
-        ver = run(profile, tr.clearance, settings, bound_s=math.inf if exhaustive else best_t)
+        ver = _verify_next(tr, made, held, settings, method, math.inf if exhaustive else best_t)
+        if ver.pending is not None:
+            best_t = min(best_t, ver.duration_s)
+            heapq.heappush(queue, (ver.floor_s, k, made, ver))
+            continue
         out[k] = replace(_ranked(tr.key, ver, best_t), profile=made)
-        if out[k].status == "chosen" and ver.duration_s < best_t:
-            best_t, best_k = ver.duration_s, k
-    # `_ranked` calls every passing trial chosen: all but the fastest are slower than it.
-    for k, r in out.items():
-        if r.status == "chosen" and k != best_k:
-            why = f"verified {r.verified.duration_s:.2f} s > best {best_t:.2f} s"
+        if out[k].status == "chosen":
+            best_t = min(best_t, ver.duration_s)
+    return _rank_all(trials, out)
+
+
+def _verify_next(
+    tr: Trial,
+    made: Profile | None,
+    held: Verified | None,
+    settings: VerifySettings,
+    method: str,
+    bound_s: float,
+) -> Verified:
+    """The next step of a trial's verification: the bisection ``held`` left, or its profile's
+    (``made``, else the trial's) verification, deferring the bisection of a local one."""
+    if held is not None:
+        return held.pending(bound_s)
+    profile = tr.profile if made is None else made
+    if method == "uniform":
+        return verify_uniform(profile, tr.clearance, settings, bound_s=bound_s)
+    return verify_local(profile, tr.clearance, settings, bound_s=bound_s, defer=True)
+
+
+def _beaten(
+    key: int, bound: float, best_t: float, made: Profile | None, held: Verified | None
+) -> Ranked:
+    """A trial whose ``bound`` (its lower bound, or the floor of its bisection left ``held``)
+    exceeds the best verified time ``best_t``."""
+    if held is None:
+        why = f"its lower bound {bound:.2f} s exceeds the best verified {best_t:.2f} s"
+        return Ranked(key, "pruned", why, None, made)
+    why = (
+        f"verified {held.duration_s:.2f} s; refining it cannot beat the best verified "
+        f"{best_t:.2f} s (it stays above its failing trial's {bound:.2f} s)"
+    )
+    return Ranked(key, "slower", why, replace(held, pending=None), made)
+
+
+def _cut(key: int, made: Profile | None, held: Verified | None, best_t: float) -> Ranked:
+    """A trial left when the time budget ran out: pruned, or its pass kept unrefined."""
+    if held is None:
+        return Ranked(key, "pruned", "time budget exhausted", None, made)
+    return replace(_ranked(key, replace(held, pending=None), best_t), profile=made)
+
+
+def _rank_all(trials: Sequence[Trial], out: dict[int, Ranked]) -> tuple[int | None, list[Ranked]]:
+    """The chosen trial (the fastest passing; the first in order on a tie) and every trial's
+    outcome in the given order: the other passing ones become ``slower``."""
+    passing = [k for k in sorted(out) if out[k].status == "chosen"]
+    best_k = min(passing, key=lambda k: out[k].verified.duration_s) if passing else None
+    for k in passing:
+        if k != best_k:
+            r = out[k]
+            best = out[best_k].verified.duration_s
+            why = f"verified {r.verified.duration_s:.2f} s > best {best:.2f} s"
             out[k] = replace(r, status="slower", reason=why)
     ranked = [out[k] for k in range(len(trials))]
     return (trials[best_k].key if best_k is not None else None), ranked

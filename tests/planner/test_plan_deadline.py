@@ -95,11 +95,15 @@ def test_verification_past_the_budget_with_nothing_verified_is_a_timeout(
 ) -> None:
     calls = {"verify_local": 0}
 
-    def failing(profile, clearance, settings, bound_s=math.inf):
+    def failing(profile, clearance, settings, bound_s=math.inf, defer=False):
         calls["verify_local"] += 1
         verdict = types.SimpleNamespace(passed=False, reasons=("forced failure",))
         return types.SimpleNamespace(
-            outpaced=False, passed=False, verdict=verdict, duration_s=profile.duration_s
+            outpaced=False,
+            passed=False,
+            verdict=verdict,
+            duration_s=profile.duration_s,
+            pending=None,
         )
 
     monkeypatch.setattr(score_mod, "verify_local", failing)

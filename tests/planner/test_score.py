@@ -168,6 +168,26 @@ def test_branch_and_bound_makes_dense_profiles_only_for_what_it_verifies():
     assert every[best_dense].verified.duration_s == want.verified.duration_s
 
 
+def test_a_deferred_bisection_finishes_as_the_search_would(arc_profile):
+    """``verify_local(defer=True)`` stops at the first passing trial; running what it left gives
+    the undeferred result, between the failing trial's time (its floor) and that pass."""
+    full = verify_local(arc_profile, _clearance)
+    held = verify_local(arc_profile, _clearance, defer=True)
+    assert held.passed and held.pending is not None
+    # (On this arc the bisection has probes left to run.)
+    assert held.simulated_profiles < full.simulated_profiles
+    assert held.duration_s > full.duration_s
+    done = held.pending(math.inf)
+    assert done.pending is None and done.passed
+    assert done.duration_s == full.duration_s
+    assert (done.simulated_profiles, done.simulated_cycles) == (
+        full.simulated_profiles,
+        full.simulated_cycles,
+    )
+    assert held.floor_s <= done.duration_s <= held.duration_s
+    assert verify(done.profile, _clearance).passed
+
+
 def test_settings_reject_nonsense():
     with pytest.raises(ValueError, match="burden_wheel"):
         Scenario("x", True, 3)
