@@ -25,6 +25,7 @@ import math
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import shapely
@@ -328,6 +329,39 @@ def keeps_margin(
     return bool(np.all(dist >= demand))
 
 
+def _required(
+    centres: np.ndarray, need: np.ndarray, margin_m: float, tree: cKDTree, p: np.ndarray
+) -> np.ndarray:
+    """What points ``p`` (Shape (N, 2), in order along a path that follows the route) must keep
+    from the edge (m, Shape (N,)): the least ``need`` of each point's three nearest corridor
+    centres (``centres`` (K, 2), indexed by ``tree``; ``need`` (K,), at most ``margin_m``).
+
+    Only the centres near the poses need less than the margin. A point whose nearest such centre
+    is farther than three consecutive centres near its place along the route (an upper bound on
+    its third-nearest distance) has none of them among its three nearest and keeps the margin;
+    only the others are looked up in the tree (the lookup of every check sample was a seventh
+    of the bending on a 1.4 km route).
+    """
+    k = min(3, len(need))
+    low = need < margin_m
+    out = np.full(len(p), float(margin_m))
+    if not np.any(low) or len(p) == 0:
+        return out
+    d_low, _ = cKDTree(centres[low]).query(p)
+    if len(need) > 2 and len(p) > 1:
+        j = np.rint(np.linspace(1.0, len(need) - 2.0, len(p))).astype(np.int64)
+        near = np.stack([centres[j - 1], centres[j], centres[j + 1]], axis=1)
+        third = np.hypot(*(near - p[:, None, :]).transpose(2, 0, 1)).max(axis=1)
+        # (with room for the two distances' rounding: a low centre may be one of the three)
+        ask = np.flatnonzero(d_low <= third * (1.0 + 1e-9) + 1e-12)
+    else:
+        ask = np.arange(len(p))
+    if ask.size:
+        _, idx = tree.query(p[ask], k=k)
+        out[ask] = need[np.asarray(idx).reshape(ask.size, -1)].min(axis=1)
+    return out
+
+
 def optimise_route(
     route_xy: np.ndarray,
     route_clearance_m: np.ndarray,
@@ -350,11 +384,7 @@ def optimise_route(
     margin_m = keep.margin_m
     cor = corridor(route_xy, route_clearance_m, margin_m + RESERVE_EXTRA_M)
     need = np.minimum(margin_m, 0.9 * cor.clearance)
-    tree = cKDTree(cor.centres)
-
-    def required(p: np.ndarray) -> np.ndarray:
-        _, idx = tree.query(p, k=min(3, len(need)))
-        return need[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
+    required = partial(_required, cor.centres, need, margin_m, cKDTree(cor.centres))
 
     best: Optimised | None = None
     scores: list[float] = []

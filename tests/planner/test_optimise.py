@@ -10,12 +10,14 @@ import pytest
 import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from scipy.spatial import cKDTree
 from shapely.ops import substring
 
 from dynamics import Vehicle
 from planner.path.heading import make_heading
 from planner.path.optimise import (
     RESERVE_EXTRA_M,
+    _required,
     band_spline,
     corridor,
     keep_region,
@@ -187,3 +189,27 @@ def test_keeps_margin_with_a_lower_demand_in_the_middle():
     assert 0.06 < _min_clearance(path, geom) < MARGIN
     assert keeps_margin(path, keep, lambda q: np.where(np.abs(q[:, 0] - 10.0) < 1.0, 0.05, MARGIN))
     assert not keeps_margin(path, keep, lambda q: np.full(len(q), MARGIN))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(1, 120),
+    m=st.integers(1, 400),
+    n_low=st.integers(0, 6),
+    spread=st.floats(0.005, 3.0),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_required_equals_the_least_need_of_the_three_nearest_centres(n, m, n_low, spread, seed):
+    """``_required`` skips the tree lookup only where no low centre can be among the three
+    nearest: it equals the full lookup bit for bit, on points near the route and far off it."""
+    rng = np.random.default_rng(seed)
+    centres = np.cumsum(rng.normal(size=(n, 2)) * 0.3 + [0.4, 0.0], axis=0)
+    clearance = rng.uniform(0.05, 1.0, n)
+    clearance[rng.choice(n, size=min(n_low, n), replace=False)] = rng.uniform(0.0, 0.1)
+    need = np.minimum(MARGIN, 0.9 * clearance)
+    tree = cKDTree(centres)
+    where = np.sort(rng.integers(0, n, m))
+    p = centres[where] + rng.normal(size=(m, 2)) * spread
+    _, idx = tree.query(p, k=min(3, n))
+    exact = need[np.asarray(idx).reshape(m, -1)].min(axis=1)
+    assert np.array_equal(_required(centres, need, MARGIN, tree, p), exact)
