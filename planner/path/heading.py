@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import partial
 from typing import Protocol
 
 import numpy as np
@@ -136,6 +137,7 @@ def make_heading(
     offset_rad: float = 0.0,
     blend_m: float | None = None,
     symmetric: bool = True,
+    table: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Heading:
     """Build a yaw law; the middle law's branch is picked to need the least rotation at the ends.
 
@@ -143,6 +145,8 @@ def make_heading(
         mode: ``"tangent"`` (offset from the tangent) or ``"fixed"`` (``offset_rad`` is the yaw).
         symmetric: the vehicle's limits repeat every 120° (no payload offset), so the middle law
             may be shifted by multiples of 120° to shorten the start blend.
+        table: the path's unwrapped tangent angle table (``Heading.table_s``, ``table_theta``),
+            when already made for another law on the same path; made here otherwise.
     """
     for name, value in (("start yaw", start_yaw_rad), ("goal yaw", goal_yaw_rad)):
         if not math.isfinite(value):
@@ -153,7 +157,7 @@ def make_heading(
     ell = default_blend_m(length) if blend_m is None else float(blend_m)
     if not (0.0 < ell <= length / 2.0 + 1e-12):
         raise ValueError(f"blend length must be in (0, L/2] = (0, {length / 2:.3f}] m, got {ell}")
-    table_s, table_theta = _tangent_table(path)
+    table_s, table_theta = _tangent_table(path) if table is None else table
     period = SYMMETRY_RAD if symmetric else 2.0 * math.pi
     proto = Heading(mode, offset_rad, 0.0, 0.0, ell, length, table_s, table_theta)
     q0 = float(proto.middle(path, np.array([0.0]))[0][0])
@@ -175,19 +179,11 @@ def heading_options(
     """The yaw laws worth comparing on a path: tangent + offsets over one symmetry period, and
     held fixed at the start's or the goal's yaw."""
     period = SYMMETRY_RAD if symmetric else 2.0 * math.pi
-    out = [
-        make_heading(
-            path,
-            start_yaw_rad,
-            goal_yaw_rad,
-            "tangent",
-            k * period / n_offsets,
-            symmetric=symmetric,
-        )
-        for k in range(n_offsets)
-    ]
-    for yaw in (start_yaw_rad, goal_yaw_rad):
-        out.append(
-            make_heading(path, start_yaw_rad, goal_yaw_rad, "fixed", yaw, symmetric=symmetric)
-        )
+    # One tangent table for every law (it depends on the path alone).
+    law = partial(
+        make_heading, path, start_yaw_rad, goal_yaw_rad, symmetric=symmetric,
+        table=_tangent_table(path),
+    )  # fmt: skip
+    out = [law("tangent", k * period / n_offsets) for k in range(n_offsets)]
+    out += [law("fixed", yaw) for yaw in (start_yaw_rad, goal_yaw_rad)]
     return out
