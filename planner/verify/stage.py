@@ -58,11 +58,15 @@ def verify_candidates(
 
 def _with_dense(v: PathVariant, rk: Ranked) -> PathVariant:
     """``v`` with the dense profile branch and bound made for it (its lower bound is then that
-    profile's time), or without a profile when none exists; unchanged when none was made."""
+    profile's time), or without a profile when none exists; else with its grid-only profile,
+    whose binding runs are computed now: deferred, they would keep the profile problem (rows at
+    every grid point, MB on a long route) alive as long as the result."""
     if v.dense is None:
         return v
     if rk.profile is not None:
         return replace(v, profile=rk.profile, dense=None)
     if rk.status == "no_safe_speed" and v.profile is not None:
         return replace(v, profile=None, reason=rk.reason, dense=None)
-    return replace(v, dense=None)
+    if v.profile is None:
+        return replace(v, dense=None)
+    return replace(v, profile=replace(v.profile, bound_by=v.profile.binding), dense=None)
