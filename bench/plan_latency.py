@@ -1,7 +1,9 @@
 """Per-stage latency of a plan on the bundled example warehouse, the map prepared (cached) once.
 
 Prints the median over ``--repeat`` runs of each stage (candidates = attach + k routes, splines,
-profile = yaw search + profiles, verification = closed-loop simulations, samples) and the total
+profile = yaw search + grid-only profiles (the lower bounds), geometry = paths bent for time and
+their yaw search, verification = the dense profiles of the paths branch and bound simulates +
+closed-loop simulations, samples) and the total
 (goal <= 0.25 s), against baselines measured in the same run: the uncached query (prepare_map +
 plan), the query without branch and bound (every candidate verified), and, for the reuse of
 verified plans across queries (``plan_prepared(..., reuse=True)``), a repeated query answered
