@@ -19,8 +19,9 @@ finds nothing) and the profile is recomputed, until it passes. The uniform speed
 (one τ for the whole path) is kept as the baseline with the same criterion. Both verify the
 profile's motion shaped by a short moving average (``VerifySettings.reference_shaping_s``), so the
 controller never tracks a step of the path acceleration; that shaped motion is what they return.
-Several trial profiles, and every perturbation scenario of a robust plan, run as lanes of one
-``simulate`` call.
+Every perturbation scenario of a robust plan runs as a lane of one ``simulate`` call; the local
+search tries its trial profiles one at a time, mildest first (a failing run stops at its breach,
+so only a passing one runs to the end).
 """
 
 from __future__ import annotations
@@ -577,10 +578,11 @@ def verify_local(
 ) -> Verified:
     """Verify ``base``; where it fails, shrink τ in windows around the failures and retry.
 
-    Each round simulates one trial per factor (τ × factor inside the failing windows) as lanes of
-    one call. The mildest passing trial wins, refined by bisection between it and the next
-    milder factor. If none passes, the round continues from the mildest trial that cured the
-    failures inside the windows (else the strongest), adding the failures found elsewhere.
+    Each round tries one trial per factor (τ × factor inside the failing windows), mildest
+    first and pass/fail only, up to the first that passes; it wins, refined by bisection between
+    it and the next milder factor. If none passes, the round continues from the mildest trial
+    that cured the failures inside the windows (else ``_progressed``'s), run again in full for
+    the failures found elsewhere.
 
     τ tightens the force limits only (``time_optimal_profile(tighten_speed=False)``): the runs
     fail where a force limit binds (a wheel slips or unloads) and the margin is needed there;
