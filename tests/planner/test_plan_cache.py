@@ -121,3 +121,18 @@ def test_the_cache_keeps_the_most_recently_used() -> None:
     assert len(cache) == 2
     with pytest.raises(ValueError, match="max_plans"):
         PlanCache(max_plans=-1)
+
+
+def test_is_stored_names_the_plans_a_later_query_gets_and_counts_nothing(room) -> None:
+    from planner.pipeline import is_stored
+
+    prepared = prepare_map(room)
+    assert not is_stored(prepared, START, GOAL, FAST)
+    plan_prepared(prepared, START, GOAL, FAST, reuse=True)
+    counts = (prepared.plans.hits, prepared.plans.misses)
+    assert is_stored(prepared, START, GOAL, FAST)
+    # The budget and deadline are not part of the query; another option is another query.
+    assert is_stored(prepared, START, GOAL, replace(FAST, time_budget_s=30.0))
+    assert not is_stored(prepared, START, GOAL, replace(FAST, k=3))
+    assert not is_stored(prepared, GOAL, START, FAST)
+    assert (prepared.plans.hits, prepared.plans.misses) == counts
