@@ -24,7 +24,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import routes
-from api.answers import StoredAnswers
+from api.answers import FairGate, StoredAnswers
 from api.jobs import BatchRunner, local_executor, make_executor
 from api.pool import Scheduler
 from api.preparation import Preparations
@@ -39,6 +39,9 @@ OPEN_PATHS = frozenset({"/livez", "/readyz", "/metrics"})
 MUTATING_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 #: ``nice`` increment of the preparation workers: plans win the CPU from a long preparation.
 PREPARE_NICE = 10
+#: Stored answers made at once by the service process. It answers on one interpreter (one GIL):
+#: more at once add no throughput, two let two clients' answers interleave.
+ANSWER_SLOTS = 2
 
 
 class Service:
@@ -50,6 +53,7 @@ class Service:
         batches: the background batch runner (its own pool, or Dask).
         answers: the plans the workers answered from a map's stored plans, by query
             (``api.answers``).
+        answering: the per-client fair share of answering them (``api.answers.FairGate``).
     """
 
     def __init__(
@@ -68,6 +72,15 @@ class Service:
         self.batches = batches
         self.metrics_registry = metrics_registry
         self.answers = StoredAnswers(int(settings.stored_answers_mb * 1e6))
+        # A client may hold as many answers in the gate as plans in the plan pool (its queue
+        # share and as many waiting places), so a fleet behind one address is not refused
+        # answers it would be given plans for.
+        self.answering = FairGate(
+            ANSWER_SLOTS,
+            settings.client_max_share,
+            client_places=2 * plans.client_pending_cap,
+            max_waiting=2 * plans.max_pending,
+        )
 
     @property
     def plan_executor(self) -> Any:

@@ -175,18 +175,41 @@ def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
     cur.close()
 
 
+class JSONWithText(dict[str, Any]):
+    """A JSON object that carries its own JSON text, which the store writes as it is.
+
+    A stored answer's result (``api.answers``) is written again for every repeated query; for a
+    long route that is megabytes of JSON, and serialising it again was most of the service
+    process's time per repeated query. ``text`` must be the JSON of this mapping.
+    """
+
+    __slots__ = ("text",)
+
+    def __init__(self, mapping: dict[str, Any], text: str) -> None:
+        super().__init__(mapping)
+        self.text = text
+
+
+def _json_serializer(value: Any) -> str:
+    return value.text if isinstance(value, JSONWithText) else json.dumps(value)
+
+
 def make_engine(url: str) -> Engine:
-    """An engine for ``url``; SQLite files get WAL, busy timeout and foreign keys."""
+    """An engine for ``url``; SQLite files get WAL, busy timeout and foreign keys. JSON columns
+    take a ``JSONWithText``'s text without serialising it again."""
     if url.startswith("sqlite"):
         path = url.split(":///", 1)[-1]
         if path and path != ":memory:":
             Path(path).parent.mkdir(parents=True, exist_ok=True)
         engine = create_engine(
-            url, connect_args={"check_same_thread": False, "timeout": 10.0}, pool_pre_ping=True
+            url,
+            connect_args={"check_same_thread": False, "timeout": 10.0},
+            pool_pre_ping=True,
+            json_serializer=_json_serializer,
         )
         event.listen(engine, "connect", _sqlite_pragmas)
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    return create_engine(url, pool_pre_ping=True, json_serializer=_json_serializer)
 
 
 #: Key of the PostgreSQL advisory lock held while creating the tables (any constant will do).

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Query, Request, Response
 
 from api import outcomes, worker
-from api.answers import answer_key
+from api.answers import StoredAnswer, answer_key
 from api.deps import (
     Prepared,
+    busy_problem,
+    client_id,
     deadline_at,
     ensure_prepared,
     off_loop,
@@ -20,6 +23,7 @@ from api.deps import (
     service,
     store,
 )
+from api.pool import BusyError
 from api.problems import ProblemError, problem_responses
 from api.schemas import PlanList, PlanOut, PlanRequest, PlanSummary, set_options
 from api.store import MapRow, PlanRow
@@ -96,7 +100,7 @@ def _out(row: PlanRow) -> dict[str, Any]:
     ),
     responses={
         200: {"headers": {"Location": {"schema": {"type": "string"}}}},
-        **problem_responses(404, 413, 422, 503, 504),
+        **problem_responses(404, 413, 422, 429, 503, 504),
     },
 )
 async def create_plan(
@@ -114,20 +118,38 @@ async def create_plan(
     prep = await ensure_prepared(request, row, vehicle, geojson=False)
     start, goal = body.start.model_dump(), body.goal.model_dump()
     t0 = time.perf_counter()
-    answers = service(request).answers
+    svc = service(request)
     key = answer_key(prep.token, start, goal, options, vehicle)
-    result = answers.get(key)
-    if result is not None:  # a repeated query: no worker, no queue behind fresh plans
-        result = {**result, "compute_time_s": time.perf_counter() - t0}
-    else:
-        reply = await _plan(request, row, prep, start, goal, options, vehicle)
-        result = dict(reply.outcome.result)
-        if reply.stored:
-            await off_loop(answers.put, key, reply.outcome.result)
     stored = {**body.model_dump(), "options": options}
-    plan = await off_loop(store(request).add_plan, row.id, stored, result)
+    found = svc.answers.get(key)
+    if found is not None:  # a repeated query: no worker, no queue behind fresh plans
+        return await _answer(request, row, found, stored, t0)
+    reply = await _plan(request, row, prep, start, goal, options, vehicle)
+    if reply.stored:
+        await off_loop(svc.answers.put, key, reply.outcome.result)
+    plan = await off_loop(store(request).add_plan, row.id, stored, dict(reply.outcome.result))
     response.headers["Location"] = f"/v1/plans/{plan.id}"
     return _out(plan)
+
+
+async def _answer(
+    request: Request, row: MapRow, found: StoredAnswer, stored: dict[str, Any], t0: float
+) -> Response:
+    """A stored answer as a new plan: within the client's share of the service process
+    (``api.answers.FairGate``; 429 ``client-busy`` past it), its JSON text written and sent as
+    kept, not serialised again."""
+    try:
+        async with service(request).answering.place(client_id(request)):
+            result = found.answered_in(time.perf_counter() - t0)
+            plan = await off_loop(store(request).add_plan, row.id, stored, result)
+    except BusyError as exc:
+        raise busy_problem(exc) from None
+    ids = f'{{"id":{json.dumps(plan.id)},"map_id":{json.dumps(row.id)},'
+    return Response(
+        (ids + result.text[1:]).encode(),
+        media_type="application/json",
+        headers={"Location": f"/v1/plans/{plan.id}"},
+    )
 
 
 @router.get(

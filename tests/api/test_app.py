@@ -512,6 +512,67 @@ def test_a_repeated_query_is_answered_without_a_worker(client, hall, monkeypatch
     assert len(calls) == 1
 
 
+def test_a_client_flooding_stored_answers_gets_429_while_another_gets_its_answer(
+    tmp_path: Path,
+) -> None:
+    """The service process answers repeated queries itself, outside the plan pool's share: its
+    own fair share (api.answers.FairGate) keeps a flooding client from holding it."""
+    # Plan places 2, a client's share 1: a client may hold 2 answers in the gate (1 made, 1
+    # waiting); the gate makes 2 at once, at most 1 per client.
+    with make_client(
+        tmp_path, max_queued_plans=2, client_max_share=0.5, client_header="X-Client-Id"
+    ) as c:
+        svc = c.app.state.service
+        hall = c.post("/v1/maps", json=square_map()).json()["id"]
+        url = f"/v1/maps/{hall}/plans"
+        hammer_q = {"start": START, "goal": GOAL}
+        victim_q = {"start": GOAL, "goal": START}
+        hammer, victim = {"X-Client-Id": "hammer"}, {"X-Client-Id": "victim"}
+        for q, who in ((hammer_q, hammer), (victim_q, victim)):  # planned once, then stored
+            assert c.post(url, json=q, headers=who).status_code == 200
+        release, events = threading.Event(), []
+        real_add = svc.store.add_plan
+
+        def add_plan(map_id, request_json, result_json):  # the hammer's answers hang in it
+            if request_json["start"] == hammer_q["start"]:
+                events.append("hammer in")
+                assert release.wait(60)
+            return real_add(map_id, request_json, result_json)
+
+        svc.store.add_plan = add_plan
+        flood: list = []
+
+        def hammer_post() -> None:
+            flood.append(c.post(url, json=hammer_q, headers=hammer))
+
+        threads = [threading.Thread(target=hammer_post) for _ in range(2)]
+        try:
+            for t in threads:
+                t.start()
+            deadline = time.monotonic() + 30
+            while svc.answering.in_gate("h:hammer") < 2:  # one answer made, one waiting
+                assert time.monotonic() < deadline and not flood, flood
+                time.sleep(0.01)
+            refused = [c.post(url, json=hammer_q, headers=hammer) for _ in range(3)]
+            mine = c.post(url, json=victim_q, headers=victim)
+            assert mine.status_code == 200, mine.text
+            assert not flood and events == ["hammer in"]  # the victim did not wait for them
+            for r in refused:
+                body = assert_problem(r, 429)
+                assert body["type"].endswith("client-busy")
+                assert int(r.headers["retry-after"]) >= 1
+                assert "stored plans" in body["detail"]
+                assert "OMNIPLAN_CLIENT_MAX_SHARE" in body["detail"]
+        finally:
+            release.set()
+        for t in threads:
+            t.join(60)
+        assert [r.status_code for r in flood] == [200, 200]
+        assert events == ["hammer in"] * 2
+        assert svc.answering.in_gate("h:hammer") == 0 and svc.answering.refused == 3
+        assert c.post(url, json=hammer_q, headers=hammer).status_code == 200
+
+
 def test_a_plan_not_among_the_stored_ones_is_not_kept(client, hall, monkeypatch) -> None:
     from api import worker
 
