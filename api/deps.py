@@ -17,7 +17,7 @@ from api.app import Service, api_key_matches
 from api.pool import BusyError
 from api.preparation import PreparationError, stored_key
 from api.problems import ProblemError
-from api.store import MapRow, Store, cache_token
+from api.store import GeoJSONColumns, MapRow, Store, cache_token
 
 log = logging.getLogger("omniplan.api")
 
@@ -214,13 +214,17 @@ _PREPARATION_STATUS = {"map": 422, "budget": 422, "gone": 404}
 
 
 async def ensure_prepared(
-    request: Request, row: MapRow, vehicle: dict[str, Any] | None = None, geojson: bool = True
+    request: Request,
+    row: MapRow,
+    vehicle: dict[str, Any] | None = None,
+    geojson: GeoJSONColumns = True,
 ) -> Prepared:
     """The prepared territory and graph of a map for ``vehicle``'s footprint (a resolved
     profile mapping; ``None`` = the seed's): ``api.preparation``, once, shared.
 
-    ``geojson=False``: without the territory and graph GeoJSON (a plan needs only the payload;
-    decoding them cost a plan request more than a cached plan does).
+    ``geojson``: which of the territory and graph GeoJSON to read (``Store.get_prepared``; a
+    plan needs only the payload, decoding them cost a plan request more than a cached plan
+    does); the others are ``None``.
 
     A preparation that outlasts this request's deadline goes on into the store; the request gets
     503 ``map-preparing`` with a ``Retry-After``.
@@ -249,8 +253,8 @@ async def ensure_prepared(
         key=prep.key,
         token=cache_token(prep),
         payload=prep.payload,
-        territory_geojson=prep.territory_geojson if geojson else None,
-        graph_geojson=prep.graph_geojson if geojson else None,
+        territory_geojson=prep.territory_geojson if geojson in (True, "territory") else None,
+        graph_geojson=prep.graph_geojson if geojson in (True, "graph") else None,
         qualification=prep.qualification,
     )
 

@@ -23,7 +23,7 @@ from typing import Any
 
 from api import worker
 from api.pool import Scheduler, TaskTimeoutError
-from api.store import MapRow, PreparedRow, Store
+from api.store import GeoJSONColumns, MapRow, PreparedRow, Store
 
 log = logging.getLogger("omniplan.api")
 
@@ -84,9 +84,10 @@ class Preparations:
             return entry[1] if entry else None
 
     def stored(
-        self, row: MapRow, vehicle: dict[str, Any] | None = None, geojson: bool = True
+        self, row: MapRow, vehicle: dict[str, Any] | None = None, geojson: GeoJSONColumns = True
     ) -> PreparedRow | None:
-        """The stored record (``geojson=False``: its GeoJSON columns left unread)."""
+        """The stored record, with the GeoJSON columns ``geojson`` names read
+        (``Store.get_prepared``)."""
         return self.store.get_prepared(stored_key(row, vehicle), geojson)
 
     def start(self, row: MapRow, client: str, vehicle: dict[str, Any] | None = None) -> Future:

@@ -16,7 +16,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from sqlalchemy import (
     JSON,
@@ -115,6 +115,10 @@ class PreparedRow(Base):
     # Graph qualification: per-edge / per-turn safe speeds found by simulation (None until done).
     qualification: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=_now)
+
+
+#: Which GeoJSON columns of a prepared record a read decodes (``Store.get_prepared``).
+GeoJSONColumns = bool | Literal["territory", "graph"]
 
 
 def cache_token(row: PreparedRow) -> str:
@@ -443,13 +447,20 @@ class Store:
             )
             return list(s.scalars(stmt))
 
-    def get_prepared(self, key: str, geojson: bool = True) -> PreparedRow | None:
-        """The prepared record of ``key``. ``geojson=False`` leaves the two GeoJSON columns
-        unread (the returned row must not touch them): decoding them is most of a read (~25 ms
-        of ~27 ms for the example warehouse), and planning needs only the payload."""
-        options = [] if geojson else [defer(PreparedRow.territory_geojson, raiseload=True)]
-        if not geojson:
-            options.append(defer(PreparedRow.graph_geojson, raiseload=True))
+    def get_prepared(self, key: str, geojson: GeoJSONColumns = True) -> PreparedRow | None:
+        """The prepared record of ``key``. ``geojson``: which GeoJSON columns to read (``True``
+        both, ``False`` neither, ``"territory"`` or ``"graph"`` that one); the returned row must
+        not touch the others. Decoding them is most of a read (~25 ms of ~27 ms for the example
+        warehouse; a 2 km hall's graph is 2 MB of JSON, 94% of a territory read): planning needs
+        only the payload, a territory read only the territory."""
+        options = [
+            defer(column, raiseload=True)
+            for name, column in (
+                ("territory", PreparedRow.territory_geojson),
+                ("graph", PreparedRow.graph_geojson),
+            )
+            if geojson is not True and geojson != name
+        ]
         with self._sessions() as s:
             return s.get(PreparedRow, key, options=options)
 

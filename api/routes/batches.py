@@ -79,7 +79,8 @@ async def _queries_for_map(
         from planner.batch import random_queries
 
         row = await off_loop(require_map, request, map_id)
-        territory = (await ensure_prepared(request, row, vehicle)).territory_geojson
+        prep = await ensure_prepared(request, row, vehicle, geojson="territory")
+        territory = prep.territory_geojson
         try:
             qs = random_queries(_territory_geometry(territory), body.random.n, body.random.seed)
         except ValueError as exc:

@@ -228,7 +228,8 @@ async def get_plot(
     if map_row is not None:
         map_json = map_row.map_json
         try:
-            territory = (await ensure_prepared(request, map_row)).territory_geojson
+            prep = await ensure_prepared(request, map_row, geojson="territory")
+            territory = prep.territory_geojson
         except ProblemError:
             territory = None  # the plot is still useful without the map beneath it
     try:

@@ -298,7 +298,7 @@ def get_map(
 ) -> MapInfo:
     # The qualification shown is that of the vehicle's footprint (default the seed's).
     resolved = resolve_vehicle(request, vehicle)
-    prep = store(request).get_prepared(stored_key(row, resolved))
+    prep = store(request).get_prepared(stored_key(row, resolved), geojson=False)
     return _info(row, prep.qualification if prep is not None else None, geometry)
 
 
@@ -330,7 +330,7 @@ async def get_territory(
     vehicle: VehicleQuery = None,
 ) -> dict[str, Any]:
     resolved = await off_loop(resolve_vehicle, request, vehicle)
-    return (await ensure_prepared(request, row, resolved)).territory_geojson
+    return (await ensure_prepared(request, row, resolved, geojson="territory")).territory_geojson
 
 
 @router.get(
@@ -345,7 +345,7 @@ async def get_graph(
     vehicle: VehicleQuery = None,
 ) -> dict[str, Any]:
     resolved = await off_loop(resolve_vehicle, request, vehicle)
-    return (await ensure_prepared(request, row, resolved)).graph_geojson
+    return (await ensure_prepared(request, row, resolved, geojson="graph")).graph_geojson
 
 
 @router.delete(

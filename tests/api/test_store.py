@@ -86,6 +86,16 @@ def test_prepared_without_geojson_reads_the_same_payload(store: Store) -> None:
     with pytest.raises(SQLAlchemyError):
         _ = lean.territory_geojson
     assert store.get_prepared("missing", geojson=False) is None
+    # One column only: a territory read does not decode the (much larger) graph, and back.
+    territory, graph = store.get_prepared("k", "territory"), store.get_prepared("k", "graph")
+    assert (
+        territory.territory_geojson == full.territory_geojson and territory.payload == b"qualified"
+    )
+    assert graph.graph_geojson == {"g": 1}
+    with pytest.raises(SQLAlchemyError):
+        _ = territory.graph_geojson
+    with pytest.raises(SQLAlchemyError):
+        _ = graph.territory_geojson
 
 
 def test_prepared_first_writer_wins_across_threads(store: Store) -> None:
