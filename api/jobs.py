@@ -59,6 +59,13 @@ class DaskExecutor(Executor):
     def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future:
         return self._executor.submit(fn, *args, **kwargs)
 
+    def share(self, obj: Any) -> Any:
+        """``obj`` sent once to every worker (``Client.scatter``, broadcast): a handle that
+        tasks take as an argument in its place, so it does not travel with each task and each
+        worker deserialises it once (``planner.batch.share_prepared``). Held as long as the
+        handle is."""
+        return self.client.scatter(obj, broadcast=True, hash=False)
+
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         self._executor.shutdown(wait=wait)
         self.client.close()

@@ -1,21 +1,37 @@
 """Batch throughput with 1 and 2 workers: local processes and a Dask LocalCluster.
 
 The same random queries on the bundled example warehouse (prepared once) run through
-``planner.batch.run_batch`` with each executor. Every worker is warmed up first (imports, numba
+``planner.batch.run_batch`` with each executor — the product's own: ``api.jobs.local_executor``
+and ``api.jobs.DaskExecutor`` on a LocalCluster. Every worker is warmed up first (imports, numba
 cache load) so the figure is planning throughput, not start-up. The baseline is 1 worker of the
 same kind, measured in the same run; the goal is a speed-up >= 1.7 at 2 workers (DESIGN §7).
 
-Run: ``python bench/batch_throughput.py [--queries N] [--quick] [--no-dask]``.
+The machine's 2 cores are shared, so the wall-time ratio also measures how much CPU the other
+processes left; each row's note gives the workers' CPU time per query (what the batch costs)
+and the share of the wall time they were on a CPU (what they got), and a reported row per
+executor gives the CPU-time speed-up: k × (CPU per query at 1 worker) / (CPU per query at k),
+i.e. the speed-up with k whole cores, were nothing else running.
+
+The LocalCluster runs without Dask's statistical profiler (a thread in each worker sampling the
+stack every 10 ms), with its event-loop health tick, system and memory monitors at 1-2 s instead
+of 20-500 ms (idle, these cost each worker 3.4 % of a core and the scheduler's process 5 %; with
+them slowed, 0.4 % and 0.9 %: on 2 cores that was ~12 % of the machine) and without the nanny's
+``MALLOC_TRIM_THRESHOLD_=65536`` (returning freed memory to the system at every free made the
+queries' numpy allocations page-fault ~9× as often: +12 % CPU per query).
+
+Run: ``python bench/batch_throughput.py [--queries N] [--quick] [--no-dask] [--rounds R]``
+(``--rounds``: best of R interleaved measurements per configuration).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import multiprocessing
 import os
 import sys
 import time
-from concurrent.futures import Executor, ProcessPoolExecutor, wait
+from concurrent.futures import Executor, wait
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -28,18 +44,78 @@ from planner.batch import random_queries, run_batch, run_query  # noqa: E402
 from planner.maps import load_example  # noqa: E402
 from planner.pipeline import PlanOptions, prepare_map  # noqa: E402
 
+#: Dask settings of the bench's LocalCluster (see the module docstring).
+DASK_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.nanny.pre-spawn-environ": {
+        "OMP_NUM_THREADS": 1,
+        "MKL_NUM_THREADS": 1,
+        "OPENBLAS_NUM_THREADS": 1,
+    },
+}
 
-def throughput(executor: Executor, workers: int, prepared, queries, options) -> float:
-    """Queries per second through ``executor`` after warming each worker up."""
+
+def _cpu_now() -> float:
+    return time.process_time()
+
+
+def _local_cpu(executor: Executor) -> float:
+    """CPU time (s) used so far by a process pool's workers."""
+    import psutil
+
+    total = 0.0
+    for proc in (getattr(executor, "_processes", None) or {}).values():
+        with contextlib.suppress(psutil.Error):
+            t = psutil.Process(proc.pid).cpu_times()
+            total += t.user + t.system
+    return total
+
+
+def measure(executor: Executor, workers: int, prepared, queries, options, cpu) -> tuple:
+    """(queries/s, worker CPU s per query, workers' CPU share of the wall time) through
+    ``executor`` after warming each worker up; ``cpu()`` is the workers' CPU time so far."""
     warm = [executor.submit(run_query, prepared, q, options) for q in queries[: 2 * workers]]
     wait(warm)
-    t0 = time.perf_counter()
+    c0, t0 = cpu(), time.perf_counter()
     report = run_batch(
         {"example": prepared}, {"example": queries}, options, Vehicle().f_safe, executor
     )
-    elapsed = time.perf_counter() - t0
+    elapsed, used = time.perf_counter() - t0, cpu() - c0
     assert len(report.results["example"]) == len(queries)
-    return len(queries) / elapsed
+    return len(queries) / elapsed, used / len(queries), used / (workers * elapsed)
+
+
+def _rows(kind: str, one: str, runs: dict, n: int, extra: str) -> None:
+    (q1, c1, s1), (q2, c2, s2) = runs[1], runs[2]
+    result(
+        f"batch throughput, {kind}, 2 workers",
+        q2,
+        "queries/s",
+        baseline=one,
+        baseline_value=q1,
+        goal=">= 1.7",
+        note=f"{n} random queries on the example warehouse{extra}; worker CPU per query "
+        f"{c1:.3f} s (1) / {c2:.3f} s (2), workers on a CPU {100 * s1:.0f} % / {100 * s2:.0f} % "
+        f"of the wall time; load {_load()}",
+    )
+    result(
+        f"batch CPU-time speed-up, {kind}, 2 workers (2 × CPU per query at 1 ÷ at 2)",
+        2 * c1 / c2,
+        "x",
+        note="the wall-time speed-up with two whole cores; the wall row is what the shared "
+        "machine gave",
+    )
+
+
+def _load() -> str:
+    return ", ".join(f"{v:.2f}" for v in os.getloadavg())
+
+
+def _best(old, new) -> tuple:
+    return new if old is None or new[0] > old[0] else old
 
 
 def main() -> None:
@@ -47,64 +123,81 @@ def main() -> None:
     parser.add_argument("--queries", type=int, default=24)
     parser.add_argument("--quick", action="store_true", help="8 queries")
     parser.add_argument("--no-dask", action="store_true")
+    parser.add_argument("--rounds", type=int, default=1)
     args = parser.parse_args()
     n = 8 if args.quick else args.queries
-    # One compute thread per worker process: the speed-up then measures processes, not numba's
-    # own threads competing for the same cores. Spawned workers inherit the environment.
+    # One compute thread per worker process (processes × threads = the 2 cores): the speed-up
+    # then measures processes, not the simulation's lane threads competing for the same cores.
+    # Spawned workers inherit the environment.
     os.environ["NUMBA_NUM_THREADS"] = "1"
     os.environ["OMP_NUM_THREADS"] = "1"
+    from api.jobs import local_executor
+
+    print(f"load average at start {_load()}", flush=True)
     prepared = prepare_map(load_example())
     queries = list(random_queries(prepared.territory.geometry, n, seed=11, min_separation_m=10))
     options = PlanOptions()
-    ctx = multiprocessing.get_context("spawn")
-    local = {}
-    for k in (1, 2):
-        with ProcessPoolExecutor(max_workers=k, mp_context=ctx) as ex:
-            local[k] = throughput(ex, k, prepared, queries, options)
-        print(f"local processes, {k} worker(s): {local[k]:.2f} queries/s")
-    result(
-        "batch throughput, local processes, 2 workers",
-        local[2],
-        "queries/s",
-        baseline="1 local worker",
-        baseline_value=local[1],
-        goal=">= 1.7",
-        note=f"{n} random queries on the example warehouse, {multiprocessing.cpu_count()} cores",
-    )
+    local: dict[int, tuple | None] = {1: None, 2: None}
+    dask: dict[int, tuple | None] = {1: None, 2: None}
+    for _ in range(max(1, args.rounds)):
+        for k in (1, 2):
+            ex = local_executor(k)
+            try:
+                run = measure(ex, k, prepared, queries, options, lambda ex=ex: _local_cpu(ex))
+            finally:
+                ex.shutdown()
+            local[k] = _best(local[k], run)
+            print(
+                f"local processes, {k} worker(s): {run[0]:.2f} queries/s, CPU {run[1]:.3f} "
+                f"s/query, on CPU {100 * run[2]:.0f} %; load {_load()}",
+                flush=True,
+            )
+        if args.no_dask:
+            continue
+        import dask as dask_config
+        from distributed import LocalCluster
+
+        from api.jobs import DaskExecutor
+
+        for k in (1, 2):
+            with (
+                dask_config.config.set(DASK_CONFIG),
+                LocalCluster(
+                    n_workers=k,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address=None,
+                ) as cluster,
+            ):
+                ex = DaskExecutor(cluster.scheduler_address)
+                try:
+
+                    def cpu(client=ex.client) -> float:
+                        return sum(client.run(_cpu_now).values())
+
+                    run = measure(ex, k, prepared, queries, options, cpu)
+                finally:
+                    ex.shutdown()
+            dask[k] = _best(dask[k], run)
+            print(
+                f"Dask LocalCluster, {k} worker(s): {run[0]:.2f} queries/s, CPU {run[1]:.3f} "
+                f"s/query, on CPU {100 * run[2]:.0f} %; load {_load()}",
+                flush=True,
+            )
+    cores = f", {multiprocessing.cpu_count()} cores"
+    _rows("local processes", "1 local worker", local, n, cores)
     if args.no_dask:
         return
-    from distributed import Client, LocalCluster
-
-    dask = {}
-    for k in (1, 2):
-        with (
-            LocalCluster(
-                n_workers=k,
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address=None,
-            ) as cluster,
-            Client(cluster) as client,
-        ):
-            ex = client.get_executor(pure=False)
-            dask[k] = throughput(ex, k, prepared, queries, options)
-        print(f"Dask LocalCluster, {k} worker(s): {dask[k]:.2f} queries/s")
-    result(
-        "batch throughput, Dask LocalCluster, 2 workers",
-        dask[2],
-        "queries/s",
-        baseline="1 Dask worker",
-        baseline_value=dask[1],
-        goal=">= 1.7",
-        note=f"{n} random queries on the example warehouse",
+    _rows(
+        "Dask LocalCluster", "1 Dask worker", dask, n, " (profiler off, slow ticks, no malloc trim)"
     )
     result(
         "batch throughput, Dask vs local processes (2 workers)",
-        dask[2],
+        dask[2][0],
         "queries/s",
         baseline="2 local workers",
-        baseline_value=local[2],
+        baseline_value=local[2][0],
     )
 
 

@@ -13,10 +13,13 @@ both drive their items through it.
 from __future__ import annotations
 
 import math
+import pickle
 import queue
-from collections import Counter
+import threading
+import uuid
+from collections import Counter, OrderedDict
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from concurrent.futures import Executor, Future
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
@@ -153,6 +156,60 @@ def run_query(prepared: Any, query: BatchQuery, options: Any) -> Outcome:
     from planner.pipeline import plan_outcome
 
     return plan_outcome(prepared, query.start, query.goal, options)
+
+
+#: Prepared maps this process unpickled from ``SharedMap`` payloads, by token (newest last).
+_SHARED: OrderedDict[str, Any] = OrderedDict()
+#: How many such maps a worker keeps (one batch's maps; a later batch's evict the oldest).
+SHARED_MAPS_KEPT = 8
+_SHARED_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True, eq=False)
+class SharedMap:
+    """A prepared map pickled once for a batch, for workers in other processes.
+
+    Every task carries the same bytes (copying them is cheap), and each worker process
+    unpickles them once — which rebuilds the routing index — and keeps the map for the batch's
+    other queries, instead of unpickling a fresh copy per query (``share_prepared``).
+    """
+
+    token: str
+    payload: bytes
+
+    def get(self) -> Any:
+        """The prepared map: this process's copy, unpickled on the first call."""
+        with _SHARED_LOCK:
+            if self.token in _SHARED:
+                _SHARED.move_to_end(self.token)
+                return _SHARED[self.token]
+        prepared = pickle.loads(self.payload)  # the caller's own pickle (share_prepared)
+        with _SHARED_LOCK:
+            prepared = _SHARED.setdefault(self.token, prepared)
+            while len(_SHARED) > SHARED_MAPS_KEPT:
+                _SHARED.popitem(last=False)
+        return prepared
+
+
+def share_prepared(prepared: Any, executor: Executor) -> Any:
+    """What the tasks of ``run_shared_query`` on ``executor`` receive for ``prepared``.
+
+    An executor with a ``share(obj)`` method (``api.jobs.DaskExecutor``: scattered once to
+    every worker) returns its handle; threads of this process get the map itself; any other
+    executor (process pools) gets a ``SharedMap``.
+    """
+    share = getattr(executor, "share", None)
+    if callable(share):
+        return share(prepared)
+    if isinstance(executor, ThreadPoolExecutor):
+        return prepared
+    return SharedMap(uuid.uuid4().hex, pickle.dumps(prepared, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+def run_shared_query(shared: Any, query: BatchQuery, options: Any) -> Outcome:
+    """``run_query`` on a map from ``share_prepared`` (a ``SharedMap`` or the map itself)."""
+    prepared = shared.get() if isinstance(shared, SharedMap) else shared
+    return run_query(prepared, query, options)
 
 
 ItemT = TypeVar("ItemT")
@@ -364,6 +421,10 @@ class BatchReport:
         }
 
 
+def _span_m(query: BatchQuery) -> float:
+    return math.hypot(query.goal.x_m - query.start.x_m, query.goal.y_m - query.start.y_m)
+
+
 def run_batch(
     prepared: Mapping[str, Any],
     queries: Mapping[str, Sequence[BatchQuery]],
@@ -386,13 +447,20 @@ def run_batch(
     if missing:
         raise ValueError(f"queries given for maps that were not prepared: {', '.join(missing)}")
     slots = [(key, i) for key, qs in queries.items() for i in range(len(qs))]
+    if executor is not None:
+        # Longest first (by straight-line distance, a rough cost): the last queries to start
+        # are short ones, so the workers end close together instead of one waiting on a long
+        # query started last.
+        slots.sort(key=lambda s: -_span_m(queries[s[0]][s[1]]))
+        # Each map travels to each worker once, not with every query.
+        shared = {key: share_prepared(prepared[key], executor) for key in queries}
 
     def submit(slot: tuple[str, int]) -> Future | Finished[tuple[str, int], Outcome]:
         key, i = slot
-        args = (prepared[key], queries[key][i], options)
         if executor is None:
-            return Finished(slot, run_query(*args))  # here, in order; its errors raise here
-        return executor.submit(run_query, *args)
+            # here, in order; its errors raise here
+            return Finished(slot, run_query(prepared[key], queries[key][i], options))
+        return executor.submit(run_shared_query, shared[key], queries[key][i], options)
 
     results: dict[str, list[dict[str, Any] | None]] = {
         k: [None] * len(q) for k, q in queries.items()

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import pickle
+from concurrent.futures import Executor, Future
 from pathlib import Path
 
 import numpy as np
@@ -197,3 +199,46 @@ def test_run_batch_same_through_an_executor(hall_prepared) -> None:
     assert pooled.aggregates["h"] == aggregate(b, 78.48)
     with pytest.raises(ValueError, match="not prepared"):
         run_batch({}, {"x": qs}, options, 78.48)
+
+
+class _PicklingExecutor(Executor):
+    """Runs tasks here, but hands them their arguments as a process pool would: pickled and
+    unpickled, each task a fresh copy. Records what each task received."""
+
+    def __init__(self) -> None:
+        self.received: list[object] = []
+
+    def submit(self, fn, /, *args, **kwargs) -> Future:
+        args = pickle.loads(pickle.dumps(args))
+        self.received.append(args[0])
+        fut: Future = Future()
+        fut.set_result(fn(*args, **kwargs))
+        return fut
+
+
+@pytest.mark.slow
+def test_run_batch_ships_each_map_once_per_process(hall_prepared) -> None:
+    from planner.batch import SharedMap
+    from planner.pipeline import PlanOptions
+
+    qs = [
+        BatchQuery(Pose(3, 3, 0), Pose(5, 9, 0)),  # the shortest: runs last
+        BatchQuery(Pose(3, 9, 0), Pose(17, 3, 1.0)),
+        BatchQuery(Pose(10, 6, 0), Pose(17, 3, 0)),  # start inside the pillar
+    ]
+    options = PlanOptions(k=2)
+    ex = _PicklingExecutor()
+    order: list[int] = []
+    shipped = run_batch(
+        {"h": hall_prepared}, {"h": qs}, options, 78.48, ex, lambda _k, i, _r: order.append(i)
+    )
+    inline = run_batch({"h": hall_prepared}, {"h": qs}, options, 78.48)
+    # the tasks got one payload (the same token), and in this process one unpickled map
+    assert all(isinstance(s, SharedMap) for s in ex.received)
+    assert len({s.token for s in ex.received}) == 1
+    maps = {id(s.get()) for s in ex.received}
+    assert len(maps) == 1 and maps != {id(hall_prepared)}
+    # longest straight-line query first, results still in query order and equal to inline
+    assert order == [1, 2, 0]
+    for a, b in zip(inline.results["h"], shipped.results["h"], strict=True):
+        assert a["status"] == b["status"] and a.get("duration_s") == b.get("duration_s")
