@@ -310,11 +310,17 @@ class Map:
         return xy
 
     @cached_property
+    def obstacle_union(self) -> shapely.Geometry:
+        """Union of the obstacles (an empty polygon without any); computed once per map for
+        the free space and the territory."""
+        return shapely.union_all(self.obstacles) if self.obstacles else shapely.Polygon()
+
+    @cached_property
     def free_space(self) -> shapely.Polygon | shapely.MultiPolygon:
         """Boundary interior minus the obstacles (where the vehicle's footprint may be)."""
         if not self.obstacles:
             return self.boundary
-        return shapely.difference(self.boundary, shapely.union_all(self.obstacles))
+        return shapely.difference(self.boundary, self.obstacle_union)
 
     @property
     def n_vertices(self) -> int:

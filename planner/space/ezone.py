@@ -40,7 +40,15 @@ from dynamics import Vehicle
 from planner.maps.errors import MapSizeError
 from planner.maps.grid import mask_to_polygons, polygon_parts
 from planner.maps.model import LocalisationSettings, Map
-from planner.space.sightlines import CLEAR, UNSURE, edges_near, screen_kernel
+from planner.space.sightlines import (
+    CLEAR,
+    EPS_M,
+    UNSURE,
+    edge_tree,
+    edges_in_boxes,
+    ring_edges,
+    screen_kernel,
+)
 
 QUAD_SEGS = 8
 #: Where σ varies the territory is assembled in tiles of at most this many σ cells a side
@@ -51,6 +59,14 @@ FINE_GRID_M = 0.05
 # Points per vectorised visibility batch; bounds memory on large grids (each point pairs with
 # the markers in sensor range, tens on a dense marker layout).
 _POINT_BATCH = 10_000
+#: Points are evaluated in square groups of this many sensor ranges a side (``_groups``): the
+#: markers near a group are then in range of ~1/3 of its points, and a group's sight lines
+#: meet ~half the edges of their markers' whole range boxes.
+_GROUP_RANGES = 1.5
+#: ... and of at least this many points on average where they are sparse (per-group overhead).
+_GROUP_POINTS = 500
+#: Point × candidate distances computed at once (memory of the pair search).
+_PAIR_CELLS = 1_000_000
 
 __all__ = [
     "LocalisationSettings",
@@ -84,8 +100,13 @@ GRAZE_TOLERANCE_M = 1e-7
 class _SightBlockers:
     boundary: shapely.Polygon
     tree: shapely.STRtree | None
-    #: ``sightlines.edges_near`` of the boundary and shrunk obstacles for the map's markers
-    near: tuple
+    #: ``sightlines.ring_edges`` of the boundary and the shrunk obstacles: ends, boundary flags
+    ends: np.ndarray
+    flags: np.ndarray
+    #: ``sightlines.edge_tree`` of ``ends``
+    edges: shapely.STRtree
+    markers: np.ndarray
+    range_m: float
 
     @classmethod
     def of(cls, m: Map) -> _SightBlockers:
@@ -96,8 +117,17 @@ class _SightBlockers:
             shrunk = shapely.buffer(
                 np.asarray(m.obstacles, dtype=object), -GRAZE_TOLERANCE_M, join_style="mitre"
             )
-        near = edges_near(boundary, shrunk, m.marker_xy, m.sensor.max_range_m)
-        return cls(boundary, shapely.STRtree(shrunk) if len(shrunk) else None, near)
+        ends, flags = ring_edges(boundary, shrunk)
+        tree = shapely.STRtree(shrunk) if len(shrunk) else None
+        return cls(boundary, tree, ends, flags, edge_tree(ends), m.marker_xy, m.sensor.max_range_m)
+
+    @cached_property
+    def near(self) -> tuple:
+        """``sightlines.edges_near``: per marker, the edges within its range box (CSR), with
+        ``ends`` and ``flags``: the last arguments of ``screen_kernel``."""
+        r = self.range_m + EPS_M
+        ptr, ids = edges_in_boxes(self.edges, np.column_stack([self.markers - r, self.markers + r]))
+        return ptr, ids, self.ends, self.flags
 
     def inside(self, points: np.ndarray) -> np.ndarray:
         """Points in the boundary and outside every shrunk obstacle (Shape (P, 2) -> (P,))."""
@@ -124,8 +154,41 @@ class _SightBlockers:
     ) -> np.ndarray:
         """``visible_exact`` of points[k] → markers[marker_ids[k]], with the compiled screen
         (planner.sightlines) first; ``inside``: :meth:`inside` of each point. Shape (P,) bool."""
-        q = markers[marker_ids]
-        verdict = screen_kernel(points, q, marker_ids, *self.near)
+        ptr, ids = self.near[:2]
+        return self._decide(points, markers[marker_ids], marker_ids, ptr, ids, inside)
+
+    def visible_in_group(
+        self,
+        points: np.ndarray,
+        pairs: tuple[np.ndarray, np.ndarray],
+        markers: np.ndarray,
+        inside: np.ndarray,
+    ) -> np.ndarray:
+        """:meth:`visible`, the same verdicts, for the pairs (point ids, marker ids; Shape (P,)
+        each) of a compact group of ``points`` (Shape (N, 2)) with the markers ``markers``
+        (Shape (K, 2)); ``inside``: :meth:`inside` of each pair's point. Each line's edges are
+        those meeting the box around the group and its marker — a superset of those meeting
+        the line's box, the only ones whose verdict is not CLEAR — found once per marker for
+        the group (fewer than the marker's whole range box holds). Shape (P,) bool."""
+        ip, jm = pairs
+        pad = 10 * EPS_M
+        lo, hi = points.min(axis=0) - pad, points.max(axis=0) + pad
+        boxes = np.column_stack([np.minimum(lo, markers - pad), np.maximum(hi, markers + pad)])
+        ptr, ids = edges_in_boxes(self.edges, boxes)
+        return self._decide(points[ip], markers[jm], jm, ptr, ids, inside)
+
+    def _decide(
+        self,
+        points: np.ndarray,
+        q: np.ndarray,
+        lists: np.ndarray,
+        ptr: np.ndarray,
+        ids: np.ndarray,
+        inside: np.ndarray,
+    ) -> np.ndarray:
+        """Screen points[k] → q[k] against the edges of list ``lists[k]`` (CSR ``ptr``,
+        ``ids``), GEOS for the lines the screen is unsure of. Shape (P,) bool."""
+        verdict = screen_kernel(points, q, lists, ptr, ids, self.ends, self.flags)
         ok = (verdict == CLEAR) & inside
         unsure = np.flatnonzero(verdict == UNSURE)
         if len(unsure):
@@ -144,24 +207,56 @@ def _marker_noise(m: Map) -> tuple[np.ndarray, np.ndarray]:
     return np.array(w_r), np.array(w_b)
 
 
+def _groups(points: np.ndarray, range_m: float) -> list[np.ndarray]:
+    """Indices of ``points`` (Shape (N, 2)) in compact groups: by the square of side
+    ``_GROUP_RANGES`` × ``range_m`` (larger where points are sparse) they fall in, split into
+    runs of at most ``_POINT_BATCH``; ascending within a group. The markers in range of a group
+    and the edges its sight lines may meet are then few and found once for the group, so the
+    work per point stays the same however large the map (a strip of the whole map's width
+    touched markers and edges in proportion to that width)."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    area = float(np.prod(np.maximum(hi - lo, 1e-9)))
+    side = max(_GROUP_RANGES * range_m, math.sqrt(area * _GROUP_POINTS / len(points)))
+    cell = np.floor((points - lo) / side).astype(np.int64)
+    key = cell[:, 1] * (int(cell[:, 0].max()) + 1) + cell[:, 0]
+    order = np.argsort(key, kind="stable")
+    cuts = np.flatnonzero(np.diff(key[order])) + 1
+    out = []
+    for group in np.split(order, cuts):
+        out.extend(group[k : k + _POINT_BATCH] for k in range(0, len(group), _POINT_BATCH))
+    return out
+
+
 def _pairs_in_range(
     points: np.ndarray, markers: np.ndarray, marker_tree: cKDTree, range_m: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """(point, marker) index pairs with 0 < distance <= range_m, by point then marker.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(point, candidate) index pairs with 0 < distance <= range_m, by point then marker, and
+    the candidates' marker ids (ascending): the pairs' markers are ``cand[jc]``.
 
-    The k-d tree finds the markers near each point (cost ∝ pairs, not points × markers, which
-    made the σ grid ∝ area²); the distance is then computed as it is used, so the range test
-    sees the same numbers as the information sums.
+    The candidates are the markers within range of the points' box (one k-d tree query for
+    the group; cost ∝ pairs for a compact group, see ``_groups``); the distance is computed as
+    it is used, so the range test sees the same numbers as the information sums.
     """
-    near = cKDTree(points).sparse_distance_matrix(
-        marker_tree, range_m * (1.0 + 1e-9) + 1e-9, output_type="ndarray"
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    reach = range_m + 0.5 * float(np.hypot(*(hi - lo)))
+    cand = np.sort(
+        np.asarray(
+            marker_tree.query_ball_point(centre, reach * (1.0 + 1e-9) + 1e-9), dtype=np.int64
+        )
     )
-    ip, im = near["i"].astype(np.int64), near["j"].astype(np.int64)
-    dist = np.hypot(markers[im, 0] - points[ip, 0], markers[im, 1] - points[ip, 1])
-    keep = (dist <= range_m) & (dist > 1e-9)
-    ip, im = ip[keep], im[keep]
-    order = np.lexsort((im, ip))
-    return ip[order], im[order]
+    if cand.size == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, cand
+    ips, jcs = [], []
+    step = max(1, _PAIR_CELLS // len(cand))
+    for start in range(0, len(points), step):
+        p = points[start : start + step]
+        dist = np.hypot(markers[cand, 0] - p[:, 0, None], markers[cand, 1] - p[:, 1, None])
+        ip, jc = np.nonzero((dist <= range_m) & (dist > 1e-9))  # by point, then marker
+        ips.append(ip + start)
+        jcs.append(jc)
+    return np.concatenate(ips), np.concatenate(jcs), cand
 
 
 def fisher_information(m: Map, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -182,17 +277,16 @@ def fisher_information(m: Map, points: np.ndarray) -> tuple[np.ndarray, np.ndarr
     mk = m.marker_xy
     w_r, w_b = _marker_noise(m)
     rng = m.sensor.max_range_m
-    step = _POINT_BATCH
     blockers = _SightBlockers.of(m)
     inside = blockers.inside(points)
     marker_tree = cKDTree(mk)
-    for start in range(0, n, step):
-        p = points[start : start + step]
-        ip, im = _pairs_in_range(p, mk, marker_tree, rng)
+    for rows in _groups(points, rng):
+        p = points[rows]
+        ip, jc, cand = _pairs_in_range(p, mk, marker_tree, rng)
         if ip.size == 0:
             continue
-        vis = blockers.visible(p[ip], im, mk, inside[start + ip])
-        ip, im = ip[vis], im[vis]
+        vis = blockers.visible_in_group(p, (ip, jc), mk[cand], inside[rows][ip])
+        ip, im = ip[vis], cand[jc[vis]]
         dx, dy = mk[im, 0] - p[ip, 0], mk[im, 1] - p[ip, 1]
         d = np.hypot(dx, dy)
         ux, uy = dx / d, dy / d
@@ -201,11 +295,11 @@ def fisher_information(m: Map, points: np.ndarray) -> tuple[np.ndarray, np.ndarr
         ixx = wr * ux * ux + wb * uy * uy
         ixy = (wr - wb) * ux * uy
         iyy = wr * uy * uy + wb * ux * ux
-        rows = slice(start, start + len(p))
-        info[rows, 0] += np.bincount(ip, ixx, minlength=len(p))
-        info[rows, 1] += np.bincount(ip, ixy, minlength=len(p))
-        info[rows, 2] += np.bincount(ip, iyy, minlength=len(p))
-        count[rows] += np.bincount(ip, minlength=len(p))
+        # each point is in one group: its sums are its pairs' in marker order
+        info[rows, 0] = np.bincount(ip, ixx, minlength=len(p))
+        info[rows, 1] = np.bincount(ip, ixy, minlength=len(p))
+        info[rows, 2] = np.bincount(ip, iyy, minlength=len(p))
+        count[rows] = np.bincount(ip, minlength=len(p))
     return info, count
 
 
@@ -476,7 +570,7 @@ def territory(
             radius_extra = 0.0
     else:
         radius_extra = 0.0
-    obstacles = shapely.union_all(m.obstacles) if m.obstacles else shapely.Polygon()
+    obstacles = m.obstacle_union
     keepouts = shapely.union_all(m.keepouts) if m.keepouts else shapely.Polygon()
     sigma_grid = None
     if not m.markers:

@@ -118,14 +118,9 @@ def screen_kernel(p, q, marker, ptr, edges, ends, boundary):
     return out
 
 
-def edges_near(
-    boundary: shapely.Polygon, obstacles: np.ndarray, markers: np.ndarray, range_m: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Edges of the boundary's and obstacles' rings, and per marker those within its range box.
-
-    Returns:
-        ptr (M + 1,), edge ids (by marker), ends (E, 4) m, boundary flag (E,).
-    """
+def ring_edges(boundary: shapely.Polygon, obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Edges of the boundary's and obstacles' rings: ends (E, 4) (ax, ay, bx, by) in m, and
+    whether each is the boundary's, Shape (E,) bool."""
     rings = [shapely.get_rings(boundary)]
     if len(obstacles):
         rings.append(shapely.get_rings(shapely.get_parts(obstacles)))
@@ -135,12 +130,38 @@ def edges_near(
         same = ring_id[1:] == ring_id[:-1]
         ends.append(np.column_stack([coords[:-1][same], coords[1:][same]]))
         flags.append(np.full(int(same.sum()), n == 0))
-    ends_a = np.concatenate(ends)
-    tree = shapely.STRtree(shapely.linestrings(ends_a.reshape(-1, 2, 2)))
+    return np.concatenate(ends), np.concatenate(flags)
+
+
+def edges_in_boxes(tree: shapely.STRtree, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CSR lists of the edges of ``tree`` (built over ``ring_edges``' ends, in their order)
+    whose box meets each of ``boxes`` (Shape (B, 4): xmin, ymin, xmax, ymax, m).
+
+    Returns:
+        ptr (B + 1,) and edge ids, by box.
+    """
+    bi, ei = tree.query(shapely.box(boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3]))
+    order = np.lexsort((ei, bi))
+    bi, ei = bi[order], ei[order]
+    ptr = np.searchsorted(bi, np.arange(len(boxes) + 1)).astype(np.int64)
+    return ptr, ei.astype(np.int64)
+
+
+def edge_tree(ends: np.ndarray) -> shapely.STRtree:
+    """An STRtree over edges (Shape (E, 4)); query results index ``ends``."""
+    return shapely.STRtree(shapely.linestrings(ends.reshape(-1, 2, 2)))
+
+
+def edges_near(
+    boundary: shapely.Polygon, obstacles: np.ndarray, markers: np.ndarray, range_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Edges of the boundary's and obstacles' rings, and per marker those within its range box.
+
+    Returns:
+        ptr (M + 1,), edge ids (by marker), ends (E, 4) m, boundary flag (E,).
+    """
+    ends, flags = ring_edges(boundary, obstacles)
     r = range_m + EPS_M
-    boxes = shapely.box(markers[:, 0] - r, markers[:, 1] - r, markers[:, 0] + r, markers[:, 1] + r)
-    mi, ei = tree.query(boxes)
-    order = np.lexsort((ei, mi))
-    mi, ei = mi[order], ei[order]
-    ptr = np.searchsorted(mi, np.arange(len(markers) + 1)).astype(np.int64)
-    return ptr, ei.astype(np.int64), ends_a, np.concatenate(flags)
+    boxes = np.column_stack([markers - r, markers + r])
+    ptr, ei = edges_in_boxes(edge_tree(ends), boxes)
+    return ptr, ei, ends, flags

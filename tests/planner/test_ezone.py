@@ -394,3 +394,25 @@ def test_tiled_assembly_gives_the_map_wide_territory(monkeypatch) -> None:
     assert tiled.is_valid
     assert shapely.symmetric_difference(whole, tiled).area < 1e-6
     assert tiled.area == pytest.approx(whole.area, rel=1e-9)
+
+
+def test_grouped_sigma_grid_equals_one_group(monkeypatch) -> None:
+    """σ evaluated in compact groups of points (markers and edges found per group) is the
+    σ of one map-wide group, bit for bit, and so is the territory."""
+    import planner.space.ezone as ezone
+
+    m = load_example()
+    s = replace(m.localisation, grid_resolution_m=1.0)
+    monkeypatch.setattr(ezone, "_GROUP_RANGES", 1e9)  # one group: every marker a candidate
+    monkeypatch.setattr(ezone, "_POINT_BATCH", 10**9)
+    whole = ezone._sigma_grid(m, s).sigma_m
+    whole_t = territory(m, settings=s).geometry
+    monkeypatch.setattr(ezone, "_GROUP_RANGES", 0.3)  # 3.6 m squares, groups of ≤ 7 points
+    monkeypatch.setattr(ezone, "_GROUP_POINTS", 1)
+    monkeypatch.setattr(ezone, "_POINT_BATCH", 7)
+    grouped = ezone._sigma_grid(m, s).sigma_m
+    nodes = np.argwhere(~np.isnan(grouped)).astype(float)
+    assert len(ezone._groups(nodes, m.sensor.max_range_m)) > len(nodes) / 8  # many groups
+    np.testing.assert_array_equal(grouped, whole)
+    assert np.isfinite(grouped).any()
+    assert shapely.equals_exact(territory(m, settings=s).geometry, whole_t, tolerance=0.0)

@@ -121,3 +121,37 @@ def test_fisher_information_equals_the_all_pairs_geos_sum():
         ref_count += vis
     np.testing.assert_array_equal(count, ref_count)
     np.testing.assert_allclose(info, ref, rtol=1e-12, atol=0.0)
+
+
+def test_fisher_information_of_shuffled_points_is_the_per_marker_screens_sum():
+    """Points in any order (grouped and re-scattered inside) give the sums of the per-marker
+    screen (each marker's whole range box of edges) over their pairs, in marker order."""
+    m = load_example()
+    gx, gy = np.meshgrid(np.arange(0, 60.5, 0.5), np.arange(0, 40.5, 0.5))
+    pts = np.vstack(
+        [
+            np.column_stack([gx.ravel(), gy.ravel()]),
+            np.random.default_rng(5).uniform((-1, -1), (61, 41), (2000, 2)),
+        ]
+    )
+    pts = pts[np.random.default_rng(6).permutation(len(pts))]
+    info, count = fisher_information(m, pts)
+    blockers = _SightBlockers.of(m)
+    mk = m.marker_xy
+    d = np.hypot(mk[None, :, 0] - pts[:, None, 0], mk[None, :, 1] - pts[:, None, 1])
+    ip, im = np.nonzero((d <= m.sensor.max_range_m) & (d > 1e-9))  # by point, then marker
+    vis = blockers.visible(pts[ip], im, mk, blockers.inside(pts)[ip])
+    ip, im = ip[vis], im[vis]
+    dx, dy = mk[im, 0] - pts[ip, 0], mk[im, 1] - pts[ip, 1]
+    dist = np.hypot(dx, dy)
+    ux, uy = dx / dist, dy / dist
+    wr, wb = 1 / m.sensor.range_sigma_m**2, 1 / m.sensor.bearing_sigma_rad**2 / dist**2
+    ref = np.column_stack(
+        [
+            np.bincount(ip, wr * ux * ux + wb * uy * uy, minlength=len(pts)),
+            np.bincount(ip, (wr - wb) * ux * uy, minlength=len(pts)),
+            np.bincount(ip, wr * uy * uy + wb * ux * ux, minlength=len(pts)),
+        ]
+    )
+    np.testing.assert_array_equal(count, np.bincount(ip, minlength=len(pts)))
+    np.testing.assert_array_equal(info, ref)
