@@ -48,7 +48,17 @@ def local_executor(workers: int, nice: int = 0) -> Executor:
 
 
 class DaskExecutor(Executor):
-    """A ``concurrent.futures.Executor`` over an existing Dask cluster (owns its client)."""
+    """A ``concurrent.futures.Executor`` over an existing Dask cluster (owns its client).
+
+    Planning is CPU-bound and GIL-heavy: on small machines run the workers with one thread
+    each and without Dask's statistical profiler (``distributed.worker.profile.enabled:
+    false``), with slower event-loop ticks and monitors (``distributed.admin.tick.interval``,
+    ``distributed.admin.system-monitor.interval``, ``distributed.worker.memory.monitor-interval``
+    at 1-2 s) and without the nanny's ``MALLOC_TRIM_THRESHOLD_``: measured on 2 cores, the
+    defaults cost an idle worker 3.4 % of a core (0.4 % with them) and the scheduler's process
+    5 % (0.9 %), and the trimming +12 % CPU per query. ``bench/batch_throughput.py`` sets them
+    for its LocalCluster.
+    """
 
     def __init__(self, address: str) -> None:
         from distributed import Client
@@ -63,8 +73,10 @@ class DaskExecutor(Executor):
         """``obj`` sent once to every worker (``Client.scatter``, broadcast): a handle that
         tasks take as an argument in its place, so it does not travel with each task and each
         worker deserialises it once (``planner.batch.share_prepared``). Held as long as the
-        handle is."""
-        return self.client.scatter(obj, broadcast=True, hash=False)
+        handle is; every worker holds a copy, so one worker's death loses none.
+
+        In a list: ``scatter`` would take a dict for several named objects."""
+        return self.client.scatter([obj], broadcast=True, hash=False)[0]
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         self._executor.shutdown(wait=wait)
