@@ -129,11 +129,17 @@ class _SightBlockers:
         ptr, ids = edges_in_boxes(self.edges, np.column_stack([self.markers - r, self.markers + r]))
         return ptr, ids, self.ends, self.flags
 
-    def inside(self, points: np.ndarray) -> np.ndarray:
-        """Points in the boundary and outside every shrunk obstacle (Shape (P, 2) -> (P,))."""
+    def inside(self, points: np.ndarray, in_free_space: bool = False) -> np.ndarray:
+        """Points in the boundary and outside every shrunk obstacle (Shape (P, 2) -> (P,)).
+
+        ``in_free_space``: the points are known to be in the map's free space (boundary minus
+        the obstacles' union, edges included), so none is in an obstacle's interior, and the
+        shrunk obstacles lie ``GRAZE_TOLERANCE_M`` inside theirs — far beyond rounding: only
+        the boundary is tested (the obstacles' test was ∝ points × √edges on a large map).
+        """
         # the boundary is a closed polygon: covering a point is intersecting it
         ok = shapely.intersects_xy(self.boundary, points[:, 0], points[:, 1])
-        if self.tree is not None:
+        if self.tree is not None and not in_free_space:
             blockers = shapely.union_all(self.tree.geometries)
             shapely.prepare(blockers)
             ok &= ~shapely.intersects_xy(blockers, points[:, 0], points[:, 1])
@@ -259,11 +265,14 @@ def _pairs_in_range(
     return np.concatenate(ips), np.concatenate(jcs), cand
 
 
-def fisher_information(m: Map, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def fisher_information(
+    m: Map, points: np.ndarray, in_free_space: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Fisher information of the visible markers' range and bearing readings about each point.
 
     Args:
         points: map-frame positions (m). Shape (N, 2).
+        in_free_space: every point is known to be in ``m.free_space`` (the σ grid's nodes).
 
     Returns:
         (info, n_visible): info = (I_xx, I_xy, I_yy) in 1/m², Shape (N, 3); visible counts, (N,).
@@ -278,7 +287,7 @@ def fisher_information(m: Map, points: np.ndarray) -> tuple[np.ndarray, np.ndarr
     w_r, w_b = _marker_noise(m)
     rng = m.sensor.max_range_m
     blockers = _SightBlockers.of(m)
-    inside = blockers.inside(points)
+    inside = blockers.inside(points, in_free_space)
     marker_tree = cKDTree(mk)
     for rows in _groups(points, rng):
         p = points[rows]
@@ -304,7 +313,10 @@ def fisher_information(m: Map, points: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def localisation_error(
-    m: Map, points: np.ndarray, settings: LocalisationSettings | None = None
+    m: Map,
+    points: np.ndarray,
+    settings: LocalisationSettings | None = None,
+    in_free_space: bool = False,
 ) -> np.ndarray:
     """σ(p) = k·√λmax of the position covariance at each point (m), ∞ where too few markers.
 
@@ -312,6 +324,7 @@ def localisation_error(
         m: the map (markers, sensor, obstacles blocking the line of sight).
         points: map-frame positions (m). Shape (N, 2).
         settings: k and the constant error used when the map has no markers; default the map's.
+        in_free_space: every point is known to be in ``m.free_space`` (``fisher_information``).
 
     Returns:
         σ in metres. Shape (N,).
@@ -322,7 +335,7 @@ def localisation_error(
         raise ValueError("points must be finite map-frame coordinates in metres")
     if not m.markers:
         return np.full(points.shape[0], settings.constant_error_m)
-    info, count = fisher_information(m, points)
+    info, count = fisher_information(m, points, in_free_space)
     a, b, c = info[:, 0], info[:, 1], info[:, 2]
     lam_min = 0.5 * (a + c) - np.sqrt(0.25 * (a - c) ** 2 + b**2)
     scale = np.maximum(a + c, 1e-300)
@@ -531,7 +544,7 @@ def _sigma_grid(m: Map, settings: LocalisationSettings) -> SigmaGrid:
     shapely.prepare(free)
     inside = shapely.intersects_xy(free, xx, yy)
     pts = np.column_stack([xx[inside], yy[inside]])
-    sigma[inside] = localisation_error(m, pts, settings)
+    sigma[inside] = localisation_error(m, pts, settings, in_free_space=True)
     return SigmaGrid(x, y, sigma)
 
 

@@ -155,3 +155,16 @@ def test_fisher_information_of_shuffled_points_is_the_per_marker_screens_sum():
     )
     np.testing.assert_array_equal(count, np.bincount(ip, minlength=len(pts)))
     np.testing.assert_array_equal(info, ref)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(obstacle, max_size=6), st.integers(2, 8), st.integers(0, 2**16))
+def test_free_space_points_need_no_obstacle_test(obstacles, n_markers, seed):
+    """Grid nodes in the free space (many on obstacle faces and walls) are inside for the
+    full test too, so ``in_free_space`` only skips work."""
+    m = _map(obstacles, n_markers, seed)
+    gx, gy = np.meshgrid(np.arange(0, 20.25, 0.25), np.arange(0, 12.25, 0.25))
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    pts = pts[shapely.intersects_xy(m.free_space, pts[:, 0], pts[:, 1])]
+    blockers = _SightBlockers.of(m)
+    np.testing.assert_array_equal(blockers.inside(pts, in_free_space=True), blockers.inside(pts))
