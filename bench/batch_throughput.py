@@ -20,7 +20,8 @@ them slowed, 0.4 % and 0.9 %: on 2 cores that was ~12 % of the machine) and with
 queries' numpy allocations page-fault ~9× as often: +12 % CPU per query).
 
 Run: ``python bench/batch_throughput.py [--queries N] [--quick] [--no-dask] [--rounds R]``
-(``--rounds``: best of R interleaved measurements per configuration).
+(``--rounds``: best of R interleaved measurements per configuration, default 2: the others'
+load comes and goes within seconds, and one round's 1- and 2-worker runs saw different loads).
 """
 
 from __future__ import annotations
@@ -123,9 +124,10 @@ def main() -> None:
     parser.add_argument("--queries", type=int, default=24)
     parser.add_argument("--quick", action="store_true", help="8 queries")
     parser.add_argument("--no-dask", action="store_true")
-    parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument("--rounds", type=int, default=None, help="default 2 (quick: 1)")
     args = parser.parse_args()
     n = 8 if args.quick else args.queries
+    rounds = args.rounds if args.rounds is not None else (1 if args.quick else 2)
     # One compute thread per worker process (processes × threads = the 2 cores): the speed-up
     # then measures processes, not the simulation's lane threads competing for the same cores.
     # Spawned workers inherit the environment.
@@ -139,7 +141,7 @@ def main() -> None:
     options = PlanOptions()
     local: dict[int, tuple | None] = {1: None, 2: None}
     dask: dict[int, tuple | None] = {1: None, 2: None}
-    for _ in range(max(1, args.rounds)):
+    for _ in range(max(1, rounds)):
         for k in (1, 2):
             ex = local_executor(k)
             try:
@@ -185,12 +187,17 @@ def main() -> None:
                 f"s/query, on CPU {100 * run[2]:.0f} %; load {_load()}",
                 flush=True,
             )
-    cores = f", {multiprocessing.cpu_count()} cores"
+    best = f", best of {rounds} round(s)"
+    cores = f", {multiprocessing.cpu_count()} cores{best}"
     _rows("local processes", "1 local worker", local, n, cores)
     if args.no_dask:
         return
     _rows(
-        "Dask LocalCluster", "1 Dask worker", dask, n, " (profiler off, slow ticks, no malloc trim)"
+        "Dask LocalCluster",
+        "1 Dask worker",
+        dask,
+        n,
+        f" (profiler off, slow ticks, no malloc trim){best}",
     )
     result(
         "batch throughput, Dask vs local processes (2 workers)",
