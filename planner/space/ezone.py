@@ -14,7 +14,9 @@ E-zone = {σ(p) > required precision} ∪ {p closer than R + σ(p) to an obstacl
 R = the vehicle's circumradius (heading-free swept radius). Territory = boundary − E-zone.
 
 Evaluation: where σ is constant (no markers) the clearance part is an exact erosion of the free
-space by R + σ. Where σ varies it is sampled on the nodes of a grid (``grid_resolution_m``); a
+space by R + σ. Where σ varies it is sampled on the nodes of a grid (``grid_resolution_m``),
+evaluated in compact groups of nodes (the markers in range and the edges their sight lines may
+meet found once per group, so the cost per sight line does not grow with the map); a
 cell is bad if σ at any of its corners in the free space exceeds the precision (or it has none);
 good cells are put into ``clearance_levels`` σ classes (precision·j/n, j = 1..n) by their largest
 corner σ, and each class keeps only the free space eroded by R + (the class's upper σ) — a

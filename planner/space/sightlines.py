@@ -4,7 +4,9 @@ A sight line from a point p to a marker q is clear when it lies inside the map b
 not meet an obstacle (shrunk by the graze tolerance). The σ grid asks this for every (grid node,
 marker in range) pair, millions on a large map, and one GEOS predicate per pair was most of the
 territory's time. Here each pair is tested in numba against the boundary and obstacle edges near
-its marker, with margins that make every verdict certain:
+its marker (``edges_near``; for a compact group of points, those meeting the box of the group and
+the marker, ``edges_in_boxes``: fewer, and still every edge the line's own box meets), with margins
+that make every verdict certain:
 
 - a proper crossing of any edge (all four orientations of the two segments nonzero beyond their
   rounding bound) means the line leaves the boundary or enters an obstacle: not clear;
