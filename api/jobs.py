@@ -11,6 +11,7 @@ restart, and honours cancellation between items.
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 from collections import defaultdict
@@ -81,6 +82,14 @@ class DaskExecutor(Executor):
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         self._executor.shutdown(wait=wait)
         self.client.close()
+
+
+def worker_threads(workers: int, cores: int | None = None) -> int:
+    """Compute threads per worker process (the simulation's lanes, numba's
+    ``NUMBA_NUM_THREADS``) so that ``workers`` processes use the ``cores`` (default this
+    machine's) without oversubscribing them: at least 1."""
+    cores = cores if cores is not None else (os.cpu_count() or 1)
+    return max(1, cores // max(1, workers))
 
 
 def make_executor(workers: int, dask_address: str | None = None) -> Executor:

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -112,6 +115,24 @@ def _print_report(report: Any) -> None:
     Console().print(table)
 
 
+@contextlib.contextmanager
+def _lane_threads(workers: int) -> Iterator[None]:
+    """While the batch runs, processes spawned from here (the local pool's, started with its
+    first items) inherit ``NUMBA_NUM_THREADS`` = their share of the cores for their simulation
+    lanes, so ``workers`` of them do not oversubscribe the machine; a count the caller set is
+    kept. ``workers`` 0: nothing changes."""
+    if workers <= 0 or "NUMBA_NUM_THREADS" in os.environ:
+        yield
+        return
+    from api.jobs import worker_threads
+
+    os.environ["NUMBA_NUM_THREADS"] = str(worker_threads(workers))
+    try:
+        yield
+    finally:
+        os.environ.pop("NUMBA_NUM_THREADS", None)
+
+
 def batch_command(
     maps: MapsArgument = None,
     example: IncludeExampleOption = False,
@@ -148,7 +169,10 @@ def batch_command(
     total = sum(len(q) for q in queries.values())
     executor = make_executor(workers, dask) if (workers > 0 or dask) else None
     try:
-        with progress(console, "planned", total) as bar:
+        with (
+            _lane_threads(workers if executor is not None and not dask else 0),
+            progress(console, "planned", total) as bar,
+        ):
             report = run_batch(
                 prepared,
                 queries,
