@@ -206,8 +206,8 @@ def _curve(tck: tuple) -> BSpline:
     return BSpline(np.asarray(t, float), np.column_stack([c[0][:n], c[1][:n]]), k)
 
 
-def _arc_table(tck: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """u grid, s(u) and |r'(u)| on it. Shapes (n + 1,).
+def _arc_table(tck: tuple, curve: BSpline) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """u grid, s(u) and |r'(u)| on it, for ``curve`` = ``_curve(tck)``. Shapes (n + 1,).
 
     Every knot span (one polynomial piece, where |r'| is smooth) is split into intervals of at
     most :data:`ARC_TABLE_STEP_M` of its control polygon's length (an upper bound of the
@@ -225,21 +225,26 @@ def _arc_table(tck: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     half = 0.5 * np.diff(u)
     mid = 0.5 * (u[:-1] + u[1:])
     nodes = (mid[:, None] + half[:, None] * _GAUSS_X[None, :]).ravel()
-    d = _curve(tck).derivative(1)(np.r_[nodes, u])
+    d = curve.derivative(1)(np.r_[nodes, u])
     speed = np.hypot(d[:, 0], d[:, 1])
     s = np.r_[0.0, np.cumsum(half * (speed[: len(nodes)].reshape(-1, len(_GAUSS_X)) @ _GAUSS_W))]
     return u, s, speed[len(nodes) :]
 
 
-def _make_path_spline(tck: tuple) -> PathSpline:
-    u, s, speed = _arc_table(tck)
+def _make_path_spline(tck: tuple, curve: BSpline | None = None) -> PathSpline:
+    """The path of ``tck``; ``curve`` is its ``_curve`` when the caller has built it already
+    (the spline then keeps it instead of building r(u) again)."""
+    curve = _curve(tck) if curve is None else curve
+    u, s, speed = _arc_table(tck, curve)
     if not np.all(np.isfinite(s)):
         raise SplineError("the fitted spline is not finite")
     if np.any(speed <= 1e-9) or np.any(np.diff(s) <= 0.0):
         raise SplineError(
             "the fitted spline has a cusp (zero speed); the route doubles back on itself"
         )
-    return PathSpline(tck=tck, length_m=float(s[-1]), u_of_s=_hermite(s, u, 1.0 / speed))
+    spline = PathSpline(tck=tck, length_m=float(s[-1]), u_of_s=_hermite(s, u, 1.0 / speed))
+    spline._curves[0] = curve
+    return spline
 
 
 def _hermite(x: np.ndarray, y: np.ndarray, dydx: np.ndarray) -> CubicHermiteSpline:
@@ -268,6 +273,27 @@ def _clean(points: np.ndarray) -> np.ndarray:
     if len(pts) < 2:
         raise SplineError("a route needs at least two distinct points")
     return pts
+
+
+def _guarded(
+    geom, q: np.ndarray, dist: np.ndarray, inside: np.ndarray, required_m, below_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The inside test and the demand of points ``q`` (Shape (N, 2)) with clearance ``dist``.
+
+    ``inside`` (Shape (N,) bool) marks the points already known inside; GEOS tests the others
+    (a closed set: a point on the boundary is in). The demand ``required_m`` is evaluated only
+    where it can matter, outside or closer than ``below_m`` (at least the largest demand plus
+    the caller's tolerance); elsewhere it is -inf. Returns (inside, demand), Shape (N,) each.
+    """
+    inside = inside.copy()
+    test = np.flatnonzero(~inside)
+    if len(test):
+        inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])
+    close = np.flatnonzero(~inside | (dist < below_m))
+    req = np.full(len(q), -np.inf)
+    if len(close):
+        req[close] = required_m(q[close])
+    return inside, req
 
 
 def _violations(
@@ -300,17 +326,10 @@ def _violations(
     if len(todo):
         q = p[todo]
         dist = exact_boundary_distance(index, q)
-        # a sample within its screening sample's clearance of it is inside (slack > 0); only the
-        # others need the inside test
-        inside = slack[todo] > 0.0
-        test = np.flatnonzero(~inside)
-        if len(test):
-            inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])  # closed set
-        # the demand never exceeds required_max_m: samples clear of that by half a step are
-        # certified without evaluating it
-        close = np.flatnonzero(~inside | (dist < required_max_m + half) | (dist <= half))
-        req = np.full(len(todo), -np.inf)
-        req[close] = required_m(q[close])
+        # a sample within its screening sample's clearance of it is inside (slack > 0); the
+        # demand is asked where it can matter (a sample with dist <= half there has a demand of
+        # at most 0, never a violation, and is resampled below whatever its demand)
+        inside, req = _guarded(geom, q, dist, slack[todo] > 0.0, required_m, required_max_m + half)
         bad[todo] = ~inside | (dist < req - 1e-9)
         unsure = np.flatnonzero(~bad[todo] & ((dist < req + half) | (dist <= half)))
         if len(unsure):
@@ -346,16 +365,11 @@ def _stretch_violates(
     fine_s = np.clip(s[:, None] + offsets[None, :], 0.0, spline.length_m).ravel()
     q = spline.position(fine_s)
     dist = exact_boundary_distance(index, q)
+    slack_m = 0.5 * float(offsets[1] - offsets[0]) if n_fine > 1 else 0.0
     # a point within arc length ``half`` of its centre is within ``half`` of it in the plane:
     # inside when the centre's clearance exceeds that
     inside = np.repeat(clear > half, n_fine)
-    test = np.flatnonzero(~inside)
-    if len(test):
-        inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])
-    slack_m = 0.5 * float(offsets[1] - offsets[0]) if n_fine > 1 else 0.0
-    close = np.flatnonzero(~inside | (dist < required_max_m + slack_m))
-    req = np.full(len(q), -np.inf)
-    req[close] = required_m(q[close])
+    inside, req = _guarded(geom, q, dist, inside, required_m, required_max_m + slack_m)
     fails = ~inside | (dist < req + slack_m - 1e-9)
     return fails.reshape(len(s), n_fine).any(axis=1)
 
@@ -501,11 +515,11 @@ def _fit_within(
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")  # a warning is judged by the checks below
                     tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=0.0)
-            seen = _seen_violations(
-                tck, data, frac_data, clear, 2.0 * s_data[-1], (geom, index, required, margin_m)
-            )
+            curve = _curve(tck)  # r(u) built once: the checks, the table and the spline use it
+            check = (geom, index, required, margin_m)
+            seen = _seen_violations(tck, data, frac_data, clear, 2.0 * s_data[-1], check, curve)
             if seen is None:
-                spline = _make_path_spline(tck)
+                spline = _make_path_spline(tck, curve)
                 if not spline.length_m <= 2.0 * s_data[-1]:
                     raise SplineError("fit oscillates")
         except (ValueError, SplineError):
@@ -534,12 +548,14 @@ def _seen_violations(
     clear: np.ndarray,
     max_length_m: float,
     check: tuple,
+    curve: BSpline | None = None,
 ) -> np.ndarray | None:
     """Parameters u of a fit's points that already violate the margin, among r(u) at the data
     parameters and midway between them (Shape (M,), M >= 1), or None when none does.
 
     ``check`` is (geometry, boundary index, demand function, largest demand) as in
-    :func:`_violations`; ``clear`` the data points' clearance (Shape like ``u_data``).
+    :func:`_violations`; ``clear`` the data points' clearance (Shape like ``u_data``); ``curve``
+    the fit's ``_curve(tck)`` when the caller has built it.
 
     A rejection needs no arc-length table (most of what a failed attempt cost): a point of the
     curve closer to the boundary than required, or outside, is a violation of the whole curve
@@ -551,7 +567,7 @@ def _seen_violations(
     n = len(u_data)
     u = np.empty(2 * n - 1)
     u[0::2], u[1::2] = u_data, 0.5 * (u_data[:-1] + u_data[1:])
-    p = _curve(tck)(u)
+    p = (_curve(tck) if curve is None else curve)(u)
     if not np.hypot(*np.diff(p, axis=0).T).sum() <= max_length_m:
         # an ill-conditioned fit (tiny smoothing, huge weights) can oscillate wildly
         raise SplineError("fit oscillates")
@@ -560,15 +576,10 @@ def _seen_violations(
     near = np.arange(2 * n - 1) // 2
     bound = clear[near] - np.hypot(*(p - data[near]).T)
     look = np.flatnonzero(bound < required_max_m)
-    q, inside = p[look], bound[look] > 0.0
-    test = np.flatnonzero(~inside)
-    if len(test):
-        inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])
+    q = p[look]
     dist = exact_boundary_distance(index, q)
-    close = np.flatnonzero(inside & (dist < required_max_m))
-    bad = ~inside
-    if len(close):
-        bad[close] = dist[close] < required_m(q[close]) - 1e-9
+    inside, req = _guarded(geom, q, dist, bound[look] > 0.0, required_m, required_max_m)
+    bad = ~inside | (dist < req - 1e-9)
     return u[look[bad]] if np.any(bad) else None
 
 
