@@ -439,17 +439,32 @@ class _Query:
         self.pieces[(a, b)] = (xy, cl, corridor)
 
     def length(self, a, b) -> float:
-        """Length (m) of the piece a → b (remembered: the same pieces recur across searches)."""
+        """Length (m) of the piece a → b (remembered: the same pieces recur across searches; a
+        whole skeleton edge has its length stored)."""
         key = (a, b)
         found = self.lengths.get(key)
         if found is None:
-            xy = self.piece(a, b)[0]
-            found = self.lengths[key] = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+            if key in self.pieces:
+                xy = self.pieces[key][0]
+                found = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+            else:
+                found = float(self.index.graph.edges[b]["length_m"])
+            self.lengths[key] = found
         return found
 
     def piece(self, a, b) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
-        if (a, b) in self.pieces:
-            return self.pieces[(a, b)]
+        """Polyline, clearance (Shapes (K, 2), (K,)) and corridor of the step a → b; a straight
+        segment's clearance is measured when first asked for (most are never on a route)."""
+        found = self.pieces.get((a, b))
+        if found is not None:
+            if found[1] is None:
+                bindex = geometry_boundary_index(self.index.geometry)
+                found = self.pieces[(a, b)] = (
+                    found[0],
+                    exact_boundary_distance(bindex, found[0]),
+                    found[2],
+                )
+            return found
         u, v = b  # a line-graph transition drives edge u–v from u
         d = self.index.graph.edges[u, v]
         xy, cl = d["polyline"], d["clearance_m"]
@@ -468,7 +483,7 @@ class _Query:
             n = len(arrays.states)
             # one matrix per query; each search writes its scaled weights into it
             graph = csr_matrix((arrays.weight_s[order], arrays.dst[order], indptr), shape=(n, n))
-            self.compiled = (arrays, order, graph, dict(arrays.cids), *ends)
+            self.compiled = (arrays, order, graph, arrays.cids, *ends)
         return self.compiled
 
     def shortest(self, factor: dict) -> tuple[list[int], np.ndarray] | None:
@@ -538,10 +553,15 @@ class _Steps:
             self.turns.append((len(self.rows), deflection_rad(turn[0], turn[1]), float(turn[2])))
         self.rows.append((a, b, float(weight_s), xy, cl, corridor))
 
-    def segment(self, p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """Samples, their clearance and the time at top speed of the straight segment p → r."""
+    def segment(
+        self, p: np.ndarray, r: np.ndarray, clearance: bool = False
+    ) -> tuple[np.ndarray, np.ndarray | None, float]:
+        """Samples, their clearance (None unless asked: ``_Query.piece`` measures it when a route
+        uses the segment) and the time at top speed of the straight segment p → r."""
         seg = _segment_samples(p, r)
-        clear = exact_boundary_distance(geometry_boundary_index(self.index.geometry), seg)
+        clear = None
+        if clearance:
+            clear = exact_boundary_distance(geometry_boundary_index(self.index.geometry), seg)
         return seg, clear, float(np.hypot(*(r - p))) / self.v_line
 
     def query(self) -> _Query:
@@ -627,7 +647,7 @@ def _isolated_steps(steps: _Steps, p_start: np.ndarray, p_goal: np.ndarray) -> N
         return
     both = _visible(steps.index, p_start, iso_xy) & _visible(steps.index, p_goal, iso_xy)
     for n, r in zip(np.asarray(iso_nodes)[both], iso_xy[both], strict=True):
-        seg_a, c_a, t_a = steps.segment(p_start, r)
+        seg_a, c_a, t_a = steps.segment(p_start, r, clearance=True)  # the turn needs c_a[-1]
         seg_b, c_b, t_b = steps.segment(r, p_goal)
         steps.add("S", ("iso", int(n)), t_a, seg_a, c_a, None)
         steps.add(("iso", int(n)), "G", t_b, seg_b, c_b, None, (r - p_start, p_goal - r, c_a[-1]))
@@ -873,7 +893,7 @@ def max_min_clearance(
         if pa == pb:
             continue
         if (a, b) in q.pieces:
-            cl = q.pieces[(a, b)][1]
+            cl = q.piece(a, b)[1]
             width = float(np.min(cl)) if len(cl) else math.inf
         else:
             width = q.index.graph.edges[b]["min_clearance_m"]
