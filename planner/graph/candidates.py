@@ -144,13 +144,15 @@ def _nearest_inside(geom, x: float, y: float) -> tuple[float, float] | None:
 
 @dataclass(frozen=True)
 class _Attach:
-    """A skeleton point seen from a pose: edge (u < v), polyline index, point, distance."""
+    """A skeleton point seen from a pose: edge (u < v), polyline index, point, distance, and its
+    row in the routing index's targets (-1: not one of them)."""
 
     u: int
     v: int
     index: int
     point: tuple[float, float]
     distance_m: float
+    row: int = -1
 
 
 def _interner(old: dict, new: dict, offset: int, store: list) -> Callable[[object], int]:
@@ -247,6 +249,10 @@ class RoutingIndex:
             with states ``(u, v)`` = "arrived at v along u–v" (see ``weights.line_graph``).
         isolated: skeleton nodes without edges (a convex-ish piece reduced to its centre) and
             their positions, Shape (M, 2): routes may pass through them.
+        point_clearance: exact distance of each target to the territory boundary, Shape (N,), m.
+        leave: direction in which the edge leaves each target towards its ``u`` end ([:, 0])
+            and its ``v`` end ([:, 1]), measured over the target's clearance (>= 0.3 m, at most
+            to the end), Shape (N, 2, 2) (not normalised).
     """
 
     graph: nx.Graph
@@ -259,6 +265,8 @@ class RoutingIndex:
     isolated: tuple[tuple[int, ...], np.ndarray] = ((), np.zeros((0, 2)))
     line_arrays: _LineArrays | None = None
     parts: np.ndarray | None = None
+    point_clearance: np.ndarray | None = None
+    leave: np.ndarray | None = None
 
     def part_of(self, x: float, y: float) -> int:
         """Index of the territory part holding (x, y) (m), -1 if none."""
@@ -286,6 +294,7 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
             ref.append(np.column_stack([np.full(k - 2, min(u, v)), np.full(k - 2, max(u, v)), idx]))
     points = np.concatenate(xy) if xy else np.zeros((0, 2))
     refs = np.concatenate(ref) if ref else np.zeros((0, 3), dtype=np.int64)
+    clearance = exact_boundary_distance(geometry_boundary_index(geom), points)
     adjacency: dict = {}
     for a, b, d in line_graph(wg).edges(data=True):
         corridor = (min(b), max(b))
@@ -304,7 +313,43 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
             np.array([wg.nodes[n]["pos"] for n in wg.nodes if wg.degree(n) == 0]).reshape(-1, 2),
         ),
         parts=_prepared_parts(geom),
+        point_clearance=clearance,
+        leave=_leave_directions(wg, refs),
     )
+
+
+def _leave_directions(wg: nx.Graph, refs: np.ndarray) -> np.ndarray:
+    """``_direction`` of the pieces from each attachment target (``refs``, Shape (N, 3)) to its
+    edge's two ends, all at once. Shape (N, 2, 2): towards ``u``, towards ``v``.
+
+    The edges' polylines are laid end to end on one arc-length axis, each after a gap of 1 m,
+    so that one ``np.interp`` finds every look-ahead point within its own edge."""
+    if len(refs) == 0:
+        return np.zeros((0, 2, 2))
+    edges = list(dict.fromkeys(map(tuple, refs[:, :2].tolist())))
+    lines = [wg.edges[e]["polyline"] for e in edges]
+    clear = np.concatenate([wg.edges[e]["clearance_m"] for e in edges])
+    sizes = np.array([len(xy) for xy in lines])
+    start = np.r_[0, np.cumsum(sizes)[:-1]]
+    pts = np.concatenate(lines)
+    step = np.r_[0.0, np.hypot(*np.diff(pts, axis=0).T)]
+    step[start[1:]] = 1.0  # the gap between one edge's last vertex and the next one's first
+    arc = np.cumsum(step)
+    row = {e: i for i, e in enumerate(edges)}
+    first = start[[row[(u, v)] for u, v in refs[:, :2].tolist()]]
+    at = first + refs[:, 2]
+    last = first + sizes[[row[(u, v)] for u, v in refs[:, :2].tolist()]] - 1
+    look = np.maximum(clear[at], 0.3)
+    out = np.empty((len(refs), 2, 2))
+    for side, target in enumerate(
+        (
+            arc[at] - np.minimum(look, arc[at] - arc[first]),
+            arc[at] + np.minimum(look, arc[last] - arc[at]),
+        )
+    ):
+        p = np.column_stack([np.interp(target, arc, pts[:, 0]), np.interp(target, arc, pts[:, 1])])
+        out[:, side] = p - pts[at]
+    return out
 
 
 def _prepared_parts(geom) -> np.ndarray:
@@ -326,7 +371,11 @@ def _index_for(graph: nx.Graph | RoutingIndex, territory: object, vehicle: Vehic
 
 
 def _visible(
-    index: RoutingIndex, origin: np.ndarray, targets: np.ndarray, keep_m: float = GRAZE_M
+    index: RoutingIndex,
+    origin: np.ndarray,
+    targets: np.ndarray,
+    keep_m: float = GRAZE_M,
+    clear: tuple[float, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Which straight segments origin → target (Shape (N, 2)) are usable. Shape (N,) bool.
 
@@ -336,14 +385,18 @@ def _visible(
     segment cannot cross the boundary, so it lies inside. Decided, cheapest first, by the two
     ends' clearance discs (they cover a short segment), the compiled screen
     (``segment_screen``), and GEOS's ``dwithin`` on the boundary segments for what is left
-    (GEOS's inside test only for an end on the boundary itself).
+    (GEOS's inside test only for an end on the boundary itself). ``clear``: the ends' exact
+    clearances (origin's, targets' Shape (N,)) when the caller knows them.
     """
     geom = index.geometry
     if len(targets) == 0:
         return np.zeros(0, dtype=bool)
     bindex = geometry_boundary_index(geom)
-    d_ends = exact_boundary_distance(bindex, np.vstack([origin, targets]))
-    need = np.minimum(keep_m, np.minimum(d_ends[0], d_ends[1:])) - 1e-9
+    if clear is None:
+        d_ends = exact_boundary_distance(bindex, np.vstack([origin, targets]))
+        clear = (float(d_ends[0]), d_ends[1:])
+    d_origin, d_targets = clear
+    need = np.minimum(keep_m, np.minimum(d_origin, d_targets)) - 1e-9
     ok = np.ones(len(targets), dtype=bool)
 
     def lines(which: np.ndarray) -> np.ndarray:
@@ -356,7 +409,7 @@ def _visible(
     # the discs of the two ends' clearances cover a short segment: its clearance is at least
     # (r_origin + r_target - length) / 2 (where the two bounds meet), no query needed
     length = np.hypot(*(targets - origin).T)
-    sure = 0.5 * (d_ends[0] + d_ends[1:] - length) >= need
+    sure = 0.5 * (d_origin + d_targets - length) >= need
     far = np.flatnonzero(~touching & ~sure)
     if bindex.grid is not None and len(far):
         verdict = screen_segments(
@@ -376,6 +429,11 @@ def _attachments(index: RoutingIndex, pose: Pose, n_attach: int) -> list[_Attach
         return []
     xy = index.points
     origin = np.array([pose.x_m, pose.y_m])
+    bindex = geometry_boundary_index(index.geometry)
+    d_origin = float(exact_boundary_distance(bindex, origin[None])[0])
+    known = index.point_clearance
+    if known is None:  # an index made before the targets' clearance was stored
+        known = exact_boundary_distance(bindex, xy)
     k, done = min(64, len(xy)), 0
     found: dict[tuple[int, int], _Attach] = {}
     while True:
@@ -384,11 +442,11 @@ def _attachments(index: RoutingIndex, pose: Pose, n_attach: int) -> list[_Attach
         # nearest first, in batches: the first n_attach edges seen end the search
         for lo in range(done, k, ATTACH_BATCH):
             d_b, i_b = dist[lo : lo + ATTACH_BATCH], idx[lo : lo + ATTACH_BATCH]
-            vis = _visible(index, origin, xy[i_b])
+            vis = _visible(index, origin, xy[i_b], clear=(d_origin, known[i_b]))
             for d, i in zip(d_b[vis].tolist(), i_b[vis].tolist(), strict=True):
                 u, v, j = index.refs[i].tolist()
                 if (u, v) not in found:
-                    found[(u, v)] = _Attach(u, v, j, (float(xy[i, 0]), float(xy[i, 1])), d)
+                    found[(u, v)] = _Attach(u, v, j, (float(xy[i, 0]), float(xy[i, 1])), d, i)
                 if len(found) >= n_attach:
                     return sorted(found.values(), key=lambda a: a.distance_m)
         done = k
@@ -577,6 +635,15 @@ class _Steps:
         return q
 
 
+def _leave(index: RoutingIndex, att: _Attach, to_v: bool, xy: np.ndarray, cl: np.ndarray):
+    """Direction leaving the attachment along its edge towards ``v`` (else ``u``): the index's
+    stored one, else ``_direction`` of the piece ``xy`` (from the attachment to that end, its
+    clearance ``cl``)."""
+    if index.leave is not None and att.row >= 0:
+        return index.leave[att.row, int(to_v)]
+    return _direction(xy, True, _look(float(cl[0])))
+
+
 def _look(cl: float) -> float:
     """How far (m) along a piece its leaving direction is measured: its clearance, >= 0.3 m."""
     return max(cl, 0.3)
@@ -594,7 +661,8 @@ def _start_steps(steps: _Steps, p_start: np.ndarray, starts: list[_Attach]) -> N
         for end, j in ((att.u, 0), (att.v, last)):
             other = att.v if end == att.u else att.u
             xy, cl, t = _piece(wg, att.u, att.v, att.index, j)
-            turn = (r - p_start, _direction(xy, True, _look(float(cl[0]))), float(cl[0]))
+            leave = _leave(steps.index, att, end == att.v, xy, cl)
+            turn = (r - p_start, leave, float(cl[0]))
             steps.add(sid, (other, end), t, xy, cl, (att.u, att.v), turn)
 
 
@@ -612,7 +680,8 @@ def _goal_steps(
             gid = ("goal", n, end)
             other = att.v if end == att.u else att.u
             xy, cl, t = _piece(wg, att.u, att.v, j, att.index)
-            turn = (_direction(xy, False, _look(float(cl[-1]))), p_goal - r, float(cl[-1]))
+            arrive = -_leave(steps.index, att, end == att.v, xy[::-1], cl[::-1])
+            turn = (arrive, p_goal - r, float(cl[-1]))
             steps.add(gid, "G", t_seg, seg, seg_c, None, turn)
             for z in wg.neighbors(end):
                 if z not in (end, other):

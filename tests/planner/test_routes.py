@@ -639,11 +639,33 @@ def test_an_index_without_transition_arrays_routes_the_same():
     wg = weight_graph(build_skeleton(geom), VEHICLE)
     start, goal = Pose(1, 5), Pose(19, 5)
     fresh = find_candidates(wg, geom, start, goal, VEHICLE, k=3)
-    index = dataclasses.replace(routing_index(wg, geom, VEHICLE), line_arrays=None)
-    old = find_candidates(index, geom, start, goal, VEHICLE, k=3)
-    assert [c.weight_s for c in old] == [c.weight_s for c in fresh]
-    for a, b in zip(old, fresh, strict=True):
-        np.testing.assert_array_equal(a.points, b.points)
+    full = routing_index(wg, geom, VEHICLE)
+    # nor the attachment targets' stored clearance and leaving directions
+    for gone in ({"line_arrays": None}, {"point_clearance": None, "leave": None}):
+        old = find_candidates(dataclasses.replace(full, **gone), geom, start, goal, VEHICLE, k=3)
+        assert [c.weight_s for c in old] == [c.weight_s for c in fresh]
+        for a, b in zip(old, fresh, strict=True):
+            np.testing.assert_array_equal(a.points, b.points)
+
+
+def test_stored_target_data_is_what_each_piece_gives():
+    # each attachment target's clearance is its GEOS distance to the territory boundary, and
+    # its leaving directions are those of the pieces from it to its edge's two ends, measured
+    # one piece at a time (the index lays every edge on one arc-length axis instead)
+    terr, wg, _, _ = _example()
+    index = routing_index(wg, terr, VEHICLE)
+    boundary = shapely.boundary(terr.geometry)
+    np.testing.assert_allclose(
+        index.point_clearance, shapely.distance(boundary, shapely.points(index.points)), atol=1e-9
+    )
+    for row, (u, v, j) in enumerate(index.refs.tolist()):
+        xy, cl = wg.edges[u, v]["polyline"], wg.edges[u, v]["clearance_m"]
+        look = max(float(cl[j]), 0.3)
+        for side, piece in enumerate((xy[: j + 1][::-1], xy[j:])):
+            s = np.r_[0.0, np.cumsum(np.hypot(*np.diff(piece, axis=0).T))]
+            at = min(look, s[-1])
+            p = np.array([np.interp(at, s, piece[:, 0]), np.interp(at, s, piece[:, 1])])
+            np.testing.assert_allclose(index.leave[row, side], p - piece[0], atol=1e-9)
 
 
 _POLYLINE = st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3)), min_size=1, max_size=12).map(
