@@ -22,7 +22,7 @@ from functools import cached_property
 
 import numpy as np
 import shapely
-from scipy.interpolate import BSpline, CubicHermiteSpline, splprep
+from scipy.interpolate import BSpline, CubicHermiteSpline, PPoly, splprep
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
@@ -206,8 +206,20 @@ def _curve(tck: tuple) -> BSpline:
     return BSpline(np.asarray(t, float), np.column_stack([c[0][:n], c[1][:n]]), k)
 
 
-def _arc_table(tck: tuple, curve: BSpline) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """u grid, s(u) and |r'(u)| on it, for ``curve`` = ``_curve(tck)``. Shapes (n + 1,).
+def _taylor(curve: BSpline) -> PPoly:
+    """r(u) of ``curve`` in power form on each knot span: the same polynomials (to rounding),
+    from the derivatives at each span's left knot; evaluating it costs about a quarter of de
+    Boor's (BSpline's) per point, which pays for building it on the ~10⁴ points of a long
+    route's arc-length table and margin check."""
+    t, k = curve.t, curve.k
+    x = np.unique(t[k : len(t) - k])
+    c = np.stack([curve(x[:-1], nu=k - m) / math.factorial(k - m) for m in range(k + 1)])
+    return PPoly.construct_fast(c, x)
+
+
+def _arc_table(tck: tuple, curve: BSpline | PPoly) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """u grid, s(u) and |r'(u)| on it, for ``curve``: r(u) of ``tck`` (``_curve`` or its
+    ``_taylor`` form). Shapes (n + 1,).
 
     Every knot span (one polynomial piece, where |r'| is smooth) is split into intervals of at
     most :data:`ARC_TABLE_STEP_M` of its control polygon's length (an upper bound of the
@@ -231,11 +243,14 @@ def _arc_table(tck: tuple, curve: BSpline) -> tuple[np.ndarray, np.ndarray, np.n
     return u, s, speed[len(nodes) :]
 
 
-def _make_path_spline(tck: tuple, curve: BSpline | None = None) -> PathSpline:
+def _make_path_spline(
+    tck: tuple, curve: BSpline | None = None, taylor: PPoly | None = None
+) -> PathSpline:
     """The path of ``tck``; ``curve`` is its ``_curve`` when the caller has built it already
-    (the spline then keeps it instead of building r(u) again)."""
+    (the spline then keeps it instead of building r(u) again), ``taylor`` its ``_taylor`` form
+    (the arc-length table then evaluates that)."""
     curve = _curve(tck) if curve is None else curve
-    u, s, speed = _arc_table(tck, curve)
+    u, s, speed = _arc_table(tck, curve if taylor is None else taylor)
     if not np.all(np.isfinite(s)):
         raise SplineError("the fitted spline is not finite")
     if np.any(speed <= 1e-9) or np.any(np.diff(s) <= 0.0):
@@ -296,8 +311,21 @@ def _guarded(
     return inside, req
 
 
+def _position(spline: PathSpline, s: np.ndarray, curve: PPoly | None) -> np.ndarray:
+    """``spline.position(s)``, r(u) evaluated by ``curve`` (its ``_taylor`` form) if given."""
+    if curve is None:
+        return spline.position(s)
+    u, _ = spline._u(s)
+    return curve(u)
+
+
 def _violations(
-    spline: PathSpline, geom, required_m, index, required_max_m: float
+    spline: PathSpline,
+    geom,
+    required_m,
+    index,
+    required_max_m: float,
+    curve: PPoly | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Arc lengths of dense samples near which the spline comes closer to the boundary than
     required, and all sample s.
@@ -310,12 +338,12 @@ def _violations(
     :data:`FINE_STEP_M` and judged the same way. Every :data:`SCREEN_STRIDE`-th sample is
     measured first; a sample whose nearest measured one has clearance ``c`` at distance ``g``
     from it has clearance >= c - g, so where c - g >= ``required_max_m`` + h/2 it needs no
-    measurement of its own.
+    measurement of its own. ``curve``: the spline's ``_taylor`` form, to evaluate r(u) with.
     """
     step = max(min(0.05, spline.length_m / 50.0), 1e-3)
     s = spline.sample_s(step)
     half = 0.5 * float(s[1] - s[0]) if len(s) > 1 else 0.0
-    p = spline.position(s)
+    p = _position(spline, s, curve)
     coarse = np.arange(0, len(s), SCREEN_STRIDE)
     c_in = shapely.intersects_xy(geom, p[coarse, 0], p[coarse, 1])
     c_dist = np.where(c_in, exact_boundary_distance(index, p[coarse]), -np.inf)
@@ -342,6 +370,7 @@ def _violations(
                 required_m,
                 index,
                 required_max_m,
+                curve,
             )
     return s[bad], s
 
@@ -355,6 +384,7 @@ def _stretch_violates(
     required_m,
     index,
     required_max_m: float,
+    curve: PPoly | None = None,
 ) -> np.ndarray:
     """Whether the curve within ``half`` (m) of each arc length ``s`` (Shape (N,), clearance
     ``clear`` there, inside the territory) may come closer to the boundary than required: its
@@ -363,7 +393,7 @@ def _stretch_violates(
     n_fine = int(math.ceil(2.0 * half / FINE_STEP_M)) + 1
     offsets = np.linspace(-half, half, n_fine)
     fine_s = np.clip(s[:, None] + offsets[None, :], 0.0, spline.length_m).ravel()
-    q = spline.position(fine_s)
+    q = _position(spline, fine_s, curve)
     dist = exact_boundary_distance(index, q)
     slack_m = 0.5 * float(offsets[1] - offsets[0]) if n_fine > 1 else 0.0
     # a point within arc length ``half`` of its centre is within ``half`` of it in the plane:
@@ -519,7 +549,8 @@ def _fit_within(
             check = (geom, index, required, margin_m)
             seen = _seen_violations(tck, data, frac_data, clear, 2.0 * s_data[-1], check, curve)
             if seen is None:
-                spline = _make_path_spline(tck, curve)
+                taylor = _taylor(curve)
+                spline = _make_path_spline(tck, curve, taylor)
                 if not spline.length_m <= 2.0 * s_data[-1]:
                     raise SplineError("fit oscillates")
         except (ValueError, SplineError):
@@ -529,7 +560,7 @@ def _fit_within(
             bad_frac = seen
             where = float(seen[0] * s_data[-1])
         else:
-            bad_s, _ = _violations(spline, geom, required, index, margin_m)
+            bad_s, _ = _violations(spline, geom, required, index, margin_m, taylor)
             if len(bad_s) == 0:
                 return spline, math.inf
             where = float(bad_s[0])
@@ -575,7 +606,8 @@ def _seen_violations(
     # points are) with clearance >= c - g: measured only where that bound is below the demand
     near = np.arange(2 * n - 1) // 2
     bound = clear[near] - np.hypot(*(p - data[near]).T)
-    look = np.flatnonzero(bound < required_max_m)
+    # (bound <= 0 proves nothing, not even inside: looked at when the demand is 0 too)
+    look = np.flatnonzero((bound < required_max_m) | (bound <= 0.0))
     q = p[look]
     dist = exact_boundary_distance(index, q)
     inside, req = _guarded(geom, q, dist, bound[look] > 0.0, required_m, required_max_m)
