@@ -442,6 +442,12 @@ def _attachments(index: RoutingIndex, pose: Pose, n_attach: int) -> list[_Attach
         # nearest first, in batches: the first n_attach edges seen end the search
         for lo in range(done, k, ATTACH_BATCH):
             d_b, i_b = dist[lo : lo + ATTACH_BATCH], idx[lo : lo + ATTACH_BATCH]
+            # targets on an edge already attached to cannot change the answer: not tested (a
+            # long edge's vertices fill whole batches)
+            new = [(u, v) not in found for u, v in index.refs[i_b, :2].tolist()]
+            d_b, i_b = d_b[new], i_b[new]
+            if len(i_b) == 0:
+                continue
             vis = _visible(index, origin, xy[i_b], clear=(d_origin, known[i_b]))
             for d, i in zip(d_b[vis].tolist(), i_b[vis].tolist(), strict=True):
                 u, v, j = index.refs[i].tolist()
