@@ -253,6 +253,8 @@ class RoutingIndex:
         leave: direction in which the edge leaves each target towards its ``u`` end ([:, 0])
             and its ``v`` end ([:, 1]), measured over the target's clearance (>= 0.3 m, at most
             to the end), Shape (N, 2, 2) (not normalised).
+        driven: per line-graph state ``(u, v)``, the edge as driven from u to v: polyline,
+            clearance, corridor, length (m), first and last point (what a route joins).
     """
 
     graph: nx.Graph
@@ -267,6 +269,7 @@ class RoutingIndex:
     parts: np.ndarray | None = None
     point_clearance: np.ndarray | None = None
     leave: np.ndarray | None = None
+    driven: Mapping | None = None
 
     def part_of(self, x: float, y: float) -> int:
         """Index of the territory part holding (x, y) (m), -1 if none."""
@@ -315,7 +318,16 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
         parts=_prepared_parts(geom),
         point_clearance=clearance,
         leave=_leave_directions(wg, refs),
+        driven={state: _driven(wg, *state) for state in adjacency},
     )
+
+
+def _driven(wg: nx.Graph, u: int, v: int) -> tuple:
+    """Edge u–v as driven from u: polyline, clearance, corridor, length, end points."""
+    d = wg.edges[u, v]
+    xy, cl = d["polyline"], d["clearance_m"]
+    xy, cl, e = (xy, cl, (u, v)) if u < v else (xy[::-1], cl[::-1], (v, u))
+    return xy, cl, e, float(d["length_m"]), tuple(xy[0].tolist()), tuple(xy[-1].tolist())
 
 
 def _leave_directions(wg: nx.Graph, refs: np.ndarray) -> np.ndarray:
@@ -755,34 +767,47 @@ def _build_query(
     return steps.query()
 
 
-def _close(a: np.ndarray, b: np.ndarray) -> bool:
+def _close(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
     """``np.allclose(a, b)`` for two points (its tolerances), without its per-call overhead."""
-    pairs = zip(a.tolist(), b.tolist(), strict=True)
-    return all(abs(x - y) <= 1e-8 + 1e-5 * abs(y) for x, y in pairs)
+    return all(abs(x - y) <= 1e-8 + 1e-5 * abs(y) for x, y in zip(a, b, strict=True))
 
 
 def _route(q: _Query, path: list, weights: list[float]) -> Candidate:
     pts, cls = [], []
     corridors: dict[tuple[int, int], float] = {}
     nodes: list[int] = []
+    driven = q.index.driven or {}
+    end: tuple | None = None  # last point so far
     for a, b in zip(path[:-1], path[1:], strict=True):
-        xy, cl, e = q.piece(a, b)
+        whole = driven.get(b) if (a, b) not in q.pieces else None
+        if whole is not None:  # a whole skeleton edge (its data stored in the index)
+            xy, cl, e, length, first, last = whole
+        else:
+            xy, cl, e = q.piece(a, b)
+            length = q.length(a, b) if e is not None and e != DIRECT else 0.0
+            first = last = None
         if e is not None and e != DIRECT:
-            corridors[e] = corridors.get(e, 0.0) + q.length(a, b)
-        if pts and len(xy) and _close(pts[-1][-1], xy[0]):
+            corridors[e] = corridors.get(e, 0.0) + length
+        head = first if first is not None or not len(xy) else tuple(xy[0].tolist())
+        if end is not None and head is not None and _close(end, head):
             xy, cl = xy[1:], cl[1:]
         if len(xy):
             pts.append(xy)
             cls.append(cl)
+            end = last if last is not None else tuple(xy[-1].tolist())
         if isinstance(b, tuple) and len(b) == 2 and not isinstance(b[0], str):
             nodes.append(int(b[1]))
     points = np.concatenate(pts)
     clearance = np.concatenate(cls)
-    keep = np.r_[True, np.any(np.abs(np.diff(points, axis=0)) > 0, axis=1)]
+    step = np.diff(points, axis=0)
+    moves = np.any(step != 0.0, axis=1)
+    keep = np.r_[True, moves]
     points, clearance = points[keep], clearance[keep]
+    # a dropped point equals the one before it: the kept points' steps are the moving ones
+    step = step[moves]
     return Candidate(
         points=points,
-        length_m=float(np.sum(np.hypot(*np.diff(points, axis=0).T))),
+        length_m=float(np.sum(np.hypot(step[:, 0], step[:, 1]))),
         min_clearance_m=float(clearance.min()),
         weight_s=float(sum(weights)),
         clearance_m=clearance,
