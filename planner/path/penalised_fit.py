@@ -70,10 +70,12 @@ def _basis_rows(t, u, k):
     first = np.zeros(n, dtype=np.int64)
     left = np.zeros(k + 1)
     right = np.zeros(k + 1)
+    j = k
     for i in range(n):
         x = u[i]
-        j = k
-        while t[j + 1] <= x:
+        if x < t[j]:  # u not increasing here: search from the start again
+            j = k
+        while t[j + 1] <= x:  # from the previous point's span (the same first span found)
             j += 1
         first[i] = j - k
         vals[i, 0] = 1.0

@@ -346,14 +346,19 @@ def _violations(
     p = _position(spline, s, curve)
     coarse = np.arange(0, len(s), SCREEN_STRIDE)
     c_in = shapely.intersects_xy(geom, p[coarse, 0], p[coarse, 1])
-    c_dist = np.where(c_in, exact_boundary_distance(index, p[coarse]), -np.inf)
+    c_raw = exact_boundary_distance(index, p[coarse])
+    c_dist = np.where(c_in, c_raw, -np.inf)
     near = np.minimum(np.rint(np.arange(len(s)) / SCREEN_STRIDE).astype(np.int64), len(coarse) - 1)
     slack = c_dist[near] - np.hypot(*(p - p[coarse[near]]).T)
     todo = np.flatnonzero(~((slack >= required_max_m + half) & (slack > half)))
     bad = np.zeros(len(s), dtype=bool)
     if len(todo):
         q = p[todo]
-        dist = exact_boundary_distance(index, q)
+        # the screening samples among them are measured already (in a narrow aisle most are)
+        measured = todo % SCREEN_STRIDE == 0
+        dist = np.empty(len(todo))
+        dist[measured] = c_raw[todo[measured] // SCREEN_STRIDE]
+        dist[~measured] = exact_boundary_distance(index, q[~measured])
         # a sample within its screening sample's clearance of it is inside (slack > 0); the
         # demand is asked where it can matter (a sample with dist <= half there has a demand of
         # at most 0, never a violation, and is resampled below whatever its demand)
