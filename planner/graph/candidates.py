@@ -580,7 +580,9 @@ class _Query:
                 scale[i] = f
         scaled = arrays.weight_s * scale[arrays.corridor_id]
         graph.data[:] = scaled[order]
-        dist, pred = dijkstra(graph, indices=s_id, return_predecessors=True)
+        # min_only: the same single-source search without its per-call 2-D set-up (half the
+        # cost of a search on a small skeleton)
+        dist, pred, _ = dijkstra(graph, indices=s_id, return_predecessors=True, min_only=True)
         if not math.isfinite(dist[g_id]):
             return None
         path_ids = [g_id]
