@@ -334,23 +334,26 @@ def _leave_directions(wg: nx.Graph, refs: np.ndarray) -> np.ndarray:
     """``_direction`` of the pieces from each attachment target (``refs``, Shape (N, 3)) to its
     edge's two ends, all at once. Shape (N, 2, 2): towards ``u``, towards ``v``.
 
-    The edges' polylines are laid end to end on one arc-length axis, each after a gap of 1 m,
-    so that one ``np.interp`` finds every look-ahead point within its own edge."""
+    The edges' polylines are laid end to end on one increasing arc-length axis (a 1 m gap
+    between edges) and every look-ahead is clipped to its own edge's span of it, so one
+    ``np.interp`` per coordinate finds them all."""
     if len(refs) == 0:
         return np.zeros((0, 2, 2))
-    edges = list(dict.fromkeys(map(tuple, refs[:, :2].tolist())))
-    lines = [wg.edges[e]["polyline"] for e in edges]
-    clear = np.concatenate([wg.edges[e]["clearance_m"] for e in edges])
+    span = int(refs[:, 1].max()) + 1  # one integer key per edge (np.unique by rows is slow)
+    keys, row = np.unique(refs[:, 0] * span + refs[:, 1], return_inverse=True)
+    data = [wg.edges[u, v] for u, v in zip(*(x.tolist() for x in divmod(keys, span)), strict=True)]
+    lines = [d["polyline"] for d in data]
+    clear = np.concatenate([d["clearance_m"] for d in data])
     sizes = np.array([len(xy) for xy in lines])
     start = np.r_[0, np.cumsum(sizes)[:-1]]
     pts = np.concatenate(lines)
     step = np.r_[0.0, np.hypot(*np.diff(pts, axis=0).T)]
     step[start[1:]] = 1.0  # the gap between one edge's last vertex and the next one's first
     arc = np.cumsum(step)
-    row = {e: i for i, e in enumerate(edges)}
-    first = start[[row[(u, v)] for u, v in refs[:, :2].tolist()]]
+    row = row.reshape(-1)
+    first = start[row]
     at = first + refs[:, 2]
-    last = first + sizes[[row[(u, v)] for u, v in refs[:, :2].tolist()]] - 1
+    last = first + sizes[row] - 1
     look = np.maximum(clear[at], 0.3)
     out = np.empty((len(refs), 2, 2))
     for side, target in enumerate(
