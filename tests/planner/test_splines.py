@@ -15,8 +15,10 @@ from planner.graph.candidates import Pose, find_candidates, weight_graph
 from planner.graph.skeleton import build_skeleton
 from planner.path.splines import (
     SplineError,
+    _curve,
     _hermite,
     _seen_violations,
+    _taylor,
     _violations,
     fit_spline,
 )
@@ -302,3 +304,30 @@ def test_inverse_table_is_scipys_cubic_hermite_bit_for_bit(steps, seed):
     q = rng.uniform(-0.5, x[-1] + 0.5, 64)
     for nu in (0, 1, 2):
         np.testing.assert_array_equal(ours(q, nu), scipys(q, nu))
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    spans=st.lists(st.floats(1e-3, 1.0), min_size=1, max_size=40),
+    repeat=st.integers(0, 3),
+    degree=st.sampled_from([3, 5]),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_power_form_is_the_bspline(spans, repeat, degree, seed):
+    # the margin check and the arc-length table evaluate r(u) in power form per knot span:
+    # against scipy's de Boor evaluation of the same B-spline, position and first derivative,
+    # on non-uniform knots, a repeated interior knot (a derivative jump) and at every breakpoint
+    rng = np.random.default_rng(seed)
+    inner = np.cumsum(spans)
+    inner = inner / inner[-1]
+    if repeat and len(inner) > 2:
+        inner = np.sort(np.r_[inner, np.repeat(inner[len(inner) // 2], min(repeat, degree - 1))])
+    t = np.r_[np.zeros(degree + 1), inner[:-1], np.ones(degree + 1)]
+    n = len(t) - degree - 1
+    coef = rng.normal(scale=50.0, size=(2, n))
+    curve = _curve((t, [coef[0], coef[1]], degree))
+    power = _taylor(curve)
+    u = np.sort(np.r_[rng.uniform(0.0, 1.0, 200), np.unique(t)])
+    scale = 1.0 + np.abs(coef).max()
+    np.testing.assert_allclose(power(u), curve(u), rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(power.derivative(1)(u), curve(u, nu=1), rtol=1e-9, atol=1e-9 * scale)
