@@ -19,12 +19,14 @@ finds nothing) and the profile is recomputed, until it passes. The uniform speed
 (one τ for the whole path) is kept as the baseline with the same criterion. Both verify the
 profile's motion shaped by a short moving average (``VerifySettings.reference_shaping_s``), so the
 controller never tracks a step of the path acceleration; that shaped motion is what they return.
-Several trial profiles, and every perturbation scenario of a robust plan, run as lanes of one
-``simulate`` call.
+Every perturbation scenario of a robust plan runs as a lane of one ``simulate`` call; the local
+search tries its trial profiles one at a time, mildest first (a failing run stops at its breach,
+so only a passing one runs to the end).
 """
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -369,6 +371,10 @@ class Verified:
             tried and did not pass.
         simulated_cycles: control cycles simulated over all lanes (lanes that stop at their
             first breach count only what they ran).
+        pending: the bisection still to run on a passing profile (``verify_local(...,
+            defer=True)``), called with the bound (s) it may prune with; ``None`` once done.
+        floor_s: with ``pending``, the time of the failing trial it starts from (s): what the
+            bisection returns is never faster (a milder τ than a failing one is not tried).
     """
 
     profile: Profile
@@ -379,6 +385,8 @@ class Verified:
     simulated_profiles: int
     outpaced: bool = False
     simulated_cycles: int = 0
+    pending: Callable[[float], Verified] | None = field(default=None, repr=False, compare=False)
+    floor_s: float = 0.0
 
     @property
     def passed(self) -> bool:
@@ -413,18 +421,52 @@ class _Search:
         self.bound_s = bound_s
         self.simulated = 0
         self.cycles = 0
+        # Rounds of an earlier tightening pass, counted into every result's iterations.
+        self.rounds_before = 0
 
-    def check(
-        self, profiles: Sequence[Profile], pass_fail_only: bool = False, again: bool = False
-    ) -> list[Verdict]:
-        """``verify_many`` of the profiles; ``again``: they were simulated before (pass/fail
-        only), so they are not counted as new profiles."""
+    def check(self, profiles: Sequence[Profile], pass_fail_only: bool = False) -> list[Verdict]:
+        """``verify_many`` of the profiles."""
         if not profiles:
             return []
         verdicts = verify_many(profiles, self.clearance, self.settings, pass_fail_only)
-        self.simulated += 0 if again else len(profiles)
+        self.simulated += len(profiles)
         self.cycles += sum(r.steps for v in verdicts for r in v.results)
         return verdicts
+
+    def first_pass(
+        self, first: Profile, more: Sequence[Callable[[], Profile]]
+    ) -> tuple[list[Profile], list[Verdict]]:
+        """``first`` then the profiles ``more`` builds, each made and simulated (pass/fail only)
+        in order up to the first that passes, and their verdicts.
+
+        The caller wants the first passing one of an order (the mildest tightening first): a
+        failing lane stops at its first breach, so trying them one at a time costs about one
+        full-length run per call, where running them all as parallel lanes ran every passing
+        one to the end and then kept only the mildest (and made every profile first).
+        """
+        profiles: list[Profile] = []
+        verdicts: list[Verdict] = []
+        for build in [lambda: first, *more]:
+            profiles.append(build())
+            verdicts.extend(self.check(profiles[-1:], pass_fail_only=True))
+            if verdicts[-1].passed:
+                break
+        return profiles, verdicts
+
+    def in_full(self, profile: Profile, verdict: Verdict) -> Verdict:
+        """``verdict`` of ``profile``, simulated again in full if some lane of it stopped at its
+        first breach (its failures further on are then unknown).
+
+        Only the trial a round without a pass goes on from is completed: running every failed
+        trial again in full (as this search did before) cost one more full-length run per
+        trial and round. Taking the current profile's failures beyond the stop instead placed
+        windows over the cascade of an early slip (narrow-aisle route #1: 1.067 -> 1.10).
+        """
+        if not any(r.stopped_on_breach for r in verdict.results):
+            return verdict
+        full = verify_many([profile], self.clearance, self.settings)[0]
+        self.cycles += sum(r.steps for r in full.results)
+        return full
 
     def slow(self, profile: Profile) -> bool:
         """Whether ``profile`` is too slow to win against the bound, whether it passes or not."""
@@ -439,7 +481,7 @@ class _Search:
             verdict=verdict,
             lower_bound_s=float(self.base.t[-1]),
             method=self.method,
-            iterations=iterations,
+            iterations=iterations + self.rounds_before,
             simulated_profiles=self.simulated,
             outpaced=outpaced,
             simulated_cycles=self.cycles,
@@ -459,12 +501,13 @@ def _bisect(
 ) -> tuple[tuple[Profile, Verdict], int]:
     """The mildest passing tightening factor between a passing ``lo`` and a failing ``hi``.
 
-    Each round simulates ``probes`` factors evenly inside (lo, hi) as lanes of one call, pass or
-    fail only, and keeps the interval between the mildest passing probe and the next failing one,
-    until it is narrower than ``bisect_tolerance`` × hi, ``max_rounds`` rounds ran, or (with a
-    ``time_tolerance``) the passing profile is at most that fraction slower than the failing
-    one (time ``t_fail`` s). Probes too slow to win (``search.slow``) are not simulated: they
-    only narrow the interval.
+    Each round tries ``probes`` factors evenly inside (lo, hi), the mildest first, one at a time
+    and pass or fail only, up to the first that passes (a passing run goes to the end, a failing
+    one stops at its breach: at most one full-length run per round), and keeps the interval
+    between it and the next milder failing probe, until it is narrower than
+    ``bisect_tolerance`` × hi, ``max_rounds`` rounds ran, or (with a ``time_tolerance``) the
+    passing profile is at most that fraction slower than the failing one (time ``t_fail`` s).
+    Probes too slow to win (``search.slow``) are not simulated: they only narrow the interval.
 
     Args:
         trial: the profile of a factor.
@@ -480,22 +523,18 @@ def _bisect(
         and (time_tolerance is None or best[0].duration_s - t_fail > time_tolerance * t_fail)
     ):
         rounds += 1
-        factors = list(np.linspace(lo, hi, probes + 2)[1:-1])
-        trials = [trial(f) for f in factors]
-        slow = [search.slow(p) for p in trials]
-        run = [p for p, sl in zip(trials, slow, strict=True) if not sl]
-        checks = iter(search.check(run, pass_fail_only=True))
         new_lo, new_hi = lo, hi
-        for f, p, sl in zip(factors, trials, slow, strict=True):
-            if sl:
+        for f in np.linspace(lo, hi, probes + 2)[-2:0:-1].tolist():
+            p = trial(f)
+            if search.slow(p):
+                # So is every stronger probe: they only narrow the interval.
                 new_lo = f
-                continue
-            v = next(checks)
+                break
+            v = search.check([p], pass_fail_only=True)[0]
             if v.passed:
                 new_lo, best = f, (p, v)
-            else:
-                new_hi, t_fail = min(new_hi, f), p.duration_s
                 break
+            new_hi, t_fail = f, p.duration_s
         lo, hi = new_lo, new_hi
     return best, rounds
 
@@ -535,13 +574,15 @@ def verify_local(
     settings: VerifySettings = VerifySettings(),
     factors: Sequence[float] = (0.9, 0.75),
     bound_s: float = math.inf,
+    defer: bool = False,
 ) -> Verified:
     """Verify ``base``; where it fails, shrink τ in windows around the failures and retry.
 
-    Each round simulates one trial per factor (τ × factor inside the failing windows) as lanes of
-    one call. The mildest passing trial wins, refined by bisection between it and the next
-    milder factor. If none passes, the round continues from the mildest trial that cured the
-    failures inside the windows (else the strongest), adding the failures found elsewhere.
+    Each round tries one trial per factor (τ × factor inside the failing windows), mildest
+    first and pass/fail only, up to the first that passes; it wins, refined by bisection between
+    it and the next milder factor. If none passes, the round continues from the mildest trial
+    that cured the failures inside the windows (else ``_progressed``'s), run again in full for
+    the failures found elsewhere.
 
     τ tightens the force limits only (``time_optimal_profile(tighten_speed=False)``): the runs
     fail where a force limit binds (a wheel slips or unloads) and the margin is needed there;
@@ -555,6 +596,9 @@ def verify_local(
     slow are not simulated (they only narrow the interval), and when even the mildest trial of a
     round is that slow, only it is simulated (whether the factors above it can pass is all that
     is left to learn); the result is ``outpaced`` when nothing faster than ``bound_s`` can pass.
+
+    ``defer``: return at the first passing trial, its bisection left in ``Verified.pending``
+    (branch and bound runs it only if its ``floor_s`` can still beat the best verified time).
     """
     search = _Search(base, clearance, settings, "local", bound_s)
     base = base.shaped(settings.reference_shaping_s)
@@ -562,11 +606,11 @@ def verify_local(
     if start[1].passed:
         return search.done(*start, 1)
     factors = sorted((float(f) for f in factors), reverse=True)
-    forces = _tighten_locally(search, start, factors, tighten_speed=False)
+    forces = _tighten_locally(search, start, factors, False, defer)
     if forces.passed or forces.outpaced:
         return forces
-    both = _tighten_locally(search, start, factors, tighten_speed=True)
-    return replace(both, iterations=forces.iterations + both.iterations - 1)
+    search.rounds_before = forces.iterations - 1
+    return _tighten_locally(search, start, factors, True, defer)
 
 
 def _tighten_locally(
@@ -574,6 +618,7 @@ def _tighten_locally(
     start: tuple[Profile, Verdict],
     factors: list[float],
     tighten_speed: bool,
+    defer: bool,
 ) -> Verified:
     """``verify_local``'s rounds from the failing (shaped) profile and verdict ``start``."""
     settings, base, current = search.settings, start[0], start
@@ -584,38 +629,60 @@ def _tighten_locally(
         if not np.any(weight > 0.0):
             weight[:] = 1.0
         taus = [_shrunk(tau, weight, f, settings) for f in factors]
-        trials = [_reprofile(base, t, tighten_speed) for t in taus]
-        if search.slow(trials[0]):
+        mildest = _reprofile(base, taus[0], tighten_speed)
+        if search.slow(mildest):
             # Every trial of this round and every later round is slower than the bound; only
             # a factor above the mildest one can still win, and only if the mildest passes.
-            trials, taus, factors = trials[:1], taus[:1], factors[:1]
-        # Pass/fail first: when a trial passes, the failing trials' verdicts are not used, so
-        # their lanes may stop at the first breach; when none passes, the failures of every
-        # trial are needed for the next round, and the trials are run again in full.
-        verdicts = search.check(trials, pass_fail_only=True)
-        passing = [k for k, v in enumerate(verdicts) if v.passed]
-        if passing:
+            taus, factors = taus[:1], factors[:1]
+        # Mildest first, pass/fail only, up to the first pass (``_Search.first_pass``). When none
+        # passes, the next round's windows need every failure of the trial it goes on from: that
+        # one trial is run again in full (``_Search.in_full``).
+        more = [partial(_reprofile, base, t, tighten_speed) for t in taus[1:]]
+        trials, verdicts = search.first_pass(mildest, more)
+        if verdicts[-1].passed:
             # Bisect the window factor between the passing one and the milder failing one (1 when
-            # the mildest passed), two lanes per round, to the uniform baseline's precision.
-            k = passing[0]
+            # the mildest passed), to the uniform baseline's precision.
+            k = len(verdicts) - 1
             f_fail, failed = (factors[k - 1], trials[k - 1]) if k > 0 else (1.0, current[0])
             trial = partial(_window_trial, base, tau, weight, settings, tighten_speed)
-            best, _ = _bisect(
-                search, trial, factors[k], f_fail, (trials[k], verdicts[k]), failed.duration_s,
-                probes=2, time_tolerance=settings.refine_time_tolerance,
+            finish = partial(
+                _finish, search, trial, factors[k], f_fail, (trials[k], verdicts[k]),
+                failed.duration_s, it,
             )  # fmt: skip
-            return search.done(*best, it)
+            if not defer:
+                return finish(search.bound_s)
+            ver = search.done(trials[k], verdicts[k], it)
+            return replace(ver, pending=finish, floor_s=float(failed.duration_s))
         if search.slow(trials[0]):
             return search.done(*current, it, outpaced=True)
-        verdicts = search.check(trials, again=True)
         k = _next_trial(base, weight > 0.0, verdicts, current[1])
-        tau, current = taus[k], (trials[k], verdicts[k])
+        tau, current = taus[k], (trials[k], search.in_full(trials[k], verdicts[k]))
         if search.slow(current[0]):
             # Later rounds only tighten τ further: nothing left can beat the bound.
             return search.done(*current, it, outpaced=True)
         if float(tau.min()) <= settings.min_tightening:
             break
     return search.done(*current, it)
+
+
+def _finish(
+    search: _Search,
+    trial: Callable[[float], Profile],
+    lo: float,
+    hi: float,
+    best: tuple[Profile, Verdict],
+    t_fail: float,
+    it: int,
+    bound_s: float,
+) -> Verified:
+    """The bisection of a window factor between a passing ``lo`` and a failing ``hi``
+    (``_bisect``'s arguments; ``it``: the rounds so far), pruned by ``bound_s`` (s)."""
+    search.bound_s = bound_s
+    best, _ = _bisect(
+        search, trial, lo, hi, best, t_fail, probes=2,
+        time_tolerance=search.settings.refine_time_tolerance,
+    )  # fmt: skip
+    return search.done(*best, it)
 
 
 def _next_trial(
@@ -751,12 +818,18 @@ class Trial:
         profile: the untightened profile; ``None`` when none exists (``reason`` says why).
         clearance: local clearance along the path.
         reason: why no profile exists (``profile is None``).
+        dense: when given, ``profile`` is only a lower bound on the profile to verify (e.g. the
+            grid-only one, admissible at its grid points: the dense one on the same grid obeys
+            every limit it obeys, and more, so it is never faster), and this makes that profile,
+            or returns why there is none. Branch and bound calls it only for a trial it
+            would otherwise verify.
     """
 
     key: int
     profile: Profile | None
     clearance: ClearanceFn | None
     reason: str = ""
+    dense: Callable[[], Profile | str] | None = field(default=None, repr=False, compare=False)
 
     @property
     def lower_bound_s(self) -> float:
@@ -777,12 +850,15 @@ class Ranked:
             ``no_safe_speed`` (no profile at all).
         reason: why it lost (empty for the chosen one).
         verified: the verification record (None when not simulated).
+        profile: the profile ``Trial.dense`` made (the trial's untightened profile, whose time
+            is its lower bound), ``None`` when it was not made.
     """
 
     key: int
     status: str
     reason: str
     verified: Verified | None
+    profile: Profile | None = field(default=None, repr=False)
 
 
 def branch_and_bound(
@@ -796,46 +872,112 @@ def branch_and_bound(
 
     Verified times are never below their lower bounds (tightening only slows a profile), so the
     result equals verifying every trial (``exhaustive=True``), at a fraction of the simulations.
+    A trial with ``Trial.dense`` enters with its lower bound; when it comes first, its profile
+    is made and it goes back in order with that profile's time, so only the trials that would
+    be verified are made dense (the others stay pruned on their lower bound). Likewise a local
+    verification returns at its first pass (which bounds the best time) and goes back in order
+    with the time its bisection cannot beat (``Verified.floor_s``): the bisection is run only if
+    no other trial verifies faster first.
 
     Args:
         method: ``"local"`` (default) or ``"uniform"`` tightening.
         deadline: called between trials; True stops the search (remaining trials are pruned with
-            the reason "time budget exhausted").
+            the reason "time budget exhausted"; a passing one whose bisection was left keeps
+            that pass).
 
     Returns:
         ``(key of the chosen trial or None, one Ranked per trial in the given order)``.
     """
     if method not in ("local", "uniform"):
         raise ValueError(f"method must be 'local' or 'uniform', got {method!r}")
-    run = verify_local if method == "local" else verify_uniform
-    order = sorted(range(len(trials)), key=lambda k: trials[k].lower_bound_s)
+    # (bound, position, dense profile or None, deferred verification or None): equal bounds go
+    # in the given order.
+    queue = [(tr.lower_bound_s, k, None, None) for k, tr in enumerate(trials)]
+    heapq.heapify(queue)
     out: dict[int, Ranked] = {}
-    best_k: int | None = None
     best_t = math.inf
-    for pos, k in enumerate(order):
+    while queue:
+        bound, k, made, held = heapq.heappop(queue)
         tr = trials[k]
         if tr.profile is None:
             out[k] = Ranked(tr.key, "no_safe_speed", tr.reason or "no admissible speed", None)
             continue
-        if not exhaustive and tr.lower_bound_s > best_t:
-            why = (
-                f"its lower bound {tr.lower_bound_s:.2f} s exceeds the best verified {best_t:.2f} s"
-            )
-            out[k] = Ranked(tr.key, "pruned", why, None)
+        if not exhaustive and bound > best_t:
+            out[k] = _beaten(tr.key, bound, best_t, made, held)
             continue
         if deadline is not None and deadline():
-            for k2 in order[pos:]:
-                out.setdefault(k2, Ranked(trials[k2].key, "pruned", "time budget exhausted", None))
+            for _, k2, made2, held2 in [(bound, k, made, held), *queue]:
+                out.setdefault(k2, _cut(trials[k2].key, made2, held2, best_t))
             break
-        ver = run(tr.profile, tr.clearance, settings, bound_s=math.inf if exhaustive else best_t)
-        out[k] = _ranked(tr.key, ver, best_t)
-        if out[k].status == "chosen" and ver.duration_s < best_t:
-            best_t, best_k = ver.duration_s, k
-    # `_ranked` calls every passing trial chosen: all but the fastest are slower than it.
-    for k, r in out.items():
-        if r.status == "chosen" and k != best_k:
-            why = f"verified {r.verified.duration_s:.2f} s > best {best_t:.2f} s"
-            out[k] = Ranked(r.key, "slower", why, r.verified)
+        if made is None and held is None and tr.dense is not None:
+            dense = tr.dense()
+            if isinstance(dense, str):
+                out[k] = Ranked(tr.key, "no_safe_speed", dense, None)
+            else:
+                heapq.heappush(queue, (dense.duration_s, k, dense, None))
+            continue
+        ver = _verify_next(tr, made, held, settings, method, math.inf if exhaustive else best_t)
+        if ver.pending is not None:
+            best_t = min(best_t, ver.duration_s)
+            heapq.heappush(queue, (ver.floor_s, k, made, ver))
+            continue
+        out[k] = replace(_ranked(tr.key, ver, best_t), profile=made)
+        if out[k].status == "chosen":
+            best_t = min(best_t, ver.duration_s)
+    return _rank_all(trials, out)
+
+
+def _verify_next(
+    tr: Trial,
+    made: Profile | None,
+    held: Verified | None,
+    settings: VerifySettings,
+    method: str,
+    bound_s: float,
+) -> Verified:
+    """The next step of a trial's verification: the bisection ``held`` left, or its profile's
+    (``made``, else the trial's) verification, deferring the bisection of a local one."""
+    if held is not None:
+        return held.pending(bound_s)
+    profile = tr.profile if made is None else made
+    if method == "uniform":
+        return verify_uniform(profile, tr.clearance, settings, bound_s=bound_s)
+    return verify_local(profile, tr.clearance, settings, bound_s=bound_s, defer=True)
+
+
+def _beaten(
+    key: int, bound: float, best_t: float, made: Profile | None, held: Verified | None
+) -> Ranked:
+    """A trial whose ``bound`` (its lower bound, or the floor of its bisection left ``held``)
+    exceeds the best verified time ``best_t``."""
+    if held is None:
+        why = f"its lower bound {bound:.2f} s exceeds the best verified {best_t:.2f} s"
+        return Ranked(key, "pruned", why, None, made)
+    why = (
+        f"verified {held.duration_s:.2f} s; refining it cannot beat the best verified "
+        f"{best_t:.2f} s (it stays above its failing trial's {bound:.2f} s)"
+    )
+    return Ranked(key, "slower", why, replace(held, pending=None), made)
+
+
+def _cut(key: int, made: Profile | None, held: Verified | None, best_t: float) -> Ranked:
+    """A trial left when the time budget ran out: pruned, or its pass kept unrefined."""
+    if held is None:
+        return Ranked(key, "pruned", "time budget exhausted", None, made)
+    return replace(_ranked(key, replace(held, pending=None), best_t), profile=made)
+
+
+def _rank_all(trials: Sequence[Trial], out: dict[int, Ranked]) -> tuple[int | None, list[Ranked]]:
+    """The chosen trial (the fastest passing; the first in order on a tie) and every trial's
+    outcome in the given order: the other passing ones become ``slower``."""
+    passing = [k for k in sorted(out) if out[k].status == "chosen"]
+    best_k = min(passing, key=lambda k: out[k].verified.duration_s) if passing else None
+    for k in passing:
+        if k != best_k:
+            r = out[k]
+            best = out[best_k].verified.duration_s
+            why = f"verified {r.verified.duration_s:.2f} s > best {best:.2f} s"
+            out[k] = replace(r, status="slower", reason=why)
     ranked = [out[k] for k in range(len(trials))]
     return (trials[best_k].key if best_k is not None else None), ranked
 
