@@ -144,13 +144,15 @@ def _nearest_inside(geom, x: float, y: float) -> tuple[float, float] | None:
 
 @dataclass(frozen=True)
 class _Attach:
-    """A skeleton point seen from a pose: edge (u < v), polyline index, point, distance."""
+    """A skeleton point seen from a pose: edge (u < v), polyline index, point, distance, and its
+    row in the routing index's targets (-1: not one of them)."""
 
     u: int
     v: int
     index: int
     point: tuple[float, float]
     distance_m: float
+    row: int = -1
 
 
 def _interner(old: dict, new: dict, offset: int, store: list) -> Callable[[object], int]:
@@ -247,6 +249,12 @@ class RoutingIndex:
             with states ``(u, v)`` = "arrived at v along u–v" (see ``weights.line_graph``).
         isolated: skeleton nodes without edges (a convex-ish piece reduced to its centre) and
             their positions, Shape (M, 2): routes may pass through them.
+        point_clearance: exact distance of each target to the territory boundary, Shape (N,), m.
+        leave: direction in which the edge leaves each target towards its ``u`` end ([:, 0])
+            and its ``v`` end ([:, 1]), measured over the target's clearance (>= 0.3 m, at most
+            to the end), Shape (N, 2, 2) (not normalised).
+        driven: per line-graph state ``(u, v)``, the edge as driven from u to v: polyline,
+            clearance, corridor, length (m), first and last point (what a route joins).
     """
 
     graph: nx.Graph
@@ -259,6 +267,9 @@ class RoutingIndex:
     isolated: tuple[tuple[int, ...], np.ndarray] = ((), np.zeros((0, 2)))
     line_arrays: _LineArrays | None = None
     parts: np.ndarray | None = None
+    point_clearance: np.ndarray | None = None
+    leave: np.ndarray | None = None
+    driven: Mapping | None = None
 
     def part_of(self, x: float, y: float) -> int:
         """Index of the territory part holding (x, y) (m), -1 if none."""
@@ -286,6 +297,7 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
             ref.append(np.column_stack([np.full(k - 2, min(u, v)), np.full(k - 2, max(u, v)), idx]))
     points = np.concatenate(xy) if xy else np.zeros((0, 2))
     refs = np.concatenate(ref) if ref else np.zeros((0, 3), dtype=np.int64)
+    clearance = exact_boundary_distance(geometry_boundary_index(geom), points)
     adjacency: dict = {}
     for a, b, d in line_graph(wg).edges(data=True):
         corridor = (min(b), max(b))
@@ -304,7 +316,55 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
             np.array([wg.nodes[n]["pos"] for n in wg.nodes if wg.degree(n) == 0]).reshape(-1, 2),
         ),
         parts=_prepared_parts(geom),
+        point_clearance=clearance,
+        leave=_leave_directions(wg, refs),
+        driven={state: _driven(wg, *state) for state in adjacency},
     )
+
+
+def _driven(wg: nx.Graph, u: int, v: int) -> tuple:
+    """Edge u–v as driven from u: polyline, clearance, corridor, length, end points."""
+    d = wg.edges[u, v]
+    xy, cl = d["polyline"], d["clearance_m"]
+    xy, cl, e = (xy, cl, (u, v)) if u < v else (xy[::-1], cl[::-1], (v, u))
+    return xy, cl, e, float(d["length_m"]), tuple(xy[0].tolist()), tuple(xy[-1].tolist())
+
+
+def _leave_directions(wg: nx.Graph, refs: np.ndarray) -> np.ndarray:
+    """``_direction`` of the pieces from each attachment target (``refs``, Shape (N, 3)) to its
+    edge's two ends, all at once. Shape (N, 2, 2): towards ``u``, towards ``v``.
+
+    The edges' polylines are laid end to end on one increasing arc-length axis (a 1 m gap
+    between edges) and every look-ahead is clipped to its own edge's span of it, so one
+    ``np.interp`` per coordinate finds them all."""
+    if len(refs) == 0:
+        return np.zeros((0, 2, 2))
+    span = int(refs[:, 1].max()) + 1  # one integer key per edge (np.unique by rows is slow)
+    keys, row = np.unique(refs[:, 0] * span + refs[:, 1], return_inverse=True)
+    data = [wg.edges[u, v] for u, v in zip(*(x.tolist() for x in divmod(keys, span)), strict=True)]
+    lines = [d["polyline"] for d in data]
+    clear = np.concatenate([d["clearance_m"] for d in data])
+    sizes = np.array([len(xy) for xy in lines])
+    start = np.r_[0, np.cumsum(sizes)[:-1]]
+    pts = np.concatenate(lines)
+    step = np.r_[0.0, np.hypot(*np.diff(pts, axis=0).T)]
+    step[start[1:]] = 1.0  # the gap between one edge's last vertex and the next one's first
+    arc = np.cumsum(step)
+    row = row.reshape(-1)
+    first = start[row]
+    at = first + refs[:, 2]
+    last = first + sizes[row] - 1
+    look = np.maximum(clear[at], 0.3)
+    out = np.empty((len(refs), 2, 2))
+    for side, target in enumerate(
+        (
+            arc[at] - np.minimum(look, arc[at] - arc[first]),
+            arc[at] + np.minimum(look, arc[last] - arc[at]),
+        )
+    ):
+        p = np.column_stack([np.interp(target, arc, pts[:, 0]), np.interp(target, arc, pts[:, 1])])
+        out[:, side] = p - pts[at]
+    return out
 
 
 def _prepared_parts(geom) -> np.ndarray:
@@ -326,7 +386,11 @@ def _index_for(graph: nx.Graph | RoutingIndex, territory: object, vehicle: Vehic
 
 
 def _visible(
-    index: RoutingIndex, origin: np.ndarray, targets: np.ndarray, keep_m: float = GRAZE_M
+    index: RoutingIndex,
+    origin: np.ndarray,
+    targets: np.ndarray,
+    keep_m: float = GRAZE_M,
+    clear: tuple[float, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Which straight segments origin → target (Shape (N, 2)) are usable. Shape (N,) bool.
 
@@ -336,14 +400,18 @@ def _visible(
     segment cannot cross the boundary, so it lies inside. Decided, cheapest first, by the two
     ends' clearance discs (they cover a short segment), the compiled screen
     (``segment_screen``), and GEOS's ``dwithin`` on the boundary segments for what is left
-    (GEOS's inside test only for an end on the boundary itself).
+    (GEOS's inside test only for an end on the boundary itself). ``clear``: the ends' exact
+    clearances (origin's, targets' Shape (N,)) when the caller knows them.
     """
     geom = index.geometry
     if len(targets) == 0:
         return np.zeros(0, dtype=bool)
     bindex = geometry_boundary_index(geom)
-    d_ends = exact_boundary_distance(bindex, np.vstack([origin, targets]))
-    need = np.minimum(keep_m, np.minimum(d_ends[0], d_ends[1:])) - 1e-9
+    if clear is None:
+        d_ends = exact_boundary_distance(bindex, np.vstack([origin, targets]))
+        clear = (float(d_ends[0]), d_ends[1:])
+    d_origin, d_targets = clear
+    need = np.minimum(keep_m, np.minimum(d_origin, d_targets)) - 1e-9
     ok = np.ones(len(targets), dtype=bool)
 
     def lines(which: np.ndarray) -> np.ndarray:
@@ -356,7 +424,7 @@ def _visible(
     # the discs of the two ends' clearances cover a short segment: its clearance is at least
     # (r_origin + r_target - length) / 2 (where the two bounds meet), no query needed
     length = np.hypot(*(targets - origin).T)
-    sure = 0.5 * (d_ends[0] + d_ends[1:] - length) >= need
+    sure = 0.5 * (d_origin + d_targets - length) >= need
     far = np.flatnonzero(~touching & ~sure)
     if bindex.grid is not None and len(far):
         verdict = screen_segments(
@@ -376,6 +444,11 @@ def _attachments(index: RoutingIndex, pose: Pose, n_attach: int) -> list[_Attach
         return []
     xy = index.points
     origin = np.array([pose.x_m, pose.y_m])
+    bindex = geometry_boundary_index(index.geometry)
+    d_origin = float(exact_boundary_distance(bindex, origin[None])[0])
+    known = index.point_clearance
+    if known is None:  # an index made before the targets' clearance was stored
+        known = exact_boundary_distance(bindex, xy)
     k, done = min(64, len(xy)), 0
     found: dict[tuple[int, int], _Attach] = {}
     while True:
@@ -384,11 +457,17 @@ def _attachments(index: RoutingIndex, pose: Pose, n_attach: int) -> list[_Attach
         # nearest first, in batches: the first n_attach edges seen end the search
         for lo in range(done, k, ATTACH_BATCH):
             d_b, i_b = dist[lo : lo + ATTACH_BATCH], idx[lo : lo + ATTACH_BATCH]
-            vis = _visible(index, origin, xy[i_b])
+            # targets on an edge already attached to cannot change the answer: not tested (a
+            # long edge's vertices fill whole batches)
+            new = [(u, v) not in found for u, v in index.refs[i_b, :2].tolist()]
+            d_b, i_b = d_b[new], i_b[new]
+            if len(i_b) == 0:
+                continue
+            vis = _visible(index, origin, xy[i_b], clear=(d_origin, known[i_b]))
             for d, i in zip(d_b[vis].tolist(), i_b[vis].tolist(), strict=True):
                 u, v, j = index.refs[i].tolist()
                 if (u, v) not in found:
-                    found[(u, v)] = _Attach(u, v, j, (float(xy[i, 0]), float(xy[i, 1])), d)
+                    found[(u, v)] = _Attach(u, v, j, (float(xy[i, 0]), float(xy[i, 1])), d, i)
                 if len(found) >= n_attach:
                     return sorted(found.values(), key=lambda a: a.distance_m)
         done = k
@@ -439,17 +518,32 @@ class _Query:
         self.pieces[(a, b)] = (xy, cl, corridor)
 
     def length(self, a, b) -> float:
-        """Length (m) of the piece a → b (remembered: the same pieces recur across searches)."""
+        """Length (m) of the piece a → b (remembered: the same pieces recur across searches; a
+        whole skeleton edge has its length stored)."""
         key = (a, b)
         found = self.lengths.get(key)
         if found is None:
-            xy = self.piece(a, b)[0]
-            found = self.lengths[key] = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+            if key in self.pieces:
+                xy = self.pieces[key][0]
+                found = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+            else:
+                found = float(self.index.graph.edges[b]["length_m"])
+            self.lengths[key] = found
         return found
 
     def piece(self, a, b) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
-        if (a, b) in self.pieces:
-            return self.pieces[(a, b)]
+        """Polyline, clearance (Shapes (K, 2), (K,)) and corridor of the step a → b; a straight
+        segment's clearance is measured when first asked for (most are never on a route)."""
+        found = self.pieces.get((a, b))
+        if found is not None:
+            if found[1] is None:
+                bindex = geometry_boundary_index(self.index.geometry)
+                found = self.pieces[(a, b)] = (
+                    found[0],
+                    exact_boundary_distance(bindex, found[0]),
+                    found[2],
+                )
+            return found
         u, v = b  # a line-graph transition drives edge u–v from u
         d = self.index.graph.edges[u, v]
         xy, cl = d["polyline"], d["clearance_m"]
@@ -468,7 +562,7 @@ class _Query:
             n = len(arrays.states)
             # one matrix per query; each search writes its scaled weights into it
             graph = csr_matrix((arrays.weight_s[order], arrays.dst[order], indptr), shape=(n, n))
-            self.compiled = (arrays, order, graph, dict(arrays.cids), *ends)
+            self.compiled = (arrays, order, graph, arrays.cids, *ends)
         return self.compiled
 
     def shortest(self, factor: dict) -> tuple[list[int], np.ndarray] | None:
@@ -489,7 +583,9 @@ class _Query:
                 scale[i] = f
         scaled = arrays.weight_s * scale[arrays.corridor_id]
         graph.data[:] = scaled[order]
-        dist, pred = dijkstra(graph, indices=s_id, return_predecessors=True)
+        # min_only: the same single-source search without its per-call 2-D set-up (half the
+        # cost of a search on a small skeleton)
+        dist, pred, _ = dijkstra(graph, indices=s_id, return_predecessors=True, min_only=True)
         if not math.isfinite(dist[g_id]):
             return None
         path_ids = [g_id]
@@ -538,10 +634,15 @@ class _Steps:
             self.turns.append((len(self.rows), deflection_rad(turn[0], turn[1]), float(turn[2])))
         self.rows.append((a, b, float(weight_s), xy, cl, corridor))
 
-    def segment(self, p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """Samples, their clearance and the time at top speed of the straight segment p → r."""
+    def segment(
+        self, p: np.ndarray, r: np.ndarray, clearance: bool = False
+    ) -> tuple[np.ndarray, np.ndarray | None, float]:
+        """Samples, their clearance (None unless asked: ``_Query.piece`` measures it when a route
+        uses the segment) and the time at top speed of the straight segment p → r."""
         seg = _segment_samples(p, r)
-        clear = exact_boundary_distance(geometry_boundary_index(self.index.geometry), seg)
+        clear = None
+        if clearance:
+            clear = exact_boundary_distance(geometry_boundary_index(self.index.geometry), seg)
         return seg, clear, float(np.hypot(*(r - p))) / self.v_line
 
     def query(self) -> _Query:
@@ -555,6 +656,15 @@ class _Steps:
         for (a, b, _, xy, cl, corridor), w in zip(self.rows, weights, strict=True):
             q.add(a, b, w, xy, cl, corridor)
         return q
+
+
+def _leave(index: RoutingIndex, att: _Attach, to_v: bool, xy: np.ndarray, cl: np.ndarray):
+    """Direction leaving the attachment along its edge towards ``v`` (else ``u``): the index's
+    stored one, else ``_direction`` of the piece ``xy`` (from the attachment to that end, its
+    clearance ``cl``)."""
+    if index.leave is not None and att.row >= 0:
+        return index.leave[att.row, int(to_v)]
+    return _direction(xy, True, _look(float(cl[0])))
 
 
 def _look(cl: float) -> float:
@@ -574,7 +684,8 @@ def _start_steps(steps: _Steps, p_start: np.ndarray, starts: list[_Attach]) -> N
         for end, j in ((att.u, 0), (att.v, last)):
             other = att.v if end == att.u else att.u
             xy, cl, t = _piece(wg, att.u, att.v, att.index, j)
-            turn = (r - p_start, _direction(xy, True, _look(float(cl[0]))), float(cl[0]))
+            leave = _leave(steps.index, att, end == att.v, xy, cl)
+            turn = (r - p_start, leave, float(cl[0]))
             steps.add(sid, (other, end), t, xy, cl, (att.u, att.v), turn)
 
 
@@ -592,7 +703,8 @@ def _goal_steps(
             gid = ("goal", n, end)
             other = att.v if end == att.u else att.u
             xy, cl, t = _piece(wg, att.u, att.v, j, att.index)
-            turn = (_direction(xy, False, _look(float(cl[-1]))), p_goal - r, float(cl[-1]))
+            arrive = -_leave(steps.index, att, end == att.v, xy[::-1], cl[::-1])
+            turn = (arrive, p_goal - r, float(cl[-1]))
             steps.add(gid, "G", t_seg, seg, seg_c, None, turn)
             for z in wg.neighbors(end):
                 if z not in (end, other):
@@ -627,7 +739,7 @@ def _isolated_steps(steps: _Steps, p_start: np.ndarray, p_goal: np.ndarray) -> N
         return
     both = _visible(steps.index, p_start, iso_xy) & _visible(steps.index, p_goal, iso_xy)
     for n, r in zip(np.asarray(iso_nodes)[both], iso_xy[both], strict=True):
-        seg_a, c_a, t_a = steps.segment(p_start, r)
+        seg_a, c_a, t_a = steps.segment(p_start, r, clearance=True)  # the turn needs c_a[-1]
         seg_b, c_b, t_b = steps.segment(r, p_goal)
         steps.add("S", ("iso", int(n)), t_a, seg_a, c_a, None)
         steps.add(("iso", int(n)), "G", t_b, seg_b, c_b, None, (r - p_start, p_goal - r, c_a[-1]))
@@ -660,34 +772,47 @@ def _build_query(
     return steps.query()
 
 
-def _close(a: np.ndarray, b: np.ndarray) -> bool:
+def _close(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
     """``np.allclose(a, b)`` for two points (its tolerances), without its per-call overhead."""
-    pairs = zip(a.tolist(), b.tolist(), strict=True)
-    return all(abs(x - y) <= 1e-8 + 1e-5 * abs(y) for x, y in pairs)
+    return all(abs(x - y) <= 1e-8 + 1e-5 * abs(y) for x, y in zip(a, b, strict=True))
 
 
 def _route(q: _Query, path: list, weights: list[float]) -> Candidate:
     pts, cls = [], []
     corridors: dict[tuple[int, int], float] = {}
     nodes: list[int] = []
+    driven = q.index.driven or {}
+    end: tuple | None = None  # last point so far
     for a, b in zip(path[:-1], path[1:], strict=True):
-        xy, cl, e = q.piece(a, b)
+        whole = driven.get(b) if (a, b) not in q.pieces else None
+        if whole is not None:  # a whole skeleton edge (its data stored in the index)
+            xy, cl, e, length, first, last = whole
+        else:
+            xy, cl, e = q.piece(a, b)
+            length = q.length(a, b) if e is not None and e != DIRECT else 0.0
+            first = last = None
         if e is not None and e != DIRECT:
-            corridors[e] = corridors.get(e, 0.0) + q.length(a, b)
-        if pts and len(xy) and _close(pts[-1][-1], xy[0]):
+            corridors[e] = corridors.get(e, 0.0) + length
+        head = first if first is not None or not len(xy) else tuple(xy[0].tolist())
+        if end is not None and head is not None and _close(end, head):
             xy, cl = xy[1:], cl[1:]
         if len(xy):
             pts.append(xy)
             cls.append(cl)
+            end = last if last is not None else tuple(xy[-1].tolist())
         if isinstance(b, tuple) and len(b) == 2 and not isinstance(b[0], str):
             nodes.append(int(b[1]))
     points = np.concatenate(pts)
     clearance = np.concatenate(cls)
-    keep = np.r_[True, np.any(np.abs(np.diff(points, axis=0)) > 0, axis=1)]
+    step = np.diff(points, axis=0)
+    moves = np.any(step != 0.0, axis=1)
+    keep = np.r_[True, moves]
     points, clearance = points[keep], clearance[keep]
+    # a dropped point equals the one before it: the kept points' steps are the moving ones
+    step = step[moves]
     return Candidate(
         points=points,
-        length_m=float(np.sum(np.hypot(*np.diff(points, axis=0).T))),
+        length_m=float(np.sum(np.hypot(step[:, 0], step[:, 1]))),
         min_clearance_m=float(clearance.min()),
         weight_s=float(sum(weights)),
         clearance_m=clearance,
@@ -873,7 +998,7 @@ def max_min_clearance(
         if pa == pb:
             continue
         if (a, b) in q.pieces:
-            cl = q.pieces[(a, b)][1]
+            cl = q.piece(a, b)[1]
             width = float(np.min(cl)) if len(cl) else math.inf
         else:
             width = q.index.graph.edges[b]["min_clearance_m"]
