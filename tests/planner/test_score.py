@@ -168,13 +168,23 @@ def test_branch_and_bound_makes_dense_profiles_only_for_what_it_verifies():
     assert every[best_dense].verified.duration_s == want.verified.duration_s
 
 
-def test_a_deferred_bisection_finishes_as_the_search_would(arc_profile):
+@pytest.fixture(scope="module")
+def tight_arc_profile():
+    """The cruise of ``arc_profile`` on a tighter arc (2.5 m radius), whose first passing trial
+    leaves the bisection probes that gain time (on the 3 m arc every probe fails since the
+    dense check's bounds were raised, so deferring would leave nothing to finish)."""
+    arc = ArcPath((0.0, 0.0), 2.5, 0.0, 8.0)
+    heading = make_heading(arc, math.pi / 2, math.pi / 2 + 8.0 / 2.5, "tangent", 0.0)
+    return time_optimal_profile(arc, heading, Vehicle(), ds_m=0.05)
+
+
+def test_a_deferred_bisection_finishes_as_the_search_would(tight_arc_profile):
     """``verify_local(defer=True)`` stops at the first passing trial; running what it left gives
     the undeferred result, between the failing trial's time (its floor) and that pass."""
-    full = verify_local(arc_profile, _clearance)
-    held = verify_local(arc_profile, _clearance, defer=True)
+    full = verify_local(tight_arc_profile, _clearance)
+    held = verify_local(tight_arc_profile, _clearance, defer=True)
     assert held.passed and held.pending is not None
-    # (On this arc the bisection has probes left to run.)
+    # (On this arc the bisection has probes left to run, and they gain time.)
     assert held.simulated_profiles < full.simulated_profiles
     assert held.duration_s > full.duration_s
     done = held.pending(math.inf)
