@@ -39,6 +39,7 @@ from dynamics._kernels import (
     F_X,
     F_Y,
     N_AUX,
+    N_CONTROL_STATE,
     N_STATE,
     S_BX,
     S_BY,
@@ -102,6 +103,19 @@ SM_STOPPED = 18
 SM_BREACH_STOP = 19
 N_SUMMARY = 20
 
+# Entries of a lane's carried loop state (``Checkpoint.carry``): everything the loop of
+# ``_run_lane`` holds between two control cycles, so that a run started from it goes on exactly
+# as the run it was taken from.
+CY_STATE = 0  # 0..N_STATE-1 plant state
+CY_MEMORY = N_STATE  # controller memory (N_CONTROL_STATE)
+CY_R_OBS = CY_MEMORY + N_CONTROL_STATE  # 3: acceleration realised over the previous cycle
+CY_R_DES = CY_R_OBS + 3  # 3: r_des of the previous cycle
+CY_SATURATED = CY_R_DES + 3
+CY_SINCE_CLIP = CY_SATURATED + 1
+CY_SUMS = CY_SINCE_CLIP + 1  # the summaries' accumulators, SM_* order up to SM_MAX_SPRING
+CY_CYCLE = CY_SUMS + SM_MAX_SPRING + 1  # the control cycle it was taken at (before its step)
+N_CARRY = CY_CYCLE + 1
+
 # Lane metadata columns.
 L_REF_OFFSET = 0
 L_STEPS = 1
@@ -162,12 +176,19 @@ def _run_lane(
     summ,
     stop_breach,
     slip_stop,
+    carry_in,
+    ck_every,
+    ck_out,
 ):
     """Simulate one lane.
 
-    ref: Shape (n_steps + 1, 9) (pose, velocity, accel); rec: Shape (K, N_REC), written row by row;
-    summ: Shape (N_SUMMARY,), written. ``stop_breach``: end at the first cycle with some
-    F_z < F_safe; ``slip_stop``: end once the slip time exceeds it (s; inf = never).
+    ref: Shape (n_steps + 1 - n0, 9) (pose, velocity, accel of cycles n0..n_steps); rec: Shape
+    (K, N_REC), written row by row; summ: Shape (N_SUMMARY,), written. ``stop_breach``: end at
+    the first cycle with some F_z < F_safe; ``slip_stop``: end once the slip time exceeds it (s;
+    inf = never). ``carry_in``: Shape (N_CARRY,), the loop state to start from at its cycle n0
+    (``CY_*``), or Shape (0,) to start at rest on ``ref[0]`` (n0 = 0). ``ck_out``: Shape
+    (M, N_CARRY), row n // ck_every written with the loop state at the start of every cycle n
+    that is a multiple of ``ck_every`` (0 = none) and lies below M × ck_every.
 
     Parameters, state and controller memory live in tuples and scalars inside the loop, and the
     summaries in locals until the end (see ``model.vehicle_tuple``).
@@ -218,16 +239,75 @@ def _run_lane(
         bx0 = ref[0, 0] + c * bx - s * by + bt[B_REST] * math.cos(ang)
         by0 = ref[0, 1] + s * bx + c * by + bt[B_REST] * math.sin(ang)
     state = (ref[0, 0], ref[0, 1], ref[0, 2], ref[0, 3], ref[0, 4], ref[0, 5], bx0, by0, 0.0, 0.0)
-    n_rec = 0
+    n0 = 0
     steps = 0
+    if carry_in.shape[0] > 0:
+        cin = carry_in
+        state = (cin[0], cin[1], cin[2], cin[3], cin[4], cin[5], cin[6], cin[7], cin[8], cin[9])
+        mi = CY_MEMORY
+        memory = (
+            cin[mi], cin[mi + 1], cin[mi + 2], cin[mi + 3], cin[mi + 4], cin[mi + 5], cin[mi + 6]
+        )  # fmt: skip
+        r_obs = (cin[CY_R_OBS], cin[CY_R_OBS + 1], cin[CY_R_OBS + 2])
+        r_des = (cin[CY_R_DES], cin[CY_R_DES + 1], cin[CY_R_DES + 2])
+        saturated = cin[CY_SATURATED] != 0.0
+        since_clip = int(cin[CY_SINCE_CLIP])
+        sum_sq_pos = cin[CY_SUMS + SM_SUM_SQ_POS]
+        max_pos = cin[CY_SUMS + SM_MAX_POS]
+        max_pos_t = cin[CY_SUMS + SM_MAX_POS_T]
+        sum_sq_ori = cin[CY_SUMS + SM_SUM_SQ_ORI]
+        max_ori = cin[CY_SUMS + SM_MAX_ORI]
+        n_err = cin[CY_SUMS + SM_N_ERR]
+        min_fz = cin[CY_SUMS + SM_MIN_FZ]
+        min_fz_t = cin[CY_SUMS + SM_MIN_FZ_T]
+        min_fz_wheel = cin[CY_SUMS + SM_MIN_FZ_WHEEL]
+        fsafe_t = cin[CY_SUMS + SM_FSAFE_T]
+        roll_t = cin[CY_SUMS + SM_ROLL_T]
+        slip_t = cin[CY_SUMS + SM_SLIP_T]
+        energy = cin[CY_SUMS + SM_ENERGY]
+        max_traction = cin[CY_SUMS + SM_MAX_TRACTION]
+        max_spring = cin[CY_SUMS + SM_MAX_SPRING]
+        steps = int(cin[CY_SUMS + SM_STEPS])
+        n0 = int(cin[CY_CYCLE])
+    n_rec = 0
     diverged = False
     stopped = False
-    for n in range(n_steps + 1):
+    for n in range(n0, n_steps + 1):
+        if ck_every > 0 and n % ck_every == 0 and n // ck_every < ck_out.shape[0]:
+            # The loop state between cycles, the layout of carry_in above.
+            row = ck_out[n // ck_every]
+            for j in range(N_STATE):
+                row[CY_STATE + j] = state[j]
+            for j in range(N_CONTROL_STATE):
+                row[CY_MEMORY + j] = memory[j]
+            for j in range(3):
+                row[CY_R_OBS + j] = r_obs[j]
+                row[CY_R_DES + j] = r_des[j]
+            row[CY_SATURATED] = 1.0 if saturated else 0.0
+            row[CY_SINCE_CLIP] = since_clip
+            row[CY_SUMS + SM_SUM_SQ_POS] = sum_sq_pos
+            row[CY_SUMS + SM_MAX_POS] = max_pos
+            row[CY_SUMS + SM_MAX_POS_T] = max_pos_t
+            row[CY_SUMS + SM_SUM_SQ_ORI] = sum_sq_ori
+            row[CY_SUMS + SM_MAX_ORI] = max_ori
+            row[CY_SUMS + SM_N_ERR] = n_err
+            row[CY_SUMS + SM_MIN_FZ] = min_fz
+            row[CY_SUMS + SM_MIN_FZ_T] = min_fz_t
+            row[CY_SUMS + SM_MIN_FZ_WHEEL] = min_fz_wheel
+            row[CY_SUMS + SM_FSAFE_T] = fsafe_t
+            row[CY_SUMS + SM_ROLL_T] = roll_t
+            row[CY_SUMS + SM_SLIP_T] = slip_t
+            row[CY_SUMS + SM_ENERGY] = energy
+            row[CY_SUMS + SM_MAX_TRACTION] = max_traction
+            row[CY_SUMS + SM_MAX_SPRING] = max_spring
+            row[CY_SUMS + SM_STEPS] = steps
+            row[CY_CYCLE] = n
+        ri = n - n0
         t = n * dt
-        ex = ref[n, 0] - state[S_X]
-        ey = ref[n, 1] - state[S_Y]
+        ex = ref[ri, 0] - state[S_X]
+        ey = ref[ri, 1] - state[S_Y]
         perr = math.sqrt(ex * ex + ey * ey)
-        oerr = ref[n, 2] - state[S_Q3]
+        oerr = ref[ri, 2] - state[S_Q3]
         if not (math.isfinite(perr) and math.isfinite(oerr)):
             diverged = True
             break
@@ -248,9 +328,9 @@ def _run_lane(
             dt,
             (state[S_X], state[S_Y], state[S_Q3]),
             (state[S_VX], state[S_VY], state[S_W]),
-            (ref[n, 0], ref[n, 1], ref[n, 2]),
-            (ref[n, 3], ref[n, 4], ref[n, 5]),
-            (ref[n, 6], ref[n, 7], ref[n, 8]),
+            (ref[ri, 0], ref[ri, 1], ref[ri, 2]),
+            (ref[ri, 3], ref[ri, 4], ref[ri, 5]),
+            (ref[ri, 6], ref[ri, 7], ref[ri, 8]),
             r_obs,
             r_des,
             saturated,
@@ -374,7 +454,7 @@ before_first_lane: list[Callable[[], None]] = []
 
 
 def _run_lanes(
-    meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ, breach, slip, threads
+    meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ, breach, slip, threads, carry
 ) -> None:
     """Run every lane: ``threads`` Python threads (1 = this thread) call the compiled lane.
 
@@ -382,12 +462,15 @@ def _run_lanes(
     ``prange`` kernel (numba ``parallel=True``): that one cost a fresh install 2-4 s of compiling
     for a loop that only hands out lanes (a lane is thousands of steps; a call costs µs). Each
     lane writes only its own slices, so the results do not depend on the thread count or order.
+    ``carry``: per lane, ``(carry_in, ck_every, ck_out)`` of ``_run_lane``; ``meta``'s reference
+    rows of a lane are those from its carry's cycle on.
     """
 
     def lane(k: int) -> None:
         r0, n, o, cap = (int(v) for v in meta[k])
+        n0 = int(carry[k][0][CY_CYCLE]) if carry[k][0].shape[0] else 0
         _run_lane(
-            refs[r0 : r0 + n + 1],
+            refs[r0 : r0 + n + 1 - n0],
             vp[k],
             bp[k],
             cp[k],
@@ -400,6 +483,7 @@ def _run_lanes(
             summ[k],
             breach,
             slip,
+            *carry[k],
         )
 
     # (With numba's JIT off the lane is a plain function: nothing to compile, no signatures.)
@@ -417,6 +501,76 @@ def _run_lanes(
 
 
 @dataclass(frozen=True)
+class Checkpoints:
+    """The loop states a run stored on its way, to start later runs from (``Checkpoint``).
+
+    Attributes:
+        every: cycles between two checkpoints (row j was taken at the start of cycle j × every).
+        carries: Shape (M, N_CARRY) (``CY_*`` layout); a row the run never reached is NaN.
+        rows: every row the run recorded (``N_REC`` columns, one per ``record_every`` cycles
+            and the stop row), Shape (K, N_REC).
+        record_every: the run's recording step (cycles).
+        dt_s: the run's control period (s).
+    """
+
+    every: int
+    carries: np.ndarray = field(repr=False)
+    rows: np.ndarray = field(repr=False)
+    record_every: int
+    dt_s: float
+
+    def before(self, cycle: int) -> Checkpoint | None:
+        """The latest checkpoint taken at or before control cycle ``cycle`` (>= 1), or None.
+
+        A run started from it equals the run it was taken from up to ``cycle`` when its
+        reference agrees with that run's on every row before the checkpoint's cycle.
+        """
+        j = min(int(cycle) // self.every, self.carries.shape[0] - 1)
+        while j >= 1 and math.isnan(self.carries[j, CY_CYCLE]):
+            j -= 1
+        if j < 1:
+            return None
+        return Checkpoint(self, j)
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """The whole loop state of a run at the start of one of its control cycles: the plant state,
+    the controller's adaptive memory and held signals, the saturation hold and the summaries'
+    accumulators, with the rows recorded before it.
+
+    ``Lane(start=...)`` starts a run there: it then reproduces, bit for bit, the run it was
+    taken from after that cycle as long as its reference is the same on those rows too, and
+    otherwise is the run a start at rest would give on its reference, provided that reference
+    agrees with the old one on every row before ``cycle`` (the caller's to ensure, e.g. by
+    comparing the references).
+
+    Attributes:
+        source: the run's checkpoints; index: the row of ``source.carries``.
+    """
+
+    source: Checkpoints = field(repr=False)
+    index: int
+
+    @property
+    def cycle(self) -> int:
+        """The control cycle the state was taken at (before its step)."""
+        return self.index * self.source.every
+
+    @property
+    def carry(self) -> np.ndarray:
+        """The loop state, Shape (N_CARRY,)."""
+        return self.source.carries[self.index]
+
+    @property
+    def prefix(self) -> np.ndarray:
+        """The rows the run recorded before ``cycle``, Shape (K, N_REC)."""
+        rows = self.source.rows
+        end = np.searchsorted(rows[:, R_T], (self.cycle - 0.5) * self.source.dt_s, side="right")
+        return rows[:end]
+
+
+@dataclass(frozen=True)
 class Lane:
     """One closed-loop run: what to track, with which controller, in which world.
 
@@ -424,14 +578,18 @@ class Lane:
         reference: the nominal motion, one row per control cycle (its dt_s is the step).
         controller: the controller and its approximate model.
         plant: the exact world (vehicle, burden).
-        n_steps: number of control cycles to run; ``None`` = the whole reference. The reference
-            must have at least ``n_steps + 1`` rows.
+        n_steps: number of control cycles to run (counted from t = 0); ``None`` = the whole
+            reference. The reference must have at least ``n_steps + 1`` rows.
+        start: where to start (``Checkpoint``, of a run of the same controller and plant with
+            the same ``record_every`` and dt); ``None`` = at rest on the reference's first row.
+            Only the reference rows from its cycle on are read.
     """
 
     reference: Reference
     controller: ControllerSpec = field(default_factory=ControllerSpec)
     plant: Plant = field(default_factory=Plant)
     n_steps: int | None = None
+    start: Checkpoint | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.reference, Reference):
@@ -456,11 +614,33 @@ class Lane:
                     f"({self.reference.duration_s:g} s) but n_steps = {self.n_steps} were asked; "
                     "extend the reference or ask for fewer steps"
                 )
+        self._check_start()
+
+    def _check_start(self) -> None:
+        if self.start is None:
+            return
+        if not isinstance(self.start, Checkpoint):
+            raise ValueError(f"lane start must be a Checkpoint, got {type(self.start).__name__}")
+        if self.start.source.dt_s != self.reference.dt_s:
+            raise ValueError(
+                f"lane start was taken at dt {self.start.source.dt_s:g} s but the reference's "
+                f"dt_s is {self.reference.dt_s:g} s"
+            )
+        if self.start.cycle >= self.steps:
+            raise ValueError(
+                f"lane start is at cycle {self.start.cycle}, not before the lane's last "
+                f"({self.steps})"
+            )
 
     @property
     def steps(self) -> int:
         """Number of control cycles this lane runs."""
         return self.reference.n_steps if self.n_steps is None else int(self.n_steps)
+
+    @property
+    def first_cycle(self) -> int:
+        """The control cycle the lane starts at (0 unless it starts from a checkpoint)."""
+        return 0 if self.start is None else self.start.cycle
 
 
 def _opt_time(value: float) -> float | None:
@@ -487,6 +667,10 @@ class LaneResult:
     whether it stopped because the state stopped being finite (``diverged``) and whether it was
     ended early by ``simulate``'s ``stop_on_breach`` / ``stop_after_slip_s``
     (``stopped_on_breach``).
+
+    A run started from a checkpoint (``Lane.start``) has the whole run's series and summaries;
+    ``first_cycle`` is the cycle it started at (``steps - first_cycle`` cycles were simulated by
+    it). ``checkpoints``: the loop states stored on the way (``simulate(checkpoint_every=...)``).
     """
 
     t: np.ndarray
@@ -523,6 +707,8 @@ class LaneResult:
     completed: bool
     diverged: bool
     stopped_on_breach: bool = False
+    first_cycle: int = 0
+    checkpoints: Checkpoints | None = field(default=None, repr=False, compare=False)
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready summary; includes the ``simulate --json`` keys of DESIGN §5.
@@ -556,12 +742,18 @@ class LaneResult:
         }
 
 
-def _result(lane: Lane, rec: np.ndarray, summ: np.ndarray) -> LaneResult:
+def _result(
+    lane: Lane, rec: np.ndarray, summ: np.ndarray, ck: tuple[int, np.ndarray], record_every: int
+) -> LaneResult:
+    """The lane's result from its own recorded rows (after the prefix of its start, if any),
+    its summary vector and its checkpoints ``(every, carries)`` (every = 0: none)."""
     k = int(summ[SM_N_REC])
-    r = rec[:k]
+    r = rec[:k] if lane.start is None else np.concatenate([lane.start.prefix, rec[:k]])
     n_err = max(summ[SM_N_ERR], 1.0)
     steps = int(summ[SM_STEPS])
     min_fz = float(summ[SM_MIN_FZ])
+    dt = float(lane.reference.dt_s)
+    checkpoints = Checkpoints(ck[0], ck[1], r, record_every, dt) if ck[0] > 0 else None
 
     def cols(start: int, width: int = 3) -> np.ndarray:
         return np.ascontiguousarray(r[:, start : start + width])
@@ -597,39 +789,19 @@ def _result(lane: Lane, rec: np.ndarray, summ: np.ndarray) -> LaneResult:
         max_traction_use=float(summ[SM_MAX_TRACTION]),
         max_spring_force_n=float(summ[SM_MAX_SPRING]),
         steps=steps,
-        dt_s=float(lane.reference.dt_s),
+        dt_s=dt,
         completed=bool(
             steps == lane.steps and summ[SM_DIVERGED] == 0.0 and summ[SM_STOPPED] == 0.0
         ),
         diverged=bool(summ[SM_DIVERGED]),
         stopped_on_breach=bool(summ[SM_BREACH_STOP]),
+        first_cycle=lane.first_cycle,
+        checkpoints=checkpoints,
     )
 
 
-def simulate(
-    lanes: Sequence[Lane],
-    record_every: int = 10,
-    stop_on_rollover: bool = True,
-    parallel: bool | None = None,
-    stop_on_breach: bool = False,
-    stop_after_slip_s: float | None = None,
-) -> list[LaneResult]:
-    """Run closed-loop simulations of all lanes in one compiled call.
-
-    Args:
-        lanes: the runs; they may differ in reference (and its dt_s), controller and plant.
-        record_every: record one row of the series every this many control cycles (>= 1).
-        stop_on_rollover: end a lane at the first cycle where a vertical force is negative.
-        stop_on_breach: end a lane at the first cycle where a vertical force is below the lane
-            vehicle's F_safe (for a pass/fail check that needs nothing after the first breach).
-        stop_after_slip_s: end a lane once its total slip time exceeds this (s); ``None`` =
-            never. Lanes ended by either have ``stopped_on_breach`` set.
-        parallel: run lanes in parallel threads; ``None`` = when there is more than one lane.
-            Results do not depend on it.
-
-    Returns:
-        One ``LaneResult`` per lane, in order.
-    """
+def _checked_lanes(lanes: Sequence[Lane], record_every: int) -> tuple[list[Lane], int]:
+    """The lanes as a list and ``record_every`` as an int, or a ValueError naming the input."""
     if isinstance(lanes, Lane):
         raise ValueError("simulate takes a sequence of lanes; wrap a single lane in a list")
     lanes = list(lanes)
@@ -642,43 +814,105 @@ def simulate(
         raise ValueError(f"record_every must be a positive integer, got {record_every!r}")
     if record_every < 1:
         raise ValueError(f"record_every must be >= 1, got {record_every}")
-    record_every = int(record_every)
-    n_lanes = len(lanes)
-    meta = np.zeros((n_lanes, N_META), dtype=np.int64)
+    for i, lane in enumerate(lanes):
+        if lane.start is not None and lane.start.source.record_every != record_every:
+            raise ValueError(
+                f"lane {i} starts from a run recorded every {lane.start.source.record_every} "
+                f"cycles, not record_every = {record_every}"
+            )
+    return lanes, int(record_every)
+
+
+def _packed_references(lanes: list[Lane], record_every: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(meta, refs)``: per lane (L_* columns) where its reference rows (from its first cycle
+    to its last, pose, velocity, accel: Shape (R, 9) in all) and its recorded rows go."""
+    meta = np.zeros((len(lanes), N_META), dtype=np.int64)
     ref_off = 0
     rec_off = 0
     for k, lane in enumerate(lanes):
         n = lane.steps
-        cap = -(-n // record_every) + 1
+        rows = n + 1 - lane.first_cycle
+        cap = -(-rows // record_every) + 1
         meta[k] = (ref_off, n, rec_off, cap)
-        ref_off += n + 1
+        ref_off += rows
         rec_off += cap
     refs = np.empty((ref_off, 9))
     for k, lane in enumerate(lanes):
-        r0, n = meta[k, L_REF_OFFSET], meta[k, L_STEPS]
+        r0, a, b = meta[k, L_REF_OFFSET], lane.first_cycle, lane.steps + 1
         ref = lane.reference
-        refs[r0 : r0 + n + 1, 0:3] = ref.pose[: n + 1]
-        refs[r0 : r0 + n + 1, 3:6] = ref.velocity[: n + 1]
-        refs[r0 : r0 + n + 1, 6:9] = ref.accel[: n + 1]
-    vp = np.ascontiguousarray([lane.plant.vehicle.kernel_params() for lane in lanes])
-    bp = np.ascontiguousarray([lane.plant.burden_params() for lane in lanes])
-    cp = np.ascontiguousarray([lane.controller.kernel_params() for lane in lanes])
-    mp = np.ascontiguousarray([lane.controller.model.kernel_params() for lane in lanes])
-    dts = np.array([lane.reference.dt_s for lane in lanes], dtype=float)
-    rec = np.zeros((rec_off, N_REC))
-    summ = np.zeros((n_lanes, N_SUMMARY))
-    threads = n_lanes > 1 if parallel is None else bool(parallel)
+        refs[r0 : r0 + b - a, 0:3] = ref.pose[a:b]
+        refs[r0 : r0 + b - a, 3:6] = ref.velocity[a:b]
+        refs[r0 : r0 + b - a, 6:9] = ref.accel[a:b]
+    return meta, refs
+
+
+def _carries(lanes: list[Lane], every: int) -> list[tuple[np.ndarray, int, np.ndarray]]:
+    """Per lane ``(carry_in, ck_every, ck_out)`` of ``_run_lane``: its start's state (Shape
+    (N_CARRY,) or (0,)), and the checkpoint rows to fill (Shape (M, N_CARRY), NaN; those of its
+    start's run before its start copied in, so that they stay available)."""
+    out = []
+    for lane in lanes:
+        start = lane.start
+        carry_in = np.zeros(0) if start is None else np.ascontiguousarray(start.carry)
+        m = lane.steps // every + 1 if every > 0 else 0
+        ck = np.full((m, N_CARRY), np.nan)
+        if start is not None and every > 0 and start.source.every == every:
+            j = min(start.index, m)
+            ck[:j] = start.source.carries[:j]
+        out.append((carry_in, int(every), ck))
+    return out
+
+
+def simulate(
+    lanes: Sequence[Lane],
+    record_every: int = 10,
+    stop_on_rollover: bool = True,
+    parallel: bool | None = None,
+    stop_on_breach: bool = False,
+    stop_after_slip_s: float | None = None,
+    checkpoint_every: int = 0,
+) -> list[LaneResult]:
+    """Run closed-loop simulations of all lanes in one compiled call.
+
+    Args:
+        lanes: the runs; they may differ in reference (and its dt_s), controller and plant, and
+            may start from checkpoints of earlier runs (``Lane.start``).
+        record_every: record one row of the series every this many control cycles (>= 1).
+        stop_on_rollover: end a lane at the first cycle where a vertical force is negative.
+        stop_on_breach: end a lane at the first cycle where a vertical force is below the lane
+            vehicle's F_safe (for a pass/fail check that needs nothing after the first breach).
+        stop_after_slip_s: end a lane once its total slip time exceeds this (s); ``None`` =
+            never. Lanes ended by either have ``stopped_on_breach`` set.
+        parallel: run lanes in parallel threads; ``None`` = when there is more than one lane.
+            Results do not depend on it.
+        checkpoint_every: store the loop state every this many control cycles
+            (``LaneResult.checkpoints``; 0 = none), to start later runs from.
+
+    Returns:
+        One ``LaneResult`` per lane, in order. A lane started from a checkpoint has the whole
+        run's series and summaries: the rows recorded before its start, then its own.
+    """
+    lanes, record_every = _checked_lanes(lanes, record_every)
+    if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int | np.integer):
+        raise ValueError(f"checkpoint_every must be an integer >= 0, got {checkpoint_every!r}")
+    if checkpoint_every < 0:
+        raise ValueError(f"checkpoint_every must be >= 0, got {checkpoint_every}")
     slip_stop = math.inf if stop_after_slip_s is None else float(stop_after_slip_s)
     if math.isnan(slip_stop):
         raise ValueError("stop_after_slip_s must be a number of seconds or None, not NaN")
+    meta, refs = _packed_references(lanes, record_every)
+    carry = _carries(lanes, int(checkpoint_every))
+    rec = np.zeros((int(meta[-1, L_REC_OFFSET] + meta[-1, L_REC_CAP]), N_REC))
+    summ = np.zeros((len(lanes), N_SUMMARY))
+    threads = len(lanes) > 1 if parallel is None else bool(parallel)
     _run_lanes(
         meta,
         refs,
-        vp,
-        bp,
-        cp,
-        mp,
-        dts,
+        np.ascontiguousarray([lane.plant.vehicle.kernel_params() for lane in lanes]),
+        np.ascontiguousarray([lane.plant.burden_params() for lane in lanes]),
+        np.ascontiguousarray([lane.controller.kernel_params() for lane in lanes]),
+        np.ascontiguousarray([lane.controller.model.kernel_params() for lane in lanes]),
+        np.array([lane.reference.dt_s for lane in lanes], dtype=float),
         record_every,
         bool(stop_on_rollover),
         rec,
@@ -687,10 +921,15 @@ def simulate(
         slip_stop,
         # the configured count, without starting numba's threading layer (nothing here uses it)
         config.NUMBA_NUM_THREADS if threads else 1,
+        carry,
     )
     return [
         _result(
-            lane, rec[meta[k, L_REC_OFFSET] : meta[k, L_REC_OFFSET] + meta[k, L_REC_CAP]], summ[k]
+            lane,
+            rec[meta[k, L_REC_OFFSET] : meta[k, L_REC_OFFSET] + meta[k, L_REC_CAP]],
+            summ[k],
+            (int(checkpoint_every), carry[k][2]),
+            record_every,
         )
         for k, lane in enumerate(lanes)
     ]

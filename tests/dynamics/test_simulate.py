@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -294,3 +295,85 @@ def test_compiled_loop_matches_the_same_code_run_as_plain_python() -> None:
     for k, r in enumerate(results):
         compiled = np.column_stack([r.pose, r.velocity, r.vertical, r.drive, r.accel_deformed])
         np.testing.assert_allclose(compiled, np.array(python[str(k)]), rtol=1e-12, atol=1e-9)
+
+
+_SERIES = (
+    "t", "pose", "velocity", "accel", "accel_desired", "accel_deformed", "vertical", "drive",
+    "drive_command", "slipping", "spring_force_n", "position_error_m", "power_w",
+    "burden_position",
+)  # fmt: skip
+
+
+def _assert_same_run(a, b) -> None:
+    """Bit for bit the same run: every series, every summary, the stored checkpoints."""
+    for name in _SERIES:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.summary() == b.summary()
+    for name in ("steps", "completed", "stopped_on_breach"):
+        assert getattr(a, name) == getattr(b, name), name
+    np.testing.assert_array_equal(a.checkpoints.carries, b.checkpoints.carries)
+
+
+_HARD = np.array([[1.0, 0.5, 0.3], [4.0, -1.0, 1.0], [0.0, 0.0, 0.0], [-1.5, 2.0, -1.0], [0, 0, 0]])
+
+
+def _hard_lane(ref: Reference) -> Lane:
+    # Adaptive controller with a wrong model, burden, slipping wheels and a clipping motor: every
+    # piece of loop state (adaptive memory, held r_des, saturation hold, burden) is exercised.
+    return Lane(
+        ref,
+        ControllerSpec("rfpt6", model=Vehicle().scaled(0.8)),
+        Plant(Vehicle(mu=0.5), Burden(wheel=1)),
+    )
+
+
+def test_a_run_started_from_a_checkpoint_is_the_uninterrupted_run() -> None:
+    lane = _hard_lane(_piecewise_constant(_HARD, 600))
+    (full,) = simulate([lane], record_every=5, checkpoint_every=100)
+    assert 0.0 < full.slip_time_s < 2.5 and np.any(np.abs(full.drive_command) > 1200.0)
+    for cycle in (100, 1234, 2999):
+        ck = full.checkpoints.before(cycle)
+        assert ck.cycle == cycle // 100 * 100
+        (rest,) = simulate([replace(lane, start=ck)], record_every=5, checkpoint_every=100)
+        assert rest.first_cycle == ck.cycle
+        _assert_same_run(full, rest)
+    # Also for a lane that ends at its first breach, started before the breach.
+    (short,) = simulate([lane], record_every=5, checkpoint_every=100, stop_after_slip_s=0.5)
+    assert short.stopped_on_breach and 1000 < short.steps < 3000
+    ck = short.checkpoints.before(short.steps)
+    (rest,) = simulate(
+        [replace(lane, start=ck)], record_every=5, checkpoint_every=100, stop_after_slip_s=0.5
+    )
+    _assert_same_run(short, rest)
+
+
+def test_a_restart_on_a_changed_suffix_is_the_full_run_on_the_changed_reference() -> None:
+    ref = _piecewise_constant(_HARD, 600)
+    # The fourth segment changed: the same rows before cycle 1800, others after it.
+    changed = _piecewise_constant(np.vstack([_HARD[:3], [[2.0, -1.0, 0.5]], _HARD[4:]]), 600)
+    first = int(np.flatnonzero(np.any(changed.accel != ref.accel, axis=1))[0])
+    assert first == 1800 and np.array_equal(changed.pose[:1801], ref.pose[:1801])
+    (old,) = simulate([_hard_lane(ref)], record_every=5, checkpoint_every=100)
+    (truth,) = simulate([_hard_lane(changed)], record_every=5, checkpoint_every=100)
+    ck = old.checkpoints.before(1850)
+    assert ck.cycle == 1800
+    (rest,) = simulate(
+        [replace(_hard_lane(changed), start=ck)], record_every=5, checkpoint_every=100
+    )
+    _assert_same_run(truth, rest)
+    assert not np.array_equal(old.pose, truth.pose)  # the change mattered
+
+
+def test_checkpoint_misuse_is_a_value_error() -> None:
+    lane = Lane(_circle(300))
+    (full,) = simulate([lane], record_every=5, checkpoint_every=50)
+    ck = full.checkpoints.before(120)
+    assert full.checkpoints.before(20) is None  # none after cycle 0 yet: start at rest
+    with pytest.raises(ValueError, match="record_every"):
+        simulate([replace(lane, start=ck)], record_every=3)
+    with pytest.raises(ValueError, match="cycle 100"):
+        replace(lane, start=ck, n_steps=100)
+    with pytest.raises(ValueError, match="checkpoint_every"):
+        simulate([lane], checkpoint_every=-1)
+    with pytest.raises(ValueError, match="Checkpoint"):
+        replace(lane, start=full)
