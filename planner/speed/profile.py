@@ -257,7 +257,11 @@ class Profile:
         return np.sqrt(np.maximum(np.interp(np.asarray(s, float), self.s, self.x), 0.0))
 
     def to_reference(
-        self, dt_s: float = 1e-3, hold_s: float = 0.0, table_ds_m: float | None = None
+        self,
+        dt_s: float = 1e-3,
+        hold_s: float = 0.0,
+        table_ds_m: float | None = None,
+        from_row: int = 0,
     ) -> Reference:
         """The nominal motion sampled at the control period, resting ``hold_s`` at the goal.
 
@@ -265,6 +269,8 @@ class Profile:
             table_ds_m: when given, the path's geometry and yaw law are evaluated once on a
                 uniform arc-length table of this spacing (m) and interpolated linearly (error
                 ~ table_ds_m² κ / 8 in position); much faster for repeated references of one path.
+            from_row: only the rows (control cycles) from this one on (each the same as in the
+                whole reference), for a run started there.
 
         Returns:
             ``dynamics.reference.Reference`` with pose (x, y, q3), velocity and acceleration of the
@@ -275,7 +281,9 @@ class Profile:
         if not (math.isfinite(hold_s) and hold_s >= 0.0):
             raise ValueError(f"hold_s must be finite and >= 0, got {hold_s!r}")
         n = int(math.ceil((self.duration_s + hold_s) / dt_s)) + 1
-        t = np.arange(n) * dt_s
+        if not 0 <= from_row <= n - 2:
+            raise ValueError(f"from_row must lie in [0, {n - 2}], got {from_row!r}")
+        t = np.arange(int(from_row), n) * dt_s
         s, sdot, sddot = self.states_at(t)
         moving = t <= self.duration_s
         sdot = np.where(moving, sdot, 0.0)

@@ -39,7 +39,8 @@ from scipy import ndimage
 
 from dynamics.control import ControllerSpec
 from dynamics.plant import Burden, Plant
-from dynamics.simulate import Lane, LaneResult, simulate
+from dynamics.reference import Reference
+from dynamics.simulate import Checkpoint, Lane, LaneResult, simulate
 from dynamics.vehicle import Vehicle
 from planner.constraints import check_fields
 from planner.speed.profile import Profile, time_optimal_profile
@@ -47,6 +48,10 @@ from planner.speed.profile import Profile, time_optimal_profile
 #: Relative overshoot of the operating limits a closed-loop run may show (tracking corrections
 #: ride on the planned motion, which keeps the limits exactly).
 LIMIT_TOLERANCE = 0.05
+
+#: Control cycles between two loop states a verification run stores (0.1 s at 1 ms): a trial
+#: refining a run starts from the last one before its reference departs from that run's.
+CHECKPOINT_EVERY = 100
 
 #: A clearance function: arc lengths (m, Shape (N,)) → distance to the territory edge (m, (N,)).
 ClearanceFn = Callable[[np.ndarray], np.ndarray]
@@ -114,6 +119,14 @@ class VerifySettings:
             acceleration ramps over it at switches instead of stepping within one control
             cycle, which the adaptive controller overshoots. The shaped motion arrives this
             much later; the unshaped profile's time stays the lower bound. 0 = unshaped.
+        sweep_from_s: a local search of a profile at least this long (s) tightens its failure
+            sites one at a time in arc-length order (``_sweep``), each trial's run starting
+            from the checkpoint before its site and ending a settling time after it; shorter
+            ones tighten every failing window at once each round. On a long route failures
+            lie far apart (the launch, the arrival): the windows of both made every trial's
+            reference differ from the start, so every trial ran the whole route again.
+        settle_s: a sweep's trial runs this long after its site's window (s) before it is
+            judged; what fails later is the next site's.
     """
 
     controller_kind: str = "rfpt6"
@@ -132,6 +145,8 @@ class VerifySettings:
     bisect_tolerance: float = 0.02
     refine_time_tolerance: float = 0.002
     reference_shaping_s: float = 0.02
+    sweep_from_s: float = 60.0
+    settle_s: float = 1.0
 
     def __post_init__(self) -> None:
         if not self.scenarios:
@@ -165,6 +180,10 @@ class Verdict:
         min_clearance_margin_m: smallest (local clearance − tracking error) over the run (m).
         fail_s: arc lengths (m) where something failed, for local tightening.
         results: the simulation of each scenario, in order.
+        reference: the reference the runs tracked, of ``profile`` (both ``None`` once the
+            search is done with them).
+        partial: the runs were ended before the end of the reference (``verify_many``'s
+            ``until_s``): ``passed`` then only says that nothing failed up to there.
     """
 
     passed: bool
@@ -178,6 +197,9 @@ class Verdict:
     min_clearance_margin_m: float
     fail_s: tuple[float, ...]
     results: tuple[LaneResult, ...] = field(repr=False)
+    reference: Reference | None = field(default=None, repr=False, compare=False)
+    partial: bool = False
+    profile: Profile | None = field(default=None, repr=False, compare=False)
 
 
 def _lane(reference, vehicle: Vehicle, settings: VerifySettings, scenario: Scenario) -> Lane:
@@ -323,29 +345,128 @@ def verify_many(
     clearance: ClearanceFn,
     settings: VerifySettings = VerifySettings(),
     pass_fail_only: bool = False,
+    parents: Sequence[Verdict | None] | None = None,
+    until_s: Sequence[float | None] | None = None,
 ) -> list[Verdict]:
     """Simulate every profile in every scenario in one compiled call; one verdict per profile.
 
     ``pass_fail_only``: the caller needs only whether each profile passes, so a lane ends at its
     first F_safe breach or once its slip exceeds the tolerance (it has failed by then); a failing
     verdict then lists the failures up to that instant only. Passing verdicts are unchanged.
+
+    ``parents`` (per profile, or ``None``): a verdict of this search whose runs to start from,
+    at their last checkpoint before the first control cycle where the two references differ.
+    The verdict is the same, bit for bit, as that of runs started at rest
+    (``dynamics.simulate.Checkpoint``): up to that checkpoint the parent's runs are the runs
+    on this reference. ``until_s`` (per profile, or ``None``): end the runs at this time (s;
+    ``None`` = at the end of the reference); such a verdict is ``partial``.
     """
+    n = len(settings.scenarios)
+    parents = [None] * len(profiles) if parents is None else list(parents)
+    until_s = [None] * len(profiles) if until_s is None else list(until_s)
     lanes: list[Lane] = []
-    for prof in profiles:
-        ref = prof.to_reference(settings.dt_s, settings.hold_s, settings.reference_table_ds_m)
-        lanes.extend(_lane(ref, prof.vehicle, settings, sc) for sc in settings.scenarios)
+    refs: list[Reference] = []
+    cuts: list[int | None] = []
+    for prof, parent, until in zip(profiles, parents, until_s, strict=True):
+        starts = _checkpoints(prof, parent, settings)
+        ref = _reference(prof, parent, starts, settings)
+        cut = None if until is None else int(math.ceil(until / settings.dt_s))
+        cut = None if cut is None or cut >= ref.n_steps else max(cut, 1)
+        refs.append(ref)
+        cuts.append(cut)
+        for sc, ck in zip(settings.scenarios, starts, strict=True):
+            lane = replace(_lane(ref, prof.vehicle, settings, sc), n_steps=cut)
+            lanes.append(
+                replace(lane, start=ck) if ck is not None and ck.cycle < lane.steps else lane
+            )
     results = simulate(
         lanes,
         record_every=settings.record_every,
         stop_on_rollover=True,
         stop_on_breach=pass_fail_only,
         stop_after_slip_s=settings.slip_tolerance_s if pass_fail_only else None,
+        checkpoint_every=CHECKPOINT_EVERY,
     )
-    n = len(settings.scenarios)
     return [
-        _judge(prof, results[k * n : (k + 1) * n], clearance, settings, settings.scenarios)
+        replace(
+            _judge(prof, results[k * n : (k + 1) * n], clearance, settings, settings.scenarios),
+            reference=refs[k],
+            partial=cuts[k] is not None,
+            profile=prof,
+        )
         for k, prof in enumerate(profiles)
     ]
+
+
+def _same_rows(profile: Profile, parent: Verdict, dt_s: float) -> int:
+    """How many leading rows (control cycles) of ``profile``'s reference are those of the
+    reference ``parent``'s runs tracked (0 when that cannot be told).
+
+    Up to the first grid point where the two profiles differ they are the same arrays, and the
+    reference at a time t (the shaped motion's moving average over [t − T, t], then the path
+    table at it) is evaluated sample by sample from the profile's segments up to t only: the
+    rows before the time of the last common grid point are the same, bit for bit (a test
+    compares such a reference with the whole one).
+    """
+    old = parent.profile
+    if (
+        old is None
+        or parent.reference is None
+        or parent.reference.dt_s != dt_s
+        or old.path is not profile.path
+        or old.heading is not profile.heading
+        or old.shaping_s != profile.shaping_s
+        or old.s.size != profile.s.size
+    ):
+        return 0
+    differ = ~((old.s == profile.s) & (old.t == profile.t) & (old.sdot == profile.sdot))
+    differ[:-1] |= old.u != profile.u
+    k = int(np.argmax(differ)) if np.any(differ) else profile.s.size - 1
+    if k < 1:
+        return 0
+    t_same = float(old.t[k - 1])
+    rows = int(math.ceil(t_same / dt_s))  # rows n with n dt < t_same
+    while rows > 0 and (rows - 1) * dt_s >= t_same:
+        rows -= 1
+    return min(rows, parent.reference.pose.shape[0])
+
+
+def _checkpoints(
+    profile: Profile, parent: Verdict | None, settings: VerifySettings
+) -> list[Checkpoint | None]:
+    """Per scenario, the checkpoint of ``parent``'s run to start ``profile``'s from (the last
+    one before their references part), or ``None`` (start at rest)."""
+    none = [None] * len(settings.scenarios)
+    if parent is None:
+        return none
+    rows = _same_rows(profile, parent, settings.dt_s)
+    starts = [
+        None if r.checkpoints is None or rows < 1 else r.checkpoints.before(rows)
+        for r in parent.results
+    ]
+    return none if any(ck is None for ck in starts) else starts
+
+
+def _reference(
+    profile: Profile,
+    parent: Verdict | None,
+    starts: Sequence[Checkpoint | None],
+    settings: VerifySettings,
+) -> Reference:
+    """``profile``'s reference: with checkpoints to start from, the rows before the earliest
+    are ``parent``'s (they are the same, ``_same_rows``) and only the others are evaluated."""
+    args = (settings.dt_s, settings.hold_s, settings.reference_table_ds_m)
+    if parent is None or parent.reference is None or any(ck is None for ck in starts):
+        return profile.to_reference(*args)
+    first = min(ck.cycle for ck in starts)
+    rest = profile.to_reference(*args, from_row=first)
+    old = parent.reference
+    return Reference(
+        dt_s=old.dt_s,
+        pose=np.concatenate([old.pose[:first], rest.pose]),
+        velocity=np.concatenate([old.velocity[:first], rest.velocity]),
+        accel=np.concatenate([old.accel[:first], rest.accel]),
+    )
 
 
 def verify(
@@ -423,14 +544,22 @@ class _Search:
         self.cycles = 0
         # Rounds of an earlier tightening pass, counted into every result's iterations.
         self.rounds_before = 0
+        # A sweep's runs start from the checkpoints of ``parent``'s (see ``verify_many``) and
+        # end at ``until(profile)`` (s; None = at the end).
+        self.parent: Verdict | None = None
+        self.until: Callable[[Profile], float | None] | None = None
 
     def check(self, profiles: Sequence[Profile], pass_fail_only: bool = False) -> list[Verdict]:
         """``verify_many`` of the profiles."""
         if not profiles:
             return []
-        verdicts = verify_many(profiles, self.clearance, self.settings, pass_fail_only)
+        parents = None if self.parent is None else [self.parent] * len(profiles)
+        until = None if self.until is None else [self.until(p) for p in profiles]
+        verdicts = verify_many(
+            profiles, self.clearance, self.settings, pass_fail_only, parents, until
+        )
         self.simulated += len(profiles)
-        self.cycles += sum(r.steps for v in verdicts for r in v.results)
+        self.cycles += sum(r.steps - r.first_cycle for v in verdicts for r in v.results)
         return verdicts
 
     def first_pass(
@@ -465,7 +594,7 @@ class _Search:
         if not any(r.stopped_on_breach for r in verdict.results):
             return verdict
         full = verify_many([profile], self.clearance, self.settings)[0]
-        self.cycles += sum(r.steps for r in full.results)
+        self.cycles += sum(r.steps - r.first_cycle for r in full.results)
         return full
 
     def slow(self, profile: Profile) -> bool:
@@ -475,10 +604,12 @@ class _Search:
     def done(
         self, profile: Profile, verdict: Verdict, iterations: int, outpaced: bool = False
     ) -> Verified:
-        """The search's result: ``profile`` with its verdict after ``iterations`` rounds."""
+        """The search's result: ``profile`` with its verdict after ``iterations`` rounds (the
+        verdict without its reference and checkpoints: nothing starts from them any more)."""
+        results = tuple(replace(r, checkpoints=None) for r in verdict.results)
         return Verified(
             profile=profile,
-            verdict=verdict,
+            verdict=replace(verdict, reference=None, profile=None, results=results),
             lower_bound_s=float(self.base.t[-1]),
             method=self.method,
             iterations=iterations + self.rounds_before,
@@ -498,7 +629,8 @@ def _bisect(
     probes: int,
     max_rounds: float = math.inf,
     time_tolerance: float | None = None,
-) -> tuple[tuple[Profile, Verdict], int]:
+    ok: Callable[[Verdict], bool] = lambda v: v.passed,
+) -> tuple[tuple[Profile, Verdict], int, float]:
     """The mildest passing tightening factor between a passing ``lo`` and a failing ``hi``.
 
     Each round tries ``probes`` factors evenly inside (lo, hi), the mildest first, one at a time
@@ -512,11 +644,13 @@ def _bisect(
     Args:
         trial: the profile of a factor.
         best: ``lo``'s profile and verdict.
+        ok: what passing means (a sweep's: nothing fails up to its site's end).
 
     Returns:
-        ``((profile, verdict) of the mildest passing factor, rounds run)``.
+        ``((profile, verdict) of the mildest passing factor, rounds run, that factor)``.
     """
     rounds = 0
+    best_f = lo
     while (
         rounds < max_rounds
         and hi - lo > search.settings.bisect_tolerance * hi
@@ -531,12 +665,12 @@ def _bisect(
                 new_lo = f
                 break
             v = search.check([p], pass_fail_only=True)[0]
-            if v.passed:
-                new_lo, best = f, (p, v)
+            if ok(v):
+                new_lo, best, best_f = f, (p, v), f
                 break
             new_hi, t_fail = f, p.duration_s
         lo, hi = new_lo, new_hi
-    return best, rounds
+    return best, rounds, best_f
 
 
 def _window_weight(
@@ -602,15 +736,18 @@ def verify_local(
     """
     search = _Search(base, clearance, settings, "local", bound_s)
     base = base.shaped(settings.reference_shaping_s)
-    start = (base, search.check([base])[0])
+    sweep = base.duration_s >= settings.sweep_from_s
+    # A sweep needs only the first failure (its site's are completed over the site).
+    start = (base, search.check([base], pass_fail_only=sweep)[0])
     if start[1].passed:
         return search.done(*start, 1)
     factors = sorted((float(f) for f in factors), reverse=True)
-    forces = _tighten_locally(search, start, factors, False, defer)
+    rounds = _sweep if sweep else _tighten_locally
+    forces = rounds(search, start, factors, False, defer)
     if forces.passed or forces.outpaced:
         return forces
     search.rounds_before = forces.iterations - 1
-    return _tighten_locally(search, start, factors, True, defer)
+    return rounds(search, start, factors, True, defer)
 
 
 def _tighten_locally(
@@ -665,6 +802,114 @@ def _tighten_locally(
     return search.done(*current, it)
 
 
+def _time_at(profile: Profile, s_m: float) -> float:
+    """When ``profile``'s (shaped) motion reaches arc length ``s_m`` (s; at most its end)."""
+    return float(np.interp(s_m, profile.s, profile.t)) + profile.shaping_s
+
+
+def _site(profile: Profile, fail_s: Sequence[float], settings: VerifySettings) -> np.ndarray:
+    """``_window_weight`` of the failures kept only over the first failure's window (its
+    connected stretch of weight > 0), Shape (N + 1,): the site a sweep's round tightens."""
+    weight = _window_weight(profile, fail_s, settings)
+    inside = weight > 0.0
+    if not fail_s or not np.any(inside):
+        return np.ones(profile.s.size)
+    labels, _ = ndimage.label(inside)
+    at = int(np.searchsorted(profile.s, min(fail_s)).clip(0, profile.s.size - 1))
+    label = labels[at] if labels[at] else labels[np.flatnonzero(inside)[0]]
+    return np.where(labels == label, weight, 0.0)
+
+
+def _site_failures(search: _Search, current: tuple[Profile, Verdict]) -> Verdict:
+    """``current``'s verdict with every failure up to ``settle_s`` × 2 after its first one: the
+    runs stopped at their breach go on (from their last checkpoint) without stopping up to
+    there, so the site's window covers all it has to (``_Search.in_full``'s reason)."""
+    profile, verdict = current
+    if not verdict.fail_s or not any(r.stopped_on_breach for r in verdict.results):
+        return verdict
+    end_s = _time_at(profile, min(verdict.fail_s)) + 2.0 * search.settings.settle_s
+    search.parent, search.until = verdict, lambda _p: end_s
+    return search.check([profile])[0]
+
+
+def _sweep(
+    search: _Search,
+    start: tuple[Profile, Verdict],
+    factors: list[float],
+    tighten_speed: bool,
+    defer: bool,
+) -> Verified:
+    """``verify_local``'s rounds for a long route: one failure site at a time, in arc-length
+    order.
+
+    A round tightens τ by each factor (mildest first) over the first failure's window only
+    (``_site``) and runs each trial from the current run's last checkpoint before the trial's
+    reference departs from it, up to ``settle_s`` after the window: the prefix is the current
+    run's, already passed. The first trial that cures the site (nothing fails up to the window's
+    end) is refined by bisection on the factor like ``_finish`` (same criterion), then run on to
+    the end of the route (from its own last checkpoint); its first failure, if any, is the next
+    round's site. If no factor cures the site, the round goes on from the strongest trial. The
+    verdict returned is of a run from start to goal, stitched from restarted runs that are
+    bit-identical to one uninterrupted run of the profile (``dynamics.simulate.Checkpoint``).
+    ``defer`` is not used: the bisection of a site costs only runs over that site.
+    """
+    settings, base, current = search.settings, start[0], start
+    tau = np.ones(base.s.size)
+    it = 1
+    for it in range(2, 3 * settings.max_iterations + 2):
+        verdict = _site_failures(search, current)
+        site = _site(current[0], verdict.fail_s, settings)
+        end_m = float(current[0].s[np.flatnonzero(site > 0.0)[-1]])
+        search.parent = verdict
+        search.until = lambda p, end_m=end_m: _time_at(p, end_m) + settings.settle_s
+        cured = lambda v, end_m=end_m: v.passed or min(v.fail_s, default=math.inf) > end_m  # noqa: E731
+        taus = [_shrunk(tau, site, f, settings) for f in factors]
+        trials: list[Profile] = []
+        verdicts: list[Verdict] = []
+        for t in taus:
+            trials.append(_reprofile(base, t, tighten_speed))
+            if search.slow(trials[-1]):
+                break
+            verdicts.extend(search.check(trials[-1:], pass_fail_only=True))
+            if cured(verdicts[-1]):
+                break
+        if not verdicts:
+            return search.done(*current, it, outpaced=True)
+        k = len(verdicts) - 1
+        if cured(verdicts[k]):
+            f_fail, failed = (factors[k - 1], trials[k - 1]) if k > 0 else (1.0, current[0])
+            trial = partial(_window_trial, base, tau, site, settings, tighten_speed)
+            best, _, f_best = _bisect(
+                search, trial, factors[k], f_fail, (trials[k], verdicts[k]), failed.duration_s,
+                probes=2, time_tolerance=settings.refine_time_tolerance, ok=cured,
+            )  # fmt: skip
+            tau = _shrunk(tau, site, f_best, settings)
+        else:
+            best, tau = (trials[k], verdicts[k]), taus[k]
+        current = _run_on(search, best)
+        if current[1].passed:
+            return search.done(*current, it)
+        if search.slow(current[0]):
+            return search.done(*current, it, outpaced=True)
+        if float(tau.min()) <= settings.min_tightening:
+            break
+    return search.done(*current, it)
+
+
+def _run_on(search: _Search, run: tuple[Profile, Verdict]) -> tuple[Profile, Verdict]:
+    """``run`` with its runs, ended before the reference's end, gone on to it (pass/fail, from
+    their last checkpoint)."""
+    profile, verdict = run
+    search.until = None
+    if not verdict.partial or any(r.stopped_on_breach for r in verdict.results):
+        search.parent = None
+        return run
+    search.parent = verdict
+    ran_on = search.check([profile], pass_fail_only=True)[0]
+    search.parent = None
+    return profile, ran_on
+
+
 def _finish(
     search: _Search,
     trial: Callable[[float], Profile],
@@ -678,7 +923,7 @@ def _finish(
     """The bisection of a window factor between a passing ``lo`` and a failing ``hi``
     (``_bisect``'s arguments; ``it``: the rounds so far), pruned by ``bound_s`` (s)."""
     search.bound_s = bound_s
-    best, _ = _bisect(
+    best, _, _ = _bisect(
         search, trial, lo, hi, best, t_fail, probes=2,
         time_tolerance=search.settings.refine_time_tolerance,
     )  # fmt: skip
@@ -802,7 +1047,7 @@ def verify_uniform(
     if best is None:
         return search.done(*last, it)
     # Refine between the passing lo and the failing hi (to the τ tolerance alone).
-    best, rounds = _bisect(
+    best, rounds, _ = _bisect(
         search, trial, lo, hi, best, last[0].duration_s, lanes_per_round,
         max_rounds=settings.max_iterations - it + 1,
     )  # fmt: skip

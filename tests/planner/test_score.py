@@ -320,3 +320,58 @@ def test_local_search_tightens_the_speed_too_only_when_force_margins_cannot_pass
     kept = time_optimal_profile(p.path, p.heading, p.vehicle, s_grid=p.s, tightening=tau,
                                 tighten_speed=False)  # fmt: skip
     assert wide.profile.duration_s == pytest.approx(kept.duration_s + cfg.reference_shaping_s)
+
+
+_RUN_SERIES = ("t", "pose", "velocity", "vertical", "drive", "slipping", "position_error_m")
+
+
+def _assert_same_runs(a, b) -> None:
+    """Bit for bit the same closed-loop runs (every scenario's series and summaries)."""
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        for name in _RUN_SERIES:
+            np.testing.assert_array_equal(getattr(x, name), getattr(y, name), err_msg=name)
+        assert x.summary() == y.summary()
+
+
+def test_a_trial_started_from_its_parents_checkpoint_is_its_run_from_the_start(arc_profile):
+    """A profile tightened late on the path shares the parent's reference up to there: its run
+    starts from the parent's checkpoint there, on a reference whose leading rows are the
+    parent's, and is the run (and the reference) of the profile started at rest."""
+    from planner.verify.score import _reprofile, verify_many
+
+    cfg = VerifySettings(scenarios=(Scenario(), Scenario("B", burden_wheel=1)))
+    base = arc_profile.shaped(cfg.reference_shaping_s)
+    tau = np.where(base.s > 5.0, 0.8, 1.0)
+    trial = _reprofile(base, tau, tighten_speed=False)
+    assert trial.duration_s > base.duration_s  # the late window binds
+    (parent,) = verify_many([base], _clearance, cfg)
+    (restarted,) = verify_many([trial], _clearance, cfg, parents=[parent])
+    (truth,) = verify_many([trial], _clearance, cfg)
+    assert all(r.first_cycle > 1000 for r in restarted.results)  # it did start late
+    whole = trial.to_reference(cfg.dt_s, cfg.hold_s, cfg.reference_table_ds_m)
+    for name in ("pose", "velocity", "accel"):
+        np.testing.assert_array_equal(getattr(restarted.reference, name), getattr(whole, name))
+    _assert_same_runs(restarted.results, truth.results)
+    assert (restarted.passed, restarted.fail_s) == (truth.passed, truth.fail_s)
+    # Ended early, the verdict says so; went on from there, it is the whole run again.
+    (cut,) = verify_many([trial], _clearance, cfg, parents=[parent], until_s=[2.0])
+    assert cut.partial and all(r.steps == 2000 for r in cut.results)
+    (on,) = verify_many([trial], _clearance, cfg, parents=[cut])
+    assert not on.partial
+    _assert_same_runs(on.results, truth.results)
+
+
+def test_a_sweep_returns_a_closed_loop_run_from_start_to_goal(arc_profile):
+    """The site-by-site search (forced onto this short arc) returns a passing profile whose
+    verdict, stitched from restarted runs, is that profile's run from the start."""
+    cfg = VerifySettings(sweep_from_s=0.0, settle_s=0.5)
+    swept = verify_local(arc_profile, _clearance, cfg)
+    assert swept.passed and not swept.verdict.partial
+    assert swept.duration_s >= arc_profile.duration_s
+    truth = verify(swept.profile, _clearance, cfg)
+    assert truth.passed
+    _assert_same_runs(swept.verdict.results, truth.results)
+    # A bound it cannot beat: outpaced, never a pass slower than the bound.
+    bounded = verify_local(arc_profile, _clearance, cfg, bound_s=arc_profile.duration_s + 0.01)
+    assert bounded.outpaced and not bounded.passed
