@@ -21,7 +21,10 @@ profile's motion shaped by a short moving average (``VerifySettings.reference_sh
 controller never tracks a step of the path acceleration; that shaped motion is what they return.
 Every perturbation scenario of a robust plan runs as a lane of one ``simulate`` call; the local
 search tries its trial profiles one at a time, mildest first (a failing run stops at its breach,
-so only a passing one runs to the end).
+so only a passing one runs to the end). On a long route it tightens one failure site at a time,
+in arc-length order, each trial's runs starting from the stored state of the run it refines just
+before the trial's reference departs from that run's (``dynamics.simulate.Checkpoint``): the
+verdict returned is still one closed-loop run from start to goal, bit for bit.
 """
 
 from __future__ import annotations
@@ -733,6 +736,13 @@ def verify_local(
 
     ``defer``: return at the first passing trial, its bisection left in ``Verified.pending``
     (branch and bound runs it only if its ``floor_s`` can still beat the best verified time).
+
+    A profile at least ``settings.sweep_from_s`` long is tightened site by site instead
+    (``_sweep``; ``defer`` does not apply): its trials run only from the checkpoint before
+    their site to a settling time after it. On the short routes of
+    ``bench/verification_ratio.py`` the rounds above verify faster (forced onto them the
+    sweep gave max verified / T_lb 1.048 on the example, 1.086 on narrow aisles, vs 1.030,
+    1.067), so they keep them.
     """
     search = _Search(base, clearance, settings, "local", bound_s)
     base = base.shaped(settings.reference_shaping_s)
