@@ -262,6 +262,7 @@ class Profile:
         hold_s: float = 0.0,
         table_ds_m: float | None = None,
         from_row: int = 0,
+        until_row: int | None = None,
     ) -> Reference:
         """The nominal motion sampled at the control period, resting ``hold_s`` at the goal.
 
@@ -269,8 +270,9 @@ class Profile:
             table_ds_m: when given, the path's geometry and yaw law are evaluated once on a
                 uniform arc-length table of this spacing (m) and interpolated linearly (error
                 ~ table_ds_m² κ / 8 in position); much faster for repeated references of one path.
-            from_row: only the rows (control cycles) from this one on (each the same as in the
-                whole reference), for a run started there.
+            from_row, until_row: only the rows (control cycles) from ``from_row`` up to
+                ``until_row`` (``None`` = the last), each the same as in the whole reference,
+                for a run started or ended there.
 
         Returns:
             ``dynamics.reference.Reference`` with pose (x, y, q3), velocity and acceleration of the
@@ -281,9 +283,10 @@ class Profile:
         if not (math.isfinite(hold_s) and hold_s >= 0.0):
             raise ValueError(f"hold_s must be finite and >= 0, got {hold_s!r}")
         n = int(math.ceil((self.duration_s + hold_s) / dt_s)) + 1
-        if not 0 <= from_row <= n - 2:
-            raise ValueError(f"from_row must lie in [0, {n - 2}], got {from_row!r}")
-        t = np.arange(int(from_row), n) * dt_s
+        end = n if until_row is None else min(int(until_row) + 1, n)
+        if not 0 <= from_row <= end - 2:
+            raise ValueError(f"from_row must lie in [0, {end - 2}], got {from_row!r}")
+        t = np.arange(int(from_row), end) * dt_s
         s, sdot, sddot = self.states_at(t)
         moving = t <= self.duration_s
         sdot = np.where(moving, sdot, 0.0)

@@ -372,9 +372,10 @@ def verify_many(
     cuts: list[int | None] = []
     for prof, parent, until in zip(profiles, parents, until_s, strict=True):
         starts = _checkpoints(prof, parent, settings)
-        ref = _reference(prof, parent, starts, settings)
+        rows = int(math.ceil((prof.duration_s + settings.hold_s) / settings.dt_s)) + 1
         cut = None if until is None else int(math.ceil(until / settings.dt_s))
-        cut = None if cut is None or cut >= ref.n_steps else max(cut, 1)
+        cut = None if cut is None or cut >= rows - 1 else max(cut, 1)
+        ref = _reference(prof, parent, starts, settings, cut)
         refs.append(ref)
         cuts.append(cut)
         for sc, ck in zip(settings.scenarios, starts, strict=True):
@@ -455,14 +456,18 @@ def _reference(
     parent: Verdict | None,
     starts: Sequence[Checkpoint | None],
     settings: VerifySettings,
+    cut: int | None = None,
 ) -> Reference:
-    """``profile``'s reference: with checkpoints to start from, the rows before the earliest
-    are ``parent``'s (they are the same, ``_same_rows``) and only the others are evaluated."""
+    """``profile``'s reference (up to row ``cut`` for runs ended there, ``None`` = all): with
+    checkpoints to start from, the rows before the earliest are ``parent``'s (they are the
+    same, ``_same_rows``) and only the others are evaluated."""
     args = (settings.dt_s, settings.hold_s, settings.reference_table_ds_m)
     if parent is None or parent.reference is None or any(ck is None for ck in starts):
-        return profile.to_reference(*args)
+        return profile.to_reference(*args, until_row=cut)
     first = min(ck.cycle for ck in starts)
-    rest = profile.to_reference(*args, from_row=first)
+    if cut is not None and first > cut - 1:
+        return profile.to_reference(*args, until_row=cut)
+    rest = profile.to_reference(*args, from_row=first, until_row=cut)
     old = parent.reference
     return Reference(
         dt_s=old.dt_s,
@@ -747,8 +752,7 @@ def verify_local(
     search = _Search(base, clearance, settings, "local", bound_s)
     base = base.shaped(settings.reference_shaping_s)
     sweep = base.duration_s >= settings.sweep_from_s
-    # A sweep needs only the first failure (its site's are completed over the site).
-    start = (base, search.check([base], pass_fail_only=sweep)[0])
+    start = _first_run(search, base) if sweep else (base, search.check([base])[0])
     if start[1].passed:
         return search.done(*start, 1)
     factors = sorted((float(f) for f in factors), reverse=True)
@@ -904,6 +908,19 @@ def _sweep(
         if float(tau.min()) <= settings.min_tightening:
             break
     return search.done(*current, it)
+
+
+#: A sweep's first run of the untightened profile goes this far (s) before it goes on to the goal
+#: (from its checkpoint there): a long route usually fails first at its launch, and the rest of
+#: its reference is then evaluated only once, for the run that has cured it.
+FIRST_STRETCH_S = 10.0
+
+
+def _first_run(search: _Search, base: Profile) -> tuple[Profile, Verdict]:
+    """``base`` run pass/fail up to its first failure (a sweep needs only that one: the rest of
+    its site's are found by ``_site_failures``), in two stretches (``FIRST_STRETCH_S``)."""
+    search.until = lambda _p: FIRST_STRETCH_S
+    return _run_on(search, (base, search.check([base], pass_fail_only=True)[0]))
 
 
 def _run_on(search: _Search, run: tuple[Profile, Verdict]) -> tuple[Profile, Verdict]:

@@ -357,6 +357,8 @@ def test_a_trial_started_from_its_parents_checkpoint_is_its_run_from_the_start(a
     # Ended early, the verdict says so; went on from there, it is the whole run again.
     (cut,) = verify_many([trial], _clearance, cfg, parents=[parent], until_s=[2.0])
     assert cut.partial and all(r.steps == 2000 for r in cut.results)
+    assert cut.reference.n_steps == 2000  # only the rows it ran, the whole reference's
+    np.testing.assert_array_equal(cut.reference.accel, whole.accel[:2001])
     (on,) = verify_many([trial], _clearance, cfg, parents=[cut])
     assert not on.partial
     _assert_same_runs(on.results, truth.results)
