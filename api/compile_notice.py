@@ -6,12 +6,12 @@ numba reports each real compilation (not a load from its cache) through its even
 one of our kernels prints one line, and ``finish`` prints the total.
 
 The first compilation of a planner kernel also starts a helper process (``HELPER_COMMAND``) that
-compiles the kernel a plan reaches last (``api.warmup.warm_late``: the verifying simulation) into
-the same on-disk cache while this process compiles the map's, the paths' and the speed profiles'.
-numba looks in its cache before compiling a kernel, so this process then loads it: a first plan
-compiles on both cores. Should the plan get to its simulation first, it waits for the helper
-(``dynamics.simulate.before_first_lane``) rather than compile the lane a second time.
-``finish`` ends the helper if it is still running.
+compiles what a plan reaches after its map and its paths (``api.warmup.warm_late``: the speed
+profile's kernels, then the verifying simulation) into the same on-disk cache while this process
+compiles the map's and the paths'. numba looks in its cache before compiling a kernel, so this
+process then loads them: a first plan compiles on both cores. Should the plan get to its
+simulation first, it waits for the helper (``dynamics.simulate.before_first_lane``) rather than
+compile the lane a second time. ``finish`` ends the helper if it is still running.
 """
 
 from __future__ import annotations

@@ -44,15 +44,55 @@ def _warm_simulation() -> None:
     simulate([lane, lane], parallel=True)
 
 
+def helper_kernels() -> list[tuple[object, tuple]]:
+    """What ``warm_late`` compiles ahead of a first plan, in the order the plan reaches it, each
+    kernel with the argument types the plan calls it with (numba types; one specialisation
+    each): ``(kernel, types)``. The batch inverse dynamics (the map's speed caps reach it after a
+    few seconds of the map's own kernels) and the speed profile's kernels.
+
+    After ``warm_all`` these are among the kernels' own signatures (``tests/api/test_warmup.py``),
+    so a drift in a call site shows there.
+    """
+    from numba import types as nt
+
+    from dynamics.model import inverse_dynamics_batch_kernel
+    from planner.speed import profile as pr
+    from planner.speed import reachability as ra
+
+    f, i = nt.float64, nt.int64
+    f1, f2, i1, b1 = nt.float64[::1], nt.float64[:, ::1], nt.int64[::1], nt.boolean[::1]
+    # Eq. (1)'s parts are column blocks of one array (the static ones a read-only broadcast).
+    view, shared = nt.Array(f, 2, "A"), nt.Array(f, 2, "A", readonly=True)
+    parts = nt.Tuple((view, view, view, view, shared, shared))
+    lim = nt.Tuple((nt.int64[:, ::1], f2, i1, f1))
+    # The dense problem's LP rows are transposed views (Fortran order).
+    lp, slot, tightened = (nt.Array(t, 2, "F") for t in (f, nt.int16, nt.uint8))
+    return [
+        (inverse_dynamics_batch_kernel, (f1, f1, f1, f2, f, f2)),
+        (pr._rim_kernel, (f1, f2, f1, f2, f2)),
+        (pr._point_rows_kernel, (parts, lim, f2, f2, f2)),
+        (ra.maximum_velocity_curve, (f2, f2, f2, f1, f1)),
+        (ra.controllable_sets_active, (f2, f2, f2, i1, f1, f1, f1, f1)),
+        (ra.greedy_forward_active, (f2, f2, f2, i1, f1, f1, f1, f1, f1)),
+        (pr._dense_rows_kernel, (parts, lim, f2, i, f2, f2, f2, f2)),
+        (ra.dense_check, (parts, lim, f1, f1, f1, f1, f1, i, f, f, b1, i1, f1, f2)),
+        (ra.apply_needs, (f2, i, parts, lim, f1, f1, f1, i, f, f, lp, lp, lp, slot, i1,
+                          tightened, b1)),
+    ]  # fmt: skip
+
+
 def warm_late() -> None:
-    """Compile, or load, the kernel a plan reaches last and that costs the most to compile: the
-    verifying simulation's lane.
+    """Compile, or load, what a first plan reaches late: ``helper_kernels`` (the batch inverse
+    dynamics and the speed profile's kernels), then the verifying simulation's lane.
 
     ``api.compile_notice`` runs this in a helper process while a first plan (cold cache) prepares
-    its map and its paths: the plan then loads the lane from the cache instead of compiling it,
-    and the two cores compile at the same time. (The speed profile's kernels are no use there:
-    the helper would reach them after the plan has.)
+    its map and its paths: the plan then loads these from the cache instead of compiling them,
+    and the two cores compile at the same time. The map's and the paths' own kernels are no use
+    here (the plan reaches them first), nor the path bending's and the reference's, which the
+    plan compiles while the helper builds the lane.
     """
+    for kernel, types in helper_kernels():
+        kernel.compile(types)
     _warm_simulation()
 
 

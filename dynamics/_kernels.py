@@ -27,6 +27,7 @@ import math
 
 from numba import njit
 
+from dynamics.jit import INLINED, KERNEL
 from dynamics.vehicle import (
     N_PARAMS,
     P_COM_HEIGHT,
@@ -109,7 +110,7 @@ if (N_PARAMS, N_BURDEN_PARAMS, N_CONTROL_PARAMS) != (17, 6, 15):
     )
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def vehicle_tuple(p):
     """``Vehicle.kernel_params()`` as a tuple of 17 floats, same ``P_*`` layout."""
     return (
@@ -118,13 +119,13 @@ def vehicle_tuple(p):
     )  # fmt: skip
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def burden_tuple(bp):
     """``Burden.kernel_params()`` as a tuple, same ``B_*`` layout."""
     return (bp[0], bp[1], bp[2], bp[3], bp[4], bp[5])
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def control_tuple(cp):
     """``ControllerSpec.kernel_params()`` as a tuple, same ``C_*`` layout."""
     return (
@@ -133,7 +134,7 @@ def control_tuple(cp):
     )  # fmt: skip
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def state_tuple(state):
     """A plant state array (Shape (N_STATE,)) as a tuple, same ``S_*`` layout."""
     return (
@@ -142,7 +143,7 @@ def state_tuple(state):
     )  # fmt: skip
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, b0, b1, b2):
     """Cramer's rule for a 3×3 system (the blocks here are well conditioned by construction)."""
     c00 = a11 * a22 - a12 * a21
@@ -156,7 +157,7 @@ def _solve3(a00, a01, a02, a10, a11, a12, a20, a21, a22, b0, b1, b2):
     return x0, x1, x2
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _vertical_forces(fr, weight, mom_x, mom_y):
     """Vertical floor forces (N) from the vertical balance and the roll/pitch moments about the
     mass centre: Σ F_z = ``weight``, Σ −Y_i F_z,i = ``mom_x``, Σ X_i F_z,i = ``mom_y``."""
@@ -176,14 +177,14 @@ def _vertical_forces(fr, weight, mom_x, mom_y):
     )
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _wheel_frame(c, s, cw, sw, bx, by):
     """One wheel's ``F_*`` block at yaw (cos, sin) = (c, s): body angle (cw, sw), contact (bx, by)
     in the body frame (m)."""
     return c * cw - s * sw, s * cw + c * sw, -(c * bx - s * by), -(s * bx + c * by)
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**KERNEL, forceinline=True, error_model="numpy")
 def wheel_frames_tuple(p, q3):
     """World-frame wheel geometry at yaw q3, layout ``F_*`` (tuple of N_FRAME floats).
 
@@ -199,7 +200,7 @@ def wheel_frames_tuple(p, q3):
     )
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL, error_model="numpy")
 def store_frames(fr, out):
     """Write an ``F_*`` tuple as the public frames array ``out`` (Shape (3, 6)): per wheel i the
     columns e_x, e_y, f_x, f_y, X, Y."""
@@ -214,13 +215,13 @@ def store_frames(fr, out):
         out[i, 5] = fr[4 * i + F_Y]
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _yaw_moment(fx, fy, x, y):
     """z moment about the mass centre of a horizontal force (fx, fy) at a contact, F × x_i."""
     return fx * y - fy * x
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _ldot(p, fr, q3dot, q3ddot):
     """Horizontal parts of the angular momentum rate from the products of inertia."""
     c = fr[F_CA]  # e_A = (cos q3, sin q3)
@@ -231,7 +232,7 @@ def _ldot(p, fr, q3dot, q3ddot):
     return t13 * q3ddot - t23 * w2, t23 * q3ddot + t13 * w2
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**KERNEL, forceinline=True, error_model="numpy")
 def inverse_dynamics_tuple(p, fr, q3dot, ax, ay, q3ddot, gravity):
     """Eq. (1) by value: ``(F_f,A, F_f,B, F_f,C, F_z,A, F_z,B, F_z,C)`` in N.
 
@@ -268,13 +269,13 @@ def inverse_dynamics_tuple(p, fr, q3dot, ax, ay, q3ddot, gravity):
     return f0, f1, f2, z0, z1, z2
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _contact_force(a, d, ca, sa):
     """Horizontal force (fx, fy) at a contact from its components along e_i (a) and f_i (d)."""
     return a * ca + d * -sa, a * sa + d * ca
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**KERNEL, forceinline=True, error_model="numpy")
 def realized_motion_tuple(p, fr, q3dot, d0, d1, d2, a0, a1, a2):
     """Eq. (2) by value: ``(ax, ay, q3ddot, F_z,A, F_z,B, F_z,C)``.
 
@@ -302,7 +303,7 @@ def realized_motion_tuple(p, fr, q3dot, d0, d1, d2, a0, a1, a2):
     return fx_sum / m, fy_sum / m, q3ddot, z0, z1, z2
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**KERNEL, forceinline=True, error_model="numpy")
 def contact_point(p, c, s, wheel, x, y):
     """World position (m) of a wheel's contact point for S at (x, y), c, s = cos, sin of yaw."""
     bx = p[P_WHEEL_X + wheel]
@@ -310,7 +311,7 @@ def contact_point(p, c, s, wheel, x, y):
     return x + c * bx - s * by, y + s * bx + c * by
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def spring_force(p, bp, state, c, s):
     """Spring force on the burden (world fx, fy in N) and its signed magnitude (N, + = tension).
 
@@ -333,12 +334,12 @@ def spring_force(p, bp, state, c, s):
     return -tension * ca, -tension * sa, tension
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _clip(u, bound):
     return bound if u > bound else (-bound if u < -bound else u)
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _traction(u_cmd, fmax, mu, fz, f_old):
     """One wheel's step of the traction fixed point: the command clipped to the motor limit, then
     to ``μ max(F_z, 0)``. Returns (friction force N, 1.0 if it slips, change from ``f_old``)."""
@@ -350,7 +351,7 @@ def _traction(u_cmd, fmax, mu, fz, f_old):
     return f_new, 1.0 if abs(u) > cap else 0.0, abs(f_new - f_old)
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**KERNEL, forceinline=True, error_model="numpy")
 def plant_derivative_tuple(p, bp, state, u0, u1, u2):
     """The plant derivative by value: ``(state_dot, aux, frames)``.
 
@@ -421,7 +422,7 @@ def plant_derivative_tuple(p, bp, state, u0, u1, u2):
     return dstate, aux, frames
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _axpy(x, h, y):
     """x + h y entrywise, N_STATE-tuples."""
     return (
@@ -430,7 +431,7 @@ def _axpy(x, h, y):
     )  # fmt: skip
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def rk4_step_tuple(p, bp, state, u0, u1, u2, dt):
     """One classical RK4 step of the plant, drive commands held, by value.
 
@@ -462,12 +463,12 @@ def rk4_step_tuple(p, bp, state, u0, u1, u2, dt):
     return _axpy(state, dt / 6.0, k_sum), aux, frames
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _sigma(z):
     return z / (1.0 + abs(z))
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _rfpt6_pair(r0, r1, d0, d1, o0, o1, k, b, a, eps):
     """Variant (6) on the position block: r_def (r0, r1), r_des (d0, d1), r_obs (o0, o1)."""
     h0 = o0 - d0
@@ -479,7 +480,7 @@ def _rfpt6_pair(r0, r1, d0, d1, o0, o1, k, b, a, eps):
     return (1.0 + bt) * r0 + bt * k * h0 / norm, (1.0 + bt) * r1 + bt * k * h1 / norm
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _rfpt6_single(r, d, o, k, b, a, eps):
     """Variant (6) on the orientation block (a 1-vector, so ‖h‖ = |h|)."""
     h = o - d
@@ -490,13 +491,13 @@ def _rfpt6_single(r, d, o, k, b, a, eps):
     return (1.0 + bt) * r + bt * k * h / norm
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _rfpt5(r, d, o, k, b, a):
     """Variant (5) on one component: r_def r, r_des d, r_obs o."""
     return (r + k) * (1.0 + b * math.tanh(a * (o - d))) - k
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _limit_pair(r0, r1, d0, d1, radius):
     """Scale (r0, r1) − (d0, d1) to length ``radius`` if longer."""
     e0 = r0 - d0
@@ -508,7 +509,7 @@ def _limit_pair(r0, r1, d0, d1, radius):
     return r0, r1
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def _limit_single(r, d, radius):
     """Scale r − d to length ``radius`` if longer."""
     e = r - d
@@ -518,7 +519,7 @@ def _limit_single(r, d, radius):
     return r
 
 
-@njit(cache=True, forceinline=True, error_model="numpy")
+@njit(**KERNEL, forceinline=True, error_model="numpy")
 def controller_step_tuple(
     cp, mp, memory, dt, pose, twist, ref_pose, ref_vel, ref_acc, r_obs, prev_rdes, saturated
 ):

@@ -70,6 +70,7 @@ from dynamics._kernels import (
     store_frames,
     wheel_frames_tuple,
 )
+from dynamics.jit import KERNEL
 from dynamics.limits import force_limits
 from dynamics.model import inverse_dynamics_batch
 from dynamics.vehicle import Vehicle
@@ -369,7 +370,7 @@ def new_controller_state() -> np.ndarray:
     return np.zeros(N_CONTROL_STATE)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL, error_model="numpy")
 def controller_step_kernel(
     cp,
     mp,

@@ -25,10 +25,11 @@ from dynamics._kernels import (
     vehicle_tuple,
     wheel_frames_tuple,
 )
+from dynamics.jit import KERNEL
 from dynamics.vehicle import WHEEL_ANGLES_RAD, Vehicle
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL, error_model="numpy")
 def inverse_dynamics_kernel(p, q3, q3dot, ax, ay, q3ddot, gravity, frames, out):
     """Eq. (1): drive forces along f_i and vertical floor forces for a commanded motion.
 
@@ -50,7 +51,7 @@ def inverse_dynamics_kernel(p, q3, q3dot, ax, ay, q3ddot, gravity, frames, out):
         out[j] = res[j]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL, error_model="numpy")
 def realized_motion_kernel(p, q3, q3dot, drive, along_e, frames, out):
     """Eq. (2): the motion the exerted wheel forces produce, and the vertical floor forces.
 
@@ -73,7 +74,7 @@ def realized_motion_kernel(p, q3, q3dot, drive, along_e, frames, out):
         out[j] = res[j]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL, error_model="numpy")
 def inverse_dynamics_batch_kernel(p, q3, q3dot, accel, gravity, out):
     """Eq. (1) for N states. q3, q3dot: Shape (N,); accel: Shape (N, 3); out: Shape (N, 6)."""
     pt = vehicle_tuple(p)

@@ -55,6 +55,7 @@ from dynamics._kernels import (
     spring_force,
     store_frames,
 )
+from dynamics.jit import KERNEL
 from dynamics.model import _finite_array
 from dynamics.vehicle import P_MASS, P_THETA33, Vehicle
 
@@ -141,7 +142,7 @@ def _no_burden_params() -> np.ndarray:
     return p
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL, error_model="numpy")
 def plant_derivative_kernel(p, bp, state, command, frames, dstate, aux):
     """State derivative of the exact world under held drive-force commands.
 

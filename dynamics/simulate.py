@@ -57,6 +57,7 @@ from dynamics._kernels import (
     vehicle_tuple,
 )
 from dynamics.control import ControllerSpec
+from dynamics.jit import KERNEL
 from dynamics.plant import Plant
 from dynamics.reference import Reference
 from dynamics.vehicle import P_F_MOTOR, P_F_SAFE, P_MU, P_WHEEL_X, P_WHEEL_Y
@@ -110,7 +111,7 @@ L_REC_CAP = 3
 N_META = 4
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL, error_model="numpy")
 def rk4_step_kernel(p, bp, state, command, dt, frames_first, aux, out):
     """One classical RK4 step of the plant with the drive command held.
 
@@ -132,7 +133,7 @@ def rk4_step_kernel(p, bp, state, command, dt, frames_first, aux, out):
         out[j] = new[j]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**KERNEL, error_model="numpy")
 def _open_loop_kernel(p, bp, state0, commands, dt, states):
     pt = vehicle_tuple(p)
     bt = burden_tuple(bp)
@@ -147,7 +148,7 @@ def _open_loop_kernel(p, bp, state0, commands, dt, states):
             states[n + 1, j] = state[j]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(**KERNEL, nogil=True, error_model="numpy")
 def _run_lane(
     ref,
     p,
@@ -181,9 +182,11 @@ def _run_lane(
     f_motor = pt[P_F_MOTOR]
     # Whether a command was clipped (motor) or slipped (traction) within the controller's hold
     # time: its anti-windup needs it, because r_obs then is not the answer to its command.
-    saturated = False
     hold_steps = int(math.ceil(ct[C_SAT_HOLD] / dt - 1e-9))
     since_clip = hold_steps + 1
+    # False, as the loop's own update computes it: a literal False would make numba compile the
+    # controller step a second time, for the literal.
+    saturated = since_clip <= hold_steps
     memory = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     r_obs = (0.0, 0.0, 0.0)
     # r_des of the previous cycle (the saturated controller measures its held deformation with it).

@@ -18,6 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
+from dynamics.jit import INLINED, KERNEL
 from planner.space.segment_grid import SegmentGrid, _point_segment
 
 CLEAR, NEAR, UNSURE = 1, 0, 2
@@ -25,7 +26,7 @@ CLEAR, NEAR, UNSURE = 1, 0, 2
 TOL_M = 1e-7
 
 
-@njit(cache=True, forceinline=True)
+@njit(**INLINED)
 def _segment_segment(ax, ay, bx, by, cx, cy, dx, dy):
     """Distance between segments ab and cd; 0 when they properly cross."""
     o1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
@@ -42,7 +43,7 @@ def _segment_segment(ax, ay, bx, by, cx, cy, dx, dy):
     )
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _screen(a, b, need, origin, cell, nx, ny, ptr, ids, ends, tol):
     out = np.empty(len(a), dtype=np.int64)
     for k in range(len(a)):
@@ -90,10 +91,11 @@ def screen_segments(
     :data:`UNSURE` (within :data:`TOL_M` of it, outside the grid, or ``need`` not below half a
     cell). Shape (N,) int."""
     nx, ny = grid.shape
+    # Writable C arrays (callers may pass read-only ones): one specialisation of the kernel.
     return _screen(
-        np.ascontiguousarray(a, dtype=float),
-        np.ascontiguousarray(b, dtype=float),
-        np.ascontiguousarray(need, dtype=float),
+        np.require(a, float, "CW"),
+        np.require(b, float, "CW"),
+        np.require(need, float, "CW"),
         grid.origin,
         grid.cell_m,
         nx,

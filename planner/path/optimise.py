@@ -32,6 +32,7 @@ from numba import njit
 from scipy.interpolate import splprep
 from scipy.spatial import cKDTree
 
+from dynamics.jit import KERNEL
 from planner.graph.weights import resample_polyline
 from planner.path.splines import PathSpline, SplineError, make_path_spline
 
@@ -132,7 +133,7 @@ def corridor(
     return Corridor(centres, radii, np.maximum(lower, 0.0), length / n, float(reserve_m))
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _band_kernel(
     x: np.ndarray,
     centres: np.ndarray,

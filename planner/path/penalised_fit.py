@@ -25,6 +25,8 @@ import math
 import numpy as np
 from numba import njit
 
+from dynamics.jit import KERNEL
+
 #: Relative tolerance of the weighted residual against the requested smoothing.
 RESIDUAL_RTOL = 0.05
 #: Search steps on log λ at most (each one banded Cholesky solve).
@@ -34,7 +36,7 @@ MAX_STEPS = 30
 LAMBDA_RANGE = (1e-9, 1e7)
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _normal_equations(first, vals, w2, n, bw):
     """``Σ w² b bᵀ`` over rows b (``vals[r]`` at columns ``first[r] ..``) in lower band storage
     ``band[i, d] = A[i, i - d]``, Shape (n, bw + 1): the data term, and the penalty."""
@@ -48,7 +50,7 @@ def _normal_equations(first, vals, w2, n, bw):
     return band
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _rhs(first, vals, w2, y, n):
     """``Σ w² b yᵀ``, Shape (n, 2)."""
     rhs = np.zeros((n, 2))
@@ -60,7 +62,7 @@ def _rhs(first, vals, w2, y, n):
     return rhs
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _basis_rows(t, u, k):
     """The non-zero B-spline values at each ``u`` (each a knot ``t[k + i]``, interior of the
     range): ``vals`` Shape (N, k + 1) at columns ``first ..`` (Cox-de Boor, "The NURBS Book"
@@ -89,7 +91,7 @@ def _basis_rows(t, u, k):
     return first, vals
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _jump_stencils(t, k, n):
     """Rows of the linear map from the coefficients to the jumps of the k-th derivative at the
     interior knots: row i over coefficients i .. i + k + 1, Shape (n - k - 1, k + 2).
@@ -114,7 +116,7 @@ def _jump_stencils(t, k, n):
     return jumps
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _solve_pinned(data, pen, lam, rhs, e0, e1):
     """Coefficients (Shape (n, 2)) minimising the penalised problem with the first fixed to
     ``e0`` and the last to ``e1``: banded Cholesky of the inner rows. ``ok`` False when the
@@ -171,7 +173,7 @@ def _solve_pinned(data, pen, lam, rhs, e0, e1):
     return c, True
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _residual(first, vals, w2, y, c):
     """``Σ w² |B c − y|²``."""
     total = 0.0

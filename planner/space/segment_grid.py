@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from dynamics.jit import INLINED, KERNEL
+
 #: Aimed-at number of segment registrations per cell (sets the cell size from the data).
 _PER_CELL = 4.0
 
@@ -70,22 +72,21 @@ class SegmentGrid:
         return _nearest(pts, self.origin, self.cell_m, nx, ny, self.ptr, self.ids, self.ends)
 
 
-@njit(cache=True)
-def _registrations(i0, i1, j0, j1, nx):
-    n = int(np.sum((i1 - i0 + 1) * (j1 - j0 + 1)))
-    cells = np.empty(n, dtype=np.int64)
-    segs = np.empty(n, dtype=np.int64)
-    k = 0
-    for s in range(len(i0)):
-        for j in range(j0[s], j1[s] + 1):
-            for i in range(i0[s], i1[s] + 1):
-                cells[k] = j * nx + i
-                segs[k] = s
-                k += 1
-    return cells, segs
+def _registrations(
+    i0: np.ndarray, i1: np.ndarray, j0: np.ndarray, j1: np.ndarray, nx: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(cell, segment) pairs: segment s in every cell of its box [i0, i1] × [j0, j1] (int, Shape
+    (S,) each), row by row, x fastest; Shape (R,) each. Vectorised, not compiled: it runs once
+    per grid, and compiling it was most of a second of a fresh install's first plan."""
+    width = i1 - i0 + 1
+    counts = width * (j1 - j0 + 1)
+    segs = np.repeat(np.arange(len(i0), dtype=np.int64), counts)
+    k = np.arange(len(segs), dtype=np.int64) - np.repeat(np.cumsum(counts) - counts, counts)
+    w = width[segs]
+    return (j0[segs] + k // w) * nx + i0[segs] + k % w, segs
 
 
-@njit(cache=True, forceinline=True)
+@njit(**INLINED)
 def _point_segment(px, py, ax, ay, bx, by):
     """GEOS's Distance::pointToSegment, as planner.clearance._point_segment_distance."""
     bax, bay = bx - ax, by - ay
@@ -104,7 +105,7 @@ def _point_segment(px, py, ax, ay, bx, by):
     return np.abs(s) * np.sqrt(len2)
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _nearest(pts, origin, cell, nx, ny, ptr, ids, ends):
     out = np.empty(len(pts))
     for k in range(len(pts)):

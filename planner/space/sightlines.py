@@ -24,6 +24,8 @@ import numpy as np
 import shapely
 from numba import njit
 
+from dynamics.jit import INLINED, INNER, KERNEL
+
 #: Distances (m) at or below this count as a contact and go to GEOS. Below the graze tolerance
 #: (1e-7 m) so a marker on an obstacle face is not a contact with the shrunk face; far above
 #: the rounding of coordinates of a few km.
@@ -36,14 +38,14 @@ _CORNER_M = 1e-6
 CLEAR, BLOCKED, UNSURE = 1, 0, 2
 
 
-@njit(cache=True, forceinline=True)
+@njit(**INLINED)
 def _orient(ax, ay, bx, by, cx, cy):
     """(b - a) × (c - a) and its rounding bound."""
     ux, uy, vx, vy = bx - ax, by - ay, cx - ax, cy - ay
     return ux * vy - uy * vx, _ORIENT_REL * (abs(ux * vy) + abs(uy * vx)) + 1e-300
 
 
-@njit(cache=True, forceinline=True)
+@njit(**INLINED)
 def _point_segment(px, py, ax, ay, bx, by):
     """Distance from p to segment ab and the projection parameter of p on ab."""
     dx, dy = bx - ax, by - ay
@@ -54,7 +56,7 @@ def _point_segment(px, py, ax, ay, bx, by):
     return np.sqrt(ex * ex + ey * ey), t
 
 
-@njit(cache=True, forceinline=True)
+@njit(**INLINED)
 def _on_axis_edge(x, y, ax, ay, bx, by, t):
     """x, y exactly on an axis-parallel edge (exact arithmetic), away from its ends."""
     on_line = (ax == bx and x == ax) or (ay == by and y == ay)
@@ -62,7 +64,7 @@ def _on_axis_edge(x, y, ax, ay, bx, by, t):
     return on_line and min(t, 1.0 - t) * length > _CORNER_M
 
 
-@njit(cache=True)
+@njit(**INNER)
 def _verdict(px, py, qx, qy, ax, ay, bx, by, boundary):
     """CLEAR (no contact), BLOCKED (certain proper crossing) or UNSURE for one line and edge."""
     if max(ax, bx) < min(px, qx) - EPS_M or min(ax, bx) > max(px, qx) + EPS_M:
@@ -94,7 +96,7 @@ def _verdict(px, py, qx, qy, ax, ay, bx, by, boundary):
     return UNSURE
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def screen_kernel(p, q, marker, ptr, edges, ends, boundary):
     """Verdict per pair. p, q: Shape (P, 2); marker: Shape (P,) int; ptr, edges: CSR lists of
     edge ids near each marker; ends: Shape (E, 4) (ax, ay, bx, by); boundary: Shape (E,) bool.

@@ -34,6 +34,7 @@ from functools import partial
 import numpy as np
 from numba import njit
 
+from dynamics.jit import INNER, KERNEL
 from dynamics.limits import ForceLimits, force_limits, wheel_rim_speed_coefficients
 from dynamics.model import inverse_dynamics_batch
 from dynamics.reference import Reference
@@ -118,7 +119,7 @@ def force_coefficients(
     )
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _limit_rows_kernel(w, F, out):
     for i in range(w.shape[0]):
         for r in range(F.shape[0]):
@@ -308,7 +309,7 @@ class Profile:
         return w[:, :3], w[:, 3:]
 
 
-@njit(cache=True)
+@njit(**INNER)
 def _own_state(pt, ps, psdot, pu, cum, length, t):
     """The unshaped motion at time t (s): (s m, ṡ m/s, ∫ s dτ from 0 m s); at rest at s = 0
     before 0, at the goal after the end (``Profile`` arrays pt, ps, psdot, pu; ``cum``: the
@@ -330,7 +331,7 @@ def _own_state(pt, ps, psdot, pu, cum, length, t):
     return s, sdot, integral
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _shaped_states_kernel(pt, ps, psdot, pu, cum, length, width, t, out):
     """``Profile.states_at`` of a shaped profile (moving average of ``width`` s) at times t
     (already clipped to its duration), Shape (K,): writes (s, ṡ, s̈) into out, Shape (3, K)."""
@@ -350,7 +351,7 @@ def _geometry_table(path, heading, s) -> np.ndarray:
     )
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _table_reference_kernel(s, sdot, sddot, step, geo, pose, vel, acc):
     """Reference rows at arc lengths s (K,) from a uniform geometry table (``_geometry_table``
     columns, spacing ``step`` m): linear interpolation, then the products of
@@ -540,7 +541,7 @@ def _tightened_bounds(
     return G, tau * xmax_raw * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _point_rows_kernel(parts, lim, A, B, S):
     """Limit rows at P points (``reachability.limit_row``): writes A, B, S, Shape (P, m)."""
     for i in range(A.shape[0]):
@@ -561,7 +562,7 @@ def _sparse_rows(lim: ForceLimits) -> tuple[np.ndarray, ...]:
     return cols.astype(np.int64), coefs, nnz.astype(np.int64), np.asarray(lim.bound, float)
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _rim_kernel(q3, d1, dq3, contact, out):
     """``dynamics.limits.wheel_rim_speed_coefficients`` compiled (the same expressions): rim
     speed of each wheel per unit ṡ for yaw q3 (P,), velocity d1 = dS/ds (P, 2), yaw rate
@@ -661,17 +662,18 @@ def _parts_at(
     fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
     fc, zc = _static_parts(vehicle, q, probe)
     rim = np.empty((at.size, 3))
+    # Writable copies of read-only (cached) differentials: one specialisation of the kernel.
     _rim_kernel(
-        np.ascontiguousarray(q),
-        np.ascontiguousarray(d1),
-        np.ascontiguousarray(dq),
+        np.require(q, float, "CW"),
+        np.require(d1, float, "CW"),
+        np.require(dq, float, "CW"),
         np.ascontiguousarray(vehicle.contact_points_body, float),
         rim,
     )
     return fa, za, fb, zb, fc, zc, rim
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _dense_rows_kernel(parts, lim, rim, n_f, A, B, S, peak2):
     """What the dense problem keeps besides eq. (1)'s parts at the distinct arc lengths
     (segment k's sample q is distinct point ``k (n_f − 1) + q``, grid point g is

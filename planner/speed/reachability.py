@@ -21,13 +21,15 @@ import math
 import numpy as np
 from numba import njit
 
+from dynamics.jit import INLINED, KERNEL
+
 #: Upper bound on ṡ² (m²/s²) when no limit bounds the speed (100 m/s).
 X_CAP = 1.0e4
 _N_BISECT = 60
 _TOL = 1.0e-9
 
 
-@njit(cache=True, forceinline=True)
+@njit(**INLINED)
 def _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
     """``segment_u_interval`` over the first ``n_rows`` rows of segment i only."""
     d2 = 2.0 * delta[i]
@@ -57,7 +59,7 @@ def _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
     return u_lo, u_hi
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
     """Admissible u on segment i when ``x_i = x`` and ``x_{i+1}`` must lie in [lo_next, hi_next].
 
@@ -73,13 +75,13 @@ def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
     return _u_bounds(SA, SB, SG, SA.shape[1], xmax, delta, i, x, lo_next, hi_next)
 
 
-@njit(cache=True, forceinline=True)
+@njit(**KERNEL, forceinline=True)
 def _feasible(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
     u_lo, u_hi = _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next)
     return u_lo <= u_hi + _TOL * (1.0 + abs(u_hi))
 
 
-@njit(cache=True, forceinline=True)
+@njit(**INLINED)
 def _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next):
     """``_u_bounds`` (same arithmetic) plus the slopes d u / d x of the binding bounds.
 
@@ -118,7 +120,7 @@ def _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next):
     return u_lo, u_hi, s_lo, s_hi, True
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _largest_controllable(SA, SB, SG, n_rows, xmax, delta, i, top, hi_next):
     """Largest x in [0, top] with an admissible u on segment i (x = 0 known admissible).
 
@@ -158,7 +160,7 @@ def _largest_controllable(SA, SB, SG, n_rows, xmax, delta, i, top, hi_next):
     return lo
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi_out):
     """Backward pass over the first ``n_rows[i]`` rows of each segment i.
 
@@ -194,7 +196,7 @@ def controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, 
     return -1
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def controllable_sets_active(SA, SB, SG, n_rows, xmax, delta, hint, hi_out):
     """``controllable_sets_reuse`` with every segment computed afresh."""
     n = SA.shape[0] + 1
@@ -203,7 +205,7 @@ def controllable_sets_active(SA, SB, SG, n_rows, xmax, delta, hint, hi_out):
     )
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def controllable_sets(SA, SB, SG, xmax, delta, hi_out):
     """Backward pass: the largest x at each grid point from which rest at the end is reachable.
 
@@ -217,7 +219,7 @@ def controllable_sets(SA, SB, SG, xmax, delta, hi_out):
     return controllable_sets_active(SA, SB, SG, n_rows, xmax, delta, hint, hi_out)
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def controllable_sets_hinted(SA, SB, SG, xmax, delta, hint, hi_out):
     """``controllable_sets`` when an upper bound of each set is known (``hint``, Shape (N + 1,)).
 
@@ -230,7 +232,7 @@ def controllable_sets_hinted(SA, SB, SG, xmax, delta, hint, hi_out):
     return controllable_sets_active(SA, SB, SG, n_rows, xmax, delta, hint, hi_out)
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def greedy_forward_active(SA, SB, SG, n_rows, xmax, delta, hi, x_out, u_out):
     """``greedy_forward`` over the first ``n_rows[i]`` rows of each segment i."""
     n = SA.shape[0] + 1
@@ -249,7 +251,7 @@ def greedy_forward_active(SA, SB, SG, n_rows, xmax, delta, hi, x_out, u_out):
         x_out[i + 1] = nxt
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def greedy_forward(SA, SB, SG, xmax, delta, hi, x_out, u_out):
     """Forward pass from rest: the largest admissible u per segment that stays controllable.
 
@@ -259,7 +261,7 @@ def greedy_forward(SA, SB, SG, xmax, delta, hi, x_out, u_out):
     greedy_forward_active(SA, SB, SG, n_rows, xmax, delta, hi, x_out, u_out)
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def maximum_velocity_curve(A, B, G, xmax, out):
     """Largest x per grid point with some admissible u (the speed limit curve), Shape (N + 1,)."""
     n = A.shape[0]
@@ -372,7 +374,7 @@ def solve(
     return x, u, hi, -1
 
 
-@njit(cache=True, forceinline=True)
+@njit(**KERNEL, forceinline=True)
 def limit_row(parts, lim, p, r):
     """Row r of ``A u + B x <= S`` at point p: ``(a F_r, b F_r, bound_r − c F_r)``.
 
@@ -403,7 +405,7 @@ def limit_row(parts, lim, p, r):
     return acc_a, acc_b, bound[r] - acc_c
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def dense_check(
     parts, lim, off, tau_d, dxmax, x, u, n_f, margin_n, speed_margin, todo, bad, slack, found
 ):
@@ -525,7 +527,7 @@ def dense_check(
 _GROWTH = 0.05
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def apply_needs(
     found, n_found, parts, lim, off, tau_d, dxmax, n_f, margin_n, keep,
     SA, SB, SG, slot, n_rows, tightened, dirty,
