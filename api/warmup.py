@@ -72,7 +72,7 @@ def helper_kernels() -> list[tuple[object, tuple]]:
         (pr._rim_kernel, (f1, f2, f1, f2, f2)),
         (pr._point_rows_kernel, (parts, lim, f2, f2, f2)),
         (ra.maximum_velocity_curve, (f2, f2, f2, f1, f1)),
-        (ra.controllable_sets_active, (f2, f2, f2, i1, f1, f1, f1, f1)),
+        (ra.controllable_sets_reuse, (f2, f2, f2, i1, f1, f1, f1, f1, b1, f1)),
         (ra.greedy_forward_active, (f2, f2, f2, i1, f1, f1, f1, f1, f1)),
         (pr._dense_rows_kernel, (parts, lim, f2, i, f2, f2, f2, f2)),
         (ra.dense_check, (parts, lim, f1, f1, f1, f1, f1, i, f, f, b1, i1, f1, f2)),

@@ -102,7 +102,7 @@ def _edge_exists(pad: np.ndarray, x: int, y: int, d: int) -> bool:
 
 
 @njit(**KERNEL)
-def _trace_rings(pad: np.ndarray, n_edges: int):
+def _trace_rings(pad: np.ndarray):
     """The boundary rings of the free cells, free on their left (shells CCW, holes CW, y up).
 
     At a vertex where free cells meet only diagonally the walk turns left, around the cell it
@@ -111,21 +111,13 @@ def _trace_rings(pad: np.ndarray, n_edges: int):
     splits. Only corners are kept. Returns the corner coordinates (Shape (K, 2), integer cell
     units), the start of each ring in them (Shape (R + 1,)), each ring's first left cell
     (Shape (R, 2): x, y) and whether a ring passes a vertex twice (Shape (R,)).
-
-    ``n_edges``: the number of boundary edges (free cells' sides on non-free ones). A ring has at
-    least 4 of them and at most that many corners plus its start, closed, so arrays of that
-    size hold everything (arrays, not lists: numba's lists took a second of a fresh install's
-    compile).
     """
     h, w = pad.shape[0] - 2, pad.shape[1] - 2
     seen = np.zeros((h + 1, w + 1), dtype=np.uint8)  # bit d: the edge leaving in direction d
-    max_rings = n_edges // 4
-    out = np.empty((n_edges + 2 * max_rings, 2), dtype=np.float64)
-    starts = np.zeros(max_rings + 1, dtype=np.int64)
-    lc = np.empty((max_rings, 2), dtype=np.int64)
-    tw = np.empty(max_rings, dtype=np.bool_)
-    n_out = 0
-    ring = 0
+    coords = []
+    starts = [0]
+    left_cells = []
+    twice = []
     last_ring = np.full((h + 1, w + 1), -1, dtype=np.int64)
     dx = (1, 0, -1, 0)
     dy = (0, 1, 0, -1)
@@ -134,14 +126,14 @@ def _trace_rings(pad: np.ndarray, n_edges: int):
             for d0 in range(4):
                 if seen[y0, x0] & (1 << d0) or not _edge_exists(pad, x0, y0, d0):
                     continue
+                ring = len(starts) - 1
                 # the left cell of the first edge names the ring's 4-connected component
-                lc[ring, 0] = x0 if d0 in (0, 3) else x0 - 1
-                lc[ring, 1] = y0 if d0 in (0, 1) else y0 - 1
+                lx = x0 if d0 in (0, 3) else x0 - 1
+                ly = y0 if d0 in (0, 1) else y0 - 1
+                left_cells.append((lx, ly))
                 passes_twice = False
                 x, y, d = x0, y0, d0
-                out[n_out, 0] = x0
-                out[n_out, 1] = y0
-                n_out += 1
+                coords.append((x0, y0))
                 while True:
                     seen[y, x] |= 1 << d
                     x, y = x + dx[d], y + dy[d]
@@ -154,20 +146,26 @@ def _trace_rings(pad: np.ndarray, n_edges: int):
                     if x == x0 and y == y0 and nd == d0:
                         break
                     if nd != d:
-                        out[n_out, 0] = x
-                        out[n_out, 1] = y
-                        n_out += 1
+                        coords.append((x, y))
                         if last_ring[y, x] == ring:
                             passes_twice = True
                         last_ring[y, x] = ring
                     d = nd
-                out[n_out, 0] = x0
-                out[n_out, 1] = y0
-                n_out += 1
-                tw[ring] = passes_twice
-                ring += 1
-                starts[ring] = n_out
-    return out[:n_out].copy(), starts[: ring + 1].copy(), lc[:ring].copy(), tw[:ring].copy()
+                coords.append((x0, y0))
+                starts.append(len(coords))
+                twice.append(passes_twice)
+    out = np.empty((len(coords), 2), dtype=np.float64)
+    for i in range(len(coords)):
+        out[i, 0] = coords[i][0]
+        out[i, 1] = coords[i][1]
+    lc = np.empty((len(left_cells), 2), dtype=np.int64)
+    for i in range(len(left_cells)):
+        lc[i, 0] = left_cells[i][0]
+        lc[i, 1] = left_cells[i][1]
+    tw = np.empty(len(twice), dtype=np.bool_)
+    for i in range(len(twice)):
+        tw[i] = twice[i]
+    return out, np.array(starts, dtype=np.int64), lc, tw
 
 
 def _split_rings(
@@ -219,8 +217,7 @@ def mask_to_polygons(
     h, w = free.shape
     pad = np.zeros((h + 2, w + 2), dtype=np.bool_)
     pad[1:-1, 1:-1] = free[::-1]
-    n_edges = np.count_nonzero(pad[:, 1:] != pad[:, :-1]) + np.count_nonzero(pad[1:] != pad[:-1])
-    coords, starts, left, twice = _trace_rings(pad, int(n_edges))
+    coords, starts, left, twice = _trace_rings(pad)
     if len(starts) == 1:
         return shapely.Polygon()
     if twice.any():

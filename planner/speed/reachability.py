@@ -366,11 +366,10 @@ def solve(
         n_rows = np.full(n - 1, SA.shape[1], np.int64)
     hint = np.full(n, math.inf) if hint is None else np.ascontiguousarray(hint, dtype=float)
     hi = np.zeros(n)
-    if reuse is None:
-        failed = controllable_sets_active(SA, SB, SG, n_rows, xmax, delta, hint, hi)
-    else:
-        prev, dirty = reuse
-        failed = controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi)
+    # Without ``reuse`` every segment is dirty (``controllable_sets_active``): one kernel to
+    # compile on a fresh install either way.
+    prev, dirty = (hint, np.ones(n - 1, np.bool_)) if reuse is None else reuse
+    failed = controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi)
     x = np.zeros(n)
     u = np.zeros(n - 1)
     if failed >= 0:

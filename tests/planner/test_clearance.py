@@ -127,3 +127,24 @@ def test_segment_grid_equals_geos_nearest_bit_for_bit(geom, seed):
     # outside the grid's box: left to the caller
     far = 2.0 * (maxx - minx + maxy - miny)
     assert np.all(np.isnan(grid.distance(np.array([[minx - 1.0, miny], [maxx + far, maxy]]))))
+
+
+def test_segment_grid_registers_each_segment_in_every_cell_of_its_box_row_by_row():
+    # the definition, spelled out: for each segment, rows j0..j1, in each row cells i0..i1
+    from planner.space.segment_grid import _registrations
+
+    rng = np.random.default_rng(11)
+    nx = 13
+    i0 = rng.integers(0, nx, 40)
+    i1 = np.minimum(i0 + rng.integers(0, 4, 40), nx - 1)
+    j0 = rng.integers(0, 9, 40)
+    j1 = j0 + rng.integers(0, 4, 40)
+    pairs = [
+        (j * nx + i, s)
+        for s in range(40)
+        for j in range(j0[s], j1[s] + 1)
+        for i in range(i0[s], i1[s] + 1)
+    ]
+    cells, segs = _registrations(i0, i1, j0, j1, nx)
+    assert cells.dtype == segs.dtype == np.int64
+    assert list(zip(cells.tolist(), segs.tolist(), strict=True)) == pairs
