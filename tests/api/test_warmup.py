@@ -1,6 +1,7 @@
-"""omniplan warmup: after it, the example plan and the simulations compile nothing; the CLI
-notice appears exactly when kernels are compiled; the first planner kernel compiled starts the
-helper process that compiles the simulation alongside, and the notice's end stops it."""
+"""omniplan warmup: after it, the example plan and the simulations compile nothing and each
+planner kernel has one specialisation; the CLI notice appears exactly when kernels are compiled;
+the first planner kernel compiled starts the helper process that compiles the speed profile's
+kernels and the simulation alongside, and the notice's end stops it."""
 
 from __future__ import annotations
 
@@ -14,12 +15,13 @@ from tests.conftest import REPO_ROOT
 _SCRIPT = """
 import json, sys
 from api.compile_notice import install
-from api.warmup import warm_all, warm_late
+from api.warmup import kernels, warm_all, warm_late
 first = warm_all()
 notice = install(sys.stderr, helper=None)
 second = warm_all()
 warm_late()  # the helper's kernels are the plan's and the simulation's: nothing new
-print(json.dumps({"first": list(first.kernels), "compiled_after": notice.kernels}))
+twice = [k for k, d in kernels().items() if k.startswith("planner.") and len(d.signatures) > 1]
+print(json.dumps({"first": list(first.kernels), "compiled_after": notice.kernels, "twice": twice}))
 """
 
 
@@ -34,6 +36,8 @@ def test_after_warmup_nothing_compiles() -> None:
     )
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["compiled_after"] == 0, proc.stderr[-2000:]
+    # One specialisation per planner kernel: each more is compiled again on a fresh install.
+    assert out["twice"] == []
     assert "dynamics.simulate._run_lane" in out["first"]
     assert "dynamics.model.inverse_dynamics_batch_kernel" in out["first"]
     assert "compiling kernels" not in proc.stderr
