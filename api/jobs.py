@@ -11,6 +11,7 @@ restart, and honours cancellation between items.
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 from collections import defaultdict
@@ -48,7 +49,17 @@ def local_executor(workers: int, nice: int = 0) -> Executor:
 
 
 class DaskExecutor(Executor):
-    """A ``concurrent.futures.Executor`` over an existing Dask cluster (owns its client)."""
+    """A ``concurrent.futures.Executor`` over an existing Dask cluster (owns its client).
+
+    Planning is CPU-bound and GIL-heavy: on small machines run the workers with one thread
+    each and without Dask's statistical profiler (``distributed.worker.profile.enabled:
+    false``), with slower event-loop ticks and monitors (``distributed.admin.tick.interval``,
+    ``distributed.admin.system-monitor.interval``, ``distributed.worker.memory.monitor-interval``
+    at 1-2 s) and without the nanny's ``MALLOC_TRIM_THRESHOLD_``: measured on 2 cores, the
+    defaults cost an idle worker 3.4 % of a core (0.4 % with them) and the scheduler's process
+    5 % (0.9 %), and the trimming +12 % CPU per query. ``bench/batch_throughput.py`` sets them
+    for its LocalCluster.
+    """
 
     def __init__(self, address: str) -> None:
         from distributed import Client
@@ -59,9 +70,26 @@ class DaskExecutor(Executor):
     def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future:
         return self._executor.submit(fn, *args, **kwargs)
 
+    def share(self, obj: Any) -> Any:
+        """``obj`` sent once to every worker (``Client.scatter``, broadcast): a handle that
+        tasks take as an argument in its place, so it does not travel with each task and each
+        worker deserialises it once (``planner.batch.share_prepared``). Held as long as the
+        handle is; every worker holds a copy, so one worker's death loses none.
+
+        In a list: ``scatter`` would take a dict for several named objects."""
+        return self.client.scatter([obj], broadcast=True, hash=False)[0]
+
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         self._executor.shutdown(wait=wait)
         self.client.close()
+
+
+def worker_threads(workers: int, cores: int | None = None) -> int:
+    """Compute threads per worker process (the simulation's lanes, numba's
+    ``NUMBA_NUM_THREADS``) so that ``workers`` processes use the ``cores`` (default this
+    machine's) without oversubscribing them: at least 1."""
+    cores = cores if cores is not None else (os.cpu_count() or 1)
+    return max(1, cores // max(1, workers))
 
 
 def make_executor(workers: int, dask_address: str | None = None) -> Executor:
