@@ -23,6 +23,7 @@ import shapely.affinity
 from numba import njit
 from scipy import ndimage
 
+from dynamics.jit import INNER, KERNEL
 from planner.maps.errors import MapGeometryError, MapSizeError
 from planner.maps.model import Map, MapLimits
 
@@ -81,7 +82,7 @@ def cell_centres_xy(
     return np.column_stack([xx.ravel(), yy.ravel()])
 
 
-@njit(cache=True)
+@njit(**INNER)
 def _edge_exists(pad: np.ndarray, x: int, y: int, d: int) -> bool:
     """Is there a boundary edge leaving vertex (x, y) in direction d with a free cell on its left?
 
@@ -100,7 +101,7 @@ def _edge_exists(pad: np.ndarray, x: int, y: int, d: int) -> bool:
     return se and not sw
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def _trace_rings(pad: np.ndarray):
     """The boundary rings of the free cells, free on their left (shells CCW, holes CW, y up).
 

@@ -4,7 +4,9 @@ A sight line from a point p to a marker q is clear when it lies inside the map b
 not meet an obstacle (shrunk by the graze tolerance). The σ grid asks this for every (grid node,
 marker in range) pair, millions on a large map, and one GEOS predicate per pair was most of the
 territory's time. Here each pair is tested in numba against the boundary and obstacle edges near
-its marker, with margins that make every verdict certain:
+its marker (``edges_near``; for a compact group of points, those meeting the box of the group and
+the marker, ``edges_in_boxes``: fewer, and still every edge the line's own box meets), with margins
+that make every verdict certain:
 
 - a proper crossing of any edge (all four orientations of the two segments nonzero beyond their
   rounding bound) means the line leaves the boundary or enters an obstacle: not clear;
@@ -24,6 +26,8 @@ import numpy as np
 import shapely
 from numba import njit
 
+from dynamics.jit import INLINED, INNER, KERNEL
+
 #: Distances (m) at or below this count as a contact and go to GEOS. Below the graze tolerance
 #: (1e-7 m) so a marker on an obstacle face is not a contact with the shrunk face; far above
 #: the rounding of coordinates of a few km.
@@ -36,14 +40,14 @@ _CORNER_M = 1e-6
 CLEAR, BLOCKED, UNSURE = 1, 0, 2
 
 
-@njit(cache=True, forceinline=True)
+@njit(**INLINED)
 def _orient(ax, ay, bx, by, cx, cy):
     """(b - a) × (c - a) and its rounding bound."""
     ux, uy, vx, vy = bx - ax, by - ay, cx - ax, cy - ay
     return ux * vy - uy * vx, _ORIENT_REL * (abs(ux * vy) + abs(uy * vx)) + 1e-300
 
 
-@njit(cache=True, forceinline=True)
+@njit(**INLINED)
 def _point_segment(px, py, ax, ay, bx, by):
     """Distance from p to segment ab and the projection parameter of p on ab."""
     dx, dy = bx - ax, by - ay
@@ -54,7 +58,7 @@ def _point_segment(px, py, ax, ay, bx, by):
     return np.sqrt(ex * ex + ey * ey), t
 
 
-@njit(cache=True, forceinline=True)
+@njit(**INLINED)
 def _on_axis_edge(x, y, ax, ay, bx, by, t):
     """x, y exactly on an axis-parallel edge (exact arithmetic), away from its ends."""
     on_line = (ax == bx and x == ax) or (ay == by and y == ay)
@@ -62,7 +66,7 @@ def _on_axis_edge(x, y, ax, ay, bx, by, t):
     return on_line and min(t, 1.0 - t) * length > _CORNER_M
 
 
-@njit(cache=True)
+@njit(**INNER)
 def _verdict(px, py, qx, qy, ax, ay, bx, by, boundary):
     """CLEAR (no contact), BLOCKED (certain proper crossing) or UNSURE for one line and edge."""
     if max(ax, bx) < min(px, qx) - EPS_M or min(ax, bx) > max(px, qx) + EPS_M:
@@ -94,7 +98,7 @@ def _verdict(px, py, qx, qy, ax, ay, bx, by, boundary):
     return UNSURE
 
 
-@njit(cache=True)
+@njit(**KERNEL)
 def screen_kernel(p, q, marker, ptr, edges, ends, boundary):
     """Verdict per pair. p, q: Shape (P, 2); marker: Shape (P,) int; ptr, edges: CSR lists of
     edge ids near each marker; ends: Shape (E, 4) (ax, ay, bx, by); boundary: Shape (E,) bool.
@@ -118,14 +122,9 @@ def screen_kernel(p, q, marker, ptr, edges, ends, boundary):
     return out
 
 
-def edges_near(
-    boundary: shapely.Polygon, obstacles: np.ndarray, markers: np.ndarray, range_m: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Edges of the boundary's and obstacles' rings, and per marker those within its range box.
-
-    Returns:
-        ptr (M + 1,), edge ids (by marker), ends (E, 4) m, boundary flag (E,).
-    """
+def ring_edges(boundary: shapely.Polygon, obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Edges of the boundary's and obstacles' rings: ends (E, 4) (ax, ay, bx, by) in m, and
+    whether each is the boundary's, Shape (E,) bool."""
     rings = [shapely.get_rings(boundary)]
     if len(obstacles):
         rings.append(shapely.get_rings(shapely.get_parts(obstacles)))
@@ -135,12 +134,38 @@ def edges_near(
         same = ring_id[1:] == ring_id[:-1]
         ends.append(np.column_stack([coords[:-1][same], coords[1:][same]]))
         flags.append(np.full(int(same.sum()), n == 0))
-    ends_a = np.concatenate(ends)
-    tree = shapely.STRtree(shapely.linestrings(ends_a.reshape(-1, 2, 2)))
+    return np.concatenate(ends), np.concatenate(flags)
+
+
+def edges_in_boxes(tree: shapely.STRtree, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CSR lists of the edges of ``tree`` (built over ``ring_edges``' ends, in their order)
+    whose box meets each of ``boxes`` (Shape (B, 4): xmin, ymin, xmax, ymax, m).
+
+    Returns:
+        ptr (B + 1,) and edge ids, by box.
+    """
+    bi, ei = tree.query(shapely.box(boxes[:, 0], boxes[:, 1], boxes[:, 2], boxes[:, 3]))
+    order = np.lexsort((ei, bi))
+    bi, ei = bi[order], ei[order]
+    ptr = np.searchsorted(bi, np.arange(len(boxes) + 1)).astype(np.int64)
+    return ptr, ei.astype(np.int64)
+
+
+def edge_tree(ends: np.ndarray) -> shapely.STRtree:
+    """An STRtree over edges (Shape (E, 4)); query results index ``ends``."""
+    return shapely.STRtree(shapely.linestrings(ends.reshape(-1, 2, 2)))
+
+
+def edges_near(
+    boundary: shapely.Polygon, obstacles: np.ndarray, markers: np.ndarray, range_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Edges of the boundary's and obstacles' rings, and per marker those within its range box.
+
+    Returns:
+        ptr (M + 1,), edge ids (by marker), ends (E, 4) m, boundary flag (E,).
+    """
+    ends, flags = ring_edges(boundary, obstacles)
     r = range_m + EPS_M
-    boxes = shapely.box(markers[:, 0] - r, markers[:, 1] - r, markers[:, 0] + r, markers[:, 1] + r)
-    mi, ei = tree.query(boxes)
-    order = np.lexsort((ei, mi))
-    mi, ei = mi[order], ei[order]
-    ptr = np.searchsorted(mi, np.arange(len(markers) + 1)).astype(np.int64)
-    return ptr, ei.astype(np.int64), ends_a, np.concatenate(flags)
+    boxes = np.column_stack([markers - r, markers + r])
+    ptr, ei = edges_in_boxes(edge_tree(ends), boxes)
+    return ptr, ei, ends, flags
