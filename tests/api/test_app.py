@@ -455,9 +455,12 @@ def test_a_client_over_its_share_waits_for_a_place_then_gets_429(tmp_path: Path)
         me = "ip:testclient"  # the TestClient's peer address
         held = [svc.plans.submit(me, release.wait, 60) for _ in range(2)]
         answers: list = []
+        # Two different maps: an upload of a map already stored is answered 200, not 201, so
+        # the same map twice would make the second answer depend on which finished first.
+        maps = [square_map(20.0), square_map(21.0)]
         waiting = [
-            threading.Thread(target=lambda: answers.append(c.post("/v1/maps", json=square_map())))
-            for _ in range(2)
+            threading.Thread(target=lambda m=m: answers.append(c.post("/v1/maps", json=m)))
+            for m in maps
         ]
         try:
             for t in waiting:
