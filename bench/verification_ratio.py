@@ -12,7 +12,7 @@ T_lb of each chosen plan, max and median (goal <= 1.15 on every map and vehicle)
 higher than the seed vehicle's (``--diagnose``): where a force limit binds, the burden's spring
 (15 kg, 1.3 Hz, barely damped) pulls on a wheel already at its traction limit, and the 0.6 m
 vehicle's tip-over lever (0.17 m to an edge) leaves little room; tightening buys that margin (see
-``planner.verify.score._progressed`` for how the rounds go on). The steps of the path
+``planner.verify.local._progressed`` for how the rounds go on). The steps of the path
 acceleration at switches, which the controller overshot (1.2 m/s² beyond a -2.4 -> -4.4 m/s²
 step tipped route #1), are ramped over ``VerifySettings.reference_shaping_s``.
 
@@ -51,7 +51,8 @@ from planner.pipeline import (  # noqa: E402
 from planner.space.clearance import path_clearance  # noqa: E402
 from planner.speed.profile import time_optimal_profile  # noqa: E402
 from planner.types import as_pose  # noqa: E402
-from planner.verify.score import verify_local, verify_uniform  # noqa: E402
+from planner.verify.local import verify_local  # noqa: E402
+from planner.verify.uniform import verify_uniform  # noqa: E402
 
 
 def main() -> None:
@@ -163,7 +164,7 @@ def failure_episodes(verified, geometry) -> None:
     """Print the closed-loop failures of the untightened profile behind ``verified``."""
     import numpy as np
 
-    from planner.verify.score import VerifySettings, verify
+    from planner.verify.verdict import VerifySettings, verify
 
     base = time_optimal_profile(
         verified.path, verified.heading, verified.vehicle, s_grid=verified.s, zones=verified.zones

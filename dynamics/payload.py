@@ -3,7 +3,7 @@
 Both are plain data carried by ``dynamics.Vehicle`` (``payload``, ``operating``), so every
 stage that receives the vehicle sees them: the payload changes mass, mass centre and inertia in
 eq. (1)/(2); the operating limits bound the planned motion (``planner.profile``), the traction
-rows (``dynamics.limits.force_limits``) and the verification (``planner.score``).
+rows (``dynamics.limits.force_limits``) and the verification (``planner.verify.verdict``).
 """
 
 from __future__ import annotations

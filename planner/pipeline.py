@@ -49,8 +49,8 @@ from planner.speed.caps import SpeedZones
 from planner.speed.samples import PathSamples, sample_path
 from planner.speed.stage import SpeedQuery, choose_heading, profile_candidate
 from planner.types import NoPath, Outcome, PlanTimeoutError, Pose, QueryError, as_pose
-from planner.verify.score import BurdenWheel, ModelMassScale, Scenario, VerifySettings
 from planner.verify.stage import verify_candidates
+from planner.verify.verdict import BurdenWheel, ModelMassScale, Scenario, VerifySettings
 
 #: Named robust scenario sets (every plan must pass all of a set's scenarios).
 ScenarioSetName = Literal["burden-wheels", "mass-mismatch", "standard"]

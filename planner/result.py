@@ -29,7 +29,9 @@ if TYPE_CHECKING:
     from planner.space.clearance import LazyClearance
     from planner.speed.profile import Profile
     from planner.speed.samples import PathSamples
-    from planner.verify.score import Ranked, Verified, VerifySettings
+    from planner.verify.branch import Ranked
+    from planner.verify.search import Verified
+    from planner.verify.verdict import VerifySettings
 
 #: Spacing (m) of the spline samples in a candidate row's polyline.
 CANDIDATE_POINT_STEP_M = 0.5
@@ -59,7 +61,7 @@ class PathVariant:
             and bound made it (every path it simulated); before, and for a path it pruned
             without, the grid-only one on the same grid, which is never slower (``dense``).
         dense: makes the dense profile (or says why there is none) while ``profile`` is the
-            grid-only one (``planner.verify.score.Trial.dense``); dropped after verification.
+            grid-only one (``planner.verify.branch.Trial.dense``); dropped after verification.
         ranked: its branch-and-bound outcome (verify stage).
     """
 

@@ -5,7 +5,7 @@ trajectory". Here each edge, and each turn through a junction (the last stretch 
 edge and the first of the outgoing one), is driven by the verified pipeline of a plan: a spline
 kept inside the territory, the time-optimal speed profile under the vehicle's limits, then the
 exact plant under the adaptive controller with local tightening until the run is safe
-(``planner.verify.score.verify_local``). The outcome per item:
+(``planner.verify.local.verify_local``). The outcome per item:
 
 - ``safe_speed_mps``: the highest speed of the verified (safe) profile;
 - ``extra_time_s``: verified traversal time − its quasi-static lower bound, i.e. what closed-loop
@@ -30,7 +30,8 @@ from dynamics.vehicle import Vehicle
 from planner.path.heading import make_heading
 from planner.path.splines import SplineError, fit_spline
 from planner.speed.profile import ProfileInfeasibleError, time_optimal_profile
-from planner.verify.score import VerifySettings, verify_local
+from planner.verify.local import verify_local
+from planner.verify.verdict import VerifySettings
 
 #: Length (m) of the incoming and outgoing stretch simulated for a junction turn.
 TURN_STRETCH_M = 3.0

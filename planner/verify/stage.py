@@ -7,7 +7,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
-from planner.verify.score import Ranked, Trial, VerifySettings, branch_and_bound
+from planner.verify.branch import Ranked, Trial, branch_and_bound
+from planner.verify.verdict import VerifySettings
 
 if TYPE_CHECKING:
     from planner.result import CandidatePlan, PathVariant

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 
 from planner.constraints import check_fields, json_fields
 from planner.pipeline import SCENARIO_SETS, PlanOptions, ScenarioSetName
-from planner.verify.score import Scenario
+from planner.verify.verdict import Scenario
 
 #: Every numeric option: (lowest, whether the lowest itself is allowed, highest or None).
 NUMERIC_RANGES = {

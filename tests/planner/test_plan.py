@@ -18,7 +18,7 @@ from planner import plan as plan_fn
 from planner.maps import map_from_dict
 from planner.pipeline import plan_prepared, prepare_map
 from planner.types import QueryError
-from planner.verify.score import verify
+from planner.verify.verdict import verify
 from tests.loop_room import LOOP_GOAL as GOAL
 from tests.loop_room import LOOP_ROOM as ROOM
 from tests.loop_room import LOOP_START as START

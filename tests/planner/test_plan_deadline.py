@@ -12,7 +12,7 @@ import pytest
 import planner.graph.stage as graph_stage
 import planner.path.stage as path_stage
 import planner.speed.stage as speed_stage
-import planner.verify.score as score_mod
+import planner.verify.branch as branch_mod
 from planner.batch import BatchQuery, run_batch
 from planner.graph.candidates import find_candidates
 from planner.maps import map_from_dict
@@ -106,7 +106,7 @@ def test_verification_past_the_budget_with_nothing_verified_is_a_timeout(
             pending=None,
         )
 
-    monkeypatch.setattr(score_mod, "verify_local", failing)
+    monkeypatch.setattr(branch_mod, "verify_local", failing)
     opts = PlanOptions(deadline=lambda: calls["verify_local"] >= 1)
     with pytest.raises(PlanTimeoutError, match=f"verifying candidates \\(1 of {n_candidates}"):
         plan_prepared(prepared, START, GOAL, opts)
@@ -118,7 +118,7 @@ def test_verification_past_the_budget_keeps_the_verified_candidate(
     monkeypatch, prepared, n_candidates
 ) -> None:
     calls = {"verify_local": 0}
-    counting(monkeypatch, score_mod, "verify_local", calls)
+    counting(monkeypatch, branch_mod, "verify_local", calls)
     # Exhaustive: without the budget every candidate would be simulated, none pruned by bound.
     opts = PlanOptions(exhaustive=True, deadline=lambda: calls["verify_local"] >= 1)
     result = plan_prepared(prepared, START, GOAL, opts)

@@ -15,15 +15,10 @@ from dynamics import Vehicle
 from planner.path.analytic_paths import ArcPath, StraightPath
 from planner.path.heading import make_heading
 from planner.speed.profile import time_optimal_profile
-from planner.verify.score import (
-    Scenario,
-    Trial,
-    VerifySettings,
-    branch_and_bound,
-    verify,
-    verify_local,
-    verify_uniform,
-)
+from planner.verify.branch import Trial, branch_and_bound
+from planner.verify.local import verify_local
+from planner.verify.uniform import verify_uniform
+from planner.verify.verdict import Scenario, VerifySettings, verify
 
 WIDE = 0.5  # m of clearance everywhere: tracking errors of a few mm never matter
 
@@ -253,7 +248,7 @@ def test_the_time_tolerance_stops_refining_only_where_no_probe_could_gain(arc_pr
 
 
 def test_a_round_without_a_pass_goes_on_from_the_mildest_trial_that_got_further(arc_profile):
-    from planner.verify.score import _progressed
+    from planner.verify.local import _progressed
 
     failed = verify(arc_profile, _clearance)
     at = lambda *fs: replace(failed, fail_s=tuple(fs))  # noqa: E731
@@ -268,7 +263,7 @@ def test_a_round_without_a_pass_goes_on_from_the_mildest_trial_that_got_further(
 @given(st.lists(st.floats(-1.0, 9.0, allow_nan=False), max_size=6))
 def test_window_weight_marks_every_point_of_every_window(arc_profile, fail_s):
     """The windows, from their definition point by point: 1 inside each failure's window."""
-    from planner.verify.score import _window_weight
+    from planner.verify.search import _window_weight
 
     cfg = VerifySettings()
     weight = _window_weight(arc_profile, fail_s, cfg)
@@ -348,7 +343,8 @@ def test_a_trial_started_from_its_parents_checkpoint_is_its_run_from_the_start(a
     """A profile tightened late on the path shares the parent's reference up to there: its run
     starts from the parent's checkpoint there, on a reference whose leading rows are the
     parent's, and is the run (and the reference) of the profile started at rest."""
-    from planner.verify.score import _reprofile, verify_many
+    from planner.verify.search import _reprofile
+    from planner.verify.verdict import verify_many
 
     cfg = VerifySettings(scenarios=(Scenario(), Scenario("B", burden_wheel=1)))
     base = arc_profile.shaped(cfg.reference_shaping_s)

@@ -21,7 +21,8 @@ from dynamics.payload import OperatingLimits, Payload
 from planner.path.analytic_paths import ArcPath, StraightPath
 from planner.path.heading import make_heading
 from planner.speed.profile import time_optimal_profile
-from planner.verify.score import VerifySettings, verify_local
+from planner.verify.local import verify_local
+from planner.verify.verdict import VerifySettings
 
 #: A quarter turn of radius 2 m: tight enough that tip-over and traction bind.
 ARC = ArcPath((0.0, 0.0), 2.0, 0.0, 0.5 * np.pi * 2.0)

@@ -1,0 +1,186 @@
+"""Local tightening: where a profile fails, slow it down only around the failures.
+
+Where it fails, the limits are tightened *locally* (factors τ < 1 of ``planner.speed.profile`` in a
+window around each failing arc length; the force limits first, the speed bounds too only when that
+finds nothing) and the profile is recomputed, until it passes. The search tries its trial
+profiles one at a time, mildest first (a failing run stops at its breach, so only a passing one
+runs to the end). A long route is tightened one failure site at a time instead
+(``planner.verify.sweep``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from functools import partial
+
+import numpy as np
+
+from planner.speed.profile import Profile
+from planner.verify.search import (
+    Verified,
+    _bisect,
+    _reprofile,
+    _Search,
+    _shrunk,
+    _window_trial,
+    _window_weight,
+)
+from planner.verify.sweep import _first_run, _sweep
+from planner.verify.verdict import ClearanceFn, Verdict, VerifySettings
+
+
+def verify_local(
+    base: Profile,
+    clearance: ClearanceFn,
+    settings: VerifySettings = VerifySettings(),
+    factors: Sequence[float] = (0.9, 0.75),
+    bound_s: float = math.inf,
+    defer: bool = False,
+) -> Verified:
+    """Verify ``base``; where it fails, shrink τ in windows around the failures and retry.
+
+    Each round tries one trial per factor (τ × factor inside the failing windows), mildest
+    first and pass/fail only, up to the first that passes; it wins, refined by bisection between
+    it and the next milder factor. If none passes, the round continues from the mildest trial
+    that cured the failures inside the windows (else ``_progressed``'s), run again in full for
+    the failures found elsewhere.
+
+    τ tightens the force limits only (``time_optimal_profile(tighten_speed=False)``): the runs
+    fail where a force limit binds (a wheel slips or unloads) and the margin is needed there;
+    scaling the wheel-speed bound too slowed every cruise inside a window for nothing (verified
+    / lower bound 1.022 → 1.009 median on the example map's candidates). When that search ends
+    without a pass (a failure only a slower speed cures, e.g. a tracking error or the operating
+    speed in a cruise), it is run again with τ on the speed bounds as well.
+
+    ``bound_s`` (branch and bound: the best time verified so far) prunes the search: a tighter τ
+    never gives a faster profile, so a trial at least that slow cannot win. Bisection probes that
+    slow are not simulated (they only narrow the interval), and when even the mildest trial of a
+    round is that slow, only it is simulated (whether the factors above it can pass is all that
+    is left to learn); the result is ``outpaced`` when nothing faster than ``bound_s`` can pass.
+
+    ``defer``: return at the first passing trial, its bisection left in ``Verified.pending``
+    (branch and bound runs it only if its ``floor_s`` can still beat the best verified time).
+
+    A profile at least ``settings.sweep_from_s`` long is tightened site by site instead
+    (``_sweep``; ``defer`` does not apply): its trials run only from the checkpoint before
+    their site to a settling time after it. On the short routes of
+    ``bench/verification_ratio.py`` the rounds above verify faster (forced onto them the
+    sweep gave max verified / T_lb 1.048 on the example, 1.086 on narrow aisles, vs 1.030,
+    1.067), so they keep them.
+    """
+    search = _Search(base, clearance, settings, "local", bound_s)
+    base = base.shaped(settings.reference_shaping_s)
+    sweep = base.duration_s >= settings.sweep_from_s
+    start = _first_run(search, base) if sweep else (base, search.check([base])[0])
+    if start[1].passed:
+        return search.done(*start, 1)
+    factors = sorted((float(f) for f in factors), reverse=True)
+    rounds = _sweep if sweep else _tighten_locally
+    forces = rounds(search, start, factors, False, defer)
+    if forces.passed or forces.outpaced:
+        return forces
+    search.rounds_before = forces.iterations - 1
+    return rounds(search, start, factors, True, defer)
+
+
+def _tighten_locally(
+    search: _Search,
+    start: tuple[Profile, Verdict],
+    factors: list[float],
+    tighten_speed: bool,
+    defer: bool,
+) -> Verified:
+    """``verify_local``'s rounds from the failing (shaped) profile and verdict ``start``."""
+    settings, base, current = search.settings, start[0], start
+    tau = np.ones(base.s.size)
+    it = 1
+    for it in range(2, settings.max_iterations + 2):
+        weight = _window_weight(current[0], current[1].fail_s, settings)
+        if not np.any(weight > 0.0):
+            weight[:] = 1.0
+        taus = [_shrunk(tau, weight, f, settings) for f in factors]
+        mildest = _reprofile(base, taus[0], tighten_speed)
+        if search.slow(mildest):
+            # Every trial of this round and every later round is slower than the bound; only
+            # a factor above the mildest one can still win, and only if the mildest passes.
+            taus, factors = taus[:1], factors[:1]
+        # Mildest first, pass/fail only, up to the first pass (``_Search.first_pass``). When none
+        # passes, the next round's windows need every failure of the trial it goes on from: that
+        # one trial is run again in full (``_Search.in_full``).
+        more = [partial(_reprofile, base, t, tighten_speed) for t in taus[1:]]
+        trials, verdicts = search.first_pass(mildest, more)
+        if verdicts[-1].passed:
+            # Bisect the window factor between the passing one and the milder failing one (1 when
+            # the mildest passed), to the uniform baseline's precision.
+            k = len(verdicts) - 1
+            f_fail, failed = (factors[k - 1], trials[k - 1]) if k > 0 else (1.0, current[0])
+            trial = partial(_window_trial, base, tau, weight, settings, tighten_speed)
+            finish = partial(
+                _finish, search, trial, factors[k], f_fail, (trials[k], verdicts[k]),
+                failed.duration_s, it,
+            )  # fmt: skip
+            if not defer:
+                return finish(search.bound_s)
+            ver = search.done(trials[k], verdicts[k], it)
+            return replace(ver, pending=finish, floor_s=float(failed.duration_s))
+        if search.slow(trials[0]):
+            return search.done(*current, it, outpaced=True)
+        k = _next_trial(base, weight > 0.0, verdicts, current[1])
+        tau, current = taus[k], (trials[k], search.in_full(trials[k], verdicts[k]))
+        if search.slow(current[0]):
+            # Later rounds only tighten τ further: nothing left can beat the bound.
+            return search.done(*current, it, outpaced=True)
+        if float(tau.min()) <= settings.min_tightening:
+            break
+    return search.done(*current, it)
+
+
+def _finish(
+    search: _Search,
+    trial: Callable[[float], Profile],
+    lo: float,
+    hi: float,
+    best: tuple[Profile, Verdict],
+    t_fail: float,
+    it: int,
+    bound_s: float,
+) -> Verified:
+    """The bisection of a window factor between a passing ``lo`` and a failing ``hi``
+    (``_bisect``'s arguments; ``it``: the rounds so far), pruned by ``bound_s`` (s)."""
+    search.bound_s = bound_s
+    best, _, _ = _bisect(
+        search, trial, lo, hi, best, t_fail, probes=2,
+        time_tolerance=search.settings.refine_time_tolerance,
+    )  # fmt: skip
+    return search.done(*best, it)
+
+
+def _next_trial(
+    base: Profile, window: np.ndarray, verdicts: Sequence[Verdict], current: Verdict
+) -> int:
+    """The trial a round without a pass goes on from: the mildest that cured every failure
+    inside the ``window`` (grid points, Shape (N + 1,) bool), else ``_progressed``'s choice."""
+    for k, v in enumerate(verdicts):
+        at = np.searchsorted(base.s, v.fail_s).clip(0, base.s.size - 1)
+        if not np.any(window[at]):
+            return k
+    return _progressed(verdicts, current, len(verdicts) - 1)
+
+
+def _progressed(verdicts: Sequence[Verdict], current: Verdict, fallback: int) -> int:
+    """The mildest trial whose first failure lies further along the path than ``current``'s,
+    else ``fallback``.
+
+    A run that slips or tips early fails everywhere after (the error and the burden's swing carry
+    on), so one round's windows cover much of the path and a trial that still fails inside them
+    may have cured what it could: the next failure is further on. Continuing from the strongest
+    trial instead compounded the factors over the whole stretch each round (τ 0.42 where the
+    uniform baseline needs 0.66, on a 28 m narrow-aisle route of a 0.6 m vehicle).
+    """
+    first = min(current.fail_s, default=-math.inf)
+    for k, v in enumerate(verdicts):
+        if v.fail_s and min(v.fail_s) > first:
+            return k
+    return fallback

@@ -1,0 +1,149 @@
+"""Local tightening of a long route: one failure site at a time, in arc-length order.
+
+On a long route the local search (``planner.verify.local``) tightens one failure site at a time,
+in arc-length order, each trial's runs starting from the stored state of the run it refines just
+before the trial's reference departs from that run's (``dynamics.simulate.Checkpoint``): the
+verdict returned is still one closed-loop run from start to goal, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from functools import partial
+
+import numpy as np
+from scipy import ndimage
+
+from planner.speed.profile import Profile
+from planner.verify.search import (
+    Verified,
+    _bisect,
+    _reprofile,
+    _Search,
+    _shrunk,
+    _window_trial,
+    _window_weight,
+)
+from planner.verify.verdict import Verdict, VerifySettings
+
+
+def _time_at(profile: Profile, s_m: float) -> float:
+    """When ``profile``'s (shaped) motion reaches arc length ``s_m`` (s; at most its end)."""
+    return float(np.interp(s_m, profile.s, profile.t)) + profile.shaping_s
+
+
+def _site(profile: Profile, fail_s: Sequence[float], settings: VerifySettings) -> np.ndarray:
+    """``_window_weight`` of the failures kept only over the first failure's window (its
+    connected stretch of weight > 0), Shape (N + 1,): the site a sweep's round tightens."""
+    weight = _window_weight(profile, fail_s, settings)
+    inside = weight > 0.0
+    if not fail_s or not np.any(inside):
+        return np.ones(profile.s.size)
+    labels, _ = ndimage.label(inside)
+    at = int(np.searchsorted(profile.s, min(fail_s)).clip(0, profile.s.size - 1))
+    label = labels[at] if labels[at] else labels[np.flatnonzero(inside)[0]]
+    return np.where(labels == label, weight, 0.0)
+
+
+def _site_failures(search: _Search, current: tuple[Profile, Verdict]) -> Verdict:
+    """``current``'s verdict with every failure up to ``settle_s`` × 2 after its first one: the
+    runs stopped at their breach go on (from their last checkpoint) without stopping up to
+    there, so the site's window covers all it has to (``_Search.in_full``'s reason)."""
+    profile, verdict = current
+    if not verdict.fail_s or not any(r.stopped_on_breach for r in verdict.results):
+        return verdict
+    end_s = _time_at(profile, min(verdict.fail_s)) + 2.0 * search.settings.settle_s
+    search.parent, search.until = verdict, lambda _p: end_s
+    return search.check([profile])[0]
+
+
+def _sweep(
+    search: _Search,
+    start: tuple[Profile, Verdict],
+    factors: list[float],
+    tighten_speed: bool,
+    defer: bool,
+) -> Verified:
+    """``verify_local``'s rounds for a long route: one failure site at a time, in arc-length
+    order.
+
+    A round tightens τ by each factor (mildest first) over the first failure's window only
+    (``_site``) and runs each trial from the current run's last checkpoint before the trial's
+    reference departs from it, up to ``settle_s`` after the window: the prefix is the current
+    run's, already passed. The first trial that cures the site (nothing fails up to the window's
+    end) is refined by bisection on the factor like ``_finish`` (same criterion), then run on to
+    the end of the route (from its own last checkpoint); its first failure, if any, is the next
+    round's site. If no factor cures the site, the round goes on from the strongest trial. The
+    verdict returned is of a run from start to goal, stitched from restarted runs that are
+    bit-identical to one uninterrupted run of the profile (``dynamics.simulate.Checkpoint``).
+    ``defer`` is not used: the bisection of a site costs only runs over that site.
+    """
+    settings, base, current = search.settings, start[0], start
+    tau = np.ones(base.s.size)
+    it = 1
+    for it in range(2, 3 * settings.max_iterations + 2):
+        verdict = _site_failures(search, current)
+        site = _site(current[0], verdict.fail_s, settings)
+        end_m = float(current[0].s[np.flatnonzero(site > 0.0)[-1]])
+        search.parent = verdict
+        search.until = lambda p, end_m=end_m: _time_at(p, end_m) + settings.settle_s
+        cured = lambda v, end_m=end_m: v.passed or min(v.fail_s, default=math.inf) > end_m  # noqa: E731
+        taus = [_shrunk(tau, site, f, settings) for f in factors]
+        trials: list[Profile] = []
+        verdicts: list[Verdict] = []
+        for t in taus:
+            trials.append(_reprofile(base, t, tighten_speed))
+            if search.slow(trials[-1]):
+                break
+            verdicts.extend(search.check(trials[-1:], pass_fail_only=True))
+            if cured(verdicts[-1]):
+                break
+        if not verdicts:
+            return search.done(*current, it, outpaced=True)
+        k = len(verdicts) - 1
+        if cured(verdicts[k]):
+            f_fail, failed = (factors[k - 1], trials[k - 1]) if k > 0 else (1.0, current[0])
+            trial = partial(_window_trial, base, tau, site, settings, tighten_speed)
+            best, _, f_best = _bisect(
+                search, trial, factors[k], f_fail, (trials[k], verdicts[k]), failed.duration_s,
+                probes=2, time_tolerance=settings.refine_time_tolerance, ok=cured,
+            )  # fmt: skip
+            tau = _shrunk(tau, site, f_best, settings)
+        else:
+            best, tau = (trials[k], verdicts[k]), taus[k]
+        current = _run_on(search, best)
+        if current[1].passed:
+            return search.done(*current, it)
+        if search.slow(current[0]):
+            return search.done(*current, it, outpaced=True)
+        if float(tau.min()) <= settings.min_tightening:
+            break
+    return search.done(*current, it)
+
+
+#: A sweep's first run of the untightened profile goes this far (s) before it goes on to the goal
+#: (from its checkpoint there): a long route usually fails first at its launch, and the rest of
+#: its reference is then evaluated only once, for the run that has cured it.
+FIRST_STRETCH_S = 10.0
+
+
+def _first_run(search: _Search, base: Profile) -> tuple[Profile, Verdict]:
+    """``base`` run pass/fail up to its first failure (a sweep needs only that one: the rest of
+    its site's are found by ``_site_failures``), in two stretches (``FIRST_STRETCH_S``)."""
+    search.until = lambda _p: FIRST_STRETCH_S
+    return _run_on(search, (base, search.check([base], pass_fail_only=True)[0]))
+
+
+def _run_on(search: _Search, run: tuple[Profile, Verdict]) -> tuple[Profile, Verdict]:
+    """``run`` with its runs, ended before the reference's end, gone on to it (pass/fail, from
+    their last checkpoint)."""
+    profile, verdict = run
+    search.until = None
+    if not verdict.partial or any(r.stopped_on_breach for r in verdict.results):
+        search.parent = None
+        return run
+    search.parent = verdict
+    ran_on = search.check([profile], pass_fail_only=True)[0]
+    search.parent = None
+    return profile, ran_on
