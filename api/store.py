@@ -16,7 +16,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from sqlalchemy import (
     JSON,
@@ -117,6 +117,10 @@ class PreparedRow(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=_now)
 
 
+#: Which GeoJSON columns of a prepared record a read decodes (``Store.get_prepared``).
+GeoJSONColumns = bool | Literal["territory", "graph"]
+
+
 def cache_token(row: PreparedRow) -> str:
     """Key of a prepared payload in the workers' caches: changes when the graph is qualified."""
     from planner.prepared_key import cache_token as token
@@ -175,18 +179,41 @@ def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
     cur.close()
 
 
+class JSONWithText(dict[str, Any]):
+    """A JSON object that carries its own JSON text, which the store writes as it is.
+
+    A stored answer's result (``api.answers``) is written again for every repeated query; for a
+    long route that is megabytes of JSON, and serialising it again was most of the service
+    process's time per repeated query. ``text`` must be the JSON of this mapping.
+    """
+
+    __slots__ = ("text",)
+
+    def __init__(self, mapping: dict[str, Any], text: str) -> None:
+        super().__init__(mapping)
+        self.text = text
+
+
+def _json_serializer(value: Any) -> str:
+    return value.text if isinstance(value, JSONWithText) else json.dumps(value)
+
+
 def make_engine(url: str) -> Engine:
-    """An engine for ``url``; SQLite files get WAL, busy timeout and foreign keys."""
+    """An engine for ``url``; SQLite files get WAL, busy timeout and foreign keys. JSON columns
+    take a ``JSONWithText``'s text without serialising it again."""
     if url.startswith("sqlite"):
         path = url.split(":///", 1)[-1]
         if path and path != ":memory:":
             Path(path).parent.mkdir(parents=True, exist_ok=True)
         engine = create_engine(
-            url, connect_args={"check_same_thread": False, "timeout": 10.0}, pool_pre_ping=True
+            url,
+            connect_args={"check_same_thread": False, "timeout": 10.0},
+            pool_pre_ping=True,
+            json_serializer=_json_serializer,
         )
         event.listen(engine, "connect", _sqlite_pragmas)
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    return create_engine(url, pool_pre_ping=True, json_serializer=_json_serializer)
 
 
 #: Key of the PostgreSQL advisory lock held while creating the tables (any constant will do).
@@ -420,13 +447,20 @@ class Store:
             )
             return list(s.scalars(stmt))
 
-    def get_prepared(self, key: str, geojson: bool = True) -> PreparedRow | None:
-        """The prepared record of ``key``. ``geojson=False`` leaves the two GeoJSON columns
-        unread (the returned row must not touch them): decoding them is most of a read (~25 ms
-        of ~27 ms for the example warehouse), and planning needs only the payload."""
-        options = [] if geojson else [defer(PreparedRow.territory_geojson, raiseload=True)]
-        if not geojson:
-            options.append(defer(PreparedRow.graph_geojson, raiseload=True))
+    def get_prepared(self, key: str, geojson: GeoJSONColumns = True) -> PreparedRow | None:
+        """The prepared record of ``key``. ``geojson``: which GeoJSON columns to read (``True``
+        both, ``False`` neither, ``"territory"`` or ``"graph"`` that one); the returned row must
+        not touch the others. Decoding them is most of a read (~25 ms of ~27 ms for the example
+        warehouse; a 2 km hall's graph is 2 MB of JSON, 94% of a territory read): planning needs
+        only the payload, a territory read only the territory."""
+        options = [
+            defer(column, raiseload=True)
+            for name, column in (
+                ("territory", PreparedRow.territory_geojson),
+                ("graph", PreparedRow.graph_geojson),
+            )
+            if geojson is not True and geojson != name
+        ]
         with self._sessions() as s:
             return s.get(PreparedRow, key, options=options)
 
