@@ -42,14 +42,15 @@ def lif_schema(shared_dir: Path) -> dict:
 
 
 @pytest.fixture(scope="module", params=["example", "nav2_warehouse"])
-def prepared(request, shared_dir: Path):
+def prepared(request):
     from planner.maps import load_example, load_map
     from planner.pipeline import prepare_map
 
-    if request.param == "example":
+    if request.param == "example":  # bundled: runs without ../shared
         m = load_example()
     else:
-        path = shared_dir / "maps" / "ros" / "nav2_warehouse" / "warehouse.yaml"
+        shared = request.getfixturevalue("shared_dir")
+        path = shared / "maps" / "ros" / "nav2_warehouse" / "warehouse.yaml"
         if not path.is_file():
             pytest.skip("the Nav2 warehouse map is not in ../shared")
         m = load_map(path)
