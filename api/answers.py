@@ -66,7 +66,7 @@ class StoredAnswer:
 
 def _text(result: Mapping[str, Any]) -> str:
     kept = {k: v for k, v in result.items() if k != "compute_time_s"}
-    return json.dumps(kept, separators=(",", ":"))
+    return json.dumps(kept, separators=(",", ":"), allow_nan=False)
 
 
 class StoredAnswers:
@@ -108,7 +108,10 @@ class StoredAnswers:
 
     def put(self, key: str, result: Mapping[str, Any]) -> None:
         """Keep ``result`` under ``key``, dropping the least recently used past the budget."""
-        text = _text(result)
+        try:
+            text = _text(result)
+        except ValueError:  # a non-finite number: not JSON; the normal reply path answers it
+            return
         if len(text) > self.max_bytes:
             return
         with self._lock:

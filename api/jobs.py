@@ -88,7 +88,9 @@ def worker_threads(workers: int, cores: int | None = None) -> int:
     """Compute threads per worker process (the simulation's lanes, numba's
     ``NUMBA_NUM_THREADS``) so that ``workers`` processes use the ``cores`` (default this
     machine's) without oversubscribing them: at least 1."""
-    cores = cores if cores is not None else (os.cpu_count() or 1)
+    if cores is None:  # the cores this process may use (a CPU mask or a container's cpuset)
+        usable = getattr(os, "sched_getaffinity", None)
+        cores = len(usable(0)) if usable else (os.cpu_count() or 1)
     return max(1, cores // max(1, workers))
 
 

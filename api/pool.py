@@ -272,7 +272,7 @@ class Scheduler:
             retry = int(min(60, max(1, math.ceil(expected - wait_s))))
             raise BusyError(
                 f"this client's {mine + waiting} {self.name} computations ahead would take about "
-                f"{expected:.0f} s, more than the {wait_s:.0f} s this request can wait; retry in "
+                f"{expected:.1f} s, more than the {wait_s:.1f} s this request can wait; retry in "
                 f"about {retry} s",
                 retry,
                 reason="wait",

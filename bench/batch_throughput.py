@@ -103,10 +103,12 @@ def _rows(kind: str, one: str, runs: dict, n: int, extra: str) -> None:
         f"of the wall time; load {_load()}",
     )
     result(
-        f"batch CPU-time speed-up, {kind}, 2 workers (2 × CPU per query at 1 ÷ at 2)",
+        f"batch CPU-time speed-up, {kind}, 2 workers "
+        "(2 × CPU per query at 1 ÷ at 2; an upper bound)",
         2 * c1 / c2,
         "x",
-        note="the wall-time speed-up with two whole cores; the wall row is what the shared "
+        note="an upper bound on the wall-time speed-up with two whole cores (it leaves out idle "
+        "workers, the parent's pickling and the scheduler); the wall row is what the shared "
         "machine gave",
     )
 

@@ -191,8 +191,8 @@ def main() -> None:
         server = Server(
             Path(tmp) / "data",
             workers=args.workers,
-            # Queue every client's request rather than shedding load with 503 (the default of
-            # 64 would answer the 200-client level partly with 503 by design).
+            # Queue every client's request rather than shedding load (the default of 64 places
+            # would answer the 200-client level partly with 429 client-busy by design).
             OMNIPLAN_MAX_QUEUED_PLANS=str(max(levels) + 16),
             OMNIPLAN_PLAN_DEADLINE_S="300",
         )

@@ -219,7 +219,7 @@ def bench_big_maps(tiles: list[int], prof: _Profiler, repeats: int) -> None:
         prof.show(f"territory, example x{n * n}")
         with prof.run():
             t0, c0 = time.perf_counter(), time.process_time()
-            prepare_map(m, vehicle)
+            prepare_map(tiled(base, n), vehicle)  # a fresh map: nothing of it cached
             t_prep, c_prep = time.perf_counter() - t0, time.process_time() - c0
         prof.show(f"prepare_map, example x{n * n}")
         area = float(m.boundary.area)

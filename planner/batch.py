@@ -452,7 +452,8 @@ def run_batch(
         # are short ones, so the workers end close together instead of one waiting on a long
         # query started last.
         slots.sort(key=lambda s: -_span_m(queries[s[0]][s[1]]))
-        # Each map travels to each worker once, not with every query.
+        # Each map is unpickled once per worker, not with every query (Dask: also sent once;
+        # a process pool still pipes its bytes with each task).
         shared = {key: share_prepared(prepared[key], executor) for key in queries}
 
     def submit(slot: tuple[str, int]) -> Future | Finished[tuple[str, int], Outcome]:

@@ -585,7 +585,9 @@ def territory(
             radius_extra = 0.0
     else:
         radius_extra = 0.0
-    obstacles = m.obstacle_union
+    # A copy: Territory prepares its obstacles in place under its own lock, and the Map's
+    # cached union is shared by every territory made from it.
+    obstacles = shapely.from_wkb(shapely.to_wkb(m.obstacle_union))
     keepouts = shapely.union_all(m.keepouts) if m.keepouts else shapely.Polygon()
     sigma_grid = None
     if not m.markers:
