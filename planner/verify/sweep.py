@@ -92,16 +92,19 @@ def _sweep(
         taus = [_shrunk(tau, site, f, settings) for f in factors]
         trials: list[Profile] = []
         verdicts: list[Verdict] = []
+        slow = False
         for t in taus:
             trials.append(_reprofile(base, t, tighten_speed))
-            if search.slow(trials[-1]):
-                break
+            # The first trial slower than the bound is still run (as local tightening does): if
+            # it cures the site, the bisection's milder probes may beat the bound, so pruning it
+            # unrun would make branch and bound's answer differ from verifying every route.
+            slow = search.slow(trials[-1])
             verdicts.extend(search.check(trials[-1:], pass_fail_only=True))
-            if cured(verdicts[-1]):
+            if slow or cured(verdicts[-1]):
                 break
-        if not verdicts:
-            return search.done(*current, it, outpaced=True)
         k = len(verdicts) - 1
+        if slow and not cured(verdicts[k]):  # every later round is tighter, so slower still
+            return search.done(*current, it, outpaced=True)
         if cured(verdicts[k]):
             f_fail, failed = (factors[k - 1], trials[k - 1]) if k > 0 else (1.0, current[0])
             trial = partial(_window_trial, base, tau, site, settings, tighten_speed)
