@@ -154,9 +154,10 @@ def test_branch_and_bound_makes_dense_profiles_only_for_what_it_verifies():
     for r in verified:
         # What was verified is the dense profile, reported back as the trial's profile.
         assert r.profile is not None and r.verified.lower_bound_s == r.profile.duration_s
-    for r in ranked_lazy:
-        if r.status == "pruned" and r.profile is None:
-            assert lazy_trials[r.key].lower_bound_s > chosen.verified.duration_s
+    pruned = [r for r in ranked_lazy if r.status == "pruned"]
+    assert pruned and len(made) < len(arcs)  # some dense profile was never made
+    for r in pruned:
+        assert lazy_trials[r.key].lower_bound_s > chosen.verified.duration_s
     assert ranked_lazy[4].status == "no_safe_speed" and ranked_lazy[4].reason == "no way"
     every = branch_and_bound(lazy_trials, exhaustive=True)[1]
     assert [r.status for r in every].count("chosen") == 1
@@ -377,6 +378,9 @@ def test_a_sweep_returns_a_closed_loop_run_from_start_to_goal(arc_profile):
     swept = verify_local(arc_profile, _clearance, cfg)
     assert swept.passed and not swept.verdict.partial
     assert swept.duration_s >= arc_profile.duration_s
+    # It did restart: a later round's runs began from a checkpoint, not from rest.
+    assert swept.iterations > 1
+    assert any(r.first_cycle > 0 for r in swept.verdict.results)
     truth = verify(swept.profile, _clearance, cfg)
     assert truth.passed
     _assert_same_runs(swept.verdict.results, truth.results)
