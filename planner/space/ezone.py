@@ -125,7 +125,7 @@ class _SightBlockers:
 
     @cached_property
     def near(self) -> tuple:
-        """``sightlines.edges_near``: per marker, the edges within its range box (CSR), with
+        """Per marker, the edges within its range box (CSR, ``sightlines.edges_in_boxes``), with
         ``ends`` and ``flags``: the last arguments of ``screen_kernel``."""
         r = self.range_m + EPS_M
         ptr, ids = edges_in_boxes(self.edges, np.column_stack([self.markers - r, self.markers + r]))

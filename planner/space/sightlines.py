@@ -4,9 +4,9 @@ A sight line from a point p to a marker q is clear when it lies inside the map b
 not meet an obstacle (shrunk by the graze tolerance). The σ grid asks this for every (grid node,
 marker in range) pair, millions on a large map, and one GEOS predicate per pair was most of the
 territory's time. Here each pair is tested in numba against the boundary and obstacle edges near
-its marker (``edges_near``; for a compact group of points, those meeting the box of the group and
-the marker, ``edges_in_boxes``: fewer, and still every edge the line's own box meets), with margins
-that make every verdict certain:
+its marker (those within its range box, ``ezone._SightBlockers.near``; for a compact group of
+points, those meeting the box of the group and the marker, ``edges_in_boxes``: fewer, and still
+every edge the line's own box meets), with margins that make every verdict certain:
 
 - a proper crossing of any edge (all four orientations of the two segments nonzero beyond their
   rounding bound) means the line leaves the boundary or enters an obstacle: not clear;
@@ -154,18 +154,3 @@ def edges_in_boxes(tree: shapely.STRtree, boxes: np.ndarray) -> tuple[np.ndarray
 def edge_tree(ends: np.ndarray) -> shapely.STRtree:
     """An STRtree over edges (Shape (E, 4)); query results index ``ends``."""
     return shapely.STRtree(shapely.linestrings(ends.reshape(-1, 2, 2)))
-
-
-def edges_near(
-    boundary: shapely.Polygon, obstacles: np.ndarray, markers: np.ndarray, range_m: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Edges of the boundary's and obstacles' rings, and per marker those within its range box.
-
-    Returns:
-        ptr (M + 1,), edge ids (by marker), ends (E, 4) m, boundary flag (E,).
-    """
-    ends, flags = ring_edges(boundary, obstacles)
-    r = range_m + EPS_M
-    boxes = np.column_stack([markers - r, markers + r])
-    ptr, ei = edges_in_boxes(edge_tree(ends), boxes)
-    return ptr, ei, ends, flags

@@ -107,14 +107,9 @@ def bound_profile(variant: PathVariant, q: SpeedQuery) -> PathVariant:
     time and is needed only for the paths branch and bound simulates (one or two of ten on
     the bench queries); on the same grid it is never faster than the grid-only one.
     """
-    try:
-        prof = time_optimal_profile(
-            variant.path, variant.heading, q.vehicle, ds_m=q.ds_m, zones=q.zones, dense=False
-        )
-    except ProfileInfeasibleError as exc:
-        return replace(variant, reason=exc.reason)
-    if prof.duration_s > MAX_SIMULATION_HORIZON_S:
-        return replace(variant, reason=_OVER_HORIZON)
+    prof = _untightened(variant, q, dense=False)
+    if isinstance(prof, str):
+        return replace(variant, reason=prof)
     return replace(variant, profile=prof, dense=partial(dense_profile, variant, q))
 
 
@@ -125,9 +120,14 @@ _OVER_HORIZON = f"traversal time over the simulation horizon of {MAX_SIMULATION_
 def dense_profile(variant: PathVariant, q: SpeedQuery) -> Profile | str:
     """The untightened dense profile of ``variant`` (with a yaw law), or why it has none
     (infeasible, or longer than ``MAX_SIMULATION_HORIZON_S``)."""
+    return _untightened(variant, q, dense=True)
+
+
+def _untightened(variant: PathVariant, q: SpeedQuery, dense: bool) -> Profile | str:
+    """The untightened profile of ``variant`` (dense or grid-only), or why it has none."""
     try:
         prof = time_optimal_profile(
-            variant.path, variant.heading, q.vehicle, ds_m=q.ds_m, zones=q.zones
+            variant.path, variant.heading, q.vehicle, ds_m=q.ds_m, zones=q.zones, dense=dense
         )
     except ProfileInfeasibleError as exc:
         return exc.reason
