@@ -207,15 +207,20 @@ def test_pgm_p2_and_16bit(tmp_path: Path) -> None:
 # --- exact grid <-> polygon round trips ------------------------------------------------------
 
 
-@settings(max_examples=60, deadline=None)
-@given(
-    st.integers(1, 12).flatmap(
-        lambda h: st.integers(1, 12).flatmap(
+def _masks(max_side: int) -> st.SearchStrategy[np.ndarray]:
+    """Random boolean grids of 1..``max_side`` rows and columns."""
+    return st.integers(1, max_side).flatmap(
+        lambda h: st.integers(1, max_side).flatmap(
             lambda w: st.lists(st.booleans(), min_size=h * w, max_size=h * w).map(
                 lambda v: np.array(v, dtype=bool).reshape(h, w)
             )
         )
-    ),
+    )
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    _masks(12),
     st.sampled_from([0.05, 0.3, 1.0, 2.5]),
     st.tuples(st.floats(-50, 50), st.floats(-50, 50)),
 )
@@ -235,15 +240,7 @@ def _cell_union(free: np.ndarray) -> shapely.Geometry:
 
 
 @settings(max_examples=150, deadline=None)
-@given(
-    st.integers(1, 14).flatmap(
-        lambda h: st.integers(1, 14).flatmap(
-            lambda w: st.lists(st.booleans(), min_size=h * w, max_size=h * w).map(
-                lambda v: np.array(v, dtype=bool).reshape(h, w)
-            )
-        )
-    )
-)
+@given(_masks(14))
 def test_traced_polygons_are_the_union_of_the_cells(free: np.ndarray) -> None:
     geom = mask_to_polygons(free, 1.0)
     union = _cell_union(free)
