@@ -447,6 +447,15 @@ def test_busy_process_answers_503(tmp_path: Path) -> None:
         assert c.post("/v1/maps", json=square_map()).status_code == 201
 
 
+def _assert_client_busy(r) -> dict:
+    """``r`` is a 429 client-busy naming the share setting, with a Retry-After; its body."""
+    body = assert_problem(r, 429)
+    assert body["type"].endswith("client-busy")
+    assert int(r.headers["retry-after"]) >= 1
+    assert "OMNIPLAN_CLIENT_MAX_SHARE" in body["detail"]
+    return body
+
+
 def test_a_client_over_its_share_waits_for_a_place_then_gets_429(tmp_path: Path) -> None:
     release = threading.Event()
     # 4 places, a client's share 2: 2 queued or running and 2 more waiting.
@@ -470,10 +479,7 @@ def test_a_client_over_its_share_waits_for_a_place_then_gets_429(tmp_path: Path)
                 assert time.monotonic() < deadline and not answers, answers
                 time.sleep(0.01)
             r = c.post("/v1/maps", json=square_map())
-            body = assert_problem(r, 429)
-            assert body["type"].endswith("client-busy")
-            assert int(r.headers["retry-after"]) >= 1
-            assert "OMNIPLAN_CLIENT_MAX_SHARE" in body["detail"]
+            _assert_client_busy(r)
         finally:
             release.set()
         for t in waiting:
@@ -561,11 +567,7 @@ def test_a_client_flooding_stored_answers_gets_429_while_another_gets_its_answer
             assert mine.status_code == 200, mine.text
             assert not flood and events == ["hammer in"]  # the victim did not wait for them
             for r in refused:
-                body = assert_problem(r, 429)
-                assert body["type"].endswith("client-busy")
-                assert int(r.headers["retry-after"]) >= 1
-                assert "stored plans" in body["detail"]
-                assert "OMNIPLAN_CLIENT_MAX_SHARE" in body["detail"]
+                assert "stored plans" in _assert_client_busy(r)["detail"]
         finally:
             release.set()
         for t in threads:
