@@ -485,10 +485,11 @@ def _answer(
     chosen = next((v for r in records for v in r.variants if v.chosen), None)
     figures = {"f_safe_n": float(used.vehicle.f_safe), "vehicle": vehicle_summary(used)}
     if chosen is None and stopped:
-        simulated = sum(v.ranked.verified is not None for r in records for v in r.variants)
+        paths = [v for r in records for v in r.variants]
+        simulated = sum(v.ranked.verified is not None for v in paths)
         raise PlanTimeoutError(
-            f"the time budget ran out verifying candidates ({simulated} of {len(records)} "
-            "simulated, none passed)"
+            f"the time budget ran out verifying candidates ({simulated} of {len(paths)} paths "
+            f"of the {len(records)} candidates simulated, none passed)"
         )
     if chosen is None:
         stages = clock.stages

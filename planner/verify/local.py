@@ -11,7 +11,7 @@ runs to the end). A long route is tightened one failure site at a time instead
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import replace
 from functools import partial
 
@@ -20,12 +20,12 @@ import numpy as np
 from planner.speed.profile import Profile
 from planner.verify.search import (
     Verified,
-    _bisect,
-    _reprofile,
+    _progressed,
     _Search,
-    _shrunk,
     _window_trial,
     _window_weight,
+    refine,
+    try_factors,
 )
 from planner.verify.sweep import _first_run, _sweep
 from planner.verify.verdict import ClearanceFn, Verdict, VerifySettings
@@ -100,61 +100,37 @@ def _tighten_locally(
         weight = _window_weight(current[0], current[1].fail_s, settings)
         if not np.any(weight > 0.0):
             weight[:] = 1.0
-        taus = [_shrunk(tau, weight, f, settings) for f in factors]
-        mildest = _reprofile(base, taus[0], tighten_speed)
-        if search.slow(mildest):
-            # Every trial of this round and every later round is slower than the bound; only
-            # a factor above the mildest one can still win, and only if the mildest passes.
-            taus, factors = taus[:1], factors[:1]
-        # Mildest first, pass/fail only, up to the first pass (``_Search.first_pass``). When none
+        trial = partial(_window_trial, base, tau, weight, settings, tighten_speed)
+        # Mildest first, pass/fail only, up to the first pass (``try_factors``). When none
         # passes, the next round's windows need every failure of the trial it goes on from: that
-        # one trial is run again in full (``_Search.in_full``).
-        more = [partial(_reprofile, base, t, tighten_speed) for t in taus[1:]]
-        trials, verdicts = search.first_pass(mildest, more)
+        # one trial is run on past its breach (``_Search.in_full``).
+        trials, verdicts, _ = try_factors(search, trial, factors)
         if verdicts[-1].passed:
             # Bisect the window factor between the passing one and the milder failing one (1 when
             # the mildest passed), to the uniform baseline's precision.
             k = len(verdicts) - 1
-            f_fail, failed = (factors[k - 1], trials[k - 1]) if k > 0 else (1.0, current[0])
-            trial = partial(_window_trial, base, tau, weight, settings, tighten_speed)
-            finish = partial(
-                _finish, search, trial, factors[k], f_fail, (trials[k], verdicts[k]),
-                failed.duration_s, it,
-            )  # fmt: skip
+            args = (search, trial, factors, (trials, verdicts), current[0])
+            finish = partial(_finish, args, it)
             if not defer:
                 return finish(search.bound_s)
             ver = search.done(trials[k], verdicts[k], it)
-            return replace(ver, pending=finish, floor_s=float(failed.duration_s))
-        if search.slow(trials[0]):
-            return search.done(*current, it, outpaced=True)
+            floor = trials[k - 1] if k > 0 else current[0]
+            return replace(ver, pending=finish, floor_s=float(floor.duration_s))
         k = _next_trial(base, weight > 0.0, verdicts, current[1])
-        tau, current = taus[k], (trials[k], search.in_full(trials[k], verdicts[k]))
+        tau, current = trials[k].tightening, (trials[k], search.in_full(trials[k], verdicts[k]))
         if search.slow(current[0]):
-            # Later rounds only tighten τ further: nothing left can beat the bound.
+            # Later rounds only tighten its τ further: nothing left can beat the bound.
             return search.done(*current, it, outpaced=True)
         if float(tau.min()) <= settings.min_tightening:
             break
     return search.done(*current, it)
 
 
-def _finish(
-    search: _Search,
-    trial: Callable[[float], Profile],
-    lo: float,
-    hi: float,
-    best: tuple[Profile, Verdict],
-    t_fail: float,
-    it: int,
-    bound_s: float,
-) -> Verified:
-    """The bisection of a window factor between a passing ``lo`` and a failing ``hi``
-    (``_bisect``'s arguments; ``it``: the rounds so far), pruned by ``bound_s`` (s)."""
-    search.bound_s = bound_s
-    best, _, _ = _bisect(
-        search, trial, lo, hi, best, t_fail, probes=2,
-        time_tolerance=search.settings.refine_time_tolerance,
-    )  # fmt: skip
-    return search.done(*best, it)
+def _finish(args: tuple, it: int, bound_s: float) -> Verified:
+    """The bisection ``refine(*args, bound_s)`` of a round that passed (``it``: the rounds so
+    far), pruned by ``bound_s`` (s): what a deferred search leaves in ``Verified.pending``."""
+    best, _ = refine(*args, bound_s)
+    return args[0].done(*best, it)
 
 
 def _next_trial(
@@ -167,20 +143,3 @@ def _next_trial(
         if not np.any(window[at]):
             return k
     return _progressed(verdicts, current, len(verdicts) - 1)
-
-
-def _progressed(verdicts: Sequence[Verdict], current: Verdict, fallback: int) -> int:
-    """The mildest trial whose first failure lies further along the path than ``current``'s,
-    else ``fallback``.
-
-    A run that slips or tips early fails everywhere after (the error and the burden's swing carry
-    on), so one round's windows cover much of the path and a trial that still fails inside them
-    may have cured what it could: the next failure is further on. Continuing from the strongest
-    trial instead compounded the factors over the whole stretch each round (τ 0.42 where the
-    uniform baseline needs 0.66, on a 28 m narrow-aisle route of a 0.6 m vehicle).
-    """
-    first = min(current.fail_s, default=-math.inf)
-    for k, v in enumerate(verdicts):
-        if v.fail_s and min(v.fail_s) > first:
-            return k
-    return fallback

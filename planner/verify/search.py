@@ -90,47 +90,31 @@ class _Search:
         self.cycles = 0
         # Rounds of an earlier tightening pass, counted into every result's iterations.
         self.rounds_before = 0
-        # A sweep's runs start from the checkpoints of ``parent``'s (see ``verify_many``) and
-        # end at ``until(profile)`` (s; None = at the end).
-        self.parent: Verdict | None = None
-        self.until: Callable[[Profile], float | None] | None = None
 
-    def check(self, profiles: Sequence[Profile], pass_fail_only: bool = False) -> list[Verdict]:
-        """``verify_many`` of the profiles."""
+    def check(
+        self,
+        profiles: Sequence[Profile],
+        pass_fail_only: bool = False,
+        parent: Verdict | None = None,
+        until_s: float | None = None,
+    ) -> list[Verdict]:
+        """``verify_many`` of the profiles, counted: each run starts from the checkpoints of
+        ``parent`` (a verdict of this search; ``None`` = at rest) where it can, and ends at
+        ``until_s`` (s; ``None`` = at the end)."""
         if not profiles:
             return []
-        parents = None if self.parent is None else [self.parent] * len(profiles)
-        until = None if self.until is None else [self.until(p) for p in profiles]
+        n = len(profiles)
         verdicts = verify_many(
-            profiles, self.clearance, self.settings, pass_fail_only, parents, until
+            profiles, self.clearance, self.settings, pass_fail_only, [parent] * n, [until_s] * n
         )
-        self.simulated += len(profiles)
+        self.simulated += n
         self.cycles += sum(r.steps - r.first_cycle for v in verdicts for r in v.results)
         return verdicts
 
-    def first_pass(
-        self, first: Profile, more: Sequence[Callable[[], Profile]]
-    ) -> tuple[list[Profile], list[Verdict]]:
-        """``first`` then the profiles ``more`` builds, each made and simulated (pass/fail only)
-        in order up to the first that passes, and their verdicts.
-
-        The caller wants the first passing one of an order (the mildest tightening first): a
-        failing lane stops at its first breach, so trying them one at a time costs about one
-        full-length run per call, where running them all as parallel lanes ran every passing
-        one to the end and then kept only the mildest (and made every profile first).
-        """
-        profiles: list[Profile] = []
-        verdicts: list[Verdict] = []
-        for build in [lambda: first, *more]:
-            profiles.append(build())
-            verdicts.extend(self.check(profiles[-1:], pass_fail_only=True))
-            if verdicts[-1].passed:
-                break
-        return profiles, verdicts
-
     def in_full(self, profile: Profile, verdict: Verdict) -> Verdict:
-        """``verdict`` of ``profile``, simulated again in full if some lane of it stopped at its
-        first breach (its failures further on are then unknown).
+        """``verdict`` of ``profile``, its runs gone on past their first breach if some lane of
+        it stopped there (its failures further on are then unknown): from their last
+        checkpoint, so only the rest of the route is simulated again.
 
         Only the trial a round without a pass goes on from is completed: running every failed
         trial again in full (as this search did before) cost one more full-length run per
@@ -139,13 +123,12 @@ class _Search:
         """
         if not any(r.stopped_on_breach for r in verdict.results):
             return verdict
-        full = verify_many([profile], self.clearance, self.settings)[0]
-        self.cycles += sum(r.steps - r.first_cycle for r in full.results)
-        return full
+        return self.check([profile], parent=verdict)[0]
 
-    def slow(self, profile: Profile) -> bool:
-        """Whether ``profile`` is too slow to win against the bound, whether it passes or not."""
-        return profile.duration_s >= self.bound_s
+    def slow(self, profile: Profile, bound_s: float | None = None) -> bool:
+        """Whether ``profile`` is too slow to win against the bound (``bound_s`` s, else the
+        search's), whether it passes or not."""
+        return profile.duration_s >= (self.bound_s if bound_s is None else bound_s)
 
     def done(
         self, profile: Profile, verdict: Verdict, iterations: int, outpaced: bool = False
@@ -155,7 +138,7 @@ class _Search:
         results = tuple(replace(r, checkpoints=None) for r in verdict.results)
         return Verified(
             profile=profile,
-            verdict=replace(verdict, reference=None, profile=None, results=results),
+            verdict=replace(verdict, reference=None, profile=None, settings=None, results=results),
             lower_bound_s=float(self.base.t[-1]),
             method=self.method,
             iterations=iterations + self.rounds_before,
@@ -163,6 +146,73 @@ class _Search:
             outpaced=outpaced,
             simulated_cycles=self.cycles,
         )
+
+
+def _to_the_end(_profile: Profile) -> float | None:
+    return None
+
+
+def try_factors(
+    search: _Search,
+    trial: Callable[[float], Profile],
+    factors: Sequence[float],
+    ok: Callable[[Verdict], bool] = lambda v: v.passed,
+    parent: Verdict | None = None,
+    until: Callable[[Profile], float | None] = _to_the_end,
+) -> tuple[list[Profile], list[Verdict], bool]:
+    """The trials of one round: ``trial(f)`` for each factor, mildest first, each made and
+    simulated pass/fail only (from ``parent``'s checkpoints, up to ``until(profile)`` s) in
+    order up to the first that is ``ok`` or too slow to win (``search.slow``; it is still
+    run: if it is ok, the bisection's milder probes may beat the bound, so pruning it unrun
+    would make branch and bound's answer differ from verifying every route; every stronger
+    one is slower still).
+
+    One at a time, mildest first: a failing lane stops at its first breach, so a round costs
+    about one run of the stretch judged, where running them all as parallel lanes ran every
+    passing one to the end and then kept only the mildest.
+
+    Returns:
+        ``(profiles, verdicts, whether the last one is too slow to win)``.
+    """
+    profiles: list[Profile] = []
+    verdicts: list[Verdict] = []
+    slow = False
+    for f in factors:
+        profiles.append(trial(f))
+        slow = search.slow(profiles[-1])
+        verdicts.extend(search.check(profiles[-1:], True, parent, until(profiles[-1])))
+        if slow or ok(verdicts[-1]):
+            break
+    return profiles, verdicts, slow
+
+
+def refine(
+    search: _Search,
+    trial: Callable[[float], Profile],
+    factors: Sequence[float],
+    tried: tuple[list[Profile], list[Verdict]],
+    failing: Profile,
+    bound_s: float,
+    ok: Callable[[Verdict], bool] = lambda v: v.passed,
+    parent: Verdict | None = None,
+    until: Callable[[Profile], float | None] = _to_the_end,
+) -> tuple[tuple[Profile, Verdict], float]:
+    """The bisection of a round (``try_factors``) whose last trial is ``ok``: between its
+    factor and the next milder one (1, the round's ``failing`` profile, when the mildest
+    was ok), to ``refine_time_tolerance`` (``_bisect``), pruned by ``bound_s`` (s).
+
+    Returns:
+        ``((profile, verdict) of the mildest ok factor, that factor)``.
+    """
+    profiles, verdicts = tried
+    k = len(verdicts) - 1
+    f_fail, failed = (factors[k - 1], profiles[k - 1]) if k > 0 else (1.0, failing)
+    best, _, f_best = _bisect(
+        search, trial, factors[k], f_fail, (profiles[k], verdicts[k]), failed.duration_s,
+        probes=2, bound_s=bound_s, time_tolerance=search.settings.refine_time_tolerance,
+        ok=ok, parent=parent, until=until,
+    )  # fmt: skip
+    return best, f_best
 
 
 def _bisect(
@@ -173,9 +223,12 @@ def _bisect(
     best: tuple[Profile, Verdict],
     t_fail: float,
     probes: int,
+    bound_s: float,
     max_rounds: float = math.inf,
     time_tolerance: float | None = None,
     ok: Callable[[Verdict], bool] = lambda v: v.passed,
+    parent: Verdict | None = None,
+    until: Callable[[Profile], float | None] = _to_the_end,
 ) -> tuple[tuple[Profile, Verdict], int, float]:
     """The mildest passing tightening factor between a passing ``lo`` and a failing ``hi``.
 
@@ -185,12 +238,14 @@ def _bisect(
     between it and the next milder failing probe, until it is narrower than
     ``bisect_tolerance`` × hi, ``max_rounds`` rounds ran, or (with a ``time_tolerance``) the
     passing profile is at most that fraction slower than the failing one (time ``t_fail`` s).
-    Probes too slow to win (``search.slow``) are not simulated: they only narrow the interval.
+    Probes at least ``bound_s`` slow cannot win and are not simulated: they only narrow the
+    interval.
 
     Args:
         trial: the profile of a factor.
         best: ``lo``'s profile and verdict.
         ok: what passing means (a sweep's: nothing fails up to its site's end).
+        parent, until: where the probes' runs start and end (``_Search.check``).
 
     Returns:
         ``((profile, verdict) of the mildest passing factor, rounds run, that factor)``.
@@ -206,17 +261,49 @@ def _bisect(
         new_lo, new_hi = lo, hi
         for f in np.linspace(lo, hi, probes + 2)[-2:0:-1].tolist():
             p = trial(f)
-            if search.slow(p):
+            if search.slow(p, bound_s):
                 # So is every stronger probe: they only narrow the interval.
                 new_lo = f
                 break
-            v = search.check([p], pass_fail_only=True)[0]
+            v = search.check([p], True, parent, until(p))[0]
             if ok(v):
                 new_lo, best, best_f = f, (p, v), f
                 break
             new_hi, t_fail = f, p.duration_s
         lo, hi = new_lo, new_hi
     return best, rounds, best_f
+
+
+def _new(fail_s: Sequence[float], done_m: float) -> tuple[float, ...]:
+    """The failures at or beyond ``done_m`` (m), where the sweep's cured sites end; all of them
+    if there are none.
+
+    Up to there the run is a cured site's (bit for bit): nothing failed in it but the wheels'
+    slip, whose tolerance is a total over the run, so a later slip that exceeds it lists the
+    earlier, tolerated slipping instants too. Taking the first of those as the next site
+    tightened a cured site again and again (example route #2: 1.029 -> 1.050).
+    """
+    later = tuple(f for f in fail_s if f >= done_m)
+    return later or tuple(fail_s)
+
+
+def _progressed(
+    verdicts: Sequence[Verdict], current: Verdict, fallback: int, done_m: float = 0.0
+) -> int:
+    """The mildest trial whose first failure lies further along the path than ``current``'s,
+    else ``fallback`` (failures counted at or beyond ``done_m`` m, ``_new``).
+
+    A run that slips or tips early fails everywhere after (the error and the burden's swing carry
+    on), so one round's windows cover much of the path and a trial that still fails inside them
+    may have cured what it could: the next failure is further on. Continuing from the strongest
+    trial instead compounded the factors over the whole stretch each round (τ 0.42 where the
+    uniform baseline needs 0.66, on a 28 m narrow-aisle route of a 0.6 m vehicle).
+    """
+    first = min(_new(current.fail_s, done_m), default=-math.inf)
+    for k, v in enumerate(verdicts):
+        if v.fail_s and min(_new(v.fail_s, done_m)) > first:
+            return k
+    return fallback
 
 
 def _window_weight(

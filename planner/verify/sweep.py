@@ -18,12 +18,14 @@ from scipy import ndimage
 from planner.speed.profile import Profile
 from planner.verify.search import (
     Verified,
-    _bisect,
-    _reprofile,
+    _new,
+    _progressed,
     _Search,
     _shrunk,
     _window_trial,
     _window_weight,
+    refine,
+    try_factors,
 )
 from planner.verify.verdict import Verdict, VerifySettings
 
@@ -46,16 +48,16 @@ def _site(profile: Profile, fail_s: Sequence[float], settings: VerifySettings) -
     return np.where(labels == label, weight, 0.0)
 
 
-def _site_failures(search: _Search, current: tuple[Profile, Verdict]) -> Verdict:
-    """``current``'s verdict with every failure up to ``settle_s`` × 2 after its first one: the
-    runs stopped at their breach go on (from their last checkpoint) without stopping up to
-    there, so the site's window covers all it has to (``_Search.in_full``'s reason)."""
+def _site_failures(search: _Search, current: tuple[Profile, Verdict], done_m: float) -> Verdict:
+    """``current``'s verdict with every failure up to ``settle_s`` × 2 after its first new one
+    (``_new``): the runs stopped at their breach go on (from their last checkpoint) without
+    stopping up to there, so the site's window covers all it has to (``_Search.in_full``'s
+    reason)."""
     profile, verdict = current
     if not verdict.fail_s or not any(r.stopped_on_breach for r in verdict.results):
         return verdict
-    end_s = _time_at(profile, min(verdict.fail_s)) + 2.0 * search.settings.settle_s
-    search.parent, search.until = verdict, lambda _p: end_s
-    return search.check([profile])[0]
+    end_s = _time_at(profile, min(_new(verdict.fail_s, done_m))) + 2.0 * search.settings.settle_s
+    return search.check([profile], parent=verdict, until_s=end_s)[0]
 
 
 def _sweep(
@@ -68,53 +70,43 @@ def _sweep(
     """``verify_local``'s rounds for a long route: one failure site at a time, in arc-length
     order.
 
-    A round tightens τ by each factor (mildest first) over the first failure's window only
-    (``_site``) and runs each trial from the current run's last checkpoint before the trial's
-    reference departs from it, up to ``settle_s`` after the window: the prefix is the current
-    run's, already passed. The first trial that cures the site (nothing fails up to the window's
-    end) is refined by bisection on the factor like ``_finish`` (same criterion), then run on to
-    the end of the route (from its own last checkpoint); its first failure, if any, is the next
-    round's site. If no factor cures the site, the round goes on from the strongest trial. The
-    verdict returned is of a run from start to goal, stitched from restarted runs that are
+    A round tightens τ by each factor (mildest first) over the first new failure's window only
+    (``_site``, ``_new``) and runs each trial from the current run's last checkpoint before the
+    trial's reference departs from it, up to ``settle_s`` after the window: the prefix is the
+    current run's, already passed. The first trial that cures the site (nothing fails up to the
+    window's end) is refined by bisection on the factor (``refine``, as ``_tighten_locally``
+    does), then run on to the end of the route (from its own last checkpoint); its first new
+    failure, if any, is the next round's site. If no factor cures the site, the round goes on
+    from the mildest trial whose first new failure lies further along (``_progressed``), else
+    the strongest: going on from the strongest compounded the factors over a site whose
+    window reached a later failure (narrow-aisle route #1: 1.062 -> 1.086). The verdict
+    returned is of a run from start to goal, stitched from restarted runs that are
     bit-identical to one uninterrupted run of the profile (``dynamics.simulate.Checkpoint``).
     ``defer`` is not used: the bisection of a site costs only runs over that site.
     """
     settings, base, current = search.settings, start[0], start
     tau = np.ones(base.s.size)
+    done_m = 0.0
     it = 1
     for it in range(2, 3 * settings.max_iterations + 2):
-        verdict = _site_failures(search, current)
-        site = _site(current[0], verdict.fail_s, settings)
+        verdict = _site_failures(search, current, done_m)
+        site = _site(current[0], _new(verdict.fail_s, done_m), settings)
         end_m = float(current[0].s[np.flatnonzero(site > 0.0)[-1]])
-        search.parent = verdict
-        search.until = lambda p, end_m=end_m: _time_at(p, end_m) + settings.settle_s
+        until = lambda p, end_m=end_m: _time_at(p, end_m) + settings.settle_s  # noqa: E731
         cured = lambda v, end_m=end_m: v.passed or min(v.fail_s, default=math.inf) > end_m  # noqa: E731
-        taus = [_shrunk(tau, site, f, settings) for f in factors]
-        trials: list[Profile] = []
-        verdicts: list[Verdict] = []
-        slow = False
-        for t in taus:
-            trials.append(_reprofile(base, t, tighten_speed))
-            # The first trial slower than the bound is still run (as local tightening does): if
-            # it cures the site, the bisection's milder probes may beat the bound, so pruning it
-            # unrun would make branch and bound's answer differ from verifying every route.
-            slow = search.slow(trials[-1])
-            verdicts.extend(search.check(trials[-1:], pass_fail_only=True))
-            if slow or cured(verdicts[-1]):
-                break
+        trial = partial(_window_trial, base, tau, site, settings, tighten_speed)
+        trials, verdicts, _ = try_factors(search, trial, factors, cured, verdict, until)
         k = len(verdicts) - 1
-        if slow and not cured(verdicts[k]):  # every later round is tighter, so slower still
-            return search.done(*current, it, outpaced=True)
         if cured(verdicts[k]):
-            f_fail, failed = (factors[k - 1], trials[k - 1]) if k > 0 else (1.0, current[0])
-            trial = partial(_window_trial, base, tau, site, settings, tighten_speed)
-            best, _, f_best = _bisect(
-                search, trial, factors[k], f_fail, (trials[k], verdicts[k]), failed.duration_s,
-                probes=2, time_tolerance=settings.refine_time_tolerance, ok=cured,
-            )  # fmt: skip
+            tried = (trials, verdicts)
+            best, f_best = refine(
+                search, trial, factors, tried, current[0], search.bound_s, cured, verdict, until
+            )
             tau = _shrunk(tau, site, f_best, settings)
+            done_m = max(done_m, end_m)
         else:
-            best, tau = (trials[k], verdicts[k]), taus[k]
+            k = _progressed(verdicts, verdict, k, done_m)
+            best, tau = (trials[k], verdicts[k]), trials[k].tightening
         current = _run_on(search, best)
         if current[1].passed:
             return search.done(*current, it)
@@ -134,19 +126,13 @@ FIRST_STRETCH_S = 10.0
 def _first_run(search: _Search, base: Profile) -> tuple[Profile, Verdict]:
     """``base`` run pass/fail up to its first failure (a sweep needs only that one: the rest of
     its site's are found by ``_site_failures``), in two stretches (``FIRST_STRETCH_S``)."""
-    search.until = lambda _p: FIRST_STRETCH_S
-    return _run_on(search, (base, search.check([base], pass_fail_only=True)[0]))
+    return _run_on(search, (base, search.check([base], True, until_s=FIRST_STRETCH_S)[0]))
 
 
 def _run_on(search: _Search, run: tuple[Profile, Verdict]) -> tuple[Profile, Verdict]:
     """``run`` with its runs, ended before the reference's end, gone on to it (pass/fail, from
     their last checkpoint)."""
     profile, verdict = run
-    search.until = None
     if not verdict.partial or any(r.stopped_on_breach for r in verdict.results):
-        search.parent = None
         return run
-    search.parent = verdict
-    ran_on = search.check([profile], pass_fail_only=True)[0]
-    search.parent = None
-    return profile, ran_on
+    return profile, search.check([profile], True, parent=verdict)[0]

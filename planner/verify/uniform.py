@@ -75,7 +75,7 @@ def verify_uniform(
         return search.done(*last, it)
     # Refine between the passing lo and the failing hi (to the τ tolerance alone).
     best, rounds, _ = _bisect(
-        search, trial, lo, hi, best, last[0].duration_s, lanes_per_round,
+        search, trial, lo, hi, best, last[0].duration_s, lanes_per_round, bound_s,
         max_rounds=settings.max_iterations - it + 1,
     )  # fmt: skip
     return search.done(*best, it + rounds)

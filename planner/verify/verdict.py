@@ -176,8 +176,8 @@ class Verdict:
         min_clearance_margin_m: smallest (local clearance − tracking error) over the run (m).
         fail_s: arc lengths (m) where something failed, for local tightening.
         results: the simulation of each scenario, in order.
-        reference: the reference the runs tracked, of ``profile`` (both ``None`` once the
-            search is done with them).
+        reference: the reference the runs tracked, of ``profile``, under ``settings`` (all
+            ``None`` once the search is done with them).
         partial: the runs were ended before the end of the reference (``verify_many``'s
             ``until_s``): ``passed`` then only says that nothing failed up to there.
     """
@@ -196,6 +196,7 @@ class Verdict:
     reference: Reference | None = field(default=None, repr=False, compare=False)
     partial: bool = False
     profile: Profile | None = field(default=None, repr=False, compare=False)
+    settings: VerifySettings | None = field(default=None, repr=False, compare=False)
 
 
 def _lane(reference, vehicle: Vehicle, settings: VerifySettings, scenario: Scenario) -> Lane:
@@ -364,10 +365,11 @@ def verify_many(
     refs: list[Reference] = []
     cuts: list[int | None] = []
     for prof, parent, until in zip(profiles, parents, until_s, strict=True):
-        starts = _checkpoints(prof, parent, settings)
         rows = int(math.ceil((prof.duration_s + settings.hold_s) / settings.dt_s)) + 1
         cut = None if until is None else int(math.ceil(until / settings.dt_s))
         cut = None if cut is None or cut >= rows - 1 else max(cut, 1)
+        # A run starts before its last cycle (``Lane.start``).
+        starts = _checkpoints(prof, parent, settings, (rows - 1 if cut is None else cut) - 1)
         ref = _reference(prof, parent, starts, settings, cut)
         refs.append(ref)
         cuts.append(cut)
@@ -390,6 +392,7 @@ def verify_many(
             reference=refs[k],
             partial=cuts[k] is not None,
             profile=prof,
+            settings=settings,
         )
         for k, prof in enumerate(profiles)
     ]
@@ -412,6 +415,7 @@ def _same_rows(profile: Profile, parent: Verdict, dt_s: float) -> int:
         or parent.reference.dt_s != dt_s
         or old.path is not profile.path
         or old.heading is not profile.heading
+        or old.vehicle != profile.vehicle
         or old.shaping_s != profile.shaping_s
         or old.s.size != profile.s.size
     ):
@@ -429,14 +433,20 @@ def _same_rows(profile: Profile, parent: Verdict, dt_s: float) -> int:
 
 
 def _checkpoints(
-    profile: Profile, parent: Verdict | None, settings: VerifySettings
+    profile: Profile, parent: Verdict | None, settings: VerifySettings, last: int
 ) -> list[Checkpoint | None]:
     """Per scenario, the checkpoint of ``parent``'s run to start ``profile``'s from (the last
-    one before their references part), or ``None`` (start at rest)."""
+    one before their references part, and at or before the run's cycle ``last``), or
+    ``None`` (start at rest).
+
+    Only a run of the same lanes can be gone on from: the parent's runs must have been made
+    under the same settings (controller, scenarios, control period) and for the same vehicle
+    (the plant and the controller's model), else its stored states are another system's.
+    """
     none = [None] * len(settings.scenarios)
-    if parent is None:
+    if parent is None or parent.settings != settings:
         return none
-    rows = _same_rows(profile, parent, settings.dt_s)
+    rows = min(_same_rows(profile, parent, settings.dt_s), last)
     starts = [
         None if r.checkpoints is None or rows < 1 else r.checkpoints.before(rows)
         for r in parent.results

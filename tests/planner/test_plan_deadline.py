@@ -13,6 +13,7 @@ import planner.graph.stage as graph_stage
 import planner.path.stage as path_stage
 import planner.speed.stage as speed_stage
 import planner.verify.branch as branch_mod
+import planner.verify.stage as verify_stage
 from planner.batch import BatchQuery, run_batch
 from planner.graph.candidates import find_candidates
 from planner.maps import map_from_dict
@@ -107,9 +108,23 @@ def test_verification_past_the_budget_with_nothing_verified_is_a_timeout(
         )
 
     monkeypatch.setattr(branch_mod, "verify_local", failing)
+    # The message counts paths (a candidate's skeleton path and its bent one), as branch and
+    # bound was given them.
+    given = []
+    real_bb = verify_stage.branch_and_bound
+
+    def recorded(trials, *args, **kwargs):
+        given.extend(trials)
+        return real_bb(trials, *args, **kwargs)
+
+    monkeypatch.setattr(verify_stage, "branch_and_bound", recorded)
     opts = PlanOptions(deadline=lambda: calls["verify_local"] >= 1)
-    with pytest.raises(PlanTimeoutError, match=f"verifying candidates \\(1 of {n_candidates}"):
+    with pytest.raises(PlanTimeoutError, match="verifying candidates") as caught:
         plan_prepared(prepared, START, GOAL, opts)
+    assert len(given) > n_candidates  # some candidate has a bent path too
+    assert f"(1 of {len(given)} paths of the {n_candidates} candidates simulated" in str(
+        caught.value
+    )
     # Without the budget every candidate with a profile would have been simulated.
     assert calls["verify_local"] == 1
 

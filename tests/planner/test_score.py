@@ -387,3 +387,85 @@ def test_a_sweep_returns_a_closed_loop_run_from_start_to_goal(arc_profile):
     # A bound it cannot beat: outpaced, never a pass slower than the bound.
     bounded = verify_local(arc_profile, _clearance, cfg, bound_s=arc_profile.duration_s + 0.01)
     assert bounded.outpaced and not bounded.passed
+
+
+def test_a_run_restarts_only_from_checkpoints_of_the_same_vehicle_and_settings(arc_profile):
+    """A parent's stored loop states belong to its vehicle and lanes: a profile with the same
+    arrays for another vehicle, or verified under other settings, runs from rest, and its
+    verdict is that of the run from rest."""
+    from planner.verify.verdict import verify_many
+
+    cfg = VerifySettings()
+    base = arc_profile.shaped(cfg.reference_shaping_s)
+    (parent,) = verify_many([base], _clearance, cfg)
+    (same,) = verify_many([base], _clearance, cfg, parents=[parent], until_s=[3.0])
+    assert all(r.first_cycle > 0 for r in same.results)  # the guard lets the same system on
+    heavy = replace(
+        base, vehicle=replace(base.vehicle, body_mass_kg=2.0 * base.vehicle.body_mass_kg)
+    )
+    (restarted,) = verify_many([heavy], _clearance, cfg, parents=[parent])
+    (truth,) = verify_many([heavy], _clearance, cfg)
+    assert all(r.first_cycle == 0 for r in restarted.results)
+    _assert_same_runs(restarted.results, truth.results)
+    other = replace(cfg, scenarios=(Scenario("B", burden_wheel=1),))
+    (moved,) = verify_many([base], _clearance, other, parents=[parent])
+    (rest,) = verify_many([base], _clearance, other)
+    assert all(r.first_cycle == 0 for r in moved.results)
+    _assert_same_runs(moved.results, rest.results)
+
+
+def test_a_run_ended_early_restarts_from_a_checkpoint_before_its_end(arc_profile):
+    """A run ended before the parent's last checkpoint still starts from one of the parent's
+    (the last before its end), not from rest, and is the run from rest up to there."""
+    from planner.verify.verdict import verify_many
+
+    cfg = VerifySettings()
+    base = arc_profile.shaped(cfg.reference_shaping_s)
+    (parent,) = verify_many([base], _clearance, cfg)
+    (cut,) = verify_many([base], _clearance, cfg, parents=[parent], until_s=[2.05])
+    (truth,) = verify_many([base], _clearance, cfg, until_s=[2.05])
+    assert [r.first_cycle for r in cut.results] == [2000]
+    _assert_same_runs(cut.results, truth.results)
+
+
+def test_searches_count_every_run_they_simulate(arc_profile, monkeypatch):
+    """``simulated_profiles`` and ``simulated_cycles`` count every profile run and every
+    control cycle simulated, the runs gone on past a breach included (counted here at
+    ``verify_many``, independently of the search's own bookkeeping)."""
+    import planner.verify.search as search_mod
+
+    real = search_mod.verify_many
+    seen = {"profiles": 0, "cycles": 0}
+
+    def counted(profiles, *args, **kwargs):
+        out = real(profiles, *args, **kwargs)
+        seen["profiles"] += len(profiles)
+        seen["cycles"] += sum(r.steps - r.first_cycle for v in out for r in v.results)
+        return out
+
+    monkeypatch.setattr(search_mod, "verify_many", counted)
+    went_on = []
+    real_in_full = search_mod._Search.in_full
+
+    def in_full(self, profile, verdict):
+        out = real_in_full(self, profile, verdict)
+        if any(r.stopped_on_breach for r in verdict.results):
+            went_on.append((profile, out))
+        return out
+
+    monkeypatch.setattr(search_mod._Search, "in_full", in_full)
+    cfg = VerifySettings(max_iterations=3)
+    # Factors too mild to cure the slip in one round: the round goes on from a trial whose
+    # run stopped at its breach, gone on past it from its last checkpoint.
+    cases = ((_clearance, (0.99, 0.98)), (lambda s: np.full(np.size(s), 1e-7), (0.9, 0.75)))
+    for clearance, factors in cases:
+        seen.update(profiles=0, cycles=0)
+        ver = verify_local(arc_profile, clearance, cfg, factors)
+        assert (ver.simulated_profiles, ver.simulated_cycles) == (
+            seen["profiles"],
+            seen["cycles"],
+        )
+    assert went_on  # some run was gone on past its breach: from a checkpoint, as from rest
+    for profile, out in went_on:
+        assert all(r.first_cycle > 0 for r in out.results)
+        _assert_same_runs(out.results, real([profile], _clearance, cfg)[0].results)
