@@ -4,8 +4,9 @@ Where it fails, the limits are tightened *locally* (factors τ < 1 of ``planner.
 window around each failing arc length; the force limits first, the speed bounds too only when that
 finds nothing) and the profile is recomputed, until it passes. The search tries its trial
 profiles one at a time, mildest first (a failing run stops at its breach, so only a passing one
-runs to the end). A long route is tightened one failure site at a time instead
-(``planner.verify.sweep``).
+runs to the end). By default a route is tightened one failure site at a time
+(``planner.verify.sweep``, ``VerifySettings.sweep_from_s``); the rounds here tighten every
+failing window at once.
 """
 
 from __future__ import annotations
@@ -63,12 +64,10 @@ def verify_local(
     ``defer``: return at the first passing trial, its bisection left in ``Verified.pending``
     (branch and bound runs it only if its ``floor_s`` can still beat the best verified time).
 
-    A profile at least ``settings.sweep_from_s`` long is tightened site by site instead
-    (``_sweep``; ``defer`` does not apply): its trials run only from the checkpoint before
-    their site to a settling time after it. On the short routes of
-    ``bench/verification_ratio.py`` the rounds above verify faster (forced onto them the
-    sweep gave max verified / T_lb 1.048 on the example, 1.086 on narrow aisles, vs 1.030,
-    1.067), so they keep them.
+    A profile at least ``settings.sweep_from_s`` long (by default every one) is tightened site
+    by site instead (``_sweep``; ``defer`` does not apply): its trials run only from the
+    checkpoint before their site to a settling time after it (see ``VerifySettings``
+    for what that changed).
     """
     search = _Search(base, clearance, settings, "local", bound_s)
     base = base.shaped(settings.reference_shaping_s)

@@ -1,6 +1,6 @@
-"""Local tightening of a long route: one failure site at a time, in arc-length order.
+"""Local tightening site by site: one failure site at a time, in arc-length order.
 
-On a long route the local search (``planner.verify.local``) tightens one failure site at a time,
+The local search (``planner.verify.local``) tightens one failure site at a time,
 in arc-length order, each trial's runs starting from the stored state of the run it refines just
 before the trial's reference departs from that run's (``dynamics.simulate.Checkpoint``): the
 verdict returned is still one closed-loop run from start to goal, bit for bit.
@@ -67,7 +67,7 @@ def _sweep(
     tighten_speed: bool,
     defer: bool,
 ) -> Verified:
-    """``verify_local``'s rounds for a long route: one failure site at a time, in arc-length
+    """``verify_local``'s rounds site by site: one failure site at a time, in arc-length
     order.
 
     A round tightens τ by each factor (mildest first) over the first new failure's window only

@@ -118,9 +118,14 @@ class VerifySettings:
         sweep_from_s: a local search of a profile at least this long (s) tightens its failure
             sites one at a time in arc-length order (``_sweep``), each trial's run starting
             from the checkpoint before its site and ending a settling time after it; shorter
-            ones tighten every failing window at once each round. On a long route failures
-            lie far apart (the launch, the arrival): the windows of both made every trial's
-            reference differ from the start, so every trial ran the whole route again.
+            ones tighten every failing window at once each round. Failures lie apart (the
+            launch, the arrival): the windows of both made every trial's reference differ
+            from the start, so every trial ran the whole route again. 0 (every route is
+            swept): on the example query the plan simulated 0.063 M control cycles instead of
+            0.187 M (and verified 26.01 s instead of 26.05); verified / T_lb of the example's
+            candidates median 1.018, max 1.020 instead of 1.029, 1.033, of the narrow-aisle
+            plans median 1.011, max 1.088 (one route's arrival) instead of 1.012, 1.062
+            (``bench/verification_ratio.py``).
         settle_s: a sweep's trial runs this long after its site's window (s) before it is
             judged; what fails later is the next site's.
     """
@@ -141,7 +146,7 @@ class VerifySettings:
     bisect_tolerance: float = 0.02
     refine_time_tolerance: float = 0.002
     reference_shaping_s: float = 0.02
-    sweep_from_s: float = 60.0
+    sweep_from_s: float = 0.0
     settle_s: float = 1.0
 
     def __post_init__(self) -> None:

@@ -21,6 +21,8 @@ from planner.verify.uniform import verify_uniform
 from planner.verify.verdict import Scenario, VerifySettings, verify
 
 WIDE = 0.5  # m of clearance everywhere: tracking errors of a few mm never matter
+#: The local search's rounds over every failing window at once, not the site-by-site sweep.
+ROUNDS = VerifySettings(sweep_from_s=math.inf)
 
 
 def _clearance(_s):
@@ -175,10 +177,11 @@ def tight_arc_profile():
 
 
 def test_a_deferred_bisection_finishes_as_the_search_would(tight_arc_profile):
-    """``verify_local(defer=True)`` stops at the first passing trial; running what it left gives
-    the undeferred result, between the failing trial's time (its floor) and that pass."""
-    full = verify_local(tight_arc_profile, _clearance)
-    held = verify_local(tight_arc_profile, _clearance, defer=True)
+    """``verify_local(defer=True)`` of the rounds (a sweep does not defer) stops at the first
+    passing trial; running what it left gives the undeferred result, between the failing
+    trial's time (its floor) and that pass."""
+    full = verify_local(tight_arc_profile, _clearance, ROUNDS)
+    held = verify_local(tight_arc_profile, _clearance, ROUNDS, defer=True)
     assert held.passed and held.pending is not None
     # (On this arc the bisection has probes left to run, and they gain time.)
     assert held.simulated_profiles < full.simulated_profiles
@@ -454,7 +457,7 @@ def test_searches_count_every_run_they_simulate(arc_profile, monkeypatch):
         return out
 
     monkeypatch.setattr(search_mod._Search, "in_full", in_full)
-    cfg = VerifySettings(max_iterations=3)
+    cfg = replace(ROUNDS, max_iterations=3)
     # Factors too mild to cure the slip in one round: the round goes on from a trial whose
     # run stopped at its breach, gone on past it from its last checkpoint.
     cases = ((_clearance, (0.99, 0.98)), (lambda s: np.full(np.size(s), 1e-7), (0.9, 0.75)))
@@ -469,3 +472,7 @@ def test_searches_count_every_run_they_simulate(arc_profile, monkeypatch):
     for profile, out in went_on:
         assert all(r.first_cycle > 0 for r in out.results)
         _assert_same_runs(out.results, real([profile], _clearance, cfg)[0].results)
+    seen.update(profiles=0, cycles=0)
+    swept = verify_local(arc_profile, _clearance)  # the sweep's runs, counted alike
+    assert swept.iterations > 1
+    assert (swept.simulated_profiles, swept.simulated_cycles) == (seen["profiles"], seen["cycles"])
