@@ -25,6 +25,7 @@ verified route (``planner.verify.branch``).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -205,15 +206,26 @@ class Verdict:
 
 
 def _lane(reference, vehicle: Vehicle, settings: VerifySettings, scenario: Scenario) -> Lane:
+    controller, plant = _lane_parts(
+        vehicle, settings.controller_kind, settings.controller_preset, scenario
+    )
+    return Lane(reference=reference, controller=controller, plant=plant)
+
+
+@functools.lru_cache(maxsize=64)
+def _lane_parts(
+    vehicle: Vehicle, kind: str, preset: str, scenario: Scenario
+) -> tuple[ControllerSpec, Plant]:
+    """The controller and the plant of a scenario's lane (pure in their frozen arguments, so
+    kept: a controller's construction derives its deformation bounds from the model's
+    inverse dynamics, 1-5 ms, and a search makes a lane per trial and scenario)."""
     model = (
         vehicle if scenario.model_mass_scale == 1.0 else vehicle.scaled(scenario.model_mass_scale)
     )
     # The controller's model knows nothing of the burden; F_safe and μ do not enter eq. (1).
-    controller = ControllerSpec(
-        kind=settings.controller_kind, preset=settings.controller_preset, model=model
-    )
+    controller = ControllerSpec(kind=kind, preset=preset, model=model)
     burden = Burden(wheel=scenario.burden_wheel) if scenario.burden else None
-    return Lane(reference=reference, controller=controller, plant=Plant(vehicle, burden))
+    return controller, Plant(vehicle, burden)
 
 
 def _judge(
