@@ -21,7 +21,6 @@ import numpy as np
 from planner.speed.profile import Profile
 from planner.verify.search import (
     Verified,
-    _progressed,
     _Search,
     _window_trial,
     _window_weight,
@@ -142,3 +141,20 @@ def _next_trial(
         if not np.any(window[at]):
             return k
     return _progressed(verdicts, current, len(verdicts) - 1)
+
+
+def _progressed(verdicts: Sequence[Verdict], current: Verdict, fallback: int) -> int:
+    """The mildest trial whose first failure lies further along the path than ``current``'s,
+    else ``fallback``.
+
+    A run that slips or tips early fails everywhere after (the error and the burden's swing carry
+    on), so one round's windows cover much of the path and a trial that still fails inside them
+    may have cured what it could: the next failure is further on. Continuing from the strongest
+    trial instead compounded the factors over the whole stretch each round (τ 0.42 where the
+    uniform baseline needs 0.66, on a 28 m narrow-aisle route of a 0.6 m vehicle).
+    """
+    first = min(current.fail_s, default=-math.inf)
+    for k, v in enumerate(verdicts):
+        if v.fail_s and min(v.fail_s) > first:
+            return k
+    return fallback

@@ -274,38 +274,6 @@ def _bisect(
     return best, rounds, best_f
 
 
-def _new(fail_s: Sequence[float], done_m: float) -> tuple[float, ...]:
-    """The failures at or beyond ``done_m`` (m), where the sweep's cured sites end; all of them
-    if there are none.
-
-    Up to there the run is a cured site's (bit for bit): nothing failed in it but the wheels'
-    slip, whose tolerance is a total over the run, so a later slip that exceeds it lists the
-    earlier, tolerated slipping instants too. Taking the first of those as the next site
-    tightened a cured site again and again (example route #2: 1.029 -> 1.050).
-    """
-    later = tuple(f for f in fail_s if f >= done_m)
-    return later or tuple(fail_s)
-
-
-def _progressed(
-    verdicts: Sequence[Verdict], current: Verdict, fallback: int, done_m: float = 0.0
-) -> int:
-    """The mildest trial whose first failure lies further along the path than ``current``'s,
-    else ``fallback`` (failures counted at or beyond ``done_m`` m, ``_new``).
-
-    A run that slips or tips early fails everywhere after (the error and the burden's swing carry
-    on), so one round's windows cover much of the path and a trial that still fails inside them
-    may have cured what it could: the next failure is further on. Continuing from the strongest
-    trial instead compounded the factors over the whole stretch each round (τ 0.42 where the
-    uniform baseline needs 0.66, on a 28 m narrow-aisle route of a 0.6 m vehicle).
-    """
-    first = min(_new(current.fail_s, done_m), default=-math.inf)
-    for k, v in enumerate(verdicts):
-        if v.fail_s and min(_new(v.fail_s, done_m)) > first:
-            return k
-    return fallback
-
-
 def _window_weight(
     profile: Profile, fail_s: Sequence[float], settings: VerifySettings
 ) -> np.ndarray:

@@ -18,8 +18,6 @@ from scipy import ndimage
 from planner.speed.profile import Profile
 from planner.verify.search import (
     Verified,
-    _new,
-    _progressed,
     _Search,
     _shrunk,
     _window_trial,
@@ -46,6 +44,20 @@ def _site(profile: Profile, fail_s: Sequence[float], settings: VerifySettings) -
     at = int(np.searchsorted(profile.s, min(fail_s)).clip(0, profile.s.size - 1))
     label = labels[at] if labels[at] else labels[np.flatnonzero(inside)[0]]
     return np.where(labels == label, weight, 0.0)
+
+
+def _new(fail_s: Sequence[float], done_m: float) -> tuple[float, ...]:
+    """The failures at or beyond ``done_m`` (m), where the sweep's cured sites end; all of them
+    if there are none.
+
+    Up to there the run is a cured site's (bit for bit): nothing failed in it but the wheels'
+    slip, whose tolerance is a total over the run, so a later slip that exceeds it lists the
+    earlier, tolerated slipping instants too. Taking the first of those as the next site
+    tightened a cured site again and again (the example's route #2, swept: verified / T_lb
+    1.050, 1.016 with only the new failures).
+    """
+    later = tuple(f for f in fail_s if f >= done_m)
+    return later or tuple(fail_s)
 
 
 def _site_failures(search: _Search, current: tuple[Profile, Verdict], done_m: float) -> Verdict:
@@ -77,11 +89,11 @@ def _sweep(
     window's end) is refined by bisection on the factor (``refine``, as ``_tighten_locally``
     does), then run on to the end of the route (from its own last checkpoint); its first new
     failure, if any, is the next round's site. If no factor cures the site, the round goes on
-    from the mildest trial whose first new failure lies further along (``_progressed``), else
-    the strongest: going on from the strongest compounded the factors over a site whose
-    window reached a later failure (narrow-aisle route #1: 1.062 -> 1.086). The verdict
-    returned is of a run from start to goal, stitched from restarted runs that are
-    bit-identical to one uninterrupted run of the profile (``dynamics.simulate.Checkpoint``).
+    from the strongest trial (going on from the mildest that got further, as
+    ``_tighten_locally`` does, gave the same plans but on narrow-aisle route #1, 1.088
+    instead of 1.086). The verdict returned is of a run from start to goal, stitched from
+    restarted runs that are bit-identical to one uninterrupted run of the profile
+    (``dynamics.simulate.Checkpoint``).
     ``defer`` is not used: the bisection of a site costs only runs over that site.
     """
     settings, base, current = search.settings, start[0], start
@@ -104,8 +116,7 @@ def _sweep(
             )
             tau = _shrunk(tau, site, f_best, settings)
             done_m = max(done_m, end_m)
-        else:
-            k = _progressed(verdicts, verdict, k, done_m)
+        else:  # on from the strongest (if it is too slow to win, so is every later round)
             best, tau = (trials[k], verdicts[k]), trials[k].tightening
         current = _run_on(search, best)
         if current[1].passed:
