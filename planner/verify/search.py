@@ -32,7 +32,8 @@ class Verified:
         lower_bound_s: traversal time of the untightened profile (s).
         method: ``"local"`` or ``"uniform"``.
         iterations: verification rounds used.
-        simulated_profiles: how many trial profiles were simulated.
+        simulated_profiles: how many runs were simulated (a profile's runs gone on from
+            their checkpoints count again: each is a ``verify_many`` of it).
         outpaced: the search stopped because no profile left to try could beat ``bound_s`` of
             the verification (every remaining one is slower); ``profile`` is then the last one
             tried and did not pass.
