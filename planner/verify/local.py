@@ -44,8 +44,8 @@ def verify_local(
     Each round tries one trial per factor (τ × factor inside the failing windows), mildest
     first and pass/fail only, up to the first that passes; it wins, refined by bisection between
     it and the next milder factor. If none passes, the round continues from the mildest trial
-    that cured the failures inside the windows (else ``_progressed``'s), run again in full for
-    the failures found elsewhere.
+    that cured the failures inside the windows (else ``_progressed``'s), run on past its breach
+    (from its last checkpoint) for the failures found elsewhere.
 
     τ tightens the force limits only (``time_optimal_profile(tighten_speed=False)``): the runs
     fail where a force limit binds (a wheel slips or unloads) and the margin is needed there;
@@ -56,9 +56,9 @@ def verify_local(
 
     ``bound_s`` (branch and bound: the best time verified so far) prunes the search: a tighter τ
     never gives a faster profile, so a trial at least that slow cannot win. Bisection probes that
-    slow are not simulated (they only narrow the interval), and when even the mildest trial of a
-    round is that slow, only it is simulated (whether the factors above it can pass is all that
-    is left to learn); the result is ``outpaced`` when nothing faster than ``bound_s`` can pass.
+    slow are not simulated (they only narrow the interval), and a round stops at its first
+    trial that slow (``try_factors``: whether the factors above it can pass is all that is left
+    to learn); the result is ``outpaced`` when nothing faster than ``bound_s`` can pass.
 
     ``defer``: return at the first passing trial, its bisection left in ``Verified.pending``
     (branch and bound runs it only if its ``floor_s`` can still beat the best verified time).
