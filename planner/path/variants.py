@@ -41,7 +41,7 @@ class PathVariants:
         memoised view and its clearance, computed on first use: branch and bound simulates few
         candidates, and the exact distances of a long route cost more than its profile (0.3 s
         per 560 m route on the Moving AI warehouse at 3 m cells)."""
-        clearance = LazyClearance(spline, self.geometry, self.boundary)
+        clearance = LazyClearance(spline, self.geometry)
         return PathVariant(geometry, spline, CachedPath(spline), clearance)
 
 

@@ -173,40 +173,36 @@ def prepared_boundary(geometry: shapely.Geometry) -> shapely.Geometry:
 
 
 def path_clearance(
-    path: Any, geometry: shapely.Geometry, boundary: shapely.Geometry | None = None
+    path: Any, geometry: shapely.Geometry
 ) -> tuple[Callable[[np.ndarray], np.ndarray], float]:
     """Clearance along ``path`` (``PathSpline`` interface): distance to the territory's boundary.
 
-    ``boundary``: ``prepared_boundary(geometry)``, to reuse across paths (the same exact distance
-    as ``planner.graph.skeleton.boundary_distance``, via GEOS's indexed prepared distance).
+    The distances are :func:`exact_boundary_distance` over the geometry's shared index (the
+    compiled grid search): the values GEOS's distance to the boundary gives, bit for bit, at
+    about a ninth of the cost of a prepared ``shapely.distance`` per sample (a long route has
+    tens of thousands of samples).
 
     Returns:
         ``(clearance(s) for arc lengths s (m, Shape (N,)) → m, Shape (N,); its minimum in m)``,
         interpolated between samples ``CLEARANCE_STEP_M`` apart.
     """
-    boundary = prepared_boundary(geometry) if boundary is None else boundary
     s = np.linspace(
         0.0, path.length_m, max(int(math.ceil(path.length_m / CLEARANCE_STEP_M)), 2) + 1
     )
-    c = np.asarray(shapely.distance(boundary, shapely.points(path.position(s))), dtype=float)
+    c = exact_boundary_distance(geometry_boundary_index(geometry), path.position(s))
     return (lambda q: np.interp(np.asarray(q, float), s, c)), float(c.min())
 
 
 class LazyClearance:
-    """``path_clearance`` of a path, computed when first called or asked for its minimum.
+    """``path_clearance`` of a path, computed when first called or asked for its minimum."""
 
-    ``boundary``: returns ``prepared_boundary(geometry)`` (called once, when needed, so paths
-    can share one).
-    """
-
-    def __init__(self, path: Any, geometry: shapely.Geometry, boundary: Callable[[], Any]) -> None:
-        self._args = (path, geometry, boundary)
+    def __init__(self, path: Any, geometry: shapely.Geometry) -> None:
+        self._args = (path, geometry)
         self._fn: tuple[Callable[[np.ndarray], np.ndarray], float] | None = None
 
     def _get(self) -> tuple[Callable[[np.ndarray], np.ndarray], float]:
         if self._fn is None:
-            path, geometry, boundary = self._args
-            self._fn = path_clearance(path, geometry, boundary())
+            self._fn = path_clearance(*self._args)
         return self._fn
 
     def __call__(self, s: np.ndarray) -> np.ndarray:

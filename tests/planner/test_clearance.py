@@ -10,10 +10,12 @@ from hypothesis import strategies as st
 
 from planner.graph.skeleton import boundary_distance, boundary_tree
 from planner.space.clearance import (
+    CLEARANCE_STEP_M,
     boundary_index,
     boundary_segments,
     exact_boundary_distance,
     geometry_boundary_index,
+    path_clearance,
 )
 from planner.space.segment_grid import SegmentGrid
 
@@ -148,3 +150,35 @@ def test_segment_grid_registers_each_segment_in_every_cell_of_its_box_row_by_row
     cells, segs = _registrations(i0, i1, j0, j1, nx)
     assert cells.dtype == segs.dtype == np.int64
     assert list(zip(cells.tolist(), segs.tolist(), strict=True)) == pairs
+
+
+class _Polyline:
+    """A path by arc length along straight pieces (the ``PathSpline`` interface path_clearance
+    uses: ``length_m`` and ``position(s)``)."""
+
+    def __init__(self, xy: np.ndarray) -> None:
+        self._line = shapely.LineString(xy)
+        self.length_m = self._line.length
+
+    def position(self, s: np.ndarray) -> np.ndarray:
+        return shapely.get_coordinates(shapely.line_interpolate_point(self._line, s))
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(geom=_polygon_with_holes(), seed=st.integers(0, 2**16))
+def test_path_clearance_is_geos_distance_to_the_boundary_at_its_samples(geom, seed):
+    if geom.is_empty or geom.area < 1e-3:
+        return
+    rng = np.random.default_rng(seed)
+    minx, miny, maxx, maxy = geom.bounds
+    path = _Polyline(rng.uniform((minx, miny), (maxx, maxy), size=(4, 2)))
+    clearance, minimum = path_clearance(path, geom)
+    s = np.linspace(0.0, path.length_m, 37)
+    # at its own samples (CLEARANCE_STEP_M apart) the interpolant is the distance itself
+    steps = max(int(np.ceil(path.length_m / CLEARANCE_STEP_M)), 2)
+    own = np.linspace(0.0, path.length_m, steps + 1)
+    ref = shapely.distance(shapely.boundary(geom), shapely.points(path.position(own)))
+    np.testing.assert_allclose(clearance(own), ref, rtol=0.0, atol=1e-9)
+    assert minimum == pytest.approx(ref.min(), abs=1e-9)
+    # between them it interpolates: within the samples' range
+    assert np.all(clearance(s) >= ref.min() - 1e-9) and np.all(clearance(s) <= ref.max() + 1e-9)
