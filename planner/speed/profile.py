@@ -1000,7 +1000,7 @@ def _append_rows(lp: _Rows, extra: tuple[np.ndarray, ...] | None) -> _Rows:
 
 
 def _refine(
-    st: _Setup, lp: _Rows, xmax: np.ndarray
+    st: _Setup, lp: _Rows, xmax: np.ndarray, solve: Callable | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
     """Solve, dense-check, and grow or tighten the LP until every dense sample passes.
 
@@ -1013,16 +1013,17 @@ def _refine(
 
     Args:
         xmax: the grid points' speed² bounds, Shape (N + 1,).
+        solve: ``reachability.solve`` or a stand-in with its signature (``None``: it), e.g.
+            ``planner.speed.window``'s, whose ends are not at rest.
 
     Returns:
         ``(x (N + 1,), u (N,), hi (N + 1,), re-solves, smallest force slack over the samples N)``.
     """
     s, delta, n_f = st.s, st.delta, st.frac.size
+    solve = reachability.solve if solve is None else solve
     hint = reuse = None
     for attempt in range(_MAX_REFINE + 1):
-        x, u, hi, failed = reachability.solve(
-            lp.SA, lp.SB, lp.SG, xmax, delta, hint, lp.n_rows, reuse
-        )
+        x, u, hi, failed = solve(lp.SA, lp.SB, lp.SG, xmax, delta, hint, lp.n_rows, reuse)
         _raise_if_failed(s, failed)
         todo = (x[:-1] != lp.checked_x[:-1]) | (u != lp.checked_u) | (lp.bad > 0)
         n_bad, min_slack, n_found = reachability.dense_check(
@@ -1048,11 +1049,15 @@ def _refine(
 
 
 def _solve_dense(
-    st: _Setup, tau: np.ndarray, tau_speed: np.ndarray, xmax: np.ndarray
+    st: _Setup,
+    tau: np.ndarray,
+    tau_speed: np.ndarray,
+    xmax: np.ndarray,
+    solve: Callable | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int, float]:
     """(x, u, re-solves, smallest dense force slack) of a dense problem, admissible at every
     dense sample (see ``reachability.dense_check``); τ of the force rows and of the speed
-    bounds, Shape (N + 1,) each."""
+    bounds, Shape (N + 1,) each; ``solve`` as ``_refine``'s."""
     s, delta, frac, seg = st.s, st.delta, st.frac, st.seg
     n_seg = delta.size
     # τ varies linearly within a segment, matching the grid constraints at both ends.
@@ -1079,7 +1084,7 @@ def _solve_dense(
     box = _box(xmax, xb[:, 0] * c, xb[:, -1] * c)
     if np.any(convex):
         box = _raised_box(box, xmax, xb, frac, convex)
-    x, u, _, rounds, min_slack = _refine(st, lp, box)
+    x, u, _, rounds, min_slack = _refine(st, lp, box, solve)
     return x, u, rounds, min_slack
 
 

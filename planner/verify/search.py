@@ -19,6 +19,7 @@ import numpy as np
 from scipy import ndimage
 
 from planner.speed.profile import Profile, time_optimal_profile
+from planner.speed.window import windowed_profile
 from planner.verify.verdict import ClearanceFn, Verdict, VerifySettings, verify_many
 
 
@@ -332,3 +333,17 @@ def _window_trial(
 ) -> Profile:
     """``base`` re-solved with τ × ``factor`` inside the windows (``weight``, ``_shrunk``)."""
     return _reprofile(base, _shrunk(tau, weight, factor, settings), tighten_speed)
+
+
+def windowed_trial(
+    parent: Profile,
+    tau: np.ndarray,
+    weight: np.ndarray,
+    settings: VerifySettings,
+    tighten_speed: bool,
+    factor: float,
+) -> Profile:
+    """``_window_trial`` of ``parent``'s base, re-solved from ``parent`` (solved under τ,
+    Shape (N + 1,), with the same ``tighten_speed``) only over a window around where the new
+    factors differ from τ (``planner.speed.window``): the same profile, to float rounding."""
+    return windowed_profile(parent, _shrunk(tau, weight, factor, settings), tighten_speed)

@@ -20,10 +20,10 @@ from planner.verify.search import (
     Verified,
     _Search,
     _shrunk,
-    _window_trial,
     _window_weight,
     refine,
     try_factors,
+    windowed_trial,
 )
 from planner.verify.verdict import Verdict, VerifySettings
 
@@ -106,7 +106,9 @@ def _sweep(
         end_m = float(current[0].s[np.flatnonzero(site > 0.0)[-1]])
         until = lambda p, end_m=end_m: _time_at(p, end_m) + settings.settle_s  # noqa: E731
         cured = lambda v, end_m=end_m: v.passed or min(v.fail_s, default=math.inf) > end_m  # noqa: E731
-        trial = partial(_window_trial, base, tau, site, settings, tighten_speed)
+        # The trials differ from the current profile (solved under τ) only around the site:
+        # each is re-solved over a window there (``windowed_trial``; the same profile).
+        trial = partial(windowed_trial, current[0], tau, site, settings, tighten_speed)
         trials, verdicts, _ = try_factors(search, trial, factors, cured, verdict, until)
         k = len(verdicts) - 1
         if cured(verdicts[k]):
