@@ -153,6 +153,8 @@ def windowed_profile(parent: Profile, tau: np.ndarray, tighten_speed: bool = Tru
         a = int(np.searchsorted(parent.s, parent.s[max(span[0] - 1, 0)] - left_m))
         b = int(np.searchsorted(parent.s, parent.s[min(span[1] + 1, last)] + right_m))
         a, b = max(min(a, span[0] - 1), 0), min(max(b, span[1] + 1), last)
+        # Even: the speed box rises at even points first, then at odd ones (``_raised_box``).
+        a -= a % 2
         x_w, u_w, rounds, slack, left, right = _solve_window(st, parent, tau, tau_speed, a, b)
         if left and right:
             break

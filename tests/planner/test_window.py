@@ -113,3 +113,20 @@ def test_no_change_gives_the_parent_and_bad_factors_are_refused():
         windowed_profile(parent, np.zeros(parent.s.size))
     with pytest.raises(ValueError, match="tightening"):
         windowed_profile(parent, np.ones(3))
+
+
+@pytest.mark.parametrize(
+    ("radius", "start_yaw", "goal_yaw", "offset"), [(3.0, 0.0, 2.0, 0.5), (1.5, 1.0, -1.0, 0.0)]
+)
+def test_windows_at_every_grid_parity_on_turning_yaw_laws_are_the_full_re_solve(
+    radius, start_yaw, goal_yaw, offset
+):
+    # The yaw blends make the rim-speed bound convex within segments, where the speed box is
+    # raised point by point, even points first (a window starting at an odd point once gave
+    # x 0.02 m²/s² off the full re-solve here).
+    arc = ArcPath((0.0, 0.0), radius, 0.0, 10.0)
+    heading = make_heading(arc, start_yaw, goal_yaw, "tangent", offset)
+    parent = time_optimal_profile(arc, heading, Vehicle(), ds_m=0.1).shaped(0.2)
+    for lo in np.arange(0.3, 9.0, 0.7):
+        tau = _ramp(parent.s, lo, lo + 0.5, 0.7)
+        _assert_same(windowed_profile(parent, tau), _full(parent, tau, True))
