@@ -510,7 +510,9 @@ class _Setup:
             from these when they join the LP (a few per segment), not kept for all M m.
         zones: the speed zones; seg_cap: the least speed cap on x per segment (inf: none) and
             cap_kind: which (index into ``CAP_LABELS``, -1 none), (N,) each; rim_x: the
-            rim-speed bound alone per grid point, (N + 1,).
+            rim-speed bound alone per grid point, (N + 1,); untightened: ``bounds`` at τ = 1
+            (made for the speed limit curve, then every untightened profile's; never
+            written: writable arrays are the kernels' one specialisation).
     """
 
     path: CachedPath
@@ -536,11 +538,14 @@ class _Setup:
     cap_kind: np.ndarray | None = None
     seg_cap: np.ndarray | None = None
     rim_x: np.ndarray | None = None
+    untightened: tuple[np.ndarray, np.ndarray] | None = None
 
     def bounds(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The grid problem's right-hand sides under tightening factors tau (Shape (N + 1,)):
         the force rows' ``A u + B x <= G`` (G: N, Shape (N + 1, m)) and the bound on x
         (m²/s², Shape (N + 1,)), each with the solver's margin below the exact limit."""
+        if self.untightened is not None and np.all(tau == 1.0):
+            return self.untightened
         return _tightened_bounds(self.slack, self.xmax_raw, tau)
 
 
@@ -761,8 +766,22 @@ def _setup(
     zones: SpeedZones | None = None,
 ) -> _Setup:
     lim = force_limits(vehicle) if limits is None else limits
-    sparse = _sparse_rows(lim)
-    rows = (_dense_grid_rows if dense else _grid_rows)(path, heading, vehicle, s, sparse)
+    rows = (_dense_grid_rows if dense else _grid_rows)(path, heading, vehicle, s, _sparse_rows(lim))
+    return _finish_setup(path, heading, vehicle, s, lim, rows, dense, zones)
+
+
+def _finish_setup(
+    path: CachedPath,
+    heading: Heading,
+    vehicle: Vehicle,
+    s: np.ndarray,
+    lim: ForceLimits,
+    rows: _GridRows,
+    dense: bool,
+    zones: SpeedZones | None,
+) -> _Setup:
+    """The ``_Setup`` of a problem from its limit rows: the standstill check, the bounds on x
+    and the speed limit curve (arguments as ``_setup``'s)."""
     low, s_low, r_low = rows.lowest
     if low < 0.0:
         raise ProfileInfeasibleError(
@@ -774,9 +793,8 @@ def _setup(
     rim_x, seg_cap, cap_kind = _speed_bounds(path, heading, vehicle, s, zones, rows.rim_grid)
     xmax_raw = np.minimum(rim_x, grid_caps(seg_cap))
     mvc = np.empty(s.size)
-    reachability.maximum_velocity_curve(
-        rows.A, rows.B, *_tightened_bounds(rows.slack, xmax_raw, np.ones(s.size)), mvc
-    )
+    untightened = _tightened_bounds(rows.slack, xmax_raw, np.ones(s.size))
+    reachability.maximum_velocity_curve(rows.A, rows.B, *untightened, mvc)
     return _Setup(
         path=path,
         heading=heading,
@@ -794,6 +812,7 @@ def _setup(
         cap_kind=cap_kind,
         seg_cap=seg_cap,
         rim_x=rim_x,
+        untightened=untightened,
         **rows.dense,
     )
 
@@ -818,6 +837,15 @@ class _GridRows:
     dense: dict
 
 
+#: Points the static loads are checked at (``_static_parts``) per grid-only problem.
+_STATIC_PROBES = 16
+
+
+def _probe(n: int) -> slice:
+    """About ``_STATIC_PROBES`` of n points, the first included, spread over all of them."""
+    return slice(None, None, max(1, (n - 1) // _STATIC_PROBES))
+
+
 def _grid_rows(
     path: CachedPath, heading: Heading, vehicle: Vehicle, s: np.ndarray, sparse: tuple
 ) -> _GridRows:
@@ -826,11 +854,76 @@ def _grid_rows(
     A, B, slack = (np.empty((n, m)) for _ in range(3))
     # On the path itself: its memo keeps the grid's differentials, which every yaw law the
     # heading search compares on this grid shares (they were evaluated once per law before).
-    parts = _parts_at(path, heading, vehicle, s, slice(None))
+    parts = _parts_at(path, heading, vehicle, s, _probe(n))
     _point_rows_kernel(parts[:-1], sparse, A, B, slack)
+    return _GridRows(A, B, slack, parts[-1], _lowest(slack, s), {})
+
+
+def _lowest(slack: np.ndarray, s: np.ndarray) -> tuple[float, float, int]:
+    """``_GridRows.lowest`` of the static slack on grid s (Shapes (N + 1, m), (N + 1,))."""
     low_p, low_r = np.unravel_index(int(np.argmin(slack)), slack.shape)
-    lowest = (float(slack[low_p, low_r]), float(s[low_p]), int(low_r))
-    return _GridRows(A, B, slack, parts[-1], lowest, {})
+    return float(slack[low_p, low_r]), float(s[low_p]), int(low_r)
+
+
+def grid_only_durations(
+    path: ArcLengthPath,
+    headings: list[Heading],
+    vehicle: Vehicle,
+    ds_m: float,
+    zones: SpeedZones | None = None,
+) -> list[float | ProfileInfeasibleError]:
+    """The traversal time (s) of each yaw law's untightened grid-only profile on one grid of
+    spacing ``ds_m`` (m), or the ``ProfileInfeasibleError`` it raises: the same numbers as
+    ``time_optimal_profile(path, h, vehicle, ds_m, dense=False, zones=zones).duration_s``.
+
+    Eq. (1)'s parts and the limit rows of every law are made in one pass over the laws' points
+    stacked (the yaw search compares eight laws per path; law by law, the fixed cost of each
+    setup was most of a short path's search).
+    """
+    path = path if isinstance(path, CachedPath) else CachedPath(path)
+    s = grid(path.length_m, ds_m)
+    n, lim = s.size, force_limits(vehicle)
+    sparse = _sparse_rows(lim)
+    parts = _stacked_parts(path, headings, vehicle, s)
+    A, B, slack = (np.empty((len(headings) * n, sparse[0].shape[0])) for _ in range(3))
+    _point_rows_kernel(parts[:-1], sparse, A, B, slack)
+    out: list[float | ProfileInfeasibleError] = []
+    tau = np.ones(n)
+    for h, heading in enumerate(headings):
+        cut = slice(h * n, (h + 1) * n)
+        rows = _GridRows(A[cut], B[cut], slack[cut], parts[-1][cut], _lowest(slack[cut], s), {})
+        try:
+            st = _finish_setup(path, heading, vehicle, s, lim, rows, False, zones)
+            out.append(_solve(st, tau, tau).duration_s)
+        except ProfileInfeasibleError as exc:
+            out.append(exc)
+    return out
+
+
+def _stacked_parts(
+    path: CachedPath, headings: list[Heading], vehicle: Vehicle, s: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """``_parts_at`` of every law on grid s (N + 1,), law h's at rows h (N + 1) onwards,
+    Shape (H (N + 1), 3) each; each law's static part checked and shared as ``_parts_at``
+    does (``_static_parts``), held in a read-only view like its broadcast."""
+    n, n_laws = s.size, len(headings)
+    laws = [h.evaluate(path, s) for h in headings]
+    q, dq, ddq = (np.concatenate([law[j] for law in laws]) for j in range(3))
+    d1 = np.tile(path.derivative(s, 1), (n_laws, 1))
+    d2 = np.tile(path.derivative(s, 2), (n_laws, 1))
+    zero = np.zeros(q.size)
+    fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
+    fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
+    static = np.empty((q.size, 6))
+    for h in range(n_laws):
+        fc, zc = _static_parts(vehicle, laws[h][0], _probe(n))
+        static[h * n : (h + 1) * n, :3] = fc
+        static[h * n : (h + 1) * n, 3:] = zc
+    fc, zc = static[:, :3], static[:, 3:]
+    fc.flags.writeable = zc.flags.writeable = False
+    rim = np.empty((q.size, 3))
+    _rim_kernel(q, d1, dq, np.ascontiguousarray(vehicle.contact_points_body, float), rim)
+    return fa, za, fb, zb, fc, zc, rim
 
 
 def _dense_grid_rows(
@@ -1132,6 +1225,31 @@ def _box(base: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
     return xmax
 
 
+def _grid_segment_rows(
+    st: _Setup, G: np.ndarray, extra: tuple[np.ndarray, ...] | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The grid-only problem's segment rows over (u_i, x_i) (``reachability.segment_rows`` of
+    each segment's two ends, the same arithmetic), then the ``extra`` rows (``_accel_rows``):
+    SA, SB, SG, Shape (N, 2 m + k) each, written once into C-ordered arrays (the solver's
+    layout; stacking, folding and copying them was a fifth of a long route's grid-only
+    profile)."""
+    m = st.A.shape[1]
+    k = 0 if extra is None else extra[0].shape[1]
+    n_seg = st.delta.size
+    SA, SB, SG = (np.empty((n_seg, 2 * m + k)) for _ in range(3))
+    off = 2.0 * (st.s[1:] - st.s[:-1])
+    SA[:, :m] = st.A[:-1]
+    SA[:, m : 2 * m] = st.A[1:] + off[:, None] * st.B[1:]
+    SB[:, :m] = st.B[:-1]
+    SB[:, m : 2 * m] = st.B[1:]
+    SG[:, :m] = G[:-1]
+    SG[:, m : 2 * m] = G[1:]
+    if extra is not None:
+        for out, part in zip((SA, SB, SG), extra, strict=True):
+            out[:, 2 * m :] = part
+    return SA, SB, SG
+
+
 def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
     """The profile of a prepared problem under tightening factors τ of the force rows and
     ``tau_speed`` of the bounds on x, Shape (N + 1,) each."""
@@ -1142,16 +1260,7 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
     if st.dense:
         x, u, refinements, min_slack = _solve_dense(st, tau, tau_speed, xmax)
     else:
-        SA, SB, SG = reachability.segment_rows(
-            np.stack([st.A[:-1], st.A[1:]], axis=1),
-            np.stack([st.B[:-1], st.B[1:]], axis=1),
-            np.stack([G[:-1], G[1:]], axis=1),
-            np.column_stack([s[:-1], s[1:]]),
-            s,
-        )
-        extra = _accel_rows(vehicle, tau)
-        if extra is not None:
-            SA, SB, SG = (np.hstack([a, b]) for a, b in zip((SA, SB, SG), extra, strict=True))
+        SA, SB, SG = _grid_segment_rows(st, G, _accel_rows(vehicle, tau))
         x, u, _, failed = reachability.solve(SA, SB, SG, xmax, delta)
         _raise_if_failed(s, failed)
         refinements, min_slack = 0, math.nan

@@ -16,7 +16,12 @@ from planner.path.path_cache import CachedPath
 from planner.path.splines import PathSpline
 from planner.path.stage import bent_spline
 from planner.speed.caps import SpeedZones
-from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
+from planner.speed.profile import (
+    Profile,
+    ProfileInfeasibleError,
+    grid_only_durations,
+    time_optimal_profile,
+)
 from planner.types import Pose
 
 if TYPE_CHECKING:
@@ -70,13 +75,9 @@ def choose_heading(
         options = [h for h in options if h.mode == "fixed"]
     best: tuple[Heading, float] | None = None
     last_error: ProfileInfeasibleError | None = None
-    for h in options:
-        try:
-            t = time_optimal_profile(
-                path, h, vehicle, ds_m=ds_m, dense=False, zones=zones
-            ).duration_s
-        except ProfileInfeasibleError as exc:
-            last_error = exc
+    for h, t in zip(options, grid_only_durations(path, options, vehicle, ds_m, zones), strict=True):
+        if isinstance(t, ProfileInfeasibleError):
+            last_error = t
             continue
         if best is None or t < best[1]:
             best = (h, t)

@@ -12,10 +12,16 @@ from hypothesis import strategies as st
 from dynamics import Vehicle
 from dynamics.limits import force_limits, max_acceleration, wheel_rim_speed_coefficients
 from dynamics.model import inverse_dynamics_batch
+from dynamics.payload import OperatingLimits
 from planner.path.analytic_paths import ArcPath, StraightPath
 from planner.path.heading import heading_options, make_heading
 from planner.speed import reachability
-from planner.speed.profile import ProfileInfeasibleError, force_coefficients, time_optimal_profile
+from planner.speed.profile import (
+    ProfileInfeasibleError,
+    force_coefficients,
+    grid_only_durations,
+    time_optimal_profile,
+)
 
 SEED = Vehicle()
 
@@ -485,3 +491,23 @@ def test_raised_speed_box_keeps_every_line_below_the_bound_and_only_rises(seed):
         up[k] *= 1.0 + 1e-6
         lines = up[:-1, None] * (1.0 - frac) + up[1:, None] * frac
         assert up[k] > base[k] or np.any(lines > xb * (1.0 + 1e-9))
+
+
+def test_grid_only_durations_are_each_laws_own_profile_time():
+    # Every law of a path at once must give each law's own grid-only profile time, to the bit
+    # (the yaw search ranks by them), and each infeasible law its own error.
+    arc = ArcPath((0.0, 0.0), 3.0, 0.0, 0.8 * math.pi * 3.0)
+    capped = Vehicle(operating=OperatingLimits(max_yaw_rate_radps=0.8))
+    for vehicle in (SEED, capped):
+        laws = heading_options(arc, 0.3, 2.0, n_offsets=6, symmetric=False)
+        found = grid_only_durations(arc, laws, vehicle, 0.3)
+        own = [
+            time_optimal_profile(arc, h, vehicle, ds_m=0.3, dense=False).duration_s for h in laws
+        ]
+        assert found == own
+        assert len(set(own)) > 1  # the laws differ, so a mix-up would show
+    too_strict = Vehicle(f_safe_n=SEED.static_wheel_load_n * 1.05)
+    errors = grid_only_durations(arc, laws, too_strict, 0.3)
+    assert all(
+        isinstance(e, ProfileInfeasibleError) and "standing still" in e.reason for e in errors
+    )
