@@ -75,7 +75,7 @@ def helper_kernels() -> list[tuple[object, tuple]]:
         (ra.controllable_sets_reuse, (f2, f2, f2, i1, f1, f1, f1, f1, b1, f1)),
         (ra.greedy_forward_active, (f2, f2, f2, i1, f1, f1, f1, f1, f1)),
         (pr._dense_rows_kernel, (parts, lim, f2, i, f2, f2, f2, f2)),
-        (ra.dense_check, (parts, lim, f1, f1, f1, f1, f1, i, f, f, b1, i1, f1, f2)),
+        (ra.dense_check, (parts, lim, f1, f1, f1, f1, f1, f1, i, f, f, b1, i1, f1, f2)),
         (ra.apply_needs, (f2, i, parts, lim, f1, f1, f1, i, f, f, lp, lp, lp, slot, i1,
                           tightened, b1)),
     ]  # fmt: skip

@@ -77,6 +77,14 @@ class Heading:
     table_s: np.ndarray
     table_theta: np.ndarray
 
+    @property
+    def seams(self) -> tuple[float, ...]:
+        """Arc lengths (m) inside the path where q3'' has a kink (its slope jumps): where each
+        end blend meets the middle law (the quintic's third derivative is not zero at its
+        ends). Shape (≤ 2,), ascending."""
+        inside = {self.blend_m, self.length_m - self.blend_m}
+        return tuple(sorted(s for s in inside if 0.0 < s < self.length_m))
+
     def _tangent_angle(self, path: ArcLengthPath, s: np.ndarray) -> np.ndarray:
         d = path.derivative(s, 1)
         raw = np.arctan2(d[:, 1], d[:, 0])

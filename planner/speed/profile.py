@@ -16,7 +16,12 @@ result is checked on dense samples inside every segment against the limits (topp
 output can violate limits between grid points, toppra#150; ours is admissible at every instant of
 the resampled trajectory). The LP starts from the grid-only rows (each segment's two ends); a
 sample's own row joins its segment's LP only when the check flags it (cutting planes), and a
-row flagged again is tightened, until every sample passes.
+row flagged again is tightened, until every sample passes. Between samples a slack may dip
+below them: a sample keeps a share of the second difference around it, a quarter where the
+slack is smooth (its dip is at most an eighth), a half next to a kink (where a yaw blend meets
+the middle law, ``Heading.seams``: q3'' is only continuous there, and a V whose tip lies
+midway between samples dips by half the second difference beside it), all of it in a segment's
+end interval.
 
 Per-grid-point tightening factors τ ∈ (0, 1] shrink the admissible region around the static load:
 ``(F a) u + (F b) x <= τ (g − F c)`` and ``x <= τ x_max``. A uniform τ is exactly a uniform
@@ -54,6 +59,11 @@ DENSE_MARGIN_N = 0.02
 DENSE_SPEED_MARGIN = 1e-4
 #: Largest spacing of the dense check samples (m).
 DENSE_SPACING_M = 0.02
+#: Share of the largest second difference of a force slack around a dense sample that the
+#: sample keeps beyond DENSE_MARGIN_N: where the slack is smooth, next to a kink of it inside a
+#: segment, and next to one in a segment's first or last interval (``reachability.dense_check``
+#: says why).
+BEND_SHARE_SMOOTH, BEND_SHARE_KINK, BEND_SHARE_KINK_AT_END = 0.25, 0.5, 1.0
 #: Slack (N) kept on every force limit so that float rounding never lands outside it.
 SOLVER_MARGIN_N = 2.0 * DENSE_MARGIN_N
 
@@ -503,8 +513,10 @@ class _Setup:
         mvc: speed limit curve (x) without tightening, (N + 1,).
         dense: whether dense samples are used; the rest is ``None`` without them.
         frac: sample fractions per segment (q,); seg: segment of each sample (M,);
-        s_dense: (M,); parts: eq. (1)'s parts at the P distinct sample arc lengths (segment k's
-            sample q is point k (q − 1) + q), ``reachability.limit_row``'s form, (P, 3) each;
+        s_dense: (M,); bend: the share of the second difference each sample keeps
+            (``bend_shares``), (M,); parts: eq. (1)'s parts at the P distinct sample arc
+            lengths (segment k's sample q is point k (q − 1) + q),
+            ``reachability.limit_row``'s form, (P, 3) each;
         rows: the limits in ``reachability.limit_row``'s form; off: 2 (s_k − s_i) per sample;
         peak2: squared rim coefficient bound per sample, (N, q). A sample's rows are made
             from these when they join the LP (a few per segment), not kept for all M m.
@@ -530,6 +542,7 @@ class _Setup:
     frac: np.ndarray | None = None
     seg: np.ndarray | None = None
     s_dense: np.ndarray | None = None
+    bend: np.ndarray | None = None
     parts: tuple | None = None
     rows: tuple | None = None
     off: np.ndarray | None = None
@@ -945,6 +958,7 @@ def _dense_grid_rows(
         frac=frac,
         seg=seg,
         s_dense=s_dense,
+        bend=bend_shares(s_dense, q, heading.seams),
         parts=parts[:-1],
         rows=sparse,
         off=2.0 * (s_dense - s[seg]),
@@ -952,6 +966,29 @@ def _dense_grid_rows(
     )
     rim_grid = parts[-1][np.arange(n) * (q - 1)]
     return _GridRows(A, B, slack, rim_grid, (float(low), float(at[low_p]), int(low_r)), dense)
+
+
+def bend_shares(s_dense: np.ndarray, n_f: int, kinks: tuple[float, ...]) -> np.ndarray:
+    """The share of the second difference each dense sample keeps (``dense_check``'s
+    ``bend``), Shape (M,): BEND_SHARE_SMOOTH, but at both samples of an interval holding one of
+    the ``kinks`` (arc lengths, m, where the limits' slope may jump: ``Heading.seams``), its
+    ends included, BEND_SHARE_KINK, or BEND_SHARE_KINK_AT_END in a segment's first or last
+    interval.
+
+    Args:
+        s_dense: the samples, n_f per segment, both ends included (``_dense_samples``),
+            Shape (M,) = (N n_f,).
+    """
+    share = np.full(s_dense.size, BEND_SHARE_SMOOTH)
+    by_seg = s_dense.reshape(-1, n_f)
+    lo, hi = by_seg[:, :-1], by_seg[:, 1:]
+    of_interval = np.full(n_f - 1, BEND_SHARE_KINK)
+    of_interval[[0, -1]] = BEND_SHARE_KINK_AT_END
+    for kink in kinks:
+        k, j = np.nonzero((lo <= kink) & (kink <= hi))
+        for side in (0, 1):
+            np.maximum.at(share, k * n_f + j + side, of_interval[j])
+    return share
 
 
 def _speed_bounds(
@@ -1119,7 +1156,7 @@ def _refine(
         _raise_if_failed(s, failed)
         todo = (x[:-1] != lp.checked_x[:-1]) | (u != lp.checked_u) | (lp.bad > 0)
         n_bad, min_slack, n_found = reachability.dense_check(
-            st.parts, st.rows, st.off, lp.tau_d, lp.dxmax, x, u, n_f,
+            st.parts, st.rows, st.off, lp.tau_d, st.bend, lp.dxmax, x, u, n_f,
             DENSE_MARGIN_N, DENSE_SPEED_MARGIN, todo, lp.bad, lp.slack, lp.found,
         )  # fmt: skip
         lp.checked_x[:] = x

@@ -411,21 +411,28 @@ def limit_row(parts, lim, p, r):
 
 @njit(**KERNEL)
 def dense_check(
-    parts, lim, off, tau_d, dxmax, x, u, n_f, margin_n, speed_margin, todo, bad, slack, found
-):
+    parts, lim, off, tau_d, bend, dxmax, x, u, n_f, margin_n, speed_margin, todo, bad, slack,
+    found,
+):  # fmt: skip
     """Check a profile on dense samples inside its segments (both ends included).
 
     Sample q of segment k (index ``i = k n_f + q``) is the distinct point ``k (n_f − 1) + q`` of
     ``parts`` (a segment's last sample is the next one's first) and is evaluated with the
-    segment's u and ``x = x_k + off_i u``. A sample must keep a slack of ``margin_n`` plus a
-    quarter of the largest second difference of that slack around it where it is convex (a
-    smooth slack can dip below two samples between them, by an eighth of it), and its squared
-    speed must stay below ``1 − speed_margin`` of its bound, between samples too.
+    segment's u and ``x = x_k + off_i u``. A sample must keep a slack of ``margin_n`` plus the
+    share ``bend_i`` of the largest second difference of that slack around it where it is
+    convex, and its squared speed must stay below ``1 − speed_margin`` of its bound, between
+    samples too. Between two samples a smooth slack dips below them by at most an eighth of
+    its second difference (quadratic model; a quarter is the share kept, for safety); a slack
+    with a kink (a jump of its slope, e.g. where a yaw blend ends) dips by up to half of the
+    larger of the two second differences beside the kink (a V whose tip lies midway), and by
+    up to all of the one it has in a segment's first or last interval (the other lies beyond
+    the segment's end, where the u differs): the caller gives those samples that share.
 
     Args:
         parts, lim: as ``limit_row``; the force bounds are ``tau_d (bound − F c)``.
         off: ``2 (s_i − s_k)`` per sample, Shape (M,); tau_d: tightening factor per sample,
-            Shape (M,); dxmax: speed² bound per sample, Shape (M,).
+            Shape (M,); bend: the share of the second difference each sample keeps beyond
+            ``margin_n``, Shape (M,); dxmax: speed² bound per sample, Shape (M,).
         x: Shape (N + 1,); u: Shape (N,).
         todo: which segments to check, Shape (N,) bool (the others keep their results: a
             segment's check depends on its own x and u only).
@@ -477,18 +484,17 @@ def dense_check(
                 vals[q, r] = v
                 if v < min_slack:
                     min_slack = v
-        # Between two samples a smooth slack dips below their chord by an eighth of its second
-        # difference where it is convex (quadratic model): a sample keeps a quarter of the
-        # largest second difference around it, for safety (row q + 1 of curv is sample q's,
-        # zero at the ends and beyond). Half the change to the neighbours, a Lipschitz bound,
-        # took up to 0.1 % of the traversal time where the slack merely falls steeply.
+        # A sample keeps its share of the largest second difference around it (row q + 1 of
+        # curv is sample q's, zero at the ends and beyond; the docstring says why). Half the
+        # change to the neighbours, a Lipschitz bound, took up to 0.1 % of the traversal time
+        # where the slack merely falls steeply.
         for q in range(1, n_f - 1):
             for r in range(m):
                 curv[q + 1, r] = max(vals[q - 1, r] - 2.0 * vals[q, r] + vals[q + 1, r], 0.0)
         for q in range(n_f):
+            share = bend[k * n_f + q]
             for r in range(m):
-                bend = max(curv[q, r], curv[q + 1, r], curv[q + 2, r])
-                need = margin_n + 0.25 * bend
+                need = margin_n + share * max(curv[q, r], curv[q + 1, r], curv[q + 2, r])
                 if vals[q, r] < need:
                     n_bad += 1
                     found[0, n_found] = k

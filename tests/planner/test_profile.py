@@ -294,7 +294,8 @@ def test_dense_check_recomputes_the_slack_of_every_sample_from_scratch():
     slack = np.zeros(n)
     found = np.zeros((3, n * q * (lim.matrix.shape[0] + 1)))
     n_bad, lowest, n_found = reachability.dense_check(
-        st.parts, st.rows, st.off, np.ones(n * q), np.full(n * q, 1e4), prof.x, prof.u, q,
+        st.parts, st.rows, st.off, np.ones(n * q), st.bend, np.full(n * q, 1e4), prof.x, prof.u,
+        q,
         DENSE_MARGIN_N, DENSE_SPEED_MARGIN, np.ones(n, np.bool_), bad, slack, found,
     )  # fmt: skip
     assert n_bad == 0 and n_found == 0
@@ -302,7 +303,7 @@ def test_dense_check_recomputes_the_slack_of_every_sample_from_scratch():
     np.testing.assert_allclose(slack, fresh.reshape(n, q, -1).min(axis=(1, 2)), atol=1e-9)
     # A profile 5 % faster everywhere violates its limits somewhere, and the check says where.
     n_bad, lowest, n_found = reachability.dense_check(
-        st.parts, st.rows, st.off, np.ones(n * q), np.full(n * q, 1e4), prof.x * 1.1025,
+        st.parts, st.rows, st.off, np.ones(n * q), st.bend, np.full(n * q, 1e4), prof.x * 1.1025,
         prof.u * 1.1025, q, DENSE_MARGIN_N, DENSE_SPEED_MARGIN, np.ones(n, np.bool_), bad,
         slack, found,
     )  # fmt: skip

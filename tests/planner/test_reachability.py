@@ -209,7 +209,8 @@ def test_reused_sets_and_the_dense_check_match_their_twins():
         slack = np.zeros(n_seg)
         found = np.zeros((3, off.size * (lim.matrix.shape[0] + 1)))
         total, lowest, n_found = kernel(
-            parts, rows, off, tau_d, dxmax, x, u, n_f, 0.02, 1e-4, np.ones(n_seg, np.bool_),
+            parts, rows, off, tau_d, np.full(off.size, 0.25), dxmax, x, u, n_f, 0.02, 1e-4,
+            np.ones(n_seg, np.bool_),
             bad, slack, found,
         )  # fmt: skip
         results.append((total, lowest, found[:, :n_found], bad, slack))
@@ -219,11 +220,12 @@ def test_reused_sets_and_the_dense_check_match_their_twins():
     np.testing.assert_allclose(f0, f1, rtol=1e-12)
 
 
-def _one_row_slack(profile_of_q):
+def _one_row_slack(profile_of_q, kinks=()):
     """A one-segment dense problem at rest (u = x = 0) whose static load moves along the
-    samples so that the limit row r's slack is ``static − profile_of_q(q)`` (N); its check's
-    entries for row r as {sample: need}, and row r's slack at the samples."""
-    from planner.speed.profile import _sparse_rows, force_coefficients
+    samples so that the limit row r's slack is ``static − profile_of_q(q)`` (N), with kinks of
+    the limits at ``kinks`` (in samples, sample q at q); its check's entries for row r as
+    {sample: need}, and row r's slack at the samples."""
+    from planner.speed.profile import _sparse_rows, bend_shares, force_coefficients
 
     n_f = 9
     lim = force_limits(SEED)
@@ -240,8 +242,9 @@ def _one_row_slack(profile_of_q):
     parts = (zero, zero, zero, zero, c[:, :3].copy(), c[:, 3:].copy())
     m1 = F.shape[0] + 1
     found = np.zeros((3, n_f * m1))
+    bend = bend_shares(q, n_f, tuple(kinks))
     _, _, n_found = reachability.dense_check(
-        parts, _sparse_rows(lim), np.zeros(n_f), np.ones(n_f), np.full(n_f, 1e4),
+        parts, _sparse_rows(lim), np.zeros(n_f), np.ones(n_f), bend, np.full(n_f, 1e4),
         np.zeros(2), np.zeros(1), n_f, 0.02, 1e-4, np.ones(1, np.bool_), np.zeros(1, np.int64),
         np.zeros(1), found,
     )  # fmt: skip
@@ -267,3 +270,37 @@ def test_a_slack_dipping_between_samples_is_flagged():
     found, slack = _one_row_slack(lambda q: slack[0] + 0.01 - bend * (q - 3.5) ** 2)
     assert slack[3] == pytest.approx(bend / 4 - 0.01) and slack[3] > 0.02
     assert {3, 4} <= set(found) and min(found[3], found[4]) > slack[3]
+
+
+def test_a_slack_kinked_between_samples_is_flagged_wherever_it_dips():
+    # A V-shaped slack (its slope jumps where a yaw blend meets the middle law) whose tip,
+    # 1 mN below the margin, lies anywhere between two samples, inside the segment or in its
+    # first or last interval: the check must flag a sample beside it. A quarter of the second
+    # difference (the smooth rule) let the tip midway between two inner samples pass.
+    margin = 0.02
+    _, flat = _one_row_slack(lambda q: 0.0 * q)
+    rng = np.random.default_rng(5)
+    for interval in (0, 1, 3, 6, 7):
+        for theta in (0.05, 0.3, 0.5, 0.7, 0.95):
+            tip = interval + theta
+            left, right = rng.uniform(0.2, 3.0, 2)  # N per sample either side of the tip
+
+            def vee(q, tip=tip, left=left, right=right):
+                return np.where(q < tip, left * (tip - q), right * (q - tip)) + margin - 1e-3
+
+            found, slack = _one_row_slack(lambda q, v=vee: flat[0] - v(q), kinks=(tip,))
+            np.testing.assert_allclose(slack, vee(np.arange(9.0)), atol=1e-9)
+            assert {interval, interval + 1} & set(found), (interval, theta)
+
+
+def test_bend_shares_mark_both_samples_of_a_kinked_interval():
+    from planner.speed.profile import BEND_SHARE_KINK, BEND_SHARE_KINK_AT_END, bend_shares
+
+    n_f = 9
+    s_dense = np.concatenate([np.linspace(0.0, 1.0, n_f), np.linspace(1.0, 2.0, n_f)])
+    share = bend_shares(s_dense, n_f, (0.45, 1.0))
+    expected = np.full(2 * n_f, 0.25)
+    expected[[3, 4]] = BEND_SHARE_KINK  # 0.45 lies between samples 3 and 4 of segment 0
+    # 1.0 is the grid point the two segments share: both end intervals hold it.
+    expected[[n_f - 2, n_f - 1, n_f, n_f + 1]] = BEND_SHARE_KINK_AT_END
+    np.testing.assert_array_equal(share, expected)
