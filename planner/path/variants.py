@@ -23,6 +23,7 @@ class PathVariants:
         self.geometry, self._margin_m = geometry, margin_m
         self._boundary: Any = None
         self._keep: Keep | None = None
+        self._views: dict[int, tuple[PathSpline, CachedPath]] = {}
 
     def boundary(self) -> Any:
         """The territory's prepared boundary (``planner.space.clearance.prepared_boundary``)."""
@@ -36,13 +37,22 @@ class PathVariants:
             self._keep = keep_region(self.geometry, self._margin_m, self.boundary())
         return self._keep
 
+    def view(self, spline: PathSpline) -> CachedPath:
+        """The memoised view of ``spline``, one per spline for the query: a bent path scored
+        for the band search is then yaw-searched on the evaluations its score made."""
+        found = self._views.get(id(spline))
+        if found is None or found[0] is not spline:
+            found = (spline, CachedPath(spline))
+            self._views[id(spline)] = found
+        return found[1]
+
     def variant(self, geometry: str, spline: PathSpline) -> PathVariant:
         """A path of that geometry (``clearance``: the skeleton route's; ``time``: bent) with its
         memoised view and its clearance, computed on first use: branch and bound simulates few
         candidates, and the exact distances of a long route cost more than its profile (0.3 s
         per 560 m route on the Moving AI warehouse at 3 m cells)."""
         clearance = LazyClearance(spline, self.geometry, self.boundary)
-        return PathVariant(geometry, spline, CachedPath(spline), clearance)
+        return PathVariant(geometry, spline, self.view(spline), clearance)
 
 
 __all__ = ["PathVariants"]

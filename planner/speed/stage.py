@@ -11,7 +11,7 @@ from functools import partial
 from typing import TYPE_CHECKING
 
 from dynamics.vehicle import Vehicle
-from planner.path.heading import Heading, heading_options, make_heading
+from planner.path.heading import ArcLengthPath, Heading, heading_options, make_heading
 from planner.path.path_cache import CachedPath
 from planner.path.splines import PathSpline
 from planner.path.stage import bent_spline
@@ -136,7 +136,7 @@ def _untightened(variant: PathVariant, q: SpeedQuery, dense: bool) -> Profile | 
 
 
 def same_heading(
-    path: PathSpline, like: Heading, start: Pose, goal: Pose, vehicle: Vehicle
+    path: ArcLengthPath, like: Heading, start: Pose, goal: Pose, vehicle: Vehicle
 ) -> Heading:
     """``like``'s yaw law (mode and offset) rebuilt on another path between the same poses."""
     com = vehicle.center_of_mass_body
@@ -153,14 +153,17 @@ def coarse_score(
     vehicle: Vehicle,
     ds_m: float,
     zones: SpeedZones | None = None,
+    view: Callable[[PathSpline], CachedPath] = CachedPath,
 ) -> Callable[[PathSpline], float]:
-    """Coarse grid-only profile time (s) of a path with ``like``'s yaw law (inf if none)."""
+    """Coarse grid-only profile time (s) of a path with ``like``'s yaw law (inf if none), on
+    its memoised ``view``."""
 
     def score(path: PathSpline) -> float:
-        h = same_heading(path, like, start, goal, vehicle)
+        seen = view(path)
+        h = same_heading(seen, like, start, goal, vehicle)
         try:
             return time_optimal_profile(
-                CachedPath(path), h, vehicle, ds_m=ds_m, dense=False, zones=zones
+                seen, h, vehicle, ds_m=ds_m, dense=False, zones=zones
             ).duration_s
         except ProfileInfeasibleError:
             return math.inf
@@ -190,7 +193,9 @@ def profile_candidate(
         # stage's) then stops the query as it would without it.
         return record
     clock.stage("profile")
-    score = coarse_score(base.heading, q.start, q.goal, q.vehicle, q.heading_ds_m, q.zones)
+    score = coarse_score(
+        base.heading, q.start, q.goal, q.vehicle, q.heading_ds_m, q.zones, view=paths.view
+    )
     spline = bent_spline(record, paths.keep(), score, clearance_weight)
     clock.stage("geometry")
     if spline is None:
