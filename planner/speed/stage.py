@@ -20,6 +20,7 @@ from planner.speed.profile import (
     Profile,
     ProfileInfeasibleError,
     grid_only_durations,
+    ranking_grid,
     time_optimal_profile,
 )
 from planner.types import Pose
@@ -58,7 +59,8 @@ def choose_heading(
     ds_m: float = 0.3,
     zones: SpeedZones | None = None,
 ) -> tuple[Heading, float]:
-    """The yaw law that makes ``path`` fastest, by the profile time on a coarse grid.
+    """The yaw law that makes ``path`` fastest, by the grid-only profile time on the ranking
+    grid of spacing ``ds_m`` (m; ``planner.speed.profile.ranking_grid``).
 
     Returns:
         ``(heading, coarse profile time in s)``.
@@ -75,7 +77,8 @@ def choose_heading(
         options = [h for h in options if h.mode == "fixed"]
     best: tuple[Heading, float] | None = None
     last_error: ProfileInfeasibleError | None = None
-    for h, t in zip(options, grid_only_durations(path, options, vehicle, ds_m, zones), strict=True):
+    s = ranking_grid(path, ds_m, max(h.blend_m for h in options))
+    for h, t in zip(options, grid_only_durations(path, options, vehicle, s, zones), strict=True):
         if isinstance(t, ProfileInfeasibleError):
             last_error = t
             continue
@@ -155,15 +158,17 @@ def coarse_score(
     zones: SpeedZones | None = None,
     view: Callable[[PathSpline], CachedPath] = CachedPath,
 ) -> Callable[[PathSpline], float]:
-    """Coarse grid-only profile time (s) of a path with ``like``'s yaw law (inf if none), on
-    its memoised ``view``."""
+    """Grid-only profile time (s) of a path with ``like``'s yaw law (inf if none) on the
+    ranking grid of spacing ``ds_m`` (m), as ``choose_heading`` ranks, on its memoised
+    ``view``."""
 
     def score(path: PathSpline) -> float:
         seen = view(path)
         h = same_heading(seen, like, start, goal, vehicle)
+        s = ranking_grid(seen, ds_m, h.blend_m)
         try:
             return time_optimal_profile(
-                seen, h, vehicle, ds_m=ds_m, dense=False, zones=zones
+                seen, h, vehicle, s_grid=s, dense=False, zones=zones
             ).duration_s
         except ProfileInfeasibleError:
             return math.inf

@@ -19,6 +19,7 @@ from planner.speed import reachability
 from planner.speed.profile import (
     ProfileInfeasibleError,
     force_coefficients,
+    grid,
     grid_only_durations,
     time_optimal_profile,
 )
@@ -501,14 +502,45 @@ def test_grid_only_durations_are_each_laws_own_profile_time():
     capped = Vehicle(operating=OperatingLimits(max_yaw_rate_radps=0.8))
     for vehicle in (SEED, capped):
         laws = heading_options(arc, 0.3, 2.0, n_offsets=6, symmetric=False)
-        found = grid_only_durations(arc, laws, vehicle, 0.3)
+        found = grid_only_durations(arc, laws, vehicle, grid(arc.length_m, 0.3))
         own = [
             time_optimal_profile(arc, h, vehicle, ds_m=0.3, dense=False).duration_s for h in laws
         ]
         assert found == own
         assert len(set(own)) > 1  # the laws differ, so a mix-up would show
     too_strict = Vehicle(f_safe_n=SEED.static_wheel_load_n * 1.05)
-    errors = grid_only_durations(arc, laws, too_strict, 0.3)
+    errors = grid_only_durations(arc, laws, too_strict, grid(arc.length_m, 0.3))
     assert all(
         isinstance(e, ProfileInfeasibleError) and "standing still" in e.reason for e in errors
     )
+
+
+def test_ranking_grid_is_coarse_only_where_the_path_runs_straight():
+    from planner.speed.profile import RANKING_COARSENING, RANKING_PAD_M, ranking_grid
+
+    line = StraightPath((0.0, 0.0), 0.4, 60.0)
+    arc = ArcPath((0.0, 0.0), 4.0, 0.0, 20.0)
+    for path, bends in ((line, False), (arc, True)):
+        fine = grid(path.length_m, 0.3)
+        s = ranking_grid(path, 0.3, 1.5)
+        assert np.all(np.isin(s, fine)) and s[0] == 0.0 and s[-1] == path.length_m
+        assert np.all(np.diff(s) > 0.0)
+        step = np.diff(s)
+        assert step.max() <= RANKING_COARSENING * (fine[1] - fine[0]) * (1.0 + 1e-12)
+        if bends:  # |κ| = 0.25 / m everywhere: every point of the uniform grid
+            np.testing.assert_array_equal(s, fine)
+            continue
+        # Fine within the blends and their pad (and a coarse interval) of either end only.
+        fine_step = np.isclose(step, fine[1] - fine[0])
+        reach = 1.5 + RANKING_PAD_M + RANKING_COARSENING * 0.3
+        mid = s[:-1][fine_step]
+        assert np.all((mid < reach + 1e-9) | (mid > path.length_m - reach - 1e-9))
+        assert s.size < 0.3 * fine.size
+    # On the straight line the ranked time is the uniform grid's: the cruise between the
+    # coarse points holds as it does between the fine ones.
+    law = make_heading(line, 0.4, 0.4, "tangent", 0.0)
+    uniform = time_optimal_profile(line, law, SEED, ds_m=0.3, dense=False).duration_s
+    ranked = time_optimal_profile(
+        line, law, SEED, s_grid=ranking_grid(line, 0.3, law.blend_m), dense=False
+    ).duration_s
+    assert ranked == pytest.approx(uniform, rel=1e-6)
