@@ -66,6 +66,8 @@ class Heading:
         length_m: path length L (m).
         table_s, table_theta: unwrapped tangent angle on a coarse grid, used only to choose the
             branch of atan2 at arbitrary s. Shape (K,) each.
+        middle_ends: the middle law's yaw (rad) at s = 0 and L on the path the law was made
+            for (``make_heading``), which every evaluation blends from; ``None``: evaluated.
     """
 
     mode: str
@@ -76,6 +78,7 @@ class Heading:
     length_m: float
     table_s: np.ndarray
     table_theta: np.ndarray
+    middle_ends: tuple[float, float] | None = None
 
     @property
     def seams(self) -> tuple[float, ...]:
@@ -86,10 +89,7 @@ class Heading:
         return tuple(sorted(s for s in inside if 0.0 < s < self.length_m))
 
     def _tangent_angle(self, path: ArcLengthPath, s: np.ndarray) -> np.ndarray:
-        d = path.derivative(s, 1)
-        raw = np.arctan2(d[:, 1], d[:, 0])
-        ref = np.interp(s, self.table_s, self.table_theta)
-        return ref + _wrap(raw - ref)
+        return _tangent_angle(path, s, self.table_s, self.table_theta)
 
     def middle(self, path: ArcLengthPath, s: np.ndarray) -> tuple[np.ndarray, ...]:
         """The law without its end blends: (q3, q3', q3''), Shape (N,) each."""
@@ -104,8 +104,9 @@ class Heading:
         """q3 (rad), dq3/ds (rad/m), d²q3/ds² (rad/m²) at arc lengths s. Shape (N,) each."""
         s = np.asarray(s, float).reshape(-1)
         q, dq, ddq = self.middle(path, s)
-        ends = np.array([0.0, self.length_m])
-        q_ends = self.middle(path, ends)[0]
+        q_ends = self.middle_ends
+        if q_ends is None:
+            q_ends = self.middle(path, np.array([0.0, self.length_m]))[0]
         gap0 = self.start_yaw_rad - q_ends[0]
         gap1 = self.goal_yaw_rad - q_ends[1]
         ell = self.blend_m
@@ -115,6 +116,26 @@ class Heading:
         dq = dq - gap0 * dw0 / ell + gap1 * dw1 / ell
         ddq = ddq - gap0 * ddw0 / ell**2 - gap1 * ddw1 / ell**2
         return q, dq, ddq
+
+
+def _tangent_angle(
+    path: ArcLengthPath, s: np.ndarray, table_s: np.ndarray, table_theta: np.ndarray
+) -> np.ndarray:
+    """The path's tangent angle (rad) at arc lengths s, on the branch of the unwrapped table
+    (``Heading.table_s``, ``table_theta``). Shape (N,)."""
+    d = path.derivative(s, 1)
+    raw = np.arctan2(d[:, 1], d[:, 0])
+    ref = np.interp(s, table_s, table_theta)
+    return ref + _wrap(raw - ref)
+
+
+def _middle_at_ends(mode: str, offset_rad: float, tangent_ends: np.ndarray) -> tuple[float, ...]:
+    """``Heading.middle``'s yaw (rad) at s = 0 and L, the same arithmetic, from the tangent
+    angle there (rad, Shape (2,))"""
+    if mode == "fixed":
+        return float(offset_rad), float(offset_rad)
+    q = tangent_ends + offset_rad
+    return float(q[0]), float(q[1])
 
 
 def _tangent_table(path: ArcLengthPath, n: int = 400) -> tuple[np.ndarray, np.ndarray]:
@@ -167,14 +188,19 @@ def make_heading(
         raise ValueError(f"blend length must be in (0, L/2] = (0, {length / 2:.3f}] m, got {ell}")
     table_s, table_theta = _tangent_table(path) if table is None else table
     period = SYMMETRY_RAD if symmetric else 2.0 * math.pi
-    proto = Heading(mode, offset_rad, 0.0, 0.0, ell, length, table_s, table_theta)
-    q0 = float(proto.middle(path, np.array([0.0]))[0][0])
+    ends = (
+        _tangent_angle(path, np.array([0.0, length]), table_s, table_theta)
+        if mode == "tangent"
+        else np.zeros(2)
+    )
+    q0 = _middle_at_ends(mode, offset_rad, ends)[0]
     shift = _nearest(q0, start_yaw_rad, period) - q0
     offset = offset_rad + shift
-    proto = Heading(mode, offset, 0.0, 0.0, ell, length, table_s, table_theta)
-    q_end = float(proto.middle(path, np.array([length]))[0][0])
-    goal = _nearest(goal_yaw_rad, q_end, 2.0 * math.pi)
-    return Heading(mode, offset, float(start_yaw_rad), goal, ell, length, table_s, table_theta)
+    middle_ends = _middle_at_ends(mode, offset, ends)
+    goal = _nearest(goal_yaw_rad, middle_ends[1], 2.0 * math.pi)
+    return Heading(
+        mode, offset, float(start_yaw_rad), goal, ell, length, table_s, table_theta, middle_ends
+    )
 
 
 def heading_options(
