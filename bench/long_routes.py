@@ -10,9 +10,11 @@ with the earlier refinement (``refine_time_tolerance=0``: bisection to 2 % of th
 median-length scenario is planned first, untimed, on each map. The
 result must stay verified from start to goal: the figures count the control cycles simulated.
 
-    python bench/long_routes.py [--quick] [--cells 3,7.5] [--repeats 1] [--profile]
+    python bench/long_routes.py [--quick] [--cells 3,7.5] [--repeats 1] [--profile] [--speed-stage]
 
 ``--quick``: the 3 m map only. ``--profile``: cProfile of one plan per map (cumulative, top 30).
+``--speed-stage``: the profile and geometry stages alone (``bench/_speed_stage.py``), in CPU
+time, best of ``--repeats``.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
+import _speed_stage as speed_stage  # noqa: E402
 from _report import result  # noqa: E402
 
 from planner.maps import load_example  # noqa: E402
@@ -75,6 +78,7 @@ def main() -> None:
     ap.add_argument("--cells", default="3,7.5", help="cell sizes (m)")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--speed-stage", action="store_true")
     args = ap.parse_args()
     if not MAP.exists():
         print(f"{MAP} is absent: nothing measured")
@@ -134,6 +138,8 @@ def main() -> None:
             baseline_value=old_wall,
             note=f"verified {res.duration_s:.2f} s vs {old_res.duration_s:.2f} s",
         )
+        if args.speed_stage:
+            print("  " + speed_stage.report(prepared, start, goal, options, args.repeats))
         if args.profile:
             prof = cProfile.Profile()
             prof.enable()

@@ -9,9 +9,11 @@ plan), the query without branch and bound (every candidate verified), and, for t
 verified plans across queries (``plan_prepared(..., reuse=True)``), a repeated query answered
 from the map's stored plans against the fresh plan (checked to be the same result).
 
-    python bench/plan_latency.py [--repeat 3] [--k 5] [--profile]
+    python bench/plan_latency.py [--repeat 3] [--k 5] [--profile] [--speed-stage]
 
 ``--profile``: cProfile of one more fresh plan (cumulative and own time, top 30 each).
+``--speed-stage``: the profile and geometry stages alone (``bench/_speed_stage.py``), in CPU time,
+best of ``--repeat``.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from planner.maps import load_example  # noqa: E402
 from planner.pipeline import PlanOptions, plan_prepared, prepare_map  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _speed_stage as speed_stage  # noqa: E402
 from _report import result as report  # noqa: E402
 
 
@@ -38,6 +41,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--k", type=int, default=5)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--speed-stage", action="store_true")
     args = ap.parse_args()
     m = load_example()
     t0 = time.perf_counter()
@@ -102,6 +106,8 @@ def main() -> None:
         f"baseline without branch and bound: {exhaustive_s:.3f} s; ratio {total / exhaustive_s:.3f}"
     )
     reuse_report(prepared, start, goal, opts, result)
+    if args.speed_stage:
+        print(speed_stage.report(prepared, start, goal, opts, args.repeat))
     if args.profile:
         prof = cProfile.Profile()
         prof.enable()

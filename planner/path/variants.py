@@ -25,6 +25,11 @@ class PathVariants:
         self._keep: Keep | None = None
         self._views: dict[int, tuple[PathSpline, CachedPath]] = {}
 
+    @property
+    def margin_m(self) -> float:
+        """Distance (m) a bent path keeps from the territory edge."""
+        return self._margin_m
+
     def boundary(self) -> Any:
         """The territory's prepared boundary (``planner.space.clearance.prepared_boundary``)."""
         if self._boundary is None:
