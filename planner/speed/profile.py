@@ -365,10 +365,16 @@ def _shaped_states_kernel(pt, ps, psdot, pu, cum, length, width, t, out):
 
 
 def _geometry_table(path, heading, s) -> np.ndarray:
-    """Columns x, y, x', y', x'', y'', q3, q3', q3'' at arc lengths s. Shape (N, 9)."""
-    q, dq, ddq = heading.evaluate(path, s)
+    """Columns x, y, x', y', x'', y'', q3, q3', q3'' at arc lengths s. Shape (N, 9).
+
+    Evaluated once, not kept among the path's memoised grids (``_EvaluatedOnce``): a 5 mm
+    table of a 1.4 km route is 280 000 points, whose differentials (27 MB) the path kept for
+    its life, hashing each array to look it up.
+    """
+    once = _EvaluatedOnce(path, s) if isinstance(path, CachedPath) else path
+    q, dq, ddq = heading.evaluate(once, s)
     return np.column_stack(
-        [path.position(s), path.derivative(s, 1), path.derivative(s, 2), q, dq, ddq]
+        [once.position(s), once.derivative(s, 1), once.derivative(s, 2), q, dq, ddq]
     )
 
 
@@ -693,7 +699,8 @@ class _EvaluatedOnce:
 
     def position(self, s: np.ndarray) -> np.ndarray:
         """Shape (N, 2), m."""
-        return self._path.position(s)
+        inner = self._path.path
+        return inner.position(s) if self._mine(s) is not None else self._path.position(s)
 
 
 def _static_parts(vehicle: Vehicle, q: np.ndarray, probe: slice) -> tuple[np.ndarray, np.ndarray]:
