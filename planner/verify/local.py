@@ -4,14 +4,15 @@ Where it fails, the limits are tightened *locally* (factors τ < 1 of ``planner.
 window around each failing arc length; the force limits first, the speed bounds too only when that
 finds nothing) and the profile is recomputed, until it passes. The search tries its trial
 profiles one at a time, mildest first (a failing run stops at its breach, so only a passing one
-runs to the end). A long route is tightened one failure site at a time instead
-(``planner.verify.sweep``).
+runs to the end). By default a route is tightened one failure site at a time
+(``planner.verify.sweep``, ``VerifySettings.sweep_from_s``); the rounds here tighten every
+failing window at once.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import replace
 from functools import partial
 
@@ -20,12 +21,11 @@ import numpy as np
 from planner.speed.profile import Profile
 from planner.verify.search import (
     Verified,
-    _bisect,
-    _reprofile,
     _Search,
-    _shrunk,
     _window_trial,
     _window_weight,
+    refine,
+    try_factors,
 )
 from planner.verify.sweep import _first_run, _sweep
 from planner.verify.verdict import ClearanceFn, Verdict, VerifySettings
@@ -44,8 +44,8 @@ def verify_local(
     Each round tries one trial per factor (τ × factor inside the failing windows), mildest
     first and pass/fail only, up to the first that passes; it wins, refined by bisection between
     it and the next milder factor. If none passes, the round continues from the mildest trial
-    that cured the failures inside the windows (else ``_progressed``'s), run again in full for
-    the failures found elsewhere.
+    that cured the failures inside the windows (else ``_progressed``'s), run on past its breach
+    (from its last checkpoint) for the failures found elsewhere.
 
     τ tightens the force limits only (``time_optimal_profile(tighten_speed=False)``): the runs
     fail where a force limit binds (a wheel slips or unloads) and the margin is needed there;
@@ -56,19 +56,17 @@ def verify_local(
 
     ``bound_s`` (branch and bound: the best time verified so far) prunes the search: a tighter τ
     never gives a faster profile, so a trial at least that slow cannot win. Bisection probes that
-    slow are not simulated (they only narrow the interval), and when even the mildest trial of a
-    round is that slow, only it is simulated (whether the factors above it can pass is all that
-    is left to learn); the result is ``outpaced`` when nothing faster than ``bound_s`` can pass.
+    slow are not simulated (they only narrow the interval), and a round stops at its first
+    trial that slow (``try_factors``: whether the factors above it can pass is all that is left
+    to learn); the result is ``outpaced`` when nothing faster than ``bound_s`` can pass.
 
     ``defer``: return at the first passing trial, its bisection left in ``Verified.pending``
     (branch and bound runs it only if its ``floor_s`` can still beat the best verified time).
 
-    A profile at least ``settings.sweep_from_s`` long is tightened site by site instead
-    (``_sweep``; ``defer`` does not apply): its trials run only from the checkpoint before
-    their site to a settling time after it. On the short routes of
-    ``bench/verification_ratio.py`` the rounds above verify faster (forced onto them the
-    sweep gave max verified / T_lb 1.048 on the example, 1.086 on narrow aisles, vs 1.030,
-    1.067), so they keep them.
+    A profile at least ``settings.sweep_from_s`` long (by default every one) is tightened site
+    by site instead (``_sweep``; ``defer`` does not apply): its trials run only from the
+    checkpoint before their site to a settling time after it (see ``VerifySettings``
+    for what that changed).
     """
     search = _Search(base, clearance, settings, "local", bound_s)
     base = base.shaped(settings.reference_shaping_s)
@@ -100,61 +98,37 @@ def _tighten_locally(
         weight = _window_weight(current[0], current[1].fail_s, settings)
         if not np.any(weight > 0.0):
             weight[:] = 1.0
-        taus = [_shrunk(tau, weight, f, settings) for f in factors]
-        mildest = _reprofile(base, taus[0], tighten_speed)
-        if search.slow(mildest):
-            # Every trial of this round and every later round is slower than the bound; only
-            # a factor above the mildest one can still win, and only if the mildest passes.
-            taus, factors = taus[:1], factors[:1]
-        # Mildest first, pass/fail only, up to the first pass (``_Search.first_pass``). When none
+        trial = partial(_window_trial, base, tau, weight, settings, tighten_speed)
+        # Mildest first, pass/fail only, up to the first pass (``try_factors``). When none
         # passes, the next round's windows need every failure of the trial it goes on from: that
-        # one trial is run again in full (``_Search.in_full``).
-        more = [partial(_reprofile, base, t, tighten_speed) for t in taus[1:]]
-        trials, verdicts = search.first_pass(mildest, more)
+        # one trial is run on past its breach (``_Search.in_full``).
+        trials, verdicts, _ = try_factors(search, trial, factors)
         if verdicts[-1].passed:
             # Bisect the window factor between the passing one and the milder failing one (1 when
             # the mildest passed), to the uniform baseline's precision.
             k = len(verdicts) - 1
-            f_fail, failed = (factors[k - 1], trials[k - 1]) if k > 0 else (1.0, current[0])
-            trial = partial(_window_trial, base, tau, weight, settings, tighten_speed)
-            finish = partial(
-                _finish, search, trial, factors[k], f_fail, (trials[k], verdicts[k]),
-                failed.duration_s, it,
-            )  # fmt: skip
+            args = (search, trial, factors, (trials, verdicts), current[0])
+            finish = partial(_finish, args, it)
             if not defer:
                 return finish(search.bound_s)
             ver = search.done(trials[k], verdicts[k], it)
-            return replace(ver, pending=finish, floor_s=float(failed.duration_s))
-        if search.slow(trials[0]):
-            return search.done(*current, it, outpaced=True)
+            floor = trials[k - 1] if k > 0 else current[0]
+            return replace(ver, pending=finish, floor_s=float(floor.duration_s))
         k = _next_trial(base, weight > 0.0, verdicts, current[1])
-        tau, current = taus[k], (trials[k], search.in_full(trials[k], verdicts[k]))
+        tau, current = trials[k].tightening, (trials[k], search.in_full(trials[k], verdicts[k]))
         if search.slow(current[0]):
-            # Later rounds only tighten τ further: nothing left can beat the bound.
+            # Later rounds only tighten its τ further: nothing left can beat the bound.
             return search.done(*current, it, outpaced=True)
         if float(tau.min()) <= settings.min_tightening:
             break
     return search.done(*current, it)
 
 
-def _finish(
-    search: _Search,
-    trial: Callable[[float], Profile],
-    lo: float,
-    hi: float,
-    best: tuple[Profile, Verdict],
-    t_fail: float,
-    it: int,
-    bound_s: float,
-) -> Verified:
-    """The bisection of a window factor between a passing ``lo`` and a failing ``hi``
-    (``_bisect``'s arguments; ``it``: the rounds so far), pruned by ``bound_s`` (s)."""
-    search.bound_s = bound_s
-    best, _, _ = _bisect(
-        search, trial, lo, hi, best, t_fail, probes=2,
-        time_tolerance=search.settings.refine_time_tolerance,
-    )  # fmt: skip
-    return search.done(*best, it)
+def _finish(args: tuple, it: int, bound_s: float) -> Verified:
+    """The bisection ``refine(*args, bound_s)`` of a round that passed (``it``: the rounds so
+    far), pruned by ``bound_s`` (s): what a deferred search leaves in ``Verified.pending``."""
+    best, _ = refine(*args, bound_s)
+    return args[0].done(*best, it)
 
 
 def _next_trial(

@@ -25,6 +25,7 @@ verified route (``planner.verify.branch``).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -102,7 +103,11 @@ class VerifySettings:
         window_time_s: see ``window_m`` (s).
         min_tightening: smallest τ tried; below it the candidate has no safe speed.
         reference_table_ds_m: spacing of the path table the references are interpolated from
-            (m; ``None`` = exact evaluation at every control cycle).
+            (m; ``None`` = exact evaluation at every control cycle). 1 cm: on the example's
+            paths the reference then differs from the exact one by at most 25 µm in position,
+            0.7 mm/s in velocity and 0.01 m/s² in acceleration (0.1 % of its largest), far
+            below the tracking errors judged; the 5 mm table had a quarter of that error at
+            twice the cost (0.5 s of a 1.4 km route's verification: a row per 5 mm).
         bisect_tolerance: relative width at which the bisections on a tightening factor stop
             (the same for the local window factor and the uniform baseline).
         refine_time_tolerance: the local bisection also stops once the passing profile is at
@@ -118,9 +123,14 @@ class VerifySettings:
         sweep_from_s: a local search of a profile at least this long (s) tightens its failure
             sites one at a time in arc-length order (``_sweep``), each trial's run starting
             from the checkpoint before its site and ending a settling time after it; shorter
-            ones tighten every failing window at once each round. On a long route failures
-            lie far apart (the launch, the arrival): the windows of both made every trial's
-            reference differ from the start, so every trial ran the whole route again.
+            ones tighten every failing window at once each round. Failures lie apart (the
+            launch, the arrival): the windows of both made every trial's reference differ
+            from the start, so every trial ran the whole route again. 0 (every route is
+            swept): on the example query the plan simulated 0.063 M control cycles instead of
+            0.187 M (and verified 26.01 s instead of 26.05); verified / T_lb of the example's
+            candidates median 1.018, max 1.020 instead of 1.029, 1.033, of the narrow-aisle
+            plans median 1.011, max 1.088 (one route's arrival) instead of 1.012, 1.062
+            (``bench/verification_ratio.py``).
         settle_s: a sweep's trial runs this long after its site's window (s) before it is
             judged; what fails later is the next site's.
     """
@@ -137,11 +147,11 @@ class VerifySettings:
     window_m: float = 0.75
     window_time_s: float = 0.5
     min_tightening: float = 0.02
-    reference_table_ds_m: float | None = 0.005
+    reference_table_ds_m: float | None = 0.01
     bisect_tolerance: float = 0.02
     refine_time_tolerance: float = 0.002
     reference_shaping_s: float = 0.02
-    sweep_from_s: float = 60.0
+    sweep_from_s: float = 0.0
     settle_s: float = 1.0
 
     def __post_init__(self) -> None:
@@ -176,8 +186,8 @@ class Verdict:
         min_clearance_margin_m: smallest (local clearance − tracking error) over the run (m).
         fail_s: arc lengths (m) where something failed, for local tightening.
         results: the simulation of each scenario, in order.
-        reference: the reference the runs tracked, of ``profile`` (both ``None`` once the
-            search is done with them).
+        reference: the reference the runs tracked, of ``profile``, under ``settings`` (all
+            ``None`` once the search is done with them).
         partial: the runs were ended before the end of the reference (``verify_many``'s
             ``until_s``): ``passed`` then only says that nothing failed up to there.
     """
@@ -196,18 +206,30 @@ class Verdict:
     reference: Reference | None = field(default=None, repr=False, compare=False)
     partial: bool = False
     profile: Profile | None = field(default=None, repr=False, compare=False)
+    settings: VerifySettings | None = field(default=None, repr=False, compare=False)
 
 
 def _lane(reference, vehicle: Vehicle, settings: VerifySettings, scenario: Scenario) -> Lane:
+    controller, plant = _lane_parts(
+        vehicle, settings.controller_kind, settings.controller_preset, scenario
+    )
+    return Lane(reference=reference, controller=controller, plant=plant)
+
+
+@functools.lru_cache(maxsize=64)
+def _lane_parts(
+    vehicle: Vehicle, kind: str, preset: str, scenario: Scenario
+) -> tuple[ControllerSpec, Plant]:
+    """The controller and the plant of a scenario's lane (pure in their frozen arguments, so
+    kept: a controller's construction derives its deformation bounds from the model's
+    inverse dynamics, 1-5 ms, and a search makes a lane per trial and scenario)."""
     model = (
         vehicle if scenario.model_mass_scale == 1.0 else vehicle.scaled(scenario.model_mass_scale)
     )
     # The controller's model knows nothing of the burden; F_safe and μ do not enter eq. (1).
-    controller = ControllerSpec(
-        kind=settings.controller_kind, preset=settings.controller_preset, model=model
-    )
+    controller = ControllerSpec(kind=kind, preset=preset, model=model)
     burden = Burden(wheel=scenario.burden_wheel) if scenario.burden else None
-    return Lane(reference=reference, controller=controller, plant=Plant(vehicle, burden))
+    return controller, Plant(vehicle, burden)
 
 
 def _judge(
@@ -364,10 +386,11 @@ def verify_many(
     refs: list[Reference] = []
     cuts: list[int | None] = []
     for prof, parent, until in zip(profiles, parents, until_s, strict=True):
-        starts = _checkpoints(prof, parent, settings)
         rows = int(math.ceil((prof.duration_s + settings.hold_s) / settings.dt_s)) + 1
         cut = None if until is None else int(math.ceil(until / settings.dt_s))
         cut = None if cut is None or cut >= rows - 1 else max(cut, 1)
+        # A run starts before its last cycle (``Lane.start``).
+        starts = _checkpoints(prof, parent, settings, (rows - 1 if cut is None else cut) - 1)
         ref = _reference(prof, parent, starts, settings, cut)
         refs.append(ref)
         cuts.append(cut)
@@ -390,6 +413,7 @@ def verify_many(
             reference=refs[k],
             partial=cuts[k] is not None,
             profile=prof,
+            settings=settings,
         )
         for k, prof in enumerate(profiles)
     ]
@@ -412,6 +436,7 @@ def _same_rows(profile: Profile, parent: Verdict, dt_s: float) -> int:
         or parent.reference.dt_s != dt_s
         or old.path is not profile.path
         or old.heading is not profile.heading
+        or old.vehicle != profile.vehicle
         or old.shaping_s != profile.shaping_s
         or old.s.size != profile.s.size
     ):
@@ -429,14 +454,20 @@ def _same_rows(profile: Profile, parent: Verdict, dt_s: float) -> int:
 
 
 def _checkpoints(
-    profile: Profile, parent: Verdict | None, settings: VerifySettings
+    profile: Profile, parent: Verdict | None, settings: VerifySettings, last: int
 ) -> list[Checkpoint | None]:
     """Per scenario, the checkpoint of ``parent``'s run to start ``profile``'s from (the last
-    one before their references part), or ``None`` (start at rest)."""
+    one before their references part, and at or before the run's cycle ``last``), or
+    ``None`` (start at rest).
+
+    Only a run of the same lanes can be gone on from: the parent's runs must have been made
+    under the same settings (controller, scenarios, control period) and for the same vehicle
+    (the plant and the controller's model), else its stored states are another system's.
+    """
     none = [None] * len(settings.scenarios)
-    if parent is None:
+    if parent is None or parent.settings != settings:
         return none
-    rows = _same_rows(profile, parent, settings.dt_s)
+    rows = min(_same_rows(profile, parent, settings.dt_s), last)
     starts = [
         None if r.checkpoints is None or rows < 1 else r.checkpoints.before(rows)
         for r in parent.results
