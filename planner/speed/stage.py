@@ -11,12 +11,18 @@ from functools import partial
 from typing import TYPE_CHECKING
 
 from dynamics.vehicle import Vehicle
-from planner.path.heading import Heading, heading_options, make_heading
+from planner.path.heading import ArcLengthPath, Heading, heading_options, make_heading
 from planner.path.path_cache import CachedPath
 from planner.path.splines import PathSpline
 from planner.path.stage import bent_spline
 from planner.speed.caps import SpeedZones
-from planner.speed.profile import Profile, ProfileInfeasibleError, time_optimal_profile
+from planner.speed.profile import (
+    Profile,
+    ProfileInfeasibleError,
+    grid_only_durations,
+    ranking_grid,
+    time_optimal_profile,
+)
 from planner.types import Pose
 
 if TYPE_CHECKING:
@@ -53,7 +59,8 @@ def choose_heading(
     ds_m: float = 0.3,
     zones: SpeedZones | None = None,
 ) -> tuple[Heading, float]:
-    """The yaw law that makes ``path`` fastest, by the profile time on a coarse grid.
+    """The yaw law that makes ``path`` fastest, by the grid-only profile time on the ranking
+    grid of spacing ``ds_m`` (m; ``planner.speed.profile.ranking_grid``).
 
     Returns:
         ``(heading, coarse profile time in s)``.
@@ -70,13 +77,10 @@ def choose_heading(
         options = [h for h in options if h.mode == "fixed"]
     best: tuple[Heading, float] | None = None
     last_error: ProfileInfeasibleError | None = None
-    for h in options:
-        try:
-            t = time_optimal_profile(
-                path, h, vehicle, ds_m=ds_m, dense=False, zones=zones
-            ).duration_s
-        except ProfileInfeasibleError as exc:
-            last_error = exc
+    s = ranking_grid(path, ds_m, max(h.blend_m for h in options))
+    for h, t in zip(options, grid_only_durations(path, options, vehicle, s, zones), strict=True):
+        if isinstance(t, ProfileInfeasibleError):
+            last_error = t
             continue
         if best is None or t < best[1]:
             best = (h, t)
@@ -135,7 +139,7 @@ def _untightened(variant: PathVariant, q: SpeedQuery, dense: bool) -> Profile | 
 
 
 def same_heading(
-    path: PathSpline, like: Heading, start: Pose, goal: Pose, vehicle: Vehicle
+    path: ArcLengthPath, like: Heading, start: Pose, goal: Pose, vehicle: Vehicle
 ) -> Heading:
     """``like``'s yaw law (mode and offset) rebuilt on another path between the same poses."""
     com = vehicle.center_of_mass_body
@@ -152,14 +156,19 @@ def coarse_score(
     vehicle: Vehicle,
     ds_m: float,
     zones: SpeedZones | None = None,
+    view: Callable[[PathSpline], CachedPath] = CachedPath,
 ) -> Callable[[PathSpline], float]:
-    """Coarse grid-only profile time (s) of a path with ``like``'s yaw law (inf if none)."""
+    """Grid-only profile time (s) of a path with ``like``'s yaw law (inf if none) on the
+    ranking grid of spacing ``ds_m`` (m), as ``choose_heading`` ranks, on its memoised
+    ``view``."""
 
     def score(path: PathSpline) -> float:
-        h = same_heading(path, like, start, goal, vehicle)
+        seen = view(path)
+        h = same_heading(seen, like, start, goal, vehicle)
+        s = ranking_grid(seen, ds_m, h.blend_m)
         try:
             return time_optimal_profile(
-                CachedPath(path), h, vehicle, ds_m=ds_m, dense=False, zones=zones
+                seen, h, vehicle, s_grid=s, dense=False, zones=zones
             ).duration_s
         except ProfileInfeasibleError:
             return math.inf
@@ -189,7 +198,9 @@ def profile_candidate(
         # stage's) then stops the query as it would without it.
         return record
     clock.stage("profile")
-    score = coarse_score(base.heading, q.start, q.goal, q.vehicle, q.heading_ds_m, q.zones)
+    score = coarse_score(
+        base.heading, q.start, q.goal, q.vehicle, q.heading_ds_m, q.zones, view=paths.view
+    )
     spline = bent_spline(record, paths.keep(), score, clearance_weight)
     clock.stage("geometry")
     if spline is None:

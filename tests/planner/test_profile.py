@@ -12,10 +12,17 @@ from hypothesis import strategies as st
 from dynamics import Vehicle
 from dynamics.limits import force_limits, max_acceleration, wheel_rim_speed_coefficients
 from dynamics.model import inverse_dynamics_batch
+from dynamics.payload import OperatingLimits
 from planner.path.analytic_paths import ArcPath, StraightPath
 from planner.path.heading import heading_options, make_heading
 from planner.speed import reachability
-from planner.speed.profile import ProfileInfeasibleError, force_coefficients, time_optimal_profile
+from planner.speed.profile import (
+    ProfileInfeasibleError,
+    force_coefficients,
+    grid,
+    grid_only_durations,
+    time_optimal_profile,
+)
 
 SEED = Vehicle()
 
@@ -288,7 +295,8 @@ def test_dense_check_recomputes_the_slack_of_every_sample_from_scratch():
     slack = np.zeros(n)
     found = np.zeros((3, n * q * (lim.matrix.shape[0] + 1)))
     n_bad, lowest, n_found = reachability.dense_check(
-        st.parts, st.rows, st.off, np.ones(n * q), np.full(n * q, 1e4), prof.x, prof.u, q,
+        st.parts, st.rows, st.off, np.ones(n * q), st.bend, np.full(n * q, 1e4), prof.x, prof.u,
+        q,
         DENSE_MARGIN_N, DENSE_SPEED_MARGIN, np.ones(n, np.bool_), bad, slack, found,
     )  # fmt: skip
     assert n_bad == 0 and n_found == 0
@@ -296,7 +304,7 @@ def test_dense_check_recomputes_the_slack_of_every_sample_from_scratch():
     np.testing.assert_allclose(slack, fresh.reshape(n, q, -1).min(axis=(1, 2)), atol=1e-9)
     # A profile 5 % faster everywhere violates its limits somewhere, and the check says where.
     n_bad, lowest, n_found = reachability.dense_check(
-        st.parts, st.rows, st.off, np.ones(n * q), np.full(n * q, 1e4), prof.x * 1.1025,
+        st.parts, st.rows, st.off, np.ones(n * q), st.bend, np.full(n * q, 1e4), prof.x * 1.1025,
         prof.u * 1.1025, q, DENSE_MARGIN_N, DENSE_SPEED_MARGIN, np.ones(n, np.bool_), bad,
         slack, found,
     )  # fmt: skip
@@ -485,3 +493,70 @@ def test_raised_speed_box_keeps_every_line_below_the_bound_and_only_rises(seed):
         up[k] *= 1.0 + 1e-6
         lines = up[:-1, None] * (1.0 - frac) + up[1:, None] * frac
         assert up[k] > base[k] or np.any(lines > xb * (1.0 + 1e-9))
+
+
+def test_grid_only_durations_are_each_laws_own_profile_time():
+    # Every law of a path at once must give each law's own grid-only profile time, to the bit
+    # (the yaw search ranks by them), and each infeasible law its own error.
+    arc = ArcPath((0.0, 0.0), 3.0, 0.0, 0.8 * math.pi * 3.0)
+    capped = Vehicle(operating=OperatingLimits(max_yaw_rate_radps=0.8))
+    for vehicle in (SEED, capped):
+        laws = heading_options(arc, 0.3, 2.0, n_offsets=6, symmetric=False)
+        found = grid_only_durations(arc, laws, vehicle, grid(arc.length_m, 0.3))
+        own = [
+            time_optimal_profile(arc, h, vehicle, ds_m=0.3, dense=False).duration_s for h in laws
+        ]
+        assert found == own
+        assert len(set(own)) > 1  # the laws differ, so a mix-up would show
+    too_strict = Vehicle(f_safe_n=SEED.static_wheel_load_n * 1.05)
+    errors = grid_only_durations(arc, laws, too_strict, grid(arc.length_m, 0.3))
+    assert all(
+        isinstance(e, ProfileInfeasibleError) and "standing still" in e.reason for e in errors
+    )
+
+
+def test_ranking_grid_is_coarse_only_where_the_path_runs_straight():
+    from planner.speed.profile import RANKING_COARSENING, RANKING_PAD_M, ranking_grid
+
+    line = StraightPath((0.0, 0.0), 0.4, 60.0)
+    arc = ArcPath((0.0, 0.0), 4.0, 0.0, 20.0)
+    for path, bends in ((line, False), (arc, True)):
+        fine = grid(path.length_m, 0.3)
+        s = ranking_grid(path, 0.3, 1.5)
+        assert np.all(np.isin(s, fine)) and s[0] == 0.0 and s[-1] == path.length_m
+        assert np.all(np.diff(s) > 0.0)
+        step = np.diff(s)
+        assert step.max() <= RANKING_COARSENING * (fine[1] - fine[0]) * (1.0 + 1e-12)
+        if bends:  # |κ| = 0.25 / m everywhere: every point of the uniform grid
+            np.testing.assert_array_equal(s, fine)
+            continue
+        # Fine within the blends and their pad (and a coarse interval) of either end only.
+        fine_step = np.isclose(step, fine[1] - fine[0])
+        reach = 1.5 + RANKING_PAD_M + RANKING_COARSENING * 0.3
+        mid = s[:-1][fine_step]
+        assert np.all((mid < reach + 1e-9) | (mid > path.length_m - reach - 1e-9))
+        assert s.size < 0.3 * fine.size
+    # On the straight line the ranked time is the uniform grid's: the cruise between the
+    # coarse points holds as it does between the fine ones.
+    law = make_heading(line, 0.4, 0.4, "tangent", 0.0)
+    uniform = time_optimal_profile(line, law, SEED, ds_m=0.3, dense=False).duration_s
+    ranked = time_optimal_profile(
+        line, law, SEED, s_grid=ranking_grid(line, 0.3, law.blend_m), dense=False
+    ).duration_s
+    assert ranked == pytest.approx(uniform, rel=1e-6)
+
+
+def test_a_laws_kept_end_yaws_are_its_middle_laws_at_the_ends():
+    # make_heading keeps the middle law's yaw at both ends for every evaluation to blend from:
+    # the same numbers, to the bit, as evaluating the middle law there.
+    from dataclasses import replace
+
+    arc = ArcPath((1.0, 2.0), 2.5, 0.7, 6.0, left=False)
+    s = np.linspace(0.0, arc.length_m, 57)
+    for law in heading_options(arc, 0.2, -2.9, n_offsets=6, symmetric=True):
+        np.testing.assert_array_equal(
+            law.middle_ends, law.middle(arc, np.array([0.0, arc.length_m]))[0]
+        )
+        fresh = replace(law, middle_ends=None)
+        for kept, evaluated in zip(law.evaluate(arc, s), fresh.evaluate(arc, s), strict=True):
+            np.testing.assert_array_equal(kept, evaluated)
