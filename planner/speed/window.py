@@ -82,7 +82,8 @@ def _bounded_solve(x_start: float, x_end: float):
 
 def _window_setup(st: _Setup, a: int, b: int) -> _Setup:
     """``st`` restricted to its segments [a, b) (grid points a..b), every array a slice (its
-    dense samples: q per segment, its distinct points: q − 1 per segment and the last)."""
+    dense samples: q per segment, its distinct points: q − 1 per segment and the last); its
+    bounds at τ = 1 made from the slices (``_Setup.bounds``)."""
     q = st.frac.size
     dense = slice(a * q, b * q)
     points = slice(a * (q - 1), b * (q - 1) + 1)
@@ -98,12 +99,14 @@ def _window_setup(st: _Setup, a: int, b: int) -> _Setup:
         mvc=st.mvc[grid],
         seg=st.seg[dense] - a,
         s_dense=st.s_dense[dense],
+        bend=st.bend[dense],
         parts=tuple(p[points] for p in st.parts),
         off=st.off[dense],
         peak2=st.peak2[segs],
         cap_kind=st.cap_kind[segs],
         seg_cap=st.seg_cap[segs],
         rim_x=st.rim_x[grid],
+        untightened=None,
     )
 
 

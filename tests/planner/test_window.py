@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -11,7 +12,7 @@ from dynamics import Vehicle
 from planner.path.analytic_paths import ArcPath, StraightPath
 from planner.path.heading import make_heading
 from planner.speed import window
-from planner.speed.profile import time_optimal_profile
+from planner.speed.profile import profile_setup, time_optimal_profile
 from planner.speed.window import windowed_profile
 
 
@@ -130,3 +131,21 @@ def test_windows_at_every_grid_parity_on_turning_yaw_laws_are_the_full_re_solve(
     for lo in np.arange(0.3, 9.0, 0.7):
         tau = _ramp(parent.s, lo, lo + 0.5, 0.7)
         _assert_same(windowed_profile(parent, tau), _full(parent, tau, True))
+
+
+def test_a_window_setup_slices_every_array_of_the_route_setup():
+    # A field added to the setup but left whole here would mix the route's rows into the
+    # window's problem.
+    path, heading = _arc()
+    parent = time_optimal_profile(path, heading, Vehicle(), ds_m=0.1)
+    st = profile_setup(parent.path, parent.heading, parent.vehicle, parent.s)
+    a, b = 20, 50
+    sub = window._window_setup(st, a, b)
+    q = st.frac.size
+    sizes = {b - a + 1, b - a, (b - a) * q, (b - a) * (q - 1) + 1, q}
+    for f in dataclasses.fields(sub):
+        value = getattr(sub, f.name)
+        for arr in value if isinstance(value, tuple) else (value,):
+            if isinstance(arr, np.ndarray) and f.name != "rows":
+                assert arr.shape[0] in sizes, f.name
+    assert np.array_equal(sub.s, st.s[a : b + 1]) and sub.parts[0].shape[0] == 30 * (q - 1) + 1
