@@ -23,7 +23,8 @@ most ``capacity`` tasks at once, so
   refused for being over its client's share of the queue: its task waits outside the queue, in
   arrival order, and joins it as the client's earlier tasks end. Waiting tasks are bounded
   apart (each client at most its share of ``max_pending``, all together ``max_pending``), and a
-  task whose expected start (its client's work ahead, from recent run times) lies past
+  task whose expected start (its client's work ahead, from that client's own recent run
+  times: another client's long tasks do not make a light client's wait look long) lies past
   ``wait_s`` is refused at once, with the wait in ``retry_after_s``, rather than left to time
   out;
 - a queued task whose caller gave up (``Future.cancel()``) simply leaves the queue; a pool's
@@ -54,12 +55,16 @@ from collections.abc import Callable
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 log = logging.getLogger("omniplan.pool")
 
+T = TypeVar("T")
+
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 _WATCHDOG_PERIOD_S = 0.5
+#: Clients whose own recent run time a scheduler keeps (the least recent are forgotten).
+MAX_CLIENTS_TIMED = 4096
 
 
 def die_with_parent(parent_pid: int, nice: int = 0) -> None:
@@ -153,6 +158,67 @@ class _Task:
     timer: threading.Timer | None = field(default=None, repr=False)
 
 
+class ClientQueues(Generic[T]):
+    """Items waiting per client, each client's in arrival order, taken round-robin over clients:
+    the one fair order of the plan and preparation queues (``Scheduler``) and of the service
+    process's own share (``api.answers.FairGate``). Not thread-safe: callers hold their lock
+    (or stay on one event loop)."""
+
+    def __init__(self) -> None:
+        self._queues: OrderedDict[str, deque[T]] = OrderedDict()
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def count(self, client: str) -> int:
+        """``client``'s items waiting."""
+        return len(self._queues.get(client, ()))
+
+    def push(self, client: str, item: T, front: bool = False) -> None:
+        """Add ``item`` last of ``client``'s (first with ``front``: a requeued task)."""
+        queue = self._queues.setdefault(client, deque())
+        if front:
+            queue.appendleft(item)
+        else:
+            queue.append(item)
+        self._n += 1
+
+    def remove(self, client: str, item: T) -> bool:
+        """Take ``item`` out (its caller gave up); whether it was waiting."""
+        queue = self._queues.get(client)
+        if queue is None or item not in queue:
+            return False
+        queue.remove(item)
+        self._n -= 1
+        if not queue:
+            del self._queues[client]
+        return True
+
+    def pop_next(self, eligible: Callable[[str], bool]) -> tuple[str, T] | None:
+        """The first waiting item of the first ``eligible`` client, in round-robin order (that
+        client goes last); ``None`` when no eligible client has one."""
+        for client in self._queues:
+            if not eligible(client):
+                continue
+            queue = self._queues[client]
+            item = queue.popleft()
+            self._n -= 1
+            if queue:
+                self._queues.move_to_end(client)
+            else:
+                del self._queues[client]
+            return client, item
+        return None
+
+    def drain(self) -> list[T]:
+        """Every waiting item, taken out."""
+        items = [item for queue in self._queues.values() for item in queue]
+        self._queues.clear()
+        self._n = 0
+        return items
+
+
 class Scheduler:
     """A bounded, per-client fair queue in front of an executor (see the module docstring).
 
@@ -182,13 +248,13 @@ class Scheduler:
         self.client_pending_cap = max(1, math.ceil(client_share * self.max_pending))
         self._limit_name = limit_name
         self._cv = threading.Condition()
-        self._queues: OrderedDict[str, deque[_Task]] = OrderedDict()
+        self._queues: ClientQueues[_Task] = ClientQueues()
         self._running: dict[_Task, None] = {}
         self._per_client: dict[str, int] = {}  # queued + running, by client
-        self._waiting: OrderedDict[str, deque[_Task]] = OrderedDict()  # over the share
-        self._n_waiting = 0
+        self._waiting: ClientQueues[_Task] = ClientQueues()  # over the share
         self._running_by_client: dict[str, int] = {}
-        self._mean_run_s = 1.0
+        self._mean_run_s = 1.0  # every client's tasks: how fast the queue drains
+        self._client_run_s: OrderedDict[str, float] = OrderedDict()  # recent clients' own
         self._generation = 0
         self._stopping = False
         self.executor: Executor = executor_factory()
@@ -228,15 +294,14 @@ class Scheduler:
             waits = self._admit(client, wait_s)
             task = _Task(client, fn, args, Future(), kill_after_s)
             if waits:
-                self._waiting.setdefault(client, deque()).append(task)
-                self._n_waiting += 1
+                self._waiting.push(client, task)
             else:
                 self._enqueue(task)
         task.future.add_done_callback(lambda _f: self._forget_if_cancelled(task))
         return task.future
 
     def _enqueue(self, task: _Task) -> None:
-        self._queues.setdefault(task.client, deque()).append(task)
+        self._queues.push(task.client, task)
         self._per_client[task.client] = self._per_client.get(task.client, 0) + 1
         self._cv.notify_all()
 
@@ -252,12 +317,12 @@ class Scheduler:
                 retry,
             )
         mine = self._per_client.get(client, 0)
-        waiting = len(self._waiting.get(client, ()))
+        waiting = self._waiting.count(client)
         over = waiting > 0 or mine >= self.client_pending_cap
         if over and (
             wait_s <= 0.0
             or waiting >= self.client_pending_cap
-            or self._n_waiting >= self.max_pending
+            or len(self._waiting) >= self.max_pending
         ):
             more = f" and {waiting} waiting for a place" if waiting else ""
             raise BusyError(
@@ -267,7 +332,7 @@ class Scheduler:
                 retry,
                 reason="client",
             )
-        expected = self._expected_wait_s(mine + waiting)
+        expected = self._expected_wait_s(client, mine + waiting)
         if wait_s > 0.0 and expected > wait_s:
             retry = int(min(60, max(1, math.ceil(expected - wait_s))))
             raise BusyError(
@@ -279,13 +344,25 @@ class Scheduler:
             )
         return over
 
-    def _expected_wait_s(self, ahead: int) -> float:
-        """When a client's next task would start, with ``ahead`` of its tasks before it (s):
+    def _expected_wait_s(self, client: str, ahead: int) -> float:
+        """When ``client``'s next task would start, with ``ahead`` of its tasks before it (s):
         they run at most ``client_running_cap`` at a time, and fewer when other clients share
-        the workers (round-robin), from recent run times."""
+        the workers (round-robin), each taking the client's own recent run time (every
+        client's until one of its tasks has ended): another client's long tasks say nothing of
+        how soon this client's own work ahead ends."""
         clients = len(self._per_client) + (0 if ahead else 1)
         lanes = max(1.0, min(self.client_running_cap, self.capacity / max(1, clients)))
-        return self._mean_run_s * math.floor(ahead / lanes)
+        run_s = self._client_run_s.get(client, self._mean_run_s)
+        return run_s * math.floor(ahead / lanes)
+
+    def _ran(self, client: str, run_s: float) -> None:
+        """Record a finished task's run time (s) in the recent means, the whole pool's and its
+        client's (the ``MAX_CLIENTS_TIMED`` most recent clients are kept)."""
+        self._mean_run_s = 0.8 * self._mean_run_s + 0.2 * run_s
+        own = self._client_run_s.pop(client, None)
+        self._client_run_s[client] = run_s if own is None else 0.8 * own + 0.2 * run_s
+        while len(self._client_run_s) > MAX_CLIENTS_TIMED:
+            self._client_run_s.popitem(last=False)
 
     def _retry_after_s(self, load: int) -> int:
         # The time for the work ahead to drain through the workers, from recent run times.
@@ -295,16 +372,9 @@ class Scheduler:
         if not task.future.cancelled():
             return
         with self._cv:
-            waiting = self._waiting.get(task.client)
-            if waiting is not None and task in waiting:
-                waiting.remove(task)
-                self._n_waiting -= 1
-                if not waiting:
-                    del self._waiting[task.client]
+            if self._waiting.remove(task.client, task):
                 return
-            queue = self._queues.get(task.client)
-            if queue is not None and task in queue:
-                queue.remove(task)
+            if self._queues.remove(task.client, task):
                 self._release(task.client)
 
     def _release(self, client: str) -> None:
@@ -313,29 +383,18 @@ class Scheduler:
             self._per_client[client] = left
         else:
             self._per_client.pop(client, None)
-            if not self._queues.get(client):
-                self._queues.pop(client, None)
         self._promote()
 
     def _promote(self) -> None:
         """Move waiting tasks into the queue while there is room, round-robin over clients,
         each client's in arrival order and within its share."""
-        moved = True
-        while moved and self._waiting and self._load() < self.max_pending:
-            moved = False
-            for client in list(self._waiting):
-                if self._load() >= self.max_pending:
-                    break
-                if self._per_client.get(client, 0) >= self.client_pending_cap:
-                    continue
-                waiting = self._waiting[client]
-                self._enqueue(waiting.popleft())
-                self._n_waiting -= 1
-                if not waiting:
-                    del self._waiting[client]
-                else:
-                    self._waiting.move_to_end(client)
-                moved = True
+        while self._load() < self.max_pending:
+            picked = self._waiting.pop_next(
+                lambda c: self._per_client.get(c, 0) < self.client_pending_cap
+            )
+            if picked is None:
+                return
+            self._enqueue(picked[1])
 
     # the dispatching thread --------------------------------------------------------------------
 
@@ -343,17 +402,10 @@ class Scheduler:
         """The next task to run: round-robin over clients under their share of the workers."""
         if len(self._running) >= self.capacity:
             return None
-        for client in list(self._queues):
-            queue = self._queues[client]
-            if not queue:
-                if not self._per_client.get(client):
-                    del self._queues[client]
-                continue
-            if self._running_by_client.get(client, 0) >= self.client_running_cap:
-                continue
-            self._queues.move_to_end(client)
-            return queue.popleft()
-        return None
+        picked = self._queues.pop_next(
+            lambda c: self._running_by_client.get(c, 0) < self.client_running_cap
+        )
+        return None if picked is None else picked[1]
 
     def _loop(self) -> None:
         while True:
@@ -406,12 +458,11 @@ class Scheduler:
                 return
             self._finished(task)
             if task.requeue and not self._stopping:
-                self._queues.setdefault(task.client, deque()).appendleft(task)
+                self._queues.push(task.client, task, front=True)
                 self._cv.notify_all()
                 return
             self._release(task.client)
-            run_s = time.monotonic() - task.started
-            self._mean_run_s = 0.8 * self._mean_run_s + 0.2 * run_s
+            self._ran(task.client, time.monotonic() - task.started)
             exc = inner.exception()
             if isinstance(exc, BrokenProcessPool) and not task.killed:
                 self._replace(task.generation)
@@ -453,10 +504,7 @@ class Scheduler:
         """Fail queued tasks, kill the workers, end the dispatching thread."""
         with self._cv:
             self._stopping = True
-            queued = [t for q in (*self._waiting.values(), *self._queues.values()) for t in q]
-            self._queues.clear()
-            self._waiting.clear()
-            self._n_waiting = 0
+            queued = self._waiting.drain() + self._queues.drain()
             running = list(self._running)
             self._cv.notify_all()
         for task in queued:

@@ -199,7 +199,8 @@ def test_a_wait_past_what_the_caller_can_wait_is_refused_at_once() -> None:
     try:
         running = s.submit("fleet", gate.wait, 30, wait_s=3600.0)
         _wait(running.running)
-        # Its one worker is taken: the next task waits about one run time, more than 1 ms.
+        # Its one worker is taken: the next task waits about one run time (nothing of this
+        # client's has ended yet: the pool's, 1 s to start with), more than 1 ms.
         with pytest.raises(BusyError) as busy:
             s.submit("fleet", lambda: 1, wait_s=1e-3)
         assert busy.value.reason == "wait" and busy.value.retry_after_s >= 1
@@ -208,6 +209,32 @@ def test_a_wait_past_what_the_caller_can_wait_is_refused_at_once() -> None:
         later = s.submit("fleet", lambda: 1, wait_s=3600.0)
         gate.set()
         assert later.result(timeout=30) == 1
+    finally:
+        gate.set()
+        s.stop()
+
+
+def test_the_expected_wait_is_the_clients_own_run_time_not_another_clients() -> None:
+    """A light client's task within its share is not refused for a heavy client's long runs:
+    its wait is its own work ahead, which ends as fast as its own tasks do. (This replaces the
+    former design's assertion that the wait is one pool-wide mean run time.)"""
+    gate = threading.Event()
+    s = Scheduler("t", _threads(2), capacity=2, max_pending=10, client_share=0.5)
+    try:
+        for _ in range(3):  # the heavy client's runs of 0.4 s raise the pool-wide mean
+            s.submit("heavy", time.sleep, 0.4).result(timeout=30)
+        for _ in range(3):  # the light client's runs take next to nothing
+            s.submit("light", lambda: None).result(timeout=30)
+        held = {c: s.submit(c, gate.wait, 30, wait_s=3600.0) for c in ("heavy", "light")}
+        _wait(lambda: all(f.running() for f in held.values()))
+        # Each client's next task waits for its own running one: ~0 s for the light client,
+        # ~0.4 s for the heavy one; each can wait 0.1 s.
+        light = s.submit("light", lambda: "light", wait_s=0.1)
+        with pytest.raises(BusyError) as busy:
+            s.submit("heavy", lambda: "heavy", wait_s=0.1)
+        assert busy.value.reason == "wait"
+        gate.set()
+        assert light.result(timeout=30) == "light"
     finally:
         gate.set()
         s.stop()
