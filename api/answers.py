@@ -20,23 +20,28 @@ answer's own ``compute_time_s`` (and ids) spliced in, so a hit costs the service
 serialisation (a long route's result is megabytes of JSON).
 
 Answering takes the service process's own CPU, which the plan pool's per-client share does not
-bound; ``FairGate`` shares it out per client (see there).
+bound; ``FairGate`` shares it out per client (see there), with the rest of a plan request's work
+in the service process.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import math
 import threading
-from collections import OrderedDict, deque
-from collections.abc import AsyncIterator, Mapping
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
-from api.pool import BusyError
+from starlette.concurrency import run_in_threadpool
+
+from api.pool import BusyError, ClientQueues
 from api.store import JSONWithText
+
+R = TypeVar("R")
 
 
 def answer_key(
@@ -126,19 +131,23 @@ class StoredAnswers:
 
 
 class FairGate:
-    """A per-client fair share of the service process's own work (answering stored answers).
+    """A per-client fair share of the service process's own work for plan requests.
 
-    A stored answer needs no worker, so the plan pool's per-client share does not limit it: a
-    client repeating its queries back to back would take the service process's CPU (its event
-    loop, its threads, the store's writes) from everyone else. The gate lets at most ``slots``
-    answers run at once, at most ``client_share`` of them (at least one) for one client; a
-    client's further answers wait in arrival order and are let in round-robin over clients as
-    places free up, so another client's answer never waits behind a flooding client's. At most
-    ``client_places`` of a client's answers are in the gate (running or waiting), at most
-    ``max_waiting`` wait in all; past that ``place`` raises ``BusyError`` (reason ``"client"``
-    for a client past its own bound: 429 ``client-busy``; ``"service"`` else: 503).
+    The plan pool's per-client share bounds the workers, not the service process: a request's
+    look-ups (its map, vehicle and prepared map in the store), an answer from stored plans
+    (which needs no worker) and the writes of results all take the service process's CPU (one
+    interpreter: its event loop, its threads, the store's writes). A client repeating its
+    queries back to back would take it from everyone else. The gate lets at most ``slots`` of
+    that work run at once, at most ``client_share`` of them (at least one) for one client; a
+    client's further work waits in arrival order and is let in round-robin over clients as
+    places free up (``api.pool.ClientQueues``), so another client's work never waits behind a
+    flooding client's. What waits for something else (a map's preparation, a worker) holds no
+    place. At most ``client_places`` of a client's calls are in the gate (running or waiting), at
+    most ``max_waiting`` wait in all; past that ``run`` raises ``BusyError`` (reason ``"client"``
+    for a client past its own bound: 429 ``client-busy``; ``"service"`` else: 503), and a call
+    still waiting at its ``until`` raises it with reason ``"wait"`` (503).
 
-    For one event loop's coroutines (not thread-safe). ``refused``: answers refused so far.
+    For one event loop's coroutines (not thread-safe). ``refused``: calls refused so far.
     """
 
     def __init__(
@@ -151,28 +160,32 @@ class FairGate:
         self.refused = 0
         self._running: dict[str, int] = {}
         self._n_running = 0
-        self._waiting: OrderedDict[str, deque[asyncio.Future[None]]] = OrderedDict()
-        self._n_waiting = 0
+        self._waiting: ClientQueues[asyncio.Future[None]] = ClientQueues()
 
     def in_gate(self, client: str) -> int:
-        """``client``'s answers running or waiting."""
-        return self._running.get(client, 0) + len(self._waiting.get(client, ()))
+        """``client``'s calls running or waiting."""
+        return self._running.get(client, 0) + self._waiting.count(client)
 
-    @contextlib.asynccontextmanager
-    async def place(self, client: str) -> AsyncIterator[None]:
-        """Hold one of ``client``'s places while its answer is made (waiting for it if need be)."""
-        if (
-            self._n_running < self.slots
-            and not self._waiting.get(client)
-            and self._has_room(client)
-        ):
-            self._take(client)
-        else:
-            await self._wait(client)
+    async def run(
+        self, client: str, fn: Callable[..., R], *args: Any, until: float | None = None
+    ) -> R:
+        """``fn(*args)`` on the threadpool in one of ``client``'s places, waiting for one until
+        ``until`` (``time.time()`` epoch s; ``None``: as long as it takes). The place is held
+        until ``fn`` returns, also when the caller is cancelled meanwhile (its client went
+        away): the thread goes on, and its work still counts."""
+        await self._enter(client, until)
         try:
-            yield
-        finally:
+            work = asyncio.ensure_future(run_in_threadpool(fn, *args))
+        except BaseException:
             self._leave(client)
+            raise
+        work.add_done_callback(lambda done: self._ended(client, done))
+        return await asyncio.shield(work)
+
+    def _ended(self, client: str, work: asyncio.Future[Any]) -> None:
+        if not work.cancelled():
+            work.exception()  # retrieved: a caller that went away does not read it
+        self._leave(client)
 
     def _has_room(self, client: str) -> bool:
         return self._running.get(client, 0) < self.client_cap
@@ -181,43 +194,53 @@ class FairGate:
         self._running[client] = self._running.get(client, 0) + 1
         self._n_running += 1
 
-    async def _wait(self, client: str) -> None:
-        mine = self.in_gate(client)
-        if mine >= self.client_places or self._n_waiting >= self.max_waiting:
-            self.refused += 1
-            if mine >= self.client_places:
-                raise BusyError(
-                    f"this client has {mine} answers from stored plans in progress, its share of "
-                    f"the service process ({self.client_places}, from OMNIPLAN_CLIENT_MAX_SHARE "
-                    "and OMNIPLAN_MAX_QUEUED_PLANS); retry in about 1 s",
-                    1,
-                    reason="client",
-                )
-            raise BusyError(
-                f"{self._n_waiting} answers from stored plans are waiting for the service "
-                f"process, its limit (OMNIPLAN_MAX_QUEUED_PLANS = {self.max_waiting}); retry in "
-                "about 1 s",
-                1,
-            )
+    async def _enter(self, client: str, until: float | None) -> None:
+        if (
+            self._n_running < self.slots
+            and not self._waiting.count(client)
+            and self._has_room(client)
+        ):
+            self._take(client)
+            return
+        self._refuse_past_bounds(client)
         turn: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-        self._waiting.setdefault(client, deque()).append(turn)
-        self._n_waiting += 1
+        self._waiting.push(client, turn)
+        timeout = None if until is None else max(0.0, until - time.time())
         try:
-            await turn
-        except asyncio.CancelledError:  # the caller went away: its place is freed or given on
-            if turn.done() and not turn.cancelled():
+            await asyncio.wait_for(turn, timeout)
+        except (asyncio.CancelledError, TimeoutError) as exc:
+            if turn.done() and not turn.cancelled():  # let in just as it stopped waiting
                 self._leave(client)
             else:
-                self._drop_waiter(client, turn)
+                self._waiting.remove(client, turn)
+            if isinstance(exc, TimeoutError):
+                self.refused += 1
+                raise BusyError(
+                    f"this request waited {timeout:.1f} s, its deadline, for a place in its "
+                    "client's share of the service process; retry in about 1 s",
+                    1,
+                    reason="wait",
+                ) from None
             raise
 
-    def _drop_waiter(self, client: str, turn: asyncio.Future[None]) -> None:
-        queue = self._waiting.get(client)
-        if queue is not None and turn in queue:
-            queue.remove(turn)
-            self._n_waiting -= 1
-            if not queue:
-                del self._waiting[client]
+    def _refuse_past_bounds(self, client: str) -> None:
+        mine = self.in_gate(client)
+        if mine < self.client_places and len(self._waiting) < self.max_waiting:
+            return
+        self.refused += 1
+        if mine >= self.client_places:
+            raise BusyError(
+                f"this client has {mine} plan requests in the service process (look-ups, "
+                f"answers from stored plans, writes), its share ({self.client_places}, from "
+                "OMNIPLAN_CLIENT_MAX_SHARE and OMNIPLAN_MAX_QUEUED_PLANS); retry in about 1 s",
+                1,
+                reason="client",
+            )
+        raise BusyError(
+            f"{len(self._waiting)} plan requests are waiting for the service process, its "
+            f"limit (OMNIPLAN_MAX_QUEUED_PLANS = {self.max_waiting}); retry in about 1 s",
+            1,
+        )
 
     def _leave(self, client: str) -> None:
         left = self._running.get(client, 0) - 1
@@ -229,24 +252,13 @@ class FairGate:
         self._promote()
 
     def _promote(self) -> None:
-        """Give free places to waiting answers, round-robin over clients under their share."""
-        moved = True
-        while moved and self._n_running < self.slots and self._waiting:
-            moved = False
-            for client in list(self._waiting):
-                if self._n_running >= self.slots:
-                    break
-                if not self._has_room(client):
-                    continue
-                queue = self._waiting[client]
-                turn = queue.popleft()
-                self._n_waiting -= 1
-                if not queue:
-                    del self._waiting[client]
-                else:
-                    self._waiting.move_to_end(client)
-                moved = True
-                if turn.cancelled():  # its caller went away; it leaves the gate by itself
-                    continue
-                self._take(client)
-                turn.set_result(None)
+        """Give free places to waiting calls, round-robin over clients under their share."""
+        while self._n_running < self.slots:
+            picked = self._waiting.pop_next(self._has_room)
+            if picked is None:
+                return
+            client, turn = picked
+            if turn.cancelled():  # its caller went away (or its wait ended) meanwhile
+                continue
+            self._take(client)
+            turn.set_result(None)

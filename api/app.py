@@ -39,8 +39,9 @@ OPEN_PATHS = frozenset({"/livez", "/readyz", "/metrics"})
 MUTATING_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 #: ``nice`` increment of the preparation workers: plans win the CPU from a long preparation.
 PREPARE_NICE = 10
-#: Stored answers made at once by the service process. It answers on one interpreter (one GIL):
-#: more at once add no throughput, two let two clients' answers interleave.
+#: Plan requests' own work (store reads, answers from stored plans, writes) the service process
+#: does at once. It works on one interpreter (one GIL): more at once add no throughput, two let
+#: two clients' requests interleave.
 ANSWER_SLOTS = 2
 
 
@@ -53,7 +54,8 @@ class Service:
         batches: the background batch runner (its own pool, or Dask).
         answers: the plans the workers answered from a map's stored plans, by query
             (``api.answers``).
-        answering: the per-client fair share of answering them (``api.answers.FairGate``).
+        answering: the per-client fair share of the service process's own work for plan
+            requests, answering them included (``api.answers.FairGate``).
     """
 
     def __init__(
@@ -72,9 +74,9 @@ class Service:
         self.batches = batches
         self.metrics_registry = metrics_registry
         self.answers = StoredAnswers(int(settings.stored_answers_mb * 1e6))
-        # A client may hold as many answers in the gate as plans in the plan pool (its queue
+        # A client may hold as many requests in the gate as plans in the plan pool (its queue
         # share and as many waiting places), so a fleet behind one address is not refused
-        # answers it would be given plans for.
+        # there what the plan pool would take.
         self.answering = FairGate(
             ANSWER_SLOTS,
             settings.client_max_share,

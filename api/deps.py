@@ -17,7 +17,7 @@ from api.app import Service, api_key_matches
 from api.pool import BusyError
 from api.preparation import PreparationError, stored_key
 from api.problems import ProblemError
-from api.store import GeoJSONColumns, MapRow, Store, cache_token
+from api.store import GeoJSONColumns, MapRow, PreparedRow, Store, cache_token
 
 log = logging.getLogger("omniplan.api")
 
@@ -213,6 +213,19 @@ def _check_preparing_read(request: Request) -> None:
 _PREPARATION_STATUS = {"map": 422, "budget": 422, "gone": 404}
 
 
+def prepared_now(
+    request: Request,
+    row: MapRow,
+    vehicle: dict[str, Any] | None = None,
+    geojson: GeoJSONColumns = True,
+) -> Prepared | None:
+    """The map's stored preparation for ``vehicle``'s footprint, or ``None`` when it is not
+    stored yet (a blocking store read: call it off the event loop). ``geojson`` as for
+    ``ensure_prepared``."""
+    prep = service(request).preparations.stored(row, vehicle, geojson)
+    return None if prep is None else _prepared(prep, geojson)
+
+
 async def ensure_prepared(
     request: Request,
     row: MapRow,
@@ -224,31 +237,47 @@ async def ensure_prepared(
 
     ``geojson``: which of the territory and graph GeoJSON to read (``Store.get_prepared``; a
     plan needs only the payload, decoding them cost a plan request more than a cached plan
-    does); the others are ``None``.
+    does); the others are ``None``. Not stored yet: ``wait_prepared``.
+    """
+    prep = await off_loop(prepared_now, request, row, vehicle, geojson)
+    return prep if prep is not None else await wait_prepared(request, row, vehicle, geojson)
 
-    A preparation that outlasts this request's deadline goes on into the store; the request gets
-    503 ``map-preparing`` with a ``Retry-After``.
+
+async def wait_prepared(
+    request: Request,
+    row: MapRow,
+    vehicle: dict[str, Any] | None = None,
+    geojson: GeoJSONColumns = True,
+) -> Prepared:
+    """Start the map's preparation (or join the one under way) and wait for it.
+
+    Over its client's share of the preparation queue the preparation waits for a place within
+    the request's deadline, as a plan does (429 ``client-busy`` once the client's waiting places
+    are taken too; 503 ``busy`` when the pool is full or its expected start lies past the
+    deadline). A preparation that outlasts this request's deadline goes on into the store; the
+    request gets 503 ``map-preparing`` with a ``Retry-After``.
     """
     svc = service(request)
     preps = svc.preparations
-    prep = await off_loop(preps.stored, row, vehicle, geojson)
-    if prep is None:
-        _check_preparing_read(request)
-        try:
-            shared = await off_loop(preps.start, row, client_id(request), vehicle)
-        except BusyError as exc:
-            raise busy_problem(exc) from None
-        try:
-            prep = await asyncio.wait_for(
-                asyncio.shield(asyncio.wrap_future(shared)), timeout=svc.settings.plan_deadline_s
-            )
-        except TimeoutError:
-            raise _still_preparing(request, row, vehicle) from None
-        except PreparationError as exc:
-            status = _PREPARATION_STATUS.get(exc.kind, 503)
-            kind = {"map": "invalid-map", "budget": "preparation-budget"}.get(exc.kind, exc.kind)
-            headers = {"Retry-After": "5"} if status == 503 else None
-            raise ProblemError(status, exc.detail, kind=kind, headers=headers) from None
+    _check_preparing_read(request)
+    deadline_s = svc.settings.plan_deadline_s
+    try:
+        shared = await off_loop(preps.start, row, client_id(request), vehicle, deadline_s)
+    except BusyError as exc:
+        raise busy_problem(exc) from None
+    try:
+        prep = await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(shared)), deadline_s)
+    except TimeoutError:
+        raise _still_preparing(request, row, vehicle) from None
+    except PreparationError as exc:
+        status = _PREPARATION_STATUS.get(exc.kind, 503)
+        kind = {"map": "invalid-map", "budget": "preparation-budget"}.get(exc.kind, exc.kind)
+        headers = {"Retry-After": "5"} if status == 503 else None
+        raise ProblemError(status, exc.detail, kind=kind, headers=headers) from None
+    return _prepared(prep, geojson)
+
+
+def _prepared(prep: PreparedRow, geojson: GeoJSONColumns) -> Prepared:
     return Prepared(
         key=prep.key,
         token=cache_token(prep),

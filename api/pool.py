@@ -269,6 +269,12 @@ class Scheduler:
         with self._cv:
             return self._load()
 
+    @property
+    def waiting(self) -> int:
+        """Tasks waiting outside the queue for a place in their client's share."""
+        with self._cv:
+            return len(self._waiting)
+
     def _load(self) -> int:
         return sum(self._per_client.values())
 

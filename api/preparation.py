@@ -90,12 +90,23 @@ class Preparations:
         (``Store.get_prepared``)."""
         return self.store.get_prepared(stored_key(row, vehicle), geojson)
 
-    def start(self, row: MapRow, client: str, vehicle: dict[str, Any] | None = None) -> Future:
+    def start(
+        self,
+        row: MapRow,
+        client: str,
+        vehicle: dict[str, Any] | None = None,
+        wait_s: float = 0.0,
+    ) -> Future:
         """A future of the map's ``PreparedRow`` for ``vehicle``'s footprint (done at once when
         it is stored already).
 
+        ``wait_s`` > 0: how long the caller can wait for a new preparation to start (s); over
+        ``client``'s share of the preparation queue it then waits for a place
+        (``Scheduler.submit``), and once started it goes on whether the caller still waits.
+
         The future fails with ``PreparationError``. Raises ``pool.BusyError`` when the preparation
-        pool is full (a preparation already under way is joined whatever the load).
+        pool is full, or ``client`` is over its share and cannot wait (a preparation already
+        under way is joined whatever the load).
         """
         key = stored_key(row, vehicle)
         prep = self.store.get_prepared(key)
@@ -111,7 +122,13 @@ class Preparations:
             shared: Future = Future()
             shared.set_running_or_notify_cancel()  # nobody may cancel work others share
             inner = self.scheduler.submit(
-                client, worker.prepare_task, key, row.map_json, vehicle, kill_after_s=self.budget_s
+                client,
+                worker.prepare_task,
+                key,
+                row.map_json,
+                vehicle,
+                kill_after_s=self.budget_s,
+                wait_s=wait_s,
             )
             self._in_flight[key] = (shared, time.monotonic())
         inner.add_done_callback(lambda f: self._finish(key, row.id, f, shared))

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import time
-from typing import Annotated, Any
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Annotated, Any, TypeVar
 
-from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi import APIRouter, Query, Request, Response
 
 from api import outcomes, worker
 from api.answers import StoredAnswer, answer_key
@@ -15,20 +17,22 @@ from api.deps import (
     busy_problem,
     client_id,
     deadline_at,
-    ensure_prepared,
-    off_loop,
+    prepared_now,
     require_map,
     resolve_vehicle,
     run_with_deadline,
     service,
     store,
+    wait_prepared,
 )
 from api.pool import BusyError
 from api.problems import ProblemError, problem_responses
 from api.schemas import PlanList, PlanOut, PlanRequest, PlanSummary, set_options
-from api.store import MapRow, PlanRow
+from api.store import JSONWithText, MapRow, PlanRow
 
 router = APIRouter(tags=["plans"])
+
+R = TypeVar("R")
 
 
 def _timeout_detail(options: dict[str, Any], deadline_s: float, why: str) -> str:
@@ -53,12 +57,13 @@ async def _plan(
     goal: dict[str, Any],
     options: dict[str, Any],
     vehicle: dict[str, Any] | None,
+    ends_at: float,
 ) -> worker.PlanReply:
-    """The plan pool's reply for a query with a result; the problem for one without."""
+    """The plan pool's reply for a query with a result; the problem for one without.
+    ``ends_at``: the plan's deadline (``deadline_at``), one absolute instant for the 504 and the
+    worker, so a plan that waited in the queue stops with its request instead of running a full
+    deadline after it."""
     deadline = service(request).settings.plan_deadline_s
-    # One absolute instant for the 504 and the worker, so a plan that waited in the queue
-    # stops with its request instead of running a full deadline after it.
-    ends_at = deadline_at(request, deadline)
     out = await run_with_deadline(
         request,
         worker.plan_task,
@@ -89,6 +94,89 @@ def _out(row: PlanRow) -> dict[str, Any]:
     return {**row.result_json, "id": row.id, "map_id": row.map_id}
 
 
+@dataclass(frozen=True)
+class _Query:
+    """A plan request as the service keeps it: ``stored`` is its request JSON (options with
+    their defaults); ``t0``: ``time.perf_counter()`` when it arrived (an answer's
+    ``compute_time_s`` counts from there)."""
+
+    start: dict[str, Any]
+    goal: dict[str, Any]
+    options: dict[str, Any]
+    stored: dict[str, Any]
+    t0: float
+
+    def key(self, prep: Prepared, vehicle: dict[str, Any] | None) -> str:
+        return answer_key(prep.token, self.start, self.goal, self.options, vehicle)
+
+
+@dataclass(frozen=True)
+class _LookedUp:
+    """What a plan request found in the store: its map, vehicle, prepared map (``None``: not
+    prepared yet) and, for a query answered before, the new plan made from the stored answer."""
+
+    row: MapRow
+    vehicle: dict[str, Any] | None
+    prep: Prepared | None
+    answer: tuple[PlanRow, JSONWithText] | None = None
+
+
+def _write_answer(
+    request: Request, map_id: str, found: StoredAnswer, query: _Query
+) -> tuple[PlanRow, JSONWithText]:
+    """A stored answer written as a new plan (blocking)."""
+    result = found.answered_in(time.perf_counter() - query.t0)
+    return store(request).add_plan(map_id, query.stored, result), result
+
+
+def _look_up(
+    request: Request, map_id: str, vehicle: str | dict[str, Any] | None, query: _Query
+) -> _LookedUp:
+    """A plan request's store reads, and its answer when the query was answered before: one
+    blocking call (each hop between the event loop and a thread costs a busy process
+    milliseconds)."""
+    row = require_map(request, map_id)
+    resolved = resolve_vehicle(request, vehicle)
+    prep = prepared_now(request, row, resolved, geojson=False)
+    if prep is None:
+        return _LookedUp(row, resolved, None)
+    found = service(request).answers.get(query.key(prep, resolved))
+    answer = None if found is None else _write_answer(request, row.id, found, query)
+    return _LookedUp(row, resolved, prep, answer)
+
+
+def _keep(
+    request: Request, key: str, map_id: str, reply: worker.PlanReply, query: _Query
+) -> PlanRow:
+    """A fresh plan's result written as a plan, and kept to answer the query again when its
+    worker stored it (blocking)."""
+    if reply.stored:
+        service(request).answers.put(key, reply.outcome.result)
+    return store(request).add_plan(map_id, query.stored, dict(reply.outcome.result))
+
+
+async def _in_share(request: Request, until: float, fn: Callable[..., R], *args: Any) -> R:
+    """``fn(*args)`` off the event loop, within the client's share of the service process
+    (``api.answers.FairGate``): 429 ``client-busy`` past the client's places, 503 ``busy`` when
+    every place is taken or the wait reaches ``until`` (``time.time()`` epoch s)."""
+    try:
+        return await service(request).answering.run(client_id(request), fn, *args, until=until)
+    except BusyError as exc:
+        raise busy_problem(exc) from None
+
+
+def _answered(answer: tuple[PlanRow, JSONWithText]) -> Response:
+    """The reply of a plan made from a stored answer: its kept JSON text, not serialised
+    again, with the new plan's ids."""
+    plan, result = answer
+    ids = f'{{"id":{json.dumps(plan.id)},"map_id":{json.dumps(plan.map_id)},'
+    return Response(
+        (ids + result.text[1:]).encode(),
+        media_type="application/json",
+        headers={"Location": f"/v1/plans/{plan.id}"},
+    )
+
+
 @router.post(
     "/v1/maps/{map_id}/plans",
     response_model=PlanOut,
@@ -104,52 +192,44 @@ def _out(row: PlanRow) -> dict[str, Any]:
     },
 )
 async def create_plan(
-    request: Request,
-    response: Response,
-    body: PlanRequest,
-    row: Annotated[MapRow, Depends(require_map)],
-) -> dict[str, Any]:
+    request: Request, response: Response, body: PlanRequest, map_id: str
+) -> dict[str, Any] | Response:
+    """The service process's own work (store reads, an answer from stored plans, writes) runs
+    within the client's share of it (``api.answers.FairGate``); what waits for others (the
+    map's preparation, the plan pool) holds no place there, so a client flooding the service
+    cannot take the places another client's requests need."""
     options = set_options(body.options)
     try:
         worker.plan_options(options)  # the core's own checks, before queueing
     except ValueError as exc:
         raise ProblemError(422, str(exc), kind="invalid-options") from None
-    vehicle = await off_loop(resolve_vehicle, request, body.vehicle)
-    prep = await ensure_prepared(request, row, vehicle, geojson=False)
-    start, goal = body.start.model_dump(), body.goal.model_dump()
-    t0 = time.perf_counter()
-    svc = service(request)
-    key = answer_key(prep.token, start, goal, options, vehicle)
-    stored = {**body.model_dump(), "options": options}
-    found = svc.answers.get(key)
-    if found is not None:  # a repeated query: no worker, no queue behind fresh plans
-        return await _answer(request, row, found, stored, t0)
-    reply = await _plan(request, row, prep, start, goal, options, vehicle)
-    if reply.stored:
-        await off_loop(svc.answers.put, key, reply.outcome.result)
-    plan = await off_loop(store(request).add_plan, row.id, stored, dict(reply.outcome.result))
+    query = _Query(
+        body.start.model_dump(),
+        body.goal.model_dump(),
+        options,
+        {**body.model_dump(), "options": options},
+        time.perf_counter(),
+    )
+    found = await _in_share(
+        request, deadline_at(request), _look_up, request, map_id, body.vehicle, query
+    )
+    if found.answer is not None:  # a repeated query: no worker, no queue behind fresh plans
+        return _answered(found.answer)
+    row, vehicle, prep = found.row, found.vehicle, found.prep
+    if prep is None:
+        prep = await wait_prepared(request, row, vehicle, geojson=False)
+        answer = service(request).answers.get(query.key(prep, vehicle))
+        if answer is not None:
+            until = deadline_at(request)
+            return _answered(
+                await _in_share(request, until, _write_answer, request, row.id, answer, query)
+            )
+    ends_at = deadline_at(request)
+    reply = await _plan(request, row, prep, query.start, query.goal, options, vehicle, ends_at)
+    key = query.key(prep, vehicle)
+    plan = await _in_share(request, ends_at, _keep, request, key, row.id, reply, query)
     response.headers["Location"] = f"/v1/plans/{plan.id}"
     return _out(plan)
-
-
-async def _answer(
-    request: Request, row: MapRow, found: StoredAnswer, stored: dict[str, Any], t0: float
-) -> Response:
-    """A stored answer as a new plan: within the client's share of the service process
-    (``api.answers.FairGate``; 429 ``client-busy`` past it), its JSON text written and sent as
-    kept, not serialised again."""
-    try:
-        async with service(request).answering.place(client_id(request)):
-            result = found.answered_in(time.perf_counter() - t0)
-            plan = await off_loop(store(request).add_plan, row.id, stored, result)
-    except BusyError as exc:
-        raise busy_problem(exc) from None
-    ids = f'{{"id":{json.dumps(plan.id)},"map_id":{json.dumps(row.id)},'
-    return Response(
-        (ids + result.text[1:]).encode(),
-        media_type="application/json",
-        headers={"Location": f"/v1/plans/{plan.id}"},
-    )
 
 
 @router.get(

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import asyncio
 import json
+import threading
+import time
 
 import pytest
 
@@ -65,64 +67,123 @@ def test_an_answer_is_its_result_with_its_own_compute_time_and_the_matching_json
     assert json.loads(only_time.text) == only_time == {"compute_time_s": 0.5}
 
 
-async def _enter(gate: FairGate, client: str, log: list, hold: asyncio.Event) -> None:
-    async with gate.place(client):
-        log.append(client)
-        await hold.wait()
+class _Work:
+    """Blocking work for the gate's threads: each call logs its client, then waits for its
+    client's event (set from the test's event loop)."""
+
+    def __init__(self, *clients: str) -> None:
+        self.log: list[str] = []
+        self.go = {c: threading.Event() for c in clients}
+
+    def __call__(self, client: str) -> str:
+        self.log.append(client)
+        assert self.go[client].wait(30)
+        return client
+
+    async def enter(self, gate: FairGate, client: str, until: float | None = None) -> str:
+        return await gate.run(client, self, client, until=until)
+
+
+async def _until(predicate, timeout_s: float = 30.0) -> None:
+    ends = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < ends, "timed out"
+        await asyncio.sleep(0.005)
 
 
 async def _settle() -> None:
-    for _ in range(5):
-        await asyncio.sleep(0)
+    await asyncio.sleep(0.05)  # nothing else would happen: a gate's waiting calls stay waiting
 
 
 def test_the_gate_lets_another_client_in_past_a_flooding_one_and_refuses_the_flood() -> None:
     async def scenario() -> None:
         gate = FairGate(slots=2, client_share=0.5, client_places=3, max_waiting=10)
-        log: list[str] = []
-        hold = {name: asyncio.Event() for name in ("hammer", "victim")}
-        flood = [asyncio.create_task(_enter(gate, "hammer", log, hold["hammer"])) for _ in range(3)]
+        work = _Work("hammer", "victim")
+        flood = [asyncio.create_task(work.enter(gate, "hammer")) for _ in range(3)]
+        await _until(lambda: work.log == ["hammer"])
         await _settle()
-        assert log == ["hammer"] and gate.in_gate("hammer") == 3  # one made, two waiting
+        assert work.log == ["hammer"] and gate.in_gate("hammer") == 3  # one in, two waiting
         with pytest.raises(BusyError) as refused:
-            async with gate.place("hammer"):
-                raise AssertionError("a fourth answer of the hammer got in")
+            await gate.run("hammer", work, "hammer")
         assert refused.value.reason == "client" and gate.refused == 1
         assert "OMNIPLAN_CLIENT_MAX_SHARE" in refused.value.detail
-        victim = asyncio.create_task(_enter(gate, "victim", log, hold["victim"]))
+        victim = asyncio.create_task(work.enter(gate, "victim"))
+        await _until(lambda: work.log == ["hammer", "victim"])  # at once, ahead of the two
+        work.go["victim"].set()
+        assert await victim == "victim"
         await _settle()
-        assert log == ["hammer", "victim"]  # in at once, ahead of the hammer's waiting two
-        hold["victim"].set()
-        await victim
-        assert log == ["hammer", "victim"]  # the hammer's share is one at a time
-        hold["hammer"].set()
-        await asyncio.gather(*flood)
-        assert log == ["hammer", "victim", "hammer", "hammer"] and gate.in_gate("hammer") == 0
+        assert work.log == ["hammer", "victim"]  # the hammer's share is one at a time
+        work.go["hammer"].set()
+        assert await asyncio.gather(*flood) == ["hammer"] * 3
+        assert work.log == ["hammer", "victim", "hammer", "hammer"]
+        assert gate.in_gate("hammer") == 0
 
     asyncio.run(scenario())
 
 
-def test_waiting_answers_are_let_in_round_robin_and_a_caller_that_leaves_frees_its_place() -> None:
+def test_waiting_calls_are_let_in_round_robin_and_a_caller_that_leaves_frees_its_place() -> None:
     async def scenario() -> None:
         gate = FairGate(slots=1, client_share=1.0, client_places=4, max_waiting=5)
-        log: list[str] = []
-        go = asyncio.Event()
-        first = asyncio.create_task(_enter(gate, "a", log, go))
+        work = _Work("a", "b")
+        first = asyncio.create_task(work.enter(gate, "a"))
+        await _until(lambda: work.log == ["a"])
+        tasks = [asyncio.create_task(work.enter(gate, c)) for c in "aaabb"]
         await _settle()
-        tasks = [asyncio.create_task(_enter(gate, c, log, go)) for c in "aaabb"]
-        await _settle()
-        assert log == ["a"] and gate.in_gate("a") == 4 and gate.in_gate("b") == 2
+        assert work.log == ["a"] and gate.in_gate("a") == 4 and gate.in_gate("b") == 2
         with pytest.raises(BusyError) as full:  # 5 waiting, the limit: not c's fault, a 503
-            async with gate.place("c"):
-                raise AssertionError("c got in past the waiting limit")
+            await gate.run("c", work, "c")
         assert full.value.reason == "service" and "OMNIPLAN_MAX_QUEUED_PLANS" in full.value.detail
-        tasks[1].cancel()  # one of a's waiting answers: its client went away
+        tasks[1].cancel()  # one of a's waiting calls: its client went away
         await _settle()
         assert gate.in_gate("a") == 3
-        go.set()
+        work.go["a"].set()
+        work.go["b"].set()
         await first
         await asyncio.gather(*tasks, return_exceptions=True)
-        assert log == ["a", "a", "b", "a", "b"]  # a's, b's, a's, b's: round-robin
+        assert work.log == ["a", "a", "b", "a", "b"]  # a's, b's, a's, b's: round-robin
         assert gate.in_gate("a") == gate.in_gate("b") == 0
+
+    asyncio.run(scenario())
+
+
+def test_a_call_waiting_past_its_deadline_is_refused_and_leaves_the_gate() -> None:
+    async def scenario() -> None:
+        gate = FairGate(slots=1, client_share=1.0, client_places=4, max_waiting=5)
+        work = _Work("a", "b")
+        first = asyncio.create_task(work.enter(gate, "a"))
+        await _until(lambda: work.log == ["a"])
+        with pytest.raises(BusyError) as late:  # the place stays taken past b's deadline
+            await work.enter(gate, "b", until=time.time() + 0.2)
+        assert late.value.reason == "wait" and late.value.retry_after_s >= 1
+        assert gate.in_gate("b") == 0 and gate.refused == 1
+        work.go["a"].set()
+        work.go["b"].set()
+        await first
+        assert await work.enter(gate, "b", until=time.time() + 30) == "b"  # a free place
+        assert work.log == ["a", "b"]
+
+    asyncio.run(scenario())
+
+
+def test_a_cancelled_caller_holds_its_place_until_its_work_ends() -> None:
+    """The caller goes away (its client disconnected) while its work (a store write) runs on
+    a thread: that work still takes the service process, so its place is not given on."""
+
+    async def scenario() -> None:
+        gate = FairGate(slots=1, client_share=1.0, client_places=4, max_waiting=5)
+        work = _Work("a", "b")
+        gone = asyncio.create_task(work.enter(gate, "a"))
+        await _until(lambda: work.log == ["a"])
+        gone.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await gone
+        assert gate.in_gate("a") == 1  # its write goes on, in its place
+        work.go["b"].set()
+        other = asyncio.create_task(work.enter(gate, "b"))
+        await _settle()
+        assert work.log == ["a"]  # b waits for the place a's work still holds
+        work.go["a"].set()
+        assert await other == "b"
+        assert work.log == ["a", "b"] and gate.in_gate("a") == gate.in_gate("b") == 0
 
     asyncio.run(scenario())

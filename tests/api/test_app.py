@@ -475,7 +475,7 @@ def test_a_client_over_its_share_waits_for_a_place_then_gets_429(tmp_path: Path)
             for t in waiting:
                 t.start()
             deadline = time.monotonic() + 30
-            while svc.plans._n_waiting < 2:  # both requests wait for a place, none refused
+            while svc.plans.waiting < 2:  # both requests wait for a place, none refused
                 assert time.monotonic() < deadline and not answers, answers
                 time.sleep(0.01)
             r = c.post("/v1/maps", json=square_map())
