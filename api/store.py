@@ -9,7 +9,9 @@ so an interrupted batch resumes without losing or duplicating results.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import threading
 import time
 import uuid
 from collections.abc import Iterator, Sequence
@@ -38,7 +40,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import IntegrityError, OperationalError, SQLAlchemyError
-from sqlalchemy.orm import DeclarativeBase, Mapped, defer, mapped_column, sessionmaker
+from sqlalchemy.orm import DeclarativeBase, Mapped, Session, defer, mapped_column, sessionmaker
 
 #: Batch states. ``queued``/``running`` are resumed on start; the others are final.
 BATCH_ACTIVE = ("queued", "running")
@@ -325,6 +327,21 @@ class Store:
         self.engine = make_engine(url)
         create_schema(self.engine)
         self._sessions = sessionmaker(self.engine, expire_on_commit=False)
+        sqlite = self.engine.dialect.name == "sqlite"
+        self._write_lock: contextlib.AbstractContextManager[Any] = (
+            threading.Lock() if sqlite else contextlib.nullcontext()
+        )
+
+    @contextlib.contextmanager
+    def _writing(self) -> Iterator[Session]:
+        """A write transaction. SQLite lets one writer in at a time, and a writer that finds
+        the database locked polls it, sleeping 1, 2, 5, 10, 15, 20, 25... ms between tries (its
+        busy handler): two plans written at once took 41 ms instead of 11 (bench/hostile_load.py).
+        This process's SQLite writers queue on a lock instead, each let in as the previous one
+        commits; writers of other processes still meet the busy timeout. PostgreSQL writers do
+        not lock each other out and take no lock here."""
+        with self._write_lock, self._sessions.begin() as s:
+            yield s
 
     def close(self) -> None:
         self.engine.dispose()
@@ -383,7 +400,7 @@ class Store:
             summary=summary,
             created_at=_now(),
         )
-        with self._sessions.begin() as s:
+        with self._writing() as s:
             s.add(row)
         return row
 
@@ -412,7 +429,7 @@ class Store:
             return s.execute(select(func.count()).select_from(MapRow)).scalar_one()
 
     def delete_map(self, map_id: str) -> bool:
-        with self._sessions.begin() as s:
+        with self._writing() as s:
             row = s.get(MapRow, map_id)
             if row is None:
                 return False
@@ -429,7 +446,7 @@ class Store:
             profile_json=profile_json,
             created_at=_now(),
         )
-        with self._sessions.begin() as s:
+        with self._writing() as s:
             s.add(row)
         return row
 
@@ -479,7 +496,7 @@ class Store:
         refuses this row, which is the same outcome.
         """
         try:
-            with self._sessions.begin() as s:
+            with self._writing() as s:
                 if s.get(PreparedRow, key) is not None:
                     return
                 if s.get(MapRow, map_id) is None:
@@ -505,7 +522,7 @@ class Store:
         graph_geojson: dict[str, Any] | None = None,
     ) -> bool:
         """Replace the prepared payload by its qualified version and record the figures."""
-        with self._sessions.begin() as s:
+        with self._writing() as s:
             row = s.get(PreparedRow, key)
             if row is None:
                 return False
@@ -528,7 +545,7 @@ class Store:
             result_json=result_json,
             created_at=_now(),
         )
-        with self._sessions.begin() as s:
+        with self._writing() as s:
             s.add(row)
         return row
 
@@ -580,7 +597,7 @@ class Store:
             created_at=_now(),
             updated_at=_now(),
         )
-        with self._sessions.begin() as s:
+        with self._writing() as s:
             s.add(row)
             s.flush()
             s.add_all(
@@ -611,7 +628,7 @@ class Store:
         stmt = update(BatchRow).where(BatchRow.id == batch_id).values(**values)
         if only_if is not None:
             stmt = stmt.where(BatchRow.status.in_(list(only_if)))
-        with self._sessions.begin() as s:
+        with self._writing() as s:
             return s.execute(stmt).rowcount > 0
 
     def active_batches(self) -> list[BatchRow]:
@@ -640,7 +657,7 @@ class Store:
             .where(BatchItemRow.id == item_id, BatchItemRow.status == "pending")
             .values(status=status, result_json=result_json, attempts=BatchItemRow.attempts + 1)
         )
-        with self._sessions.begin() as s:
+        with self._writing() as s:
             return s.execute(stmt).rowcount > 0
 
     def batch_counts(self, batch_id: str) -> BatchCounts:
