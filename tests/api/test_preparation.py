@@ -12,6 +12,7 @@ import pytest
 
 from api import worker
 from tests.api.conftest import make_client, square_map
+from tests.api.test_app import assert_problem
 
 QUERY = {"start": {"x": 3, "y": 3, "yaw": 0}, "goal": {"x": 17, "y": 17, "yaw": 0}}
 
@@ -85,6 +86,33 @@ def test_a_full_preparation_pool_answers_503(tmp_path: Path, counted) -> None:
             assert "OMNIPLAN_MAX_QUEUED_PREPARATIONS" in r.json()["detail"]
             counted["release"].set()
             assert first.result(timeout=120).status_code == 200
+
+
+def test_a_client_over_its_share_of_preparations_waits_for_a_place_then_gets_429(
+    tmp_path: Path, counted
+) -> None:
+    # 2 places, a client's share 1: 1 queued or running and 1 more waiting, as for plans.
+    with make_client(tmp_path, max_queued_preparations=2, client_max_share=0.5) as c:
+        scheduler = c.app.state.service.preparations.scheduler
+        maps = [
+            c.post("/v1/maps", json=square_map(side_m=20.0 + i, name=f"m{i}")).json()["id"]
+            for i in range(3)
+        ]
+        with ThreadPoolExecutor(2) as pool:
+            first = pool.submit(c.get, f"/v1/maps/{maps[0]}/territory")
+            assert counted["entered"].wait(60)
+            second = pool.submit(c.get, f"/v1/maps/{maps[1]}/territory")
+            deadline = time.monotonic() + 30
+            while scheduler.waiting < 1:  # over its share: it waits for a place, not refused
+                assert time.monotonic() < deadline and not second.done(), second
+                time.sleep(0.01)
+            body = assert_problem(c.get(f"/v1/maps/{maps[2]}/territory"), 429)
+            assert body["type"].endswith("client-busy")
+            assert "OMNIPLAN_CLIENT_MAX_SHARE" in body["detail"]
+            counted["release"].set()
+            assert first.result(timeout=120).status_code == 200
+            assert second.result(timeout=120).status_code == 200
+        assert counted["calls"] == 2
 
 
 def test_a_read_that_would_prepare_needs_the_key(tmp_path: Path) -> None:
