@@ -249,7 +249,10 @@ def _store_example_map(store: Store) -> None:
 
 
 def _complete_openapi(app: FastAPI) -> dict[str, Any]:
-    """OpenAPI with the problem responses every operation can give (400, 401, 413, 500)."""
+    """OpenAPI with the problem responses every operation can give (400, 401, 413, 500). A
+    busy service's 503 and a client's 429 are declared by the routes that reach a pool or the
+    service process's share (``problem_responses``), not here: a probe or a delete never
+    answers them."""
     if app.openapi_schema:
         return app.openapi_schema
     schema = get_openapi(
@@ -269,17 +272,12 @@ def _complete_openapi(app: FastAPI) -> dict[str, Any]:
             if path not in OPEN_PATHS:
                 extra[401] = "Unauthorized"
                 if method.upper() in MUTATING_METHODS:
-                    extra[503] = "Service Unavailable (busy; retry after the given delay)"
                     extra[400] = "Bad Request (the body could not be parsed)"
                     extra[413] = "Content Too Large"
             if op.get("parameters") or op.get("requestBody"):
                 extra[422] = "Unprocessable Content"
             for status, text in extra.items():
                 op["responses"].setdefault(str(status), {"description": text})
-            if "503" in op["responses"]:  # a busy pool: the client over its share gets 429
-                op["responses"].setdefault(
-                    "429", {"description": "Too Many Requests (this client's share is taken)"}
-                )
             # Every error is a problem document, whatever FastAPI's defaults declared.
             for status, resp in op["responses"].items():
                 if str(status)[0] in "45":

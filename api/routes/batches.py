@@ -135,7 +135,7 @@ def _parse_scenario(text: str, cell_size_m: float) -> list[Any]:
     summary="Start a batch (plans over maps × queries, or graph qualification)",
     responses={
         202: {"headers": {"Location": {"schema": {"type": "string"}}}},
-        **problem_responses(404, 413, 422, 503, 504),
+        **problem_responses(404, 413, 422, 429, 503, 504),
     },
 )
 async def create_batch(request: Request, response: Response, body: BatchRequest) -> BatchOut:

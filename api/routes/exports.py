@@ -211,7 +211,7 @@ def _png_task(
     response_class=Response,
     responses={
         200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}}},
-        **problem_responses(404, 409, 422, 504),
+        **problem_responses(404, 409, 422, 429, 503, 504),
     },
 )
 async def get_plot(

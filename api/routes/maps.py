@@ -203,7 +203,7 @@ def _info(
             "model": MapCreated,
         },
         201: {"headers": {"Location": {"schema": {"type": "string"}}}},
-        **problem_responses(400, 413, 415, 422, 504),
+        **problem_responses(400, 413, 415, 422, 429, 503, 504),
     },
 )
 async def create_map(request: Request, response: Response) -> MapCreated:
@@ -322,7 +322,7 @@ def get_map_geojson(row: Annotated[MapRow, Depends(require_map)]) -> JSONRespons
     "/{map_id}/territory",
     response_model=FeatureCollection,
     summary="Useful territory and E-zone as GeoJSON (metres, map frame)",
-    responses=problem_responses(401, 404, 422, 503),
+    responses=problem_responses(401, 404, 422, 429, 503),
 )
 async def get_territory(
     request: Request,
@@ -337,7 +337,7 @@ async def get_territory(
     "/{map_id}/graph",
     response_model=FeatureCollection,
     summary="Weighted skeleton graph as GeoJSON (metres, map frame)",
-    responses=problem_responses(401, 404, 422, 503),
+    responses=problem_responses(401, 404, 422, 429, 503),
 )
 async def get_graph(
     request: Request,

@@ -56,7 +56,7 @@ async def _route_graph(
     ),
     responses={
         200: {"content": {"application/json": {"schema": {"type": "object"}}}},
-        **problem_responses(404, 422, 504),
+        **problem_responses(404, 422, 429, 503, 504),
     },
 )
 async def get_lif(
@@ -79,7 +79,7 @@ async def get_lif(
     ),
     responses={
         200: {"content": {"application/geo+json": {"schema": {"type": "object"}}}},
-        **problem_responses(404, 422, 504),
+        **problem_responses(404, 422, 429, 503, 504),
     },
 )
 async def get_nav2_route(

@@ -213,6 +213,34 @@ def test_openapi_declares_every_response(client) -> None:
     assert "Problem" in spec["components"]["schemas"]
 
 
+#: The operations that reach a pool's queue (plans, map parsing, plots, route graphs, batch
+#: qualification), a map's preparation or the service process's share: they, and only they, can
+#: answer 429 client-busy and 503 busy.
+BUSY_OPERATIONS = {
+    ("post", "/v1/maps"),
+    ("get", "/v1/maps/{map_id}/territory"),
+    ("get", "/v1/maps/{map_id}/graph"),
+    ("post", "/v1/maps/{map_id}/plans"),
+    ("get", "/v1/maps/{map_id}/lif"),
+    ("get", "/v1/maps/{map_id}/nav2-route"),
+    ("get", "/v1/plans/{plan_id}/plot.png"),
+    ("post", "/v1/batches"),
+}
+
+
+def test_openapi_declares_429_where_a_client_can_be_busy_and_nowhere_else(client) -> None:
+    paths = client.get("/openapi.json").json()["paths"]
+    declaring = {
+        (method, path): set(op["responses"]) & {"429", "503"}
+        for path, ops in paths.items()
+        for method, op in ops.items()
+    }
+    assert {op for op, codes in declaring.items() if "429" in codes} == BUSY_OPERATIONS
+    assert {op for op, codes in declaring.items() if "503" in codes} == BUSY_OPERATIONS | {
+        ("get", "/readyz")  # not ready: its own body, never 429
+    }
+
+
 # ---- territory, graph, plans (the real planner) -------------------------------------------
 
 START = {"x": 3.0, "y": 3.0, "yaw": 0.0}
