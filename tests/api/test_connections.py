@@ -54,3 +54,23 @@ def test_a_connection_idle_past_the_clients_expiry_still_serves(tmp_path: Path) 
             assert _get(sock).startswith(b"HTTP/1.1 200")
     finally:
         server.kill()
+
+
+@pytest.mark.parametrize("env", [None, "123"])
+def test_serve_hands_the_keep_alive_setting_to_uvicorn(tmp_path: Path, monkeypatch, env) -> None:
+    """``omniplan serve`` runs uvicorn with ``OMNIPLAN_KEEP_ALIVE_S`` (its default unset)."""
+    import uvicorn
+    from typer.testing import CliRunner
+
+    from api.cli import app
+
+    seen: dict = {}
+    monkeypatch.setattr(uvicorn, "run", lambda _app, **kwargs: seen.update(kwargs))
+    if env is None:
+        monkeypatch.delenv("OMNIPLAN_KEEP_ALIVE_S", raising=False)
+    else:
+        monkeypatch.setenv("OMNIPLAN_KEEP_ALIVE_S", env)
+    r = CliRunner().invoke(app, ["serve", "--data-dir", str(tmp_path / "data")])
+    assert r.exit_code == 0, r.output
+    want = Settings.model_fields["keep_alive_s"].default if env is None else int(env)
+    assert seen["timeout_keep_alive"] == want
