@@ -22,10 +22,12 @@ from functools import cached_property
 
 import numpy as np
 import shapely
+from numba import njit
 from scipy.interpolate import BSpline, CubicHermiteSpline, PPoly, splprep
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
+from dynamics.jit import INLINED, KERNEL
 from planner.graph.weights import resample_polyline
 from planner.path.penalised_fit import penalised_fit
 from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
@@ -206,51 +208,120 @@ def _curve(tck: tuple) -> BSpline:
     return BSpline(np.asarray(t, float), np.column_stack([c[0][:n], c[1][:n]]), k)
 
 
-def _taylor(curve: BSpline) -> PPoly:
-    """r(u) of ``curve`` in power form on each knot span: the same polynomials (to rounding),
-    from the derivatives at each span's left knot; evaluating it costs about a quarter of de
-    Boor's (BSpline's) per point, which pays for building it on the ~10⁴ points of a long
-    route's arc-length table and margin check."""
-    t, k = curve.t, curve.k
-    x = np.unique(t[k : len(t) - k])
-    c = np.stack([curve(x[:-1], nu=k - m) / math.factorial(k - m) for m in range(k + 1)])
-    return PPoly.construct_fast(c, x)
-
-
-def _arc_table(tck: tuple, curve: BSpline | PPoly) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """u grid, s(u) and |r'(u)| on it, for ``curve``: r(u) of ``tck`` (``_curve`` or its
-    ``_taylor`` form). Shapes (n + 1,).
+def _tables(curve: BSpline) -> tuple[PPoly, np.ndarray, np.ndarray, np.ndarray]:
+    """r(u) of ``curve`` (``_curve``'s) in power form on each knot span, and its arc-length
+    table: u grid, s(u) and |r'(u)| on it, Shapes (n + 1,) (``_power_table``, compiled: the
+    power form evaluates r(u) at about a quarter of de Boor's (BSpline's) cost per point, which
+    pays on the ~10⁴ points of a long route's margin check).
 
     Every knot span (one polynomial piece, where |r'| is smooth) is split into intervals of at
     most :data:`ARC_TABLE_STEP_M` of its control polygon's length (an upper bound of the
     curve's), each integrated by Gauss-Legendre; :data:`ARC_TABLE_MIN` intervals at least.
     """
-    t, c, k = tck
+    c = np.ascontiguousarray(curve.c, dtype=float)
+    polygon = float(np.sum(np.hypot(*np.diff(c, axis=0).T)))
+    density = max(polygon / ARC_TABLE_STEP_M, ARC_TABLE_MIN)
+    t = np.ascontiguousarray(curve.t, dtype=float)
+    x, coef, u, s, speed = _power_table(t, c, int(curve.k), density, _GAUSS_X, _GAUSS_W)
+    return PPoly.construct_fast(coef, x), u, s, speed
+
+
+@njit(**INLINED)
+def _power_speed(coef, i, k, v):
+    """|r'| of span ``i`` of the power form ``coef`` at ``v`` from its breakpoint (Horner)."""
+    dx, dy = 0.0, 0.0
+    for m in range(k, 0, -1):
+        dx = dx * v + m * coef[k - m, i, 0]
+        dy = dy * v + m * coef[k - m, i, 1]
+    return math.sqrt(dx * dx + dy * dy)
+
+
+@njit(**KERNEL)
+def _power_table(t, c, k, density, gauss_x, gauss_w):
+    """r(u) of the B-spline (knots ``t``, coefficients ``c`` Shape (n, 2), degree ``k``) in power
+    form on each knot span, and its arc-length table, in one pass.
+
+    Power form: the derivatives of orders 0..k at each span's left breakpoint (the local
+    control points differentiated, then de Boor's algorithm at the breakpoint), divided by m!:
+    ``coef[k - m, i]`` multiplies ``(u - x_i)^m`` (``PPoly``'s layout), Shape (k + 1, S, 2),
+    breakpoints ``x`` Shape (S + 1,). Table: every span split into ``ceil(du * density)``
+    intervals (at least one), each integrated by Gauss-Legendre (``gauss_x``, ``gauss_w`` on
+    [-1, 1]) of |r'(u)| from the power form: u, s(u) and |r'(u)| at the interval ends,
+    Shapes (N + 1,).
+    """
     n = len(t) - k - 1
-    polygon = float(np.sum(np.hypot(np.diff(c[0][:n]), np.diff(c[1][:n]))))
-    knots = np.unique(np.clip(np.asarray(t, float), 0.0, 1.0))
-    du = np.diff(knots)
-    per = np.maximum(np.ceil(du * max(polygon / ARC_TABLE_STEP_M, ARC_TABLE_MIN)), 1).astype(int)
-    start = np.repeat(np.cumsum(per) - per, per)
-    frac = (np.arange(int(per.sum())) - start) / np.repeat(per, per)
-    u = np.r_[np.repeat(knots[:-1], per) + frac * np.repeat(du, per), 1.0]
-    half = 0.5 * np.diff(u)
-    mid = 0.5 * (u[:-1] + u[1:])
-    nodes = (mid[:, None] + half[:, None] * _GAUSS_X[None, :]).ravel()
-    d = curve.derivative(1)(np.r_[nodes, u])
-    speed = np.hypot(d[:, 0], d[:, 1])
-    s = np.r_[0.0, np.cumsum(half * (speed[: len(nodes)].reshape(-1, len(_GAUSS_X)) @ _GAUSS_W))]
-    return u, s, speed[len(nodes) :]
+    x = np.empty(n - k + 1)
+    span = np.empty(n - k, dtype=np.int64)  # index j of each span: t[j] <= u < t[j + 1]
+    m_x = 0
+    for j in range(k, n):
+        if t[j + 1] > t[j]:
+            x[m_x] = t[j]
+            span[m_x] = j
+            m_x += 1
+    x[m_x] = t[n]
+    x = x[: m_x + 1]
+    coef = np.zeros((k + 1, m_x, 2))
+    local = np.empty((k + 1, 2))
+    work = np.empty((k + 1, 2))
+    fact = 1.0
+    for i in range(m_x):
+        j = span[i]
+        for p in range(k + 1):
+            local[p, 0], local[p, 1] = c[j - k + p, 0], c[j - k + p, 1]
+        fact = 1.0
+        for m in range(k + 1):
+            if m > 0:  # the local control points of the m-th derivative (k - m + 1 of them)
+                fact *= m
+                for p in range(k - m + 1):
+                    g = j - k + p
+                    den = t[g + k + 1] - t[g + m]
+                    f = (k - m + 1) / den if den > 0.0 else 0.0
+                    local[p, 0] = f * (local[p + 1, 0] - local[p, 0])
+                    local[p, 1] = f * (local[p + 1, 1] - local[p, 1])
+            q = k - m  # its degree: de Boor at u = t[j]
+            for p in range(q + 1):
+                work[p, 0], work[p, 1] = local[p, 0], local[p, 1]
+            for r in range(1, q + 1):
+                for p in range(q, r - 1, -1):
+                    lo = t[p + j - q]
+                    den = t[p + 1 + j - r] - lo
+                    a = (t[j] - lo) / den if den > 0.0 else 0.0
+                    work[p, 0] = (1.0 - a) * work[p - 1, 0] + a * work[p, 0]
+                    work[p, 1] = (1.0 - a) * work[p - 1, 1] + a * work[p, 1]
+            coef[k - m, i, 0] = work[q, 0] / fact
+            coef[k - m, i, 1] = work[q, 1] / fact
+    per = np.empty(m_x, dtype=np.int64)
+    for i in range(m_x):
+        per[i] = max(int(math.ceil((x[i + 1] - x[i]) * density)), 1)
+    total = int(per.sum())
+    u = np.empty(total + 1)
+    s = np.empty(total + 1)
+    speed = np.empty(total + 1)
+    s[0] = 0.0
+    at = 0
+    for i in range(m_x):
+        du = (x[i + 1] - x[i]) / per[i]
+        for q in range(per[i] + 1 if i == m_x - 1 else per[i]):
+            # the interval ends: the last span's closing end is u = x[-1]
+            v = (x[i + 1] - x[i]) if q == per[i] else q * du
+            u[at + q] = x[i] + v if q < per[i] else x[i + 1]
+            speed[at + q] = _power_speed(coef, i, k, v)
+        for q in range(per[i]):
+            half = 0.5 * du
+            mid = (q + 0.5) * du
+            acc = 0.0
+            for g in range(len(gauss_x)):
+                acc += gauss_w[g] * _power_speed(coef, i, k, mid + half * gauss_x[g])
+            s[at + q + 1] = s[at + q] + half * acc
+        at += per[i]
+    return x, coef, u, s, speed
 
 
-def _make_path_spline(
-    tck: tuple, curve: BSpline | None = None, taylor: PPoly | None = None
-) -> PathSpline:
-    """The path of ``tck``; ``curve`` is its ``_curve`` when the caller has built it already
-    (the spline then keeps it instead of building r(u) again), ``taylor`` its ``_taylor`` form
-    (the arc-length table then evaluates that)."""
+def _make_path_spline(tck: tuple, curve: BSpline | None = None) -> tuple[PathSpline, PPoly]:
+    """The path of ``tck`` and its power form; ``curve`` is its ``_curve`` when the caller has
+    built it already (the spline then keeps it instead of building r(u) again)."""
     curve = _curve(tck) if curve is None else curve
-    u, s, speed = _arc_table(tck, curve if taylor is None else taylor)
+    power, u, s, speed = _tables(curve)
     if not np.all(np.isfinite(s)):
         raise SplineError("the fitted spline is not finite")
     if np.any(speed <= 1e-9) or np.any(np.diff(s) <= 0.0):
@@ -259,7 +330,7 @@ def _make_path_spline(
         )
     spline = PathSpline(tck=tck, length_m=float(s[-1]), u_of_s=_hermite(s, u, 1.0 / speed))
     spline._curves[0] = curve
-    return spline
+    return spline, power
 
 
 def _hermite(x: np.ndarray, y: np.ndarray, dydx: np.ndarray) -> CubicHermiteSpline:
@@ -312,7 +383,7 @@ def _guarded(
 
 
 def _position(spline: PathSpline, s: np.ndarray, curve: PPoly | None) -> np.ndarray:
-    """``spline.position(s)``, r(u) evaluated by ``curve`` (its ``_taylor`` form) if given."""
+    """``spline.position(s)``, r(u) evaluated by ``curve`` (its power form) if given."""
     if curve is None:
         return spline.position(s)
     u, _ = spline._u(s)
@@ -338,7 +409,7 @@ def _violations(
     :data:`FINE_STEP_M` and judged the same way. Every :data:`SCREEN_STRIDE`-th sample is
     measured first; a sample whose nearest measured one has clearance ``c`` at distance ``g``
     from it has clearance >= c - g, so where c - g >= ``required_max_m`` + h/2 it needs no
-    measurement of its own. ``curve``: the spline's ``_taylor`` form, to evaluate r(u) with.
+    measurement of its own. ``curve``: the spline's power form (``_tables``), to evaluate r(u) with.
     """
     step = max(min(0.05, spline.length_m / 50.0), 1e-3)
     s = spline.sample_s(step)
@@ -554,8 +625,7 @@ def _fit_within(
             check = (geom, index, required, margin_m)
             seen = _seen_violations(tck, data, frac_data, clear, 2.0 * s_data[-1], check, curve)
             if seen is None:
-                taylor = _taylor(curve)
-                spline = _make_path_spline(tck, curve, taylor)
+                spline, taylor = _make_path_spline(tck, curve)
                 if not spline.length_m <= 2.0 * s_data[-1]:
                     raise SplineError("fit oscillates")
         except (ValueError, SplineError):
@@ -626,4 +696,4 @@ def make_path_spline(tck: tuple) -> PathSpline:
     Raises:
         SplineError: the spline is not finite or has a cusp.
     """
-    return _make_path_spline(tck)
+    return _make_path_spline(tck)[0]

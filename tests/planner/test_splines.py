@@ -18,7 +18,7 @@ from planner.path.splines import (
     _curve,
     _hermite,
     _seen_violations,
-    _taylor,
+    _tables,
     _violations,
     fit_spline,
 )
@@ -316,7 +316,9 @@ def test_inverse_table_is_scipys_cubic_hermite_bit_for_bit(steps, seed):
 def test_power_form_is_the_bspline(spans, repeat, degree, seed):
     # the margin check and the arc-length table evaluate r(u) in power form per knot span:
     # against scipy's de Boor evaluation of the same B-spline, position and first derivative,
-    # on non-uniform knots, a repeated interior knot (a derivative jump) and at every breakpoint
+    # on non-uniform knots, a repeated interior knot (a derivative jump) and at every breakpoint.
+    # The margin check tolerates 1e-9 m: positions (coordinates of a map, tens of metres) must
+    # agree well within that, in metres, not relative to the coordinates
     rng = np.random.default_rng(seed)
     inner = np.cumsum(spans)
     inner = inner / inner[-1]
@@ -326,8 +328,43 @@ def test_power_form_is_the_bspline(spans, repeat, degree, seed):
     n = len(t) - degree - 1
     coef = rng.normal(scale=50.0, size=(2, n))
     curve = _curve((t, [coef[0], coef[1]], degree))
-    power = _taylor(curve)
+    power = _tables(curve)[0]
     u = np.sort(np.r_[rng.uniform(0.0, 1.0, 200), np.unique(t)])
     scale = 1.0 + np.abs(coef).max()
-    np.testing.assert_allclose(power(u), curve(u), rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(power(u), curve(u), rtol=0, atol=1e-10)
     np.testing.assert_allclose(power.derivative(1)(u), curve(u, nu=1), rtol=1e-9, atol=1e-9 * scale)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    spans=st.lists(st.floats(0.05, 1.0), min_size=6, max_size=30),
+    degree=st.sampled_from([3, 5]),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_arc_table_is_the_integral_of_the_speed(spans, degree, seed):
+    # s(u) of the table against adaptive quadrature (scipy's quad, per knot span) of |r'(u)|
+    # from de Boor's evaluation: every table node, and the speeds there
+    from scipy.integrate import quad
+
+    rng = np.random.default_rng(seed)
+    inner = np.cumsum(spans) / np.sum(spans)
+    t = np.r_[np.zeros(degree + 1), inner[:-1], np.ones(degree + 1)]
+    n = len(t) - degree - 1
+    # a winding planar curve at map scale (40 m, bends of radius ~2 m; no cusp, as a fitted
+    # route has none): coefficients on a sine wave at the Greville abscissae
+    xi = np.array([t[i + 1 : i + degree + 1].mean() for i in range(n)])
+    amp, freq, phase = rng.uniform(0.5, 3.0), rng.uniform(2.0, 12.0), rng.uniform(0, 2 * np.pi)
+    coef = np.column_stack([30.0 + 40.0 * xi, 30.0 + amp * np.sin(freq * xi + phase)])
+    curve = _curve((t, [coef[:, 0], coef[:, 1]], degree))
+    d1 = curve.derivative(1)
+    _, u, s, speed = _tables(curve)
+    assert u[0] == 0.0 and u[-1] == 1.0 and np.all(np.diff(u) > 0.0)
+    np.testing.assert_allclose(speed, np.hypot(*d1(u).T), rtol=1e-9, atol=1e-9)
+
+    def speed_at(x: float) -> float:
+        return float(np.hypot(*d1(x)))
+
+    ends = zip(u[:-1], u[1:], strict=True)
+    pieces = [quad(speed_at, a, b, epsabs=1e-12, limit=200)[0] for a, b in ends]
+    truth = np.r_[0.0, pieces]
+    np.testing.assert_allclose(s, np.cumsum(truth), rtol=0, atol=1e-9)
