@@ -145,14 +145,14 @@ def _nearest_inside(geom, x: float, y: float) -> tuple[float, float] | None:
 @dataclass(frozen=True)
 class _Attach:
     """A skeleton point seen from a pose: edge (u < v), polyline index, point, distance, and its
-    row in the routing index's targets (-1: not one of them)."""
+    row in the routing index's targets."""
 
     u: int
     v: int
     index: int
     point: tuple[float, float]
     distance_m: float
-    row: int = -1
+    row: int
 
 
 def _interner(old: dict, new: dict, offset: int, store: list) -> Callable[[object], int]:
@@ -189,15 +189,15 @@ class _LineArrays:
     weight_s: np.ndarray
     corridor_id: np.ndarray
     corridors: list
-    ids: Mapping | None = None  # state -> id
-    cids: Mapping | None = None  # corridor -> id
+    ids: Mapping  # state -> id
+    cids: Mapping  # corridor -> id
 
     @classmethod
     def of(cls, items, base: _LineArrays | None = None) -> _LineArrays:
         """From ``(state, [(next, weight_s, corridor), ...])`` items, appended to ``base``
         (whose id maps are read, not copied: a query's overlay costs its own size)."""
-        old_ids = (base.ids if base.ids is not None else _id_map(base.states)) if base else {}
-        old_cids = (base.cids if base.cids is not None else _id_map(base.corridors)) if base else {}
+        old_ids = base.ids if base else {}
+        old_cids = base.cids if base else {}
         n_states = len(base.states) if base else 0
         states: list = []
         corridors: list = [] if base else [None]
@@ -230,10 +230,6 @@ class _LineArrays:
         )
 
 
-def _id_map(items: list) -> dict:
-    return {x: i for i, x in enumerate(items)}
-
-
 @dataclass(frozen=True, eq=False)
 class RoutingIndex:
     """Per-map, per-vehicle routing data derived from a weighted skeleton; reuse it across queries.
@@ -264,17 +260,16 @@ class RoutingIndex:
     refs: np.ndarray
     tree: cKDTree | None
     adjacency: dict
-    isolated: tuple[tuple[int, ...], np.ndarray] = ((), np.zeros((0, 2)))
-    line_arrays: _LineArrays | None = None
-    parts: np.ndarray | None = None
-    point_clearance: np.ndarray | None = None
-    leave: np.ndarray | None = None
-    driven: Mapping | None = None
+    isolated: tuple[tuple[int, ...], np.ndarray]
+    line_arrays: _LineArrays
+    parts: np.ndarray
+    point_clearance: np.ndarray
+    leave: np.ndarray
+    driven: Mapping
 
     def part_of(self, x: float, y: float) -> int:
         """Index of the territory part holding (x, y) (m), -1 if none."""
-        parts = self.parts if self.parts is not None else shapely.get_parts(self.geometry)
-        hit = np.flatnonzero(shapely.intersects_xy(parts, x, y))
+        hit = np.flatnonzero(shapely.intersects_xy(self.parts, x, y))
         return int(hit[0]) if len(hit) else -1
 
 
@@ -447,8 +442,6 @@ def _attachments(index: RoutingIndex, pose: Pose, n_attach: int) -> list[_Attach
     bindex = geometry_boundary_index(index.geometry)
     d_origin = float(exact_boundary_distance(bindex, origin[None])[0])
     known = index.point_clearance
-    if known is None:  # an index made before the targets' clearance was stored
-        known = exact_boundary_distance(bindex, xy)
     k, done = min(64, len(xy)), 0
     found: dict[tuple[int, int], _Attach] = {}
     while True:
@@ -552,10 +545,7 @@ class _Query:
     def _search_arrays(self) -> tuple:
         """The index's transitions with this query's, and their CSR layout (built once)."""
         if self.compiled is None:
-            base = self.index.line_arrays
-            if base is None:  # an index made before the arrays existed (an old pickle)
-                base = _LineArrays.of(self.index.adjacency.items())
-            arrays = _LineArrays.of(self.extra.items(), base)
+            arrays = _LineArrays.of(self.extra.items(), self.index.line_arrays)
             order = np.argsort(arrays.src, kind="stable")
             indptr = np.searchsorted(arrays.src[order], np.arange(len(arrays.states) + 1))
             ends = [arrays.ids.get(x, -1) for x in ("S", "G")]
@@ -658,13 +648,10 @@ class _Steps:
         return q
 
 
-def _leave(index: RoutingIndex, att: _Attach, to_v: bool, xy: np.ndarray, cl: np.ndarray):
-    """Direction leaving the attachment along its edge towards ``v`` (else ``u``): the index's
-    stored one, else ``_direction`` of the piece ``xy`` (from the attachment to that end, its
-    clearance ``cl``)."""
-    if index.leave is not None and att.row >= 0:
-        return index.leave[att.row, int(to_v)]
-    return _direction(xy, True, _look(float(cl[0])))
+def _leave(index: RoutingIndex, att: _Attach, to_v: bool) -> np.ndarray:
+    """Direction leaving the attachment along its edge towards ``v`` (else ``u``), as the index
+    stores it. Shape (2,)."""
+    return index.leave[att.row, int(to_v)]
 
 
 def _look(cl: float) -> float:
@@ -684,7 +671,7 @@ def _start_steps(steps: _Steps, p_start: np.ndarray, starts: list[_Attach]) -> N
         for end, j in ((att.u, 0), (att.v, last)):
             other = att.v if end == att.u else att.u
             xy, cl, t = _piece(wg, att.u, att.v, att.index, j)
-            leave = _leave(steps.index, att, end == att.v, xy, cl)
+            leave = _leave(steps.index, att, end == att.v)
             turn = (r - p_start, leave, float(cl[0]))
             steps.add(sid, (other, end), t, xy, cl, (att.u, att.v), turn)
 
@@ -703,7 +690,7 @@ def _goal_steps(
             gid = ("goal", n, end)
             other = att.v if end == att.u else att.u
             xy, cl, t = _piece(wg, att.u, att.v, j, att.index)
-            arrive = -_leave(steps.index, att, end == att.v, xy[::-1], cl[::-1])
+            arrive = -_leave(steps.index, att, end == att.v)
             turn = (arrive, p_goal - r, float(cl[-1]))
             steps.add(gid, "G", t_seg, seg, seg_c, None, turn)
             for z in wg.neighbors(end):
@@ -781,7 +768,7 @@ def _route(q: _Query, path: list, weights: list[float]) -> Candidate:
     pts, cls = [], []
     corridors: dict[tuple[int, int], float] = {}
     nodes: list[int] = []
-    driven = q.index.driven or {}
+    driven = q.index.driven
     end: tuple | None = None  # last point so far
     for a, b in zip(path[:-1], path[1:], strict=True):
         whole = driven.get(b) if (a, b) not in q.pieces else None

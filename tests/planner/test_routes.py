@@ -3,7 +3,6 @@ max-min clearance against a grid search, reachability on the Moving AI warehouse
 
 from __future__ import annotations
 
-import dataclasses
 import heapq
 import math
 
@@ -630,22 +629,6 @@ def test_pairs_in_one_part_always_get_a_route_inside(boxes, seed, hop, skeleton)
                 for c in cands:
                     np.testing.assert_allclose(c.points[[0, -1]], [a, b], atol=1e-9)
                     assert shapely.LineString(c.points).covered_by(geom)
-
-
-def test_an_index_without_transition_arrays_routes_the_same():
-    # a routing index from before the arrays (an old pickle restores no such field) still has
-    # its adjacency, which the search must then use
-    geom = shapely.box(0, 0, 20, 10).difference(shapely.box(8, 3, 12, 7))
-    wg = weight_graph(build_skeleton(geom), VEHICLE)
-    start, goal = Pose(1, 5), Pose(19, 5)
-    fresh = find_candidates(wg, geom, start, goal, VEHICLE, k=3)
-    full = routing_index(wg, geom, VEHICLE)
-    # nor the attachment targets' stored clearance and leaving directions
-    for gone in ({"line_arrays": None}, {"point_clearance": None, "leave": None}):
-        old = find_candidates(dataclasses.replace(full, **gone), geom, start, goal, VEHICLE, k=3)
-        assert [c.weight_s for c in old] == [c.weight_s for c in fresh]
-        for a, b in zip(old, fresh, strict=True):
-            np.testing.assert_array_equal(a.points, b.points)
 
 
 def test_stored_target_data_is_what_each_piece_gives():
