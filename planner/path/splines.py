@@ -27,7 +27,7 @@ from scipy.interpolate import BSpline, CubicHermiteSpline, PPoly, splprep
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
-from dynamics.jit import INLINED, KERNEL
+from dynamics.jit import KERNEL
 from planner.graph.weights import resample_polyline
 from planner.path.penalised_fit import penalised_fit
 from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
@@ -226,17 +226,7 @@ def _tables(curve: BSpline) -> tuple[PPoly, np.ndarray, np.ndarray, np.ndarray]:
     return PPoly.construct_fast(coef, x), u, s, speed
 
 
-@njit(**INLINED)
-def _power_speed(coef, i, k, v):
-    """|r'| of span ``i`` of the power form ``coef`` at ``v`` from its breakpoint (Horner)."""
-    dx, dy = 0.0, 0.0
-    for m in range(k, 0, -1):
-        dx = dx * v + m * coef[k - m, i, 0]
-        dy = dy * v + m * coef[k - m, i, 1]
-    return math.sqrt(dx * dx + dy * dy)
-
-
-@njit(**KERNEL)
+@njit(**KERNEL, error_model="numpy")
 def _power_table(t, c, k, density, gauss_x, gauss_w):
     """r(u) of the B-spline (knots ``t``, coefficients ``c`` Shape (n, 2), degree ``k``) in power
     form on each knot span, and its arc-length table, in one pass.
@@ -298,21 +288,31 @@ def _power_table(t, c, k, density, gauss_x, gauss_w):
     s = np.empty(total + 1)
     speed = np.empty(total + 1)
     s[0] = 0.0
+    n_g = len(gauss_x)
     at = 0
     for i in range(m_x):
-        du = (x[i + 1] - x[i]) / per[i]
+        width = x[i + 1] - x[i]
+        du = width / per[i]
+        # each interval's start, then its Gauss nodes; the last span also closes at u = x[-1]
         for q in range(per[i] + 1 if i == m_x - 1 else per[i]):
-            # the interval ends: the last span's closing end is u = x[-1]
-            v = (x[i + 1] - x[i]) if q == per[i] else q * du
-            u[at + q] = x[i] + v if q < per[i] else x[i + 1]
-            speed[at + q] = _power_speed(coef, i, k, v)
-        for q in range(per[i]):
-            half = 0.5 * du
-            mid = (q + 0.5) * du
             acc = 0.0
-            for g in range(len(gauss_x)):
-                acc += gauss_w[g] * _power_speed(coef, i, k, mid + half * gauss_x[g])
-            s[at + q + 1] = s[at + q] + half * acc
+            for g in range(n_g + 1 if q < per[i] else 1):
+                if g == 0:
+                    v = q * du if q < per[i] else width
+                else:
+                    v = (q + 0.5 * (1.0 + gauss_x[g - 1])) * du
+                dx, dy = 0.0, 0.0  # r'(v) by Horner
+                for m in range(k, 0, -1):
+                    dx = dx * v + m * coef[k - m, i, 0]
+                    dy = dy * v + m * coef[k - m, i, 1]
+                norm = math.sqrt(dx * dx + dy * dy)
+                if g == 0:
+                    u[at + q] = x[i] + v if q < per[i] else x[i + 1]
+                    speed[at + q] = norm
+                else:
+                    acc += gauss_w[g - 1] * norm
+            if q < per[i]:
+                s[at + q + 1] = s[at + q] + 0.5 * du * acc
         at += per[i]
     return x, coef, u, s, speed
 
