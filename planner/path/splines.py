@@ -202,10 +202,13 @@ class PathSpline:
 
 def _curve(tck: tuple) -> BSpline:
     """r(u) of a FITPACK ``tck`` as one B-spline of both coordinates (one compiled pass per
-    evaluation instead of ``splev``'s one per coordinate)."""
+    evaluation instead of ``splev``'s one per coordinate). Built without BSpline's input checks
+    (0.14 ms, a tenth of a failed fit attempt's cost): a ``tck`` here is FITPACK's or
+    ``penalised_fit``'s, valid by construction."""
     t, c, k = tck
     n = len(t) - k - 1
-    return BSpline(np.asarray(t, float), np.column_stack([c[0][:n], c[1][:n]]), k)
+    coef = np.column_stack([c[0][:n], c[1][:n]]).astype(float, copy=False)
+    return BSpline.construct_fast(np.ascontiguousarray(t, dtype=float), coef, int(k))
 
 
 def _tables(curve: BSpline) -> tuple[PPoly, np.ndarray, np.ndarray, np.ndarray]:
