@@ -173,7 +173,9 @@ def _interner(old: dict, new: dict, offset: int, store: list) -> Callable[[objec
 
 @dataclass(frozen=True, eq=False)
 class _LineArrays:
-    """Transitions of the edge-expanded graph as arrays, for the compiled shortest-path search.
+    """Transitions of the edge-expanded graph as arrays, for the compiled shortest-path search,
+    in the row order of its sparse matrix (by source state; transitions of one source in the
+    order they were given, a base's before an overlay's).
 
     Attributes:
         states: every state, by id.
@@ -181,6 +183,8 @@ class _LineArrays:
         weight_s: its unscaled weight, Shape (E,).
         corridor_id: index into ``corridors`` of its corridor, Shape (E,).
         corridors: the distinct corridor keys, ``None`` first (never penalised).
+        ids, cids: state -> id, corridor -> id.
+        indptr: the transitions of state i are ``indptr[i]:indptr[i + 1]``, Shape (S + 1,).
     """
 
     states: list
@@ -189,13 +193,15 @@ class _LineArrays:
     weight_s: np.ndarray
     corridor_id: np.ndarray
     corridors: list
-    ids: Mapping  # state -> id
-    cids: Mapping  # corridor -> id
+    ids: Mapping
+    cids: Mapping
+    indptr: np.ndarray
 
     @classmethod
     def of(cls, items, base: _LineArrays | None = None) -> _LineArrays:
-        """From ``(state, [(next, weight_s, corridor), ...])`` items, appended to ``base``
-        (whose id maps are read, not copied: a query's overlay costs its own size)."""
+        """From ``(state, [(next, weight_s, corridor), ...])`` items, merged into ``base``
+        (whose id maps are read, not copied, and whose rows stay sorted: a query's overlay
+        costs about its own size)."""
         old_ids = base.ids if base else {}
         old_cids = base.cids if base else {}
         n_states = len(base.states) if base else 0
@@ -212,21 +218,23 @@ class _LineArrays:
             (state_id(a), state_id(b), w, corridor_id(c)) for a, lst in items for b, w, c in lst
         ]
         new = np.array(rows, dtype=float).reshape(-1, 4)
-        old = (
-            np.column_stack([base.src, base.dst, base.weight_s, base.corridor_id])
-            if base
-            else np.zeros((0, 4))
-        )
-        table = np.vstack([old, new])
+        new = new[np.argsort(new[:, 0], kind="stable")]
+        cols = (new[:, 0].astype(np.int64), new[:, 1].astype(np.int64), new[:, 2].copy())
+        cols += (new[:, 3].astype(np.int64),)
+        if base:  # after the base's transitions of the same source
+            at = np.searchsorted(base.src, cols[0], side="right")
+            old = (base.src, base.dst, base.weight_s, base.corridor_id)
+            cols = tuple(np.insert(o, at, c) for o, c in zip(old, cols, strict=True))
+        n = n_states + len(states)
+        indptr = np.searchsorted(cols[0], np.arange(n + 1))
         return cls(
             (list(base.states) if base else []) + states,
-            table[:, 0].astype(np.int64),
-            table[:, 1].astype(np.int64),
-            table[:, 2].copy(),
-            table[:, 3].astype(np.int64),
+            *cols[:3],
+            cols[3],
             (list(base.corridors) if base else []) + corridors,
             ChainMap(ids, old_ids) if base else ids,
             ChainMap(cids, old_cids) if base else cids,
+            indptr,
         )
 
 
@@ -504,6 +512,7 @@ class _Query:
     extra: dict = field(default_factory=dict)  # state -> [(next, weight_s, corridor)]
     pieces: dict = field(default_factory=dict)  # (state, next) -> (xy, clearance, corridor)
     compiled: tuple | None = None  # Query._search_arrays, once the overlay is complete
+    scale: np.ndarray | None = None  # per corridor id: the penalties' product (``penalise``)
     lengths: dict = field(default_factory=dict)  # (state, next) -> m
 
     def add(self, a, b, weight_s: float, xy: np.ndarray, cl: np.ndarray, corridor) -> None:
@@ -543,36 +552,39 @@ class _Query:
         return (xy, cl, (u, v)) if u < v else (xy[::-1], cl[::-1], (v, u))
 
     def _search_arrays(self) -> tuple:
-        """The index's transitions with this query's, and their CSR layout (built once)."""
+        """The index's transitions with this query's, and their sparse matrix (built once)."""
         if self.compiled is None:
             arrays = _LineArrays.of(self.extra.items(), self.index.line_arrays)
-            order = np.argsort(arrays.src, kind="stable")
-            indptr = np.searchsorted(arrays.src[order], np.arange(len(arrays.states) + 1))
             ends = [arrays.ids.get(x, -1) for x in ("S", "G")]
             n = len(arrays.states)
             # one matrix per query; each search writes its scaled weights into it
-            graph = csr_matrix((arrays.weight_s[order], arrays.dst[order], indptr), shape=(n, n))
-            self.compiled = (arrays, order, graph, arrays.cids, *ends)
+            graph = csr_matrix((arrays.weight_s.copy(), arrays.dst, arrays.indptr), shape=(n, n))
+            self.compiled = (arrays, graph, *ends)
+            self.scale = np.ones(len(arrays.corridors))
         return self.compiled
 
-    def shortest(self, factor: dict) -> tuple[list[int], np.ndarray] | None:
-        """Dijkstra from "S" to "G" with corridor weights scaled by ``factor`` (scipy's, on the
-        transitions as a sparse matrix; parallel transitions kept, the cheaper one wins).
+    def penalise(self, corridors, factor: float) -> None:
+        """Scale the weights of ``corridors`` (keys) by ``factor`` in later searches."""
+        arrays = self._search_arrays()[0]
+        for c in corridors:
+            i = arrays.cids.get(c)
+            if i is not None:
+                self.scale[i] *= factor
+
+    def shortest(self) -> tuple[list[int], np.ndarray] | None:
+        """Dijkstra from "S" to "G" with corridor weights scaled as :meth:`penalise` asked
+        (scipy's, on the transitions as a sparse matrix; parallel transitions kept, the cheaper
+        one wins).
 
         Returns:
             the state ids of the path and the scaled weight of every transition (for
             :meth:`route_of`, asked only for a path not seen before), or None.
         """
-        arrays, order, graph, cids, s_id, g_id = self._search_arrays()
+        arrays, graph, s_id, g_id = self._search_arrays()
         if s_id < 0 or g_id < 0:
             return None
-        scale = np.ones(len(arrays.corridors))
-        for c, f in factor.items():
-            i = cids.get(c)
-            if i is not None:
-                scale[i] = f
-        scaled = arrays.weight_s * scale[arrays.corridor_id]
-        graph.data[:] = scaled[order]
+        scaled = arrays.weight_s * self.scale[arrays.corridor_id]
+        graph.data[:] = scaled
         # min_only: the same single-source search without its per-call 2-D set-up (half the
         # cost of a search on a small skeleton)
         dist, pred, _ = dijkstra(graph, indices=s_id, return_predecessors=True, min_only=True)
@@ -592,13 +604,12 @@ class _Query:
     def _step_weights(self, path_ids: list[int], scaled: np.ndarray) -> list[float]:
         """Unscaled weight of each step of a state path: of the transition the search took (the
         cheapest scaled one between the two states)."""
-        arrays, order, graph = self.compiled[:3]
+        arrays, graph = self.compiled[:2]
         a, b = np.asarray(path_ids[:-1]), np.asarray(path_ids[1:])
         lo, hi = graph.indptr[a], graph.indptr[a + 1]
         lens = hi - lo
         step = np.repeat(np.arange(len(a)), lens)
-        at = np.repeat(lo - np.cumsum(lens) + lens, lens) + np.arange(int(lens.sum()))
-        trans = order[at]
+        trans = np.repeat(lo - np.cumsum(lens) + lens, lens) + np.arange(int(lens.sum()))
         ok = arrays.dst[trans] == b[step]
         step, trans = step[ok], trans[ok]
         first = np.lexsort((scaled[trans], step))  # by step, cheapest first
@@ -910,11 +921,10 @@ def find_candidates(
         raise ValueError(f"margin_m must be a non-negative length, got {margin_m!r}")
     direct_keep_m = max(float(margin_m), GRAZE_M)
     q = _prepare_query(graph, territory, start, goal, vehicle, n_attach, direct_keep_m)
-    factor: dict[tuple[int, int], float] = {}
     accepted: list[Candidate] = []
     seen: dict[tuple, Candidate] = {}
     for _ in range(4 * k):
-        found = q.shortest(factor)
+        found = q.shortest()
         if found is None:
             if accepted:
                 break
@@ -936,8 +946,8 @@ def find_candidates(
                 accepted.append(route)
                 if len(accepted) >= k:
                     break
-        for e in route.corridors or (DIRECT,):  # the straight segment is penalised too
-            factor[e] = factor.get(e, 1.0) * (1.0 + penalty)
+        # the straight segment is penalised too
+        q.penalise(route.corridors or (DIRECT,), 1.0 + penalty)
     return sorted(accepted, key=lambda c: c.weight_s)
 
 
