@@ -13,6 +13,7 @@ are returned by increasing true weight, the first being the unpenalised optimum.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections import ChainMap
 from collections.abc import Callable, Mapping
@@ -66,6 +67,11 @@ GRAZE_M = 0.05
 ATTACH_BATCH = 16
 #: Spacing (m) at which attachment segments are sampled for their clearance.
 ATTACH_SAMPLE_M = 0.1
+#: Query graphs of at most this many states are searched by a Python heap (``_heap_search``),
+#: larger ones by scipy's compiled Dijkstra. Measured on ``bench/warehouse_scale.py``'s maps
+#: (k = 5, candidates alone): 28 states (Nav2 warehouse) 4.1 -> 2.4-2.9 ms, 80 (Nav2, side
+#: 0.6 m) about even, 852 (narrow aisles) 6.5-7.0 -> 11.3-11.9 ms.
+SMALL_SEARCH_STATES = 100
 
 _REASON_TEXT = {
     "outside_map": "it is outside the map",
@@ -584,12 +590,17 @@ class _Query:
         if s_id < 0 or g_id < 0:
             return None
         scaled = arrays.weight_s * self.scale[arrays.corridor_id]
-        graph.data[:] = scaled
-        # min_only: the same single-source search without its per-call 2-D set-up (half the
-        # cost of a search on a small skeleton)
-        dist, pred, _ = dijkstra(graph, indices=s_id, return_predecessors=True, min_only=True)
-        if not math.isfinite(dist[g_id]):
-            return None
+        if len(arrays.states) <= SMALL_SEARCH_STATES:
+            pred = _heap_search(arrays.indptr, arrays.dst, scaled, s_id, g_id)
+            if pred is None:
+                return None
+        else:
+            graph.data[:] = scaled
+            # min_only: the same single-source search without its per-call 2-D set-up (half
+            # the cost of a search on a small skeleton)
+            dist, pred, _ = dijkstra(graph, indices=s_id, return_predecessors=True, min_only=True)
+            if not math.isfinite(dist[g_id]):
+                return None
         path_ids = [g_id]
         while path_ids[-1] != s_id:
             path_ids.append(int(pred[path_ids[-1]]))
@@ -615,6 +626,38 @@ class _Query:
         first = np.lexsort((scaled[trans], step))  # by step, cheapest first
         take = trans[first][np.r_[True, np.diff(step[first]) > 0]]
         return arrays.weight_s[take].tolist()
+
+
+def _heap_search(
+    indptr: np.ndarray, dst: np.ndarray, weight: np.ndarray, source: int, target: int
+) -> dict[int, int] | None:
+    """Dijkstra from ``source`` until ``target`` is settled, on transitions in sparse-matrix
+    layout (``indptr`` Shape (S + 1,), ``dst`` and ``weight`` Shape (E,)): the predecessor of
+    every state reached, or None when ``target`` is unreachable.
+
+    On a small graph (a few dozen states: the Nav2 warehouse's skeleton) scipy's compiled
+    search costs ~0.1 ms a call in its set-up, several times this loop's; it stops at the
+    target too.
+    """
+    ptr, nxt, w = indptr.tolist(), dst.tolist(), weight.tolist()
+    dist = {source: 0.0}
+    pred: dict[int, int] = {}
+    done: set[int] = set()
+    heap = [(0.0, source)]
+    while heap:
+        d, a = heapq.heappop(heap)
+        if a in done:
+            continue
+        if a == target:
+            return pred
+        done.add(a)
+        for j in range(ptr[a], ptr[a + 1]):
+            b, nd = nxt[j], d + w[j]
+            if nd < dist.get(b, math.inf):
+                dist[b] = nd
+                pred[b] = a
+                heapq.heappush(heap, (nd, b))
+    return None
 
 
 class _Steps:

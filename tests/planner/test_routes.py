@@ -13,15 +13,17 @@ import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
+from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
 
 from dynamics import Vehicle
 from dynamics.limits import max_acceleration_any_direction, max_speed_on_curvature
+from planner.graph import candidates as candidates_module
 from planner.graph.candidates import (
     NoPath,
     Pose,
     QueryError,
+    _heap_search,
     _separated,
     find_candidates,
     max_min_clearance,
@@ -669,3 +671,49 @@ def test_separation_test_agrees_with_geos_hausdorff(a, b, delta, shift):
     if abs(h - apart) > 1e-9:
         assert _separated(a, b, apart) == (h > apart)
         assert _separated(b, a, apart) == (h > apart)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(2, 40),
+    density=st.floats(0.5, 4.0),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_heap_search_finds_scipys_shortest_distances(n, density, seed):
+    # parallel transitions and self-loops included: the path it returns has scipy's distance,
+    # and it finds a path exactly when scipy's search reaches the target
+    rng = np.random.default_rng(seed)
+    e = int(density * n)
+    src = np.sort(rng.integers(0, n, e))
+    dst = rng.integers(0, n, e)
+    w = rng.choice([0.5, 1.0, 1.5], e) * rng.uniform(0.5, 1.5, e)
+    indptr = np.searchsorted(src, np.arange(n + 1))
+    graph = csr_matrix((w, dst, indptr), shape=(n, n))
+    truth = dijkstra(graph, indices=0, min_only=True)
+    target = n - 1
+    pred = _heap_search(indptr, dst, w, 0, target)
+    assert (pred is not None) == bool(np.isfinite(truth[target]))
+    if pred is None:
+        return
+    path = [target]
+    while path[-1] != 0:
+        path.append(pred[path[-1]])
+    cost = 0.0
+    for a, b in zip(path[::-1][:-1], path[::-1][1:], strict=True):
+        cost += w[indptr[a] : indptr[a + 1]][dst[indptr[a] : indptr[a + 1]] == b].min()
+    assert cost == pytest.approx(truth[target], rel=1e-12)
+
+
+def test_both_searches_give_the_same_candidates(monkeypatch):
+    # the query graph's search is the Python heap below SMALL_SEARCH_STATES, scipy's above:
+    # the same routes either way (a small skeleton, so both run on it)
+    terr, wg, start, goal = _example()
+    index = routing_index(wg, terr, VEHICLE)
+    found = []
+    for limit in (0, 10**9):
+        monkeypatch.setattr(candidates_module, "SMALL_SEARCH_STATES", limit)
+        found.append(find_candidates(index, terr, start, goal, VEHICLE, k=5))
+    assert len(found[0]) == len(found[1]) >= 2
+    for a, b in zip(*found, strict=True):
+        assert a.weight_s == b.weight_s
+        np.testing.assert_array_equal(a.points, b.points)
