@@ -3,9 +3,10 @@
 - per-map build of the Nav2 warehouse (``prepare_map``) against NVIDIA SWAGGER's published
   1.1 s (SWAGGER is not installed here: the one figure not measured in this run, said so);
 - route queries, k = 1 and k = 5 (candidates + one spline per candidate, margin 0.1 m), median
-  over random valid pairs, on the Nav2 warehouse (seed vehicle and one of side 0.6 m) and on
-  narrow aisles (Moving AI warehouse-10-20-10-2-1 at 1.2 m cells, side 0.6 m); the baseline
-  is the candidate search alone in the same run (what a spline-free router costs);
+  CPU time (the row's value; the wall median in its note) over random valid pairs, on the
+  Nav2 warehouse (seed vehicle and one of side 0.6 m) and on narrow aisles (Moving AI
+  warehouse-10-20-10-2-1 at 1.2 m cells, side 0.6 m); the baseline is the candidate search
+  alone in the same run (what a spline-free router costs);
 - territory and ``prepare_map`` of the bundled example tiled n × n (scaling.py's maps), with
   the territory time's exponent against area (best of ``--repeats`` per size, wall and CPU;
   also fitted from x4 on, and beside it the exponents of the work itself: the territory's
@@ -175,16 +176,18 @@ def bench_queries(n_pairs: int, prof: _Profiler) -> None:
                 f"ms), CPU {med_cpu * 1e3:.2f} ms ({base_cpu * 1e3:.2f} ms) over {len(full)} "
                 f"pairs, {no_path} no path; load {_load()}"
             )
+            # the CPU median carries the goal: on the shared 2-core machine the wall time is
+            # mostly waiting for the others (wall medians 2-3x the CPU ones at load 5-7)
             result(
-                f"route query k = {k} incl. splines, median, {name}",
-                med * 1e3,
+                f"route query k = {k} incl. splines, CPU median, {name}",
+                med_cpu * 1e3,
                 "ms",
-                baseline="candidate search alone, same pairs",
-                baseline_value=base * 1e3,
-                ratio=med * 1e3,
+                baseline="candidate search alone, same pairs (CPU median)",
+                baseline_value=base_cpu * 1e3,
+                ratio=med_cpu * 1e3,
                 goal=f"<= {goal_ms:g}",
-                note=f"{len(full)} pairs; CPU median {med_cpu * 1e3:.2f} ms (candidates alone "
-                f"{base_cpu * 1e3:.2f} ms); goal on the value (ms)",
+                note=f"{len(full)} pairs; wall median {med * 1e3:.2f} ms (candidates alone "
+                f"{base * 1e3:.2f} ms); goal on the value (ms)",
             )
 
 
