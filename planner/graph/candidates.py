@@ -69,9 +69,10 @@ ATTACH_BATCH = 16
 ATTACH_SAMPLE_M = 0.1
 #: Query graphs of at most this many states are searched by a Python heap (``_heap_search``),
 #: larger ones by scipy's compiled Dijkstra. Measured on ``bench/warehouse_scale.py``'s maps
-#: (k = 5, candidates alone): 28 states (Nav2 warehouse) 4.1 -> 2.4-2.9 ms, 80 (Nav2, side
-#: 0.6 m) about even, 852 (narrow aisles) 6.5-7.0 -> 11.3-11.9 ms.
-SMALL_SEARCH_STATES = 100
+#: (candidates alone, CPU): 28 states (Nav2 warehouse) k = 5 4.1 -> 2.4-2.9 ms; 80 (Nav2,
+#: side 0.6 m) even at k = 1 and k = 5, so left to scipy; 852 (narrow aisles) k = 5 6.5-7.0 ->
+#: 11.3-11.9 ms.
+SMALL_SEARCH_STATES = 50
 
 _REASON_TEXT = {
     "outside_map": "it is outside the map",
