@@ -7,9 +7,11 @@ which take parameters, state and frames as tuples and return tuples. Why by valu
 handed to a kernel inlined inside a loop costs two atomic reference-count updates per call, which
 were more than half of the simulation loop's time.
 
-Every helper here is ``forceinline=True``: compiled as a function of its own, which LLVM always
-inlines into its callers. Left to LLVM's cost model as ordinary calls they cost 30 % of the
-loop's throughput; inlined by numba instead (``inline="always"``, on its IR, before typing)
+Every helper here but ``store_frames`` is ``INLINED`` (``dynamics.jit``): compiled as a function
+of its own, which LLVM always inlines into its callers. None has a CPython wrapper (Python runs
+their ``python_twin``): the wrappers, tuples in and out, were 30 % of the simulation lane's
+compile time. Left to LLVM's cost model as ordinary calls the helpers cost 30 % of the loop's
+throughput; inlined by numba instead (``inline="always"``, on its IR, before typing)
 they ran at the same speed but made a fresh install compile the simulation loop for twice as
 long (≈ 11 s vs 6 s CPU), all of it re-inlining and re-typing the same helpers at every call
 site (measured with ``bench/sim_throughput.py`` and the first call of ``simulate``). Each is
@@ -27,7 +29,7 @@ import math
 
 from numba import njit
 
-from dynamics.jit import INLINED, KERNEL
+from dynamics.jit import INLINED, INNER
 from dynamics.vehicle import (
     N_PARAMS,
     P_COM_HEIGHT,
@@ -184,7 +186,7 @@ def _wheel_frame(c, s, cw, sw, bx, by):
     return c * cw - s * sw, s * cw + c * sw, -(c * bx - s * by), -(s * bx + c * by)
 
 
-@njit(**KERNEL, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def wheel_frames_tuple(p, q3):
     """World-frame wheel geometry at yaw q3, layout ``F_*`` (tuple of N_FRAME floats).
 
@@ -200,7 +202,7 @@ def wheel_frames_tuple(p, q3):
     )
 
 
-@njit(**KERNEL, error_model="numpy")
+@njit(**INNER, error_model="numpy")
 def store_frames(fr, out):
     """Write an ``F_*`` tuple as the public frames array ``out`` (Shape (3, 6)): per wheel i the
     columns e_x, e_y, f_x, f_y, X, Y."""
@@ -232,7 +234,7 @@ def _ldot(p, fr, q3dot, q3ddot):
     return t13 * q3ddot - t23 * w2, t23 * q3ddot + t13 * w2
 
 
-@njit(**KERNEL, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def inverse_dynamics_tuple(p, fr, q3dot, ax, ay, q3ddot, gravity):
     """Eq. (1) by value: ``(F_f,A, F_f,B, F_f,C, F_z,A, F_z,B, F_z,C)`` in N.
 
@@ -275,7 +277,7 @@ def _contact_force(a, d, ca, sa):
     return a * ca + d * -sa, a * sa + d * ca
 
 
-@njit(**KERNEL, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def realized_motion_tuple(p, fr, q3dot, d0, d1, d2, a0, a1, a2):
     """Eq. (2) by value: ``(ax, ay, q3ddot, F_z,A, F_z,B, F_z,C)``.
 
@@ -303,7 +305,7 @@ def realized_motion_tuple(p, fr, q3dot, d0, d1, d2, a0, a1, a2):
     return fx_sum / m, fy_sum / m, q3ddot, z0, z1, z2
 
 
-@njit(**KERNEL, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def contact_point(p, c, s, wheel, x, y):
     """World position (m) of a wheel's contact point for S at (x, y), c, s = cos, sin of yaw."""
     bx = p[P_WHEEL_X + wheel]
@@ -351,7 +353,7 @@ def _traction(u_cmd, fmax, mu, fz, f_old):
     return f_new, 1.0 if abs(u) > cap else 0.0, abs(f_new - f_old)
 
 
-@njit(**KERNEL, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def plant_derivative_tuple(p, bp, state, u0, u1, u2):
     """The plant derivative by value: ``(state_dot, aux, frames)``.
 
@@ -519,7 +521,7 @@ def _limit_single(r, d, radius):
     return r
 
 
-@njit(**KERNEL, forceinline=True, error_model="numpy")
+@njit(**INLINED, error_model="numpy")
 def controller_step_tuple(
     cp, mp, memory, dt, pose, twist, ref_pose, ref_vel, ref_acc, r_obs, prev_rdes, saturated
 ):

@@ -7,7 +7,7 @@ vertical force balance and the roll/pitch moments then give the three vertical f
 The compiled kernels below (``*_kernel``) take the flat parameter vector of
 ``Vehicle.kernel_params()``, plain scalars and output arrays; the public functions validate input
 and wrap them. Both wrap the by-value forms in ``dynamics._kernels``, which the simulation loop
-inlines. ``kernel.py_func`` is the pure-Python twin used in tests.
+inlines. ``dynamics.jit.python_twin(kernel)`` is the pure-Python twin used in tests.
 """
 
 from __future__ import annotations

@@ -55,7 +55,7 @@ from dynamics._kernels import (
     spring_force,
     store_frames,
 )
-from dynamics.jit import KERNEL
+from dynamics.jit import KERNEL, python_twin
 from dynamics.model import _finite_array
 from dynamics.vehicle import P_MASS, P_THETA33, Vehicle
 
@@ -223,7 +223,7 @@ class Plant:
         state[S_VX : S_W + 1] = vel_a
         if self.burden is not None:
             w = self.burden.wheel
-            cx, cy = contact_point.py_func(
+            cx, cy = python_twin(contact_point)(
                 self.vehicle.kernel_params(),
                 math.cos(pose_a[2]),
                 math.sin(pose_a[2]),
@@ -269,7 +269,7 @@ class Plant:
         e = 0.5 * p[P_MASS] * (s[S_VX] ** 2 + s[S_VY] ** 2) + 0.5 * p[P_THETA33] * s[S_W] ** 2
         if self.burden is not None:
             b = self.burden
-            _, _, tension = spring_force.py_func(
+            _, _, tension = python_twin(spring_force)(
                 p, self.burden_params(), s, math.cos(s[S_Q3]), math.sin(s[S_Q3])
             )
             e += 0.5 * b.mass_kg * (s[S_BVX] ** 2 + s[S_BVY] ** 2)

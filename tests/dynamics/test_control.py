@@ -16,6 +16,7 @@ from dynamics.control import (
     controller_step_kernel,
     new_controller_state,
 )
+from dynamics.jit import python_twin
 from dynamics.simulate import simulate
 
 MODEL_SCALE = 0.8  # the controller's model has 0.8× the mass: f′ = 0.8
@@ -177,7 +178,7 @@ def test_rfpt6_projects_on_the_response_error() -> None:
 def test_kernel_matches_python_twin() -> None:
     spec = ControllerSpec("rfpt6", model=Vehicle().scaled(0.8))
     outs = []
-    for fn in (controller_step_kernel, controller_step_kernel.py_func):
+    for fn in (controller_step_kernel, python_twin(controller_step_kernel)):
         memory = new_controller_state()
         memory[3:] = (0.4, -0.2, 0.3, 1.0)
         out = np.empty(N_CONTROL_OUT)

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dynamics import Vehicle, inverse_dynamics, inverse_dynamics_batch, realized_motion
+from dynamics.jit import python_twin
 from dynamics.model import inverse_dynamics_kernel, realized_motion_kernel
 
 G = 9.81
@@ -141,12 +142,12 @@ def test_kernels_match_python_twins() -> None:
     p = v.kernel_params()
     out_c, out_py = np.empty(6), np.empty(6)
     inverse_dynamics_kernel(p, 0.4, 0.9, 1.0, -2.0, 3.0, 1.0, np.empty((3, 6)), out_c)
-    inverse_dynamics_kernel.py_func(p, 0.4, 0.9, 1.0, -2.0, 3.0, 1.0, np.empty((3, 6)), out_py)
+    python_twin(inverse_dynamics_kernel)(p, 0.4, 0.9, 1.0, -2.0, 3.0, 1.0, np.empty((3, 6)), out_py)
     np.testing.assert_allclose(out_c, out_py, rtol=1e-14)
     drive = np.array([100.0, -50.0, 20.0])
     along = np.array([5.0, 0.0, -3.0])
     realized_motion_kernel(p, 0.4, 0.9, drive, along, np.empty((3, 6)), out_c)
-    realized_motion_kernel.py_func(p, 0.4, 0.9, drive, along, np.empty((3, 6)), out_py)
+    python_twin(realized_motion_kernel)(p, 0.4, 0.9, drive, along, np.empty((3, 6)), out_py)
     np.testing.assert_allclose(out_c, out_py, rtol=1e-14)
 
 

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dynamics import Burden, Plant, Vehicle, open_loop, realized_motion
+from dynamics.jit import python_twin
 from dynamics.plant import (
     N_AUX,
     N_STATE,
@@ -146,7 +147,7 @@ def test_kernel_matches_python_twin_with_slip_and_burden() -> None:
         np.array([900.0, -900, 50]),
     )
     out = []
-    for fn in (plant_derivative_kernel, plant_derivative_kernel.py_func):
+    for fn in (plant_derivative_kernel, python_twin(plant_derivative_kernel)):
         dstate, aux = np.empty(N_STATE), np.empty(N_AUX)
         fn(*args, np.empty((3, 6)), dstate, aux)
         out.append(np.concatenate([dstate, aux]))

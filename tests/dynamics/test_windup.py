@@ -33,6 +33,7 @@ from dynamics.control import (
     new_controller_state,
 )
 from dynamics.experiments import Experiment, run_experiments
+from dynamics.jit import python_twin
 from dynamics.limits import force_limits, max_acceleration_any_direction
 from dynamics.plant import Plant
 from dynamics.reference import Reference
@@ -219,7 +220,7 @@ def test_integral_is_frozen_while_saturated() -> None:
 def test_saturated_kernel_matches_python_twin() -> None:
     spec = ControllerSpec("rfpt6", model=Vehicle().scaled(0.8))
     results = []
-    for fn in (controller_step_kernel, controller_step_kernel.py_func):
+    for fn in (controller_step_kernel, python_twin(controller_step_kernel)):
         memory = _started((0.4, -0.2, 0.3))
         previous = np.zeros(N_CONTROL_OUT)
         previous[O_RDES : O_RDES + 3] = (0.1, 0.1, 0.1)
