@@ -92,7 +92,7 @@ C_A_ROT = 10  # s²/rad
 C_EPS_ROT = 11  # rad/s²
 C_BOUND_POS = 12  # m/s², bound on ‖r_def − r_des‖ of the position block (inf = none)
 C_BOUND_ROT = 13  # rad/s², bound on |r_def − r_des| of the yaw
-C_SAT_HOLD = 14  # s, how long a clip or slip counts as saturation (read by the simulation loop)
+C_SAT_HOLD = 14  # s, how long a clip or slip counts as saturation (read by simulate)
 N_CONTROL_PARAMS = 15
 
 # Controller memory (``control.new_controller_state``).

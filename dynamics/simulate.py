@@ -30,9 +30,6 @@ from dynamics._kernels import (
     A_SLIP,
     A_SPRING,
     A_VERTICAL,
-    B_ENABLED,
-    B_REST,
-    B_WHEEL,
     C_SAT_HOLD,
     F_CA,
     F_SA,
@@ -61,7 +58,7 @@ from dynamics.control import ControllerSpec
 from dynamics.jit import KERNEL
 from dynamics.plant import Plant
 from dynamics.reference import Reference
-from dynamics.vehicle import P_F_MOTOR, P_F_SAFE, P_MU, P_WHEEL_X, P_WHEEL_Y
+from dynamics.vehicle import P_F_MOTOR, P_F_SAFE, P_MU
 
 # Columns of a recorded row.
 R_T = 0
@@ -170,6 +167,7 @@ def _run_lane(
     cp,
     mp,
     dt,
+    hold_steps,
     n_steps,
     record_every,
     stop_on_rollover,
@@ -184,15 +182,18 @@ def _run_lane(
     """Simulate one lane.
 
     ref: Shape (n_steps + 1 - n0, 9) (pose, velocity, accel of cycles n0..n_steps); rec: Shape
-    (K, N_REC), written row by row; summ: Shape (N_SUMMARY,), written. ``stop_breach``: end at
+    (K, N_REC), written row by row; summ: Shape (N_SUMMARY,), written. ``hold_steps``: how many
+    control cycles a clip or slip counts as saturation (``_hold_steps``). ``stop_breach``: end at
     the first cycle with some F_z < F_safe; ``slip_stop``: end once the slip time exceeds it (s;
     inf = never). ``carry_in``: Shape (N_CARRY,), the loop state to start from at its cycle n0
-    (``CY_*``), or Shape (0,) to start at rest on ``ref[0]`` (n0 = 0). ``ck_out``: Shape
+    (``CY_*``; ``_rest_carry`` for a start at rest on ``ref[0]``). ``ck_out``: Shape
     (M, N_CARRY), row n // ck_every written with the loop state at the start of every cycle n
     that is a multiple of ``ck_every`` (0 = none) and lies below M × ck_every.
 
     Parameters, state and controller memory live in tuples and scalars inside the loop, and the
-    summaries in locals until the end (see ``model.vehicle_tuple``).
+    summaries in locals until the end (see ``model.vehicle_tuple``). The loop state always comes
+    from ``carry_in``: a start at rest built here, in a branch, redefined some thirty locals and
+    took a third of this kernel's compile time.
     """
     pt = vehicle_tuple(p)
     bt = burden_tuple(bp)
@@ -201,77 +202,38 @@ def _run_lane(
     f_safe = pt[P_F_SAFE]
     mu = pt[P_MU]
     f_motor = pt[P_F_MOTOR]
+    cin = carry_in
+    state = (cin[0], cin[1], cin[2], cin[3], cin[4], cin[5], cin[6], cin[7], cin[8], cin[9])
+    mi = CY_MEMORY
+    memory = (
+        cin[mi], cin[mi + 1], cin[mi + 2], cin[mi + 3], cin[mi + 4], cin[mi + 5], cin[mi + 6]
+    )  # fmt: skip
+    # The acceleration realised over the previous cycle, and r_des of the previous cycle (the
+    # saturated controller measures its held deformation with it).
+    r_obs = (cin[CY_R_OBS], cin[CY_R_OBS + 1], cin[CY_R_OBS + 2])
+    r_des = (cin[CY_R_DES], cin[CY_R_DES + 1], cin[CY_R_DES + 2])
     # Whether a command was clipped (motor) or slipped (traction) within the controller's hold
     # time: its anti-windup needs it, because r_obs then is not the answer to its command.
-    hold_steps = int(math.ceil(ct[C_SAT_HOLD] / dt - 1e-9))
-    since_clip = hold_steps + 1
-    # False, as the loop's own update computes it: a literal False would make numba compile the
-    # controller step a second time, for the literal.
-    saturated = since_clip <= hold_steps
-    memory = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    r_obs = (0.0, 0.0, 0.0)
-    # r_des of the previous cycle (the saturated controller measures its held deformation with it).
-    r_des = (0.0, 0.0, 0.0)
-    sum_sq_pos = 0.0
-    max_pos = 0.0
-    max_pos_t = 0.0
-    sum_sq_ori = 0.0
-    max_ori = 0.0
-    n_err = 0.0
-    min_fz = np.inf
-    min_fz_t = np.nan
-    min_fz_wheel = -1.0
-    fsafe_t = np.nan
-    roll_t = np.nan
-    slip_t = 0.0
-    energy = 0.0
-    max_traction = 0.0
-    max_spring = 0.0
+    saturated = cin[CY_SATURATED] != 0.0
+    since_clip = int(cin[CY_SINCE_CLIP])
+    sum_sq_pos = cin[CY_SUMS + SM_SUM_SQ_POS]
+    max_pos = cin[CY_SUMS + SM_MAX_POS]
+    max_pos_t = cin[CY_SUMS + SM_MAX_POS_T]
+    sum_sq_ori = cin[CY_SUMS + SM_SUM_SQ_ORI]
+    max_ori = cin[CY_SUMS + SM_MAX_ORI]
+    n_err = cin[CY_SUMS + SM_N_ERR]
+    min_fz = cin[CY_SUMS + SM_MIN_FZ]
+    min_fz_t = cin[CY_SUMS + SM_MIN_FZ_T]
+    min_fz_wheel = cin[CY_SUMS + SM_MIN_FZ_WHEEL]
+    fsafe_t = cin[CY_SUMS + SM_FSAFE_T]
+    roll_t = cin[CY_SUMS + SM_ROLL_T]
+    slip_t = cin[CY_SUMS + SM_SLIP_T]
+    energy = cin[CY_SUMS + SM_ENERGY]
+    max_traction = cin[CY_SUMS + SM_MAX_TRACTION]
+    max_spring = cin[CY_SUMS + SM_MAX_SPRING]
+    steps = int(cin[CY_SUMS + SM_STEPS])
+    n0 = int(cin[CY_CYCLE])
     breach_stop = 0.0
-    # Start on the reference, the burden at rest rest_length outside its wheel along e_wheel.
-    bx0 = 0.0
-    by0 = 0.0
-    if bt[B_ENABLED] != 0.0:
-        w = int(bt[B_WHEEL])
-        q3 = ref[0, 2]
-        c = math.cos(q3)
-        s = math.sin(q3)
-        bx = pt[P_WHEEL_X + w]
-        by = pt[P_WHEEL_Y + w]
-        ang = q3 + (2.0 * math.pi / 3.0) * w
-        bx0 = ref[0, 0] + c * bx - s * by + bt[B_REST] * math.cos(ang)
-        by0 = ref[0, 1] + s * bx + c * by + bt[B_REST] * math.sin(ang)
-    state = (ref[0, 0], ref[0, 1], ref[0, 2], ref[0, 3], ref[0, 4], ref[0, 5], bx0, by0, 0.0, 0.0)
-    n0 = 0
-    steps = 0
-    if carry_in.shape[0] > 0:
-        cin = carry_in
-        state = (cin[0], cin[1], cin[2], cin[3], cin[4], cin[5], cin[6], cin[7], cin[8], cin[9])
-        mi = CY_MEMORY
-        memory = (
-            cin[mi], cin[mi + 1], cin[mi + 2], cin[mi + 3], cin[mi + 4], cin[mi + 5], cin[mi + 6]
-        )  # fmt: skip
-        r_obs = (cin[CY_R_OBS], cin[CY_R_OBS + 1], cin[CY_R_OBS + 2])
-        r_des = (cin[CY_R_DES], cin[CY_R_DES + 1], cin[CY_R_DES + 2])
-        saturated = cin[CY_SATURATED] != 0.0
-        since_clip = int(cin[CY_SINCE_CLIP])
-        sum_sq_pos = cin[CY_SUMS + SM_SUM_SQ_POS]
-        max_pos = cin[CY_SUMS + SM_MAX_POS]
-        max_pos_t = cin[CY_SUMS + SM_MAX_POS_T]
-        sum_sq_ori = cin[CY_SUMS + SM_SUM_SQ_ORI]
-        max_ori = cin[CY_SUMS + SM_MAX_ORI]
-        n_err = cin[CY_SUMS + SM_N_ERR]
-        min_fz = cin[CY_SUMS + SM_MIN_FZ]
-        min_fz_t = cin[CY_SUMS + SM_MIN_FZ_T]
-        min_fz_wheel = cin[CY_SUMS + SM_MIN_FZ_WHEEL]
-        fsafe_t = cin[CY_SUMS + SM_FSAFE_T]
-        roll_t = cin[CY_SUMS + SM_ROLL_T]
-        slip_t = cin[CY_SUMS + SM_SLIP_T]
-        energy = cin[CY_SUMS + SM_ENERGY]
-        max_traction = cin[CY_SUMS + SM_MAX_TRACTION]
-        max_spring = cin[CY_SUMS + SM_MAX_SPRING]
-        steps = int(cin[CY_SUMS + SM_STEPS])
-        n0 = int(cin[CY_CYCLE])
     n_rec = 0
     diverged = False
     stopped = False
@@ -457,7 +419,22 @@ before_first_lane: list[Callable[[], None]] = []
 
 
 def _run_lanes(
-    meta, refs, vp, bp, cp, mp, dts, record_every, stop, rec, summ, breach, slip, threads, carry
+    meta,
+    refs,
+    vp,
+    bp,
+    cp,
+    mp,
+    dts,
+    holds,
+    record_every,
+    stop,
+    rec,
+    summ,
+    breach,
+    slip,
+    threads,
+    carry,
 ) -> None:
     """Run every lane: ``threads`` Python threads (1 = this thread) call the compiled lane.
 
@@ -471,7 +448,7 @@ def _run_lanes(
 
     def lane(k: int) -> None:
         r0, n, o, cap = (int(v) for v in meta[k])
-        n0 = int(carry[k][0][CY_CYCLE]) if carry[k][0].shape[0] else 0
+        n0 = int(carry[k][0][CY_CYCLE])
         _run_lane(
             refs[r0 : r0 + n + 1 - n0],
             vp[k],
@@ -479,6 +456,7 @@ def _run_lanes(
             cp[k],
             mp[k],
             dts[k],
+            holds[k],
             n,
             record_every,
             stop,
@@ -849,14 +827,38 @@ def _packed_references(lanes: list[Lane], record_every: int) -> tuple[np.ndarray
     return meta, refs
 
 
+def _hold_steps(lane: Lane) -> int:
+    """How many control cycles after a motor clip or a wheel slip the lane's controller counts
+    as saturated: its ``saturation_hold_s`` in cycles of the lane's dt, rounded up."""
+    hold_s = lane.controller.kernel_params()[C_SAT_HOLD]
+    return int(math.ceil(hold_s / lane.reference.dt_s - 1e-9))
+
+
+def _rest_carry(lane: Lane) -> np.ndarray:
+    """The loop state (``CY_*``, Shape (N_CARRY,)) of a run starting at rest on its reference's
+    first row: the plant on the reference's first pose and twist, its burden at rest
+    (``Plant.initial_state``); the controller's memory fresh and no saturation within its hold;
+    nothing summed yet (no minimum vertical force, no event times, no wheel)."""
+    ref = lane.reference
+    carry = np.zeros(N_CARRY)
+    carry[CY_STATE : CY_STATE + N_STATE] = lane.plant.initial_state(ref.pose[0], ref.velocity[0])
+    carry[CY_SINCE_CLIP] = _hold_steps(lane) + 1
+    for entry in (SM_MIN_FZ_T, SM_FSAFE_T, SM_ROLL_T):
+        carry[CY_SUMS + entry] = np.nan
+    carry[CY_SUMS + SM_MIN_FZ] = np.inf
+    carry[CY_SUMS + SM_MIN_FZ_WHEEL] = -1.0
+    return carry
+
+
 def _carries(lanes: list[Lane], every: int) -> list[tuple[np.ndarray, int, np.ndarray]]:
-    """Per lane ``(carry_in, ck_every, ck_out)`` of ``_run_lane``: its start's state (Shape
-    (N_CARRY,) or (0,)), and the checkpoint rows to fill (Shape (M, N_CARRY), NaN; those of its
-    start's run before its start copied in, so that they stay available)."""
+    """Per lane ``(carry_in, ck_every, ck_out)`` of ``_run_lane``: its start's state, or a start
+    at rest (``_rest_carry``), Shape (N_CARRY,); and the checkpoint rows to fill (Shape
+    (M, N_CARRY), NaN; those of its start's run before its start copied in, so that they stay
+    available)."""
     out = []
     for lane in lanes:
         start = lane.start
-        carry_in = np.zeros(0) if start is None else np.ascontiguousarray(start.carry)
+        carry_in = _rest_carry(lane) if start is None else np.ascontiguousarray(start.carry)
         m = lane.steps // every + 1 if every > 0 else 0
         ck = np.full((m, N_CARRY), np.nan)
         if start is not None and every > 0 and start.source.every == every:
@@ -916,6 +918,7 @@ def simulate(
         np.ascontiguousarray([lane.controller.kernel_params() for lane in lanes]),
         np.ascontiguousarray([lane.controller.model.kernel_params() for lane in lanes]),
         np.array([lane.reference.dt_s for lane in lanes], dtype=float),
+        np.array([_hold_steps(lane) for lane in lanes], dtype=np.int64),
         record_every,
         bool(stop_on_rollover),
         rec,
