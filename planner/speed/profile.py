@@ -16,7 +16,12 @@ result is checked on dense samples inside every segment against the limits (topp
 output can violate limits between grid points, toppra#150; ours is admissible at every instant of
 the resampled trajectory). The LP starts from the grid-only rows (each segment's two ends); a
 sample's own row joins its segment's LP only when the check flags it (cutting planes), and a
-row flagged again is tightened, until every sample passes.
+row flagged again is tightened, until every sample passes. Between samples a slack may dip
+below them: a sample keeps a share of the second difference around it, a quarter where the
+slack is smooth (its dip is at most an eighth), a half next to a kink (where a yaw blend meets
+the middle law, ``Heading.seams``: q3'' is only continuous there, and a V whose tip lies
+midway between samples dips by half the second difference beside it), all of it in a segment's
+end interval.
 
 Per-grid-point tightening factors τ ∈ (0, 1] shrink the admissible region around the static load:
 ``(F a) u + (F b) x <= τ (g − F c)`` and ``x <= τ x_max``. A uniform τ is exactly a uniform
@@ -54,6 +59,11 @@ DENSE_MARGIN_N = 0.02
 DENSE_SPEED_MARGIN = 1e-4
 #: Largest spacing of the dense check samples (m).
 DENSE_SPACING_M = 0.02
+#: Share of the largest second difference of a force slack around a dense sample that the
+#: sample keeps beyond DENSE_MARGIN_N: where the slack is smooth, next to a kink of it inside a
+#: segment, and next to one in a segment's first or last interval (``reachability.dense_check``
+#: says why).
+BEND_SHARE_SMOOTH, BEND_SHARE_KINK, BEND_SHARE_KINK_AT_END = 0.25, 0.5, 1.0
 #: Slack (N) kept on every force limit so that float rounding never lands outside it.
 SOLVER_MARGIN_N = 2.0 * DENSE_MARGIN_N
 
@@ -355,10 +365,16 @@ def _shaped_states_kernel(pt, ps, psdot, pu, cum, length, width, t, out):
 
 
 def _geometry_table(path, heading, s) -> np.ndarray:
-    """Columns x, y, x', y', x'', y'', q3, q3', q3'' at arc lengths s. Shape (N, 9)."""
-    q, dq, ddq = heading.evaluate(path, s)
+    """Columns x, y, x', y', x'', y'', q3, q3', q3'' at arc lengths s. Shape (N, 9).
+
+    Evaluated once, not kept among the path's memoised grids (``_EvaluatedOnce``): a 5 mm
+    table of a 1.4 km route is 280 000 points, whose differentials (27 MB) the path kept for
+    its life, hashing each array to look it up.
+    """
+    once = _EvaluatedOnce(path, s) if isinstance(path, CachedPath) else path
+    q, dq, ddq = heading.evaluate(once, s)
     return np.column_stack(
-        [path.position(s), path.derivative(s, 1), path.derivative(s, 2), q, dq, ddq]
+        [once.position(s), once.derivative(s, 1), once.derivative(s, 2), q, dq, ddq]
     )
 
 
@@ -413,6 +429,48 @@ def grid(length_m: float, ds_m: float, min_segments: int = 16) -> np.ndarray:
         raise ValueError(f"grid spacing ds_m must be a finite positive number, got {ds_m!r}")
     n = max(int(math.ceil(length_m / ds_m)), min_segments)
     return np.linspace(0.0, length_m, n + 1)
+
+
+#: Where a ranking grid (``ranking_grid``) may be coarse: curvature plus its rate times the
+#: coarse spacing below this (1/m), beyond ``RANKING_PAD_M`` of the yaw blends and of anything
+#: above it; there it is ``RANKING_COARSENING`` times the fine spacing.
+RANKING_FLAT_CURVATURE = 1e-3
+RANKING_PAD_M = 3.0
+RANKING_COARSENING = 8
+
+
+def ranking_grid(path: ArcLengthPath, ds_m: float, blend_m: float) -> np.ndarray:
+    """An arc-length grid (m, Shape (K,)) to rank paths and yaw laws by their grid-only time:
+    the points of the uniform ``grid(L, ds_m)`` where the path bends or its yaw blends
+    (``blend_m``, m, at each end) and within ``RANKING_PAD_M`` of either (room to brake and
+    accelerate), every ``RANKING_COARSENING``-th of them on the straight stretches between.
+
+    The bends are found at the coarse points: a coarse interval bends where, at either end,
+    |κ| + |κ'| × its length exceeds ``RANKING_FLAT_CURVATURE`` (the curvature's first-order
+    reach across it). On a straight stretch the limits are the same at every point (up to the
+    curvature's effect: below 0.1 % of a traction limit and of the rim-speed bound at these
+    speeds), so the profile there is a cruise the coarse points hold as well as the fine ones;
+    a long route is mostly such stretches (its yaw search on the uniform grid was a third of
+    a 1.4 km plan's CPU). It ranks; the lower bounds and the verified profiles keep their
+    uniform grids.
+    """
+    fine = grid(path.length_m, ds_m)
+    n = fine.size
+    coarse_m = RANKING_COARSENING * (fine[1] - fine[0])
+    at = np.unique(np.r_[np.arange(0, n, RANKING_COARSENING), n - 1])
+    probe = fine[at]
+    bend = np.abs(path.curvature(probe)) + np.abs(path.curvature_derivative(probe)) * coarse_m
+    busy = (bend > RANKING_FLAT_CURVATURE) | (probe < blend_m) | (probe > path.length_m - blend_m)
+    # Every fine point within a coarse interval and the pad of a busy coarse point.
+    reach = coarse_m + RANKING_PAD_M
+    lo = np.searchsorted(fine, probe[busy] - reach, side="left")
+    hi = np.searchsorted(fine, probe[busy] + reach, side="right")
+    near = np.zeros(n + 1, np.int64)
+    np.add.at(near, lo, 1)
+    np.add.at(near, hi, -1)
+    take = np.cumsum(near[:-1]) > 0
+    take[at] = True
+    return fine[take]
 
 
 def time_optimal_profile(
@@ -503,14 +561,18 @@ class _Setup:
         mvc: speed limit curve (x) without tightening, (N + 1,).
         dense: whether dense samples are used; the rest is ``None`` without them.
         frac: sample fractions per segment (q,); seg: segment of each sample (M,);
-        s_dense: (M,); parts: eq. (1)'s parts at the P distinct sample arc lengths (segment k's
-            sample q is point k (q − 1) + q), ``reachability.limit_row``'s form, (P, 3) each;
+        s_dense: (M,); bend: the share of the second difference each sample keeps
+            (``bend_shares``), (M,); parts: eq. (1)'s parts at the P distinct sample arc
+            lengths (segment k's sample q is point k (q − 1) + q),
+            ``reachability.limit_row``'s form, (P, 3) each;
         rows: the limits in ``reachability.limit_row``'s form; off: 2 (s_k − s_i) per sample;
         peak2: squared rim coefficient bound per sample, (N, q). A sample's rows are made
             from these when they join the LP (a few per segment), not kept for all M m.
         zones: the speed zones; seg_cap: the least speed cap on x per segment (inf: none) and
             cap_kind: which (index into ``CAP_LABELS``, -1 none), (N,) each; rim_x: the
-            rim-speed bound alone per grid point, (N + 1,).
+            rim-speed bound alone per grid point, (N + 1,); untightened: ``bounds`` at τ = 1
+            (made for the speed limit curve, then every untightened profile's; never
+            written: writable arrays are the kernels' one specialisation).
     """
 
     path: CachedPath
@@ -528,6 +590,7 @@ class _Setup:
     frac: np.ndarray | None = None
     seg: np.ndarray | None = None
     s_dense: np.ndarray | None = None
+    bend: np.ndarray | None = None
     parts: tuple | None = None
     rows: tuple | None = None
     off: np.ndarray | None = None
@@ -536,11 +599,14 @@ class _Setup:
     cap_kind: np.ndarray | None = None
     seg_cap: np.ndarray | None = None
     rim_x: np.ndarray | None = None
+    untightened: tuple[np.ndarray, np.ndarray] | None = None
 
     def bounds(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The grid problem's right-hand sides under tightening factors tau (Shape (N + 1,)):
         the force rows' ``A u + B x <= G`` (G: N, Shape (N + 1, m)) and the bound on x
         (m²/s², Shape (N + 1,)), each with the solver's margin below the exact limit."""
+        if self.untightened is not None and np.all(tau == 1.0):
+            return self.untightened
         return _tightened_bounds(self.slack, self.xmax_raw, tau)
 
 
@@ -633,7 +699,8 @@ class _EvaluatedOnce:
 
     def position(self, s: np.ndarray) -> np.ndarray:
         """Shape (N, 2), m."""
-        return self._path.position(s)
+        inner = self._path.path
+        return inner.position(s) if self._mine(s) is not None else self._path.position(s)
 
 
 def _static_parts(vehicle: Vehicle, q: np.ndarray, probe: slice) -> tuple[np.ndarray, np.ndarray]:
@@ -761,8 +828,22 @@ def _setup(
     zones: SpeedZones | None = None,
 ) -> _Setup:
     lim = force_limits(vehicle) if limits is None else limits
-    sparse = _sparse_rows(lim)
-    rows = (_dense_grid_rows if dense else _grid_rows)(path, heading, vehicle, s, sparse)
+    rows = (_dense_grid_rows if dense else _grid_rows)(path, heading, vehicle, s, _sparse_rows(lim))
+    return _finish_setup(path, heading, vehicle, s, lim, rows, dense, zones)
+
+
+def _finish_setup(
+    path: CachedPath,
+    heading: Heading,
+    vehicle: Vehicle,
+    s: np.ndarray,
+    lim: ForceLimits,
+    rows: _GridRows,
+    dense: bool,
+    zones: SpeedZones | None,
+) -> _Setup:
+    """The ``_Setup`` of a problem from its limit rows: the standstill check, the bounds on x
+    and the speed limit curve (arguments as ``_setup``'s)."""
     low, s_low, r_low = rows.lowest
     if low < 0.0:
         raise ProfileInfeasibleError(
@@ -774,9 +855,8 @@ def _setup(
     rim_x, seg_cap, cap_kind = _speed_bounds(path, heading, vehicle, s, zones, rows.rim_grid)
     xmax_raw = np.minimum(rim_x, grid_caps(seg_cap))
     mvc = np.empty(s.size)
-    reachability.maximum_velocity_curve(
-        rows.A, rows.B, *_tightened_bounds(rows.slack, xmax_raw, np.ones(s.size)), mvc
-    )
+    untightened = _tightened_bounds(rows.slack, xmax_raw, np.ones(s.size))
+    reachability.maximum_velocity_curve(rows.A, rows.B, *untightened, mvc)
     return _Setup(
         path=path,
         heading=heading,
@@ -794,6 +874,7 @@ def _setup(
         cap_kind=cap_kind,
         seg_cap=seg_cap,
         rim_x=rim_x,
+        untightened=untightened,
         **rows.dense,
     )
 
@@ -818,6 +899,15 @@ class _GridRows:
     dense: dict
 
 
+#: Points the static loads are checked at (``_static_parts``) per grid-only problem.
+_STATIC_PROBES = 16
+
+
+def _probe(n: int) -> slice:
+    """About ``_STATIC_PROBES`` of n points, the first included, spread over all of them."""
+    return slice(None, None, max(1, (n - 1) // _STATIC_PROBES))
+
+
 def _grid_rows(
     path: CachedPath, heading: Heading, vehicle: Vehicle, s: np.ndarray, sparse: tuple
 ) -> _GridRows:
@@ -826,11 +916,77 @@ def _grid_rows(
     A, B, slack = (np.empty((n, m)) for _ in range(3))
     # On the path itself: its memo keeps the grid's differentials, which every yaw law the
     # heading search compares on this grid shares (they were evaluated once per law before).
-    parts = _parts_at(path, heading, vehicle, s, slice(None))
+    parts = _parts_at(path, heading, vehicle, s, _probe(n))
     _point_rows_kernel(parts[:-1], sparse, A, B, slack)
+    return _GridRows(A, B, slack, parts[-1], _lowest(slack, s), {})
+
+
+def _lowest(slack: np.ndarray, s: np.ndarray) -> tuple[float, float, int]:
+    """``_GridRows.lowest`` of the static slack on grid s (Shapes (N + 1, m), (N + 1,))."""
     low_p, low_r = np.unravel_index(int(np.argmin(slack)), slack.shape)
-    lowest = (float(slack[low_p, low_r]), float(s[low_p]), int(low_r))
-    return _GridRows(A, B, slack, parts[-1], lowest, {})
+    return float(slack[low_p, low_r]), float(s[low_p]), int(low_r)
+
+
+def grid_only_durations(
+    path: ArcLengthPath,
+    headings: list[Heading],
+    vehicle: Vehicle,
+    s_grid: np.ndarray,
+    zones: SpeedZones | None = None,
+) -> list[float | ProfileInfeasibleError]:
+    """The traversal time (s) of each yaw law's untightened grid-only profile on grid
+    ``s_grid`` (m, Shape (N + 1,)), or the ``ProfileInfeasibleError`` it raises: the same
+    numbers as ``time_optimal_profile(path, h, vehicle, s_grid=s_grid, dense=False,
+    zones=zones).duration_s``.
+
+    Eq. (1)'s parts and the limit rows of every law are made in one pass over the laws' points
+    stacked (the yaw search compares eight laws per path; law by law, the fixed cost of each
+    setup was most of a short path's search).
+    """
+    path = path if isinstance(path, CachedPath) else CachedPath(path)
+    s = np.asarray(s_grid, float).reshape(-1)
+    n, lim = s.size, force_limits(vehicle)
+    sparse = _sparse_rows(lim)
+    parts = _stacked_parts(path, headings, vehicle, s)
+    A, B, slack = (np.empty((len(headings) * n, sparse[0].shape[0])) for _ in range(3))
+    _point_rows_kernel(parts[:-1], sparse, A, B, slack)
+    out: list[float | ProfileInfeasibleError] = []
+    tau = np.ones(n)
+    for h, heading in enumerate(headings):
+        cut = slice(h * n, (h + 1) * n)
+        rows = _GridRows(A[cut], B[cut], slack[cut], parts[-1][cut], _lowest(slack[cut], s), {})
+        try:
+            st = _finish_setup(path, heading, vehicle, s, lim, rows, False, zones)
+            out.append(_solve(st, tau, tau).duration_s)
+        except ProfileInfeasibleError as exc:
+            out.append(exc)
+    return out
+
+
+def _stacked_parts(
+    path: CachedPath, headings: list[Heading], vehicle: Vehicle, s: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """``_parts_at`` of every law on grid s (N + 1,), law h's at rows h (N + 1) onwards,
+    Shape (H (N + 1), 3) each; each law's static part checked and shared as ``_parts_at``
+    does (``_static_parts``), held in a read-only view like its broadcast."""
+    n, n_laws = s.size, len(headings)
+    laws = [h.evaluate(path, s) for h in headings]
+    q, dq, ddq = (np.concatenate([law[j] for law in laws]) for j in range(3))
+    d1 = np.tile(path.derivative(s, 1), (n_laws, 1))
+    d2 = np.tile(path.derivative(s, 2), (n_laws, 1))
+    zero = np.zeros(q.size)
+    fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
+    fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
+    static = np.empty((q.size, 6))
+    for h in range(n_laws):
+        fc, zc = _static_parts(vehicle, laws[h][0], _probe(n))
+        static[h * n : (h + 1) * n, :3] = fc
+        static[h * n : (h + 1) * n, 3:] = zc
+    fc, zc = static[:, :3], static[:, 3:]
+    fc.flags.writeable = zc.flags.writeable = False
+    rim = np.empty((q.size, 3))
+    _rim_kernel(q, d1, dq, np.ascontiguousarray(vehicle.contact_points_body, float), rim)
+    return fa, za, fb, zb, fc, zc, rim
 
 
 def _dense_grid_rows(
@@ -852,6 +1008,7 @@ def _dense_grid_rows(
         frac=frac,
         seg=seg,
         s_dense=s_dense,
+        bend=bend_shares(s_dense, q, heading.seams),
         parts=parts[:-1],
         rows=sparse,
         off=2.0 * (s_dense - s[seg]),
@@ -859,6 +1016,29 @@ def _dense_grid_rows(
     )
     rim_grid = parts[-1][np.arange(n) * (q - 1)]
     return _GridRows(A, B, slack, rim_grid, (float(low), float(at[low_p]), int(low_r)), dense)
+
+
+def bend_shares(s_dense: np.ndarray, n_f: int, kinks: tuple[float, ...]) -> np.ndarray:
+    """The share of the second difference each dense sample keeps (``dense_check``'s
+    ``bend``), Shape (M,): BEND_SHARE_SMOOTH, but at both samples of an interval holding one of
+    the ``kinks`` (arc lengths, m, where the limits' slope may jump: ``Heading.seams``), its
+    ends included, BEND_SHARE_KINK, or BEND_SHARE_KINK_AT_END in a segment's first or last
+    interval.
+
+    Args:
+        s_dense: the samples, n_f per segment, both ends included (``_dense_samples``),
+            Shape (M,) = (N n_f,).
+    """
+    share = np.full(s_dense.size, BEND_SHARE_SMOOTH)
+    by_seg = s_dense.reshape(-1, n_f)
+    lo, hi = by_seg[:, :-1], by_seg[:, 1:]
+    of_interval = np.full(n_f - 1, BEND_SHARE_KINK)
+    of_interval[[0, -1]] = BEND_SHARE_KINK_AT_END
+    for kink in kinks:
+        k, j = np.nonzero((lo <= kink) & (kink <= hi))
+        for side in (0, 1):
+            np.maximum.at(share, k * n_f + j + side, of_interval[j])
+    return share
 
 
 def _speed_bounds(
@@ -1026,7 +1206,7 @@ def _refine(
         _raise_if_failed(s, failed)
         todo = (x[:-1] != lp.checked_x[:-1]) | (u != lp.checked_u) | (lp.bad > 0)
         n_bad, min_slack, n_found = reachability.dense_check(
-            st.parts, st.rows, st.off, lp.tau_d, lp.dxmax, x, u, n_f,
+            st.parts, st.rows, st.off, lp.tau_d, st.bend, lp.dxmax, x, u, n_f,
             DENSE_MARGIN_N, DENSE_SPEED_MARGIN, todo, lp.bad, lp.slack, lp.found,
         )  # fmt: skip
         lp.checked_x[:] = x
@@ -1132,6 +1312,31 @@ def _box(base: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
     return xmax
 
 
+def _grid_segment_rows(
+    st: _Setup, G: np.ndarray, extra: tuple[np.ndarray, ...] | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The grid-only problem's segment rows over (u_i, x_i) (``reachability.segment_rows`` of
+    each segment's two ends, the same arithmetic), then the ``extra`` rows (``_accel_rows``):
+    SA, SB, SG, Shape (N, 2 m + k) each, written once into C-ordered arrays (the solver's
+    layout; stacking, folding and copying them was a fifth of a long route's grid-only
+    profile)."""
+    m = st.A.shape[1]
+    k = 0 if extra is None else extra[0].shape[1]
+    n_seg = st.delta.size
+    SA, SB, SG = (np.empty((n_seg, 2 * m + k)) for _ in range(3))
+    off = 2.0 * (st.s[1:] - st.s[:-1])
+    SA[:, :m] = st.A[:-1]
+    SA[:, m : 2 * m] = st.A[1:] + off[:, None] * st.B[1:]
+    SB[:, :m] = st.B[:-1]
+    SB[:, m : 2 * m] = st.B[1:]
+    SG[:, :m] = G[:-1]
+    SG[:, m : 2 * m] = G[1:]
+    if extra is not None:
+        for out, part in zip((SA, SB, SG), extra, strict=True):
+            out[:, 2 * m :] = part
+    return SA, SB, SG
+
+
 def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
     """The profile of a prepared problem under tightening factors τ of the force rows and
     ``tau_speed`` of the bounds on x, Shape (N + 1,) each."""
@@ -1142,16 +1347,7 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
     if st.dense:
         x, u, refinements, min_slack = _solve_dense(st, tau, tau_speed, xmax)
     else:
-        SA, SB, SG = reachability.segment_rows(
-            np.stack([st.A[:-1], st.A[1:]], axis=1),
-            np.stack([st.B[:-1], st.B[1:]], axis=1),
-            np.stack([G[:-1], G[1:]], axis=1),
-            np.column_stack([s[:-1], s[1:]]),
-            s,
-        )
-        extra = _accel_rows(vehicle, tau)
-        if extra is not None:
-            SA, SB, SG = (np.hstack([a, b]) for a, b in zip((SA, SB, SG), extra, strict=True))
+        SA, SB, SG = _grid_segment_rows(st, G, _accel_rows(vehicle, tau))
         x, u, _, failed = reachability.solve(SA, SB, SG, xmax, delta)
         _raise_if_failed(s, failed)
         refinements, min_slack = 0, math.nan
