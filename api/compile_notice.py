@@ -5,19 +5,17 @@ Kernels are compiled on their first call and cached on disk (``__pycache__``, or
 numba reports each real compilation (not a load from its cache) through its event API; the first
 one of our kernels prints one line, and ``finish`` prints the total.
 
-The first compilation of a planner kernel also starts a helper process (``HELPER_COMMAND``) that
-compiles what a plan reaches after its map and its paths (``api.warmup.warm_late``: the speed
-profile's kernels, then the verifying simulation) into the same on-disk cache while this process
-compiles the map's and the paths'. numba looks in its cache before compiling a kernel, so this
-process then loads them: a first plan compiles on both cores. Should the plan get to its
-simulation first, it waits for the helper (``dynamics.simulate.before_first_lane``) rather than
-compile the lane a second time. ``finish`` ends the helper if it is still running.
+The first compilation of a planner kernel also starts a helper process (``HELPER_COMMAND``,
+``api.warmup.warm_late``) that compiles what the plan will need, from the last (the verifying
+simulation's lane) back, into the same on-disk cache while this process compiles from the first.
+Both claim each kernel before compiling it (``api.compile_claims``): this process loads what the
+helper has saved, waits for what it is compiling (compiling the helper's remaining kernels
+itself rather than idle), and neither compiles a kernel twice. ``finish`` ends the helper if it
+is still running.
 """
 
 from __future__ import annotations
 
-import contextlib
-import importlib
 import os
 import subprocess
 import sys
@@ -25,10 +23,11 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from types import ModuleType
 from typing import TextIO
 
 from numba.core import event
+
+from api import compile_claims
 
 #: Kernels of these packages count; numba's own helpers compile only inside them.
 _PACKAGES = ("dynamics.", "planner.", "api.")
@@ -74,7 +73,6 @@ class CompileNotice(event.Listener):
                     and _module(ev).startswith("planner.")
                 ):
                     self.helper = _start_helper(self._helper_command)
-                    _simulation().before_first_lane.append(self.wait_for_helper)
                 self._started_at = time.perf_counter()
                 self.kernels += 1
             self._depth += 1
@@ -87,24 +85,14 @@ class CompileNotice(event.Listener):
             if self._depth == 0:
                 self.seconds += time.perf_counter() - self._started_at
 
-    def wait_for_helper(self, timeout_s: float = 300.0) -> None:
-        """Wait until the helper process has ended (at most ``timeout_s``), if there is one."""
-        if self.helper is not None:
-            # After the timeout this process compiles what it needs itself.
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.helper.wait(timeout=timeout_s)
-
     def finish(self) -> None:
         """End the helper process if it still runs; print how long compiling took, if anything
         was compiled."""
-        if self.helper is not None:
-            hooks = _simulation().before_first_lane
-            if self.wait_for_helper in hooks:
-                hooks.remove(self.wait_for_helper)
-            if self.helper.poll() is None:
-                # What it is still compiling, this process did not need.
-                self.helper.terminate()
-                self.helper.wait()
+        compile_claims.uninstall()
+        if self.helper is not None and self.helper.poll() is None:
+            # What it is still compiling, this process did not need.
+            self.helper.terminate()
+            self.helper.wait()
         if self.kernels:
             self._write(
                 f"omniplan: compiled {self.kernels} kernels in {self.seconds:.1f} s "
@@ -119,11 +107,6 @@ def _module(ev: event.Event) -> str:
 
 def _ours(ev: event.Event) -> bool:
     return _module(ev).startswith(_PACKAGES)
-
-
-def _simulation() -> ModuleType:
-    # Imported on first use: installing the notice must not load the dynamics kernels.
-    return importlib.import_module("dynamics.simulate")
 
 
 def _start_helper(command: Sequence[str]) -> subprocess.Popen:
@@ -143,8 +126,17 @@ def _start_helper(command: Sequence[str]) -> subprocess.Popen:
 def install(
     stream: TextIO | None = None, helper: Sequence[str] | None = HELPER_COMMAND
 ) -> CompileNotice:
-    """Register a ``CompileNotice`` for the rest of the process and return it; ``helper``: the
-    helper process's command line, ``None`` for none."""
+    """Register a ``CompileNotice`` for the rest of the process and claim its compilations
+    (``api.compile_claims``, until ``finish``); return the notice. ``helper``: the helper
+    process's command line, ``None`` for none."""
     notice = CompileNotice(stream, helper)
     event.register("numba:compile", notice)
+    compile_claims.install(spare=_late_steps)
     return notice
+
+
+def _late_steps() -> list[compile_claims.Spare]:
+    # Imported on first use: installing the notice must not load the kernels.
+    from api.warmup import late_steps
+
+    return late_steps()

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -45,10 +47,11 @@ def _warm_simulation() -> None:
 
 
 def helper_kernels() -> list[tuple[object, tuple]]:
-    """What ``warm_late`` compiles ahead of a first plan, in the order the plan reaches it, each
-    kernel with the argument types the plan calls it with (numba types; one specialisation
-    each): ``(kernel, types)``. The batch inverse dynamics (the map's speed caps reach it after a
-    few seconds of the map's own kernels) and the speed profile's kernels.
+    """What a first plan compiles that ``warm_late`` may compile for it, in the order the plan
+    reaches it, each kernel with the argument types the plan calls it with (numba types; one
+    specialisation each): ``(kernel, types)``. The boundary's segment grid and screen (the
+    query's attachments), the batch inverse dynamics (the map's speed caps), the speed profile's
+    kernels and the path bending's band, the verification's references.
 
     After ``warm_all`` these are among the kernels' own signatures (``tests/api/test_warmup.py``),
     so a drift in a call site shows there.
@@ -56,6 +59,9 @@ def helper_kernels() -> list[tuple[object, tuple]]:
     from numba import types as nt
 
     from dynamics.model import inverse_dynamics_batch_kernel
+    from planner.graph.segment_screen import _screen
+    from planner.path.optimise import _band_kernel
+    from planner.space.segment_grid import _nearest
     from planner.speed import profile as pr
     from planner.speed import reachability as ra
 
@@ -68,32 +74,51 @@ def helper_kernels() -> list[tuple[object, tuple]]:
     # The dense problem's LP rows are transposed views (Fortran order).
     lp, slot, tightened = (nt.Array(t, 2, "F") for t in (f, nt.int16, nt.uint8))
     return [
+        (_nearest, (f2, f1, f, i, i, i1, i1, f2)),
+        (_screen, (f2, f2, f1, f1, f, i, i, i1, i1, f2, f)),
         (inverse_dynamics_batch_kernel, (f1, f1, f1, f2, f, f2)),
         (pr._rim_kernel, (f1, f2, f1, f2, f2)),
         (pr._point_rows_kernel, (parts, lim, f2, f2, f2)),
         (ra.maximum_velocity_curve, (f2, f2, f2, f1, f1)),
         (ra.controllable_sets_reuse, (f2, f2, f2, i1, f1, f1, f1, f1, b1, f1)),
         (ra.greedy_forward_active, (f2, f2, f2, i1, f1, f1, f1, f1, f1)),
+        (_band_kernel, (f2, f2, f1, f, f, f, i)),
         (pr._dense_rows_kernel, (parts, lim, f2, i, f2, f2, f2, f2)),
         (ra.dense_check, (parts, lim, f1, f1, f1, f1, f1, i, f, f, b1, i1, f1, f2)),
         (ra.apply_needs, (f2, i, parts, lim, f1, f1, f1, i, f, f, lp, lp, lp, slot, i1,
                           tightened, b1)),
+        (pr._shaped_states_kernel, (f1, f1, f1, f1, f1, f, f, f1, f2)),
+        (pr._table_reference_kernel, (f1, f1, f1, f, f2, f2, f2, f2)),
     ]  # fmt: skip
 
 
-def warm_late() -> None:
-    """Compile, or load, what a first plan reaches late: ``helper_kernels`` (the batch inverse
-    dynamics and the speed profile's kernels), then the verifying simulation's lane.
+def late_steps() -> list[tuple[object, Callable[[], object]]]:
+    """``helper_kernels`` then the verifying simulation's lane, as ``(kernel, compile)`` pairs
+    (``api.compile_claims.Spare``: ``compile`` compiles, or loads, ``kernel``), in the order a
+    first plan reaches them."""
+    from dynamics.simulate import _run_lane
 
-    ``api.compile_notice`` runs this in a helper process while a first plan (cold cache) prepares
-    its map and its paths: the plan then loads these from the cache instead of compiling them,
-    and the two cores compile at the same time. The map's and the paths' own kernels are no use
-    here (the plan reaches them first), nor the path bending's and the reference's, which the
-    plan compiles while the helper builds the lane.
+    steps: list[tuple[object, Callable[[], object]]] = [
+        (kernel, partial(kernel.compile, types)) for kernel, types in helper_kernels()
+    ]
+    return [*steps, (_run_lane, _warm_simulation)]
+
+
+def warm_late() -> None:
+    """Compile, or load, what a first plan needs, sharing the work with it (the compile helper
+    of ``api.compile_notice``): ``late_steps`` from the last, each unless the plan has claimed
+    it (``api.compile_claims``).
+
+    The plan compiles its kernels in the order it reaches them, this from the other end (the
+    lane, the largest, first); the plan loads from the cache what this has saved, waits for what
+    this is compiling, and compiles the rest itself, so the two cores compile at the same time
+    and nothing twice. The path fitting's kernels are left to the plan, which reaches them first.
     """
-    for kernel, types in helper_kernels():
-        kernel.compile(types)
-    _warm_simulation()
+    from api import compile_claims
+
+    claims = compile_claims.install()
+    for kernel, compile_kernel in reversed(late_steps()):
+        claims.compile_unclaimed(kernel, compile_kernel)
 
 
 def _warm_dynamics() -> None:

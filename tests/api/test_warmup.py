@@ -1,6 +1,6 @@
 """omniplan warmup: after it, the example plan and the simulations compile nothing and each
 planner kernel has one specialisation; the CLI notice appears exactly when kernels are compiled;
-the first planner kernel compiled starts the helper process that compiles the speed profile's
+the first planner kernel compiled starts the helper process that compiles the plan's later
 kernels and the simulation alongside, and the notice's end stops it."""
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def test_first_planner_compile_starts_one_helper_and_finish_stops_it() -> None:
     from numba import njit
     from numba.core import event
 
-    from api.compile_notice import _simulation, install
+    from api.compile_notice import install
 
     sleeper = (sys.executable, "-c", "import time; time.sleep(600)")
     notice = install(io.StringIO(), helper=sleeper)
@@ -95,25 +95,11 @@ def test_first_planner_compile_starts_one_helper_and_finish_stops_it() -> None:
         assert helper is not None and helper.poll() is None
         assert kernel_of("planner.test_kernel_2")(2) == 6
         assert notice.helper is helper  # one helper per process
-        # The first simulation waits for it (here, gives up at the timeout).
-        assert notice.wait_for_helper in _simulation().before_first_lane
-        notice.wait_for_helper(timeout_s=0.1)
     finally:
         event.unregister("numba:compile", notice)
         notice.finish()
     assert helper.returncode is not None  # stopped and reaped, not left running
-    assert notice.wait_for_helper not in _simulation().before_first_lane
     assert notice.kernels == 3
-
-
-def test_waiting_for_the_helper_returns_once_it_has_ended() -> None:
-    from api.compile_notice import CompileNotice, _start_helper
-
-    notice = CompileNotice(io.StringIO())
-    notice.wait_for_helper()  # no helper: nothing to wait for
-    notice.helper = _start_helper((sys.executable, "-c", "import time; time.sleep(1)"))
-    notice.wait_for_helper()
-    assert notice.helper.returncode == 0
 
 
 def test_the_helper_runs_this_checkouts_warm_late(tmp_path, monkeypatch) -> None:
