@@ -5,17 +5,19 @@ Kernels are compiled on their first call and cached on disk (``__pycache__``, or
 numba reports each real compilation (not a load from its cache) through its event API; the first
 one of our kernels prints one line, and ``finish`` prints the total.
 
-The first compilation of a planner kernel also starts a helper process (``HELPER_COMMAND``,
-``api.warmup.warm_late``) that compiles what the plan will need, from the last (the verifying
-simulation's lane) back, into the same on-disk cache while this process compiles from the first.
-Both claim each kernel before compiling it (``api.compile_claims``): this process loads what the
-helper has saved, waits for what it is compiling (compiling the helper's remaining kernels
-itself rather than idle), and neither compiles a kernel twice. ``finish`` ends the helper if it
-is still running.
+A command about to plan calls ``expect_planning``, which on a first run (the lane kernel not in
+the cache) starts a helper process (``HELPER_COMMAND``, ``api.warmup.warm_late``) while this one
+still imports the planner; failing that, the first compilation of a planner kernel does. The
+helper compiles what the plan will need, from the last (the verifying simulation's lane) back,
+into the same on-disk cache while this process compiles from the first. Both claim each kernel
+before compiling it (``api.compile_claims``): this process loads what the helper has saved, waits
+for what it is compiling (compiling the helper's remaining kernels itself rather than idle), and
+neither compiles a kernel twice. ``finish`` ends the helper if it is still running.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -23,6 +25,7 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import TextIO
 
 from numba.core import event
@@ -31,6 +34,9 @@ from api import compile_claims
 
 #: Kernels of these packages count; numba's own helpers compile only inside them.
 _PACKAGES = ("dynamics.", "planner.", "api.")
+
+#: The notice ``install`` registered last (the one ``expect_planning`` starts the helper of).
+_installed: CompileNotice | None = None
 
 #: The helper process's command line (run with this package importable).
 HELPER_COMMAND = (sys.executable, "-c", "from api.warmup import warm_late; warm_late()")
@@ -67,15 +73,20 @@ class CompileNotice(event.Listener):
                     return
                 if self.kernels == 0:
                     self._write("omniplan: compiling kernels, first run only …")
-                if (
-                    self.helper is None
-                    and self._helper_command
-                    and _module(ev).startswith("planner.")
-                ):
-                    self.helper = _start_helper(self._helper_command)
+                if _module(ev).startswith("planner."):
+                    self._ensure_helper()
                 self._started_at = time.perf_counter()
                 self.kernels += 1
             self._depth += 1
+
+    def start_helper(self) -> None:
+        """Start the helper process unless it runs already (or there is none: no command)."""
+        with self._lock:
+            self._ensure_helper()
+
+    def _ensure_helper(self) -> None:
+        if self.helper is None and self._helper_command:
+            self.helper = _start_helper(self._helper_command)
 
     def on_end(self, ev: event.Event) -> None:
         with self._lock:
@@ -109,6 +120,25 @@ def _ours(ev: event.Event) -> bool:
     return _module(ev).startswith(_PACKAGES)
 
 
+def _lane_cached() -> bool:
+    """Whether numba's disk cache has an entry for the verifying simulation's lane kernel (the
+    last a first plan compiles: with it cached, the run is warm), looked up without importing
+    ``dynamics``: numba's own cache locators give the directory of ``dynamics/simulate.py``'s
+    entries. True when that cannot be told (the first compilation then decides)."""
+    from numba.core.caching import CacheImpl
+
+    spec = importlib.util.find_spec("dynamics")
+    if spec is None or not spec.submodule_search_locations:
+        return True
+    source = os.path.join(next(iter(spec.submodule_search_locations)), "simulate.py")
+    stand_in = SimpleNamespace(__code__=SimpleNamespace(co_firstlineno=0))  # read: the line
+    for locator_class in CacheImpl._locator_classes:
+        locator = locator_class.from_function(stand_in, source)
+        if locator is not None:
+            return any(Path(locator.get_cache_path()).glob("simulate._run_lane-*.nbi"))
+    return True
+
+
 def _start_helper(command: Sequence[str]) -> subprocess.Popen:
     """``command`` in the background, silent, with this checkout's packages first on its path."""
     root = str(Path(__file__).resolve().parents[1])
@@ -129,10 +159,20 @@ def install(
     """Register a ``CompileNotice`` for the rest of the process and claim its compilations
     (``api.compile_claims``, until ``finish``); return the notice. ``helper``: the helper
     process's command line, ``None`` for none."""
+    global _installed
     notice = CompileNotice(stream, helper)
     event.register("numba:compile", notice)
     compile_claims.install(spare=_late_steps)
+    _installed = notice
     return notice
+
+
+def expect_planning() -> None:
+    """Called by a command about to plan: on a first run, start the installed notice's helper
+    now, while this process imports the planner and loads its map, rather than at its first
+    planner compilation (a second or more later)."""
+    if _installed is not None and not _lane_cached():
+        _installed.start_helper()
 
 
 def _late_steps() -> list[compile_claims.Spare]:

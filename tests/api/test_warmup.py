@@ -1,12 +1,14 @@
 """omniplan warmup: after it, the example plan and the simulations compile nothing and each
 planner kernel has one specialisation; the CLI notice appears exactly when kernels are compiled;
-the first planner kernel compiled starts the helper process that compiles the plan's later
-kernels and the simulation alongside, and the notice's end stops it."""
+a first plan (no lane in the cache), or else its first planner kernel compiled, starts the helper
+process that compiles the plan's later kernels and the simulation alongside, and the notice's end
+stops it."""
 
 from __future__ import annotations
 
 import io
 import json
+import os
 import subprocess
 import sys
 
@@ -14,14 +16,16 @@ from tests.conftest import REPO_ROOT
 
 _SCRIPT = """
 import json, sys
-from api.compile_notice import install
+from api.compile_notice import _lane_cached, install
 from api.warmup import kernels, warm_all, warm_late
 first = warm_all()
+lane_cached = _lane_cached()
 notice = install(sys.stderr, helper=None)
 second = warm_all()
 warm_late()  # the helper's kernels are the plan's and the simulation's: nothing new
 twice = [k for k, d in kernels().items() if k.startswith("planner.") and len(d.signatures) > 1]
-print(json.dumps({"first": list(first.kernels), "compiled_after": notice.kernels, "twice": twice}))
+print(json.dumps({"first": list(first.kernels), "compiled_after": notice.kernels, "twice": twice,
+                  "lane_cached": lane_cached}))
 """
 
 
@@ -41,6 +45,39 @@ def test_after_warmup_nothing_compiles() -> None:
     assert "dynamics.simulate._run_lane" in out["first"]
     assert "dynamics.model.inverse_dynamics_batch_kernel" in out["first"]
     assert "compiling kernels" not in proc.stderr
+    assert out["lane_cached"]  # a later plan starts no compile helper before its first compile
+
+
+def test_an_empty_cache_has_no_lane(tmp_path) -> None:
+    code = "from api.compile_notice import _lane_cached; print(_lane_cached())"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), PYTHONPATH=str(REPO_ROOT))
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == "False"
+
+
+def test_expect_planning_starts_the_helper_on_a_first_run_only(monkeypatch) -> None:
+    from numba.core import event
+
+    from api import compile_notice
+
+    sleeper = (sys.executable, "-c", "import time; time.sleep(600)")
+    notice = compile_notice.install(io.StringIO(), helper=sleeper)
+    try:
+        monkeypatch.setattr(compile_notice, "_lane_cached", lambda: True)
+        compile_notice.expect_planning()
+        assert notice.helper is None  # warm: nothing to compile ahead
+        monkeypatch.setattr(compile_notice, "_lane_cached", lambda: False)
+        compile_notice.expect_planning()
+        helper = notice.helper
+        assert helper is not None and helper.poll() is None
+        compile_notice.expect_planning()
+        assert notice.helper is helper  # one helper per process
+    finally:
+        event.unregister("numba:compile", notice)
+        notice.finish()
+    assert helper.returncode is not None
 
 
 def test_notice_names_the_first_compile_and_its_time() -> None:
