@@ -5,25 +5,26 @@ Kernels are compiled on their first call and cached on disk (``__pycache__``, or
 numba reports each real compilation (not a load from its cache) through its event API; the first
 one of our kernels prints one line, and ``finish`` prints the total.
 
-A command about to plan calls ``expect_planning``, which on a first run (the lane kernel not in
-the cache) starts a helper process (``HELPER_COMMAND``, ``api.warmup.warm_late``) while this one
-still imports the planner; failing that, the first compilation of a planner kernel does. The
-helper compiles what the plan will need, from the last (the verifying simulation's lane) back,
-into the same on-disk cache while this process compiles from the first. Both claim each kernel
-before compiling it (``api.compile_claims``): this process loads what the helper has saved, waits
-for what it is compiling (compiling the helper's remaining kernels itself rather than idle), and
-neither compiles a kernel twice. ``finish`` ends the helper if it is still running.
+A command about to plan calls ``expect_planning`` once it has imported the planner. On a first run
+(the lane kernel not in the cache) that forks a helper process (``warm_late`` of
+``api.warmup``; a fork starts with this process's imports) that compiles what the plan will need,
+from the last (the verifying simulation's lane) back, into the same on-disk cache while this
+process compiles from the first. Both claim each kernel before compiling it
+(``api.compile_claims``): this process loads what the helper has saved, waits for what it is
+compiling (compiling the helper's remaining kernels itself rather than idle), and neither
+compiles a kernel twice. ``finish`` ends the helper if it is still running.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import multiprocessing
 import os
-import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable
+from multiprocessing.process import BaseProcess
 from pathlib import Path
 from types import SimpleNamespace
 from typing import TextIO
@@ -38,8 +39,12 @@ _PACKAGES = ("dynamics.", "planner.", "api.")
 #: The notice ``install`` registered last (the one ``expect_planning`` starts the helper of).
 _installed: CompileNotice | None = None
 
-#: The helper process's command line (run with this package importable).
-HELPER_COMMAND = (sys.executable, "-c", "from api.warmup import warm_late; warm_late()")
+
+def warm_late() -> None:
+    """What the helper process runs: ``api.warmup.warm_late``."""
+    from api.warmup import warm_late as run
+
+    run()
 
 
 class CompileNotice(event.Listener):
@@ -50,15 +55,15 @@ class CompileNotice(event.Listener):
     """
 
     def __init__(
-        self, stream: TextIO | None = None, helper: Sequence[str] | None = HELPER_COMMAND
+        self, stream: TextIO | None = None, helper: Callable[[], None] | None = warm_late
     ) -> None:
         self._stream = stream
         self._lock = threading.Lock()
         self._depth = 0
         self._started_at = 0.0
-        self._helper_command = helper
+        self._helper_run = helper
         #: The helper process, once started (see the module docstring).
-        self.helper: subprocess.Popen | None = None
+        self.helper: BaseProcess | None = None
         self.seconds = 0.0
         self.kernels = 0
 
@@ -73,20 +78,15 @@ class CompileNotice(event.Listener):
                     return
                 if self.kernels == 0:
                     self._write("omniplan: compiling kernels, first run only …")
-                if _module(ev).startswith("planner."):
-                    self._ensure_helper()
                 self._started_at = time.perf_counter()
                 self.kernels += 1
             self._depth += 1
 
     def start_helper(self) -> None:
-        """Start the helper process unless it runs already (or there is none: no command)."""
+        """Start the helper process unless it was started already (or there is none)."""
         with self._lock:
-            self._ensure_helper()
-
-    def _ensure_helper(self) -> None:
-        if self.helper is None and self._helper_command:
-            self.helper = _start_helper(self._helper_command)
+            if self.helper is None and self._helper_run is not None:
+                self.helper = _start_helper(self._helper_run)
 
     def on_end(self, ev: event.Event) -> None:
         with self._lock:
@@ -99,11 +99,15 @@ class CompileNotice(event.Listener):
     def finish(self) -> None:
         """End the helper process if it still runs; print how long compiling took, if anything
         was compiled."""
+        global _installed
+        if _installed is self:
+            _installed = None
         compile_claims.uninstall()
-        if self.helper is not None and self.helper.poll() is None:
-            # What it is still compiling, this process did not need.
-            self.helper.terminate()
-            self.helper.wait()
+        if self.helper is not None:
+            if self.helper.is_alive():
+                # What it is still compiling, this process did not need.
+                self.helper.terminate()
+            self.helper.join()
         if self.kernels:
             self._write(
                 f"omniplan: compiled {self.kernels} kernels in {self.seconds:.1f} s "
@@ -139,26 +143,34 @@ def _lane_cached() -> bool:
     return True
 
 
-def _start_helper(command: Sequence[str]) -> subprocess.Popen:
-    """``command`` in the background, silent, with this checkout's packages first on its path."""
-    root = str(Path(__file__).resolve().parents[1])
-    path = os.environ.get("PYTHONPATH")
-    env = dict(os.environ, PYTHONPATH=root + (os.pathsep + path if path else ""))
-    return subprocess.Popen(
-        list(command),
-        env=env,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+def _start_helper(run: Callable[[], None]) -> BaseProcess:
+    """``run`` in a forked process: it starts with this process's imports (the planner's, a
+    second or more of CPU a fresh interpreter would spend again); daemonic, so it ends with this
+    process at the latest."""
+    process = multiprocessing.get_context("fork").Process(
+        target=_helper_main, args=(run,), name="omniplan-compile-helper", daemon=True
     )
+    process.start()
+    return process
+
+
+def _helper_main(run: Callable[[], None]) -> None:
+    # The fork has this process's notice and output: the helper reports nothing.
+    if _installed is not None:
+        event.unregister("numba:compile", _installed)
+    devnull = os.open(os.devnull, os.O_RDWR)
+    for fd in (1, 2):
+        os.dup2(devnull, fd)
+    sys.stdout = sys.stderr = open(os.devnull, "w")  # noqa: SIM115 (for the process's life)
+    run()
 
 
 def install(
-    stream: TextIO | None = None, helper: Sequence[str] | None = HELPER_COMMAND
+    stream: TextIO | None = None, helper: Callable[[], None] | None = warm_late
 ) -> CompileNotice:
     """Register a ``CompileNotice`` for the rest of the process and claim its compilations
-    (``api.compile_claims``, until ``finish``); return the notice. ``helper``: the helper
-    process's command line, ``None`` for none."""
+    (``api.compile_claims``, until ``finish``); return the notice. ``helper``: what the helper
+    process runs, ``None`` for no helper."""
     global _installed
     notice = CompileNotice(stream, helper)
     event.register("numba:compile", notice)
@@ -168,9 +180,8 @@ def install(
 
 
 def expect_planning() -> None:
-    """Called by a command about to plan: on a first run, start the installed notice's helper
-    now, while this process imports the planner and loads its map, rather than at its first
-    planner compilation (a second or more later)."""
+    """Called by a command about to plan, once it has imported the planner: on a first run,
+    start the installed notice's helper."""
     if _installed is not None and not _lane_cached():
         _installed.start_helper()
 

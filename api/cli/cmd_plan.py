@@ -207,12 +207,12 @@ def plan_command(
 ) -> None:
     """Fastest non-rollover path from START to GOAL, verified by closed-loop simulation."""
     from api.compile_notice import expect_planning
-
-    expect_planning()  # a first run's compile helper starts before the planner's imports
     from planner.graph.skeleton import SkeletonError
     from planner.maps import MapError
     from planner.pipeline import PlanOptions, PlanTimeoutError, plan_prepared
     from planner.types import QueryError
+
+    expect_planning()  # a first run's compile helper, forked with the planner imported
 
     try:
         require_one_map(map_path, example)

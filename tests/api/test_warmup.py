@@ -1,8 +1,7 @@
 """omniplan warmup: after it, the example plan and the simulations compile nothing and each
 planner kernel has one specialisation; the CLI notice appears exactly when kernels are compiled;
-a first plan (no lane in the cache), or else its first planner kernel compiled, starts the helper
-process that compiles the plan's later kernels and the simulation alongside, and the notice's end
-stops it."""
+a first plan (no lane in the cache) forks the helper process that compiles the plan's later
+kernels and the simulation alongside, silently, and the notice's end stops it."""
 
 from __future__ import annotations
 
@@ -11,6 +10,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 
 from tests.conftest import REPO_ROOT
 
@@ -62,8 +62,7 @@ def test_expect_planning_starts_the_helper_on_a_first_run_only(monkeypatch) -> N
 
     from api import compile_notice
 
-    sleeper = (sys.executable, "-c", "import time; time.sleep(600)")
-    notice = compile_notice.install(io.StringIO(), helper=sleeper)
+    notice = compile_notice.install(io.StringIO(), helper=lambda: time.sleep(600))
     try:
         monkeypatch.setattr(compile_notice, "_lane_cached", lambda: True)
         compile_notice.expect_planning()
@@ -71,13 +70,13 @@ def test_expect_planning_starts_the_helper_on_a_first_run_only(monkeypatch) -> N
         monkeypatch.setattr(compile_notice, "_lane_cached", lambda: False)
         compile_notice.expect_planning()
         helper = notice.helper
-        assert helper is not None and helper.poll() is None
+        assert helper is not None and helper.is_alive()
         compile_notice.expect_planning()
         assert notice.helper is helper  # one helper per process
     finally:
         event.unregister("numba:compile", notice)
         notice.finish()
-    assert helper.returncode is not None
+    assert helper.exitcode is not None  # stopped and reaped, not left running
 
 
 def test_notice_names_the_first_compile_and_its_time() -> None:
@@ -108,43 +107,17 @@ def test_notice_names_the_first_compile_and_its_time() -> None:
     assert len(lines) == 2
 
 
-def test_first_planner_compile_starts_one_helper_and_finish_stops_it() -> None:
-    from numba import njit
-    from numba.core import event
+def test_the_helper_runs_warm_late_silently(capfd) -> None:
+    from api import compile_notice
 
-    from api.compile_notice import install
+    def noisy() -> None:
+        print("from the helper")
+        print("from the helper", file=sys.stderr)
 
-    sleeper = (sys.executable, "-c", "import time; time.sleep(600)")
-    notice = install(io.StringIO(), helper=sleeper)
-
-    def kernel_of(module: str):
-        def triple(x):
-            return 3 * x
-
-        triple.__module__ = module  # never cached: each of these compiles
-        return njit(triple)
-
-    try:
-        assert kernel_of("dynamics.test_kernel")(2) == 6
-        assert notice.helper is None  # a dynamics-only command plans nothing
-        assert kernel_of("planner.test_kernel")(2) == 6
-        helper = notice.helper
-        assert helper is not None and helper.poll() is None
-        assert kernel_of("planner.test_kernel_2")(2) == 6
-        assert notice.helper is helper  # one helper per process
-    finally:
-        event.unregister("numba:compile", notice)
-        notice.finish()
-    assert helper.returncode is not None  # stopped and reaped, not left running
-    assert notice.kernels == 3
-
-
-def test_the_helper_runs_this_checkouts_warm_late(tmp_path, monkeypatch) -> None:
-    from api.compile_notice import HELPER_COMMAND, _start_helper
-
-    monkeypatch.chdir(tmp_path)  # not the checkout: its packages come from PYTHONPATH
-    monkeypatch.delenv("PYTHONPATH", raising=False)
-    here = str(REPO_ROOT / "api")
-    probe = f"import api, sys; sys.exit(0 if api.__file__.startswith({here!r}) else 3)"
-    assert _start_helper((sys.executable, "-c", probe)).wait(timeout=120) == 0
-    assert _start_helper(HELPER_COMMAND).wait(timeout=1200) == 0
+    helper = compile_notice._start_helper(noisy)
+    helper.join(timeout=60)
+    assert helper.exitcode == 0
+    assert capfd.readouterr() == ("", "")  # the helper's output goes nowhere
+    helper = compile_notice._start_helper(compile_notice.warm_late)  # the real one
+    helper.join(timeout=1200)
+    assert helper.exitcode == 0
