@@ -183,6 +183,12 @@ def expect_planning() -> None:
     """Called by a command about to plan, once it has imported the planner: on a first run,
     start the installed notice's helper."""
     if _installed is not None and not _lane_cached():
+        from numba.core.registry import cpu_target
+
+        # numba's CPU target (LLVM and the lowering registries, ~0.4 s of CPU), which this
+        # process builds at its first compilation anyway, built before the fork: the helper
+        # starts with it.
+        cpu_target.target_context.refresh()
         _installed.start_helper()
 
 
