@@ -17,9 +17,11 @@ compiles a kernel twice. ``finish`` ends the helper if it is still running.
 
 from __future__ import annotations
 
+import ctypes
 import importlib.util
 import multiprocessing
 import os
+import signal
 import sys
 import threading
 import time
@@ -155,6 +157,10 @@ def _start_helper(run: Callable[[], None]) -> BaseProcess:
 
 
 def _helper_main(run: Callable[[], None]) -> None:
+    if sys.platform == "linux":
+        # Ended with this process even when it is killed (a daemonic child is ended only at a
+        # normal exit): prctl(PR_SET_PDEATHSIG, SIGTERM).
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)
     # The fork has this process's notice and output: the helper reports nothing.
     if _installed is not None:
         event.unregister("numba:compile", _installed)
