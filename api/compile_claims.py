@@ -59,11 +59,15 @@ class Claims:
 
     def take(self, path: str, wait: bool) -> bool:
         """Take the claim ``path`` (waiting for it if ``wait``); False if another process holds it
-        and ``wait`` is False. Taking a claim this process holds is a no-op (True)."""
+        and ``wait`` is False. Taking a claim this process holds, or one that cannot be made (a
+        directory this process may not write), is a no-op (True)."""
         if path in self._held:
             return True
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError:
+            return True  # no claim can be made there: compile unclaimed, as numba does
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

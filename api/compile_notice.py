@@ -180,7 +180,7 @@ def install(
     global _installed
     notice = CompileNotice(stream, helper)
     event.register("numba:compile", notice)
-    compile_claims.install(spare=_late_steps)
+    compile_claims.install(spare=_spare)
     _installed = notice
     return notice
 
@@ -198,8 +198,11 @@ def expect_planning() -> None:
         _installed.start_helper()
 
 
-def _late_steps() -> list[compile_claims.Spare]:
+def _spare() -> list[compile_claims.Spare]:
+    """What this process compiles while it would wait for the helper: the helper's kernels of
+    known signatures (not its lane, which it reaches by running simulations: those must not
+    run inside a compilation, which holds numba's lock while its threads would need it)."""
     # Imported on first use: installing the notice must not load the kernels.
     from api.warmup import late_steps
 
-    return late_steps()
+    return late_steps()[:-1]

@@ -93,9 +93,9 @@ def helper_kernels() -> list[tuple[object, tuple]]:
 
 
 def late_steps() -> list[tuple[object, Callable[[], object]]]:
-    """``helper_kernels`` then the verifying simulation's lane, as ``(kernel, compile)`` pairs
-    (``api.compile_claims.Spare``: ``compile`` compiles, or loads, ``kernel``), in the order a
-    first plan reaches them."""
+    """``helper_kernels`` then (last) the verifying simulation's lane, as ``(kernel, compile)``
+    pairs (``api.compile_claims.Spare``: ``compile`` compiles, or loads, ``kernel``), in the
+    order a first plan reaches them."""
     from dynamics.simulate import _run_lane
 
     steps: list[tuple[object, Callable[[], object]]] = [

@@ -5,11 +5,11 @@ A fresh install has no compiled kernels: its first plan compiles them. This copi
 (``git archive``, default ``main``), into temporary folders and runs the example plan in each with
 an empty per-map cache (``XDG_CACHE_HOME``), then once more warm. The figures: wall time of the
 first run (the goal: <= 10 s on 2 cores) and its CPU time (user + system of the child, and of
-the compile helper process it starts and reaps, ``api.compile_notice``; a busy shared machine
+the compile helper process it forks and reaps, ``api.compile_notice``; a busy shared machine
 inflates CPU time less), against the baseline's, in this run.
 
-``--kernels`` also lists, per run, each kernel the plan process compiled itself (outermost
-compilations, from numba's compile events) with its CPU and wall time.
+``--kernels`` also lists, per run, each kernel the plan process and its compile helper compiled
+(outermost compilations, from numba's compile events) with its CPU and wall time.
 
 Usage: ``python bench/first_run.py [--baseline REV] [--no-baseline] [--kernels]``
 """
@@ -33,12 +33,13 @@ from bench._report import result  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("dynamics", "planner", "api")
 _CLI = "import sys; sys.argv[0] = 'omniplan'; from api.cli import main; main()"
-# The CLI with a listener that prints one "kernel: CPU s, wall s, name" line per outermost compile.
+# The CLI with a listener that appends one "pid CPU wall name" line per outermost compile to the
+# file FIRST_RUN_KERNELS names, in the plan process and in the compile helper it forks alike.
 _CLI_KERNELS = (
     """
-import atexit, sys, time
+import os, time
 from numba.core import event
-stack, rows = [], []
+stack = []
 class Timer(event.Listener):
     def on_start(self, ev):
         stack.append((time.process_time(), time.perf_counter()))
@@ -47,10 +48,9 @@ class Timer(event.Listener):
         if not stack:
             f = ev.data["dispatcher"].py_func
             cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-            rows.append((cpu, wall, f.__module__, f.__name__))
+            with open(os.environ["FIRST_RUN_KERNELS"], "a") as out:
+                out.write(f"{os.getpid()} {cpu:.3f} {wall:.3f} {f.__module__}.{f.__name__}\\n")
 event.register("numba:compile", Timer())
-atexit.register(lambda: [print(f"kernel: {c:6.2f} s CPU {w:6.2f} s wall  {m}.{n}", file=sys.stderr)
-                         for c, w, m, n in rows])
 """
     + _CLI
 )
@@ -68,24 +68,29 @@ def _archive(rev: str, dest: Path) -> None:
     subprocess.run(["tar", "-x", "-C", str(dest)], input=tar, check=True)
 
 
-def _run(tree: Path, cache: Path, code: str = _CLI) -> tuple[float, float, str]:
-    """Wall (s), CPU (s, user + system) and stderr of one ``omniplan plan --example``."""
+def _run(tree: Path, cache: Path, code: str = _CLI) -> tuple[float, float, str, int]:
+    """Wall (s), CPU (s, user + system), stderr and process id of one ``omniplan plan
+    --example``."""
     env = dict(os.environ, PYTHONPATH=str(tree), XDG_CACHE_HOME=str(cache))
+    env["FIRST_RUN_KERNELS"] = str(cache.parent / "kernels.txt")
     env.pop("NUMBA_CACHE_DIR", None)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    proc = subprocess.run(
+    proc = subprocess.Popen(
         [sys.executable, "-c", code, "plan", "--example"],
         cwd=tree,
         env=env,
-        capture_output=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
         text=True,
-        check=True,
     )
+    _, err = proc.communicate()
     wall = time.perf_counter() - t0
+    if proc.returncode:
+        raise subprocess.CalledProcessError(proc.returncode, proc.args, stderr=err)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return wall, cpu, proc.stderr
+    return wall, cpu, err, proc.pid
 
 
 def _measure(label: str, fill, kernels: bool = False) -> tuple[float, float, float]:
@@ -93,16 +98,19 @@ def _measure(label: str, fill, kernels: bool = False) -> tuple[float, float, flo
         tree, cache = Path(tmp) / "src", Path(tmp) / "cache"
         tree.mkdir()
         fill(tree)
-        wall, cpu, err = _run(tree, cache, _CLI_KERNELS if kernels else _CLI)
-        warm_wall, _, _ = _run(tree, cache)
+        wall, cpu, err, pid = _run(tree, cache, _CLI_KERNELS if kernels else _CLI)
+        listed = cache.parent / "kernels.txt"
+        rows = listed.read_text().splitlines() if listed.exists() else []
+        warm_wall, _, _, _ = _run(tree, cache)
     notice = [ln for ln in err.splitlines() if ln.startswith("omniplan: compiled")]
     print(
         f"{label:9s}: first run {wall:6.1f} s wall, {cpu:6.1f} s CPU; warm run {warm_wall:5.1f} s"
         + (f"  ({notice[0][10:]})" if notice else "")
     )
-    for line in err.splitlines():
-        if line.startswith("kernel: "):
-            print("    " + line[8:])
+    for row in rows:
+        who, c, w, name = row.split(" ", 3)
+        who = "plan  " if int(who) == pid else "helper"
+        print(f"    {who} {float(c):6.2f} s CPU {float(w):6.2f} s wall  {name}")
     return wall, cpu, warm_wall
 
 

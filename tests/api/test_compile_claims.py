@@ -152,3 +152,11 @@ def test_compile_unclaimed_runs_only_under_a_free_claim(tmp_path, monkeypatch, c
     assert claims.compile_unclaimed(probe.spare, lambda: probe.spare.compile((float64,)))
     assert probe.spare.signatures
     assert not claims._held
+
+
+def test_a_claim_that_cannot_be_made_does_not_stop_compiling(tmp_path) -> None:
+    claims = compile_claims.Claims()
+    blocker = tmp_path / "file"
+    blocker.write_text("")  # a file where the claim's directory would be
+    assert claims.take(str(blocker / "kernel.claim"), wait=False)
+    assert not claims._held

@@ -121,3 +121,13 @@ def test_the_helper_runs_warm_late_silently(capfd) -> None:
     helper = compile_notice._start_helper(compile_notice.warm_late)  # the real one
     helper.join(timeout=1200)
     assert helper.exitcode == 0
+
+
+def test_the_plan_spares_the_helpers_kernels_but_not_its_lane() -> None:
+    # The lane is reached by running simulations, which must not run inside a compilation.
+    from api.compile_notice import _spare
+    from api.warmup import helper_kernels, late_steps
+    from dynamics.simulate import _run_lane
+
+    assert [k for k, _ in _spare()] == [k for k, _ in helper_kernels()]
+    assert late_steps()[-1][0] is _run_lane
