@@ -13,6 +13,7 @@ are returned by increasing true weight, the first being the unpenalised optimum.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections import ChainMap
 from collections.abc import Callable, Mapping
@@ -66,6 +67,12 @@ GRAZE_M = 0.05
 ATTACH_BATCH = 16
 #: Spacing (m) at which attachment segments are sampled for their clearance.
 ATTACH_SAMPLE_M = 0.1
+#: Query graphs of at most this many states are searched by a Python heap (``_heap_search``),
+#: larger ones by scipy's compiled Dijkstra. Measured on ``bench/warehouse_scale.py``'s maps
+#: (candidates alone, CPU): 28 states (Nav2 warehouse) k = 5 4.1 -> 2.4-2.9 ms; 80 (Nav2,
+#: side 0.6 m) even at k = 1 and k = 5, so left to scipy; 852 (narrow aisles) k = 5 6.5-7.0 ->
+#: 11.3-11.9 ms.
+SMALL_SEARCH_STATES = 50
 
 _REASON_TEXT = {
     "outside_map": "it is outside the map",
@@ -145,14 +152,14 @@ def _nearest_inside(geom, x: float, y: float) -> tuple[float, float] | None:
 @dataclass(frozen=True)
 class _Attach:
     """A skeleton point seen from a pose: edge (u < v), polyline index, point, distance, and its
-    row in the routing index's targets (-1: not one of them)."""
+    row in the routing index's targets."""
 
     u: int
     v: int
     index: int
     point: tuple[float, float]
     distance_m: float
-    row: int = -1
+    row: int
 
 
 def _interner(old: dict, new: dict, offset: int, store: list) -> Callable[[object], int]:
@@ -173,7 +180,9 @@ def _interner(old: dict, new: dict, offset: int, store: list) -> Callable[[objec
 
 @dataclass(frozen=True, eq=False)
 class _LineArrays:
-    """Transitions of the edge-expanded graph as arrays, for the compiled shortest-path search.
+    """Transitions of the edge-expanded graph as arrays, for the compiled shortest-path search,
+    in the row order of its sparse matrix (by source state; transitions of one source in the
+    order they were given, a base's before an overlay's).
 
     Attributes:
         states: every state, by id.
@@ -181,6 +190,8 @@ class _LineArrays:
         weight_s: its unscaled weight, Shape (E,).
         corridor_id: index into ``corridors`` of its corridor, Shape (E,).
         corridors: the distinct corridor keys, ``None`` first (never penalised).
+        ids, cids: state -> id, corridor -> id.
+        indptr: the transitions of state i are ``indptr[i]:indptr[i + 1]``, Shape (S + 1,).
     """
 
     states: list
@@ -189,15 +200,17 @@ class _LineArrays:
     weight_s: np.ndarray
     corridor_id: np.ndarray
     corridors: list
-    ids: Mapping | None = None  # state -> id
-    cids: Mapping | None = None  # corridor -> id
+    ids: Mapping
+    cids: Mapping
+    indptr: np.ndarray
 
     @classmethod
     def of(cls, items, base: _LineArrays | None = None) -> _LineArrays:
-        """From ``(state, [(next, weight_s, corridor), ...])`` items, appended to ``base``
-        (whose id maps are read, not copied: a query's overlay costs its own size)."""
-        old_ids = (base.ids if base.ids is not None else _id_map(base.states)) if base else {}
-        old_cids = (base.cids if base.cids is not None else _id_map(base.corridors)) if base else {}
+        """From ``(state, [(next, weight_s, corridor), ...])`` items, merged into ``base``
+        (whose id maps are read, not copied, and whose rows stay sorted: a query's overlay
+        costs about its own size)."""
+        old_ids = base.ids if base else {}
+        old_cids = base.cids if base else {}
         n_states = len(base.states) if base else 0
         states: list = []
         corridors: list = [] if base else [None]
@@ -212,26 +225,24 @@ class _LineArrays:
             (state_id(a), state_id(b), w, corridor_id(c)) for a, lst in items for b, w, c in lst
         ]
         new = np.array(rows, dtype=float).reshape(-1, 4)
-        old = (
-            np.column_stack([base.src, base.dst, base.weight_s, base.corridor_id])
-            if base
-            else np.zeros((0, 4))
-        )
-        table = np.vstack([old, new])
+        new = new[np.argsort(new[:, 0], kind="stable")]
+        cols = (new[:, 0].astype(np.int64), new[:, 1].astype(np.int64), new[:, 2].copy())
+        cols += (new[:, 3].astype(np.int64),)
+        if base:  # after the base's transitions of the same source
+            at = np.searchsorted(base.src, cols[0], side="right")
+            old = (base.src, base.dst, base.weight_s, base.corridor_id)
+            cols = tuple(np.insert(o, at, c) for o, c in zip(old, cols, strict=True))
+        n = n_states + len(states)
+        indptr = np.searchsorted(cols[0], np.arange(n + 1))
         return cls(
             (list(base.states) if base else []) + states,
-            table[:, 0].astype(np.int64),
-            table[:, 1].astype(np.int64),
-            table[:, 2].copy(),
-            table[:, 3].astype(np.int64),
+            *cols[:3],
+            cols[3],
             (list(base.corridors) if base else []) + corridors,
             ChainMap(ids, old_ids) if base else ids,
             ChainMap(cids, old_cids) if base else cids,
+            indptr,
         )
-
-
-def _id_map(items: list) -> dict:
-    return {x: i for i, x in enumerate(items)}
 
 
 @dataclass(frozen=True, eq=False)
@@ -264,17 +275,16 @@ class RoutingIndex:
     refs: np.ndarray
     tree: cKDTree | None
     adjacency: dict
-    isolated: tuple[tuple[int, ...], np.ndarray] = ((), np.zeros((0, 2)))
-    line_arrays: _LineArrays | None = None
-    parts: np.ndarray | None = None
-    point_clearance: np.ndarray | None = None
-    leave: np.ndarray | None = None
-    driven: Mapping | None = None
+    isolated: tuple[tuple[int, ...], np.ndarray]
+    line_arrays: _LineArrays
+    parts: np.ndarray
+    point_clearance: np.ndarray
+    leave: np.ndarray
+    driven: Mapping
 
     def part_of(self, x: float, y: float) -> int:
         """Index of the territory part holding (x, y) (m), -1 if none."""
-        parts = self.parts if self.parts is not None else shapely.get_parts(self.geometry)
-        hit = np.flatnonzero(shapely.intersects_xy(parts, x, y))
+        hit = np.flatnonzero(shapely.intersects_xy(self.parts, x, y))
         return int(hit[0]) if len(hit) else -1
 
 
@@ -447,8 +457,6 @@ def _attachments(index: RoutingIndex, pose: Pose, n_attach: int) -> list[_Attach
     bindex = geometry_boundary_index(index.geometry)
     d_origin = float(exact_boundary_distance(bindex, origin[None])[0])
     known = index.point_clearance
-    if known is None:  # an index made before the targets' clearance was stored
-        known = exact_boundary_distance(bindex, xy)
     k, done = min(64, len(xy)), 0
     found: dict[tuple[int, int], _Attach] = {}
     while True:
@@ -511,6 +519,7 @@ class _Query:
     extra: dict = field(default_factory=dict)  # state -> [(next, weight_s, corridor)]
     pieces: dict = field(default_factory=dict)  # (state, next) -> (xy, clearance, corridor)
     compiled: tuple | None = None  # Query._search_arrays, once the overlay is complete
+    scale: np.ndarray | None = None  # per corridor id: the penalties' product (``penalise``)
     lengths: dict = field(default_factory=dict)  # (state, next) -> m
 
     def add(self, a, b, weight_s: float, xy: np.ndarray, cl: np.ndarray, corridor) -> None:
@@ -550,44 +559,49 @@ class _Query:
         return (xy, cl, (u, v)) if u < v else (xy[::-1], cl[::-1], (v, u))
 
     def _search_arrays(self) -> tuple:
-        """The index's transitions with this query's, and their CSR layout (built once)."""
+        """The index's transitions with this query's, and their sparse matrix (built once)."""
         if self.compiled is None:
-            base = self.index.line_arrays
-            if base is None:  # an index made before the arrays existed (an old pickle)
-                base = _LineArrays.of(self.index.adjacency.items())
-            arrays = _LineArrays.of(self.extra.items(), base)
-            order = np.argsort(arrays.src, kind="stable")
-            indptr = np.searchsorted(arrays.src[order], np.arange(len(arrays.states) + 1))
+            arrays = _LineArrays.of(self.extra.items(), self.index.line_arrays)
             ends = [arrays.ids.get(x, -1) for x in ("S", "G")]
             n = len(arrays.states)
             # one matrix per query; each search writes its scaled weights into it
-            graph = csr_matrix((arrays.weight_s[order], arrays.dst[order], indptr), shape=(n, n))
-            self.compiled = (arrays, order, graph, arrays.cids, *ends)
+            graph = csr_matrix((arrays.weight_s.copy(), arrays.dst, arrays.indptr), shape=(n, n))
+            self.compiled = (arrays, graph, *ends)
+            self.scale = np.ones(len(arrays.corridors))
         return self.compiled
 
-    def shortest(self, factor: dict) -> tuple[list[int], np.ndarray] | None:
-        """Dijkstra from "S" to "G" with corridor weights scaled by ``factor`` (scipy's, on the
-        transitions as a sparse matrix; parallel transitions kept, the cheaper one wins).
+    def penalise(self, corridors, factor: float) -> None:
+        """Scale the weights of ``corridors`` (keys) by ``factor`` in later searches."""
+        arrays = self._search_arrays()[0]
+        for c in corridors:
+            i = arrays.cids.get(c)
+            if i is not None:
+                self.scale[i] *= factor
+
+    def shortest(self) -> tuple[list[int], np.ndarray] | None:
+        """Dijkstra from "S" to "G" with corridor weights scaled as :meth:`penalise` asked
+        (scipy's, on the transitions as a sparse matrix; parallel transitions kept, the cheaper
+        one wins).
 
         Returns:
             the state ids of the path and the scaled weight of every transition (for
             :meth:`route_of`, asked only for a path not seen before), or None.
         """
-        arrays, order, graph, cids, s_id, g_id = self._search_arrays()
+        arrays, graph, s_id, g_id = self._search_arrays()
         if s_id < 0 or g_id < 0:
             return None
-        scale = np.ones(len(arrays.corridors))
-        for c, f in factor.items():
-            i = cids.get(c)
-            if i is not None:
-                scale[i] = f
-        scaled = arrays.weight_s * scale[arrays.corridor_id]
-        graph.data[:] = scaled[order]
-        # min_only: the same single-source search without its per-call 2-D set-up (half the
-        # cost of a search on a small skeleton)
-        dist, pred, _ = dijkstra(graph, indices=s_id, return_predecessors=True, min_only=True)
-        if not math.isfinite(dist[g_id]):
-            return None
+        scaled = arrays.weight_s * self.scale[arrays.corridor_id]
+        if len(arrays.states) <= SMALL_SEARCH_STATES:
+            pred = _heap_search(arrays.indptr, arrays.dst, scaled, s_id, g_id)
+            if pred is None:
+                return None
+        else:
+            graph.data[:] = scaled
+            # min_only: the same single-source search without its per-call 2-D set-up (half
+            # the cost of a search on a small skeleton)
+            dist, pred, _ = dijkstra(graph, indices=s_id, return_predecessors=True, min_only=True)
+            if not math.isfinite(dist[g_id]):
+                return None
         path_ids = [g_id]
         while path_ids[-1] != s_id:
             path_ids.append(int(pred[path_ids[-1]]))
@@ -602,18 +616,49 @@ class _Query:
     def _step_weights(self, path_ids: list[int], scaled: np.ndarray) -> list[float]:
         """Unscaled weight of each step of a state path: of the transition the search took (the
         cheapest scaled one between the two states)."""
-        arrays, order, graph = self.compiled[:3]
+        arrays, graph = self.compiled[:2]
         a, b = np.asarray(path_ids[:-1]), np.asarray(path_ids[1:])
         lo, hi = graph.indptr[a], graph.indptr[a + 1]
         lens = hi - lo
         step = np.repeat(np.arange(len(a)), lens)
-        at = np.repeat(lo - np.cumsum(lens) + lens, lens) + np.arange(int(lens.sum()))
-        trans = order[at]
+        trans = np.repeat(lo - np.cumsum(lens) + lens, lens) + np.arange(int(lens.sum()))
         ok = arrays.dst[trans] == b[step]
         step, trans = step[ok], trans[ok]
         first = np.lexsort((scaled[trans], step))  # by step, cheapest first
         take = trans[first][np.r_[True, np.diff(step[first]) > 0]]
         return arrays.weight_s[take].tolist()
+
+
+def _heap_search(
+    indptr: np.ndarray, dst: np.ndarray, weight: np.ndarray, source: int, target: int
+) -> dict[int, int] | None:
+    """Dijkstra from ``source`` until ``target`` is settled, on transitions in sparse-matrix
+    layout (``indptr`` Shape (S + 1,), ``dst`` and ``weight`` Shape (E,)): the predecessor of
+    every state reached, or None when ``target`` is unreachable.
+
+    On a small graph (a few dozen states: the Nav2 warehouse's skeleton) scipy's compiled
+    search costs ~0.1 ms a call in its set-up, several times this loop's; it stops at the
+    target too.
+    """
+    ptr, nxt, w = indptr.tolist(), dst.tolist(), weight.tolist()
+    dist = {source: 0.0}
+    pred: dict[int, int] = {}
+    done: set[int] = set()
+    heap = [(0.0, source)]
+    while heap:
+        d, a = heapq.heappop(heap)
+        if a in done:
+            continue
+        if a == target:
+            return pred
+        done.add(a)
+        for j in range(ptr[a], ptr[a + 1]):
+            b, nd = nxt[j], d + w[j]
+            if nd < dist.get(b, math.inf):
+                dist[b] = nd
+                pred[b] = a
+                heapq.heappush(heap, (nd, b))
+    return None
 
 
 class _Steps:
@@ -658,13 +703,10 @@ class _Steps:
         return q
 
 
-def _leave(index: RoutingIndex, att: _Attach, to_v: bool, xy: np.ndarray, cl: np.ndarray):
-    """Direction leaving the attachment along its edge towards ``v`` (else ``u``): the index's
-    stored one, else ``_direction`` of the piece ``xy`` (from the attachment to that end, its
-    clearance ``cl``)."""
-    if index.leave is not None and att.row >= 0:
-        return index.leave[att.row, int(to_v)]
-    return _direction(xy, True, _look(float(cl[0])))
+def _leave(index: RoutingIndex, att: _Attach, to_v: bool) -> np.ndarray:
+    """Direction leaving the attachment along its edge towards ``v`` (else ``u``), as the index
+    stores it. Shape (2,)."""
+    return index.leave[att.row, int(to_v)]
 
 
 def _look(cl: float) -> float:
@@ -684,7 +726,7 @@ def _start_steps(steps: _Steps, p_start: np.ndarray, starts: list[_Attach]) -> N
         for end, j in ((att.u, 0), (att.v, last)):
             other = att.v if end == att.u else att.u
             xy, cl, t = _piece(wg, att.u, att.v, att.index, j)
-            leave = _leave(steps.index, att, end == att.v, xy, cl)
+            leave = _leave(steps.index, att, end == att.v)
             turn = (r - p_start, leave, float(cl[0]))
             steps.add(sid, (other, end), t, xy, cl, (att.u, att.v), turn)
 
@@ -703,7 +745,7 @@ def _goal_steps(
             gid = ("goal", n, end)
             other = att.v if end == att.u else att.u
             xy, cl, t = _piece(wg, att.u, att.v, j, att.index)
-            arrive = -_leave(steps.index, att, end == att.v, xy[::-1], cl[::-1])
+            arrive = -_leave(steps.index, att, end == att.v)
             turn = (arrive, p_goal - r, float(cl[-1]))
             steps.add(gid, "G", t_seg, seg, seg_c, None, turn)
             for z in wg.neighbors(end):
@@ -781,7 +823,7 @@ def _route(q: _Query, path: list, weights: list[float]) -> Candidate:
     pts, cls = [], []
     corridors: dict[tuple[int, int], float] = {}
     nodes: list[int] = []
-    driven = q.index.driven or {}
+    driven = q.index.driven
     end: tuple | None = None  # last point so far
     for a, b in zip(path[:-1], path[1:], strict=True):
         whole = driven.get(b) if (a, b) not in q.pieces else None
@@ -923,11 +965,10 @@ def find_candidates(
         raise ValueError(f"margin_m must be a non-negative length, got {margin_m!r}")
     direct_keep_m = max(float(margin_m), GRAZE_M)
     q = _prepare_query(graph, territory, start, goal, vehicle, n_attach, direct_keep_m)
-    factor: dict[tuple[int, int], float] = {}
     accepted: list[Candidate] = []
     seen: dict[tuple, Candidate] = {}
     for _ in range(4 * k):
-        found = q.shortest(factor)
+        found = q.shortest()
         if found is None:
             if accepted:
                 break
@@ -949,8 +990,8 @@ def find_candidates(
                 accepted.append(route)
                 if len(accepted) >= k:
                     break
-        for e in route.corridors or (DIRECT,):  # the straight segment is penalised too
-            factor[e] = factor.get(e, 1.0) * (1.0 + penalty)
+        # the straight segment is penalised too
+        q.penalise(route.corridors or (DIRECT,), 1.0 + penalty)
     return sorted(accepted, key=lambda c: c.weight_s)
 
 
