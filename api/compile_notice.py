@@ -5,36 +5,48 @@ Kernels are compiled on their first call and cached on disk (``__pycache__``, or
 numba reports each real compilation (not a load from its cache) through its event API; the first
 one of our kernels prints one line, and ``finish`` prints the total.
 
-The first compilation of a planner kernel also starts a helper process (``HELPER_COMMAND``) that
-compiles what a plan reaches after its map and its paths (``api.warmup.warm_late``: the speed
-profile's kernels, then the verifying simulation) into the same on-disk cache while this process
-compiles the map's and the paths'. numba looks in its cache before compiling a kernel, so this
-process then loads them: a first plan compiles on both cores. Should the plan get to its
-simulation first, it waits for the helper (``dynamics.simulate.before_first_lane``) rather than
-compile the lane a second time. ``finish`` ends the helper if it is still running.
+A command about to plan calls ``expect_planning`` once it has imported the planner. On a first run
+(the lane kernel not in the cache) that forks a helper process (``warm_late`` of
+``api.warmup``; a fork starts with this process's imports) that compiles what the plan will need,
+from the last (the verifying simulation's lane) back, into the same on-disk cache while this
+process compiles from the first. Both claim each kernel before compiling it
+(``api.compile_claims``): this process loads what the helper has saved, waits for what it is
+compiling (compiling the helper's remaining kernels itself rather than idle), and neither
+compiles a kernel twice. ``finish`` ends the helper if it is still running.
 """
 
 from __future__ import annotations
 
-import contextlib
-import importlib
+import ctypes
+import importlib.util
+import multiprocessing
 import os
-import subprocess
+import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable
+from multiprocessing.process import BaseProcess
 from pathlib import Path
-from types import ModuleType
+from types import SimpleNamespace
 from typing import TextIO
 
 from numba.core import event
 
+from api import compile_claims
+
 #: Kernels of these packages count; numba's own helpers compile only inside them.
 _PACKAGES = ("dynamics.", "planner.", "api.")
 
-#: The helper process's command line (run with this package importable).
-HELPER_COMMAND = (sys.executable, "-c", "from api.warmup import warm_late; warm_late()")
+#: The notice ``install`` registered last (the one ``expect_planning`` starts the helper of).
+_installed: CompileNotice | None = None
+
+
+def warm_late() -> None:
+    """What the helper process runs: ``api.warmup.warm_late``."""
+    from api.warmup import warm_late as run
+
+    run()
 
 
 class CompileNotice(event.Listener):
@@ -45,15 +57,15 @@ class CompileNotice(event.Listener):
     """
 
     def __init__(
-        self, stream: TextIO | None = None, helper: Sequence[str] | None = HELPER_COMMAND
+        self, stream: TextIO | None = None, helper: Callable[[], None] | None = warm_late
     ) -> None:
         self._stream = stream
         self._lock = threading.Lock()
         self._depth = 0
         self._started_at = 0.0
-        self._helper_command = helper
+        self._helper_run = helper
         #: The helper process, once started (see the module docstring).
-        self.helper: subprocess.Popen | None = None
+        self.helper: BaseProcess | None = None
         self.seconds = 0.0
         self.kernels = 0
 
@@ -68,16 +80,15 @@ class CompileNotice(event.Listener):
                     return
                 if self.kernels == 0:
                     self._write("omniplan: compiling kernels, first run only …")
-                if (
-                    self.helper is None
-                    and self._helper_command
-                    and _module(ev).startswith("planner.")
-                ):
-                    self.helper = _start_helper(self._helper_command)
-                    _simulation().before_first_lane.append(self.wait_for_helper)
                 self._started_at = time.perf_counter()
                 self.kernels += 1
             self._depth += 1
+
+    def start_helper(self) -> None:
+        """Start the helper process unless it was started already (or there is none)."""
+        with self._lock:
+            if self.helper is None and self._helper_run is not None:
+                self.helper = _start_helper(self._helper_run)
 
     def on_end(self, ev: event.Event) -> None:
         with self._lock:
@@ -87,24 +98,18 @@ class CompileNotice(event.Listener):
             if self._depth == 0:
                 self.seconds += time.perf_counter() - self._started_at
 
-    def wait_for_helper(self, timeout_s: float = 300.0) -> None:
-        """Wait until the helper process has ended (at most ``timeout_s``), if there is one."""
-        if self.helper is not None:
-            # After the timeout this process compiles what it needs itself.
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.helper.wait(timeout=timeout_s)
-
     def finish(self) -> None:
         """End the helper process if it still runs; print how long compiling took, if anything
         was compiled."""
+        global _installed
+        if _installed is self:
+            _installed = None
+        compile_claims.uninstall()
         if self.helper is not None:
-            hooks = _simulation().before_first_lane
-            if self.wait_for_helper in hooks:
-                hooks.remove(self.wait_for_helper)
-            if self.helper.poll() is None:
+            if self.helper.is_alive():
                 # What it is still compiling, this process did not need.
                 self.helper.terminate()
-                self.helper.wait()
+            self.helper.join()
         if self.kernels:
             self._write(
                 f"omniplan: compiled {self.kernels} kernels in {self.seconds:.1f} s "
@@ -121,30 +126,83 @@ def _ours(ev: event.Event) -> bool:
     return _module(ev).startswith(_PACKAGES)
 
 
-def _simulation() -> ModuleType:
-    # Imported on first use: installing the notice must not load the dynamics kernels.
-    return importlib.import_module("dynamics.simulate")
+def _lane_cached() -> bool:
+    """Whether numba's disk cache has an entry for the verifying simulation's lane kernel (the
+    last a first plan compiles: with it cached, the run is warm), looked up without importing
+    ``dynamics``: numba's own cache locators give the directory of ``dynamics/simulate.py``'s
+    entries. True when that cannot be told (the first compilation then decides)."""
+    from numba.core.caching import CacheImpl
+
+    spec = importlib.util.find_spec("dynamics")
+    if spec is None or not spec.submodule_search_locations:
+        return True
+    source = os.path.join(next(iter(spec.submodule_search_locations)), "simulate.py")
+    stand_in = SimpleNamespace(__code__=SimpleNamespace(co_firstlineno=0))  # read: the line
+    for locator_class in CacheImpl._locator_classes:
+        locator = locator_class.from_function(stand_in, source)
+        if locator is not None:
+            return any(Path(locator.get_cache_path()).glob("simulate._run_lane-*.nbi"))
+    return True
 
 
-def _start_helper(command: Sequence[str]) -> subprocess.Popen:
-    """``command`` in the background, silent, with this checkout's packages first on its path."""
-    root = str(Path(__file__).resolve().parents[1])
-    path = os.environ.get("PYTHONPATH")
-    env = dict(os.environ, PYTHONPATH=root + (os.pathsep + path if path else ""))
-    return subprocess.Popen(
-        list(command),
-        env=env,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+def _start_helper(run: Callable[[], None]) -> BaseProcess:
+    """``run`` in a forked process: it starts with this process's imports (the planner's, a
+    second or more of CPU a fresh interpreter would spend again); daemonic, so it ends with this
+    process at the latest."""
+    process = multiprocessing.get_context("fork").Process(
+        target=_helper_main, args=(run,), name="omniplan-compile-helper", daemon=True
     )
+    process.start()
+    return process
+
+
+def _helper_main(run: Callable[[], None]) -> None:
+    if sys.platform == "linux":
+        # Ended with this process even when it is killed (a daemonic child is ended only at a
+        # normal exit): prctl(PR_SET_PDEATHSIG, SIGTERM).
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)
+    # The fork has this process's notice and output: the helper reports nothing.
+    if _installed is not None:
+        event.unregister("numba:compile", _installed)
+    devnull = os.open(os.devnull, os.O_RDWR)
+    for fd in (1, 2):
+        os.dup2(devnull, fd)
+    sys.stdout = sys.stderr = open(os.devnull, "w")  # noqa: SIM115 (for the process's life)
+    run()
 
 
 def install(
-    stream: TextIO | None = None, helper: Sequence[str] | None = HELPER_COMMAND
+    stream: TextIO | None = None, helper: Callable[[], None] | None = warm_late
 ) -> CompileNotice:
-    """Register a ``CompileNotice`` for the rest of the process and return it; ``helper``: the
-    helper process's command line, ``None`` for none."""
+    """Register a ``CompileNotice`` for the rest of the process and claim its compilations
+    (``api.compile_claims``, until ``finish``); return the notice. ``helper``: what the helper
+    process runs, ``None`` for no helper."""
+    global _installed
     notice = CompileNotice(stream, helper)
     event.register("numba:compile", notice)
+    compile_claims.install(spare=_spare)
+    _installed = notice
     return notice
+
+
+def expect_planning() -> None:
+    """Called by a command about to plan, once it has imported the planner: on a first run,
+    start the installed notice's helper."""
+    if _installed is not None and not _lane_cached():
+        from numba.core.registry import cpu_target
+
+        # numba's CPU target (LLVM and the lowering registries, ~0.4 s of CPU), which this
+        # process builds at its first compilation anyway, built before the fork: the helper
+        # starts with it.
+        cpu_target.target_context.refresh()
+        _installed.start_helper()
+
+
+def _spare() -> list[compile_claims.Spare]:
+    """What this process compiles while it would wait for the helper: the helper's kernels of
+    known signatures (not its lane, which it reaches by running simulations: those must not
+    run inside a compilation, which holds numba's lock while its threads would need it)."""
+    # Imported on first use: installing the notice must not load the kernels.
+    from api.warmup import late_steps
+
+    return late_steps()[:-1]

@@ -1,27 +1,31 @@
 """omniplan warmup: after it, the example plan and the simulations compile nothing and each
 planner kernel has one specialisation; the CLI notice appears exactly when kernels are compiled;
-the first planner kernel compiled starts the helper process that compiles the speed profile's
-kernels and the simulation alongside, and the notice's end stops it."""
+a first plan (no lane in the cache) forks the helper process that compiles the plan's later
+kernels and the simulation alongside, silently, and the notice's end stops it."""
 
 from __future__ import annotations
 
 import io
 import json
+import os
 import subprocess
 import sys
+import time
 
 from tests.conftest import REPO_ROOT
 
 _SCRIPT = """
 import json, sys
-from api.compile_notice import install
+from api.compile_notice import _lane_cached, install
 from api.warmup import kernels, warm_all, warm_late
 first = warm_all()
+lane_cached = _lane_cached()
 notice = install(sys.stderr, helper=None)
 second = warm_all()
 warm_late()  # the helper's kernels are the plan's and the simulation's: nothing new
 twice = [k for k, d in kernels().items() if k.startswith("planner.") and len(d.signatures) > 1]
-print(json.dumps({"first": list(first.kernels), "compiled_after": notice.kernels, "twice": twice}))
+print(json.dumps({"first": list(first.kernels), "compiled_after": notice.kernels, "twice": twice,
+                  "lane_cached": lane_cached}))
 """
 
 
@@ -41,6 +45,38 @@ def test_after_warmup_nothing_compiles() -> None:
     assert "dynamics.simulate._run_lane" in out["first"]
     assert "dynamics.model.inverse_dynamics_batch_kernel" in out["first"]
     assert "compiling kernels" not in proc.stderr
+    assert out["lane_cached"]  # a later plan starts no compile helper before its first compile
+
+
+def test_an_empty_cache_has_no_lane(tmp_path) -> None:
+    code = "from api.compile_notice import _lane_cached; print(_lane_cached())"
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), PYTHONPATH=str(REPO_ROOT))
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == "False"
+
+
+def test_expect_planning_starts_the_helper_on_a_first_run_only(monkeypatch) -> None:
+    from numba.core import event
+
+    from api import compile_notice
+
+    notice = compile_notice.install(io.StringIO(), helper=lambda: time.sleep(600))
+    try:
+        monkeypatch.setattr(compile_notice, "_lane_cached", lambda: True)
+        compile_notice.expect_planning()
+        assert notice.helper is None  # warm: nothing to compile ahead
+        monkeypatch.setattr(compile_notice, "_lane_cached", lambda: False)
+        compile_notice.expect_planning()
+        helper = notice.helper
+        assert helper is not None and helper.is_alive()
+        compile_notice.expect_planning()
+        assert notice.helper is helper  # one helper per process
+    finally:
+        event.unregister("numba:compile", notice)
+        notice.finish()
+    assert helper.exitcode is not None  # stopped and reaped, not left running
 
 
 def test_notice_names_the_first_compile_and_its_time() -> None:
@@ -71,57 +107,27 @@ def test_notice_names_the_first_compile_and_its_time() -> None:
     assert len(lines) == 2
 
 
-def test_first_planner_compile_starts_one_helper_and_finish_stops_it() -> None:
-    from numba import njit
-    from numba.core import event
+def test_the_helper_runs_warm_late_silently(capfd) -> None:
+    from api import compile_notice
 
-    from api.compile_notice import _simulation, install
+    def noisy() -> None:
+        print("from the helper")
+        print("from the helper", file=sys.stderr)
 
-    sleeper = (sys.executable, "-c", "import time; time.sleep(600)")
-    notice = install(io.StringIO(), helper=sleeper)
-
-    def kernel_of(module: str):
-        def triple(x):
-            return 3 * x
-
-        triple.__module__ = module  # never cached: each of these compiles
-        return njit(triple)
-
-    try:
-        assert kernel_of("dynamics.test_kernel")(2) == 6
-        assert notice.helper is None  # a dynamics-only command plans nothing
-        assert kernel_of("planner.test_kernel")(2) == 6
-        helper = notice.helper
-        assert helper is not None and helper.poll() is None
-        assert kernel_of("planner.test_kernel_2")(2) == 6
-        assert notice.helper is helper  # one helper per process
-        # The first simulation waits for it (here, gives up at the timeout).
-        assert notice.wait_for_helper in _simulation().before_first_lane
-        notice.wait_for_helper(timeout_s=0.1)
-    finally:
-        event.unregister("numba:compile", notice)
-        notice.finish()
-    assert helper.returncode is not None  # stopped and reaped, not left running
-    assert notice.wait_for_helper not in _simulation().before_first_lane
-    assert notice.kernels == 3
+    helper = compile_notice._start_helper(noisy)
+    helper.join(timeout=60)
+    assert helper.exitcode == 0
+    assert capfd.readouterr() == ("", "")  # the helper's output goes nowhere
+    helper = compile_notice._start_helper(compile_notice.warm_late)  # the real one
+    helper.join(timeout=1200)
+    assert helper.exitcode == 0
 
 
-def test_waiting_for_the_helper_returns_once_it_has_ended() -> None:
-    from api.compile_notice import CompileNotice, _start_helper
+def test_the_plan_spares_the_helpers_kernels_but_not_its_lane() -> None:
+    # The lane is reached by running simulations, which must not run inside a compilation.
+    from api.compile_notice import _spare
+    from api.warmup import helper_kernels, late_steps
+    from dynamics.simulate import _run_lane
 
-    notice = CompileNotice(io.StringIO())
-    notice.wait_for_helper()  # no helper: nothing to wait for
-    notice.helper = _start_helper((sys.executable, "-c", "import time; time.sleep(1)"))
-    notice.wait_for_helper()
-    assert notice.helper.returncode == 0
-
-
-def test_the_helper_runs_this_checkouts_warm_late(tmp_path, monkeypatch) -> None:
-    from api.compile_notice import HELPER_COMMAND, _start_helper
-
-    monkeypatch.chdir(tmp_path)  # not the checkout: its packages come from PYTHONPATH
-    monkeypatch.delenv("PYTHONPATH", raising=False)
-    here = str(REPO_ROOT / "api")
-    probe = f"import api, sys; sys.exit(0 if api.__file__.startswith({here!r}) else 3)"
-    assert _start_helper((sys.executable, "-c", probe)).wait(timeout=120) == 0
-    assert _start_helper(HELPER_COMMAND).wait(timeout=1200) == 0
+    assert [k for k, _ in _spare()] == [k for k, _ in helper_kernels()]
+    assert late_steps()[-1][0] is _run_lane
