@@ -134,8 +134,8 @@ class FairGate:
     """A per-client fair share of the service process's own work for plan requests.
 
     The plan pool's per-client share bounds the workers, not the service process: a request's
-    look-ups (its map, vehicle and prepared map in the store), an answer from stored plans
-    (which needs no worker) and the writes of results all take the service process's CPU (one
+    look-ups (its map, vehicle and prepared map in the store) and an answer from stored plans
+    (which needs no worker) with its write take the service process's CPU (one
     interpreter: its event loop, its threads, the store's writes). A client repeating its
     queries back to back would take it from everyone else. The gate lets at most ``slots`` of
     that work run at once, at most ``client_share`` of them (at least one) for one client; a
@@ -231,7 +231,7 @@ class FairGate:
         if mine >= self.client_places:
             raise BusyError(
                 f"this client has {mine} plan requests in the service process (look-ups, "
-                f"answers from stored plans, writes), its share ({self.client_places}, from "
+                f"answers from stored plans), its share ({self.client_places}, from "
                 "OMNIPLAN_CLIENT_MAX_SHARE and OMNIPLAN_MAX_QUEUED_PLANS); retry in about 1 s",
                 1,
                 reason="client",

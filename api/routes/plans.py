@@ -17,6 +17,7 @@ from api.deps import (
     busy_problem,
     client_id,
     deadline_at,
+    off_loop,
     prepared_now,
     require_map,
     resolve_vehicle,
@@ -194,10 +195,11 @@ def _answered(answer: tuple[PlanRow, JSONWithText]) -> Response:
 async def create_plan(
     request: Request, response: Response, body: PlanRequest, map_id: str
 ) -> dict[str, Any] | Response:
-    """The service process's own work (store reads, an answer from stored plans, writes) runs
-    within the client's share of it (``api.answers.FairGate``); what waits for others (the
+    """The service process's own work (store reads, an answer from stored plans and its write)
+    runs within the client's share of it (``api.answers.FairGate``); what waits for others (the
     map's preparation, the plan pool) holds no place there, so a client flooding the service
-    cannot take the places another client's requests need."""
+    cannot take the places another client's requests need. A fresh plan's write takes no place:
+    the client paid a worker for it, so it is never refused."""
     options = set_options(body.options)
     try:
         worker.plan_options(options)  # the core's own checks, before queueing
@@ -226,8 +228,9 @@ async def create_plan(
             )
     ends_at = deadline_at(request)
     reply = await _plan(request, row, prep, query.start, query.goal, options, vehicle, ends_at)
-    key = query.key(prep, vehicle)
-    plan = await _in_share(request, ends_at, _keep, request, key, row.id, reply, query)
+    # Outside the gate: a finished plan is never refused or cut short at its write (the plan
+    # pool's share already bounds a client's fresh plans, one write each).
+    plan = await off_loop(_keep, request, query.key(prep, vehicle), row.id, reply, query)
     response.headers["Location"] = f"/v1/plans/{plan.id}"
     return _out(plan)
 

@@ -606,6 +606,72 @@ def test_a_client_flooding_stored_answers_gets_429_while_another_gets_its_answer
         assert c.post(url, json=hammer_q, headers=hammer).status_code == 200
 
 
+def test_a_finished_plan_is_written_while_its_clients_places_are_taken(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """A plan the client paid a worker for is stored and answered even when, as it returns,
+    the client's places in the service process's share are all taken (review finding: its
+    write went through the gate and got 429, the result thrown away)."""
+    from api import worker
+
+    # The gate makes 1 of a client's calls at once and holds 2 of them (1 made, 1 waiting).
+    with make_client(
+        tmp_path, max_queued_plans=2, client_max_share=0.5, client_header="X-Client-Id"
+    ) as c:
+        svc = c.app.state.service
+        hall = c.post("/v1/maps", json=square_map()).json()["id"]
+        url, who = f"/v1/maps/{hall}/plans", {"X-Client-Id": "fleet"}
+        stored_q = {"start": START, "goal": GOAL}
+        fresh_q = {"start": GOAL, "goal": START}
+        assert c.post(url, json=stored_q, headers=who).status_code == 200  # now a stored answer
+        planning, plan_release, answer_release = (threading.Event() for _ in range(3))
+        real_plan, real_add = worker.plan_task, svc.store.add_plan
+
+        def held_plan(*args, **kwargs):  # the fresh plan returns once the places are taken
+            planning.set()
+            assert plan_release.wait(60)
+            return real_plan(*args, **kwargs)
+
+        def add_plan(map_id, request_json, result_json):  # the stored answers hang in it
+            if request_json["start"] == stored_q["start"]:
+                assert answer_release.wait(60)
+            return real_add(map_id, request_json, result_json)
+
+        monkeypatch.setattr(worker, "plan_task", held_plan)
+        svc.store.add_plan = add_plan
+        replies: dict = {}
+        fresh = threading.Thread(
+            target=lambda: replies.update(fresh=c.post(url, json=fresh_q, headers=who))
+        )
+        answers = [
+            threading.Thread(target=lambda: c.post(url, json=stored_q, headers=who))
+            for _ in range(2)
+        ]
+        try:
+            fresh.start()
+            assert planning.wait(60)
+            for t in answers:
+                t.start()
+            deadline = time.monotonic() + 30
+            while svc.answering.in_gate("h:fleet") < 2:  # the client's places: all taken
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+            plan_release.set()
+            fresh.join(60)
+            r = replies["fresh"]
+            assert r.status_code == 200, r.text
+            plan = r.json()
+            assert plan["status"] == "ok" and plan["start"] == fresh_q["start"]
+            kept = c.get(f"/v1/plans/{plan['id']}")
+            assert kept.status_code == 200 and kept.json() == plan
+            assert svc.answering.in_gate("h:fleet") == 2  # it took no place of theirs
+        finally:
+            plan_release.set()
+            answer_release.set()
+        for t in answers:
+            t.join(60)
+
+
 def test_a_plan_not_among_the_stored_ones_is_not_kept(client, hall, monkeypatch) -> None:
     from api import worker
 
