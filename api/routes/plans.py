@@ -11,7 +11,7 @@ from typing import Annotated, Any, TypeVar
 from fastapi import APIRouter, Query, Request, Response
 
 from api import outcomes, worker
-from api.answers import StoredAnswer, answer_key
+from api.answers import answer_key
 from api.deps import (
     Prepared,
     busy_problem,
@@ -122,10 +122,14 @@ class _LookedUp:
     answer: tuple[PlanRow, JSONWithText] | None = None
 
 
-def _write_answer(
-    request: Request, map_id: str, found: StoredAnswer, query: _Query
-) -> tuple[PlanRow, JSONWithText]:
-    """A stored answer written as a new plan (blocking)."""
+def _from_answers(
+    request: Request, map_id: str, key: str, query: _Query
+) -> tuple[PlanRow, JSONWithText] | None:
+    """The query's stored answer (``key``) written as a new plan, or ``None`` when the query
+    was not answered before (blocking)."""
+    found = service(request).answers.get(key)
+    if found is None:
+        return None
     result = found.answered_in(time.perf_counter() - query.t0)
     return store(request).add_plan(map_id, query.stored, result), result
 
@@ -141,8 +145,7 @@ def _look_up(
     prep = prepared_now(request, row, resolved, geojson=False)
     if prep is None:
         return _LookedUp(row, resolved, None)
-    found = service(request).answers.get(query.key(prep, resolved))
-    answer = None if found is None else _write_answer(request, row.id, found, query)
+    answer = _from_answers(request, row.id, query.key(prep, resolved), query)
     return _LookedUp(row, resolved, prep, answer)
 
 
@@ -220,12 +223,10 @@ async def create_plan(
     row, vehicle, prep = found.row, found.vehicle, found.prep
     if prep is None:
         prep = await wait_prepared(request, row, vehicle, geojson=False)
-        answer = service(request).answers.get(query.key(prep, vehicle))
+        key, until = query.key(prep, vehicle), deadline_at(request)
+        answer = await _in_share(request, until, _from_answers, request, row.id, key, query)
         if answer is not None:
-            until = deadline_at(request)
-            return _answered(
-                await _in_share(request, until, _write_answer, request, row.id, answer, query)
-            )
+            return _answered(answer)
     ends_at = deadline_at(request)
     reply = await _plan(request, row, prep, query.start, query.goal, options, vehicle, ends_at)
     # Outside the gate: a finished plan is never refused or cut short at its write (the plan
