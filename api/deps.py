@@ -248,8 +248,10 @@ async def wait_prepared(
     row: MapRow,
     vehicle: dict[str, Any] | None = None,
     geojson: GeoJSONColumns = True,
+    until: float | None = None,
 ) -> Prepared:
-    """Start the map's preparation (or join the one under way) and wait for it.
+    """Start the map's preparation (or join the one under way) and wait for it, until the
+    request's deadline ``until`` (``time.time()`` epoch s; ``None``: ``deadline_at`` now).
 
     Over its client's share of the preparation queue the preparation waits for a place within
     the request's deadline, as a plan does (429 ``client-busy`` once the client's waiting places
@@ -260,7 +262,7 @@ async def wait_prepared(
     svc = service(request)
     preps = svc.preparations
     _check_preparing_read(request)
-    deadline_s = svc.settings.plan_deadline_s
+    deadline_s = max(0.0, (deadline_at(request) if until is None else until) - time.time())
     try:
         shared = await off_loop(preps.start, row, client_id(request), vehicle, deadline_s)
     except BusyError as exc:

@@ -61,9 +61,9 @@ async def _plan(
     ends_at: float,
 ) -> worker.PlanReply:
     """The plan pool's reply for a query with a result; the problem for one without.
-    ``ends_at``: the plan's deadline (``deadline_at``), one absolute instant for the 504 and the
-    worker, so a plan that waited in the queue stops with its request instead of running a full
-    deadline after it."""
+    ``ends_at``: the request's deadline (``deadline_at`` at its arrival), one absolute instant
+    for the 504 and the worker, so a plan that waited (for its map's preparation, in the queue)
+    stops with its request instead of running a full deadline after it."""
     deadline = service(request).settings.plan_deadline_s
     out = await run_with_deadline(
         request,
@@ -215,19 +215,17 @@ async def create_plan(
         {**body.model_dump(), "options": options},
         time.perf_counter(),
     )
-    found = await _in_share(
-        request, deadline_at(request), _look_up, request, map_id, body.vehicle, query
-    )
+    ends_at = deadline_at(request)  # one deadline for all the request's waits and its plan
+    found = await _in_share(request, ends_at, _look_up, request, map_id, body.vehicle, query)
     if found.answer is not None:  # a repeated query: no worker, no queue behind fresh plans
         return _answered(found.answer)
     row, vehicle, prep = found.row, found.vehicle, found.prep
     if prep is None:
-        prep = await wait_prepared(request, row, vehicle, geojson=False)
-        key, until = query.key(prep, vehicle), deadline_at(request)
-        answer = await _in_share(request, until, _from_answers, request, row.id, key, query)
+        prep = await wait_prepared(request, row, vehicle, geojson=False, until=ends_at)
+        key = query.key(prep, vehicle)
+        answer = await _in_share(request, ends_at, _from_answers, request, row.id, key, query)
         if answer is not None:
             return _answered(answer)
-    ends_at = deadline_at(request)
     reply = await _plan(request, row, prep, query.start, query.goal, options, vehicle, ends_at)
     # Outside the gate: a finished plan is never refused or cut short at its write (the plan
     # pool's share already bounds a client's fresh plans, one write each).

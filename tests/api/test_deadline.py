@@ -253,3 +253,34 @@ def test_batch_item_past_its_budget_is_recorded_as_a_timeout(tmp_path: Path, mon
     assert items[0]["result"]["status"] == items[2]["result"]["status"] == "ok"
     (agg,) = status["aggregates"].values()
     assert agg["n_failed"] == 1 and agg["n_queries"] == 2
+
+
+def test_a_plan_request_has_one_deadline_from_its_arrival(tmp_path: Path, monkeypatch) -> None:
+    """The wait for the map's preparation counts against the request's deadline: the plan gets
+    what remains of it, not a fresh one (review finding: three fresh deadlines, one per wait,
+    let a request take about 3x OMNIPLAN_PLAN_DEADLINE_S)."""
+    real_prepare, real_plan = worker.prepare_task, worker.plan_task
+    prepared_at: list[float] = []
+    ends: list[float] = []
+
+    def prepare(*args, **kwargs):
+        out = real_prepare(*args, **kwargs)
+        prepared_at.append(time.time())
+        return out
+
+    def plan(*args, **kwargs):
+        ends.append(args[7])  # deadline_at_s: the absolute instant the worker holds to
+        return real_plan(*args, **kwargs)
+
+    monkeypatch.setattr(worker, "prepare_task", prepare)
+    monkeypatch.setattr(worker, "plan_task", plan)
+    deadline_s = 60.0
+    with make_client(tmp_path, plan_deadline_s=deadline_s) as c:
+        hall = c.post("/v1/maps", json=square_map()).json()["id"]
+        sent = time.time()
+        r = c.post(f"/v1/maps/{hall}/plans", json={"start": START, "goal": GOAL})
+        assert r.status_code == 200, r.text
+    # Prepared on the request's arrival, once; its plan's deadline counts from the arrival,
+    # which came before the preparation ended.
+    assert len(prepared_at) == 1 and len(ends) == 1
+    assert sent + deadline_s <= ends[0] < prepared_at[0] + deadline_s
