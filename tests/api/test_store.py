@@ -7,9 +7,11 @@ Every test but the SQLite pragma check runs on SQLite and on PostgreSQL (``datab
 from __future__ import annotations
 
 import sqlite3
+import threading
 from pathlib import Path
 
 import pytest
+from sqlalchemy import event
 from sqlalchemy.exc import SQLAlchemyError
 
 from api.store import Store
@@ -190,3 +192,43 @@ def test_stores_created_at_once_share_one_schema(database: Database) -> None:
     assert all(s.get_map(row.id).name == "m" for s in stores)
     for s in stores:
         s.close()
+
+
+def _impatient(store: Store) -> None:
+    """``store``'s SQLite connections give up at once on a locked database (busy timeout 0),
+    so a writer let in while another one writes fails instead of polling."""
+
+    def no_wait(dbapi_conn, _record) -> None:
+        dbapi_conn.execute("PRAGMA busy_timeout=0")
+
+    event.listen(store.engine, "connect", no_wait)
+    store.engine.dispose()  # the connections made so far kept their timeout
+
+
+def test_this_processs_sqlite_writers_take_turns(sqlite_store: Store) -> None:
+    """Writers on several threads queue on the store's write lock, each let in as the previous
+    one commits, so none meets SQLite's busy handler ("database is locked" at busy timeout 0)."""
+    store = sqlite_store
+    _impatient(store)
+    with store.engine.connect() as conn:
+        assert conn.connection.dbapi_connection.execute("PRAGMA busy_timeout").fetchone() == (0,)
+    map_id = store.add_map("m", "h", "json", {"a": 1}).id
+    n_threads, n_writes = 8, 25
+    at_once = threading.Barrier(n_threads)
+    errors: list[BaseException] = []
+
+    def write(i: int) -> None:
+        at_once.wait(30)
+        try:
+            for j in range(n_writes):
+                store.add_plan(map_id, {"q": [i, j]}, {"status": "ok", "r": [i, j] * 50})
+        except BaseException as exc:  # reported below, with the others
+            errors.append(exc)
+
+    threads = [threading.Thread(target=write, args=(i,)) for i in range(n_threads)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert errors == []
+    assert store.count_plans(map_id=map_id) == n_threads * n_writes
