@@ -111,23 +111,26 @@ class StoredAnswers:
             self.hits += 1
             return found
 
-    def put(self, key: str, result: Mapping[str, Any]) -> None:
-        """Keep ``result`` under ``key``, dropping the least recently used past the budget."""
+    def put(self, key: str, result: Mapping[str, Any]) -> StoredAnswer | None:
+        """Keep ``result`` under ``key``, dropping the least recently used past the budget:
+        the kept answer (its JSON text made), or ``None`` when it is not kept."""
         try:
             text = _text(result)
         except ValueError:  # a non-finite number: not JSON; the normal reply path answers it
-            return
+            return None
         if len(text) > self.max_bytes:
-            return
+            return None
+        kept = StoredAnswer(result, text)
         with self._lock:
             old = self._results.pop(key, None)
             if old is not None:
                 self._bytes -= len(old.text)
-            self._results[key] = StoredAnswer(result, text)
+            self._results[key] = kept
             self._bytes += len(text)
             while self._bytes > self.max_bytes:
                 _, dropped = self._results.popitem(last=False)
                 self._bytes -= len(dropped.text)
+        return kept
 
 
 class FairGate:

@@ -200,6 +200,11 @@ def _json_serializer(value: Any) -> str:
     return value.text if isinstance(value, JSONWithText) else json.dumps(value)
 
 
+def _with_text(value: dict[str, Any]) -> JSONWithText:
+    """``value`` with its JSON text, made now: before a write takes the store's write lock."""
+    return value if isinstance(value, JSONWithText) else JSONWithText(value, json.dumps(value))
+
+
 def make_engine(url: str) -> Engine:
     """An engine for ``url``; SQLite files get WAL, busy timeout and foreign keys. JSON columns
     take a ``JSONWithText``'s text without serialising it again."""
@@ -537,12 +542,14 @@ class Store:
     def add_plan(
         self, map_id: str, request_json: dict[str, Any], result_json: dict[str, Any]
     ) -> PlanRow:
+        """A new plan row. Its JSON is made before the write lock is taken: a long route's
+        result is megabytes of it, and every writer of this process would wait for it."""
         row = PlanRow(
             id=new_id(),
             map_id=map_id,
             status=str(result_json.get("status", "")),
-            request_json=request_json,
-            result_json=result_json,
+            request_json=_with_text(request_json),
+            result_json=_with_text(result_json),
             created_at=_now(),
         )
         with self._writing() as s:

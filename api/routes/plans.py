@@ -153,10 +153,13 @@ def _keep(
     request: Request, key: str, map_id: str, reply: worker.PlanReply, query: _Query
 ) -> PlanRow:
     """A fresh plan's result written as a plan, and kept to answer the query again when its
-    worker stored it (blocking)."""
-    if reply.stored:
-        service(request).answers.put(key, reply.outcome.result)
-    return store(request).add_plan(map_id, query.stored, dict(reply.outcome.result))
+    worker stored it (blocking). A kept result is written with the JSON text made to keep it,
+    not serialised again."""
+    result = reply.outcome.result
+    kept = service(request).answers.put(key, result) if reply.stored else None
+    if kept is None or "compute_time_s" not in result:
+        return store(request).add_plan(map_id, query.stored, dict(result))
+    return store(request).add_plan(map_id, query.stored, kept.answered_in(result["compute_time_s"]))
 
 
 async def _in_share(request: Request, until: float, fn: Callable[..., R], *args: Any) -> R:

@@ -6,6 +6,7 @@ Every test but the SQLite pragma check runs on SQLite and on PostgreSQL (``datab
 
 from __future__ import annotations
 
+import json
 import sqlite3
 import threading
 from pathlib import Path
@@ -232,3 +233,24 @@ def test_this_processs_sqlite_writers_take_turns(sqlite_store: Store) -> None:
         t.join(120)
     assert errors == []
     assert store.count_plans(map_id=map_id) == n_threads * n_writes
+
+
+def test_a_plan_is_serialised_before_the_write_lock(sqlite_store: Store, monkeypatch) -> None:
+    """The JSON of a plan's request and result is made before the process-wide SQLite write
+    lock is taken, so writers queue only for the write itself (review finding: a result of
+    megabytes was serialised inside the lock)."""
+    store = sqlite_store
+    map_id = store.add_map("m", "h", "json", {"a": 1}).id
+    real, in_lock = json.dumps, []
+
+    def dumps(obj, *args, **kwargs):
+        in_lock.append(store._write_lock.locked())
+        return real(obj, *args, **kwargs)
+
+    monkeypatch.setattr(json, "dumps", dumps)
+    request, result = {"start": [1, 2]}, {"status": "ok", "path": [[0.5, 1.5]] * 100}
+    row = store.add_plan(map_id, request, result)
+    monkeypatch.undo()
+    assert in_lock and not any(in_lock)
+    got = store.get_plan(row.id)
+    assert got.request_json == request and got.result_json == result and got.status == "ok"
