@@ -606,6 +606,27 @@ def test_a_client_flooding_stored_answers_gets_429_while_another_gets_its_answer
         assert c.post(url, json=hammer_q, headers=hammer).status_code == 200
 
 
+def test_a_fresh_plan_kept_to_answer_again_is_serialised_once(client, hall, monkeypatch) -> None:
+    """Its JSON text is made once, to keep it among the stored answers, and that text is what
+    the store writes (review finding: serialised again for the plan row)."""
+    import json
+
+    real, results = json.dumps, []
+
+    def dumps(obj, *args, **kwargs):
+        if isinstance(obj, dict) and "duration_s" in obj and "status" in obj:  # a plan result
+            results.append(obj["status"])
+        return real(obj, *args, **kwargs)
+
+    monkeypatch.setattr(json, "dumps", dumps)
+    r = client.post(f"/v1/maps/{hall}/plans", json={"start": START, "goal": GOAL})
+    monkeypatch.undo()
+    assert r.status_code == 200, r.text
+    assert len(client.app.state.service.answers) == 1  # kept to answer it again
+    assert results == ["ok"]
+    assert client.get(f"/v1/plans/{r.json()['id']}").json() == r.json()
+
+
 def test_a_finished_plan_is_written_while_its_clients_places_are_taken(
     tmp_path: Path, monkeypatch
 ) -> None:
