@@ -686,11 +686,11 @@ def test_a_finished_plan_is_written_while_its_clients_places_are_taken(
             kept = c.get(f"/v1/plans/{plan['id']}")
             assert kept.status_code == 200 and kept.json() == plan
             assert svc.answering.in_gate("h:fleet") == 2  # it took no place of theirs
-        finally:
+        finally:  # every request ends before the client closes, also when an assert failed
             plan_release.set()
             answer_release.set()
-        for t in answers:
-            t.join(60)
+            for t in [fresh, *answers]:
+                t.join(60)
 
 
 def test_a_plan_not_among_the_stored_ones_is_not_kept(client, hall, monkeypatch) -> None:
