@@ -17,7 +17,7 @@ lane writes only its own slices, so results are bit-identical whatever the threa
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -412,12 +412,6 @@ def _run_lane(
     summ[SM_STOPPED] = 1.0 if stopped else 0.0
 
 
-#: Called (no arguments) before lanes run while the lane kernel is not yet compiled or loaded in
-#: this process. ``api.compile_notice`` waits here for its helper process, which compiles the lane
-#: into the on-disk cache on a first run, so that this process loads it rather than compile it too.
-before_first_lane: list[Callable[[], None]] = []
-
-
 def _run_lanes(
     meta,
     refs,
@@ -467,10 +461,6 @@ def _run_lanes(
             *carry[k],
         )
 
-    # (With numba's JIT off the lane is a plain function: nothing to compile, no signatures.)
-    if not getattr(_run_lane, "signatures", True):
-        for hook in list(before_first_lane):
-            hook()
     n_lanes = meta.shape[0]
     if threads <= 1 or n_lanes == 1:
         for k in range(n_lanes):

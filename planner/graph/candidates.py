@@ -638,7 +638,9 @@ def _heap_search(
 
     On a small graph (a few dozen states: the Nav2 warehouse's skeleton) scipy's compiled
     search costs ~0.1 ms a call in its set-up, several times this loop's; it stops at the
-    target too.
+    target too. Between routes of equal cost it keeps the first found (the heap breaks ties
+    by state id), which need not be scipy's: both are shortest, and the candidates that follow
+    are penalised from whichever came first.
     """
     ptr, nxt, w = indptr.tolist(), dst.tolist(), weight.tolist()
     dist = {source: 0.0}

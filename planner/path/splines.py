@@ -256,7 +256,6 @@ def _power_table(t, c, k, density, gauss_x, gauss_w):
     coef = np.zeros((k + 1, m_x, 2))
     local = np.empty((k + 1, 2))
     work = np.empty((k + 1, 2))
-    fact = 1.0
     for i in range(m_x):
         j = span[i]
         for p in range(k + 1):

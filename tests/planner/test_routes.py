@@ -678,15 +678,20 @@ def test_separation_test_agrees_with_geos_hausdorff(a, b, delta, shift):
     n=st.integers(2, 40),
     density=st.floats(0.5, 4.0),
     seed=st.integers(0, 2**32 - 1),
+    ties=st.booleans(),
 )
-def test_heap_search_finds_scipys_shortest_distances(n, density, seed):
+def test_heap_search_finds_scipys_shortest_distances(n, density, seed, ties):
     # parallel transitions and self-loops included: the path it returns has scipy's distance,
-    # and it finds a path exactly when scipy's search reaches the target
+    # and it finds a path exactly when scipy's search reaches the target; with small integer
+    # weights many paths tie, and any of them is a shortest one
     rng = np.random.default_rng(seed)
     e = int(density * n)
     src = np.sort(rng.integers(0, n, e))
     dst = rng.integers(0, n, e)
-    w = rng.choice([0.5, 1.0, 1.5], e) * rng.uniform(0.5, 1.5, e)
+    if ties:
+        w = rng.integers(1, 4, e).astype(float)
+    else:
+        w = rng.choice([0.5, 1.0, 1.5], e) * rng.uniform(0.5, 1.5, e)
     indptr = np.searchsorted(src, np.arange(n + 1))
     graph = csr_matrix((w, dst, indptr), shape=(n, n))
     truth = dijkstra(graph, indices=0, min_only=True)
