@@ -7,6 +7,9 @@ an empty square hall of ``--side`` metres whose preparation takes minutes. Then:
 1. unloaded: one client plans the example query ``--plans`` times, one after another;
 2. loaded: the same, while ``--hammers`` threads of a second client loop over
    ``GET /v1/maps/{huge}/territory``, plans on the huge map and plans on the example map.
+   The hammer runs in a process of its own, as another client machine would: threads in the
+   victim's process reading its 150 kB answers added ~15 ms of the bench's own GIL contention to
+   the victim's loaded p95 (server-side 37 ms vs client-side 52 ms).
 
 Figure: p95 plan latency loaded vs unloaded from the same run (goal ≤ 2×); also how the
 hammer's requests were answered (what overload looks like: 503 + Retry-After, not 504s). Every
@@ -17,6 +20,7 @@ loop is bounded in count and time; the server and its workers are stopped at the
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
 import statistics
 import sys
@@ -78,9 +82,7 @@ def warm_both_workers(url: str, example: str, query: dict) -> None:
         t.join(600)
 
 
-def hammer(
-    url: str, requests: list[tuple[str, str, dict | None]], stop: threading.Event, out: Counter
-) -> None:
+def hammer(url: str, requests: list[tuple[str, str, dict | None]], stop, out: Counter) -> None:
     """One hammering thread cycling through ``requests``: bounded by ``stop`` and 2,000 calls."""
     with httpx.Client(base_url=url, timeout=120) as c:
         for i in range(2000):
@@ -94,6 +96,20 @@ def hammer(
                     stop.wait(min(float(r.headers.get("retry-after", "1")), 2.0))
             except httpx.HTTPError as exc:
                 out[type(exc).__name__] += 1
+
+
+def hammer_process(
+    url: str, calls: list[list[tuple[str, str, dict | None]]], stop, answers
+) -> None:
+    """The hammering client, in a process of its own: one thread per entry of ``calls``; the
+    status counts go to the ``answers`` queue once ``stop`` is set and every thread is done."""
+    out = Counter()
+    threads = [threading.Thread(target=hammer, args=(url, c, stop, out)) for c in calls]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(180)
+    answers.put(dict(out))
 
 
 def main() -> None:
@@ -127,7 +143,6 @@ def main() -> None:
                 load_before = os.getloadavg()[0]
                 unloaded, _ = plan_times(c, example, query, n_plans, compute_unloaded)
                 load_unloaded = os.getloadavg()[0]
-                stop, hammer_codes = threading.Event(), Counter()
                 # Half the threads keep the huge map's preparation wanted (reads and plans that
                 # wait for it), half keep plans running on the example map (the reverse query).
                 huge_calls = [
@@ -140,21 +155,21 @@ def main() -> None:
                 ]
                 reverse = {"start": query["goal"], "goal": query["start"]}
                 plan_calls = [("POST", f"/v1/maps/{example}/plans", reverse)]
-                threads = [
-                    threading.Thread(
-                        target=hammer,
-                        args=(server.url, huge_calls if i % 2 else plan_calls, stop, hammer_codes),
-                    )
-                    for i in range(args.hammers)
-                ]
-                for t in threads:
-                    t.start()
-                time.sleep(3.0)  # the hammer's preparation and plans are under way
-                loaded, victim_codes = plan_times(c, example, query, n_plans, compute_loaded)
-                load_loaded = os.getloadavg()[0]
-                stop.set()
-                for t in threads:
-                    t.join(180)
+                calls = [huge_calls if i % 2 else plan_calls for i in range(args.hammers)]
+                ctx = mp.get_context("spawn")
+                stop, answers = ctx.Event(), ctx.Queue()
+                proc = ctx.Process(target=hammer_process, args=(server.url, calls, stop, answers))
+                proc.start()
+                try:
+                    time.sleep(3.0)  # the hammer's preparation and plans are under way
+                    loaded, victim_codes = plan_times(c, example, query, n_plans, compute_loaded)
+                    load_loaded = os.getloadavg()[0]
+                finally:
+                    stop.set()
+                    hammer_codes = Counter(answers.get(timeout=240))
+                    proc.join(30)
+                    if proc.is_alive():
+                        proc.kill()
         finally:
             server.kill()
     base, under = p95(unloaded), p95(loaded)
