@@ -67,6 +67,13 @@ def plan_times(
     return times, codes
 
 
+def _stored(r: httpx.Response) -> str:
+    """The id of a map just uploaded; the server's answer itself if it did not store it."""
+    if r.status_code not in (200, 201):
+        raise SystemExit(f"map upload answered {r.status_code}: {r.text[:300]}")
+    return r.json()["id"]
+
+
 def warm_both_workers(url: str, example: str, query: dict) -> None:
     """Two clients at once, twice: each plan worker has loaded the example map."""
 
@@ -99,14 +106,16 @@ def hammer(url: str, requests: list[tuple[str, str, dict | None]], stop, out: Co
 
 
 def hammer_process(
-    url: str, calls: list[list[tuple[str, str, dict | None]]], stop, answers
+    url: str, calls: list[list[tuple[str, str, dict | None]]], stop, started, answers
 ) -> None:
-    """The hammering client, in a process of its own: one thread per entry of ``calls``; the
-    status counts go to the ``answers`` queue once ``stop`` is set and every thread is done."""
+    """The hammering client, in a process of its own: one thread per entry of ``calls``;
+    ``started`` is set once they run; the status counts go to the ``answers`` queue once
+    ``stop`` is set and every thread is done."""
     out = Counter()
     threads = [threading.Thread(target=hammer, args=(url, c, stop, out)) for c in calls]
     for t in threads:
         t.start()
+    started.set()
     for t in threads:
         t.join(180)
     answers.put(dict(out))
@@ -133,10 +142,10 @@ def main() -> None:
         ).start(timeout_s=180)
         try:
             with server.client(timeout_s=300) as c:
-                example = c.post("/v1/maps", json=map_to_geojson(m), headers=VICTIM).json()["id"]
+                example = _stored(c.post("/v1/maps", json=map_to_geojson(m), headers=VICTIM))
                 assert c.get(f"/v1/maps/{example}/territory", headers=VICTIM).status_code == 200
                 huge_map = square_map(side_m=side, name="huge")
-                huge = c.post("/v1/maps", json=huge_map, headers=HAMMER).json()["id"]
+                huge = _stored(c.post("/v1/maps", json=huge_map, headers=HAMMER))
                 warm_both_workers(server.url, example, query)
                 compute_unloaded: list[float] = []
                 compute_loaded: list[float] = []
@@ -157,10 +166,13 @@ def main() -> None:
                 plan_calls = [("POST", f"/v1/maps/{example}/plans", reverse)]
                 calls = [huge_calls if i % 2 else plan_calls for i in range(args.hammers)]
                 ctx = mp.get_context("spawn")
-                stop, answers = ctx.Event(), ctx.Queue()
-                proc = ctx.Process(target=hammer_process, args=(server.url, calls, stop, answers))
+                stop, started, answers = ctx.Event(), ctx.Event(), ctx.Queue()
+                args_ = (server.url, calls, stop, started, answers)
+                proc = ctx.Process(target=hammer_process, args=args_)
                 proc.start()
                 try:
+                    if not started.wait(120):
+                        raise SystemExit("the hammering process did not start within 120 s")
                     time.sleep(3.0)  # the hammer's preparation and plans are under way
                     loaded, victim_codes = plan_times(c, example, query, n_plans, compute_loaded)
                     load_loaded = os.getloadavg()[0]
