@@ -115,10 +115,11 @@ def _tighten_locally(
             floor = trials[k - 1] if k > 0 else current[0]
             return replace(ver, pending=finish, floor_s=float(floor.duration_s))
         k = _next_trial(base, weight > 0.0, verdicts, current[1])
+        if search.slow(trials[k]):
+            # Later rounds only tighten its τ further: nothing left can beat the bound, and
+            # running it on past its breach would tell nothing more.
+            return search.done(trials[k], verdicts[k], it, outpaced=True)
         tau, current = trials[k].tightening, (trials[k], search.in_full(trials[k], verdicts[k]))
-        if search.slow(current[0]):
-            # Later rounds only tighten its τ further: nothing left can beat the bound.
-            return search.done(*current, it, outpaced=True)
         if float(tau.min()) <= settings.min_tightening:
             break
     return search.done(*current, it)

@@ -58,8 +58,10 @@ class Verified:
 
     @property
     def passed(self) -> bool:
-        """Whether the verified profile passed."""
-        return self.verdict.passed
+        """Whether the verified profile passed (an ``outpaced`` search's never did: its last
+        trial was not run to the goal, so its verdict may say only that nothing failed up to
+        where it was run)."""
+        return self.verdict.passed and not self.outpaced
 
     @property
     def duration_s(self) -> float:

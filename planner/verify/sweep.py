@@ -116,13 +116,15 @@ def _sweep(
             )
             tau = _shrunk(tau, site, f_best, settings)
             done_m = max(done_m, end_m)
-        else:  # on from the strongest (if it is too slow to win, so is every later round)
+        else:  # on from the strongest
             best, tau = (trials[k], verdicts[k]), trials[k].tightening
+        if search.slow(best[0]):
+            # Later rounds only tighten its τ further: nothing left can beat the bound, and
+            # running it on to the goal would tell nothing more.
+            return search.done(*best, it, outpaced=True)
         current = _run_on(search, best)
         if current[1].passed:
             return search.done(*current, it)
-        if search.slow(current[0]):
-            return search.done(*current, it, outpaced=True)
         if float(tau.min()) <= settings.min_tightening:
             break
     return search.done(*current, it)

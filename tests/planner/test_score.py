@@ -476,3 +476,35 @@ def test_searches_count_every_run_they_simulate(arc_profile, monkeypatch):
     swept = verify_local(arc_profile, _clearance)  # the sweep's runs, counted alike
     assert swept.iterations > 1
     assert (swept.simulated_profiles, swept.simulated_cycles) == (seen["profiles"], seen["cycles"])
+
+
+def test_a_trial_too_slow_to_win_is_not_run_on(arc_profile, monkeypatch):
+    """Once the trial a search would go on from is at least ``bound_s`` slow, the search is
+    outpaced there: that trial is not run on (to the goal, or past its breach), so no profile
+    that slow is simulated twice (counted at ``verify_many``), and nothing is a pass."""
+    import planner.verify.search as search_mod
+
+    real = search_mod.verify_many
+    runs: dict[int, list] = {}
+
+    def counted(profiles, *args, **kwargs):
+        for p in profiles:
+            runs.setdefault(id(p), [p, 0])[1] += 1
+        return real(profiles, *args, **kwargs)
+
+    monkeypatch.setattr(search_mod, "verify_many", counted)
+    cfg = VerifySettings()
+    # Every trial that tightens anything is slower than the shaped, untightened profile.
+    bound = arc_profile.shaped(cfg.reference_shaping_s).duration_s + 1e-9
+    no_room = lambda s: np.full(np.size(s), 1e-7)  # noqa: E731
+    cases = (
+        (cfg, _clearance, (0.9, 0.75)),  # the sweep: a slow trial cures the slip's site
+        (cfg, no_room, (0.9, 0.75)),  # the sweep: a slow trial fails on tracking, not stopped
+        (ROUNDS, _clearance, (0.99, 0.98)),  # the rounds: a slow trial stops at its slip
+    )
+    for settings_, clearance, factors in cases:
+        runs.clear()
+        ver = verify_local(arc_profile, clearance, settings_, factors, bound_s=bound)
+        assert ver.outpaced and not ver.passed
+        slow = [n for p, n in runs.values() if p.duration_s >= bound]
+        assert slow and max(slow) == 1
