@@ -24,6 +24,7 @@ from planner.verify.search import (
     _Search,
     _window_trial,
     _window_weight,
+    milder,
     refine,
     try_factors,
 )
@@ -75,12 +76,12 @@ def verify_local(
     if start[1].passed:
         return search.done(*start, 1)
     factors = sorted((float(f) for f in factors), reverse=True)
-    rounds = _sweep if sweep else _tighten_locally
-    forces = rounds(search, start, factors, False, defer)
+    rounds = _sweep if sweep else partial(_tighten_locally, defer=defer)
+    forces = rounds(search, start, factors, False)
     if forces.passed or forces.outpaced:
         return forces
     search.rounds_before = forces.iterations - 1
-    return rounds(search, start, factors, True, defer)
+    return rounds(search, start, factors, True)
 
 
 def _tighten_locally(
@@ -112,7 +113,7 @@ def _tighten_locally(
             if not defer:
                 return finish(search.bound_s)
             ver = search.done(trials[k], verdicts[k], it)
-            floor = trials[k - 1] if k > 0 else current[0]
+            floor = milder(factors, trials, current[0])[1]
             return replace(ver, pending=finish, floor_s=float(floor.duration_s))
         k = _next_trial(base, weight > 0.0, verdicts, current[1])
         if search.slow(trials[k]):

@@ -209,13 +209,23 @@ def refine(
     """
     profiles, verdicts = tried
     k = len(verdicts) - 1
-    f_fail, failed = (factors[k - 1], profiles[k - 1]) if k > 0 else (1.0, failing)
+    f_fail, failed = milder(factors, profiles, failing)
     best, _, f_best = _bisect(
         search, trial, factors[k], f_fail, (profiles[k], verdicts[k]), failed.duration_s,
         probes=2, bound_s=bound_s, time_tolerance=search.settings.refine_time_tolerance,
         ok=ok, parent=parent, until=until,
     )  # fmt: skip
     return best, f_best
+
+
+def milder(
+    factors: Sequence[float], profiles: Sequence[Profile], failing: Profile
+) -> tuple[float, Profile]:
+    """The factor and the failing profile next milder than a round's last trial (of
+    ``profiles``, tried with ``factors`` in order): the one before it, else 1 and the
+    round's ``failing`` profile."""
+    k = len(profiles) - 1
+    return (factors[k - 1], profiles[k - 1]) if k > 0 else (1.0, failing)
 
 
 def _bisect(

@@ -77,7 +77,6 @@ def _sweep(
     start: tuple[Profile, Verdict],
     factors: list[float],
     tighten_speed: bool,
-    defer: bool,
 ) -> Verified:
     """``verify_local``'s rounds site by site: one failure site at a time, in arc-length
     order.
@@ -93,8 +92,8 @@ def _sweep(
     ``_tighten_locally`` does, gave the same plans but on narrow-aisle route #1, 1.088
     instead of 1.086). The verdict returned is of a run from start to goal, stitched from
     restarted runs that are bit-identical to one uninterrupted run of the profile
-    (``dynamics.simulate.Checkpoint``).
-    ``defer`` is not used: the bisection of a site costs only runs over that site.
+    (``dynamics.simulate.Checkpoint``). Nothing is deferred (``verify_local``'s ``defer``):
+    the bisection of a site costs only runs over that site.
     """
     settings, base, current = search.settings, start[0], start
     tau = np.ones(base.s.size)

@@ -395,10 +395,8 @@ def verify_many(
         refs.append(ref)
         cuts.append(cut)
         for sc, ck in zip(settings.scenarios, starts, strict=True):
-            lane = replace(_lane(ref, prof.vehicle, settings, sc), n_steps=cut)
-            lanes.append(
-                replace(lane, start=ck) if ck is not None and ck.cycle < lane.steps else lane
-            )
+            # ``_checkpoints`` picks ``ck`` before the lane's last cycle (``Lane.start``).
+            lanes.append(replace(_lane(ref, prof.vehicle, settings, sc), n_steps=cut, start=ck))
     results = simulate(
         lanes,
         record_every=settings.record_every,
@@ -488,9 +486,7 @@ def _reference(
     args = (settings.dt_s, settings.hold_s, settings.reference_table_ds_m)
     if parent is None or parent.reference is None or any(ck is None for ck in starts):
         return profile.to_reference(*args, until_row=cut)
-    first = min(ck.cycle for ck in starts)
-    if cut is not None and first > cut - 1:
-        return profile.to_reference(*args, until_row=cut)
+    first = min(ck.cycle for ck in starts)  # before the last row, ``cut - 1`` (``verify_many``)
     rest = profile.to_reference(*args, from_row=first, until_row=cut)
     old = parent.reference
     return Reference(
