@@ -105,9 +105,12 @@ class VerifySettings:
         reference_table_ds_m: spacing of the path table the references are interpolated from
             (m; ``None`` = exact evaluation at every control cycle). 1 cm: on the example's
             paths the reference then differs from the exact one by at most 25 µm in position,
-            0.7 mm/s in velocity and 0.01 m/s² in acceleration (0.1 % of its largest), far
-            below the tracking errors judged; the 5 mm table had a quarter of that error at
-            twice the cost (0.5 s of a 1.4 km route's verification: a row per 5 mm).
+            0.66 mm/s in velocity and 0.011 m/s² in acceleration (0.11 % of its largest, 9.6),
+            far below the tracking errors judged; the 5 mm table's were 6 µm, 0.16 mm/s and
+            0.002 m/s². The table was the largest cost after the runs (5 mm: 48 ms of the
+            example plan's 368 ms verification under cProfile); verification CPU with 1 cm
+            instead of 5 mm, 3 runs each at load 7: example 0.166 → 0.134 s, 0.55 km route
+            0.472 → 0.382 s, 1.40 km route 1.106 → 1.157 s (within the noise there).
         bisect_tolerance: relative width at which the bisections on a tightening factor stop
             (the same for the local window factor and the uniform baseline).
         refine_time_tolerance: the local bisection also stops once the passing profile is at
