@@ -86,9 +86,10 @@ def branch_and_bound(
     A trial with ``Trial.dense`` enters with its lower bound; when it comes first, its profile
     is made and it goes back in order with that profile's time, so only the trials that would
     be verified are made dense (the others stay pruned on their lower bound). Likewise a local
-    verification returns at its first pass (which bounds the best time) and goes back in order
-    with the time its bisection cannot beat (``Verified.floor_s``): the bisection is run only if
-    no other trial verifies faster first.
+    verification by the rounds (a profile shorter than ``settings.sweep_from_s``; with the
+    default, 0, every one is swept and returns refined) returns at its first pass (which bounds
+    the best time) and goes back in order with the time its bisection cannot beat
+    (``Verified.floor_s``): the bisection is run only if no other trial verifies faster first.
 
     Args:
         method: ``"local"`` (default) or ``"uniform"`` tightening.

@@ -23,6 +23,9 @@ from planner.verify.verdict import Scenario, VerifySettings, verify
 WIDE = 0.5  # m of clearance everywhere: tracking errors of a few mm never matter
 #: The local search's rounds over every failing window at once, not the site-by-site sweep.
 ROUNDS = VerifySettings(sweep_from_s=math.inf)
+#: The local search as the product runs it (the sweep) and its rounds: no product caller sets
+#: ``sweep_from_s`` now, but the rounds stay until they are removed, so they stay tested.
+BOTH_SEARCHES = pytest.mark.parametrize("cfg", [VerifySettings(), ROUNDS], ids=["sweep", "rounds"])
 
 
 def _clearance(_s):
@@ -57,9 +60,10 @@ def test_profile_ignoring_traction_slips_in_a_plant_with_traction():
     assert verdict.max_traction_use >= 1.0 - 1e-9
 
 
-def test_local_tightening_is_never_slower_than_uniform_baseline(arc_profile):
-    local = verify_local(arc_profile, _clearance)
-    uniform = verify_uniform(arc_profile, _clearance)
+@BOTH_SEARCHES
+def test_local_tightening_is_never_slower_than_uniform_baseline(arc_profile, cfg):
+    local = verify_local(arc_profile, _clearance, cfg)
+    uniform = verify_uniform(arc_profile, _clearance, cfg)
     assert local.passed and uniform.passed
     assert local.duration_s <= uniform.duration_s + 1e-9
     # Both respect the lower bound, and re-verifying the returned profile passes again.
@@ -208,29 +212,31 @@ def test_settings_reject_nonsense():
         VerifySettings(shrink=1.5)
 
 
-def test_a_bound_prunes_the_search_but_never_changes_a_winner(arc_profile):
-    full = verify_local(arc_profile, _clearance)
+@BOTH_SEARCHES
+def test_a_bound_prunes_the_search_but_never_changes_a_winner(arc_profile, cfg):
+    full = verify_local(arc_profile, _clearance, cfg)
     assert full.passed and not full.outpaced
-    steps_per_run = math.ceil((full.duration_s + VerifySettings().hold_s) / 1e-3) + 1
+    steps_per_run = math.ceil((full.duration_s + cfg.hold_s) / cfg.dt_s) + 1
     assert 0 < full.simulated_cycles <= full.simulated_profiles * 2 * steps_per_run
     # A bound just above its verified time: the same profile is found, with no more work.
-    above = verify_local(arc_profile, _clearance, bound_s=full.duration_s + 1e-6)
+    above = verify_local(arc_profile, _clearance, cfg, bound_s=full.duration_s + 1e-6)
     assert above.passed and above.duration_s == pytest.approx(full.duration_s, rel=1e-12)
     assert above.simulated_cycles <= full.simulated_cycles
-    # A bound below it: nothing faster than the bound can be returned as passing.
+    # A bound below it: nothing faster than the bound can be returned as passing, and what an
+    # outpaced search returns (its last trial) is no faster than the bound either.
     bound = full.duration_s * 0.999
-    below = verify_local(arc_profile, _clearance, bound_s=bound)
-    assert below.outpaced or below.duration_s >= bound
-    assert not (below.outpaced and below.passed)
+    below = verify_local(arc_profile, _clearance, cfg, bound_s=bound)
+    assert below.duration_s >= bound
     assert below.simulated_cycles <= full.simulated_cycles
-    uniform = verify_uniform(arc_profile, _clearance)
-    same = verify_uniform(arc_profile, _clearance, bound_s=uniform.duration_s + 1e-6)
+    uniform = verify_uniform(arc_profile, _clearance, cfg)
+    same = verify_uniform(arc_profile, _clearance, cfg, bound_s=uniform.duration_s + 1e-6)
     assert same.passed and same.duration_s == pytest.approx(uniform.duration_s, rel=1e-12)
     assert same.simulated_cycles <= uniform.simulated_cycles
 
 
-def test_the_time_tolerance_stops_refining_only_where_no_probe_could_gain(arc_profile):
-    exact = VerifySettings(refine_time_tolerance=0.0)
+@BOTH_SEARCHES
+def test_the_time_tolerance_stops_refining_only_where_no_probe_could_gain(arc_profile, cfg):
+    exact = replace(cfg, refine_time_tolerance=0.0)
     full = verify_local(arc_profile, _clearance, exact)
     assert full.passed
     # A tolerance wider than the whole gap to the lower bound: no bisection probe is run, and
@@ -245,8 +251,8 @@ def test_the_time_tolerance_stops_refining_only_where_no_probe_could_gain(arc_pr
     # The default: the same answer as the exact refinement whenever the passing trial is more
     # than 0.2 % slower than the failing one (as on this short arc, where the window is most of
     # the path).
-    default = verify_local(arc_profile, _clearance)
-    assert default.duration_s <= full.duration_s * (1.0 + VerifySettings().refine_time_tolerance)
+    default = verify_local(arc_profile, _clearance, cfg)
+    assert default.duration_s <= full.duration_s * (1.0 + cfg.refine_time_tolerance)
     with pytest.raises(ValueError, match="refine_time_tolerance"):
         VerifySettings(refine_time_tolerance=-0.1)
 
@@ -308,12 +314,13 @@ def test_searches_return_the_shaped_motion_they_verified_against_the_unshaped_bo
         VerifySettings(reference_shaping_s=-1.0)
 
 
-def test_local_search_tightens_the_speed_too_only_when_force_margins_cannot_pass(arc_profile):
+@BOTH_SEARCHES
+def test_local_search_tightens_the_speed_too_only_when_force_margins_cannot_pass(arc_profile, cfg):
     """No clearance at all fails every run. The force-only rounds end without a pass, so the
     search goes on with τ on the speed bounds too: the profile it returns is that one (its
     cruise is slower than the same τ on the forces alone gives). With room, the force-only
     rounds pass and their profile is returned."""
-    cfg = VerifySettings(max_iterations=3)
+    cfg = replace(cfg, max_iterations=3)
     stuck = verify_local(arc_profile, lambda s: np.full(np.size(s), 1e-7), cfg)
     assert not stuck.passed and not stuck.outpaced
     assert stuck.iterations > cfg.max_iterations + 1  # the rounds of both searches
