@@ -103,7 +103,7 @@ def _tighten_locally(
         # Mildest first, pass/fail only, up to the first pass (``try_factors``). When none
         # passes, the next round's windows need every failure of the trial it goes on from: that
         # one trial is run on past its breach (``_Search.in_full``).
-        trials, verdicts, _ = try_factors(search, trial, factors)
+        trials, verdicts = try_factors(search, trial, factors)
         if verdicts[-1].passed:
             # Bisect the window factor between the passing one and the milder failing one (1 when
             # the mildest passed), to the uniform baseline's precision.

@@ -163,7 +163,7 @@ def try_factors(
     ok: Callable[[Verdict], bool] = lambda v: v.passed,
     parent: Verdict | None = None,
     until: Callable[[Profile], float | None] = _to_the_end,
-) -> tuple[list[Profile], list[Verdict], bool]:
+) -> tuple[list[Profile], list[Verdict]]:
     """The trials of one round: ``trial(f)`` for each factor, mildest first, each made and
     simulated pass/fail only (from ``parent``'s checkpoints, up to ``until(profile)`` s) in
     order up to the first that is ``ok`` or too slow to win (``search.slow``; it is still
@@ -176,18 +176,17 @@ def try_factors(
     passing one to the end and then kept only the mildest.
 
     Returns:
-        ``(profiles, verdicts, whether the last one is too slow to win)``.
+        ``(profiles, verdicts)``; the caller tells whether the trial it goes on from is too
+        slow to win (``search.slow``) before running it any further.
     """
     profiles: list[Profile] = []
     verdicts: list[Verdict] = []
-    slow = False
     for f in factors:
         profiles.append(trial(f))
-        slow = search.slow(profiles[-1])
         verdicts.extend(search.check(profiles[-1:], True, parent, until(profiles[-1])))
-        if slow or ok(verdicts[-1]):
+        if search.slow(profiles[-1]) or ok(verdicts[-1]):
             break
-    return profiles, verdicts, slow
+    return profiles, verdicts
 
 
 def refine(

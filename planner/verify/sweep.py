@@ -108,7 +108,7 @@ def _sweep(
         # The trials differ from the current profile (solved under τ) only around the site:
         # each is re-solved over a window there (``windowed_trial``; the same profile).
         trial = partial(windowed_trial, current[0], tau, site, settings, tighten_speed)
-        trials, verdicts, _ = try_factors(search, trial, factors, cured, verdict, until)
+        trials, verdicts = try_factors(search, trial, factors, cured, verdict, until)
         k = len(verdicts) - 1
         if cured(verdicts[k]):
             tried = (trials, verdicts)
