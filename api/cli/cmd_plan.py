@@ -206,10 +206,13 @@ def plan_command(
     speed_filter: SpeedFilterOption = None,
 ) -> None:
     """Fastest non-rollover path from START to GOAL, verified by closed-loop simulation."""
+    from api.compile_notice import expect_planning
     from planner.graph.skeleton import SkeletonError
     from planner.maps import MapError
     from planner.pipeline import PlanOptions, PlanTimeoutError, plan_prepared
     from planner.types import QueryError
+
+    expect_planning()  # a first run's compile helper, forked with the planner imported
 
     try:
         require_one_map(map_path, example)
