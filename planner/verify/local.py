@@ -24,6 +24,7 @@ from planner.verify.search import (
     _Search,
     _window_trial,
     _window_weight,
+    milder,
     refine,
     try_factors,
 )
@@ -75,12 +76,12 @@ def verify_local(
     if start[1].passed:
         return search.done(*start, 1)
     factors = sorted((float(f) for f in factors), reverse=True)
-    rounds = _sweep if sweep else _tighten_locally
-    forces = rounds(search, start, factors, False, defer)
+    rounds = _sweep if sweep else partial(_tighten_locally, defer=defer)
+    forces = rounds(search, start, factors, False)
     if forces.passed or forces.outpaced:
         return forces
     search.rounds_before = forces.iterations - 1
-    return rounds(search, start, factors, True, defer)
+    return rounds(search, start, factors, True)
 
 
 def _tighten_locally(
@@ -102,7 +103,7 @@ def _tighten_locally(
         # Mildest first, pass/fail only, up to the first pass (``try_factors``). When none
         # passes, the next round's windows need every failure of the trial it goes on from: that
         # one trial is run on past its breach (``_Search.in_full``).
-        trials, verdicts, _ = try_factors(search, trial, factors)
+        trials, verdicts = try_factors(search, trial, factors)
         if verdicts[-1].passed:
             # Bisect the window factor between the passing one and the milder failing one (1 when
             # the mildest passed), to the uniform baseline's precision.
@@ -112,13 +113,14 @@ def _tighten_locally(
             if not defer:
                 return finish(search.bound_s)
             ver = search.done(trials[k], verdicts[k], it)
-            floor = trials[k - 1] if k > 0 else current[0]
+            floor = milder(factors, trials, current[0])[1]
             return replace(ver, pending=finish, floor_s=float(floor.duration_s))
         k = _next_trial(base, weight > 0.0, verdicts, current[1])
+        if search.slow(trials[k]):
+            # Later rounds only tighten its τ further: nothing left can beat the bound, and
+            # running it on past its breach would tell nothing more.
+            return search.done(trials[k], verdicts[k], it, outpaced=True)
         tau, current = trials[k].tightening, (trials[k], search.in_full(trials[k], verdicts[k]))
-        if search.slow(current[0]):
-            # Later rounds only tighten its τ further: nothing left can beat the bound.
-            return search.done(*current, it, outpaced=True)
         if float(tau.min()) <= settings.min_tightening:
             break
     return search.done(*current, it)

@@ -59,8 +59,10 @@ class Verified:
 
     @property
     def passed(self) -> bool:
-        """Whether the verified profile passed."""
-        return self.verdict.passed
+        """Whether the verified profile passed (an ``outpaced`` search's never did: its last
+        trial was not run to the goal, so its verdict may say only that nothing failed up to
+        where it was run)."""
+        return self.verdict.passed and not self.outpaced
 
     @property
     def duration_s(self) -> float:
@@ -161,7 +163,7 @@ def try_factors(
     ok: Callable[[Verdict], bool] = lambda v: v.passed,
     parent: Verdict | None = None,
     until: Callable[[Profile], float | None] = _to_the_end,
-) -> tuple[list[Profile], list[Verdict], bool]:
+) -> tuple[list[Profile], list[Verdict]]:
     """The trials of one round: ``trial(f)`` for each factor, mildest first, each made and
     simulated pass/fail only (from ``parent``'s checkpoints, up to ``until(profile)`` s) in
     order up to the first that is ``ok`` or too slow to win (``search.slow``; it is still
@@ -174,18 +176,17 @@ def try_factors(
     passing one to the end and then kept only the mildest.
 
     Returns:
-        ``(profiles, verdicts, whether the last one is too slow to win)``.
+        ``(profiles, verdicts)``; the caller tells whether the trial it goes on from is too
+        slow to win (``search.slow``) before running it any further.
     """
     profiles: list[Profile] = []
     verdicts: list[Verdict] = []
-    slow = False
     for f in factors:
         profiles.append(trial(f))
-        slow = search.slow(profiles[-1])
         verdicts.extend(search.check(profiles[-1:], True, parent, until(profiles[-1])))
-        if slow or ok(verdicts[-1]):
+        if search.slow(profiles[-1]) or ok(verdicts[-1]):
             break
-    return profiles, verdicts, slow
+    return profiles, verdicts
 
 
 def refine(
@@ -208,13 +209,23 @@ def refine(
     """
     profiles, verdicts = tried
     k = len(verdicts) - 1
-    f_fail, failed = (factors[k - 1], profiles[k - 1]) if k > 0 else (1.0, failing)
+    f_fail, failed = milder(factors, profiles, failing)
     best, _, f_best = _bisect(
         search, trial, factors[k], f_fail, (profiles[k], verdicts[k]), failed.duration_s,
         probes=2, bound_s=bound_s, time_tolerance=search.settings.refine_time_tolerance,
         ok=ok, parent=parent, until=until,
     )  # fmt: skip
     return best, f_best
+
+
+def milder(
+    factors: Sequence[float], profiles: Sequence[Profile], failing: Profile
+) -> tuple[float, Profile]:
+    """The factor and the failing profile next milder than a round's last trial (of
+    ``profiles``, tried with ``factors`` in order): the one before it, else 1 and the
+    round's ``failing`` profile."""
+    k = len(profiles) - 1
+    return (factors[k - 1], profiles[k - 1]) if k > 0 else (1.0, failing)
 
 
 def _bisect(
