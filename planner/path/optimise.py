@@ -86,8 +86,10 @@ class Optimised:
         score_s: its ``score`` (coarse profile time, s).
         stiffness_m2: the band stiffness β it came from (m²).
         points: the band it was fitted to, Shape (N, 2), m.
-        evaluations: how many splines were scored.
-        scores_s: the score of each tried stiffness (inf where no spline kept the margin).
+        evaluations: how many splines were scored (one per stiffness with a spline).
+        scores_s: the score of each tried stiffness; inf where it gave no spline or its spline
+            was checked and failed the margin (a slower one than the returned spline is not
+            checked).
     """
 
     spline: PathSpline
@@ -387,7 +389,10 @@ def optimise_route(
     need = np.minimum(margin_m, 0.9 * cor.clearance)
     required = partial(_required, cor.centres, need, margin_m, cKDTree(cor.centres))
 
-    best: Optimised | None = None
+    # Every stiffness's spline is scored, then the margin checked from the fastest down until
+    # one keeps it: the checks of the slower splines decided nothing, and a check costs more than
+    # a score (a third of the bending of the example plan was checks).
+    tried: list[tuple[int, np.ndarray, PathSpline]] = []
     scores: list[float] = []
     band = None
     for beta in stiffnesses_m2:
@@ -397,16 +402,13 @@ def optimise_route(
         except SplineError:
             scores.append(math.inf)
             continue
-        if not keeps_margin(spline, keep, required):
-            scores.append(math.inf)
-            continue
-        t = float(score(spline))
-        scores.append(t)
-        if best is None or t < best.score_s:
-            best = Optimised(spline, t, float(beta), band, 0, ())
-    if best is None:
-        return None
-    n_eval = sum(math.isfinite(t) for t in scores)
-    return Optimised(
-        best.spline, best.score_s, best.stiffness_m2, best.points, n_eval, tuple(scores)
-    )
+        tried.append((len(scores), band, spline))
+        scores.append(float(score(spline)))
+    # (a stable sort: of equal scores the stiffness tried first wins)
+    for i, band, spline in sorted(tried, key=lambda e: scores[e[0]]):
+        if keeps_margin(spline, keep, required):
+            return Optimised(
+                spline, scores[i], float(stiffnesses_m2[i]), band, len(tried), tuple(scores)
+            )
+        scores[i] = math.inf
+    return None

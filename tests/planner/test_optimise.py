@@ -213,3 +213,36 @@ def test_required_equals_the_least_need_of_the_three_nearest_centres(n, m, n_low
     _, idx = tree.query(p, k=min(3, n))
     exact = need[np.asarray(idx).reshape(m, -1)].min(axis=1)
     assert np.array_equal(_required(centres, need, MARGIN, tree, p), exact)
+
+
+@pytest.mark.parametrize("fastest_fails", [False, True])
+def test_margin_checked_from_the_fastest_spline_down(monkeypatch, fastest_fails):
+    """The spline returned is the fastest that keeps the margin: the checks go fastest first
+    and stop at the first pass; a spline that failed its check scores inf."""
+    import planner.path.optimise as optimise
+
+    geom, centre = _l_corridor()
+    pts, clear = _route(centre, geom)
+    scored: list = []
+    checked: list = []
+
+    def score(path) -> float:  # the later (stiffer) spline is the faster
+        scored.append(path)
+        return 10.0 - len(scored)
+
+    def check(path, keep, required) -> bool:
+        checked.append(path)
+        return not (fastest_fails and len(checked) == 1)
+
+    monkeypatch.setattr(optimise, "keeps_margin", check)
+    found = optimise_route(pts, clear, keep_region(geom, MARGIN), score, stiffnesses_m2=(2.0, 32.0))
+    assert len(scored) == 2 and found.evaluations == 2
+    assert checked[0] is scored[1]
+    if fastest_fails:
+        assert checked == [scored[1], scored[0]]
+        assert found.spline is scored[0] and found.stiffness_m2 == 2.0
+        assert found.scores_s == (9.0, math.inf)
+    else:
+        assert checked == [scored[1]]
+        assert found.spline is scored[1] and found.stiffness_m2 == 32.0
+        assert found.scores_s == (9.0, 8.0)
