@@ -150,43 +150,48 @@ def _band_kernel(
     point's disc after every step. ``x`` (N, 2): the start, inside its discs; returns the band."""
     n = x.shape[0]
     lip = 8.0 / h + 32.0 * beta / h**3 + 2.0 * w * h
+    ka = 2.0 / h
+    kb = 2.0 * beta / h**3
+    kw = 2.0 * w * h
     y = x.copy()
-    g = np.empty_like(x)
-    x_new = np.empty_like(x)
+    # forces of the segments (tension) and of the point triples (stiffness), per coordinate,
+    # padded by zeros so every point sums the same five terms (adding 0.0 changes no bit)
+    fx = np.zeros(n + 1)
+    fy = np.zeros(n + 1)
+    bx = np.zeros(n + 2)
+    by = np.zeros(n + 2)
     t = 1.0
     for _ in range(iterations):
-        g[:, :] = 0.0
         for i in range(n - 1):
-            for d in range(2):
-                f = (y[i + 1, d] - y[i, d]) * (2.0 / h)
-                g[i, d] -= f
-                g[i + 1, d] += f
+            fx[i + 1] = (y[i + 1, 0] - y[i, 0]) * ka
+            fy[i + 1] = (y[i + 1, 1] - y[i, 1]) * ka
         if beta > 0.0:
             for i in range(n - 2):
-                for d in range(2):
-                    f = (y[i + 2, d] - 2.0 * y[i + 1, d] + y[i, d]) * (2.0 * beta / h**3)
-                    g[i, d] += f
-                    g[i + 1, d] -= 2.0 * f
-                    g[i + 2, d] += f
+                bx[i + 2] = (y[i + 2, 0] - 2.0 * y[i + 1, 0] + y[i, 0]) * kb
+                by[i + 2] = (y[i + 2, 1] - 2.0 * y[i + 1, 1] + y[i, 1]) * kb
+        t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
+        m = (t - 1.0) / t_new
         for i in range(n):
-            ox = y[i, 0] - g[i, 0] / lip - centres[i, 0]
-            oy = y[i, 1] - g[i, 1] / lip - centres[i, 1]
+            # the order the earlier scatter passes summed them: f_(i-1), f_i, b_(i-2), b_(i-1), b_i
+            gx = (((0.0 + fx[i]) - fx[i + 1]) + bx[i]) - 2.0 * bx[i + 1] + bx[i + 2]
+            gy = (((0.0 + fy[i]) - fy[i + 1]) + by[i]) - 2.0 * by[i + 1] + by[i + 2]
+            ox = y[i, 0] - gx / lip - centres[i, 0]
+            oy = y[i, 1] - gy / lip - centres[i, 1]
             if w > 0.0:
-                ox -= 2.0 * w * h * (y[i, 0] - centres[i, 0]) / lip
-                oy -= 2.0 * w * h * (y[i, 1] - centres[i, 1]) / lip
+                ox -= kw * (y[i, 0] - centres[i, 0]) / lip
+                oy -= kw * (y[i, 1] - centres[i, 1]) / lip
             r = math.sqrt(ox * ox + oy * oy)
             if r > radii[i]:
                 scale = radii[i] / r
                 ox *= scale
                 oy *= scale
-            x_new[i, 0] = centres[i, 0] + ox
-            x_new[i, 1] = centres[i, 1] + oy
-        t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
-        m = (t - 1.0) / t_new
-        for i in range(n):
-            for d in range(2):
-                y[i, d] = x_new[i, d] + m * (x_new[i, d] - x[i, d])
-                x[i, d] = x_new[i, d]
+            px = centres[i, 0] + ox
+            py = centres[i, 1] + oy
+            # y[i] is read again only by the next sweep's forces: overwritten in place
+            y[i, 0] = px + m * (px - x[i, 0])
+            y[i, 1] = py + m * (py - x[i, 1])
+            x[i, 0] = px
+            x[i, 1] = py
         t = t_new
     return x
 

@@ -246,3 +246,42 @@ def test_margin_checked_from_the_fastest_spline_down(monkeypatch, fastest_fails)
         assert checked == [scored[1]]
         assert found.spline is scored[1] and found.stiffness_m2 == 32.0
         assert found.scores_s == (9.0, 8.0)
+
+
+def _fista_reference(cor, beta: float, w: float, iterations: int) -> np.ndarray:
+    """The band by the textbook FISTA of the module docstring's energy, in numpy: gradient of
+    Σ|Δp|²/h + β Σ|Δ²p|²/h³ + w Σ|p − c|² h, step 1/L, projection onto each disc."""
+    h, c, r = cor.step_m, cor.centres, cor.radii
+    lip = 8.0 / h + 32.0 * beta / h**3 + 2.0 * w * h
+
+    def project(p):
+        off = p - c
+        d = np.hypot(*off.T)
+        return c + off * np.where(d > r, r / np.maximum(d, 1e-300), 1.0)[:, None]
+
+    x = project(c.copy())
+    y, t = x.copy(), 1.0
+    for _ in range(iterations):
+        g = np.zeros_like(y)
+        d1 = np.diff(y, axis=0) * (2.0 / h)
+        g[:-1] -= d1
+        g[1:] += d1
+        d2 = np.diff(y, n=2, axis=0) * (2.0 * beta / h**3)
+        g[:-2] += d2
+        g[1:-1] -= 2.0 * d2
+        g[2:] += d2
+        g += 2.0 * w * h * (y - c)
+        x_new = project(y - g / lip)
+        t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
+        y = x_new + (t - 1.0) / t_new * (x_new - x)
+        x, t = x_new, t_new
+    return x
+
+
+@pytest.mark.parametrize(("beta", "weight"), [(0.0, 0.0), (2.0, 0.0), (32.0, 3.0)])
+def test_band_is_the_textbook_fista(beta, weight):
+    geom, centre = _l_corridor()
+    pts, clear = _route(centre, geom)
+    cor = corridor(pts, clear, MARGIN + RESERVE_EXTRA_M)
+    band = relax_band(cor, beta, weight, iterations=150)
+    np.testing.assert_allclose(band, _fista_reference(cor, beta, weight, 150), rtol=0, atol=1e-9)
