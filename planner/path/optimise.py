@@ -136,7 +136,7 @@ def corridor(
     return Corridor(centres, radii, np.maximum(lower, 0.0), length / n, float(reserve_m))
 
 
-@njit(**KERNEL)
+@njit(**KERNEL, error_model="numpy")
 def _band_kernel(
     x: np.ndarray,
     centres: np.ndarray,
@@ -147,53 +147,56 @@ def _band_kernel(
     iterations: int,
 ) -> np.ndarray:
     """FISTA on tension + stiffness + clearance weight (module docstring), projected onto each
-    point's disc after every step. ``x`` (N, 2): the start, inside its discs; returns the band."""
+    point's disc after every step. ``x`` (N, 2): the start, inside its discs; returns the band.
+
+    Each sweep computes the segment (tension) and triple (stiffness) forces first, then each
+    point's gradient as the sum of its five (zero-padded at the ends) in the order the earlier
+    scatter passes added them, so the band is the same to the bit; one array per coordinate
+    keeps every loop unit-stride (vectorised)."""
     n = x.shape[0]
     lip = 8.0 / h + 32.0 * beta / h**3 + 2.0 * w * h
     ka = 2.0 / h
     kb = 2.0 * beta / h**3
     kw = 2.0 * w * h
-    y = x.copy()
-    # forces of the segments (tension) and of the point triples (stiffness), per coordinate,
-    # padded by zeros so every point sums the same five terms (adding 0.0 changes no bit)
-    fx = np.zeros(n + 1)
-    fy = np.zeros(n + 1)
-    bx = np.zeros(n + 2)
-    by = np.zeros(n + 2)
+    px, py = x[:, 0].copy(), x[:, 1].copy()
+    yx, yy = px.copy(), py.copy()
+    cx, cy = centres[:, 0].copy(), centres[:, 1].copy()
+    fx, fy = np.zeros(n + 1), np.zeros(n + 1)
+    bx, by = np.zeros(n + 2), np.zeros(n + 2)
     t = 1.0
     for _ in range(iterations):
         for i in range(n - 1):
-            fx[i + 1] = (y[i + 1, 0] - y[i, 0]) * ka
-            fy[i + 1] = (y[i + 1, 1] - y[i, 1]) * ka
+            fx[i + 1] = (yx[i + 1] - yx[i]) * ka
+            fy[i + 1] = (yy[i + 1] - yy[i]) * ka
         if beta > 0.0:
             for i in range(n - 2):
-                bx[i + 2] = (y[i + 2, 0] - 2.0 * y[i + 1, 0] + y[i, 0]) * kb
-                by[i + 2] = (y[i + 2, 1] - 2.0 * y[i + 1, 1] + y[i, 1]) * kb
+                bx[i + 2] = (yx[i + 2] - 2.0 * yx[i + 1] + yx[i]) * kb
+                by[i + 2] = (yy[i + 2] - 2.0 * yy[i + 1] + yy[i]) * kb
         t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
         m = (t - 1.0) / t_new
         for i in range(n):
-            # the order the earlier scatter passes summed them: f_(i-1), f_i, b_(i-2), b_(i-1), b_i
             gx = (((0.0 + fx[i]) - fx[i + 1]) + bx[i]) - 2.0 * bx[i + 1] + bx[i + 2]
             gy = (((0.0 + fy[i]) - fy[i + 1]) + by[i]) - 2.0 * by[i + 1] + by[i + 2]
-            ox = y[i, 0] - gx / lip - centres[i, 0]
-            oy = y[i, 1] - gy / lip - centres[i, 1]
+            ox = yx[i] - gx / lip - cx[i]
+            oy = yy[i] - gy / lip - cy[i]
             if w > 0.0:
-                ox -= kw * (y[i, 0] - centres[i, 0]) / lip
-                oy -= kw * (y[i, 1] - centres[i, 1]) / lip
+                ox -= kw * (yx[i] - cx[i]) / lip
+                oy -= kw * (yy[i] - cy[i]) / lip
             r = math.sqrt(ox * ox + oy * oy)
-            if r > radii[i]:
-                scale = radii[i] / r
-                ox *= scale
-                oy *= scale
-            px = centres[i, 0] + ox
-            py = centres[i, 1] + oy
-            # y[i] is read again only by the next sweep's forces: overwritten in place
-            y[i, 0] = px + m * (px - x[i, 0])
-            y[i, 1] = py + m * (py - x[i, 1])
-            x[i, 0] = px
-            x[i, 1] = py
+            # (x * 1.0 is x: the select form projects without a branch)
+            scale = radii[i] / r if r > radii[i] else 1.0
+            qx = cx[i] + ox * scale
+            qy = cy[i] + oy * scale
+            # the momentum points overwrite y in place: the forces already read it
+            yx[i] = qx + m * (qx - px[i])
+            yy[i] = qy + m * (qy - py[i])
+            px[i] = qx
+            py[i] = qy
         t = t_new
-    return x
+    out = np.empty_like(x)
+    out[:, 0] = px
+    out[:, 1] = py
+    return out
 
 
 def _project(p: np.ndarray, cor: Corridor) -> np.ndarray:
