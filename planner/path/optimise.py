@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from dynamics.jit import KERNEL
 from planner.graph.weights import resample_polyline
 from planner.path.splines import PathSpline, SplineError, make_path_spline
+from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
 
 #: Band stiffnesses β (m²) tried, in order (0 would be the taut string); each warm-starts the
 #: next. Two stiffnesses keep 99.8 % of the gain of (0, 2, 8, 32) at about a third of its CPU
@@ -313,9 +314,9 @@ def keeps_margin(
     the chord must lie in the territory eroded by the margin plus ``SAGITTA_M`` (one shapely
     ``covers`` per run of chords, exact). The other chords (near the poses, where less is
     required) are sampled every ``_FINE_STEP_M`` and each sample's exact distance must exceed the
-    smaller demand of its chord by half that step (the distance is 1-Lipschitz). Geometry objects
-    are made only for those few points (thousands of shapely points per path cost
-    garbage-collector passes over the whole heap).
+    smaller demand of its chord by half that step (the distance is 1-Lipschitz), measured on the
+    territory's shared boundary index (GEOS's distances to the bit, no shapely point per sample:
+    those were a garbage-collector pass over the whole heap every route or two).
     """
     s = _check_s(spline)
     p = spline.position(s)
@@ -336,7 +337,7 @@ def keeps_margin(
     q = spline.position(fine_s)
     if not np.all(shapely.intersects_xy(keep.geometry, q[:, 0], q[:, 1])):
         return False
-    dist = np.asarray(shapely.distance(keep.boundary, shapely.points(q)), float)
+    dist = exact_boundary_distance(geometry_boundary_index(keep.geometry), q)
     return bool(np.all(dist >= demand))
 
 
