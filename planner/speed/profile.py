@@ -703,51 +703,68 @@ class _EvaluatedOnce:
         return inner.position(s) if self._mine(s) is not None else self._path.position(s)
 
 
-def _static_parts(vehicle: Vehicle, q: np.ndarray, probe: slice) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (1)'s static part (drive, vertical), Shape (P, 3) each, at yaws q (P,).
+def _static_parts(
+    vehicle: Vehicle, q: np.ndarray, n_laws: int, probe: slice
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (1)'s static part (drive, vertical), Shape (H P, 3) each, read-only, at the yaws q
+    (H P,) of H laws (law h's at rows h P onwards).
 
     Standing still, the wheel loads depend on the yaw only through a rotation of the whole
-    problem, so they are the same at every yaw: evaluated at the probe's yaws (the grid points)
-    and, when they agree there, shared by every point (a read-only broadcast); otherwise
-    evaluated at every point.
+    problem, so they are the same at every yaw: evaluated at each law's probe yaws (one kernel
+    call for all laws) and, when they agree there, that law's first one is shared by all its
+    points; otherwise evaluated at every point of the law. Each law keeps its own first load
+    rather than one for all: at another yaw the vertical loads differ in the last bits, and a
+    law's numbers must be those it gets alone.
     """
-    zero = np.zeros(q.size)
+    by_law = q.reshape(n_laws, -1)
+    picked = by_law[:, probe]
     fc, zc = inverse_dynamics_batch(
-        vehicle, q[probe], zero[probe], np.zeros((zero[probe].size, 3)), gravity=True
+        vehicle, picked.reshape(-1), np.zeros(picked.size), np.zeros((picked.size, 3)), True
     )
-    scale = 1.0 + float(np.max(np.abs(zc)))
-    if np.ptp(fc, axis=0).max() <= 1e-9 * scale and np.ptp(zc, axis=0).max() <= 1e-9 * scale:
-        shape = (q.size, 3)
-        return np.broadcast_to(fc[0], shape), np.broadcast_to(zc[0], shape)
-    return inverse_dynamics_batch(vehicle, q, zero, np.zeros((q.size, 3)), gravity=True)
+    fc, zc = fc.reshape(n_laws, -1, 3), zc.reshape(n_laws, -1, 3)
+    scale = 1.0 + np.max(np.abs(zc), axis=(1, 2))
+    agree = (np.ptp(fc, axis=1).max(axis=1) <= 1e-9 * scale) & (
+        np.ptp(zc, axis=1).max(axis=1) <= 1e-9 * scale
+    )
+    static = np.empty((n_laws, by_law.shape[1], 6))
+    static[:, :, :3] = fc[:, :1]
+    static[:, :, 3:] = zc[:, :1]
+    for h in np.flatnonzero(~agree):
+        n = by_law.shape[1]
+        static[h, :, :3], static[h, :, 3:] = inverse_dynamics_batch(
+            vehicle, by_law[h], np.zeros(n), np.zeros((n, 3)), gravity=True
+        )
+    static = static.reshape(-1, 6)
+    static.flags.writeable = False
+    return static[:, :3], static[:, 3:]
 
 
 def _parts_at(
     path: CachedPath | _EvaluatedOnce,
-    heading: Heading,
+    headings: list[Heading],
     vehicle: Vehicle,
     at: np.ndarray,
     probe: slice,
 ) -> tuple[np.ndarray, ...]:
     """Eq. (1)'s s̈, ṡ² and static parts (``force_coefficients``'s a, b, c as drive and
-    vertical blocks, Shape (P, 3) each: fa, za, fb, zb, fc, zc) and the rim-speed coefficients
-    (P, 3) at arc lengths ``at`` (P,); ``probe``: the points that check ``_static_parts``."""
-    d1 = path.derivative(at, 1)
-    d2 = path.derivative(at, 2)
-    q, dq, ddq = heading.evaluate(path, at)
-    zero = np.zeros(at.size)
+    vertical blocks: fa, za, fb, zb, fc, zc) and the rim-speed coefficients of each yaw law
+    at arc lengths ``at`` (P,), law h's at rows h P onwards, Shape (H P, 3) each; ``probe``:
+    the points of a law that check ``_static_parts``.
+
+    The path's differentials are evaluated once for all laws (on a ``CachedPath``, its memo
+    keeps the grid's, which every law the heading search compares on this grid shares)."""
+    n_laws = len(headings)
+    laws = [h.evaluate(path, at) for h in headings]
+    # Fresh C arrays (concatenate, tile), so the kernels see one signature whatever the laws.
+    q, dq, ddq = (np.concatenate([law[j] for law in laws]) for j in range(3))
+    d1 = np.tile(path.derivative(at, 1), (n_laws, 1))
+    d2 = np.tile(path.derivative(at, 2), (n_laws, 1))
+    zero = np.zeros(q.size)
     fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
     fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
-    fc, zc = _static_parts(vehicle, q, probe)
-    rim = np.empty((at.size, 3))
-    # Writable copies of read-only (cached) differentials: one specialisation of the kernel.
-    _rim_kernel(
-        np.require(q, float, "CW"),
-        np.require(d1, float, "CW"),
-        np.require(dq, float, "CW"),
-        np.ascontiguousarray(vehicle.contact_points_body, float),
-        rim,
-    )
+    fc, zc = _static_parts(vehicle, q, n_laws, probe)
+    rim = np.empty((q.size, 3))
+    _rim_kernel(q, d1, dq, np.ascontiguousarray(vehicle.contact_points_body, float), rim)
     return fa, za, fb, zb, fc, zc, rim
 
 
@@ -914,9 +931,7 @@ def _grid_rows(
     """The rows at the grid points alone (``sparse``: ``_sparse_rows``)."""
     n, m = s.size, sparse[0].shape[0]
     A, B, slack = (np.empty((n, m)) for _ in range(3))
-    # On the path itself: its memo keeps the grid's differentials, which every yaw law the
-    # heading search compares on this grid shares (they were evaluated once per law before).
-    parts = _parts_at(path, heading, vehicle, s, _probe(n))
+    parts = _parts_at(path, [heading], vehicle, s, _probe(n))
     _point_rows_kernel(parts[:-1], sparse, A, B, slack)
     return _GridRows(A, B, slack, parts[-1], _lowest(slack, s), {})
 
@@ -947,7 +962,7 @@ def grid_only_durations(
     s = np.asarray(s_grid, float).reshape(-1)
     n, lim = s.size, force_limits(vehicle)
     sparse = _sparse_rows(lim)
-    parts = _stacked_parts(path, headings, vehicle, s)
+    parts = _parts_at(path, headings, vehicle, s, _probe(n))
     A, B, slack = (np.empty((len(headings) * n, sparse[0].shape[0])) for _ in range(3))
     _point_rows_kernel(parts[:-1], sparse, A, B, slack)
     out: list[float | ProfileInfeasibleError] = []
@@ -963,32 +978,6 @@ def grid_only_durations(
     return out
 
 
-def _stacked_parts(
-    path: CachedPath, headings: list[Heading], vehicle: Vehicle, s: np.ndarray
-) -> tuple[np.ndarray, ...]:
-    """``_parts_at`` of every law on grid s (N + 1,), law h's at rows h (N + 1) onwards,
-    Shape (H (N + 1), 3) each; each law's static part checked and shared as ``_parts_at``
-    does (``_static_parts``), held in a read-only view like its broadcast."""
-    n, n_laws = s.size, len(headings)
-    laws = [h.evaluate(path, s) for h in headings]
-    q, dq, ddq = (np.concatenate([law[j] for law in laws]) for j in range(3))
-    d1 = np.tile(path.derivative(s, 1), (n_laws, 1))
-    d2 = np.tile(path.derivative(s, 2), (n_laws, 1))
-    zero = np.zeros(q.size)
-    fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
-    fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
-    static = np.empty((q.size, 6))
-    for h in range(n_laws):
-        fc, zc = _static_parts(vehicle, laws[h][0], _probe(n))
-        static[h * n : (h + 1) * n, :3] = fc
-        static[h * n : (h + 1) * n, 3:] = zc
-    fc, zc = static[:, :3], static[:, 3:]
-    fc.flags.writeable = zc.flags.writeable = False
-    rim = np.empty((q.size, 3))
-    _rim_kernel(q, d1, dq, np.ascontiguousarray(vehicle.contact_points_body, float), rim)
-    return fa, za, fb, zb, fc, zc, rim
-
-
 def _dense_grid_rows(
     path: CachedPath, heading: Heading, vehicle: Vehicle, s: np.ndarray, sparse: tuple
 ) -> _GridRows:
@@ -1000,7 +989,7 @@ def _dense_grid_rows(
     q = frac.size
     # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
     at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
-    parts = _parts_at(_EvaluatedOnce(path, at), heading, vehicle, at, slice(None, None, q - 1))
+    parts = _parts_at(_EvaluatedOnce(path, at), [heading], vehicle, at, slice(None, None, q - 1))
     peak2 = np.empty((n - 1, q))
     low, low_p, low_r = _dense_rows_kernel(parts[:-1], sparse, parts[-1], q, A, B, slack, peak2)
     seg = np.repeat(np.arange(n - 1), q)

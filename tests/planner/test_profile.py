@@ -515,6 +515,29 @@ def test_grid_only_durations_are_each_laws_own_profile_time():
     )
 
 
+def test_parts_of_many_laws_are_each_laws_own_parts_and_the_coefficients():
+    # One pass over every law must give each law's own parts to the bit, and those parts must
+    # be force_coefficients' a, b, c (an independent per-point evaluation of eq. (1)).
+    from planner.path.path_cache import CachedPath
+    from planner.speed.profile import _parts_at, _probe
+
+    arc = ArcPath((0.0, 0.0), 3.0, 0.0, 0.8 * math.pi * 3.0)
+    laws = heading_options(arc, 0.3, 2.0, n_offsets=6, symmetric=False)
+    s = grid(arc.length_m, 0.3)
+    n = s.size
+    stacked = _parts_at(CachedPath(arc), laws, SEED, s, _probe(n))
+    for h, law in enumerate(laws):
+        own = _parts_at(CachedPath(arc), [law], SEED, s, _probe(n))
+        for got, want in zip(stacked, own, strict=True):
+            assert np.array_equal(got[h * n : (h + 1) * n], want)
+        co = force_coefficients(arc, law, SEED, s)
+        fa, za, fb, zb, fc, zc = own[:-1]
+        np.testing.assert_allclose(np.hstack([fa, za]), co.a, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(np.hstack([fb, zb]), co.b, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(np.hstack([fc, zc]), co.c, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(own[-1], co.rim, rtol=1e-9, atol=1e-12)
+
+
 def test_ranking_grid_is_coarse_only_where_the_path_runs_straight():
     from planner.speed.profile import RANKING_COARSENING, RANKING_PAD_M, ranking_grid
 
