@@ -1139,16 +1139,15 @@ def _initial_rows(st: _Setup, tau_d: np.ndarray, dxmax: np.ndarray) -> _Rows:
         checked_x=np.full(n_seg + 1, math.nan),
         checked_u=np.full(n_seg, math.nan),
     )
-    # The segment ends' rows are the grid points' (``_Setup.A``, ``B``, ``slack``), folded as
-    # ``reachability.apply_needs`` folds a sample's row (offset 0 and 2 delta).
+    # The segment ends' rows are the grid points' (``_Setup.A``, ``B``, ``slack``).
     m = st.A.shape[1]
     tau_ends = tau_d.reshape(n_seg, q)[:, [0, -1]]
-    lp.SA[:, :m] = st.A[:-1]
-    lp.SA[:, m : 2 * m] = st.A[1:] + st.off.reshape(n_seg, q)[:, -1:] * st.B[1:]
-    lp.SB[:, :m] = st.B[:-1]
-    lp.SB[:, m : 2 * m] = st.B[1:]
-    lp.SG[:, :m] = np.maximum(tau_ends[:, :1] * st.slack[:-1] - SOLVER_MARGIN_N, 0.0)
-    lp.SG[:, m : 2 * m] = np.maximum(tau_ends[:, 1:] * st.slack[1:] - SOLVER_MARGIN_N, 0.0)
+    _fold_ends(
+        st,
+        np.maximum(tau_ends[:, :1] * st.slack[:-1] - SOLVER_MARGIN_N, 0.0),
+        np.maximum(tau_ends[:, 1:] * st.slack[1:] - SOLVER_MARGIN_N, 0.0),
+        (lp.SA, lp.SB, lp.SG),
+    )
     lp.slot[:, :m] = np.arange(1, m + 1)
     lp.slot[:, (q - 1) * (m + 1) : (q - 1) * (m + 1) + m] = np.arange(m + 1, 2 * m + 1)
     lp.n_rows[:] = 2 * m
@@ -1301,25 +1300,38 @@ def _box(base: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
     return xmax
 
 
+def _fold_ends(
+    st: _Setup, g_start: np.ndarray, g_end: np.ndarray, out: tuple[np.ndarray, ...]
+) -> None:
+    """Write segment i's rows over (u_i, x_i) from its two ends' limit rows into the first
+    2 m columns of ``out`` = (SA, SB, SG), Shape (N, R >= 2 m) each.
+
+    A point at s in segment i sees ``x = x_i + 2 u (s − s_i)``, so its row ``A u + B x <= G``
+    reads ``(A + 2 (s − s_i) B) u + B x_i <= G`` (as ``reachability.apply_needs`` folds a
+    sample's): offset 0 at the segment's start, 2 delta_i at its end. ``g_start``, ``g_end``:
+    the right-hand sides at each segment's start and end, Shape (N, m) each.
+    """
+    SA, SB, SG = out
+    m = st.A.shape[1]
+    SA[:, :m] = st.A[:-1]
+    SA[:, m : 2 * m] = st.A[1:] + (2.0 * st.delta)[:, None] * st.B[1:]
+    SB[:, :m] = st.B[:-1]
+    SB[:, m : 2 * m] = st.B[1:]
+    SG[:, :m] = g_start
+    SG[:, m : 2 * m] = g_end
+
+
 def _grid_segment_rows(
     st: _Setup, G: np.ndarray, extra: tuple[np.ndarray, ...] | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The grid-only problem's segment rows over (u_i, x_i) (``reachability.segment_rows`` of
-    each segment's two ends, the same arithmetic), then the ``extra`` rows (``_accel_rows``):
-    SA, SB, SG, Shape (N, 2 m + k) each, written once into C-ordered arrays (the solver's
-    layout; stacking, folding and copying them was a fifth of a long route's grid-only
-    profile)."""
+    """The grid-only problem's segment rows over (u_i, x_i) (``_fold_ends`` of the right-hand
+    sides G, Shape (N + 1, m)), then the ``extra`` rows (``_accel_rows``): SA, SB, SG, Shape
+    (N, 2 m + k) each, written once into C-ordered arrays (the solver's layout; stacking,
+    folding and copying them was a fifth of a long route's grid-only profile)."""
     m = st.A.shape[1]
     k = 0 if extra is None else extra[0].shape[1]
-    n_seg = st.delta.size
-    SA, SB, SG = (np.empty((n_seg, 2 * m + k)) for _ in range(3))
-    off = 2.0 * (st.s[1:] - st.s[:-1])
-    SA[:, :m] = st.A[:-1]
-    SA[:, m : 2 * m] = st.A[1:] + off[:, None] * st.B[1:]
-    SB[:, :m] = st.B[:-1]
-    SB[:, m : 2 * m] = st.B[1:]
-    SG[:, :m] = G[:-1]
-    SG[:, m : 2 * m] = G[1:]
+    SA, SB, SG = (np.empty((st.delta.size, 2 * m + k)) for _ in range(3))
+    _fold_ends(st, G[:-1], G[1:], (SA, SB, SG))
     if extra is not None:
         for out, part in zip((SA, SB, SG), extra, strict=True):
             out[:, 2 * m :] = part

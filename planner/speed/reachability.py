@@ -3,9 +3,9 @@
 At arc length s the limits read ``A(s) u + B(s) x <= G(s)`` (u = s̈, x = ṡ², one column per limit
 row), and ``x <= xmax[i]`` at grid point i. Segment i (between points i and i+1, length
 ``delta[i]``) is driven with a constant u, so x is linear in s over it:
-``x_{i+1} = x_i + 2 delta_i u``, and every sample inside it gives a row linear in (u, x_i)
-(``segment_rows``). With the two ends only, this is TOPP-RA's "interpolation" discretisation;
-with samples inside, the limits hold inside the segment too.
+``x_{i+1} = x_i + 2 delta_i u``, and every sample at s inside it gives a row linear in
+(u, x_i): ``(A + 2 (s − s_i) B) u + B x_i <= G``. With the two ends only, this is TOPP-RA's
+"interpolation" discretisation; with samples inside, the limits hold inside the segment too.
 
 Every problem here has two variables. Instead of an LP solver per step, the feasible u for a given x
 is an interval obtained by one pass over the rows, and the largest controllable x is found by
@@ -295,32 +295,6 @@ def maximum_velocity_curve(A, B, G, xmax, out):
         out[i] = lo
 
 
-def segment_rows(
-    A: np.ndarray, B: np.ndarray, G: np.ndarray, s_samples: np.ndarray, s: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Fold sample rows into per-segment rows over (u_i, x_i).
-
-    A sample at ``s_k`` in segment i sees ``x = x_i + 2 u (s_k − s_i)``, so its row
-    ``A_k u + B_k x <= G_k`` is linear in the segment's (u_i, x_i):
-    ``(A_k + 2 (s_k − s_i) B_k) u + B_k x_i <= G_k``.
-
-    Args:
-        A, B, G: rows at the samples, Shape (N, q, m): q samples per segment (its two ends
-            included, first and last).
-        s_samples: Shape (N, q); s: grid, Shape (N + 1,).
-
-    Returns:
-        SA, SB, SG, Shape (N, q m) each.
-    """
-    off = 2.0 * (s_samples - s[:-1, None])[:, :, None]
-    n = A.shape[0]
-    return (
-        np.ascontiguousarray((A + off * B).reshape(n, -1)),
-        np.ascontiguousarray(B.reshape(n, -1)),
-        np.ascontiguousarray(G.reshape(n, -1)),
-    )
-
-
 def solve(
     SA: np.ndarray,
     SB: np.ndarray,
@@ -334,7 +308,7 @@ def solve(
     """Backward controllable sets then the forward greedy pass.
 
     Args:
-        SA, SB, SG: segment rows (``segment_rows``), Shape (N, R); xmax: Shape (N + 1,);
+        SA, SB, SG: segment rows (the module docstring's), Shape (N, R); xmax: Shape (N + 1,);
             delta: Shape (N,), m.
         hint: the controllable sets' upper ends ``hi`` of a problem at most as tight as this
             one (e.g. the previous refinement of the same profile), Shape (N + 1,); see

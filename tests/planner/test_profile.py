@@ -18,6 +18,7 @@ from planner.path.heading import heading_options, make_heading
 from planner.speed import reachability
 from planner.speed.profile import (
     ProfileInfeasibleError,
+    _grid_segment_rows,
     force_coefficients,
     grid,
     grid_only_durations,
@@ -173,17 +174,10 @@ def test_compiled_kernels_match_their_python_twins():
 
     s = np.linspace(0.0, arc.length_m, 21)
     setup = profile_setup(arc, heading, SEED, s, dense=False)
-    A, B = setup.A, setup.B
     G, xmax = setup.bounds(np.ones(s.size))
     delta = np.diff(s)
     # Interpolation scheme: each segment sees both of its ends' rows.
-    A, B, G = reachability.segment_rows(
-        np.stack([A[:-1], A[1:]], axis=1),
-        np.stack([B[:-1], B[1:]], axis=1),
-        np.stack([G[:-1], G[1:]], axis=1),
-        np.column_stack([s[:-1], s[1:]]),
-        s,
-    )
+    A, B, G = _grid_segment_rows(setup, G, None)
     hi_c, hi_p = np.zeros(s.size), np.zeros(s.size)
     assert reachability.controllable_sets(A, B, G, xmax, delta, hi_c) == -1
     assert reachability.controllable_sets.py_func(A, B, G, xmax, delta, hi_p) == -1
@@ -219,6 +213,35 @@ def _dense_setup(arc, heading, n_grid=33):
 
     s = np.linspace(0.0, arc.length_m, n_grid)
     return s, _setup(CachedPath(arc), heading, SEED, s, None, True)
+
+
+def _fold(A, B, G, s_samples, s, q):
+    """Each segment's rows over (u_i, x_i) from rows at its q samples (Shape (N q, m) each, the
+    ends included): x = x_i + 2 u (s_k − s_i) gives (A + 2 (s_k − s_i) B) u + B x_i <= G,
+    Shape (N, q m) each."""
+    n = s.size - 1
+    off = 2.0 * (s_samples - np.repeat(s[:-1], q))[:, None]
+    return tuple(r.reshape(n, -1) for r in (A + off * B, B, G))
+
+
+def test_grid_segment_rows_fold_both_ends_then_the_extra_rows():
+    from planner.speed.profile import _accel_rows, _grid_segment_rows, profile_setup
+
+    arc = ArcPath((0.0, 0.0), 1.2, 0.0, 2.5)
+    heading = make_heading(arc, 0.0, 0.5, "tangent", 0.3)
+    s = np.linspace(0.0, arc.length_m, 21)
+    vehicle = Vehicle(operating=OperatingLimits(max_accel_mps2=0.4, max_decel_mps2=0.6))
+    setup = profile_setup(arc, heading, vehicle, s, dense=False)
+    tau = np.ones(s.size)
+    G = setup.bounds(tau)[0]
+    extra = _accel_rows(vehicle, tau)
+    assert extra is not None and extra[0].shape[1] > 0
+    got = _grid_segment_rows(setup, G, extra)
+    ends = np.repeat(np.arange(s.size), 2)[1:-1]  # segment i's start then end: grid i, i + 1
+    want = _fold(setup.A[ends], setup.B[ends], G[ends], s[ends], s, 2)
+    for g, w, e in zip(got, want, extra, strict=True):
+        assert g.flags.c_contiguous
+        np.testing.assert_array_equal(g, np.hstack([w, e]))
 
 
 def test_dense_rows_are_the_coefficients_times_the_limits():
@@ -262,9 +285,7 @@ def test_dense_rows_are_the_coefficients_times_the_limits():
     start = np.concatenate(
         [np.maximum(bound[:, :m] - 0.5, 0.0), bound[:, m:] * 0.9], axis=1
     ).reshape(n, q, m + 1)
-    fold = reachability.segment_rows(
-        rows_a.reshape(n, q, m + 1), rows_b.reshape(n, q, m + 1), start, s_dense.reshape(n, q), s
-    )
+    fold = _fold(rows_a, rows_b, start.reshape(n * q, -1), s_dense, s, q)
     for got, expected in zip((SA, SB, SG), fold, strict=True):
         np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-9)
     # The squared rim coefficient bound is at least every wheel's square at its sample.

@@ -12,7 +12,7 @@ from dynamics.limits import force_limits
 from planner.path.analytic_paths import ArcPath
 from planner.path.heading import make_heading
 from planner.speed import reachability
-from planner.speed.profile import limit_rows, profile_setup
+from planner.speed.profile import _grid_segment_rows, limit_rows, profile_setup
 
 SEED = Vehicle()
 
@@ -22,15 +22,8 @@ def _problem(tau: float):
     heading = make_heading(arc, math.pi / 2, math.pi / 2 + 2.0, "tangent", 0.2)
     s = np.linspace(0.0, arc.length_m, 41)
     setup = profile_setup(arc, heading, SEED, s, dense=False)
-    A, B = setup.A, setup.B
     G, xmax = setup.bounds(np.full(s.size, tau))
-    SA, SB, SG = reachability.segment_rows(
-        np.stack([A[:-1], A[1:]], axis=1),
-        np.stack([B[:-1], B[1:]], axis=1),
-        np.stack([G[:-1], G[1:]], axis=1),
-        np.column_stack([s[:-1], s[1:]]),
-        s,
-    )
+    SA, SB, SG = _grid_segment_rows(setup, G, None)
     return SA, SB, SG, xmax, np.diff(s)
 
 
