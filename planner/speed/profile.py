@@ -431,8 +431,8 @@ def grid(length_m: float, ds_m: float, min_segments: int = 16) -> np.ndarray:
     return np.linspace(0.0, length_m, n + 1)
 
 
-#: Where a ranking grid (``ranking_grid``) may be coarse: curvature plus its rate times the
-#: coarse spacing below this (1/m), beyond ``RANKING_PAD_M`` of the yaw blends and of anything
+#: Where a ranking grid (``ranking_grid``) may be coarse: |curvature| below this (1/m) at
+#: every point of the uniform grid, beyond ``RANKING_PAD_M`` of the yaw blends and of any point
 #: above it; there it is ``RANKING_COARSENING`` times the fine spacing.
 RANKING_FLAT_CURVATURE = 1e-3
 RANKING_PAD_M = 3.0
@@ -445,31 +445,30 @@ def ranking_grid(path: ArcLengthPath, ds_m: float, blend_m: float) -> np.ndarray
     (``blend_m``, m, at each end) and within ``RANKING_PAD_M`` of either (room to brake and
     accelerate), every ``RANKING_COARSENING``-th of them on the straight stretches between.
 
-    The bends are found at the coarse points: a coarse interval bends where, at either end,
-    |κ| + |κ'| × its length exceeds ``RANKING_FLAT_CURVATURE`` (the curvature's first-order
-    reach across it). On a straight stretch the limits are the same at every point (up to the
-    curvature's effect: below 0.1 % of a traction limit and of the rim-speed bound at these
-    speeds), so the profile there is a cruise the coarse points hold as well as the fine ones;
-    a long route is mostly such stretches (its yaw search on the uniform grid was a third of
-    a 1.4 km plan's CPU). It ranks; the lower bounds and the verified profiles keep their
-    uniform grids.
+    The bends are found at every point of the uniform grid (one vectorised curvature call), so
+    a bend shorter than the coarse spacing keeps the points the uniform grid gives it. On a
+    straight stretch the limits are the same at every point (up to the curvature's effect:
+    below 0.1 % of a traction limit and of the rim-speed bound at these speeds), so the profile
+    there is a cruise the coarse points hold as well as the fine ones; a long route is mostly
+    such stretches (its yaw search on the uniform grid was a third of a 1.4 km plan's CPU). It
+    ranks; the lower bounds and the verified profiles keep their uniform grids.
     """
     fine = grid(path.length_m, ds_m)
     n = fine.size
-    coarse_m = RANKING_COARSENING * (fine[1] - fine[0])
-    at = np.unique(np.r_[np.arange(0, n, RANKING_COARSENING), n - 1])
-    probe = fine[at]
-    bend = np.abs(path.curvature(probe)) + np.abs(path.curvature_derivative(probe)) * coarse_m
-    busy = (bend > RANKING_FLAT_CURVATURE) | (probe < blend_m) | (probe > path.length_m - blend_m)
-    # Every fine point within a coarse interval and the pad of a busy coarse point.
-    reach = coarse_m + RANKING_PAD_M
-    lo = np.searchsorted(fine, probe[busy] - reach, side="left")
-    hi = np.searchsorted(fine, probe[busy] + reach, side="right")
+    busy = (
+        (np.abs(path.curvature(fine)) > RANKING_FLAT_CURVATURE)
+        | (fine < blend_m)
+        | (fine > path.length_m - blend_m)
+    )
+    # Every fine point within the pad of a busy one.
+    lo = np.searchsorted(fine, fine[busy] - RANKING_PAD_M, side="left")
+    hi = np.searchsorted(fine, fine[busy] + RANKING_PAD_M, side="right")
     near = np.zeros(n + 1, np.int64)
     np.add.at(near, lo, 1)
     np.add.at(near, hi, -1)
     take = np.cumsum(near[:-1]) > 0
-    take[at] = True
+    take[::RANKING_COARSENING] = True
+    take[-1] = True
     return fine[take]
 
 

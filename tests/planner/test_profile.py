@@ -559,6 +559,38 @@ def test_parts_of_many_laws_are_each_laws_own_parts_and_the_coefficients():
         np.testing.assert_allclose(own[-1], co.rim, rtol=1e-9, atol=1e-12)
 
 
+class _LineArcLine:
+    """Curvature (1/m) of a straight line with a bend over [bend_from_m, bend_to_m]: what
+    ``ranking_grid`` reads (its curvature rate is zero, as on a line and on an arc)."""
+
+    def __init__(self, length_m: float, bend_from_m: float, bend_to_m: float, radius_m: float):
+        self.length_m, self.bend, self.radius_m = length_m, (bend_from_m, bend_to_m), radius_m
+
+    def curvature(self, s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s, float)
+        return np.where((s >= self.bend[0]) & (s <= self.bend[1]), 1.0 / self.radius_m, 0.0)
+
+    def curvature_derivative(self, s: np.ndarray) -> np.ndarray:
+        return np.zeros(np.asarray(s, float).size)
+
+
+def test_ranking_grid_keeps_every_fine_point_of_a_bend_shorter_than_its_coarse_spacing():
+    from planner.speed.profile import RANKING_COARSENING, RANKING_PAD_M, ranking_grid
+
+    fine = grid(60.0, 0.3)
+    coarse = fine[::RANKING_COARSENING]
+    # A 1.6 m arc strictly between two coarse points (28.8 m and 31.2 m), both flat.
+    path = _LineArcLine(60.0, 29.2, 30.8, 2.0)
+    assert np.all(path.curvature(coarse) == 0.0) and coarse[1] - coarse[0] > 1.6
+    s = ranking_grid(path, 0.3, 1.5)
+    assert np.all(np.isin(s, fine))
+    near = fine[(fine >= 29.2 - RANKING_PAD_M) & (fine <= 30.8 + RANKING_PAD_M)]
+    assert near.size > 20 and np.all(np.isin(near, s))
+    # Beyond the pads, the straight stretches stay coarse.
+    far = s[(s > 1.5 + RANKING_PAD_M + 0.3) & (s < 29.2 - RANKING_PAD_M - 0.3)]
+    assert np.all(np.isin(far, coarse)) and far.size > 3
+
+
 def test_ranking_grid_is_coarse_only_where_the_path_runs_straight():
     from planner.speed.profile import RANKING_COARSENING, RANKING_PAD_M, ranking_grid
 
@@ -574,9 +606,9 @@ def test_ranking_grid_is_coarse_only_where_the_path_runs_straight():
         if bends:  # |κ| = 0.25 / m everywhere: every point of the uniform grid
             np.testing.assert_array_equal(s, fine)
             continue
-        # Fine within the blends and their pad (and a coarse interval) of either end only.
+        # Fine within the blends and their pad (and a fine interval) of either end only.
         fine_step = np.isclose(step, fine[1] - fine[0])
-        reach = 1.5 + RANKING_PAD_M + RANKING_COARSENING * 0.3
+        reach = 1.5 + RANKING_PAD_M + 0.3
         mid = s[:-1][fine_step]
         assert np.all((mid < reach + 1e-9) | (mid > path.length_m - reach - 1e-9))
         assert s.size < 0.3 * fine.size
