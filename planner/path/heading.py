@@ -82,9 +82,10 @@ class Heading:
 
     @property
     def seams(self) -> tuple[float, ...]:
-        """Arc lengths (m) inside the path where q3'' has a kink (its slope jumps): where each
-        end blend meets the middle law (the quintic's third derivative is not zero at its
-        ends). Shape (≤ 2,), ascending."""
+        """Arc lengths (m) inside the path where the blends give q3'' a kink (its slope jumps):
+        where each end blend meets the middle law (the quintic's third derivative is not zero
+        at its ends). Shape (≤ 2,), ascending. The path's own kinks (a tangent law's q3'' is
+        κ', which kinks at a cubic's knots: ``PathSpline.kinks``) are not among them."""
         inside = {self.blend_m, self.length_m - self.blend_m}
         return tuple(sorted(s for s in inside if 0.0 < s < self.length_m))
 

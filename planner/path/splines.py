@@ -111,6 +111,22 @@ class PathSpline:
         coordinate)."""
         return {}
 
+    @cached_property
+    def kinks(self) -> tuple[float, ...]:
+        """Arc lengths (m) of the interior knots when the degree p is below 5, ascending; empty
+        for a quintic. A spline of degree p is C^(p−1): at a knot its p-th derivative jumps, so
+        for p <= 4 the slope of S''' (p = 3: S''' itself) jumps there, and with it the slope
+        of the profile's limits, which read S'' and, through κ' (a tangent yaw law's q3''),
+        S''' (``planner.speed.profile.bend_shares``); a quintic's first jump is in S⁽⁵⁾."""
+        t, _, k = self.tck
+        if k >= 5:
+            return ()
+        knots = np.unique(np.asarray(t, float)[k + 1 : len(t) - k - 1])
+        # u(s) is monotone: its table's nodes invert it (every knot is one: ``_power_table``).
+        s_nodes = self.u_of_s.x
+        s = np.interp(knots, self.u_of_s(s_nodes), s_nodes)
+        return tuple(float(v) for v in s if 0.0 < v < self.length_m)
+
     def _raw(self, u: np.ndarray, order: int) -> np.ndarray:
         curves = self._curves
         if order not in curves:

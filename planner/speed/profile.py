@@ -19,9 +19,10 @@ sample's own row joins its segment's LP only when the check flags it (cutting pl
 row flagged again is tightened, until every sample passes. Between samples a slack may dip
 below them: a sample keeps a share of the second difference around it, a quarter where the
 slack is smooth (its dip is at most an eighth), a half next to a kink (where a yaw blend meets
-the middle law, ``Heading.seams``: q3'' is only continuous there, and a V whose tip lies
-midway between samples dips by half the second difference beside it), all of it in a segment's
-end interval.
+the middle law, ``Heading.seams``, or at a knot of a spline below degree 5,
+``PathSpline.kinks``: q3'' or S'' is only continuous there, and a V whose tip lies midway
+between samples dips by half the second difference beside it), all of it in a segment's end
+interval.
 
 Per-grid-point tightening factors τ ∈ (0, 1] shrink the admissible region around the static load:
 ``(F a) u + (F b) x <= τ (g − F c)`` and ``x <= τ x_max``. A uniform τ is exactly a uniform
@@ -996,7 +997,7 @@ def _dense_grid_rows(
         frac=frac,
         seg=seg,
         s_dense=s_dense,
-        bend=bend_shares(s_dense, q, heading.seams),
+        bend=bend_shares(s_dense, q, heading.seams + _path_kinks(path)),
         parts=parts[:-1],
         rows=sparse,
         off=2.0 * (s_dense - s[seg]),
@@ -1006,12 +1007,18 @@ def _dense_grid_rows(
     return _GridRows(A, B, slack, rim_grid, (float(low), float(at[low_p]), int(low_r)), dense)
 
 
+def _path_kinks(path: CachedPath) -> tuple[float, ...]:
+    """Arc lengths (m) where the path itself kinks the limits' slope (``PathSpline.kinks``:
+    a spline below degree 5 at its knots); none on the analytic paths, smooth throughout."""
+    return path.path.kinks if isinstance(path.path, PathSpline) else ()
+
+
 def bend_shares(s_dense: np.ndarray, n_f: int, kinks: tuple[float, ...]) -> np.ndarray:
     """The share of the second difference each dense sample keeps (``dense_check``'s
     ``bend``), Shape (M,): BEND_SHARE_SMOOTH, but at both samples of an interval holding one of
-    the ``kinks`` (arc lengths, m, where the limits' slope may jump: ``Heading.seams``), its
-    ends included, BEND_SHARE_KINK, or BEND_SHARE_KINK_AT_END in a segment's first or last
-    interval.
+    the ``kinks`` (arc lengths, m, where the limits' slope may jump: ``Heading.seams`` and the
+    path's ``_path_kinks``), its ends included, BEND_SHARE_KINK, or BEND_SHARE_KINK_AT_END in
+    a segment's first or last interval.
 
     Args:
         s_dense: the samples, n_f per segment, both ends included (``_dense_samples``),
@@ -1019,13 +1026,18 @@ def bend_shares(s_dense: np.ndarray, n_f: int, kinks: tuple[float, ...]) -> np.n
     """
     share = np.full(s_dense.size, BEND_SHARE_SMOOTH)
     by_seg = s_dense.reshape(-1, n_f)
-    lo, hi = by_seg[:, :-1], by_seg[:, 1:]
+    # The intervals in order (both ends ascend): those holding a kink are a run, found by two
+    # searches per kink (a cubic path has a kink every 0.1 m or less).
+    lo, hi = by_seg[:, :-1].reshape(-1), by_seg[:, 1:].reshape(-1)
+    at = np.asarray(kinks, float)
+    first = np.searchsorted(hi, at, side="left")
+    count = np.maximum(np.searchsorted(lo, at, side="right") - first, 0)
+    held = np.repeat(first - np.cumsum(count) + count, count) + np.arange(count.sum())
+    k, j = np.divmod(held, n_f - 1)
     of_interval = np.full(n_f - 1, BEND_SHARE_KINK)
     of_interval[[0, -1]] = BEND_SHARE_KINK_AT_END
-    for kink in kinks:
-        k, j = np.nonzero((lo <= kink) & (kink <= hi))
-        for side in (0, 1):
-            np.maximum.at(share, k * n_f + j + side, of_interval[j])
+    for side in (0, 1):
+        np.maximum.at(share, k * n_f + j + side, of_interval[j])
     return share
 
 

@@ -224,6 +224,42 @@ def _fold(A, B, G, s_samples, s, q):
     return tuple(r.reshape(n, -1) for r in (A + off * B, B, G))
 
 
+def test_a_cubic_paths_knots_are_kinks_of_the_dense_check():
+    # S''' of a cubic spline jumps at its knots (the limits' slope with it): each must be
+    # listed (PathSpline.kinks) and mark the dense samples around it; a quintic has none.
+    import shapely
+
+    from planner.path.path_cache import CachedPath
+    from planner.path.splines import fit_spline
+    from planner.speed.profile import BEND_SHARE_KINK, BEND_SHARE_SMOOTH, _setup
+
+    x = np.linspace(0.0, 12.0, 25)
+    route = np.column_stack([x, 1.5 * np.sin(x / 2.0)])
+    room = shapely.box(-2.0, -4.0, 14.0, 4.0)
+    cubic = fit_spline(route, room, 0.1, degree=3)
+    quintic = fit_spline(route, room, 0.1, degree=5)
+    assert cubic.tck[2] == 3 and quintic.tck[2] == 5 and quintic.kinks == ()
+    kinks = np.array(cubic.kinks)
+    assert kinks.size >= 3 and np.all(np.diff(kinks) > 0.0)
+    eps = 1e-7
+
+    def jump(s):
+        return np.abs(cubic.derivative(s + eps, 3) - cubic.derivative(s - eps, 3)).max(axis=1)
+
+    between = 0.5 * (kinks[:-1] + kinks[1:])
+    assert np.all(jump(kinks) > 20.0 * jump(between).max())
+    heading = make_heading(cubic, 0.0, 0.0, "tangent", 0.0)
+    s = grid(cubic.length_m, 0.5)
+    st = _setup(CachedPath(cubic), heading, SEED, s, None, True)
+    n_f = st.frac.size
+    lo, hi = st.s_dense.reshape(-1, n_f)[:, :-1], st.s_dense.reshape(-1, n_f)[:, 1:]
+    near = np.zeros(st.s_dense.size, bool)
+    for kink in (*kinks, *heading.seams):
+        k, j = np.nonzero((lo <= kink) & (kink <= hi))
+        near[k * n_f + j] = near[k * n_f + j + 1] = True
+    assert np.all(st.bend[near] >= BEND_SHARE_KINK) and np.all(st.bend[~near] == BEND_SHARE_SMOOTH)
+
+
 def test_grid_segment_rows_fold_both_ends_then_the_extra_rows():
     from planner.speed.profile import _accel_rows, _grid_segment_rows, profile_setup
 
