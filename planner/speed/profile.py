@@ -473,6 +473,17 @@ def ranking_grid(path: ArcLengthPath, ds_m: float, blend_m: float) -> np.ndarray
     return fine[take]
 
 
+def _checked_grid(s_grid: np.ndarray, length_m: float) -> np.ndarray:
+    """``s_grid`` (m) as a float array, Shape (N + 1,); ``ValueError`` naming it unless it
+    increases strictly from 0 to ``length_m`` (m)."""
+    s = np.asarray(s_grid, float).reshape(-1)
+    if s.size < 2 or s[0] != 0.0 or not np.all(np.diff(s) > 0.0) or not np.isclose(s[-1], length_m):
+        raise ValueError(
+            f"s_grid must increase strictly from 0 to the path length ({length_m:.3f} m)"
+        )
+    return s
+
+
 def time_optimal_profile(
     path: ArcLengthPath,
     heading: Heading,
@@ -508,9 +519,7 @@ def time_optimal_profile(
         ProfileInfeasibleError: when no motion satisfies the limits (the vehicle cannot even crawl).
     """
     path = path if isinstance(path, CachedPath) else CachedPath(path)
-    s = grid(path.length_m, ds_m) if s_grid is None else np.asarray(s_grid, float).reshape(-1)
-    if s.size < 2 or not np.all(np.diff(s) > 0.0) or not np.isclose(s[-1], path.length_m):
-        raise ValueError("s_grid must increase strictly from 0 to the path length")
+    s = grid(path.length_m, ds_m) if s_grid is None else _checked_grid(s_grid, path.length_m)
     n = s.size
     tau = np.ones(n) if tightening is None else np.broadcast_to(np.asarray(tightening, float), (n,))
     tau = np.array(tau, dtype=float)
@@ -959,7 +968,7 @@ def grid_only_durations(
     setup was most of a short path's search).
     """
     path = path if isinstance(path, CachedPath) else CachedPath(path)
-    s = np.asarray(s_grid, float).reshape(-1)
+    s = _checked_grid(s_grid, path.length_m)
     n, lim = s.size, force_limits(vehicle)
     sparse = _sparse_rows(lim)
     parts = _parts_at(path, headings, vehicle, s, _probe(n))

@@ -572,6 +572,20 @@ def test_grid_only_durations_are_each_laws_own_profile_time():
     )
 
 
+@pytest.mark.parametrize(
+    "bad",
+    [[0.0], [0.0, 2.0, 1.0, 4.0], [0.5, 2.0, 4.0], [0.0, 2.0, 3.0], [0.0, np.nan, 4.0], []],
+)
+def test_an_invalid_s_grid_is_refused_naming_it(bad):
+    line = StraightPath((0.0, 0.0), 0.0, 4.0)
+    law = make_heading(line, 0.0, 0.0, "tangent", 0.0)
+    with pytest.raises(ValueError, match="s_grid"):
+        grid_only_durations(line, [law], SEED, np.array(bad))
+    with pytest.raises(ValueError, match="s_grid"):
+        time_optimal_profile(line, law, SEED, s_grid=np.array(bad), dense=False)
+    assert grid_only_durations(line, [law], SEED, np.linspace(0.0, 4.0, 9))[0] > 0.0
+
+
 def test_parts_of_many_laws_are_each_laws_own_parts_and_the_coefficients():
     # One pass over every law must give each law's own parts to the bit, and those parts must
     # be force_coefficients' a, b, c (an independent per-point evaluation of eq. (1)).
