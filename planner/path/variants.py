@@ -3,15 +3,20 @@ prepared boundary and margin region, each built on first use."""
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from typing import Any
 
 import shapely
 
-from planner.path.optimise import Keep, keep_region
+from planner.path.optimise import STIFFNESSES_M2, Keep, keep_region
 from planner.path.path_cache import CachedPath
 from planner.path.splines import PathSpline
 from planner.result import PathVariant
 from planner.space.clearance import LazyClearance, prepared_boundary
+
+#: Views kept (``PathVariants.view``): a route's band-search splines, one per stiffness, and
+#: its own; an older one is made again if asked for (same answers, evaluated again).
+MAX_VIEWS = len(STIFFNESSES_M2) + 1
 
 
 class PathVariants:
@@ -23,7 +28,7 @@ class PathVariants:
         self.geometry, self._margin_m = geometry, margin_m
         self._boundary: Any = None
         self._keep: Keep | None = None
-        self._views: dict[int, tuple[PathSpline, CachedPath]] = {}
+        self._views: OrderedDict[int, tuple[PathSpline, CachedPath]] = OrderedDict()
 
     @property
     def margin_m(self) -> float:
@@ -43,12 +48,16 @@ class PathVariants:
         return self._keep
 
     def view(self, spline: PathSpline) -> CachedPath:
-        """The memoised view of ``spline``, one per spline for the query: a bent path scored
-        for the band search is then yaw-searched on the evaluations its score made."""
+        """The memoised view of ``spline``, one per spline among the last ``MAX_VIEWS`` asked
+        for: a bent path scored for the band search is then yaw-searched on the evaluations its
+        score made, and the query's other scored splines are not all kept to its end."""
         found = self._views.get(id(spline))
         if found is None or found[0] is not spline:
             found = (spline, CachedPath(spline))
             self._views[id(spline)] = found
+            while len(self._views) > MAX_VIEWS:
+                self._views.popitem(last=False)
+        self._views.move_to_end(id(spline))
         return found[1]
 
     def variant(self, geometry: str, spline: PathSpline) -> PathVariant:

@@ -68,3 +68,24 @@ def test_memo_is_per_owner_identity_and_not_pickled():
     assert clone.memo(("k",), (a,), lambda: make("fresh")) == "fresh"
     cached.clear()
     assert cached.memo(("k",), (a,), lambda: make("cleared")) == "cleared"
+
+
+def test_path_variants_keep_one_view_per_spline_among_the_last_few():
+    # A spline asked for again gets the view its evaluations are memoised in; the query's
+    # older scored splines are let go, and one of them asked for again is evaluated again.
+    from planner.path.analytic_paths import StraightPath
+    from planner.path.variants import MAX_VIEWS, PathVariants
+
+    paths = PathVariants(BOX, 0.2)
+    lines = [StraightPath((0.0, 0.0), 0.1 * i, 5.0 + i) for i in range(MAX_VIEWS + 2)]
+    first = paths.view(lines[0])
+    assert paths.view(lines[0]) is first and first.path is lines[0]
+    for line in lines[1:MAX_VIEWS]:
+        paths.view(line)
+    paths.view(lines[0])  # the most recently used is kept
+    for line in lines[MAX_VIEWS:]:
+        paths.view(line)
+    assert paths.view(lines[0]) is first
+    again = paths.view(lines[1])  # evicted: a fresh view of the same path
+    assert again is not first and again.path is lines[1] and again.length_m == 6.0
+    assert len(paths._views) == MAX_VIEWS
