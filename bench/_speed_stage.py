@@ -6,8 +6,11 @@ figure of those two stages.
 
 from __future__ import annotations
 
+import os
 import time
 from unittest import mock
+
+from _report import result  # bench/ is on the path of every bench script
 
 import planner.pipeline as pipeline
 from planner.path.variants import PathVariants
@@ -64,8 +67,18 @@ def speed_stage_cpu(seen: list[tuple], repeats: int) -> tuple[float, dict[str, f
     return best
 
 
-def report(prepared, start, goal, options, repeats: int) -> str:
-    """One line: the speed stage's CPU time alone on this query, best of ``repeats``."""
+def report(prepared, start, goal, options, repeats: int, plan_cpu_s: float) -> dict:
+    """The speed stage's CPU time alone on this query, best of ``repeats``, as a RESULT line
+    (``bench/_report.py``) against the whole plan's CPU time ``plan_cpu_s`` (s) measured in
+    the same run (the ratio: the stage's share of the plan), with the load average."""
     total, stages = speed_stage_cpu(capture(prepared, start, goal, options), repeats)
-    split = ", ".join(f"{k} {v:.3f}" for k, v in stages.items())
-    return f"speed stage alone (profile + geometry), CPU {total:.3f} s ({split}); best of {repeats}"
+    split = ", ".join(f"{k} {v:.3f} s" for k, v in stages.items())
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    return result(
+        "speed stage alone (profile + geometry), CPU",
+        total,
+        "s",
+        baseline="the whole plan's CPU time, same run",
+        baseline_value=plan_cpu_s,
+        note=f"{split}; best of {repeats}; load {load}",
+    )

@@ -14,7 +14,7 @@ result must stay verified from start to goal: the figures count the control cycl
 
 ``--quick``: the 3 m map only. ``--profile``: cProfile of one plan per map (cumulative, top 30).
 ``--speed-stage``: the profile and geometry stages alone (``bench/_speed_stage.py``), in CPU
-time, best of ``--repeats``.
+time, best of ``--repeats``, against the plan's CPU time (a RESULT line).
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def main() -> None:
             note=f"verified {res.duration_s:.2f} s vs {old_res.duration_s:.2f} s",
         )
         if args.speed_stage:
-            print("  " + speed_stage.report(prepared, start, goal, options, args.repeats))
+            speed_stage.report(prepared, start, goal, options, args.repeats, cpu)
         if args.profile:
             prof = cProfile.Profile()
             prof.enable()

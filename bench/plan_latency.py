@@ -13,7 +13,7 @@ from the map's stored plans against the fresh plan (checked to be the same resul
 
 ``--profile``: cProfile of one more fresh plan (cumulative and own time, top 30 each).
 ``--speed-stage``: the profile and geometry stages alone (``bench/_speed_stage.py``), in CPU time,
-best of ``--repeat``.
+best of ``--repeat``, against the plan's median CPU time (a RESULT line).
 """
 
 from __future__ import annotations
@@ -107,7 +107,7 @@ def main() -> None:
     )
     reuse_report(prepared, start, goal, opts, result)
     if args.speed_stage:
-        print(speed_stage.report(prepared, start, goal, opts, args.repeat))
+        speed_stage.report(prepared, start, goal, opts, args.repeat, statistics.median(cpu))
     if args.profile:
         prof = cProfile.Profile()
         prof.enable()

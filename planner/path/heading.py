@@ -132,7 +132,7 @@ def _tangent_angle(
 
 def _middle_at_ends(mode: str, offset_rad: float, tangent_ends: np.ndarray) -> tuple[float, ...]:
     """``Heading.middle``'s yaw (rad) at s = 0 and L, the same arithmetic, from the tangent
-    angle there (rad, Shape (2,))"""
+    angle there (rad, Shape (2,))."""
     if mode == "fixed":
         return float(offset_rad), float(offset_rad)
     q = tangent_ends + offset_rad
