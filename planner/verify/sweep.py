@@ -20,10 +20,10 @@ from planner.verify.search import (
     Verified,
     _Search,
     _shrunk,
-    _window_trial,
     _window_weight,
     refine,
     try_factors,
+    windowed_trial,
 )
 from planner.verify.verdict import Verdict, VerifySettings
 
@@ -77,7 +77,6 @@ def _sweep(
     start: tuple[Profile, Verdict],
     factors: list[float],
     tighten_speed: bool,
-    defer: bool,
 ) -> Verified:
     """``verify_local``'s rounds site by site: one failure site at a time, in arc-length
     order.
@@ -93,8 +92,8 @@ def _sweep(
     ``_tighten_locally`` does, gave the same plans but on narrow-aisle route #1, 1.088
     instead of 1.086). The verdict returned is of a run from start to goal, stitched from
     restarted runs that are bit-identical to one uninterrupted run of the profile
-    (``dynamics.simulate.Checkpoint``).
-    ``defer`` is not used: the bisection of a site costs only runs over that site.
+    (``dynamics.simulate.Checkpoint``). Nothing is deferred (``verify_local``'s ``defer``):
+    the bisection of a site costs only runs over that site.
     """
     settings, base, current = search.settings, start[0], start
     tau = np.ones(base.s.size)
@@ -106,8 +105,10 @@ def _sweep(
         end_m = float(current[0].s[np.flatnonzero(site > 0.0)[-1]])
         until = lambda p, end_m=end_m: _time_at(p, end_m) + settings.settle_s  # noqa: E731
         cured = lambda v, end_m=end_m: v.passed or min(v.fail_s, default=math.inf) > end_m  # noqa: E731
-        trial = partial(_window_trial, base, tau, site, settings, tighten_speed)
-        trials, verdicts, _ = try_factors(search, trial, factors, cured, verdict, until)
+        # The trials differ from the current profile (solved under τ) only around the site:
+        # each is re-solved over a window there (``windowed_trial``; the same profile).
+        trial = partial(windowed_trial, current[0], tau, site, settings, tighten_speed)
+        trials, verdicts = try_factors(search, trial, factors, cured, verdict, until)
         k = len(verdicts) - 1
         if cured(verdicts[k]):
             tried = (trials, verdicts)
@@ -116,13 +117,15 @@ def _sweep(
             )
             tau = _shrunk(tau, site, f_best, settings)
             done_m = max(done_m, end_m)
-        else:  # on from the strongest (if it is too slow to win, so is every later round)
+        else:  # on from the strongest
             best, tau = (trials[k], verdicts[k]), trials[k].tightening
+        if search.slow(best[0]):
+            # Later rounds only tighten its τ further: nothing left can beat the bound, and
+            # running it on to the goal would tell nothing more.
+            return search.done(*best, it, outpaced=True)
         current = _run_on(search, best)
         if current[1].passed:
             return search.done(*current, it)
-        if search.slow(current[0]):
-            return search.done(*current, it, outpaced=True)
         if float(tau.min()) <= settings.min_tightening:
             break
     return search.done(*current, it)
