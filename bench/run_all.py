@@ -407,6 +407,14 @@ BENCHES = (
         timeout_s=900.0,
         about="issue 12: first plan --example after a fresh install (no numba cache)",
     ),
+    Bench(
+        "lane_compile.py",
+        # the baseline is this session's start, before the lane's wrappers and branch were cut
+        args=("--baseline", "35787a9", "--repeats", "3"),
+        quick_args=("--baseline", "35787a9", "--repeats", "1"),
+        timeout_s=900.0,
+        about="issue 12: cold compile of the simulation lane alone, CPU",
+    ),
     Bench("bench_exports.py", extract=_bench_exports, about="export timings"),
     Bench(
         "geometry_time.py",
