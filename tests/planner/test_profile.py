@@ -18,6 +18,7 @@ from planner.path.heading import heading_options, make_heading
 from planner.speed import reachability
 from planner.speed.profile import (
     ProfileInfeasibleError,
+    _grid_segment_rows,
     force_coefficients,
     grid,
     grid_only_durations,
@@ -173,17 +174,10 @@ def test_compiled_kernels_match_their_python_twins():
 
     s = np.linspace(0.0, arc.length_m, 21)
     setup = profile_setup(arc, heading, SEED, s, dense=False)
-    A, B = setup.A, setup.B
     G, xmax = setup.bounds(np.ones(s.size))
     delta = np.diff(s)
     # Interpolation scheme: each segment sees both of its ends' rows.
-    A, B, G = reachability.segment_rows(
-        np.stack([A[:-1], A[1:]], axis=1),
-        np.stack([B[:-1], B[1:]], axis=1),
-        np.stack([G[:-1], G[1:]], axis=1),
-        np.column_stack([s[:-1], s[1:]]),
-        s,
-    )
+    A, B, G = _grid_segment_rows(setup, G, None)
     hi_c, hi_p = np.zeros(s.size), np.zeros(s.size)
     assert reachability.controllable_sets(A, B, G, xmax, delta, hi_c) == -1
     assert reachability.controllable_sets.py_func(A, B, G, xmax, delta, hi_p) == -1
@@ -219,6 +213,71 @@ def _dense_setup(arc, heading, n_grid=33):
 
     s = np.linspace(0.0, arc.length_m, n_grid)
     return s, _setup(CachedPath(arc), heading, SEED, s, None, True)
+
+
+def _fold(A, B, G, s_samples, s, q):
+    """Each segment's rows over (u_i, x_i) from rows at its q samples (Shape (N q, m) each, the
+    ends included): x = x_i + 2 u (s_k − s_i) gives (A + 2 (s_k − s_i) B) u + B x_i <= G,
+    Shape (N, q m) each."""
+    n = s.size - 1
+    off = 2.0 * (s_samples - np.repeat(s[:-1], q))[:, None]
+    return tuple(r.reshape(n, -1) for r in (A + off * B, B, G))
+
+
+def test_a_cubic_paths_knots_are_kinks_of_the_dense_check():
+    # S''' of a cubic spline jumps at its knots (the limits' slope with it): each must be
+    # listed (PathSpline.kinks) and mark the dense samples around it; a quintic has none.
+    import shapely
+
+    from planner.path.path_cache import CachedPath
+    from planner.path.splines import fit_spline
+    from planner.speed.profile import BEND_SHARE_KINK, BEND_SHARE_SMOOTH, _setup
+
+    x = np.linspace(0.0, 12.0, 25)
+    route = np.column_stack([x, 1.5 * np.sin(x / 2.0)])
+    room = shapely.box(-2.0, -4.0, 14.0, 4.0)
+    cubic = fit_spline(route, room, 0.1, degree=3)
+    quintic = fit_spline(route, room, 0.1, degree=5)
+    assert cubic.tck[2] == 3 and quintic.tck[2] == 5 and quintic.kinks == ()
+    kinks = np.array(cubic.kinks)
+    assert kinks.size >= 3 and np.all(np.diff(kinks) > 0.0)
+    eps = 1e-7
+
+    def jump(s):
+        return np.abs(cubic.derivative(s + eps, 3) - cubic.derivative(s - eps, 3)).max(axis=1)
+
+    between = 0.5 * (kinks[:-1] + kinks[1:])
+    assert np.all(jump(kinks) > 20.0 * jump(between).max())
+    heading = make_heading(cubic, 0.0, 0.0, "tangent", 0.0)
+    s = grid(cubic.length_m, 0.5)
+    st = _setup(CachedPath(cubic), heading, SEED, s, None, True)
+    n_f = st.frac.size
+    lo, hi = st.s_dense.reshape(-1, n_f)[:, :-1], st.s_dense.reshape(-1, n_f)[:, 1:]
+    near = np.zeros(st.s_dense.size, bool)
+    for kink in (*kinks, *heading.seams):
+        k, j = np.nonzero((lo <= kink) & (kink <= hi))
+        near[k * n_f + j] = near[k * n_f + j + 1] = True
+    assert np.all(st.bend[near] >= BEND_SHARE_KINK) and np.all(st.bend[~near] == BEND_SHARE_SMOOTH)
+
+
+def test_grid_segment_rows_fold_both_ends_then_the_extra_rows():
+    from planner.speed.profile import _accel_rows, _grid_segment_rows, profile_setup
+
+    arc = ArcPath((0.0, 0.0), 1.2, 0.0, 2.5)
+    heading = make_heading(arc, 0.0, 0.5, "tangent", 0.3)
+    s = np.linspace(0.0, arc.length_m, 21)
+    vehicle = Vehicle(operating=OperatingLimits(max_accel_mps2=0.4, max_decel_mps2=0.6))
+    setup = profile_setup(arc, heading, vehicle, s, dense=False)
+    tau = np.ones(s.size)
+    G = setup.bounds(tau)[0]
+    extra = _accel_rows(vehicle, tau)
+    assert extra is not None and extra[0].shape[1] > 0
+    got = _grid_segment_rows(setup, G, extra)
+    ends = np.repeat(np.arange(s.size), 2)[1:-1]  # segment i's start then end: grid i, i + 1
+    want = _fold(setup.A[ends], setup.B[ends], G[ends], s[ends], s, 2)
+    for g, w, e in zip(got, want, extra, strict=True):
+        assert g.flags.c_contiguous
+        np.testing.assert_array_equal(g, np.hstack([w, e]))
 
 
 def test_dense_rows_are_the_coefficients_times_the_limits():
@@ -262,9 +321,7 @@ def test_dense_rows_are_the_coefficients_times_the_limits():
     start = np.concatenate(
         [np.maximum(bound[:, :m] - 0.5, 0.0), bound[:, m:] * 0.9], axis=1
     ).reshape(n, q, m + 1)
-    fold = reachability.segment_rows(
-        rows_a.reshape(n, q, m + 1), rows_b.reshape(n, q, m + 1), start, s_dense.reshape(n, q), s
-    )
+    fold = _fold(rows_a, rows_b, start.reshape(n * q, -1), s_dense, s, q)
     for got, expected in zip((SA, SB, SG), fold, strict=True):
         np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-9)
     # The squared rim coefficient bound is at least every wheel's square at its sample.
@@ -515,6 +572,75 @@ def test_grid_only_durations_are_each_laws_own_profile_time():
     )
 
 
+@pytest.mark.parametrize(
+    "bad",
+    [[0.0], [0.0, 2.0, 1.0, 4.0], [0.5, 2.0, 4.0], [0.0, 2.0, 3.0], [0.0, np.nan, 4.0], []],
+)
+def test_an_invalid_s_grid_is_refused_naming_it(bad):
+    line = StraightPath((0.0, 0.0), 0.0, 4.0)
+    law = make_heading(line, 0.0, 0.0, "tangent", 0.0)
+    with pytest.raises(ValueError, match="s_grid"):
+        grid_only_durations(line, [law], SEED, np.array(bad))
+    with pytest.raises(ValueError, match="s_grid"):
+        time_optimal_profile(line, law, SEED, s_grid=np.array(bad), dense=False)
+    assert grid_only_durations(line, [law], SEED, np.linspace(0.0, 4.0, 9))[0] > 0.0
+
+
+def test_parts_of_many_laws_are_each_laws_own_parts_and_the_coefficients():
+    # One pass over every law must give each law's own parts to the bit, and those parts must
+    # be force_coefficients' a, b, c (an independent per-point evaluation of eq. (1)).
+    from planner.path.path_cache import CachedPath
+    from planner.speed.profile import _parts_at, _probe
+
+    arc = ArcPath((0.0, 0.0), 3.0, 0.0, 0.8 * math.pi * 3.0)
+    laws = heading_options(arc, 0.3, 2.0, n_offsets=6, symmetric=False)
+    s = grid(arc.length_m, 0.3)
+    n = s.size
+    stacked = _parts_at(CachedPath(arc), laws, SEED, s, _probe(n))
+    for h, law in enumerate(laws):
+        own = _parts_at(CachedPath(arc), [law], SEED, s, _probe(n))
+        for got, want in zip(stacked, own, strict=True):
+            assert np.array_equal(got[h * n : (h + 1) * n], want)
+        co = force_coefficients(arc, law, SEED, s)
+        fa, za, fb, zb, fc, zc = own[:-1]
+        np.testing.assert_allclose(np.hstack([fa, za]), co.a, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(np.hstack([fb, zb]), co.b, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(np.hstack([fc, zc]), co.c, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(own[-1], co.rim, rtol=1e-9, atol=1e-12)
+
+
+class _LineArcLine:
+    """Curvature (1/m) of a straight line with a bend over [bend_from_m, bend_to_m]: what
+    ``ranking_grid`` reads (its curvature rate is zero, as on a line and on an arc)."""
+
+    def __init__(self, length_m: float, bend_from_m: float, bend_to_m: float, radius_m: float):
+        self.length_m, self.bend, self.radius_m = length_m, (bend_from_m, bend_to_m), radius_m
+
+    def curvature(self, s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s, float)
+        return np.where((s >= self.bend[0]) & (s <= self.bend[1]), 1.0 / self.radius_m, 0.0)
+
+    def curvature_derivative(self, s: np.ndarray) -> np.ndarray:
+        return np.zeros(np.asarray(s, float).size)
+
+
+def test_ranking_grid_keeps_every_fine_point_of_a_bend_shorter_than_its_coarse_spacing():
+    from planner.speed.profile import RANKING_COARSENING, RANKING_PAD_M, ranking_grid
+
+    fine = grid(60.0, 0.3)
+    coarse = fine[::RANKING_COARSENING]
+    # A 1.6 m arc strictly between two coarse points (28.8 m and 31.2 m), both flat.
+    path = _LineArcLine(60.0, 29.2, 30.8, 2.0)
+    assert np.all(path.curvature(coarse) == 0.0) and coarse[1] - coarse[0] > 1.6
+    s = ranking_grid(path, 0.3, 1.5)
+    assert np.all(np.isin(s, fine))
+    near = fine[(fine >= 29.2 - RANKING_PAD_M) & (fine <= 30.8 + RANKING_PAD_M)]
+    assert near.size > 20 and np.all(np.isin(near, s))
+    # Beyond the pads, the straight stretches stay coarse.
+    far = s[(s > 1.5 + RANKING_PAD_M + 0.3) & (s < 29.2 - RANKING_PAD_M - 0.3)]
+    assert np.all(np.isin(far, coarse)) and far.size > 3
+
+
 def test_ranking_grid_is_coarse_only_where_the_path_runs_straight():
     from planner.speed.profile import RANKING_COARSENING, RANKING_PAD_M, ranking_grid
 
@@ -530,9 +656,9 @@ def test_ranking_grid_is_coarse_only_where_the_path_runs_straight():
         if bends:  # |κ| = 0.25 / m everywhere: every point of the uniform grid
             np.testing.assert_array_equal(s, fine)
             continue
-        # Fine within the blends and their pad (and a coarse interval) of either end only.
+        # Fine within the blends and their pad (and a fine interval) of either end only.
         fine_step = np.isclose(step, fine[1] - fine[0])
-        reach = 1.5 + RANKING_PAD_M + RANKING_COARSENING * 0.3
+        reach = 1.5 + RANKING_PAD_M + 0.3
         mid = s[:-1][fine_step]
         assert np.all((mid < reach + 1e-9) | (mid > path.length_m - reach - 1e-9))
         assert s.size < 0.3 * fine.size
