@@ -16,6 +16,7 @@ lane writes only its own slices, so results are bit-identical whatever the threa
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -472,6 +473,48 @@ def _run_lanes(
 
 
 @dataclass(frozen=True)
+class RecordedRows:
+    """The rows a run recorded (``R_*`` columns), as consecutive read-only blocks, Shape
+    (K_i, N_REC) each: a run started from a checkpoint shares the rows its start's run recorded
+    before it (views, never copied) and adds its own. A column is assembled when it is read.
+    """
+
+    blocks: tuple[np.ndarray, ...]
+
+    def __post_init__(self) -> None:
+        views = tuple(block.view() for block in self.blocks)
+        for view in views:
+            view.flags.writeable = False
+        object.__setattr__(self, "blocks", views)
+
+    @property
+    def size(self) -> int:
+        """Number of rows (K)."""
+        return sum(block.shape[0] for block in self.blocks)
+
+    def columns(self, start: int, width: int) -> np.ndarray:
+        """Columns ``start`` to ``start + width`` of every row, a new array, Shape (K, width)."""
+        if not self.blocks:
+            return np.zeros((0, width))
+        return np.concatenate([block[:, start : start + width] for block in self.blocks])
+
+    def before(self, t_s: float) -> RecordedRows:
+        """The rows recorded at times up to ``t_s`` (s); the times increase along the rows."""
+        kept = []
+        for block in self.blocks:
+            end = int(np.searchsorted(block[:, R_T], t_s, side="right"))
+            if end:
+                kept.append(block[:end])
+            if end < block.shape[0]:
+                break
+        return RecordedRows(tuple(kept))
+
+    def then(self, rows: np.ndarray) -> RecordedRows:
+        """These rows followed by ``rows`` (Shape (J, N_REC), viewed, not copied)."""
+        return RecordedRows((*self.blocks, rows))
+
+
+@dataclass(frozen=True)
 class Checkpoints:
     """The loop states a run stored on its way, to start later runs from (``Checkpoint``).
 
@@ -479,14 +522,14 @@ class Checkpoints:
         every: cycles between two checkpoints (row j was taken at the start of cycle j × every).
         carries: Shape (M, N_CARRY) (``CY_*`` layout); a row the run never reached is NaN.
         rows: every row the run recorded (``N_REC`` columns, one per ``record_every`` cycles
-            and the stop row), Shape (K, N_REC).
+            and the stop row), K rows in all.
         record_every: the run's recording step (cycles).
         dt_s: the run's control period (s).
     """
 
     every: int
     carries: np.ndarray = field(repr=False)
-    rows: np.ndarray = field(repr=False)
+    rows: RecordedRows = field(repr=False)
     record_every: int
     dt_s: float
 
@@ -534,11 +577,9 @@ class Checkpoint:
         return self.source.carries[self.index]
 
     @property
-    def prefix(self) -> np.ndarray:
-        """The rows the run recorded before ``cycle``, Shape (K, N_REC)."""
-        rows = self.source.rows
-        end = np.searchsorted(rows[:, R_T], (self.cycle - 0.5) * self.source.dt_s, side="right")
-        return rows[:end]
+    def prefix(self) -> RecordedRows:
+        """The rows the run recorded before ``cycle`` (views of the run's, not copies)."""
+        return self.source.rows.before((self.cycle - 0.5) * self.source.dt_s)
 
 
 @dataclass(frozen=True)
@@ -618,6 +659,18 @@ def _opt_time(value: float) -> float | None:
     return None if math.isnan(value) else float(value)
 
 
+def _series(start: int, width: int | None = 3) -> functools.cached_property:
+    """A ``LaneResult`` series: columns ``start`` to ``start + width`` of its rows, Shape
+    (K, width), or column ``start``, Shape (K,), for ``width`` None; a new array, kept."""
+
+    def read(self: LaneResult) -> np.ndarray:
+        if width is None:
+            return self.rows.columns(start, 1)[:, 0]
+        return self.rows.columns(start, width)
+
+    return functools.cached_property(read)
+
+
 @dataclass(frozen=True)
 class LaneResult:
     """Outcome of one lane.
@@ -628,7 +681,8 @@ class LaneResult:
         cycle; accel_desired (K, 3) r_des; accel_deformed (K, 3) r_def; vertical (K, 3) N;
         drive (K, 3) N exerted; drive_command (K, 3) N; slipping (K, 3) bool; spring_force_n (K,)
         N (+ = tension); position_error_m (K,); orientation_error_rad (K,); power_w (K,) total
-        wheel drive power; burden_position (K, 2) m.
+        wheel drive power; burden_position (K, 2) m. Each is assembled from ``rows`` (the
+        recorded rows, shared with the run a restarted one started from) when first read.
 
     Summaries (every cycle, not only recorded ones): rms/max position error (m), time of the max
     (s), rms/max orientation error (rad), min vertical force (N) with its time (s) and wheel
@@ -644,21 +698,7 @@ class LaneResult:
     it). ``checkpoints``: the loop states stored on the way (``simulate(checkpoint_every=...)``).
     """
 
-    t: np.ndarray
-    pose: np.ndarray
-    velocity: np.ndarray
-    accel: np.ndarray
-    accel_desired: np.ndarray
-    accel_deformed: np.ndarray
-    vertical: np.ndarray
-    drive: np.ndarray
-    drive_command: np.ndarray
-    slipping: np.ndarray
-    spring_force_n: np.ndarray
-    position_error_m: np.ndarray
-    orientation_error_rad: np.ndarray
-    power_w: np.ndarray
-    burden_position: np.ndarray
+    rows: RecordedRows = field(repr=False)
     rms_position_error_m: float
     max_position_error_m: float
     max_position_error_time_s: float
@@ -680,6 +720,27 @@ class LaneResult:
     stopped_on_breach: bool = False
     first_cycle: int = 0
     checkpoints: Checkpoints | None = field(default=None, repr=False, compare=False)
+
+    # The series, each assembled from ``rows`` when first read (a check reads a few of them).
+    t = _series(R_T, None)
+    pose = _series(R_POSE)
+    velocity = _series(R_VEL)
+    accel = _series(R_ACC)
+    accel_desired = _series(R_ACC_DES)
+    accel_deformed = _series(R_ACC_DEF)
+    vertical = _series(R_VERT)
+    drive = _series(R_DRIVE)
+    drive_command = _series(R_CMD)
+    spring_force_n = _series(R_SPRING, None)
+    position_error_m = _series(R_PERR, None)
+    orientation_error_rad = _series(R_OERR, None)
+    power_w = _series(R_POWER, None)
+    burden_position = _series(R_BURDEN, 2)
+
+    @functools.cached_property
+    def slipping(self) -> np.ndarray:
+        """Whether each wheel slipped in the cycle, Shape (K, 3) bool."""
+        return self.rows.columns(R_SLIP, 3) > 0.5
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready summary; includes the ``simulate --json`` keys of DESIGN §5.
@@ -719,32 +780,14 @@ def _result(
     """The lane's result from its own recorded rows (after the prefix of its start, if any),
     its summary vector and its checkpoints ``(every, carries)`` (every = 0: none)."""
     k = int(summ[SM_N_REC])
-    r = rec[:k] if lane.start is None else np.concatenate([lane.start.prefix, rec[:k]])
+    r = RecordedRows((rec[:k],)) if lane.start is None else lane.start.prefix.then(rec[:k])
     n_err = max(summ[SM_N_ERR], 1.0)
     steps = int(summ[SM_STEPS])
     min_fz = float(summ[SM_MIN_FZ])
     dt = float(lane.reference.dt_s)
     checkpoints = Checkpoints(ck[0], ck[1], r, record_every, dt) if ck[0] > 0 else None
-
-    def cols(start: int, width: int = 3) -> np.ndarray:
-        return np.ascontiguousarray(r[:, start : start + width])
-
     return LaneResult(
-        t=r[:, R_T].copy(),
-        pose=cols(R_POSE),
-        velocity=cols(R_VEL),
-        accel=cols(R_ACC),
-        accel_desired=cols(R_ACC_DES),
-        accel_deformed=cols(R_ACC_DEF),
-        vertical=cols(R_VERT),
-        drive=cols(R_DRIVE),
-        drive_command=cols(R_CMD),
-        slipping=cols(R_SLIP) > 0.5,
-        spring_force_n=r[:, R_SPRING].copy(),
-        position_error_m=r[:, R_PERR].copy(),
-        orientation_error_rad=r[:, R_OERR].copy(),
-        power_w=r[:, R_POWER].copy(),
-        burden_position=cols(R_BURDEN, 2),
+        rows=r,
         rms_position_error_m=math.sqrt(summ[SM_SUM_SQ_POS] / n_err),
         max_position_error_m=float(summ[SM_MAX_POS]),
         max_position_error_time_s=float(summ[SM_MAX_POS_T]),

@@ -299,8 +299,8 @@ def test_compiled_loop_matches_the_same_code_run_as_plain_python() -> None:
 
 _SERIES = (
     "t", "pose", "velocity", "accel", "accel_desired", "accel_deformed", "vertical", "drive",
-    "drive_command", "slipping", "spring_force_n", "position_error_m", "power_w",
-    "burden_position",
+    "drive_command", "slipping", "spring_force_n", "position_error_m", "orientation_error_rad",
+    "power_w", "burden_position",
 )  # fmt: skip
 
 
@@ -345,6 +345,35 @@ def test_a_run_started_from_a_checkpoint_is_the_uninterrupted_run() -> None:
         [replace(lane, start=ck)], record_every=5, checkpoint_every=100, stop_after_slip_s=0.5
     )
     _assert_same_run(short, rest)
+
+
+def test_a_chain_of_restarts_shares_the_earlier_rows_and_leaves_them_unchanged() -> None:
+    ref = _piecewise_constant(_HARD, 600)
+    changed = _piecewise_constant(np.vstack([_HARD[:3], [[2.0, -1.0, 0.5]], _HARD[4:]]), 600)
+    (old,) = simulate([_hard_lane(ref)], record_every=5, checkpoint_every=100)
+    before = {name: getattr(old, name).copy() for name in _SERIES}
+    (truth,) = simulate([_hard_lane(changed)], record_every=5, checkpoint_every=100)
+    (mid,) = simulate(
+        [replace(_hard_lane(changed), start=old.checkpoints.before(1850))],
+        record_every=5,
+        checkpoint_every=100,
+    )
+    # A restart of the restart, later: its rows before cycle 2500 come from both earlier runs.
+    (last,) = simulate(
+        [replace(_hard_lane(changed), start=mid.checkpoints.before(2550))],
+        record_every=5,
+        checkpoint_every=100,
+    )
+    assert last.first_cycle == 2500
+    _assert_same_run(truth, last)
+    # The earlier rows are the first run's and the restart's, not copies of them ...
+    assert np.shares_memory(last.rows.blocks[0], old.rows.blocks[0])
+    assert np.shares_memory(last.rows.blocks[1], mid.rows.blocks[-1])
+    assert not any(block.flags.writeable for block in last.rows.blocks)
+    # ... and reading and restarting from them changed nothing of the first run.
+    for name in _SERIES:
+        np.testing.assert_array_equal(getattr(old, name), before[name], err_msg=name)
+    assert old.rows.size == old.t.size == old.steps // 5  # cycles 0, 5, ..., steps - 5
 
 
 def test_a_restart_on_a_changed_suffix_is_the_full_run_on_the_changed_reference() -> None:
