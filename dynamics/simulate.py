@@ -595,6 +595,9 @@ class Lane:
         start: where to start (``Checkpoint``, of a run of the same controller and plant with
             the same ``record_every`` and dt); ``None`` = at rest on the reference's first row.
             Only the reference rows from its cycle on are read.
+        reference_from: the control cycle of the reference's first row (0 = t = 0): a lane
+            with a start may be given only the reference from that cycle on (at or before its
+            start's), since the rows before are never read.
     """
 
     reference: Reference
@@ -602,6 +605,7 @@ class Lane:
     plant: Plant = field(default_factory=Plant)
     n_steps: int | None = None
     start: Checkpoint | None = field(default=None, repr=False)
+    reference_from: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.reference, Reference):
@@ -615,21 +619,30 @@ class Lane:
             )
         if not isinstance(self.plant, Plant):
             raise ValueError(f"lane plant must be a Plant, got {type(self.plant).__name__}")
+        first = self.reference_from
+        if isinstance(first, bool) or not isinstance(first, int | np.integer) or first < 0:
+            raise ValueError(f"reference_from must be an integer >= 0, got {first!r}")
         if self.n_steps is not None:
             if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int | np.integer):
                 raise ValueError(f"n_steps must be an integer or None, got {self.n_steps!r}")
             if self.n_steps < 1:
                 raise ValueError(f"n_steps must be >= 1, got {self.n_steps}")
-            if self.n_steps > self.reference.n_steps:
+            if self.n_steps > first + self.reference.n_steps:
+                after = f" after cycle {first}" if first else ""
                 raise ValueError(
                     f"the reference covers {self.reference.n_steps} control cycles "
-                    f"({self.reference.duration_s:g} s) but n_steps = {self.n_steps} were asked; "
-                    "extend the reference or ask for fewer steps"
+                    f"({self.reference.duration_s:g} s){after} but n_steps = {self.n_steps} "
+                    "were asked; extend the reference or ask for fewer steps"
                 )
         self._check_start()
 
     def _check_start(self) -> None:
         if self.start is None:
+            if self.reference_from:
+                raise ValueError(
+                    f"a lane whose reference begins at cycle {self.reference_from} needs a start "
+                    "at or after it (a start at rest is on the reference's row of cycle 0)"
+                )
             return
         if not isinstance(self.start, Checkpoint):
             raise ValueError(f"lane start must be a Checkpoint, got {type(self.start).__name__}")
@@ -637,6 +650,11 @@ class Lane:
             raise ValueError(
                 f"lane start was taken at dt {self.start.source.dt_s:g} s but the reference's "
                 f"dt_s is {self.reference.dt_s:g} s"
+            )
+        if self.start.cycle < self.reference_from:
+            raise ValueError(
+                f"lane start is at cycle {self.start.cycle}, before its reference begins "
+                f"(cycle {self.reference_from})"
             )
         if self.start.cycle >= self.steps:
             raise ValueError(
@@ -646,8 +664,10 @@ class Lane:
 
     @property
     def steps(self) -> int:
-        """Number of control cycles this lane runs."""
-        return self.reference.n_steps if self.n_steps is None else int(self.n_steps)
+        """Number of control cycles this lane runs (counted from t = 0)."""
+        if self.n_steps is None:
+            return int(self.reference_from) + self.reference.n_steps
+        return int(self.n_steps)
 
     @property
     def first_cycle(self) -> int:
@@ -852,7 +872,8 @@ def _packed_references(lanes: list[Lane], record_every: int) -> tuple[np.ndarray
         rec_off += cap
     refs = np.empty((ref_off, 9))
     for k, lane in enumerate(lanes):
-        r0, a, b = meta[k, L_REF_OFFSET], lane.first_cycle, lane.steps + 1
+        r0 = meta[k, L_REF_OFFSET]
+        a, b = lane.first_cycle - lane.reference_from, lane.steps + 1 - lane.reference_from
         ref = lane.reference
         refs[r0 : r0 + b - a, 0:3] = ref.pose[a:b]
         refs[r0 : r0 + b - a, 3:6] = ref.velocity[a:b]

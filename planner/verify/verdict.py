@@ -190,7 +190,9 @@ class Verdict:
         fail_s: arc lengths (m) where something failed, for local tightening.
         results: the simulation of each scenario, in order.
         reference: the reference the runs tracked, of ``profile``, under ``settings`` (all
-            ``None`` once the search is done with them).
+            ``None`` once the search is done with them), from control cycle
+            ``reference_from`` on: runs started from a parent's checkpoints read nothing
+            before it.
         partial: the runs were ended before the end of the reference (``verify_many``'s
             ``until_s``): ``passed`` then only says that nothing failed up to there.
     """
@@ -210,6 +212,7 @@ class Verdict:
     partial: bool = False
     profile: Profile | None = field(default=None, repr=False, compare=False)
     settings: VerifySettings | None = field(default=None, repr=False, compare=False)
+    reference_from: int = field(default=0, repr=False, compare=False)
 
 
 def _lane(reference, vehicle: Vehicle, settings: VerifySettings, scenario: Scenario) -> Lane:
@@ -394,12 +397,13 @@ def verify_many(
         cut = None if cut is None or cut >= rows - 1 else max(cut, 1)
         # A run starts before its last cycle (``Lane.start``).
         starts = _checkpoints(prof, parent, settings, (rows - 1 if cut is None else cut) - 1)
-        ref = _reference(prof, parent, starts, settings, cut)
-        refs.append(ref)
+        ref, first = _reference(prof, starts, settings, cut)
+        refs.append((ref, first))
         cuts.append(cut)
         for sc, ck in zip(settings.scenarios, starts, strict=True):
             # ``_checkpoints`` picks ``ck`` before the lane's last cycle (``Lane.start``).
-            lanes.append(replace(_lane(ref, prof.vehicle, settings, sc), n_steps=cut, start=ck))
+            lane = _lane(ref, prof.vehicle, settings, sc)
+            lanes.append(replace(lane, n_steps=cut, start=ck, reference_from=first))
     results = simulate(
         lanes,
         record_every=settings.record_every,
@@ -411,7 +415,8 @@ def verify_many(
     return [
         replace(
             _judge(prof, results[k * n : (k + 1) * n], clearance, settings, settings.scenarios),
-            reference=refs[k],
+            reference=refs[k][0],
+            reference_from=refs[k][1],
             partial=cuts[k] is not None,
             profile=prof,
             settings=settings,
@@ -451,7 +456,7 @@ def _same_rows(profile: Profile, parent: Verdict, dt_s: float) -> int:
     rows = int(math.ceil(t_same / dt_s))  # rows n with n dt < t_same
     while rows > 0 and (rows - 1) * dt_s >= t_same:
         rows -= 1
-    return min(rows, parent.reference.pose.shape[0])
+    return min(rows, parent.reference_from + parent.reference.pose.shape[0])
 
 
 def _checkpoints(
@@ -478,26 +483,18 @@ def _checkpoints(
 
 def _reference(
     profile: Profile,
-    parent: Verdict | None,
     starts: Sequence[Checkpoint | None],
     settings: VerifySettings,
     cut: int | None = None,
-) -> Reference:
-    """``profile``'s reference (up to row ``cut`` for runs ended there, ``None`` = all): with
-    checkpoints to start from, the rows before the earliest are ``parent``'s (they are the
-    same, ``_same_rows``) and only the others are evaluated."""
+) -> tuple[Reference, int]:
+    """``profile``'s reference (up to row ``cut`` for runs ended there, ``None`` = all) and the
+    control cycle of its first row: with checkpoints to start from, only the rows from the
+    earliest are evaluated (the runs read none before it, ``Lane.reference_from``)."""
     args = (settings.dt_s, settings.hold_s, settings.reference_table_ds_m)
-    if parent is None or parent.reference is None or any(ck is None for ck in starts):
-        return profile.to_reference(*args, until_row=cut)
+    if any(ck is None for ck in starts):
+        return profile.to_reference(*args, until_row=cut), 0
     first = min(ck.cycle for ck in starts)  # before the last row, ``cut - 1`` (``verify_many``)
-    rest = profile.to_reference(*args, from_row=first, until_row=cut)
-    old = parent.reference
-    return Reference(
-        dt_s=old.dt_s,
-        pose=np.concatenate([old.pose[:first], rest.pose]),
-        velocity=np.concatenate([old.velocity[:first], rest.velocity]),
-        accel=np.concatenate([old.accel[:first], rest.accel]),
-    )
+    return profile.to_reference(*args, from_row=first, until_row=cut), first
 
 
 def verify(

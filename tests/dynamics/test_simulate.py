@@ -376,6 +376,28 @@ def test_a_chain_of_restarts_shares_the_earlier_rows_and_leaves_them_unchanged()
     assert old.rows.size == old.t.size == old.steps // 5  # cycles 0, 5, ..., steps - 5
 
 
+def test_a_restart_given_only_the_reference_from_its_cycle_on_is_the_same_run() -> None:
+    ref = _piecewise_constant(_HARD, 600)
+    (full,) = simulate([_hard_lane(ref)], record_every=5, checkpoint_every=100)
+    ck = full.checkpoints.before(1234)
+    for first in (ck.cycle, 1000):
+        tail = Reference(ref.dt_s, ref.pose[first:], ref.velocity[first:], ref.accel[first:])
+        lane = replace(_hard_lane(tail), start=ck, reference_from=first)
+        assert lane.steps == full.steps
+        (rest,) = simulate([lane], record_every=5, checkpoint_every=100)
+        _assert_same_run(full, rest)
+        (short,) = simulate([replace(lane, n_steps=2500)], record_every=5)
+        assert short.steps == 2500 and short.t[-1] == full.t[499]
+    with pytest.raises(ValueError, match="needs a start"):
+        replace(_hard_lane(tail), reference_from=1000)
+    with pytest.raises(ValueError, match="before its reference begins"):
+        replace(_hard_lane(tail), start=ck, reference_from=1300)
+    with pytest.raises(ValueError, match="reference_from"):
+        replace(_hard_lane(tail), start=ck, reference_from=-1)
+    with pytest.raises(ValueError, match="covers 2000 control cycles .* after cycle 1000"):
+        replace(_hard_lane(tail), start=ck, reference_from=1000, n_steps=3001)
+
+
 def test_a_restart_on_a_changed_suffix_is_the_full_run_on_the_changed_reference() -> None:
     ref = _piecewise_constant(_HARD, 600)
     # The fourth segment changed: the same rows before cycle 1800, others after it.

@@ -367,15 +367,20 @@ def test_a_trial_started_from_its_parents_checkpoint_is_its_run_from_the_start(a
     (truth,) = verify_many([trial], _clearance, cfg)
     assert all(r.first_cycle > 1000 for r in restarted.results)  # it did start late
     whole = trial.to_reference(cfg.dt_s, cfg.hold_s, cfg.reference_table_ds_m)
+    first = restarted.reference_from
+    assert 1000 < first == min(r.first_cycle for r in restarted.results)
     for name in ("pose", "velocity", "accel"):
-        np.testing.assert_array_equal(getattr(restarted.reference, name), getattr(whole, name))
+        np.testing.assert_array_equal(
+            getattr(restarted.reference, name), getattr(whole, name)[first:]
+        )
     _assert_same_runs(restarted.results, truth.results)
     assert (restarted.passed, restarted.fail_s) == (truth.passed, truth.fail_s)
     # Ended early, the verdict says so; went on from there, it is the whole run again.
     (cut,) = verify_many([trial], _clearance, cfg, parents=[parent], until_s=[2.0])
     assert cut.partial and all(r.steps == 2000 for r in cut.results)
-    assert cut.reference.n_steps == 2000  # only the rows it ran, the whole reference's
-    np.testing.assert_array_equal(cut.reference.accel, whole.accel[:2001])
+    # Only the rows it ran, the whole reference's.
+    assert cut.reference_from + cut.reference.n_steps == 2000
+    np.testing.assert_array_equal(cut.reference.accel, whole.accel[cut.reference_from : 2001])
     (on,) = verify_many([trial], _clearance, cfg, parents=[cut])
     assert not on.partial
     _assert_same_runs(on.results, truth.results)
