@@ -162,7 +162,9 @@ def _open_loop_kernel(p, bp, state0, commands, dt, states):
 
 @njit(**KERNEL, nogil=True, error_model="numpy")
 def _run_lane(
-    ref,
+    ref_pose,
+    ref_vel,
+    ref_acc,
     p,
     bp,
     cp,
@@ -182,12 +184,13 @@ def _run_lane(
 ):
     """Simulate one lane.
 
-    ref: Shape (n_steps + 1 - n0, 9) (pose, velocity, accel of cycles n0..n_steps); rec: Shape
+    ref_pose, ref_vel, ref_acc: Shape (n_steps + 1 - n0, 3) each, the reference of cycles
+    n0..n_steps (views of the lane's ``Reference``, never copied); rec: Shape
     (K, N_REC), written row by row; summ: Shape (N_SUMMARY,), written. ``hold_steps``: how many
     control cycles a clip or slip counts as saturation (``_hold_steps``). ``stop_breach``: end at
     the first cycle with some F_z < F_safe; ``slip_stop``: end once the slip time exceeds it (s;
     inf = never). ``carry_in``: Shape (N_CARRY,), the loop state to start from at its cycle n0
-    (``CY_*``; ``_rest_carry`` for a start at rest on ``ref[0]``). ``ck_out``: Shape
+    (``CY_*``; ``_rest_carry`` for a start at rest on the reference's first row). ``ck_out``: Shape
     (M, N_CARRY), row n // ck_every written with the loop state at the start of every cycle n
     that is a multiple of ``ck_every`` (0 = none) and lies below M × ck_every.
 
@@ -270,10 +273,10 @@ def _run_lane(
             row[CY_CYCLE] = n
         ri = n - n0
         t = n * dt
-        ex = ref[ri, 0] - state[S_X]
-        ey = ref[ri, 1] - state[S_Y]
+        ex = ref_pose[ri, 0] - state[S_X]
+        ey = ref_pose[ri, 1] - state[S_Y]
         perr = math.sqrt(ex * ex + ey * ey)
-        oerr = ref[ri, 2] - state[S_Q3]
+        oerr = ref_pose[ri, 2] - state[S_Q3]
         if not (math.isfinite(perr) and math.isfinite(oerr)):
             diverged = True
             break
@@ -294,9 +297,9 @@ def _run_lane(
             dt,
             (state[S_X], state[S_Y], state[S_Q3]),
             (state[S_VX], state[S_VY], state[S_W]),
-            (ref[ri, 0], ref[ri, 1], ref[ri, 2]),
-            (ref[ri, 3], ref[ri, 4], ref[ri, 5]),
-            (ref[ri, 6], ref[ri, 7], ref[ri, 8]),
+            (ref_pose[ri, 0], ref_pose[ri, 1], ref_pose[ri, 2]),
+            (ref_vel[ri, 0], ref_vel[ri, 1], ref_vel[ri, 2]),
+            (ref_acc[ri, 0], ref_acc[ri, 1], ref_acc[ri, 2]),
             r_obs,
             r_des,
             saturated,
@@ -437,15 +440,16 @@ def _run_lanes(
     ``prange`` kernel (numba ``parallel=True``): that one cost a fresh install 2-4 s of compiling
     for a loop that only hands out lanes (a lane is thousands of steps; a call costs µs). Each
     lane writes only its own slices, so the results do not depend on the thread count or order.
-    ``carry``: per lane, ``(carry_in, ck_every, ck_out)`` of ``_run_lane``; ``meta``'s reference
-    rows of a lane are those from its carry's cycle on.
+    ``refs``: per lane, its reference's (pose, velocity, accel) arrays, of which ``meta``'s row
+    (``L_REF_OFFSET``) is that of its carry's cycle; ``carry``: per lane, ``(carry_in,
+    ck_every, ck_out)`` of ``_run_lane``.
     """
 
     def lane(k: int) -> None:
         r0, n, o, cap = (int(v) for v in meta[k])
         n0 = int(carry[k][0][CY_CYCLE])
         _run_lane(
-            refs[r0 : r0 + n + 1 - n0],
+            *(rows[r0 : r0 + n + 1 - n0] for rows in refs[k]),
             vp[k],
             bp[k],
             cp[k],
@@ -857,28 +861,17 @@ def _checked_lanes(lanes: Sequence[Lane], record_every: int) -> tuple[list[Lane]
     return lanes, int(record_every)
 
 
-def _packed_references(lanes: list[Lane], record_every: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(meta, refs)``: per lane (L_* columns) where its reference rows (from its first cycle
-    to its last, pose, velocity, accel: Shape (R, 9) in all) and its recorded rows go."""
+def _layout(lanes: list[Lane], record_every: int) -> np.ndarray:
+    """Per lane (L_* columns): the row of its reference at its first cycle (its start's, or 0),
+    its last cycle, and where its recorded rows go (offset and room, one row per
+    ``record_every`` cycles and the stop row). Shape (len(lanes), N_META)."""
     meta = np.zeros((len(lanes), N_META), dtype=np.int64)
-    ref_off = 0
     rec_off = 0
     for k, lane in enumerate(lanes):
-        n = lane.steps
-        rows = n + 1 - lane.first_cycle
-        cap = -(-rows // record_every) + 1
-        meta[k] = (ref_off, n, rec_off, cap)
-        ref_off += rows
+        cap = -(-(lane.steps + 1 - lane.first_cycle) // record_every) + 1
+        meta[k] = (lane.first_cycle - lane.reference_from, lane.steps, rec_off, cap)
         rec_off += cap
-    refs = np.empty((ref_off, 9))
-    for k, lane in enumerate(lanes):
-        r0 = meta[k, L_REF_OFFSET]
-        a, b = lane.first_cycle - lane.reference_from, lane.steps + 1 - lane.reference_from
-        ref = lane.reference
-        refs[r0 : r0 + b - a, 0:3] = ref.pose[a:b]
-        refs[r0 : r0 + b - a, 3:6] = ref.velocity[a:b]
-        refs[r0 : r0 + b - a, 6:9] = ref.accel[a:b]
-    return meta, refs
+    return meta
 
 
 def _hold_steps(lane: Lane) -> int:
@@ -959,14 +952,14 @@ def simulate(
     slip_stop = math.inf if stop_after_slip_s is None else float(stop_after_slip_s)
     if math.isnan(slip_stop):
         raise ValueError("stop_after_slip_s must be a number of seconds or None, not NaN")
-    meta, refs = _packed_references(lanes, record_every)
+    meta = _layout(lanes, record_every)
     carry = _carries(lanes, int(checkpoint_every))
     rec = np.zeros((int(meta[-1, L_REC_OFFSET] + meta[-1, L_REC_CAP]), N_REC))
     summ = np.zeros((len(lanes), N_SUMMARY))
     threads = len(lanes) > 1 if parallel is None else bool(parallel)
     _run_lanes(
         meta,
-        refs,
+        [(lane.reference.pose, lane.reference.velocity, lane.reference.accel) for lane in lanes],
         np.ascontiguousarray([lane.plant.vehicle.kernel_params() for lane in lanes]),
         np.ascontiguousarray([lane.plant.burden_params() for lane in lanes]),
         np.ascontiguousarray([lane.controller.kernel_params() for lane in lanes]),
