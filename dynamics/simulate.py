@@ -513,6 +513,14 @@ class RecordedRows:
                 break
         return RecordedRows(tuple(kept))
 
+    def row(self, k: int) -> np.ndarray:
+        """Row ``k`` (0 <= k < K), Shape (N_REC,), a read-only view."""
+        for block in self.blocks:
+            if k < block.shape[0]:
+                return block[k]
+            k -= block.shape[0]
+        raise IndexError("recorded row out of range")
+
     def then(self, rows: np.ndarray) -> RecordedRows:
         """These rows followed by ``rows`` (Shape (J, N_REC), viewed, not copied)."""
         return RecordedRows((*self.blocks, rows))

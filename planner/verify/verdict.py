@@ -37,7 +37,7 @@ from annotated_types import Interval
 from dynamics.control import ControllerSpec
 from dynamics.plant import Burden, Plant
 from dynamics.reference import Reference
-from dynamics.simulate import Checkpoint, Lane, LaneResult, simulate
+from dynamics.simulate import R_POSE, Checkpoint, Lane, LaneResult, simulate
 from dynamics.vehicle import Vehicle
 from planner.constraints import check_fields
 from planner.speed.profile import Profile
@@ -282,8 +282,9 @@ def _lowest_vertical_force(
             min_fz = float(res.min_vertical_force_n)
             min_fz_t = float(res.min_vertical_force_time_s or 0.0)
             if res.t.size:
-                k = int(np.argmin(np.abs(res.t - min_fz_t)))
-                min_xy = (float(res.pose[k, 0]), float(res.pose[k, 1]))
+                # One row's pose: the whole series is assembled only when read (``LaneResult``).
+                row = res.rows.row(int(np.argmin(np.abs(res.t - min_fz_t))))
+                min_xy = (float(row[R_POSE]), float(row[R_POSE + 1]))
     return min_fz, min_fz_t, min_xy
 
 

@@ -374,6 +374,10 @@ def test_a_chain_of_restarts_shares_the_earlier_rows_and_leaves_them_unchanged()
     for name in _SERIES:
         np.testing.assert_array_equal(getattr(old, name), before[name], err_msg=name)
     assert old.rows.size == old.t.size == old.steps // 5  # cycles 0, 5, ..., steps - 5
+    for k in (0, 359, 360, 499, 500, 599):  # either side of the blocks' seams (cycles 1800, 2500)
+        np.testing.assert_array_equal(last.rows.row(k)[1:4], truth.pose[k])
+    with pytest.raises(IndexError):
+        last.rows.row(600)
 
 
 def test_a_restart_given_only_the_reference_from_its_cycle_on_is_the_same_run() -> None:
