@@ -299,8 +299,8 @@ def test_compiled_loop_matches_the_same_code_run_as_plain_python() -> None:
 
 _SERIES = (
     "t", "pose", "velocity", "accel", "accel_desired", "accel_deformed", "vertical", "drive",
-    "drive_command", "slipping", "spring_force_n", "position_error_m", "power_w",
-    "burden_position",
+    "drive_command", "slipping", "spring_force_n", "position_error_m", "orientation_error_rad",
+    "power_w", "burden_position",
 )  # fmt: skip
 
 
@@ -345,6 +345,61 @@ def test_a_run_started_from_a_checkpoint_is_the_uninterrupted_run() -> None:
         [replace(lane, start=ck)], record_every=5, checkpoint_every=100, stop_after_slip_s=0.5
     )
     _assert_same_run(short, rest)
+
+
+def test_a_chain_of_restarts_shares_the_earlier_rows_and_leaves_them_unchanged() -> None:
+    ref = _piecewise_constant(_HARD, 600)
+    changed = _piecewise_constant(np.vstack([_HARD[:3], [[2.0, -1.0, 0.5]], _HARD[4:]]), 600)
+    (old,) = simulate([_hard_lane(ref)], record_every=5, checkpoint_every=100)
+    before = {name: getattr(old, name).copy() for name in _SERIES}
+    (truth,) = simulate([_hard_lane(changed)], record_every=5, checkpoint_every=100)
+    (mid,) = simulate(
+        [replace(_hard_lane(changed), start=old.checkpoints.before(1850))],
+        record_every=5,
+        checkpoint_every=100,
+    )
+    # A restart of the restart, later: its rows before cycle 2500 come from both earlier runs.
+    (last,) = simulate(
+        [replace(_hard_lane(changed), start=mid.checkpoints.before(2550))],
+        record_every=5,
+        checkpoint_every=100,
+    )
+    assert last.first_cycle == 2500
+    _assert_same_run(truth, last)
+    # The earlier rows are the first run's and the restart's, not copies of them ...
+    assert np.shares_memory(last.rows.blocks[0], old.rows.blocks[0])
+    assert np.shares_memory(last.rows.blocks[1], mid.rows.blocks[-1])
+    assert not any(block.flags.writeable for block in last.rows.blocks)
+    # ... and reading and restarting from them changed nothing of the first run.
+    for name in _SERIES:
+        np.testing.assert_array_equal(getattr(old, name), before[name], err_msg=name)
+    assert old.rows.size == old.t.size == old.steps // 5  # cycles 0, 5, ..., steps - 5
+    for k in (0, 359, 360, 499, 500, 599):  # either side of the blocks' seams (cycles 1800, 2500)
+        np.testing.assert_array_equal(last.rows.row(k)[1:4], truth.pose[k])
+    with pytest.raises(IndexError):
+        last.rows.row(600)
+
+
+def test_a_restart_given_only_the_reference_from_its_cycle_on_is_the_same_run() -> None:
+    ref = _piecewise_constant(_HARD, 600)
+    (full,) = simulate([_hard_lane(ref)], record_every=5, checkpoint_every=100)
+    ck = full.checkpoints.before(1234)
+    for first in (ck.cycle, 1000):
+        tail = Reference(ref.dt_s, ref.pose[first:], ref.velocity[first:], ref.accel[first:])
+        lane = replace(_hard_lane(tail), start=ck, reference_from=first)
+        assert lane.steps == full.steps
+        (rest,) = simulate([lane], record_every=5, checkpoint_every=100)
+        _assert_same_run(full, rest)
+        (short,) = simulate([replace(lane, n_steps=2500)], record_every=5)
+        assert short.steps == 2500 and short.t[-1] == full.t[499]
+    with pytest.raises(ValueError, match="needs a start"):
+        replace(_hard_lane(tail), reference_from=1000)
+    with pytest.raises(ValueError, match="before its reference begins"):
+        replace(_hard_lane(tail), start=ck, reference_from=1300)
+    with pytest.raises(ValueError, match="reference_from"):
+        replace(_hard_lane(tail), start=ck, reference_from=-1)
+    with pytest.raises(ValueError, match="covers 2000 control cycles .* after cycle 1000"):
+        replace(_hard_lane(tail), start=ck, reference_from=1000, n_steps=3001)
 
 
 def test_a_restart_on_a_changed_suffix_is_the_full_run_on_the_changed_reference() -> None:
