@@ -7,6 +7,9 @@ an empty square hall of ``--side`` metres whose preparation takes minutes. Then:
 1. unloaded: one client plans the example query ``--plans`` times, one after another;
 2. loaded: the same, while ``--hammers`` threads of a second client loop over
    ``GET /v1/maps/{huge}/territory``, plans on the huge map and plans on the example map.
+   The hammer runs in a process of its own, as another client machine would: threads in the
+   victim's process reading its 150 kB answers added ~15 ms of the bench's own GIL contention to
+   the victim's loaded p95 (server-side 37 ms vs client-side 52 ms).
 
 Figure: p95 plan latency loaded vs unloaded from the same run (goal ≤ 2×); also how the
 hammer's requests were answered (what overload looks like: 503 + Retry-After, not 504s). Every
@@ -17,6 +20,7 @@ loop is bounded in count and time; the server and its workers are stopped at the
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
 import statistics
 import sys
@@ -63,6 +67,13 @@ def plan_times(
     return times, codes
 
 
+def _stored(r: httpx.Response) -> str:
+    """The id of a map just uploaded; the server's answer itself if it did not store it."""
+    if r.status_code not in (200, 201):
+        raise SystemExit(f"map upload answered {r.status_code}: {r.text[:300]}")
+    return r.json()["id"]
+
+
 def warm_both_workers(url: str, example: str, query: dict) -> None:
     """Two clients at once, twice: each plan worker has loaded the example map."""
 
@@ -78,9 +89,7 @@ def warm_both_workers(url: str, example: str, query: dict) -> None:
         t.join(600)
 
 
-def hammer(
-    url: str, requests: list[tuple[str, str, dict | None]], stop: threading.Event, out: Counter
-) -> None:
+def hammer(url: str, requests: list[tuple[str, str, dict | None]], stop, out: Counter) -> None:
     """One hammering thread cycling through ``requests``: bounded by ``stop`` and 2,000 calls."""
     with httpx.Client(base_url=url, timeout=120) as c:
         for i in range(2000):
@@ -94,6 +103,22 @@ def hammer(
                     stop.wait(min(float(r.headers.get("retry-after", "1")), 2.0))
             except httpx.HTTPError as exc:
                 out[type(exc).__name__] += 1
+
+
+def hammer_process(
+    url: str, calls: list[list[tuple[str, str, dict | None]]], stop, started, answers
+) -> None:
+    """The hammering client, in a process of its own: one thread per entry of ``calls``;
+    ``started`` is set once they run; the status counts go to the ``answers`` queue once
+    ``stop`` is set and every thread is done."""
+    out = Counter()
+    threads = [threading.Thread(target=hammer, args=(url, c, stop, out)) for c in calls]
+    for t in threads:
+        t.start()
+    started.set()
+    for t in threads:
+        t.join(180)
+    answers.put(dict(out))
 
 
 def main() -> None:
@@ -117,17 +142,16 @@ def main() -> None:
         ).start(timeout_s=180)
         try:
             with server.client(timeout_s=300) as c:
-                example = c.post("/v1/maps", json=map_to_geojson(m), headers=VICTIM).json()["id"]
+                example = _stored(c.post("/v1/maps", json=map_to_geojson(m), headers=VICTIM))
                 assert c.get(f"/v1/maps/{example}/territory", headers=VICTIM).status_code == 200
                 huge_map = square_map(side_m=side, name="huge")
-                huge = c.post("/v1/maps", json=huge_map, headers=HAMMER).json()["id"]
+                huge = _stored(c.post("/v1/maps", json=huge_map, headers=HAMMER))
                 warm_both_workers(server.url, example, query)
                 compute_unloaded: list[float] = []
                 compute_loaded: list[float] = []
                 load_before = os.getloadavg()[0]
                 unloaded, _ = plan_times(c, example, query, n_plans, compute_unloaded)
                 load_unloaded = os.getloadavg()[0]
-                stop, hammer_codes = threading.Event(), Counter()
                 # Half the threads keep the huge map's preparation wanted (reads and plans that
                 # wait for it), half keep plans running on the example map (the reverse query).
                 huge_calls = [
@@ -140,21 +164,24 @@ def main() -> None:
                 ]
                 reverse = {"start": query["goal"], "goal": query["start"]}
                 plan_calls = [("POST", f"/v1/maps/{example}/plans", reverse)]
-                threads = [
-                    threading.Thread(
-                        target=hammer,
-                        args=(server.url, huge_calls if i % 2 else plan_calls, stop, hammer_codes),
-                    )
-                    for i in range(args.hammers)
-                ]
-                for t in threads:
-                    t.start()
-                time.sleep(3.0)  # the hammer's preparation and plans are under way
-                loaded, victim_codes = plan_times(c, example, query, n_plans, compute_loaded)
-                load_loaded = os.getloadavg()[0]
-                stop.set()
-                for t in threads:
-                    t.join(180)
+                calls = [huge_calls if i % 2 else plan_calls for i in range(args.hammers)]
+                ctx = mp.get_context("spawn")
+                stop, started, answers = ctx.Event(), ctx.Event(), ctx.Queue()
+                args_ = (server.url, calls, stop, started, answers)
+                proc = ctx.Process(target=hammer_process, args=args_)
+                proc.start()
+                try:
+                    if not started.wait(120):
+                        raise SystemExit("the hammering process did not start within 120 s")
+                    time.sleep(3.0)  # the hammer's preparation and plans are under way
+                    loaded, victim_codes = plan_times(c, example, query, n_plans, compute_loaded)
+                    load_loaded = os.getloadavg()[0]
+                finally:
+                    stop.set()
+                    hammer_codes = Counter(answers.get(timeout=240))
+                    proc.join(30)
+                    if proc.is_alive():
+                        proc.kill()
         finally:
             server.kill()
     base, under = p95(unloaded), p95(loaded)

@@ -16,8 +16,9 @@ lane writes only its own slices, so results are bit-identical whatever the threa
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -161,7 +162,9 @@ def _open_loop_kernel(p, bp, state0, commands, dt, states):
 
 @njit(**KERNEL, nogil=True, error_model="numpy")
 def _run_lane(
-    ref,
+    ref_pose,
+    ref_vel,
+    ref_acc,
     p,
     bp,
     cp,
@@ -181,12 +184,13 @@ def _run_lane(
 ):
     """Simulate one lane.
 
-    ref: Shape (n_steps + 1 - n0, 9) (pose, velocity, accel of cycles n0..n_steps); rec: Shape
+    ref_pose, ref_vel, ref_acc: Shape (n_steps + 1 - n0, 3) each, the reference of cycles
+    n0..n_steps (views of the lane's ``Reference``, never copied); rec: Shape
     (K, N_REC), written row by row; summ: Shape (N_SUMMARY,), written. ``hold_steps``: how many
     control cycles a clip or slip counts as saturation (``_hold_steps``). ``stop_breach``: end at
     the first cycle with some F_z < F_safe; ``slip_stop``: end once the slip time exceeds it (s;
     inf = never). ``carry_in``: Shape (N_CARRY,), the loop state to start from at its cycle n0
-    (``CY_*``; ``_rest_carry`` for a start at rest on ``ref[0]``). ``ck_out``: Shape
+    (``CY_*``; ``_rest_carry`` for a start at rest on the reference's first row). ``ck_out``: Shape
     (M, N_CARRY), row n // ck_every written with the loop state at the start of every cycle n
     that is a multiple of ``ck_every`` (0 = none) and lies below M × ck_every.
 
@@ -269,10 +273,10 @@ def _run_lane(
             row[CY_CYCLE] = n
         ri = n - n0
         t = n * dt
-        ex = ref[ri, 0] - state[S_X]
-        ey = ref[ri, 1] - state[S_Y]
+        ex = ref_pose[ri, 0] - state[S_X]
+        ey = ref_pose[ri, 1] - state[S_Y]
         perr = math.sqrt(ex * ex + ey * ey)
-        oerr = ref[ri, 2] - state[S_Q3]
+        oerr = ref_pose[ri, 2] - state[S_Q3]
         if not (math.isfinite(perr) and math.isfinite(oerr)):
             diverged = True
             break
@@ -293,9 +297,9 @@ def _run_lane(
             dt,
             (state[S_X], state[S_Y], state[S_Q3]),
             (state[S_VX], state[S_VY], state[S_W]),
-            (ref[ri, 0], ref[ri, 1], ref[ri, 2]),
-            (ref[ri, 3], ref[ri, 4], ref[ri, 5]),
-            (ref[ri, 6], ref[ri, 7], ref[ri, 8]),
+            (ref_pose[ri, 0], ref_pose[ri, 1], ref_pose[ri, 2]),
+            (ref_vel[ri, 0], ref_vel[ri, 1], ref_vel[ri, 2]),
+            (ref_acc[ri, 0], ref_acc[ri, 1], ref_acc[ri, 2]),
             r_obs,
             r_des,
             saturated,
@@ -412,12 +416,6 @@ def _run_lane(
     summ[SM_STOPPED] = 1.0 if stopped else 0.0
 
 
-#: Called (no arguments) before lanes run while the lane kernel is not yet compiled or loaded in
-#: this process. ``api.compile_notice`` waits here for its helper process, which compiles the lane
-#: into the on-disk cache on a first run, so that this process loads it rather than compile it too.
-before_first_lane: list[Callable[[], None]] = []
-
-
 def _run_lanes(
     meta,
     refs,
@@ -442,15 +440,16 @@ def _run_lanes(
     ``prange`` kernel (numba ``parallel=True``): that one cost a fresh install 2-4 s of compiling
     for a loop that only hands out lanes (a lane is thousands of steps; a call costs µs). Each
     lane writes only its own slices, so the results do not depend on the thread count or order.
-    ``carry``: per lane, ``(carry_in, ck_every, ck_out)`` of ``_run_lane``; ``meta``'s reference
-    rows of a lane are those from its carry's cycle on.
+    ``refs``: per lane, its reference's (pose, velocity, accel) arrays, of which ``meta``'s row
+    (``L_REF_OFFSET``) is that of its carry's cycle; ``carry``: per lane, ``(carry_in,
+    ck_every, ck_out)`` of ``_run_lane``.
     """
 
     def lane(k: int) -> None:
         r0, n, o, cap = (int(v) for v in meta[k])
         n0 = int(carry[k][0][CY_CYCLE])
         _run_lane(
-            refs[r0 : r0 + n + 1 - n0],
+            *(rows[r0 : r0 + n + 1 - n0] for rows in refs[k]),
             vp[k],
             bp[k],
             cp[k],
@@ -467,10 +466,6 @@ def _run_lanes(
             *carry[k],
         )
 
-    # (With numba's JIT off the lane is a plain function: nothing to compile, no signatures.)
-    if not getattr(_run_lane, "signatures", True):
-        for hook in list(before_first_lane):
-            hook()
     n_lanes = meta.shape[0]
     if threads <= 1 or n_lanes == 1:
         for k in range(n_lanes):
@@ -482,6 +477,56 @@ def _run_lanes(
 
 
 @dataclass(frozen=True)
+class RecordedRows:
+    """The rows a run recorded (``R_*`` columns), as consecutive read-only blocks, Shape
+    (K_i, N_REC) each: a run started from a checkpoint shares the rows its start's run recorded
+    before it (views, never copied) and adds its own. A column is assembled when it is read.
+    """
+
+    blocks: tuple[np.ndarray, ...]
+
+    def __post_init__(self) -> None:
+        views = tuple(block.view() for block in self.blocks)
+        for view in views:
+            view.flags.writeable = False
+        object.__setattr__(self, "blocks", views)
+
+    @property
+    def size(self) -> int:
+        """Number of rows (K)."""
+        return sum(block.shape[0] for block in self.blocks)
+
+    def columns(self, start: int, width: int) -> np.ndarray:
+        """Columns ``start`` to ``start + width`` of every row, a new array, Shape (K, width)."""
+        if not self.blocks:
+            return np.zeros((0, width))
+        return np.concatenate([block[:, start : start + width] for block in self.blocks])
+
+    def before(self, t_s: float) -> RecordedRows:
+        """The rows recorded at times up to ``t_s`` (s); the times increase along the rows."""
+        kept = []
+        for block in self.blocks:
+            end = int(np.searchsorted(block[:, R_T], t_s, side="right"))
+            if end:
+                kept.append(block[:end])
+            if end < block.shape[0]:
+                break
+        return RecordedRows(tuple(kept))
+
+    def row(self, k: int) -> np.ndarray:
+        """Row ``k`` (0 <= k < K), Shape (N_REC,), a read-only view."""
+        for block in self.blocks:
+            if k < block.shape[0]:
+                return block[k]
+            k -= block.shape[0]
+        raise IndexError("recorded row out of range")
+
+    def then(self, rows: np.ndarray) -> RecordedRows:
+        """These rows followed by ``rows`` (Shape (J, N_REC), viewed, not copied)."""
+        return RecordedRows((*self.blocks, rows))
+
+
+@dataclass(frozen=True)
 class Checkpoints:
     """The loop states a run stored on its way, to start later runs from (``Checkpoint``).
 
@@ -489,14 +534,14 @@ class Checkpoints:
         every: cycles between two checkpoints (row j was taken at the start of cycle j × every).
         carries: Shape (M, N_CARRY) (``CY_*`` layout); a row the run never reached is NaN.
         rows: every row the run recorded (``N_REC`` columns, one per ``record_every`` cycles
-            and the stop row), Shape (K, N_REC).
+            and the stop row), K rows in all.
         record_every: the run's recording step (cycles).
         dt_s: the run's control period (s).
     """
 
     every: int
     carries: np.ndarray = field(repr=False)
-    rows: np.ndarray = field(repr=False)
+    rows: RecordedRows = field(repr=False)
     record_every: int
     dt_s: float
 
@@ -544,11 +589,9 @@ class Checkpoint:
         return self.source.carries[self.index]
 
     @property
-    def prefix(self) -> np.ndarray:
-        """The rows the run recorded before ``cycle``, Shape (K, N_REC)."""
-        rows = self.source.rows
-        end = np.searchsorted(rows[:, R_T], (self.cycle - 0.5) * self.source.dt_s, side="right")
-        return rows[:end]
+    def prefix(self) -> RecordedRows:
+        """The rows the run recorded before ``cycle`` (views of the run's, not copies)."""
+        return self.source.rows.before((self.cycle - 0.5) * self.source.dt_s)
 
 
 @dataclass(frozen=True)
@@ -564,6 +607,9 @@ class Lane:
         start: where to start (``Checkpoint``, of a run of the same controller and plant with
             the same ``record_every`` and dt); ``None`` = at rest on the reference's first row.
             Only the reference rows from its cycle on are read.
+        reference_from: the control cycle of the reference's first row (0 = t = 0): a lane
+            with a start may be given only the reference from that cycle on (at or before its
+            start's), since the rows before are never read.
     """
 
     reference: Reference
@@ -571,6 +617,7 @@ class Lane:
     plant: Plant = field(default_factory=Plant)
     n_steps: int | None = None
     start: Checkpoint | None = field(default=None, repr=False)
+    reference_from: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.reference, Reference):
@@ -584,21 +631,30 @@ class Lane:
             )
         if not isinstance(self.plant, Plant):
             raise ValueError(f"lane plant must be a Plant, got {type(self.plant).__name__}")
+        first = self.reference_from
+        if isinstance(first, bool) or not isinstance(first, int | np.integer) or first < 0:
+            raise ValueError(f"reference_from must be an integer >= 0, got {first!r}")
         if self.n_steps is not None:
             if isinstance(self.n_steps, bool) or not isinstance(self.n_steps, int | np.integer):
                 raise ValueError(f"n_steps must be an integer or None, got {self.n_steps!r}")
             if self.n_steps < 1:
                 raise ValueError(f"n_steps must be >= 1, got {self.n_steps}")
-            if self.n_steps > self.reference.n_steps:
+            if self.n_steps > first + self.reference.n_steps:
+                after = f" after cycle {first}" if first else ""
                 raise ValueError(
                     f"the reference covers {self.reference.n_steps} control cycles "
-                    f"({self.reference.duration_s:g} s) but n_steps = {self.n_steps} were asked; "
-                    "extend the reference or ask for fewer steps"
+                    f"({self.reference.duration_s:g} s){after} but n_steps = {self.n_steps} "
+                    "were asked; extend the reference or ask for fewer steps"
                 )
         self._check_start()
 
     def _check_start(self) -> None:
         if self.start is None:
+            if self.reference_from:
+                raise ValueError(
+                    f"a lane whose reference begins at cycle {self.reference_from} needs a start "
+                    "at or after it (a start at rest is on the reference's row of cycle 0)"
+                )
             return
         if not isinstance(self.start, Checkpoint):
             raise ValueError(f"lane start must be a Checkpoint, got {type(self.start).__name__}")
@@ -606,6 +662,11 @@ class Lane:
             raise ValueError(
                 f"lane start was taken at dt {self.start.source.dt_s:g} s but the reference's "
                 f"dt_s is {self.reference.dt_s:g} s"
+            )
+        if self.start.cycle < self.reference_from:
+            raise ValueError(
+                f"lane start is at cycle {self.start.cycle}, before its reference begins "
+                f"(cycle {self.reference_from})"
             )
         if self.start.cycle >= self.steps:
             raise ValueError(
@@ -615,8 +676,10 @@ class Lane:
 
     @property
     def steps(self) -> int:
-        """Number of control cycles this lane runs."""
-        return self.reference.n_steps if self.n_steps is None else int(self.n_steps)
+        """Number of control cycles this lane runs (counted from t = 0)."""
+        if self.n_steps is None:
+            return int(self.reference_from) + self.reference.n_steps
+        return int(self.n_steps)
 
     @property
     def first_cycle(self) -> int:
@@ -626,6 +689,18 @@ class Lane:
 
 def _opt_time(value: float) -> float | None:
     return None if math.isnan(value) else float(value)
+
+
+def _series(start: int, width: int | None = 3) -> functools.cached_property:
+    """A ``LaneResult`` series: columns ``start`` to ``start + width`` of its rows, Shape
+    (K, width), or column ``start``, Shape (K,), for ``width`` None; a new array, kept."""
+
+    def read(self: LaneResult) -> np.ndarray:
+        if width is None:
+            return self.rows.columns(start, 1)[:, 0]
+        return self.rows.columns(start, width)
+
+    return functools.cached_property(read)
 
 
 @dataclass(frozen=True)
@@ -638,7 +713,8 @@ class LaneResult:
         cycle; accel_desired (K, 3) r_des; accel_deformed (K, 3) r_def; vertical (K, 3) N;
         drive (K, 3) N exerted; drive_command (K, 3) N; slipping (K, 3) bool; spring_force_n (K,)
         N (+ = tension); position_error_m (K,); orientation_error_rad (K,); power_w (K,) total
-        wheel drive power; burden_position (K, 2) m.
+        wheel drive power; burden_position (K, 2) m. Each is assembled from ``rows`` (the
+        recorded rows, shared with the run a restarted one started from) when first read.
 
     Summaries (every cycle, not only recorded ones): rms/max position error (m), time of the max
     (s), rms/max orientation error (rad), min vertical force (N) with its time (s) and wheel
@@ -654,21 +730,7 @@ class LaneResult:
     it). ``checkpoints``: the loop states stored on the way (``simulate(checkpoint_every=...)``).
     """
 
-    t: np.ndarray
-    pose: np.ndarray
-    velocity: np.ndarray
-    accel: np.ndarray
-    accel_desired: np.ndarray
-    accel_deformed: np.ndarray
-    vertical: np.ndarray
-    drive: np.ndarray
-    drive_command: np.ndarray
-    slipping: np.ndarray
-    spring_force_n: np.ndarray
-    position_error_m: np.ndarray
-    orientation_error_rad: np.ndarray
-    power_w: np.ndarray
-    burden_position: np.ndarray
+    rows: RecordedRows = field(repr=False)
     rms_position_error_m: float
     max_position_error_m: float
     max_position_error_time_s: float
@@ -690,6 +752,27 @@ class LaneResult:
     stopped_on_breach: bool = False
     first_cycle: int = 0
     checkpoints: Checkpoints | None = field(default=None, repr=False, compare=False)
+
+    # The series, each assembled from ``rows`` when first read (a check reads a few of them).
+    t = _series(R_T, None)
+    pose = _series(R_POSE)
+    velocity = _series(R_VEL)
+    accel = _series(R_ACC)
+    accel_desired = _series(R_ACC_DES)
+    accel_deformed = _series(R_ACC_DEF)
+    vertical = _series(R_VERT)
+    drive = _series(R_DRIVE)
+    drive_command = _series(R_CMD)
+    spring_force_n = _series(R_SPRING, None)
+    position_error_m = _series(R_PERR, None)
+    orientation_error_rad = _series(R_OERR, None)
+    power_w = _series(R_POWER, None)
+    burden_position = _series(R_BURDEN, 2)
+
+    @functools.cached_property
+    def slipping(self) -> np.ndarray:
+        """Whether each wheel slipped in the cycle, Shape (K, 3) bool."""
+        return self.rows.columns(R_SLIP, 3) > 0.5
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready summary; includes the ``simulate --json`` keys of DESIGN §5.
@@ -729,32 +812,14 @@ def _result(
     """The lane's result from its own recorded rows (after the prefix of its start, if any),
     its summary vector and its checkpoints ``(every, carries)`` (every = 0: none)."""
     k = int(summ[SM_N_REC])
-    r = rec[:k] if lane.start is None else np.concatenate([lane.start.prefix, rec[:k]])
+    r = RecordedRows((rec[:k],)) if lane.start is None else lane.start.prefix.then(rec[:k])
     n_err = max(summ[SM_N_ERR], 1.0)
     steps = int(summ[SM_STEPS])
     min_fz = float(summ[SM_MIN_FZ])
     dt = float(lane.reference.dt_s)
     checkpoints = Checkpoints(ck[0], ck[1], r, record_every, dt) if ck[0] > 0 else None
-
-    def cols(start: int, width: int = 3) -> np.ndarray:
-        return np.ascontiguousarray(r[:, start : start + width])
-
     return LaneResult(
-        t=r[:, R_T].copy(),
-        pose=cols(R_POSE),
-        velocity=cols(R_VEL),
-        accel=cols(R_ACC),
-        accel_desired=cols(R_ACC_DES),
-        accel_deformed=cols(R_ACC_DEF),
-        vertical=cols(R_VERT),
-        drive=cols(R_DRIVE),
-        drive_command=cols(R_CMD),
-        slipping=cols(R_SLIP) > 0.5,
-        spring_force_n=r[:, R_SPRING].copy(),
-        position_error_m=r[:, R_PERR].copy(),
-        orientation_error_rad=r[:, R_OERR].copy(),
-        power_w=r[:, R_POWER].copy(),
-        burden_position=cols(R_BURDEN, 2),
+        rows=r,
         rms_position_error_m=math.sqrt(summ[SM_SUM_SQ_POS] / n_err),
         max_position_error_m=float(summ[SM_MAX_POS]),
         max_position_error_time_s=float(summ[SM_MAX_POS_T]),
@@ -804,27 +869,17 @@ def _checked_lanes(lanes: Sequence[Lane], record_every: int) -> tuple[list[Lane]
     return lanes, int(record_every)
 
 
-def _packed_references(lanes: list[Lane], record_every: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(meta, refs)``: per lane (L_* columns) where its reference rows (from its first cycle
-    to its last, pose, velocity, accel: Shape (R, 9) in all) and its recorded rows go."""
+def _layout(lanes: list[Lane], record_every: int) -> np.ndarray:
+    """Per lane (L_* columns): the row of its reference at its first cycle (its start's, or 0),
+    its last cycle, and where its recorded rows go (offset and room, one row per
+    ``record_every`` cycles and the stop row). Shape (len(lanes), N_META)."""
     meta = np.zeros((len(lanes), N_META), dtype=np.int64)
-    ref_off = 0
     rec_off = 0
     for k, lane in enumerate(lanes):
-        n = lane.steps
-        rows = n + 1 - lane.first_cycle
-        cap = -(-rows // record_every) + 1
-        meta[k] = (ref_off, n, rec_off, cap)
-        ref_off += rows
+        cap = -(-(lane.steps + 1 - lane.first_cycle) // record_every) + 1
+        meta[k] = (lane.first_cycle - lane.reference_from, lane.steps, rec_off, cap)
         rec_off += cap
-    refs = np.empty((ref_off, 9))
-    for k, lane in enumerate(lanes):
-        r0, a, b = meta[k, L_REF_OFFSET], lane.first_cycle, lane.steps + 1
-        ref = lane.reference
-        refs[r0 : r0 + b - a, 0:3] = ref.pose[a:b]
-        refs[r0 : r0 + b - a, 3:6] = ref.velocity[a:b]
-        refs[r0 : r0 + b - a, 6:9] = ref.accel[a:b]
-    return meta, refs
+    return meta
 
 
 def _hold_steps(lane: Lane) -> int:
@@ -905,14 +960,14 @@ def simulate(
     slip_stop = math.inf if stop_after_slip_s is None else float(stop_after_slip_s)
     if math.isnan(slip_stop):
         raise ValueError("stop_after_slip_s must be a number of seconds or None, not NaN")
-    meta, refs = _packed_references(lanes, record_every)
+    meta = _layout(lanes, record_every)
     carry = _carries(lanes, int(checkpoint_every))
     rec = np.zeros((int(meta[-1, L_REC_OFFSET] + meta[-1, L_REC_CAP]), N_REC))
     summ = np.zeros((len(lanes), N_SUMMARY))
     threads = len(lanes) > 1 if parallel is None else bool(parallel)
     _run_lanes(
         meta,
-        refs,
+        [(lane.reference.pose, lane.reference.velocity, lane.reference.accel) for lane in lanes],
         np.ascontiguousarray([lane.plant.vehicle.kernel_params() for lane in lanes]),
         np.ascontiguousarray([lane.plant.burden_params() for lane in lanes]),
         np.ascontiguousarray([lane.controller.kernel_params() for lane in lanes]),

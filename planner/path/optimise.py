@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from dynamics.jit import KERNEL
 from planner.graph.weights import resample_polyline
 from planner.path.splines import PathSpline, SplineError, make_path_spline
+from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
 
 #: Band stiffnesses β (m²) tried, in order (0 would be the taut string); each warm-starts the
 #: next. Two stiffnesses keep 99.8 % of the gain of (0, 2, 8, 32) at about a third of its CPU
@@ -86,8 +87,10 @@ class Optimised:
         score_s: its ``score`` (coarse profile time, s).
         stiffness_m2: the band stiffness β it came from (m²).
         points: the band it was fitted to, Shape (N, 2), m.
-        evaluations: how many splines were scored.
-        scores_s: the score of each tried stiffness (inf where no spline kept the margin).
+        evaluations: how many splines were scored (one per stiffness with a spline).
+        scores_s: the score of each tried stiffness; inf where it gave no spline or its spline
+            was checked and failed the margin (a slower one than the returned spline is not
+            checked).
     """
 
     spline: PathSpline
@@ -134,7 +137,7 @@ def corridor(
     return Corridor(centres, radii, np.maximum(lower, 0.0), length / n, float(reserve_m))
 
 
-@njit(**KERNEL)
+@njit(**KERNEL, error_model="numpy")
 def _band_kernel(
     x: np.ndarray,
     centres: np.ndarray,
@@ -145,48 +148,56 @@ def _band_kernel(
     iterations: int,
 ) -> np.ndarray:
     """FISTA on tension + stiffness + clearance weight (module docstring), projected onto each
-    point's disc after every step. ``x`` (N, 2): the start, inside its discs; returns the band."""
+    point's disc after every step. ``x`` (N, 2): the start, inside its discs; returns the band.
+
+    Each sweep computes the segment (tension) and triple (stiffness) forces first, then each
+    point's gradient as the sum of its five (zero-padded at the ends) in the order the earlier
+    scatter passes added them, so the band is the same to the bit; one array per coordinate
+    keeps every loop unit-stride (vectorised)."""
     n = x.shape[0]
     lip = 8.0 / h + 32.0 * beta / h**3 + 2.0 * w * h
-    y = x.copy()
-    g = np.empty_like(x)
-    x_new = np.empty_like(x)
+    ka = 2.0 / h
+    kb = 2.0 * beta / h**3
+    kw = 2.0 * w * h
+    px, py = x[:, 0].copy(), x[:, 1].copy()
+    yx, yy = px.copy(), py.copy()
+    cx, cy = centres[:, 0].copy(), centres[:, 1].copy()
+    fx, fy = np.zeros(n + 1), np.zeros(n + 1)
+    bx, by = np.zeros(n + 2), np.zeros(n + 2)
     t = 1.0
     for _ in range(iterations):
-        g[:, :] = 0.0
         for i in range(n - 1):
-            for d in range(2):
-                f = (y[i + 1, d] - y[i, d]) * (2.0 / h)
-                g[i, d] -= f
-                g[i + 1, d] += f
+            fx[i + 1] = (yx[i + 1] - yx[i]) * ka
+            fy[i + 1] = (yy[i + 1] - yy[i]) * ka
         if beta > 0.0:
             for i in range(n - 2):
-                for d in range(2):
-                    f = (y[i + 2, d] - 2.0 * y[i + 1, d] + y[i, d]) * (2.0 * beta / h**3)
-                    g[i, d] += f
-                    g[i + 1, d] -= 2.0 * f
-                    g[i + 2, d] += f
-        for i in range(n):
-            ox = y[i, 0] - g[i, 0] / lip - centres[i, 0]
-            oy = y[i, 1] - g[i, 1] / lip - centres[i, 1]
-            if w > 0.0:
-                ox -= 2.0 * w * h * (y[i, 0] - centres[i, 0]) / lip
-                oy -= 2.0 * w * h * (y[i, 1] - centres[i, 1]) / lip
-            r = math.sqrt(ox * ox + oy * oy)
-            if r > radii[i]:
-                scale = radii[i] / r
-                ox *= scale
-                oy *= scale
-            x_new[i, 0] = centres[i, 0] + ox
-            x_new[i, 1] = centres[i, 1] + oy
+                bx[i + 2] = (yx[i + 2] - 2.0 * yx[i + 1] + yx[i]) * kb
+                by[i + 2] = (yy[i + 2] - 2.0 * yy[i + 1] + yy[i]) * kb
         t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
         m = (t - 1.0) / t_new
         for i in range(n):
-            for d in range(2):
-                y[i, d] = x_new[i, d] + m * (x_new[i, d] - x[i, d])
-                x[i, d] = x_new[i, d]
+            gx = (((0.0 + fx[i]) - fx[i + 1]) + bx[i]) - 2.0 * bx[i + 1] + bx[i + 2]
+            gy = (((0.0 + fy[i]) - fy[i + 1]) + by[i]) - 2.0 * by[i + 1] + by[i + 2]
+            ox = yx[i] - gx / lip - cx[i]
+            oy = yy[i] - gy / lip - cy[i]
+            if w > 0.0:
+                ox -= kw * (yx[i] - cx[i]) / lip
+                oy -= kw * (yy[i] - cy[i]) / lip
+            r = math.sqrt(ox * ox + oy * oy)
+            # (x * 1.0 is x: the select form projects without a branch)
+            scale = radii[i] / r if r > radii[i] else 1.0
+            qx = cx[i] + ox * scale
+            qy = cy[i] + oy * scale
+            # the momentum points overwrite y in place: the forces already read it
+            yx[i] = qx + m * (qx - px[i])
+            yy[i] = qy + m * (qy - py[i])
+            px[i] = qx
+            py[i] = qy
         t = t_new
-    return x
+    out = np.empty_like(x)
+    out[:, 0] = px
+    out[:, 1] = py
+    return out
 
 
 def _project(p: np.ndarray, cor: Corridor) -> np.ndarray:
@@ -303,9 +314,9 @@ def keeps_margin(
     the chord must lie in the territory eroded by the margin plus ``SAGITTA_M`` (one shapely
     ``covers`` per run of chords, exact). The other chords (near the poses, where less is
     required) are sampled every ``_FINE_STEP_M`` and each sample's exact distance must exceed the
-    smaller demand of its chord by half that step (the distance is 1-Lipschitz). Geometry objects
-    are made only for those few points (thousands of shapely points per path cost
-    garbage-collector passes over the whole heap).
+    smaller demand of its chord by half that step (the distance is 1-Lipschitz), measured on the
+    territory's shared boundary index (GEOS's distances to the bit, no shapely point per sample:
+    those were a garbage-collector pass over the whole heap every route or two).
     """
     s = _check_s(spline)
     p = spline.position(s)
@@ -326,7 +337,7 @@ def keeps_margin(
     q = spline.position(fine_s)
     if not np.all(shapely.intersects_xy(keep.geometry, q[:, 0], q[:, 1])):
         return False
-    dist = np.asarray(shapely.distance(keep.boundary, shapely.points(q)), float)
+    dist = exact_boundary_distance(geometry_boundary_index(keep.geometry), q)
     return bool(np.all(dist >= demand))
 
 
@@ -387,7 +398,10 @@ def optimise_route(
     need = np.minimum(margin_m, 0.9 * cor.clearance)
     required = partial(_required, cor.centres, need, margin_m, cKDTree(cor.centres))
 
-    best: Optimised | None = None
+    # Every stiffness's spline is scored, then the margin checked from the fastest down until
+    # one keeps it: the checks of the slower splines decided nothing, and a check costs more than
+    # a score (a third of the bending of the example plan was checks).
+    tried: list[tuple[int, np.ndarray, PathSpline]] = []
     scores: list[float] = []
     band = None
     for beta in stiffnesses_m2:
@@ -397,16 +411,13 @@ def optimise_route(
         except SplineError:
             scores.append(math.inf)
             continue
-        if not keeps_margin(spline, keep, required):
-            scores.append(math.inf)
-            continue
-        t = float(score(spline))
-        scores.append(t)
-        if best is None or t < best.score_s:
-            best = Optimised(spline, t, float(beta), band, 0, ())
-    if best is None:
-        return None
-    n_eval = sum(math.isfinite(t) for t in scores)
-    return Optimised(
-        best.spline, best.score_s, best.stiffness_m2, best.points, n_eval, tuple(scores)
-    )
+        tried.append((len(scores), band, spline))
+        scores.append(float(score(spline)))
+    # (a stable sort: of equal scores the stiffness tried first wins)
+    for i, band, spline in sorted(tried, key=lambda e: scores[e[0]]):
+        if keeps_margin(spline, keep, required):
+            return Optimised(
+                spline, scores[i], float(stiffnesses_m2[i]), band, len(tried), tuple(scores)
+            )
+        scores[i] = math.inf
+    return None

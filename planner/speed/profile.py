@@ -19,9 +19,10 @@ sample's own row joins its segment's LP only when the check flags it (cutting pl
 row flagged again is tightened, until every sample passes. Between samples a slack may dip
 below them: a sample keeps a share of the second difference around it, a quarter where the
 slack is smooth (its dip is at most an eighth), a half next to a kink (where a yaw blend meets
-the middle law, ``Heading.seams``: q3'' is only continuous there, and a V whose tip lies
-midway between samples dips by half the second difference beside it), all of it in a segment's
-end interval.
+the middle law, ``Heading.seams``, or at a knot of a spline below degree 5,
+``PathSpline.kinks``: q3'' or S'' is only continuous there, and a V whose tip lies midway
+between samples dips by half the second difference beside it), all of it in a segment's end
+interval.
 
 Per-grid-point tightening factors τ ∈ (0, 1] shrink the admissible region around the static load:
 ``(F a) u + (F b) x <= τ (g − F c)`` and ``x <= τ x_max``. A uniform τ is exactly a uniform
@@ -431,8 +432,8 @@ def grid(length_m: float, ds_m: float, min_segments: int = 16) -> np.ndarray:
     return np.linspace(0.0, length_m, n + 1)
 
 
-#: Where a ranking grid (``ranking_grid``) may be coarse: curvature plus its rate times the
-#: coarse spacing below this (1/m), beyond ``RANKING_PAD_M`` of the yaw blends and of anything
+#: Where a ranking grid (``ranking_grid``) may be coarse: |curvature| below this (1/m) at
+#: every point of the uniform grid, beyond ``RANKING_PAD_M`` of the yaw blends and of any point
 #: above it; there it is ``RANKING_COARSENING`` times the fine spacing.
 RANKING_FLAT_CURVATURE = 1e-3
 RANKING_PAD_M = 3.0
@@ -445,32 +446,42 @@ def ranking_grid(path: ArcLengthPath, ds_m: float, blend_m: float) -> np.ndarray
     (``blend_m``, m, at each end) and within ``RANKING_PAD_M`` of either (room to brake and
     accelerate), every ``RANKING_COARSENING``-th of them on the straight stretches between.
 
-    The bends are found at the coarse points: a coarse interval bends where, at either end,
-    |κ| + |κ'| × its length exceeds ``RANKING_FLAT_CURVATURE`` (the curvature's first-order
-    reach across it). On a straight stretch the limits are the same at every point (up to the
-    curvature's effect: below 0.1 % of a traction limit and of the rim-speed bound at these
-    speeds), so the profile there is a cruise the coarse points hold as well as the fine ones;
-    a long route is mostly such stretches (its yaw search on the uniform grid was a third of
-    a 1.4 km plan's CPU). It ranks; the lower bounds and the verified profiles keep their
-    uniform grids.
+    The bends are found at every point of the uniform grid (one vectorised curvature call), so
+    a bend shorter than the coarse spacing keeps the points the uniform grid gives it. On a
+    straight stretch the limits are the same at every point (up to the curvature's effect:
+    below 0.1 % of a traction limit and of the rim-speed bound at these speeds), so the profile
+    there is a cruise the coarse points hold as well as the fine ones; a long route is mostly
+    such stretches (its yaw search on the uniform grid was a third of a 1.4 km plan's CPU). It
+    ranks; the lower bounds and the verified profiles keep their uniform grids.
     """
     fine = grid(path.length_m, ds_m)
     n = fine.size
-    coarse_m = RANKING_COARSENING * (fine[1] - fine[0])
-    at = np.unique(np.r_[np.arange(0, n, RANKING_COARSENING), n - 1])
-    probe = fine[at]
-    bend = np.abs(path.curvature(probe)) + np.abs(path.curvature_derivative(probe)) * coarse_m
-    busy = (bend > RANKING_FLAT_CURVATURE) | (probe < blend_m) | (probe > path.length_m - blend_m)
-    # Every fine point within a coarse interval and the pad of a busy coarse point.
-    reach = coarse_m + RANKING_PAD_M
-    lo = np.searchsorted(fine, probe[busy] - reach, side="left")
-    hi = np.searchsorted(fine, probe[busy] + reach, side="right")
+    busy = (
+        (np.abs(path.curvature(fine)) > RANKING_FLAT_CURVATURE)
+        | (fine < blend_m)
+        | (fine > path.length_m - blend_m)
+    )
+    # Every fine point within the pad of a busy one.
+    lo = np.searchsorted(fine, fine[busy] - RANKING_PAD_M, side="left")
+    hi = np.searchsorted(fine, fine[busy] + RANKING_PAD_M, side="right")
     near = np.zeros(n + 1, np.int64)
     np.add.at(near, lo, 1)
     np.add.at(near, hi, -1)
     take = np.cumsum(near[:-1]) > 0
-    take[at] = True
+    take[::RANKING_COARSENING] = True
+    take[-1] = True
     return fine[take]
+
+
+def _checked_grid(s_grid: np.ndarray, length_m: float) -> np.ndarray:
+    """``s_grid`` (m) as a float array, Shape (N + 1,); ``ValueError`` naming it unless it
+    increases strictly from 0 to ``length_m`` (m)."""
+    s = np.asarray(s_grid, float).reshape(-1)
+    if s.size < 2 or s[0] != 0.0 or not np.all(np.diff(s) > 0.0) or not np.isclose(s[-1], length_m):
+        raise ValueError(
+            f"s_grid must increase strictly from 0 to the path length ({length_m:.3f} m)"
+        )
+    return s
 
 
 def time_optimal_profile(
@@ -508,9 +519,7 @@ def time_optimal_profile(
         ProfileInfeasibleError: when no motion satisfies the limits (the vehicle cannot even crawl).
     """
     path = path if isinstance(path, CachedPath) else CachedPath(path)
-    s = grid(path.length_m, ds_m) if s_grid is None else np.asarray(s_grid, float).reshape(-1)
-    if s.size < 2 or not np.all(np.diff(s) > 0.0) or not np.isclose(s[-1], path.length_m):
-        raise ValueError("s_grid must increase strictly from 0 to the path length")
+    s = grid(path.length_m, ds_m) if s_grid is None else _checked_grid(s_grid, path.length_m)
     n = s.size
     tau = np.ones(n) if tightening is None else np.broadcast_to(np.asarray(tightening, float), (n,))
     tau = np.array(tau, dtype=float)
@@ -703,51 +712,68 @@ class _EvaluatedOnce:
         return inner.position(s) if self._mine(s) is not None else self._path.position(s)
 
 
-def _static_parts(vehicle: Vehicle, q: np.ndarray, probe: slice) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (1)'s static part (drive, vertical), Shape (P, 3) each, at yaws q (P,).
+def _static_parts(
+    vehicle: Vehicle, q: np.ndarray, n_laws: int, probe: slice
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (1)'s static part (drive, vertical), Shape (H P, 3) each, read-only, at the yaws q
+    (H P,) of H laws (law h's at rows h P onwards).
 
     Standing still, the wheel loads depend on the yaw only through a rotation of the whole
-    problem, so they are the same at every yaw: evaluated at the probe's yaws (the grid points)
-    and, when they agree there, shared by every point (a read-only broadcast); otherwise
-    evaluated at every point.
+    problem, so they are the same at every yaw: evaluated at each law's probe yaws (one kernel
+    call for all laws) and, when they agree there, that law's first one is shared by all its
+    points; otherwise evaluated at every point of the law. Each law keeps its own first load
+    rather than one for all: at another yaw the vertical loads differ in the last bits, and a
+    law's numbers must be those it gets alone.
     """
-    zero = np.zeros(q.size)
+    by_law = q.reshape(n_laws, -1)
+    picked = by_law[:, probe]
     fc, zc = inverse_dynamics_batch(
-        vehicle, q[probe], zero[probe], np.zeros((zero[probe].size, 3)), gravity=True
+        vehicle, picked.reshape(-1), np.zeros(picked.size), np.zeros((picked.size, 3)), True
     )
-    scale = 1.0 + float(np.max(np.abs(zc)))
-    if np.ptp(fc, axis=0).max() <= 1e-9 * scale and np.ptp(zc, axis=0).max() <= 1e-9 * scale:
-        shape = (q.size, 3)
-        return np.broadcast_to(fc[0], shape), np.broadcast_to(zc[0], shape)
-    return inverse_dynamics_batch(vehicle, q, zero, np.zeros((q.size, 3)), gravity=True)
+    fc, zc = fc.reshape(n_laws, -1, 3), zc.reshape(n_laws, -1, 3)
+    scale = 1.0 + np.max(np.abs(zc), axis=(1, 2))
+    agree = (np.ptp(fc, axis=1).max(axis=1) <= 1e-9 * scale) & (
+        np.ptp(zc, axis=1).max(axis=1) <= 1e-9 * scale
+    )
+    static = np.empty((n_laws, by_law.shape[1], 6))
+    static[:, :, :3] = fc[:, :1]
+    static[:, :, 3:] = zc[:, :1]
+    for h in np.flatnonzero(~agree):
+        n = by_law.shape[1]
+        static[h, :, :3], static[h, :, 3:] = inverse_dynamics_batch(
+            vehicle, by_law[h], np.zeros(n), np.zeros((n, 3)), gravity=True
+        )
+    static = static.reshape(-1, 6)
+    static.flags.writeable = False
+    return static[:, :3], static[:, 3:]
 
 
 def _parts_at(
     path: CachedPath | _EvaluatedOnce,
-    heading: Heading,
+    headings: list[Heading],
     vehicle: Vehicle,
     at: np.ndarray,
     probe: slice,
 ) -> tuple[np.ndarray, ...]:
     """Eq. (1)'s s̈, ṡ² and static parts (``force_coefficients``'s a, b, c as drive and
-    vertical blocks, Shape (P, 3) each: fa, za, fb, zb, fc, zc) and the rim-speed coefficients
-    (P, 3) at arc lengths ``at`` (P,); ``probe``: the points that check ``_static_parts``."""
-    d1 = path.derivative(at, 1)
-    d2 = path.derivative(at, 2)
-    q, dq, ddq = heading.evaluate(path, at)
-    zero = np.zeros(at.size)
+    vertical blocks: fa, za, fb, zb, fc, zc) and the rim-speed coefficients of each yaw law
+    at arc lengths ``at`` (P,), law h's at rows h P onwards, Shape (H P, 3) each; ``probe``:
+    the points of a law that check ``_static_parts``.
+
+    The path's differentials are evaluated once for all laws (on a ``CachedPath``, its memo
+    keeps the grid's, which every law the heading search compares on this grid shares)."""
+    n_laws = len(headings)
+    laws = [h.evaluate(path, at) for h in headings]
+    # Fresh C arrays (concatenate, tile), so the kernels see one signature whatever the laws.
+    q, dq, ddq = (np.concatenate([law[j] for law in laws]) for j in range(3))
+    d1 = np.tile(path.derivative(at, 1), (n_laws, 1))
+    d2 = np.tile(path.derivative(at, 2), (n_laws, 1))
+    zero = np.zeros(q.size)
     fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
     fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
-    fc, zc = _static_parts(vehicle, q, probe)
-    rim = np.empty((at.size, 3))
-    # Writable copies of read-only (cached) differentials: one specialisation of the kernel.
-    _rim_kernel(
-        np.require(q, float, "CW"),
-        np.require(d1, float, "CW"),
-        np.require(dq, float, "CW"),
-        np.ascontiguousarray(vehicle.contact_points_body, float),
-        rim,
-    )
+    fc, zc = _static_parts(vehicle, q, n_laws, probe)
+    rim = np.empty((q.size, 3))
+    _rim_kernel(q, d1, dq, np.ascontiguousarray(vehicle.contact_points_body, float), rim)
     return fa, za, fb, zb, fc, zc, rim
 
 
@@ -914,9 +940,7 @@ def _grid_rows(
     """The rows at the grid points alone (``sparse``: ``_sparse_rows``)."""
     n, m = s.size, sparse[0].shape[0]
     A, B, slack = (np.empty((n, m)) for _ in range(3))
-    # On the path itself: its memo keeps the grid's differentials, which every yaw law the
-    # heading search compares on this grid shares (they were evaluated once per law before).
-    parts = _parts_at(path, heading, vehicle, s, _probe(n))
+    parts = _parts_at(path, [heading], vehicle, s, _probe(n))
     _point_rows_kernel(parts[:-1], sparse, A, B, slack)
     return _GridRows(A, B, slack, parts[-1], _lowest(slack, s), {})
 
@@ -944,10 +968,10 @@ def grid_only_durations(
     setup was most of a short path's search).
     """
     path = path if isinstance(path, CachedPath) else CachedPath(path)
-    s = np.asarray(s_grid, float).reshape(-1)
+    s = _checked_grid(s_grid, path.length_m)
     n, lim = s.size, force_limits(vehicle)
     sparse = _sparse_rows(lim)
-    parts = _stacked_parts(path, headings, vehicle, s)
+    parts = _parts_at(path, headings, vehicle, s, _probe(n))
     A, B, slack = (np.empty((len(headings) * n, sparse[0].shape[0])) for _ in range(3))
     _point_rows_kernel(parts[:-1], sparse, A, B, slack)
     out: list[float | ProfileInfeasibleError] = []
@@ -963,32 +987,6 @@ def grid_only_durations(
     return out
 
 
-def _stacked_parts(
-    path: CachedPath, headings: list[Heading], vehicle: Vehicle, s: np.ndarray
-) -> tuple[np.ndarray, ...]:
-    """``_parts_at`` of every law on grid s (N + 1,), law h's at rows h (N + 1) onwards,
-    Shape (H (N + 1), 3) each; each law's static part checked and shared as ``_parts_at``
-    does (``_static_parts``), held in a read-only view like its broadcast."""
-    n, n_laws = s.size, len(headings)
-    laws = [h.evaluate(path, s) for h in headings]
-    q, dq, ddq = (np.concatenate([law[j] for law in laws]) for j in range(3))
-    d1 = np.tile(path.derivative(s, 1), (n_laws, 1))
-    d2 = np.tile(path.derivative(s, 2), (n_laws, 1))
-    zero = np.zeros(q.size)
-    fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
-    fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
-    static = np.empty((q.size, 6))
-    for h in range(n_laws):
-        fc, zc = _static_parts(vehicle, laws[h][0], _probe(n))
-        static[h * n : (h + 1) * n, :3] = fc
-        static[h * n : (h + 1) * n, 3:] = zc
-    fc, zc = static[:, :3], static[:, 3:]
-    fc.flags.writeable = zc.flags.writeable = False
-    rim = np.empty((q.size, 3))
-    _rim_kernel(q, d1, dq, np.ascontiguousarray(vehicle.contact_points_body, float), rim)
-    return fa, za, fb, zb, fc, zc, rim
-
-
 def _dense_grid_rows(
     path: CachedPath, heading: Heading, vehicle: Vehicle, s: np.ndarray, sparse: tuple
 ) -> _GridRows:
@@ -1000,7 +998,7 @@ def _dense_grid_rows(
     q = frac.size
     # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
     at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
-    parts = _parts_at(_EvaluatedOnce(path, at), heading, vehicle, at, slice(None, None, q - 1))
+    parts = _parts_at(_EvaluatedOnce(path, at), [heading], vehicle, at, slice(None, None, q - 1))
     peak2 = np.empty((n - 1, q))
     low, low_p, low_r = _dense_rows_kernel(parts[:-1], sparse, parts[-1], q, A, B, slack, peak2)
     seg = np.repeat(np.arange(n - 1), q)
@@ -1008,7 +1006,7 @@ def _dense_grid_rows(
         frac=frac,
         seg=seg,
         s_dense=s_dense,
-        bend=bend_shares(s_dense, q, heading.seams),
+        bend=bend_shares(s_dense, q, heading.seams + _path_kinks(path)),
         parts=parts[:-1],
         rows=sparse,
         off=2.0 * (s_dense - s[seg]),
@@ -1018,12 +1016,18 @@ def _dense_grid_rows(
     return _GridRows(A, B, slack, rim_grid, (float(low), float(at[low_p]), int(low_r)), dense)
 
 
+def _path_kinks(path: CachedPath) -> tuple[float, ...]:
+    """Arc lengths (m) where the path itself kinks the limits' slope (``PathSpline.kinks``:
+    a spline below degree 5 at its knots); none on the analytic paths, smooth throughout."""
+    return path.path.kinks if isinstance(path.path, PathSpline) else ()
+
+
 def bend_shares(s_dense: np.ndarray, n_f: int, kinks: tuple[float, ...]) -> np.ndarray:
     """The share of the second difference each dense sample keeps (``dense_check``'s
     ``bend``), Shape (M,): BEND_SHARE_SMOOTH, but at both samples of an interval holding one of
-    the ``kinks`` (arc lengths, m, where the limits' slope may jump: ``Heading.seams``), its
-    ends included, BEND_SHARE_KINK, or BEND_SHARE_KINK_AT_END in a segment's first or last
-    interval.
+    the ``kinks`` (arc lengths, m, where the limits' slope may jump: ``Heading.seams`` and the
+    path's ``_path_kinks``), its ends included, BEND_SHARE_KINK, or BEND_SHARE_KINK_AT_END in
+    a segment's first or last interval.
 
     Args:
         s_dense: the samples, n_f per segment, both ends included (``_dense_samples``),
@@ -1031,13 +1035,18 @@ def bend_shares(s_dense: np.ndarray, n_f: int, kinks: tuple[float, ...]) -> np.n
     """
     share = np.full(s_dense.size, BEND_SHARE_SMOOTH)
     by_seg = s_dense.reshape(-1, n_f)
-    lo, hi = by_seg[:, :-1], by_seg[:, 1:]
+    # The intervals in order (both ends ascend): those holding a kink are a run, found by two
+    # searches per kink (a cubic path has a kink every 0.1 m or less).
+    lo, hi = by_seg[:, :-1].reshape(-1), by_seg[:, 1:].reshape(-1)
+    at = np.asarray(kinks, float)
+    first = np.searchsorted(hi, at, side="left")
+    count = np.maximum(np.searchsorted(lo, at, side="right") - first, 0)
+    held = np.repeat(first - np.cumsum(count) + count, count) + np.arange(count.sum())
+    k, j = np.divmod(held, n_f - 1)
     of_interval = np.full(n_f - 1, BEND_SHARE_KINK)
     of_interval[[0, -1]] = BEND_SHARE_KINK_AT_END
-    for kink in kinks:
-        k, j = np.nonzero((lo <= kink) & (kink <= hi))
-        for side in (0, 1):
-            np.maximum.at(share, k * n_f + j + side, of_interval[j])
+    for side in (0, 1):
+        np.maximum.at(share, k * n_f + j + side, of_interval[j])
     return share
 
 
@@ -1150,16 +1159,15 @@ def _initial_rows(st: _Setup, tau_d: np.ndarray, dxmax: np.ndarray) -> _Rows:
         checked_x=np.full(n_seg + 1, math.nan),
         checked_u=np.full(n_seg, math.nan),
     )
-    # The segment ends' rows are the grid points' (``_Setup.A``, ``B``, ``slack``), folded as
-    # ``reachability.apply_needs`` folds a sample's row (offset 0 and 2 delta).
+    # The segment ends' rows are the grid points' (``_Setup.A``, ``B``, ``slack``).
     m = st.A.shape[1]
     tau_ends = tau_d.reshape(n_seg, q)[:, [0, -1]]
-    lp.SA[:, :m] = st.A[:-1]
-    lp.SA[:, m : 2 * m] = st.A[1:] + st.off.reshape(n_seg, q)[:, -1:] * st.B[1:]
-    lp.SB[:, :m] = st.B[:-1]
-    lp.SB[:, m : 2 * m] = st.B[1:]
-    lp.SG[:, :m] = np.maximum(tau_ends[:, :1] * st.slack[:-1] - SOLVER_MARGIN_N, 0.0)
-    lp.SG[:, m : 2 * m] = np.maximum(tau_ends[:, 1:] * st.slack[1:] - SOLVER_MARGIN_N, 0.0)
+    _fold_ends(
+        st,
+        np.maximum(tau_ends[:, :1] * st.slack[:-1] - SOLVER_MARGIN_N, 0.0),
+        np.maximum(tau_ends[:, 1:] * st.slack[1:] - SOLVER_MARGIN_N, 0.0),
+        (lp.SA, lp.SB, lp.SG),
+    )
     lp.slot[:, :m] = np.arange(1, m + 1)
     lp.slot[:, (q - 1) * (m + 1) : (q - 1) * (m + 1) + m] = np.arange(m + 1, 2 * m + 1)
     lp.n_rows[:] = 2 * m
@@ -1317,25 +1325,38 @@ def _box(base: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
     return xmax
 
 
+def _fold_ends(
+    st: _Setup, g_start: np.ndarray, g_end: np.ndarray, out: tuple[np.ndarray, ...]
+) -> None:
+    """Write segment i's rows over (u_i, x_i) from its two ends' limit rows into the first
+    2 m columns of ``out`` = (SA, SB, SG), Shape (N, R >= 2 m) each.
+
+    A point at s in segment i sees ``x = x_i + 2 u (s − s_i)``, so its row ``A u + B x <= G``
+    reads ``(A + 2 (s − s_i) B) u + B x_i <= G`` (as ``reachability.apply_needs`` folds a
+    sample's): offset 0 at the segment's start, 2 delta_i at its end. ``g_start``, ``g_end``:
+    the right-hand sides at each segment's start and end, Shape (N, m) each.
+    """
+    SA, SB, SG = out
+    m = st.A.shape[1]
+    SA[:, :m] = st.A[:-1]
+    SA[:, m : 2 * m] = st.A[1:] + (2.0 * st.delta)[:, None] * st.B[1:]
+    SB[:, :m] = st.B[:-1]
+    SB[:, m : 2 * m] = st.B[1:]
+    SG[:, :m] = g_start
+    SG[:, m : 2 * m] = g_end
+
+
 def _grid_segment_rows(
     st: _Setup, G: np.ndarray, extra: tuple[np.ndarray, ...] | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The grid-only problem's segment rows over (u_i, x_i) (``reachability.segment_rows`` of
-    each segment's two ends, the same arithmetic), then the ``extra`` rows (``_accel_rows``):
-    SA, SB, SG, Shape (N, 2 m + k) each, written once into C-ordered arrays (the solver's
-    layout; stacking, folding and copying them was a fifth of a long route's grid-only
-    profile)."""
+    """The grid-only problem's segment rows over (u_i, x_i) (``_fold_ends`` of the right-hand
+    sides G, Shape (N + 1, m)), then the ``extra`` rows (``_accel_rows``): SA, SB, SG, Shape
+    (N, 2 m + k) each, written once into C-ordered arrays (the solver's layout; stacking,
+    folding and copying them was a fifth of a long route's grid-only profile)."""
     m = st.A.shape[1]
     k = 0 if extra is None else extra[0].shape[1]
-    n_seg = st.delta.size
-    SA, SB, SG = (np.empty((n_seg, 2 * m + k)) for _ in range(3))
-    off = 2.0 * (st.s[1:] - st.s[:-1])
-    SA[:, :m] = st.A[:-1]
-    SA[:, m : 2 * m] = st.A[1:] + off[:, None] * st.B[1:]
-    SB[:, :m] = st.B[:-1]
-    SB[:, m : 2 * m] = st.B[1:]
-    SG[:, :m] = G[:-1]
-    SG[:, m : 2 * m] = G[1:]
+    SA, SB, SG = (np.empty((st.delta.size, 2 * m + k)) for _ in range(3))
+    _fold_ends(st, G[:-1], G[1:], (SA, SB, SG))
     if extra is not None:
         for out, part in zip((SA, SB, SG), extra, strict=True):
             out[:, 2 * m :] = part

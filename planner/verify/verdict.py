@@ -37,7 +37,7 @@ from annotated_types import Interval
 from dynamics.control import ControllerSpec
 from dynamics.plant import Burden, Plant
 from dynamics.reference import Reference
-from dynamics.simulate import Checkpoint, Lane, LaneResult, simulate
+from dynamics.simulate import R_POSE, Checkpoint, Lane, LaneResult, simulate
 from dynamics.vehicle import Vehicle
 from planner.constraints import check_fields
 from planner.speed.profile import Profile
@@ -105,9 +105,12 @@ class VerifySettings:
         reference_table_ds_m: spacing of the path table the references are interpolated from
             (m; ``None`` = exact evaluation at every control cycle). 1 cm: on the example's
             paths the reference then differs from the exact one by at most 25 µm in position,
-            0.7 mm/s in velocity and 0.01 m/s² in acceleration (0.1 % of its largest), far
-            below the tracking errors judged; the 5 mm table had a quarter of that error at
-            twice the cost (0.5 s of a 1.4 km route's verification: a row per 5 mm).
+            0.66 mm/s in velocity and 0.011 m/s² in acceleration (0.11 % of its largest, 9.6),
+            far below the tracking errors judged; the 5 mm table's were 6 µm, 0.16 mm/s and
+            0.002 m/s². The table was the largest cost after the runs (5 mm: 48 ms of the
+            example plan's 368 ms verification under cProfile); verification CPU with 1 cm
+            instead of 5 mm, 3 runs each at load 7: example 0.166 → 0.134 s, 0.55 km route
+            0.472 → 0.382 s, 1.40 km route 1.106 → 1.157 s (within the noise there).
         bisect_tolerance: relative width at which the bisections on a tightening factor stop
             (the same for the local window factor and the uniform baseline).
         refine_time_tolerance: the local bisection also stops once the passing profile is at
@@ -187,7 +190,9 @@ class Verdict:
         fail_s: arc lengths (m) where something failed, for local tightening.
         results: the simulation of each scenario, in order.
         reference: the reference the runs tracked, of ``profile``, under ``settings`` (all
-            ``None`` once the search is done with them).
+            ``None`` once the search is done with them), from control cycle
+            ``reference_from`` on: runs started from a parent's checkpoints read nothing
+            before it.
         partial: the runs were ended before the end of the reference (``verify_many``'s
             ``until_s``): ``passed`` then only says that nothing failed up to there.
     """
@@ -207,6 +212,7 @@ class Verdict:
     partial: bool = False
     profile: Profile | None = field(default=None, repr=False, compare=False)
     settings: VerifySettings | None = field(default=None, repr=False, compare=False)
+    reference_from: int = field(default=0, repr=False, compare=False)
 
 
 def _lane(reference, vehicle: Vehicle, settings: VerifySettings, scenario: Scenario) -> Lane:
@@ -276,8 +282,9 @@ def _lowest_vertical_force(
             min_fz = float(res.min_vertical_force_n)
             min_fz_t = float(res.min_vertical_force_time_s or 0.0)
             if res.t.size:
-                k = int(np.argmin(np.abs(res.t - min_fz_t)))
-                min_xy = (float(res.pose[k, 0]), float(res.pose[k, 1]))
+                # One row's pose: the whole series is assembled only when read (``LaneResult``).
+                row = res.rows.row(int(np.argmin(np.abs(res.t - min_fz_t))))
+                min_xy = (float(row[R_POSE]), float(row[R_POSE + 1]))
     return min_fz, min_fz_t, min_xy
 
 
@@ -391,14 +398,13 @@ def verify_many(
         cut = None if cut is None or cut >= rows - 1 else max(cut, 1)
         # A run starts before its last cycle (``Lane.start``).
         starts = _checkpoints(prof, parent, settings, (rows - 1 if cut is None else cut) - 1)
-        ref = _reference(prof, parent, starts, settings, cut)
-        refs.append(ref)
+        ref, first = _reference(prof, starts, settings, cut)
+        refs.append((ref, first))
         cuts.append(cut)
         for sc, ck in zip(settings.scenarios, starts, strict=True):
-            lane = replace(_lane(ref, prof.vehicle, settings, sc), n_steps=cut)
-            lanes.append(
-                replace(lane, start=ck) if ck is not None and ck.cycle < lane.steps else lane
-            )
+            # ``_checkpoints`` picks ``ck`` before the lane's last cycle (``Lane.start``).
+            lane = _lane(ref, prof.vehicle, settings, sc)
+            lanes.append(replace(lane, n_steps=cut, start=ck, reference_from=first))
     results = simulate(
         lanes,
         record_every=settings.record_every,
@@ -410,7 +416,8 @@ def verify_many(
     return [
         replace(
             _judge(prof, results[k * n : (k + 1) * n], clearance, settings, settings.scenarios),
-            reference=refs[k],
+            reference=refs[k][0],
+            reference_from=refs[k][1],
             partial=cuts[k] is not None,
             profile=prof,
             settings=settings,
@@ -450,7 +457,7 @@ def _same_rows(profile: Profile, parent: Verdict, dt_s: float) -> int:
     rows = int(math.ceil(t_same / dt_s))  # rows n with n dt < t_same
     while rows > 0 and (rows - 1) * dt_s >= t_same:
         rows -= 1
-    return min(rows, parent.reference.pose.shape[0])
+    return min(rows, parent.reference_from + parent.reference.pose.shape[0])
 
 
 def _checkpoints(
@@ -477,28 +484,18 @@ def _checkpoints(
 
 def _reference(
     profile: Profile,
-    parent: Verdict | None,
     starts: Sequence[Checkpoint | None],
     settings: VerifySettings,
     cut: int | None = None,
-) -> Reference:
-    """``profile``'s reference (up to row ``cut`` for runs ended there, ``None`` = all): with
-    checkpoints to start from, the rows before the earliest are ``parent``'s (they are the
-    same, ``_same_rows``) and only the others are evaluated."""
+) -> tuple[Reference, int]:
+    """``profile``'s reference (up to row ``cut`` for runs ended there, ``None`` = all) and the
+    control cycle of its first row: with checkpoints to start from, only the rows from the
+    earliest are evaluated (the runs read none before it, ``Lane.reference_from``)."""
     args = (settings.dt_s, settings.hold_s, settings.reference_table_ds_m)
-    if parent is None or parent.reference is None or any(ck is None for ck in starts):
-        return profile.to_reference(*args, until_row=cut)
-    first = min(ck.cycle for ck in starts)
-    if cut is not None and first > cut - 1:
-        return profile.to_reference(*args, until_row=cut)
-    rest = profile.to_reference(*args, from_row=first, until_row=cut)
-    old = parent.reference
-    return Reference(
-        dt_s=old.dt_s,
-        pose=np.concatenate([old.pose[:first], rest.pose]),
-        velocity=np.concatenate([old.velocity[:first], rest.velocity]),
-        accel=np.concatenate([old.accel[:first], rest.accel]),
-    )
+    if any(ck is None for ck in starts):
+        return profile.to_reference(*args, until_row=cut), 0
+    first = min(ck.cycle for ck in starts)  # before the last row, ``cut - 1`` (``verify_many``)
+    return profile.to_reference(*args, from_row=first, until_row=cut), first
 
 
 def verify(

@@ -213,3 +213,75 @@ def test_required_equals_the_least_need_of_the_three_nearest_centres(n, m, n_low
     _, idx = tree.query(p, k=min(3, n))
     exact = need[np.asarray(idx).reshape(m, -1)].min(axis=1)
     assert np.array_equal(_required(centres, need, MARGIN, tree, p), exact)
+
+
+@pytest.mark.parametrize("fastest_fails", [False, True])
+def test_margin_checked_from_the_fastest_spline_down(monkeypatch, fastest_fails):
+    """The spline returned is the fastest that keeps the margin: the checks go fastest first
+    and stop at the first pass; a spline that failed its check scores inf."""
+    import planner.path.optimise as optimise
+
+    geom, centre = _l_corridor()
+    pts, clear = _route(centre, geom)
+    scored: list = []
+    checked: list = []
+
+    def score(path) -> float:  # the later (stiffer) spline is the faster
+        scored.append(path)
+        return 10.0 - len(scored)
+
+    def check(path, keep, required) -> bool:
+        checked.append(path)
+        return not (fastest_fails and len(checked) == 1)
+
+    monkeypatch.setattr(optimise, "keeps_margin", check)
+    found = optimise_route(pts, clear, keep_region(geom, MARGIN), score, stiffnesses_m2=(2.0, 32.0))
+    assert len(scored) == 2 and found.evaluations == 2
+    assert checked[0] is scored[1]
+    if fastest_fails:
+        assert checked == [scored[1], scored[0]]
+        assert found.spline is scored[0] and found.stiffness_m2 == 2.0
+        assert found.scores_s == (9.0, math.inf)
+    else:
+        assert checked == [scored[1]]
+        assert found.spline is scored[1] and found.stiffness_m2 == 32.0
+        assert found.scores_s == (9.0, 8.0)
+
+
+def _fista_reference(cor, beta: float, w: float, iterations: int) -> np.ndarray:
+    """The band by the textbook FISTA of the module docstring's energy, in numpy: gradient of
+    Σ|Δp|²/h + β Σ|Δ²p|²/h³ + w Σ|p − c|² h, step 1/L, projection onto each disc."""
+    h, c, r = cor.step_m, cor.centres, cor.radii
+    lip = 8.0 / h + 32.0 * beta / h**3 + 2.0 * w * h
+
+    def project(p):
+        off = p - c
+        d = np.hypot(*off.T)
+        return c + off * np.where(d > r, r / np.maximum(d, 1e-300), 1.0)[:, None]
+
+    x = project(c.copy())
+    y, t = x.copy(), 1.0
+    for _ in range(iterations):
+        g = np.zeros_like(y)
+        d1 = np.diff(y, axis=0) * (2.0 / h)
+        g[:-1] -= d1
+        g[1:] += d1
+        d2 = np.diff(y, n=2, axis=0) * (2.0 * beta / h**3)
+        g[:-2] += d2
+        g[1:-1] -= 2.0 * d2
+        g[2:] += d2
+        g += 2.0 * w * h * (y - c)
+        x_new = project(y - g / lip)
+        t_new = 0.5 * (1.0 + math.sqrt(1.0 + 4.0 * t * t))
+        y = x_new + (t - 1.0) / t_new * (x_new - x)
+        x, t = x_new, t_new
+    return x
+
+
+@pytest.mark.parametrize(("beta", "weight"), [(0.0, 0.0), (2.0, 0.0), (32.0, 3.0)])
+def test_band_is_the_textbook_fista(beta, weight):
+    geom, centre = _l_corridor()
+    pts, clear = _route(centre, geom)
+    cor = corridor(pts, clear, MARGIN + RESERVE_EXTRA_M)
+    band = relax_band(cor, beta, weight, iterations=150)
+    np.testing.assert_allclose(band, _fista_reference(cor, beta, weight, 150), rtol=0, atol=1e-9)

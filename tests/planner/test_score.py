@@ -23,6 +23,9 @@ from planner.verify.verdict import Scenario, VerifySettings, verify
 WIDE = 0.5  # m of clearance everywhere: tracking errors of a few mm never matter
 #: The local search's rounds over every failing window at once, not the site-by-site sweep.
 ROUNDS = VerifySettings(sweep_from_s=math.inf)
+#: The local search as the product runs it (the sweep) and its rounds: no product caller sets
+#: ``sweep_from_s`` now, but the rounds stay until they are removed, so they stay tested.
+BOTH_SEARCHES = pytest.mark.parametrize("cfg", [VerifySettings(), ROUNDS], ids=["sweep", "rounds"])
 
 
 def _clearance(_s):
@@ -57,9 +60,10 @@ def test_profile_ignoring_traction_slips_in_a_plant_with_traction():
     assert verdict.max_traction_use >= 1.0 - 1e-9
 
 
-def test_local_tightening_is_never_slower_than_uniform_baseline(arc_profile):
-    local = verify_local(arc_profile, _clearance)
-    uniform = verify_uniform(arc_profile, _clearance)
+@BOTH_SEARCHES
+def test_local_tightening_is_never_slower_than_uniform_baseline(arc_profile, cfg):
+    local = verify_local(arc_profile, _clearance, cfg)
+    uniform = verify_uniform(arc_profile, _clearance, cfg)
     assert local.passed and uniform.passed
     assert local.duration_s <= uniform.duration_s + 1e-9
     # Both respect the lower bound, and re-verifying the returned profile passes again.
@@ -208,29 +212,31 @@ def test_settings_reject_nonsense():
         VerifySettings(shrink=1.5)
 
 
-def test_a_bound_prunes_the_search_but_never_changes_a_winner(arc_profile):
-    full = verify_local(arc_profile, _clearance)
+@BOTH_SEARCHES
+def test_a_bound_prunes_the_search_but_never_changes_a_winner(arc_profile, cfg):
+    full = verify_local(arc_profile, _clearance, cfg)
     assert full.passed and not full.outpaced
-    steps_per_run = math.ceil((full.duration_s + VerifySettings().hold_s) / 1e-3) + 1
+    steps_per_run = math.ceil((full.duration_s + cfg.hold_s) / cfg.dt_s) + 1
     assert 0 < full.simulated_cycles <= full.simulated_profiles * 2 * steps_per_run
     # A bound just above its verified time: the same profile is found, with no more work.
-    above = verify_local(arc_profile, _clearance, bound_s=full.duration_s + 1e-6)
+    above = verify_local(arc_profile, _clearance, cfg, bound_s=full.duration_s + 1e-6)
     assert above.passed and above.duration_s == pytest.approx(full.duration_s, rel=1e-12)
     assert above.simulated_cycles <= full.simulated_cycles
-    # A bound below it: nothing faster than the bound can be returned as passing.
+    # A bound below it: nothing faster than the bound can be returned as passing, and what an
+    # outpaced search returns (its last trial) is no faster than the bound either.
     bound = full.duration_s * 0.999
-    below = verify_local(arc_profile, _clearance, bound_s=bound)
-    assert below.outpaced or below.duration_s >= bound
-    assert not (below.outpaced and below.passed)
+    below = verify_local(arc_profile, _clearance, cfg, bound_s=bound)
+    assert below.duration_s >= bound
     assert below.simulated_cycles <= full.simulated_cycles
-    uniform = verify_uniform(arc_profile, _clearance)
-    same = verify_uniform(arc_profile, _clearance, bound_s=uniform.duration_s + 1e-6)
+    uniform = verify_uniform(arc_profile, _clearance, cfg)
+    same = verify_uniform(arc_profile, _clearance, cfg, bound_s=uniform.duration_s + 1e-6)
     assert same.passed and same.duration_s == pytest.approx(uniform.duration_s, rel=1e-12)
     assert same.simulated_cycles <= uniform.simulated_cycles
 
 
-def test_the_time_tolerance_stops_refining_only_where_no_probe_could_gain(arc_profile):
-    exact = VerifySettings(refine_time_tolerance=0.0)
+@BOTH_SEARCHES
+def test_the_time_tolerance_stops_refining_only_where_no_probe_could_gain(arc_profile, cfg):
+    exact = replace(cfg, refine_time_tolerance=0.0)
     full = verify_local(arc_profile, _clearance, exact)
     assert full.passed
     # A tolerance wider than the whole gap to the lower bound: no bisection probe is run, and
@@ -245,8 +251,8 @@ def test_the_time_tolerance_stops_refining_only_where_no_probe_could_gain(arc_pr
     # The default: the same answer as the exact refinement whenever the passing trial is more
     # than 0.2 % slower than the failing one (as on this short arc, where the window is most of
     # the path).
-    default = verify_local(arc_profile, _clearance)
-    assert default.duration_s <= full.duration_s * (1.0 + VerifySettings().refine_time_tolerance)
+    default = verify_local(arc_profile, _clearance, cfg)
+    assert default.duration_s <= full.duration_s * (1.0 + cfg.refine_time_tolerance)
     with pytest.raises(ValueError, match="refine_time_tolerance"):
         VerifySettings(refine_time_tolerance=-0.1)
 
@@ -308,12 +314,13 @@ def test_searches_return_the_shaped_motion_they_verified_against_the_unshaped_bo
         VerifySettings(reference_shaping_s=-1.0)
 
 
-def test_local_search_tightens_the_speed_too_only_when_force_margins_cannot_pass(arc_profile):
+@BOTH_SEARCHES
+def test_local_search_tightens_the_speed_too_only_when_force_margins_cannot_pass(arc_profile, cfg):
     """No clearance at all fails every run. The force-only rounds end without a pass, so the
     search goes on with τ on the speed bounds too: the profile it returns is that one (its
     cruise is slower than the same τ on the forces alone gives). With room, the force-only
     rounds pass and their profile is returned."""
-    cfg = VerifySettings(max_iterations=3)
+    cfg = replace(cfg, max_iterations=3)
     stuck = verify_local(arc_profile, lambda s: np.full(np.size(s), 1e-7), cfg)
     assert not stuck.passed and not stuck.outpaced
     assert stuck.iterations > cfg.max_iterations + 1  # the rounds of both searches
@@ -360,15 +367,20 @@ def test_a_trial_started_from_its_parents_checkpoint_is_its_run_from_the_start(a
     (truth,) = verify_many([trial], _clearance, cfg)
     assert all(r.first_cycle > 1000 for r in restarted.results)  # it did start late
     whole = trial.to_reference(cfg.dt_s, cfg.hold_s, cfg.reference_table_ds_m)
+    first = restarted.reference_from
+    assert 1000 < first == min(r.first_cycle for r in restarted.results)
     for name in ("pose", "velocity", "accel"):
-        np.testing.assert_array_equal(getattr(restarted.reference, name), getattr(whole, name))
+        np.testing.assert_array_equal(
+            getattr(restarted.reference, name), getattr(whole, name)[first:]
+        )
     _assert_same_runs(restarted.results, truth.results)
     assert (restarted.passed, restarted.fail_s) == (truth.passed, truth.fail_s)
     # Ended early, the verdict says so; went on from there, it is the whole run again.
     (cut,) = verify_many([trial], _clearance, cfg, parents=[parent], until_s=[2.0])
     assert cut.partial and all(r.steps == 2000 for r in cut.results)
-    assert cut.reference.n_steps == 2000  # only the rows it ran, the whole reference's
-    np.testing.assert_array_equal(cut.reference.accel, whole.accel[:2001])
+    # Only the rows it ran, the whole reference's.
+    assert cut.reference_from + cut.reference.n_steps == 2000
+    np.testing.assert_array_equal(cut.reference.accel, whole.accel[cut.reference_from : 2001])
     (on,) = verify_many([trial], _clearance, cfg, parents=[cut])
     assert not on.partial
     _assert_same_runs(on.results, truth.results)
@@ -476,3 +488,35 @@ def test_searches_count_every_run_they_simulate(arc_profile, monkeypatch):
     swept = verify_local(arc_profile, _clearance)  # the sweep's runs, counted alike
     assert swept.iterations > 1
     assert (swept.simulated_profiles, swept.simulated_cycles) == (seen["profiles"], seen["cycles"])
+
+
+def test_a_trial_too_slow_to_win_is_not_run_on(arc_profile, monkeypatch):
+    """Once the trial a search would go on from is at least ``bound_s`` slow, the search is
+    outpaced there: that trial is not run on (to the goal, or past its breach), so no profile
+    that slow is simulated twice (counted at ``verify_many``), and nothing is a pass."""
+    import planner.verify.search as search_mod
+
+    real = search_mod.verify_many
+    runs: dict[int, list] = {}
+
+    def counted(profiles, *args, **kwargs):
+        for p in profiles:
+            runs.setdefault(id(p), [p, 0])[1] += 1
+        return real(profiles, *args, **kwargs)
+
+    monkeypatch.setattr(search_mod, "verify_many", counted)
+    cfg = VerifySettings()
+    # Every trial that tightens anything is slower than the shaped, untightened profile.
+    bound = arc_profile.shaped(cfg.reference_shaping_s).duration_s + 1e-9
+    no_room = lambda s: np.full(np.size(s), 1e-7)  # noqa: E731
+    cases = (
+        (cfg, _clearance, (0.9, 0.75)),  # the sweep: a slow trial cures the slip's site
+        (cfg, no_room, (0.9, 0.75)),  # the sweep: a slow trial fails on tracking, not stopped
+        (ROUNDS, _clearance, (0.99, 0.98)),  # the rounds: a slow trial stops at its slip
+    )
+    for settings_, clearance, factors in cases:
+        runs.clear()
+        ver = verify_local(arc_profile, clearance, settings_, factors, bound_s=bound)
+        assert ver.outpaced and not ver.passed
+        slow = [n for p, n in runs.values() if p.duration_s >= bound]
+        assert slow and max(slow) == 1
