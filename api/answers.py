@@ -95,6 +95,11 @@ class StoredAnswers:
     def __len__(self) -> int:
         return len(self._results)
 
+    def __contains__(self, key: object) -> bool:
+        """Whether ``key`` is kept now (neither a use nor a lookup: ``get`` counts those)."""
+        with self._lock:
+            return key in self._results
+
     @property
     def bytes(self) -> int:
         """JSON size of the kept results (bytes)."""

@@ -226,9 +226,10 @@ async def create_plan(
     if prep is None:
         prep = await wait_prepared(request, row, vehicle, geojson=False, until=ends_at)
         key = query.key(prep, vehicle)
-        answer = await _in_share(request, ends_at, _from_answers, request, row.id, key, query)
-        if answer is not None:
-            return _answered(answer)
+        if key in service(request).answers:  # only an answer to write takes a place
+            answer = await _in_share(request, ends_at, _from_answers, request, row.id, key, query)
+            if answer is not None:  # None: dropped meanwhile, so it is planned
+                return _answered(answer)
     reply = await _plan(request, row, prep, query.start, query.goal, options, vehicle, ends_at)
     # Outside the gate: a finished plan is never refused or cut short at its write (the plan
     # pool's share already bounds a client's fresh plans, one write each).

@@ -54,6 +54,20 @@ def test_least_recently_used_results_leave_past_the_budget() -> None:
         StoredAnswers(-1)
 
 
+def test_asking_whether_a_result_is_kept_neither_uses_nor_counts_it() -> None:
+    result = {"status": "ok", "samples": list(range(100))}
+    size = len(json.dumps(result, separators=(",", ":")))
+    answers = StoredAnswers(max_bytes=2 * size)
+    kept = answers.put("a", result)
+    assert kept is not None and kept.result is result  # put returns what it kept
+    answers.put("b", result)
+    assert "a" in answers and "z" not in answers
+    assert (answers.hits, answers.misses) == (0, 0)
+    answers.put("c", result)  # "a" is still the least recently used: asking did not use it
+    assert "a" not in answers and "b" in answers and "c" in answers
+    assert answers.put("big", {"samples": list(range(1000))}) is None  # not kept
+
+
 def test_an_answer_is_its_result_with_its_own_compute_time_and_the_matching_json() -> None:
     answers = StoredAnswers(max_bytes=10_000)
     result = {"status": "ok", "compute_time_s": 1.5, "path": [{"x": 1.0, "y": 2.0}], "k": "é"}

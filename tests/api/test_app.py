@@ -606,6 +606,32 @@ def test_a_client_flooding_stored_answers_gets_429_while_another_gets_its_answer
         assert c.post(url, json=hammer_q, headers=hammer).status_code == 200
 
 
+def test_a_query_answered_while_it_waited_for_the_preparation_is_answered(
+    client, hall, monkeypatch
+) -> None:
+    """A request that found its map not yet prepared looks for a stored answer again once it is:
+    the answer kept meanwhile is written and sent, and no worker plans it."""
+    from api import worker
+    from api.routes import plans
+
+    body = {"start": START, "goal": GOAL}
+    first = client.post(f"/v1/maps/{hall}/plans", json=body)
+    assert first.status_code == 200 and len(client.app.state.service.answers) == 1
+    monkeypatch.setattr(plans, "prepared_now", lambda *args, **kwargs: None)  # "not yet"
+    monkeypatch.setattr(worker, "plan_task", _forbid_plan)
+    again = client.post(f"/v1/maps/{hall}/plans", json=body)
+    assert again.status_code == 200, again.text
+    assert again.json()["id"] != first.json()["id"]
+    assert {k: v for k, v in again.json().items() if k not in ("id", "compute_time_s")} == {
+        k: v for k, v in first.json().items() if k not in ("id", "compute_time_s")
+    }
+    assert client.get(f"/v1/plans/{again.json()['id']}").json() == again.json()
+
+
+def _forbid_plan(*args, **kwargs):
+    raise AssertionError("a stored answer needs no worker")
+
+
 def test_a_fresh_plan_kept_to_answer_again_is_serialised_once(client, hall, monkeypatch) -> None:
     """Its JSON text is made once, to keep it among the stored answers, and that text is what
     the store writes (review finding: serialised again for the plan row)."""
