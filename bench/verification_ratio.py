@@ -12,7 +12,7 @@ T_lb of each chosen plan, max and median (goal <= 1.15 on every map and vehicle)
 higher than the seed vehicle's (``--diagnose``): where a force limit binds, the burden's spring
 (15 kg, 1.3 Hz, barely damped) pulls on a wheel already at its traction limit, and the 0.6 m
 vehicle's tip-over lever (0.17 m to an edge) leaves little room; tightening buys that margin (see
-``planner.verify.local._progressed`` for how the rounds go on). The steps of the path
+``planner.verify.sweep._sweep`` for how its rounds go on). The steps of the path
 acceleration at switches, which the controller overshot (1.2 m/s² beyond a -2.4 -> -4.4 m/s²
 step tipped route #1), are ramped over ``VerifySettings.reference_shaping_s``.
 

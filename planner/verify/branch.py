@@ -85,98 +85,61 @@ def branch_and_bound(
     result equals verifying every trial (``exhaustive=True``), at a fraction of the simulations.
     A trial with ``Trial.dense`` enters with its lower bound; when it comes first, its profile
     is made and it goes back in order with that profile's time, so only the trials that would
-    be verified are made dense (the others stay pruned on their lower bound). Likewise a local
-    verification by the rounds (a profile shorter than ``settings.sweep_from_s``; with the
-    default, 0, every one is swept and returns refined) returns at its first pass (which bounds
-    the best time) and goes back in order with the time its bisection cannot beat
-    (``Verified.floor_s``): the bisection is run only if no other trial verifies faster first.
+    be verified are made dense (the others stay pruned on their lower bound).
 
     Args:
         method: ``"local"`` (default) or ``"uniform"`` tightening.
         deadline: called between trials; True stops the search (remaining trials are pruned with
-            the reason "time budget exhausted"; a passing one whose bisection was left keeps
-            that pass).
+            the reason "time budget exhausted").
 
     Returns:
         ``(key of the chosen trial or None, one Ranked per trial in the given order)``.
     """
     if method not in ("local", "uniform"):
         raise ValueError(f"method must be 'local' or 'uniform', got {method!r}")
-    # (bound, position, dense profile or None, deferred verification or None): equal bounds go
-    # in the given order.
-    queue = [(tr.lower_bound_s, k, None, None) for k, tr in enumerate(trials)]
+    # (bound, position, dense profile or None): equal bounds go in the given order.
+    queue = [(tr.lower_bound_s, k, None) for k, tr in enumerate(trials)]
     heapq.heapify(queue)
     out: dict[int, Ranked] = {}
     best_t = math.inf
     while queue:
-        bound, k, made, held = heapq.heappop(queue)
+        bound, k, made = heapq.heappop(queue)
         tr = trials[k]
         if tr.profile is None:
             out[k] = Ranked(tr.key, "no_safe_speed", tr.reason or "no admissible speed", None)
             continue
         if not exhaustive and bound > best_t:
-            out[k] = _beaten(tr.key, bound, best_t, made, held)
+            why = f"its lower bound {bound:.2f} s exceeds the best verified {best_t:.2f} s"
+            out[k] = Ranked(tr.key, "pruned", why, None, made)
             continue
         if deadline is not None and deadline():
-            for _, k2, made2, held2 in [(bound, k, made, held), *queue]:
-                out.setdefault(k2, _cut(trials[k2].key, made2, held2, best_t))
+            for _, k2, made2 in [(bound, k, made), *queue]:
+                out.setdefault(
+                    k2, Ranked(trials[k2].key, "pruned", "time budget exhausted", None, made2)
+                )
             break
-        if made is None and held is None and tr.dense is not None:
+        if made is None and tr.dense is not None:
             dense = tr.dense()
             if isinstance(dense, str):
                 out[k] = Ranked(tr.key, "no_safe_speed", dense, None)
             else:
-                heapq.heappush(queue, (dense.duration_s, k, dense, None))
+                heapq.heappush(queue, (dense.duration_s, k, dense))
             continue
-        ver = _verify_next(tr, made, held, settings, method, math.inf if exhaustive else best_t)
-        if ver.pending is not None:
-            best_t = min(best_t, ver.duration_s)
-            heapq.heappush(queue, (ver.floor_s, k, made, ver))
-            continue
+        ver = _verify(tr, made, settings, method, math.inf if exhaustive else best_t)
         out[k] = replace(_ranked(tr.key, ver, best_t), profile=made)
         if out[k].status == "chosen":
             best_t = min(best_t, ver.duration_s)
     return _rank_all(trials, out)
 
 
-def _verify_next(
-    tr: Trial,
-    made: Profile | None,
-    held: Verified | None,
-    settings: VerifySettings,
-    method: str,
-    bound_s: float,
+def _verify(
+    tr: Trial, made: Profile | None, settings: VerifySettings, method: str, bound_s: float
 ) -> Verified:
-    """The next step of a trial's verification: the bisection ``held`` left, or its profile's
-    (``made``, else the trial's) verification, deferring the bisection of a local one."""
-    if held is not None:
-        return held.pending(bound_s)
+    """The verification of a trial's profile (``made``, else the trial's) by ``method``."""
     profile = tr.profile if made is None else made
     if method == "uniform":
         return verify_uniform(profile, tr.clearance, settings, bound_s=bound_s)
-    return verify_local(profile, tr.clearance, settings, bound_s=bound_s, defer=True)
-
-
-def _beaten(
-    key: int, bound: float, best_t: float, made: Profile | None, held: Verified | None
-) -> Ranked:
-    """A trial whose ``bound`` (its lower bound, or the floor of its bisection left ``held``)
-    exceeds the best verified time ``best_t``."""
-    if held is None:
-        why = f"its lower bound {bound:.2f} s exceeds the best verified {best_t:.2f} s"
-        return Ranked(key, "pruned", why, None, made)
-    why = (
-        f"verified {held.duration_s:.2f} s; refining it cannot beat the best verified "
-        f"{best_t:.2f} s (it stays above its failing trial's {bound:.2f} s)"
-    )
-    return Ranked(key, "slower", why, replace(held, pending=None), made)
-
-
-def _cut(key: int, made: Profile | None, held: Verified | None, best_t: float) -> Ranked:
-    """A trial left when the time budget ran out: pruned, or its pass kept unrefined."""
-    if held is None:
-        return Ranked(key, "pruned", "time budget exhausted", None, made)
-    return replace(_ranked(key, replace(held, pending=None), best_t), profile=made)
+    return verify_local(profile, tr.clearance, settings, bound_s=bound_s)
 
 
 def _rank_all(trials: Sequence[Trial], out: dict[int, Ranked]) -> tuple[int | None, list[Ranked]]:

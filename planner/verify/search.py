@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy import ndimage
@@ -40,10 +40,6 @@ class Verified:
             tried and did not pass.
         simulated_cycles: control cycles simulated over all lanes (lanes that stop at their
             first breach count only what they ran).
-        pending: the bisection still to run on a passing profile (``verify_local(...,
-            defer=True)``), called with the bound (s) it may prune with; ``None`` once done.
-        floor_s: with ``pending``, the time of the failing trial it starts from (s): what the
-            bisection returns is never faster (a milder τ than a failing one is not tried).
     """
 
     profile: Profile
@@ -54,8 +50,6 @@ class Verified:
     simulated_profiles: int
     outpaced: bool = False
     simulated_cycles: int = 0
-    pending: Callable[[float], Verified] | None = field(default=None, repr=False, compare=False)
-    floor_s: float = 0.0
 
     @property
     def passed(self) -> bool:
@@ -114,20 +108,6 @@ class _Search:
         self.simulated += n
         self.cycles += sum(r.steps - r.first_cycle for v in verdicts for r in v.results)
         return verdicts
-
-    def in_full(self, profile: Profile, verdict: Verdict) -> Verdict:
-        """``verdict`` of ``profile``, its runs gone on past their first breach if some lane of
-        it stopped there (its failures further on are then unknown): from their last
-        checkpoint, so only the rest of the route is simulated again.
-
-        Only the trial a round without a pass goes on from is completed: running every failed
-        trial again in full (as this search did before) cost one more full-length run per
-        trial and round. Taking the current profile's failures beyond the stop instead placed
-        windows over the cascade of an early slip (narrow-aisle route #1: 1.067 -> 1.10).
-        """
-        if not any(r.stopped_on_breach for r in verdict.results):
-            return verdict
-        return self.check([profile], parent=verdict)[0]
 
     def slow(self, profile: Profile, bound_s: float | None = None) -> bool:
         """Whether ``profile`` is too slow to win against the bound (``bound_s`` s, else the
@@ -334,18 +314,6 @@ def _reprofile(base: Profile, tau: np.ndarray, tighten_speed: bool = True) -> Pr
     ).shaped(base.shaping_s)
 
 
-def _window_trial(
-    base: Profile,
-    tau: np.ndarray,
-    weight: np.ndarray,
-    settings: VerifySettings,
-    tighten_speed: bool,
-    factor: float,
-) -> Profile:
-    """``base`` re-solved with τ × ``factor`` inside the windows (``weight``, ``_shrunk``)."""
-    return _reprofile(base, _shrunk(tau, weight, factor, settings), tighten_speed)
-
-
 def windowed_trial(
     parent: Profile,
     tau: np.ndarray,
@@ -354,7 +322,9 @@ def windowed_trial(
     tighten_speed: bool,
     factor: float,
 ) -> Profile:
-    """``_window_trial`` of ``parent``'s base, re-solved from ``parent`` (solved under τ,
-    Shape (N + 1,), with the same ``tighten_speed``) only over a window around where the new
-    factors differ from τ (``planner.speed.window``): the same profile, to float rounding."""
+    """``parent`` re-solved with τ × ``factor`` inside the windows (``weight``, ``_shrunk``; on
+    the speed bounds too with ``tighten_speed``) and shaped as ``parent``, re-solved from
+    ``parent`` (solved under τ, Shape (N + 1,), with the same ``tighten_speed``) only over a
+    window around where the new factors differ from τ (``planner.speed.window``): the profile
+    ``_reprofile`` would solve whole, to float rounding."""
     return windowed_profile(parent, _shrunk(tau, weight, factor, settings), tighten_speed)

@@ -4,6 +4,14 @@ The local search (``planner.verify.local``) tightens one failure site at a time,
 in arc-length order, each trial's runs starting from the stored state of the run it refines just
 before the trial's reference departs from that run's (``dynamics.simulate.Checkpoint``): the
 verdict returned is still one closed-loop run from start to goal, bit for bit.
+
+Failures lie apart (the launch, the arrival): tightening every failing window at once each round
+(the search this one replaced) made every trial's reference differ from the start, so every
+trial ran the whole route again. Swept instead, the example query's plan simulated 0.063 M
+control cycles instead of 0.187 M (and verified 26.01 s instead of 26.05); verified / T_lb of the
+example's candidates median 1.018, max 1.020 instead of 1.029, 1.033, of the narrow-aisle plans
+median 1.011, max 1.088 (one route's arrival) instead of 1.012, 1.062
+(``bench/verification_ratio.py``).
 """
 
 from __future__ import annotations
@@ -63,8 +71,9 @@ def _new(fail_s: Sequence[float], done_m: float) -> tuple[float, ...]:
 def _site_failures(search: _Search, current: tuple[Profile, Verdict], done_m: float) -> Verdict:
     """``current``'s verdict with every failure up to ``settle_s`` × 2 after its first new one
     (``_new``): the runs stopped at their breach go on (from their last checkpoint) without
-    stopping up to there, so the site's window covers all it has to (``_Search.in_full``'s
-    reason)."""
+    stopping up to there, so the site's window covers all it has to (in the search this one
+    replaced, taking instead the failures of the profile it refined beyond the stop placed
+    windows over the cascade of an early slip: narrow-aisle route #1, 1.067 -> 1.10)."""
     profile, verdict = current
     if not verdict.fail_s or not any(r.stopped_on_breach for r in verdict.results):
         return verdict
@@ -78,22 +87,19 @@ def _sweep(
     factors: list[float],
     tighten_speed: bool,
 ) -> Verified:
-    """``verify_local``'s rounds site by site: one failure site at a time, in arc-length
-    order.
+    """``verify_local``'s rounds: one failure site at a time, in arc-length order.
 
     A round tightens τ by each factor (mildest first) over the first new failure's window only
     (``_site``, ``_new``) and runs each trial from the current run's last checkpoint before the
     trial's reference departs from it, up to ``settle_s`` after the window: the prefix is the
     current run's, already passed. The first trial that cures the site (nothing fails up to the
-    window's end) is refined by bisection on the factor (``refine``, as ``_tighten_locally``
-    does), then run on to the end of the route (from its own last checkpoint); its first new
-    failure, if any, is the next round's site. If no factor cures the site, the round goes on
-    from the strongest trial (going on from the mildest that got further, as
-    ``_tighten_locally`` does, gave the same plans but on narrow-aisle route #1, 1.088
+    window's end) is refined by bisection on the factor (``refine``), then run on to the end of
+    the route (from its own last checkpoint); its first new failure, if any, is the next round's
+    site. If no factor cures the site, the round goes on from the strongest trial (going on from
+    the mildest that got further instead gave the same plans but on narrow-aisle route #1, 1.088
     instead of 1.086). The verdict returned is of a run from start to goal, stitched from
     restarted runs that are bit-identical to one uninterrupted run of the profile
-    (``dynamics.simulate.Checkpoint``). Nothing is deferred (``verify_local``'s ``defer``):
-    the bisection of a site costs only runs over that site.
+    (``dynamics.simulate.Checkpoint``). A site's bisection costs only runs over that site.
     """
     settings, base, current = search.settings, start[0], start
     tau = np.ones(base.s.size)

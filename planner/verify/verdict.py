@@ -97,7 +97,7 @@ class VerifySettings:
         hold_s: time the reference rests at the goal after arriving (s), so settling is checked.
         record_every: decimation of the recorded series used to locate failures.
         max_iterations: rounds of local tightening (or of uniform bisection) before giving up.
-        shrink: factor applied to τ in a failing window per round.
+        shrink: factor applied to the uniform τ per bracketing step (``verify_uniform``).
         window_m: half-width of the tightening window at rest (m); it grows by
             ``window_time_s`` × the local speed.
         window_time_s: see ``window_m`` (s).
@@ -123,17 +123,6 @@ class VerifySettings:
             acceleration ramps over it at switches instead of stepping within one control
             cycle, which the adaptive controller overshoots. The shaped motion arrives this
             much later; the unshaped profile's time stays the lower bound. 0 = unshaped.
-        sweep_from_s: a local search of a profile at least this long (s) tightens its failure
-            sites one at a time in arc-length order (``_sweep``), each trial's run starting
-            from the checkpoint before its site and ending a settling time after it; shorter
-            ones tighten every failing window at once each round. Failures lie apart (the
-            launch, the arrival): the windows of both made every trial's reference differ
-            from the start, so every trial ran the whole route again. 0 (every route is
-            swept): on the example query the plan simulated 0.063 M control cycles instead of
-            0.187 M (and verified 26.01 s instead of 26.05); verified / T_lb of the example's
-            candidates median 1.018, max 1.020 instead of 1.029, 1.033, of the narrow-aisle
-            plans median 1.011, max 1.088 (one route's arrival) instead of 1.012, 1.062
-            (``bench/verification_ratio.py``).
         settle_s: a sweep's trial runs this long after its site's window (s) before it is
             judged; what fails later is the next site's.
     """
@@ -154,7 +143,6 @@ class VerifySettings:
     bisect_tolerance: float = 0.02
     refine_time_tolerance: float = 0.002
     reference_shaping_s: float = 0.02
-    sweep_from_s: float = 0.0
     settle_s: float = 1.0
 
     def __post_init__(self) -> None:

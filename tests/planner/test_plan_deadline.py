@@ -96,7 +96,7 @@ def test_verification_past_the_budget_with_nothing_verified_is_a_timeout(
 ) -> None:
     calls = {"verify_local": 0}
 
-    def failing(profile, clearance, settings, bound_s=math.inf, defer=False):
+    def failing(profile, clearance, settings, bound_s=math.inf):
         calls["verify_local"] += 1
         verdict = types.SimpleNamespace(passed=False, reasons=("forced failure",))
         return types.SimpleNamespace(
@@ -104,7 +104,6 @@ def test_verification_past_the_budget_with_nothing_verified_is_a_timeout(
             passed=False,
             verdict=verdict,
             duration_s=profile.duration_s,
-            pending=None,
         )
 
     monkeypatch.setattr(branch_mod, "verify_local", failing)

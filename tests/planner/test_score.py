@@ -21,11 +21,6 @@ from planner.verify.uniform import verify_uniform
 from planner.verify.verdict import Scenario, VerifySettings, verify
 
 WIDE = 0.5  # m of clearance everywhere: tracking errors of a few mm never matter
-#: The local search's rounds over every failing window at once, not the site-by-site sweep.
-ROUNDS = VerifySettings(sweep_from_s=math.inf)
-#: The local search as the product runs it (the sweep) and its rounds: no product caller sets
-#: ``sweep_from_s`` now, but the rounds stay until they are removed, so they stay tested.
-BOTH_SEARCHES = pytest.mark.parametrize("cfg", [VerifySettings(), ROUNDS], ids=["sweep", "rounds"])
 
 
 def _clearance(_s):
@@ -60,8 +55,8 @@ def test_profile_ignoring_traction_slips_in_a_plant_with_traction():
     assert verdict.max_traction_use >= 1.0 - 1e-9
 
 
-@BOTH_SEARCHES
-def test_local_tightening_is_never_slower_than_uniform_baseline(arc_profile, cfg):
+def test_local_tightening_is_never_slower_than_uniform_baseline(arc_profile):
+    cfg = VerifySettings()
     local = verify_local(arc_profile, _clearance, cfg)
     uniform = verify_uniform(arc_profile, _clearance, cfg)
     assert local.passed and uniform.passed
@@ -170,37 +165,6 @@ def test_branch_and_bound_makes_dense_profiles_only_for_what_it_verifies():
     assert every[best_dense].verified.duration_s == want.verified.duration_s
 
 
-@pytest.fixture(scope="module")
-def tight_arc_profile():
-    """The cruise of ``arc_profile`` on a tighter arc (2.5 m radius), whose first passing trial
-    leaves the bisection probes that gain time (on the 3 m arc every probe fails since the
-    dense check's bounds were raised, so deferring would leave nothing to finish)."""
-    arc = ArcPath((0.0, 0.0), 2.5, 0.0, 8.0)
-    heading = make_heading(arc, math.pi / 2, math.pi / 2 + 8.0 / 2.5, "tangent", 0.0)
-    return time_optimal_profile(arc, heading, Vehicle(), ds_m=0.05)
-
-
-def test_a_deferred_bisection_finishes_as_the_search_would(tight_arc_profile):
-    """``verify_local(defer=True)`` of the rounds (a sweep does not defer) stops at the first
-    passing trial; running what it left gives the undeferred result, between the failing
-    trial's time (its floor) and that pass."""
-    full = verify_local(tight_arc_profile, _clearance, ROUNDS)
-    held = verify_local(tight_arc_profile, _clearance, ROUNDS, defer=True)
-    assert held.passed and held.pending is not None
-    # (On this arc the bisection has probes left to run, and they gain time.)
-    assert held.simulated_profiles < full.simulated_profiles
-    assert held.duration_s > full.duration_s
-    done = held.pending(math.inf)
-    assert done.pending is None and done.passed
-    assert done.duration_s == full.duration_s
-    assert (done.simulated_profiles, done.simulated_cycles) == (
-        full.simulated_profiles,
-        full.simulated_cycles,
-    )
-    assert held.floor_s <= done.duration_s <= held.duration_s
-    assert verify(done.profile, _clearance).passed
-
-
 def test_settings_reject_nonsense():
     with pytest.raises(ValueError, match="burden_wheel"):
         Scenario("x", True, 3)
@@ -212,8 +176,8 @@ def test_settings_reject_nonsense():
         VerifySettings(shrink=1.5)
 
 
-@BOTH_SEARCHES
-def test_a_bound_prunes_the_search_but_never_changes_a_winner(arc_profile, cfg):
+def test_a_bound_prunes_the_search_but_never_changes_a_winner(arc_profile):
+    cfg = VerifySettings()
     full = verify_local(arc_profile, _clearance, cfg)
     assert full.passed and not full.outpaced
     steps_per_run = math.ceil((full.duration_s + cfg.hold_s) / cfg.dt_s) + 1
@@ -234,8 +198,8 @@ def test_a_bound_prunes_the_search_but_never_changes_a_winner(arc_profile, cfg):
     assert same.simulated_cycles <= uniform.simulated_cycles
 
 
-@BOTH_SEARCHES
-def test_the_time_tolerance_stops_refining_only_where_no_probe_could_gain(arc_profile, cfg):
+def test_the_time_tolerance_stops_refining_only_where_no_probe_could_gain(arc_profile):
+    cfg = VerifySettings()
     exact = replace(cfg, refine_time_tolerance=0.0)
     full = verify_local(arc_profile, _clearance, exact)
     assert full.passed
@@ -255,18 +219,6 @@ def test_the_time_tolerance_stops_refining_only_where_no_probe_could_gain(arc_pr
     assert default.duration_s <= full.duration_s * (1.0 + cfg.refine_time_tolerance)
     with pytest.raises(ValueError, match="refine_time_tolerance"):
         VerifySettings(refine_time_tolerance=-0.1)
-
-
-def test_a_round_without_a_pass_goes_on_from_the_mildest_trial_that_got_further(arc_profile):
-    from planner.verify.local import _progressed
-
-    failed = verify(arc_profile, _clearance)
-    at = lambda *fs: replace(failed, fail_s=tuple(fs))  # noqa: E731
-    current = at(1.0, 4.0)
-    # The mildest trial failing further along wins; one failing as early (or earlier) does not.
-    assert _progressed([at(0.5), at(2.0, 3.0), at(5.0)], current, 2) == 1
-    assert _progressed([at(1.0), at(0.2, 6.0)], current, 1) == 1
-    assert _progressed([at(1.0), at(0.2, 6.0)], current, 0) == 0
 
 
 @settings(max_examples=40, deadline=None)
@@ -314,12 +266,12 @@ def test_searches_return_the_shaped_motion_they_verified_against_the_unshaped_bo
         VerifySettings(reference_shaping_s=-1.0)
 
 
-@BOTH_SEARCHES
-def test_local_search_tightens_the_speed_too_only_when_force_margins_cannot_pass(arc_profile, cfg):
+def test_local_search_tightens_the_speed_too_only_when_force_margins_cannot_pass(arc_profile):
     """No clearance at all fails every run. The force-only rounds end without a pass, so the
     search goes on with τ on the speed bounds too: the profile it returns is that one (its
     cruise is slower than the same τ on the forces alone gives). With room, the force-only
     rounds pass and their profile is returned."""
+    cfg = VerifySettings()
     cfg = replace(cfg, max_iterations=3)
     stuck = verify_local(arc_profile, lambda s: np.full(np.size(s), 1e-7), cfg)
     assert not stuck.passed and not stuck.outpaced
@@ -387,9 +339,9 @@ def test_a_trial_started_from_its_parents_checkpoint_is_its_run_from_the_start(a
 
 
 def test_a_sweep_returns_a_closed_loop_run_from_start_to_goal(arc_profile):
-    """The site-by-site search (forced onto this short arc) returns a passing profile whose
-    verdict, stitched from restarted runs, is that profile's run from the start."""
-    cfg = VerifySettings(sweep_from_s=0.0, settle_s=0.5)
+    """The site-by-site search returns a passing profile whose verdict, stitched from restarted
+    runs, is that profile's run from the start."""
+    cfg = VerifySettings(settle_s=0.5)
     swept = verify_local(arc_profile, _clearance, cfg)
     assert swept.passed and not swept.verdict.partial
     assert swept.duration_s >= arc_profile.duration_s
@@ -450,44 +402,33 @@ def test_searches_count_every_run_they_simulate(arc_profile, monkeypatch):
     import planner.verify.search as search_mod
 
     real = search_mod.verify_many
-    seen = {"profiles": 0, "cycles": 0}
+    seen = {"profiles": 0, "cycles": 0, "restarted": 0}
 
     def counted(profiles, *args, **kwargs):
         out = real(profiles, *args, **kwargs)
         seen["profiles"] += len(profiles)
         seen["cycles"] += sum(r.steps - r.first_cycle for v in out for r in v.results)
+        seen["restarted"] += sum(r.first_cycle > 0 for v in out for r in v.results)
         return out
 
     monkeypatch.setattr(search_mod, "verify_many", counted)
-    went_on = []
-    real_in_full = search_mod._Search.in_full
-
-    def in_full(self, profile, verdict):
-        out = real_in_full(self, profile, verdict)
-        if any(r.stopped_on_breach for r in verdict.results):
-            went_on.append((profile, out))
-        return out
-
-    monkeypatch.setattr(search_mod._Search, "in_full", in_full)
-    cfg = replace(ROUNDS, max_iterations=3)
-    # Factors too mild to cure the slip in one round: the round goes on from a trial whose
-    # run stopped at its breach, gone on past it from its last checkpoint.
-    cases = ((_clearance, (0.99, 0.98)), (lambda s: np.full(np.size(s), 1e-7), (0.9, 0.75)))
-    for clearance, factors in cases:
-        seen.update(profiles=0, cycles=0)
+    few = replace(VerifySettings(), max_iterations=3)
+    # The defaults; factors too mild to cure the slip in one round; no room at all (the
+    # force-only rounds end without a pass and the speed bounds are tightened too).
+    cases = (
+        (VerifySettings(), _clearance, (0.9, 0.75)),
+        (few, _clearance, (0.99, 0.98)),
+        (few, lambda s: np.full(np.size(s), 1e-7), (0.9, 0.75)),
+    )
+    for cfg, clearance, factors in cases:
+        seen.update(profiles=0, cycles=0, restarted=0)
         ver = verify_local(arc_profile, clearance, cfg, factors)
+        assert ver.iterations > 1
         assert (ver.simulated_profiles, ver.simulated_cycles) == (
             seen["profiles"],
             seen["cycles"],
         )
-    assert went_on  # some run was gone on past its breach: from a checkpoint, as from rest
-    for profile, out in went_on:
-        assert all(r.first_cycle > 0 for r in out.results)
-        _assert_same_runs(out.results, real([profile], _clearance, cfg)[0].results)
-    seen.update(profiles=0, cycles=0)
-    swept = verify_local(arc_profile, _clearance)  # the sweep's runs, counted alike
-    assert swept.iterations > 1
-    assert (swept.simulated_profiles, swept.simulated_cycles) == (seen["profiles"], seen["cycles"])
+        assert seen["restarted"]  # some run started from a checkpoint, counted from there
 
 
 def test_a_trial_too_slow_to_win_is_not_run_on(arc_profile, monkeypatch):
@@ -512,7 +453,6 @@ def test_a_trial_too_slow_to_win_is_not_run_on(arc_profile, monkeypatch):
     cases = (
         (cfg, _clearance, (0.9, 0.75)),  # the sweep: a slow trial cures the slip's site
         (cfg, no_room, (0.9, 0.75)),  # the sweep: a slow trial fails on tracking, not stopped
-        (ROUNDS, _clearance, (0.99, 0.98)),  # the rounds: a slow trial stops at its slip
     )
     for settings_, clearance, factors in cases:
         runs.clear()
