@@ -1310,11 +1310,22 @@ def _raised_box(
     return out
 
 
-def _duration(x: np.ndarray, delta: np.ndarray) -> float:
-    """Traversal time (s) of x = ṡ² linear in s per segment (Shapes (N + 1,), (N,))."""
-    speed = np.sqrt(np.maximum(x[:-1], 0.0)) + np.sqrt(np.maximum(x[1:], 0.0))
-    with np.errstate(divide="ignore"):
-        return float(np.sum(2.0 * delta / speed))
+def _timed(s: np.ndarray, delta: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ṡ (m/s) and the time t (s) at each grid point s (m) of x = ṡ² linear in s per segment
+    of length delta (m): a segment takes 2 δ / (ṡ_i + ṡ_{i+1}). Shapes (N + 1,), (N,), (N + 1,)
+    in, (N + 1,) each out.
+
+    Raises:
+        ProfileInfeasibleError: at the first segment with both ends at rest (no finite time).
+    """
+    sdot = np.sqrt(np.maximum(x, 0.0))
+    seg_speed = sdot[:-1] + sdot[1:]
+    if np.any(seg_speed <= 0.0):
+        k = int(np.argmax(seg_speed <= 0.0))
+        raise ProfileInfeasibleError(
+            f"the vehicle cannot move past s = {s[k]:.2f} m within its limits", float(s[k])
+        )
+    return sdot, np.concatenate([[0.0], np.cumsum(2.0 * delta / seg_speed)])
 
 
 def _box(base: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
@@ -1377,14 +1388,7 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
         x, u, _, failed = reachability.solve(SA, SB, SG, xmax, delta)
         _raise_if_failed(s, failed)
         refinements, min_slack = 0, math.nan
-    sdot = np.sqrt(np.maximum(x, 0.0))
-    seg_speed = sdot[:-1] + sdot[1:]
-    if np.any(seg_speed <= 0.0):
-        k = int(np.argmax(seg_speed <= 0.0))
-        raise ProfileInfeasibleError(
-            f"the vehicle cannot move past s = {s[k]:.2f} m within its limits", float(s[k])
-        )
-    t = np.concatenate([[0.0], np.cumsum(2.0 * delta / seg_speed)])
+    sdot, t = _timed(s, delta, x)
     mvc = st.mvc
     return Profile(
         s=s,

@@ -32,9 +32,9 @@ import numpy as np
 from planner.speed import reachability
 from planner.speed.profile import (
     Profile,
-    ProfileInfeasibleError,
     _Setup,
     _solve_dense,
+    _timed,
     binding_runs,
     profile_setup,
 )
@@ -181,14 +181,7 @@ def _assembled(
 ) -> Profile:
     """``parent`` with the motion x (N + 1,), u (N,) under τ, τ_speed, as ``profile._solve``
     builds a profile (times from x, its binding runs computed on first use)."""
-    sdot = np.sqrt(np.maximum(x, 0.0))
-    seg_speed = sdot[:-1] + sdot[1:]
-    if np.any(seg_speed <= 0.0):
-        k = int(np.argmax(seg_speed <= 0.0))
-        raise ProfileInfeasibleError(
-            f"the vehicle cannot move past s = {st.s[k]:.2f} m within its limits", float(st.s[k])
-        )
-    t = np.concatenate([[0.0], np.cumsum(2.0 * st.delta / seg_speed)])
+    sdot, t = _timed(st.s, st.delta, x)
     return replace(
         parent,
         x=x,
