@@ -938,11 +938,20 @@ def _grid_rows(
     path: CachedPath, heading: Heading, vehicle: Vehicle, s: np.ndarray, sparse: tuple
 ) -> _GridRows:
     """The rows at the grid points alone (``sparse``: ``_sparse_rows``)."""
+    return _grid_rows_of_laws(path, [heading], vehicle, s, sparse)[0]
+
+
+def _grid_rows_of_laws(
+    path: CachedPath, headings: list[Heading], vehicle: Vehicle, s: np.ndarray, sparse: tuple
+) -> list[_GridRows]:
+    """``_grid_rows`` of each yaw law in ``headings``, made in one pass over the laws' points
+    stacked (views of one (H (N + 1), m) block per row kind)."""
     n, m = s.size, sparse[0].shape[0]
-    A, B, slack = (np.empty((n, m)) for _ in range(3))
-    parts = _parts_at(path, [heading], vehicle, s, _probe(n))
+    A, B, slack = (np.empty((len(headings) * n, m)) for _ in range(3))
+    parts = _parts_at(path, headings, vehicle, s, _probe(n))
     _point_rows_kernel(parts[:-1], sparse, A, B, slack)
-    return _GridRows(A, B, slack, parts[-1], _lowest(slack, s), {})
+    cuts = [slice(h * n, (h + 1) * n) for h in range(len(headings))]
+    return [_GridRows(A[c], B[c], slack[c], parts[-1][c], _lowest(slack[c], s), {}) for c in cuts]
 
 
 def _lowest(slack: np.ndarray, s: np.ndarray) -> tuple[float, float, int]:
@@ -969,16 +978,11 @@ def grid_only_durations(
     """
     path = path if isinstance(path, CachedPath) else CachedPath(path)
     s = _checked_grid(s_grid, path.length_m)
-    n, lim = s.size, force_limits(vehicle)
-    sparse = _sparse_rows(lim)
-    parts = _parts_at(path, headings, vehicle, s, _probe(n))
-    A, B, slack = (np.empty((len(headings) * n, sparse[0].shape[0])) for _ in range(3))
-    _point_rows_kernel(parts[:-1], sparse, A, B, slack)
+    lim = force_limits(vehicle)
+    laws_rows = _grid_rows_of_laws(path, headings, vehicle, s, _sparse_rows(lim))
     out: list[float | ProfileInfeasibleError] = []
-    tau = np.ones(n)
-    for h, heading in enumerate(headings):
-        cut = slice(h * n, (h + 1) * n)
-        rows = _GridRows(A[cut], B[cut], slack[cut], parts[-1][cut], _lowest(slack[cut], s), {})
+    tau = np.ones(s.size)
+    for heading, rows in zip(headings, laws_rows, strict=True):
         try:
             st = _finish_setup(path, heading, vehicle, s, lim, rows, False, zones)
             out.append(_solve(st, tau, tau).duration_s)
