@@ -67,7 +67,7 @@ class Heading:
         table_s, table_theta: unwrapped tangent angle on a coarse grid, used only to choose the
             branch of atan2 at arbitrary s. Shape (K,) each.
         middle_ends: the middle law's yaw (rad) at s = 0 and L on the path the law was made
-            for (``make_heading``), which every evaluation blends from; ``None``: evaluated.
+            for (``make_heading``), which every evaluation blends from.
     """
 
     mode: str
@@ -78,7 +78,7 @@ class Heading:
     length_m: float
     table_s: np.ndarray
     table_theta: np.ndarray
-    middle_ends: tuple[float, float] | None = None
+    middle_ends: tuple[float, float]
 
     @property
     def seams(self) -> tuple[float, ...]:
@@ -89,25 +89,20 @@ class Heading:
         inside = {self.blend_m, self.length_m - self.blend_m}
         return tuple(sorted(s for s in inside if 0.0 < s < self.length_m))
 
-    def _tangent_angle(self, path: ArcLengthPath, s: np.ndarray) -> np.ndarray:
-        return _tangent_angle(path, s, self.table_s, self.table_theta)
-
     def middle(self, path: ArcLengthPath, s: np.ndarray) -> tuple[np.ndarray, ...]:
         """The law without its end blends: (q3, q3', q3''), Shape (N,) each."""
         s = np.asarray(s, float).reshape(-1)
+        tangent = _law_tangent(self.mode, path, s, self.table_s, self.table_theta)
+        q = _middle_yaw(self.mode, self.offset_rad, tangent)
         if self.mode == "fixed":
-            n = s.size
-            return np.full(n, self.offset_rad), np.zeros(n), np.zeros(n)
-        theta = self._tangent_angle(path, s) + self.offset_rad
-        return theta, path.curvature(s), path.curvature_derivative(s)
+            return q, np.zeros(s.size), np.zeros(s.size)
+        return q, path.curvature(s), path.curvature_derivative(s)
 
     def evaluate(self, path: ArcLengthPath, s: np.ndarray) -> tuple[np.ndarray, ...]:
         """q3 (rad), dq3/ds (rad/m), d²q3/ds² (rad/m²) at arc lengths s. Shape (N,) each."""
         s = np.asarray(s, float).reshape(-1)
         q, dq, ddq = self.middle(path, s)
         q_ends = self.middle_ends
-        if q_ends is None:
-            q_ends = self.middle(path, np.array([0.0, self.length_m]))[0]
         gap0 = self.start_yaw_rad - q_ends[0]
         gap1 = self.goal_yaw_rad - q_ends[1]
         ell = self.blend_m
@@ -130,13 +125,22 @@ def _tangent_angle(
     return ref + _wrap(raw - ref)
 
 
-def _middle_at_ends(mode: str, offset_rad: float, tangent_ends: np.ndarray) -> tuple[float, ...]:
-    """``Heading.middle``'s yaw (rad) at s = 0 and L, the same arithmetic, from the tangent
-    angle there (rad, Shape (2,))."""
+def _law_tangent(
+    mode: str, path: ArcLengthPath, s: np.ndarray, table_s: np.ndarray, table_theta: np.ndarray
+) -> np.ndarray:
+    """What ``_middle_yaw`` reads of the path at arc lengths s: a tangent law's tangent angle
+    (rad, ``_tangent_angle``); zeros for a fixed law, which reads none. Shape (N,)."""
+    if mode == "tangent":
+        return _tangent_angle(path, s, table_s, table_theta)
+    return np.zeros(s.size)
+
+
+def _middle_yaw(mode: str, offset_rad: float, tangent: np.ndarray) -> np.ndarray:
+    """The middle law's yaw q3 (rad) from the tangent angle (rad) at the same points
+    (``_law_tangent``): tangent + offset, or the held yaw ``offset_rad``. Shape (N,)."""
     if mode == "fixed":
-        return float(offset_rad), float(offset_rad)
-    q = tangent_ends + offset_rad
-    return float(q[0]), float(q[1])
+        return np.full(tangent.shape, offset_rad)
+    return tangent + offset_rad
 
 
 def _tangent_table(path: ArcLengthPath, n: int = 400) -> tuple[np.ndarray, np.ndarray]:
@@ -189,15 +193,12 @@ def make_heading(
         raise ValueError(f"blend length must be in (0, L/2] = (0, {length / 2:.3f}] m, got {ell}")
     table_s, table_theta = _tangent_table(path) if table is None else table
     period = SYMMETRY_RAD if symmetric else 2.0 * math.pi
-    ends = (
-        _tangent_angle(path, np.array([0.0, length]), table_s, table_theta)
-        if mode == "tangent"
-        else np.zeros(2)
-    )
-    q0 = _middle_at_ends(mode, offset_rad, ends)[0]
+    ends = _law_tangent(mode, path, np.array([0.0, length]), table_s, table_theta)
+    q0 = float(_middle_yaw(mode, offset_rad, ends)[0])
     shift = _nearest(q0, start_yaw_rad, period) - q0
     offset = offset_rad + shift
-    middle_ends = _middle_at_ends(mode, offset, ends)
+    q_ends = _middle_yaw(mode, offset, ends)
+    middle_ends = (float(q_ends[0]), float(q_ends[1]))
     goal = _nearest(goal_yaw_rad, middle_ends[1], 2.0 * math.pi)
     return Heading(
         mode, offset, float(start_yaw_rad), goal, ell, length, table_s, table_theta, middle_ends

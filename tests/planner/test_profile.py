@@ -675,14 +675,8 @@ def test_ranking_grid_is_coarse_only_where_the_path_runs_straight():
 def test_a_laws_kept_end_yaws_are_its_middle_laws_at_the_ends():
     # make_heading keeps the middle law's yaw at both ends for every evaluation to blend from:
     # the same numbers, to the bit, as evaluating the middle law there.
-    from dataclasses import replace
-
     arc = ArcPath((1.0, 2.0), 2.5, 0.7, 6.0, left=False)
-    s = np.linspace(0.0, arc.length_m, 57)
     for law in heading_options(arc, 0.2, -2.9, n_offsets=6, symmetric=True):
         np.testing.assert_array_equal(
             law.middle_ends, law.middle(arc, np.array([0.0, arc.length_m]))[0]
         )
-        fresh = replace(law, middle_ends=None)
-        for kept, evaluated in zip(law.evaluate(arc, s), fresh.evaluate(arc, s), strict=True):
-            np.testing.assert_array_equal(kept, evaluated)
