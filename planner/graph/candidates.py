@@ -16,7 +16,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections import ChainMap
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
 import networkx as nx
@@ -570,8 +570,9 @@ class _Query:
             self.scale = np.ones(len(arrays.corridors))
         return self.compiled
 
-    def penalise(self, corridors, factor: float) -> None:
-        """Scale the weights of ``corridors`` (keys) by ``factor`` in later searches."""
+    def penalise(self, corridors: Iterable[tuple[int, int]], factor: float) -> None:
+        """Scale the weights of ``corridors`` (keys: skeleton edges, ``DIRECT``) by ``factor``
+        in later searches."""
         arrays = self._search_arrays()[0]
         for c in corridors:
             i = arrays.cids.get(c)
@@ -579,9 +580,9 @@ class _Query:
                 self.scale[i] *= factor
 
     def shortest(self) -> tuple[list[int], np.ndarray] | None:
-        """Dijkstra from "S" to "G" with corridor weights scaled as :meth:`penalise` asked
-        (scipy's, on the transitions as a sparse matrix; parallel transitions kept, the cheaper
-        one wins).
+        """Dijkstra from "S" to "G" with corridor weights scaled as :meth:`penalise` asked, on
+        the transitions in sparse-matrix layout (parallel transitions kept, the cheaper one
+        wins): ``_heap_search`` up to ``SMALL_SEARCH_STATES`` states, scipy's above.
 
         Returns:
             the state ids of the path and the scaled weight of every transition (for
