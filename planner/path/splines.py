@@ -643,7 +643,7 @@ def _fit_within(
             check = (geom, index, required, margin_m)
             seen = _seen_violations(tck, data, frac_data, clear, 2.0 * s_data[-1], check, curve)
             if seen is None:
-                spline, taylor = _make_path_spline(tck, curve)
+                spline, power = _make_path_spline(tck, curve)
                 if not spline.length_m <= 2.0 * s_data[-1]:
                     raise SplineError("fit oscillates")
         except (ValueError, SplineError):
@@ -653,7 +653,7 @@ def _fit_within(
             bad_frac = seen
             where = float(seen[0] * s_data[-1])
         else:
-            bad_s, _ = _violations(spline, geom, required, index, margin_m, taylor)
+            bad_s, _ = _violations(spline, geom, required, index, margin_m, power)
             if len(bad_s) == 0:
                 return spline, math.inf
             where = float(bad_s[0])
