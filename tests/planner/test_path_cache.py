@@ -80,12 +80,13 @@ def test_path_variants_keep_one_view_per_spline_among_the_last_few():
     lines = [StraightPath((0.0, 0.0), 0.1 * i, 5.0 + i) for i in range(MAX_VIEWS + 2)]
     first = paths.view(lines[0])
     assert paths.view(lines[0]) is first and first.path is lines[0]
-    for line in lines[1:MAX_VIEWS]:
+    v1 = paths.view(lines[1])
+    for line in lines[2:MAX_VIEWS]:
         paths.view(line)
     paths.view(lines[0])  # the most recently used is kept
     for line in lines[MAX_VIEWS:]:
         paths.view(line)
     assert paths.view(lines[0]) is first
     again = paths.view(lines[1])  # evicted: a fresh view of the same path
-    assert again is not first and again.path is lines[1] and again.length_m == 6.0
+    assert again is not v1 and again.path is lines[1] and again.length_m == 6.0
     assert len(paths._views) == MAX_VIEWS
