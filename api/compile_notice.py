@@ -18,7 +18,6 @@ compiles a kernel twice. ``finish`` ends the helper if it is still running.
 from __future__ import annotations
 
 import ctypes
-import importlib.util
 import multiprocessing
 import os
 import signal
@@ -28,7 +27,6 @@ import time
 from collections.abc import Callable
 from multiprocessing.process import BaseProcess
 from pathlib import Path
-from types import SimpleNamespace
 from typing import TextIO
 
 from numba.core import event
@@ -127,21 +125,24 @@ def _ours(ev: event.Event) -> bool:
 
 
 def _lane_cached() -> bool:
-    """Whether numba's disk cache has an entry for the verifying simulation's lane kernel (the
-    last a first plan compiles: with it cached, the run is warm), looked up without importing
-    ``dynamics``: numba's own cache locators give the directory of ``dynamics/simulate.py``'s
-    entries. True when that cannot be told (the first compilation then decides)."""
+    """Whether numba's disk cache has an entry for the verifying simulation's lane kernel
+    (``dynamics.simulate.LANE_KERNEL``, the last a first plan compiles: with it cached, the run
+    is warm), looked up with numba's own cache locators without compiling or loading it.
+    ``expect_planning`` calls this once the planner, and with it ``dynamics.simulate``, is
+    imported, so the import here costs nothing. True when that cannot be told (numba's cache
+    internals differ; the first compilation then decides)."""
     from numba.core.caching import CacheImpl
 
-    spec = importlib.util.find_spec("dynamics")
-    if spec is None or not spec.submodule_search_locations:
-        return True
-    source = os.path.join(next(iter(spec.submodule_search_locations)), "simulate.py")
-    stand_in = SimpleNamespace(__code__=SimpleNamespace(co_firstlineno=0))  # read: the line
-    for locator_class in CacheImpl._locator_classes:
-        locator = locator_class.from_function(stand_in, source)
+    from dynamics.simulate import LANE_KERNEL
+
+    py_func = LANE_KERNEL.py_func
+    source = py_func.__code__.co_filename
+    # numba's cache entries are named ``<file stem>.<qualname>-<line>.<abi>.nbi``.
+    pattern = f"{Path(source).stem}.{py_func.__qualname__}-*.nbi"
+    for locator_class in getattr(CacheImpl, "_locator_classes", ()):
+        locator = locator_class.from_function(py_func, source)
         if locator is not None:
-            return any(Path(locator.get_cache_path()).glob("simulate._run_lane-*.nbi"))
+            return any(Path(locator.get_cache_path()).glob(pattern))
     return True
 
 

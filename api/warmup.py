@@ -47,61 +47,23 @@ def _warm_simulation() -> None:
 
 
 def helper_kernels() -> list[tuple[object, tuple]]:
-    """What a first plan compiles that ``warm_late`` may compile for it, in the order the plan
-    reaches it, each kernel with the argument types the plan calls it with (numba types; one
-    specialisation each): ``(kernel, types)``. The boundary's segment grid and screen (the
-    query's attachments), the batch inverse dynamics (the map's speed caps), the speed profile's
-    kernels and the path bending's band, the verification's references.
+    """What a first plan compiles that ``warm_late`` may compile for it: the planner's
+    ``ahead_kernels`` (``(kernel, types)``, in the order the plan reaches them)."""
+    from planner.kernels import ahead_kernels
 
-    After ``warm_all`` these are among the kernels' own signatures (``tests/api/test_warmup.py``),
-    so a drift in a call site shows there.
-    """
-    from numba import types as nt
-
-    from dynamics.model import inverse_dynamics_batch_kernel
-    from planner.graph.segment_screen import _screen
-    from planner.path.optimise import _band_kernel
-    from planner.space.segment_grid import _nearest
-    from planner.speed import profile as pr
-    from planner.speed import reachability as ra
-
-    f, i = nt.float64, nt.int64
-    f1, f2, i1, b1 = nt.float64[::1], nt.float64[:, ::1], nt.int64[::1], nt.boolean[::1]
-    # Eq. (1)'s parts are column blocks of one array (the static ones a read-only broadcast).
-    view, shared = nt.Array(f, 2, "A"), nt.Array(f, 2, "A", readonly=True)
-    parts = nt.Tuple((view, view, view, view, shared, shared))
-    lim = nt.Tuple((nt.int64[:, ::1], f2, i1, f1))
-    # The dense problem's LP rows are transposed views (Fortran order).
-    lp, slot, tightened = (nt.Array(t, 2, "F") for t in (f, nt.int16, nt.uint8))
-    return [
-        (_nearest, (f2, f1, f, i, i, i1, i1, f2)),
-        (_screen, (f2, f2, f1, f1, f, i, i, i1, i1, f2, f)),
-        (inverse_dynamics_batch_kernel, (f1, f1, f1, f2, f, f2)),
-        (pr._rim_kernel, (f1, f2, f1, f2, f2)),
-        (pr._point_rows_kernel, (parts, lim, f2, f2, f2)),
-        (ra.maximum_velocity_curve, (f2, f2, f2, f1, f1)),
-        (ra.controllable_sets_reuse, (f2, f2, f2, i1, f1, f1, f1, f1, b1, f1)),
-        (ra.greedy_forward_active, (f2, f2, f2, i1, f1, f1, f1, f1, f1)),
-        (_band_kernel, (f2, f2, f1, f, f, f, i)),
-        (pr._dense_rows_kernel, (parts, lim, f2, i, f2, f2, f2, f2)),
-        (ra.dense_check, (parts, lim, f1, f1, f1, f1, f1, f1, i, f, f, b1, i1, f1, f2)),
-        (ra.apply_needs, (f2, i, parts, lim, f1, f1, f1, i, f, f, lp, lp, lp, slot, i1,
-                          tightened, b1)),
-        (pr._shaped_states_kernel, (f1, f1, f1, f1, f1, f, f, f1, f2)),
-        (pr._table_reference_kernel, (f1, f1, f1, f, f2, f2, f2, f2)),
-    ]  # fmt: skip
+    return ahead_kernels()
 
 
 def late_steps() -> list[tuple[object, Callable[[], object]]]:
     """``helper_kernels`` then (last) the verifying simulation's lane, as ``(kernel, compile)``
     pairs (``api.compile_claims.Spare``: ``compile`` compiles, or loads, ``kernel``), in the
     order a first plan reaches them."""
-    from dynamics.simulate import _run_lane
+    from dynamics.simulate import LANE_KERNEL
 
     steps: list[tuple[object, Callable[[], object]]] = [
         (kernel, partial(kernel.compile, types)) for kernel, types in helper_kernels()
     ]
-    return [*steps, (_run_lane, _warm_simulation)]
+    return [*steps, (LANE_KERNEL, _warm_simulation)]
 
 
 def warm_late() -> None:
@@ -201,6 +163,7 @@ def kernels() -> dict[str, object]:
     from numba.core.registry import CPUDispatcher
 
     found: dict[str, object] = {}
+    seen: set[int] = set()  # a kernel bound to a second name too (``LANE_KERNEL``) counts once
     for name, module in list(sys.modules.items()):
         if module is None or name.split(".")[0] not in PACKAGES:
             continue
@@ -209,7 +172,8 @@ def kernels() -> dict[str, object]:
                 continue
             if value.targetoptions.get("inline", "never") == "always":
                 continue
-            if value.py_func.__module__ == name:
+            if value.py_func.__module__ == name and id(value) not in seen:
+                seen.add(id(value))
                 found[f"{name}.{attr}"] = value
     return found
 

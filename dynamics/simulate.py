@@ -416,6 +416,11 @@ def _run_lane(
     summ[SM_STOPPED] = 1.0 if stopped else 0.0
 
 
+#: The lane kernel (dispatcher): the last and largest kernel a first plan compiles, which
+#: ``api.compile_notice`` looks up in the cache and ``api.warmup`` compiles ahead.
+LANE_KERNEL = _run_lane
+
+
 def _run_lanes(
     meta,
     refs,

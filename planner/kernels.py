@@ -1,0 +1,54 @@
+"""The planner's kernels a first plan may compile ahead of reaching them (``api.warmup``).
+
+numba compiles a kernel at its first call; compiling one ahead (``kernel.compile(types)``) needs
+the exact argument types the plan will call it with, or it is compiled a second time for the
+plan. They are listed here, beside the kernels and their call sites, rather than in ``api``.
+"""
+
+from __future__ import annotations
+
+
+def ahead_kernels() -> list[tuple[object, tuple]]:
+    """What a first plan compiles that may be compiled ahead of it, in the order the plan
+    reaches it, each kernel with the argument types the plan calls it with (numba types; one
+    specialisation each): ``(kernel, types)``. The boundary's segment grid and screen (the
+    query's attachments), the batch inverse dynamics (the map's speed caps), the speed profile's
+    kernels and the path bending's band, the verification's references.
+
+    After ``api.warmup.warm_all`` these are among the kernels' own signatures
+    (``tests/api/test_warmup.py``), so a drift in a call site shows there.
+    """
+    from numba import types as nt
+
+    from dynamics.model import inverse_dynamics_batch_kernel
+    from planner.graph.segment_screen import _screen
+    from planner.path.optimise import _band_kernel
+    from planner.space.segment_grid import _nearest
+    from planner.speed import profile as pr
+    from planner.speed import reachability as ra
+
+    f, i = nt.float64, nt.int64
+    f1, f2, i1, b1 = nt.float64[::1], nt.float64[:, ::1], nt.int64[::1], nt.boolean[::1]
+    # Eq. (1)'s parts are column blocks of one array (the static ones a read-only broadcast).
+    view, shared = nt.Array(f, 2, "A"), nt.Array(f, 2, "A", readonly=True)
+    parts = nt.Tuple((view, view, view, view, shared, shared))
+    lim = nt.Tuple((nt.int64[:, ::1], f2, i1, f1))
+    # The dense problem's LP rows are transposed views (Fortran order).
+    lp, slot, tightened = (nt.Array(t, 2, "F") for t in (f, nt.int16, nt.uint8))
+    return [
+        (_nearest, (f2, f1, f, i, i, i1, i1, f2)),
+        (_screen, (f2, f2, f1, f1, f, i, i, i1, i1, f2, f)),
+        (inverse_dynamics_batch_kernel, (f1, f1, f1, f2, f, f2)),
+        (pr._rim_kernel, (f1, f2, f1, f2, f2)),
+        (pr._point_rows_kernel, (parts, lim, f2, f2, f2)),
+        (ra.maximum_velocity_curve, (f2, f2, f2, f1, f1)),
+        (ra.controllable_sets_reuse, (f2, f2, f2, i1, f1, f1, f1, f1, b1, f1)),
+        (ra.greedy_forward_active, (f2, f2, f2, i1, f1, f1, f1, f1, f1)),
+        (_band_kernel, (f2, f2, f1, f, f, f, i)),
+        (pr._dense_rows_kernel, (parts, lim, f2, i, f2, f2, f2, f2)),
+        (ra.dense_check, (parts, lim, f1, f1, f1, f1, f1, f1, i, f, f, b1, i1, f1, f2)),
+        (ra.apply_needs, (f2, i, parts, lim, f1, f1, f1, i, f, f, lp, lp, lp, slot, i1,
+                          tightened, b1)),
+        (pr._shaped_states_kernel, (f1, f1, f1, f1, f1, f, f, f1, f2)),
+        (pr._table_reference_kernel, (f1, f1, f1, f, f2, f2, f2, f2)),
+    ]  # fmt: skip
