@@ -109,6 +109,7 @@ def test_a_kernel_claimed_elsewhere_is_loaded_not_compiled(tmp_path, monkeypatch
     assert probe.slow(1.0) == 2.0
     assert holder.wait(timeout=120) == 0
     assert compiled.names == []  # waited for the holder, then loaded its compilation
+    assert compile_claims._active.waited_s > 0.0  # it did wait (the holder had not saved yet)
     assert probe.slow.stats.cache_hits[probe.slow.signatures[0]] == 1
     assert not compile_claims._active._held  # nothing left claimed
 

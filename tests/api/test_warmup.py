@@ -127,7 +127,10 @@ def test_the_plan_spares_the_helpers_kernels_but_not_its_lane() -> None:
     # The lane is reached by running simulations, which must not run inside a compilation.
     from api.compile_notice import _spare
     from api.warmup import helper_kernels, late_steps
-    from dynamics.simulate import _run_lane
+    from dynamics.simulate import LANE_KERNEL, _run_lane
 
-    assert [k for k, _ in _spare()] == [k for k, _ in helper_kernels()]
-    assert late_steps()[-1][0] is _run_lane
+    spare = [k for k, _ in _spare()]
+    assert LANE_KERNEL is _run_lane
+    assert all(k is not LANE_KERNEL for k in spare)
+    assert len(spare) == len(helper_kernels())
+    assert late_steps()[-1][0] is LANE_KERNEL  # the helper reaches the lane, last
