@@ -18,6 +18,11 @@ unrelated kernel while holding a claim could make the two processes wait for eac
 A compilation that fails keeps its claim until its process ends (the kernel is not saved, so the
 other process then compiles it itself). Claims cover only the ``PACKAGES`` kernels of the
 processes that installed them (``install``); any other process compiles as numba does.
+
+Claims hook numba's cache internals (``FunctionCache.load_overload``/``save_overload``, a cache's
+``_impl.filename_base`` and ``_py_func``, a dispatcher's ``_cache``); pyproject.toml bounds numba
+to the versions known to have them, and ``install`` checks they exist: without them it claims
+nothing (each process compiles as numba does) rather than fail.
 """
 
 from __future__ import annotations
@@ -27,7 +32,8 @@ import os
 import time
 from collections.abc import Callable, Iterable
 
-from numba.core.caching import FunctionCache
+from numba.core.caching import CacheImpl, FunctionCache
+from numba.core.dispatcher import Dispatcher
 
 #: Packages whose kernels are claimed.
 PACKAGES = ("dynamics.", "planner.")
@@ -44,17 +50,24 @@ class Claims:
         spare: called when this process would wait for a top-level kernel; its ``(kernel,
             compile)`` pairs are compiled, each if nobody has claimed it.
         waited_s: wall time spent waiting for another process's claims (s).
+        enabled: whether claims are made (False when numba lacks the internals they hook: then
+            ``compile_unclaimed`` just compiles).
     """
 
     def __init__(
-        self, spare: Callable[[], Iterable[Spare]] | None = None, packages: tuple = PACKAGES
+        self,
+        spare: Callable[[], Iterable[Spare]] | None = None,
+        packages: tuple[str, ...] = PACKAGES,
+        enabled: bool = True,
     ) -> None:
         self.spare = spare
         self.packages = packages
+        self.enabled = enabled
         self.waited_s = 0.0
         self._held: dict[str, int] = {}
 
     def holds(self, path: str) -> bool:
+        """Whether this process holds the claim ``path`` (a claim file, ``claim_path``)."""
         return path in self._held
 
     def take(self, path: str, wait: bool) -> bool:
@@ -90,6 +103,9 @@ class Claims:
     def compile_unclaimed(self, kernel: object, compile_kernel: Callable[[], object]) -> bool:
         """Run ``compile_kernel`` (which compiles, or loads, the dispatcher ``kernel``) under the
         kernel's claim unless another process holds it (then False, nothing run)."""
+        if not self.enabled:
+            compile_kernel()
+            return True
         path = claim_path(kernel._cache)
         if self.holds(path) or not self.take(path, wait=False):
             return False
@@ -144,13 +160,31 @@ def _claimed_save(self: FunctionCache, sig, data) -> None:
             _active.give_back(claim_path(self))
 
 
+def numba_supports_claims() -> bool:
+    """Whether this numba has the cache internals claims hook (see the module docstring): the
+    methods and properties on the classes, and the instance attributes their constructors set."""
+    cache_init = FunctionCache.__init__.__code__.co_names
+    caching_init = Dispatcher.enable_caching.__code__.co_names
+    return (
+        callable(getattr(FunctionCache, "load_overload", None))
+        and callable(getattr(FunctionCache, "save_overload", None))
+        and isinstance(getattr(FunctionCache, "cache_path", None), property)
+        and isinstance(getattr(CacheImpl, "filename_base", None), property)
+        and {"_impl", "_py_func"} <= set(cache_init)
+        and "_cache" in caching_init
+    )
+
+
 def install(
-    spare: Callable[[], Iterable[Spare]] | None = None, packages: tuple = PACKAGES
+    spare: Callable[[], Iterable[Spare]] | None = None, packages: tuple[str, ...] = PACKAGES
 ) -> Claims:
     """Claim this process's compilations of ``packages``' kernels from now on (see the module
     docstring); ``spare``: what to compile instead of waiting (``Claims.spare``). Installing
-    again replaces the claims."""
+    again replaces the claims. Without the numba internals claims hook
+    (``numba_supports_claims``), claims nothing: the returned ``Claims`` is not ``enabled``."""
     global _active
+    if not numba_supports_claims():
+        return Claims(spare, packages, enabled=False)
     FunctionCache.load_overload = _claimed_load
     FunctionCache.save_overload = _claimed_save
     _active = Claims(spare, packages)

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 from numba import float64
 from numba.core import event
+from numba.core.caching import FunctionCache
 
 from api import compile_claims
 from tests.conftest import REPO_ROOT
@@ -161,3 +162,18 @@ def test_a_claim_that_cannot_be_made_does_not_stop_compiling(tmp_path) -> None:
     blocker.write_text("")  # a file where the claim's directory would be
     assert claims.take(str(blocker / "kernel.claim"), wait=False)
     assert not claims._held
+
+
+def test_without_numbas_cache_internals_install_claims_nothing(monkeypatch, compiled) -> None:
+    from numba.core.caching import CacheImpl
+
+    monkeypatch.delattr(CacheImpl, "filename_base")
+    assert not compile_claims.numba_supports_claims()
+    loaded = FunctionCache.load_overload
+    claims = compile_claims.install()
+    assert not claims.enabled
+    assert compile_claims._active is None  # nothing hooked: numba compiles as it does
+    assert FunctionCache.load_overload is loaded
+    ran = []
+    assert claims.compile_unclaimed(object(), lambda: ran.append(1))  # compiled, not claimed
+    assert ran == [1]
