@@ -197,12 +197,16 @@ class JSONWithText(dict[str, Any]):
 
 
 def _json_serializer(value: Any) -> str:
+    """The JSON columns' text of ``value`` (a ``JSONWithText``'s own text, not made again)."""
     return value.text if isinstance(value, JSONWithText) else json.dumps(value)
 
 
 def _with_text(value: dict[str, Any]) -> JSONWithText:
     """``value`` with its JSON text, made now: before a write takes the store's write lock."""
-    return value if isinstance(value, JSONWithText) else JSONWithText(value, json.dumps(value))
+    if isinstance(value, JSONWithText):
+        return value
+    # The engine's serialiser, so the text is made one way whether made here or by the engine.
+    return JSONWithText(value, _json_serializer(value))
 
 
 def make_engine(url: str) -> Engine:
