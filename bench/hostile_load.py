@@ -184,6 +184,30 @@ def main() -> None:
                         proc.kill()
         finally:
             server.kill()
+    _report(
+        side,
+        unloaded,
+        loaded,
+        (compute_unloaded, compute_loaded),
+        (load_before, load_unloaded, load_loaded),
+        victim_codes,
+        hammer_codes,
+    )
+
+
+def _report(
+    side: float,
+    unloaded: list[float],
+    loaded: list[float],
+    compute: tuple[list[float], list[float]],
+    loads: tuple[float, float, float],
+    victim_codes: Counter,
+    hammer_codes: Counter,
+) -> None:
+    """Print the two phases' figures and the RESULT line: plan times (s) unloaded and loaded,
+    the workers' compute times (s) of each, the 1-min load average before, between and after."""
+    compute_unloaded, compute_loaded = compute
+    load_before, load_unloaded, load_loaded = loads
     base, under = p95(unloaded), p95(loaded)
     print(f"unloaded: {len(unloaded)} plans, median {statistics.median(unloaded):.2f} s")
     print(f"loaded:   {len(loaded)} plans, median {statistics.median(loaded):.2f} s")

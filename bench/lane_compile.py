@@ -46,7 +46,7 @@ class Lock(event.Listener):
             llvm[0] += time.process_time() - llvm[2]
 event.register("numba:llvm_lock", Lock())
 from api.warmup import _warm_simulation
-import dynamics.simulate
+import dynamics.simulate  # imported before t0: _warm_simulation would import it inside the timing
 t0 = time.process_time()
 _warm_simulation()
 print(json.dumps({"cpu": time.process_time() - t0, "llvm": llvm[0]}))
@@ -74,9 +74,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline", default="main", help="git revision to compare with")
     parser.add_argument("--repeats", type=int, default=5, help="cold compiles per tree")
-    parser.add_argument("--quick", action="store_true", help="3 repeats")
     args = parser.parse_args()
-    repeats = 3 if args.quick else max(1, args.repeats)
+    repeats = max(1, args.repeats)
     load = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="omniplan-lane-") as tmp:
         base, this = Path(tmp) / "base", Path(tmp) / "this"
