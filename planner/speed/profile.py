@@ -938,11 +938,20 @@ def _grid_rows(
     path: CachedPath, heading: Heading, vehicle: Vehicle, s: np.ndarray, sparse: tuple
 ) -> _GridRows:
     """The rows at the grid points alone (``sparse``: ``_sparse_rows``)."""
+    return _grid_rows_of_laws(path, [heading], vehicle, s, sparse)[0]
+
+
+def _grid_rows_of_laws(
+    path: CachedPath, headings: list[Heading], vehicle: Vehicle, s: np.ndarray, sparse: tuple
+) -> list[_GridRows]:
+    """``_grid_rows`` of each yaw law in ``headings``, made in one pass over the laws' points
+    stacked (views of one (H (N + 1), m) block per row kind)."""
     n, m = s.size, sparse[0].shape[0]
-    A, B, slack = (np.empty((n, m)) for _ in range(3))
-    parts = _parts_at(path, [heading], vehicle, s, _probe(n))
+    A, B, slack = (np.empty((len(headings) * n, m)) for _ in range(3))
+    parts = _parts_at(path, headings, vehicle, s, _probe(n))
     _point_rows_kernel(parts[:-1], sparse, A, B, slack)
-    return _GridRows(A, B, slack, parts[-1], _lowest(slack, s), {})
+    cuts = [slice(h * n, (h + 1) * n) for h in range(len(headings))]
+    return [_GridRows(A[c], B[c], slack[c], parts[-1][c], _lowest(slack[c], s), {}) for c in cuts]
 
 
 def _lowest(slack: np.ndarray, s: np.ndarray) -> tuple[float, float, int]:
@@ -969,16 +978,11 @@ def grid_only_durations(
     """
     path = path if isinstance(path, CachedPath) else CachedPath(path)
     s = _checked_grid(s_grid, path.length_m)
-    n, lim = s.size, force_limits(vehicle)
-    sparse = _sparse_rows(lim)
-    parts = _parts_at(path, headings, vehicle, s, _probe(n))
-    A, B, slack = (np.empty((len(headings) * n, sparse[0].shape[0])) for _ in range(3))
-    _point_rows_kernel(parts[:-1], sparse, A, B, slack)
+    lim = force_limits(vehicle)
+    laws_rows = _grid_rows_of_laws(path, headings, vehicle, s, _sparse_rows(lim))
     out: list[float | ProfileInfeasibleError] = []
-    tau = np.ones(n)
-    for h, heading in enumerate(headings):
-        cut = slice(h * n, (h + 1) * n)
-        rows = _GridRows(A[cut], B[cut], slack[cut], parts[-1][cut], _lowest(slack[cut], s), {})
+    tau = np.ones(s.size)
+    for heading, rows in zip(headings, laws_rows, strict=True):
         try:
             st = _finish_setup(path, heading, vehicle, s, lim, rows, False, zones)
             out.append(_solve(st, tau, tau).duration_s)
@@ -1310,11 +1314,22 @@ def _raised_box(
     return out
 
 
-def _duration(x: np.ndarray, delta: np.ndarray) -> float:
-    """Traversal time (s) of x = ṡ² linear in s per segment (Shapes (N + 1,), (N,))."""
-    speed = np.sqrt(np.maximum(x[:-1], 0.0)) + np.sqrt(np.maximum(x[1:], 0.0))
-    with np.errstate(divide="ignore"):
-        return float(np.sum(2.0 * delta / speed))
+def _timed(s: np.ndarray, delta: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ṡ (m/s) and the time t (s) at each grid point s (m) of x = ṡ² linear in s per segment
+    of length delta (m): a segment takes 2 δ / (ṡ_i + ṡ_{i+1}). Shapes (N + 1,), (N,), (N + 1,)
+    in, (N + 1,) each out.
+
+    Raises:
+        ProfileInfeasibleError: at the first segment with both ends at rest (no finite time).
+    """
+    sdot = np.sqrt(np.maximum(x, 0.0))
+    seg_speed = sdot[:-1] + sdot[1:]
+    if np.any(seg_speed <= 0.0):
+        k = int(np.argmax(seg_speed <= 0.0))
+        raise ProfileInfeasibleError(
+            f"the vehicle cannot move past s = {s[k]:.2f} m within its limits", float(s[k])
+        )
+    return sdot, np.concatenate([[0.0], np.cumsum(2.0 * delta / seg_speed)])
 
 
 def _box(base: np.ndarray, left: np.ndarray, right: np.ndarray) -> np.ndarray:
@@ -1377,14 +1392,7 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
         x, u, _, failed = reachability.solve(SA, SB, SG, xmax, delta)
         _raise_if_failed(s, failed)
         refinements, min_slack = 0, math.nan
-    sdot = np.sqrt(np.maximum(x, 0.0))
-    seg_speed = sdot[:-1] + sdot[1:]
-    if np.any(seg_speed <= 0.0):
-        k = int(np.argmax(seg_speed <= 0.0))
-        raise ProfileInfeasibleError(
-            f"the vehicle cannot move past s = {s[k]:.2f} m within its limits", float(s[k])
-        )
-    t = np.concatenate([[0.0], np.cumsum(2.0 * delta / seg_speed)])
+    sdot, t = _timed(s, delta, x)
     mvc = st.mvc
     return Profile(
         s=s,

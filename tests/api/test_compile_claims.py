@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 from numba import float64
 from numba.core import event
+from numba.core.caching import FunctionCache
 
 from api import compile_claims
 from tests.conftest import REPO_ROOT
@@ -109,6 +110,7 @@ def test_a_kernel_claimed_elsewhere_is_loaded_not_compiled(tmp_path, monkeypatch
     assert probe.slow(1.0) == 2.0
     assert holder.wait(timeout=120) == 0
     assert compiled.names == []  # waited for the holder, then loaded its compilation
+    assert compile_claims._active.waited_s > 0.0  # it did wait (the holder had not saved yet)
     assert probe.slow.stats.cache_hits[probe.slow.signatures[0]] == 1
     assert not compile_claims._active._held  # nothing left claimed
 
@@ -160,3 +162,18 @@ def test_a_claim_that_cannot_be_made_does_not_stop_compiling(tmp_path) -> None:
     blocker.write_text("")  # a file where the claim's directory would be
     assert claims.take(str(blocker / "kernel.claim"), wait=False)
     assert not claims._held
+
+
+def test_without_numbas_cache_internals_install_claims_nothing(monkeypatch, compiled) -> None:
+    from numba.core.caching import CacheImpl
+
+    monkeypatch.delattr(CacheImpl, "filename_base")
+    assert not compile_claims.numba_supports_claims()
+    loaded = FunctionCache.load_overload
+    claims = compile_claims.install()
+    assert not claims.enabled
+    assert compile_claims._active is None  # nothing hooked: numba compiles as it does
+    assert FunctionCache.load_overload is loaded
+    ran = []
+    assert claims.compile_unclaimed(object(), lambda: ran.append(1))  # compiled, not claimed
+    assert ran == [1]
