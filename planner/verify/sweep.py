@@ -54,21 +54,56 @@ def _site(profile: Profile, fail_s: Sequence[float], settings: VerifySettings) -
     return np.where(labels == label, weight, 0.0)
 
 
-def _new(fail_s: Sequence[float], done_m: float) -> tuple[float, ...]:
-    """The failures at or beyond ``done_m`` (m), where the sweep's cured sites end; all of them
-    if there are none.
+def _new(fail_s: Sequence[float], from_m: float) -> tuple[float, ...]:
+    """The failures at or beyond ``from_m`` (m, ``_known_m``); all of them if there are none.
 
-    Up to there the run is a cured site's (bit for bit): nothing failed in it but the wheels'
-    slip, whose tolerance is a total over the run, so a later slip that exceeds it lists the
-    earlier, tolerated slipping instants too. Taking the first of those as the next site
+    Before it the run's failures are known to be tolerated: nothing failed there but the
+    wheels' slip, whose tolerance is a total over the run, so a later slip that exceeds it lists
+    the earlier, tolerated slipping instants too. Taking the first of those as the next site
     tightened a cured site again and again (the example's route #2, swept: verified / T_lb
     1.050, 1.016 with only the new failures).
     """
-    later = tuple(f for f in fail_s if f >= done_m)
+    later = tuple(f for f in fail_s if f >= from_m)
     return later or tuple(fail_s)
 
 
-def _site_failures(search: _Search, current: tuple[Profile, Verdict], done_m: float) -> Verdict:
+def _restart_m(verdict: Verdict, dt_s: float) -> float:
+    """Arc length (m, rounded as ``Verdict.fail_s``) of ``verdict``'s profile at the earliest
+    control cycle its runs restarted at (``dt_s`` s each; 0 for runs from rest).
+
+    A failure before it is the parent run's, bit for bit (``dynamics.simulate.Checkpoint``);
+    every one from it on is this profile's. The arc length grows with time and the rounding is
+    monotone, so every failure timed from the restart on lies at or beyond it (one timed just
+    before it within the rounding counts as this profile's too).
+    """
+    cycle = min((r.first_cycle for r in verdict.results), default=0)
+    if cycle <= 0 or verdict.profile is None:
+        return 0.0
+    return round(float(verdict.profile.states_at(np.array([cycle * dt_s]))[0][0]), 3)
+
+
+def _cures(end_m: float, dt_s: float, verdict: Verdict) -> bool:
+    """Whether a trial's ``verdict`` cures the site ending at ``end_m`` (m): none of the
+    failures of its own runs (``_restart_m``) lies up to there. Those before its restart are
+    its parent's, which the trial cannot change (tolerated slipping instants, listed again once
+    a later slip exceeds the total)."""
+    own = (f for f in verdict.fail_s if f >= _restart_m(verdict, dt_s))
+    return verdict.passed or min(own, default=math.inf) > end_m
+
+
+def _known_m(best: tuple[Profile, Verdict], cured: bool, end_m: float, dt_s: float) -> float:
+    """Up to where (m) the failures of the run a round went on from (``best``, run on) are known
+    to be tolerated: to its site's end ``end_m`` when the site is cured (``_cures``: nothing of
+    the trial's own failed up to there, and what is before its restart was tolerated in its
+    parent), else only to the trial's restart (``_restart_m``).
+
+    Not to the end of the sites cured before: a later site's window reaches back about
+    1.5 × its half-width + ``window_m`` (3.4 m at 2 m/s), and its re-solve may brake earlier,
+    so the run before their end can change, and a failure there is the next site."""
+    return end_m if cured else _restart_m(best[1], dt_s)
+
+
+def _site_failures(search: _Search, current: tuple[Profile, Verdict], from_m: float) -> Verdict:
     """``current``'s verdict with every failure up to ``settle_s`` × 2 after its first new one
     (``_new``): the runs stopped at their breach go on (from their last checkpoint) without
     stopping up to there, so the site's window covers all it has to (in the search this one
@@ -77,7 +112,7 @@ def _site_failures(search: _Search, current: tuple[Profile, Verdict], done_m: fl
     profile, verdict = current
     if not verdict.fail_s or not any(r.stopped_on_breach for r in verdict.results):
         return verdict
-    end_s = _time_at(profile, min(_new(verdict.fail_s, done_m))) + 2.0 * search.settings.settle_s
+    end_s = _time_at(profile, min(_new(verdict.fail_s, from_m))) + 2.0 * search.settings.settle_s
     return search.check([profile], parent=verdict, until_s=end_s)[0]
 
 
@@ -103,28 +138,29 @@ def _sweep(
     """
     settings, base, current = search.settings, start[0], start
     tau = np.ones(base.s.size)
-    done_m = 0.0
+    from_m = 0.0  # failures before it are known to be tolerated (``_known_m``)
     it = 1
     for it in range(2, 3 * settings.max_iterations + 2):
-        verdict = _site_failures(search, current, done_m)
-        site = _site(current[0], _new(verdict.fail_s, done_m), settings)
+        verdict = _site_failures(search, current, from_m)
+        site = _site(current[0], _new(verdict.fail_s, from_m), settings)
         end_m = float(current[0].s[np.flatnonzero(site > 0.0)[-1]])
         until = lambda p, end_m=end_m: _time_at(p, end_m) + settings.settle_s  # noqa: E731
-        cured = lambda v, end_m=end_m: v.passed or min(v.fail_s, default=math.inf) > end_m  # noqa: E731
+        cured = partial(_cures, end_m, settings.dt_s)
         # The trials differ from the current profile (solved under τ) only around the site:
         # each is re-solved over a window there (``windowed_trial``; the same profile).
         trial = partial(windowed_trial, current[0], tau, site, settings, tighten_speed)
         trials, verdicts = try_factors(search, trial, factors, cured, verdict, until)
         k = len(verdicts) - 1
-        if cured(verdicts[k]):
+        site_cured = cured(verdicts[k])
+        if site_cured:
             tried = (trials, verdicts)
             best, f_best = refine(
                 search, trial, factors, tried, current[0], search.bound_s, cured, verdict, until
             )
             tau = _shrunk(tau, site, f_best, settings)
-            done_m = max(done_m, end_m)
         else:  # on from the strongest
             best, tau = (trials[k], verdicts[k]), trials[k].tightening
+        from_m = _known_m(best, site_cured, end_m, settings.dt_s)
         if search.slow(best[0]):
             # Later rounds only tighten its τ further: nothing left can beat the bound, and
             # running it on to the goal would tell nothing more.

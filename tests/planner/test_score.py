@@ -460,3 +460,71 @@ def test_a_trial_too_slow_to_win_is_not_run_on(arc_profile, monkeypatch):
         assert ver.outpaced and not ver.passed
         slow = [n for p, n in runs.values() if p.duration_s >= bound]
         assert slow and max(slow) == 1
+
+
+@pytest.fixture(scope="module")
+def restarted_trial(arc_profile):
+    """A trial tightened from 2 m on, run from its parent's checkpoint before there: its
+    verdict, its restart arc length (``_restart_m``) and the settings."""
+    from planner.verify.search import _reprofile
+    from planner.verify.sweep import _restart_m
+    from planner.verify.verdict import verify_many
+
+    cfg = VerifySettings()
+    base = arc_profile.shaped(cfg.reference_shaping_s)
+    trial = _reprofile(base, np.where(base.s > 2.0, 0.8, 1.0), tighten_speed=True)
+    (parent,) = verify_many([base], _clearance, cfg)
+    (run,) = verify_many([trial], _clearance, cfg, parents=[parent], until_s=[3.0])
+    from_m = _restart_m(run, cfg.dt_s)
+    cycle = min(r.first_cycle for r in run.results)
+    assert cycle > 0  # it did restart
+    # Up to the restart the two motions are the same; from the first differing grid point on
+    # they are not, and the restart lies before it.
+    t0 = cycle * cfg.dt_s
+    assert base.states_at(np.array([t0]))[0][0] == trial.states_at(np.array([t0]))[0][0]
+    differ = int(np.argmax((base.t != trial.t) | (base.sdot != trial.sdot)))
+    assert 0.0 < from_m <= float(trial.s[differ]) <= 2.0 + 1e-9
+    return run, from_m, cfg
+
+
+def test_a_sweep_sees_a_failure_a_later_window_makes_before_the_sites_it_cured(restarted_trial):
+    """A failure of a trial's own run (timed from its restart on) counts, even before the end
+    of a site cured earlier: the later window reaches back and changes the run there. It keeps
+    the site uncured, and it is the next site; a failure before the restart is the parent's
+    (identical, tolerated) and does not keep a site uncured."""
+    from planner.verify.sweep import _cures, _known_m, _new, _site
+
+    run, from_m, cfg = restarted_trial
+    end_m = 3.0  # the site's end
+    cured_before_m = from_m + 0.6  # where the sites cured earlier ended (the old rule's bound)
+    own = from_m + 0.2  # the trial's own failure, before cured_before_m
+    failing = replace(run, passed=False, fail_s=(own, end_m - 0.1))
+    assert not _cures(end_m, cfg.dt_s, failing)
+    next_from = _known_m((run.profile, failing), False, end_m, cfg.dt_s)
+    assert next_from <= own < cured_before_m
+    weight = _site(run.profile, _new(failing.fail_s, next_from), cfg)
+    assert weight[np.searchsorted(run.profile.s, own)] > 0.0  # the next site covers it
+    # Only the parent's failures (before the restart) and some beyond the site: cured.
+    inherited = replace(run, passed=False, fail_s=(from_m - 0.3, end_m + 0.5))
+    assert _cures(end_m, cfg.dt_s, inherited)
+    assert not _cures(end_m, cfg.dt_s, replace(inherited, fail_s=(from_m - 0.3, end_m - 0.5)))
+
+
+def test_a_tolerated_slip_before_a_cured_site_is_not_the_next_site(restarted_trial):
+    """Once a site is cured (nothing of the trial's own failed up to its end), a slipping
+    instant there, listed again when a later slip exceeds the total tolerance, is not the next
+    site: the later failure is."""
+    from planner.verify.sweep import _cures, _known_m, _new, _site
+
+    run, from_m, cfg = restarted_trial
+    end_m, later_m = 3.0, 7.5
+    cured = replace(run, passed=False, fail_s=(end_m + 0.5,))
+    assert _cures(end_m, cfg.dt_s, cured)
+    next_from = _known_m((run.profile, cured), True, end_m, cfg.dt_s)
+    assert next_from == end_m
+    slip_m = from_m + 0.1  # tolerated when the site was cured, after the trial's restart
+    run_on = (slip_m, later_m)  # the run gone on: the total slip is exceeded at later_m
+    weight = _site(run.profile, _new(run_on, next_from), cfg)
+    s = run.profile.s
+    assert weight[np.searchsorted(s, later_m)] > 0.0
+    assert weight[np.searchsorted(s, slip_m)] == 0.0
