@@ -665,7 +665,12 @@ def test_separation_test_agrees_with_geos_hausdorff(a, b, delta, shift):
     # the two routes (b shifted, so that near-copies and far ones both occur), at thresholds
     # within a sampling step of h, where the samples alone cannot tell
     b = b + shift
-    shape = [shapely.LineString(p) if len(p) > 1 else shapely.Point(p[0]) for p in (a, b)]
+    # a polyline whose points all coincide is that point (GEOS's Hausdorff divides by its zero
+    # length otherwise)
+    shape = [
+        shapely.LineString(p) if len(np.unique(p, axis=0)) > 1 else shapely.Point(p[0])
+        for p in (a, b)
+    ]
     h = float(shapely.hausdorff_distance(*shape))
     apart = max(h + delta, 0.0)
     if abs(h - apart) > 1e-9:
