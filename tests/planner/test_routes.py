@@ -10,7 +10,7 @@ import networkx as nx
 import numpy as np
 import pytest
 import shapely
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 from scipy.sparse import coo_matrix, csr_matrix
@@ -665,13 +665,16 @@ def test_separation_test_agrees_with_geos_hausdorff(a, b, delta, shift):
     # the two routes (b shifted, so that near-copies and far ones both occur), at thresholds
     # within a sampling step of h, where the samples alone cannot tell
     b = b + shift
-    # a polyline whose points all coincide is that point (GEOS's Hausdorff divides by its zero
-    # length otherwise)
+    # a polyline whose points all coincide is that point
     shape = [
         shapely.LineString(p) if len(np.unique(p, axis=0)) > 1 else shapely.Point(p[0])
         for p in (a, b)
     ]
-    h = float(shapely.hausdorff_distance(*shape))
+    # GEOS sets floating-point flags on zero-length segments (numpy reports them as warnings);
+    # its distance is used only where it is finite
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h = float(shapely.hausdorff_distance(*shape))
+    assume(math.isfinite(h))
     apart = max(h + delta, 0.0)
     if abs(h - apart) > 1e-9:
         assert _separated(a, b, apart) == (h > apart)
