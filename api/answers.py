@@ -38,7 +38,7 @@ from typing import Any, TypeVar
 
 from starlette.concurrency import run_in_threadpool
 
-from api.pool import BusyError, ClientQueues
+from api.pool import BusyError, ClientQueues, count_down
 from api.store import JSONWithText
 
 R = TypeVar("R")
@@ -251,11 +251,7 @@ class FairGate:
         )
 
     def _leave(self, client: str) -> None:
-        left = self._running.get(client, 0) - 1
-        if left > 0:
-            self._running[client] = left
-        else:
-            self._running.pop(client, None)
+        count_down(self._running, client)
         self._n_running -= 1
         self._promote()
 

@@ -158,6 +158,16 @@ class _Task:
     timer: threading.Timer | None = field(default=None, repr=False)
 
 
+def count_down(counts: dict[str, int], client: str) -> None:
+    """One fewer for ``client`` in ``counts``; at zero the client leaves it, so that the keys
+    are exactly the clients with some (``len(counts)`` counts clients)."""
+    left = counts.get(client, 0) - 1
+    if left > 0:
+        counts[client] = left
+    else:
+        counts.pop(client, None)
+
+
 class ClientQueues(Generic[T]):
     """Items waiting per client, each client's in arrival order, taken round-robin over clients:
     the one fair order of the plan and preparation queues (``Scheduler``) and of the service
@@ -384,11 +394,7 @@ class Scheduler:
                 self._release(task.client)
 
     def _release(self, client: str) -> None:
-        left = self._per_client.get(client, 0) - 1
-        if left > 0:
-            self._per_client[client] = left
-        else:
-            self._per_client.pop(client, None)
+        count_down(self._per_client, client)
         self._promote()
 
     def _promote(self) -> None:
@@ -450,11 +456,7 @@ class Scheduler:
 
     def _finished(self, task: _Task) -> None:
         self._running.pop(task, None)
-        left = self._running_by_client.get(task.client, 0) - 1
-        if left > 0:
-            self._running_by_client[task.client] = left
-        else:
-            self._running_by_client.pop(task.client, None)
+        count_down(self._running_by_client, task.client)
         if task.timer is not None:
             task.timer.cancel()
 
