@@ -63,8 +63,6 @@ SEPARATION_STEP_M = 0.05
 MIN_QUERY_DISTANCE_M = 1e-3
 #: Straight segments keep this much (or their ends' clearance, if less) from the boundary (m).
 GRAZE_M = 0.05
-#: Attachment targets tested for visibility at a time, nearest first.
-ATTACH_BATCH = 16
 #: Spacing (m) at which attachment segments are sampled for their clearance.
 ATTACH_SAMPLE_M = 0.1
 #: Query graphs of at most this many states are searched by a Python heap (``_heap_search``),
@@ -192,6 +190,7 @@ class _LineArrays:
         corridors: the distinct corridor keys, ``None`` first (never penalised).
         ids, cids: state -> id, corridor -> id.
         indptr: the transitions of state i are ``indptr[i]:indptr[i + 1]``, Shape (S + 1,).
+        pairs: (source id, next id) -> its transitions' (weight_s, corridor id), in row order.
     """
 
     states: list
@@ -203,6 +202,7 @@ class _LineArrays:
     ids: Mapping
     cids: Mapping
     indptr: np.ndarray
+    pairs: Mapping
 
     @classmethod
     def of(cls, items, base: _LineArrays | None = None) -> _LineArrays:
@@ -224,6 +224,9 @@ class _LineArrays:
         rows = [
             (state_id(a), state_id(b), w, corridor_id(c)) for a, lst in items for b, w, c in lst
         ]
+        pairs: dict = {}
+        for a, b, w, c in rows:
+            pairs.setdefault((a, b), []).append((w, c))
         new = np.array(rows, dtype=float).reshape(-1, 4)
         new = new[np.argsort(new[:, 0], kind="stable")]
         cols = (new[:, 0].astype(np.int64), new[:, 1].astype(np.int64), new[:, 2].copy())
@@ -242,6 +245,7 @@ class _LineArrays:
             ChainMap(ids, old_ids) if base else ids,
             ChainMap(cids, old_cids) if base else cids,
             indptr,
+            ChainMap(pairs, base.pairs) if base else pairs,
         )
 
 
@@ -266,6 +270,7 @@ class RoutingIndex:
             to the end), Shape (N, 2, 2) (not normalised).
         driven: per line-graph state ``(u, v)``, the edge as driven from u to v: polyline,
             clearance, corridor, length (m), first and last point (what a route joins).
+        edge_id: an id per skeleton edge of each target (0 .. E - 1, E <= N), Shape (N,).
     """
 
     graph: nx.Graph
@@ -281,6 +286,7 @@ class RoutingIndex:
     point_clearance: np.ndarray
     leave: np.ndarray
     driven: Mapping
+    edge_id: np.ndarray
 
     def part_of(self, x: float, y: float) -> int:
         """Index of the territory part holding (x, y) (m), -1 if none."""
@@ -308,6 +314,7 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
     points = np.concatenate(xy) if xy else np.zeros((0, 2))
     refs = np.concatenate(ref) if ref else np.zeros((0, 3), dtype=np.int64)
     clearance = exact_boundary_distance(geometry_boundary_index(geom), points)
+    edges, edge_id = _edge_ids(refs)
     adjacency: dict = {}
     for a, b, d in line_graph(wg).edges(data=True):
         corridor = (min(b), max(b))
@@ -327,7 +334,8 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
         ),
         parts=_prepared_parts(geom),
         point_clearance=clearance,
-        leave=_leave_directions(wg, refs),
+        leave=_leave_directions(wg, refs, edges, edge_id),
+        edge_id=edge_id,
         driven={state: _driven(wg, *state) for state in adjacency},
     )
 
@@ -340,18 +348,27 @@ def _driven(wg: nx.Graph, u: int, v: int) -> tuple:
     return xy, cl, e, float(d["length_m"]), tuple(xy[0].tolist()), tuple(xy[-1].tolist())
 
 
-def _leave_directions(wg: nx.Graph, refs: np.ndarray) -> np.ndarray:
-    """``_direction`` of the pieces from each attachment target (``refs``, Shape (N, 3)) to its
-    edge's two ends, all at once. Shape (N, 2, 2): towards ``u``, towards ``v``.
+def _edge_ids(refs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct edges of the attachment targets (``refs``, Shape (N, 3)) as (u, v) rows,
+    Shape (E, 2), and each target's row among them (its edge id), Shape (N,)."""
+    if len(refs) == 0:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    span = int(refs[:, 1].max()) + 1  # one integer key per edge (np.unique by rows is slow)
+    keys, row = np.unique(refs[:, 0] * span + refs[:, 1], return_inverse=True)
+    return np.column_stack(divmod(keys, span)), row.reshape(-1)
+
+
+def _leave_directions(wg: nx.Graph, refs: np.ndarray, edges: np.ndarray, row: np.ndarray):
+    """``_direction`` of the pieces from each attachment target (``refs``, Shape (N, 3); its
+    edge's row ``row`` in ``edges`` (``_edge_ids``)) to its edge's two ends, all at once.
+    Shape (N, 2, 2): towards ``u``, towards ``v``.
 
     The edges' polylines are laid end to end on one increasing arc-length axis (a 1 m gap
     between edges) and every look-ahead is clipped to its own edge's span of it, so one
     ``np.interp`` per coordinate finds them all."""
     if len(refs) == 0:
         return np.zeros((0, 2, 2))
-    span = int(refs[:, 1].max()) + 1  # one integer key per edge (np.unique by rows is slow)
-    keys, row = np.unique(refs[:, 0] * span + refs[:, 1], return_inverse=True)
-    data = [wg.edges[u, v] for u, v in zip(*(x.tolist() for x in divmod(keys, span)), strict=True)]
+    data = [wg.edges[u, v] for u, v in edges.tolist()]
     lines = [d["polyline"] for d in data]
     clear = np.concatenate([d["clearance_m"] for d in data])
     sizes = np.array([len(xy) for xy in lines])
@@ -360,7 +377,6 @@ def _leave_directions(wg: nx.Graph, refs: np.ndarray) -> np.ndarray:
     step = np.r_[0.0, np.hypot(*np.diff(pts, axis=0).T)]
     step[start[1:]] = 1.0  # the gap between one edge's last vertex and the next one's first
     arc = np.cumsum(step)
-    row = row.reshape(-1)
     first = start[row]
     at = first + refs[:, 2]
     last = first + sizes[row] - 1
@@ -404,42 +420,51 @@ def _visible(
 ) -> np.ndarray:
     """Which straight segments origin → target (Shape (N, 2)) are usable. Shape (N,) bool.
 
-    ``origin`` lies in the territory. A segment is usable when every point of it keeps at least
-    ``min(keep_m, clearance of its two ends)`` from the boundary (exact segment-to-boundary
-    distance): a segment touching an obstacle's corner leaves no room for any smoothing. Such a
-    segment cannot cross the boundary, so it lies inside. Decided, cheapest first, by the two
-    ends' clearance discs (they cover a short segment), the compiled screen
-    (``segment_screen``), and GEOS's ``dwithin`` on the boundary segments for what is left
-    (GEOS's inside test only for an end on the boundary itself). ``clear``: the ends' exact
-    clearances (origin's, targets' Shape (N,)) when the caller knows them.
+    ``origin`` (Shape (2,)) lies in the territory. A segment is usable when every point of it
+    keeps at least ``min(keep_m, clearance of its two ends)`` from the boundary (exact
+    segment-to-boundary distance): a segment touching an obstacle's corner leaves no room for
+    any smoothing. Such a segment cannot cross the boundary, so it lies inside. Decided,
+    cheapest first, by the two ends' clearance discs (``_disc_sure``), then ``_exact_visible``.
+    ``clear``: the ends' exact clearances (origin's, targets' Shape (N,)) when the caller
+    knows them.
     """
-    geom = index.geometry
     if len(targets) == 0:
         return np.zeros(0, dtype=bool)
-    bindex = geometry_boundary_index(geom)
     if clear is None:
+        bindex = geometry_boundary_index(index.geometry)
         d_ends = exact_boundary_distance(bindex, np.vstack([origin, targets]))
         clear = (float(d_ends[0]), d_ends[1:])
-    d_origin, d_targets = clear
-    need = np.minimum(keep_m, np.minimum(d_origin, d_targets)) - 1e-9
+    need, sure = _disc_sure(origin, targets, *clear, keep_m)
+    ok = np.ones(len(targets), dtype=bool)
+    rest = np.flatnonzero(~sure)
+    if len(rest):
+        origins = np.broadcast_to(origin, (len(rest), 2))
+        ok[rest] = _exact_visible(index, origins, targets[rest], need[rest])
+    return ok
+
+
+def _exact_visible(
+    index: RoutingIndex, origins: np.ndarray, targets: np.ndarray, need: np.ndarray
+) -> np.ndarray:
+    """Whether each segment origin → target (Shapes (N, 2), m) keeps ``need`` (m, Shape (N,),
+    ``_disc_sure``'s) from the territory boundary, inside it. Shape (N,) bool.
+
+    The compiled screen (``segment_screen``) decides most, GEOS's ``dwithin`` on the boundary
+    segments what it leaves; for ``need <= 0`` (an end on the boundary itself) only GEOS's
+    inside test asks."""
+    geom = index.geometry
+    bindex = geometry_boundary_index(geom)
     ok = np.ones(len(targets), dtype=bool)
 
     def lines(which: np.ndarray) -> np.ndarray:
-        ends = np.stack([np.broadcast_to(origin, (len(which), 2)), targets[which]], axis=1)
-        return shapely.linestrings(ends)
+        return shapely.linestrings(np.stack([origins[which], targets[which]], axis=1))
 
     touching = need <= 0.0
     if np.any(touching):  # an end on the boundary: no clearance asked, only inside
         ok[touching] = shapely.covers(geom, lines(np.flatnonzero(touching)))
-    # the discs of the two ends' clearances cover a short segment: its clearance is at least
-    # (r_origin + r_target - length) / 2 (where the two bounds meet), no query needed
-    length = np.hypot(*(targets - origin).T)
-    sure = 0.5 * (d_origin + d_targets - length) >= need
-    far = np.flatnonzero(~touching & ~sure)
+    far = np.flatnonzero(~touching)
     if bindex.grid is not None and len(far):
-        verdict = screen_segments(
-            bindex.grid, np.broadcast_to(origin, (len(far), 2)), targets[far], need[far]
-        )
+        verdict = screen_segments(bindex.grid, origins[far], targets[far], need[far])
         ok[far[verdict == NEAR]] = False
         far = far[verdict == UNSURE]
     if len(far):
@@ -448,40 +473,94 @@ def _visible(
     return ok
 
 
-def _attachments(index: RoutingIndex, pose: Pose, n_attach: int) -> list[_Attach]:
-    """Nearest visible skeleton points, one per edge, on up to ``n_attach`` edges."""
+def _disc_sure(
+    origin: np.ndarray,
+    targets: np.ndarray,
+    d_origin: float | np.ndarray,
+    d_targets: np.ndarray,
+    keep_m: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The clearance (m) each segment origin → target (Shape (2,) or (N, 2) → (N, 2)) must keep
+    (``_visible``'s rule, a hair below it), Shape (N,), and whether the discs of its ends'
+    clearances (``d_origin``, ``d_targets``, m) prove it, Shape (N,) bool: the segment's
+    clearance is at least ``(r_origin + r_target - length) / 2`` (where the two bounds meet).
+    An end on the boundary (``need <= 0``) is never proven: it is ``_exact_visible``'s."""
+    need = np.minimum(keep_m, np.minimum(d_origin, d_targets)) - 1e-9
+    step = targets - origin
+    length = np.hypot(step[:, 0], step[:, 1])
+    return need, (0.5 * (d_origin + d_targets - length) >= need) & (need > 0.0)
+
+
+def _attachments(
+    index: RoutingIndex, origins: np.ndarray, d_origin: np.ndarray, n_attach: int
+) -> list[list[_Attach]]:
+    """For each pose (``origins``, Shape (P, 2), m; its exact clearance ``d_origin`` Shape (P,),
+    m): its nearest visible skeleton points, one per edge, on up to ``n_attach`` edges, nearest
+    first.
+
+    Among a pose's 64 nearest targets (more only if none is visible), an edge's first visible
+    one attaches it and the first ``n_attach`` edges so found are taken. The clearance discs
+    decide most targets at once (``_disc_sure``); the others are tested together
+    (``_exact_visible``), only those the answer can depend on (``_undecided``)."""
+    out: list[list[_Attach]] = [[] for _ in range(len(origins))]
     if index.tree is None:
-        return []
-    xy = index.points
-    origin = np.array([pose.x_m, pose.y_m])
-    bindex = geometry_boundary_index(index.geometry)
-    d_origin = float(exact_boundary_distance(bindex, origin[None])[0])
-    known = index.point_clearance
-    k, done = min(64, len(xy)), 0
+        return out
+    todo, k = list(range(len(origins))), min(64, len(index.points))
+    while todo:
+        dist, idx = (x.reshape(len(todo), k) for x in index.tree.query(origins[todo], k=k))
+        seg_o = np.repeat(origins[todo], k, axis=0)
+        seg_t = index.points[idx.ravel()]
+        need, visible = _disc_sure(
+            seg_o, seg_t, np.repeat(d_origin[todo], k), index.point_clearance[idx.ravel()], GRAZE_M
+        )
+        edges, sure = index.edge_id[idx].tolist(), visible.reshape(len(todo), k).tolist()
+        test = [r * k + j for r, e in enumerate(edges) for j in _undecided(e, sure[r], n_attach)]
+        if test:
+            visible[test] = _exact_visible(index, seg_o[test], seg_t[test], need[test])
+        visible = visible.reshape(len(todo), k)
+        again = []
+        for row, p in enumerate(todo):
+            vis = visible[row]
+            out[p] = _first_per_edge(index, dist[row][vis], idx[row][vis], n_attach)
+            if not out[p] and k < len(index.points):
+                again.append(p)
+        todo, k = again, min(4 * k, len(index.points))
+    return out
+
+
+def _undecided(edges: list[int], sure: list[bool], n_attach: int) -> list[int]:
+    """The positions among a pose's nearest targets (their edge ids ``edges`` and whether the
+    discs prove them visible, ``sure``, nearest first) whose exact test can change the
+    attachments: not proven, not after a proven target of their edge, and before the proven
+    target that completes ``n_attach`` edges."""
+    proven: set[int] = set()
+    out = []
+    for j, (e, ok) in enumerate(zip(edges, sure, strict=True)):
+        if e in proven:
+            continue
+        if ok:
+            proven.add(e)
+            if len(proven) >= n_attach:
+                break
+        else:
+            out.append(j)
+    return out
+
+
+def _first_per_edge(
+    index: RoutingIndex, dist: np.ndarray, idx: np.ndarray, n_attach: int
+) -> list[_Attach]:
+    """The first of each edge among visible targets ``idx`` (Shape (K,), nearest first, at
+    ``dist`` m) on the first ``n_attach`` edges so found, as attachments by distance."""
     found: dict[tuple[int, int], _Attach] = {}
-    while True:
-        dist, idx = index.tree.query(origin, k=k)
-        dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
-        # nearest first, in batches: the first n_attach edges seen end the search
-        for lo in range(done, k, ATTACH_BATCH):
-            d_b, i_b = dist[lo : lo + ATTACH_BATCH], idx[lo : lo + ATTACH_BATCH]
-            # targets on an edge already attached to cannot change the answer: not tested (a
-            # long edge's vertices fill whole batches)
-            new = [(u, v) not in found for u, v in index.refs[i_b, :2].tolist()]
-            d_b, i_b = d_b[new], i_b[new]
-            if len(i_b) == 0:
-                continue
-            vis = _visible(index, origin, xy[i_b], clear=(d_origin, known[i_b]))
-            for d, i in zip(d_b[vis].tolist(), i_b[vis].tolist(), strict=True):
-                u, v, j = index.refs[i].tolist()
-                if (u, v) not in found:
-                    found[(u, v)] = _Attach(u, v, j, (float(xy[i, 0]), float(xy[i, 1])), d, i)
-                if len(found) >= n_attach:
-                    return sorted(found.values(), key=lambda a: a.distance_m)
-        done = k
-        if found or k >= len(xy):
-            return sorted(found.values(), key=lambda a: a.distance_m)
-        k = min(4 * k, len(xy))
+    refs = index.refs[idx].tolist()
+    xy = index.points[idx].tolist()
+    for d, i, (u, v, j), p in zip(dist.tolist(), idx.tolist(), refs, xy, strict=True):
+        if (u, v) not in found:
+            found[(u, v)] = _Attach(u, v, j, (p[0], p[1]), d, i)
+            if len(found) >= n_attach:
+                break
+    return sorted(found.values(), key=lambda a: a.distance_m)
 
 
 def _segment_samples(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -542,21 +621,30 @@ class _Query:
 
     def piece(self, a, b) -> tuple[np.ndarray, np.ndarray, tuple[int, int] | None]:
         """Polyline, clearance (Shapes (K, 2), (K,)) and corridor of the step a → b; a straight
-        segment's clearance is measured when first asked for (most are never on a route)."""
+        segment is sampled and measured when first asked for (most are never on a route)."""
         found = self.pieces.get((a, b))
         if found is not None:
             if found[1] is None:
-                bindex = geometry_boundary_index(self.index.geometry)
-                found = self.pieces[(a, b)] = (
-                    found[0],
-                    exact_boundary_distance(bindex, found[0]),
-                    found[2],
-                )
+                self.measure([(a, b)])
+                found = self.pieces[(a, b)]
             return found
         u, v = b  # a line-graph transition drives edge u–v from u
         d = self.index.graph.edges[u, v]
         xy, cl = d["polyline"], d["clearance_m"]
         return (xy, cl, (u, v)) if u < v else (xy[::-1], cl[::-1], (v, u))
+
+    def measure(self, steps: Iterable[tuple]) -> None:
+        """Sample the straight segments among ``steps`` ((state, next) pairs) not sampled yet and
+        measure their clearance, all in one exact distance query."""
+        todo = [key for key in steps if key in self.pieces and self.pieces[key][1] is None]
+        if not todo:
+            return
+        xys = [_segment_samples(*self.pieces[key][0]) for key in todo]
+        bindex = geometry_boundary_index(self.index.geometry)
+        clear = exact_boundary_distance(bindex, np.concatenate(xys))
+        cuts = np.cumsum([len(xy) for xy in xys])[:-1].tolist()
+        for key, xy, cl in zip(todo, xys, np.split(clear, cuts), strict=True):
+            self.pieces[key] = (xy, cl, self.pieces[key][2])
 
     def _search_arrays(self) -> tuple:
         """The index's transitions with this query's, and their sparse matrix (built once)."""
@@ -579,14 +667,14 @@ class _Query:
             if i is not None:
                 self.scale[i] *= factor
 
-    def shortest(self) -> tuple[list[int], np.ndarray] | None:
+    def shortest(self) -> list[int] | None:
         """Dijkstra from "S" to "G" with corridor weights scaled as :meth:`penalise` asked, on
         the transitions in sparse-matrix layout (parallel transitions kept, the cheaper one
         wins): ``_heap_search`` up to ``SMALL_SEARCH_STATES`` states, scipy's above.
 
         Returns:
-            the state ids of the path and the scaled weight of every transition (for
-            :meth:`route_of`, asked only for a path not seen before), or None.
+            the state ids of the path (for :meth:`route_of`, asked only for a path not seen
+            before), or None.
         """
         arrays, graph, s_id, g_id = self._search_arrays()
         if s_id < 0 or g_id < 0:
@@ -607,27 +695,20 @@ class _Query:
         while path_ids[-1] != s_id:
             path_ids.append(int(pred[path_ids[-1]]))
         path_ids.reverse()
-        return path_ids, scaled
+        return path_ids
 
-    def route_of(self, path_ids: list[int], scaled: np.ndarray) -> tuple[list, list[float]]:
-        """The states of a path :meth:`shortest` found and the unscaled weight of each step."""
-        states = self.compiled[0].states
-        return [states[i] for i in path_ids], self._step_weights(path_ids, scaled)
-
-    def _step_weights(self, path_ids: list[int], scaled: np.ndarray) -> list[float]:
-        """Unscaled weight of each step of a state path: of the transition the search took (the
-        cheapest scaled one between the two states)."""
-        arrays, graph = self.compiled[:2]
-        a, b = np.asarray(path_ids[:-1]), np.asarray(path_ids[1:])
-        lo, hi = graph.indptr[a], graph.indptr[a + 1]
-        lens = hi - lo
-        step = np.repeat(np.arange(len(a)), lens)
-        trans = np.repeat(lo - np.cumsum(lens) + lens, lens) + np.arange(int(lens.sum()))
-        ok = arrays.dst[trans] == b[step]
-        step, trans = step[ok], trans[ok]
-        first = np.lexsort((scaled[trans], step))  # by step, cheapest first
-        take = trans[first][np.r_[True, np.diff(step[first]) > 0]]
-        return arrays.weight_s[take].tolist()
+    def route_of(self, path_ids: list[int]) -> tuple[list, list[float]]:
+        """The states of a path :meth:`shortest` found and the unscaled weight of each step: of
+        the transition the search took (the cheapest scaled one between the two states, the
+        first of equals)."""
+        arrays = self.compiled[0]
+        weights = []
+        for step in zip(path_ids[:-1], path_ids[1:], strict=True):
+            options = arrays.pairs[step]
+            if len(options) > 1:
+                options = [min(options, key=lambda o: o[0] * self.scale[o[1]])]
+            weights.append(options[0][0])
+        return [arrays.states[i] for i in path_ids], weights
 
 
 def _heap_search(
@@ -673,30 +754,32 @@ class _Steps:
         self.a_max = index.graph.graph["accel_max_mps2"]
         self.v_line = max_translation_speed(vehicle)
         self.rows: list[tuple] = []  # (a, b, weight_s, xy, clearance, corridor)
-        self.turns: list[tuple[int, float, float]] = []  # (row, deflection, clearance)
+        self.turns: list[tuple] = []  # (row, incoming, outgoing direction, clearance)
 
     def add(self, a, b, weight_s: float, xy, cl, corridor, turn=None) -> None:
         """A transition; ``turn`` = (incoming, outgoing direction, clearance) adds the cost of
         stopping to turn there (the omni vehicle may)."""
         if turn is not None:
-            self.turns.append((len(self.rows), deflection_rad(turn[0], turn[1]), float(turn[2])))
+            self.turns.append((len(self.rows), turn[0], turn[1], float(turn[2])))
         self.rows.append((a, b, float(weight_s), xy, cl, corridor))
 
     def segment(
         self, p: np.ndarray, r: np.ndarray, clearance: bool = False
-    ) -> tuple[np.ndarray, np.ndarray | None, float]:
-        """Samples, their clearance (None unless asked: ``_Query.piece`` measures it when a route
-        uses the segment) and the time at top speed of the straight segment p → r."""
+    ) -> tuple[tuple | np.ndarray, np.ndarray | None, float]:
+        """The straight segment p → r: its ends (sampled, with their clearance, when a route
+        uses it: ``_Query.measure``) or, if ``clearance`` is asked, its samples; their
+        clearance (None unless asked) and its time at top speed (s)."""
+        if not clearance:
+            return (p, r), None, float(np.hypot(*(r - p))) / self.v_line
         seg = _segment_samples(p, r)
-        clear = None
-        if clearance:
-            clear = exact_boundary_distance(geometry_boundary_index(self.index.geometry), seg)
+        clear = exact_boundary_distance(geometry_boundary_index(self.index.geometry), seg)
         return seg, clear, float(np.hypot(*(r - p))) / self.v_line
 
     def query(self) -> _Query:
         weights = [row[2] for row in self.rows]
         if self.turns:
-            rows, theta, clear = (np.array(x) for x in zip(*self.turns, strict=True))
+            rows, incoming, outgoing, clear = (np.array(x) for x in zip(*self.turns, strict=True))
+            theta = deflection_rad(incoming, outgoing)
             cost = turn_cost_s(theta, clear, self.v_line, self.vehicle, self.a_max)
             for i, c in zip(rows.tolist(), cost.tolist(), strict=True):
                 weights[i] = c + weights[i]
@@ -798,8 +881,10 @@ def _build_query(
     goals: list[_Attach],
     vehicle: Vehicle,
     direct_keep_m: float,
+    clear_m: np.ndarray,
 ) -> _Query:
     """The per-query overlay: start, goal, their attachments and the pieces joining them.
+    ``clear_m``: the exact clearance (m) of start and goal, Shape (2,).
 
     The straight start-goal segment is offered only if it keeps ``direct_keep_m`` (or its ends'
     clearance, if less) from the boundary: it is the whole route, and the spline fitted along it
@@ -811,7 +896,8 @@ def _build_query(
     _start_steps(steps, p_start, starts)
     _goal_steps(steps, p_start, p_goal, starts, goals)
     _isolated_steps(steps, p_start, p_goal)
-    if bool(_visible(index, p_start, p_goal[None], direct_keep_m)[0]):
+    ends = (float(clear_m[0]), clear_m[1:])
+    if bool(_visible(index, p_start, p_goal[None], direct_keep_m, ends)[0]):
         seg, seg_c, t_seg = steps.segment(p_start, p_goal)
         steps.add("S", "G", t_seg, seg, seg_c, DIRECT)
     return steps.query()
@@ -828,6 +914,7 @@ def _route(q: _Query, path: list, weights: list[float]) -> Candidate:
     nodes: list[int] = []
     driven = q.index.driven
     end: tuple | None = None  # last point so far
+    q.measure(zip(path[:-1], path[1:], strict=True))
     for a, b in zip(path[:-1], path[1:], strict=True):
         whole = driven.get(b) if (a, b) not in q.pieces else None
         if whole is not None:  # a whole skeleton edge (its data stored in the index)
@@ -923,9 +1010,10 @@ def _prepare_query(graph, territory, start, goal, vehicle, n_attach, direct_keep
             "start and goal lie in different, unconnected parts of the useful territory: no "
             "collision-free path joins them for this vehicle and localisation precision"
         )
-    starts = _attachments(index, start, n_attach)
-    goals = _attachments(index, goal, n_attach)
-    return _build_query(index, start, goal, starts, goals, vehicle, direct_keep_m)
+    poses = np.array([[start.x_m, start.y_m], [goal.x_m, goal.y_m]])
+    clear_m = exact_boundary_distance(geometry_boundary_index(index.geometry), poses)
+    starts, goals = _attachments(index, poses, clear_m, n_attach)
+    return _build_query(index, start, goal, starts, goals, vehicle, direct_keep_m, clear_m)
 
 
 def find_candidates(
@@ -976,11 +1064,11 @@ def find_candidates(
             if accepted:
                 break
             return [_local_candidate(q, start, goal, vehicle)]
-        key = tuple(found[0])  # state ids: one per state within this query
+        key = tuple(found)  # state ids: one per state within this query
         if key in seen:  # found again under the penalties: only penalised again
             route = seen[key]
         else:
-            route = seen[key] = _route(q, *q.route_of(*found))
+            route = seen[key] = _route(q, *q.route_of(found))
             # the Hausdorff test is for routes the corridor test cannot tell apart (no edge)
             if all(
                 _shared_fraction(route, c) <= max_shared_fraction
@@ -1037,6 +1125,7 @@ def max_min_clearance(
     und = nx.Graph()
     steps = [(a, b) for a, lst in q.index.adjacency.items() for b, _, _ in lst]
     steps += list(q.pieces)
+    q.measure(q.pieces)
     for a, b in steps:
         pa, pb = _place(a), _place(b)
         if pa == pb:

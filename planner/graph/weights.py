@@ -161,13 +161,15 @@ def _leave_direction(graph: nx.Graph, node: int, nbr: int) -> np.ndarray:
     return d / n if n > 0 else np.array([1.0, 0.0])
 
 
-def deflection_rad(incoming: np.ndarray, outgoing: np.ndarray) -> float:
-    """Angle (rad, 0..π) between an incoming and an outgoing direction vector."""
-    na, nb = float(np.hypot(*incoming)), float(np.hypot(*outgoing))
-    if na == 0.0 or nb == 0.0:
-        return 0.0
-    c = float(np.dot(incoming, outgoing) / (na * nb))
-    return math.acos(min(max(c, -1.0), 1.0))
+def deflection_rad(incoming: np.ndarray, outgoing: np.ndarray) -> np.ndarray:
+    """Angle (rad, 0..π) between incoming and outgoing direction vectors, Shapes (..., 2) ->
+    (...,); 0 where either vector is zero. Vectorised: a query's or a skeleton's turns at once."""
+    a, b = np.asarray(incoming, float), np.asarray(outgoing, float)
+    na, nb = np.hypot(a[..., 0], a[..., 1]), np.hypot(b[..., 0], b[..., 1])
+    zero = (na == 0.0) | (nb == 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = (a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]) / (na * nb)
+    return np.where(zero, 0.0, np.arccos(np.clip(np.where(zero, 1.0, c), -1.0, 1.0)))
 
 
 def weight_graph(graph: nx.Graph, vehicle: Vehicle) -> nx.Graph:
@@ -207,7 +209,7 @@ def weight_graph(graph: nx.Graph, vehicle: Vehicle) -> nx.Graph:
         d["end_speed_mps"] = (float(v[s <= near].min()), float(v[s >= s[-1] - near].min()))
     # every node's turn pairs first, then one vectorised cost evaluation for all of them
     pairs: list[tuple[int, int, int]] = []
-    theta, clear, v_c = [], [], []
+    incoming, outgoing, clear, v_c = [], [], [], []
     for node in out.nodes:
         out.nodes[node]["turn_time_s"] = {}
         nbrs = [n for n in out.neighbors(node) if n != node]
@@ -219,11 +221,13 @@ def weight_graph(graph: nx.Graph, vehicle: Vehicle) -> nx.Graph:
         for i, a in enumerate(nbrs):
             for b in nbrs[i + 1 :]:
                 pairs.append((node, a, b))
-                theta.append(deflection_rad(-dirs[a], dirs[b]))
+                incoming.append(-dirs[a])
+                outgoing.append(dirs[b])
                 clear.append(clearance)
                 v_c.append(min(end_speed[a], end_speed[b]))
     if pairs:
-        cost = turn_cost_s(np.array(theta), np.array(clear), np.array(v_c), vehicle, a_max)
+        theta = deflection_rad(np.array(incoming), np.array(outgoing))
+        cost = turn_cost_s(theta, np.array(clear), np.array(v_c), vehicle, a_max)
         for (node, a, b), c in zip(pairs, cost.tolist(), strict=True):
             out.nodes[node]["turn_time_s"][(min(a, b), max(a, b))] = c
     return out
