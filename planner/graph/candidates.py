@@ -13,19 +13,17 @@ are returned by increasing true weight, the first being the unpenalised optimum.
 
 from __future__ import annotations
 
-import heapq
 import math
-from collections import ChainMap
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
 import shapely
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
+from numba import njit
 from scipy.spatial import cKDTree
 
+from dynamics.jit import INLINED, KERNEL
 from dynamics.limits import max_translation_speed
 from dynamics.vehicle import Vehicle
 from planner.graph.local_route import shortest_path_inside
@@ -65,12 +63,6 @@ MIN_QUERY_DISTANCE_M = 1e-3
 GRAZE_M = 0.05
 #: Spacing (m) at which attachment segments are sampled for their clearance.
 ATTACH_SAMPLE_M = 0.1
-#: Query graphs of at most this many states are searched by a Python heap (``_heap_search``),
-#: larger ones by scipy's compiled Dijkstra. Measured on ``bench/warehouse_scale.py``'s maps
-#: (candidates alone, CPU): 28 states (Nav2 warehouse) k = 5 4.1 -> 2.4-2.9 ms; 80 (Nav2,
-#: side 0.6 m) even at k = 1 and k = 5, so left to scipy; 852 (narrow aisles) k = 5 6.5-7.0 ->
-#: 11.3-11.9 ms.
-SMALL_SEARCH_STATES = 50
 
 _REASON_TEXT = {
     "outside_map": "it is outside the map",
@@ -178,49 +170,48 @@ def _interner(old: dict, new: dict, offset: int, store: list) -> Callable[[objec
 
 @dataclass(frozen=True, eq=False)
 class _LineArrays:
-    """Transitions of the edge-expanded graph as arrays, for the compiled shortest-path search,
-    in the row order of its sparse matrix (by source state; transitions of one source in the
-    order they were given, a base's before an overlay's).
+    """Transitions of the edge-expanded graph as arrays in sparse-matrix layout (by source state;
+    transitions of one source in the order they were given), for ``_shortest_kernel``: the
+    routing index's, or a query's overlay on them (``base``), whose new states and corridors
+    are numbered after the base's and whose rows are searched after the base's.
 
     Attributes:
-        states: every state, by id.
-        src, dst: state ids of each transition, Shape (E,).
+        states: the states this level adds, ids from ``offset`` on.
+        dst: next state id of each transition, Shape (E,).
         weight_s: its unscaled weight, Shape (E,).
-        corridor_id: index into ``corridors`` of its corridor, Shape (E,).
-        corridors: the distinct corridor keys, ``None`` first (never penalised).
-        ids, cids: state -> id, corridor -> id.
-        indptr: the transitions of state i are ``indptr[i]:indptr[i + 1]``, Shape (S + 1,).
+        corridor_id: id of its corridor, Shape (E,).
+        corridors: the corridor keys this level adds (the base's: ``None`` first, never
+            penalised), ids from the base's count on.
+        ids, cids: state -> id, corridor -> id, of this level's additions.
+        indptr: the transitions of state i are ``indptr[i]:indptr[i + 1]``, over every state
+            (the base's and the overlay's), Shape (S + 1,).
         pairs: (source id, next id) -> its transitions' (weight_s, corridor id), in row order.
+        base: the routing index's transitions under an overlay, else None.
     """
 
     states: list
-    src: np.ndarray
     dst: np.ndarray
     weight_s: np.ndarray
     corridor_id: np.ndarray
     corridors: list
-    ids: Mapping
-    cids: Mapping
+    ids: dict
+    cids: dict
     indptr: np.ndarray
-    pairs: Mapping
+    pairs: dict
+    base: _LineArrays | None = None
 
     @classmethod
     def of(cls, items, base: _LineArrays | None = None) -> _LineArrays:
-        """From ``(state, [(next, weight_s, corridor), ...])`` items, merged into ``base``
-        (whose id maps are read, not copied, and whose rows stay sorted: a query's overlay
-        costs about its own size)."""
-        old_ids = base.ids if base else {}
-        old_cids = base.cids if base else {}
-        n_states = len(base.states) if base else 0
+        """From ``(state, [(next, weight_s, corridor), ...])`` items, as an overlay on ``base``
+        if given (its maps are read, not copied: a query's overlay costs about its own size)."""
+        n_states = base.n_states if base else 0
+        n_corr = base.n_corridors if base else 0
         states: list = []
         corridors: list = [] if base else [None]
         ids: dict = {}
         cids: dict = {} if base else {None: 0}
-        n_corr = len(base.corridors) if base else 0
-
-        state_id = _interner(old_ids, ids, n_states, states)
-        corridor_id = _interner(old_cids, cids, n_corr, corridors)
-
+        state_id = _interner(base.ids if base else {}, ids, n_states, states)
+        corridor_id = _interner(base.cids if base else {}, cids, n_corr, corridors)
         rows = [
             (state_id(a), state_id(b), w, corridor_id(c)) for a, lst in items for b, w, c in lst
         ]
@@ -229,24 +220,50 @@ class _LineArrays:
             pairs.setdefault((a, b), []).append((w, c))
         new = np.array(rows, dtype=float).reshape(-1, 4)
         new = new[np.argsort(new[:, 0], kind="stable")]
-        cols = (new[:, 0].astype(np.int64), new[:, 1].astype(np.int64), new[:, 2].copy())
-        cols += (new[:, 3].astype(np.int64),)
-        if base:  # after the base's transitions of the same source
-            at = np.searchsorted(base.src, cols[0], side="right")
-            old = (base.src, base.dst, base.weight_s, base.corridor_id)
-            cols = tuple(np.insert(o, at, c) for o, c in zip(old, cols, strict=True))
-        n = n_states + len(states)
-        indptr = np.searchsorted(cols[0], np.arange(n + 1))
+        indptr = np.searchsorted(new[:, 0], np.arange(n_states + len(states) + 1))
         return cls(
-            (list(base.states) if base else []) + states,
-            *cols[:3],
-            cols[3],
-            (list(base.corridors) if base else []) + corridors,
-            ChainMap(ids, old_ids) if base else ids,
-            ChainMap(cids, old_cids) if base else cids,
+            states,
+            new[:, 1].astype(np.int64),
+            new[:, 2].copy(),
+            new[:, 3].astype(np.int64),
+            corridors,
+            ids,
+            cids,
             indptr,
-            ChainMap(pairs, base.pairs) if base else pairs,
+            pairs,
+            base,
         )
+
+    @property
+    def n_states(self) -> int:
+        """States of the base and this level."""
+        return len(self.indptr) - 1
+
+    @property
+    def n_corridors(self) -> int:
+        """Corridors of the base and this level."""
+        return (self.base.n_corridors if self.base else 0) + len(self.corridors)
+
+    def state(self, i: int):
+        """The state of id ``i``."""
+        offset = self.base.n_states if self.base else 0
+        return self.states[i - offset] if i >= offset else self.base.state(i)
+
+    def state_id(self, x) -> int:
+        """The id of state ``x``, -1 if it is not one."""
+        i = self.ids.get(x)
+        return i if i is not None else (self.base.state_id(x) if self.base else -1)
+
+    def corridor(self, c) -> int | None:
+        """The id of corridor ``c``, None if no transition drives it."""
+        i = self.cids.get(c)
+        return i if i is not None or self.base is None else self.base.corridor(c)
+
+    def options(self, a: int, b: int) -> list[tuple[float, int]]:
+        """(weight_s, corridor id) of each transition a → b, in row order (an overlay's
+        transitions all touch one of its own states, so a pair is the base's or the overlay's)."""
+        found = self.pairs.get((a, b))
+        return found if found is not None or self.base is None else self.base.options(a, b)
 
 
 @dataclass(frozen=True, eq=False)
@@ -647,15 +664,15 @@ class _Query:
             self.pieces[key] = (xy, cl, self.pieces[key][2])
 
     def _search_arrays(self) -> tuple:
-        """The index's transitions with this query's, and their sparse matrix (built once)."""
+        """This query's transitions on the index's (``_LineArrays`` overlay), S's and G's ids and
+        the search's work arrays (built once)."""
         if self.compiled is None:
             arrays = _LineArrays.of(self.extra.items(), self.index.line_arrays)
-            ends = [arrays.ids.get(x, -1) for x in ("S", "G")]
-            n = len(arrays.states)
-            # one matrix per query; each search writes its scaled weights into it
-            graph = csr_matrix((arrays.weight_s.copy(), arrays.dst, arrays.indptr), shape=(n, n))
-            self.compiled = (arrays, graph, *ends)
-            self.scale = np.ones(len(arrays.corridors))
+            n, e = arrays.n_states, len(arrays.dst) + len(arrays.base.dst) + 1
+            work = (np.empty(n), np.empty(n, dtype=np.int64), np.empty(e))
+            work += (np.empty(e, dtype=np.int64),)
+            self.compiled = (arrays, arrays.state_id("S"), arrays.state_id("G"), work)
+            self.scale = np.ones(arrays.n_corridors)
         return self.compiled
 
     def penalise(self, corridors: Iterable[tuple[int, int]], factor: float) -> None:
@@ -663,34 +680,33 @@ class _Query:
         in later searches."""
         arrays = self._search_arrays()[0]
         for c in corridors:
-            i = arrays.cids.get(c)
+            i = arrays.corridor(c)
             if i is not None:
                 self.scale[i] *= factor
 
     def shortest(self) -> list[int] | None:
-        """Dijkstra from "S" to "G" with corridor weights scaled as :meth:`penalise` asked, on
-        the transitions in sparse-matrix layout (parallel transitions kept, the cheaper one
-        wins): ``_heap_search`` up to ``SMALL_SEARCH_STATES`` states, scipy's above.
+        """Dijkstra from "S" to "G" (``_shortest_kernel``) with corridor weights scaled as
+        :meth:`penalise` asked (parallel transitions kept, the cheaper one wins).
 
         Returns:
             the state ids of the path (for :meth:`route_of`, asked only for a path not seen
             before), or None.
         """
-        arrays, graph, s_id, g_id = self._search_arrays()
+        arrays, s_id, g_id, work = self._search_arrays()
         if s_id < 0 or g_id < 0:
             return None
-        scaled = arrays.weight_s * self.scale[arrays.corridor_id]
-        if len(arrays.states) <= SMALL_SEARCH_STATES:
-            pred = _heap_search(arrays.indptr, arrays.dst, scaled, s_id, g_id)
-            if pred is None:
-                return None
-        else:
-            graph.data[:] = scaled
-            # min_only: the same single-source search without its per-call 2-D set-up (half
-            # the cost of a search on a small skeleton)
-            dist, pred, _ = dijkstra(graph, indices=s_id, return_predecessors=True, min_only=True)
-            if not math.isfinite(dist[g_id]):
-                return None
+        base = arrays.base
+        scaled = (
+            base.weight_s * self.scale[base.corridor_id],
+            arrays.weight_s * self.scale[arrays.corridor_id],
+        )
+        found = _shortest_kernel(
+            base.indptr, base.dst, scaled[0], arrays.indptr, arrays.dst, scaled[1], s_id, g_id,
+            *work,
+        )  # fmt: skip
+        if not found:
+            return None
+        pred = work[1]
         path_ids = [g_id]
         while path_ids[-1] != s_id:
             path_ids.append(int(pred[path_ids[-1]]))
@@ -704,45 +720,74 @@ class _Query:
         arrays = self.compiled[0]
         weights = []
         for step in zip(path_ids[:-1], path_ids[1:], strict=True):
-            options = arrays.pairs[step]
+            options = arrays.options(*step)
             if len(options) > 1:
                 options = [min(options, key=lambda o: o[0] * self.scale[o[1]])]
             weights.append(options[0][0])
-        return [arrays.states[i] for i in path_ids], weights
+        return [arrays.state(i) for i in path_ids], weights
 
 
-def _heap_search(
-    indptr: np.ndarray, dst: np.ndarray, weight: np.ndarray, source: int, target: int
-) -> dict[int, int] | None:
-    """Dijkstra from ``source`` until ``target`` is settled, on transitions in sparse-matrix
-    layout (``indptr`` Shape (S + 1,), ``dst`` and ``weight`` Shape (E,)): the predecessor of
-    every state reached, or None when ``target`` is unreachable.
+@njit(**KERNEL)
+def _shortest_kernel(ptr_a, dst_a, w_a, ptr_b, dst_b, w_b, source, target, dist, pred, keys, ids):
+    """Dijkstra from ``source`` until ``target`` is settled over two transition sets in
+    sparse-matrix layout on the same states (a: the routing index's, over its states only; b:
+    a query's overlay, over all; ``ptr`` Shape (S_a + 1,) / (S + 1,), ``dst`` and weights
+    Shape (E,), weights scaled, >= 0), a state's a-transitions relaxed before its b ones.
 
-    On a small graph (a few dozen states: the Nav2 warehouse's skeleton) scipy's compiled
-    search costs ~0.1 ms a call in its set-up, several times this loop's; it stops at the
-    target too. Between routes of equal cost it keeps the first found (the heap breaks ties
-    by state id), which need not be scipy's: both are shortest, and the candidates that follow
-    are penalised from whichever came first.
+    Writes every reached state's distance and predecessor (``dist`` Shape (S,), ``pred`` (S,),
+    -1 unreached); ``keys``, ``ids`` (Shape (E_a + E_b + 1,)) are its binary heap's storage.
+    The heap orders entries by (distance, state id), as a heap of Python tuples would: between
+    routes of equal cost it keeps the first settled. Returns whether ``target`` is reached.
     """
-    ptr, nxt, w = indptr.tolist(), dst.tolist(), weight.tolist()
-    dist = {source: 0.0}
-    pred: dict[int, int] = {}
-    done: set[int] = set()
-    heap = [(0.0, source)]
-    while heap:
-        d, a = heapq.heappop(heap)
-        if a in done:
+    n_a = len(ptr_a) - 1
+    for i in range(len(dist)):
+        dist[i] = np.inf
+        pred[i] = -1
+    dist[source] = 0.0
+    keys[0], ids[0], size = 0.0, source, 1
+    while size > 0:
+        d, a = keys[0], ids[0]
+        size -= 1
+        k, v = keys[size], ids[size]
+        i, c = 0, 1
+        while c < size:  # the last entry sifted down from the root
+            if c + 1 < size and (
+                keys[c + 1] < keys[c] or (keys[c + 1] == keys[c] and ids[c + 1] < ids[c])
+            ):
+                c += 1
+            if not (keys[c] < k or (keys[c] == k and ids[c] < v)):
+                break
+            keys[i], ids[i] = keys[c], ids[c]
+            i, c = c, 2 * c + 1
+        keys[i], ids[i] = k, v
+        if d > dist[a]:  # an entry left from before a shorter way was found
             continue
         if a == target:
-            return pred
-        done.add(a)
-        for j in range(ptr[a], ptr[a + 1]):
-            b, nd = nxt[j], d + w[j]
-            if nd < dist.get(b, math.inf):
-                dist[b] = nd
-                pred[b] = a
-                heapq.heappush(heap, (nd, b))
-    return None
+            return True
+        if a < n_a:
+            for j in range(ptr_a[a], ptr_a[a + 1]):
+                size = _relax(keys, ids, size, dist, pred, a, dst_a[j], d + w_a[j])
+        for j in range(ptr_b[a], ptr_b[a + 1]):
+            size = _relax(keys, ids, size, dist, pred, a, dst_b[j], d + w_b[j])
+    return False
+
+
+@njit(**INLINED)
+def _relax(keys, ids, size, dist, pred, a, b, nd):
+    """Reach state ``b`` from ``a`` at distance ``nd`` if that is shorter: its heap entry sifted
+    up. Returns the heap's new size."""
+    if not nd < dist[b]:
+        return size
+    dist[b], pred[b] = nd, a
+    i = size
+    while i > 0:
+        p = (i - 1) // 2
+        if keys[p] < nd or (keys[p] == nd and ids[p] < b):
+            break
+        keys[i], ids[i] = keys[p], ids[p]
+        i = p
+    keys[i], ids[i] = nd, b
+    return size + 1
 
 
 class _Steps:
@@ -936,12 +981,13 @@ def _route(q: _Query, path: list, weights: list[float]) -> Candidate:
             nodes.append(int(b[1]))
     points = np.concatenate(pts)
     clearance = np.concatenate(cls)
-    step = np.diff(points, axis=0)
-    moves = np.any(step != 0.0, axis=1)
-    keep = np.r_[True, moves]
-    points, clearance = points[keep], clearance[keep]
-    # a dropped point equals the one before it: the kept points' steps are the moving ones
-    step = step[moves]
+    step = points[1:] - points[:-1]
+    moves = (step[:, 0] != 0.0) | (step[:, 1] != 0.0)
+    if not moves.all():
+        keep = np.concatenate(([True], moves))
+        points, clearance = points[keep], clearance[keep]
+        # a dropped point equals the one before it: the kept points' steps are the moving ones
+        step = step[moves]
     return Candidate(
         points=points,
         length_m=float(np.sum(np.hypot(step[:, 0], step[:, 1]))),

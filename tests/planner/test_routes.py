@@ -17,14 +17,15 @@ from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 from dynamics import Vehicle
+from dynamics.jit import python_twin
 from dynamics.limits import max_acceleration_any_direction, max_speed_on_curvature
 from planner.graph import candidates as candidates_module
 from planner.graph.candidates import (
     NoPath,
     Pose,
     QueryError,
-    _heap_search,
     _separated,
+    _shortest_kernel,
     find_candidates,
     max_min_clearance,
     routing_index,
@@ -681,6 +682,24 @@ def test_separation_test_agrees_with_geos_hausdorff(a, b, delta, shift):
         assert _separated(b, a, apart) == (h > apart)
 
 
+def _reference_search(n: int, rows: list[list[tuple[int, float]]], source: int, target: int):
+    """Dijkstra with a heap of (distance, state) tuples, stopping when ``target`` is settled:
+    each state's predecessor (or None when unreached), the rule ``_shortest_kernel`` states."""
+    dist, pred, done, heap = {source: 0.0}, {}, set(), [(0.0, source)]
+    while heap:
+        d, a = heapq.heappop(heap)
+        if a in done:
+            continue
+        if a == target:
+            return pred
+        done.add(a)
+        for b, w in rows[a]:
+            if d + w < dist.get(b, math.inf):
+                dist[b], pred[b] = d + w, a
+                heapq.heappush(heap, (d + w, b))
+    return None
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     n=st.integers(2, 40),
@@ -688,10 +707,11 @@ def test_separation_test_agrees_with_geos_hausdorff(a, b, delta, shift):
     seed=st.integers(0, 2**32 - 1),
     ties=st.booleans(),
 )
-def test_heap_search_finds_scipys_shortest_distances(n, density, seed, ties):
-    # parallel transitions and self-loops included: the path it returns has scipy's distance,
-    # and it finds a path exactly when scipy's search reaches the target; with small integer
-    # weights many paths tie, and any of them is a shortest one
+def test_shortest_kernel_finds_scipys_shortest_distances(n, density, seed, ties):
+    # parallel transitions and self-loops included, split at random between the index's rows
+    # (states below n_a only) and an overlay's: the path it returns has scipy's distance on
+    # the merged graph, it finds one exactly when scipy's search reaches the target, and with
+    # small integer weights (many ties) it keeps the path a (distance, state) tuple heap finds
     rng = np.random.default_rng(seed)
     e = int(density * n)
     src = np.sort(rng.integers(0, n, e))
@@ -700,32 +720,49 @@ def test_heap_search_finds_scipys_shortest_distances(n, density, seed, ties):
         w = rng.integers(1, 4, e).astype(float)
     else:
         w = rng.choice([0.5, 1.0, 1.5], e) * rng.uniform(0.5, 1.5, e)
-    indptr = np.searchsorted(src, np.arange(n + 1))
-    graph = csr_matrix((w, dst, indptr), shape=(n, n))
-    truth = dijkstra(graph, indices=0, min_only=True)
+    n_a = int(rng.integers(1, n + 1))
+    in_a = (src < n_a) & (rng.random(e) < 0.5)
+    csr = []
+    for part, size in ((in_a, n_a), (~in_a, n)):
+        csr.append((np.searchsorted(src[part], np.arange(size + 1)), dst[part], w[part]))
+    merged = [[] for _ in range(n)]
+    for part in (in_a, ~in_a):  # a state's index transitions before its overlay ones
+        for a, b, x in zip(src[part], dst[part], w[part], strict=True):
+            merged[int(a)].append((int(b), float(x)))
+    order = np.lexsort((~in_a, src))
+    truth = dijkstra(
+        csr_matrix((w[order], dst[order], np.searchsorted(src, np.arange(n + 1))), shape=(n, n)),
+        indices=0,
+        min_only=True,
+    )
     target = n - 1
-    pred = _heap_search(indptr, dst, w, 0, target)
-    assert (pred is not None) == bool(np.isfinite(truth[target]))
-    if pred is None:
-        return
-    path = [target]
-    while path[-1] != 0:
-        path.append(pred[path[-1]])
-    cost = 0.0
-    for a, b in zip(path[::-1][:-1], path[::-1][1:], strict=True):
-        cost += w[indptr[a] : indptr[a + 1]][dst[indptr[a] : indptr[a + 1]] == b].min()
-    assert cost == pytest.approx(truth[target], rel=1e-12)
+    for kernel in (_shortest_kernel, python_twin(_shortest_kernel)):
+        work = (np.empty(n), np.empty(n, dtype=np.int64), np.empty(e + 1))
+        work += (np.empty(e + 1, dtype=np.int64),)
+        found = kernel(*csr[0], *csr[1], 0, target, *work)
+        assert found == bool(np.isfinite(truth[target]))
+        reference = _reference_search(n, merged, 0, target)
+        assert (reference is not None) == found
+        if not found:
+            continue
+        pred = work[1]
+        path = [target]
+        while path[-1] != 0:
+            assert pred[path[-1]] == reference[path[-1]]
+            path.append(int(pred[path[-1]]))
+        cost = 0.0
+        for a, b in zip(path[::-1][:-1], path[::-1][1:], strict=True):
+            cost += min(x for y, x in merged[a] if y == b)
+        assert cost == pytest.approx(truth[target], rel=1e-12)
 
 
-def test_both_searches_give_the_same_candidates(monkeypatch):
-    # the query graph's search is the Python heap below SMALL_SEARCH_STATES, scipy's above:
-    # the same routes either way (a small skeleton, so both run on it)
+def test_compiled_search_gives_its_python_twins_candidates(monkeypatch):
+    # the query's search compiled and run in the interpreter: the same routes
     terr, wg, start, goal = _example()
     index = routing_index(wg, terr, VEHICLE)
-    found = []
-    for limit in (0, 10**9):
-        monkeypatch.setattr(candidates_module, "SMALL_SEARCH_STATES", limit)
-        found.append(find_candidates(index, terr, start, goal, VEHICLE, k=5))
+    found = [find_candidates(index, terr, start, goal, VEHICLE, k=5)]
+    monkeypatch.setattr(candidates_module, "_shortest_kernel", python_twin(_shortest_kernel))
+    found.append(find_candidates(index, terr, start, goal, VEHICLE, k=5))
     assert len(found[0]) == len(found[1]) >= 2
     for a, b in zip(*found, strict=True):
         assert a.weight_s == b.weight_s
