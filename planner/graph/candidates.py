@@ -509,21 +509,23 @@ def _disc_sure(
 
 
 def _attachments(
-    index: RoutingIndex, origins: np.ndarray, d_origin: np.ndarray, n_attach: int
-) -> list[list[_Attach]]:
+    index: RoutingIndex, origins: np.ndarray, d_origin: np.ndarray, n_attach: int, keep_m: float
+) -> tuple[list[list[_Attach]], bool]:
     """For each pose (``origins``, Shape (P, 2), m; its exact clearance ``d_origin`` Shape (P,),
     m): its nearest visible skeleton points, one per edge, on up to ``n_attach`` edges, nearest
-    first.
+    first; and whether the straight segment from the first pose to the second keeps ``keep_m``
+    (``_visible``'s rule), decided with them.
 
     Among a pose's 64 nearest targets (more only if none is visible), an edge's first visible
     one attaches it and the first ``n_attach`` edges so found are taken. The clearance discs
     decide most targets at once (``_disc_sure``); the others are tested together
     (``_exact_visible``), only those the answer can depend on (``_undecided``)."""
     out: list[list[_Attach]] = [[] for _ in range(len(origins))]
-    if index.tree is None:
-        return out
+    d_need, d_sure = _disc_sure(origins[0], origins[1:2], d_origin[0], d_origin[1:2], keep_m)
+    direct = bool(d_sure[0])
+    straight = None if direct else (origins[:1], origins[1:2], d_need)  # still to be tested
     todo, k = list(range(len(origins))), min(64, len(index.points))
-    while todo:
+    while todo and index.tree is not None:
         dist, idx = (x.reshape(len(todo), k) for x in index.tree.query(origins[todo], k=k))
         seg_o = np.repeat(origins[todo], k, axis=0)
         seg_t = index.points[idx.ravel()]
@@ -532,7 +534,14 @@ def _attachments(
         )
         edges, sure = index.edge_id[idx].tolist(), visible.reshape(len(todo), k).tolist()
         test = [r * k + j for r, e in enumerate(edges) for j in _undecided(e, sure[r], n_attach)]
-        if test:
+        if straight is not None:  # one exact test for all
+            ends = [
+                np.concatenate([x[test], y])
+                for x, y in zip((seg_o, seg_t, need), straight, strict=True)
+            ]
+            verdict = _exact_visible(index, *ends)
+            visible[test], direct, straight = verdict[:-1], bool(verdict[-1]), None
+        elif test:
             visible[test] = _exact_visible(index, seg_o[test], seg_t[test], need[test])
         visible = visible.reshape(len(todo), k)
         again = []
@@ -542,7 +551,9 @@ def _attachments(
             if not out[p] and k < len(index.points):
                 again.append(p)
         todo, k = again, min(4 * k, len(index.points))
-    return out
+    if straight is not None:  # no skeleton targets
+        direct = bool(_exact_visible(index, *straight)[0])
+    return out, direct
 
 
 def _undecided(edges: list[int], sure: list[bool], n_attach: int) -> list[int]:
@@ -630,6 +641,7 @@ class _Query:
     scale: np.ndarray | None = None  # per corridor id: the penalties' product (``penalise``)
     lengths: dict = field(default_factory=dict)  # (state, next) -> m
     measured: bool = False  # whether ``measure`` ran
+    penalised: bool = False  # whether ``penalise`` scaled a corridor
 
     def add(self, a, b, weight_s: float, xy: np.ndarray, cl: np.ndarray, corridor) -> None:
         self.extra.setdefault(a, []).append((b, float(weight_s), corridor))
@@ -698,6 +710,7 @@ class _Query:
             i = arrays.corridor(c)
             if i is not None:
                 self.scale[i] *= factor
+                self.penalised = True
 
     def shortest(self) -> list[int] | None:
         """Dijkstra from "S" to "G" (``_shortest_kernel``) with corridor weights scaled as
@@ -711,10 +724,12 @@ class _Query:
         if s_id < 0 or g_id < 0:
             return None
         base = arrays.base
-        scaled = (
-            base.weight_s * self.scale[base.corridor_id],
-            arrays.weight_s * self.scale[arrays.corridor_id],
-        )
+        scaled = (base.weight_s, arrays.weight_s)  # unpenalised: x * 1.0 is x
+        if self.penalised:
+            scaled = tuple(
+                w * self.scale[c]
+                for w, c in zip(scaled, (base.corridor_id, arrays.corridor_id), strict=True)
+            )
         found = _shortest_kernel(
             base.indptr, base.dst, scaled[0], arrays.indptr, arrays.dst, scaled[1], s_id, g_id,
             *work,
@@ -940,24 +955,17 @@ def _build_query(
     starts: list[_Attach],
     goals: list[_Attach],
     vehicle: Vehicle,
-    direct_keep_m: float,
-    clear_m: np.ndarray,
+    direct: bool,
 ) -> _Query:
-    """The per-query overlay: start, goal, their attachments and the pieces joining them.
-    ``clear_m``: the exact clearance (m) of start and goal, Shape (2,).
-
-    The straight start-goal segment is offered only if it keeps ``direct_keep_m`` (or its ends'
-    clearance, if less) from the boundary: it is the whole route, and the spline fitted along it
-    must keep the margin wherever the route does (``fit_spline``), so a segment grazing a corner
-    mid-way would leave a spline closer than the margin although the skeleton route keeps it."""
+    """The per-query overlay: start, goal, their attachments and the pieces joining them; the
+    straight start-goal segment if ``direct`` (``_prepare_query``)."""
     steps = _Steps(index, vehicle)
     p_start = np.array([start.x_m, start.y_m])
     p_goal = np.array([goal.x_m, goal.y_m])
     _start_steps(steps, p_start, starts)
     _goal_steps(steps, p_start, p_goal, starts, goals)
     _isolated_steps(steps, p_start, p_goal)
-    ends = (float(clear_m[0]), clear_m[1:])
-    if bool(_visible(index, p_start, p_goal[None], direct_keep_m, ends)[0]):
+    if direct:
         seg, seg_c, t_seg = steps.segment(p_start, p_goal)
         steps.add("S", "G", t_seg, seg, seg_c, DIRECT)
     return steps.query()
@@ -1076,8 +1084,13 @@ def _prepare_query(graph, territory, start, goal, vehicle, n_attach, direct_keep
         )
     poses = np.array([[start.x_m, start.y_m], [goal.x_m, goal.y_m]])
     clear_m = exact_boundary_distance(geometry_boundary_index(index.geometry), poses)
-    starts, goals = _attachments(index, poses, clear_m, n_attach)
-    return _build_query(index, start, goal, starts, goals, vehicle, direct_keep_m, clear_m)
+    # The straight start-goal segment is offered only if it keeps direct_keep_m (or its ends'
+    # clearance, if less) from the boundary: it is the whole route, and the spline fitted along
+    # it must keep the margin wherever the route does (fit_spline), so a segment grazing a
+    # corner mid-way would leave a spline closer than the margin although the skeleton route
+    # keeps it.
+    (starts, goals), direct = _attachments(index, poses, clear_m, n_attach, direct_keep_m)
+    return _build_query(index, start, goal, starts, goals, vehicle, direct)
 
 
 def find_candidates(
