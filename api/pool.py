@@ -432,10 +432,15 @@ class Scheduler:
                 if not task.future.running() and not task.future.set_running_or_notify_cancel():
                     self._release(task.client)  # cancelled while it was being picked
                     continue
-                self._start(task)
+                refused = self._start(task)
+            if refused is not None:
+                # Outside the lock: the future's callbacks may take their own locks (FairGate's,
+                # an event loop's), and those holders call into this scheduler.
+                task.future.set_exception(refused)
 
-    def _start(self, task: _Task) -> None:
-        """Hand ``task`` to the pool (with the lock held, on the dispatching thread)."""
+    def _start(self, task: _Task) -> RuntimeError | None:
+        """Hand ``task`` to the pool (with the lock held, on the dispatching thread); the error
+        to fail its future with if the pool was shut down under us (the service stopping)."""
         self._running[task] = None
         self._running_by_client[task.client] = self._running_by_client.get(task.client, 0) + 1
         task.generation, task.started, task.requeue = self._generation, time.monotonic(), False
@@ -446,13 +451,14 @@ class Scheduler:
             inner = self.executor.submit(task.fn, *task.args)
         except RuntimeError as exc:  # the pool was shut down under us (service stopping)
             self._finished(task)
-            task.future.set_exception(exc)
-            return
+            self._release(task.client)  # its place in the client's count is free again
+            return exc
         if task.kill_after_s is not None:
             task.timer = threading.Timer(task.kill_after_s, self._kill, args=(task,))
             task.timer.daemon = True
             task.timer.start()
         inner.add_done_callback(lambda f: self._done(task, f))
+        return None
 
     def _finished(self, task: _Task) -> None:
         self._running.pop(task, None)

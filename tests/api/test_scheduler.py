@@ -265,3 +265,41 @@ def test_a_waiting_task_whose_caller_gives_up_leaves_and_stop_fails_the_rest() -
         gate.set()
         s.stop()
     assert waiting.done()
+
+
+def test_a_task_the_stopped_pool_refuses_fails_outside_the_schedulers_lock() -> None:
+    """Its future's callbacks run without the scheduler's lock held: a callback that waits for a
+    lock whose holder calls into the scheduler (FairGate, an event loop) cannot deadlock."""
+
+    def shut() -> ThreadPoolExecutor:
+        executor = ThreadPoolExecutor(max_workers=1)
+        executor.shutdown()
+        return executor
+
+    s = Scheduler("t", shut, capacity=1, max_pending=2)
+    free: list[bool] = []
+
+    def probe(_: Future) -> None:
+        # Another thread tries the lock, as a caller of ``submit`` would.
+        got = threading.Event()
+
+        def take() -> None:
+            if s._cv.acquire(timeout=2.0):
+                s._cv.release()
+                got.set()
+
+        t = threading.Thread(target=take)
+        t.start()
+        t.join()
+        free.append(got.is_set())
+
+    try:
+        f = s.submit("a", lambda: 1)
+        f.add_done_callback(probe)
+        with pytest.raises(RuntimeError, match="shutdown"):
+            f.result(timeout=10)
+        _wait(lambda: free)
+        assert free == [True]
+        assert s.load == 0
+    finally:
+        s.stop()
