@@ -640,7 +640,6 @@ class _Query:
     compiled: tuple | None = None  # Query._search_arrays, once the overlay is complete
     scale: np.ndarray | None = None  # per corridor id: the penalties' product (``penalise``)
     lengths: dict = field(default_factory=dict)  # (state, next) -> m
-    measured: bool = False  # whether ``measure`` ran
     penalised: bool = False  # whether ``penalise`` scaled a corridor
 
     def add(self, a, b, weight_s: float, xy: np.ndarray, cl: np.ndarray, corridor) -> None:
@@ -677,11 +676,7 @@ class _Query:
 
     def measure(self, steps: Iterable[tuple]) -> None:
         """Sample the straight segments among ``steps`` ((state, next) pairs) not sampled yet and
-        measure their clearance, all in one exact distance query; from the second call on
-        (a second route: k > 1 routes use most of them) every segment left at once."""
-        if self.measured:
-            steps = self.pieces
-        self.measured = True
+        measure their clearance, all in one exact distance query."""
         todo = [key for key in steps if key in self.pieces and self.pieces[key][1] is None]
         if not todo:
             return
