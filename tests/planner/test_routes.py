@@ -33,6 +33,7 @@ from planner.graph.candidates import (
 )
 from planner.graph.skeleton import build_skeleton
 from planner.graph.weights import speed_on_curvature_mps, turn_cost_s, turn_radius_m
+from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
 
 VEHICLE = Vehicle()
 
@@ -767,3 +768,35 @@ def test_compiled_search_gives_its_python_twins_candidates(monkeypatch):
     for a, b in zip(*found, strict=True):
         assert a.weight_s == b.weight_s
         np.testing.assert_array_equal(a.points, b.points)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_attachments_are_the_first_visible_target_of_each_edge(seed):
+    # the search tests only the targets its answer can depend on, both poses and the straight
+    # segment between them in one batch; testing every one of a pose's 64 nearest targets on
+    # its own (``_visible``) and taking each edge's first visible one, on the first n_attach
+    # edges, gives the same attachments, and ``_visible`` says the same of the straight segment
+    geom = _random_room(seed)
+    index = routing_index(build_skeleton(geom, sample_spacing_m=0.1), geom, VEHICLE)
+    bindex = geometry_boundary_index(index.geometry)
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform((0.0, 0.0), (30.0, 16.0), (400, 2))
+    pts = pts[shapely.contains_xy(geom, pts[:, 0], pts[:, 1])][:40].reshape(-1, 2, 2)
+    for n_attach in (1, 4):
+        for poses in pts:
+            clear = exact_boundary_distance(bindex, poses)
+            found, direct = candidates_module._attachments(index, poses, clear, n_attach, 0.1)
+            for pose, atts in zip(poses, found, strict=True):
+                truth: dict = {}
+                k = 64  # more only if none of them is visible
+                while not truth and k < 4 * len(index.points):
+                    _, idx = index.tree.query(pose, k=min(k, len(index.points)))
+                    vis = candidates_module._visible(index, pose, index.points[idx])
+                    for i in idx[vis]:
+                        edge = tuple(index.refs[i, :2].tolist())
+                        if edge not in truth and len(truth) < n_attach:
+                            truth[edge] = int(i)
+                    k *= 4
+                assert {(a.u, a.v): a.row for a in atts} == truth
+                assert [a.distance_m for a in atts] == sorted(a.distance_m for a in atts)
+            assert direct == bool(candidates_module._visible(index, *poses[:1], poses[1:], 0.1)[0])
