@@ -307,8 +307,13 @@ class RoutingIndex:
 
     def part_of(self, x: float, y: float) -> int:
         """Index of the territory part holding (x, y) (m), -1 if none."""
-        hit = np.flatnonzero(shapely.intersects_xy(self.parts, x, y))
-        return int(hit[0]) if len(hit) else -1
+        return int(self.parts_of(np.array([[x, y]]))[0])
+
+    def parts_of(self, xy: np.ndarray) -> np.ndarray:
+        """Index of the (first) territory part holding each point (Shape (N, 2), m), -1 if
+        none. Shape (N,)."""
+        hit = shapely.intersects_xy(self.parts[:, None], xy[:, 0], xy[:, 1])
+        return np.where(hit.any(axis=0), hit.argmax(axis=0), -1)
 
 
 def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> RoutingIndex:
@@ -1069,15 +1074,17 @@ def _prepare_query(graph, territory, start, goal, vehicle, n_attach, direct_keep
         )
     geom = _geometry(territory)
     shapely.prepare(geom)
-    _check_pose(territory, geom, start, "start")
-    _check_pose(territory, geom, goal, "goal")
+    poses = np.array([[start.x_m, start.y_m], [goal.x_m, goal.y_m]])
+    if not shapely.contains_xy(geom, poses[:, 0], poses[:, 1]).all():  # one of them explains
+        _check_pose(territory, geom, start, "start")
+        _check_pose(territory, geom, goal, "goal")
     index = _index_for(graph, territory, vehicle)
-    if index.part_of(start.x_m, start.y_m) != index.part_of(goal.x_m, goal.y_m):
+    part = index.parts_of(poses)
+    if part[0] != part[1]:
         raise NoPath(
             "start and goal lie in different, unconnected parts of the useful territory: no "
             "collision-free path joins them for this vehicle and localisation precision"
         )
-    poses = np.array([[start.x_m, start.y_m], [goal.x_m, goal.y_m]])
     clear_m = exact_boundary_distance(geometry_boundary_index(index.geometry), poses)
     # The straight start-goal segment is offered only if it keeps direct_keep_m (or its ends'
     # clearance, if less) from the boundary: it is the whole route, and the spline fitted along
