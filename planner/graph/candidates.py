@@ -548,11 +548,10 @@ def _attachments(
             visible[test], direct, straight = verdict[:-1], bool(verdict[-1]), None
         elif test:
             visible[test] = _exact_visible(index, seg_o[test], seg_t[test], need[test])
-        visible = visible.reshape(len(todo), k)
+        visible = visible.reshape(len(todo), k).tolist()
         again = []
         for row, p in enumerate(todo):
-            vis = visible[row]
-            out[p] = _first_per_edge(index, dist[row][vis], idx[row][vis], n_attach)
+            out[p] = _first_per_edge(index, dist[row], idx[row], edges[row], visible[row], n_attach)
             if not out[p] and k < len(index.points):
                 again.append(p)
         todo, k = again, min(4 * k, len(index.points))
@@ -581,19 +580,36 @@ def _undecided(edges: list[int], sure: list[bool], n_attach: int) -> list[int]:
 
 
 def _first_per_edge(
-    index: RoutingIndex, dist: np.ndarray, idx: np.ndarray, n_attach: int
+    index: RoutingIndex,
+    dist: np.ndarray,
+    idx: np.ndarray,
+    edges: list[int],
+    visible: list[bool],
+    n_attach: int,
 ) -> list[_Attach]:
-    """The first of each edge among visible targets ``idx`` (Shape (K,), nearest first, at
-    ``dist`` m) on the first ``n_attach`` edges so found, as attachments by distance."""
-    found: dict[tuple[int, int], _Attach] = {}
-    refs = index.refs[idx].tolist()
-    xy = index.points[idx].tolist()
-    for d, i, (u, v, j), p in zip(dist.tolist(), idx.tolist(), refs, xy, strict=True):
-        if (u, v) not in found:
-            found[(u, v)] = _Attach(u, v, j, (p[0], p[1]), d, i)
-            if len(found) >= n_attach:
+    """The first visible target of each edge among ``idx`` (Shape (K,), nearest first, at
+    ``dist`` m; their edge ids ``edges`` and visibility ``visible``), on the first ``n_attach``
+    edges so found, as attachments by distance."""
+    seen: set[int] = set()
+    take = []
+    for col, (e, ok) in enumerate(zip(edges, visible, strict=True)):
+        if ok and e not in seen:
+            seen.add(e)
+            take.append(col)
+            if len(take) >= n_attach:
                 break
-    return sorted(found.values(), key=lambda a: a.distance_m)
+    rows = idx[take]
+    found = [
+        _Attach(u, v, j, (p[0], p[1]), d, i)
+        for (u, v, j), p, d, i in zip(
+            index.refs[rows].tolist(),
+            index.points[rows].tolist(),
+            dist[take].tolist(),
+            rows.tolist(),
+            strict=True,
+        )
+    ]
+    return sorted(found, key=lambda a: a.distance_m)
 
 
 def _segment_samples(ends: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, list[int]]:
