@@ -112,7 +112,8 @@ CY_R_DES = CY_R_OBS + 3  # 3: r_des of the previous cycle
 CY_SATURATED = CY_R_DES + 3
 CY_SINCE_CLIP = CY_SATURATED + 1
 CY_SUMS = CY_SINCE_CLIP + 1  # the summaries' accumulators, SM_* order up to SM_MAX_SPRING
-CY_CYCLE = CY_SUMS + SM_MAX_SPRING + 1  # the control cycle it was taken at (before its step)
+N_SUMS = SM_MAX_SPRING + 1  # the summaries carried (SM_N_REC and SM_DIVERGED among them are not)
+CY_CYCLE = CY_SUMS + N_SUMS  # the control cycle it was taken at (before its step)
 N_CARRY = CY_CYCLE + 1
 
 # Lane metadata columns.
@@ -171,6 +172,7 @@ def _run_lane(
     mp,
     dt,
     hold_steps,
+    n0,
     n_steps,
     record_every,
     stop_on_rollover,
@@ -182,22 +184,26 @@ def _run_lane(
     ck_every,
     ck_out,
 ):
-    """Simulate one lane.
+    """Simulate one lane from control cycle ``n0`` to ``n_steps``.
 
     ref_pose, ref_vel, ref_acc: Shape (n_steps + 1 - n0, 3) each, the reference of cycles
     n0..n_steps (views of the lane's ``Reference``, never copied); rec: Shape
     (K, N_REC), written row by row; summ: Shape (N_SUMMARY,), written. ``hold_steps``: how many
     control cycles a clip or slip counts as saturation (``_hold_steps``). ``stop_breach``: end at
     the first cycle with some F_z < F_safe; ``slip_stop``: end once the slip time exceeds it (s;
-    inf = never). ``carry_in``: Shape (N_CARRY,), the loop state to start from at its cycle n0
+    inf = never). ``carry_in``: Shape (N_CARRY,), the loop state to start from at cycle ``n0``
     (``CY_*``; ``_rest_carry`` for a start at rest on the reference's first row). ``ck_out``: Shape
     (M, N_CARRY), row n // ck_every written with the loop state at the start of every cycle n
     that is a multiple of ``ck_every`` (0 = none) and lies below M × ck_every.
 
-    Parameters, state and controller memory live in tuples and scalars inside the loop, and the
-    summaries in locals until the end (see ``model.vehicle_tuple``). The loop state always comes
-    from ``carry_in``: a start at rest built here, in a branch, redefined some thirty locals and
-    took a third of this kernel's compile time.
+    Parameters, state and controller memory live in tuples and scalars inside the loop (see
+    ``model.vehicle_tuple``); the summaries' accumulators live in ``summ`` itself, in the carry's
+    order, so that taking them in and storing them are loops, not a statement per entry: numba's
+    compile time grows with the statements of a function, and spelt out, those were a quarter of
+    this kernel's. The saturation hold and the step count are counted in floats (exact) for the
+    same reason: ``int()`` compiles a function of its own. Everything always starts from
+    ``carry_in``: a start at rest built here, in a branch, redefined some thirty locals and took a
+    third of this kernel's compile time.
     """
     pt = vehicle_tuple(p)
     bt = burden_tuple(bp)
@@ -219,28 +225,13 @@ def _run_lane(
     # Whether a command was clipped (motor) or slipped (traction) within the controller's hold
     # time: its anti-windup needs it, because r_obs then is not the answer to its command.
     saturated = cin[CY_SATURATED] != 0.0
-    since_clip = int(cin[CY_SINCE_CLIP])
-    sum_sq_pos = cin[CY_SUMS + SM_SUM_SQ_POS]
-    max_pos = cin[CY_SUMS + SM_MAX_POS]
-    max_pos_t = cin[CY_SUMS + SM_MAX_POS_T]
-    sum_sq_ori = cin[CY_SUMS + SM_SUM_SQ_ORI]
-    max_ori = cin[CY_SUMS + SM_MAX_ORI]
-    n_err = cin[CY_SUMS + SM_N_ERR]
-    min_fz = cin[CY_SUMS + SM_MIN_FZ]
-    min_fz_t = cin[CY_SUMS + SM_MIN_FZ_T]
-    min_fz_wheel = cin[CY_SUMS + SM_MIN_FZ_WHEEL]
-    fsafe_t = cin[CY_SUMS + SM_FSAFE_T]
-    roll_t = cin[CY_SUMS + SM_ROLL_T]
-    slip_t = cin[CY_SUMS + SM_SLIP_T]
-    energy = cin[CY_SUMS + SM_ENERGY]
-    max_traction = cin[CY_SUMS + SM_MAX_TRACTION]
-    max_spring = cin[CY_SUMS + SM_MAX_SPRING]
-    steps = int(cin[CY_SUMS + SM_STEPS])
-    n0 = int(cin[CY_CYCLE])
-    breach_stop = 0.0
+    since_clip = cin[CY_SINCE_CLIP]
+    for j in range(N_SUMS):
+        summ[j] = cin[CY_SUMS + j]
     n_rec = 0
     diverged = False
     stopped = False
+    breach_stop = 0.0
     for n in range(n0, n_steps + 1):
         if ck_every > 0 and n % ck_every == 0 and n // ck_every < ck_out.shape[0]:
             # The loop state between cycles, the layout of carry_in above.
@@ -254,22 +245,10 @@ def _run_lane(
                 row[CY_R_DES + j] = r_des[j]
             row[CY_SATURATED] = 1.0 if saturated else 0.0
             row[CY_SINCE_CLIP] = since_clip
-            row[CY_SUMS + SM_SUM_SQ_POS] = sum_sq_pos
-            row[CY_SUMS + SM_MAX_POS] = max_pos
-            row[CY_SUMS + SM_MAX_POS_T] = max_pos_t
-            row[CY_SUMS + SM_SUM_SQ_ORI] = sum_sq_ori
-            row[CY_SUMS + SM_MAX_ORI] = max_ori
-            row[CY_SUMS + SM_N_ERR] = n_err
-            row[CY_SUMS + SM_MIN_FZ] = min_fz
-            row[CY_SUMS + SM_MIN_FZ_T] = min_fz_t
-            row[CY_SUMS + SM_MIN_FZ_WHEEL] = min_fz_wheel
-            row[CY_SUMS + SM_FSAFE_T] = fsafe_t
-            row[CY_SUMS + SM_ROLL_T] = roll_t
-            row[CY_SUMS + SM_SLIP_T] = slip_t
-            row[CY_SUMS + SM_ENERGY] = energy
-            row[CY_SUMS + SM_MAX_TRACTION] = max_traction
-            row[CY_SUMS + SM_MAX_SPRING] = max_spring
-            row[CY_SUMS + SM_STEPS] = steps
+            for j in range(N_SUMS):
+                # Not the run's own rows and divergence: those are not carried (NaN).
+                if j != SM_N_REC and j != SM_DIVERGED:
+                    row[CY_SUMS + j] = summ[j]
             row[CY_CYCLE] = n
         ri = n - n0
         t = n * dt
@@ -280,14 +259,14 @@ def _run_lane(
         if not (math.isfinite(perr) and math.isfinite(oerr)):
             diverged = True
             break
-        sum_sq_pos += perr * perr
-        sum_sq_ori += oerr * oerr
-        n_err += 1.0
-        if perr > max_pos:
-            max_pos = perr
-            max_pos_t = t
-        if abs(oerr) > max_ori:
-            max_ori = abs(oerr)
+        summ[SM_SUM_SQ_POS] += perr * perr
+        summ[SM_SUM_SQ_ORI] += oerr * oerr
+        summ[SM_N_ERR] += 1.0
+        if perr > summ[SM_MAX_POS]:
+            summ[SM_MAX_POS] = perr
+            summ[SM_MAX_POS_T] = t
+        if abs(oerr) > summ[SM_MAX_ORI]:
+            summ[SM_MAX_ORI] = abs(oerr)
         if n == n_steps:
             break
         forces, r_des, r_def, memory = controller_step_tuple(
@@ -326,12 +305,12 @@ def _run_lane(
             if abs(command[i]) > f_motor:
                 saturated = True
             fz = aux[A_VERTICAL + i]
-            if fz < min_fz:
-                min_fz = fz
-                min_fz_t = t
-                min_fz_wheel = i
-            if fz < f_safe and math.isnan(fsafe_t):
-                fsafe_t = t
+            if fz < summ[SM_MIN_FZ]:
+                summ[SM_MIN_FZ] = fz
+                summ[SM_MIN_FZ_T] = t
+                summ[SM_MIN_FZ_WHEEL] = i
+            if fz < f_safe and math.isnan(summ[SM_FSAFE_T]):
+                summ[SM_FSAFE_T] = t
             if fz < 0.0:
                 rolled = True
             if aux[A_SLIP + i] > 0.5:
@@ -340,31 +319,31 @@ def _run_lane(
             if math.isfinite(mu):
                 cap = mu * fz
                 use = abs(drive) / cap if cap > 0.0 else (np.inf if drive != 0.0 else 0.0)
-                if use > max_traction:
-                    max_traction = use
+                if use > summ[SM_MAX_TRACTION]:
+                    summ[SM_MAX_TRACTION] = use
             # Rim speed: contact-point velocity Ṡ + q̇3 e_z × (−x_i) along f_i = (−e_y, e_x).
             ca = frames[4 * i + F_CA]
             sa = frames[4 * i + F_SA]
             vcx = state[S_VX] + state[S_W] * frames[4 * i + F_Y]
             vcy = state[S_VX + 1] - state[S_W] * frames[4 * i + F_X]
             power += drive * (vcx * -sa + vcy * ca)
-        energy += abs(power) * dt
+        summ[SM_ENERGY] += abs(power) * dt
         if slipping:
             saturated = True
-            slip_t += dt
-        since_clip = 0 if saturated else since_clip + 1
+            summ[SM_SLIP_T] += dt
+        since_clip = 0.0 if saturated else since_clip + 1.0
         saturated = since_clip <= hold_steps
-        if abs(aux[A_SPRING]) > max_spring:
-            max_spring = abs(aux[A_SPRING])
-        if rolled and math.isnan(roll_t):
-            roll_t = t
+        if abs(aux[A_SPRING]) > summ[SM_MAX_SPRING]:
+            summ[SM_MAX_SPRING] = abs(aux[A_SPRING])
+        if rolled and math.isnan(summ[SM_ROLL_T]):
+            summ[SM_ROLL_T] = t
         r_obs = (
             (new_state[S_VX] - state[S_VX]) / dt,
             (new_state[S_VY] - state[S_VY]) / dt,
             (new_state[S_W] - state[S_W]) / dt,
         )
         stopping = rolled and stop_on_rollover
-        if (stop_breach and min_fz < f_safe) or slip_t > slip_stop:
+        if (stop_breach and summ[SM_MIN_FZ] < f_safe) or summ[SM_SLIP_T] > slip_stop:
             # The run has already failed its pass criterion; the rest would not change that.
             stopping = True
             breach_stop = 1.0
@@ -387,30 +366,12 @@ def _run_lane(
             rec[n_rec, R_BURDEN] = state[S_BX]
             rec[n_rec, R_BURDEN + 1] = state[S_BY]
             n_rec += 1
-        steps += 1
+        summ[SM_STEPS] += 1.0
         if stopping:
             stopped = True
             break
         state = new_state
-    for j in range(N_SUMMARY):
-        summ[j] = 0.0
-    summ[SM_SUM_SQ_POS] = sum_sq_pos
-    summ[SM_MAX_POS] = max_pos
-    summ[SM_MAX_POS_T] = max_pos_t
-    summ[SM_SUM_SQ_ORI] = sum_sq_ori
-    summ[SM_MAX_ORI] = max_ori
-    summ[SM_N_ERR] = n_err
-    summ[SM_MIN_FZ] = min_fz
-    summ[SM_MIN_FZ_T] = min_fz_t
-    summ[SM_MIN_FZ_WHEEL] = min_fz_wheel
-    summ[SM_FSAFE_T] = fsafe_t
-    summ[SM_ROLL_T] = roll_t
-    summ[SM_SLIP_T] = slip_t
-    summ[SM_ENERGY] = energy
-    summ[SM_MAX_TRACTION] = max_traction
-    summ[SM_MAX_SPRING] = max_spring
     summ[SM_BREACH_STOP] = breach_stop
-    summ[SM_STEPS] = steps
     summ[SM_N_REC] = n_rec
     summ[SM_DIVERGED] = 1.0 if diverged else 0.0
     summ[SM_STOPPED] = 1.0 if stopped else 0.0
@@ -461,6 +422,7 @@ def _run_lanes(
             mp[k],
             dts[k],
             holds[k],
+            n0,
             n,
             record_every,
             stop,
