@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from dynamics.jit import INLINED, INNER
@@ -180,13 +181,6 @@ def _vertical_forces(fr, weight, mom_x, mom_y):
 
 
 @njit(**INLINED, error_model="numpy")
-def _wheel_frame(c, s, cw, sw, bx, by):
-    """One wheel's ``F_*`` block at yaw (cos, sin) = (c, s): body angle (cw, sw), contact (bx, by)
-    in the body frame (m)."""
-    return c * cw - s * sw, s * cw + c * sw, -(c * bx - s * by), -(s * bx + c * by)
-
-
-@njit(**INLINED, error_model="numpy")
 def wheel_frames_tuple(p, q3):
     """World-frame wheel geometry at yaw q3, layout ``F_*`` (tuple of N_FRAME floats).
 
@@ -194,12 +188,18 @@ def wheel_frames_tuple(p, q3):
     """
     c = math.cos(q3)
     s = math.sin(q3)
-    # Angle addition instead of two more trig calls per wheel: this runs 4× per RK4 step.
+    # Angle addition instead of two more trig calls per wheel: this runs 4× per RK4 step. Per
+    # wheel i with body angle (cw, sw) and body-frame contact (bx, by): e_i = (c cw − s sw,
+    # s cw + c sw), then (X, Y) = −R(q3) (bx, by).
+    cw0, cw1, cw2 = WHEEL_COS
+    sw0, sw1, sw2 = WHEEL_SIN
+    bx0, bx1, bx2 = p[P_WHEEL_X], p[P_WHEEL_X + 1], p[P_WHEEL_X + 2]
+    by0, by1, by2 = p[P_WHEEL_Y], p[P_WHEEL_Y + 1], p[P_WHEEL_Y + 2]
     return (
-        _wheel_frame(c, s, WHEEL_COS[0], WHEEL_SIN[0], p[P_WHEEL_X], p[P_WHEEL_Y])
-        + _wheel_frame(c, s, WHEEL_COS[1], WHEEL_SIN[1], p[P_WHEEL_X + 1], p[P_WHEEL_Y + 1])
-        + _wheel_frame(c, s, WHEEL_COS[2], WHEEL_SIN[2], p[P_WHEEL_X + 2], p[P_WHEEL_Y + 2])
-    )
+        c * cw0 - s * sw0, s * cw0 + c * sw0, -(c * bx0 - s * by0), -(s * bx0 + c * by0),
+        c * cw1 - s * sw1, s * cw1 + c * sw1, -(c * bx1 - s * by1), -(s * bx1 + c * by1),
+        c * cw2 - s * sw2, s * cw2 + c * sw2, -(c * bx2 - s * by2), -(s * bx2 + c * by2),
+    )  # fmt: skip
 
 
 @njit(**INNER, error_model="numpy")
@@ -215,12 +215,6 @@ def store_frames(fr, out):
         out[i, 3] = ca
         out[i, 4] = fr[4 * i + F_X]
         out[i, 5] = fr[4 * i + F_Y]
-
-
-@njit(**INLINED, error_model="numpy")
-def _yaw_moment(fx, fy, x, y):
-    """z moment about the mass centre of a horizontal force (fx, fy) at a contact, F × x_i."""
-    return fx * y - fy * x
 
 
 @njit(**INLINED, error_model="numpy")
@@ -248,7 +242,8 @@ def inverse_dynamics_tuple(p, fr, q3dot, ax, ay, q3ddot, gravity):
     fx0, fy0 = -fr[F_SA], fr[F_CA]
     fx1, fy1 = -fr[4 + F_SA], fr[4 + F_CA]
     fx2, fy2 = -fr[8 + F_SA], fr[8 + F_CA]
-    # Drive block: horizontal force balance and the yaw moment (F_e,i = 0 for omni wheels).
+    # Drive block: horizontal force balance and the yaw moment (F_e,i = 0 for omni wheels); the
+    # z moment about the mass centre of a horizontal force (fx, fy) at a contact is F × x_i.
     f0, f1, f2 = _solve3(
         fx0,
         fx1,
@@ -256,9 +251,9 @@ def inverse_dynamics_tuple(p, fr, q3dot, ax, ay, q3ddot, gravity):
         fy0,
         fy1,
         fy2,
-        _yaw_moment(fx0, fy0, fr[F_X], fr[F_Y]),
-        _yaw_moment(fx1, fy1, fr[4 + F_X], fr[4 + F_Y]),
-        _yaw_moment(fx2, fy2, fr[8 + F_X], fr[8 + F_Y]),
+        fx0 * fr[F_Y] - fy0 * fr[F_X],
+        fx1 * fr[4 + F_Y] - fy1 * fr[4 + F_X],
+        fx2 * fr[8 + F_Y] - fy2 * fr[8 + F_X],
         m * ax,
         m * ay,
         p[P_THETA33] * q3ddot,
@@ -272,12 +267,6 @@ def inverse_dynamics_tuple(p, fr, q3dot, ax, ay, q3ddot, gravity):
 
 
 @njit(**INLINED, error_model="numpy")
-def _contact_force(a, d, ca, sa):
-    """Horizontal force (fx, fy) at a contact from its components along e_i (a) and f_i (d)."""
-    return a * ca + d * -sa, a * sa + d * ca
-
-
-@njit(**INLINED, error_model="numpy")
 def realized_motion_tuple(p, fr, q3dot, d0, d1, d2, a0, a1, a2):
     """Eq. (2) by value: ``(ax, ay, q3ddot, F_z,A, F_z,B, F_z,C)``.
 
@@ -286,9 +275,10 @@ def realized_motion_tuple(p, fr, q3dot, d0, d1, d2, a0, a1, a2):
     """
     m = p[P_MASS]
     h = p[P_COM_HEIGHT]
-    fx0, fy0 = _contact_force(a0, d0, fr[F_CA], fr[F_SA])
-    fx1, fy1 = _contact_force(a1, d1, fr[4 + F_CA], fr[4 + F_SA])
-    fx2, fy2 = _contact_force(a2, d2, fr[8 + F_CA], fr[8 + F_SA])
+    # The horizontal force at each contact from its components along e_i (a) and f_i (d).
+    fx0, fy0 = a0 * fr[F_CA] + d0 * -fr[F_SA], a0 * fr[F_SA] + d0 * fr[F_CA]
+    fx1, fy1 = a1 * fr[4 + F_CA] + d1 * -fr[4 + F_SA], a1 * fr[4 + F_SA] + d1 * fr[4 + F_CA]
+    fx2, fy2 = a2 * fr[8 + F_CA] + d2 * -fr[8 + F_SA], a2 * fr[8 + F_SA] + d2 * fr[8 + F_CA]
     # Sums from 0.0 in wheel order, as the loop form had them (the same rounding, signed zeros).
     fx_sum = ((0.0 + fx0) + fx1) + fx2
     fy_sum = ((0.0 + fy0) + fy1) + fy2
@@ -296,9 +286,8 @@ def realized_motion_tuple(p, fr, q3dot, d0, d1, d2, a0, a1, a2):
     mom_x = ((0.0 + fy0 * h) + fy1 * h) + fy2 * h
     mom_y = ((0.0 - fx0 * h) - fx1 * h) - fx2 * h
     mom_z = (
-        (0.0 + _yaw_moment(fx0, fy0, fr[F_X], fr[F_Y]))
-        + _yaw_moment(fx1, fy1, fr[4 + F_X], fr[4 + F_Y])
-    ) + _yaw_moment(fx2, fy2, fr[8 + F_X], fr[8 + F_Y])
+        (0.0 + (fx0 * fr[F_Y] - fy0 * fr[F_X])) + (fx1 * fr[4 + F_Y] - fy1 * fr[4 + F_X])
+    ) + (fx2 * fr[8 + F_Y] - fy2 * fr[8 + F_X])
     q3ddot = mom_z / p[P_THETA33]
     ldot_x, ldot_y = _ldot(p, fr, q3dot, q3ddot)
     z0, z1, z2 = _vertical_forces(fr, m * p[P_GRAVITY], ldot_x - mom_x, ldot_y - mom_y)
@@ -322,7 +311,7 @@ def spring_force(p, bp, state, c, s):
     """
     if bp[B_ENABLED] == 0.0:
         return 0.0, 0.0, 0.0
-    w = int(bp[B_WHEEL])
+    w = np.int64(bp[B_WHEEL])
     cx, cy = contact_point(p, c, s, w, state[S_X], state[S_Y])
     dx = state[S_BX] - cx
     dy = state[S_BY] - cy
@@ -375,7 +364,7 @@ def plant_derivative_tuple(p, bp, state, u0, u1, u2):
     # The spring acts at the burden's wheel: split it along that wheel's e and f.
     frames = wheel_frames_tuple(p, state[S_Q3])
     sfx, sfy, tension = spring_force(p, bp, state, frames[F_CA], frames[F_SA])
-    w = int(bp[B_WHEEL])
+    w = np.int64(bp[B_WHEEL])
     ca = frames[4 * w + F_CA]
     sa = frames[4 * w + F_SA]
     # The vehicle feels the reaction of the force on the burden.
@@ -407,7 +396,7 @@ def plant_derivative_tuple(p, bp, state, u0, u1, u2):
         fr0, slip0, change0 = _traction(u0, fmax, mu, acc[3], fr0)
         fr1, slip1, change1 = _traction(u1, fmax, mu, acc[4], fr1)
         fr2, slip2, change2 = _traction(u2, fmax, mu, acc[5], fr2)
-        if max(max(max(0.0, change0), change1), change2) <= _SLIP_TOL_N:
+        if not (change0 > _SLIP_TOL_N or change1 > _SLIP_TOL_N or change2 > _SLIP_TOL_N):
             break
     if bp[B_ENABLED] != 0.0:
         mb = bp[B_MASS]
@@ -466,11 +455,6 @@ def rk4_step_tuple(p, bp, state, u0, u1, u2, dt):
 
 
 @njit(**INLINED, error_model="numpy")
-def _sigma(z):
-    return z / (1.0 + abs(z))
-
-
-@njit(**INLINED, error_model="numpy")
 def _rfpt6_pair(r0, r1, d0, d1, o0, o1, k, b, a, eps):
     """Variant (6) on the position block: r_def (r0, r1), r_des (d0, d1), r_obs (o0, o1)."""
     h0 = o0 - d0
@@ -478,7 +462,8 @@ def _rfpt6_pair(r0, r1, d0, d1, o0, o1, k, b, a, eps):
     norm = math.sqrt((0.0 + h0 * h0) + h1 * h1)
     if norm < eps or norm == 0.0:
         return r0, r1
-    bt = b * _sigma(a * norm)
+    z = a * norm
+    bt = b * (z / (1.0 + abs(z)))
     return (1.0 + bt) * r0 + bt * k * h0 / norm, (1.0 + bt) * r1 + bt * k * h1 / norm
 
 
@@ -489,7 +474,8 @@ def _rfpt6_single(r, d, o, k, b, a, eps):
     norm = math.sqrt(0.0 + h * h)
     if norm < eps or norm == 0.0:
         return r
-    bt = b * _sigma(a * norm)
+    z = a * norm
+    bt = b * (z / (1.0 + abs(z)))
     return (1.0 + bt) * r + bt * k * h / norm
 
 
@@ -541,7 +527,7 @@ def controller_step_tuple(
         forces (F_f,A..C, F_z,A..C by eq. (1) of the model at r_def, N), r_des, r_def (3 each) and
         the new memory (tuple of N_CONTROL_STATE).
     """
-    kind = int(cp[C_KIND])
+    kind = cp[C_KIND]  # the float code, compared as it is (int() compiles a function of its own)
     i0 = memory[M_INTEGRAL]
     i1 = memory[M_INTEGRAL + 1]
     i2 = memory[M_INTEGRAL + 2]

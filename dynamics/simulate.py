@@ -243,7 +243,7 @@ def _run_lane(
             for j in range(3):
                 row[CY_R_OBS + j] = r_obs[j]
                 row[CY_R_DES + j] = r_des[j]
-            row[CY_SATURATED] = 1.0 if saturated else 0.0
+            row[CY_SATURATED] = saturated  # a bool stored as 1.0 or 0.0
             row[CY_SINCE_CLIP] = since_clip
             for j in range(N_SUMS):
                 # Not the run's own rows and divergence: those are not carried (NaN).
@@ -373,8 +373,8 @@ def _run_lane(
         state = new_state
     summ[SM_BREACH_STOP] = breach_stop
     summ[SM_N_REC] = n_rec
-    summ[SM_DIVERGED] = 1.0 if diverged else 0.0
-    summ[SM_STOPPED] = 1.0 if stopped else 0.0
+    summ[SM_DIVERGED] = diverged
+    summ[SM_STOPPED] = stopped
 
 
 #: The lane kernel (dispatcher): the last and largest kernel a first plan compiles, which
