@@ -16,7 +16,10 @@ they ran at the same speed but made a fresh install compile the simulation loop 
 long (≈ 11 s vs 6 s CPU), all of it re-inlining and re-typing the same helpers at every call
 site (measured with ``bench/sim_throughput.py`` and the first call of ``simulate``). Each is
 written once, per wheel where the equations are per wheel, and the big forms have one call site
-each, so the inlined loop stays as small as it can.
+each, so the inlined loop stays as small as it can. A fresh install's compile time grows with
+the numba IR statements compiled (about 1 ms each, typing and lowering) and by some 20-40 ms per
+compiled function (``bench/lane_compile.py``): a formula of a line or two, or one used at a single
+call site, is written into its caller instead of being a helper of its own.
 
 The flat layouts (``S_*`` state, ``B_*`` burden, ``A_*`` plant outputs, ``C_*`` controller
 parameters, ``M_*`` controller memory, ``F_*`` wheel frames) are defined here, beside the code
@@ -285,9 +288,10 @@ def realized_motion_tuple(p, fr, q3dot, d0, d1, d2, a0, a1, a2):
     # F_ABCef: moment about the mass centre of a horizontal force at the contact, F × x_i.
     mom_x = ((0.0 + fy0 * h) + fy1 * h) + fy2 * h
     mom_y = ((0.0 - fx0 * h) - fx1 * h) - fx2 * h
-    mom_z = (
-        (0.0 + (fx0 * fr[F_Y] - fy0 * fr[F_X])) + (fx1 * fr[4 + F_Y] - fy1 * fr[4 + F_X])
-    ) + (fx2 * fr[8 + F_Y] - fy2 * fr[8 + F_X])
+    mz0 = fx0 * fr[F_Y] - fy0 * fr[F_X]
+    mz1 = fx1 * fr[4 + F_Y] - fy1 * fr[4 + F_X]
+    mz2 = fx2 * fr[8 + F_Y] - fy2 * fr[8 + F_X]
+    mom_z = ((0.0 + mz0) + mz1) + mz2
     q3ddot = mom_z / p[P_THETA33]
     ldot_x, ldot_y = _ldot(p, fr, q3dot, q3ddot)
     z0, z1, z2 = _vertical_forces(fr, m * p[P_GRAVITY], ldot_x - mom_x, ldot_y - mom_y)
@@ -455,31 +459,6 @@ def rk4_step_tuple(p, bp, state, u0, u1, u2, dt):
 
 
 @njit(**INLINED, error_model="numpy")
-def _rfpt6_pair(r0, r1, d0, d1, o0, o1, k, b, a, eps):
-    """Variant (6) on the position block: r_def (r0, r1), r_des (d0, d1), r_obs (o0, o1)."""
-    h0 = o0 - d0
-    h1 = o1 - d1
-    norm = math.sqrt((0.0 + h0 * h0) + h1 * h1)
-    if norm < eps or norm == 0.0:
-        return r0, r1
-    z = a * norm
-    bt = b * (z / (1.0 + abs(z)))
-    return (1.0 + bt) * r0 + bt * k * h0 / norm, (1.0 + bt) * r1 + bt * k * h1 / norm
-
-
-@njit(**INLINED, error_model="numpy")
-def _rfpt6_single(r, d, o, k, b, a, eps):
-    """Variant (6) on the orientation block (a 1-vector, so ‖h‖ = |h|)."""
-    h = o - d
-    norm = math.sqrt(0.0 + h * h)
-    if norm < eps or norm == 0.0:
-        return r
-    z = a * norm
-    bt = b * (z / (1.0 + abs(z)))
-    return (1.0 + bt) * r + bt * k * h / norm
-
-
-@njit(**INLINED, error_model="numpy")
 def _rfpt5(r, d, o, k, b, a):
     """Variant (5) on one component: r_def r, r_des d, r_obs o."""
     return (r + k) * (1.0 + b * math.tanh(a * (o - d))) - k
@@ -558,20 +537,24 @@ def controller_step_tuple(
         r1 = _rfpt5(p1, d1, r_obs[1], cp[C_K_POS], cp[C_B_POS], cp[C_A_POS])
         r2 = _rfpt5(p2, d2, r_obs[2], cp[C_K_ROT], cp[C_B_ROT], cp[C_A_ROT])
     else:
-        # Variant (6), per block: position (x, y) and orientation.
-        r0, r1 = _rfpt6_pair(
-            p0,
-            p1,
-            d0,
-            d1,
-            r_obs[0],
-            r_obs[1],
-            cp[C_K_POS],
-            cp[C_B_POS],
-            cp[C_A_POS],
-            cp[C_EPS_POS],
-        )
-        r2 = _rfpt6_single(p2, d2, r_obs[2], cp[C_K_ROT], cp[C_B_ROT], cp[C_A_ROT], cp[C_EPS_ROT])
+        # Variant (6), per block: position (x, y) and orientation (a 1-vector, so ‖h‖ = |h|);
+        # r_def stays where it was while ‖r_obs − r_des‖ is below the block's eps. Written out
+        # here, its one call site, not as two compiled helpers.
+        r0, r1, r2 = p0, p1, p2
+        h0 = r_obs[0] - d0
+        h1 = r_obs[1] - d1
+        norm = math.sqrt((0.0 + h0 * h0) + h1 * h1)
+        if not (norm < cp[C_EPS_POS] or norm == 0.0):
+            z = cp[C_A_POS] * norm
+            bt = cp[C_B_POS] * (z / (1.0 + abs(z)))
+            r0 = (1.0 + bt) * p0 + bt * cp[C_K_POS] * h0 / norm
+            r1 = (1.0 + bt) * p1 + bt * cp[C_K_POS] * h1 / norm
+        h2 = r_obs[2] - d2
+        norm = math.sqrt(0.0 + h2 * h2)
+        if not (norm < cp[C_EPS_ROT] or norm == 0.0):
+            z = cp[C_A_ROT] * norm
+            bt = cp[C_B_ROT] * (z / (1.0 + abs(z)))
+            r2 = (1.0 + bt) * p2 + bt * cp[C_K_ROT] * h2 / norm
     if kind >= 2 and started:
         if saturated:
             # The response was clipped: the deformation r_def − r_des may shrink, not grow. Its
