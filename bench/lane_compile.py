@@ -9,9 +9,11 @@ and, alternating between the two, clears each copy's numba cache and times the f
 ``api.warmup._warm_simulation`` in a child process: process CPU time (a busy shared machine
 inflates it less than wall time), and the part spent holding numba's LLVM lock (LLVM's own
 optimisation and code generation; the rest is numba's typing and lowering). Medians of
-``--repeats`` runs each.
+``--repeats`` runs each. ``--functions`` also lists, per tree, the CPU each compiled function
+took itself (its callees' compilations excluded; medians), the largest first: numba compiles
+every helper the lane calls as a function of its own.
 
-Usage: ``python bench/lane_compile.py [--baseline REV] [--repeats N]``
+Usage: ``python bench/lane_compile.py [--baseline REV] [--repeats N] [--functions]``
 """
 
 from __future__ import annotations
@@ -30,11 +32,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench._report import result  # noqa: E402
 from bench.first_run import _archive, _copy_tree  # noqa: E402
 
-# The first call of the lane, with numba's LLVM-lock events summed (the lock nests).
+# The first call of the lane, with numba's LLVM-lock events summed (the lock nests) and each
+# compiled function's own CPU (numba's compile events nest: a callee compiles inside its caller).
 _CHILD = """
 import json, time
 from numba.core import event
 llvm = [0.0, 0, 0.0]
+own, stack = {}, []
 class Lock(event.Listener):
     def on_start(self, ev):
         llvm[1] += 1
@@ -44,17 +48,33 @@ class Lock(event.Listener):
         llvm[1] -= 1
         if llvm[1] == 0:
             llvm[0] += time.process_time() - llvm[2]
+class Compile(event.Listener):
+    def on_start(self, ev):
+        now = time.process_time()
+        if stack:
+            name, t = stack[-1]
+            own[name] = own.get(name, 0.0) + now - t
+        f = ev.data["dispatcher"].py_func
+        stack.append((f.__module__ + "." + f.__qualname__, now))
+    def on_end(self, ev):
+        now = time.process_time()
+        name, t = stack.pop()
+        own[name] = own.get(name, 0.0) + now - t
+        if stack:
+            stack[-1] = (stack[-1][0], now)
 event.register("numba:llvm_lock", Lock())
+event.register("numba:compile", Compile())
 from api.warmup import _warm_simulation
 import dynamics.simulate  # imported before t0: _warm_simulation would import it inside the timing
 t0 = time.process_time()
 _warm_simulation()
-print(json.dumps({"cpu": time.process_time() - t0, "llvm": llvm[0]}))
+print(json.dumps({"cpu": time.process_time() - t0, "llvm": llvm[0], "own": own}))
 """
 
 
-def _cold_lane(tree: Path) -> dict[str, float]:
-    """CPU (s) of the lane's first call in ``tree`` with an empty numba cache, and its LLVM part."""
+def _cold_lane(tree: Path) -> dict:
+    """CPU (s) of the lane's first call in ``tree`` with an empty numba cache (``cpu``), its LLVM
+    part (``llvm``) and each compiled function's own CPU (``own``, by qualified name)."""
     for cached in tree.rglob("*.nb[ic]"):
         cached.unlink()
     env = dict(os.environ, PYTHONPATH=str(tree))
@@ -70,10 +90,20 @@ def _cold_lane(tree: Path) -> dict[str, float]:
     return json.loads(out.strip().splitlines()[-1])
 
 
+def _print_functions(tree: str, runs: list[dict]) -> None:
+    """Each compiled function's own CPU in ``tree``'s runs (median; absent = 0), largest first."""
+    names = {name for run in runs for name in run["own"]}
+    own = {n: statistics.median(run["own"].get(n, 0.0) for run in runs) for n in names}
+    print(f"{tree}: {len(own)} compiled functions, own CPU s (median of {len(runs)}):")
+    for name, cpu in sorted(own.items(), key=lambda item: -item[1]):
+        print(f"    {cpu:6.3f}  {name}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline", default="main", help="git revision to compare with")
     parser.add_argument("--repeats", type=int, default=5, help="cold compiles per tree")
+    parser.add_argument("--functions", action="store_true", help="each function's own CPU")
     args = parser.parse_args()
     repeats = max(1, args.repeats)
     load = os.getloadavg()
@@ -83,7 +113,7 @@ def main() -> None:
         this.mkdir()
         _archive(args.baseline, base)
         _copy_tree(this)
-        runs: dict[str, list[dict[str, float]]] = {"base": [], "this": []}
+        runs: dict[str, list[dict]] = {"base": [], "this": []}
         for _ in range(repeats):
             runs["base"].append(_cold_lane(base))
             runs["this"].append(_cold_lane(this))
@@ -95,6 +125,9 @@ def main() -> None:
     for tree in ("base", "this"):
         cpus = " ".join(f"{r['cpu']:.2f}" for r in runs[tree])
         print(f"{tree}: CPU s of each cold lane compile: {cpus}")
+    if args.functions:
+        for tree in ("base", "this"):
+            _print_functions(tree, runs[tree])
     for key, what in (("cpu", "CPU"), ("llvm", "CPU holding the LLVM lock")):
         result(
             f"cold compile of the simulation lane, {what} (median of {repeats})",
