@@ -200,10 +200,10 @@ def _run_lane(
     ``model.vehicle_tuple``); the summaries' accumulators live in ``summ`` itself, in the carry's
     order, so that taking them in and storing them are loops, not a statement per entry: numba's
     compile time grows with the statements of a function, and spelt out, those were a quarter of
-    this kernel's. The saturation hold and the step count are counted in floats (exact) for the
-    same reason: ``int()`` compiles a function of its own. Everything always starts from
-    ``carry_in``: a start at rest built here, in a branch, redefined some thirty locals and took a
-    third of this kernel's compile time.
+    this kernel's (a fifth of its compile time). The saturation hold and the step count are
+    counted in floats (exact), as ``int()`` compiles a function of its own. Everything always
+    starts from ``carry_in``: a start at rest built here, in a branch, redefined some thirty
+    locals and took a third of this kernel's compile time.
     """
     pt = vehicle_tuple(p)
     bt = burden_tuple(bp)
