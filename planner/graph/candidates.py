@@ -1049,7 +1049,7 @@ def _shape(points: np.ndarray) -> shapely.Geometry:
     return shapely.LineString(points) if len(points) > 1 else shapely.Point(points[0])
 
 
-def _separated(a: np.ndarray, b: np.ndarray, apart_m: float) -> bool:
+def _separated(a: np.ndarray, b: np.ndarray, apart_m: float, trees: dict | None = None) -> bool:
     """Whether the (discrete, GEOS's) Hausdorff distance of routes a and b (Shapes (K, 2)) exceeds
     ``apart_m``: whether a vertex of one is farther than that from the other polyline.
 
@@ -1057,17 +1057,20 @@ def _separated(a: np.ndarray, b: np.ndarray, apart_m: float) -> bool:
     150 m routes). Here the other polyline is sampled every :data:`SEPARATION_STEP_M`: a vertex's
     distance to the samples exceeds its distance to the polyline by at most half a step, so a
     sample distance above ``apart_m`` + half a step proves it and one at most ``apart_m``
-    refutes it; GEOS measures only the vertices in between.
+    refutes it; GEOS measures only the vertices in between. ``trees``: the samples' k-d trees
+    by ``id`` of the route they sample (a query compares each accepted route with many), kept
+    while the routes are.
     """
     proof = apart_m + 0.5 * SEPARATION_STEP_M
     for p, q in ((a, b), (b, a)):
-        if len(q) > 1:
-            dense, _ = resample_polyline(q, SEPARATION_STEP_M)
-        else:
-            dense = q
+        tree = trees.get(id(q)) if trees is not None else None
+        if tree is None:
+            tree = cKDTree(resample_polyline(q, SEPARATION_STEP_M)[0] if len(q) > 1 else q)
+            if trees is not None:
+                trees[id(q)] = tree
         # beyond the proof distance only that matters (inf): the search stops there, 5x faster
         # on routes far apart
-        d, _ = cKDTree(dense).query(p, distance_upper_bound=proof * (1.0 + 1e-9) + 1e-9)
+        d, _ = tree.query(p, distance_upper_bound=proof * (1.0 + 1e-9) + 1e-9)
         if np.any(d > proof):
             return True
         unsure = np.flatnonzero(d > apart_m)
@@ -1152,7 +1155,8 @@ def find_candidates(
     direct_keep_m = max(float(margin_m), GRAZE_M)
     q = _prepare_query(graph, territory, start, goal, vehicle, n_attach, direct_keep_m)
     accepted: list[Candidate] = []
-    seen: dict[tuple, Candidate] = {}
+    seen: dict[tuple, Candidate] = {}  # holds every route compared (``trees``' keys live)
+    trees: dict = {}
     for _ in range(4 * k):
         found = q.shortest()
         if found is None:
@@ -1169,7 +1173,7 @@ def find_candidates(
                 _shared_fraction(route, c) <= max_shared_fraction
                 and (
                     bool(route.corridors and c.corridors)
-                    or _separated(route.points, c.points, MIN_SEPARATION_M)
+                    or _separated(route.points, c.points, MIN_SEPARATION_M, trees)
                 )
                 for c in accepted
             ):
