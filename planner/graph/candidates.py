@@ -619,12 +619,12 @@ def _segment_samples(ends: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndar
     ``bounds[i]:bounds[i + 1]``; and ``bounds``."""
     a, b = (np.array(x, dtype=float).reshape(-1, 2) for x in zip(*ends, strict=True))
     d = b - a
-    n = [max(int(math.ceil(float(np.hypot(*x)) / ATTACH_SAMPLE_M)), 1) for x in d]
-    counts = np.array(n) + 1
+    n = np.maximum(np.ceil(np.hypot(d[:, 0], d[:, 1]) / ATTACH_SAMPLE_M), 1.0).astype(np.int64)
+    counts = n + 1
     first = np.cumsum(counts) - counts
     # linspace's own t: i * (1 / n), the last one exactly 1
     i = np.arange(int(counts.sum())) - np.repeat(first, counts)
-    t = i * np.repeat(1.0 / np.array(n, dtype=float), counts)
+    t = i * np.repeat(1.0 / n, counts)
     t[first + counts - 1] = 1.0
     xy = np.repeat(a, counts, axis=0) + t[:, None] * np.repeat(d, counts, axis=0)
     return xy, [*first.tolist(), len(xy)]
@@ -987,9 +987,10 @@ def _build_query(
     return steps.query()
 
 
-def _close(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+def _close(a: tuple[float, float], b: tuple[float, float]) -> bool:
     """``np.allclose(a, b)`` for two points (its tolerances), without its per-call overhead."""
-    return all(abs(x - y) <= 1e-8 + 1e-5 * abs(y) for x, y in zip(a, b, strict=True))
+    (ax, ay), (bx, by) = a, b
+    return abs(ax - bx) <= 1e-8 + 1e-5 * abs(bx) and abs(ay - by) <= 1e-8 + 1e-5 * abs(by)
 
 
 def _route(q: _Query, path: list, weights: list[float]) -> Candidate:
