@@ -239,7 +239,8 @@ def _tables(curve: BSpline) -> tuple[PPoly, np.ndarray, np.ndarray, np.ndarray]:
     """
     c = np.ascontiguousarray(curve.c, dtype=float)
     polygon = float(np.sum(np.hypot(*np.diff(c, axis=0).T)))
-    density = max(polygon / ARC_TABLE_STEP_M, ARC_TABLE_MIN)
+    # a float either way: an int (ARC_TABLE_MIN) is a second specialisation, compiled again
+    density = float(max(polygon / ARC_TABLE_STEP_M, ARC_TABLE_MIN))
     t = np.ascontiguousarray(curve.t, dtype=float)
     x, coef, u, s, speed = _power_table(t, c, int(curve.k), density, _GAUSS_X, _GAUSS_W)
     return PPoly.construct_fast(coef, x), u, s, speed
