@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -40,11 +40,15 @@ ARC_TABLE_STEP_M = 0.1
 ARC_TABLE_MIN = 200
 #: Largest per-point deviation scale (m) of the smoothing fit.
 MAX_SIGMA_M = 0.3
-#: Every this many dense samples one is measured first; the others within its clearance (less
-#: the margin) of it need no measurement of their own (the distance is 1-Lipschitz).
-SCREEN_STRIDE = 5
-#: Spacing (m) at which a stretch of curve near the required clearance is resampled.
+#: Arc-length spacing (m) of the margin check's first samples when no pre-check has sampled the
+#: curve (the fit's own pre-check has: its samples are the check's first level).
+SEED_STEP_M = 0.1
+#: A stretch of curve between two samples is halved until their reaches cover it, down to this
+#: length (m); one still uncovered then is judged a violation.
 FINE_STEP_M = 1e-3
+#: Slack (m) of the cover test: far above the arc-length table's error (~1e-10 m), far below
+#: any margin.
+COVER_TOL_M = 1e-6
 #: Gauss-Legendre nodes per arc-table interval: on the narrow-aisle candidates (~150 m quintics)
 #: 4 nodes give every s within 4e-10 m of 8 nodes' (6: 6e-14 m) at 5 evaluations of r' per
 #: interval instead of 7 (the table was the largest evaluation cost of a fit).
@@ -336,9 +340,12 @@ def _power_table(t, c, k, density, gauss_x, gauss_w):
     return x, coef, u, s, speed
 
 
-def _make_path_spline(tck: tuple, curve: BSpline | None = None) -> tuple[PathSpline, PPoly]:
-    """The path of ``tck`` and its power form; ``curve`` is its ``_curve`` when the caller has
-    built it already (the spline then keeps it instead of building r(u) again)."""
+def _make_path_spline(
+    tck: tuple, curve: BSpline | None = None
+) -> tuple[PathSpline, PPoly, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The path of ``tck``, its power form and its arc-length table (u, s(u), |r'(u)|, Shapes
+    (n + 1,), ``_tables``); ``curve`` is its ``_curve`` when the caller has built it already (the
+    spline then keeps it instead of building r(u) again)."""
     curve = _curve(tck) if curve is None else curve
     power, u, s, speed = _tables(curve)
     if not np.all(np.isfinite(s)):
@@ -349,7 +356,7 @@ def _make_path_spline(tck: tuple, curve: BSpline | None = None) -> tuple[PathSpl
         )
     spline = PathSpline(tck=tck, length_m=float(s[-1]), u_of_s=_hermite(s, u, 1.0 / speed))
     spline._curves[0] = curve
-    return spline, power
+    return spline, power, (u, s, speed)
 
 
 def _hermite(x: np.ndarray, y: np.ndarray, dydx: np.ndarray) -> CubicHermiteSpline:
@@ -390,15 +397,22 @@ def _guarded(
     where it can matter, outside or closer than ``below_m`` (at least the largest demand plus
     the caller's tolerance); elsewhere it is -inf. Returns (inside, demand), Shape (N,) each.
     """
-    inside = inside.copy()
-    test = np.flatnonzero(~inside)
-    if len(test):
-        inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])
+    inside = _inside(geom, q, inside)
     close = np.flatnonzero(~inside | (dist < below_m))
     req = np.full(len(q), -np.inf)
     if len(close):
         req[close] = required_m(q[close])
     return inside, req
+
+
+def _inside(geom, q: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Whether points ``q`` (Shape (N, 2)) are in ``geom``: true where ``known`` (Shape (N,)
+    bool), GEOS tests the others (a closed set: a point on the boundary is in). Shape (N,)."""
+    inside = known.copy()
+    test = np.flatnonzero(~inside)
+    if len(test):
+        inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])
+    return inside
 
 
 def _position(spline: PathSpline, s: np.ndarray, curve: PPoly | None) -> np.ndarray:
@@ -409,6 +423,47 @@ def _position(spline: PathSpline, s: np.ndarray, curve: PPoly | None) -> np.ndar
     return curve(u)
 
 
+@dataclass(frozen=True)
+class _Samples:
+    """Points of a curve, all inside the territory, ascending along it.
+
+    Attributes:
+        at: their parameter (u of the curve, or arc length s, m), Shape (N,).
+        p: the points, Shape (N, 2), m.
+        clear: a lower bound of each one's distance to the boundary (m), Shape (N,).
+        exact: where ``clear`` is the distance itself, Shape (N,) bool.
+        demand: the clearance required there (m), NaN where not evaluated, Shape (N,).
+    """
+
+    at: np.ndarray
+    p: np.ndarray
+    clear: np.ndarray
+    exact: np.ndarray
+    demand: np.ndarray
+
+
+def _uniform_samples(spline: PathSpline, geom, index, curve: PPoly | None) -> _Samples:
+    """The curve every :data:`SEED_STEP_M` of arc length at most, measured and tested by GEOS
+    (the check's first level when no pre-check has sampled it), at arc lengths ``at``."""
+    s = spline.sample_s(min(SEED_STEP_M, spline.length_m / 8.0))
+    p = _position(spline, s, curve)
+    inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
+    clear = np.where(inside, exact_boundary_distance(index, p), -np.inf)
+    return _Samples(s, p, clear, np.ones(len(s), bool), np.full(len(s), np.nan))
+
+
+def _demand_where_needed(demand, clear, p, required_m, below_m, required_max_m) -> np.ndarray:
+    """``demand`` (Shape (N,), NaN: not evaluated) evaluated where a sample's clearance
+    ``clear`` (Shape (N,)) is below ``below_m`` (m, at least the largest demand; Shape (N,) or
+    scalar); elsewhere NaN becomes the largest demand, never less than the true one, so a
+    stretch certified with it keeps the true one too. A new array, Shape (N,)."""
+    out = demand.copy()
+    need = np.flatnonzero(np.isnan(out) & (clear < below_m))
+    if len(need):
+        out[need] = required_m(p[need])
+    return np.where(np.isnan(out), required_max_m, out)
+
+
 def _violations(
     spline: PathSpline,
     geom,
@@ -416,87 +471,93 @@ def _violations(
     index,
     required_max_m: float,
     curve: PPoly | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Arc lengths of dense samples near which the spline comes closer to the boundary than
-    required, and all sample s.
+    seed: _Samples | None = None,
+) -> tuple[np.ndarray, float]:
+    """Arc lengths (m, Shape (M,)) near which the spline comes closer to the boundary than
+    required, or leaves the territory, and how near (m): every point of the curve that does lies
+    within that distance of one of them. None (M = 0): the whole curve keeps the demand.
 
-    ``required_m(points (N, 2)) -> (N,)`` is the margin demanded at each sample, never more than
-    ``required_max_m``. The verdict holds for the whole curve, not only the samples: the distance
-    to the boundary is 1-Lipschitz and every point of the curve is within half a sample step
-    ``h/2`` of a sample, so a sample with clearance >= required + h/2 certifies its stretch. A
-    sample closer than that (but not itself in violation) has its stretch resampled at
-    :data:`FINE_STEP_M` and judged the same way. Every :data:`SCREEN_STRIDE`-th sample is
-    measured first; a sample whose nearest measured one has clearance ``c`` at distance ``g``
-    from it has clearance >= c - g, so where c - g >= ``required_max_m`` + h/2 it needs no
-    measurement of its own. ``curve``: the spline's power form (``_tables``), to evaluate r(u) with.
+    ``required_m(points (N, 2)) -> (N,)`` is the margin demanded at each point, never more than
+    ``required_max_m``; ``curve`` the spline's power form (``_tables``) to evaluate r(u) with;
+    ``seed`` samples at arc lengths ``at`` including both ends (the pre-check's, or
+    :func:`_uniform_samples`). The verdict holds for the whole curve, not only the samples: the
+    distance to the boundary is 1-Lipschitz and a point at arc length t from a sample is within t
+    of it, so a sample with clearance c (a lower bound suffices) and demand q keeps the demand
+    over arc length c − q either side of it. A stretch between neighbours that their reaches do
+    not cover is measured exactly at its ends (a bound may be too weak), then halved until
+    covered, until a sample in it violates (flagged) or down to :data:`FINE_STEP_M` (its middle
+    flagged).
     """
-    step = max(min(0.05, spline.length_m / 50.0), 1e-3)
-    s = spline.sample_s(step)
-    half = 0.5 * float(s[1] - s[0]) if len(s) > 1 else 0.0
-    p = _position(spline, s, curve)
-    coarse = np.arange(0, len(s), SCREEN_STRIDE)
-    c_in = shapely.intersects_xy(geom, p[coarse, 0], p[coarse, 1])
-    c_raw = exact_boundary_distance(index, p[coarse])
-    c_dist = np.where(c_in, c_raw, -np.inf)
-    near = np.minimum(np.rint(np.arange(len(s)) / SCREEN_STRIDE).astype(np.int64), len(coarse) - 1)
-    slack = c_dist[near] - np.hypot(*(p - p[coarse[near]]).T)
-    todo = np.flatnonzero(~((slack >= required_max_m + half) & (slack > half)))
-    bad = np.zeros(len(s), dtype=bool)
-    if len(todo):
-        q = p[todo]
-        # the screening samples among them are measured already (in a narrow aisle most are)
-        measured = todo % SCREEN_STRIDE == 0
-        dist = np.empty(len(todo))
-        dist[measured] = c_raw[todo[measured] // SCREEN_STRIDE]
-        dist[~measured] = exact_boundary_distance(index, q[~measured])
-        # a sample within its screening sample's clearance of it is inside (slack > 0); the
-        # demand is asked where it can matter (a sample with dist <= half there has a demand of
-        # at most 0, never a violation, and is resampled below whatever its demand)
-        inside, req = _guarded(geom, q, dist, slack[todo] > 0.0, required_m, required_max_m + half)
-        bad[todo] = ~inside | (dist < req - 1e-9)
-        unsure = np.flatnonzero(~bad[todo] & ((dist < req + half) | (dist <= half)))
-        if len(unsure):
-            bad[todo[unsure]] = _stretch_violates(
-                spline,
-                s[todo[unsure]],
-                dist[unsure],
-                half,
-                geom,
-                required_m,
-                index,
-                required_max_m,
-                curve,
-            )
-    return s[bad], s
+    seed = _uniform_samples(spline, geom, index, curve) if seed is None else seed
+    s, clear, exact = seed.at, seed.clear.copy(), seed.exact.copy()
+    w = np.diff(s)
+    # (measuring a bound exactly only raises it: the demand is needed at fewer points after)
+    q = _demand_where_needed(seed.demand, clear, seed.p, required_m, required_max_m, required_max_m)
+    for _ in range(2):  # the second pass after measuring the uncovered stretches' ends
+        bad = exact & (clear < q - 1e-9)
+        reach = np.where(bad, 0.0, np.maximum(clear - q, 0.0))
+        settled = bad[:-1] | bad[1:]
+        gaps = np.flatnonzero(~settled & (reach[:-1] + reach[1:] < w - COVER_TOL_M))
+        ends = np.unique(_joined(gaps, gaps + 1))
+        loose = ends[~exact[ends]]
+        if len(loose) == 0:
+            break
+        clear[loose], exact[loose] = exact_boundary_distance(index, seed.p[loose]), True
+    tol = float(np.max(w[settled], initial=0.0))
+    ends = (s[gaps], s[gaps + 1], clear[gaps], clear[gaps + 1], reach[gaps], reach[gaps + 1])
+    flagged, tol_halved = _halved(spline, ends, geom, required_m, index, required_max_m, curve)
+    return np.sort(_joined(s[bad], flagged)), max(tol, tol_halved)
 
 
-def _stretch_violates(
+def _joined(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a`` then ``b`` (np.r_'s result at a fraction of its cost per call)."""
+    return np.concatenate((a, b))
+
+
+def _halved(
     spline: PathSpline,
-    s: np.ndarray,
-    clear: np.ndarray,
-    half: float,
+    ends: tuple,
     geom,
     required_m,
     index,
     required_max_m: float,
-    curve: PPoly | None = None,
-) -> np.ndarray:
-    """Whether the curve within ``half`` (m) of each arc length ``s`` (Shape (N,), clearance
-    ``clear`` there, inside the territory) may come closer to the boundary than required: its
-    points every :data:`FINE_STEP_M`, each needing clearance >= required + half that spacing
-    (the same 1-Lipschitz bound). Shape (N,) bool."""
-    n_fine = int(math.ceil(2.0 * half / FINE_STEP_M)) + 1
-    offsets = np.linspace(-half, half, n_fine)
-    fine_s = np.clip(s[:, None] + offsets[None, :], 0.0, spline.length_m).ravel()
-    q = _position(spline, fine_s, curve)
-    dist = exact_boundary_distance(index, q)
-    slack_m = 0.5 * float(offsets[1] - offsets[0]) if n_fine > 1 else 0.0
-    # a point within arc length ``half`` of its centre is within ``half`` of it in the plane:
-    # inside when the centre's clearance exceeds that
-    inside = np.repeat(clear > half, n_fine)
-    inside, req = _guarded(geom, q, dist, inside, required_m, required_max_m + slack_m)
-    fails = ~inside | (dist < req + slack_m - 1e-9)
-    return fails.reshape(len(s), n_fine).any(axis=1)
+    curve: PPoly | None,
+) -> tuple[np.ndarray, float]:
+    """The uncovered stretches of :func:`_violations` halved until each is covered or flagged.
+
+    ``ends``: per stretch (Shape (K,) each) the arc lengths of its ends (m), their clearance and
+    reach (m), both ends inside. A midpoint within an end's clearance of that end is inside as it
+    is; GEOS tests the others. A stretch down to :data:`FINE_STEP_M` is flagged unless its
+    midpoint alone certifies it. Returns the flagged arc lengths (Shape (M,), m) and the distance
+    (m) within which they locate every violating point of these stretches.
+    """
+    sa, sb, ca, cb, ra, rb = ends
+    flagged, tol = [], 0.0
+    while len(sa):
+        w = sb - sa
+        mid = 0.5 * (sa + sb)
+        pm = _position(spline, mid, curve)
+        cm = exact_boundary_distance(index, pm)
+        inside = _inside(geom, pm, (ca > mid - sa) | (cb > sb - mid))
+        # a stretch this short is judged by its midpoint alone (every point of it within w / 2),
+        # so the midpoint's own demand is asked wherever it can matter
+        last = w <= FINE_STEP_M
+        below = required_max_m + np.where(last, 0.5 * w, 0.0)
+        qm = _demand_where_needed(
+            np.full(len(mid), np.nan), cm, pm, required_m, below, required_max_m
+        )
+        rm = np.maximum(cm - qm, 0.0)
+        bad = ~inside | (cm < qm - 1e-9) | (last & (rm < 0.5 * w))
+        if np.any(bad):
+            flagged.append(mid[bad])
+            tol = max(tol, 0.5 * float(np.max(w[bad])))
+        half = 0.5 * w - COVER_TOL_M
+        left = ~bad & ~last & (ra + rm < half)
+        right = ~bad & ~last & (rm + rb < half)
+        sa, sb = _joined(sa[left], mid[right]), _joined(mid[left], sb[right])
+        ca, cb = _joined(ca[left], cm[right]), _joined(cm[left], cb[right])
+        ra, rb = _joined(ra[left], rm[right]), _joined(rm[left], rb[right])
+    return (np.concatenate(flagged) if flagged else np.zeros(0)), tol
 
 
 def fit_spline(
@@ -616,13 +677,15 @@ def _fit_within(
     frac_data = s_data / s_data[-1]
     # the demand at a spline point is that of the nearby data points (the smallest of the five
     # nearest): by position, not by arc-length fraction, which shifts as the fit cuts corners
-    near_tree = cKDTree(data)
     n_near = min(5, len(data))
+    trees: list[cKDTree] = []  # built when first asked (a wide corridor's fit may never ask)
 
     def required(p: np.ndarray) -> np.ndarray:
         if len(p) == 0:
             return np.zeros(0)
-        _, idx = near_tree.query(p, k=n_near)
+        if not trees:
+            trees.append(cKDTree(data))
+        _, idx = trees[0].query(p, k=n_near)
         return required_data[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
 
     allowance = np.maximum(clear - required_data, 0.0)
@@ -642,9 +705,11 @@ def _fit_within(
                     tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=0.0)
             curve = _curve(tck)  # r(u) built once: the checks, the table and the spline use it
             check = (geom, index, required, margin_m)
-            seen = _seen_violations(tck, data, frac_data, clear, 2.0 * s_data[-1], check, curve)
+            seen, samples = _seen_violations(
+                tck, data, frac_data, clear, 2.0 * s_data[-1], check, curve
+            )
             if seen is None:
-                spline, power = _make_path_spline(tck, curve)
+                spline, power, table = _make_path_spline(tck, curve)
                 if not spline.length_m <= 2.0 * s_data[-1]:
                     raise SplineError("fit oscillates")
         except (ValueError, SplineError):
@@ -654,7 +719,10 @@ def _fit_within(
             bad_frac = seen
             where = float(seen[0] * s_data[-1])
         else:
-            bad_s, _ = _violations(spline, geom, required, index, margin_m, power)
+            # the pre-check's samples, placed by arc length, are the dense check's first level
+            at = np.clip(_hermite(table[0], table[1], table[2])(samples.at), 0.0, spline.length_m)
+            seed = replace(samples, at=at)
+            bad_s, _ = _violations(spline, geom, required, index, margin_m, power, seed)
             if len(bad_s) == 0:
                 return spline, math.inf
             where = float(bad_s[0])
@@ -674,9 +742,11 @@ def _seen_violations(
     max_length_m: float,
     check: tuple,
     curve: BSpline | None = None,
-) -> np.ndarray | None:
+) -> tuple[np.ndarray | None, _Samples]:
     """Parameters u of a fit's points that already violate the margin, among r(u) at the data
-    parameters and midway between them (Shape (M,), M >= 1), or None when none does.
+    parameters and midway between them (Shape (M,), M >= 1), or None when none does; and these
+    points as :class:`_Samples` (at: u; meaningful when none violates: all inside then), the
+    dense check's first level.
 
     ``check`` is (geometry, boundary index, demand function, largest demand) as in
     :func:`_violations`; ``clear`` the data points' clearance (Shape like ``u_data``); ``curve``
@@ -696,17 +766,25 @@ def _seen_violations(
     if not np.hypot(*np.diff(p, axis=0).T).sum() <= max_length_m:
         # an ill-conditioned fit (tiny smoothing, huge weights) can oscillate wildly
         raise SplineError("fit oscillates")
-    # a point within its data point's clearance c of it, at distance g, is inside (the data
-    # points are) with clearance >= c - g: measured only where that bound is below the demand
+    # a point within a data point's clearance c of it, at distance g, is inside (the data points
+    # are) with clearance >= c - g (the better of a midpoint's two neighbours): measured only
+    # where that bound is below the demand
     near = np.arange(2 * n - 1) // 2
     bound = clear[near] - np.hypot(*(p - data[near]).T)
+    after = np.minimum(near + 1, n - 1)[1::2]
+    bound[1::2] = np.maximum(bound[1::2], clear[after] - np.hypot(*(p[1::2] - data[after]).T))
     # (bound <= 0 proves nothing, not even inside: looked at when the demand is 0 too)
     look = np.flatnonzero((bound < required_max_m) | (bound <= 0.0))
     q = p[look]
     dist = exact_boundary_distance(index, q)
     inside, req = _guarded(geom, q, dist, bound[look] > 0.0, required_m, required_max_m)
     bad = ~inside | (dist < req - 1e-9)
-    return u[look[bad]] if np.any(bad) else None
+    exact = np.zeros(len(u), bool)
+    exact[look] = True
+    bound[look] = dist
+    demand = np.full(len(u), np.nan)
+    demand[look] = np.where(np.isfinite(req), req, np.nan)
+    return (u[look[bad]] if np.any(bad) else None), _Samples(u, p, bound, exact, demand)
 
 
 def make_path_spline(tck: tuple) -> PathSpline:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from dynamics import Vehicle
 from planner.graph.candidates import Pose, find_candidates, weight_graph
 from planner.graph.skeleton import build_skeleton
 from planner.path.splines import (
+    SEED_STEP_M,
     SplineError,
     _curve,
     _hermite,
@@ -213,10 +215,11 @@ def test_impossible_margin_is_a_clear_error():
     margin=st.floats(0.0, 0.6),
 )
 def test_margin_check_holds_for_the_whole_curve_and_only_flags_near_violations(holes, margin):
-    # the screen skips samples close to a measured one and the check covers the curve between
-    # samples: every sample in violation is flagged, every point of the curve (resampled far
-    # finer than the check) closer than the margin lies next to a flagged sample, and a flagged
-    # sample has a point of the curve within half a step closer than the margin plus 1 mm
+    # the check certifies stretches between samples and halves the uncovered ones: every point
+    # of the curve (resampled far finer than the check) outside or closer than the margin lies
+    # within the stated distance of a flagged arc length, and a flagged arc length has a point of
+    # the curve within 1 mm of it outside or closer than the margin plus 1 mm; the same from
+    # the uniform first samples and from the pre-check's (the fit's own path), where it has some
     geom = shapely.box(-8, -8, 8, 8).difference(
         shapely.union_all([shapely.Point(x, y).buffer(r) for x, y, r in holes])
     )
@@ -227,24 +230,71 @@ def test_margin_check_holds_for_the_whole_curve_and_only_flags_near_violations(h
     def required(p):
         return np.full(len(p), margin)
 
-    bad_s, s = _violations(sp, geom, required, index, margin)
-    half = 0.5 * (s[1] - s[0])
-
     def short(arc):
         p = sp.position(arc)
         inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
         return inside, shapely.distance(geom.boundary, shapely.points(p))
 
-    inside, dist = short(s)
-    assert set(s[~inside | (dist < margin - 1e-9)]) <= set(bad_s)
     fine = np.linspace(0.0, sp.length_m, int(sp.length_m / 2e-4) + 1)
     f_in, f_dist = short(fine)
-    for x in fine[~f_in | (f_dist < margin - 1e-9)]:
-        assert np.min(np.abs(bad_s - x), initial=np.inf) <= half + 1e-9
-    for x in bad_s:
-        around = np.clip(x + np.linspace(-half, half, 101), 0.0, sp.length_m)
-        a_in, a_dist = short(around)
-        assert np.any(~a_in | (a_dist < margin + 1e-3))
+    truth = fine[~f_in | (f_dist < margin - 1e-9)]
+    checks = [_violations(sp, geom, required, index, margin)]
+    seed = _pre_check_seed(sp, geom, index, required, margin)
+    if seed is not None:
+        checks.append(_violations(sp, geom, required, index, margin, seed=seed))
+    for bad_s, tol in checks:
+        assert tol <= SEED_STEP_M + 1e-9
+        for x in truth:
+            assert np.min(np.abs(bad_s - x), initial=np.inf) <= tol + 1e-9
+        for x in bad_s:
+            around = np.clip(x + np.linspace(-1e-3, 1e-3, 21), 0.0, sp.length_m)
+            a_in, a_dist = short(around)
+            assert np.any(~a_in | (a_dist < margin + 1e-3))
+
+
+@pytest.mark.parametrize("depth", [0.004, -0.002])
+def test_margin_check_finds_a_violation_shorter_than_its_sample_spacing(depth):
+    # a small post beside a straight path: the stretch closer than the margin is a few cm long,
+    # shorter than the first samples' spacing, wherever it falls between them; a violation
+    # 4 mm deep is flagged there (from the uniform samples and from the pre-check's), one that
+    # keeps the margin by 2 mm is not (the halving certifies down to 1 mm)
+    sp = fit_spline(np.array([[0.0, 0.0], [10.0, 0.0]]), shapely.box(-1, -1, 11, 1), 0.1)
+    margin, r = 0.1, 0.02
+
+    def required(p):
+        return np.full(len(p), margin)
+
+    for x0 in 3.0 + 0.0137 * np.arange(8):
+        post = shapely.Point(x0, margin + r - depth).buffer(r, quad_segs=32)
+        geom = shapely.box(-1, -1, 11, 1).difference(post)
+        index = geometry_boundary_index(geom)
+        checks = [_violations(sp, geom, required, index, margin)]
+        seed = _pre_check_seed(sp, geom, index, required, margin)
+        if seed is not None:
+            checks.append(_violations(sp, geom, required, index, margin, seed=seed))
+        for bad_s, tol in checks:
+            if depth > 0:
+                assert len(bad_s) and np.min(np.abs(bad_s - x0)) <= tol + 0.05
+            else:
+                assert len(bad_s) == 0
+
+
+def _pre_check_seed(sp, geom, index, required, margin):
+    """The pre-check's samples of ``sp`` (data: its own points at 60 parameters) placed by arc
+    length, as the fit passes them to the dense check; None when the pre-check rejects it."""
+    u_data = np.linspace(0.0, 1.0, 60)
+    data = sp._raw(u_data, 0)
+    d_in = shapely.intersects_xy(geom, data[:, 0], data[:, 1])
+    if not np.all(d_in):
+        return None
+    clear = shapely.distance(geom.boundary, shapely.points(data))
+    seen, samples = _seen_violations(
+        sp.tck, data, u_data, clear, 1e3, (geom, index, required, margin)
+    )
+    if seen is not None:
+        return None
+    _, u, s, speed = _tables(_curve(sp.tck))
+    return replace(samples, at=_hermite(u, s, speed)(samples.at))
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -274,7 +324,9 @@ def test_early_rejection_names_only_true_violations_and_every_one_it_samples(hol
     def required(p):
         return np.full(len(p), margin)
 
-    seen = _seen_violations(sp.tck, data, u_data, clear, 1e3, (geom, index, required, margin))
+    seen, samples = _seen_violations(
+        sp.tck, data, u_data, clear, 1e3, (geom, index, required, margin)
+    )
     u = np.sort(np.r_[u_data, 0.5 * (u_data[:-1] + u_data[1:])])
     p = sp._raw(u, 0)
     inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
@@ -282,6 +334,11 @@ def test_early_rejection_names_only_true_violations_and_every_one_it_samples(hol
     truth = u[~inside | (dist < margin - 1e-9)]
     if len(truth) == 0:
         assert seen is None
+        # its samples (the dense check's first level): these points, a lower bound of each one's
+        # distance, exact where so marked
+        assert np.array_equal(samples.at, u)
+        assert np.all(samples.clear <= dist + 1e-9)
+        assert np.allclose(samples.clear[samples.exact], dist[samples.exact], atol=1e-9)
     else:
         assert seen is not None
         assert np.array_equal(np.sort(seen), truth)
