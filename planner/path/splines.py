@@ -350,7 +350,7 @@ def _make_path_spline(
     power, u, s, speed = _tables(curve)
     if not np.all(np.isfinite(s)):
         raise SplineError("the fitted spline is not finite")
-    if np.any(speed <= 1e-9) or np.any(np.diff(s) <= 0.0):
+    if np.any(speed <= 1e-9) or np.any(s[1:] <= s[:-1]):
         raise SplineError(
             "the fitted spline has a cusp (zero speed); the route doubles back on itself"
         )
@@ -363,8 +363,8 @@ def _hermite(x: np.ndarray, y: np.ndarray, dydx: np.ndarray) -> CubicHermiteSpli
     """``CubicHermiteSpline(x, y, dydx)`` (Shapes (n,), x strictly increasing, all finite, as the
     caller has checked), its coefficients computed as scipy's constructor does, without that
     constructor's input preparation (0.9 ms of a 2.6 ms arc-length table on a Nav2 query)."""
-    dx = np.diff(x)
-    slope = np.diff(y) / dx
+    dx = x[1:] - x[:-1]
+    slope = (y[1:] - y[:-1]) / dx
     t = (dydx[:-1] + dydx[1:] - 2 * slope) / dx
     c = np.empty((4, len(x) - 1))
     c[0] = t / dx
@@ -490,7 +490,7 @@ def _violations(
     """
     seed = _uniform_samples(spline, geom, index, curve) if seed is None else seed
     s, clear, exact = seed.at, seed.clear.copy(), seed.exact.copy()
-    w = np.diff(s)
+    w = s[1:] - s[:-1]
     # (measuring a bound exactly only raises it: the demand is needed at fewer points after)
     q = _demand_where_needed(seed.demand, clear, seed.p, required_m, required_max_m, required_max_m)
     for _ in range(2):  # the second pass after measuring the uncovered stretches' ends
@@ -498,8 +498,9 @@ def _violations(
         reach = np.where(bad, 0.0, np.maximum(clear - q, 0.0))
         settled = bad[:-1] | bad[1:]
         gaps = np.flatnonzero(~settled & (reach[:-1] + reach[1:] < w - COVER_TOL_M))
-        ends = np.unique(_joined(gaps, gaps + 1))
-        loose = ends[~exact[ends]]
+        ends = np.zeros(len(s), bool)
+        ends[gaps], ends[gaps + 1] = True, True
+        loose = np.flatnonzero(ends & ~exact)
         if len(loose) == 0:
             break
         clear[loose], exact[loose] = exact_boundary_distance(index, seed.p[loose]), True
@@ -609,9 +610,9 @@ def fit_spline(
     attempts = (raw if sigma is None else _pre_smoothed(raw, sigma) for sigma in (None, 1.0, 3.0))
     closest = math.inf
     for data in attempts:
-        if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
-            continue
         clear = clear_raw if data is raw else exact_boundary_distance(index, data)
+        if not _all_inside(geom, data, clear):
+            continue
         spline, where = _fit_within(
             data, s_raw, clear_raw, clear, geom, index, margin_m, k, max_refits, step
         )
@@ -626,9 +627,9 @@ def fit_spline(
         fine, fine_s = resample_polyline(pts, fine_step)
         clear_fine = exact_boundary_distance(index, fine)
         for data in (fine, _pre_smoothed(fine, 2.0)):
-            if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
-                continue
             clear = clear_fine if data is fine else exact_boundary_distance(index, data)
+            if not _all_inside(geom, data, clear):
+                continue
             spline, where = _fit_within(
                 data, fine_s, clear_fine, clear, geom, index, margin_m, min(3, k), 1, fine_step, 0.0
             )
@@ -639,6 +640,16 @@ def fit_spline(
         f"no smooth path along the route keeps {margin_m:.3f} m from the territory boundary "
         f"(closest at s = {closest:.2f} m); lower the margin or choose another candidate"
     )
+
+
+def _all_inside(geom, p: np.ndarray, clear: np.ndarray) -> bool:
+    """Whether every point of a polyline's vertices ``p`` (Shape (N, 2), their distance to the
+    boundary ``clear`` Shape (N,)) is in ``geom``. Neighbours whose clearance balls overlap are
+    on the same side (the union of the balls is connected and meets no boundary), so GEOS tests
+    only the first point of each run of overlapping ones (one point along a route inside)."""
+    links = clear[:-1] + clear[1:] > np.hypot(*(p[1:] - p[:-1]).T)
+    heads = np.flatnonzero(np.concatenate(([True], ~links)))
+    return bool(np.all(shapely.intersects_xy(geom, p[heads, 0], p[heads, 1])))
 
 
 def _pre_smoothed(data: np.ndarray, sigma_samples: float) -> np.ndarray:
@@ -763,7 +774,7 @@ def _seen_violations(
     u = np.empty(2 * n - 1)
     u[0::2], u[1::2] = u_data, 0.5 * (u_data[:-1] + u_data[1:])
     p = (_curve(tck) if curve is None else curve)(u)
-    if not np.hypot(*np.diff(p, axis=0).T).sum() <= max_length_m:
+    if not np.hypot(*(p[1:] - p[:-1]).T).sum() <= max_length_m:
         # an ill-conditioned fit (tiny smoothing, huge weights) can oscillate wildly
         raise SplineError("fit oscillates")
     # a point within a data point's clearance c of it, at distance g, is inside (the data points
