@@ -241,7 +241,7 @@ def penalised_fit(
         ValueError: the normal equations are not positive definite (an unusable weighting).
     """
     inner = np.asarray(u, dtype=float)
-    t = np.r_[np.zeros(k), inner, np.ones(k)]
+    t = np.concatenate((np.zeros(k), inner, np.ones(k)))
     n_c = len(t) - k - 1
     first, vals = _basis_rows(t, inner[1:-1], k)  # the ends are pinned, not fitted
     y = np.ascontiguousarray(data[1:-1], dtype=float)

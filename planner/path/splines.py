@@ -380,7 +380,7 @@ def _clean(points: np.ndarray) -> np.ndarray:
         raise SplineError(f"route points must have shape (K, 2), got {pts.shape}")
     if not np.all(np.isfinite(pts)):
         raise SplineError("route points must be finite")
-    keep = np.r_[True, np.hypot(*np.diff(pts, axis=0).T) > 1e-9]
+    keep = np.concatenate(([True], np.hypot(*(pts[1:] - pts[:-1]).T) > 1e-9))
     pts = pts[keep]
     if len(pts) < 2:
         raise SplineError("a route needs at least two distinct points")
@@ -419,8 +419,8 @@ def _position(spline: PathSpline, s: np.ndarray, curve: PPoly | None) -> np.ndar
     """``spline.position(s)``, r(u) evaluated by ``curve`` (its power form) if given."""
     if curve is None:
         return spline.position(s)
-    u, _ = spline._u(s)
-    return curve(u)
+    # (s is the check's own, finite and within the length: ``_u``'s checks are not needed)
+    return curve(np.clip(spline.u_of_s(s), 0.0, 1.0))
 
 
 @dataclass(frozen=True)
