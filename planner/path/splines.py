@@ -3,10 +3,12 @@
 A candidate route (a polyline with clearance) becomes a quintic (C⁴, so curvature and its
 derivative are continuous) parametric smoothing spline. Each data point may deviate by at most
 its clearance minus the margin; the smoothing weights are set from that allowance, and where the
-dense samples of the fitted spline come closer to the territory boundary than the margin (checked
-with shapely, not with the spline) the weights there are raised and the smoothing reduced, until
-the spline keeps the margin everywhere; the last resort is the interpolating cubic through the
-densely resampled polyline.
+fitted spline comes closer to the territory boundary than the margin the weights there are raised
+and the smoothing reduced, until the spline keeps the margin everywhere; the last resort is the
+interpolating cubic through the densely resampled polyline. The margin is checked against the
+boundary's exact distances (1-Lipschitz: a sample certifies the arc length by which its clearance
+exceeds the demand, either side of it), starting from the pre-check's samples at the data points
+and halving only the stretches their reaches leave uncovered.
 
 The spline's own parameter u is re-parameterised by arc length numerically: s(u) by Gauss–Legendre
 quadrature of |r'(u)| per sub-interval, u(s) by a cubic Hermite interpolant with the exact slope
