@@ -17,6 +17,7 @@ from planner.graph.skeleton import build_skeleton
 from planner.path.splines import (
     SEED_STEP_M,
     SplineError,
+    _all_inside,
     _curve,
     _hermite,
     _seen_violations,
@@ -277,6 +278,26 @@ def test_margin_check_finds_a_violation_shorter_than_its_sample_spacing(depth):
                 assert len(bad_s) and np.min(np.abs(bad_s - x0)) <= tol + 0.05
             else:
                 assert len(bad_s) == 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    holes=st.lists(
+        st.tuples(st.floats(-6, 6), st.floats(-6, 6), st.floats(0.2, 1.5)), min_size=1, max_size=6
+    ),
+    seed=st.integers(0, 2**32 - 1),
+    step=st.floats(0.05, 2.0),
+)
+def test_inside_by_overlapping_clearance_balls_is_geos_verdict(holes, seed, step):
+    # a random walk of vertices through a territory with holes (some vertices in the holes or
+    # outside the box): the run-wise test says "all inside" exactly when GEOS does for every one
+    geom = shapely.box(-8, -8, 8, 8).difference(
+        shapely.union_all([shapely.Point(x, y).buffer(r) for x, y, r in holes])
+    )
+    rng = np.random.default_rng(seed)
+    p = np.cumsum(rng.normal(scale=step, size=(60, 2)), axis=0) + rng.uniform(-6, 6, size=2)
+    clear = shapely.distance(geom.boundary, shapely.points(p))
+    assert _all_inside(geom, p, clear) == bool(np.all(shapely.intersects_xy(geom, *p.T)))
 
 
 def _pre_check_seed(sp, geom, index, required, margin):
