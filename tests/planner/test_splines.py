@@ -15,6 +15,8 @@ from dynamics import Vehicle
 from planner.graph.candidates import Pose, find_candidates, weight_graph
 from planner.graph.skeleton import build_skeleton
 from planner.path.splines import (
+    CORNER_ALLOWANCE_M,
+    REFIT_WINDOW_POINTS,
     SEED_STEP_M,
     SplineError,
     _all_inside,
@@ -22,6 +24,7 @@ from planner.path.splines import (
     _hermite,
     _seen_violations,
     _tables,
+    _tight_corners,
     _violations,
     fit_spline,
 )
@@ -109,6 +112,35 @@ def test_zigzag_corridor_keeps_the_margin():
     kappa = sp.curvature(s)
     assert np.all(np.isfinite(kappa))
     assert np.max(np.abs(np.diff(kappa))) < 0.2
+
+
+def test_narrow_zigzag_keeps_the_margin_and_its_tight_corners_are_marked():
+    # the same S-bend 0.3 m wide with a 0.1 m margin (an allowance of 0.05 m, as on narrow
+    # aisles): the first fit starts with raised weights at the corners; the margin holds
+    corridor = shapely.LineString([(0, 0), (10, 0), (10, 6), (20, 6), (20, 12)]).buffer(
+        0.15, cap_style="flat", join_style="mitre"
+    )
+    route = np.array([(1.0, 0), (10, 0), (10, 6), (20, 6), (20, 11.0)], float)
+    sp = fit_spline(route, corridor, 0.1)
+    assert _margin_ok(sp, corridor, 0.1) >= -1e-6
+    # marked: the points within REFIT_WINDOW_POINTS of one whose directions two points either
+    # side turn by more than CORNER_TURN_DEG, where its allowance is small; nothing elsewhere
+    data = np.column_stack(
+        [
+            np.r_[np.arange(0.0, 10.0, 0.25), np.full(24, 10.0)],
+            np.r_[np.zeros(40), np.arange(0.25, 6.01, 0.25)],
+        ]
+    )
+    expect = np.zeros(len(data), bool)
+    for i in range(2, len(data) - 2):
+        before = math.atan2(*(data[i] - data[i - 2])[::-1])
+        after = math.atan2(*(data[i + 2] - data[i])[::-1])
+        if abs(after - before) > math.radians(15.0):
+            expect[max(i - REFIT_WINDOW_POINTS, 0) : i + REFIT_WINDOW_POINTS + 1] = True
+    assert expect.sum() == 4 + 2 * REFIT_WINDOW_POINTS  # four points turn, around the corner
+    assert np.array_equal(_tight_corners(data, np.full(len(data), 0.05)), expect)
+    assert not _tight_corners(data, np.full(len(data), CORNER_ALLOWANCE_M)).any()
+    assert not _tight_corners(data[:40], np.full(40, 0.05)).any()  # straight
 
 
 box = st.tuples(
