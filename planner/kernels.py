@@ -12,8 +12,9 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
     """What a first plan compiles that may be compiled ahead of it, in the order the plan
     reaches it, each kernel with the argument types the plan calls it with (numba types; one
     specialisation each): ``(kernel, types)``. The boundary's segment grid and screen (the
-    query's attachments), the batch inverse dynamics (the map's speed caps), the speed profile's
-    kernels and the path bending's band, the verification's references.
+    query's attachments), the batch inverse dynamics (the map's speed caps), the path's
+    arc-length differentials, the speed profile's kernels and the path bending's band, the
+    verification's references.
 
     After ``api.warmup.warm_all`` these are among the kernels' own signatures
     (``tests/api/test_warmup.py``), so a drift in a call site shows there.
@@ -22,6 +23,7 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
 
     from dynamics.model import inverse_dynamics_batch_kernel
     from planner.graph.segment_screen import _screen
+    from planner.path.differentials import arc_differentials
     from planner.path.optimise import _band_kernel
     from planner.space.segment_grid import _nearest
     from planner.speed import profile as pr
@@ -39,6 +41,7 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
         (_nearest, (f2, f1, f, i, i, i1, i1, f2)),
         (_screen, (f2, f2, f1, f1, f, i, i, i1, i1, f2, f)),
         (inverse_dynamics_batch_kernel, (f1, f1, f1, f2, f, f2)),
+        (arc_differentials, (f1, f1, i, f2, f2, f2)),
         (pr._rim_kernel, (f1, f2, f1, f2, f2)),
         (pr._point_rows_kernel, (parts, lim, f2, f2, f2)),
         (ra.maximum_velocity_curve, (f2, f2, f2, f1, f1)),

@@ -29,6 +29,7 @@ from scipy.spatial import cKDTree
 
 from dynamics.jit import KERNEL
 from planner.graph.weights import resample_polyline
+from planner.path.differentials import arc_differentials
 from planner.path.penalised_fit import penalised_fit
 from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
 
@@ -155,28 +156,17 @@ class PathSpline:
             and ``dk``: its derivative dκ/ds (1/m²), Shape (N,) each.
         """
         u, _ = self._u(np.atleast_1d(np.asarray(s, dtype=float)))
-        r1 = self._raw(u, 1)
-        r2 = self._raw(u, 2)
-        r3 = self._raw(u, 3)
-        sig = np.maximum(np.hypot(r1[:, 0], r1[:, 1]), 1e-12)[:, None]
-        dot12 = np.sum(r1 * r2, axis=1)[:, None]
-        # g = 1/|r'|, d/ds = g d/du
-        g = 1.0 / sig
-        g1 = -dot12 / sig**3
-        g2 = -(np.sum(r2 * r2, axis=1)[:, None] + np.sum(r1 * r3, axis=1)[:, None]) / sig**3 + (
-            3.0 * dot12**2 / sig**5
+        curves = self._curves
+        for order in (1, 2, 3):
+            if order not in curves:
+                self._raw(u[:0], order)  # builds and keeps r(u)'s derivative of this order
+        c1, c2, c3 = (np.ascontiguousarray(curves[order].c) for order in (1, 2, 3))
+        first = curves[1]
+        # (one compiled pass per point: the chain rule and the cross products as numpy did them)
+        d1, d2, d3, k, dk = arc_differentials(
+            np.ascontiguousarray(u), np.ascontiguousarray(first.t), int(first.k), c1, c2, c3
         )
-        d1 = g * r1
-        d2 = g * g1 * r1 + g * g * r2
-        d3 = g * ((g1 * g1 + g * g2) * r1 + 3.0 * g * g1 * r2 + g * g * r3)
-        return {
-            "d1": d1,
-            "d2": d2,
-            "d3": d3,
-            # r_s × r_ss, and r_s × r_sss for its rate since r_ss × r_ss = 0
-            "k": d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0],
-            "dk": d1[:, 0] * d3[:, 1] - d1[:, 1] * d3[:, 0],
-        }
+        return {"d1": d1, "d2": d2, "d3": d3, "k": k, "dk": dk}
 
     def derivative(self, s, order: int = 1) -> np.ndarray:
         """d^order r / ds^order for order 1..3 (unit tangent, curvature vector, its rate)."""
