@@ -22,7 +22,6 @@ the homotopy class (which side of each obstacle to pass); inside it the path is 
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -30,11 +29,11 @@ from functools import partial
 import numpy as np
 import shapely
 from numba import njit
-from scipy.interpolate import splprep
 from scipy.spatial import cKDTree
 
 from dynamics.jit import KERNEL
 from planner.graph.weights import resample_polyline
+from planner.path.penalised_fit import penalised_fit
 from planner.path.splines import PathSpline, SplineError, make_path_spline
 from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
 
@@ -232,7 +231,9 @@ def relax_band(
 
 
 def band_spline(points: np.ndarray, tolerance_m: float) -> PathSpline:
-    """A quintic smoothing spline through band points, each missed by about ``tolerance_m``.
+    """A quintic smoothing spline through band points, each missed by about ``tolerance_m``,
+    starting and ending at the first and last (``penalised_fit``: FITPACK's criterion with a
+    knot at every point, one banded solve per trial smoothing).
 
     Raises:
         SplineError: the points do not make a smooth path.
@@ -245,14 +246,12 @@ def band_spline(points: np.ndarray, tolerance_m: float) -> PathSpline:
     k = min(5, len(pts) - 1)
     seg = np.hypot(*np.diff(pts, axis=0).T)
     u = np.r_[0.0, np.cumsum(seg)] / seg.sum()
+    u[-1] = 1.0
     w = np.full(len(pts), 1.0 / max(tolerance_m, 1e-6))
-    w[[0, -1]] *= 1e4  # the spline starts and ends at the poses
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # FITPACK warns when s is not met exactly
-        try:
-            tck, _ = splprep([pts[:, 0], pts[:, 1]], u=u, w=w, k=k, s=float(len(pts)))
-        except ValueError as exc:
-            raise SplineError(f"no spline through the band: {exc}") from None
+    try:
+        tck = penalised_fit(pts, u, w, k, float(len(pts)))
+    except ValueError as exc:
+        raise SplineError(f"no spline through the band: {exc}") from None
     return make_path_spline(tck)
 
 

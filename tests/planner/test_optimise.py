@@ -10,6 +10,7 @@ import pytest
 import shapely
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from scipy.interpolate import splev
 from scipy.spatial import cKDTree
 from shapely.ops import substring
 
@@ -138,6 +139,27 @@ def test_keeps_margin_is_sound_and_nearly_exact(ys):
         assert clearance >= MARGIN - 1e-9
     if clearance >= MARGIN + 0.003:
         assert verdict
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.002, 0.05))
+def test_band_spline_ends_at_the_poses_and_misses_each_point_by_about_the_tolerance(seed, tol):
+    """The smoothing criterion: sum of squared misses (at each point's chord-length parameter)
+    about N tol², the ends on the first and last points; a quintic with r' continuous."""
+    rng = np.random.default_rng(seed)
+    x = np.linspace(0.0, 30.0, int(rng.integers(20, 200)))
+    band = np.column_stack([x, 2.0 * np.sin(x / 4.0) + rng.normal(0.0, 3.0 * tol, x.size)])
+    path = band_spline(band, tol)
+    t, c, k = path.tck
+    assert k == 5
+    seg = np.hypot(*np.diff(band, axis=0).T)
+    u = np.r_[0.0, np.cumsum(seg)] / seg.sum()
+    at = np.column_stack([splev(u, (t, c[0], k)), splev(u, (t, c[1], k))])
+    np.testing.assert_allclose(at[[0, -1]], band[[0, -1]], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(path.position([0.0, path.length_m]), band[[0, -1]], atol=1e-9)
+    miss = np.sum((at - band) ** 2) / tol**2
+    assert miss <= 1.06 * len(band)
+    assert miss >= 0.94 * len(band) or np.max(np.abs(at - band)) < 2.0 * tol
 
 
 def test_keeps_margin_near_the_poses_asks_only_what_is_required():
