@@ -93,7 +93,7 @@ def test_frenet_invariants_on_fitted_quintics(seed):
     along_n = np.sum(d["d3"] * normal, axis=1)
     along_t = np.sum(d["d3"] * d["d1"], axis=1)
     np.testing.assert_allclose(along_n, d["dk"], atol=1e-9)
-    np.testing.assert_allclose(along_t, -d["k"] ** 2, atol=1e-9)
+    np.testing.assert_allclose(along_t, -(d["k"] ** 2), atol=1e-9)
     # κ is the rate of the tangent's angle: its finite difference over the samples
     angle = np.unwrap(np.arctan2(d["d1"][:, 1], d["d1"][:, 0]))
     mid = 0.5 * (d["k"][1:] + d["k"][:-1])
