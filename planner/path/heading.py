@@ -102,16 +102,30 @@ class Heading:
         """q3 (rad), dq3/ds (rad/m), d²q3/ds² (rad/m²) at arc lengths s. Shape (N,) each."""
         s = np.asarray(s, float).reshape(-1)
         q, dq, ddq = self.middle(path, s)
-        q_ends = self.middle_ends
-        gap0 = self.start_yaw_rad - q_ends[0]
-        gap1 = self.goal_yaw_rad - q_ends[1]
+        q, dq, ddq = q.copy(), dq.copy(), ddq.copy()  # (the path's may be its memoised arrays)
         ell = self.blend_m
-        w0, dw0, ddw0 = _smoothstep(s / ell)
-        w1, dw1, ddw1 = _smoothstep((self.length_m - s) / ell)
-        q = q + gap0 * (1.0 - w0) + gap1 * (1.0 - w1)
-        dq = dq - gap0 * dw0 / ell + gap1 * dw1 / ell
-        ddq = ddq - gap0 * ddw0 / ell**2 - gap1 * ddw1 / ell**2
+        # Each end blend changes only the points within blend_m of its end (beyond, its weight
+        # is 1 and its slopes 0): evaluated there alone, in the same operations.
+        near = self._blended(s / ell, self.start_yaw_rad - self.middle_ends[0])
+        if near is not None:
+            at, gap, (w, dw, ddw) = near
+            q[at] = q[at] + gap * (1.0 - w)
+            dq[at] = dq[at] - gap * dw / ell
+            ddq[at] = ddq[at] - gap * ddw / ell**2
+        near = self._blended((self.length_m - s) / ell, self.goal_yaw_rad - self.middle_ends[1])
+        if near is not None:
+            at, gap, (w, dw, ddw) = near
+            q[at] = q[at] + gap * (1.0 - w)
+            dq[at] = dq[at] + gap * dw / ell
+            ddq[at] = ddq[at] - gap * ddw / ell**2
         return q, dq, ddq
+
+    @staticmethod
+    def _blended(z: np.ndarray, gap: float) -> tuple[np.ndarray, float, tuple] | None:
+        """The points of an end blend (its coordinate ``z`` = distance from the end / blend_m
+        below 1), the yaw gap it closes (rad) and its ``_smoothstep`` there; None if none."""
+        at = np.flatnonzero(z < 1.0)
+        return (at, gap, _smoothstep(z[at])) if at.size else None
 
 
 def _tangent_angle(
