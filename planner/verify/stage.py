@@ -3,15 +3,24 @@ order of their lower bounds, with closed-loop verification and tightening (DESIG
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from functools import partial
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+from planner.speed.profile import Profile, binding_runs, profile_setup
 from planner.verify.branch import Ranked, Trial, branch_and_bound
 from planner.verify.verdict import VerifySettings
 
 if TYPE_CHECKING:
+    from dynamics.vehicle import Vehicle
+    from planner.path.heading import Heading
+    from planner.path.path_cache import CachedPath
     from planner.result import CandidatePlan, PathVariant
+    from planner.speed.caps import SpeedZones
 
 
 def verify_candidates(
@@ -59,9 +68,8 @@ def verify_candidates(
 
 def _with_dense(v: PathVariant, rk: Ranked) -> PathVariant:
     """``v`` with the dense profile branch and bound made for it (its lower bound is then that
-    profile's time), or without a profile when none exists; else with its grid-only profile,
-    whose binding runs are computed now: deferred, they would keep the profile problem (rows at
-    every grid point, MB on a long route) alive as long as the result."""
+    profile's time), or without a profile when none exists; else with its grid-only profile
+    (``_released``)."""
     if v.dense is None:
         return v
     if rk.profile is not None:
@@ -70,4 +78,35 @@ def _with_dense(v: PathVariant, rk: Ranked) -> PathVariant:
         return replace(v, profile=None, reason=rk.reason, dense=None)
     if v.profile is None:
         return replace(v, dense=None)
-    return replace(v, profile=replace(v.profile, bound_by=v.profile.binding), dense=None)
+    return replace(v, profile=_released(v.profile), dense=None)
+
+
+def _released(profile: Profile) -> Profile:
+    """An untightened grid-only ``profile`` whose binding runs no longer hold its profile
+    problem (rows at every grid point, MB on a long route, alive as long as the result): on
+    first use they are computed from the problem set up again, the same one (the same path,
+    yaw law, vehicle, grid, default limits and zones: the same runs). Computing them here
+    instead was 0.04 s of a 1.4 km plan (ten paths, one of them verified). Any other profile
+    has its runs computed now."""
+    untightened = bool(np.all(profile.tightening == 1.0))
+    if not (untightened and math.isnan(profile.dense_min_margin_n)):
+        return replace(profile, bound_by=profile.binding)
+    again = partial(
+        _grid_binding, profile.path, profile.heading, profile.vehicle, profile.s, profile.zones
+    )
+    return replace(profile, bound_by=partial(again, profile.x, profile.u))
+
+
+def _grid_binding(
+    path: CachedPath,
+    heading: Heading,
+    vehicle: Vehicle,
+    s: np.ndarray,
+    zones: SpeedZones | None,
+    x: np.ndarray,
+    u: np.ndarray,
+) -> tuple[tuple[float, float, str], ...]:
+    """The binding runs of the untightened grid-only profile (x, u) on grid s (``_released``)."""
+    setup = profile_setup(path, heading, vehicle, s, dense=False, zones=zones)
+    ones = np.ones(s.size)
+    return binding_runs(setup, x, u, ones, ones)

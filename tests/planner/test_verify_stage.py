@@ -1,0 +1,41 @@
+"""The verification stage's records: a path branch and bound did not simulate keeps its
+grid-only profile, whose binding runs (computed on first use, from its problem set up again) are
+those of the same profile solved afresh."""
+
+from __future__ import annotations
+
+import pytest
+
+from planner import PlanOptions
+from planner.maps import load_example
+from planner.path.path_cache import CachedPath
+from planner.pipeline import plan_prepared, prepare_map
+from planner.speed.profile import time_optimal_profile
+
+
+@pytest.fixture(scope="module")
+def planned():
+    prepared = prepare_map(load_example())
+    q = prepared.example_query
+    options = PlanOptions()
+    return plan_prepared(prepared, q["start"], q["goal"], options), options
+
+
+def test_unsimulated_paths_bind_as_their_profile_solved_afresh(planned):
+    result, options = planned
+    seen = 0
+    for record in result.candidates:
+        for v in record.variants:
+            if v.profile is None or v.ranked is None or v.ranked.verified is not None:
+                continue
+            prof = v.profile
+            assert callable(prof.bound_by)  # not computed until asked for
+            fresh = time_optimal_profile(
+                CachedPath(v.spline), prof.heading, prof.vehicle, s_grid=prof.s, dense=False,
+                zones=prof.zones,
+            )  # fmt: skip
+            assert prof.duration_s == fresh.duration_s
+            assert prof.binding == fresh.binding
+            assert prof.binding and prof.binding[0][0] == 0.0
+            seen += 1
+    assert seen >= 3
