@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import cached_property
 
@@ -687,19 +688,7 @@ def _fit_within(
     """
     required_data = np.minimum(margin_m, 0.9 * clear_route)
     frac_data = s_data / s_data[-1]
-    # the demand at a spline point is that of the nearby data points (the smallest of the five
-    # nearest): by position, not by arc-length fraction, which shifts as the fit cuts corners
-    n_near = min(5, len(data))
-    trees: list[cKDTree] = []  # built when first asked (a wide corridor's fit may never ask)
-
-    def required(p: np.ndarray) -> np.ndarray:
-        if len(p) == 0:
-            return np.zeros(0)
-        if not trees:
-            trees.append(cKDTree(data))
-        _, idx = trees[0].query(p, k=n_near)
-        return required_data[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
-
+    required = _demand(data, required_data)
     allowance = np.maximum(clear - required_data, 0.0)
     # the spline may use the allowance to round corners, but should not wander across wide
     # corridors away from the max-clearance axis: a cap on the per-point scale
@@ -747,6 +736,25 @@ def _fit_within(
         )
         smoothing *= 0.5
     return None, where
+
+
+def _demand(data: np.ndarray, required_data: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """``required(points (N, 2)) -> (N,)``: the clearance (m) demanded at points near the data
+    (Shape (K, 2), each demanding ``required_data``, Shape (K,)), the smallest of the five
+    nearest data points' demands: by position, not by arc-length fraction, which shifts as the
+    fit cuts corners. Its KD-tree is built when first asked (a wide corridor's fit may never)."""
+    n_near = min(5, len(data))
+    trees: list[cKDTree] = []
+
+    def required(p: np.ndarray) -> np.ndarray:
+        if len(p) == 0:
+            return np.zeros(0)
+        if not trees:
+            trees.append(cKDTree(data))
+        _, idx = trees[0].query(p, k=n_near)
+        return required_data[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
+
+    return required
 
 
 def _tight_corners(data: np.ndarray, allowance: np.ndarray) -> np.ndarray:
