@@ -3,10 +3,12 @@
 A candidate route (a polyline with clearance) becomes a quintic (C⁴, so curvature and its
 derivative are continuous) parametric smoothing spline. Each data point may deviate by at most
 its clearance minus the margin; the smoothing weights are set from that allowance, and where the
-dense samples of the fitted spline come closer to the territory boundary than the margin (checked
-with shapely, not with the spline) the weights there are raised and the smoothing reduced, until
-the spline keeps the margin everywhere; the last resort is the interpolating cubic through the
-densely resampled polyline.
+fitted spline comes closer to the territory boundary than the margin the weights there are raised
+and the smoothing reduced, until the spline keeps the margin everywhere; the last resort is the
+interpolating cubic through the densely resampled polyline. The margin is checked against the
+boundary's exact distances (1-Lipschitz: a sample certifies the arc length by which its clearance
+exceeds the demand, either side of it), starting from the pre-check's samples at the data points
+and halving only the stretches their reaches leave uncovered.
 
 The spline's own parameter u is re-parameterised by arc length numerically: s(u) by Gauss–Legendre
 quadrature of |r'(u)| per sub-interval, u(s) by a cubic Hermite interpolant with the exact slope
@@ -17,7 +19,8 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -29,6 +32,7 @@ from scipy.spatial import cKDTree
 
 from dynamics.jit import KERNEL
 from planner.graph.weights import resample_polyline
+from planner.path.differentials import arc_differentials
 from planner.path.penalised_fit import penalised_fit
 from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
 
@@ -40,11 +44,24 @@ ARC_TABLE_STEP_M = 0.1
 ARC_TABLE_MIN = 200
 #: Largest per-point deviation scale (m) of the smoothing fit.
 MAX_SIGMA_M = 0.3
-#: Every this many dense samples one is measured first; the others within its clearance (less
-#: the margin) of it need no measurement of their own (the distance is 1-Lipschitz).
-SCREEN_STRIDE = 5
-#: Spacing (m) at which a stretch of curve near the required clearance is resampled.
+#: A refit raises the weights of the data points within this many of a violation by this factor.
+REFIT_WINDOW_POINTS = 4
+REFIT_WEIGHT_GAIN = 4.0
+#: A data point where the route turns by more than this (deg, between its directions over two
+#: points either side) with an allowance below :data:`CORNER_ALLOWANCE_M` (m) is a corner the
+#: smoothing would cut by more than the allowance: the first fit raises the weights around it
+#: as a refit would (on narrow aisles 60 % of the first fits failed at such corners, none after).
+CORNER_TURN_DEG = 15.0
+CORNER_ALLOWANCE_M = 0.2
+#: Arc-length spacing (m) of the margin check's first samples when no pre-check has sampled the
+#: curve (the fit's own pre-check has: its samples are the check's first level).
+SEED_STEP_M = 0.1
+#: A stretch of curve between two samples is halved until their reaches cover it, down to this
+#: length (m); one still uncovered then is judged a violation.
 FINE_STEP_M = 1e-3
+#: Slack (m) of the cover test: far above the arc-length table's error (~1e-10 m), far below
+#: any margin.
+COVER_TOL_M = 1e-6
 #: Gauss-Legendre nodes per arc-table interval: on the narrow-aisle candidates (~150 m quintics)
 #: 4 nodes give every s within 4e-10 m of 8 nodes' (6: 6e-14 m) at 5 evaluations of r' per
 #: interval instead of 7 (the table was the largest evaluation cost of a fit).
@@ -155,28 +172,17 @@ class PathSpline:
             and ``dk``: its derivative dκ/ds (1/m²), Shape (N,) each.
         """
         u, _ = self._u(np.atleast_1d(np.asarray(s, dtype=float)))
-        r1 = self._raw(u, 1)
-        r2 = self._raw(u, 2)
-        r3 = self._raw(u, 3)
-        sig = np.maximum(np.hypot(r1[:, 0], r1[:, 1]), 1e-12)[:, None]
-        dot12 = np.sum(r1 * r2, axis=1)[:, None]
-        # g = 1/|r'|, d/ds = g d/du
-        g = 1.0 / sig
-        g1 = -dot12 / sig**3
-        g2 = -(np.sum(r2 * r2, axis=1)[:, None] + np.sum(r1 * r3, axis=1)[:, None]) / sig**3 + (
-            3.0 * dot12**2 / sig**5
+        curves = self._curves
+        for order in (1, 2, 3):
+            if order not in curves:
+                self._raw(u[:0], order)  # builds and keeps r(u)'s derivative of this order
+        c1, c2, c3 = (np.ascontiguousarray(curves[order].c) for order in (1, 2, 3))
+        first = curves[1]
+        # (one compiled pass per point: the chain rule and the cross products as numpy did them)
+        d1, d2, d3, k, dk = arc_differentials(
+            np.ascontiguousarray(u), np.ascontiguousarray(first.t), int(first.k), c1, c2, c3
         )
-        d1 = g * r1
-        d2 = g * g1 * r1 + g * g * r2
-        d3 = g * ((g1 * g1 + g * g2) * r1 + 3.0 * g * g1 * r2 + g * g * r3)
-        return {
-            "d1": d1,
-            "d2": d2,
-            "d3": d3,
-            # r_s × r_ss, and r_s × r_sss for its rate since r_ss × r_ss = 0
-            "k": d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0],
-            "dk": d1[:, 0] * d3[:, 1] - d1[:, 1] * d3[:, 0],
-        }
+        return {"d1": d1, "d2": d2, "d3": d3, "k": k, "dk": dk}
 
     def derivative(self, s, order: int = 1) -> np.ndarray:
         """d^order r / ds^order for order 1..3 (unit tangent, curvature vector, its rate)."""
@@ -239,7 +245,8 @@ def _tables(curve: BSpline) -> tuple[PPoly, np.ndarray, np.ndarray, np.ndarray]:
     """
     c = np.ascontiguousarray(curve.c, dtype=float)
     polygon = float(np.sum(np.hypot(*np.diff(c, axis=0).T)))
-    density = max(polygon / ARC_TABLE_STEP_M, ARC_TABLE_MIN)
+    # a float either way: an int (ARC_TABLE_MIN) is a second specialisation, compiled again
+    density = float(max(polygon / ARC_TABLE_STEP_M, ARC_TABLE_MIN))
     t = np.ascontiguousarray(curve.t, dtype=float)
     x, coef, u, s, speed = _power_table(t, c, int(curve.k), density, _GAUSS_X, _GAUSS_W)
     return PPoly.construct_fast(coef, x), u, s, speed
@@ -335,28 +342,31 @@ def _power_table(t, c, k, density, gauss_x, gauss_w):
     return x, coef, u, s, speed
 
 
-def _make_path_spline(tck: tuple, curve: BSpline | None = None) -> tuple[PathSpline, PPoly]:
-    """The path of ``tck`` and its power form; ``curve`` is its ``_curve`` when the caller has
-    built it already (the spline then keeps it instead of building r(u) again)."""
+def _make_path_spline(
+    tck: tuple, curve: BSpline | None = None
+) -> tuple[PathSpline, PPoly, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """The path of ``tck``, its power form and its arc-length table (u, s(u), |r'(u)|, Shapes
+    (n + 1,), ``_tables``); ``curve`` is its ``_curve`` when the caller has built it already (the
+    spline then keeps it instead of building r(u) again)."""
     curve = _curve(tck) if curve is None else curve
     power, u, s, speed = _tables(curve)
     if not np.all(np.isfinite(s)):
         raise SplineError("the fitted spline is not finite")
-    if np.any(speed <= 1e-9) or np.any(np.diff(s) <= 0.0):
+    if np.any(speed <= 1e-9) or np.any(s[1:] <= s[:-1]):
         raise SplineError(
             "the fitted spline has a cusp (zero speed); the route doubles back on itself"
         )
     spline = PathSpline(tck=tck, length_m=float(s[-1]), u_of_s=_hermite(s, u, 1.0 / speed))
     spline._curves[0] = curve
-    return spline, power
+    return spline, power, (u, s, speed)
 
 
 def _hermite(x: np.ndarray, y: np.ndarray, dydx: np.ndarray) -> CubicHermiteSpline:
     """``CubicHermiteSpline(x, y, dydx)`` (Shapes (n,), x strictly increasing, all finite, as the
     caller has checked), its coefficients computed as scipy's constructor does, without that
     constructor's input preparation (0.9 ms of a 2.6 ms arc-length table on a Nav2 query)."""
-    dx = np.diff(x)
-    slope = np.diff(y) / dx
+    dx = x[1:] - x[:-1]
+    slope = (y[1:] - y[:-1]) / dx
     t = (dydx[:-1] + dydx[1:] - 2 * slope) / dx
     c = np.empty((4, len(x) - 1))
     c[0] = t / dx
@@ -372,7 +382,7 @@ def _clean(points: np.ndarray) -> np.ndarray:
         raise SplineError(f"route points must have shape (K, 2), got {pts.shape}")
     if not np.all(np.isfinite(pts)):
         raise SplineError("route points must be finite")
-    keep = np.r_[True, np.hypot(*np.diff(pts, axis=0).T) > 1e-9]
+    keep = np.concatenate(([True], np.hypot(*(pts[1:] - pts[:-1]).T) > 1e-9))
     pts = pts[keep]
     if len(pts) < 2:
         raise SplineError("a route needs at least two distinct points")
@@ -389,10 +399,7 @@ def _guarded(
     where it can matter, outside or closer than ``below_m`` (at least the largest demand plus
     the caller's tolerance); elsewhere it is -inf. Returns (inside, demand), Shape (N,) each.
     """
-    inside = inside.copy()
-    test = np.flatnonzero(~inside)
-    if len(test):
-        inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])
+    inside = _inside(geom, q, inside)
     close = np.flatnonzero(~inside | (dist < below_m))
     req = np.full(len(q), -np.inf)
     if len(close):
@@ -400,12 +407,63 @@ def _guarded(
     return inside, req
 
 
+def _inside(geom, q: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Whether points ``q`` (Shape (N, 2)) are in ``geom``: true where ``known`` (Shape (N,)
+    bool), GEOS tests the others (a closed set: a point on the boundary is in). Shape (N,)."""
+    inside = known.copy()
+    test = np.flatnonzero(~inside)
+    if len(test):
+        inside[test] = shapely.intersects_xy(geom, q[test, 0], q[test, 1])
+    return inside
+
+
 def _position(spline: PathSpline, s: np.ndarray, curve: PPoly | None) -> np.ndarray:
     """``spline.position(s)``, r(u) evaluated by ``curve`` (its power form) if given."""
     if curve is None:
         return spline.position(s)
-    u, _ = spline._u(s)
-    return curve(u)
+    # (s is the check's own, finite and within the length: ``_u``'s checks are not needed)
+    return curve(np.clip(spline.u_of_s(s), 0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class _Samples:
+    """Points of a curve, all inside the territory, ascending along it.
+
+    Attributes:
+        at: their parameter (u of the curve, or arc length s, m), Shape (N,).
+        p: the points, Shape (N, 2), m.
+        clear: a lower bound of each one's distance to the boundary (m), Shape (N,).
+        exact: where ``clear`` is the distance itself, Shape (N,) bool.
+        demand: the clearance required there (m), NaN where not evaluated, Shape (N,).
+    """
+
+    at: np.ndarray
+    p: np.ndarray
+    clear: np.ndarray
+    exact: np.ndarray
+    demand: np.ndarray
+
+
+def _uniform_samples(spline: PathSpline, geom, index, curve: PPoly | None) -> _Samples:
+    """The curve every :data:`SEED_STEP_M` of arc length at most, measured and tested by GEOS
+    (the check's first level when no pre-check has sampled it), at arc lengths ``at``."""
+    s = spline.sample_s(min(SEED_STEP_M, spline.length_m / 8.0))
+    p = _position(spline, s, curve)
+    inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
+    clear = np.where(inside, exact_boundary_distance(index, p), -np.inf)
+    return _Samples(s, p, clear, np.ones(len(s), bool), np.full(len(s), np.nan))
+
+
+def _demand_where_needed(demand, clear, p, required_m, below_m, required_max_m) -> np.ndarray:
+    """``demand`` (Shape (N,), NaN: not evaluated) evaluated where a sample's clearance
+    ``clear`` (Shape (N,)) is below ``below_m`` (m, at least the largest demand; Shape (N,) or
+    scalar); elsewhere NaN becomes the largest demand, never less than the true one, so a
+    stretch certified with it keeps the true one too. A new array, Shape (N,)."""
+    out = demand.copy()
+    need = np.flatnonzero(np.isnan(out) & (clear < below_m))
+    if len(need):
+        out[need] = required_m(p[need])
+    return np.where(np.isnan(out), required_max_m, out)
 
 
 def _violations(
@@ -415,87 +473,94 @@ def _violations(
     index,
     required_max_m: float,
     curve: PPoly | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Arc lengths of dense samples near which the spline comes closer to the boundary than
-    required, and all sample s.
+    seed: _Samples | None = None,
+) -> tuple[np.ndarray, float]:
+    """Arc lengths (m, Shape (M,)) near which the spline comes closer to the boundary than
+    required, or leaves the territory, and how near (m): every point of the curve that does lies
+    within that distance of one of them. None (M = 0): the whole curve keeps the demand.
 
-    ``required_m(points (N, 2)) -> (N,)`` is the margin demanded at each sample, never more than
-    ``required_max_m``. The verdict holds for the whole curve, not only the samples: the distance
-    to the boundary is 1-Lipschitz and every point of the curve is within half a sample step
-    ``h/2`` of a sample, so a sample with clearance >= required + h/2 certifies its stretch. A
-    sample closer than that (but not itself in violation) has its stretch resampled at
-    :data:`FINE_STEP_M` and judged the same way. Every :data:`SCREEN_STRIDE`-th sample is
-    measured first; a sample whose nearest measured one has clearance ``c`` at distance ``g``
-    from it has clearance >= c - g, so where c - g >= ``required_max_m`` + h/2 it needs no
-    measurement of its own. ``curve``: the spline's power form (``_tables``), to evaluate r(u) with.
+    ``required_m(points (N, 2)) -> (N,)`` is the margin demanded at each point, never more than
+    ``required_max_m``; ``curve`` the spline's power form (``_tables``) to evaluate r(u) with;
+    ``seed`` samples at arc lengths ``at`` including both ends (the pre-check's, or
+    :func:`_uniform_samples`). The verdict holds for the whole curve, not only the samples: the
+    distance to the boundary is 1-Lipschitz and a point at arc length t from a sample is within t
+    of it, so a sample with clearance c (a lower bound suffices) and demand q keeps the demand
+    over arc length c − q either side of it. A stretch between neighbours that their reaches do
+    not cover is measured exactly at its ends (a bound may be too weak), then halved until
+    covered, until a sample in it violates (flagged) or down to :data:`FINE_STEP_M` (its middle
+    flagged).
     """
-    step = max(min(0.05, spline.length_m / 50.0), 1e-3)
-    s = spline.sample_s(step)
-    half = 0.5 * float(s[1] - s[0]) if len(s) > 1 else 0.0
-    p = _position(spline, s, curve)
-    coarse = np.arange(0, len(s), SCREEN_STRIDE)
-    c_in = shapely.intersects_xy(geom, p[coarse, 0], p[coarse, 1])
-    c_raw = exact_boundary_distance(index, p[coarse])
-    c_dist = np.where(c_in, c_raw, -np.inf)
-    near = np.minimum(np.rint(np.arange(len(s)) / SCREEN_STRIDE).astype(np.int64), len(coarse) - 1)
-    slack = c_dist[near] - np.hypot(*(p - p[coarse[near]]).T)
-    todo = np.flatnonzero(~((slack >= required_max_m + half) & (slack > half)))
-    bad = np.zeros(len(s), dtype=bool)
-    if len(todo):
-        q = p[todo]
-        # the screening samples among them are measured already (in a narrow aisle most are)
-        measured = todo % SCREEN_STRIDE == 0
-        dist = np.empty(len(todo))
-        dist[measured] = c_raw[todo[measured] // SCREEN_STRIDE]
-        dist[~measured] = exact_boundary_distance(index, q[~measured])
-        # a sample within its screening sample's clearance of it is inside (slack > 0); the
-        # demand is asked where it can matter (a sample with dist <= half there has a demand of
-        # at most 0, never a violation, and is resampled below whatever its demand)
-        inside, req = _guarded(geom, q, dist, slack[todo] > 0.0, required_m, required_max_m + half)
-        bad[todo] = ~inside | (dist < req - 1e-9)
-        unsure = np.flatnonzero(~bad[todo] & ((dist < req + half) | (dist <= half)))
-        if len(unsure):
-            bad[todo[unsure]] = _stretch_violates(
-                spline,
-                s[todo[unsure]],
-                dist[unsure],
-                half,
-                geom,
-                required_m,
-                index,
-                required_max_m,
-                curve,
-            )
-    return s[bad], s
+    seed = _uniform_samples(spline, geom, index, curve) if seed is None else seed
+    s, clear, exact = seed.at, seed.clear.copy(), seed.exact.copy()
+    w = s[1:] - s[:-1]
+    # (measuring a bound exactly only raises it: the demand is needed at fewer points after)
+    q = _demand_where_needed(seed.demand, clear, seed.p, required_m, required_max_m, required_max_m)
+    for _ in range(2):  # the second pass after measuring the uncovered stretches' ends
+        bad = exact & (clear < q - 1e-9)
+        reach = np.where(bad, 0.0, np.maximum(clear - q, 0.0))
+        settled = bad[:-1] | bad[1:]
+        gaps = np.flatnonzero(~settled & (reach[:-1] + reach[1:] < w - COVER_TOL_M))
+        ends = np.zeros(len(s), bool)
+        ends[gaps], ends[gaps + 1] = True, True
+        loose = np.flatnonzero(ends & ~exact)
+        if len(loose) == 0:
+            break
+        clear[loose], exact[loose] = exact_boundary_distance(index, seed.p[loose]), True
+    tol = float(np.max(w[settled], initial=0.0))
+    ends = (s[gaps], s[gaps + 1], clear[gaps], clear[gaps + 1], reach[gaps], reach[gaps + 1])
+    flagged, tol_halved = _halved(spline, ends, geom, required_m, index, required_max_m, curve)
+    return np.sort(_joined(s[bad], flagged)), max(tol, tol_halved)
 
 
-def _stretch_violates(
+def _joined(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a`` then ``b`` (np.r_'s result at a fraction of its cost per call)."""
+    return np.concatenate((a, b))
+
+
+def _halved(
     spline: PathSpline,
-    s: np.ndarray,
-    clear: np.ndarray,
-    half: float,
+    ends: tuple,
     geom,
     required_m,
     index,
     required_max_m: float,
-    curve: PPoly | None = None,
-) -> np.ndarray:
-    """Whether the curve within ``half`` (m) of each arc length ``s`` (Shape (N,), clearance
-    ``clear`` there, inside the territory) may come closer to the boundary than required: its
-    points every :data:`FINE_STEP_M`, each needing clearance >= required + half that spacing
-    (the same 1-Lipschitz bound). Shape (N,) bool."""
-    n_fine = int(math.ceil(2.0 * half / FINE_STEP_M)) + 1
-    offsets = np.linspace(-half, half, n_fine)
-    fine_s = np.clip(s[:, None] + offsets[None, :], 0.0, spline.length_m).ravel()
-    q = _position(spline, fine_s, curve)
-    dist = exact_boundary_distance(index, q)
-    slack_m = 0.5 * float(offsets[1] - offsets[0]) if n_fine > 1 else 0.0
-    # a point within arc length ``half`` of its centre is within ``half`` of it in the plane:
-    # inside when the centre's clearance exceeds that
-    inside = np.repeat(clear > half, n_fine)
-    inside, req = _guarded(geom, q, dist, inside, required_m, required_max_m + slack_m)
-    fails = ~inside | (dist < req + slack_m - 1e-9)
-    return fails.reshape(len(s), n_fine).any(axis=1)
+    curve: PPoly | None,
+) -> tuple[np.ndarray, float]:
+    """The uncovered stretches of :func:`_violations` halved until each is covered or flagged.
+
+    ``ends``: per stretch (Shape (K,) each) the arc lengths of its ends (m), their clearance and
+    reach (m), both ends inside. A midpoint within an end's clearance of that end is inside as it
+    is; GEOS tests the others. A stretch down to :data:`FINE_STEP_M` is flagged unless its
+    midpoint alone certifies it. Returns the flagged arc lengths (Shape (M,), m) and the distance
+    (m) within which they locate every violating point of these stretches.
+    """
+    sa, sb, ca, cb, ra, rb = ends
+    flagged, tol = [], 0.0
+    while len(sa):
+        w = sb - sa
+        mid = 0.5 * (sa + sb)
+        pm = _position(spline, mid, curve)
+        cm = exact_boundary_distance(index, pm)
+        inside = _inside(geom, pm, (ca > mid - sa) | (cb > sb - mid))
+        # a stretch this short is judged by its midpoint alone (every point of it within w / 2),
+        # so the midpoint's own demand is asked wherever it can matter
+        last = w <= FINE_STEP_M
+        below = required_max_m + np.where(last, 0.5 * w, 0.0)
+        qm = _demand_where_needed(
+            np.full(len(mid), np.nan), cm, pm, required_m, below, required_max_m
+        )
+        rm = np.maximum(cm - qm, 0.0)
+        bad = ~inside | (cm < qm - 1e-9) | (last & (rm < 0.5 * w))
+        if np.any(bad):
+            flagged.append(mid[bad])
+            tol = max(tol, 0.5 * float(np.max(w[bad])))
+        half = 0.5 * w - COVER_TOL_M
+        left = ~bad & ~last & (ra + rm < half)
+        right = ~bad & ~last & (rm + rb < half)
+        sa, sb = _joined(sa[left], mid[right]), _joined(mid[left], sb[right])
+        ca, cb = _joined(ca[left], cm[right]), _joined(cm[left], cb[right])
+        ra, rb = _joined(ra[left], rm[right]), _joined(rm[left], rb[right])
+    return (np.concatenate(flagged) if flagged else np.zeros(0)), tol
 
 
 def fit_spline(
@@ -547,9 +612,9 @@ def fit_spline(
     attempts = (raw if sigma is None else _pre_smoothed(raw, sigma) for sigma in (None, 1.0, 3.0))
     closest = math.inf
     for data in attempts:
-        if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
-            continue
         clear = clear_raw if data is raw else exact_boundary_distance(index, data)
+        if not _all_inside(geom, data, clear):
+            continue
         spline, where = _fit_within(
             data, s_raw, clear_raw, clear, geom, index, margin_m, k, max_refits, step
         )
@@ -564,9 +629,9 @@ def fit_spline(
         fine, fine_s = resample_polyline(pts, fine_step)
         clear_fine = exact_boundary_distance(index, fine)
         for data in (fine, _pre_smoothed(fine, 2.0)):
-            if not np.all(shapely.intersects_xy(geom, data[:, 0], data[:, 1])):
-                continue
             clear = clear_fine if data is fine else exact_boundary_distance(index, data)
+            if not _all_inside(geom, data, clear):
+                continue
             spline, where = _fit_within(
                 data, fine_s, clear_fine, clear, geom, index, margin_m, min(3, k), 1, fine_step, 0.0
             )
@@ -577,6 +642,16 @@ def fit_spline(
         f"no smooth path along the route keeps {margin_m:.3f} m from the territory boundary "
         f"(closest at s = {closest:.2f} m); lower the margin or choose another candidate"
     )
+
+
+def _all_inside(geom, p: np.ndarray, clear: np.ndarray) -> bool:
+    """Whether every point of a polyline's vertices ``p`` (Shape (N, 2), their distance to the
+    boundary ``clear`` Shape (N,)) is in ``geom``. Neighbours whose clearance balls overlap are
+    on the same side (the union of the balls is connected and meets no boundary), so GEOS tests
+    only the first point of each run of overlapping ones (one point along a route inside)."""
+    links = clear[:-1] + clear[1:] > np.hypot(*(p[1:] - p[:-1]).T)
+    heads = np.flatnonzero(np.concatenate(([True], ~links)))
+    return bool(np.all(shapely.intersects_xy(geom, p[heads, 0], p[heads, 1])))
 
 
 def _pre_smoothed(data: np.ndarray, sigma_samples: float) -> np.ndarray:
@@ -613,22 +688,13 @@ def _fit_within(
     """
     required_data = np.minimum(margin_m, 0.9 * clear_route)
     frac_data = s_data / s_data[-1]
-    # the demand at a spline point is that of the nearby data points (the smallest of the five
-    # nearest): by position, not by arc-length fraction, which shifts as the fit cuts corners
-    near_tree = cKDTree(data)
-    n_near = min(5, len(data))
-
-    def required(p: np.ndarray) -> np.ndarray:
-        if len(p) == 0:
-            return np.zeros(0)
-        _, idx = near_tree.query(p, k=n_near)
-        return required_data[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
-
+    required = _demand(data, required_data)
     allowance = np.maximum(clear - required_data, 0.0)
     # the spline may use the allowance to round corners, but should not wander across wide
     # corridors away from the max-clearance axis: a cap on the per-point scale
     weights = 1.0 / np.clip(allowance / 3.0, 1e-4, MAX_SIGMA_M)
     weights[[0, -1]] *= 1e4  # the spline starts and ends at the poses
+    weights = _raised(weights, _tight_corners(data, allowance))
     smoothing = float(len(data)) if smoothing is None else smoothing
     where = math.inf
     for _ in range(max_refits):
@@ -641,9 +707,11 @@ def _fit_within(
                     tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=0.0)
             curve = _curve(tck)  # r(u) built once: the checks, the table and the spline use it
             check = (geom, index, required, margin_m)
-            seen = _seen_violations(tck, data, frac_data, clear, 2.0 * s_data[-1], check, curve)
+            seen, samples = _seen_violations(
+                tck, data, frac_data, clear, 2.0 * s_data[-1], check, curve
+            )
             if seen is None:
-                spline, power = _make_path_spline(tck, curve)
+                spline, power, table = _make_path_spline(tck, curve)
                 if not spline.length_m <= 2.0 * s_data[-1]:
                     raise SplineError("fit oscillates")
         except (ValueError, SplineError):
@@ -653,16 +721,62 @@ def _fit_within(
             bad_frac = seen
             where = float(seen[0] * s_data[-1])
         else:
-            bad_s, _ = _violations(spline, geom, required, index, margin_m, power)
+            # the pre-check's samples, placed by arc length, are the dense check's first level
+            at = np.clip(_hermite(table[0], table[1], table[2])(samples.at), 0.0, spline.length_m)
+            seed = replace(samples, at=at)
+            bad_s, _ = _violations(spline, geom, required, index, margin_m, power, seed)
             if len(bad_s) == 0:
                 return spline, math.inf
             where = float(bad_s[0])
             bad_frac = bad_s / spline.length_m
         # raise the weights of the data points near the violations and smooth less
-        near = np.abs(frac_data[:, None] - bad_frac[None, :]).min(axis=1) < 4.0 * step / s_data[-1]
-        weights = np.where(near, weights * 4.0, weights)
+        window = REFIT_WINDOW_POINTS * step / s_data[-1]
+        weights = _raised(
+            weights, np.abs(frac_data[:, None] - bad_frac[None, :]).min(axis=1) < window
+        )
         smoothing *= 0.5
     return None, where
+
+
+def _demand(data: np.ndarray, required_data: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """``required(points (N, 2)) -> (N,)``: the clearance (m) demanded at points near the data
+    (Shape (K, 2), each demanding ``required_data``, Shape (K,)), the smallest of the five
+    nearest data points' demands: by position, not by arc-length fraction, which shifts as the
+    fit cuts corners. Its KD-tree is built when first asked (a wide corridor's fit may never)."""
+    n_near = min(5, len(data))
+    trees: list[cKDTree] = []
+
+    def required(p: np.ndarray) -> np.ndarray:
+        if len(p) == 0:
+            return np.zeros(0)
+        if not trees:
+            trees.append(cKDTree(data))
+        _, idx = trees[0].query(p, k=n_near)
+        return required_data[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
+
+    return required
+
+
+def _tight_corners(data: np.ndarray, allowance: np.ndarray) -> np.ndarray:
+    """The data points (Shape (N, 2), uniformly spaced along the route) within
+    :data:`REFIT_WINDOW_POINTS` of a tight corner (``CORNER_TURN_DEG``, ``CORNER_ALLOWANCE_M``;
+    ``allowance`` Shape (N,), m). Shape (N,) bool."""
+    near = np.zeros(len(data), bool)
+    small = np.flatnonzero(allowance[2:-2] < CORNER_ALLOWANCE_M) + 2  # the turn asked there only
+    if len(small) == 0:
+        return near
+    a, b = data[small] - data[small - 2], data[small + 2] - data[small]
+    cos = np.sum(a * b, axis=1) / np.maximum(np.hypot(*a.T) * np.hypot(*b.T), 1e-300)
+    at = small[cos < math.cos(math.radians(CORNER_TURN_DEG))]
+    if len(at) == 0:
+        return near
+    near[at] = True
+    return np.convolve(near, np.ones(2 * REFIT_WINDOW_POINTS + 1), "same") > 0.5
+
+
+def _raised(weights: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """``weights`` (Shape (N,)) times :data:`REFIT_WEIGHT_GAIN` ``where`` (Shape (N,) bool)."""
+    return np.where(where, weights * REFIT_WEIGHT_GAIN, weights)
 
 
 def _seen_violations(
@@ -673,9 +787,11 @@ def _seen_violations(
     max_length_m: float,
     check: tuple,
     curve: BSpline | None = None,
-) -> np.ndarray | None:
+) -> tuple[np.ndarray | None, _Samples]:
     """Parameters u of a fit's points that already violate the margin, among r(u) at the data
-    parameters and midway between them (Shape (M,), M >= 1), or None when none does.
+    parameters and midway between them (Shape (M,), M >= 1), or None when none does; and these
+    points as :class:`_Samples` (at: u; meaningful when none violates: all inside then), the
+    dense check's first level.
 
     ``check`` is (geometry, boundary index, demand function, largest demand) as in
     :func:`_violations`; ``clear`` the data points' clearance (Shape like ``u_data``); ``curve``
@@ -692,20 +808,28 @@ def _seen_violations(
     u = np.empty(2 * n - 1)
     u[0::2], u[1::2] = u_data, 0.5 * (u_data[:-1] + u_data[1:])
     p = (_curve(tck) if curve is None else curve)(u)
-    if not np.hypot(*np.diff(p, axis=0).T).sum() <= max_length_m:
+    if not np.hypot(*(p[1:] - p[:-1]).T).sum() <= max_length_m:
         # an ill-conditioned fit (tiny smoothing, huge weights) can oscillate wildly
         raise SplineError("fit oscillates")
-    # a point within its data point's clearance c of it, at distance g, is inside (the data
-    # points are) with clearance >= c - g: measured only where that bound is below the demand
+    # a point within a data point's clearance c of it, at distance g, is inside (the data points
+    # are) with clearance >= c - g (the better of a midpoint's two neighbours): measured only
+    # where that bound is below the demand
     near = np.arange(2 * n - 1) // 2
     bound = clear[near] - np.hypot(*(p - data[near]).T)
+    after = np.minimum(near + 1, n - 1)[1::2]
+    bound[1::2] = np.maximum(bound[1::2], clear[after] - np.hypot(*(p[1::2] - data[after]).T))
     # (bound <= 0 proves nothing, not even inside: looked at when the demand is 0 too)
     look = np.flatnonzero((bound < required_max_m) | (bound <= 0.0))
     q = p[look]
     dist = exact_boundary_distance(index, q)
     inside, req = _guarded(geom, q, dist, bound[look] > 0.0, required_m, required_max_m)
     bad = ~inside | (dist < req - 1e-9)
-    return u[look[bad]] if np.any(bad) else None
+    exact = np.zeros(len(u), bool)
+    exact[look] = True
+    bound[look] = dist
+    demand = np.full(len(u), np.nan)
+    demand[look] = np.where(np.isfinite(req), req, np.nan)
+    return (u[look[bad]] if np.any(bad) else None), _Samples(u, p, bound, exact, demand)
 
 
 def make_path_spline(tck: tuple) -> PathSpline:
