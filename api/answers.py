@@ -75,7 +75,8 @@ def _text(result: Mapping[str, Any]) -> str:
 
 
 class StoredAnswers:
-    """A thread-safe LRU of plan results by ``answer_key``, at most ``max_bytes`` of JSON.
+    """A thread-safe LRU of plan results by ``answer_key``, at most ``max_bytes`` of JSON (the
+    service also keeps its territory and graph GeoJSON answers in one, by ETag).
 
     Attributes:
         max_bytes: the budget (bytes of the results' JSON); 0 keeps nothing.

@@ -43,6 +43,9 @@ PREPARE_NICE = 10
 #: does at once. It works on one interpreter (one GIL): more at once add no throughput, two let
 #: two clients' requests interleave.
 ANSWER_SLOTS = 2
+#: JSON size of the territory and graph GeoJSON answers the service process keeps serialised
+#: (bytes; each also keeps its document, ~5x that in memory): a 2 km hall's graph is ~2 MB.
+GEOJSON_KEPT_BYTES = 16_000_000
 
 
 class Service:
@@ -56,6 +59,8 @@ class Service:
             (``api.answers``).
         answering: the per-client fair share of the service process's own work for plan
             requests, answering them included (``api.answers.FairGate``).
+        geojson: the territory and graph GeoJSON answers as JSON text, by ETag
+            (``api.routes.maps``).
     """
 
     def __init__(
@@ -74,6 +79,7 @@ class Service:
         self.batches = batches
         self.metrics_registry = metrics_registry
         self.answers = StoredAnswers(int(settings.stored_answers_mb * 1e6))
+        self.geojson = StoredAnswers(GEOJSON_KEPT_BYTES)
         # A client may hold as many requests in the gate as plans in the plan pool (its queue
         # share and as many waiting places), so a fleet behind one address is not refused
         # there what the plan pool would take.

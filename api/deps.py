@@ -210,6 +210,19 @@ def _check_preparing_read(request: Request) -> None:
         )
 
 
+def etag_matches(if_none_match: str | None, etag: str) -> bool:
+    """Whether an ``If-None-Match`` header value names ``etag`` (RFC 9110 §13.1.2): ``*``, or a
+    comma-separated list of entity tags compared weakly (``W/"x"`` names ``"x"``). Anything
+    else, malformed values included, names nothing: the full answer is sent."""
+    if not if_none_match:
+        return False
+    value = if_none_match.strip()
+    if value == "*":
+        return True
+    opaque = etag.removeprefix("W/")
+    return any(tag.strip().removeprefix("W/") == opaque for tag in value.split(","))
+
+
 _PREPARATION_STATUS = {"map": 422, "budget": 422, "gone": 404}
 
 

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response
 from fastapi.responses import JSONResponse
@@ -11,12 +12,15 @@ from starlette.datastructures import UploadFile
 
 from api import worker
 from api.deps import (
+    Prepared,
     ensure_prepared,
+    etag_matches,
     map_problem,
     off_loop,
     require_map,
     resolve_vehicle,
     run_with_deadline,
+    service,
     store,
 )
 from api.mask_upload import MASK_PARTS, MaskUpload
@@ -26,6 +30,9 @@ from api.schemas import FeatureCollection, MapCreated, MapInfo, MapList, MapSumm
 from api.store import MapRow
 
 router = APIRouter(prefix="/v1/maps", tags=["maps"])
+
+#: A prepared record's GeoJSON columns that have a read of their own.
+GeoJSONColumn = Literal["territory", "graph"]
 
 _JSON_TYPES = ("application/json", "application/geo+json")
 _MAX_UPLOAD_FILES = 3 + len(MASK_PARTS)
@@ -318,34 +325,81 @@ def get_map_geojson(row: Annotated[MapRow, Depends(require_map)]) -> JSONRespons
     )
 
 
+#: The territory and graph reads' answers: the GeoJSON with its ETag, or 304.
+_GEOJSON_DOC = (
+    "The answer carries an ETag (it changes when the map's preparation does, e.g. when its "
+    "graph is qualified); a request whose If-None-Match names it gets 304 without a body."
+)
+_GEOJSON_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {"headers": {"ETag": {"schema": {"type": "string"}}}},
+    304: {
+        "description": "Not Modified: the If-None-Match names the current ETag",
+        "headers": {"ETag": {"schema": {"type": "string"}}},
+    },
+    **problem_responses(401, 404, 422, 429, 503),
+}
+
+
+async def _prepared_geojson(
+    request: Request, row: MapRow, vehicle: str | None, column: GeoJSONColumn
+) -> Response:
+    """A prepared map's territory or graph GeoJSON for ``vehicle``'s footprint.
+
+    Immutable for the preparation's cache token, so it is serialised once and kept as text
+    (``Service.geojson``): a repeated read sends those bytes, where validating and serialising
+    the document again (~7 ms of the service process's CPU for the example warehouse's 52 kB
+    territory, more for a large hall's graph) took the event loop and the CPU from other
+    clients' requests. Its ETag is the token and the column, so If-None-Match revalidates
+    without a body (304)."""
+    resolved = await off_loop(resolve_vehicle, request, vehicle)
+    prep = await ensure_prepared(request, row, resolved, geojson=False)
+    etag = f'"{prep.token}.{column}"'
+    headers = {"ETag": etag, "Cache-Control": "no-cache"}
+    if etag_matches(request.headers.get("if-none-match"), etag):
+        return Response(status_code=304, headers=headers)
+    kept = service(request).geojson.get(etag)
+    text = kept.text if kept is not None else await off_loop(_geojson_text, request, prep, column)
+    return Response(text, media_type="application/json", headers=headers)
+
+
+def _geojson_text(request: Request, prep: Prepared, column: GeoJSONColumn) -> str:
+    """The JSON text of the prepared record's ``column``, kept for the next read (blocking)."""
+    found = store(request).get_prepared(prep.key, geojson=column)
+    if found is None:  # its map was deleted meanwhile
+        raise ProblemError(404, "The map was deleted meanwhile.", kind="map-not-found")
+    doc = found.territory_geojson if column == "territory" else found.graph_geojson
+    kept = service(request).geojson.put(f'"{prep.token}.{column}"', doc)
+    return kept.text if kept is not None else json.dumps(doc, separators=(",", ":"))
+
+
 @router.get(
     "/{map_id}/territory",
     response_model=FeatureCollection,
     summary="Useful territory and E-zone as GeoJSON (metres, map frame)",
-    responses=problem_responses(401, 404, 422, 429, 503),
+    description=_GEOJSON_DOC,
+    responses=_GEOJSON_RESPONSES,
 )
 async def get_territory(
     request: Request,
     row: Annotated[MapRow, Depends(require_map)],
     vehicle: VehicleQuery = None,
-) -> dict[str, Any]:
-    resolved = await off_loop(resolve_vehicle, request, vehicle)
-    return (await ensure_prepared(request, row, resolved, geojson="territory")).territory_geojson
+) -> Response:
+    return await _prepared_geojson(request, row, vehicle, "territory")
 
 
 @router.get(
     "/{map_id}/graph",
     response_model=FeatureCollection,
     summary="Weighted skeleton graph as GeoJSON (metres, map frame)",
-    responses=problem_responses(401, 404, 422, 429, 503),
+    description=_GEOJSON_DOC,
+    responses=_GEOJSON_RESPONSES,
 )
 async def get_graph(
     request: Request,
     row: Annotated[MapRow, Depends(require_map)],
     vehicle: VehicleQuery = None,
-) -> dict[str, Any]:
-    resolved = await off_loop(resolve_vehicle, request, vehicle)
-    return (await ensure_prepared(request, row, resolved, geojson="graph")).graph_geojson
+) -> Response:
+    return await _prepared_geojson(request, row, vehicle, "graph")
 
 
 @router.delete(

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 from fastapi import APIRouter
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from api.problems import PROBLEM_MEDIA_TYPE
@@ -307,6 +307,69 @@ def test_territory_and_graph_geojson(client, hall) -> None:
         assert geom.buffer(1e-3).covers(line)
     assert_problem(client.get("/v1/maps/nope/territory"), 404)
     assert_problem(client.get("/v1/maps/nope/graph"), 404)
+
+
+def test_territory_and_graph_revalidate_with_their_etag(client, hall) -> None:
+    """A prepared map's GeoJSON carries an ETag; If-None-Match naming it (alone, weak, in a
+    list, or ``*``) answers 304 without a body, anything else the same full document."""
+    for column in ("territory", "graph"):
+        url = f"/v1/maps/{hall}/{column}"
+        first, again = client.get(url), client.get(url)
+        assert first.status_code == again.status_code == 200
+        etag = first.headers["etag"]
+        assert etag.startswith('"') and etag.endswith('"') and again.headers["etag"] == etag
+        assert again.content == first.content  # the kept text is the document first sent
+        assert first.json()["type"] == "FeatureCollection"
+        for named in (etag, f"W/{etag}", f'"other", {etag}', f' W/"x" ,{etag} ', "*"):
+            r = client.get(url, headers={"If-None-Match": named})
+            assert r.status_code == 304, named
+            assert r.content == b"" and r.headers["etag"] == etag
+        for other in ('"other"', etag[:-2] + '"', "W/", ",", etag.strip('"')):
+            r = client.get(url, headers={"If-None-Match": other})
+            assert r.status_code == 200, other
+            assert r.content == first.content
+    territory = client.get(f"/v1/maps/{hall}/territory").headers["etag"]
+    assert client.get(f"/v1/maps/{hall}/graph").headers["etag"] != territory
+    assert client.head(f"/v1/maps/{hall}/territory").headers["etag"] == territory
+
+
+_tag_text = st.text(
+    st.characters(min_codepoint=0x21, max_codepoint=0x7E, exclude_characters='",'), max_size=12
+)
+_tags = st.builds(lambda weak, t: f'{"W/" if weak else ""}"{t}"', st.booleans(), _tag_text)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    others=st.lists(_tags, max_size=4),
+    at=st.integers(min_value=0, max_value=4),
+    spaces=st.sampled_from(["", " ", "  "]),
+    weak=st.booleans(),
+)
+def test_etag_matches_names_the_tag_in_any_list(others, at, spaces, weak) -> None:
+    """Independent truth: the header is built from a list of tags; it names ``"k.territory"``
+    exactly when the list holds it (weak or strong), whatever the other tags and spacing."""
+    from api.deps import etag_matches
+
+    ours = '"k.territory"'
+    others = [t for t in others if t.removeprefix("W/") != ours]
+    sep = f"{spaces},{spaces}"
+    assert not etag_matches(sep.join(others), ours)
+    listed = [*others]
+    listed.insert(min(at, len(listed)), f"W/{ours}" if weak else ours)
+    assert etag_matches(spaces + sep.join(listed) + spaces, ours)
+
+
+# The fixtures are only read (the map's prepared GeoJSON), so sharing them across examples is safe.
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(header=st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), max_size=40))
+def test_any_if_none_match_is_answered_not_a_5xx(client, hall, header) -> None:
+    """Whatever a client sends as If-None-Match: 200 with the document or 304, never a 5xx."""
+    r = client.get(f"/v1/maps/{hall}/territory", headers={"If-None-Match": header})
+    assert r.status_code in (200, 304), r.text
+    assert (r.status_code == 304) == (header.strip() == "*" or r.headers["etag"] in header)
 
 
 def test_plan_ok_stored_and_readable(client, hall) -> None:
