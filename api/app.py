@@ -37,6 +37,10 @@ log = logging.getLogger("omniplan.api")
 #: Paths that stay open whatever the API key settings (probes and scraping).
 OPEN_PATHS = frozenset({"/livez", "/readyz", "/metrics"})
 MUTATING_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+#: ``nice`` increment of the plan and batch workers over the service process: its requests
+#: (stored answers, look-ups, store writes: milliseconds of CPU each) get a CPU before the
+#: workers' seconds-long plans, instead of queueing behind them for the run queue's share.
+PLAN_NICE = 5
 #: ``nice`` increment of the preparation workers: plans win the CPU from a long preparation.
 PREPARE_NICE = 10
 #: Plan requests' own work (store reads, answers from stored plans, writes) the service process
@@ -297,7 +301,7 @@ def _start_service(settings: Settings, store: Store, registry: CollectorRegistry
     workers = settings.workers
     plans = Scheduler(
         "plan",
-        lambda: local_executor(workers),
+        lambda: local_executor(workers, nice=PLAN_NICE),
         capacity=workers if workers > 0 else 2,
         max_pending=settings.max_queued_plans,
         client_share=settings.client_max_share,
@@ -315,7 +319,7 @@ def _start_service(settings: Settings, store: Store, registry: CollectorRegistry
     preparations = Preparations(store, prep_pool, settings.prepare_budget_s)
     runner = BatchRunner(
         store,
-        lambda: make_executor(settings.workers, settings.dask_address),
+        lambda: make_executor(settings.workers, settings.dask_address, nice=PLAN_NICE),
         window=max(2, 2 * settings.workers),
         deadline_s=settings.plan_deadline_s,
         preparations=preparations,

@@ -94,11 +94,12 @@ def worker_threads(workers: int, cores: int | None = None) -> int:
     return max(1, cores // max(1, workers))
 
 
-def make_executor(workers: int, dask_address: str | None = None) -> Executor:
-    """A Dask executor when an address is given, else a local process pool."""
+def make_executor(workers: int, dask_address: str | None = None, nice: int = 0) -> Executor:
+    """A Dask executor when an address is given, else a local process pool (its workers at
+    ``nice``, ``local_executor``; a Dask cluster's workers run where and as it runs them)."""
     if dask_address:
         return DaskExecutor(dask_address)
-    return local_executor(workers)
+    return local_executor(workers, nice)
 
 
 def _f_safe_n() -> float:

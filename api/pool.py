@@ -93,7 +93,7 @@ def _watch_parent(parent_pid: int) -> None:
 
 def process_pool(workers: int, nice: int = 0) -> ProcessPoolExecutor:
     """``workers`` spawned processes (the server's threads must not be forked) that die with
-    this process; ``nice`` > 0 runs them at a lower CPU priority than the plan workers."""
+    this process; ``nice`` > 0 runs them at a lower CPU priority than this process."""
     return ProcessPoolExecutor(
         max_workers=workers,
         mp_context=multiprocessing.get_context("spawn"),

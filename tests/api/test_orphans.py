@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from api.app import PLAN_NICE
 from tests.api.conftest import square_map
 from tests.api.server import Server
 
@@ -60,14 +61,15 @@ def _start_busy_server(tmp_path: Path, name: str) -> tuple[Server, set[int]]:
 
 
 def _plan_worker_pids(server: Server, workers: set[int]) -> list[int]:
-    """The plan workers: the children niced no more than the server (preparation workers are
-    niced below it; the server itself may run niced, e.g. under ``nice bash .ci/run``)."""
+    """The plan workers: the children niced ``PLAN_NICE`` below the server (preparation workers
+    further; the server itself may run niced, e.g. under ``nice bash .ci/run``)."""
     own = psutil.Process(server.proc.pid).nice()
     out = []
     for pid in workers:
         with contextlib.suppress(psutil.NoSuchProcess):
             p = psutil.Process(pid)
-            if p.nice() == own and "resource_tracker" not in " ".join(p.cmdline()):
+            plan_nice = min(19, own + PLAN_NICE)
+            if p.nice() == plan_nice and "resource_tracker" not in " ".join(p.cmdline()):
                 out.append(pid)
     return out
 
