@@ -10,7 +10,11 @@ The machine's 2 cores are shared, so the wall-time ratio also measures how much 
 processes left; each row's note gives the workers' CPU time per query (what the batch costs)
 and the share of the wall time they were on a CPU (what they got), and a reported row per
 executor gives the CPU-time speed-up: k × (CPU per query at 1 worker) / (CPU per query at k),
-i.e. the speed-up with k whole cores, were nothing else running.
+i.e. the speed-up with k whole cores, were nothing else running. The note also gives the share
+of the wall time the workers spent runnable but waiting for a CPU (the kernel's run-queue delay,
+summed over their threads, so a Dask worker's event-loop thread adds a little): on CPU +
+waiting ≈ 100 % means the executor kept them busy and the missing speed-up is the other
+processes' load; what is neither is the executor leaving them idle.
 
 The LocalCluster runs without Dask's statistical profiler (a thread in each worker sampling the
 stack every 10 ms), with its event-loop health tick, system and memory monitors at 1-2 s instead
@@ -75,22 +79,39 @@ def _local_cpu(executor: Executor) -> float:
     return total
 
 
-def measure(executor: Executor, workers: int, prepared, queries, options, cpu) -> tuple:
-    """(queries/s, worker CPU s per query, workers' CPU share of the wall time) through
-    ``executor`` after warming each worker up; ``cpu()`` is the workers' CPU time so far."""
+def _waited_s(pids: list[int]) -> float:
+    """Time (s) the threads of ``pids`` have spent runnable but waiting for a CPU (the
+    scheduler's run-queue delay, /proc/PID/task/TID/schedstat; 0 where it is not available)."""
+    total = 0
+    for pid in pids:
+        for stat in Path(f"/proc/{pid}/task").glob("*/schedstat"):
+            with contextlib.suppress(OSError, ValueError, IndexError):
+                total += int(stat.read_text().split()[1])
+    return total / 1e9
+
+
+def measure(executor: Executor, workers: int, prepared, queries, options, cpu, pids) -> tuple:
+    """(queries/s, worker CPU s per query, workers' CPU share of the wall time, their share of
+    it waiting for a CPU) through ``executor`` after warming each worker up; ``cpu()`` is the
+    workers' CPU time so far, ``pids()`` their process ids.
+
+    Runnable, a worker is either on a CPU or waiting for one: what is neither is the executor
+    leaving it idle. On the shared machine the wait is the other processes' load."""
     warm = [executor.submit(run_query, prepared, q, options) for q in queries[: 2 * workers]]
     wait(warm)
-    c0, t0 = cpu(), time.perf_counter()
+    procs = pids()
+    c0, w0, t0 = cpu(), _waited_s(procs), time.perf_counter()
     report = run_batch(
         {"example": prepared}, {"example": queries}, options, Vehicle().f_safe, executor
     )
-    elapsed, used = time.perf_counter() - t0, cpu() - c0
+    elapsed, used, waited = time.perf_counter() - t0, cpu() - c0, _waited_s(procs) - w0
     assert len(report.results["example"]) == len(queries)
-    return len(queries) / elapsed, used / len(queries), used / (workers * elapsed)
+    span = workers * elapsed
+    return len(queries) / elapsed, used / len(queries), used / span, waited / span
 
 
 def _rows(kind: str, one: str, runs: dict, n: int, extra: str) -> None:
-    (q1, c1, s1), (q2, c2, s2) = runs[1], runs[2]
+    (q1, c1, s1, w1), (q2, c2, s2, w2) = runs[1], runs[2]
     result(
         f"batch throughput, {kind}, 2 workers",
         q2,
@@ -100,7 +121,7 @@ def _rows(kind: str, one: str, runs: dict, n: int, extra: str) -> None:
         goal=">= 1.7",
         note=f"{n} random queries on the example warehouse{extra}; worker CPU per query "
         f"{c1:.3f} s (1) / {c2:.3f} s (2), workers on a CPU {100 * s1:.0f} % / {100 * s2:.0f} % "
-        f"of the wall time; load {_load()}",
+        f"of the wall time, waiting for one {100 * w1:.0f} % / {100 * w2:.0f} %; load {_load()}",
     )
     result(
         f"batch CPU-time speed-up, {kind}, 2 workers "
@@ -147,13 +168,22 @@ def main() -> None:
         for k in (1, 2):
             ex = local_executor(k)
             try:
-                run = measure(ex, k, prepared, queries, options, lambda ex=ex: _local_cpu(ex))
+                run = measure(
+                    ex,
+                    k,
+                    prepared,
+                    queries,
+                    options,
+                    lambda ex=ex: _local_cpu(ex),
+                    lambda ex=ex: list(getattr(ex, "_processes", None) or ()),
+                )
             finally:
                 ex.shutdown()
             local[k] = _best(local[k], run)
             print(
                 f"local processes, {k} worker(s): {run[0]:.2f} queries/s, CPU {run[1]:.3f} "
-                f"s/query, on CPU {100 * run[2]:.0f} %; load {_load()}",
+                f"s/query, on CPU {100 * run[2]:.0f} %, waiting for one {100 * run[3]:.0f} %; "
+                f"load {_load()}",
                 flush=True,
             )
         if args.no_dask:
@@ -180,13 +210,17 @@ def main() -> None:
                     def cpu(client=ex.client) -> float:
                         return sum(client.run(_cpu_now).values())
 
-                    run = measure(ex, k, prepared, queries, options, cpu)
+                    def pids(client=ex.client) -> list[int]:
+                        return list(client.run(os.getpid).values())
+
+                    run = measure(ex, k, prepared, queries, options, cpu, pids)
                 finally:
                     ex.shutdown()
             dask[k] = _best(dask[k], run)
             print(
                 f"Dask LocalCluster, {k} worker(s): {run[0]:.2f} queries/s, CPU {run[1]:.3f} "
-                f"s/query, on CPU {100 * run[2]:.0f} %; load {_load()}",
+                f"s/query, on CPU {100 * run[2]:.0f} %, waiting for one {100 * run[3]:.0f} %; "
+                f"load {_load()}",
                 flush=True,
             )
     best = f", best of {rounds} round(s)"
