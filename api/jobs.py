@@ -28,8 +28,9 @@ from planner.batch import Finished, ItemsLostError, run_items
 
 log = logging.getLogger("omniplan.jobs")
 
-#: A stored map ready for the workers: (cache token, map JSON, prepared payload).
-_Payload = tuple[str, dict[str, Any], bytes | None]
+#: A stored map ready for the workers: (cache token, map JSON, prepared payload); the last two
+#: may be an executor's handles for them (``_shared``).
+_Payload = tuple[str, Any, Any]
 
 
 class _MapUnavailableError(Exception):
@@ -82,6 +83,19 @@ class DaskExecutor(Executor):
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         self._executor.shutdown(wait=wait)
         self.client.close()
+
+
+def _shared(executor: Executor, prep: _Payload | str) -> _Payload | str:
+    """A stored map's JSON and prepared payload as a batch's items take them: sent once to
+    every worker of an executor that can (``DaskExecutor.share``) and passed as handles, not
+    with each item (through the Dask scheduler: a 2 km hall's payload is megabytes per item); a
+    process pool pipes them with each task (``api.worker`` unpickles a payload once per
+    process and token)."""
+    share = getattr(executor, "share", None)
+    if isinstance(prep, str) or not callable(share):
+        return prep
+    token, map_json, payload = prep
+    return token, share(map_json), None if payload is None else share(payload)
 
 
 def worker_threads(workers: int, cores: int | None = None) -> int:
@@ -299,7 +313,9 @@ class BatchRunner:
 
         def submit(item: BatchItemRow) -> Future | Finished[BatchItemRow, Any]:
             if item.map_id not in prepared:
-                prepared[item.map_id] = self._prepared_payload(item.map_id, vehicle)
+                prepared[item.map_id] = _shared(
+                    executor, self._prepared_payload(item.map_id, vehicle)
+                )
             prep = prepared[item.map_id]
             if isinstance(prep, str):
                 return Finished(item, error=_MapUnavailableError(prep))

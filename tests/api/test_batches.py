@@ -187,8 +187,11 @@ def test_dask_cluster_matches_local_pool(tmp_path: Path) -> None:
         dashboard_address=None,
     ) as cluster:
         on_dask = run(workers=1, dask_address=cluster.scheduler_address)
-        # The work really went through the cluster's scheduler.
-        assert "plan_task" in cluster.scheduler.task_prefixes
+        # The work really went through the cluster's scheduler, and the map's prepared payload
+        # and JSON went to the workers once (scattered: keys named after their types), not
+        # inside every item's task.
+        prefixes = cluster.scheduler.task_prefixes
+        assert "plan_task" in prefixes and {"bytes", "dict"} <= set(prefixes), set(prefixes)
     assert local.keys() == on_dask.keys()
     for seq in local:
         a, b = local[seq]["result"], on_dask[seq]["result"]
