@@ -14,7 +14,11 @@ i.e. the speed-up with k whole cores, were nothing else running. The note also g
 of the wall time the workers spent runnable but waiting for a CPU (the kernel's run-queue delay,
 summed over their threads, so a Dask worker's event-loop thread adds a little): on CPU +
 waiting ≈ 100 % means the executor kept them busy and the missing speed-up is the other
-processes' load; what is neither is the executor leaving them idle.
+processes' load; what is neither is the executor leaving them idle. With L other CPU-bound
+processes of the same priority sharing the 2 cores fairly, k workers get k·min(1, 2/(k+L)) cores,
+so even a perfect executor's 2-worker ratio is 4/(2+L) for L <= 1 (2.0 on an idle machine, 1.33
+beside one busy process) and 2(1+L)/(2+L) above (1.5 beside two): >= 1.7 needs L <= 0.35, so the
+goal can only be judged on an idle machine.
 
 The LocalCluster runs without Dask's statistical profiler (a thread in each worker sampling the
 stack every 10 ms), with its event-loop health tick, system and memory monitors at 1-2 s instead
