@@ -37,12 +37,19 @@ log = logging.getLogger("omniplan.api")
 #: Paths that stay open whatever the API key settings (probes and scraping).
 OPEN_PATHS = frozenset({"/livez", "/readyz", "/metrics"})
 MUTATING_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+#: ``nice`` increment of the plan and batch workers over the service process: its requests
+#: (stored answers, look-ups, store writes: milliseconds of CPU each) get a CPU before the
+#: workers' seconds-long plans, instead of queueing behind them for the run queue's share.
+PLAN_NICE = 5
 #: ``nice`` increment of the preparation workers: plans win the CPU from a long preparation.
 PREPARE_NICE = 10
 #: Plan requests' own work (store reads, answers from stored plans, writes) the service process
 #: does at once. It works on one interpreter (one GIL): more at once add no throughput, two let
 #: two clients' requests interleave.
 ANSWER_SLOTS = 2
+#: JSON size of the territory and graph GeoJSON answers the service process keeps serialised
+#: (bytes; each also keeps its document, ~5x that in memory): a 2 km hall's graph is ~2 MB.
+GEOJSON_KEPT_BYTES = 16_000_000
 
 
 class Service:
@@ -56,6 +63,8 @@ class Service:
             (``api.answers``).
         answering: the per-client fair share of the service process's own work for plan
             requests, answering them included (``api.answers.FairGate``).
+        geojson: the territory and graph GeoJSON answers as JSON text, by ETag
+            (``api.routes.maps``).
     """
 
     def __init__(
@@ -74,6 +83,7 @@ class Service:
         self.batches = batches
         self.metrics_registry = metrics_registry
         self.answers = StoredAnswers(int(settings.stored_answers_mb * 1e6))
+        self.geojson = StoredAnswers(GEOJSON_KEPT_BYTES)
         # A client may hold as many requests in the gate as plans in the plan pool (its queue
         # share and as many waiting places), so a fleet behind one address is not refused
         # there what the plan pool would take.
@@ -291,7 +301,7 @@ def _start_service(settings: Settings, store: Store, registry: CollectorRegistry
     workers = settings.workers
     plans = Scheduler(
         "plan",
-        lambda: local_executor(workers),
+        lambda: local_executor(workers, nice=PLAN_NICE),
         capacity=workers if workers > 0 else 2,
         max_pending=settings.max_queued_plans,
         client_share=settings.client_max_share,
@@ -309,7 +319,7 @@ def _start_service(settings: Settings, store: Store, registry: CollectorRegistry
     preparations = Preparations(store, prep_pool, settings.prepare_budget_s)
     runner = BatchRunner(
         store,
-        lambda: make_executor(settings.workers, settings.dask_address),
+        lambda: make_executor(settings.workers, settings.dask_address, nice=PLAN_NICE),
         window=max(2, 2 * settings.workers),
         deadline_s=settings.plan_deadline_s,
         preparations=preparations,

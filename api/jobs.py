@@ -28,8 +28,9 @@ from planner.batch import Finished, ItemsLostError, run_items
 
 log = logging.getLogger("omniplan.jobs")
 
-#: A stored map ready for the workers: (cache token, map JSON, prepared payload).
-_Payload = tuple[str, dict[str, Any], bytes | None]
+#: A stored map ready for the workers: (cache token, map JSON, prepared payload); the last two
+#: may be an executor's handles for them (``_shared``).
+_Payload = tuple[str, Any, Any]
 
 
 class _MapUnavailableError(Exception):
@@ -84,6 +85,19 @@ class DaskExecutor(Executor):
         self.client.close()
 
 
+def _shared(executor: Executor, prep: _Payload | str) -> _Payload | str:
+    """A stored map's JSON and prepared payload as a batch's items take them: sent once to
+    every worker of an executor that can (``DaskExecutor.share``) and passed as handles, not
+    with each item (through the Dask scheduler: a 2 km hall's payload is megabytes per item); a
+    process pool pipes them with each task (``api.worker`` unpickles a payload once per
+    process and token)."""
+    share = getattr(executor, "share", None)
+    if isinstance(prep, str) or not callable(share):
+        return prep
+    token, map_json, payload = prep
+    return token, share(map_json), None if payload is None else share(payload)
+
+
 def worker_threads(workers: int, cores: int | None = None) -> int:
     """Compute threads per worker process (the simulation's lanes, numba's
     ``NUMBA_NUM_THREADS``) so that ``workers`` processes use the ``cores`` (default this
@@ -94,11 +108,12 @@ def worker_threads(workers: int, cores: int | None = None) -> int:
     return max(1, cores // max(1, workers))
 
 
-def make_executor(workers: int, dask_address: str | None = None) -> Executor:
-    """A Dask executor when an address is given, else a local process pool."""
+def make_executor(workers: int, dask_address: str | None = None, nice: int = 0) -> Executor:
+    """A Dask executor when an address is given, else a local process pool (its workers at
+    ``nice``, ``local_executor``; a Dask cluster's workers run where and as it runs them)."""
     if dask_address:
         return DaskExecutor(dask_address)
-    return local_executor(workers)
+    return local_executor(workers, nice)
 
 
 def _f_safe_n() -> float:
@@ -298,7 +313,9 @@ class BatchRunner:
 
         def submit(item: BatchItemRow) -> Future | Finished[BatchItemRow, Any]:
             if item.map_id not in prepared:
-                prepared[item.map_id] = self._prepared_payload(item.map_id, vehicle)
+                prepared[item.map_id] = _shared(
+                    executor, self._prepared_payload(item.map_id, vehicle)
+                )
             prep = prepared[item.map_id]
             if isinstance(prep, str):
                 return Finished(item, error=_MapUnavailableError(prep))
