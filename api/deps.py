@@ -32,7 +32,16 @@ def store(request: Request) -> Store:
 
 def require_map(request: Request, map_id: str) -> MapRow:
     """The stored map ``map_id`` or a 404 problem."""
-    row = store(request).get_map(map_id)
+    return _found(store(request).get_map(map_id), map_id)
+
+
+def require_map_head(request: Request, map_id: str) -> MapRow:
+    """The stored map ``map_id`` without its map JSON and summary (``Store.get_map``), or a
+    404 problem."""
+    return _found(store(request).get_map(map_id, geometry=False), map_id)
+
+
+def _found(row: MapRow | None, map_id: str) -> MapRow:
     if row is None:
         raise ProblemError(
             404,

@@ -14,9 +14,11 @@ instead of starting it again.
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
+from collections import OrderedDict
 from concurrent.futures import Future
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
@@ -56,6 +58,10 @@ def stored_key(row: MapRow, vehicle: dict[str, Any] | None = None) -> str:
     return prepared_key(row.content_hash, footprint, settings)
 
 
+#: How many (map content, vehicle) pairs' prepared keys ``Preparations`` remembers.
+_KNOWN_KEYS = 4096
+
+
 class Preparations:
     """Single-flight preparation of stored maps (see the module docstring).
 
@@ -76,6 +82,28 @@ class Preparations:
         self._lock = threading.Lock()
         self._in_flight: dict[str, tuple[Future, float]] = {}
         self._failed: dict[str, tuple[float, PreparationError]] = {}
+        # (content hash, vehicle JSON) -> stored_key: a pure function of the map's content (its
+        # hash covers its localisation settings), so it never goes stale; least recent dropped.
+        self._keys: OrderedDict[tuple[str, str], str] = OrderedDict()
+
+    def key_of(self, row: MapRow, vehicle: dict[str, Any] | None = None) -> str:
+        """``stored_key(row, vehicle)``, remembered for ``known_token``."""
+        key = stored_key(row, vehicle)
+        known = (row.content_hash, _vehicle_text(vehicle))
+        with self._lock:
+            self._keys[known] = key
+            self._keys.move_to_end(known)
+            while len(self._keys) > _KNOWN_KEYS:
+                self._keys.popitem(last=False)
+        return key
+
+    def known_token(self, content_hash: str, vehicle: dict[str, Any] | None) -> str | None:
+        """The cache token of the stored preparation of a map with ``content_hash`` for
+        ``vehicle``, read without the map's JSON or the payload; ``None`` when it is not stored
+        or its key is not known here yet (``key_of`` has not run for them: read the map)."""
+        with self._lock:
+            key = self._keys.get((content_hash, _vehicle_text(vehicle)))
+        return None if key is None else self.store.prepared_token(key)
 
     def started_at(self, key: str) -> float | None:
         """``time.monotonic()`` when the preparation of ``key`` started, if one runs."""
@@ -88,7 +116,7 @@ class Preparations:
     ) -> PreparedRow | None:
         """The stored record, with the GeoJSON columns ``geojson`` names read
         (``Store.get_prepared``)."""
-        return self.store.get_prepared(stored_key(row, vehicle), geojson)
+        return self.store.get_prepared(self.key_of(row, vehicle), geojson)
 
     def start(
         self,
@@ -108,7 +136,7 @@ class Preparations:
         pool is full, or ``client`` is over its share and cannot wait (a preparation already
         under way is joined whatever the load).
         """
-        key = stored_key(row, vehicle)
+        key = self.key_of(row, vehicle)
         prep = self.store.get_prepared(key)
         if prep is not None:
             return _done(prep)
@@ -185,6 +213,10 @@ class Preparations:
         now = time.monotonic()
         for key in [k for k, (until, _) in self._failed.items() if until <= now]:
             del self._failed[key]
+
+
+def _vehicle_text(vehicle: dict[str, Any] | None) -> str:
+    return json.dumps(vehicle, sort_keys=True)
 
 
 def _done(value: Any) -> Future:

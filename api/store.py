@@ -125,10 +125,21 @@ GeoJSONColumns = bool | Literal["territory", "graph"]
 
 def cache_token(row: PreparedRow) -> str:
     """Key of a prepared payload in the workers' caches: changes when the graph is qualified."""
+    return _token(row.key, row.qualification)
+
+
+def _token(key: str, qualification: dict[str, Any] | None) -> str:
     from planner.prepared_key import cache_token as token
 
-    version = None if row.qualification is None else int(row.qualification.get("version", 0))
-    return token(row.key, version)
+    version = None if qualification is None else int(qualification.get("version", 0))
+    return token(key, version)
+
+
+#: A map row's columns that only planning and its GeoJSON need (``Store.get_map``).
+_HEAVY_MAP_COLUMNS = (
+    defer(MapRow.map_json, raiseload=True),
+    defer(MapRow.summary, raiseload=True),
+)
 
 
 class PlanRow(Base):
@@ -413,9 +424,13 @@ class Store:
             s.add(row)
         return row
 
-    def get_map(self, map_id: str) -> MapRow | None:
+    def get_map(self, map_id: str, geometry: bool = True) -> MapRow | None:
+        """The map ``map_id``. ``geometry=False`` reads neither its map JSON nor its summary
+        (the returned row must not touch them): a repeated plan's look-up needs only the map's
+        id and content hash, and decoding the example warehouse's JSON was ~0.6 ms of it."""
+        options = () if geometry else _HEAVY_MAP_COLUMNS
         with self._sessions() as s:
-            return s.get(MapRow, map_id)
+            return s.get(MapRow, map_id, options=options)
 
     def find_map(self, content_hash: str) -> MapRow | None:
         """The oldest stored map with this content hash (an upload of the same content)."""
@@ -489,6 +504,15 @@ class Store:
         ]
         with self._sessions() as s:
             return s.get(PreparedRow, key, options=options)
+
+    def prepared_token(self, key: str) -> str | None:
+        """The cache token (``cache_token``) of the prepared record ``key``, or ``None`` when
+        there is none; read without its payload and GeoJSON (a kept answer's key needs only the
+        token: reading the example's 243 kB payload was ~0.9 ms of a repeated plan)."""
+        stmt = select(PreparedRow.key, PreparedRow.qualification).where(PreparedRow.key == key)
+        with self._sessions() as s:
+            found = s.execute(stmt).first()
+        return None if found is None else _token(found.key, found.qualification)
 
     def put_prepared(
         self,

@@ -20,6 +20,7 @@ from api.deps import (
     off_loop,
     prepared_now,
     require_map,
+    require_map_head,
     resolve_vehicle,
     run_with_deadline,
     service,
@@ -107,14 +108,16 @@ class _Query:
     stored: dict[str, Any]
     t0: float
 
-    def key(self, prep: Prepared, vehicle: dict[str, Any] | None) -> str:
-        return answer_key(prep.token, self.start, self.goal, self.options, vehicle)
+    def key(self, token: str, vehicle: dict[str, Any] | None) -> str:
+        """Its ``answer_key`` on the prepared map of cache token ``token``."""
+        return answer_key(token, self.start, self.goal, self.options, vehicle)
 
 
 @dataclass(frozen=True)
 class _LookedUp:
-    """What a plan request found in the store: its map, vehicle, prepared map (``None``: not
-    prepared yet) and, for a query answered before, the new plan made from the stored answer."""
+    """What a plan request found in the store: its map, vehicle and prepared map (``None``: not
+    prepared yet); for a query answered before only the new plan made from the stored answer
+    (``answer``; then ``row`` is read without its map JSON and ``prep`` is ``None``)."""
 
     row: MapRow
     vehicle: dict[str, Any] | None
@@ -140,12 +143,21 @@ def _look_up(
     """A plan request's store reads, and its answer when the query was answered before: one
     blocking call (each hop between the event loop and a thread costs a busy process
     milliseconds)."""
-    row = require_map(request, map_id)
+    head = require_map_head(request, map_id)
     resolved = resolve_vehicle(request, vehicle)
+    # A kept answer needs only the prepared map's cache token: neither the map's JSON nor the
+    # payload is read for it (they were ~1.5 ms of a repeated plan's ~2.6 ms of CPU).
+    token = service(request).preparations.known_token(head.content_hash, resolved)
+    key = None if token is None else query.key(token, resolved)
+    if key is not None and key in service(request).answers:
+        answer = _from_answers(request, head.id, key, query)
+        if answer is not None:  # None: dropped meanwhile, so it is looked up in full
+            return _LookedUp(head, resolved, None, answer)
+    row = require_map(request, map_id)
     prep = prepared_now(request, row, resolved, geojson=False)
     if prep is None:
         return _LookedUp(row, resolved, None)
-    answer = _from_answers(request, row.id, query.key(prep, resolved), query)
+    answer = _from_answers(request, row.id, query.key(prep.token, resolved), query)
     return _LookedUp(row, resolved, prep, answer)
 
 
@@ -225,7 +237,7 @@ async def create_plan(
     row, vehicle, prep = found.row, found.vehicle, found.prep
     if prep is None:
         prep = await wait_prepared(request, row, vehicle, geojson=False, until=ends_at)
-        key = query.key(prep, vehicle)
+        key = query.key(prep.token, vehicle)
         if key in service(request).answers:  # only an answer to write takes a place
             answer = await _in_share(request, ends_at, _from_answers, request, row.id, key, query)
             if answer is not None:  # None: dropped meanwhile, so it is planned
@@ -233,7 +245,7 @@ async def create_plan(
     reply = await _plan(request, row, prep, query.start, query.goal, options, vehicle, ends_at)
     # Outside the gate: a finished plan is never refused or cut short at its write (the plan
     # pool's share already bounds a client's fresh plans, one write each).
-    plan = await off_loop(_keep, request, query.key(prep, vehicle), row.id, reply, query)
+    plan = await off_loop(_keep, request, query.key(prep.token, vehicle), row.id, reply, query)
     response.headers["Location"] = f"/v1/plans/{plan.id}"
     return _out(plan)
 

@@ -681,6 +681,8 @@ def test_a_query_answered_while_it_waited_for_the_preparation_is_answered(
     first = client.post(f"/v1/maps/{hall}/plans", json=body)
     assert first.status_code == 200 and len(client.app.state.service.answers) == 1
     monkeypatch.setattr(plans, "prepared_now", lambda *args, **kwargs: None)  # "not yet"
+    preps = client.app.state.service.preparations  # nor is its key known without the map
+    monkeypatch.setattr(preps, "known_token", lambda *args, **kwargs: None)
     monkeypatch.setattr(worker, "plan_task", _forbid_plan)
     again = client.post(f"/v1/maps/{hall}/plans", json=body)
     assert again.status_code == 200, again.text
@@ -689,6 +691,77 @@ def test_a_query_answered_while_it_waited_for_the_preparation_is_answered(
         k: v for k, v in first.json().items() if k not in ("id", "compute_time_s")
     }
     assert client.get(f"/v1/plans/{again.json()['id']}").json() == again.json()
+
+
+def test_a_repeated_querys_look_up_reads_neither_the_map_json_nor_the_payload(
+    client, hall, monkeypatch
+) -> None:
+    """A kept answer's key needs only the prepared map's cache token: the look-up reads the
+    map without its JSON and no prepared record (reading them was most of its CPU)."""
+    from api import worker
+
+    body = {"start": START, "goal": GOAL}
+    first = client.post(f"/v1/maps/{hall}/plans", json=body)
+    assert first.status_code == 200 and len(client.app.state.service.answers) == 1
+    st, reads = client.app.state.service.store, []
+    real_map, real_prepared = st.get_map, st.get_prepared
+
+    def get_map(map_id, geometry=True):
+        reads.append(("map", geometry))
+        return real_map(map_id, geometry)
+
+    def get_prepared(key, geojson=True):
+        reads.append(("prepared", geojson))
+        return real_prepared(key, geojson)
+
+    monkeypatch.setattr(st, "get_map", get_map)
+    monkeypatch.setattr(st, "get_prepared", get_prepared)
+    monkeypatch.setattr(worker, "plan_task", _forbid_plan)
+    again = client.post(f"/v1/maps/{hall}/plans", json=body)
+    assert again.status_code == 200, again.text
+    assert reads == [("map", False)]
+    assert client.get(f"/v1/plans/{again.json()['id']}").json() == again.json()
+    assert {k: v for k, v in again.json().items() if k not in ("id", "compute_time_s")} == {
+        k: v for k, v in first.json().items() if k not in ("id", "compute_time_s")
+    }
+
+
+def test_a_changed_or_deleted_map_is_not_answered_from_its_old_answer(
+    client, hall, monkeypatch
+) -> None:
+    """The kept answer's key is the prepared map's cache token as stored now: a graph qualified
+    meanwhile (here by another store on the same database, as another process would) is planned
+    again by a worker, and a deleted map is a 404, not its old answer."""
+    from api import worker
+    from api.preparation import stored_key
+    from api.store import Store
+
+    body = {"start": START, "goal": GOAL}
+    assert client.post(f"/v1/maps/{hall}/plans", json=body).status_code == 200
+    svc = client.app.state.service
+    calls: list = []
+    real = worker.plan_task
+
+    def counted(*args, **kwargs):
+        calls.append(args[0])  # the prepared map's cache token
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(worker, "plan_task", counted)
+    assert client.post(f"/v1/maps/{hall}/plans", json=body).status_code == 200 and calls == []
+    key = stored_key(svc.store.get_map(hall))
+    other = Store(svc.store.engine.url.render_as_string(hide_password=False))
+    try:
+        payload = other.get_prepared(key, geojson=False).payload
+        assert other.set_qualification(key, payload, {"version": 1})
+    finally:
+        other.close()
+    qualified = client.post(f"/v1/maps/{hall}/plans", json=body)
+    assert qualified.status_code == 200, qualified.text
+    assert calls == [f"{key}:q1"]
+    assert client.delete(f"/v1/maps/{hall}").status_code == 204
+    gone = client.post(f"/v1/maps/{hall}/plans", json=body)
+    assert gone.status_code == 404 and gone.json()["type"].endswith("map-not-found")
+    assert calls == [f"{key}:q1"]
 
 
 def _forbid_plan(*args, **kwargs):

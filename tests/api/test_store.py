@@ -101,6 +101,25 @@ def test_prepared_without_geojson_reads_the_same_payload(store: Store) -> None:
         _ = graph.territory_geojson
 
 
+def test_a_prepared_token_is_read_without_the_payload(store: Store) -> None:
+    """The token a kept answer's key needs equals the one of the full record, before and after
+    the graph's qualification, and there is none once the map (and its record) is gone."""
+    from api.store import cache_token
+
+    row = store.add_map("m", "h", "json", {"localisation": {"x": 1}})
+    assert store.prepared_token("k") is None
+    store.put_prepared("k", row.id, b"payload", {"type": "FeatureCollection"}, {"g": 1})
+    assert store.prepared_token("k") == cache_token(store.get_prepared("k")) == "k"
+    assert store.set_qualification("k", b"qualified", {"version": 3})
+    assert store.prepared_token("k") == cache_token(store.get_prepared("k")) == "k:q3"
+    head = store.get_map(row.id, geometry=False)
+    assert (head.id, head.content_hash) == (row.id, "h")
+    with pytest.raises(SQLAlchemyError):  # not read: touching it is an error, not a query
+        _ = head.map_json
+    assert store.delete_map(row.id)
+    assert store.prepared_token("k") is None and store.get_map(row.id, geometry=False) is None
+
+
 def test_prepared_first_writer_wins_across_threads(store: Store) -> None:
     # The HTTP threadpool and the batch thread prepare the same map at once: every writer
     # returns (none sees a UNIQUE violation) and the first payload stays.
