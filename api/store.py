@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import threading
 import time
 import uuid
@@ -41,6 +42,8 @@ from sqlalchemy import (
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import IntegrityError, OperationalError, SQLAlchemyError
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, defer, mapped_column, sessionmaker
+
+log = logging.getLogger("omniplan.api")
 
 #: Batch states. ``queued``/``running`` are resumed on start; the others are final.
 BATCH_ACTIVE = ("queued", "running")
@@ -189,7 +192,76 @@ def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
     cur.execute("PRAGMA synchronous=FULL")
     cur.execute("PRAGMA busy_timeout=10000")
     cur.execute("PRAGMA foreign_keys=ON")
+    # No automatic checkpoint: SQLite runs it in the commit that crosses 1000 WAL pages, with
+    # this process's write lock held (every 27th 134 kB plan row took 20-37 ms instead of ~12,
+    # bench/hostile_load.py); the store's own checkpointer runs it beside the writers
+    # (``WalCheckpointer``). The WAL is the durable log, a checkpoint only moves its pages.
+    cur.execute("PRAGMA wal_autocheckpoint=0")
     cur.close()
+
+
+class WalCheckpointer:
+    """Moves a SQLite store's WAL into the database file on a thread of its own, outside the
+    write lock: a PASSIVE checkpoint (it waits for no reader or writer, and copies what no
+    reader still needs) once ``every`` commits were made since the last one, or ``idle_s``
+    after a commit. Started by the first commit; ``stop`` ends the thread (``Store.close``).
+
+    Attributes:
+        checkpoints: checkpoints run so far.
+    """
+
+    def __init__(self, engine: Engine, every: int = 16, idle_s: float = 1.0) -> None:
+        self.engine = engine
+        self.every = every
+        self.idle_s = idle_s
+        self.checkpoints = 0
+        self._pending = 0
+        self._lock = threading.Lock()
+        self._due = threading.Event()
+        self._stopping = False
+        self._thread: threading.Thread | None = None
+
+    def committed(self) -> None:
+        """Count a commit; start the thread at the first, wake it at every ``every``-th."""
+        with self._lock:
+            if self._stopping:
+                return
+            self._pending += 1
+            if self._thread is None:
+                self._thread = threading.Thread(
+                    target=self._run, name="omniplan-wal-checkpoint", daemon=True
+                )
+                self._thread.start()
+            if self._pending >= self.every:
+                self._due.set()
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """End the thread (after the checkpoint it may be running) and wait for it."""
+        with self._lock:
+            self._stopping = True
+            thread = self._thread
+        self._due.set()
+        if thread is not None:
+            thread.join(timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            self._due.wait(self.idle_s)
+            with self._lock:
+                if self._stopping:
+                    return
+                self._due.clear()
+                pending, self._pending = self._pending, 0
+            if pending:
+                self._checkpoint()
+
+    def _checkpoint(self) -> None:
+        try:
+            with self.engine.connect() as conn:
+                conn.exec_driver_sql("PRAGMA wal_checkpoint(PASSIVE)").all()
+            self.checkpoints += 1
+        except SQLAlchemyError:  # the next one retries; the WAL keeps every commit meanwhile
+            log.warning("SQLite WAL checkpoint failed", exc_info=True)
 
 
 class JSONWithText(dict[str, Any]):
@@ -351,6 +423,7 @@ class Store:
         self._write_lock: contextlib.AbstractContextManager[Any] = (
             threading.Lock() if sqlite else contextlib.nullcontext()
         )
+        self.checkpointer = WalCheckpointer(self.engine) if sqlite else None
 
     @contextlib.contextmanager
     def _writing(self) -> Iterator[Session]:
@@ -362,8 +435,13 @@ class Store:
         not lock each other out and take no lock here."""
         with self._write_lock, self._sessions.begin() as s:
             yield s
+        if self.checkpointer is not None:
+            self.checkpointer.committed()
 
     def close(self) -> None:
+        """Stop the WAL checkpointer and close the connections."""
+        if self.checkpointer is not None:
+            self.checkpointer.stop()
         self.engine.dispose()
 
     def ping(self) -> bool:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import sqlite3
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -273,3 +274,77 @@ def test_a_plan_is_serialised_before_the_write_lock(sqlite_store: Store, monkeyp
     assert in_lock and not any(in_lock)
     got = store.get_plan(row.id)
     assert got.request_json == request and got.result_json == result and got.status == "ok"
+
+
+def _wal_frames(path: Path) -> tuple[int, int]:
+    """(frames in the WAL, frames of it copied into the database) by an independent reader."""
+    con = sqlite3.connect(path)
+    try:
+        _, log, copied = con.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
+        return log, copied
+    finally:
+        con.close()
+
+
+def test_sqlite_commits_do_not_checkpoint_the_wal(tmp_path: Path, monkeypatch) -> None:
+    """No commit runs SQLite's automatic checkpoint (it ran in the commit crossing 1000 WAL
+    pages, with the write lock held): 4.5 MB of plans leave all their frames in the WAL while
+    the store's own checkpointer does not run, and every row is there."""
+    import api.store as store_module
+
+    path = tmp_path / "db.sqlite3"
+    # A checkpointer that never comes due: only the commits themselves could checkpoint.
+    monkeypatch.setattr(store_module.WalCheckpointer, "_checkpoint", lambda self: None)
+    store = Store(f"sqlite:///{path}")
+    try:
+        with store.engine.connect() as conn:
+            raw = conn.connection.dbapi_connection
+            assert raw.execute("PRAGMA wal_autocheckpoint").fetchone() == (0,)
+            assert raw.execute("PRAGMA synchronous").fetchone() == (2,)  # FULL
+        map_id = store.add_map("m", "h", "json", {"a": 1}).id
+        for i in range(30):  # ~37 pages of 4 kB each
+            store.add_plan(map_id, {"q": i}, {"status": "ok", "r": "x" * 150_000})
+        # An automatic checkpoint would have let the WAL start again past 1000 frames.
+        log, _ = _wal_frames(path)
+        assert log > 1000
+        assert store.count_plans(map_id=map_id) == 30
+    finally:
+        store.close()
+
+
+def test_the_wal_checkpointer_runs_beside_the_writers_and_stops_with_the_store(
+    tmp_path: Path,
+) -> None:
+    """The checkpointer's thread starts with the first commit, checkpoints once ``every``
+    commits were made (with no write lock held), and ends when the store is closed."""
+
+    def threads() -> list[threading.Thread]:
+        return [t for t in threading.enumerate() if t.name == "omniplan-wal-checkpoint"]
+
+    before = threads()
+    store = Store(f"sqlite:///{tmp_path / 'db.sqlite3'}")
+    try:
+        assert threads() == before  # nothing written yet: no thread
+        held: list[bool] = []
+        real = store.checkpointer._checkpoint
+
+        def checkpoint() -> None:
+            held.append(store._write_lock.locked())
+            real()
+
+        store.checkpointer._checkpoint = checkpoint
+        store.checkpointer.idle_s = 60.0  # only the commit count makes it due here
+        map_id = store.add_map("m", "h", "json", {"a": 1}).id
+        assert len(threads()) == len(before) + 1
+        for i in range(store.checkpointer.every):
+            store.add_plan(map_id, {"q": i}, {"status": "ok"})
+        deadline = time.monotonic() + 30
+        while store.checkpointer.checkpoints < 1:
+            assert time.monotonic() < deadline, "no checkpoint after `every` commits"
+            time.sleep(0.01)
+        assert held == [False]
+        log, copied = _wal_frames(tmp_path / "db.sqlite3")
+        assert log == copied
+    finally:
+        store.close()
+    assert threads() == before
