@@ -194,9 +194,12 @@ def _band_kernel(
             px[i] = qx
             py[i] = qy
         t = t_new
+    # Written element by element: a slice assignment from an array compiles numba's shape
+    # mismatch error (its message formatting), ~2.5 s of a fresh install's compile CPU.
     out = np.empty_like(x)
-    out[:, 0] = px
-    out[:, 1] = py
+    for i in range(n):
+        out[i, 0] = px[i]
+        out[i, 1] = py[i]
     return out
 
 
