@@ -40,7 +40,7 @@ from functools import partial
 import numpy as np
 from numba import njit
 
-from dynamics.jit import INNER, KERNEL
+from dynamics.jit import INLINED, INNER, KERNEL
 from dynamics.limits import ForceLimits, force_limits, wheel_rim_speed_coefficients
 from dynamics.model import inverse_dynamics_batch
 from dynamics.reference import Reference
@@ -331,6 +331,22 @@ class Profile:
         return w[:, :3], w[:, 3:]
 
 
+@njit(**INLINED)
+def _count_not_above(pt, t):
+    """``np.searchsorted(pt, t, side="right")`` for an ascending ``pt``: how many entries are
+    <= t (all of them for a NaN t). A bisection of its own: numba's ``searchsorted`` compiles a
+    generic search with complex-aware comparisons, ~0.4 s of a fresh install's first plan."""
+    lo = 0
+    hi = pt.size
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if t < pt[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
 @njit(**INNER)
 def _own_state(pt, ps, psdot, pu, cum, length, t):
     """The unshaped motion at time t (s): (s m, ṡ m/s, ∫ s dτ from 0 m s); at rest at s = 0
@@ -338,7 +354,7 @@ def _own_state(pt, ps, psdot, pu, cum, length, t):
     integral at the grid times)."""
     end = pt[-1]
     tc = min(max(t, 0.0), end)
-    i = min(max(np.searchsorted(pt, tc, side="right") - 1, 0), pu.size - 1)
+    i = min(max(_count_not_above(pt, tc) - 1, 0), pu.size - 1)
     tau = tc - pt[i]
     u = pu[i]
     sdot = max(psdot[i] + u * tau, 0.0)

@@ -440,6 +440,21 @@ def test_lazy_profile_is_the_grid_only_one_where_that_is_dense_admissible():
     assert lazy.duration_s == pytest.approx(grid_only.duration_s, rel=1e-12)
 
 
+@given(
+    st.lists(st.integers(-5, 5), min_size=1, max_size=12),
+    st.floats(-7.0, 7.0, allow_nan=False) | st.just(math.nan),
+)
+def test_the_shaped_states_bisection_is_numpys_right_searchsorted(values, t):
+    """``profile._count_not_above`` (the shaped states' own search) against numpy, ties (equal
+    grid times) and a NaN time included; the kernel calls it compiled, here its twin runs."""
+    from dynamics.jit import python_twin
+    from planner.speed.profile import _count_not_above
+
+    pt = np.sort(np.asarray(values, float))
+    for x in (t, float(pt[0]), float(pt[-1])):
+        assert python_twin(_count_not_above)(pt, x) == np.searchsorted(pt, x, side="right")
+
+
 def test_shaped_motion_is_the_moving_average_of_the_profile():
     """On a straight bang-bang line, s(t) = a t²/2 while accelerating: its mean over the last T
     seconds is (a/2)(t² − tT + T²/3), the mean speed a (t − T/2); the switch to braking, a step
