@@ -147,10 +147,13 @@ def _warm_planner() -> None:
     m = load_example()
     prepared = prepare_map(m, Vehicle(), m.localisation or LocalisationSettings())
     query = prepared.example_query
-    plan_prepared(
+    result = plan_prepared(
         prepared, example_pose(query, "start"), example_pose(query, "goal"), PlanOptions()
     )
-    # The one planner kernel the example's dense profile does not reach.
+    # The planner kernels the example's plan does not reach: the speed limit curve (a plot's)
+    # and the limit rows.
+    if result.profile is not None:
+        result.profile.limit_sdot  # noqa: B018 (computed on first read)
     limit_rows(np.zeros((2, 6)), np.zeros((3, 6)))
 
 

@@ -41,7 +41,6 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
         (inverse_dynamics_batch_kernel, (f1, f1, f1, f2, f, f2)),
         (pr._rim_kernel, (f1, f2, f1, f2, f2)),
         (pr._point_rows_kernel, (parts, lim, f2, f2, f2)),
-        (ra.maximum_velocity_curve, (f2, f2, f2, f1, f1)),
         (ra.controllable_sets_reuse, (f2, f2, f2, i1, f1, f1, f1, f1, b1, f1)),
         (ra.greedy_forward_active, (f2, f2, f2, i1, f1, f1, f1, f1, f1)),
         (_band_kernel, (f2, f2, f1, f, f, f, i)),

@@ -163,8 +163,6 @@ class Profile:
         u: s̈ per segment (m/s²), Shape (N,).
         t: time at the grid points (s), Shape (N + 1,).
         duration_s: traversal time (s).
-        limit_sdot: the speed limit curve (largest ṡ any u admits at each point, m/s),
-            Shape (N + 1,).
         tightening: the factors τ used per grid point, Shape (N + 1,).
         dense_min_margin_n: smallest slack (N) of any force limit over the dense check samples.
         refinements: how many times a row had to be tightened for between-grid violations.
@@ -177,6 +175,7 @@ class Profile:
             the profile's own motion. The grid arrays (s, x, sdot, u, t) are always the
             unshaped profile's; ``duration_s``, ``states_at`` and ``to_reference`` are the
             shaped motion's, the one that is verified and driven.
+        limit_of: computes the speed limit curve's x (``limit_sdot``), Shape (N + 1,).
     """
 
     s: np.ndarray
@@ -185,7 +184,6 @@ class Profile:
     u: np.ndarray
     t: np.ndarray
     duration_s: float
-    limit_sdot: np.ndarray
     tightening: np.ndarray
     dense_min_margin_n: float
     refinements: int
@@ -197,6 +195,13 @@ class Profile:
         default=(), repr=False, compare=False
     )
     shaping_s: float = 0.0
+    limit_of: Callable[[], np.ndarray] | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def limit_sdot(self) -> np.ndarray:
+        """The speed limit curve: the largest ṡ any u admits at each grid point (m/s), Shape
+        (N + 1,), untightened. Computed on first use (a plot draws it; nothing else reads it)."""
+        return np.sqrt(self.limit_of())
 
     @property
     def binding(self) -> tuple[tuple[float, float, str], ...]:
@@ -583,7 +588,6 @@ class _Setup:
         lim: the force limits.
         A, B: limit rows on the grid, (N + 1, m); slack: bound − F c on the grid, (N + 1, m), N.
         xmax_raw: rim-speed bound on x per grid point before τ and margins, (N + 1,).
-        mvc: speed limit curve (x) without tightening, (N + 1,).
         dense: whether dense samples are used; the rest is ``None`` without them.
         frac: sample fractions per segment (q,); seg: segment of each sample (M,);
         s_dense: (M,); bend: the share of the second difference each sample keeps
@@ -598,6 +602,8 @@ class _Setup:
             rim-speed bound alone per grid point, (N + 1,); untightened: ``bounds`` at τ = 1
             (made for the speed limit curve, then every untightened profile's; never
             written: writable arrays are the kernels' one specialisation).
+        mvc: the speed limit curve (x) without tightening, (N + 1,), once ``limit_curve`` has
+            computed it.
     """
 
     path: CachedPath
@@ -610,7 +616,6 @@ class _Setup:
     B: np.ndarray
     slack: np.ndarray
     xmax_raw: np.ndarray
-    mvc: np.ndarray
     dense: bool
     frac: np.ndarray | None = None
     seg: np.ndarray | None = None
@@ -625,6 +630,21 @@ class _Setup:
     seg_cap: np.ndarray | None = None
     rim_x: np.ndarray | None = None
     untightened: tuple[np.ndarray, np.ndarray] | None = None
+    mvc: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    def limit_curve(self) -> np.ndarray:
+        """The speed limit curve (x, m²/s²) without tightening, Shape (N + 1,): the largest x
+        with some admissible u at each grid point. Computed on first use and kept: only a plot
+        draws it (``Profile.limit_sdot``), and its kernel was half a second of a fresh
+        install's first plan, computed for every problem."""
+        if self.mvc is None:
+            mvc = np.empty(self.s.size)
+            untightened = self.untightened
+            if untightened is None:
+                untightened = self.bounds(np.ones(self.s.size))
+            reachability.maximum_velocity_curve(self.A, self.B, *untightened, mvc)
+            object.__setattr__(self, "mvc", mvc)
+        return self.mvc
 
     def bounds(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The grid problem's right-hand sides under tightening factors tau (Shape (N + 1,)):
@@ -896,9 +916,7 @@ def _finish_setup(
         )
     rim_x, seg_cap, cap_kind = _speed_bounds(path, heading, vehicle, s, zones, rows.rim_grid)
     xmax_raw = np.minimum(rim_x, grid_caps(seg_cap))
-    mvc = np.empty(s.size)
     untightened = _tightened_bounds(rows.slack, xmax_raw, np.ones(s.size))
-    reachability.maximum_velocity_curve(rows.A, rows.B, *untightened, mvc)
     return _Setup(
         path=path,
         heading=heading,
@@ -910,7 +928,6 @@ def _finish_setup(
         B=rows.B,
         slack=rows.slack,
         xmax_raw=xmax_raw,
-        mvc=mvc,
         dense=dense,
         zones=zones,
         cap_kind=cap_kind,
@@ -1409,7 +1426,6 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
         _raise_if_failed(s, failed)
         refinements, min_slack = 0, math.nan
     sdot, t = _timed(s, delta, x)
-    mvc = st.mvc
     return Profile(
         s=s,
         x=x,
@@ -1417,7 +1433,6 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
         u=u,
         t=t,
         duration_s=float(t[-1]),
-        limit_sdot=np.sqrt(mvc),
         tightening=tau,
         dense_min_margin_n=float(min_slack),
         refinements=refinements,
@@ -1432,7 +1447,29 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
             if st.dense
             else partial(binding_runs, st, x, u, tau, tau_speed)
         ),
+        limit_of=_LimitCurveOf(st.path, st.heading, st.vehicle, st.s, st.lim, st.dense, st.zones),
     )
+
+
+@dataclass(frozen=True, eq=False)
+class _LimitCurveOf:
+    """A profile's speed limit curve (x, ``_Setup.limit_curve``) computed when called, from
+    its problem's setup (``profile_setup``: the kept one, or built again), so that the
+    profile keeps no setup alive (see ``bound_by``)."""
+
+    path: CachedPath
+    heading: Heading
+    vehicle: Vehicle
+    s: np.ndarray
+    limits: ForceLimits
+    dense: bool
+    zones: SpeedZones | None
+
+    def __call__(self) -> np.ndarray:
+        st = profile_setup(
+            self.path, self.heading, self.vehicle, self.s, self.limits, self.dense, self.zones
+        )
+        return st.limit_curve()
 
 
 def binding_runs(

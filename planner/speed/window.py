@@ -96,7 +96,6 @@ def _window_setup(st: _Setup, a: int, b: int) -> _Setup:
         B=st.B[grid],
         slack=st.slack[grid],
         xmax_raw=st.xmax_raw[grid],
-        mvc=st.mvc[grid],
         seg=st.seg[dense] - a,
         s_dense=st.s_dense[dense],
         bend=st.bend[dense],

@@ -695,3 +695,38 @@ def test_a_laws_kept_end_yaws_are_its_middle_laws_at_the_ends():
         np.testing.assert_array_equal(
             law.middle_ends, law.middle(arc, np.array([0.0, arc.length_m]))[0]
         )
+
+
+def test_the_speed_limit_curve_is_the_largest_admissible_speed_at_each_point():
+    """``Profile.limit_sdot`` (computed on first read, from the profile's setup): at each grid
+    point some u admits x = ṡ², and none admits a little more unless x is at its bound; the
+    profile never exceeds it, and a shaped or re-tightened profile draws the same curve."""
+    from planner.speed.profile import profile_setup
+    from planner.speed.window import windowed_profile
+
+    arc = ArcPath((0.0, 0.0), 1.2, 0.0, 2.5)
+    heading = make_heading(arc, 0.0, 0.5, "tangent", 0.3)
+    prof = time_optimal_profile(arc, heading, SEED, ds_m=0.05)
+    st = profile_setup(prof.path, prof.heading, prof.vehicle, prof.s)
+    x_lim = st.limit_curve()
+    np.testing.assert_array_equal(prof.limit_sdot, np.sqrt(x_lim))
+    G, xmax = st.bounds(np.ones(prof.s.size))
+
+    def admissible(i: int, x: float) -> bool:
+        rhs = G[i] - st.B[i] * x
+        up, down, flat = st.A[i] > 1e-9, st.A[i] < -1e-9, np.abs(st.A[i]) <= 1e-9
+        hi = np.min(rhs[up] / st.A[i][up], initial=math.inf)
+        lo = np.max(rhs[down] / st.A[i][down], initial=-math.inf)
+        return lo <= hi + 1e-9 * (1.0 + abs(hi)) and np.all(rhs[flat] >= -1e-9)
+
+    cap = np.minimum(xmax, reachability.X_CAP)
+    for i in range(prof.s.size):
+        assert admissible(i, x_lim[i])
+        assert x_lim[i] <= cap[i]
+        if x_lim[i] < cap[i] * (1.0 - 1e-9):
+            assert not admissible(i, x_lim[i] * (1.0 + 1e-6) + 1e-9)
+    assert np.all(prof.x <= x_lim * (1.0 + 1e-9) + 1e-12)
+    np.testing.assert_array_equal(prof.shaped(0.02).limit_sdot, prof.limit_sdot)
+    tau = np.ones(prof.s.size)
+    tau[prof.s.size // 2] = 0.9
+    np.testing.assert_array_equal(windowed_profile(prof, tau).limit_sdot, prof.limit_sdot)
