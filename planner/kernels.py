@@ -3,6 +3,16 @@
 numba compiles a kernel at its first call; compiling one ahead (``kernel.compile(types)``) needs
 the exact argument types the plan will call it with, or it is compiled a second time for the
 plan. They are listed here, beside the kernels and their call sites, rather than in ``api``.
+
+Allocations. Inside a kernel, numba compiles the routine behind each array constructor a
+process calls as a function of its own, per argument types (a dtype spelled ``dtype=np.int64``,
+``np.int64`` or left out are three), per constructor (``np.zeros`` and ``np.ones`` are
+``np.empty`` plus a fill of their own) and per set of options of the calling kernel: 0.03-0.08 s
+of a fresh install's compile CPU each. The planner's kernels therefore allocate with
+``np.empty(shape)`` (float64) or ``np.empty(shape, np.int64)`` only (bytes where a grid may be
+large) and fill with a slice assignment of a number (``a[:] = 0.0``), which compiles inline; a
+slice assignment from an array compiles numba's shape-mismatch message (seconds), so arrays are
+copied element by element.
 """
 
 from __future__ import annotations

@@ -45,7 +45,7 @@ def _segment_segment(ax, ay, bx, by, cx, cy, dx, dy):
 
 @njit(**KERNEL)
 def _screen(a, b, need, origin, cell, nx, ny, ptr, ids, ends, tol):
-    out = np.empty(len(a), dtype=np.int64)
+    out = np.empty(len(a), np.int64)  # np.empty then a fill: see planner.kernels (allocations)
     for k in range(len(a)):
         ax, ay, bx, by = a[k, 0], a[k, 1], b[k, 0], b[k, 1]
         if need[k] >= 0.5 * cell:

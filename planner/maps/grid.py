@@ -113,12 +113,15 @@ def _trace_rings(pad: np.ndarray):
     (Shape (R, 2): x, y) and whether a ring passes a vertex twice (Shape (R,)).
     """
     h, w = pad.shape[0] - 2, pad.shape[1] - 2
-    seen = np.zeros((h + 1, w + 1), dtype=np.uint8)  # bit d: the edge leaving in direction d
+    # np.empty then a fill: see planner.kernels (allocations); bytes, the grid may be large
+    seen = np.empty((h + 1, w + 1), np.uint8)  # bit d: the edge leaving in direction d
+    seen[:] = 0
     coords = []
     starts = [0]
     left_cells = []
     twice = []
-    last_ring = np.full((h + 1, w + 1), -1, dtype=np.int64)
+    last_ring = np.empty((h + 1, w + 1), np.int64)
+    last_ring[:] = -1
     dx = (1, 0, -1, 0)
     dy = (0, 1, 0, -1)
     for y0 in range(h + 1):
@@ -154,18 +157,21 @@ def _trace_rings(pad: np.ndarray):
                 coords.append((x0, y0))
                 starts.append(len(coords))
                 twice.append(passes_twice)
-    out = np.empty((len(coords), 2), dtype=np.float64)
+    out = np.empty((len(coords), 2))
     for i in range(len(coords)):
         out[i, 0] = coords[i][0]
         out[i, 1] = coords[i][1]
-    lc = np.empty((len(left_cells), 2), dtype=np.int64)
+    lc = np.empty((len(left_cells), 2), np.int64)
     for i in range(len(left_cells)):
         lc[i, 0] = left_cells[i][0]
         lc[i, 1] = left_cells[i][1]
-    tw = np.empty(len(twice), dtype=np.bool_)
+    tw = np.empty(len(twice), np.int64)
     for i in range(len(twice)):
         tw[i] = twice[i]
-    return out, np.array(starts, dtype=np.int64), lc, tw
+    st = np.empty(len(starts), np.int64)
+    for i in range(len(starts)):
+        st[i] = starts[i]
+    return out, st, lc, tw
 
 
 def _split_rings(

@@ -162,8 +162,13 @@ def _band_kernel(
     px, py = x[:, 0].copy(), x[:, 1].copy()
     yx, yy = px.copy(), py.copy()
     cx, cy = centres[:, 0].copy(), centres[:, 1].copy()
-    fx, fy = np.zeros(n + 1), np.zeros(n + 1)
-    bx, by = np.zeros(n + 2), np.zeros(n + 2)
+    # np.empty then a fill: see planner.kernels (allocations)
+    fx, fy = np.empty(n + 1), np.empty(n + 1)
+    bx, by = np.empty(n + 2), np.empty(n + 2)
+    fx[:] = 0.0
+    fy[:] = 0.0
+    bx[:] = 0.0
+    by[:] = 0.0
     t = 1.0
     for _ in range(iterations):
         for i in range(n - 1):
@@ -196,7 +201,7 @@ def _band_kernel(
         t = t_new
     # Written element by element: a slice assignment from an array compiles numba's shape
     # mismatch error (its message formatting), ~2.5 s of a fresh install's compile CPU.
-    out = np.empty_like(x)
+    out = np.empty((n, 2))
     for i in range(n):
         out[i, 0] = px[i]
         out[i, 1] = py[i]

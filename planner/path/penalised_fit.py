@@ -40,7 +40,8 @@ LAMBDA_RANGE = (1e-9, 1e7)
 def _normal_equations(first, vals, w2, n, bw):
     """``Σ w² b bᵀ`` over rows b (``vals[r]`` at columns ``first[r] ..``) in lower band storage
     ``band[i, d] = A[i, i - d]``, Shape (n, bw + 1): the data term, and the penalty."""
-    band = np.zeros((n, bw + 1))
+    band = np.empty((n, bw + 1))  # np.empty then a fill: see planner.kernels (allocations)
+    band[:] = 0.0
     for r in range(len(first)):
         c0 = first[r]
         for a in range(vals.shape[1]):
@@ -53,7 +54,8 @@ def _normal_equations(first, vals, w2, n, bw):
 @njit(**KERNEL)
 def _rhs(first, vals, w2, y, n):
     """``Σ w² b yᵀ``, Shape (n, 2)."""
-    rhs = np.zeros((n, 2))
+    rhs = np.empty((n, 2))
+    rhs[:] = 0.0
     for r in range(len(first)):
         for a in range(vals.shape[1]):
             va = w2[r] * vals[r, a]
@@ -68,10 +70,13 @@ def _basis_rows(t, u, k):
     range): ``vals`` Shape (N, k + 1) at columns ``first ..`` (Cox-de Boor, "The NURBS Book"
     A2.2)."""
     n = len(u)
-    vals = np.zeros((n, k + 1))
-    first = np.zeros(n, dtype=np.int64)
-    left = np.zeros(k + 1)
-    right = np.zeros(k + 1)
+    vals = np.empty((n, k + 1))
+    vals[:] = 0.0
+    first = np.empty(n, np.int64)
+    left = np.empty(k + 1)
+    left[:] = 0.0
+    right = np.empty(k + 1)
+    right[:] = 0.0
     j = k
     for i in range(n):
         x = u[i]
@@ -102,7 +107,8 @@ def _jump_stencils(t, k, n):
     ``c'_i = (k - l + 1) (c_{i+1} − c_i) / (t_{i+k+1} − t_{i+l})`` give it, then consecutive
     differences its jumps (FITPACK's smoothness measure, any knot spacing).
     """
-    rows = np.ones((n, k + 1))  # row i over coefficients i .., first level + 1 entries used
+    rows = np.empty((n, k + 1))  # row i over coefficients i .., first level + 1 entries used
+    rows[:] = 1.0
     for level in range(1, k + 1):
         for i in range(n - level):
             f = (k - level + 1) / (t[i + k + 1] - t[i + level])
@@ -110,7 +116,8 @@ def _jump_stencils(t, k, n):
                 rows[i, q] = f * (rows[i + 1, q - 1] - rows[i, q] * (q < level))
             rows[i, 0] = -f * rows[i, 0]
     m = n - k - 1
-    jumps = np.zeros((m, k + 2))
+    jumps = np.empty((m, k + 2))
+    jumps[:] = 0.0
     for i in range(m):
         for q in range(k + 1):
             jumps[i, q + 1] += rows[i + 1, q]
@@ -125,12 +132,15 @@ def _solve_pinned(data, pen, lam, rhs, e0, e1):
     matrix is not positive definite."""
     n, w = data.shape
     bw = w - 1
-    c = np.zeros((n, 2))
+    c = np.empty((n, 2))
+    c[:] = 0.0
     c[0, 0], c[0, 1] = e0[0], e0[1]
     c[n - 1, 0], c[n - 1, 1] = e1[0], e1[1]
     m = n - 2
-    low = np.zeros((m, w))
-    z = np.zeros((m, 2))
+    low = np.empty((m, w))
+    low[:] = 0.0
+    z = np.empty((m, 2))
+    z[:] = 0.0
     for i in range(m):
         full = i + 1
         for d in range(w):

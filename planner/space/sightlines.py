@@ -102,8 +102,8 @@ def _verdict(px, py, qx, qy, ax, ay, bx, by, boundary):
 def screen_kernel(p, q, marker, ptr, edges, ends, boundary):
     """Verdict per pair. p, q: Shape (P, 2); marker: Shape (P,) int; ptr, edges: CSR lists of
     edge ids near each marker; ends: Shape (E, 4) (ax, ay, bx, by); boundary: Shape (E,) bool.
-    Returns Shape (P,) int8 of CLEAR / BLOCKED / UNSURE."""
-    out = np.empty(len(p), dtype=np.int8)
+    Returns Shape (P,) int of CLEAR / BLOCKED / UNSURE."""
+    out = np.empty(len(p), np.int64)  # int64, not int8: see planner.kernels (allocations)
     for k in range(len(p)):
         px, py, qx, qy = p[k, 0], p[k, 1], q[k, 0], q[k, 1]
         verdict = CLEAR

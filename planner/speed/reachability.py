@@ -428,7 +428,8 @@ def dense_check(
     m = cols.shape[0]
     m1 = m + 1
     vals = np.empty((n_f, m))
-    curv = np.zeros((n_f + 2, m))
+    curv = np.empty((n_f + 2, m))  # np.empty then a fill: see planner.kernels (allocations)
+    curv[:] = 0.0
     xs = np.empty(n_f)
     rim_need = np.empty(n_f)
     w = np.empty(6)
