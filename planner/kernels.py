@@ -13,9 +13,34 @@ of a fresh install's compile CPU each. The planner's kernels therefore allocate 
 large) and fill with a slice assignment of a number (``a[:] = 0.0``), which compiles inline; a
 slice assignment from an array compiles numba's shape-mismatch message (seconds), so arrays are
 copied element by element.
+
+Smaller and larger of two numbers: ``smaller``/``larger`` rather than the builtins. numba
+compiles ``min``/``max`` like an array constructor (per argument count and types, per calling
+kernel's options: ~17 functions in a fresh install's first plan); these are compiled once per
+argument types and cached with the kernels. Same results as ``min(a, b)``/``max(a, b)`` in
+numba and in Python (the first argument unless the second is strictly smaller or larger, so a
+NaN second argument is passed over); more arguments nest, left first, as the builtins reduce.
 """
 
 from __future__ import annotations
+
+from numba import njit
+
+from dynamics.jit import KERNEL
+
+
+# With a CPython wrapper (KERNEL), so that the kernels' pure-Python forms (``py_func``) the
+# tests run may call them.
+@njit(**KERNEL, forceinline=True)
+def smaller(a, b):
+    """``min(a, b)``: b if b < a, else a."""
+    return b if b < a else a
+
+
+@njit(**KERNEL, forceinline=True)
+def larger(a, b):
+    """``max(a, b)``: b if b > a, else a."""
+    return b if b > a else a
 
 
 def ahead_kernels() -> list[tuple[object, tuple]]:

@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit
 
 from dynamics.jit import INLINED, KERNEL
+from planner.kernels import larger, smaller
 from planner.space.segment_grid import SegmentGrid, _point_segment
 
 CLEAR, NEAR, UNSURE = 1, 0, 2
@@ -35,10 +36,11 @@ def _segment_segment(ax, ay, bx, by, cx, cy, dx, dy):
     o4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
     if o1 * o2 < 0.0 and o3 * o4 < 0.0:
         return 0.0
-    return min(
-        _point_segment(ax, ay, cx, cy, dx, dy),
-        _point_segment(bx, by, cx, cy, dx, dy),
-        _point_segment(cx, cy, ax, ay, bx, by),
+    return smaller(
+        smaller(
+            smaller(_point_segment(ax, ay, cx, cy, dx, dy), _point_segment(bx, by, cx, cy, dx, dy)),
+            _point_segment(cx, cy, ax, ay, bx, by),
+        ),
         _point_segment(dx, dy, ax, ay, bx, by),
     )
 
@@ -61,8 +63,8 @@ def _screen(a, b, need, origin, cell, nx, ny, ptr, ids, ends, tol):
                 verdict = UNSURE
                 break
             ci, cj = int(fx), int(fy)
-            for j in range(max(cj - 1, 0), min(cj + 1, ny - 1) + 1):
-                for i in range(max(ci - 1, 0), min(ci + 1, nx - 1) + 1):
+            for j in range(larger(cj - 1, 0), smaller(cj + 1, ny - 1) + 1):
+                for i in range(larger(ci - 1, 0), smaller(ci + 1, nx - 1) + 1):
                     c = j * nx + i
                     for q in range(ptr[c], ptr[c + 1]):
                         e = ids[q]

@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 
 from dynamics.jit import KERNEL
+from planner.kernels import larger, smaller
 
 #: Relative tolerance of the weighted residual against the requested smoothing.
 RESIDUAL_RTOL = 0.05
@@ -157,10 +158,10 @@ def _solve_pinned(data, pen, lam, rhs, e0, e1):
             z[i, 0] -= a1 * e1[0]
             z[i, 1] -= a1 * e1[1]
     for i in range(m):  # Cholesky in place: low[i, d] = L[i, i - d]
-        for d in range(min(bw, i), -1, -1):
+        for d in range(smaller(bw, i), -1, -1):
             j = i - d
             s = low[i, d]
-            for q in range(max(i - bw, j - bw, 0), j):
+            for q in range(larger(larger(i - bw, j - bw), 0), j):
                 s -= low[i, i - q] * low[j, j - q]
             if d == 0:
                 if not s > 0.0:
@@ -171,13 +172,13 @@ def _solve_pinned(data, pen, lam, rhs, e0, e1):
     for i in range(m):  # L z' = z
         for col in range(2):
             s = z[i, col]
-            for q in range(max(i - bw, 0), i):
+            for q in range(larger(i - bw, 0), i):
                 s -= low[i, i - q] * z[q, col]
             z[i, col] = s / low[i, 0]
     for i in range(m - 1, -1, -1):  # Lᵀ x = z'
         for col in range(2):
             s = z[i, col]
-            for q in range(i + 1, min(i + bw, m - 1) + 1):
+            for q in range(i + 1, smaller(i + bw, m - 1) + 1):
                 s -= low[q, q - i] * z[q, col]
             z[i, col] = s / low[i, 0]
     for i in range(m):

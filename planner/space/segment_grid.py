@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from dynamics.jit import INLINED, KERNEL
+from planner.kernels import larger, smaller
 
 #: Aimed-at number of segment registrations per cell (sets the cell size from the data).
 _PER_CELL = 4.0
@@ -118,7 +119,7 @@ def _nearest(pts, origin, cell, nx, ny, ptr, ids, ends):
         best = np.inf
         r = 0
         while True:
-            for j in range(max(cj - r, 0), min(cj + r, ny - 1) + 1):
+            for j in range(larger(cj - r, 0), smaller(cj + r, ny - 1) + 1):
                 edge_row = j == cj - r or j == cj + r
                 step = 1 if edge_row else 2 * r
                 i = ci - r
@@ -137,7 +138,7 @@ def _nearest(pts, origin, cell, nx, ny, ptr, ids, ends):
             right = origin[0] + (ci + r + 1) * cell - px
             down = py - (origin[1] + (cj - r) * cell)
             up = origin[1] + (cj + r + 1) * cell - py
-            reach = min(left, right, down, up)
+            reach = smaller(smaller(smaller(left, right), down), up)
             covers_all = ci - r <= 0 and cj - r <= 0 and ci + r >= nx - 1 and cj + r >= ny - 1
             # a margin so that rounding in the cell of a segment on a block side cannot matter
             if best <= reach - 1e-9 * (1.0 + reach) or covers_all:

@@ -27,6 +27,7 @@ import shapely
 from numba import njit
 
 from dynamics.jit import INLINED, INNER, KERNEL
+from planner.kernels import larger, smaller
 
 #: Distances (m) at or below this count as a contact and go to GEOS. Below the graze tolerance
 #: (1e-7 m) so a marker on an obstacle face is not a contact with the shrunk face; far above
@@ -53,7 +54,7 @@ def _point_segment(px, py, ax, ay, bx, by):
     dx, dy = bx - ax, by - ay
     len2 = dx * dx + dy * dy
     t = 0.0 if len2 == 0.0 else ((px - ax) * dx + (py - ay) * dy) / len2
-    tc = min(max(t, 0.0), 1.0)
+    tc = smaller(larger(t, 0.0), 1.0)
     ex, ey = px - (ax + tc * dx), py - (ay + tc * dy)
     return np.sqrt(ex * ex + ey * ey), t
 
@@ -63,15 +64,15 @@ def _on_axis_edge(x, y, ax, ay, bx, by, t):
     """x, y exactly on an axis-parallel edge (exact arithmetic), away from its ends."""
     on_line = (ax == bx and x == ax) or (ay == by and y == ay)
     length = np.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-    return on_line and min(t, 1.0 - t) * length > _CORNER_M
+    return on_line and smaller(t, 1.0 - t) * length > _CORNER_M
 
 
 @njit(**INNER)
 def _verdict(px, py, qx, qy, ax, ay, bx, by, boundary):
     """CLEAR (no contact), BLOCKED (certain proper crossing) or UNSURE for one line and edge."""
-    if max(ax, bx) < min(px, qx) - EPS_M or min(ax, bx) > max(px, qx) + EPS_M:
+    if larger(ax, bx) < smaller(px, qx) - EPS_M or smaller(ax, bx) > larger(px, qx) + EPS_M:
         return CLEAR
-    if max(ay, by) < min(py, qy) - EPS_M or min(ay, by) > max(py, qy) + EPS_M:
+    if larger(ay, by) < smaller(py, qy) - EPS_M or smaller(ay, by) > larger(py, qy) + EPS_M:
         return CLEAR
     o1, e1 = _orient(px, py, qx, qy, ax, ay)
     o2, e2 = _orient(px, py, qx, qy, bx, by)
@@ -86,9 +87,9 @@ def _verdict(px, py, qx, qy, ax, ay, bx, by, boundary):
     d_b, _ = _point_segment(bx, by, px, py, qx, qy)
     # segments that meet have an end within rounding of the other unless they cross properly,
     # which all-certain orientations would have shown: so this is their distance, or below it
-    if min(d_p, d_q, d_a, d_b) > EPS_M:
+    if smaller(smaller(smaller(d_p, d_q), d_a), d_b) > EPS_M:
         return CLEAR
-    if boundary and min(d_a, d_b) > EPS_M:
+    if boundary and smaller(d_a, d_b) > EPS_M:
         # one end exactly on a wall (a marker on it, a grid node on the map's edge), the other
         # strictly off the wall's line: the line touches the wall at that end only
         if d_p > EPS_M and abs(o3) > e3 and _on_axis_edge(qx, qy, ax, ay, bx, by, t_q):

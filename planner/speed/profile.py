@@ -45,6 +45,7 @@ from dynamics.limits import ForceLimits, force_limits, wheel_rim_speed_coefficie
 from dynamics.model import inverse_dynamics_batch
 from dynamics.reference import Reference
 from dynamics.vehicle import WHEEL_ANGLES_RAD, Vehicle
+from planner.kernels import larger, smaller
 from planner.path.heading import ArcLengthPath, Heading
 from planner.path.path_cache import CachedPath
 from planner.path.splines import PathSpline
@@ -358,15 +359,15 @@ def _own_state(pt, ps, psdot, pu, cum, length, t):
     before 0, at the goal after the end (``Profile`` arrays pt, ps, psdot, pu; ``cum``: the
     integral at the grid times)."""
     end = pt[-1]
-    tc = min(max(t, 0.0), end)
-    i = min(max(_count_not_above(pt, tc) - 1, 0), pu.size - 1)
+    tc = smaller(larger(t, 0.0), end)
+    i = smaller(larger(_count_not_above(pt, tc) - 1, 0), pu.size - 1)
     tau = tc - pt[i]
     u = pu[i]
-    sdot = max(psdot[i] + u * tau, 0.0)
-    s = min(ps[i] + psdot[i] * tau + 0.5 * u * tau * tau, ps[i + 1])
-    s = min(max(s, 0.0), length)
+    sdot = larger(psdot[i] + u * tau, 0.0)
+    s = smaller(ps[i] + psdot[i] * tau + 0.5 * u * tau * tau, ps[i + 1])
+    s = smaller(larger(s, 0.0), length)
     integral = cum[i] + tau * (ps[i] + tau * (0.5 * psdot[i] + tau * (u / 6.0)))
-    integral += max(t - end, 0.0) * length
+    integral += larger(t - end, 0.0) * length
     if t <= 0.0:
         integral = 0.0
     if t <= 0.0 or t > end:
@@ -381,8 +382,8 @@ def _shaped_states_kernel(pt, ps, psdot, pu, cum, length, width, t, out):
     for k in range(t.size):
         s1, v1, i1 = _own_state(pt, ps, psdot, pu, cum, length, t[k])
         s0, v0, i0 = _own_state(pt, ps, psdot, pu, cum, length, t[k] - width)
-        out[0, k] = min(max((i1 - i0) / width, 0.0), length)
-        out[1, k] = max((s1 - s0) / width, 0.0)
+        out[0, k] = smaller(larger((i1 - i0) / width, 0.0), length)
+        out[1, k] = larger((s1 - s0) / width, 0.0)
         out[2, k] = (v1 - v0) / width
 
 
@@ -409,8 +410,8 @@ def _table_reference_kernel(s, sdot, sddot, step, geo, pose, vel, acc):
     cols = np.empty(9)
     for k in range(s.shape[0]):
         pos = s[k] / step
-        i = min(max(int(pos), 0), last)
-        w = min(max(pos - i, 0.0), 1.0)
+        i = smaller(larger(int(pos), 0), last)
+        w = smaller(larger(pos - i, 0.0), 1.0)
         for j in range(9):
             lo = geo[i, j]
             cols[j] = lo + w * (geo[i + 1, j] - lo)
@@ -857,12 +858,12 @@ def _dense_rows_kernel(parts, lim, rim, n_f, A, B, S, peak2):
             b2 = 0.0
             for q in range(n_f - 2):
                 d = (rim2[q + 2, w] - rim2[q + 1, w]) - (rim2[q + 1, w] - rim2[q, w])
-                b2 = max(b2, abs(d))
+                b2 = larger(b2, abs(d))
             bulge[w] = b2 / 4.0
         for q in range(n_f):
             top = rim2[q, 0] + bulge[0]
             for w in range(1, 3):
-                top = max(top, rim2[q, w] + bulge[w])
+                top = larger(top, rim2[q, w] + bulge[w])
             peak2[k, q] = top
     return low, low_p, low_r
 

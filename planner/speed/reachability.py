@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from dynamics.jit import INLINED, KERNEL
+from planner.kernels import larger, smaller
 
 #: Upper bound on ṡ² (m²/s²) when no limit bounds the speed (100 m/s).
 X_CAP = 1.0e4
@@ -49,11 +50,11 @@ def _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
         elif rhs < -_TOL * (1.0 + abs(SG[i, r])):
             return 1.0, -1.0
     # x_{i+1} = x + d2 u must respect the next point's speed bound and controllable set.
-    top = min(hi_next, xmax[i + 1])
+    top = smaller(hi_next, xmax[i + 1])
     v = (top - x) / d2
     if v < u_hi:
         u_hi = v
-    v = (max(lo_next, 0.0) - x) / d2
+    v = (larger(lo_next, 0.0) - x) / d2
     if v > u_lo:
         u_lo = v
     return u_lo, u_hi
@@ -108,7 +109,7 @@ def _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next):
                 s_lo = -SB[i, r] / alpha
         elif rhs < -_TOL * (1.0 + abs(SG[i, r])):
             return 1.0, -1.0, 0.0, 0.0, False
-    top = min(hi_next, xmax[i + 1])
+    top = smaller(hi_next, xmax[i + 1])
     v = (top - x) / d2
     if v < u_hi:
         u_hi = v
@@ -191,7 +192,7 @@ def controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, 
         cnt = n_rows[i]
         if not _feasible(SA, SB, SG, cnt, xmax, delta, i, 0.0, 0.0, nxt):
             return i
-        top = min(xmax[i], X_CAP, hint[i])
+        top = smaller(smaller(xmax[i], X_CAP), hint[i])
         hi_out[i] = _largest_controllable(SA, SB, SG, cnt, xmax, delta, i, top, nxt)
     return -1
 
@@ -268,7 +269,7 @@ def maximum_velocity_curve(A, B, G, xmax, out):
     m = A.shape[1]
     for i in range(n):
         lo = 0.0
-        hi = min(xmax[i], X_CAP)
+        hi = smaller(xmax[i], X_CAP)
         for it in range(_N_BISECT + 1):
             x = hi if it == 0 else 0.5 * (lo + hi)
             u_lo = -math.inf
@@ -277,9 +278,9 @@ def maximum_velocity_curve(A, B, G, xmax, out):
             for j in range(m):
                 rhs = G[i, j] - B[i, j] * x
                 if A[i, j] > _TOL:
-                    u_hi = min(u_hi, rhs / A[i, j])
+                    u_hi = smaller(u_hi, rhs / A[i, j])
                 elif A[i, j] < -_TOL:
-                    u_lo = max(u_lo, rhs / A[i, j])
+                    u_lo = larger(u_lo, rhs / A[i, j])
                 elif rhs < -_TOL * (1.0 + abs(G[i, j])):
                     ok = False
             ok = ok and u_lo <= u_hi + _TOL * (1.0 + abs(u_hi))
@@ -465,11 +466,11 @@ def dense_check(
         # where the slack merely falls steeply.
         for q in range(1, n_f - 1):
             for r in range(m):
-                curv[q + 1, r] = max(vals[q - 1, r] - 2.0 * vals[q, r] + vals[q + 1, r], 0.0)
+                curv[q + 1, r] = larger(vals[q - 1, r] - 2.0 * vals[q, r] + vals[q + 1, r], 0.0)
         for q in range(n_f):
             share = bend[k * n_f + q]
             for r in range(m):
-                need = margin_n + share * max(curv[q, r], curv[q + 1, r], curv[q + 2, r])
+                need = margin_n + share * larger(larger(curv[q, r], curv[q + 1, r]), curv[q + 2, r])
                 if vals[q, r] < need:
                     n_bad += 1
                     found[0, n_found] = k
@@ -485,18 +486,18 @@ def dense_check(
             x1 = xs[q + 1]
             w0 = 1.0 / dxmax[i] if dxmax[i] < math.inf else 0.0
             w1 = 1.0 / dxmax[i + 1] if dxmax[i + 1] < math.inf else 0.0
-            peak = max(x0 * w0, x1 * w1)
+            peak = larger(x0 * w0, x1 * w1)
             dx = x1 - x0
             dw = w1 - w0
             if dx * dw < 0.0:
                 tt = -(x0 * dw + w0 * dx) / (2.0 * dx * dw)
                 if 0.0 < tt < 1.0:
-                    peak = max(peak, (x0 + tt * dx) * (w0 + tt * dw))
+                    peak = larger(peak, (x0 + tt * dx) * (w0 + tt * dw))
             if peak > 1.0 - speed_margin:
                 n_bad += 1
                 rho = (1.0 - 2.0 * speed_margin) / peak
-                rim_need[q] = max(rim_need[q], dxmax[i] - rho * x0)
-                rim_need[q + 1] = max(rim_need[q + 1], dxmax[i + 1] - rho * x1)
+                rim_need[q] = larger(rim_need[q], dxmax[i] - rho * x0)
+                rim_need[q + 1] = larger(rim_need[q + 1], dxmax[i + 1] - rho * x1)
         for q in range(n_f):
             if rim_need[q] > 0.0:
                 found[0, n_found] = k
@@ -509,7 +510,7 @@ def dense_check(
     lowest = math.inf
     for k in range(n_seg):
         total += bad[k]
-        lowest = min(lowest, slack[k])
+        lowest = smaller(lowest, slack[k])
     return total, lowest, n_found
 
 
@@ -578,7 +579,7 @@ def apply_needs(
             if j == m:
                 SG[k, c] = g * keep
             else:
-                SG[k, c] = max(g - margin_n, 0.0)
+                SG[k, c] = larger(g - margin_n, 0.0)
             slot[k, r] = c + 1
             n_rows[k] = c + 1
             added += 1

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from dynamics import Vehicle
 from dynamics.limits import force_limits
@@ -297,3 +299,20 @@ def test_bend_shares_mark_both_samples_of_a_kinked_interval():
     # 1.0 is the grid point the two segments share: both end intervals hold it.
     expected[[n_f - 2, n_f - 1, n_f, n_f + 1]] = BEND_SHARE_KINK_AT_END
     np.testing.assert_array_equal(share, expected)
+
+
+@given(
+    st.one_of(st.floats(allow_nan=True), st.integers(-3, 3)),
+    st.one_of(st.floats(allow_nan=True), st.integers(-3, 3)),
+)
+def test_smaller_and_larger_are_the_builtin_min_and_max(a, b):
+    """The kernels' ``smaller``/``larger`` (planner.kernels) against Python's min/max, compiled
+    and not: the same object for NaN and signed zeros too (min/max keep the first argument
+    unless the second is strictly smaller/larger)."""
+    from planner.kernels import larger, smaller
+
+    same = (float(a), float(b)) if isinstance(a, float) or isinstance(b, float) else (a, b)
+    for got, want in ((smaller, min), (larger, max)):
+        expected = want(*same)
+        for value in (got(*same), got.py_func(*same)):
+            assert repr(float(value)) == repr(float(expected))
