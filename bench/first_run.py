@@ -9,7 +9,9 @@ the compile helper process it forks and reaps, ``api.compile_notice``; a busy sh
 inflates CPU time less), against the baseline's, in this run.
 
 ``--kernels`` also lists, per run, each kernel the plan process and its compile helper compiled
-(outermost compilations, from numba's compile events) with its CPU and wall time.
+(outermost compilations, from numba's compile events) with its CPU and wall time and when it
+started, then the plan process's own CPU time and lifetime, how long it waited for kernels the
+helper was compiling, and the helper's CPU time (busy against idle: CPU against wall).
 
 Usage: ``python bench/first_run.py [--baseline REV] [--no-baseline] [--kernels]``
 """
@@ -33,24 +35,41 @@ from bench._report import result  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("dynamics", "planner", "api")
 _CLI = "import sys; sys.argv[0] = 'omniplan'; from api.cli import main; main()"
-# The CLI with a listener that appends one "pid CPU wall name" line per outermost compile to the
-# file FIRST_RUN_KERNELS names, in the plan process and in the compile helper it forks alike.
+# The CLI with a listener that appends one "pid CPU wall start name" line per outermost compile
+# (start: s since the launch, FIRST_RUN_T0) to the file FIRST_RUN_KERNELS names, in the plan
+# process and in the compile helper it forks alike; at its exit the plan process appends
+# "pid END CPU wall waited": its own CPU and lifetime and the wall time it waited for the
+# helper's claims (api.compile_claims).
 _CLI_KERNELS = (
     """
-import os, time
+import atexit, os, time
 from numba.core import event
+from api import compile_claims
+T0 = float(os.environ["FIRST_RUN_T0"])
 stack = []
+def line(text):
+    with open(os.environ["FIRST_RUN_KERNELS"], "a") as out:
+        out.write(f"{os.getpid()} {text}\\n")
 class Timer(event.Listener):
     def on_start(self, ev):
-        stack.append((time.process_time(), time.perf_counter()))
+        stack.append((time.process_time(), time.perf_counter(), time.time()))
     def on_end(self, ev):
-        c0, w0 = stack.pop()
+        c0, w0, t0 = stack.pop()
         if not stack:
             f = ev.data["dispatcher"].py_func
             cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-            with open(os.environ["FIRST_RUN_KERNELS"], "a") as out:
-                out.write(f"{os.getpid()} {cpu:.3f} {wall:.3f} {f.__module__}.{f.__name__}\\n")
+            line(f"{cpu:.3f} {wall:.3f} {t0 - T0:.3f} {f.__module__}.{f.__name__}")
 event.register("numba:compile", Timer())
+claims, install, plan_pid = [], compile_claims.install, os.getpid()
+def installing(*args, **kwargs):
+    claims.append(install(*args, **kwargs))
+    return claims[-1]
+compile_claims.install = installing
+def ended():
+    if os.getpid() == plan_pid:
+        waited = sum(c.waited_s for c in claims)
+        line(f"END {time.process_time():.3f} {time.time() - T0:.3f} {waited:.3f}")
+atexit.register(ended)
 """
     + _CLI
 )
@@ -73,6 +92,7 @@ def _run(tree: Path, cache: Path, code: str = _CLI) -> tuple[float, float, str, 
     --example``."""
     env = dict(os.environ, PYTHONPATH=str(tree), XDG_CACHE_HOME=str(cache))
     env["FIRST_RUN_KERNELS"] = str(cache.parent / "kernels.txt")
+    env["FIRST_RUN_T0"] = repr(time.time())
     env.pop("NUMBA_CACHE_DIR", None)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
@@ -107,10 +127,21 @@ def _measure(label: str, fill, kernels: bool = False) -> tuple[float, float, flo
         f"{label:9s}: first run {wall:6.1f} s wall, {cpu:6.1f} s CPU; warm run {warm_wall:5.1f} s"
         + (f"  ({notice[0][10:]})" if notice else "")
     )
+    ended = [row.split() for row in rows if row.split()[1] == "END"]
     for row in rows:
-        who, c, w, name = row.split(" ", 3)
+        who, c, w, at, name = row.split(" ", 4)
+        if c == "END":
+            continue
         who = "plan  " if int(who) == pid else "helper"
-        print(f"    {who} {float(c):6.2f} s CPU {float(w):6.2f} s wall  {name}")
+        print(f"    {who} {float(c):6.2f} s CPU {float(w):6.2f} s wall at {float(at):6.2f}  {name}")
+    if ended:
+        _, _, plan_cpu, plan_wall, waited = ended[0]
+        # The helper is the plan's child: the run's CPU less the plan's own.
+        print(
+            f"    plan process {float(plan_cpu):.2f} s CPU over {float(plan_wall):.2f} s, waited"
+            f" {float(waited):.2f} s for the helper's claims; helper {cpu - float(plan_cpu):.2f}"
+            " s CPU"
+        )
     return wall, cpu, warm_wall
 
 
