@@ -66,20 +66,30 @@ def late_steps() -> list[tuple[object, Callable[[], object]]]:
     return [*steps, (LANE_KERNEL, _warm_simulation)]
 
 
+#: How many of ``helper_kernels`` (from the first) the helper compiles before the lane: the
+#: ones a first plan reaches right after its map's own kernels (the query's segment grid and
+#: screen, the speed caps' batch inverse dynamics), which take the helper about as long as the
+#: plan's map preparation takes the plan (measured: ~2.6 s of CPU against ~2.5 s).
+EARLY = 3
+
+
 def warm_late() -> None:
     """Compile, or load, what a first plan needs, sharing the work with it (the compile helper
-    of ``api.compile_notice``): ``late_steps`` from the last, each unless the plan has claimed
-    it (``api.compile_claims``).
+    of ``api.compile_notice``): the first ``EARLY`` of ``late_steps``, then the rest from the
+    last, each unless the plan has claimed it (``api.compile_claims``).
 
-    The plan compiles its kernels in the order it reaches them, this from the other end (the
-    lane, the largest, first); the plan loads from the cache what this has saved, waits for what
-    this is compiling, and compiles the rest itself, so the two cores compile at the same time
-    and nothing twice. The path fitting's kernels are left to the plan, which reaches them first.
+    The plan compiles its kernels in the order it reaches them, starting with its map's, which
+    this does not know; meanwhile this compiles the next ones the plan will reach, then the
+    others from the other end (the lane, the largest, first). The plan loads from the cache
+    what this has saved, waits for what this is compiling (compiling this one's remaining
+    kernels rather than idle), and compiles the rest itself, so the two cores compile at the
+    same time and nothing twice. The path fitting's kernels are left to the plan.
     """
     from api import compile_claims
 
     claims = compile_claims.install()
-    for kernel, compile_kernel in reversed(late_steps()):
+    steps = late_steps()
+    for kernel, compile_kernel in [*steps[:EARLY], *reversed(steps[EARLY:])]:
         claims.compile_unclaimed(kernel, compile_kernel)
 
 
