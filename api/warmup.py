@@ -68,9 +68,9 @@ def late_steps() -> list[tuple[object, Callable[[], object]]]:
 
 #: How many of ``helper_kernels`` (from the first) the helper compiles before the lane: the
 #: ones a first plan reaches right after its map's own kernels (the query's segment grid and
-#: screen, the speed caps' batch inverse dynamics), which take the helper about as long as the
-#: plan's map preparation takes the plan (measured: ~2.6 s of CPU against ~2.5 s).
-EARLY = 3
+#: screen, the spline fit's and arc-length table's), ~6 s of CPU: the plan reaches the lane
+#: last, after the speed profile's kernels, which it compiles meanwhile.
+EARLY = 9
 
 
 def warm_late() -> None:
@@ -83,7 +83,7 @@ def warm_late() -> None:
     others from the other end (the lane, the largest, first). The plan loads from the cache
     what this has saved, waits for what this is compiling (compiling this one's remaining
     kernels rather than idle), and compiles the rest itself, so the two cores compile at the
-    same time and nothing twice. The path fitting's kernels are left to the plan.
+    same time and nothing twice.
     """
     from api import compile_claims
 

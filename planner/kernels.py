@@ -47,8 +47,9 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
     """What a first plan compiles that may be compiled ahead of it, in the order the plan
     reaches it, each kernel with the argument types the plan calls it with (numba types; one
     specialisation each): ``(kernel, types)``. The boundary's segment grid and screen (the
-    query's attachments), the batch inverse dynamics (the map's speed caps), the speed profile's
-    kernels and the path bending's band, the verification's references.
+    query's attachments), the smoothing spline fit's and the spline's arc-length table, the
+    batch inverse dynamics (the map's speed caps), the speed profile's kernels and the path
+    bending's band, the verification's references.
 
     After ``api.warmup.warm_all`` these are among the kernels' own signatures
     (``tests/api/test_warmup.py``), so a drift in a call site shows there.
@@ -57,7 +58,9 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
 
     from dynamics.model import inverse_dynamics_batch_kernel
     from planner.graph.segment_screen import _screen
+    from planner.path import penalised_fit as pf
     from planner.path.optimise import _band_kernel
+    from planner.path.splines import _power_table
     from planner.space.segment_grid import _nearest
     from planner.speed import profile as pr
     from planner.speed import reachability as ra
@@ -73,6 +76,13 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
     return [
         (_nearest, (f2, f1, f, i, i, i1, i1, f2)),
         (_screen, (f2, f2, f1, f1, f, i, i, i1, i1, f2, f)),
+        (pf._basis_rows, (f1, f1, i)),
+        (pf._normal_equations, (i1, f2, f1, i, i)),
+        (pf._rhs, (i1, f2, f1, f2, i)),
+        (pf._jump_stencils, (f1, i, i)),
+        (pf._solve_pinned, (f2, f2, f, f2, f1, f1)),
+        (pf._residual, (i1, f2, f1, f2, f2)),
+        (_power_table, (f1, f2, i, f, f1, f1)),
         (inverse_dynamics_batch_kernel, (f1, f1, f1, f2, f, f2)),
         (pr._rim_kernel, (f1, f2, f1, f2, f2)),
         (pr._point_rows_kernel, (parts, lim, f2, f2, f2)),
