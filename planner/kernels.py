@@ -48,8 +48,8 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
     reaches it, each kernel with the argument types the plan calls it with (numba types; one
     specialisation each): ``(kernel, types)``. The boundary's segment grid and screen (the
     query's attachments), the smoothing spline fit's and the spline's arc-length table, the
-    batch inverse dynamics (the map's speed caps), the speed profile's kernels and the path
-    bending's band, the verification's references.
+    batch inverse dynamics (the map's speed caps), the path's arc-length differentials, the
+    speed profile's kernels and the path bending's band, the verification's references.
 
     After ``api.warmup.warm_all`` these are among the kernels' own signatures
     (``tests/api/test_warmup.py``), so a drift in a call site shows there.
@@ -59,6 +59,7 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
     from dynamics.model import inverse_dynamics_batch_kernel
     from planner.graph.segment_screen import _screen
     from planner.path import penalised_fit as pf
+    from planner.path.differentials import arc_differentials
     from planner.path.optimise import _band_kernel
     from planner.path.splines import _power_table
     from planner.space.segment_grid import _nearest
@@ -84,6 +85,7 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
         (pf._residual, (i1, f2, f1, f2, f2)),
         (_power_table, (f1, f2, i, f, f1, f1)),
         (inverse_dynamics_batch_kernel, (f1, f1, f1, f2, f, f2)),
+        (arc_differentials, (f1, f1, i, f2, f2, f2)),
         (pr._rim_kernel, (f1, f2, f1, f2, f2)),
         (pr._point_rows_kernel, (parts, lim, f2, f2, f2)),
         (ra.controllable_sets_reuse, (f2, f2, f2, i1, f1, f1, f1, f1, b1, f1)),
