@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,11 +15,16 @@ from dynamics import Vehicle
 from planner.graph.candidates import Pose, find_candidates, weight_graph
 from planner.graph.skeleton import build_skeleton
 from planner.path.splines import (
+    CORNER_ALLOWANCE_M,
+    REFIT_WINDOW_POINTS,
+    SEED_STEP_M,
     SplineError,
+    _all_inside,
     _curve,
     _hermite,
     _seen_violations,
     _tables,
+    _tight_corners,
     _violations,
     fit_spline,
 )
@@ -106,6 +112,35 @@ def test_zigzag_corridor_keeps_the_margin():
     kappa = sp.curvature(s)
     assert np.all(np.isfinite(kappa))
     assert np.max(np.abs(np.diff(kappa))) < 0.2
+
+
+def test_narrow_zigzag_keeps_the_margin_and_its_tight_corners_are_marked():
+    # the same S-bend 0.3 m wide with a 0.1 m margin (an allowance of 0.05 m, as on narrow
+    # aisles): the first fit starts with raised weights at the corners; the margin holds
+    corridor = shapely.LineString([(0, 0), (10, 0), (10, 6), (20, 6), (20, 12)]).buffer(
+        0.15, cap_style="flat", join_style="mitre"
+    )
+    route = np.array([(1.0, 0), (10, 0), (10, 6), (20, 6), (20, 11.0)], float)
+    sp = fit_spline(route, corridor, 0.1)
+    assert _margin_ok(sp, corridor, 0.1) >= -1e-6
+    # marked: the points within REFIT_WINDOW_POINTS of one whose directions two points either
+    # side turn by more than CORNER_TURN_DEG, where its allowance is small; nothing elsewhere
+    data = np.column_stack(
+        [
+            np.r_[np.arange(0.0, 10.0, 0.25), np.full(24, 10.0)],
+            np.r_[np.zeros(40), np.arange(0.25, 6.01, 0.25)],
+        ]
+    )
+    expect = np.zeros(len(data), bool)
+    for i in range(2, len(data) - 2):
+        before = math.atan2(*(data[i] - data[i - 2])[::-1])
+        after = math.atan2(*(data[i + 2] - data[i])[::-1])
+        if abs(after - before) > math.radians(15.0):
+            expect[max(i - REFIT_WINDOW_POINTS, 0) : i + REFIT_WINDOW_POINTS + 1] = True
+    assert expect.sum() == 4 + 2 * REFIT_WINDOW_POINTS  # four points turn, around the corner
+    assert np.array_equal(_tight_corners(data, np.full(len(data), 0.05)), expect)
+    assert not _tight_corners(data, np.full(len(data), CORNER_ALLOWANCE_M)).any()
+    assert not _tight_corners(data[:40], np.full(40, 0.05)).any()  # straight
 
 
 box = st.tuples(
@@ -213,10 +248,11 @@ def test_impossible_margin_is_a_clear_error():
     margin=st.floats(0.0, 0.6),
 )
 def test_margin_check_holds_for_the_whole_curve_and_only_flags_near_violations(holes, margin):
-    # the screen skips samples close to a measured one and the check covers the curve between
-    # samples: every sample in violation is flagged, every point of the curve (resampled far
-    # finer than the check) closer than the margin lies next to a flagged sample, and a flagged
-    # sample has a point of the curve within half a step closer than the margin plus 1 mm
+    # the check certifies stretches between samples and halves the uncovered ones: every point
+    # of the curve (resampled far finer than the check) outside or closer than the margin lies
+    # within the stated distance of a flagged arc length, and a flagged arc length has a point of
+    # the curve within 1 mm of it outside or closer than the margin plus 1 mm; the same from
+    # the uniform first samples and from the pre-check's (the fit's own path), where it has some
     geom = shapely.box(-8, -8, 8, 8).difference(
         shapely.union_all([shapely.Point(x, y).buffer(r) for x, y, r in holes])
     )
@@ -227,24 +263,91 @@ def test_margin_check_holds_for_the_whole_curve_and_only_flags_near_violations(h
     def required(p):
         return np.full(len(p), margin)
 
-    bad_s, s = _violations(sp, geom, required, index, margin)
-    half = 0.5 * (s[1] - s[0])
-
     def short(arc):
         p = sp.position(arc)
         inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
         return inside, shapely.distance(geom.boundary, shapely.points(p))
 
-    inside, dist = short(s)
-    assert set(s[~inside | (dist < margin - 1e-9)]) <= set(bad_s)
     fine = np.linspace(0.0, sp.length_m, int(sp.length_m / 2e-4) + 1)
     f_in, f_dist = short(fine)
-    for x in fine[~f_in | (f_dist < margin - 1e-9)]:
-        assert np.min(np.abs(bad_s - x), initial=np.inf) <= half + 1e-9
-    for x in bad_s:
-        around = np.clip(x + np.linspace(-half, half, 101), 0.0, sp.length_m)
-        a_in, a_dist = short(around)
-        assert np.any(~a_in | (a_dist < margin + 1e-3))
+    truth = fine[~f_in | (f_dist < margin - 1e-9)]
+    checks = [_violations(sp, geom, required, index, margin)]
+    seed = _pre_check_seed(sp, geom, index, required, margin)
+    if seed is not None:
+        checks.append(_violations(sp, geom, required, index, margin, seed=seed))
+    for bad_s, tol in checks:
+        assert tol <= SEED_STEP_M + 1e-9
+        for x in truth:
+            assert np.min(np.abs(bad_s - x), initial=np.inf) <= tol + 1e-9
+        for x in bad_s:
+            around = np.clip(x + np.linspace(-1e-3, 1e-3, 21), 0.0, sp.length_m)
+            a_in, a_dist = short(around)
+            assert np.any(~a_in | (a_dist < margin + 1e-3))
+
+
+@pytest.mark.parametrize("depth", [0.004, -0.002])
+def test_margin_check_finds_a_violation_shorter_than_its_sample_spacing(depth):
+    # a small post beside a straight path: the stretch closer than the margin is a few cm long,
+    # shorter than the first samples' spacing, wherever it falls between them; a violation
+    # 4 mm deep is flagged there (from the uniform samples and from the pre-check's), one that
+    # keeps the margin by 2 mm is not (the halving certifies down to 1 mm)
+    sp = fit_spline(np.array([[0.0, 0.0], [10.0, 0.0]]), shapely.box(-1, -1, 11, 1), 0.1)
+    margin, r = 0.1, 0.02
+
+    def required(p):
+        return np.full(len(p), margin)
+
+    for x0 in 3.0 + 0.0137 * np.arange(8):
+        post = shapely.Point(x0, margin + r - depth).buffer(r, quad_segs=32)
+        geom = shapely.box(-1, -1, 11, 1).difference(post)
+        index = geometry_boundary_index(geom)
+        checks = [_violations(sp, geom, required, index, margin)]
+        seed = _pre_check_seed(sp, geom, index, required, margin)
+        if seed is not None:
+            checks.append(_violations(sp, geom, required, index, margin, seed=seed))
+        for bad_s, tol in checks:
+            if depth > 0:
+                assert len(bad_s) and np.min(np.abs(bad_s - x0)) <= tol + 0.05
+            else:
+                assert len(bad_s) == 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    holes=st.lists(
+        st.tuples(st.floats(-6, 6), st.floats(-6, 6), st.floats(0.2, 1.5)), min_size=1, max_size=6
+    ),
+    seed=st.integers(0, 2**32 - 1),
+    step=st.floats(0.05, 2.0),
+)
+def test_inside_by_overlapping_clearance_balls_is_geos_verdict(holes, seed, step):
+    # a random walk of vertices through a territory with holes (some vertices in the holes or
+    # outside the box): the run-wise test says "all inside" exactly when GEOS does for every one
+    geom = shapely.box(-8, -8, 8, 8).difference(
+        shapely.union_all([shapely.Point(x, y).buffer(r) for x, y, r in holes])
+    )
+    rng = np.random.default_rng(seed)
+    p = np.cumsum(rng.normal(scale=step, size=(60, 2)), axis=0) + rng.uniform(-6, 6, size=2)
+    clear = shapely.distance(geom.boundary, shapely.points(p))
+    assert _all_inside(geom, p, clear) == bool(np.all(shapely.intersects_xy(geom, *p.T)))
+
+
+def _pre_check_seed(sp, geom, index, required, margin):
+    """The pre-check's samples of ``sp`` (data: its own points at 60 parameters) placed by arc
+    length, as the fit passes them to the dense check; None when the pre-check rejects it."""
+    u_data = np.linspace(0.0, 1.0, 60)
+    data = sp._raw(u_data, 0)
+    d_in = shapely.intersects_xy(geom, data[:, 0], data[:, 1])
+    if not np.all(d_in):
+        return None
+    clear = shapely.distance(geom.boundary, shapely.points(data))
+    seen, samples = _seen_violations(
+        sp.tck, data, u_data, clear, 1e3, (geom, index, required, margin)
+    )
+    if seen is not None:
+        return None
+    _, u, s, speed = _tables(_curve(sp.tck))
+    return replace(samples, at=_hermite(u, s, speed)(samples.at))
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -274,7 +377,9 @@ def test_early_rejection_names_only_true_violations_and_every_one_it_samples(hol
     def required(p):
         return np.full(len(p), margin)
 
-    seen = _seen_violations(sp.tck, data, u_data, clear, 1e3, (geom, index, required, margin))
+    seen, samples = _seen_violations(
+        sp.tck, data, u_data, clear, 1e3, (geom, index, required, margin)
+    )
     u = np.sort(np.r_[u_data, 0.5 * (u_data[:-1] + u_data[1:])])
     p = sp._raw(u, 0)
     inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
@@ -282,6 +387,11 @@ def test_early_rejection_names_only_true_violations_and_every_one_it_samples(hol
     truth = u[~inside | (dist < margin - 1e-9)]
     if len(truth) == 0:
         assert seen is None
+        # its samples (the dense check's first level): these points, a lower bound of each one's
+        # distance, exact where so marked
+        assert np.array_equal(samples.at, u)
+        assert np.all(samples.clear <= dist + 1e-9)
+        assert np.allclose(samples.clear[samples.exact], dist[samples.exact], atol=1e-9)
     else:
         assert seen is not None
         assert np.array_equal(np.sort(seen), truth)
