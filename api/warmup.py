@@ -66,20 +66,30 @@ def late_steps() -> list[tuple[object, Callable[[], object]]]:
     return [*steps, (LANE_KERNEL, _warm_simulation)]
 
 
+#: How many of ``helper_kernels`` (from the first) the helper compiles before the lane: the
+#: ones a first plan reaches right after its map's own kernels (the query's segment grid and
+#: screen, its graph search, the spline fit's and arc-length table's), ~6 s of CPU: the plan
+#: reaches the lane last, after the speed profile's kernels, which it compiles meanwhile.
+EARLY = 10
+
+
 def warm_late() -> None:
     """Compile, or load, what a first plan needs, sharing the work with it (the compile helper
-    of ``api.compile_notice``): ``late_steps`` from the last, each unless the plan has claimed
-    it (``api.compile_claims``).
+    of ``api.compile_notice``): the first ``EARLY`` of ``late_steps``, then the rest from the
+    last, each unless the plan has claimed it (``api.compile_claims``).
 
-    The plan compiles its kernels in the order it reaches them, this from the other end (the
-    lane, the largest, first); the plan loads from the cache what this has saved, waits for what
-    this is compiling, and compiles the rest itself, so the two cores compile at the same time
-    and nothing twice. The path fitting's kernels are left to the plan, which reaches them first.
+    The plan compiles its kernels in the order it reaches them, starting with its map's, which
+    this does not know; meanwhile this compiles the next ones the plan will reach, then the
+    others from the other end (the lane, the largest, first). The plan loads from the cache
+    what this has saved, waits for what this is compiling (compiling this one's remaining
+    kernels rather than idle), and compiles the rest itself, so the two cores compile at the
+    same time and nothing twice.
     """
     from api import compile_claims
 
     claims = compile_claims.install()
-    for kernel, compile_kernel in reversed(late_steps()):
+    steps = late_steps()
+    for kernel, compile_kernel in [*steps[:EARLY], *reversed(steps[EARLY:])]:
         claims.compile_unclaimed(kernel, compile_kernel)
 
 
@@ -147,10 +157,13 @@ def _warm_planner() -> None:
     m = load_example()
     prepared = prepare_map(m, Vehicle(), m.localisation or LocalisationSettings())
     query = prepared.example_query
-    plan_prepared(
+    result = plan_prepared(
         prepared, example_pose(query, "start"), example_pose(query, "goal"), PlanOptions()
     )
-    # The one planner kernel the example's dense profile does not reach.
+    # The planner kernels the example's plan does not reach: the speed limit curve (a plot's)
+    # and the limit rows.
+    if result.profile is not None:
+        result.profile.limit_sdot  # noqa: B018 (computed on first read)
     limit_rows(np.zeros((2, 6)), np.zeros((3, 6)))
 
 
