@@ -23,7 +23,11 @@ lane_cached = _lane_cached()
 notice = install(sys.stderr, helper=None)
 second = warm_all()
 warm_late()  # the helper's kernels are the plan's and the simulation's: nothing new
-twice = [k for k, d in kernels().items() if k.startswith("planner.") and len(d.signatures) > 1]
+# planner.kernels' smaller/larger are min/max for floats and for ints (loop bounds), inlined:
+# one specialisation per number type, as the builtins they replace had.
+generic = ("planner.kernels.smaller", "planner.kernels.larger")
+twice = [k for k, d in kernels().items()
+         if k.startswith("planner.") and k not in generic and len(d.signatures) > 1]
 print(json.dumps({"first": list(first.kernels), "compiled_after": notice.kernels, "twice": twice,
                   "lane_cached": lane_cached}))
 """
