@@ -124,11 +124,17 @@ GeoJSONColumns = bool | Literal["territory", "graph"]
 
 
 def cache_token(row: PreparedRow) -> str:
-    """Key of a prepared payload in the workers' caches: changes when the graph is qualified."""
+    """Key of a prepared payload in the workers' caches, the service's kept answers and the
+    GeoJSON ETags: changes whenever the graph is qualified. The version alone could repeat for
+    another graph (it starts again once a deleted map's prepared row is recreated, and two
+    qualifications of one key may both read the same version), so the qualifying batch's id
+    is part of it."""
     from planner.prepared_key import cache_token as token
 
-    version = None if row.qualification is None else int(row.qualification.get("version", 0))
-    return token(row.key, version)
+    q = row.qualification
+    return token(
+        row.key, None if q is None else f"{int(q.get('version', 0))}-{q.get('batch_id', '')}"
+    )
 
 
 class PlanRow(Base):

@@ -4,7 +4,7 @@ A prepared map (territory + weighted skeleton) is a function of the map's conten
 footprint and limits, and the localisation settings. The CLI's disk cache, the service's workers
 and its store all key their copies with ``prepared_key``, so a change to any of the three (or
 to the defaults a map without its own localisation falls back on) is a different key, never a
-stale hit. ``cache_token`` extends a key with the version of a graph qualification.
+stale hit. ``cache_token`` extends a key with the identity of a graph qualification.
 """
 
 from __future__ import annotations
@@ -31,8 +31,10 @@ def prepared_key(map_hash: str, vehicle: Any = None, settings: Any = None) -> st
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def cache_token(key: str, qualification_version: int | None) -> str:
+def cache_token(key: str, qualification: str | None) -> str:
     """The key of one version of a prepared payload: ``key`` until its graph is qualified, then
-    ``key:q<version>``, so workers holding the quasi-static graph do not serve it for the
-    qualified one."""
-    return key if qualification_version is None else f"{key}:q{qualification_version}"
+    ``key:q<qualification>``, so workers holding the quasi-static graph (or another
+    qualification's) do not serve it for this one. ``qualification`` must name one
+    qualification for good (``api.store.cache_token``: its version and batch id), not a
+    counter that could start again."""
+    return key if qualification is None else f"{key}:q{qualification}"

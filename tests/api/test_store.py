@@ -15,7 +15,7 @@ import pytest
 from sqlalchemy import event
 from sqlalchemy.exc import SQLAlchemyError
 
-from api.store import Store
+from api.store import Store, cache_token
 from tests.api.databases import Database
 
 
@@ -72,6 +72,22 @@ def test_prepared_first_writer_wins(store: Store) -> None:
     assert store.get_prepared("k").payload == b"qualified"
     assert store.get_prepared("k").qualification == {"edges": 3}
     assert not store.set_qualification("missing", b"", {})
+
+
+def test_two_qualified_graphs_of_one_key_never_share_a_token(store: Store) -> None:
+    """The token names the payload for workers' caches, kept answers and GeoJSON ETags: a graph
+    qualified again after its map was deleted and uploaded again (the version counts from 1
+    again) must not get the token of the graph qualified before."""
+    tokens = []
+    for batch in ("batch-a", "batch-b"):
+        row = store.add_map("m", "h", "json", {})
+        store.put_prepared("k", row.id, b"quasi-static", {}, {"g": "quasi-static"})
+        assert cache_token(store.get_prepared("k")) == "k"
+        qualified = {"version": 1, "batch_id": batch}
+        assert store.set_qualification("k", batch.encode(), qualified, {"g": batch})
+        tokens.append(cache_token(store.get_prepared("k")))
+        assert store.delete_map(row.id)
+    assert tokens[0] != tokens[1] and all(t.startswith("k:q") for t in tokens)
 
 
 def test_prepared_without_geojson_reads_the_same_payload(store: Store) -> None:

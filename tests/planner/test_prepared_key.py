@@ -30,4 +30,4 @@ def test_cli_and_service_key_a_map_alike() -> None:
 
 def test_a_qualified_graph_has_its_own_token() -> None:
     assert cache_token("k", None) == "k"
-    assert cache_token("k", 2) == "k:q2" != cache_token("k", 3)
+    assert cache_token("k", "2-b1") == "k:q2-b1" != cache_token("k", "2-b2")
