@@ -1153,6 +1153,9 @@ def find_candidates(
         raise ValueError(f"k must be a positive integer, got {k!r}")
     if not (math.isfinite(margin_m) and margin_m >= 0.0):
         raise ValueError(f"margin_m must be a non-negative length, got {margin_m!r}")
+    if not (math.isfinite(penalty) and penalty >= 0.0):
+        # the compiled search assumes non-negative weights: a cycle of negative ones never ends
+        raise ValueError(f"penalty must be a non-negative number, got {penalty!r}")
     direct_keep_m = max(float(margin_m), GRAZE_M)
     q = _prepare_query(graph, territory, start, goal, vehicle, n_attach, direct_keep_m)
     accepted: list[Candidate] = []

@@ -192,7 +192,7 @@ def test_disconnected_rooms_give_no_path():
     assert "different" in info.value.reason
 
 
-def test_bad_k_and_margin_are_rejected():
+def test_bad_k_margin_and_penalty_are_rejected():
     geom = shapely.box(0, 0, 20, 4)
     wg = weight_graph(build_skeleton(geom), VEHICLE)
     for k in (0, -1, 2.5):
@@ -201,6 +201,11 @@ def test_bad_k_and_margin_are_rejected():
     for margin in (-0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="margin_m must"):
             find_candidates(wg, geom, Pose(1, 2), Pose(19, 2), VEHICLE, margin_m=margin)
+    # a negative penalty would make the k > 1 searches' weights negative (a search that never ends)
+    for penalty in (-2.0, -0.5, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="penalty must"):
+            find_candidates(wg, geom, Pose(1, 2), Pose(19, 2), VEHICLE, k=3, penalty=penalty)
+    assert find_candidates(wg, geom, Pose(1, 2), Pose(19, 2), VEHICLE, k=3, penalty=0.0)
 
 
 # --- turn weights ------------------------------------------------------------------------------
