@@ -66,16 +66,20 @@ def late_steps() -> list[tuple[object, Callable[[], object]]]:
     return [*steps, (LANE_KERNEL, _warm_simulation)]
 
 
-#: How many of ``helper_kernels`` (from the first) the helper compiles before the lane: the
-#: ones a first plan reaches right after its map's own kernels (the query's segment grid and
-#: screen, its graph search, the spline fit's and arc-length table's), ~6 s of CPU: the plan
-#: reaches the lane last, after the speed profile's kernels, which it compiles meanwhile.
-EARLY = 10
+def _early(steps: list[tuple[object, Callable[[], object]]]) -> int:
+    """How many of ``steps`` (from the first) the helper compiles before the lane: the ones a
+    first plan reaches right after its map's own kernels, up to the spline's arc-length table
+    (the query's segment grid and screen, its graph search, the spline fit's), ~6 s of CPU:
+    the plan reaches the lane last, after the speed profile's kernels, which it compiles
+    meanwhile."""
+    from planner.path.splines import _power_table
+
+    return 1 + [kernel for kernel, _ in steps].index(_power_table)
 
 
 def warm_late() -> None:
     """Compile, or load, what a first plan needs, sharing the work with it (the compile helper
-    of ``api.compile_notice``): the first ``EARLY`` of ``late_steps``, then the rest from the
+    of ``api.compile_notice``): the first ``_early`` of ``late_steps``, then the rest from the
     last, each unless the plan has claimed it (``api.compile_claims``).
 
     The plan compiles its kernels in the order it reaches them, starting with its map's, which
@@ -89,7 +93,8 @@ def warm_late() -> None:
 
     claims = compile_claims.install()
     steps = late_steps()
-    for kernel, compile_kernel in [*steps[:EARLY], *reversed(steps[EARLY:])]:
+    early = _early(steps)
+    for kernel, compile_kernel in [*steps[:early], *reversed(steps[early:])]:
         claims.compile_unclaimed(kernel, compile_kernel)
 
 

@@ -364,12 +364,26 @@ def test_etag_matches_names_the_tag_in_any_list(others, at, spaces, weak) -> Non
 @settings(
     max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
-@given(header=st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), max_size=40))
-def test_any_if_none_match_is_answered_not_a_5xx(client, hall, header) -> None:
-    """Whatever a client sends as If-None-Match: 200 with the document or 304, never a 5xx."""
+@given(
+    noise=st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), max_size=40),
+    tag_at=st.sampled_from([None, "start", "end"]),
+    weak=st.booleans(),
+)
+def test_any_if_none_match_is_answered_not_a_5xx(client, hall, noise, tag_at, weak) -> None:
+    """Whatever a client sends as If-None-Match, with or without the map's real tag among
+    noise: 200 with the document or 304, never a 5xx; 304 exactly when the header names the
+    tag (``etag_matches``, checked against built tag lists above)."""
+    from api.deps import etag_matches
+
+    etag = client.get(f"/v1/maps/{hall}/territory").headers["etag"]
+    tag = f"W/{etag}" if weak else etag
+    header = {None: noise, "start": f"{tag}, {noise}", "end": f"{noise}, {tag}"}[tag_at]
     r = client.get(f"/v1/maps/{hall}/territory", headers={"If-None-Match": header})
     assert r.status_code in (200, 304), r.text
-    assert (r.status_code == 304) == (header.strip() == "*" or r.headers["etag"] in header)
+    assert r.headers["etag"] == etag
+    assert (r.status_code == 304) == etag_matches(header, etag)
+    if tag_at is not None and "," not in noise and '"' not in noise:
+        assert r.status_code == 304  # the tag beside one plain list member
 
 
 def test_plan_ok_stored_and_readable(client, hall) -> None:

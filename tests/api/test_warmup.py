@@ -24,12 +24,16 @@ notice = install(sys.stderr, helper=None)
 second = warm_all()
 warm_late()  # the helper's kernels are the plan's and the simulation's: nothing new
 # planner.kernels' smaller/larger are min/max for floats and for ints (loop bounds), inlined:
-# one specialisation per number type, as the builtins they replace had.
-generic = ("planner.kernels.smaller", "planner.kernels.larger")
+# one form per number type, as the builtins they replace had, never a mixed pair.
+from numba import types as nt
+from planner.kernels import larger, smaller
+generic = {"planner.kernels.smaller": smaller, "planner.kernels.larger": larger}
 twice = [k for k, d in kernels().items()
          if k.startswith("planner.") and k not in generic and len(d.signatures) > 1]
+forms = sorted({str({nt.unliteral(t) for t in sig}) for g in generic.values()
+                for sig in g.signatures})
 print(json.dumps({"first": list(first.kernels), "compiled_after": notice.kernels, "twice": twice,
-                  "lane_cached": lane_cached}))
+                  "lane_cached": lane_cached, "generic_forms": forms}))
 """
 
 
@@ -46,6 +50,7 @@ def test_after_warmup_nothing_compiles() -> None:
     assert out["compiled_after"] == 0, proc.stderr[-2000:]
     # One specialisation per planner kernel: each more is compiled again on a fresh install.
     assert out["twice"] == []
+    assert set(out["generic_forms"]) <= {"{float64}", "{int64}"}, out["generic_forms"]
     assert "dynamics.simulate._run_lane" in out["first"]
     assert "dynamics.model.inverse_dynamics_batch_kernel" in out["first"]
     assert "compiling kernels" not in proc.stderr
