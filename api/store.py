@@ -127,15 +127,20 @@ GeoJSONColumns = bool | Literal["territory", "graph"]
 
 
 def cache_token(row: PreparedRow) -> str:
-    """Key of a prepared payload in the workers' caches: changes when the graph is qualified."""
+    """Key of a prepared payload in the workers' caches, the service's kept answers and the
+    GeoJSON ETags: changes whenever the graph is qualified. The version alone could repeat for
+    another graph (it starts again once a deleted map's prepared row is recreated, and two
+    qualifications of one key may both read the same version), so the qualifying batch's id
+    is part of it."""
     return _token(row.key, row.qualification)
 
 
 def _token(key: str, qualification: dict[str, Any] | None) -> str:
+    """``cache_token`` of the record ``key`` with ``qualification``."""
     from planner.prepared_key import cache_token as token
 
-    version = None if qualification is None else int(qualification.get("version", 0))
-    return token(key, version)
+    q = qualification
+    return token(key, None if q is None else f"{int(q.get('version', 0))}-{q.get('batch_id', '')}")
 
 
 #: A map row's columns that only planning and its GeoJSON need (``Store.get_map``).

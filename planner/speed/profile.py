@@ -40,11 +40,12 @@ from functools import partial
 import numpy as np
 from numba import njit
 
-from dynamics.jit import INNER, KERNEL
+from dynamics.jit import INLINED, INNER, KERNEL
 from dynamics.limits import ForceLimits, force_limits, wheel_rim_speed_coefficients
 from dynamics.model import inverse_dynamics_batch
 from dynamics.reference import Reference
 from dynamics.vehicle import WHEEL_ANGLES_RAD, Vehicle
+from planner.kernels import larger, smaller
 from planner.path.heading import ArcLengthPath, Heading
 from planner.path.path_cache import CachedPath
 from planner.path.splines import PathSpline
@@ -163,8 +164,6 @@ class Profile:
         u: s̈ per segment (m/s²), Shape (N,).
         t: time at the grid points (s), Shape (N + 1,).
         duration_s: traversal time (s).
-        limit_sdot: the speed limit curve (largest ṡ any u admits at each point, m/s),
-            Shape (N + 1,).
         tightening: the factors τ used per grid point, Shape (N + 1,).
         dense_min_margin_n: smallest slack (N) of any force limit over the dense check samples.
         refinements: how many times a row had to be tightened for between-grid violations.
@@ -177,6 +176,7 @@ class Profile:
             the profile's own motion. The grid arrays (s, x, sdot, u, t) are always the
             unshaped profile's; ``duration_s``, ``states_at`` and ``to_reference`` are the
             shaped motion's, the one that is verified and driven.
+        limit_of: computes the speed limit curve's x (``limit_sdot``), Shape (N + 1,).
     """
 
     s: np.ndarray
@@ -185,7 +185,6 @@ class Profile:
     u: np.ndarray
     t: np.ndarray
     duration_s: float
-    limit_sdot: np.ndarray
     tightening: np.ndarray
     dense_min_margin_n: float
     refinements: int
@@ -197,6 +196,13 @@ class Profile:
         default=(), repr=False, compare=False
     )
     shaping_s: float = 0.0
+    limit_of: Callable[[], np.ndarray] | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def limit_sdot(self) -> np.ndarray:
+        """The speed limit curve: the largest ṡ any u admits at each grid point (m/s), Shape
+        (N + 1,), untightened. Computed on first use (a plot draws it; nothing else reads it)."""
+        return np.sqrt(self.limit_of())
 
     @property
     def binding(self) -> tuple[tuple[float, float, str], ...]:
@@ -331,21 +337,37 @@ class Profile:
         return w[:, :3], w[:, 3:]
 
 
+@njit(**INLINED)
+def _count_not_above(pt, t):
+    """``np.searchsorted(pt, t, side="right")`` for an ascending ``pt``: how many entries are
+    <= t (all of them for a NaN t). A bisection of its own: numba's ``searchsorted`` compiles a
+    generic search with complex-aware comparisons, ~0.4 s of a fresh install's first plan."""
+    lo = 0
+    hi = pt.size
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if t < pt[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
 @njit(**INNER)
 def _own_state(pt, ps, psdot, pu, cum, length, t):
     """The unshaped motion at time t (s): (s m, ṡ m/s, ∫ s dτ from 0 m s); at rest at s = 0
     before 0, at the goal after the end (``Profile`` arrays pt, ps, psdot, pu; ``cum``: the
     integral at the grid times)."""
     end = pt[-1]
-    tc = min(max(t, 0.0), end)
-    i = min(max(np.searchsorted(pt, tc, side="right") - 1, 0), pu.size - 1)
+    tc = smaller(larger(t, 0.0), end)
+    i = smaller(larger(_count_not_above(pt, tc) - 1, 0), pu.size - 1)
     tau = tc - pt[i]
     u = pu[i]
-    sdot = max(psdot[i] + u * tau, 0.0)
-    s = min(ps[i] + psdot[i] * tau + 0.5 * u * tau * tau, ps[i + 1])
-    s = min(max(s, 0.0), length)
+    sdot = larger(psdot[i] + u * tau, 0.0)
+    s = smaller(ps[i] + psdot[i] * tau + 0.5 * u * tau * tau, ps[i + 1])
+    s = smaller(larger(s, 0.0), length)
     integral = cum[i] + tau * (ps[i] + tau * (0.5 * psdot[i] + tau * (u / 6.0)))
-    integral += max(t - end, 0.0) * length
+    integral += larger(t - end, 0.0) * length
     if t <= 0.0:
         integral = 0.0
     if t <= 0.0 or t > end:
@@ -360,8 +382,8 @@ def _shaped_states_kernel(pt, ps, psdot, pu, cum, length, width, t, out):
     for k in range(t.size):
         s1, v1, i1 = _own_state(pt, ps, psdot, pu, cum, length, t[k])
         s0, v0, i0 = _own_state(pt, ps, psdot, pu, cum, length, t[k] - width)
-        out[0, k] = min(max((i1 - i0) / width, 0.0), length)
-        out[1, k] = max((s1 - s0) / width, 0.0)
+        out[0, k] = smaller(larger((i1 - i0) / width, 0.0), length)
+        out[1, k] = larger((s1 - s0) / width, 0.0)
         out[2, k] = (v1 - v0) / width
 
 
@@ -388,8 +410,8 @@ def _table_reference_kernel(s, sdot, sddot, step, geo, pose, vel, acc):
     cols = np.empty(9)
     for k in range(s.shape[0]):
         pos = s[k] / step
-        i = min(max(int(pos), 0), last)
-        w = min(max(pos - i, 0.0), 1.0)
+        i = smaller(larger(int(pos), 0), last)
+        w = smaller(larger(pos - i, 0.0), 1.0)
         for j in range(9):
             lo = geo[i, j]
             cols[j] = lo + w * (geo[i + 1, j] - lo)
@@ -567,7 +589,6 @@ class _Setup:
         lim: the force limits.
         A, B: limit rows on the grid, (N + 1, m); slack: bound − F c on the grid, (N + 1, m), N.
         xmax_raw: rim-speed bound on x per grid point before τ and margins, (N + 1,).
-        mvc: speed limit curve (x) without tightening, (N + 1,).
         dense: whether dense samples are used; the rest is ``None`` without them.
         frac: sample fractions per segment (q,); seg: segment of each sample (M,);
         s_dense: (M,); bend: the share of the second difference each sample keeps
@@ -582,6 +603,8 @@ class _Setup:
             rim-speed bound alone per grid point, (N + 1,); untightened: ``bounds`` at τ = 1
             (made for the speed limit curve, then every untightened profile's; never
             written: writable arrays are the kernels' one specialisation).
+        mvc: the speed limit curve (x) without tightening, (N + 1,), once ``limit_curve`` has
+            computed it.
     """
 
     path: CachedPath
@@ -594,7 +617,6 @@ class _Setup:
     B: np.ndarray
     slack: np.ndarray
     xmax_raw: np.ndarray
-    mvc: np.ndarray
     dense: bool
     frac: np.ndarray | None = None
     seg: np.ndarray | None = None
@@ -609,6 +631,21 @@ class _Setup:
     seg_cap: np.ndarray | None = None
     rim_x: np.ndarray | None = None
     untightened: tuple[np.ndarray, np.ndarray] | None = None
+    mvc: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    def limit_curve(self) -> np.ndarray:
+        """The speed limit curve (x, m²/s²) without tightening, Shape (N + 1,): the largest x
+        with some admissible u at each grid point. Computed on first use and kept: only a plot
+        draws it (``Profile.limit_sdot``), and its kernel was half a second of a fresh
+        install's first plan, computed for every problem."""
+        if self.mvc is None:
+            mvc = np.empty(self.s.size)
+            untightened = self.untightened
+            if untightened is None:
+                untightened = self.bounds(np.ones(self.s.size))
+            reachability.maximum_velocity_curve(self.A, self.B, *untightened, mvc)
+            object.__setattr__(self, "mvc", mvc)
+        return self.mvc
 
     def bounds(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The grid problem's right-hand sides under tightening factors tau (Shape (N + 1,)):
@@ -821,12 +858,12 @@ def _dense_rows_kernel(parts, lim, rim, n_f, A, B, S, peak2):
             b2 = 0.0
             for q in range(n_f - 2):
                 d = (rim2[q + 2, w] - rim2[q + 1, w]) - (rim2[q + 1, w] - rim2[q, w])
-                b2 = max(b2, abs(d))
+                b2 = larger(b2, abs(d))
             bulge[w] = b2 / 4.0
         for q in range(n_f):
             top = rim2[q, 0] + bulge[0]
             for w in range(1, 3):
-                top = max(top, rim2[q, w] + bulge[w])
+                top = larger(top, rim2[q, w] + bulge[w])
             peak2[k, q] = top
     return low, low_p, low_r
 
@@ -880,9 +917,7 @@ def _finish_setup(
         )
     rim_x, seg_cap, cap_kind = _speed_bounds(path, heading, vehicle, s, zones, rows.rim_grid)
     xmax_raw = np.minimum(rim_x, grid_caps(seg_cap))
-    mvc = np.empty(s.size)
     untightened = _tightened_bounds(rows.slack, xmax_raw, np.ones(s.size))
-    reachability.maximum_velocity_curve(rows.A, rows.B, *untightened, mvc)
     return _Setup(
         path=path,
         heading=heading,
@@ -894,7 +929,6 @@ def _finish_setup(
         B=rows.B,
         slack=rows.slack,
         xmax_raw=xmax_raw,
-        mvc=mvc,
         dense=dense,
         zones=zones,
         cap_kind=cap_kind,
@@ -1393,7 +1427,6 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
         _raise_if_failed(s, failed)
         refinements, min_slack = 0, math.nan
     sdot, t = _timed(s, delta, x)
-    mvc = st.mvc
     return Profile(
         s=s,
         x=x,
@@ -1401,7 +1434,6 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
         u=u,
         t=t,
         duration_s=float(t[-1]),
-        limit_sdot=np.sqrt(mvc),
         tightening=tau,
         dense_min_margin_n=float(min_slack),
         refinements=refinements,
@@ -1416,7 +1448,29 @@ def _solve(st: _Setup, tau: np.ndarray, tau_speed: np.ndarray) -> Profile:
             if st.dense
             else partial(binding_runs, st, x, u, tau, tau_speed)
         ),
+        limit_of=_LimitCurveOf(st.path, st.heading, st.vehicle, st.s, st.lim, st.dense, st.zones),
     )
+
+
+@dataclass(frozen=True, eq=False)
+class _LimitCurveOf:
+    """A profile's speed limit curve (x, ``_Setup.limit_curve``) computed when called, from
+    its problem's setup (``profile_setup``: the kept one, or built again), so that the
+    profile keeps no setup alive (see ``bound_by``)."""
+
+    path: CachedPath
+    heading: Heading
+    vehicle: Vehicle
+    s: np.ndarray
+    limits: ForceLimits
+    dense: bool
+    zones: SpeedZones | None
+
+    def __call__(self) -> np.ndarray:
+        st = profile_setup(
+            self.path, self.heading, self.vehicle, self.s, self.limits, self.dense, self.zones
+        )
+        return st.limit_curve()
 
 
 def binding_runs(

@@ -364,12 +364,26 @@ def test_etag_matches_names_the_tag_in_any_list(others, at, spaces, weak) -> Non
 @settings(
     max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
-@given(header=st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), max_size=40))
-def test_any_if_none_match_is_answered_not_a_5xx(client, hall, header) -> None:
-    """Whatever a client sends as If-None-Match: 200 with the document or 304, never a 5xx."""
+@given(
+    noise=st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), max_size=40),
+    tag_at=st.sampled_from([None, "start", "end"]),
+    weak=st.booleans(),
+)
+def test_any_if_none_match_is_answered_not_a_5xx(client, hall, noise, tag_at, weak) -> None:
+    """Whatever a client sends as If-None-Match, with or without the map's real tag among
+    noise: 200 with the document or 304, never a 5xx; 304 exactly when the header names the
+    tag (``etag_matches``, checked against built tag lists above)."""
+    from api.deps import etag_matches
+
+    etag = client.get(f"/v1/maps/{hall}/territory").headers["etag"]
+    tag = f"W/{etag}" if weak else etag
+    header = {None: noise, "start": f"{tag}, {noise}", "end": f"{noise}, {tag}"}[tag_at]
     r = client.get(f"/v1/maps/{hall}/territory", headers={"If-None-Match": header})
     assert r.status_code in (200, 304), r.text
-    assert (r.status_code == 304) == (header.strip() == "*" or r.headers["etag"] in header)
+    assert r.headers["etag"] == etag
+    assert (r.status_code == 304) == etag_matches(header, etag)
+    if tag_at is not None and "," not in noise and '"' not in noise:
+        assert r.status_code == 304  # the tag beside one plain list member
 
 
 def test_plan_ok_stored_and_readable(client, hall) -> None:
@@ -734,7 +748,7 @@ def test_a_changed_or_deleted_map_is_not_answered_from_its_old_answer(
     again by a worker, and a deleted map is a 404, not its old answer."""
     from api import worker
     from api.preparation import stored_key
-    from api.store import Store
+    from api.store import Store, cache_token
 
     body = {"start": START, "goal": GOAL}
     assert client.post(f"/v1/maps/{hall}/plans", json=body).status_code == 200
@@ -752,16 +766,18 @@ def test_a_changed_or_deleted_map_is_not_answered_from_its_old_answer(
     other = Store(svc.store.engine.url.render_as_string(hide_password=False))
     try:
         payload = other.get_prepared(key, geojson=False).payload
-        assert other.set_qualification(key, payload, {"version": 1})
+        assert other.set_qualification(key, payload, {"version": 1, "batch_id": "b"})
     finally:
         other.close()
+    token = cache_token(svc.store.get_prepared(key, geojson=False))
+    assert token != key
     qualified = client.post(f"/v1/maps/{hall}/plans", json=body)
     assert qualified.status_code == 200, qualified.text
-    assert calls == [f"{key}:q1"]
+    assert calls == [token]
     assert client.delete(f"/v1/maps/{hall}").status_code == 204
     gone = client.post(f"/v1/maps/{hall}/plans", json=body)
     assert gone.status_code == 404 and gone.json()["type"].endswith("map-not-found")
-    assert calls == [f"{key}:q1"]
+    assert calls == [token]
 
 
 def _forbid_plan(*args, **kwargs):

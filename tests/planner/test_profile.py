@@ -440,6 +440,21 @@ def test_lazy_profile_is_the_grid_only_one_where_that_is_dense_admissible():
     assert lazy.duration_s == pytest.approx(grid_only.duration_s, rel=1e-12)
 
 
+@given(
+    st.lists(st.integers(-5, 5), min_size=1, max_size=12),
+    st.floats(-7.0, 7.0, allow_nan=False) | st.just(math.nan),
+)
+def test_the_shaped_states_bisection_is_numpys_right_searchsorted(values, t):
+    """``profile._count_not_above`` (the shaped states' own search) against numpy, ties (equal
+    grid times) and a NaN time included; the kernel calls it compiled, here its twin runs."""
+    from dynamics.jit import python_twin
+    from planner.speed.profile import _count_not_above
+
+    pt = np.sort(np.asarray(values, float))
+    for x in (t, float(pt[0]), float(pt[-1])):
+        assert python_twin(_count_not_above)(pt, x) == np.searchsorted(pt, x, side="right")
+
+
 def test_shaped_motion_is_the_moving_average_of_the_profile():
     """On a straight bang-bang line, s(t) = a t²/2 while accelerating: its mean over the last T
     seconds is (a/2)(t² − tT + T²/3), the mean speed a (t − T/2); the switch to braking, a step
@@ -680,3 +695,38 @@ def test_a_laws_kept_end_yaws_are_its_middle_laws_at_the_ends():
         np.testing.assert_array_equal(
             law.middle_ends, law.middle(arc, np.array([0.0, arc.length_m]))[0]
         )
+
+
+def test_the_speed_limit_curve_is_the_largest_admissible_speed_at_each_point():
+    """``Profile.limit_sdot`` (computed on first read, from the profile's setup): at each grid
+    point some u admits x = ṡ², and none admits a little more unless x is at its bound; the
+    profile never exceeds it, and a shaped or re-tightened profile draws the same curve."""
+    from planner.speed.profile import profile_setup
+    from planner.speed.window import windowed_profile
+
+    arc = ArcPath((0.0, 0.0), 1.2, 0.0, 2.5)
+    heading = make_heading(arc, 0.0, 0.5, "tangent", 0.3)
+    prof = time_optimal_profile(arc, heading, SEED, ds_m=0.05)
+    st = profile_setup(prof.path, prof.heading, prof.vehicle, prof.s)
+    x_lim = st.limit_curve()
+    np.testing.assert_array_equal(prof.limit_sdot, np.sqrt(x_lim))
+    G, xmax = st.bounds(np.ones(prof.s.size))
+
+    def admissible(i: int, x: float) -> bool:
+        rhs = G[i] - st.B[i] * x
+        up, down, flat = st.A[i] > 1e-9, st.A[i] < -1e-9, np.abs(st.A[i]) <= 1e-9
+        hi = np.min(rhs[up] / st.A[i][up], initial=math.inf)
+        lo = np.max(rhs[down] / st.A[i][down], initial=-math.inf)
+        return lo <= hi + 1e-9 * (1.0 + abs(hi)) and np.all(rhs[flat] >= -1e-9)
+
+    cap = np.minimum(xmax, reachability.X_CAP)
+    for i in range(prof.s.size):
+        assert admissible(i, x_lim[i])
+        assert x_lim[i] <= cap[i]
+        if x_lim[i] < cap[i] * (1.0 - 1e-9):
+            assert not admissible(i, x_lim[i] * (1.0 + 1e-6) + 1e-9)
+    assert np.all(prof.x <= x_lim * (1.0 + 1e-9) + 1e-12)
+    np.testing.assert_array_equal(prof.shaped(0.02).limit_sdot, prof.limit_sdot)
+    tau = np.ones(prof.s.size)
+    tau[prof.s.size // 2] = 0.9
+    np.testing.assert_array_equal(windowed_profile(prof, tau).limit_sdot, prof.limit_sdot)
