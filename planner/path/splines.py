@@ -17,9 +17,9 @@ du/ds = 1/|r'(u)|. Derivatives with respect to s follow from the chain rule.
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import cached_property
 
@@ -59,9 +59,12 @@ SEED_STEP_M = 0.1
 #: A stretch of curve between two samples is halved until their reaches cover it, down to this
 #: length (m); one still uncovered then is judged a violation.
 FINE_STEP_M = 1e-3
-#: Slack (m) of the cover test: far above the arc-length table's error (~1e-10 m), far below
-#: any margin.
-COVER_TOL_M = 1e-6
+#: Slack (m) by which the reaches must exceed a stretch's arc length to cover it (and an end's
+#: clearance a midpoint's arc distance to vouch it inside): the arc lengths the check works with
+#: are the table's, off the true ones by up to 9e-5 m between its nodes (forward Hermite s(u);
+#: u(s) 5.5e-5 m) on a 40 m quintic with tight corners, so a difference of two by up to 2e-4 m;
+#: far below any margin.
+COVER_TOL_M = 5e-4
 #: Gauss-Legendre nodes per arc-table interval: on the narrow-aisle candidates (~150 m quintics)
 #: 4 nodes give every s within 4e-10 m of 8 nodes' (6: 6e-14 m) at 5 evaluations of r' per
 #: interval instead of 7 (the table was the largest evaluation cost of a fit).
@@ -466,6 +469,31 @@ def _demand_where_needed(demand, clear, p, required_m, below_m, required_max_m) 
     return np.where(np.isnan(out), required_max_m, out)
 
 
+def _reach(
+    required_m,
+    p: np.ndarray,
+    clear: np.ndarray,
+    q: np.ndarray,
+    required_max_m: float,
+    needed_m: np.ndarray | float,
+) -> np.ndarray:
+    """Arc length (m, Shape (N,)) either side of samples ``p`` (Shape (N, 2), clearance or a
+    lower bound of it ``clear``, demand ``q``, Shape (N,) each, m) over which the curve keeps
+    the demand, up to ``needed_m`` (m; what a cover can use): with r = min(c − q, needed) and U
+    an upper bound of the demand over the disc of radius r (the pointwise demand may rise
+    within it), min(c − U, r): a point at arc length t <= that, within t of the sample, has
+    clearance >= c − t >= U. ``required_m.upper`` gives U (the smaller the disc, the tighter);
+    a demand without one is bounded by the largest, ``required_max_m``. Asked only where q is
+    below the largest (elsewhere U = q)."""
+    reach = np.minimum(np.maximum(clear - q, 0.0), needed_m)
+    low = np.flatnonzero((reach > 0.0) & (q < required_max_m))
+    if len(low):
+        upper = getattr(required_m, "upper", None)
+        u = np.full(len(low), required_max_m) if upper is None else upper(p[low], reach[low])
+        reach[low] = np.clip(clear[low] - u, 0.0, reach[low])
+    return reach
+
+
 def _violations(
     spline: PathSpline,
     geom,
@@ -480,14 +508,17 @@ def _violations(
     within that distance of one of them. None (M = 0): the whole curve keeps the demand.
 
     ``required_m(points (N, 2)) -> (N,)`` is the margin demanded at each point, never more than
-    ``required_max_m``; ``curve`` the spline's power form (``_tables``) to evaluate r(u) with;
+    ``required_max_m`` (its ``upper``, as :class:`_Demand`'s, bounds it over discs; see
+    :func:`_reach`); ``curve`` the spline's power form (``_tables``) to evaluate r(u) with;
     ``seed`` samples at arc lengths ``at`` including both ends (the pre-check's, or
     :func:`_uniform_samples`). The verdict holds for the whole curve, not only the samples: the
     distance to the boundary is 1-Lipschitz and a point at arc length t from a sample is within t
-    of it, so a sample with clearance c (a lower bound suffices) and demand q keeps the demand
-    over arc length c − q either side of it. A stretch between neighbours that their reaches do
-    not cover is measured exactly at its ends (a bound may be too weak), then halved until
-    covered, until a sample in it violates (flagged) or down to :data:`FINE_STEP_M` (its middle
+    of it, so a sample with clearance c (a lower bound suffices) keeps the demand over arc
+    length c − U either side of it, U an upper bound of the demand within c − q of it (q its
+    own; :func:`_reach`), as long as the table's arc lengths are off by less than
+    :data:`COVER_TOL_M`. A stretch between neighbours that their reaches do not cover is
+    measured exactly at its ends (a bound may be too weak), then halved until covered, until a
+    sample in it violates (flagged) or down to :data:`FINE_STEP_M` (its middle
     flagged).
     """
     seed = _uniform_samples(spline, geom, index, curve) if seed is None else seed
@@ -495,17 +526,21 @@ def _violations(
     w = s[1:] - s[:-1]
     # (measuring a bound exactly only raises it: the demand is needed at fewer points after)
     q = _demand_where_needed(seed.demand, clear, seed.p, required_m, required_max_m, required_max_m)
+    # (a reach past the neighbours is of no use: the longer adjacent stretch caps it)
+    needed = np.maximum(np.r_[w, 0.0], np.r_[0.0, w]) + COVER_TOL_M
+    reach = _reach(required_m, seed.p, clear, q, required_max_m, needed)  # 0 where clear < q
     for _ in range(2):  # the second pass after measuring the uncovered stretches' ends
         bad = exact & (clear < q - 1e-9)
-        reach = np.where(bad, 0.0, np.maximum(clear - q, 0.0))
         settled = bad[:-1] | bad[1:]
-        gaps = np.flatnonzero(~settled & (reach[:-1] + reach[1:] < w - COVER_TOL_M))
+        gaps = np.flatnonzero(~settled & (reach[:-1] + reach[1:] < w + COVER_TOL_M))
         ends = np.zeros(len(s), bool)
         ends[gaps], ends[gaps + 1] = True, True
         loose = np.flatnonzero(ends & ~exact)
         if len(loose) == 0:
             break
         clear[loose], exact[loose] = exact_boundary_distance(index, seed.p[loose]), True
+        again = (seed.p[loose], clear[loose], q[loose], required_max_m, needed[loose])
+        reach[loose] = _reach(required_m, *again)
     tol = float(np.max(w[settled], initial=0.0))
     ends = (s[gaps], s[gaps + 1], clear[gaps], clear[gaps + 1], reach[gaps], reach[gaps + 1])
     flagged, tol_halved = _halved(spline, ends, geom, required_m, index, required_max_m, curve)
@@ -541,7 +576,7 @@ def _halved(
         mid = 0.5 * (sa + sb)
         pm = _position(spline, mid, curve)
         cm = exact_boundary_distance(index, pm)
-        inside = _inside(geom, pm, (ca > mid - sa) | (cb > sb - mid))
+        inside = _inside(geom, pm, (ca > mid - sa + COVER_TOL_M) | (cb > sb - mid + COVER_TOL_M))
         # a stretch this short is judged by its midpoint alone (every point of it within w / 2),
         # so the midpoint's own demand is asked wherever it can matter
         last = w <= FINE_STEP_M
@@ -549,12 +584,12 @@ def _halved(
         qm = _demand_where_needed(
             np.full(len(mid), np.nan), cm, pm, required_m, below, required_max_m
         )
-        rm = np.maximum(cm - qm, 0.0)
-        bad = ~inside | (cm < qm - 1e-9) | (last & (rm < 0.5 * w))
+        half = 0.5 * w + COVER_TOL_M
+        rm = _reach(required_m, pm, cm, qm, required_max_m, half)
+        bad = ~inside | (cm < qm - 1e-9) | (last & (rm < half))
         if np.any(bad):
             flagged.append(mid[bad])
             tol = max(tol, 0.5 * float(np.max(w[bad])))
-        half = 0.5 * w - COVER_TOL_M
         left = ~bad & ~last & (ra + rm < half)
         right = ~bad & ~last & (rm + rb < half)
         sa, sb = _joined(sa[left], mid[right]), _joined(mid[left], sb[right])
@@ -688,7 +723,7 @@ def _fit_within(
     """
     required_data = np.minimum(margin_m, 0.9 * clear_route)
     frac_data = s_data / s_data[-1]
-    required = _demand(data, required_data)
+    required = _Demand(data, required_data)
     allowance = np.maximum(clear - required_data, 0.0)
     # the spline may use the allowance to round corners, but should not wander across wide
     # corridors away from the max-clearance axis: a cap on the per-point scale
@@ -738,23 +773,46 @@ def _fit_within(
     return None, where
 
 
-def _demand(data: np.ndarray, required_data: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-    """``required(points (N, 2)) -> (N,)``: the clearance (m) demanded at points near the data
-    (Shape (K, 2), each demanding ``required_data``, Shape (K,)), the smallest of the five
-    nearest data points' demands: by position, not by arc-length fraction, which shifts as the
-    fit cuts corners. Its KD-tree is built when first asked (a wide corridor's fit may never)."""
-    n_near = min(5, len(data))
-    trees: list[cKDTree] = []
+class _Demand:
+    """The clearance (m) demanded at points near the data (Shape (K, 2), each demanding
+    ``required_data``, Shape (K,)): at a point, the smallest of its five nearest data points'
+    demands, by position, not by arc-length fraction, which shifts as the fit cuts corners. Its
+    KD-tree is built when first asked (a wide corridor's fit may never)."""
 
-    def required(p: np.ndarray) -> np.ndarray:
+    def __init__(self, data: np.ndarray, required_data: np.ndarray) -> None:
+        self._data, self._required = data, required_data
+        self._tree: cKDTree | None = None
+
+    def _kd(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = cKDTree(self._data)
+        return self._tree
+
+    def __call__(self, p: np.ndarray) -> np.ndarray:
+        """The demand at points ``p`` (Shape (N, 2)), m, Shape (N,)."""
         if len(p) == 0:
             return np.zeros(0)
-        if not trees:
-            trees.append(cKDTree(data))
-        _, idx = trees[0].query(p, k=n_near)
-        return required_data[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
+        _, idx = self._kd().query(p, k=min(5, len(self._data)))
+        return self._required[np.asarray(idx).reshape(len(p), -1)].min(axis=1)
 
-    return required
+    def upper(self, p: np.ndarray, radius_m: np.ndarray) -> np.ndarray:
+        """An upper bound (m, Shape (N,)) of the demand over the disc of radius ``radius_m``
+        (m, Shape (N,)) about each point ``p`` (Shape (N, 2)). With d_k the distance to the
+        k-th nearest data point (k = 5, 1-Lipschitz), a point x of the disc has its k nearest
+        within d_k(x) <= d_k(p) + r of x, so among the data points C within d_k(p) + 2 r of p;
+        the smallest demand of any k of C is at most the k-th largest demand in C: the bound,
+        p's own demand as r -> 0."""
+        tree, k = self._kd(), min(5, len(self._data))
+        d, _ = tree.query(p, k=k)
+        dk = np.asarray(d).reshape(len(p), -1)[:, -1]
+        # (the pad keeps p's own k nearest in whatever the rounding: every list has k or more)
+        near = tree.query_ball_point(p, (dk + 2.0 * radius_m) * (1.0 + 1e-9), return_sorted=False)
+        sizes = np.fromiter(map(len, near), int, len(near))
+        flat = np.fromiter(itertools.chain.from_iterable(near), int, int(sizes.sum()))
+        group = np.repeat(np.arange(len(p)), sizes)
+        value = self._required[flat]
+        order = np.lexsort((-value, group))  # by point, each one's demands descending
+        return value[order][np.cumsum(sizes) - sizes + k - 1]
 
 
 def _tight_corners(data: np.ndarray, allowance: np.ndarray) -> np.ndarray:
@@ -771,7 +829,9 @@ def _tight_corners(data: np.ndarray, allowance: np.ndarray) -> np.ndarray:
     if len(at) == 0:
         return near
     near[at] = True
-    return np.convolve(near, np.ones(2 * REFIT_WINDOW_POINTS + 1), "same") > 0.5
+    # (the full convolution's centred part: mode "same" returns max(N, window) values)
+    window = np.convolve(near, np.ones(2 * REFIT_WINDOW_POINTS + 1))
+    return window[REFIT_WINDOW_POINTS : REFIT_WINDOW_POINTS + len(near)] > 0.5
 
 
 def _raised(weights: np.ndarray, where: np.ndarray) -> np.ndarray:

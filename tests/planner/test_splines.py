@@ -21,6 +21,7 @@ from planner.path.splines import (
     SplineError,
     _all_inside,
     _curve,
+    _Demand,
     _hermite,
     _seen_violations,
     _tables,
@@ -141,6 +142,43 @@ def test_narrow_zigzag_keeps_the_margin_and_its_tight_corners_are_marked():
     assert np.array_equal(_tight_corners(data, np.full(len(data), 0.05)), expect)
     assert not _tight_corners(data, np.full(len(data), CORNER_ALLOWANCE_M)).any()
     assert not _tight_corners(data[:40], np.full(40, 0.05)).any()  # straight
+
+
+@pytest.mark.parametrize("n", [5, 6, 7, 8])
+def test_tight_corners_of_fewer_points_than_the_window(n):
+    # fewer data points than the window (2 REFIT_WINDOW_POINTS + 1): a mask of the data's own
+    # length, the points within REFIT_WINDOW_POINTS of the turning ones
+    half = n // 2
+    data = 0.25 * np.column_stack(
+        [
+            np.r_[np.arange(half + 1), np.full(n - half - 1, half)],
+            np.r_[np.zeros(half + 1), 1 : n - half],
+        ]
+    )
+    turning = [
+        i
+        for i in range(2, n - 2)
+        if np.dot(data[i] - data[i - 2], data[i + 2] - data[i])
+        < 0.25**2 * 4 * math.cos(math.radians(15))
+    ]
+    assert turning  # the corner is there
+    expect = np.array([min(abs(i - j) for j in turning) <= REFIT_WINDOW_POINTS for i in range(n)])
+    assert np.array_equal(_tight_corners(data, np.full(n, 0.05)), expect)
+
+
+@pytest.mark.parametrize("side", [0.5, 0.6, 0.75, 0.9])
+def test_a_short_cubic_fit_succeeds_or_says_why(side):
+    # a short L-bend: the cubic fit has fewer data points (7 or 8) than the corner window;
+    # a fit keeps the margin, or the error is a SplineError (a 4xx in the service), never other
+    corridor = shapely.LineString([(0, 0), (side, 0), (side, side)]).buffer(
+        0.25, cap_style="flat", join_style="mitre"
+    )
+    route = np.array([(0.0, 0), (side, 0), (side, side)])
+    try:
+        sp = fit_spline(route, corridor, 0.1, degree=3)
+    except SplineError:
+        return
+    assert _margin_ok(sp, corridor, 0.0) >= -1e-6
 
 
 box = st.tuples(
@@ -310,6 +348,53 @@ def test_margin_check_finds_a_violation_shorter_than_its_sample_spacing(depth):
                 assert len(bad_s) and np.min(np.abs(bad_s - x0)) <= tol + 0.05
             else:
                 assert len(bad_s) == 0
+
+
+@pytest.mark.parametrize("x0", 5.0 + 0.0137 * np.arange(8))
+def test_margin_check_sees_a_demand_that_rises_between_its_samples(x0):
+    # a straight path in a corridor (clearance 0.25 m everywhere along it); the fit's demand
+    # (the smallest of the five nearest data points'): 0.1 m from data points every 1 cm,
+    # 0.3 m from nine of them around x0, so above the clearance only on ~5 cm, shorter than the
+    # first samples' spacing: every point of the curve whose demand exceeds its clearance is
+    # within the stated distance of a flag, and every flag within 5 cm of such a point
+    geom = shapely.box(-1, -0.25, 11, 0.25)
+    index = geometry_boundary_index(geom)
+    sp = fit_spline(np.array([[0.0, 0.0], [10.0, 0.0]]), geom, 0.1)
+    x = np.round(np.arange(0.0, 10.0 + 1e-9, 0.01), 9)
+    data = np.column_stack([x, np.zeros_like(x)])
+    demand = _Demand(data, np.where(np.abs(x - round(x0, 2)) < 0.045, 0.3, 0.1))
+    fine = np.linspace(0.0, sp.length_m, int(sp.length_m / 2e-4) + 1)
+    p = sp.position(fine)
+    dist = shapely.distance(geom.boundary, shapely.points(p))
+    truth = fine[dist < demand(p) - 1e-9]
+    assert 0.03 < np.ptp(truth) < SEED_STEP_M
+    checks = [_violations(sp, geom, demand, index, 0.3)]
+    seed = _pre_check_seed(sp, geom, index, demand, 0.3)
+    if seed is not None:
+        checks.append(_violations(sp, geom, demand, index, 0.3, seed=seed))
+    for bad_s, tol in checks:
+        assert len(bad_s)
+        for t in truth:
+            assert np.min(np.abs(bad_s - t)) <= tol + 1e-9
+        assert np.all(np.min(np.abs(bad_s[:, None] - truth[None, :]), axis=1) <= 0.05)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40), radius=st.floats(0.0, 2.0))
+def test_the_demands_upper_bound_holds_over_its_disc(seed, n, radius):
+    # the bound of the fit's demand over a disc is at least the demand at every point of it
+    # (a dense random sample), and the demand itself at the centre for a disc of radius 0
+    rng = np.random.default_rng(seed)
+    data = rng.uniform(-3, 3, (n, 2))
+    demand = _Demand(data, rng.uniform(0.0, 0.3, n))
+    p = rng.uniform(-4, 4, (6, 2))
+    bound = demand.upper(p, np.full(6, radius))
+    for centre, b in zip(p, bound, strict=True):
+        r = radius * np.sqrt(rng.uniform(size=2000))
+        a = rng.uniform(0, 2 * math.pi, 2000)
+        x = centre + np.column_stack([r * np.cos(a), r * np.sin(a)])
+        assert np.all(demand(x) <= b)
+    assert np.array_equal(demand.upper(p, np.zeros(6)), demand(p))
 
 
 @settings(max_examples=40, deadline=None)
