@@ -39,3 +39,18 @@ def test_unsimulated_paths_bind_as_their_profile_solved_afresh(planned):
             assert prof.binding and prof.binding[0][0] == 0.0
             seen += 1
     assert seen >= 3
+
+
+def test_binding_runs_computed_on_first_use_leave_nothing_on_the_path(planned):
+    # the problem set up again for them is not memoised on the path: the memory releasing it
+    # freed stays free (and no memo is written from whichever thread reads the result)
+    result, _ = planned
+    seen = 0
+    for record in result.candidates:
+        for v in record.variants:
+            if v.profile is None or v.ranked is None or v.ranked.verified is not None:
+                continue
+            assert v.profile.binding
+            assert not [k for k in v.profile.path._memo if k[0][0] == "profile-setup"]
+            seen += 1
+    assert seen >= 3
