@@ -440,19 +440,23 @@ class Scheduler:
 
     def _start(self, task: _Task) -> RuntimeError | None:
         """Hand ``task`` to the pool (with the lock held, on the dispatching thread); the error
-        to fail its future with if the pool was shut down under us (the service stopping)."""
+        to fail its future with if the pool was shut down under us (the service stopping) or is
+        broken again after one replacement."""
         self._running[task] = None
         self._running_by_client[task.client] = self._running_by_client.get(task.client, 0) + 1
-        task.generation, task.started, task.requeue = self._generation, time.monotonic(), False
+        task.started, task.requeue = time.monotonic(), False
         try:
-            inner = self.executor.submit(task.fn, *task.args)
-        except BrokenProcessPool:
-            self._replace(self._generation)
-            inner = self.executor.submit(task.fn, *task.args)
-        except RuntimeError as exc:  # the pool was shut down under us (service stopping)
+            try:
+                inner = self.executor.submit(task.fn, *task.args)
+            except BrokenProcessPool:  # a worker died since the last task: a fresh pool, once
+                self._replace(self._generation)
+                inner = self.executor.submit(task.fn, *task.args)
+        except RuntimeError as exc:  # shut down under us (service stopping), or broken again
             self._finished(task)
             self._release(task.client)  # its place in the client's count is free again
             return exc
+        # (the pool it runs on: a retried task's is the fresh one, which its breaking replaces)
+        task.generation = self._generation
         if task.kill_after_s is not None:
             task.timer = threading.Timer(task.kill_after_s, self._kill, args=(task,))
             task.timer.daemon = True

@@ -278,8 +278,10 @@ def test_a_task_the_stopped_pool_refuses_fails_outside_the_schedulers_lock() -> 
 
     s = Scheduler("t", shut, capacity=1, max_pending=2)
     free: list[bool] = []
+    ran_on: list[str] = []
 
     def probe(_: Future) -> None:
+        ran_on.append(threading.current_thread().name)
         # Another thread tries the lock, as a caller of ``submit`` would.
         got = threading.Event()
 
@@ -294,12 +296,45 @@ def test_a_task_the_stopped_pool_refuses_fails_outside_the_schedulers_lock() -> 
         free.append(got.is_set())
 
     try:
-        f = s.submit("a", lambda: 1)
-        f.add_done_callback(probe)
+        # the callback is attached before the dispatching thread can start the task (it needs
+        # the scheduler's lock, held here; reentrant for ``submit``): it runs where the future
+        # fails, not on this thread (where it would run, lock-free, had the future failed first)
+        with s._cv:
+            f = s.submit("a", lambda: 1)
+            f.add_done_callback(probe)
         with pytest.raises(RuntimeError, match="shutdown"):
             f.result(timeout=10)
         _wait(lambda: free)
+        assert ran_on == ["omniplan-t"]
         assert free == [True]
         assert s.load == 0
+    finally:
+        s.stop()
+
+
+def test_a_pool_broken_again_after_its_replacement_fails_the_task_not_the_scheduler() -> None:
+    """A broken pool is replaced once per task; a replacement that refuses too (the service
+    stopping meanwhile) fails the task, and the dispatching thread goes on with the next."""
+    made: list[ThreadPoolExecutor] = []
+
+    class Broken(ThreadPoolExecutor):
+        def submit(self, *args, **kwargs):
+            raise BrokenProcessPool("a worker died")
+
+    def factory() -> ThreadPoolExecutor:
+        executor = Broken(max_workers=1) if not made else ThreadPoolExecutor(max_workers=1)
+        if made:
+            executor.shutdown()
+        made.append(executor)
+        return executor
+
+    s = Scheduler("t", factory, capacity=1, max_pending=2)
+    try:
+        for _ in range(2):
+            with pytest.raises(RuntimeError, match="shutdown"):
+                s.submit("a", lambda: 1).result(timeout=10)
+        assert len(made) == 2  # replaced once: the shut-down one is not broken
+        assert s._thread.is_alive()
+        _wait(lambda: s.load == 0)
     finally:
         s.stop()
