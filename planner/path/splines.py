@@ -59,12 +59,13 @@ SEED_STEP_M = 0.1
 #: A stretch of curve between two samples is halved until their reaches cover it, down to this
 #: length (m); one still uncovered then is judged a violation.
 FINE_STEP_M = 1e-3
-#: Slack (m) by which the reaches must exceed a stretch's arc length to cover it (and an end's
-#: clearance a midpoint's arc distance to vouch it inside): the arc lengths the check works with
-#: are the table's, off the true ones by up to 9e-5 m between its nodes (forward Hermite s(u);
-#: u(s) 5.5e-5 m) on a 40 m quintic with tight corners, so a difference of two by up to 2e-4 m;
-#: far below any margin.
-COVER_TOL_M = 5e-4
+#: Slack (m) of the cover test, in the lenient direction (reaches adding to w − slack cover a
+#: stretch of arc length w): a resolution, not an arc-length error bound. The table's arc
+#: lengths are off by up to 9e-5 m between its nodes (forward Hermite s(u); u(s) 5.5e-5 m) on a
+#: 40 m quintic with tight corners, but a slack in the conservative direction cannot certify a
+#: curve whose pose is on the boundary (demand 0 there, the clearance growing from 0 at a slope
+#: just under 1): 1 µm accepts that, and a point it leaves uncertified keeps the demand to 1 µm.
+COVER_TOL_M = 1e-6
 #: Gauss-Legendre nodes per arc-table interval: on the narrow-aisle candidates (~150 m quintics)
 #: 4 nodes give every s within 4e-10 m of 8 nodes' (6: 6e-14 m) at 5 evaluations of r' per
 #: interval instead of 7 (the table was the largest evaluation cost of a fit).
@@ -515,8 +516,7 @@ def _violations(
     distance to the boundary is 1-Lipschitz and a point at arc length t from a sample is within t
     of it, so a sample with clearance c (a lower bound suffices) keeps the demand over arc
     length c − U either side of it, U an upper bound of the demand within c − q of it (q its
-    own; :func:`_reach`), as long as the table's arc lengths are off by less than
-    :data:`COVER_TOL_M`. A stretch between neighbours that their reaches do not cover is
+    own; :func:`_reach`). A stretch between neighbours that their reaches do not cover is
     measured exactly at its ends (a bound may be too weak), then halved until covered, until a
     sample in it violates (flagged) or down to :data:`FINE_STEP_M` (its middle
     flagged).
@@ -527,12 +527,12 @@ def _violations(
     # (measuring a bound exactly only raises it: the demand is needed at fewer points after)
     q = _demand_where_needed(seed.demand, clear, seed.p, required_m, required_max_m, required_max_m)
     # (a reach past the neighbours is of no use: the longer adjacent stretch caps it)
-    needed = np.maximum(np.r_[w, 0.0], np.r_[0.0, w]) + COVER_TOL_M
+    needed = np.maximum(np.r_[w, 0.0], np.r_[0.0, w])
     reach = _reach(required_m, seed.p, clear, q, required_max_m, needed)  # 0 where clear < q
     for _ in range(2):  # the second pass after measuring the uncovered stretches' ends
         bad = exact & (clear < q - 1e-9)
         settled = bad[:-1] | bad[1:]
-        gaps = np.flatnonzero(~settled & (reach[:-1] + reach[1:] < w + COVER_TOL_M))
+        gaps = np.flatnonzero(~settled & (reach[:-1] + reach[1:] < w - COVER_TOL_M))
         ends = np.zeros(len(s), bool)
         ends[gaps], ends[gaps + 1] = True, True
         loose = np.flatnonzero(ends & ~exact)
@@ -576,7 +576,7 @@ def _halved(
         mid = 0.5 * (sa + sb)
         pm = _position(spline, mid, curve)
         cm = exact_boundary_distance(index, pm)
-        inside = _inside(geom, pm, (ca > mid - sa + COVER_TOL_M) | (cb > sb - mid + COVER_TOL_M))
+        inside = _inside(geom, pm, (ca > mid - sa) | (cb > sb - mid))
         # a stretch this short is judged by its midpoint alone (every point of it within w / 2),
         # so the midpoint's own demand is asked wherever it can matter
         last = w <= FINE_STEP_M
@@ -584,9 +584,9 @@ def _halved(
         qm = _demand_where_needed(
             np.full(len(mid), np.nan), cm, pm, required_m, below, required_max_m
         )
-        half = 0.5 * w + COVER_TOL_M
-        rm = _reach(required_m, pm, cm, qm, required_max_m, half)
-        bad = ~inside | (cm < qm - 1e-9) | (last & (rm < half))
+        half = 0.5 * w - COVER_TOL_M
+        rm = _reach(required_m, pm, cm, qm, required_max_m, 0.5 * w)
+        bad = ~inside | (cm < qm - 1e-9) | (last & (rm < 0.5 * w))
         if np.any(bad):
             flagged.append(mid[bad])
             tol = max(tol, 0.5 * float(np.max(w[bad])))
