@@ -173,12 +173,14 @@ def test_a_short_cubic_fit_succeeds_or_says_why(side):
     corridor = shapely.LineString([(0, 0), (side, 0), (side, side)]).buffer(
         0.25, cap_style="flat", join_style="mitre"
     )
-    route = np.array([(0.0, 0), (side, 0), (side, side)])
+    # (the ends 5 cm inside the caps: 90 % of that is the least the fit is asked to keep)
+    route = np.array([(0.05, 0), (side, 0), (side, side - 0.05)])
     try:
         sp = fit_spline(route, corridor, 0.1, degree=3)
     except SplineError:
+        assert side < 0.75  # the longer ones have room to round the corner
         return
-    assert _margin_ok(sp, corridor, 0.0) >= -1e-6
+    assert _margin_ok(sp, corridor, 0.045) >= -1e-6
 
 
 box = st.tuples(
