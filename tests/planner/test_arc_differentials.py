@@ -11,20 +11,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import BSpline
 
-from planner.path.splines import fit_spline, make_path_spline
+from planner.path.splines import make_path_spline
+from tests.random_paths import turning_spline
 
 BOX = shapely.box(-1000.0, -1000.0, 1000.0, 1000.0)
 
 
 def _fitted(seed: int):
-    rng = np.random.default_rng(seed)
-    k = int(rng.integers(3, 30))
-    turns = np.cumsum(rng.uniform(-1.0, 1.0, k))
-    steps = rng.uniform(2.0, 6.0, k)
-    pts = np.vstack(
-        [[0.0, 0.0], np.cumsum(np.column_stack([steps * np.cos(turns), steps * np.sin(turns)]), 0)]
-    )
-    return fit_spline(pts, BOX, 0.0)
+    return turning_spline(seed, 30, BOX)
 
 
 def _chain_rule(spline, s: np.ndarray) -> dict[str, np.ndarray]:

@@ -10,20 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planner.path.path_cache import CachedPath
-from planner.path.splines import fit_spline
+from tests.random_paths import turning_spline
 
 BOX = shapely.box(-100.0, -100.0, 100.0, 100.0)
 
 
 def _spline(seed: int):
-    rng = np.random.default_rng(seed)
-    k = int(rng.integers(3, 6))
-    turns = np.cumsum(rng.uniform(-1.0, 1.0, k))
-    steps = rng.uniform(2.0, 6.0, k)
-    pts = np.vstack(
-        [[0.0, 0.0], np.cumsum(np.column_stack([steps * np.cos(turns), steps * np.sin(turns)]), 0)]
-    )
-    return fit_spline(pts, BOX, 0.0)
+    return turning_spline(seed, 6, BOX)
 
 
 @settings(max_examples=8, deadline=None)

@@ -21,36 +21,38 @@ def planned():
     return plan_prepared(prepared, q["start"], q["goal"], options), options
 
 
+def _unsimulated(result) -> list:
+    """The ranked path variants the verification did not simulate."""
+    return [
+        v
+        for record in result.candidates
+        for v in record.variants
+        if v.profile is not None and v.ranked is not None and v.ranked.verified is None
+    ]
+
+
 def test_unsimulated_paths_bind_as_their_profile_solved_afresh(planned):
     result, options = planned
-    seen = 0
-    for record in result.candidates:
-        for v in record.variants:
-            if v.profile is None or v.ranked is None or v.ranked.verified is not None:
-                continue
-            prof = v.profile
-            assert callable(prof.bound_by)  # not computed until asked for
-            fresh = time_optimal_profile(
-                CachedPath(v.spline), prof.heading, prof.vehicle, s_grid=prof.s, dense=False,
-                zones=prof.zones,
-            )  # fmt: skip
-            assert prof.duration_s == fresh.duration_s
-            assert prof.binding == fresh.binding
-            assert prof.binding and prof.binding[0][0] == 0.0
-            seen += 1
-    assert seen >= 3
+    variants = _unsimulated(result)
+    for v in variants:
+        prof = v.profile
+        assert callable(prof.bound_by)  # not computed until asked for
+        fresh = time_optimal_profile(
+            CachedPath(v.spline), prof.heading, prof.vehicle, s_grid=prof.s, dense=False,
+            zones=prof.zones,
+        )  # fmt: skip
+        assert prof.duration_s == fresh.duration_s
+        assert prof.binding == fresh.binding
+        assert prof.binding and prof.binding[0][0] == 0.0
+    assert len(variants) >= 3
 
 
 def test_binding_runs_computed_on_first_use_leave_nothing_on_the_path(planned):
     # the problem set up again for them is not memoised on the path: the memory releasing it
     # freed stays free (and no memo is written from whichever thread reads the result)
     result, _ = planned
-    seen = 0
-    for record in result.candidates:
-        for v in record.variants:
-            if v.profile is None or v.ranked is None or v.ranked.verified is not None:
-                continue
-            assert v.profile.binding
-            assert not [k for k in v.profile.path._memo if k[0][0] == "profile-setup"]
-            seen += 1
-    assert seen >= 3
+    variants = _unsimulated(result)
+    for v in variants:
+        assert v.profile.binding
+        assert not [k for k in v.profile.path._memo if k[0][0] == "profile-setup"]
+    assert len(variants) >= 3
