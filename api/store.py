@@ -199,24 +199,38 @@ def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
     cur.execute("PRAGMA foreign_keys=ON")
     # No automatic checkpoint: SQLite runs it in the commit that crosses 1000 WAL pages, with
     # this process's write lock held (every 27th 134 kB plan row took 20-37 ms instead of ~12,
-    # bench/hostile_load.py); the store's own checkpointer runs it beside the writers
+    # bench/hostile_load.py); the store's own checkpointer runs most of it beside the writers
     # (``WalCheckpointer``). The WAL is the durable log, a checkpoint only moves its pages.
     cur.execute("PRAGMA wal_autocheckpoint=0")
     cur.close()
 
 
 class WalCheckpointer:
-    """Moves a SQLite store's WAL into the database file on a thread of its own, outside the
-    write lock: a PASSIVE checkpoint (it waits for no reader or writer, and copies what no
-    reader still needs) once ``every`` commits were made since the last one, or ``idle_s``
-    after a commit. Started by the first commit; ``stop`` ends the thread (``Store.close``).
+    """Moves a SQLite store's WAL into the database file on a thread of its own: once
+    ``every`` commits were made since the last checkpoint, or within ``idle_s`` of a commit.
+
+    Two PASSIVE checkpoints (they wait for no reader or writer and copy what no reader still
+    needs): the first without the write lock, copying the bulk beside the writers; the second
+    with it (``write_lock``, the store's), copying only the few commits written meanwhile. Only
+    a WAL copied to its end lets the next writer start it again from its beginning: with the
+    first alone, back-to-back commits kept it growing (61 MB after 400 plan rows of 134 kB,
+    every page ever written after 1200; SQLite's automatic checkpoint held it at 4.3 MB).
+    Started by the first commit; ``stop`` ends the thread (``Store.close``). A failed
+    checkpoint is retried at the next wake-up; the WAL keeps every commit meanwhile.
 
     Attributes:
-        checkpoints: checkpoints run so far.
+        checkpoints: checkpoints that copied the whole WAL so far.
     """
 
-    def __init__(self, engine: Engine, every: int = 16, idle_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        engine: Engine,
+        write_lock: contextlib.AbstractContextManager[Any],
+        every: int = 16,
+        idle_s: float = 1.0,
+    ) -> None:
         self.engine = engine
+        self.write_lock = write_lock
         self.every = every
         self.idle_s = idle_s
         self.checkpoints = 0
@@ -257,16 +271,26 @@ class WalCheckpointer:
                     return
                 self._due.clear()
                 pending, self._pending = self._pending, 0
-            if pending:
-                self._checkpoint()
+            if pending and not self._checkpointed():
+                with self._lock:  # due again: the next wake-up retries
+                    self._pending += pending
 
-    def _checkpoint(self) -> None:
+    def _checkpointed(self) -> bool:
+        """Run the two checkpoints; whether the WAL was copied to its end. Never raises: the
+        thread must outlive any one failure, or the WAL would grow for good."""
         try:
             with self.engine.connect() as conn:
-                conn.exec_driver_sql("PRAGMA wal_checkpoint(PASSIVE)").all()
-            self.checkpoints += 1
-        except SQLAlchemyError:  # the next one retries; the WAL keeps every commit meanwhile
+                passive = "PRAGMA wal_checkpoint(PASSIVE)"
+                conn.exec_driver_sql(passive).all()
+                with self.write_lock:  # the tail written meanwhile, this process's writers held
+                    busy, frames, moved = conn.exec_driver_sql(passive).one()
+        except Exception:  # noqa: BLE001 - logged; the thread carries on
             log.warning("SQLite WAL checkpoint failed", exc_info=True)
+            return False
+        if busy or moved < frames:  # a reader of another process still needs part of it
+            return False
+        self.checkpoints += 1
+        return True
 
 
 class JSONWithText(dict[str, Any]):
@@ -428,7 +452,7 @@ class Store:
         self._write_lock: contextlib.AbstractContextManager[Any] = (
             threading.Lock() if sqlite else contextlib.nullcontext()
         )
-        self.checkpointer = WalCheckpointer(self.engine) if sqlite else None
+        self.checkpointer = WalCheckpointer(self.engine, self._write_lock) if sqlite else None
 
     @contextlib.contextmanager
     def _writing(self) -> Iterator[Session]:

@@ -10,6 +10,7 @@ import json
 import sqlite3
 import threading
 import time
+import types
 from pathlib import Path
 
 import pytest
@@ -292,12 +293,24 @@ def test_a_plan_is_serialised_before_the_write_lock(sqlite_store: Store, monkeyp
     assert got.request_json == request and got.result_json == result and got.status == "ok"
 
 
-def _wal_frames(path: Path) -> tuple[int, int]:
-    """(frames in the WAL, frames of it copied into the database) by an independent reader."""
+def _wal_frames(path: Path) -> int:
+    """Frames in the WAL, by an independent reader (its own checkpoint copies them: call it
+    last)."""
     con = sqlite3.connect(path)
     try:
-        _, log, copied = con.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
-        return log, copied
+        _, log, _ = con.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
+        return log
+    finally:
+        con.close()
+
+
+def _plans_in_database_file(path: Path) -> int:
+    """Plan rows in the database file itself: an immutable reader ignores the WAL, so it sees
+    only what checkpoints have copied there."""
+    con = sqlite3.connect(f"file:{path}?immutable=1", uri=True)
+    try:
+        tables = {name for (name,) in con.execute("SELECT name FROM sqlite_master")}
+        return con.execute("SELECT count(*) FROM plans").fetchone()[0] if "plans" in tables else 0
     finally:
         con.close()
 
@@ -310,7 +323,7 @@ def test_sqlite_commits_do_not_checkpoint_the_wal(tmp_path: Path, monkeypatch) -
 
     path = tmp_path / "db.sqlite3"
     # A checkpointer that never comes due: only the commits themselves could checkpoint.
-    monkeypatch.setattr(store_module.WalCheckpointer, "_checkpoint", lambda self: None)
+    monkeypatch.setattr(store_module.WalCheckpointer, "_checkpointed", lambda self: True)
     store = Store(f"sqlite:///{path}")
     try:
         with store.engine.connect() as conn:
@@ -321,9 +334,53 @@ def test_sqlite_commits_do_not_checkpoint_the_wal(tmp_path: Path, monkeypatch) -
         for i in range(30):  # ~37 pages of 4 kB each
             store.add_plan(map_id, {"q": i}, {"status": "ok", "r": "x" * 150_000})
         # An automatic checkpoint would have let the WAL start again past 1000 frames.
-        log, _ = _wal_frames(path)
-        assert log > 1000
+        assert _plans_in_database_file(path) == 0
+        assert _wal_frames(path) > 1000
         assert store.count_plans(map_id=map_id) == 30
+    finally:
+        store.close()
+
+
+def test_back_to_back_commits_keep_the_wal_bounded(tmp_path: Path) -> None:
+    """A stream of plan rows with no pause (a fleet's repeated queries) lets the WAL start again
+    from its beginning: its file, which never shrinks, stays a few checkpoint intervals long.
+    A checkpoint only beside the writers never reached the WAL's end: it grew by every row."""
+    path = tmp_path / "db.sqlite3"
+    store = Store(f"sqlite:///{path}")
+    try:
+        map_id = store.add_map("m", "h", "json", {"a": 1}).id
+        row = {"status": "ok", "r": "x" * 100_000}
+        for i in range(200):  # 20 MB of rows
+            store.add_plan(map_id, {"q": i}, row)
+        assert store.checkpointer.checkpoints >= 1
+        assert Path(f"{path}-wal").stat().st_size < 8e6
+        assert store.count_plans(map_id=map_id) == 200
+    finally:
+        store.close()
+
+
+def test_a_failed_checkpoint_is_retried_and_the_thread_lives_on(tmp_path: Path) -> None:
+    """Any error of a checkpoint (not only SQLAlchemy's) is logged and retried at the next
+    wake-up, with no commit needed: a dead thread would let the WAL grow for good."""
+    store = Store(f"sqlite:///{tmp_path / 'db.sqlite3'}")
+    checkpointer = store.checkpointer
+    checkpointer.idle_s = 0.05
+    connect, calls = store.engine.connect, []
+
+    def failing_first() -> object:
+        calls.append(None)
+        if len(calls) == 1:
+            raise RuntimeError("the disk went away")
+        return connect()
+
+    checkpointer.engine = types.SimpleNamespace(connect=failing_first)
+    try:
+        store.add_map("m", "h", "json", {"a": 1})  # one commit: due within idle_s
+        deadline = time.monotonic() + 30
+        while checkpointer.checkpoints < 1:
+            assert time.monotonic() < deadline, "the failed checkpoint was not retried"
+            time.sleep(0.01)
+        assert len(calls) >= 2 and checkpointer._thread.is_alive()
     finally:
         store.close()
 
@@ -342,25 +399,25 @@ def test_the_wal_checkpointer_runs_beside_the_writers_and_stops_with_the_store(
     try:
         assert threads() == before  # nothing written yet: no thread
         held: list[bool] = []
-        real = store.checkpointer._checkpoint
+        real = store.checkpointer._checkpointed
 
-        def checkpoint() -> None:
+        def checkpoint() -> bool:
             held.append(store._write_lock.locked())
-            real()
+            return real()
 
-        store.checkpointer._checkpoint = checkpoint
+        store.checkpointer._checkpointed = checkpoint
         store.checkpointer.idle_s = 60.0  # only the commit count makes it due here
         map_id = store.add_map("m", "h", "json", {"a": 1}).id
         assert len(threads()) == len(before) + 1
-        for i in range(store.checkpointer.every):
+        for i in range(store.checkpointer.every - 1):  # with the map's, `every` commits
             store.add_plan(map_id, {"q": i}, {"status": "ok"})
         deadline = time.monotonic() + 30
         while store.checkpointer.checkpoints < 1:
             assert time.monotonic() < deadline, "no checkpoint after `every` commits"
             time.sleep(0.01)
-        assert held == [False]
-        log, copied = _wal_frames(tmp_path / "db.sqlite3")
-        assert log == copied
+        assert held == [False]  # the bulk is copied beside the writers
+        # every plan is in the database file itself, not only in the WAL
+        assert _plans_in_database_file(tmp_path / "db.sqlite3") == store.checkpointer.every - 1
     finally:
         store.close()
     assert threads() == before
