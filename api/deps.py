@@ -16,7 +16,7 @@ from starlette.concurrency import run_in_threadpool
 from api.app import Service, api_key_matches
 from api.pool import BusyError
 from api.preparation import PreparationError, stored_key
-from api.problems import ProblemError
+from api.problems import ProblemError, map_not_found
 from api.store import GeoJSONColumns, MapRow, PreparedRow, Store, cache_token
 
 log = logging.getLogger("omniplan.api")
@@ -43,11 +43,7 @@ def require_map_head(request: Request, map_id: str) -> MapRow:
 
 def _found(row: MapRow | None, map_id: str) -> MapRow:
     if row is None:
-        raise ProblemError(
-            404,
-            f"There is no map with id {map_id!r}; create one with POST /v1/maps.",
-            kind="map-not-found",
-        )
+        raise map_not_found(map_id)
     return row
 
 

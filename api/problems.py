@@ -18,6 +18,8 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from api.store import MapGoneError
+
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 PROBLEM_TYPE_BASE = "https://omniplan.dev/problems/"
 
@@ -67,6 +69,15 @@ class ProblemError(Exception):
         self.kind = kind
         self.headers = headers or {}
         self.extensions = extensions
+
+
+def map_not_found(map_id: str) -> ProblemError:
+    """The 404 for a map that does not exist (or no longer)."""
+    return ProblemError(
+        404,
+        f"There is no map with id {map_id!r}; create one with POST /v1/maps.",
+        kind="map-not-found",
+    )
 
 
 def scrub(text: str) -> str:
@@ -152,6 +163,11 @@ def install_problem_handlers(app: FastAPI) -> None:
             headers=exc.headers,
             **exc.extensions,
         )
+
+    @app.exception_handler(MapGoneError)
+    async def _map_gone(request: Request, exc: MapGoneError) -> JSONResponse:
+        # a map deleted between a request's read and its write: as if it had gone before
+        return await _problem(request, map_not_found(exc.map_id))
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:

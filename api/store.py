@@ -386,6 +386,14 @@ class BatchCounts:
         return self.done + self.failed
 
 
+class MapGoneError(LookupError):
+    """A record written for a map deleted since the request read it (its foreign key failed)."""
+
+    def __init__(self, map_id: str) -> None:
+        super().__init__(f"map {map_id} was deleted")
+        self.map_id = map_id
+
+
 class StoreUnusableError(RuntimeError):
     """The configured database is not a usable omniplan store (the message says what to do)."""
 
@@ -678,7 +686,8 @@ class Store:
         self, map_id: str, request_json: dict[str, Any], result_json: dict[str, Any]
     ) -> PlanRow:
         """A new plan row. Its JSON is made before the write lock is taken: a long route's
-        result is megabytes of it, and every writer of this process would wait for it."""
+        result is megabytes of it, and every writer of this process would wait for it.
+        ``MapGoneError`` if the map was deleted meanwhile."""
         row = PlanRow(
             id=new_id(),
             map_id=map_id,
@@ -687,8 +696,13 @@ class Store:
             result_json=_with_text(result_json),
             created_at=_now(),
         )
-        with self._writing() as s:
-            s.add(row)
+        try:
+            with self._writing() as s:
+                s.add(row)
+        except IntegrityError:
+            if self.get_map(map_id, geometry=False) is None:
+                raise MapGoneError(map_id) from None  # deleted after the request read it
+            raise
         return row
 
     def get_plan(self, plan_id: str) -> PlanRow | None:

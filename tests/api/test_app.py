@@ -780,6 +780,24 @@ def test_a_changed_or_deleted_map_is_not_answered_from_its_old_answer(
     assert calls == [token]
 
 
+def test_a_map_deleted_while_its_plan_is_made_is_a_404_not_a_500(client, hall, monkeypatch) -> None:
+    """The plan row for a map deleted after the request read it fails its foreign key: the
+    answer is the 404 of a missing map (review finding: the IntegrityError was a 500), and
+    nothing of the map is left."""
+    store = client.app.state.service.store
+    real = type(store).add_plan
+
+    def deleted_first(self, map_id, *args, **kwargs):
+        assert self.delete_map(map_id)
+        return real(self, map_id, *args, **kwargs)
+
+    monkeypatch.setattr(type(store), "add_plan", deleted_first)
+    r = client.post(f"/v1/maps/{hall}/plans", json={"start": START, "goal": GOAL})
+    assert r.status_code == 404, r.text
+    assert r.json()["type"].endswith("map-not-found") and hall in r.json()["detail"]
+    assert store.get_map(hall) is None and store.count_plans(map_id=hall) == 0
+
+
 def _forbid_plan(*args, **kwargs):
     raise AssertionError("a stored answer needs no worker")
 

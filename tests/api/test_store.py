@@ -17,7 +17,7 @@ import pytest
 from sqlalchemy import event
 from sqlalchemy.exc import SQLAlchemyError
 
-from api.store import Store, cache_token
+from api.store import MapGoneError, Store, cache_token
 from tests.api.databases import Database
 
 
@@ -63,6 +63,14 @@ def test_map_round_trip_and_delete_cascades(store: Store) -> None:
     assert store.get_prepared("k1") is None
     assert store.get_plan(plan.id) is None
     assert store.delete_map(row.id) is False
+
+
+def test_a_plan_for_a_deleted_map_is_refused_naming_the_map(store: Store) -> None:
+    row = store.add_map("m", "h", "json", {})
+    assert store.delete_map(row.id)
+    with pytest.raises(MapGoneError) as gone:
+        store.add_plan(row.id, {"q": 1}, {"status": "ok"})
+    assert gone.value.map_id == row.id and store.count_plans() == 0
 
 
 def test_prepared_first_writer_wins(store: Store) -> None:
