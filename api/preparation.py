@@ -101,8 +101,11 @@ class Preparations:
         """The cache token of the stored preparation of a map with ``content_hash`` for
         ``vehicle``, read without the map's JSON or the payload; ``None`` when it is not stored
         or its key is not known here yet (``key_of`` has not run for them: read the map)."""
+        pair = (content_hash, _vehicle_text(vehicle))
         with self._lock:
-            key = self._keys.get((content_hash, _vehicle_text(vehicle)))
+            key = self._keys.get(pair)
+            if key is not None:
+                self._keys.move_to_end(pair)  # used: the least recently used are dropped
         return None if key is None else self.store.prepared_token(key)
 
     def started_at(self, key: str) -> float | None:
