@@ -64,7 +64,8 @@ FINE_STEP_M = 1e-3
 #: lengths are off by up to 9e-5 m between its nodes (forward Hermite s(u); u(s) 5.5e-5 m) on a
 #: 40 m quintic with tight corners, but a slack in the conservative direction cannot certify a
 #: curve whose pose is on the boundary (demand 0 there, the clearance growing from 0 at a slope
-#: just under 1): 1 µm accepts that, and a point it leaves uncertified keeps the demand to 1 µm.
+#: just under 1): 1 µm accepts that. What a certified stretch keeps is therefore the demand
+#: less about 1e-4 m (the table's error plus the slack), not less 1 µm.
 COVER_TOL_M = 1e-6
 #: Gauss-Legendre nodes per arc-table interval: on the narrow-aisle candidates (~150 m quintics)
 #: 4 nodes give every s within 4e-10 m of 8 nodes' (6: 6e-14 m) at 5 evaluations of r' per

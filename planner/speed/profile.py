@@ -559,16 +559,20 @@ def profile_setup(
     limits: ForceLimits | None = None,
     dense: bool = True,
     zones: SpeedZones | None = None,
+    memo: bool = True,
 ) -> _Setup:
     """The τ-independent part of the profile problem on grid s (m, Shape (N + 1,)), as
     ``time_optimal_profile`` solves it (arguments as there; ``_Setup.bounds`` gives its
     right-hand sides under τ).
 
-    Computed once per (path, grid, yaw law, limits) and kept with the path: local tightening
-    re-solves the same problem with new τ many times.
+    Computed once per (path, grid, yaw law, limits) and kept with the path (``memo``): local
+    tightening re-solves the same problem with new τ many times. ``memo=False`` sets it up
+    without keeping it, for a one-off read that must not keep the problem alive with the path.
     """
     path = path if isinstance(path, CachedPath) else CachedPath(path)
     s = np.asarray(s, float).reshape(-1)
+    if not memo:
+        return _setup(path, heading, vehicle, s, limits, dense, zones)
     return path.memo(
         ("profile-setup", s.size, hash(s.tobytes()), dense),
         (heading, vehicle, limits, zones),

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from planner.speed.profile import Profile, _setup, binding_runs
+from planner.speed.profile import Profile, binding_runs, profile_setup
 from planner.verify.branch import Ranked, Trial, branch_and_bound
 from planner.verify.verdict import VerifySettings
 
@@ -109,6 +109,6 @@ def _grid_binding(
     """The binding runs of the untightened grid-only profile (x, u) on grid s (``_released``)."""
     # set up without the path's memo: kept there, the problem would stay alive with the path
     # (what releasing it was for), in a memo any thread reading the result could now reach
-    setup = _setup(path, heading, vehicle, np.asarray(s, float).reshape(-1), None, False, zones)
+    setup = profile_setup(path, heading, vehicle, s, dense=False, zones=zones, memo=False)
     ones = np.ones(s.size)
     return binding_runs(setup, x, u, ones, ones)

@@ -167,19 +167,16 @@ def test_tight_corners_of_fewer_points_than_the_window(n):
 
 
 @pytest.mark.parametrize("side", [0.5, 0.6, 0.75, 0.9])
-def test_a_short_cubic_fit_succeeds_or_says_why(side):
-    # a short L-bend: the cubic fit has fewer data points (7 or 8) than the corner window;
-    # a fit keeps the margin, or the error is a SplineError (a 4xx in the service), never other
+def test_a_short_cubic_fit_keeps_the_margin(side):
+    # a short L-bend: the cubic fit has fewer data points (7 or 8) than the corner window (a
+    # numpy ValueError, a 500 in the service, before the window was cut to the points); each of
+    # these sides fits (corridor 0.5 m wide, margin 0.1 m)
     corridor = shapely.LineString([(0, 0), (side, 0), (side, side)]).buffer(
         0.25, cap_style="flat", join_style="mitre"
     )
     # (the ends 5 cm inside the caps: 90 % of that is the least the fit is asked to keep)
     route = np.array([(0.05, 0), (side, 0), (side, side - 0.05)])
-    try:
-        sp = fit_spline(route, corridor, 0.1, degree=3)
-    except SplineError:
-        assert side < 0.75  # the longer ones have room to round the corner
-        return
+    sp = fit_spline(route, corridor, 0.1, degree=3)
     assert _margin_ok(sp, corridor, 0.045) >= -1e-6
 
 

@@ -47,7 +47,7 @@ def test_unsimulated_paths_bind_as_their_profile_solved_afresh(planned):
     assert len(variants) >= 3
 
 
-def test_binding_runs_computed_on_first_use_leave_nothing_on_the_path(planned):
+def test_binding_runs_computed_on_first_use_keep_no_problem_on_the_path(planned):
     # the problem set up again for them is not memoised on the path: the memory releasing it
     # freed stays free (and no memo is written from whichever thread reads the result)
     result, _ = planned
