@@ -25,7 +25,7 @@ from api.deps import (
 )
 from api.mask_upload import MASK_PARTS, MaskUpload
 from api.preparation import stored_key
-from api.problems import ProblemError, problem_responses
+from api.problems import ProblemError, map_not_found, problem_responses
 from api.schemas import FeatureCollection, MapCreated, MapInfo, MapList, MapSummary
 from api.store import MapRow, cache_token
 
@@ -359,19 +359,21 @@ async def _prepared_geojson(
         return Response(status_code=304, headers=headers)
     kept = service(request).geojson.get(etag)
     if kept is None:
-        text = await off_loop(_geojson_text, request, prep, column, etag)
+        text = await off_loop(_geojson_text, request, row.id, prep, column, etag)
     else:
         text = kept.text
     return Response(text, media_type="application/json", headers=headers)
 
 
-def _geojson_text(request: Request, prep: Prepared, column: GeoJSONColumn, etag: str) -> str:
+def _geojson_text(
+    request: Request, map_id: str, prep: Prepared, column: GeoJSONColumn, etag: str
+) -> str:
     """The JSON text of the prepared record's ``column``, kept under ``etag`` for the next read
     (blocking) if the record read is still the version ``prep`` names: a qualification
     committed in between would otherwise be kept under the older version's tag."""
     found = store(request).get_prepared(prep.key, geojson=column)
     if found is None:  # its map was deleted meanwhile
-        raise ProblemError(404, "The map was deleted meanwhile.", kind="map-not-found")
+        raise map_not_found(map_id)
     doc = found.territory_geojson if column == "territory" else found.graph_geojson
     kept = service(request).geojson.put(etag, doc) if cache_token(found) == prep.token else None
     return kept.text if kept is not None else json.dumps(doc, separators=(",", ":"))

@@ -405,11 +405,18 @@ def _guarded(
     the caller's tolerance); elsewhere it is -inf. Returns (inside, demand), Shape (N,) each.
     """
     inside = _inside(geom, q, inside)
-    close = np.flatnonzero(~inside | (dist < below_m))
-    req = np.full(len(q), -np.inf)
-    if len(close):
-        req[close] = required_m(q[close])
-    return inside, req
+    return inside, _demand_at(required_m, q, ~inside | (dist < below_m), -np.inf)
+
+
+def _demand_at(required_m, p: np.ndarray, where: np.ndarray, fill: float) -> np.ndarray:
+    """The demand ``required_m`` (m) at the points ``p`` (Shape (N, 2)) where ``where``
+    (Shape (N,) bool), evaluated only there (it costs a tree query per call); ``fill``
+    elsewhere. Shape (N,)."""
+    out = np.full(len(p), fill, dtype=float)
+    at = np.flatnonzero(where)
+    if len(at):
+        out[at] = required_m(p[at])
+    return out
 
 
 def _inside(geom, q: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -464,10 +471,9 @@ def _demand_where_needed(demand, clear, p, required_m, below_m, required_max_m) 
     ``clear`` (Shape (N,)) is below ``below_m`` (m, at least the largest demand; Shape (N,) or
     scalar); elsewhere NaN becomes the largest demand, never less than the true one, so a
     stretch certified with it keeps the true one too. A new array, Shape (N,)."""
-    out = demand.copy()
-    need = np.flatnonzero(np.isnan(out) & (clear < below_m))
-    if len(need):
-        out[need] = required_m(p[need])
+    unknown = np.isnan(demand)
+    fresh = _demand_at(required_m, p, unknown & (clear < below_m), np.nan)
+    out = np.where(unknown, fresh, demand)
     return np.where(np.isnan(out), required_max_m, out)
 
 
