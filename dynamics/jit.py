@@ -24,6 +24,12 @@ from collections.abc import Callable, Iterator
 
 from numba.core.dispatcher import Dispatcher
 
+from dynamics.typing_memo import install as install_typing_memo
+
+# Every kernel module imports this one before its kernels are defined, so the typing memo is in
+# place before anything compiles (dynamics.typing_memo: the same signatures, found once).
+install_typing_memo()
+
 KERNEL = {"cache": True, "no_cfunc_wrapper": True}
 INNER = {**KERNEL, "no_cpython_wrapper": True}
 INLINED = {**INNER, "forceinline": True}

@@ -1,0 +1,98 @@
+"""dynamics.typing_memo: numba's own signatures, found once; a kernel compiles to the same code
+with the memo as without it."""
+
+from __future__ import annotations
+
+import math
+import operator
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from numba import types as nt
+from numba.core.registry import cpu_target
+
+from dynamics import typing_memo
+from tests.conftest import REPO_ROOT
+
+
+def _function_type(func):
+    cpu_target.typing_context.refresh()  # numba loads its typing registries on first use
+    return cpu_target.typing_context.resolve_value_type(func)
+
+
+CASES = [
+    (operator.mul, (nt.float64, nt.float64)),
+    (operator.add, (nt.int64, nt.IntegerLiteral(1))),
+    (operator.lt, (nt.float64, nt.int64)),
+    (operator.getitem, (nt.float64[:, ::1], nt.UniTuple(nt.int64, 2))),
+    (math.sqrt, (nt.float64,)),
+]
+
+
+def test_this_numba_is_memoised() -> None:
+    # the lock pins numba; a numba without the hooked internals would type unmemoised (slower)
+    assert typing_memo.supports_memo()
+    assert typing_memo.install()
+
+
+@pytest.mark.parametrize(("func", "args"), CASES, ids=lambda c: getattr(c, "__name__", ""))
+def test_a_builtin_answer_is_numbas_own_and_kept(func, args) -> None:
+    typing_memo.install()
+    ctx = cpu_target.typing_context
+    fnty = _function_type(func)
+    sig = fnty.get_call_type(ctx, args, {})
+    own = typing_memo._get_call_type(fnty, ctx, args, {})  # numba's search, not the memo
+    assert sig == own and sig is not None
+    assert typing_memo._memo[(fnty, ctx, args)] is sig
+    assert fnty.get_call_type(ctx, args, {}) is sig  # given again, not searched
+
+
+def test_an_overload_answer_is_not_kept() -> None:
+    # np.empty is an @overload: numba compiles its implementation with the calling kernel's
+    # options when it types it, so its answer must be asked for each time
+    typing_memo.install()
+    ctx = cpu_target.typing_context
+    fnty = _function_type(np.empty)
+    sig = fnty.get_call_type(ctx, (nt.int64,), {})
+    assert sig is not None
+    assert (fnty, ctx, (nt.int64,)) not in typing_memo._memo
+
+
+_COMPILE = """
+import os, sys
+from dynamics import typing_memo
+if sys.argv[1] == "off":
+    typing_memo.uninstall()
+from numba import types as nt
+from planner.path.optimise import _band_kernel
+from planner.space.sightlines import screen_kernel
+f, i, f1, f2 = nt.float64, nt.int64, nt.float64[::1], nt.float64[:, ::1]
+out = []
+for kernel, sig in [(_band_kernel, (f2, f2, f1, f, f, f, i)),
+                    (screen_kernel, (f2, f2, nt.int64[::1], nt.int64[::1], nt.int64[::1], f2,
+                                     nt.boolean[::1]))]:
+    kernel.compile(sig)
+    out.append(kernel.inspect_llvm(sig))
+print(f"memo entries {len(typing_memo._memo)}", file=sys.stderr)
+sys.stdout.write("\\n".join(out))
+"""
+
+
+def test_kernels_compile_to_the_same_code_with_and_without_the_memo(tmp_path) -> None:
+    llvm = {}
+    for mode in ("on", "off"):
+        env = dict(os.environ, PYTHONPATH=str(REPO_ROOT), NUMBA_CACHE_DIR=str(tmp_path / mode))
+        run = subprocess.run(
+            [sys.executable, "-c", _COMPILE, mode],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        llvm[mode] = run.stdout
+        entries = int(run.stderr.split("memo entries ")[1].split()[0])
+        assert (entries > 50) == (mode == "on")  # the memo was used, or not at all
+    assert llvm["on"] == llvm["off"]
