@@ -56,7 +56,10 @@ def arc_differentials(u, t, k, c1, c2, c3):
     d1, d2, d3 = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2))
     kap, dkap = np.empty(n), np.empty(n)
     h, hh = np.empty(k + 1), np.empty(k + 1)
-    der = np.zeros((3, 2))  # r''', r'', r' at the point, in the order the recursion has them
+    # r''', r'', r' at the point, in the order the recursion has them; np.empty then a fill: see
+    # planner.kernels (allocations)
+    der = np.empty((3, 2))
+    der[:] = 0.0
     coefs = (c3, c2, c1)
     ell = k
     for i in range(n):

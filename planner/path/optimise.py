@@ -154,9 +154,12 @@ def _band_kernel(
     scatter passes added them, so the band is the same to the bit; one array per coordinate
     keeps every loop unit-stride (vectorised)."""
     n = x.shape[0]
-    lip = 8.0 / h + 32.0 * beta / h**3 + 2.0 * w * h
+    # h * h * h, not h**3: numba compiles its integer power as a function of its own per
+    # calling kernel's options (~0.1 s of a first run); the same two products, the same bits
+    h3 = h * h * h
+    lip = 8.0 / h + 32.0 * beta / h3 + 2.0 * w * h
     ka = 2.0 / h
-    kb = 2.0 * beta / h**3
+    kb = 2.0 * beta / h3
     kw = 2.0 * w * h
     px, py = x[:, 0].copy(), x[:, 1].copy()
     yx, yy = px.copy(), py.copy()

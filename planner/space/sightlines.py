@@ -63,7 +63,9 @@ def _point_segment(px, py, ax, ay, bx, by):
 def _on_axis_edge(x, y, ax, ay, bx, by, t):
     """x, y exactly on an axis-parallel edge (exact arithmetic), away from its ends."""
     on_line = (ax == bx and x == ax) or (ay == by and y == ay)
-    length = np.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
+    dx, dy = bx - ax, by - ay
+    # dx * dx, not dx**2: the same bits without numba's integer power (a function of its own)
+    length = np.sqrt(dx * dx + dy * dy)
     return on_line and smaller(t, 1.0 - t) * length > _CORNER_M
 
 
