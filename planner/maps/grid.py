@@ -102,41 +102,48 @@ def _edge_exists(pad: np.ndarray, x: int, y: int, d: int) -> bool:
 
 
 @njit(**KERNEL)
-def _trace_rings(pad: np.ndarray):
+def _trace_rings(pad: np.ndarray, edges: int):
     """The boundary rings of the free cells, free on their left (shells CCW, holes CW, y up).
 
     At a vertex where free cells meet only diagonally the walk turns left, around the cell it
     follows, so each ring bounds cells joined by edges (4-connected) and no shell touches itself;
     a hole ring can pass such a vertex twice (two holes meeting at a point), which the caller
-    splits. Only corners are kept. Returns the corner coordinates (Shape (K, 2), integer cell
-    units), the start of each ring in them (Shape (R + 1,)), each ring's first left cell
-    (Shape (R, 2): x, y) and whether a ring passes a vertex twice (Shape (R,)).
+    splits. Only corners are kept. ``edges``: the number of boundary edges (``_boundary_edges``),
+    which bounds the output: a ring of m edges keeps at most m corners and its first one twice,
+    and has at least 4 edges. Returns the corner coordinates (Shape (K, 2), integer cell units),
+    the start of each ring in them (Shape (R + 1,)), each ring's first left cell (Shape (R, 2):
+    x, y) and whether a ring passes a vertex twice (Shape (R,), 0 or 1).
+
+    Arrays sized by that bound, not lists: numba's list code (append, growth, the copy into
+    arrays) was most of this kernel's compile time.
     """
     h, w = pad.shape[0] - 2, pad.shape[1] - 2
     # np.empty then a fill: see planner.kernels (allocations); bytes, the grid may be large
     seen = np.empty((h + 1, w + 1), np.uint8)  # bit d: the edge leaving in direction d
     seen[:] = 0
-    coords = []
-    starts = [0]
-    left_cells = []
-    twice = []
     last_ring = np.empty((h + 1, w + 1), np.int64)
     last_ring[:] = -1
+    rings_max = edges // 4
+    coords = np.empty((edges + 2 * rings_max, 2))
+    starts = np.empty(rings_max + 1, np.int64)
+    left_cells = np.empty((rings_max, 2), np.int64)
+    twice = np.empty(rings_max, np.int64)
+    starts[0] = 0
     dx = (1, 0, -1, 0)
     dy = (0, 1, 0, -1)
+    n, ring = 0, 0
     for y0 in range(h + 1):
         for x0 in range(w + 1):
             for d0 in range(4):
                 if seen[y0, x0] & (1 << d0) or not _edge_exists(pad, x0, y0, d0):
                     continue
-                ring = len(starts) - 1
                 # the left cell of the first edge names the ring's 4-connected component
-                lx = x0 if d0 in (0, 3) else x0 - 1
-                ly = y0 if d0 in (0, 1) else y0 - 1
-                left_cells.append((lx, ly))
-                passes_twice = False
+                left_cells[ring, 0] = x0 if d0 == 0 or d0 == 3 else x0 - 1
+                left_cells[ring, 1] = y0 if d0 <= 1 else y0 - 1
+                twice[ring] = 0
                 x, y, d = x0, y0, d0
-                coords.append((x0, y0))
+                coords[n, 0], coords[n, 1] = x0, y0
+                n += 1
                 while True:
                     seen[y, x] |= 1 << d
                     x, y = x + dx[d], y + dy[d]
@@ -149,29 +156,25 @@ def _trace_rings(pad: np.ndarray):
                     if x == x0 and y == y0 and nd == d0:
                         break
                     if nd != d:
-                        coords.append((x, y))
+                        coords[n, 0], coords[n, 1] = x, y
+                        n += 1
                         if last_ring[y, x] == ring:
-                            passes_twice = True
+                            twice[ring] = 1
                         last_ring[y, x] = ring
                     d = nd
-                coords.append((x0, y0))
-                starts.append(len(coords))
-                twice.append(passes_twice)
-    out = np.empty((len(coords), 2))
-    for i in range(len(coords)):
-        out[i, 0] = coords[i][0]
-        out[i, 1] = coords[i][1]
-    lc = np.empty((len(left_cells), 2), np.int64)
-    for i in range(len(left_cells)):
-        lc[i, 0] = left_cells[i][0]
-        lc[i, 1] = left_cells[i][1]
-    tw = np.empty(len(twice), np.int64)
-    for i in range(len(twice)):
-        tw[i] = twice[i]
-    st = np.empty(len(starts), np.int64)
-    for i in range(len(starts)):
-        st[i] = starts[i]
-    return out, st, lc, tw
+                coords[n, 0], coords[n, 1] = x0, y0
+                n += 1
+                ring += 1
+                starts[ring] = n
+    return coords[:n], starts[: ring + 1], left_cells[:ring], twice[:ring]
+
+
+def _boundary_edges(pad: np.ndarray) -> int:
+    """The number of unit edges between a free and a blocked cell of ``pad`` (Shape (H, W), bool):
+    the boundary rings' total length in cells."""
+    return int(
+        np.count_nonzero(pad[1:, :] != pad[:-1, :]) + np.count_nonzero(pad[:, 1:] != pad[:, :-1])
+    )
 
 
 def _split_rings(
@@ -223,7 +226,7 @@ def mask_to_polygons(
     h, w = free.shape
     pad = np.zeros((h + 2, w + 2), dtype=np.bool_)
     pad[1:-1, 1:-1] = free[::-1]
-    coords, starts, left, twice = _trace_rings(pad)
+    coords, starts, left, twice = _trace_rings(pad, _boundary_edges(pad))
     if len(starts) == 1:
         return shapely.Polygon()
     if twice.any():
