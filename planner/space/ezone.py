@@ -664,7 +664,7 @@ def _varying_sigma_territory(
         _tile_territory(local, level_of[r0:r1, c0:c1], (r0, c0), origin, res, radius, levels)
         for (r0, r1, c0, c1), local in tiles
     ]
-    return shapely.union_all(parts), ezone_loc
+    return _union_of_touching(parts), ezone_loc
 
 
 _Cells = tuple[int, int, int, int]
@@ -699,7 +699,10 @@ def _tiles_with_free_space(
     r0, r1, c0, c1 = cells
     if not (level_of[r0:r1, c0:c1] >= 0).any():
         return []
-    local = shapely.intersection(free, _cells_box(cells, origin, res, reach_m))
+    box = _cells_box(cells, origin, res, reach_m)
+    # the root's box holds the whole free space (the σ grid covers the boundary): no clipping
+    holds_all = shapely.contains(box, shapely.envelope(free))
+    local = free if holds_all else shapely.intersection(free, box)
     if max(r1 - r0, c1 - c0) <= TILE_CELLS:
         return [(cells, local)]
     rm, cm = (r0 + r1) // 2, (c0 + c1) // 2
@@ -731,7 +734,27 @@ def _tile_territory(
         # mask_to_polygons wants row 0 at the top; the σ grid has y ascending.
         region = mask_to_polygons(np.flipud(mask), res, tile_origin)
         pieces.append(shapely.intersection(erode(free, radius + float(sigma_j)), region))
-    return shapely.union_all(pieces)
+    return _union_of_touching(pieces)
+
+
+def _union_of_touching(pieces: list[shapely.Geometry]) -> shapely.Geometry:
+    """The union of polygonal ``pieces`` whose interiors are disjoint (they meet along edges:
+    the level pieces of a tile, the tiles' territories).
+
+    One noding pass over all of them (a zero buffer of their collection) instead of
+    ``union_all``'s cascade of pairwise overlays, each re-noding every vertex merged so far:
+    that cascade is ∝ vertices · log(pieces), so the map-wide union of the tiles grew faster
+    than the area (x16 → x64 the example: 9x the time for 4x the area), and it was the largest
+    cost of a tile's own assembly. The result is the same polygon, vertex for vertex, on the
+    bench's maps (bench/warehouse_scale.py --only big); GEOS falls back to its own robust
+    noding where a pass fails, as an overlay does.
+    """
+    parts = [q for p in pieces for q in polygon_parts(p)]
+    if not parts:
+        return shapely.Polygon()
+    if len(parts) == 1:
+        return parts[0]
+    return shapely.buffer(shapely.GeometryCollection(parts), 0.0)
 
 
 def _as_polygonal(geometry: shapely.Geometry) -> shapely.Polygon | shapely.MultiPolygon:

@@ -416,3 +416,41 @@ def test_grouped_sigma_grid_equals_one_group(monkeypatch) -> None:
     np.testing.assert_array_equal(grouped, whole)
     assert np.isfinite(grouped).any()
     assert shapely.equals_exact(territory(m, settings=s).geometry, whole_t, tolerance=0.0)
+
+
+def test_union_of_touching_pieces_is_the_overlay_union(monkeypatch) -> None:
+    """The one-pass union of the level pieces and of the tiles (a zero buffer) is the polygon
+    ``union_all``'s cascade of overlays gives, vertex for vertex, with seams through aisles."""
+    import planner.space.ezone as ezone
+
+    m = load_example()
+    s = replace(m.localisation, grid_resolution_m=1.0)
+    monkeypatch.setattr(ezone, "TILE_CELLS", 7)  # 9 × 6 tiles with seams through the aisles
+    one_pass = territory(m, settings=s).geometry
+    monkeypatch.setattr(ezone, "_union_of_touching", shapely.union_all)
+    cascade = territory(m, settings=s).geometry
+    assert one_pass.is_valid and one_pass.area > 100.0
+    assert shapely.equals_exact(shapely.normalize(one_pass), shapely.normalize(cascade), 0.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_union_of_touching_cells_and_curves(seed) -> None:
+    """Random cell regions of four levels, each cut by its own disc (an erosion's curved edge):
+    interior-disjoint pieces meeting along cell edges and curves; their one-pass union covers
+    exactly what ``union_all`` covers."""
+    from planner.maps.grid import mask_to_polygons
+    from planner.space.ezone import _union_of_touching
+
+    rng = np.random.default_rng(seed)
+    level = rng.integers(0, 4, size=(12, 12))
+    pieces = []
+    for j in range(4):
+        region = mask_to_polygons(np.flipud(level == j), 0.5)
+        disc = shapely.Point(rng.uniform(1, 5, 2)).buffer(rng.uniform(1.5, 4.0), quad_segs=8)
+        pieces.append(shapely.intersection(region, disc))
+    got = _union_of_touching(pieces)
+    want = shapely.union_all(pieces)
+    assert got.is_valid
+    assert shapely.symmetric_difference(got, want).area < 1e-12
+    assert got.area == pytest.approx(want.area, rel=1e-12, abs=1e-12)
