@@ -237,13 +237,19 @@ def _groups(points: np.ndarray, range_m: float) -> list[np.ndarray]:
 
 def _pairs_in_range(
     points: np.ndarray, markers: np.ndarray, marker_tree: cKDTree, range_m: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(point, candidate) index pairs with 0 < distance <= range_m, by point then marker, and
-    the candidates' marker ids (ascending): the pairs' markers are ``cand[jc]``.
+) -> tuple[np.ndarray, ...]:
+    """(point, candidate) index pairs with 0 < distance <= range_m, by point then marker, the
+    candidates' marker ids (ascending: the pairs' markers are ``cand[jc]``), and each pair's
+    offset to its marker and distance (m).
+
+    Returns:
+        ``(ip, jc, cand, dx, dy, d)``: Shape (P,) each but ``cand`` (C,).
 
     The candidates are the markers within range of the points' box (one k-d tree query for
-    the group; cost ∝ pairs for a compact group, see ``_groups``); the distance is computed as
-    it is used, so the range test sees the same numbers as the information sums.
+    the group; cost ∝ pairs for a compact group, see ``_groups``). A squared distance with a
+    wide margin (1e-9 relative, far beyond its rounding) screens the point × candidate table,
+    and only the pairs it keeps (about a quarter) get the distance itself, which the range
+    test and the information sums then share: they see the same numbers.
     """
     lo, hi = points.min(axis=0), points.max(axis=0)
     centre = 0.5 * (lo + hi)
@@ -255,16 +261,24 @@ def _pairs_in_range(
     )
     if cand.size == 0:
         empty = np.zeros(0, dtype=np.int64)
-        return empty, empty, cand
-    ips, jcs = [], []
+        return empty, empty, cand, np.zeros(0), np.zeros(0), np.zeros(0)
+    mx, my = markers[cand, 0], markers[cand, 1]
+    near2 = (range_m * (1.0 + 1e-9)) ** 2
+    out: list[list[np.ndarray]] = [[], [], [], [], []]
     step = max(1, _PAIR_CELLS // len(cand))
     for start in range(0, len(points), step):
         p = points[start : start + step]
-        dist = np.hypot(markers[cand, 0] - p[:, 0, None], markers[cand, 1] - p[:, 1, None])
-        ip, jc = np.nonzero((dist <= range_m) & (dist > 1e-9))  # by point, then marker
-        ips.append(ip + start)
-        jcs.append(jc)
-    return np.concatenate(ips), np.concatenate(jcs), cand
+        dx_all, dy_all = mx - p[:, 0, None], my - p[:, 1, None]
+        ip, jc = np.nonzero(dx_all * dx_all + dy_all * dy_all <= near2)  # by point, then marker
+        dx, dy = dx_all[ip, jc], dy_all[ip, jc]
+        d = np.hypot(dx, dy)
+        keep = (d <= range_m) & (d > 1e-9)
+        for acc, part in zip(
+            out, (ip[keep] + start, jc[keep], dx[keep], dy[keep], d[keep]), strict=True
+        ):
+            acc.append(part)
+    ip, jc, dx, dy, d = (np.concatenate(acc) for acc in out)
+    return ip, jc, cand, dx, dy, d
 
 
 def fisher_information(
@@ -293,13 +307,11 @@ def fisher_information(
     marker_tree = cKDTree(mk)
     for rows in _groups(points, rng):
         p = points[rows]
-        ip, jc, cand = _pairs_in_range(p, mk, marker_tree, rng)
+        ip, jc, cand, dx, dy, d = _pairs_in_range(p, mk, marker_tree, rng)
         if ip.size == 0:
             continue
         vis = blockers.visible_in_group(p, (ip, jc), mk[cand], inside[rows][ip])
-        ip, im = ip[vis], cand[jc[vis]]
-        dx, dy = mk[im, 0] - p[ip, 0], mk[im, 1] - p[ip, 1]
-        d = np.hypot(dx, dy)
+        ip, im, dx, dy, d = ip[vis], cand[jc[vis]], dx[vis], dy[vis], d[vis]
         ux, uy = dx / d, dy / d
         wr, wb = w_r[im], w_b[im] / d**2
         # Range information along u, bearing information along v = (-uy, ux).
@@ -542,12 +554,59 @@ def _sigma_grid(m: Map, settings: LocalisationSettings) -> SigmaGrid:
     xx, yy = np.meshgrid(x, y)
     # σ is defined where S could be: nodes in the free space (edges included); NaN elsewhere.
     sigma = np.full(xx.shape, np.nan)
-    free = m.free_space
-    shapely.prepare(free)
-    inside = shapely.intersects_xy(free, xx, yy)
+    inside = _nodes_in(m.free_space, x, y)
     pts = np.column_stack([xx[inside], yy[inside]])
     sigma[inside] = localisation_error(m, pts, settings, in_free_space=True)
     return SigmaGrid(x, y, sigma)
+
+
+def _nodes_in(geometry: shapely.Geometry, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``shapely.intersects_xy(geometry, xx, yy)`` on the grid of nodes ``x`` × ``y`` (m,
+    Shape (nx,), (ny,)): the same verdicts, Shape (ny, nx), found per block of ``TILE_CELLS``
+    nodes a side against only the rings that reach the block.
+
+    GEOS's point-in-area index examines every edge that a node's row crosses, ∝ the map's
+    width, so one map-wide test cost ∝ area^1.5 (x16 → x64 the example: 5x the time for 4x
+    the nodes). A polygonal geometry is a set of closed rings, and a point's location is
+    decided by the parity of its ray's crossings (and contact) with them: a ring whose box
+    misses the block's box neither contains nor touches any of its nodes, and its crossings
+    with their rays are even (GEOS's orientation tests are exact), so leaving it out changes
+    no verdict. The rings kept are the original ones, coordinates untouched (a clipped
+    geometry would move the edges it cuts, and a node on one could change sides).
+    """
+    parts = polygon_parts(geometry)
+    ny, nx = len(y), len(x)
+    if not parts:
+        return np.zeros((ny, nx), dtype=bool)
+    if ny <= TILE_CELLS and nx <= TILE_CELLS:
+        shapely.prepare(geometry)
+        return shapely.intersects_xy(geometry, *np.meshgrid(x, y))
+    rings, part_of = shapely.get_rings(parts, return_index=True)
+    bounds = shapely.bounds(rings)
+    out = np.zeros((ny, nx), dtype=bool)
+    for r0 in range(0, ny, TILE_CELLS):
+        for c0 in range(0, nx, TILE_CELLS):
+            xb, yb = x[c0 : c0 + TILE_CELLS], y[r0 : r0 + TILE_CELLS]
+            meets = (
+                (bounds[:, 0] <= xb[-1])
+                & (bounds[:, 2] >= xb[0])
+                & (bounds[:, 1] <= yb[-1])
+                & (bounds[:, 3] >= yb[0])
+            )
+            kept = np.flatnonzero(meets)  # by part, each part's shell first (its box holds
+            # its holes' boxes: a hole that meets the block comes with its shell)
+            if kept.size == 0:
+                continue
+            cuts = np.flatnonzero(np.diff(part_of[kept])) + 1
+            polygons = [
+                shapely.polygons(rings[g[0]], holes=rings[g[1:]]) for g in np.split(kept, cuts)
+            ]
+            block = shapely.MultiPolygon(polygons) if len(polygons) > 1 else polygons[0]
+            shapely.prepare(block)
+            out[r0 : r0 + TILE_CELLS, c0 : c0 + TILE_CELLS] = shapely.intersects_xy(
+                block, *np.meshgrid(xb, yb)
+            )
+    return out
 
 
 def territory(

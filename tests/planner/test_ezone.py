@@ -454,3 +454,33 @@ def test_union_of_touching_cells_and_curves(seed) -> None:
     assert got.is_valid
     assert shapely.symmetric_difference(got, want).area < 1e-12
     assert got.area == pytest.approx(want.area, rel=1e-12, abs=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_nodes_in_by_blocks_equals_one_map_wide_test(seed) -> None:
+    """The σ grid's free-node test by blocks (rings that reach each block) gives the verdicts
+    of one map-wide ``intersects_xy``: nodes on axis-parallel and slanted edges, in holes,
+    on islands inside holes, and a free space of several parts."""
+    import shapely.affinity
+
+    import planner.space.ezone as ezone
+
+    rng = np.random.default_rng(seed)
+    holes = []
+    for _ in range(12):
+        x0, y0 = rng.integers(0, 36, 2) * 0.5  # corners on the nodes: nodes on the edges
+        holes.append(shapely.box(x0, y0, x0 + rng.integers(1, 6) * 0.5, y0 + 1.0))
+        c = rng.uniform(2, 18, 2)
+        holes.append(shapely.affinity.rotate(shapely.box(*(c - 1), *(c + 1)), rng.uniform(0, 90)))
+    free = shapely.difference(shapely.box(0, 0, 20, 20), shapely.union_all(holes))
+    island = shapely.box(5.5, 5.5, 7.0, 7.0)
+    free = shapely.union(shapely.difference(free, shapely.box(5, 5, 7.5, 7.5)), island)
+    free = shapely.union(free, shapely.box(21, 0, 23, 4))  # a second part
+    x, y = np.arange(-0.5, 23.6, 0.5), np.arange(-0.5, 20.6, 0.5)
+    want = shapely.intersects_xy(free, *np.meshgrid(x, y))
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(ezone, "TILE_CELLS", int(rng.integers(3, 12)))
+        got = ezone._nodes_in(free, x, y)
+    np.testing.assert_array_equal(got, want)
+    assert want.any() and not want.all()
