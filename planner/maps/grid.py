@@ -246,7 +246,8 @@ def mask_to_polygons(
     ring_geoms = shapely.linearrings(coords[take], indices=ring_index)
     _, polygon_of = np.unique(component[order], return_inverse=True)
     polygons = shapely.polygons(ring_geoms, indices=polygon_of)
-    merged = polygons[0] if len(polygons) == 1 else shapely.MultiPolygon(list(polygons))
+    # shapely.MultiPolygon(list) re-tests every part for emptiness in Python: ~2 µs a part
+    merged = polygons[0] if len(polygons) == 1 else shapely.multipolygons(polygons)
     ox, oy = origin_xy_m
     return shapely.transform(merged, lambda c: c * resolution_m + np.array([ox, oy]))
 
@@ -267,7 +268,9 @@ def polygons_to_mask(
 def polygon_parts(geometry: shapely.Geometry) -> list[shapely.Polygon]:
     """The polygons of a Polygon / MultiPolygon / collection (empty parts dropped)."""
     parts = shapely.get_parts(geometry)
-    return [p for p in parts if isinstance(p, shapely.Polygon) and not p.is_empty]
+    # vectorised: a level piece of a large map has thousands of parts (Python tests ~2 µs each)
+    keep = (shapely.get_type_id(parts) == shapely.GeometryType.POLYGON) & ~shapely.is_empty(parts)
+    return list(parts[keep])
 
 
 def map_from_grid(

@@ -601,7 +601,7 @@ def _nodes_in(geometry: shapely.Geometry, x: np.ndarray, y: np.ndarray) -> np.nd
             polygons = [
                 shapely.polygons(rings[g[0]], holes=rings[g[1:]]) for g in np.split(kept, cuts)
             ]
-            block = shapely.MultiPolygon(polygons) if len(polygons) > 1 else polygons[0]
+            block = shapely.multipolygons(polygons) if len(polygons) > 1 else polygons[0]
             shapely.prepare(block)
             out[r0 : r0 + TILE_CELLS, c0 : c0 + TILE_CELLS] = shapely.intersects_xy(
                 block, *np.meshgrid(xb, yb)
@@ -808,7 +808,7 @@ def _union_of_touching(pieces: list[shapely.Geometry]) -> shapely.Geometry:
     bench's maps (bench/warehouse_scale.py --only big); GEOS falls back to its own robust
     noding where a pass fails, as an overlay does.
     """
-    parts = [q for p in pieces for q in polygon_parts(p)]
+    parts = polygon_parts(np.asarray(pieces, dtype=object))
     if not parts:
         return shapely.Polygon()
     if len(parts) == 1:
@@ -822,4 +822,4 @@ def _as_polygonal(geometry: shapely.Geometry) -> shapely.Polygon | shapely.Multi
         return shapely.Polygon()
     if len(parts) == 1:
         return parts[0]
-    return shapely.MultiPolygon(parts)
+    return shapely.multipolygons(parts)
