@@ -212,12 +212,19 @@ class _LineArrays:
         cids: dict = {} if base else {None: 0}
         state_id = _interner(base.ids if base else {}, ids, n_states, states)
         corridor_id = _interner(base.cids if base else {}, cids, n_corr, corridors)
-        rows = [
-            (state_id(a), state_id(b), w, corridor_id(c)) for a, lst in items for b, w, c in lst
-        ]
+        rows = []
         pairs: dict = {}
-        for a, b, w, c in rows:
-            pairs.setdefault((a, b), []).append((w, c))
+        for a, lst in items:
+            if not lst:  # a state with no transitions is not numbered
+                continue
+            ia = state_id(a)
+            for b, w, c in lst:
+                row = (ia, state_id(b), w, corridor_id(c))
+                rows.append(row)
+                found = pairs.get(row[:2])
+                if found is None:
+                    found = pairs[row[:2]] = []
+                found.append((w, row[3]))
         new = np.array(rows, dtype=float).reshape(-1, 4)
         new = new[np.argsort(new[:, 0], kind="stable")]
         indptr = np.searchsorted(new[:, 0], np.arange(n_states + len(states) + 1))
@@ -288,6 +295,12 @@ class RoutingIndex:
         driven: per line-graph state ``(u, v)``, the edge as driven from u to v: polyline,
             clearance, corridor, length (m), first and last point (what a route joins).
         edge_id: an id per skeleton edge of each target (0 .. E - 1, E <= N), Shape (N,).
+        edge_arrays: per skeleton edge ``(u, v)``, u < v: its polyline (Shape (K, 2), m),
+            clearance (Shape (K,), m) and cumulative time (Shape (K,), s), read without the
+            graph's views (a query slices a dozen of them).
+        arrivals: per driven edge ``(end, other)``: the line-graph states ``(z, end)`` that may
+            turn into it at ``end`` (``z`` a neighbour of ``end`` other than ``other``, in the
+            graph's neighbour order) with that turn's time (s).
     """
 
     graph: nx.Graph
@@ -304,6 +317,8 @@ class RoutingIndex:
     leave: np.ndarray
     driven: Mapping
     edge_id: np.ndarray
+    edge_arrays: Mapping
+    arrivals: Mapping
 
     def part_of(self, x: float, y: float) -> int:
         """Index of the territory part holding (x, y) (m), -1 if none."""
@@ -359,7 +374,26 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
         leave=_leave_directions(wg, refs, edges, edge_id),
         edge_id=edge_id,
         driven={state: _driven(wg, *state) for state in adjacency},
+        edge_arrays={
+            (min(u, v), max(u, v)): (d["polyline"], d["clearance_m"], d["time_cum_s"])
+            for u, v, d in wg.edges(data=True)
+        },
+        arrivals=_arrivals(wg),
     )
+
+
+def _arrivals(wg: nx.Graph) -> dict:
+    """``RoutingIndex.arrivals``: per directed edge (end, other), the states (z, end) turning
+    into it and the turn's time (s), z over ``wg.neighbors(end)`` without end and other."""
+    out: dict = {}
+    for u, v in wg.edges:
+        for end, other in ((u, v), (v, u)):
+            out[(end, other)] = tuple(
+                ((z, end), turn_time(wg, z, end, other))
+                for z in wg.neighbors(end)
+                if z not in (end, other)
+            )
+    return out
 
 
 def _driven(wg: nx.Graph, u: int, v: int) -> tuple:
@@ -630,12 +664,14 @@ def _segment_samples(ends: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndar
     return xy, [*first.tolist(), len(xy)]
 
 
-def _piece(graph: nx.Graph, u: int, v: int, i: int, j: int) -> tuple[np.ndarray, np.ndarray, float]:
+def _piece(
+    index: RoutingIndex, u: int, v: int, i: int, j: int
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Polyline, clearance and time of edge (u < v) from vertex i to vertex j (either order)."""
-    d = graph.edges[u, v]
-    lo, hi = min(i, j), max(i, j)
-    xy, c = d["polyline"][lo : hi + 1], d["clearance_m"][lo : hi + 1]
-    t = float(d["time_cum_s"][hi] - d["time_cum_s"][lo])
+    polyline, clearance, time_cum = index.edge_arrays[(u, v)]
+    lo, hi = (i, j) if i <= j else (j, i)
+    xy, c = polyline[lo : hi + 1], clearance[lo : hi + 1]
+    t = float(time_cum[hi] - time_cum[lo])
     if i > j:
         xy, c = xy[::-1], c[::-1]
     return xy, c, t
@@ -662,10 +698,6 @@ class _Query:
     scale: np.ndarray | None = None  # per corridor id: the penalties' product (``penalise``)
     lengths: dict = field(default_factory=dict)  # (state, next) -> m
     penalised: bool = False  # whether ``penalise`` scaled a corridor
-
-    def add(self, a, b, weight_s: float, xy: np.ndarray, cl: np.ndarray, corridor) -> None:
-        self.extra.setdefault(a, []).append((b, float(weight_s), corridor))
-        self.pieces[(a, b)] = (xy, cl, corridor)
 
     def length(self, a, b) -> float:
         """Length (m) of the piece a → b (remembered: the same pieces recur across searches; a
@@ -875,8 +907,13 @@ class _Steps:
             for i, c in zip(rows.tolist(), cost.tolist(), strict=True):
                 weights[i] = c + weights[i]
         q = _Query(self.index)
+        extra, pieces = q.extra, q.pieces
         for (a, b, _, xy, cl, corridor), w in zip(self.rows, weights, strict=True):
-            q.add(a, b, w, xy, cl, corridor)
+            found = extra.get(a)  # setdefault would build a list per transition
+            if found is None:
+                found = extra[a] = []
+            found.append((b, w, corridor))
+            pieces[(a, b)] = (xy, cl, corridor)
         return q
 
 
@@ -893,18 +930,18 @@ def _look(cl: float) -> float:
 
 def _start_steps(steps: _Steps, p_start: np.ndarray, starts: list[_Attach]) -> None:
     """S → each start attachment, and from it along its edge to either end node."""
-    wg = steps.index.graph
+    index = steps.index
     for n, att in enumerate(starts):
         sid = ("start", n)
-        r = np.array(att.point)
+        r = index.points[att.row]
         seg, seg_c, t_seg = steps.segment(p_start, r)
         steps.add("S", sid, t_seg, seg, seg_c, None)
-        last = len(wg.edges[att.u, att.v]["polyline"]) - 1
+        last = len(index.edge_arrays[(att.u, att.v)][0]) - 1
+        incoming = r - p_start
         for end, j in ((att.u, 0), (att.v, last)):
             other = att.v if end == att.u else att.u
-            xy, cl, t = _piece(wg, att.u, att.v, att.index, j)
-            leave = _leave(steps.index, att, end == att.v)
-            turn = (r - p_start, leave, float(cl[0]))
+            xy, cl, t = _piece(index, att.u, att.v, att.index, j)
+            turn = (incoming, _leave(index, att, end == att.v), float(cl[0]))
             steps.add(sid, (other, end), t, xy, cl, (att.u, att.v), turn)
 
 
@@ -913,23 +950,20 @@ def _goal_steps(
 ) -> None:
     """Each goal attachment reached along its edge from either end node (from the nodes
     before it), or from a start attachment on the same edge; from it to G."""
-    wg = steps.index.graph
+    index = steps.index
     for n, att in enumerate(goals):
-        r = np.array(att.point)
+        r = index.points[att.row]
         seg, seg_c, t_seg = steps.segment(r, p_goal)
-        last = len(wg.edges[att.u, att.v]["polyline"]) - 1
+        last = len(index.edge_arrays[(att.u, att.v)][0]) - 1
+        outgoing = p_goal - r
         for end, j in ((att.u, 0), (att.v, last)):
             gid = ("goal", n, end)
             other = att.v if end == att.u else att.u
-            xy, cl, t = _piece(wg, att.u, att.v, j, att.index)
-            arrive = -_leave(steps.index, att, end == att.v)
-            turn = (arrive, p_goal - r, float(cl[-1]))
-            steps.add(gid, "G", t_seg, seg, seg_c, None, turn)
-            for z in wg.neighbors(end):
-                if z not in (end, other):
-                    steps.add(
-                        (z, end), gid, turn_time(wg, z, end, other) + t, xy, cl, (att.u, att.v)
-                    )
+            xy, cl, t = _piece(index, att.u, att.v, j, att.index)
+            arrive = -_leave(index, att, end == att.v)
+            steps.add(gid, "G", t_seg, seg, seg_c, None, (arrive, outgoing, float(cl[-1])))
+            for state, turn_s in index.arrivals[(end, other)]:
+                steps.add(state, gid, turn_s + t, xy, cl, (att.u, att.v))
             _same_edge_steps(steps, p_start, starts, att, end, gid)
 
 
@@ -938,16 +972,15 @@ def _same_edge_steps(
 ) -> None:
     """Start attachments on the goal attachment's edge, driven along it towards the goal (the
     direction that arrives at ``end``'s side)."""
-    wg = steps.index.graph
     for m, s_att in enumerate(starts):
         if (s_att.u, s_att.v) != (att.u, att.v):
             continue
         ahead = s_att.index < att.index if end == att.u else s_att.index > att.index
         if not ahead:
             continue
-        xy, cl, t = _piece(wg, att.u, att.v, s_att.index, att.index)
+        xy, cl, t = _piece(steps.index, att.u, att.v, s_att.index, att.index)
         leave = _direction(xy, True, _look(float(cl[0])))
-        turn = (np.array(s_att.point) - p_start, leave, float(cl[0]))
+        turn = (steps.index.points[s_att.row] - p_start, leave, float(cl[0]))
         steps.add(("start", m), gid, t, xy, cl, (att.u, att.v), turn)
 
 
