@@ -32,7 +32,12 @@ from planner.graph.candidates import (
     weight_graph,
 )
 from planner.graph.skeleton import build_skeleton
-from planner.graph.weights import speed_on_curvature_mps, turn_cost_s, turn_radius_m
+from planner.graph.weights import (
+    line_graph,
+    speed_on_curvature_mps,
+    turn_cost_s,
+    turn_radius_m,
+)
 from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
 
 VEHICLE = Vehicle()
@@ -638,6 +643,26 @@ def test_pairs_in_one_part_always_get_a_route_inside(boxes, seed, hop, skeleton)
                 for c in cands:
                     np.testing.assert_allclose(c.points[[0, -1]], [a, b], atol=1e-9)
                     assert shapely.LineString(c.points).covered_by(geom)
+
+
+def test_stored_edge_data_and_turns_are_the_graphs():
+    # the index's per-edge arrays are the weighted graph's own, and its turns into each driven
+    # edge (end, other) are line_graph's: every transition (z, end) -> (end, other), each with
+    # the turn time the skeleton stores at ``end``, in the graph's neighbour order
+    terr, wg, _, _ = _example()
+    index = routing_index(wg, terr, VEHICLE)
+    assert set(index.edge_arrays) == {(min(u, v), max(u, v)) for u, v in wg.edges}
+    for (u, v), (xy, cl, tc) in index.edge_arrays.items():
+        d = wg.edges[u, v]
+        assert xy is d["polyline"] and cl is d["clearance_m"] and tc is d["time_cum_s"]
+    lg = line_graph(wg)
+    for (end, other), turns in index.arrivals.items():
+        into = list(lg.predecessors((end, other)))
+        assert [state for state, _ in turns] == into
+        for (z, _), turn_s in turns:
+            assert turn_s == wg.nodes[end]["turn_time_s"][(min(z, other), max(z, other))]
+            assert turn_s == lg.edges[(z, end), (end, other)]["turn_time_s"]
+    assert set(index.arrivals) == {(a, b) for u, v in wg.edges for a, b in ((u, v), (v, u))}
 
 
 def test_stored_target_data_is_what_each_piece_gives():
