@@ -212,31 +212,37 @@ class _LineArrays:
         cids: dict = {} if base else {None: 0}
         state_id = _interner(base.ids if base else {}, ids, n_states, states)
         corridor_id = _interner(base.cids if base else {}, cids, n_corr, corridors)
-        rows = []
+        src: list[int] = []
+        dst: list[int] = []
+        weight: list[float] = []
+        cid: list[int] = []
         pairs: dict = {}
         for a, lst in items:
             if not lst:  # a state with no transitions is not numbered
                 continue
             ia = state_id(a)
             for b, w, c in lst:
-                row = (ia, state_id(b), w, corridor_id(c))
-                rows.append(row)
-                found = pairs.get(row[:2])
+                ib, ic = state_id(b), corridor_id(c)
+                src.append(ia)
+                dst.append(ib)
+                weight.append(w)
+                cid.append(ic)
+                found = pairs.get((ia, ib))
                 if found is None:
-                    found = pairs[row[:2]] = []
-                found.append((w, row[3]))
-        new = np.array(rows, dtype=float).reshape(-1, 4)
-        new = new[np.argsort(new[:, 0], kind="stable")]
-        indptr = np.searchsorted(new[:, 0], np.arange(n_states + len(states) + 1))
+                    found = pairs[(ia, ib)] = []
+                found.append((w, ic))
+        sources = np.array(src, dtype=np.int64)
+        by_source = np.argsort(sources, kind="stable")
+        rows = sources[by_source]
         return cls(
             states,
-            new[:, 1].astype(np.int64),
-            new[:, 2].copy(),
-            new[:, 3].astype(np.int64),
+            np.array(dst, dtype=np.int64)[by_source],
+            np.array(weight, dtype=float).reshape(-1)[by_source],
+            np.array(cid, dtype=np.int64)[by_source],
             corridors,
             ids,
             cids,
-            indptr,
+            np.searchsorted(rows, np.arange(n_states + len(states) + 1)),
             pairs,
             base,
         )
