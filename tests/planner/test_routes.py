@@ -787,6 +787,43 @@ def test_shortest_kernel_finds_scipys_shortest_distances(n, density, seed, ties)
         assert cost == pytest.approx(truth[target], rel=1e-12)
 
 
+def test_overlay_arrays_number_and_order_transitions_as_documented():
+    # a query's overlay on the index's transitions: new states and corridors numbered after
+    # the base's in order of first appearance (source, then next state, then corridor, per
+    # transition), each source's transitions in the order given, rows by source id, and every
+    # (source, next) pair's (weight, corridor id) options, base or overlay
+    terr, wg, _, _ = _example()
+    base = routing_index(wg, terr, VEHICLE).line_arrays
+    old = [base.state(i) for i in range(base.n_states)]
+    items = [
+        ("S", [(("start", 0), 1.0, None), (("start", 1), 2.0, None)]),
+        (("start", 1), [(old[3], 0.5, (0, 1)), (("goal", 0, 2), 0.25, (0, 1))]),
+        (old[1], [(("goal", 0, 2), 3.0, (7, 9)), ("G", 4.0, "new")]),
+        (("start", 0), [("G", 0.75, None), (old[1], 1.5, (0, 1)), ("G", 0.5, None)]),
+        (("goal", 0, 2), []),  # no transitions: not numbered
+    ]
+    over = candidates_module._LineArrays.of(items, base)
+    assert over.states == ["S", ("start", 0), ("start", 1), ("goal", 0, 2), "G"]
+    assert [over.state_id(x) for x in over.states] == list(range(base.n_states, base.n_states + 5))
+    assert over.state_id(old[3]) == 3 and over.state_id("nowhere") == -1
+    assert over.corridors == [(7, 9), "new"]
+    assert over.corridor(None) == 0 and over.corridor("new") == base.n_corridors + 1
+    rows = sorted(
+        ((over.state_id(a), i, over.state_id(b), w, over.corridor(c))
+         for i, (a, lst) in enumerate(items) for b, w, c in lst),
+        key=lambda r: (r[0], r[1]),
+    )  # fmt: skip
+    assert over.dst.tolist() == [r[2] for r in rows]
+    assert over.weight_s.tolist() == [r[3] for r in rows]
+    assert over.corridor_id.tolist() == [r[4] for r in rows]
+    counts = np.bincount([r[0] for r in rows], minlength=over.n_states)
+    assert over.indptr.tolist() == [0, *np.cumsum(counts).tolist()]
+    g = over.state_id("G")
+    assert over.options(over.state_id(("start", 0)), g) == [(0.75, 0), (0.5, 0)]
+    a, b = base.state_id(old[0]), int(base.dst[base.indptr[base.state_id(old[0])]])
+    assert over.options(a, b) == base.options(a, b) != []
+
+
 def test_compiled_search_gives_its_python_twins_candidates(monkeypatch):
     # the query's search compiled and run in the interpreter: the same routes
     terr, wg, start, goal = _example()
