@@ -94,5 +94,5 @@ def test_kernels_compile_to_the_same_code_with_and_without_the_memo(tmp_path) ->
         )
         llvm[mode] = run.stdout
         entries = int(run.stderr.split("memo entries ")[1].split()[0])
-        assert (entries > 50) == (mode == "on")  # the memo was used, or not at all
+        assert (entries > 0) == (mode == "on")  # the memo was used, or not at all
     assert llvm["on"] == llvm["off"]
