@@ -14,6 +14,14 @@ large) and fill with a slice assignment of a number (``a[:] = 0.0``), which comp
 slice assignment from an array compiles numba's shape-mismatch message (seconds), so arrays are
 copied element by element.
 
+Integer powers: ``x * x`` and ``x * x * x`` rather than ``x**2`` and ``x**3``. numba compiles an
+integer power as a function of its own per argument types and calling kernel's options (~0.1 s
+of a fresh install's compile CPU each); it multiplies by repeated squaring, the same products,
+so the bits are the same.
+
+Typing: numba's answers for builtin operations are kept per process (``dynamics.typing_memo``),
+so a kernel pays for its statements' lowering, not for typing ones other kernels typed already.
+
 Smaller and larger of two numbers: ``smaller``/``larger`` rather than the builtins. numba
 compiles ``min``/``max`` like an array constructor (per argument count and types, per calling
 kernel's options: ~17 functions in a fresh install's first plan); these are compiled once per
