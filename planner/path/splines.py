@@ -7,8 +7,9 @@ fitted spline comes closer to the territory boundary than the margin the weights
 and the smoothing reduced, until the spline keeps the margin everywhere; the last resort is the
 interpolating cubic through the densely resampled polyline. The margin is checked against the
 boundary's exact distances (1-Lipschitz: a sample certifies the arc length by which its clearance
-exceeds the demand, either side of it), starting from the pre-check's samples at the data points
-and halving only the stretches their reaches leave uncovered.
+exceeds the demand, either side of it), starting from the pre-check's samples at and between the
+data points (as densely as the data points' clearance over the demand asks) and halving only the
+stretches their reaches leave uncovered.
 
 The spline's own parameter u is re-parameterised by arc length numerically: s(u) by Gauss–Legendre
 quadrature of |r'(u)| per sub-interval, u(s) by a cubic Hermite interpolant with the exact slope
@@ -56,6 +57,16 @@ CORNER_ALLOWANCE_M = 0.2
 #: Arc-length spacing (m) of the margin check's first samples when no pre-check has sampled the
 #: curve (the fit's own pre-check has: its samples are the check's first level).
 SEED_STEP_M = 0.1
+#: The fit's pre-check samples each data interval (of arc length h, between data points whose
+#: clearance exceeds the largest demand by d at least) at ceil(h / (2 SEED_COVER d)) points,
+#: :data:`SEED_MIN_PER` to :data:`SEED_MAX_PER`: about as densely as the dense check's
+#: halving would end up sampling it (two samples whose clearance exceeds the demand by d
+#: cover 2 d of arc between them), so that one batch of exact distances replaces its rounds.
+#: In 0.3 m wide aisle territory (d ~ 0.05 m at a 0.1 m margin) two per interval covered 292
+#: of 1071 stretches of a fit and the first halving round sampled almost the whole curve again.
+SEED_COVER = 0.8
+SEED_MIN_PER = 2
+SEED_MAX_PER = 8
 #: A stretch of curve between two samples is halved until their reaches cover it, down to this
 #: length (m); one still uncovered then is judged a violation.
 FINE_STEP_M = 1e-3
@@ -387,7 +398,7 @@ def _clean(points: np.ndarray) -> np.ndarray:
         raise SplineError(f"route points must have shape (K, 2), got {pts.shape}")
     if not np.all(np.isfinite(pts)):
         raise SplineError("route points must be finite")
-    keep = np.concatenate(([True], np.hypot(*(pts[1:] - pts[:-1]).T) > 1e-9))
+    keep = np.concatenate(([True], _norm(pts[1:] - pts[:-1]) > 1e-9))
     pts = pts[keep]
     if len(pts) < 2:
         raise SplineError("a route needs at least two distinct points")
@@ -534,7 +545,9 @@ def _violations(
     # (measuring a bound exactly only raises it: the demand is needed at fewer points after)
     q = _demand_where_needed(seed.demand, clear, seed.p, required_m, required_max_m, required_max_m)
     # (a reach past the neighbours is of no use: the longer adjacent stretch caps it)
-    needed = np.maximum(np.r_[w, 0.0], np.r_[0.0, w])
+    needed = np.empty(len(s))
+    needed[:-1], needed[-1] = w, 0.0
+    needed[1:] = np.maximum(needed[1:], w)
     reach = _reach(required_m, seed.p, clear, q, required_max_m, needed)  # 0 where clear < q
     for _ in range(2):  # the second pass after measuring the uncovered stretches' ends
         bad = exact & (clear < q - 1e-9)
@@ -691,7 +704,7 @@ def _all_inside(geom, p: np.ndarray, clear: np.ndarray) -> bool:
     boundary ``clear`` Shape (N,)) is in ``geom``. Neighbours whose clearance balls overlap are
     on the same side (the union of the balls is connected and meets no boundary), so GEOS tests
     only the first point of each run of overlapping ones (one point along a route inside)."""
-    links = clear[:-1] + clear[1:] > np.hypot(*(p[1:] - p[:-1]).T)
+    links = clear[:-1] + clear[1:] > _norm(p[1:] - p[:-1])
     heads = np.flatnonzero(np.concatenate(([True], ~links)))
     return bool(np.all(shapely.intersects_xy(geom, p[heads, 0], p[heads, 1])))
 
@@ -747,19 +760,19 @@ def _fit_within(
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")  # a warning is judged by the checks below
                     tck, _ = splprep([data[:, 0], data[:, 1]], u=frac_data, w=weights, k=k, s=0.0)
-            curve = _curve(tck)  # r(u) built once: the checks, the table and the spline use it
+            # the power form first: it evaluates the pre-check's samples at a third of de Boor's
+            # cost, which outweighs the table a rejected fit pays (rare since _tight_corners)
+            spline, power, table = _make_path_spline(tck)
+            if not spline.length_m <= 2.0 * s_data[-1]:
+                raise SplineError("fit oscillates")
             check = (geom, index, required, margin_m)
             seen, samples = _seen_violations(
-                tck, data, frac_data, clear, 2.0 * s_data[-1], check, curve
+                tck, data, frac_data, clear, 2.0 * s_data[-1], check, power
             )
-            if seen is None:
-                spline, power, table = _make_path_spline(tck, curve)
-                if not spline.length_m <= 2.0 * s_data[-1]:
-                    raise SplineError("fit oscillates")
         except (ValueError, SplineError):
             smoothing *= 0.25
             continue
-        if seen is not None:  # rejected before its arc-length table was built
+        if seen is not None:  # rejected by the pre-check's samples alone
             bad_frac = seen
             where = float(seen[0] * s_data[-1])
         else:
@@ -831,7 +844,8 @@ def _tight_corners(data: np.ndarray, allowance: np.ndarray) -> np.ndarray:
     if len(small) == 0:
         return near
     a, b = data[small] - data[small - 2], data[small + 2] - data[small]
-    cos = np.sum(a * b, axis=1) / np.maximum(np.hypot(*a.T) * np.hypot(*b.T), 1e-300)
+    dot = a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
+    cos = dot / np.maximum(_norm(a) * _norm(b), 1e-300)
     at = small[cos < math.cos(math.radians(CORNER_TURN_DEG))]
     if len(at) == 0:
         return near
@@ -853,38 +867,35 @@ def _seen_violations(
     clear: np.ndarray,
     max_length_m: float,
     check: tuple,
-    curve: BSpline | None = None,
+    curve: BSpline | PPoly | None = None,
 ) -> tuple[np.ndarray | None, _Samples]:
     """Parameters u of a fit's points that already violate the margin, among r(u) at the data
-    parameters and midway between them (Shape (M,), M >= 1), or None when none does; and these
-    points as :class:`_Samples` (at: u; meaningful when none violates: all inside then), the
-    dense check's first level.
+    parameters and between them (``_seed_parameters``; Shape (M,), M >= 1), or None when none
+    does; and these points as :class:`_Samples` (at: u; meaningful when none violates: all
+    inside then), the dense check's first level.
 
     ``check`` is (geometry, boundary index, demand function, largest demand) as in
     :func:`_violations`; ``clear`` the data points' clearance (Shape like ``u_data``); ``curve``
-    the fit's ``_curve(tck)`` when the caller has built it.
+    r(u) when the caller has built it (``_curve(tck)`` or its power form, ``_tables``).
 
-    A rejection needs no arc-length table (most of what a failed attempt cost): a point of the
-    curve closer to the boundary than required, or outside, is a violation of the whole curve
-    whatever its other points do; None proves nothing (the dense check decides). A fit whose
+    A rejection needs no arc-length table (a caller with a failure-prone fit may call it with
+    ``curve`` None first; the fit passes its power form): a point of the curve closer to the
+    boundary than required, or outside, is a violation of the whole curve whatever its other
+    points do; None proves nothing (the dense check decides). A fit whose
     polygon through these points (a lower bound of its length) is over ``max_length_m``
     oscillates: ``SplineError``, as the length test after the table would say.
     """
     geom, index, required_m, required_max_m = check
-    n = len(u_data)
-    u = np.empty(2 * n - 1)
-    u[0::2], u[1::2] = u_data, 0.5 * (u_data[:-1] + u_data[1:])
+    u, near = _seed_parameters(data, u_data, clear, required_max_m)
     p = (_curve(tck) if curve is None else curve)(u)
-    if not np.hypot(*(p[1:] - p[:-1]).T).sum() <= max_length_m:
+    if not _norm(p[1:] - p[:-1]).sum() <= max_length_m:
         # an ill-conditioned fit (tiny smoothing, huge weights) can oscillate wildly
         raise SplineError("fit oscillates")
     # a point within a data point's clearance c of it, at distance g, is inside (the data points
-    # are) with clearance >= c - g (the better of a midpoint's two neighbours): measured only
-    # where that bound is below the demand
-    near = np.arange(2 * n - 1) // 2
-    bound = clear[near] - np.hypot(*(p - data[near]).T)
-    after = np.minimum(near + 1, n - 1)[1::2]
-    bound[1::2] = np.maximum(bound[1::2], clear[after] - np.hypot(*(p[1::2] - data[after]).T))
+    # are) with clearance >= c - g (the better of its interval's two ends): measured only where
+    # that bound is below the demand
+    after = np.minimum(near + 1, len(u_data) - 1)
+    bound = np.maximum(clear[near] - _norm(p - data[near]), clear[after] - _norm(p - data[after]))
     # (bound <= 0 proves nothing, not even inside: looked at when the demand is 0 too)
     look = np.flatnonzero((bound < required_max_m) | (bound <= 0.0))
     q = p[look]
@@ -897,6 +908,37 @@ def _seen_violations(
     demand = np.full(len(u), np.nan)
     demand[look] = np.where(np.isfinite(req), req, np.nan)
     return (u[look[bad]] if np.any(bad) else None), _Samples(u, p, bound, exact, demand)
+
+
+def _seed_parameters(
+    data: np.ndarray, u_data: np.ndarray, clear: np.ndarray, required_max_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The pre-check's sample parameters: every data parameter ``u_data`` (Shape (K,)) and,
+    in each interval, equally spaced ones as :data:`SEED_COVER` asks from the data points'
+    (Shape (K, 2)) clearance ``clear`` (Shape (K,), m) over ``required_max_m`` (m; where the
+    demand is the route's own 90 %, 10 % of the clearance). Returns the parameters, ascending,
+    Shape (M,), and the data interval of each (the last one's: K − 1), Shape (M,) int."""
+    slack = np.maximum(clear - required_max_m, 0.1 * clear)
+    h = _norm(data[1:] - data[:-1])
+    want = np.ceil(h / np.maximum(2.0 * SEED_COVER * np.minimum(slack[:-1], slack[1:]), 1e-300))
+    per = np.clip(want, SEED_MIN_PER, SEED_MAX_PER).astype(np.int64)
+    # sample k of interval i (the first of which is sample k0) at u_i + (k - k0) du_i / per_i
+    step = (u_data[1:] - u_data[:-1]) / per
+    first = np.cumsum(per) - per
+    m = int(first[-1] + per[-1])
+    u = np.empty(m + 1)
+    u[:-1] = np.repeat(u_data[:-1] - first * step, per) + np.arange(m) * np.repeat(step, per)
+    u[first], u[-1] = u_data[:-1], u_data[-1]  # the data parameters exactly
+    near = np.empty(m + 1, np.int64)
+    near[:-1], near[-1] = np.repeat(np.arange(len(per)), per), len(per)
+    return u, near
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    """Lengths of the rows of ``v`` (Shape (N, 2)), Shape (N,): sqrt(x² + y²), a third of
+    ``np.hypot``'s cost (whose care against overflow lengths in metres never need)."""
+    x, y = v[:, 0], v[:, 1]
+    return np.sqrt(x * x + y * y)
 
 
 def make_path_spline(tck: tuple) -> PathSpline:

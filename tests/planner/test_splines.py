@@ -17,6 +17,9 @@ from planner.graph.skeleton import build_skeleton
 from planner.path.splines import (
     CORNER_ALLOWANCE_M,
     REFIT_WINDOW_POINTS,
+    SEED_COVER,
+    SEED_MAX_PER,
+    SEED_MIN_PER,
     SEED_STEP_M,
     SplineError,
     _all_inside,
@@ -443,9 +446,10 @@ def _pre_check_seed(sp, geom, index, required, margin):
     shift=st.floats(-0.5, 0.5),
 )
 def test_early_rejection_names_only_true_violations_and_every_one_it_samples(holes, margin, shift):
-    # the pre-check before the arc-length table: judged against GEOS at the same curve points
-    # (data parameters and midpoints), it flags exactly the points outside or closer than the
-    # margin, whatever its clearance shortcut skipped; None exactly when there is none
+    # the pre-check: judged against GEOS at the same curve points (every data parameter and
+    # between them, equally spaced, as densely as the data points' clearance over the margin
+    # asks), it flags exactly the points outside or closer than the margin, whatever its
+    # clearance shortcut skipped; None exactly when there is none
     geom = shapely.box(-8, -8, 8, 8).difference(
         shapely.union_all([shapely.Point(x, y).buffer(r) for x, y, r in holes])
     )
@@ -464,7 +468,19 @@ def test_early_rejection_names_only_true_violations_and_every_one_it_samples(hol
     seen, samples = _seen_violations(
         sp.tck, data, u_data, clear, 1e3, (geom, index, required, margin)
     )
-    u = np.sort(np.r_[u_data, 0.5 * (u_data[:-1] + u_data[1:])])
+    u = samples.at
+    at_data = np.searchsorted(u, u_data)
+    assert np.array_equal(u[at_data], u_data) and np.all(np.diff(u) > 0.0)
+    per = np.diff(at_data)
+    assert np.all((per >= SEED_MIN_PER) & (per <= SEED_MAX_PER))
+    # equally spaced within each interval, the denser the less the data points' clearance
+    # exceeds the margin
+    step = np.diff(u_data) / per
+    np.testing.assert_allclose(np.diff(u), np.repeat(step, per), rtol=1e-9, atol=1e-15)
+    slack = np.maximum(clear - margin, 0.1 * clear)
+    h = np.hypot(*np.diff(data, axis=0).T)
+    cover = 2.0 * SEED_COVER * np.minimum(slack[:-1], slack[1:])
+    assert np.all((per == SEED_MAX_PER) | (per * cover >= h - 1e-12))
     p = sp._raw(u, 0)
     inside = shapely.intersects_xy(geom, p[:, 0], p[:, 1])
     dist = shapely.distance(geom.boundary, shapely.points(p))
