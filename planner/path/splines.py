@@ -399,7 +399,7 @@ def _clean(points: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(pts)):
         raise SplineError("route points must be finite")
     keep = np.concatenate(([True], _norm(pts[1:] - pts[:-1]) > 1e-9))
-    pts = pts[keep]
+    pts = pts.compress(keep, axis=0)
     if len(pts) < 2:
         raise SplineError("a route needs at least two distinct points")
     return pts
@@ -426,7 +426,7 @@ def _demand_at(required_m, p: np.ndarray, where: np.ndarray, fill: float) -> np.
     out = np.full(len(p), fill, dtype=float)
     at = np.flatnonzero(where)
     if len(at):
-        out[at] = required_m(p[at])
+        out[at] = required_m(_rows(p, at))
     return out
 
 
@@ -508,7 +508,7 @@ def _reach(
     low = np.flatnonzero((reach > 0.0) & (q < required_max_m))
     if len(low):
         upper = getattr(required_m, "upper", None)
-        u = np.full(len(low), required_max_m) if upper is None else upper(p[low], reach[low])
+        u = np.full(len(low), required_max_m) if upper is None else upper(_rows(p, low), reach[low])
         reach[low] = np.clip(clear[low] - u, 0.0, reach[low])
     return reach
 
@@ -558,8 +558,9 @@ def _violations(
         loose = np.flatnonzero(ends & ~exact)
         if len(loose) == 0:
             break
-        clear[loose], exact[loose] = exact_boundary_distance(index, seed.p[loose]), True
-        again = (seed.p[loose], clear[loose], q[loose], required_max_m, needed[loose])
+        p_loose = _rows(seed.p, loose)
+        clear[loose], exact[loose] = exact_boundary_distance(index, p_loose), True
+        again = (p_loose, clear[loose], q[loose], required_max_m, needed[loose])
         reach[loose] = _reach(required_m, *again)
     tol = float(np.max(w[settled], initial=0.0))
     ends = (s[gaps], s[gaps + 1], clear[gaps], clear[gaps + 1], reach[gaps], reach[gaps + 1])
@@ -843,7 +844,8 @@ def _tight_corners(data: np.ndarray, allowance: np.ndarray) -> np.ndarray:
     small = np.flatnonzero(allowance[2:-2] < CORNER_ALLOWANCE_M) + 2  # the turn asked there only
     if len(small) == 0:
         return near
-    a, b = data[small] - data[small - 2], data[small + 2] - data[small]
+    mid = _rows(data, small)
+    a, b = mid - _rows(data, small - 2), _rows(data, small + 2) - mid
     dot = a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
     cos = dot / np.maximum(_norm(a) * _norm(b), 1e-300)
     at = small[cos < math.cos(math.radians(CORNER_TURN_DEG))]
@@ -895,10 +897,12 @@ def _seen_violations(
     # are) with clearance >= c - g (the better of its interval's two ends): measured only where
     # that bound is below the demand
     after = np.minimum(near + 1, len(u_data) - 1)
-    bound = np.maximum(clear[near] - _norm(p - data[near]), clear[after] - _norm(p - data[after]))
+    bound = np.maximum(
+        clear[near] - _norm(p - _rows(data, near)), clear[after] - _norm(p - _rows(data, after))
+    )
     # (bound <= 0 proves nothing, not even inside: looked at when the demand is 0 too)
     look = np.flatnonzero((bound < required_max_m) | (bound <= 0.0))
-    q = p[look]
+    q = _rows(p, look)
     dist = exact_boundary_distance(index, q)
     inside, req = _guarded(geom, q, dist, bound[look] > 0.0, required_m, required_max_m)
     bad = ~inside | (dist < req - 1e-9)
@@ -932,6 +936,12 @@ def _seed_parameters(
     near = np.empty(m + 1, np.int64)
     near[:-1], near[-1] = np.repeat(np.arange(len(per)), per), len(per)
     return u, near
+
+
+def _rows(a: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """Rows ``i`` (int, Shape (M,)) of ``a`` (Shape (N, 2)): ``a[i]``, by ``np.take`` at a
+    fifth of the cost of numpy's fancy indexing of a 2-D array (~15 µs per 1000 rows)."""
+    return np.take(a, i, axis=0)
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
