@@ -57,13 +57,17 @@ def answer_key(
 
 @dataclass(frozen=True)
 class StoredAnswer:
-    """A kept result and the JSON text of its fields other than ``compute_time_s``."""
+    """A kept plan result and the JSON text of its fields other than ``compute_time_s``; or a
+    kept document's whole JSON text alone (``result`` ``None``: ``StoredAnswers.put_text``)."""
 
-    result: Mapping[str, Any]
+    result: Mapping[str, Any] | None
     text: str
 
     def answered_in(self, compute_time_s: float) -> JSONWithText:
-        """The result as answered now: its ``compute_time_s`` this answer's, with its JSON."""
+        """The plan result as answered now: its ``compute_time_s`` this answer's, with its
+        JSON (a kept plan result only)."""
+        if self.result is None:
+            raise TypeError("a kept text alone is sent as it is: it has no plan result")
         body = self.text[1:-1]
         text = f'{{{body}{"," if body else ""}"compute_time_s":{json.dumps(compute_time_s)}}}'
         return JSONWithText({**self.result, "compute_time_s": compute_time_s}, text)
@@ -76,7 +80,12 @@ def _text(result: Mapping[str, Any]) -> str:
 
 class StoredAnswers:
     """A thread-safe LRU of plan results by ``answer_key``, at most ``max_bytes`` of JSON (the
-    service also keeps its territory and graph GeoJSON answers in one, by ETag).
+    service also keeps its territory and graph GeoJSON answers in one, by ETag, as their JSON
+    text alone: ``put_text``).
+
+    The budget counts JSON text: all a kept text is, but a kept plan result is also kept parsed
+    (``answered_in`` makes the answer's mapping from it), ~5x its JSON in memory (the example
+    warehouse's 173 kB plan: 0.90 MB parsed, tracemalloc).
 
     Attributes:
         max_bytes: the budget (bytes of the results' JSON); 0 keeps nothing.
@@ -118,21 +127,28 @@ class StoredAnswers:
             return found
 
     def put(self, key: str, result: Mapping[str, Any]) -> StoredAnswer | None:
-        """Keep ``result`` under ``key``, dropping the least recently used past the budget:
-        the kept answer (its JSON text made), or ``None`` when it is not kept."""
+        """Keep the plan ``result`` under ``key``, dropping the least recently used past the
+        budget: the kept answer (its JSON text made), or ``None`` when it is not kept."""
         try:
             text = _text(result)
         except ValueError:  # a non-finite number: not JSON; the normal reply path answers it
             return None
-        if len(text) > self.max_bytes:
+        return self._keep(key, StoredAnswer(result, text))
+
+    def put_text(self, key: str, text: str) -> StoredAnswer | None:
+        """Keep the JSON ``text`` of a document sent as it is (all of it, nothing parsed kept
+        beside it) under ``key``, as ``put`` does."""
+        return self._keep(key, StoredAnswer(None, text))
+
+    def _keep(self, key: str, kept: StoredAnswer) -> StoredAnswer | None:
+        if len(kept.text) > self.max_bytes:
             return None
-        kept = StoredAnswer(result, text)
         with self._lock:
             old = self._results.pop(key, None)
             if old is not None:
                 self._bytes -= len(old.text)
             self._results[key] = kept
-            self._bytes += len(text)
+            self._bytes += len(kept.text)
             while self._bytes > self.max_bytes:
                 _, dropped = self._results.popitem(last=False)
                 self._bytes -= len(dropped.text)

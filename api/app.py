@@ -48,7 +48,7 @@ PREPARE_NICE = 10
 #: two clients' requests interleave.
 ANSWER_SLOTS = 2
 #: JSON size of the territory and graph GeoJSON answers the service process keeps serialised
-#: (bytes; each also keeps its document, ~5x that in memory): a 2 km hall's graph is ~2 MB.
+#: (bytes; their text is all it keeps of them): a 2 km hall's graph is ~2 MB.
 GEOJSON_KEPT_BYTES = 16_000_000
 
 

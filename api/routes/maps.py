@@ -375,8 +375,10 @@ def _geojson_text(
     if found is None:  # its map was deleted meanwhile
         raise map_not_found(map_id)
     doc = found.territory_geojson if column == "territory" else found.graph_geojson
-    kept = service(request).geojson.put(etag, doc) if cache_token(found) == prep.token else None
-    return kept.text if kept is not None else json.dumps(doc, separators=(",", ":"))
+    text = json.dumps(doc, separators=(",", ":"))
+    if cache_token(found) == prep.token:
+        service(request).geojson.put_text(etag, text)  # the text alone: the document is not kept
+    return text
 
 
 @router.get(

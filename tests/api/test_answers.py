@@ -81,6 +81,24 @@ def test_an_answer_is_its_result_with_its_own_compute_time_and_the_matching_json
     assert json.loads(only_time.text) == only_time == {"compute_time_s": 0.5}
 
 
+def test_a_kept_text_is_kept_whole_in_the_same_budget() -> None:
+    """``put_text`` keeps a document's JSON text as it is (no field taken out) and nothing
+    parsed beside it, in the same least-recently-used budget as plan results."""
+    result = {"status": "ok", "samples": list(range(100))}
+    size = len(json.dumps(result, separators=(",", ":")))
+    text = json.dumps({"type": "FeatureCollection", "compute_time_s": 2.0, "pad": "x" * size})
+    answers = StoredAnswers(max_bytes=size + len(text))
+    answers.put("plan", result)
+    kept = answers.put_text("doc", text)
+    assert kept is not None and kept.result is None and kept.text == text
+    assert answers.get("doc").text == text and answers.bytes == size + len(text)
+    with pytest.raises(TypeError):
+        kept.answered_in(0.5)  # a kept text has no plan result to answer with
+    answers.put_text("doc2", "{}")  # past the budget: the least recently used (the plan) goes
+    assert answers.get("plan") is None and answers.get("doc") is not None
+    assert answers.put_text("huge", " " * (size + len(text) + 1)) is None
+
+
 class _Work:
     """Blocking work for the gate's threads: each call logs its client, then waits for its
     client's event (set from the test's event loop)."""

@@ -309,6 +309,32 @@ def test_territory_and_graph_geojson(client, hall) -> None:
     assert_problem(client.get("/v1/maps/nope/graph"), 404)
 
 
+def test_a_kept_geojson_answer_is_its_whole_text_alone(client, hall, monkeypatch) -> None:
+    """The service keeps a territory or graph answer as its JSON text and nothing else, so the
+    budget counts all it keeps (review finding: it kept the parsed document beside the text,
+    ~5x it in memory), and the text is the whole document: a top-level member named
+    ``compute_time_s`` is sent too (it was dropped, as a kept plan result's own time is)."""
+    svc = client.app.state.service
+    real = svc.store.get_prepared
+
+    def get_prepared(key: str, geojson=True):
+        row = real(key, geojson)
+        if row is not None and geojson == "territory":
+            row.territory_geojson = {**row.territory_geojson, "compute_time_s": 1.25}
+        return row
+
+    monkeypatch.setattr(svc.store, "get_prepared", get_prepared)
+    url = f"/v1/maps/{hall}/territory"
+    first, again = client.get(url), client.get(url)
+    assert first.status_code == again.status_code == 200
+    body = first.json()
+    assert body["type"] == "FeatureCollection" and body["compute_time_s"] == 1.25
+    assert again.content == first.content
+    kept = svc.geojson.get(first.headers["etag"])
+    assert kept is not None and kept.result is None and kept.text.encode() == first.content
+    assert len(svc.geojson) == 1 and svc.geojson.bytes == len(first.content)
+
+
 def test_territory_and_graph_revalidate_with_their_etag(client, hall) -> None:
     """A prepared map's GeoJSON carries an ETag; If-None-Match naming it (alone, weak, in a
     list, or ``*``) answers 304 without a body, anything else the same full document."""
