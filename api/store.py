@@ -209,16 +209,22 @@ def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
     cur.close()
 
 
+#: SQLite's checkpoint that waits for no reader or writer and copies what no reader needs.
+_PASSIVE = "PRAGMA wal_checkpoint(PASSIVE)"
+
+
 class WalCheckpointer:
     """Moves a SQLite store's WAL into the database file on a thread of its own: once
     ``every`` commits were made since the last checkpoint, or within ``idle_s`` of a commit.
 
-    Two PASSIVE checkpoints (they wait for no reader or writer and copy what no reader still
-    needs): the first without the write lock, copying the bulk beside the writers; the second
-    with it (``write_lock``, the store's), copying only the few commits written meanwhile. Only
-    a WAL copied to its end lets the next writer start it again from its beginning: with the
-    first alone, back-to-back commits kept it growing (61 MB after 400 plan rows of 134 kB,
-    every page ever written after 1200; SQLite's automatic checkpoint held it at 4.3 MB).
+    PASSIVE checkpoints (they wait for no reader or writer and copy what no reader still
+    needs): without the write lock, the bulk, then what the writers appended meanwhile, up to
+    ``beside`` times until one finds nothing new (``_caught_up``); if the writers kept
+    appending, one with the lock (``write_lock``, the store's), copying only the few commits
+    written meanwhile. Only a WAL copied to its end lets the next writer start it again from
+    its beginning: with the first pass alone, back-to-back commits kept it growing (61 MB after
+    400 plan rows of 134 kB, every page ever written after 1200; SQLite's automatic checkpoint
+    held it at 4.3 MB).
     Started by the first commit; ``stop`` ends the thread (``Store.close``). A failed
     checkpoint is retried at the next wake-up; the WAL keeps every commit meanwhile.
 
@@ -232,11 +238,13 @@ class WalCheckpointer:
         write_lock: contextlib.AbstractContextManager[Any],
         every: int = 16,
         idle_s: float = 1.0,
+        beside: int = 3,
     ) -> None:
         self.engine = engine
         self.write_lock = write_lock
         self.every = every
         self.idle_s = idle_s
+        self.beside = beside
         self.checkpoints = 0
         self._pending = 0
         self._lock = threading.Lock()
@@ -280,14 +288,15 @@ class WalCheckpointer:
                     self._pending += pending
 
     def _checkpointed(self) -> bool:
-        """Run the two checkpoints; whether the WAL was copied to its end. Never raises: the
+        """Run the checkpoints; whether the WAL was copied to its end. Never raises: the
         thread must outlive any one failure, or the WAL would grow for good."""
         try:
             with self.engine.connect() as conn:
-                passive = "PRAGMA wal_checkpoint(PASSIVE)"
-                conn.exec_driver_sql(passive).all()
+                if self._caught_up(conn):
+                    self.checkpoints += 1
+                    return True
                 with self.write_lock:  # the tail written meanwhile, this process's writers held
-                    busy, frames, moved = conn.exec_driver_sql(passive).one()
+                    busy, frames, moved = conn.exec_driver_sql(_PASSIVE).one()
         except Exception:  # noqa: BLE001 - logged; the thread carries on
             log.warning("SQLite WAL checkpoint failed", exc_info=True)
             return False
@@ -295,6 +304,23 @@ class WalCheckpointer:
             return False
         self.checkpoints += 1
         return True
+
+    def _caught_up(self, conn: Any) -> bool:
+        """PASSIVE checkpoints beside the writers (the bulk, then what they appended meanwhile,
+        at most ``beside`` times): whether one found nothing appended since the pass before,
+        all copied, or the WAL started again (a writer found it copied to its end). Then the
+        tail pass needs no write lock: it held the lock through SQLite's two syncs (WAL, then
+        database file), 18 ms median every 16 commits under hostile load, the largest holder
+        once the commits' own fsyncs left the lock."""
+        busy, frames, moved = conn.exec_driver_sql(_PASSIVE).one()
+        for _ in range(self.beside):
+            if busy:
+                return False
+            busy, again, moved = conn.exec_driver_sql(_PASSIVE).one()
+            if not busy and (again < frames or moved == again == frames):
+                return True
+            frames = again
+        return False
 
 
 class JSONWithText(dict[str, Any]):
@@ -667,8 +693,11 @@ class Store:
 
         Nothing is stored when the map is gone. Writers on other threads or processes may
         insert between the check and the insert; the key's or the map's constraint then
-        refuses this row, which is the same outcome.
+        refuses this row, which is the same outcome. The GeoJSON is serialised before the write
+        lock is taken, as a plan's is (a 2 km hall's: the lock was held 255 ms, every other
+        writer of the process waiting, bench/hostile_load.py).
         """
+        territory_geojson, graph_geojson = _with_text(territory_geojson), _with_text(graph_geojson)
         try:
             with self._writing() as s:
                 if s.get(PreparedRow, key) is not None:
@@ -695,7 +724,10 @@ class Store:
         qualification: dict[str, Any],
         graph_geojson: dict[str, Any] | None = None,
     ) -> bool:
-        """Replace the prepared payload by its qualified version and record the figures."""
+        """Replace the prepared payload by its qualified version and record the figures (JSON
+        made before the write lock, as in ``put_prepared``)."""
+        qualification = _with_text(qualification)
+        graph_geojson = None if graph_geojson is None else _with_text(graph_geojson)
         with self._writing() as s:
             row = s.get(PreparedRow, key)
             if row is None:

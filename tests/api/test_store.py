@@ -335,6 +335,36 @@ def test_a_plan_is_serialised_before_the_write_lock(sqlite_store: Store, monkeyp
     assert got.request_json == request and got.result_json == result and got.status == "ok"
 
 
+def test_a_prepared_record_is_serialised_before_the_write_lock(
+    sqlite_store: Store, monkeypatch
+) -> None:
+    """A prepared record's GeoJSON (a 2 km hall's graph is 2 MB of it) and a qualification are
+    serialised before the write lock is taken, as a plan's are (hostile-load profile: the
+    preparation's write held the lock 255 ms while the other requests' writes waited)."""
+    store = sqlite_store
+    map_id = store.add_map("m", "h", "json", {"a": 1}).id
+    real, in_lock = json.dumps, []
+
+    def dumps(obj, *args, **kwargs):
+        in_lock.append(store._write_lock.locked())
+        return real(obj, *args, **kwargs)
+
+    territory, graph = {"type": "FeatureCollection", "n": 1}, {"edges": [[0.5, 1.5]] * 100}
+    monkeypatch.setattr(json, "dumps", dumps)
+    store.put_prepared("k", map_id, b"payload", territory, graph)
+    graph2, figures = {"edges": [[1.5, 2.5]]}, {"verified": 3}
+    assert store.set_qualification("k", b"qualified", figures, graph2)
+    monkeypatch.undo()
+    assert len(in_lock) >= 4 and not any(in_lock)
+    got = store.get_prepared("k")
+    assert (got.payload, got.territory_geojson, got.graph_geojson) == (
+        b"qualified",
+        territory,
+        graph2,
+    )
+    assert got.qualification == figures
+
+
 def _wal_frames(path: Path) -> int:
     """Frames in the WAL, by an independent reader (its own checkpoint copies them: call it
     last)."""
@@ -396,6 +426,86 @@ def test_back_to_back_commits_keep_the_wal_bounded(tmp_path: Path) -> None:
         assert store.checkpointer.checkpoints >= 1
         assert Path(f"{path}-wal").stat().st_size < 8e6
         assert store.count_plans(map_id=map_id) == 200
+    finally:
+        store.close()
+
+
+class _CountingLock:
+    """A store's write lock that counts who took it (``name`` of the taking thread)."""
+
+    def __init__(self, lock: threading.Lock) -> None:
+        self.lock, self.takers = lock, []
+
+    def __enter__(self) -> None:
+        self.lock.acquire()
+        self.takers.append(threading.current_thread().name)
+
+    def __exit__(self, *exc: object) -> None:
+        self.lock.release()
+
+
+def _quiet_checkpointer(store: Store) -> _CountingLock:
+    """The store's checkpointer never comes due on its own; its write lock counted."""
+    store.checkpointer.every, store.checkpointer.idle_s = 10**9, 3600.0
+    lock = _CountingLock(store._write_lock)
+    store.checkpointer.write_lock = lock
+    return lock
+
+
+def test_a_checkpoint_no_writer_races_copies_the_wal_without_the_write_lock(
+    tmp_path: Path,
+) -> None:
+    """With nothing appended meanwhile, the passes beside the writers copy the WAL to its end,
+    so the checkpoint takes no write lock (its tail pass held it through SQLite's two syncs
+    every time, 18 ms median under hostile load), and the next write starts the WAL again."""
+    path = tmp_path / "db.sqlite3"
+    store = Store(f"sqlite:///{path}")
+    try:
+        lock = _quiet_checkpointer(store)
+        map_id = store.add_map("m", "h", "json", {"a": 1}).id
+        for i in range(20):
+            store.add_plan(map_id, {"q": i}, {"status": "ok", "r": "x" * 20_000})
+        assert store.checkpointer._checkpointed() is True
+        assert lock.takers == [] and store.checkpointer.checkpoints == 1
+        assert _plans_in_database_file(path) == 20
+        size = Path(f"{path}-wal").stat().st_size
+        for i in range(20):  # as much again: written from the WAL's beginning, not past its end
+            store.add_plan(map_id, {"q": 20 + i}, {"status": "ok", "r": "x" * 20_000})
+        assert Path(f"{path}-wal").stat().st_size <= size
+    finally:
+        store.close()
+
+
+def test_a_checkpoint_beside_a_busy_writer_still_copies_the_wal_to_its_end(
+    tmp_path: Path,
+) -> None:
+    """A writer appending all the time: the passes beside it may never find the WAL copied to
+    its end, and then the pass with the write lock copies the tail; either way the checkpoint
+    ends with every row committed before it in the database file."""
+    path = tmp_path / "db.sqlite3"
+    store = Store(f"sqlite:///{path}")
+    try:
+        _quiet_checkpointer(store)
+        map_id = store.add_map("m", "h", "json", {"a": 1}).id
+        for i in range(10):
+            store.add_plan(map_id, {"q": i}, {"status": "ok", "r": "x" * 20_000})
+        stop, written = threading.Event(), []
+
+        def write() -> None:
+            while not stop.is_set():
+                written.append(store.add_plan(map_id, {"w": len(written)}, {"status": "ok"}))
+
+        writer = threading.Thread(target=write)
+        writer.start()
+        try:
+            while len(written) < 5:
+                time.sleep(0.001)
+            assert store.checkpointer._checkpointed() is True
+        finally:
+            stop.set()
+            writer.join(30)
+        assert _plans_in_database_file(path) >= 15
+        assert store.count_plans(map_id=map_id) == 10 + len(written)
     finally:
         store.close()
 
