@@ -32,7 +32,12 @@ from planner.graph.candidates import (
     weight_graph,
 )
 from planner.graph.skeleton import build_skeleton
-from planner.graph.weights import speed_on_curvature_mps, turn_cost_s, turn_radius_m
+from planner.graph.weights import (
+    line_graph,
+    speed_on_curvature_mps,
+    turn_cost_s,
+    turn_radius_m,
+)
 from planner.space.clearance import exact_boundary_distance, geometry_boundary_index
 
 VEHICLE = Vehicle()
@@ -640,6 +645,26 @@ def test_pairs_in_one_part_always_get_a_route_inside(boxes, seed, hop, skeleton)
                     assert shapely.LineString(c.points).covered_by(geom)
 
 
+def test_stored_edge_data_and_turns_are_the_graphs():
+    # the index's per-edge arrays are the weighted graph's own, and its turns into each driven
+    # edge (end, other) are line_graph's: every transition (z, end) -> (end, other), each with
+    # the turn time the skeleton stores at ``end``, in the graph's neighbour order
+    terr, wg, _, _ = _example()
+    index = routing_index(wg, terr, VEHICLE)
+    assert set(index.edge_arrays) == {(min(u, v), max(u, v)) for u, v in wg.edges}
+    for (u, v), (xy, cl, tc) in index.edge_arrays.items():
+        d = wg.edges[u, v]
+        assert xy is d["polyline"] and cl is d["clearance_m"] and tc is d["time_cum_s"]
+    lg = line_graph(wg)
+    for (end, other), turns in index.arrivals.items():
+        into = list(lg.predecessors((end, other)))
+        assert [state for state, _ in turns] == into
+        for (z, _), turn_s in turns:
+            assert turn_s == wg.nodes[end]["turn_time_s"][(min(z, other), max(z, other))]
+            assert turn_s == lg.edges[(z, end), (end, other)]["turn_time_s"]
+    assert set(index.arrivals) == {(a, b) for u, v in wg.edges for a, b in ((u, v), (v, u))}
+
+
 def test_stored_target_data_is_what_each_piece_gives():
     # each attachment target's clearance is its GEOS distance to the territory boundary, and
     # its leaving directions are those of the pieces from it to its edge's two ends, measured
@@ -760,6 +785,43 @@ def test_shortest_kernel_finds_scipys_shortest_distances(n, density, seed, ties)
         for a, b in zip(path[::-1][:-1], path[::-1][1:], strict=True):
             cost += min(x for y, x in merged[a] if y == b)
         assert cost == pytest.approx(truth[target], rel=1e-12)
+
+
+def test_overlay_arrays_number_and_order_transitions_as_documented():
+    # a query's overlay on the index's transitions: new states and corridors numbered after
+    # the base's in order of first appearance (source, then next state, then corridor, per
+    # transition), each source's transitions in the order given, rows by source id, and every
+    # (source, next) pair's (weight, corridor id) options, base or overlay
+    terr, wg, _, _ = _example()
+    base = routing_index(wg, terr, VEHICLE).line_arrays
+    old = [base.state(i) for i in range(base.n_states)]
+    items = [
+        ("S", [(("start", 0), 1.0, None), (("start", 1), 2.0, None)]),
+        (("start", 1), [(old[3], 0.5, (0, 1)), (("goal", 0, 2), 0.25, (0, 1))]),
+        (old[1], [(("goal", 0, 2), 3.0, (7, 9)), ("G", 4.0, "new")]),
+        (("start", 0), [("G", 0.75, None), (old[1], 1.5, (0, 1)), ("G", 0.5, None)]),
+        (("goal", 0, 2), []),  # no transitions: not numbered
+    ]
+    over = candidates_module._LineArrays.of(items, base)
+    assert over.states == ["S", ("start", 0), ("start", 1), ("goal", 0, 2), "G"]
+    assert [over.state_id(x) for x in over.states] == list(range(base.n_states, base.n_states + 5))
+    assert over.state_id(old[3]) == 3 and over.state_id("nowhere") == -1
+    assert over.corridors == [(7, 9), "new"]
+    assert over.corridor(None) == 0 and over.corridor("new") == base.n_corridors + 1
+    rows = sorted(
+        ((over.state_id(a), i, over.state_id(b), w, over.corridor(c))
+         for i, (a, lst) in enumerate(items) for b, w, c in lst),
+        key=lambda r: (r[0], r[1]),
+    )  # fmt: skip
+    assert over.dst.tolist() == [r[2] for r in rows]
+    assert over.weight_s.tolist() == [r[3] for r in rows]
+    assert over.corridor_id.tolist() == [r[4] for r in rows]
+    counts = np.bincount([r[0] for r in rows], minlength=over.n_states)
+    assert over.indptr.tolist() == [0, *np.cumsum(counts).tolist()]
+    g = over.state_id("G")
+    assert over.options(over.state_id(("start", 0)), g) == [(0.75, 0), (0.5, 0)]
+    a, b = base.state_id(old[0]), int(base.dst[base.indptr[base.state_id(old[0])]])
+    assert over.options(a, b) == base.options(a, b) != []
 
 
 def test_compiled_search_gives_its_python_twins_candidates(monkeypatch):
