@@ -479,6 +479,16 @@ def _move_aside(path: Path) -> None:
             part.rename(f"{part}.unusable-{stamp}")
 
 
+def _wal_path(engine: Engine) -> Path | None:
+    """The WAL file of the SQLite database ``engine`` opens, as SQLite names it (the URL's path
+    may carry a query or a URI form); ``None`` for a database in memory."""
+    with engine.connect() as conn:
+        for _, name, file in conn.exec_driver_sql("PRAGMA database_list"):
+            if name == "main":
+                return Path(f"{file}-wal") if file else None
+    return None
+
+
 class Store:
     """Transactional access to the service's records. Thread-safe (one session per call)."""
 
@@ -491,8 +501,7 @@ class Store:
             threading.Lock() if sqlite else contextlib.nullcontext()
         )
         self.checkpointer = WalCheckpointer(self.engine, self._write_lock) if sqlite else None
-        path = _sqlite_path(url) if sqlite else None
-        self._wal = None if path is None else Path(f"{path}-wal")
+        self._wal = _wal_path(self.engine) if sqlite else None
 
     @contextlib.contextmanager
     def _writing(self) -> Iterator[Session]:

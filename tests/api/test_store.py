@@ -83,6 +83,29 @@ def test_a_write_returns_after_its_wal_is_synced_outside_the_write_lock(
     assert len(synced) == 3
 
 
+def test_the_wal_synced_is_the_one_sqlite_writes_whatever_the_url(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """The WAL a write fsyncs is the file SQLite names, also for a URL with a query (its path
+    read off the URL would name no file, and the write would go unsynced)."""
+    store = Store(f"sqlite:///{tmp_path / 'q.sqlite3'}?timeout=5")
+    real_fsync, synced = os.fsync, []
+    monkeypatch.setattr(
+        os, "fsync", lambda fd: (synced.append(os.fstat(fd).st_ino), real_fsync(fd))
+    )
+    try:
+        store.add_map("m", "h", "json", {"a": 1})
+        assert synced == [(tmp_path / "q.sqlite3-wal").stat().st_ino]
+    finally:
+        store.close()
+    memory = Store("sqlite://")  # nothing on disk to sync
+    try:
+        memory.add_map("m", "h", "json", {"a": 1})
+        assert len(synced) == 1
+    finally:
+        memory.close()
+
+
 def test_map_round_trip_and_delete_cascades(store: Store) -> None:
     row = store.add_map("warehouse", "abc", "geojson", {"boundary": [[0, 0], [1, 0], [1, 1]]})
     got = store.get_map(row.id)
