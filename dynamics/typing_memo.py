@@ -36,6 +36,11 @@ def _memo_get_call_type(self: BaseFunction, context, args, kws):
     except TypeError:  # a type that cannot be hashed: no memo for it
         return _get_call_type(self, context, args, kws)
     if sig is not None:
+        # numba's search also records the answer's implementation key, which lowering reads
+        # back by ``sig.args``; an overload answered for other argument types with the same
+        # ``sig.args`` may have overwritten it since, so it is written again (kept answers'
+        # key is always the function itself).
+        self._impl_keys[sig.args] = self.typing_key
         return sig
     sig = _get_call_type(self, context, args, kws)
     # A builtin template's implementation key is the function itself (``get_impl_key``).

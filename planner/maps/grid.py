@@ -115,7 +115,9 @@ def _trace_rings(pad: np.ndarray, edges: int):
     x, y) and whether a ring passes a vertex twice (Shape (R,), 0 or 1).
 
     Arrays sized by that bound, not lists: numba's list code (append, growth, the copy into
-    arrays) was most of this kernel's compile time.
+    arrays) was most of this kernel's compile time. Kernels do not check bounds, so ``edges``
+    must be ``_boundary_edges(pad)`` exactly (``mask_to_polygons`` is the one caller): a smaller
+    count writes past the arrays.
     """
     h, w = pad.shape[0] - 2, pad.shape[1] - 2
     # np.empty then a fill: see planner.kernels (allocations); bytes, the grid may be large

@@ -96,3 +96,55 @@ def test_kernels_compile_to_the_same_code_with_and_without_the_memo(tmp_path) ->
         entries = int(run.stderr.split("memo entries ")[1].split()[0])
         assert (entries > 0) == (mode == "on")  # the memo was used, or not at all
     assert llvm["on"] == llvm["off"]
+
+
+# An overload of math.sqrt for exact int64 only (cpu-specific templates are asked before numba's
+# generic ones): sqrt(int32) is numba's builtin, typed with the argument types (int64,), the same
+# ``sig.args`` under which the overload's implementation is recorded by the int64 call between.
+_IMPL_KEY = """
+import math, sys
+import numpy as np
+from numba import njit, types
+from numba.extending import overload
+from dynamics import typing_memo
+if sys.argv[1] == "off":
+    typing_memo.uninstall()
+
+@overload(math.sqrt, target="cpu")
+def _sqrt_int64(x):
+    if x is types.int64:
+        return lambda x: -1.0
+
+@njit
+def k1(x):
+    return math.sqrt(x)
+
+@njit
+def k2(x):
+    return math.sqrt(x)
+
+@njit
+def k3(x):
+    return math.sqrt(x)
+
+print(k1(np.int32(4)), k2(np.int64(4)), k3(np.int32(4)))
+"""
+
+
+def test_a_kept_answer_lowers_to_its_own_implementation_after_an_overload() -> None:
+    """A call answered from the memo after an overload was recorded for the same ``sig.args``
+    is built with the builtin's implementation, as without the memo (2.0, not the overload's
+    -1.0)."""
+    out = {}
+    for mode in ("on", "off"):
+        env = dict(os.environ, PYTHONPATH=str(REPO_ROOT), NUMBA_DISABLE_CACHE="1")
+        run = subprocess.run(
+            [sys.executable, "-c", _IMPL_KEY, mode],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        out[mode] = run.stdout.split()
+    assert out["off"] == ["2.0", "-1.0", "2.0"]
+    assert out["on"] == out["off"]
