@@ -6,6 +6,7 @@ times (spline evaluation dominates the profile's cost), so the results are kept 
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
@@ -23,6 +24,10 @@ _MAX_MEMO = 4
 class CachedPath:
     """Wraps a path (``PathSpline`` interface); same answers, computed once per (grid, quantity).
 
+    Threads may share one (a kept plan's path read by two requests): the stores are changed under
+    a lock, the values computed outside it (two threads may compute one value twice; either is
+    kept, they are equal).
+
     Attributes:
         path: the wrapped path.
         length_m: its length (m).
@@ -33,6 +38,7 @@ class CachedPath:
         self.length_m = float(self.path.length_m)
         self._store: OrderedDict[tuple, np.ndarray] = OrderedDict()
         self._memo: OrderedDict[tuple, tuple[tuple, Any]] = OrderedDict()
+        self._lock = threading.Lock()
 
     def __getstate__(self) -> dict:
         return {"path": self.path, "length_m": self.length_m}
@@ -42,36 +48,42 @@ class CachedPath:
         self.length_m = state["length_m"]
         self._store = OrderedDict()
         self._memo = OrderedDict()
+        self._lock = threading.Lock()
 
     def memo(self, key: tuple, owners: tuple, compute: Callable[[], Any]) -> Any:
         """``compute()`` once per ``key`` and identical ``owners`` (objects compared by identity,
         e.g. the yaw law and vehicle a profile problem was built for); the last few are kept."""
         k = (key, tuple(id(o) for o in owners))
-        hit = self._memo.get(k)
-        if hit is not None and all(a is b for a, b in zip(hit[0], owners, strict=True)):
-            self._memo.move_to_end(k)
-            return hit[1]
+        with self._lock:
+            hit = self._memo.get(k)
+            if hit is not None and all(a is b for a, b in zip(hit[0], owners, strict=True)):
+                self._memo.move_to_end(k)
+                return hit[1]
         value = compute()
-        self._memo[k] = (owners, value)
-        while len(self._memo) > _MAX_MEMO:
-            self._memo.popitem(last=False)
+        with self._lock:
+            self._memo[k] = (owners, value)
+            while len(self._memo) > _MAX_MEMO:
+                self._memo.popitem(last=False)
         return value
 
     def clear(self) -> None:
         """Forget every memoised result (they are rebuilt on demand)."""
-        self._store.clear()
-        self._memo.clear()
+        with self._lock:
+            self._store.clear()
+            self._memo.clear()
 
     def _get(self, what: str, s, compute) -> np.ndarray:
         arr = np.ascontiguousarray(np.asarray(s, dtype=float).reshape(-1))
         key = (what, arr.size, hash(arr.tobytes()))
-        hit = self._store.get(key)
+        with self._lock:
+            hit = self._store.get(key)
         if hit is None:
             hit = np.asarray(compute(arr))
             hit.flags.writeable = False
-            self._store[key] = hit
-            while len(self._store) > 6 * _MAX_GRIDS:
-                self._store.popitem(last=False)
+            with self._lock:
+                self._store[key] = hit
+                while len(self._store) > 6 * _MAX_GRIDS:
+                    self._store.popitem(last=False)
         return hit
 
     def position(self, s: np.ndarray) -> np.ndarray:
@@ -117,6 +129,6 @@ class CachedPath:
 
     def __getattr__(self, name: str):
         # Everything else (to_nurbs, sample, ...) is the wrapped path's.
-        if name in ("path", "_store", "_memo", "length_m"):
+        if name in ("path", "_store", "_memo", "_lock", "length_m"):
             raise AttributeError(name)
         return getattr(self.path, name)

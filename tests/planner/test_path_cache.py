@@ -83,3 +83,38 @@ def test_path_variants_keep_one_view_per_spline_among_the_last_few():
     again = paths.view(lines[1])  # evicted: a fresh view of the same path
     assert again is not v1 and again.path is lines[1] and again.length_m == 6.0
     assert len(paths._views) == MAX_VIEWS
+
+
+def test_an_eviction_by_another_thread_between_lookup_and_reuse_is_harmless():
+    """Two requests reading one kept plan's path: another thread evicts the memo entry a lookup
+    has just found, before the lookup marks it used. The lookup still returns its value (no
+    KeyError from the store) and the other thread's entries are kept after it."""
+    import threading
+
+    cached = CachedPath(_spline(2))
+    owner = object()
+    assert cached.memo(("kept",), (owner,), lambda: "value") == "value"
+    evictor: list[threading.Thread] = []
+
+    def evict() -> None:
+        for j in range(6):  # more than are kept
+            cached.memo((j,), (owner,), lambda j=j: j)
+
+    class Owners:
+        """(owner,), whose second iteration (the lookup's identity check) lets another thread
+        evict first, waiting for it up to 0.5 s."""
+
+        def __init__(self) -> None:
+            self.iterations = 0
+
+        def __iter__(self):
+            self.iterations += 1
+            if self.iterations == 2:
+                evictor.append(threading.Thread(target=evict))
+                evictor[0].start()
+                evictor[0].join(timeout=0.5)
+            return iter((owner,))
+
+    assert cached.memo(("kept",), Owners(), lambda: "recomputed") == "value"
+    evictor[0].join()
+    assert [cached.memo((j,), (owner,), lambda: "lost") for j in range(2, 6)] == [2, 3, 4, 5]
