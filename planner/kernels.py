@@ -74,8 +74,6 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
     view, shared = nt.Array(f, 2, "A"), nt.Array(f, 2, "A", readonly=True)
     parts = nt.Tuple((view, view, view, view, shared, shared))
     lim = nt.Tuple((nt.int64[:, ::1], f2, i1, f1))
-    # The dense problem's LP rows are transposed views (Fortran order).
-    lp, slot, tightened = (nt.Array(t, 2, "F") for t in (f, nt.int16, nt.uint8))
     return [
         (_nearest, (f2, f1, f, i, i, i1, i1, f2)),
         (_screen, (f2, f2, f1, f1, f, i, i, i1, i1, f2, f)),
@@ -90,14 +88,11 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
         (inverse_dynamics_batch_kernel, (f1, f1, f1, f2, f, f2)),
         (arc_differentials, (f1, f1, i, f2, f2, f2)),
         (pr._rim_kernel, (f1, f2, f1, f2, f2)),
-        (pr._point_rows_kernel, (parts, lim, f2, f2, f2)),
+        (ra.limit_rows_at, (parts, lim, i1, f2, f2, f2)),
         (ra.controllable_sets_reuse, (f2, f2, f2, i1, f1, f1, f1, f1, b1, f1)),
         (ra.greedy_forward_active, (f2, f2, f2, i1, f1, f1, f1, f1, f1)),
         (_band_kernel, (f2, f2, f1, f, f, f, i)),
-        (pr._dense_rows_kernel, (parts, lim, f2, i, f2, f2, f2, f2)),
         (ra.dense_check, (parts, lim, f1, f1, f1, f1, f1, f1, i, f, f, b1, i1, f1, f2)),
-        (ra.apply_needs, (f2, i, parts, lim, f1, f1, f1, i, f, f, lp, lp, lp, slot, i1,
-                          tightened, b1)),
         (pr._shaped_states_kernel, (f1, f1, f1, f1, f1, f, f, f1, f2)),
         (pr._table_reference_kernel, (f1, f1, f1, f, f2, f2, f2, f2)),
     ]  # fmt: skip

@@ -668,14 +668,6 @@ def _tightened_bounds(
     return G, tau * xmax_raw * (1.0 - 2.0 * DENSE_SPEED_MARGIN)
 
 
-@njit(**KERNEL)
-def _point_rows_kernel(parts, lim, A, B, S):
-    """Limit rows at P points (``reachability.limit_row``): writes A, B, S, Shape (P, m)."""
-    for i in range(A.shape[0]):
-        for r in range(A.shape[1]):
-            A[i, r], B[i, r], S[i, r] = reachability.limit_row(parts, lim, i, r)
-
-
 def _sparse_rows(lim: ForceLimits) -> tuple[np.ndarray, ...]:
     """The limits as ``reachability.limit_row`` takes them: the nonzero entries of each row of
     F (m, 6) as columns and values (m, K) in ascending column order, their counts (m,), and the
@@ -818,58 +810,26 @@ def _parts_at(
     return fa, za, fb, zb, fc, zc, rim
 
 
-@njit(**KERNEL)
-def _dense_rows_kernel(parts, lim, rim, n_f, A, B, S, peak2):
-    """What the dense problem keeps besides eq. (1)'s parts at the distinct arc lengths
-    (segment k's sample q is distinct point ``k (n_f − 1) + q``, grid point g is
-    ``g (n_f − 1)``).
+def _rim_peaks(rim: np.ndarray, n_seg: int, n_f: int) -> np.ndarray:
+    """Per dense sample, the largest squared rim coefficient of the three wheels plus that
+    wheel's bulge allowance, Shape (N, n_f), from the rim coefficients at the distinct points
+    (segment k's sample q is point ``k (n_f − 1) + q``), Shape (P, 3).
 
-    Args:
-        parts, lim: as ``reachability.limit_row``; rim: rim coefficients, Shape (P, 3).
-        A, B, S: written, the limit rows on the grid, Shape (N + 1, m) each.
-        peak2: written, per sample the largest squared rim coefficient of the three wheels
-            plus that wheel's bulge allowance, Shape (N, n_f).
-
-    Returns:
-        ``(smallest static slack bound − F c over all points, its point, its row)``.
+    Each wheel's squared rim coefficient (smooth, unlike its modulus) may bulge between samples
+    by an eighth of its second difference (quadratic model; a quarter is taken off the bound,
+    for safety). The larger of two numbers is taken as ``planner.kernels.larger`` takes it (a
+    NaN second passed over), so that these are the numbers the compiled form gave.
     """
-    n_seg = peak2.shape[0]
-    m = A.shape[1]
-    for g in range(n_seg + 1):
-        for r in range(m):
-            A[g, r], B[g, r], S[g, r] = reachability.limit_row(parts, lim, g * (n_f - 1), r)
-    low = math.inf
-    low_p = 0
-    low_r = 0
-    for p in range(rim.shape[0]):
-        for r in range(m):
-            c = reachability.limit_row(parts, lim, p, r)[2]
-            if c < low:
-                low = c
-                low_p = p
-                low_r = r
-    rim2 = np.empty((n_f, 3))
-    bulge = np.empty(3)
-    for k in range(n_seg):
-        for q in range(n_f):
-            p = k * (n_f - 1) + q
-            for w in range(3):
-                rim2[q, w] = rim[p, w] * rim[p, w]
-        # Each wheel's squared rim coefficient (smooth, unlike its modulus) may bulge between
-        # samples by an eighth of its second difference (quadratic model; a quarter is taken
-        # off the bound, for safety).
-        for w in range(3):
-            b2 = 0.0
-            for q in range(n_f - 2):
-                d = (rim2[q + 2, w] - rim2[q + 1, w]) - (rim2[q + 1, w] - rim2[q, w])
-                b2 = larger(b2, abs(d))
-            bulge[w] = b2 / 4.0
-        for q in range(n_f):
-            top = rim2[q, 0] + bulge[0]
-            for w in range(1, 3):
-                top = larger(top, rim2[q, w] + bulge[w])
-            peak2[k, q] = top
-    return low, low_p, low_r
+    at = np.arange(n_seg)[:, None] * (n_f - 1) + np.arange(n_f)[None, :]
+    picked = rim[at]
+    rim2 = picked * picked
+    d = (rim2[:, 2:] - rim2[:, 1:-1]) - (rim2[:, 1:-1] - rim2[:, :-2])
+    bulge = np.fmax.reduce(np.abs(d), axis=1, initial=0.0) / 4.0
+    top = rim2[:, :, 0] + bulge[:, None, 0]
+    for w in (1, 2):
+        wheel = rim2[:, :, w] + bulge[:, None, w]
+        top = np.where(wheel > top, wheel, top)
+    return top
 
 
 def _dense_samples(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -987,7 +947,7 @@ def _grid_rows_of_laws(
     n, m = s.size, sparse[0].shape[0]
     A, B, slack = (np.empty((len(headings) * n, m)) for _ in range(3))
     parts = _parts_at(path, headings, vehicle, s, _probe(n))
-    _point_rows_kernel(parts[:-1], sparse, A, B, slack)
+    reachability.limit_rows_at(parts[:-1], sparse, np.arange(A.shape[0]), A, B, slack)
     cuts = [slice(h * n, (h + 1) * n) for h in range(len(headings))]
     return [_GridRows(A[c], B[c], slack[c], parts[-1][c], _lowest(slack[c], s), {}) for c in cuts]
 
@@ -1033,16 +993,24 @@ def _dense_grid_rows(
     path: CachedPath, heading: Heading, vehicle: Vehicle, s: np.ndarray, sparse: tuple
 ) -> _GridRows:
     """The rows at the grid points, from eq. (1)'s parts evaluated once at every dense sample
-    (``_dense_samples``), which the dense problem keeps (``sparse``: ``_sparse_rows``)."""
+    (``_dense_samples``), which the dense problem keeps (``sparse``: ``_sparse_rows``); the
+    standstill check covers every sample.
+
+    The rows are made at every distinct sample point, in the one compiled pass the grid-only
+    problem uses (``reachability.limit_rows_at``), and the grid's taken from them: a kernel of
+    its own for the grid's rows and the samples' static slack was 0.7 s of a fresh install's
+    first plan, against 8 ms more here for a 1.4 km route's setup (the samples' rows, which no
+    one keeps; 3.5 -> 11.4 ms).
+    """
     n, m = s.size, sparse[0].shape[0]
-    A, B, slack = (np.empty((n, m)) for _ in range(3))
     frac, s_dense = _dense_samples(s)
     q = frac.size
     # One evaluation per distinct arc length: the grid points are every (q − 1)-th.
     at = np.append(s_dense.reshape(n - 1, q)[:, :-1].reshape(-1), s[-1])
     parts = _parts_at(_EvaluatedOnce(path, at), [heading], vehicle, at, slice(None, None, q - 1))
-    peak2 = np.empty((n - 1, q))
-    low, low_p, low_r = _dense_rows_kernel(parts[:-1], sparse, parts[-1], q, A, B, slack, peak2)
+    A_all, B_all, slack_all = (np.empty((at.size, m)) for _ in range(3))
+    reachability.limit_rows_at(parts[:-1], sparse, np.arange(at.size), A_all, B_all, slack_all)
+    grid = np.arange(n) * (q - 1)
     seg = np.repeat(np.arange(n - 1), q)
     dense = dict(
         frac=frac,
@@ -1052,10 +1020,11 @@ def _dense_grid_rows(
         parts=parts[:-1],
         rows=sparse,
         off=2.0 * (s_dense - s[seg]),
-        peak2=peak2,
+        peak2=_rim_peaks(parts[-1], n - 1, q),
     )
-    rim_grid = parts[-1][np.arange(n) * (q - 1)]
-    return _GridRows(A, B, slack, rim_grid, (float(low), float(at[low_p]), int(low_r)), dense)
+    rim_grid = parts[-1][grid]
+    rows = (A_all[grid], B_all[grid], slack_all[grid])
+    return _GridRows(*rows, rim_grid, _lowest(slack_all, at), dense)
 
 
 def _path_kinks(path: CachedPath) -> tuple[float, ...]:

@@ -514,29 +514,51 @@ def dense_check(
     return total, lowest, n_found
 
 
+@njit(**KERNEL)
+def limit_rows_at(parts, lim, at, A, B, S):
+    """``limit_row`` of every limit row at the points ``at`` (Shape (K,) int): writes A, B, S,
+    Shape (K, m) each (row i: point ``at[i]``).
+
+    The one compiled form of the rows: the grid-only problem's at every grid point, the dense
+    problem's at every distinct sample point, and the rows that join a dense LP at their
+    samples' points (``apply_needs``).
+    """
+    for i in range(at.shape[0]):
+        p = at[i]
+        for r in range(A.shape[1]):
+            A[i, r], B[i, r], S[i, r] = limit_row(parts, lim, p, r)
+
+
 #: Extra share of the need a row gets each further time it is tightened (doubling).
 _GROWTH = 0.05
 
 
-@njit(**KERNEL)
 def apply_needs(
-    found, n_found, parts, lim, off, tau_d, dxmax, n_f, margin_n, keep,
-    SA, SB, SG, slot, n_rows, tightened, dirty,
-):  # fmt: skip
+    found: np.ndarray, n_found: int, parts: tuple, lim: tuple, off: np.ndarray,
+    tau_d: np.ndarray, dxmax: np.ndarray, n_f: int, margin_n: float, keep: float,
+    SA: np.ndarray, SB: np.ndarray, SG: np.ndarray, slot: np.ndarray, n_rows: np.ndarray,
+    tightened: np.ndarray, dirty: np.ndarray,
+) -> tuple[int, int]:  # fmt: skip
     """Act on a dense check's failing rows, in place.
 
     Row r of segment k is row ``j = r mod (m + 1)`` of its sample q (index ``i = k n_f + q``,
     distinct point ``p = k (n_f − 1) + q``): over (u_k, x_k) a force row
     ``(a_j + off_i b_j) u + b_j x_k <= τ_i S_j`` (``limit_row``), or (j = m) the speed row
     ``off_i u + x_k <= dxmax_i``. A row not yet in its segment's LP joins it at the solver's
-    margin: ``max(τ S − margin_n, 0)``, or ``keep dxmax``. A row in it keeps the slack its sample
-    needs below its untightened bound: ``SG = max(min(SG, bound − need × f), 0)`` with
+    margin: ``max(τ S − margin_n, 0)``, or ``keep dxmax``; the rows joining a segment take its
+    next places in the order given. A row in it keeps the slack its sample needs below its
+    untightened bound: ``SG = max(min(SG, bound − need × f), 0)`` with
     ``f = 1 + 0.05 (2^k − 1)`` for a row tightened k times before (exact the first time, a
     little more each time after, so that corrections oscillating between neighbouring samples
     still converge).
 
+    numpy on the entries, not a compiled kernel: a check flags a few dozen rows (up to 38 in
+    a 1.4 km route's plan), a few microseconds' work compiled, and the kernel was 0.6 s of a
+    fresh install's first plan. The rows' numbers come from the compiled ``limit_rows_at``.
+
     Args:
-        found, n_found: the check's ``(segment, row, need)`` entries (``dense_check``).
+        found, n_found: the check's ``(segment, row, need)`` entries (``dense_check``), each
+            (segment, row) at most once.
         parts, lim: as ``limit_row``; off: ``2 (s_i − s_k)`` per sample, Shape (M,);
             tau_d, dxmax: tightening factor and speed² bound per sample, Shape (M,) each.
         margin_n: the solver's force margin (N); keep: the factor on a speed² bound as its row
@@ -551,43 +573,40 @@ def apply_needs(
         ``(rows added, rows tightened)``.
     """
     m = lim[0].shape[0]
-    m1 = m + 1
-    added = 0
-    lowered = 0
-    for e in range(n_found):
-        k = int(found[0, e])
-        r = int(found[1, e])
-        need = found[2, e]
-        dirty[k] = True
-        q = r // m1
-        j = r - q * m1
-        i = k * n_f + q
-        if j == m:
-            a = off[i]
-            b = 1.0
-            g = dxmax[i]
-        else:
-            row_a, row_b, row_slack = limit_row(parts, lim, k * (n_f - 1) + q, j)
-            a = row_a + off[i] * row_b
-            b = row_b
-            g = tau_d[i] * row_slack
-        c = slot[k, r] - 1
-        if c < 0:
-            c = n_rows[k]
-            SA[k, c] = a
-            SB[k, c] = b
-            if j == m:
-                SG[k, c] = g * keep
-            else:
-                SG[k, c] = larger(g - margin_n, 0.0)
-            slot[k, r] = c + 1
-            n_rows[k] = c + 1
-            added += 1
-            continue
-        v = g - need * (1.0 + _GROWTH * (2.0 ** tightened[k, c] - 1.0))
-        if SG[k, c] < v:
-            v = SG[k, c]
-        SG[k, c] = v if v > 0.0 else 0.0
-        tightened[k, c] += 1
-        lowered += 1
-    return added, lowered
+    k = found[0, :n_found].astype(np.int64)
+    r = found[1, :n_found].astype(np.int64)
+    need = found[2, :n_found]
+    dirty[k] = True
+    q, j = np.divmod(r, m + 1)
+    i = k * n_f + q
+    # The speed rows' (a, b, bound), then the force rows' from their samples' limit rows.
+    a, b, g = off[i].copy(), np.ones(n_found), dxmax[i].copy()
+    force = np.flatnonzero(j < m)
+    rows = np.empty((3, force.size, m))
+    limit_rows_at(parts, lim, k[force] * (n_f - 1) + q[force], rows[0], rows[1], rows[2])
+    row_a, row_b, row_slack = rows[:, np.arange(force.size), j[force]]
+    a[force] = row_a + off[i[force]] * row_b
+    b[force] = row_b
+    g[force] = tau_d[i[force]] * row_slack
+    c = slot[k, r].astype(np.int64) - 1
+    new = np.flatnonzero(c < 0)
+    # A joining row's place: its segment's next, after those joining it earlier in the order.
+    kn = k[new]
+    by_seg = np.argsort(kn, kind="stable")
+    ranked = kn[by_seg]
+    rank = np.empty(new.size, np.int64)
+    rank[by_seg] = np.arange(new.size) - np.searchsorted(ranked, ranked, side="left")
+    place = n_rows[kn] + rank
+    SA[kn, place] = a[new]
+    SB[kn, place] = b[new]
+    joined = g[new] - margin_n
+    SG[kn, place] = np.where(j[new] == m, g[new] * keep, np.where(joined < 0.0, 0.0, joined))
+    slot[kn, r[new]] = place + 1
+    n_rows += np.bincount(kn, minlength=n_rows.size)
+    old = np.flatnonzero(c >= 0)
+    ko, co = k[old], c[old]
+    v = g[old] - need[old] * (1.0 + _GROWTH * (2.0 ** tightened[ko, co] - 1.0))
+    v = np.where(SG[ko, co] < v, SG[ko, co], v)
+    SG[ko, co] = np.where(v > 0.0, v, 0.0)
+    tightened[ko, co] += 1
+    return int(new.size), int(old.size)

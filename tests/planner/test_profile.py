@@ -329,6 +329,26 @@ def test_dense_rows_are_the_coefficients_times_the_limits():
     assert np.all(st.peak2 >= rim2.max(axis=2) - 1e-12)
 
 
+def test_rim_peaks_keep_each_wheels_square_and_its_bulge():
+    """Per sample, the largest over the wheels of its squared rim coefficient plus a quarter of
+    the largest |second difference| of that square within the segment, sample by sample."""
+    from planner.speed.profile import _rim_peaks
+
+    rng = np.random.default_rng(11)
+    n_seg, n_f = 5, 9
+    rim = rng.normal(0.0, 1.5, (n_seg * (n_f - 1) + 1, 3))
+    got = _rim_peaks(rim, n_seg, n_f)
+    for k in range(n_seg):
+        sq = [[rim[k * (n_f - 1) + q, w] ** 2 for w in range(3)] for q in range(n_f)]
+        bulge = [
+            max(abs(sq[q + 2][w] - 2.0 * sq[q + 1][w] + sq[q][w]) for q in range(n_f - 2)) / 4.0
+            for w in range(3)
+        ]
+        for q in range(n_f):
+            want = max(sq[q][w] + bulge[w] for w in range(3))
+            assert got[k, q] == pytest.approx(want, rel=1e-12)
+
+
 def test_dense_check_recomputes_the_slack_of_every_sample_from_scratch():
     """The check's smallest slack is the smallest slack of eq. (1) evaluated afresh at every
     dense sample for the profile's u and x; the final profile passes its own check."""

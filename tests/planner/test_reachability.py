@@ -103,6 +103,42 @@ def _reference_rows(parts, lim, off, tau_d, dxmax, n_f):
     return tuple(v.reshape(n_seg, -1) for v in (A, B, G))
 
 
+def _apply_needs_loop(
+    found, n_found, parts, lim, off, tau_d, dxmax, n_f, margin_n, keep,
+    SA, SB, SG, slot, n_rows, tightened, dirty,
+):  # fmt: skip
+    """``reachability.apply_needs`` entry by entry, as its docstring states it (the compiled
+    loop it replaced): the reference its array form must equal exactly."""
+    m = lim[0].shape[0]
+    added = lowered = 0
+    for e in range(n_found):
+        k, r, need = int(found[0, e]), int(found[1, e]), found[2, e]
+        dirty[k] = True
+        q, j = divmod(r, m + 1)
+        i = k * n_f + q
+        if j == m:
+            a, b, g = off[i], 1.0, dxmax[i]
+        else:
+            p = k * (n_f - 1) + q
+            row_a, row_b, row_slack = reachability.limit_row.py_func(parts, lim, p, j)
+            a, b, g = row_a + off[i] * row_b, row_b, tau_d[i] * row_slack
+        c = slot[k, r] - 1
+        if c < 0:
+            c = n_rows[k]
+            SA[k, c], SB[k, c] = a, b
+            SG[k, c] = g * keep if j == m else (0.0 if g - margin_n < 0.0 else g - margin_n)
+            slot[k, r] = c + 1
+            n_rows[k] = c + 1
+            added += 1
+            continue
+        v = g - need * (1.0 + 0.05 * (2.0 ** tightened[k, c] - 1.0))
+        v = SG[k, c] if SG[k, c] < v else v
+        SG[k, c] = v if v > 0.0 else 0.0
+        tightened[k, c] += 1
+        lowered += 1
+    return added, lowered
+
+
 def test_rows_join_at_the_solver_margin_and_are_tightened_after():
     parts, lim, rows, off, tau_d, dxmax, n_f = _row_state(3)
     A, B, bound = _reference_rows(parts, lim, off, tau_d, dxmax, n_f)
@@ -117,7 +153,8 @@ def test_rows_join_at_the_solver_margin_and_are_tightened_after():
     k, r = k[order], r[order]
     found = np.zeros((3, k.size))
     found[:] = k, r, need[k, r]
-    for kernel in (reachability.apply_needs, reachability.apply_needs.py_func):
+    ends = []
+    for kernel in (reachability.apply_needs, _apply_needs_loop):
         SA, SB, SG = (np.full((n_seg, width), np.nan) for _ in range(3))
         slot = np.zeros((n_seg, width), np.int16)
         n_rows = np.zeros(n_seg, np.int64)
@@ -130,6 +167,9 @@ def test_rows_join_at_the_solver_margin_and_are_tightened_after():
         np.testing.assert_array_equal(dirty, (need > 0.0).any(axis=1))
         np.testing.assert_array_equal(n_rows, (need > 0.0).sum(axis=1))
         place = slot[k, r].astype(int) - 1
+        # A segment's joining rows take its places in the order given.
+        for seg in range(n_seg):
+            np.testing.assert_array_equal(place[k == seg], np.arange(np.sum(k == seg)))
         np.testing.assert_allclose(SA[k, place], A[k, r], rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(SB[k, place], B[k, r], rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(SG[k, place], start[k, r], rtol=1e-12, atol=1e-9)
@@ -146,6 +186,10 @@ def test_rows_join_at_the_solver_margin_and_are_tightened_after():
         assert np.all(SG[k, place] <= joined[k, place]) and np.all(SG[k, place] >= 0.0)
         kept = SG[k, place] > 0.0
         assert np.all((bound[k, r] - SG[k, place])[kept] >= need[k, r][kept] - 1e-9)
+        ends.append((SA, SB, SG, slot, n_rows, tightened, dirty))
+    # The array form and the entry-by-entry loop leave the same LP, bit for bit.
+    for got, want in zip(*ends, strict=True):
+        np.testing.assert_array_equal(got, want)
 
 
 def test_limit_row_is_the_dense_product():
