@@ -21,7 +21,7 @@ import math
 import numpy as np
 from numba import njit
 
-from dynamics.jit import INLINED, KERNEL
+from dynamics.jit import INLINED, INNER, KERNEL
 from planner.kernels import larger, smaller
 
 #: Upper bound on ṡ² (m²/s²) when no limit bounds the speed (100 m/s).
@@ -32,62 +32,12 @@ _TOL = 1.0e-9
 
 @njit(**INLINED)
 def _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
-    """``segment_u_interval`` over the first ``n_rows`` rows of segment i only."""
-    d2 = 2.0 * delta[i]
-    u_lo = -math.inf
-    u_hi = math.inf
-    for r in range(n_rows):
-        alpha = SA[i, r]
-        rhs = SG[i, r] - SB[i, r] * x
-        if alpha > _TOL:
-            v = rhs / alpha
-            if v < u_hi:
-                u_hi = v
-        elif alpha < -_TOL:
-            v = rhs / alpha
-            if v > u_lo:
-                u_lo = v
-        elif rhs < -_TOL * (1.0 + abs(SG[i, r])):
-            return 1.0, -1.0
-    # x_{i+1} = x + d2 u must respect the next point's speed bound and controllable set.
-    top = smaller(hi_next, xmax[i + 1])
-    v = (top - x) / d2
-    if v < u_hi:
-        u_hi = v
-    v = (larger(lo_next, 0.0) - x) / d2
-    if v > u_lo:
-        u_lo = v
-    return u_lo, u_hi
+    """``segment_u_interval`` over the first ``n_rows`` rows of segment i only, with the slopes
+    d u / d x of the binding bounds (``_largest_controllable``'s Newton steps; unused, LLVM
+    drops them from the other callers, which it inlines this into).
 
-
-@njit(**KERNEL)
-def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
-    """Admissible u on segment i when ``x_i = x`` and ``x_{i+1}`` must lie in [lo_next, hi_next].
-
-    Args:
-        SA, SB, SG: the segment's limit rows ``SA u + SB x_i <= SG`` (x at the start of the
-            segment; samples inside it are already folded in), Shape (N, R) each.
-        xmax: speed-squared bound per grid point (m²/s²), Shape (N + 1,).
-        delta: segment lengths (m), Shape (N,).
-
-    Returns:
-        ``(u_lo, u_hi)`` in m/s²; empty when ``u_lo > u_hi``.
-    """
-    return _u_bounds(SA, SB, SG, SA.shape[1], xmax, delta, i, x, lo_next, hi_next)
-
-
-@njit(**KERNEL, forceinline=True)
-def _feasible(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
-    u_lo, u_hi = _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next)
-    return u_lo <= u_hi + _TOL * (1.0 + abs(u_hi))
-
-
-@njit(**INLINED)
-def _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next):
-    """``_u_bounds`` (same arithmetic) plus the slopes d u / d x of the binding bounds.
-
-    Returns ``(u_lo, u_hi, slope_lo, slope_hi, ok)``; ``ok`` is False when a row without u
-    rejects x.
+    Returns ``(u_lo, u_hi, slope_lo, slope_hi, ok)``; ``ok`` is False (and the interval
+    ``(1, −1)``, empty) when a row without u rejects x.
     """
     d2 = 2.0 * delta[i]
     u_lo = -math.inf
@@ -109,12 +59,13 @@ def _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next):
                 s_lo = -SB[i, r] / alpha
         elif rhs < -_TOL * (1.0 + abs(SG[i, r])):
             return 1.0, -1.0, 0.0, 0.0, False
+    # x_{i+1} = x + d2 u must respect the next point's speed bound and controllable set.
     top = smaller(hi_next, xmax[i + 1])
     v = (top - x) / d2
     if v < u_hi:
         u_hi = v
         s_hi = -1.0 / d2
-    v = (0.0 - x) / d2
+    v = (larger(lo_next, 0.0) - x) / d2
     if v > u_lo:
         u_lo = v
         s_lo = -1.0 / d2
@@ -122,6 +73,29 @@ def _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next):
 
 
 @njit(**KERNEL)
+def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
+    """Admissible u on segment i when ``x_i = x`` and ``x_{i+1}`` must lie in [lo_next, hi_next].
+
+    Args:
+        SA, SB, SG: the segment's limit rows ``SA u + SB x_i <= SG`` (x at the start of the
+            segment; samples inside it are already folded in), Shape (N, R) each.
+        xmax: speed-squared bound per grid point (m²/s²), Shape (N + 1,).
+        delta: segment lengths (m), Shape (N,).
+
+    Returns:
+        ``(u_lo, u_hi)`` in m/s²; empty when ``u_lo > u_hi``.
+    """
+    bounds = _u_bounds(SA, SB, SG, SA.shape[1], xmax, delta, i, x, lo_next, hi_next)
+    return bounds[0], bounds[1]
+
+
+@njit(**INLINED)
+def _feasible(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
+    bounds = _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next)
+    return bounds[0] <= bounds[1] + _TOL * (1.0 + abs(bounds[1]))
+
+
+@njit(**INNER)
 def _largest_controllable(SA, SB, SG, n_rows, xmax, delta, i, top, hi_next):
     """Largest x in [0, top] with an admissible u on segment i (x = 0 known admissible).
 
@@ -134,7 +108,7 @@ def _largest_controllable(SA, SB, SG, n_rows, xmax, delta, i, top, hi_next):
     """
     x = top
     for _ in range(2 * n_rows + 8):
-        u_lo, u_hi, s_lo, s_hi, ok = _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next)
+        u_lo, u_hi, s_lo, s_hi, ok = _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, 0.0, hi_next)
         if not ok:
             break
         if u_lo <= u_hi + _TOL * (1.0 + abs(u_hi)):
@@ -162,8 +136,10 @@ def _largest_controllable(SA, SB, SG, n_rows, xmax, delta, i, top, hi_next):
 
 
 @njit(**KERNEL)
-def controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi_out):
-    """Backward pass over the first ``n_rows[i]`` rows of each segment i.
+def passes(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi, x_out, u_out, backward, forward):
+    """The backward pass (``backward``), then the forward pass (``forward``), over the first
+    ``n_rows[i]`` rows of each segment i: one kernel for both, so that a fresh install
+    compiles what they share once (``solve`` runs both, the tests each alone).
 
     Args:
         SA, SB, SG: segment rows, Shape (N, R); n_rows: how many of them take part per
@@ -176,25 +152,53 @@ def controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, 
             only in the segments with ``dirty[i]`` (rows, or xmax at either end), Shape (N,):
             a clean segment whose successor's set is unchanged keeps its set (it is the same
             function of the same numbers).
-
-    Writes ``hi_out`` (Shape (N + 1,)); the controllable set at point i is ``[0, hi_out[i]]``.
+        hi: the controllable sets ``[0, hi[i]]``, Shape (N + 1,): written by the backward
+            pass, read by the forward one.
+        x_out, u_out: written by the forward pass from rest, the largest admissible u per
+            segment that stays controllable: x (Shape (N + 1,), m²/s²), u (Shape (N,), m/s²).
 
     Returns:
-        -1 when every set is non-empty, else the index of the first (from the end) empty set.
+        -1 when every set is non-empty (or the backward pass did not run), else the index of
+        the first (from the end) empty set (and the forward pass does not run).
     """
     n = SA.shape[0] + 1
-    hi_out[n - 1] = 0.0
-    for i in range(n - 2, -1, -1):
-        nxt = hi_out[i + 1]
-        if not dirty[i] and nxt == prev[i + 1]:
-            hi_out[i] = prev[i]
-            continue
-        cnt = n_rows[i]
-        if not _feasible(SA, SB, SG, cnt, xmax, delta, i, 0.0, 0.0, nxt):
-            return i
-        top = smaller(smaller(xmax[i], X_CAP), hint[i])
-        hi_out[i] = _largest_controllable(SA, SB, SG, cnt, xmax, delta, i, top, nxt)
+    if backward:
+        hi[n - 1] = 0.0
+        for i in range(n - 2, -1, -1):
+            nxt = hi[i + 1]
+            if not dirty[i] and nxt == prev[i + 1]:
+                hi[i] = prev[i]
+                continue
+            cnt = n_rows[i]
+            if not _feasible(SA, SB, SG, cnt, xmax, delta, i, 0.0, 0.0, nxt):
+                return i
+            top = smaller(smaller(xmax[i], X_CAP), hint[i])
+            hi[i] = _largest_controllable(SA, SB, SG, cnt, xmax, delta, i, top, nxt)
+    if forward:
+        x_out[0] = 0.0
+        for i in range(n - 1):
+            x = x_out[i]
+            bounds = _u_bounds(SA, SB, SG, n_rows[i], xmax, delta, i, x, 0.0, hi[i + 1])
+            u = bounds[1] if bounds[1] >= bounds[0] else bounds[0]
+            nxt = x + 2.0 * delta[i] * u
+            # Rounding must not leave the controllable set nor make x negative.
+            if nxt > hi[i + 1]:
+                nxt = hi[i + 1]
+            if nxt < 0.0:
+                nxt = 0.0
+            u_out[i] = (nxt - x) / (2.0 * delta[i])
+            x_out[i + 1] = nxt
     return -1
+
+
+@njit(**KERNEL)
+def controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi_out):
+    """``passes``' backward pass alone: writes ``hi_out`` (Shape (N + 1,)), the controllable
+    set at point i is ``[0, hi_out[i]]``; returns as ``passes``."""
+    none = np.empty(0)
+    return passes(
+        SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi_out, none, none, True, False
+    )
 
 
 @njit(**KERNEL)
@@ -235,21 +239,10 @@ def controllable_sets_hinted(SA, SB, SG, xmax, delta, hint, hi_out):
 
 @njit(**KERNEL)
 def greedy_forward_active(SA, SB, SG, n_rows, xmax, delta, hi, x_out, u_out):
-    """``greedy_forward`` over the first ``n_rows[i]`` rows of each segment i."""
-    n = SA.shape[0] + 1
-    x_out[0] = 0.0
-    for i in range(n - 1):
-        x = x_out[i]
-        u_lo, u_hi = _u_bounds(SA, SB, SG, n_rows[i], xmax, delta, i, x, 0.0, hi[i + 1])
-        u = u_hi if u_hi >= u_lo else u_lo
-        nxt = x + 2.0 * delta[i] * u
-        # Rounding must not leave the controllable set nor make x negative.
-        if nxt > hi[i + 1]:
-            nxt = hi[i + 1]
-        if nxt < 0.0:
-            nxt = 0.0
-        u_out[i] = (nxt - x) / (2.0 * delta[i])
-        x_out[i + 1] = nxt
+    """``passes``' forward pass alone (``greedy_forward`` over the first ``n_rows[i]`` rows of
+    each segment i)."""
+    none = np.empty(0, np.bool_)
+    passes(SA, SB, SG, n_rows, xmax, delta, hi, hi, none, hi, x_out, u_out, False, True)
 
 
 @njit(**KERNEL)
@@ -344,13 +337,12 @@ def solve(
     # Without ``reuse`` every segment is dirty (``controllable_sets_active``): one kernel to
     # compile on a fresh install either way.
     prev, dirty = (hint, np.ones(n - 1, np.bool_)) if reuse is None else reuse
-    failed = controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi)
     x = np.zeros(n)
     u = np.zeros(n - 1)
-    if failed >= 0:
-        return x, u, hi, int(failed)
-    greedy_forward_active(SA, SB, SG, n_rows, xmax, delta, hi, x, u)
-    return x, u, hi, -1
+    # Both passes in one call; after a failed backward pass the forward one does not run (x
+    # and u stay zeros).
+    failed = passes(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi, x, u, True, True)
+    return x, u, hi, int(failed)
 
 
 @njit(**KERNEL, forceinline=True)

@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dynamics import Vehicle
+from dynamics.jit import python_twin
 from dynamics.limits import force_limits, max_acceleration, wheel_rim_speed_coefficients
 from dynamics.model import inverse_dynamics_batch
 from dynamics.payload import OperatingLimits
@@ -180,12 +181,12 @@ def test_compiled_kernels_match_their_python_twins():
     A, B, G = _grid_segment_rows(setup, G, None)
     hi_c, hi_p = np.zeros(s.size), np.zeros(s.size)
     assert reachability.controllable_sets(A, B, G, xmax, delta, hi_c) == -1
-    assert reachability.controllable_sets.py_func(A, B, G, xmax, delta, hi_p) == -1
+    assert python_twin(reachability.controllable_sets)(A, B, G, xmax, delta, hi_p) == -1
     np.testing.assert_allclose(hi_c, hi_p, rtol=1e-12)
     x_c, u_c = np.zeros(s.size), np.zeros(s.size - 1)
     x_p, u_p = np.zeros(s.size), np.zeros(s.size - 1)
     reachability.greedy_forward(A, B, G, xmax, delta, hi_c, x_c, u_c)
-    reachability.greedy_forward.py_func(A, B, G, xmax, delta, hi_p, x_p, u_p)
+    python_twin(reachability.greedy_forward)(A, B, G, xmax, delta, hi_p, x_p, u_p)
     np.testing.assert_allclose(x_c, x_p, rtol=1e-12, atol=1e-12)
     # The controllable set's upper end is never below the forward profile (it is reachable).
     assert np.all(x_c <= hi_c + 1e-12)
@@ -467,7 +468,6 @@ def test_lazy_profile_is_the_grid_only_one_where_that_is_dense_admissible():
 def test_the_shaped_states_bisection_is_numpys_right_searchsorted(values, t):
     """``profile._count_not_above`` (the shaped states' own search) against numpy, ties (equal
     grid times) and a NaN time included; the kernel calls it compiled, here its twin runs."""
-    from dynamics.jit import python_twin
     from planner.speed.profile import _count_not_above
 
     pt = np.sort(np.asarray(values, float))

@@ -10,6 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from dynamics import Vehicle
+from dynamics.jit import python_twin
 from dynamics.limits import force_limits
 from planner.path.analytic_paths import ArcPath
 from planner.path.heading import make_heading
@@ -40,7 +41,7 @@ def test_hint_from_a_looser_problem_gives_the_same_sets():
     assert np.all(plain <= hint + 1e-9)
     for kernel in (
         reachability.controllable_sets_hinted,
-        reachability.controllable_sets_hinted.py_func,
+        python_twin(reachability.controllable_sets_hinted),
     ):
         hinted = np.zeros_like(hint)
         assert kernel(*tight, hint, hinted) == -1
@@ -232,7 +233,7 @@ def test_reused_sets_and_the_dense_check_match_their_twins():
     reachability.controllable_sets(SA, SB, tighter, xmax, delta, fresh)
     for kernel in (
         reachability.controllable_sets_reuse,
-        reachability.controllable_sets_reuse.py_func,
+        python_twin(reachability.controllable_sets_reuse),
     ):
         out = np.zeros_like(prev)
         assert kernel(SA, SB, tighter, n_rows, xmax, delta, prev, prev, dirty, out) == -1
