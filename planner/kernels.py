@@ -87,7 +87,6 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
         (_power_table, (f1, f2, i, f, f1, f1)),
         (inverse_dynamics_batch_kernel, (f1, f1, f1, f2, f, f2)),
         (arc_differentials, (f1, f1, i, f2, f2, f2)),
-        (pr._rim_kernel, (f1, f2, f1, f2, f2)),
         (ra.limit_rows_at, (parts, lim, i1, f2, f2, f2)),
         (ra.passes, (f2, f2, f2, i1, f1, f1, f1, f1, b1, f1, f1, f1, nt.boolean, nt.boolean)),
         (_band_kernel, (f2, f2, f1, f, f, f, i)),

@@ -44,7 +44,7 @@ from dynamics.jit import INLINED, INNER, KERNEL
 from dynamics.limits import ForceLimits, force_limits, wheel_rim_speed_coefficients
 from dynamics.model import inverse_dynamics_batch
 from dynamics.reference import Reference
-from dynamics.vehicle import WHEEL_ANGLES_RAD, Vehicle
+from dynamics.vehicle import Vehicle
 from planner.kernels import larger, smaller
 from planner.path.heading import ArcLengthPath, Heading
 from planner.path.path_cache import CachedPath
@@ -681,23 +681,6 @@ def _sparse_rows(lim: ForceLimits) -> tuple[np.ndarray, ...]:
     return cols.astype(np.int64), coefs, nnz.astype(np.int64), np.asarray(lim.bound, float)
 
 
-@njit(**KERNEL)
-def _rim_kernel(q3, d1, dq3, contact, out):
-    """``dynamics.limits.wheel_rim_speed_coefficients`` compiled (the same expressions): rim
-    speed of each wheel per unit ṡ for yaw q3 (P,), velocity d1 = dS/ds (P, 2), yaw rate
-    dq3 = dq3/ds (P,) and body contact points (3, 2); writes out, Shape (P, 3)."""
-    for k in range(q3.shape[0]):
-        c = math.cos(q3[k])
-        s = math.sin(q3[k])
-        for i in range(3):
-            ang = q3[k] + WHEEL_ANGLES_RAD[i]
-            dx = c * contact[i, 0] - s * contact[i, 1]
-            dy = s * contact[i, 0] + c * contact[i, 1]
-            vx = d1[k, 0] - dq3[k] * dy
-            vy = d1[k, 1] + dq3[k] * dx
-            out[k, i] = vx * -math.sin(ang) + vy * math.cos(ang)
-
-
 class _EvaluatedOnce:
     """A path's differentials at one array of arc lengths, evaluated once and kept only as long
     as this object (``CachedPath`` would keep the dense samples' for the path's life; nothing
@@ -805,8 +788,9 @@ def _parts_at(
     fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
     fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
     fc, zc = _static_parts(vehicle, q, n_laws, probe)
-    rim = np.empty((q.size, 3))
-    _rim_kernel(q, d1, dq, np.ascontiguousarray(vehicle.contact_points_body, float), rim)
+    # numpy, the same numbers as a compiled form of it: that one cost a fresh install 0.2 s of
+    # compiling against 5 ms more of an example plan here.
+    rim = wheel_rim_speed_coefficients(vehicle, q, d1, dq)
     return fa, za, fb, zb, fc, zc, rim
 
 
