@@ -79,6 +79,14 @@ R_POWER = 31
 R_BURDEN = 32  # 32..33
 N_REC = 34
 
+# ``_run_lane`` builds a recorded row as one tuple of runs of its loop's tuples (the state up
+# to the burden: pose then velocity; the plant outputs up to the slips: vertical then drive
+# forces; the slips and the spring), in this order.
+_ROW_STARTS = (R_POSE, R_VEL, R_ACC, R_ACC_DES, R_ACC_DEF, R_VERT, R_DRIVE, R_CMD, R_SLIP, R_SPRING)
+_RUN_ENDS = (S_X, S_VX, S_BX, A_VERTICAL, A_DRIVE, A_SLIP, A_SPRING, N_AUX)
+if _ROW_STARTS != (1, 4, 7, 10, 13, 16, 19, 22, 25, 28) or _RUN_ENDS != (0, 3, 6, 0, 3, 6, 9, 10):
+    raise ImportError("dynamics.simulate: the recorded row's layout no longer matches _run_lane")
+
 # Entries of a lane's summary vector.
 SM_SUM_SQ_POS = 0
 SM_MAX_POS = 1
@@ -348,23 +356,13 @@ def _run_lane(
             stopping = True
             breach_stop = 1.0
         if (n % record_every == 0 or stopping) and n_rec < rec.shape[0]:
-            rec[n_rec, R_T] = t
-            for j in range(3):
-                rec[n_rec, R_POSE + j] = state[S_X + j]
-                rec[n_rec, R_VEL + j] = state[S_VX + j]
-                rec[n_rec, R_ACC + j] = r_obs[j]
-                rec[n_rec, R_ACC_DES + j] = r_des[j]
-                rec[n_rec, R_ACC_DEF + j] = r_def[j]
-                rec[n_rec, R_VERT + j] = aux[A_VERTICAL + j]
-                rec[n_rec, R_DRIVE + j] = aux[A_DRIVE + j]
-                rec[n_rec, R_CMD + j] = command[j]
-                rec[n_rec, R_SLIP + j] = aux[A_SLIP + j]
-            rec[n_rec, R_SPRING] = aux[A_SPRING]
-            rec[n_rec, R_PERR] = perr
-            rec[n_rec, R_OERR] = oerr
-            rec[n_rec, R_POWER] = power
-            rec[n_rec, R_BURDEN] = state[S_BX]
-            rec[n_rec, R_BURDEN + 1] = state[S_BY]
+            # The row as one tuple in the R_* order (checked at import), stored by a loop.
+            row = (
+                (t,) + state[S_X:S_BX] + r_obs + r_des + r_def + aux[A_VERTICAL:A_SLIP] + command
+                + aux[A_SLIP:N_AUX] + (perr, oerr, power, state[S_BX], state[S_BY])
+            )  # fmt: skip
+            for j in range(N_REC):
+                rec[n_rec, j] = row[j]
             n_rec += 1
         summ[SM_STEPS] += 1.0
         if stopping:
