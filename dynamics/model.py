@@ -178,8 +178,22 @@ def inverse_dynamics_batch(
         gravity: include g (set False to get the motion-only, linear part).
 
     Returns:
-        drive (N, 3) in N along f_A, f_B, f_C and vertical (N, 3) in N.
+        drive (N, 3) in N along f_A, f_B, f_C and vertical (N, 3) in N: the column blocks of
+        ``inverse_dynamics_rows``.
     """
+    out = inverse_dynamics_rows(vehicle, q3, q3dot, accel, gravity)
+    return out[:, :3], out[:, 3:]
+
+
+def inverse_dynamics_rows(
+    vehicle: Vehicle,
+    q3: np.ndarray,
+    q3dot: np.ndarray,
+    accel: np.ndarray,
+    gravity: bool = True,
+) -> np.ndarray:
+    """``inverse_dynamics_batch``'s forces as one array: (F_f,A, F_f,B, F_f,C, F_z,A, F_z,B,
+    F_z,C) in N per state, Shape (N, 6), a fresh C array (arguments as there)."""
     q3 = np.asarray(q3, dtype=float).reshape(-1)
     n = q3.shape[0]
     q3dot = _finite_array("q3dot", np.broadcast_to(np.asarray(q3dot, dtype=float), (n,)), (n,))
@@ -197,7 +211,7 @@ def inverse_dynamics_batch(
         1.0 if gravity else 0.0,
         out,
     )
-    return out[:, :3], out[:, 3:]
+    return out
 
 
 def realized_motion(

@@ -70,9 +70,8 @@ def ahead_kernels() -> list[tuple[object, tuple]]:
 
     f, i = nt.float64, nt.int64
     f1, f2, i1, b1 = nt.float64[::1], nt.float64[:, ::1], nt.int64[::1], nt.boolean[::1]
-    # Eq. (1)'s parts are column blocks of one array (the static ones a read-only broadcast).
-    view, shared = nt.Array(f, 2, "A"), nt.Array(f, 2, "A", readonly=True)
-    parts = nt.Tuple((view, view, view, view, shared, shared))
+    # Eq. (1)'s parts (a, b, c), the static one read-only (shared by the points of a law).
+    parts = nt.Tuple((f2, f2, nt.Array(f, 2, "C", readonly=True)))
     lim = nt.Tuple((nt.int64[:, ::1], f2, i1, f1))
     return [
         (_nearest, (f2, f1, f, i, i, i1, i1, f2)),

@@ -42,7 +42,7 @@ from numba import njit
 
 from dynamics.jit import INLINED, INNER, KERNEL
 from dynamics.limits import ForceLimits, force_limits, wheel_rim_speed_coefficients
-from dynamics.model import inverse_dynamics_batch
+from dynamics.model import inverse_dynamics_batch, inverse_dynamics_rows
 from dynamics.reference import Reference
 from dynamics.vehicle import Vehicle
 from planner.kernels import larger, smaller
@@ -598,7 +598,7 @@ class _Setup:
         s_dense: (M,); bend: the share of the second difference each sample keeps
             (``bend_shares``), (M,); parts: eq. (1)'s parts at the P distinct sample arc
             lengths (segment k's sample q is point k (q − 1) + q),
-            ``reachability.limit_row``'s form, (P, 3) each;
+            ``reachability.limit_row``'s form, (P, 6) each;
         rows: the limits in ``reachability.limit_row``'s form; off: 2 (s_k − s_i) per sample;
         peak2: squared rim coefficient bound per sample, (N, q). A sample's rows are made
             from these when they join the LP (a few per segment), not kept for all M m.
@@ -728,11 +728,9 @@ class _EvaluatedOnce:
         return inner.position(s) if self._mine(s) is not None else self._path.position(s)
 
 
-def _static_parts(
-    vehicle: Vehicle, q: np.ndarray, n_laws: int, probe: slice
-) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (1)'s static part (drive, vertical), Shape (H P, 3) each, read-only, at the yaws q
-    (H P,) of H laws (law h's at rows h P onwards).
+def _static_parts(vehicle: Vehicle, q: np.ndarray, n_laws: int, probe: slice) -> np.ndarray:
+    """Eq. (1)'s static part (drive then vertical columns), Shape (H P, 6), read-only, at the
+    yaws q (H P,) of H laws (law h's at rows h P onwards).
 
     Standing still, the wheel loads depend on the yaw only through a rotation of the whole
     problem, so they are the same at every yaw: evaluated at each law's probe yaws (one kernel
@@ -761,7 +759,7 @@ def _static_parts(
         )
     static = static.reshape(-1, 6)
     static.flags.writeable = False
-    return static[:, :3], static[:, 3:]
+    return static
 
 
 def _parts_at(
@@ -771,10 +769,11 @@ def _parts_at(
     at: np.ndarray,
     probe: slice,
 ) -> tuple[np.ndarray, ...]:
-    """Eq. (1)'s s̈, ṡ² and static parts (``force_coefficients``'s a, b, c as drive and
-    vertical blocks: fa, za, fb, zb, fc, zc) and the rim-speed coefficients of each yaw law
-    at arc lengths ``at`` (P,), law h's at rows h P onwards, Shape (H P, 3) each; ``probe``:
-    the points of a law that check ``_static_parts``.
+    """Eq. (1)'s s̈, ṡ² and static parts (``force_coefficients``'s a, b, c, drive then
+    vertical columns), Shape (H P, 6) each, and the rim-speed coefficients, Shape (H P, 3), of
+    each yaw law at arc lengths ``at`` (P,), law h's at rows h P onwards; ``probe``: the
+    points of a law that check ``_static_parts``. Three blocks of six columns, not six of
+    three: the kernels reading them index one array per part (fewer statements to compile).
 
     The path's differentials are evaluated once for all laws (on a ``CachedPath``, its memo
     keeps the grid's, which every law the heading search compares on this grid shares)."""
@@ -785,13 +784,13 @@ def _parts_at(
     d1 = np.tile(path.derivative(at, 1), (n_laws, 1))
     d2 = np.tile(path.derivative(at, 2), (n_laws, 1))
     zero = np.zeros(q.size)
-    fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
-    fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
-    fc, zc = _static_parts(vehicle, q, n_laws, probe)
+    a = inverse_dynamics_rows(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
+    b = inverse_dynamics_rows(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
+    c = _static_parts(vehicle, q, n_laws, probe)
     # numpy, the same numbers as a compiled form of it: that one cost a fresh install 0.2 s of
     # compiling against 5 ms more of an example plan here.
     rim = wheel_rim_speed_coefficients(vehicle, q, d1, dq)
-    return fa, za, fb, zb, fc, zc, rim
+    return a, b, c, rim
 
 
 def _rim_peaks(rim: np.ndarray, n_seg: int, n_f: int) -> np.ndarray:

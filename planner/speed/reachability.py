@@ -350,14 +350,14 @@ def limit_row(parts, lim, p, r):
     """Row r of ``A u + B x <= S`` at point p: ``(a F_r, b F_r, bound_r − c F_r)``.
 
     Args:
-        parts: eq. (1)'s s̈, ṡ² and static parts as (drive a, vertical a, drive b, vertical b,
-            drive c, vertical c), Shape (P, 3) each (``profile.force_coefficients``' a, b, c).
+        parts: eq. (1)'s s̈, ṡ² and static parts (a, b, c), Shape (P, 6) each, drive then
+            vertical columns (``profile.force_coefficients``' a, b, c).
         lim: the limits ``F w <= bound`` by the nonzero entries of each row of F (m, 6):
             (columns (m, K) int, values (m, K), counts (m,) int, bound (m,)); most limit rows
             touch one or two of the six forces. The sums run in ascending column order, so
             they equal the dense products (whose zero terms add nothing).
     """
-    fa, za, fb, zb, fc, zc = parts
+    fa, fb, fc = parts
     cols, coefs, nnz, bound = lim
     acc_a = 0.0
     acc_b = 0.0
@@ -365,14 +365,9 @@ def limit_row(parts, lim, p, r):
     for t in range(nnz[r]):
         j = cols[r, t]
         f = coefs[r, t]
-        if j < 3:
-            acc_a += fa[p, j] * f
-            acc_b += fb[p, j] * f
-            acc_c += fc[p, j] * f
-        else:
-            acc_a += za[p, j - 3] * f
-            acc_b += zb[p, j - 3] * f
-            acc_c += zc[p, j - 3] * f
+        acc_a += fa[p, j] * f
+        acc_b += fb[p, j] * f
+        acc_c += fc[p, j] * f
     return acc_a, acc_b, bound[r] - acc_c
 
 
@@ -415,7 +410,7 @@ def dense_check(
     Returns:
         ``(failing samples and speed intervals, smallest force slack in N, entries written)``.
     """
-    fa, za, fb, zb, fc, zc = parts
+    fa, fb, fc = parts
     cols, coefs, nnz, bound = lim
     n_seg = u.shape[0]
     m = cols.shape[0]
@@ -441,9 +436,8 @@ def dense_check(
             rim_need[q] = 0.0
             # The wheel forces beyond τ-scaled static load: w = τ c + a u + b x.
             t = tau_d[i]
-            for j in range(3):
+            for j in range(6):
                 w[j] = t * fc[p, j] + fa[p, j] * uk + fb[p, j] * xq
-                w[3 + j] = t * zc[p, j] + za[p, j] * uk + zb[p, j] * xq
             for r in range(m):
                 acc = 0.0
                 for e in range(nnz[r]):

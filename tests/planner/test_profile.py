@@ -637,10 +637,10 @@ def test_parts_of_many_laws_are_each_laws_own_parts_and_the_coefficients():
         for got, want in zip(stacked, own, strict=True):
             assert np.array_equal(got[h * n : (h + 1) * n], want)
         co = force_coefficients(arc, law, SEED, s)
-        fa, za, fb, zb, fc, zc = own[:-1]
-        np.testing.assert_allclose(np.hstack([fa, za]), co.a, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(np.hstack([fb, zb]), co.b, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(np.hstack([fc, zc]), co.c, rtol=1e-12, atol=1e-9)
+        a, b, c = own[:-1]
+        np.testing.assert_allclose(a, co.a, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(b, co.b, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(c, co.c, rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(own[-1], co.rim, rtol=1e-9, atol=1e-12)
 
 

@@ -81,7 +81,7 @@ def _row_state(seed: int):
     rng = np.random.default_rng(seed)
     n_seg, n_f = 6, 4
     n_pts = n_seg * (n_f - 1) + 1
-    parts = tuple(rng.normal(0.0, 20.0, (n_pts, 3)) for _ in range(6))
+    parts = tuple(rng.normal(0.0, 20.0, (n_pts, 6)) for _ in range(3))
     lim = force_limits(SEED)
     off = np.tile(np.linspace(0.0, 0.2, n_f), n_seg)
     tau_d = rng.uniform(0.3, 1.0, n_seg * n_f)
@@ -91,13 +91,13 @@ def _row_state(seed: int):
 
 def _reference_rows(parts, lim, off, tau_d, dxmax, n_f):
     """(A, B, bound) of every row by segment, Shape (N, n_f (m + 1)), from the dense products."""
-    fa, za, fb, zb, fc, zc = parts
+    fa, fb, fc = parts
     F = lim.matrix
     n_seg = off.size // n_f
     p = (np.arange(n_seg)[:, None] * (n_f - 1) + np.arange(n_f)[None, :]).reshape(-1)
-    a = np.hstack([fa, za])[p] @ F.T
-    b = np.hstack([fb, zb])[p] @ F.T
-    c = lim.bound - np.hstack([fc, zc])[p] @ F.T
+    a = fa[p] @ F.T
+    b = fb[p] @ F.T
+    c = lim.bound - fc[p] @ F.T
     A = np.concatenate([a + off[:, None] * b, off[:, None]], axis=1)
     B = np.concatenate([b, np.ones((b.shape[0], 1))], axis=1)
     G = np.concatenate([tau_d[:, None] * c, dxmax[:, None]], axis=1)
@@ -195,7 +195,7 @@ def test_rows_join_at_the_solver_margin_and_are_tightened_after():
 
 def test_limit_row_is_the_dense_product():
     parts, lim, rows, *_ = _row_state(8)
-    w = [np.hstack(parts[i : i + 2]) for i in (0, 2, 4)]
+    w = parts
     want = (w[0] @ lim.matrix.T, w[1] @ lim.matrix.T, lim.bound - w[2] @ lim.matrix.T)
     for p in (0, 5, len(parts[0]) - 1):
         for r in range(lim.matrix.shape[0]):
@@ -278,8 +278,8 @@ def _one_row_slack(profile_of_q, kinks=()):
     e = F[r] / (F[r] @ F[r])  # raises row r's load by 1 N per unit, the least change overall
     q = np.arange(n_f, dtype=float)
     c = static[None, :] + profile_of_q(q)[:, None] * e[None, :]
-    zero = np.zeros((n_f, 3))
-    parts = (zero, zero, zero, zero, c[:, :3].copy(), c[:, 3:].copy())
+    zero = np.zeros((n_f, 6))
+    parts = (zero, zero, c)
     m1 = F.shape[0] + 1
     found = np.zeros((3, n_f * m1))
     bend = bend_shares(q, n_f, tuple(kinks))
