@@ -11,7 +11,8 @@ Every problem here has two variables. Instead of an LP solver per step, the feas
 is an interval obtained by one pass over the rows, and the largest controllable x is found by
 bisection on x (the controllable set is an interval because it is the projection of a convex
 polygon); the bisection keeps its feasible end, so the returned x is always admissible.
-``*.py_func`` are the pure-Python twins used by tests.
+``dynamics.jit.python_twin(kernel)`` is a kernel's pure-Python twin the tests run (its helpers
+have no CPython wrapper, so a kernel's ``py_func`` alone cannot call them).
 """
 
 from __future__ import annotations
