@@ -10,6 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dynamics import Vehicle
+from dynamics.jit import python_twin
 from dynamics.limits import force_limits, max_acceleration, wheel_rim_speed_coefficients
 from dynamics.model import inverse_dynamics_batch
 from dynamics.payload import OperatingLimits
@@ -180,12 +181,12 @@ def test_compiled_kernels_match_their_python_twins():
     A, B, G = _grid_segment_rows(setup, G, None)
     hi_c, hi_p = np.zeros(s.size), np.zeros(s.size)
     assert reachability.controllable_sets(A, B, G, xmax, delta, hi_c) == -1
-    assert reachability.controllable_sets.py_func(A, B, G, xmax, delta, hi_p) == -1
+    assert python_twin(reachability.controllable_sets)(A, B, G, xmax, delta, hi_p) == -1
     np.testing.assert_allclose(hi_c, hi_p, rtol=1e-12)
     x_c, u_c = np.zeros(s.size), np.zeros(s.size - 1)
     x_p, u_p = np.zeros(s.size), np.zeros(s.size - 1)
     reachability.greedy_forward(A, B, G, xmax, delta, hi_c, x_c, u_c)
-    reachability.greedy_forward.py_func(A, B, G, xmax, delta, hi_p, x_p, u_p)
+    python_twin(reachability.greedy_forward)(A, B, G, xmax, delta, hi_p, x_p, u_p)
     np.testing.assert_allclose(x_c, x_p, rtol=1e-12, atol=1e-12)
     # The controllable set's upper end is never below the forward profile (it is reachable).
     assert np.all(x_c <= hi_c + 1e-12)
@@ -329,6 +330,26 @@ def test_dense_rows_are_the_coefficients_times_the_limits():
     assert np.all(st.peak2 >= rim2.max(axis=2) - 1e-12)
 
 
+def test_rim_peaks_keep_each_wheels_square_and_its_bulge():
+    """Per sample, the largest over the wheels of its squared rim coefficient plus a quarter of
+    the largest |second difference| of that square within the segment, sample by sample."""
+    from planner.speed.profile import _rim_peaks
+
+    rng = np.random.default_rng(11)
+    n_seg, n_f = 5, 9
+    rim = rng.normal(0.0, 1.5, (n_seg * (n_f - 1) + 1, 3))
+    got = _rim_peaks(rim, n_seg, n_f)
+    for k in range(n_seg):
+        sq = [[rim[k * (n_f - 1) + q, w] ** 2 for w in range(3)] for q in range(n_f)]
+        bulge = [
+            max(abs(sq[q + 2][w] - 2.0 * sq[q + 1][w] + sq[q][w]) for q in range(n_f - 2)) / 4.0
+            for w in range(3)
+        ]
+        for q in range(n_f):
+            want = max(sq[q][w] + bulge[w] for w in range(3))
+            assert got[k, q] == pytest.approx(want, rel=1e-12)
+
+
 def test_dense_check_recomputes_the_slack_of_every_sample_from_scratch():
     """The check's smallest slack is the smallest slack of eq. (1) evaluated afresh at every
     dense sample for the profile's u and x; the final profile passes its own check."""
@@ -447,7 +468,6 @@ def test_lazy_profile_is_the_grid_only_one_where_that_is_dense_admissible():
 def test_the_shaped_states_bisection_is_numpys_right_searchsorted(values, t):
     """``profile._count_not_above`` (the shaped states' own search) against numpy, ties (equal
     grid times) and a NaN time included; the kernel calls it compiled, here its twin runs."""
-    from dynamics.jit import python_twin
     from planner.speed.profile import _count_not_above
 
     pt = np.sort(np.asarray(values, float))
@@ -617,10 +637,10 @@ def test_parts_of_many_laws_are_each_laws_own_parts_and_the_coefficients():
         for got, want in zip(stacked, own, strict=True):
             assert np.array_equal(got[h * n : (h + 1) * n], want)
         co = force_coefficients(arc, law, SEED, s)
-        fa, za, fb, zb, fc, zc = own[:-1]
-        np.testing.assert_allclose(np.hstack([fa, za]), co.a, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(np.hstack([fb, zb]), co.b, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(np.hstack([fc, zc]), co.c, rtol=1e-12, atol=1e-9)
+        a, b, c = own[:-1]
+        np.testing.assert_allclose(a, co.a, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(b, co.b, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(c, co.c, rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(own[-1], co.rim, rtol=1e-9, atol=1e-12)
 
 
