@@ -390,14 +390,22 @@ def routing_index(graph: nx.Graph, territory: object, vehicle: Vehicle) -> Routi
 
 def _arrivals(wg: nx.Graph) -> dict:
     """``RoutingIndex.arrivals``: per directed edge (end, other), the states (z, end) turning
-    into it and the turn's time (s), z over ``wg.neighbors(end)`` without end and other."""
+    into it and the turn's time (s), z over ``wg.neighbors(end)`` without end and other.
+
+    A self-loop (end == other) has none: ``weight_graph`` prices no turn into a loop and
+    ``line_graph`` has no transition into its state, so a goal on a loop is reached only from a
+    start on the same loop."""
     out: dict = {}
     for u, v in wg.edges:
         for end, other in ((u, v), (v, u)):
-            out[(end, other)] = tuple(
-                ((z, end), turn_time(wg, z, end, other))
-                for z in wg.neighbors(end)
-                if z not in (end, other)
+            out[(end, other)] = (
+                ()
+                if end == other
+                else tuple(
+                    ((z, end), turn_time(wg, z, end, other))
+                    for z in wg.neighbors(end)
+                    if z not in (end, other)
+                )
             )
     return out
 

@@ -867,3 +867,48 @@ def test_attachments_are_the_first_visible_target_of_each_edge(seed):
                 assert {(a.u, a.v): a.row for a in atts} == truth
                 assert [a.distance_m for a in atts] == sorted(a.distance_m for a in atts)
             assert direct == bool(candidates_module._visible(index, *poses[:1], poses[1:], 0.1)[0])
+
+
+def _graph_with_a_loop(loop: bool) -> tuple[nx.Graph, shapely.Polygon]:
+    # a corridor 0 – 1 – 2 along y = 5 and, if asked, a round loop 1 – 1 above node 1
+    geom = shapely.box(0, 0, 20, 10)
+    index = geometry_boundary_index(geom)
+    g = nx.Graph()
+    for n, p in enumerate([(2.0, 5.0), (10.0, 5.0), (18.0, 5.0)]):
+        c = float(exact_boundary_distance(index, np.array([p]))[0])
+        g.add_node(n, pos=p, clearance_m=c, kind="junction")
+    t = np.linspace(0, 2 * np.pi, 13)
+    lines = {
+        (0, 1): np.column_stack([np.linspace(2, 10, 5), np.full(5, 5.0)]),
+        (1, 2): np.column_stack([np.linspace(10, 18, 5), np.full(5, 5.0)]),
+    }
+    if loop:
+        lines[(1, 1)] = np.column_stack([10 + 2 * np.sin(t), 7 - 2 * np.cos(t)])
+    for (u, v), xy in lines.items():
+        c = exact_boundary_distance(index, xy)
+        length = float(np.hypot(*np.diff(xy, axis=0).T).sum())
+        g.add_edge(
+            u, v, polyline=xy, clearance_m=c, length_m=length, min_clearance_m=float(c.min())
+        )
+    return weight_graph(g, VEHICLE), geom
+
+
+def test_a_self_loop_neither_breaks_the_index_nor_changes_routes_past_it():
+    # review finding: the index priced turns into the loop, a turn weight_graph never stores
+    wg, geom = _graph_with_a_loop(loop=True)
+    index = routing_index(wg, geom, VEHICLE)
+    assert index.arrivals[(1, 1)] == ()
+    plain, _ = _graph_with_a_loop(loop=False)
+    start, goal = Pose(3, 5), Pose(17, 5)
+    (with_loop,) = find_candidates(index, geom, start, goal, VEHICLE, k=1, n_attach=1)
+    (without,) = find_candidates(plain, geom, start, goal, VEHICLE, k=1, n_attach=1)
+    assert with_loop.weight_s == without.weight_s
+    np.testing.assert_array_equal(with_loop.points, without.points)
+    # start and goal both nearest the loop (they failed before the index too): routes inside
+    # the room from the start to the goal
+    start, goal = Pose(11.7, 8), Pose(8.3, 8)
+    routes = find_candidates(index, geom, start, goal, VEHICLE, k=3, n_attach=3)
+    assert routes
+    for r in routes:
+        np.testing.assert_array_equal(r.points[[0, -1]], [(11.7, 8), (8.3, 8)])
+        assert shapely.LineString(r.points).covered_by(geom)
