@@ -804,16 +804,29 @@ def _union_of_touching(pieces: list[shapely.Geometry]) -> shapely.Geometry:
     ``union_all``'s cascade of pairwise overlays, each re-noding every vertex merged so far:
     that cascade is ∝ vertices · log(pieces), so the map-wide union of the tiles grew faster
     than the area (x16 → x64 the example: 9x the time for 4x the area), and it was the largest
-    cost of a tile's own assembly. The result is the same polygon, vertex for vertex, on the
-    bench's maps (bench/warehouse_scale.py --only big); GEOS falls back to its own robust
-    noding where a pass fails, as an overlay does.
+    cost of a tile's own assembly.
+
+    The zero buffer is not robust: its noder is not, and where it fails GEOS retries on a
+    coarser grid (1e-5 m at 3e6 m coordinates), which can close a sliver gap between pieces or
+    join parts that only nearly touch. So its result is kept only if it passes two checks an
+    exact union of interior-disjoint pieces passes: every result vertex is an input vertex
+    (their boundaries never cross, so an exact union adds none; a snapped one moves off them:
+    x and y checked apart miss a snap onto another piece's vertex), and its area is
+    the pieces' summed area to 1e-12 (a filled gap adds area; an invalid piece such as a bowtie,
+    whose signed lobes cancel, changes it). Otherwise ``union_all`` (robust overlay) decides;
+    on the bench's maps the checks pass and the result is ``union_all``'s, vertex for vertex.
     """
     parts = polygon_parts(np.asarray(pieces, dtype=object))
-    if not parts:
-        return shapely.Polygon()
-    if len(parts) == 1:
-        return parts[0]
-    return shapely.buffer(shapely.GeometryCollection(parts), 0.0)
+    if len(parts) < 2:
+        return _as_polygonal(parts)
+    pieces_gc = shapely.GeometryCollection(parts)
+    out = shapely.buffer(pieces_gc, 0.0)
+    given, got = shapely.get_coordinates(pieces_gc), shapely.get_coordinates(out)
+    total = float(shapely.area(parts).sum())
+    exact = abs(out.area - total) <= 1e-12 * total and bool(
+        np.isin(got[:, 0] + 1j * got[:, 1], given[:, 0] + 1j * given[:, 1]).all()
+    )
+    return out if exact else shapely.union_all(parts)
 
 
 def _as_polygonal(geometry: shapely.Geometry) -> shapely.Polygon | shapely.MultiPolygon:

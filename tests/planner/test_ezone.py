@@ -454,6 +454,50 @@ def test_union_of_touching_cells_and_curves(seed) -> None:
     assert got.is_valid
     assert shapely.symmetric_difference(got, want).area < 1e-12
     assert got.area == pytest.approx(want.area, rel=1e-12, abs=1e-12)
+    assert shapely.get_num_geometries(got) == shapely.get_num_geometries(want)
+
+
+def _jittered_pieces(seed: int, offset_m: float) -> list[shapely.Geometry]:
+    # three label regions of an n × n grid of 0.37 m cells at ``offset_m``, their vertices moved
+    # by ~1e-16 relative (as computed intersection points are): near-shared seams
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 9))
+    jitter = 10.0 ** rng.uniform(-16, -12) * max(offset_m, 1.0)
+    xs = np.arange(n + 1) * 0.37 + offset_m
+    pts = np.stack(np.meshgrid(xs, xs), -1) + rng.normal(0, jitter, (n + 1, n + 1, 2))
+    labels = rng.integers(0, 3, (n, n))
+    pieces = []
+    for lab in range(3):
+        cells = [
+            shapely.Polygon(
+                [
+                    p + rng.normal(0, jitter, 2) * (rng.random() < 0.5)
+                    for p in (pts[i, j], pts[i, j + 1], pts[i + 1, j + 1], pts[i + 1, j])
+                ]
+            )
+            for i in range(n)
+            for j in range(n)
+            if labels[i, j] == lab
+        ]
+        if cells:
+            pieces.append(shapely.make_valid(shapely.union_all(cells)))
+    return pieces
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0.0, 1e3, 3e6]))
+def test_union_of_touching_is_conservative_at_large_coordinates(seed, offset_m) -> None:
+    """Review finding: the zero buffer's reduced-precision retry at 3e6 m filled sliver gaps
+    (0.58 m × 5e-4 m) and joined parts. The union stays inside the pieces' (robust) union and
+    has its part count."""
+    from planner.space.ezone import _union_of_touching
+
+    pieces = _jittered_pieces(seed, offset_m)
+    got = _union_of_touching(pieces)
+    want = shapely.union_all(pieces)
+    assert got.is_valid
+    assert shapely.difference(got, want).area <= 1e-12 * want.area
+    assert shapely.get_num_geometries(got) == shapely.get_num_geometries(want)
 
 
 @settings(max_examples=25, deadline=None)
