@@ -269,10 +269,16 @@ def polygons_to_mask(
 
 
 def polygon_parts(geometry: shapely.Geometry) -> list[shapely.Polygon]:
-    """The polygons of a Polygon / MultiPolygon / collection (empty parts dropped)."""
+    """The polygons of a Polygon / MultiPolygon / collection, or an array of them, at any depth
+    of nesting (empty parts and non-polygonal ones dropped)."""
     parts = shapely.get_parts(geometry)
     # vectorised: a level piece of a large map has thousands of parts (Python tests ~2 µs each)
-    keep = (shapely.get_type_id(parts) == shapely.GeometryType.POLYGON) & ~shapely.is_empty(parts)
+    kind = shapely.get_type_id(parts)
+    while (nested := kind >= shapely.GeometryType.MULTIPOINT).any():
+        # a collection holding a MultiPolygon or another collection: flatten one level more
+        parts = np.concatenate([parts[~nested], shapely.get_parts(parts[nested])])
+        kind = shapely.get_type_id(parts)
+    keep = (kind == shapely.GeometryType.POLYGON) & ~shapely.is_empty(parts)
     return list(parts[keep])
 
 

@@ -798,7 +798,10 @@ def _tile_territory(
 
 def _union_of_touching(pieces: list[shapely.Geometry]) -> shapely.Geometry:
     """The union of polygonal ``pieces`` whose interiors are disjoint (they meet along edges:
-    the level pieces of a tile, the tiles' territories).
+    the level pieces of a tile, the tiles' territories). Contract: each piece is a valid
+    polygonal geometry or a collection of them (nested collections are flattened; line and
+    point parts, as an intersection gives, are dropped); an invalid one fails the area check
+    below and ``union_all`` raises on it.
 
     One noding pass over all of them (a zero buffer of their collection) instead of
     ``union_all``'s cascade of pairwise overlays, each re-noding every vertex merged so far:

@@ -500,6 +500,24 @@ def test_union_of_touching_is_conservative_at_large_coordinates(seed, offset_m) 
     assert shapely.get_num_geometries(got) == shapely.get_num_geometries(want)
 
 
+def test_union_of_touching_flattens_nested_collections_and_refuses_a_bowtie() -> None:
+    """Review finding: a nested collection lost its polygons; an invalid bowtie was kept as one
+    lobe where union_all raises."""
+    from planner.space.ezone import _union_of_touching
+
+    a, b, c = shapely.box(0, 0, 1, 1), shapely.box(1, 0, 2, 1), shapely.box(2, 0, 3, 1)
+    nested = shapely.GeometryCollection(
+        [shapely.GeometryCollection([shapely.MultiPolygon([a])]), b]
+    )
+    got = _union_of_touching([nested, c])
+    assert shapely.equals(got, shapely.box(0, 0, 3, 1))
+    bowtie = shapely.Polygon([(0, 0), (1, 1), (1, 0), (0, 1)])
+    with pytest.raises(shapely.errors.GEOSException):
+        shapely.union_all([bowtie, b])
+    with pytest.raises(shapely.errors.GEOSException):
+        _union_of_touching([bowtie, b])
+
+
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_nodes_in_by_blocks_equals_one_map_wide_test(seed) -> None:
