@@ -579,8 +579,12 @@ def _nodes_in(geometry: shapely.Geometry, x: np.ndarray, y: np.ndarray) -> np.nd
     if not parts:
         return np.zeros((ny, nx), dtype=bool)
     if ny <= TILE_CELLS and nx <= TILE_CELLS:
-        shapely.prepare(geometry)
-        return shapely.intersects_xy(geometry, *np.meshgrid(x, y))
+        # the parts are copies: preparing the caller's geometry (a shared Map's cached free
+        # space), as intersects_xy on it would, writes into it, and GEOS prepared geometries
+        # are not thread-safe (GEOS#825)
+        local = _as_polygonal(parts)
+        shapely.prepare(local)
+        return shapely.intersects_xy(local, *np.meshgrid(x, y))
     rings, part_of = shapely.get_rings(parts, return_index=True)
     bounds = shapely.bounds(rings)
     out = np.zeros((ny, nx), dtype=bool)

@@ -546,3 +546,18 @@ def test_nodes_in_by_blocks_equals_one_map_wide_test(seed) -> None:
         got = ezone._nodes_in(free, x, y)
     np.testing.assert_array_equal(got, want)
     assert want.any() and not want.all()
+
+
+def test_nodes_in_does_not_prepare_its_argument() -> None:
+    """Review finding: the small-grid path prepared the caller's geometry (a shared Map's cached
+    free space; GEOS prepared geometries are not thread-safe, GEOS#825; shapely.intersects_xy
+    prepares its argument too). It prepares a copy."""
+    import planner.space.ezone as ezone
+
+    free = shapely.difference(shapely.box(0, 0, 5, 5), shapely.box(1, 1, 2, 2))
+    x = y = np.linspace(0, 5, 11)
+    assert len(x) <= ezone.TILE_CELLS  # the small-grid path
+    got = ezone._nodes_in(free, x, y)
+    assert not shapely.is_prepared(free)
+    copy = shapely.from_wkb(shapely.to_wkb(free))  # intersects_xy prepares its argument
+    np.testing.assert_array_equal(got, shapely.intersects_xy(copy, *np.meshgrid(x, y)))
