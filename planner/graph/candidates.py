@@ -227,10 +227,7 @@ class _LineArrays:
                 dst.append(ib)
                 weight.append(w)
                 cid.append(ic)
-                found = pairs.get((ia, ib))
-                if found is None:
-                    found = pairs[(ia, ib)] = []
-                found.append((w, ic))
+                _group(pairs, (ia, ib), (w, ic))
         sources = np.array(src, dtype=np.int64)
         by_source = np.argsort(sources, kind="stable")
         rows = sources[by_source]
@@ -301,9 +298,9 @@ class RoutingIndex:
         driven: per line-graph state ``(u, v)``, the edge as driven from u to v: polyline,
             clearance, corridor, length (m), first and last point (what a route joins).
         edge_id: an id per skeleton edge of each target (0 .. E - 1, E <= N), Shape (N,).
-        edge_arrays: per skeleton edge ``(u, v)``, u < v: its polyline (Shape (K, 2), m),
-            clearance (Shape (K,), m) and cumulative time (Shape (K,), s), read without the
-            graph's views (a query slices a dozen of them).
+        edge_arrays: per skeleton edge ``(u, v)``, u < v (u == v for a loop): its polyline
+            (Shape (K, 2), m), clearance (Shape (K,), m) and cumulative time (Shape (K,), s),
+            read without the graph's views (a query slices a dozen of them).
         arrivals: per driven edge ``(end, other)``: the line-graph states ``(z, end)`` that may
             turn into it at ``end`` (``z`` a neighbour of ``end`` other than ``other``, in the
             graph's neighbour order) with that turn's time (s).
@@ -678,10 +675,21 @@ def _segment_samples(ends: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndar
     return xy, [*first.tolist(), len(xy)]
 
 
+def _group(groups: dict, key, item) -> None:
+    """Append ``item`` to ``groups[key]``, a new list if absent (``setdefault`` would build a
+    list per call; a defaultdict would create entries on every read)."""
+    found = groups.get(key)
+    if found is None:
+        groups[key] = [item]
+    else:
+        found.append(item)
+
+
 def _piece(
     index: RoutingIndex, u: int, v: int, i: int, j: int
 ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Polyline, clearance and time of edge (u < v) from vertex i to vertex j (either order)."""
+    """Polyline (Shape (|j − i| + 1, 2), m), clearance (Shape (|j − i| + 1,), m) and time (s)
+    of edge (u, v), u <= v (u == v for a loop), from its vertex i to vertex j (either order)."""
     polyline, clearance, time_cum = index.edge_arrays[(u, v)]
     lo, hi = (i, j) if i <= j else (j, i)
     xy, c = polyline[lo : hi + 1], clearance[lo : hi + 1]
@@ -923,10 +931,7 @@ class _Steps:
         q = _Query(self.index)
         extra, pieces = q.extra, q.pieces
         for (a, b, _, xy, cl, corridor), w in zip(self.rows, weights, strict=True):
-            found = extra.get(a)  # setdefault would build a list per transition
-            if found is None:
-                found = extra[a] = []
-            found.append((b, w, corridor))
+            _group(extra, a, (b, w, corridor))
             pieces[(a, b)] = (xy, cl, corridor)
         return q
 

@@ -249,8 +249,7 @@ def mask_to_polygons(
     ring_geoms = shapely.linearrings(coords[take], indices=ring_index)
     _, polygon_of = np.unique(component[order], return_inverse=True)
     polygons = shapely.polygons(ring_geoms, indices=polygon_of)
-    # shapely.MultiPolygon(list) re-tests every part for emptiness in Python: ~2 µs a part
-    merged = polygons[0] if len(polygons) == 1 else shapely.multipolygons(polygons)
+    merged = polygonal(polygons)
     ox, oy = origin_xy_m
     return shapely.transform(merged, lambda c: c * resolution_m + np.array([ox, oy]))
 
@@ -266,6 +265,17 @@ def polygons_to_mask(
     shapely.prepare(geometry)
     inside = shapely.contains_xy(geometry, centres[:, 0], centres[:, 1])
     return inside.reshape(shape)
+
+
+def polygonal(parts) -> shapely.Polygon | shapely.MultiPolygon:
+    """One geometry of polygons ``parts`` (a sequence or array of Polygon): an empty Polygon if
+    there are none, the part itself if one, else their MultiPolygon."""
+    if len(parts) == 0:
+        return shapely.Polygon()
+    if len(parts) == 1:
+        return parts[0]
+    # shapely.MultiPolygon(list) re-tests every part for emptiness in Python: ~2 µs a part
+    return shapely.multipolygons(parts)
 
 
 def polygon_parts(geometry: shapely.Geometry) -> list[shapely.Polygon]:

@@ -40,7 +40,7 @@ from scipy.spatial import cKDTree
 
 from dynamics import Vehicle
 from planner.maps.errors import MapSizeError
-from planner.maps.grid import mask_to_polygons, polygon_parts
+from planner.maps.grid import mask_to_polygons, polygon_parts, polygonal
 from planner.maps.model import LocalisationSettings, Map
 from planner.space.sightlines import (
     CLEAR,
@@ -582,7 +582,7 @@ def _nodes_in(geometry: shapely.Geometry, x: np.ndarray, y: np.ndarray) -> np.nd
         # the parts are copies: preparing the caller's geometry (a shared Map's cached free
         # space), as intersects_xy on it would, writes into it, and GEOS prepared geometries
         # are not thread-safe (GEOS#825)
-        local = _as_polygonal(parts)
+        local = polygonal(parts)
         shapely.prepare(local)
         return shapely.intersects_xy(local, *np.meshgrid(x, y))
     rings, part_of = shapely.get_rings(parts, return_index=True)
@@ -825,7 +825,7 @@ def _union_of_touching(pieces: list[shapely.Geometry]) -> shapely.Geometry:
     """
     parts = polygon_parts(np.asarray(pieces, dtype=object))
     if len(parts) < 2:
-        return _as_polygonal(parts)
+        return polygonal(parts)
     pieces_gc = shapely.GeometryCollection(parts)
     out = shapely.buffer(pieces_gc, 0.0)
     given, got = shapely.get_coordinates(pieces_gc), shapely.get_coordinates(out)
@@ -837,9 +837,4 @@ def _union_of_touching(pieces: list[shapely.Geometry]) -> shapely.Geometry:
 
 
 def _as_polygonal(geometry: shapely.Geometry) -> shapely.Polygon | shapely.MultiPolygon:
-    parts = polygon_parts(geometry)
-    if not parts:
-        return shapely.Polygon()
-    if len(parts) == 1:
-        return parts[0]
-    return shapely.multipolygons(parts)
+    return polygonal(polygon_parts(geometry))
