@@ -40,7 +40,7 @@ from scipy.spatial import cKDTree
 
 from dynamics import Vehicle
 from planner.maps.errors import MapSizeError
-from planner.maps.grid import mask_to_polygons, polygon_parts
+from planner.maps.grid import mask_to_polygons, polygon_parts, polygonal
 from planner.maps.model import LocalisationSettings, Map
 from planner.space.sightlines import (
     CLEAR,
@@ -579,8 +579,12 @@ def _nodes_in(geometry: shapely.Geometry, x: np.ndarray, y: np.ndarray) -> np.nd
     if not parts:
         return np.zeros((ny, nx), dtype=bool)
     if ny <= TILE_CELLS and nx <= TILE_CELLS:
-        shapely.prepare(geometry)
-        return shapely.intersects_xy(geometry, *np.meshgrid(x, y))
+        # the parts are copies: preparing the caller's geometry (a shared Map's cached free
+        # space), as intersects_xy on it would, writes into it, and GEOS prepared geometries
+        # are not thread-safe (GEOS#825)
+        local = polygonal(parts)
+        shapely.prepare(local)
+        return shapely.intersects_xy(local, *np.meshgrid(x, y))
     rings, part_of = shapely.get_rings(parts, return_index=True)
     bounds = shapely.bounds(rings)
     out = np.zeros((ny, nx), dtype=bool)
@@ -798,28 +802,39 @@ def _tile_territory(
 
 def _union_of_touching(pieces: list[shapely.Geometry]) -> shapely.Geometry:
     """The union of polygonal ``pieces`` whose interiors are disjoint (they meet along edges:
-    the level pieces of a tile, the tiles' territories).
+    the level pieces of a tile, the tiles' territories). Contract: each piece is a valid
+    polygonal geometry or a collection of them (nested collections are flattened; line and
+    point parts, as an intersection gives, are dropped); an invalid one fails the area check
+    below and ``union_all`` raises on it.
 
     One noding pass over all of them (a zero buffer of their collection) instead of
     ``union_all``'s cascade of pairwise overlays, each re-noding every vertex merged so far:
     that cascade is ∝ vertices · log(pieces), so the map-wide union of the tiles grew faster
     than the area (x16 → x64 the example: 9x the time for 4x the area), and it was the largest
-    cost of a tile's own assembly. The result is the same polygon, vertex for vertex, on the
-    bench's maps (bench/warehouse_scale.py --only big); GEOS falls back to its own robust
-    noding where a pass fails, as an overlay does.
+    cost of a tile's own assembly.
+
+    The zero buffer is not robust: its noder is not, and where it fails GEOS retries on a
+    coarser grid (1e-5 m at 3e6 m coordinates), which can close a sliver gap between pieces or
+    join parts that only nearly touch. So its result is kept only if it passes two checks an
+    exact union of interior-disjoint pieces passes: every result vertex is an input vertex
+    (their boundaries never cross, so an exact union adds none; a snapped one moves off them:
+    x and y checked apart miss a snap onto another piece's vertex), and its area is
+    the pieces' summed area to 1e-12 (a filled gap adds area; an invalid piece such as a bowtie,
+    whose signed lobes cancel, changes it). Otherwise ``union_all`` (robust overlay) decides;
+    on the bench's maps the checks pass and the result is ``union_all``'s, vertex for vertex.
     """
     parts = polygon_parts(np.asarray(pieces, dtype=object))
-    if not parts:
-        return shapely.Polygon()
-    if len(parts) == 1:
-        return parts[0]
-    return shapely.buffer(shapely.GeometryCollection(parts), 0.0)
+    if len(parts) < 2:
+        return polygonal(parts)
+    pieces_gc = shapely.GeometryCollection(parts)
+    out = shapely.buffer(pieces_gc, 0.0)
+    given, got = shapely.get_coordinates(pieces_gc), shapely.get_coordinates(out)
+    total = float(shapely.area(parts).sum())
+    exact = abs(out.area - total) <= 1e-12 * total and bool(
+        np.isin(got[:, 0] + 1j * got[:, 1], given[:, 0] + 1j * given[:, 1]).all()
+    )
+    return out if exact else shapely.union_all(parts)
 
 
 def _as_polygonal(geometry: shapely.Geometry) -> shapely.Polygon | shapely.MultiPolygon:
-    parts = polygon_parts(geometry)
-    if not parts:
-        return shapely.Polygon()
-    if len(parts) == 1:
-        return parts[0]
-    return shapely.multipolygons(parts)
+    return polygonal(polygon_parts(geometry))

@@ -454,6 +454,68 @@ def test_union_of_touching_cells_and_curves(seed) -> None:
     assert got.is_valid
     assert shapely.symmetric_difference(got, want).area < 1e-12
     assert got.area == pytest.approx(want.area, rel=1e-12, abs=1e-12)
+    assert shapely.get_num_geometries(got) == shapely.get_num_geometries(want)
+
+
+def _jittered_pieces(seed: int, offset_m: float) -> list[shapely.Geometry]:
+    # three label regions of an n × n grid of 0.37 m cells at ``offset_m``, their vertices moved
+    # by ~1e-16 relative (as computed intersection points are): near-shared seams
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 9))
+    jitter = 10.0 ** rng.uniform(-16, -12) * max(offset_m, 1.0)
+    xs = np.arange(n + 1) * 0.37 + offset_m
+    pts = np.stack(np.meshgrid(xs, xs), -1) + rng.normal(0, jitter, (n + 1, n + 1, 2))
+    labels = rng.integers(0, 3, (n, n))
+    pieces = []
+    for lab in range(3):
+        cells = [
+            shapely.Polygon(
+                [
+                    p + rng.normal(0, jitter, 2) * (rng.random() < 0.5)
+                    for p in (pts[i, j], pts[i, j + 1], pts[i + 1, j + 1], pts[i + 1, j])
+                ]
+            )
+            for i in range(n)
+            for j in range(n)
+            if labels[i, j] == lab
+        ]
+        if cells:
+            pieces.append(shapely.make_valid(shapely.union_all(cells)))
+    return pieces
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0.0, 1e3, 3e6]))
+def test_union_of_touching_is_conservative_at_large_coordinates(seed, offset_m) -> None:
+    """Review finding: the zero buffer's reduced-precision retry at 3e6 m filled sliver gaps
+    (0.58 m × 5e-4 m) and joined parts. The union stays inside the pieces' (robust) union and
+    has its part count."""
+    from planner.space.ezone import _union_of_touching
+
+    pieces = _jittered_pieces(seed, offset_m)
+    got = _union_of_touching(pieces)
+    want = shapely.union_all(pieces)
+    assert got.is_valid
+    assert shapely.difference(got, want).area <= 1e-12 * want.area
+    assert shapely.get_num_geometries(got) == shapely.get_num_geometries(want)
+
+
+def test_union_of_touching_flattens_nested_collections_and_refuses_a_bowtie() -> None:
+    """Review finding: a nested collection lost its polygons; an invalid bowtie was kept as one
+    lobe where union_all raises."""
+    from planner.space.ezone import _union_of_touching
+
+    a, b, c = shapely.box(0, 0, 1, 1), shapely.box(1, 0, 2, 1), shapely.box(2, 0, 3, 1)
+    nested = shapely.GeometryCollection(
+        [shapely.GeometryCollection([shapely.MultiPolygon([a])]), b]
+    )
+    got = _union_of_touching([nested, c])
+    assert shapely.equals(got, shapely.box(0, 0, 3, 1))
+    bowtie = shapely.Polygon([(0, 0), (1, 1), (1, 0), (0, 1)])
+    with pytest.raises(shapely.errors.GEOSException):
+        shapely.union_all([bowtie, b])
+    with pytest.raises(shapely.errors.GEOSException):
+        _union_of_touching([bowtie, b])
 
 
 @settings(max_examples=25, deadline=None)
@@ -484,3 +546,18 @@ def test_nodes_in_by_blocks_equals_one_map_wide_test(seed) -> None:
         got = ezone._nodes_in(free, x, y)
     np.testing.assert_array_equal(got, want)
     assert want.any() and not want.all()
+
+
+def test_nodes_in_does_not_prepare_its_argument() -> None:
+    """Review finding: the small-grid path prepared the caller's geometry (a shared Map's cached
+    free space; GEOS prepared geometries are not thread-safe, GEOS#825; shapely.intersects_xy
+    prepares its argument too). It prepares a copy."""
+    import planner.space.ezone as ezone
+
+    free = shapely.difference(shapely.box(0, 0, 5, 5), shapely.box(1, 1, 2, 2))
+    x = y = np.linspace(0, 5, 11)
+    assert len(x) <= ezone.TILE_CELLS  # the small-grid path
+    got = ezone._nodes_in(free, x, y)
+    assert not shapely.is_prepared(free)
+    copy = shapely.from_wkb(shapely.to_wkb(free))  # intersects_xy prepares its argument
+    np.testing.assert_array_equal(got, shapely.intersects_xy(copy, *np.meshgrid(x, y)))
