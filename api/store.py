@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import threading
 import time
 import uuid
@@ -191,10 +192,13 @@ class BatchItemRow(Base):
 
 def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
     cur = dbapi_conn.cursor()
-    # WAL lets readers proceed during a write; FULL sync makes a committed row survive kill -9
-    # and power loss alike; the busy timeout rides out short locks held by other processes.
+    # WAL lets readers proceed during a write; the busy timeout rides out short locks held by
+    # other processes. NORMAL: a commit writes its WAL frames without fsync, so the write lock
+    # is held ~0.2 ms instead of a whole fsync (4-8 ms here); ``Store._writing`` then fsyncs
+    # the WAL outside the lock before the write returns, so what a caller was told is written
+    # survives kill -9 and power loss alike, as with FULL (checkpoints sync either way).
     cur.execute("PRAGMA journal_mode=WAL")
-    cur.execute("PRAGMA synchronous=FULL")
+    cur.execute("PRAGMA synchronous=NORMAL")
     cur.execute("PRAGMA busy_timeout=10000")
     cur.execute("PRAGMA foreign_keys=ON")
     # No automatic checkpoint: SQLite runs it in the commit that crosses 1000 WAL pages, with
@@ -205,16 +209,22 @@ def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
     cur.close()
 
 
+#: SQLite's checkpoint that waits for no reader or writer and copies what no reader needs.
+_PASSIVE = "PRAGMA wal_checkpoint(PASSIVE)"
+
+
 class WalCheckpointer:
     """Moves a SQLite store's WAL into the database file on a thread of its own: once
     ``every`` commits were made since the last checkpoint, or within ``idle_s`` of a commit.
 
-    Two PASSIVE checkpoints (they wait for no reader or writer and copy what no reader still
-    needs): the first without the write lock, copying the bulk beside the writers; the second
-    with it (``write_lock``, the store's), copying only the few commits written meanwhile. Only
-    a WAL copied to its end lets the next writer start it again from its beginning: with the
-    first alone, back-to-back commits kept it growing (61 MB after 400 plan rows of 134 kB,
-    every page ever written after 1200; SQLite's automatic checkpoint held it at 4.3 MB).
+    PASSIVE checkpoints (they wait for no reader or writer and copy what no reader still
+    needs): without the write lock, the bulk, then what the writers appended meanwhile, up to
+    ``beside`` times until one finds nothing new (``_caught_up``); if the writers kept
+    appending, one with the lock (``write_lock``, the store's), copying only the few commits
+    written meanwhile. Only a WAL copied to its end lets the next writer start it again from
+    its beginning: with the first pass alone, back-to-back commits kept it growing (61 MB after
+    400 plan rows of 134 kB, every page ever written after 1200; SQLite's automatic checkpoint
+    held it at 4.3 MB).
     Started by the first commit; ``stop`` ends the thread (``Store.close``). A failed
     checkpoint is retried at the next wake-up; the WAL keeps every commit meanwhile.
 
@@ -228,11 +238,13 @@ class WalCheckpointer:
         write_lock: contextlib.AbstractContextManager[Any],
         every: int = 16,
         idle_s: float = 1.0,
+        beside: int = 3,
     ) -> None:
         self.engine = engine
         self.write_lock = write_lock
         self.every = every
         self.idle_s = idle_s
+        self.beside = beside
         self.checkpoints = 0
         self._pending = 0
         self._lock = threading.Lock()
@@ -276,14 +288,15 @@ class WalCheckpointer:
                     self._pending += pending
 
     def _checkpointed(self) -> bool:
-        """Run the two checkpoints; whether the WAL was copied to its end. Never raises: the
+        """Run the checkpoints; whether the WAL was copied to its end. Never raises: the
         thread must outlive any one failure, or the WAL would grow for good."""
         try:
             with self.engine.connect() as conn:
-                passive = "PRAGMA wal_checkpoint(PASSIVE)"
-                conn.exec_driver_sql(passive).all()
+                if self._caught_up(conn):
+                    self.checkpoints += 1
+                    return True
                 with self.write_lock:  # the tail written meanwhile, this process's writers held
-                    busy, frames, moved = conn.exec_driver_sql(passive).one()
+                    busy, frames, moved = conn.exec_driver_sql(_PASSIVE).one()
         except Exception:  # noqa: BLE001 - logged; the thread carries on
             log.warning("SQLite WAL checkpoint failed", exc_info=True)
             return False
@@ -291,6 +304,23 @@ class WalCheckpointer:
             return False
         self.checkpoints += 1
         return True
+
+    def _caught_up(self, conn: Any) -> bool:
+        """PASSIVE checkpoints beside the writers (the bulk, then what they appended meanwhile,
+        at most ``beside`` times): whether one found nothing appended since the pass before,
+        all copied, or the WAL started again (a writer found it copied to its end). Then the
+        tail pass needs no write lock: it held the lock through SQLite's two syncs (WAL, then
+        database file), 18 ms median every 16 commits under hostile load, the largest holder
+        once the commits' own fsyncs left the lock."""
+        busy, frames, moved = conn.exec_driver_sql(_PASSIVE).one()
+        for _ in range(self.beside):
+            if busy:
+                return False
+            busy, again, moved = conn.exec_driver_sql(_PASSIVE).one()
+            if not busy and (again < frames or moved == again == frames):
+                return True
+            frames = again
+        return False
 
 
 class JSONWithText(dict[str, Any]):
@@ -449,6 +479,16 @@ def _move_aside(path: Path) -> None:
             part.rename(f"{part}.unusable-{stamp}")
 
 
+def _wal_path(engine: Engine) -> Path | None:
+    """The WAL file of the SQLite database ``engine`` opens, as SQLite names it (the URL's path
+    may carry a query or a URI form); ``None`` for a database in memory."""
+    with engine.connect() as conn:
+        for _, name, file in conn.exec_driver_sql("PRAGMA database_list"):
+            if name == "main":
+                return Path(f"{file}-wal") if file else None
+    return None
+
+
 class Store:
     """Transactional access to the service's records. Thread-safe (one session per call)."""
 
@@ -461,19 +501,40 @@ class Store:
             threading.Lock() if sqlite else contextlib.nullcontext()
         )
         self.checkpointer = WalCheckpointer(self.engine, self._write_lock) if sqlite else None
+        self._wal = _wal_path(self.engine) if sqlite else None
 
     @contextlib.contextmanager
     def _writing(self) -> Iterator[Session]:
-        """A write transaction. SQLite lets one writer in at a time, and a writer that finds
-        the database locked polls it, sleeping 1, 2, 5, 10, 15, 20, 25... ms between tries (its
-        busy handler): two plans written at once took 41 ms instead of 11 (bench/hostile_load.py).
-        This process's SQLite writers queue on a lock instead, each let in as the previous one
-        commits; writers of other processes still meet the busy timeout. PostgreSQL writers do
-        not lock each other out and take no lock here."""
+        """A write transaction, on disk when it returns. SQLite lets one writer in at a time,
+        and a writer that finds the database locked polls it, sleeping 1, 2, 5, 10, 15, 20,
+        25... ms between tries (its busy handler): two plans written at once took 41 ms instead
+        of 11 (bench/hostile_load.py). This process's SQLite writers queue on a lock instead,
+        each let in as the previous one commits; writers of other processes still meet the busy
+        timeout. The lock covers the commit's WAL append only: its fsync (``_sync_wal``) comes
+        after, beside the next writer's append, and concurrent fsyncs of one file share the
+        disk's flushes (2 threads: 620 fsyncs/s where one made 290). PostgreSQL writers do not
+        lock each other out and take no lock here."""
         with self._write_lock, self._sessions.begin() as s:
             yield s
+        self._sync_wal()
         if self.checkpointer is not None:
             self.checkpointer.committed()
+
+    def _sync_wal(self) -> None:
+        """fsync the SQLite WAL: every commit appended to it so far is on disk (with
+        ``synchronous=NORMAL`` SQLite's commits do not sync it; its checkpoints sync the WAL
+        before copying it, and the database file after). Another thread may read a commit
+        before its fsync ends; the write is answered only after it."""
+        if self._wal is None:
+            return
+        try:
+            fd = os.open(self._wal, os.O_RDONLY)
+        except FileNotFoundError:  # SQLite removes it only once checkpointed into the file
+            return
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
     def close(self) -> None:
         """Stop the WAL checkpointer and close the connections."""
@@ -641,8 +702,11 @@ class Store:
 
         Nothing is stored when the map is gone. Writers on other threads or processes may
         insert between the check and the insert; the key's or the map's constraint then
-        refuses this row, which is the same outcome.
+        refuses this row, which is the same outcome. The GeoJSON is serialised before the write
+        lock is taken, as a plan's is (a 2 km hall's: the lock was held 255 ms, every other
+        writer of the process waiting, bench/hostile_load.py).
         """
+        territory_geojson, graph_geojson = _with_text(territory_geojson), _with_text(graph_geojson)
         try:
             with self._writing() as s:
                 if s.get(PreparedRow, key) is not None:
@@ -669,7 +733,10 @@ class Store:
         qualification: dict[str, Any],
         graph_geojson: dict[str, Any] | None = None,
     ) -> bool:
-        """Replace the prepared payload by its qualified version and record the figures."""
+        """Replace the prepared payload by its qualified version and record the figures (JSON
+        made before the write lock, as in ``put_prepared``)."""
+        qualification = _with_text(qualification)
+        graph_geojson = None if graph_geojson is None else _with_text(graph_geojson)
         with self._writing() as s:
             row = s.get(PreparedRow, key)
             if row is None:

@@ -115,7 +115,9 @@ def _trace_rings(pad: np.ndarray, edges: int):
     x, y) and whether a ring passes a vertex twice (Shape (R,), 0 or 1).
 
     Arrays sized by that bound, not lists: numba's list code (append, growth, the copy into
-    arrays) was most of this kernel's compile time.
+    arrays) was most of this kernel's compile time. Kernels do not check bounds, so ``edges``
+    must be ``_boundary_edges(pad)`` exactly (``mask_to_polygons`` is the one caller): a smaller
+    count writes past the arrays.
     """
     h, w = pad.shape[0] - 2, pad.shape[1] - 2
     # np.empty then a fill: see planner.kernels (allocations); bytes, the grid may be large
@@ -249,8 +251,7 @@ def mask_to_polygons(
     ring_geoms = shapely.linearrings(coords[take], indices=ring_index)
     _, polygon_of = np.unique(component[order], return_inverse=True)
     polygons = shapely.polygons(ring_geoms, indices=polygon_of)
-    # shapely.MultiPolygon(list) re-tests every part for emptiness in Python: ~2 µs a part
-    merged = polygons[0] if len(polygons) == 1 else shapely.multipolygons(polygons)
+    merged = polygonal(polygons)
     ox, oy = origin_xy_m
     return shapely.transform(merged, lambda c: c * resolution_m + np.array([ox, oy]))
 
@@ -268,11 +269,28 @@ def polygons_to_mask(
     return inside.reshape(shape)
 
 
+def polygonal(parts) -> shapely.Polygon | shapely.MultiPolygon:
+    """One geometry of polygons ``parts`` (a sequence or array of Polygon): an empty Polygon if
+    there are none, the part itself if one, else their MultiPolygon."""
+    if len(parts) == 0:
+        return shapely.Polygon()
+    if len(parts) == 1:
+        return parts[0]
+    # shapely.MultiPolygon(list) re-tests every part for emptiness in Python: ~2 µs a part
+    return shapely.multipolygons(parts)
+
+
 def polygon_parts(geometry: shapely.Geometry) -> list[shapely.Polygon]:
-    """The polygons of a Polygon / MultiPolygon / collection (empty parts dropped)."""
+    """The polygons of a Polygon / MultiPolygon / collection, or an array of them, at any depth
+    of nesting (empty parts and non-polygonal ones dropped)."""
     parts = shapely.get_parts(geometry)
     # vectorised: a level piece of a large map has thousands of parts (Python tests ~2 µs each)
-    keep = (shapely.get_type_id(parts) == shapely.GeometryType.POLYGON) & ~shapely.is_empty(parts)
+    kind = shapely.get_type_id(parts)
+    while (nested := kind >= shapely.GeometryType.MULTIPOINT).any():
+        # a collection holding a MultiPolygon or another collection: flatten one level more
+        parts = np.concatenate([parts[~nested], shapely.get_parts(parts[nested])])
+        kind = shapely.get_type_id(parts)
+    keep = (kind == shapely.GeometryType.POLYGON) & ~shapely.is_empty(parts)
     return list(parts[keep])
 
 

@@ -11,7 +11,8 @@ Every problem here has two variables. Instead of an LP solver per step, the feas
 is an interval obtained by one pass over the rows, and the largest controllable x is found by
 bisection on x (the controllable set is an interval because it is the projection of a convex
 polygon); the bisection keeps its feasible end, so the returned x is always admissible.
-``*.py_func`` are the pure-Python twins used by tests.
+``dynamics.jit.python_twin(kernel)`` is a kernel's pure-Python twin the tests run (its helpers
+have no CPython wrapper, so a kernel's ``py_func`` alone cannot call them).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-from dynamics.jit import INLINED, KERNEL
+from dynamics.jit import INLINED, INNER, KERNEL
 from planner.kernels import larger, smaller
 
 #: Upper bound on ṡ² (m²/s²) when no limit bounds the speed (100 m/s).
@@ -32,62 +33,12 @@ _TOL = 1.0e-9
 
 @njit(**INLINED)
 def _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
-    """``segment_u_interval`` over the first ``n_rows`` rows of segment i only."""
-    d2 = 2.0 * delta[i]
-    u_lo = -math.inf
-    u_hi = math.inf
-    for r in range(n_rows):
-        alpha = SA[i, r]
-        rhs = SG[i, r] - SB[i, r] * x
-        if alpha > _TOL:
-            v = rhs / alpha
-            if v < u_hi:
-                u_hi = v
-        elif alpha < -_TOL:
-            v = rhs / alpha
-            if v > u_lo:
-                u_lo = v
-        elif rhs < -_TOL * (1.0 + abs(SG[i, r])):
-            return 1.0, -1.0
-    # x_{i+1} = x + d2 u must respect the next point's speed bound and controllable set.
-    top = smaller(hi_next, xmax[i + 1])
-    v = (top - x) / d2
-    if v < u_hi:
-        u_hi = v
-    v = (larger(lo_next, 0.0) - x) / d2
-    if v > u_lo:
-        u_lo = v
-    return u_lo, u_hi
+    """``segment_u_interval`` over the first ``n_rows`` rows of segment i only, with the slopes
+    d u / d x of the binding bounds (``_largest_controllable``'s Newton steps; unused, LLVM
+    drops them from the other callers, which it inlines this into).
 
-
-@njit(**KERNEL)
-def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
-    """Admissible u on segment i when ``x_i = x`` and ``x_{i+1}`` must lie in [lo_next, hi_next].
-
-    Args:
-        SA, SB, SG: the segment's limit rows ``SA u + SB x_i <= SG`` (x at the start of the
-            segment; samples inside it are already folded in), Shape (N, R) each.
-        xmax: speed-squared bound per grid point (m²/s²), Shape (N + 1,).
-        delta: segment lengths (m), Shape (N,).
-
-    Returns:
-        ``(u_lo, u_hi)`` in m/s²; empty when ``u_lo > u_hi``.
-    """
-    return _u_bounds(SA, SB, SG, SA.shape[1], xmax, delta, i, x, lo_next, hi_next)
-
-
-@njit(**KERNEL, forceinline=True)
-def _feasible(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
-    u_lo, u_hi = _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next)
-    return u_lo <= u_hi + _TOL * (1.0 + abs(u_hi))
-
-
-@njit(**INLINED)
-def _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next):
-    """``_u_bounds`` (same arithmetic) plus the slopes d u / d x of the binding bounds.
-
-    Returns ``(u_lo, u_hi, slope_lo, slope_hi, ok)``; ``ok`` is False when a row without u
-    rejects x.
+    Returns ``(u_lo, u_hi, slope_lo, slope_hi, ok)``; ``ok`` is False (and the interval
+    ``(1, −1)``, empty) when a row without u rejects x.
     """
     d2 = 2.0 * delta[i]
     u_lo = -math.inf
@@ -109,12 +60,13 @@ def _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next):
                 s_lo = -SB[i, r] / alpha
         elif rhs < -_TOL * (1.0 + abs(SG[i, r])):
             return 1.0, -1.0, 0.0, 0.0, False
+    # x_{i+1} = x + d2 u must respect the next point's speed bound and controllable set.
     top = smaller(hi_next, xmax[i + 1])
     v = (top - x) / d2
     if v < u_hi:
         u_hi = v
         s_hi = -1.0 / d2
-    v = (0.0 - x) / d2
+    v = (larger(lo_next, 0.0) - x) / d2
     if v > u_lo:
         u_lo = v
         s_lo = -1.0 / d2
@@ -122,6 +74,29 @@ def _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next):
 
 
 @njit(**KERNEL)
+def segment_u_interval(SA, SB, SG, xmax, delta, i, x, lo_next, hi_next):
+    """Admissible u on segment i when ``x_i = x`` and ``x_{i+1}`` must lie in [lo_next, hi_next].
+
+    Args:
+        SA, SB, SG: the segment's limit rows ``SA u + SB x_i <= SG`` (x at the start of the
+            segment; samples inside it are already folded in), Shape (N, R) each.
+        xmax: speed-squared bound per grid point (m²/s²), Shape (N + 1,).
+        delta: segment lengths (m), Shape (N,).
+
+    Returns:
+        ``(u_lo, u_hi)`` in m/s²; empty when ``u_lo > u_hi``.
+    """
+    bounds = _u_bounds(SA, SB, SG, SA.shape[1], xmax, delta, i, x, lo_next, hi_next)
+    return bounds[0], bounds[1]
+
+
+@njit(**INLINED)
+def _feasible(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next):
+    bounds = _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, lo_next, hi_next)
+    return bounds[0] <= bounds[1] + _TOL * (1.0 + abs(bounds[1]))
+
+
+@njit(**INNER)
 def _largest_controllable(SA, SB, SG, n_rows, xmax, delta, i, top, hi_next):
     """Largest x in [0, top] with an admissible u on segment i (x = 0 known admissible).
 
@@ -134,7 +109,7 @@ def _largest_controllable(SA, SB, SG, n_rows, xmax, delta, i, top, hi_next):
     """
     x = top
     for _ in range(2 * n_rows + 8):
-        u_lo, u_hi, s_lo, s_hi, ok = _gap(SA, SB, SG, n_rows, xmax, delta, i, x, hi_next)
+        u_lo, u_hi, s_lo, s_hi, ok = _u_bounds(SA, SB, SG, n_rows, xmax, delta, i, x, 0.0, hi_next)
         if not ok:
             break
         if u_lo <= u_hi + _TOL * (1.0 + abs(u_hi)):
@@ -162,8 +137,10 @@ def _largest_controllable(SA, SB, SG, n_rows, xmax, delta, i, top, hi_next):
 
 
 @njit(**KERNEL)
-def controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi_out):
-    """Backward pass over the first ``n_rows[i]`` rows of each segment i.
+def passes(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi, x_out, u_out, backward, forward):
+    """The backward pass (``backward``), then the forward pass (``forward``), over the first
+    ``n_rows[i]`` rows of each segment i: one kernel for both, so that a fresh install
+    compiles what they share once (``solve`` runs both, the tests each alone).
 
     Args:
         SA, SB, SG: segment rows, Shape (N, R); n_rows: how many of them take part per
@@ -176,25 +153,53 @@ def controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, 
             only in the segments with ``dirty[i]`` (rows, or xmax at either end), Shape (N,):
             a clean segment whose successor's set is unchanged keeps its set (it is the same
             function of the same numbers).
-
-    Writes ``hi_out`` (Shape (N + 1,)); the controllable set at point i is ``[0, hi_out[i]]``.
+        hi: the controllable sets ``[0, hi[i]]``, Shape (N + 1,): written by the backward
+            pass, read by the forward one.
+        x_out, u_out: written by the forward pass from rest, the largest admissible u per
+            segment that stays controllable: x (Shape (N + 1,), m²/s²), u (Shape (N,), m/s²).
 
     Returns:
-        -1 when every set is non-empty, else the index of the first (from the end) empty set.
+        -1 when every set is non-empty (or the backward pass did not run), else the index of
+        the first (from the end) empty set (and the forward pass does not run).
     """
     n = SA.shape[0] + 1
-    hi_out[n - 1] = 0.0
-    for i in range(n - 2, -1, -1):
-        nxt = hi_out[i + 1]
-        if not dirty[i] and nxt == prev[i + 1]:
-            hi_out[i] = prev[i]
-            continue
-        cnt = n_rows[i]
-        if not _feasible(SA, SB, SG, cnt, xmax, delta, i, 0.0, 0.0, nxt):
-            return i
-        top = smaller(smaller(xmax[i], X_CAP), hint[i])
-        hi_out[i] = _largest_controllable(SA, SB, SG, cnt, xmax, delta, i, top, nxt)
+    if backward:
+        hi[n - 1] = 0.0
+        for i in range(n - 2, -1, -1):
+            nxt = hi[i + 1]
+            if not dirty[i] and nxt == prev[i + 1]:
+                hi[i] = prev[i]
+                continue
+            cnt = n_rows[i]
+            if not _feasible(SA, SB, SG, cnt, xmax, delta, i, 0.0, 0.0, nxt):
+                return i
+            top = smaller(smaller(xmax[i], X_CAP), hint[i])
+            hi[i] = _largest_controllable(SA, SB, SG, cnt, xmax, delta, i, top, nxt)
+    if forward:
+        x_out[0] = 0.0
+        for i in range(n - 1):
+            x = x_out[i]
+            bounds = _u_bounds(SA, SB, SG, n_rows[i], xmax, delta, i, x, 0.0, hi[i + 1])
+            u = bounds[1] if bounds[1] >= bounds[0] else bounds[0]
+            nxt = x + 2.0 * delta[i] * u
+            # Rounding must not leave the controllable set nor make x negative.
+            if nxt > hi[i + 1]:
+                nxt = hi[i + 1]
+            if nxt < 0.0:
+                nxt = 0.0
+            u_out[i] = (nxt - x) / (2.0 * delta[i])
+            x_out[i + 1] = nxt
     return -1
+
+
+@njit(**KERNEL)
+def controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi_out):
+    """``passes``' backward pass alone: writes ``hi_out`` (Shape (N + 1,)), the controllable
+    set at point i is ``[0, hi_out[i]]``; returns as ``passes``."""
+    none = np.empty(0)
+    return passes(
+        SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi_out, none, none, True, False
+    )
 
 
 @njit(**KERNEL)
@@ -235,21 +240,10 @@ def controllable_sets_hinted(SA, SB, SG, xmax, delta, hint, hi_out):
 
 @njit(**KERNEL)
 def greedy_forward_active(SA, SB, SG, n_rows, xmax, delta, hi, x_out, u_out):
-    """``greedy_forward`` over the first ``n_rows[i]`` rows of each segment i."""
-    n = SA.shape[0] + 1
-    x_out[0] = 0.0
-    for i in range(n - 1):
-        x = x_out[i]
-        u_lo, u_hi = _u_bounds(SA, SB, SG, n_rows[i], xmax, delta, i, x, 0.0, hi[i + 1])
-        u = u_hi if u_hi >= u_lo else u_lo
-        nxt = x + 2.0 * delta[i] * u
-        # Rounding must not leave the controllable set nor make x negative.
-        if nxt > hi[i + 1]:
-            nxt = hi[i + 1]
-        if nxt < 0.0:
-            nxt = 0.0
-        u_out[i] = (nxt - x) / (2.0 * delta[i])
-        x_out[i + 1] = nxt
+    """``passes``' forward pass alone (``greedy_forward`` over the first ``n_rows[i]`` rows of
+    each segment i)."""
+    none = np.empty(0, np.bool_)
+    passes(SA, SB, SG, n_rows, xmax, delta, hi, hi, none, hi, x_out, u_out, False, True)
 
 
 @njit(**KERNEL)
@@ -344,13 +338,12 @@ def solve(
     # Without ``reuse`` every segment is dirty (``controllable_sets_active``): one kernel to
     # compile on a fresh install either way.
     prev, dirty = (hint, np.ones(n - 1, np.bool_)) if reuse is None else reuse
-    failed = controllable_sets_reuse(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi)
     x = np.zeros(n)
     u = np.zeros(n - 1)
-    if failed >= 0:
-        return x, u, hi, int(failed)
-    greedy_forward_active(SA, SB, SG, n_rows, xmax, delta, hi, x, u)
-    return x, u, hi, -1
+    # Both passes in one call; after a failed backward pass the forward one does not run (x
+    # and u stay zeros).
+    failed = passes(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi, x, u, True, True)
+    return x, u, hi, int(failed)
 
 
 @njit(**KERNEL, forceinline=True)
@@ -358,14 +351,14 @@ def limit_row(parts, lim, p, r):
     """Row r of ``A u + B x <= S`` at point p: ``(a F_r, b F_r, bound_r − c F_r)``.
 
     Args:
-        parts: eq. (1)'s s̈, ṡ² and static parts as (drive a, vertical a, drive b, vertical b,
-            drive c, vertical c), Shape (P, 3) each (``profile.force_coefficients``' a, b, c).
+        parts: eq. (1)'s s̈, ṡ² and static parts (a, b, c), Shape (P, 6) each, drive then
+            vertical columns (``profile.force_coefficients``' a, b, c).
         lim: the limits ``F w <= bound`` by the nonzero entries of each row of F (m, 6):
             (columns (m, K) int, values (m, K), counts (m,) int, bound (m,)); most limit rows
             touch one or two of the six forces. The sums run in ascending column order, so
             they equal the dense products (whose zero terms add nothing).
     """
-    fa, za, fb, zb, fc, zc = parts
+    fa, fb, fc = parts
     cols, coefs, nnz, bound = lim
     acc_a = 0.0
     acc_b = 0.0
@@ -373,14 +366,9 @@ def limit_row(parts, lim, p, r):
     for t in range(nnz[r]):
         j = cols[r, t]
         f = coefs[r, t]
-        if j < 3:
-            acc_a += fa[p, j] * f
-            acc_b += fb[p, j] * f
-            acc_c += fc[p, j] * f
-        else:
-            acc_a += za[p, j - 3] * f
-            acc_b += zb[p, j - 3] * f
-            acc_c += zc[p, j - 3] * f
+        acc_a += fa[p, j] * f
+        acc_b += fb[p, j] * f
+        acc_c += fc[p, j] * f
     return acc_a, acc_b, bound[r] - acc_c
 
 
@@ -423,7 +411,7 @@ def dense_check(
     Returns:
         ``(failing samples and speed intervals, smallest force slack in N, entries written)``.
     """
-    fa, za, fb, zb, fc, zc = parts
+    fa, fb, fc = parts
     cols, coefs, nnz, bound = lim
     n_seg = u.shape[0]
     m = cols.shape[0]
@@ -449,9 +437,8 @@ def dense_check(
             rim_need[q] = 0.0
             # The wheel forces beyond τ-scaled static load: w = τ c + a u + b x.
             t = tau_d[i]
-            for j in range(3):
+            for j in range(6):
                 w[j] = t * fc[p, j] + fa[p, j] * uk + fb[p, j] * xq
-                w[3 + j] = t * zc[p, j] + za[p, j] * uk + zb[p, j] * xq
             for r in range(m):
                 acc = 0.0
                 for e in range(nnz[r]):
@@ -514,29 +501,51 @@ def dense_check(
     return total, lowest, n_found
 
 
+@njit(**KERNEL)
+def limit_rows_at(parts, lim, at, A, B, S):
+    """``limit_row`` of every limit row at the points ``at`` (Shape (K,) int): writes A, B, S,
+    Shape (K, m) each (row i: point ``at[i]``).
+
+    The one compiled form of the rows: the grid-only problem's at every grid point, the dense
+    problem's at every distinct sample point, and the rows that join a dense LP at their
+    samples' points (``apply_needs``).
+    """
+    for i in range(at.shape[0]):
+        p = at[i]
+        for r in range(A.shape[1]):
+            A[i, r], B[i, r], S[i, r] = limit_row(parts, lim, p, r)
+
+
 #: Extra share of the need a row gets each further time it is tightened (doubling).
 _GROWTH = 0.05
 
 
-@njit(**KERNEL)
 def apply_needs(
-    found, n_found, parts, lim, off, tau_d, dxmax, n_f, margin_n, keep,
-    SA, SB, SG, slot, n_rows, tightened, dirty,
-):  # fmt: skip
+    found: np.ndarray, n_found: int, parts: tuple, lim: tuple, off: np.ndarray,
+    tau_d: np.ndarray, dxmax: np.ndarray, n_f: int, margin_n: float, keep: float,
+    SA: np.ndarray, SB: np.ndarray, SG: np.ndarray, slot: np.ndarray, n_rows: np.ndarray,
+    tightened: np.ndarray, dirty: np.ndarray,
+) -> tuple[int, int]:  # fmt: skip
     """Act on a dense check's failing rows, in place.
 
     Row r of segment k is row ``j = r mod (m + 1)`` of its sample q (index ``i = k n_f + q``,
     distinct point ``p = k (n_f − 1) + q``): over (u_k, x_k) a force row
     ``(a_j + off_i b_j) u + b_j x_k <= τ_i S_j`` (``limit_row``), or (j = m) the speed row
     ``off_i u + x_k <= dxmax_i``. A row not yet in its segment's LP joins it at the solver's
-    margin: ``max(τ S − margin_n, 0)``, or ``keep dxmax``. A row in it keeps the slack its sample
-    needs below its untightened bound: ``SG = max(min(SG, bound − need × f), 0)`` with
+    margin: ``max(τ S − margin_n, 0)``, or ``keep dxmax``; the rows joining a segment take its
+    next places in the order given. A row in it keeps the slack its sample needs below its
+    untightened bound: ``SG = max(min(SG, bound − need × f), 0)`` with
     ``f = 1 + 0.05 (2^k − 1)`` for a row tightened k times before (exact the first time, a
     little more each time after, so that corrections oscillating between neighbouring samples
     still converge).
 
+    numpy on the entries, not a compiled kernel: a check flags a few dozen rows (up to 38 in
+    a 1.4 km route's plan), a few microseconds' work compiled, and the kernel was 0.6 s of a
+    fresh install's first plan. The rows' numbers come from the compiled ``limit_rows_at``.
+
     Args:
-        found, n_found: the check's ``(segment, row, need)`` entries (``dense_check``).
+        found, n_found: the check's ``(segment, row, need)`` entries (``dense_check``), each
+            (segment, row) at most once.
         parts, lim: as ``limit_row``; off: ``2 (s_i − s_k)`` per sample, Shape (M,);
             tau_d, dxmax: tightening factor and speed² bound per sample, Shape (M,) each.
         margin_n: the solver's force margin (N); keep: the factor on a speed² bound as its row
@@ -551,43 +560,40 @@ def apply_needs(
         ``(rows added, rows tightened)``.
     """
     m = lim[0].shape[0]
-    m1 = m + 1
-    added = 0
-    lowered = 0
-    for e in range(n_found):
-        k = int(found[0, e])
-        r = int(found[1, e])
-        need = found[2, e]
-        dirty[k] = True
-        q = r // m1
-        j = r - q * m1
-        i = k * n_f + q
-        if j == m:
-            a = off[i]
-            b = 1.0
-            g = dxmax[i]
-        else:
-            row_a, row_b, row_slack = limit_row(parts, lim, k * (n_f - 1) + q, j)
-            a = row_a + off[i] * row_b
-            b = row_b
-            g = tau_d[i] * row_slack
-        c = slot[k, r] - 1
-        if c < 0:
-            c = n_rows[k]
-            SA[k, c] = a
-            SB[k, c] = b
-            if j == m:
-                SG[k, c] = g * keep
-            else:
-                SG[k, c] = larger(g - margin_n, 0.0)
-            slot[k, r] = c + 1
-            n_rows[k] = c + 1
-            added += 1
-            continue
-        v = g - need * (1.0 + _GROWTH * (2.0 ** tightened[k, c] - 1.0))
-        if SG[k, c] < v:
-            v = SG[k, c]
-        SG[k, c] = v if v > 0.0 else 0.0
-        tightened[k, c] += 1
-        lowered += 1
-    return added, lowered
+    k = found[0, :n_found].astype(np.int64)
+    r = found[1, :n_found].astype(np.int64)
+    need = found[2, :n_found]
+    dirty[k] = True
+    q, j = np.divmod(r, m + 1)
+    i = k * n_f + q
+    # The speed rows' (a, b, bound), then the force rows' from their samples' limit rows.
+    a, b, g = off[i].copy(), np.ones(n_found), dxmax[i].copy()
+    force = np.flatnonzero(j < m)
+    rows = np.empty((3, force.size, m))
+    limit_rows_at(parts, lim, k[force] * (n_f - 1) + q[force], rows[0], rows[1], rows[2])
+    row_a, row_b, row_slack = rows[:, np.arange(force.size), j[force]]
+    a[force] = row_a + off[i[force]] * row_b
+    b[force] = row_b
+    g[force] = tau_d[i[force]] * row_slack
+    c = slot[k, r].astype(np.int64) - 1
+    new = np.flatnonzero(c < 0)
+    # A joining row's place: its segment's next, after those joining it earlier in the order.
+    kn = k[new]
+    by_seg = np.argsort(kn, kind="stable")
+    ranked = kn[by_seg]
+    rank = np.empty(new.size, np.int64)
+    rank[by_seg] = np.arange(new.size) - np.searchsorted(ranked, ranked, side="left")
+    place = n_rows[kn] + rank
+    SA[kn, place] = a[new]
+    SB[kn, place] = b[new]
+    joined = g[new] - margin_n
+    SG[kn, place] = np.where(j[new] == m, g[new] * keep, np.where(joined < 0.0, 0.0, joined))
+    slot[kn, r[new]] = place + 1
+    n_rows += np.bincount(kn, minlength=n_rows.size)
+    old = np.flatnonzero(c >= 0)
+    ko, co = k[old], c[old]
+    v = g[old] - need[old] * (1.0 + _GROWTH * (2.0 ** tightened[ko, co] - 1.0))
+    v = np.where(SG[ko, co] < v, SG[ko, co], v)
+    SG[ko, co] = np.where(v > 0.0, v, 0.0)
+    tightened[ko, co] += 1
+    return int(new.size), int(old.size)

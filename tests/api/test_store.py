@@ -7,6 +7,7 @@ Every test but the SQLite pragma check runs on SQLite and on PostgreSQL (``datab
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import threading
 import time
@@ -47,6 +48,62 @@ def test_sqlite_file_uses_wal_and_foreign_keys(tmp_path: Path, sqlite_store: Sto
     con = sqlite3.connect(tmp_path / "db.sqlite3")
     assert con.execute("select name, content_hash from maps").fetchall() == [("m", "h")]
     con.close()
+
+
+def test_a_write_returns_after_its_wal_is_synced_outside_the_write_lock(
+    tmp_path: Path, sqlite_store: Store, monkeypatch
+) -> None:
+    """SQLite commits without syncing (``synchronous=NORMAL``: the write lock is held for the
+    WAL append alone, not a whole fsync), and each write then fsyncs the WAL itself, after its
+    commit, with no write lock held, before it returns: what a caller was told is written is on
+    disk, as with FULL, while the next writer appends (review finding of the hostile-load
+    profile: every plan row's fsync, 4-8 ms, was taken with the process's write lock held)."""
+    store = sqlite_store
+    wal = tmp_path / "db.sqlite3-wal"
+    real_fsync, synced = os.fsync, []
+
+    def fsync(fd: int) -> None:
+        con = sqlite3.connect(tmp_path / "db.sqlite3")  # an independent reader
+        try:
+            plans = con.execute("select count(*) from plans").fetchone()[0]
+        finally:
+            con.close()
+        synced.append((os.fstat(fd).st_ino, store._write_lock.locked(), plans))
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)  # the store's: SQLite's own syncs are in C
+    map_id = store.add_map("m", "h", "json", {"a": 1}).id
+    with store.engine.connect() as conn:
+        assert conn.connection.dbapi_connection.execute("PRAGMA synchronous").fetchone() == (1,)
+    ino = wal.stat().st_ino
+    assert synced == [(ino, False, 0)]
+    for i in (1, 2):
+        store.add_plan(map_id, {"q": i}, {"status": "ok"})
+        assert synced[-1] == (ino, False, i)  # synced once committed, before add_plan returned
+    assert len(synced) == 3
+
+
+def test_the_wal_synced_is_the_one_sqlite_writes_whatever_the_url(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """The WAL a write fsyncs is the file SQLite names, also for a URL with a query (its path
+    read off the URL would name no file, and the write would go unsynced)."""
+    store = Store(f"sqlite:///{tmp_path / 'q.sqlite3'}?timeout=5")
+    real_fsync, synced = os.fsync, []
+    monkeypatch.setattr(
+        os, "fsync", lambda fd: (synced.append(os.fstat(fd).st_ino), real_fsync(fd))
+    )
+    try:
+        store.add_map("m", "h", "json", {"a": 1})
+        assert synced == [(tmp_path / "q.sqlite3-wal").stat().st_ino]
+    finally:
+        store.close()
+    memory = Store("sqlite://")  # nothing on disk to sync
+    try:
+        memory.add_map("m", "h", "json", {"a": 1})
+        assert len(synced) == 1
+    finally:
+        memory.close()
 
 
 def test_map_round_trip_and_delete_cascades(store: Store) -> None:
@@ -301,6 +358,36 @@ def test_a_plan_is_serialised_before_the_write_lock(sqlite_store: Store, monkeyp
     assert got.request_json == request and got.result_json == result and got.status == "ok"
 
 
+def test_a_prepared_record_is_serialised_before_the_write_lock(
+    sqlite_store: Store, monkeypatch
+) -> None:
+    """A prepared record's GeoJSON (a 2 km hall's graph is 2 MB of it) and a qualification are
+    serialised before the write lock is taken, as a plan's are (hostile-load profile: the
+    preparation's write held the lock 255 ms while the other requests' writes waited)."""
+    store = sqlite_store
+    map_id = store.add_map("m", "h", "json", {"a": 1}).id
+    real, in_lock = json.dumps, []
+
+    def dumps(obj, *args, **kwargs):
+        in_lock.append(store._write_lock.locked())
+        return real(obj, *args, **kwargs)
+
+    territory, graph = {"type": "FeatureCollection", "n": 1}, {"edges": [[0.5, 1.5]] * 100}
+    monkeypatch.setattr(json, "dumps", dumps)
+    store.put_prepared("k", map_id, b"payload", territory, graph)
+    graph2, figures = {"edges": [[1.5, 2.5]]}, {"verified": 3}
+    assert store.set_qualification("k", b"qualified", figures, graph2)
+    monkeypatch.undo()
+    assert len(in_lock) >= 4 and not any(in_lock)
+    got = store.get_prepared("k")
+    assert (got.payload, got.territory_geojson, got.graph_geojson) == (
+        b"qualified",
+        territory,
+        graph2,
+    )
+    assert got.qualification == figures
+
+
 def _wal_frames(path: Path) -> int:
     """Frames in the WAL, by an independent reader (its own checkpoint copies them: call it
     last)."""
@@ -337,7 +424,6 @@ def test_sqlite_commits_do_not_checkpoint_the_wal(tmp_path: Path, monkeypatch) -
         with store.engine.connect() as conn:
             raw = conn.connection.dbapi_connection
             assert raw.execute("PRAGMA wal_autocheckpoint").fetchone() == (0,)
-            assert raw.execute("PRAGMA synchronous").fetchone() == (2,)  # FULL
         map_id = store.add_map("m", "h", "json", {"a": 1}).id
         for i in range(30):  # ~37 pages of 4 kB each
             store.add_plan(map_id, {"q": i}, {"status": "ok", "r": "x" * 150_000})
@@ -363,6 +449,86 @@ def test_back_to_back_commits_keep_the_wal_bounded(tmp_path: Path) -> None:
         assert store.checkpointer.checkpoints >= 1
         assert Path(f"{path}-wal").stat().st_size < 8e6
         assert store.count_plans(map_id=map_id) == 200
+    finally:
+        store.close()
+
+
+class _CountingLock:
+    """A store's write lock that counts who took it (``name`` of the taking thread)."""
+
+    def __init__(self, lock: threading.Lock) -> None:
+        self.lock, self.takers = lock, []
+
+    def __enter__(self) -> None:
+        self.lock.acquire()
+        self.takers.append(threading.current_thread().name)
+
+    def __exit__(self, *exc: object) -> None:
+        self.lock.release()
+
+
+def _quiet_checkpointer(store: Store) -> _CountingLock:
+    """The store's checkpointer never comes due on its own; its write lock counted."""
+    store.checkpointer.every, store.checkpointer.idle_s = 10**9, 3600.0
+    lock = _CountingLock(store._write_lock)
+    store.checkpointer.write_lock = lock
+    return lock
+
+
+def test_a_checkpoint_no_writer_races_copies_the_wal_without_the_write_lock(
+    tmp_path: Path,
+) -> None:
+    """With nothing appended meanwhile, the passes beside the writers copy the WAL to its end,
+    so the checkpoint takes no write lock (its tail pass held it through SQLite's two syncs
+    every time, 18 ms median under hostile load), and the next write starts the WAL again."""
+    path = tmp_path / "db.sqlite3"
+    store = Store(f"sqlite:///{path}")
+    try:
+        lock = _quiet_checkpointer(store)
+        map_id = store.add_map("m", "h", "json", {"a": 1}).id
+        for i in range(20):
+            store.add_plan(map_id, {"q": i}, {"status": "ok", "r": "x" * 20_000})
+        assert store.checkpointer._checkpointed() is True
+        assert lock.takers == [] and store.checkpointer.checkpoints == 1
+        assert _plans_in_database_file(path) == 20
+        size = Path(f"{path}-wal").stat().st_size
+        for i in range(20):  # as much again: written from the WAL's beginning, not past its end
+            store.add_plan(map_id, {"q": 20 + i}, {"status": "ok", "r": "x" * 20_000})
+        assert Path(f"{path}-wal").stat().st_size <= size
+    finally:
+        store.close()
+
+
+def test_a_checkpoint_beside_a_busy_writer_still_copies_the_wal_to_its_end(
+    tmp_path: Path,
+) -> None:
+    """A writer appending all the time: the passes beside it may never find the WAL copied to
+    its end, and then the pass with the write lock copies the tail; either way the checkpoint
+    ends with every row committed before it in the database file."""
+    path = tmp_path / "db.sqlite3"
+    store = Store(f"sqlite:///{path}")
+    try:
+        _quiet_checkpointer(store)
+        map_id = store.add_map("m", "h", "json", {"a": 1}).id
+        for i in range(10):
+            store.add_plan(map_id, {"q": i}, {"status": "ok", "r": "x" * 20_000})
+        stop, written = threading.Event(), []
+
+        def write() -> None:
+            while not stop.is_set():
+                written.append(store.add_plan(map_id, {"w": len(written)}, {"status": "ok"}))
+
+        writer = threading.Thread(target=write)
+        writer.start()
+        try:
+            while len(written) < 5:
+                time.sleep(0.001)
+            assert store.checkpointer._checkpointed() is True
+        finally:
+            stop.set()
+            writer.join(30)
+        assert _plans_in_database_file(path) >= 15
+        assert store.count_plans(map_id=map_id) == 10 + len(written)
     finally:
         store.close()
 

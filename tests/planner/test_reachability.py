@@ -10,6 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from dynamics import Vehicle
+from dynamics.jit import python_twin
 from dynamics.limits import force_limits
 from planner.path.analytic_paths import ArcPath
 from planner.path.heading import make_heading
@@ -40,7 +41,7 @@ def test_hint_from_a_looser_problem_gives_the_same_sets():
     assert np.all(plain <= hint + 1e-9)
     for kernel in (
         reachability.controllable_sets_hinted,
-        reachability.controllable_sets_hinted.py_func,
+        python_twin(reachability.controllable_sets_hinted),
     ):
         hinted = np.zeros_like(hint)
         assert kernel(*tight, hint, hinted) == -1
@@ -80,7 +81,7 @@ def _row_state(seed: int):
     rng = np.random.default_rng(seed)
     n_seg, n_f = 6, 4
     n_pts = n_seg * (n_f - 1) + 1
-    parts = tuple(rng.normal(0.0, 20.0, (n_pts, 3)) for _ in range(6))
+    parts = tuple(rng.normal(0.0, 20.0, (n_pts, 6)) for _ in range(3))
     lim = force_limits(SEED)
     off = np.tile(np.linspace(0.0, 0.2, n_f), n_seg)
     tau_d = rng.uniform(0.3, 1.0, n_seg * n_f)
@@ -90,17 +91,53 @@ def _row_state(seed: int):
 
 def _reference_rows(parts, lim, off, tau_d, dxmax, n_f):
     """(A, B, bound) of every row by segment, Shape (N, n_f (m + 1)), from the dense products."""
-    fa, za, fb, zb, fc, zc = parts
+    fa, fb, fc = parts
     F = lim.matrix
     n_seg = off.size // n_f
     p = (np.arange(n_seg)[:, None] * (n_f - 1) + np.arange(n_f)[None, :]).reshape(-1)
-    a = np.hstack([fa, za])[p] @ F.T
-    b = np.hstack([fb, zb])[p] @ F.T
-    c = lim.bound - np.hstack([fc, zc])[p] @ F.T
+    a = fa[p] @ F.T
+    b = fb[p] @ F.T
+    c = lim.bound - fc[p] @ F.T
     A = np.concatenate([a + off[:, None] * b, off[:, None]], axis=1)
     B = np.concatenate([b, np.ones((b.shape[0], 1))], axis=1)
     G = np.concatenate([tau_d[:, None] * c, dxmax[:, None]], axis=1)
     return tuple(v.reshape(n_seg, -1) for v in (A, B, G))
+
+
+def _apply_needs_loop(
+    found, n_found, parts, lim, off, tau_d, dxmax, n_f, margin_n, keep,
+    SA, SB, SG, slot, n_rows, tightened, dirty,
+):  # fmt: skip
+    """``reachability.apply_needs`` entry by entry, as its docstring states it (the compiled
+    loop it replaced): the reference its array form must equal exactly."""
+    m = lim[0].shape[0]
+    added = lowered = 0
+    for e in range(n_found):
+        k, r, need = int(found[0, e]), int(found[1, e]), found[2, e]
+        dirty[k] = True
+        q, j = divmod(r, m + 1)
+        i = k * n_f + q
+        if j == m:
+            a, b, g = off[i], 1.0, dxmax[i]
+        else:
+            p = k * (n_f - 1) + q
+            row_a, row_b, row_slack = reachability.limit_row.py_func(parts, lim, p, j)
+            a, b, g = row_a + off[i] * row_b, row_b, tau_d[i] * row_slack
+        c = slot[k, r] - 1
+        if c < 0:
+            c = n_rows[k]
+            SA[k, c], SB[k, c] = a, b
+            SG[k, c] = g * keep if j == m else (0.0 if g - margin_n < 0.0 else g - margin_n)
+            slot[k, r] = c + 1
+            n_rows[k] = c + 1
+            added += 1
+            continue
+        v = g - need * (1.0 + 0.05 * (2.0 ** tightened[k, c] - 1.0))
+        v = SG[k, c] if SG[k, c] < v else v
+        SG[k, c] = v if v > 0.0 else 0.0
+        tightened[k, c] += 1
+        lowered += 1
+    return added, lowered
 
 
 def test_rows_join_at_the_solver_margin_and_are_tightened_after():
@@ -117,7 +154,8 @@ def test_rows_join_at_the_solver_margin_and_are_tightened_after():
     k, r = k[order], r[order]
     found = np.zeros((3, k.size))
     found[:] = k, r, need[k, r]
-    for kernel in (reachability.apply_needs, reachability.apply_needs.py_func):
+    ends = []
+    for kernel in (reachability.apply_needs, _apply_needs_loop):
         SA, SB, SG = (np.full((n_seg, width), np.nan) for _ in range(3))
         slot = np.zeros((n_seg, width), np.int16)
         n_rows = np.zeros(n_seg, np.int64)
@@ -130,6 +168,9 @@ def test_rows_join_at_the_solver_margin_and_are_tightened_after():
         np.testing.assert_array_equal(dirty, (need > 0.0).any(axis=1))
         np.testing.assert_array_equal(n_rows, (need > 0.0).sum(axis=1))
         place = slot[k, r].astype(int) - 1
+        # A segment's joining rows take its places in the order given.
+        for seg in range(n_seg):
+            np.testing.assert_array_equal(place[k == seg], np.arange(np.sum(k == seg)))
         np.testing.assert_allclose(SA[k, place], A[k, r], rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(SB[k, place], B[k, r], rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(SG[k, place], start[k, r], rtol=1e-12, atol=1e-9)
@@ -146,11 +187,15 @@ def test_rows_join_at_the_solver_margin_and_are_tightened_after():
         assert np.all(SG[k, place] <= joined[k, place]) and np.all(SG[k, place] >= 0.0)
         kept = SG[k, place] > 0.0
         assert np.all((bound[k, r] - SG[k, place])[kept] >= need[k, r][kept] - 1e-9)
+        ends.append((SA, SB, SG, slot, n_rows, tightened, dirty))
+    # The array form and the entry-by-entry loop leave the same LP, bit for bit.
+    for got, want in zip(*ends, strict=True):
+        np.testing.assert_array_equal(got, want)
 
 
 def test_limit_row_is_the_dense_product():
     parts, lim, rows, *_ = _row_state(8)
-    w = [np.hstack(parts[i : i + 2]) for i in (0, 2, 4)]
+    w = parts
     want = (w[0] @ lim.matrix.T, w[1] @ lim.matrix.T, lim.bound - w[2] @ lim.matrix.T)
     for p in (0, 5, len(parts[0]) - 1):
         for r in range(lim.matrix.shape[0]):
@@ -188,7 +233,7 @@ def test_reused_sets_and_the_dense_check_match_their_twins():
     reachability.controllable_sets(SA, SB, tighter, xmax, delta, fresh)
     for kernel in (
         reachability.controllable_sets_reuse,
-        reachability.controllable_sets_reuse.py_func,
+        python_twin(reachability.controllable_sets_reuse),
     ):
         out = np.zeros_like(prev)
         assert kernel(SA, SB, tighter, n_rows, xmax, delta, prev, prev, dirty, out) == -1
@@ -233,8 +278,8 @@ def _one_row_slack(profile_of_q, kinks=()):
     e = F[r] / (F[r] @ F[r])  # raises row r's load by 1 N per unit, the least change overall
     q = np.arange(n_f, dtype=float)
     c = static[None, :] + profile_of_q(q)[:, None] * e[None, :]
-    zero = np.zeros((n_f, 3))
-    parts = (zero, zero, zero, zero, c[:, :3].copy(), c[:, 3:].copy())
+    zero = np.zeros((n_f, 6))
+    parts = (zero, zero, c)
     m1 = F.shape[0] + 1
     found = np.zeros((3, n_f * m1))
     bend = bend_shares(q, n_f, tuple(kinks))
