@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import threading
 import time
 import uuid
@@ -192,13 +191,13 @@ class BatchItemRow(Base):
 
 def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
     cur = dbapi_conn.cursor()
-    # WAL lets readers proceed during a write; the busy timeout rides out short locks held by
-    # other processes. NORMAL: a commit writes its WAL frames without fsync, so the write lock
-    # is held ~0.2 ms instead of a whole fsync (4-8 ms here); ``Store._writing`` then fsyncs
-    # the WAL outside the lock before the write returns, so what a caller was told is written
-    # survives kill -9 and power loss alike, as with FULL (checkpoints sync either way).
+    # WAL lets readers proceed during a write; FULL sync makes a committed row survive kill -9
+    # and power loss alike, and visible to readers only once it is on disk (a store's own fsync
+    # after a NORMAL commit was measured and not taken: readers could answer from a commit not
+    # yet on disk, and a failed fsync left the commit visible); the busy timeout rides out short
+    # locks held by other processes.
     cur.execute("PRAGMA journal_mode=WAL")
-    cur.execute("PRAGMA synchronous=NORMAL")
+    cur.execute("PRAGMA synchronous=FULL")
     cur.execute("PRAGMA busy_timeout=10000")
     cur.execute("PRAGMA foreign_keys=ON")
     # No automatic checkpoint: SQLite runs it in the commit that crosses 1000 WAL pages, with
@@ -479,16 +478,6 @@ def _move_aside(path: Path) -> None:
             part.rename(f"{part}.unusable-{stamp}")
 
 
-def _wal_path(engine: Engine) -> Path | None:
-    """The WAL file of the SQLite database ``engine`` opens, as SQLite names it (the URL's path
-    may carry a query or a URI form); ``None`` for a database in memory."""
-    with engine.connect() as conn:
-        for _, name, file in conn.exec_driver_sql("PRAGMA database_list"):
-            if name == "main":
-                return Path(f"{file}-wal") if file else None
-    return None
-
-
 class Store:
     """Transactional access to the service's records. Thread-safe (one session per call)."""
 
@@ -501,40 +490,19 @@ class Store:
             threading.Lock() if sqlite else contextlib.nullcontext()
         )
         self.checkpointer = WalCheckpointer(self.engine, self._write_lock) if sqlite else None
-        self._wal = _wal_path(self.engine) if sqlite else None
 
     @contextlib.contextmanager
     def _writing(self) -> Iterator[Session]:
-        """A write transaction, on disk when it returns. SQLite lets one writer in at a time,
-        and a writer that finds the database locked polls it, sleeping 1, 2, 5, 10, 15, 20,
-        25... ms between tries (its busy handler): two plans written at once took 41 ms instead
-        of 11 (bench/hostile_load.py). This process's SQLite writers queue on a lock instead,
-        each let in as the previous one commits; writers of other processes still meet the busy
-        timeout. The lock covers the commit's WAL append only: its fsync (``_sync_wal``) comes
-        after, beside the next writer's append, and concurrent fsyncs of one file share the
-        disk's flushes (2 threads: 620 fsyncs/s where one made 290). PostgreSQL writers do not
-        lock each other out and take no lock here."""
+        """A write transaction. SQLite lets one writer in at a time, and a writer that finds
+        the database locked polls it, sleeping 1, 2, 5, 10, 15, 20, 25... ms between tries (its
+        busy handler): two plans written at once took 41 ms instead of 11 (bench/hostile_load.py).
+        This process's SQLite writers queue on a lock instead, each let in as the previous one
+        commits; writers of other processes still meet the busy timeout. PostgreSQL writers do
+        not lock each other out and take no lock here."""
         with self._write_lock, self._sessions.begin() as s:
             yield s
-        self._sync_wal()
         if self.checkpointer is not None:
             self.checkpointer.committed()
-
-    def _sync_wal(self) -> None:
-        """fsync the SQLite WAL: every commit appended to it so far is on disk (with
-        ``synchronous=NORMAL`` SQLite's commits do not sync it; its checkpoints sync the WAL
-        before copying it, and the database file after). Another thread may read a commit
-        before its fsync ends; the write is answered only after it."""
-        if self._wal is None:
-            return
-        try:
-            fd = os.open(self._wal, os.O_RDONLY)
-        except FileNotFoundError:  # SQLite removes it only once checkpointed into the file
-            return
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
 
     def close(self) -> None:
         """Stop the WAL checkpointer and close the connections."""

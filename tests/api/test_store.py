@@ -7,7 +7,6 @@ Every test but the SQLite pragma check runs on SQLite and on PostgreSQL (``datab
 from __future__ import annotations
 
 import json
-import os
 import sqlite3
 import threading
 import time
@@ -48,62 +47,6 @@ def test_sqlite_file_uses_wal_and_foreign_keys(tmp_path: Path, sqlite_store: Sto
     con = sqlite3.connect(tmp_path / "db.sqlite3")
     assert con.execute("select name, content_hash from maps").fetchall() == [("m", "h")]
     con.close()
-
-
-def test_a_write_returns_after_its_wal_is_synced_outside_the_write_lock(
-    tmp_path: Path, sqlite_store: Store, monkeypatch
-) -> None:
-    """SQLite commits without syncing (``synchronous=NORMAL``: the write lock is held for the
-    WAL append alone, not a whole fsync), and each write then fsyncs the WAL itself, after its
-    commit, with no write lock held, before it returns: what a caller was told is written is on
-    disk, as with FULL, while the next writer appends (review finding of the hostile-load
-    profile: every plan row's fsync, 4-8 ms, was taken with the process's write lock held)."""
-    store = sqlite_store
-    wal = tmp_path / "db.sqlite3-wal"
-    real_fsync, synced = os.fsync, []
-
-    def fsync(fd: int) -> None:
-        con = sqlite3.connect(tmp_path / "db.sqlite3")  # an independent reader
-        try:
-            plans = con.execute("select count(*) from plans").fetchone()[0]
-        finally:
-            con.close()
-        synced.append((os.fstat(fd).st_ino, store._write_lock.locked(), plans))
-        real_fsync(fd)
-
-    monkeypatch.setattr(os, "fsync", fsync)  # the store's: SQLite's own syncs are in C
-    map_id = store.add_map("m", "h", "json", {"a": 1}).id
-    with store.engine.connect() as conn:
-        assert conn.connection.dbapi_connection.execute("PRAGMA synchronous").fetchone() == (1,)
-    ino = wal.stat().st_ino
-    assert synced == [(ino, False, 0)]
-    for i in (1, 2):
-        store.add_plan(map_id, {"q": i}, {"status": "ok"})
-        assert synced[-1] == (ino, False, i)  # synced once committed, before add_plan returned
-    assert len(synced) == 3
-
-
-def test_the_wal_synced_is_the_one_sqlite_writes_whatever_the_url(
-    tmp_path: Path, monkeypatch
-) -> None:
-    """The WAL a write fsyncs is the file SQLite names, also for a URL with a query (its path
-    read off the URL would name no file, and the write would go unsynced)."""
-    store = Store(f"sqlite:///{tmp_path / 'q.sqlite3'}?timeout=5")
-    real_fsync, synced = os.fsync, []
-    monkeypatch.setattr(
-        os, "fsync", lambda fd: (synced.append(os.fstat(fd).st_ino), real_fsync(fd))
-    )
-    try:
-        store.add_map("m", "h", "json", {"a": 1})
-        assert synced == [(tmp_path / "q.sqlite3-wal").stat().st_ino]
-    finally:
-        store.close()
-    memory = Store("sqlite://")  # nothing on disk to sync
-    try:
-        memory.add_map("m", "h", "json", {"a": 1})
-        assert len(synced) == 1
-    finally:
-        memory.close()
 
 
 def test_map_round_trip_and_delete_cascades(store: Store) -> None:
@@ -424,6 +367,7 @@ def test_sqlite_commits_do_not_checkpoint_the_wal(tmp_path: Path, monkeypatch) -
         with store.engine.connect() as conn:
             raw = conn.connection.dbapi_connection
             assert raw.execute("PRAGMA wal_autocheckpoint").fetchone() == (0,)
+            assert raw.execute("PRAGMA synchronous").fetchone() == (2,)  # FULL
         map_id = store.add_map("m", "h", "json", {"a": 1}).id
         for i in range(30):  # ~37 pages of 4 kB each
             store.add_plan(map_id, {"q": i}, {"status": "ok", "r": "x" * 150_000})
