@@ -158,18 +158,26 @@ def main() -> None:
         base = _measure(args.baseline, lambda d: _archive(args.baseline, d), args.kernels)
     this = _measure("this tree", _copy_tree, args.kernels)
     base_label = f"same run, revision {args.baseline}" if base else ""
-    # The wall goal is absolute (<= 10 s on 2 cores), so it is stated rather than applied to the
-    # ratio; the CPU time must not exceed the baseline's.
-    for i, what in enumerate(("wall", "CPU")):
-        result(
-            f"first plan --example after a fresh install, {what}",
-            this[i],
-            "s",
-            baseline=base_label,
-            baseline_value=base[i] if base else None,
-            goal="<= 1.0" if base and i == 1 else "",
-            note="goal <= 10 s on 2 cores; wall time depends on the load" if i == 0 else "",
-        )
+    # The wall goal is absolute (<= 10 s on 2 cores), so it applies to the value (the baseline's
+    # figure beside it); the CPU time must not exceed the baseline's.
+    result(
+        "first plan --example after a fresh install, wall",
+        this[0],
+        "s",
+        baseline=base_label,
+        baseline_value=base[0] if base else None,
+        ratio=this[0],
+        goal="<= 10",
+        note="goal on the value (s), 2 cores; wall time depends on the load",
+    )
+    result(
+        "first plan --example after a fresh install, CPU",
+        this[1],
+        "s",
+        baseline=base_label,
+        baseline_value=base[1] if base else None,
+        goal="<= 1.0" if base else "",
+    )
     end = os.getloadavg()
     print(f"load average  : {load[0]:.2f} at start, {end[0]:.2f} at end (1 min)")
 
