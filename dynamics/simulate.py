@@ -84,7 +84,12 @@ N_REC = 34
 # forces; the slips and the spring), in this order.
 _ROW_STARTS = (R_POSE, R_VEL, R_ACC, R_ACC_DES, R_ACC_DEF, R_VERT, R_DRIVE, R_CMD, R_SLIP, R_SPRING)
 _RUN_ENDS = (S_X, S_VX, S_BX, A_VERTICAL, A_DRIVE, A_SLIP, A_SPRING, N_AUX)
-if _ROW_STARTS != (1, 4, 7, 10, 13, 16, 19, 22, 25, 28) or _RUN_ENDS != (0, 3, 6, 0, 3, 6, 9, 10):
+_ROW_REST = (R_T, R_PERR, R_OERR, R_POWER, R_BURDEN, N_REC)  # the time first, then scalars
+if (
+    _ROW_STARTS != (1, 4, 7, 10, 13, 16, 19, 22, 25, 28)
+    or _RUN_ENDS != (0, 3, 6, 0, 3, 6, 9, 10)
+    or _ROW_REST != (0, 29, 30, 31, 32, 34)
+):
     raise ImportError("dynamics.simulate: the recorded row's layout no longer matches _run_lane")
 
 # Entries of a lane's summary vector.

@@ -1,7 +1,7 @@
 """Time-optimal speed profile along a path under the vehicle's limits (TOPP-RA's method).
 
 With u = s̈ and x = ṡ², eq. (1) is linear in the path acceleration: per arc length s the wheel
-forces are ``w = a(s) u + b(s) x + c(s)`` where (all via ``dynamics.model.inverse_dynamics_batch``)
+forces are ``w = a(s) u + b(s) x + c(s)`` where (all via ``dynamics.model.inverse_dynamics_rows``)
 
 - a = ID(S', q3'; q̇3 = 0, gravity off)      (the part proportional to s̈),
 - b = ID(S'', q3''; q̇3 = q3', gravity off)  (the part proportional to ṡ², centripetal and q̇3²),
@@ -114,16 +114,14 @@ def force_coefficients(
     d1 = path.derivative(s, 1)
     d2 = path.derivative(s, 2)
     q, dq, ddq = heading.evaluate(path, s)
-    zero = np.zeros(s.size)
-    fa, za = inverse_dynamics_batch(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
-    fb, zb = inverse_dynamics_batch(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
-    fc, zc = inverse_dynamics_batch(vehicle, q, zero, np.zeros((s.size, 3)), gravity=True)
+    a, b = _motion_parts(vehicle, q, dq, ddq, d1, d2)
+    c = inverse_dynamics_rows(vehicle, q, 0.0, np.zeros((s.size, 3)), gravity=True)
     rim = wheel_rim_speed_coefficients(vehicle, q, d1, dq)
     return Coefficients(
         s=s,
-        a=np.hstack([fa, za]),
-        b=np.hstack([fb, zb]),
-        c=np.hstack([fc, zc]),
+        a=a,
+        b=b,
+        c=c,
         rim=rim,
         q3=q,
         dq3=dq,
@@ -762,6 +760,23 @@ def _static_parts(vehicle: Vehicle, q: np.ndarray, n_laws: int, probe: slice) ->
     return static
 
 
+def _motion_parts(
+    vehicle: Vehicle,
+    q: np.ndarray,
+    dq: np.ndarray,
+    ddq: np.ndarray,
+    d1: np.ndarray,
+    d2: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (1)'s s̈ and ṡ² parts (drive then vertical forces, N per unit s̈ and ṡ², Shape (N, 6)
+    each) from the yaw q (rad), its first and second derivatives in s (Shape (N,) each) and the
+    path's d1, d2 (Shape (N, 2)): the forces of the motion (d1, q') and of (d2, q'') at yaw rate
+    q', without gravity."""
+    a = inverse_dynamics_rows(vehicle, q, 0.0, np.column_stack([d1, dq]), gravity=False)
+    b = inverse_dynamics_rows(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
+    return a, b
+
+
 def _parts_at(
     path: CachedPath | _EvaluatedOnce,
     headings: list[Heading],
@@ -783,9 +798,7 @@ def _parts_at(
     q, dq, ddq = (np.concatenate([law[j] for law in laws]) for j in range(3))
     d1 = np.tile(path.derivative(at, 1), (n_laws, 1))
     d2 = np.tile(path.derivative(at, 2), (n_laws, 1))
-    zero = np.zeros(q.size)
-    a = inverse_dynamics_rows(vehicle, q, zero, np.column_stack([d1, dq]), gravity=False)
-    b = inverse_dynamics_rows(vehicle, q, dq, np.column_stack([d2, ddq]), gravity=False)
+    a, b = _motion_parts(vehicle, q, dq, ddq, d1, d2)
     c = _static_parts(vehicle, q, n_laws, probe)
     # numpy, the same numbers as a compiled form of it: that one cost a fresh install 0.2 s of
     # compiling against 5 ms more of an example plan here.

@@ -143,9 +143,11 @@ def passes(SA, SB, SG, n_rows, xmax, delta, hint, prev, dirty, hi, x_out, u_out,
     compiles what they share once (``solve`` runs both, the tests each alone).
 
     Args:
-        SA, SB, SG: segment rows, Shape (N, R); n_rows: how many of them take part per
-            segment, Shape (N,).
-        hint: an upper bound of each controllable set (``inf`` where unknown), Shape (N + 1,):
+        SA, SB, SG: segment rows ``SA u + SB x <= SG`` (a force row's bound in N, the speed
+            row's in m²/s²), Shape (N, R); n_rows: how many of them take part per segment,
+            Shape (N,).
+        hint: an upper bound of each controllable set (``inf`` where unknown; m²/s², as every
+            set's bound), Shape (N + 1,):
             valid for a problem at most as loose as the one it came from (rows only added or
             lowered), because the sets can only shrink; where the hint is still feasible it is
             the answer, elsewhere the search runs on [0, hint].
@@ -504,7 +506,8 @@ def dense_check(
 @njit(**KERNEL)
 def limit_rows_at(parts, lim, at, A, B, S):
     """``limit_row`` of every limit row at the points ``at`` (Shape (K,) int): writes A, B, S,
-    Shape (K, m) each (row i: point ``at[i]``).
+    Shape (K, m) each (row i: point ``at[i]``; ``A u + B x <= S`` with u = s̈ in m/s², x = ṡ²
+    in m²/s² and S in N).
 
     The one compiled form of the rows: the grid-only problem's at every grid point, the dense
     problem's at every distinct sample point, and the rows that join a dense LP at their
@@ -526,7 +529,9 @@ def apply_needs(
     SA: np.ndarray, SB: np.ndarray, SG: np.ndarray, slot: np.ndarray, n_rows: np.ndarray,
     tightened: np.ndarray, dirty: np.ndarray,
 ) -> tuple[int, int]:  # fmt: skip
-    """Act on a dense check's failing rows, in place.
+    """Act on a dense check's failing rows, in place: the LP's arrays are the profile
+    solver's own working state (``_refine``'s), updated here as by the kernel this replaced,
+    an exception to the planner's no-writes-into-arguments rule.
 
     Row r of segment k is row ``j = r mod (m + 1)`` of its sample q (index ``i = k n_f + q``,
     distinct point ``p = k (n_f − 1) + q``): over (u_k, x_k) a force row
@@ -563,11 +568,17 @@ def apply_needs(
     k = found[0, :n_found].astype(np.int64)
     r = found[1, :n_found].astype(np.int64)
     need = found[2, :n_found]
+    # The array form places and tightens each entry once: a repeated entry would be stored
+    # twice or tightened once (the loop it replaced did both in turn), so it is refused.
+    key, first = np.unique(k * slot.shape[1] + r, return_index=True)
+    if key.size != n_found:
+        twice = np.setdiff1d(np.arange(n_found), first)[0]
+        raise ValueError(f"apply_needs: segment {k[twice]}, row {r[twice]} named twice")
     dirty[k] = True
     q, j = np.divmod(r, m + 1)
     i = k * n_f + q
     # The speed rows' (a, b, bound), then the force rows' from their samples' limit rows.
-    a, b, g = off[i].copy(), np.ones(n_found), dxmax[i].copy()
+    a, b, g = off[i], np.ones(n_found), dxmax[i]  # fancy indexing: fresh arrays
     force = np.flatnonzero(j < m)
     rows = np.empty((3, force.size, m))
     limit_rows_at(parts, lim, k[force] * (n_f - 1) + q[force], rows[0], rows[1], rows[2])

@@ -193,6 +193,58 @@ def test_rows_join_at_the_solver_margin_and_are_tightened_after():
         np.testing.assert_array_equal(got, want)
 
 
+def test_a_call_mixing_joins_and_tightenings_matches_the_loop():
+    """Rows already in the LP and rows joining it in one call: the joining rows take the places
+    after the segment's rows (``n_rows``), the others are tightened, bit for bit as the
+    entry-by-entry loop does."""
+    parts, lim, rows, off, tau_d, dxmax, n_f = _row_state(4)
+    n_seg, width = _reference_rows(parts, lim, off, tau_d, dxmax, n_f)[0].shape
+    rng = np.random.default_rng(11)
+    need = np.where(rng.random((n_seg, width)) < 0.4, rng.uniform(0.0, 30.0, (n_seg, width)), 0.0)
+    k, r = np.nonzero(need > 0.0)
+    order = rng.permutation(k.size)
+    k, r = k[order], r[order]
+    found = np.zeros((3, k.size))
+    found[:] = k, r, need[k, r]
+    first = found[:, : k.size // 2].copy()  # these join first; the call after mixes
+    ends = []
+    for kernel in (reachability.apply_needs, _apply_needs_loop):
+        SA, SB, SG = (np.full((n_seg, width), np.nan) for _ in range(3))
+        slot = np.zeros((n_seg, width), np.int16)
+        n_rows = np.zeros(n_seg, np.int64)
+        tightened = np.zeros((n_seg, width), np.uint8)
+        dirty = np.zeros(n_seg, np.bool_)
+        args = (parts, rows, off, tau_d, dxmax, n_f, 0.5, 0.9, SA, SB, SG, slot, n_rows)
+        assert kernel(first, first.shape[1], *args, tightened, dirty) == (first.shape[1], 0)
+        before = n_rows.copy()
+        joining = k.size - first.shape[1]
+        assert kernel(found, k.size, *args, tightened, dirty) == (joining, first.shape[1])
+        late = k[first.shape[1] :]
+        np.testing.assert_array_equal(n_rows - before, np.bincount(late, minlength=n_seg))
+        place = slot[late, r[first.shape[1] :]].astype(int) - 1
+        for seg in range(n_seg):  # after the rows already there, in the order given
+            got = place[late == seg]
+            np.testing.assert_array_equal(got, before[seg] + np.arange(got.size))
+        ends.append((SA, SB, SG, slot, n_rows, tightened, dirty))
+    for got, want in zip(*ends, strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_a_row_named_twice_in_one_call_is_refused():
+    parts, lim, rows, off, tau_d, dxmax, n_f = _row_state(3)
+    n_seg, width = _reference_rows(parts, lim, off, tau_d, dxmax, n_f)[0].shape
+    found = np.array([[1.0, 0.0, 1.0], [2.0, 3.0, 2.0], [5.0, 5.0, 7.0]])
+    SA, SB, SG = (np.full((n_seg, width), np.nan) for _ in range(3))
+    slot = np.zeros((n_seg, width), np.int16)
+    n_rows = np.zeros(n_seg, np.int64)
+    tightened = np.zeros((n_seg, width), np.uint8)
+    dirty = np.zeros(n_seg, np.bool_)
+    args = (parts, rows, off, tau_d, dxmax, n_f, 0.5, 0.9, SA, SB, SG, slot, n_rows)
+    with pytest.raises(ValueError, match="segment 1, row 2"):
+        reachability.apply_needs(found, 3, *args, tightened, dirty)
+    assert not slot.any() and not n_rows.any() and not dirty.any()  # nothing changed
+
+
 def test_limit_row_is_the_dense_product():
     parts, lim, rows, *_ = _row_state(8)
     w = parts
