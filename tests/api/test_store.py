@@ -280,18 +280,24 @@ def test_this_processs_sqlite_writers_take_turns(sqlite_store: Store) -> None:
     assert store.count_plans(map_id=map_id) == n_threads * n_writes
 
 
-def test_a_plan_is_serialised_before_the_write_lock(sqlite_store: Store, monkeypatch) -> None:
-    """The JSON of a plan's request and result is made before the process-wide SQLite write
-    lock is taken, so writers queue only for the write itself (review finding: a result of
-    megabytes was serialised inside the lock)."""
-    store = sqlite_store
-    map_id = store.add_map("m", "h", "json", {"a": 1}).id
+def _dumps_spy(store: Store) -> tuple[list[bool], object]:
+    """``json.dumps`` recording, per call, whether the store's write lock was held."""
     real, in_lock = json.dumps, []
 
     def dumps(obj, *args, **kwargs):
         in_lock.append(store._write_lock.locked())
         return real(obj, *args, **kwargs)
 
+    return in_lock, dumps
+
+
+def test_a_plan_is_serialised_before_the_write_lock(sqlite_store: Store, monkeypatch) -> None:
+    """The JSON of a plan's request and result is made before the process-wide SQLite write
+    lock is taken, so writers queue only for the write itself (review finding: a result of
+    megabytes was serialised inside the lock)."""
+    store = sqlite_store
+    map_id = store.add_map("m", "h", "json", {"a": 1}).id
+    in_lock, dumps = _dumps_spy(store)
     monkeypatch.setattr(json, "dumps", dumps)
     request, result = {"start": [1, 2]}, {"status": "ok", "path": [[0.5, 1.5]] * 100}
     row = store.add_plan(map_id, request, result)
@@ -309,12 +315,7 @@ def test_a_prepared_record_is_serialised_before_the_write_lock(
     preparation's write held the lock 255 ms while the other requests' writes waited)."""
     store = sqlite_store
     map_id = store.add_map("m", "h", "json", {"a": 1}).id
-    real, in_lock = json.dumps, []
-
-    def dumps(obj, *args, **kwargs):
-        in_lock.append(store._write_lock.locked())
-        return real(obj, *args, **kwargs)
-
+    in_lock, dumps = _dumps_spy(store)
     territory, graph = {"type": "FeatureCollection", "n": 1}, {"edges": [[0.5, 1.5]] * 100}
     monkeypatch.setattr(json, "dumps", dumps)
     store.put_prepared("k", map_id, b"payload", territory, graph)

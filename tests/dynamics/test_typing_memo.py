@@ -81,17 +81,21 @@ sys.stdout.write("\\n".join(out))
 """
 
 
+def _run(code: str, mode: str, **env: str) -> subprocess.CompletedProcess:
+    """``code`` in a fresh interpreter with the memo ``mode`` ("on", or "off": uninstalled)."""
+    return subprocess.run(
+        [sys.executable, "-c", code, mode],
+        env=dict(os.environ, PYTHONPATH=str(REPO_ROOT), **env),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+
+
 def test_kernels_compile_to_the_same_code_with_and_without_the_memo(tmp_path) -> None:
     llvm = {}
     for mode in ("on", "off"):
-        env = dict(os.environ, PYTHONPATH=str(REPO_ROOT), NUMBA_CACHE_DIR=str(tmp_path / mode))
-        run = subprocess.run(
-            [sys.executable, "-c", _COMPILE, mode],
-            env=env,
-            capture_output=True,
-            text=True,
-            check=True,
-        )
+        run = _run(_COMPILE, mode, NUMBA_CACHE_DIR=str(tmp_path / mode))
         llvm[mode] = run.stdout
         entries = int(run.stderr.split("memo entries ")[1].split()[0])
         assert (entries > 0) == (mode == "on")  # the memo was used, or not at all
@@ -137,14 +141,6 @@ def test_a_kept_answer_lowers_to_its_own_implementation_after_an_overload() -> N
     -1.0)."""
     out = {}
     for mode in ("on", "off"):
-        env = dict(os.environ, PYTHONPATH=str(REPO_ROOT), NUMBA_DISABLE_CACHE="1")
-        run = subprocess.run(
-            [sys.executable, "-c", _IMPL_KEY, mode],
-            env=env,
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        out[mode] = run.stdout.split()
+        out[mode] = _run(_IMPL_KEY, mode, NUMBA_DISABLE_CACHE="1").stdout.split()
     assert out["off"] == ["2.0", "-1.0", "2.0"]
     assert out["on"] == out["off"]

@@ -140,6 +140,26 @@ def _apply_needs_loop(
     return added, lowered
 
 
+def _empty_lp(n_seg: int, width: int) -> tuple[np.ndarray, ...]:
+    """A dense problem's LP with no rows: SA, SB, SG (NaN), slot, n_rows, tightened, dirty."""
+    SA, SB, SG = (np.full((n_seg, width), np.nan) for _ in range(3))
+    slot = np.zeros((n_seg, width), np.int16)
+    n_rows = np.zeros(n_seg, np.int64)
+    tightened = np.zeros((n_seg, width), np.uint8)
+    return SA, SB, SG, slot, n_rows, tightened, np.zeros(n_seg, np.bool_)
+
+
+def _shuffled_entries(need: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The (segment, row, need) entries where ``need`` > 0, in a random order: k, r and the
+    entries as ``dense_check`` gives them, Shape (3, n)."""
+    k, r = np.nonzero(need > 0.0)
+    order = rng.permutation(k.size)
+    k, r = k[order], r[order]
+    found = np.zeros((3, k.size))
+    found[:] = k, r, need[k, r]
+    return k, r, found
+
+
 def test_rows_join_at_the_solver_margin_and_are_tightened_after():
     parts, lim, rows, off, tau_d, dxmax, n_f = _row_state(3)
     A, B, bound = _reference_rows(parts, lim, off, tau_d, dxmax, n_f)
@@ -149,18 +169,10 @@ def test_rows_join_at_the_solver_margin_and_are_tightened_after():
     start = np.where(speed[None, :], bound * 0.9, np.maximum(bound - 0.5, 0.0))
     rng = np.random.default_rng(5)
     need = np.where(rng.random((n_seg, width)) < 0.3, rng.uniform(0.0, 30.0, (n_seg, width)), 0.0)
-    k, r = np.nonzero(need > 0.0)
-    order = rng.permutation(k.size)
-    k, r = k[order], r[order]
-    found = np.zeros((3, k.size))
-    found[:] = k, r, need[k, r]
+    k, r, found = _shuffled_entries(need, rng)
     ends = []
     for kernel in (reachability.apply_needs, _apply_needs_loop):
-        SA, SB, SG = (np.full((n_seg, width), np.nan) for _ in range(3))
-        slot = np.zeros((n_seg, width), np.int16)
-        n_rows = np.zeros(n_seg, np.int64)
-        tightened = np.zeros((n_seg, width), np.uint8)
-        dirty = np.zeros(n_seg, np.bool_)
+        SA, SB, SG, slot, n_rows, tightened, dirty = _empty_lp(n_seg, width)
         args = (parts, rows, off, tau_d, dxmax, n_f, 0.5, 0.9, SA, SB, SG, slot, n_rows)
         added, lowered = kernel(found, k.size, *args, tightened, dirty)
         # Every flagged row joined, in the order given, at the solver's margin.
@@ -201,19 +213,11 @@ def test_a_call_mixing_joins_and_tightenings_matches_the_loop():
     n_seg, width = _reference_rows(parts, lim, off, tau_d, dxmax, n_f)[0].shape
     rng = np.random.default_rng(11)
     need = np.where(rng.random((n_seg, width)) < 0.4, rng.uniform(0.0, 30.0, (n_seg, width)), 0.0)
-    k, r = np.nonzero(need > 0.0)
-    order = rng.permutation(k.size)
-    k, r = k[order], r[order]
-    found = np.zeros((3, k.size))
-    found[:] = k, r, need[k, r]
+    k, r, found = _shuffled_entries(need, rng)
     first = found[:, : k.size // 2].copy()  # these join first; the call after mixes
     ends = []
     for kernel in (reachability.apply_needs, _apply_needs_loop):
-        SA, SB, SG = (np.full((n_seg, width), np.nan) for _ in range(3))
-        slot = np.zeros((n_seg, width), np.int16)
-        n_rows = np.zeros(n_seg, np.int64)
-        tightened = np.zeros((n_seg, width), np.uint8)
-        dirty = np.zeros(n_seg, np.bool_)
+        SA, SB, SG, slot, n_rows, tightened, dirty = _empty_lp(n_seg, width)
         args = (parts, rows, off, tau_d, dxmax, n_f, 0.5, 0.9, SA, SB, SG, slot, n_rows)
         assert kernel(first, first.shape[1], *args, tightened, dirty) == (first.shape[1], 0)
         before = n_rows.copy()
@@ -234,11 +238,7 @@ def test_a_row_named_twice_in_one_call_is_refused():
     parts, lim, rows, off, tau_d, dxmax, n_f = _row_state(3)
     n_seg, width = _reference_rows(parts, lim, off, tau_d, dxmax, n_f)[0].shape
     found = np.array([[1.0, 0.0, 1.0], [2.0, 3.0, 2.0], [5.0, 5.0, 7.0]])
-    SA, SB, SG = (np.full((n_seg, width), np.nan) for _ in range(3))
-    slot = np.zeros((n_seg, width), np.int16)
-    n_rows = np.zeros(n_seg, np.int64)
-    tightened = np.zeros((n_seg, width), np.uint8)
-    dirty = np.zeros(n_seg, np.bool_)
+    SA, SB, SG, slot, n_rows, tightened, dirty = _empty_lp(n_seg, width)
     args = (parts, rows, off, tau_d, dxmax, n_f, 0.5, 0.9, SA, SB, SG, slot, n_rows)
     with pytest.raises(ValueError, match="segment 1, row 2"):
         reachability.apply_needs(found, 3, *args, tightened, dirty)
