@@ -14,8 +14,12 @@ the calling kernel's options at typing (its implementation key is that compiled 
 the typed function itself), and neither are failures (numba reports them as it does). The
 signatures, and with them every kernel's typed IR and code, are the ones numba finds itself.
 
-The memo hooks numba's ``BaseFunction.get_call_type`` (``supports_memo`` checks what it relies
-on; without it nothing is installed and numba types as it does).
+The memo hooks numba's ``BaseFunction.get_call_type`` (``supports_memo`` checks, by the names
+that function uses, what it relies on; without it nothing is installed and numba types as it
+does). numba orders the templates by the current target; the key leaves the target out, since
+every omniplan kernel compiles for the CPU. The lock pins the numba this was checked against
+(``tests/dynamics/test_typing_memo.py`` compares its answers and the kernels' code with numba's
+own).
 """
 
 from __future__ import annotations

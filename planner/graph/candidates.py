@@ -141,13 +141,12 @@ def _nearest_inside(geom, x: float, y: float) -> tuple[float, float] | None:
 
 @dataclass(frozen=True)
 class _Attach:
-    """A skeleton point seen from a pose: edge (u < v), polyline index, point, distance, and its
-    row in the routing index's targets."""
+    """A skeleton point seen from a pose: edge (u < v), polyline index, distance, and its row in
+    the routing index's targets (its point: ``RoutingIndex.points[row]``)."""
 
     u: int
     v: int
     index: int
-    point: tuple[float, float]
     distance_m: float
     row: int
 
@@ -645,10 +644,9 @@ def _first_per_edge(
                 break
     rows = idx[take]
     found = [
-        _Attach(u, v, j, (p[0], p[1]), d, i)
-        for (u, v, j), p, d, i in zip(
+        _Attach(u, v, j, d, i)
+        for (u, v, j), d, i in zip(
             index.refs[rows].tolist(),
-            index.points[rows].tolist(),
             dist[take].tolist(),
             rows.tolist(),
             strict=True,

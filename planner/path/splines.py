@@ -359,12 +359,11 @@ def _power_table(t, c, k, density, gauss_x, gauss_w):
 
 
 def _make_path_spline(
-    tck: tuple, curve: BSpline | None = None
+    tck: tuple,
 ) -> tuple[PathSpline, PPoly, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """The path of ``tck``, its power form and its arc-length table (u, s(u), |r'(u)|, Shapes
-    (n + 1,), ``_tables``); ``curve`` is its ``_curve`` when the caller has built it already (the
-    spline then keeps it instead of building r(u) again)."""
-    curve = _curve(tck) if curve is None else curve
+    (n + 1,), ``_tables``); the spline keeps the r(u) it was measured with."""
+    curve = _curve(tck)
     power, u, s, speed = _tables(curve)
     if not np.all(np.isfinite(s)):
         raise SplineError("the fitted spline is not finite")
@@ -880,10 +879,10 @@ def _seen_violations(
     :func:`_violations`; ``clear`` the data points' clearance (Shape like ``u_data``); ``curve``
     r(u) when the caller has built it (``_curve(tck)`` or its power form, ``_tables``).
 
-    A rejection needs no arc-length table (a caller with a failure-prone fit may call it with
-    ``curve`` None first; the fit passes its power form): a point of the curve closer to the
-    boundary than required, or outside, is a violation of the whole curve whatever its other
-    points do; None proves nothing (the dense check decides). A fit whose
+    A rejection needs no arc-length table (``curve`` None: r(u) built here; the fit passes the
+    table's power form, built first since it is 3x cheaper to evaluate): a point of the curve
+    closer to the boundary than required, or outside, is a violation of the whole curve whatever
+    its other points do; None proves nothing (the dense check decides). A fit whose
     polygon through these points (a lower bound of its length) is over ``max_length_m``
     oscillates: ``SplineError``, as the length test after the table would say.
     """

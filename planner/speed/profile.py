@@ -42,7 +42,7 @@ from numba import njit
 
 from dynamics.jit import INLINED, INNER, KERNEL
 from dynamics.limits import ForceLimits, force_limits, wheel_rim_speed_coefficients
-from dynamics.model import inverse_dynamics_batch, inverse_dynamics_rows
+from dynamics.model import inverse_dynamics_rows
 from dynamics.reference import Reference
 from dynamics.vehicle import Vehicle
 from planner.kernels import larger, smaller
@@ -739,22 +739,19 @@ def _static_parts(vehicle: Vehicle, q: np.ndarray, n_laws: int, probe: slice) ->
     """
     by_law = q.reshape(n_laws, -1)
     picked = by_law[:, probe]
-    fc, zc = inverse_dynamics_batch(
-        vehicle, picked.reshape(-1), np.zeros(picked.size), np.zeros((picked.size, 3)), True
-    )
-    fc, zc = fc.reshape(n_laws, -1, 3), zc.reshape(n_laws, -1, 3)
+    rows = inverse_dynamics_rows(
+        vehicle, picked.reshape(-1), 0.0, np.zeros((picked.size, 3)), gravity=True
+    ).reshape(n_laws, -1, 6)
+    fc, zc = rows[:, :, :3], rows[:, :, 3:]
     scale = 1.0 + np.max(np.abs(zc), axis=(1, 2))
     agree = (np.ptp(fc, axis=1).max(axis=1) <= 1e-9 * scale) & (
         np.ptp(zc, axis=1).max(axis=1) <= 1e-9 * scale
     )
     static = np.empty((n_laws, by_law.shape[1], 6))
-    static[:, :, :3] = fc[:, :1]
-    static[:, :, 3:] = zc[:, :1]
+    static[:] = rows[:, :1]
     for h in np.flatnonzero(~agree):
         n = by_law.shape[1]
-        static[h, :, :3], static[h, :, 3:] = inverse_dynamics_batch(
-            vehicle, by_law[h], np.zeros(n), np.zeros((n, 3)), gravity=True
-        )
+        static[h] = inverse_dynamics_rows(vehicle, by_law[h], 0.0, np.zeros((n, 3)), gravity=True)
     static = static.reshape(-1, 6)
     static.flags.writeable = False
     return static

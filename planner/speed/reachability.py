@@ -309,10 +309,10 @@ def solve(
             delta: Shape (N,), m.
         hint: the controllable sets' upper ends ``hi`` of a problem at most as tight as this
             one (e.g. the previous refinement of the same profile), Shape (N + 1,); see
-            ``controllable_sets_active``.
+            ``passes``.
         n_rows: only the first ``n_rows[i]`` rows of segment i take part, Shape (N,) int;
             every row when not given.
-        reuse: ``(prev, dirty)`` of ``controllable_sets_reuse``: the sets of a problem that
+        reuse: ``(prev, dirty)`` of ``passes``: the sets of a problem that
             differs from this one only in the segments flagged dirty, Shapes (N + 1,), (N,).
 
     Returns:
@@ -337,8 +337,8 @@ def solve(
         n_rows = np.full(n - 1, SA.shape[1], np.int64)
     hint = np.full(n, math.inf) if hint is None else np.ascontiguousarray(hint, dtype=float)
     hi = np.zeros(n)
-    # Without ``reuse`` every segment is dirty (``controllable_sets_active``): one kernel to
-    # compile on a fresh install either way.
+    # Without ``reuse`` every segment is dirty: one specialisation of ``passes`` to compile on a
+    # fresh install either way.
     prev, dirty = (hint, np.ones(n - 1, np.bool_)) if reuse is None else reuse
     x = np.zeros(n)
     u = np.zeros(n - 1)
@@ -523,6 +523,18 @@ def limit_rows_at(parts, lim, at, A, B, S):
 _GROWTH = 0.05
 
 
+def _refuse_repeats(k: np.ndarray, r: np.ndarray, width: int) -> None:
+    """``ValueError`` naming the first (segment k, row r) entry given twice, Shapes (n,) each.
+
+    ``apply_needs`` places and tightens each entry once: a repeated entry would be stored twice
+    or tightened once (the loop it replaced did both in turn). ``dense_check`` names each once,
+    so reaching this is a planner bug, not bad input."""
+    key, first = np.unique(k * width + r, return_index=True)
+    if key.size != k.size:
+        twice = np.setdiff1d(np.arange(k.size), first)[0]
+        raise ValueError(f"apply_needs: segment {k[twice]}, row {r[twice]} named twice")
+
+
 def apply_needs(
     found: np.ndarray, n_found: int, parts: tuple, lim: tuple, off: np.ndarray,
     tau_d: np.ndarray, dxmax: np.ndarray, n_f: int, margin_n: float, keep: float,
@@ -568,12 +580,7 @@ def apply_needs(
     k = found[0, :n_found].astype(np.int64)
     r = found[1, :n_found].astype(np.int64)
     need = found[2, :n_found]
-    # The array form places and tightens each entry once: a repeated entry would be stored
-    # twice or tightened once (the loop it replaced did both in turn), so it is refused.
-    key, first = np.unique(k * slot.shape[1] + r, return_index=True)
-    if key.size != n_found:
-        twice = np.setdiff1d(np.arange(n_found), first)[0]
-        raise ValueError(f"apply_needs: segment {k[twice]}, row {r[twice]} named twice")
+    _refuse_repeats(k, r, slot.shape[1])
     dirty[k] = True
     q, j = np.divmod(r, m + 1)
     i = k * n_f + q

@@ -102,7 +102,7 @@ def test_an_eviction_by_another_thread_between_lookup_and_reuse_is_harmless():
 
     class Owners:
         """(owner,), whose second iteration (the lookup's identity check) lets another thread
-        evict first, waiting for it up to 0.5 s."""
+        evict first, waiting for it up to 0.2 s."""
 
         def __init__(self) -> None:
             self.iterations = 0
@@ -112,7 +112,7 @@ def test_an_eviction_by_another_thread_between_lookup_and_reuse_is_harmless():
             if self.iterations == 2:
                 evictor.append(threading.Thread(target=evict))
                 evictor[0].start()
-                evictor[0].join(timeout=0.5)
+                evictor[0].join(timeout=0.2)
             return iter((owner,))
 
     assert cached.memo(("kept",), Owners(), lambda: "recomputed") == "value"
