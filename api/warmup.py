@@ -77,24 +77,38 @@ def _early(steps: list[tuple[object, Callable[[], object]]]) -> int:
     return 1 + [kernel for kernel, _ in steps].index(_power_table)
 
 
+def _verifying(steps: list[tuple[object, Callable[[], object]]]) -> int:
+    """Where the verification's own kernels start in ``steps`` (the references a simulated
+    trial follows, reached once the profile is done), before the lane."""
+    from planner.speed.profile import _shaped_states_kernel
+
+    return [kernel for kernel, _ in steps].index(_shaped_states_kernel)
+
+
 def warm_late() -> None:
     """Compile, or load, what a first plan needs, sharing the work with it (the compile helper
-    of ``api.compile_notice``): the first ``_early`` of ``late_steps``, then the rest from the
-    last, each unless the plan has claimed it (``api.compile_claims``).
+    of ``api.compile_notice``): the first ``_early`` of ``late_steps``, the lane, the profile's
+    kernels from the last, then the verification's, each unless the plan has claimed it
+    (``api.compile_claims``).
 
     The plan compiles its kernels in the order it reaches them, starting with its map's, which
     this does not know; meanwhile this compiles the next ones the plan will reach, then the
     others from the other end (the lane, the largest, first). The plan loads from the cache
     what this has saved, waits for what this is compiling (compiling this one's remaining
     kernels rather than idle), and compiles the rest itself, so the two cores compile at the
-    same time and nothing twice.
+    same time and nothing twice. The verification's references come last: the plan reaches
+    them only after the profile's dense check (~1 s of compile), and compiles them while it
+    waits for that one, where taken first they left this idle at the end while the plan
+    compiled the dense check itself (``bench/first_run.py --kernels``, five runs each,
+    alternated: median 10.5 -> 10.1 s wall).
     """
     from api import compile_claims
 
     claims = compile_claims.install()
     steps = late_steps()
-    early = _early(steps)
-    for kernel, compile_kernel in [*steps[:early], *reversed(steps[early:])]:
+    early, verifying = _early(steps), _verifying(steps)
+    order = [*steps[:early], steps[-1], *reversed(steps[early:verifying]), *steps[verifying:-1]]
+    for kernel, compile_kernel in order:
         claims.compile_unclaimed(kernel, compile_kernel)
 
 

@@ -143,3 +143,31 @@ def test_the_plan_spares_the_helpers_kernels_but_not_its_lane() -> None:
     assert all(k is not LANE_KERNEL for k in spare)
     assert len(spare) == len(helper_kernels())
     assert late_steps()[-1][0] is LANE_KERNEL  # the helper reaches the lane, last
+
+
+def test_the_helper_compiles_the_verifications_references_last(monkeypatch) -> None:
+    """warm_late's order: the kernels the plan reaches right after its map's (up to the spline's
+    arc table), the lane, the profile's from the last, then the verification's references, which
+    the plan reaches only after the profile's dense check (each once, nothing left out)."""
+    from api import compile_claims, warmup
+    from dynamics.simulate import LANE_KERNEL
+    from planner.path.splines import _power_table
+    from planner.speed.profile import _shaped_states_kernel, _table_reference_kernel
+    from planner.speed.reachability import dense_check
+
+    order: list[object] = []
+
+    class Recorder:
+        def compile_unclaimed(self, kernel, compile_kernel) -> bool:
+            order.append(kernel)
+            return True
+
+    monkeypatch.setattr(compile_claims, "install", lambda: Recorder())
+    warmup.warm_late()
+    steps = [k for k, _ in warmup.late_steps()]
+    assert sorted(map(id, order)) == sorted(map(id, steps))
+    early = steps.index(_power_table) + 1
+    assert order[:early] == steps[:early]
+    assert order[early] is LANE_KERNEL
+    assert order[early + 1] is dense_check  # the profile's last kernel before the plan meets it
+    assert order[-2:] == [_shaped_states_kernel, _table_reference_kernel]
