@@ -34,7 +34,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar
 
 from starlette.concurrency import run_in_threadpool
 
@@ -56,18 +56,21 @@ def answer_key(
 
 
 @dataclass(frozen=True)
-class StoredAnswer:
-    """A kept plan result and the JSON text of its fields other than ``compute_time_s``; or a
-    kept document's whole JSON text alone (``result`` ``None``: ``StoredAnswers.put_text``)."""
+class KeptText:
+    """A kept document's whole JSON text, sent as it is (``StoredAnswers.put_text``)."""
 
-    result: Mapping[str, Any] | None
     text: str
+
+
+@dataclass(frozen=True)
+class StoredAnswer(KeptText):
+    """A kept plan result and the JSON text of its fields other than ``compute_time_s``."""
+
+    result: Mapping[str, Any]
 
     def answered_in(self, compute_time_s: float) -> JSONWithText:
         """The plan result as answered now: its ``compute_time_s`` this answer's, with its
-        JSON (a kept plan result only)."""
-        if self.result is None:
-            raise TypeError("a kept text alone is sent as it is: it has no plan result")
+        JSON."""
         body = self.text[1:-1]
         text = f'{{{body}{"," if body else ""}"compute_time_s":{json.dumps(compute_time_s)}}}'
         return JSONWithText({**self.result, "compute_time_s": compute_time_s}, text)
@@ -78,10 +81,14 @@ def _text(result: Mapping[str, Any]) -> str:
     return json.dumps(kept, separators=(",", ":"), allow_nan=False)
 
 
-class StoredAnswers:
-    """A thread-safe LRU of plan results by ``answer_key``, at most ``max_bytes`` of JSON (the
-    service also keeps its territory and graph GeoJSON answers in one, by ETag, as their JSON
-    text alone: ``put_text``).
+#: What one ``StoredAnswers`` keeps: plan results (``StoredAnswer``) or texts (``KeptText``).
+K = TypeVar("K", bound=KeptText)
+
+
+class StoredAnswers(Generic[K]):
+    """A thread-safe LRU of plan results by ``answer_key`` (``put``), at most ``max_bytes`` of
+    JSON; or of documents' JSON texts (``put_text``: the service keeps its territory and graph
+    GeoJSON answers in one, by ETag). One kind per LRU: ``K``.
 
     The budget counts JSON text: all a kept text is, but a kept plan result is also kept parsed
     (``answered_in`` makes the answer's mapping from it), ~5x its JSON in memory (the example
@@ -98,7 +105,7 @@ class StoredAnswers:
         self.max_bytes = max_bytes
         self.hits = 0
         self.misses = 0
-        self._results: OrderedDict[str, StoredAnswer] = OrderedDict()
+        self._results: OrderedDict[str, K] = OrderedDict()
         self._bytes = 0
         self._lock = threading.Lock()
 
@@ -115,7 +122,7 @@ class StoredAnswers:
         """JSON size of the kept results (bytes)."""
         return self._bytes
 
-    def get(self, key: str) -> StoredAnswer | None:
+    def get(self, key: str) -> K | None:
         """The kept answer for ``key`` (now the most recently used), or ``None``."""
         with self._lock:
             found = self._results.get(key)
@@ -133,14 +140,14 @@ class StoredAnswers:
             text = _text(result)
         except ValueError:  # a non-finite number: not JSON; the normal reply path answers it
             return None
-        return self._keep(key, StoredAnswer(result, text))
+        return self._keep(key, StoredAnswer(text, result))
 
-    def put_text(self, key: str, text: str) -> StoredAnswer | None:
+    def put_text(self, key: str, text: str) -> KeptText | None:
         """Keep the JSON ``text`` of a document sent as it is (all of it, nothing parsed kept
         beside it) under ``key``, as ``put`` does."""
-        return self._keep(key, StoredAnswer(None, text))
+        return self._keep(key, KeptText(text))
 
-    def _keep(self, key: str, kept: StoredAnswer) -> StoredAnswer | None:
+    def _keep(self, key: str, kept: K) -> K | None:
         if len(kept.text) > self.max_bytes:
             return None
         with self._lock:

@@ -24,7 +24,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import routes
-from api.answers import FairGate, StoredAnswers
+from api.answers import FairGate, KeptText, StoredAnswer, StoredAnswers
 from api.jobs import BatchRunner, local_executor, make_executor
 from api.pool import Scheduler
 from api.preparation import Preparations
@@ -82,8 +82,8 @@ class Service:
         self.preparations = preparations
         self.batches = batches
         self.metrics_registry = metrics_registry
-        self.answers = StoredAnswers(int(settings.stored_answers_mb * 1e6))
-        self.geojson = StoredAnswers(GEOJSON_KEPT_BYTES)
+        self.answers = StoredAnswers[StoredAnswer](int(settings.stored_answers_mb * 1e6))
+        self.geojson = StoredAnswers[KeptText](GEOJSON_KEPT_BYTES)
         # A client may hold as many requests in the gate as plans in the plan pool (its queue
         # share and as many waiting places), so a fleet behind one address is not refused
         # there what the plan pool would take.

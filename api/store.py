@@ -309,8 +309,8 @@ class WalCheckpointer:
         at most ``beside`` times): whether one found nothing appended since the pass before,
         all copied, or the WAL started again (a writer found it copied to its end). Then the
         tail pass needs no write lock: it held the lock through SQLite's two syncs (WAL, then
-        database file), 18 ms median every 16 commits under hostile load, the largest holder
-        once the commits' own fsyncs left the lock."""
+        database file), 18 ms median every 16 commits under hostile load, 11 % of the time the
+        other requests' writes waited for the lock."""
         busy, frames, moved = conn.exec_driver_sql(_PASSIVE).one()
         for _ in range(self.beside):
             if busy:

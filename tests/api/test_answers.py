@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from api.answers import FairGate, StoredAnswers, answer_key
+from api.answers import FairGate, KeptText, StoredAnswers, answer_key
 from api.pool import BusyError
 
 START, GOAL = {"x": 1.0, "y": 2.0, "yaw": 0.0}, {"x": 5.0, "y": 2.0, "yaw": 1.5}
@@ -90,10 +90,10 @@ def test_a_kept_text_is_kept_whole_in_the_same_budget() -> None:
     answers = StoredAnswers(max_bytes=size + len(text))
     answers.put("plan", result)
     kept = answers.put_text("doc", text)
-    assert kept is not None and kept.result is None and kept.text == text
+    # The text alone: no parsed document beside it, and no plan result to answer with.
+    assert type(kept) is KeptText and kept == KeptText(text)
     assert answers.get("doc").text == text and answers.bytes == size + len(text)
-    with pytest.raises(TypeError):
-        kept.answered_in(0.5)  # a kept text has no plan result to answer with
+    assert not hasattr(kept, "answered_in")
     answers.put_text("doc2", "{}")  # past the budget: the least recently used (the plan) goes
     assert answers.get("plan") is None and answers.get("doc") is not None
     assert answers.put_text("huge", " " * (size + len(text) + 1)) is None

@@ -13,6 +13,7 @@ from fastapi import APIRouter
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from api.answers import KeptText
 from api.problems import PROBLEM_MEDIA_TYPE
 from tests.api.conftest import make_client, square_map
 
@@ -331,7 +332,7 @@ def test_a_kept_geojson_answer_is_its_whole_text_alone(client, hall, monkeypatch
     assert body["type"] == "FeatureCollection" and body["compute_time_s"] == 1.25
     assert again.content == first.content
     kept = svc.geojson.get(first.headers["etag"])
-    assert kept is not None and kept.result is None and kept.text.encode() == first.content
+    assert type(kept) is KeptText and kept.text.encode() == first.content  # no parsed document
     assert len(svc.geojson) == 1 and svc.geojson.bytes == len(first.content)
 
 
